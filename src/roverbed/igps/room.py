@@ -1,0 +1,246 @@
+"""Room files: the transmitter layout of an iGPS installation (thesis 1.1.2–1.1.3).
+
+A room file is TOML::
+
+    name = "thesis"
+    floor = { x = [-2.0, 16.0], y = [-2.0, 16.0] }   # optional: the floor area, metres
+
+    [[transmitter]]
+    id = 1
+    x = 0.0                # position, metres
+    y = 0.0
+    z = 2.0
+    rx_deg = 0.0           # orientation: rotations about the world x, y and z axes,
+    ry_deg = 0.0           # applied in that order (Q = Rz·Ry·Rx); the spin axis is Q·ez
+    rz_deg = 0.0
+    spin_hz = 40.0         # head rotation rate, revolutions per second; distinct per transmitter
+    fans = [               # optional; these are the defaults
+      { slant_deg = 30.0,  conical_deg = 0.0, offset_deg = 0.0 },
+      { slant_deg = -30.0, conical_deg = 0.0, offset_deg = 90.0 },
+    ]
+
+The thesis names its rotations differently ("Rx, Ry, Rz are the rotation about the z, x, and y
+axes"); roverbed names each rotation after its own axis.
+
+Fan beam j of a transmitter is a half-plane through the transmitter's centre. At head angle 0
+its unit normal and its centre ray, in the transmitter frame, are (eq. 1.2)
+
+    n0_j = Rz(offset_j) · Ry(conical_j) · Rx(slant_j) · ey
+    f0_j = Rz(offset_j) · Ry(conical_j) · ex
+
+so the slant tilts the fan ±30° from the spin axis about the centre ray, the conical component
+tilts the centre ray out of the spin plane, and the offset places the fan on the head.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from .._validate import InputError, check_keys, get_int, get_number, get_str
+
+__all__ = ["FanBeam", "Transmitter", "Room", "load_room", "room_from_dict", "room_to_toml", "default_room",
+           "DEFAULT_FANS"]
+
+
+@dataclass(frozen=True)
+class FanBeam:
+    """One fan beam: slant from the spin axis, conical component, placement on the head (radians)."""
+
+    slant: float
+    conical: float = 0.0
+    offset: float = 0.0
+
+
+DEFAULT_FANS = (FanBeam(math.radians(30.0), 0.0, 0.0), FanBeam(math.radians(-30.0), 0.0, math.radians(90.0)))
+
+
+@dataclass(frozen=True)
+class Transmitter:
+    """One transmitter: its pose in the room, its spin rate and its two fan beams."""
+
+    id: int
+    position: tuple[float, float, float]
+    rotation: tuple[float, float, float]  # rx, ry, rz in radians, extrinsic x then y then z
+    spin_hz: float
+    fans: tuple[FanBeam, FanBeam] = DEFAULT_FANS
+
+    @property
+    def matrix(self) -> np.ndarray:
+        """Rotation Q (3, 3) taking transmitter-frame vectors to the room frame."""
+        return Rotation.from_euler("xyz", self.rotation).as_matrix()
+
+
+@dataclass(frozen=True)
+class Room:
+    """A transmitter layout, with the arrays the numerical kernels use.
+
+    Attributes set after construction (all over the M transmitters, in file order):
+    ``positions`` (M, 3), ``matrices`` (M, 3, 3), ``normals0`` (M, 2, 3) fan normals at head
+    angle 0 in the transmitter frame, ``rays0`` (M, 2, 3) fan centre rays likewise,
+    ``spin_hz`` (M,), ``ids`` (M,).
+    """
+
+    transmitters: tuple[Transmitter, ...]
+    name: str = "room"
+    floor: tuple[tuple[float, float], tuple[float, float]] | None = None
+    positions: np.ndarray = field(init=False, repr=False, compare=False)
+    matrices: np.ndarray = field(init=False, repr=False, compare=False)
+    normals0: np.ndarray = field(init=False, repr=False, compare=False)
+    rays0: np.ndarray = field(init=False, repr=False, compare=False)
+    spin_hz: np.ndarray = field(init=False, repr=False, compare=False)
+    ids: np.ndarray = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        if len(self.transmitters) < 2:
+            raise InputError(f"room '{self.name}': needs at least 2 transmitters, has {len(self.transmitters)}")
+        ids = [t.id for t in self.transmitters]
+        if len(set(ids)) != len(ids):
+            raise InputError(f"room '{self.name}': transmitter ids must be distinct, got {ids}")
+        rates = [t.spin_hz for t in self.transmitters]
+        for i in range(len(rates)):
+            for j in range(i):
+                if abs(rates[i] - rates[j]) < 1e-6 * max(rates[i], rates[j]):
+                    raise InputError(f"room '{self.name}': transmitters {ids[j]} and {ids[i]} spin at the same rate "
+                                     f"({rates[i]:g} Hz); receivers tell transmitters apart by their rates")
+        M = len(self.transmitters)
+        normals0 = np.empty((M, 2, 3))
+        rays0 = np.empty((M, 2, 3))
+        for i, t in enumerate(self.transmitters):
+            for j, fan in enumerate(t.fans):
+                head = Rotation.from_euler("z", fan.offset) * Rotation.from_euler("y", fan.conical)
+                normals0[i, j] = (head * Rotation.from_euler("x", fan.slant)).apply([0.0, 1.0, 0.0])
+                rays0[i, j] = head.apply([1.0, 0.0, 0.0])
+        set_ = object.__setattr__
+        set_(self, "positions", np.array([t.position for t in self.transmitters], dtype=float))
+        set_(self, "matrices", np.array([t.matrix for t in self.transmitters]))
+        set_(self, "normals0", normals0)
+        set_(self, "rays0", rays0)
+        set_(self, "spin_hz", np.array(rates, dtype=float))
+        set_(self, "ids", np.array(ids, dtype=np.int64))
+        for a in (self.positions, self.matrices, self.normals0, self.rays0, self.spin_hz, self.ids):
+            a.setflags(write=False)
+
+    def __len__(self) -> int:
+        return len(self.transmitters)
+
+    @property
+    def spin_axes(self) -> np.ndarray:
+        """Spin axes in the room frame, (M, 3)."""
+        return self.matrices[:, :, 2].copy()
+
+    def index_of(self, transmitter_id: int) -> int:
+        """Position of a transmitter id in the room's order."""
+        hits = np.flatnonzero(self.ids == transmitter_id)
+        if hits.size == 0:
+            raise InputError(f"room '{self.name}' has no transmitter {transmitter_id} "
+                             f"(it has {', '.join(str(i) for i in self.ids)})")
+        return int(hits[0])
+
+
+_TX_KEYS = ("id", "x", "y", "z", "rx_deg", "ry_deg", "rz_deg", "spin_hz")
+
+
+def room_from_dict(data: dict[str, Any], source: str = "room") -> Room:
+    """Build and validate a :class:`Room` from parsed TOML; errors name the field."""
+    check_keys(data, source, required=["transmitter"], optional=["name", "floor"])
+    name = get_str(data, "name", source, default=Path(source).stem)
+    floor = None
+    if "floor" in data:
+        f = data["floor"]
+        if not isinstance(f, dict):
+            raise InputError(f"{source}.floor: expected a table with x and y ranges")
+        check_keys(f, f"{source}.floor", required=["x", "y"])
+        rng = []
+        for axis in ("x", "y"):
+            v = f[axis]
+            if (not isinstance(v, list) or len(v) != 2 or
+                    not all(isinstance(e, (int, float)) and not isinstance(e, bool) for e in v) or not v[0] < v[1]):
+                raise InputError(f"{source}.floor.{axis}: expected [low, high] with low < high, got {v!r}")
+            rng.append((float(v[0]), float(v[1])))
+        floor = (rng[0], rng[1])
+    txs = data["transmitter"]
+    if not isinstance(txs, list) or not all(isinstance(t, dict) for t in txs):
+        raise InputError(f"{source}.transmitter: expected an array of tables ([[transmitter]])")
+    transmitters = []
+    for k, t in enumerate(txs):
+        where = f"{source}.transmitter[{k}]"
+        check_keys(t, where, required=["id", "x", "y", "z", "spin_hz"], optional=["rx_deg", "ry_deg", "rz_deg", "fans"])
+        tid = get_int(t, "id", where, low=0)
+        where = f"{source}.transmitter[{k}] (id {tid})"
+        pos = tuple(get_number(t, a, where, low=-1e4, high=1e4) for a in ("x", "y", "z"))
+        rot = tuple(math.radians(get_number(t, a, where, default=0.0, low=-360.0, high=360.0))
+                    for a in ("rx_deg", "ry_deg", "rz_deg"))
+        spin = get_number(t, "spin_hz", where, low=1.0, high=1000.0)
+        fans = DEFAULT_FANS
+        if "fans" in t:
+            fl = t["fans"]
+            if not isinstance(fl, list) or len(fl) != 2 or not all(isinstance(f, dict) for f in fl):
+                raise InputError(f"{where}.fans: expected a list of two fan tables")
+            fans_ = []
+            for j, f in enumerate(fl):
+                fw = f"{where}.fans[{j}]"
+                check_keys(f, fw, required=["slant_deg"], optional=["conical_deg", "offset_deg"])
+                slant = get_number(f, "slant_deg", fw, low=-80.0, high=80.0)
+                if abs(slant) < 1.0:
+                    raise InputError(f"{fw}.slant_deg: {slant:g} is too close to 0; the elevation comes from the slant")
+                fans_.append(FanBeam(math.radians(slant),
+                                     math.radians(get_number(f, "conical_deg", fw, default=0.0, low=-10.0, high=10.0)),
+                                     math.radians(get_number(f, "offset_deg", fw, default=0.0, low=-360.0, high=360.0))))
+            if fans_[0].slant * fans_[1].slant >= 0:
+                raise InputError(f"{where}.fans: the two fans must slant to opposite sides of the spin axis")
+            fans = (fans_[0], fans_[1])
+        transmitters.append(Transmitter(tid, pos, rot, spin, fans))  # type: ignore[arg-type]
+    return Room(tuple(transmitters), name=name, floor=floor)
+
+
+def load_room(path: str | Path | None = None) -> Room:
+    """Load a room file; ``None`` gives the default room (the thesis's two transmitters)."""
+    if path is None:
+        return default_room()
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise InputError(f"{path}: no such room file") from None
+    except OSError as e:
+        raise InputError(f"{path}: cannot read room file ({e.strerror})") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise InputError(f"{path}: not valid TOML ({e})") from None
+    return room_from_dict(data, str(path))
+
+
+def default_room() -> Room:
+    """The thesis's room: two transmitters in an 18 m × 18 m room (see the README for the layout)."""
+    text = resources.files("roverbed.data.rooms").joinpath("thesis.toml").read_text(encoding="utf-8")
+    return room_from_dict(tomllib.loads(text), "thesis.toml")
+
+
+def _fmt(v: float) -> float:
+    return float(f"{v:.12g}")
+
+
+def room_to_toml(room: Room) -> str:
+    """The room as a room file (TOML text) that :func:`load_room` reads back."""
+    import tomli_w
+
+    data: dict[str, Any] = {"name": room.name}
+    if room.floor is not None:
+        data["floor"] = {"x": list(room.floor[0]), "y": list(room.floor[1])}
+    data["transmitter"] = [
+        {"id": t.id, "x": _fmt(t.position[0]), "y": _fmt(t.position[1]), "z": _fmt(t.position[2]),
+         "rx_deg": _fmt(math.degrees(t.rotation[0])), "ry_deg": _fmt(math.degrees(t.rotation[1])),
+         "rz_deg": _fmt(math.degrees(t.rotation[2])), "spin_hz": _fmt(t.spin_hz),
+         "fans": [{"slant_deg": _fmt(math.degrees(f.slant)), "conical_deg": _fmt(math.degrees(f.conical)),
+                   "offset_deg": _fmt(math.degrees(f.offset))} for f in t.fans]}
+        for t in room.transmitters]
+    return tomli_w.dumps(data)
