@@ -60,15 +60,12 @@ class Output:
             tmp.replace(self.dir / "metrics.json")
 
     def save_figure(self, fig, name: str) -> Path | None:
-        """Save a matplotlib figure as DIR/name.png (and close it)."""
-        import matplotlib.pyplot as plt
-
-        path = None
-        if self.dir is not None:
-            path = self.dir / f"{name}.png"
-            fig.savefig(path, dpi=110, bbox_inches="tight")
-            self.figures.append(path)
-        plt.close(fig)
+        """Save a ``matplotlib.figure.Figure`` (made without pyplot) as DIR/name.png."""
+        if self.dir is None:
+            return None
+        path = self.dir / f"{name}.png"
+        fig.savefig(path, dpi=110, bbox_inches="tight")
+        self.figures.append(path)
         return path
 
     def path(self, name: str) -> Path | None:
