@@ -260,6 +260,22 @@ def _fix_kernel(sweep, W, Q, n0, f0, T, axes, gate, n_iter, max_var, reject,
                 used[k, i] = use[i]
 
 
+def _inv3_batch(H: np.ndarray) -> np.ndarray:
+    """Inverse of symmetric 3×3 matrices (..., 3, 3); NaN where not positive definite."""
+    flat = np.ascontiguousarray(H.reshape(-1, 3, 3))
+    out = np.full(flat.shape, np.nan)
+    _inv3_many(flat, out)
+    return out.reshape(H.shape)
+
+
+@njit(cache=True, nogil=True)
+def _inv3_many(H, out):
+    tmp = np.empty((3, 3))
+    for k in range(H.shape[0]):
+        if _inv3(H[k], tmp) > 0.0:
+            out[k] = tmp
+
+
 def _weights(room: Room, B: int, sigma, angle_cov) -> np.ndarray:
     M = len(room)
     if angle_cov is not None:
@@ -268,7 +284,7 @@ def _weights(room: Room, B: int, sigma, angle_cov) -> np.ndarray:
             raise ValueError(f"Expected `angle_cov` to have shape (..., {M}, 2, 2), got {C.shape}.")
         C = np.broadcast_to(C, (B, M, 2, 2))
         det = C[..., 0, 0] * C[..., 1, 1] - C[..., 0, 1] * C[..., 1, 0]
-        if not np.all(det > 0):
+        if np.any(np.isfinite(det) & ~(det > 0)):  # NaN marks a transmitter not seen; it is never used
             raise ValueError("`angle_cov` must be positive definite")
         W = np.empty((B, M, 2, 2))
         W[..., 0, 0] = C[..., 1, 1] / det

@@ -47,7 +47,7 @@ from scipy.spatial.transform import Rotation
 from .._validate import InputError, check_keys, get_int, get_number, get_str
 
 __all__ = ["FanBeam", "Transmitter", "Room", "load_room", "room_from_dict", "room_to_toml", "default_room",
-           "DEFAULT_FANS"]
+           "DEFAULT_FANS", "shipped_room"]
 
 
 @dataclass(frozen=True)
@@ -221,8 +221,16 @@ def load_room(path: str | Path | None = None) -> Room:
 
 def default_room() -> Room:
     """The thesis's room: two transmitters in an 18 m × 18 m room (see the README for the layout)."""
-    text = resources.files("roverbed.data.rooms").joinpath("thesis.toml").read_text(encoding="utf-8")
-    return room_from_dict(tomllib.loads(text), "thesis.toml")
+    return shipped_room("thesis")
+
+
+def shipped_room(name: str) -> Room:
+    """A room shipped with roverbed: ``thesis`` (the default) or ``four`` (four transmitters)."""
+    try:
+        text = resources.files("roverbed.data.rooms").joinpath(f"{name}.toml").read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise InputError(f"no shipped room '{name}' (there are: thesis, four)") from None
+    return room_from_dict(tomllib.loads(text), f"{name}.toml")
 
 
 def _fmt(v: float) -> float:

@@ -1,0 +1,228 @@
+"""Simulated iGPS receivers: time-stamped sweep angles with the error budget's noise (thesis 1.1.4–1.1.5).
+
+A receiver outputs samples at its own rate (1–40 Hz; the thesis uses 2, 5, 10 and 20) and phase.
+Each output sample averages the revolutions of each transmitter that fall in its period,
+⌊spin_hz / rate⌋ of them, so the per-revolution measurement noise (rotation noise, sampling
+clock) shrinks as 1/√n: more averaging at lower rates. Every sample is stamped with the middle of
+its averaging window; for a receiver moving at constant velocity the average of its angles is,
+to second order, the angles of its position at that time.
+
+Noise, per :mod:`roverbed.igps.budget`: static errors drawn once per receiver set (per
+transmitter: calibration, beam shape, steering, wobble, mis-closure; per receiver: detector
+offset), per-sample errors (beam symmetry, the amplifier — 2.5″ within 10 m of a transmitter and
+0.5″ beyond — and detector symmetry) and averaged errors. Azimuth errors turn both fans'
+crossings together, elevation errors move them apart, measurement errors are per fan.
+
+Besides noise: occlusion (a blocked transmitter gives no angles: walls as floor-plan segments,
+and a random per-sample blocking probability) and multipath outliers at a set rate (a reflected
+pulse: a gross error of the sample's angles). Randomness comes only from the Generator given.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..units import ARCSEC, MM
+from .budget import TABLE_1_1, BudgetEntry, angle_variances, linear_variance, revolutions_averaged, \
+    sweep_covariance
+from .fix import FixResult, solve_fixes
+from .geometry import directions_from_sweep, sweep_angles, sweep_from_azel
+from .room import Room
+
+__all__ = ["ReceiverConfig", "SimulatedReceivers", "Measurements", "Samples", "MIN_RATE_HZ", "MAX_RATE_HZ"]
+
+MIN_RATE_HZ = 1.0
+MAX_RATE_HZ = 40.0
+
+
+@dataclass(frozen=True)
+class ReceiverConfig:
+    """Settings of simulated receivers.
+
+    rate_hz : output sample rate, 1–40 Hz.
+    phase_s : time of the first sample after t = 0, in [0, 1/rate).
+    budget : the error budget rows (Table 1.1 by default).
+    static_errors : draw the static (bias) errors; False gives an ideally calibrated room.
+    noise_scale : multiplies every angle and linear standard deviation (0 for noiseless angles).
+    occlusion_probability : chance that a transmitter is blocked for one sample.
+    walls : floor-plan segments ((x1, y1), (x2, y2)) that block any line of sight crossing them.
+    multipath_rate : chance per sample and transmitter of a reflected pulse.
+    multipath_arcsec : size (standard deviation) of a multipath error, arcsec.
+    """
+
+    rate_hz: float = 20.0
+    phase_s: float = 0.0
+    budget: tuple[BudgetEntry, ...] = TABLE_1_1
+    static_errors: bool = True
+    noise_scale: float = 1.0
+    occlusion_probability: float = 0.0
+    walls: tuple[tuple[tuple[float, float], tuple[float, float]], ...] = ()
+    multipath_rate: float = 0.0
+    multipath_arcsec: float = 600.0
+
+    def __post_init__(self) -> None:
+        if not MIN_RATE_HZ <= self.rate_hz <= MAX_RATE_HZ:
+            raise ValueError(f"`rate_hz` must be within [{MIN_RATE_HZ:g}, {MAX_RATE_HZ:g}] Hz, got {self.rate_hz:g}")
+        if not 0.0 <= self.phase_s < 1.0 / self.rate_hz:
+            raise ValueError(f"`phase_s` must be within [0, 1/rate), got {self.phase_s:g}")
+        for name in ("occlusion_probability", "multipath_rate"):
+            v = getattr(self, name)
+            if not 0.0 <= v <= 1.0:
+                raise ValueError(f"`{name}` must be within [0, 1], got {v:g}")
+        if self.noise_scale < 0 or self.multipath_arcsec < 0:
+            raise ValueError("`noise_scale` and `multipath_arcsec` must be non-negative")
+
+
+@dataclass(frozen=True)
+class Measurements:
+    """One sample per receiver: sweep angles (B, M, 2) (NaN where not seen), the covariance of each
+    transmitter's sweep pair (B, M, 2, 2) as the receiver knows it (per-sample errors only), and
+    which (receiver, transmitter) pairs were hit by multipath (B, M), for evaluation."""
+
+    sweep: np.ndarray
+    angle_cov: np.ndarray
+    multipath: np.ndarray
+
+
+@dataclass(frozen=True)
+class Samples:
+    """Time-stamped fixes of a batch of receivers over time: shapes (B, K) for K samples each.
+
+    time (B, K) s, position (B, K, 3) m (NaN without a fix), covariance (B, K, 3, 3) m²,
+    status (B, K) :class:`~roverbed.igps.fix.FixStatus`, sweep (B, K, M, 2) the raw angles.
+    """
+
+    time: np.ndarray
+    position: np.ndarray
+    covariance: np.ndarray
+    status: np.ndarray
+    sweep: np.ndarray
+
+    @property
+    def ok(self) -> np.ndarray:
+        return self.status <= 1
+
+
+def _blocked_by_walls(walls, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """True where the floor-plan segment a→b (..., 2) crosses any wall."""
+    blocked = np.zeros(np.broadcast_shapes(a.shape, b.shape)[:-1], dtype=bool)
+    for (x1, y1), (x2, y2) in walls:
+        p = np.array([x1, y1])
+        q = np.array([x2, y2])
+
+        def orient(u, v, w):
+            return (v[..., 0] - u[..., 0]) * (w[..., 1] - u[..., 1]) - (v[..., 1] - u[..., 1]) * (w[..., 0] - u[..., 0])
+
+        d1 = orient(a, b, p)
+        d2 = orient(a, b, q)
+        d3 = orient(p, q, a)
+        d4 = orient(p, q, b)
+        blocked |= (d1 * d2 < 0) & (d3 * d4 < 0)
+    return blocked
+
+
+@dataclass
+class SimulatedReceivers:
+    """A set of B simulated receivers in a room, with their static errors drawn from ``rng``.
+
+    >>> import numpy as np
+    >>> from roverbed.igps import default_room
+    >>> rx = SimulatedReceivers(default_room(), ReceiverConfig(rate_hz=5.0), 1, np.random.default_rng(0))
+    >>> rx.measure(np.array([[16.0, 4.0, 0.4]])).sweep.shape
+    (1, 2, 2)
+    """
+
+    room: Room
+    config: ReceiverConfig
+    count: int
+    rng: np.random.Generator
+    static_az: np.ndarray = field(init=False)
+    static_el: np.ndarray = field(init=False)
+    static_linear: np.ndarray = field(init=False)
+
+    def __post_init__(self) -> None:
+        if self.count < 1:
+            raise ValueError(f"`count` must be at least 1, got {self.count}")
+        M = len(self.room)
+        cfg = self.config
+        s = cfg.noise_scale if cfg.static_errors else 0.0
+        va, ve, _ = angle_variances(cfg.budget, np.full(M, np.inf), np.ones(M), kinds=("static",))
+        self.static_az = self.rng.normal(0.0, 1.0, M) * np.sqrt(va) * s
+        self.static_el = self.rng.normal(0.0, 1.0, M) * np.sqrt(ve) * s
+        self.static_linear = self.rng.normal(0.0, 1.0, (self.count, 3)) * np.sqrt(
+            linear_variance(cfg.budget, kinds=("static",))) * s
+        self._revs = revolutions_averaged(self.room.spin_hz, cfg.rate_hz)
+
+    def sample_times(self, t_start: float, t_end: float) -> np.ndarray:
+        """Output sample times in [t_start, t_end): phase + k / rate."""
+        rate, phase = self.config.rate_hz, self.config.phase_s
+        k0 = int(np.ceil((t_start - phase) * rate - 1e-9))
+        k1 = int(np.ceil((t_end - phase) * rate - 1e-9))
+        return phase + np.arange(k0, k1) / rate
+
+    def noise_variances(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Per-sample azimuth, elevation and per-fan measurement variances at ``points`` (B, 3) → (B, M)."""
+        dist = np.linalg.norm(points[:, None, :] - self.room.positions, axis=-1)
+        va, ve, vm = angle_variances(self.config.budget, dist, np.broadcast_to(self._revs, dist.shape),
+                                     kinds=("sample", "averaged"))
+        k = self.config.noise_scale ** 2
+        return va * k, ve * k, vm * k
+
+    def measure(self, points: np.ndarray) -> Measurements:
+        """One output sample of each receiver at its true position ``points`` (B, 3)."""
+        p = np.asarray(points, dtype=float)
+        if p.shape != (self.count, 3):
+            raise ValueError(f"Expected `points` to have shape ({self.count}, 3), got {p.shape}.")
+        cfg = self.config
+        rng = self.rng
+        B, M = self.count, len(self.room)
+        # detector offset and symmetry displace the point the fans actually hit
+        sample_linear = rng.normal(0.0, 1.0, (B, 3)) * np.sqrt(linear_variance(cfg.budget, ("sample",))) \
+            * cfg.noise_scale
+        hit = p + self.static_linear + sample_linear
+        true = sweep_angles(self.room, hit)
+        d = directions_from_sweep(self.room, true)
+        az = np.arctan2(d[..., 1], d[..., 0])
+        el = np.arcsin(np.clip(d[..., 2], -1.0, 1.0))
+        va, ve, vm = self.noise_variances(p)
+        az = az + self.static_az + rng.normal(0.0, 1.0, (B, M)) * np.sqrt(va)
+        el = el + self.static_el + rng.normal(0.0, 1.0, (B, M)) * np.sqrt(ve)
+        multipath = rng.random((B, M)) < cfg.multipath_rate
+        if cfg.multipath_rate > 0:
+            big = cfg.multipath_arcsec * ARCSEC
+            az = az + multipath * rng.normal(0.0, big, (B, M))
+            el = el + multipath * rng.normal(0.0, big, (B, M))
+        sweep = sweep_from_azel(self.room, az, el)
+        sweep = np.mod(sweep + rng.normal(0.0, 1.0, (B, M, 2)) * np.sqrt(vm)[..., None], 2 * np.pi)
+        # occlusion: walls, and random blocking
+        blocked = rng.random((B, M)) < cfg.occlusion_probability
+        if cfg.walls:
+            blocked |= _blocked_by_walls(cfg.walls, p[:, None, :2], self.room.positions[None, :, :2])
+        sweep[blocked | ~np.isfinite(true).all(axis=-1)] = np.nan
+        cov = sweep_covariance(self.room, p, va, ve, vm)
+        return Measurements(sweep, cov, multipath & ~blocked)
+
+    def track(self, times: np.ndarray, positions: np.ndarray, **fix_options) -> Samples:
+        """Sample a batch of trajectories and solve the fixes.
+
+        times : (K,) sample times (e.g. :meth:`sample_times`); positions : (B, K, 3) true positions at
+        those times. Returns :class:`Samples` with shapes (B, K, ...).
+        """
+        t = np.asarray(times, dtype=float)
+        P = np.asarray(positions, dtype=float)
+        if P.shape != (self.count, t.size, 3):
+            raise ValueError(f"Expected `positions` to have shape ({self.count}, {t.size}, 3), got {P.shape}.")
+        M = len(self.room)
+        sweeps = np.empty((self.count, t.size, M, 2))
+        covs = np.empty((self.count, t.size, M, 2, 2))
+        for k in range(t.size):  # sequential in time: the random stream follows the samples' order
+            m = self.measure(P[:, k])
+            sweeps[:, k] = m.sweep
+            covs[:, k] = m.angle_cov
+        fixes: FixResult = solve_fixes(self.room, sweeps.reshape(-1, M, 2), angle_cov=covs.reshape(-1, M, 2, 2),
+                                       **fix_options)
+        shape = (self.count, t.size)
+        return Samples(np.broadcast_to(t, shape).copy(), fixes.position.reshape(shape + (3,)),
+                       fixes.covariance.reshape(shape + (3, 3)), fixes.status.reshape(shape), sweeps)
