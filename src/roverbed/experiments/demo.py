@@ -40,6 +40,7 @@ def run_demo(*, out=None, seed: int = 1) -> int:
             ("scatter std y at 5 Hz, mm", 0.1254, s5["std_y_mm"]),
             ("scatter max spread, mm", "< 3.2", s5["max_spread_mm"]),
             ("distance test mean |error|, mm", 2.0, dt["metrics"]["mean_error_mm"]),
+            ("  of which the iGPS's own (vs truth), mm", "", dt["metrics"]["mean_error_vs_truth_mm"]),
             ("budget total, 2 transmitters, mm", "about 1", pe["thesis"]["total_mm"]),
             ("budget total, 4 transmitters at 10 Hz, mm", 0.12, pe["four"]["total_mm"])]
     print(f"\nroverbed demo — thesis vs roverbed ({time.perf_counter() - t0:.1f} s)")

@@ -96,6 +96,8 @@ DISTANCE_LINE_ANGLES_DEG = (0.0, 45.0, 90.0)
 DISTANCE_START = (8.0, 5.0)
 HAND_MEASUREMENT_MM = 1.0
 """Standard uncertainty of the reference distances "measured out by hand on the floor" (1.1.5)."""
+PLACEMENT_MM = 0.7
+"""Standard uncertainty, per horizontal axis, of setting the receiver over a floor mark by hand."""
 
 
 def distance_test(room: Room, *, seed: int = 1, trials: int = 3, rate: float = 5.0, dwell_s: float = 0.2,
@@ -104,10 +106,12 @@ def distance_test(room: Room, *, seed: int = 1, trials: int = 3, rate: float = 5
     transmitters' baseline, ``trials`` times each.
 
     Each point is recorded as the mean of the fixes in ``dwell_s`` at ``rate`` (by default one
-    sample, the receiver's reading of the mark). As in the thesis the
-    reference is the distance measured by hand, with a standard uncertainty of
-    :data:`HAND_MEASUREMENT_MM`; ``mean_error_mm`` is against that reference, ``mean_error_vs_truth_mm``
-    against the true distance (the iGPS's own share).
+    sample, the receiver's reading of the mark). As in the thesis the reference is the distance
+    between two marks measured by hand (standard uncertainty :data:`HAND_MEASUREMENT_MM`), and the
+    receiver is set over each mark by hand (:data:`PLACEMENT_MM` per horizontal axis):
+    ``mean_error_mm`` compares the iGPS distance with that hand-measured reference, as the thesis
+    did; ``mean_error_vs_truth_mm`` compares it with the true distance between the receiver's
+    positions (the iGPS's own share).
     """
     rng = np.random.default_rng(seed)
     rx = SimulatedReceivers(room, ReceiverConfig(rate_hz=rate), 1, rng)
@@ -130,17 +134,21 @@ def distance_test(room: Room, *, seed: int = 1, trials: int = 3, rate: float = 5
         u = np.array([math.cos(base_angle + math.radians(ang)), math.sin(base_angle + math.radians(ang)), 0.0])
         for length in DISTANCE_LENGTHS_M:
             for trial in range(trials):
-                a = origin + 0.05 * rng.normal(size=3) * np.array([1, 1, 0])  # the marks are not at the same spot
-                b = a + length * u
+                mark_a = origin + 0.05 * rng.normal(size=3) * np.array([1, 1, 0])  # each trial on new marks
+                mark_b = mark_a + length * u
                 hand = length + rng.normal(0.0, HAND_MEASUREMENT_MM * MM)
+                flat = np.array([1.0, 1.0, 0.0]) * PLACEMENT_MM * MM
+                a = mark_a + rng.normal(size=3) * flat
+                b = mark_b + rng.normal(size=3) * flat
                 measured = float(np.linalg.norm(record(b) - record(a)))
-                rows.append((ang, length, trial, measured, hand, measured - hand, measured - length))
+                true = float(np.linalg.norm(b - a))
+                rows.append((ang, length, trial, measured, hand, measured - hand, measured - true))
     arr = np.array([r[5] for r in rows]) / MM
     truth = np.array([r[6] for r in rows]) / MM
     metrics = {"mean_error_mm": float(np.abs(arr).mean()), "max_error_mm": float(np.abs(arr).max()),
                "mean_error_vs_truth_mm": float(np.abs(truth).mean()),
                "max_error_vs_truth_mm": float(np.abs(truth).max()),
-               "hand_measurement_std_mm": HAND_MEASUREMENT_MM, "tests": len(rows)}
+               "hand_measurement_std_mm": HAND_MEASUREMENT_MM, "placement_std_mm": PLACEMENT_MM, "tests": len(rows)}
     if room.name == "thesis":
         metrics["thesis"] = {"mean_error_mm": 2.0, "expected_mean_error_mm": 1.0}
     return {"metrics": metrics, "rows": rows}
@@ -259,7 +267,7 @@ def run_solve(room: str, measurements: str, *, output: str | None = None, sigma_
             from ..igps.budget import sweep_covariance
 
             pts = np.where(first.ok[:, None], first.position, r.positions.mean(axis=0))
-            va, ve, vm = rx.noise_variances(pts)
+            va, ve, vm = rx.noise_variances(pts, kinds=("static", "sample", "averaged"))
             cov = sweep_covariance(r, pts, va, ve, vm)
             cov = np.where(np.isfinite(cov), cov, np.eye(2) * (3.0 * ARCSEC) ** 2)
             fixes = solve_fixes(r, table.sweep, angle_cov=cov)

@@ -35,6 +35,7 @@ __all__ = ["ReceiverConfig", "SimulatedReceivers", "Measurements", "Samples", "M
 
 MIN_RATE_HZ = 1.0
 MAX_RATE_HZ = 40.0
+ALL_KINDS = ("static", "sample", "averaged")
 
 
 @dataclass(frozen=True)
@@ -78,8 +79,10 @@ class ReceiverConfig:
 @dataclass(frozen=True)
 class Measurements:
     """One sample per receiver: sweep angles (B, M, 2) (NaN where not seen), the covariance of each
-    transmitter's sweep pair (B, M, 2, 2) as the receiver knows it (per-sample errors only), and
-    which (receiver, transmitter) pairs were hit by multipath (B, M), for evaluation."""
+    transmitter's sweep pair (B, M, 2, 2) as the receiver knows it from the whole budget (static
+    errors included: they are errors of every single fix, even if they do not scatter a still
+    receiver's fixes), and which (receiver, transmitter) pairs were hit by multipath (B, M), for
+    evaluation."""
 
     sweep: np.ndarray
     angle_cov: np.ndarray
@@ -162,11 +165,12 @@ class SimulatedReceivers:
         k1 = int(np.ceil((t_end - phase) * rate - 1e-9))
         return phase + np.arange(k0, k1) / rate
 
-    def noise_variances(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Per-sample azimuth, elevation and per-fan measurement variances at ``points`` (B, 3) → (B, M)."""
+    def noise_variances(self, points: np.ndarray, kinds=("sample", "averaged")) -> tuple[np.ndarray, ...]:
+        """Azimuth, elevation and per-fan measurement variances at ``points`` (B, 3) → (B, M), from the
+        budget rows of the given kinds (by default the errors drawn anew for every sample)."""
         dist = np.linalg.norm(points[:, None, :] - self.room.positions, axis=-1)
         va, ve, vm = angle_variances(self.config.budget, dist, np.broadcast_to(self._revs, dist.shape),
-                                     kinds=("sample", "averaged"))
+                                     kinds=kinds)
         k = self.config.noise_scale ** 2
         return va * k, ve * k, vm * k
 
@@ -201,7 +205,7 @@ class SimulatedReceivers:
         if cfg.walls:
             blocked |= _blocked_by_walls(cfg.walls, p[:, None, :2], self.room.positions[None, :, :2])
         sweep[blocked | ~np.isfinite(true).all(axis=-1)] = np.nan
-        cov = sweep_covariance(self.room, p, va, ve, vm)
+        cov = sweep_covariance(self.room, p, *self.noise_variances(p, ALL_KINDS))
         return Measurements(sweep, cov, multipath & ~blocked)
 
     def track(self, times: np.ndarray, positions: np.ndarray, **fix_options) -> Samples:
