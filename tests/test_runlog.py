@@ -1,0 +1,68 @@
+import numpy as np
+import pytest
+
+from roverbed._validate import InputError
+from roverbed.runlog import RunLogWriter, read_log
+
+
+def _write(path, n=500, flush_every=50):
+    rng = np.random.default_rng(0)
+    truth = rng.normal(size=(n, 3, 2))
+    with RunLogWriter(path, metadata={"scenario": "test"}) as w:
+        w.write("/run", 0.0, seed=1, scenario="x = 1")
+        for k in range(n):
+            w.write("/rover/truth", 0.05 * k, rover=[1, 2, 3], position=truth[k],
+                    status=np.array([0, 1, 2]), heading=np.array([0.5, np.nan, -1.0]))
+            if k % flush_every == flush_every - 1:
+                w.flush()
+    return truth
+
+
+def test_round_trip(tmp_path):
+    path = tmp_path / "run.mcap"
+    truth = _write(path)
+    log = read_log(path)
+    assert log.complete and log.metadata["scenario"] == "test" and log.metadata["format_version"] == "1"
+    assert log.topics == ["/rover/truth", "/run"]
+    t = log.table("/rover/truth")
+    np.testing.assert_array_equal(t["position"], truth)
+    np.testing.assert_allclose(t["t"], 0.05 * np.arange(500))
+    np.testing.assert_array_equal(t["rover"][0], [1, 2, 3])
+    assert np.isnan(t["heading"][:, 1]).all() and t["heading"][0, 0] == 0.5
+    assert log.messages["/run"][0]["scenario"] == "x = 1"
+
+
+def test_mcap_library_reads_it_with_its_own_indexed_reader(tmp_path):
+    from mcap.reader import make_reader
+
+    path = tmp_path / "run.mcap"
+    _write(path, n=20)
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        assert reader.get_summary().statistics.message_count == 21
+        topics = {ch.topic for ch in reader.get_summary().channels.values()}
+    assert topics == {"/run", "/rover/truth"}
+
+
+@pytest.mark.parametrize("fraction", [0.3, 0.6, 0.95])
+def test_truncated_log_reads_up_to_the_cut(tmp_path, fraction):
+    path = tmp_path / "run.mcap"
+    truth = _write(path, n=1000, flush_every=20)
+    data = path.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: int(len(data) * fraction)])
+    log = read_log(cut)
+    assert not log.complete
+    t = log.table("/rover/truth")
+    k = len(t["t"])
+    assert 0 < k < 1000
+    np.testing.assert_array_equal(t["position"], truth[:k])  # what is read is right
+
+
+def test_errors(tmp_path):
+    with pytest.raises(InputError, match="no such run log"):
+        read_log(tmp_path / "none.mcap")
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(b"not an mcap file at all")
+    with pytest.raises(InputError, match="not a roverbed run log"):
+        read_log(bad)
