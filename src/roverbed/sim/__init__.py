@@ -1,0 +1,1 @@
+"""Simulation: models of the world around the numerical layers (operating-system scheduling, ...)."""
