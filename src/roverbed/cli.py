@@ -105,6 +105,32 @@ def _cmd_igps_simulate(a) -> int:
 
 
 # ---------------------------------------------------------------------------------------------
+# estimator: the state estimator (thesis 2.1–2.2, 4.2.2)
+
+_ESTIMATOR_COMMANDS = {
+    "bode": "Bode plot of the steady-state estimator (Figure 2-1)",
+    "periods": "loop-period histogram of the OS scheduling model (Figure 2-2)",
+    "velocity": "estimated vs differenced velocity on a straight line (Figure 2-3)",
+    "spikes": "synchronisation spikes, thesis mode beside time-stamped mode (Figure 2-4, eq. 2.13)",
+    "delay": "velocity delay on a circle (Figures 2-5/2-6)",
+}
+
+
+def _add_estimator(sub) -> None:
+    p = sub.add_parser("estimator", help="the state estimator (thesis 2.1-2.2, 4.2.2)")
+    esub = p.add_subparsers(dest="estimator_command", required=True, parser_class=_Parser)
+    for name, text in _ESTIMATOR_COMMANDS.items():
+        q = esub.add_parser(name, help=text)
+        _out_arg(q), _seed_arg(q)
+        q.set_defaults(func=_cmd_estimator)
+
+
+def _cmd_estimator(a) -> int:
+    from .experiments import estimator
+    return getattr(estimator, f"run_{a.estimator_command}")(out=a.out, seed=a.seed)
+
+
+# ---------------------------------------------------------------------------------------------
 # demo: the main job
 
 def _add_demo(sub) -> None:
@@ -120,7 +146,7 @@ def _cmd_demo(a) -> int:
 
 # ---------------------------------------------------------------------------------------------
 
-_REGISTRY: list[Callable] = [_add_igps, _add_demo]
+_REGISTRY: list[Callable] = [_add_igps, _add_estimator, _add_demo]
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -158,6 +158,7 @@ def test_nis_is_a_health_signal():
         _, rep = update(track_new(r), t, z, cov, Q, gate=1e12)
         h = innovation_health(rep.nis[:, 50:], rep.used[:, 50:], confidence=0.999)
         assert h.consistent.tolist() == [expect] * r, h.mean_nis
+        assert h.too_high.tolist() == [not expect] * r
 
 
 def test_predict_does_not_change_the_state():

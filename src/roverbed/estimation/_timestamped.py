@@ -85,13 +85,17 @@ class UpdateReport:
 @dataclass(frozen=True)
 class InnovationHealth:
     """NIS consistency per rover (R,): ``mean_nis``, ``count`` of used samples, the two-sided χ²
-    acceptance interval ``[lower, upper]`` of the mean at the chosen confidence, and ``consistent``."""
+    acceptance interval ``[lower, upper]`` of the mean at the chosen confidence, ``consistent`` (inside
+    it) and ``too_high`` (above it: the innovations are larger than the filter expects — a sensor
+    worse than its covariance says, or motion the process noise does not cover; the alarm). Below
+    the interval the filter is merely conservative."""
 
     mean_nis: np.ndarray
     count: np.ndarray
     lower: np.ndarray
     upper: np.ndarray
     consistent: np.ndarray
+    too_high: np.ndarray
 
 
 def gate_threshold(probability: float = 0.9999, dof: int = 2) -> float:
@@ -299,4 +303,4 @@ def innovation_health(nis, used, *, dof: int = 2, confidence: float = 0.95) -> I
         lower = np.where(n > 0, _chi2.ppf(alpha / 2, np.maximum(n, 1) * dof) / np.maximum(n, 1), np.nan)
         upper = np.where(n > 0, _chi2.ppf(1 - alpha / 2, np.maximum(n, 1) * dof) / np.maximum(n, 1), np.nan)
     return InnovationHealth(mean_nis=mean, count=n, lower=lower, upper=upper,
-                            consistent=(n > 0) & (mean >= lower) & (mean <= upper))
+                            consistent=(n > 0) & (mean >= lower) & (mean <= upper), too_high=(n > 0) & (mean > upper))
