@@ -1,0 +1,216 @@
+"""Metrics of a run, computed from its log (:func:`roverbed.runlog.read_log`), never from the
+running system — so a recorded real run gets the same numbers as a simulated one.
+
+Inputs used: ``/rover/plan`` (waypoints, count, start), ``/rover/truth`` (per-rover ``time``, ``x``,
+``y``; a real run without truth may pass ``source="/rover/estimate"``) and ``/rover/command``
+(per-rover ``time``, ``target``, ``done``: which leg each rover was on, and when it arrived).
+
+Definitions, per rover (positions are the ``source`` track; after arrival the rover is stopped and
+its samples are not part of the leg statistics):
+
+* cross-track ``d``: signed distance (positive left) from the leg the rover was on at that time —
+  from its start to waypoint 0, then from waypoint j−1 to waypoint j (eq. 2.25–2.28); the leg is
+  the one of the latest command at or before the sample;
+* ``settling_time_s``: for each leg, the time from the leg's first sample to the last sample with
+  ``|d| > band`` (``band_m``, default 0.01 m); the rover's value is the largest over its legs, NaN
+  if it was still outside the band at a leg's end (it never settled);
+* ``overshoot_m``: per leg, the smaller of the largest excursions to the left and to the right
+  (``min(max d⁺, max d⁻)``: how far the rover crossed to the other side of its largest excursion);
+  the largest over the legs;
+* ``crosstrack_rms_m``, ``crosstrack_max_m``: RMS and maximum of ``|d|`` until arrival;
+* ``closure_error_m``: distance from the last position to the final waypoint;
+* ``mean_speed_mps``: distance travelled until arrival (or the end) over the time it took;
+* ``arrival_time_s``: first command with the plan done (NaN: never).
+
+Between rovers (two or more): ``miss_distance_m``, the largest distance between two rovers' last
+positions (how far apart the party ended up at a rendezvous), and ``arrival_spread_s``, the
+latest minus the earliest arrival (NaN if one never arrived).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .._validate import InputError
+from ..runlog import RunLog
+
+__all__ = ["Track", "extract_track", "rover_metrics", "fleet_metrics", "run_metrics", "DEFAULT_BAND_M"]
+
+DEFAULT_BAND_M = 0.01
+"""Settling band on the cross-track error, m."""
+
+
+@dataclass(frozen=True)
+class Track:
+    """A run's track as the metrics see it: ``time`` (K, R) s (NaN: no sample), ``position``
+    (K, R, 2), ``leg`` (K, R) int index of the leg in force, ``moving`` (K, R) bool (before arrival),
+    ``cross_track`` (K, R) m, ``arrival_time_s`` (R,), ``waypoints`` (R, W, 2), ``count`` (R,),
+    ``start`` (R, 2), ``ids`` (R,)."""
+
+    time: np.ndarray
+    position: np.ndarray
+    leg: np.ndarray
+    moving: np.ndarray
+    cross_track: np.ndarray
+    arrival_time_s: np.ndarray
+    waypoints: np.ndarray
+    count: np.ndarray
+    start: np.ndarray
+    ids: np.ndarray
+
+
+def _ffill_index(valid: np.ndarray) -> np.ndarray:
+    """(K, R) index of the latest valid row at or before each row (−1: none yet)."""
+    idx = np.where(valid, np.arange(valid.shape[0])[:, None], -1)
+    return np.maximum.accumulate(idx, axis=0)
+
+
+def _latest_at(times: np.ndarray, query: np.ndarray) -> np.ndarray:
+    """For each rover (column), the row of ``times`` (K2, R; NaN: none, non-decreasing where valid)
+    whose time is the latest at or before ``query`` (K, R). Returns (K, R) int, −1 where none."""
+    k2, r = times.shape
+    valid = np.isfinite(times)
+    last = _ffill_index(valid)
+    t_ff = np.where(last >= 0, np.take_along_axis(times, np.maximum(last, 0), axis=0), -np.inf)
+    # one sorted key per (rover, row): rover offsets keep the columns apart in a single search
+    span = np.nanmax(np.abs(np.concatenate([times[valid], query[np.isfinite(query)], [1.0]]))) * 4 + 1
+    off = np.arange(r) * span
+    keys = np.where(np.isfinite(t_ff), t_ff, -span / 2) + off              # (K2, R), non-decreasing per column
+    flat = keys.T.ravel()
+    q = np.where(np.isfinite(query), query, -span / 2) + off
+    pos = np.searchsorted(flat, q.ravel(), side="right").reshape(q.shape) - 1 - np.arange(r) * k2
+    pos = np.where(pos >= 0, pos, -1)
+    found = np.take_along_axis(t_ff, np.maximum(pos, 0), axis=0)
+    row = np.take_along_axis(last, np.maximum(pos, 0), axis=0)  # the valid row behind a forward-filled one
+    return np.where((pos >= 0) & np.isfinite(found) & (found <= np.where(np.isfinite(query), query, -np.inf)),
+                    row, -1)
+
+
+def extract_track(log: RunLog, *, source: str = "/rover/truth") -> Track:
+    """The :class:`Track` of every rover in ``log`` (see the module doc)."""
+    if not isinstance(log, RunLog):
+        raise TypeError(f"`log` must be a RunLog (from read_log), got {type(log).__name__}")
+    plan_msgs = log.messages.get("/rover/plan")
+    if not plan_msgs:
+        raise InputError(f"{log.path}: no /rover/plan message: the metrics need the plan")
+    plan = plan_msgs[0]
+    ids = np.asarray(plan["rover"], dtype=np.int64)
+    wp = np.asarray(plan["waypoints"], dtype=float)
+    count = np.asarray(plan["count"], dtype=np.int64)
+    start = np.stack([np.asarray(plan["start_x"], float), np.asarray(plan["start_y"], float)], axis=1)
+    tr = log.table(source, ["rover", "time", "x", "y"])
+    if tr["rover"].shape[1] != ids.size or not (tr["rover"] == ids).all():
+        raise InputError(f"{log.path}: {source} does not carry the plan's rovers")
+    time = tr["time"]
+    pos = np.stack([tr["x"], tr["y"]], axis=-1)
+    r = ids.size
+    if "/rover/command" in log.messages:
+        cm = log.table("/rover/command", ["time", "target", "done"])
+        row = _latest_at(cm["time"], time)
+        target = np.take_along_axis(cm["target"], np.maximum(row, 0), axis=0)
+        target = np.where(row >= 0, target, 0.0)
+        cdone = np.nan_to_num(cm["done"], nan=0.0) > 0.5
+        first = np.where(cdone.any(axis=0), np.argmax(cdone, axis=0), -1)
+        arrival = np.where(first >= 0, cm["time"][np.maximum(first, 0), np.arange(r)], np.nan)
+    else:
+        target = np.zeros(time.shape)
+        arrival = np.full(r, np.nan)
+    leg = np.clip(np.nan_to_num(target, nan=0.0).astype(np.int64), 0, np.maximum(count - 1, 0)[None, :])
+    # leg geometry: origin = start (leg 0) or waypoint leg−1; end = waypoint leg
+    cols = np.broadcast_to(np.arange(r), leg.shape)
+    end = wp[cols, leg]
+    origin = np.where((leg == 0)[..., None], start[None, :, :], wp[cols, np.maximum(leg - 1, 0)])
+    u = end - origin
+    n = np.hypot(u[..., 0], u[..., 1])
+    u = np.divide(u, n[..., None], out=np.zeros_like(u), where=n[..., None] > 1e-12)
+    rel = pos - origin
+    d = u[..., 0] * rel[..., 1] - u[..., 1] * rel[..., 0]
+    ok = np.isfinite(time) & np.isfinite(pos).all(axis=-1)
+    moving = ok & ~(time >= np.where(np.isfinite(arrival), arrival, np.inf)[None, :])
+    return Track(time, pos, leg, moving, np.where(ok, d, np.nan), arrival, wp, count, start, ids)
+
+
+def rover_metrics(track: Track, *, band_m: float = DEFAULT_BAND_M) -> dict[str, np.ndarray]:
+    """Per-rover metrics (module doc), each an array (R,)."""
+    if not (np.isfinite(band_m) and band_m > 0):
+        raise ValueError(f"`band_m` must be a positive number, got {band_m!r}")
+    k, r = track.time.shape
+    m = track.moving
+    d = np.where(m, track.cross_track, 0.0)
+    ad = np.abs(d)
+    n_legs = int(track.count.max())
+    nan = np.full((r, n_legs), np.nan)
+    col = np.broadcast_to(np.arange(r), (k, r))[m]
+    lg = track.leg[m]
+    tm = track.time[m]
+    leg_start = np.full((r, n_legs), np.inf)
+    np.minimum.at(leg_start, (col, lg), tm)
+    leg_last = np.full((r, n_legs), -np.inf)
+    np.maximum.at(leg_last, (col, lg), tm)
+    out_t = np.where(ad[m] > band_m, tm, -np.inf)
+    last_out = np.full((r, n_legs), -np.inf)
+    np.maximum.at(last_out, (col, lg), out_t)
+    used = np.isfinite(leg_start)
+    never_settled = used & (last_out >= leg_last) & np.isfinite(last_out)
+    settle = np.where(np.isfinite(last_out), last_out - leg_start, 0.0)
+    settle = np.where(used, settle, nan)
+    settling = np.where(never_settled.any(axis=1), np.nan,
+                        np.max(np.where(used, settle, -np.inf), axis=1, initial=-np.inf))
+    settling = np.where(used.any(axis=1), settling, np.nan)
+    pos_ex = np.zeros((r, n_legs))
+    neg_ex = np.zeros((r, n_legs))
+    np.maximum.at(pos_ex, (col, lg), np.maximum(d[m], 0.0))
+    np.maximum.at(neg_ex, (col, lg), np.maximum(-d[m], 0.0))
+    overshoot = np.minimum(pos_ex, neg_ex).max(axis=1)
+    nm = m.sum(axis=0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        rms = np.sqrt((d * d).sum(axis=0) / nm)
+    cmax = np.where(nm > 0, ad.max(axis=0), np.nan)
+    # last valid position, and distance travelled while moving
+    ok = np.isfinite(track.position).all(axis=-1) & np.isfinite(track.time)
+    last_row = np.where(ok.any(axis=0), k - 1 - np.argmax(ok[::-1], axis=0), 0)
+    final = track.position[last_row, np.arange(r)]
+    final_wp = track.waypoints[np.arange(r), track.count - 1]
+    closure = np.hypot(*(final - final_wp).T)
+    p = np.where(ok[..., None], track.position, np.nan)
+    step = np.hypot(*np.diff(p, axis=0).transpose(2, 0, 1))
+    travel_mask = m[1:] | (m[:-1] & ok[1:])
+    dist = np.where(travel_mask & np.isfinite(step), step, 0.0).sum(axis=0)
+    t0 = np.nanmin(np.where(ok, track.time, np.nan), axis=0) if ok.any() else np.zeros(r)
+    t_end = np.where(np.isfinite(track.arrival_time_s), track.arrival_time_s,
+                     np.nanmax(np.where(ok, track.time, np.nan), axis=0))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        speed = dist / (t_end - t0)
+    return {"settling_time_s": settling, "overshoot_m": overshoot, "crosstrack_rms_m": rms,
+            "crosstrack_max_m": cmax, "closure_error_m": closure, "mean_speed_mps": speed,
+            "arrival_time_s": track.arrival_time_s}
+
+
+def fleet_metrics(track: Track) -> dict[str, float]:
+    """Metrics between rovers: ``miss_distance_m`` and ``arrival_spread_s`` (module doc); NaN for
+    a single rover."""
+    r = track.ids.size
+    if r < 2:
+        return {"miss_distance_m": float("nan"), "arrival_spread_s": float("nan")}
+    k = track.time.shape[0]
+    ok = np.isfinite(track.position).all(axis=-1)
+    last_row = np.where(ok.any(axis=0), k - 1 - np.argmax(ok[::-1], axis=0), 0)
+    final = track.position[last_row, np.arange(r)]
+    # the diameter of the final positions: largest pairwise distance (blockwise for large fleets)
+    miss = 0.0
+    for a in range(0, r, 512):
+        blk = final[a:a + 512]
+        miss = max(miss, float(np.sqrt(((blk[:, None, :] - final[None, :, :]) ** 2).sum(-1)).max()))
+    arr = track.arrival_time_s
+    spread = float(arr.max() - arr.min()) if np.isfinite(arr).all() else float("nan")
+    return {"miss_distance_m": miss, "arrival_spread_s": spread}
+
+
+def run_metrics(log: RunLog, *, band_m: float = DEFAULT_BAND_M, source: str = "/rover/truth") -> dict:
+    """All metrics of a run: ``{"rovers": {id: {metric: value}}, "fleet": {...}, "settling_band_m": band}``."""
+    track = extract_track(log, source=source)
+    per = rover_metrics(track, band_m=band_m)
+    rovers = {str(int(i)): {k: float(v[j]) for k, v in per.items()} for j, i in enumerate(track.ids)}
+    return {"rovers": rovers, "fleet": fleet_metrics(track), "settling_band_m": band_m}

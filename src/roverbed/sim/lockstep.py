@@ -1,0 +1,214 @@
+"""The lockstep simulator: rovers, receivers, onboard software and the clock in one process.
+
+Time advances in windows of one sensor period ``T = 1/rate``. In window k every rover's receiver
+takes one sample at its own phase, ``s_i = kT + φ_i``; its control loop ticks at its own times —
+in thesis mode the clock-regulated 5 Hz loop with the operating-system jitter model
+(:func:`roverbed.sim.scheduling.loop_tick_times`, each rover its own start and delays), in
+time-stamped mode once per fix, right after it. Within a window each rover's events are handled
+in time order: ticks before its sample, the sample (true pose → sweep angles → fix → the onboard
+estimator), ticks after it. Every step is a batch operation over all rovers, with masks for the
+rovers an event concerns; no loop runs over rovers.
+
+The vehicle is integrated exactly between events: between two events a rover's wheel command is
+constant, so its pose moves on a circular arc (:func:`roverbed.vehicles.integrate_arc` with the
+vehicle's own speed and turn rate, :meth:`SkidSteer.motion`). The vehicle's hidden state (the speed
+loop's wheel errors) takes one exact step per window, so those errors are piecewise constant over
+a sensor period (their correlation time is 0.5 s).
+
+Determinism: the seed spawns independent streams for the receivers, the vehicles, the scheduler
+and the sensor phases (``numpy.random.SeedSequence(seed).spawn``); nothing reads the wall clock,
+so a seed reproduces a run, and its log, byte for byte.
+
+Recording (:class:`roverbed.runlog.RunLogWriter`): one message per window on ``/rover/truth`` and
+``/rover/fix``, one per tick pass on ``/rover/estimate`` and ``/rover/command``, each with all
+rovers and a per-rover ``time`` field (NaN for a rover without an event in that message); ``/run``
+and ``/rover/plan`` once. The log is flushed every simulated second.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time as _time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..igps.fix import solve_fixes
+from ..igps.receiver import ReceiverConfig, SimulatedReceivers
+from ..onboard import OnboardOutput, onboard_new, onboard_receive, onboard_tick
+from ..runlog import RunLogWriter
+from ..vehicles import integrate_arc
+from .scenario import Scenario
+from .scheduling import loop_tick_times
+
+__all__ = ["SimResult", "simulate"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class SimResult:
+    """Outcome of :func:`simulate`. ``final_pose`` (R, 3) true x, y, heading at the end;
+    ``arrival_time_s`` (R,) first tick with the plan done (NaN: never); ``sim_time_s`` simulated
+    time, ``wall_time_s`` its cost, ``real_time_factor`` their ratio; ``log_path`` the run log
+    (None when not recorded); ``windows`` sensor periods simulated."""
+
+    final_pose: np.ndarray
+    arrival_time_s: np.ndarray
+    sim_time_s: float
+    wall_time_s: float
+    real_time_factor: float
+    log_path: Path | None
+    windows: int
+
+
+class _Recorder:
+    """Writes the run's topics; a no-op without a path."""
+
+    def __init__(self, path, scenario: Scenario, ids: np.ndarray):
+        self.w = None if path is None else RunLogWriter(path, metadata={"scenario": scenario.name,
+                                                                        "seed": str(scenario.seed)})
+        self.ids = ids
+
+    def write(self, topic: str, t: float, **fields) -> None:
+        if self.w is not None:
+            self.w.write(topic, t, rover=self.ids, **fields)
+
+    def tick(self, t: float, tick_t: np.ndarray, out: OnboardOutput) -> None:
+        if self.w is None:
+            return
+        ran = out.ran
+        tt = np.where(ran, tick_t, np.nan)
+        nan = np.where(ran, 0.0, np.nan)
+        self.write("/rover/estimate", t, time=tt, x=out.position[:, 0], y=out.position[:, 1],
+                   vx=out.velocity[:, 0], vy=out.velocity[:, 1], heading=out.heading)
+        self.write("/rover/command", t, time=tt, v=out.command[:, 0] + nan, dv=out.command[:, 1] + nan,
+                   heading_desired=out.heading_desired, cross_track=out.cross_track,
+                   target=out.target + nan, done=out.done + nan)
+
+    def flush(self) -> None:
+        if self.w is not None:
+            self.w.flush()
+
+    def close(self) -> None:
+        if self.w is not None:
+            self.w.close()
+
+
+def simulate(scenario: Scenario, log_path: str | Path | None = None) -> SimResult:
+    """Run ``scenario`` for its duration; record it to ``log_path`` (an .mcap file) when given.
+
+    Returns a :class:`SimResult`; per-rover metrics come from the log
+    (:func:`roverbed.analysis.metrics.run_metrics`)."""
+    if not isinstance(scenario, Scenario):
+        raise TypeError(f"`scenario` must be a Scenario, got {type(scenario).__name__}")
+    wall0 = _time.perf_counter()
+    rx_ss, veh_ss, sched_ss, phase_ss = np.random.SeedSequence(scenario.seed).spawn(4)
+    veh_rng = np.random.default_rng(veh_ss)
+    r = len(scenario.rovers)
+    ar = np.arange(r)
+    ids = np.array([ro.id for ro in scenario.rovers], dtype=np.int64)
+    sens = scenario.sensor
+    period = 1.0 / sens.rate_hz
+    room = scenario.room
+    rx = SimulatedReceivers(room, ReceiverConfig(rate_hz=sens.rate_hz, static_errors=sens.static_errors,
+                                                 noise_scale=sens.noise_scale), r, np.random.default_rng(rx_ss))
+    drawn = np.random.default_rng(phase_ss).uniform(0.0, period, r)
+    phase = np.array([drawn[i] if ro.sensor_phase_s is None else ro.sensor_phase_s
+                      for i, ro in enumerate(scenario.rovers)])
+    vehicle = scenario.vehicle.vehicle()
+    start = scenario.start_poses()
+    state = vehicle.initial_state(start, veh_rng)
+    cfg = scenario.onboard_config()
+    plan = scenario.plan()
+    ob = onboard_new(cfg, plan, start)
+    thesis = cfg.mode == "thesis"
+    duration = scenario.duration_s
+    n_windows = max(1, int(math.ceil(duration * sens.rate_hz - 1e-9)))
+    if thesis:
+        lp = scenario.estimator.loop_period_s
+        sched_rng = np.random.default_rng(sched_ss)
+        t0 = sched_rng.uniform(0.0, lp, r)
+        ticks = loop_tick_times(scenario.estimator.schedule(), sched_rng, r, int(duration / lp) + 3, t0)
+        ticks = np.concatenate([ticks, np.full((r, 1), np.inf)], axis=1)  # sentinel: no more ticks
+        next_tick = np.zeros(r, dtype=np.int64)
+    t_cur = np.zeros(r)
+    arrival = np.full(r, np.nan)
+    height = np.full((r, 1), sens.height_m)
+
+    rec = _Recorder(log_path, scenario, ids)
+    try:
+        c = scenario.controller
+        oc = cfg.controller
+        rec.write("/run", 0.0, name=scenario.name, description=scenario.description, scenario=scenario.text,
+                  seed=scenario.seed, mode=cfg.mode, duration_s=duration, sensor_rate_hz=sens.rate_hz,
+                  loop_period_s=scenario.loop_period_s, law=oc.law, kv=oc.kv, tau_s=oc.tau_s,
+                  max_intercept_rad=oc.max_intercept_rad, vehicle=scenario.vehicle.model,
+                  designed_for_width_m=c.design_width_m)
+        rec.write("/rover/plan", 0.0, waypoints=plan.waypoints, count=plan.count, start_x=start[:, 0],
+                  start_y=start[:, 1], start_heading=start[:, 2], speed_mps=np.full(r, oc.speed_mps),
+                  acceptance_radius_m=np.full(r, oc.acceptance_radius_m))
+        rec.write("/rover/truth", 0.0, time=np.zeros(r), x=state[:, 0], y=state[:, 1], heading=state[:, 2])
+
+        def advance(mask, t_to):
+            nonlocal state, t_cur
+            dt = np.where(mask, t_to - t_cur, 0.0)
+            v, w = vehicle.motion(state, ob.command)
+            state = state.copy()
+            state[:, :3] = integrate_arc(state[:, :3], v, w, dt)
+            t_cur = np.where(mask, t_to, t_cur)
+
+        def tick(mask, t_tick, t_msg):
+            nonlocal ob, arrival
+            ob, out = onboard_tick(cfg, plan, ob, t_tick, mask)
+            arrival = np.where(np.isnan(arrival) & out.ran & out.done, t_tick, arrival)
+            rec.tick(t_msg, t_tick, out)
+
+        def thesis_ticks(limit, t_msg):
+            nonlocal next_tick
+            while True:
+                t_tick = ticks[ar, next_tick]
+                mask = t_tick < limit
+                if not mask.any():
+                    return
+                advance(mask, t_tick)
+                tick(mask, t_tick, t_msg)
+                next_tick = next_tick + mask
+
+        everything = np.ones(r, dtype=bool)
+        flush_every = max(1, int(round(sens.rate_hz)))
+        for k in range(n_windows):
+            w0 = k * period
+            s = w0 + phase
+            if thesis:
+                thesis_ticks(s, w0)
+            advance(everything, s)
+            meas = rx.measure(np.concatenate([state[:, :2], height], axis=1))
+            fix = solve_fixes(room, meas.sweep, angle_cov=meas.angle_cov)
+            ok = fix.status <= 1
+            ob = onboard_receive(cfg, ob, s, fix.position, fix.covariance, ok)
+            rec.write("/rover/truth", w0, time=s, x=state[:, 0], y=state[:, 1], heading=state[:, 2])
+            fc = fix.covariance
+            rec.write("/rover/fix", w0, time=s, x=fix.position[:, 0], y=fix.position[:, 1], z=fix.position[:, 2],
+                      status=fix.status, cov_xx=fc[:, 0, 0], cov_xy=fc[:, 0, 1], cov_yy=fc[:, 1, 1])
+            if scenario.record_sensor:
+                rec.write("/rover/sensor", w0, time=s, sweep=meas.sweep)
+            if thesis:
+                thesis_ticks(w0 + period, w0)
+            else:
+                tick(everything, s, w0)
+            hidden = vehicle.step(state, ob.command, period, veh_rng)
+            hidden[:, :3] = state[:, :3]
+            state = hidden
+            if (k + 1) % flush_every == 0:
+                rec.flush()
+        sim_time = n_windows * period
+    finally:
+        rec.close()
+    wall = _time.perf_counter() - wall0
+    log.info("%s: %d rovers, %.1f s simulated in %.2f s", scenario.name, r, sim_time, wall)
+    return SimResult(final_pose=state[:, :3].copy(), arrival_time_s=arrival, sim_time_s=sim_time, wall_time_s=wall,
+                     real_time_factor=sim_time / wall if wall > 0 else math.inf,
+                     log_path=None if log_path is None else Path(log_path), windows=n_windows)
