@@ -131,6 +131,24 @@ def _cmd_estimator(a) -> int:
 
 
 # ---------------------------------------------------------------------------------------------
+# run: the lockstep simulator (thesis 3.2-3.3)
+
+def _add_run(sub) -> None:
+    p = sub.add_parser("run", help="simulate a scenario file, record it (run.mcap) and measure it from the log")
+    p.add_argument("scenario", metavar="SCENARIO.toml", help="scenario file (see scenarios/)")
+    p.add_argument("--out", metavar="DIR", default=None,
+                   help="write DIR/run.mcap, DIR/metrics.json and PNG figures")
+    p.add_argument("--seed", type=int, default=None, help="override the scenario's seed")
+    p.add_argument("--duration", type=float, default=None, help="override the scenario's duration, s")
+    p.set_defaults(func=_cmd_run)
+
+
+def _cmd_run(a) -> int:
+    from .experiments import run
+    return run.run_scenario(a.scenario, out=a.out, seed=a.seed, duration=a.duration)
+
+
+# ---------------------------------------------------------------------------------------------
 # demo: the main job
 
 def _add_demo(sub) -> None:
@@ -146,7 +164,7 @@ def _cmd_demo(a) -> int:
 
 # ---------------------------------------------------------------------------------------------
 
-_REGISTRY: list[Callable] = [_add_igps, _add_estimator, _add_demo]
+_REGISTRY: list[Callable] = [_add_igps, _add_estimator, _add_run, _add_demo]
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,0 +1,71 @@
+"""Figures of simulated (or recorded) rover runs, drawn from the run log: the x–y track with its
+waypoints (Figures 3-3, 3-5, 3-7, 3-9, 3-10) and the velocity against time (Figures 3-4, 3-6, 3-8)."""
+
+from __future__ import annotations
+
+import numpy as np
+from matplotlib.figure import Figure
+
+from ..runlog import RunLog
+
+__all__ = ["track_figure", "velocity_figure"]
+
+
+def _title(log: RunLog) -> str:
+    run = log.messages.get("/run", [{}])[0]
+    return str(run.get("name", log.path.stem))
+
+
+def track_figure(log: RunLog) -> Figure:
+    """x–y paths of every rover: estimated positions (dots, as the thesis plots them), the true
+    path (line), the waypoints (circles) and the starts (triangles)."""
+    fig = Figure(figsize=(6.4, 5.6))
+    ax = fig.subplots()
+    plan = log.messages["/rover/plan"][0]
+    truth = log.table("/rover/truth", ["time", "x", "y"])
+    est = log.table("/rover/estimate", ["time", "x", "y"]) if "/rover/estimate" in log.messages else None
+    wp = np.asarray(plan["waypoints"], dtype=float)
+    count = np.asarray(plan["count"], dtype=int)
+    colors = ["tab:blue", "tab:green", "tab:red", "tab:purple", "tab:orange"]
+    show = min(len(plan["rover"]), 20)
+    for i in range(show):  # a view of at most 20 rovers, not a computation
+        c = colors[i % len(colors)]
+        rid = plan["rover"][i]
+        ax.plot(truth["x"][:, i], truth["y"][:, i], "-", lw=0.8, color=c, alpha=0.6, label=f"rover {rid} true")
+        if est is not None:
+            ok = np.isfinite(est["x"][:, i])
+            ax.plot(est["x"][ok, i], est["y"][ok, i], ".", ms=2.5, color=c, label=f"rover {rid} estimate")
+        ax.plot(wp[i, :count[i], 0], wp[i, :count[i], 1], "o", ms=9, mfc="none", mec=c)
+        ax.plot([plan["start_x"][i]], [plan["start_y"][i]], "^", ms=8, color=c)
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=7, loc="best")
+    ax.set_title(f"{_title(log)}: paths (waypoints ○, starts ▲)")
+    return fig
+
+
+def velocity_figure(log: RunLog) -> Figure:
+    """Estimated velocity (x, y) against time, beside the velocity differenced from consecutive
+    estimated positions (as Figures 3-4/3-6/3-8 plot it), for the first rover."""
+    fig = Figure(figsize=(8, 4.2))
+    ax = fig.subplots()
+    est = log.table("/rover/estimate", ["time", "x", "y", "vx", "vy"])
+    ok = np.isfinite(est["time"][:, 0])
+    t = est["time"][ok, 0]
+    ax.plot(t, est["vx"][ok, 0], "-", lw=1.0, color="tab:blue", label="$\\hat v_x$ estimated")
+    ax.plot(t, est["vy"][ok, 0], "-", lw=1.0, color="tab:green", label="$\\hat v_y$ estimated")
+    if t.size > 1:
+        dt = np.diff(t)
+        ax.plot(t[1:], np.diff(est["x"][ok, 0]) / dt, ".", ms=2, color="tab:blue", alpha=0.5,
+                label="$\\Delta \\hat x / \\Delta t$")
+        ax.plot(t[1:], np.diff(est["y"][ok, 0]) / dt, ".", ms=2, color="tab:green", alpha=0.5,
+                label="$\\Delta \\hat y / \\Delta t$")
+    ax.plot(t, np.hypot(est["vx"][ok, 0], est["vy"][ok, 0]), "-", lw=0.8, color="k", alpha=0.6, label="speed")
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("velocity (m/s)")
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=7, loc="best", ncol=2)
+    ax.set_title(f"{_title(log)}: velocity of rover {log.messages['/rover/plan'][0]['rover'][0]}")
+    return fig
