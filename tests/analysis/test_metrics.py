@@ -1,0 +1,126 @@
+"""Metrics against hand-built logs whose answers are known by construction."""
+
+import math
+
+import numpy as np
+import pytest
+from scipy.special import lambertw
+
+from roverbed.analysis.metrics import extract_track, fleet_metrics, rover_metrics, run_metrics
+from roverbed.runlog import RunLogWriter, read_log
+
+DT = 0.05
+
+
+def _write(path, times, xs, ys, waypoints, starts, cmd_times, targets, dones):
+    """A log of R rovers: truth (K, R), commands (K2, R), plans (R, W, 2)."""
+    r = xs.shape[1]
+    ids = np.arange(1, r + 1)
+    wp = np.asarray(waypoints, dtype=float)
+    with RunLogWriter(path) as w:
+        w.write("/rover/plan", 0.0, rover=ids, waypoints=wp, count=np.full(r, wp.shape[1]),
+                start_x=np.asarray(starts)[:, 0], start_y=np.asarray(starts)[:, 1], start_heading=np.zeros(r))
+        for k in range(times.shape[0]):
+            w.write("/rover/truth", float(np.nanmin(times[k])), rover=ids, time=times[k], x=xs[k], y=ys[k])
+        for k in range(cmd_times.shape[0]):
+            w.write("/rover/command", float(np.nanmin(cmd_times[k])), rover=ids, time=cmd_times[k],
+                    target=targets[k], done=dones[k])
+    return read_log(path)
+
+
+def _single(path, d_of_t, t_end=40.0, t_arrive=36.0, length=9.0):
+    t = np.arange(0.0, t_end + 1e-9, DT)
+    x = np.minimum(0.25 * t, length)
+    y = d_of_t(t)
+    arrived = t >= t_arrive
+    y = np.where(arrived, d_of_t(np.full_like(t, t_arrive)), y)
+    return _write(path, t[:, None], x[:, None], y[:, None], [[(length, 0.0)]], [(0.0, 0.0)],
+                  t[:, None], np.zeros((t.size, 1)), arrived[:, None].astype(float))
+
+
+def test_critically_damped_transient_settling_and_peak(tmp_path):
+    # d(t) = A t e^{-t}: peak A/e at t = 1, one-sided (no overshoot); |d| = band at t = −W₋₁(−band/A)
+    a, band = 0.125, 0.01
+    log = _single(tmp_path / "a.mcap", lambda t: a * t * np.exp(-t))
+    m = rover_metrics(extract_track(log), band_m=band)
+    t_settle = float(-lambertw(-band / a, -1).real)
+    assert m["settling_time_s"][0] == pytest.approx(t_settle, abs=DT)
+    assert m["crosstrack_max_m"][0] == pytest.approx(a / math.e, rel=1e-9)
+    assert m["overshoot_m"][0] == 0.0
+    assert m["arrival_time_s"][0] == pytest.approx(36.0)
+
+
+def test_damped_oscillation_overshoot(tmp_path):
+    # d = A e^{−σt} sin(ωt): the opposite-side peak is at t₁ + π/ω with tan(ω t₁) = ω/σ
+    a, s, w = 0.1, 0.8, 2.0
+    log = _single(tmp_path / "b.mcap", lambda t: a * np.exp(-s * t) * np.sin(w * t))
+    m = rover_metrics(extract_track(log))
+    t2 = math.atan(w / s) / w + math.pi / w
+    expect = -a * math.exp(-s * t2) * math.sin(w * t2)
+    assert expect > 0
+    assert m["overshoot_m"][0] == pytest.approx(expect, rel=2e-3)
+
+
+def test_two_legs_sign_rms_closure_speed(tmp_path):
+    # an L-shaped plan, the rover 3 cm LEFT of each leg all along: d = +0.03 on both legs
+    off = 0.03
+    t1 = np.arange(0.0, 20.0, DT)
+    t2 = np.arange(20.0, 40.0 + 1e-9, DT)
+    x = np.concatenate([0.25 * t1, np.full(t2.size, 5.0 - off)])
+    y = np.concatenate([np.full(t1.size, off), 0.25 * (t2 - 20.0)])
+    t = np.concatenate([t1, t2])
+    target = (t >= 20.0).astype(float)
+    done = np.zeros_like(t)
+    log = _write(tmp_path / "c.mcap", t[:, None], x[:, None], y[:, None], [[(5.0, 0.0), (5.0, 5.0)]],
+                 [(0.0, 0.0)], t[:, None], target[:, None], done[:, None])
+    tr = extract_track(log)
+    np.testing.assert_allclose(tr.cross_track[:, 0], off, atol=1e-12)
+    m = rover_metrics(tr)
+    assert m["crosstrack_rms_m"][0] == pytest.approx(off)
+    assert m["crosstrack_max_m"][0] == pytest.approx(off)
+    assert m["settling_time_s"][0] != m["settling_time_s"][0]  # never inside a 1 cm band: NaN
+    assert math.isnan(m["arrival_time_s"][0])
+    assert m["closure_error_m"][0] == pytest.approx(math.hypot(off, 0.0), abs=1e-9)
+    # distance: 5 m less the corner cut, then 5 m in 20 s, over 40 s
+    dist = np.hypot(np.diff(x), np.diff(y)).sum()
+    assert m["mean_speed_mps"][0] == pytest.approx(dist / 40.0)
+    assert m["mean_speed_mps"][0] == pytest.approx(0.25, abs=2e-3)
+    # right of the leg is negative
+    log2 = _write(tmp_path / "d.mcap", t[:, None], x[:, None], -y[:, None], [[(5.0, 0.0), (5.0, -5.0)]],
+                  [(0.0, 0.0)], t[:, None], target[:, None], done[:, None])
+    np.testing.assert_allclose(extract_track(log2).cross_track[:, 0], -off, atol=1e-12)
+
+
+def test_commands_with_gaps_pick_the_latest_leg(tmp_path):
+    # rover 2 ticks only every 4th message (NaN between): its leg must still switch at its own time
+    t = np.arange(0.0, 40.0, DT)
+    k = t.size
+    x = np.stack([np.minimum(0.25 * t, 5.0), np.minimum(0.25 * t, 5.0)], axis=1)
+    y = np.stack([np.where(t < 20, 0.0, 0.25 * (t - 20)), np.where(t < 20, 0.0, 0.25 * (t - 20))], axis=1) + 0.0
+    x[t >= 20] = 5.0
+    ct = np.stack([t, np.where(np.arange(k) % 4 == 0, t + 0.01, np.nan)], axis=1)
+    target = np.where(ct >= 20.0, 1.0, 0.0)
+    target[np.isnan(ct)] = np.nan
+    log = _write(tmp_path / "e.mcap", np.stack([t, t], 1), x, y, [[(5.0, 0.0), (5.0, 5.0)]] * 2,
+                 [(0.0, 0.0)] * 2, ct, target, np.where(np.isnan(ct), np.nan, 0.0))
+    tr = extract_track(log)
+    np.testing.assert_allclose(tr.cross_track, 0.0, atol=1e-12)
+    first_leg1 = t[np.argmax(tr.leg[:, 1] == 1)]
+    assert 20.0 <= first_leg1 <= 20.0 + 4 * DT + 0.011
+
+
+def test_fleet_miss_distance_and_arrival_spread(tmp_path):
+    t = np.arange(0.0, 30.0, DT)
+    ends = np.array([[6.0, 5.5], [6.3, 5.9]])          # 0.5 m apart
+    arr = np.array([20.0, 21.5])
+    x = np.stack([np.where(t < arr[i], ends[i, 0] - 0.25 * (arr[i] - t), ends[i, 0]) for i in range(2)], 1)
+    y = np.tile(ends[:, 1], (t.size, 1))
+    done = (t[:, None] >= arr[None, :]).astype(float)
+    log = _write(tmp_path / "f.mcap", np.stack([t, t], 1), x, y, ends[:, None, :], ends - [[5.0, 0.0], [5.375, 0.0]],
+                 np.stack([t, t], 1), np.zeros((t.size, 2)), done)
+    f = fleet_metrics(extract_track(log))
+    assert f["miss_distance_m"] == pytest.approx(0.5)
+    assert f["arrival_spread_s"] == pytest.approx(1.5, abs=1e-9)
+    m = run_metrics(log)
+    assert set(m["rovers"]) == {"1", "2"}
+    assert m["rovers"]["1"]["closure_error_m"] == pytest.approx(0.0, abs=1e-12)

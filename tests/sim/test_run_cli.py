@@ -1,0 +1,31 @@
+"""`roverbed run` in-process: files written, one-line errors with exit code 2."""
+
+import json
+from pathlib import Path
+
+from roverbed.cli import main
+
+SCENARIOS = Path(__file__).parents[2] / "scenarios"
+
+
+def test_run_writes_log_metrics_and_figures(tmp_path, capsys):
+    out = tmp_path / "o"
+    assert main(["run", str(SCENARIOS / "octagon2_roverbed.toml"), "--out", str(out), "--duration", "3"]) == 0
+    for name in ("run.mcap", "metrics.json", "track.png", "velocity.png"):
+        assert (out / name).stat().st_size > 0
+    m = json.loads((out / "metrics.json").read_text())
+    assert set(m["rovers"]) == {"1", "2"} and m["duration_s"] == 3.0 and m["seed"] == 1
+    assert "crosstrack_rms_m" in m["rovers"]["1"] and "miss_distance_m" in m["fleet"]
+    text = capsys.readouterr().out
+    assert "octagon2_roverbed" in text and "settling band 0.01 m" in text
+
+
+def test_run_bad_input_one_line(tmp_path, capsys):
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[[rover]]\nstart = [1, 2, 0]\nwaypoints = [[3, 2]]\n[controller]\nkv = "x"\n')
+    assert main(["run", str(bad)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "controller.kv" in err[0]
+    assert main(["run", str(tmp_path / "missing.toml")]) == 2
+    assert main(["run", str(SCENARIOS / "line30_thesis.toml"), "--duration", "-1"]) == 2
+    assert len(capsys.readouterr().err.strip().splitlines()) == 2

@@ -1,0 +1,76 @@
+"""Scenario files: every shipped scenario loads; errors name the field."""
+
+from pathlib import Path
+
+import pytest
+
+from roverbed._validate import InputError
+from roverbed.sim import Scenario, scenario_from_dict
+
+SCENARIOS = sorted((Path(__file__).parents[2] / "scenarios").glob("*.toml"))
+
+BASE = {"rover": [{"start": [4.0, 3.0, 30.0], "waypoints": [[8.0, 3.0]]}]}
+
+
+def _with(**over):
+    d = {k: v for k, v in BASE.items()}
+    d.update(over)
+    return d
+
+
+def test_every_shipped_scenario_loads_and_pairs():
+    assert len(SCENARIOS) >= 14
+    names = {p.stem for p in SCENARIOS}
+    for p in SCENARIOS:
+        sc = Scenario.load(p)
+        assert sc.name == p.stem
+        assert sc.text == p.read_text(encoding="utf-8")
+        kind = p.stem.rsplit("_", 1)[1]
+        assert kind in ("thesis", "roverbed")
+        other = p.stem.rsplit("_", 1)[0] + ("_roverbed" if kind == "thesis" else "_thesis")
+        assert other in names
+        assert sc.estimator.mode == ("thesis" if kind == "thesis" else "timestamped")
+
+
+def test_thesis_configuration_values():
+    sc = Scenario.load(next(p for p in SCENARIOS if p.stem == "line30_thesis"))
+    cfg = sc.onboard_config()
+    assert sc.sensor.rate_hz == 20.0 and sc.loop_period_s == 0.2 and sc.estimator.jitter
+    assert cfg.controller.kv == 4.8 and cfg.controller.tau_s == pytest.approx(2.0)   # Kp = 2.4
+    rb = Scenario.load(next(p for p in SCENARIOS if p.stem == "line30_roverbed"))
+    assert rb.loop_period_s == pytest.approx(0.05)
+
+
+@pytest.mark.parametrize("data, match", [
+    (_with(controler={}), r"unknown field 'controler' \(did you mean 'controller'\?\)"),
+    (_with(controller={"kv": "fast"}), r"controller\.kv: expected a number"),
+    (_with(controller={"kv": 4.0, "design_width_m": 0.5}), r"controller\.kv: give either"),
+    (_with(controller={"design_poles": [-1, -1]}), r"controller\.design_poles: needs design_width_m"),
+    (_with(controller={"max_intercept_deg": 120}), r"controller\.max_intercept_deg: 120 is out of range"),
+    (_with(estimator={"mode": "timestamp"}), r"estimator\.mode: 'timestamp' is not one of .*did you mean 'timestamped'"),
+    (_with(sensor={"rate_hz": 100}), r"sensor\.rate_hz: 100 is out of range"),
+    (_with(vehicle={"model": "slip", "width_m": 0.4}), r"vehicle\.width_m: only the plain model"),
+    (_with(duration_s=-1), r"duration_s: -1 is out of range"),
+    ({"rover": [{"start": [1, 2], "waypoints": [[1, 1]]}]}, r"rover\[0\]\.start: expected a list of 3 numbers"),
+    ({"rover": [{"start": [1, 2, 0], "waypoints": []}]}, r"rover\[0\]\.waypoints: expected a list"),
+    ({"rover": [{"start": [1, 2, 0], "waypoints": [[1, "a"]]}]}, r"rover\[0\]\.waypoints\[0\]\.p\[1\]|waypoints\[0\]"),
+    ({"rover": [{"start": [1, 2, 0], "waypoints": [[1, 1]], "id": 3},
+                {"start": [1, 2, 0], "waypoints": [[1, 1]], "id": 3}]}, r"rover\[1\]\.id: 3 is used"),
+    ({"rover": [{"start": [1, 2, 0], "waypoint": [[1, 1]]}]}, r"rover\[0\]: unknown field 'waypoint' \(did you mean"),
+    ({"rover": [{"start": [1, 2, 0], "waypoints": [[1, 1]], "sensor_phase_s": 0.06}]},
+     r"rover\[0\]\.sensor_phase_s: 0\.06 is out of range"),
+    ({}, r"missing field 'rover'"),
+    (_with(room="nowhere.toml"), r"room: no room file 'nowhere\.toml'"),
+])
+def test_errors_name_the_field(data, match):
+    with pytest.raises(InputError, match=match):
+        scenario_from_dict(data, "s.toml")
+
+
+def test_file_errors(tmp_path):
+    with pytest.raises(InputError, match="no such scenario file"):
+        Scenario.load(tmp_path / "missing.toml")
+    bad = tmp_path / "bad.toml"
+    bad.write_text("duration_s = = 3\n")
+    with pytest.raises(InputError, match="bad.toml: not valid TOML"):
+        Scenario.load(bad)
