@@ -15,8 +15,8 @@ Estimator modes:
   time stamps used (:func:`roverbed.estimation.thesis_loop_tick`). The caller calls
   :func:`onboard_tick` on the loop's (jittered) clock.
 * ``"timestamped"`` — the time-stamped Kalman filter (4.2.2): each fix enters at its own stamp
-  (:func:`roverbed.estimation.update`); a tick predicts the state to ``t_now``
-  (:func:`roverbed.estimation.predict`).
+  (:func:`roverbed.estimation.update`); a tick predicts the state's mean to ``t_now`` (the mean of
+  :func:`roverbed.estimation.predict`).
 
 Heading is the direction of the estimated velocity (the thesis's rovers have one receiver); below
 ``min_heading_speed_mps`` the last heading is kept, starting from ``start_heading`` (the operator
@@ -32,7 +32,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from .control import ControllerConfig, Plan, PlanState, controller_step, heading_from_velocity, start_plan
-from .estimation import (SteadyStateGains, ThesisLoopState, TrackState, predict, steady_state_gains,
+from .estimation import (SteadyStateGains, ThesisLoopState, TrackState, gate_threshold, steady_state_gains,
                          thesis_loop_new, thesis_loop_tick, track_new, update)
 
 __all__ = ["OnboardConfig", "OnboardState", "OnboardOutput", "onboard_new", "onboard_receive", "onboard_tick",
@@ -50,6 +50,7 @@ class OnboardConfig:
     thesis_gains : steady-state gains of thesis mode (default: δ = 0.2 s, Qk = 1, Rk = 0.1).
     accel_psd : acceleration spectral density of the time-stamped filter, m²/s³.
     min_heading_speed_mps : below this estimated speed the heading from velocity is not trusted.
+    gate : NIS gate of the time-stamped filter (default :func:`roverbed.estimation.gate_threshold`).
     """
 
     mode: str = "timestamped"
@@ -57,6 +58,7 @@ class OnboardConfig:
     thesis_gains: SteadyStateGains = field(default_factory=steady_state_gains)
     accel_psd: float = 0.05
     min_heading_speed_mps: float = 0.05
+    gate: float = field(default_factory=gate_threshold)
 
     def __post_init__(self):
         if self.mode not in MODES:
@@ -65,7 +67,7 @@ class OnboardConfig:
             raise TypeError(f"`controller` must be a ControllerConfig, got {type(self.controller).__name__}")
         if not isinstance(self.thesis_gains, SteadyStateGains):
             raise TypeError(f"`thesis_gains` must be a SteadyStateGains, got {type(self.thesis_gains).__name__}")
-        for name in ("accel_psd", "min_heading_speed_mps"):
+        for name in ("accel_psd", "min_heading_speed_mps", "gate"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v) or v <= 0:
                 raise ValueError(f"`{name}` must be a positive number, got {v!r}")
@@ -144,7 +146,7 @@ def onboard_receive(config: OnboardConfig, state: OnboardState, t, position, cov
     track = state.track
     if track is not None and ok.any():
         track, _ = update(track, t[:, None], pos[:, None, :2], cov[:, None, :2, :2], config.accel_psd,
-                          valid=ok[:, None])
+                          valid=ok[:, None], gate=config.gate)
     return replace(state, latest_t=latest_t, latest_pos=latest_pos, track=track)
 
 
@@ -163,7 +165,9 @@ def onboard_tick(config: OnboardConfig, plan: Plan, state: OnboardState, t_now, 
         x = tick.x_hat
         ran = active & tick.ran & np.isfinite(x).all(axis=1)
     else:
-        x, _ = predict(track, t_now, config.accel_psd)
+        # the mean of roverbed.estimation.predict (control needs no covariance): x + (t − t_f) v
+        x = track.x.copy()
+        x[:, 0:2] += (t_now - track.t)[:, None] * track.x[:, 2:4]
         ran = active & np.isfinite(x).all(axis=1)
     pos = np.where(ran[:, None], x[:, 0:2], 0.0)
     vel = np.where(ran[:, None], x[:, 2:4], 0.0)

@@ -19,10 +19,11 @@ Determinism: the seed spawns independent streams for the receivers, the vehicles
 and the sensor phases (``numpy.random.SeedSequence(seed).spawn``); nothing reads the wall clock,
 so a seed reproduces a run, and its log, byte for byte.
 
-Recording (:class:`roverbed.runlog.RunLogWriter`): one message per window on ``/rover/truth`` and
-``/rover/fix``, one per tick pass on ``/rover/estimate`` and ``/rover/command``, each with all
-rovers and a per-rover ``time`` field (NaN for a rover without an event in that message); ``/run``
-and ``/rover/plan`` once. The log is flushed every simulated second.
+Recording (:class:`roverbed.runlog.RunLogWriter`): one message per window on ``/rover/truth``,
+``/rover/fix``, ``/rover/estimate`` and ``/rover/command``, each with all rovers and a per-rover
+``time`` field (NaN for a rover without an event in that window); ``/run`` and ``/rover/plan``
+once. Values are rounded to 1e-6 of their unit (µm, µs, µrad; fix covariances in mm²). The log is
+flushed every simulated second.
 """
 
 from __future__ import annotations
@@ -64,29 +65,57 @@ class SimResult:
     windows: int
 
 
+def _r6(a) -> np.ndarray:
+    """Values rounded to 1e-6 of their unit (µm, µs, µrad): the log's resolution, and short JSON."""
+    return np.round(np.asarray(a, dtype=float), 6)
+
+
 class _Recorder:
-    """Writes the run's topics; a no-op without a path."""
+    """Writes the run's topics; a no-op without a path. Tick outputs of one window are merged into
+    one message per topic (a rover ticks at most once per window when its loop is no faster than
+    its sensor; otherwise each pass is its own message)."""
 
     def __init__(self, path, scenario: Scenario, ids: np.ndarray):
         self.w = None if path is None else RunLogWriter(path, metadata={"scenario": scenario.name,
                                                                         "seed": str(scenario.seed)})
         self.ids = ids
+        self.pending: list[tuple[np.ndarray, OnboardOutput]] = []
 
     def write(self, topic: str, t: float, **fields) -> None:
         if self.w is not None:
             self.w.write(topic, t, rover=self.ids, **fields)
 
-    def tick(self, t: float, tick_t: np.ndarray, out: OnboardOutput) -> None:
+    def tick(self, tick_t: np.ndarray, out: OnboardOutput) -> None:
         if self.w is None:
             return
-        ran = out.ran
-        tt = np.where(ran, tick_t, np.nan)
-        nan = np.where(ran, 0.0, np.nan)
-        self.write("/rover/estimate", t, time=tt, x=out.position[:, 0], y=out.position[:, 1],
-                   vx=out.velocity[:, 0], vy=out.velocity[:, 1], heading=out.heading)
-        self.write("/rover/command", t, time=tt, v=out.command[:, 0] + nan, dv=out.command[:, 1] + nan,
-                   heading_desired=out.heading_desired, cross_track=out.cross_track,
-                   target=out.target + nan, done=out.done + nan)
+        if self.pending and (self.pending[-1][1].ran & out.ran).any():
+            self.end_window(self._t)
+        self.pending.append((np.where(out.ran, tick_t, np.nan), out))
+
+    def start_window(self, t: float) -> None:
+        self._t = t
+
+    def end_window(self, t: float) -> None:
+        if self.w is None or not self.pending:
+            return
+        tt, out = self.pending[0]
+        fields = {"time": tt, "x": out.position[:, 0], "y": out.position[:, 1], "vx": out.velocity[:, 0],
+                  "vy": out.velocity[:, 1], "heading": out.heading, "v": np.where(out.ran, out.command[:, 0], np.nan),
+                  "dv": np.where(out.ran, out.command[:, 1], np.nan), "heading_desired": out.heading_desired,
+                  "cross_track": out.cross_track, "target": np.where(out.ran, out.target, np.nan),
+                  "done": np.where(out.ran, out.done, np.nan)}
+        for tt2, o2 in self.pending[1:]:
+            ran = o2.ran
+            more = {"time": tt2, "x": o2.position[:, 0], "y": o2.position[:, 1], "vx": o2.velocity[:, 0],
+                    "vy": o2.velocity[:, 1], "heading": o2.heading, "v": o2.command[:, 0], "dv": o2.command[:, 1],
+                    "heading_desired": o2.heading_desired, "cross_track": o2.cross_track, "target": o2.target,
+                    "done": o2.done}
+            fields = {k: np.where(ran, more[k], v) for k, v in fields.items()}
+        self.pending = []
+        f = {k: _r6(v) for k, v in fields.items()}
+        self.write("/rover/estimate", t, **{k: f[k] for k in ("time", "x", "y", "vx", "vy", "heading")})
+        self.write("/rover/command", t, **{k: f[k] for k in ("time", "v", "dv", "heading_desired", "cross_track",
+                                                             "target", "done")})
 
     def flush(self) -> None:
         if self.w is not None:
@@ -160,13 +189,13 @@ def simulate(scenario: Scenario, log_path: str | Path | None = None) -> SimResul
             state[:, :3] = integrate_arc(state[:, :3], v, w, dt)
             t_cur = np.where(mask, t_to, t_cur)
 
-        def tick(mask, t_tick, t_msg):
+        def tick(mask, t_tick):
             nonlocal ob, arrival
             ob, out = onboard_tick(cfg, plan, ob, t_tick, mask)
             arrival = np.where(np.isnan(arrival) & out.ran & out.done, t_tick, arrival)
-            rec.tick(t_msg, t_tick, out)
+            rec.tick(t_tick, out)
 
-        def thesis_ticks(limit, t_msg):
+        def thesis_ticks(limit):
             nonlocal next_tick
             while True:
                 t_tick = ticks[ar, next_tick]
@@ -174,7 +203,7 @@ def simulate(scenario: Scenario, log_path: str | Path | None = None) -> SimResul
                 if not mask.any():
                     return
                 advance(mask, t_tick)
-                tick(mask, t_tick, t_msg)
+                tick(mask, t_tick)
                 next_tick = next_tick + mask
 
         everything = np.ones(r, dtype=bool)
@@ -182,23 +211,27 @@ def simulate(scenario: Scenario, log_path: str | Path | None = None) -> SimResul
         for k in range(n_windows):
             w0 = k * period
             s = w0 + phase
+            rec.start_window(w0)
             if thesis:
-                thesis_ticks(s, w0)
+                thesis_ticks(s)
             advance(everything, s)
             meas = rx.measure(np.concatenate([state[:, :2], height], axis=1))
             fix = solve_fixes(room, meas.sweep, angle_cov=meas.angle_cov)
             ok = fix.status <= 1
             ob = onboard_receive(cfg, ob, s, fix.position, fix.covariance, ok)
-            rec.write("/rover/truth", w0, time=s, x=state[:, 0], y=state[:, 1], heading=state[:, 2])
-            fc = fix.covariance
-            rec.write("/rover/fix", w0, time=s, x=fix.position[:, 0], y=fix.position[:, 1], z=fix.position[:, 2],
-                      status=fix.status, cov_xx=fc[:, 0, 0], cov_xy=fc[:, 0, 1], cov_yy=fc[:, 1, 1])
+            if rec.w is not None:
+                rec.write("/rover/truth", w0, time=_r6(s), x=_r6(state[:, 0]), y=_r6(state[:, 1]),
+                          heading=_r6(state[:, 2]))
+                fp, fc = _r6(fix.position), _r6(fix.covariance * 1e6)
+                rec.write("/rover/fix", w0, time=_r6(s), x=fp[:, 0], y=fp[:, 1], z=fp[:, 2], status=fix.status,
+                          cov_xx_mm2=fc[:, 0, 0], cov_xy_mm2=fc[:, 0, 1], cov_yy_mm2=fc[:, 1, 1])
             if scenario.record_sensor:
                 rec.write("/rover/sensor", w0, time=s, sweep=meas.sweep)
             if thesis:
-                thesis_ticks(w0 + period, w0)
+                thesis_ticks(w0 + period)
             else:
-                tick(everything, s, w0)
+                tick(everything, s)
+            rec.end_window(w0)
             hidden = vehicle.step(state, ob.command, period, veh_rng)
             hidden[:, :3] = state[:, :3]
             state = hidden
