@@ -110,17 +110,22 @@ def test_commands_with_gaps_pick_the_latest_leg(tmp_path):
 
 
 def test_fleet_miss_distance_and_arrival_spread(tmp_path):
+    # rover 1 stops on its point at 20 s; rover 2 stops 0.1 m short of its point at 21.5 s, then
+    # (after the meeting) creeps on by 0.05 m: the miss is 0.1 m, its closure at the end 0.05 m
     t = np.arange(0.0, 30.0, DT)
-    ends = np.array([[6.0, 5.5], [6.3, 5.9]])          # 0.5 m apart
+    goals = np.array([[6.0, 5.5], [6.3, 5.9]])
+    stop = goals - [[0.0, 0.0], [0.1, 0.0]]
     arr = np.array([20.0, 21.5])
-    x = np.stack([np.where(t < arr[i], ends[i, 0] - 0.25 * (arr[i] - t), ends[i, 0]) for i in range(2)], 1)
-    y = np.tile(ends[:, 1], (t.size, 1))
+    x = np.stack([np.where(t < arr[i], stop[i, 0] - 0.25 * (arr[i] - t), stop[i, 0]) for i in range(2)], 1)
+    x[t > 25.0, 1] += 0.05
+    y = np.tile(goals[:, 1], (t.size, 1))
     done = (t[:, None] >= arr[None, :]).astype(float)
-    log = _write(tmp_path / "f.mcap", np.stack([t, t], 1), x, y, ends[:, None, :], ends - [[5.0, 0.0], [5.375, 0.0]],
+    log = _write(tmp_path / "f.mcap", np.stack([t, t], 1), x, y, goals[:, None, :], stop - [[5.0, 0.0], [5.375, 0.0]],
                  np.stack([t, t], 1), np.zeros((t.size, 2)), done)
     f = fleet_metrics(extract_track(log))
-    assert f["miss_distance_m"] == pytest.approx(0.5)
+    assert f["miss_distance_m"] == pytest.approx(0.1)
     assert f["arrival_spread_s"] == pytest.approx(1.5, abs=1e-9)
     m = run_metrics(log)
     assert set(m["rovers"]) == {"1", "2"}
     assert m["rovers"]["1"]["closure_error_m"] == pytest.approx(0.0, abs=1e-12)
+    assert m["rovers"]["2"]["closure_error_m"] == pytest.approx(0.05)

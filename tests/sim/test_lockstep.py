@@ -107,9 +107,11 @@ def test_closed_loop_matches_the_linear_design(tmp_path):
 def test_two_rover_runs_meet_and_lap(tmp_path):
     simulate(Scenario.load(SCENARIOS / "rendezvous_roverbed.toml"), tmp_path / "rv.mcap")
     m = run_metrics(read_log(tmp_path / "rv.mcap"))
-    ends = np.array([[6.0, 5.5], [6.25, 5.75]])
-    assert m["fleet"]["miss_distance_m"] == pytest.approx(np.hypot(*(ends[0] - ends[1])), abs=0.05)
+    assert m["fleet"]["miss_distance_m"] < 0.05
     assert m["fleet"]["arrival_spread_s"] < 1.5
+    tr = extract_track(read_log(tmp_path / "rv.mcap"))
+    last = tr.position[-1]
+    assert np.hypot(*(last[0] - last[1])) == pytest.approx(np.hypot(0.25, 0.25), abs=0.06)   # met, 0.35 m apart
     for r in m["rovers"].values():
         assert r["closure_error_m"] < 0.05
 

@@ -22,9 +22,10 @@ its samples are not part of the leg statistics):
 * ``mean_speed_mps``: distance travelled until arrival (or the end) over the time it took;
 * ``arrival_time_s``: first command with the plan done (NaN: never).
 
-Between rovers (two or more): ``miss_distance_m``, the largest distance between two rovers' last
-positions (how far apart the party ended up at a rendezvous), and ``arrival_spread_s``, the
-latest minus the earliest arrival (NaN if one never arrived).
+Between rovers (two or more): ``miss_distance_m``, at the meeting time (the last arrival, or the
+end of the run if a rover never arrives) the largest distance between a rover and the point it
+was sent to (its final waypoint) — how far the party missed its rendezvous; ``arrival_spread_s``,
+the latest minus the earliest arrival (NaN if one never arrived).
 """
 
 from __future__ import annotations
@@ -194,16 +195,15 @@ def fleet_metrics(track: Track) -> dict[str, float]:
     r = track.ids.size
     if r < 2:
         return {"miss_distance_m": float("nan"), "arrival_spread_s": float("nan")}
-    k = track.time.shape[0]
-    ok = np.isfinite(track.position).all(axis=-1)
-    last_row = np.where(ok.any(axis=0), k - 1 - np.argmax(ok[::-1], axis=0), 0)
-    final = track.position[last_row, np.arange(r)]
-    # the diameter of the final positions: largest pairwise distance (blockwise for large fleets)
-    miss = 0.0
-    for a in range(0, r, 512):
-        blk = final[a:a + 512]
-        miss = max(miss, float(np.sqrt(((blk[:, None, :] - final[None, :, :]) ** 2).sum(-1)).max()))
     arr = track.arrival_time_s
+    ok = np.isfinite(track.position).all(axis=-1) & np.isfinite(track.time)
+    t_meet = float(np.nanmax(arr)) if np.isfinite(arr).all() else float(np.nanmax(np.where(ok, track.time, np.nan)))
+    before = ok & (track.time <= t_meet + 1e-9)
+    k = track.time.shape[0]
+    row = np.where(before.any(axis=0), k - 1 - np.argmax(before[::-1], axis=0), 0)
+    where = track.position[row, np.arange(r)]
+    goal = track.waypoints[np.arange(r), track.count - 1]
+    miss = float(np.hypot(*(where - goal).T).max())
     spread = float(arr.max() - arr.min()) if np.isfinite(arr).all() else float("nan")
     return {"miss_distance_m": miss, "arrival_spread_s": spread}
 

@@ -73,3 +73,36 @@ def run_scenario(path: str, *, out: str | None = None, seed: int | None = None, 
             output.save_figure(velocity_figure(log), "velocity")
             print(f"wrote {log_path}, {output.path('metrics.json')} and {len(output.figures)} figures", file=stream)
     return 0
+
+
+THESIS_VALUES = {
+    "line30": {"settling_time_s": 4.0, "mean_speed_mps": 0.25},
+    "line45": {"settling_time_s": 4.1, "mean_speed_mps": 0.25},
+    "width040": {"settling_time_s": 6.0},
+    "octagon": {"settling_time_s": 4.0, "closure_error_m": 0.0, "mean_speed_mps": 0.25},
+    "octagon2": {"settling_time_s": 4.0, "closure_error_m": 0.0},
+    "rendezvous": {},
+    "proportional_failure": {},
+}
+"""What the thesis reports for each shipped experiment (3.2–3.3, 2.3.2): settling "about 4.0 s / 4.1 s"
+counted from plotted points, "about 6 s" with L = 0.4, the octagon "ends up exactly at its origin" at
+"approximately 0.25 m/s". Not every metric has a thesis value."""
+
+
+def compare(experiment: str, scenarios_dir: str | Path, work_dir: str | Path, *, seed: int | None = None) -> dict:
+    """Run ``<experiment>_thesis.toml`` and ``<experiment>_roverbed.toml`` from ``scenarios_dir``,
+    recording into ``work_dir``, and tabulate ``{metric: {"thesis", "roverbed_thesis_mode",
+    "roverbed"}}`` for the first rover, plus the fleet metrics of multi-rover runs (all from the logs)."""
+    out: dict[str, dict] = {}
+    for conf, key in (("thesis", "roverbed_thesis_mode"), ("roverbed", "roverbed")):
+        sc = Scenario.load(Path(scenarios_dir) / f"{experiment}_{conf}.toml")
+        if seed is not None:
+            sc = sc.with_seed(seed)
+        m = run_and_measure(sc, Path(work_dir) / f"{experiment}_{conf}.mcap")
+        first = next(iter(m["rovers"].values()))
+        values = dict(first)
+        if m["rovers_count"] > 1:
+            values.update(m["fleet"])
+        for name, v in values.items():
+            out.setdefault(name, {"thesis": THESIS_VALUES.get(experiment, {}).get(name)})[key] = v
+    return out
