@@ -39,20 +39,35 @@ def fleet(n: int, mode: str, duration: float, seed: int = 1):
                                "estimator": est, "controller": ctl, "rover": rovers})
 
 
-def measure(n: int, mode: str, duration: float, record: bool) -> float:
+def measure(n: int, mode: str, duration: float, record: bool, repeat: int = 3) -> float:
+    """Median real-time factor of ``repeat`` runs (the machine is shared: medians, not means)."""
     sc = fleet(n, mode, duration)
-    with tempfile.TemporaryDirectory() as tmp:
-        t0 = time.perf_counter()
-        simulate(sc, Path(tmp) / "run.mcap" if record else None)
-        wall = time.perf_counter() - t0
-    return duration / wall
+    factors = []
+    for _ in range(repeat):
+        with tempfile.TemporaryDirectory() as tmp:
+            t0 = time.perf_counter()
+            simulate(sc, Path(tmp) / "run.mcap" if record else None)
+            factors.append(duration / (time.perf_counter() - t0))
+    return float(np.median(factors))
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true", help="shorter runs")
     ap.add_argument("--profile", type=int, default=0, metavar="N", help="cProfile one run of N rovers and exit")
+    ap.add_argument("--memory", type=float, default=0.0, metavar="SECONDS",
+                    help="(internal) run 1000 rovers recorded for SECONDS and print the peak RSS")
     a = ap.parse_args(argv)
+    if a.memory:
+        t0 = time.perf_counter()
+        with tempfile.TemporaryDirectory() as tmp:
+            simulate(fleet(1000, "timestamped", a.memory), Path(tmp) / "run.mcap")
+            size = (Path(tmp) / "run.mcap").stat().st_size / 2 ** 20
+        wall = time.perf_counter() - t0
+        peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+        print(f"1000 rovers x {a.memory:g} s, recorded: {wall:.1f} s wall ({a.memory / wall:.1f}x), "
+              f"log {size:.0f} MiB, peak RSS of the process {peak:.0f} MiB; target < 1024 MiB")
+        return 0
     if a.profile:
         import cProfile
         import pstats
@@ -69,21 +84,14 @@ def main(argv=None) -> int:
     print("real-time factor (simulated s per wall s), one process, one core")
     print(f"{'rovers':>7} {'mode':>12} {'no log':>10} {'recorded':>10}")
     for n in (1, 10, 100, 1000):
-        duration = {1: 120.0, 10: 60.0, 100: 20.0, 1000: 10.0}[n] / (4 if a.quick else 1)
+        duration = {1: 60.0, 10: 30.0, 100: 10.0, 1000: 5.0}[n] / (4 if a.quick else 1)
         for mode in ("thesis", "timestamped"):
             print(f"{n:>7} {mode:>12} {measure(n, mode, duration, False):>9.0f}x {measure(n, mode, duration, True):>9.1f}x",
                   flush=True)
     print("targets: 1 rover >= 1000x; 1000 rovers >= 10x")
     dur = 15.0 if a.quick else 60.0
-    before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    t0 = time.perf_counter()
-    with tempfile.TemporaryDirectory() as tmp:
-        simulate(fleet(1000, "timestamped", dur), Path(tmp) / "run.mcap")
-        size = (Path(tmp) / "run.mcap").stat().st_size / 2 ** 20
-    wall = time.perf_counter() - t0
-    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    print(f"1000 rovers x {dur:g} s, recorded: {wall:.1f} s wall ({dur / wall:.1f}x), log {size:.0f} MiB, "
-          f"peak RSS {peak:.0f} MiB (before: {before:.0f} MiB); target < 1024 MiB")
+    import subprocess
+    subprocess.run([sys.executable, __file__, "--memory", str(dur)], check=True)   # a fresh process: its own peak
     return 0
 
 

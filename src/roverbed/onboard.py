@@ -27,7 +27,7 @@ Rovers not ``active`` in a tick keep their state and their previous command.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields, is_dataclass, replace
 
 import numpy as np
 
@@ -154,30 +154,50 @@ def onboard_tick(config: OnboardConfig, plan: Plan, state: OnboardState, t_now, 
                  ) -> tuple[OnboardState, OnboardOutput]:
     """One control-loop call at clock ``t_now`` (scalar or (R,)) for the ``active`` (R,) rovers
     (default all): estimate, heading, guidance, heading loop. Returns the new state and an
-    :class:`OnboardOutput`."""
+    :class:`OnboardOutput`. Only the active rovers are computed (a sub-batch)."""
     r = len(state)
     t_now = np.broadcast_to(np.asarray(t_now, dtype=float), (r,))
-    active = np.ones(r, dtype=bool) if active is None else np.broadcast_to(np.asarray(active, dtype=bool), (r,))
+    if active is None or np.all(active):
+        return _tick(config, plan, state, t_now)
+    idx = np.flatnonzero(np.broadcast_to(np.asarray(active, dtype=bool), (r,)))
+    sub_plan = Plan(plan.waypoints[idx], plan.count[idx])
+    sub, sub_out = _tick(config, sub_plan, _take(state, idx), t_now[idx])
+    new = _put(state, idx, sub)
+    nan1 = np.full(r, np.nan)
+    nan2 = np.full((r, 2), np.nan)
+    ran = np.zeros(r, dtype=bool)
+    ran[idx] = sub_out.ran
+    return new, OnboardOutput(ran=ran, command=new.command, position=_scatter(nan2, idx, sub_out.position),
+                              velocity=_scatter(nan2, idx, sub_out.velocity),
+                              heading=_scatter(nan1, idx, sub_out.heading),
+                              heading_desired=_scatter(nan1, idx, sub_out.heading_desired),
+                              cross_track=_scatter(nan1, idx, sub_out.cross_track), target=new.plan_state.target,
+                              done=new.plan_state.done)
+
+
+def _tick(config: OnboardConfig, plan: Plan, state: OnboardState, t_now: np.ndarray
+          ) -> tuple[OnboardState, OnboardOutput]:
+    """:func:`onboard_tick` for every rover of ``state``."""
     loop, track = state.loop, state.track
     if loop is not None:
-        new_loop, tick = thesis_loop_tick(loop, t_now, state.latest_t, state.latest_pos, config.thesis_gains)
-        loop = _merge_loop(active, new_loop, loop)
+        loop, tick = thesis_loop_tick(loop, t_now, state.latest_t, state.latest_pos, config.thesis_gains)
         x = tick.x_hat
-        ran = active & tick.ran & np.isfinite(x).all(axis=1)
+        ran = tick.ran & np.isfinite(x).all(axis=1)
     else:
         # the mean of roverbed.estimation.predict (control needs no covariance): x + (t − t_f) v
         x = track.x.copy()
         x[:, 0:2] += (t_now - track.t)[:, None] * track.x[:, 2:4]
-        ran = active & np.isfinite(x).all(axis=1)
+        ran = np.isfinite(x).all(axis=1)
     pos = np.where(ran[:, None], x[:, 0:2], 0.0)
     vel = np.where(ran[:, None], x[:, 2:4], 0.0)
     heading = heading_from_velocity(vel, state.heading, min_speed_mps=config.min_heading_speed_mps)
     heading = np.where(ran, heading, state.heading)
     out, plan_state = controller_step(config.controller, plan, state.plan_state, pos, heading)
-    ps = state.plan_state
-    plan_state = PlanState(target=np.where(ran, plan_state.target, ps.target),
-                           origin=np.where(ran[:, None], plan_state.origin, ps.origin),
-                           done=np.where(ran, plan_state.done, ps.done))
+    if not ran.all():
+        ps = state.plan_state
+        plan_state = PlanState(target=np.where(ran, plan_state.target, ps.target),
+                               origin=np.where(ran[:, None], plan_state.origin, ps.origin),
+                               done=np.where(ran, plan_state.done, ps.done))
     command = np.where(ran[:, None], out.command, state.command)
     nan = np.where(ran, 0.0, np.nan)
     new = replace(state, loop=loop, track=track, heading=heading, plan_state=plan_state, command=command)
@@ -186,10 +206,30 @@ def onboard_tick(config: OnboardConfig, plan: Plan, state: OnboardState, t_now, 
                               cross_track=out.cross_track + nan, target=plan_state.target, done=plan_state.done)
 
 
-def _merge_loop(active: np.ndarray, new: ThesisLoopState, old: ThesisLoopState) -> ThesisLoopState:
-    if active.all():
-        return new
-    return ThesisLoopState(x_pred=np.where(active[:, None], new.x_pred, old.x_pred),
-                           x_hat=np.where(active[:, None], new.x_hat, old.x_hat),
-                           t_last=np.where(active, new.t_last, old.t_last),
-                           sample_t=np.where(active, new.sample_t, old.sample_t))
+def _scatter(base: np.ndarray, idx: np.ndarray, values: np.ndarray) -> np.ndarray:
+    base[idx] = values
+    return base
+
+
+def _take(obj, idx: np.ndarray):
+    """The rovers ``idx`` of a state dataclass (its array fields indexed on the leading axis)."""
+    if obj is None:
+        return None
+    return replace(obj, **{f.name: _take(v, idx) if is_dataclass(v) else (v[idx] if isinstance(v, np.ndarray) else v)
+                           for f in fields(obj) for v in (getattr(obj, f.name),)})
+
+
+def _put(obj, idx: np.ndarray, sub):
+    """``obj`` with the rovers ``idx`` replaced by the sub-batch ``sub`` (new arrays)."""
+    if obj is None:
+        return None
+    out = {}
+    for f in fields(obj):
+        v, w = getattr(obj, f.name), getattr(sub, f.name)
+        if is_dataclass(v):
+            out[f.name] = _put(v, idx, w)
+        elif isinstance(v, np.ndarray):
+            a = v.copy()
+            a[idx] = w
+            out[f.name] = a
+    return replace(obj, **out)
