@@ -163,15 +163,12 @@ def onboard_tick(config: OnboardConfig, plan: Plan, state: OnboardState, t_now, 
     sub_plan = Plan(plan.waypoints[idx], plan.count[idx])
     sub, sub_out = _tick(config, sub_plan, _take(state, idx), t_now[idx])
     new = _put(state, idx, sub)
-    nan1 = np.full(r, np.nan)
-    nan2 = np.full((r, 2), np.nan)
     ran = np.zeros(r, dtype=bool)
     ran[idx] = sub_out.ran
-    return new, OnboardOutput(ran=ran, command=new.command, position=_scatter(nan2, idx, sub_out.position),
-                              velocity=_scatter(nan2, idx, sub_out.velocity),
-                              heading=_scatter(nan1, idx, sub_out.heading),
-                              heading_desired=_scatter(nan1, idx, sub_out.heading_desired),
-                              cross_track=_scatter(nan1, idx, sub_out.cross_track), target=new.plan_state.target,
+    return new, OnboardOutput(ran=ran, command=new.command, position=_scatter(r, idx, sub_out.position),
+                              velocity=_scatter(r, idx, sub_out.velocity), heading=_scatter(r, idx, sub_out.heading),
+                              heading_desired=_scatter(r, idx, sub_out.heading_desired),
+                              cross_track=_scatter(r, idx, sub_out.cross_track), target=new.plan_state.target,
                               done=new.plan_state.done)
 
 
@@ -206,9 +203,11 @@ def _tick(config: OnboardConfig, plan: Plan, state: OnboardState, t_now: np.ndar
                               cross_track=out.cross_track + nan, target=plan_state.target, done=plan_state.done)
 
 
-def _scatter(base: np.ndarray, idx: np.ndarray, values: np.ndarray) -> np.ndarray:
-    base[idx] = values
-    return base
+def _scatter(r: int, idx: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """A new (r, ...) array of NaN with ``values`` at rows ``idx``."""
+    out = np.full((r,) + values.shape[1:], np.nan)
+    out[idx] = values
+    return out
 
 
 def _take(obj, idx: np.ndarray):

@@ -55,7 +55,15 @@ def test_sensor_samples_at_own_phase_and_thesis_loop_never_faster(tmp_path):
         assert ticks.size >= 45
         assert np.diff(ticks).min() >= 0.2 - 1e-9        # clock-regulated: never faster than 5 Hz
     # truth is logged at the fix stamps
-    np.testing.assert_array_equal(log.table("/rover/truth", ["time"])["time"][1:], fx)
+    truth = log.table("/rover/truth", ["time", "x", "y"])
+    np.testing.assert_array_equal(truth["time"][1:], fx)
+    # each rover's logged estimates follow its own true path (within the thesis loop's lag at 0.25 m/s)
+    est = log.table("/rover/estimate", ["time", "x", "y"])
+    for i in range(2):
+        ok = np.isfinite(est["time"][:, i])
+        tx = np.interp(est["time"][ok, i], truth["time"][:, i], truth["x"][:, i])
+        ty = np.interp(est["time"][ok, i], truth["time"][:, i], truth["y"][:, i])
+        assert np.hypot(est["x"][ok, i] - tx, est["y"][ok, i] - ty).max() < 0.06
 
 
 @pytest.mark.parametrize("mode", ["thesis", "timestamped"])

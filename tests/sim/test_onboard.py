@@ -69,3 +69,27 @@ def test_config_validation():
         OnboardConfig(mode="kalman")
     with pytest.raises(ValueError, match="`accel_psd`"):
         OnboardConfig(accel_psd=-1.0)
+
+
+@pytest.mark.parametrize("mode", ["thesis", "timestamped"])
+def test_ticking_a_subset_equals_ticking_those_rovers_alone(mode):
+    # rovers 0 and 2 of 4 tick; their outputs must be those of a batch of just them, the others untouched
+    cfg = OnboardConfig(mode=mode, controller=ControllerConfig.designed(0.58, loop_dt=0.05))
+    rng = np.random.default_rng(3)
+    start = np.column_stack([rng.uniform(0, 5, 4), rng.uniform(0, 5, 4), rng.uniform(-3, 3, 4)])
+    plan = Plan(start[:, None, :2] + rng.uniform(2, 4, (4, 1, 2)), np.ones(4, dtype=np.int64))
+    vel = rng.uniform(-0.2, 0.2, (4, 2))
+    s, _ = _feed(cfg, plan, start, vel, np.arange(0, 1.0, 0.05))
+    t = 1.0
+    s = onboard_receive(cfg, s, np.full(4, t), start[:, :2] + vel * t + 0.01, np.tile(np.eye(2) * 1e-6, (4, 1, 1)),
+                        np.ones(4, bool))
+    active = np.array([True, False, True, False])
+    s_sub, out_sub = onboard_tick(cfg, plan, s, t, active)
+    s_all, out_all = onboard_tick(cfg, plan, s, t)
+    for name in ("position", "velocity", "heading", "heading_desired", "cross_track", "command"):
+        a, b = getattr(out_sub, name), getattr(out_all, name)
+        np.testing.assert_array_equal(a[active], b[active], err_msg=name)
+    assert np.isnan(out_sub.position[~active]).all() and np.isnan(out_sub.cross_track[~active]).all()
+    np.testing.assert_array_equal(s_sub.command[~active], s.command[~active])
+    np.testing.assert_array_equal(s_sub.heading[~active], s.heading[~active])
+    assert not np.array_equal(out_sub.position[active], out_sub.velocity[active])
