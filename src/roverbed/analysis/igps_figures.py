@@ -66,3 +66,21 @@ def distance_figure(res: dict) -> Figure:
     ax.legend(fontsize=7, ncol=2)
     ax.set_title("Distance test (1.1.5)")
     return fig
+
+
+def budget_map_figure(maps: list[tuple[str, object, np.ndarray, np.ndarray, np.ndarray]]) -> Figure:
+    """Predicted total position error over the floor, one panel a room: (name, room, xs, ys, error mm)."""
+    fig = Figure(figsize=(5.2 * len(maps), 4.4))
+    axes = np.atleast_1d(fig.subplots(1, len(maps)))
+    levels = [0.05, 0.1, 0.2, 0.3, 0.5, 1.0, 2.0, 5.0]
+    for ax, (name, room, xs, ys, err) in zip(axes, maps):
+        cs = ax.contourf(xs, ys, np.clip(err, levels[0], levels[-1]), levels=levels, cmap="viridis_r")
+        ax.contour(xs, ys, err, levels=levels, colors="k", linewidths=0.4)
+        ax.plot(room.positions[:, 0], room.positions[:, 1], "r^", ms=9, label="transmitters")
+        ax.set_aspect("equal")
+        ax.set_xlabel("x (m)")
+        ax.set_ylabel("y (m)")
+        ax.set_title(f"{name}: {len(room)} transmitters")
+        ax.legend(loc="upper right", fontsize=8)
+        fig.colorbar(cs, ax=ax, label="predicted total error (mm)", shrink=0.85)
+    return fig

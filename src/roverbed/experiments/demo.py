@@ -70,8 +70,12 @@ def step_distance(o: Output, seed: int) -> StepResult:
 
 
 def step_budget(o: Output, seed: int) -> StepResult:
+    from ..analysis import igps_figures
+
     room = default_room()
-    m = sensor.budget_report(room, sensor.default_point(room), 10.0)["metrics"]
+    res = sensor.budget_report(room, sensor.default_point(room), 10.0)
+    m = res["metrics"]
+    fig = o.save_figure(igps_figures.budget_map_figure(res["maps"]), "error_budget_map")
     pe = m["position_error"]
     comp = {"rss_linear_mm": _same(0.04, m["rss_linear_receiver_mm"]),
             "rss_azimuth_arcsec": _same(2.99, m["rss_azimuth_arcsec"]),
@@ -81,7 +85,7 @@ def step_budget(o: Output, seed: int) -> StepResult:
             "total_four_transmitters_10hz_mm": _same(0.12, pe["four"]["total_mm"])}
     notes = ("Table 1.1's root-sum-square totals, and the budget propagated through the fix's geometry at the "
              "scatter point for the default room (two transmitters) and a four-transmitter room, at 10 Hz.")
-    return StepResult(Section("error_budget", "Error budget", "thesis Table 1.1, 1.1.4", notes),
+    return StepResult(Section("error_budget", "Error budget", "thesis Table 1.1, 1.1.4", notes, [fig] if fig else []),
                       {"error_budget": comp}, {"error_budget": m})
 
 

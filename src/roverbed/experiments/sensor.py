@@ -172,10 +172,18 @@ def budget_report(room: Room, point: np.ndarray, rate: float) -> dict:
                          "std_mm": (np.sqrt(np.diag(pe.covariance)) / MM).tolist(),
                          "per_sample_total_mm": float(pe_noise.total_mm)}
     metrics["position_error"] = errors
+    maps = []
+    for label, r in ((room.name, room), ("four", shipped_room("four"))):
+        (x0, x1), (y0, y1) = r.floor if r.floor is not None else ((-1.0, 17.0), (-1.0, 17.0))
+        xs = np.linspace(x0, x1, 73)
+        ys = np.linspace(y0, y1, 73)
+        gx, gy = np.meshgrid(xs, ys)
+        grid = np.stack([gx, gy, np.full(gx.shape, point[2])], axis=-1)
+        maps.append((label, r, xs, ys, position_error(r, grid, rate).total_mm))
     metrics["thesis"] = {"rss_linear_mm": 0.04, "rss_azimuth_arcsec": 2.99, "rss_elevation_arcsec": 2.37,
                          "rss_measurement_arcsec": 5.07, "total_four_transmitters_10hz_mm": 0.12,
                          "total_two_transmitters_mm": 1.0}
-    return {"metrics": metrics}
+    return {"metrics": metrics, "maps": maps}
 
 
 # --- command-line wrappers -------------------------------------------------------------------
@@ -241,7 +249,11 @@ def run_budget(*, room=None, out=None, at=None, rate=10.0) -> int:
     print(format_table([(k, v["transmitters"], v["total_mm"], v["per_sample_total_mm"])
                         for k, v in m["position_error"].items()],
                        ("room", "transmitters", "total mm", "noise only mm")))
-    Output(out).add_metrics(m, section="error_budget")
+    from ..analysis import igps_figures
+
+    o = Output(out)
+    o.add_metrics(m, section="error_budget")
+    o.save_figure(igps_figures.budget_map_figure(res["maps"]), "error_budget_map")
     return 0
 
 
