@@ -1,0 +1,130 @@
+"""One controller step for a batch of rovers: estimated pose + plan state → wheel commands.
+
+This is the call the simulator and the onboard rover program make at every loop tick::
+
+    out, plan_state = controller_step(config, plan, plan_state, position, heading)
+    # out.speed, out.differential: (B,) wheel command (V, ΔV); out.command: (B, 2)
+
+It applies the switching rule (:func:`~roverbed.control.guidance.advance_plan`), the guidance law
+(proportional, eq. 2.24, or ground track, eq. 2.25–2.32 with a bounded intercept) and the heading
+loop ``ΔV = K_v V wrap(θ_d − θ)`` (the PD of eq. 2.22 in cascade form, limited, no windup).
+Rovers whose plan is done get ``V = ΔV = 0``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..vehicles._base import as_batch
+from ..vehicles.skid_steer import P3AT
+from .guidance import Plan, PlanState, advance_plan, cross_track, ground_track_heading, proportional_heading
+from .heading import design_pd, design_pd_discrete, heading_command
+
+__all__ = ["ControlOutput", "ControllerConfig", "controller_step"]
+
+_LAWS = ("ground_track", "proportional")
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """Guidance and heading-control settings shared by a batch of rovers.
+
+    law : "ground_track" (eq. 2.32) or "proportional" (eq. 2.24).
+    speed_mps : commanded V (thesis: 0.25 m/s, 2.3.1).
+    kv : heading gain K_v (thesis: 4.8 for L = 0.6 m; 4.67 for L = 150/257 m, see :func:`design_pd`).
+    tau_s : ground-track time constant τ = 1/α (thesis: 1.1–2.0 s; α = 0.5 gives 2 s).
+    max_intercept_rad : bound on |θ_d − θ_ref| (default 45°).
+    acceptance_radius_m : switch to the next waypoint within this distance (default 0.1 m).
+    switch_on_passing : also switch when the along-track progress passes the waypoint; default
+        (None): True for ground_track, False for proportional (whose algorithm has no leg).
+    max_wheel_speed_mps : each side's limit (0.7 m/s, 3.1.1).
+    max_differential_mps : limit on |ΔV| (default: only the wheel limit).
+    """
+
+    law: str = "ground_track"
+    speed_mps: float = P3AT.nominal_speed_mps
+    kv: float = 2.0 * P3AT.effective_width_m / P3AT.nominal_speed_mps
+    tau_s: float = 2.0
+    max_intercept_rad: float = np.pi / 4
+    acceptance_radius_m: float = 0.1
+    switch_on_passing: bool | None = None
+    max_wheel_speed_mps: float = P3AT.max_wheel_speed_mps
+    max_differential_mps: float = np.inf
+
+    def __post_init__(self):
+        if self.law not in _LAWS:
+            raise ValueError(f"`law` must be one of {', '.join(_LAWS)}, got {self.law!r}")
+        for name in ("speed_mps", "kv", "tau_s", "max_intercept_rad", "max_wheel_speed_mps", "max_differential_mps"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float, np.floating)) and v > 0 and not np.isnan(v)):
+                raise ValueError(f"`{name}` must be a positive number, got {v!r}")
+        if not (self.acceptance_radius_m >= 0):
+            raise ValueError(f"`acceptance_radius_m` must be non-negative, got {self.acceptance_radius_m!r}")
+        if self.max_intercept_rad > np.pi / 2:
+            raise ValueError(f"`max_intercept_rad` must be at most π/2, got {self.max_intercept_rad!r}")
+        if self.speed_mps > self.max_wheel_speed_mps:
+            raise ValueError(f"`speed_mps` {self.speed_mps} exceeds `max_wheel_speed_mps` {self.max_wheel_speed_mps}")
+
+    @property
+    def passing(self) -> bool:
+        """The switching rule in force (``switch_on_passing`` resolved)."""
+        return self.law == "ground_track" if self.switch_on_passing is None else bool(self.switch_on_passing)
+
+    @classmethod
+    def designed(cls, width_m: float, *, speed_mps: float = P3AT.nominal_speed_mps, poles=(-1.0, -1.0),
+                 loop_dt: float | None = None, **kwargs) -> ControllerConfig:
+        """Gains by pole placement for a rover of effective width ``width_m`` (continuous design, or
+        for the loop sampled every ``loop_dt`` s): ``kv = K_v``, ``tau_s = 1/α``."""
+        g = (design_pd(poles, width_m, speed_mps) if loop_dt is None
+             else design_pd_discrete(poles, width_m, speed_mps, loop_dt))
+        return cls(speed_mps=speed_mps, kv=float(g.kv), tau_s=float(g.tau_s), **kwargs)
+
+
+@dataclass(frozen=True)
+class ControlOutput:
+    """Commands and diagnostics, each (B,): speed V and differential ΔV (m/s), heading_desired θ_d
+    (rad), cross_track d from the current leg (m, positive left; reported for both laws),
+    saturated (bool, ΔV was limited)."""
+
+    speed: np.ndarray
+    differential: np.ndarray
+    heading_desired: np.ndarray
+    cross_track: np.ndarray
+    saturated: np.ndarray
+
+    @property
+    def command(self) -> np.ndarray:
+        """(B, 2): columns V, ΔV — the vehicle's command."""
+        return np.stack([self.speed, self.differential], axis=-1)
+
+
+def controller_step(config: ControllerConfig, plan: Plan, plan_state: PlanState, position, heading):
+    """One loop tick for B rovers.
+
+    position : (B, 2) estimated x, y (m); heading : (B,) estimated heading (rad; from the
+    estimator's velocity, see :func:`~roverbed.control.guidance.heading_from_velocity`).
+    Returns ``(ControlOutput, PlanState)``.
+    """
+    if not isinstance(config, ControllerConfig):
+        raise TypeError(f"`config` must be a ControllerConfig, got {type(config).__name__}")
+    p = as_batch(position, "position", 2)
+    th = np.asarray(heading, dtype=float).reshape(-1)
+    if th.shape[0] != p.shape[0]:
+        raise ValueError(f"Expected `heading` to have shape ({p.shape[0]},), got {np.shape(heading)}")
+    state = advance_plan(plan, plan_state, p, acceptance_radius_m=config.acceptance_radius_m,
+                         switch_on_passing=config.passing)
+    target = state.target_point(plan)
+    leg = cross_track(p, state.origin, target)
+    if config.law == "ground_track":
+        theta_d = ground_track_heading(leg.cross_track, leg.theta_ref, config.speed_mps, config.tau_s,
+                                       config.max_intercept_rad)
+    else:
+        theta_d = proportional_heading(p, target)
+    v, dv, sat = heading_command(theta_d, th, config.speed_mps, config.kv,
+                                 max_wheel_speed=config.max_wheel_speed_mps,
+                                 max_differential=config.max_differential_mps)
+    v = np.where(state.done, 0.0, v)
+    dv = np.where(state.done, 0.0, dv)
+    return ControlOutput(v, dv, theta_d, leg.cross_track, sat & ~state.done), state

@@ -1,0 +1,23 @@
+"""Vehicle models (thesis 2.3.1, 2.3.2, 3.1.1) and their identification.
+
+Pure numerics, a batch of vehicles on the leading axis. A vehicle type satisfies the
+:class:`Vehicle` protocol: ``state_dim``, ``command_dim``, ``limits``, ``initial_state(pose, rng)``
+and ``step(state, command, dt, rng) -> state`` with states ``(B, state_dim)`` whose first three
+columns are ``x, y, heading`` (m, m, rad; heading counter-clockwise from +x).
+
+* :class:`SkidSteer` — the P3-AT: commands ``(V, ΔV)`` with ``ΔV = V_right − V_left`` (positive
+  turns left), wheels clamped to ±0.7 m/s, speed-loop errors within 3 mm/s, tyre slip that makes
+  the 0.4 m rover turn as if 150/257 m wide; exact arcs over a step. Its numbers live in
+  :class:`P3ATParams` (:data:`P3AT`).
+* Identification by circle tests: :func:`simulate_circle_test`, :func:`fit_circle`,
+  :func:`identify_width`, :func:`thesis_width`.
+"""
+
+from ._base import CommandLimits, Vehicle, as_batch
+from .identification import (CircleFit, CircleTest, WidthFit, fit_circle, identify_width, simulate_circle_test,
+                             summarize_circle_test, thesis_width)
+from .skid_steer import P3AT, P3ATParams, SkidSteer, clamp_wheel_command, integrate_arc, wrap_angle
+
+__all__ = ["P3AT", "CircleFit", "CircleTest", "CommandLimits", "P3ATParams", "SkidSteer", "Vehicle", "WidthFit",
+           "as_batch", "clamp_wheel_command", "fit_circle", "identify_width", "integrate_arc",
+           "simulate_circle_test", "summarize_circle_test", "thesis_width", "wrap_angle"]
