@@ -105,6 +105,80 @@ def _cmd_igps_simulate(a) -> int:
 
 
 # ---------------------------------------------------------------------------------------------
+# control: the rover's model, heading control and guidance (thesis 2.3.2-2.3.3)
+
+def _add_control(sub) -> None:
+    ctl = sub.add_parser("control", help="rover model, identification, heading control, guidance (thesis 2.3)")
+    csub = ctl.add_subparsers(dest="control_command", required=True, parser_class=_Parser)
+
+    p = csub.add_parser("circle-test", help="circle tests and the effective width (Figure 2-9)")
+    _out_arg(p), _seed_arg(p)
+    p.add_argument("--runs", type=int, default=3, help="runs per (V, dV) pair (default 3)")
+    p.add_argument("--rate", type=float, default=20.0, help="track sample rate, Hz (default 20)")
+    p.add_argument("--noise-mm", type=float, default=0.5, help="position noise, mm (default 0.5)")
+    p.add_argument("--model", choices=("slip", "plain"), default="slip", help="vehicle model (default slip)")
+    p.add_argument("--width", type=float, default=None, help="plain model's width, m (default 150/257)")
+    p.add_argument("--track", metavar="TRACK.csv", default=None,
+                   help="fit one recorded run instead (CSV with columns t, x, y)")
+    p.add_argument("--differential", type=float, default=None,
+                   help="with --track: the run's commanded dV, m/s, to report its width")
+    p.set_defaults(func=_cmd_control_circle)
+
+    p = csub.add_parser("root-locus", help="root locus and pole-placement gains (Figure 2-13)")
+    _out_arg(p)
+    p.add_argument("--width", type=float, default=150 / 257, help="effective width L, m (default 150/257)")
+    p.add_argument("--speed", type=float, default=0.25, help="speed V, m/s (default 0.25)")
+    p.add_argument("--alpha", type=float, default=0.5, help="PD zero alpha, rad/s (default 0.5)")
+    p.add_argument("--pole", type=float, default=-1.0, help="double closed-loop pole, rad/s (default -1)")
+    p.set_defaults(func=_cmd_control_root_locus)
+
+    p = csub.add_parser("step", help="closed-loop step and offset responses (Figure 2-14)")
+    _out_arg(p)
+    p.add_argument("--width", type=float, default=150 / 257, help="effective width L, m (default 150/257)")
+    p.add_argument("--speed", type=float, default=0.25, help="speed V, m/s (default 0.25)")
+    p.add_argument("--pole", type=float, default=-1.0, help="double closed-loop pole, rad/s (default -1)")
+    p.set_defaults(func=_cmd_control_step)
+
+    p = csub.add_parser("width", help="L = 0.4 m against L = 150/257 m (Figures 2-10, 2-11)")
+    _out_arg(p), _seed_arg(p)
+    p.add_argument("--speed", type=float, default=0.25, help="speed V, m/s (default 0.25)")
+    p.add_argument("--pole", type=float, default=-1.0, help="double closed-loop pole, rad/s (default -1)")
+    p.set_defaults(func=_cmd_control_width)
+
+    p = csub.add_parser("guidance", help="proportional vs ground-track guidance on true state")
+    _out_arg(p), _seed_arg(p)
+    p.add_argument("--duration", type=float, default=90.0, help="seconds of the close-waypoint run (default 90)")
+    p.add_argument("--rate", type=float, default=20.0, help="control loop rate, Hz (default 20)")
+    p.set_defaults(func=_cmd_control_guidance)
+
+
+def _cmd_control_circle(a) -> int:
+    from .experiments import control
+    return control.run_circle_test(out=a.out, seed=a.seed, runs=a.runs, rate_hz=a.rate, noise_mm=a.noise_mm,
+                                   model=a.model, width_m=a.width, track=a.track, differential=a.differential)
+
+
+def _cmd_control_root_locus(a) -> int:
+    from .experiments import control
+    return control.run_root_locus(out=a.out, width_m=a.width, speed_mps=a.speed, alpha=a.alpha, pole=a.pole)
+
+
+def _cmd_control_step(a) -> int:
+    from .experiments import control
+    return control.run_step(out=a.out, width_m=a.width, speed_mps=a.speed, pole=a.pole)
+
+
+def _cmd_control_width(a) -> int:
+    from .experiments import control
+    return control.run_width(out=a.out, speed_mps=a.speed, pole=a.pole, seed=a.seed)
+
+
+def _cmd_control_guidance(a) -> int:
+    from .experiments import control
+    return control.run_guidance(out=a.out, seed=a.seed, duration_s=a.duration, loop_hz=a.rate)
+
+
+# ---------------------------------------------------------------------------------------------
 # demo: the main job
 
 def _add_demo(sub) -> None:
@@ -120,7 +194,7 @@ def _cmd_demo(a) -> int:
 
 # ---------------------------------------------------------------------------------------------
 
-_REGISTRY: list[Callable] = [_add_igps, _add_demo]
+_REGISTRY: list[Callable] = [_add_igps, _add_control, _add_demo]
 
 
 def build_parser() -> argparse.ArgumentParser:

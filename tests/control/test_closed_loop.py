@@ -41,8 +41,9 @@ def test_angled_start_converges_and_respects_the_intercept(start_deg):
 
 def _failure_plan():
     # after the first waypoint, the second is 0.5 m away and needs a turn of about 100°,
-    # inside the turning circle of a rover limited to ΔV ≤ 0.25 m/s (radius ≈ 0.58 m at 0.25 m/s)
-    return Plan.from_lists([[(2.0, 0.0), (1.8, 0.5)]])
+    # inside the turning circle of a rover limited to ΔV ≤ 0.25 m/s (radius ≈ 0.58 m at 0.25 m/s);
+    # the third lies 2 m further on
+    return Plan.from_lists([[(2.0, 0.0), (1.8, 0.5), (1.8, 2.5)]])
 
 
 @pytest.mark.parametrize("slip", [False, True])
@@ -62,8 +63,9 @@ def test_proportional_algorithm_circles_a_close_waypoint(slip):
     gt = ControllerConfig(law="ground_track", max_differential_mps=0.25)
     run2 = run_closed_loop(car, gt, _failure_plan(), [[0.0, 0.0, 0.0]], duration_s=90.0,
                            rng=np.random.default_rng(2) if slip else None)
-    assert run2.arrival_time_s[0] < 20.0
+    assert run2.arrival_time_s[0] < 30.0
     k = int(np.searchsorted(run2.t, run2.arrival_time_s[0]))
+    assert np.hypot(*(run2.pose[k, 0, :2] - [1.8, 2.5])) < 0.15
     np.testing.assert_array_equal(run2.pose[k + 1:, 0, :2], np.broadcast_to(run2.pose[k + 1, 0, :2],
                                                                             run2.pose[k + 1:, 0, :2].shape))
     np.testing.assert_array_equal(run2.command[k:, 0], 0.0)

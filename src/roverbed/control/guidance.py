@@ -19,7 +19,9 @@ Waypoint sequencing (:func:`advance_plan`): each rover follows the leg from ``or
 then the last waypoint reached) to ``waypoints[target]``. It switches to the next leg when it is
 within ``acceptance_radius`` of the target or, with ``switch_on_passing``, when its along-track
 progress reaches the leg's length (it has crossed the line through the target perpendicular to
-the leg). Reaching the last waypoint sets ``done``; the controller then stops the rover.
+the leg). Reaching the last waypoint sets ``done``; the controller then stops the rover. The
+passing rule keeps a rover that misses a waypoint (a turn tighter than it can make) from turning
+back for it; on the LAST waypoint it can therefore stop up to a turning radius away from it.
 """
 
 from __future__ import annotations

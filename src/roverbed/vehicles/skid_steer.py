@@ -24,7 +24,8 @@ Two models of ``L``:
 
 The on-board speed loop (2.3.1) holds each side within about 3 mm/s of its command: each side's
 error is an Ornstein–Uhlenbeck process (std ``wheel_speed_error_std_mps``, correlation time
-``wheel_speed_error_time_s``, clipped at ``wheel_speed_error_max_mps``), constant over a step.
+``wheel_speed_error_time_s``, clipped at ``wheel_speed_error_max_mps``), constant over a step;
+a side commanded to zero speed stands still.
 
 Integration over a step is exact for wheel speeds held constant: a circular arc, whose chord is
 ``V·dt·sinc(Δθ/2)`` along ``θ + Δθ/2`` — the straight line is its ``Δθ → 0`` limit, with no
@@ -213,8 +214,9 @@ class SkidSteer:
         if command.shape[0] != state.shape[0]:
             raise ValueError(f"`command` has {command.shape[0]} rows, `state` has {state.shape[0]}")
         right, left = clamp_wheel_command(command[:, 0], command[:, 1], self.params.max_wheel_speed_mps)
-        right = (right + state[:, ERR_RIGHT]) * state[:, SPEED_SCALE]
-        left = (left + state[:, ERR_LEFT]) * state[:, SPEED_SCALE]
+        # the speed loop's error rides on a moving wheel; a wheel commanded to stop stays put
+        right = (right + np.where(right != 0, state[:, ERR_RIGHT], 0.0)) * state[:, SPEED_SCALE]
+        left = (left + np.where(left != 0, state[:, ERR_LEFT], 0.0)) * state[:, SPEED_SCALE]
         v = 0.5 * (right + left)
         dv = right - left
         return v, dv / self.effective_width(v, dv, state[:, WIDTH_SCALE])
