@@ -107,3 +107,31 @@ def test_plan_validation():
         ControllerConfig(law="pursuit")
     with pytest.raises(ValueError, match="`max_intercept_rad`"):
         ControllerConfig(max_intercept_rad=2.0)
+
+
+@pytest.mark.parametrize("law", ["ground_track", "proportional"])
+@pytest.mark.parametrize("passing", [None, True, False])
+def test_compiled_step_matches_the_numpy_composition(law, passing):
+    from roverbed.control import PlanState
+    from roverbed.control.controller import controller_step_reference
+    rng = np.random.default_rng(3)
+    b, k = 200, 4
+    wps = rng.uniform(-3, 3, (b, k, 2))
+    wps[:5, 1] = wps[:5, 0]                                 # zero-length legs
+    plan = Plan(wps, rng.integers(1, k + 1, b))
+    target = np.minimum(rng.integers(0, k, b), plan.count - 1)
+    origin = rng.uniform(-3, 3, (b, 2))
+    origin[5:10] = wps[5:10, 0]
+    st = PlanState(target, origin, rng.random(b) < 0.1)
+    pos = rng.uniform(-3, 3, (b, 2))
+    pos[10:20] = plan.waypoints[np.arange(10, 20), target[10:20]] + rng.normal(0, 0.05, (10, 2))
+    heading = rng.uniform(-np.pi, np.pi, b)
+    cfg = ControllerConfig(law=law, switch_on_passing=passing, max_differential_mps=0.4)
+    a, sa = controller_step(cfg, plan, st, pos, heading)
+    r, sr = controller_step_reference(cfg, plan, st, pos, heading)
+    for name in ("speed", "differential", "cross_track", "saturated"):
+        np.testing.assert_allclose(getattr(a, name), getattr(r, name), atol=1e-12, err_msg=name)
+    np.testing.assert_allclose(np.cos(a.heading_desired - r.heading_desired), 1.0, atol=1e-12)
+    np.testing.assert_array_equal(sa.target, sr.target)
+    np.testing.assert_array_equal(sa.done, sr.done)
+    np.testing.assert_allclose(sa.origin, sr.origin)

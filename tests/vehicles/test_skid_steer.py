@@ -132,3 +132,17 @@ def test_errors_name_the_argument():
         plain().step(plain().initial_state([[0, 0, 0]]), [[0.1, 0.0]], -1.0)
     with pytest.raises(ValueError, match="`track_width_m`"):
         P3ATParams(track_width_m=0.0)
+
+
+@pytest.mark.parametrize("car", [SkidSteer(), SkidSteer(slip=False), SkidSteer(slip=False, disturbance=False)])
+def test_compiled_step_matches_the_numpy_reference(car):
+    rng = np.random.default_rng(21)
+    b = 64
+    state = car.initial_state(np.column_stack([rng.uniform(-5, 5, (b, 2)), rng.uniform(-4, 4, b)]),
+                              np.random.default_rng(1))
+    cmds = np.column_stack([rng.uniform(-0.8, 0.8, b), rng.uniform(-1.5, 1.5, b)])
+    cmds[:4] = [[0.25, 0.0], [0.0, 0.0], [0.7, 0.0], [0.0, 0.3]]
+    for dt in (0.05, 0.2, 3.0):
+        a = car.step(state, cmds, dt, np.random.default_rng(5))
+        r = car.step_reference(state, cmds, dt, np.random.default_rng(5))
+        np.testing.assert_allclose(a, r, rtol=1e-12, atol=1e-12)

@@ -20,9 +20,10 @@ import numpy as np
 from ..vehicles._base import as_batch
 from ..vehicles.skid_steer import P3AT
 from .guidance import Plan, PlanState, advance_plan, cross_track, ground_track_heading, proportional_heading
+from ._kernel import controller_kernel
 from .heading import design_pd, design_pd_discrete, heading_command
 
-__all__ = ["ControlOutput", "ControllerConfig", "controller_step"]
+__all__ = ["ControlOutput", "ControllerConfig", "controller_step", "controller_step_reference"]
 
 _LAWS = ("ground_track", "proportional")
 
@@ -113,6 +114,25 @@ def controller_step(config: ControllerConfig, plan: Plan, plan_state: PlanState,
     th = np.asarray(heading, dtype=float).reshape(-1)
     if th.shape[0] != p.shape[0]:
         raise ValueError(f"Expected `heading` to have shape ({p.shape[0]},), got {np.shape(heading)}")
+    if not isinstance(plan, Plan) or not isinstance(plan_state, PlanState):
+        raise TypeError("`plan` must be a Plan and `plan_state` a PlanState")
+    if plan.waypoints.shape[0] != p.shape[0] or plan_state.target.shape[0] != p.shape[0]:
+        raise ValueError(f"`plan` ({plan.waypoints.shape[0]}), `plan_state` ({plan_state.target.shape[0]}) and "
+                         f"`position` ({p.shape[0]}) must hold the same number of rovers")
+    v, dv, theta_d, d, sat, target, origin, done = controller_kernel(
+        plan.waypoints, plan.count, np.asarray(plan_state.target, dtype=np.int64),
+        np.ascontiguousarray(plan_state.origin, dtype=float), np.asarray(plan_state.done, dtype=np.bool_),
+        np.ascontiguousarray(p), np.ascontiguousarray(th), config.law == "proportional", float(config.speed_mps),
+        float(config.kv), float(config.tau_s), float(config.max_intercept_rad), float(config.acceptance_radius_m),
+        config.passing, float(config.max_wheel_speed_mps), float(config.max_differential_mps))
+    return ControlOutput(v, dv, theta_d, d, sat), PlanState(target, origin, done)
+
+
+def controller_step_reference(config: ControllerConfig, plan: Plan, plan_state: PlanState, position, heading):
+    """:func:`controller_step` composed from the public numpy functions (slower; the specification
+    the compiled kernel is tested against)."""
+    p = as_batch(position, "position", 2)
+    th = np.asarray(heading, dtype=float).reshape(-1)
     state = advance_plan(plan, plan_state, p, acceptance_radius_m=config.acceptance_radius_m,
                          switch_on_passing=config.passing)
     target = state.target_point(plan)

@@ -42,6 +42,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ._base import CommandLimits, as_batch
+from ._kernel import skid_steer_kernel
 
 __all__ = ["P3AT", "P3ATParams", "SkidSteer", "clamp_wheel_command", "integrate_arc", "wrap_angle"]
 
@@ -225,21 +226,43 @@ class SkidSteer:
         """Advance ``(B, 7)`` states by ``dt`` s with commands ``(B, 2)`` = (V, ΔV) held; returns ``(B, 7)``.
 
         The pose moves on the exact arc (eq. 2.20 integrated); the wheel errors then take one exact
-        Ornstein–Uhlenbeck step (with ``disturbance``)."""
-        if not (np.isfinite(dt) and dt >= 0):
-            raise ValueError(f"`dt` must be a finite non-negative number, got {dt!r}")
-        state = as_batch(state, "state", self.state_dim)
+        Ornstein–Uhlenbeck step (with ``disturbance``). Compiled; :meth:`step_reference` is the
+        same computation in plain numpy."""
+        state, command, dt, noise, a = self._prepare(state, command, dt, rng)
+        p = self.params
+        return skid_steer_kernel(np.ascontiguousarray(state), np.ascontiguousarray(command), dt, noise,
+                                 self.disturbance, a, p.wheel_speed_error_max_mps, self.slip, self.width_m,
+                                 p.track_width_m, p.effective_width_m / p.track_width_m, p.slip_speed_gain,
+                                 p.slip_turn_gain, p.slip_ref_speed_mps, p.slip_ref_differential_mps,
+                                 max(p.slip_max_expansion, 1.0), p.max_wheel_speed_mps)
+
+    def step_reference(self, state, command, dt: float, rng: np.random.Generator | None = None) -> np.ndarray:
+        """:meth:`step` composed from :meth:`motion` and :func:`integrate_arc` (numpy)."""
+        state, command, dt, noise, a = self._prepare(state, command, dt, rng)
         v, w = self.motion(state, command)
         out = state.copy()
         out[:, :3] = integrate_arc(state[:, :3], v, w, dt)
         if self.disturbance:
-            rng = _need_rng(rng)
             p = self.params
-            a = np.exp(-dt / p.wheel_speed_error_time_s)
-            noise = rng.standard_normal((state.shape[0], 2)) * (p.wheel_speed_error_std_mps * np.sqrt(1.0 - a * a))
             out[:, [ERR_RIGHT, ERR_LEFT]] = np.clip(a * state[:, [ERR_RIGHT, ERR_LEFT]] + noise,
                                                     -p.wheel_speed_error_max_mps, p.wheel_speed_error_max_mps)
         return out
+
+    def _prepare(self, state, command, dt, rng):
+        if not (np.isfinite(dt) and dt >= 0):
+            raise ValueError(f"`dt` must be a finite non-negative number, got {dt!r}")
+        state = as_batch(state, "state", self.state_dim)
+        command = as_batch(command, "command", self.command_dim)
+        if command.shape[0] != state.shape[0]:
+            raise ValueError(f"`command` has {command.shape[0]} rows, `state` has {state.shape[0]}")
+        p = self.params
+        a = float(np.exp(-dt / p.wheel_speed_error_time_s))
+        if self.disturbance:
+            rng = _need_rng(rng)
+            noise = rng.standard_normal((state.shape[0], 2)) * (p.wheel_speed_error_std_mps * np.sqrt(1.0 - a * a))
+        else:
+            noise = np.zeros((0, 2))
+        return state, command, float(dt), noise, a
 
 
 def _need_rng(rng) -> np.random.Generator:
