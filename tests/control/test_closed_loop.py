@@ -84,3 +84,38 @@ def test_batch_of_rovers_and_determinism():
     np.testing.assert_allclose(final, [[3.0, 3.0], [-2.0, 1.0], [0.0, 0.0]], atol=0.15)
     wheels = np.abs(a.command[..., 0:1] + np.array([0.5, -0.5]) * a.command[..., 1:2])
     assert wheels.max() <= 0.7 + 1e-12
+
+
+class _LaggedUnicycle:
+    """A toy vehicle type (not a skid-steer): the turn rate follows ΔV/L with a first-order lag."""
+
+    state_dim = 4
+    command_dim = 2
+
+    @property
+    def limits(self):
+        from roverbed.vehicles import CommandLimits
+        return CommandLimits(1.0)
+
+    def initial_state(self, pose, rng=None):
+        pose = np.atleast_2d(np.asarray(pose, dtype=float))
+        return np.column_stack([pose, np.zeros(len(pose))])
+
+    def step(self, state, command, dt, rng=None):
+        out = state.copy()
+        w = state[:, 3]
+        out[:, 0] += command[:, 0] * dt * np.cos(state[:, 2])
+        out[:, 1] += command[:, 0] * dt * np.sin(state[:, 2])
+        out[:, 2] += w * dt
+        out[:, 3] += (command[:, 1] / 0.5 - w) * min(1.0, dt / 0.1)
+        return out
+
+
+def test_other_vehicle_types_plug_in():
+    from roverbed.vehicles import Vehicle
+    car = _LaggedUnicycle()
+    assert isinstance(car, Vehicle)
+    plan = Plan.from_lists([[(3.0, 0.0), (3.0, 3.0)]])
+    run = run_closed_loop(car, ControllerConfig.designed(0.5), plan, [[0.0, 0.5, 0.0]], duration_s=40.0)
+    assert np.isfinite(run.arrival_time_s[0])
+    assert np.hypot(*(run.pose[-1, 0, :2] - [3.0, 3.0])) < 0.15

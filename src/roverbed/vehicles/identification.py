@@ -135,7 +135,8 @@ class CircleTest:
     """Tracks of a simulated circle test: R runs of N samples.
 
     speed_cmd, differential : (R,) commands, m/s; t : (N,) s; x, y : (R, N) noisy positions, m;
-    true_width_m : (R,) the width each run actually turned with (model truth, for checks)."""
+    true_width_m : (R,) the width each run actually turned with: ΔV over its true mean turn rate
+    (model truth, for checks)."""
 
     speed_cmd: np.ndarray
     differential: np.ndarray
@@ -172,15 +173,17 @@ def simulate_circle_test(vehicle: Vehicle, speeds, differentials, *, runs: int =
     state = vehicle.initial_state(np.zeros((r, 3)), rng)
     command = np.stack([v_cmd, dv_cmd], axis=-1)
     xs, ys = np.empty((r, n)), np.empty((r, n))
-    widths = np.zeros(r)
+    turned = np.zeros(r)
     for k in range(n):
         xs[:, k], ys[:, k] = state[:, 0], state[:, 1]
         if k < n - 1:
-            v, w = vehicle.motion(state, command)
-            widths += np.abs(dv_cmd) / np.maximum(np.abs(w), 1e-12)
-            state = vehicle.step(state, command, dt, rng)
+            new = vehicle.step(state, command, dt, rng)
+            turned += (new[:, 2] - state[:, 2] + np.pi) % (2 * np.pi) - np.pi
+            state = new
     noise = rng.standard_normal((2, r, n)) * position_noise_m
-    return CircleTest(v_cmd, dv_cmd, np.arange(n) * dt, xs + noise[0], ys + noise[1], widths / max(n - 1, 1))
+    # the width each run turned with: ΔV over its true mean turn rate
+    true_width = np.abs(dv_cmd) / np.maximum(np.abs(turned) / ((n - 1) * dt), 1e-12)
+    return CircleTest(v_cmd, dv_cmd, np.arange(n) * dt, xs + noise[0], ys + noise[1], true_width)
 
 
 def summarize_circle_test(test: CircleTest, fit: CircleFit) -> dict[str, np.ndarray]:
