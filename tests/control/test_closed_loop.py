@@ -119,3 +119,16 @@ def test_other_vehicle_types_plug_in():
     run = run_closed_loop(car, ControllerConfig.designed(0.5), plan, [[0.0, 0.5, 0.0]], duration_s=40.0)
     assert np.isfinite(run.arrival_time_s[0])
     assert np.hypot(*(run.pose[-1, 0, :2] - [3.0, 3.0])) < 0.15
+
+
+def test_proportional_orbit_radius_matches_the_polar_analysis():
+    # ρ̇ = −V cos e, ė = (V/ρ) sin e − k e has a stable orbit at e = 90°, ρ* = 2V/(kπ), k = K_v V / L
+    L, V, kv = L58, 0.25, 1.0
+    car = SkidSteer(slip=False, width_m=L, disturbance=False)
+    cfg = ControllerConfig(law="proportional", kv=kv, speed_mps=V, acceptance_radius_m=0.0)
+    plan = Plan.from_lists([[(0.0, 0.3)]])
+    run = run_closed_loop(car, cfg, plan, [[0.0, 0.0, 0.0]], duration_s=120.0, loop_hz=200.0)
+    rho = np.hypot(*(run.pose[-2000:, 0, :2] - [0.0, 0.3]).T)
+    expected = 2 * V / (kv * V / L * np.pi)
+    np.testing.assert_allclose(rho, expected, rtol=0.01)
+    assert not run.saturated[-2000:].any()
