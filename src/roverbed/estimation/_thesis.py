@@ -16,9 +16,11 @@ height factor of eq. 2.13 on a differenced velocity.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+import math
+from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from ._gains import THESIS_PERIOD, SteadyStateGains
 from ._model import POS, VEL, array
@@ -116,23 +118,47 @@ def thesis_loop_tick(state: ThesisLoopState, t_now, latest_t, latest_pos, gains:
     :class:`ThesisTick`.
     """
     r = len(state)
-    t_now = np.broadcast_to(np.asarray(t_now, dtype=float), (r,))
-    latest_t = np.broadcast_to(np.asarray(latest_t, dtype=float), (r,))
+    t_now = np.ascontiguousarray(np.broadcast_to(np.asarray(t_now, dtype=float), (r,)))
+    latest_t = np.ascontiguousarray(np.broadcast_to(np.asarray(latest_t, dtype=float), (r,)))
     latest_pos = array(latest_pos, "latest_pos", (2,), 2)
     if latest_pos.shape[0] != r:
         raise ValueError(f"Expected `latest_pos` to have shape ({r}, 2), got {latest_pos.shape}.")
-    period = gains.period
-    first = np.isnan(state.t_last)
-    elapsed = t_now - state.t_last
-    have = np.isfinite(latest_pos).all(axis=1)
-    ran = first & have | (elapsed >= period - _CLOCK_EPS)          # never faster than 1/period
-    took = ran & have & (first | (elapsed <= period + tolerance))  # too late: propagate only
-    x_pred = np.where(first[:, None], np.concatenate([latest_pos, np.zeros((r, 2))], axis=1), state.x_pred)
-    x_hat, x_next = fixed_step(np.where(ran[:, None], x_pred, 0.0), np.where(took[:, None], latest_pos, 0.0),
-                               took, gains)
-    new = replace(state,
-                  x_pred=np.where(ran[:, None], x_next, state.x_pred),
-                  x_hat=np.where(ran[:, None], x_hat, state.x_hat),
-                  t_last=np.where(ran, t_now, state.t_last),
-                  sample_t=np.where(took, latest_t, state.sample_t))
-    return new, ThesisTick(ran=ran, took=took, x_hat=new.x_hat)
+    x_pred, x_hat = state.x_pred.copy(), state.x_hat.copy()
+    t_last, sample_t = state.t_last.copy(), state.sample_t.copy()
+    ran = np.zeros(r, dtype=bool)
+    took = np.zeros(r, dtype=bool)
+    _tick_kernel(x_pred, x_hat, t_last, sample_t, t_now, latest_t, latest_pos, float(gains.lc[0]),
+                 float(gains.lc[1]), float(gains.period), float(tolerance), ran, took)
+    new = ThesisLoopState(x_pred=x_pred, x_hat=x_hat, t_last=t_last, sample_t=sample_t)
+    return new, ThesisTick(ran=ran, took=took, x_hat=x_hat)
+
+
+@njit(cache=True, nogil=True)
+def _tick_kernel(x_pred, x_hat, t_last, sample_t, t_now, latest_t, latest_pos, lp, lv, period, tol, ran, took):
+    for r in range(x_pred.shape[0]):
+        have = math.isfinite(latest_pos[r, 0]) and math.isfinite(latest_pos[r, 1])
+        first = math.isnan(t_last[r])
+        elapsed = t_now[r] - t_last[r]
+        if first:
+            if not have:
+                continue
+            x_pred[r, 0] = latest_pos[r, 0]
+            x_pred[r, 1] = latest_pos[r, 1]
+            x_pred[r, 2] = 0.0
+            x_pred[r, 3] = 0.0
+        elif not elapsed >= period - _CLOCK_EPS:     # never faster than 1/period
+            continue
+        ran[r] = True
+        take = have and (first or elapsed <= period + tol)   # too late: propagate only
+        took[r] = take
+        for a in range(2):
+            e = latest_pos[r, a] - x_pred[r, a] if take else 0.0     # eq. 2.4
+            p = x_pred[r, a] + lp * e                                # eq. 2.7
+            v = x_pred[r, a + 2] + lv * e
+            x_hat[r, a] = p
+            x_hat[r, a + 2] = v
+            x_pred[r, a] = p + period * v                            # x̄_{n+1} = A x̂_n
+            x_pred[r, a + 2] = v
+        t_last[r] = t_now[r]
+        if take:
+            sample_t[r] = latest_t[r]

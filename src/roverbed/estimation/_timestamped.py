@@ -105,6 +105,9 @@ def gate_threshold(probability: float = 0.9999, dof: int = 2) -> float:
     return float(_chi2.ppf(probability, dof))
 
 
+_DEFAULT_GATE = -2.0 * math.log(1.0 - 0.9999)   # gate_threshold(0.9999, 2) in closed form
+
+
 def thesis_equivalent_accel_psd(measurement_var: float, period: float = 0.2, q: float = 1.0, r: float = 0.1) -> float:
     """The acceleration spectral density that gives this filter the thesis's ``Qk/Rk`` ratio at its
     period for measurements of variance ``measurement_var`` (m²): ``(Qk/Rk) σ² / δ`` (m²/s³), so that
@@ -145,10 +148,11 @@ def predict(state: TrackState, t, accel_psd: float) -> tuple[np.ndarray, np.ndar
 
 
 @njit(cache=True, nogil=True)
-def _update_kernel(t, x, P, n_out, st, sz, sR, q, gate, reset_after, v0, status, nis, Pp):
+def _update_kernel(t, x, P, n_out, sort, order, st, sz, sR, q, gate, reset_after, v0, status, nis, Pp):
     n_r, n_k = st.shape
     for r in range(n_r):
-        for k in range(n_k):
+        for kk in range(n_k):
+            k = order[r, kk] if sort else kk  # time order; results stored at the sample's own slot
             ts = st[r, k]
             z0 = sz[r, k, 0]
             z1 = sz[r, k, 1]
@@ -253,7 +257,7 @@ def update(state: TrackState, t, position, covariance, accel_psd: float, *, vali
     not modified.
     """
     q = positive(accel_psd, "accel_psd")
-    gate = gate_threshold() if gate is None else positive(gate, "gate")
+    gate = _DEFAULT_GATE if gate is None else positive(gate, "gate")
     if isinstance(reset_after, bool) or not isinstance(reset_after, (int, np.integer)) or reset_after < 1:
         raise ValueError(f"Expected `reset_after` to be a positive integer, got {reset_after!r}.")
     v0 = positive(init_velocity_var, "init_velocity_var")
@@ -267,19 +271,14 @@ def update(state: TrackState, t, position, covariance, accel_psd: float, *, vali
         if valid.shape != ts.shape:
             raise ValueError(f"Expected `valid` to have shape {ts.shape}, got {valid.shape}.")
         ts = np.where(valid, ts, np.nan)
-    order = np.argsort(ts, axis=1, kind="stable")  # NaN (no sample) sorts last
-    st = np.ascontiguousarray(np.take_along_axis(ts, order, axis=1))
-    sz = np.ascontiguousarray(np.take_along_axis(pos, order[:, :, None], axis=1))
-    sR = np.ascontiguousarray(np.take_along_axis(cov, order[:, :, None, None], axis=1))
+    sort = ts.shape[1] > 1 and not np.all(ts[:, 1:] >= ts[:, :-1])   # a NaN also fails the test
+    order = np.argsort(ts, axis=1, kind="stable") if sort else np.zeros((1, 1), np.int64)  # NaN sorts last
+    ts, pos, cov = np.ascontiguousarray(ts), np.ascontiguousarray(pos), np.ascontiguousarray(cov)
     tt, x, P, n_out = state.t.copy(), state.x.copy(), state.P.copy(), state.n_outliers.copy()
     status = np.full(ts.shape, SampleStatus.EMPTY, dtype=np.int8)
     nis = np.full(ts.shape, np.nan)
-    _update_kernel(tt, x, P, n_out, st, sz, sR, q, gate, int(reset_after), v0, status, nis, np.empty((4, 4)))
-    status_out = np.empty_like(status)
-    nis_out = np.empty_like(nis)
-    np.put_along_axis(status_out, order, status, axis=1)
-    np.put_along_axis(nis_out, order, nis, axis=1)
-    return TrackState(t=tt, x=x, P=P, n_outliers=n_out), UpdateReport(status=status_out, nis=nis_out)
+    _update_kernel(tt, x, P, n_out, sort, order.astype(np.int64, copy=False), ts, pos, cov, q, gate, int(reset_after), v0, status, nis, np.empty((4, 4)))
+    return TrackState(t=tt, x=x, P=P, n_outliers=n_out), UpdateReport(status=status, nis=nis)
 
 
 def innovation_health(nis, used, *, dof: int = 2, confidence: float = 0.95) -> InnovationHealth:
