@@ -122,12 +122,17 @@ def _add_estimator(sub) -> None:
     for name, text in _ESTIMATOR_COMMANDS.items():
         q = esub.add_parser(name, help=text)
         _out_arg(q), _seed_arg(q)
+        if name in ("velocity", "spikes", "delay"):
+            q.add_argument("--receiver", choices=("gaussian", "igps"), default="gaussian",
+                           help="samples: truth + 0.5 mm Gaussian noise (default), or the simulated iGPS "
+                                "receiver in the default room")
         q.set_defaults(func=_cmd_estimator)
 
 
 def _cmd_estimator(a) -> int:
     from .experiments import estimator
-    return getattr(estimator, f"run_{a.estimator_command}")(out=a.out, seed=a.seed)
+    extra = {"receiver": a.receiver} if hasattr(a, "receiver") else {}
+    return getattr(estimator, f"run_{a.estimator_command}")(out=a.out, seed=a.seed, **extra)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -47,3 +47,13 @@ def test_bad_input_exits_2(capsys):
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "Traceback" not in err
     assert main(["estimator", "bode", "--seed", "x"]) == 2
+
+
+def test_with_the_simulated_igps_receiver(tmp_path):
+    assert main(["estimator", "velocity", "--receiver", "igps", "--out", str(tmp_path)]) == 0
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    assert m["receiver"] == "igps"
+    peak = m["peak_velocity_error_pct"]
+    # the receiver's fixes are sub-millimetre: the thesis loop still spikes, the time-stamped filter does not
+    assert peak["thesis"] > 5 * peak["timestamped"]
+    assert peak["timestamped"] < 5.0

@@ -37,6 +37,8 @@ LINE_HEADING = np.deg2rad(-30.0)   # Vx > 0 and Vy < 0, as in Figure 2-3
 CIRCLE_RADIUS = 1.0
 N_ROVERS = 8
 IDEAL_SCHEDULE = LoopSchedule(granularity_s=0.0, hold_probability=0.0)
+IGPS_CENTRE = np.array([6.0, 4.0, 0.4])
+"""Where the trajectories run with the simulated receiver: in front of both transmitters, receiver 0.4 m up."""
 
 
 def _line(t):
@@ -83,19 +85,41 @@ class ModeRun:
 def simulate_modes(rng: np.random.Generator, *, trajectory: str = "line", rate_hz: float = 20.0,
                    duration: float = 60.0, n_rovers: int = N_ROVERS, schedule: LoopSchedule = THESIS_SCHEDULE,
                    gains: est.SteadyStateGains | None = None, accel_psd: float | None = None,
-                   sigma: float = SIGMA) -> ModeRun:
-    """Run thesis mode and time-stamped mode on the same samples and the same scheduled loop."""
+                   sigma: float = SIGMA, receiver: str = "gaussian") -> ModeRun:
+    """Run thesis mode and time-stamped mode on the same samples and the same scheduled loop.
+
+    ``receiver="gaussian"``: truth plus N(0, sigma²) per axis, each rover with its own sample phase.
+    ``receiver="igps"``: the simulated receivers of :mod:`roverbed.igps.receiver` in the default room
+    (fixes with their own covariance; no fix → no sample), the trajectory centred on ``IGPS_CENTRE``.
+    ``accel_psd`` defaults to the thesis's bandwidth for the samples' noise."""
     truth = {"line": _line, "circle": _circle}[trajectory]
     gains = est.steady_state_gains() if gains is None else gains
-    q = est.thesis_equivalent_accel_psd(sigma ** 2) if accel_psd is None else accel_psd
     dts = 1.0 / rate_hz
     n_ticks = int(duration / schedule.nominal_period)
     ticks = loop_tick_times(schedule, rng, n_rovers, n_ticks, t0=rng.uniform(dts, dts + 0.2, n_rovers))
-    phase = rng.uniform(0.0, dts, n_rovers)
     n_samples = int(np.ceil(ticks.max() / dts)) + 2          # the receiver runs past the last update
-    sample_t = phase[:, None] + dts * np.arange(n_samples)[None]
-    z = truth(sample_t)[0] + rng.normal(size=(n_rovers, n_samples, 2)) * sigma
-    cov = np.broadcast_to(np.eye(2) * sigma ** 2, (n_rovers, n_samples, 2, 2))
+    if receiver == "gaussian":
+        phase = rng.uniform(0.0, dts, n_rovers)
+        sample_t = phase[:, None] + dts * np.arange(n_samples)[None]
+        z = truth(sample_t)[0] + rng.normal(size=(n_rovers, n_samples, 2)) * sigma
+        cov = np.broadcast_to(np.eye(2) * sigma ** 2, (n_rovers, n_samples, 2, 2))
+    elif receiver == "igps":
+        from ..igps import default_room
+        from ..igps.receiver import ReceiverConfig, SimulatedReceivers
+        phase = np.full(n_rovers, rng.uniform(0.0, dts))
+        rx = SimulatedReceivers(default_room(), ReceiverConfig(rate_hz=rate_hz, phase_s=float(phase[0])), n_rovers, rng)
+        times = phase[0] + dts * np.arange(n_samples)
+        offset = IGPS_CENTRE.copy()
+        offset[:2] -= truth(np.array([0.5 * duration]))[0][0] if trajectory == "line" else 0.0  # mid-run at the centre
+        p3 = np.concatenate([truth(times)[0], np.zeros((n_samples, 1))], axis=-1) + offset
+        fixes = rx.track(times, np.broadcast_to(p3, (n_rovers, n_samples, 3)).copy())
+        sample_t = fixes.time
+        z = fixes.position[..., :2] - offset[:2]
+        cov = fixes.covariance[..., :2, :2]
+        sigma = float(np.sqrt(np.nanmedian(np.trace(cov, axis1=-2, axis2=-1)) / 2))
+    else:
+        raise ValueError(f"Expected `receiver` to be 'gaussian' or 'igps', got {receiver!r}.")
+    q = est.thesis_equivalent_accel_psd(sigma ** 2) if accel_psd is None else accel_psd
     rows = np.arange(n_rovers)
     th = est.thesis_loop_new(n_rovers)
     tr = est.track_new(n_rovers)
@@ -230,19 +254,20 @@ def run_periods(out=None, seed: int = 1) -> int:
 
 # --- Figure 2-3 --------------------------------------------------------------------------------------
 
-def _velocity_run(seed: int) -> ModeRun:
-    return simulate_modes(np.random.default_rng(seed), trajectory="line", rate_hz=20.0, duration=60.0)
+def _velocity_run(seed: int, receiver: str) -> ModeRun:
+    return simulate_modes(np.random.default_rng(seed), trajectory="line", rate_hz=20.0, duration=60.0,
+                          receiver=receiver)
 
 
-def velocity_metrics(seed: int = 1) -> dict:
+def velocity_metrics(seed: int = 1, receiver: str = "gaussian") -> dict:
     """Straight line at 0.25 m/s, 20 Hz receiver, 5 Hz scheduled loop; velocity errors in % of speed."""
-    return _velocity(seed)[0]
+    return _velocity(seed, receiver)[0]
 
 
-def _velocity(seed: int) -> tuple[dict, ModeRun]:
-    run = _velocity_run(seed)
+def _velocity(seed: int, receiver: str = "gaussian") -> tuple[dict, ModeRun]:
+    run = _velocity_run(seed, receiver)
     peak, rms = _peak_rms(_velocity_errors_pct(run))
-    return {"speed_m_s": SPEED, "receiver_rate_hz": run.rate_hz, "n_rovers": run.ticks.shape[0],
+    return {"speed_m_s": SPEED, "receiver": receiver, "receiver_rate_hz": run.rate_hz, "n_rovers": run.ticks.shape[0],
             "peak_velocity_error_pct": peak, "rms_velocity_error_pct": rms,
             "late_period_fraction": late_period_fraction(run.periods)}, run
 
@@ -252,8 +277,8 @@ def _print_modes(m: dict) -> None:
     print(format_table(rows, header=("velocity", "peak error %", "RMS error %")))
 
 
-def run_velocity(out=None, seed: int = 1) -> int:
-    m, run = _velocity(seed)
+def run_velocity(out=None, seed: int = 1, receiver: str = "gaussian") -> int:
+    m, run = _velocity(seed, receiver)
     o = Output(out)
     o.add_metrics(m)
     print(f"Figure 2-3: estimated vs differenced velocity, straight line at {SPEED} m/s, 20 Hz receiver")
@@ -267,23 +292,24 @@ def run_velocity(out=None, seed: int = 1) -> int:
 
 # --- Figure 2-4 --------------------------------------------------------------------------------------
 
-def _spike_runs(seed: int) -> dict[str, ModeRun]:
+def _spike_runs(seed: int, receiver: str) -> dict[str, ModeRun]:
     runs = {}
     for i, rate in enumerate((5.0, 20.0)):
-        runs[f"{rate:g}hz"] = simulate_modes(np.random.default_rng([seed, i]), rate_hz=rate, duration=120.0)
+        runs[f"{rate:g}hz"] = simulate_modes(np.random.default_rng([seed, i]), rate_hz=rate, duration=120.0,
+                                             receiver=receiver)
         runs[f"{rate:g}hz_ideal_loop"] = simulate_modes(np.random.default_rng([seed, i]), rate_hz=rate,
-                                                        duration=120.0, schedule=IDEAL_SCHEDULE)
+                                                        duration=120.0, schedule=IDEAL_SCHEDULE, receiver=receiver)
     return runs
 
 
-def spikes_metrics(seed: int = 1) -> dict:
+def spikes_metrics(seed: int = 1, receiver: str = "gaussian") -> dict:
     """Thesis mode and time-stamped mode on the same samples, 5 Hz and 20 Hz receivers, with the
     scheduled loop and with an ideal loop (exactly 5 Hz: the noise floor of each mode)."""
-    return _spikes(seed)[0]
+    return _spikes(seed, receiver)[0]
 
 
-def _spikes(seed: int) -> tuple[dict, dict[str, ModeRun]]:
-    runs = _spike_runs(seed)
+def _spikes(seed: int, receiver: str = "gaussian") -> tuple[dict, dict[str, ModeRun]]:
+    runs = _spike_runs(seed, receiver)
     peak, rms, factor = {}, {}, {}
     for name, run in runs.items():
         p, r = _peak_rms(_velocity_errors_pct(run))
@@ -299,7 +325,8 @@ def _spikes(seed: int) -> tuple[dict, dict[str, ModeRun]]:
                             "eq_2_13": 1.0 + (1.0 / run.rate_hz) / est.THESIS_PERIOD}
     main = runs["20hz"]
     health = est.innovation_health(main.nis, main.used)
-    return {"peak_velocity_error_pct": peak, "rms_velocity_error_pct": rms, "spike_factor": factor,
+    return {"receiver": receiver, "peak_velocity_error_pct": peak, "rms_velocity_error_pct": rms,
+            "spike_factor": factor,
             "timestamped_over_noise_floor": {r: peak[f"timestamped_{r}"] / peak[f"timestamped_{r}_ideal_loop"]
                                              for r in ("5hz", "20hz")},
             "mean_nis": float(np.nanmean(health.mean_nis)), "nis_upper_bound": float(np.nanmax(health.upper)),
@@ -307,8 +334,8 @@ def _spikes(seed: int) -> tuple[dict, dict[str, ModeRun]]:
             "late_period_fraction": late_period_fraction(main.periods)}, runs
 
 
-def run_spikes(out=None, seed: int = 1) -> int:
-    m, runs = _spikes(seed)
+def run_spikes(out=None, seed: int = 1, receiver: str = "gaussian") -> int:
+    m, runs = _spikes(seed, receiver)
     o = Output(out)
     o.add_metrics(m)
     print("Figure 2-4: synchronisation spikes — thesis mode beside time-stamped mode, same samples and loop")
@@ -341,12 +368,12 @@ def turn_accel_psd(rate_hz: float = 20.0) -> float:
     return a * a / rate_hz
 
 
-def _delay_runs(seed: int) -> dict[str, ModeRun]:
+def _delay_runs(seed: int, receiver: str) -> dict[str, ModeRun]:
     # same seed, same samples and loop: only the time-stamped filter's process noise differs
     return {"turn": simulate_modes(np.random.default_rng(seed), trajectory="circle", rate_hz=20.0, duration=100.0,
-                                   accel_psd=turn_accel_psd(20.0)),
+                                   accel_psd=turn_accel_psd(20.0), receiver=receiver),
             "thesis_bandwidth": simulate_modes(np.random.default_rng(seed), trajectory="circle", rate_hz=20.0,
-                                               duration=100.0)}
+                                               duration=100.0, receiver=receiver)}
 
 
 def _lag(run: ModeRun, x: np.ndarray) -> float:
@@ -360,18 +387,18 @@ def _mean_nis(run: ModeRun) -> float:
     return float(np.nanmean(np.where(run.used, run.nis, np.nan)))
 
 
-def delay_metrics(seed: int = 1) -> dict:
+def delay_metrics(seed: int = 1, receiver: str = "gaussian") -> dict:
     """Circle of 1 m radius at 0.25 m/s, 20 Hz receiver: delay of the estimated velocity behind the
     true velocity at the loop's update times (thesis 0.2–0.3 s, Figures 2-5/2-6).
 
     The time-stamped filter runs with the process noise of the turn (:func:`turn_accel_psd`) and, for
     comparison, with the thesis's bandwidth (``timestamped_thesis_bandwidth``), which is too small
     for the turn: its NIS says so and its gate rejects and resets."""
-    return _delay(seed)[0]
+    return _delay(seed, receiver)[0]
 
 
-def _delay(seed: int) -> tuple[dict, dict[str, ModeRun]]:
-    runs = _delay_runs(seed)
+def _delay(seed: int, receiver: str = "gaussian") -> tuple[dict, dict[str, ModeRun]]:
+    runs = _delay_runs(seed, receiver)
     run = runs["turn"]
     g = est.steady_state_gains()
     w = SPEED / CIRCLE_RADIUS
@@ -382,7 +409,7 @@ def _delay(seed: int) -> tuple[dict, dict[str, ModeRun]]:
     peak_tb, rms_tb = _peak_rms(_velocity_errors_pct(runs["thesis_bandwidth"]))
     peak["timestamped_thesis_bandwidth"] = peak_tb["timestamped"]
     rms["timestamped_thesis_bandwidth"] = rms_tb["timestamped"]
-    return {"radius_m": CIRCLE_RADIUS, "speed_m_s": SPEED, "timestamped_accel_psd": turn_accel_psd(20.0),
+    return {"radius_m": CIRCLE_RADIUS, "speed_m_s": SPEED, "receiver": receiver, "timestamped_accel_psd": turn_accel_psd(20.0),
             "velocity_lag_s": {"thesis": _lag(run, run.thesis_x),
                                "thesis_predicted": float(-np.angle(h / (1j * w)) / w) + age,
                                "timestamped": _lag(run, run.ts_x),
@@ -392,8 +419,8 @@ def _delay(seed: int) -> tuple[dict, dict[str, ModeRun]]:
             "late_period_fraction": late_period_fraction(run.periods)}, runs
 
 
-def run_delay(out=None, seed: int = 1) -> int:
-    m, runs = _delay(seed)
+def run_delay(out=None, seed: int = 1, receiver: str = "gaussian") -> int:
+    m, runs = _delay(seed, receiver)
     o = Output(out)
     o.add_metrics(m)
     lag = m["velocity_lag_s"]
