@@ -148,7 +148,7 @@ def predict(state: TrackState, t, accel_psd: float) -> tuple[np.ndarray, np.ndar
 
 
 @njit(cache=True, nogil=True)
-def _update_kernel(t, x, P, n_out, sort, order, st, sz, sR, q, gate, reset_after, v0, status, nis, Pp):
+def _update_kernel(t, x, P, n_out, sort, order, st, sz, sR, q, gate, reset_after, v0, status, nis):
     n_r, n_k = st.shape
     for r in range(n_r):
         for kk in range(n_k):
@@ -169,29 +169,31 @@ def _update_kernel(t, x, P, n_out, sort, order, st, sz, sR, q, gate, reset_after
                 continue
             if not init:
                 dt = ts - t[r]
-                # predict: Pp = F P Fᵀ + Q(dt), F = [[I, dt I], [0, I]]
-                for i in range(4):
-                    for j in range(4):
-                        Pp[i, j] = P[r, i, j]
-                for i in range(2):
-                    for j in range(4):
-                        Pp[i, j] += dt * Pp[i + 2, j]
-                for i in range(4):
-                    for j in range(2):
-                        Pp[i, j] += dt * Pp[i, j + 2]
-                for i in range(2):
-                    Pp[i, i] += q * dt * dt * dt / 3.0
-                    Pp[i, i + 2] += q * dt * dt / 2.0
-                    Pp[i + 2, i] += q * dt * dt / 2.0
-                    Pp[i + 2, i + 2] += q * dt
+                # predict: Pp = F P Fᵀ + Q(dt), F = [[I, dt I], [0, I]], on the 10 entries of a symmetric P
+                qd1 = q * dt
+                qd2 = 0.5 * q * dt * dt
+                qd3 = q * dt * dt * dt / 3.0
+                a00, a01, a02, a03 = P[r, 0, 0], P[r, 0, 1], P[r, 0, 2], P[r, 0, 3]
+                a11, a12, a13 = P[r, 1, 1], P[r, 1, 2], P[r, 1, 3]
+                a22, a23, a33 = P[r, 2, 2], P[r, 2, 3], P[r, 3, 3]
+                b00 = a00 + 2.0 * dt * a02 + dt * dt * a22 + qd3
+                b01 = a01 + dt * (a03 + a12) + dt * dt * a23
+                b11 = a11 + 2.0 * dt * a13 + dt * dt * a33 + qd3
+                b02 = a02 + dt * a22 + qd2
+                b03 = a03 + dt * a23
+                b12 = a12 + dt * a23
+                b13 = a13 + dt * a33 + qd2
+                b22 = a22 + qd1
+                b23 = a23
+                b33 = a33 + qd1
                 xp0 = x[r, 0] + dt * x[r, 2]
                 xp1 = x[r, 1] + dt * x[r, 3]
                 # innovation and its covariance S = H Pp Hᵀ + R
                 e0 = z0 - xp0
                 e1 = z1 - xp1
-                s00 = Pp[0, 0] + r00
-                s01 = 0.5 * (Pp[0, 1] + Pp[1, 0]) + r01
-                s11 = Pp[1, 1] + r11
+                s00 = b00 + r00
+                s01 = b01 + r01
+                s11 = b11 + r11
                 det = s00 * s11 - s01 * s01
                 if not (det > 0.0):
                     status[r, k] = 3
@@ -210,20 +212,33 @@ def _update_kernel(t, x, P, n_out, sort, order, st, sz, sR, q, gate, reset_after
                     status[r, k] = 2
                 else:
                     n_out[r] = 0
-                    # K = Pp Hᵀ S⁻¹ (4×2); x = xp + K e; P = Pp − K H Pp
-                    x[r, 0] = xp0
-                    x[r, 1] = xp1
-                    for i in range(4):
-                        k0 = Pp[i, 0] * i00 + Pp[i, 1] * i01
-                        k1 = Pp[i, 0] * i01 + Pp[i, 1] * i11
-                        x[r, i] += k0 * e0 + k1 * e1
-                        for j in range(4):
-                            P[r, i, j] = Pp[i, j] - k0 * Pp[0, j] - k1 * Pp[1, j]
-                    for i in range(4):
-                        for j in range(i + 1, 4):
-                            m = 0.5 * (P[r, i, j] + P[r, j, i])
-                            P[r, i, j] = m
-                            P[r, j, i] = m
+                    # K = Pp Hᵀ S⁻¹ (4×2), rows [Pp_i0, Pp_i1] S⁻¹; x = xp + K e; P = Pp − K H Pp
+                    k00, k01 = b00 * i00 + b01 * i01, b00 * i01 + b01 * i11
+                    k10, k11 = b01 * i00 + b11 * i01, b01 * i01 + b11 * i11
+                    k20, k21 = b02 * i00 + b12 * i01, b02 * i01 + b12 * i11
+                    k30, k31 = b03 * i00 + b13 * i01, b03 * i01 + b13 * i11
+                    x[r, 0] = xp0 + k00 * e0 + k01 * e1
+                    x[r, 1] = xp1 + k10 * e0 + k11 * e1
+                    x[r, 2] += k20 * e0 + k21 * e1
+                    x[r, 3] += k30 * e0 + k31 * e1
+                    # row j of H Pp is [Pp_0j] and [Pp_1j]
+                    c00 = b00 - k00 * b00 - k01 * b01
+                    c01 = b01 - k00 * b01 - k01 * b11
+                    c02 = b02 - k00 * b02 - k01 * b12
+                    c03 = b03 - k00 * b03 - k01 * b13
+                    c11 = b11 - k10 * b01 - k11 * b11
+                    c12 = b12 - k10 * b02 - k11 * b12
+                    c13 = b13 - k10 * b03 - k11 * b13
+                    c22 = b22 - k20 * b02 - k21 * b12
+                    c23 = b23 - k20 * b03 - k21 * b13
+                    c33 = b33 - k30 * b03 - k31 * b13
+                    P[r, 0, 0], P[r, 1, 1], P[r, 2, 2], P[r, 3, 3] = c00, c11, c22, c33
+                    P[r, 0, 1] = P[r, 1, 0] = c01
+                    P[r, 0, 2] = P[r, 2, 0] = c02
+                    P[r, 0, 3] = P[r, 3, 0] = c03
+                    P[r, 1, 2] = P[r, 2, 1] = c12
+                    P[r, 1, 3] = P[r, 3, 1] = c13
+                    P[r, 2, 3] = P[r, 3, 2] = c23
                     t[r] = ts
                     status[r, k] = 0
             if init:
@@ -277,7 +292,7 @@ def update(state: TrackState, t, position, covariance, accel_psd: float, *, vali
     tt, x, P, n_out = state.t.copy(), state.x.copy(), state.P.copy(), state.n_outliers.copy()
     status = np.full(ts.shape, SampleStatus.EMPTY, dtype=np.int8)
     nis = np.full(ts.shape, np.nan)
-    _update_kernel(tt, x, P, n_out, sort, order.astype(np.int64, copy=False), ts, pos, cov, q, gate, int(reset_after), v0, status, nis, np.empty((4, 4)))
+    _update_kernel(tt, x, P, n_out, sort, order.astype(np.int64, copy=False), ts, pos, cov, q, gate, int(reset_after), v0, status, nis)
     return TrackState(t=tt, x=x, P=P, n_outliers=n_out), UpdateReport(status=status, nis=nis)
 
 
