@@ -97,3 +97,34 @@ def test_bad_arguments():
     with pytest.raises(ValueError, match="form"):
         frequency_response(steady_state_gains(), [1.0], form="future")
     assert isinstance(steady_state_gains(), SteadyStateGains)
+
+
+def test_covariance_in_state_layout_matches_the_scaled_problem():
+    sigma2 = 2.5e-7
+    g = steady_state_gains(0.2, 1.0, 0.1)
+    c = g.covariance(sigma2)
+    scaled = steady_state_gains(0.2, 1.0 * sigma2 / 0.1, sigma2).p_plus
+    np.testing.assert_allclose(c[np.ix_([0, 2], [0, 2])], scaled, rtol=1e-8)
+    np.testing.assert_allclose(c[np.ix_([1, 3], [1, 3])], scaled, rtol=1e-8)
+    assert c[0, 1] == c[0, 3] == c[2, 3] == 0.0
+
+
+def test_fixed_gain_filter_error_variance_matches_p_plus():
+    """Monte Carlo of the model of eq. 2.1–2.2 through the fixed-gain filter: the estimation error's
+    covariance is P⁺ (bounds: relative standard error of a variance, sqrt(2/n), times 4)."""
+    rng = np.random.default_rng(7)
+    g = steady_state_gains(0.2, 1.0, 0.1)
+    r, n = 2000, 200
+    truth = np.zeros((r, 2))            # (p, v) of axis x only; axis y is a copy of the same process
+    x = np.zeros((r, 4))
+    errs = []
+    for k in range(n):
+        y = truth[:, 0] + rng.normal(size=r) * np.sqrt(0.1)
+        x_hat, x = fixed_step(x, np.column_stack([y, y]), np.ones(r, bool), g)
+        if k >= 50:
+            errs.append(x_hat[:, [0, 2]] - truth)
+        truth = np.column_stack([truth[:, 0] + 0.2 * truth[:, 1], truth[:, 1] + rng.normal(size=r)])
+    e = np.concatenate(errs)
+    cov = np.cov(e.T)
+    n_eff = len(errs) * r / 20          # successive errors are correlated; 20 steps is generous
+    np.testing.assert_allclose(cov, g.p_plus, rtol=4 * np.sqrt(2 / n_eff), atol=0.02 * g.p_plus.max())

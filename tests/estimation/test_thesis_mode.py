@@ -92,3 +92,14 @@ def test_filter_velocity_spikes_in_thesis_mode():
     err = np.abs(v[:, 50:] - 0.25) / 0.25
     # a skipped 5 Hz sample is an innovation of one period's travel (0.05 m): Lc_v · 0.05 m/s at least
     assert err.max() > 0.9 * G.lc[1] * 0.05 / 0.25
+
+
+def test_loop_waits_for_its_first_sample():
+    s = thesis_loop_new(2)
+    pos = np.array([[np.nan, np.nan], [1.0, 2.0]])
+    s, tick = thesis_loop_tick(s, 0.0, np.array([np.nan, 0.0]), pos, G)
+    assert tick.ran.tolist() == [False, True]
+    assert np.isnan(s.t_last[0]) and np.isnan(tick.x_hat[0]).all()
+    # a later call without a new sample (NaN) propagates only
+    s, tick = thesis_loop_tick(s, 0.2, np.array([np.nan, np.nan]), np.full((2, 2), np.nan), G)
+    assert tick.ran.tolist() == [False, True] and tick.took.tolist() == [False, False]

@@ -217,3 +217,10 @@ def test_bad_arguments():
         update(s, np.zeros((2, 1)), np.zeros((2, 1, 2)), np.zeros((2, 1, 3, 3)), Q)
     with pytest.raises(ValueError, match="n_rovers"):
         track_new(0)
+
+
+def test_gate_threshold_closed_form():
+    for p in (0.9, 0.99, 0.9999):
+        assert gate_threshold(p, 2) == pytest.approx(-2 * np.log(1 - p), rel=1e-12)
+    with pytest.raises(ValueError, match="probability"):
+        gate_threshold(1.0)

@@ -61,6 +61,17 @@ class SteadyStateGains:
     p_minus: np.ndarray
     p_plus: np.ndarray
 
+    def covariance(self, measurement_var: float) -> np.ndarray:
+        """Steady-state covariance of the current estimate x̂ in the state layout ``[px, py, vx, vy]``,
+        shape (4, 4), for measurements of variance ``measurement_var`` (m²) per axis: ``P⁺ σ²/Rk``
+        (eq. 2.10), which holds when the true process noise is ``Qk σ²/Rk`` — the thesis's ratio.
+        Its velocity block feeds :func:`heading_from_velocity` in thesis mode."""
+        scale = positive(measurement_var, "measurement_var") / self.r
+        out = np.zeros((4, 4))
+        for a in (0, 1):
+            out[np.ix_([a, a + 2], [a, a + 2])] = self.p_plus * scale
+        return out
+
     @property
     def thesis_eq_2_12(self) -> np.ndarray:
         """``A⁻¹ (P⁺ Cᵀ Rk⁻¹)``: what eq. 2.12 gives when applied to eq. 2.11 as the thesis does.
