@@ -1,5 +1,6 @@
 import json
 
+import numpy as np
 import pytest
 
 from roverbed.cli import main
@@ -40,6 +41,12 @@ def test_delay_matches_the_frequency_response_and_the_thesis_range():
     assert lag["thesis"] == pytest.approx(lag["thesis_predicted"], abs=0.03)
     assert 0.2 < lag["thesis"] < 0.35
     assert m["mean_nis"]["timestamped_thesis_bandwidth"] > m["mean_nis"]["timestamped"]
+    # on a circle a velocity delayed by τ points ω τ behind: the heading error is mostly that lag
+    w = m["speed_m_s"] / m["radius_m"]
+    for mode in ("thesis", "timestamped"):
+        lag_deg = np.degrees(w * lag[mode])
+        noise = m["heading_sigma_deg"][mode]
+        assert lag_deg <= m["heading_rms_error_deg"][mode] <= np.hypot(lag_deg, 3 * noise)
 
 
 def test_bad_input_exits_2(capsys):

@@ -15,7 +15,6 @@ write ``metrics.json`` and the figures under ``--out``.
 
 from __future__ import annotations
 
-import logging
 from dataclasses import dataclass
 
 import numpy as np
@@ -26,8 +25,6 @@ from ..sim.scheduling import THESIS_SCHEDULE, LoopSchedule, late_period_fraction
 
 __all__ = ["SIGMA", "SPEED", "ModeRun", "simulate_modes", "bode_metrics", "periods_metrics", "velocity_metrics",
            "spikes_metrics", "delay_metrics", "turn_accel_psd", "run_bode", "run_periods", "run_velocity", "run_spikes", "run_delay"]
-
-log = logging.getLogger(__name__)
 
 SIGMA = 0.5e-3
 """Receiver position noise per axis, m (thesis 1.1.5: 0.58 mm and 0.13 mm; 0.5 mm both axes here)."""
@@ -57,8 +54,10 @@ class ModeRun:
     """Both modes on the same samples and loop. Shapes: ``ticks`` (R, T) loop update times;
     ``truth_v`` (R, T, 2) true velocity at the ticks; ``thesis_x`` (R, T, 4) thesis-mode estimate;
     ``thesis_took`` (R, T); ``read_t`` (R, T) and ``read_z`` (R, T, 2) the latest sample at each tick;
-    ``ts_x`` (R, T, 4) and ``ts_vel_sigma`` (R, T) time-stamped prediction to each tick; ``sample_t``
-    (R, N) and ``nis`` / ``used`` (R, N) per sample; ``rate_hz`` the receiver rate."""
+    ``ts_x`` (R, T, 4), ``ts_vel_sigma`` (R, T) and ``ts_vel_cov`` (R, T, 2, 2) the time-stamped
+    prediction to each tick; ``sample_t`` (R, N) and ``nis`` / ``used`` (R, N) per sample;
+    ``periods`` (R, T − 1) the loop's periods; ``rate_hz`` the receiver rate; ``sigma`` the samples'
+    noise per axis (m)."""
 
     ticks: np.ndarray
     truth_v: np.ndarray
@@ -68,11 +67,13 @@ class ModeRun:
     read_z: np.ndarray
     ts_x: np.ndarray
     ts_vel_sigma: np.ndarray
+    ts_vel_cov: np.ndarray
     sample_t: np.ndarray
     nis: np.ndarray
     used: np.ndarray
     periods: np.ndarray
     rate_hz: float
+    sigma: float
 
     def differenced_velocity(self) -> np.ndarray:
         """Consecutive read samples differenced and divided by the nominal 0.2 s, as the thesis did
@@ -125,7 +126,7 @@ def simulate_modes(rng: np.random.Generator, *, trajectory: str = "line", rate_h
     tr = est.track_new(n_rovers)
     k_prev = np.full(n_rovers, -1)
     k_max = int(np.ceil(0.5 * rate_hz)) + 2
-    out = {name: [] for name in ("thesis_x", "took", "read_t", "read_z", "ts_x", "ts_sig")}
+    out = {name: [] for name in ("thesis_x", "took", "read_t", "read_z", "ts_x", "ts_sig", "ts_cov")}
     nis = np.full((n_rovers, n_samples), np.nan)
     used = np.zeros((n_rovers, n_samples), bool)
     for j in range(n_ticks):
@@ -150,10 +151,12 @@ def simulate_modes(rng: np.random.Generator, *, trajectory: str = "line", rate_h
         out["read_z"].append(z[rows, k])
         out["ts_x"].append(x)
         out["ts_sig"].append(np.sqrt(P[:, 2, 2] + P[:, 3, 3]))
+        out["ts_cov"].append(P[:, 2:, 2:])
     o = {key: np.stack(v, axis=1) for key, v in out.items()}
     return ModeRun(ticks=ticks, truth_v=truth(ticks)[1], thesis_x=o["thesis_x"], thesis_took=o["took"],
                    read_t=o["read_t"], read_z=o["read_z"], ts_x=o["ts_x"], ts_vel_sigma=o["ts_sig"],
-                   sample_t=sample_t, nis=nis, used=used, periods=np.diff(ticks, axis=1), rate_hz=rate_hz)
+                   ts_vel_cov=o["ts_cov"], sample_t=sample_t, nis=nis, used=used, periods=np.diff(ticks, axis=1),
+                   rate_hz=rate_hz, sigma=sigma)
 
 
 WARMUP_S = 10.0
@@ -409,7 +412,19 @@ def _delay(seed: int, receiver: str = "gaussian") -> tuple[dict, dict[str, ModeR
     peak_tb, rms_tb = _peak_rms(_velocity_errors_pct(runs["thesis_bandwidth"]))
     peak["timestamped_thesis_bandwidth"] = peak_tb["timestamped"]
     rms["timestamped_thesis_bandwidth"] = rms_tb["timestamped"]
-    return {"radius_m": CIRCLE_RADIUS, "speed_m_s": SPEED, "receiver": receiver, "timestamped_accel_psd": turn_accel_psd(20.0),
+    # heading from velocity: predicted σ against the error, which on a circle also carries the lag
+    true_h = np.arctan2(run.truth_v[..., 1], run.truth_v[..., 0])
+    th_cov = np.broadcast_to(g.covariance(run.sigma ** 2)[2:, 2:], run.ts_vel_cov.shape)
+    heading = {"thesis": est.heading_from_velocity(run.thesis_x[..., 2:], th_cov),
+               "timestamped": est.heading_from_velocity(run.ts_x[..., 2:], run.ts_vel_cov)}
+    head = {
+        "heading_sigma_deg": {k: float(np.degrees(np.mean(h.sigma[keep]))) for k, h in heading.items()},
+        "heading_rms_error_deg": {k: float(np.degrees(np.sqrt(np.mean(np.angle(np.exp(1j * (h.heading - true_h)))[keep] ** 2))))
+                                  for k, h in heading.items()},
+        "heading_min_trusted_speed_m_s": {"thesis": float(est.min_trusted_speed(th_cov[0, 0])),
+                                          "timestamped": float(np.mean(est.min_trusted_speed(run.ts_vel_cov[keep])))},
+    }
+    return {"radius_m": CIRCLE_RADIUS, "speed_m_s": SPEED, "receiver": receiver, **head, "timestamped_accel_psd": turn_accel_psd(20.0),
             "velocity_lag_s": {"thesis": _lag(run, run.thesis_x),
                                "thesis_predicted": float(-np.angle(h / (1j * w)) / w) + age,
                                "timestamped": _lag(run, run.ts_x),
@@ -433,6 +448,10 @@ def run_delay(out=None, seed: int = 1, receiver: str = "gaussian") -> int:
                        header=("velocity lag", "s", "mean NIS (2 if consistent)")))
     print("thesis: between 0.2 and 0.3 s")
     _print_modes(m)
+    print(format_table([(k, m["heading_sigma_deg"][k], m["heading_rms_error_deg"][k],
+                         m["heading_min_trusted_speed_m_s"][k]) for k in ("thesis", "timestamped")],
+                       header=("heading from velocity", "predicted σ, deg", "RMS error, deg (lag included)",
+                               "trusted above, m/s (σ ≤ 5°)")))
     if o.dir is not None:
         from ..analysis import estimator_figures as figs
         o.save_figure(figs.delay_figure(runs["turn"]), "fig2_5_6_delay")
