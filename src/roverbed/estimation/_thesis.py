@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from ._gains import THESIS_PERIOD, SteadyStateGains
+from ._gains import SteadyStateGains
 from ._model import POS, VEL, array
 
 __all__ = ["fixed_step", "prediction_step", "ThesisLoopState", "ThesisTick", "thesis_loop_new", "thesis_loop_tick",
@@ -120,9 +120,11 @@ def thesis_loop_tick(state: ThesisLoopState, t_now, latest_t, latest_pos, gains:
     r = len(state)
     t_now = np.ascontiguousarray(np.broadcast_to(np.asarray(t_now, dtype=float), (r,)))
     latest_t = np.ascontiguousarray(np.broadcast_to(np.asarray(latest_t, dtype=float), (r,)))
-    latest_pos = array(latest_pos, "latest_pos", (2,), 2)
+    latest_pos = np.ascontiguousarray(array(latest_pos, "latest_pos", (2,), 2))
     if latest_pos.shape[0] != r:
         raise ValueError(f"Expected `latest_pos` to have shape ({r}, 2), got {latest_pos.shape}.")
+    if not (np.isfinite(tolerance) and tolerance >= 0):
+        raise ValueError(f"Expected `tolerance` to be finite and ≥ 0, got {tolerance!r}.")
     x_pred, x_hat = state.x_pred.copy(), state.x_hat.copy()
     t_last, sample_t = state.t_last.copy(), state.sample_t.copy()
     ran = np.zeros(r, dtype=bool)
