@@ -224,3 +224,16 @@ def test_gate_threshold_closed_form():
         assert gate_threshold(p, 2) == pytest.approx(-2 * np.log(1 - p), rel=1e-12)
     with pytest.raises(ValueError, match="probability"):
         gate_threshold(1.0)
+
+
+def test_late_sample_is_used_at_its_own_stamp():
+    """Delivered after the control loop already asked for a later time, but newer than the last used
+    sample: it is used at its stamp, exactly as if it had arrived on time."""
+    rng = np.random.default_rng(12)
+    t, z, cov = _irregular_samples(rng, 1, 6)
+    s, _ = update(track_new(1), t[:, :5], z[:, :5], cov[:, :5], Q)
+    predict(s, t[0, 5] + 1.0, Q)                      # the loop ran on; the filter does not move
+    s, rep = update(s, t[:, 5:], z[:, 5:], cov[:, 5:], Q)
+    assert rep.status[0, 0] == SampleStatus.ACCEPTED
+    tr, xr, _ = _reference(t[0], z[0], cov[0], Q)
+    np.testing.assert_allclose(s.x[0], xr, rtol=1e-9, atol=1e-12)
