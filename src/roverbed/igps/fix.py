@@ -266,7 +266,11 @@ def _weights(room: Room, B: int, sigma, angle_cov) -> np.ndarray:
         C = np.asarray(angle_cov, dtype=float)
         if C.shape[-2:] != (2, 2):
             raise ValueError(f"Expected `angle_cov` to have shape (..., {M}, 2, 2), got {C.shape}.")
-        C = np.broadcast_to(C, (B, M, 2, 2))
+        try:
+            C = np.broadcast_to(C, (B, M, 2, 2))
+        except ValueError:
+            raise ValueError(f"Expected `angle_cov` to have shape (..., {M}, 2, 2) broadcastable to "
+                             f"({B}, {M}, 2, 2), got {C.shape}.") from None
         det = C[..., 0, 0] * C[..., 1, 1] - C[..., 0, 1] * C[..., 1, 0]
         if not np.all(det > 0):
             raise ValueError("`angle_cov` must be positive definite")
@@ -275,7 +279,12 @@ def _weights(room: Room, B: int, sigma, angle_cov) -> np.ndarray:
         W[..., 1, 1] = C[..., 0, 0] / det
         W[..., 0, 1] = W[..., 1, 0] = -C[..., 0, 1] / det
         return W
-    s = np.broadcast_to(np.asarray(sigma, dtype=float), (B, M)) if np.ndim(sigma) else np.full((B, M), float(sigma))
+    s = np.asarray(sigma, dtype=float)
+    try:
+        s = np.broadcast_to(s, (B, M))
+    except ValueError:
+        raise ValueError(f"Expected `sigma` to be a number or an array broadcastable to ({B}, {M}), "
+                         f"got shape {s.shape}.") from None
     if not np.all(s > 0):
         raise ValueError("`sigma` must be positive")
     W = np.zeros((B, M, 2, 2))
@@ -326,6 +335,10 @@ def solve_fixes(room: Room, sweep: np.ndarray, *, sigma: float | np.ndarray = 5e
         raise ValueError(f"Expected `sweep` to have shape (B, {M}, 2), got {s.shape}.")
     if not 0 < false_alarm < 1:
         raise ValueError("`false_alarm` must be in (0, 1)")
+    if not max_position_std > 0:
+        raise ValueError("`max_position_std` must be positive")
+    if isinstance(iterations, bool) or not isinstance(iterations, (int, np.integer)) or iterations < 0:
+        raise ValueError(f"`iterations` must be a non-negative integer, got {iterations!r}")
     B = s.shape[0]
     W = _weights(room, B, sigma, angle_cov)
     pos = np.empty((B, 3))
