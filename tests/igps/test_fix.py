@@ -210,12 +210,29 @@ def test_near_the_baseline_no_wrong_fix_with_small_covariance(truth):
     assert set(np.unique(res.status[~res.ok])) <= {FixStatus.DEGENERATE, FixStatus.INCONSISTENT, FixStatus.BEHIND}
     ok = res.ok
     d2 = _mahalanobis2(res.position[ok] - pts[ok], res.covariance[ok])
-    assert np.max(d2) < chi2.isf(1e-6 / ok.sum(), 3) * 1.5  # with room for the bound's curvature near degeneracy
+    assert np.max(d2) < chi2.isf(1e-6 / ok.sum(), 3)  # union bound: 1e-6 for the whole batch
     assert np.all(np.trace(res.covariance[ok], axis1=1, axis2=2) <= 0.05**2)
     assert np.all(~ok[crb_trace > 4 * 0.05**2])
     easy = crb_trace < 0.25 * 0.05**2
     assert easy.sum() > 1000 and (~ok[easy]).sum() <= 2
     assert (~ok).sum() > 1000  # the test does reach the degenerate region
+
+
+def test_on_the_baseline_with_the_refusal_disabled_the_covariance_covers_the_error(truth):
+    """max_position_std far above the room: fixes on (or within 1e-8 m of) the baseline come back, but with a
+    covariance that covers the error. For e ~ N(0, C), |e|² ≤ λmax·χ²(3) ≤ trace(C)·χ²(3)."""
+    room = default_room()
+    base = np.array([(x, d, 1.8) for x in (2.5, 5.0, 7.5) for d in (0.0, 1e-8, 1e-6, 1e-4)])
+    reps = 300
+    pts = np.repeat(base, reps, axis=0)
+    rng = np.random.default_rng(31)
+    res = solve_fixes(room, sweep_angles(room, pts) + rng.normal(0.0, SIGMA, (len(pts), 2, 2)), sigma=SIGMA,
+                      false_alarm=1e-6, max_position_std=1e3)
+    ok = res.ok
+    assert ok.sum() > 0.5 * len(pts)
+    err2 = np.sum((res.position[ok] - pts[ok]) ** 2, axis=1)
+    assert np.max(err2 / np.trace(res.covariance[ok], axis1=1, axis2=2)) < chi2.isf(1e-6 / ok.sum(), 3)
+    assert np.all(np.isnan(res.position[~ok]))
 
 
 def test_three_transmitters_resolve_a_point_on_a_baseline(truth):
@@ -302,8 +319,9 @@ def test_two_transmitters_with_a_gross_error_are_inconsistent(truth, fans):
         gross[np.arange(n), rng.integers(0, 2, n)] = 0.0
     sweep[np.arange(n), rng.integers(0, 2, n)] += gross
     res = solve_fixes(room, sweep, sigma=SIGMA)
-    assert np.all(np.isin(res.status, [FixStatus.INCONSISTENT, FixStatus.BEHIND]))
-    assert (res.status == FixStatus.INCONSISTENT).mean() > 0.9
+    # the two-transmitter residual has one degree of freedom; a gross error ≥ 1000σ fails the gate unless it lies
+    # almost exactly along the position's own directions, which these random errors do not
+    np.testing.assert_array_equal(res.status, FixStatus.INCONSISTENT)
     assert np.all(np.isnan(res.position)) and not np.any(res.used)
 
 
