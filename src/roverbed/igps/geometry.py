@@ -100,6 +100,14 @@ def _points(points: np.ndarray, name: str = "points") -> np.ndarray:
     return p
 
 
+def _per_fan(room: Room, values: np.ndarray, name: str) -> np.ndarray:
+    """``values`` as floats of shape (..., M, 2); a shape that does not say which transmitter and fan is refused."""
+    v = np.asarray(values, dtype=float)
+    if v.ndim < 2 or v.shape[-2:] != (len(room), 2):
+        raise ValueError(f"Expected `{name}` to have shape (..., {len(room)}, 2), got {v.shape}.")
+    return v
+
+
 def sweep_angles(room: Room, points: np.ndarray) -> np.ndarray:
     """Sweep angles of receivers at ``points`` (..., 3): shape (..., M, 2), radians in [0, 2π), NaN outside coverage."""
     p = _points(points)
@@ -122,13 +130,13 @@ def sweep_angles_local(room: Room, local: np.ndarray) -> np.ndarray:
 
 def timings_from_sweep(room: Room, sweep: np.ndarray) -> np.ndarray:
     """Strobe-to-pulse times (s) from sweep angles (..., M, 2)."""
-    s = np.asarray(sweep, dtype=float)
+    s = _per_fan(room, sweep, "sweep")
     return np.mod(s, TWO_PI) / (TWO_PI * room.spin_hz[:, None])
 
 
 def sweep_from_timings(room: Room, timings: np.ndarray) -> np.ndarray:
     """Sweep angles (rad, in [0, 2π)) from strobe-to-pulse times (..., M, 2)."""
-    t = np.asarray(timings, dtype=float)
+    t = _per_fan(room, timings, "timings")
     return np.mod(TWO_PI * room.spin_hz[:, None] * t, TWO_PI)
 
 
@@ -143,7 +151,7 @@ def _head_vectors(v0: np.ndarray, sweep: np.ndarray) -> np.ndarray:
 
 def fan_normals(room: Room, sweep: np.ndarray) -> np.ndarray:
     """Room-frame fan-plane normals N_ij (eq. 1.2) from sweep angles (..., M, 2) → (..., M, 2, 3)."""
-    local = _head_vectors(room.normals0, np.asarray(sweep, dtype=float))
+    local = _head_vectors(room.normals0, _per_fan(room, sweep, "sweep"))
     return np.einsum("mab,...mjb->...mja", room.matrices, local)
 
 
@@ -152,7 +160,7 @@ def directions_from_sweep(room: Room, sweep: np.ndarray) -> np.ndarray:
 
     The line common to both fan planes, oriented to the fans' side (the half-planes).
     """
-    sweep = np.asarray(sweep, dtype=float)
+    sweep = _per_fan(room, sweep, "sweep")
     n = _head_vectors(room.normals0, sweep)
     f = _head_vectors(room.rays0, sweep)
     d = np.cross(n[..., 0, :], n[..., 1, :])
@@ -171,8 +179,13 @@ def azel_from_sweep(room: Room, sweep: np.ndarray) -> tuple[np.ndarray, np.ndarr
 
 def sweep_from_azel(room: Room, azimuth: np.ndarray, elevation: np.ndarray) -> np.ndarray:
     """Sweep angles (..., M, 2) of receivers seen at azimuth, elevation (..., M) in the transmitter frames."""
-    az = np.asarray(azimuth, dtype=float)
-    el = np.asarray(elevation, dtype=float)
+    try:
+        az, el = np.broadcast_arrays(np.asarray(azimuth, dtype=float), np.asarray(elevation, dtype=float))
+    except ValueError:
+        raise ValueError(f"Expected `azimuth` and `elevation` to broadcast together, got shapes "
+                         f"{np.shape(azimuth)} and {np.shape(elevation)}.") from None
+    if az.ndim < 1 or az.shape[-1] != len(room):
+        raise ValueError(f"Expected `azimuth` and `elevation` to have shape (..., {len(room)}), got {az.shape}.")
     local = np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)], axis=-1)
     return sweep_angles_local(room, local)
 
@@ -186,6 +199,9 @@ def angle_jacobian(room: Room, points: np.ndarray, sweep: np.ndarray | None = No
     p = _points(points)
     if sweep is None:
         sweep = sweep_angles(room, p)
+    elif np.shape(sweep) != p.shape[:-1] + (len(room), 2):
+        raise ValueError(f"Expected `sweep` to have shape {p.shape[:-1] + (len(room), 2)} (the points' batch "
+                         f"shape, then {len(room)}, 2), got {np.shape(sweep)}.")
     N = fan_normals(room, sweep)
     axis = room.spin_axes[:, None, :]
     rel = p[..., None, :] - room.positions  # (..., M, 3)
