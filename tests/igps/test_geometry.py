@@ -274,3 +274,23 @@ def test_bad_shapes_raise_value_error_naming_the_argument(truth):
         angle_jacobian(room, np.zeros((5, 4)))
     with pytest.raises(ValueError, match="`local`"):
         sweep_angles_local(room, np.zeros((5, N_TX + 1, 3)))
+    # sweep-shaped arguments must say which transmitter and fan: (..., M, 2); a bare (2,) is not broadcast
+    for bad in (np.zeros(2), np.zeros((N_TX, 3)), np.zeros((4, N_TX + 1, 2))):
+        with pytest.raises(ValueError, match="`sweep`"):
+            timings_from_sweep(room, bad)
+        with pytest.raises(ValueError, match="`sweep`"):
+            fan_normals(room, bad)
+        with pytest.raises(ValueError, match="`sweep`"):
+            azel_from_sweep(room, bad)
+        with pytest.raises(ValueError, match="`sweep`"):
+            directions_from_sweep(room, bad)
+        with pytest.raises(ValueError, match="`timings`"):
+            sweep_from_timings(room, bad)
+    with pytest.raises(ValueError, match="`sweep`"):
+        angle_jacobian(room, np.zeros((5, 3)), np.zeros((4, N_TX, 2)))
+    with pytest.raises(ValueError, match="`azimuth`"):
+        sweep_from_azel(room, np.zeros(N_TX + 1), np.zeros(N_TX + 1))
+    with pytest.raises(ValueError, match="`azimuth` and `elevation`"):
+        sweep_from_azel(room, np.zeros((3, N_TX)), np.zeros((4, N_TX)))
+    # broadcasting azimuth against elevation is fine
+    assert sweep_from_azel(room, np.zeros(N_TX), np.zeros((4, N_TX))).shape == (4, N_TX, 2)
