@@ -307,6 +307,22 @@ def test_one_multipath_transmitter_is_dropped(truth, name, fans):
     assert np.max(np.linalg.norm(res.position - pts, axis=1)) < 0.01
 
 
+def test_two_multipath_transmitters_of_four_give_no_fix(truth):
+    """One outlier is dropped, not two: with two corrupted transmitters every three-transmitter subset still
+    holds a gross error, so no subset passes the gate."""
+    room = _room("four")
+    n = 300
+    pts = _sample(truth, "four", n, seed=12)
+    rng = np.random.default_rng(42)
+    sweep = sweep_angles(room, pts) + rng.normal(0.0, SIGMA, (n, 4, 2))
+    pair = np.argsort(rng.random((n, 4)), axis=1)[:, :2]
+    for c in range(2):
+        sweep[np.arange(n), pair[:, c]] += rng.choice([-1.0, 1.0], (n, 2)) * rng.uniform(0.01, 0.1, (n, 2))
+    res = solve_fixes(room, sweep, sigma=SIGMA, false_alarm=1e-9)
+    np.testing.assert_array_equal(res.status, FixStatus.INCONSISTENT)
+    assert np.all(np.isnan(res.position)) and not np.any(res.used)
+
+
 @pytest.mark.parametrize("fans", ["one", "both"])
 def test_two_transmitters_with_a_gross_error_are_inconsistent(truth, fans):
     room = default_room()
@@ -365,6 +381,19 @@ def test_batch_and_single_agree(truth):
         assert len(one) == 1
         for field in ("position", "covariance", "chi2", "dof", "rms_residual", "used", "status"):
             np.testing.assert_array_equal(getattr(one, field)[0], getattr(batch, field)[k], err_msg=field)
+
+
+def test_whole_turns_do_not_change_the_fix(truth):
+    """Sweep angles are head angles: adding whole turns gives the same fix."""
+    room = _room("three")
+    pts = _sample(truth, "three", 200, seed=13)
+    sweep = sweep_angles(room, pts) + np.random.default_rng(61).normal(0.0, SIGMA, (200, 3, 2))
+    turns = 2 * np.pi * np.random.default_rng(62).integers(-3, 4, sweep.shape)
+    a = solve_fixes(room, sweep, sigma=SIGMA)
+    b = solve_fixes(room, sweep + turns, sigma=SIGMA)
+    np.testing.assert_array_equal(a.status, b.status)
+    np.testing.assert_allclose(b.position, a.position, rtol=0, atol=1e-9)
+    _assert_cov_close(b.covariance[b.ok], a.covariance[a.ok], rtol=1e-6)
 
 
 def test_result_shapes(truth):

@@ -223,6 +223,12 @@ def test_slant_shows_in_elevation_formula(truth):
         np.testing.assert_allclose(truth.wrap(s[:, 0] - az[i] - np.arcsin(k * np.tan(el[i]))), 0.0, atol=1e-10)
         np.testing.assert_allclose(truth.wrap(s[:, 1] - az[i] + np.pi / 2 + np.arcsin(k * np.tan(el[i]))), 0.0,
                                    atol=1e-10)
+        # the form ((θ1 − θ2) mod 2π) − π/2 agrees where the gap stays above −π/2, i.e. tan30°·tan e > −sin 45°
+        above = k * np.tan(el[i]) > -math.sin(math.pi / 4) + 1e-9
+        assert 0 < above.sum() < len(above)
+        modform = np.mod(s[:, 0] - s[:, 1], 2 * np.pi) - np.pi / 2
+        np.testing.assert_allclose(modform[above], 2 * np.arcsin(k * np.tan(el[i][above])), atol=1e-10)
+        np.testing.assert_allclose(modform[~above] - 2 * np.pi, 2 * np.arcsin(k * np.tan(el[i][~above])), atol=1e-10)
     # the gap grows with elevation, from −π at −60° to π at +60°: the higher the receiver, the longer between pulses
     e = np.radians(np.linspace(-59.0, 59.0, 119))
     s = sweep_from_azel(room, np.full((119, N_TX), 1.0), np.broadcast_to(e[:, None], (119, N_TX)))
@@ -258,6 +264,8 @@ def test_shapes_follow_the_batch_axes(truth):
     assert sweep_angles(room, pts[0, 0]).shape == (N_TX, 2)
     assert fan_normals(room, sweep_angles(room, pts)).shape == (4, 5, N_TX, 2, 3)
     assert angle_jacobian(room, pts).shape == (4, 5, N_TX, 2, 3)
+    # a point that is not a number is not crossed
+    assert np.all(np.isnan(sweep_angles(room, np.array([[np.nan, 0.0, 0.0], [1.0, np.inf, 2.0]]))))
     # a batch equals its elements one by one
     flat = sweep_angles(room, pts.reshape(-1, 3))
     one = np.stack([sweep_angles(room, p) for p in pts.reshape(-1, 3)])
