@@ -272,7 +272,7 @@ def _weights(room: Room, B: int, sigma, angle_cov) -> np.ndarray:
             raise ValueError(f"Expected `angle_cov` to have shape (..., {M}, 2, 2) broadcastable to "
                              f"({B}, {M}, 2, 2), got {C.shape}.") from None
         det = C[..., 0, 0] * C[..., 1, 1] - C[..., 0, 1] * C[..., 1, 0]
-        if not np.all(det > 0):
+        if not (np.all(det > 0) and np.all(C[..., 0, 0] > 0)):
             raise ValueError("`angle_cov` must be positive definite")
         W = np.empty((B, M, 2, 2))
         W[..., 0, 0] = C[..., 1, 1] / det
