@@ -427,6 +427,8 @@ def test_bad_arguments_raise_value_error_naming_them():
         solve_fixes(room, good, angle_cov=np.broadcast_to(np.eye(2) * 1e-10, (3, 2, 2)))
     with pytest.raises(ValueError, match="`angle_cov`"):
         solve_fixes(room, good, angle_cov=np.array([[1.0, 2.0], [2.0, 1.0]]))
+    with pytest.raises(ValueError, match="`angle_cov`"):
+        solve_fixes(room, good, angle_cov=-1e-10 * np.eye(2))  # det > 0, yet negative definite
     with pytest.raises(ValueError, match="`false_alarm`"):
         solve_fixes(room, good, false_alarm=1.0)
     with pytest.raises(ValueError, match="`max_position_std`"):
