@@ -8,7 +8,9 @@ of transmitter ``i`` at the head angle θ_ij for which (eq. 1.1)
 
     N_ij · (R − T_i) = 0,   N_ij = Q_i · Rz(θ_ij) · n0_j          (eq. 1.2)
 
-and ``R`` lies on the fan's side of the spin axis (the half-plane, so no mirror ambiguity).
+and ``R`` lies on the fan's side of the spin axis (the half-plane, so no mirror ambiguity). A fan with
+a conical component can sweep a receiver near the edge of its coverage twice per turn, both times on
+its half-plane; the crossing with the larger component along the fan's centre ray is returned.
 
 Writing the receiver in the transmitter frame as (ρ cos ψ, ρ sin ψ, h) and n0 = (a, b, c), the
 crossing condition is ``a cos u − b sin u = −c h / ρ`` with ``u = θ − ψ``. For the ideal fans
