@@ -129,6 +129,33 @@ def test_outside_coverage_is_nan_and_brute_force_agrees(truth):
         assert np.all(np.isnan(sweep_angles(room, on_axis)[:, i]))
 
 
+def test_conical_fans_near_their_coverage_edge(truth):
+    """Conical components of ±10° (the largest a room file allows) near the coverage edge: NaN exactly where the
+    half-plane never reaches the point; where it reaches it twice per turn, the crossing nearer the centre ray."""
+    rng = np.random.default_rng(51)
+    txs = [truth.random_tx_dict(rng, i + 1, SPINS[i], random_fans=True) for i in range(N_TX)]
+    for tx in txs:
+        for fan in tx["fans"]:
+            fan["conical_deg"] = float(rng.choice([-10.0, 10.0]))
+    room = room_from_dict({"name": "conical", "transmitter": txs})
+    pts, _, _ = _points_all(truth, txs, 80, el_max=89.0, el_min=40.0, seed=52)
+    counts = {0: 0, 1: 0, 2: 0}
+    for i, tx in enumerate(txs):
+        sweep = sweep_angles(room, pts[i])[:, i]
+        n0, f0 = truth.fan_vectors(tx)
+        local = truth.local_points(tx, pts[i])
+        for k in range(len(local)):
+            for j in range(2):
+                roots = _brute_force_roots(n0[j], f0[j], local[k])
+                counts[len(roots)] += 1
+                if not roots:
+                    assert np.isnan(sweep[k, j])
+                    continue
+                along = [(truth.rot_z(t) @ f0[j]) @ local[k] for t in roots]
+                assert abs(truth.wrap(sweep[k, j] - roots[int(np.argmax(along))])) < 1e-10
+    assert min(counts.values()) > 10, counts  # all three cases occur
+
+
 def test_timings_round_trip_and_physical_meaning(posed, truth):
     room, txs, _ = posed
     pts, _, _ = _points_all(truth, txs, 100, el_max=45.0, seed=12)
