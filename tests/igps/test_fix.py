@@ -192,7 +192,7 @@ def test_covariance_is_the_cramer_rao_bound(truth, name):
 
 # ---------------------------------------------------------------- near-degenerate and no-fix cases
 
-def test_near_the_baseline_no_wrong_fix_with_small_covariance(truth):
+def test_near_the_baseline_no_wrong_fix_with_small_covariance():
     """Receivers closing in on the line through both transmitters (default room): each fix is either accurate
     within its (growing) covariance or refused; refused where the bound exceeds max_position_std."""
     room = default_room()
@@ -218,7 +218,7 @@ def test_near_the_baseline_no_wrong_fix_with_small_covariance(truth):
     assert (~ok).sum() > 1000  # the test does reach the degenerate region
 
 
-def test_on_the_baseline_with_the_refusal_disabled_the_covariance_covers_the_error(truth):
+def test_on_the_baseline_with_the_refusal_disabled_the_covariance_covers_the_error():
     """max_position_std far above the room: fixes on (or within 1e-8 m of) the baseline come back, but with a
     covariance that covers the error. For e ~ N(0, C), |e|² ≤ λmax·χ²(3) ≤ trace(C)·χ²(3)."""
     room = default_room()
@@ -235,7 +235,7 @@ def test_on_the_baseline_with_the_refusal_disabled_the_covariance_covers_the_err
     assert np.all(np.isnan(res.position[~ok]))
 
 
-def test_three_transmitters_resolve_a_point_on_a_baseline(truth):
+def test_three_transmitters_resolve_a_point_on_a_baseline():
     room = _room("three")
     t1, t2 = np.array([0.0, 0.0, 2.5]), np.array([12.0, 0.0, 2.0])
     pts = t1 + np.linspace(0.2, 0.8, 7)[:, None] * (t2 - t1)
@@ -248,7 +248,7 @@ def test_three_transmitters_resolve_a_point_on_a_baseline(truth):
     assert np.all(res.status == FixStatus.DEGENERATE) and np.all(np.isnan(res.position))
 
 
-def test_no_fix_cases_give_status_and_nan(truth):
+def test_no_fix_cases_give_status_and_nan():
     room = default_room()
     good = sweep_angles(room, np.array([4.0, 3.0, 0.5]))
     cases = np.stack([good.copy() for _ in range(6)])
