@@ -110,7 +110,7 @@ def test_default_room_everywhere(truth):
     assert both.sum() > 5000 and seen_by_one.sum() > 20
     fixable = both & (crb_trace < 0.5 * 0.05**2)
     hopeless = both & (crb_trace > 2.0 * 0.05**2)
-    assert hopeless.sum() >= 30  # the baseline line y = 0, z = 1.8
+    assert fixable.sum() > 5000 and hopeless.sum() >= 30  # hopeless: the baseline line y = 0, z = 1.8
     assert np.all(res.status[fixable] == FixStatus.OK)
     err = np.linalg.norm(res.position - pts, axis=1)
     assert np.max(err[res.ok]) < 1e-9
