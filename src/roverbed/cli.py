@@ -122,30 +122,17 @@ def _add_estimator(sub) -> None:
     for name, text in _ESTIMATOR_COMMANDS.items():
         q = esub.add_parser(name, help=text)
         _out_arg(q), _seed_arg(q)
+        if name in ("velocity", "spikes", "delay"):
+            q.add_argument("--receiver", choices=("gaussian", "igps"), default="gaussian",
+                           help="samples: truth + 0.5 mm Gaussian noise (default), or the simulated iGPS "
+                                "receiver in the default room")
         q.set_defaults(func=_cmd_estimator)
 
 
 def _cmd_estimator(a) -> int:
     from .experiments import estimator
-    return getattr(estimator, f"run_{a.estimator_command}")(out=a.out, seed=a.seed)
-
-
-# ---------------------------------------------------------------------------------------------
-# run: the lockstep simulator (thesis 3.2-3.3)
-
-def _add_run(sub) -> None:
-    p = sub.add_parser("run", help="simulate a scenario file, record it (run.mcap) and measure it from the log")
-    p.add_argument("scenario", metavar="SCENARIO.toml", help="scenario file (see scenarios/)")
-    p.add_argument("--out", metavar="DIR", default=None,
-                   help="write DIR/run.mcap, DIR/metrics.json and PNG figures")
-    p.add_argument("--seed", type=int, default=None, help="override the scenario's seed")
-    p.add_argument("--duration", type=float, default=None, help="override the scenario's duration, s")
-    p.set_defaults(func=_cmd_run)
-
-
-def _cmd_run(a) -> int:
-    from .experiments import run
-    return run.run_scenario(a.scenario, out=a.out, seed=a.seed, duration=a.duration)
+    extra = {"receiver": a.receiver} if hasattr(a, "receiver") else {}
+    return getattr(estimator, f"run_{a.estimator_command}")(out=a.out, seed=a.seed, **extra)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -220,6 +207,24 @@ def _cmd_control_width(a) -> int:
 def _cmd_control_guidance(a) -> int:
     from .experiments import control
     return control.run_guidance(out=a.out, seed=a.seed, duration_s=a.duration, loop_hz=a.rate)
+
+
+# ---------------------------------------------------------------------------------------------
+# run: the lockstep simulator (thesis 3.2-3.3)
+
+def _add_run(sub) -> None:
+    p = sub.add_parser("run", help="simulate a scenario file, record it (run.mcap) and measure it from the log")
+    p.add_argument("scenario", metavar="SCENARIO.toml", help="scenario file (see scenarios/)")
+    p.add_argument("--out", metavar="DIR", default=None,
+                   help="write DIR/run.mcap, DIR/metrics.json and PNG figures")
+    p.add_argument("--seed", type=int, default=None, help="override the scenario's seed")
+    p.add_argument("--duration", type=float, default=None, help="override the scenario's duration, s")
+    p.set_defaults(func=_cmd_run)
+
+
+def _cmd_run(a) -> int:
+    from .experiments import run
+    return run.run_scenario(a.scenario, out=a.out, seed=a.seed, duration=a.duration)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -1,5 +1,6 @@
 import json
 
+import numpy as np
 import pytest
 
 from roverbed.cli import main
@@ -40,6 +41,12 @@ def test_delay_matches_the_frequency_response_and_the_thesis_range():
     assert lag["thesis"] == pytest.approx(lag["thesis_predicted"], abs=0.03)
     assert 0.2 < lag["thesis"] < 0.35
     assert m["mean_nis"]["timestamped_thesis_bandwidth"] > m["mean_nis"]["timestamped"]
+    # on a circle a velocity delayed by τ points ω τ behind: the heading error is mostly that lag
+    w = m["speed_m_s"] / m["radius_m"]
+    for mode in ("thesis", "timestamped"):
+        lag_deg = np.degrees(w * lag[mode])
+        noise = m["heading_sigma_deg"][mode]
+        assert lag_deg <= m["heading_rms_error_deg"][mode] <= np.hypot(lag_deg, 3 * noise)
 
 
 def test_bad_input_exits_2(capsys):
@@ -47,3 +54,13 @@ def test_bad_input_exits_2(capsys):
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "Traceback" not in err
     assert main(["estimator", "bode", "--seed", "x"]) == 2
+
+
+def test_with_the_simulated_igps_receiver(tmp_path):
+    assert main(["estimator", "velocity", "--receiver", "igps", "--out", str(tmp_path)]) == 0
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    assert m["receiver"] == "igps"
+    peak = m["peak_velocity_error_pct"]
+    # the receiver's fixes are sub-millimetre: the thesis loop still spikes, the time-stamped filter does not
+    assert peak["thesis"] > 5 * peak["timestamped"]
+    assert peak["timestamped"] < 5.0
