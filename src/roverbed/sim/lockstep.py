@@ -145,8 +145,8 @@ def simulate(scenario: Scenario, log_path: str | Path | None = None) -> SimResul
     rx = SimulatedReceivers(room, ReceiverConfig(rate_hz=sens.rate_hz, static_errors=sens.static_errors,
                                                  noise_scale=sens.noise_scale), r, np.random.default_rng(rx_ss))
     drawn = np.random.default_rng(phase_ss).uniform(0.0, period, r)
-    phase = np.array([drawn[i] if ro.sensor_phase_s is None else ro.sensor_phase_s
-                      for i, ro in enumerate(scenario.rovers)])
+    given = np.array([np.nan if ro.sensor_phase_s is None else ro.sensor_phase_s for ro in scenario.rovers])
+    phase = np.where(np.isnan(given), drawn, given)
     vehicle = scenario.vehicle.vehicle()
     start = scenario.start_poses()
     state = vehicle.initial_state(start, veh_rng)
