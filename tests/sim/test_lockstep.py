@@ -135,3 +135,20 @@ def test_roverbed_configuration_does_better_on_the_octagon(tmp_path):
     assert out["roverbed"]["crosstrack_rms_m"] < 0.9 * out["thesis"]["crosstrack_rms_m"]
     assert out["roverbed"]["crosstrack_max_m"] < out["thesis"]["crosstrack_max_m"]
     assert out["roverbed"]["settling_time_s"] < out["thesis"]["settling_time_s"]
+
+
+def test_recorded_sweep_angles_reproduce_the_recorded_fixes(tmp_path):
+    from roverbed.igps import default_room
+    from roverbed.igps.fix import solve_fixes
+    sc = _line("timestamped", duration_s=2.0, record_sensor=True, rover=[
+        {"start": [4.0, 3.0, 0.0], "waypoints": [[9.0, 3.0]]}, {"start": [8.0, 9.0, 90.0], "waypoints": [[8.0, 14.0]]}])
+    simulate(sc, tmp_path / "s.mcap")
+    log = read_log(tmp_path / "s.mcap")
+    sweep = log.table("/rover/sensor", ["sweep"])["sweep"]          # (K, R, M, 2)
+    fix = log.table("/rover/fix", ["x", "y", "z"])
+    k, r, m, _ = sweep.shape
+    # without the per-sample angle covariance the weights differ a little: agree within 0.1 mm
+    res = solve_fixes(default_room(), sweep.reshape(-1, m, 2), sigma=5e-5)
+    assert res.ok.all()
+    np.testing.assert_allclose(res.position[:, 0].reshape(k, r), fix["x"], atol=1e-4)
+    np.testing.assert_allclose(res.position[:, 1].reshape(k, r), fix["y"], atol=1e-4)

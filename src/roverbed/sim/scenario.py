@@ -181,7 +181,7 @@ class Scenario:
     duration_s: float = 60.0
     seed: int = 1
     room_spec: str = "default"
-    room: Room = field(default_factory=lambda: shipped_room("thesis"), repr=False)
+    room: Room = field(default_factory=lambda: shipped_room("thesis"), repr=False, compare=False)
     record_sensor: bool = False
     sensor: SensorSpec = SensorSpec()
     estimator: EstimatorSpec = EstimatorSpec()
