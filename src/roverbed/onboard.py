@@ -39,6 +39,7 @@ __all__ = ["OnboardConfig", "OnboardState", "OnboardOutput", "onboard_new", "onb
            "MODES"]
 
 MODES = ("thesis", "timestamped")
+_SUBBATCH_MIN = 64  # below this many rovers a sub-batch costs more than computing everyone
 
 
 @dataclass(frozen=True)
@@ -159,7 +160,17 @@ def onboard_tick(config: OnboardConfig, plan: Plan, state: OnboardState, t_now, 
     t_now = np.broadcast_to(np.asarray(t_now, dtype=float), (r,))
     if active is None or np.all(active):
         return _tick(config, plan, state, t_now)
-    idx = np.flatnonzero(np.broadcast_to(np.asarray(active, dtype=bool), (r,)))
+    active = np.broadcast_to(np.asarray(active, dtype=bool), (r,))
+    idx = np.flatnonzero(active)
+    if r < _SUBBATCH_MIN or 2 * idx.size > r:
+        # small or dense: compute everyone, keep the inactive rovers' old state
+        new, out = _tick(config, plan, state, t_now)
+        new = _merge(active, new, state)
+        nan = np.where(active, 0.0, np.nan)
+        return new, replace(out, ran=out.ran & active, command=new.command, position=out.position + nan[:, None],
+                            velocity=out.velocity + nan[:, None], heading=out.heading + nan,
+                            heading_desired=out.heading_desired + nan, cross_track=out.cross_track + nan,
+                            target=new.plan_state.target, done=new.plan_state.done)
     sub_plan = Plan(plan.waypoints[idx], plan.count[idx])
     sub, sub_out = _tick(config, sub_plan, _take(state, idx), t_now[idx])
     new = _put(state, idx, sub)
@@ -216,6 +227,20 @@ def _take(obj, idx: np.ndarray):
         return None
     return replace(obj, **{f.name: _take(v, idx) if is_dataclass(v) else (v[idx] if isinstance(v, np.ndarray) else v)
                            for f in fields(obj) for v in (getattr(obj, f.name),)})
+
+
+def _merge(mask: np.ndarray, new, old):
+    """``new`` where ``mask`` (R,), else ``old``, field by field."""
+    if old is None:
+        return None
+    out = {}
+    for f in fields(old):
+        v, w = getattr(old, f.name), getattr(new, f.name)
+        if is_dataclass(v):
+            out[f.name] = _merge(mask, w, v)
+        elif isinstance(v, np.ndarray):
+            out[f.name] = np.where(mask.reshape((-1,) + (1,) * (v.ndim - 1)), w, v)
+    return replace(old, **out)
 
 
 def _put(obj, idx: np.ndarray, sub):

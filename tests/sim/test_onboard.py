@@ -72,18 +72,19 @@ def test_config_validation():
 
 
 @pytest.mark.parametrize("mode", ["thesis", "timestamped"])
-def test_ticking_a_subset_equals_ticking_those_rovers_alone(mode):
-    # rovers 0 and 2 of 4 tick; their outputs must be those of a batch of just them, the others untouched
+@pytest.mark.parametrize("n", [4, 100])          # 4: everyone computed and merged; 100: a sub-batch
+def test_ticking_a_subset_equals_ticking_those_rovers_alone(mode, n):
+    # a third of the rovers tick; their outputs must be those of ticking everyone, the others untouched
     cfg = OnboardConfig(mode=mode, controller=ControllerConfig.designed(0.58, loop_dt=0.05))
     rng = np.random.default_rng(3)
-    start = np.column_stack([rng.uniform(0, 5, 4), rng.uniform(0, 5, 4), rng.uniform(-3, 3, 4)])
-    plan = Plan(start[:, None, :2] + rng.uniform(2, 4, (4, 1, 2)), np.ones(4, dtype=np.int64))
-    vel = rng.uniform(-0.2, 0.2, (4, 2))
+    start = np.column_stack([rng.uniform(0, 5, n), rng.uniform(0, 5, n), rng.uniform(-3, 3, n)])
+    plan = Plan(start[:, None, :2] + rng.uniform(2, 4, (n, 1, 2)), np.ones(n, dtype=np.int64))
+    vel = rng.uniform(-0.2, 0.2, (n, 2))
     s, _ = _feed(cfg, plan, start, vel, np.arange(0, 1.0, 0.05))
     t = 1.0
-    s = onboard_receive(cfg, s, np.full(4, t), start[:, :2] + vel * t + 0.01, np.tile(np.eye(2) * 1e-6, (4, 1, 1)),
-                        np.ones(4, bool))
-    active = np.array([True, False, True, False])
+    s = onboard_receive(cfg, s, np.full(n, t), start[:, :2] + vel * t + 0.01, np.tile(np.eye(2) * 1e-6, (n, 1, 1)),
+                        np.ones(n, bool))
+    active = np.arange(n) % 3 == 0
     s_sub, out_sub = onboard_tick(cfg, plan, s, t, active)
     s_all, out_all = onboard_tick(cfg, plan, s, t)
     for name in ("position", "velocity", "heading", "heading_desired", "cross_track", "command"):
