@@ -29,3 +29,11 @@ def test_run_bad_input_one_line(tmp_path, capsys):
     assert main(["run", str(tmp_path / "missing.toml")]) == 2
     assert main(["run", str(SCENARIOS / "line30_thesis.toml"), "--duration", "-1"]) == 2
     assert len(capsys.readouterr().err.strip().splitlines()) == 2
+
+
+def test_same_seed_same_log_and_metrics_files(tmp_path):
+    a, b = tmp_path / "a", tmp_path / "b"
+    for d in (a, b):
+        assert main(["run", str(SCENARIOS / "rendezvous_thesis.toml"), "--duration", "3", "--out", str(d)]) == 0
+    assert (a / "run.mcap").read_bytes() == (b / "run.mcap").read_bytes()
+    assert (a / "metrics.json").read_text() == (b / "metrics.json").read_text()

@@ -2,7 +2,8 @@
 log, summarised.
 
 Writes ``DIR/run.mcap`` (the run log), ``DIR/metrics.json`` (``{"scenario", "seed", "mode",
-"real_time_factor", "settling_band_m", "rovers": {id: {metric: value}}, "fleet": {...}}``) and the
+"duration_s", "rovers_count", "settling_band_m", "rovers": {id: {metric: value}}, "fleet": {...}}``,
+the same for the same seed) and the
 figures ``DIR/track.png`` and ``DIR/velocity.png``. Without ``--out`` the log goes to a temporary
 directory and only the summary is printed.
 """
@@ -26,14 +27,13 @@ METRIC_COLUMNS = ("settling_time_s", "overshoot_m", "crosstrack_rms_m", "crosstr
                   "mean_speed_mps", "arrival_time_s")
 
 
-def run_and_measure(scenario: Scenario, log_path: Path) -> dict:
-    """Simulate ``scenario`` into ``log_path`` and return the metrics computed from that log (plus
-    what ran and how fast)."""
+def run_and_measure(scenario: Scenario, log_path: Path) -> tuple[dict, float]:
+    """Simulate ``scenario`` into ``log_path``; return the metrics computed from that log (with what
+    ran) and the run's real-time factor (kept apart: a seed reproduces the metrics, not the wall clock)."""
     res = simulate(scenario, log_path)
     m = run_metrics(read_log(log_path))
     return {"scenario": scenario.name, "seed": scenario.seed, "mode": scenario.estimator.mode,
-            "duration_s": scenario.duration_s, "rovers_count": len(scenario.rovers),
-            "real_time_factor": res.real_time_factor, **m}
+            "duration_s": scenario.duration_s, "rovers_count": len(scenario.rovers), **m}, res.real_time_factor
 
 
 def _summary(m: dict) -> str:
@@ -61,10 +61,10 @@ def run_scenario(path: str, *, out: str | None = None, seed: int | None = None, 
     output = Output(out)
     with tempfile.TemporaryDirectory() as tmp:
         log_path = (output.dir if output.dir is not None else Path(tmp)) / "run.mcap"
-        m = run_and_measure(sc, log_path)
+        m, rtf = run_and_measure(sc, log_path)
         output.add_metrics(m)
         print(f"{sc.name}: {len(sc.rovers)} rover(s), {sc.duration_s:g} s, mode {m['mode']}, seed {sc.seed}, "
-              f"{m['real_time_factor']:.0f}x real time; settling band {m['settling_band_m']:g} m", file=stream)
+              f"{rtf:.0f}x real time; settling band {m['settling_band_m']:g} m", file=stream)
         print(_summary(m), file=stream)
         if output.dir is not None:
             from ..analysis.sim_figures import track_figure, velocity_figure
@@ -98,7 +98,7 @@ def compare(experiment: str, scenarios_dir: str | Path, work_dir: str | Path, *,
         sc = Scenario.load(Path(scenarios_dir) / f"{experiment}_{conf}.toml")
         if seed is not None:
             sc = sc.with_seed(seed)
-        m = run_and_measure(sc, Path(work_dir) / f"{experiment}_{conf}.mcap")
+        m, _ = run_and_measure(sc, Path(work_dir) / f"{experiment}_{conf}.mcap")
         first = next(iter(m["rovers"].values()))
         values = dict(first)
         if m["rovers_count"] > 1:
