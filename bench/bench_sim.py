@@ -39,16 +39,18 @@ def fleet(n: int, mode: str, duration: float, seed: int = 1):
                                "estimator": est, "controller": ctl, "rover": rovers})
 
 
-def measure(n: int, mode: str, duration: float, record: bool, repeat: int = 3) -> float:
-    """Median real-time factor of ``repeat`` runs (the machine is shared: medians, not means)."""
+def measure(n: int, mode: str, duration: float, record: bool, repeat: int = 3) -> tuple[float, float]:
+    """Median real-time factors of ``repeat`` runs: by the process's CPU time (one core; robust to
+    other load on a shared machine) and by the wall clock."""
     sc = fleet(n, mode, duration)
-    factors = []
+    cpu, wall = [], []
     for _ in range(repeat):
         with tempfile.TemporaryDirectory() as tmp:
-            t0 = time.perf_counter()
+            c0, t0 = time.process_time(), time.perf_counter()
             simulate(sc, Path(tmp) / "run.mcap" if record else None)
-            factors.append(duration / (time.perf_counter() - t0))
-    return float(np.median(factors))
+            cpu.append(duration / (time.process_time() - c0))
+            wall.append(duration / (time.perf_counter() - t0))
+    return float(np.median(cpu)), float(np.median(wall))
 
 
 def main(argv=None) -> int:
@@ -59,13 +61,13 @@ def main(argv=None) -> int:
                     help="(internal) run 1000 rovers recorded for SECONDS and print the peak RSS")
     a = ap.parse_args(argv)
     if a.memory:
-        t0 = time.perf_counter()
+        c0 = time.process_time()
         with tempfile.TemporaryDirectory() as tmp:
             simulate(fleet(1000, "timestamped", a.memory), Path(tmp) / "run.mcap")
             size = (Path(tmp) / "run.mcap").stat().st_size / 2 ** 20
-        wall = time.perf_counter() - t0
+        cpu = time.process_time() - c0
         peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-        print(f"1000 rovers x {a.memory:g} s, recorded: {wall:.1f} s wall ({a.memory / wall:.1f}x), "
+        print(f"1000 rovers x {a.memory:g} s, recorded: {cpu:.1f} CPU s ({a.memory / cpu:.1f}x), "
               f"log {size:.0f} MiB, peak RSS of the process {peak:.0f} MiB; target < 1024 MiB")
         return 0
     if a.profile:
@@ -81,13 +83,14 @@ def main(argv=None) -> int:
         return 0
     simulate(fleet(2, "thesis", 1.0), None)          # compile the numba kernels first
     simulate(fleet(2, "timestamped", 1.0), None)
-    print("real-time factor (simulated s per wall s), one process, one core")
-    print(f"{'rovers':>7} {'mode':>12} {'no log':>10} {'recorded':>10}")
+    print("real-time factor: simulated s per CPU s of this process (one core), wall-clock factor in ()")
+    print(f"{'rovers':>7} {'mode':>12} {'no log':>16} {'recorded':>16}")
     for n in (1, 10, 100, 1000):
         duration = {1: 60.0, 10: 30.0, 100: 10.0, 1000: 5.0}[n] / (4 if a.quick else 1)
         for mode in ("thesis", "timestamped"):
-            print(f"{n:>7} {mode:>12} {measure(n, mode, duration, False):>9.0f}x {measure(n, mode, duration, True):>9.1f}x",
-                  flush=True)
+            c1, w1 = measure(n, mode, duration, False)
+            c2, w2 = measure(n, mode, duration, True)
+            print(f"{n:>7} {mode:>12} {c1:>8.1f}x ({w1:>4.0f}x) {c2:>8.1f}x ({w2:>4.0f}x)", flush=True)
     print("targets: 1 rover >= 1000x; 1000 rovers >= 10x")
     dur = 15.0 if a.quick else 60.0
     import subprocess
