@@ -152,3 +152,17 @@ def test_recorded_sweep_angles_reproduce_the_recorded_fixes(tmp_path):
     assert res.ok.all()
     np.testing.assert_allclose(res.position[:, 0].reshape(k, r), fix["x"], atol=1e-4)
     np.testing.assert_allclose(res.position[:, 1].reshape(k, r), fix["y"], atol=1e-4)
+
+
+def test_proportional_failure_scenario_orbits_and_ground_track_arrives(tmp_path):
+    from dataclasses import replace
+    sc = replace(Scenario.load(SCENARIOS / "proportional_failure_roverbed.toml"), duration_s=60.0)
+    res = simulate(sc, tmp_path / "p.mcap")
+    assert math.isnan(res.arrival_time_s[0])
+    tr = extract_track(read_log(tmp_path / "p.mcap"))
+    late = tr.time[:, 0] > 30.0
+    r = np.hypot(*(tr.position[late, 0] - [5.8, 4.5]).T)
+    assert r.min() > sc.controller.acceptance_radius_m and r.max() < 1.5      # circling the waypoint
+    assert (tr.leg[late, 0] == 1).all()                                       # the first one was reached
+    gt = replace(sc, controller=replace(sc.controller, law="ground_track"))
+    assert simulate(gt, None).arrival_time_s[0] < 30.0
