@@ -53,7 +53,7 @@ def test_thesis_configuration_values():
     (_with(duration_s=-1), r"duration_s: -1 is out of range"),
     ({"rover": [{"start": [1, 2], "waypoints": [[1, 1]]}]}, r"rover\[0\]\.start: expected a list of 3 numbers"),
     ({"rover": [{"start": [1, 2, 0], "waypoints": []}]}, r"rover\[0\]\.waypoints: expected a list"),
-    ({"rover": [{"start": [1, 2, 0], "waypoints": [[1, "a"]]}]}, r"rover\[0\]\.waypoints\[0\]\.p\[1\]|waypoints\[0\]"),
+    ({"rover": [{"start": [1, 2, 0], "waypoints": [[1, "a"]]}]}, r"rover\[0\]\.waypoints\[0\]\[1\]: expected a finite number"),
     ({"rover": [{"start": [1, 2, 0], "waypoints": [[1, 1]], "id": 3},
                 {"start": [1, 2, 0], "waypoints": [[1, 1]], "id": 3}]}, r"rover\[1\]\.id: 3 is used"),
     ({"rover": [{"start": [1, 2, 0], "waypoint": [[1, 1]]}]}, r"rover\[0\]: unknown field 'waypoint' \(did you mean"),

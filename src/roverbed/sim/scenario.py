@@ -311,7 +311,7 @@ def _rovers(items: Any, where: str, rate_hz: float) -> tuple[RoverSpec, ...]:
         wps = t["waypoints"]
         if not isinstance(wps, list) or not wps:
             raise InputError(f"{w}.waypoints: expected a list of [x, y] points, got {wps!r}")
-        points = tuple(tuple(get_vector({"p": p}, "p", f"{w}.waypoints[{k}]", 2)) for k, p in enumerate(wps))
+        points = tuple(tuple(get_vector({f"waypoints[{k}]": p}, f"waypoints[{k}]", w, 2)) for k, p in enumerate(wps))
         phase = (get_number(t, "sensor_phase_s", w, low=0.0, high=1.0 / rate_hz, high_open=True)
                  if "sensor_phase_s" in t else None)
         rovers.append(RoverSpec(rid, (x, y, h * DEG), points, phase))  # type: ignore[arg-type]
