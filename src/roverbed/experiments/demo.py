@@ -10,10 +10,12 @@ report section, its comparison rows and its detailed metrics.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 
 from .._output import Output, _jsonable, format_table
 from .._progress import Progress
@@ -89,10 +91,105 @@ def step_budget(o: Output, seed: int) -> StepResult:
                       {"error_budget": comp}, {"error_budget": m})
 
 
+def _sub(o: Output, name: str, run: Callable[..., int], **kwargs) -> tuple[dict, list[Path]]:
+    """Run an experiment's command function into DIR/name (its printed summary into summary.txt)
+    and read back what it wrote."""
+    sub = o.dir / name
+    sub.mkdir(parents=True, exist_ok=True)
+    with open(sub / "summary.txt", "w", encoding="utf-8") as f, contextlib.redirect_stdout(f):
+        code = run(out=str(sub), **kwargs)
+    if code != 0:
+        raise RuntimeError(f"demo step {name} exited with {code}; see {sub / 'summary.txt'}")
+    metrics = json.loads((sub / "metrics.json").read_text(encoding="utf-8"))
+    figures = sorted(sub.glob("*.png"))
+    o.figures.extend(figures)
+    return metrics, figures
+
+
+def _row(thesis, thesis_mode, roverbed) -> dict:
+    return {"thesis": thesis, "roverbed_thesis_mode": thesis_mode, "roverbed": roverbed}
+
+
+def step_estimator(o: Output, seed: int) -> StepResult:
+    from . import estimator
+
+    bode, f1 = _sub(o, "estimator_bode", estimator.run_bode, seed=seed)
+    periods, f2 = _sub(o, "loop_periods", estimator.run_periods, seed=seed)
+    velocity, f3 = _sub(o, "velocity_line", estimator.run_velocity, seed=seed)
+    spikes, f4 = _sub(o, "velocity_spikes", estimator.run_spikes, seed=seed)
+    delay, f5 = _sub(o, "velocity_delay", estimator.run_delay, seed=seed)
+    pk, sf = spikes["peak_velocity_error_pct"], spikes["spike_factor"]
+    comp = {
+        "estimator_bode": {"lc_current_gain": _row(None, bode["lc_current_gain"], bode["lc_current_gain"]),
+                           "thesis_eq_2_12_gain": _row(bode["thesis_eq_2_12_value"], None, None),
+                           "velocity_lag_s": _row("0.2–0.3", bode["velocity_lag_s"], None)},
+        "loop_periods": {"late_period_fraction": _row(0.07, periods["late_period_fraction"], None),
+                         "never_faster_than_5hz": _row(True, periods["never_faster_than_nominal"], None)},
+        "velocity_line": {"peak_velocity_error_pct": _row(None, velocity["peak_velocity_error_pct"]["thesis"],
+                                                          velocity["peak_velocity_error_pct"]["timestamped"]),
+                          "rms_velocity_error_pct": _row(None, velocity["rms_velocity_error_pct"]["thesis"],
+                                                         velocity["rms_velocity_error_pct"]["timestamped"])},
+        "velocity_spikes": {"spike_factor_5hz": _row(2.0, sf["5hz"]["measured"], None),
+                            "spike_factor_20hz": _row(1.25, sf["20hz"]["measured"], None),
+                            "peak_velocity_error_pct_5hz": _row("up to 100", pk["thesis_5hz"], pk["timestamped_5hz"]),
+                            "peak_velocity_error_pct_20hz": _row("up to 25", pk["thesis_20hz"],
+                                                                 pk["timestamped_20hz"])},
+        "velocity_delay": {"velocity_lag_s": _row("0.2–0.3", delay["velocity_lag_s"]["thesis"],
+                                                  delay["velocity_lag_s"]["timestamped"]),
+                           "peak_velocity_error_pct": _row(None, delay["peak_velocity_error_pct"]["thesis"],
+                                                           delay["peak_velocity_error_pct"]["timestamped"])},
+    }
+    notes = ("The thesis's filter (Qk = 1, Rk = 0.1, 0.2 s; gains from the Riccati equation — its eq. 2.12 does not "
+             "follow from 2.11, so roverbed uses L = A·Lc) in its own loop: 5 Hz by the clock under an operating "
+             "system that is sometimes late, reading the latest of a 20 Hz iGPS's samples. Skipped samples make the "
+             "velocity spike by the factor of eq. 2.13. roverbed's time-stamped filter takes every sample at its own "
+             "time stamp and does not spike.")
+    sections = Section("estimator", "Estimation (chapter 2)", "thesis Figures 2-1 to 2-6, eq. 2.13, 4.2.2", notes,
+                       f1 + f2 + f3 + f4 + f5)
+    return StepResult(sections, comp, {"estimator": {"bode": bode, "periods": periods, "velocity": velocity,
+                                                     "spikes": spikes, "delay": delay}})
+
+
+def step_control(o: Output, seed: int) -> StepResult:
+    from . import control
+
+    circle, f1 = _sub(o, "circle_test", control.run_circle_test, seed=seed)
+    locus, f2 = _sub(o, "root_locus", control.run_root_locus)
+    step, f3 = _sub(o, "step_response", control.run_step)
+    width, f4 = _sub(o, "width_mismatch", control.run_width, seed=seed)
+    c, rl, st, w = circle["circle_test"], locus["root_locus"], step["step"], width["width"]
+    mismatch = w["designed_0p584_plant_0p40"]
+    comp = {
+        "circle_test": {"inverse_width_per_m": _row(257 / 150, c["inverse_width_lsq_per_m"], c["inverse_width_lsq_per_m"]),
+                        "effective_width_m": _row(0.58, c["effective_width_thesis_rule_m"], c["effective_width_lsq_m"])},
+        "root_locus": {"kv": _row(4.8, rl["kv_thesis_width_0p6"], rl["kv"]),
+                       "kp": _row(2.4, rl["kv_thesis_width_0p6"] * 0.5, rl["kp"]),
+                       "closed_loop_pole_radps": _row(-1.0, -1.0, rl["closed_loop_poles"][0][0])},
+        "step_response": {"settling_time_4_over_sigma_s": _row(4.0, st["step"]["rule_4_over_sigma_s"],
+                                                               st["step"]["rule_4_over_sigma_s"]),
+                          "settling_time_2pct_s": _row(None, st["step"]["settling_time_2pct_s"],
+                                                       st["step"]["settling_time_2pct_s"]),
+                          "overshoot_fraction": _row(None, st["step"]["overshoot_fraction"],
+                                                     st["step"]["overshoot_fraction"])},
+        "width_mismatch": {"settling_time_4_over_sigma_L0p4_s": _row(6.0, mismatch["rule_4_over_sigma_s"], None),
+                           "settling_time_2pct_L0p4_s": _row(None, mismatch["step"]["settling_time_2pct_s"], None)},
+    }
+    notes = ("The P3-AT as a skid-steer vehicle whose tyres slip: it is 0.4 m wide but turns as if about 0.58 m wide. "
+             "The circle test identifies the effective width from 25 pairs of V and ΔV, three runs each. The PD "
+             "heading controller Kv(s + 0.5) is designed by pole placement for a double pole at −1 rad/s: Kv = 4.8 "
+             "fits L = 0.6 m, L = 150/257 m needs 4.67. The thesis's \"settling 4 s vs 6 s\" is the 4/σ rule; the "
+             "measured 2 % settling time is reported beside it.")
+    return StepResult(Section("control", "Vehicle model and heading control (2.3)", "thesis Figures 2-9 to 2-14",
+                              notes, f1 + f2 + f3 + f4), comp,
+                      {"control": {"circle_test": c, "root_locus": rl, "step": st, "width": w}})
+
+
 STEPS: list[tuple[str, Callable[[Output, int], StepResult]]] = [
     ("stationary scatter (Figure 1-2)", step_scatter),
     ("distance test (1.1.5)", step_distance),
     ("error budget (Table 1.1)", step_budget),
+    ("estimator (Figures 2-1 to 2-6)", step_estimator),
+    ("vehicle and heading control (Figures 2-9 to 2-14)", step_control),
 ]
 
 
