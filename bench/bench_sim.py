@@ -1,0 +1,102 @@
+"""Lockstep simulator benchmark: real-time factor for 1, 10, 100 and 1000 rovers with the full chain
+(sensor angles, fixes, filter, guidance, heading control, vehicle), with and without recording,
+and the peak memory of 1000 rovers × 60 s with recording on.
+
+Targets: ≥ 1000× real time for one rover; 1000 rovers at ≥ 10× real time on one core; 1000 rovers ×
+60 s with recording in under 1 GiB.
+
+    python bench/bench_sim.py [--quick] [--profile N]
+"""
+
+from __future__ import annotations
+
+import argparse
+import resource
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from roverbed.sim import scenario_from_dict, simulate
+
+
+def fleet(n: int, mode: str, duration: float, seed: int = 1):
+    """n rovers on a grid over the thesis's room, each driving an 8 m leg then turning back."""
+    rng = np.random.default_rng(seed)
+    side = int(np.ceil(np.sqrt(n)))
+    xs = 1.0 + 6.0 * (np.arange(n) % side) / max(side - 1, 1)
+    ys = 1.0 + 13.0 * (np.arange(n) // side) / max(side - 1, 1)
+    heading = rng.uniform(-30, 30, n)
+    rovers = [{"start": [float(x), float(y), float(h)], "waypoints": [[float(x) + 8.0, float(y)], [float(x) + 8.0,
+                                                                                                  float(y) + 0.8]]}
+              for x, y, h in zip(xs, ys, heading)]
+    est = {"mode": mode}
+    ctl = ({"kv": 4.8, "kp": 2.4, "max_intercept_deg": 90.0} if mode == "thesis"
+           else {"design_width_m": 150 / 257, "design_poles": [-1.5, -1.5]})
+    return scenario_from_dict({"name": f"bench_{mode}_{n}", "duration_s": duration, "seed": seed,
+                               "estimator": est, "controller": ctl, "rover": rovers})
+
+
+def measure(n: int, mode: str, duration: float, record: bool, repeat: int = 3) -> tuple[float, float]:
+    """Median real-time factors of ``repeat`` runs: by the process's CPU time (one core; robust to
+    other load on a shared machine) and by the wall clock."""
+    sc = fleet(n, mode, duration)
+    cpu, wall = [], []
+    for _ in range(repeat):
+        with tempfile.TemporaryDirectory() as tmp:
+            c0, t0 = time.process_time(), time.perf_counter()
+            simulate(sc, Path(tmp) / "run.mcap" if record else None)
+            cpu.append(duration / (time.process_time() - c0))
+            wall.append(duration / (time.perf_counter() - t0))
+    return float(np.median(cpu)), float(np.median(wall))
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--quick", action="store_true", help="shorter runs")
+    ap.add_argument("--profile", type=int, default=0, metavar="N", help="cProfile one run of N rovers and exit")
+    ap.add_argument("--memory", type=float, default=0.0, metavar="SECONDS",
+                    help="(internal) run 1000 rovers recorded for SECONDS and print the peak RSS")
+    a = ap.parse_args(argv)
+    if a.memory:
+        c0 = time.process_time()
+        with tempfile.TemporaryDirectory() as tmp:
+            simulate(fleet(1000, "timestamped", a.memory), Path(tmp) / "run.mcap")
+            size = (Path(tmp) / "run.mcap").stat().st_size / 2 ** 20
+        cpu = time.process_time() - c0
+        peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+        print(f"1000 rovers x {a.memory:g} s, recorded: {cpu:.1f} CPU s ({a.memory / cpu:.1f}x), "
+              f"log {size:.0f} MiB, peak RSS of the process {peak:.0f} MiB; target < 1024 MiB")
+        return 0
+    if a.profile:
+        import cProfile
+        import pstats
+        sc = fleet(a.profile, "timestamped", 10.0)
+        cProfile.runctx("simulate(sc, None)", globals(), {"sc": sc, "simulate": simulate}, "/dev/null")
+        pr = cProfile.Profile()
+        pr.enable()
+        simulate(sc, None)
+        pr.disable()
+        pstats.Stats(pr).sort_stats("tottime").print_stats(25)
+        return 0
+    simulate(fleet(2, "thesis", 1.0), None)          # compile the numba kernels first
+    simulate(fleet(2, "timestamped", 1.0), None)
+    print("real-time factor: simulated s per CPU s of this process (one core), wall-clock factor in ()")
+    print(f"{'rovers':>7} {'mode':>12} {'no log':>16} {'recorded':>16}")
+    for n in (1, 10, 100, 1000):
+        duration = {1: 60.0, 10: 30.0, 100: 10.0, 1000: 5.0}[n] / (4 if a.quick else 1)
+        for mode in ("thesis", "timestamped"):
+            c1, w1 = measure(n, mode, duration, False)
+            c2, w2 = measure(n, mode, duration, True)
+            print(f"{n:>7} {mode:>12} {c1:>8.1f}x ({w1:>4.0f}x) {c2:>8.1f}x ({w2:>4.0f}x)", flush=True)
+    print("targets: 1 rover >= 1000x; 1000 rovers >= 10x")
+    dur = 15.0 if a.quick else 60.0
+    import subprocess
+    subprocess.run([sys.executable, __file__, "--memory", str(dur)], check=True)   # a fresh process: its own peak
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,108 @@
+"""``roverbed run SCENARIO.toml --out DIR``: one lockstep simulation, recorded, measured from its
+log, summarised.
+
+Writes ``DIR/run.mcap`` (the run log), ``DIR/metrics.json`` (``{"scenario", "seed", "mode",
+"duration_s", "rovers_count", "settling_band_m", "rovers": {id: {metric: value}}, "fleet": {...}}``,
+the same for the same seed) and the
+figures ``DIR/track.png`` and ``DIR/velocity.png``. Without ``--out`` the log goes to a temporary
+directory and only the summary is printed.
+"""
+
+from __future__ import annotations
+
+import sys
+import tempfile
+from dataclasses import replace
+from pathlib import Path
+
+from .._output import Output, format_table
+from .._validate import InputError
+from ..analysis.metrics import run_metrics
+from ..runlog import read_log
+from ..sim import Scenario, simulate
+
+__all__ = ["run_scenario", "run_and_measure", "METRIC_COLUMNS"]
+
+METRIC_COLUMNS = ("settling_time_s", "overshoot_m", "crosstrack_rms_m", "crosstrack_max_m", "closure_error_m",
+                  "mean_speed_mps", "arrival_time_s")
+
+
+def run_and_measure(scenario: Scenario, log_path: Path) -> tuple[dict, float]:
+    """Simulate ``scenario`` into ``log_path``; return the metrics computed from that log (with what
+    ran) and the run's real-time factor (kept apart: a seed reproduces the metrics, not the wall clock)."""
+    res = simulate(scenario, log_path)
+    m = run_metrics(read_log(log_path))
+    return {"scenario": scenario.name, "seed": scenario.seed, "mode": scenario.estimator.mode,
+            "duration_s": scenario.duration_s, "rovers_count": len(scenario.rovers), **m}, res.real_time_factor
+
+
+def _summary(m: dict) -> str:
+    rows = [(rid, *[v[c] for c in METRIC_COLUMNS]) for rid, v in m["rovers"].items()]
+    text = format_table(rows, ("rover",) + METRIC_COLUMNS)
+    if m["rovers_count"] > 1:
+        f = m["fleet"]
+        text += f"\nfleet: miss_distance_m {f['miss_distance_m']:.4g}, arrival_spread_s {f['arrival_spread_s']:.4g}"
+    return text
+
+
+def run_scenario(path: str, *, out: str | None = None, seed: int | None = None, duration: float | None = None,
+                 stream=None) -> int:
+    """The ``run`` command: load, simulate, record, measure, print; returns the exit code."""
+    stream = stream or sys.stdout
+    sc = Scenario.load(path)
+    if seed is not None:
+        if seed < 0:
+            raise InputError(f"--seed must be non-negative, got {seed}")
+        sc = sc.with_seed(seed)
+    if duration is not None:
+        if not duration > 0:
+            raise InputError(f"--duration must be positive, got {duration:g}")
+        sc = replace(sc, duration_s=float(duration))
+    output = Output(out)
+    with tempfile.TemporaryDirectory() as tmp:
+        log_path = (output.dir if output.dir is not None else Path(tmp)) / "run.mcap"
+        m, rtf = run_and_measure(sc, log_path)
+        output.add_metrics(m)
+        print(f"{sc.name}: {len(sc.rovers)} rover(s), {sc.duration_s:g} s, mode {m['mode']}, seed {sc.seed}, "
+              f"{rtf:.0f}x real time; settling band {m['settling_band_m']:g} m", file=stream)
+        print(_summary(m), file=stream)
+        if output.dir is not None:
+            from ..analysis.sim_figures import track_figure, velocity_figure
+            log = read_log(log_path)
+            output.save_figure(track_figure(log), "track")
+            output.save_figure(velocity_figure(log), "velocity")
+            print(f"wrote {log_path}, {output.path('metrics.json')} and {len(output.figures)} figures", file=stream)
+    return 0
+
+
+THESIS_VALUES = {
+    "line30": {"settling_time_s": 4.0, "mean_speed_mps": 0.25},
+    "line45": {"settling_time_s": 4.1, "mean_speed_mps": 0.25},
+    "width040": {"settling_time_s": 6.0},
+    "octagon": {"settling_time_s": 4.0, "closure_error_m": 0.0, "mean_speed_mps": 0.25},
+    "octagon2": {"settling_time_s": 4.0, "closure_error_m": 0.0},
+    "rendezvous": {},
+    "proportional_failure": {},
+}
+"""What the thesis reports for each shipped experiment (3.2–3.3, 2.3.2): settling "about 4.0 s / 4.1 s"
+counted from plotted points, "about 6 s" with L = 0.4, the octagon "ends up exactly at its origin" at
+"approximately 0.25 m/s". Not every metric has a thesis value."""
+
+
+def compare(experiment: str, scenarios_dir: str | Path, work_dir: str | Path, *, seed: int | None = None) -> dict:
+    """Run ``<experiment>_thesis.toml`` and ``<experiment>_roverbed.toml`` from ``scenarios_dir``,
+    recording into ``work_dir``, and tabulate ``{metric: {"thesis", "roverbed_thesis_mode",
+    "roverbed"}}`` for the first rover, plus the fleet metrics of multi-rover runs (all from the logs)."""
+    out: dict[str, dict] = {}
+    for conf, key in (("thesis", "roverbed_thesis_mode"), ("roverbed", "roverbed")):
+        sc = Scenario.load(Path(scenarios_dir) / f"{experiment}_{conf}.toml")
+        if seed is not None:
+            sc = sc.with_seed(seed)
+        m, _ = run_and_measure(sc, Path(work_dir) / f"{experiment}_{conf}.mcap")
+        first = next(iter(m["rovers"].values()))
+        values = dict(first)
+        if m["rovers_count"] > 1:
+            values.update(m["fleet"])
+        for name, v in values.items():
+            out.setdefault(name, {"thesis": THESIS_VALUES.get(experiment, {}).get(name)})[key] = v
+    return out
