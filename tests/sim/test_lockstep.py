@@ -117,6 +117,11 @@ def test_two_rover_runs_meet_and_lap(tmp_path):
     m = run_metrics(read_log(tmp_path / "rv.mcap"))
     assert m["fleet"]["miss_distance_m"] < 0.05
     assert m["fleet"]["arrival_spread_s"] < 1.5
+    # a real run has no truth: the same metrics from the rovers' own estimates agree to mm
+    est = run_metrics(read_log(tmp_path / "rv.mcap"), source="/rover/estimate")
+    for rid, r in m["rovers"].items():
+        assert est["rovers"][rid]["closure_error_m"] == pytest.approx(r["closure_error_m"], abs=0.005)
+        assert est["rovers"][rid]["crosstrack_rms_m"] == pytest.approx(r["crosstrack_rms_m"], abs=0.003)
     tr = extract_track(read_log(tmp_path / "rv.mcap"))
     last = tr.position[-1]
     assert np.hypot(*(last[0] - last[1])) == pytest.approx(np.hypot(0.25, 0.25), abs=0.06)   # met, 0.35 m apart
