@@ -228,6 +228,21 @@ def _cmd_run(a) -> int:
 
 
 # ---------------------------------------------------------------------------------------------
+# report: from run logs
+
+def _add_report(sub) -> None:
+    p = sub.add_parser("report", help="metrics, figures and report.html from recorded run logs")
+    p.add_argument("logs", nargs="+", metavar="LOG.mcap", help="run logs (roverbed run, demo, live)")
+    _out_arg(p)
+    p.set_defaults(func=_cmd_report)
+
+
+def _cmd_report(a) -> int:
+    from .experiments import report
+    return report.run_report(a.logs, out=a.out)
+
+
+# ---------------------------------------------------------------------------------------------
 # demo: the main job
 
 def _add_demo(sub) -> None:
@@ -243,7 +258,7 @@ def _cmd_demo(a) -> int:
 
 # ---------------------------------------------------------------------------------------------
 
-_REGISTRY: list[Callable] = [_add_igps, _add_estimator, _add_control, _add_run, _add_demo]
+_REGISTRY: list[Callable] = [_add_igps, _add_estimator, _add_control, _add_run, _add_report, _add_demo]
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -10,8 +10,11 @@ report section, its comparison rows and its detailed metrics.
 
 from __future__ import annotations
 
+import concurrent.futures
 import contextlib
 import json
+import multiprocessing
+import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -29,6 +32,7 @@ class StepResult:
     section: Section
     comparison: dict[str, dict]
     details: dict = field(default_factory=dict)
+    more_sections: list[Section] = field(default_factory=list)
 
 
 def _same(thesis, value) -> dict:
@@ -184,12 +188,42 @@ def step_control(o: Output, seed: int) -> StepResult:
                       {"control": {"circle_test": c, "root_locus": rl, "step": st, "width": w}})
 
 
+SCENARIOS_DIR = Path(__file__).resolve().parents[3] / "scenarios"
+"""The shipped scenarios (the repository's scenarios/ folder, beside src/)."""
+
+
+def _simulate_one(path: str, log_path: str, seed: int) -> str:
+    from ..sim import Scenario, simulate
+
+    simulate(Scenario.load(path).with_seed(seed), log_path)
+    return log_path
+
+
+def step_rovers(o: Output, seed: int) -> StepResult:
+    """The rover experiments (chapter 3 and 2.3.2) in both configurations, each recorded as a run log;
+    their metrics and figures are computed from the logs. Runs go to two worker processes."""
+    from .report import ROVER_EXPERIMENTS, report_from_logs
+
+    if not SCENARIOS_DIR.is_dir():
+        raise RuntimeError(f"the shipped scenarios are not at {SCENARIOS_DIR}; run the demo from a checkout")
+    logs_dir = o.dir / "logs"
+    logs_dir.mkdir(parents=True, exist_ok=True)
+    jobs = [(str(SCENARIOS_DIR / f"{exp}_{conf}.toml"), str(logs_dir / f"{exp}_{conf}.mcap"), seed)
+            for exp in ROVER_EXPERIMENTS for conf in ("thesis", "roverbed")]
+    ctx = multiprocessing.get_context("spawn")
+    with concurrent.futures.ProcessPoolExecutor(max_workers=min(2, os.cpu_count() or 1), mp_context=ctx) as pool:
+        logs = list(pool.map(_simulate_one, *zip(*jobs)))
+    comparison, sections, details = report_from_logs(logs, o)
+    return StepResult(sections[0], comparison, {"rover_runs": details}, sections[1:])
+
+
 STEPS: list[tuple[str, Callable[[Output, int], StepResult]]] = [
     ("stationary scatter (Figure 1-2)", step_scatter),
     ("distance test (1.1.5)", step_distance),
     ("error budget (Table 1.1)", step_budget),
     ("estimator (Figures 2-1 to 2-6)", step_estimator),
     ("vehicle and heading control (Figures 2-9 to 2-14)", step_control),
+    ("rover experiments, both configurations (chapter 3)", step_rovers),
 ]
 
 
@@ -205,6 +239,7 @@ def run_demo(*, out=None, seed: int = 1) -> int:
             r = step(o, seed)
             comparison.update(r.comparison)
             sections.append(r.section)
+            sections.extend(r.more_sections)
             details.update(r.details)
             o.metrics = dict(comparison)
             o.write_metrics()  # after every step: nothing measured is lost if a later one fails

@@ -1,0 +1,111 @@
+"""Reports from run logs: ``roverbed report LOG… --out DIR``, and the rover experiments of the demo.
+
+Everything here is computed from the logs — metrics by :mod:`roverbed.analysis.metrics`, figures
+by :mod:`roverbed.analysis.sim_figures` — so a recorded real run gets the same report as a
+simulated one. Logs of the same experiment in its two configurations, named
+``<experiment>_thesis`` and ``<experiment>_roverbed`` (the scenario name in the log), form one row
+group of the comparison; any other log is an experiment of its own, shown in the roverbed column.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from pathlib import Path
+
+from .._output import Output, format_table
+from .._validate import InputError
+from ..analysis.metrics import run_metrics
+from ..analysis.report import Section, comparison_rows, write_report
+from ..runlog import read_log
+from .run import THESIS_VALUES
+
+__all__ = ["ROVER_EXPERIMENTS", "experiment_of", "report_from_logs", "run_report"]
+
+ROVER_EXPERIMENTS = {
+    "line30": ("Line transient, 30° offset", "thesis Figures 3-3/3-4, 3.2.1"),
+    "line45": ("Line transient, 45° offset", "thesis Figures 3-5/3-6, 3.2.1"),
+    "width040": ("Controller for L = 0.4 on the real rover", "thesis Figures 2-10/2-11, 2.3.2"),
+    "octagon": ("Octagon", "thesis Figures 3-7/3-8, 3.2.2"),
+    "rendezvous": ("Two-rover rendezvous", "thesis Figure 3-9, 3.3.1"),
+    "octagon2": ("Two-rover octagon", "thesis Figure 3-10, 3.3.2"),
+    "proportional_failure": ("Proportional guidance circling a waypoint", "thesis 2.3.3"),
+}
+"""The rover experiments of the demo: scenario stem → (title, thesis reference)."""
+
+_COLUMN = {"thesis": "roverbed_thesis_mode", "roverbed": "roverbed"}
+_SHOW = ("settling_time_s", "overshoot_m", "crosstrack_rms_m", "crosstrack_max_m", "closure_error_m", "mean_speed_mps",
+         "arrival_time_s", "miss_distance_m", "arrival_spread_s")
+
+
+def experiment_of(name: str) -> tuple[str, str]:
+    """(experiment, column) of a scenario name: ``octagon_thesis`` → (octagon, roverbed_thesis_mode)."""
+    stem, _, conf = name.rpartition("_")
+    if stem and conf in _COLUMN:
+        return stem, _COLUMN[conf]
+    return name, "roverbed"
+
+
+def _clean(v):
+    return None if isinstance(v, float) and not math.isfinite(v) else v
+
+
+def report_from_logs(logs: Sequence[str | Path], o: Output) -> tuple[dict, list[Section], dict]:
+    """Metrics and figures of each log (figures into ``o``): the comparison
+    ``{experiment: {metric: {thesis, roverbed_thesis_mode, roverbed}}}``, one report section per
+    experiment, and each log's full metrics."""
+    from ..analysis.sim_figures import track_figure, velocity_figure
+
+    comparison: dict[str, dict] = {}
+    figures: dict[str, list[Path]] = {}
+    details: dict[str, dict] = {}
+    for path in logs:
+        log = read_log(path)
+        name = log.metadata.get("scenario", Path(path).stem)
+        exp, column = experiment_of(name)
+        m = run_metrics(log)
+        details[name] = {"log": str(path), "complete": log.complete, **m}
+        first = next(iter(m["rovers"].values()))
+        values = dict(first)
+        if len(m["rovers"]) > 1:
+            values.update(m["fleet"])
+        rows = comparison.setdefault(exp, {})
+        for metric in _SHOW:
+            if metric in values:
+                row = rows.setdefault(metric, {"thesis": THESIS_VALUES.get(exp, {}).get(metric),
+                                               "roverbed_thesis_mode": None, "roverbed": None})
+                row[column] = _clean(values[metric])
+        for kind, draw in (("track", track_figure), ("velocity", velocity_figure)):
+            p = o.save_figure(draw(log), f"{name}_{kind}")
+            if p is not None:
+                figures.setdefault(exp, []).append(p)
+    sections = []
+    for exp in comparison:
+        title, ref = ROVER_EXPERIMENTS.get(exp, (exp, ""))
+        band = next((d["settling_band_m"] for d in details.values() if "settling_band_m" in d), None)
+        notes = ("Metrics from the run logs of the thesis configuration (5 Hz loop under OS jitter, iGPS at 20 Hz, "
+                 "thesis estimator and gains) and of roverbed's (time-stamped estimator, loop at the sensor rate, "
+                 "gains designed for the identified width, bounded intercept).")
+        if band is not None:
+            notes += f" Settling: the last time the cross-track error is outside ±{band * 100:g} cm on a leg."
+        sections.append(Section(exp, title, ref, notes, figures.get(exp, [])))
+    return comparison, sections, details
+
+
+def run_report(logs: Sequence[str], *, out: str | None) -> int:
+    """The ``report`` command."""
+    if not logs:
+        raise InputError("report: give at least one run log")
+    o = Output(out)
+    comparison, sections, details = report_from_logs(logs, o)
+    o.add_metrics(comparison)
+    print(format_table(comparison_rows(comparison),
+                       ("experiment", "metric", "thesis", "roverbed (thesis config)", "roverbed")))
+    incomplete = [n for n, d in details.items() if not d["complete"]]
+    if incomplete:
+        print(f"note: {', '.join(incomplete)}: log cut short, read up to where it stopped")
+    if o.dir is not None:
+        path = write_report(o.dir / "report.html", "roverbed: report from run logs", comparison, sections,
+                            subtitle=", ".join(str(p) for p in logs))
+        print(f"wrote {path}, {o.dir / 'metrics.json'} and {len(o.figures)} figures")
+    return 0
