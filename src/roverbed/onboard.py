@@ -1,10 +1,10 @@
 """The rover's onboard software: estimator + guidance + heading control, for a batch of rovers.
 
 Each rover does its own estimation and control (thesis 3.1.2); this module is that program's
-numerical core, the same code the lockstep simulator runs and a live rover runs. Two calls::
+numerical core, the same code the lockstep simulator runs and a live rover runs. Three calls::
 
     cfg = OnboardConfig(mode="timestamped", controller=ControllerConfig.designed(150 / 257, loop_dt=0.05))
-    s = onboard_new(cfg, plan, start_heading)                  # plan: control.Plan for R rovers
+    s = onboard_new(cfg, plan, start_pose)                     # plan: control.Plan; start_pose (R, 3)
     s = onboard_receive(cfg, s, t, position, covariance, ok)   # one fix per rover: (R,), (R, 2|3), (R, 2|3, 2|3)
     s, out = onboard_tick(cfg, plan, s, t_now, active)         # out.command (R, 2): V, ΔV in m/s
 
@@ -19,7 +19,7 @@ Estimator modes:
   :func:`roverbed.estimation.predict`).
 
 Heading is the direction of the estimated velocity (the thesis's rovers have one receiver); below
-``min_heading_speed_mps`` the last heading is kept, starting from ``start_heading`` (the operator
+``min_heading_speed_mps`` the last heading is kept, starting from the start pose's (the operator
 places the rover and tells it its heading). Guidance and the heading loop are
 :func:`roverbed.control.controller_step`. A rover without an estimate yet (no fix) commands zero.
 Rovers not ``active`` in a tick keep their state and their previous command.
@@ -155,7 +155,8 @@ def onboard_tick(config: OnboardConfig, plan: Plan, state: OnboardState, t_now, 
                  ) -> tuple[OnboardState, OnboardOutput]:
     """One control-loop call at clock ``t_now`` (scalar or (R,)) for the ``active`` (R,) rovers
     (default all): estimate, heading, guidance, heading loop. Returns the new state and an
-    :class:`OnboardOutput`. Only the active rovers are computed (a sub-batch)."""
+    :class:`OnboardOutput`. In a large batch with few active rovers only those are computed (a
+    sub-batch); otherwise everyone is and the inactive rovers keep their state."""
     r = len(state)
     t_now = np.broadcast_to(np.asarray(t_now, dtype=float), (r,))
     if active is None or np.all(active):
