@@ -10,6 +10,11 @@ Targets: ≥ 1000× real time for one rover; 1000 rovers at ≥ 10× real time o
 
 from __future__ import annotations
 
+import os
+
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")   # one core: no BLAS worker threads
+
 import argparse
 import resource
 import sys
