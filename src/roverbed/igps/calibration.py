@@ -640,6 +640,13 @@ class CalibrationResult:
 # ---------------------------------------------------------------------------------------------
 # the solver
 
+def _initial_residuals(Q, T, X, tx, pt, u, sigma):
+    """Angle residuals (K, 2), in units of σ, of poses and points in any frame."""
+    r = np.einsum("kji,kj->ki", Q[tx], X[pt] - T[tx])
+    v = np.stack([-u[..., 1], u[..., 0], np.zeros(u.shape[:2])], -1)
+    return np.einsum("kfi,ki->kf", u, r) / np.einsum("kfi,ki->kf", v, r) / sigma
+
+
 def _check_inputs(fans: Room, transmitter, point, sweep):
     tx = np.asarray(transmitter)
     pt = np.asarray(point)
@@ -763,7 +770,7 @@ def calibrate(fans: Room, transmitter: np.ndarray, point: np.ndarray, sweep: np.
     counter = {"nfev": 0}
     gate = float(_chi2.isf(_OUTLIER_P, 2))
 
-    def run(Q, T, X, mask, loss, stage, tol=1e-9):
+    def run(Q, T, X, mask, loss, stage, tol=1e-9, f_scale=3.0):
         pts_here = np.unique(pt[mask])
         remap = np.full(P, -1)
         remap[pts_here] = np.arange(pts_here.size)
@@ -780,30 +787,30 @@ def calibrate(fans: Room, transmitter: np.ndarray, point: np.ndarray, sweep: np.
                 progress(stage, counter["nfev"], 0.5 * float(r @ r))
             return r
 
-        sol = least_squares(fun, x0, jac=B.jacobian, method="trf", loss=loss, f_scale=3.0, x_scale="jac",
+        sol = least_squares(fun, x0, jac=B.jacobian, method="trf", loss=loss, f_scale=f_scale, x_scale="jac",
                             tr_solver="lsmr", ftol=tol, xtol=tol / 10, gtol=tol / 10, max_nfev=60)
         Qn, Tn, Rn, _ = B.unpack(sol.x)
         Xn = np.full((P, 3), np.nan)
         Xn[pts_here] = Rn
         return B, sol, Qn, Tn, Xn, pts_here
 
-    if robust:
-        _, _, Q, T, X, _ = run(Q, T, X, inlier, "soft_l1", "robust", tol=1e-6)
-    for _round in range(4):
-        B, sol, Q, T, X, pts_here = run(Q, T, X, inlier, "linear", "final" if _round else "least squares")
-        if not robust:
-            break
+    def flag(B, sol, mask, worst_per_point):
         e = sol.fun.reshape(-1, 2)
         n_res, dof = e.size, e.size - B.n
         robust_scale = 1.4826 * float(np.median(np.abs(e))) * math.sqrt(n_res / max(dof, 1))
-        q = np.full(K, 0.0)
-        q[inlier] = (e**2).sum(1)
-        bad = inlier & (q > gate * max(1.0, robust_scale) ** 2)
-        if not bad.any() or dof <= 2:
-            break
-        inlier &= ~bad
+        q = np.zeros(K)
+        q[mask] = (e**2).sum(1)
+        bad = mask & (q > gate * max(1.0, robust_scale) ** 2)
+        if worst_per_point and bad.any():
+            worst = np.zeros(P)
+            np.maximum.at(worst, pt, q)
+            bad &= q >= worst[pt]
+        return bad if dof > 2 else np.zeros(K, dtype=bool)
+
+    def drop(bad):
+        inlier[bad] = False
         views = np.bincount(pt[inlier], minlength=P)
-        inlier &= views[pt] >= 2
+        inlier[views[pt] < 2] = False
         per_tx = np.bincount(tx[inlier], minlength=M)
         for i in range(M):
             if per_tx[i] < MIN_POINTS_PER_TRANSMITTER:
@@ -811,11 +818,29 @@ def calibrate(fans: Room, transmitter: np.ndarray, point: np.ndarray, sweep: np.
                                  "with the others; check it (moved during calibration? wrong fan parameters?)")
         for name, idx in (("scale bar", bar or ()), ("surveyed", () if survey_point is None else survey_point)):
             for p_ in idx:
-                if views[p_] < 2 or not inlier[pt == p_].any():
+                if views[p_] < 2:
                     raise InputError(f"{name} point {p_}: its observations are inconsistent with the others")
         if np.unique(pt[inlier]).size < MIN_POINTS:
             raise InputError("too few consistent observations remain: check the angles (are they in the order of "
                              "the fans? from the right transmitters?)")
+
+    if robust:
+        # graduated: the loss's knee comes down from the initial residuals' scale to 3σ
+        f_scale = max(3.0, 3.0 * 1.4826 * float(np.median(np.abs(_initial_residuals(Q, T, X, tx, pt, u_all, sigma)))))
+        while True:
+            B, sol, Q, T, X, _ = run(Q, T, X, inlier, "soft_l1", "robust", tol=1e-6, f_scale=f_scale)
+            if f_scale <= 3.0:
+                break
+            f_scale = max(3.0, f_scale / 10.0)
+        drop(flag(B, sol, inlier, worst_per_point=False))
+    for _round in range(4):
+        B, sol, Q, T, X, pts_here = run(Q, T, X, inlier, "linear", "final" if _round else "least squares")
+        if not robust:
+            break
+        bad = flag(B, sol, inlier, worst_per_point=True)
+        if not bad.any():
+            break
+        drop(bad)
 
     # 3. covariance of the unit-gauge solution (Schur complement on the points)
     e = sol.fun.reshape(-1, 2)
