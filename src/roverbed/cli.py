@@ -105,6 +105,52 @@ def _cmd_igps_simulate(a) -> int:
 
 
 # ---------------------------------------------------------------------------------------------
+# calibration: locate the transmitters by bundle adjustment (thesis 1.1.2)
+
+def _add_calibration(sub) -> None:
+    p = sub.add_parser("calibrate", help="locate the transmitters from calibration observations (thesis 1.1.2)",
+                       description="Solve OBSERVATIONS.csv for the transmitter poses (writes DIR/room.toml, "
+                                   "metrics.json, residuals.csv, plots), or with --simulate ROOM.toml write "
+                                   "DIR/observations.csv and DIR/truth.toml from a simulated room.")
+    p.add_argument("observations", nargs="?", metavar="OBSERVATIONS.csv", help="calibration observations (CSV)")
+    p.add_argument("--scale-bar", type=float, metavar="METRES", default=None,
+                   help="length of the scale bar (its two points have role 'bar'); with --simulate, default 1")
+    p.add_argument("--survey", metavar="SURVEY.csv", default=None,
+                   help="known coordinates of some points (point,x_m,y_m,z_m): solve in their frame")
+    p.add_argument("--template", metavar="ROOM.toml", default=None,
+                   help="fan parameters and spin rates by transmitter id (poses ignored); default: --truth if "
+                        "given, else the thesis's room")
+    p.add_argument("--truth", metavar="ROOM.toml", default=None, help="report the errors against this true room")
+    p.add_argument("--sigma-arcsec", type=float, default=3.0,
+                   help="sweep-angle standard deviation, arcsec (default 3, Table 1.1)")
+    p.add_argument("--name", default=None, help="name of the solved room (default: the file's stem)")
+    p.add_argument("--no-robust", dest="robust", action="store_false",
+                   help="plain least squares: keep every observation")
+    p.add_argument("--simulate", metavar="ROOM.toml", default=None,
+                   help="simulate observations from this room ('default' for the thesis's room) instead of solving")
+    p.add_argument("--points", type=int, default=20, help="with --simulate: number of points (default 20)")
+    p.add_argument("--noise", type=float, metavar="ARCSEC", default=1.0,
+                   help="with --simulate: sweep-angle noise, arcsec (default 1)")
+    p.add_argument("--bad-rays", type=int, default=0, help="with --simulate: observations given a gross error")
+    _out_arg(p), _seed_arg(p)
+    p.set_defaults(func=_cmd_calibrate)
+
+
+def _cmd_calibrate(a) -> int:
+    from .experiments import calibration
+    if a.simulate is not None:
+        if a.observations is not None:
+            raise InputError("calibrate: give OBSERVATIONS.csv or --simulate ROOM.toml, not both")
+        return calibration.run_simulate(a.simulate, points=a.points, noise_arcsec=a.noise, out=a.out,
+                                        scale_bar=a.scale_bar, bad_rays=a.bad_rays, seed=a.seed)
+    if a.observations is None:
+        raise InputError("calibrate: give OBSERVATIONS.csv (or --simulate ROOM.toml)")
+    return calibration.run_calibrate(a.observations, out=a.out, scale_bar=a.scale_bar, survey=a.survey,
+                                     template=a.template, truth=a.truth, sigma_arcsec=a.sigma_arcsec, name=a.name,
+                                     robust=a.robust)
+
+
+# ---------------------------------------------------------------------------------------------
 # demo: the main job
 
 def _add_demo(sub) -> None:
@@ -120,7 +166,7 @@ def _cmd_demo(a) -> int:
 
 # ---------------------------------------------------------------------------------------------
 
-_REGISTRY: list[Callable] = [_add_igps, _add_demo]
+_REGISTRY: list[Callable] = [_add_igps, _add_calibration, _add_demo]
 
 
 def build_parser() -> argparse.ArgumentParser:
