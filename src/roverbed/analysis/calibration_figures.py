@@ -75,6 +75,7 @@ def layout_figure(res, tx: np.ndarray, pt: np.ndarray) -> Figure:
     ax.set_aspect("equal")
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
-    ax.set_title(f"solved layout ({res.frame} frame); 1σ ellipses ×{mag:.3g}, arrows: spin-axis tilt ×{0.1 * size:.3g}")
+    ax.set_title(f"solved layout ({res.frame} frame)\n1σ position ellipses ×{mag:.3g}; arrows: spin-axis tilt ×{0.1 * size:.3g}",
+                 fontsize=10)
     fig.tight_layout()
     return fig

@@ -58,6 +58,7 @@ class _Progress:
 
     def __init__(self, stream=sys.stderr):
         self.stream, self.stage, self.t0, self.last = stream, None, time.perf_counter(), 0.0
+        self.tty = bool(getattr(stream, "isatty", lambda: False)())
 
     def __call__(self, stage: str, nfev: int, cost: float) -> None:
         now = time.perf_counter()
@@ -65,14 +66,15 @@ class _Progress:
             self._flush_line()
             self.stage, self.last = stage, 0.0
         self.state = (stage, nfev, cost, now - self.t0)
-        if now - self.last < 0.1 and nfev > 1:
+        if not self.tty or (now - self.last < 0.1 and nfev > 1):
             return
         self.last = now
         self._write()
 
     def _write(self) -> None:
         stage, nfev, cost, t = self.state
-        self.stream.write(f"\rcalibrate: {stage:<13} evaluations {nfev:4d}  cost {cost:12.6g}  ({t:.2f} s)")
+        self.stream.write(f"{chr(13) if self.tty else ''}calibrate: {stage:<13} evaluations {nfev:4d}  "
+                          f"½Σ(r/σ)² {cost:12.6g}  ({t:.2f} s)")
         self.stream.flush()
 
     def _flush_line(self) -> None:
