@@ -73,6 +73,7 @@ _EZ = np.array([0.0, 0.0, 1.0])
 _EY = np.array([0.0, 1.0, 0.0])
 _FLAT = 0.01          # a point cloud thinner than this fraction of its extent counts as planar (or linear)
 _OUTLIER_P = 1e-4     # false-alarm probability of the per-observation residual test
+_INIT_SCALE = 1e-4    # rad: the initial guess's robust loss treats misfits well above this as bad rays
 _MAX_REL_STD = 0.05   # a transmitter position known worse than this fraction of the layout's size is "free"
 
 
@@ -240,6 +241,11 @@ def _cheirality(R, c, da, db) -> float:
     return float(np.mean(np.all(lam > 0, axis=1)))
 
 
+def _in_front(frac: float, n: int) -> bool:
+    """Enough points in front of the transmitters: all but one in ten (at least one may be a bad ray)."""
+    return frac * n >= n - max(1, n // 10) - 1e-9
+
+
 def _refine_relative(R0: np.ndarray, c0: np.ndarray, da: np.ndarray, db: np.ndarray):
     e1 = np.cross(c0, [1.0, 0.0, 0.0] if abs(c0[0]) < 0.9 else [0.0, 1.0, 0.0])
     e1 /= np.linalg.norm(e1)
@@ -252,9 +258,9 @@ def _refine_relative(R0: np.ndarray, c0: np.ndarray, da: np.ndarray, db: np.ndar
         R, c = unpack(x)
         return _epipolar_residual(R, c, da, db)
 
-    sol = least_squares(fun, np.zeros(5), method="lm" if da.shape[0] >= 5 else "trf", xtol=1e-12, ftol=1e-12)
+    sol = least_squares(fun, np.zeros(5), method="trf", loss="soft_l1", f_scale=_INIT_SCALE, xtol=1e-12, ftol=1e-12)
     R, c = unpack(sol.x)
-    return R, c, float(np.sqrt(np.mean(sol.fun**2)))
+    return R, c, float(np.median(np.abs(sol.fun)))
 
 
 def _essential_candidates(da: np.ndarray, db: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -289,24 +295,31 @@ def _best(cands, score_fn) -> tuple | None:
     return best
 
 
-def _batched_lm(fun: Callable[[np.ndarray], np.ndarray], x0: np.ndarray, iterations: int = 40) -> np.ndarray:
-    """Levenberg–Marquardt on S independent small problems at once: fun maps (S, p) → residuals (S, m).
-    Forward-difference Jacobian; returns the parameters (S, p) reached."""
+def _batched_lm(fun: Callable[[np.ndarray], np.ndarray], x0: np.ndarray, iterations: int = 40,
+                scale: float = 1e-2) -> np.ndarray:
+    """Levenberg–Marquardt (iteratively reweighted for a Cauchy loss of knee ``scale``) on S independent
+    small problems at once: fun maps (S, p) → residuals (S, m). Forward-difference Jacobian; returns
+    the parameters (S, p) reached."""
     x = x0.copy()
     S, p = x.shape
     lam = np.full(S, 1e-3)
+
+    def rho(r):      # Cauchy loss: misfits well above `scale` count little (bad rays)
+        return (scale**2 * np.log1p((r / scale) ** 2)).sum(1)
+
     r = fun(x)
-    cost = (r**2).sum(1)
+    cost = rho(r)
     h = 1e-7
     for _ in range(iterations):
         J = np.stack([(fun(x + h * np.eye(p)[j]) - r) / h for j in range(p)], -1)   # (S, m, p)
-        A = np.einsum("smi,smj->sij", J, J)
-        g = np.einsum("smi,sm->si", J, r)
+        w = 1.0 / (1.0 + (r / scale) ** 2)
+        A = np.einsum("smi,sm,smj->sij", J, w, J)
+        g = np.einsum("smi,sm->si", J, w * r)
         A_ = A + lam[:, None, None] * (np.eye(p) * np.maximum(np.diagonal(A, axis1=1, axis2=2), 1e-12)[:, None, :])
         step = -np.linalg.solve(A_, g[..., None])[..., 0]
         xn = x + step
         rn = fun(xn)
-        cn = (rn**2).sum(1)
+        cn = rho(rn)
         better = cn < cost
         x[better], r[better], cost[better] = xn[better], rn[better], cn[better]
         lam = np.where(better, lam * 0.3, lam * 10.0)
@@ -319,8 +332,7 @@ def _relative_orientation(da: np.ndarray, db: np.ndarray, ok_rms: float) -> tupl
     """Pose (R, c) of transmitter b in a's frame (|c| = 1) from shared bearing vectors (n, 3), n ≥ 6."""
     def score(cand):
         R, c, rms = cand
-        ch = _cheirality(R, c, da, db)
-        return None if ch < 0.95 else (rms,)
+        return (rms,) if _in_front(_cheirality(R, c, da, db), da.shape[0]) else None
 
     cands = []
     if da.shape[0] >= 8:
@@ -352,7 +364,7 @@ def _relative_orientation(da: np.ndarray, db: np.ndarray, ok_rms: float) -> tupl
     x = _batched_lm(fun, np.zeros((R0.shape[0], 5)))
     Rs, cs = unpack(x)
     for R, c in zip(Rs, cs):
-        if _cheirality(R, c, a_, b_) >= 0.95:
+        if _in_front(_cheirality(R, c, a_, b_), a_.shape[0]):
             cands.append(_refine_relative(R, c, da, db))
     pick = _best(cands, score)
     if pick is None:
@@ -370,9 +382,9 @@ def _refine_resection(Q0, c0, X, d):
     def fun(x):
         return _resection_residual(Rotation.from_rotvec(x[:3]).as_matrix() @ Q0, c0 + x[3:], X, d)[0]
 
-    sol = least_squares(fun, np.zeros(6), method="lm", xtol=1e-12, ftol=1e-12)
+    sol = least_squares(fun, np.zeros(6), method="trf", loss="soft_l1", f_scale=_INIT_SCALE, xtol=1e-12, ftol=1e-12)
     Q, c = Rotation.from_rotvec(sol.x[:3]).as_matrix() @ Q0, c0 + sol.x[3:]
-    return Q, c, float(np.sqrt(np.mean(sol.fun**2)))
+    return Q, c, float(np.median(np.abs(sol.fun)))
 
 
 def _resection(X: np.ndarray, d: np.ndarray, ok_rms: float) -> tuple[np.ndarray, np.ndarray]:
@@ -380,7 +392,7 @@ def _resection(X: np.ndarray, d: np.ndarray, ok_rms: float) -> tuple[np.ndarray,
     def score(cand):
         Q, c, rms = cand
         front = np.mean(_resection_residual(Q, c, X, d)[1] > 0)
-        return None if front < 0.95 else (rms,)
+        return (rms,) if _in_front(front, X.shape[0]) else None
 
     cands = []
     mu, sc = X.mean(0), np.sqrt(((X - X.mean(0)) ** 2).sum(1).mean())
@@ -416,7 +428,7 @@ def _resection(X: np.ndarray, d: np.ndarray, ok_rms: float) -> tuple[np.ndarray,
 
     x = _batched_lm(fun, np.zeros((Q0.shape[0], 6)))
     for Qs, cs in zip(Rotation.from_rotvec(x[:, :3]).as_matrix() @ Q0, c0 + x[:, 3:]):
-        if np.mean(_resection_residual(Qs, cs, X, d)[1] > 0) >= 0.95:
+        if _in_front(np.mean(_resection_residual(Qs, cs, X, d)[1] > 0), X.shape[0]):
             cands.append(_refine_resection(Qs, cs, X, d))
     pick = _best(cands, score)
     if pick is None:
@@ -652,7 +664,7 @@ def _check_inputs(fans: Room, transmitter, point, sweep):
     pt = np.asarray(point)
     sw = np.asarray(sweep, dtype=float)
     if tx.ndim != 1 or pt.shape != tx.shape or sw.shape != tx.shape + (2,):
-        raise ValueError(f"Expected `transmitter` (K,), `point` (K,) and `sweep` (K, 2), got {tx.shape}, {pt.shape} "
+        raise ValueError(f"Expected `transmitter` and `point` to have shape (K,) and `sweep` (K, 2), got {tx.shape}, {pt.shape} "
                          f"and {sw.shape}.")
     if not (np.issubdtype(tx.dtype, np.integer) and np.issubdtype(pt.dtype, np.integer)):
         raise TypeError("`transmitter` and `point` must be integer indices")
@@ -755,6 +767,14 @@ def calibrate(fans: Room, transmitter: np.ndarray, point: np.ndarray, sweep: np.
             raise InputError(f"transmitter {fans.ids[i]} is seen at only {per_tx[i]} points (together with another "
                              f"transmitter); it needs at least {MIN_POINTS_PER_TRANSMITTER}")
 
+    # a line of points is seen by every transmitter along a great circle of directions
+    flat = [i for i in range(M)
+            if (lambda sv: sv[2] < _FLAT * sv[1])(np.linalg.svd(dirs[tx == i], compute_uv=False))]
+    if len(flat) >= 2:
+        raise InputError(f"the points lie (nearly) on a line (or in a plane through transmitters "
+                         f"{fans.ids[flat[0]]} and {fans.ids[flat[1]]}, which each see them in one plane): the "
+                         "transmitters could turn about it; spread the points out")
+
     # 1. initial guess, then into the gauge with |T2 − T1| = 1: x → s0·G·(x − T1)
     ok_rms = max(50.0 * sigma, 2e-4)
     Q, T, X = _initial_guess(tx, pt, dirs, M, P, ok_rms)
@@ -832,14 +852,23 @@ def calibrate(fans: Room, transmitter: np.ndarray, point: np.ndarray, sweep: np.
             if f_scale <= 3.0:
                 break
             f_scale = max(3.0, f_scale / 10.0)
-        drop(flag(B, sol, inlier, worst_per_point=False))
+        drop(flag(B, sol, inlier, worst_per_point=True))
     for _round in range(4):
         B, sol, Q, T, X, pts_here = run(Q, T, X, inlier, "linear", "final" if _round else "least squares")
         if not robust:
             break
         bad = flag(B, sol, inlier, worst_per_point=True)
         if not bad.any():
-            break
+            # re-admit what the final solution explains (a ray can look bad beside a bad one)
+            out = ~inlier & np.all(np.isfinite(X[pt]), 1)
+            if not out.any():
+                break
+            e_out = _initial_residuals(Q, T, X, tx[out], pt[out], u_all[out], sigma)
+            back = np.flatnonzero(out)[(e_out**2).sum(1) < gate]
+            if back.size == 0:
+                break
+            inlier[back] = True
+            continue
         drop(bad)
 
     # 3. covariance of the unit-gauge solution (Schur complement on the points)
