@@ -258,7 +258,8 @@ def _refine_relative(R0: np.ndarray, c0: np.ndarray, da: np.ndarray, db: np.ndar
         R, c = unpack(x)
         return _epipolar_residual(R, c, da, db)
 
-    sol = least_squares(fun, np.zeros(5), method="trf", loss="soft_l1", f_scale=_INIT_SCALE, xtol=1e-12, ftol=1e-12)
+    sol = least_squares(fun, np.zeros(5), method="trf", loss="soft_l1", f_scale=_INIT_SCALE, xtol=1e-10, ftol=1e-10,
+                        max_nfev=100)
     R, c = unpack(sol.x)
     return R, c, float(np.median(np.abs(sol.fun)))
 
@@ -278,6 +279,17 @@ def _essential_candidates(da: np.ndarray, db: np.ndarray) -> list[tuple[np.ndarr
         for c in (U[:, 2], -U[:, 2]):
             out.append((R, c.copy()))
     return out
+
+
+def _distinct(Rs: np.ndarray, cs: np.ndarray, tol: float = 1e-3) -> list[int]:
+    """Indices of the poses (Rs (S, 3, 3), cs (S, 3)) that differ from every earlier one by more than tol."""
+    keep: list[int] = []
+    for k in range(Rs.shape[0]):
+        if not np.all(np.isfinite(Rs[k])) or not np.all(np.isfinite(cs[k])):
+            continue
+        if all(np.abs(Rs[k] - Rs[j]).max() > tol or np.abs(cs[k] - cs[j]).max() > tol for j in keep):
+            keep.append(k)
+    return keep
 
 
 def _start_rotations() -> np.ndarray:
@@ -363,9 +375,9 @@ def _relative_orientation(da: np.ndarray, db: np.ndarray, ok_rms: float) -> tupl
 
     x = _batched_lm(fun, np.zeros((R0.shape[0], 5)))
     Rs, cs = unpack(x)
-    for R, c in zip(Rs, cs):
-        if _in_front(_cheirality(R, c, a_, b_), a_.shape[0]):
-            cands.append(_refine_relative(R, c, da, db))
+    for k in _distinct(Rs, cs):
+        if _in_front(_cheirality(Rs[k], cs[k], a_, b_), a_.shape[0]):
+            cands.append(_refine_relative(Rs[k], cs[k], da, db))
     pick = _best(cands, score)
     if pick is None:
         raise InputError("no consistent relative pose for the first two transmitters: the points leave the geometry "
@@ -382,7 +394,8 @@ def _refine_resection(Q0, c0, X, d):
     def fun(x):
         return _resection_residual(Rotation.from_rotvec(x[:3]).as_matrix() @ Q0, c0 + x[3:], X, d)[0]
 
-    sol = least_squares(fun, np.zeros(6), method="trf", loss="soft_l1", f_scale=_INIT_SCALE, xtol=1e-12, ftol=1e-12)
+    sol = least_squares(fun, np.zeros(6), method="trf", loss="soft_l1", f_scale=_INIT_SCALE, xtol=1e-10, ftol=1e-10,
+                        max_nfev=100)
     Q, c = Rotation.from_rotvec(sol.x[:3]).as_matrix() @ Q0, c0 + sol.x[3:]
     return Q, c, float(np.median(np.abs(sol.fun)))
 
@@ -427,9 +440,10 @@ def _resection(X: np.ndarray, d: np.ndarray, ok_rms: float) -> tuple[np.ndarray,
         return np.cross(v, d[None]).reshape(x.shape[0], -1)
 
     x = _batched_lm(fun, np.zeros((Q0.shape[0], 6)))
-    for Qs, cs in zip(Rotation.from_rotvec(x[:, :3]).as_matrix() @ Q0, c0 + x[:, 3:]):
-        if _in_front(np.mean(_resection_residual(Qs, cs, X, d)[1] > 0), X.shape[0]):
-            cands.append(_refine_resection(Qs, cs, X, d))
+    Qs, cs = Rotation.from_rotvec(x[:, :3]).as_matrix() @ Q0, c0 + x[:, 3:]
+    for k in _distinct(Qs, cs / max(float(np.linalg.norm(X - X.mean(0), axis=1).max()), 1e-9)):
+        if _in_front(np.mean(_resection_residual(Qs[k], cs[k], X, d)[1] > 0), X.shape[0]):
+            cands.append(_refine_resection(Qs[k], cs[k], X, d))
     pick = _best(cands, score)
     if pick is None:
         raise InputError("cannot place a transmitter from its points: its angles are inconsistent with the others'")
