@@ -144,6 +144,12 @@ def test_surveyed_points_give_the_users_frame():
     # no gauge: the truth's own frame; the error is at the noise level (sub-millimetre here)
     assert np.max(np.linalg.norm(res.room.positions - room.positions, axis=1)) < 2e-3
     assert res.survey_rms < 2e-3
+    # the frame is fitted to estimated points: every transmitter is uncertain in it, and within that
+    for i in range(3):
+        m2, k = mahalanobis2(res.room.positions[i] - room.positions[i], res.position_cov[i])
+        assert k == 3 and m2 < chi2.isf(1e-4, 3)
+        m2, k = mahalanobis2(rotation_error(res, room)[i], res.rotation_cov[i])
+        assert k == 3 and m2 < chi2.isf(1e-4, 3)
     # with a scale bar too, the bar sets the scale and the surveys only the rigid frame
     res2 = cal.calibrate(room, sim.transmitter, sim.point, sim.sweep, sigma=ARCSEC, bar=tuple(sim.bar),
                          bar_length=1.0, survey_point=idx, survey_xyz=sim.points[idx])

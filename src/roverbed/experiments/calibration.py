@@ -56,7 +56,8 @@ def fans_room(template: Room, ids: np.ndarray, name: str) -> Room:
 class _Progress:
     """Condensed solver progress on stderr: one line per stage, updated in place on a terminal."""
 
-    def __init__(self, stream=sys.stderr):
+    def __init__(self, stream=None):
+        stream = sys.stderr if stream is None else stream
         self.stream, self.stage, self.t0, self.last = stream, None, time.perf_counter(), 0.0
         self.tty = bool(getattr(stream, "isatty", lambda: False)())
 
@@ -185,8 +186,9 @@ def _residual_csv(res, tx, pt, labels) -> str:
 
 def run_calibrate(observations: str, *, out: str | None, scale_bar: float | None = None, survey: str | None = None,
                   template: str | None = None, truth: str | None = None, sigma_arcsec: float = 3.0,
-                  name: str | None = None, robust: bool = True, stream=sys.stdout) -> int:
+                  name: str | None = None, robust: bool = True, stream=None) -> int:
     """Solve a calibration from an observation file; see the module docstring for what it writes."""
+    stream = sys.stdout if stream is None else stream
     if out is None:
         raise InputError("calibrate: --out DIR is required (the solved room is written to DIR/room.toml)")
     if not (sigma_arcsec > 0 and math.isfinite(sigma_arcsec)):
@@ -285,8 +287,9 @@ def run_calibrate(observations: str, *, out: str | None, scale_bar: float | None
 
 
 def run_simulate(room: str, *, points: int, noise_arcsec: float, out: str | None, scale_bar: float | None = None,
-                 bad_rays: int = 0, seed: int = 1, stream=sys.stdout) -> int:
+                 bad_rays: int = 0, seed: int = 1, stream=None) -> int:
     """Write DIR/observations.csv (simulated) and DIR/truth.toml (the room they come from)."""
+    stream = sys.stdout if stream is None else stream
     if out is None:
         raise InputError("calibrate --simulate: --out DIR is required")
     if points < cal.MIN_POINTS:

@@ -704,6 +704,52 @@ def _check_inputs(fans: Room, transmitter, point, sweep):
     return tx.astype(np.int64), pt.astype(np.int64), sw
 
 
+def _survey_frame_cov(B, x, Ccc, Y, Z, Dinv, pts_here, survey_point, survey_xyz, bar, bar_length):
+    """Covariance (unit variance) of the transmitter positions and orientations in the surveyed frame,
+    (M, 3, 3) each: the frame itself is fitted to estimated points, so its uncertainty is carried by a
+    first-order (finite-difference) propagation of the map unit-gauge parameters → surveyed frame."""
+    nc = B.n_tx
+    rows = [int(np.searchsorted(pts_here, p)) for p in survey_point]
+    if bar is not None:
+        rows += [int(np.searchsorted(pts_here, p)) for p in bar]
+    S = len(survey_point)
+    Xset0 = x[nc:].reshape(-1, 3)[rows]
+
+    def fmap(xc, Xset):
+        xx = x.copy()
+        xx[:nc] = xc
+        Qm, Tm, _, _ = B.unpack(xx)
+        sc = 1.0 if bar is None else bar_length / np.linalg.norm(Xset[S] - Xset[S + 1])
+        ss, Rs, ts = similarity_transform(sc * Xset[:S], survey_xyz, with_scale=bar is None)
+        return ss * sc * Tm @ Rs.T + ts, np.einsum("ij,mjk->mik", Rs, Qm)
+
+    T0, Q0 = fmap(x[:nc], Xset0)
+    z0 = np.concatenate([x[:nc], Xset0.ravel()])
+    h = 1e-7
+    GT, GR = [], []
+    for j in range(z0.size):
+        z = z0.copy()
+        z[j] += h
+        T1, Q1 = fmap(z[:nc], z[nc:].reshape(-1, 3))
+        GT.append(((T1 - T0) / h).ravel())
+        GR.append((Rotation.from_matrix(Q1) * Rotation.from_matrix(Q0).inv()).as_rotvec().ravel() / h)
+    GT, GR = np.array(GT).T, np.array(GR).T
+    n = len(rows)
+    Cz = np.zeros((z0.size, z0.size))
+    Cz[:nc, :nc] = Ccc
+    for a, ka in enumerate(rows):
+        Cz[:nc, nc + 3 * a:nc + 3 * a + 3] = -Ccc @ Y[ka].T
+        Cz[nc + 3 * a:nc + 3 * a + 3, :nc] = -Y[ka] @ Ccc
+        for b, kb in enumerate(rows):
+            blk = Z[ka] @ Y[kb].T + (Dinv[ka] if ka == kb else 0.0)
+            Cz[nc + 3 * a:nc + 3 * a + 3, nc + 3 * b:nc + 3 * b + 3] = blk
+    del n
+    M = T0.shape[0]
+    pos = (GT @ Cz @ GT.T).reshape(M, 3, M, 3)[np.arange(M), :, np.arange(M), :]
+    rot = (GR @ Cz @ GR.T).reshape(M, 3, M, 3)[np.arange(M), :, np.arange(M), :]
+    return pos, rot
+
+
 def calibrate(fans: Room, transmitter: np.ndarray, point: np.ndarray, sweep: np.ndarray, *, sigma: float,
               bar: tuple[int, int] | None = None, bar_length: float | None = None,
               survey_point: np.ndarray | None = None, survey_xyz: np.ndarray | None = None,
@@ -984,9 +1030,9 @@ def calibrate(fans: Room, transmitter: np.ndarray, point: np.ndarray, sweep: np.
         T_out = ss * T_out @ Rs.T + ts
         X_out = ss * X_out @ Rs.T + ts
         Q_out = np.einsum("ij,mjk->mik", Rs, Q_out)
-        pos_cov = ss**2 * Rs @ pos_cov @ Rs.T
-        Cpp = ss**2 * Rs @ Cpp @ Rs.T
-        rot_cov = Rs @ rot_cov @ Rs.T
+        Cpp = ss**2 * Rs @ Cpp @ Rs.T       # the points' covariance leaves out the frame's own uncertainty
+        pos_cov, rot_cov = _survey_frame_cov(B, sol.x, Ccc, Y, Z, Dinv, pts_here, survey_point, survey_xyz, bar,
+                                             bar_length)
         frame = "survey"
     pos_cov, Cpp, rot_cov = var * pos_cov, var * Cpp, var * rot_cov
     if frame == "gauge":
