@@ -89,7 +89,7 @@ def test_simulate_then_solve_recovers_the_room(tmp_path, capsys):
     assert abs(m["scale_error_ppm"]) < 1.0
     # the truth comparison: within 5σ of the reported uncertainty, σ from the solver's covariance
     worst_std = max(math.sqrt(sum(s**2 for s in t["position_std_mm"])) for t in m["transmitters"].values())
-    assert m["truth"]["max_position_error_mm"] < 5 * worst_std
+    assert m["max_position_error_mm"] < 5 * worst_std
     back = load_room(solved / "room.toml")
     assert list(back.ids) == [1, 2, 3, 4] and np.all(back.positions[0] == 0)
     assert (solved / "calibration_residuals.png").stat().st_size > 0
@@ -170,7 +170,12 @@ def test_survey_file_puts_the_room_in_the_users_frame(tmp_path, capsys):
     solved = load_room(tmp_path / "out" / "room.toml")
     assert np.max(np.abs(solved.positions - room.positions)) < 2e-3     # the thesis room's own frame, z up
     m = json.loads((tmp_path / "out" / "metrics.json").read_text())
-    assert m["frame"] == "survey" and m["truth"]["max_position_error_mm"] < 2.0
+    assert m["frame"] == "survey" and m["max_position_error_mm"] < 2.0
+    assert back_floor(tmp_path / "out" / "room.toml") == default_room().floor
+
+
+def back_floor(path):
+    return load_room(path).floor
 
 
 @pytest.fixture()

@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -128,8 +129,7 @@ def verdict(res: cal.CalibrationResult, tx: np.ndarray, pt: np.ndarray, labels, 
         notes.append(f"only {res.dof} redundant equations: the residuals cannot check the noise or find bad rays "
                      "well; more points make the calibration checkable")
     pstd = np.sqrt(np.trace(res.position_cov, axis1=1, axis2=2))
-    free = pstd[2:] if res.frame == "gauge" and M > 2 else pstd
-    if free.size > 1:
+    if np.sum(pstd > 0) > 1:
         i = int(np.argmax(pstd))
         if pstd[i] > 3.0 * np.median(pstd[pstd > 0]) and pstd[i] > 1e-3:
             checks.append(f"transmitter {ids[i]} is poorly determined (±{pstd[i] * 1e3:.3g} mm): add points it sees, "
@@ -222,6 +222,8 @@ def run_calibrate(observations: str, *, out: str | None, scale_bar: float | None
     finally:
         progress.close()
     elapsed = time.perf_counter() - t0
+    if res.frame == "survey" and tmpl.floor is not None:
+        res = replace(res, room=Room(res.room.transmitters, name=res.room.name, floor=tmpl.floor))
     labels = table.labels
     ok = ~res.outlier & np.all(np.isfinite(res.residuals), 1)
     rms = float(np.sqrt(np.mean(res.residuals[ok] ** 2))) if ok.any() else math.nan
@@ -254,7 +256,7 @@ def run_calibrate(observations: str, *, out: str | None, scale_bar: float | None
         "transmitters": txm, "verdict": v,
     }
     if truth_room is not None:
-        metrics["truth"] = compare_with_truth(res, truth_room)
+        metrics.update(compare_with_truth(res, truth_room))
     output.add_metrics(metrics)
     (output.dir / "room.toml").write_text(
         f"# solved by roverbed calibrate from {Path(observations).name} (frame: {res.frame})\n"
@@ -276,7 +278,7 @@ def run_calibrate(observations: str, *, out: str | None, scale_bar: float | None
     if res.frame == "survey":
         p(f"surveyed points fit with {res.survey_rms * 1e3:.3g} mm RMS")
     if truth_room is not None:
-        tr = metrics["truth"]
+        tr = metrics
         p(f"against the truth: max position error {tr['max_position_error_mm']:.3g} mm, max angle error "
           f"{tr['max_angle_error_arcsec']:.3g} arcsec, scale {tr['truth_scale_error_ppm']:+.3g} ppm")
     p(f"verdict: {v['status']}")

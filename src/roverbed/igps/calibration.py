@@ -450,17 +450,17 @@ def _resection(X: np.ndarray, d: np.ndarray, ok_rms: float) -> tuple[np.ndarray,
     return pick[0], pick[1]
 
 
-def _spread_check(X: np.ndarray) -> None:
+def _spread_check(X: np.ndarray, which: str) -> None:
     s = np.linalg.svd(X - X.mean(0), compute_uv=False) / math.sqrt(X.shape[0])
     if s[1] < _FLAT * s[0]:
-        raise InputError(f"the points lie (nearly) on a line ({s[0]:.3g} along it, {s[1]:.2g} across, in units of the "
+        raise InputError(f"the points{which} lie (nearly) on a line ({s[0]:.3g} along it, {s[1]:.2g} across, in units of the "
                          "first two transmitters' distance): the transmitters could turn about it; spread the points out")
     if s[2] < _FLAT * s[0]:
-        raise InputError(f"the points lie (nearly) on a plane (thickness {s[2] / s[0]:.2%} of their extent): angles to a "
+        raise InputError(f"the points{which} lie (nearly) on a plane (thickness {s[2] / s[0]:.2%} of their extent): angles to a "
                          "plane of points leave the room ambiguous; place the receiver at several heights")
 
 
-def _initial_guess(tx, pt, dirs, M, P, ok_rms):
+def _initial_guess(tx, pt, dirs, M, P, ok_rms, ids):
     """Poses (Q (M,3,3), T (M,3)) and points (P,3) in an arbitrary frame with |T_a − T_b| = 1."""
     seen = np.zeros((P, M), dtype=bool)
     seen[pt, tx] = True
@@ -489,19 +489,20 @@ def _initial_guess(tx, pt, dirs, M, P, ok_rms):
         return X
 
     X = triangulate()
-    _spread_check(X[np.all(np.isfinite(X), 1)])
+    _spread_check(X[np.all(np.isfinite(X), 1)], f" (those seen by transmitters {ids[a]} and {ids[b]})")
     while not placed.all():
         known = np.all(np.isfinite(X), 1)
         n_known = (seen & known[:, None]).sum(0)
         n_known[placed] = -1
         n = int(np.argmax(n_known))
         if n_known[n] < 4:
-            raise InputError(f"transmitter index {n} shares only {n_known[n]} points with the transmitters placed so "
+            raise InputError(f"transmitter {ids[n]} shares only {n_known[n]} points with the transmitters placed so "
                              "far; it cannot be located")
         rows = np.flatnonzero(seen[:, n] & known)
         Q[n], T[n] = _resection(X[rows], dirs[obs_of[rows, n]], ok_rms)
         placed[n] = True
         X = triangulate()
+    _spread_check(X[np.all(np.isfinite(X), 1)], "")
     return Q, T, X
 
 
@@ -553,7 +554,7 @@ class _Bundle:
         self._cols = np.concatenate(blocks_c)
         self.sparsity = sp.csr_matrix((np.ones(self._rows.size), (self._rows, self._cols)), shape=(2 * K, self.n))
 
-    def pack(self, Q1, R):
+    def pack(self, Q1):
         b = math.atan2(Q1[0, 2], Q1[2, 2])
         Rzg = _ry(-b) @ Q1
         x = np.zeros(self.n)
@@ -837,7 +838,7 @@ def calibrate(fans: Room, transmitter: np.ndarray, point: np.ndarray, sweep: np.
 
     # 1. initial guess, then into the gauge with |T2 − T1| = 1: x → s0·G·(x − T1)
     ok_rms = max(50.0 * sigma, 2e-4)
-    Q, T, X = _initial_guess(tx, pt, dirs, M, P, ok_rms)
+    Q, T, X = _initial_guess(tx, pt, dirs, M, P, ok_rms, fans.ids)
     G = _gauge_frame(T[0], T[1], Q[0][:, 2])
     s0 = 1.0 / np.linalg.norm(T[1] - T[0])
     Q = np.einsum("ij,mjk->mik", G, Q)
@@ -855,7 +856,7 @@ def calibrate(fans: Room, transmitter: np.ndarray, point: np.ndarray, sweep: np.
         remap = np.full(P, -1)
         remap[pts_here] = np.arange(pts_here.size)
         B = _Bundle(Q, tx[mask], remap[pt[mask]], u_all[mask], pts_here.size, sigma)
-        x0 = B.pack(Q[0], None)
+        x0 = B.pack(Q[0])
         if M > 2:
             x0[B.pos_col[2:]] = T[2:]
         x0[B.n_tx:] = X[pts_here].ravel()
