@@ -144,6 +144,9 @@ def verdict(res: cal.CalibrationResult, tx: np.ndarray, pt: np.ndarray, labels, 
     if res.frame == "survey" and res.survey_rms > 3.0 * float(np.nanmedian(res.point_std)) + 1e-3:
         checks.append(f"the surveyed points disagree with the solution by {res.survey_rms * 1e3:.3g} mm RMS — check "
                       "their coordinates (and the scale bar, if given)")
+    if not res.converged:
+        checks.append("the solver stopped before converging: the geometry is weak (few points, or points seen from "
+                      "far off); add points and solve again before trusting this room")
     if not checks:
         worst = int(np.argmax(pstd))
         notes.insert(0, f"good: every observation agrees with the rest within the noise "
@@ -253,6 +256,7 @@ def run_calibrate(observations: str, *, out: str | None, scale_bar: float | None
         "scale_error_ppm": (res.bar_remeasured / res.bar_length - 1.0) * 1e6 if res.bar is not None else math.nan,
         "scale_std_ppm": res.scale_std_ppm if res.bar is not None else math.nan,
         "survey_rms_mm": res.survey_rms * 1e3, "solve_time_s": elapsed, "evaluations": res.nfev,
+        "converged": res.converged,
         "transmitters": txm, "verdict": v,
     }
     if truth_room is not None:

@@ -11,7 +11,7 @@ every transmitter pose (T_i, Q_i) and every point R_k at once by minimising the 
     e_ijk = N_ij·(R_k − T_i) / ((a_i × N_ij)·(R_k − T_i))         (a_i = Q_i·ez, the spin axis)
 
 — to first order the measured minus the predicted sweep angle, exactly as :func:`solve_fixes` does —
-with ``scipy.optimize.least_squares`` on an analytic sparse Jacobian, a robust loss (soft-ℓ1) to
+with ``scipy.optimize.least_squares`` on an analytic sparse Jacobian, a robust loss (Huber) to
 find the odd bad ray, and a final plain least-squares pass on the consistent observations whose
 Jacobian gives the covariance.
 
@@ -73,6 +73,7 @@ _EZ = np.array([0.0, 0.0, 1.0])
 _EY = np.array([0.0, 1.0, 0.0])
 _FLAT = 0.01          # a point cloud thinner than this fraction of its extent counts as planar (or linear)
 _OUTLIER_P = 1e-4     # false-alarm probability of the per-observation residual test
+_DENSE_MAX = 800      # bundles with at most this many parameters may take exact (dense) trust-region steps
 _INIT_SCALE = 1e-4    # rad: the initial guess's robust loss treats misfits well above this as bad rays
 _MAX_REL_STD = 0.05   # a transmitter position known worse than this fraction of the layout's size is "free"
 
@@ -509,6 +510,13 @@ def _initial_guess(tx, pt, dirs, M, P, ok_rms, ids):
 # ---------------------------------------------------------------------------------------------
 # the bundle adjustment
 
+def _angle_residual(c: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """Sweep-angle residual from c = N·(R − T) and s = (a × N)·(R − T) at the measured angle:
+    atan2(−c, −s), which is c/s (the fix solver's first-order form) near a fit, stays within ±π, and
+    is ±π where the point lies on the far half of the fan plane (s > 0 there; s < 0 on the fan)."""
+    return np.arctan2(-c, -s)
+
+
 class _Bundle:
     """Parameter layout, residuals and sparse Jacobian of the bundle in the gauge with |T2 − T1| = 1.
 
@@ -580,15 +588,15 @@ class _Bundle:
         d = R[self.pt] - T[self.tx]                          # (K, 3) world
         r = np.einsum("kji,kj->ki", Q[self.tx], d)            # Qᵀ d, transmitter frame
         s = np.einsum("kfi,ki->kf", self.v, r)
-        e = np.einsum("kfi,ki->kf", self.u, r) / s
-        return Q, T, R, w, d, r, s, e
+        c = np.einsum("kfi,ki->kf", self.u, r)
+        return Q, T, R, w, d, r, s, c, _angle_residual(c, s)
 
     def residuals(self, x):
         return (self._parts(x)[-1] / self.sigma).ravel()
 
     def jacobian(self, x):
-        Q, T, R, w, d, r, s, e = self._parts(x)
-        gl = (self.u - e[..., None] * self.v) / s[..., None]            # de/dr (K, 2, 3)
+        Q, T, R, w, d, r, s, c, e = self._parts(x)
+        gl = (s[..., None] * self.u - c[..., None] * self.v) / (s**2 + c**2)[..., None]   # de/dr (K, 2, 3)
         g = np.einsum("kij,kfj->kfi", Q[self.tx], gl) / self.sigma      # de/dR, world
         gxd = np.cross(g, d[:, None, :])                                 # de/dφ (world small rotation)
         Jl = _left_jacobian(w)
@@ -621,7 +629,7 @@ class CalibrationResult:
     bar_remeasured (m): the distance between the scale bar's points as fixed by :func:`solve_fixes` on the solved room.
     scale_std_ppm : standard deviation of the scale the scale bar gives (1e-6).
     survey_rms (m): RMS residual of the surveyed points after the similarity fit (NaN without surveys).
-    nfev : residual evaluations. used_points (P,) bool.
+    nfev : residual evaluations. used_points (P,) bool. converged: the final solve met its tolerances.
     """
 
     room: Room
@@ -644,6 +652,7 @@ class CalibrationResult:
     survey_rms: float
     nfev: int
     used_points: np.ndarray
+    converged: bool = True
 
     @property
     def position_std(self) -> np.ndarray:
@@ -671,7 +680,27 @@ def _initial_residuals(Q, T, X, tx, pt, u, sigma):
     """Angle residuals (K, 2), in units of σ, of poses and points in any frame."""
     r = np.einsum("kji,kj->ki", Q[tx], X[pt] - T[tx])
     v = np.stack([-u[..., 1], u[..., 0], np.zeros(u.shape[:2])], -1)
-    return np.einsum("kfi,ki->kf", u, r) / np.einsum("kfi,ki->kf", v, r) / sigma
+    return _angle_residual(np.einsum("kfi,ki->kf", u, r), np.einsum("kfi,ki->kf", v, r)) / sigma
+
+
+def _refine_points(Q, T, X, tx, pt, u, P, iterations: int = 5):
+    """Gauss–Newton on the points alone (poses fixed), from X (P, 3): the maximum-likelihood points of
+    the observations (tx, pt, u) as in a position fix. Points without two observations keep X."""
+    X = X.copy()
+    v = np.stack([-u[..., 1], u[..., 0], np.zeros(u.shape[:2])], -1)
+    ok = np.bincount(pt, minlength=P) >= 2
+    for _ in range(iterations):
+        r = np.einsum("kji,kj->ki", Q[tx], X[pt] - T[tx])
+        s, c = np.einsum("kfi,ki->kf", v, r), np.einsum("kfi,ki->kf", u, r)
+        e = _angle_residual(c, s)
+        g = np.einsum("kij,kfj->kfi", Q[tx], (s[..., None] * u - c[..., None] * v) / (s**2 + c**2)[..., None])
+        H = np.zeros((P, 3, 3))
+        b = np.zeros((P, 3))
+        np.add.at(H, pt, np.einsum("kfi,kfj->kij", g, g))
+        np.add.at(b, pt, np.einsum("kfi,kf->ki", g, e))
+        good = ok & (np.linalg.det(H) > 0)
+        X[good] -= np.linalg.solve(H[good], b[good][..., None])[..., 0]
+    return X
 
 
 def _check_inputs(fans: Room, transmitter, point, sweep):
@@ -772,7 +801,7 @@ def calibrate(fans: Room, transmitter: np.ndarray, point: np.ndarray, sweep: np.
     survey_point, survey_xyz : (S,) point indices and (S, 3) their known coordinates (m), S ≥ 3; the
         result is then expressed in their frame (scaled by them unless a scale bar is given).
     robust : bool
-        Find and exclude inconsistent observations (soft-ℓ1 loss, then a residual test).
+        Find and exclude inconsistent observations (Huber loss, then a residual test; rays the final solution explains are taken back).
     progress : callable(stage, evaluations, cost), optional
         Called as the solver proceeds.
 
@@ -849,9 +878,10 @@ def calibrate(fans: Room, transmitter: np.ndarray, point: np.ndarray, sweep: np.
     K = tx.shape[0]
     inlier = np.ones(K, dtype=bool)
     counter = {"nfev": 0}
+    converged = [True]
     gate = float(_chi2.isf(_OUTLIER_P, 2))
 
-    def run(Q, T, X, mask, loss, stage, tol=1e-9, f_scale=3.0):
+    def run(Q, T, X, mask, loss, stage, tol=1e-9, f_scale=3.0, dense_max=_DENSE_MAX):
         pts_here = np.unique(pt[mask])
         remap = np.full(P, -1)
         remap[pts_here] = np.arange(pts_here.size)
@@ -868,8 +898,14 @@ def calibrate(fans: Room, transmitter: np.ndarray, point: np.ndarray, sweep: np.
                 progress(stage, counter["nfev"], 0.5 * float(r @ r))
             return r
 
-        sol = least_squares(fun, x0, jac=B.jacobian, method="trf", loss=loss, f_scale=f_scale, x_scale="jac",
-                            tr_solver="lsmr", ftol=tol, xtol=tol / 10, gtol=tol / 10, max_nfev=60)
+        # sparse LSMR trust-region steps; where they stall (ill-conditioned bundles) and the bundle is
+        # small enough, exact steps on the dense Jacobian finish the job
+        opts = dict(method="trf", loss=loss, f_scale=f_scale, x_scale="jac", ftol=tol, xtol=tol / 10, gtol=tol / 10)
+        sol = least_squares(fun, x0, jac=B.jacobian, tr_solver="lsmr", max_nfev=80, **opts)
+        if sol.status == 0 and B.n <= dense_max:
+            sol = least_squares(fun, sol.x, jac=lambda x: B.jacobian(x).toarray(), tr_solver="exact",
+                                max_nfev=100, **opts)
+        converged[0] = sol.status > 0
         Qn, Tn, Rn, _ = B.unpack(sol.x)
         Xn = np.full((P, 3), np.nan)
         Xn[pts_here] = Rn
@@ -909,28 +945,41 @@ def calibrate(fans: Room, transmitter: np.ndarray, point: np.ndarray, sweep: np.
         # graduated: the loss's knee comes down from the initial residuals' scale to 3σ
         f_scale = max(3.0, 3.0 * 1.4826 * float(np.median(np.abs(_initial_residuals(Q, T, X, tx, pt, u_all, sigma)))))
         while True:
-            B, sol, Q, T, X, _ = run(Q, T, X, inlier, "soft_l1", "robust", tol=1e-6, f_scale=f_scale)
+            B, sol, Q, T, X, _ = run(Q, T, X, inlier, "huber", "robust", tol=1e-6, f_scale=f_scale,
+                                     dense_max=_DENSE_MAX // 4)
             if f_scale <= 3.0:
                 break
             f_scale = max(3.0, f_scale / 10.0)
         drop(flag(B, sol, inlier, worst_per_point=True))
-    for _round in range(4):
+    for _round in range(8):
         B, sol, Q, T, X, pts_here = run(Q, T, X, inlier, "linear", "final" if _round else "least squares")
         if not robust:
             break
         bad = flag(B, sol, inlier, worst_per_point=True)
-        if not bad.any():
-            # re-admit what the final solution explains (a ray can look bad beside a bad one)
-            out = ~inlier & np.all(np.isfinite(X[pt]), 1)
-            if not out.any():
-                break
-            e_out = _initial_residuals(Q, T, X, tx[out], pt[out], u_all[out], sigma)
-            back = np.flatnonzero(out)[(e_out**2).sum(1) < gate]
-            if back.size == 0:
-                break
-            inlier[back] = True
+        if bad.any():
+            drop(bad)
             continue
-        drop(bad)
+        # take back what the solution explains (a good ray can look bad beside a bad one)
+        out = ~inlier
+        if not out.any():
+            break
+        Xr = X.copy()
+        lost = ~np.all(np.isfinite(Xr), 1)
+        if lost.any():          # points left out whole: intersect their rays with the solved poses
+            sel = lost[pt]
+            Xt, _ = _triangulate(T[tx[sel]], np.einsum("kij,kj->ki", Q[tx[sel]], dirs[sel]), pt[sel], P)
+            Xr[lost] = Xt[lost]
+            Xr[lost] = _refine_points(Q, T, Xr, tx[sel], pt[sel], u_all[sel], P)[lost]
+        e_out = _initial_residuals(Q, T, Xr, tx[out], pt[out], u_all[out], sigma)
+        back = np.flatnonzero(out)[np.nan_to_num((e_out**2).sum(1), nan=np.inf) < gate]
+        before = inlier.copy()
+        inlier[back] = True
+        inlier[np.bincount(pt[inlier], minlength=P)[pt] < 2] = False
+        if np.array_equal(before, inlier):
+            break
+        X = Xr
+    else:
+        B, sol, Q, T, X, pts_here = run(Q, T, X, inlier, "linear", "final")
 
     # 3. covariance of the unit-gauge solution (Schur complement on the points)
     e = sol.fun.reshape(-1, 2)
@@ -1074,7 +1123,8 @@ def calibrate(fans: Room, transmitter: np.ndarray, point: np.ndarray, sweep: np.
                              sigma_estimated=float(sigma_est), chi2=chi2, dof=dof, frame=frame, bar=bar_idx,
                              bar_length=float(bar_length) if bar is not None else math.nan,
                              bar_remeasured=remeasured, scale_std_ppm=math.sqrt(var * var_w) * 1e6,
-                             survey_rms=survey_rms, nfev=counter["nfev"], used_points=used_pts)
+                             survey_rms=survey_rms, nfev=counter["nfev"], used_points=used_pts,
+                             converged=bool(converged[0]))
 
 
 # ---------------------------------------------------------------------------------------------
