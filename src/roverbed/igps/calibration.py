@@ -74,6 +74,7 @@ _EY = np.array([0.0, 1.0, 0.0])
 _FLAT = 0.01          # a point cloud thinner than this fraction of its extent counts as planar (or linear)
 _OUTLIER_P = 1e-4     # false-alarm probability of the per-observation residual test
 _DENSE_MAX = 800      # bundles with at most this many parameters may take exact (dense) trust-region steps
+_REFINE = 4          # multi-start: refine this many of the best distinct local solutions
 _INIT_SCALE = 1e-4    # rad: the initial guess's robust loss treats misfits well above this as bad rays
 _MAX_REL_STD = 0.05   # a transmitter position known worse than this fraction of the layout's size is "free"
 
@@ -338,7 +339,7 @@ def _batched_lm(fun: Callable[[np.ndarray], np.ndarray], x0: np.ndarray, iterati
         lam = np.where(better, lam * 0.3, lam * 10.0)
         if np.all(lam > 1e8):
             break
-    return x
+    return x, cost
 
 
 def _relative_orientation(da: np.ndarray, db: np.ndarray, ok_rms: float) -> tuple[np.ndarray, np.ndarray]:
@@ -374,11 +375,12 @@ def _relative_orientation(da: np.ndarray, db: np.ndarray, ok_rms: float) -> tupl
         nrm = np.cross(c[:, None, :], np.einsum("sij,kj->ski", R, b_))
         return np.einsum("ki,ski->sk", a_, nrm) / np.maximum(np.linalg.norm(nrm, axis=-1), 1e-12)
 
-    x = _batched_lm(fun, np.zeros((R0.shape[0], 5)))
+    x, cost = _batched_lm(fun, np.zeros((R0.shape[0], 5)))
+    order = np.argsort(cost)
     Rs, cs = unpack(x)
-    for k in _distinct(Rs, cs):
-        if _in_front(_cheirality(Rs[k], cs[k], a_, b_), a_.shape[0]):
-            cands.append(_refine_relative(Rs[k], cs[k], da, db))
+    Rs, cs = Rs[order], cs[order]
+    for k in [k for k in _distinct(Rs, cs) if _in_front(_cheirality(Rs[k], cs[k], a_, b_), a_.shape[0])][:_REFINE]:
+        cands.append(_refine_relative(Rs[k], cs[k], da, db))
     pick = _best(cands, score)
     if pick is None:
         raise InputError("no consistent relative pose for the first two transmitters: the points leave the geometry "
@@ -440,11 +442,13 @@ def _resection(X: np.ndarray, d: np.ndarray, ok_rms: float) -> tuple[np.ndarray,
         v = _unit(np.einsum("sji,skj->ski", Q, X[None] - (c0 + x[:, 3:])[:, None, :]))
         return np.cross(v, d[None]).reshape(x.shape[0], -1)
 
-    x = _batched_lm(fun, np.zeros((Q0.shape[0], 6)))
-    Qs, cs = Rotation.from_rotvec(x[:, :3]).as_matrix() @ Q0, c0 + x[:, 3:]
-    for k in _distinct(Qs, cs / max(float(np.linalg.norm(X - X.mean(0), axis=1).max()), 1e-9)):
-        if _in_front(np.mean(_resection_residual(Qs[k], cs[k], X, d)[1] > 0), X.shape[0]):
-            cands.append(_refine_resection(Qs[k], cs[k], X, d))
+    x, cost = _batched_lm(fun, np.zeros((Q0.shape[0], 6)))
+    order = np.argsort(cost)
+    Qs, cs = (Rotation.from_rotvec(x[:, :3]).as_matrix() @ Q0)[order], (c0 + x[:, 3:])[order]
+    size = max(float(np.linalg.norm(X - X.mean(0), axis=1).max()), 1e-9)
+    for k in [k for k in _distinct(Qs, cs / size)
+              if _in_front(np.mean(_resection_residual(Qs[k], cs[k], X, d)[1] > 0), X.shape[0])][:_REFINE]:
+        cands.append(_refine_resection(Qs[k], cs[k], X, d))
     pick = _best(cands, score)
     if pick is None:
         raise InputError("cannot place a transmitter from its points: its angles are inconsistent with the others'")
