@@ -105,6 +105,14 @@ def verdict(res: cal.CalibrationResult, tx: np.ndarray, pt: np.ndarray, labels, 
         checks.append(f"point {labels[p]}: its angles from transmitter(s) {by} disagree with the rest by up to "
                       f"{worst:.0f}σ and were left out{dropped} — check for reflections (multipath) or a receiver "
                       "moved during the measurement")
+    gate = float(_chi2.isf(1e-4, 2))
+    kept = ~res.outlier & (res.normalized**2 > gate)
+    for p in np.unique(pt[kept]):
+        sel = kept & (pt == p)
+        checks.append(f"point {labels[p]}: its angles from transmitter(s) "
+                      f"{', '.join(str(ids[t]) for t in np.unique(tx[sel]))} disagree with the rest by up to "
+                      f"{float(np.max(res.normalized[sel])):.0f}σ but were kept (a transmitter or the scale bar "
+                      "needs them) — check them, or measure more points")
     lonely = np.flatnonzero(~res.used_points[: len(labels)] & (np.bincount(pt, minlength=len(labels)) > 0))
     if lonely.size:
         notes.append(f"{lonely.size} point(s) seen by a single transmitter carry no information and were not used "

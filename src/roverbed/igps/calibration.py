@@ -876,6 +876,7 @@ def calibrate(fans: Room, transmitter: np.ndarray, point: np.ndarray, sweep: np.
     s0 = 1.0 / np.linalg.norm(T[1] - T[0])
     Q = np.einsum("ij,mjk->mik", G, Q)
     T, X = s0 * (T - T[0]) @ G.T, s0 * (X - T[0]) @ G.T
+    X = _refine_points(Q, T, X, tx, pt, _fan_vectors(fans, tx, sw)[0], P)   # rays' intersection → ML points
 
     # 2. robust pass, then plain passes that drop inconsistent observations
     u_all, _ = _fan_vectors(fans, tx, sw)
@@ -928,26 +929,28 @@ def calibrate(fans: Room, transmitter: np.ndarray, point: np.ndarray, sweep: np.
             bad &= q >= worst[pt]
         return bad if dof > 2 else np.zeros(K, dtype=bool)
 
+    special = np.zeros(P, dtype=bool)
+    special[list(bar or ())] = True
+    if survey_point is not None:
+        special[survey_point] = True
+
     def drop(bad):
-        inlier[bad] = False
-        views = np.bincount(pt[inlier], minlength=P)
-        inlier[views[pt] < 2] = False
-        per_tx = np.bincount(tx[inlier], minlength=M)
-        for i in range(M):
-            if per_tx[i] < MIN_POINTS_PER_TRANSMITTER:
-                raise InputError(f"transmitter {fans.ids[i]}: only {per_tx[i]} of its observations are consistent "
-                                 "with the others; check it (moved during calibration? wrong fan parameters?)")
-        for name, idx in (("scale bar", bar or ()), ("surveyed", () if survey_point is None else survey_point)):
-            for p_ in idx:
-                if views[p_] < 2:
-                    raise InputError(f"{name} point {p_}: its observations are inconsistent with the others")
-        if np.unique(pt[inlier]).size < MIN_POINTS:
+        trial = inlier & ~bad
+        trial[np.bincount(pt[trial], minlength=P)[pt] < 2] = False
+        # never below what a transmitter or a scale-bar / surveyed point needs: such rays stay in (and
+        # the verdict reports their residuals)
+        short = np.bincount(tx[trial], minlength=M) < MIN_POINTS_PER_TRANSMITTER
+        need = inlier & ~trial & (short[tx] | special[pt])
+        trial |= inlier & np.isin(pt, pt[need])
+        if np.unique(pt[trial]).size < MIN_POINTS:
             raise InputError("too few consistent observations remain: check the angles (are they in the order of "
                              "the fans? from the right transmitters?)")
+        inlier[:] = trial
 
     if robust:
         # graduated: the loss's knee comes down from the initial residuals' scale to 3σ
-        f_scale = max(3.0, 3.0 * 1.4826 * float(np.median(np.abs(_initial_residuals(Q, T, X, tx, pt, u_all, sigma)))))
+        r0 = np.abs(_initial_residuals(Q, T, X, tx, pt, u_all, sigma))
+        f_scale = max(3.0, 3.0 * float(np.percentile(r0, 75)))
         while True:
             B, sol, Q, T, X, _ = run(Q, T, X, inlier, "huber", "robust", tol=1e-6, f_scale=f_scale,
                                      dense_max=_DENSE_MAX // 4)
