@@ -115,7 +115,8 @@ def verdict(res: cal.CalibrationResult, tx: np.ndarray, pt: np.ndarray, labels, 
                       "needs them) — check them, or measure more points")
     lonely = np.flatnonzero(~res.used_points[: len(labels)] & (np.bincount(pt, minlength=len(labels)) > 0))
     if lonely.size:
-        notes.append(f"{lonely.size} point(s) seen by a single transmitter carry no information and were not used "
+        notes.append(f"{lonely.size} point(s) seen by a single transmitter, or along one line, carry no information "
+                     "and were not used "
                      f"({', '.join(labels[p] for p in lonely[:5])}{' …' if lonely.size > 5 else ''})")
     # per-transmitter residuals
     rms = res.transmitter_rms(tx)

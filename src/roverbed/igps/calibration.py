@@ -263,7 +263,7 @@ def _refine_relative(R0: np.ndarray, c0: np.ndarray, da: np.ndarray, db: np.ndar
     sol = least_squares(fun, np.zeros(5), method="trf", loss="soft_l1", f_scale=_INIT_SCALE, xtol=1e-10, ftol=1e-10,
                         max_nfev=100)
     R, c = unpack(sol.x)
-    return R, c, float(np.median(np.abs(sol.fun)))
+    return R, c, np.abs(sol.fun)
 
 
 def _essential_candidates(da: np.ndarray, db: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -345,8 +345,10 @@ def _batched_lm(fun: Callable[[np.ndarray], np.ndarray], x0: np.ndarray, iterati
 def _relative_orientation(da: np.ndarray, db: np.ndarray, ok_rms: float) -> tuple[np.ndarray, np.ndarray]:
     """Pose (R, c) of transmitter b in a's frame (|c| = 1) from shared bearing vectors (n, 3), n ≥ 6."""
     def score(cand):
-        R, c, rms = cand
-        return (rms,) if _in_front(_cheirality(R, c, da, db), da.shape[0]) else None
+        R, c, r = cand
+        if not _in_front(_cheirality(R, c, da, db), da.shape[0]):
+            return None
+        return (-int(np.sum(r < ok_rms)), float(np.median(r)))
 
     cands = []
     if da.shape[0] >= 8:
@@ -354,7 +356,7 @@ def _relative_orientation(da: np.ndarray, db: np.ndarray, ok_rms: float) -> tupl
             if _cheirality(R0, c0, da, db) > 0.5:
                 cands.append(_refine_relative(R0, c0, da, db))
         pick = _best(cands, score)
-        if pick is not None and pick[2] < ok_rms:
+        if pick is not None and np.all(pick[2] < ok_rms):
             return pick[0], pick[1]
     # multi-start: local searches from rotations spread over SO(3), batched
     sub = np.linspace(0, da.shape[0] - 1, min(da.shape[0], 24)).astype(int)
@@ -400,15 +402,17 @@ def _refine_resection(Q0, c0, X, d):
     sol = least_squares(fun, np.zeros(6), method="trf", loss="soft_l1", f_scale=_INIT_SCALE, xtol=1e-10, ftol=1e-10,
                         max_nfev=100)
     Q, c = Rotation.from_rotvec(sol.x[:3]).as_matrix() @ Q0, c0 + sol.x[3:]
-    return Q, c, float(np.median(np.abs(sol.fun)))
+    return Q, c, np.abs(sol.fun).reshape(-1, 3).max(1)
 
 
 def _resection(X: np.ndarray, d: np.ndarray, ok_rms: float) -> tuple[np.ndarray, np.ndarray]:
     """Pose (Q, c) of a transmitter from its bearing vectors d (n, 3) to known points X (n, 3), n ≥ 4."""
     def score(cand):
-        Q, c, rms = cand
+        Q, c, r = cand
         front = np.mean(_resection_residual(Q, c, X, d)[1] > 0)
-        return (rms,) if _in_front(front, X.shape[0]) else None
+        if not _in_front(front, X.shape[0]):
+            return None
+        return (-int(np.sum(r < ok_rms)), float(np.median(r)))
 
     cands = []
     mu, sc = X.mean(0), np.sqrt(((X - X.mean(0)) ** 2).sum(1).mean())
@@ -426,7 +430,7 @@ def _resection(X: np.ndarray, d: np.ndarray, ok_rms: float) -> tuple[np.ndarray,
         c0 = mu + sc * (-Q0 @ Am[:, 3] / lam)
         cands.append(_refine_resection(Q0, c0, X, d))
         pick = _best(cands, score)
-        if pick is not None and pick[2] < ok_rms:
+        if pick is not None and np.all(pick[2] < ok_rms):
             return pick[0], pick[1]
     # multi-start: local searches from rotations spread over SO(3), batched; c by linear least squares
     Q0 = _start_rotations()
@@ -692,18 +696,28 @@ def _refine_points(Q, T, X, tx, pt, u, P, iterations: int = 5):
     the observations (tx, pt, u) as in a position fix. Points without two observations keep X."""
     X = X.copy()
     v = np.stack([-u[..., 1], u[..., 0], np.zeros(u.shape[:2])], -1)
-    ok = np.bincount(pt, minlength=P) >= 2
-    for _ in range(iterations):
+    ok = (np.bincount(pt, minlength=P) >= 2) & np.all(np.isfinite(X), 1)
+
+    def parts(X):
         r = np.einsum("kji,kj->ki", Q[tx], X[pt] - T[tx])
         s, c = np.einsum("kfi,ki->kf", v, r), np.einsum("kfi,ki->kf", u, r)
         e = _angle_residual(c, s)
+        return s, c, e, np.bincount(pt, weights=(e**2).sum(1), minlength=P)
+
+    s, c, e, cost = parts(X)
+    for _ in range(iterations):
         g = np.einsum("kij,kfj->kfi", Q[tx], (s[..., None] * u - c[..., None] * v) / (s**2 + c**2)[..., None])
         H = np.zeros((P, 3, 3))
         b = np.zeros((P, 3))
         np.add.at(H, pt, np.einsum("kfi,kfj->kij", g, g))
         np.add.at(b, pt, np.einsum("kfi,kf->ki", g, e))
         good = ok & (np.linalg.det(H) > 0)
-        X[good] -= np.linalg.solve(H[good], b[good][..., None])[..., 0]
+        Xn = X.copy()
+        Xn[good] -= np.linalg.solve(H[good], b[good][..., None])[..., 0]
+        sn, cn, en, costn = parts(Xn)
+        better = good & (costn < cost)        # a step is kept only where it lowers that point's misfit
+        X[better] = Xn[better]
+        s, c, e, cost = parts(X)
     return X
 
 
@@ -988,7 +1002,31 @@ def calibrate(fans: Room, transmitter: np.ndarray, point: np.ndarray, sweep: np.
     else:
         B, sol, Q, T, X, pts_here = run(Q, T, X, inlier, "linear", "final")
 
-    # 3. covariance of the unit-gauge solution (Schur complement on the points)
+    # 3. covariance of the unit-gauge solution (Schur complement on the points). A point whose rays
+    # (nearly) coincide is not determined: it is left out and the bundle solved again.
+    for _attempt in range(4):
+        J = B.jacobian(sol.x)
+        H = (J.T @ J).tocsr()
+        nc, Pn = B.n_tx, pts_here.size
+        bi = nc + 3 * np.arange(Pn)[:, None, None] + np.arange(3)[None, :, None]
+        bj = nc + 3 * np.arange(Pn)[:, None, None] + np.arange(3)[None, None, :]
+        D = np.asarray(H[np.broadcast_to(bi, (Pn, 3, 3)).ravel(),
+                         np.broadcast_to(bj, (Pn, 3, 3)).ravel()]).reshape(Pn, 3, 3)
+        evD = np.linalg.eigvalsh(D)
+        weak = pts_here[evD[:, 0] <= 1e-10 * evD[:, 2]]
+        if weak.size == 0:
+            break
+        if special[weak].any():
+            k = int(weak[special[weak]][0])
+            raise InputError(f"point {k} (of the scale bar or surveyed) is not determined by its rays (its rays "
+                             "nearly coincide): measure it where two transmitters see it from different sides")
+        inlier[np.isin(pt, weak)] = False
+        used_pts[weak] = False
+        if np.unique(pt[inlier]).size < MIN_POINTS:
+            raise InputError("too few points are determined by their rays (most lie along the transmitters' lines)")
+        B, sol, Q, T, X, pts_here = run(Q, T, X, inlier, "linear", "final")
+    else:
+        raise InputError("the points are not determined by their rays (they lie along the transmitters' lines)")
     e = sol.fun.reshape(-1, 2)
     chi2 = float((e**2).sum())
     dof = int(e.size - B.n)
@@ -996,18 +1034,8 @@ def calibrate(fans: Room, transmitter: np.ndarray, point: np.ndarray, sweep: np.
     sigma_used = sigma
     if dof > 0 and chi2 > _chi2.isf(0.01, dof):
         sigma_used = sigma_est
-    J = B.jacobian(sol.x)
-    H = (J.T @ J).tocsr()
-    nc, Pn = B.n_tx, pts_here.size
     Hcc = H[:nc, :nc].toarray()
     Hcp = H[:nc, nc:].toarray().reshape(nc, Pn, 3).transpose(1, 2, 0)      # (P, 3, nc) = H_pc
-    bi = nc + 3 * np.arange(Pn)[:, None, None] + np.arange(3)[None, :, None]
-    bj = nc + 3 * np.arange(Pn)[:, None, None] + np.arange(3)[None, None, :]
-    D = np.asarray(H[np.broadcast_to(bi, (Pn, 3, 3)).ravel(), np.broadcast_to(bj, (Pn, 3, 3)).ravel()]).reshape(Pn, 3, 3)
-    evD = np.linalg.eigvalsh(D)
-    if np.any(evD[:, 0] <= 1e-12 * evD[:, 2]):
-        k = int(pts_here[np.argmin(evD[:, 0] / evD[:, 2])])
-        raise InputError(f"point {k} is not determined by its rays (seen along one line)")
     Dinv = np.linalg.inv(D)
     Y = Dinv @ Hcp                                                            # (P, 3, nc)
     S = Hcc - np.einsum("pic,pid->cd", Hcp, Y)
@@ -1113,6 +1141,7 @@ def calibrate(fans: Room, transmitter: np.ndarray, point: np.ndarray, sweep: np.
     resid[~used_pts[pt0]] = np.nan
     outlier = np.zeros(tx0.shape[0], dtype=bool)
     outlier[np.flatnonzero(keep)[~inlier]] = True
+    outlier &= used_pts[pt0]
     normalized = np.sqrt((resid**2).sum(1)) / sigma_used
     remeasured = math.nan
     if bar is not None:
