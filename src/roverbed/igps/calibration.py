@@ -8,12 +8,16 @@ angles. Each fan crossing says that the point lies in a fan plane (eq. 1.1–1.2
 the same model the position fix uses (:mod:`roverbed.igps.fix`). The bundle adjustment solves for
 every transmitter pose (T_i, Q_i) and every point R_k at once by minimising the angle residuals
 
-    e_ijk = N_ij·(R_k − T_i) / ((a_i × N_ij)·(R_k − T_i))         (a_i = Q_i·ez, the spin axis)
+    e_ijk = atan2(−N_ij·(R_k − T_i), −(a_i × N_ij)·(R_k − T_i))      (a_i = Q_i·ez, the spin axis)
 
-— to first order the measured minus the predicted sweep angle, exactly as :func:`solve_fixes` does —
-with ``scipy.optimize.least_squares`` on an analytic sparse Jacobian, a robust loss (Huber) to
-find the odd bad ray, and a final plain least-squares pass on the consistent observations whose
-Jacobian gives the covariance.
+which near a fit is N·(R − T)/((a × N)·(R − T)) — to first order the measured minus the predicted
+sweep angle, the form :func:`solve_fixes` uses — and stays within ±π, reaching ±π on the far half of
+the fan plane (where (a × N)·(R − T) > 0; it is < 0 on the fan itself). ``scipy.optimize.least_squares``
+works on an analytic sparse Jacobian (LSMR steps; exact dense steps where those stall), first with a
+Huber loss whose knee comes down to 3σ, to find the odd bad ray; rays that fail a χ² test (one per
+point per round) are left out, rays the solution explains are taken back, and a final plain
+least-squares pass gives the solution and, from its Jacobian, the covariance (Schur complement on
+the points).
 
 **Gauge.** Angles fix the layout only up to a similarity (7 degrees of freedom). The thesis fixes
 transmitter 1 at the origin with its spin axis along Z, and transmitter 2 on the X axis; that is 8
