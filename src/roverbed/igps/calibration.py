@@ -360,7 +360,7 @@ def _relative_orientation(da: np.ndarray, db: np.ndarray, ok_rms: float) -> tupl
             if _cheirality(R0, c0, da, db) > 0.5:
                 cands.append(_refine_relative(R0, c0, da, db))
         pick = _best(cands, score)
-        if pick is not None and np.all(pick[2] < ok_rms):
+        if pick is not None and _in_front(float(np.mean(pick[2] < ok_rms)), pick[2].size):
             return pick[0], pick[1]
     # multi-start: local searches from rotations spread over SO(3), batched
     sub = np.linspace(0, da.shape[0] - 1, min(da.shape[0], 24)).astype(int)
@@ -434,9 +434,12 @@ def _resection(X: np.ndarray, d: np.ndarray, ok_rms: float) -> tuple[np.ndarray,
         c0 = mu + sc * (-Q0 @ Am[:, 3] / lam)
         cands.append(_refine_resection(Q0, c0, X, d))
         pick = _best(cands, score)
-        if pick is not None and np.all(pick[2] < ok_rms):
+        if pick is not None and _in_front(float(np.mean(pick[2] < ok_rms)), pick[2].size):
             return pick[0], pick[1]
     # multi-start: local searches from rotations spread over SO(3), batched; c by linear least squares
+    sub = np.linspace(0, X.shape[0] - 1, min(X.shape[0], 24)).astype(int)
+    X_all, d_all = X, d
+    X, d = X[sub], d[sub]
     Q0 = _start_rotations()
     W = np.einsum("sij,kj->ski", Q0, d)                                     # (S, n, 3) world directions
     S_ = _skew(W)
@@ -456,7 +459,8 @@ def _resection(X: np.ndarray, d: np.ndarray, ok_rms: float) -> tuple[np.ndarray,
     size = max(float(np.linalg.norm(X - X.mean(0), axis=1).max()), 1e-9)
     for k in [k for k in _distinct(Qs, cs / size)
               if _in_front(np.mean(_resection_residual(Qs[k], cs[k], X, d)[1] > 0), X.shape[0])][:_REFINE]:
-        cands.append(_refine_resection(Qs[k], cs[k], X, d))
+        cands.append(_refine_resection(Qs[k], cs[k], X_all, d_all))
+    X, d = X_all, d_all
     pick = _best(cands, score)
     if pick is None:
         raise InputError("cannot place a transmitter from its points: its angles are inconsistent with the others'")
@@ -924,7 +928,8 @@ def calibrate(fans: Room, transmitter: np.ndarray, point: np.ndarray, sweep: np.
         # sparse LSMR trust-region steps; where they stall (ill-conditioned bundles) and the bundle is
         # small enough, exact steps on the dense Jacobian finish the job
         opts = dict(method="trf", loss=loss, f_scale=f_scale, x_scale="jac", ftol=tol, xtol=tol / 10, gtol=tol / 10)
-        sol = least_squares(fun, x0, jac=B.jacobian, tr_solver="lsmr", max_nfev=80, **opts)
+        sol = least_squares(fun, x0, jac=B.jacobian, tr_solver="lsmr", max_nfev=80,
+                            tr_options={"atol": 1e-10, "btol": 1e-10}, **opts)
         if sol.status == 0 and B.n <= dense_max:
             sol = least_squares(fun, sol.x, jac=lambda x: B.jacobian(x).toarray(), tr_solver="exact",
                                 max_nfev=100, **opts)
