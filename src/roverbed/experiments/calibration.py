@@ -230,7 +230,8 @@ def run_calibrate(observations: str, *, out: str | None, scale_bar: float | None
     t0 = time.perf_counter()
     try:
         res = cal.calibrate(fans, tx, table.point, sweep, sigma=sigma_arcsec * ARCSEC, bar=bar, bar_length=scale_bar,
-                            survey_point=sidx, survey_xyz=sxyz, robust=robust, progress=progress)
+                            survey_point=sidx, survey_xyz=sxyz, robust=robust, progress=progress,
+                            labels=table.labels)
     finally:
         progress.close()
     elapsed = time.perf_counter() - t0

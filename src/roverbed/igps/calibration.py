@@ -729,7 +729,7 @@ def _refine_points(Q, T, X, tx, pt, u, P, iterations: int = 5):
     return X
 
 
-def _check_inputs(fans: Room, transmitter, point, sweep):
+def _check_inputs(fans: Room, transmitter, point, sweep, lab):
     tx = np.asarray(transmitter)
     pt = np.asarray(point)
     sw = np.asarray(sweep, dtype=float)
@@ -746,16 +746,16 @@ def _check_inputs(fans: Room, transmitter, point, sweep):
     bad = ~np.all(np.isfinite(sw), 1)
     if bad.any():
         k = int(np.flatnonzero(bad)[0])
-        raise InputError(f"observation {k} (point {pt[k]}, transmitter {fans.ids[tx[k]]}): sweep angle is not a number")
+        raise InputError(f"observation {k} (point {lab(pt[k])}, transmitter {fans.ids[tx[k]]}): sweep angle is not a number")
     if np.any((sw < 0) | (sw >= 2 * math.pi)):
         k = int(np.flatnonzero(np.any((sw < 0) | (sw >= 2 * math.pi), 1))[0])
-        raise InputError(f"observation {k} (point {pt[k]}, transmitter {fans.ids[tx[k]]}): sweep angle "
+        raise InputError(f"observation {k} (point {lab(pt[k])}, transmitter {fans.ids[tx[k]]}): sweep angle "
                          f"{math.degrees(sw[k].min() if sw[k].min() < 0 else sw[k].max()):.6g}° is outside [0, 360)")
     key = pt.astype(np.int64) * M + tx
     uniq, first, counts = np.unique(key, return_index=True, return_counts=True)
     if np.any(counts > 1):
         k = int(uniq[np.flatnonzero(counts > 1)[0]])
-        raise InputError(f"point {k // M} is observed twice by transmitter {fans.ids[k % M]}; average repeated "
+        raise InputError(f"point {lab(k // M)} is observed twice by transmitter {fans.ids[k % M]}; average repeated "
                          "samples before calibrating")
     return tx.astype(np.int64), pt.astype(np.int64), sw
 
@@ -809,7 +809,8 @@ def _survey_frame_cov(B, x, Ccc, Y, Z, Dinv, pts_here, survey_point, survey_xyz,
 def calibrate(fans: Room, transmitter: np.ndarray, point: np.ndarray, sweep: np.ndarray, *, sigma: float,
               bar: tuple[int, int] | None = None, bar_length: float | None = None,
               survey_point: np.ndarray | None = None, survey_xyz: np.ndarray | None = None,
-              robust: bool = True, progress: Callable[[str, int, float], None] | None = None) -> CalibrationResult:
+              robust: bool = True, progress: Callable[[str, int, float], None] | None = None,
+              labels=None) -> CalibrationResult:
     """Transmitter poses and points from sweep angles by bundle adjustment (thesis 1.1.2; eq. 1.1–1.2).
 
     Parameters
@@ -830,6 +831,8 @@ def calibrate(fans: Room, transmitter: np.ndarray, point: np.ndarray, sweep: np.
         Find and exclude inconsistent observations (Huber loss, then a residual test; rays the final solution explains are taken back).
     progress : callable(stage, evaluations, cost), optional
         Called as the solver proceeds.
+    labels : sequence of str, optional
+        Point names for error messages (default: the indices).
 
     Returns
     -------
@@ -837,7 +840,10 @@ def calibrate(fans: Room, transmitter: np.ndarray, point: np.ndarray, sweep: np.
     """
     if not (isinstance(sigma, (int, float, np.floating)) and sigma > 0 and math.isfinite(sigma)):
         raise ValueError("`sigma` must be a positive number (rad)")
-    tx, pt, sw = _check_inputs(fans, transmitter, point, sweep)
+    def lab(k) -> str:
+        return str(labels[int(k)]) if labels is not None and 0 <= int(k) < len(labels) else str(int(k))
+
+    tx, pt, sw = _check_inputs(fans, transmitter, point, sweep, lab)
     M = len(fans)
     P = int(pt.max()) + 1 if pt.size else 0
     if bar is None and survey_point is None:
@@ -850,7 +856,7 @@ def calibrate(fans: Room, transmitter: np.ndarray, point: np.ndarray, sweep: np.
     dirs, consistent = _local_directions(fans, tx, sw)
     if not consistent.all():
         k = int(np.flatnonzero(~consistent)[0])
-        raise InputError(f"observation {k} (point {pt[k]}, transmitter {fans.ids[tx[k]]}): the two sweep angles "
+        raise InputError(f"observation {k} (point {lab(pt[k])}, transmitter {fans.ids[tx[k]]}): the two sweep angles "
                          f"({math.degrees(sw[k, 0]):.6g}°, {math.degrees(sw[k, 1]):.6g}°) cannot come from one point "
                          "in the fans' coverage")
     # points seen by one transmitter carry no information
@@ -859,7 +865,7 @@ def calibrate(fans: Room, transmitter: np.ndarray, point: np.ndarray, sweep: np.
     for name, idx in (("scale bar", bar or ()),):
         for p_ in idx:
             if p_ >= P or not used_pts[p_]:
-                raise InputError(f"{name} point {p_} is seen by fewer than two transmitters")
+                raise InputError(f"{name} point {lab(p_)} is seen by fewer than two transmitters")
     if survey_point is not None:
         survey_point = np.asarray(survey_point, dtype=np.int64)
         survey_xyz = np.asarray(survey_xyz, dtype=float)
@@ -867,9 +873,14 @@ def calibrate(fans: Room, transmitter: np.ndarray, point: np.ndarray, sweep: np.
             raise ValueError("Expected `survey_point` (S,) and `survey_xyz` (S, 3).")
         if survey_point.size < 3:
             raise InputError(f"surveyed points: need at least 3 to fix a frame, got {survey_point.size}")
+        sv = np.linalg.svd(survey_xyz - survey_xyz.mean(0), compute_uv=False)
+        if not np.all(np.isfinite(survey_xyz)) or sv[1] < 1e-3 * sv[0]:
+            raise InputError("surveyed points: they lie (nearly) on a line and leave the frame's rotation free")
+        if np.unique(survey_point).size != survey_point.size:
+            raise InputError("surveyed points: a point is given twice")
         for p_ in survey_point:
             if p_ >= P or not used_pts[p_]:
-                raise InputError(f"surveyed point {p_} is seen by fewer than two transmitters")
+                raise InputError(f"surveyed point {lab(p_)} is seen by fewer than two transmitters")
     keep = used_pts[pt]
     tx0, pt0, sw0 = tx, pt, sw
     tx, pt, sw, dirs = tx[keep], pt[keep], sw[keep], dirs[keep]
@@ -1027,7 +1038,7 @@ def calibrate(fans: Room, transmitter: np.ndarray, point: np.ndarray, sweep: np.
             break
         if special[weak].any():
             k = int(weak[special[weak]][0])
-            raise InputError(f"point {k} (of the scale bar or surveyed) is not determined by its rays (its rays "
+            raise InputError(f"point {lab(k)} (of the scale bar or surveyed) is not determined by its rays (its rays "
                              "nearly coincide): measure it where two transmitters see it from different sides")
         inlier[np.isin(pt, weak)] = False
         used_pts[weak] = False
