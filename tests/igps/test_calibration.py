@@ -312,3 +312,32 @@ def test_bad_arguments_raise_value_errors():
                       bar_length=1.0)
     with pytest.raises(InputError, match="scale bar or surveyed points"):
         cal.calibrate(room, np.zeros(3, int), np.arange(3), np.ones((3, 2)), sigma=1e-5)
+
+
+def test_eight_transmitters_with_points_seen_by_only_some():
+    """Eight transmitters round a 12 m room; each sees only the points within 9 m of it."""
+    ang = np.linspace(0, 2 * math.pi, 8, endpoint=False) + 0.2
+    rng = np.random.default_rng(31)
+    txs = tuple(Transmitter(i + 1, (6 + 6 * math.cos(a), 6 + 6 * math.sin(a), float(rng.uniform(1.2, 2.8))),
+                            tuple(np.radians(rng.uniform(-8, 8, 3)) + [0.0, 0.0, a]), 40.0 + 3 * i)
+                for i, a in enumerate(ang))
+    room = Room(txs, floor=((0.0, 12.0), (0.0, 12.0)))
+    sim = cal.simulate_calibration(room, 60, ARCSEC, rng)
+    near = (np.linalg.norm(sim.points[sim.point] - room.positions[sim.transmitter], axis=1) < 9.0) | \
+        np.isin(sim.point, sim.bar)
+    assert not near.all()
+    res = cal.calibrate(room, sim.transmitter[near], sim.point[near], sim.sweep[near], sigma=ARCSEC,
+                        bar=tuple(sim.bar), bar_length=1.0)
+    truth = cal.to_gauge(room)[0]
+    for i in range(8):
+        m2, k = mahalanobis2(res.room.positions[i] - truth.positions[i], res.position_cov[i])
+        assert m2 <= chi2.isf(1e-4, max(k, 1))
+
+
+def test_collinear_surveyed_points_are_refused():
+    room = make_room(3)
+    sim = cal.simulate_calibration(room, 20, ARCSEC, np.random.default_rng(2))
+    xyz = np.array([[0.0, 0.0, 0.0], [1.0, 1.0, 0.0], [2.0, 2.0, 0.0]])
+    with pytest.raises(InputError, match="on a line"):
+        cal.calibrate(room, sim.transmitter, sim.point, sim.sweep, sigma=ARCSEC, survey_point=np.array([0, 1, 2]),
+                      survey_xyz=xyz)
