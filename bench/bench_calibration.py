@@ -40,15 +40,16 @@ def timing(room, rng):
     for n in (8, 50, 500):
         sim = cal.simulate_calibration(room, n, 1 * ARCSEC, rng)
         solve(room, sim, sim.sweep, ARCSEC)             # warm-up (compiled kernels, caches)
-        ts = []
+        ts, cpu = [], []
         for _ in range(7):
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             solve(room, sim, sim.sweep, ARCSEC)
             ts.append(time.perf_counter() - t0)
-        rows.append((n, sim.point.size, float(np.median(ts)), float(np.min(ts)),
+            cpu.append(time.process_time() - c0)
+        rows.append((n, sim.point.size, float(np.median(ts)), float(np.min(ts)), float(np.median(cpu)),
                      "yes" if n != 500 or np.median(ts) < 1.0 else "NO"))
-    print("1. time to calibrate 4 transmitters (median of 7 solves)")
-    print(format_table(rows, ("points", "observations", "median s", "min s", "target met")))
+    print("1. time to calibrate 4 transmitters (median of 7 solves; CPU time is less sensitive to a busy machine)")
+    print(format_table(rows, ("points", "observations", "median s", "min s", "median CPU s", "target met")))
     return rows
 
 
