@@ -633,7 +633,8 @@ class CalibrationResult:
     """A solved calibration. M transmitters (the template's order), P points, K observations.
 
     room : the solved :class:`Room` (the template's ids, fans and spin rates).
-    points (P, 3) : the solved points (NaN for points not used). point_std (P,) √trace of their covariance, m.
+    points (P, 3) : the solved points (NaN for points seen once; points whose rays were all left out are
+        fixed from the solved poses). point_std (P,) √trace of their covariance, m (NaN if not solved).
     position_cov (M, 3, 3) m², rotation_cov (M, 3, 3) rad²: covariance of each transmitter's position and of a
         small rotation of its frame (world axes), in the result's frame, from the final Jacobian.
     residuals (K, 2) rad: measured minus predicted sweep angle (:func:`roverbed.igps.geometry.sweep_angles` on the
@@ -1125,6 +1126,11 @@ def calibrate(fans: Room, transmitter: np.ndarray, point: np.ndarray, sweep: np.
         rot_cov[i] = Jl[i - 1] @ Ccc[np.ix_(c, c)] @ Jl[i - 1].T
     T_out, X_out = scale * Tn, np.full((P, 3), np.nan)
     X_out[pts_here] = scale * Xh
+    lost = used_pts & ~np.all(np.isfinite(X), 1)
+    if lost.any():      # points whose rays were all left out: fixed from the solved poses, for their residuals
+        sel = lost[pt]
+        Xt, _ = _triangulate(T[tx[sel]], np.einsum("kij,kj->ki", Q[tx[sel]], dirs[sel]), pt[sel], P)
+        X_out[lost] = scale * _refine_points(Q, T, Xt, tx[sel], pt[sel], u_all[sel], P)[lost]
     Q_out = Q
     frame = "gauge"
     survey_rms = math.nan
