@@ -11,26 +11,10 @@ from typing import Any
 
 import numpy as np
 
+from ._json import plain
 from ._validate import InputError
 
 __all__ = ["Output", "format_table"]
-
-
-def _jsonable(v: Any) -> Any:
-    if isinstance(v, Mapping):
-        return {str(k): _jsonable(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple)):
-        return [_jsonable(x) for x in v]
-    if isinstance(v, np.ndarray):
-        return _jsonable(v.tolist())
-    if isinstance(v, (np.floating, float)):
-        f = float(v)
-        return f if math.isfinite(f) else None
-    if isinstance(v, (np.integer,)):
-        return int(v)
-    if isinstance(v, np.bool_):
-        return bool(v)
-    return v
 
 
 class Output:
@@ -50,7 +34,7 @@ class Output:
         """Merge metrics (optionally under a section name) and rewrite metrics.json at once,
         so that nothing measured is lost if a later step fails."""
         target = self.metrics.setdefault(section, {}) if section else self.metrics
-        target.update(_jsonable(metrics))
+        target.update(plain(metrics))
         self.write_metrics()
 
     def write_metrics(self) -> None:

@@ -9,10 +9,12 @@ from __future__ import annotations
 
 import difflib
 import math
+import tomllib
 from collections.abc import Iterable, Mapping
+from pathlib import Path
 from typing import Any
 
-__all__ = ["InputError", "check_keys", "get_number", "get_vector", "get_int", "get_str"]
+__all__ = ["InputError", "check_keys", "get_number", "get_vector", "get_int", "get_str", "read_toml"]
 
 
 class InputError(ValueError):
@@ -104,3 +106,18 @@ def get_vector(table: Mapping[str, Any], key: str, where: str, length: int, *,
             raise InputError(f"{where}.{key}[{i}]: expected a finite number, got {v!r}")
         out.append(float(v))
     return out
+
+
+def read_toml(path: str | Path, kind: str) -> tuple[dict[str, Any], str]:
+    """Parse a TOML file of the given kind ("room", "scenario", …): (data, text); errors name the file."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise InputError(f"{path}: no such {kind} file") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise InputError(f"{path}: cannot read {kind} file ({getattr(e, 'strerror', None) or e})") from None
+    try:
+        return tomllib.loads(text), text
+    except tomllib.TOMLDecodeError as e:
+        raise InputError(f"{path}: not valid TOML ({e})") from None

@@ -31,6 +31,7 @@ from typing import Any
 
 import numpy as np
 
+from ._json import plain
 from ._validate import InputError
 
 __all__ = ["RunLogWriter", "RunLog", "read_log", "FORMAT_VERSION"]
@@ -38,25 +39,6 @@ __all__ = ["RunLogWriter", "RunLog", "read_log", "FORMAT_VERSION"]
 FORMAT_VERSION = 1
 _PROFILE = "roverbed"
 _SCHEMA = json.dumps({"type": "object", "description": "roverbed batch message: t (s), rover ids, per-rover fields"})
-
-
-def _plain(v: Any) -> Any:
-    if isinstance(v, np.ndarray):
-        if v.dtype.kind == "f":
-            return [_plain(x) for x in v] if v.ndim > 1 else [None if not math.isfinite(x) else x for x in v.tolist()]
-        return v.tolist()
-    if isinstance(v, (np.floating, float)):
-        f = float(v)
-        return f if math.isfinite(f) else None
-    if isinstance(v, (np.integer,)):
-        return int(v)
-    if isinstance(v, np.bool_):
-        return bool(v)
-    if isinstance(v, Mapping):
-        return {str(k): _plain(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple)):
-        return [_plain(x) for x in v]
-    return v
 
 
 class RunLogWriter:
@@ -89,7 +71,7 @@ class RunLogWriter:
             ch = self._writer.register_channel(topic, "json", self._schema)
             self._channels[topic] = ch
         data = {"t": float(t)}
-        data.update({k: _plain(v) for k, v in fields.items()})
+        data.update({k: plain(v) for k, v in fields.items()})
         ns = int(round(float(t) * 1e9))
         self._seq += 1
         self._writer.add_message(ch, log_time=max(ns, 0), data=json.dumps(data, separators=(",", ":")).encode(),

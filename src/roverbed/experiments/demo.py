@@ -20,7 +20,8 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .._output import Output, _jsonable, format_table
+from .._json import plain
+from .._output import Output, format_table
 from .._progress import Progress
 from ..analysis.report import Section, comparison_rows, write_report
 from ..igps.room import default_room
@@ -244,7 +245,7 @@ def run_demo(*, out=None, seed: int = 1) -> int:
             o.metrics = dict(comparison)
             o.write_metrics()  # after every step: nothing measured is lost if a later one fails
     elapsed = time.perf_counter() - t0
-    (o.dir / "details.json").write_text(json.dumps(_jsonable(details), indent=1), encoding="utf-8")
+    (o.dir / "details.json").write_text(json.dumps(plain(details), indent=1), encoding="utf-8")
     report = write_report(o.dir / "report.html", "roverbed: the thesis's experiments in simulation", comparison,
                           sections, subtitle=f"seed {seed}; {elapsed:.1f} s on this machine",
                           footer="Every number in the roverbed columns was computed by this run.")

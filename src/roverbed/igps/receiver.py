@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..units import ARCSEC, MM
+from ..units import ARCSEC
 from .budget import TABLE_1_1, BudgetEntry, angle_variances, linear_variance, revolutions_averaged, \
     sweep_covariance
 from .fix import FixResult, solve_fixes

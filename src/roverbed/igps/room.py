@@ -44,7 +44,7 @@ from typing import Any
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from .._validate import InputError, check_keys, get_int, get_number, get_str
+from .._validate import InputError, check_keys, get_int, get_number, get_str, read_toml
 
 __all__ = ["FanBeam", "Transmitter", "Room", "load_room", "room_from_dict", "room_to_toml", "default_room",
            "DEFAULT_FANS", "shipped_room"]
@@ -205,17 +205,7 @@ def load_room(path: str | Path | None = None) -> Room:
     """Load a room file; ``None`` gives the default room (the thesis's two transmitters)."""
     if path is None:
         return default_room()
-    path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise InputError(f"{path}: no such room file") from None
-    except OSError as e:
-        raise InputError(f"{path}: cannot read room file ({e.strerror})") from None
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as e:
-        raise InputError(f"{path}: not valid TOML ({e})") from None
+    data, _ = read_toml(path, "room")
     return room_from_dict(data, str(path))
 
 

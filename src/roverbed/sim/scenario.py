@@ -55,7 +55,6 @@ Errors raise :class:`roverbed._validate.InputError` naming the file and the fiel
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -63,7 +62,7 @@ from typing import Any
 import numpy as np
 import tomli_w
 
-from .._validate import InputError, check_keys, get_int, get_number, get_str, get_vector
+from .._validate import InputError, check_keys, get_int, get_number, get_str, get_vector, read_toml
 from ..control import ControllerConfig, Plan
 from ..estimation import steady_state_gains
 from ..igps.receiver import MAX_RATE_HZ, MIN_RATE_HZ
@@ -341,14 +340,5 @@ def scenario_from_dict(data: dict[str, Any], source: str = "scenario", base: Pat
 def load_scenario(path: str | Path) -> Scenario:
     """Read and validate a scenario TOML file (errors name the file and the field)."""
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise InputError(f"{path}: no such scenario file") from None
-    except OSError as e:
-        raise InputError(f"{path}: cannot read scenario file ({e.strerror})") from None
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as e:
-        raise InputError(f"{path}: not valid TOML ({e})") from None
+    data, text = read_toml(path, "scenario")
     return replace(scenario_from_dict(data, path.name, path.parent), text=text)
