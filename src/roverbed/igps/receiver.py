@@ -22,13 +22,16 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import math
+
 import numpy as np
+from numba import njit
 
 from ..units import ARCSEC
-from .budget import TABLE_1_1, BudgetEntry, angle_variances, linear_variance, revolutions_averaged, \
-    sweep_covariance
+from .budget import AMPLIFIER_NEAR_RANGE_M, TABLE_1_1, BudgetEntry, angle_variances, linear_variance, \
+    revolutions_averaged
 from .fix import FixResult, solve_fixes
-from .geometry import directions_from_sweep, sweep_angles, sweep_from_azel
+from .geometry import TWO_PI, _sweep_one
 from .room import Room
 
 __all__ = ["ReceiverConfig", "SimulatedReceivers", "Measurements", "Samples", "MIN_RATE_HZ", "MAX_RATE_HZ"]
@@ -126,6 +129,71 @@ def _blocked_by_walls(walls, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return blocked
 
 
+_EL_STEP = 1e-6  # rad: central difference of the sweep angles in elevation
+
+
+@njit(cache=True, nogil=True)
+def _local(T, Q, i, x0, x1, x2):
+    d0, d1, d2 = x0 - T[i, 0], x1 - T[i, 1], x2 - T[i, 2]
+    return (Q[i, 0, 0] * d0 + Q[i, 1, 0] * d1 + Q[i, 2, 0] * d2,
+            Q[i, 0, 1] * d0 + Q[i, 1, 1] * d1 + Q[i, 2, 1] * d2,
+            Q[i, 0, 2] * d0 + Q[i, 1, 2] * d1 + Q[i, 2, 2] * d2)
+
+
+@njit(cache=True, nogil=True)
+def _sweep_azel(n0, f0, i, j, az, el):
+    ce = math.cos(el)
+    return _sweep_one(ce * math.cos(az), ce * math.sin(az), math.sin(el), n0[i, j], f0[i, j])
+
+
+@njit(cache=True, nogil=True)
+def _measure_kernel(p, offset, T, Q, n0, f0, static_az, static_el, za, ze, mp, zm, blocked, per_sample,
+                    everything, near_range, sweep, cov):
+    """Noisy sweep angles and the receiver's covariance of them, for receivers at p (B, 3).
+
+    Per (receiver, transmitter): the true direction of the point the fans hit (p + offset) in the
+    transmitter frame, turned by the azimuth and elevation errors, back to sweep angles, plus
+    per-fan measurement noise. The covariance: azimuth errors common to both fans, elevation
+    errors through ∂θ_j/∂e (central difference), measurement errors per fan — at p, with the
+    budget's amplifier term chosen by the range to the transmitter.
+    """
+    B, M = p.shape[0], T.shape[0]
+    for b in range(B):
+        for i in range(M):
+            r0, r1, r2 = _local(T, Q, i, p[b, 0] + offset[b, 0], p[b, 1] + offset[b, 1], p[b, 2] + offset[b, 2])
+            q0, q1, q2 = _local(T, Q, i, p[b, 0], p[b, 1], p[b, 2])
+            rng_ = math.sqrt(q0 * q0 + q1 * q1 + q2 * q2)
+            k = 0 if rng_ <= near_range else 1
+            seen = not blocked[b, i]
+            for j in range(2):
+                if math.isnan(_sweep_one(r0, r1, r2, n0[i, j], f0[i, j])):
+                    seen = False
+            if not seen:
+                for j in range(2):
+                    sweep[b, i, j] = math.nan
+                    for jj in range(2):
+                        cov[b, i, j, jj] = math.nan
+                continue
+            az = math.atan2(r1, r0) + static_az[i] + za[b, i] * math.sqrt(per_sample[k, 0, i]) + mp[b, i, 0]
+            el = math.atan2(r2, math.hypot(r0, r1)) + static_el[i] + ze[b, i] * math.sqrt(per_sample[k, 1, i]) \
+                + mp[b, i, 1]
+            for j in range(2):
+                th = _sweep_azel(n0, f0, i, j, az, el)
+                sweep[b, i, j] = (th + zm[b, i, j] * math.sqrt(per_sample[k, 2, i])) % TWO_PI
+            az0 = math.atan2(q1, q0)
+            el0 = math.atan2(q2, math.hypot(q0, q1))
+            je0 = _sweep_azel(n0, f0, i, 0, az0, el0 + _EL_STEP) - _sweep_azel(n0, f0, i, 0, az0, el0 - _EL_STEP)
+            je1 = _sweep_azel(n0, f0, i, 1, az0, el0 + _EL_STEP) - _sweep_azel(n0, f0, i, 1, az0, el0 - _EL_STEP)
+            je0 = (je0 + math.pi) % TWO_PI - math.pi
+            je1 = (je1 + math.pi) % TWO_PI - math.pi
+            je0 /= 2 * _EL_STEP
+            je1 /= 2 * _EL_STEP
+            va, ve, vm = everything[k, 0, i], everything[k, 1, i], everything[k, 2, i]
+            cov[b, i, 0, 0] = va + je0 * je0 * ve + vm
+            cov[b, i, 1, 1] = va + je1 * je1 * ve + vm
+            cov[b, i, 0, 1] = cov[b, i, 1, 0] = va + je0 * je1 * ve
+
+
 @dataclass
 class SimulatedReceivers:
     """A set of B simulated receivers in a room, with their static errors drawn from ``rng``.
@@ -144,6 +212,7 @@ class SimulatedReceivers:
     static_az: np.ndarray = field(init=False)
     static_el: np.ndarray = field(init=False)
     static_linear: np.ndarray = field(init=False)
+    _tables: tuple | None = field(init=False, default=None, repr=False)
 
     def __post_init__(self) -> None:
         if self.count < 1:
@@ -157,6 +226,7 @@ class SimulatedReceivers:
         self.static_linear = self.rng.normal(0.0, 1.0, (self.count, 3)) * np.sqrt(
             linear_variance(cfg.budget, kinds=("static",))) * s
         self._revs = revolutions_averaged(self.room.spin_hz, cfg.rate_hz)
+        self._tables = None
 
     def sample_times(self, t_start: float, t_end: float) -> np.ndarray:
         """Output sample times in [t_start, t_end): phase + k / rate."""
@@ -174,38 +244,45 @@ class SimulatedReceivers:
         k = self.config.noise_scale ** 2
         return va * k, ve * k, vm * k
 
+    def _variance_table(self, kinds) -> np.ndarray:
+        """(2, 3, M): near/far × azimuth/elevation/measurement variances (rad²) of the given kinds."""
+        M = len(self.room)
+        out = np.empty((2, 3, M))
+        for k, dist in enumerate((0.0, np.inf)):
+            out[k] = angle_variances(self.config.budget, np.full(M, dist), self._revs, kinds)
+        return out * self.config.noise_scale ** 2
+
     def measure(self, points: np.ndarray) -> Measurements:
         """One output sample of each receiver at its true position ``points`` (B, 3)."""
-        p = np.asarray(points, dtype=float)
+        p = np.ascontiguousarray(points, dtype=float)
         if p.shape != (self.count, 3):
             raise ValueError(f"Expected `points` to have shape ({self.count}, 3), got {p.shape}.")
         cfg = self.config
         rng = self.rng
         B, M = self.count, len(self.room)
-        # detector offset and symmetry displace the point the fans actually hit
-        sample_linear = rng.normal(0.0, 1.0, (B, 3)) * np.sqrt(linear_variance(cfg.budget, ("sample",))) \
-            * cfg.noise_scale
-        hit = p + self.static_linear + sample_linear
-        true = sweep_angles(self.room, hit)
-        d = directions_from_sweep(self.room, true)
-        az = np.arctan2(d[..., 1], d[..., 0])
-        el = np.arcsin(np.clip(d[..., 2], -1.0, 1.0))
-        va, ve, vm = self.noise_variances(p)
-        az = az + self.static_az + rng.normal(0.0, 1.0, (B, M)) * np.sqrt(va)
-        el = el + self.static_el + rng.normal(0.0, 1.0, (B, M)) * np.sqrt(ve)
+        if self._tables is None:
+            self._tables = (self._variance_table(("sample", "averaged")), self._variance_table(ALL_KINDS),
+                            np.sqrt(linear_variance(cfg.budget, ("sample",))) * cfg.noise_scale)
+        per_sample, everything, linear_sd = self._tables
+        # the random stream, in a fixed order: detector symmetry, azimuth, elevation, multipath,
+        # per-fan measurement noise, occlusion
+        sample_linear = rng.normal(0.0, 1.0, (B, 3)) * linear_sd
+        za = rng.normal(0.0, 1.0, (B, M))
+        ze = rng.normal(0.0, 1.0, (B, M))
         multipath = rng.random((B, M)) < cfg.multipath_rate
+        mp = np.zeros((B, M, 2))
         if cfg.multipath_rate > 0:
-            big = cfg.multipath_arcsec * ARCSEC
-            az = az + multipath * rng.normal(0.0, big, (B, M))
-            el = el + multipath * rng.normal(0.0, big, (B, M))
-        sweep = sweep_from_azel(self.room, az, el)
-        sweep = np.mod(sweep + rng.normal(0.0, 1.0, (B, M, 2)) * np.sqrt(vm)[..., None], 2 * np.pi)
-        # occlusion: walls, and random blocking
+            mp = rng.normal(0.0, cfg.multipath_arcsec * ARCSEC, (B, M, 2)) * multipath[..., None]
+        zm = rng.normal(0.0, 1.0, (B, M, 2))
         blocked = rng.random((B, M)) < cfg.occlusion_probability
         if cfg.walls:
             blocked |= _blocked_by_walls(cfg.walls, p[:, None, :2], self.room.positions[None, :, :2])
-        sweep[blocked | ~np.isfinite(true).all(axis=-1)] = np.nan
-        cov = sweep_covariance(self.room, p, *self.noise_variances(p, ALL_KINDS))
+        sweep = np.empty((B, M, 2))
+        cov = np.empty((B, M, 2, 2))
+        room = self.room
+        _measure_kernel(p, np.ascontiguousarray(self.static_linear + sample_linear), room.positions, room.matrices,
+                        room.normals0, room.rays0, self.static_az, self.static_el, za, ze, mp, zm, blocked,
+                        per_sample, everything, AMPLIFIER_NEAR_RANGE_M, sweep, cov)
         return Measurements(sweep, cov, multipath & ~blocked)
 
     def track(self, times: np.ndarray, positions: np.ndarray, **fix_options) -> Samples:
