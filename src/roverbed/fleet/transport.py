@@ -1,0 +1,160 @@
+"""Transport: a Zenoh session carrying the fleet's messages.
+
+Zenoh's own defaults make the default deployment: every process is a peer and finds the others
+by multicast scouting, on one machine or a LAN, with nothing else to start. For routed or larger
+deployments, start a router (``roverbed router --listen tcp/0.0.0.0:7447``, or Zenoh's ``zenohd``)
+and run every program with ``--mode client --connect tcp/<router-host>:7447``.
+
+:class:`Bus` publishes messages (:func:`~roverbed.fleet.messages.encode`) and hands received ones,
+decoded and checked, to a callback. A message that fails to decode is counted and logged with its
+reason, and dropped: a malformed or unknown message never reaches the program nor crashes it. A
+callback that raises is logged and counted the same way.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import threading
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+from .messages import MessageError, decode, encode
+
+__all__ = ["TransportConfig", "Bus", "MODES"]
+
+log = logging.getLogger(__name__)
+
+MODES = ("peer", "client", "router")
+
+
+@dataclass(frozen=True)
+class TransportConfig:
+    """How a process joins the network.
+
+    mode : "peer" (default), "client" (through a router) or "router".
+    listen, connect : Zenoh endpoints, e.g. ``tcp/127.0.0.1:7447``; empty: Zenoh's defaults.
+    multicast : multicast scouting (finding peers on the LAN). Off, nothing is sent to any address
+        but the endpoints given.
+    fleet : the fleet's name, the second part of every key.
+    """
+
+    mode: str = "peer"
+    listen: tuple[str, ...] = ()
+    connect: tuple[str, ...] = ()
+    multicast: bool = True
+    fleet: str = "default"
+
+    def __post_init__(self) -> None:
+        if self.mode not in MODES:
+            raise ValueError(f"`mode` must be one of {', '.join(MODES)}, got {self.mode!r}")
+        for name in ("listen", "connect"):
+            v = getattr(self, name)
+            if isinstance(v, str) or not all(isinstance(e, str) and "/" in e for e in v):
+                raise ValueError(f"`{name}` must be a sequence of endpoints like 'tcp/127.0.0.1:7447', got {v!r}")
+        if self.mode == "client" and not self.connect and not self.multicast:
+            raise ValueError("a client needs a router to `connect` to (or multicast scouting to find one)")
+
+    @classmethod
+    def loopback(cls, port: int, *, listen: bool = False, mode: str = "client", fleet: str = "default"
+                 ) -> "TransportConfig":
+        """Loopback only, multicast off: listen on (router) or connect to ``tcp/127.0.0.1:<port>``."""
+        ep = (f"tcp/127.0.0.1:{int(port)}",)
+        return cls(mode=mode, listen=ep if listen else (), connect=() if listen else ep, multicast=False,
+                   fleet=fleet)
+
+    def zenoh_config(self):
+        import zenoh
+
+        c = zenoh.Config()
+        c.insert_json5("mode", json.dumps(self.mode))
+        c.insert_json5("scouting/multicast/enabled", json.dumps(bool(self.multicast)))
+        if self.listen:
+            c.insert_json5("listen/endpoints", json.dumps(list(self.listen)))
+        elif not self.multicast and self.mode != "client":
+            # without multicast, an unlisted peer must not fall back to listening on every interface
+            c.insert_json5("listen/endpoints", json.dumps(["tcp/127.0.0.1:0"]))
+        if self.connect:
+            c.insert_json5("connect/endpoints", json.dumps(list(self.connect)))
+        return c
+
+
+@dataclass
+class Bus:
+    """A Zenoh session for one program. Use as a context manager (the session must be closed)."""
+
+    config: TransportConfig = field(default_factory=TransportConfig)
+    rejected: int = 0
+    reasons: list[str] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        import zenoh
+
+        self._zenoh = zenoh
+        self._session = zenoh.open(self.config.zenoh_config())
+        self._publishers: dict[str, object] = {}
+        self._subscribers: list[object] = []
+        self._lock = threading.Lock()
+        self._closed = False
+
+    @property
+    def fleet(self) -> str:
+        return self.config.fleet
+
+    def publish(self, key_expr: str, message) -> None:
+        """Send ``message`` on ``key_expr`` (a declared publisher is kept per key)."""
+        self.publish_raw(key_expr, encode(message))
+
+    def publish_raw(self, key_expr: str, payload: bytes) -> None:
+        if self._closed:
+            return
+        pub = self._publishers.get(key_expr)
+        if pub is None:
+            pub = self._session.declare_publisher(key_expr, congestion_control=self._zenoh.CongestionControl.BLOCK,
+                                                  express=True)
+            self._publishers[key_expr] = pub
+        pub.put(payload)
+
+    def subscribe(self, key_expr: str, handler: Callable[[str, object], None], *, expect: str | None = None) -> None:
+        """Call ``handler(key, message)`` for every valid message on ``key_expr`` (wildcards allowed);
+        ``expect`` the message kind. Called on Zenoh's thread: the handler must be quick and thread-safe."""
+
+        def on_sample(sample) -> None:
+            k = str(sample.key_expr)
+            try:
+                msg = decode(sample.payload.to_bytes(), expect)
+                handler(k, msg)
+            except MessageError as e:
+                self._reject(k, str(e))
+            except Exception as e:  # noqa: BLE001 — a handler's failure must not take the process down
+                self._reject(k, f"handler failed: {e.__class__.__name__}: {e}")
+
+        self._subscribers.append(self._session.declare_subscriber(key_expr, on_sample))
+
+    def _reject(self, key_expr: str, reason: str) -> None:
+        with self._lock:
+            self.rejected += 1
+            if len(self.reasons) < 100:
+                self.reasons.append(f"{key_expr}: {reason}")
+        log.warning("rejected message on %s: %s", key_expr, reason)
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        for s in self._subscribers:
+            try:
+                s.undeclare()
+            except Exception:  # noqa: BLE001 — closing anyway
+                pass
+        self._session.close()
+
+    def __enter__(self) -> "Bus":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def endpoints(values: Sequence[str] | None) -> tuple[str, ...]:
+    return tuple(values or ())
