@@ -105,6 +105,50 @@ def _cmd_igps_simulate(a) -> int:
 
 
 # ---------------------------------------------------------------------------------------------
+# estimator: the state estimator (thesis 2.1–2.2, 4.2.2)
+
+_ESTIMATOR_COMMANDS = {
+    "bode": "Bode plot of the steady-state estimator (Figure 2-1)",
+    "periods": "loop-period histogram of the OS scheduling model (Figure 2-2)",
+    "velocity": "estimated vs differenced velocity on a straight line (Figure 2-3)",
+    "spikes": "synchronisation spikes, thesis mode beside time-stamped mode (Figure 2-4, eq. 2.13)",
+    "delay": "velocity delay on a circle (Figures 2-5/2-6)",
+}
+
+
+def _add_estimator(sub) -> None:
+    p = sub.add_parser("estimator", help="the state estimator (thesis 2.1-2.2, 4.2.2)")
+    esub = p.add_subparsers(dest="estimator_command", required=True, parser_class=_Parser)
+    for name, text in _ESTIMATOR_COMMANDS.items():
+        q = esub.add_parser(name, help=text)
+        _out_arg(q), _seed_arg(q)
+        q.set_defaults(func=_cmd_estimator)
+
+
+def _cmd_estimator(a) -> int:
+    from .experiments import estimator
+    return getattr(estimator, f"run_{a.estimator_command}")(out=a.out, seed=a.seed)
+
+
+# ---------------------------------------------------------------------------------------------
+# run: the lockstep simulator (thesis 3.2-3.3)
+
+def _add_run(sub) -> None:
+    p = sub.add_parser("run", help="simulate a scenario file, record it (run.mcap) and measure it from the log")
+    p.add_argument("scenario", metavar="SCENARIO.toml", help="scenario file (see scenarios/)")
+    p.add_argument("--out", metavar="DIR", default=None,
+                   help="write DIR/run.mcap, DIR/metrics.json and PNG figures")
+    p.add_argument("--seed", type=int, default=None, help="override the scenario's seed")
+    p.add_argument("--duration", type=float, default=None, help="override the scenario's duration, s")
+    p.set_defaults(func=_cmd_run)
+
+
+def _cmd_run(a) -> int:
+    from .experiments import run
+    return run.run_scenario(a.scenario, out=a.out, seed=a.seed, duration=a.duration)
+
+
+# ---------------------------------------------------------------------------------------------
 # demo: the main job
 
 def _add_demo(sub) -> None:
@@ -120,7 +164,7 @@ def _cmd_demo(a) -> int:
 
 # ---------------------------------------------------------------------------------------------
 
-_REGISTRY: list[Callable] = [_add_igps, _add_demo]
+_REGISTRY: list[Callable] = [_add_igps, _add_estimator, _add_run, _add_demo]
 
 
 def build_parser() -> argparse.ArgumentParser:
