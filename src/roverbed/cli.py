@@ -149,6 +149,115 @@ def _cmd_run(a) -> int:
 
 
 # ---------------------------------------------------------------------------------------------
+# fleet: the testbed as it runs — base station, rovers, simulated world (thesis 3.1.2, 3.3, 4.2.3)
+
+def _net_args(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("network (Zenoh)")
+    g.add_argument("--fleet", default="default", help="fleet name: the testbed's key space (default 'default')")
+    g.add_argument("--mode", choices=("peer", "client", "router"), default=None,
+                   help="peer (default: finds the others by multicast), client (through a router), router")
+    g.add_argument("--listen", action="append", metavar="ENDPOINT", default=[], help="e.g. tcp/0.0.0.0:7447")
+    g.add_argument("--connect", action="append", metavar="ENDPOINT", default=[], help="e.g. tcp/192.168.1.10:7447")
+    g.add_argument("--no-multicast", action="store_true", help="no multicast scouting: only the endpoints given")
+
+
+def _transport(a, default_mode: str = "peer"):
+    from .fleet.transport import TransportConfig
+    try:
+        return TransportConfig(mode=a.mode or default_mode, listen=tuple(a.listen), connect=tuple(a.connect),
+                               multicast=not a.no_multicast, fleet=a.fleet)
+    except ValueError as e:
+        raise InputError(str(e)) from None
+
+
+def _add_fleet(sub) -> None:
+    p = sub.add_parser("base", help="base station: dispatch a mission's plans, monitor the rovers, record the run")
+    p.add_argument("mission", metavar="MISSION.toml", help="mission file (a scenario file, see scenarios/)")
+    p.add_argument("--out", metavar="DIR", default="out/base", help="record DIR/run.mcap (default out/base)")
+    p.add_argument("--lead", type=float, default=2.0, help="seconds from dispatch to the start (default 2)")
+    p.add_argument("--end-after", type=float, default=None, help="end the run this long after the start, s "
+                   "(default: the mission's duration)")
+    _net_args(p)
+    p.set_defaults(func=_cmd_base)
+
+    p = sub.add_parser("rover", help="the rover program: onboard estimation and control of one rover")
+    p.add_argument("--id", type=int, required=True, help="the rover's id (as in the mission)")
+    p.add_argument("--robot", default="sim", help="sim (a body in 'roverbed world') or p3at:PORT (default sim)")
+    p.add_argument("--positioning", default="sim", help="sim (the world's iGPS) (default sim)")
+    p.add_argument("--fix-timeout", type=float, default=0.5, help="stop when the fix is lost this long, s")
+    p.add_argument("--link-timeout", type=float, default=2.0, help="the base silent this long is a lost link, s")
+    p.add_argument("--on-link-loss", choices=("stop", "finish"), default="stop",
+                   help="on a lost link: stop, or finish the plan (default stop)")
+    p.add_argument("--duration", type=float, default=None, help="run this long, s (default: until stopped)")
+    _net_args(p)
+    p.set_defaults(func=_cmd_rover)
+
+    p = sub.add_parser("world", help="a simulated room: rover bodies and the iGPS, serving the rovers' sensors")
+    p.add_argument("room", metavar="ROOM.toml", help="room file, or 'default', 'thesis', 'four'")
+    p.add_argument("--mission", metavar="MISSION.toml", default=None, help="place the mission's rovers")
+    p.add_argument("--rovers", type=int, default=None, help="or N rovers on a grid (ids 1..N)")
+    _seed_arg(p)
+    p.add_argument("--duration", type=float, default=None, help="run this long, s (default: until stopped)")
+    _net_args(p)
+    p.set_defaults(func=_cmd_world)
+
+    p = sub.add_parser("router", help="a Zenoh router for routed deployments (as zenohd)")
+    p.add_argument("--duration", type=float, default=None, help="run this long, s (default: until stopped)")
+    _net_args(p)
+    p.set_defaults(func=_cmd_router)
+
+    p = sub.add_parser("command", help="send start, stop or estop to one rover or all")
+    p.add_argument("action", choices=("start", "stop", "estop"))
+    p.add_argument("--rover", type=int, default=None, help="one rover (default: every rover)")
+    _net_args(p)
+    p.set_defaults(func=_cmd_command)
+
+    p = sub.add_parser("live", help="base, world and rovers as processes on this machine: a live run")
+    p.add_argument("mission", metavar="MISSION.toml", help="mission file (a scenario file, see scenarios/)")
+    p.add_argument("--out", metavar="DIR", required=True, help="write DIR/run.mcap, DIR/metrics.json, DIR/logs/")
+    p.add_argument("--fleet", default="live", help="fleet name (default 'live')")
+    p.add_argument("--lead", type=float, default=3.0, help="seconds from dispatch to the start (default 3)")
+    p.add_argument("--timeout", type=float, default=None, help="give up after this long, s")
+    p.set_defaults(func=_cmd_live)
+
+
+def _cmd_base(a) -> int:
+    from .experiments import fleet
+    return fleet.run_base(a.mission, a.out, _transport(a), lead_s=a.lead, end_after_s=a.end_after)
+
+
+def _cmd_rover(a) -> int:
+    from .experiments import fleet
+    from .fleet.safety import SafetyConfig
+    try:
+        safety = SafetyConfig(a.fix_timeout, a.link_timeout, a.on_link_loss)
+    except ValueError as e:
+        raise InputError(str(e)) from None
+    return fleet.run_rover(a.id, a.robot, a.positioning, _transport(a), safety, duration_s=a.duration)
+
+
+def _cmd_world(a) -> int:
+    from .experiments import fleet
+    return fleet.run_world(a.room, _transport(a), mission=a.mission, rovers=a.rovers, seed=a.seed,
+                           duration_s=a.duration)
+
+
+def _cmd_router(a) -> int:
+    from .experiments import fleet
+    return fleet.run_router(_transport(a, "router"), duration_s=a.duration)
+
+
+def _cmd_command(a) -> int:
+    from .experiments import fleet
+    return fleet.send_command(a.action, _transport(a), rover=a.rover)
+
+
+def _cmd_live(a) -> int:
+    from .experiments import fleet
+    return fleet.live(a.mission, a.out, fleet=a.fleet, lead_s=a.lead, timeout_s=a.timeout)
+
+
+# ---------------------------------------------------------------------------------------------
 # demo: the main job
 
 def _add_demo(sub) -> None:
@@ -164,7 +273,7 @@ def _cmd_demo(a) -> int:
 
 # ---------------------------------------------------------------------------------------------
 
-_REGISTRY: list[Callable] = [_add_igps, _add_estimator, _add_run, _add_demo]
+_REGISTRY: list[Callable] = [_add_igps, _add_estimator, _add_run, _add_fleet, _add_demo]
 
 
 def build_parser() -> argparse.ArgumentParser:

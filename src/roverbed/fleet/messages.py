@@ -1,6 +1,6 @@
 """Fleet messages: versioned schemas and their key expressions (thesis 3.1.2).
 
-Every message is a JSON object ``{"schema": "roverbed.<kind>", "v": <version>, ...fields}``.
+Every message is a JSON object ``{"schema": "roverbed.<kind>", "version": <n>, ...fields}``.
 :func:`encode` writes one; :func:`decode` checks the schema name, the version and every field,
 and raises :class:`MessageError` with the reason for anything else — a process logs the reason
 and drops the message, it never crashes on one.
@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
 from typing import Any
 
 import numpy as np
@@ -143,19 +143,24 @@ def _plain(a: np.ndarray | list) -> list:
 @dataclass(frozen=True)
 class Plan:
     """A rover's plan: waypoints (N, 2) m driven in order at ``speed`` m/s, from ``start_time``
-    (epoch s; None: wait for a start command). ``plan_id`` names it (a rover restarted says which
-    it holds); ``first_waypoint`` is where to resume a plan interrupted by a restart."""
+    (epoch s; None: wait for a start command), from ``start`` (3,) x, y (m), heading (rad): where the
+    rover stands. ``plan_id`` names it (a rover restarted says which it holds); ``first_waypoint``
+    is where to resume a plan interrupted by a restart; ``onboard`` the scenario's ``estimator``,
+    ``controller`` and ``sensor`` tables, the settings of the rover's onboard software."""
 
     rover: int
     plan_id: str
     waypoints: np.ndarray
     speed: float
     start_time: float | None
+    start: np.ndarray
     first_waypoint: int = 0
+    onboard: dict = field(default_factory=dict)
 
     def to_dict(self) -> dict:
         return {"rover": self.rover, "plan_id": self.plan_id, "waypoints": _plain(self.waypoints),
-                "speed": self.speed, "start_time": self.start_time, "first_waypoint": self.first_waypoint}
+                "speed": self.speed, "start_time": self.start_time, "start": _plain(self.start),
+                "first_waypoint": self.first_waypoint, "onboard": self.onboard}
 
     @classmethod
     def from_dict(cls, d: dict) -> "Plan":
@@ -163,8 +168,11 @@ class Plan:
         if not 1 <= len(wp) <= _MAX_WAYPOINTS:
             raise MessageError(f"field 'waypoints': expected 1 to {_MAX_WAYPOINTS} waypoints, got {len(wp)}")
         first = _int(d, "first_waypoint", high=len(wp) - 1)
+        onboard = d.get("onboard")
+        if not isinstance(onboard, dict) or set(onboard) - {"estimator", "controller", "sensor"}:
+            raise MessageError("field 'onboard': expected a table with estimator, controller and sensor tables")
         return cls(_int(d, "rover"), _str(d, "plan_id"), wp, _num(d, "speed", low=0.0, high=10.0),
-                   _opt_num(d, "start_time", low=0.0), first)
+                   _opt_num(d, "start_time", low=0.0), _vec(d, "start", (3,)), first, onboard)
 
 
 @dataclass(frozen=True)
@@ -193,7 +201,7 @@ class RoverState:
     the onboard estimate; mode : one of MODES, ``reason`` why it stopped; health : estimator
     health (e.g. "ok", "coasting", "lost"); fix_age : s since the last good fix; plan_id, waypoint
     (the waypoint it is driving to) and n_waypoints: plan progress; v, dv : the wheel command
-    (m/s); cross_track : m, positive left of the leg; estop_t : when it received an emergency
+    (m/s); cross_track : m, positive left of the leg; heading_desired : rad, from guidance; estop_t : when it received an emergency
     stop (epoch s), else None.
     """
 
@@ -211,6 +219,7 @@ class RoverState:
     v: float
     dv: float
     cross_track: float
+    heading_desired: float = math.nan
     reason: str | None = None
     estop_t: float | None = None
     boot: str = ""
@@ -220,7 +229,8 @@ class RoverState:
                 "velocity": _plain(self.velocity), "heading": _f(self.heading), "mode": self.mode,
                 "health": self.health, "fix_age": _f(self.fix_age), "plan_id": self.plan_id,
                 "waypoint": self.waypoint, "n_waypoints": self.n_waypoints, "v": self.v, "dv": self.dv,
-                "cross_track": _f(self.cross_track), "reason": self.reason, "estop_t": self.estop_t,
+                "cross_track": _f(self.cross_track),
+                "heading_desired": _f(self.heading_desired), "reason": self.reason, "estop_t": self.estop_t,
                 "boot": self.boot}
 
     @classmethod
@@ -231,7 +241,7 @@ class RoverState:
                    _str(d, "plan_id", null=True), _int(d, "waypoint", high=_MAX_WAYPOINTS),
                    _int(d, "n_waypoints", high=_MAX_WAYPOINTS), _num(d, "v", low=-10, high=10),
                    _num(d, "dv", low=-20, high=20), _num(d, "cross_track", null=True),
-                   _str(d, "reason", null=True), _opt_num(d, "estop_t", low=0.0), _str(d, "boot"))
+                   _num(d, "heading_desired", null=True), _str(d, "reason", null=True), _opt_num(d, "estop_t", low=0.0), _str(d, "boot"))
 
 
 @dataclass(frozen=True)
@@ -335,7 +345,7 @@ def encode(message) -> bytes:
     if kind is None:
         raise TypeError(f"`message` must be one of {', '.join(c.__name__ for c in _KINDS.values())}, "
                         f"got {type(message).__name__}")
-    d = {"schema": f"roverbed.{kind}", "v": SCHEMA_VERSION}
+    d = {"schema": f"roverbed.{kind}", "version": SCHEMA_VERSION}
     d.update(message.to_dict())
     return json.dumps(d, separators=(",", ":"), allow_nan=False).encode()
 
@@ -355,12 +365,13 @@ def decode(payload: bytes, expect: str | None = None):
     if not isinstance(schema, str) or not schema.startswith("roverbed.") or schema[9:] not in _KINDS:
         raise MessageError(f"unknown schema {schema!r}")
     kind = schema[9:]
-    if d.get("v") != SCHEMA_VERSION:
-        raise MessageError(f"{schema}: unsupported version {d.get('v')!r} (this program reads v{SCHEMA_VERSION})")
+    version = d.get("version")
+    if isinstance(version, bool) or version != SCHEMA_VERSION:
+        raise MessageError(f"{schema}: unsupported version {version!r} (this program reads version {SCHEMA_VERSION})")
     if expect is not None and kind != expect:
         raise MessageError(f"expected a roverbed.{expect} message, got {schema}")
     cls = _KINDS[kind]
-    known = {f.name for f in fields(cls)} | {"schema", "v"}
+    known = {f.name for f in fields(cls)} | {"schema", "version"}
     extra = sorted(set(d) - known)
     if extra:
         raise MessageError(f"{schema}: unknown field '{extra[0]}'")

@@ -1,0 +1,15 @@
+"""Drivers: the rover program's robot and positioning system, simulated or real.
+
+The rover program sees two interfaces (:mod:`roverbed.drivers.base`): a :class:`Robot` that takes
+wheel commands, and a :class:`Positioning` source of time-stamped fixes. It is the same program
+whichever implementation it is given:
+
+* ``sim`` — the simulated room of ``roverbed world`` over the fleet's network
+  (:mod:`roverbed.drivers.sim`);
+* ``p3at:PORT`` — an ActivMedia P3-AT on a serial port, spoken to in its ARCOS protocol
+  (:mod:`roverbed.drivers.p3at`).
+"""
+
+from .base import Fix, Positioning, Robot
+
+__all__ = ["Fix", "Positioning", "Robot"]

@@ -1,0 +1,66 @@
+"""Simulated robot and positioning: the rover's body and receiver live in ``roverbed world``.
+
+:class:`SimRobot` publishes the wheel commands on ``roverbed/<fleet>/rover/<id>/wheels``;
+:class:`SimPositioning` takes the samples the world serves on ``…/rover/<id>/sensor``. The world
+stops a body whose commands stop coming (as the P3-AT's own watchdog does), so a rover program
+that dies leaves no runaway robot behind.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+
+from ..fleet.messages import SensorSample, WheelCommand, key
+from .base import Fix
+
+__all__ = ["SimRobot", "SimPositioning"]
+
+
+class SimRobot:
+    """Wheel commands of rover ``rover`` to the simulated room, over ``bus``."""
+
+    def __init__(self, bus, rover: int):
+        self._bus = bus
+        self._rover = int(rover)
+        self._key = key(bus.fleet, "rover", self._rover, "wheels")
+        self._lock = threading.Lock()
+
+    def command(self, t: float, v: float, dv: float) -> None:
+        with self._lock:
+            self._bus.publish(self._key, WheelCommand(self._rover, float(t), float(v), float(dv)))
+
+    def stop(self) -> None:
+        self.command(time.time(), 0.0, 0.0)
+
+    def close(self) -> None:
+        self.stop()
+
+
+class SimPositioning:
+    """Fixes of rover ``rover`` served by the simulated room, over ``bus``."""
+
+    def __init__(self, bus, rover: int, *, max_queue: int = 200):
+        self._rover = int(rover)
+        self._queue: list[Fix] = []
+        self._lock = threading.Lock()
+        self._max = max_queue
+        self.on_sample = None  # optional hook, called on Zenoh's thread
+        bus.subscribe(key(bus.fleet, "rover", self._rover, "sensor"), self._receive, expect="sensor")
+
+    def _receive(self, key_expr: str, s: SensorSample) -> None:
+        if s.rover != self._rover:
+            raise ValueError(f"sample for rover {s.rover} on rover {self._rover}'s key")
+        f = Fix(s.t, s.position, s.covariance, s.status <= 1 and bool((s.position == s.position).all()))
+        with self._lock:
+            self._queue.append(f)
+            del self._queue[:-self._max]
+
+    def poll(self) -> list[Fix]:
+        with self._lock:
+            out, self._queue = self._queue, []
+        out.sort(key=lambda f: f.t)
+        return out
+
+    def close(self) -> None:
+        pass

@@ -1,0 +1,239 @@
+"""The fleet's programs: base, rover, world, router, a command sender, and ``live`` (all on one machine).
+
+Each program runs until it is done or gets SIGINT/SIGTERM, then closes its Zenoh session and prints
+one line ``roverbed-stats {json}`` (loop steps, missed deadlines, rejected messages).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from contextlib import contextmanager
+from pathlib import Path
+
+import numpy as np
+
+from .._output import Output, format_table
+from .._validate import InputError
+
+log = logging.getLogger(__name__)
+
+__all__ = ["run_base", "run_rover", "run_world", "run_router", "send_command", "live", "free_port"]
+
+
+@contextmanager
+def _stop_on_signals():
+    stop = threading.Event()
+    old = {}
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        try:
+            old[sig] = signal.signal(sig, lambda *_: stop.set())
+        except ValueError:  # not the main thread (tests calling in-process)
+            pass
+    try:
+        yield stop
+    finally:
+        for sig, h in old.items():
+            signal.signal(sig, h)
+
+
+def _stats(name: str, **fields) -> None:
+    print("roverbed-stats " + json.dumps({"program": name, **fields}), flush=True)
+
+
+def _bus(transport):
+    from ..fleet.transport import Bus
+
+    try:
+        return Bus(transport)
+    except Exception as e:  # zenoh raises its own error type for bad endpoints
+        raise InputError(f"cannot join the network ({e})") from None
+
+
+def run_base(mission: str, out: str, transport, *, lead_s: float = 2.0, end_after_s: float | None = None) -> int:
+    from ..fleet.base import BaseStation
+    from ..sim.scenario import load_scenario
+
+    sc = load_scenario(mission)
+    with _stop_on_signals() as stop, _bus(transport) as bus:
+        base = BaseStation(bus, sc, out, lead_s=lead_s, end_after_s=end_after_s)
+        print(f"base: mission {sc.name}, {len(sc.rovers)} rovers, start at t0 = {base.t0:.3f}"
+              f"{' (run adopted)' if base.adopted else ''}; recording in {out}", flush=True)
+        why = base.run(stop)
+        rejected = bus.rejected
+    print(f"base: run ended ({why})", flush=True)
+    _stats("base", ended=why, rejected=rejected)
+    return 0
+
+
+def _driver(spec: str, kind: str, bus, rover: int):
+    from ..drivers.sim import SimPositioning, SimRobot
+
+    name, _, arg = spec.partition(":")
+    if name == "sim":
+        return SimRobot(bus, rover) if kind == "robot" else SimPositioning(bus, rover)
+    if kind == "robot" and name == "p3at":
+        from ..drivers.p3at import P3ATRobot
+
+        if not arg:
+            raise InputError("--robot p3at:PORT: give the serial port, e.g. p3at:/dev/ttyUSB0")
+        return P3ATRobot.open(arg)
+    choices = "sim, p3at:PORT" if kind == "robot" else "sim"
+    raise InputError(f"--{kind} {spec}: unknown driver (choose from {choices})")
+
+
+def run_rover(rover: int, robot: str, positioning: str, transport, safety, *, duration_s: float | None = None) -> int:
+    from ..fleet.rover import RoverAgent, warm_up
+
+    warm_up()
+    with _stop_on_signals() as stop, _bus(transport) as bus:
+        rb = _driver(robot, "robot", bus, rover)
+        pos = _driver(positioning, "positioning", bus, rover)
+        try:
+            agent = RoverAgent(bus, rover, rb, pos, safety)
+            stats = agent.run(stop, duration_s)
+        finally:
+            rb.close()
+            pos.close()
+        rejected = bus.rejected
+    _stats("rover", rover=rover, rejected=rejected, **stats.as_dict())
+    return 0
+
+
+def _grid(n: int) -> np.ndarray:
+    """n start poses on a 0.8 m grid (heading 0), inside the thesis room's coverage."""
+    k = int(math.ceil(math.sqrt(n)))
+    i = np.arange(n)
+    return np.stack([2.0 + 0.8 * (i % k), 1.5 + 0.8 * (i // k), np.zeros(n)], axis=1)
+
+
+def run_world(room_spec: str, transport, *, mission: str | None = None, rovers: int | None = None, seed: int = 1,
+              duration_s: float | None = None) -> int:
+    from ..fleet.world import World, WorldConfig
+    from ..igps.room import load_room, shipped_room
+    from ..sim.scenario import load_scenario
+    from ..vehicles import SkidSteer
+
+    room = (load_room(None) if room_spec == "default" else shipped_room(room_spec) if room_spec in ("thesis", "four")
+            else load_room(room_spec))
+    if mission is not None:
+        sc = load_scenario(mission)
+        ids = np.array([r.id for r in sc.rovers])
+        start = sc.start_poses()
+        s = sc.sensor
+        cfg = WorldConfig(rate_hz=s.rate_hz, height_m=s.height_m, noise_scale=s.noise_scale,
+                          static_errors=s.static_errors, seed=sc.seed)
+        vehicle = sc.vehicle.vehicle()
+    elif rovers:
+        ids, start, cfg, vehicle = np.arange(1, rovers + 1), _grid(rovers), WorldConfig(seed=seed), SkidSteer()
+    else:
+        raise InputError("world: give --mission MISSION.toml (its rovers and start poses) or --rovers N")
+    with _stop_on_signals() as stop, _bus(transport) as bus:
+        world = World(bus, room, ids, start, vehicle, cfg)
+        print(f"world: {ids.size} rovers at {cfg.rate_hz:g} Hz", flush=True)
+        stats = world.run(stop, duration_s)
+        rejected = bus.rejected
+    _stats("world", rovers=int(ids.size), rejected=rejected, **stats.as_dict())
+    return 0
+
+
+def run_router(transport, *, duration_s: float | None = None) -> int:
+    with _stop_on_signals() as stop, _bus(transport):
+        print(f"router: listening on {', '.join(transport.listen) or 'the default endpoints'}", flush=True)
+        stop.wait(duration_s)
+    return 0
+
+
+def send_command(action: str, transport, *, rover: int | None = None, repeat: int = 3) -> int:
+    """Send ``action`` to one rover or all; repeated ``repeat`` times 20 ms apart (rovers ignore repeats)."""
+    from ..fleet.messages import Command, key
+
+    with _bus(transport) as bus:
+        time.sleep(0.3)  # let the session find its peers before the first message
+        k = key(bus.fleet, "command") if rover is None else key(bus.fleet, "rover", rover, "command")
+        for i in range(repeat):
+            bus.publish(k, Command(action, time.time(), rover, i + 1))
+            time.sleep(0.02)
+    print(f"sent {action} to {'every rover' if rover is None else f'rover {rover}'}", flush=True)
+    return 0
+
+
+def free_port() -> int:
+    """A TCP port on 127.0.0.1 free now."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _cli(*args: str) -> list[str]:
+    return [sys.executable, "-m", "roverbed.cli", *args]
+
+
+def live(mission: str, out: str, *, fleet: str = "live", lead_s: float = 3.0, timeout_s: float | None = None,
+         on_link_loss: str = "stop") -> int:
+    """Base, world and one rover program per mission rover, as processes on this machine around a
+    loopback router; waits for the base to end the run, then stops the others and writes the metrics."""
+    from ..analysis.metrics import run_metrics
+    from ..fleet.base import read_fleet_log
+    from ..sim.scenario import load_scenario
+
+    sc = load_scenario(mission)
+    out_dir = Path(out)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    port = free_port()
+    net = ["--fleet", fleet, "--mode", "client", "--connect", f"tcp/127.0.0.1:{port}", "--no-multicast"]
+    logs = out_dir / "logs"
+    logs.mkdir(exist_ok=True)
+    procs: list[subprocess.Popen] = []
+
+    def start(name: str, args: list[str]) -> subprocess.Popen:
+        f = open(logs / f"{name}.log", "w")
+        p = subprocess.Popen(_cli(*args), stdout=f, stderr=subprocess.STDOUT, start_new_session=True)
+        f.close()
+        procs.append(p)
+        return p
+
+    limit = (timeout_s if timeout_s is not None else sc.duration_s + lead_s + 30.0)
+    try:
+        start("router", ["router", "--fleet", fleet, "--listen", f"tcp/127.0.0.1:{port}", "--no-multicast"])
+        time.sleep(0.5)
+        room = sc.room_spec if sc.room_spec in ("default", "thesis", "four") else str(Path(mission).parent / sc.room_spec)
+        start("world", ["world", room, "--mission", mission, *net])
+        for r in sc.rovers:
+            start(f"rover-{r.id}", ["rover", "--id", str(r.id), "--robot", "sim", "--positioning", "sim",
+                                    "--on-link-loss", on_link_loss, *net])
+        base = start("base", ["base", mission, "--out", str(out_dir), "--lead", str(lead_s), *net])
+        try:
+            base.wait(timeout=limit)
+        except subprocess.TimeoutExpired:
+            base.send_signal(signal.SIGINT)
+            base.wait(timeout=10)
+    finally:
+        for p in reversed(procs):
+            if p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+        deadline = time.monotonic() + 10
+        for p in procs:
+            try:
+                p.wait(timeout=max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+    run = read_fleet_log(out_dir)
+    metrics = run_metrics(run, source="/rover/truth" if "/rover/truth" in run.messages else "/rover/estimate")
+    rows = [[rid, f"{m['arrival_time_s']:.1f}", f"{m['crosstrack_rms_m'] * 1000:.1f}",
+             f"{m['closure_error_m'] * 1000:.0f}", f"{m['mean_speed_mps']:.3f}"] for rid, m in metrics["rovers"].items()]
+    print(f"live run of {sc.name}: {len(sc.rovers)} rovers")
+    print(format_table(rows, ["rover", "arrival s", "cross-track RMS mm", "closure mm", "speed m/s"]))
+    o = Output(out_dir)
+    o.add_metrics({"rovers": metrics["rovers"], "fleet": metrics["fleet"], "settling_band_m": metrics["settling_band_m"],
+                   "mission": sc.name, "log": "run.mcap"})
+    return 0

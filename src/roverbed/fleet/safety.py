@@ -1,0 +1,57 @@
+"""Safety rules of the rover program, as a pure function of its clocks (no network, no robot).
+
+A running rover stops (mode "stopped", with the reason) when
+
+* its last usable position fix is older than ``fix_timeout_s`` ("fix lost"): it would be
+  steering on a coasting estimate;
+* the base has been silent for longer than ``link_timeout_s`` ("link lost") — unless
+  ``on_link_loss`` is "finish": a rover that holds its plan may drive it to the end alone,
+  as each of the thesis's rovers does its own control (3.1.2).
+
+A stop holds until a start command; an emergency stop is latched until a new plan arrives.
+Emergency stops and stop commands are handled where they arrive (the rover's command handler),
+not here: they must not wait for a loop.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+__all__ = ["SafetyConfig", "safety_check", "LINK_POLICIES"]
+
+LINK_POLICIES = ("stop", "finish")
+
+
+@dataclass(frozen=True)
+class SafetyConfig:
+    """fix_timeout_s : longest time without a usable fix while running, s.
+    link_timeout_s : longest silence of the base, s.
+    on_link_loss : "stop" or "finish" (module doc)."""
+
+    fix_timeout_s: float = 0.5
+    link_timeout_s: float = 2.0
+    on_link_loss: str = "stop"
+
+    def __post_init__(self) -> None:
+        for name in ("fix_timeout_s", "link_timeout_s"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
+                raise ValueError(f"`{name}` must be a positive number of seconds, got {v!r}")
+        if self.on_link_loss not in LINK_POLICIES:
+            raise ValueError(f"`on_link_loss` must be one of {', '.join(LINK_POLICIES)}, got {self.on_link_loss!r}")
+
+
+def safety_check(config: SafetyConfig, mode: str, now: float, last_fix_t: float, last_base_t: float
+                 ) -> str | None:
+    """The reason a rover in ``mode`` must stop at ``now`` (s), or None.
+
+    ``last_fix_t`` time of the last usable fix, ``last_base_t`` time the base was last heard
+    (NaN or -inf: never). Only a running rover is stopped; the fix rule comes first."""
+    if mode != "running":
+        return None
+    if not (now - last_fix_t <= config.fix_timeout_s):  # NaN (never had a fix) stops too
+        return "fix lost"
+    if config.on_link_loss == "stop" and not (now - last_base_t <= config.link_timeout_s):
+        return "link lost"
+    return None
