@@ -127,6 +127,8 @@ class BaseStation:
         self.last_state: list[RoverState | None] = [None] * r
         self.boots = [""] * r
         self._held = [None] * r
+        self._progress = [0] * r  # the waypoint each rover had reached on its plan
+        self._pose: list[tuple | None] = [None] * r  # its last estimated pose on its plan, once it started
         self._resend_at = np.zeros(r)
         self._states: list[deque] = [deque() for _ in range(r)]
         self._truth: deque = deque()
@@ -164,11 +166,11 @@ class BaseStation:
         reached, at its last reported pose."""
         spec = self.scenario.rovers[i]
         first, start = 0, np.array(spec.start, dtype=float)
-        last = self.last_state[i]
-        if last is not None and self.clock() >= self.t0 and np.isfinite(last.position).all():
-            first = min(max(last.waypoint, 0), len(spec.waypoints) - 1)
-            heading = last.heading if math.isfinite(last.heading) else spec.start[2]
-            start = np.array([last.position[0], last.position[1], heading])
+        with self._lock:
+            progress, pose = self._progress[i], self._pose[i]
+        if pose is not None:
+            first = min(progress, len(spec.waypoints) - 1)
+            start = np.array([pose[0], pose[1], pose[2] if math.isfinite(pose[2]) else spec.start[2]])
         return Plan(int(spec.id), self.plan_id(int(spec.id)), np.array(spec.waypoints, dtype=float),
                     float(self.scenario.controller.speed_mps), self.t0, start, first, self._onboard)
 
@@ -208,6 +210,9 @@ class BaseStation:
             self._states[i].append(st)
             self.last_state[i] = st
             self.modes[i] = st.mode
+            if st.plan_id == self.plan_id(st.rover) and st.mode != "armed" and np.isfinite(st.position).all():
+                self._progress[i] = max(self._progress[i], st.waypoint)
+                self._pose[i] = (float(st.position[0]), float(st.position[1]), st.heading)
 
     def _on_heartbeat(self, key_expr: str, hb: Heartbeat) -> None:
         if hb.sender != "rover":

@@ -1,0 +1,214 @@
+"""The testbed as processes on loopback: router, world, rovers and base as separate programs."""
+
+from __future__ import annotations
+
+import json
+import re
+import signal
+import time
+
+import numpy as np
+import pytest
+
+from roverbed.analysis.metrics import run_metrics
+from roverbed.fleet.base import read_fleet_log
+from roverbed.fleet.messages import Command, key
+
+from fleetprocs import Watch, wait_for, write_mission
+
+TWO = [dict(id=1, x=2.0, y=2.0, h=0.0, wp="[[3.5, 2.0]]"),
+       dict(id=2, x=10.0, y=9.0, h=180.0, wp="[[8.5, 9.0]]")]
+
+
+def _stats(text: str) -> dict:
+    m = re.findall(r"roverbed-stats (\{.*\})", text)
+    assert m, text[-2000:]
+    return json.loads(m[-1])
+
+
+def test_plans_arrive_and_rovers_finish(fleet, tmp_path):
+    mission = write_mission(tmp_path / "m.toml", TWO, duration=30.0)
+    out = tmp_path / "run"
+    bus = fleet.bus()
+    try:
+        states = Watch(bus, key(fleet.fleet, "rover", "*", "state"), "state")
+        fleet.world(mission)
+        for r in (1, 2):
+            fleet.rover(r)
+        base = fleet.base(mission, out, "--lead", "2")
+        base.wait(timeout=45)
+        assert "all rovers done" in fleet.output("base"), fleet.output("base")
+        seen = states.snapshot()
+    finally:
+        bus.close()
+    t0 = json.loads((out / "run.json").read_text())["t0"]
+    for rid in (1, 2):
+        mine = [m for _, _, m in seen if m.rover == rid]
+        assert mine[-1].mode == "finished"
+        assert mine[-1].plan_id == f"test/{rid}/{int(round(t0 * 1000))}"  # the base's plan reached it
+        # no rover moves before the start time it was given
+        early = [m for m in mine if m.t < t0 - 0.1]
+        assert early and all(m.mode in ("idle", "armed") for m in early)
+    log = read_fleet_log(out)
+    assert log.complete and (out / "run.mcap").exists()
+    truth = log.table("/rover/truth", ["time", "x", "y"])
+    final = np.array([[3.5, 2.0], [8.5, 9.0]])
+    last = np.stack([truth["x"][-1], truth["y"][-1]], axis=1)
+    # the true bodies end on their waypoints: the estimate-driven loop closed over the network
+    assert np.hypot(*(last - final).T).max() < 0.05
+    m = run_metrics(log)
+    for rid in ("1", "2"):
+        # 1.5 m at 0.25 m/s: at least 6 s, and not much more (the start is aligned with the path)
+        assert 6.0 <= m["rovers"][rid]["arrival_time_s"] < 8.5
+    fleet.kill("world", signal.SIGTERM)
+    world = _stats(fleet.output("world"))
+    assert world["rejected"] == 0 and world["steps"] > 100
+
+
+def test_emergency_stop_reaches_every_rover_within_100ms(fleet, tmp_path):
+    rovers = [dict(id=i, x=2.0, y=1.5 + 0.8 * i, h=0.0, wp="[[9.0, %.1f]]" % (1.5 + 0.8 * i)) for i in (1, 2, 3)]
+    mission = write_mission(tmp_path / "m.toml", rovers, duration=40.0)
+    out = tmp_path / "run"
+    bus = fleet.bus()
+    try:
+        states = Watch(bus, key(fleet.fleet, "rover", "*", "state"), "state")
+        truth = Watch(bus, key(fleet.fleet, "world", "truth"), "truth")
+        fleet.world(mission)
+        for r in (1, 2, 3):
+            fleet.rover(r)
+        fleet.base(mission, out, "--lead", "1.5")
+        assert wait_for(lambda: {m.rover for _, _, m in states.snapshot()[-30:] if m.mode == "running"} == {1, 2, 3},
+                        30)
+        time.sleep(1.0)
+        sent = time.time()
+        bus.publish(key(fleet.fleet, "command"), Command("estop", sent, None, 1))
+        assert wait_for(lambda: {m.rover for _, _, m in states.snapshot() if m.mode == "estopped"} == {1, 2, 3}, 2)
+        time.sleep(1.0)
+        # a start command does not undo an emergency stop
+        bus.publish(key(fleet.fleet, "command"), Command("start", time.time(), None, 2))
+        time.sleep(1.0)
+        got = states.snapshot()
+        poses = truth.snapshot()
+    finally:
+        bus.close()
+    for rid in (1, 2, 3):
+        first = next(m for _, _, m in got if m.rover == rid and m.mode == "estopped")
+        assert 0.0 <= first.estop_t - sent < 0.1, (rid, first.estop_t - sent)
+        assert got[[i for i, (_, _, m) in enumerate(got) if m.rover == rid][-1]][2].mode == "estopped"
+    # the bodies stand still from 0.3 s after the stop on (the world integrates the last command in force)
+    after = np.array([m.pose[:, :2] for tr, _, m in poses if tr > sent + 0.3])
+    assert len(after) > 20
+    assert np.abs(after - after[0]).max() < 1e-3
+    before = np.array([m.pose[:, :2] for tr, _, m in poses if sent - 1.0 < tr < sent])
+    assert np.hypot(*(before[-1] - before[0]).T).min() > 0.15  # they were driving
+
+
+def test_killed_rover_rejoins_and_is_told_its_plan_again(fleet, tmp_path):
+    rovers = [dict(id=1, x=2.0, y=2.0, h=0.0, wp="[[3.5, 2.0], [5.0, 2.0], [6.5, 2.0]]")]
+    mission = write_mission(tmp_path / "m.toml", rovers, duration=40.0)
+    out = tmp_path / "run"
+    bus = fleet.bus()
+    try:
+        states = Watch(bus, key(fleet.fleet, "rover", "1", "state"), "state")
+        fleet.world(mission)
+        fleet.rover(1)
+        base = fleet.base(mission, out, "--lead", "1.5")
+        assert wait_for(lambda: any(m.waypoint >= 1 for _, _, m in states.snapshot()), 30)
+        fleet.kill("rover-1")
+        boot1 = states.snapshot()[-1][2].boot
+        time.sleep(1.0)
+        fleet.rover(1, name="rover-1b")
+        base.wait(timeout=40)
+        got = [m for _, _, m in states.snapshot()]
+    finally:
+        bus.close()
+    again = [m for m in got if m.boot != boot1]
+    assert again, "the restarted rover never reported"
+    assert again[0].mode == "idle" or again[0].plan_id is None or again[0].waypoint >= 1
+    held = [m for m in again if m.plan_id is not None]
+    assert held and held[0].waypoint >= 1  # told to resume where it was, not from the start
+    assert again[-1].mode == "finished"
+    assert "all rovers done" in fleet.output("base")
+    events = [e["event"] for e in read_fleet_log(out).messages["/fleet/event"]]
+    assert any("rover 1 rejoined" in e for e in events)
+    assert any(re.search(r"sent to rover 1 from waypoint [1-9]", e) for e in events)
+    truth = read_fleet_log(out).table("/rover/truth", ["x", "y"])
+    assert np.hypot(truth["x"][-1, 0] - 6.5, truth["y"][-1, 0] - 2.0) < 0.05
+
+
+def test_malformed_messages_are_refused_and_nothing_crashes(fleet, tmp_path):
+    rovers = [dict(id=1, x=2.0, y=2.0, h=0.0, wp="[[3.5, 2.0]]")]
+    mission = write_mission(tmp_path / "m.toml", rovers, duration=30.0)
+    out = tmp_path / "run"
+    bus = fleet.bus()
+    try:
+        states = Watch(bus, key(fleet.fleet, "rover", "1", "state"), "state")
+        fleet.world(mission)
+        rover = fleet.rover(1)
+        assert wait_for(lambda: states.snapshot(), 20)
+        k_plan = key(fleet.fleet, "rover", 1, "plan")
+        bad = [b"\xff\xfe not json", b"[1, 2]", b'{"schema": "roverbed.plan", "version": 99}',
+               b'{"schema": "other.thing", "version": 1}',
+               b'{"schema": "roverbed.plan", "version": 1, "rover": 1, "plan_id": "x", "waypoints": [[1, 2, 3]],'
+               b' "speed": 0.2, "start_time": null, "start": [0, 0, 0], "first_waypoint": 0, "onboard": {}}',
+               b'{"schema": "roverbed.command", "version": 1, "action": "self-destruct", "t": 1, "rover": 1, "seq": 1}']
+        for b in bad:
+            bus.publish_raw(k_plan if b"command" not in b else key(fleet.fleet, "rover", 1, "command"), b)
+        bus.publish_raw(key(fleet.fleet, "rover", 1, "sensor"), b'{"schema": "roverbed.sensor", "version": 1}')
+        time.sleep(0.5)
+        # still alive and well: it takes the real plan and finishes it
+        base = fleet.base(mission, out, "--lead", "1.5")
+        base.wait(timeout=40)
+        assert "all rovers done" in fleet.output("base")
+        assert rover.poll() is None
+        fleet.kill("rover-1", signal.SIGTERM)
+    finally:
+        bus.close()
+    text = fleet.output("rover-1")
+    assert _stats(text)["rejected"] == len(bad) + 1
+    for reason in ("not JSON", "not a JSON object", "unsupported version 99", "unknown schema 'other.thing'",
+                   "field 'waypoints': expected shape", "'self-destruct' is not one of", "field 'rover'"):
+        assert reason in text, reason
+    assert "Traceback" not in text
+
+
+def test_base_restart_keeps_the_log_and_the_run(fleet, tmp_path):
+    rovers = [dict(id=1, x=2.0, y=2.0, h=0.0, wp="[[4.5, 2.0]]"),
+              dict(id=2, x=2.0, y=3.5, h=0.0, wp="[[4.5, 3.5]]")]
+    mission = write_mission(tmp_path / "m.toml", rovers, duration=40.0)
+    out = tmp_path / "run"
+    bus = fleet.bus()
+    try:
+        states = Watch(bus, key(fleet.fleet, "rover", "*", "state"), "state")
+        fleet.world(mission)
+        fleet.rover(1, "--on-link-loss", "finish", "--link-timeout", "0.5")
+        fleet.rover(2, "--on-link-loss", "stop", "--link-timeout", "0.5")
+        fleet.base(mission, out, "--lead", "1.5")
+        assert wait_for(lambda: sum(m.mode == "running" for _, _, m in states.snapshot()[-10:]) >= 2, 30)
+        time.sleep(1.5)
+        fleet.kill("base")
+        killed = time.time()
+        t0 = json.loads((out / "run.json").read_text())["t0"]
+        assert wait_for(lambda: any(m.rover == 2 and m.reason == "link lost" for _, _, m in states.snapshot()), 3)
+        time.sleep(0.5)
+        base2 = fleet.base(mission, out, name="base2")
+        time.sleep(2.0)
+        bus.publish(key(fleet.fleet, "rover", 2, "command"), Command("start", time.time(), 2, 1))
+        base2.wait(timeout=40)
+        got = states.snapshot()
+    finally:
+        bus.close()
+    assert "run adopted" in fleet.output("base2") and "all rovers done" in fleet.output("base2")
+    r1 = [m for _, _, m in got if m.rover == 1]
+    assert all(m.mode != "stopped" for m in r1)  # rover 1 drove on alone
+    log = read_fleet_log(out)
+    est = log.table("/rover/estimate", ["time"])
+    t = est["time"]
+    # states from before the kill survived it (flushed every 0.5 s), and the run went on in the next segment
+    assert np.nanmin(t) < 1.0 and np.nanmax(t) > killed - t0 + 2.0
+    assert np.sum((t > 0) & (t < killed - t0 - 0.6)) > 20
+    assert len(list(out.glob("base-*.mcap"))) == 2
+    assert len(log.messages["/rover/plan"]) == 1
+    assert any("base restarted" in e["event"] for e in log.messages["/fleet/event"])
+    m = run_metrics(log)
+    assert all(np.isfinite(m["rovers"][r]["arrival_time_s"]) for r in ("1", "2"))
