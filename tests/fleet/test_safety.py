@@ -1,0 +1,37 @@
+import math
+
+import pytest
+
+from roverbed.fleet.safety import SafetyConfig, safety_check
+
+CFG = SafetyConfig(fix_timeout_s=0.5, link_timeout_s=2.0, on_link_loss="stop")
+
+
+@pytest.mark.parametrize("mode, now, fix, base, want", [
+    ("running", 10.0, 9.8, 9.9, None),
+    ("running", 10.0, 9.5, 9.9, None),           # exactly the timeout: still in time
+    ("running", 10.0, 9.49, 9.9, "fix lost"),
+    ("running", 10.0, -math.inf, 9.9, "fix lost"),  # never had a fix
+    ("running", 10.0, math.nan, 9.9, "fix lost"),
+    ("running", 10.0, 9.9, 7.9, "link lost"),
+    ("running", 10.0, 9.0, 7.0, "fix lost"),     # the fix rule first
+    ("armed", 10.0, -math.inf, -math.inf, None),  # only a moving rover is stopped
+    ("stopped", 10.0, -math.inf, -math.inf, None),
+    ("finished", 10.0, -math.inf, -math.inf, None),
+])
+def test_rules(mode, now, fix, base, want):
+    assert safety_check(CFG, mode, now, fix, base) == want
+
+
+def test_finish_policy_ignores_the_link_but_not_the_fix():
+    cfg = SafetyConfig(on_link_loss="finish")
+    assert safety_check(cfg, "running", 100.0, 99.9, 0.0) is None
+    assert safety_check(cfg, "running", 100.0, 90.0, 0.0) == "fix lost"
+
+
+@pytest.mark.parametrize("kw, match", [({"fix_timeout_s": 0}, "fix_timeout_s"), ({"link_timeout_s": -1}, "link"),
+                                       ({"fix_timeout_s": math.inf}, "fix_timeout_s"),
+                                       ({"on_link_loss": "panic"}, "on_link_loss")])
+def test_config_validation(kw, match):
+    with pytest.raises(ValueError, match=match):
+        SafetyConfig(**kw)

@@ -1,0 +1,71 @@
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from roverbed.experiments.fleet import free_port
+from roverbed.fleet.messages import Command, WheelCommand, key
+from roverbed.fleet.transport import Bus, TransportConfig
+
+
+def _wait(cond, timeout=3.0):
+    t_end = time.monotonic() + timeout
+    while time.monotonic() < t_end and not cond():
+        time.sleep(0.01)
+    return cond()
+
+
+def _pair(mode):
+    port = free_port()
+    if mode == "peer":  # peer to peer: one listens, the other connects, no multicast
+        a = Bus(TransportConfig(mode="peer", listen=(f"tcp/127.0.0.1:{port}",), multicast=False, fleet="t"))
+        b = Bus(TransportConfig(mode="peer", connect=(f"tcp/127.0.0.1:{port}",), multicast=False, fleet="t"))
+        return [a, b], a, b
+    r = Bus(TransportConfig.loopback(port, listen=True, mode="router", fleet="t"))
+    a = Bus(TransportConfig.loopback(port, fleet="t"))
+    b = Bus(TransportConfig.loopback(port, fleet="t"))
+    return [r, a, b], a, b
+
+
+@pytest.mark.parametrize("mode", ["peer", "router"])
+def test_valid_messages_pass_and_bad_ones_are_counted(mode):
+    buses, a, b = _pair(mode)
+    got = []
+    lock = threading.Lock()
+    try:
+        def on(k, m):
+            with lock:
+                got.append((k, m))
+
+        def boom(k, m):
+            raise RuntimeError("handler bug")
+
+        a.subscribe(key("t", "rover", "*", "wheels"), on, expect="wheels")
+        a.subscribe(key("t", "command"), boom, expect="command")
+        time.sleep(0.3)
+        k = key("t", "rover", 4, "wheels")
+        b.publish(k, WheelCommand(4, 1.0, 0.2, 0.0))
+        b.publish_raw(k, b"junk")
+        b.publish(k, Command("stop", 1.0))                 # the wrong kind on this key
+        b.publish(key("t", "command"), Command("stop", 1.0))  # a handler that raises
+        b.publish(k, WheelCommand(4, 2.0, 0.3, 0.1))       # and the next valid one still arrives
+        assert _wait(lambda: len(got) == 2 and a.rejected == 3)
+    finally:
+        for x in reversed(buses):
+            x.close()
+    assert [m.t for _, m in got] == [1.0, 2.0] and got[0][0] == k
+    assert any("not JSON" in r for r in a.reasons)
+    assert any("expected a roverbed.wheels message" in r for r in a.reasons)
+    assert any("handler failed: RuntimeError: handler bug" in r for r in a.reasons)
+
+
+def test_config_validation():
+    with pytest.raises(ValueError, match="`mode`"):
+        TransportConfig(mode="mesh")
+    with pytest.raises(ValueError, match="`listen`"):
+        TransportConfig(listen="tcp/127.0.0.1:1")
+    with pytest.raises(ValueError, match="a client needs a router"):
+        TransportConfig(mode="client", multicast=False)
+    c = TransportConfig.loopback(7447)
+    assert c.connect == ("tcp/127.0.0.1:7447",) and not c.multicast and c.mode == "client"
