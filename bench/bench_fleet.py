@@ -1,0 +1,247 @@
+"""Benchmark of the fleet runtime on loopback (thesis 4.2.3: how far the testbed scales).
+
+1. Latency through a loopback Zenoh router between two processes, as the live testbed runs:
+   plan delivery (base → rover: an 8-waypoint plan with its onboard settings, encoded, sent,
+   received and decoded) and rover state → base, each p50/p99 over a few hundred messages.
+   Target: p99 < 5 ms.
+2. Scale: a world process and N rover processes (each its own estimator and controller, driving a
+   plan) plus the base, at 20 Hz. Measured from the outside, on the messages: a rover (or the
+   world) keeps 20 Hz when its consecutive states (truth messages) are at most 1.5 periods apart;
+   the programs' own missed-deadline counts are printed beside. Target: >= 50 live rovers.
+
+Usage: python bench/bench_fleet.py [--rovers 10 25 50] [--seconds 20]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import tempfile
+import textwrap
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+from roverbed.experiments.fleet import free_port
+from roverbed.fleet.messages import key
+from roverbed.fleet.transport import Bus, TransportConfig
+
+PERIOD = 0.05
+
+_ECHO = textwrap.dedent("""
+    import sys, time, json, threading
+    import numpy as np
+    from roverbed.fleet.transport import Bus, TransportConfig
+    from roverbed.fleet.messages import RoverState, key
+    port, fleet, role, n = int(sys.argv[1]), sys.argv[2], sys.argv[3], int(sys.argv[4])
+    bus = Bus(TransportConfig.loopback(port, fleet=fleet))
+    lat = []
+    done = threading.Event()
+    if role == "rover":          # receive plans, report each one's delay
+        def on(k, m):
+            lat.append(time.time() - m.start_time)
+            if len(lat) >= n:
+                done.set()
+        bus.subscribe(key(fleet, "rover", 1, "plan"), on, expect="plan")
+        print("ready", flush=True)
+        done.wait(60)
+        print(json.dumps(lat), flush=True)
+    else:                        # publish states at 20 Hz
+        print("ready", flush=True)
+        time.sleep(1.0)
+        for i in range(n):
+            bus.publish(key(fleet, "rover", 1, "state"), RoverState(1, time.time(), np.array([1.0, 2.0]),
+                        np.array([0.25, 0.0]), 0.1, "running", "ok", 0.02, "p", 1, 8, 0.25, 0.01, 0.001, 0.1,
+                        None, None, "b"))
+            time.sleep(0.05)
+        print("[]", flush=True)
+    bus.close()
+""")
+
+
+def _pct(x):
+    x = np.asarray(x) * 1e3
+    return float(np.percentile(x, 50)), float(np.percentile(x, 99)), float(x.max())
+
+
+def _start(args, log):
+    return subprocess.Popen([sys.executable, "-m", "roverbed.cli", *args], stdout=log, stderr=subprocess.STDOUT,
+                            start_new_session=True)
+
+
+def _stop(procs):
+    for p in procs:
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGTERM)
+    for p in procs:
+        try:
+            p.wait(timeout=20)
+        except subprocess.TimeoutExpired:
+            os.killpg(p.pid, signal.SIGKILL)
+            p.wait()
+
+
+def latency(n: int = 400) -> dict:
+    from roverbed.fleet.messages import Plan
+    from roverbed.sim.scenario import load_scenario
+
+    port, fleet = free_port(), "bench"
+    tmp = Path(tempfile.mkdtemp())
+    router = _start(["router", "--fleet", fleet, "--listen", f"tcp/127.0.0.1:{port}", "--no-multicast"],
+                    open(tmp / "router.log", "w"))
+    time.sleep(0.5)
+    out = {}
+    try:
+        sc = load_scenario(Path(__file__).resolve().parents[1] / "scenarios" / "octagon2_roverbed.toml")
+        import tomllib
+        tables = {k: v for k, v in tomllib.loads(sc.text).items() if k in ("estimator", "controller", "sensor")}
+        wp = np.array(sc.rovers[0].waypoints)
+        with Bus(TransportConfig.loopback(port, fleet=fleet)) as bus:
+            rover = subprocess.Popen([sys.executable, "-c", _ECHO, str(port), fleet, "rover", str(n)],
+                                     stdout=subprocess.PIPE, text=True)
+            rover.stdout.readline()
+            time.sleep(1.0)
+            for i in range(n):
+                bus.publish(key(fleet, "rover", 1, "plan"),
+                            Plan(1, f"p{i}", wp, 0.25, time.time(), np.array(sc.rovers[0].start), 0, tables))
+                time.sleep(0.01)
+            lat = json.loads(rover.stdout.readline())
+            rover.wait(timeout=10)
+            out["plan"] = _pct(lat)
+
+            got = []
+            bus.subscribe(key(fleet, "rover", 1, "state"), lambda k, m: got.append(time.time() - m.t), expect="state")
+            pub = subprocess.Popen([sys.executable, "-c", _ECHO, str(port), fleet, "state", str(n)],
+                                   stdout=subprocess.PIPE, text=True)
+            pub.stdout.readline()
+            pub.stdout.readline()
+            pub.wait(timeout=60)
+            time.sleep(0.2)
+            out["state"] = _pct(got)
+            out["n"] = (len(lat), len(got))
+    finally:
+        _stop([router])
+    return out
+
+
+def _mission(path: Path, n: int, seconds: float) -> None:
+    k = int(np.ceil(np.sqrt(n)))
+    lines = [f'name = "bench{n}"', f"duration_s = {seconds + 30}", "seed = 1", 'room = "default"',
+             "[sensor]", "rate_hz = 20.0", "[estimator]", 'mode = "timestamped"', "accel_psd = 0.5",
+             "[controller]", "speed_mps = 0.25", "design_width_m = 0.58366", "design_poles = [-1.5, -1.5]",
+             "acceptance_radius_m = 0.0"]
+    for i in range(n):
+        x, y = 2.0 + 0.8 * (i % k), 1.5 + 0.8 * (i // k)
+        lines += ["[[rover]]", f"id = {i + 1}", f"start = [{x}, {y}, 0.0]", f"waypoints = [[{x + 12.0}, {y}]]"]
+    path.write_text("\n".join(lines) + "\n")
+
+
+def scale(n: int, seconds: float) -> dict:
+    port, fleet = free_port(), f"scale{n}"
+    tmp = Path(tempfile.mkdtemp())
+    mission = tmp / "m.toml"
+    _mission(mission, n, seconds)
+    net = ["--fleet", fleet, "--mode", "client", "--connect", f"tcp/127.0.0.1:{port}", "--no-multicast"]
+    procs = [_start(["router", "--fleet", fleet, "--listen", f"tcp/127.0.0.1:{port}", "--no-multicast"],
+                    open(tmp / "router.log", "w"))]
+    time.sleep(0.5)
+    states: list[tuple[int, float, str]] = []
+    truths: list[float] = []
+    lock = threading.Lock()
+    bus = Bus(TransportConfig.loopback(port, fleet=fleet))
+    try:
+        def on_state(k, m):
+            with lock:
+                states.append((m.rover, m.t, m.mode))
+
+        bus.subscribe(key(fleet, "rover", "*", "state"), on_state, expect="state")
+        bus.subscribe(key(fleet, "world", "truth"), lambda k, m: truths.append(m.t), expect="truth")
+        procs.append(_start(["world", "default", "--mission", str(mission), *net], open(tmp / "world.log", "w")))
+        rovers = [_start(["rover", "--id", str(i + 1), *net], open(tmp / f"rover{i + 1}.log", "w")) for i in range(n)]
+        procs += rovers
+        t_end = time.monotonic() + 120
+        while time.monotonic() < t_end:
+            with lock:
+                up = {r for r, _, _ in states}
+            if len(up) == n:
+                break
+            time.sleep(0.5)
+        procs.append(_start(["base", str(mission), "--out", str(tmp / "run"), "--lead", "2", *net],
+                            open(tmp / "base.log", "w")))
+        t_end = time.monotonic() + 60
+        while time.monotonic() < t_end:  # measure once every rover drives
+            with lock:
+                running = {r for r, _, m in states[-3 * n:] if m == "running"}
+            if len(running) == n:
+                break
+            time.sleep(0.2)
+        w0 = time.time()
+        time.sleep(seconds)
+        w1 = time.time()
+        with lock:
+            st = list(states)
+        tr = np.array([t for t in truths if w0 <= t <= w1])
+    finally:
+        bus.close()
+        _stop(procs[::-1])
+    gaps, rates = [], []
+    for r in range(1, n + 1):
+        t = np.array(sorted(tt for rr, tt, m in st if rr == r and w0 <= tt <= w1 and m == "running"))
+        if t.size > 1:
+            gaps.append(np.diff(t))
+            rates.append((t.size - 1) / (t[-1] - t[0]))
+        else:
+            rates.append(0.0)
+    g = np.concatenate(gaps) if gaps else np.array([np.inf])
+    late_rovers = sum(int(np.any(x > 1.5 * PERIOD)) for x in gaps) + (n - len(gaps))
+    own = []
+    for p in range(1, n + 1):
+        m = re.findall(r"roverbed-stats (\{.*\})", (tmp / f"rover{p}.log").read_text())
+        own.append(json.loads(m[-1]) if m else None)
+    wm = re.findall(r"roverbed-stats (\{.*\})", (tmp / "world.log").read_text())
+    tgap = np.diff(tr) if tr.size > 1 else np.array([np.inf])
+    return {"n": n, "rate_min": float(min(rates)), "rate_median": float(np.median(rates)),
+            "gap_p99_ms": float(np.percentile(g, 99) * 1e3), "gap_max_ms": float(g.max() * 1e3),
+            "late_share": float(np.mean(g > 1.5 * PERIOD)), "rovers_with_late": late_rovers,
+            "world_rate": float((tr.size - 1) / (tr[-1] - tr[0])) if tr.size > 1 else 0.0,
+            "world_gap_max_ms": float(tgap.max() * 1e3), "world_late_share": float(np.mean(tgap > 1.5 * PERIOD)),
+            "own_late": sum(o["late"] for o in own if o), "own_steps": sum(o["steps"] for o in own if o),
+            "world_own": json.loads(wm[-1]) if wm else None}
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--rovers", type=int, nargs="+", default=[10, 25, 50])
+    ap.add_argument("--seconds", type=float, default=20.0)
+    ap.add_argument("--skip-latency", action="store_true")
+    a = ap.parse_args()
+    print(f"fleet benchmark on {os.cpu_count()} cores, loopback router\n")
+    if not a.skip_latency:
+        lat = latency()
+        print("latency (ms)            p50     p99     max    target p99 < 5 ms")
+        for name, label in (("plan", "plan delivery"), ("state", "state to base")):
+            p50, p99, mx = lat[name]
+            print(f"  {label:<20} {p50:6.2f}  {p99:6.2f}  {mx:6.2f}   {'met' if p99 < 5 else 'MISSED'}")
+        print(f"  ({lat['n'][0]} plans, {lat['n'][1]} states)\n")
+    print("live rovers at 20 Hz (rover loop + world + base, measured on the states and truth messages)")
+    print("  rovers  rate min/median Hz  gap p99/max ms  late gaps  rovers late  world Hz  world max gap ms"
+          "  own late/steps")
+    for n in a.rovers:
+        s = scale(n, a.seconds)
+        print(f"  {n:6d}  {s['rate_min']:7.2f} / {s['rate_median']:5.2f}    {s['gap_p99_ms']:6.1f} / "
+              f"{s['gap_max_ms']:6.1f}  {100 * s['late_share']:7.2f} %  {s['rovers_with_late']:6d}     "
+              f"{s['world_rate']:6.2f}   {s['world_gap_max_ms']:8.1f}        {s['own_late']}/{s['own_steps']}",
+              flush=True)
+    print("\n(a gap is the time between consecutive states of one rover; late: a gap > 1.5 periods = 75 ms)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
