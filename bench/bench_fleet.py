@@ -182,6 +182,11 @@ def scale(n: int, seconds: float) -> dict:
             if len(running) == n:
                 break
             time.sleep(0.2)
+        with lock:
+            last = {r: m for r, _, m in states}
+        modes = sorted(set(last.values()))
+        if len(running) < n:
+            print(f"  ({n} rovers: only {len(running)} driving after 60 s; modes {modes})", flush=True)
         w0 = time.time()
         time.sleep(seconds)
         w1 = time.time()

@@ -212,3 +212,27 @@ def test_base_restart_keeps_the_log_and_the_run(fleet, tmp_path):
     assert any("base restarted" in e["event"] for e in log.messages["/fleet/event"])
     m = run_metrics(log)
     assert all(np.isfinite(m["rovers"][r]["arrival_time_s"]) for r in ("1", "2"))
+
+
+def test_lost_fix_stops_the_rover_and_a_fresh_one_lets_it_drive_on(fleet, tmp_path):
+    rovers = [dict(id=1, x=2.0, y=2.0, h=0.0, wp="[[9.0, 2.0]]")]
+    mission = write_mission(tmp_path / "m.toml", rovers, duration=40.0)
+    bus = fleet.bus()
+    try:
+        states = Watch(bus, key(fleet.fleet, "rover", "1", "state"), "state")
+        fleet.world(mission)
+        fleet.rover(1, "--fix-timeout", "0.4")
+        fleet.base(mission, tmp_path / "run", "--lead", "1.5")
+        assert wait_for(lambda: any(m.mode == "running" for _, _, m in states.snapshot()), 30)
+        time.sleep(1.0)
+        fleet.kill("world")  # the positioning system goes away
+        killed = time.time()
+        assert wait_for(lambda: any(m.reason == "fix lost" for _, _, m in states.snapshot()), 3)
+        stop = next(m for _, _, m in states.snapshot() if m.reason == "fix lost")
+        fleet.start("world2", "world", "default", "--mission", str(mission), "--duration", "30")
+        assert wait_for(lambda: states.snapshot()[-1][2].mode == "running", 30)
+    finally:
+        bus.close()
+    # stopped once its last fix was older than the timeout: within a loop step or two of that
+    assert 0.4 <= stop.t - (killed - 0.05) and stop.t - killed < 0.4 + 0.25
+    assert stop.mode == "stopped" and stop.health == "lost"

@@ -2,7 +2,7 @@ import math
 
 import pytest
 
-from roverbed.fleet.safety import SafetyConfig, safety_check
+from roverbed.fleet.safety import SafetyConfig, may_resume, safety_check
 
 CFG = SafetyConfig(fix_timeout_s=0.5, link_timeout_s=2.0, on_link_loss="stop")
 
@@ -35,3 +35,15 @@ def test_finish_policy_ignores_the_link_but_not_the_fix():
 def test_config_validation(kw, match):
     with pytest.raises(ValueError, match=match):
         SafetyConfig(**kw)
+
+
+@pytest.mark.parametrize("mode, reason, fix, want", [
+    ("stopped", "fix lost", 9.8, True),
+    ("stopped", "fix lost", 9.4, False),          # still no fresh fix
+    ("stopped", "link lost", 9.9, False),         # only a lost fix clears by itself
+    ("stopped", "stop command", 9.9, False),
+    ("estopped", "emergency stop", 9.9, False),
+    ("running", None, 9.9, False),
+])
+def test_only_a_lost_fix_clears_by_itself(mode, reason, fix, want):
+    assert may_resume(CFG, mode, reason, 10.0, fix) is want

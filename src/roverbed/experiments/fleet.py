@@ -74,25 +74,35 @@ def run_base(mission: str, out: str, transport, *, lead_s: float = 2.0, end_afte
     return 0
 
 
+def _check_driver(spec: str, kind: str) -> None:
+    name, _, arg = spec.partition(":")
+    if name == "sim" and not arg:
+        return
+    if kind == "robot" and name == "p3at":
+        if not arg:
+            raise InputError("--robot p3at:PORT: give the serial port, e.g. p3at:/dev/ttyUSB0")
+        return
+    choices = "sim, p3at:PORT" if kind == "robot" else "sim"
+    raise InputError(f"--{kind} {spec}: unknown driver (choose from {choices})")
+
+
 def _driver(spec: str, kind: str, bus, rover: int):
     from ..drivers.sim import SimPositioning, SimRobot
 
+    _check_driver(spec, kind)
     name, _, arg = spec.partition(":")
     if name == "sim":
         return SimRobot(bus, rover) if kind == "robot" else SimPositioning(bus, rover)
-    if kind == "robot" and name == "p3at":
-        from ..drivers.p3at import P3ATRobot
+    from ..drivers.p3at import P3ATRobot  # the only real driver: checked above
 
-        if not arg:
-            raise InputError("--robot p3at:PORT: give the serial port, e.g. p3at:/dev/ttyUSB0")
-        return P3ATRobot.open(arg)
-    choices = "sim, p3at:PORT" if kind == "robot" else "sim"
-    raise InputError(f"--{kind} {spec}: unknown driver (choose from {choices})")
+    return P3ATRobot.open(arg)
 
 
 def run_rover(rover: int, robot: str, positioning: str, transport, safety, *, duration_s: float | None = None) -> int:
     from ..fleet.rover import RoverAgent, warm_up
 
+    _check_driver(robot, "robot")
+    _check_driver(positioning, "positioning")
     warm_up()
     with _stop_on_signals() as stop, _bus(transport) as bus:
         rb = _driver(robot, "robot", bus, rover)
@@ -122,6 +132,8 @@ def run_world(room_spec: str, transport, *, mission: str | None = None, rovers: 
     from ..sim.scenario import load_scenario
     from ..vehicles import SkidSteer
 
+    if mission is None and not rovers:
+        raise InputError("world: give --mission MISSION.toml (its rovers and start poses) or --rovers N")
     room = (load_room(None) if room_spec == "default" else shipped_room(room_spec) if room_spec in ("thesis", "four")
             else load_room(room_spec))
     if mission is not None:

@@ -27,7 +27,7 @@ import numpy as np
 from .._validate import InputError
 from ..units import DEG
 from .messages import Command, Heartbeat, MessageError, Plan, RoverState, key
-from .safety import SafetyConfig, safety_check
+from .safety import SafetyConfig, may_resume, safety_check
 
 __all__ = ["RoverAgent", "LoopStats", "onboard_from_plan", "warm_up"]
 
@@ -193,6 +193,9 @@ class RoverAgent:
             plan = self._plan
             if self._mode == "armed" and plan is not None and plan.start_time is not None and now >= plan.start_time:
                 self._mode, self._started_at = "running", now
+            if may_resume(self.safety, self._mode, self._reason, now, self._last_fix_t):
+                self._mode, self._reason = "running", None
+                log.info("rover %d: fix back, driving on", self.rover)
             reason = safety_check(self.safety, self._mode, now, self._last_fix_t, self._last_base_t)
             stop_now = reason is not None
             if stop_now:

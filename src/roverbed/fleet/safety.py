@@ -8,7 +8,10 @@ A running rover stops (mode "stopped", with the reason) when
   ``on_link_loss`` is "finish": a rover that holds its plan may drive it to the end alone,
   as each of the thesis's rovers does its own control (3.1.2).
 
-A stop holds until a start command; an emergency stop is latched until a new plan arrives.
+A rover stopped because its fix was lost drives on by itself once fixes are fresh again
+(:func:`may_resume`): the fix comes back when the rover leaves a transmitter's shadow, or when a
+late sample arrives. Any other stop holds until a start command; an emergency stop is latched
+until a new plan arrives.
 Emergency stops and stop commands are handled where they arrive (the rover's command handler),
 not here: they must not wait for a loop.
 """
@@ -18,7 +21,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-__all__ = ["SafetyConfig", "safety_check", "LINK_POLICIES"]
+__all__ = ["SafetyConfig", "safety_check", "may_resume", "LINK_POLICIES"]
 
 LINK_POLICIES = ("stop", "finish")
 
@@ -55,3 +58,9 @@ def safety_check(config: SafetyConfig, mode: str, now: float, last_fix_t: float,
     if config.on_link_loss == "stop" and not (now - last_base_t <= config.link_timeout_s):
         return "link lost"
     return None
+
+
+def may_resume(config: SafetyConfig, mode: str, reason: str | None, now: float, last_fix_t: float) -> bool:
+    """True when a rover stopped for a lost fix has a fresh one again (its last usable fix at most
+    ``fix_timeout_s`` old at ``now``)."""
+    return mode == "stopped" and reason == "fix lost" and now - last_fix_t <= config.fix_timeout_s
