@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from roverbed.experiments.fleet import free_port
+from roverbed.experiments.fleet import free_port, wait_listening
 from roverbed.fleet.messages import key
 from roverbed.fleet.transport import Bus, TransportConfig
 
@@ -96,7 +96,7 @@ def latency(n: int = 400) -> dict:
     tmp = Path(tempfile.mkdtemp())
     router = _start(["router", "--fleet", fleet, "--listen", f"tcp/127.0.0.1:{port}", "--no-multicast"],
                     open(tmp / "router.log", "w"))
-    time.sleep(0.5)
+    wait_listening(port)
     out = {}
     try:
         sc = load_scenario(Path(__file__).resolve().parents[1] / "scenarios" / "octagon2_roverbed.toml")
@@ -151,7 +151,7 @@ def scale(n: int, seconds: float) -> dict:
     net = ["--fleet", fleet, "--mode", "client", "--connect", f"tcp/127.0.0.1:{port}", "--no-multicast"]
     procs = [_start(["router", "--fleet", fleet, "--listen", f"tcp/127.0.0.1:{port}", "--no-multicast"],
                     open(tmp / "router.log", "w"))]
-    time.sleep(0.5)
+    wait_listening(port)
     states: list[tuple[int, float, str]] = []
     truths: list[float] = []
     lock = threading.Lock()

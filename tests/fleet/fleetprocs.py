@@ -10,7 +10,7 @@ import threading
 import time
 from pathlib import Path
 
-from roverbed.experiments.fleet import free_port
+from roverbed.experiments.fleet import free_port, wait_listening
 from roverbed.fleet.transport import Bus, TransportConfig
 
 MISSION = """
@@ -64,7 +64,7 @@ class Fleet:
                     "--no-multicast"]
         self.start("router", "router", "--fleet", self.fleet, "--listen", f"tcp/127.0.0.1:{self.port}",
                    "--no-multicast", "--duration", str(lifetime_s), net=False)
-        time.sleep(0.4)
+        wait_listening(self.port)
 
     def start(self, name: str, *args: str, net: bool = True) -> subprocess.Popen:
         out = open(self.tmp / f"{name}.log", "a")

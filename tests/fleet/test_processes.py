@@ -180,6 +180,7 @@ def test_base_restart_keeps_the_log_and_the_run(fleet, tmp_path):
     bus = fleet.bus()
     try:
         states = Watch(bus, key(fleet.fleet, "rover", "*", "state"), "state")
+        beats = Watch(bus, key(fleet.fleet, "base", "heartbeat"), "heartbeat")
         fleet.world(mission)
         fleet.rover(1, "--on-link-loss", "finish", "--link-timeout", "0.5")
         fleet.rover(2, "--on-link-loss", "stop", "--link-timeout", "0.5")
@@ -192,7 +193,8 @@ def test_base_restart_keeps_the_log_and_the_run(fleet, tmp_path):
         assert wait_for(lambda: any(m.rover == 2 and m.reason == "link lost" for _, _, m in states.snapshot()), 3)
         time.sleep(0.5)
         base2 = fleet.base(mission, out, name="base2")
-        time.sleep(2.0)
+        restarted = time.time()
+        assert wait_for(lambda: any(t > restarted for t, _, _ in beats.snapshot()), 20)  # the base is back
         bus.publish(key(fleet.fleet, "rover", 2, "command"), Command("start", time.time(), 2, 1))
         base2.wait(timeout=40)
         got = states.snapshot()
@@ -229,10 +231,12 @@ def test_lost_fix_stops_the_rover_and_a_fresh_one_lets_it_drive_on(fleet, tmp_pa
         killed = time.time()
         assert wait_for(lambda: any(m.reason == "fix lost" for _, _, m in states.snapshot()), 3)
         stop = next(m for _, _, m in states.snapshot() if m.reason == "fix lost")
+        before = [m for _, _, m in states.snapshot() if m.t < stop.t]
         fleet.start("world2", "world", "default", "--mission", str(mission), "--duration", "30")
         assert wait_for(lambda: states.snapshot()[-1][2].mode == "running", 30)
     finally:
         bus.close()
-    # stopped once its last fix was older than the timeout: within a loop step or two of that
-    assert 0.4 <= stop.t - (killed - 0.05) and stop.t - killed < 0.4 + 0.25
+    # stopped once its last fix was older than the timeout, within a loop step or two of that
+    assert 0.4 < stop.fix_age < 0.4 + 0.15 and stop.t - killed < 0.4 + 0.25
     assert stop.mode == "stopped" and stop.health == "lost"
+    assert before[-1].mode == "running" and before[-1].fix_age < 0.4

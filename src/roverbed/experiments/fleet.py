@@ -26,7 +26,7 @@ from .._validate import InputError
 
 log = logging.getLogger(__name__)
 
-__all__ = ["run_base", "run_rover", "run_world", "run_router", "send_command", "live", "free_port"]
+__all__ = ["run_base", "run_rover", "run_world", "run_router", "send_command", "live", "free_port", "wait_listening"]
 
 
 @contextmanager
@@ -70,7 +70,7 @@ def run_base(mission: str, out: str, transport, *, lead_s: float = 2.0, end_afte
         why = base.run(stop)
         rejected = bus.rejected
     print(f"base: run ended ({why})", flush=True)
-    _stats("base", ended=why, rejected=rejected)
+    _stats("base", ended=why, rejected=rejected, max_loop_s=base.max_loop_s)
     return 0
 
 
@@ -185,6 +185,19 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+def wait_listening(port: int, timeout_s: float = 15.0) -> None:
+    """Wait until something accepts TCP connections on 127.0.0.1:``port`` (a router starting)."""
+    t_end = time.monotonic() + timeout_s
+    while True:
+        try:
+            with socket.create_connection(("127.0.0.1", port), timeout=0.2):
+                return
+        except OSError:
+            if time.monotonic() > t_end:
+                raise InputError(f"nothing listens on 127.0.0.1:{port} after {timeout_s:g} s") from None
+            time.sleep(0.05)
+
+
 def _cli(*args: str) -> list[str]:
     return [sys.executable, "-m", "roverbed.cli", *args]
 
@@ -216,7 +229,7 @@ def live(mission: str, out: str, *, fleet: str = "live", lead_s: float = 3.0, ti
     limit = (timeout_s if timeout_s is not None else sc.duration_s + lead_s + 30.0)
     try:
         start("router", ["router", "--fleet", fleet, "--listen", f"tcp/127.0.0.1:{port}", "--no-multicast"])
-        time.sleep(0.5)
+        wait_listening(port)
         room = sc.room_spec if sc.room_spec in ("default", "thesis", "four") else str(Path(mission).parent / sc.room_spec)
         start("world", ["world", room, "--mission", mission, *net])
         for r in sc.rovers:

@@ -136,6 +136,7 @@ class BaseStation:
         self._events: deque = deque()
         self._lock = threading.Lock()
         self._cmd_seq = 0
+        self.max_loop_s = 0.0
         f = bus.fleet
         bus.subscribe(key(f, "rover", "*", "state"), self._on_state, expect="state")
         bus.subscribe(key(f, "rover", "*", "heartbeat"), self._on_heartbeat, expect="heartbeat")
@@ -336,7 +337,9 @@ class BaseStation:
                     why = "time up"
                     self.command("stop")
                     break
-                stop.wait(_LOOP_S)
+                spent = self.clock() - now
+                self.max_loop_s = max(self.max_loop_s, spent)
+                stop.wait(max(0.0, _LOOP_S - spent))
             time.sleep(0.1)  # the last states on their way
             self.record()
         finally:

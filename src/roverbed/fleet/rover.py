@@ -142,6 +142,7 @@ class RoverAgent:
 
         ob = onboard_new(cfg, cplan, start)
         with self._lock:
+            self._last_base_t = self.clock()  # a plan is word from the base too
             self._plan, self._cfg, self._cplan, self._ob, self._period = plan, cfg, cplan, ob, period
             self._mode, self._reason, self._estop_t, self._started_at = "armed", None, None, None
             self._last_out = None
@@ -200,7 +201,8 @@ class RoverAgent:
             stop_now = reason is not None
             if stop_now:
                 self._mode, self._reason = "stopped", reason
-                log.warning("rover %d stopped: %s", self.rover, reason)
+                log.warning("rover %d stopped: %s (last fix %.3f s ago, base heard %.3f s ago)", self.rover, reason,
+                            now - self._last_fix_t, now - self._last_base_t)
             if self._ob is not None:
                 ob, out = onboard_tick(self._cfg, self._cplan, self._ob, now - self._t_origin)
                 if self._mode == "running":
@@ -239,7 +241,7 @@ class RoverAgent:
             first = plan.first_waypoint if plan else 0
             v, dv = command if command is not None else (0.0, 0.0)
             st = RoverState(self.rover, now, pos, vel, heading, self._mode, health,
-                            now - self._last_fix_t if math.isfinite(self._last_fix_t) else math.nan,
+                            max(0.0, now - self._last_fix_t) if math.isfinite(self._last_fix_t) else math.nan,
                             plan.plan_id if plan else None, first + target, len(plan.waypoints) if plan else 0,
                             v, dv, ct, hd, self._reason, self._estop_t, self.boot)
         self.bus.publish(self._k_state, st)

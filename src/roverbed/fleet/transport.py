@@ -19,13 +19,14 @@ import threading
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
-from .messages import MessageError, decode, encode
+from .messages import Command, MessageError, Plan, decode, encode
 
 __all__ = ["TransportConfig", "Bus", "MODES"]
 
 log = logging.getLogger(__name__)
 
 MODES = ("peer", "client", "router")
+_RELIABLE = (Plan, Command)
 
 
 @dataclass(frozen=True)
@@ -92,7 +93,7 @@ class Bus:
 
         self._zenoh = zenoh
         self._session = zenoh.open(self.config.zenoh_config())
-        self._publishers: dict[str, object] = {}
+        self._publishers: dict[tuple[str, bool], object] = {}
         self._subscribers: list[object] = []
         self._lock = threading.Lock()
         self._closed = False
@@ -101,18 +102,22 @@ class Bus:
     def fleet(self) -> str:
         return self.config.fleet
 
-    def publish(self, key_expr: str, message) -> None:
-        """Send ``message`` on ``key_expr`` (a declared publisher is kept per key)."""
-        self.publish_raw(key_expr, encode(message))
+    def publish(self, key_expr: str, message, *, droppable: bool | None = None) -> None:
+        """Send ``message`` on ``key_expr`` (a declared publisher is kept per key). Streams that are
+        sent again at once (states, samples, wheel commands, truth, heartbeats) may be dropped
+        under congestion rather than hold up their sender; plans and commands never are."""
+        if droppable is None:
+            droppable = not isinstance(message, _RELIABLE)
+        self.publish_raw(key_expr, encode(message), droppable=droppable)
 
-    def publish_raw(self, key_expr: str, payload: bytes) -> None:
+    def publish_raw(self, key_expr: str, payload: bytes, *, droppable: bool = False) -> None:
         if self._closed:
             return
-        pub = self._publishers.get(key_expr)
+        pub = self._publishers.get((key_expr, droppable))
         if pub is None:
-            pub = self._session.declare_publisher(key_expr, congestion_control=self._zenoh.CongestionControl.BLOCK,
-                                                  express=True)
-            self._publishers[key_expr] = pub
+            cc = self._zenoh.CongestionControl.DROP if droppable else self._zenoh.CongestionControl.BLOCK
+            pub = self._session.declare_publisher(key_expr, congestion_control=cc, express=True)
+            self._publishers[(key_expr, droppable)] = pub
         pub.put(payload)
 
     def subscribe(self, key_expr: str, handler: Callable[[str, object], None], *, expect: str | None = None) -> None:
