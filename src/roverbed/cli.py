@@ -181,7 +181,8 @@ def _add_fleet(sub) -> None:
     p.set_defaults(func=_cmd_base)
 
     p = sub.add_parser("rover", help="the rover program: onboard estimation and control of one rover")
-    p.add_argument("--id", type=int, required=True, help="the rover's id (as in the mission)")
+    p.add_argument("--id", required=True, help="the rover's id (as in the mission); for simulated rovers also "
+                   "a range or list (1-50, 1,3,5): one program for all, their onboard software batched")
     p.add_argument("--robot", default="sim", help="sim (a body in 'roverbed world') or p3at:PORT (default sim)")
     p.add_argument("--positioning", default="sim", help="sim (the world's iGPS) (default sim)")
     p.add_argument("--fix-timeout", type=float, default=0.5, help="stop when the fix is lost this long, s")
@@ -233,7 +234,8 @@ def _cmd_rover(a) -> int:
         safety = SafetyConfig(a.fix_timeout, a.link_timeout, a.on_link_loss)
     except ValueError as e:
         raise InputError(str(e)) from None
-    return fleet.run_rover(a.id, a.robot, a.positioning, _transport(a), safety, duration_s=a.duration)
+    return fleet.run_rover(fleet.parse_ids(a.id), a.robot, a.positioning, _transport(a), safety,
+                           duration_s=a.duration)
 
 
 def _cmd_world(a) -> int:

@@ -98,23 +98,44 @@ def _driver(spec: str, kind: str, bus, rover: int):
     return P3ATRobot.open(arg)
 
 
-def run_rover(rover: int, robot: str, positioning: str, transport, safety, *, duration_s: float | None = None) -> int:
+def parse_ids(text: str) -> list[int]:
+    """Rover ids from "3", "1-50" or "1,4,7-9"."""
+    ids: list[int] = []
+    try:
+        for part in str(text).split(","):
+            a, _, b = part.strip().partition("-")
+            lo, hi = int(a), int(b) if b else int(a)
+            if lo < 0 or hi < lo or hi - lo > 100_000:
+                raise ValueError
+            ids.extend(range(lo, hi + 1))
+    except ValueError:
+        raise InputError(f"--id {text}: expected a rover id, a range like 1-50, or a list like 1,4,7-9") from None
+    if len(set(ids)) != len(ids):
+        raise InputError(f"--id {text}: an id appears twice")
+    return ids
+
+
+def run_rover(rovers: list[int], robot: str, positioning: str, transport, safety, *,
+              duration_s: float | None = None) -> int:
+    """The rover program for one rover, or several simulated ones (their onboard software batched)."""
     from ..fleet.rover import RoverAgent, warm_up
 
     _check_driver(robot, "robot")
     _check_driver(positioning, "positioning")
+    if len(rovers) > 1 and robot != "sim":
+        raise InputError(f"--robot {robot}: one real robot per rover program (give one --id)")
     warm_up()
     with _stop_on_signals() as stop, _bus(transport) as bus:
-        rb = _driver(robot, "robot", bus, rover)
-        pos = _driver(positioning, "positioning", bus, rover)
+        robots = [_driver(robot, "robot", bus, r) for r in rovers]
+        sensors = [_driver(positioning, "positioning", bus, r) for r in rovers]
         try:
-            agent = RoverAgent(bus, rover, rb, pos, safety)
+            agent = RoverAgent(bus, rovers, robots, sensors, safety)
             stats = agent.run(stop, duration_s)
         finally:
-            rb.close()
-            pos.close()
+            for d in robots + sensors:
+                d.close()
         rejected = bus.rejected
-    _stats("rover", rover=rover, rejected=rejected, **stats.as_dict())
+    _stats("rover", rover=rovers[0] if len(rovers) == 1 else rovers, rejected=rejected, **stats.as_dict())
     return 0
 
 

@@ -1,32 +1,39 @@
-"""The rover program: one rover's own estimation and control, told its plan by the base (thesis 3.1.2).
+"""The rover program: each rover's own estimation and control, told its plan by the base (thesis 3.1.2).
 
 Each loop step reads the fixes the positioning system delivered, runs the onboard software
-(:mod:`roverbed.onboard`, the same code the lockstep simulator runs, here a batch of one), applies
-the safety rules (:mod:`roverbed.fleet.safety`), sends the wheel command to the robot and
-publishes the rover's state. The loop runs at the mission's control period (the sensor period in
-time-stamped mode, the thesis loop's 0.2 s in thesis mode) on the wall clock.
+(:mod:`roverbed.onboard`, the same code the lockstep simulator runs), applies the safety rules
+(:mod:`roverbed.fleet.safety`), sends the wheel command to the robot and publishes the rover's
+state. The loop runs at the mission's control period (the sensor period in time-stamped mode, the
+thesis loop's 0.2 s in thesis mode) on the wall clock.
 
-Messages handled as they arrive, on the network's thread: a plan (built into the onboard
-software at once; a plan already held is ignored, so the base may repeat it), commands (start,
-stop, emergency stop — the wheels are stopped in the handler itself, not at the next loop step)
-and the base's heartbeat. The rover's heartbeat says which plan it holds and its boot name, so a
-rover restarted is told its plan again (with the waypoint to resume from).
+One program drives one rover — on a real rover, its own computer — or, for simulated rovers
+sharing a computer, several: then the onboard software runs once per step for all of them as a
+batch (its rows never mix: each rover still estimates and steers itself alone, with its own plan,
+mode and safety rules), which is what lets one small machine keep many rovers at 20 Hz.
+
+Messages handled as they arrive, on the network's thread: a plan (a plan already held is ignored,
+so the base may repeat it), commands (start, stop, emergency stop — the wheels are stopped in the
+handler itself, not at the next loop step) and the base's heartbeat. A rover's heartbeat says which
+plan it holds and its boot name, so a rover restarted is told its plan again.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import json
 import logging
 import math
 import threading
 import time
 import uuid
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
 import numpy as np
 
 from .._validate import InputError
 from ..units import DEG
-from .messages import Command, Heartbeat, MessageError, Plan, RoverState, key
+from .messages import Command, Heartbeat, MessageError, Plan, RoverState, key, rover_id_from_key
 from .safety import SafetyConfig, may_resume, safety_check
 
 __all__ = ["RoverAgent", "LoopStats", "onboard_from_plan", "warm_up"]
@@ -51,10 +58,9 @@ class LoopStats:
 
 
 def onboard_from_plan(plan: Plan):
-    """The onboard configuration, control plan and start pose a Plan message describes, validated as
-    a one-rover scenario (the mission's own tables). Returns (OnboardConfig, control.Plan, start (1, 3),
-    loop period s). MessageError if the tables are invalid."""
-    from ..control import Plan as ControlPlan
+    """The onboard configuration, waypoints, start pose and loop period a Plan message describes,
+    validated as a one-rover scenario (the mission's own tables). Returns (OnboardConfig,
+    waypoints (K, 2), start (3,), loop period s). MessageError if the tables are invalid."""
     from ..sim.scenario import scenario_from_dict
 
     wp = np.asarray(plan.waypoints)[plan.first_waypoint:]
@@ -69,13 +75,13 @@ def onboard_from_plan(plan: Plan):
         sc = scenario_from_dict(data, "plan")
     except InputError as e:
         raise MessageError(f"plan settings: {e}") from None
-    return sc.onboard_config(), ControlPlan.from_lists([wp]), sc.start_poses(), sc.loop_period_s
+    return sc.onboard_config(), wp, sc.start_poses()[0], sc.loop_period_s
 
 
 def warm_up() -> None:
     """Compile the onboard software's kernels now (a first loop step must not take seconds)."""
-    from ..onboard import OnboardConfig, onboard_new, onboard_receive, onboard_tick
     from ..control import Plan as ControlPlan
+    from ..onboard import OnboardConfig, onboard_new, onboard_receive, onboard_tick
 
     for mode in ("timestamped", "thesis"):
         cfg = OnboardConfig(mode=mode)
@@ -87,41 +93,70 @@ def warm_up() -> None:
             ob, _ = onboard_tick(cfg, plan, ob, t + 0.01)
 
 
+def _set_row(batch, i: int, one):
+    """``batch`` (a dataclass of arrays with a leading rover axis, nested) with row i from ``one``
+    (the same structure, one row)."""
+    if batch is None:
+        return None
+    if isinstance(batch, np.ndarray):
+        out = batch.copy()
+        out[i] = one[0]
+        return out
+    return replace(batch, **{f.name: _set_row(getattr(batch, f.name), i, getattr(one, f.name))
+                             for f in dataclasses.fields(batch)})
+
+
+def _where(mask: np.ndarray, new, old):
+    """Rows of ``new`` where ``mask`` (R,), else of ``old`` (same nested structure)."""
+    if new is None:
+        return None
+    if isinstance(new, np.ndarray):
+        m = mask.reshape(mask.shape + (1,) * (new.ndim - 1))
+        return np.where(m, new, old)
+    return replace(new, **{f.name: _where(mask, getattr(new, f.name), getattr(old, f.name))
+                           for f in dataclasses.fields(new)})
+
+
 class RoverAgent:
-    """Rover ``rover`` on ``bus``, driving ``robot`` from the fixes of ``positioning``.
+    """The rovers ``rovers`` (ids; one int for one rover) on ``bus``, each driving its robot from the
+    fixes of its positioning system (``robots``, ``positionings``: one each, in the same order).
 
     Call :meth:`run` (blocks until ``stop`` is set or ``duration_s`` passed), or :meth:`step` from
     your own loop. ``clock`` is the wall clock (epoch s)."""
 
-    def __init__(self, bus, rover: int, robot, positioning, safety: SafetyConfig = SafetyConfig(), *,
-                 clock=time.time):
-        self.bus = bus
-        self.rover = int(rover)
-        self.robot = robot
-        self.positioning = positioning
-        self.safety = safety
-        self.clock = clock
-        self.boot = uuid.uuid4().hex[:12]
+    def __init__(self, bus, rovers: int | Sequence[int], robots, positionings, safety: SafetyConfig = SafetyConfig(),
+                 *, clock=time.time):
+        single = isinstance(rovers, (int, np.integer))
+        self.ids = [int(rovers)] if single else [int(r) for r in rovers]
+        self.robots = [robots] if single else list(robots)
+        self.positionings = [positionings] if single else list(positionings)
+        r = len(self.ids)
+        if r < 1 or len(set(self.ids)) != r or len(self.robots) != r or len(self.positionings) != r:
+            raise ValueError("`rovers` must be distinct ids with one robot and one positioning system each")
+        self.bus, self.safety, self.clock = bus, safety, clock
+        self.boot = [uuid.uuid4().hex[:12] for _ in range(r)]
         self.stats = LoopStats()
+        self._index = {rid: i for i, rid in enumerate(self.ids)}
         self._lock = threading.Lock()
         self._t_origin = math.floor(clock())
-        self._plan: Plan | None = None
-        self._cfg = self._cplan = self._ob = None
-        self._period = IDLE_PERIOD_S
-        self._mode = "idle"
-        self._reason: str | None = None
-        self._started_at: float | None = None
-        self._estop_t: float | None = None
-        self._last_fix_t = -math.inf
+        self._plans: list[Plan | None] = [None] * r
+        self._waypoints: list[np.ndarray] = [np.zeros((1, 2))] * r
+        self._modes = ["idle"] * r
+        self._reasons: list[str | None] = [None] * r
+        self._estop_t: list[float | None] = [None] * r
+        self._last_fix_t = np.full(r, -math.inf)
         self._last_base_t = -math.inf
-        self._last_out = None
+        self._cfg = self._cfg_key = self._cplan = self._ob = self._out = None
+        self._has_plan = np.zeros(r, dtype=bool)
+        self._period = IDLE_PERIOD_S
         self._hb_seq = 0
         self._next_hb = 0.0
         f = bus.fleet
-        self._k_state = key(f, "rover", self.rover, "state")
-        self._k_hb = key(f, "rover", self.rover, "heartbeat")
-        bus.subscribe(key(f, "rover", self.rover, "plan"), self._on_plan, expect="plan")
-        bus.subscribe(key(f, "rover", self.rover, "command"), self._on_command, expect="command")
+        self._k_state = [key(f, "rover", rid, "state") for rid in self.ids]
+        self._k_hb = [key(f, "rover", rid, "heartbeat") for rid in self.ids]
+        for rid in self.ids:
+            bus.subscribe(key(f, "rover", rid, "plan"), self._on_plan, expect="plan")
+            bus.subscribe(key(f, "rover", rid, "command"), self._on_command, expect="command")
         bus.subscribe(key(f, "command"), self._on_command, expect="command")
         bus.subscribe(key(f, "base", "heartbeat"), self._on_base, expect="heartbeat")
 
@@ -129,47 +164,75 @@ class RoverAgent:
 
     @property
     def mode(self) -> str:
-        return self._mode
+        """The first rover's mode."""
+        return self._modes[0]
+
+    def modes(self) -> list[str]:
+        with self._lock:
+            return list(self._modes)
 
     def _on_plan(self, key_expr: str, plan: Plan) -> None:
-        if plan.rover != self.rover:
-            raise MessageError(f"plan for rover {plan.rover} sent to rover {self.rover}")
+        if rover_id_from_key(key_expr) != plan.rover or plan.rover not in self._index:
+            raise MessageError(f"plan for rover {plan.rover} on the key {key_expr}")
+        i = self._index[plan.rover]
         with self._lock:
-            if self._plan is not None and self._plan.plan_id == plan.plan_id:
-                return
-        cfg, cplan, start, period = onboard_from_plan(plan)  # outside the lock: it validates a scenario
+            held = self._plans[i]
+        if held is not None and held.plan_id == plan.plan_id:
+            return
+        cfg, wp, start, period = onboard_from_plan(plan)  # outside the lock: it validates a scenario
+        cfg_key = json.dumps([plan.onboard, plan.speed], sort_keys=True)  # the settings cfg was built from
+        from ..control import Plan as ControlPlan
         from ..onboard import onboard_new
 
-        ob = onboard_new(cfg, cplan, start)
         with self._lock:
+            others = self._has_plan.copy()
+            others[i] = False
+            if self._cfg is not None and cfg_key != self._cfg_key and others.any():
+                raise MessageError(f"plan for rover {plan.rover}: its onboard settings differ from those of the "
+                                   "other rovers of this program")
             self._last_base_t = self.clock()  # a plan is word from the base too
-            self._plan, self._cfg, self._cplan, self._ob, self._period = plan, cfg, cplan, ob, period
-            self._mode, self._reason, self._estop_t, self._started_at = "armed", None, None, None
-            self._last_out = None
-        log.info("rover %d: plan %s, %d waypoints from %d", self.rover, plan.plan_id, len(plan.waypoints),
+            waypoints = list(self._waypoints)
+            waypoints[i] = wp
+            cplan = ControlPlan.from_lists(waypoints)
+            starts = np.zeros((len(self.ids), 3))
+            starts[:, :2] = [w[0] for w in waypoints]
+            starts[i] = start
+            if self._cfg is None or cfg_key != self._cfg_key:  # a new batch with these settings
+                self._ob = onboard_new(cfg, cplan, starts)
+                self._out = None
+            else:
+                self._ob = _set_row(self._ob, i, onboard_new(cfg, ControlPlan.from_lists([wp]), start[None]))
+            self._cfg, self._cfg_key, self._cplan, self._waypoints, self._period = cfg, cfg_key, cplan, waypoints, period
+            self._plans[i] = plan
+            self._has_plan[i] = True
+            self._modes[i], self._reasons[i], self._estop_t[i] = "armed", None, None
+        log.info("rover %d: plan %s, %d waypoints from %d", plan.rover, plan.plan_id, len(plan.waypoints),
                  plan.first_waypoint)
 
     def _on_command(self, key_expr: str, cmd: Command) -> None:
-        if cmd.rover is not None and cmd.rover != self.rover:
-            return
+        targets = range(len(self.ids)) if cmd.rover is None else (
+            [self._index[cmd.rover]] if cmd.rover in self._index else [])
         now = self.clock()
+        for i in targets:
+            if cmd.action == "estop":
+                self.robots[i].stop()  # first, before anything else
+                with self._lock:
+                    if self._modes[i] != "estopped":
+                        self._modes[i], self._reasons[i], self._estop_t[i] = "estopped", "emergency stop", now
+                self.robots[i].stop()
+                log.warning("rover %d: emergency stop", self.ids[i])
+            elif cmd.action == "stop":
+                with self._lock:
+                    if self._modes[i] in ("running", "armed"):
+                        self._modes[i], self._reasons[i] = "stopped", "stop command"
+                self.robots[i].stop()
+            elif cmd.action == "start":
+                with self._lock:
+                    if self._plans[i] is not None and self._modes[i] in ("armed", "stopped"):
+                        self._modes[i], self._reasons[i] = "running", None
         if cmd.action == "estop":
-            self.robot.stop()  # first, before anything else
-            with self._lock:
-                if self._mode != "estopped":
-                    self._mode, self._reason, self._estop_t = "estopped", "emergency stop", now
-            self.robot.stop()
-            self._publish_state(now)
-            log.warning("rover %d: emergency stop", self.rover)
-        elif cmd.action == "stop":
-            with self._lock:
-                if self._mode in ("running", "armed"):
-                    self._mode, self._reason = "stopped", "stop command"
-            self.robot.stop()
-        elif cmd.action == "start":
-            with self._lock:
-                if self._plan is not None and self._mode in ("armed", "stopped"):
-                    self._mode, self._reason, self._started_at = "running", None, now
+            for i in targets:
+                self._publish_state(i, now)
 
     def _on_base(self, key_expr: str, hb: Heartbeat) -> None:
         if hb.sender == "base":
@@ -178,86 +241,100 @@ class RoverAgent:
     # --- the loop ---------------------------------------------------------------------------------
 
     def step(self, now: float | None = None) -> None:
-        """One loop step at ``now`` (epoch s; default the clock)."""
+        """One loop step of every rover at ``now`` (epoch s; default the clock)."""
         from ..onboard import onboard_receive, onboard_tick
 
         now = self.clock() if now is None else now
-        fixes = self.positioning.poll()
-        command = None
+        r = len(self.ids)
+        fixes = [p.poll() for p in self.positionings]
+        commands: list[tuple[float, float] | None] = [None] * r
+        stop_now = np.zeros(r, dtype=bool)
         with self._lock:
-            for f in fixes:
-                if f.ok:
-                    self._last_fix_t = max(self._last_fix_t, f.t)
-                if self._ob is not None:
-                    self._ob = onboard_receive(self._cfg, self._ob, np.array([f.t - self._t_origin]),
-                                               f.position[None, :], f.covariance[None], np.array([f.ok]))
-            plan = self._plan
-            if self._mode == "armed" and plan is not None and plan.start_time is not None and now >= plan.start_time:
-                self._mode, self._started_at = "running", now
-            if may_resume(self.safety, self._mode, self._reason, now, self._last_fix_t):
-                self._mode, self._reason = "running", None
-                log.info("rover %d: fix back, driving on", self.rover)
-            reason = safety_check(self.safety, self._mode, now, self._last_fix_t, self._last_base_t)
-            stop_now = reason is not None
-            if stop_now:
-                self._mode, self._reason = "stopped", reason
-                log.warning("rover %d stopped: %s (last fix %.3f s ago, base heard %.3f s ago)", self.rover, reason,
-                            now - self._last_fix_t, now - self._last_base_t)
+            for i, fl in enumerate(fixes):
+                good = [f.t for f in fl if f.ok]
+                if good:
+                    self._last_fix_t[i] = max(self._last_fix_t[i], max(good))
             if self._ob is not None:
-                ob, out = onboard_tick(self._cfg, self._cplan, self._ob, now - self._t_origin)
-                if self._mode == "running":
-                    self._ob = ob
-                    if out.done[0]:
-                        self._mode = "finished"
-                        stop_now = True
-                    elif out.ran[0]:
-                        command = (float(out.command[0, 0]), float(out.command[0, 1]))
-                else:  # the estimate moves on; the plan and the command wait
-                    self._ob = replace(ob, plan_state=self._ob.plan_state, command=np.zeros((1, 2)))
-                self._last_out = out
-            if command is not None and self._mode == "running":
-                self.robot.command(now, *command)
-        if stop_now:
-            self.robot.stop()
-        self._publish_state(now, command)
+                # one batched update per fix index: the j-th fix of every rover that has one
+                for j in range(max((len(fl) for fl in fixes), default=0)):
+                    have = np.array([len(fl) > j for fl in fixes]) & self._has_plan
+                    if not have.any():
+                        continue
+                    t = np.array([fl[j].t - self._t_origin if len(fl) > j else np.nan for fl in fixes])
+                    pos = np.array([fl[j].position if len(fl) > j else np.full(3, np.nan) for fl in fixes])
+                    cov = np.array([fl[j].covariance if len(fl) > j else np.eye(3) for fl in fixes])
+                    ok = have & np.array([len(fl) > j and fl[j].ok for fl in fixes])
+                    self._ob = onboard_receive(self._cfg, self._ob, t, pos, cov, ok)
+            for i in range(r):
+                plan, mode = self._plans[i], self._modes[i]
+                if mode == "armed" and plan is not None and plan.start_time is not None and now >= plan.start_time:
+                    self._modes[i] = "running"
+                if may_resume(self.safety, self._modes[i], self._reasons[i], now, self._last_fix_t[i]):
+                    self._modes[i], self._reasons[i] = "running", None
+                    log.info("rover %d: fix back, driving on", self.ids[i])
+                reason = safety_check(self.safety, self._modes[i], now, self._last_fix_t[i], self._last_base_t)
+                if reason is not None:
+                    self._modes[i], self._reasons[i], stop_now[i] = "stopped", reason, True
+                    log.warning("rover %d stopped: %s (last fix %.3f s ago, base heard %.3f s ago)", self.ids[i],
+                                reason, now - self._last_fix_t[i], now - self._last_base_t)
+            if self._ob is not None:
+                ob, out = onboard_tick(self._cfg, self._cplan, self._ob, now - self._t_origin, self._has_plan)
+                running = np.array([m == "running" for m in self._modes])
+                # the estimate moves on for every rover with a plan; plan progress and command only when driving
+                self._ob = replace(ob, plan_state=_where(running, ob.plan_state, self._ob.plan_state),
+                                   command=np.where(running[:, None], ob.command, 0.0))
+                self._out = out
+                for i in np.flatnonzero(running):
+                    if out.done[i]:
+                        self._modes[i] = "finished"
+                        stop_now[i] = True
+                    elif out.ran[i]:
+                        commands[i] = (float(out.command[i, 0]), float(out.command[i, 1]))
+                        self.robots[i].command(now, *commands[i])
+        for i in np.flatnonzero(stop_now):
+            self.robots[i].stop()
+        for i in range(r):
+            self._publish_state(i, now, commands[i])
         if now >= self._next_hb:
             self._next_hb = now + HEARTBEAT_PERIOD_S
             self._hb_seq += 1
-            self.bus.publish(self._k_hb, Heartbeat("rover", now, self.rover, self._plan.plan_id if self._plan
-                                                   else None, self.boot, self._hb_seq))
+            for i, rid in enumerate(self.ids):
+                plan = self._plans[i]
+                self.bus.publish(self._k_hb[i], Heartbeat("rover", now, rid, plan.plan_id if plan else None,
+                                                          self.boot[i], self._hb_seq))
 
-    def _publish_state(self, now: float, command=None) -> None:
+    def _publish_state(self, i: int, now: float, command=None) -> None:
         with self._lock:
-            out, plan = self._last_out, self._plan
-            nan2 = np.full(2, np.nan)
-            if out is not None and out.ran[0]:
-                pos, vel = out.position[0], out.velocity[0]
-                heading, ct, hd = float(out.heading[0]), float(out.cross_track[0]), float(out.heading_desired[0])
-                target = int(out.target[0])
+            out, plan = self._out, self._plans[i]
+            if out is not None and self._has_plan[i] and out.ran[i]:
+                pos, vel = out.position[i], out.velocity[i]
+                heading, ct, hd = float(out.heading[i]), float(out.cross_track[i]), float(out.heading_desired[i])
+                target = int(out.target[i])
             else:
-                pos, vel, heading, ct, hd = nan2, nan2, math.nan, math.nan, math.nan
-                target = 0 if self._ob is None else int(self._ob.plan_state.target[0])
-            health = "lost" if not now - self._last_fix_t <= self.safety.fix_timeout_s else "ok"
+                pos = vel = np.full(2, np.nan)
+                heading = ct = hd = math.nan
+                target = 0 if self._ob is None else int(self._ob.plan_state.target[i])
+            age = now - self._last_fix_t[i]
+            health = "ok" if age <= self.safety.fix_timeout_s else "lost"
             first = plan.first_waypoint if plan else 0
             v, dv = command if command is not None else (0.0, 0.0)
-            st = RoverState(self.rover, now, pos, vel, heading, self._mode, health,
-                            max(0.0, now - self._last_fix_t) if math.isfinite(self._last_fix_t) else math.nan,
-                            plan.plan_id if plan else None, first + target, len(plan.waypoints) if plan else 0,
-                            v, dv, ct, hd, self._reason, self._estop_t, self.boot)
-        self.bus.publish(self._k_state, st)
+            st = RoverState(self.ids[i], now, pos, vel, heading, self._modes[i], health,
+                            max(0.0, age) if math.isfinite(age) else math.nan, plan.plan_id if plan else None,
+                            first + target if plan else 0, len(plan.waypoints) if plan else 0, v, dv, ct, hd,
+                            self._reasons[i], self._estop_t[i], self.boot[i])
+        self.bus.publish(self._k_state[i], st)
 
     def run(self, stop: threading.Event, duration_s: float | None = None) -> LoopStats:
-        """Run the loop until ``stop`` is set (or ``duration_s`` passed); stops the robot at the end."""
+        """Run the loop until ``stop`` is set (or ``duration_s`` passed); stops the robots at the end."""
         t_end = math.inf if duration_s is None else time.monotonic() + duration_s
         next_t = time.monotonic()
         try:
             while not stop.is_set() and time.monotonic() < t_end:
                 t0 = time.monotonic()
                 self.step()
-                dt = time.monotonic() - t0
                 s = self.stats
                 s.steps += 1
-                s.max_step_s = max(s.max_step_s, dt)
+                s.max_step_s = max(s.max_step_s, time.monotonic() - t0)
                 next_t += self._period
                 now = time.monotonic()
                 if now > next_t:
@@ -265,5 +342,6 @@ class RoverAgent:
                     next_t = now  # no catching up: the next step is due one period from now
                 stop.wait(max(0.0, next_t - now))
         finally:
-            self.robot.stop()
+            for rb in self.robots:
+                rb.stop()
         return self.stats
