@@ -240,3 +240,27 @@ def test_lost_fix_stops_the_rover_and_a_fresh_one_lets_it_drive_on(fleet, tmp_pa
     assert 0.4 < stop.fix_age < 0.4 + 0.15 and stop.t - killed < 0.4 + 0.25
     assert stop.mode == "stopped" and stop.health == "lost"
     assert before[-1].mode == "running" and before[-1].fix_age < 0.4
+
+
+def test_one_program_drives_several_rovers_each_on_its_own_plan(fleet, tmp_path):
+    rovers = [dict(id=1, x=2.0, y=2.0, h=0.0, wp="[[3.0, 2.0]]"),
+              dict(id=2, x=2.0, y=3.0, h=0.0, wp="[[3.0, 3.0], [3.0, 4.5]]"),
+              dict(id=3, x=2.0, y=5.5, h=0.0, wp="[[4.0, 5.5]]"),
+              dict(id=4, x=2.0, y=7.0, h=0.0, wp="[[3.5, 7.0]]")]
+    mission = write_mission(tmp_path / "m.toml", rovers, duration=30.0)
+    out = tmp_path / "run"
+    fleet.world(mission)
+    fleet.start("rovers-1-3", "rover", "--id", "1-3", "--duration", "60")
+    fleet.rover(4)
+    base = fleet.base(mission, out, "--lead", "2")
+    base.wait(timeout=45)
+    assert "all rovers done" in fleet.output("base")
+    log = read_fleet_log(out)
+    truth = log.table("/rover/truth", ["x", "y"])
+    last = np.stack([truth["x"][-1], truth["y"][-1]], axis=1)
+    final = np.array([[3.0, 2.0], [3.0, 4.5], [4.0, 5.5], [3.5, 7.0]])
+    assert np.hypot(*(last - final).T).max() < 0.05
+    arrival = np.array([run_metrics(log)["rovers"][str(i)]["arrival_time_s"] for i in (1, 2, 3, 4)])
+    # each at its own pace: path length / 0.25 m/s, plus at most ~2 s for the turn and the start
+    length = np.array([1.0, 2.5, 2.0, 1.5])
+    assert np.all(arrival >= length / 0.25 - 0.3) and np.all(arrival < length / 0.25 + 2.0)
