@@ -4,12 +4,13 @@
    plan delivery (base → rover: an 8-waypoint plan with its onboard settings, encoded, sent,
    received and decoded) and rover state → base, each p50/p99 over a few hundred messages.
    Target: p99 < 5 ms.
-2. Scale: a world process and N rover processes (each its own estimator and controller, driving a
-   plan) plus the base, at 20 Hz. Measured from the outside, on the messages: a rover (or the
+2. Scale: a world process and N rovers (each its own estimator and controller, driving a plan) in
+   rover programs of K rovers each (K = 1: one process per rover, as on real rovers; K > 1: their
+   onboard software batched) plus the base, at 20 Hz. Measured from the outside, on the messages: a rover (or the
    world) keeps 20 Hz when its consecutive states (truth messages) are at most 1.5 periods apart;
    the programs' own missed-deadline counts are printed beside. Target: >= 50 live rovers.
 
-Usage: python bench/bench_fleet.py [--rovers 10 25 50] [--seconds 20]
+Usage: python bench/bench_fleet.py [--rovers 10 25 50] [--per-process 1 10] [--seconds 20]
 """
 
 from __future__ import annotations
@@ -23,7 +24,6 @@ import subprocess
 import sys
 import tempfile
 import textwrap
-import threading
 import time
 from pathlib import Path
 
@@ -143,7 +143,7 @@ def _mission(path: Path, n: int, seconds: float) -> None:
     path.write_text("\n".join(lines) + "\n")
 
 
-def scale(n: int, seconds: float) -> dict:
+def scale(n: int, seconds: float, per_process: int = 1) -> dict:
     port, fleet = free_port(), f"scale{n}"
     tmp = Path(tempfile.mkdtemp())
     mission = tmp / "m.toml"
@@ -152,50 +152,35 @@ def scale(n: int, seconds: float) -> dict:
     procs = [_start(["router", "--fleet", fleet, "--listen", f"tcp/127.0.0.1:{port}", "--no-multicast"],
                     open(tmp / "router.log", "w"))]
     wait_listening(port)
-    states: list[tuple[int, float, str]] = []
-    truths: list[float] = []
-    lock = threading.Lock()
+    beats: set[int] = set()
     bus = Bus(TransportConfig.loopback(port, fleet=fleet))
+    groups = [(i + 1, min(n, i + per_process)) for i in range(0, n, per_process)]
     try:
-        def on_state(k, m):
-            with lock:
-                states.append((m.rover, m.t, m.mode))
-
-        bus.subscribe(key(fleet, "rover", "*", "state"), on_state, expect="state")
-        bus.subscribe(key(fleet, "world", "truth"), lambda k, m: truths.append(m.t), expect="truth")
+        # the bench only listens to heartbeats (2 Hz a rover); the states are measured in the base's log
+        bus.subscribe(key(fleet, "rover", "*", "heartbeat"), lambda k, m: beats.add(m.rover), expect="heartbeat")
         procs.append(_start(["world", "default", "--mission", str(mission), *net], open(tmp / "world.log", "w")))
-        rovers = [_start(["rover", "--id", str(i + 1), *net], open(tmp / f"rover{i + 1}.log", "w")) for i in range(n)]
-        procs += rovers
+        procs += [_start(["rover", "--id", f"{a}-{b}", *net], open(tmp / f"rover{a}.log", "w")) for a, b in groups]
         t_end = time.monotonic() + 120
-        while time.monotonic() < t_end:
-            with lock:
-                up = {r for r, _, _ in states}
-            if len(up) == n:
-                break
+        while len(beats) < n and time.monotonic() < t_end:
             time.sleep(0.5)
         procs.append(_start(["base", str(mission), "--out", str(tmp / "run"), "--lead", "2", *net],
                             open(tmp / "base.log", "w")))
-        t_end = time.monotonic() + 60
-        while time.monotonic() < t_end:  # measure once every rover drives
-            with lock:
-                running = {r for r, _, m in states[-3 * n:] if m == "running"}
-            if len(running) == n:
-                break
-            time.sleep(0.2)
-        with lock:
-            last = {r: m for r, _, m in states}
-        modes = sorted(set(last.values()))
-        if len(running) < n:
-            print(f"  ({n} rovers: only {len(running)} driving after 60 s; modes {modes})", flush=True)
-        w0 = time.time()
-        time.sleep(seconds)
-        w1 = time.time()
-        with lock:
-            st = list(states)
-        tr = np.array([t for t in truths if w0 <= t <= w1])
+        t_end = time.monotonic() + 30
+        while not (tmp / "run" / "run.json").exists() and time.monotonic() < t_end:
+            time.sleep(0.1)
+        t0 = json.loads((tmp / "run" / "run.json").read_text())["t0"]
+        time.sleep(max(0.0, t0 + 3.0 + seconds + 1.0 - time.time()))
     finally:
         bus.close()
         _stop(procs[::-1])
+    from roverbed.fleet.base import read_fleet_log
+
+    log = read_fleet_log(tmp / "run")
+    w0, w1 = 3.0, 3.0 + seconds  # s after the start: every rover driving
+    fs = log.messages["/fleet/state"]
+    st = [(r, t, m) for msg in fs for r, t, m in zip(msg["rover"], msg["time"], msg["mode"]) if t is not None]
+    truth = log.table("/rover/truth", ["time"])["time"]
+    tr = np.array(sorted({float(x) for x in np.nanmax(truth, axis=1) if w0 <= x <= w1}))
     gaps, rates = [], []
     for r in range(1, n + 1):
         t = np.array(sorted(tt for rr, tt, m in st if rr == r and w0 <= tt <= w1 and m == "running"))
@@ -207,12 +192,12 @@ def scale(n: int, seconds: float) -> dict:
     g = np.concatenate(gaps) if gaps else np.array([np.inf])
     late_rovers = sum(int(np.any(x > 1.5 * PERIOD)) for x in gaps) + (n - len(gaps))
     own = []
-    for p in range(1, n + 1):
-        m = re.findall(r"roverbed-stats (\{.*\})", (tmp / f"rover{p}.log").read_text())
+    for a, _ in groups:
+        m = re.findall(r"roverbed-stats (\{.*\})", (tmp / f"rover{a}.log").read_text())
         own.append(json.loads(m[-1]) if m else None)
     wm = re.findall(r"roverbed-stats (\{.*\})", (tmp / "world.log").read_text())
     tgap = np.diff(tr) if tr.size > 1 else np.array([np.inf])
-    return {"n": n, "rate_min": float(min(rates)), "rate_median": float(np.median(rates)),
+    return {"n": n, "processes": len(groups), "rate_min": float(min(rates)), "rate_median": float(np.median(rates)),
             "gap_p99_ms": float(np.percentile(g, 99) * 1e3), "gap_max_ms": float(g.max() * 1e3),
             "late_share": float(np.mean(g > 1.5 * PERIOD)), "rovers_with_late": late_rovers,
             "world_rate": float((tr.size - 1) / (tr[-1] - tr[0])) if tr.size > 1 else 0.0,
@@ -224,6 +209,8 @@ def scale(n: int, seconds: float) -> dict:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--rovers", type=int, nargs="+", default=[10, 25, 50])
+    ap.add_argument("--per-process", type=int, nargs="+", default=[1, 10],
+                    help="rovers per rover program (1: one process per rover, as on real rovers)")
     ap.add_argument("--seconds", type=float, default=20.0)
     ap.add_argument("--skip-latency", action="store_true")
     a = ap.parse_args()
@@ -236,14 +223,14 @@ def main() -> int:
             print(f"  {label:<20} {p50:6.2f}  {p99:6.2f}  {mx:6.2f}   {'met' if p99 < 5 else 'MISSED'}")
         print(f"  ({lat['n'][0]} plans, {lat['n'][1]} states)\n")
     print("live rovers at 20 Hz (rover loop + world + base, measured on the states and truth messages)")
-    print("  rovers  rate min/median Hz  gap p99/max ms  late gaps  rovers late  world Hz  world max gap ms"
+    print("  rovers  programs  rate min/median Hz  gap p99/max ms  late gaps  rovers late  world Hz  world max gap ms"
           "  own late/steps")
-    for n in a.rovers:
-        s = scale(n, a.seconds)
-        print(f"  {n:6d}  {s['rate_min']:7.2f} / {s['rate_median']:5.2f}    {s['gap_p99_ms']:6.1f} / "
-              f"{s['gap_max_ms']:6.1f}  {100 * s['late_share']:7.2f} %  {s['rovers_with_late']:6d}     "
-              f"{s['world_rate']:6.2f}   {s['world_gap_max_ms']:8.1f}        {s['own_late']}/{s['own_steps']}",
-              flush=True)
+    for k, n in ((k, n) for k in a.per_process for n in a.rovers):
+        s = scale(n, a.seconds, k)
+        print(f"  {n:6d}  {s['processes']:8d}  {s['rate_min']:7.2f} / {s['rate_median']:5.2f}    "
+              f"{s['gap_p99_ms']:6.1f} / {s['gap_max_ms']:6.1f}  {100 * s['late_share']:7.2f} %  "
+              f"{s['rovers_with_late']:6d}     {s['world_rate']:6.2f}   {s['world_gap_max_ms']:8.1f}        "
+              f"{s['own_late']}/{s['own_steps']}", flush=True)
     print("\n(a gap is the time between consecutive states of one rover; late: a gap > 1.5 periods = 75 ms)")
     return 0
 

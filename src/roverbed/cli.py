@@ -219,6 +219,8 @@ def _add_fleet(sub) -> None:
     p.add_argument("--fleet", default="live", help="fleet name (default 'live')")
     p.add_argument("--lead", type=float, default=3.0, help="seconds from dispatch to the start (default 3)")
     p.add_argument("--timeout", type=float, default=None, help="give up after this long, s")
+    p.add_argument("--per-process", type=int, default=1, help="rovers per rover program (default 1: one "
+                   "process per rover; more: their onboard software batched, for many rovers on a small machine)")
     p.set_defaults(func=_cmd_live)
 
 
@@ -256,7 +258,8 @@ def _cmd_command(a) -> int:
 
 def _cmd_live(a) -> int:
     from .experiments import fleet
-    return fleet.live(a.mission, a.out, fleet=a.fleet, lead_s=a.lead, timeout_s=a.timeout)
+    return fleet.live(a.mission, a.out, fleet=a.fleet, lead_s=a.lead, timeout_s=a.timeout,
+                      per_process=a.per_process)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -22,6 +22,9 @@ from fleetprocs import write_mission
     (["world", "nowhere.toml", "--rovers", "2", "--no-multicast"], "nowhere.toml"),
     (["live", "nowhere.toml", "--out", "x"], "no such scenario file"),
     (["command", "explode"], "invalid choice"),
+    (["rover", "--id", "3-1", "--no-multicast"], "--id 3-1: expected a rover id"),
+    (["rover", "--id", "1,1", "--no-multicast"], "an id appears twice"),
+    (["rover", "--id", "1-2", "--robot", "p3at:/dev/null", "--no-multicast"], "one real robot per rover program"),
 ])
 def test_bad_input_is_one_line_and_exit_2(argv, words, capsys, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)

@@ -224,9 +224,12 @@ def _cli(*args: str) -> list[str]:
 
 
 def live(mission: str, out: str, *, fleet: str = "live", lead_s: float = 3.0, timeout_s: float | None = None,
-         on_link_loss: str = "stop") -> int:
-    """Base, world and one rover program per mission rover, as processes on this machine around a
-    loopback router; waits for the base to end the run, then stops the others and writes the metrics."""
+         on_link_loss: str = "stop", per_process: int = 1) -> int:
+    """Base, world and rover programs (``per_process`` rovers each; 1: one per rover) as processes on
+    this machine around a loopback router; waits for the base to end the run, then stops the others
+    and writes the metrics."""
+    if per_process < 1:
+        raise InputError(f"--per-process must be at least 1, got {per_process}")
     from ..analysis.metrics import run_metrics
     from ..fleet.base import read_fleet_log
     from ..sim.scenario import load_scenario
@@ -253,9 +256,12 @@ def live(mission: str, out: str, *, fleet: str = "live", lead_s: float = 3.0, ti
         wait_listening(port)
         room = sc.room_spec if sc.room_spec in ("default", "thesis", "four") else str(Path(mission).parent / sc.room_spec)
         start("world", ["world", room, "--mission", mission, *net])
-        for r in sc.rovers:
-            start(f"rover-{r.id}", ["rover", "--id", str(r.id), "--robot", "sim", "--positioning", "sim",
-                                    "--on-link-loss", on_link_loss, *net])
+        ids = [r.id for r in sc.rovers]
+        for k in range(0, len(ids), per_process):
+            group = ids[k:k + per_process]
+            name = f"rover-{group[0]}" if len(group) == 1 else f"rovers-{group[0]}-{group[-1]}"
+            start(name, ["rover", "--id", ",".join(str(i) for i in group), "--robot", "sim", "--positioning", "sim",
+                         "--on-link-loss", on_link_loss, *net])
         base = start("base", ["base", mission, "--out", str(out_dir), "--lead", str(lead_s), *net])
         try:
             base.wait(timeout=limit)

@@ -41,7 +41,7 @@ __all__ = ["RoverAgent", "LoopStats", "onboard_from_plan", "warm_up"]
 log = logging.getLogger(__name__)
 
 IDLE_PERIOD_S = 0.05
-HEARTBEAT_PERIOD_S = 0.2
+HEARTBEAT_PERIOD_S = 0.5
 
 
 @dataclass
