@@ -83,6 +83,17 @@ class Fleet:
     def base(self, mission: Path, out: Path, *extra: str, name: str = "base") -> subprocess.Popen:
         return self.start(name, "base", str(mission), "--out", str(out), *extra)
 
+    def ready(self, ids, timeout: float = 60.0) -> None:
+        """Wait until the rovers ``ids`` heartbeat (their programs are up)."""
+        from roverbed.fleet.messages import key
+
+        bus = self.bus()
+        try:
+            beats = Watch(bus, key(self.fleet, "rover", "*", "heartbeat"), "heartbeat")
+            assert wait_for(lambda: set(ids) <= {m.rover for _, _, m in beats.snapshot()}, timeout)
+        finally:
+            bus.close()
+
     def output(self, name: str) -> str:
         return (self.tmp / f"{name}.log").read_text()
 

@@ -223,6 +223,22 @@ def _cli(*args: str) -> list[str]:
     return [sys.executable, "-m", "roverbed.cli", *args]
 
 
+def _wait_for_rovers(port: int, fleet: str, ids, *, timeout_s: float) -> None:
+    """Wait until every rover program heartbeats (they compile their kernels first), so that the run's
+    start is not spent waiting for a slow one."""
+    from ..fleet.messages import key
+    from ..fleet.transport import Bus, TransportConfig
+
+    seen: set[int] = set()
+    with Bus(TransportConfig.loopback(port, fleet=fleet)) as bus:
+        bus.subscribe(key(fleet, "rover", "*", "heartbeat"), lambda k, m: seen.add(m.rover), expect="heartbeat")
+        t_end = time.monotonic() + timeout_s
+        while not set(ids) <= seen and time.monotonic() < t_end:
+            time.sleep(0.1)
+    if not set(ids) <= seen:
+        log.warning("rovers %s did not report within %g s; starting anyway", sorted(set(ids) - seen), timeout_s)
+
+
 def live(mission: str, out: str, *, fleet: str = "live", lead_s: float = 3.0, timeout_s: float | None = None,
          on_link_loss: str = "stop", per_process: int = 1) -> int:
     """Base, world and rover programs (``per_process`` rovers each; 1: one per rover) as processes on
@@ -262,6 +278,7 @@ def live(mission: str, out: str, *, fleet: str = "live", lead_s: float = 3.0, ti
             name = f"rover-{group[0]}" if len(group) == 1 else f"rovers-{group[0]}-{group[-1]}"
             start(name, ["rover", "--id", ",".join(str(i) for i in group), "--robot", "sim", "--positioning", "sim",
                          "--on-link-loss", on_link_loss, *net])
+        _wait_for_rovers(port, fleet, ids, timeout_s=60.0)
         base = start("base", ["base", mission, "--out", str(out_dir), "--lead", str(lead_s), *net])
         try:
             base.wait(timeout=limit)
