@@ -122,12 +122,91 @@ def _add_estimator(sub) -> None:
     for name, text in _ESTIMATOR_COMMANDS.items():
         q = esub.add_parser(name, help=text)
         _out_arg(q), _seed_arg(q)
+        if name in ("velocity", "spikes", "delay"):
+            q.add_argument("--receiver", choices=("gaussian", "igps"), default="gaussian",
+                           help="samples: truth + 0.5 mm Gaussian noise (default), or the simulated iGPS "
+                                "receiver in the default room")
         q.set_defaults(func=_cmd_estimator)
 
 
 def _cmd_estimator(a) -> int:
     from .experiments import estimator
-    return getattr(estimator, f"run_{a.estimator_command}")(out=a.out, seed=a.seed)
+    extra = {"receiver": a.receiver} if hasattr(a, "receiver") else {}
+    return getattr(estimator, f"run_{a.estimator_command}")(out=a.out, seed=a.seed, **extra)
+
+
+# ---------------------------------------------------------------------------------------------
+# control: the rover's model, heading control and guidance (thesis 2.3.2-2.3.3)
+
+def _add_control(sub) -> None:
+    ctl = sub.add_parser("control", help="rover model, identification, heading control, guidance (thesis 2.3)")
+    csub = ctl.add_subparsers(dest="control_command", required=True, parser_class=_Parser)
+
+    p = csub.add_parser("circle-test", help="circle tests and the effective width (Figure 2-9)")
+    _out_arg(p), _seed_arg(p)
+    p.add_argument("--runs", type=int, default=3, help="runs per (V, dV) pair (default 3)")
+    p.add_argument("--rate", type=float, default=20.0, help="track sample rate, Hz (default 20)")
+    p.add_argument("--noise-mm", type=float, default=0.5, help="position noise, mm (default 0.5)")
+    p.add_argument("--model", choices=("slip", "plain"), default="slip", help="vehicle model (default slip)")
+    p.add_argument("--width", type=float, default=None, help="plain model's width, m (default 150/257)")
+    p.add_argument("--track", metavar="TRACK.csv", default=None,
+                   help="fit one recorded run instead (CSV with columns t, x, y)")
+    p.add_argument("--differential", type=float, default=None,
+                   help="with --track: the run's commanded dV, m/s, to report its width")
+    p.set_defaults(func=_cmd_control_circle)
+
+    p = csub.add_parser("root-locus", help="root locus and pole-placement gains (Figure 2-13)")
+    _out_arg(p)
+    p.add_argument("--width", type=float, default=150 / 257, help="effective width L, m (default 150/257)")
+    p.add_argument("--speed", type=float, default=0.25, help="speed V, m/s (default 0.25)")
+    p.add_argument("--alpha", type=float, default=0.5, help="PD zero alpha, rad/s (default 0.5)")
+    p.add_argument("--pole", type=float, default=-1.0, help="double closed-loop pole, rad/s (default -1)")
+    p.set_defaults(func=_cmd_control_root_locus)
+
+    p = csub.add_parser("step", help="closed-loop step and offset responses (Figure 2-14)")
+    _out_arg(p)
+    p.add_argument("--width", type=float, default=150 / 257, help="effective width L, m (default 150/257)")
+    p.add_argument("--speed", type=float, default=0.25, help="speed V, m/s (default 0.25)")
+    p.add_argument("--pole", type=float, default=-1.0, help="double closed-loop pole, rad/s (default -1)")
+    p.set_defaults(func=_cmd_control_step)
+
+    p = csub.add_parser("width", help="L = 0.4 m against L = 150/257 m (Figures 2-10, 2-11)")
+    _out_arg(p), _seed_arg(p)
+    p.add_argument("--speed", type=float, default=0.25, help="speed V, m/s (default 0.25)")
+    p.add_argument("--pole", type=float, default=-1.0, help="double closed-loop pole, rad/s (default -1)")
+    p.set_defaults(func=_cmd_control_width)
+
+    p = csub.add_parser("guidance", help="proportional vs ground-track guidance on true state")
+    _out_arg(p), _seed_arg(p)
+    p.add_argument("--duration", type=float, default=90.0, help="seconds of the close-waypoint run (default 90)")
+    p.add_argument("--rate", type=float, default=20.0, help="control loop rate, Hz (default 20)")
+    p.set_defaults(func=_cmd_control_guidance)
+
+
+def _cmd_control_circle(a) -> int:
+    from .experiments import control
+    return control.run_circle_test(out=a.out, seed=a.seed, runs=a.runs, rate_hz=a.rate, noise_mm=a.noise_mm,
+                                   model=a.model, width_m=a.width, track=a.track, differential=a.differential)
+
+
+def _cmd_control_root_locus(a) -> int:
+    from .experiments import control
+    return control.run_root_locus(out=a.out, width_m=a.width, speed_mps=a.speed, alpha=a.alpha, pole=a.pole)
+
+
+def _cmd_control_step(a) -> int:
+    from .experiments import control
+    return control.run_step(out=a.out, width_m=a.width, speed_mps=a.speed, pole=a.pole)
+
+
+def _cmd_control_width(a) -> int:
+    from .experiments import control
+    return control.run_width(out=a.out, speed_mps=a.speed, pole=a.pole, seed=a.seed)
+
+
+def _cmd_control_guidance(a) -> int:
+    from .experiments import control
+    return control.run_guidance(out=a.out, seed=a.seed, duration_s=a.duration, loop_hz=a.rate)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -263,6 +342,65 @@ def _cmd_live(a) -> int:
 
 
 # ---------------------------------------------------------------------------------------------
+# report: from run logs
+
+def _add_report(sub) -> None:
+    p = sub.add_parser("report", help="metrics, figures and report.html from recorded run logs")
+    p.add_argument("logs", nargs="+", metavar="LOG.mcap", help="run logs (roverbed run, demo, live)")
+    _out_arg(p)
+    p.set_defaults(func=_cmd_report)
+
+
+def _cmd_report(a) -> int:
+    from .experiments import report
+    return report.run_report(a.logs, out=a.out)
+
+# calibration: locate the transmitters by bundle adjustment (thesis 1.1.2)
+
+def _add_calibration(sub) -> None:
+    p = sub.add_parser("calibrate", help="locate the transmitters from calibration observations (thesis 1.1.2)",
+                       description="Solve OBSERVATIONS.csv for the transmitter poses (writes DIR/room.toml, "
+                                   "metrics.json, residuals.csv, plots), or with --simulate ROOM.toml write "
+                                   "DIR/observations.csv and DIR/truth.toml from a simulated room.")
+    p.add_argument("observations", nargs="?", metavar="OBSERVATIONS.csv", help="calibration observations (CSV)")
+    p.add_argument("--scale-bar", type=float, metavar="METRES", default=None,
+                   help="length of the scale bar (its two points have role 'bar'); with --simulate, default 1")
+    p.add_argument("--survey", metavar="SURVEY.csv", default=None,
+                   help="known coordinates of some points (point,x_m,y_m,z_m): solve in their frame")
+    p.add_argument("--template", metavar="ROOM.toml", default=None,
+                   help="fan parameters and spin rates by transmitter id (poses ignored); default: --truth if "
+                        "given, else the thesis's room")
+    p.add_argument("--truth", metavar="ROOM.toml", default=None, help="report the errors against this true room")
+    p.add_argument("--sigma-arcsec", type=float, default=3.0,
+                   help="sweep-angle standard deviation, arcsec (default 3, Table 1.1)")
+    p.add_argument("--name", default=None, help="name of the solved room (default: the file's stem)")
+    p.add_argument("--no-robust", dest="robust", action="store_false",
+                   help="plain least squares: keep every observation")
+    p.add_argument("--simulate", metavar="ROOM.toml", default=None,
+                   help="simulate observations from this room ('default' for the thesis's room) instead of solving")
+    p.add_argument("--points", type=int, default=20, help="with --simulate: number of points (default 20)")
+    p.add_argument("--noise", type=float, metavar="ARCSEC", default=1.0,
+                   help="with --simulate: sweep-angle noise, arcsec (default 1)")
+    p.add_argument("--bad-rays", type=int, default=0, help="with --simulate: observations given a gross error")
+    _out_arg(p), _seed_arg(p)
+    p.set_defaults(func=_cmd_calibrate)
+
+
+def _cmd_calibrate(a) -> int:
+    from .experiments import calibration
+    if a.simulate is not None:
+        if a.observations is not None:
+            raise InputError("calibrate: give OBSERVATIONS.csv or --simulate ROOM.toml, not both")
+        return calibration.run_simulate(a.simulate, points=a.points, noise_arcsec=a.noise, out=a.out,
+                                        scale_bar=a.scale_bar, bad_rays=a.bad_rays, seed=a.seed)
+    if a.observations is None:
+        raise InputError("calibrate: give OBSERVATIONS.csv (or --simulate ROOM.toml)")
+    return calibration.run_calibrate(a.observations, out=a.out, scale_bar=a.scale_bar, survey=a.survey,
+                                     template=a.template, truth=a.truth, sigma_arcsec=a.sigma_arcsec, name=a.name,
+                                     robust=a.robust)
+
+
+# ---------------------------------------------------------------------------------------------
 # demo: the main job
 
 def _add_demo(sub) -> None:
@@ -278,7 +416,8 @@ def _cmd_demo(a) -> int:
 
 # ---------------------------------------------------------------------------------------------
 
-_REGISTRY: list[Callable] = [_add_igps, _add_estimator, _add_run, _add_fleet, _add_demo]
+_REGISTRY: list[Callable] = [_add_igps, _add_calibration, _add_estimator, _add_control, _add_run, _add_report,
+                             _add_fleet, _add_demo]
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -41,8 +41,9 @@ def test_angled_start_converges_and_respects_the_intercept(start_deg):
 
 def _failure_plan():
     # after the first waypoint, the second is 0.5 m away and needs a turn of about 100°,
-    # inside the turning circle of a rover limited to ΔV ≤ 0.25 m/s (radius ≈ 0.58 m at 0.25 m/s)
-    return Plan.from_lists([[(2.0, 0.0), (1.8, 0.5)]])
+    # inside the turning circle of a rover limited to ΔV ≤ 0.25 m/s (radius ≈ 0.58 m at 0.25 m/s);
+    # the third lies 2 m further on
+    return Plan.from_lists([[(2.0, 0.0), (1.8, 0.5), (1.8, 2.5)]])
 
 
 @pytest.mark.parametrize("slip", [False, True])
@@ -62,8 +63,9 @@ def test_proportional_algorithm_circles_a_close_waypoint(slip):
     gt = ControllerConfig(law="ground_track", max_differential_mps=0.25)
     run2 = run_closed_loop(car, gt, _failure_plan(), [[0.0, 0.0, 0.0]], duration_s=90.0,
                            rng=np.random.default_rng(2) if slip else None)
-    assert run2.arrival_time_s[0] < 20.0
+    assert run2.arrival_time_s[0] < 30.0
     k = int(np.searchsorted(run2.t, run2.arrival_time_s[0]))
+    assert np.hypot(*(run2.pose[k, 0, :2] - [1.8, 2.5])) < 0.15
     np.testing.assert_array_equal(run2.pose[k + 1:, 0, :2], np.broadcast_to(run2.pose[k + 1, 0, :2],
                                                                             run2.pose[k + 1:, 0, :2].shape))
     np.testing.assert_array_equal(run2.command[k:, 0], 0.0)
@@ -82,3 +84,51 @@ def test_batch_of_rovers_and_determinism():
     np.testing.assert_allclose(final, [[3.0, 3.0], [-2.0, 1.0], [0.0, 0.0]], atol=0.15)
     wheels = np.abs(a.command[..., 0:1] + np.array([0.5, -0.5]) * a.command[..., 1:2])
     assert wheels.max() <= 0.7 + 1e-12
+
+
+class _LaggedUnicycle:
+    """A toy vehicle type (not a skid-steer): the turn rate follows ΔV/L with a first-order lag."""
+
+    state_dim = 4
+    command_dim = 2
+
+    @property
+    def limits(self):
+        from roverbed.vehicles import CommandLimits
+        return CommandLimits(1.0)
+
+    def initial_state(self, pose, rng=None):
+        pose = np.atleast_2d(np.asarray(pose, dtype=float))
+        return np.column_stack([pose, np.zeros(len(pose))])
+
+    def step(self, state, command, dt, rng=None):
+        out = state.copy()
+        w = state[:, 3]
+        out[:, 0] += command[:, 0] * dt * np.cos(state[:, 2])
+        out[:, 1] += command[:, 0] * dt * np.sin(state[:, 2])
+        out[:, 2] += w * dt
+        out[:, 3] += (command[:, 1] / 0.5 - w) * min(1.0, dt / 0.1)
+        return out
+
+
+def test_other_vehicle_types_plug_in():
+    from roverbed.vehicles import Vehicle
+    car = _LaggedUnicycle()
+    assert isinstance(car, Vehicle)
+    plan = Plan.from_lists([[(3.0, 0.0), (3.0, 3.0)]])
+    run = run_closed_loop(car, ControllerConfig.designed(0.5), plan, [[0.0, 0.5, 0.0]], duration_s=40.0)
+    assert np.isfinite(run.arrival_time_s[0])
+    assert np.hypot(*(run.pose[-1, 0, :2] - [3.0, 3.0])) < 0.15
+
+
+def test_proportional_orbit_radius_matches_the_polar_analysis():
+    # ρ̇ = −V cos e, ė = (V/ρ) sin e − k e has a stable orbit at e = 90°, ρ* = 2V/(kπ), k = K_v V / L
+    L, V, kv = L58, 0.25, 1.0
+    car = SkidSteer(slip=False, width_m=L, disturbance=False)
+    cfg = ControllerConfig(law="proportional", kv=kv, speed_mps=V, acceptance_radius_m=0.0)
+    plan = Plan.from_lists([[(0.0, 0.3)]])
+    run = run_closed_loop(car, cfg, plan, [[0.0, 0.0, 0.0]], duration_s=120.0, loop_hz=200.0)
+    rho = np.hypot(*(run.pose[-2000:, 0, :2] - [0.0, 0.3]).T)
+    expected = 2 * V / (kv * V / L * np.pi)
+    np.testing.assert_allclose(rho, expected, rtol=0.01)
+    assert not run.saturated[-2000:].any()

@@ -217,3 +217,23 @@ def test_bad_arguments():
         update(s, np.zeros((2, 1)), np.zeros((2, 1, 2)), np.zeros((2, 1, 3, 3)), Q)
     with pytest.raises(ValueError, match="n_rovers"):
         track_new(0)
+
+
+def test_gate_threshold_closed_form():
+    for p in (0.9, 0.99, 0.9999):
+        assert gate_threshold(p, 2) == pytest.approx(-2 * np.log(1 - p), rel=1e-12)
+    with pytest.raises(ValueError, match="probability"):
+        gate_threshold(1.0)
+
+
+def test_late_sample_is_used_at_its_own_stamp():
+    """Delivered after the control loop already asked for a later time, but newer than the last used
+    sample: it is used at its stamp, exactly as if it had arrived on time."""
+    rng = np.random.default_rng(12)
+    t, z, cov = _irregular_samples(rng, 1, 6)
+    s, _ = update(track_new(1), t[:, :5], z[:, :5], cov[:, :5], Q)
+    predict(s, t[0, 5] + 1.0, Q)                      # the loop ran on; the filter does not move
+    s, rep = update(s, t[:, 5:], z[:, 5:], cov[:, 5:], Q)
+    assert rep.status[0, 0] == SampleStatus.ACCEPTED
+    tr, xr, _ = _reference(t[0], z[0], cov[0], Q)
+    np.testing.assert_allclose(s.x[0], xr, rtol=1e-9, atol=1e-12)

@@ -55,7 +55,15 @@ def test_sensor_samples_at_own_phase_and_thesis_loop_never_faster(tmp_path):
         assert ticks.size >= 45
         assert np.diff(ticks).min() >= 0.2 - 1e-9        # clock-regulated: never faster than 5 Hz
     # truth is logged at the fix stamps
-    np.testing.assert_array_equal(log.table("/rover/truth", ["time"])["time"][1:], fx)
+    truth = log.table("/rover/truth", ["time", "x", "y"])
+    np.testing.assert_array_equal(truth["time"][1:], fx)
+    # each rover's logged estimates follow its own true path (within the thesis loop's lag at 0.25 m/s)
+    est = log.table("/rover/estimate", ["time", "x", "y"])
+    for i in range(2):
+        ok = np.isfinite(est["time"][:, i])
+        tx = np.interp(est["time"][ok, i], truth["time"][:, i], truth["x"][:, i])
+        ty = np.interp(est["time"][ok, i], truth["time"][:, i], truth["y"][:, i])
+        assert np.hypot(est["x"][ok, i] - tx, est["y"][ok, i] - ty).max() < 0.06
 
 
 @pytest.mark.parametrize("mode", ["thesis", "timestamped"])
@@ -107,9 +115,16 @@ def test_closed_loop_matches_the_linear_design(tmp_path):
 def test_two_rover_runs_meet_and_lap(tmp_path):
     simulate(Scenario.load(SCENARIOS / "rendezvous_roverbed.toml"), tmp_path / "rv.mcap")
     m = run_metrics(read_log(tmp_path / "rv.mcap"))
-    ends = np.array([[6.0, 5.5], [6.25, 5.75]])
-    assert m["fleet"]["miss_distance_m"] == pytest.approx(np.hypot(*(ends[0] - ends[1])), abs=0.05)
+    assert m["fleet"]["miss_distance_m"] < 0.05
     assert m["fleet"]["arrival_spread_s"] < 1.5
+    # a real run has no truth: the same metrics from the rovers' own estimates agree to mm
+    est = run_metrics(read_log(tmp_path / "rv.mcap"), source="/rover/estimate")
+    for rid, r in m["rovers"].items():
+        assert est["rovers"][rid]["closure_error_m"] == pytest.approx(r["closure_error_m"], abs=0.005)
+        assert est["rovers"][rid]["crosstrack_rms_m"] == pytest.approx(r["crosstrack_rms_m"], abs=0.003)
+    tr = extract_track(read_log(tmp_path / "rv.mcap"))
+    last = tr.position[-1]
+    assert np.hypot(*(last[0] - last[1])) == pytest.approx(np.hypot(0.25, 0.25), abs=0.06)   # met, 0.35 m apart
     for r in m["rovers"].values():
         assert r["closure_error_m"] < 0.05
 
@@ -125,3 +140,34 @@ def test_roverbed_configuration_does_better_on_the_octagon(tmp_path):
     assert out["roverbed"]["crosstrack_rms_m"] < 0.9 * out["thesis"]["crosstrack_rms_m"]
     assert out["roverbed"]["crosstrack_max_m"] < out["thesis"]["crosstrack_max_m"]
     assert out["roverbed"]["settling_time_s"] < out["thesis"]["settling_time_s"]
+
+
+def test_recorded_sweep_angles_reproduce_the_recorded_fixes(tmp_path):
+    from roverbed.igps import default_room
+    from roverbed.igps.fix import solve_fixes
+    sc = _line("timestamped", duration_s=2.0, record_sensor=True, rover=[
+        {"start": [4.0, 3.0, 0.0], "waypoints": [[9.0, 3.0]]}, {"start": [8.0, 9.0, 90.0], "waypoints": [[8.0, 14.0]]}])
+    simulate(sc, tmp_path / "s.mcap")
+    log = read_log(tmp_path / "s.mcap")
+    sweep = log.table("/rover/sensor", ["sweep"])["sweep"]          # (K, R, M, 2)
+    fix = log.table("/rover/fix", ["x", "y", "z"])
+    k, r, m, _ = sweep.shape
+    # without the per-sample angle covariance the weights differ a little: agree within 0.1 mm
+    res = solve_fixes(default_room(), sweep.reshape(-1, m, 2), sigma=5e-5)
+    assert res.ok.all()
+    np.testing.assert_allclose(res.position[:, 0].reshape(k, r), fix["x"], atol=1e-4)
+    np.testing.assert_allclose(res.position[:, 1].reshape(k, r), fix["y"], atol=1e-4)
+
+
+def test_proportional_failure_scenario_orbits_and_ground_track_arrives(tmp_path):
+    from dataclasses import replace
+    sc = replace(Scenario.load(SCENARIOS / "proportional_failure_roverbed.toml"), duration_s=60.0)
+    res = simulate(sc, tmp_path / "p.mcap")
+    assert math.isnan(res.arrival_time_s[0])
+    tr = extract_track(read_log(tmp_path / "p.mcap"))
+    late = tr.time[:, 0] > 30.0
+    r = np.hypot(*(tr.position[late, 0] - [5.8, 4.5]).T)
+    assert r.min() > sc.controller.acceptance_radius_m and r.max() < 1.5      # circling the waypoint
+    assert (tr.leg[late, 0] == 1).all()                                       # the first one was reached
+    gt = replace(sc, controller=replace(sc.controller, law="ground_track"))
+    assert simulate(gt, None).arrival_time_s[0] < 30.0

@@ -1,50 +1,257 @@
 """The main job: the thesis's experiments in simulation, one report.
 
-For now the demonstration covers the sensor (chapter 1): the stationary scatter, the distance test
-and the error budget.
+``roverbed demo --out DIR`` runs every experiment, shows progress, prints the table that matters
+and writes ``DIR/report.html`` (self-contained), its PNG figures and ``DIR/metrics.json``, shaped
+``{experiment: {metric: {thesis, roverbed_thesis_mode, roverbed}}}``.
+
+Each experiment is a *step*: a function of (Output, seed) returning a :class:`StepResult` — the
+report section, its comparison rows and its detailed metrics.
 """
 
 from __future__ import annotations
 
+import concurrent.futures
+import contextlib
+import json
+import multiprocessing
+import os
 import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
 
+from .._json import plain
 from .._output import Output, format_table
+from .._progress import Progress
+from ..analysis.report import Section, comparison_rows, write_report
 from ..igps.room import default_room
 from . import sensor
 
 
-def run_demo(*, out=None, seed: int = 1) -> int:
+@dataclass
+class StepResult:
+    section: Section
+    comparison: dict[str, dict]
+    details: dict = field(default_factory=dict)
+    more_sections: list[Section] = field(default_factory=list)
+
+
+def _same(thesis, value) -> dict:
+    """A row where roverbed's two configurations coincide (the sensor does not depend on them)."""
+    return {"thesis": thesis, "roverbed_thesis_mode": value, "roverbed": value}
+
+
+def step_scatter(o: Output, seed: int) -> StepResult:
     from ..analysis import igps_figures
 
     room = default_room()
-    o = Output(out)
+    res = sensor.scatter(room, sensor.default_point(room), seed=seed)
+    m = res["metrics"]
+    fig = o.save_figure(igps_figures.scatter_figure(res), "fig1-2_stationary_scatter")
+    by = m["by_rate_hz"]
+    comp = {"std_x_mm": _same(0.5848, m["std_x_mm"]), "std_y_mm": _same(0.1254, m["std_y_mm"]),
+            "std_z_mm": _same(None, m["std_z_mm"]), "max_spread_mm": _same("< 3.2", m["max_spread_mm"]),
+            "std_x_2hz_mm": _same(0.536, by["2"]["std_x_mm"]), "std_y_2hz_mm": _same(0.113, by["2"]["std_y_mm"]),
+            "std_x_10hz_mm": _same(0.565, by["10"]["std_x_mm"]), "std_y_10hz_mm": _same(0.127, by["10"]["std_y_mm"])}
+    notes = (f"A still receiver at ({', '.join(f'{v:g}' for v in m['point_m'])}) m in the default room, sampling "
+             "for one minute at 2, 5 and 10 Hz. The scatter is elongated along x because the two transmitters' rays "
+             "cross at a shallow angle there. roverbed averages the rotation noise over the revolutions of each "
+             "sample as the error budget says, so its scatter grows with the rate more than the thesis's did.")
+    return StepResult(Section("stationary_scatter", "Stationary scatter", "thesis Figure 1-2, 1.1.5", notes,
+                              [fig] if fig else []), {"stationary_scatter": comp}, {"stationary_scatter": m})
+
+
+def step_distance(o: Output, seed: int) -> StepResult:
+    from ..analysis import igps_figures
+
+    res = sensor.distance_test(default_room(), seed=seed)
+    m = res["metrics"]
+    fig = o.save_figure(igps_figures.distance_figure(res), "distance_test")
+    comp = {"mean_error_mm": _same(2.0, m["mean_error_mm"]), "max_error_mm": _same(None, m["max_error_mm"]),
+            "mean_error_vs_truth_mm": _same(None, m["mean_error_vs_truth_mm"])}
+    notes = ("20 cm, 50 cm and 1 m along three lines at 0°, 45° and 90° to the transmitters' baseline, three "
+             "trials each. As in the thesis the reference is a distance measured by hand between floor marks, with "
+             "the receiver set over each mark by hand; the error against the true distance is the iGPS's own share.")
+    return StepResult(Section("distance_test", "Distance test", "thesis 1.1.5", notes, [fig] if fig else []),
+                      {"distance_test": comp}, {"distance_test": m})
+
+
+def step_budget(o: Output, seed: int) -> StepResult:
+    from ..analysis import igps_figures
+
+    room = default_room()
+    res = sensor.budget_report(room, sensor.default_point(room), 10.0)
+    m = res["metrics"]
+    fig = o.save_figure(igps_figures.budget_map_figure(res["maps"]), "error_budget_map")
+    pe = m["position_error"]
+    comp = {"rss_linear_mm": _same(0.04, m["rss_linear_receiver_mm"]),
+            "rss_azimuth_arcsec": _same(2.99, m["rss_azimuth_arcsec"]),
+            "rss_elevation_arcsec": _same(2.37, m["rss_elevation_arcsec"]),
+            "rss_measurement_arcsec": _same(5.07, m["rss_measurement_arcsec"]),
+            "total_two_transmitters_mm": _same("about 1", pe["thesis"]["total_mm"]),
+            "total_four_transmitters_10hz_mm": _same(0.12, pe["four"]["total_mm"])}
+    notes = ("Table 1.1's root-sum-square totals, and the budget propagated through the fix's geometry at the "
+             "scatter point for the default room (two transmitters) and a four-transmitter room, at 10 Hz.")
+    return StepResult(Section("error_budget", "Error budget", "thesis Table 1.1, 1.1.4", notes, [fig] if fig else []),
+                      {"error_budget": comp}, {"error_budget": m})
+
+
+def _sub(o: Output, name: str, run: Callable[..., int], **kwargs) -> tuple[dict, list[Path]]:
+    """Run an experiment's command function into DIR/name (its printed summary into summary.txt)
+    and read back what it wrote."""
+    sub = o.dir / name
+    sub.mkdir(parents=True, exist_ok=True)
+    with open(sub / "summary.txt", "w", encoding="utf-8") as f, contextlib.redirect_stdout(f):
+        code = run(out=str(sub), **kwargs)
+    if code != 0:
+        raise RuntimeError(f"demo step {name} exited with {code}; see {sub / 'summary.txt'}")
+    metrics = json.loads((sub / "metrics.json").read_text(encoding="utf-8"))
+    figures = sorted(sub.glob("*.png"))
+    o.figures.extend(figures)
+    return metrics, figures
+
+
+def _row(thesis, thesis_mode, roverbed) -> dict:
+    return {"thesis": thesis, "roverbed_thesis_mode": thesis_mode, "roverbed": roverbed}
+
+
+def step_estimator(o: Output, seed: int) -> StepResult:
+    from . import estimator
+
+    bode, f1 = _sub(o, "estimator_bode", estimator.run_bode, seed=seed)
+    periods, f2 = _sub(o, "loop_periods", estimator.run_periods, seed=seed)
+    velocity, f3 = _sub(o, "velocity_line", estimator.run_velocity, seed=seed)
+    spikes, f4 = _sub(o, "velocity_spikes", estimator.run_spikes, seed=seed)
+    delay, f5 = _sub(o, "velocity_delay", estimator.run_delay, seed=seed)
+    pk, sf = spikes["peak_velocity_error_pct"], spikes["spike_factor"]
+    comp = {
+        "estimator_bode": {"lc_current_gain": _row(None, bode["lc_current_gain"], bode["lc_current_gain"]),
+                           "thesis_eq_2_12_gain": _row(bode["thesis_eq_2_12_value"], None, None),
+                           "velocity_lag_s": _row("0.2–0.3", bode["velocity_lag_s"], None)},
+        "loop_periods": {"late_period_fraction": _row(0.07, periods["late_period_fraction"], None),
+                         "never_faster_than_5hz": _row(True, periods["never_faster_than_nominal"], None)},
+        "velocity_line": {"peak_velocity_error_pct": _row(None, velocity["peak_velocity_error_pct"]["thesis"],
+                                                          velocity["peak_velocity_error_pct"]["timestamped"]),
+                          "rms_velocity_error_pct": _row(None, velocity["rms_velocity_error_pct"]["thesis"],
+                                                         velocity["rms_velocity_error_pct"]["timestamped"])},
+        "velocity_spikes": {"spike_factor_5hz": _row(2.0, sf["5hz"]["measured"], None),
+                            "spike_factor_20hz": _row(1.25, sf["20hz"]["measured"], None),
+                            "peak_velocity_error_pct_5hz": _row("up to 100", pk["thesis_5hz"], pk["timestamped_5hz"]),
+                            "peak_velocity_error_pct_20hz": _row("up to 25", pk["thesis_20hz"],
+                                                                 pk["timestamped_20hz"])},
+        "velocity_delay": {"velocity_lag_s": _row("0.2–0.3", delay["velocity_lag_s"]["thesis"],
+                                                  delay["velocity_lag_s"]["timestamped"]),
+                           "peak_velocity_error_pct": _row(None, delay["peak_velocity_error_pct"]["thesis"],
+                                                           delay["peak_velocity_error_pct"]["timestamped"])},
+    }
+    notes = ("The thesis's filter (Qk = 1, Rk = 0.1, 0.2 s; gains from the Riccati equation — its eq. 2.12 does not "
+             "follow from 2.11, so roverbed uses L = A·Lc) in its own loop: 5 Hz by the clock under an operating "
+             "system that is sometimes late, reading the latest of a 20 Hz iGPS's samples. Skipped samples make the "
+             "velocity spike by the factor of eq. 2.13. roverbed's time-stamped filter takes every sample at its own "
+             "time stamp and does not spike.")
+    sections = Section("estimator", "Estimation (chapter 2)", "thesis Figures 2-1 to 2-6, eq. 2.13, 4.2.2", notes,
+                       f1 + f2 + f3 + f4 + f5)
+    return StepResult(sections, comp, {"estimator": {"bode": bode, "periods": periods, "velocity": velocity,
+                                                     "spikes": spikes, "delay": delay}})
+
+
+def step_control(o: Output, seed: int) -> StepResult:
+    from . import control
+
+    circle, f1 = _sub(o, "circle_test", control.run_circle_test, seed=seed)
+    locus, f2 = _sub(o, "root_locus", control.run_root_locus)
+    step, f3 = _sub(o, "step_response", control.run_step)
+    width, f4 = _sub(o, "width_mismatch", control.run_width, seed=seed)
+    c, rl, st, w = circle["circle_test"], locus["root_locus"], step["step"], width["width"]
+    mismatch = w["designed_0p584_plant_0p40"]
+    comp = {
+        "circle_test": {"inverse_width_per_m": _row(257 / 150, c["inverse_width_lsq_per_m"], c["inverse_width_lsq_per_m"]),
+                        "effective_width_m": _row(0.58, c["effective_width_thesis_rule_m"], c["effective_width_lsq_m"])},
+        "root_locus": {"kv": _row(4.8, rl["kv_thesis_width_0p6"], rl["kv"]),
+                       "kp": _row(2.4, rl["kv_thesis_width_0p6"] * 0.5, rl["kp"]),
+                       "closed_loop_pole_radps": _row(-1.0, -1.0, rl["closed_loop_poles"][0][0])},
+        "step_response": {"settling_time_4_over_sigma_s": _row(4.0, st["step"]["rule_4_over_sigma_s"],
+                                                               st["step"]["rule_4_over_sigma_s"]),
+                          "settling_time_2pct_s": _row(None, st["step"]["settling_time_2pct_s"],
+                                                       st["step"]["settling_time_2pct_s"]),
+                          "overshoot_fraction": _row(None, st["step"]["overshoot_fraction"],
+                                                     st["step"]["overshoot_fraction"])},
+        "width_mismatch": {"settling_time_4_over_sigma_L0p4_s": _row(6.0, mismatch["rule_4_over_sigma_s"], None),
+                           "settling_time_2pct_L0p4_s": _row(None, mismatch["step"]["settling_time_2pct_s"], None)},
+    }
+    notes = ("The P3-AT as a skid-steer vehicle whose tyres slip: it is 0.4 m wide but turns as if about 0.58 m wide. "
+             "The circle test identifies the effective width from 25 pairs of V and ΔV, three runs each. The PD "
+             "heading controller Kv(s + 0.5) is designed by pole placement for a double pole at −1 rad/s: Kv = 4.8 "
+             "fits L = 0.6 m, L = 150/257 m needs 4.67. The thesis's \"settling 4 s vs 6 s\" is the 4/σ rule; the "
+             "measured 2 % settling time is reported beside it.")
+    return StepResult(Section("control", "Vehicle model and heading control (2.3)", "thesis Figures 2-9 to 2-14",
+                              notes, f1 + f2 + f3 + f4), comp,
+                      {"control": {"circle_test": c, "root_locus": rl, "step": st, "width": w}})
+
+
+SCENARIOS_DIR = Path(__file__).resolve().parents[3] / "scenarios"
+"""The shipped scenarios (the repository's scenarios/ folder, beside src/)."""
+
+
+def _simulate_one(path: str, log_path: str, seed: int) -> str:
+    from ..sim import Scenario, simulate
+
+    simulate(Scenario.load(path).with_seed(seed), log_path)
+    return log_path
+
+
+def step_rovers(o: Output, seed: int) -> StepResult:
+    """The rover experiments (chapter 3 and 2.3.2) in both configurations, each recorded as a run log;
+    their metrics and figures are computed from the logs. Runs go to two worker processes."""
+    from .report import ROVER_EXPERIMENTS, report_from_logs
+
+    if not SCENARIOS_DIR.is_dir():
+        raise RuntimeError(f"the shipped scenarios are not at {SCENARIOS_DIR}; run the demo from a checkout")
+    logs_dir = o.dir / "logs"
+    logs_dir.mkdir(parents=True, exist_ok=True)
+    jobs = [(str(SCENARIOS_DIR / f"{exp}_{conf}.toml"), str(logs_dir / f"{exp}_{conf}.mcap"), seed)
+            for exp in ROVER_EXPERIMENTS for conf in ("thesis", "roverbed")]
+    ctx = multiprocessing.get_context("spawn")
+    with concurrent.futures.ProcessPoolExecutor(max_workers=min(2, os.cpu_count() or 1), mp_context=ctx) as pool:
+        logs = list(pool.map(_simulate_one, *zip(*jobs)))
+    comparison, sections, details = report_from_logs(logs, o)
+    return StepResult(sections[0], comparison, {"rover_runs": details}, sections[1:])
+
+
+STEPS: list[tuple[str, Callable[[Output, int], StepResult]]] = [
+    ("stationary scatter (Figure 1-2)", step_scatter),
+    ("distance test (1.1.5)", step_distance),
+    ("error budget (Table 1.1)", step_budget),
+    ("estimator (Figures 2-1 to 2-6)", step_estimator),
+    ("vehicle and heading control (Figures 2-9 to 2-14)", step_control),
+    ("rover experiments, both configurations (chapter 3)", step_rovers),
+]
+
+
+def run_demo(*, out=None, seed: int = 1) -> int:
+    o = Output(out if out is not None else "out/demo")
     t0 = time.perf_counter()
-    steps = [("stationary scatter (Figure 1-2)", lambda: sensor.scatter(room, sensor.default_point(room), seed=seed)),
-             ("distance test (1.1.5)", lambda: sensor.distance_test(room, seed=seed)),
-             ("error budget (Table 1.1)", lambda: sensor.budget_report(room, sensor.default_point(room), 10.0))]
-    results = {}
-    for k, (name, step) in enumerate(steps, start=1):
-        print(f"[{k}/{len(steps)}] {name} ...", flush=True)
-        results[name] = step()
-    sc = results[steps[0][0]]
-    dt = results[steps[1][0]]
-    bu = results[steps[2][0]]
-    o.add_metrics(sc["metrics"], "stationary_scatter")
-    o.add_metrics(dt["metrics"], "distance_test")
-    o.add_metrics(bu["metrics"], "error_budget")
-    o.save_figure(igps_figures.scatter_figure(sc), "fig1-2_stationary_scatter")
-    o.save_figure(igps_figures.distance_figure(dt), "distance_test")
-    s5 = sc["metrics"]
-    pe = bu["metrics"]["position_error"]
-    rows = [("scatter std x at 5 Hz, mm", 0.5848, s5["std_x_mm"]),
-            ("scatter std y at 5 Hz, mm", 0.1254, s5["std_y_mm"]),
-            ("scatter max spread, mm", "< 3.2", s5["max_spread_mm"]),
-            ("distance test mean |error|, mm", 2.0, dt["metrics"]["mean_error_mm"]),
-            ("  of which the iGPS's own (vs truth), mm", "", dt["metrics"]["mean_error_vs_truth_mm"]),
-            ("budget total, 2 transmitters, mm", "about 1", pe["thesis"]["total_mm"]),
-            ("budget total, 4 transmitters at 10 Hz, mm", 0.12, pe["four"]["total_mm"])]
-    print(f"\nroverbed demo — thesis vs roverbed ({time.perf_counter() - t0:.1f} s)")
-    print(format_table(rows, ("figure", "thesis", "roverbed")))
-    if o.dir is not None:
-        print(f"\nwrote {o.dir}/metrics.json and {len(o.figures)} figures")
+    comparison: dict[str, dict] = {}
+    sections: list[Section] = []
+    details: dict = {}
+    with Progress(len(STEPS), "roverbed demo") as progress:
+        for name, step in STEPS:
+            progress.step(name)
+            r = step(o, seed)
+            comparison.update(r.comparison)
+            sections.append(r.section)
+            sections.extend(r.more_sections)
+            details.update(r.details)
+            o.metrics = dict(comparison)
+            o.write_metrics()  # after every step: nothing measured is lost if a later one fails
+    elapsed = time.perf_counter() - t0
+    (o.dir / "details.json").write_text(json.dumps(plain(details), indent=1), encoding="utf-8")
+    report = write_report(o.dir / "report.html", "roverbed: the thesis's experiments in simulation", comparison,
+                          sections, subtitle=f"seed {seed}; {elapsed:.1f} s on this machine",
+                          footer="Every number in the roverbed columns was computed by this run.")
+    print(f"\nroverbed demo — the thesis against roverbed ({elapsed:.1f} s)")
+    print(format_table([r for r in comparison_rows(comparison)],
+                       ("experiment", "metric", "thesis", "roverbed (thesis config)", "roverbed")))
+    print(f"\nwrote {report}, {o.dir / 'metrics.json'} and {len(o.figures)} figures")
     return 0
+

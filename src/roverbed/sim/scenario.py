@@ -55,7 +55,6 @@ Errors raise :class:`roverbed._validate.InputError` naming the file and the fiel
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -63,7 +62,7 @@ from typing import Any
 import numpy as np
 import tomli_w
 
-from .._validate import InputError, check_keys, get_int, get_number, get_str, get_vector
+from .._validate import InputError, check_keys, get_int, get_number, get_str, get_vector, read_toml
 from ..control import ControllerConfig, Plan
 from ..estimation import steady_state_gains
 from ..igps.receiver import MAX_RATE_HZ, MIN_RATE_HZ
@@ -181,7 +180,7 @@ class Scenario:
     duration_s: float = 60.0
     seed: int = 1
     room_spec: str = "default"
-    room: Room = field(default_factory=lambda: shipped_room("thesis"), repr=False)
+    room: Room = field(default_factory=lambda: shipped_room("thesis"), repr=False, compare=False)
     record_sensor: bool = False
     sensor: SensorSpec = SensorSpec()
     estimator: EstimatorSpec = EstimatorSpec()
@@ -311,7 +310,7 @@ def _rovers(items: Any, where: str, rate_hz: float) -> tuple[RoverSpec, ...]:
         wps = t["waypoints"]
         if not isinstance(wps, list) or not wps:
             raise InputError(f"{w}.waypoints: expected a list of [x, y] points, got {wps!r}")
-        points = tuple(tuple(get_vector({"p": p}, "p", f"{w}.waypoints[{k}]", 2)) for k, p in enumerate(wps))
+        points = tuple(tuple(get_vector({f"waypoints[{k}]": p}, f"waypoints[{k}]", w, 2)) for k, p in enumerate(wps))
         phase = (get_number(t, "sensor_phase_s", w, low=0.0, high=1.0 / rate_hz, high_open=True)
                  if "sensor_phase_s" in t else None)
         rovers.append(RoverSpec(rid, (x, y, h * DEG), points, phase))  # type: ignore[arg-type]
@@ -341,14 +340,5 @@ def scenario_from_dict(data: dict[str, Any], source: str = "scenario", base: Pat
 def load_scenario(path: str | Path) -> Scenario:
     """Read and validate a scenario TOML file (errors name the file and the field)."""
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise InputError(f"{path}: no such scenario file") from None
-    except OSError as e:
-        raise InputError(f"{path}: cannot read scenario file ({e.strerror})") from None
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as e:
-        raise InputError(f"{path}: not valid TOML ({e})") from None
+    data, text = read_toml(path, "scenario")
     return replace(scenario_from_dict(data, path.name, path.parent), text=text)
