@@ -161,5 +161,3 @@ class Bus:
         self.close()
 
 
-def endpoints(values: Sequence[str] | None) -> tuple[str, ...]:
-    return tuple(values or ())
