@@ -111,18 +111,24 @@ def test_killed_rover_rejoins_and_is_told_its_plan_again(fleet, tmp_path):
     bus = fleet.bus()
     try:
         states = Watch(bus, key(fleet.fleet, "rover", "1", "state"), "state")
+        truth = Watch(bus, key(fleet.fleet, "world", "truth"), "truth")
         fleet.world(mission)
         fleet.rover(1)
         base = fleet.base(mission, out, "--lead", "1.5")
         assert wait_for(lambda: any(m.waypoint >= 1 for _, _, m in states.snapshot()), 30)
         fleet.kill("rover-1")
+        killed = time.time()
         boot1 = states.snapshot()[-1][2].boot
-        time.sleep(1.0)
+        time.sleep(1.5)
+        restarted = time.time()
         fleet.rover(1, name="rover-1b")
         base.wait(timeout=40)
         got = [m for _, _, m in states.snapshot()]
     finally:
         bus.close()
+    # the world's watchdog stops a body whose commands stop (0.5 s): it stood still until the restart
+    idle = np.array([m.pose[0, :2] for tr, _, m in truth.snapshot() if killed + 0.6 < tr < restarted])
+    assert len(idle) > 10 and np.abs(idle - idle[0]).max() < 1e-6
     again = [m for m in got if m.boot != boot1]
     assert again, "the restarted rover never reported"
     assert again[0].mode == "idle" or again[0].plan_id is None or again[0].waypoint >= 1

@@ -91,11 +91,16 @@ class World:
             fresh = now - self._command_t <= self.config.watchdog_s
             cmd = np.where(fresh[:, None], self._command, 0.0)
         if dt > 0:
-            self.state = (self.vehicle.step(self.state, cmd, dt, self._veh_rng) if self.vehicle.disturbance
-                          else self.vehicle.step(self.state, cmd, dt))
+            new = (self.vehicle.step(self.state, cmd, dt, self._veh_rng) if self.vehicle.disturbance
+                   else self.vehicle.step(self.state, cmd, dt))
+            # a stopped robot's speed loop holds it still: its wheel errors do not make it creep
+            still = (cmd == 0.0).all(axis=1)
+            new[still, :3] = self.state[still, :3]
+            self.state = new
         h = np.full((self.ids.size, 1), self.config.height_m)
         meas = self.receivers.measure(np.concatenate([self.state[:, :2], h], axis=1))
-        fix = solve_fixes(self.room, meas.sweep, angle_cov=meas.angle_cov)
+        # noiseless receivers (noise_scale 0) have no covariance to weight by: the solver's default sigma
+        fix = solve_fixes(self.room, meas.sweep, angle_cov=meas.angle_cov if self.config.noise_scale > 0 else None)
         for i, rid in enumerate(self.ids):
             self.bus.publish(self._k_sensor[i], SensorSample(int(rid), now, fix.position[i], fix.covariance[i],
                                                              int(fix.status[i]), meas.sweep[i]))
