@@ -58,7 +58,7 @@ class FakeController(threading.Thread):
 
     def __init__(self, fd):
         super().__init__(daemon=True)
-        self.fd, self.got, self.stop_ev = fd, [], threading.Event()
+        self.fd, self.got, self.stop_ev, self.next_sip = fd, [], threading.Event(), 0.0
 
     def run(self):
         import select
@@ -74,8 +74,10 @@ class FakeController(threading.Thread):
                 self.got.append(body)
                 if body[0] in (SYNC0, SYNC1, SYNC2) and len(body) == 1:
                     os.write(self.fd, packet(body[0]))
-            if self.got and self.got[-1][0] == ENABLE:
+            now = time.monotonic()
+            if any(b[0] == ENABLE for b in self.got) and now >= self.next_sip:  # a SIP every 100 ms, as ARCOS
                 os.write(self.fd, _sip_packet(1500, 2500, -1024, 248, 252, 130))
+                self.next_sip = now + 0.1
 
     def commands(self):
         return [(b[0], None if len(b) == 1 else (1 if b[1] == 0x3B else -1) * (b[2] | b[3] << 8)) for b in self.got]
