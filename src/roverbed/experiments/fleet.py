@@ -1,0 +1,308 @@
+"""The fleet's programs: base, rover, world, router, a command sender, and ``live`` (all on one machine).
+
+Each program runs until it is done or gets SIGINT/SIGTERM, then closes its Zenoh session and prints
+one line ``roverbed-stats {json}`` (loop steps, missed deadlines, rejected messages).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from contextlib import contextmanager
+from pathlib import Path
+
+import numpy as np
+
+from .._output import Output, format_table
+from .._validate import InputError
+
+log = logging.getLogger(__name__)
+
+__all__ = ["run_base", "run_rover", "run_world", "run_router", "send_command", "live", "free_port", "wait_listening"]
+
+
+@contextmanager
+def _stop_on_signals():
+    stop = threading.Event()
+    old = {}
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        try:
+            old[sig] = signal.signal(sig, lambda *_: stop.set())
+        except ValueError:  # not the main thread (tests calling in-process)
+            pass
+    try:
+        yield stop
+    finally:
+        for sig, h in old.items():
+            signal.signal(sig, h)
+
+
+def _stats(name: str, **fields) -> None:
+    print("roverbed-stats " + json.dumps({"program": name, **fields}), flush=True)
+
+
+def _bus(transport):
+    from ..fleet.transport import Bus
+
+    try:
+        return Bus(transport)
+    except Exception as e:  # zenoh raises its own error type for bad endpoints
+        raise InputError(f"cannot join the network ({e})") from None
+
+
+def run_base(mission: str, out: str, transport, *, lead_s: float = 2.0, end_after_s: float | None = None) -> int:
+    from ..fleet.base import BaseStation
+    from ..sim.scenario import load_scenario
+
+    sc = load_scenario(mission)
+    with _stop_on_signals() as stop, _bus(transport) as bus:
+        base = BaseStation(bus, sc, out, lead_s=lead_s, end_after_s=end_after_s)
+        print(f"base: mission {sc.name}, {len(sc.rovers)} rovers, start at t0 = {base.t0:.3f}"
+              f"{' (run adopted)' if base.adopted else ''}; recording in {out}", flush=True)
+        why = base.run(stop)
+        rejected = bus.rejected
+    print(f"base: run ended ({why})", flush=True)
+    _stats("base", ended=why, rejected=rejected, max_loop_s=base.max_loop_s)
+    return 0
+
+
+def _check_driver(spec: str, kind: str) -> None:
+    name, _, arg = spec.partition(":")
+    if name == "sim" and not arg:
+        return
+    if kind == "robot" and name == "p3at":
+        if not arg:
+            raise InputError("--robot p3at:PORT: give the serial port, e.g. p3at:/dev/ttyUSB0")
+        return
+    choices = "sim, p3at:PORT" if kind == "robot" else "sim"
+    raise InputError(f"--{kind} {spec}: unknown driver (choose from {choices})")
+
+
+def _driver(spec: str, kind: str, bus, rover: int):
+    from ..drivers.sim import SimPositioning, SimRobot
+
+    _check_driver(spec, kind)
+    name, _, arg = spec.partition(":")
+    if name == "sim":
+        return SimRobot(bus, rover) if kind == "robot" else SimPositioning(bus, rover)
+    from ..drivers.p3at import P3ATRobot  # the only real driver: checked above
+
+    return P3ATRobot.open(arg)
+
+
+def parse_ids(text: str) -> list[int]:
+    """Rover ids from "3", "1-50" or "1,4,7-9"."""
+    ids: list[int] = []
+    try:
+        for part in str(text).split(","):
+            a, _, b = part.strip().partition("-")
+            lo, hi = int(a), int(b) if b else int(a)
+            if lo < 0 or hi < lo or hi - lo > 100_000:
+                raise ValueError
+            ids.extend(range(lo, hi + 1))
+    except ValueError:
+        raise InputError(f"--id {text}: expected a rover id, a range like 1-50, or a list like 1,4,7-9") from None
+    if len(set(ids)) != len(ids):
+        raise InputError(f"--id {text}: an id appears twice")
+    return ids
+
+
+def run_rover(rovers: list[int], robot: str, positioning: str, transport, safety, *,
+              duration_s: float | None = None) -> int:
+    """The rover program for one rover, or several simulated ones (their onboard software batched)."""
+    from ..fleet.rover import RoverAgent, warm_up
+
+    _check_driver(robot, "robot")
+    _check_driver(positioning, "positioning")
+    if len(rovers) > 1 and robot != "sim":
+        raise InputError(f"--robot {robot}: one real robot per rover program (give one --id)")
+    warm_up()
+    with _stop_on_signals() as stop, _bus(transport) as bus:
+        robots = [_driver(robot, "robot", bus, r) for r in rovers]
+        sensors = [_driver(positioning, "positioning", bus, r) for r in rovers]
+        try:
+            agent = RoverAgent(bus, rovers, robots, sensors, safety)
+            stats = agent.run(stop, duration_s)
+        finally:
+            for d in robots + sensors:
+                d.close()
+        rejected = bus.rejected
+    _stats("rover", rover=rovers[0] if len(rovers) == 1 else rovers, rejected=rejected, **stats.as_dict())
+    return 0
+
+
+def _grid(n: int) -> np.ndarray:
+    """n start poses on a 0.8 m grid (heading 0), inside the thesis room's coverage."""
+    k = int(math.ceil(math.sqrt(n)))
+    i = np.arange(n)
+    return np.stack([2.0 + 0.8 * (i % k), 1.5 + 0.8 * (i // k), np.zeros(n)], axis=1)
+
+
+def run_world(room_spec: str, transport, *, mission: str | None = None, rovers: int | None = None, seed: int = 1,
+              duration_s: float | None = None) -> int:
+    from ..fleet.world import World, WorldConfig
+    from ..igps.room import load_room, shipped_room
+    from ..sim.scenario import load_scenario
+    from ..vehicles import SkidSteer
+
+    if mission is None and not rovers:
+        raise InputError("world: give --mission MISSION.toml (its rovers and start poses) or --rovers N")
+    room = (load_room(None) if room_spec == "default" else shipped_room(room_spec) if room_spec in ("thesis", "four")
+            else load_room(room_spec))
+    if mission is not None:
+        sc = load_scenario(mission)
+        ids = np.array([r.id for r in sc.rovers])
+        start = sc.start_poses()
+        s = sc.sensor
+        cfg = WorldConfig(rate_hz=s.rate_hz, height_m=s.height_m, noise_scale=s.noise_scale,
+                          static_errors=s.static_errors, seed=sc.seed)
+        vehicle = sc.vehicle.vehicle()
+    elif rovers:
+        ids, start, cfg, vehicle = np.arange(1, rovers + 1), _grid(rovers), WorldConfig(seed=seed), SkidSteer()
+    else:
+        raise InputError("world: give --mission MISSION.toml (its rovers and start poses) or --rovers N")
+    with _stop_on_signals() as stop, _bus(transport) as bus:
+        world = World(bus, room, ids, start, vehicle, cfg)
+        print(f"world: {ids.size} rovers at {cfg.rate_hz:g} Hz", flush=True)
+        stats = world.run(stop, duration_s)
+        rejected = bus.rejected
+    _stats("world", rovers=int(ids.size), rejected=rejected, **stats.as_dict())
+    return 0
+
+
+def run_router(transport, *, duration_s: float | None = None) -> int:
+    with _stop_on_signals() as stop, _bus(transport):
+        print(f"router: listening on {', '.join(transport.listen) or 'the default endpoints'}", flush=True)
+        stop.wait(duration_s)
+    return 0
+
+
+def send_command(action: str, transport, *, rover: int | None = None, repeat: int = 3) -> int:
+    """Send ``action`` to one rover or all; repeated ``repeat`` times 20 ms apart (rovers ignore repeats)."""
+    from ..fleet.messages import Command, key
+
+    with _bus(transport) as bus:
+        time.sleep(0.3)  # let the session find its peers before the first message
+        k = key(bus.fleet, "command") if rover is None else key(bus.fleet, "rover", rover, "command")
+        for i in range(repeat):
+            bus.publish(k, Command(action, time.time(), rover, i + 1))
+            time.sleep(0.02)
+    print(f"sent {action} to {'every rover' if rover is None else f'rover {rover}'}", flush=True)
+    return 0
+
+
+def free_port() -> int:
+    """A TCP port on 127.0.0.1 free now."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def wait_listening(port: int, timeout_s: float = 15.0) -> None:
+    """Wait until something accepts TCP connections on 127.0.0.1:``port`` (a router starting)."""
+    t_end = time.monotonic() + timeout_s
+    while True:
+        try:
+            with socket.create_connection(("127.0.0.1", port), timeout=0.2):
+                return
+        except OSError:
+            if time.monotonic() > t_end:
+                raise InputError(f"nothing listens on 127.0.0.1:{port} after {timeout_s:g} s") from None
+            time.sleep(0.05)
+
+
+def _cli(*args: str) -> list[str]:
+    return [sys.executable, "-m", "roverbed.cli", *args]
+
+
+def _wait_for_rovers(port: int, fleet: str, ids, *, timeout_s: float) -> None:
+    """Wait until every rover program heartbeats (they compile their kernels first), so that the run's
+    start is not spent waiting for a slow one."""
+    from ..fleet.messages import key
+    from ..fleet.transport import Bus, TransportConfig
+
+    seen: set[int] = set()
+    with Bus(TransportConfig.loopback(port, fleet=fleet)) as bus:
+        bus.subscribe(key(fleet, "rover", "*", "heartbeat"), lambda k, m: seen.add(m.rover), expect="heartbeat")
+        t_end = time.monotonic() + timeout_s
+        while not set(ids) <= seen and time.monotonic() < t_end:
+            time.sleep(0.1)
+    if not set(ids) <= seen:
+        log.warning("rovers %s did not report within %g s; starting anyway", sorted(set(ids) - seen), timeout_s)
+
+
+def live(mission: str, out: str, *, fleet: str = "live", lead_s: float = 3.0, timeout_s: float | None = None,
+         on_link_loss: str = "stop", per_process: int = 1) -> int:
+    """Base, world and rover programs (``per_process`` rovers each; 1: one per rover) as processes on
+    this machine around a loopback router; waits for the base to end the run, then stops the others
+    and writes the metrics."""
+    if per_process < 1:
+        raise InputError(f"--per-process must be at least 1, got {per_process}")
+    from ..analysis.metrics import run_metrics
+    from ..fleet.base import read_fleet_log
+    from ..sim.scenario import load_scenario
+
+    sc = load_scenario(mission)
+    out_dir = Path(out)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    port = free_port()
+    net = ["--fleet", fleet, "--mode", "client", "--connect", f"tcp/127.0.0.1:{port}", "--no-multicast"]
+    logs = out_dir / "logs"
+    logs.mkdir(exist_ok=True)
+    procs: list[subprocess.Popen] = []
+
+    def start(name: str, args: list[str]) -> subprocess.Popen:
+        f = open(logs / f"{name}.log", "w")
+        p = subprocess.Popen(_cli(*args), stdout=f, stderr=subprocess.STDOUT, start_new_session=True)
+        f.close()
+        procs.append(p)
+        return p
+
+    limit = (timeout_s if timeout_s is not None else sc.duration_s + lead_s + 30.0)
+    try:
+        start("router", ["router", "--fleet", fleet, "--listen", f"tcp/127.0.0.1:{port}", "--no-multicast"])
+        wait_listening(port)
+        room = sc.room_spec if sc.room_spec in ("default", "thesis", "four") else str(Path(mission).parent / sc.room_spec)
+        start("world", ["world", room, "--mission", mission, *net])
+        ids = [r.id for r in sc.rovers]
+        for k in range(0, len(ids), per_process):
+            group = ids[k:k + per_process]
+            name = f"rover-{group[0]}" if len(group) == 1 else f"rovers-{group[0]}-{group[-1]}"
+            start(name, ["rover", "--id", ",".join(str(i) for i in group), "--robot", "sim", "--positioning", "sim",
+                         "--on-link-loss", on_link_loss, *net])
+        _wait_for_rovers(port, fleet, ids, timeout_s=60.0)
+        base = start("base", ["base", mission, "--out", str(out_dir), "--lead", str(lead_s), *net])
+        try:
+            base.wait(timeout=limit)
+        except subprocess.TimeoutExpired:
+            base.send_signal(signal.SIGINT)
+            base.wait(timeout=10)
+    finally:
+        for p in reversed(procs):
+            if p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+        deadline = time.monotonic() + 10
+        for p in procs:
+            try:
+                p.wait(timeout=max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+    run = read_fleet_log(out_dir)
+    metrics = run_metrics(run, source="/rover/truth" if "/rover/truth" in run.messages else "/rover/estimate")
+    rows = [[rid, f"{m['arrival_time_s']:.1f}", f"{m['crosstrack_rms_m'] * 1000:.1f}",
+             f"{m['closure_error_m'] * 1000:.0f}", f"{m['mean_speed_mps']:.3f}"] for rid, m in metrics["rovers"].items()]
+    print(f"live run of {sc.name}: {len(sc.rovers)} rovers")
+    print(format_table(rows, ["rover", "arrival s", "cross-track RMS mm", "closure mm", "speed m/s"]))
+    o = Output(out_dir)
+    o.add_metrics({"rovers": metrics["rovers"], "fleet": metrics["fleet"], "settling_band_m": metrics["settling_band_m"],
+                   "mission": sc.name, "log": "run.mcap"})
+    return 0
