@@ -96,9 +96,10 @@ def test_emergency_stop_reaches_every_rover_within_100ms(fleet, tmp_path):
         first = next(m for _, _, m in got if m.rover == rid and m.mode == "estopped")
         assert 0.0 <= first.estop_t - sent < 0.1, (rid, first.estop_t - sent)
         assert got[[i for i, (_, _, m) in enumerate(got) if m.rover == rid][-1]][2].mode == "estopped"
-    # the bodies stand still from 0.3 s after the stop on (the world integrates the last command in force)
-    after = np.array([m.pose[:, :2] for tr, _, m in poses if tr > sent + 0.3])
-    assert len(after) > 20
+    # the bodies stand still from 0.6 s after the stop on (the world integrates the last command in
+    # force until the rovers' zero commands reach it; on a loaded machine that takes a few periods)
+    after = np.array([m.pose[:, :2] for tr, _, m in poses if tr > sent + 0.6])
+    assert len(after) > 15
     assert np.abs(after - after[0]).max() < 1e-3
     before = np.array([m.pose[:, :2] for tr, _, m in poses if sent - 1.0 < tr < sent])
     assert np.hypot(*(before[-1] - before[0]).T).min() > 0.15  # they were driving

@@ -57,6 +57,24 @@ class LoopStats:
         return {"steps": self.steps, "late": self.late, "max_step_s": self.max_step_s}
 
 
+def run_periodic(step, period_s: float, stop: threading.Event, duration_s: float | None, stats: LoopStats) -> None:
+    """Call ``step()`` every ``period_s`` until ``stop`` is set (or ``duration_s`` passed), counting
+    late steps in ``stats``. A late loop does not catch up: the next step is due one period from now."""
+    t_end = math.inf if duration_s is None else time.monotonic() + duration_s
+    next_t = time.monotonic()
+    while not stop.is_set() and time.monotonic() < t_end:
+        t0 = time.monotonic()
+        step()
+        stats.steps += 1
+        stats.max_step_s = max(stats.max_step_s, time.monotonic() - t0)
+        next_t += period_s
+        now = time.monotonic()
+        if now > next_t:
+            stats.late += 1
+            next_t = now
+        stop.wait(max(0.0, next_t - now))
+
+
 def onboard_from_plan(plan: Plan):
     """The onboard configuration, waypoints, start pose and loop period a Plan message describes,
     validated as a one-rover scenario (the mission's own tables). Returns (OnboardConfig,
@@ -326,21 +344,8 @@ class RoverAgent:
 
     def run(self, stop: threading.Event, duration_s: float | None = None) -> LoopStats:
         """Run the loop until ``stop`` is set (or ``duration_s`` passed); stops the robots at the end."""
-        t_end = math.inf if duration_s is None else time.monotonic() + duration_s
-        next_t = time.monotonic()
         try:
-            while not stop.is_set() and time.monotonic() < t_end:
-                t0 = time.monotonic()
-                self.step()
-                s = self.stats
-                s.steps += 1
-                s.max_step_s = max(s.max_step_s, time.monotonic() - t0)
-                next_t += self._period
-                now = time.monotonic()
-                if now > next_t:
-                    s.late += 1
-                    next_t = now  # no catching up: the next step is due one period from now
-                stop.wait(max(0.0, next_t - now))
+            run_periodic(self.step, self._period, stop, duration_s, self.stats)
         finally:
             for rb in self.robots:
                 rb.stop()

@@ -23,7 +23,7 @@ from ..igps.fix import solve_fixes
 from ..igps.receiver import ReceiverConfig, SimulatedReceivers
 from ..igps.room import Room
 from .messages import MessageError, SensorSample, Truth, WheelCommand, key, rover_id_from_key
-from .rover import LoopStats
+from .rover import LoopStats, run_periodic
 
 __all__ = ["World", "WorldConfig"]
 
@@ -112,18 +112,5 @@ class World:
         # compile the sensor kernels before the first real step
         solve_fixes(self.room, self.receivers.measure(np.concatenate(
             [self.state[:1, :2].repeat(self.ids.size, 0), np.full((self.ids.size, 1), 0.4)], axis=1)).sweep[:1])
-        t_end = math.inf if duration_s is None else time.monotonic() + duration_s
-        next_t = time.monotonic()
-        while not stop.is_set() and time.monotonic() < t_end:
-            t0 = time.monotonic()
-            self.step()
-            s = self.stats
-            s.steps += 1
-            s.max_step_s = max(s.max_step_s, time.monotonic() - t0)
-            next_t += period
-            now = time.monotonic()
-            if now > next_t:
-                s.late += 1
-                next_t = now
-            stop.wait(max(0.0, next_t - now))
+        run_periodic(self.step, period, stop, duration_s, self.stats)
         return self.stats
