@@ -46,15 +46,17 @@ def test_valid_messages_pass_and_bad_ones_are_counted(mode):
         k = key("t", "rover", 4, "wheels")
         # Zenoh drops what is published before its route exists: warm the very publisher used below
         # (a fixed sleep is a race on a loaded machine)
-        assert _wait(lambda: b.publish(k, WheelCommand(4, 0.0, 0.0, 0.0)) or bool(got), timeout=10.0)
+        # (wheel commands are telemetry a congested link may drop; this test is about validation, so
+        # it sends them reliably)
+        assert _wait(lambda: b.publish(k, WheelCommand(4, 0.0, 0.0, 0.0), droppable=False) or bool(got), timeout=10.0)
         time.sleep(0.1)
         with lock:
             got.clear()  # (a late warm-up message, t = 0, is left out below)
-        b.publish(k, WheelCommand(4, 1.0, 0.2, 0.0))
+        b.publish(k, WheelCommand(4, 1.0, 0.2, 0.0), droppable=False)
         b.publish_raw(k, b"junk")
         b.publish(k, Command("stop", 1.0))                 # the wrong kind on this key
         b.publish(key("t", "command"), Command("stop", 1.0))  # a handler that raises
-        b.publish(k, WheelCommand(4, 2.0, 0.3, 0.1))       # and the next valid one still arrives
+        b.publish(k, WheelCommand(4, 2.0, 0.3, 0.1), droppable=False)  # and the next valid one still arrives
         assert _wait(lambda: len([m for _, m in got if m.t != 0.0]) == 2 and a.rejected == 3)
     finally:
         for x in reversed(buses):
