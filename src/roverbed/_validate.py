@@ -14,7 +14,7 @@ from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
-__all__ = ["InputError", "check_keys", "get_number", "get_vector", "get_int", "get_str", "read_toml"]
+__all__ = ["InputError", "check_keys", "get_number", "get_vector", "get_int", "get_str", "read_text", "read_toml"]
 
 
 class InputError(ValueError):
@@ -108,15 +108,20 @@ def get_vector(table: Mapping[str, Any], key: str, where: str, length: int, *,
     return out
 
 
-def read_toml(path: str | Path, kind: str) -> tuple[dict[str, Any], str]:
-    """Parse a TOML file of the given kind ("room", "scenario", …): (data, text); errors name the file."""
+def read_text(path: str | Path, kind: str) -> str:
+    """A user's text file of the given kind ("room", "measurements", …); errors name the file."""
     path = Path(path)
     try:
-        text = path.read_text(encoding="utf-8")
+        return path.read_text(encoding="utf-8")
     except FileNotFoundError:
         raise InputError(f"{path}: no such {kind} file") from None
     except (OSError, UnicodeDecodeError) as e:
         raise InputError(f"{path}: cannot read {kind} file ({getattr(e, 'strerror', None) or e})") from None
+
+
+def read_toml(path: str | Path, kind: str) -> tuple[dict[str, Any], str]:
+    """Parse a TOML file of the given kind ("room", "scenario", …): (data, text); errors name the file."""
+    text = read_text(path, kind)
     try:
         return tomllib.loads(text), text
     except tomllib.TOMLDecodeError as e:

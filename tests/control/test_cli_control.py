@@ -57,7 +57,7 @@ def test_width_and_guidance(tmp_path):
     (["control", "step", "--speed", "-1"], "--speed"),
     (["control", "root-locus", "--pole", "1"], "--pole"),
     (["control", "circle-test", "--runs", "0"], "--runs"),
-    (["control", "circle-test", "--track", "/nonexistent/track.csv"], "cannot read"),
+    (["control", "circle-test", "--track", "/nonexistent/track.csv"], "no such track file"),
     (["control", "spin"], "invalid choice"),
 ])
 def test_bad_input_exits_2_with_one_line(argv, needle, capsys):

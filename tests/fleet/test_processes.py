@@ -8,7 +8,6 @@ import signal
 import time
 
 import numpy as np
-import pytest
 
 from roverbed.analysis.metrics import run_metrics
 from roverbed.fleet.base import read_fleet_log

@@ -19,22 +19,13 @@ from scipy.spatial.transform import Rotation
 from scipy.stats import chi2 as _chi2
 
 from .._output import Output, format_table
-from .._validate import InputError
+from .._validate import InputError, read_text
 from ..igps import calibration as cal
 from ..igps.calibration_io import format_observations, parse_observations, parse_survey
 from ..igps.room import Room, default_room, load_room, room_to_toml
 from ..units import ARCSEC
 
 __all__ = ["run_calibrate", "run_simulate", "verdict", "compare_with_truth", "fans_room"]
-
-
-def _read(path: str, what: str) -> str:
-    try:
-        return Path(path).read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise InputError(f"{path}: no such {what} file") from None
-    except OSError as e:
-        raise InputError(f"{path}: cannot read {what} file ({e.strerror})") from None
 
 
 def _load(path: str | None) -> Room:
@@ -207,7 +198,7 @@ def run_calibrate(observations: str, *, out: str | None, scale_bar: float | None
         raise InputError(f"--sigma-arcsec: must be a positive number, got {sigma_arcsec:g}")
     if scale_bar is not None and not (scale_bar > 0 and math.isfinite(scale_bar)):
         raise InputError(f"--scale-bar: the bar's length must be a positive number of metres, got {scale_bar:g}")
-    table = parse_observations(_read(observations, "observation"), observations)
+    table = parse_observations(read_text(observations, "observation"), observations)
     truth_room = _load(truth) if truth is not None else None
     tmpl = _load(template) if template is not None else (truth_room or default_room())
     fans = fans_room(tmpl, table.transmitter_id, name or Path(observations).stem)
@@ -221,7 +212,7 @@ def run_calibrate(observations: str, *, out: str | None, scale_bar: float | None
         raise InputError(f"{observations}: the scale bar's length is needed: give --scale-bar METRES")
     sidx = sxyz = None
     if survey is not None:
-        sidx, sxyz = parse_survey(_read(survey, "survey"), table.labels, survey)
+        sidx, sxyz = parse_survey(read_text(survey, "survey"), table.labels, survey)
     if bar is None and sidx is None:
         raise InputError("calibrate: give --scale-bar METRES (with two points of role 'bar') or --survey SURVEY.csv; "
                          "angles alone cannot give the scale")

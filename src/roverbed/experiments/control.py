@@ -9,12 +9,11 @@ from __future__ import annotations
 
 import csv
 import logging
-from pathlib import Path
 
 import numpy as np
 
 from .._output import Output, format_table
-from .._validate import InputError
+from .._validate import InputError, read_text
 from ..control import (ControllerConfig, Plan, closed_loop_poles, design_pd, design_pd_discrete,
                        discrete_closed_loop_poles, initial_condition_response, root_locus, run_closed_loop,
                        settling_time, step_response)
@@ -55,11 +54,7 @@ def _rule(title: str) -> None:
 # circle test (2.3.2, Figure 2-9)
 
 def _read_track(path: str):
-    p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except OSError as e:
-        raise InputError(f"{path}: cannot read ({e.strerror})") from None
+    text = read_text(path, "track")
     rows = list(csv.reader(line for line in text.splitlines() if line.strip() and not line.startswith("#")))
     if not rows:
         raise InputError(f"{path}: empty file")

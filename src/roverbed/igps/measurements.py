@@ -34,7 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .._validate import InputError
+from .._validate import InputError, read_text
 from ..units import ARCSEC, DEG
 from .fix import FixResult, FixStatus
 from .geometry import sweep_from_azel, sweep_from_timings
@@ -65,12 +65,7 @@ def _data_lines(text: str):
 def read_measurements(path: str | Path, room: Room) -> MeasurementTable:
     """Read a measurements file; every error names the file, line and column."""
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise InputError(f"{path}: no such measurements file") from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise InputError(f"{path}: cannot read measurements file ({e})") from None
+    text = read_text(path, "measurements")
     lines = list(_data_lines(text))
     if not lines:
         raise InputError(f"{path}: no header line (expected {','.join(_KEYS)},azimuth_deg,elevation_deg "
