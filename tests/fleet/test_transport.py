@@ -76,3 +76,28 @@ def test_config_validation():
         TransportConfig(mode="client", multicast=False)
     c = TransportConfig.loopback(7447)
     assert c.connect == ("tcp/127.0.0.1:7447",) and not c.multicast and c.mode == "client"
+
+
+def test_command_program_waits_for_a_listener_then_delivers(capsys):
+    from roverbed.cli import main
+
+    port = free_port()
+    got = []
+    rover = Bus(TransportConfig(mode="peer", listen=(f"tcp/127.0.0.1:{port}",), multicast=False, fleet="c"))
+    try:
+        rover.subscribe(key("c", "command"), lambda k, m: got.append(m), expect="command")
+        assert main(["command", "estop", "--fleet", "c", "--mode", "peer", "--connect", f"tcp/127.0.0.1:{port}",
+                     "--no-multicast"]) == 0
+        assert _wait(lambda: len(got) >= 1)
+    finally:
+        rover.close()
+    assert {m.action for m in got} == {"estop"} and "sent estop to every rover" in capsys.readouterr().out
+
+
+def test_command_program_says_so_when_nobody_listens(capsys):
+    from roverbed.experiments.fleet import send_command
+
+    port = free_port()
+    lone = TransportConfig(mode="peer", listen=(f"tcp/127.0.0.1:{port}",), multicast=False, fleet="nobody")
+    assert send_command("stop", lone, wait_s=0.5) == 1
+    assert "no rover listens" in capsys.readouterr().err

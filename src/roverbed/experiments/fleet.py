@@ -184,13 +184,17 @@ def run_router(transport, *, duration_s: float | None = None) -> int:
     return 0
 
 
-def send_command(action: str, transport, *, rover: int | None = None, repeat: int = 3) -> int:
-    """Send ``action`` to one rover or all; repeated ``repeat`` times 20 ms apart (rovers ignore repeats)."""
+def send_command(action: str, transport, *, rover: int | None = None, repeat: int = 3,
+                 wait_s: float = 5.0) -> int:
+    """Send ``action`` to one rover or all, once a rover listens (at most ``wait_s``); repeated
+    ``repeat`` times 20 ms apart (rovers ignore repeats). Exit code 1 if no rover listened."""
     from ..fleet.messages import Command, key
 
     with _bus(transport) as bus:
-        time.sleep(0.3)  # let the session find its peers before the first message
         k = key(bus.fleet, "command") if rover is None else key(bus.fleet, "rover", rover, "command")
+        if not bus.wait_for_subscribers(k, wait_s):
+            print(f"roverbed: no rover listens on {k} after {wait_s:g} s; {action} not delivered", file=sys.stderr)
+            return 1
         for i in range(repeat):
             bus.publish(k, Command(action, time.time(), rover, i + 1))
             time.sleep(0.02)

@@ -16,6 +16,7 @@ from __future__ import annotations
 import json
 import logging
 import threading
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -110,15 +111,29 @@ class Bus:
             droppable = not isinstance(message, _RELIABLE)
         self.publish_raw(key_expr, encode(message), droppable=droppable)
 
-    def publish_raw(self, key_expr: str, payload: bytes, *, droppable: bool = False) -> None:
-        if self._closed:
-            return
+    def _publisher(self, key_expr: str, droppable: bool):
         pub = self._publishers.get((key_expr, droppable))
         if pub is None:
             cc = self._zenoh.CongestionControl.DROP if droppable else self._zenoh.CongestionControl.BLOCK
             pub = self._session.declare_publisher(key_expr, congestion_control=cc, express=True)
             self._publishers[(key_expr, droppable)] = pub
-        pub.put(payload)
+        return pub
+
+    def publish_raw(self, key_expr: str, payload: bytes, *, droppable: bool = False) -> None:
+        if self._closed:
+            return
+        self._publisher(key_expr, droppable).put(payload)
+
+    def wait_for_subscribers(self, key_expr: str, timeout_s: float, *, droppable: bool = False) -> bool:
+        """Wait until some subscriber matches ``key_expr`` (Zenoh drops what is published before a
+        route exists); False if none appeared within ``timeout_s``."""
+        pub = self._publisher(key_expr, droppable)
+        t_end = time.monotonic() + timeout_s
+        while not pub.matching_status.matching:
+            if time.monotonic() >= t_end:
+                return False
+            time.sleep(0.01)
+        return True
 
     def subscribe(self, key_expr: str, handler: Callable[[str, object], None], *, expect: str | None = None) -> None:
         """Call ``handler(key, message)`` for every valid message on ``key_expr`` (wildcards allowed);
