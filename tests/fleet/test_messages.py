@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 import roverbed.fleet as fleet
+from roverbed.schema.mission import ControllerSpec, OnboardSpec
 from roverbed.fleet.messages import (Command, Heartbeat, MessageError, Plan, RoverState, SensorSample, Truth,
                                      WheelCommand, decode, encode, key, rover_id_from_key)
 
@@ -17,7 +18,8 @@ def test_public_api_is_pinned():
 
 def _examples():
     wp = np.array([[1.0, 2.0], [3.5, -0.25]])
-    yield Plan(3, "m/3/1", wp, 0.25, 1.7e9, np.array([0.0, 1.0, 0.5]), 1, {"controller": {"kv": 4.8}})
+    yield Plan(3, "m/3/1", wp, 0.25, 1.7e9, np.array([0.0, 1.0, 0.5]), 1,
+               OnboardSpec(controller=ControllerSpec(kv=4.8, kp=2.4)))
     yield Plan(3, "m/3/1", wp, 0.25, None, np.array([0.0, 1.0, 0.5]))
     yield Command("estop", 12.5, None, 7)
     yield Command("start", 12.5, 4, 8)

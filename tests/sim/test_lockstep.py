@@ -4,6 +4,7 @@ import json
 import math
 from pathlib import Path
 
+import msgspec
 import numpy as np
 import pytest
 from scipy.special import lambertw
@@ -169,5 +170,5 @@ def test_proportional_failure_scenario_orbits_and_ground_track_arrives(tmp_path)
     r = np.hypot(*(tr.position[late, 0] - [5.8, 4.5]).T)
     assert r.min() > sc.controller.acceptance_radius_m and r.max() < 1.5      # circling the waypoint
     assert (tr.leg[late, 0] == 1).all()                                       # the first one was reached
-    gt = replace(sc, controller=replace(sc.controller, law="ground_track"))
+    gt = replace(sc, controller=msgspec.structs.replace(sc.controller, law="ground_track"))
     assert simulate(gt, None).arrival_time_s[0] < 30.0

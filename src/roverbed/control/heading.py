@@ -36,7 +36,12 @@ import numpy as np
 
 from ..vehicles.skid_steer import wrap_angle
 
-__all__ = ["PDGains", "closed_loop_poles", "design_pd", "design_pd_discrete", "discrete_closed_loop_poles",
+THESIS_KV = 4.8
+"""The thesis's heading gain K_v (2.3.2: the double pole at −1 rad/s for L = 0.6 m at 0.25 m/s)."""
+THESIS_KP = 2.4
+"""The thesis's K_p = K_v·α with α = 0.5 (τ = K_v/K_p = 2 s)."""
+
+__all__ = ["THESIS_KV", "THESIS_KP", "PDGains", "closed_loop_poles", "design_pd", "design_pd_discrete", "discrete_closed_loop_poles",
            "heading_command", "initial_condition_response", "root_locus", "settling_time", "step_response"]
 
 

@@ -155,28 +155,20 @@ class BaseStation:
     def plan_id(self, rover: int) -> str:
         return f"{self.scenario.name}/{rover}/{int(round(self.t0 * 1000))}"
 
-    def onboard_tables(self) -> dict:
-        """The scenario's estimator, controller and sensor tables, as the rovers' onboard settings."""
-        import tomllib
-
-        data = tomllib.loads(self.scenario.text) if self.scenario.text else {}
-        return {k: data[k] for k in ("estimator", "controller", "sensor") if k in data}
-
     def plan_for(self, i: int) -> Plan:
         """Rover i's plan: from its start, or (a rover restarted mid-run) from the waypoint it had
         reached, at its last reported pose."""
         spec = self.scenario.rovers[i]
-        first, start = 0, np.array(spec.start, dtype=float)
+        first, start = 0, np.array(spec.pose, dtype=float)
         with self._lock:
             progress, pose = self._progress[i], self._pose[i]
         if pose is not None:
             first = min(progress, len(spec.waypoints) - 1)
-            start = np.array([pose[0], pose[1], pose[2] if math.isfinite(pose[2]) else spec.start[2]])
+            start = np.array([pose[0], pose[1], pose[2] if math.isfinite(pose[2]) else spec.pose[2]])
         return Plan(int(spec.id), self.plan_id(int(spec.id)), np.array(spec.waypoints, dtype=float),
-                    float(self.scenario.controller.speed_mps), self.t0, start, first, self._onboard)
+                    float(self.scenario.controller.speed_mps), self.t0, start, first, self.scenario.onboard)
 
     def _write_header(self) -> None:
-        self._onboard = self.onboard_tables()
         if self.adopted:
             self._event("base restarted: run adopted")
             return

@@ -26,10 +26,15 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, fields
 from typing import Any
 
+import msgspec
 import numpy as np
+
+from .._validate import InputError
+from ..schema import convert
+from ..schema.mission import MAX_WAYPOINTS, OnboardSpec
 
 __all__ = ["MessageError", "Plan", "Command", "RoverState", "Heartbeat", "SensorSample", "WheelCommand",
            "Truth", "MODES", "ACTIONS", "encode", "decode", "key", "rover_id_from_key", "SCHEMA_VERSION"]
@@ -43,7 +48,7 @@ until the rover is restarted or a new plan arrives)."""
 
 ACTIONS = ("start", "stop", "estop")
 
-_MAX_WAYPOINTS = 10_000
+_MAX_WAYPOINTS = MAX_WAYPOINTS
 _MAX_ID = 1_000_000
 
 
@@ -145,8 +150,9 @@ class Plan:
     """A rover's plan: waypoints (N, 2) m driven in order at ``speed`` m/s, from ``start_time``
     (epoch s; None: wait for a start command), from ``start`` (3,) x, y (m), heading (rad): where the
     rover stands. ``plan_id`` names it (a rover restarted says which it holds); ``first_waypoint``
-    is where to resume a plan interrupted by a restart; ``onboard`` the scenario's ``estimator``,
-    ``controller`` and ``sensor`` tables, the settings of the rover's onboard software."""
+    is where to resume a plan interrupted by a restart; ``onboard`` the settings of the rover's
+    onboard software (the mission's ``estimator``, ``controller`` and ``sensor`` tables,
+    :class:`roverbed.schema.mission.OnboardSpec`)."""
 
     rover: int
     plan_id: str
@@ -155,12 +161,12 @@ class Plan:
     start_time: float | None
     start: np.ndarray
     first_waypoint: int = 0
-    onboard: dict = field(default_factory=dict)
+    onboard: OnboardSpec = OnboardSpec()
 
     def to_dict(self) -> dict:
         return {"rover": self.rover, "plan_id": self.plan_id, "waypoints": _plain(self.waypoints),
                 "speed": self.speed, "start_time": self.start_time, "start": _plain(self.start),
-                "first_waypoint": self.first_waypoint, "onboard": self.onboard}
+                "first_waypoint": self.first_waypoint, "onboard": msgspec.to_builtins(self.onboard)}
 
     @classmethod
     def from_dict(cls, d: dict) -> "Plan":
@@ -168,9 +174,10 @@ class Plan:
         if not 1 <= len(wp) <= _MAX_WAYPOINTS:
             raise MessageError(f"field 'waypoints': expected 1 to {_MAX_WAYPOINTS} waypoints, got {len(wp)}")
         first = _int(d, "first_waypoint", high=len(wp) - 1)
-        onboard = d.get("onboard")
-        if not isinstance(onboard, dict) or set(onboard) - {"estimator", "controller", "sensor"}:
-            raise MessageError("field 'onboard': expected a table with estimator, controller and sensor tables")
+        try:
+            onboard = convert(d.get("onboard"), OnboardSpec, "field 'onboard'")
+        except InputError as e:
+            raise MessageError(str(e)) from None
         return cls(_int(d, "rover"), _str(d, "plan_id"), wp, _num(d, "speed", low=0.0, high=10.0),
                    _opt_num(d, "start_time", low=0.0), _vec(d, "start", (3,)), first, onboard)
 

@@ -20,7 +20,6 @@ plan it holds and its boot name, so a rover restarted is told its plan again.
 from __future__ import annotations
 
 import dataclasses
-import json
 import logging
 import math
 import threading
@@ -29,10 +28,9 @@ import uuid
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
+import msgspec
 import numpy as np
 
-from .._validate import InputError
-from ..units import DEG
 from .messages import Command, Heartbeat, MessageError, Plan, RoverState, key, rover_id_from_key
 from .safety import SafetyConfig, may_resume, safety_check
 
@@ -76,24 +74,20 @@ def run_periodic(step, period_s: float, stop: threading.Event, duration_s: float
 
 
 def onboard_from_plan(plan: Plan):
-    """The onboard configuration, waypoints, start pose and loop period a Plan message describes,
-    validated as a one-rover scenario (the mission's own tables). Returns (OnboardConfig,
-    waypoints (K, 2), start (3,), loop period s). MessageError if the tables are invalid."""
-    from ..sim.scenario import scenario_from_dict
+    """The onboard configuration, waypoints, start pose and loop period a Plan message describes
+    (the plan's speed, when given, replaces the controller's). Returns (OnboardConfig, waypoints
+    (K, 2), start (3,), loop period s). MessageError if the settings do not make a controller."""
+    from ..schema.mission import onboard_config
 
     wp = np.asarray(plan.waypoints)[plan.first_waypoint:]
-    data = {k: v for k, v in plan.onboard.items()}
-    ctrl = dict(data.get("controller", {}))
-    ctrl["speed_mps"] = plan.speed if plan.speed > 0 else ctrl.get("speed_mps", 0.25)
-    data["controller"] = ctrl
-    data["rover"] = [{"id": plan.rover, "start": [float(plan.start[0]), float(plan.start[1]),
-                                                   float(plan.start[2]) / DEG],
-                      "waypoints": wp.tolist()}]
+    spec = plan.onboard
+    if plan.speed > 0:
+        spec = msgspec.structs.replace(spec, controller=msgspec.structs.replace(spec.controller, speed_mps=plan.speed))
     try:
-        sc = scenario_from_dict(data, "plan")
-    except InputError as e:
+        cfg = onboard_config(spec)
+    except ValueError as e:
         raise MessageError(f"plan settings: {e}") from None
-    return sc.onboard_config(), wp, sc.start_poses()[0], sc.loop_period_s
+    return cfg, wp, np.asarray(plan.start, dtype=float), spec.loop_period_s
 
 
 def warm_up() -> None:
@@ -198,7 +192,7 @@ class RoverAgent:
         if held is not None and held.plan_id == plan.plan_id:
             return
         cfg, wp, start, period = onboard_from_plan(plan)  # outside the lock: it validates a scenario
-        cfg_key = json.dumps([plan.onboard, plan.speed], sort_keys=True)  # the settings cfg was built from
+        cfg_key = (plan.onboard, plan.speed)  # the settings cfg was built from
         from ..control import Plan as ControlPlan
         from ..onboard import onboard_new
 

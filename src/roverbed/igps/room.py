@@ -47,7 +47,7 @@ from scipy.spatial.transform import Rotation
 from .._validate import InputError, check_keys, get_int, get_number, get_str, read_toml
 
 __all__ = ["FanBeam", "Transmitter", "Room", "load_room", "room_from_dict", "room_to_toml", "default_room",
-           "DEFAULT_FANS", "shipped_room"]
+           "DEFAULT_FANS", "shipped_room", "shipped_room_names", "resolve_room"]
 
 
 @dataclass(frozen=True)
@@ -214,13 +214,34 @@ def default_room() -> Room:
     return shipped_room("thesis")
 
 
+def shipped_room_names() -> tuple[str, ...]:
+    """The names of the rooms shipped with roverbed (``thesis`` is the default)."""
+    return tuple(sorted(p.name[:-5] for p in resources.files("roverbed.data.rooms").iterdir()
+                        if p.name.endswith(".toml")))
+
+
 def shipped_room(name: str) -> Room:
     """A room shipped with roverbed: ``thesis`` (the default) or ``four`` (four transmitters)."""
-    try:
-        text = resources.files("roverbed.data.rooms").joinpath(f"{name}.toml").read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise InputError(f"no shipped room '{name}' (there are: thesis, four)") from None
+    if name not in shipped_room_names():
+        raise InputError(f"no shipped room '{name}' (there are: {', '.join(shipped_room_names())})")
+    text = resources.files("roverbed.data.rooms").joinpath(f"{name}.toml").read_text(encoding="utf-8")
     return room_from_dict(tomllib.loads(text), f"{name}.toml")
+
+
+def resolve_room(spec: str, base: str | Path | None = None, where: str = "room") -> Room:
+    """The room ``spec`` names: "default" (the thesis's room), a shipped room's name, or a room
+    file (relative to ``base`` when given); ``where`` names the field in errors."""
+    if spec == "default":
+        return default_room()
+    if spec in shipped_room_names():
+        return shipped_room(spec)
+    path = Path(spec)
+    if base is not None and not path.is_absolute():
+        path = Path(base) / path
+    if not path.is_file():
+        raise InputError(f"{where}: no room file '{spec}' (use \"default\", a shipped room "
+                         f"({', '.join(shipped_room_names())}) or a path)")
+    return load_room(path)
 
 
 def _fmt(v: float) -> float:

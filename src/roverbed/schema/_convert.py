@@ -1,0 +1,180 @@
+"""Declared fields and their validation: msgspec Structs, with errors that name the field.
+
+A schema type is a :class:`msgspec.Struct` whose fields carry their unit, bounds and doc in
+``Annotated[type, field(...)]``. :func:`convert` turns parsed TOML or JSON into that type and
+translates msgspec's errors into roverbed's wording (``s.toml: controller.kv: expected a number,
+got 'fast'``, with "did you mean" for a mistyped key), raising :class:`InputError`.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from collections.abc import Mapping
+from typing import Any, TypeVar
+
+import msgspec
+
+from .._validate import InputError, did_you_mean
+
+__all__ = ["field", "convert", "Spec", "walk_fields", "unwrap"]
+
+T = TypeVar("T")
+
+
+class Spec(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only=True):
+    """Base of every schema type: immutable, unknown keys refused."""
+
+
+def field(doc: str, *, unit: str = "", ge: float | None = None, gt: float | None = None, le: float | None = None,
+          lt: float | None = None, min_length: int | None = None, max_length: int | None = None) -> msgspec.Meta:
+    """The declaration of one field: its doc, its unit and its bounds (``Annotated[float, field(...)]``)."""
+    kw = {k: v for k, v in dict(ge=ge, gt=gt, le=le, lt=lt, min_length=min_length, max_length=max_length).items()
+          if v is not None}
+    return msgspec.Meta(description=doc, extra={"unit": unit} if unit else {}, **kw)
+
+
+_AT = re.compile(r"^(?P<msg>.*) - at `\$(?P<path>[^`]*)`$", re.S)
+_STEP = re.compile(r"\.(\w+)|\[(\d+)\]")
+
+
+def _steps(path: str) -> list[str | int]:
+    return [m.group(1) if m.group(1) is not None else int(m.group(2)) for m in _STEP.finditer(path)]
+
+
+def _show(steps: list[str | int]) -> str:
+    out = ""
+    for s in steps:
+        out += f"[{s}]" if isinstance(s, int) else (f".{s}" if out else s)
+    return out
+
+
+def _value_at(data: Any, steps: list[str | int]) -> Any:
+    for s in steps:
+        try:
+            data = data[s]
+        except (KeyError, IndexError, TypeError):
+            return None
+    return data
+
+
+def unwrap(info: Any) -> tuple[Any, str, str, bool]:
+    """A msgspec.inspect type without its metadata and None: (type, doc, unit, optional)."""
+    from msgspec import inspect as mi
+
+    doc, unit, optional = "", "", False
+    while True:
+        if isinstance(info, mi.Metadata):
+            doc = doc or (info.extra_json_schema or {}).get("description", "")
+            unit = unit or (info.extra or {}).get("unit", "")
+            info = info.type
+        elif isinstance(info, mi.UnionType):
+            optional = optional or any(isinstance(t, mi.NoneType) for t in info.types)
+            info = next((t for t in info.types if not isinstance(t, mi.NoneType)), None)
+        else:
+            return info, doc, unit, optional
+
+
+def _type_at(tp: Any, steps: list[str | int]) -> Any:
+    """The msgspec.inspect type info at ``steps`` below ``tp`` (None where it cannot be followed)."""
+    from msgspec import inspect as mi
+
+    info = unwrap(mi.type_info(tp))[0]
+    for s in steps:
+        if isinstance(s, str) and isinstance(info, mi.StructType):
+            info = next((f.type for f in info.fields if f.name == s), None)
+        elif isinstance(s, int) and isinstance(info, (mi.ListType, mi.VarTupleType)):
+            info = info.item_type
+        elif isinstance(s, int) and isinstance(info, mi.TupleType):
+            info = info.item_types[s] if s < len(info.item_types) else None
+        else:
+            return None
+        info = unwrap(info)[0]
+    return info
+
+
+def _range(info: Any) -> str:
+    lo = info.ge if info.ge is not None else info.gt
+    hi = info.le if info.le is not None else info.lt
+    lo_s = "(" if info.ge is None else "["
+    hi_s = ")" if info.le is None else "]"
+    return f"{lo_s}{-math.inf if lo is None else lo:g}, {math.inf if hi is None else hi:g}{hi_s}"
+
+
+def _translate(message: str, data: Any, tp: Any) -> str:
+    from msgspec import inspect as mi
+
+    m = _AT.match(message)
+    msg, steps = (m.group("msg"), _steps(m.group("path"))) if m else (message, [])
+    where = _show(steps)
+    value = _value_at(data, steps)
+    info = _type_at(tp, steps)
+    if (u := re.match(r"Object contains unknown field `(.*)`", msg)):
+        names = [f.name for f in info.fields] if isinstance(info, mi.StructType) else []
+        return f"{where + ': ' if where else ''}unknown field '{u.group(1)}'{did_you_mean(u.group(1), names)}"
+    if (u := re.match(r"Object missing required field `(.*)`", msg)):
+        return f"{where + ': ' if where else ''}missing field '{u.group(1)}'"
+    if (u := re.match(r"Invalid enum value (.*)", msg)):
+        choices = [str(c) for c in getattr(info, "values", ())]
+        return f"{where}: {u.group(1)} is not one of {', '.join(choices)}{did_you_mean(str(value), choices)}"
+    if re.match(r"Expected `(float|int)[^`]*` [<>]=? ", msg) and isinstance(info, (mi.FloatType, mi.IntType)):
+        shown = f"{value:g}" if isinstance(value, float) else str(value)
+        return f"{where}: {shown} is out of range {_range(info)}"
+    if (u := re.match(r"Expected `array` of length (\d+), got", msg)):
+        return f"{where}: expected a list of {u.group(1)} numbers, got {value!r}"
+    if (u := re.match(r"Expected `(array|str)` of length ([<>]=) (\d+)", msg)):
+        what = "a list" if u.group(1) == "array" else "a string"
+        bound = "at least" if u.group(2) == ">=" else "at most"
+        return f"{where}: expected {what} of {bound} {u.group(3)} {'items' if what == 'a list' else 'characters'}"
+    if (u := re.match(r"Expected `(\w+)[^`]*`, got `(\w+)`", msg)):
+        want = {"float": "a number", "int": "an integer", "str": "a string", "bool": "true or false",
+                "array": "a list", "object": "a table"}.get(u.group(1), u.group(1))
+        if want == "a number" and steps and isinstance(steps[-1], int):
+            want = "a finite number"
+        return f"{where}: expected {want}, got {value!r}"
+    # a check of a __post_init__: "field: reason" names a field of the struct at the path
+    if (u := re.match(r"([\w.\[\]]+): (.*)", msg, re.S)):
+        return f"{where + '.' if where else ''}{u.group(1)}: {u.group(2)}"
+    return f"{where + ': ' if where else ''}{msg}"
+
+
+def _non_finite(data: Any, steps: list) -> list | None:
+    if isinstance(data, float):
+        return None if math.isfinite(data) else steps
+    if isinstance(data, Mapping):
+        items = data.items()
+    elif isinstance(data, (list, tuple)):
+        items = enumerate(data)
+    else:
+        return None
+    for k, v in items:
+        bad = _non_finite(v, steps + [k])
+        if bad is not None:
+            return bad
+    return None
+
+
+def convert(data: Any, tp: type[T], source: str) -> T:
+    """``data`` (parsed TOML or JSON) as the schema type ``tp``; :class:`InputError` naming
+    ``source`` and the field otherwise. Non-finite numbers are refused everywhere."""
+    bad = _non_finite(data, [])
+    if bad is not None:
+        raise InputError(f"{source}: {_show(bad)}: expected a finite number, got {_value_at(data, bad)!r}")
+    try:
+        return msgspec.convert(data, tp, strict=True)
+    except msgspec.ValidationError as e:
+        raise InputError(f"{source}: {_translate(str(e), data, tp)}") from None
+
+
+def walk_fields(tp: type, prefix: str = ""):
+    """Every declared field below the Struct type ``tp``: yields (dotted name, msgspec.inspect.Field)."""
+    from msgspec import inspect as mi
+
+    for f in mi.type_info(tp).fields:
+        name = f"{prefix}{f.name}"
+        yield name, f
+        sub = unwrap(f.type)[0]
+        while isinstance(sub, (mi.ListType, mi.VarTupleType)):
+            sub = unwrap(sub.item_type)[0]
+        if isinstance(sub, mi.StructType):
+            yield from walk_fields(sub.cls, name + ".")

@@ -1,0 +1,192 @@
+"""The mission schema: what a scenario file (lockstep simulation) or a mission (live fleet) declares.
+
+Each field is declared once, here: its type, unit, default, bounds and doc. The TOML loader
+(:func:`roverbed.sim.load_scenario`), the plan message's onboard settings
+(:class:`OnboardSpec`) and the reference (``roverbed schema``) all come from these types.
+Defaults that are the library's own parameters (the P3-AT's numbers, the onboard filter's
+settings) are taken from where those parameters live, not written again.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Annotated, Literal
+
+from ..control import ControllerConfig
+from ..control.heading import THESIS_KP, THESIS_KV
+from ..estimation import steady_state_gains
+from ..igps.receiver import MAX_RATE_HZ, MIN_RATE_HZ
+from ..onboard import OnboardConfig
+from ..units import DEG
+from ..vehicles import P3AT, SkidSteer
+from ._convert import Spec, field
+
+__all__ = ["SensorSpec", "EstimatorSpec", "ControllerSpec", "VehicleSpec", "RoverSpec", "OnboardSpec",
+           "MissionSpec", "MAX_WAYPOINTS", "MAX_ROVERS", "onboard_config"]
+
+MAX_WAYPOINTS = 10_000
+MAX_ROVERS = 100_000
+_ONBOARD = {f.name: f.default for f in dataclasses.fields(OnboardConfig) if f.default is not dataclasses.MISSING}
+
+
+class SensorSpec(Spec):
+    """The receivers: one iGPS receiver per rover."""
+
+    rate_hz: Annotated[float, field("receiver sample rate", unit="Hz", ge=MIN_RATE_HZ, le=MAX_RATE_HZ)] = 20.0
+    noise_scale: Annotated[float, field("scales the error budget (0: noiseless angles)", ge=0.0)] = 1.0
+    static_errors: Annotated[bool, field("draw the room's static (calibration) errors")] = True
+    height_m: Annotated[float, field("receiver height above the floor", unit="m", ge=0.0, le=10.0)] = 0.4
+
+
+class EstimatorSpec(Spec):
+    """The onboard estimator: the thesis's 5 Hz loop, or the time-stamped filter at each fix."""
+
+    mode: Annotated[Literal["thesis", "timestamped"],
+                    field('"thesis": fixed gains on a jittered loop (2.2) | "timestamped": at each fix (4.2.2)')] \
+        = "thesis"
+    loop_period_s: Annotated[float, field("thesis mode: the loop's nominal period", unit="s", ge=0.01, le=5.0)] = 0.2
+    jitter: Annotated[bool, field("thesis mode: the operating-system scheduling model")] = True
+    qk: Annotated[float, field("thesis mode: Qk of the steady-state gains (eq. 2.9-2.11)", gt=0.0)] = 1.0
+    rk: Annotated[float, field("thesis mode: Rk of the steady-state gains", gt=0.0)] = 0.1
+    accel_psd: Annotated[float, field("timestamped mode: acceleration spectral density", unit="m²/s³", gt=0.0)] \
+        = _ONBOARD["accel_psd"]
+    min_heading_speed_mps: Annotated[float, field("below this estimated speed the heading is held", unit="m/s",
+                                                  gt=0.0)] = _ONBOARD["min_heading_speed_mps"]
+
+    def schedule(self):
+        """The thesis loop's scheduling model (jitter off: an exact period)."""
+        from ..sim.scheduling import LoopSchedule
+
+        if self.jitter:
+            return LoopSchedule(nominal_period=self.loop_period_s)
+        return LoopSchedule(nominal_period=self.loop_period_s, granularity_s=0.0, hold_probability=0.0)
+
+
+class ControllerSpec(Spec):
+    """Guidance and heading control. Gains: ``kv`` and ``kp`` (default the thesis's), or by pole
+    placement for ``design_width_m`` (discrete, at the loop's period)."""
+
+    law: Annotated[Literal["ground_track", "proportional"], field("guidance law (eq. 2.32 or eq. 2.24)")] \
+        = "ground_track"
+    speed_mps: Annotated[float, field("commanded speed V", unit="m/s", gt=0.0, le=P3AT.max_wheel_speed_mps)] \
+        = P3AT.nominal_speed_mps
+    kv: Annotated[float, field(f"heading gain K_v (default {THESIS_KV:g}, the thesis's)", gt=0.0)] | None = None
+    kp: Annotated[float, field(f"gain K_p = K_v·α, τ = K_v/K_p (default {THESIS_KP:g})", gt=0.0)] | None = None
+    design_width_m: Annotated[float, field("design the gains for this effective width instead", unit="m",
+                                                  gt=0.0, le=5.0)] | None = None
+    design_poles: Annotated[tuple[float, float],
+                            field("closed-loop poles of the design (default -1, -1)", unit="rad/s")] | None = None
+    max_intercept_deg: Annotated[float, field("bound on |θ_d − θ_ref|", unit="deg", gt=0.0, le=90.0)] = 45.0
+    acceptance_radius_m: Annotated[float, field("switch to the next waypoint within this distance", unit="m",
+                                                ge=0.0)] = 0.1
+    max_differential_mps: Annotated[float, field("limit on |ΔV| (default: only the wheel limit)",
+                                                        unit="m/s", gt=0.0)] | None = None
+
+    def __post_init__(self):
+        if self.design_width_m is not None and (self.kv is not None or self.kp is not None):
+            raise ValueError(f"{'kv' if self.kv is not None else 'kp'}: give either kv and kp or design_width_m, "
+                             "not both")
+        if self.design_width_m is None and self.design_poles is not None:
+            raise ValueError("design_poles: needs design_width_m")
+        if self.design_poles is not None and any(p >= 0 for p in self.design_poles):
+            raise ValueError(f"design_poles: poles must be negative (rad/s), got {list(self.design_poles)}")
+
+    def config(self, loop_dt: float) -> ControllerConfig:
+        """The controller for a loop of period ``loop_dt`` s (used by the discrete pole placement)."""
+        common = dict(law=self.law, max_intercept_rad=self.max_intercept_deg * DEG,
+                      acceptance_radius_m=self.acceptance_radius_m,
+                      max_differential_mps=math.inf if self.max_differential_mps is None
+                      else self.max_differential_mps)
+        if self.design_width_m is not None:
+            return ControllerConfig.designed(self.design_width_m, speed_mps=self.speed_mps,
+                                             poles=self.design_poles or (-1.0, -1.0), loop_dt=loop_dt, **common)
+        kv = THESIS_KV if self.kv is None else self.kv
+        kp = THESIS_KP if self.kp is None else self.kp
+        return ControllerConfig(speed_mps=self.speed_mps, kv=kv, tau_s=kv / kp, **common)
+
+
+class VehicleSpec(Spec):
+    """The vehicle model."""
+
+    model: Annotated[Literal["slip", "plain"],
+                     field('"slip": effective width from speed and turn rate | "plain": θ̇ = ΔV/width_m')] = "slip"
+    width_m: Annotated[float, field("plain model only: its width (default the identified "
+                                           f"{P3AT.effective_width_m:.4f})", unit="m", ge=0.05, le=5.0)] | None = None
+    disturbance: Annotated[bool, field("speed-loop errors and per-run scatter")] = True
+
+    def __post_init__(self):
+        if self.model == "slip" and self.width_m is not None:
+            raise ValueError("width_m: only the plain model takes a width (the slip model's comes from its "
+                             "parameters)")
+
+    def vehicle(self) -> SkidSteer:
+        return SkidSteer(slip=self.model == "slip", width_m=self.width_m or P3AT.effective_width_m,
+                         disturbance=self.disturbance)
+
+
+class RoverSpec(Spec):
+    """One rover of the mission."""
+
+    start: Annotated[tuple[float, float, float], field("start pose: x, y (m), heading (deg, counter-clockwise "
+                                                       "from +x)")]
+    waypoints: Annotated[tuple[tuple[float, float], ...], field("waypoints [x, y] driven in order", unit="m",
+                                                                min_length=1, max_length=MAX_WAYPOINTS)]
+    id: Annotated[int, field("rover id (default 1, 2, ... in file order)", ge=0, le=1_000_000)] | None = None
+    sensor_phase_s: Annotated[float, field("receiver phase in [0, 1/rate) (default drawn from the seed)",
+                                                  unit="s", ge=0.0)] | None = None
+
+    @property
+    def pose(self) -> tuple[float, float, float]:
+        """The start pose in SI: x, y (m), heading (rad)."""
+        return (self.start[0], self.start[1], self.start[2] * DEG)
+
+
+class OnboardSpec(Spec):
+    """The settings of a rover's onboard software, as a plan message carries them."""
+
+    estimator: EstimatorSpec = EstimatorSpec()
+    controller: ControllerSpec = ControllerSpec()
+    sensor: SensorSpec = SensorSpec()
+
+    @property
+    def loop_period_s(self) -> float:
+        """Period of the control loop: the thesis loop's, or the sensor's in time-stamped mode."""
+        return self.estimator.loop_period_s if self.estimator.mode == "thesis" else 1.0 / self.sensor.rate_hz
+
+
+def onboard_config(spec: OnboardSpec) -> OnboardConfig:
+    """The onboard software's configuration for these settings."""
+    e = spec.estimator
+    return OnboardConfig(mode=e.mode, controller=spec.controller.config(spec.loop_period_s),
+                         thesis_gains=steady_state_gains(e.loop_period_s, e.qk, e.rk),
+                         accel_psd=e.accel_psd, min_heading_speed_mps=e.min_heading_speed_mps)
+
+
+class MissionSpec(Spec):
+    """A scenario or mission file (every field but ``rover`` has a default)."""
+
+    rover: Annotated[tuple[RoverSpec, ...], field("one [[rover]] table per rover", min_length=1,
+                                                  max_length=MAX_ROVERS)]
+    name: Annotated[str, field("the run's name (default the file's stem)", max_length=200)] | None = None
+    description: Annotated[str, field("one line on what it is", max_length=10_000)] = ""
+    duration_s: Annotated[float, field("simulated or live duration", unit="s", gt=0.0, le=1e6)] = 60.0
+    seed: Annotated[int, field("seed of every random stream", ge=0, le=2**63 - 1)] = 1
+    room: Annotated[str, field('"default" (the thesis\'s room), a shipped room, or a room file relative to this '
+                               "file", max_length=4096)] = "default"
+    record_sensor: Annotated[bool, field("also log raw sweep angles (/rover/sensor)")] = False
+    sensor: SensorSpec = SensorSpec()
+    estimator: EstimatorSpec = EstimatorSpec()
+    controller: ControllerSpec = ControllerSpec()
+    vehicle: VehicleSpec = VehicleSpec()
+
+    def __post_init__(self):
+        seen = set()
+        period = 1.0 / self.sensor.rate_hz
+        for i, r in enumerate(self.rover):
+            rid = i + 1 if r.id is None else r.id
+            if rid in seen:
+                raise ValueError(f"rover[{i}].id: {rid} is used by another rover")
+            seen.add(rid)
+            if r.sensor_phase_s is not None and r.sensor_phase_s >= period:
+                raise ValueError(f"rover[{i}].sensor_phase_s: {r.sensor_phase_s:g} is out of range [0, {period:g})")
