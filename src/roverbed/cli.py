@@ -31,6 +31,11 @@ def _out_arg(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", metavar="DIR", default=None, help="write DIR/metrics.json and PNG figures")
 
 
+def _given(**kwargs) -> dict:
+    """The options the user gave (None: not given, so the library's default holds)."""
+    return {k: v for k, v in kwargs.items() if v is not None}
+
+
 def _seed_arg(p: argparse.ArgumentParser, default: int = 1) -> None:
     p.add_argument("--seed", type=int, default=default, help=f"random seed (default {default})")
 
@@ -157,22 +162,24 @@ def _add_control(sub) -> None:
 
     p = csub.add_parser("root-locus", help="root locus and pole-placement gains (Figure 2-13)")
     _out_arg(p)
-    p.add_argument("--width", type=float, default=150 / 257, help="effective width L, m (default 150/257)")
-    p.add_argument("--speed", type=float, default=0.25, help="speed V, m/s (default 0.25)")
+    p.add_argument("--width", type=float, default=None,
+                   help="effective width L, m (default the P3-AT's identified 150/257)")
+    p.add_argument("--speed", type=float, default=None, help="speed V, m/s (default the P3-AT's nominal 0.25)")
     p.add_argument("--alpha", type=float, default=0.5, help="PD zero alpha, rad/s (default 0.5)")
     p.add_argument("--pole", type=float, default=-1.0, help="double closed-loop pole, rad/s (default -1)")
     p.set_defaults(func=_cmd_control_root_locus)
 
     p = csub.add_parser("step", help="closed-loop step and offset responses (Figure 2-14)")
     _out_arg(p)
-    p.add_argument("--width", type=float, default=150 / 257, help="effective width L, m (default 150/257)")
-    p.add_argument("--speed", type=float, default=0.25, help="speed V, m/s (default 0.25)")
+    p.add_argument("--width", type=float, default=None,
+                   help="effective width L, m (default the P3-AT's identified 150/257)")
+    p.add_argument("--speed", type=float, default=None, help="speed V, m/s (default the P3-AT's nominal 0.25)")
     p.add_argument("--pole", type=float, default=-1.0, help="double closed-loop pole, rad/s (default -1)")
     p.set_defaults(func=_cmd_control_step)
 
     p = csub.add_parser("width", help="L = 0.4 m against L = 150/257 m (Figures 2-10, 2-11)")
     _out_arg(p), _seed_arg(p)
-    p.add_argument("--speed", type=float, default=0.25, help="speed V, m/s (default 0.25)")
+    p.add_argument("--speed", type=float, default=None, help="speed V, m/s (default the P3-AT's nominal 0.25)")
     p.add_argument("--pole", type=float, default=-1.0, help="double closed-loop pole, rad/s (default -1)")
     p.set_defaults(func=_cmd_control_width)
 
@@ -191,17 +198,17 @@ def _cmd_control_circle(a) -> int:
 
 def _cmd_control_root_locus(a) -> int:
     from .experiments import control
-    return control.run_root_locus(out=a.out, width_m=a.width, speed_mps=a.speed, alpha=a.alpha, pole=a.pole)
+    return control.run_root_locus(out=a.out, alpha=a.alpha, pole=a.pole, **_given(width_m=a.width, speed_mps=a.speed))
 
 
 def _cmd_control_step(a) -> int:
     from .experiments import control
-    return control.run_step(out=a.out, width_m=a.width, speed_mps=a.speed, pole=a.pole)
+    return control.run_step(out=a.out, pole=a.pole, **_given(width_m=a.width, speed_mps=a.speed))
 
 
 def _cmd_control_width(a) -> int:
     from .experiments import control
-    return control.run_width(out=a.out, speed_mps=a.speed, pole=a.pole, seed=a.seed)
+    return control.run_width(out=a.out, pole=a.pole, seed=a.seed, **_given(speed_mps=a.speed))
 
 
 def _cmd_control_guidance(a) -> int:
@@ -416,8 +423,26 @@ def _cmd_demo(a) -> int:
 
 # ---------------------------------------------------------------------------------------------
 
+def _add_schema(sub) -> None:
+    p = sub.add_parser("schema", help="the reference of every field a mission file or a plan message holds")
+    p.add_argument("what", nargs="?", choices=("mission", "plan"), default="mission",
+                   help="mission files (default) or a plan message's onboard settings")
+    p.set_defaults(func=_cmd_schema)
+
+
+def _cmd_schema(a) -> int:
+    from .schema import reference
+    from .schema.mission import MissionSpec, OnboardSpec
+
+    if a.what == "mission":
+        print(reference(MissionSpec, title="Mission and scenario files"))
+    else:
+        print(reference(OnboardSpec, title="A plan message's onboard settings"))
+    return 0
+
+
 _REGISTRY: list[Callable] = [_add_igps, _add_calibration, _add_estimator, _add_control, _add_run, _add_report,
-                             _add_fleet, _add_demo]
+                             _add_fleet, _add_demo, _add_schema]
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -60,7 +60,7 @@ def test_thesis_configuration_values():
     ({"rover": [{"start": [1, 2, 0], "waypoints": [[1, 1]], "sensor_phase_s": 0.06}]},
      r"rover\[0\]\.sensor_phase_s: 0\.06 is out of range"),
     ({}, r"missing field 'rover'"),
-    (_with(room="nowhere.toml"), r"room: no room file 'nowhere\.toml'"),
+    (_with(room="nowhere.toml"), r"room: no such room file 'nowhere\.toml'"),
 ])
 def test_errors_name_the_field(data, match):
     with pytest.raises(InputError, match=match):

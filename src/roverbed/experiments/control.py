@@ -30,7 +30,7 @@ CIRCLE_SPEEDS = (0.15, 0.2, 0.259, 0.3, 0.35)
 """Commanded V of the simulated circle test, m/s (the thesis's 0.259 among them)."""
 CIRCLE_DIFFERENTIALS = (0.04, 0.06, 0.08, 0.10, 0.12)
 """Commanded ΔV of the simulated circle test, m/s (the thesis's 60 mm/s among them): 25 pairs."""
-THESIS_WIDTH = 150.0 / 257.0
+THESIS_WIDTH = P3AT.effective_width_m
 LOOP_RATES_HZ = (5.0, 20.0)  # the thesis's loop and roverbed's (the sensor rate)
 
 
@@ -148,7 +148,7 @@ def run_circle_test(*, out=None, seed: int = 1, runs: int = 3, rate_hz: float = 
 # ---------------------------------------------------------------------------------------------
 # root locus (Figure 2-13)
 
-def run_root_locus(*, out=None, width_m: float = THESIS_WIDTH, speed_mps: float = 0.25, alpha: float = 0.5,
+def run_root_locus(*, out=None, width_m: float = THESIS_WIDTH, speed_mps: float = P3AT.nominal_speed_mps, alpha: float = 0.5,
                    pole: float = -1.0) -> int:
     L = _check_positive(width_m, "--width")
     V = _check_positive(speed_mps, "--speed")
@@ -198,7 +198,7 @@ def _response_metrics(t, y, final, scale):
             "settling_time_5pct_s": settling_time(t, y, final=final, band=0.05 * change)}
 
 
-def run_step(*, out=None, width_m: float = THESIS_WIDTH, speed_mps: float = 0.25, pole: float = -1.0) -> int:
+def run_step(*, out=None, width_m: float = THESIS_WIDTH, speed_mps: float = P3AT.nominal_speed_mps, pole: float = -1.0) -> int:
     L = _check_positive(width_m, "--width")
     V = _check_positive(speed_mps, "--speed")
     if not (np.isfinite(pole) and pole < 0):
@@ -249,7 +249,7 @@ def _line_transient(vehicle, cfg, start_deg, rng, duration=25.0, loop_hz=20.0):
                  "crosstrack_rms_m": float(np.sqrt(np.mean(d * d)))}
 
 
-def run_width(*, out=None, speed_mps: float = 0.25, pole: float = -1.0, seed: int = 1) -> int:
+def run_width(*, out=None, speed_mps: float = P3AT.nominal_speed_mps, pole: float = -1.0, seed: int = 1) -> int:
     V = _check_positive(speed_mps, "--speed")
     if not (np.isfinite(pole) and pole < 0):
         raise InputError(f"--pole: expected a negative number, got {pole!r}")

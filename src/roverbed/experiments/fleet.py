@@ -148,14 +148,13 @@ def _grid(n: int) -> np.ndarray:
 def run_world(room_spec: str, transport, *, mission: str | None = None, rovers: int | None = None, seed: int = 1,
               duration_s: float | None = None) -> int:
     from ..fleet.world import World, WorldConfig
-    from ..igps.room import load_room, shipped_room
+    from ..igps.room import resolve_room
     from ..sim.scenario import load_scenario
     from ..vehicles import SkidSteer
 
     if mission is None and not rovers:
         raise InputError("world: give --mission MISSION.toml (its rovers and start poses) or --rovers N")
-    room = (load_room(None) if room_spec == "default" else shipped_room(room_spec) if room_spec in ("thesis", "four")
-            else load_room(room_spec))
+    room = resolve_room(room_spec)
     if mission is not None:
         sc = load_scenario(mission)
         ids = np.array([r.id for r in sc.rovers])
@@ -251,6 +250,7 @@ def live(mission: str, out: str, *, fleet: str = "live", lead_s: float = 3.0, ti
         raise InputError(f"--per-process must be at least 1, got {per_process}")
     from ..analysis.metrics import run_metrics
     from ..fleet.base import read_fleet_log
+    from ..igps.room import shipped_room_names
     from ..sim.scenario import load_scenario
 
     sc = load_scenario(mission)
@@ -273,7 +273,7 @@ def live(mission: str, out: str, *, fleet: str = "live", lead_s: float = 3.0, ti
     try:
         start("router", ["router", "--fleet", fleet, "--listen", f"tcp/127.0.0.1:{port}", "--no-multicast"])
         wait_listening(port)
-        room = sc.room_spec if sc.room_spec in ("default", "thesis", "four") else str(Path(mission).parent / sc.room_spec)
+        room = sc.room_spec if sc.room_spec in ("default", *shipped_room_names()) else str(Path(mission).parent / sc.room_spec)
         start("world", ["world", room, "--mission", mission, *net])
         ids = [r.id for r in sc.rovers]
         for k in range(0, len(ids), per_process):

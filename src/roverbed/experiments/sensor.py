@@ -18,7 +18,8 @@ from ..igps.budget import TABLE_1_1, position_error, rss_totals
 from ..igps.fix import FixStatus, solve_fixes
 from ..igps.measurements import format_fixes, read_measurements, write_measurements
 from ..igps.receiver import MAX_RATE_HZ, MIN_RATE_HZ, ReceiverConfig, SimulatedReceivers
-from ..igps.room import Room, load_room, shipped_room
+from ..igps.room import Room, resolve_room, shipped_room
+from ..schema.mission import SensorSpec
 from ..units import ARCSEC, MM
 
 __all__ = ["SCATTER_POINT", "scatter", "distance_test", "budget_report", "run_scatter", "run_distance",
@@ -31,11 +32,11 @@ where the two rays cross at a shallow angle (≈ 13°) — an error ellipse elon
 THESIS_SCATTER = {2: (0.536, 0.113), 5: (0.5848, 0.1254), 10: (0.565, 0.127)}
 """Figure 1-2 and 1.1.5: standard deviations (x, y) in mm at 2, 5 and 10 Hz."""
 
-RECEIVER_HEIGHT_M = 0.4
+RECEIVER_HEIGHT_M = SensorSpec().height_m
 
 
 def _room(room: Room | str | None) -> Room:
-    return room if isinstance(room, Room) else load_room(room)
+    return room if isinstance(room, Room) else resolve_room(room)
 
 
 def default_point(room: Room) -> np.ndarray:
@@ -257,13 +258,9 @@ def run_budget(*, room=None, out=None, at=None, rate=10.0) -> int:
     return 0
 
 
-def _room_or_default(spec: str) -> Room:
-    return load_room(None) if spec == "default" else load_room(spec)
-
-
 def run_solve(room: str, measurements: str, *, output: str | None = None, sigma_arcsec: float | None = None) -> int:
     """Fixes from a measurements file, as CSV; the angle noise from the budget unless given."""
-    r = _room_or_default(room)
+    r = resolve_room(room)
     table = read_measurements(measurements, r)
     if sigma_arcsec is not None:
         if not sigma_arcsec > 0:

@@ -228,19 +228,21 @@ def shipped_room(name: str) -> Room:
     return room_from_dict(tomllib.loads(text), f"{name}.toml")
 
 
-def resolve_room(spec: str, base: str | Path | None = None, where: str = "room") -> Room:
-    """The room ``spec`` names: "default" (the thesis's room), a shipped room's name, or a room
-    file (relative to ``base`` when given); ``where`` names the field in errors."""
-    if spec == "default":
+def resolve_room(spec: str | Path | None, base: str | Path | None = None, where: str = "room") -> Room:
+    """The room ``spec`` names: "default" or None (the thesis's room), a shipped room's name, or a
+    room file (relative to ``base`` when given); ``where`` names the field in errors."""
+    if spec is None or spec == "default":
         return default_room()
-    if spec in shipped_room_names():
+    if isinstance(spec, str) and spec in shipped_room_names():
         return shipped_room(spec)
     path = Path(spec)
     if base is not None and not path.is_absolute():
         path = Path(base) / path
+    if not path.exists():
+        raise InputError(f"{where}: no such room file '{spec}' (a room is \"default\", a shipped room "
+                         f"({', '.join(shipped_room_names())}) or a file)")
     if not path.is_file():
-        raise InputError(f"{where}: no room file '{spec}' (use \"default\", a shipped room "
-                         f"({', '.join(shipped_room_names())}) or a path)")
+        raise InputError(f"{where}: '{spec}' is not a room file")
     return load_room(path)
 
 

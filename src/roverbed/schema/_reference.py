@@ -75,6 +75,7 @@ def reference(tp: type, *, title: str | None = None) -> str:
             _, meaning, unit, _ = unwrap(f.type)
             if (sub := _struct(f.type)) is not None:
                 todo.append(sub)
+            meaning = meaning.replace("|", "\\|")
             out.append(f"| `{f.name}` | {_type_name(f.type)} | {unit} | {_default(f)} | {_bounds(f.type)} | "
                        f"{meaning} |")
         out.append("")

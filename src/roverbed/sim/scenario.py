@@ -5,52 +5,29 @@ A scenario file (every field but ``[[rover]]`` has a default; units in the names
     name = "line30_thesis"
     description = "Line transient from a 30° offset (Figure 3-3)"
     duration_s = 30.0
-    seed = 1
-    room = "default"            # "default" (the thesis's room), a shipped room name, or a room file
-                                # path relative to the scenario file
-    record_sensor = false       # also log raw sweep angles (/rover/sensor)
+    room = "default"            # the thesis's room, a shipped room's name, or a room file
 
     [sensor]                    # one iGPS receiver per rover
-    rate_hz = 20.0              # 1–40 Hz
-    noise_scale = 1.0           # scales the error budget (0: noiseless angles)
-    static_errors = true        # draw the room's static (calibration) errors
-    height_m = 0.4              # receiver height above the floor
+    rate_hz = 20.0
 
     [estimator]
-    mode = "thesis"             # "thesis": 5 Hz loop, fixed gains, OS jitter | "timestamped": loop at each fix
-    loop_period_s = 0.2         # thesis mode: the loop's nominal period
-    jitter = true               # thesis mode: the operating-system scheduling model (sim/scheduling.py)
-    qk = 1.0                    # thesis mode: Qk and Rk of the steady-state gains (eq. 2.9–2.11)
-    rk = 0.1
-    accel_psd = 0.05            # timestamped mode: acceleration spectral density, m²/s³
-    min_heading_speed_mps = 0.05
+    mode = "thesis"             # the 5 Hz loop with fixed gains, or "timestamped": the loop at each fix
 
     [controller]
-    law = "ground_track"        # or "proportional" (eq. 2.24)
-    speed_mps = 0.25
-    kv = 4.8                    # heading gain K_v, and K_p = K_v·α (τ = K_v/K_p = 1/α)
+    kv = 4.8                    # or design_width_m = 0.5837: gains by pole placement
     kp = 2.4
-    # or, instead of kv and kp, gains by pole placement (discrete, at the loop's period):
-    # design_width_m = 0.5837
-    # design_poles = [-1.0, -1.0]
-    max_intercept_deg = 45.0    # bound on |θ_d − θ_ref|, at most 90
-    acceptance_radius_m = 0.1
-    max_differential_mps = 0.9  # optional; default: only the wheel limit
 
     [vehicle]
-    model = "slip"              # "slip": effective width from speed and turn rate | "plain": θ̇ = ΔV/width_m
-    width_m = 0.5837            # plain model only
-    disturbance = true          # speed-loop errors and per-run scatter
+    model = "slip"
 
     [[rover]]                   # one table per rover
-    id = 1                      # optional, default 1, 2, ...
     start = [6.005, 0.927, 62.66]      # x, y (m), heading (degrees, counter-clockwise from +x)
     waypoints = [[7.33, 3.49], [6.0, 6.0]]
-    sensor_phase_s = 0.013      # optional, in [0, 1/rate); default drawn from the seed
 
-Every field is declared once, in :mod:`roverbed.schema.mission` (``roverbed schema`` prints the
-reference). Errors raise :class:`roverbed._validate.InputError` naming the file and the field
-(``line.toml: controller.kv: expected a number``), with "did you mean" for mistyped keys.
+Every field is declared once, in :mod:`roverbed.schema.mission`: ``roverbed schema`` prints the
+reference with every default and bound (also docs/mission-schema.md). Errors raise
+:class:`roverbed._validate.InputError` naming the file and the field (``line.toml: controller.kv:
+expected a number``), with "did you mean" for mistyped keys.
 """
 
 from __future__ import annotations
