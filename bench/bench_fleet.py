@@ -99,7 +99,7 @@ def latency(n: int = 400) -> dict:
     wait_listening(port)
     out = {}
     try:
-        sc = load_scenario(Path(__file__).resolve().parents[1] / "scenarios" / "octagon2_roverbed.toml")
+        sc = load_scenario("octagon2_roverbed")
         import tomllib
         tables = {k: v for k, v in tomllib.loads(sc.text).items() if k in ("estimator", "controller", "sensor")}
         wp = np.array(sc.rovers[0].waypoints)

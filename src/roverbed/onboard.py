@@ -46,7 +46,8 @@ _SUBBATCH_MIN = 64  # below this many rovers a sub-batch costs more than computi
 class OnboardConfig:
     """Settings of the onboard software, shared by a batch of rovers.
 
-    mode : "thesis" or "timestamped" (module doc).
+    mode : "thesis" or "timestamped" (module doc); no default: a mission's is its schema's
+        (:class:`roverbed.schema.mission.EstimatorSpec`).
     controller : guidance and heading-loop settings (:class:`roverbed.control.ControllerConfig`).
     thesis_gains : steady-state gains of thesis mode (default: δ = 0.2 s, Qk = 1, Rk = 0.1).
     accel_psd : acceleration spectral density of the time-stamped filter, m²/s³.
@@ -54,7 +55,7 @@ class OnboardConfig:
     gate : NIS gate of the time-stamped filter (default :func:`roverbed.estimation.gate_threshold`).
     """
 
-    mode: str = "timestamped"
+    mode: str
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     thesis_gains: SteadyStateGains = field(default_factory=steady_state_gains)
     accel_psd: float = 0.05

@@ -8,8 +8,9 @@ import pytest
 
 from roverbed.cli import main
 from roverbed.runlog import RunLogWriter, read_log
+from roverbed.sim.scenario import SCENARIOS_DIR
 
-SCENARIOS = Path(__file__).parents[2] / "scenarios"
+SCENARIOS = SCENARIOS_DIR
 
 
 def _run(tmp_path, name, duration="20"):

@@ -2,7 +2,6 @@
 
 import json
 import math
-from pathlib import Path
 
 import msgspec
 import numpy as np
@@ -12,8 +11,9 @@ from scipy.special import lambertw
 from roverbed.analysis.metrics import extract_track, run_metrics
 from roverbed.runlog import read_log
 from roverbed.sim import Scenario, scenario_from_dict, simulate
+from roverbed.sim.scenario import SCENARIOS_DIR
 
-SCENARIOS = Path(__file__).parents[2] / "scenarios"
+SCENARIOS = SCENARIOS_DIR
 QUIET = {"model": "plain", "disturbance": False}
 
 

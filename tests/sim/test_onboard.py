@@ -68,7 +68,7 @@ def test_config_validation():
     with pytest.raises(ValueError, match="`mode` must be one of"):
         OnboardConfig(mode="kalman")
     with pytest.raises(ValueError, match="`accel_psd`"):
-        OnboardConfig(accel_psd=-1.0)
+        OnboardConfig(mode="timestamped", accel_psd=-1.0)
 
 
 @pytest.mark.parametrize("mode", ["thesis", "timestamped"])

@@ -1,11 +1,11 @@
 """`roverbed run` in-process: files written, one-line errors with exit code 2."""
 
 import json
-from pathlib import Path
 
 from roverbed.cli import main
+from roverbed.sim.scenario import SCENARIOS_DIR
 
-SCENARIOS = Path(__file__).parents[2] / "scenarios"
+SCENARIOS = SCENARIOS_DIR
 
 
 def test_run_writes_log_metrics_and_figures(tmp_path, capsys):

@@ -1,13 +1,13 @@
 """Scenario files: every shipped scenario loads; errors name the field."""
 
-from pathlib import Path
 
 import pytest
 
 from roverbed._validate import InputError
 from roverbed.sim import Scenario, scenario_from_dict
+from roverbed.sim.scenario import SCENARIOS_DIR
 
-SCENARIOS = sorted((Path(__file__).parents[2] / "scenarios").glob("*.toml"))
+SCENARIOS = sorted((SCENARIOS_DIR).glob("*.toml"))
 
 BASE = {"rover": [{"start": [4.0, 3.0, 30.0], "waypoints": [[8.0, 3.0]]}]}
 

@@ -189,10 +189,6 @@ def step_control(o: Output, seed: int) -> StepResult:
                       {"control": {"circle_test": c, "root_locus": rl, "step": st, "width": w}})
 
 
-SCENARIOS_DIR = Path(__file__).resolve().parents[3] / "scenarios"
-"""The shipped scenarios (the repository's scenarios/ folder, beside src/)."""
-
-
 def _simulate_one(path: str, log_path: str, seed: int) -> str:
     from ..sim import Scenario, simulate
 
@@ -203,10 +199,9 @@ def _simulate_one(path: str, log_path: str, seed: int) -> str:
 def step_rovers(o: Output, seed: int) -> StepResult:
     """The rover experiments (chapter 3 and 2.3.2) in both configurations, each recorded as a run log;
     their metrics and figures are computed from the logs. Runs go to two worker processes."""
+    from ..sim.scenario import SCENARIOS_DIR
     from .report import ROVER_EXPERIMENTS, report_from_logs
 
-    if not SCENARIOS_DIR.is_dir():
-        raise RuntimeError(f"the shipped scenarios are not at {SCENARIOS_DIR}; run the demo from a checkout")
     logs_dir = o.dir / "logs"
     logs_dir.mkdir(parents=True, exist_ok=True)
     jobs = [(str(SCENARIOS_DIR / f"{exp}_{conf}.toml"), str(logs_dir / f"{exp}_{conf}.mcap"), seed)

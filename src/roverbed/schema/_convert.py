@@ -65,8 +65,8 @@ def unwrap(info: Any) -> tuple[Any, str, str, bool]:
     doc, unit, optional = "", "", False
     while True:
         if isinstance(info, mi.Metadata):
-            doc = doc or (info.extra_json_schema or {}).get("description", "")
-            unit = unit or (info.extra or {}).get("unit", "")
+            doc = doc or (info.extra_json_schema or {}).get("description") or ""
+            unit = unit or (info.extra or {}).get("unit") or ""
             info = info.type
         elif isinstance(info, mi.UnionType):
             optional = optional or any(isinstance(t, mi.NoneType) for t in info.types)

@@ -16,7 +16,7 @@ from typing import Annotated, Literal
 from ..control import ControllerConfig
 from ..control.heading import THESIS_KP, THESIS_KV
 from ..estimation import steady_state_gains
-from ..igps.receiver import MAX_RATE_HZ, MIN_RATE_HZ
+from ..igps.receiver import MAX_RATE_HZ, MIN_RATE_HZ, ReceiverConfig
 from ..onboard import OnboardConfig
 from ..units import DEG
 from ..vehicles import P3AT, SkidSteer
@@ -27,14 +27,25 @@ __all__ = ["SensorSpec", "EstimatorSpec", "ControllerSpec", "VehicleSpec", "Rove
 
 MAX_WAYPOINTS = 10_000
 MAX_ROVERS = 100_000
-_ONBOARD = {f.name: f.default for f in dataclasses.fields(OnboardConfig) if f.default is not dataclasses.MISSING}
+
+
+def _defaults(cls) -> dict:
+    """The defaults a library dataclass declares: where those settings live."""
+    return {f.name: f.default for f in dataclasses.fields(cls) if f.default is not dataclasses.MISSING}
+
+
+_ONBOARD = _defaults(OnboardConfig)
+_CONTROLLER = _defaults(ControllerConfig)
+_RECEIVER = _defaults(ReceiverConfig)
 
 
 class SensorSpec(Spec):
     """The receivers: one iGPS receiver per rover."""
 
-    rate_hz: Annotated[float, field("receiver sample rate", unit="Hz", ge=MIN_RATE_HZ, le=MAX_RATE_HZ)] = 20.0
-    noise_scale: Annotated[float, field("scales the error budget (0: noiseless angles)", ge=0.0)] = 1.0
+    rate_hz: Annotated[float, field("receiver sample rate", unit="Hz", ge=MIN_RATE_HZ, le=MAX_RATE_HZ)] \
+        = _RECEIVER["rate_hz"]
+    noise_scale: Annotated[float, field("scales the error budget (0: noiseless angles)", ge=0.0)] \
+        = _RECEIVER["noise_scale"]
     static_errors: Annotated[bool, field("draw the room's static (calibration) errors")] = True
     height_m: Annotated[float, field("receiver height above the floor", unit="m", ge=0.0, le=10.0)] = 0.4
 
@@ -68,7 +79,7 @@ class ControllerSpec(Spec):
     placement for ``design_width_m`` (discrete, at the loop's period)."""
 
     law: Annotated[Literal["ground_track", "proportional"], field("guidance law (eq. 2.32 or eq. 2.24)")] \
-        = "ground_track"
+        = _CONTROLLER["law"]
     speed_mps: Annotated[float, field("commanded speed V", unit="m/s", gt=0.0, le=P3AT.max_wheel_speed_mps)] \
         = P3AT.nominal_speed_mps
     kv: Annotated[float, field(f"heading gain K_v (default {THESIS_KV:g}, the thesis's)", gt=0.0)] | None = None
@@ -77,9 +88,10 @@ class ControllerSpec(Spec):
                                                   gt=0.0, le=5.0)] | None = None
     design_poles: Annotated[tuple[float, float],
                             field("closed-loop poles of the design (default -1, -1)", unit="rad/s")] | None = None
-    max_intercept_deg: Annotated[float, field("bound on |θ_d − θ_ref|", unit="deg", gt=0.0, le=90.0)] = 45.0
+    max_intercept_deg: Annotated[float, field("bound on |θ_d − θ_ref|", unit="deg", gt=0.0, le=90.0)] \
+        = round(math.degrees(_CONTROLLER["max_intercept_rad"]), 9)
     acceptance_radius_m: Annotated[float, field("switch to the next waypoint within this distance", unit="m",
-                                                ge=0.0)] = 0.1
+                                                ge=0.0)] = _CONTROLLER["acceptance_radius_m"]
     max_differential_mps: Annotated[float, field("limit on |ΔV| (default: only the wheel limit)",
                                                         unit="m/s", gt=0.0)] | None = None
 

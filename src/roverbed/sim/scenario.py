@@ -33,6 +33,7 @@ expected a number``), with "did you mean" for mistyped keys.
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
+from importlib import resources
 from pathlib import Path
 from typing import Any
 
@@ -49,7 +50,7 @@ from ..schema.mission import (ControllerSpec, EstimatorSpec, MissionSpec, Onboar
                               VehicleSpec, onboard_config)
 
 __all__ = ["Scenario", "SensorSpec", "EstimatorSpec", "ControllerSpec", "VehicleSpec", "RoverSpec",
-           "scenario_from_dict", "load_scenario"]
+           "scenario_from_dict", "load_scenario", "shipped_scenario_names", "SCENARIOS_DIR"]
 
 
 @dataclass(frozen=True)
@@ -113,8 +114,21 @@ def scenario_from_dict(data: dict[str, Any], source: str = "scenario", base: Pat
                     text=tomli_w.dumps(data))
 
 
+SCENARIOS_DIR = Path(str(resources.files("roverbed.data.scenarios")))
+"""The shipped scenarios (package data; ``scenarios/`` in a checkout links to them)."""
+
+
+def shipped_scenario_names() -> tuple[str, ...]:
+    """The names of the shipped scenarios (``line30_thesis``, ...)."""
+    return tuple(sorted(p.stem for p in SCENARIOS_DIR.glob("*.toml")))
+
+
 def load_scenario(path: str | Path) -> Scenario:
-    """Read and validate a scenario TOML file (errors name the file and the field)."""
+    """Read and validate a scenario TOML file, or a shipped scenario by its name (errors name the
+    file and the field)."""
     path = Path(path)
+    if not path.exists() and path.suffix in ("", ".toml") and path.parent == Path(".") \
+            and path.stem in shipped_scenario_names():
+        path = SCENARIOS_DIR / f"{path.stem}.toml"
     data, text = read_toml(path, "scenario")
     return replace(scenario_from_dict(data, path.name, path.parent), text=text)
