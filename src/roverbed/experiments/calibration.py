@@ -16,12 +16,12 @@ from pathlib import Path
 
 import numpy as np
 from scipy.spatial.transform import Rotation
-from scipy.stats import chi2 as _chi2
 
 from .._output import Output, format_table
 from .._validate import InputError, read_text
 from ..igps import calibration as cal
 from ..igps.calibration_io import format_observations, parse_observations, parse_survey
+from ..igps.calibration import verdict
 from ..igps.room import Room, default_room, load_room, room_to_toml
 from ..units import ARCSEC
 
@@ -79,80 +79,6 @@ class _Progress:
     def close(self) -> None:
         self._flush_line()
         self.stage = None
-
-
-def verdict(res: cal.CalibrationResult, tx: np.ndarray, pt: np.ndarray, labels, sigma_stated: float) -> dict:
-    """What a person should do about the result: {"status": "good" | "check", "messages": [...]}."""
-    ids = res.room.ids
-    M = len(ids)
-    checks, notes = [], []
-    # inconsistent observations, by point
-    for p in np.unique(pt[res.outlier]):
-        sel = res.outlier & (pt == p)
-        worst = float(np.nanmax(res.normalized[sel]))
-        by = ", ".join(str(ids[t]) for t in np.unique(tx[sel]))
-        dropped = " (the point is no longer used)" if not np.any(~res.outlier & (pt == p) & res.used_points[pt]) or \
-            np.sum(~res.outlier & (pt == p)) < 2 else ""
-        checks.append(f"point {labels[p]}: its angles from transmitter(s) {by} disagree with the rest by up to "
-                      f"{worst:.0f}σ and were left out{dropped} — check for reflections (multipath) or a receiver "
-                      "moved during the measurement")
-    gate = float(_chi2.isf(1e-4, 2))
-    kept = ~res.outlier & (res.normalized**2 > gate)
-    for p in np.unique(pt[kept]):
-        sel = kept & (pt == p)
-        checks.append(f"point {labels[p]}: its angles from transmitter(s) "
-                      f"{', '.join(str(ids[t]) for t in np.unique(tx[sel]))} disagree with the rest by up to "
-                      f"{float(np.max(res.normalized[sel])):.0f}σ but were kept (a transmitter or the scale bar "
-                      "needs them) — check them, or measure more points")
-    lonely = np.flatnonzero(~res.used_points[: len(labels)] & (np.bincount(pt, minlength=len(labels)) > 0))
-    if lonely.size:
-        notes.append(f"{lonely.size} point(s) seen by a single transmitter, or along one line, carry no information "
-                     "and were not used "
-                     f"({', '.join(labels[p] for p in lonely[:5])}{' …' if lonely.size > 5 else ''})")
-    # per-transmitter residuals
-    rms = res.transmitter_rms(tx)
-    ok = ~res.outlier & np.all(np.isfinite(res.residuals), 1)
-    n = np.bincount(tx[ok], minlength=M) * 2
-    for i in range(M):
-        if n[i] and rms[i] > 1.5 * res.sigma and rms[i]**2 * n[i] / res.sigma**2 > _chi2.isf(1e-3, n[i]):
-            others = np.delete(rms, i)
-            checks.append(f"transmitter {ids[i]}: residuals {rms[i] / ARCSEC:.3g} arcsec RMS against "
-                          f"{np.median(others) / ARCSEC:.3g} for the others — check its fan parameters and spin rate "
-                          "in the template, and that it did not move during the calibration")
-    if res.dof >= 10 and res.sigma_estimated > 1.5 * sigma_stated:
-        checks.append(f"the residuals say the angle noise is {res.sigma_estimated / ARCSEC:.3g} arcsec, more than the "
-                      f"stated {sigma_stated / ARCSEC:.3g}; the uncertainties use the larger value")
-    elif res.dof >= 10 and res.sigma_estimated < 0.5 * sigma_stated:
-        notes.append(f"the residuals say the angle noise is {res.sigma_estimated / ARCSEC:.3g} arcsec, less than the "
-                     f"stated {sigma_stated / ARCSEC:.3g}; the uncertainties are pessimistic")
-    elif res.dof < 10:
-        notes.append(f"only {res.dof} redundant equations: the residuals cannot check the noise or find bad rays "
-                     "well; more points make the calibration checkable")
-    pstd = np.sqrt(np.trace(res.position_cov, axis1=1, axis2=2))
-    if np.sum(pstd > 0) > 1:
-        i = int(np.argmax(pstd))
-        if pstd[i] > 3.0 * np.median(pstd[pstd > 0]) and pstd[i] > 1e-3:
-            checks.append(f"transmitter {ids[i]} is poorly determined (±{pstd[i] * 1e3:.3g} mm): add points it sees, "
-                          "spread in height and across the room")
-    if res.bar is not None and math.isfinite(res.bar_remeasured):
-        tol = max(5.0 * res.scale_std_ppm, 1.0) * 1e-6 * res.bar_length
-        if abs(res.bar_remeasured - res.bar_length) > tol:
-            checks.append(f"the scale bar re-measured with the solved room is {res.bar_remeasured:.6f} m, not "
-                          f"{res.bar_length:.6f} m — check the bar's angles")
-    elif res.bar is not None:
-        checks.append("the solved room could not re-measure the scale bar (a bar point has no fix)")
-    if res.frame == "survey" and res.survey_rms > 3.0 * float(np.nanmedian(res.point_std)) + 1e-3:
-        checks.append(f"the surveyed points disagree with the solution by {res.survey_rms * 1e3:.3g} mm RMS — check "
-                      "their coordinates (and the scale bar, if given)")
-    if not res.converged:
-        checks.append("the solver stopped before converging: the geometry is weak (few points, or points seen from "
-                      "far off); add points and solve again before trusting this room")
-    if not checks:
-        worst = int(np.argmax(pstd))
-        notes.insert(0, f"good: every observation agrees with the rest within the noise "
-                        f"({res.sigma / ARCSEC:.3g} arcsec); transmitter positions known to ±{pstd[worst] * 1e3:.3g} mm "
-                        f"or better (worst: transmitter {ids[worst]})")
-    return {"status": "check" if checks else "good", "messages": checks + notes}
 
 
 def compare_with_truth(res: cal.CalibrationResult, truth: Room) -> dict:
