@@ -6,6 +6,7 @@ import pytest
 
 from roverbed._validate import InputError
 from roverbed.igps import default_room, solve_fixes, sweep_angles
+from roverbed.igps.calibration_io import parse_observations
 from roverbed.igps.measurements import format_fixes, read_measurements, write_measurements
 
 ROOM = default_room()
@@ -80,3 +81,41 @@ def test_errors_name_the_problem(tmp_path, text, match):
 def test_missing_file(tmp_path):
     with pytest.raises(InputError, match="no such measurements file"):
         read_measurements(tmp_path / "nope.csv", ROOM)
+
+
+# Azimuth convention (roverbed.igps.measurements): counter-clockwise about the transmitter's spin axis
+# from its x axis, one turn written as [0, 360) or as (-180, 180]; accepted range [-180, 360).
+
+def _point_at(room, i, az_deg, el_deg, rho=5.0):
+    """The world point at distance rho from transmitter i in the direction (az, el) of its own frame."""
+    az, el = np.radians(az_deg), np.radians(el_deg)
+    local = np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
+    return room.positions[i] + rho * room.matrices[i] @ local
+
+
+def _read_both(tmp_path, az, el):
+    """Transmitter 1's sweep angles (2,) from one (azimuth, elevation) row, by the measurements reader and
+    by the calibration observations reader."""
+    m = read_measurements(_write(tmp_path, HEAD + f"0,r,1,{az!r},{el!r}\n"), ROOM).sweep[0, 0]
+    tx, c = parse_observations(f"point,transmitter,azimuth_deg,elevation_deg\np,1,{az!r},{el!r}\n").sweep(ROOM)
+    assert tx.tolist() == [0]
+    return m, c[0]
+
+
+@pytest.mark.parametrize("az, same_as", [(359.999, -0.001), (-180.0, 180.0), (0.0, 0.0)])
+def test_azimuths_at_the_range_ends_give_the_sweep_angles_of_that_direction(tmp_path, az, same_as):
+    truth = sweep_angles(ROOM, _point_at(ROOM, 0, az, -10.0)[None])[0, 0]
+    assert np.all(np.isfinite(truth))
+    # the same direction written the other way round the turn
+    np.testing.assert_allclose(truth, sweep_angles(ROOM, _point_at(ROOM, 0, same_as, -10.0)[None])[0, 0], atol=1e-9)
+    for written in (az, same_as):
+        for got in _read_both(tmp_path, written, -10.0):
+            np.testing.assert_allclose(np.angle(np.exp(1j * (got - truth))), 0.0, atol=1e-9)
+
+
+@pytest.mark.parametrize("az", [360.0, -180.001, 720.0])
+def test_azimuths_outside_one_turn_are_refused_by_both_readers(tmp_path, az):
+    with pytest.raises(InputError, match=r"m.csv:2: azimuth must be in \[-180, 360\) degrees \(column azimuth_deg"):
+        read_measurements(_write(tmp_path, HEAD + f"0,r,1,{az!r},-10\n"), ROOM)
+    with pytest.raises(InputError, match=r"line 2: azimuth must be in \[-180, 360\) degrees \(column azimuth_deg"):
+        parse_observations(f"point,transmitter,azimuth_deg,elevation_deg\np,1,{az!r},-10\n").sweep(ROOM)

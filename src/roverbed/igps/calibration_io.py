@@ -17,7 +17,8 @@ An observation file is CSV with a header line; lines starting with ``#`` are com
   ``sweep1_deg, sweep2_deg`` (head angles at which fans 1 and 2 cross the receiver, degrees in
   [0, 360)), or ``sweep1_rad, sweep2_rad`` (radians in [0, 2π)), or ``t1_s, t2_s`` (strobe-to-pulse
   times, seconds in [0, 1/spin_hz); needs the spin rates), or ``azimuth_deg, elevation_deg`` (the
-  receiver's direction in the transmitter frame).
+  receiver's direction in the transmitter frame; azimuth in [−180, 360)). These are the measured
+  pairs of :mod:`roverbed.igps.measurements`, read and checked there, with its conventions.
 * ``role`` (optional): ``bar`` marks the two ends of the scale bar (exactly two points); empty
   otherwise. A point's role is given on any of its rows and must not contradict itself.
 
@@ -26,7 +27,6 @@ A survey file (known coordinates of some points, metres) is CSV too: ``point,x_m
 
 from __future__ import annotations
 
-import csv
 import io
 import math
 from dataclasses import dataclass
@@ -34,17 +34,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from .._validate import InputError, did_you_mean
-from .geometry import sweep_from_azel, sweep_from_timings
+from .measurements import MEASUREMENT_KINDS, Where, csv_lines, measured_sweep, parse_id, parse_number
 from .room import Room
 
 __all__ = ["ObservationTable", "parse_observations", "format_observations", "parse_survey", "MEASUREMENT_KINDS"]
 
-MEASUREMENT_KINDS = {
-    "sweep_deg": ("sweep1_deg", "sweep2_deg"),
-    "sweep_rad": ("sweep1_rad", "sweep2_rad"),
-    "timings": ("t1_s", "t2_s"),
-    "azel": ("azimuth_deg", "elevation_deg"),
-}
 _COLUMNS = {"point", "transmitter", "role"} | {c for pair in MEASUREMENT_KINDS.values() for c in pair}
 
 
@@ -54,7 +48,8 @@ class ObservationTable:
 
     labels (P,) point labels in order of first appearance; point (K,) index into labels;
     transmitter_id (K,) int; kind: a key of MEASUREMENT_KINDS; values (K, 2) as written (degrees,
-    radians or seconds); line (K,) line numbers; bar: the scale bar's two point indices or None.
+    radians or seconds); line (K,) line numbers; bar: the scale bar's two point indices or None;
+    source: the file's name, for errors.
     """
 
     labels: tuple[str, ...]
@@ -64,111 +59,63 @@ class ObservationTable:
     values: np.ndarray
     line: np.ndarray
     bar: tuple[int, int] | None
+    source: str = "observations"
 
     def sweep(self, fans: Room) -> tuple[np.ndarray, np.ndarray]:
         """Transmitter indices into ``fans`` (K,) and sweep angles (K, 2) rad; errors name the line."""
+        where = Where(self.source, compact=False)
         ids = {int(t): i for i, t in enumerate(fans.ids)}
         tx = np.array([ids.get(int(t), -1) for t in self.transmitter_id], dtype=np.int64)
         if np.any(tx < 0):
             k = int(np.flatnonzero(tx < 0)[0])
-            raise InputError(f"line {self.line[k]}: transmitter {self.transmitter_id[k]} is not in the room "
+            raise InputError(f"{where.line(self.line[k])}: transmitter {self.transmitter_id[k]} is not in the room "
                              f"'{fans.name}' (it has {', '.join(str(i) for i in fans.ids)})")
-        v = self.values
-        K = v.shape[0]
-
-        def bad_range(mask, what):
-            if mask.any():
-                k = int(np.flatnonzero(mask)[0])
-                raise InputError(f"line {self.line[k]}: {what} (got {v[k, 0]:.9g}, {v[k, 1]:.9g})")
-
-        if self.kind == "sweep_deg":
-            bad_range(np.any((v < 0) | (v >= 360.0), 1), "sweep angles must be in [0, 360) degrees")
-            sw = np.radians(v)
-        elif self.kind == "sweep_rad":
-            bad_range(np.any((v < 0) | (v >= 2 * math.pi), 1), "sweep angles must be in [0, 2π) radians")
-            sw = v.copy()
-        elif self.kind == "timings":
-            period = 1.0 / fans.spin_hz[tx]
-            bad_range(np.any((v < 0) | (v >= period[:, None]), 1),
-                      "timings must be in [0, 1/spin_hz) seconds (one revolution of that transmitter)")
-            full = np.full((K, len(fans), 2), np.nan)
-            full[np.arange(K), tx] = v
-            sw = sweep_from_timings(fans, full)[np.arange(K), tx]
-        else:
-            bad_range((v[:, 0] < -180.0) | (v[:, 0] >= 360.0), "azimuth must be in [-180, 360) degrees")
-            bad_range(np.abs(v[:, 1]) > 90.0, "elevation must be in [-90, 90] degrees")
-            az = np.full((K, len(fans)), 0.0)
-            el = np.full((K, len(fans)), 0.0)
-            az[np.arange(K), tx] = np.radians(v[:, 0])
-            el[np.arange(K), tx] = np.radians(v[:, 1])
-            sw = sweep_from_azel(fans, az, el)[np.arange(K), tx]
-            bad_range(~np.all(np.isfinite(sw), 1), "this direction is outside the transmitter's fan coverage")
-        return tx, np.mod(sw, 2 * math.pi)
-
-
-def _rows(text: str, source: str):
-    lines = [(i + 1, ln) for i, ln in enumerate(text.splitlines()) if ln.strip() and not ln.lstrip().startswith("#")]
-    if not lines:
-        raise InputError(f"{source}: no header line")
-    reader = csv.reader(io.StringIO("\n".join(ln for _, ln in lines)))
-    rows = list(reader)
-    header = [h.strip() for h in rows[0]]
-    return header, [(lines[i][0], r) for i, r in enumerate(rows[1:], start=1)], lines[0][0]
+        return tx, measured_sweep(fans, tx, self.kind, self.values, self.line, where)
 
 
 def parse_observations(text: str, source: str = "observations") -> ObservationTable:
     """Parse observation CSV text (format above); errors name the file, line and column."""
-    header, rows, hline = _rows(text, source)
+    where = Where(source, compact=False)
+    hline, header, rows = csv_lines(text, where)
+    at = where.line(hline)
     for h in header:
         if h not in _COLUMNS:
-            raise InputError(f"{source}: line {hline}: unknown column '{h}'{did_you_mean(h, _COLUMNS)}")
+            raise InputError(f"{at}: unknown column '{h}'{did_you_mean(h, _COLUMNS)}")
     if len(set(header)) != len(header):
-        raise InputError(f"{source}: line {hline}: a column appears twice")
+        raise InputError(f"{at}: a column appears twice")
     for need in ("point", "transmitter"):
         if need not in header:
-            raise InputError(f"{source}: line {hline}: missing column '{need}'")
+            raise InputError(f"{at}: missing column '{need}'")
     kinds = [k for k, pair in MEASUREMENT_KINDS.items() if pair[0] in header or pair[1] in header]
     if len(kinds) != 1:
-        raise InputError(f"{source}: line {hline}: needs exactly one pair of measurement columns, one of "
+        raise InputError(f"{at}: needs exactly one pair of measurement columns, one of "
                          + "; ".join(", ".join(p) for p in MEASUREMENT_KINDS.values()))
     kind = kinds[0]
     c1, c2 = MEASUREMENT_KINDS[kind]
     for c in (c1, c2):
         if c not in header:
-            raise InputError(f"{source}: line {hline}: missing column '{c}' (to go with the other)")
+            raise InputError(f"{at}: missing column '{c}' (to go with the other)")
     col = {h: i for i, h in enumerate(header)}
     labels: dict[str, int] = {}
     roles: dict[int, tuple[str, int]] = {}
     pts, tids, vals, lines = [], [], [], []
     for ln, r in rows:
         if len(r) != len(header):
-            raise InputError(f"{source}: line {ln}: expected {len(header)} fields, got {len(r)}")
+            raise InputError(f"{where.line(ln)}: expected {len(header)} fields, got {len(r)}")
         label = r[col["point"]].strip()
         if not label:
-            raise InputError(f"{source}: line {ln}: empty point label")
-        try:
-            tid = int(r[col["transmitter"]])
-        except ValueError:
-            raise InputError(f"{source}: line {ln}: transmitter: expected an integer id, got "
-                             f"{r[col['transmitter']]!r}") from None
-        v = []
-        for c in (c1, c2):
-            try:
-                x = float(r[col[c]])
-            except ValueError:
-                raise InputError(f"{source}: line {ln}: {c}: expected a number, got {r[col[c]]!r}") from None
-            if not math.isfinite(x):
-                raise InputError(f"{source}: line {ln}: {c}: not a finite number ({r[col[c]].strip()})")
-            v.append(x)
+            raise InputError(f"{where.line(ln)}: empty point label")
+        tid = parse_id(r[col["transmitter"]], where.field(ln, "transmitter"))
+        v = [parse_number(r[col[c]], where.field(ln, c)) for c in (c1, c2)]
         k = labels.setdefault(label, len(labels))
         if "role" in col:
             role = r[col["role"]].strip().lower()
             if role not in ("", "bar"):
-                raise InputError(f"{source}: line {ln}: role: '{role}' is not 'bar' or empty")
+                raise InputError(f"{where.field(ln, 'role')}: '{role}' is not 'bar' or empty")
             if role:
                 prev = roles.setdefault(k, (role, ln))
                 if prev[0] != role:
-                    raise InputError(f"{source}: line {ln}: point '{label}' has role '{role}' here and "
+                    raise InputError(f"{where.line(ln)}: point '{label}' has role '{role}' here and "
                                      f"'{prev[0]}' on line {prev[1]}")
         pts.append(k)
         tids.append(tid)
@@ -182,14 +129,14 @@ def parse_observations(text: str, source: str = "observations") -> ObservationTa
     _, first, counts = np.unique(key, return_index=True, return_counts=True)
     if np.any(counts > 1):
         dup = np.flatnonzero(key == key[first[np.flatnonzero(counts > 1)[0]]])
-        raise InputError(f"{source}: line {lines[dup[1]]}: point '{list(labels)[point[dup[0]]]}' by transmitter "
+        raise InputError(f"{where.line(lines[dup[1]])}: point '{list(labels)[point[dup[0]]]}' by transmitter "
                          f"{tid_arr[dup[0]]} again (first on line {lines[dup[0]]}); average repeated samples first")
     bar_pts = sorted(k for k, (role, _) in roles.items() if role == "bar")
     if bar_pts and len(bar_pts) != 2:
         raise InputError(f"{source}: role 'bar' must mark exactly two points (the scale bar's ends), it marks "
                          f"{len(bar_pts)}")
     return ObservationTable(tuple(labels), point, tid_arr, kind, np.array(vals), np.array(lines),
-                            (bar_pts[0], bar_pts[1]) if bar_pts else None)
+                            (bar_pts[0], bar_pts[1]) if bar_pts else None, source)
 
 
 def format_observations(labels, point: np.ndarray, transmitter_id: np.ndarray, sweep: np.ndarray,
@@ -211,34 +158,26 @@ def format_observations(labels, point: np.ndarray, transmitter_id: np.ndarray, s
 
 def parse_survey(text: str, labels, source: str = "survey") -> tuple[np.ndarray, np.ndarray]:
     """Surveyed points: indices into ``labels`` (S,) and coordinates (S, 3), m."""
-    header, rows, hline = _rows(text, source)
+    where = Where(source, compact=False)
+    hline, header, rows = csv_lines(text, where)
     want = ["point", "x_m", "y_m", "z_m"]
     if sorted(header) != sorted(want):
-        raise InputError(f"{source}: line {hline}: expected the columns {', '.join(want)}, got {', '.join(header)}")
+        raise InputError(f"{where.line(hline)}: expected the columns {', '.join(want)}, got {', '.join(header)}")
     col = {h: i for i, h in enumerate(header)}
     index = {lab: i for i, lab in enumerate(labels)}
     idx, xyz, seen = [], [], set()
     for ln, r in rows:
         if len(r) != len(header):
-            raise InputError(f"{source}: line {ln}: expected {len(header)} fields, got {len(r)}")
+            raise InputError(f"{where.line(ln)}: expected {len(header)} fields, got {len(r)}")
         label = r[col["point"]].strip()
         if label not in index:
-            raise InputError(f"{source}: line {ln}: point '{label}' is not in the observations"
+            raise InputError(f"{where.line(ln)}: point '{label}' is not in the observations"
                              f"{did_you_mean(label, index)}")
         if label in seen:
-            raise InputError(f"{source}: line {ln}: point '{label}' is surveyed twice")
+            raise InputError(f"{where.line(ln)}: point '{label}' is surveyed twice")
         seen.add(label)
-        v = []
-        for c in ("x_m", "y_m", "z_m"):
-            try:
-                x = float(r[col[c]])
-            except ValueError:
-                raise InputError(f"{source}: line {ln}: {c}: expected a number, got {r[col[c]]!r}") from None
-            if not math.isfinite(x):
-                raise InputError(f"{source}: line {ln}: {c}: not a finite number")
-            v.append(x)
         idx.append(index[label])
-        xyz.append(v)
+        xyz.append([parse_number(r[col[c]], where.field(ln, c)) for c in ("x_m", "y_m", "z_m")])
     if len(idx) < 3:
         raise InputError(f"{source}: needs at least 3 surveyed points to fix a frame, has {len(idx)}")
     return np.array(idx, dtype=np.int64), np.array(xyz)
