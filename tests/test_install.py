@@ -1,0 +1,36 @@
+"""The package as a user installs it: a wheel, outside the checkout, runs the demo."""
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).parents[1]
+
+
+def _run(args, **kw):
+    return subprocess.run(args, capture_output=True, text=True, timeout=600, **kw)
+
+
+def test_demo_runs_from_an_installed_wheel(tmp_path):
+    built = _run([sys.executable, "-m", "pip", "wheel", "--no-deps", "-q",
+                  "-w", str(tmp_path / "dist"), str(ROOT)])
+    assert built.returncode == 0, built.stderr
+    wheel = next((tmp_path / "dist").glob("roverbed-*.whl"))
+    site = tmp_path / "site"
+    inst = _run([sys.executable, "-m", "pip", "install", "--no-deps", "-q", "--target", str(site), str(wheel)])
+    assert inst.returncode == 0, inst.stderr
+    work = tmp_path / "elsewhere"
+    work.mkdir()
+    env = {**os.environ, "PYTHONPATH": str(site)}
+    where = _run([sys.executable, "-c", "import roverbed; print(roverbed.__file__)"], cwd=work, env=env)
+    assert Path(where.stdout.strip()).is_relative_to(site), where.stdout   # the wheel, not the checkout
+    shipped = _run([sys.executable, "-c", "from roverbed.sim.scenario import shipped_scenario_names as n; "
+                    "from roverbed.igps.room import shipped_room_names as r; print(len(n()), ' '.join(r()))"],
+                   cwd=work, env=env)
+    assert shipped.stdout.split() == [str(len(list((ROOT / "src/roverbed/data/scenarios").glob("*.toml")))),
+                                      "four", "thesis"], shipped.stderr
+    demo = _run([sys.executable, "-m", "roverbed.cli", "demo", "--out", str(work / "out")], cwd=work, env=env)
+    assert demo.returncode == 0, demo.stderr[-2000:]
+    assert (work / "out" / "report.html").stat().st_size > 10_000
+    assert len(list((work / "out" / "logs").glob("*.mcap"))) == 14   # seven rover experiments, two configurations
