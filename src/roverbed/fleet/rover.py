@@ -19,19 +19,19 @@ plan it holds and its boot name, so a rover restarted is told its plan again.
 
 from __future__ import annotations
 
-import dataclasses
 import logging
 import math
 import threading
 import time
 import uuid
 from collections.abc import Sequence
-from dataclasses import dataclass, replace
+from dataclasses import replace
 
-import msgspec
 import numpy as np
 
+from .loop import LoopStats, run_periodic
 from .messages import Command, Heartbeat, MessageError, Plan, RoverState, key, rover_id_from_key
+from .mission import onboard_from_plan, warm_up
 from .safety import SafetyConfig, may_resume, safety_check
 
 __all__ = ["RoverAgent", "LoopStats", "onboard_from_plan", "warm_up"]
@@ -40,93 +40,6 @@ log = logging.getLogger(__name__)
 
 IDLE_PERIOD_S = 0.05
 HEARTBEAT_PERIOD_S = 0.5
-
-
-@dataclass
-class LoopStats:
-    """Loop timing: steps run, deadlines missed (a step that ended after the next one was due),
-    the longest step (s)."""
-
-    steps: int = 0
-    late: int = 0
-    max_step_s: float = 0.0
-
-    def as_dict(self) -> dict:
-        return {"steps": self.steps, "late": self.late, "max_step_s": self.max_step_s}
-
-
-def run_periodic(step, period_s: float, stop: threading.Event, duration_s: float | None, stats: LoopStats) -> None:
-    """Call ``step()`` every ``period_s`` until ``stop`` is set (or ``duration_s`` passed), counting
-    late steps in ``stats``. A late loop does not catch up: the next step is due one period from now."""
-    t_end = math.inf if duration_s is None else time.monotonic() + duration_s
-    next_t = time.monotonic()
-    while not stop.is_set() and time.monotonic() < t_end:
-        t0 = time.monotonic()
-        step()
-        stats.steps += 1
-        stats.max_step_s = max(stats.max_step_s, time.monotonic() - t0)
-        next_t += period_s
-        now = time.monotonic()
-        if now > next_t:
-            stats.late += 1
-            next_t = now
-        stop.wait(max(0.0, next_t - now))
-
-
-def onboard_from_plan(plan: Plan):
-    """The onboard configuration, waypoints, start pose and loop period a Plan message describes
-    (the plan's speed, when given, replaces the controller's). Returns (OnboardConfig, waypoints
-    (K, 2), start (3,), loop period s). MessageError if the settings do not make a controller."""
-    from ..schema.mission import onboard_config
-
-    wp = np.asarray(plan.waypoints)[plan.first_waypoint:]
-    spec = plan.onboard
-    if plan.speed > 0:
-        spec = msgspec.structs.replace(spec, controller=msgspec.structs.replace(spec.controller, speed_mps=plan.speed))
-    try:
-        cfg = onboard_config(spec)
-    except ValueError as e:
-        raise MessageError(f"plan settings: {e}") from None
-    return cfg, wp, np.asarray(plan.start, dtype=float), spec.loop_period_s
-
-
-def warm_up() -> None:
-    """Compile the onboard software's kernels now (a first loop step must not take seconds)."""
-    from ..control import Plan as ControlPlan
-    from ..onboard import OnboardConfig, onboard_new, onboard_receive, onboard_tick
-
-    for mode in ("timestamped", "thesis"):
-        cfg = OnboardConfig(mode=mode)
-        plan = ControlPlan.from_lists([[[1.0, 0.0]]])
-        ob = onboard_new(cfg, plan, np.zeros((1, 3)))
-        for t in (0.05, 0.1, 0.3, 0.5):
-            ob = onboard_receive(cfg, ob, np.array([t]), np.array([[0.01 * t, 0.0, 0.4]]),
-                                 np.eye(3)[None] * 1e-6, np.array([True]))
-            ob, _ = onboard_tick(cfg, plan, ob, t + 0.01)
-
-
-def _set_row(batch, i: int, one):
-    """``batch`` (a dataclass of arrays with a leading rover axis, nested) with row i from ``one``
-    (the same structure, one row)."""
-    if batch is None:
-        return None
-    if isinstance(batch, np.ndarray):
-        out = batch.copy()
-        out[i] = one[0]
-        return out
-    return replace(batch, **{f.name: _set_row(getattr(batch, f.name), i, getattr(one, f.name))
-                             for f in dataclasses.fields(batch)})
-
-
-def _where(mask: np.ndarray, new, old):
-    """Rows of ``new`` where ``mask`` (R,), else of ``old`` (same nested structure)."""
-    if new is None:
-        return None
-    if isinstance(new, np.ndarray):
-        m = mask.reshape(mask.shape + (1,) * (new.ndim - 1))
-        return np.where(m, new, old)
-    return replace(new, **{f.name: _where(mask, getattr(new, f.name), getattr(old, f.name))
-                           for f in dataclasses.fields(new)})
 
 
 class RoverAgent:
@@ -194,7 +107,7 @@ class RoverAgent:
         cfg, wp, start, period = onboard_from_plan(plan)  # outside the lock: it validates a scenario
         cfg_key = (plan.onboard, plan.speed)  # the settings cfg was built from
         from ..control import Plan as ControlPlan
-        from ..onboard import onboard_new
+        from ..onboard import _put, onboard_new  # _put: rows of the batch's nested dataclasses of arrays
 
         with self._lock:
             others = self._has_plan.copy()
@@ -213,7 +126,7 @@ class RoverAgent:
                 self._ob = onboard_new(cfg, cplan, starts)
                 self._out = None
             else:
-                self._ob = _set_row(self._ob, i, onboard_new(cfg, ControlPlan.from_lists([wp]), start[None]))
+                self._ob = _put(self._ob, np.array([i]), onboard_new(cfg, ControlPlan.from_lists([wp]), start[None]))
             self._cfg, self._cfg_key, self._cplan, self._waypoints, self._period = cfg, cfg_key, cplan, waypoints, period
             self._plans[i] = plan
             self._has_plan[i] = True
@@ -254,7 +167,7 @@ class RoverAgent:
 
     def step(self, now: float | None = None) -> None:
         """One loop step of every rover at ``now`` (epoch s; default the clock)."""
-        from ..onboard import onboard_receive, onboard_tick
+        from ..onboard import _merge, onboard_receive, onboard_tick  # _merge: rows by mask, nested dataclasses
 
         now = self.clock() if now is None else now
         r = len(self.ids)
@@ -293,7 +206,7 @@ class RoverAgent:
                 ob, out = onboard_tick(self._cfg, self._cplan, self._ob, now - self._t_origin, self._has_plan)
                 running = np.array([m == "running" for m in self._modes])
                 # the estimate moves on for every rover with a plan; plan progress and command only when driving
-                self._ob = replace(ob, plan_state=_where(running, ob.plan_state, self._ob.plan_state),
+                self._ob = replace(ob, plan_state=_merge(running, ob.plan_state, self._ob.plan_state),
                                    command=np.where(running[:, None], ob.command, 0.0))
                 self._out = out
                 for i in np.flatnonzero(running):

@@ -23,7 +23,7 @@ from ..igps.fix import solve_fixes
 from ..igps.receiver import ReceiverConfig, SimulatedReceivers
 from ..igps.room import Room
 from .messages import MessageError, SensorSample, Truth, WheelCommand, key, rover_id_from_key
-from .rover import LoopStats, run_periodic
+from .loop import LoopStats, run_periodic
 
 __all__ = ["World", "WorldConfig"]
 

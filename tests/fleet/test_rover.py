@@ -1,0 +1,262 @@
+"""The rover agent in-process: its modes as the README's fleet section and fleet/safety.py describe them
+(a plan arms, a start time or a start command starts, stop holds until start, a lost fix stops and
+clears by itself, a silent base stops until start, an emergency stop is handled in the handler and
+latched until a new plan, a plan done finishes), on a fake bus, robot and positioning system."""
+
+import numpy as np
+
+from roverbed.drivers.base import Fix
+from roverbed.fleet.messages import Command, Heartbeat, Plan
+from roverbed.fleet.rover import RoverAgent
+from roverbed.fleet.safety import SafetyConfig
+from roverbed.schema.mission import EstimatorSpec, OnboardSpec
+
+T0 = 1_000.0
+DT = 0.05
+START = np.array([2.0, 2.0, 0.0])
+ONBOARD = OnboardSpec(estimator=EstimatorSpec(mode="timestamped"))
+
+
+class FakeBus:
+    fleet = "t"
+
+    def __init__(self):
+        self.sent = []
+        self.handlers = {}
+
+    def subscribe(self, key_expr, handler, *, expect=None):
+        self.handlers[key_expr] = handler
+
+    def publish(self, key_expr, message):
+        self.sent.append((key_expr, message))
+
+
+class FakeRobot:
+    def __init__(self):
+        self.calls = []  # ("stop",) or ("command", t, v, dv), in order
+
+    def command(self, t, v, dv):
+        self.calls.append(("command", t, v, dv))
+
+    def stop(self):
+        self.calls.append(("stop",))
+
+    def stops(self):
+        return sum(c[0] == "stop" for c in self.calls)
+
+    def commands(self):
+        return [c for c in self.calls if c[0] == "command"]
+
+
+class FakePositioning:
+    def __init__(self):
+        self.pending = []
+
+    def poll(self):
+        out, self.pending = self.pending, []
+        return out
+
+
+class Rig:
+    """One agent of rovers ``ids`` on a fake clock; each :meth:`steps` call advances the clock,
+    delivers a fix at ``at`` to each rover (unless ``fixes`` is False) and the base's heartbeat
+    (unless ``base`` is False), then runs the agent's loop step."""
+
+    def __init__(self, ids=(1,), safety=SafetyConfig(fix_timeout_s=0.5, link_timeout_s=2.0)):
+        self.now = T0
+        self.bus = FakeBus()
+        self.robots = [FakeRobot() for _ in ids]
+        self.pos = [FakePositioning() for _ in ids]
+        self.ids = list(ids)
+        self.agent = RoverAgent(self.bus, self.ids, self.robots, self.pos, safety, clock=lambda: self.now)
+        self.heartbeat()
+
+    def plan(self, rid=1, plan_id="p1", start_time=None, waypoints=((3.5, 2.0),)):
+        msg = Plan(rid, plan_id, np.array(waypoints, dtype=float), 0.25, start_time, START.copy(), 0, ONBOARD)
+        self.bus.handlers[f"roverbed/t/rover/{rid}/plan"](f"roverbed/t/rover/{rid}/plan", msg)
+
+    def command(self, action, rid=None):
+        k = "roverbed/t/command" if rid is None else f"roverbed/t/rover/{rid}/command"
+        self.bus.handlers[k](k, Command(action, self.now, rid, 1))
+
+    def heartbeat(self):
+        self.bus.handlers["roverbed/t/base/heartbeat"]("roverbed/t/base/heartbeat",
+                                                       Heartbeat("base", self.now, None, None, "b", 1))
+
+    def steps(self, n, *, fixes=True, base=True, at=(2.0, 2.0)):
+        for _ in range(n):
+            self.now += DT
+            if fixes:
+                for p in self.pos:
+                    p.pending.append(Fix(self.now - 0.01, np.array([at[0], at[1], 0.4]), np.eye(3) * 1e-6, True))
+            if base:
+                self.heartbeat()
+            self.agent.step(self.now)
+
+    def states(self, rid=1):
+        return [m for k, m in self.bus.sent if k == f"roverbed/t/rover/{rid}/state"]
+
+    def mode(self, rid=1):
+        return self.agent.modes()[self.ids.index(rid)]
+
+    def last(self, rid=1):
+        return self.states(rid)[-1]
+
+
+def running_rig(**kw):
+    rig = Rig(**kw)
+    rig.steps(3)
+    rig.plan()
+    rig.command("start")
+    rig.steps(4)
+    assert rig.mode() == "running"
+    return rig
+
+
+def test_a_rover_without_a_plan_is_idle_and_never_drives():
+    rig = Rig()
+    rig.steps(5)
+    rig.command("start")
+    rig.command("stop")
+    rig.steps(5)
+    assert rig.mode() == "idle"
+    assert {s.mode for s in rig.states()} == {"idle"}
+    assert rig.robots[0].commands() == []
+
+
+def test_a_plan_arms_and_its_start_time_starts_the_rover():
+    rig = Rig()
+    rig.plan(start_time=T0 + 0.5)
+    assert rig.mode() == "armed"
+    rig.steps(9)  # T0 + 0.45: not yet
+    assert rig.mode() == "armed" and rig.robots[0].commands() == []
+    rig.steps(2)
+    assert rig.mode() == "running"
+    assert rig.robots[0].commands() and rig.robots[0].commands()[0][2] > 0.0  # it drives forward
+
+
+def test_without_a_start_time_the_rover_waits_for_a_start_command():
+    rig = Rig()
+    rig.plan(start_time=None)
+    rig.steps(20)
+    assert rig.mode() == "armed" and rig.robots[0].commands() == []
+    rig.command("start")
+    assert rig.mode() == "running"
+    rig.steps(2)
+    assert rig.robots[0].commands()
+
+
+def test_stop_command_stops_the_wheels_in_the_handler_and_holds_until_start():
+    rig = running_rig()
+    stops = rig.robots[0].stops()
+    rig.command("stop")
+    assert rig.robots[0].stops() == stops + 1  # in the handler, before any loop step
+    assert rig.mode() == "stopped"
+    n = len(rig.robots[0].commands())
+    rig.steps(10)
+    assert rig.mode() == "stopped" and rig.last().reason == "stop command"
+    assert len(rig.robots[0].commands()) == n
+    rig.command("start")
+    rig.steps(1)
+    assert rig.mode() == "running" and rig.last().reason is None
+    assert len(rig.robots[0].commands()) == n + 1
+
+
+def test_a_stop_command_before_the_start_time_keeps_the_rover_stopped_after_it():
+    rig = Rig()
+    rig.plan(start_time=T0 + 0.2)
+    rig.command("stop")
+    rig.steps(10)
+    assert rig.mode() == "stopped" and rig.last().reason == "stop command"
+
+
+def test_emergency_stop_is_handled_in_the_handler_and_latched_until_a_new_plan():
+    rig = running_rig()
+    stops, sent = rig.robots[0].stops(), len(rig.states())
+    t_stop = rig.now
+    rig.command("estop")
+    assert rig.robots[0].stops() >= stops + 1  # the wheels, in the handler
+    st = rig.states()
+    assert len(st) == sent + 1 and st[-1].mode == "estopped"  # the state, in the handler
+    assert st[-1].reason == "emergency stop" and st[-1].estop_t == t_stop
+    n = len(rig.robots[0].commands())
+    for action in ("start", "stop", "estop"):  # nothing else undoes it, nor moves its time
+        rig.now += 0.3
+        rig.command(action)
+        rig.steps(3)
+        assert rig.mode() == "estopped"
+        assert rig.last().reason == "emergency stop" and rig.last().estop_t == t_stop
+    rig.plan(plan_id="p1")  # the plan already held: ignored
+    assert rig.mode() == "estopped"
+    assert len(rig.robots[0].commands()) == n
+    rig.plan(plan_id="p2")
+    rig.steps(1)
+    assert rig.mode() == "armed" and rig.last().reason is None and rig.last().estop_t is None
+    rig.command("start")
+    rig.steps(1)
+    assert rig.mode() == "running" and len(rig.robots[0].commands()) == n + 1
+
+
+def test_emergency_stop_of_an_idle_rover_latches_too():
+    rig = Rig()
+    rig.command("estop")
+    assert rig.mode() == "estopped" and rig.robots[0].stops() >= 1 and rig.last().estop_t == T0
+
+
+def test_a_lost_fix_stops_the_rover_and_a_fresh_one_drives_it_on():
+    rig = running_rig()
+    stops = rig.robots[0].stops()
+    rig.steps(10, fixes=False)  # 0.5 s after the last fix (0.01 s old when it came): lost
+    assert rig.mode() == "stopped" and rig.last().reason == "fix lost" and rig.last().health == "lost"
+    assert rig.robots[0].stops() == stops + 1
+    n = len(rig.robots[0].commands())
+    rig.steps(5, fixes=False)
+    assert len(rig.robots[0].commands()) == n
+    rig.steps(1)
+    assert rig.mode() == "running" and rig.last().reason is None and rig.last().health == "ok"
+    assert len(rig.robots[0].commands()) == n + 1
+
+
+def test_a_silent_base_stops_the_rover_until_a_start_command():
+    rig = running_rig()
+    rig.steps(41, base=False)  # 2.05 s without the base
+    assert rig.mode() == "stopped" and rig.last().reason == "link lost"
+    rig.steps(10)  # the base is back: the stop holds
+    assert rig.mode() == "stopped" and rig.last().reason == "link lost"
+    rig.command("start")
+    rig.steps(1)
+    assert rig.mode() == "running"
+
+
+def test_the_finish_policy_drives_on_without_the_base():
+    rig = running_rig(safety=SafetyConfig(fix_timeout_s=0.5, link_timeout_s=2.0, on_link_loss="finish"))
+    rig.steps(60, base=False)
+    assert rig.mode() == "running"
+
+
+def test_a_rover_past_its_last_waypoint_finishes_and_stops():
+    rig = running_rig()
+    stops = rig.robots[0].stops()
+    rig.steps(5, at=(3.6, 2.0))  # beyond the only waypoint (3.5, 2)
+    assert rig.mode() == "finished" and rig.last().reason is None
+    assert rig.robots[0].stops() == stops + 1
+    n = len(rig.robots[0].commands())
+    rig.command("start")
+    rig.steps(5)
+    assert rig.mode() == "finished" and len(rig.robots[0].commands()) == n
+
+
+def test_commands_reach_only_the_rover_they_name_and_the_broadcast_reaches_all():
+    rig = Rig(ids=(1, 2))
+    rig.plan(1)
+    rig.plan(2, waypoints=((3.5, 3.0),))
+    rig.command("start", 2)
+    assert rig.agent.modes() == ["armed", "running"]
+    rig.command("estop", 1)
+    assert rig.agent.modes() == ["estopped", "running"]
+    assert rig.robots[1].stops() == 0
+    rig.now += 0.1
+    rig.command("estop")
+    assert rig.agent.modes() == ["estopped", "estopped"]
+    assert rig.last(1).estop_t == T0 and rig.last(2).estop_t == T0 + 0.1
+    assert rig.robots[1].stops() >= 1
