@@ -1,6 +1,7 @@
 """A rover's mission as its onboard software runs it: the onboard configuration, waypoints, start
-pose and loop period a Plan message describes, and the warm-up that compiles the onboard kernels
-before a rover program's first loop step."""
+pose and loop period a Plan message describes; the fixes a rover program's positioning systems
+delivered, fed to its batch of rovers; and the warm-up that compiles the onboard kernels before the
+program's first loop step."""
 
 from __future__ import annotations
 
@@ -9,7 +10,7 @@ import numpy as np
 
 from .messages import MessageError, Plan
 
-__all__ = ["onboard_from_plan", "warm_up"]
+__all__ = ["onboard_from_plan", "receive_fixes", "warm_up"]
 
 
 def onboard_from_plan(plan: Plan):
@@ -27,6 +28,25 @@ def onboard_from_plan(plan: Plan):
     except ValueError as e:
         raise MessageError(f"plan settings: {e}") from None
     return cfg, wp, np.asarray(plan.start, dtype=float), spec.loop_period_s
+
+
+def receive_fixes(config, state, fixes, active: np.ndarray, t_origin: float):
+    """The onboard state ``state`` (OnboardConfig ``config``, R rovers) after the fixes ``fixes``
+    (R lists of :class:`roverbed.drivers.Fix`, each oldest first; times epoch s) of the rovers
+    ``active`` (R,) bool. One batched update per fix index: the j-th fix of every rover that has one;
+    time stamps enter as seconds since ``t_origin``. The rows never mix."""
+    from ..onboard import onboard_receive
+
+    for j in range(max((len(fl) for fl in fixes), default=0)):
+        have = np.array([len(fl) > j for fl in fixes]) & active
+        if not have.any():
+            continue
+        t = np.array([fl[j].t - t_origin if len(fl) > j else np.nan for fl in fixes])
+        pos = np.array([fl[j].position if len(fl) > j else np.full(3, np.nan) for fl in fixes])
+        cov = np.array([fl[j].covariance if len(fl) > j else np.eye(3) for fl in fixes])
+        ok = have & np.array([len(fl) > j and fl[j].ok for fl in fixes])
+        state = onboard_receive(config, state, t, pos, cov, ok)
+    return state
 
 
 def warm_up() -> None:

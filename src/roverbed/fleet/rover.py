@@ -15,6 +15,11 @@ Messages handled as they arrive, on the network's thread: a plan (a plan already
 so the base may repeat it), commands (start, stop, emergency stop — the wheels are stopped in the
 handler itself, not at the next loop step) and the base's heartbeat. A rover's heartbeat says which
 plan it holds and its boot name, so a rover restarted is told its plan again.
+
+The rover's mode (idle, armed, running, finished, stopped, estopped) changes only through the pure
+mode machine of :mod:`roverbed.fleet.modes`: the handlers and the loop step say which event
+happened and carry out the effects it returns. A plan becomes the onboard configuration in
+:mod:`roverbed.fleet.mission`; the fixed-rate loop is :mod:`roverbed.fleet.loop`.
 """
 
 from __future__ import annotations
@@ -31,8 +36,9 @@ import numpy as np
 
 from .loop import LoopStats, run_periodic
 from .messages import Command, Heartbeat, MessageError, Plan, RoverState, key, rover_id_from_key
-from .mission import onboard_from_plan, warm_up
-from .safety import SafetyConfig, may_resume, safety_check
+from .mission import onboard_from_plan, receive_fixes, warm_up
+from .modes import Effect, Event, first_effects, transition
+from .safety import SafetyConfig, fix_fresh, safety_check
 
 __all__ = ["RoverAgent", "LoopStats", "onboard_from_plan", "warm_up"]
 
@@ -115,7 +121,7 @@ class RoverAgent:
             if self._cfg is not None and cfg_key != self._cfg_key and others.any():
                 raise MessageError(f"plan for rover {plan.rover}: its onboard settings differ from those of the "
                                    "other rovers of this program")
-            self._last_base_t = self.clock()  # a plan is word from the base too
+            self._last_base_t = now = self.clock()  # a plan is word from the base too
             waypoints = list(self._waypoints)
             waypoints[i] = wp
             cplan = ControlPlan.from_lists(waypoints)
@@ -130,34 +136,38 @@ class RoverAgent:
             self._cfg, self._cfg_key, self._cplan, self._waypoints, self._period = cfg, cfg_key, cplan, waypoints, period
             self._plans[i] = plan
             self._has_plan[i] = True
-            self._modes[i], self._reasons[i], self._estop_t[i] = "armed", None, None
+            self._apply(i, Event.PLAN, now)  # no wheels to stop, nothing to publish at once
         log.info("rover %d: plan %s, %d waypoints from %d", plan.rover, plan.plan_id, len(plan.waypoints),
                  plan.first_waypoint)
 
     def _on_command(self, key_expr: str, cmd: Command) -> None:
         targets = range(len(self.ids)) if cmd.rover is None else (
             [self._index[cmd.rover]] if cmd.rover in self._index else [])
-        now = self.clock()
+        event, now = Event(cmd.action), self.clock()
+        publish = []
         for i in targets:
-            if cmd.action == "estop":
-                self.robots[i].stop()  # first, before anything else
-                with self._lock:
-                    if self._modes[i] != "estopped":
-                        self._modes[i], self._reasons[i], self._estop_t[i] = "estopped", "emergency stop", now
+            if Effect.STOP_WHEELS in first_effects(event):
+                self.robots[i].stop()  # first, before anything else (a loop step may hold the lock)
+            with self._lock:
+                effects = self._apply(i, event, now)
+            if Effect.STOP_WHEELS in effects:
                 self.robots[i].stop()
+            if event is Event.ESTOP:
                 log.warning("rover %d: emergency stop", self.ids[i])
-            elif cmd.action == "stop":
-                with self._lock:
-                    if self._modes[i] in ("running", "armed"):
-                        self._modes[i], self._reasons[i] = "stopped", "stop command"
-                self.robots[i].stop()
-            elif cmd.action == "start":
-                with self._lock:
-                    if self._plans[i] is not None and self._modes[i] in ("armed", "stopped"):
-                        self._modes[i], self._reasons[i] = "running", None
-        if cmd.action == "estop":
-            for i in targets:
-                self._publish_state(i, now)
+            if Effect.PUBLISH_STATE in effects:
+                publish.append(i)
+        for i in publish:
+            self._publish_state(i, now)
+
+    def _apply(self, i: int, event: Event, now: float, cause: str | None = None) -> Effect:
+        """Rover i's mode after ``event`` at ``now`` (:func:`roverbed.fleet.modes.transition`; the lock
+        held); returns the effects left to carry out: stopping the wheels, publishing the state."""
+        self._modes[i], self._reasons[i], effects = transition(self._modes[i], self._reasons[i], event, cause)
+        if Effect.RECORD_ESTOP_TIME in effects:
+            self._estop_t[i] = now
+        if Effect.CLEAR_ESTOP_TIME in effects:
+            self._estop_t[i] = None
+        return effects & (Effect.STOP_WHEELS | Effect.PUBLISH_STATE)
 
     def _on_base(self, key_expr: str, hb: Heartbeat) -> None:
         if hb.sender == "base":
@@ -167,7 +177,7 @@ class RoverAgent:
 
     def step(self, now: float | None = None) -> None:
         """One loop step of every rover at ``now`` (epoch s; default the clock)."""
-        from ..onboard import _merge, onboard_receive, onboard_tick  # _merge: rows by mask, nested dataclasses
+        from ..onboard import _merge, onboard_tick  # _merge: rows by mask, nested dataclasses
 
         now = self.clock() if now is None else now
         r = len(self.ids)
@@ -180,26 +190,19 @@ class RoverAgent:
                 if good:
                     self._last_fix_t[i] = max(self._last_fix_t[i], max(good))
             if self._ob is not None:
-                # one batched update per fix index: the j-th fix of every rover that has one
-                for j in range(max((len(fl) for fl in fixes), default=0)):
-                    have = np.array([len(fl) > j for fl in fixes]) & self._has_plan
-                    if not have.any():
-                        continue
-                    t = np.array([fl[j].t - self._t_origin if len(fl) > j else np.nan for fl in fixes])
-                    pos = np.array([fl[j].position if len(fl) > j else np.full(3, np.nan) for fl in fixes])
-                    cov = np.array([fl[j].covariance if len(fl) > j else np.eye(3) for fl in fixes])
-                    ok = have & np.array([len(fl) > j and fl[j].ok for fl in fixes])
-                    self._ob = onboard_receive(self._cfg, self._ob, t, pos, cov, ok)
+                self._ob = receive_fixes(self._cfg, self._ob, fixes, self._has_plan, self._t_origin)
             for i in range(r):
-                plan, mode = self._plans[i], self._modes[i]
-                if mode == "armed" and plan is not None and plan.start_time is not None and now >= plan.start_time:
-                    self._modes[i] = "running"
-                if may_resume(self.safety, self._modes[i], self._reasons[i], now, self._last_fix_t[i]):
-                    self._modes[i], self._reasons[i] = "running", None
-                    log.info("rover %d: fix back, driving on", self.ids[i])
+                plan = self._plans[i]
+                if plan is not None and plan.start_time is not None and now >= plan.start_time:
+                    stop_now[i] |= Effect.STOP_WHEELS in self._apply(i, Event.START_TIME, now)
+                if fix_fresh(self.safety, now, self._last_fix_t[i]):
+                    was = self._modes[i]
+                    stop_now[i] |= Effect.STOP_WHEELS in self._apply(i, Event.FIX_BACK, now)
+                    if self._modes[i] != was:
+                        log.info("rover %d: fix back, driving on", self.ids[i])
                 reason = safety_check(self.safety, self._modes[i], now, self._last_fix_t[i], self._last_base_t)
                 if reason is not None:
-                    self._modes[i], self._reasons[i], stop_now[i] = "stopped", reason, True
+                    stop_now[i] |= Effect.STOP_WHEELS in self._apply(i, Event.SAFETY_STOP, now, reason)
                     log.warning("rover %d stopped: %s (last fix %.3f s ago, base heard %.3f s ago)", self.ids[i],
                                 reason, now - self._last_fix_t[i], now - self._last_base_t)
             if self._ob is not None:
@@ -211,8 +214,7 @@ class RoverAgent:
                 self._out = out
                 for i in np.flatnonzero(running):
                     if out.done[i]:
-                        self._modes[i] = "finished"
-                        stop_now[i] = True
+                        stop_now[i] |= Effect.STOP_WHEELS in self._apply(i, Event.DONE, now)
                     elif out.ran[i]:
                         commands[i] = (float(out.command[i, 0]), float(out.command[i, 1]))
                         self.robots[i].command(now, *commands[i])
@@ -240,7 +242,7 @@ class RoverAgent:
                 heading = ct = hd = math.nan
                 target = 0 if self._ob is None else int(self._ob.plan_state.target[i])
             age = now - self._last_fix_t[i]
-            health = "ok" if age <= self.safety.fix_timeout_s else "lost"
+            health = "ok" if fix_fresh(self.safety, now, self._last_fix_t[i]) else "lost"
             first = plan.first_waypoint if plan else 0
             v, dv = command if command is not None else (0.0, 0.0)
             st = RoverState(self.ids[i], now, pos, vel, heading, self._modes[i], health,

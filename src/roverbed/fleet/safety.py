@@ -11,7 +11,7 @@ A running rover stops (mode "stopped", with the reason) when
 A rover stopped because its fix was lost drives on by itself once fixes are fresh again
 (:func:`may_resume`): the fix comes back when the rover leaves a transmitter's shadow, or when a
 late sample arrives. Any other stop holds until a start command; an emergency stop is latched
-until a new plan arrives.
+until a new plan arrives (the mode machine, :mod:`roverbed.fleet.modes`, holds those rules).
 Emergency stops and stop commands are handled where they arrive (the rover's command handler),
 not here: they must not wait for a loop.
 """
@@ -21,7 +21,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-__all__ = ["SafetyConfig", "safety_check", "may_resume", "LINK_POLICIES"]
+from .modes import FIX_LOST, LINK_LOST, Event, transition
+
+__all__ = ["SafetyConfig", "safety_check", "may_resume", "fix_fresh", "LINK_POLICIES"]
 
 LINK_POLICIES = ("stop", "finish")
 
@@ -45,6 +47,12 @@ class SafetyConfig:
             raise ValueError(f"`on_link_loss` must be one of {', '.join(LINK_POLICIES)}, got {self.on_link_loss!r}")
 
 
+def fix_fresh(config: SafetyConfig, now: float, last_fix_t: float) -> bool:
+    """True when the last usable fix, at ``last_fix_t`` (NaN or -inf: never), is at most
+    ``fix_timeout_s`` old at ``now`` (s)."""
+    return bool(now - last_fix_t <= config.fix_timeout_s)
+
+
 def safety_check(config: SafetyConfig, mode: str, now: float, last_fix_t: float, last_base_t: float
                  ) -> str | None:
     """The reason a rover in ``mode`` must stop at ``now`` (s), or None.
@@ -53,14 +61,14 @@ def safety_check(config: SafetyConfig, mode: str, now: float, last_fix_t: float,
     (NaN or -inf: never). Only a running rover is stopped; the fix rule comes first."""
     if mode != "running":
         return None
-    if not (now - last_fix_t <= config.fix_timeout_s):  # NaN (never had a fix) stops too
-        return "fix lost"
+    if not fix_fresh(config, now, last_fix_t):  # NaN (never had a fix) stops too
+        return FIX_LOST
     if config.on_link_loss == "stop" and not (now - last_base_t <= config.link_timeout_s):
-        return "link lost"
+        return LINK_LOST
     return None
 
 
 def may_resume(config: SafetyConfig, mode: str, reason: str | None, now: float, last_fix_t: float) -> bool:
     """True when a rover stopped for a lost fix has a fresh one again (its last usable fix at most
-    ``fix_timeout_s`` old at ``now``)."""
-    return mode == "stopped" and reason == "fix lost" and now - last_fix_t <= config.fix_timeout_s
+    ``fix_timeout_s`` old at ``now``): what the mode machine does with a fresh fix."""
+    return fix_fresh(config, now, last_fix_t) and transition(mode, reason, Event.FIX_BACK).mode != mode
