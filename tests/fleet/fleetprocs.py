@@ -1,4 +1,5 @@
-"""Real processes on loopback: a router on a free port, programs as subprocesses, all killed at teardown."""
+"""Real processes on loopback: a router on a free port, programs as subprocesses, all killed at teardown;
+and a fake bus for the programs' objects in-process."""
 
 from __future__ import annotations
 
@@ -147,3 +148,19 @@ class Watch:
     def snapshot(self):
         with self.lock:
             return list(self.items)
+
+
+class FakeBus:
+    """A bus in-process: ``handlers`` by key expression, ``sent`` the (key, message) pairs published."""
+
+    fleet = "t"
+
+    def __init__(self):
+        self.sent = []
+        self.handlers = {}
+
+    def subscribe(self, key_expr, handler, *, expect=None):
+        self.handlers[key_expr] = handler
+
+    def publish(self, key_expr, message):
+        self.sent.append((key_expr, message))

@@ -11,24 +11,12 @@ from roverbed.fleet.rover import RoverAgent
 from roverbed.fleet.safety import SafetyConfig
 from roverbed.schema.mission import EstimatorSpec, OnboardSpec
 
+from fleetprocs import FakeBus
+
 T0 = 1_000.0
 DT = 0.05
 START = np.array([2.0, 2.0, 0.0])
 ONBOARD = OnboardSpec(estimator=EstimatorSpec(mode="timestamped"))
-
-
-class FakeBus:
-    fleet = "t"
-
-    def __init__(self):
-        self.sent = []
-        self.handlers = {}
-
-    def subscribe(self, key_expr, handler, *, expect=None):
-        self.handlers[key_expr] = handler
-
-    def publish(self, key_expr, message):
-        self.sent.append((key_expr, message))
 
 
 class FakeRobot:
