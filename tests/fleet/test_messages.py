@@ -45,7 +45,7 @@ def _same(a, b):
 def test_round_trip(msg):
     back = decode(encode(msg))
     assert type(back) is type(msg)
-    for name in msg.__dataclass_fields__:
+    for name in msg.__struct_fields__:
         assert _same(getattr(msg, name), getattr(back, name)), name
 
 
@@ -68,15 +68,15 @@ def _plan_dict(**change):
     (b'{"schema": "roverbed.plan", "version": 2}', "unsupported version 2"),
     (b'{"schema": "roverbed.plan", "version": true}', "unsupported version True"),
     (_plan_dict(speed="fast"), "field 'speed': expected a number"),
-    (_plan_dict(speed=-1), "field 'speed': -1 out of range"),
+    (_plan_dict(speed=-1), "field 'speed': -1 is out of range [0, 10]"),
     (_plan_dict(waypoints=[]), "field 'waypoints'"),
-    (_plan_dict(waypoints=[[1, None]]), "field 'waypoints': not finite"),
-    (_plan_dict(first_waypoint=5), "field 'first_waypoint': 5 out of range"),
+    (_plan_dict(waypoints=[[1, None]]), "field 'waypoints[0][1]': expected a finite number"),
+    (_plan_dict(first_waypoint=5), "field 'first_waypoint': 5 is out of range"),
     (_plan_dict(rover=1.5), "field 'rover': expected an integer"),
     (_plan_dict(extra=1), "unknown field 'extra'"),
     (_plan_dict(onboard={"vehicle": {}}), "field 'onboard'"),
     (b'{"schema": "roverbed.command", "version": 1, "action": "explode", "t": 1, "rover": null, "seq": 0}',
-     "'explode' is not one of start, stop, estop"),
+     "'explode' is not one of estop, start, stop"),
 ])
 def test_malformed_messages_are_refused_with_a_reason(payload, reason):
     with pytest.raises(MessageError, match=None) as e:

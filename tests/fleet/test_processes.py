@@ -176,7 +176,7 @@ def test_malformed_messages_are_refused_and_nothing_crashes(fleet, tmp_path):
     text = fleet.output("rover-1")
     assert _stats(text)["rejected"] == len(bad) + 1
     for reason in ("not JSON", "not a JSON object", "unsupported version 99", "unknown schema 'other.thing'",
-                   "field 'waypoints': expected shape", "'self-destruct' is not one of", "field 'rover'"):
+                   "field 'waypoints[0]': expected a list of 2 numbers", "'self-destruct' is not one of", "field 'rover'"):
         assert reason in text, reason
     assert "Traceback" not in text
 

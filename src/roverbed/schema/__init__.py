@@ -6,7 +6,7 @@ Every field — its type, unit, default, bounds and doc — is declared once, as
 :func:`reference` renders the reference docs (``roverbed schema``).
 """
 
-from ._convert import Spec, convert, field, walk_fields
+from ._convert import Spec, convert, field, translate, walk_fields
 from ._reference import reference
 
-__all__ = ["Spec", "convert", "field", "walk_fields", "reference"]
+__all__ = ["Spec", "convert", "field", "translate", "walk_fields", "reference"]

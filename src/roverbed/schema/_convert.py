@@ -17,7 +17,7 @@ import msgspec
 
 from .._validate import InputError, did_you_mean
 
-__all__ = ["field", "convert", "Spec", "walk_fields", "unwrap"]
+__all__ = ["field", "convert", "translate", "Spec", "walk_fields", "unwrap"]
 
 T = TypeVar("T")
 
@@ -101,7 +101,9 @@ def _range(info: Any) -> str:
     return f"{lo_s}{-math.inf if lo is None else lo:g}, {math.inf if hi is None else hi:g}{hi_s}"
 
 
-def _translate(message: str, data: Any, tp: Any) -> str:
+def translate(message: str, data: Any, tp: Any) -> tuple[str, str]:
+    """msgspec's ``message`` on ``data`` (decoded as ``tp``) in roverbed's words: (the field's
+    path, e.g. ``controller.kv`` or "" for the top level; what is wrong with it)."""
     from msgspec import inspect as mi
 
     m = _AT.match(message)
@@ -111,31 +113,37 @@ def _translate(message: str, data: Any, tp: Any) -> str:
     info = _type_at(tp, steps)
     if (u := re.match(r"Object contains unknown field `(.*)`", msg)):
         names = [f.name for f in info.fields] if isinstance(info, mi.StructType) else []
-        return f"{where + ': ' if where else ''}unknown field '{u.group(1)}'{did_you_mean(u.group(1), names)}"
+        return where, f"unknown field '{u.group(1)}'{did_you_mean(u.group(1), names)}"
     if (u := re.match(r"Object missing required field `(.*)`", msg)):
-        return f"{where + ': ' if where else ''}missing field '{u.group(1)}'"
+        return where, f"missing field '{u.group(1)}'"
     if (u := re.match(r"Invalid enum value (.*)", msg)):
         choices = [str(c) for c in getattr(info, "values", ())]
-        return f"{where}: {u.group(1)} is not one of {', '.join(choices)}{did_you_mean(str(value), choices)}"
+        return where, f"{u.group(1)} is not one of {', '.join(choices)}{did_you_mean(str(value), choices)}"
     if re.match(r"Expected `(float|int)[^`]*` [<>]=? ", msg) and isinstance(info, (mi.FloatType, mi.IntType)):
         shown = f"{value:g}" if isinstance(value, float) else str(value)
-        return f"{where}: {shown} is out of range {_range(info)}"
+        return where, f"{shown} is out of range {_range(info)}"
     if (u := re.match(r"Expected `array` of length (\d+), got", msg)):
-        return f"{where}: expected a list of {u.group(1)} numbers, got {value!r}"
+        return where, f"expected a list of {u.group(1)} numbers, got {_short(value)}"
     if (u := re.match(r"Expected `(array|str)` of length ([<>]=) (\d+)", msg)):
         what = "a list" if u.group(1) == "array" else "a string"
         bound = "at least" if u.group(2) == ">=" else "at most"
-        return f"{where}: expected {what} of {bound} {u.group(3)} {'items' if what == 'a list' else 'characters'}"
+        return where, f"expected {what} of {bound} {u.group(3)} {'items' if what == 'a list' else 'characters'}"
     if (u := re.match(r"Expected `(\w+)[^`]*`, got `(\w+)`", msg)):
         want = {"float": "a number", "int": "an integer", "str": "a string", "bool": "true or false",
                 "array": "a list", "object": "a table"}.get(u.group(1), u.group(1))
         if want == "a number" and steps and isinstance(steps[-1], int):
             want = "a finite number"
-        return f"{where}: expected {want}, got {value!r}"
+        return where, f"expected {want}, got {_short(value)}"
     # a check of a __post_init__: "field: reason" names a field of the struct at the path
     if (u := re.match(r"([\w.\[\]]+): (.*)", msg, re.S)):
-        return f"{where + '.' if where else ''}{u.group(1)}: {u.group(2)}"
-    return f"{where + ': ' if where else ''}{msg}"
+        return f"{where + '.' if where else ''}{u.group(1)}", u.group(2)
+    return where, msg
+
+
+def _short(value: Any) -> str:
+    """``value`` for an error message, cut to a readable length (it may be a whole untrusted message)."""
+    text = repr(value)
+    return text if len(text) <= 80 else text[:77] + "..."
 
 
 def _non_finite(data: Any, steps: list) -> list | None:
@@ -163,7 +171,8 @@ def convert(data: Any, tp: type[T], source: str) -> T:
     try:
         return msgspec.convert(data, tp, strict=True)
     except msgspec.ValidationError as e:
-        raise InputError(f"{source}: {_translate(str(e), data, tp)}") from None
+        where, what = translate(str(e), data, tp)
+        raise InputError(f"{source}: {where + ': ' if where else ''}{what}") from None
 
 
 def walk_fields(tp: type, prefix: str = ""):

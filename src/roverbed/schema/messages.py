@@ -1,0 +1,195 @@
+"""The fleet's messages: every field declared once (type, unit, bounds, doc), as msgspec Structs.
+
+:mod:`roverbed.fleet.messages` puts them on the wire (the envelope, the key expressions); the
+validation of what arrives is these declarations. Array fields are declared as the JSON they are
+(lists of numbers, ``null`` for a missing value) and held as float numpy arrays (``null`` → NaN),
+checked for shape once decoded. Times are seconds of the Unix epoch; units SI; heading
+counter-clockwise from +x, radians.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Annotated, Literal
+
+import msgspec
+import numpy as np
+
+from ._convert import field
+from .mission import MAX_WAYPOINTS, OnboardSpec
+
+__all__ = ["MODES", "ACTIONS", "Message", "Plan", "Command", "RoverState", "Heartbeat", "SensorSample",
+           "WheelCommand", "Truth", "MAX_ID", "MAX_SEQ"]
+
+MODES = ("idle", "armed", "running", "finished", "stopped", "estopped")
+"""Rover modes: no plan; plan held, waiting for its start; driving; plan done; stopped (by
+command or by a safety rule: the state's ``reason`` says which); emergency-stopped (latched
+until the rover is restarted or a new plan arrives)."""
+
+ACTIONS = ("start", "stop", "estop")
+
+MAX_ID = 1_000_000
+MAX_SEQ = 2 ** 53
+_MAX_TEXT = 200
+
+RoverId = Annotated[int, field("rover id", ge=0, le=MAX_ID)]
+Epoch = Annotated[float, field("time, epoch seconds", unit="s", ge=0.0)]
+Seq = Annotated[int, field("sequence number of the sender", ge=0, le=MAX_SEQ)]
+Text = Annotated[str, field("text", max_length=_MAX_TEXT)]
+Num = float | None           # a number; null on the wire for a missing value (NaN)
+Vec2 = tuple[float, float]
+Vec3 = tuple[float, float, float]
+
+
+class Message(msgspec.Struct, forbid_unknown_fields=True):
+    """Base of the fleet's messages: unknown fields refused."""
+
+
+def _array(value, name: str, shape: tuple[int, ...]) -> np.ndarray:
+    """``value`` as a float array of ``shape`` (-1: any length), None → NaN."""
+    a = np.array(value, dtype=float) if not isinstance(value, np.ndarray) else value.astype(float, copy=False)
+    want = tuple(a.shape[i] if s == -1 and i < a.ndim else s for i, s in enumerate(shape))
+    if a.shape != want:
+        raise ValueError(f"{name}: expected shape {shape}, got {a.shape}")
+    return a
+
+
+def _none_to_nan(rows) -> list:
+    if isinstance(rows, np.ndarray):
+        return rows
+    return [(_none_to_nan(r) if isinstance(r, (list, tuple)) else (math.nan if r is None else r)) for r in rows]
+
+
+class Plan(Message):
+    """A rover's plan: ``waypoints`` (N, 2) m driven in order at ``speed`` m/s (0: the controller's),
+    from ``start_time`` (epoch s; None: wait for a start command), from ``start`` (3,) x, y (m),
+    heading (rad): where the rover stands. ``plan_id`` names it (a rover restarted says which it
+    holds); ``first_waypoint`` is where to resume a plan interrupted by a restart; ``onboard`` the
+    settings of the rover's onboard software."""
+
+    rover: RoverId
+    plan_id: Text
+    waypoints: Annotated[tuple[Vec2, ...], field("waypoints (N, 2)", unit="m", min_length=1,
+                                                 max_length=MAX_WAYPOINTS)]
+    speed: Annotated[float, field("speed V (0: the controller's)", unit="m/s", ge=0.0, le=10.0)]
+    start_time: Epoch | None
+    start: Annotated[Vec3, field("start pose x, y (m), heading (rad)")]
+    first_waypoint: Annotated[int, field("waypoint to resume from", ge=0, le=MAX_WAYPOINTS)] = 0
+    onboard: OnboardSpec = OnboardSpec()
+
+    def __post_init__(self):
+        self.waypoints = _array(self.waypoints, "waypoints", (-1, 2))
+        self.start = _array(self.start, "start", (3,))
+        if not (np.isfinite(self.waypoints).all() and np.isfinite(self.start).all()):
+            raise ValueError("waypoints: not finite")
+        if not 1 <= len(self.waypoints) <= MAX_WAYPOINTS:
+            raise ValueError(f"waypoints: expected 1 to {MAX_WAYPOINTS} waypoints, got {len(self.waypoints)}")
+        if self.first_waypoint > len(self.waypoints) - 1:
+            raise ValueError(f"first_waypoint: {self.first_waypoint} is out of range [0, {len(self.waypoints) - 1}]")
+
+
+class Command(Message):
+    """An order to one rover (``rover``) or to all (``rover`` None): start, stop or estop, sent at ``t``."""
+
+    action: Literal[ACTIONS]
+    t: Epoch
+    rover: RoverId | None = None
+    seq: Seq = 0
+
+
+class RoverState(Message):
+    """What a rover publishes each control step.
+
+    t : time stamp of the estimate (epoch s); position (2,) m, velocity (2,) m/s, heading rad:
+    the onboard estimate; mode : one of MODES, ``reason`` why it stopped; health : estimator
+    health (e.g. "ok", "coasting", "lost"); fix_age : s since the last good fix; plan_id, waypoint
+    (the waypoint it is driving to) and n_waypoints: plan progress; v, dv : the wheel command
+    (m/s); cross_track : m, positive left of the leg; heading_desired : rad, from guidance;
+    estop_t : when it received an emergency stop (epoch s), else None.
+    """
+
+    rover: RoverId
+    t: Epoch
+    position: tuple[Num, Num]
+    velocity: tuple[Num, Num]
+    heading: Num
+    mode: Literal[MODES]
+    health: Text
+    fix_age: Annotated[float, field("s since the last good fix", unit="s", ge=0.0)] | None
+    plan_id: Text | None
+    waypoint: Annotated[int, field("waypoint driven to", ge=0, le=MAX_WAYPOINTS)]
+    n_waypoints: Annotated[int, field("waypoints in the plan", ge=0, le=MAX_WAYPOINTS)]
+    v: Annotated[float, field("wheel command V", unit="m/s", ge=-10.0, le=10.0)]
+    dv: Annotated[float, field("wheel command ΔV", unit="m/s", ge=-20.0, le=20.0)]
+    cross_track: Num
+    heading_desired: Num = math.nan
+    reason: Text | None = None
+    estop_t: Epoch | None = None
+    boot: Text = ""
+
+    def __post_init__(self):
+        self.position = _array(_none_to_nan(self.position), "position", (2,))
+        self.velocity = _array(_none_to_nan(self.velocity), "velocity", (2,))
+        for name in ("heading", "fix_age", "cross_track", "heading_desired"):
+            if getattr(self, name) is None:
+                setattr(self, name, math.nan)
+
+
+class Heartbeat(Message):
+    """A sign of life: ``sender`` "base" or "rover" (then ``rover`` is its id), sent at ``t``.
+    A rover's heartbeat says which plan it holds (``plan_id``, None for none) and its ``boot``
+    (a name drawn at start: a new one means the rover was restarted)."""
+
+    sender: Literal["base", "rover"]
+    t: Epoch
+    rover: RoverId | None = None
+    plan_id: Text | None = None
+    boot: Text = ""
+    seq: Seq = 0
+
+    def __post_init__(self):
+        if self.sender == "rover" and self.rover is None:
+            raise ValueError("rover: a rover's heartbeat names its rover")
+        if self.sender == "base":
+            self.rover = None
+
+
+class SensorSample(Message):
+    """One positioning sample: time ``t`` it was taken (epoch s), the fix ``position`` (3,) m
+    (NaN without a fix), its ``covariance`` (3, 3) m², the fix ``status`` (FixStatus value, 0 or 1
+    usable) and the raw ``sweep`` angles (M, 2) rad (NaN where a transmitter was not seen)."""
+
+    rover: RoverId
+    t: Epoch
+    position: tuple[Num, Num, Num]
+    covariance: tuple[tuple[Num, Num, Num], tuple[Num, Num, Num], tuple[Num, Num, Num]]
+    status: Annotated[int, field("fix status", ge=0, le=255)]
+    sweep: Annotated[tuple[tuple[Num, Num], ...], field("sweep angles (M, 2)", unit="rad", max_length=1000)]
+
+    def __post_init__(self):
+        self.position = _array(_none_to_nan(self.position), "position", (3,))
+        self.covariance = _array(_none_to_nan(self.covariance), "covariance", (3, 3))
+        self.sweep = _array(_none_to_nan(self.sweep), "sweep", (-1, 2)) if len(self.sweep) else np.zeros((0, 2))
+
+
+class WheelCommand(Message):
+    """A wheel command to a robot: speed ``v`` and differential ``dv`` = right − left (m/s), at ``t``."""
+
+    rover: RoverId
+    t: Epoch
+    v: Annotated[float, field("speed V", unit="m/s", ge=-10.0, le=10.0)]
+    dv: Annotated[float, field("differential ΔV = right − left", unit="m/s", ge=-20.0, le=20.0)]
+
+
+class Truth(Message):
+    """True poses of the simulated rovers at ``t``: ``rovers`` (B,) ids, ``pose`` (B, 3) x, y, heading."""
+
+    t: Epoch
+    rovers: Annotated[tuple[RoverId, ...], field("rover ids", max_length=100_000)]
+    pose: Annotated[tuple[Vec3, ...], field("true poses (B, 3)", max_length=100_000)]
+
+    def __post_init__(self):
+        self.rovers = np.asarray(self.rovers, dtype=np.int64)
+        self.pose = _array(self.pose, "pose", (len(self.rovers), 3)) if len(self.pose) else np.zeros((0, 3))
+        if len(self.pose) != len(self.rovers):
+            raise ValueError(f"pose: expected shape ({len(self.rovers)}, 3), got {self.pose.shape}")
