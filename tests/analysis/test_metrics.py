@@ -13,18 +13,22 @@ DT = 0.05
 
 
 def _write(path, times, xs, ys, waypoints, starts, cmd_times, targets, dones):
-    """A log of R rovers: truth (K, R), commands (K2, R), plans (R, W, 2)."""
+    """A log of R rovers: truth (K, R), commands (K2, R), plans (R, W, 2). The fields the metrics
+    do not read (heading, the wheel command, guidance) are NaN: the metrics must not need them."""
     r = xs.shape[1]
     ids = np.arange(1, r + 1)
     wp = np.asarray(waypoints, dtype=float)
+    nan = np.full(r, np.nan)
     with RunLogWriter(path) as w:
         w.write("/rover/plan", 0.0, rover=ids, waypoints=wp, count=np.full(r, wp.shape[1]),
-                start_x=np.asarray(starts)[:, 0], start_y=np.asarray(starts)[:, 1], start_heading=np.zeros(r))
+                start_x=np.asarray(starts)[:, 0], start_y=np.asarray(starts)[:, 1], start_heading=np.zeros(r),
+                speed_mps=np.full(r, 0.25), acceptance_radius_m=np.full(r, 0.1))
         for k in range(times.shape[0]):
-            w.write("/rover/truth", float(np.nanmin(times[k])), rover=ids, time=times[k], x=xs[k], y=ys[k])
+            w.write("/rover/truth", float(np.nanmin(times[k])), rover=ids, time=times[k], x=xs[k], y=ys[k],
+                    heading=nan)
         for k in range(cmd_times.shape[0]):
             w.write("/rover/command", float(np.nanmin(cmd_times[k])), rover=ids, time=cmd_times[k],
-                    target=targets[k], done=dones[k])
+                    target=targets[k], done=dones[k], v=nan, dv=nan, heading_desired=nan, cross_track=nan)
     return read_log(path)
 
 

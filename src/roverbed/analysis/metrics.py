@@ -1,7 +1,8 @@
 """Metrics of a run, computed from its log (:func:`roverbed.runlog.read_log`), never from the
 running system — so a recorded real run gets the same numbers as a simulated one.
 
-Inputs used: ``/rover/plan`` (waypoints, count, start), ``/rover/truth`` (per-rover ``time``, ``x``,
+Inputs used (fields by their names in :mod:`roverbed.runlog.schema`): ``/rover/plan``
+(``waypoints``, ``count``, ``start_x``, ``start_y``), ``/rover/truth`` (per-rover ``time``, ``x``,
 ``y``; a real run without truth may pass ``source="/rover/estimate"``) and ``/rover/command``
 (per-rover ``time``, ``target``, ``done``: which leg each rover was on, and when it arrived).
 
@@ -36,6 +37,7 @@ import numpy as np
 
 from .._validate import InputError
 from ..runlog import RunLog
+from ..runlog.schema import COMMAND, PLAN, TRUTH
 
 __all__ = ["Track", "extract_track", "rover_metrics", "fleet_metrics", "run_metrics", "DEFAULT_BAND_M"]
 
@@ -89,26 +91,25 @@ def _latest_at(times: np.ndarray, query: np.ndarray) -> np.ndarray:
                     row, -1)
 
 
-def extract_track(log: RunLog, *, source: str = "/rover/truth") -> Track:
+def extract_track(log: RunLog, *, source: str = TRUTH.name) -> Track:
     """The :class:`Track` of every rover in ``log`` (see the module doc)."""
     if not isinstance(log, RunLog):
         raise TypeError(f"`log` must be a RunLog (from read_log), got {type(log).__name__}")
-    plan_msgs = log.messages.get("/rover/plan")
-    if not plan_msgs:
-        raise InputError(f"{log.path}: no /rover/plan message: the metrics need the plan")
-    plan = plan_msgs[0]
-    ids = np.asarray(plan["rover"], dtype=np.int64)
-    wp = np.asarray(plan["waypoints"], dtype=float)
-    count = np.asarray(plan["count"], dtype=np.int64)
-    start = np.stack([np.asarray(plan["start_x"], float), np.asarray(plan["start_y"], float)], axis=1)
+    if not log.messages.get(PLAN.name):
+        raise InputError(f"{log.path}: no {PLAN.name} message: the metrics need the plan")
+    plan = {k: v[0] for k, v in log.table(PLAN, ["rover", "waypoints", "count", "start_x", "start_y"]).items()}
+    ids = plan["rover"]
+    wp = plan["waypoints"]
+    count = plan["count"].astype(np.int64)
+    start = np.stack([plan["start_x"], plan["start_y"]], axis=1)
     tr = log.table(source, ["rover", "time", "x", "y"])
     if tr["rover"].shape[1] != ids.size or not (tr["rover"] == ids).all():
         raise InputError(f"{log.path}: {source} does not carry the plan's rovers")
     time = tr["time"]
     pos = np.stack([tr["x"], tr["y"]], axis=-1)
     r = ids.size
-    if "/rover/command" in log.messages:
-        cm = log.table("/rover/command", ["time", "target", "done"])
+    if COMMAND.name in log.messages:
+        cm = log.table(COMMAND, ["time", "target", "done"])
         row = _latest_at(cm["time"], time)
         target = np.take_along_axis(cm["target"], np.maximum(row, 0), axis=0)
         target = np.where(row >= 0, target, 0.0)
@@ -208,7 +209,7 @@ def fleet_metrics(track: Track) -> dict[str, float]:
     return {"miss_distance_m": miss, "arrival_spread_s": spread}
 
 
-def run_metrics(log: RunLog, *, band_m: float = DEFAULT_BAND_M, source: str = "/rover/truth") -> dict:
+def run_metrics(log: RunLog, *, band_m: float = DEFAULT_BAND_M, source: str = TRUTH.name) -> dict:
     """All metrics of a run: ``{"rovers": {id: {metric: value}}, "fleet": {...}, "settling_band_m": band}``."""
     track = extract_track(log, source=source)
     per = rover_metrics(track, band_m=band_m)

@@ -7,12 +7,14 @@ onboard settings) and resends it to any rover whose heartbeat shows another plan
 rover that starts late, or that was killed and restarted (then from the waypoint it had reached,
 at its last reported pose).
 
-Records, in the run-log format of the simulator (:mod:`roverbed.runlog`; times are s since
-``t0``): ``/run``, ``/rover/plan``, ``/rover/estimate``, ``/rover/command`` and ``/rover/truth``
-(from a simulated world) with the simulator's fields, so the metrics of
-:mod:`roverbed.analysis.metrics` read a live run as they read a simulated one; and, live only,
-``/fleet/state`` (mode, fix age, estimator health, why stopped), ``/fleet/command`` (commands
-seen on the network) and ``/fleet/event`` (rovers joining, plans sent, rejected messages).
+Records, in the run-log format of the simulator (:mod:`roverbed.runlog`, topics and fields as
+declared in :mod:`roverbed.runlog.schema`; times are s since ``t0``): ``/run`` and ``/rover/plan``
+as the simulator writes them (:func:`roverbed.sim.recording.write_header`), ``/rover/estimate``,
+``/rover/command`` and ``/rover/truth`` (from a simulated world) with the simulator's fields, so
+the metrics of :mod:`roverbed.analysis.metrics` read a live run as they read a simulated one; and,
+live only, ``/fleet/state`` (mode, fix age, estimator health, why stopped), ``/fleet/command``
+(commands seen on the network) and ``/fleet/event`` (rovers joining, plans sent, rejected
+messages).
 
 The log is written in segments, ``DIR/base-NNN.mcap``, flushed every ``flush_s``; ``DIR/run.json``
 holds the run's start time. A base restarted on the same DIR adopts the run (same ``t0``, same
@@ -34,6 +36,7 @@ import numpy as np
 
 from .._validate import InputError
 from ..runlog import RunLog, RunLogWriter, read_log
+from ..sim.recording import run_metadata, write_header
 from .messages import Command, Heartbeat, MessageError, Plan, RoverState, Truth, key, rover_id_from_key
 
 __all__ = ["BaseStation", "read_fleet_log", "merge_segments", "TERMINAL_MODES"]
@@ -120,8 +123,7 @@ class BaseStation:
             self._write_run_file(ended=False)
         seg = len(_segments(self.out_dir))
         self.writer = RunLogWriter(self.out_dir / f"base-{seg:03d}.mcap",
-                                   metadata={"scenario": scenario.name, "seed": str(scenario.seed), "live": "true",
-                                             "segment": str(seg)})
+                                   metadata={**run_metadata(scenario), "live": "true", "segment": str(seg)})
         r = self.ids.size
         self.modes = ["unknown"] * r
         self.last_state: list[RoverState | None] = [None] * r
@@ -180,19 +182,7 @@ class BaseStation:
         if self.adopted:
             self._event("base restarted: run adopted")
             return
-        sc = self.scenario
-        from ..control import Plan as ControlPlan
-
-        plan = ControlPlan.from_lists([r.waypoints for r in sc.rovers])
-        start = sc.start_poses()
-        r = self.ids.size
-        self.writer.write("/run", 0.0, name=sc.name, description=sc.description, scenario=sc.text, seed=sc.seed,
-                          mode=sc.estimator.mode, duration_s=sc.duration_s, sensor_rate_hz=sc.sensor.rate_hz,
-                          loop_period_s=sc.loop_period_s, live=True, t0_epoch_s=self.t0, fleet=self.bus.fleet)
-        self.writer.write("/rover/plan", 0.0, rover=self.ids, waypoints=plan.waypoints, count=plan.count,
-                          start_x=start[:, 0], start_y=start[:, 1], start_heading=start[:, 2],
-                          speed_mps=np.full(r, sc.controller.speed_mps),
-                          acceptance_radius_m=np.full(r, sc.controller.acceptance_radius_m))
+        write_header(self.writer, self.scenario, self.ids, live=True, t0_epoch_s=self.t0, fleet=self.bus.fleet)
         self.writer.flush()
 
     # --- messages (network thread) -----------------------------------------------------------

@@ -19,11 +19,12 @@ Determinism: the seed spawns independent streams for the receivers, the vehicles
 and the sensor phases (``numpy.random.SeedSequence(seed).spawn``); nothing reads the wall clock,
 so a seed reproduces a run, and its log, byte for byte.
 
-Recording (:class:`roverbed.runlog.RunLogWriter`): one message per window on ``/rover/truth``,
-``/rover/fix``, ``/rover/estimate`` and ``/rover/command``, each with all rovers and a per-rover
-``time`` field (NaN for a rover without an event in that window); ``/run`` and ``/rover/plan``
-once. Values are rounded to 1e-6 of their unit (µm, µs, µrad; fix covariances in mm²). The log is
-flushed every simulated second.
+Recording (:class:`roverbed.sim.recording.Recorder`, topics as declared in
+:mod:`roverbed.runlog.schema`): one message per window on ``/rover/truth``, ``/rover/fix``,
+``/rover/estimate`` and ``/rover/command``, each with all rovers and a per-rover ``time`` field
+(NaN for a rover without an event in that window); ``/run`` and ``/rover/plan`` once. Values are
+rounded to 1e-6 of their unit (µm, µs, µrad; fix covariances in mm²). The log is flushed every
+simulated second.
 """
 
 from __future__ import annotations
@@ -38,9 +39,10 @@ import numpy as np
 
 from ..igps.fix import solve_fixes
 from ..igps.receiver import ReceiverConfig, SimulatedReceivers
-from ..onboard import OnboardOutput, onboard_new, onboard_receive, onboard_tick
-from ..runlog import RunLogWriter
+from ..onboard import onboard_new, onboard_receive, onboard_tick
 from ..vehicles import integrate_arc
+from .recording import Recorder
+from .recording import r6 as _r6
 from .scenario import Scenario
 from .scheduling import loop_tick_times
 
@@ -63,67 +65,6 @@ class SimResult:
     real_time_factor: float
     log_path: Path | None
     windows: int
-
-
-def _r6(a) -> np.ndarray:
-    """Values rounded to 1e-6 of their unit (µm, µs, µrad): the log's resolution, and short JSON."""
-    return np.round(np.asarray(a, dtype=float), 6)
-
-
-class _Recorder:
-    """Writes the run's topics; a no-op without a path. Tick outputs of one window are merged into
-    one message per topic (a rover ticks at most once per window when its loop is no faster than
-    its sensor; otherwise each pass is its own message)."""
-
-    def __init__(self, path, scenario: Scenario, ids: np.ndarray):
-        self.w = None if path is None else RunLogWriter(path, metadata={"scenario": scenario.name,
-                                                                        "seed": str(scenario.seed)})
-        self.ids = ids
-        self.pending: list[tuple[np.ndarray, OnboardOutput]] = []
-
-    def write(self, topic: str, t: float, **fields) -> None:
-        if self.w is not None:
-            self.w.write(topic, t, rover=self.ids, **fields)
-
-    def tick(self, tick_t: np.ndarray, out: OnboardOutput) -> None:
-        if self.w is None:
-            return
-        if self.pending and (self.pending[-1][1].ran & out.ran).any():
-            self.end_window(self._t)
-        self.pending.append((np.where(out.ran, tick_t, np.nan), out))
-
-    def start_window(self, t: float) -> None:
-        self._t = t
-
-    def end_window(self, t: float) -> None:
-        if self.w is None or not self.pending:
-            return
-        tt, out = self.pending[0]
-        fields = {"time": tt, "x": out.position[:, 0], "y": out.position[:, 1], "vx": out.velocity[:, 0],
-                  "vy": out.velocity[:, 1], "heading": out.heading, "v": np.where(out.ran, out.command[:, 0], np.nan),
-                  "dv": np.where(out.ran, out.command[:, 1], np.nan), "heading_desired": out.heading_desired,
-                  "cross_track": out.cross_track, "target": np.where(out.ran, out.target, np.nan),
-                  "done": np.where(out.ran, out.done, np.nan)}
-        for tt2, o2 in self.pending[1:]:
-            ran = o2.ran
-            more = {"time": tt2, "x": o2.position[:, 0], "y": o2.position[:, 1], "vx": o2.velocity[:, 0],
-                    "vy": o2.velocity[:, 1], "heading": o2.heading, "v": o2.command[:, 0], "dv": o2.command[:, 1],
-                    "heading_desired": o2.heading_desired, "cross_track": o2.cross_track, "target": o2.target,
-                    "done": o2.done}
-            fields = {k: np.where(ran, more[k], v) for k, v in fields.items()}
-        self.pending = []
-        f = {k: _r6(v) for k, v in fields.items()}
-        self.write("/rover/estimate", t, **{k: f[k] for k in ("time", "x", "y", "vx", "vy", "heading")})
-        self.write("/rover/command", t, **{k: f[k] for k in ("time", "v", "dv", "heading_desired", "cross_track",
-                                                             "target", "done")})
-
-    def flush(self) -> None:
-        if self.w is not None:
-            self.w.flush()
-
-    def close(self) -> None:
-        if self.w is not None:
-            self.w.close()
 
 
 def simulate(scenario: Scenario, log_path: str | Path | None = None) -> SimResult:
@@ -167,18 +108,9 @@ def simulate(scenario: Scenario, log_path: str | Path | None = None) -> SimResul
     arrival = np.full(r, np.nan)
     height = np.full((r, 1), sens.height_m)
 
-    rec = _Recorder(log_path, scenario, ids)
+    rec = Recorder(log_path, scenario, ids)
     try:
-        c = scenario.controller
-        oc = cfg.controller
-        rec.write("/run", 0.0, name=scenario.name, description=scenario.description, scenario=scenario.text,
-                  seed=scenario.seed, mode=cfg.mode, duration_s=duration, sensor_rate_hz=sens.rate_hz,
-                  loop_period_s=scenario.loop_period_s, law=oc.law, kv=oc.kv, tau_s=oc.tau_s,
-                  max_intercept_rad=oc.max_intercept_rad, vehicle=scenario.vehicle.model,
-                  designed_for_width_m=c.design_width_m)
-        rec.write("/rover/plan", 0.0, waypoints=plan.waypoints, count=plan.count, start_x=start[:, 0],
-                  start_y=start[:, 1], start_heading=start[:, 2], speed_mps=np.full(r, oc.speed_mps),
-                  acceptance_radius_m=np.full(r, oc.acceptance_radius_m))
+        rec.header(scenario)
         rec.write("/rover/truth", 0.0, time=np.zeros(r), x=state[:, 0], y=state[:, 1], heading=state[:, 2])
 
         def advance(mask, t_to):

@@ -5,14 +5,19 @@ from roverbed._validate import InputError
 from roverbed.runlog import RunLogWriter, read_log
 
 
+RUN = dict(name="test", description="", scenario="x = 1", seed=1, mode="thesis", duration_s=25.0,
+           sensor_rate_hz=20.0, loop_period_s=0.2, law="ground_track", kv=4.8, tau_s=2.0, max_intercept_rad=0.785,
+           vehicle="slip", designed_for_width_m=None, live=False, t0_epoch_s=None, fleet=None)
+
+
 def _write(path, n=500, flush_every=50):
     rng = np.random.default_rng(0)
     truth = rng.normal(size=(n, 3, 2))
     with RunLogWriter(path, metadata={"scenario": "test"}) as w:
-        w.write("/run", 0.0, seed=1, scenario="x = 1")
+        w.write("/run", 0.0, **RUN)
         for k in range(n):
-            w.write("/rover/truth", 0.05 * k, rover=[1, 2, 3], position=truth[k],
-                    status=np.array([0, 1, 2]), heading=np.array([0.5, np.nan, -1.0]))
+            w.write("/rover/truth", 0.05 * k, rover=[1, 2, 3], time=np.full(3, 0.05 * k), x=truth[k, :, 0],
+                    y=truth[k, :, 1], heading=np.array([0.5, np.nan, -1.0]))
             if k % flush_every == flush_every - 1:
                 w.flush()
     return truth
@@ -25,8 +30,9 @@ def test_round_trip(tmp_path):
     assert log.complete and log.metadata["scenario"] == "test" and log.metadata["format_version"] == "1"
     assert log.topics == ["/rover/truth", "/run"]
     t = log.table("/rover/truth")
-    np.testing.assert_array_equal(t["position"], truth)
+    np.testing.assert_array_equal(np.stack([t["x"], t["y"]], axis=-1), truth)
     np.testing.assert_allclose(t["t"], 0.05 * np.arange(500))
+    np.testing.assert_array_equal(t["time"], np.repeat(t["t"][:, None], 3, axis=1))
     np.testing.assert_array_equal(t["rover"][0], [1, 2, 3])
     assert np.isnan(t["heading"][:, 1]).all() and t["heading"][0, 0] == 0.5
     assert log.messages["/run"][0]["scenario"] == "x = 1"
@@ -47,7 +53,8 @@ def test_mcap_library_reads_it_with_its_own_indexed_reader(tmp_path):
 @pytest.mark.parametrize("fraction", [0.3, 0.6, 0.95])
 def test_truncated_log_reads_up_to_the_cut(tmp_path, fraction):
     path = tmp_path / "run.mcap"
-    truth = _write(path, n=1000, flush_every=20)
+    # long enough that the summary at the end (channel schemas, chunk index) is under 5 % of the file
+    truth = _write(path, n=2000, flush_every=50)
     data = path.read_bytes()
     cut = tmp_path / "cut.mcap"
     cut.write_bytes(data[: int(len(data) * fraction)])
@@ -55,8 +62,8 @@ def test_truncated_log_reads_up_to_the_cut(tmp_path, fraction):
     assert not log.complete
     t = log.table("/rover/truth")
     k = len(t["t"])
-    assert 0 < k < 1000
-    np.testing.assert_array_equal(t["position"], truth[:k])  # what is read is right
+    assert 0 < k < 2000
+    np.testing.assert_array_equal(np.stack([t["x"], t["y"]], axis=-1), truth[:k])  # what is read is right
 
 
 def test_errors(tmp_path):

@@ -1,0 +1,46 @@
+"""Run logs: every run — simulated or live — recorded as an MCAP file, the format robotics tools
+(Foxglove, the mcap CLI) open. Metrics and figures are computed from the record.
+
+A log holds JSON messages on topics. Each message is one time step of one kind of data for a set
+of rovers: ``{"t": seconds, "rover": [ids…], <field>: [per-rover values…], …}`` — arrays have the
+rover axis first. The topics and their fields are declared once, with each field's unit and
+meaning, in :mod:`roverbed.runlog.schema`; the writer refuses any other message, so what is
+written is what is declared (a test holds this table equal to the declaration):
+
+    /run             once: what ran (the scenario's text, seed and settings)
+                     one value each; by simulator, base: name, description, scenario, seed, mode,
+                       duration_s, sensor_rate_hz, loop_period_s, law, kv, tau_s, max_intercept_rad,
+                       vehicle, designed_for_width_m, live, t0_epoch_s, fleet
+    /rover/plan      once: the plans as dispatched
+                     per rover; by simulator, base: waypoints, count, start_x, start_y, start_heading,
+                       speed_mps, acceptance_radius_m
+    /rover/truth     true poses of simulated vehicles (also of a live run's simulated world)
+                     per rover; by simulator, base: time, x, y, heading
+    /rover/sensor    receiver samples (when the scenario records them)
+                     per rover; by simulator: time, sweep
+    /rover/fix       position fixes
+                     per rover; by simulator: time, x, y, z, status, cov_xx_mm2, cov_xy_mm2, cov_yy_mm2
+    /rover/estimate  the onboard estimator's output, each control step
+                     per rover; by simulator, base: time, x, y, vx, vy, heading
+    /rover/command   wheel commands and the guidance state, each control step
+                     per rover; by simulator, base: time, v, dv, heading_desired, cross_track, target,
+                       done
+    /fleet/state     live: the rovers' states as reported
+                     per rover; by base: time, mode, health, fix_age, reason, estop_t
+    /fleet/command   live: a command seen on the network
+                     one value each; by base: action, target, seq
+    /fleet/event     live: rovers joining, plans sent, messages rejected
+                     one value each; by base: event
+
+Writing is streamed: messages go into ZSTD-compressed chunks, and :meth:`RunLogWriter.flush`
+closes the chunk in progress and flushes the file, so a run killed half-way leaves a log that
+:func:`read_log` reads up to its last flush. Reading is tolerant: a log from an older roverbed,
+with fields or topics the declaration no longer has, reads as it was written.
+"""
+
+from . import schema
+from ._reader import RunLog, read_log
+from ._writer import FORMAT_VERSION, RunLogWriter
+from .schema import SchemaError, Topic, TOPICS
+
+__all__ = ["RunLogWriter", "RunLog", "read_log", "FORMAT_VERSION", "SchemaError", "Topic", "TOPICS", "schema"]

@@ -1,0 +1,95 @@
+"""The run-log writer: messages checked against their topic's declaration, streamed into MCAP."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .._json import plain
+from .._validate import InputError
+from .schema import SchemaError, Topic, topic
+
+__all__ = ["RunLogWriter", "FORMAT_VERSION"]
+
+FORMAT_VERSION = 1
+_PROFILE = "roverbed"
+
+
+class RunLogWriter:
+    """Stream messages into an MCAP file (ZSTD chunks). Use as a context manager, or call :meth:`close`.
+
+    Every message is checked against its topic's declaration (:data:`roverbed.runlog.schema.TOPICS`):
+    an unknown topic, a field that is not declared, a declared field left out, or a per-rover field
+    without one value per rover raises :class:`~roverbed.runlog.schema.SchemaError` naming the topic
+    and the field, and nothing is written."""
+
+    def __init__(self, path: str | Path, *, metadata: Mapping[str, str] | None = None, chunk_size: int = 256 * 1024):
+        from mcap.writer import CompressionType, Writer
+
+        self.path = Path(path)
+        try:
+            self._file = open(self.path, "wb")
+        except OSError as e:
+            raise InputError(f"{self.path}: cannot write run log ({e.strerror})") from None
+        self._writer = Writer(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+        self._writer.start(profile=_PROFILE, library="roverbed")
+        self._channels: dict[str, int] = {}
+        self._seq = 0
+        self._closed = False
+        meta = {"format_version": str(FORMAT_VERSION)}
+        meta.update({str(k): str(v) for k, v in (metadata or {}).items()})
+        self._writer.add_metadata("roverbed", meta)
+
+    def write(self, topic_name: str | Topic, t: float, **fields: Any) -> None:
+        """One message on a declared topic at time ``t`` (s): exactly the topic's fields (and
+        ``rover``, the ids, on a per-rover topic); values are numbers, strings, None or arrays."""
+        if self._closed:
+            raise ValueError("the run log is closed")
+        tp = topic(topic_name)
+        tp.check(fields)
+        if tp.per_rover:
+            _check_rover_axis(tp, fields)
+        ch = self._channels.get(tp.name)
+        if ch is None:
+            schema = self._writer.register_schema(f"roverbed{tp.name.replace('/', '.')}", "jsonschema",
+                                                  tp.json_schema().encode())
+            ch = self._writer.register_channel(tp.name, "json", schema)
+            self._channels[tp.name] = ch
+        data = {"t": float(t)}
+        data.update({k: plain(v) for k, v in fields.items()})
+        ns = int(round(float(t) * 1e9))
+        self._seq += 1
+        self._writer.add_message(ch, log_time=max(ns, 0), data=json.dumps(data, separators=(",", ":")).encode(),
+                                 publish_time=max(ns, 0), sequence=self._seq)
+
+    def flush(self) -> None:
+        """Close the chunk in progress and flush the file: everything so far survives a crash."""
+        if not self._closed:
+            self._writer.flush()
+
+    def close(self) -> None:
+        if not self._closed:
+            self._writer.finish()
+            self._file.close()
+            self._closed = True
+
+    def __enter__(self) -> "RunLogWriter":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def _check_rover_axis(tp: Topic, fields: Mapping[str, Any]) -> None:
+    """Every field of a per-rover message has the rover axis first, as long as ``rover``."""
+    n = np.shape(fields["rover"])
+    if len(n) != 1:
+        raise SchemaError(f"topic {tp.name}: field 'rover' must be a list of ids, got shape {n}")
+    for k, v in fields.items():
+        if k != "rover" and (isinstance(v, (str, bytes)) or np.ndim(v) == 0 or len(v) != n[0]):
+            raise SchemaError(f"topic {tp.name}: field '{k}' must have one value per rover ({n[0]}), got "
+                              f"{'a scalar' if np.ndim(v) == 0 else f'{len(v)} values'}")

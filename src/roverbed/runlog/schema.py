@@ -1,0 +1,238 @@
+"""The run log's topics and their fields, declared once.
+
+Every message a producer writes (:class:`~roverbed.runlog.RunLogWriter` refuses any other), every
+field a reader asks for (:meth:`~roverbed.runlog.RunLog.table`), the table in the package doc and
+each channel's JSON schema in the MCAP file come from :data:`TOPICS`.
+
+A message is ``{"t": s, ["rover": [ids…],] <field>: value, …}``: ``t`` is the message's time, in s
+since the run's start. A per-rover topic carries ``rover``, the ids of the rovers it speaks of, and
+every field of it has the rover axis first (``(R,)``, or ``(R, …)`` as ``shape`` says); a value that
+a rover lacks in that message is ``null`` (read back as NaN). Units are SI; ``unit`` "" marks a
+count, a code or text.
+"""
+
+from __future__ import annotations
+
+import json
+import textwrap
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
+
+from .._validate import did_you_mean
+
+__all__ = ["Field", "Topic", "SchemaError", "TOPICS", "RUN", "PLAN", "TRUTH", "SENSOR", "FIX", "ESTIMATE",
+           "COMMAND", "FLEET_STATE", "FLEET_COMMAND", "FLEET_EVENT", "topic", "topic_table"]
+
+DTYPES = ("float", "int", "bool", "str")
+
+
+class SchemaError(ValueError):
+    """A message or a request that does not match its topic's declaration."""
+
+
+@dataclass(frozen=True)
+class Field:
+    """One field: ``name``; ``dtype`` one of "float", "int", "bool", "str" (of each element for a
+    per-rover field); ``unit`` (SI, "" for counts, codes and text); ``doc`` one line; ``shape`` the
+    axes after the rover axis (e.g. "W, 2"), "" for one value per rover."""
+
+    name: str
+    dtype: str
+    unit: str
+    doc: str
+    shape: str = ""
+
+    def __post_init__(self) -> None:
+        if self.dtype not in DTYPES:
+            raise ValueError(f"field {self.name}: `dtype` must be one of {', '.join(DTYPES)}, got {self.dtype!r}")
+
+
+@dataclass(frozen=True)
+class Topic:
+    """One topic: ``name``; ``doc`` one line; ``per_rover`` (messages carry ``rover`` and each field
+    has the rover axis first); ``writers`` the programs that write it ("sim": the lockstep
+    simulator, "base": the base station); ``fields`` in the order they are written."""
+
+    name: str
+    doc: str
+    per_rover: bool
+    writers: tuple[str, ...]
+    fields: tuple[Field, ...]
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        """The fields' names, in order."""
+        return tuple(f.name for f in self.fields)
+
+    @property
+    def keys(self) -> frozenset[str]:
+        """Every key of a message on this topic: the fields, with ``rover`` when per-rover (not ``t``)."""
+        return frozenset(self.names + (("rover",) if self.per_rover else ()))
+
+    def field(self, name: str) -> Field:
+        """The declaration of field ``name``; :class:`SchemaError` naming it if it is not declared."""
+        for f in self.fields:
+            if f.name == name:
+                return f
+        raise SchemaError(f"topic {self.name}: no field '{name}'{did_you_mean(name, self.names)}")
+
+    def check(self, keys: Iterable[str]) -> None:
+        """Refuse a message whose keys are not this topic's (:attr:`keys`), naming the field."""
+        given = set(keys)
+        if given == self.keys:
+            return
+        missing = [k for k in (("rover",) if self.per_rover else ()) + self.names if k not in given]
+        for k in sorted(given - self.keys):
+            if k == "rover":
+                raise SchemaError(f"topic {self.name}: field 'rover' given, but the topic is not per-rover")
+            # a misspelt field is most likely one of those left out
+            raise SchemaError(f"topic {self.name}: field '{k}' is not declared{did_you_mean(k, missing or self.keys)}")
+        raise SchemaError(f"topic {self.name}: field '{missing[0]}' is missing")
+
+    def json_schema(self) -> str:
+        """A JSON Schema of this topic's messages (for tools that open the MCAP file), its fields
+        described by their unit and doc."""
+        def prop(f: Field) -> dict:
+            one = {"type": {"float": "number", "int": "integer", "bool": "boolean", "str": "string"}[f.dtype]}
+            if f.dtype == "float":
+                one = {"type": ["number", "null"]}
+            desc = f.doc + (f" [{f.unit}]" if f.unit else "")
+            if self.per_rover:
+                return {"type": "array", "items": one, "description": f"per rover{f', ' + f.shape if f.shape else ''}"
+                                                                       f": {desc}"}
+            return dict(one, description=desc)
+
+        props = {"t": {"type": "number", "description": "time of the message [s]"}}
+        if self.per_rover:
+            props["rover"] = {"type": "array", "items": {"type": "integer"}, "description": "rover ids"}
+        props.update({f.name: prop(f) for f in self.fields})
+        return json.dumps({"title": self.name, "description": self.doc, "type": "object", "properties": props,
+                           "required": sorted(props)}, ensure_ascii=False, sort_keys=True)
+
+
+def _fields(*rows: tuple) -> tuple[Field, ...]:
+    return tuple(Field(*row) for row in rows)
+
+
+_TIME = ("time", "float", "s", "when it was taken, per rover (NaN: no value in this message)")
+
+RUN = Topic("/run", "once: what ran (the scenario's text, seed and settings)", False, ("sim", "base"), _fields(
+    ("name", "str", "", "the scenario's name"),
+    ("description", "str", "", "the scenario's description"),
+    ("scenario", "str", "", "the scenario file's text (TOML)"),
+    ("seed", "int", "", "the seed of every random stream"),
+    ("mode", "str", "", "estimator mode: \"thesis\" or \"timestamped\""),
+    ("duration_s", "float", "s", "the scenario's duration"),
+    ("sensor_rate_hz", "float", "Hz", "the positioning sensor's rate"),
+    ("loop_period_s", "float", "s", "the control loop's nominal period"),
+    ("law", "str", "", "guidance law: \"ground_track\" or \"proportional\""),
+    ("kv", "float", "s", "heading gain K_v of H(s) = K_v (s + α), as resolved (thesis 2.3.2)"),
+    ("tau_s", "float", "s", "ground-track time constant τ = 1/α, as resolved"),
+    ("max_intercept_rad", "float", "rad", "bound on |θ_d − θ_ref|"),
+    ("vehicle", "str", "", "vehicle model: \"slip\" or \"plain\""),
+    ("designed_for_width_m", "float", "m", "the width the gains were designed for (NaN: gains as given)"),
+    ("live", "bool", "", "recorded by the base station from a live run (else by the simulator)"),
+    ("t0_epoch_s", "float", "s", "live: the run's start, epoch time (NaN: simulated)"),
+    ("fleet", "str", "", "live: the fleet's name (null: simulated)"),
+))
+
+PLAN = Topic("/rover/plan", "once: the plans as dispatched", True, ("sim", "base"), _fields(
+    ("waypoints", "float", "m", "waypoints x, y, padded with NaN to the longest plan", "W, 2"),
+    ("count", "int", "", "how many waypoints the rover's plan has"),
+    ("start_x", "float", "m", "start position x"),
+    ("start_y", "float", "m", "start position y"),
+    ("start_heading", "float", "rad", "start heading"),
+    ("speed_mps", "float", "m/s", "commanded speed V"),
+    ("acceptance_radius_m", "float", "m", "a waypoint counts as reached within this distance"),
+))
+
+TRUTH = Topic("/rover/truth", "true poses of simulated vehicles (also of a live run's simulated world)", True,
+              ("sim", "base"), _fields(
+    _TIME,
+    ("x", "float", "m", "true position x"),
+    ("y", "float", "m", "true position y"),
+    ("heading", "float", "rad", "true heading, counter-clockwise from +x"),
+))
+
+SENSOR = Topic("/rover/sensor", "receiver samples (when the scenario records them)", True, ("sim",), _fields(
+    _TIME,
+    ("sweep", "float", "rad", "sweep angles (azimuth, elevation) per transmitter; NaN: not seen", "M, 2"),
+))
+
+FIX = Topic("/rover/fix", "position fixes", True, ("sim",), _fields(
+    _TIME,
+    ("x", "float", "m", "fixed position x (NaN: no fix)"),
+    ("y", "float", "m", "fixed position y"),
+    ("z", "float", "m", "fixed position z"),
+    ("status", "int", "", "fix status code (roverbed.igps.fix.FixStatus; ≤ 1 carries a position)"),
+    ("cov_xx_mm2", "float", "mm²", "covariance of the fix, xx"),
+    ("cov_xy_mm2", "float", "mm²", "covariance of the fix, xy"),
+    ("cov_yy_mm2", "float", "mm²", "covariance of the fix, yy"),
+))
+
+ESTIMATE = Topic("/rover/estimate", "the onboard estimator's output, each control step", True, ("sim", "base"),
+                 _fields(
+    _TIME,
+    ("x", "float", "m", "estimated position x"),
+    ("y", "float", "m", "estimated position y"),
+    ("vx", "float", "m/s", "estimated velocity x"),
+    ("vy", "float", "m/s", "estimated velocity y"),
+    ("heading", "float", "rad", "estimated heading"),
+))
+
+COMMAND = Topic("/rover/command", "wheel commands and the guidance state, each control step", True,
+                ("sim", "base"), _fields(
+    ("time", "float", "s", "when the rover's loop ran (NaN: it did not, or it was not driving)"),
+    ("v", "float", "m/s", "commanded speed V"),
+    ("dv", "float", "m/s", "commanded differential ΔV = V_right − V_left"),
+    ("heading_desired", "float", "rad", "guidance's desired heading θ_d"),
+    ("cross_track", "float", "m", "cross-track error, positive left of the leg"),
+    ("target", "float", "", "index of the waypoint driven to"),
+    ("done", "float", "", "1 once the plan is done, else 0"),
+))
+
+FLEET_STATE = Topic("/fleet/state", "live: the rovers' states as reported", True, ("base",), _fields(
+    _TIME,
+    ("mode", "str", "", "the rover's mode (roverbed.fleet.messages.MODES)"),
+    ("health", "str", "", "estimator health, e.g. \"ok\", \"coasting\", \"lost\""),
+    ("fix_age", "float", "s", "time since the last good fix"),
+    ("reason", "str", "", "why it stopped (null: it did not)"),
+    ("estop_t", "float", "s", "when it received an emergency stop (NaN: never)"),
+))
+
+FLEET_COMMAND = Topic("/fleet/command", "live: a command seen on the network", False, ("base",), _fields(
+    ("action", "str", "", "start, stop or estop"),
+    ("target", "int", "", "the rover it was sent to (−1: every rover)"),
+    ("seq", "int", "", "the sender's sequence number"),
+))
+
+FLEET_EVENT = Topic("/fleet/event", "live: rovers joining, plans sent, messages rejected", False, ("base",), _fields(
+    ("event", "str", "", "what happened, in words"),
+))
+
+TOPICS: Mapping[str, Topic] = {tp.name: tp for tp in (RUN, PLAN, TRUTH, SENSOR, FIX, ESTIMATE, COMMAND, FLEET_STATE,
+                                                      FLEET_COMMAND, FLEET_EVENT)}
+"""Every topic of a run log, by name."""
+
+
+def topic(name: str | Topic) -> Topic:
+    """The declaration of topic ``name`` (a :class:`Topic` passes through); :class:`SchemaError` if
+    it is not declared."""
+    if isinstance(name, Topic):
+        return name
+    tp = TOPICS.get(name)
+    if tp is None:
+        raise SchemaError(f"unknown run-log topic '{name}'{did_you_mean(str(name), TOPICS)}")
+    return tp
+
+
+def topic_table(width: int = 100) -> str:
+    """The topics as the package doc lists them: name, what it holds, who writes it, its fields."""
+    lines = []
+    for tp in TOPICS.values():
+        who = ", ".join({"sim": "simulator", "base": "base"}[w] for w in tp.writers)
+        lines.append(f"{tp.name:<16} {tp.doc}")
+        head = f"{'per rover' if tp.per_rover else 'one value each'}; by {who}: "
+        lines += textwrap.wrap(head + ", ".join(tp.names), width, initial_indent=" " * 17,
+                               subsequent_indent=" " * 19)
+    return "\n".join(lines)

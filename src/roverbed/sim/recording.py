@@ -1,0 +1,115 @@
+"""Recording a run: the header every run log starts with, and the simulator's recorder.
+
+:func:`write_header` writes ``/run`` and ``/rover/plan`` from a scenario; the lockstep simulator
+and the base station both call it, so a simulated and a live run describe themselves alike.
+:class:`Recorder` is the simulator's side: it merges a window's control ticks into one message per
+topic. The topics and fields are declared in :mod:`roverbed.runlog.schema`; the writer refuses
+anything else.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from ..onboard import OnboardOutput
+from ..runlog import RunLogWriter
+from ..runlog.schema import COMMAND, ESTIMATE, PLAN, RUN
+from .scenario import Scenario
+
+__all__ = ["Recorder", "write_header", "run_metadata", "r6"]
+
+
+def r6(a) -> np.ndarray:
+    """Values rounded to 1e-6 of their unit (µm, µs, µrad): the log's resolution, and short JSON."""
+    return np.round(np.asarray(a, dtype=float), 6)
+
+
+def run_metadata(scenario: Scenario) -> dict[str, str]:
+    """The MCAP metadata of a run of ``scenario``: its name and seed."""
+    return {"scenario": scenario.name, "seed": str(scenario.seed)}
+
+
+def write_header(w: RunLogWriter, scenario: Scenario, ids: np.ndarray, *, live: bool = False,
+                 t0_epoch_s: float | None = None, fleet: str | None = None) -> None:
+    """Write ``/run`` (what ran, the resolved controller) and ``/rover/plan`` (every rover's
+    waypoints, start, speed) of ``scenario`` at t = 0; ``live``, ``t0_epoch_s`` and ``fleet`` for a
+    run recorded by the base station."""
+    cfg = scenario.onboard_config()
+    oc = cfg.controller
+    plan = scenario.plan()
+    start = scenario.start_poses()
+    r = len(ids)
+    w.write(RUN, 0.0, name=scenario.name, description=scenario.description, scenario=scenario.text,
+            seed=scenario.seed, mode=cfg.mode, duration_s=scenario.duration_s, sensor_rate_hz=scenario.sensor.rate_hz,
+            loop_period_s=scenario.loop_period_s, law=oc.law, kv=oc.kv, tau_s=oc.tau_s,
+            max_intercept_rad=oc.max_intercept_rad, vehicle=scenario.vehicle.model,
+            designed_for_width_m=scenario.controller.design_width_m, live=live, t0_epoch_s=t0_epoch_s, fleet=fleet)
+    w.write(PLAN, 0.0, rover=ids, waypoints=plan.waypoints, count=plan.count, start_x=start[:, 0],
+            start_y=start[:, 1], start_heading=start[:, 2], speed_mps=np.full(r, oc.speed_mps),
+            acceptance_radius_m=np.full(r, oc.acceptance_radius_m))
+
+
+def _tick_fields(tick_t: np.ndarray, out: OnboardOutput) -> dict[str, np.ndarray]:
+    """One control pass as ``/rover/estimate`` and ``/rover/command`` fields; the command's fields
+    NaN for the rovers whose loop did not run."""
+    ran = out.ran
+    return {"time": tick_t, "x": out.position[:, 0], "y": out.position[:, 1], "vx": out.velocity[:, 0],
+            "vy": out.velocity[:, 1], "heading": out.heading, "v": np.where(ran, out.command[:, 0], np.nan),
+            "dv": np.where(ran, out.command[:, 1], np.nan), "heading_desired": out.heading_desired,
+            "cross_track": out.cross_track, "target": np.where(ran, out.target, np.nan),
+            "done": np.where(ran, out.done, np.nan)}
+
+
+class Recorder:
+    """Writes a simulated run's topics; a no-op without a path. Tick outputs of one window are
+    merged into one message per topic (a rover ticks at most once per window when its loop is no
+    faster than its sensor; otherwise each pass is its own message). Values are rounded to 1e-6
+    of their unit."""
+
+    def __init__(self, path: str | Path | None, scenario: Scenario, ids: np.ndarray):
+        self.w = None if path is None else RunLogWriter(path, metadata=run_metadata(scenario))
+        self.ids = ids
+        self.pending: list[tuple[np.ndarray, OnboardOutput]] = []
+        self._t = 0.0
+
+    def header(self, scenario: Scenario) -> None:
+        """``/run`` and ``/rover/plan`` (:func:`write_header`)."""
+        if self.w is not None:
+            write_header(self.w, scenario, self.ids)
+
+    def write(self, topic: str, t: float, **fields) -> None:
+        """One message on a per-rover topic, for all the run's rovers."""
+        if self.w is not None:
+            self.w.write(topic, t, rover=self.ids, **fields)
+
+    def tick(self, tick_t: np.ndarray, out: OnboardOutput) -> None:
+        if self.w is None:
+            return
+        if self.pending and (self.pending[-1][1].ran & out.ran).any():
+            self.end_window(self._t)
+        self.pending.append((np.where(out.ran, tick_t, np.nan), out))
+
+    def start_window(self, t: float) -> None:
+        self._t = t
+
+    def end_window(self, t: float) -> None:
+        if self.w is None or not self.pending:
+            return
+        fields = _tick_fields(*self.pending[0])
+        for tt, out in self.pending[1:]:
+            more = _tick_fields(tt, out)
+            fields = {k: np.where(out.ran, more[k], v) for k, v in fields.items()}
+        self.pending = []
+        f = {k: r6(v) for k, v in fields.items()}
+        self.write(ESTIMATE.name, t, **{k: f[k] for k in ESTIMATE.names})
+        self.write(COMMAND.name, t, **{k: f[k] for k in COMMAND.names})
+
+    def flush(self) -> None:
+        if self.w is not None:
+            self.w.flush()
+
+    def close(self) -> None:
+        if self.w is not None:
+            self.w.close()
