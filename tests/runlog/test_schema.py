@@ -166,7 +166,8 @@ def test_writer_refuses_an_undeclared_topic_and_rover_on_a_run_wide_topic(tmp_pa
     with RunLogWriter(tmp_path / "bad.mcap") as w:
         with pytest.raises(SchemaError, match=r"unknown run-log topic '/rover/fixes' \(did you mean '/rover/fix'\?\)"):
             w.write("/rover/fixes", 0.0, **_fix_fields(1))
-        with pytest.raises(SchemaError, match="topic /fleet/event: field .rover. given, but the topic is not per-"):
+        with pytest.raises(SchemaError, match="topic /fleet/event: field 'rover' given, "
+                                              "but the topic is not per-rover"):
             w.write("/fleet/event", 0.0, rover=[1], event="joined")
 
 

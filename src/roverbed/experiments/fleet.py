@@ -251,6 +251,7 @@ def live(mission: str, out: str, *, fleet: str = "live", lead_s: float = 3.0, ti
         raise InputError(f"--per-process must be at least 1, got {per_process}")
     from ..analysis.metrics import run_metrics
     from ..fleet.base import read_fleet_log
+    from ..runlog.schema import ESTIMATE, TRUTH
     from ..sim.scenario import load_scenario
 
     sc = load_scenario(mission)
@@ -300,7 +301,7 @@ def live(mission: str, out: str, *, fleet: str = "live", lead_s: float = 3.0, ti
                 p.kill()
                 p.wait()
     run = read_fleet_log(out_dir)
-    metrics = run_metrics(run, source="/rover/truth" if "/rover/truth" in run.messages else "/rover/estimate")
+    metrics = run_metrics(run, source=TRUTH.name if TRUTH.name in run.messages else ESTIMATE.name)
     rows = [[rid, f"{m['arrival_time_s']:.1f}", f"{m['crosstrack_rms_m'] * 1000:.1f}",
              f"{m['closure_error_m'] * 1000:.0f}", f"{m['mean_speed_mps']:.3f}"] for rid, m in metrics["rovers"].items()]
     print(f"live run of {sc.name}: {len(sc.rovers)} rovers")

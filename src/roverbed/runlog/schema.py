@@ -116,6 +116,11 @@ def _fields(*rows: tuple) -> tuple[Field, ...]:
 
 _TIME = ("time", "float", "s", "when it was taken, per rover (NaN: no value in this message)")
 
+
+def _xy(what: str, note: str = "") -> tuple[tuple, tuple]:
+    return ("x", "float", "m", f"{what} position x{note}"), ("y", "float", "m", f"{what} position y")
+
+
 RUN = Topic("/run", "once: what ran (the scenario's text, seed and settings)", False, ("sim", "base"), _fields(
     ("name", "str", "", "the scenario's name"),
     ("description", "str", "", "the scenario's description"),
@@ -149,8 +154,7 @@ PLAN = Topic("/rover/plan", "once: the plans as dispatched", True, ("sim", "base
 TRUTH = Topic("/rover/truth", "true poses of simulated vehicles (also of a live run's simulated world)", True,
               ("sim", "base"), _fields(
     _TIME,
-    ("x", "float", "m", "true position x"),
-    ("y", "float", "m", "true position y"),
+    *_xy("true"),
     ("heading", "float", "rad", "true heading, counter-clockwise from +x"),
 ))
 
@@ -161,8 +165,7 @@ SENSOR = Topic("/rover/sensor", "receiver samples (when the scenario records the
 
 FIX = Topic("/rover/fix", "position fixes", True, ("sim",), _fields(
     _TIME,
-    ("x", "float", "m", "fixed position x (NaN: no fix)"),
-    ("y", "float", "m", "fixed position y"),
+    *_xy("fixed", " (NaN: no fix)"),
     ("z", "float", "m", "fixed position z"),
     ("status", "int", "", "fix status code (roverbed.igps.fix.FixStatus; ≤ 1 carries a position)"),
     ("cov_xx_mm2", "float", "mm²", "covariance of the fix, xx"),
@@ -173,8 +176,7 @@ FIX = Topic("/rover/fix", "position fixes", True, ("sim",), _fields(
 ESTIMATE = Topic("/rover/estimate", "the onboard estimator's output, each control step", True, ("sim", "base"),
                  _fields(
     _TIME,
-    ("x", "float", "m", "estimated position x"),
-    ("y", "float", "m", "estimated position y"),
+    *_xy("estimated"),
     ("vx", "float", "m/s", "estimated velocity x"),
     ("vy", "float", "m/s", "estimated velocity y"),
     ("heading", "float", "rad", "estimated heading"),
