@@ -73,3 +73,11 @@ def test_errors(tmp_path):
     bad.write_bytes(b"not an mcap file at all")
     with pytest.raises(InputError, match="not a roverbed run log"):
         read_log(bad)
+
+
+def test_public_names_are_pinned():
+    import roverbed.runlog as runlog
+
+    assert sorted(runlog.__all__) == sorted(["RunLogWriter", "RunLog", "read_log", "FORMAT_VERSION", "SchemaError",
+                                             "Topic", "TOPICS", "schema"])
+    assert all(hasattr(runlog, n) for n in runlog.__all__)

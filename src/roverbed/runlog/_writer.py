@@ -86,10 +86,15 @@ class RunLogWriter:
 
 def _check_rover_axis(tp: Topic, fields: Mapping[str, Any]) -> None:
     """Every field of a per-rover message has the rover axis first, as long as ``rover``."""
-    n = np.shape(fields["rover"])
-    if len(n) != 1:
-        raise SchemaError(f"topic {tp.name}: field 'rover' must be a list of ids, got shape {n}")
+    rover = fields["rover"]
+    if np.ndim(rover) != 1:
+        raise SchemaError(f"topic {tp.name}: field 'rover' must be a list of ids, got shape {np.shape(rover)}")
+    n = len(rover)
     for k, v in fields.items():
-        if k != "rover" and (isinstance(v, (str, bytes)) or np.ndim(v) == 0 or len(v) != n[0]):
-            raise SchemaError(f"topic {tp.name}: field '{k}' must have one value per rover ({n[0]}), got "
-                              f"{'a scalar' if np.ndim(v) == 0 else f'{len(v)} values'}")
+        if isinstance(v, np.ndarray):
+            count = v.shape[0] if v.ndim else None
+        else:
+            count = len(v) if isinstance(v, (list, tuple)) else None
+        if count != n:
+            raise SchemaError(f"topic {tp.name}: field '{k}' must have one value per rover ({n}), got "
+                              f"{'a scalar' if count is None else f'{count} values'}")

@@ -17,6 +17,7 @@ import json
 import textwrap
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
+from functools import cached_property
 
 from .._validate import did_you_mean
 
@@ -59,12 +60,12 @@ class Topic:
     writers: tuple[str, ...]
     fields: tuple[Field, ...]
 
-    @property
+    @cached_property
     def names(self) -> tuple[str, ...]:
         """The fields' names, in order."""
         return tuple(f.name for f in self.fields)
 
-    @property
+    @cached_property
     def keys(self) -> frozenset[str]:
         """Every key of a message on this topic: the fields, with ``rover`` when per-rover (not ``t``)."""
         return frozenset(self.names + (("rover",) if self.per_rover else ()))
