@@ -143,6 +143,21 @@ def _cmd_estimator(a) -> int:
 # ---------------------------------------------------------------------------------------------
 # control: the rover's model, heading control and guidance (thesis 2.3.2-2.3.3)
 
+def _program_args(p: argparse.ArgumentParser) -> None:
+    """What every fleet program takes: how long to run, and the network."""
+    p.add_argument("--duration", type=float, default=None, help="run this long, s (default: until stopped)")
+    _net_args(p)
+
+
+def _design_args(p: argparse.ArgumentParser, *, width: bool) -> None:
+    """The heading loop's design: the rover's width and speed (default the P3-AT's), the double pole."""
+    if width:
+        p.add_argument("--width", type=float, default=None,
+                       help="effective width L, m (default the P3-AT's identified 150/257)")
+    p.add_argument("--speed", type=float, default=None, help="speed V, m/s (default the P3-AT's nominal 0.25)")
+    p.add_argument("--pole", type=float, default=-1.0, help="double closed-loop pole, rad/s (default -1)")
+
+
 def _add_control(sub) -> None:
     ctl = sub.add_parser("control", help="rover model, identification, heading control, guidance (thesis 2.3)")
     csub = ctl.add_subparsers(dest="control_command", required=True, parser_class=_Parser)
@@ -161,26 +176,16 @@ def _add_control(sub) -> None:
     p.set_defaults(func=_cmd_control_circle)
 
     p = csub.add_parser("root-locus", help="root locus and pole-placement gains (Figure 2-13)")
-    _out_arg(p)
-    p.add_argument("--width", type=float, default=None,
-                   help="effective width L, m (default the P3-AT's identified 150/257)")
-    p.add_argument("--speed", type=float, default=None, help="speed V, m/s (default the P3-AT's nominal 0.25)")
+    _out_arg(p), _design_args(p, width=True)
     p.add_argument("--alpha", type=float, default=0.5, help="PD zero alpha, rad/s (default 0.5)")
-    p.add_argument("--pole", type=float, default=-1.0, help="double closed-loop pole, rad/s (default -1)")
     p.set_defaults(func=_cmd_control_root_locus)
 
     p = csub.add_parser("step", help="closed-loop step and offset responses (Figure 2-14)")
-    _out_arg(p)
-    p.add_argument("--width", type=float, default=None,
-                   help="effective width L, m (default the P3-AT's identified 150/257)")
-    p.add_argument("--speed", type=float, default=None, help="speed V, m/s (default the P3-AT's nominal 0.25)")
-    p.add_argument("--pole", type=float, default=-1.0, help="double closed-loop pole, rad/s (default -1)")
+    _out_arg(p), _design_args(p, width=True)
     p.set_defaults(func=_cmd_control_step)
 
     p = csub.add_parser("width", help="L = 0.4 m against L = 150/257 m (Figures 2-10, 2-11)")
-    _out_arg(p), _seed_arg(p)
-    p.add_argument("--speed", type=float, default=None, help="speed V, m/s (default the P3-AT's nominal 0.25)")
-    p.add_argument("--pole", type=float, default=-1.0, help="double closed-loop pole, rad/s (default -1)")
+    _out_arg(p), _seed_arg(p), _design_args(p, width=False)
     p.set_defaults(func=_cmd_control_width)
 
     p = csub.add_parser("guidance", help="proportional vs ground-track guidance on true state")
@@ -275,8 +280,7 @@ def _add_fleet(sub) -> None:
     p.add_argument("--link-timeout", type=float, default=2.0, help="the base silent this long is a lost link, s")
     p.add_argument("--on-link-loss", choices=("stop", "finish"), default="stop",
                    help="on a lost link: stop, or finish the plan (default stop)")
-    p.add_argument("--duration", type=float, default=None, help="run this long, s (default: until stopped)")
-    _net_args(p)
+    _program_args(p)
     p.set_defaults(func=_cmd_rover)
 
     p = sub.add_parser("world", help="a simulated room: rover bodies and the iGPS, serving the rovers' sensors")
@@ -284,13 +288,11 @@ def _add_fleet(sub) -> None:
     p.add_argument("--mission", metavar="MISSION.toml", default=None, help="place the mission's rovers")
     p.add_argument("--rovers", type=int, default=None, help="or N rovers on a grid (ids 1..N)")
     _seed_arg(p)
-    p.add_argument("--duration", type=float, default=None, help="run this long, s (default: until stopped)")
-    _net_args(p)
+    _program_args(p)
     p.set_defaults(func=_cmd_world)
 
     p = sub.add_parser("router", help="a Zenoh router for routed deployments (as zenohd)")
-    p.add_argument("--duration", type=float, default=None, help="run this long, s (default: until stopped)")
-    _net_args(p)
+    _program_args(p)
     p.set_defaults(func=_cmd_router)
 
     p = sub.add_parser("command", help="send start, stop or estop to one rover or all")

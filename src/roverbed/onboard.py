@@ -27,10 +27,11 @@ Rovers not ``active`` in a tick keep their state and their previous command.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, fields, is_dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from ._batch import put_rows, take_rows, where_rows
 from .control import ControllerConfig, Plan, PlanState, controller_step, heading_from_velocity, start_plan
 from .estimation import (SteadyStateGains, ThesisLoopState, TrackState, gate_threshold, steady_state_gains,
                          thesis_loop_new, thesis_loop_tick, track_new, update)
@@ -167,15 +168,15 @@ def onboard_tick(config: OnboardConfig, plan: Plan, state: OnboardState, t_now, 
     if r < _SUBBATCH_MIN or 2 * idx.size > r:
         # small or dense: compute everyone, keep the inactive rovers' old state
         new, out = _tick(config, plan, state, t_now)
-        new = _merge(active, new, state)
+        new = where_rows(active, new, state)
         nan = np.where(active, 0.0, np.nan)
         return new, replace(out, ran=out.ran & active, command=new.command, position=out.position + nan[:, None],
                             velocity=out.velocity + nan[:, None], heading=out.heading + nan,
                             heading_desired=out.heading_desired + nan, cross_track=out.cross_track + nan,
                             target=new.plan_state.target, done=new.plan_state.done)
     sub_plan = Plan(plan.waypoints[idx], plan.count[idx])
-    sub, sub_out = _tick(config, sub_plan, _take(state, idx), t_now[idx])
-    new = _put(state, idx, sub)
+    sub, sub_out = _tick(config, sub_plan, take_rows(state, idx), t_now[idx])
+    new = put_rows(state, idx, sub)
     ran = np.zeros(r, dtype=bool)
     ran[idx] = sub_out.ran
     return new, OnboardOutput(ran=ran, command=new.command, position=_scatter(r, idx, sub_out.position),
@@ -221,41 +222,3 @@ def _scatter(r: int, idx: np.ndarray, values: np.ndarray) -> np.ndarray:
     out = np.full((r,) + values.shape[1:], np.nan)
     out[idx] = values
     return out
-
-
-def _take(obj, idx: np.ndarray):
-    """The rovers ``idx`` of a state dataclass (its array fields indexed on the leading axis)."""
-    if obj is None:
-        return None
-    return replace(obj, **{f.name: _take(v, idx) if is_dataclass(v) else (v[idx] if isinstance(v, np.ndarray) else v)
-                           for f in fields(obj) for v in (getattr(obj, f.name),)})
-
-
-def _merge(mask: np.ndarray, new, old):
-    """``new`` where ``mask`` (R,), else ``old``, field by field."""
-    if old is None:
-        return None
-    out = {}
-    for f in fields(old):
-        v, w = getattr(old, f.name), getattr(new, f.name)
-        if is_dataclass(v):
-            out[f.name] = _merge(mask, w, v)
-        elif isinstance(v, np.ndarray):
-            out[f.name] = np.where(mask.reshape((-1,) + (1,) * (v.ndim - 1)), w, v)
-    return replace(old, **out)
-
-
-def _put(obj, idx: np.ndarray, sub):
-    """``obj`` with the rovers ``idx`` replaced by the sub-batch ``sub`` (new arrays)."""
-    if obj is None:
-        return None
-    out = {}
-    for f in fields(obj):
-        v, w = getattr(obj, f.name), getattr(sub, f.name)
-        if is_dataclass(v):
-            out[f.name] = _put(v, idx, w)
-        elif isinstance(v, np.ndarray):
-            a = v.copy()
-            a[idx] = w
-            out[f.name] = a
-    return replace(obj, **out)

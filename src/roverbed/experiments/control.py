@@ -148,13 +148,19 @@ def run_circle_test(*, out=None, seed: int = 1, runs: int = 3, rate_hz: float = 
 # ---------------------------------------------------------------------------------------------
 # root locus (Figure 2-13)
 
-def run_root_locus(*, out=None, width_m: float = THESIS_WIDTH, speed_mps: float = P3AT.nominal_speed_mps, alpha: float = 0.5,
-                   pole: float = -1.0) -> int:
+def _check_design(width_m: float, speed_mps: float, pole: float) -> tuple[float, float]:
+    """The design inputs checked: (L, V); the pole must be negative."""
     L = _check_positive(width_m, "--width")
     V = _check_positive(speed_mps, "--speed")
-    a = _check_positive(alpha, "--alpha")
     if not (np.isfinite(pole) and pole < 0):
         raise InputError(f"--pole: expected a negative number, got {pole!r}")
+    return L, V
+
+
+def run_root_locus(*, out=None, width_m: float = THESIS_WIDTH, speed_mps: float = P3AT.nominal_speed_mps, alpha: float = 0.5,
+                   pole: float = -1.0) -> int:
+    L, V = _check_design(width_m, speed_mps, pole)
+    a = _check_positive(alpha, "--alpha")
     output = Output(out)
     g = design_pd([pole, pole], L, V)
     kv = np.concatenate([np.linspace(0, 4 * a * L / V, 200), np.geomspace(4 * a * L / V, 200 * L / V, 200)[1:]])
@@ -199,10 +205,7 @@ def _response_metrics(t, y, final, scale):
 
 
 def run_step(*, out=None, width_m: float = THESIS_WIDTH, speed_mps: float = P3AT.nominal_speed_mps, pole: float = -1.0) -> int:
-    L = _check_positive(width_m, "--width")
-    V = _check_positive(speed_mps, "--speed")
-    if not (np.isfinite(pole) and pole < 0):
-        raise InputError(f"--pole: expected a negative number, got {pole!r}")
+    L, V = _check_design(width_m, speed_mps, pole)
     output = Output(out)
     g = design_pd([pole, pole], L, V)
     t = np.linspace(0.0, 12.0, 2401)
@@ -250,9 +253,7 @@ def _line_transient(vehicle, cfg, start_deg, rng, duration=25.0, loop_hz=20.0):
 
 
 def run_width(*, out=None, speed_mps: float = P3AT.nominal_speed_mps, pole: float = -1.0, seed: int = 1) -> int:
-    V = _check_positive(speed_mps, "--speed")
-    if not (np.isfinite(pole) and pole < 0):
-        raise InputError(f"--pole: expected a negative number, got {pole!r}")
+    _, V = _check_design(THESIS_WIDTH, speed_mps, pole)
     output = Output(out)
     t = np.linspace(0.0, 20.0, 4001)
     cases = [("designed 0.584, plant 0.584", THESIS_WIDTH, THESIS_WIDTH),

@@ -34,6 +34,7 @@ from dataclasses import replace
 
 import numpy as np
 
+from .._batch import put_rows, where_rows
 from .loop import LoopStats, run_periodic
 from .messages import Command, Heartbeat, MessageError, Plan, RoverState, key, rover_id_from_key
 from .mission import onboard_from_plan, receive_fixes, warm_up
@@ -113,7 +114,7 @@ class RoverAgent:
         cfg, wp, start, period = onboard_from_plan(plan)  # outside the lock: it validates a scenario
         cfg_key = (plan.onboard, plan.speed)  # the settings cfg was built from
         from ..control import Plan as ControlPlan
-        from ..onboard import _put, onboard_new  # _put: rows of the batch's nested dataclasses of arrays
+        from ..onboard import onboard_new
 
         with self._lock:
             others = self._has_plan.copy()
@@ -132,7 +133,7 @@ class RoverAgent:
                 self._ob = onboard_new(cfg, cplan, starts)
                 self._out = None
             else:
-                self._ob = _put(self._ob, np.array([i]), onboard_new(cfg, ControlPlan.from_lists([wp]), start[None]))
+                self._ob = put_rows(self._ob, np.array([i]), onboard_new(cfg, ControlPlan.from_lists([wp]), start[None]))
             self._cfg, self._cfg_key, self._cplan, self._waypoints, self._period = cfg, cfg_key, cplan, waypoints, period
             self._plans[i] = plan
             self._has_plan[i] = True
@@ -177,7 +178,7 @@ class RoverAgent:
 
     def step(self, now: float | None = None) -> None:
         """One loop step of every rover at ``now`` (epoch s; default the clock)."""
-        from ..onboard import _merge, onboard_tick  # _merge: rows by mask, nested dataclasses
+        from ..onboard import onboard_tick
 
         now = self.clock() if now is None else now
         r = len(self.ids)
@@ -209,7 +210,7 @@ class RoverAgent:
                 ob, out = onboard_tick(self._cfg, self._cplan, self._ob, now - self._t_origin, self._has_plan)
                 running = np.array([m == "running" for m in self._modes])
                 # the estimate moves on for every rover with a plan; plan progress and command only when driving
-                self._ob = replace(ob, plan_state=_merge(running, ob.plan_state, self._ob.plan_state),
+                self._ob = replace(ob, plan_state=where_rows(running, ob.plan_state, self._ob.plan_state),
                                    command=np.where(running[:, None], ob.command, 0.0))
                 self._out = out
                 for i in np.flatnonzero(running):
