@@ -101,14 +101,21 @@ class _LaggedUnicycle:
         pose = np.atleast_2d(np.asarray(pose, dtype=float))
         return np.column_stack([pose, np.zeros(len(pose))])
 
-    def step(self, state, command, dt, rng=None):
+    def move(self, state, command, dt):
         out = state.copy()
         w = state[:, 3]
         out[:, 0] += command[:, 0] * dt * np.cos(state[:, 2])
         out[:, 1] += command[:, 0] * dt * np.sin(state[:, 2])
         out[:, 2] += w * dt
-        out[:, 3] += (command[:, 1] / 0.5 - w) * min(1.0, dt / 0.1)
         return out
+
+    def evolve(self, state, command, dt, rng=None):
+        out = state.copy()
+        out[:, 3] += (command[:, 1] / 0.5 - state[:, 3]) * min(1.0, dt / 0.1)
+        return out
+
+    def step(self, state, command, dt, rng=None):
+        return self.evolve(self.move(state, command, dt), command, dt, rng)
 
 
 def test_other_vehicle_types_plug_in():

@@ -6,6 +6,20 @@ A vehicle is a batch of identical-model vehicles whose state is one float array 
 state (wheel-speed errors, slip of the current run, altitude, …). Commands are arrays of
 shape ``(B, command_dim)``. Stepping is pure: a new array is returned.
 
+A step splits in two, and the protocol names both halves, because the world stage
+(:class:`roverbed.sim.stage.Stage`) needs them apart: the lockstep simulator moves a rover on
+exact paths between its events — the command changes at every control tick inside a sensor
+period — while the hidden state takes one random step per sensor period.
+
+* ``move(state, command, dt)`` — the pose after ``dt`` with the command held and the hidden state
+  frozen; deterministic (no random draws); ``dt`` may differ per vehicle.
+* ``evolve(state, command, dt, rng)`` — the hidden state's own step over ``dt`` (its random draws
+  from ``rng``), the pose unchanged.
+
+``step(state, command, dt, rng)`` is ``evolve(move(state, command, dt), command, dt, rng)``; a class
+that subclasses :class:`Vehicle` inherits that definition and may override it with a faster one
+that computes the same. Callers always pass ``rng``; a vehicle without randomness ignores it.
+
 The skid-steer P3-AT (:class:`~roverbed.vehicles.SkidSteer`) is the one implementation today;
 blimps and helicopters (thesis 4.2.3) would add their own class with their own command meaning.
 """
@@ -35,8 +49,10 @@ class Vehicle(Protocol):
 
     ``state_dim`` columns of state (the first three: x, y, heading), ``command_dim`` columns of
     command, ``limits`` the command limits. ``initial_state(pose, rng)`` builds a state array
-    ``(B, state_dim)`` from poses ``(B, 3)``; ``step(state, command, dt, rng)`` advances every
-    vehicle by ``dt`` seconds with the command held constant and returns the new ``(B, state_dim)``.
+    ``(B, state_dim)`` from poses ``(B, 3)``; ``move(state, command, dt)`` advances every pose by
+    ``dt`` seconds (a float or ``(B,)``) with the command and the hidden state held;
+    ``evolve(state, command, dt, rng)`` advances the hidden state by ``dt`` seconds, the pose held;
+    ``step(state, command, dt, rng)`` is the two in turn. Each returns a new ``(B, state_dim)``.
     """
 
     state_dim: int
@@ -47,7 +63,13 @@ class Vehicle(Protocol):
 
     def initial_state(self, pose, rng: np.random.Generator | None = None) -> np.ndarray: ...
 
-    def step(self, state, command, dt: float, rng: np.random.Generator | None = None) -> np.ndarray: ...
+    def move(self, state, command, dt) -> np.ndarray: ...
+
+    def evolve(self, state, command, dt: float, rng: np.random.Generator | None = None) -> np.ndarray: ...
+
+    def step(self, state, command, dt: float, rng: np.random.Generator | None = None) -> np.ndarray:
+        """``move`` then ``evolve`` over the same ``dt``: the whole step."""
+        return self.evolve(self.move(state, command, dt), command, dt, rng)
 
 
 def as_batch(value, name: str, width: int) -> np.ndarray:

@@ -25,11 +25,14 @@ Two models of ``L``:
 The on-board speed loop (2.3.1) holds each side within about 3 mm/s of its command: each side's
 error is an Ornstein–Uhlenbeck process (std ``wheel_speed_error_std_mps``, correlation time
 ``wheel_speed_error_time_s``, clipped at ``wheel_speed_error_max_mps``), constant over a step;
-a side commanded to zero speed stands still.
+a side commanded to zero speed stands still, and a rover commanded to stop (``V = ΔV = 0``) keeps
+its pose exactly: its wheel errors do not make it creep.
 
 Integration over a step is exact for wheel speeds held constant: a circular arc, whose chord is
 ``V·dt·sinc(Δθ/2)`` along ``θ + Δθ/2`` — the straight line is its ``Δθ → 0`` limit, with no
-division by the turn rate.
+division by the turn rate. The :class:`~roverbed.vehicles.Vehicle` protocol's two halves of a
+step: :meth:`SkidSteer.move` (the arc, wheel errors held) and :meth:`SkidSteer.evolve` (the
+wheel errors' step, pose held); :meth:`SkidSteer.step` is both in one compiled kernel.
 
 State columns (``(B, 7)``): ``x, y, heading, err_right, err_left, width_scale, speed_scale``.
 Command columns (``(B, 2)``): ``V, ΔV`` in m/s.
@@ -222,12 +225,38 @@ class SkidSteer:
         dv = right - left
         return v, dv / self.effective_width(v, dv, state[:, WIDTH_SCALE])
 
+    def move(self, state, command, dt) -> np.ndarray:
+        """Poses after ``dt`` s (a float or ``(B,)``) on the exact arcs of commands ``(B, 2)`` = (V, ΔV),
+        the wheel errors and run scatter held; returns ``(B, 7)``. No random draws. A rover
+        commanded to stop keeps its pose exactly."""
+        state = as_batch(state, "state", self.state_dim)
+        command = as_batch(command, "command", self.command_dim)
+        dt = np.asarray(dt, dtype=float)
+        if dt.shape not in ((), state.shape[:1]) or not np.all(np.isfinite(dt) & (dt >= 0)):
+            raise ValueError(f"`dt` must be finite non-negative numbers, one or one per vehicle, got {dt!r}")
+        v, w = self.motion(state, command)
+        out = state.copy()
+        still = (command == 0.0).all(axis=1)
+        out[:, :3] = np.where(still[:, None], state[:, :3], integrate_arc(state[:, :3], v, w, dt))
+        return out
+
+    def evolve(self, state, command, dt: float, rng: np.random.Generator | None = None) -> np.ndarray:
+        """The wheel errors' exact Ornstein–Uhlenbeck step over ``dt`` s (with ``disturbance``; its
+        draws from ``rng``), the pose held; returns ``(B, 7)``. The errors do not depend on ``command``."""
+        state, command, dt, noise, a = self._prepare(state, command, dt, rng)
+        out = state.copy()
+        if self.disturbance:
+            p = self.params
+            out[:, [ERR_RIGHT, ERR_LEFT]] = np.clip(a * state[:, [ERR_RIGHT, ERR_LEFT]] + noise,
+                                                    -p.wheel_speed_error_max_mps, p.wheel_speed_error_max_mps)
+        return out
+
     def step(self, state, command, dt: float, rng: np.random.Generator | None = None) -> np.ndarray:
         """Advance ``(B, 7)`` states by ``dt`` s with commands ``(B, 2)`` = (V, ΔV) held; returns ``(B, 7)``.
 
         The pose moves on the exact arc (eq. 2.20 integrated); the wheel errors then take one exact
         Ornstein–Uhlenbeck step (with ``disturbance``). Compiled; :meth:`step_reference` is the
-        same computation in plain numpy."""
+        same computation in plain numpy, :meth:`move` then :meth:`evolve`."""
         state, command, dt, noise, a = self._prepare(state, command, dt, rng)
         p = self.params
         return skid_steer_kernel(np.ascontiguousarray(state), np.ascontiguousarray(command), dt, noise,
@@ -237,16 +266,10 @@ class SkidSteer:
                                  max(p.slip_max_expansion, 1.0), p.max_wheel_speed_mps)
 
     def step_reference(self, state, command, dt: float, rng: np.random.Generator | None = None) -> np.ndarray:
-        """:meth:`step` composed from :meth:`motion` and :func:`integrate_arc` (numpy)."""
-        state, command, dt, noise, a = self._prepare(state, command, dt, rng)
-        v, w = self.motion(state, command)
-        out = state.copy()
-        out[:, :3] = integrate_arc(state[:, :3], v, w, dt)
-        if self.disturbance:
-            p = self.params
-            out[:, [ERR_RIGHT, ERR_LEFT]] = np.clip(a * state[:, [ERR_RIGHT, ERR_LEFT]] + noise,
-                                                    -p.wheel_speed_error_max_mps, p.wheel_speed_error_max_mps)
-        return out
+        """:meth:`step` composed from :meth:`move` and :meth:`evolve` (numpy)."""
+        if not (np.isfinite(dt) and dt >= 0):
+            raise ValueError(f"`dt` must be a finite non-negative number, got {dt!r}")
+        return self.evolve(self.move(state, command, dt), command, dt, rng)
 
     def _prepare(self, state, command, dt, rng):
         if not (np.isfinite(dt) and dt >= 0):
