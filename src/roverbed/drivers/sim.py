@@ -12,6 +12,7 @@ import threading
 import time
 
 from ..fleet.messages import SensorSample, WheelCommand, key
+from ..igps.fix import has_position
 from .base import Fix
 
 __all__ = ["SimRobot", "SimPositioning"]
@@ -51,7 +52,7 @@ class SimPositioning:
     def _receive(self, key_expr: str, s: SensorSample) -> None:
         if s.rover != self._rover:
             raise ValueError(f"sample for rover {s.rover} on rover {self._rover}'s key")
-        f = Fix(s.t, s.position, s.covariance, s.status <= 1 and bool((s.position == s.position).all()))
+        f = Fix(s.t, s.position, s.covariance, bool(has_position(s.status)) and bool((s.position == s.position).all()))
         with self._lock:
             self._queue.append(f)
             del self._queue[:-self._max]

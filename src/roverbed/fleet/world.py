@@ -1,12 +1,14 @@
 """The simulated room: rover bodies and the iGPS, as a process on the fleet's network.
 
-At every sensor period the world moves every body by the wheel commands in force (the vehicle
-model of :mod:`roverbed.vehicles`, exact arcs, one batch for all rovers), takes one receiver
-sample per rover at its true position (:class:`roverbed.igps.receiver.SimulatedReceivers`),
-solves the fixes (:func:`roverbed.igps.fix.solve_fixes`) and serves each rover its sample on
+At every sensor period the world steps every body by the wheel commands in force over the wall
+time since the last step, takes one receiver sample per rover at its true position and solves
+the fixes — the world stage of the lockstep simulator (:class:`roverbed.sim.stage.Stage`, one
+batch for all rovers; any :class:`roverbed.vehicles.Vehicle`) — and serves each rover its sample on
 ``roverbed/<fleet>/rover/<id>/sensor``; it publishes the true poses on
 ``roverbed/<fleet>/world/truth``. Wheel commands arrive on ``…/rover/<id>/wheels``; a body whose
-commands stop for longer than ``watchdog_s`` is stopped, as the P3-AT's own controller does.
+commands stop for longer than ``watchdog_s`` is commanded zero, as the P3-AT's own controller
+does (the P3-AT model then stands exactly still). For the same seed and the same poses the
+world's samples are the simulator's.
 """
 
 from __future__ import annotations
@@ -19,9 +21,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..igps.fix import solve_fixes
-from ..igps.receiver import ReceiverConfig, SimulatedReceivers
+from ..igps.receiver import ReceiverConfig
 from ..igps.room import Room
+from ..sim.stage import Stage
 from .messages import MessageError, SensorSample, Truth, WheelCommand, key, rover_id_from_key
 from .rover import LoopStats, run_periodic
 
@@ -34,7 +36,7 @@ log = logging.getLogger(__name__)
 class WorldConfig:
     """rate_hz : sensor rate (the world's loop); height_m : receiver height; noise_scale,
     static_errors : the receivers' error budget; watchdog_s : a body without commands this long
-    stops; seed : the random streams (receivers, vehicles)."""
+    stops; seed : the random streams (receivers, vehicles: those of the simulator's seed)."""
 
     rate_hz: float = 20.0
     height_m: float = 0.4
@@ -55,11 +57,10 @@ class World:
             raise ValueError(f"Expected `ids` (R,) and `start` (R, 3), got {ids.shape} and {start.shape}")
         self.bus, self.room, self.ids, self.vehicle, self.config, self.clock = bus, room, ids, vehicle, config, clock
         rx_ss, veh_ss = np.random.SeedSequence(config.seed).spawn(2)
-        self._veh_rng = np.random.default_rng(veh_ss)
-        self.receivers = SimulatedReceivers(room, ReceiverConfig(rate_hz=config.rate_hz, noise_scale=config.noise_scale,
-                                                                 static_errors=config.static_errors),
-                                            ids.size, np.random.default_rng(rx_ss))
-        self.state = vehicle.initial_state(start, self._veh_rng) if vehicle.disturbance else vehicle.initial_state(start)
+        self.stage = Stage(room, ReceiverConfig(rate_hz=config.rate_hz, noise_scale=config.noise_scale,
+                                                static_errors=config.static_errors),
+                           vehicle, start, height_m=config.height_m, receiver_rng=np.random.default_rng(rx_ss),
+                           vehicle_rng=np.random.default_rng(veh_ss))
         self._index = {int(r): i for i, r in enumerate(ids)}
         self._command = np.zeros((ids.size, 2))
         self._command_t = np.full(ids.size, -math.inf)
@@ -70,6 +71,16 @@ class World:
         self._k_sensor = [key(f, "rover", int(r), "sensor") for r in ids]
         self._k_truth = key(f, "world", "truth")
         bus.subscribe(key(f, "rover", "*", "wheels"), self._on_wheels, expect="wheels")
+
+    @property
+    def state(self) -> np.ndarray:
+        """(R, state_dim) the bodies' true state (columns 0–2 the poses)."""
+        return self.stage.state
+
+    @property
+    def receivers(self):
+        """The simulated receivers (:class:`roverbed.igps.receiver.SimulatedReceivers`)."""
+        return self.stage.receivers
 
     def _on_wheels(self, key_expr: str, cmd: WheelCommand) -> None:
         rid = rover_id_from_key(key_expr)
@@ -91,16 +102,8 @@ class World:
             fresh = now - self._command_t <= self.config.watchdog_s
             cmd = np.where(fresh[:, None], self._command, 0.0)
         if dt > 0:
-            new = (self.vehicle.step(self.state, cmd, dt, self._veh_rng) if self.vehicle.disturbance
-                   else self.vehicle.step(self.state, cmd, dt))
-            # a stopped robot's speed loop holds it still: its wheel errors do not make it creep
-            still = (cmd == 0.0).all(axis=1)
-            new[still, :3] = self.state[still, :3]
-            self.state = new
-        h = np.full((self.ids.size, 1), self.config.height_m)
-        meas = self.receivers.measure(np.concatenate([self.state[:, :2], h], axis=1))
-        # noiseless receivers (noise_scale 0) have no covariance to weight by: the solver's default sigma
-        fix = solve_fixes(self.room, meas.sweep, angle_cov=meas.angle_cov if self.config.noise_scale > 0 else None)
+            self.stage.step(cmd, dt)
+        meas, fix = self.stage.sample()
         for i, rid in enumerate(self.ids):
             self.bus.publish(self._k_sensor[i], SensorSample(int(rid), now, fix.position[i], fix.covariance[i],
                                                              int(fix.status[i]), meas.sweep[i]))
@@ -109,8 +112,6 @@ class World:
     def run(self, stop: threading.Event, duration_s: float | None = None) -> LoopStats:
         """Step at the sensor rate until ``stop`` is set (or ``duration_s`` passed)."""
         period = 1.0 / self.config.rate_hz
-        # compile the sensor kernels before the first real step
-        solve_fixes(self.room, self.receivers.measure(np.concatenate(
-            [self.state[:1, :2].repeat(self.ids.size, 0), np.full((self.ids.size, 1), 0.4)], axis=1)).sweep[:1])
+        self.stage.warm_up()  # compile the kernels before the first real step
         run_periodic(self.step, period, stop, duration_s, self.stats)
         return self.stats

@@ -31,7 +31,7 @@ from scipy.stats import chi2 as _chi2
 
 from .room import Room
 
-__all__ = ["FixStatus", "FixResult", "solve_fixes", "solve_fix"]
+__all__ = ["FixStatus", "FixResult", "has_position", "solve_fixes", "solve_fix"]
 
 
 class FixStatus(enum.IntEnum):
@@ -43,6 +43,12 @@ class FixStatus(enum.IntEnum):
     DEGENERATE = 3       # geometry leaves the position (nearly) free
     INCONSISTENT = 4     # residuals fail the χ² gate and no single transmitter explains it
     BEHIND = 5           # the least-squares point lies behind a fan: the angles cannot be right
+
+
+def has_position(status):
+    """True where a fix status (a code or an array of them) carries a position: OK or OUTLIER_DROPPED.
+    The one test of a usable fix; :attr:`FixResult.ok` is it for a batch."""
+    return np.asarray(status) <= FixStatus.OUTLIER_DROPPED
 
 
 @dataclass(frozen=True)
@@ -61,7 +67,7 @@ class FixResult:
     @property
     def ok(self) -> np.ndarray:
         """True where the fix has a position, (B,)."""
-        return self.status <= FixStatus.OUTLIER_DROPPED
+        return has_position(self.status)
 
     def __len__(self) -> int:
         return self.position.shape[0]

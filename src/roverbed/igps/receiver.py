@@ -30,7 +30,7 @@ from numba import njit
 from ..units import ARCSEC
 from .budget import AMPLIFIER_NEAR_RANGE_M, TABLE_1_1, BudgetEntry, angle_variances, linear_variance, \
     revolutions_averaged
-from .fix import FixResult, solve_fixes
+from .fix import FixResult, has_position, solve_fixes
 from .geometry import TWO_PI, _sweep_one
 from .room import Room
 
@@ -108,7 +108,8 @@ class Samples:
 
     @property
     def ok(self) -> np.ndarray:
-        return self.status <= 1
+        """True where the sample has a position, (B, K)."""
+        return has_position(self.status)
 
 
 def _blocked_by_walls(walls, a: np.ndarray, b: np.ndarray) -> np.ndarray:

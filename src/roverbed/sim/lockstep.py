@@ -9,11 +9,13 @@ in time order: ticks before its sample, the sample (true pose → sweep angles �
 estimator), ticks after it. Every step is a batch operation over all rovers, with masks for the
 rovers an event concerns; no loop runs over rovers.
 
-The vehicle is integrated exactly between events: between two events a rover's wheel command is
-constant, so its pose moves on a circular arc (:func:`roverbed.vehicles.integrate_arc` with the
-vehicle's own speed and turn rate, :meth:`SkidSteer.motion`). The vehicle's hidden state (the speed
-loop's wheel errors) takes one exact step per window, so those errors are piecewise constant over
-a sensor period (their correlation time is 0.5 s).
+What the room does — sample, fix, move — is the world stage (:class:`roverbed.sim.stage.Stage`),
+the same one the live fleet's simulated room runs. The vehicle is integrated exactly between
+events: between two events a rover's wheel command is constant, so the stage moves its pose with
+the command held (``Vehicle.move``: for the P3-AT a circular arc). The vehicle's hidden state (the
+speed loop's wheel errors) takes one exact step per window (``Vehicle.evolve``), so those errors
+are piecewise constant over a sensor period (their correlation time is 0.5 s). Any implementation
+of the :class:`roverbed.vehicles.Vehicle` protocol can stand in for the scenario's (``vehicle=``).
 
 Determinism: the seed spawns independent streams for the receivers, the vehicles, the scheduler
 and the sensor phases (``numpy.random.SeedSequence(seed).spawn``); nothing reads the wall clock,
@@ -36,13 +38,13 @@ from pathlib import Path
 
 import numpy as np
 
-from ..igps.fix import solve_fixes
-from ..igps.receiver import ReceiverConfig, SimulatedReceivers
+from ..igps.receiver import ReceiverConfig
 from ..onboard import OnboardOutput, onboard_new, onboard_receive, onboard_tick
 from ..runlog import RunLogWriter
-from ..vehicles import integrate_arc
+from ..vehicles import Vehicle
 from .scenario import Scenario
 from .scheduling import loop_tick_times
+from .stage import Stage
 
 __all__ = ["SimResult", "simulate"]
 
@@ -126,30 +128,31 @@ class _Recorder:
             self.w.close()
 
 
-def simulate(scenario: Scenario, log_path: str | Path | None = None) -> SimResult:
+def simulate(scenario: Scenario, log_path: str | Path | None = None, *, vehicle: Vehicle | None = None) -> SimResult:
     """Run ``scenario`` for its duration; record it to ``log_path`` (an .mcap file) when given.
 
-    Returns a :class:`SimResult`; per-rover metrics come from the log
-    (:func:`roverbed.analysis.metrics.run_metrics`)."""
+    ``vehicle`` replaces the scenario's vehicle model with any :class:`roverbed.vehicles.Vehicle`
+    taking the onboard software's wheel commands (V, ΔV) (the log's ``/run`` still names the
+    scenario's ``[vehicle]`` table). Returns a :class:`SimResult`; per-rover metrics come from the
+    log (:func:`roverbed.analysis.metrics.run_metrics`)."""
     if not isinstance(scenario, Scenario):
         raise TypeError(f"`scenario` must be a Scenario, got {type(scenario).__name__}")
     wall0 = _time.perf_counter()
     rx_ss, veh_ss, sched_ss, phase_ss = np.random.SeedSequence(scenario.seed).spawn(4)
-    veh_rng = np.random.default_rng(veh_ss)
     r = len(scenario.rovers)
     ar = np.arange(r)
     ids = np.array([ro.id for ro in scenario.rovers], dtype=np.int64)
     sens = scenario.sensor
     period = 1.0 / sens.rate_hz
-    room = scenario.room
-    rx = SimulatedReceivers(room, ReceiverConfig(rate_hz=sens.rate_hz, static_errors=sens.static_errors,
-                                                 noise_scale=sens.noise_scale), r, np.random.default_rng(rx_ss))
     drawn = np.random.default_rng(phase_ss).uniform(0.0, period, r)
     given = np.array([np.nan if ro.sensor_phase_s is None else ro.sensor_phase_s for ro in scenario.rovers])
     phase = np.where(np.isnan(given), drawn, given)
-    vehicle = scenario.vehicle.vehicle()
     start = scenario.start_poses()
-    state = vehicle.initial_state(start, veh_rng)
+    stage = Stage(scenario.room, ReceiverConfig(rate_hz=sens.rate_hz, static_errors=sens.static_errors,
+                                                noise_scale=sens.noise_scale),
+                  scenario.vehicle.vehicle() if vehicle is None else vehicle, start, height_m=sens.height_m,
+                  receiver_rng=np.random.default_rng(rx_ss), vehicle_rng=np.random.default_rng(veh_ss))
+    state = stage.state
     cfg = scenario.onboard_config()
     plan = scenario.plan()
     ob = onboard_new(cfg, plan, start)
@@ -165,7 +168,6 @@ def simulate(scenario: Scenario, log_path: str | Path | None = None) -> SimResul
         next_tick = np.zeros(r, dtype=np.int64)
     t_cur = np.zeros(r)
     arrival = np.full(r, np.nan)
-    height = np.full((r, 1), sens.height_m)
 
     rec = _Recorder(log_path, scenario, ids)
     try:
@@ -182,11 +184,8 @@ def simulate(scenario: Scenario, log_path: str | Path | None = None) -> SimResul
         rec.write("/rover/truth", 0.0, time=np.zeros(r), x=state[:, 0], y=state[:, 1], heading=state[:, 2])
 
         def advance(mask, t_to):
-            nonlocal state, t_cur
-            dt = np.where(mask, t_to - t_cur, 0.0)
-            v, w = vehicle.motion(state, ob.command)
-            state = state.copy()
-            state[:, :3] = integrate_arc(state[:, :3], v, w, dt)
+            nonlocal t_cur
+            stage.advance(ob.command, np.where(mask, t_to - t_cur, 0.0))
             t_cur = np.where(mask, t_to, t_cur)
 
         def tick(mask, t_tick):
@@ -215,10 +214,9 @@ def simulate(scenario: Scenario, log_path: str | Path | None = None) -> SimResul
             if thesis:
                 thesis_ticks(s)
             advance(everything, s)
-            meas = rx.measure(np.concatenate([state[:, :2], height], axis=1))
-            fix = solve_fixes(room, meas.sweep, angle_cov=meas.angle_cov)
-            ok = fix.status <= 1
-            ob = onboard_receive(cfg, ob, s, fix.position, fix.covariance, ok)
+            meas, fix = stage.sample()
+            state = stage.state
+            ob = onboard_receive(cfg, ob, s, fix.position, fix.covariance, fix.ok)
             if rec.w is not None:
                 rec.write("/rover/truth", w0, time=_r6(s), x=_r6(state[:, 0]), y=_r6(state[:, 1]),
                           heading=_r6(state[:, 2]))
@@ -232,9 +230,7 @@ def simulate(scenario: Scenario, log_path: str | Path | None = None) -> SimResul
             else:
                 tick(everything, s)
             rec.end_window(w0)
-            hidden = vehicle.step(state, ob.command, period, veh_rng)
-            hidden[:, :3] = state[:, :3]
-            state = hidden
+            stage.evolve(ob.command, period)
             if (k + 1) % flush_every == 0:
                 rec.flush()
         sim_time = n_windows * period
@@ -242,6 +238,6 @@ def simulate(scenario: Scenario, log_path: str | Path | None = None) -> SimResul
         rec.close()
     wall = _time.perf_counter() - wall0
     log.info("%s: %d rovers, %.1f s simulated in %.2f s", scenario.name, r, sim_time, wall)
-    return SimResult(final_pose=state[:, :3].copy(), arrival_time_s=arrival, sim_time_s=sim_time, wall_time_s=wall,
+    return SimResult(final_pose=stage.pose.copy(), arrival_time_s=arrival, sim_time_s=sim_time, wall_time_s=wall,
                      real_time_factor=sim_time / wall if wall > 0 else math.inf,
                      log_path=None if log_path is None else Path(log_path), windows=n_windows)
