@@ -37,3 +37,12 @@ def test_same_seed_same_log_and_metrics_files(tmp_path):
         assert main(["run", str(SCENARIOS / "rendezvous_thesis.toml"), "--duration", "3", "--out", str(d)]) == 0
     assert (a / "run.mcap").read_bytes() == (b / "run.mcap").read_bytes()
     assert (a / "metrics.json").read_text() == (b / "metrics.json").read_text()
+
+
+def test_run_with_noiseless_receivers_exits_zero(tmp_path, capsys):
+    quiet = tmp_path / "quiet.toml"
+    quiet.write_text('duration_s = 4.0\n[sensor]\nnoise_scale = 0\n[[rover]]\nstart = [4, 3, 0]\nwaypoints = [[7, 3]]\n')
+    assert main(["run", str(quiet), "--out", str(tmp_path / "o")]) == 0
+    assert capsys.readouterr().err == ""
+    m = json.loads((tmp_path / "o" / "metrics.json").read_text())
+    assert set(m["rovers"]) == {"1"}

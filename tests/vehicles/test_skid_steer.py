@@ -146,3 +146,49 @@ def test_compiled_step_matches_the_numpy_reference(car):
         a = car.step(state, cmds, dt, np.random.default_rng(5))
         r = car.step_reference(state, cmds, dt, np.random.default_rng(5))
         np.testing.assert_allclose(a, r, rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize("car", [SkidSteer(), SkidSteer(slip=False)])
+def test_stopped_rover_keeps_its_pose_to_the_bit_in_move_and_step(car):
+    s0 = car.initial_state([[1.0, 2.0, 0.0], [3.0, 1.0, 0.0]], np.random.default_rng(3))
+    s0[:, 2] = [0.1, -0.3]                  # headings that a wrap to [-π, π) would round by an ulp
+    assert np.all(wrap_angle(s0[:, 2]) != s0[:, 2]) and np.all(s0[:, 3:5] != 0)
+    stop = np.zeros((2, 2))
+    np.testing.assert_array_equal(car.move(s0, stop, np.array([0.7, 10.0]))[:, :3], s0[:, :3])
+    np.testing.assert_array_equal(car.step(s0, stop, 10.0, np.random.default_rng(4))[:, :3], s0[:, :3])
+    np.testing.assert_array_equal(car.step_reference(s0, stop, 10.0, np.random.default_rng(4))[:, :3], s0[:, :3])
+
+
+def test_move_takes_one_time_step_per_rover_and_draws_nothing():
+    car = SkidSteer()
+    rng = np.random.default_rng(8)
+    state = car.initial_state(rng.uniform(-2, 2, (4, 3)), np.random.default_rng(1))
+    cmds = np.column_stack([rng.uniform(0.1, 0.5, 4), rng.uniform(-0.2, 0.2, 4)])
+    dt = np.array([0.0, 0.05, 0.3, 2.0])
+    moved = car.move(state, cmds, dt)
+    v, w = car.motion(state, cmds)
+    for i in range(4):
+        np.testing.assert_array_equal(moved[i], car.move(state[i:i + 1], cmds[i:i + 1], dt[i])[0])
+        # the chord of a circular arc of radius v/ω turned through ω·dt, along the mean heading
+        chord = 2.0 * v[i] / w[i] * np.sin(0.5 * w[i] * dt[i])
+        mid = state[i, 2] + 0.5 * w[i] * dt[i]
+        np.testing.assert_allclose(moved[i, :2], state[i, :2] + chord * np.array([np.cos(mid), np.sin(mid)]),
+                                   atol=1e-12)
+    np.testing.assert_array_equal(moved[:, 3:], state[:, 3:])      # hidden state held
+    np.testing.assert_array_equal(moved[0, :2], state[0, :2])      # no time, no motion
+    with pytest.raises(ValueError, match="`dt`"):
+        car.move(state, cmds, np.array([0.1, -0.1, 0.1, 0.1]))
+    with pytest.raises(ValueError, match="`dt`"):
+        car.move(state, cmds, np.array([0.1, 0.1]))
+
+
+def test_evolve_holds_the_pose_and_steps_the_errors_as_step_does():
+    car = SkidSteer()
+    state = car.initial_state(np.zeros((6, 3)), np.random.default_rng(2))
+    cmds = np.tile([0.25, 0.05], (6, 1))
+    ev = car.evolve(state, cmds, 0.05, np.random.default_rng(9))
+    np.testing.assert_array_equal(ev[:, :3], state[:, :3])
+    # the compiled step is an independent implementation of the same Ornstein–Uhlenbeck update
+    np.testing.assert_allclose(ev[:, 3:], car.step(state, cmds, 0.05, np.random.default_rng(9))[:, 3:], atol=1e-15)
+    assert np.all(ev[:, 3:5] != state[:, 3:5])
+    assert np.abs(ev[:, 3:5]).max() <= P3AT.wheel_speed_error_max_mps
