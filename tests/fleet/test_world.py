@@ -4,6 +4,7 @@ import numpy as np
 
 from roverbed.fleet.messages import WheelCommand
 from roverbed.fleet.world import World, WorldConfig
+from roverbed.igps.fix import has_position
 from roverbed.igps.room import default_room
 from roverbed.vehicles import SkidSteer
 
@@ -57,4 +58,4 @@ def test_bodies_follow_commands_and_stop_without_them():
     last = {m.rover: m for m in samples}
     assert np.allclose(last[1].position[:2], frozen[0, :2], atol=1e-6)
     assert np.allclose(last[2].position[:2], frozen[1, :2], atol=1e-6)
-    assert all(m.status <= 1 for m in samples)
+    assert all(has_position(m.status) for m in samples)

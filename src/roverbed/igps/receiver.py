@@ -97,7 +97,8 @@ class Samples:
     """Time-stamped fixes of a batch of receivers over time: shapes (B, K) for K samples each.
 
     time (B, K) s, position (B, K, 3) m (NaN without a fix), covariance (B, K, 3, 3) m²,
-    status (B, K) :class:`~roverbed.igps.fix.FixStatus`, sweep (B, K, M, 2) the raw angles.
+    status (B, K) :class:`~roverbed.igps.fix.FixStatus`, sweep (B, K, M, 2) the raw angles; ``ok``
+    (B, K) where a sample has a position.
     """
 
     time: np.ndarray
@@ -108,7 +109,6 @@ class Samples:
 
     @property
     def ok(self) -> np.ndarray:
-        """True where the sample has a position, (B, K)."""
         return has_position(self.status)
 
 

@@ -1,9 +1,12 @@
 """Vehicle models (thesis 2.3.1, 2.3.2, 3.1.1) and their identification.
 
 Pure numerics, a batch of vehicles on the leading axis. A vehicle type satisfies the
-:class:`Vehicle` protocol: ``state_dim``, ``command_dim``, ``limits``, ``initial_state(pose, rng)``
-and ``step(state, command, dt, rng) -> state`` with states ``(B, state_dim)`` whose first three
-columns are ``x, y, heading`` (m, m, rad; heading counter-clockwise from +x).
+:class:`Vehicle` protocol: ``state_dim``, ``command_dim``, ``limits``, ``initial_state(pose, rng)``,
+``move(state, command, dt) -> state`` (the pose, hidden state held), ``evolve(state, command, dt,
+rng) -> state`` (the hidden state, pose held) and ``step(state, command, dt, rng) -> state`` (the
+two in turn), with states ``(B, state_dim)`` whose first three columns are ``x, y, heading``
+(m, m, rad; heading counter-clockwise from +x). The lockstep simulator and the live world use a
+vehicle through these alone (:mod:`roverbed.sim.stage`).
 
 * :class:`SkidSteer` — the P3-AT: commands ``(V, ΔV)`` with ``ΔV = V_right − V_left`` (positive
   turns left), wheels clamped to ±0.7 m/s, speed-loop errors within 3 mm/s, tyre slip that makes
