@@ -67,7 +67,7 @@ class Stage:
         start = np.asarray(start, dtype=float)
         if start.ndim != 2 or start.shape[1] != 3 or start.shape[0] < 1:
             raise ValueError(f"Expected `start` to have shape (R, 3), got {start.shape}.")
-        if not (np.isfinite(height_m)):
+        if not np.isfinite(height_m):
             raise ValueError(f"`height_m` must be a finite number, got {height_m!r}")
         self.room = room
         self.vehicle = vehicle

@@ -213,10 +213,16 @@ class SkidSteer:
 
     def motion(self, state, command) -> tuple[np.ndarray, np.ndarray]:
         """Forward speed (m/s) and turn rate (rad/s), each (B,), that ``command`` gives in ``state``."""
+        return self._motion(*self._batch(state, command))
+
+    def _batch(self, state, command) -> tuple[np.ndarray, np.ndarray]:
         state = as_batch(state, "state", self.state_dim)
         command = as_batch(command, "command", self.command_dim)
         if command.shape[0] != state.shape[0]:
             raise ValueError(f"`command` has {command.shape[0]} rows, `state` has {state.shape[0]}")
+        return state, command
+
+    def _motion(self, state, command) -> tuple[np.ndarray, np.ndarray]:
         right, left = clamp_wheel_command(command[:, 0], command[:, 1], self.params.max_wheel_speed_mps)
         # the speed loop's error rides on a moving wheel; a wheel commanded to stop stays put
         right = (right + np.where(right != 0, state[:, ERR_RIGHT], 0.0)) * state[:, SPEED_SCALE]
@@ -229,15 +235,16 @@ class SkidSteer:
         """Poses after ``dt`` s (a float or ``(B,)``) on the exact arcs of commands ``(B, 2)`` = (V, ΔV),
         the wheel errors and run scatter held; returns ``(B, 7)``. No random draws. A rover
         commanded to stop keeps its pose exactly."""
-        state = as_batch(state, "state", self.state_dim)
-        command = as_batch(command, "command", self.command_dim)
+        state, command = self._batch(state, command)
         dt = np.asarray(dt, dtype=float)
-        if dt.shape not in ((), state.shape[:1]) or not np.all(np.isfinite(dt) & (dt >= 0)):
+        if dt.shape not in ((), state.shape[:1]) or not 0.0 <= dt.min() <= dt.max() < np.inf:  # NaN fails too
             raise ValueError(f"`dt` must be finite non-negative numbers, one or one per vehicle, got {dt!r}")
-        v, w = self.motion(state, command)
+        v, w = self._motion(state, command)
         out = state.copy()
-        still = (command == 0.0).all(axis=1)
-        out[:, :3] = np.where(still[:, None], state[:, :3], integrate_arc(state[:, :3], v, w, dt))
+        out[:, :3] = integrate_arc(state[:, :3], v, w, dt)
+        if not command.all():  # some zero: rovers commanded to stop keep their pose
+            still = ~command.any(axis=1)
+            out[still, :3] = state[still, :3]
         return out
 
     def evolve(self, state, command, dt: float, rng: np.random.Generator | None = None) -> np.ndarray:
@@ -246,9 +253,9 @@ class SkidSteer:
         state, command, dt, noise, a = self._prepare(state, command, dt, rng)
         out = state.copy()
         if self.disturbance:
-            p = self.params
-            out[:, [ERR_RIGHT, ERR_LEFT]] = np.clip(a * state[:, [ERR_RIGHT, ERR_LEFT]] + noise,
-                                                    -p.wheel_speed_error_max_mps, p.wheel_speed_error_max_mps)
+            m = self.params.wheel_speed_error_max_mps
+            errors = a * state[:, ERR_RIGHT:ERR_LEFT + 1] + noise
+            out[:, ERR_RIGHT:ERR_LEFT + 1] = np.minimum(np.maximum(errors, -m), m)
         return out
 
     def step(self, state, command, dt: float, rng: np.random.Generator | None = None) -> np.ndarray:
@@ -274,10 +281,7 @@ class SkidSteer:
     def _prepare(self, state, command, dt, rng):
         if not (np.isfinite(dt) and dt >= 0):
             raise ValueError(f"`dt` must be a finite non-negative number, got {dt!r}")
-        state = as_batch(state, "state", self.state_dim)
-        command = as_batch(command, "command", self.command_dim)
-        if command.shape[0] != state.shape[0]:
-            raise ValueError(f"`command` has {command.shape[0]} rows, `state` has {state.shape[0]}")
+        state, command = self._batch(state, command)
         p = self.params
         a = float(np.exp(-dt / p.wheel_speed_error_time_s))
         if self.disturbance:
