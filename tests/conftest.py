@@ -7,11 +7,20 @@ f0 = Rz(off)·Ry(con)·ex) so that tests compare the code against them.
 
 from __future__ import annotations
 
+import importlib.util
 import math
+import sys
+from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
 import pytest
+
+# the fleet's test helpers (a fake bus, process runners), importable as `fleetprocs` by any test
+# module (the suite imports test files by path)
+_spec = importlib.util.spec_from_file_location("fleetprocs", Path(__file__).parent / "fleet" / "fleetprocs.py")
+sys.modules["fleetprocs"] = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(sys.modules["fleetprocs"])
 
 
 def rot_x(a: float) -> np.ndarray:

@@ -1,16 +1,8 @@
-"""Fixtures of the fleet tests. The helpers live in fleetprocs.py, registered here under that name
-so the test modules can import them (the suite imports test files by path)."""
+"""Fixtures of the fleet tests. The helpers live in fleetprocs.py (registered under that name by
+tests/conftest.py, so any test module can import them)."""
 
-import importlib.util
-import sys
-from pathlib import Path
-
+import fleetprocs
 import pytest
-
-_spec = importlib.util.spec_from_file_location("fleetprocs", Path(__file__).with_name("fleetprocs.py"))
-fleetprocs = importlib.util.module_from_spec(_spec)
-sys.modules["fleetprocs"] = fleetprocs
-_spec.loader.exec_module(fleetprocs)
 
 
 @pytest.fixture

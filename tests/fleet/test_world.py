@@ -2,24 +2,13 @@
 
 import numpy as np
 
+from fleetprocs import FakeBus
 from roverbed.fleet.messages import WheelCommand
 from roverbed.fleet.world import World, WorldConfig
+from roverbed.igps.fix import has_position
 from roverbed.igps.room import default_room
+from roverbed.schema.mission import SensorSpec
 from roverbed.vehicles import SkidSteer
-
-
-class FakeBus:
-    fleet = "t"
-
-    def __init__(self):
-        self.sent = []
-        self.handlers = {}
-
-    def subscribe(self, key_expr, handler, *, expect=None):
-        self.handlers[key_expr] = handler
-
-    def publish(self, key_expr, message):
-        self.sent.append((key_expr, message))
 
 
 def test_bodies_follow_commands_and_stop_without_them():
@@ -27,7 +16,8 @@ def test_bodies_follow_commands_and_stop_without_them():
     width = 0.5
     vehicle = SkidSteer(slip=False, disturbance=False, width_m=width)
     w = World(bus, default_room(), [1, 2], [[2.0, 2.0, 0.0], [4.0, 4.0, np.pi / 2]], vehicle,
-              WorldConfig(noise_scale=0.0, static_errors=False, watchdog_s=0.5), clock=lambda: clock[0])
+              WorldConfig(SensorSpec(noise_scale=0.0, static_errors=False), seed=1, watchdog_s=0.5),
+              clock=lambda: clock[0])
     on_wheels = bus.handlers["roverbed/t/rover/*/wheels"]
     w.step(100.0)
     on_wheels("roverbed/t/rover/1/wheels", WheelCommand(1, 100.0, 0.25, 0.0))
@@ -57,4 +47,4 @@ def test_bodies_follow_commands_and_stop_without_them():
     last = {m.rover: m for m in samples}
     assert np.allclose(last[1].position[:2], frozen[0, :2], atol=1e-6)
     assert np.allclose(last[2].position[:2], frozen[1, :2], atol=1e-6)
-    assert all(m.status <= 1 for m in samples)
+    assert all(has_position(m.status) for m in samples)

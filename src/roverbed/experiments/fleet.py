@@ -16,6 +16,8 @@ import sys
 import threading
 import time
 from contextlib import contextmanager
+from dataclasses import replace
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -149,30 +151,26 @@ def run_world(room_spec: str, transport, *, mission: str | None = None, rovers: 
               duration_s: float | None = None) -> int:
     from ..fleet.world import World, WorldConfig
     from ..igps.room import resolve_room
+    from ..schema.mission import SensorSpec
     from ..sim.scenario import load_scenario
     from ..vehicles import SkidSteer
 
     if mission is None and not rovers:
         raise InputError("world: give --mission MISSION.toml (its rovers and start poses) or --rovers N")
-    room = resolve_room(room_spec)
     if mission is not None:
-        sc = load_scenario(mission)
-        ids = np.array([r.id for r in sc.rovers])
-        start = sc.start_poses()
-        s = sc.sensor
-        cfg = WorldConfig(rate_hz=s.rate_hz, height_m=s.height_m, noise_scale=s.noise_scale,
-                          static_errors=s.static_errors, seed=sc.seed)
-        vehicle = sc.vehicle.vehicle()
+        sc = replace(load_scenario(mission), room=resolve_room(room_spec))  # the room named here, not the mission's
+        make = partial(World.for_mission, scenario=sc)
     elif rovers:
-        ids, start, cfg, vehicle = np.arange(1, rovers + 1), _grid(rovers), WorldConfig(seed=seed), SkidSteer()
+        make = partial(World, room=resolve_room(room_spec), ids=np.arange(1, rovers + 1), start=_grid(rovers),
+                       vehicle=SkidSteer(), config=WorldConfig(sensor=SensorSpec(), seed=seed))
     else:
         raise InputError("world: give --mission MISSION.toml (its rovers and start poses) or --rovers N")
     with _stop_on_signals() as stop, _bus(transport) as bus:
-        world = World(bus, room, ids, start, vehicle, cfg)
-        print(f"world: {ids.size} rovers at {cfg.rate_hz:g} Hz", flush=True)
+        world = make(bus)
+        print(f"world: {world.ids.size} rovers at {world.config.sensor.rate_hz:g} Hz", flush=True)
         stats = world.run(stop, duration_s)
         rejected = bus.rejected
-    _stats("world", rovers=int(ids.size), rejected=rejected, **stats.as_dict())
+    _stats("world", rovers=int(world.ids.size), rejected=rejected, **stats.as_dict())
     return 0
 
 

@@ -30,7 +30,7 @@ from numba import njit
 from ..units import ARCSEC
 from .budget import AMPLIFIER_NEAR_RANGE_M, TABLE_1_1, BudgetEntry, angle_variances, linear_variance, \
     revolutions_averaged
-from .fix import FixResult, solve_fixes
+from .fix import FixResult, has_position, solve_fixes
 from .geometry import TWO_PI, _sweep_one
 from .room import Room
 
@@ -97,7 +97,8 @@ class Samples:
     """Time-stamped fixes of a batch of receivers over time: shapes (B, K) for K samples each.
 
     time (B, K) s, position (B, K, 3) m (NaN without a fix), covariance (B, K, 3, 3) m²,
-    status (B, K) :class:`~roverbed.igps.fix.FixStatus`, sweep (B, K, M, 2) the raw angles.
+    status (B, K) :class:`~roverbed.igps.fix.FixStatus`, sweep (B, K, M, 2) the raw angles; ``ok``
+    (B, K) where a sample has a position.
     """
 
     time: np.ndarray
@@ -108,7 +109,7 @@ class Samples:
 
     @property
     def ok(self) -> np.ndarray:
-        return self.status <= 1
+        return has_position(self.status)
 
 
 def _blocked_by_walls(walls, a: np.ndarray, b: np.ndarray) -> np.ndarray:

@@ -49,6 +49,10 @@ class SensorSpec(Spec):
     static_errors: Annotated[bool, field("draw the room's static (calibration) errors")] = True
     height_m: Annotated[float, field("receiver height above the floor", unit="m", ge=0.0, le=10.0)] = 0.4
 
+    def receiver_config(self) -> ReceiverConfig:
+        """The simulated receivers of these settings."""
+        return ReceiverConfig(rate_hz=self.rate_hz, static_errors=self.static_errors, noise_scale=self.noise_scale)
+
 
 class EstimatorSpec(Spec):
     """The onboard estimator: the thesis's 5 Hz loop, or the time-stamped filter at each fix."""
