@@ -6,7 +6,7 @@ from pathlib import Path
 import pytest
 
 from roverbed.cli import main
-from roverbed.schema import reference, walk_fields
+from roverbed.schema import DOCUMENTS, walk_fields
 from roverbed.schema.mission import MissionSpec, OnboardSpec
 
 SRC = Path(__file__).parents[1] / "src" / "roverbed"
@@ -68,11 +68,17 @@ def test_literal_default_finder_finds_what_it_looks_for():
         ("height_m", 0.4), ("mode", "thesis"), ("speed_mps", 0.25)]
 
 
-@pytest.mark.parametrize("what, tp, title", [("mission", MissionSpec, "Mission and scenario files")])
-def test_reference_docs_are_rendered_from_the_schema(what, tp, title, capsys):
+@pytest.mark.parametrize("what", sorted(DOCUMENTS))
+def test_reference_docs_are_rendered_from_the_schema(what, capsys):
+    from roverbed.schema import messages, room
+
     assert main(["schema", what]) == 0
     printed = capsys.readouterr().out
-    assert printed.strip() == reference(tp, title=title).strip()
     assert (DOCS / f"{what}-schema.md").read_text(encoding="utf-8").strip() == printed.strip()
-    for name, _ in walk_fields(tp):   # every declared field has a row
-        assert f"| `{name.rsplit('.', 1)[-1]}` |" in printed, name
+    types = {"mission": [MissionSpec], "room": [room.RoomSpec],
+             "messages": [messages.Plan, messages.Command, messages.RoverState, messages.Heartbeat,
+                          messages.SensorSample, messages.WheelCommand, messages.Truth]}[what]
+    for tp in types:
+        assert f"## {tp.__name__}" in printed
+        for name, _ in walk_fields(tp):   # every declared field has a row
+            assert f"| `{name.rsplit('.', 1)[-1]}` |" in printed, name

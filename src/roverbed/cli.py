@@ -426,20 +426,16 @@ def _cmd_demo(a) -> int:
 # ---------------------------------------------------------------------------------------------
 
 def _add_schema(sub) -> None:
-    p = sub.add_parser("schema", help="the reference of every field a mission file or a plan message holds")
-    p.add_argument("what", nargs="?", choices=("mission", "plan"), default="mission",
-                   help="mission files (default) or a plan message's onboard settings")
+    p = sub.add_parser("schema", help="the reference of every field a mission file, a room file or a message holds")
+    p.add_argument("what", nargs="?", choices=("mission", "room", "messages"), default="mission",
+                   help="mission and scenario files (default), room files, or the fleet's messages")
     p.set_defaults(func=_cmd_schema)
 
 
 def _cmd_schema(a) -> int:
-    from .schema import reference
-    from .schema.mission import MissionSpec, OnboardSpec
+    from .schema import reference_of
 
-    if a.what == "mission":
-        print(reference(MissionSpec, title="Mission and scenario files"))
-    else:
-        print(reference(OnboardSpec, title="A plan message's onboard settings"))
+    print(reference_of(a.what))
     return 0
 
 

@@ -112,30 +112,30 @@ def test_room_to_toml_round_trips(tmp_path, truth):
 
 @pytest.mark.parametrize("edit, pattern", [
     # missing fields
-    (lambda d: d["transmitter"][1].pop("spin_hz"), r"lab\.toml\.transmitter\[1\]: missing field 'spin_hz'"),
+    (lambda d: d["transmitter"][1].pop("spin_hz"), r"lab\.toml: transmitter\[1\] \(id 7\): missing field 'spin_hz'"),
     (lambda d: d["transmitter"][0].pop("id"), r"transmitter\[0\]: missing field 'id'"),
     (lambda d: d.pop("transmitter"), r"lab\.toml: missing field 'transmitter'"),
     (lambda d: d["floor"].pop("y"), r"floor: missing field 'y'"),
     (lambda d: d["transmitter"][2]["fans"][1].pop("slant_deg"), r"fans\[1\]: missing field 'slant_deg'"),
     # unknown fields, with a suggestion
     (lambda d: d["transmitter"][0].update(spin_hx=d["transmitter"][0].pop("spin_hz")),
-     r"transmitter\[0\]: unknown field 'spin_hx' \(did you mean 'spin_hz'\?\)"),
+     r"transmitter\[0\] \(id 1\): unknown field 'spin_hx' \(did you mean 'spin_hz'\?\)"),
     (lambda d: d.update(transmiter=d.pop("transmitter")), r"unknown field 'transmiter' \(did you mean 'transmitter'\?\)"),
     (lambda d: d["transmitter"][2]["fans"][0].update(slant=1.0), r"fans\[0\]: unknown field 'slant' "
                                                                    r"\(did you mean 'slant_deg'\?\)"),
-    (lambda d: d["transmitter"][1].update(ry_dg=1.0), r"transmitter\[1\]: unknown field 'ry_dg' "
+    (lambda d: d["transmitter"][1].update(ry_dg=1.0), r"transmitter\[1\] \(id 7\): unknown field 'ry_dg' "
                                                    r"\(did you mean 'ry_deg'\?\)"),
     (lambda d: d.update(colour="red"), r"unknown field 'colour'$"),
     # wrong types
     (lambda d: d["transmitter"][1].update(x="11.5"), r"\(id 7\)\.x: expected a number, got '11\.5'"),
     (lambda d: d["transmitter"][1].update(z=True), r"\(id 7\)\.z: expected a number, got True"),
     (lambda d: d["transmitter"][0].update(id=1.5), r"transmitter\[0\]\.id: expected an integer, got 1\.5"),
-    (lambda d: d.update(name=3), r"\.name: expected a string, got 3"),
-    (lambda d: d.update(transmitter={"id": 1}), r"transmitter: expected an array of tables"),
+    (lambda d: d.update(name=3), r"lab\.toml: name: expected a string, got 3"),
+    (lambda d: d.update(transmitter={"id": 1}), r"transmitter: expected a list, got \{'id': 1\}"),
     (lambda d: d.update(floor=[0, 1]), r"floor: expected a table"),
     (lambda d: d["floor"].update(x=[12.0, -1.0]), r"floor\.x: expected \[low, high\] with low < high"),
-    (lambda d: d["floor"].update(y=[0.0, 1.0, 2.0]), r"floor\.y: expected \[low, high\]"),
-    (lambda d: d["transmitter"][2].update(fans=[{"slant_deg": 30.0}]), r"\(id 3\)\.fans: expected a list of two"),
+    (lambda d: d["floor"].update(y=[0.0, 1.0, 2.0]), r"floor\.y: expected a list of 2 numbers"),
+    (lambda d: d["transmitter"][2].update(fans=[{"slant_deg": 30.0}]), r"\(id 3\)\.fans: expected a list of 2 items"),
     # out of range
     (lambda d: d["transmitter"][1].update(spin_hz=0.5), r"\(id 7\)\.spin_hz: 0\.5 is out of range \[1, 1000\]"),
     (lambda d: d["transmitter"][1].update(rz_deg=400.0), r"\(id 7\)\.rz_deg: 400 is out of range"),

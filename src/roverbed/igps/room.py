@@ -44,7 +44,7 @@ from typing import Any
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from .._validate import InputError, check_keys, get_int, get_number, get_str, read_toml
+from .._validate import InputError, read_toml
 
 __all__ = ["FanBeam", "Transmitter", "Room", "load_room", "room_from_dict", "room_to_toml", "default_room",
            "DEFAULT_FANS", "shipped_room", "shipped_room_names", "resolve_room"]
@@ -145,60 +145,22 @@ class Room:
         return int(hits[0])
 
 
-_TX_KEYS = ("id", "x", "y", "z", "rx_deg", "ry_deg", "rz_deg", "spin_hz")
-
-
 def room_from_dict(data: dict[str, Any], source: str = "room") -> Room:
-    """Build and validate a :class:`Room` from parsed TOML; errors name the field."""
-    check_keys(data, source, required=["transmitter"], optional=["name", "floor"])
-    name = get_str(data, "name", source, default=Path(source).stem)
-    floor = None
-    if "floor" in data:
-        f = data["floor"]
-        if not isinstance(f, dict):
-            raise InputError(f"{source}.floor: expected a table with x and y ranges")
-        check_keys(f, f"{source}.floor", required=["x", "y"])
-        rng = []
-        for axis in ("x", "y"):
-            v = f[axis]
-            if (not isinstance(v, list) or len(v) != 2 or
-                    not all(isinstance(e, (int, float)) and not isinstance(e, bool) for e in v) or not v[0] < v[1]):
-                raise InputError(f"{source}.floor.{axis}: expected [low, high] with low < high, got {v!r}")
-            rng.append((float(v[0]), float(v[1])))
-        floor = (rng[0], rng[1])
-    txs = data["transmitter"]
-    if not isinstance(txs, list) or not all(isinstance(t, dict) for t in txs):
-        raise InputError(f"{source}.transmitter: expected an array of tables ([[transmitter]])")
-    transmitters = []
-    for k, t in enumerate(txs):
-        where = f"{source}.transmitter[{k}]"
-        check_keys(t, where, required=["id", "x", "y", "z", "spin_hz"], optional=["rx_deg", "ry_deg", "rz_deg", "fans"])
-        tid = get_int(t, "id", where, low=0)
-        where = f"{source}.transmitter[{k}] (id {tid})"
-        pos = tuple(get_number(t, a, where, low=-1e4, high=1e4) for a in ("x", "y", "z"))
-        rot = tuple(math.radians(get_number(t, a, where, default=0.0, low=-360.0, high=360.0))
-                    for a in ("rx_deg", "ry_deg", "rz_deg"))
-        spin = get_number(t, "spin_hz", where, low=1.0, high=1000.0)
-        fans = DEFAULT_FANS
-        if "fans" in t:
-            fl = t["fans"]
-            if not isinstance(fl, list) or len(fl) != 2 or not all(isinstance(f, dict) for f in fl):
-                raise InputError(f"{where}.fans: expected a list of two fan tables")
-            fans_ = []
-            for j, f in enumerate(fl):
-                fw = f"{where}.fans[{j}]"
-                check_keys(f, fw, required=["slant_deg"], optional=["conical_deg", "offset_deg"])
-                slant = get_number(f, "slant_deg", fw, low=-80.0, high=80.0)
-                if abs(slant) < 1.0:
-                    raise InputError(f"{fw}.slant_deg: {slant:g} is too close to 0; the elevation comes from the slant")
-                fans_.append(FanBeam(math.radians(slant),
-                                     math.radians(get_number(f, "conical_deg", fw, default=0.0, low=-10.0, high=10.0)),
-                                     math.radians(get_number(f, "offset_deg", fw, default=0.0, low=-360.0, high=360.0))))
-            if fans_[0].slant * fans_[1].slant >= 0:
-                raise InputError(f"{where}.fans: the two fans must slant to opposite sides of the spin axis")
-            fans = (fans_[0], fans_[1])
-        transmitters.append(Transmitter(tid, pos, rot, spin, fans))  # type: ignore[arg-type]
-    return Room(tuple(transmitters), name=name, floor=floor)
+    """Build and validate a :class:`Room` from parsed TOML (the schema of
+    :mod:`roverbed.schema.room`); errors name the field."""
+    from ..schema import convert
+    from ..schema.room import RoomSpec
+
+    spec = convert(data, RoomSpec, source, labels={"transmitter": "id"})
+    floor = None if spec.floor is None else (tuple(spec.floor.x), tuple(spec.floor.y))
+    transmitters = tuple(
+        Transmitter(t.id, (t.x, t.y, t.z), (math.radians(t.rx_deg), math.radians(t.ry_deg), math.radians(t.rz_deg)),
+                    t.spin_hz, DEFAULT_FANS if t.fans is None else tuple(
+                        FanBeam(math.radians(f.slant_deg), math.radians(f.conical_deg), math.radians(f.offset_deg))
+                        for f in t.fans))
+        for t in spec.transmitter)
+    return Room(transmitters, name=spec.name if spec.name is not None else Path(source).stem,
+                floor=floor)  # type: ignore[arg-type]
 
 
 def load_room(path: str | Path | None = None) -> Room:

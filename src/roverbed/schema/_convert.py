@@ -42,10 +42,20 @@ def _steps(path: str) -> list[str | int]:
     return [m.group(1) if m.group(1) is not None else int(m.group(2)) for m in _STEP.finditer(path)]
 
 
-def _show(steps: list[str | int]) -> str:
+def _show(steps: list[str | int], data: Any = None, labels: Mapping[str, str] | None = None) -> str:
+    """``a.b[2].c``; an item of a list named in ``labels`` also shows its label field, ``[2] (id 7)``."""
     out = ""
-    for s in steps:
-        out += f"[{s}]" if isinstance(s, int) else (f".{s}" if out else s)
+    for i, s in enumerate(steps):
+        if isinstance(s, int):
+            out += f"[{s}]"
+            key = labels.get(steps[i - 1]) if labels and i > 0 else None
+            if key is not None and steps[i + 1:i + 2] == [key]:
+                key = None  # the label itself is what is wrong
+            item = _value_at(data, steps[:i + 1]) if key else None
+            if isinstance(item, Mapping) and isinstance(item.get(key), int) and not isinstance(item.get(key), bool):
+                out += f" ({key} {item[key]})"
+        else:
+            out += f".{s}" if out else s
     return out
 
 
@@ -101,14 +111,15 @@ def _range(info: Any) -> str:
     return f"{lo_s}{-math.inf if lo is None else lo:g}, {math.inf if hi is None else hi:g}{hi_s}"
 
 
-def translate(message: str, data: Any, tp: Any) -> tuple[str, str]:
+def translate(message: str, data: Any, tp: Any, labels: Mapping[str, str] | None = None) -> tuple[str, str]:
     """msgspec's ``message`` on ``data`` (decoded as ``tp``) in roverbed's words: (the field's
-    path, e.g. ``controller.kv`` or "" for the top level; what is wrong with it)."""
+    path, e.g. ``controller.kv`` or "" for the top level; what is wrong with it). ``labels``: see
+    :func:`convert`."""
     from msgspec import inspect as mi
 
     m = _AT.match(message)
     msg, steps = (m.group("msg"), _steps(m.group("path"))) if m else (message, [])
-    where = _show(steps)
+    where = _show(steps, data, labels)
     value = _value_at(data, steps)
     info = _type_at(tp, steps)
     if (u := re.match(r"Object contains unknown field `(.*)`", msg)):
@@ -123,7 +134,10 @@ def translate(message: str, data: Any, tp: Any) -> tuple[str, str]:
         shown = f"{value:g}" if isinstance(value, float) else str(value)
         return where, f"{shown} is out of range {_range(info)}"
     if (u := re.match(r"Expected `array` of length (\d+), got", msg)):
-        return where, f"expected a list of {u.group(1)} numbers, got {_short(value)}"
+        items = getattr(info, "item_types", ())
+        what = "numbers" if items and all(isinstance(unwrap(t)[0], (mi.FloatType, mi.IntType)) for t in items) \
+            else "items"
+        return where, f"expected a list of {u.group(1)} {what}, got {_short(value)}"
     if (u := re.match(r"Expected `(array|str)` of length ([<>]=) (\d+)", msg)):
         what = "a list" if u.group(1) == "array" else "a string"
         bound = "at least" if u.group(2) == ">=" else "at most"
@@ -162,16 +176,19 @@ def _non_finite(data: Any, steps: list) -> list | None:
     return None
 
 
-def convert(data: Any, tp: type[T], source: str) -> T:
+def convert(data: Any, tp: type[T], source: str, *, labels: Mapping[str, str] | None = None) -> T:
     """``data`` (parsed TOML or JSON) as the schema type ``tp``; :class:`InputError` naming
-    ``source`` and the field otherwise. Non-finite numbers are refused everywhere."""
+    ``source`` and the field otherwise. Non-finite numbers are refused everywhere. ``labels``
+    names, for a list field, the field its items are known by in errors (``{"transmitter": "id"}``:
+    ``transmitter[1] (id 7).x``)."""
     bad = _non_finite(data, [])
     if bad is not None:
-        raise InputError(f"{source}: {_show(bad)}: expected a finite number, got {_value_at(data, bad)!r}")
+        raise InputError(f"{source}: {_show(bad, data, labels)}: expected a finite number, "
+                         f"got {_value_at(data, bad)!r}")
     try:
         return msgspec.convert(data, tp, strict=True)
     except msgspec.ValidationError as e:
-        where, what = translate(str(e), data, tp)
+        where, what = translate(str(e), data, tp, labels)
         raise InputError(f"{source}: {where + ': ' if where else ''}{what}") from None
 
 

@@ -7,11 +7,16 @@ from msgspec import inspect as mi
 
 from ._convert import unwrap
 
-__all__ = ["reference"]
+__all__ = ["reference", "reference_of", "DOCUMENTS"]
 
 
 def _type_name(t) -> str:
-    t = unwrap(t)[0]
+    t, _, _, optional = unwrap(t)
+    name = _base_name(t)
+    return f"{name} or null" if optional else name
+
+
+def _base_name(t) -> str:
     if isinstance(t, mi.LiteralType):
         return " \\| ".join(repr(v) for v in t.values)
     if isinstance(t, mi.TupleType):
@@ -80,3 +85,27 @@ def reference(tp: type, *, title: str | None = None) -> str:
                        f"{meaning} |")
         out.append("")
     return "\n".join(out)
+
+
+DOCUMENTS = {"mission": "Mission and scenario files", "room": "Room files", "messages": "The fleet's messages"}
+"""The reference documents: name → title (``roverbed schema NAME``; docs/NAME-schema.md)."""
+
+
+def reference_of(what: str) -> str:
+    """The reference document ``what`` (a key of :data:`DOCUMENTS`)."""
+    from . import messages, mission, room
+
+    if what == "mission":
+        return reference(mission.MissionSpec, title=DOCUMENTS[what])
+    if what == "room":
+        return reference(room.RoomSpec, title=DOCUMENTS[what])
+    if what == "messages":
+        intro = ("Every message is a JSON object `{\"schema\": \"roverbed.<kind>\", \"version\": 1, ...fields}`; "
+                 "the kinds: plan, command, state, heartbeat, sensor, wheels, truth (in this order below). Times "
+                 "are seconds of the Unix epoch, units SI, headings counter-clockwise from +x in radians; `null` "
+                 "stands for a missing number.\n")
+        return "\n".join([f"# {DOCUMENTS[what]}\n", intro] +
+                         [reference(cls) for cls in (messages.Plan, messages.Command, messages.RoverState,
+                                                     messages.Heartbeat, messages.SensorSample,
+                                                     messages.WheelCommand, messages.Truth)])
+    raise ValueError(f"`what` must be one of {', '.join(DOCUMENTS)}, got {what!r}")
