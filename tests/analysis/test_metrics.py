@@ -133,3 +133,18 @@ def test_fleet_miss_distance_and_arrival_spread(tmp_path):
     assert set(m["rovers"]) == {"1", "2"}
     assert m["rovers"]["1"]["closure_error_m"] == pytest.approx(0.0, abs=1e-12)
     assert m["rovers"]["2"]["closure_error_m"] == pytest.approx(0.05)
+
+
+def test_a_rover_that_never_reported_gets_nan_and_the_other_its_figures(tmp_path):
+    # rover 1 drives 2 m straight at 0.25 m/s; rover 2 (a dead rover of a live run) has no row at all
+    t = np.arange(0.0, 8.0 + 1e-9, DT)
+    xs = np.stack([0.25 * t, np.full_like(t, np.nan)], axis=1)
+    ys = np.stack([np.zeros_like(t), np.full_like(t, np.nan)], axis=1)
+    times = np.stack([t, np.full_like(t, np.nan)], axis=1)
+    done = np.stack([(t >= 8.0).astype(float), np.full_like(t, np.nan)], axis=1)
+    log = _write(tmp_path / "dead.mcap", times, xs, ys, [[(2.0, 0.0)], [(2.0, 3.0)]], [(0.0, 0.0), (0.0, 3.0)],
+                 times, np.zeros_like(times), done)
+    m = rover_metrics(extract_track(log))   # warnings are errors in this suite
+    assert m["mean_speed_mps"][0] == pytest.approx(0.25, rel=1e-9)
+    assert m["closure_error_m"][0] == pytest.approx(0.0, abs=1e-12)
+    assert math.isnan(m["mean_speed_mps"][1]) and math.isnan(m["arrival_time_s"][1])

@@ -180,9 +180,12 @@ def rover_metrics(track: Track, *, band_m: float = DEFAULT_BAND_M) -> dict[str, 
     step = np.hypot(*np.diff(p, axis=0).transpose(2, 0, 1))
     travel_mask = m[1:] | (m[:-1] & ok[1:])
     dist = np.where(travel_mask & np.isfinite(step), step, 0.0).sum(axis=0)
-    t0 = np.nanmin(np.where(ok, track.time, np.nan), axis=0) if ok.any() else np.zeros(r)
-    t_end = np.where(np.isfinite(track.arrival_time_s), track.arrival_time_s,
-                     np.nanmax(np.where(ok, track.time, np.nan), axis=0))
+    seen = ok.any(axis=0)  # a rover that never reported (a live run's dead rover) gets NaN, not a warning
+    t_ok = np.where(ok[:, seen], track.time[:, seen], np.nan)
+    t0, t_last = np.full(r, np.nan), np.full(r, np.nan)
+    if seen.any():
+        t0[seen], t_last[seen] = np.nanmin(t_ok, axis=0), np.nanmax(t_ok, axis=0)
+    t_end = np.where(np.isfinite(track.arrival_time_s), track.arrival_time_s, t_last)
     with np.errstate(invalid="ignore", divide="ignore"):
         speed = dist / (t_end - t0)
     return {"settling_time_s": settling, "overshoot_m": overshoot, "crosstrack_rms_m": rms,
