@@ -1,4 +1,8 @@
-"""Values made JSON-ready: numpy arrays and scalars to plain Python, non-finite floats to null."""
+"""Values made JSON-ready: numpy arrays and scalars to plain Python, non-finite floats to null.
+
+:func:`plain` gives the Python values (for ``json.dump`` with an indent, where people read it);
+:func:`encode` the compact JSON bytes directly (msgspec, which writes NaN and ±inf as null): the
+encoder of run-log messages and fleet messages."""
 
 from __future__ import annotations
 
@@ -6,6 +10,7 @@ import math
 from collections.abc import Mapping
 from typing import Any
 
+import msgspec
 import numpy as np
 
 
@@ -29,3 +34,21 @@ def plain(v: Any) -> Any:
     if isinstance(v, (list, tuple)):
         return [plain(x) for x in v]
     return v
+
+
+def _numpy(obj: Any) -> Any:
+    """The JSON value of a numpy object msgspec does not know."""
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, np.generic):
+        return obj.item()
+    raise TypeError(f"cannot encode {type(obj).__name__} as JSON")
+
+
+_ENCODER = msgspec.json.Encoder(enc_hook=_numpy)
+
+
+def encode(v: Any) -> bytes:
+    """``v`` (numbers, strings, None, lists, dicts, numpy arrays and scalars, msgspec Structs) as
+    compact JSON bytes; NaN and ±inf become null, as with :func:`plain`."""
+    return _ENCODER.encode(v)

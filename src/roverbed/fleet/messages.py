@@ -28,8 +28,8 @@ from __future__ import annotations
 from typing import Any
 
 import msgspec
-import numpy as np
 
+from .._json import encode as json_bytes
 from ..schema import translate
 from ..schema.messages import (ACTIONS, MAX_ID, MODES, Command, Heartbeat, Plan, RoverState, SensorSample, Truth,
                                WheelCommand)
@@ -74,20 +74,6 @@ _KINDS: dict[str, type] = {"plan": Plan, "command": Command, "state": RoverState
 _NAME = {cls: k for k, cls in _KINDS.items()}
 
 
-def _plain(obj: Any) -> Any:
-    """numpy values as JSON values (msgspec writes NaN as null)."""
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if isinstance(obj, np.integer):
-        return int(obj)
-    if isinstance(obj, np.floating):
-        return float(obj)
-    if isinstance(obj, np.bool_):
-        return bool(obj)
-    raise TypeError(f"cannot encode {type(obj).__name__}")
-
-
-_ENCODER = msgspec.json.Encoder(enc_hook=_plain)
 _DECODER = msgspec.json.Decoder()
 _ENVELOPE = {cls: f'{{"schema":"roverbed.{k}","version":{SCHEMA_VERSION},'.encode() for k, cls in _KINDS.items()}
 
@@ -98,7 +84,7 @@ def encode(message) -> bytes:
     if head is None:
         raise TypeError(f"`message` must be one of {', '.join(c.__name__ for c in _KINDS.values())}, "
                         f"got {type(message).__name__}")
-    return head + _ENCODER.encode(message)[1:]
+    return head + json_bytes(message)[1:]
 
 
 def decode(payload: bytes, expect: str | None = None):

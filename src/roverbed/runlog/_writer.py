@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
-import json
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from .._json import plain
+from .._json import encode
 from .._validate import InputError
 from .schema import SchemaError, Topic, topic
 
@@ -60,11 +59,11 @@ class RunLogWriter:
             ch = self._writer.register_channel(tp.name, "json", schema)
             self._channels[tp.name] = ch
         data = {"t": float(t)}
-        data.update({k: plain(v) for k, v in fields.items()})
+        data.update(fields)
         ns = int(round(float(t) * 1e9))
         self._seq += 1
-        self._writer.add_message(ch, log_time=max(ns, 0), data=json.dumps(data, separators=(",", ":")).encode(),
-                                 publish_time=max(ns, 0), sequence=self._seq)
+        self._writer.add_message(ch, log_time=max(ns, 0), data=encode(data), publish_time=max(ns, 0),
+                                 sequence=self._seq)
 
     def flush(self) -> None:
         """Close the chunk in progress and flush the file: everything so far survives a crash."""
