@@ -65,7 +65,7 @@ def test_plans_arrive_and_rovers_finish(fleet, tmp_path):
     assert world["rejected"] == 0 and world["steps"] > 100
 
 
-def test_emergency_stop_reaches_every_rover_within_100ms(fleet, tmp_path):
+def test_emergency_stop_reaches_every_rover_within_250ms(fleet, tmp_path):
     rovers = [dict(id=i, x=2.0, y=1.5 + 0.8 * i, h=0.0, wp="[[9.0, %.1f]]" % (1.5 + 0.8 * i)) for i in (1, 2, 3)]
     mission = write_mission(tmp_path / "m.toml", rovers, duration=40.0)
     out = tmp_path / "run"
