@@ -13,7 +13,7 @@ import time
 
 from ..fleet.messages import SensorSample, WheelCommand, key
 from ..igps.fix import has_position
-from .base import Fix
+from .base import Fix, Odometry, RobotStatus
 
 __all__ = ["SimRobot", "SimPositioning"]
 
@@ -33,6 +33,16 @@ class SimRobot:
 
     def stop(self) -> None:
         self.command(time.time(), 0.0, 0.0)
+
+    def estop(self) -> None:
+        self.stop()
+
+    def odometry(self) -> Odometry | None:
+        """None: a simulated body's pose is the world's, not the robot's to report."""
+        return None
+
+    def status(self) -> RobotStatus:
+        return RobotStatus()
 
     def close(self) -> None:
         self.stop()
