@@ -5,7 +5,7 @@ latched until a new plan, a plan done finishes), on a fake bus, robot and positi
 
 import numpy as np
 
-from roverbed.drivers.base import Fix
+from roverbed.drivers.base import Fix, RobotStatus
 from roverbed.fleet.messages import Command, Heartbeat, Plan
 from roverbed.fleet.rover import RoverAgent
 from roverbed.fleet.safety import SafetyConfig
@@ -20,14 +20,30 @@ ONBOARD = OnboardSpec(estimator=EstimatorSpec(mode="timestamped"))
 
 
 class FakeRobot:
+    """A robot of the Robot protocol: it records its calls; ``report`` is what status() returns
+    (a test sets a fault or flags on it, as a driver's SIP watchdog would)."""
+
     def __init__(self):
-        self.calls = []  # ("stop",) or ("command", t, v, dv), in order
+        self.calls = []  # ("stop",), ("estop",) or ("command", t, v, dv), in order
+        self.report = RobotStatus()
 
     def command(self, t, v, dv):
         self.calls.append(("command", t, v, dv))
 
     def stop(self):
         self.calls.append(("stop",))
+
+    def estop(self):
+        self.calls.append(("estop",))
+
+    def odometry(self):
+        return None
+
+    def status(self):
+        return self.report
+
+    def close(self):
+        self.calls.append(("close",))
 
     def stops(self):
         return sum(c[0] == "stop" for c in self.calls)
@@ -248,3 +264,65 @@ def test_commands_reach_only_the_rover_they_name_and_the_broadcast_reaches_all()
     assert rig.agent.modes() == ["estopped", "estopped"]
     assert rig.last(1).estop_t == T0 and rig.last(2).estop_t == T0 + 0.1
     assert rig.robots[1].stops() >= 1
+
+
+def test_an_emergency_stop_calls_the_robots_estop_first_in_the_handler():
+    rig = running_rig()
+    n = len(rig.robots[0].calls)
+    rig.command("estop")
+    assert rig.robots[0].calls[n] == ("estop",)  # the hardest stop, before anything else
+    assert rig.mode() == "estopped"
+
+
+def test_a_robot_fault_stops_the_running_rover_with_a_reason_naming_it_until_a_start_command():
+    rig = running_rig()
+    stops, n = rig.robots[0].stops(), len(rig.robots[0].commands())
+    rig.robots[0].report = RobotStatus(fault="no SIP for 0.6 s")
+    rig.steps(1)
+    assert rig.mode() == "stopped" and rig.last().reason == "robot: no SIP for 0.6 s"
+    assert rig.last().robot_fault == "robot: no SIP for 0.6 s"
+    assert rig.robots[0].stops() == stops + 1 and len(rig.robots[0].commands()) == n  # no command that step
+    rig.robots[0].report = RobotStatus()  # the SIPs are back: the stop holds
+    rig.steps(10)
+    assert rig.mode() == "stopped" and len(rig.robots[0].commands()) == n
+    rig.command("start")
+    rig.steps(1)
+    assert rig.mode() == "running" and len(rig.robots[0].commands()) == n + 1
+
+
+def test_a_fault_while_armed_stops_the_rover_at_its_start_time_before_any_command():
+    rig = Rig()
+    rig.robots[0].report = RobotStatus(fault="motors disabled by the robot")
+    rig.plan(start_time=T0 + 0.2)
+    rig.steps(10)
+    assert rig.mode() == "stopped" and rig.last().reason == "robot: motors disabled by the robot"
+    assert rig.robots[0].commands() == []
+
+
+def test_a_status_that_raises_is_a_fault_not_a_crash():
+    rig = running_rig()
+
+    def broken():
+        raise OSError("port gone")
+
+    rig.robots[0].status = broken
+    rig.steps(1)
+    assert rig.mode() == "stopped" and rig.last().reason == "robot: status unreadable (OSError: port gone)"
+
+
+def test_the_robots_battery_stall_bump_and_motors_go_into_the_state():
+    rig = running_rig()
+    rig.robots[0].report = RobotStatus(battery_v=12.6, motors_enabled=False, stalled=True, bumped=True)
+    rig.steps(1)
+    st = rig.last()
+    assert (st.battery_v, st.motors_enabled, st.stalled, st.bumped, st.robot_fault) == (12.6, False, True, True, None)
+    rig.robots[0].report = RobotStatus(battery_v=float("inf"))  # out of any battery's range: not reported
+    rig.steps(1)
+    assert np.isnan(rig.last().battery_v) and rig.last().motors_enabled is True
+
+
+def test_a_long_fault_text_is_cut_to_fit_the_states_reason():
+    rig = running_rig()
+    rig.robots[0].report = RobotStatus(fault="x" * 10_000)
+    rig.steps(1)
+    assert rig.last().reason == "robot: " + "x" * 150

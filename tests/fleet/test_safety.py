@@ -23,6 +23,13 @@ def test_rules(mode, now, fix, base, want):
     assert safety_check(CFG, mode, now, fix, base) == want
 
 
+def test_a_robot_fault_stops_a_running_rover_first_with_the_robots_words():
+    assert safety_check(CFG, "running", 10.0, 9.8, 9.9, "no SIP for 0.6 s") == "robot: no SIP for 0.6 s"
+    assert safety_check(CFG, "running", 10.0, 0.0, 0.0, "no SIP for 0.6 s") == "robot: no SIP for 0.6 s"
+    assert safety_check(CFG, "armed", 10.0, 9.8, 9.9, "no SIP for 0.6 s") is None
+    assert safety_check(CFG, "running", 10.0, 9.8, 9.9, None) is None
+
+
 def test_finish_policy_ignores_the_link_but_not_the_fix():
     cfg = SafetyConfig(on_link_loss="finish")
     assert safety_check(cfg, "running", 100.0, 99.9, 0.0) is None

@@ -49,6 +49,11 @@ _HEARTBEAT_S = 0.2
 _RESEND_S = 0.5
 
 
+def _flag(value: bool | None) -> float:
+    """A rover's yes/no report as the log holds it: 1.0, 0.0, NaN for not reported."""
+    return math.nan if value is None else float(value)
+
+
 def _segments(out_dir: Path) -> list[Path]:
     return sorted(out_dir.glob("base-[0-9][0-9][0-9].mcap"))
 
@@ -268,7 +273,10 @@ class BaseStation:
                     mode=[None if s is None else s.mode for s in b],
                     health=[None if s is None else s.health for s in b], fix_age=col(lambda s: s.fix_age),
                     reason=[None if s is None else s.reason for s in b],
-                    estop_t=col(lambda s: np.nan if s.estop_t is None else s.estop_t - t0))
+                    estop_t=col(lambda s: np.nan if s.estop_t is None else s.estop_t - t0),
+                    battery_v=col(lambda s: s.battery_v), motors_enabled=col(lambda s: _flag(s.motors_enabled)),
+                    stalled=col(lambda s: _flag(s.stalled)), bumped=col(lambda s: _flag(s.bumped)),
+                    robot_fault=[None if s is None else s.robot_fault for s in b])
         for tr in truths:
             tt = np.full(r, np.nan)
             x, y, h = np.full(r, np.nan), np.full(r, np.nan), np.full(r, np.nan)

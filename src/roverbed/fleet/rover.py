@@ -11,9 +11,16 @@ sharing a computer, several: then the onboard software runs once per step for al
 batch (its rows never mix: each rover still estimates and steers itself alone, with its own plan,
 mode and safety rules), which is what lets one small machine keep many rovers at 20 Hz.
 
+Each loop step also reads the robot's own report (:meth:`roverbed.drivers.base.Robot.status`): a
+fault (its SIPs stopped, its driver lost the port) stops a running rover with the reason "robot: "
+and the robot's words, and its battery, stall, bump and motors-enabled flags go into the rover's
+state.
+
 Messages handled as they arrive, on the network's thread: a plan (a plan already held is ignored,
-so the base may repeat it), commands (start, stop, emergency stop — the wheels are stopped in the
-handler itself, not at the next loop step) and the base's heartbeat. A rover's heartbeat says which
+so the base may repeat it; a positioning system that is anchored to the start pose, such as the
+robot's odometry, :class:`roverbed.drivers.odometry.Anchored`, is anchored to the plan's), commands
+(start, stop, emergency stop — the wheels are stopped in the handler itself, not at the next loop
+step, the first time by the robot's ``estop()``) and the base's heartbeat. A rover's heartbeat says which
 plan it holds and its boot name, so a rover restarted is told its plan again.
 
 The rover's mode (idle, armed, running, finished, stopped, estopped) changes only through the pure
@@ -37,9 +44,10 @@ import numpy as np
 from .._batch import put_rows, where_rows
 from .loop import LoopStats, run_periodic
 from .messages import Command, Heartbeat, MessageError, Plan, RoverState, key, rover_id_from_key
+from ..drivers.base import RobotStatus
 from .mission import onboard_from_plan, receive_fixes, warm_up
 from .modes import Effect, Event, first_effects, transition
-from .safety import SafetyConfig, fix_fresh, safety_check
+from .safety import SafetyConfig, fix_fresh, robot_fault_reason, safety_check
 
 __all__ = ["RoverAgent", "LoopStats", "onboard_from_plan", "warm_up"]
 
@@ -78,6 +86,7 @@ class RoverAgent:
         self._estop_t: list[float | None] = [None] * r
         self._last_fix_t = np.full(r, -math.inf)
         self._last_base_t = -math.inf
+        self._status = [RobotStatus() for _ in range(r)]
         self._cfg = self._cfg_key = self._cplan = self._ob = self._out = None
         self._has_plan = np.zeros(r, dtype=bool)
         self._period = IDLE_PERIOD_S
@@ -138,6 +147,9 @@ class RoverAgent:
             self._plans[i] = plan
             self._has_plan[i] = True
             self._apply(i, Event.PLAN, now)  # no wheels to stop, nothing to publish at once
+        anchor = getattr(self.positionings[i], "anchor", None)
+        if callable(anchor):  # the positioning's frame is the start pose's (roverbed.drivers.odometry.Anchored)
+            anchor(now, np.asarray(plan.start, dtype=float))
         log.info("rover %d: plan %s, %d waypoints from %d", plan.rover, plan.plan_id, len(plan.waypoints),
                  plan.first_waypoint)
 
@@ -147,8 +159,11 @@ class RoverAgent:
         event, now = Event(cmd.action), self.clock()
         publish = []
         for i in targets:
-            if Effect.STOP_WHEELS in first_effects(event):
-                self.robots[i].stop()  # first, before anything else (a loop step may hold the lock)
+            if Effect.STOP_WHEELS in first_effects(event):  # first, before anything else (a loop step may hold the lock)
+                if event is Event.ESTOP:
+                    self.robots[i].estop()  # the hardest stop the robot has
+                else:
+                    self.robots[i].stop()
             with self._lock:
                 effects = self._apply(i, event, now)
             if Effect.STOP_WHEELS in effects:
@@ -183,9 +198,11 @@ class RoverAgent:
         now = self.clock() if now is None else now
         r = len(self.ids)
         fixes = [p.poll() for p in self.positionings]
+        status = [_robot_status(rb) for rb in self.robots]
         commands: list[tuple[float, float] | None] = [None] * r
         stop_now = np.zeros(r, dtype=bool)
         with self._lock:
+            self._status = status
             for i, fl in enumerate(fixes):
                 good = [f.t for f in fl if f.ok]
                 if good:
@@ -201,7 +218,8 @@ class RoverAgent:
                     stop_now[i] |= Effect.STOP_WHEELS in self._apply(i, Event.FIX_BACK, now)
                     if self._modes[i] != was:
                         log.info("rover %d: fix back, driving on", self.ids[i])
-                reason = safety_check(self.safety, self._modes[i], now, self._last_fix_t[i], self._last_base_t)
+                reason = safety_check(self.safety, self._modes[i], now, self._last_fix_t[i], self._last_base_t,
+                                      status[i].fault)
                 if reason is not None:
                     stop_now[i] |= Effect.STOP_WHEELS in self._apply(i, Event.SAFETY_STOP, now, reason)
                     log.warning("rover %d stopped: %s (last fix %.3f s ago, base heard %.3f s ago)", self.ids[i],
@@ -246,10 +264,13 @@ class RoverAgent:
             health = "ok" if fix_fresh(self.safety, now, self._last_fix_t[i]) else "lost"
             first = plan.first_waypoint if plan else 0
             v, dv = command if command is not None else (0.0, 0.0)
+            rs = self._status[i]
             st = RoverState(self.ids[i], now, pos, vel, heading, self._modes[i], health,
                             max(0.0, age) if math.isfinite(age) else math.nan, plan.plan_id if plan else None,
                             first + target if plan else 0, len(plan.waypoints) if plan else 0, v, dv, ct, hd,
-                            self._reasons[i], self._estop_t[i], self.boot[i])
+                            self._reasons[i], self._estop_t[i], self.boot[i],
+                            rs.battery_v if 0.0 <= rs.battery_v <= 100.0 else math.nan, bool(rs.motors_enabled),
+                            bool(rs.stalled), bool(rs.bumped), robot_fault_reason(rs.fault))
         self.bus.publish(self._k_state[i], st)
 
     def run(self, stop: threading.Event, duration_s: float | None = None) -> LoopStats:
@@ -260,3 +281,15 @@ class RoverAgent:
             for rb in self.robots:
                 rb.stop()
         return self.stats
+
+
+def _robot_status(robot) -> RobotStatus:
+    """``robot.status()``; a status that cannot be read is a fault (it names the error), so a
+    broken driver stops its rover instead of taking the program down."""
+    try:
+        st = robot.status()
+    except Exception as e:  # noqa: BLE001 — any failure of the driver is the robot's fault
+        return RobotStatus(fault=f"status unreadable ({e.__class__.__name__}: {e})")
+    if not isinstance(st, RobotStatus):
+        return RobotStatus(fault=f"status() returned {type(st).__name__}, not a RobotStatus")
+    return st

@@ -2,6 +2,9 @@
 
 A running rover stops (mode "stopped", with the reason) when
 
+* its robot reports a fault (:attr:`roverbed.drivers.base.RobotStatus.fault`, e.g. its SIPs
+  stopped): the reason is "robot: " and the robot's words ("robot: no SIP for 0.6 s"); this rule
+  comes first, as a robot that cannot be driven must not be commanded whatever the fix says;
 * its last usable position fix is older than ``fix_timeout_s`` ("fix lost"): it would be
   steering on a coasting estimate;
 * the base has been silent for longer than ``link_timeout_s`` ("link lost") — unless
@@ -21,9 +24,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from .modes import FIX_LOST, LINK_LOST, Event, transition
+from .modes import FIX_LOST, LINK_LOST, ROBOT_FAULT, Event, transition
 
-__all__ = ["SafetyConfig", "safety_check", "may_resume", "fix_fresh", "LINK_POLICIES"]
+__all__ = ["SafetyConfig", "safety_check", "may_resume", "fix_fresh", "robot_fault_reason", "LINK_POLICIES"]
 
 LINK_POLICIES = ("stop", "finish")
 
@@ -53,14 +56,29 @@ def fix_fresh(config: SafetyConfig, now: float, last_fix_t: float) -> bool:
     return bool(now - last_fix_t <= config.fix_timeout_s)
 
 
-def safety_check(config: SafetyConfig, mode: str, now: float, last_fix_t: float, last_base_t: float
-                 ) -> str | None:
+_MAX_FAULT_TEXT = 150  # the state's reason is at most 200 characters
+
+
+def robot_fault_reason(fault: str | None) -> str | None:
+    """The stop reason for a robot's ``fault`` (None: no fault): "robot: " and its words, cut to
+    150 characters (a driver's text is not bounded by anything else)."""
+    if fault is None:
+        return None
+    text = " ".join(str(fault).split())[:_MAX_FAULT_TEXT] or "fault"
+    return f"{ROBOT_FAULT}{text}"
+
+
+def safety_check(config: SafetyConfig, mode: str, now: float, last_fix_t: float, last_base_t: float,
+                 robot_fault: str | None = None) -> str | None:
     """The reason a rover in ``mode`` must stop at ``now`` (s), or None.
 
     ``last_fix_t`` time of the last usable fix, ``last_base_t`` time the base was last heard
-    (NaN or -inf: never). Only a running rover is stopped; the fix rule comes first."""
+    (NaN or -inf: never), ``robot_fault`` the robot's fault (None: none). Only a running rover is
+    stopped; the robot rule comes first, then the fix rule."""
     if mode != "running":
         return None
+    if robot_fault is not None:
+        return robot_fault_reason(robot_fault)
     if not fix_fresh(config, now, last_fix_t):  # NaN (never had a fix) stops too
         return FIX_LOST
     if config.on_link_loss == "stop" and not (now - last_base_t <= config.link_timeout_s):

@@ -26,7 +26,8 @@ written is what is declared (a test holds this table equal to the declaration):
                      per rover; by simulator, base: time, v, dv, heading_desired, cross_track, target,
                        done
     /fleet/state     live: the rovers' states as reported
-                     per rover; by base: time, mode, health, fix_age, reason, estop_t
+                     per rover; by base: time, mode, health, fix_age, reason, estop_t, battery_v,
+                       motors_enabled, stalled, bumped, robot_fault
     /fleet/command   live: a command seen on the network
                      one value each; by base: action, target, seq
     /fleet/event     live: rovers joining, plans sent, messages rejected

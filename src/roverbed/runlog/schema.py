@@ -201,6 +201,11 @@ FLEET_STATE = Topic("/fleet/state", "live: the rovers' states as reported", True
     ("fix_age", "float", "s", "time since the last good fix"),
     ("reason", "str", "", "why it stopped (null: it did not)"),
     ("estop_t", "float", "s", "when it received an emergency stop (NaN: never)"),
+    ("battery_v", "float", "V", "the robot's battery voltage (NaN: not reported)"),
+    ("motors_enabled", "float", "", "1: the robot's motors are enabled, 0: not (NaN: not reported)"),
+    ("stalled", "float", "", "1: a wheel stalled, 0: none (NaN: not reported)"),
+    ("bumped", "float", "", "1: a bumper pressed, 0: none (NaN: not reported)"),
+    ("robot_fault", "str", "", "why the robot cannot be driven (null: it can, or not reported)"),
 ))
 
 FLEET_COMMAND = Topic("/fleet/command", "live: a command seen on the network", False, ("base",), _fields(

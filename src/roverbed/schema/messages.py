@@ -105,7 +105,10 @@ class RoverState(Message):
     health (e.g. "ok", "coasting", "lost"); fix_age : s since the last good fix; plan_id, waypoint
     (the waypoint it is driving to) and n_waypoints: plan progress; v, dv : the wheel command
     (m/s); cross_track : m, positive left of the leg; heading_desired : rad, from guidance;
-    estop_t : when it received an emergency stop (epoch s), else None.
+    estop_t : when it received an emergency stop (epoch s), else None; what the robot reports of
+    itself (:class:`roverbed.drivers.base.RobotStatus`): battery_v (V, NaN: not reported),
+    motors_enabled, stalled (a wheel), bumped (a bumper), robot_fault (None: none) — None for a
+    sender that does not report them.
     """
 
     rover: RoverId
@@ -126,11 +129,16 @@ class RoverState(Message):
     reason: Text | None = None
     estop_t: Epoch | None = None
     boot: Text = ""
+    battery_v: Annotated[float, field("robot's battery voltage", unit="V", ge=0.0, le=100.0)] | None = None
+    motors_enabled: bool | None = None
+    stalled: bool | None = None
+    bumped: bool | None = None
+    robot_fault: Text | None = None
 
     def __post_init__(self):
         self.position = _array(_none_to_nan(self.position), "position", (2,))
         self.velocity = _array(_none_to_nan(self.velocity), "velocity", (2,))
-        for name in ("heading", "fix_age", "cross_track", "heading_desired"):
+        for name in ("heading", "fix_age", "cross_track", "heading_desired", "battery_v"):
             if getattr(self, name) is None:
                 setattr(self, name, math.nan)
 
