@@ -77,7 +77,7 @@ def test_reference_docs_are_rendered_from_the_schema(what, capsys):
     assert (DOCS / f"{what}-schema.md").read_text(encoding="utf-8").strip() == printed.strip()
     types = {"mission": [MissionSpec], "room": [room.RoomSpec],
              "messages": [messages.Plan, messages.Command, messages.RoverState, messages.Heartbeat,
-                          messages.SensorSample, messages.WheelCommand, messages.Truth]}[what]
+                          messages.SensorSample, messages.WheelCommand, messages.Truth, messages.PositionFix]}[what]
     for tp in types:
         assert f"## {tp.__name__}" in printed
         for name, _ in walk_fields(tp):   # every declared field has a row

@@ -326,3 +326,31 @@ def test_a_long_fault_text_is_cut_to_fit_the_states_reason():
     rig.robots[0].report = RobotStatus(fault="x" * 10_000)
     rig.steps(1)
     assert rig.last().reason == "robot: " + "x" * 150
+
+
+def test_refused_external_fixes_never_steer_the_rover_and_good_ones_do():
+    from roverbed.drivers.external import ExternalPositioning, FixChecks
+    from roverbed.fleet.messages import PositionFix
+
+    rig = running_rig()
+    ext = ExternalPositioning(rig.bus, "lab/igps/1", FixChecks(floor=((-1.0, 17.0), (-1.0, 17.0))),
+                              clock=lambda: rig.now)
+    rig.agent.positionings[0] = ext
+    send = rig.bus.handlers["lab/igps/1"]
+    n = len(rig.robots[0].commands())
+    for k in range(12):  # off the floor, stale, NaN: every one refused
+        rig.now += DT
+        for t, pos in ((rig.now, (30.0, 2.0, 0.4)), (rig.now - 1.0, (2.0, 2.0, 0.4)), (rig.now, (np.nan, 2, 0.4))):
+            send("lab/igps/1", PositionFix(t, np.array(pos, dtype=float), np.eye(3) * 1e-6, "igps", k))
+        rig.heartbeat()
+        rig.agent.step(rig.now)
+    assert rig.mode() == "stopped" and rig.last().reason == "fix lost"
+    assert ext.refused == {"off the floor": 12, "stale": 12, "not finite": 12}
+    # commands only while the last good fix (0.01 s old at the last step before) was fresh (0.5 s)
+    assert len(rig.robots[0].commands()) - n == 9  # fix ages 0.06 … 0.46 s; at 0.51 s it stops
+    n = len(rig.robots[0].commands())
+    rig.now += DT
+    send("lab/igps/1", PositionFix(rig.now - 0.01, np.array([2.0, 2.0, 0.4]), np.eye(3) * 1e-6, "igps", 99))
+    rig.heartbeat()
+    rig.agent.step(rig.now)
+    assert rig.mode() == "running" and len(rig.robots[0].commands()) == n + 1

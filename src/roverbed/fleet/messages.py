@@ -17,6 +17,7 @@ Key expressions (``<fleet>`` names one testbed; several share a network without 
     roverbed/<fleet>/rover/<id>/sensor     world → rover  SensorSample (a simulated iGPS sample)
     roverbed/<fleet>/rover/<id>/wheels     rover → world  WheelCommand (a simulated robot's wheels)
     roverbed/<fleet>/world/truth           world → base   Truth (true poses of simulated rovers)
+    any key the rover is told              bridge → rover PositionFix (an external positioning system)
 
 Times are seconds of the Unix epoch (``time.time()``): processes on one machine share it; on
 several, keep their clocks synchronised (NTP/chrony). Units SI; heading counter-clockwise
@@ -31,11 +32,11 @@ import msgspec
 
 from .._json import encode as json_bytes
 from ..schema import translate
-from ..schema.messages import (ACTIONS, MAX_ID, MODES, Command, Heartbeat, Plan, RoverState, SensorSample, Truth,
-                               WheelCommand)
+from ..schema.messages import (ACTIONS, MAX_ID, MODES, Command, Heartbeat, Plan, PositionFix, RoverState,
+                               SensorSample, Truth, WheelCommand)
 
 __all__ = ["MessageError", "Plan", "Command", "RoverState", "Heartbeat", "SensorSample", "WheelCommand",
-           "Truth", "MODES", "ACTIONS", "encode", "decode", "key", "rover_id_from_key", "SCHEMA_VERSION",
+           "Truth", "PositionFix", "MODES", "ACTIONS", "encode", "decode", "key", "rover_id_from_key", "SCHEMA_VERSION",
            "MAX_MESSAGE_BYTES"]
 
 SCHEMA_VERSION = 1
@@ -70,7 +71,8 @@ def rover_id_from_key(key_expr: str) -> int:
 
 
 _KINDS: dict[str, type] = {"plan": Plan, "command": Command, "state": RoverState, "heartbeat": Heartbeat,
-                           "sensor": SensorSample, "wheels": WheelCommand, "truth": Truth}
+                           "sensor": SensorSample, "wheels": WheelCommand, "truth": Truth,
+                           "fix": PositionFix}
 _NAME = {cls: k for k, cls in _KINDS.items()}
 
 

@@ -107,5 +107,5 @@ def reference_of(what: str) -> str:
         return "\n".join([f"# {DOCUMENTS[what]}\n", intro] +
                          [reference(cls) for cls in (messages.Plan, messages.Command, messages.RoverState,
                                                      messages.Heartbeat, messages.SensorSample,
-                                                     messages.WheelCommand, messages.Truth)])
+                                                     messages.WheelCommand, messages.Truth, messages.PositionFix)])
     raise ValueError(f"`what` must be one of {', '.join(DOCUMENTS)}, got {what!r}")

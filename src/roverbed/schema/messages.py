@@ -19,7 +19,7 @@ from ._convert import field
 from .mission import MAX_WAYPOINTS, OnboardSpec
 
 __all__ = ["MODES", "ACTIONS", "Message", "Plan", "Command", "RoverState", "Heartbeat", "SensorSample",
-           "WheelCommand", "Truth", "MAX_ID", "MAX_SEQ"]
+           "WheelCommand", "Truth", "PositionFix", "MAX_ID", "MAX_SEQ"]
 
 MODES = ("idle", "armed", "running", "finished", "stopped", "estopped")
 """Rover modes: no plan; plan held, waiting for its start; driving; plan done; stopped (by
@@ -178,6 +178,24 @@ class SensorSample(Message):
         self.position = _array(_none_to_nan(self.position), "position", (3,))
         self.covariance = _array(_none_to_nan(self.covariance), "covariance", (3, 3))
         self.sweep = _array(_none_to_nan(self.sweep), "sweep", (-1, 2)) if len(self.sweep) else np.zeros((0, 2))
+
+
+class PositionFix(Message):
+    """A position fix from an external positioning system (an iGPS or motion-capture bridge): taken
+    at ``t`` (epoch s), ``position`` (3,) x, y, z m in the room's frame (z null: not measured),
+    ``covariance`` (3, 3) m², ``source`` what produced it. A rover checks each before it uses it
+    (:func:`roverbed.drivers.external.check_fix`: stale, from the future, off the floor, not
+    finite, covariance not positive definite: refused and counted)."""
+
+    t: Epoch
+    position: tuple[Num, Num, Num]
+    covariance: tuple[tuple[Num, Num, Num], tuple[Num, Num, Num], tuple[Num, Num, Num]]
+    source: Text = ""
+    seq: Seq = 0
+
+    def __post_init__(self):
+        self.position = _array(_none_to_nan(self.position), "position", (3,))
+        self.covariance = _array(_none_to_nan(self.covariance), "covariance", (3, 3))
 
 
 class WheelCommand(Message):
