@@ -275,7 +275,11 @@ def _add_fleet(sub) -> None:
     p.add_argument("--id", required=True, help="the rover's id (as in the mission); for simulated rovers also "
                    "a range or list (1-50, 1,3,5): one program for all, their onboard software batched")
     p.add_argument("--robot", default="sim", help="sim (a body in 'roverbed world') or p3at:PORT (default sim)")
-    p.add_argument("--positioning", default="sim", help="sim (the world's iGPS) (default sim)")
+    p.add_argument("--positioning", default="sim", help="sim (the world's iGPS), odometry (the robot's own, "
+                   "anchored at the plan's start), or zenoh:KEY (fixes an iGPS or motion-capture bridge publishes "
+                   "on KEY as roverbed.fix, with the robot's odometry between them) (default sim)")
+    p.add_argument("--room", default="default", help="room file or name whose floor external fixes must lie on "
+                   "(default 'default')")
     p.add_argument("--fix-timeout", type=float, default=0.5, help="stop when the fix is lost this long, s")
     p.add_argument("--link-timeout", type=float, default=2.0, help="the base silent this long is a lost link, s")
     p.add_argument("--on-link-loss", choices=("stop", "finish"), default="stop",
@@ -325,7 +329,7 @@ def _cmd_rover(a) -> int:
     except ValueError as e:
         raise InputError(str(e)) from None
     return fleet.run_rover(fleet.parse_ids(a.id), a.robot, a.positioning, _transport(a), safety,
-                           duration_s=a.duration)
+                           duration_s=a.duration, room=a.room)
 
 
 def _cmd_world(a) -> int:

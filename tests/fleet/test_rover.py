@@ -354,3 +354,23 @@ def test_refused_external_fixes_never_steer_the_rover_and_good_ones_do():
     rig.heartbeat()
     rig.agent.step(rig.now)
     assert rig.mode() == "running" and len(rig.robots[0].commands()) == n + 1
+
+
+def test_odometry_positioning_is_anchored_at_the_plans_start_and_drives_the_rover():
+    from roverbed.drivers.base import Odometry
+    from roverbed.drivers.odometry import OdometryPositioning
+
+    class OdometryRobot(FakeRobot):
+        def odometry(self):  # standing at (7, −3) heading 1 rad of its odometry frame, reporting at 10 Hz
+            return Odometry(round(rig.now, 1), 7.0, -3.0, 1.0, 0.0, 0.0)
+
+    rig = Rig()
+    robot = OdometryRobot()
+    rig.agent.robots[0] = robot
+    rig.agent.positionings[0] = OdometryPositioning(robot)
+    rig.steps(3, fixes=False)
+    rig.plan()  # START = (2, 2) heading 0: the odometry's (7, −3) is the world's (2, 2)
+    rig.command("start")
+    rig.steps(6, fixes=False)
+    assert rig.mode() == "running" and robot.commands()
+    np.testing.assert_allclose(rig.last().position, START[:2], atol=1e-3)

@@ -79,12 +79,48 @@ def _check_driver(spec: str, kind: str) -> None:
     name, _, arg = spec.partition(":")
     if name == "sim" and not arg:
         return
+    if kind == "positioning":
+        _check_positioning(spec)
+        return
     if kind == "robot" and name == "p3at":
         if not arg:
             raise InputError("--robot p3at:PORT: give the serial port, e.g. p3at:/dev/ttyUSB0")
         return
     choices = "sim, p3at:PORT" if kind == "robot" else "sim"
     raise InputError(f"--{kind} {spec}: unknown driver (choose from {choices})")
+
+
+POSITIONING_CHOICES = "sim, odometry, zenoh:KEY"
+
+
+def _check_positioning(spec: str) -> None:
+    name, _, arg = spec.partition(":")
+    if name == "odometry" and not arg:
+        return
+    if name == "zenoh":
+        if not arg or any(c in arg for c in " $?#") or arg.startswith("/") or arg.endswith("/"):
+            raise InputError(f"--positioning {spec}: give the key the fixes are published on, e.g. zenoh:lab/igps/1")
+        return
+    raise InputError(f"--positioning {spec}: unknown driver (choose from {POSITIONING_CHOICES})")
+
+
+def _positioning(spec: str, bus, rover: int, robot, floor):
+    """The positioning system ``spec`` of rover ``rover``: the world's (sim), the robot's odometry,
+    or an external source's fixes on a key, with the robot's odometry between them
+    (:mod:`roverbed.drivers.odometry`, :mod:`roverbed.drivers.external`)."""
+    from ..drivers.external import ExternalPositioning, FixChecks
+    from ..drivers.odometry import FusedPositioning, OdometryPositioning
+
+    _check_driver(spec, "positioning")
+    name, _, arg = spec.partition(":")
+    if name == "odometry":
+        return OdometryPositioning(robot)
+    if name == "zenoh":
+        if floor is None:
+            raise InputError(f"--positioning {spec}: the room declares no floor, so fixes off it cannot be "
+                             "refused; give --room with a floor")
+        return FusedPositioning(ExternalPositioning(bus, arg, FixChecks(floor=floor)), robot)
+    return _driver(spec, "positioning", bus, rover)
 
 
 def _driver(spec: str, kind: str, bus, rover: int):
@@ -117,18 +153,24 @@ def parse_ids(text: str) -> list[int]:
 
 
 def run_rover(rovers: list[int], robot: str, positioning: str, transport, safety, *,
-              duration_s: float | None = None) -> int:
-    """The rover program for one rover, or several simulated ones (their onboard software batched)."""
+              duration_s: float | None = None, room: str = "default") -> int:
+    """The rover program for one rover, or several simulated ones (their onboard software batched);
+    ``room`` the room whose floor external fixes must lie on."""
     from ..fleet.rover import RoverAgent, warm_up
+    from ..igps.room import resolve_room
 
     _check_driver(robot, "robot")
     _check_driver(positioning, "positioning")
+    if positioning == "odometry" and robot == "sim":
+        raise InputError("--positioning odometry: a simulated body reports no odometry; use --robot p3at:… "
+                         "(or --positioning sim)")
     if len(rovers) > 1 and robot != "sim":
         raise InputError(f"--robot {robot}: one real robot per rover program (give one --id)")
     warm_up()
     with _stop_on_signals() as stop, _bus(transport) as bus:
         robots = [_driver(robot, "robot", bus, r) for r in rovers]
-        sensors = [_driver(positioning, "positioning", bus, r) for r in rovers]
+        floor = resolve_room(room).floor
+        sensors = [_positioning(positioning, bus, r, rb, floor) for r, rb in zip(rovers, robots)]
         try:
             agent = RoverAgent(bus, rovers, robots, sensors, safety)
             stats = agent.run(stop, duration_s)
