@@ -7,7 +7,10 @@ whichever implementation it is given:
 * ``sim`` — the simulated room of ``roverbed world`` over the fleet's network
   (:mod:`roverbed.drivers.sim`);
 * ``p3at:PORT`` — an ActivMedia P3-AT on a serial port, spoken to in its ARCOS protocol
-  (:mod:`roverbed.drivers.p3at`).
+  (:mod:`roverbed.drivers.p3at`);
+* positioning ``odometry`` — the robot's own dead-reckoned pose, anchored at the plan's start
+  (:mod:`roverbed.drivers.odometry`); ``zenoh:KEY`` — fixes an external system publishes, checked
+  on arrival, with the robot's odometry between them (:mod:`roverbed.drivers.external`).
 """
 
 from .base import Fix, Positioning, Robot
