@@ -28,6 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ._queue import FixQueue
 from .base import Fix
 
 __all__ = ["FixChecks", "check_fix", "ExternalPositioning", "REFUSALS"]
@@ -94,8 +95,7 @@ class ExternalPositioning:
         self.checks, self.clock, self.key = checks, clock, key_expr
         self.refused: Counter[str] = Counter()
         self.accepted = 0
-        self._queue: list[Fix] = []
-        self._max = int(max_queue)
+        self._queue = FixQueue(max_queue)
         self._lock = threading.Lock()
         self._logged: dict[str, float] = {}
         bus.subscribe(key_expr, self.receive, expect="fix")
@@ -104,13 +104,13 @@ class ExternalPositioning:
         """Take one PositionFix (the bus's handler; any thread)."""
         now = self.clock()
         why = check_fix(self.checks, now, msg.t, msg.position, msg.covariance)
-        with self._lock:
-            if why is None:
+        if why is None:
+            with self._lock:
                 self.accepted += 1
-                self._queue.append(Fix(float(msg.t), np.array(msg.position, dtype=float),
-                                       np.array(msg.covariance, dtype=float), True))
-                del self._queue[:-self._max]
-                return
+            self._queue.push(Fix(float(msg.t), np.array(msg.position, dtype=float),
+                                 np.array(msg.covariance, dtype=float), True))
+            return
+        with self._lock:
             self.refused[why] += 1
             n = self.refused[why]
             quiet = now - self._logged.get(why, -math.inf) < self.checks.log_every_s
@@ -121,10 +121,7 @@ class ExternalPositioning:
                         msg.source, why, msg.t, now, n)
 
     def poll(self) -> list[Fix]:
-        with self._lock:
-            out, self._queue = self._queue, []
-        out.sort(key=lambda f: f.t)
-        return out
+        return self._queue.poll()
 
     def close(self) -> None:
         pass

@@ -13,6 +13,7 @@ import time
 
 from ..fleet.messages import SensorSample, WheelCommand, key
 from ..igps.fix import has_position
+from ._queue import FixQueue
 from .base import Fix, Odometry, RobotStatus
 
 __all__ = ["SimRobot", "SimPositioning"]
@@ -53,9 +54,7 @@ class SimPositioning:
 
     def __init__(self, bus, rover: int, *, max_queue: int = 200):
         self._rover = int(rover)
-        self._queue: list[Fix] = []
-        self._lock = threading.Lock()
-        self._max = max_queue
+        self._queue = FixQueue(max_queue)
         self.on_sample = None  # optional hook, called on Zenoh's thread
         bus.subscribe(key(bus.fleet, "rover", self._rover, "sensor"), self._receive, expect="sensor")
 
@@ -63,15 +62,10 @@ class SimPositioning:
         if s.rover != self._rover:
             raise ValueError(f"sample for rover {s.rover} on rover {self._rover}'s key")
         f = Fix(s.t, s.position, s.covariance, bool(has_position(s.status)) and bool((s.position == s.position).all()))
-        with self._lock:
-            self._queue.append(f)
-            del self._queue[:-self._max]
+        self._queue.push(f)
 
     def poll(self) -> list[Fix]:
-        with self._lock:
-            out, self._queue = self._queue, []
-        out.sort(key=lambda f: f.t)
-        return out
+        return self._queue.poll()
 
     def close(self) -> None:
         pass
