@@ -9,6 +9,11 @@ batch for all rovers; any :class:`roverbed.vehicles.Vehicle`) — and serves eac
 commands stop for longer than ``watchdog_s`` is commanded zero, as the P3-AT's own controller
 does (the P3-AT model then stands exactly still). For the same seed and the same poses the
 world's samples are the simulator's.
+
+A body can instead be driven by a :class:`BodyDriver` (:meth:`World.drive`; the ARCOS emulator,
+:mod:`roverbed.fleet.arcos_server`): at every step the world asks it for the command over the
+interval just ended, and the Zenoh wheel commands for that rover are refused (counted in
+:attr:`World.refused_wheels`).
 """
 
 from __future__ import annotations
@@ -18,6 +23,7 @@ import math
 import threading
 import time
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 
@@ -27,7 +33,7 @@ from ..sim.stage import Stage
 from .messages import MessageError, SensorSample, Truth, WheelCommand, key, rover_id_from_key
 from .loop import LoopStats, run_periodic
 
-__all__ = ["World", "WorldConfig"]
+__all__ = ["BodyDriver", "World", "WorldConfig"]
 
 log = logging.getLogger(__name__)
 
@@ -41,6 +47,14 @@ class WorldConfig:
     sensor: SensorSpec
     seed: int
     watchdog_s: float = 0.5
+
+
+class BodyDriver(Protocol):
+    """What drives a body instead of the Zenoh wheel path: ``command(now, dt)`` is the command
+    ``(V, ΔV)`` (m/s) the body runs with over the ``dt`` s ending at ``now`` (epoch s), called once per
+    world step from the world's thread."""
+
+    def command(self, now: float, dt: float) -> tuple[float, float]: ...
 
 
 class World:
@@ -62,6 +76,8 @@ class World:
         self._command_t = np.full(ids.size, -math.inf)
         self._lock = threading.Lock()
         self._t = None
+        self._drivers: dict[int, BodyDriver] = {}
+        self.refused_wheels = 0
         self.stats = LoopStats()
         f = bus.fleet
         self._k_sensor = [key(f, "rover", int(r), "sensor") for r in ids]
@@ -93,9 +109,19 @@ class World:
         i = self._index.get(rid)
         if i is None:
             raise MessageError(f"no rover {rid} in this world")
+        if i in self._drivers:
+            self.refused_wheels += 1
+            raise MessageError(f"rover {rid} is driven by {type(self._drivers[i]).__name__}, not by wheel messages")
         with self._lock:
             self._command[i] = (cmd.v, cmd.dv)
             self._command_t[i] = self.clock()
+
+    def drive(self, rover: int, driver: BodyDriver) -> None:
+        """Let ``driver`` command rover ``rover``'s body from the next step on (its wheel messages refused)."""
+        i = self._index.get(int(rover))
+        if i is None:
+            raise ValueError(f"`rover` {rover} is not in this world (rovers {self.ids.tolist()})")
+        self._drivers[i] = driver
 
     def step(self, now: float | None = None) -> None:
         """Move the bodies to ``now`` (epoch s), sample the receivers, serve the samples."""
@@ -105,6 +131,8 @@ class World:
         with self._lock:
             fresh = now - self._command_t <= self.config.watchdog_s
             cmd = np.where(fresh[:, None], self._command, 0.0)
+        for i, driver in self._drivers.items():
+            cmd[i] = driver.command(now, dt)
         if dt > 0:
             self.stage.step(cmd, dt)
         meas, fix = self.stage.sample()
