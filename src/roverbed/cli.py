@@ -287,6 +287,12 @@ def _add_fleet(sub) -> None:
     p.add_argument("room", metavar="ROOM.toml", help="room file, or 'default', 'thesis', 'four'")
     p.add_argument("--mission", metavar="MISSION.toml", default=None, help="place the mission's rovers")
     p.add_argument("--rovers", type=int, default=None, help="or N rovers on a grid (ids 1..N)")
+    p.add_argument("--arcos", type=int, default=None, metavar="PORT0", help="serve every body as an emulated "
+                   "Pioneer (ARCOS over TCP; the k-th rover on PORT0+k-1), driven over ARCOS instead of Zenoh")
+    p.add_argument("--arcos-host", default="127.0.0.1", help="the address the ARCOS servers listen on "
+                   "(default 127.0.0.1)")
+    p.add_argument("--arcos-type", default="p3at", help="the emulated robot type, as its SYNC2 subtype "
+                   "(default p3at)")
     _seed_arg(p)
     _program_args(p)
     p.set_defaults(func=_cmd_world)
@@ -331,7 +337,8 @@ def _cmd_rover(a) -> int:
 def _cmd_world(a) -> int:
     from .experiments import fleet
     return fleet.run_world(a.room, _transport(a), mission=a.mission, rovers=a.rovers, seed=a.seed,
-                           duration_s=a.duration)
+                           duration_s=a.duration, arcos_port0=a.arcos, arcos_host=a.arcos_host,
+                           arcos_type=a.arcos_type)
 
 
 def _cmd_router(a) -> int:

@@ -147,8 +147,32 @@ def _grid(n: int) -> np.ndarray:
     return np.stack([2.0 + 0.8 * (i % k), 1.5 + 0.8 * (i // k), np.zeros(n)], axis=1)
 
 
+def _arcos_server(world, port0: int, host: str, subtype: str):
+    """ARCOS servers for every body of ``world`` (rover k of its ids on ``port0 + k − 1``), each the
+    driver of its body."""
+    from ..drivers.arcos import robot_params
+    from ..fleet.arcos_server import ArcosServer, Firmware
+
+    try:
+        robot = robot_params(subtype)
+    except ValueError as e:
+        raise InputError(f"--arcos-type: {e}") from None
+    firmwares = [Firmware(robot, f"rover{int(r)}") for r in world.ids]
+    try:
+        server = ArcosServer(firmwares, host, port0)
+    except (OSError, ValueError) as e:
+        raise InputError(f"--arcos {port0}: {e}") from None
+    for rid, fw in zip(world.ids, firmwares):
+        world.drive(int(rid), fw)
+    return server
+
+
 def run_world(room_spec: str, transport, *, mission: str | None = None, rovers: int | None = None, seed: int = 1,
-              duration_s: float | None = None) -> int:
+              duration_s: float | None = None, arcos_port0: int | None = None, arcos_host: str = "127.0.0.1",
+              arcos_type: str = "p3at") -> int:
+    """The simulated room; with ``arcos_port0`` every body is an emulated Pioneer of type
+    ``arcos_type`` on TCP ``arcos_host`` (rover k on ``arcos_port0 + k − 1``), driven over ARCOS
+    instead of by wheel messages."""
     from ..fleet.world import World, WorldConfig
     from ..igps.room import resolve_room
     from ..schema.mission import SensorSpec
@@ -167,10 +191,22 @@ def run_world(room_spec: str, transport, *, mission: str | None = None, rovers: 
         raise InputError("world: give --mission MISSION.toml (its rovers and start poses) or --rovers N")
     with _stop_on_signals() as stop, _bus(transport) as bus:
         world = make(bus)
+        server = None if arcos_port0 is None else _arcos_server(world, arcos_port0, arcos_host, arcos_type)
         print(f"world: {world.ids.size} rovers at {world.config.sensor.rate_hz:g} Hz", flush=True)
-        stats = world.run(stop, duration_s)
+        extra = {}
+        try:
+            if server is not None:
+                server.start()
+                last = arcos_port0 + world.ids.size - 1
+                print(f"world: ARCOS ({arcos_type}) on {arcos_host}:{arcos_port0}"
+                      f"{f'..{last}' if last > arcos_port0 else ''}, rover {int(world.ids[0])} first", flush=True)
+            stats = world.run(stop, duration_s)
+        finally:
+            if server is not None:
+                server.close()
+                extra["arcos"] = {int(r): c.as_dict() for r, c in zip(world.ids, server.counters)}
         rejected = bus.rejected
-    _stats("world", rovers=int(world.ids.size), rejected=rejected, **stats.as_dict())
+    _stats("world", rovers=int(world.ids.size), rejected=rejected, **stats.as_dict(), **extra)
     return 0
 
 
