@@ -20,6 +20,8 @@ from fleetprocs import write_mission
     (["rover", "--id", "1", "--mode", "client", "--no-multicast"], "a client needs a router"),
     (["world", "default", "--no-multicast"], "give --mission"),
     (["world", "nowhere.toml", "--rovers", "2", "--no-multicast"], "nowhere.toml"),
+    (["world", "default", "--rovers", "1", "--arcos", "8101", "--arcos-type", "roomba", "--no-multicast"],
+     "--arcos-type: robot type 'roomba' unknown"),
     (["live", "nowhere.toml", "--out", "x"], "no such scenario file"),
     (["command", "explode"], "invalid choice"),
     (["rover", "--id", "3-1", "--no-multicast"], "--id 3-1: expected a rover id"),

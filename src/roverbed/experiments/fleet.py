@@ -147,16 +147,20 @@ def _grid(n: int) -> np.ndarray:
     return np.stack([2.0 + 0.8 * (i % k), 1.5 + 0.8 * (i // k), np.zeros(n)], axis=1)
 
 
-def _arcos_server(world, port0: int, host: str, subtype: str):
-    """ARCOS servers for every body of ``world`` (rover k of its ids on ``port0 + k − 1``), each the
-    driver of its body."""
+def _arcos_robot(subtype: str):
     from ..drivers.arcos import robot_params
-    from ..fleet.arcos_server import ArcosServer, Firmware
 
     try:
-        robot = robot_params(subtype)
+        return robot_params(subtype)
     except ValueError as e:
         raise InputError(f"--arcos-type: {e}") from None
+
+
+def _arcos_server(world, port0: int, host: str, robot):
+    """ARCOS servers for every body of ``world`` (rover k of its ids on ``port0 + k − 1``), each the
+    driver of its body."""
+    from ..fleet.arcos_server import ArcosServer, Firmware
+
     firmwares = [Firmware(robot, f"rover{int(r)}") for r in world.ids]
     try:
         server = ArcosServer(firmwares, host, port0)
@@ -189,9 +193,10 @@ def run_world(room_spec: str, transport, *, mission: str | None = None, rovers: 
                        vehicle=SkidSteer(), config=WorldConfig(sensor=SensorSpec(), seed=seed))
     else:
         raise InputError("world: give --mission MISSION.toml (its rovers and start poses) or --rovers N")
+    robot = None if arcos_port0 is None else _arcos_robot(arcos_type)
     with _stop_on_signals() as stop, _bus(transport) as bus:
         world = make(bus)
-        server = None if arcos_port0 is None else _arcos_server(world, arcos_port0, arcos_host, arcos_type)
+        server = None if robot is None else _arcos_server(world, arcos_port0, arcos_host, robot)
         print(f"world: {world.ids.size} rovers at {world.config.sensor.rate_hz:g} Hz", flush=True)
         extra = {}
         try:
