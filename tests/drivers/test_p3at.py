@@ -1,120 +1,169 @@
-"""The P3-AT driver against a fake controller on a pseudo-terminal; packets checked against the
-ARCOS framing worked out by hand from the protocol's definition."""
+"""The P3-AT driver against a fake ARCOS controller (conftest.py) with the firmware's real timing
+and habits; positions checked against the fake's simulated true pose."""
 
+import math
 import os
-import threading
+import signal
+import subprocess
+import sys
 import time
 
 import pytest
 
-from roverbed.drivers.p3at import (CLOSE, ENABLE, OPEN, PULSE, RVEL, STOP, SYNC0, SYNC1, SYNC2, VEL, SIP,
-                                   P3ATRobot, checksum, packet, parse_packets)
+from roverbed.drivers.p3at import CLOSE, E_STOP, OPEN, RVEL, STOP, SYNC0, SYNC1, SYNC2, VEL, VEL2, P3ATRobot
+from roverbed.schema.driver import P3ATSpec
+
+def _open(fake, **kw):
+    return P3ATRobot.open(f"tcp:127.0.0.1:{fake.port}", P3ATSpec(**{"connect_timeout_s": 6.0, **kw}))
 
 
-def test_packets_by_hand():
-    # SYNC0: no argument; count 3 (command + 2 checksum bytes); checksum of the single byte 0x00 is 0x0000
-    assert packet(SYNC0) == bytes.fromhex("FAFB03000000")
-    assert packet(SYNC1) == bytes.fromhex("FAFB03010001")  # odd single byte XOR-ed into the low byte
-    # ENABLE 1: data 04 3B 01 00 -> 0x043B + 0x0100 = 0x053B
-    assert packet(ENABLE, 1) == bytes.fromhex("FAFB06043B0100053B")
-    # VEL -100: negative type 0x1B, |arg| = 0x0064 low byte first; 0x0B1B + 0x6400 = 0x6F1B
-    assert packet(VEL, -100) == bytes.fromhex("FAFB060B1B64006F1B")
-    # VEL 1000 = 0x03E8: data 0B 3B E8 03 -> 0x0B3B + 0xE803 = 0xF33E
-    assert packet(VEL, 1000) == bytes.fromhex("FAFB060B3BE803F33E")
-    assert checksum(bytes([1, 2, 3])) == (0x0102 ^ 0x03)
-    assert checksum(bytes([0xFF, 0xFF, 0x00, 0x02])) == 0x0001  # 16-bit wrap-around
+def _wait_for(cond, timeout=3.0):
+    t_end = time.monotonic() + timeout
+    while time.monotonic() < t_end:
+        if cond():
+            return True
+        time.sleep(0.02)
+    return False
 
 
-def test_packet_validation():
-    with pytest.raises(ValueError, match="`command`"):
-        packet(256)
-    with pytest.raises(ValueError, match="`arg`"):
-        packet(VEL, 40000)
-
-
-def test_parse_skips_garbage_and_bad_checksums():
-    good = packet(VEL, 250)
-    bad = bytearray(packet(RVEL, 5))
-    bad[-1] ^= 0xFF
-    buf = bytearray(b"\x00\x13junk" + bytes(bad) + good + good[:4])
-    got = parse_packets(buf)
-    assert got == [good[3:-2]]
-    assert bytes(buf) == good[:4]  # the partial packet waits for its rest
-    buf += good[4:]
-    assert parse_packets(buf) == [good[3:-2]] and not buf
-
-
-def _sip_packet(x_mm, y_mm, th_units, lvel, rvel, batt):
-    def s16(v):
-        v &= 0xFFFF
-        return bytes([v & 0xFF, v >> 8])
-    body = bytes([0x32]) + s16(x_mm) + s16(y_mm) + s16(th_units) + s16(lvel) + s16(rvel) + bytes([batt])
-    c = checksum(body)
-    return b"\xfa\xfb" + bytes([len(body) + 2]) + body + bytes([c >> 8, c & 0xFF])
-
-
-class FakeController(threading.Thread):
-    """The robot's side of the serial line: echoes SYNC packets, records the rest, sends SIPs."""
-
-    def __init__(self, fd):
-        super().__init__(daemon=True)
-        self.fd, self.got, self.stop_ev, self.next_sip = fd, [], threading.Event(), 0.0
-
-    def run(self):
-        import select
-        buf = bytearray()
-        while not self.stop_ev.is_set():
-            r, _, _ = select.select([self.fd], [], [], 0.02)
-            if r:
-                try:
-                    buf += os.read(self.fd, 512)
-                except OSError:
-                    return
-            for body in parse_packets(buf):
-                self.got.append(body)
-                if body[0] in (SYNC0, SYNC1, SYNC2) and len(body) == 1:
-                    os.write(self.fd, packet(body[0]))
-            now = time.monotonic()
-            if any(b[0] == ENABLE for b in self.got) and now >= self.next_sip:  # a SIP every 100 ms, as ARCOS
-                os.write(self.fd, _sip_packet(1500, 2500, -1024, 248, 252, 130))
-                self.next_sip = now + 0.1
-
-    def commands(self):
-        return [(b[0], None if len(b) == 1 else (1 if b[1] == 0x3B else -1) * (b[2] | b[3] << 8)) for b in self.got]
-
-
-def test_robot_over_a_pseudo_terminal():
-    master, slave = os.openpty()
-    fake = FakeController(master)
-    fake.start()
-    robot = P3ATRobot.open(os.ttyname(slave), width_m=0.4, pulse_s=0.1)
-    os.close(slave)
+def test_slow_duplicated_echoes_give_one_open_session(arcos_server):
+    fake = arcos_server(reply_delay_s=0.4, duplicate=True)
+    robot = _open(fake)
     try:
-        robot.command(0.0, 0.25, 0.4 * 0.5 * 3.141592653589793 / 18)  # 0.25 m/s, turning at 5 deg/s
-        robot.command(0.0, -0.1, -0.4 * 0.1745329)                     # backwards, -10 deg/s
-        robot.stop()
-        time.sleep(0.4)
-        sip = robot.sip
+        assert _wait_for(lambda: robot.stats["sips"] >= 5)
+        cmds = fake.commands()
+        assert cmds[:4] == [(SYNC0, None), (SYNC1, None), (SYNC2, None), (OPEN, None)]
+        assert (CLOSE, None) not in cmds[3:]  # no late SYNC2 reached the open session (where 2 is CLOSE)
+        assert fake.state == "open" and robot.status().fault is None
+        assert robot.identity.subtype == "p3at" and robot.params.dist_conv == 0.465
     finally:
         robot.close()
-        time.sleep(0.05)
-        fake.stop_ev.set()
-        fake.join(1)
-        os.close(master)
-    cmds = fake.commands()
-    assert cmds[:5] == [(SYNC0, None), (SYNC1, None), (SYNC2, None), (OPEN, None), (ENABLE, 1)]
-    motion = [c for c in cmds if c[0] in (VEL, RVEL, STOP)]
-    assert motion == [(VEL, 250), (RVEL, 5), (VEL, -100), (RVEL, -10), (STOP, None), (STOP, None)]
-    assert cmds.count((PULSE, None)) >= 2 and cmds[-1] == (CLOSE, None)
-    assert sip == SIP(1.5, 2.5, -1024 * 2 * 3.141592653589793 / 4096, 0.248, 0.252, 13.0)
 
 
-def test_no_answer_is_an_error():
-    master, slave = os.openpty()
+def test_a_dead_session_is_never_a_success(arcos_server):
+    fake = arcos_server(sips=False)
+    t0 = time.monotonic()
+    with pytest.raises(ConnectionError, match="sends no SIP"):
+        _open(fake, connect_timeout_s=4.0)
+    assert time.monotonic() - t0 < 8.0
+    assert _wait_for(lambda: fake.state != "open") and fake.commands().count((OPEN, None)) >= 2  # each attempt closed
+
+
+def test_a_robot_left_in_a_session_is_closed_and_reconnected(arcos_server):
+    fake = arcos_server(in_session=True)
+    robot = _open(fake)
     try:
-        robot = P3ATRobot(slave)
-        with pytest.raises(ConnectionError, match="SYNC0"):
-            robot.connect(timeout_s=0.3)
+        cmds = fake.commands()
+        assert cmds.index((CLOSE, None)) < cmds.index((SYNC1, None))
+        assert robot.stats["reconnect_closes"] >= 1 and fake.state == "open"
+        assert _wait_for(lambda: robot.status().fault is None and robot.stats["sips"] > 3)
     finally:
-        os.close(master)
-        os.close(slave)
+        robot.close()
+
+
+def test_reconnect_after_the_client_is_killed(arcos_server):
+    fake = arcos_server()
+    code = ("import sys, time; from roverbed.drivers.p3at import P3ATRobot; "
+            f"r = P3ATRobot.open('tcp:127.0.0.1:{fake.port}'); r.command(0, 0.3, 0.0); "
+            "print('connected', flush=True); time.sleep(60)")
+    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout.readline().strip() == "connected"
+    finally:
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(5)
+        proc.stdout.close()
+    assert fake.state == "open"  # the controller still thinks it is in a session
+    robot = _open(fake)
+    try:
+        assert _wait_for(lambda: robot.stats["sips"] > 3 and robot.status().fault is None)
+        assert robot.stats["reconnect_closes"] >= 1
+    finally:
+        robot.close()
+
+
+def test_sips_that_stop_are_a_fault_within_the_watchdog(arcos_server):
+    fake = arcos_server(sip_stop_after_s=1.5)
+    robot = _open(fake)
+    try:
+        assert robot.status().fault is None
+        assert _wait_for(lambda: robot.status().fault is not None, timeout=4.0)
+        assert "no SIP from the robot for" in robot.status().fault
+    finally:
+        robot.close()
+
+
+def test_positions_equal_the_true_pose_through_the_counters_wrap(arcos_server):
+    # starts at (-7.5, 7.5) m facing (-1, 1): a p3at's 15-bit counters (0.465 mm a unit) wrap at ±7.62 m
+    fake = arcos_server(pose=(-7.5, 7.5, 0.75 * math.pi), dist_conv=0.465)
+    robot = _open(fake)
+    try:
+        robot.command(0.0, 1.2, 0.0)
+        time.sleep(1.6)
+        robot.stop()
+        assert _wait_for(lambda: robot.odometry() is not None and robot.odometry().v == 0.0)
+        time.sleep(0.3)
+        odo, (x, y, th) = robot.odometry(), fake.sent_pose
+        assert x < -7.7 and y > 7.7  # both counters wrapped
+        assert odo.x == pytest.approx(x, abs=0.47e-3) and odo.y == pytest.approx(y, abs=0.47e-3)
+        assert odo.heading == pytest.approx(th, abs=2 * math.pi / 4096)
+        assert robot.stats["sip_jumps"] == 0
+    finally:
+        robot.close()
+
+
+def test_commands_reach_the_wheels_in_the_robots_units(arcos_server):
+    fake = arcos_server()
+    robot = _open(fake, width_m=0.4)
+    try:
+        robot.command(0.0, 0.25, 0.4 * math.radians(5))   # 0.25 m/s, turning at 5 deg/s
+        robot.command(0.0, -0.1, -0.4 * math.radians(10))  # backwards, -10 deg/s
+        robot.stop()
+        robot.estop()
+        assert _wait_for(lambda: (E_STOP, None) in fake.commands())
+        motion = [c for c in fake.commands() if c[0] in (VEL, RVEL, STOP, E_STOP)]
+        assert motion == [(VEL, 250), (RVEL, 5), (VEL, -100), (RVEL, -10), (STOP, None), (E_STOP, None)]
+    finally:
+        robot.close()
+    assert _wait_for(lambda: fake.commands()[-2:] == [(STOP, None), (CLOSE, None)])  # close(): stop, then CLOSE
+
+
+def test_vel2_sends_each_wheel(arcos_server):
+    fake = arcos_server()
+    robot = _open(fake, drive="vel2")
+    try:
+        robot.command(0.0, 0.3, 0.2)  # left 0.2, right 0.4 m/s: 10 and 20 steps of 20 mm/s
+        assert _wait_for(lambda: (fake.left, fake.right) == (200.0, 400.0))
+        robot.command(0.0, -0.3, 0.0)
+        assert _wait_for(lambda: (fake.left, fake.right) == (-300.0, -300.0))
+        assert any(c == VEL2 and a < 0 for c, a in fake.commands())  # a backward left wheel: a negative argument
+    finally:
+        robot.close()
+
+
+def test_default_width_is_the_controllers_design_width():
+    from roverbed.vehicles import P3AT
+
+    assert P3ATSpec().width_m == P3AT.effective_width_m
+
+
+def test_status_reports_battery_stall_and_motors(arcos_server):
+    fake = arcos_server(battery_dv=124, stall=0x0100)
+    robot = _open(fake)
+    try:
+        assert _wait_for(lambda: robot.status().motors_enabled)
+        s = robot.status()
+        assert s.battery_v == pytest.approx(12.4) and s.stalled and not s.bumped and s.fault is None
+    finally:
+        robot.close()
+
+
+def test_no_answer_is_an_error(arcos_server):
+    import socket
+
+    srv = socket.create_server(("127.0.0.1", 0))  # accepts, never answers
+    try:
+        with pytest.raises(ConnectionError, match="no answer to SYNC0"):
+            P3ATRobot.open(f"tcp:127.0.0.1:{srv.getsockname()[1]}", P3ATSpec(connect_timeout_s=2.0))
+    finally:
+        srv.close()
