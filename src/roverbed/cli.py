@@ -274,7 +274,14 @@ def _add_fleet(sub) -> None:
     p = sub.add_parser("rover", help="the rover program: onboard estimation and control of one rover")
     p.add_argument("--id", required=True, help="the rover's id (as in the mission); for simulated rovers also "
                    "a range or list (1-50, 1,3,5): one program for all, their onboard software batched")
-    p.add_argument("--robot", default="sim", help="sim (a body in 'roverbed world') or p3at:PORT (default sim)")
+    p.add_argument("--robot", default="sim", help="sim (a body in 'roverbed world'), p3at:PORT (a serial device) "
+                   "or p3at:tcp:HOST:PORT (a simulator, a serial-to-Wi-Fi bridge) (default sim)")
+    p.add_argument("--robot-type", default=None, help="the robot's type (p3at, p3at-sh, p3dx, ...) instead of the "
+                   "one it names when connecting")
+    p.add_argument("--robot-width", type=float, default=None, help="width turning a wheel-speed difference into "
+                   "the robot's turn rate, m (default: the controller's design width 150/257 m)")
+    p.add_argument("--robot-drive", choices=("vel_rvel", "vel2"), default="vel_rvel",
+                   help="VEL + RVEL, or VEL2 (each wheel) (default vel_rvel)")
     p.add_argument("--positioning", default="sim", help="sim (the world's iGPS) (default sim)")
     p.add_argument("--fix-timeout", type=float, default=0.5, help="stop when the fix is lost this long, s")
     p.add_argument("--link-timeout", type=float, default=2.0, help="the base silent this long is a lost link, s")
@@ -325,7 +332,17 @@ def _cmd_rover(a) -> int:
     except ValueError as e:
         raise InputError(str(e)) from None
     return fleet.run_rover(fleet.parse_ids(a.id), a.robot, a.positioning, _transport(a), safety,
-                           duration_s=a.duration)
+                           duration_s=a.duration, robot_spec=_robot_spec(a))
+
+
+def _robot_spec(a):
+    """The real robot's driver options from the ``rover`` subcommand's, checked by the schema."""
+    from .schema import convert
+    from .schema.driver import P3ATSpec
+
+    given = {"robot_type": a.robot_type, "width_m": a.robot_width, "drive": a.robot_drive}
+    return convert({k: v for k, v in given.items() if v is not None}, P3ATSpec, "--robot options",
+                   labels=None)
 
 
 def _cmd_world(a) -> int:

@@ -74,7 +74,7 @@ def test_encode_then_decode_keeps_every_field():
     assert SIP.decode(PacketStream().feed(s.encode())[0]) == s
     r = SyncReply("Rover 1", "Pioneer", "p3at")
     assert SyncReply.decode(PacketStream().feed(r.encode())[0]) == r
-    c = Config(name="rv", trans_accel=250, rot_accel=90, reset_baud=2)
+    c = Config(robot_name="rv", trans_accel=250, rot_accel=90, reset_baud=2)
     assert Config.decode(PacketStream().feed(c.encode())[0]) == c
 
 

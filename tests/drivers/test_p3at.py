@@ -167,3 +167,16 @@ def test_no_answer_is_an_error(arcos_server):
             P3ATRobot.open(f"tcp:127.0.0.1:{srv.getsockname()[1]}", P3ATSpec(connect_timeout_s=2.0))
     finally:
         srv.close()
+
+
+@pytest.mark.parametrize("argv, words", [
+    (["--robot", "p3at:tcp:nohost"], "expected p3at:tcp:HOST:PORT"),
+    (["--robot", "p3at:tcp:127.0.0.1:1", "--robot-width", "0.01"], "width_m: 0.01 is out of range"),
+    (["--robot", "p3at:tcp:127.0.0.1:1"], "cannot connect to the robot"),
+])
+def test_robot_options_errors_are_one_line(argv, words, capsys):
+    from roverbed.cli import main
+
+    assert main(["rover", "--id", "1", "--no-multicast"] + argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert words in err and "\n" not in err

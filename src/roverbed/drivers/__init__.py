@@ -6,8 +6,8 @@ whichever implementation it is given:
 
 * ``sim`` — the simulated room of ``roverbed world`` over the fleet's network
   (:mod:`roverbed.drivers.sim`);
-* ``p3at:PORT`` — an ActivMedia P3-AT on a serial port, spoken to in its ARCOS protocol
-  (:mod:`roverbed.drivers.p3at`).
+* ``p3at:PORT`` or ``p3at:tcp:HOST:PORT`` — a P3-AT (or another Pioneer) on a serial port or TCP,
+  spoken to in its ARCOS protocol (:mod:`roverbed.drivers.p3at`, codec in :mod:`roverbed.drivers.arcos`).
 """
 
 from .base import Fix, Positioning, Robot

@@ -294,29 +294,12 @@ class SIP:
     rot_vel: int | None = None
     fault_flags: int | None = None
 
-    @property
-    def motors_enabled(self) -> bool:
-        return bool(self.flags & 0x01)
-
-    @property
-    def estop_pressed(self) -> bool:
-        return bool(self.flags & 0x20)
-
-    @property
-    def left_stalled(self) -> bool:
-        return bool(self.stall & 0x0001)
-
-    @property
-    def right_stalled(self) -> bool:
-        return bool(self.stall & 0x0100)
-
-    @property
-    def front_bumped(self) -> bool:
-        return bool(self.stall & 0xFE00)
-
-    @property
-    def rear_bumped(self) -> bool:
-        return bool(self.stall & 0x00FE)
+    motors_enabled = property(lambda self: bool(self.flags & 0x01), doc="flags bit 0")
+    estop_pressed = property(lambda self: bool(self.flags & 0x20), doc="flags bit 5")
+    left_stalled = property(lambda self: bool(self.stall & 0x0001), doc="stall bit 0")
+    right_stalled = property(lambda self: bool(self.stall & 0x0100), doc="stall bit 8")
+    front_bumped = property(lambda self: bool(self.stall & 0xFE00), doc="stall bits 9-15")
+    rear_bumped = property(lambda self: bool(self.stall & 0x00FE), doc="stall bits 1-7")
 
     _TAIL = (("analog_select", "<H"), ("analog", "<B"), ("digin", "<B"), ("digout", "<B"), ("battery_x10", "<H"),
              ("charge_state", "<B"), ("rot_vel", "<h"), ("fault_flags", "<H"))
@@ -362,7 +345,8 @@ class SIP:
 # low_battery 0.1 V, watchdog ms, sip_cycle ms, bauds as HOSTBAUD codes.
 _CONFIG_FIELDS = (
     ("type", "s"), ("subtype", "s"), ("serial", "s"), ("four_motors", "B"), ("rot_vel_top", "H"),
-    ("trans_vel_top", "H"), ("rot_accel_top", "H"), ("trans_accel_top", "H"), ("pwm_max", "H"), ("name", "s"),
+    ("trans_vel_top", "H"), ("rot_accel_top", "H"), ("trans_accel_top", "H"), ("pwm_max", "H"),
+    ("robot_name", "s"),
     ("sip_cycle", "B"), ("host_baud", "B"), ("aux_baud", "B"), ("gripper", "H"), ("front_sonar", "H"),
     ("rear_sonar", "B"), ("low_battery", "H"), ("rev_count", "H"), ("watchdog", "H"), ("p2mpacs", "B"),
     ("stall_val", "H"), ("stall_count", "H"), ("joy_vel", "H"), ("joy_rvel", "H"), ("rot_vel_max", "H"),
@@ -387,7 +371,7 @@ class Config:
     rot_accel_top: int = 300
     trans_accel_top: int = 1000
     pwm_max: int = 1000
-    name: str = ""
+    robot_name: str = ""
     sip_cycle: int = 100
     host_baud: int = 0
     aux_baud: int = 0

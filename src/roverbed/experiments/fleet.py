@@ -81,13 +81,17 @@ def _check_driver(spec: str, kind: str) -> None:
         return
     if kind == "robot" and name == "p3at":
         if not arg:
-            raise InputError("--robot p3at:PORT: give the serial port, e.g. p3at:/dev/ttyUSB0")
+            raise InputError("--robot p3at:PORT: give the serial port or tcp:HOST:PORT, e.g. p3at:/dev/ttyUSB0")
+        if arg.startswith("tcp:"):
+            host, _, port = arg[4:].rpartition(":")
+            if not host or not port.isdigit() or not 0 < int(port) < 65536:
+                raise InputError(f"--robot {spec}: expected p3at:tcp:HOST:PORT, e.g. p3at:tcp:127.0.0.1:8101")
         return
-    choices = "sim, p3at:PORT" if kind == "robot" else "sim"
+    choices = "sim, p3at:PORT, p3at:tcp:HOST:PORT" if kind == "robot" else "sim"
     raise InputError(f"--{kind} {spec}: unknown driver (choose from {choices})")
 
 
-def _driver(spec: str, kind: str, bus, rover: int):
+def _driver(spec: str, kind: str, bus, rover: int, robot_spec=None):
     from ..drivers.sim import SimPositioning, SimRobot
 
     _check_driver(spec, kind)
@@ -96,7 +100,10 @@ def _driver(spec: str, kind: str, bus, rover: int):
         return SimRobot(bus, rover) if kind == "robot" else SimPositioning(bus, rover)
     from ..drivers.p3at import P3ATRobot  # the only real driver: checked above
 
-    return P3ATRobot.open(arg)
+    try:
+        return P3ATRobot.open(arg, robot_spec)
+    except (ConnectionError, ValueError) as e:
+        raise InputError(f"--robot {spec}: {e}") from None
 
 
 def parse_ids(text: str) -> list[int]:
@@ -117,8 +124,9 @@ def parse_ids(text: str) -> list[int]:
 
 
 def run_rover(rovers: list[int], robot: str, positioning: str, transport, safety, *,
-              duration_s: float | None = None) -> int:
-    """The rover program for one rover, or several simulated ones (their onboard software batched)."""
+              duration_s: float | None = None, robot_spec=None) -> int:
+    """The rover program for one rover, or several simulated ones (their onboard software batched);
+    ``robot_spec`` the real robot's driver options (:class:`roverbed.schema.driver.P3ATSpec`)."""
     from ..fleet.rover import RoverAgent, warm_up
 
     _check_driver(robot, "robot")
@@ -127,7 +135,7 @@ def run_rover(rovers: list[int], robot: str, positioning: str, transport, safety
         raise InputError(f"--robot {robot}: one real robot per rover program (give one --id)")
     warm_up()
     with _stop_on_signals() as stop, _bus(transport) as bus:
-        robots = [_driver(robot, "robot", bus, r) for r in rovers]
+        robots = [_driver(robot, "robot", bus, r, robot_spec) for r in rovers]
         sensors = [_driver(positioning, "positioning", bus, r) for r in rovers]
         try:
             agent = RoverAgent(bus, rovers, robots, sensors, safety)

@@ -17,8 +17,8 @@ __all__ = ["P3ATSpec"]
 class P3ATSpec(Spec):
     """The P3-AT (or any ARCOS robot) driver's settings."""
 
-    robot_type: Annotated[str | None, field("robot type (p3at, p3at-sh, p3dx, …) instead of the one the robot "
-                                            "names in its SYNC2 reply", max_length=40)] = None
+    robot_type: Annotated[str, field("robot type (p3at, p3at-sh, p3dx, …) instead of the one the robot "
+                                            "names in its SYNC2 reply", max_length=40)] | None = None
     width_m: Annotated[float, field("width turning a wheel-speed difference into RVEL (ΔV / width); the onboard "
                                     "controller's design width by default", unit="m", ge=0.05, le=5.0)] \
         = P3AT.effective_width_m
@@ -26,14 +26,14 @@ class P3ATSpec(Spec):
                                                         "wheel, in the robot's VEL2 steps of 20 mm/s)")] = "vel_rvel"
     baud: Annotated[int, field("the serial line's baud at connection (ARCOS starts at 9600)", ge=1200,
                                le=115200)] = 9600
-    switch_baud: Annotated[int | None, field("baud to switch to after connecting where the firmware allows "
-                                             "(null: the robot type's, 0: stay)", ge=0, le=115200)] = None
-    trans_accel_mps2: Annotated[float | None, field("translational acceleration and deceleration set with SETA "
+    switch_baud: Annotated[int, field("baud to switch to after connecting where the firmware allows "
+                                             "(null: the robot type's, 0: stay)", ge=0, le=115200)] | None = None
+    trans_accel_mps2: Annotated[float, field("translational acceleration and deceleration set with SETA "
                                                     "(null: the robot type's, else the firmware's)", unit="m/s^2",
-                                                    gt=0.0, le=5.0)] = None
-    rot_accel_degps2: Annotated[float | None, field("rotational acceleration and deceleration set with SETRA "
+                                                    gt=0.0, le=5.0)] | None = None
+    rot_accel_degps2: Annotated[float, field("rotational acceleration and deceleration set with SETRA "
                                                     "(null: the robot type's, else the firmware's)", unit="deg/s^2",
-                                                    gt=0.0, le=1000.0)] = None
+                                                    gt=0.0, le=1000.0)] | None = None
     sip_timeout_s: Annotated[float, field("no SIP for this long is a fault", unit="s", gt=0.0, le=10.0)] = 0.5
     pulse_s: Annotated[float, field("keep-alive period (the firmware's watchdog is 2 s)", unit="s", gt=0.0,
                                     le=1.5)] = 0.5
