@@ -121,7 +121,7 @@ class Firmware:
         if not (math.isfinite(battery_v) and 0 <= battery_v <= 25.5):
             raise ValueError(f"`battery_v` must be within [0, 25.5] V, got {battery_v!r}")
         self.robot = robot
-        self.config = replace(config or Config(), subtype=robot.subtype, name=name)
+        self.config = replace(config or Config(), subtype=robot.subtype, robot_name=name)
         self.name = name
         self.battery_v = float(battery_v)
         self.width_mm = 2.0 / robot.diff_conv
