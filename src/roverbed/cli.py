@@ -326,6 +326,10 @@ def _add_fleet(sub) -> None:
     p.add_argument("--timeout", type=float, default=None, help="give up after this long, s")
     p.add_argument("--per-process", type=int, default=1, help="rovers per rover program (default 1: one "
                    "process per rover; more: their onboard software batched, for many rovers on a small machine)")
+    p.add_argument("--arcos", type=int, default=None, metavar="PORT0", help="the world emulates a Pioneer per body "
+                   "on TCP PORT0, PORT0+1, ...; the rovers drive them through the real P3-AT driver")
+    p.add_argument("--arcos-positioning", choices=("odometry", "sim"), default="odometry",
+                   help="with --arcos: the robots' odometry (default) or the world's iGPS")
     p.set_defaults(func=_cmd_live)
 
 
@@ -375,7 +379,7 @@ def _cmd_command(a) -> int:
 def _cmd_live(a) -> int:
     from .experiments import fleet
     return fleet.live(a.mission, a.out, fleet=a.fleet, lead_s=a.lead, timeout_s=a.timeout,
-                      per_process=a.per_process)
+                      per_process=a.per_process, arcos_port0=a.arcos, arcos_positioning=a.arcos_positioning)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -59,3 +59,44 @@ def test_live_runs_a_mission_and_leaves_its_record(tmp_path, capsys):
         assert (out / "logs" / f"{name}.log").exists()
     est = log.table("/rover/estimate", ["x", "y"])
     assert np.nanmax(est["x"]) == pytest.approx(3.0, abs=0.2)
+
+
+ARCOS_MISSION = """
+name = "arcos"
+duration_s = 25.0
+seed = {seed}
+[estimator]
+mode = "timestamped"
+[controller]
+design_width_m = 0.5837
+max_differential_mps = 0.15
+[[rover]]
+id = 1
+start = [4.0, 3.0, 0.0]
+waypoints = [[6.0, 3.0], [7.5, 3.6]]
+"""
+
+
+@pytest.mark.parametrize("positioning, closure_m", [
+    # the world's iGPS through the real driver path: the stop is the robot's own deceleration ramp
+    # (0.25 m/s at the firmware's rate, about 0.07–0.1 m), within the 0.1 m the issue asks for
+    ("sim", 0.10),
+    # odometry alone: it cannot see the body's per-run speed scale (σ 3 %, SkidSteer's model), so over the
+    # 3.6 m path the closure may be 3σ · 3.6 m ≈ 0.32 m (measured: 29–233 mm over seeds 1–5)
+    ("odometry", 0.35),
+])
+def test_live_drives_emulated_pioneers_through_the_real_driver(tmp_path, capsys, positioning, closure_m):
+    from roverbed.experiments.fleet import free_port
+
+    mission = tmp_path / "arcos.toml"
+    mission.write_text(ARCOS_MISSION.format(seed=1))
+    out = tmp_path / "out"
+    assert main(["live", str(mission), "--out", str(out), "--lead", "2", "--timeout", "60",
+                 "--arcos", str(free_port()), "--arcos-positioning", positioning]) == 0
+    m = json.loads((out / "metrics.json").read_text())["rovers"]["1"]
+    assert m["closure_error_m"] < closure_m           # from the true poses the world recorded
+    assert m["crosstrack_rms_m"] < 0.05               # it followed the legs
+    assert 12.0 < m["arrival_time_s"] < 20.0          # 3.6 m at 0.25 m/s: 14.5 s, with the corner and the ramps
+    world = (out / "logs" / "world.log").read_text()
+    # spoken cleanly (no refused packet, no unknown command) and kept alive (the 2 s watchdog never fired)
+    assert all(f'"{k}": 0' in world for k in ("bad_packets", "unknown", "bad_args", "watchdog_stops"))

@@ -331,12 +331,25 @@ def _wait_for_rovers(port: int, fleet: str, ids, *, timeout_s: float) -> None:
 
 
 def live(mission: str, out: str, *, fleet: str = "live", lead_s: float = 3.0, timeout_s: float | None = None,
-         on_link_loss: str = "stop", per_process: int = 1) -> int:
+         on_link_loss: str = "stop", per_process: int = 1, arcos_port0: int | None = None,
+         arcos_positioning: str = "odometry") -> int:
     """Base, world and rover programs (``per_process`` rovers each; 1: one per rover) as processes on
     this machine around a loopback router; waits for the base to end the run, then stops the others
-    and writes the metrics."""
+    and writes the metrics.
+
+    With ``arcos_port0`` the world emulates a Pioneer per body (``roverbed world --arcos``) and every
+    rover program drives its robot through the real driver path, ``--robot p3at:tcp:127.0.0.1:PORT``,
+    positioned by ``arcos_positioning`` ("odometry": the robot's own, as a rover without an iGPS;
+    "sim": the world's iGPS)."""
     if per_process < 1:
         raise InputError(f"--per-process must be at least 1, got {per_process}")
+    if arcos_port0 is not None:
+        if per_process != 1:
+            raise InputError("--arcos: one robot per rover program (--per-process 1)")
+        if not 1024 <= arcos_port0 <= 65535:
+            raise InputError(f"--arcos {arcos_port0}: expected a TCP port in [1024, 65535]")
+        if arcos_positioning not in ("odometry", "sim"):
+            raise InputError(f"--arcos-positioning {arcos_positioning}: expected odometry or sim")
     from ..analysis.metrics import run_metrics
     from ..fleet.base import read_fleet_log
     from ..igps.room import shipped_room_names
@@ -364,13 +377,19 @@ def live(mission: str, out: str, *, fleet: str = "live", lead_s: float = 3.0, ti
         start("router", ["router", "--fleet", fleet, "--listen", f"tcp/127.0.0.1:{port}", "--no-multicast"])
         wait_listening(port)
         room = sc.room_spec if sc.room_spec in ("default", *shipped_room_names()) else str(Path(mission).parent / sc.room_spec)
-        start("world", ["world", room, "--mission", mission, *net])
+        arcos = [] if arcos_port0 is None else ["--arcos", str(arcos_port0)]
+        start("world", ["world", room, "--mission", mission, *arcos, *net])
         ids = [r.id for r in sc.rovers]
+        if arcos_port0 is not None:  # the robots answer before their rover programs dial them
+            for k in range(len(ids)):
+                wait_listening(arcos_port0 + k, timeout_s=60.0)
         for k in range(0, len(ids), per_process):
             group = ids[k:k + per_process]
             name = f"rover-{group[0]}" if len(group) == 1 else f"rovers-{group[0]}-{group[-1]}"
-            start(name, ["rover", "--id", ",".join(str(i) for i in group), "--robot", "sim", "--positioning", "sim",
-                         "--on-link-loss", on_link_loss, *net])
+            drivers = (["--robot", "sim", "--positioning", "sim"] if arcos_port0 is None else
+                       ["--robot", f"p3at:tcp:127.0.0.1:{arcos_port0 + k}", "--positioning", arcos_positioning])
+            start(name, ["rover", "--id", ",".join(str(i) for i in group), *drivers, "--on-link-loss", on_link_loss,
+                         *net])
         _wait_for_rovers(port, fleet, ids, timeout_s=60.0)
         base = start("base", ["base", mission, "--out", str(out_dir), "--lead", str(lead_s), *net])
         try:
