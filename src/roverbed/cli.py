@@ -173,6 +173,13 @@ def _add_control(sub) -> None:
                    help="fit one recorded run instead (CSV with columns t, x, y)")
     p.add_argument("--differential", type=float, default=None,
                    help="with --track: the run's commanded dV, m/s, to report its width")
+    p.add_argument("--robot", default=None, help="drive the runs on a robot (as 'roverbed rover --robot', e.g. "
+                   "p3at:/dev/ttyUSB0) and fit its odometry, recorded to DIR/circle_test.mcap")
+    p.add_argument("--speeds", type=float, nargs="+", metavar="V", default=None,
+                   help="the commanded speeds V, m/s (default the thesis-like grid of 5)")
+    p.add_argument("--differentials", type=float, nargs="+", metavar="DV", default=None,
+                   help="the commanded differentials dV, m/s (default the grid of 5)")
+    p.add_argument("--turns", type=float, default=1.2, help="with --robot: turns each run drives (default 1.2)")
     p.set_defaults(func=_cmd_control_circle)
 
     p = csub.add_parser("root-locus", help="root locus and pole-placement gains (Figure 2-13)")
@@ -198,7 +205,8 @@ def _add_control(sub) -> None:
 def _cmd_control_circle(a) -> int:
     from .experiments import control
     return control.run_circle_test(out=a.out, seed=a.seed, runs=a.runs, rate_hz=a.rate, noise_mm=a.noise_mm,
-                                   model=a.model, width_m=a.width, track=a.track, differential=a.differential)
+                                   model=a.model, width_m=a.width, track=a.track, differential=a.differential,
+                                   robot=a.robot, speeds=a.speeds, differentials=a.differentials, turns=a.turns)
 
 
 def _cmd_control_root_locus(a) -> int:
@@ -362,6 +370,26 @@ def _cmd_live(a) -> int:
 
 
 # ---------------------------------------------------------------------------------------------
+# drive: a robot open loop, its odometry recorded
+
+def _add_drive(sub) -> None:
+    p = sub.add_parser("drive", help="drive a robot open loop at (V, dV) and record its odometry (drive.mcap)")
+    p.add_argument("robot", metavar="ROBOT", help="the robot, as 'roverbed rover --robot' names it "
+                   "(e.g. p3at:/dev/ttyUSB0); a simulated body has no odometry and is refused")
+    p.add_argument("--v", type=float, required=True, help="speed V, m/s")
+    p.add_argument("--dv", type=float, default=0.0, help="differential dV = V_right - V_left, m/s (default 0)")
+    p.add_argument("--duration", type=float, required=True, help="seconds of driving (at most 600)")
+    p.add_argument("--out", metavar="DIR", default=None,
+                   help="write DIR/drive.mcap and DIR/metrics.json (default out/drive)")
+    p.set_defaults(func=_cmd_drive)
+
+
+def _cmd_drive(a) -> int:
+    from .experiments import drive
+    return drive.run_drive(a.robot, v=a.v, dv=a.dv, duration_s=a.duration, out=a.out)
+
+
+# ---------------------------------------------------------------------------------------------
 # report: from run logs
 
 def _add_report(sub) -> None:
@@ -451,7 +479,7 @@ def _cmd_schema(a) -> int:
 
 
 _REGISTRY: list[Callable] = [_add_igps, _add_calibration, _add_estimator, _add_control, _add_run, _add_report,
-                             _add_fleet, _add_demo, _add_schema]
+                             _add_fleet, _add_drive, _add_demo, _add_schema]
 
 
 def build_parser() -> argparse.ArgumentParser:

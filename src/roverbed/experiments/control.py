@@ -18,8 +18,8 @@ from ..control import (ControllerConfig, Plan, closed_loop_poles, design_pd, des
                        discrete_closed_loop_poles, initial_condition_response, root_locus, run_closed_loop,
                        settling_time, step_response)
 from ..units import DEG, MM
-from ..vehicles import P3AT, SkidSteer, fit_circle, identify_width, simulate_circle_test, summarize_circle_test, \
-    thesis_width
+from ..vehicles import P3AT, CircleTest, SkidSteer, fit_circle, identify_width, simulate_circle_test, \
+    summarize_circle_test, thesis_width
 
 log = logging.getLogger(__name__)
 
@@ -79,27 +79,65 @@ def _read_track(path: str):
     return a[:, 0], a[:, 1], a[:, 2]
 
 
+def _fit_track(track: str, differential: float | None, output: Output) -> int:
+    """The fit of one recorded run (``--track``)."""
+    t, x, y = _read_track(track)
+    f = fit_circle(t, x, y)
+    m = {"radius_m": f.radius[0], "period_s": f.period[0], "turn_rate_radps": f.turn_rate[0],
+         "observed_speed_mps": f.speed[0], "center_m": f.center[0], "fit_rms_residual_m": f.rms_residual[0],
+         "samples": len(t)}
+    if differential is not None:
+        m["effective_width_m"] = abs(differential) / abs(f.turn_rate[0])
+    output.add_metrics(m, section="track")
+    print(format_table([(k, v if not isinstance(v, np.ndarray) else np.array2string(v, precision=4))
+                        for k, v in m.items()], ("track fit", "value")))
+    from ..analysis.control_figures import track_fit_figure
+    output.save_figure(track_fit_figure(t, x, y, f), "track_fit")
+    return 0
+
+
+def _grid(values, default, flag) -> tuple[float, ...]:
+    """A circle test's speeds or differentials: the default grid, or positive values given."""
+    if values is None:
+        return default
+    vals = tuple(float(v) for v in values)
+    if not vals:
+        raise InputError(f"{flag}: give at least one value")
+    for v in vals:
+        _check_positive(v, flag)
+    return vals
+
+
 def run_circle_test(*, out=None, seed: int = 1, runs: int = 3, rate_hz: float = 20.0, noise_mm: float = 0.5,
                     model: str = "slip", width_m: float | None = None, track: str | None = None,
-                    differential: float | None = None) -> int:
-    """Simulated circle test of 2.3.2 (or, with ``track``, the fit of one recorded run)."""
+                    differential: float | None = None, robot: str | None = None, speeds=None,
+                    differentials=None, turns: float = 1.2) -> int:
+    """Circle test of 2.3.2: simulated, or with ``robot`` driven on a robot (a ``--robot`` spec;
+    its odometry recorded and fitted, :func:`roverbed.experiments.drive.drive_circles`), or with
+    ``track`` the fit of one recorded run. ``speeds``, ``differentials`` (m/s) replace the default
+    grid; a robot's runs last ``turns`` turns."""
     output = Output(out)
     if track is not None:
-        t, x, y = _read_track(track)
-        f = fit_circle(t, x, y)
-        m = {"radius_m": f.radius[0], "period_s": f.period[0], "turn_rate_radps": f.turn_rate[0],
-             "observed_speed_mps": f.speed[0], "center_m": f.center[0], "fit_rms_residual_m": f.rms_residual[0],
-             "samples": len(t)}
-        if differential is not None:
-            m["effective_width_m"] = abs(differential) / abs(f.turn_rate[0])
-        output.add_metrics(m, section="track")
-        print(format_table([(k, v if not isinstance(v, np.ndarray) else np.array2string(v, precision=4))
-                            for k, v in m.items()], ("track fit", "value")))
-        from ..analysis.control_figures import track_fit_figure
-        output.save_figure(track_fit_figure(t, x, y, f), "track_fit")
-        return 0
+        if robot is not None:
+            raise InputError("circle-test: give --track TRACK.csv or --robot ROBOT, not both")
+        return _fit_track(track, differential, output)
     if runs < 1:
         raise InputError(f"--runs: expected at least 1, got {runs}")
+    speeds = _grid(speeds, CIRCLE_SPEEDS, "--speeds")
+    differentials = _grid(differentials, CIRCLE_DIFFERENTIALS, "--differentials")
+    if robot is not None:
+        if not (np.isfinite(turns) and 0.5 <= turns <= 5):
+            raise InputError(f"--turns: expected turns in [0.5, 5], got {turns!r}")
+        from .drive import drive_circles
+        speed_cmd, dv_cmd, fit, code = drive_circles(robot, speeds, differentials, runs=runs, turns=turns, out=out)
+        if fit is None:
+            return code
+        test = CircleTest(speed_cmd, dv_cmd, np.empty(0), np.empty((dv_cmd.size, 0)), np.empty((dv_cmd.size, 0)),
+                          np.full(dv_cmd.size, np.nan))
+        title = (f"Circle test on {robot}: {dv_cmd.size} runs of {turns:g} turns, fitted to the robot's "
+                 "odometry (its wheel-speed loop, not the ground's slip)")
+        _circle_report(output, test, fit, title, {"robot": robot, "source": "odometry", "turns": turns})
+        return code
     _check_positive(rate_hz, "--rate")
     if not (np.isfinite(noise_mm) and noise_mm >= 0):
         raise InputError(f"--noise-mm: expected a non-negative number, got {noise_mm!r}")
@@ -108,25 +146,37 @@ def run_circle_test(*, out=None, seed: int = 1, runs: int = 3, rate_hz: float = 
     else:
         vehicle = SkidSteer()
     rng = np.random.default_rng(seed)
-    test = simulate_circle_test(vehicle, CIRCLE_SPEEDS, CIRCLE_DIFFERENTIALS, runs=runs, rate_hz=rate_hz,
+    test = simulate_circle_test(vehicle, speeds, differentials, runs=runs, rate_hz=rate_hz,
                                 position_noise_m=noise_mm * MM, rng=rng)
     fit = fit_circle(np.broadcast_to(test.t, test.x.shape), test.x, test.y)
+    title = (f"Circle test: {len(speeds) * len(differentials)} pairs of V and ΔV, {runs} runs each, "
+             f"{rate_hz:g} Hz track with {noise_mm:g} mm noise ({vehicle!r})")
+    _circle_report(output, test, fit, title, {"vehicle_model": model,
+                                              "model_mean_width_m": float(np.mean(test.true_width_m))})
+    return 0
+
+
+def _circle_report(output: Output, test: CircleTest, fit, title: str, extra: dict) -> None:
+    """The circle test's table, identification, metrics and figure, for simulated and robot runs."""
     width = identify_width(test.differential, fit.turn_rate)
-    dv, vo, w, l_rule = thesis_width(test.speed_cmd, test.differential, fit.speed, fit.turn_rate, 0.259)
+    nominal = P3AT.slip_ref_speed_mps
+    if np.isclose(test.speed_cmd, nominal).any():
+        dv, vo, w, l_rule = thesis_width(test.speed_cmd, test.differential, fit.speed, fit.turn_rate, nominal)
+    else:
+        dv = vo = w = l_rule = float("nan")
     summary = summarize_circle_test(test, fit)
-    _rule(f"Circle test: {len(summary['speed_cmd'])} pairs of V and ΔV, {runs} runs each, "
-          f"{rate_hz:g} Hz track with {noise_mm:g} mm noise ({vehicle!r})")
+    _rule(title)
     rows = [(v, d * 1e3, r, p, om, vv, d / om) for v, d, r, p, om, vv in
             zip(summary["speed_cmd"], summary["differential"], summary["radius"], summary["period"],
                 summary["turn_rate"], summary["observed_speed"])]
     print(format_table(rows, ("V m/s", "ΔV mm/s", "R m", "T s", "ω rad/s", "V' m/s", "ΔV/ω m")))
     metrics = {
-        "runs": int(test.speed_cmd.size), "pairs": len(rows), "vehicle_model": model,
+        "runs": int(test.speed_cmd.size), "pairs": len(rows), **extra,
         "inverse_width_lsq_per_m": width.inverse_width_per_m, "inverse_width_lsq_std_per_m": width.inverse_width_std_per_m,
         "effective_width_lsq_m": width.width_m, "turn_rate_residual_std_radps": width.residual_std_radps,
         "thesis_rule_differential_mps": dv, "thesis_rule_observed_speed_mps": vo, "thesis_rule_turn_rate_radps": w,
         "effective_width_thesis_rule_m": l_rule, "thesis_inverse_width_per_m": 257.0 / 150.0,
-        "track_width_m": P3AT.track_width_m, "model_mean_width_m": float(np.mean(test.true_width_m)),
+        "track_width_m": P3AT.track_width_m,
         "fit_rms_residual_max_m": float(fit.rms_residual.max()),
         "per_pair": {k: v for k, v in summary.items()},
     }
@@ -135,14 +185,14 @@ def run_circle_test(*, out=None, seed: int = 1, runs: int = 3, rate_hz: float = 
     print(format_table([
         ("1/L, least squares over all runs", f"{width.inverse_width_per_m:.4f} ± {width.inverse_width_std_per_m:.4f} 1/m",
          f"L = {width.width_m:.4f} m"),
-        ("thesis rule (V = 0.259, V' closest)", f"ΔV = {dv * 1e3:.0f} mm/s, V' = {vo:.4f} m/s",
+        (f"thesis rule (V = {nominal:g}, V' closest)",
+         f"ΔV = {dv * 1e3:.0f} mm/s, V' = {vo:.4f} m/s" if np.isfinite(l_rule) else f"no run at V = {nominal:g}",
          f"L = {l_rule:.4f} m"),
         ("thesis (eq. 2.23)", f"{257 / 150:.4f} 1/m", f"L = {THESIS_WIDTH:.4f} m"),
         ("measured track width", "", f"L = {P3AT.track_width_m:.2f} m"),
     ], ("identification", "value", "width")))
     from ..analysis.control_figures import circle_test_figure
     output.save_figure(circle_test_figure(test, fit, summary, width), "circle_test")
-    return 0
 
 
 # ---------------------------------------------------------------------------------------------

@@ -32,6 +32,9 @@ written is what is declared (a test holds this table equal to the declaration):
                      one value each; by base: action, target, seq
     /fleet/event     live: rovers joining, plans sent, messages rejected
                      one value each; by base: event
+    /robot/odometry  a robot driven open loop: its odometry as it reports it, and the command in force
+                     one value each; by drive: time, x, y, heading, v, w, v_cmd, dv_cmd, segment,
+                       battery_v, fault
 
 Writing is streamed: messages go into ZSTD-compressed chunks, and :meth:`RunLogWriter.flush`
 closes the chunk in progress and flushes the file, so a run killed half-way leaves a log that

@@ -22,7 +22,7 @@ from functools import cached_property
 from .._validate import did_you_mean
 
 __all__ = ["Field", "Topic", "SchemaError", "TOPICS", "RUN", "PLAN", "TRUTH", "SENSOR", "FIX", "ESTIMATE",
-           "COMMAND", "FLEET_STATE", "FLEET_COMMAND", "FLEET_EVENT", "topic", "topic_table"]
+           "COMMAND", "FLEET_STATE", "FLEET_COMMAND", "FLEET_EVENT", "ROBOT_ODOMETRY", "topic", "topic_table"]
 
 DTYPES = ("float", "int", "bool", "str")
 
@@ -52,7 +52,8 @@ class Field:
 class Topic:
     """One topic: ``name``; ``doc`` one line; ``per_rover`` (messages carry ``rover`` and each field
     has the rover axis first); ``writers`` the programs that write it ("sim": the lockstep
-    simulator, "base": the base station); ``fields`` in the order they are written."""
+    simulator, "base": the base station, "drive": ``roverbed drive`` and the circle test on a
+    robot); ``fields`` in the order they are written."""
 
     name: str
     doc: str
@@ -218,8 +219,23 @@ FLEET_EVENT = Topic("/fleet/event", "live: rovers joining, plans sent, messages 
     ("event", "str", "", "what happened, in words"),
 ))
 
+ROBOT_ODOMETRY = Topic("/robot/odometry", "a robot driven open loop: its odometry as it reports it, and the "
+                       "command in force", False, ("drive",), _fields(
+    ("time", "float", "s", "when the robot measured it, since the drive's start"),
+    ("x", "float", "m", "odometry position x, in the robot's odometry frame"),
+    ("y", "float", "m", "odometry position y"),
+    ("heading", "float", "rad", "odometry heading, counter-clockwise"),
+    ("v", "float", "m/s", "forward speed as the wheels report it"),
+    ("w", "float", "rad/s", "turn rate as the wheels report it"),
+    ("v_cmd", "float", "m/s", "commanded speed V in force when it was measured"),
+    ("dv_cmd", "float", "m/s", "commanded differential ΔV = V_right − V_left in force"),
+    ("segment", "int", "", "which run of the drive it belongs to (0 for roverbed drive; the circle test's run)"),
+    ("battery_v", "float", "V", "the robot's battery voltage (NaN: not reported)"),
+    ("fault", "str", "", "why the robot stopped being driven (null: it did not)"),
+))
+
 TOPICS: Mapping[str, Topic] = {tp.name: tp for tp in (RUN, PLAN, TRUTH, SENSOR, FIX, ESTIMATE, COMMAND, FLEET_STATE,
-                                                      FLEET_COMMAND, FLEET_EVENT)}
+                                                      FLEET_COMMAND, FLEET_EVENT, ROBOT_ODOMETRY)}
 """Every topic of a run log, by name."""
 
 
@@ -238,7 +254,7 @@ def topic_table(width: int = 100) -> str:
     """The topics as the package doc lists them: name, what it holds, who writes it, its fields."""
     lines = []
     for tp in TOPICS.values():
-        who = ", ".join({"sim": "simulator", "base": "base"}[w] for w in tp.writers)
+        who = ", ".join({"sim": "simulator", "base": "base", "drive": "drive"}[w] for w in tp.writers)
         lines.append(f"{tp.name:<16} {tp.doc}")
         head = f"{'per rover' if tp.per_rover else 'one value each'}; by {who}: "
         lines += textwrap.wrap(head + ", ".join(tp.names), width, initial_indent=" " * 17,
