@@ -362,7 +362,7 @@ def _fit_runs(rec: _Recorder, runs: list[tuple[float, float]]) -> CircleFit:
 
 def drive_circles(robot_spec: str, speeds, differentials, *, runs: int, turns: float, out: str | None):
     """The circle test's runs on a robot: every (V, ΔV) pair ``runs`` times, each for
-    :func:`circle_duration_s`, recorded to ``out/circle_test.mcap``. Returns ``(speed_cmd,
+    :func:`circle_duration_s`, recorded to ``out/circle_test.mcap`` (default out/circle_test). Returns ``(speed_cmd,
     differential, fit, code)``: the commands of the runs done (R,), their :class:`CircleFit` (None:
     no run was done) and the exit code (1: a fault stopped the test, 130: Ctrl-C; the runs done
     before are fitted)."""
@@ -370,8 +370,7 @@ def drive_circles(robot_spec: str, speeds, differentials, *, runs: int, turns: f
     for v, d in plan:
         check_command(v, d, circle_duration_s(d, turns))
     total = sum(circle_duration_s(d, turns) + SETTLE_S for _, d in plan)
-    output = Output(out)
-    path = output.path("circle_test.mcap") or Path("circle_test.mcap")
+    path = Output(out if out is not None else "out/circle_test").path("circle_test.mcap")
     robot = open_robot(robot_spec)
     print(f"circle test on {robot_spec}: {len(plan)} runs, about {total / 60:.1f} min of driving; radii up to "
           f"{max(abs(v) * 1.5 * P3AT.effective_width_m / abs(d) for v, d in plan):.2f} m; recording {path}",
