@@ -84,9 +84,13 @@ def _check_driver(spec: str, kind: str) -> None:
         return
     if kind == "robot" and name == "p3at":
         if not arg:
-            raise InputError("--robot p3at:PORT: give the serial port, e.g. p3at:/dev/ttyUSB0")
+            raise InputError("--robot p3at:PORT: give the serial port or tcp:HOST:PORT, e.g. p3at:/dev/ttyUSB0")
+        if arg.startswith("tcp:"):
+            host, _, port = arg[4:].rpartition(":")
+            if not host or not port.isdigit() or not 0 < int(port) < 65536:
+                raise InputError(f"--robot {spec}: expected p3at:tcp:HOST:PORT, e.g. p3at:tcp:127.0.0.1:8101")
         return
-    choices = "sim, p3at:PORT" if kind == "robot" else "sim"
+    choices = "sim, p3at:PORT, p3at:tcp:HOST:PORT" if kind == "robot" else "sim"
     raise InputError(f"--{kind} {spec}: unknown driver (choose from {choices})")
 
 
@@ -123,7 +127,7 @@ def _positioning(spec: str, bus, rover: int, robot, floor):
     return _driver(spec, "positioning", bus, rover)
 
 
-def _driver(spec: str, kind: str, bus, rover: int):
+def _driver(spec: str, kind: str, bus, rover: int, robot_spec=None):
     from ..drivers.sim import SimPositioning, SimRobot
 
     _check_driver(spec, kind)
@@ -132,7 +136,10 @@ def _driver(spec: str, kind: str, bus, rover: int):
         return SimRobot(bus, rover) if kind == "robot" else SimPositioning(bus, rover)
     from ..drivers.p3at import P3ATRobot  # the only real driver: checked above
 
-    return P3ATRobot.open(arg)
+    try:
+        return P3ATRobot.open(arg, robot_spec)
+    except (ConnectionError, ValueError) as e:
+        raise InputError(f"--robot {spec}: {e}") from None
 
 
 def parse_ids(text: str) -> list[int]:
@@ -153,9 +160,10 @@ def parse_ids(text: str) -> list[int]:
 
 
 def run_rover(rovers: list[int], robot: str, positioning: str, transport, safety, *,
-              duration_s: float | None = None, room: str = "default") -> int:
+              duration_s: float | None = None, room: str = "default", robot_spec=None) -> int:
     """The rover program for one rover, or several simulated ones (their onboard software batched);
-    ``room`` the room whose floor external fixes must lie on."""
+    ``room`` the room whose floor external fixes must lie on; ``robot_spec`` the real robot's driver
+    options (:class:`roverbed.schema.driver.P3ATSpec`)."""
     from ..fleet.rover import RoverAgent, warm_up
     from ..igps.room import resolve_room
 
@@ -168,7 +176,7 @@ def run_rover(rovers: list[int], robot: str, positioning: str, transport, safety
         raise InputError(f"--robot {robot}: one real robot per rover program (give one --id)")
     warm_up()
     with _stop_on_signals() as stop, _bus(transport) as bus:
-        robots = [_driver(robot, "robot", bus, r) for r in rovers]
+        robots = [_driver(robot, "robot", bus, r, robot_spec) for r in rovers]
         floor = resolve_room(room).floor
         sensors = [_positioning(positioning, bus, r, rb, floor) for r, rb in zip(rovers, robots)]
         try:
