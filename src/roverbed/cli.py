@@ -180,6 +180,7 @@ def _add_control(sub) -> None:
     p.add_argument("--differentials", type=float, nargs="+", metavar="DV", default=None,
                    help="the commanded differentials dV, m/s (default the grid of 5)")
     p.add_argument("--turns", type=float, default=1.2, help="with --robot: turns each run drives (default 1.2)")
+    _robot_options(p)
     p.set_defaults(func=_cmd_control_circle)
 
     p = csub.add_parser("root-locus", help="root locus and pole-placement gains (Figure 2-13)")
@@ -206,7 +207,8 @@ def _cmd_control_circle(a) -> int:
     from .experiments import control
     return control.run_circle_test(out=a.out, seed=a.seed, runs=a.runs, rate_hz=a.rate, noise_mm=a.noise_mm,
                                    model=a.model, width_m=a.width, track=a.track, differential=a.differential,
-                                   robot=a.robot, speeds=a.speeds, differentials=a.differentials, turns=a.turns)
+                                   robot=a.robot, speeds=a.speeds, differentials=a.differentials, turns=a.turns,
+                                   robot_spec=_robot_spec(a))
 
 
 def _cmd_control_root_locus(a) -> int:
@@ -284,12 +286,7 @@ def _add_fleet(sub) -> None:
                    "a range or list (1-50, 1,3,5): one program for all, their onboard software batched")
     p.add_argument("--robot", default="sim", help="sim (a body in 'roverbed world'), p3at:PORT (a serial device) "
                    "or p3at:tcp:HOST:PORT (a simulator, a serial-to-Wi-Fi bridge) (default sim)")
-    p.add_argument("--robot-type", default=None, help="the robot's type (p3at, p3at-sh, p3dx, ...) instead of the "
-                   "one it names when connecting")
-    p.add_argument("--robot-width", type=float, default=None, help="width turning a wheel-speed difference into "
-                   "the robot's turn rate, m (default: the controller's design width 150/257 m)")
-    p.add_argument("--robot-drive", choices=("vel_rvel", "vel2"), default="vel_rvel",
-                   help="VEL + RVEL, or VEL2 (each wheel) (default vel_rvel)")
+    _robot_options(p)
     p.add_argument("--positioning", default="sim", help="sim (the world's iGPS), odometry (the robot's own, "
                    "anchored at the plan's start), or zenoh:KEY (fixes an iGPS or motion-capture bridge publishes "
                    "on KEY as roverbed.fix, with the robot's odometry between them) (default sim)")
@@ -353,8 +350,19 @@ def _cmd_rover(a) -> int:
                            duration_s=a.duration, room=a.room, robot_spec=_robot_spec(a))
 
 
+def _robot_options(p: argparse.ArgumentParser) -> None:
+    """A real robot's driver options (``_robot_spec`` turns them into the driver's settings)."""
+    p.add_argument("--robot-type", default=None, help="the robot's type (p3at, p3at-sh, p3dx, ...) instead of the "
+                   "one it names when connecting")
+    p.add_argument("--robot-width", type=float, default=None, help="width turning a wheel-speed difference into "
+                   "the robot's turn rate, m (default: the controller's design width 150/257 m)")
+    p.add_argument("--robot-drive", choices=("vel_rvel", "vel2"), default="vel_rvel",
+                   help="VEL + RVEL, or VEL2 (each wheel) (default vel_rvel)")
+
+
 def _robot_spec(a):
-    """The real robot's driver options from the ``rover`` subcommand's, checked by the schema."""
+    """The real robot's driver options from a subcommand's (``rover``, ``drive``, ``circle-test``),
+    checked by the schema."""
     from .schema import convert
     from .schema.driver import P3ATSpec
 
@@ -398,12 +406,13 @@ def _add_drive(sub) -> None:
     p.add_argument("--duration", type=float, required=True, help="seconds of driving (at most 600)")
     p.add_argument("--out", metavar="DIR", default=None,
                    help="write DIR/drive.mcap and DIR/metrics.json (default out/drive)")
+    _robot_options(p)
     p.set_defaults(func=_cmd_drive)
 
 
 def _cmd_drive(a) -> int:
     from .experiments import drive
-    return drive.run_drive(a.robot, v=a.v, dv=a.dv, duration_s=a.duration, out=a.out)
+    return drive.run_drive(a.robot, v=a.v, dv=a.dv, duration_s=a.duration, out=a.out, robot_spec=_robot_spec(a))
 
 
 # ---------------------------------------------------------------------------------------------

@@ -111,11 +111,11 @@ def _grid(values, default, flag) -> tuple[float, ...]:
 def run_circle_test(*, out=None, seed: int = 1, runs: int = 3, rate_hz: float = 20.0, noise_mm: float = 0.5,
                     model: str = "slip", width_m: float | None = None, track: str | None = None,
                     differential: float | None = None, robot: str | None = None, speeds=None,
-                    differentials=None, turns: float = 1.2) -> int:
+                    differentials=None, turns: float = 1.2, robot_spec=None) -> int:
     """Circle test of 2.3.2: simulated, or with ``robot`` driven on a robot (a ``--robot`` spec;
     its odometry recorded and fitted, :func:`roverbed.experiments.drive.drive_circles`), or with
     ``track`` the fit of one recorded run. ``speeds``, ``differentials`` (m/s) replace the default
-    grid; a robot's runs last ``turns`` turns."""
+    grid; a robot's runs last ``turns`` turns, its driver set up by ``robot_spec``."""
     output = Output(out)
     if track is not None:
         if robot is not None:
@@ -129,7 +129,8 @@ def run_circle_test(*, out=None, seed: int = 1, runs: int = 3, rate_hz: float = 
         if not (np.isfinite(turns) and 0.5 <= turns <= 5):
             raise InputError(f"--turns: expected turns in [0.5, 5], got {turns!r}")
         from .drive import drive_circles
-        speed_cmd, dv_cmd, fit, code = drive_circles(robot, speeds, differentials, runs=runs, turns=turns, out=out)
+        speed_cmd, dv_cmd, fit, code = drive_circles(robot, speeds, differentials, runs=runs, turns=turns, out=out,
+                                                     robot_spec=robot_spec)
         if fit is None:
             return code
         test = CircleTest(speed_cmd, dv_cmd, np.empty(0), np.empty((dv_cmd.size, 0)), np.empty((dv_cmd.size, 0)),

@@ -87,14 +87,15 @@ class _Fault(Exception):
     """The robot cannot be driven on: why."""
 
 
-def open_robot(spec: str):
-    """The robot ``spec`` names, opened through :func:`roverbed.experiments.fleet._driver`; a
+def open_robot(spec: str, robot_spec=None):
+    """The robot ``spec`` names, opened through :func:`roverbed.experiments.fleet._driver` with the
+    driver's settings ``robot_spec`` (:class:`roverbed.schema.driver.P3ATSpec`, None: defaults); a
     simulated body is refused (it reports no odometry)."""
     fleet._check_driver(spec, "robot")
     if spec.partition(":")[0] == "sim":
         raise InputError(f"--robot {spec}: a simulated body reports no odometry, so there is nothing to record; "
                          "use --robot p3at:… (or roverbed world --arcos for an emulated Pioneer)")
-    return fleet._driver(spec, "robot", None, 0)
+    return fleet._driver(spec, "robot", None, 0, robot_spec)
 
 
 def check_command(v: float, dv: float, duration_s: float) -> tuple[float, float, float]:
@@ -312,26 +313,27 @@ def _print_summary(s: DriveSummary, v: float, dv: float, rec: _Recorder, path: P
     return m
 
 
-def run_drive(robot_spec: str, *, v: float, dv: float, duration_s: float, out: str | None = None) -> int:
-    """``roverbed drive``: drive ``robot_spec`` open loop, record its odometry to ``out/drive.mcap``
-    (default out/drive), print the summary and write ``out/metrics.json``. Exit code 0, 1 on a
-    robot fault, 130 on Ctrl-C."""
+def run_drive(robot: str, *, v: float, dv: float, duration_s: float, out: str | None = None,
+              robot_spec=None) -> int:
+    """``roverbed drive``: drive ``robot`` (a ``--robot`` spec; its driver set up by ``robot_spec``)
+    open loop, record its odometry to ``out/drive.mcap`` (default out/drive), print the summary and
+    write ``out/metrics.json``. Exit code 0, 1 on a robot fault, 130 on Ctrl-C."""
     v, dv, duration_s = check_command(v, dv, duration_s)
     output = Output(out if out is not None else "out/drive")
     path = output.path("drive.mcap")
-    robot = open_robot(robot_spec)
+    bot = open_robot(robot, robot_spec)
     code = 0
     try:
-        with RunLogWriter(path, metadata={"program": "drive", "robot": robot_spec}) as writer:
+        with RunLogWriter(path, metadata={"program": "drive", "robot": robot}) as writer:
             rec = _Recorder(writer, CLOCK.now())
             try:
-                rec.poll(robot, 0)
-                _drive_segment(robot, rec, 0, v, dv, duration_s, "drive")
+                rec.poll(bot, 0)
+                _drive_segment(bot, rec, 0, v, dv, duration_s, "drive")
             except (_Fault, OSError, KeyboardInterrupt) as e:
-                code = _ended(robot, rec, 0, e)
+                code = _ended(bot, rec, 0, e)
     finally:
-        _stop_quietly(robot)
-        robot.close()
+        _stop_quietly(bot)
+        bot.close()
     track = rec.track()
     if len(track) < 2:
         print(f"drive: fewer than 2 odometry samples; nothing to summarise (record: {path})")
@@ -360,7 +362,8 @@ def _fit_runs(rec: _Recorder, runs: list[tuple[float, float]]) -> CircleFit:
     return CircleFit(*(np.concatenate([getattr(f, k.name) for f in fits]) for k in fields(CircleFit)))
 
 
-def drive_circles(robot_spec: str, speeds, differentials, *, runs: int, turns: float, out: str | None):
+def drive_circles(robot: str, speeds, differentials, *, runs: int, turns: float, out: str | None,
+                  robot_spec=None):
     """The circle test's runs on a robot: every (V, ΔV) pair ``runs`` times, each for
     :func:`circle_duration_s`, recorded to ``out/circle_test.mcap`` (default out/circle_test). Returns ``(speed_cmd,
     differential, fit, code)``: the commands of the runs done (R,), their :class:`CircleFit` (None:
@@ -371,25 +374,25 @@ def drive_circles(robot_spec: str, speeds, differentials, *, runs: int, turns: f
         check_command(v, d, circle_duration_s(d, turns))
     total = sum(circle_duration_s(d, turns) + SETTLE_S for _, d in plan)
     path = Output(out if out is not None else "out/circle_test").path("circle_test.mcap")
-    robot = open_robot(robot_spec)
-    print(f"circle test on {robot_spec}: {len(plan)} runs, about {total / 60:.1f} min of driving; radii up to "
+    bot = open_robot(robot, robot_spec)
+    print(f"circle test on {robot}: {len(plan)} runs, about {total / 60:.1f} min of driving; radii up to "
           f"{max(abs(v) * 1.5 * P3AT.effective_width_m / abs(d) for v, d in plan):.2f} m; recording {path}",
           flush=True)
     code, done = 0, 0
     try:
-        with RunLogWriter(path, metadata={"program": "circle-test", "robot": robot_spec}) as writer:
+        with RunLogWriter(path, metadata={"program": "circle-test", "robot": robot}) as writer:
             rec = _Recorder(writer, CLOCK.now())
             try:
                 for i, (v, d) in enumerate(plan):
-                    rec.poll(robot, i)
-                    _drive_segment(robot, rec, i, v, d, circle_duration_s(d, turns),
+                    rec.poll(bot, i)
+                    _drive_segment(bot, rec, i, v, d, circle_duration_s(d, turns),
                                    f"circle {i + 1}/{len(plan)} V {v:g} ΔV {d:g}")
                     done = i + 1
             except (_Fault, OSError, KeyboardInterrupt) as e:
-                code = _ended(robot, rec, done, e)
+                code = _ended(bot, rec, done, e)
     finally:
-        _stop_quietly(robot)
-        robot.close()
+        _stop_quietly(bot)
+        bot.close()
     if done == 0:
         print(f"circle test: no run was completed (record: {path})", file=sys.stderr)
         return np.empty(0), np.empty(0), None, code or 1
