@@ -180,3 +180,54 @@ def test_robot_options_errors_are_one_line(argv, words, capsys):
     assert main(["rover", "--id", "1", "--no-multicast"] + argv) == 2
     err = capsys.readouterr().err.strip()
     assert words in err and "\n" not in err
+
+
+def test_a_rover_program_on_a_robot_whose_sips_stop_stops_it_and_says_why(arcos_server):
+    """End to end: the rover agent drives a P3ATRobot over TCP; when the robot's SIPs stop, the
+    driver's watchdog reports a fault and the agent stops the robot with a reason naming it."""
+    import numpy as np
+    from fleetprocs import FakeBus
+
+    from roverbed.drivers.base import Fix
+    from roverbed.fleet.messages import Plan
+    from roverbed.fleet.rover import RoverAgent
+    from roverbed.schema.mission import EstimatorSpec, OnboardSpec
+
+    class Fixes:  # the positioning system: a good fix of the start pose every step
+        def poll(self):
+            return [Fix(time.time(), np.array([2.0, 2.0, 0.4]), np.eye(3) * 1e-6, True)]
+
+        def close(self):
+            pass
+
+    fake = arcos_server(sip_stop_after_s=2.0)   # then the fake robot falls silent, as a dead controller
+    robot = _open(fake)
+    calls = []
+    for name in ("command", "stop"):       # what the agent asks of the driver, in order
+        def spy(*a, _f=getattr(robot, name), _n=name):
+            calls.append(_n)
+            return _f(*a)
+        setattr(robot, name, spy)
+    bus = FakeBus()
+    try:
+        agent = RoverAgent(bus, 1, robot, Fixes())
+        plan = Plan(1, "p", np.array([[6.0, 2.0]]), 0.25, time.time(), np.array([2.0, 2.0, 0.0]), 0,
+                    OnboardSpec(estimator=EstimatorSpec(mode="timestamped")))
+        bus.handlers["roverbed/t/rover/1/plan"]("roverbed/t/rover/1/plan", plan)
+        t_end = time.monotonic() + 5.0
+        while time.monotonic() < t_end and agent.mode != "stopped":
+            bus.handlers["roverbed/t/base/heartbeat"]("roverbed/t/base/heartbeat", _base_heartbeat())
+            agent.step()
+            time.sleep(0.05)
+        assert agent.mode == "stopped"
+        states = [m for k, m in bus.sent if k.endswith("/state")]
+        assert "no SIP" in states[-1].reason and states[-1].reason.startswith("robot: ")
+        assert calls[-1] == "stop" and "command" in calls    # it drove, then was stopped, not driven on
+    finally:
+        robot.close()
+
+
+def _base_heartbeat():
+    from roverbed.fleet.messages import Heartbeat
+
+    return Heartbeat("base", time.time(), seq=1)
