@@ -109,11 +109,12 @@ def _check_positioning(spec: str) -> None:
 
 
 def _positioning(spec: str, bus, rover: int, robot, floor):
-    """The positioning system ``spec`` of rover ``rover``: the world's (sim), the robot's odometry,
-    or an external source's fixes on a key, with the robot's odometry between them
-    (:mod:`roverbed.drivers.odometry`, :mod:`roverbed.drivers.external`)."""
+    """The positioning system ``spec`` of rover ``rover``: the world's iGPS (sim), the robot's
+    odometry, or an external source's fixes on a key; the iGPS's or the external fixes with a real
+    robot's odometry between them (:mod:`roverbed.drivers.odometry`, :mod:`roverbed.drivers.external`)."""
     from ..drivers.external import ExternalPositioning, FixChecks
     from ..drivers.odometry import FusedPositioning, OdometryPositioning
+    from ..drivers.sim import SimRobot
 
     _check_driver(spec, "positioning")
     name, _, arg = spec.partition(":")
@@ -124,7 +125,9 @@ def _positioning(spec: str, bus, rover: int, robot, floor):
             raise InputError(f"--positioning {spec}: the room declares no floor, so fixes off it cannot be "
                              "refused; give --room with a floor")
         return FusedPositioning(ExternalPositioning(bus, arg, FixChecks(floor=floor)), robot)
-    return _driver(spec, "positioning", bus, rover)
+    igps = _driver(spec, "positioning", bus, rover)
+    # a real robot's odometry fills in between the iGPS fixes; a simulated body reports none
+    return igps if isinstance(robot, SimRobot) else FusedPositioning(igps, robot)
 
 
 def _driver(spec: str, kind: str, bus, rover: int, robot_spec=None):
