@@ -70,12 +70,12 @@ def test_literal_default_finder_finds_what_it_looks_for():
 
 @pytest.mark.parametrize("what", sorted(DOCUMENTS))
 def test_reference_docs_are_rendered_from_the_schema(what, capsys):
-    from roverbed.schema import messages, room
+    from roverbed.schema import driver, messages, room
 
     assert main(["schema", what]) == 0
     printed = capsys.readouterr().out
     assert (DOCS / f"{what}-schema.md").read_text(encoding="utf-8").strip() == printed.strip()
-    types = {"mission": [MissionSpec], "room": [room.RoomSpec],
+    types = {"mission": [MissionSpec], "room": [room.RoomSpec], "driver": [driver.P3ATSpec],
              "messages": [messages.Plan, messages.Command, messages.RoverState, messages.Heartbeat,
                           messages.SensorSample, messages.WheelCommand, messages.Truth, messages.PositionFix]}[what]
     for tp in types:

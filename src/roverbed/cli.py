@@ -496,8 +496,9 @@ def _cmd_demo(a) -> int:
 
 def _add_schema(sub) -> None:
     p = sub.add_parser("schema", help="the reference of every field a mission file, a room file or a message holds")
-    p.add_argument("what", nargs="?", choices=("mission", "room", "messages"), default="mission",
-                   help="mission and scenario files (default), room files, or the fleet's messages")
+    p.add_argument("what", nargs="?", choices=("mission", "room", "messages", "driver"), default="mission",
+                   help="mission and scenario files (default), room files, the fleet's messages, or the real "
+                        "robot's driver options")
     p.set_defaults(func=_cmd_schema)
 
 

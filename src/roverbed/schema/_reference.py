@@ -87,14 +87,17 @@ def reference(tp: type, *, title: str | None = None) -> str:
     return "\n".join(out)
 
 
-DOCUMENTS = {"mission": "Mission and scenario files", "room": "Room files", "messages": "The fleet's messages"}
+DOCUMENTS = {"mission": "Mission and scenario files", "room": "Room files", "messages": "The fleet's messages",
+             "driver": "The real robot's driver options"}
 """The reference documents: name → title (``roverbed schema NAME``; docs/NAME-schema.md)."""
 
 
 def reference_of(what: str) -> str:
     """The reference document ``what`` (a key of :data:`DOCUMENTS`)."""
-    from . import messages, mission, room
+    from . import driver, messages, mission, room
 
+    if what == "driver":
+        return reference(driver.P3ATSpec, title=DOCUMENTS[what])
     if what == "mission":
         return reference(mission.MissionSpec, title=DOCUMENTS[what])
     if what == "room":
