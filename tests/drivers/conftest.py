@@ -37,10 +37,13 @@ def _frame(body: bytes) -> bytes:
 
 class FakeArcos:
     def __init__(self, *, subtype="p3at", dist_conv=0.465, reply_delay_s=0.0, duplicate=False, sips=True,
-                 sip_stop_after_s=None, in_session=False, pose=(0.0, 0.0, 0.0), battery_dv=131, stall=0):
+                 sip_stop_after_s=None, in_session=False, pose=(0.0, 0.0, 0.0), battery_dv=131, stall=0,
+                 drop_on_close=False):
         self.subtype, self.dist_conv = subtype, dist_conv
         self.reply_delay_s, self.duplicate, self.sips = reply_delay_s, duplicate, sips
         self.sip_stop_after_s, self.battery_dv, self.stall = sip_stop_after_s, battery_dv, stall
+        self.drop_on_close = drop_on_close  # CLOSE also hangs up the TCP line (as AMRISim does)
+        self.connections = 0
         self.x_mm, self.y_mm, self.th = pose[0] * 1000.0, pose[1] * 1000.0, pose[2]
         self.left = self.right = 0.0  # wheel speeds, mm/s
         self.state = "open" if in_session else "idle"
@@ -129,6 +132,9 @@ class FakeArcos:
             return replied
         if cmd == 2:  # CLOSE
             self.state, self.enabled, self.left, self.right = "idle", False, 0.0, 0.0
+            if self.drop_on_close and self._client:
+                self._client.close()
+                self._client = None
         elif cmd == 4:
             self.enabled = arg == 1
         elif cmd == 11:
@@ -157,6 +163,7 @@ class FakeArcos:
                 if self._client:
                     self._client.close()
                 self._client, _ = self._srv.accept()
+                self.connections += 1
                 buf.clear()
             elif self._client in r:
                 try:

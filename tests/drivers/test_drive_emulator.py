@@ -44,3 +44,24 @@ def test_drive_on_the_emulated_pioneer_gives_the_commanded_arc(world_server, tmp
     assert m["refused"] == {}
     msgs = read_log(tmp_path / "drive.mcap").messages[ROBOT_ODOMETRY.name]
     assert msgs[-1]["v"] == pytest.approx(0.0, abs=1e-3) and all(mm["fault"] is None for mm in msgs)
+
+
+def test_a_drive_killed_half_way_keeps_its_record_up_to_the_last_flush(world_server, tmp_path):
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    world, server, port, _ = world_server(np.array([[0.0, 0.0, 0.0]]), IDEAL)
+    p = subprocess.Popen([sys.executable, "-m", "roverbed.cli", "drive", f"p3at:tcp:127.0.0.1:{port}", "--v", "0.2",
+                          "--dv", "0", "--duration", "20", "--out", str(tmp_path)],
+                         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        time.sleep(6.0)        # start-up, the handshake, then a few seconds of driving
+    finally:
+        p.send_signal(signal.SIGKILL)
+        p.wait(timeout=10)
+    log = read_log(tmp_path / "drive.mcap")          # readable although it was never closed
+    msgs = log.messages[ROBOT_ODOMETRY.name]
+    assert not log.complete and len(msgs) >= 10      # flushed every second of odometry: at least 1 s of 10 Hz
+    assert max(m["x"] for m in msgs) > 0.1           # and it had been driving

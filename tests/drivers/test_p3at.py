@@ -231,3 +231,32 @@ def _base_heartbeat():
     from roverbed.fleet.messages import Heartbeat
 
     return Heartbeat("base", time.time(), seq=1)
+
+
+def test_a_server_that_hangs_up_on_close_is_dialled_again(arcos_server):
+    # a robot left in a session behind a server that drops the line on CLOSE (AMRISim does): the
+    # driver closes the stale session, finds the line gone, dials again and connects
+    fake = arcos_server(in_session=True, drop_on_close=True)
+    robot = _open(fake)
+    try:
+        assert robot.stats["reconnect_closes"] >= 1 and robot.stats["redials"] >= 1
+        assert fake.connections >= 2 and fake.state == "open"
+        assert _wait_for(lambda: robot.odometry() is not None)
+    finally:
+        robot.close()
+
+
+@pytest.mark.parametrize("drive, v, dv, received", [
+    # RVEL in whole deg/s at the design width 0.5837 m: ΔV 0.05 → round(4.908°/s) = 5°/s → 0.05094 m/s
+    ("vel_rvel", 0.2, 0.05, (0.2, math.radians(5) * 0.5837)),
+    # VEL2 in 20 mm/s steps: left 175 → 180, right 225 → 220 mm/s → V 0.2, ΔV 0.04
+    ("vel2", 0.2, 0.05, (0.2, 0.04)),
+    # ΔV below half a degree per second at that width is no turn at all
+    ("vel_rvel", 0.2, 0.005, (0.2, 0.0)),
+])
+def test_the_command_as_the_robot_receives_it(drive, v, dv, received):
+    from roverbed.drivers import arcos
+
+    robot = P3ATRobot(None, P3ATSpec(drive=drive, width_m=0.5837))
+    robot.params = arcos.robot_params("p3at")
+    assert robot.as_received(v, dv) == pytest.approx(received, abs=1e-12)

@@ -136,9 +136,10 @@ class P3ATRobot:
     :meth:`open` to connect; :attr:`params` the robot type's, :attr:`identity` its SYNC2 reply,
     :attr:`config` its CONFIG packet (None: not answered), :attr:`stats` counters."""
 
-    def __init__(self, transport, spec: P3ATSpec | None = None):
+    def __init__(self, transport, spec: P3ATSpec | None = None, *, reopen=None):
         self.spec = spec or P3ATSpec()
         self._t = transport
+        self._reopen = reopen  # a new transport to the same robot (None: none can be had)
         self._lock = threading.Lock()
         self._stream = PacketStream()
         self._closed = threading.Event()
@@ -158,7 +159,16 @@ class P3ATRobot:
     def open(cls, target: str, spec: P3ATSpec | None = None) -> "P3ATRobot":
         """Open ``target`` (``tcp:HOST:PORT`` or a serial device), connect and enable the motors."""
         spec = spec or P3ATSpec()
-        robot = cls(open_transport(target, spec.baud), spec)
+        t_end = time.monotonic() + spec.connect_timeout_s
+        while True:  # a robot behind a bridge, or a simulator between sessions, may refuse for a moment
+            try:
+                transport = open_transport(target, spec.baud)
+                break
+            except ConnectionError:
+                if time.monotonic() + 0.2 > t_end:
+                    raise
+                time.sleep(0.2)
+        robot = cls(transport, spec, reopen=lambda: open_transport(target, spec.baud))
         try:
             robot.connect()
         except BaseException:
@@ -215,7 +225,14 @@ class P3ATRobot:
         why = "no answer to SYNC0"
         while time.monotonic() < t_end:
             self.stats["attempts"] += 1
-            reply = self._sync()
+            try:
+                reply = self._sync()
+            except OSError as e:  # ConnectionError too: a server that drops the line on CLOSE
+                if self._reopen is None:
+                    raise
+                why = f"the connection dropped ({e}); dialled again"
+                self._redial(t_end)
+                continue
             if reply is None:
                 continue
             try:
@@ -238,6 +255,20 @@ class P3ATRobot:
             why = "the robot answered the handshake but sends no SIP"
             self._write(packet(CLOSE))
         raise ConnectionError(f"{self._t.name}: cannot connect to the robot: {why}")
+
+    def _redial(self, t_end: float) -> None:
+        """A new transport in place of a dropped one (retrying until ``t_end``)."""
+        self._t.close()
+        self._stream.clear()
+        self.stats["redials"] = self.stats.get("redials", 0) + 1
+        while True:
+            try:
+                self._t = self._reopen()
+                return
+            except ConnectionError:
+                if time.monotonic() + 0.2 > t_end:
+                    raise
+                time.sleep(0.2)
 
     def _switch_baud(self) -> None:
         target = self.spec.switch_baud if self.spec.switch_baud is not None else self.params.switch_to_baud
@@ -306,16 +337,29 @@ class P3ATRobot:
                 return
 
     # -- the Robot protocol
-    def command(self, t: float, v: float, dv: float) -> None:
+    def _args(self, v: float, dv: float) -> tuple[int, int]:
+        """The command (V, ΔV) as the protocol carries it: (VEL mm/s, RVEL whole deg/s), or for VEL2
+        (its argument, 0): the wheels in the type's steps."""
         if not (math.isfinite(v) and math.isfinite(dv)):
             raise ValueError(f"`v` and `dv` must be finite, got {v!r}, {dv!r}")
         if self.spec.drive == "vel2":
-            div = self.params.vel2_divisor
-            self._write(packet(VEL2, arcos.vel2_arg((v - dv / 2) * 1000.0, (v + dv / 2) * 1000.0, div)))
-            return
-        vel = max(-32767, min(32767, round(v * 1000.0)))
-        rvel = max(-32767, min(32767, round(math.degrees(dv / self.spec.width_m))))
-        self._write(packet(VEL, vel) + packet(RVEL, rvel))
+            return arcos.vel2_arg((v - dv / 2) * 1000.0, (v + dv / 2) * 1000.0, self.params.vel2_divisor), 0
+        return (max(-32767, min(32767, round(v * 1000.0))),
+                max(-32767, min(32767, round(math.degrees(dv / self.spec.width_m)))))
+
+    def as_received(self, v: float, dv: float) -> tuple[float, float]:
+        """The command (V, ΔV) m/s as the robot receives it, after the protocol's rounding: RVEL in whole
+        degrees per second is ΔV in steps of width·1°/s (10 mm/s at 0.584 m), VEL2 the wheels in the
+        type's steps (20 mm/s on a P3-AT)."""
+        a, b = self._args(v, dv)
+        if self.spec.drive == "vel2":
+            left, right = arcos.vel2_split(a, self.params.vel2_divisor)
+            return (left + right) / 2000.0, (right - left) / 1000.0
+        return a / 1000.0, math.radians(b) * self.spec.width_m
+
+    def command(self, t: float, v: float, dv: float) -> None:
+        a, b = self._args(v, dv)
+        self._write(packet(VEL2, a) if self.spec.drive == "vel2" else packet(VEL, a) + packet(RVEL, b))
 
     def stop(self) -> None:
         self._write(packet(STOP))
@@ -336,7 +380,9 @@ class P3ATRobot:
             return RobotStatus(fault=fault)
         if fault is None and sip.estop_pressed:
             fault = "the robot's e-stop is pressed"
-        return RobotStatus(battery_v=(sip.battery_x10 if sip.battery_x10 is not None else sip.battery) / 10.0,
+        tenths = sip.battery_x10 if sip.battery_x10 is not None else sip.battery
+        # a controller without a battery reading sends 0 (AMRISim's pioneer-lx): unknown, not 0 V
+        return RobotStatus(battery_v=tenths / 10.0 if tenths else math.nan,
                            motors_enabled=sip.motors_enabled, stalled=sip.left_stalled or sip.right_stalled,
                            bumped=sip.front_bumped or sip.rear_bumped, fault=fault)
 

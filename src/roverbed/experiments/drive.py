@@ -58,6 +58,8 @@ RATE_HZ = 10.0
 """Commands a second: a steady stream, well inside the P3-AT's 2 s watchdog (thesis 3.1.2)."""
 MAX_DURATION_S = 600.0
 """The longest run one command may drive, s."""
+FLUSH_S = 1.0
+"""The run log is flushed this often (s of odometry): a drive killed half-way keeps all but the last second."""
 SETTLE_S = 2.0
 """After the stop, odometry is polled until the robot stands still, at most this long, s."""
 STILL_MPS, STILL_RADPS = 1e-3, 1e-3
@@ -123,6 +125,7 @@ class _Recorder:
         self.battery_v = float("nan")
         self._last: Odometry | None = None
         self._sent: list[tuple[float, float, float]] = [(-math.inf, 0.0, 0.0)]   # (when, v, dv), the newest last
+        self._flushed = -math.inf
 
     def sent(self, t: float, v: float, dv: float) -> None:
         """A command sent at ``t``: in force for the samples measured from then on."""
@@ -169,6 +172,9 @@ class _Recorder:
             v_cmd, dv_cmd = self._in_force(o.t)
             self.rows.append((segment, v_cmd, dv_cmd, o.t, o.x, o.y, o.heading, o.v, o.w))
             self._write(o, segment, v_cmd, dv_cmd, None)
+            if o.t >= self._flushed + FLUSH_S:  # a run killed half-way keeps what was flushed
+                self.writer.flush()
+                self._flushed = o.t
         if st.fault:
             raise _Fault(str(st.fault))
 
@@ -295,10 +301,14 @@ def _stop_quietly(robot) -> None:
         log.warning("stopping the robot failed: %s", e)
 
 
-def _print_summary(s: DriveSummary, v: float, dv: float, rec: _Recorder, path: Path) -> dict:
+def _print_summary(s: DriveSummary, v: float, dv: float, sent: tuple[float, float], rec: _Recorder,
+                   path: Path) -> dict:
     refused = sum(rec.refused.values())
-    print(format_table([
-        ("command", f"V = {v:g} m/s, ΔV = {dv:g} m/s for {s.duration_s:g} s"),
+    rows = [("command", f"V = {v:g} m/s, ΔV = {dv:g} m/s for {s.duration_s:g} s")]
+    if sent != (v, dv):
+        rows.append(("as the robot received it", f"V = {sent[0]:.4g} m/s, ΔV = {sent[1]:.4g} m/s (the protocol's "
+                                                  "resolution; the width below uses it)"))
+    print(format_table(rows + [
         ("distance", f"{s.distance_m:.4f} m"), ("mean speed", f"{s.mean_speed_mps:.4f} m/s"),
         ("turn rate", f"{s.turn_rate_radps:.4f} rad/s"),
         ("radius", f"{s.radius_m:.4g} m" if math.isfinite(s.radius_m) else "none: no turn"),
@@ -309,7 +319,8 @@ def _print_summary(s: DriveSummary, v: float, dv: float, rec: _Recorder, path: P
         ("record", str(path)),
     ], ("drive", "value")))
     m = {f.name: getattr(s, f.name) for f in fields(s)}
-    m.update(v_cmd_mps=v, dv_cmd_mps=dv, battery_v=rec.battery_v, refused=dict(rec.refused))
+    m.update(v_cmd_mps=v, dv_cmd_mps=dv, v_sent_mps=sent[0], dv_sent_mps=sent[1], battery_v=rec.battery_v,
+             refused=dict(rec.refused))
     return m
 
 
@@ -338,8 +349,13 @@ def run_drive(robot: str, *, v: float, dv: float, duration_s: float, out: str | 
     if len(track) < 2:
         print(f"drive: fewer than 2 odometry samples; nothing to summarise (record: {path})")
         return code or 1
-    s = summarize_drive(track[:, 3], track[:, 4], track[:, 5], track[:, 6], dv, duration_s)
-    output.add_metrics(_print_summary(s, v, dv, rec, path), section="drive")
+    sent = bot.as_received(v, dv) if hasattr(bot, "as_received") else (v, dv)   # what the wire carries of it
+    if dv and abs(sent[1] - dv) > 0.02 * abs(dv):
+        log.warning("ΔV = %g m/s reaches the robot as %g m/s (the protocol's resolution)", dv, sent[1])
+    # after a fault the run was shorter than commanded: its speeds over the time it drove
+    driven = duration_s if code == 0 else min(duration_s, float(track[-1, 3] - track[0, 3]))
+    s = summarize_drive(track[:, 3], track[:, 4], track[:, 5], track[:, 6], sent[1], driven)
+    output.add_metrics(_print_summary(s, v, dv, sent, rec, path), section="drive")
     return code
 
 
