@@ -382,7 +382,7 @@ def drive_circles(robot: str, speeds, differentials, *, runs: int, turns: float,
                   robot_spec=None):
     """The circle test's runs on a robot: every (V, ΔV) pair ``runs`` times, each for
     :func:`circle_duration_s`, recorded to ``out/circle_test.mcap`` (default out/circle_test). Returns ``(speed_cmd,
-    differential, fit, code)``: the commands of the runs done (R,), their :class:`CircleFit` (None:
+    differential, fit, code)``: the commands of the runs done (R,) as the robot received them, their :class:`CircleFit` (None:
     no run was done) and the exit code (1: a fault stopped the test, 130: Ctrl-C; the runs done
     before are fitted)."""
     plan = [(float(v), float(d)) for v in speeds for d in differentials for _ in range(runs)]
@@ -391,6 +391,8 @@ def drive_circles(robot: str, speeds, differentials, *, runs: int, turns: float,
     total = sum(circle_duration_s(d, turns) + SETTLE_S for _, d in plan)
     path = Output(out if out is not None else "out/circle_test").path("circle_test.mcap")
     bot = open_robot(robot, robot_spec)
+    # the identification uses the commands as the robot received them (RVEL in whole deg/s, ...)
+    received = [bot.as_received(v, d) if hasattr(bot, "as_received") else (v, d) for v, d in plan]
     print(f"circle test on {robot}: {len(plan)} runs, about {total / 60:.1f} min of driving; radii up to "
           f"{max(abs(v) * 1.5 * P3AT.effective_width_m / abs(d) for v, d in plan):.2f} m; recording {path}",
           flush=True)
@@ -412,5 +414,5 @@ def drive_circles(robot: str, speeds, differentials, *, runs: int, turns: float,
     if done == 0:
         print(f"circle test: no run was completed (record: {path})", file=sys.stderr)
         return np.empty(0), np.empty(0), None, code or 1
-    return (np.array([p[0] for p in plan[:done]]), np.array([p[1] for p in plan[:done]]),
+    return (np.array([p[0] for p in received[:done]]), np.array([p[1] for p in received[:done]]),
             _fit_runs(rec, plan[:done]), code)
