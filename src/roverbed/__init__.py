@@ -7,3 +7,13 @@ reads run logs, ``experiments`` reproduces the thesis.
 """
 
 __version__ = "0.1.0"
+
+__all__ = ["Testbed"]
+
+
+def __getattr__(name):  # roverbed.Testbed without importing the simulator on `import roverbed`
+    if name == "Testbed":
+        from .testbed import Testbed
+
+        return Testbed
+    raise AttributeError(f"module 'roverbed' has no attribute {name!r}")
