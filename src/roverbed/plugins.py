@@ -19,7 +19,7 @@ from typing import Any
 
 from ._validate import InputError
 
-__all__ = ["load_object", "make_object"]
+__all__ = ["load_object", "make_object", "resolve_spec"]
 
 
 def _split(spec: str, where: str) -> tuple[str, str]:
@@ -88,3 +88,12 @@ def make_object(spec: str, params: dict | None = None, *, where: str, base: str 
     if expect is not None and not isinstance(obj, expect):
         raise InputError(f"{where}: {spec} does not implement {expect.__name__}")
     return obj
+
+
+def resolve_spec(spec: str, base: str | Path | None) -> str:
+    """``spec`` with a relative ``file.py`` made absolute against ``base`` (a mission's directory),
+    so that the name means the same file in another program (a rover started elsewhere)."""
+    module, sep, name = spec.rpartition(":")
+    if sep and module.endswith(".py") and base is not None and not Path(module).is_absolute():
+        return f"{(Path(base) / module).resolve()}:{name}"
+    return spec
