@@ -37,6 +37,7 @@ from .estimation import (SteadyStateGains, ThesisLoopState, TrackState, gate_thr
                          thesis_loop_new, thesis_loop_tick, track_new, update)
 
 __all__ = ["OnboardConfig", "OnboardState", "OnboardOutput", "onboard_new", "onboard_receive", "onboard_tick",
+           "onboard_replan",
            "MODES"]
 
 MODES = ("thesis", "timestamped")
@@ -174,7 +175,7 @@ def onboard_tick(config: OnboardConfig, plan: Plan, state: OnboardState, t_now, 
                             velocity=out.velocity + nan[:, None], heading=out.heading + nan,
                             heading_desired=out.heading_desired + nan, cross_track=out.cross_track + nan,
                             target=new.plan_state.target, done=new.plan_state.done)
-    sub_plan = Plan(plan.waypoints[idx], plan.count[idx])
+    sub_plan = plan.rows(idx)
     sub, sub_out = _tick(config, sub_plan, take_rows(state, idx), t_now[idx])
     new = put_rows(state, idx, sub)
     ran = np.zeros(r, dtype=bool)
@@ -222,3 +223,29 @@ def _scatter(r: int, idx: np.ndarray, values: np.ndarray) -> np.ndarray:
     out = np.full((r,) + values.shape[1:], np.nan)
     out[idx] = values
     return out
+
+
+def onboard_replan(config: OnboardConfig, state: OnboardState, plan: Plan, rows, start_position=None
+                   ) -> OnboardState:
+    """Give rovers ``rows`` (an index array, or an (R,) bool mask) the plans of ``plan`` (the
+    batch's new plan, every row) while they drive: their waypoint progress restarts (target 0,
+    not done) with the first leg from where each rover is — its newest estimate, or
+    ``start_position`` (R, 2) for a rover without an estimate yet — while the estimator, the
+    heading and the last command are kept (the rover has not moved because its plan changed)."""
+    if not isinstance(config, OnboardConfig):
+        raise TypeError(f"`config` must be an OnboardConfig, got {type(config).__name__}")
+    r = len(state)
+    if plan.waypoints.shape[0] != r:
+        raise ValueError(f"`plan` holds {plan.waypoints.shape[0]} rovers, the state {r}")
+    rows = np.asarray(rows)
+    mask = rows if rows.dtype == bool else np.isin(np.arange(r), rows)
+    if mask.shape != (r,):
+        raise ValueError(f"Expected `rows` to be indices or a mask of shape ({r},), got {rows.shape}")
+    est = state.loop.x_hat[:, 0:2] if state.loop is not None else state.track.x[:, 0:2]
+    fallback = state.plan_state.origin if start_position is None else np.asarray(start_position, dtype=float)
+    here = np.where(np.isfinite(est).all(axis=1)[:, None], est, fallback)
+    ps = state.plan_state
+    fresh = start_plan(plan, here)
+    return replace(state, plan_state=PlanState(target=np.where(mask, fresh.target, ps.target),
+                                               origin=np.where(mask[:, None], fresh.origin, ps.origin),
+                                               done=np.where(mask, fresh.done, ps.done)))

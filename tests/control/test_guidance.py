@@ -111,14 +111,18 @@ def test_plan_validation():
 
 @pytest.mark.parametrize("law", ["ground_track", "proportional"])
 @pytest.mark.parametrize("passing", [None, True, False])
-def test_compiled_step_matches_the_numpy_composition(law, passing):
+@pytest.mark.parametrize("per_rover_speed", [False, True])
+def test_compiled_step_matches_the_numpy_composition(law, passing, per_rover_speed):
     from roverbed.control import PlanState
     from roverbed.control.controller import controller_step_reference
     rng = np.random.default_rng(3)
     b, k = 200, 4
     wps = rng.uniform(-3, 3, (b, k, 2))
     wps[:5, 1] = wps[:5, 0]                                 # zero-length legs
-    plan = Plan(wps, rng.integers(1, k + 1, b))
+    speed = None
+    if per_rover_speed:  # some rovers at their own speed (two above the wheel limit), the rest the controller's
+        speed = np.where(rng.random(b) < 0.5, np.nan, rng.uniform(0.05, 0.8, b))
+    plan = Plan(wps, rng.integers(1, k + 1, b), speed)
     target = np.minimum(rng.integers(0, k, b), plan.count - 1)
     origin = rng.uniform(-3, 3, (b, 2))
     origin[5:10] = wps[5:10, 0]
@@ -135,3 +139,14 @@ def test_compiled_step_matches_the_numpy_composition(law, passing):
     np.testing.assert_array_equal(sa.target, sr.target)
     np.testing.assert_array_equal(sa.done, sr.done)
     np.testing.assert_allclose(sa.origin, sr.origin)
+
+
+def test_a_rover_facing_its_leg_drives_at_its_plan_speed_or_the_controllers():
+    # on the leg, heading along it: V is the rover's own speed (or the controller's where it has none), ΔV = 0
+    plan = Plan.from_lists([[[5.0, 0.0]], [[5.0, 0.0]], [[5.0, 0.0]]], speed=[0.1, np.nan, 0.35])
+    cfg = ControllerConfig(speed_mps=0.25)
+    out, _ = controller_step(cfg, plan, start_plan(plan, np.zeros((3, 2))), np.zeros((3, 2)), np.zeros(3))
+    np.testing.assert_allclose(out.speed, [0.1, 0.25, 0.35])
+    np.testing.assert_allclose(out.differential, 0.0)
+    with pytest.raises(ValueError, match="`speed`"):
+        Plan.from_lists([[[1.0, 0.0]]], speed=[-0.1])

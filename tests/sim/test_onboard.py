@@ -94,3 +94,29 @@ def test_ticking_a_subset_equals_ticking_those_rovers_alone(mode, n):
     np.testing.assert_array_equal(s_sub.command[~active], s.command[~active])
     np.testing.assert_array_equal(s_sub.heading[~active], s.heading[~active])
     assert not np.array_equal(out_sub.position[active], out_sub.velocity[active])
+
+
+@pytest.mark.parametrize("mode", ["thesis", "timestamped"])
+def test_replanning_keeps_the_estimate_and_starts_the_new_first_leg_where_the_rover_is(mode):
+    from roverbed.onboard import onboard_replan
+
+    cfg = OnboardConfig(mode=mode)
+    plan = Plan.from_lists([[[10.0, 0.0]], [[0.0, 10.0]]])
+    ob = onboard_new(cfg, plan, np.zeros((2, 3)))
+    for k in range(1, 12):  # both rovers drive +x at 0.25 m/s (fixes exact)
+        t = 0.05 * k
+        ob = onboard_receive(cfg, ob, np.full(2, t), np.array([[0.25 * t, 0.0, 0.4]] * 2), np.tile(np.eye(3) * 1e-6, (2, 1, 1)),
+                             np.ones(2, bool))
+        ob, _ = onboard_tick(cfg, plan, ob, t + 0.01)
+    new_plan = Plan.from_lists([[[10.0, 0.0]], [[3.0, 3.0], [4.0, 4.0]]])
+    re = onboard_replan(cfg, ob, new_plan, np.array([1]))
+    est = (ob.loop.x_hat if mode == "thesis" else ob.track.x)[1, :2]
+    np.testing.assert_array_equal(re.plan_state.origin[1], est)          # the new leg starts at the estimate
+    assert re.plan_state.target[1] == 0 and not re.plan_state.done[1]
+    np.testing.assert_array_equal(re.plan_state.origin[0], ob.plan_state.origin[0])  # rover 0 untouched
+    for name in ("loop", "track"):                                        # the estimator is kept bit for bit
+        a, b = getattr(re, name), getattr(ob, name)
+        if a is not None:
+            for f in a.__dataclass_fields__:
+                np.testing.assert_array_equal(getattr(a, f), getattr(b, f))
+    np.testing.assert_array_equal(re.heading, ob.heading)

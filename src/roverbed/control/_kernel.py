@@ -32,9 +32,9 @@ def controller_kernel(waypoints, count, target, origin, done, position, heading,
     tgt = target.copy()
     org = origin.copy()
     dn = done.copy()
-    v_cmd = min(max(speed, -vmax), vmax)
-    limit = min(dvmax, 2.0 * (vmax - abs(v_cmd)))
     for i in range(b):
+        v_cmd = min(max(speed[i], -vmax), vmax)
+        limit = min(dvmax, 2.0 * (vmax - abs(v_cmd)))
         px, py = position[i, 0], position[i, 1]
         # switching rule (advance_plan)
         k = tgt[i]
@@ -79,7 +79,7 @@ def controller_kernel(waypoints, count, target, origin, done, position, heading,
         if proportional:
             th_d = math.atan2(wy - py, wx - px)
         else:
-            denom = tau * abs(speed)
+            denom = tau * abs(speed[i])
             if denom > 0.0:
                 ic = min(max(d / denom, -max_intercept), max_intercept)
             else:

@@ -122,7 +122,7 @@ def controller_step(config: ControllerConfig, plan: Plan, plan_state: PlanState,
     v, dv, theta_d, d, sat, target, origin, done = controller_kernel(
         plan.waypoints, plan.count, np.asarray(plan_state.target, dtype=np.int64),
         np.ascontiguousarray(plan_state.origin, dtype=float), np.asarray(plan_state.done, dtype=np.bool_),
-        np.ascontiguousarray(p), np.ascontiguousarray(th), config.law == "proportional", float(config.speed_mps),
+        np.ascontiguousarray(p), np.ascontiguousarray(th), config.law == "proportional", plan.speeds(config.speed_mps),
         float(config.kv), float(config.tau_s), float(config.max_intercept_rad), float(config.acceptance_radius_m),
         config.passing, float(config.max_wheel_speed_mps), float(config.max_differential_mps))
     return ControlOutput(v, dv, theta_d, d, sat), PlanState(target, origin, done)
@@ -137,12 +137,13 @@ def controller_step_reference(config: ControllerConfig, plan: Plan, plan_state: 
                          switch_on_passing=config.passing)
     target = state.target_point(plan)
     leg = cross_track(p, state.origin, target)
+    speed = plan.speeds(config.speed_mps)
     if config.law == "ground_track":
-        theta_d = ground_track_heading(leg.cross_track, leg.theta_ref, config.speed_mps, config.tau_s,
+        theta_d = ground_track_heading(leg.cross_track, leg.theta_ref, speed, config.tau_s,
                                        config.max_intercept_rad)
     else:
         theta_d = proportional_heading(p, target)
-    v, dv, sat = heading_command(theta_d, th, config.speed_mps, config.kv,
+    v, dv, sat = heading_command(theta_d, th, speed, config.kv,
                                  max_wheel_speed=config.max_wheel_speed_mps,
                                  max_differential=config.max_differential_mps)
     v = np.where(state.done, 0.0, v)

@@ -99,14 +99,17 @@ def heading_from_velocity(velocity, fallback, *, min_speed_mps: float = 0.02) ->
 @dataclass(frozen=True)
 class Plan:
     """Waypoint plans of B rovers: waypoints (B, K, 2) m, the first ``count[i]`` rows of rover i
-    valid (count (B,) int, 1 ≤ count ≤ K; rows beyond are ignored)."""
+    valid (count (B,) int, 1 ≤ count ≤ K; rows beyond are ignored); ``speed`` (B,) m/s each rover's
+    speed V (NaN, or ``speed`` None: the controller's ``speed_mps``)."""
 
     waypoints: np.ndarray
     count: np.ndarray
+    speed: np.ndarray | None = None
 
     @classmethod
-    def from_lists(cls, plans) -> Plan:
-        """A Plan from a list (one per rover) of sequences of (x, y) waypoints."""
+    def from_lists(cls, plans, speed=None) -> Plan:
+        """A Plan from a list (one per rover) of sequences of (x, y) waypoints, and optionally
+        their speeds (B,) m/s (NaN: the controller's)."""
         plans = [np.asarray(p, dtype=float).reshape(-1, 2) for p in plans]
         if not plans or any(len(p) == 0 for p in plans):
             raise ValueError("`plans` must hold at least one rover, each with at least one waypoint")
@@ -115,7 +118,17 @@ class Plan:
         for i, p in enumerate(plans):
             wp[i, :len(p)] = p
             wp[i, len(p):] = p[-1]
-        return cls(wp, np.array([len(p) for p in plans]))
+        return cls(wp, np.array([len(p) for p in plans]), None if speed is None else np.asarray(speed, dtype=float))
+
+    def rows(self, idx) -> Plan:
+        """The plans of rovers ``idx`` (an index array)."""
+        return Plan(self.waypoints[idx], self.count[idx], None if self.speed is None else self.speed[idx])
+
+    def speeds(self, default: float) -> np.ndarray:
+        """(B,) each rover's speed, ``default`` where the plan gives none."""
+        if self.speed is None:
+            return np.full(self.count.shape[0], float(default))
+        return np.where(np.isnan(self.speed), float(default), self.speed)
 
     def __post_init__(self):
         wp = np.asarray(self.waypoints, dtype=float)
@@ -128,6 +141,13 @@ class Plan:
             raise ValueError(f"`count` must be within [1, {wp.shape[1]}]")
         if not np.isfinite(wp).all():
             raise ValueError("`waypoints` must be finite")
+        if self.speed is not None:
+            speed = np.asarray(self.speed, dtype=float)
+            if speed.shape != wp.shape[:1]:
+                raise ValueError(f"Expected `speed` to have shape ({wp.shape[0]},), got {speed.shape}")
+            if ((speed <= 0) | np.isinf(speed)).any():
+                raise ValueError("`speed` must be positive and finite (NaN: the controller's)")
+            object.__setattr__(self, "speed", speed)
         object.__setattr__(self, "waypoints", wp)
         object.__setattr__(self, "count", count.astype(np.int64))
 
