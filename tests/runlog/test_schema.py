@@ -15,7 +15,8 @@ from roverbed.fleet.base import BaseStation
 from roverbed.fleet.messages import Command, Heartbeat, RoverState, Truth, key
 from roverbed.runlog import RunLogWriter, SchemaError, read_log
 from roverbed.runlog.schema import TOPICS, topic_table
-from roverbed.sim import scenario_from_dict, simulate
+from roverbed.planning import PlanUpdate
+from roverbed.sim import Simulation, scenario_from_dict
 
 MISSION = """
 name = "schema"
@@ -70,12 +71,31 @@ def test_package_doc_lists_the_declared_topics_and_fields():
         assert tp.name in runlog.__doc__ and tp.doc and all(f.doc for f in tp.fields)
 
 
+class _ReplanThenFail:
+    """A planner that gives rover 9 a new plan at its first call and raises at its second: the
+    run writes both planner topics."""
+
+    period_s = 1.0
+
+    def __init__(self):
+        self.calls = 0
+
+    def update(self, view):
+        self.calls += 1
+        if self.calls > 1:
+            raise RuntimeError("no more plans")
+        return [PlanUpdate(9, np.array([[8.0, 10.0], [9.0, 10.0]]), speed=0.2)]
+
+
 @pytest.mark.parametrize("mode", ["thesis", "timestamped"])
 def test_simulated_run_writes_exactly_the_declared_topics_and_fields(tmp_path, mode):
     sc = _scenario(mode, record_sensor=True)
-    simulate(sc, tmp_path / "sim.mcap")
+    with Simulation(sc, tmp_path / "sim.mcap", planner=_ReplanThenFail()) as sim:
+        while sim.step_window():
+            pass
     log = read_log(tmp_path / "sim.mcap")
     _assert_as_declared(log, "sim", [4, 9])
+    assert len(log.messages["/planner/update"]) == 1 and len(log.messages["/planner/error"]) == 1
     run = log.messages["/run"][0]
     assert run["live"] is False and run["fleet"] is None and run["mode"] == mode
     # windows of 1/20 s over 3 s, plus the start: the truth topic has a message per window

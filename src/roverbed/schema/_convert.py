@@ -92,7 +92,7 @@ def _type_at(tp: Any, steps: list[str | int]) -> Any:
     info = unwrap(mi.type_info(tp))[0]
     for s in steps:
         if isinstance(s, str) and isinstance(info, mi.StructType):
-            info = next((f.type for f in info.fields if f.name == s), None)
+            info = next((f.type for f in info.fields if f.encode_name == s), None)
         elif isinstance(s, int) and isinstance(info, (mi.ListType, mi.VarTupleType)):
             info = info.item_type
         elif isinstance(s, int) and isinstance(info, mi.TupleType):
@@ -123,7 +123,7 @@ def translate(message: str, data: Any, tp: Any, labels: Mapping[str, str] | None
     value = _value_at(data, steps)
     info = _type_at(tp, steps)
     if (u := re.match(r"Object contains unknown field `(.*)`", msg)):
-        names = [f.name for f in info.fields] if isinstance(info, mi.StructType) else []
+        names = [f.encode_name for f in info.fields] if isinstance(info, mi.StructType) else []
         return where, f"unknown field '{u.group(1)}'{did_you_mean(u.group(1), names)}"
     if (u := re.match(r"Object missing required field `(.*)`", msg)):
         return where, f"missing field '{u.group(1)}'"
@@ -197,7 +197,7 @@ def walk_fields(tp: type, prefix: str = ""):
     from msgspec import inspect as mi
 
     for f in mi.type_info(tp).fields:
-        name = f"{prefix}{f.name}"
+        name = f"{prefix}{f.encode_name}"
         yield name, f
         sub = unwrap(f.type)[0]
         while isinstance(sub, (mi.ListType, mi.VarTupleType)):

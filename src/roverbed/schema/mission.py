@@ -10,8 +10,11 @@ settings) are taken from where those parameters live, not written again.
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
+
+import msgspec
 
 from ..control import ControllerConfig
 from ..control.heading import THESIS_KP, THESIS_KV
@@ -23,10 +26,12 @@ from ..vehicles import P3AT, SkidSteer
 from ._convert import Spec, field
 
 __all__ = ["SensorSpec", "EstimatorSpec", "ControllerSpec", "VehicleSpec", "RoverSpec", "OnboardSpec",
-           "MissionSpec", "MAX_WAYPOINTS", "MAX_ROVERS", "onboard_config"]
+           "PlannerSpec", "MissionSpec", "MAX_WAYPOINTS", "MAX_ROVERS", "MAX_PARAMS_BYTES", "onboard_config"]
 
 MAX_WAYPOINTS = 10_000
 MAX_ROVERS = 100_000
+MAX_PARAMS_BYTES = 65_536
+"""The largest a planner's ``params`` may be, as JSON."""
 
 
 def _defaults(cls) -> dict:
@@ -158,6 +163,26 @@ class RoverSpec(Spec):
         return (self.start[0], self.start[1], self.start[2] * DEG)
 
 
+class PlannerSpec(Spec):
+    """A planner run at the base during the run (:class:`roverbed.planning.Planner`): called with
+    the fleet as the rovers report it, it sends them new plans."""
+
+    cls: Annotated[str, field('"module:Class" or "file.py:Class" (a file relative to this file)', min_length=3,
+                              max_length=4096)] = msgspec.field(name="class")
+    params: Annotated[dict[str, Any], field("keyword arguments of the class (JSON values)", max_length=256)] = {}
+    period_s: Annotated[float, field("how often it is called (default: the planner's own period_s)", unit="s",
+                                     ge=0.01, le=3600.0)] | None = None
+
+    def __post_init__(self):
+        try:
+            text = json.dumps(self.params, allow_nan=False)
+        except (TypeError, ValueError) as e:
+            raise ValueError(f"params: expected JSON values (numbers, strings, booleans, lists, tables), {e}") \
+                from None
+        if len(text.encode()) > MAX_PARAMS_BYTES:
+            raise ValueError(f"params: {len(text.encode())} bytes as JSON, at most {MAX_PARAMS_BYTES}")
+
+
 class OnboardSpec(Spec):
     """The settings of a rover's onboard software, as a plan message carries them."""
 
@@ -195,6 +220,7 @@ class MissionSpec(Spec):
     estimator: EstimatorSpec = EstimatorSpec()
     controller: ControllerSpec = ControllerSpec()
     vehicle: VehicleSpec = VehicleSpec()
+    planner: Annotated[PlannerSpec, field("optional: a planner that re-plans the fleet during the run")] | None = None
 
     def __post_init__(self):
         seen = set()

@@ -17,14 +17,26 @@ speed loop's wheel errors) takes one exact step per window (``Vehicle.evolve``),
 are piecewise constant over a sensor period (their correlation time is 0.5 s). Any implementation
 of the :class:`roverbed.vehicles.Vehicle` protocol can stand in for the scenario's (``vehicle=``).
 
+Stepping (:class:`Simulation`): :func:`simulate` runs the whole duration; a :class:`Simulation`
+runs it window by window (:meth:`~Simulation.step_window`, :meth:`~Simulation.advance_to`), shows
+the fleet as the base would hear it between windows (:meth:`~Simulation.observe`, a
+:class:`roverbed.planning.FleetView`) and takes new plans at once (:meth:`~Simulation.replan`).
+A planner (the scenario's ``[planner]``, or one given) is called at fixed simulated times:
+``start(view)`` before the first window, ``update(view)`` at the first window boundary at or
+after each multiple of its period; its answers pass :func:`roverbed.planning.check_updates`. A
+planner that raises or answers garbage is recorded on ``/planner/error`` and every rover is
+stopped where it is (command zero from then on); the run goes on being simulated and recorded.
+
 Determinism: the seed spawns independent streams for the receivers, the vehicles, the scheduler
 and the sensor phases (``numpy.random.SeedSequence(seed).spawn``); nothing reads the wall clock,
-so a seed reproduces a run, and its log, byte for byte.
+so a seed reproduces a run, and its log, byte for byte — also when it is stepped in chunks, and
+with a planner (called at simulated times only).
 
 Recording (:class:`roverbed.sim.recording.Recorder`, topics as declared in
 :mod:`roverbed.runlog.schema`): one message per window on ``/rover/truth``, ``/rover/fix``,
 ``/rover/estimate`` and ``/rover/command``, each with all rovers and a per-rover ``time`` field
-(NaN for a rover without an event in that window); ``/run`` and ``/rover/plan`` once. Values are
+(NaN for a rover without an event in that window); ``/run`` and ``/rover/plan`` once; one
+``/planner/update`` per new plan and ``/planner/error`` for a planner's fault. Values are
 rounded to 1e-6 of their unit (µm, µs, µrad; fix covariances in mm²). The log is flushed every
 simulated second.
 """
@@ -34,12 +46,16 @@ from __future__ import annotations
 import logging
 import math
 import time as _time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 
-from ..onboard import onboard_new, onboard_receive, onboard_tick
+from .._validate import InputError
+from ..control import Plan, PlanState
+from ..onboard import onboard_new, onboard_receive, onboard_replan, onboard_tick
+from ..planning import FleetView, Planner, PlannerError, PlanUpdate, check_updates
+from ..runlog.schema import PLANNER_ERROR, PLANNER_UPDATE
 from ..vehicles import Vehicle
 from .recording import Recorder
 from .recording import r6 as _r6
@@ -47,7 +63,7 @@ from .scenario import Scenario
 from .scheduling import loop_tick_times
 from .stage import Stage
 
-__all__ = ["SimResult", "simulate"]
+__all__ = ["SimResult", "Simulation", "simulate"]
 
 log = logging.getLogger(__name__)
 
@@ -55,9 +71,11 @@ log = logging.getLogger(__name__)
 @dataclass(frozen=True)
 class SimResult:
     """Outcome of :func:`simulate`. ``final_pose`` (R, 3) true x, y, heading at the end;
-    ``arrival_time_s`` (R,) first tick with the plan done (NaN: never); ``sim_time_s`` simulated
-    time, ``wall_time_s`` its cost, ``real_time_factor`` their ratio; ``log_path`` the run log
-    (None when not recorded); ``windows`` sensor periods simulated."""
+    ``arrival_time_s`` (R,) first tick with the plan done — after a re-plan, with the newest plan
+    done (NaN: never); ``sim_time_s`` simulated time, ``wall_time_s`` its cost,
+    ``real_time_factor`` their ratio; ``log_path`` the run log (None when not recorded);
+    ``windows`` sensor periods simulated; ``planner_error`` what the planner did wrong (None: it
+    did not, or there was none)."""
 
     final_pose: np.ndarray
     arrival_time_s: np.ndarray
@@ -66,6 +84,323 @@ class SimResult:
     real_time_factor: float
     log_path: Path | None
     windows: int
+    planner_error: str | None = None
+
+
+class Simulation:
+    """A lockstep simulation of ``scenario``, advanced window by window (module doc).
+
+    ``log_path`` records it (an .mcap file); ``vehicle`` replaces the scenario's vehicle model
+    (as in :func:`simulate`); ``planner`` a :class:`roverbed.planning.Planner` to run (default:
+    the scenario's ``[planner]``, if any). Between windows: :attr:`t` the simulated time,
+    :meth:`observe`, :meth:`replan`. :meth:`close` ends the recording (also as a context
+    manager); :meth:`result` the outcome so far.
+    """
+
+    def __init__(self, scenario: Scenario, log_path: str | Path | None = None, *, vehicle: Vehicle | None = None,
+                 planner: Planner | None = None):
+        if not isinstance(scenario, Scenario):
+            raise TypeError(f"`scenario` must be a Scenario, got {type(scenario).__name__}")
+        wall0 = _time.perf_counter()
+        self.scenario = scenario
+        if planner is None:
+            planner = scenario.make_planner()
+            name = None if planner is None else scenario.planner.cls
+            period = None if planner is None else scenario.planner.period_s
+        else:
+            name, period = type(planner).__qualname__, None
+        if planner is not None:
+            period = _planner_period(planner, period, name)
+        self._planner, self.planner_name, self._planner_period = planner, name, period
+        rx_ss, veh_ss, sched_ss, phase_ss = np.random.SeedSequence(scenario.seed).spawn(4)
+        r = len(scenario.rovers)
+        self._ar = np.arange(r)
+        self.ids = np.array([ro.id for ro in scenario.rovers], dtype=np.int64)
+        self._row = {int(rid): i for i, rid in enumerate(self.ids)}
+        sens = scenario.sensor
+        self.period = 1.0 / sens.rate_hz
+        drawn = np.random.default_rng(phase_ss).uniform(0.0, self.period, r)
+        given = np.array([np.nan if ro.sensor_phase_s is None else ro.sensor_phase_s for ro in scenario.rovers])
+        self._phase = np.where(np.isnan(given), drawn, given)
+        start = scenario.start_poses()
+        veh = scenario.vehicle.vehicle() if vehicle is None else vehicle
+        self.stage = Stage(scenario.room, sens.receiver_config(), veh, start, height_m=sens.height_m,
+                           receiver_rng=np.random.default_rng(rx_ss), vehicle_rng=np.random.default_rng(veh_ss))
+        self.max_speed_mps = float(self.stage.vehicle.limits.max_wheel_speed_mps)
+        self.cfg = scenario.onboard_config()
+        self.plan = scenario.plan()
+        self.ob = onboard_new(self.cfg, self.plan, start)
+        self._thesis = self.cfg.mode == "thesis"
+        duration = scenario.duration_s
+        self.n_windows = max(1, int(math.ceil(duration * sens.rate_hz - 1e-9)))
+        if self._thesis:
+            lp = scenario.estimator.loop_period_s
+            sched_rng = np.random.default_rng(sched_ss)
+            t0 = sched_rng.uniform(0.0, lp, r)
+            ticks = loop_tick_times(scenario.estimator.schedule(), sched_rng, r, int(duration / lp) + 3, t0)
+            self._ticks = np.concatenate([ticks, np.full((r, 1), np.inf)], axis=1)  # sentinel: no more ticks
+            self._next_tick = np.zeros(r, dtype=np.int64)
+        self._t_cur = np.zeros(r)
+        self._last_s = np.full(r, np.nan)      # time-stamped mode: the last tick (right after the last fix)
+        self.arrival = np.full(r, np.nan)
+        self.revision = np.zeros(r, dtype=np.int64)
+        self._hold_until = np.full(r, -np.inf)  # a rover waits for its plan's start time (inf: stopped)
+        self._holding = False
+        self.planner_error: str | None = None
+        self._everything = np.ones(r, dtype=bool)
+        self._flush_every = max(1, int(round(sens.rate_hz)))
+        self.k = 0
+        self.log_path = None if log_path is None else Path(log_path)
+        self.rec = Recorder(log_path, scenario, self.ids)
+        self._closed = False
+        try:
+            self.rec.header(scenario)
+            st = self.stage.state
+            self.rec.write("/rover/truth", 0.0, time=np.zeros(r), x=st[:, 0], y=st[:, 1], heading=st[:, 2])
+            self._wall = _time.perf_counter() - wall0
+            self._next_call = 1
+            if self._planner is not None and callable(getattr(self._planner, "start", None)):
+                self._call_planner(self._planner.start, "start")
+        except BaseException:
+            self.close()
+            raise
+
+    # -- time ----------------------------------------------------------------------------------
+
+    @property
+    def t(self) -> float:
+        """The simulated time: the start of the next window, s."""
+        return self.k * self.period
+
+    @property
+    def over(self) -> bool:
+        """The scenario's duration is simulated."""
+        return self.k >= self.n_windows
+
+    def advance_to(self, t: float) -> float:
+        """Simulate whole windows until the simulated time is at least ``t`` (or the duration is
+        simulated); returns the simulated time."""
+        while self.k < self.n_windows and self.k * self.period < t - 1e-9:
+            self.step_window()
+        return self.t
+
+    def step_window(self) -> bool:
+        """Simulate one sensor period (module doc); False (and nothing done) once the duration is
+        simulated. The planner, if its time has come, is called first."""
+        k = self.k
+        if k >= self.n_windows:
+            return False
+        c0 = _time.perf_counter()
+        period = self.period
+        w0 = k * period
+        if self._planner is not None and self.planner_error is None and w0 >= self._next_call * \
+                self._planner_period - 1e-9:
+            self._next_call = int((w0 + 1e-9) // self._planner_period) + 1
+            self._call_planner(self._planner.update, "update")
+        if self._holding and not (self._hold_until > w0).any():
+            self._holding = False
+        rec, stage, thesis = self.rec, self.stage, self._thesis
+        s = w0 + self._phase
+        rec.start_window(w0)
+        if thesis:
+            self._thesis_ticks(s)
+        self._advance(self._everything, s)
+        meas, fix = stage.sample()
+        state = stage.state
+        self.ob = onboard_receive(self.cfg, self.ob, s, fix.position, fix.covariance, fix.ok)
+        if rec.w is not None:
+            rec.write("/rover/truth", w0, time=_r6(s), x=_r6(state[:, 0]), y=_r6(state[:, 1]),
+                      heading=_r6(state[:, 2]))
+            fp, fc = _r6(fix.position), _r6(fix.covariance * 1e6)
+            rec.write("/rover/fix", w0, time=_r6(s), x=fp[:, 0], y=fp[:, 1], z=fp[:, 2], status=fix.status,
+                      cov_xx_mm2=fc[:, 0, 0], cov_xy_mm2=fc[:, 0, 1], cov_yy_mm2=fc[:, 1, 1])
+        if self.scenario.record_sensor:
+            rec.write("/rover/sensor", w0, time=s, sweep=meas.sweep)
+        if thesis:
+            self._thesis_ticks(w0 + period)
+        else:
+            self._tick(self._everything, s)
+            self._last_s = s
+        rec.end_window(w0)
+        stage.evolve(self.ob.command, period)
+        self.k = k = k + 1
+        if k % self._flush_every == 0:
+            rec.flush()
+        self._wall += _time.perf_counter() - c0
+        return True
+
+    def _advance(self, mask, t_to) -> None:
+        self.stage.advance(self.ob.command, np.where(mask, t_to - self._t_cur, 0.0))
+        self._t_cur = np.where(mask, t_to, self._t_cur)
+
+    def _tick(self, mask, t_tick) -> None:
+        before = self.ob
+        ob, out = onboard_tick(self.cfg, self.plan, before, t_tick, mask)
+        if self._holding:
+            ob, out = self._hold(before, ob, out, mask, t_tick)
+        self.ob = ob
+        self.arrival = np.where(np.isnan(self.arrival) & out.ran & out.done, t_tick, self.arrival)
+        self.rec.tick(t_tick, out)
+
+    def _hold(self, before, ob, out, mask, t_tick):
+        """A held rover's tick (waiting for its start time, or stopped): its estimator ran, its
+        guidance did not (the plan's progress kept), its command is zero."""
+        held = mask & (t_tick < self._hold_until)
+        if not held.any():
+            return ob, out
+        ps0, ps = before.plan_state, ob.plan_state
+        keep = PlanState(target=np.where(held, ps0.target, ps.target),
+                         origin=np.where(held[:, None], ps0.origin, ps.origin), done=np.where(held, ps0.done, ps.done))
+        command = np.where(held[:, None], 0.0, ob.command)
+        ob = replace(ob, plan_state=keep, command=command)
+        return ob, replace(out, command=command, target=keep.target, done=keep.done,
+                           heading_desired=np.where(held, np.nan, out.heading_desired),
+                           cross_track=np.where(held, np.nan, out.cross_track))
+
+    def _thesis_ticks(self, limit) -> None:
+        ticks, ar = self._ticks, self._ar
+        while True:
+            t_tick = ticks[ar, self._next_tick]
+            mask = t_tick < limit
+            if not mask.any():
+                return
+            self._advance(mask, t_tick)
+            self._tick(mask, t_tick)
+            self._next_tick = self._next_tick + mask
+
+    # -- the base's side -----------------------------------------------------------------------
+
+    def modes(self) -> tuple[str, ...]:
+        """Each rover's mode (:data:`roverbed.schema.messages.MODES`): "armed" while it waits for
+        its plan's start time, "running", "finished" once its plan is done, "stopped" after a
+        planner's fault."""
+        t = self.t
+        done = self.ob.plan_state.done
+        return tuple("stopped" if h == math.inf else "armed" if h > t else "finished" if d else "running"
+                     for h, d in zip(self._hold_until.tolist(), done.tolist()))
+
+    def observe(self) -> FleetView:
+        """The fleet as the rovers would report it now (:class:`roverbed.planning.FleetView`):
+        each rover's estimate at its last control tick (its time stamp; NaN before its first
+        estimate), its mode, waypoint progress and current plan. Arrays are copies."""
+        ob = self.ob
+        if ob.loop is not None:
+            x, when = ob.loop.x_hat, ob.loop.t_last
+            pos, vel = x[:, 0:2], x[:, 2:4]
+        else:
+            tr, when = ob.track, self._last_s
+            pos = tr.x[:, 0:2] + (when - tr.t)[:, None] * tr.x[:, 2:4]
+            vel = tr.x[:, 2:4]
+        ok = np.isfinite(pos).all(axis=1) & np.isfinite(vel).all(axis=1) & np.isfinite(when)
+        plan = self.plan
+        return FleetView(t=self.t, rovers=self.ids.copy(), time=np.where(ok, when, np.nan),
+                         position=np.where(ok[:, None], pos, np.nan), velocity=np.where(ok[:, None], vel, np.nan),
+                         heading=np.where(ok, ob.heading, np.nan), mode=self.modes(),
+                         target=ob.plan_state.target.copy(), n_waypoints=plan.count.copy(),
+                         plan_revision=self.revision.copy(),
+                         waypoints=tuple(plan.waypoints[i, :n].copy() for i, n in enumerate(plan.count.tolist())))
+
+    def replan(self, update: PlanUpdate) -> None:
+        """Give a rover a new plan now (:class:`roverbed.planning.PlanUpdate`, checked by
+        :func:`roverbed.planning.check_updates`: PlannerError if it is not valid): it drives the
+        new waypoints from where it estimates it is, at the update's speed; a start time still
+        to come holds it (command zero, its guidance paused, its estimator running) until then.
+        Recorded on ``/planner/update``."""
+        if self.planner_error is not None:
+            raise PlannerError(f"the rovers were stopped after a planner's fault ({self.planner_error})")
+        self._replan(check_updates([update], self.ids, self.max_speed_mps))
+
+    def _replan(self, updates: list[PlanUpdate]) -> None:
+        """Apply checked updates (a later one for the same rover wins)."""
+        plan = self.plan
+        wp, count = plan.waypoints, plan.count.copy()
+        speed = np.full(count.shape, np.nan) if plan.speed is None else plan.speed.copy()
+        k = max([wp.shape[1]] + [u.waypoints.shape[0] for u in updates])
+        if k > wp.shape[1]:   # rows are padded with their last waypoint
+            wp = np.concatenate([wp, np.repeat(wp[:, -1:], k - wp.shape[1], axis=1)], axis=1)
+        else:
+            wp = wp.copy()
+        t = self.t
+        rows = np.zeros(count.shape, dtype=bool)
+        hold = self._hold_until.copy()
+        for u in updates:   # the few updates of one answer
+            i = self._row[u.rover]
+            n = u.waypoints.shape[0]
+            wp[i, :n], wp[i, n:] = u.waypoints, u.waypoints[-1]
+            count[i] = n
+            speed[i] = np.nan if u.speed is None else u.speed
+            rows[i] = True
+            hold[i] = u.start_time_s if u.start_time_s is not None and u.start_time_s > t else -np.inf
+        self.plan = Plan(wp, count, speed)
+        ob = onboard_replan(self.cfg, self.ob, self.plan, rows)
+        held = rows & (hold > t)
+        if held.any():
+            ob = replace(ob, command=np.where(held[:, None], 0.0, ob.command))
+            self._holding = True
+        self.ob = ob
+        self._hold_until = hold
+        self.arrival = np.where(rows, np.nan, self.arrival)
+        for u in updates:
+            i = self._row[u.rover]
+            self.revision[i] += 1
+            self.rec.event(PLANNER_UPDATE, t, rover=u.rover, revision=int(self.revision[i]),
+                           waypoints=_r6(u.waypoints), speed=math.nan if u.speed is None else u.speed,
+                           start_time=t if u.start_time_s is None else max(u.start_time_s, t))
+
+    def _call_planner(self, method, what: str) -> None:
+        t = self.t
+        try:
+            answer = method(self.observe())
+        except Exception as e:  # noqa: BLE001 — the user's code: any fault stops the rovers, reported
+            self._planner_failed(f"{what} at t = {t:g} s raised {type(e).__name__}: {e}")
+            return
+        try:
+            updates = check_updates(answer, self.ids, self.max_speed_mps)
+        except PlannerError as e:
+            self._planner_failed(f"{what} at t = {t:g} s answered wrongly: {e}")
+            return
+        if updates:
+            self._replan(updates)
+
+    def _planner_failed(self, what: str) -> None:
+        """Record the planner's fault and stop every rover where it is."""
+        self.planner_error = f"planner {self.planner_name}: {what}"
+        log.warning("%s: %s; every rover stopped", self.scenario.name, self.planner_error)
+        self.rec.event(PLANNER_ERROR, self.t, error=self.planner_error)
+        self._hold_until = np.full(self._hold_until.shape, np.inf)
+        self._holding = True
+        self.ob = replace(self.ob, command=np.zeros_like(self.ob.command))
+
+    # -- the end -------------------------------------------------------------------------------
+
+    def close(self) -> None:
+        """End the recording (the log is complete); the simulation cannot go on recording."""
+        if not self._closed:
+            self._closed = True
+            self.rec.close()
+
+    def result(self) -> SimResult:
+        """The outcome so far (:class:`SimResult`)."""
+        sim_time, wall = self.t, self._wall
+        return SimResult(final_pose=self.stage.pose.copy(), arrival_time_s=self.arrival.copy(), sim_time_s=sim_time,
+                         wall_time_s=wall, real_time_factor=sim_time / wall if wall > 0 else math.inf,
+                         log_path=self.log_path, windows=self.k, planner_error=self.planner_error)
+
+    def __enter__(self) -> Simulation:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def _planner_period(planner, period: float | None, name: str) -> float:
+    """How often ``planner`` is called: ``period`` (the mission's), else its own ``period_s``."""
+    if not isinstance(planner, Planner):
+        raise InputError(f"planner {name}: does not implement Planner (period_s and update(view))")
+    p = planner.period_s if period is None else period
+    if isinstance(p, bool) or not isinstance(p, (int, float)) or not (0.01 <= p <= 3600):
+        raise InputError(f"planner {name}: period_s must be a number within [0.01, 3600] s, got {p!r}")
+    return float(p)
 
 
 def simulate(scenario: Scenario, log_path: str | Path | None = None, *, vehicle: Vehicle | None = None) -> SimResult:
@@ -73,100 +408,14 @@ def simulate(scenario: Scenario, log_path: str | Path | None = None, *, vehicle:
 
     ``vehicle`` replaces the scenario's vehicle model with any :class:`roverbed.vehicles.Vehicle`
     taking the onboard software's wheel commands (V, ΔV) (the log's ``/run`` still names the
-    scenario's ``[vehicle]`` table). Returns a :class:`SimResult`; per-rover metrics come from the
-    log (:func:`roverbed.analysis.metrics.run_metrics`)."""
-    if not isinstance(scenario, Scenario):
-        raise TypeError(f"`scenario` must be a Scenario, got {type(scenario).__name__}")
-    wall0 = _time.perf_counter()
-    rx_ss, veh_ss, sched_ss, phase_ss = np.random.SeedSequence(scenario.seed).spawn(4)
-    r = len(scenario.rovers)
-    ar = np.arange(r)
-    ids = np.array([ro.id for ro in scenario.rovers], dtype=np.int64)
-    sens = scenario.sensor
-    period = 1.0 / sens.rate_hz
-    drawn = np.random.default_rng(phase_ss).uniform(0.0, period, r)
-    given = np.array([np.nan if ro.sensor_phase_s is None else ro.sensor_phase_s for ro in scenario.rovers])
-    phase = np.where(np.isnan(given), drawn, given)
-    start = scenario.start_poses()
-    stage = Stage(scenario.room, sens.receiver_config(), scenario.vehicle.vehicle() if vehicle is None else vehicle, start, height_m=sens.height_m,
-                  receiver_rng=np.random.default_rng(rx_ss), vehicle_rng=np.random.default_rng(veh_ss))
-    state = stage.state
-    cfg = scenario.onboard_config()
-    plan = scenario.plan()
-    ob = onboard_new(cfg, plan, start)
-    thesis = cfg.mode == "thesis"
-    duration = scenario.duration_s
-    n_windows = max(1, int(math.ceil(duration * sens.rate_hz - 1e-9)))
-    if thesis:
-        lp = scenario.estimator.loop_period_s
-        sched_rng = np.random.default_rng(sched_ss)
-        t0 = sched_rng.uniform(0.0, lp, r)
-        ticks = loop_tick_times(scenario.estimator.schedule(), sched_rng, r, int(duration / lp) + 3, t0)
-        ticks = np.concatenate([ticks, np.full((r, 1), np.inf)], axis=1)  # sentinel: no more ticks
-        next_tick = np.zeros(r, dtype=np.int64)
-    t_cur = np.zeros(r)
-    arrival = np.full(r, np.nan)
-
-    rec = Recorder(log_path, scenario, ids)
-    try:
-        rec.header(scenario)
-        rec.write("/rover/truth", 0.0, time=np.zeros(r), x=state[:, 0], y=state[:, 1], heading=state[:, 2])
-
-        def advance(mask, t_to):
-            nonlocal t_cur
-            stage.advance(ob.command, np.where(mask, t_to - t_cur, 0.0))
-            t_cur = np.where(mask, t_to, t_cur)
-
-        def tick(mask, t_tick):
-            nonlocal ob, arrival
-            ob, out = onboard_tick(cfg, plan, ob, t_tick, mask)
-            arrival = np.where(np.isnan(arrival) & out.ran & out.done, t_tick, arrival)
-            rec.tick(t_tick, out)
-
-        def thesis_ticks(limit):
-            nonlocal next_tick
-            while True:
-                t_tick = ticks[ar, next_tick]
-                mask = t_tick < limit
-                if not mask.any():
-                    return
-                advance(mask, t_tick)
-                tick(mask, t_tick)
-                next_tick = next_tick + mask
-
-        everything = np.ones(r, dtype=bool)
-        flush_every = max(1, int(round(sens.rate_hz)))
-        for k in range(n_windows):
-            w0 = k * period
-            s = w0 + phase
-            rec.start_window(w0)
-            if thesis:
-                thesis_ticks(s)
-            advance(everything, s)
-            meas, fix = stage.sample()
-            state = stage.state
-            ob = onboard_receive(cfg, ob, s, fix.position, fix.covariance, fix.ok)
-            if rec.w is not None:
-                rec.write("/rover/truth", w0, time=_r6(s), x=_r6(state[:, 0]), y=_r6(state[:, 1]),
-                          heading=_r6(state[:, 2]))
-                fp, fc = _r6(fix.position), _r6(fix.covariance * 1e6)
-                rec.write("/rover/fix", w0, time=_r6(s), x=fp[:, 0], y=fp[:, 1], z=fp[:, 2], status=fix.status,
-                          cov_xx_mm2=fc[:, 0, 0], cov_xy_mm2=fc[:, 0, 1], cov_yy_mm2=fc[:, 1, 1])
-            if scenario.record_sensor:
-                rec.write("/rover/sensor", w0, time=s, sweep=meas.sweep)
-            if thesis:
-                thesis_ticks(w0 + period)
-            else:
-                tick(everything, s)
-            rec.end_window(w0)
-            stage.evolve(ob.command, period)
-            if (k + 1) % flush_every == 0:
-                rec.flush()
-        sim_time = n_windows * period
-    finally:
-        rec.close()
-    wall = _time.perf_counter() - wall0
-    log.info("%s: %d rovers, %.1f s simulated in %.2f s", scenario.name, r, sim_time, wall)
-    return SimResult(final_pose=stage.pose.copy(), arrival_time_s=arrival, sim_time_s=sim_time, wall_time_s=wall,
-                     real_time_factor=sim_time / wall if wall > 0 else math.inf,
-                     log_path=None if log_path is None else Path(log_path), windows=n_windows)
+    scenario's ``[vehicle]`` table). The scenario's ``[planner]``, if any, runs as in
+    :class:`Simulation` (a fault of it is in ``SimResult.planner_error``). Returns a
+    :class:`SimResult`; per-rover metrics come from the log
+    (:func:`roverbed.analysis.metrics.run_metrics`)."""
+    with Simulation(scenario, log_path, vehicle=vehicle) as sim:
+        while sim.step_window():
+            pass
+    res = sim.result()
+    log.info("%s: %d rovers, %.1f s simulated in %.2f s", scenario.name, len(scenario.rovers), res.sim_time_s,
+             res.wall_time_s)
+    return res

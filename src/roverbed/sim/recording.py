@@ -84,6 +84,11 @@ class Recorder:
         if self.w is not None:
             self.w.write(topic, t, rover=self.ids, **fields)
 
+    def event(self, topic, t: float, **fields) -> None:
+        """One message on a topic that is not per rover (``/planner/update``, ``/planner/error``)."""
+        if self.w is not None:
+            self.w.write(topic, t, **fields)
+
     def tick(self, tick_t: np.ndarray, out: OnboardOutput) -> None:
         if self.w is None:
             return

@@ -24,6 +24,10 @@ A scenario file (every field but ``[[rover]]`` has a default; units in the names
     start = [6.005, 0.927, 62.66]      # x, y (m), heading (degrees, counter-clockwise from +x)
     waypoints = [[7.33, 3.49], [6.0, 6.0]]
 
+    [planner]                   # optional: re-plans the fleet while it runs (roverbed.planning)
+    class = "planners.py:Chase" # or "mymodule:Chase"; a file relative to the scenario file
+    params = {gap_m = 0.5}      # keyword arguments of the class
+
 Every field is declared once, in :mod:`roverbed.schema.mission`: ``roverbed schema`` prints the
 reference with every default and bound (also docs/mission-schema.md). Errors raise
 :class:`roverbed._validate.InputError` naming the file and the field (``line.toml: controller.kv:
@@ -45,18 +49,21 @@ from .._validate import read_toml
 from ..control import Plan
 from ..igps.room import Room, resolve_room
 from ..onboard import OnboardConfig
+from ..plugins import make_object, resolve_spec
 from ..schema import convert
-from ..schema.mission import (ControllerSpec, EstimatorSpec, MissionSpec, OnboardSpec, RoverSpec, SensorSpec,
-                              VehicleSpec, onboard_config)
+from ..schema.mission import (ControllerSpec, EstimatorSpec, MissionSpec, OnboardSpec, PlannerSpec, RoverSpec,
+                              SensorSpec, VehicleSpec, onboard_config)
 
-__all__ = ["Scenario", "SensorSpec", "EstimatorSpec", "ControllerSpec", "VehicleSpec", "RoverSpec",
+__all__ = ["Scenario", "SensorSpec", "EstimatorSpec", "ControllerSpec", "VehicleSpec", "RoverSpec", "PlannerSpec",
            "scenario_from_dict", "load_scenario", "shipped_scenario_names", "SCENARIOS_DIR"]
 
 
 @dataclass(frozen=True)
 class Scenario:
     """A validated scenario. Build with :meth:`load` (a TOML file) or :func:`scenario_from_dict`.
-    ``rovers`` have their ids resolved; ``room`` is the room ``room_spec`` names."""
+    ``rovers`` have their ids resolved; ``room`` is the room ``room_spec`` names; ``planner`` the
+    ``[planner]`` table, its file (if it names one) made absolute; ``source`` the file's name, for
+    errors."""
 
     name: str
     rovers: tuple[RoverSpec, ...]
@@ -71,6 +78,8 @@ class Scenario:
     controller: ControllerSpec
     vehicle: VehicleSpec
     text: str = ""
+    planner: PlannerSpec | None = None
+    source: str = field(default="scenario", compare=False)
 
     @classmethod
     def load(cls, path: str | Path) -> Scenario:
@@ -101,17 +110,37 @@ class Scenario:
         """The same scenario with another seed."""
         return replace(self, seed=int(seed))
 
+    def with_planner(self, spec: str | None) -> Scenario:
+        """The same scenario with the planner ``spec`` ("module:Class" or "file.py:Class", a file
+        relative to the working directory; no parameters) instead of its own (None: none)."""
+        if spec is None:
+            return replace(self, planner=None)
+        return replace(self, planner=PlannerSpec(cls=resolve_spec(spec, Path.cwd())))
+
+    def make_planner(self):
+        """A new instance of the scenario's planner (:class:`roverbed.planning.Planner`), or None;
+        InputError naming the file and ``planner.class`` if it cannot be made."""
+        if self.planner is None:
+            return None
+        from ..planning import Planner
+
+        return make_object(self.planner.cls, self.planner.params, where=f"{self.source}: planner.class",
+                           expect=Planner)
+
 
 def scenario_from_dict(data: dict[str, Any], source: str = "scenario", base: Path | None = None) -> Scenario:
     """A :class:`Scenario` from parsed TOML; ``source`` names the file in errors, ``base`` resolves
-    a relative room path."""
+    a relative room path and a relative planner file."""
     spec = convert(data, MissionSpec, source)
     rovers = tuple(msgspec.structs.replace(r, id=i + 1) if r.id is None else r for i, r in enumerate(spec.rover))
+    planner = spec.planner
+    if planner is not None:
+        planner = msgspec.structs.replace(planner, cls=resolve_spec(planner.cls, base))
     return Scenario(name=spec.name if spec.name is not None else Path(source).stem, rovers=rovers,
                     description=spec.description, duration_s=spec.duration_s, seed=spec.seed, room_spec=spec.room,
                     room=resolve_room(spec.room, base, f"{source}: room"), record_sensor=spec.record_sensor,
                     sensor=spec.sensor, estimator=spec.estimator, controller=spec.controller, vehicle=spec.vehicle,
-                    text=tomli_w.dumps(data))
+                    text=tomli_w.dumps(data), planner=planner, source=source)
 
 
 SCENARIOS_DIR = Path(str(resources.files("roverbed.data.scenarios")))
