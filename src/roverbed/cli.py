@@ -241,12 +241,14 @@ def _add_run(sub) -> None:
                    help="write DIR/run.mcap, DIR/metrics.json and PNG figures")
     p.add_argument("--seed", type=int, default=None, help="override the scenario's seed")
     p.add_argument("--duration", type=float, default=None, help="override the scenario's duration, s")
+    p.add_argument("--planner", metavar="MODULE:CLASS", default=None,
+                   help="run this planner (module:Class or file.py:Class) instead of the scenario's [planner]")
     p.set_defaults(func=_cmd_run)
 
 
 def _cmd_run(a) -> int:
     from .experiments import run
-    return run.run_scenario(a.scenario, out=a.out, seed=a.seed, duration=a.duration)
+    return run.run_scenario(a.scenario, out=a.out, seed=a.seed, duration=a.duration, planner=a.planner)
 
 
 # ---------------------------------------------------------------------------------------------

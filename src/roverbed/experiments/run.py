@@ -5,7 +5,10 @@ Writes ``DIR/run.mcap`` (the run log), ``DIR/metrics.json`` (``{"scenario", "see
 "duration_s", "rovers_count", "settling_band_m", "rovers": {id: {metric: value}}, "fleet": {...}}``,
 the same for the same seed) and the
 figures ``DIR/track.png`` and ``DIR/velocity.png``. Without ``--out`` the log goes to a temporary
-directory and only the summary is printed.
+directory and only the summary is printed. ``--planner module:Class`` runs that planner instead of
+the scenario's ``[planner]``; a planner's fault (it raised, or answered what is not a list of valid
+plan updates) stops the rovers, is recorded, and after the log and metrics are written (with
+``"planner_error"``) the command exits 1 with one line naming the planner and its fault.
 """
 
 from __future__ import annotations
@@ -18,22 +21,32 @@ from pathlib import Path
 from .._output import Output, format_table
 from .._validate import InputError
 from ..analysis.metrics import run_metrics
+from ..planning import Planner
+from ..plugins import make_object
 from ..runlog import read_log
 from ..sim import Scenario, simulate
 
-__all__ = ["run_scenario", "run_and_measure", "METRIC_COLUMNS"]
+__all__ = ["run_scenario", "run_and_measure", "measure_log", "METRIC_COLUMNS"]
 
 METRIC_COLUMNS = ("settling_time_s", "overshoot_m", "crosstrack_rms_m", "crosstrack_max_m", "closure_error_m",
                   "mean_speed_mps", "arrival_time_s")
+
+
+def measure_log(scenario: Scenario, log_path: Path, planner_error: str | None = None) -> dict:
+    """The metrics of the run of ``scenario`` recorded in ``log_path`` (metrics.json's content):
+    what ran, the metrics from the log, and ``planner_error`` when the planner failed."""
+    m = {"scenario": scenario.name, "seed": scenario.seed, "mode": scenario.estimator.mode,
+         "duration_s": scenario.duration_s, "rovers_count": len(scenario.rovers), **run_metrics(read_log(log_path))}
+    if planner_error is not None:
+        m["planner_error"] = planner_error
+    return m
 
 
 def run_and_measure(scenario: Scenario, log_path: Path) -> tuple[dict, float]:
     """Simulate ``scenario`` into ``log_path``; return the metrics computed from that log (with what
     ran) and the run's real-time factor (kept apart: a seed reproduces the metrics, not the wall clock)."""
     res = simulate(scenario, log_path)
-    m = run_metrics(read_log(log_path))
-    return {"scenario": scenario.name, "seed": scenario.seed, "mode": scenario.estimator.mode,
-            "duration_s": scenario.duration_s, "rovers_count": len(scenario.rovers), **m}, res.real_time_factor
+    return measure_log(scenario, log_path, res.planner_error), res.real_time_factor
 
 
 def _summary(m: dict) -> str:
@@ -46,10 +59,14 @@ def _summary(m: dict) -> str:
 
 
 def run_scenario(path: str, *, out: str | None = None, seed: int | None = None, duration: float | None = None,
-                 stream=None) -> int:
-    """The ``run`` command: load, simulate, record, measure, print; returns the exit code."""
+                 planner: str | None = None, stream=None) -> int:
+    """The ``run`` command: load, simulate, record, measure, print; returns the exit code (1: the
+    planner failed)."""
     stream = stream or sys.stdout
     sc = Scenario.load(path)
+    if planner is not None:
+        sc = sc.with_planner(planner)
+        make_object(sc.planner.cls, where="--planner", expect=Planner)   # refused before anything runs
     if seed is not None:
         if seed < 0:
             raise InputError(f"--seed must be non-negative, got {seed}")
@@ -72,6 +89,9 @@ def run_scenario(path: str, *, out: str | None = None, seed: int | None = None, 
             output.save_figure(track_figure(log), "track")
             output.save_figure(velocity_figure(log), "velocity")
             print(f"wrote {log_path}, {output.path('metrics.json')} and {len(output.figures)} figures", file=stream)
+    if m.get("planner_error") is not None:
+        print(f"roverbed run: {' '.join(m['planner_error'].split())}", file=sys.stderr)
+        return 1
     return 0
 
 

@@ -365,7 +365,7 @@ class Simulation:
     def _planner_failed(self, what: str) -> None:
         """Record the planner's fault and stop every rover where it is."""
         self.planner_error = f"planner {self.planner_name}: {what}"
-        log.warning("%s: %s; every rover stopped", self.scenario.name, self.planner_error)
+        log.info("%s: %s; every rover stopped", self.scenario.name, self.planner_error)
         self.rec.event(PLANNER_ERROR, self.t, error=self.planner_error)
         self._hold_until = np.full(self._hold_until.shape, np.inf)
         self._holding = True
