@@ -23,6 +23,11 @@ its samples are not part of the leg statistics):
 * ``mean_speed_mps``: distance travelled until arrival (or the end) over the time it took;
 * ``arrival_time_s``: first command with the plan done (NaN: never).
 
+Re-plans (``/planner/update``): from an update on, a rover's legs are those of its new plan, the
+first from where its track was at the update (its last sample at or before it); its arrival is
+the first command with the newest plan done, its closure error and the rendezvous point are that
+plan's final waypoint. Legs of different plans are different legs (each settles on its own).
+
 Between rovers (two or more): ``miss_distance_m``, at the meeting time (the last arrival, or the
 end of the run if a rover never arrives) the largest distance between a rover and the point it
 was sent to (its final waypoint) — how far the party missed its rendezvous; ``arrival_spread_s``,
@@ -37,7 +42,7 @@ import numpy as np
 
 from .._validate import InputError
 from ..runlog import RunLog
-from ..runlog.schema import COMMAND, PLAN, TRUTH
+from ..runlog.schema import COMMAND, PLAN, PLANNER_UPDATE, TRUTH
 
 __all__ = ["Track", "extract_track", "rover_metrics", "fleet_metrics", "run_metrics", "DEFAULT_BAND_M"]
 
@@ -49,8 +54,9 @@ DEFAULT_BAND_M = 0.01
 class Track:
     """A run's track as the metrics see it: ``time`` (K, R) s (NaN: no sample), ``position``
     (K, R, 2), ``leg`` (K, R) int index of the leg in force, ``moving`` (K, R) bool (before arrival),
-    ``cross_track`` (K, R) m, ``arrival_time_s`` (R,), ``waypoints`` (R, W, 2), ``count`` (R,),
-    ``start`` (R, 2), ``ids`` (R,)."""
+    ``cross_track`` (K, R) m, ``arrival_time_s`` (R,), ``waypoints`` (R, W, 2), ``count`` (R,) the
+    newest plan's, ``start`` (R, 2), ``ids`` (R,); ``revision`` (K, R) int the plan in force (0 the
+    dispatched one, j after the j-th re-plan; None: the run was never re-planned)."""
 
     time: np.ndarray
     position: np.ndarray
@@ -62,6 +68,7 @@ class Track:
     count: np.ndarray
     start: np.ndarray
     ids: np.ndarray
+    revision: np.ndarray | None = None
 
 
 def _ffill_index(valid: np.ndarray) -> np.ndarray:
@@ -108,6 +115,12 @@ def extract_track(log: RunLog, *, source: str = TRUTH.name) -> Track:
     time = tr["time"]
     pos = np.stack([tr["x"], tr["y"]], axis=-1)
     r = ids.size
+    updates = log.messages.get(PLANNER_UPDATE.name, [])
+    if updates:
+        return _replanned_track(log, ids, wp, count, start, time, pos, updates)
+    time = tr["time"]
+    pos = np.stack([tr["x"], tr["y"]], axis=-1)
+    r = ids.size
     if COMMAND.name in log.messages:
         cm = log.table(COMMAND, ["time", "target", "done"])
         row = _latest_at(cm["time"], time)
@@ -134,6 +147,65 @@ def extract_track(log: RunLog, *, source: str = TRUTH.name) -> Track:
     return Track(time, pos, leg, moving, np.where(ok, d, np.nan), arrival, wp, count, start, ids)
 
 
+def _replanned_track(log: RunLog, ids, wp, count, start, time, pos, updates) -> Track:
+    """:func:`extract_track` of a run with re-plans (module doc)."""
+    r = ids.size
+    col = {int(i): j for j, i in enumerate(ids)}
+    plans = [[(-np.inf, wp[j, :count[j]])] for j in range(r)]
+    for u in updates:   # a handful of messages
+        j = col.get(int(u["rover"]))
+        if j is not None:
+            plans[j].append((float(u["t"]), np.asarray(u["waypoints"], dtype=float).reshape(-1, 2)))
+    n_rev = max(len(p) for p in plans)
+    n_wp = max(len(w) for p in plans for _, w in p)
+    rev_t = np.full((r, n_rev), np.inf)
+    rev_wp = np.zeros((r, n_rev, n_wp, 2))
+    rev_count = np.ones((r, n_rev), dtype=np.int64)
+    for j, p in enumerate(plans):
+        for q, (t_u, w) in enumerate(p):
+            rev_t[j, q], rev_wp[j, q, :len(w)], rev_wp[j, q, len(w):], rev_count[j, q] = t_u, w, w[-1], len(w)
+        rev_wp[j, len(p):], rev_count[j, len(p):] = rev_wp[j, len(p) - 1], rev_count[j, len(p) - 1]
+    # the first leg of a new plan starts where the track was at the update
+    origin0 = np.broadcast_to(start[:, None, :], (r, n_rev, 2)).copy()
+    if n_rev > 1:
+        at = _latest_at(time, np.where(np.isfinite(rev_t[:, 1:]), rev_t[:, 1:], np.nan).T)   # (n_rev−1, R)
+        p_at = np.take_along_axis(pos, np.maximum(at, 0)[..., None], axis=0)
+        origin0[:, 1:] = np.where((at >= 0)[..., None], p_at, start[None]).transpose(1, 0, 2)
+    n_last = np.array([len(p) for p in plans]) - 1
+    t_last = rev_t[np.arange(r), n_last]
+    cm = log.table(COMMAND, ["time", "target", "done"]) if COMMAND.name in log.messages else None
+    if cm is not None:
+        row = _latest_at(cm["time"], time)
+        target = np.take_along_axis(cm["target"], np.maximum(row, 0), axis=0)
+        target = np.where(row >= 0, target, 0.0)
+        t_cmd = np.take_along_axis(cm["time"], np.maximum(row, 0), axis=0)
+        t_cmd = np.where(row >= 0, t_cmd, -np.inf)
+        # the plan a sample's command was driving: updates at or before that command
+        rev = (rev_t[None, :, 1:] <= t_cmd[..., None]).sum(axis=-1)
+        cdone = (np.nan_to_num(cm["done"], nan=0.0) > 0.5) & (cm["time"] >= t_last[None, :])
+        first = np.where(cdone.any(axis=0), np.argmax(cdone, axis=0), -1)
+        arrival = np.where(first >= 0, cm["time"][np.maximum(first, 0), np.arange(r)], np.nan)
+    else:
+        target = np.zeros(time.shape)
+        rev = (rev_t[None, :, 1:] <= np.nan_to_num(time, nan=-np.inf)[..., None]).sum(axis=-1)
+        arrival = np.full(r, np.nan)
+    cols = np.broadcast_to(np.arange(r), rev.shape)
+    cnt = rev_count[cols, rev]
+    leg = np.clip(np.nan_to_num(target, nan=0.0).astype(np.int64), 0, np.maximum(cnt - 1, 0))
+    end = rev_wp[cols, rev, leg]
+    origin = np.where((leg == 0)[..., None], origin0[cols, rev], rev_wp[cols, rev, np.maximum(leg - 1, 0)])
+    u = end - origin
+    n = np.hypot(u[..., 0], u[..., 1])
+    u = np.divide(u, n[..., None], out=np.zeros_like(u), where=n[..., None] > 1e-12)
+    rel = pos - origin
+    d = u[..., 0] * rel[..., 1] - u[..., 1] * rel[..., 0]
+    ok = np.isfinite(time) & np.isfinite(pos).all(axis=-1)
+    moving = ok & ~(time >= np.where(np.isfinite(arrival), arrival, np.inf)[None, :])
+    final_wp = rev_wp[np.arange(r), n_last]
+    return Track(time, pos, leg, moving, np.where(ok, d, np.nan), arrival, final_wp, rev_count[np.arange(r), n_last],
+                 start, ids, revision=rev)
+
+
 def rover_metrics(track: Track, *, band_m: float = DEFAULT_BAND_M) -> dict[str, np.ndarray]:
     """Per-rover metrics (module doc), each an array (R,)."""
     if not (np.isfinite(band_m) and band_m > 0):
@@ -142,10 +214,16 @@ def rover_metrics(track: Track, *, band_m: float = DEFAULT_BAND_M) -> dict[str, 
     m = track.moving
     d = np.where(m, track.cross_track, 0.0)
     ad = np.abs(d)
-    n_legs = int(track.count.max())
+    if track.revision is None:
+        n_legs = int(track.count.max())
+        leg_id = track.leg
+    else:   # the legs of each plan revision are legs of their own
+        per = int(track.leg.max()) + 1
+        n_legs = (int(track.revision.max()) + 1) * per
+        leg_id = track.revision * per + track.leg
     nan = np.full((r, n_legs), np.nan)
     col = np.broadcast_to(np.arange(r), (k, r))[m]
-    lg = track.leg[m]
+    lg = leg_id[m]
     tm = track.time[m]
     leg_start = np.full((r, n_legs), np.inf)
     np.minimum.at(leg_start, (col, lg), tm)

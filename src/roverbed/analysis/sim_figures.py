@@ -18,7 +18,8 @@ def _title(log: RunLog) -> str:
 
 def track_figure(log: RunLog) -> Figure:
     """x–y paths of every rover: estimated positions (dots, as the thesis plots them), the true
-    path (line), the waypoints (circles) and the starts (triangles)."""
+    path (line), the waypoints (circles), the waypoints of re-plans (``/planner/update``, squares)
+    and the starts (triangles)."""
     fig = Figure(figsize=(6.4, 5.6))
     ax = fig.subplots()
     plan = log.messages["/rover/plan"][0]
@@ -27,6 +28,9 @@ def track_figure(log: RunLog) -> Figure:
     wp = np.asarray(plan["waypoints"], dtype=float)
     count = np.asarray(plan["count"], dtype=int)
     colors = ["tab:blue", "tab:green", "tab:red", "tab:purple", "tab:orange"]
+    replans: dict[int, list] = {}
+    for u in log.messages.get("/planner/update", []):
+        replans.setdefault(u["rover"], []).append(u)
     show = min(len(plan["rover"]), 20)
     for i in range(show):  # a view of at most 20 rovers, not a computation
         c = colors[i % len(colors)]
@@ -36,13 +40,16 @@ def track_figure(log: RunLog) -> Figure:
             ok = np.isfinite(est["x"][:, i])
             ax.plot(est["x"][ok, i], est["y"][ok, i], ".", ms=2.5, color=c, label=f"rover {rid} estimate")
         ax.plot(wp[i, :count[i], 0], wp[i, :count[i], 1], "o", ms=9, mfc="none", mec=c)
+        for u in replans.get(rid, ()):
+            w = np.asarray(u["waypoints"], dtype=float).reshape(-1, 2)
+            ax.plot(w[:, 0], w[:, 1], "s", ms=8, mfc="none", mec=c)
         ax.plot([plan["start_x"][i]], [plan["start_y"][i]], "^", ms=8, color=c)
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=7, loc="best")
-    ax.set_title(f"{_title(log)}: paths (waypoints ○, starts ▲)")
+    ax.set_title(f"{_title(log)}: paths (waypoints ○{', re-planned □' if replans else ''}, starts ▲)")
     return fig
 
 
