@@ -23,6 +23,11 @@ its samples are not part of the leg statistics):
 * ``mean_speed_mps``: distance travelled until arrival (or the end) over the time it took;
 * ``arrival_time_s``: first command with the plan done (NaN: never).
 
+Re-planned rovers (``/planner/update``: a planner's or an operator's new plan at a time): each
+revision's legs count on from the previous ones, its first leg from where the rover was at the
+re-plan; the final waypoint is the newest plan's last, the arrival the first done command after
+the newest re-plan.
+
 Between rovers (two or more): ``miss_distance_m``, at the meeting time (the last arrival, or the
 end of the run if a rover never arrives) the largest distance between a rover and the point it
 was sent to (its final waypoint) — how far the party missed its rendezvous; ``arrival_spread_s``,
@@ -38,6 +43,8 @@ import numpy as np
 from .._validate import InputError
 from ..runlog import RunLog
 from ..runlog.schema import COMMAND, PLAN, TRUTH
+
+PLANNER_UPDATE = "/planner/update"
 
 __all__ = ["Track", "extract_track", "rover_metrics", "fleet_metrics", "run_metrics", "DEFAULT_BAND_M"]
 
@@ -91,6 +98,56 @@ def _latest_at(times: np.ndarray, query: np.ndarray) -> np.ndarray:
                     row, -1)
 
 
+def _plan_updates(log: RunLog, ids: np.ndarray) -> dict[int, list[tuple[float, np.ndarray]]]:
+    """The re-plans of ``/planner/update``: per rover column, (time s, waypoints (N, 2)) in time order."""
+    col = {int(i): j for j, i in enumerate(ids)}
+    out: dict[int, list] = {}
+    for m in log.messages.get(PLANNER_UPDATE, []):
+        j = col.get(int(m["rover"]))
+        wp = np.asarray(m["waypoints"], dtype=float).reshape(-1, 2)
+        if j is not None and wp.shape[0] >= 1:
+            out.setdefault(j, []).append((float(m["t"]), wp))
+    for lst in out.values():
+        lst.sort(key=lambda x: x[0])
+    return out
+
+
+def _replanned_legs(updates, time, pos, target, leg, origin, end, wp, count, arrival, cm):
+    """Legs, final plans and arrivals of re-planned rovers: each revision's legs follow the last
+    ones (leg numbers go on counting), its first leg from where the rover was at the re-plan (the
+    track's latest sample then), its arrival the first done command after its last re-plan."""
+    k, r = time.shape
+    plans = [[(-np.inf, wp[j, :count[j]])] for j in range(r)]
+    for j, lst in updates.items():
+        plans[j].extend(lst)
+    w = max(p[-1][1].shape[0] for p in plans)
+    final = np.zeros((r, w, 2))
+    final_count = np.zeros(r, dtype=np.int64)
+    leg, origin, end, arrival = leg.copy(), origin.copy(), end.copy(), arrival.copy()
+    for j, revs in enumerate(plans):
+        last_wp = revs[-1][1]
+        final[j, :len(last_wp)] = last_wp
+        final[j, len(last_wp):] = last_wp[-1]
+        final_count[j] = len(last_wp)
+        if len(revs) == 1:
+            continue
+        offset = int(count[j])
+        for (t_from, rwp), nxt in zip(revs[1:], revs[2:] + [(np.inf, None)]):
+            rows = (time[:, j] >= t_from) & (time[:, j] < nxt[0])
+            before = np.flatnonzero(np.isfinite(time[:, j]) & (time[:, j] <= t_from))
+            here = pos[before[-1], j] if before.size else rwp[0]
+            tg = np.clip(target[rows, j].astype(np.int64), 0, len(rwp) - 1)
+            leg[rows, j] = offset + tg
+            end[rows, j] = rwp[tg]
+            origin[rows, j] = np.where((tg == 0)[:, None], here, rwp[np.maximum(tg - 1, 0)])
+            offset += len(rwp)
+        if cm is not None:
+            t_last = revs[-1][0]
+            done = (np.nan_to_num(cm["done"][:, j], nan=0.0) > 0.5) & (cm["time"][:, j] >= t_last)
+            arrival[j] = cm["time"][np.argmax(done), j] if done.any() else np.nan
+    return leg, origin, end, final, final_count, arrival
+
+
 def extract_track(log: RunLog, *, source: str = TRUTH.name) -> Track:
     """The :class:`Track` of every rover in ``log`` (see the module doc)."""
     if not isinstance(log, RunLog):
@@ -124,6 +181,12 @@ def extract_track(log: RunLog, *, source: str = TRUTH.name) -> Track:
     cols = np.broadcast_to(np.arange(r), leg.shape)
     end = wp[cols, leg]
     origin = np.where((leg == 0)[..., None], start[None, :, :], wp[cols, np.maximum(leg - 1, 0)])
+    updates = _plan_updates(log, ids)
+    if updates:
+        target = np.where(np.isfinite(target), target, 0.0)
+        leg, origin, end, wp, count, arrival = _replanned_legs(updates, time, pos, target, leg, origin, end, wp,
+                                                               count, arrival, cm if COMMAND.name in log.messages
+                                                               else None)
     u = end - origin
     n = np.hypot(u[..., 0], u[..., 1])
     u = np.divide(u, n[..., None], out=np.zeros_like(u), where=n[..., None] > 1e-12)
@@ -142,7 +205,7 @@ def rover_metrics(track: Track, *, band_m: float = DEFAULT_BAND_M) -> dict[str, 
     m = track.moving
     d = np.where(m, track.cross_track, 0.0)
     ad = np.abs(d)
-    n_legs = int(track.count.max())
+    n_legs = max(int(track.count.max()), int(track.leg.max(initial=0)) + 1)
     nan = np.full((r, n_legs), np.nan)
     col = np.broadcast_to(np.arange(r), (k, r))[m]
     lg = track.leg[m]
