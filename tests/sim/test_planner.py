@@ -59,7 +59,10 @@ def test_observe_reports_the_logged_estimate_of_the_last_tick(tmp_path, mode):
     record of the same outputs)."""
     sc = _line(mode, duration=3.0)
     with Simulation(sc, tmp_path / "r.mcap") as sim:
-        assert np.isnan(sim.observe().time).all()          # no estimate before the first fix
+        first = sim.observe()                              # no estimate before the first fix:
+        assert np.isnan(first.time).all()                  # the start poses, as placed
+        np.testing.assert_array_equal(first.position, [[4.0, 3.0], [4.0, 6.0]])
+        np.testing.assert_array_equal(first.heading, [0.0, 0.0])
         sim.advance_to(3.0)
         view = sim.observe()
     est = read_log(tmp_path / "r.mcap").table("/rover/estimate", ["time", "x", "y", "vx", "vy", "heading"])

@@ -122,7 +122,7 @@ class Simulation:
         drawn = np.random.default_rng(phase_ss).uniform(0.0, self.period, r)
         given = np.array([np.nan if ro.sensor_phase_s is None else ro.sensor_phase_s for ro in scenario.rovers])
         self._phase = np.where(np.isnan(given), drawn, given)
-        start = scenario.start_poses()
+        start = self._start = scenario.start_poses()
         veh = scenario.vehicle.vehicle() if vehicle is None else vehicle
         self.stage = Stage(scenario.room, sens.receiver_config(), veh, start, height_m=sens.height_m,
                            receiver_rng=np.random.default_rng(rx_ss), vehicle_rng=np.random.default_rng(veh_ss))
@@ -281,8 +281,9 @@ class Simulation:
 
     def observe(self) -> FleetView:
         """The fleet as the rovers would report it now (:class:`roverbed.planning.FleetView`):
-        each rover's estimate at its last control tick (its time stamp; NaN before its first
-        estimate), its mode, waypoint progress and current plan. Arrays are copies."""
+        each rover's estimate at its last control tick and its time stamp — before its first
+        estimate (at the start) its start pose, standing, time NaN — its mode, waypoint progress
+        and current plan. Arrays are copies."""
         ob = self.ob
         if ob.loop is not None:
             x, when = ob.loop.x_hat, ob.loop.t_last
@@ -292,10 +293,10 @@ class Simulation:
             pos = tr.x[:, 0:2] + (when - tr.t)[:, None] * tr.x[:, 2:4]
             vel = tr.x[:, 2:4]
         ok = np.isfinite(pos).all(axis=1) & np.isfinite(vel).all(axis=1) & np.isfinite(when)
-        plan = self.plan
+        plan, start = self.plan, self._start
         return FleetView(t=self.t, rovers=self.ids.copy(), time=np.where(ok, when, np.nan),
-                         position=np.where(ok[:, None], pos, np.nan), velocity=np.where(ok[:, None], vel, np.nan),
-                         heading=np.where(ok, ob.heading, np.nan), mode=self.modes(),
+                         position=np.where(ok[:, None], pos, start[:, 0:2]), velocity=np.where(ok[:, None], vel, 0.0),
+                         heading=np.where(ok, ob.heading, start[:, 2]), mode=self.modes(),
                          target=ob.plan_state.target.copy(), n_waypoints=plan.count.copy(),
                          plan_revision=self.revision.copy(),
                          waypoints=tuple(plan.waypoints[i, :n].copy() for i, n in enumerate(plan.count.tolist())))
