@@ -111,3 +111,5 @@ def test_send_refuses_a_bad_set_point_in_one_line():
             tb.send(1, (np.nan, 1.0))
     with pytest.raises(InputError, match="Testbed: planner"):
         roverbed.Testbed(_mission(duration_s=2.0), "sim", planner=42)
+    with pytest.raises(InputError, match="no options besides out and planner, got lead_s"):
+        roverbed.Testbed(_mission(duration_s=2.0), "sim", lead_s=1.0)

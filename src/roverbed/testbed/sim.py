@@ -30,7 +30,10 @@ class SimBackend:
     "file.py:Class"), run instead of the mission's. ``planner_error`` says what the planner did
     wrong (None: nothing); the metrics then carry it too."""
 
-    def __init__(self, scenario: Scenario, *, out: str | Path | None = None, planner=None):
+    def __init__(self, scenario: Scenario, *, out: str | Path | None = None, planner=None, **options):
+        if options:
+            raise InputError(f"Testbed: the sim backend takes no options besides out and planner, got "
+                             f"{', '.join(sorted(options))}")
         if isinstance(planner, str):
             planner = make_object(planner, where="Testbed: planner", expect=Planner)
         elif planner is not None and not isinstance(planner, Planner):
