@@ -164,8 +164,15 @@ def test_replanned_rover_reaches_its_new_waypoint_at_the_closed_form_time(tmp_pa
     assert m["crosstrack_max_m"] < 0.1
 
 
-def test_replan_refuses_an_invalid_update():
+def test_replan_refuses_an_invalid_update_and_the_view_shows_a_valid_one():
     with Simulation(_line(duration=1.0)) as sim:
+        before = sim.observe()
+        sim.replan(PlanUpdate(2, [(5.0, 6.0), (5.0, 8.0), (6.0, 8.0)], speed=0.2))
+        view = sim.observe()
+        assert list(view.plan_revision) == [0, 1] and list(view.n_waypoints) == [1, 3]
+        np.testing.assert_array_equal(view.waypoints[1], [[5.0, 6.0], [5.0, 8.0], [6.0, 8.0]])
+        np.testing.assert_array_equal(before.waypoints[1], [[7.0, 6.0]])     # an old view is kept
+        assert view.waypoints[0] is before.waypoints[0] and not view.waypoints[0].flags.writeable
         with pytest.raises(PlannerError, match="no rover 7"):
             sim.replan(PlanUpdate(7, np.array([[1.0, 1.0]])))
         with pytest.raises(PlannerError, match="speed"):

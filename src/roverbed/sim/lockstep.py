@@ -147,6 +147,7 @@ class Simulation:
         self._hold_until = np.full(r, -np.inf)  # a rover waits for its plan's start time (inf: stopped)
         self._holding = False
         self.planner_error: str | None = None
+        self._views: list | None = None     # observe()'s plans, kept until a rover is re-planned
         self._everything = np.ones(r, dtype=bool)
         self._flush_every = max(1, int(round(sens.rate_hz)))
         self.k = 0
@@ -274,16 +275,16 @@ class Simulation:
         """Each rover's mode (:data:`roverbed.schema.messages.MODES`): "armed" while it waits for
         its plan's start time, "running", "finished" once its plan is done, "stopped" after a
         planner's fault."""
-        t = self.t
-        done = self.ob.plan_state.done
-        return tuple("stopped" if h == math.inf else "armed" if h > t else "finished" if d else "running"
-                     for h, d in zip(self._hold_until.tolist(), done.tolist()))
+        h = self._hold_until
+        mode = np.where(h == np.inf, "stopped", np.where(h > self.t, "armed",
+                                                          np.where(self.ob.plan_state.done, "finished", "running")))
+        return tuple(mode.tolist())
 
     def observe(self) -> FleetView:
         """The fleet as the rovers would report it now (:class:`roverbed.planning.FleetView`):
         each rover's estimate at its last control tick and its time stamp — before its first
         estimate (at the start) its start pose, standing, time NaN — its mode, waypoint progress
-        and current plan. Arrays are copies."""
+        and current plan. Arrays are copies (the plans read-only)."""
         ob = self.ob
         if ob.loop is not None:
             x, when = ob.loop.x_hat, ob.loop.t_last
@@ -298,8 +299,20 @@ class Simulation:
                          position=np.where(ok[:, None], pos, start[:, 0:2]), velocity=np.where(ok[:, None], vel, 0.0),
                          heading=np.where(ok, ob.heading, start[:, 2]), mode=self.modes(),
                          target=ob.plan_state.target.copy(), n_waypoints=plan.count.copy(),
-                         plan_revision=self.revision.copy(),
-                         waypoints=tuple(plan.waypoints[i, :n].copy() for i, n in enumerate(plan.count.tolist())))
+                         plan_revision=self.revision.copy(), waypoints=self._waypoint_views())
+
+    def _waypoint_views(self) -> tuple[np.ndarray, ...]:
+        """Each rover's plan as a read-only (N, 2) copy, made again only for re-planned rovers."""
+        if self._views is None:
+            self._views = [None] * len(self.ids)
+            self._stale = np.ones(len(self.ids), dtype=bool)
+        plan = self.plan
+        for i in np.flatnonzero(self._stale).tolist():   # every rover once, then the re-planned ones
+            a = plan.waypoints[i, :plan.count[i]].copy()
+            a.flags.writeable = False
+            self._views[i] = a
+        self._stale[:] = False
+        return tuple(self._views)
 
     def replan(self, update: PlanUpdate) -> None:
         """Give a rover a new plan now (:class:`roverbed.planning.PlanUpdate`, checked by
@@ -333,6 +346,8 @@ class Simulation:
             rows[i] = True
             hold[i] = u.start_time_s if u.start_time_s is not None and u.start_time_s > t else -np.inf
         self.plan = Plan(wp, count, speed)
+        if self._views is not None:
+            self._stale |= rows
         ob = onboard_replan(self.cfg, self.ob, self.plan, rows)
         held = rows & (hold > t)
         if held.any():
