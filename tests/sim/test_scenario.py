@@ -18,7 +18,7 @@ def _with(**over):
     return d
 
 
-def test_every_shipped_scenario_loads_and_pairs():
+def test_every_shipped_scenario_loads_and_each_thesis_experiment_comes_in_both_configurations():
     assert len(SCENARIOS) >= 14
     names = {p.stem for p in SCENARIOS}
     for p in SCENARIOS:
@@ -26,7 +26,8 @@ def test_every_shipped_scenario_loads_and_pairs():
         assert sc.name == p.stem
         assert sc.text == p.read_text(encoding="utf-8")
         kind = p.stem.rsplit("_", 1)[1]
-        assert kind in ("thesis", "roverbed")
+        if kind not in ("thesis", "roverbed"):  # beyond the thesis: no thesis configuration to pair with
+            continue
         other = p.stem.rsplit("_", 1)[0] + ("_roverbed" if kind == "thesis" else "_thesis")
         assert other in names
         assert sc.estimator.mode == ("thesis" if kind == "thesis" else "timestamped")

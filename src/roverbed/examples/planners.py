@@ -125,11 +125,20 @@ class LeaderFollower:
         self.min_speed_mps = _positive("min_speed_mps", min_speed_mps)
         self.max_speed_mps = _positive("max_speed_mps", max_speed_mps)
         self.period_s = _positive("period_s", period_s)
+        self._heading: float | None = None
+
+    def _leader_heading(self, view: FleetView, i: int) -> float:
+        # a heading from the velocity is noise once the leader stands: keep the last one seen moving
+        if view.mode[i] == "running" and np.hypot(*view.velocity[i]) > 0.5 * self.speed_mps \
+                or self._heading is None:
+            self._heading = float(view.heading[i])
+        return self._heading
 
     def slots(self, view: FleetView) -> dict[int, np.ndarray]:
         """Each follower's slot now (2,), m, from the leader's estimate."""
         i = view.index(self.leader)
-        c, s = math.cos(view.heading[i]), math.sin(view.heading[i])
+        h = self._leader_heading(view, i)
+        c, s = math.cos(h), math.sin(h)
         rot = np.array([[c, -s], [s, c]])
         return {f: view.position[i] + rot @ off for f, off in self.offsets.items()}
 
@@ -137,10 +146,11 @@ class LeaderFollower:
         i = view.index(self.leader)
         if view.mode[i] not in ("running", "finished") or not np.isfinite(view.position[i]).all():
             return []
-        heading = np.array([math.cos(view.heading[i]), math.sin(view.heading[i])])
+        slots = self.slots(view)
+        heading = np.array([math.cos(self._heading), math.sin(self._heading)])
         leader_v = float(np.hypot(*view.velocity[i])) if view.mode[i] == "running" else 0.0
         out = []
-        for f, slot in self.slots(view).items():
+        for f, slot in slots.items():
             j = view.index(f)
             if view.mode[j] not in _DRIVING + ("finished",) or not np.isfinite(view.position[j]).all():
                 continue
