@@ -1,5 +1,7 @@
 """Rows of a batch: state dataclasses whose array fields have the rovers on their leading axis
-(nested dataclasses likewise; other fields are shared by the batch and kept as they are)."""
+(nested dataclasses likewise; other fields are shared by the batch and kept as they are). A
+state may also be an array itself (rovers on its leading axis) or None (no state: stays None),
+as a controller's own state is (:class:`roverbed.control.Controller`)."""
 
 from __future__ import annotations
 
@@ -12,9 +14,11 @@ __all__ = ["map_arrays", "take_rows", "where_rows", "put_rows"]
 
 def map_arrays(fn, obj, *others):
     """``obj`` with every array field ``v`` replaced by ``fn(v, *the same field of others)``,
-    through nested dataclasses; None stays None."""
+    through nested dataclasses; None stays None; an array ``obj`` is ``fn(obj, *others)``."""
     if obj is None:
         return None
+    if isinstance(obj, np.ndarray):
+        return fn(obj, *others)
     out = {}
     for f in fields(obj):
         v = getattr(obj, f.name)

@@ -8,6 +8,13 @@ numerical core, the same code the lockstep simulator runs and a live rover runs.
     s = onboard_receive(cfg, s, t, position, covariance, ok)   # one fix per rover: (R,), (R, 2|3), (R, 2|3, 2|3)
     s, out = onboard_tick(cfg, plan, s, t_now, active)         # out.command (R, 2): V, ΔV in m/s
 
+The control law is ``cfg.controller``: a :class:`roverbed.control.ControllerConfig` (the
+built-in ground-track or proportional law with the thesis's heading loop, run as
+:class:`roverbed.control.WaypointController`) or any object of the
+:class:`roverbed.control.Controller` protocol — a researcher's own law::
+
+    cfg = OnboardConfig(mode="timestamped", controller=MyLaw(gain=2.0))   # commands (R, MyLaw.command_dim)
+
 Estimator modes:
 
 * ``"thesis"`` — the thesis's loop (2.2): fixed gains (eq. 2.7 with the DARE gains of eq. 2.9–2.11
@@ -20,25 +27,32 @@ Estimator modes:
 
 Heading is the direction of the estimated velocity (the thesis's rovers have one receiver); below
 ``min_heading_speed_mps`` the last heading is kept, starting from the start pose's (the operator
-places the rover and tells it its heading). Guidance and the heading loop are
-:func:`roverbed.control.controller_step`. A rover without an estimate yet (no fix) commands zero.
-Rovers not ``active`` in a tick keep their state and their previous command.
+places the rover and tells it its heading). At each tick the controller is given every ticking
+rover's :class:`roverbed.control.Estimate` (the time, position, velocity and heading above, and
+the altitude: the z of the newest fix, NaN for none or a 2-D fix), its plan and plan progress
+and its own state (kept here, rows selected with the rovers), and returns the commands. A rover
+without an estimate yet (no fix) commands zero: its row of the controller's answer (given a zero
+position) is discarded, its plan progress and controller state kept. Rovers not ``active`` in a
+tick keep their state and their previous command. A controller that raises, or answers with
+commands of the wrong shape or not finite, raises :class:`ControllerError` naming it.
 """
 
 from __future__ import annotations
 
+import sys
 from dataclasses import dataclass, field, replace
+from pathlib import Path
 
 import numpy as np
 
 from ._batch import put_rows, take_rows, where_rows
-from .control import ControllerConfig, Plan, PlanState, controller_step, heading_from_velocity, start_plan
+from .control import (ControllerConfig, ControlStep, Controller, Estimate, Plan, PlanState, WaypointController,
+                      heading_from_velocity, start_plan)
 from .estimation import (SteadyStateGains, ThesisLoopState, TrackState, gate_threshold, steady_state_gains,
                          thesis_loop_new, thesis_loop_tick, track_new, update)
 
-__all__ = ["OnboardConfig", "OnboardState", "OnboardOutput", "onboard_new", "onboard_receive", "onboard_tick",
-           "onboard_replan",
-           "MODES"]
+__all__ = ["OnboardConfig", "OnboardState", "OnboardOutput", "ControllerError", "onboard_new", "onboard_receive",
+           "onboard_tick", "onboard_replan", "controller_name", "MODES"]
 
 MODES = ("thesis", "timestamped")
 _SUBBATCH_MIN = 64  # below this many rovers a sub-batch costs more than computing everyone
@@ -50,25 +64,40 @@ class OnboardConfig:
 
     mode : "thesis" or "timestamped" (module doc); no default: a mission's is its schema's
         (:class:`roverbed.schema.mission.EstimatorSpec`).
-    controller : guidance and heading-loop settings (:class:`roverbed.control.ControllerConfig`).
+    controller : the control law: guidance and heading-loop settings of the built-in law
+        (:class:`roverbed.control.ControllerConfig`), or any :class:`roverbed.control.Controller`.
     thesis_gains : steady-state gains of thesis mode (default: δ = 0.2 s, Qk = 1, Rk = 0.1).
     accel_psd : acceleration spectral density of the time-stamped filter, m²/s³.
     min_heading_speed_mps : below this estimated speed the heading from velocity is not trusted.
     gate : NIS gate of the time-stamped filter (default :func:`roverbed.estimation.gate_threshold`).
+    control_law : (not a parameter) the Controller that runs: ``controller`` itself, or
+        ``WaypointController(controller)`` for a ControllerConfig.
     """
 
     mode: str
-    controller: ControllerConfig = field(default_factory=ControllerConfig)
+    controller: ControllerConfig | Controller = field(default_factory=ControllerConfig)
     thesis_gains: SteadyStateGains = field(default_factory=steady_state_gains)
     accel_psd: float = 0.05
     min_heading_speed_mps: float = 0.05
     gate: float = field(default_factory=gate_threshold)
+    control_law: Controller = field(init=False, repr=False, compare=False)
 
     def __post_init__(self):
         if self.mode not in MODES:
             raise ValueError(f"`mode` must be one of {', '.join(MODES)}, got {self.mode!r}")
-        if not isinstance(self.controller, ControllerConfig):
-            raise TypeError(f"`controller` must be a ControllerConfig, got {type(self.controller).__name__}")
+        c = self.controller
+        if isinstance(c, ControllerConfig):
+            law = WaypointController(c)
+        elif isinstance(c, Controller):
+            law = c
+            dim = getattr(c, "command_dim", None)
+            if isinstance(dim, bool) or not isinstance(dim, (int, np.integer)) or dim < 1:
+                raise ValueError(f"`controller` {controller_name(c)}: `command_dim` must be a positive integer, "
+                                 f"got {dim!r}")
+        else:
+            raise TypeError(f"`controller` must be a ControllerConfig or implement the Controller protocol "
+                            f"(command_dim, initial_state, step), got {type(c).__name__}")
+        object.__setattr__(self, "control_law", law)
         if not isinstance(self.thesis_gains, SteadyStateGains):
             raise TypeError(f"`thesis_gains` must be a SteadyStateGains, got {type(self.thesis_gains).__name__}")
         for name in ("accel_psd", "min_heading_speed_mps", "gate"):
@@ -81,15 +110,19 @@ class OnboardConfig:
 class OnboardState:
     """State of R rovers' onboard software. ``loop`` (thesis mode) or ``track`` (time-stamped mode)
     is the estimator's state (the other is None); ``latest_t`` (R,), ``latest_pos`` (R, 2) the newest
-    fix received (NaN: none yet); ``heading`` (R,) the last heading estimate, rad; ``plan_state`` the
-    waypoint progress; ``command`` (R, 2) the last command (V, ΔV)."""
+    fix received (NaN: none yet), ``altitude`` (R,) its z (NaN: none, or a 2-D fix); ``heading``
+    (R,) the last heading estimate, rad; ``plan_state`` the waypoint progress; ``controller_state``
+    the controller's own state (None, or rovers on its leading axis); ``command`` (R, command_dim)
+    the last command (the built-in law's: V, ΔV)."""
 
     loop: ThesisLoopState | None
     track: TrackState | None
     latest_t: np.ndarray
     latest_pos: np.ndarray
+    altitude: np.ndarray
     heading: np.ndarray
     plan_state: PlanState
+    controller_state: object
     command: np.ndarray
 
     def __len__(self) -> int:
@@ -99,10 +132,10 @@ class OnboardState:
 @dataclass(frozen=True)
 class OnboardOutput:
     """What one tick did, per rover (R,): ``ran`` the rover ticked and had an estimate;
-    ``command`` (R, 2) V, ΔV (m/s) now in force; ``position`` (R, 2), ``velocity`` (R, 2) and
+    ``command`` (R, command_dim) now in force (the built-in law's: V, ΔV in m/s); ``position`` (R, 2), ``velocity`` (R, 2) and
     ``heading`` (R,) the estimate used; ``heading_desired`` (rad), ``cross_track`` (m, positive
-    left), ``target`` (int waypoint index), ``done`` (bool) from guidance. Values of rovers that did
-    not run are NaN (command: the previous one)."""
+    left), ``target`` (int waypoint index), ``done`` (bool) from guidance (NaN where the controller
+    has no such notion). Values of rovers that did not run are NaN (command: the previous one)."""
 
     ran: np.ndarray
     command: np.ndarray
@@ -125,10 +158,19 @@ def onboard_new(config: OnboardConfig, plan: Plan, start_pose) -> OnboardState:
         raise ValueError(f"Expected `start_pose` to have shape ({plan.waypoints.shape[0]}, 3), got {pose.shape}.")
     r = pose.shape[0]
     thesis = config.mode == "thesis"
+    law = config.control_law
+    try:
+        memory = law.initial_state(r)
+    except Exception as e:
+        raise ControllerError(f"controller {controller_name(law)}: initial_state({r}) raised "
+                              f"{type(e).__name__}: {e}") from e
+    if memory is not None and (not isinstance(memory, np.ndarray) or memory.ndim < 1 or memory.shape[0] != r):
+        raise ControllerError(f"controller {controller_name(law)}: initial_state({r}) must be None or an array of "
+                              f"{r} rows, got {_describe(memory)}")
     return OnboardState(loop=thesis_loop_new(r) if thesis else None, track=None if thesis else track_new(r),
-                        latest_t=np.full(r, np.nan), latest_pos=np.full((r, 2), np.nan),
+                        latest_t=np.full(r, np.nan), latest_pos=np.full((r, 2), np.nan), altitude=np.full(r, np.nan),
                         heading=pose[:, 2].copy(), plan_state=start_plan(plan, pose[:, :2]),
-                        command=np.zeros((r, 2)))
+                        controller_state=memory, command=np.zeros((r, int(law.command_dim))))
 
 
 def onboard_receive(config: OnboardConfig, state: OnboardState, t, position, covariance, ok) -> OnboardState:
@@ -147,19 +189,21 @@ def onboard_receive(config: OnboardConfig, state: OnboardState, t, position, cov
     ok = ok & np.isfinite(pos[:, :2]).all(axis=1) & np.isfinite(t)
     latest_t = np.where(ok, t, state.latest_t)
     latest_pos = np.where(ok[:, None], pos[:, :2], state.latest_pos)
+    altitude = np.where(ok, pos[:, 2] if pos.shape[1] == 3 else np.nan, state.altitude)
     track = state.track
     if track is not None and ok.any():
         track, _ = update(track, t[:, None], pos[:, None, :2], cov[:, None, :2, :2], config.accel_psd,
                           valid=ok[:, None], gate=config.gate)
-    return replace(state, latest_t=latest_t, latest_pos=latest_pos, track=track)
+    return replace(state, latest_t=latest_t, latest_pos=latest_pos, altitude=altitude, track=track)
 
 
 def onboard_tick(config: OnboardConfig, plan: Plan, state: OnboardState, t_now, active=None
                  ) -> tuple[OnboardState, OnboardOutput]:
     """One control-loop call at clock ``t_now`` (scalar or (R,)) for the ``active`` (R,) rovers
-    (default all): estimate, heading, guidance, heading loop. Returns the new state and an
+    (default all): estimate, heading, the controller (module doc). Returns the new state and an
     :class:`OnboardOutput`. In a large batch with few active rovers only those are computed (a
-    sub-batch); otherwise everyone is and the inactive rovers keep their state."""
+    sub-batch: the controller is given those rows alone); otherwise everyone is and the inactive
+    rovers keep their state. :class:`ControllerError` if the controller fails."""
     r = len(state)
     t_now = np.broadcast_to(np.asarray(t_now, dtype=float), (r,))
     if active is None or np.all(active):
@@ -204,18 +248,80 @@ def _tick(config: OnboardConfig, plan: Plan, state: OnboardState, t_now: np.ndar
     vel = np.where(ran[:, None], x[:, 2:4], 0.0)
     heading = heading_from_velocity(vel, state.heading, min_speed_mps=config.min_heading_speed_mps)
     heading = np.where(ran, heading, state.heading)
-    out, plan_state = controller_step(config.controller, plan, state.plan_state, pos, heading)
+    law = config.control_law
+    estimate = Estimate(t=t_now, position=pos, velocity=vel, heading=heading, altitude=state.altitude)
+    try:
+        step = law.step(plan, state.plan_state, estimate, state.controller_state)
+    except Exception as e:
+        raise ControllerError(f"controller {controller_name(law)}: step raised {type(e).__name__}: {e}") from e
+    step_command, plan_state, memory, heading_desired, cross_track = _checked(law, step, ran, state)
     if not ran.all():
         ps = state.plan_state
         plan_state = PlanState(target=np.where(ran, plan_state.target, ps.target),
                                origin=np.where(ran[:, None], plan_state.origin, ps.origin),
                                done=np.where(ran, plan_state.done, ps.done))
-    command = np.where(ran[:, None], out.command, state.command)
+        memory = where_rows(ran, memory, state.controller_state)
+    command = np.where(ran[:, None], step_command, state.command)
     nan = np.where(ran, 0.0, np.nan)
-    new = replace(state, loop=loop, track=track, heading=heading, plan_state=plan_state, command=command)
+    new = replace(state, loop=loop, track=track, heading=heading, plan_state=plan_state, controller_state=memory,
+                  command=command)
     return new, OnboardOutput(ran=ran, command=command, position=pos + nan[:, None], velocity=vel + nan[:, None],
-                              heading=heading + nan, heading_desired=out.heading_desired + nan,
-                              cross_track=out.cross_track + nan, target=plan_state.target, done=plan_state.done)
+                              heading=heading + nan, heading_desired=heading_desired + nan,
+                              cross_track=cross_track + nan, target=plan_state.target, done=plan_state.done)
+
+
+class ControllerError(RuntimeError):
+    """The onboard software's controller failed (it raised, or its answer is not one); the text
+    names the controller and what went wrong."""
+
+
+def controller_name(controller) -> str:
+    """How errors name ``controller``: ``file.py:Class`` for a class loaded from a file
+    (:mod:`roverbed.plugins`), ``module:Class`` otherwise."""
+    cls = type(controller)
+    module = sys.modules.get(cls.__module__)
+    where = getattr(module, "__file__", None) if cls.__module__.startswith("roverbed_user_") else None
+    return f"{Path(where).name if where else cls.__module__}:{cls.__qualname__}"
+
+
+def _describe(value) -> str:
+    return f"an array of shape {value.shape}" if isinstance(value, np.ndarray) else type(value).__name__
+
+
+def _checked(law, step, ran: np.ndarray, state: OnboardState):
+    """The controller's answer ``step`` for the rovers of ``state``, checked: (command, plan_state,
+    controller state, heading_desired, cross_track), the last two NaN where it gave none."""
+    r = ran.shape[0]
+
+    def bad(what):
+        return ControllerError(f"controller {controller_name(law)}: step {what}")
+
+    if not isinstance(step, ControlStep):
+        raise bad(f"returned {type(step).__name__}, not a ControlStep")
+    command = step.command
+    if not isinstance(command, np.ndarray) or command.dtype != float:
+        command = np.asarray(command, dtype=float)
+    if command.shape != (r, law.command_dim):
+        raise bad(f"returned commands of shape {command.shape}, expected ({r}, {law.command_dim})")
+    if not (np.isfinite(command).all(axis=1) | ~ran).all():
+        raise bad("returned commands that are not finite")
+    ps = step.plan_state
+    if not isinstance(ps, PlanState) or np.shape(ps.target) != (r,) or np.shape(ps.origin) != (r, 2) \
+            or np.shape(ps.done) != (r,):
+        raise bad(f"returned a plan_state that is not a PlanState of {r} rovers")
+    memory = step.state
+    if (memory is None) != (state.controller_state is None) or (
+            memory is not None and np.shape(memory) != np.shape(state.controller_state)):
+        raise bad(f"returned a state of another shape ({_describe(memory)}) than it was given "
+                  f"({_describe(state.controller_state)})")
+    diag = []
+    for name in ("heading_desired", "cross_track"):
+        v = getattr(step, name)
+        v = np.full(r, np.nan) if v is None else np.asarray(v, dtype=float)
+        if v.shape != (r,):
+            raise bad(f"returned {name} of shape {v.shape}, expected ({r},)")
+        diag.append(v)
+    return command, ps, memory, diag[0], diag[1]
 
 
 def _scatter(r: int, idx: np.ndarray, values: np.ndarray) -> np.ndarray:
@@ -231,7 +337,8 @@ def onboard_replan(config: OnboardConfig, state: OnboardState, plan: Plan, rows,
     batch's new plan, every row) while they drive: their waypoint progress restarts (target 0,
     not done) with the first leg from where each rover is — its newest estimate, or
     ``start_position`` (R, 2) for a rover without an estimate yet — while the estimator, the
-    heading and the last command are kept (the rover has not moved because its plan changed)."""
+    heading, the controller's own state and the last command are kept (the rover has not moved
+    because its plan changed)."""
     if not isinstance(config, OnboardConfig):
         raise TypeError(f"`config` must be an OnboardConfig, got {type(config).__name__}")
     r = len(state)

@@ -3,11 +3,11 @@ import roverbed.control as c
 
 def test_public_names_are_pinned():
     assert sorted(c.__all__) == sorted([
-        "ClosedLoopRun", "ControlOutput", "ControllerConfig", "LegGeometry", "PDGains", "Plan", "PlanState",
+        "ClosedLoopRun", "ControlOutput", "ControlStep", "Controller", "ControllerConfig", "Estimate", "LegGeometry", "PDGains", "Plan", "PlanState",
         "advance_plan", "closed_loop_poles", "controller_step", "cross_track", "design_pd", "design_pd_discrete",
         "discrete_closed_loop_poles", "ground_track_heading", "heading_command", "heading_from_velocity",
         "initial_condition_response", "proportional_heading", "root_locus", "run_closed_loop", "settling_time",
-        "start_plan", "step_response"])
+        "start_plan", "step_response", "WaypointController"])
     for name in c.__all__:
         assert getattr(c, name) is not None
 

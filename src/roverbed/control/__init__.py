@@ -19,17 +19,23 @@ Design and analysis: :func:`design_pd`, :func:`design_pd_discrete`, :func:`close
 :func:`discrete_closed_loop_poles`, :func:`root_locus`, :func:`step_response`,
 :func:`initial_condition_response`, :func:`settling_time`. A closed loop on true state for
 scenarios: :func:`run_closed_loop`.
+
+The onboard software runs any control law of the :class:`Controller` protocol
+(:mod:`roverbed.control.protocol`: ``step(plan, plan_state, estimate, state)`` →
+:class:`ControlStep`); the law above is :class:`WaypointController` (``WaypointController(config)``).
 """
 
 from .closed_loop import ClosedLoopRun, run_closed_loop
-from .controller import ControlOutput, ControllerConfig, controller_step
+from .controller import ControlOutput, ControllerConfig, WaypointController, controller_step
 from .guidance import (LegGeometry, Plan, PlanState, advance_plan, cross_track, ground_track_heading,
                        heading_from_velocity, proportional_heading, start_plan)
+from .protocol import ControlStep, Controller, Estimate
 from .heading import (PDGains, closed_loop_poles, design_pd, design_pd_discrete, discrete_closed_loop_poles,
                       heading_command, initial_condition_response, root_locus, settling_time, step_response)
 
-__all__ = ["ClosedLoopRun", "ControlOutput", "ControllerConfig", "LegGeometry", "PDGains", "Plan", "PlanState",
+__all__ = ["ClosedLoopRun", "ControlOutput", "ControlStep", "Controller", "ControllerConfig", "Estimate",
+           "LegGeometry", "PDGains", "Plan", "PlanState",
            "advance_plan", "closed_loop_poles", "controller_step", "cross_track", "design_pd", "design_pd_discrete",
            "discrete_closed_loop_poles", "ground_track_heading", "heading_command", "heading_from_velocity",
            "initial_condition_response", "proportional_heading", "root_locus", "run_closed_loop", "settling_time",
-           "start_plan", "step_response"]
+           "start_plan", "step_response", "WaypointController"]

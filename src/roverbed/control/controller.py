@@ -9,11 +9,16 @@ It applies the switching rule (:func:`~roverbed.control.guidance.advance_plan`),
 (proportional, eq. 2.24, or ground track, eq. 2.25–2.32 with a bounded intercept) and the heading
 loop ``ΔV = K_v V wrap(θ_d − θ)`` (the PD of eq. 2.22 in cascade form, limited, no windup).
 Rovers whose plan is done get ``V = ΔV = 0``.
+
+The same law as a :class:`~roverbed.control.protocol.Controller` (what the onboard software
+runs): :class:`WaypointController`, ``WaypointController(config).step(plan, plan_state,
+estimate, None)``, memoryless, the compiled kernel its fast path.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 
@@ -22,8 +27,9 @@ from ..vehicles.skid_steer import P3AT
 from .guidance import Plan, PlanState, advance_plan, cross_track, ground_track_heading, proportional_heading
 from ._kernel import controller_kernel
 from .heading import design_pd, design_pd_discrete, heading_command
+from .protocol import ControlStep, Estimate
 
-__all__ = ["ControlOutput", "ControllerConfig", "controller_step", "controller_step_reference"]
+__all__ = ["ControlOutput", "ControllerConfig", "WaypointController", "controller_step", "controller_step_reference"]
 
 _LAWS = ("ground_track", "proportional")
 
@@ -149,3 +155,28 @@ def controller_step_reference(config: ControllerConfig, plan: Plan, plan_state: 
     v = np.where(state.done, 0.0, v)
     dv = np.where(state.done, 0.0, dv)
     return ControlOutput(v, dv, theta_d, leg.cross_track, sat & ~state.done), state
+
+
+@dataclass(frozen=True)
+class WaypointController:
+    """The built-in law of ``config`` (ground-track or proportional guidance, the thesis's heading
+    loop; :func:`controller_step`) as a :class:`~roverbed.control.protocol.Controller`: commands
+    ``V, ΔV`` (``command_dim`` 2), no memory of its own (state None), each rover at its plan's
+    speed (``plan.speeds(config.speed_mps)``). The estimate's position and heading are what it
+    steers by; its velocity, time and altitude are not used."""
+
+    config: ControllerConfig = ControllerConfig()
+    command_dim: ClassVar[int] = 2
+
+    def __post_init__(self):
+        if not isinstance(self.config, ControllerConfig):
+            raise TypeError(f"`config` must be a ControllerConfig, got {type(self.config).__name__}")
+
+    def initial_state(self, count: int) -> None:
+        """None: the law is memoryless."""
+        return None
+
+    def step(self, plan: Plan, plan_state: PlanState, estimate: Estimate, state=None) -> ControlStep:
+        """One tick (:func:`controller_step` on the estimate's position and heading)."""
+        out, plan_state = controller_step(self.config, plan, plan_state, estimate.position, estimate.heading)
+        return ControlStep(out.command, plan_state, None, out.heading_desired, out.cross_track)
