@@ -132,7 +132,8 @@ RUN = Topic("/run", "once: what ran (the scenario's text, seed and settings)", F
     ("duration_s", "float", "s", "the scenario's duration"),
     ("sensor_rate_hz", "float", "Hz", "the positioning sensor's rate"),
     ("loop_period_s", "float", "s", "the control loop's nominal period"),
-    ("law", "str", "", "guidance law: \"ground_track\" or \"proportional\""),
+    ("law", "str", "", "guidance law: \"ground_track\" or \"proportional\", or a user's controller "
+                       "(file.py:Class or module:Class; its gains null)"),
     ("kv", "float", "s", "heading gain K_v of H(s) = K_v (s + α), as resolved (thesis 2.3.2)"),
     ("tau_s", "float", "s", "ground-track time constant τ = 1/α, as resolved"),
     ("max_intercept_rad", "float", "rad", "bound on |θ_d − θ_ref|"),

@@ -10,10 +10,13 @@ settings) are taken from where those parameters live, not written again.
 from __future__ import annotations
 
 import dataclasses
+import inspect
 import math
 from typing import Annotated, Literal
 
-from ..control import ControllerConfig
+import msgspec
+
+from ..control import Controller, ControllerConfig
 from ..control.heading import THESIS_KP, THESIS_KV
 from ..estimation import steady_state_gains
 from ..igps.receiver import MAX_RATE_HZ, MIN_RATE_HZ, ReceiverConfig
@@ -23,10 +26,17 @@ from ..vehicles import P3AT, SkidSteer
 from ._convert import Spec, field
 
 __all__ = ["SensorSpec", "EstimatorSpec", "ControllerSpec", "VehicleSpec", "RoverSpec", "OnboardSpec",
-           "MissionSpec", "MAX_WAYPOINTS", "MAX_ROVERS", "onboard_config"]
+           "MissionSpec", "MAX_WAYPOINTS", "MAX_ROVERS", "MAX_PARAMS", "onboard_config"]
 
 MAX_WAYPOINTS = 10_000
 MAX_ROVERS = 100_000
+MAX_PARAMS = 64  # keyword arguments of a user's controller
+_MAX_PARAM_ITEMS = 1_000
+_MAX_PARAM_TEXT = 1_000
+_ParamScalar = bool | int | float | Annotated[str, field("a text value", max_length=_MAX_PARAM_TEXT)]
+_ParamList = Annotated[list[_ParamScalar], field("a list of values", max_length=_MAX_PARAM_ITEMS)]
+_ParamValue = _ParamScalar | Annotated[list[_ParamScalar | _ParamList],
+                                       field("a list of values or of lists", max_length=_MAX_PARAM_ITEMS)]
 
 
 def _defaults(cls) -> dict:
@@ -37,6 +47,7 @@ def _defaults(cls) -> dict:
 _ONBOARD = _defaults(OnboardConfig)
 _CONTROLLER = _defaults(ControllerConfig)
 _RECEIVER = _defaults(ReceiverConfig)
+_MAX_INTERCEPT_DEG = round(math.degrees(_CONTROLLER["max_intercept_rad"]), 9)
 
 
 class SensorSpec(Spec):
@@ -80,7 +91,11 @@ class EstimatorSpec(Spec):
 
 class ControllerSpec(Spec):
     """Guidance and heading control. Gains: ``kv`` and ``kp`` (default the thesis's), or by pole
-    placement for ``design_width_m`` (discrete, at the loop's period)."""
+    placement for ``design_width_m`` (discrete, at the loop's period). Or a control law of your own:
+    ``class`` names it (a class of the Controller protocol, roverbed.control.protocol) and
+    ``params`` are its keyword arguments; then only ``speed_mps`` (every rover's plan speed, and the
+    class's ``speed_mps`` argument if it takes one) and ``acceptance_radius_m`` (its
+    ``acceptance_radius_m`` argument if it takes one) of the built-in settings apply."""
 
     law: Annotated[Literal["ground_track", "proportional"], field("guidance law (eq. 2.32 or eq. 2.24)")] \
         = _CONTROLLER["law"]
@@ -93,13 +108,32 @@ class ControllerSpec(Spec):
     design_poles: Annotated[tuple[float, float],
                             field("closed-loop poles of the design (default -1, -1)", unit="rad/s")] | None = None
     max_intercept_deg: Annotated[float, field("bound on |θ_d − θ_ref|", unit="deg", gt=0.0, le=90.0)] \
-        = round(math.degrees(_CONTROLLER["max_intercept_rad"]), 9)
+        = _MAX_INTERCEPT_DEG
     acceptance_radius_m: Annotated[float, field("switch to the next waypoint within this distance", unit="m",
                                                 ge=0.0)] = _CONTROLLER["acceptance_radius_m"]
     max_differential_mps: Annotated[float, field("limit on |ΔV| (default: only the wheel limit)",
                                                         unit="m/s", gt=0.0)] | None = None
+    class_: Annotated[str, field("a control law of your own: 'file.py:Class' (relative to this file) or "
+                                 "'module:Class'", max_length=4096)] | None = msgspec.field(default=None, name="class")
+    params: Annotated[dict[str, _ParamValue],
+                      field("keyword arguments of `class`: numbers, strings, true/false, lists of them (or of lists)",
+                            max_length=MAX_PARAMS)] = {}
 
     def __post_init__(self):
+        if self.class_ is not None:
+            given = [n for n in ("kv", "kp", "design_width_m", "design_poles", "max_differential_mps")
+                     if getattr(self, n) is not None]
+            given += [n for n in ("law", "max_intercept_deg") if getattr(self, n) != _SPEC_DEFAULTS[n]]
+            if given:
+                raise ValueError(f"{given[0]}: a setting of the built-in law, meaningless with `class` (give the "
+                                 "class's own settings in `params`)")
+        elif self.params:
+            raise ValueError("params: keyword arguments of `class`, which is not given")
+        for name in self.params:
+            if not name.isidentifier() or name.startswith("_"):
+                raise ValueError(f"params: {name!r} is not a keyword argument's name")
+            if name in _INJECTED:
+                raise ValueError(f"params: give {name} as controller.{name}, not among the class's params")
         if self.design_width_m is not None and (self.kv is not None or self.kp is not None):
             raise ValueError(f"{'kv' if self.kv is not None else 'kp'}: give either kv and kp or design_width_m, "
                              "not both")
@@ -109,7 +143,10 @@ class ControllerSpec(Spec):
             raise ValueError(f"design_poles: poles must be negative (rad/s), got {list(self.design_poles)}")
 
     def config(self, loop_dt: float) -> ControllerConfig:
-        """The controller for a loop of period ``loop_dt`` s (used by the discrete pole placement)."""
+        """The built-in law's settings for a loop of period ``loop_dt`` s (used by the discrete pole
+        placement); not for a ``class``."""
+        if self.class_ is not None:
+            raise ValueError(f"class: {self.class_} is a law of its own, not the built-in one")
         common = dict(law=self.law, max_intercept_rad=self.max_intercept_deg * DEG,
                       acceptance_radius_m=self.acceptance_radius_m,
                       max_differential_mps=math.inf if self.max_differential_mps is None
@@ -120,6 +157,36 @@ class ControllerSpec(Spec):
         kv = THESIS_KV if self.kv is None else self.kv
         kp = THESIS_KP if self.kp is None else self.kp
         return ControllerConfig(speed_mps=self.speed_mps, kv=kv, tau_s=kv / kp, **common)
+
+    def controller(self, loop_dt: float, *, where: str = "controller") -> ControllerConfig | Controller:
+        """The control law: the built-in law's settings (:meth:`config`), or an instance of
+        ``class`` made with ``params`` (and ``speed_mps``, ``acceptance_radius_m`` when its
+        constructor takes them). InputError naming ``where``.class if the class cannot be made or
+        does not implement the Controller protocol."""
+        if self.class_ is None:
+            return self.config(loop_dt)
+        from ..plugins import load_object, make_object
+
+        at = f"{where}.class"
+        params = dict(self.params)
+        takes = _keywords(load_object(self.class_, where=at))
+        for name in _INJECTED:
+            if name in takes:
+                params[name] = getattr(self, name)
+        return make_object(self.class_, params, where=at, expect=Controller)
+
+
+def _keywords(cls) -> set[str]:
+    """The keyword arguments ``cls(...)`` names (not those a ``**kwargs`` would take)."""
+    try:
+        sig = inspect.signature(cls)
+    except (TypeError, ValueError):
+        return set()
+    return {n for n, p in sig.parameters.items() if p.kind in (p.KEYWORD_ONLY, p.POSITIONAL_OR_KEYWORD)}
+
+
+_INJECTED = ("speed_mps", "acceptance_radius_m")  # the built-in settings a user's class may take
+_SPEC_DEFAULTS = {"law": _CONTROLLER["law"], "max_intercept_deg": _MAX_INTERCEPT_DEG}
 
 
 class VehicleSpec(Spec):
@@ -171,10 +238,12 @@ class OnboardSpec(Spec):
         return self.estimator.loop_period_s if self.estimator.mode == "thesis" else 1.0 / self.sensor.rate_hz
 
 
-def onboard_config(spec: OnboardSpec) -> OnboardConfig:
-    """The onboard software's configuration for these settings."""
+def onboard_config(spec: OnboardSpec, *, source: str | None = None) -> OnboardConfig:
+    """The onboard software's configuration for these settings; a user's controller class is
+    made here (InputError naming ``source``: controller.class if it cannot be)."""
     e = spec.estimator
-    return OnboardConfig(mode=e.mode, controller=spec.controller.config(spec.loop_period_s),
+    where = f"{source}: controller" if source else "controller"
+    return OnboardConfig(mode=e.mode, controller=spec.controller.controller(spec.loop_period_s, where=where),
                          thesis_gains=steady_state_gains(e.loop_period_s, e.qk, e.rk),
                          accel_psd=e.accel_psd, min_heading_speed_mps=e.min_heading_speed_mps)
 

@@ -13,7 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..onboard import OnboardOutput
+from ..control import ControllerConfig
+from ..onboard import OnboardOutput, controller_name
 from ..runlog import RunLogWriter
 from ..runlog.schema import COMMAND, ESTIMATE, PLAN, RUN
 from .scenario import Scenario
@@ -38,17 +39,20 @@ def write_header(w: RunLogWriter, scenario: Scenario, ids: np.ndarray, *, live: 
     run recorded by the base station."""
     cfg = scenario.onboard_config()
     oc = cfg.controller
+    if isinstance(oc, ControllerConfig):
+        law = dict(law=oc.law, kv=oc.kv, tau_s=oc.tau_s, max_intercept_rad=oc.max_intercept_rad)
+    else:  # a user's law: its name, none of the built-in law's gains
+        law = dict(law=controller_name(cfg.control_law), kv=None, tau_s=None, max_intercept_rad=None)
     plan = scenario.plan()
     start = scenario.start_poses()
     r = len(ids)
     w.write(RUN, 0.0, name=scenario.name, description=scenario.description, scenario=scenario.text,
             seed=scenario.seed, mode=cfg.mode, duration_s=scenario.duration_s, sensor_rate_hz=scenario.sensor.rate_hz,
-            loop_period_s=scenario.loop_period_s, law=oc.law, kv=oc.kv, tau_s=oc.tau_s,
-            max_intercept_rad=oc.max_intercept_rad, vehicle=scenario.vehicle.model,
+            loop_period_s=scenario.loop_period_s, **law, vehicle=scenario.vehicle.model,
             designed_for_width_m=scenario.controller.design_width_m, live=live, t0_epoch_s=t0_epoch_s, fleet=fleet)
     w.write(PLAN, 0.0, rover=ids, waypoints=plan.waypoints, count=plan.count, start_x=start[:, 0],
-            start_y=start[:, 1], start_heading=start[:, 2], speed_mps=np.full(r, oc.speed_mps),
-            acceptance_radius_m=np.full(r, oc.acceptance_radius_m))
+            start_y=start[:, 1], start_heading=start[:, 2], speed_mps=np.full(r, scenario.controller.speed_mps),
+            acceptance_radius_m=np.full(r, scenario.controller.acceptance_radius_m))
 
 
 def _tick_fields(tick_t: np.ndarray, out: OnboardOutput) -> dict[str, np.ndarray]:

@@ -45,6 +45,7 @@ from .._validate import read_toml
 from ..control import Plan
 from ..igps.room import Room, resolve_room
 from ..onboard import OnboardConfig
+from ..plugins import resolve_spec
 from ..schema import convert
 from ..schema.mission import (ControllerSpec, EstimatorSpec, MissionSpec, OnboardSpec, RoverSpec, SensorSpec,
                               VehicleSpec, onboard_config)
@@ -88,7 +89,9 @@ class Scenario:
         return self.onboard.loop_period_s
 
     def plan(self) -> Plan:
-        return Plan.from_lists([r.waypoints for r in self.rovers])
+        """The rovers' plans: their waypoints, each at the controller's ``speed_mps``."""
+        return Plan.from_lists([r.waypoints for r in self.rovers], speed=np.full(len(self.rovers),
+                                                                                 self.controller.speed_mps))
 
     def start_poses(self) -> np.ndarray:
         """(R, 3) x, y, heading (rad)."""
@@ -104,8 +107,15 @@ class Scenario:
 
 def scenario_from_dict(data: dict[str, Any], source: str = "scenario", base: Path | None = None) -> Scenario:
     """A :class:`Scenario` from parsed TOML; ``source`` names the file in errors, ``base`` resolves
-    a relative room path."""
+    a relative room path and a relative ``controller.class`` file (made absolute, so that the
+    plans sent to rover programs name a file they can load). A controller class is made once
+    here, so that a bad one is an error of the file (:func:`roverbed.schema.mission.onboard_config`)."""
     spec = convert(data, MissionSpec, source)
+    if spec.controller.class_ is not None:
+        spec = msgspec.structs.replace(spec, controller=msgspec.structs.replace(
+            spec.controller, class_=resolve_spec(spec.controller.class_, base)))
+        onboard_config(OnboardSpec(estimator=spec.estimator, controller=spec.controller, sensor=spec.sensor),
+                       source=source)
     rovers = tuple(msgspec.structs.replace(r, id=i + 1) if r.id is None else r for i, r in enumerate(spec.rover))
     return Scenario(name=spec.name if spec.name is not None else Path(source).stem, rovers=rovers,
                     description=spec.description, duration_s=spec.duration_s, seed=spec.seed, room_spec=spec.room,
