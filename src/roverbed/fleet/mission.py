@@ -5,29 +5,50 @@ program's first loop step."""
 
 from __future__ import annotations
 
-import msgspec
+import math
+from typing import NamedTuple
+
 import numpy as np
 
 from .messages import MessageError, Plan
 
-__all__ = ["onboard_from_plan", "receive_fixes", "warm_up"]
+__all__ = ["OnboardPlan", "onboard_from_plan", "receive_fixes", "warm_up"]
 
 
-def onboard_from_plan(plan: Plan):
-    """The onboard configuration, waypoints, start pose and loop period a Plan message describes
-    (the plan's speed, when given, replaces the controller's). Returns (OnboardConfig, waypoints
-    (K, 2), start (3,), loop period s). MessageError if the settings do not make a controller."""
+class OnboardPlan(NamedTuple):
+    """What a Plan message tells a rover's onboard software: ``config`` (OnboardConfig, from the
+    plan's onboard settings), ``waypoints`` (K, 2) from the first to drive, ``start`` (3,) pose,
+    ``period_s`` the loop period, ``speed`` m/s the rover's row of the control plan's speed (NaN:
+    the controller's)."""
+
+    config: object
+    waypoints: np.ndarray
+    start: np.ndarray
+    period_s: float
+    speed: float
+
+
+def onboard_from_plan(plan: Plan) -> OnboardPlan:
+    """The onboard configuration, waypoints, start pose, loop period and speed a Plan message
+    describes (:class:`OnboardPlan`). The plan's speed, when given (> 0), is the rover's own
+    (``roverbed.control.Plan.speed``); rovers of one program with other speeds share one batch.
+    MessageError if the settings do not make a controller (a user's class that cannot be loaded
+    or made among them) or the speed is beyond the built-in law's wheel limit."""
+    from ..control import ControllerConfig
+    from ..onboard import ControllerError
     from ..schema.mission import onboard_config
 
     wp = np.asarray(plan.waypoints)[plan.first_waypoint:]
     spec = plan.onboard
-    if plan.speed > 0:
-        spec = msgspec.structs.replace(spec, controller=msgspec.structs.replace(spec.controller, speed_mps=plan.speed))
     try:
         cfg = onboard_config(spec)
-    except ValueError as e:
+    except (ValueError, ControllerError) as e:  # InputError (a user's class) is a ValueError
         raise MessageError(f"plan settings: {e}") from None
-    return cfg, wp, np.asarray(plan.start, dtype=float), spec.loop_period_s
+    speed = float(plan.speed) if plan.speed > 0 else math.nan
+    c = cfg.controller
+    if isinstance(c, ControllerConfig) and speed > c.max_wheel_speed_mps:
+        raise MessageError(f"plan speed {speed:g} m/s exceeds the wheel limit {c.max_wheel_speed_mps:g} m/s")
+    return OnboardPlan(cfg, wp, np.asarray(plan.start, dtype=float), spec.loop_period_s, speed)
 
 
 def receive_fixes(config, state, fixes, active: np.ndarray, t_origin: float):

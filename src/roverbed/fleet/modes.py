@@ -20,9 +20,10 @@ emergency stop         any mode → estopped, "emergency stop", its time recorde
                        the wheels are stopped — first, before the mode is read (:func:`first_effects`),
                        and again after — and the state is published at once
 start time reached     armed → running; any other mode: nothing
-safety stop (cause)    running → stopped with the rule's cause ("robot: …" for a robot's fault, "fix
-                       lost", "link lost"), the wheels stopped; any other mode: nothing (the rules
-                       stop only a running rover); only a start command drives on after a robot's fault
+safety stop (cause)    running → stopped with the rule's cause ("robot: …" for a robot's fault,
+                       "controller …" for a controller that failed, "fix lost", "link lost"), the
+                       wheels stopped; any other mode: nothing (the rules stop only a running
+                       rover); only a start command drives on after a robot's or controller's fault
 fix back               stopped for "fix lost" → running, reason cleared; any other stop holds
 plan done              running → finished, the wheels stopped; any other mode: nothing
 =====================  ===========================================================================
@@ -36,13 +37,14 @@ from typing import NamedTuple
 from .messages import MODES
 
 __all__ = ["Event", "Effect", "Transition", "transition", "first_effects", "STOP_COMMAND", "EMERGENCY_STOP",
-           "FIX_LOST", "LINK_LOST", "ROBOT_FAULT"]
+           "FIX_LOST", "LINK_LOST", "ROBOT_FAULT", "CONTROLLER_FAULT"]
 
 STOP_COMMAND = "stop command"
 EMERGENCY_STOP = "emergency stop"
 FIX_LOST = "fix lost"
 LINK_LOST = "link lost"
 ROBOT_FAULT = "robot: "  # the prefix of a robot fault's reason; the robot's own words follow
+CONTROLLER_FAULT = "controller "  # the prefix of a failed controller's reason; its name and the error follow
 
 
 class Event(str, enum.Enum):

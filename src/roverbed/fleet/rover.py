@@ -47,7 +47,7 @@ from .messages import Command, Heartbeat, MessageError, Plan, RoverState, key, r
 from ..drivers.base import RobotStatus
 from .mission import onboard_from_plan, receive_fixes, warm_up
 from .modes import Effect, Event, first_effects, transition
-from .safety import SafetyConfig, fix_fresh, robot_fault_reason, safety_check
+from .safety import SafetyConfig, controller_fault_reason, fix_fresh, robot_fault_reason, safety_check
 
 __all__ = ["RoverAgent", "LoopStats", "onboard_from_plan", "warm_up"]
 
@@ -81,6 +81,7 @@ class RoverAgent:
         self._t_origin = math.floor(clock())
         self._plans: list[Plan | None] = [None] * r
         self._waypoints: list[np.ndarray] = [np.zeros((1, 2))] * r
+        self._speeds = np.full(r, np.nan)  # each rover's plan speed (NaN: the controller's)
         self._modes = ["idle"] * r
         self._reasons: list[str | None] = [None] * r
         self._estop_t: list[float | None] = [None] * r
@@ -120,38 +121,48 @@ class RoverAgent:
             held = self._plans[i]
         if held is not None and held.plan_id == plan.plan_id:
             return
-        cfg, wp, start, period = onboard_from_plan(plan)  # outside the lock: it validates a scenario
-        cfg_key = (plan.onboard, plan.speed)  # the settings cfg was built from
+        # outside the lock: it validates the settings and may load a user's controller
+        cfg, wp, start, period, speed = onboard_from_plan(plan)
+        cfg_key = plan.onboard  # the settings cfg was built from; each rover's speed is its own row
         from ..control import Plan as ControlPlan
-        from ..onboard import onboard_new
+        from ..onboard import onboard_new, onboard_replan
 
         with self._lock:
             others = self._has_plan.copy()
             others[i] = False
-            if self._cfg is not None and cfg_key != self._cfg_key and others.any():
+            same = self._cfg is not None and cfg_key == self._cfg_key
+            if not same and others.any():
                 raise MessageError(f"plan for rover {plan.rover}: its onboard settings differ from those of the "
                                    "other rovers of this program")
             self._last_base_t = now = self.clock()  # a plan is word from the base too
             waypoints = list(self._waypoints)
             waypoints[i] = wp
-            cplan = ControlPlan.from_lists(waypoints)
-            starts = np.zeros((len(self.ids), 3))
-            starts[:, :2] = [w[0] for w in waypoints]
-            starts[i] = start
-            if self._cfg is None or cfg_key != self._cfg_key:  # a new batch with these settings
+            speeds = self._speeds.copy()
+            speeds[i] = speed
+            cplan = ControlPlan.from_lists(waypoints, speed=speeds)
+            replan = same and bool(self._has_plan[i]) and _has_estimate(self._ob, i)
+            if not same:  # a new batch with these settings
+                starts = np.zeros((len(self.ids), 3))
+                starts[:, :2] = [w[0] for w in waypoints]
+                starts[i] = start
+                self._cfg = cfg
                 self._ob = onboard_new(cfg, cplan, starts)
                 self._out = None
+            elif replan:  # a rover on its way: the new plan from where it is, its estimate kept
+                self._ob = onboard_replan(self._cfg, self._ob, cplan, np.array([i]))
             else:
-                self._ob = put_rows(self._ob, np.array([i]), onboard_new(cfg, ControlPlan.from_lists([wp]), start[None]))
-            self._cfg, self._cfg_key, self._cplan, self._waypoints, self._period = cfg, cfg_key, cplan, waypoints, period
+                self._ob = put_rows(self._ob, np.array([i]),
+                                    onboard_new(self._cfg, ControlPlan.from_lists([wp], speed=[speed]), start[None]))
+            self._cfg_key, self._cplan, self._waypoints, self._speeds, self._period = \
+                cfg_key, cplan, waypoints, speeds, period
             self._plans[i] = plan
             self._has_plan[i] = True
             self._apply(i, Event.PLAN, now)  # no wheels to stop, nothing to publish at once
         anchor = getattr(self.positionings[i], "anchor", None)
-        if callable(anchor):  # the positioning's frame is the start pose's (roverbed.drivers.odometry.Anchored)
+        if callable(anchor) and not replan:  # the frame is the start pose's (roverbed.drivers.odometry.Anchored)
             anchor(now, np.asarray(plan.start, dtype=float))
-        log.info("rover %d: plan %s, %d waypoints from %d", plan.rover, plan.plan_id, len(plan.waypoints),
-                 plan.first_waypoint)
+        log.info("rover %d: plan %s, %d waypoints from %d%s", plan.rover, plan.plan_id, len(plan.waypoints),
+                 plan.first_waypoint, ", from its estimate" if replan else "")
 
     def _on_command(self, key_expr: str, cmd: Command) -> None:
         targets = range(len(self.ids)) if cmd.rover is None else (
@@ -193,7 +204,7 @@ class RoverAgent:
 
     def step(self, now: float | None = None) -> None:
         """One loop step of every rover at ``now`` (epoch s; default the clock)."""
-        from ..onboard import onboard_tick
+        from ..onboard import ControllerError, onboard_tick
 
         now = self.clock() if now is None else now
         r = len(self.ids)
@@ -225,18 +236,33 @@ class RoverAgent:
                     log.warning("rover %d stopped: %s (last fix %.3f s ago, base heard %.3f s ago)", self.ids[i],
                                 reason, now - self._last_fix_t[i], now - self._last_base_t)
             if self._ob is not None:
-                ob, out = onboard_tick(self._cfg, self._cplan, self._ob, now - self._t_origin, self._has_plan)
-                running = np.array([m == "running" for m in self._modes])
-                # the estimate moves on for every rover with a plan; plan progress and command only when driving
-                self._ob = replace(ob, plan_state=where_rows(running, ob.plan_state, self._ob.plan_state),
-                                   command=np.where(running[:, None], ob.command, 0.0))
-                self._out = out
-                for i in np.flatnonzero(running):
-                    if out.done[i]:
-                        stop_now[i] |= Effect.STOP_WHEELS in self._apply(i, Event.DONE, now)
-                    elif out.ran[i]:
-                        commands[i] = (float(out.command[i, 0]), float(out.command[i, 1]))
-                        self.robots[i].command(now, *commands[i])
+                try:
+                    ob, out = onboard_tick(self._cfg, self._cplan, self._ob, now - self._t_origin, self._has_plan)
+                except ControllerError as e:  # a user's law that fails: every running rover stops, none is commanded
+                    reason = controller_fault_reason(e)
+                    for i in range(r):
+                        was = self._modes[i]
+                        stop_now[i] |= Effect.STOP_WHEELS in self._apply(i, Event.SAFETY_STOP, now, reason)
+                        if self._modes[i] != was:
+                            log.error("rover %d stopped: %s", self.ids[i], reason)
+                    self._ob = replace(self._ob, command=np.zeros_like(self._ob.command))
+                    self._out = None
+                    ob = None
+                if ob is not None:
+                    running = np.array([m == "running" for m in self._modes])
+                    # the estimate moves on for every rover with a plan; plan progress, the controller's
+                    # memory and command only when driving
+                    self._ob = replace(ob, plan_state=where_rows(running, ob.plan_state, self._ob.plan_state),
+                                       controller_state=where_rows(running, ob.controller_state,
+                                                                   self._ob.controller_state),
+                                       command=np.where(running[:, None], ob.command, 0.0))
+                    self._out = out
+                    for i in np.flatnonzero(running):
+                        if out.done[i]:
+                            stop_now[i] |= Effect.STOP_WHEELS in self._apply(i, Event.DONE, now)
+                        elif out.ran[i]:
+                            commands[i] = tuple(float(c) for c in out.command[i])
+                            self.robots[i].command(now, *commands[i])
         for i in np.flatnonzero(stop_now):
             self.robots[i].stop()
         for i in range(r):
@@ -263,7 +289,7 @@ class RoverAgent:
             age = now - self._last_fix_t[i]
             health = "ok" if fix_fresh(self.safety, now, self._last_fix_t[i]) else "lost"
             first = plan.first_waypoint if plan else 0
-            v, dv = command if command is not None else (0.0, 0.0)
+            v, dv = (tuple(command) + (math.nan, math.nan))[:2] if command is not None else (0.0, 0.0)
             rs = self._status[i]
             st = RoverState(self.ids[i], now, pos, vel, heading, self._modes[i], health,
                             max(0.0, age) if math.isfinite(age) else math.nan, plan.plan_id if plan else None,
@@ -281,6 +307,12 @@ class RoverAgent:
             for rb in self.robots:
                 rb.stop()
         return self.stats
+
+
+def _has_estimate(state, i: int) -> bool:
+    """Rover i of the onboard ``state`` has an estimate of its position (it has had a fix)."""
+    x = state.loop.x_hat if state.loop is not None else state.track.x
+    return bool(np.isfinite(x[i, 0:2]).all())
 
 
 def _robot_status(robot) -> RobotStatus:

@@ -4,7 +4,9 @@ A running rover stops (mode "stopped", with the reason) when
 
 * its robot reports a fault (:attr:`roverbed.drivers.base.RobotStatus.fault`, e.g. its SIPs
   stopped): the reason is "robot: " and the robot's words ("robot: no SIP for 0.6 s"); this rule
-  comes first, as a robot that cannot be driven must not be commanded whatever the fix says;
+  comes first, as a robot that cannot be driven must not be commanded whatever the fix says
+  (the rover program stops its running rovers likewise when their controller fails: the reason
+  is the error naming the controller, :func:`controller_fault_reason`);
 * its last usable position fix is older than ``fix_timeout_s`` ("fix lost"): it would be
   steering on a coasting estimate;
 * the base has been silent for longer than ``link_timeout_s`` ("link lost") — unless
@@ -24,9 +26,10 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from .modes import FIX_LOST, LINK_LOST, ROBOT_FAULT, Event, transition
+from .modes import CONTROLLER_FAULT, FIX_LOST, LINK_LOST, ROBOT_FAULT, Event, transition
 
-__all__ = ["SafetyConfig", "safety_check", "may_resume", "fix_fresh", "robot_fault_reason", "LINK_POLICIES"]
+__all__ = ["SafetyConfig", "safety_check", "may_resume", "fix_fresh", "robot_fault_reason", "controller_fault_reason",
+           "LINK_POLICIES"]
 
 LINK_POLICIES = ("stop", "finish")
 
@@ -66,6 +69,15 @@ def robot_fault_reason(fault: str | None) -> str | None:
         return None
     text = " ".join(str(fault).split())[:_MAX_FAULT_TEXT] or "fault"
     return f"{ROBOT_FAULT}{text}"
+
+
+def controller_fault_reason(error) -> str:
+    """The stop reason for a controller that failed (:class:`roverbed.onboard.ControllerError`,
+    whose text names it): "controller …" and the error's words, cut to fit the state's reason."""
+    text = " ".join(str(error).split())
+    if not text.startswith(CONTROLLER_FAULT):
+        text = CONTROLLER_FAULT + text
+    return text[:len(CONTROLLER_FAULT) + _MAX_FAULT_TEXT]
 
 
 def safety_check(config: SafetyConfig, mode: str, now: float, last_fix_t: float, last_base_t: float,
