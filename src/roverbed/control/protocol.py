@@ -15,9 +15,10 @@ controller that follows the plan's waypoints advances it, one that does not retu
 The command's meaning is the vehicle's (:class:`roverbed.vehicles.Vehicle`: for the P3-AT
 ``V, ΔV`` in m/s); a rover whose plan is done must command the vehicle to stand still.
 
-The built-in law (:class:`~roverbed.control.controller.ControllerConfig`, ground-track or
-proportional guidance with the thesis's heading loop) implements this protocol; a user's law is
-a class named in the mission (``[controller] class = "laws.py:MyLaw"``).
+The built-in law (ground-track or proportional guidance with the thesis's heading loop, its
+settings a :class:`~roverbed.control.controller.ControllerConfig`) implements this protocol as
+:class:`~roverbed.control.controller.WaypointController`; a user's law is a class named in the
+mission (``[controller] class = "laws.py:MyLaw"``, ``params = {...}`` its keyword arguments).
 """
 
 from __future__ import annotations

@@ -3,7 +3,9 @@
 Each loop step reads the fixes the positioning system delivered, runs the onboard software
 (:mod:`roverbed.onboard`, the same code the lockstep simulator runs), applies the safety rules
 (:mod:`roverbed.fleet.safety`), sends the wheel command to the robot and publishes the rover's
-state. The loop runs at the mission's control period (the sensor period in time-stamped mode, the
+state; a controller that fails (:class:`roverbed.onboard.ControllerError`, a researcher's own
+law that raises) stops the program's running rovers with its error as the reason. The loop runs
+at the mission's control period (the sensor period in time-stamped mode, the
 thesis loop's 0.2 s in thesis mode) on the wall clock.
 
 One program drives one rover — on a real rover, its own computer — or, for simulated rovers
@@ -17,8 +19,13 @@ and the robot's words, and its battery, stall, bump and motors-enabled flags go 
 state.
 
 Messages handled as they arrive, on the network's thread: a plan (a plan already held is ignored,
-so the base may repeat it; a positioning system that is anchored to the start pose, such as the
-robot's odometry, :class:`roverbed.drivers.odometry.Anchored`, is anchored to the plan's), commands
+so the base may repeat it; a first plan starts the rover at the plan's start pose, and a
+positioning system that is anchored to the start pose, such as the robot's odometry,
+:class:`roverbed.drivers.odometry.Anchored`, is anchored to it; another plan for a rover that
+has an estimate, with the same onboard settings, is a re-plan, :func:`roverbed.onboard.onboard_replan`: the new waypoints are
+driven from where the rover is, its estimate and its positioning's frame kept; the plan's speed
+is that rover's own, in the batch the program's rovers share; a plan whose onboard settings do
+not make a controller is refused), commands
 (start, stop, emergency stop — the wheels are stopped in the handler itself, not at the next loop
 step, the first time by the robot's ``estop()``) and the base's heartbeat. A rover's heartbeat says which
 plan it holds and its boot name, so a rover restarted is told its plan again.
