@@ -275,3 +275,13 @@ def test_a_law_of_this_file_drives_a_live_rover_through_roverbed_live(tmp_path, 
     log = read_log(out / "run.mcap")
     assert log.messages["/run"][0]["law"] == f"{HERE.name}:Steady"
     assert "plan settings" not in (out / "logs" / "rover-1.log").read_text()
+
+
+def test_a_plan_message_carries_the_law_and_its_params_unchanged():
+    from roverbed.fleet.messages import decode, encode
+
+    onboard = _law("Exploding", x_max=2.5, label="a", gains=[1, [2.0, 3.5]], on=True)
+    msg = Plan(1, "p1", np.array([[6.0, 2.0]]), 0.25, T0, np.array([2.0, 2.0, 0.0]), 0, onboard)
+    back = decode(encode(msg), "plan")
+    assert back.onboard == onboard and back.onboard.controller.params == onboard.controller.params
+    assert type(back.onboard.controller.params["gains"][0]) is int
