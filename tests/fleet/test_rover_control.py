@@ -155,7 +155,7 @@ BUILT_IN = OnboardSpec(estimator=TIMESTAMPED)
 
 
 def _law(name, **params):
-    return OnboardSpec(estimator=TIMESTAMPED, controller=ControllerSpec(class_=f"{HERE}:{name}", params=params))
+    return OnboardSpec(estimator=TIMESTAMPED, controller=ControllerSpec(cls=f"{HERE}:{name}", params=params))
 
 
 @pytest.mark.parametrize("onboard", [BUILT_IN, _law("Steady")], ids=["built-in", "user's law"])

@@ -103,8 +103,8 @@ def test_the_mission_names_the_class_relative_to_itself_and_it_is_made_absolute_
     from roverbed.sim import Scenario
 
     sc = Scenario.load(write_mission(tmp_path, f"{_relative(tmp_path)}:PurePursuit"))
-    assert sc.controller.class_ == f"{HERE}:PurePursuit"  # what the plan messages carry to the rover programs
-    assert sc.onboard.controller.class_ == f"{HERE}:PurePursuit"
+    assert sc.controller.cls == f"{HERE}:PurePursuit"  # what the plan messages carry to the rover programs
+    assert sc.onboard.controller.cls == f"{HERE}:PurePursuit"
     law = sc.onboard_config().control_law
     assert type(law).__name__ == "PurePursuit"
     # the [controller] table's speed and radius reach the constructor that names them, params the rest
@@ -181,5 +181,5 @@ def test_params_need_a_class_and_a_class_is_not_the_built_in_law(tmp_path):
     with pytest.raises(InputError, match="m.toml: controller.params: keyword arguments of `class`, which is not given"):
         Scenario.load(path)
     with pytest.raises(ValueError, match="class: .* is a law of its own"):
-        ControllerSpec(class_=f"{HERE}:PurePursuit").config(0.05)
+        ControllerSpec(cls=f"{HERE}:PurePursuit").config(0.05)
     assert math.isclose(ControllerSpec().controller(0.05).speed_mps, 0.25)  # no class: the built-in settings

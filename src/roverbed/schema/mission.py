@@ -11,8 +11,9 @@ from __future__ import annotations
 
 import dataclasses
 import inspect
+import json
 import math
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
 
 import msgspec
 
@@ -26,11 +27,14 @@ from ..vehicles import P3AT, SkidSteer
 from ._convert import Spec, field
 
 __all__ = ["SensorSpec", "EstimatorSpec", "ControllerSpec", "VehicleSpec", "RoverSpec", "OnboardSpec",
-           "MissionSpec", "MAX_WAYPOINTS", "MAX_ROVERS", "MAX_PARAMS", "onboard_config"]
+           "PlannerSpec", "MissionSpec", "MAX_WAYPOINTS", "MAX_ROVERS", "MAX_PARAMS", "MAX_PARAMS_BYTES",
+           "onboard_config"]
 
 MAX_WAYPOINTS = 10_000
 MAX_ROVERS = 100_000
 MAX_PARAMS = 64  # keyword arguments of a user's controller
+MAX_PARAMS_BYTES = 65_536
+"""The largest a planner's ``params`` may be, as JSON."""
 _MAX_PARAM_ITEMS = 1_000
 _MAX_PARAM_TEXT = 1_000
 _ParamScalar = bool | int | float | Annotated[str, field("a text value", max_length=_MAX_PARAM_TEXT)]
@@ -113,14 +117,14 @@ class ControllerSpec(Spec):
                                                 ge=0.0)] = _CONTROLLER["acceptance_radius_m"]
     max_differential_mps: Annotated[float, field("limit on |ΔV| (default: only the wheel limit)",
                                                         unit="m/s", gt=0.0)] | None = None
-    class_: Annotated[str, field("a control law of your own: 'file.py:Class' (relative to this file) or "
-                                 "'module:Class'", max_length=4096)] | None = msgspec.field(default=None, name="class")
+    cls: Annotated[str, field("a control law of your own: 'file.py:Class' (relative to this file) or "
+                              "'module:Class'", max_length=4096)] | None = msgspec.field(default=None, name="class")
     params: Annotated[dict[str, _ParamValue],
                       field("keyword arguments of `class`: numbers, strings, true/false, lists of them (or of lists)",
                             max_length=MAX_PARAMS)] = {}
 
     def __post_init__(self):
-        if self.class_ is not None:
+        if self.cls is not None:
             given = [n for n in ("kv", "kp", "design_width_m", "design_poles", "max_differential_mps")
                      if getattr(self, n) is not None]
             given += [n for n in ("law", "max_intercept_deg") if getattr(self, n) != _SPEC_DEFAULTS[n]]
@@ -145,8 +149,8 @@ class ControllerSpec(Spec):
     def config(self, loop_dt: float) -> ControllerConfig:
         """The built-in law's settings for a loop of period ``loop_dt`` s (used by the discrete pole
         placement); not for a ``class``."""
-        if self.class_ is not None:
-            raise ValueError(f"class: {self.class_} is a law of its own, not the built-in one")
+        if self.cls is not None:
+            raise ValueError(f"class: {self.cls} is a law of its own, not the built-in one")
         common = dict(law=self.law, max_intercept_rad=self.max_intercept_deg * DEG,
                       acceptance_radius_m=self.acceptance_radius_m,
                       max_differential_mps=math.inf if self.max_differential_mps is None
@@ -163,17 +167,17 @@ class ControllerSpec(Spec):
         ``class`` made with ``params`` (and ``speed_mps``, ``acceptance_radius_m`` when its
         constructor takes them). InputError naming ``where``.class if the class cannot be made or
         does not implement the Controller protocol."""
-        if self.class_ is None:
+        if self.cls is None:
             return self.config(loop_dt)
         from ..plugins import load_object, make_object
 
         at = f"{where}.class"
         params = dict(self.params)
-        takes = _keywords(load_object(self.class_, where=at))
+        takes = _keywords(load_object(self.cls, where=at))
         for name in _INJECTED:
             if name in takes:
                 params[name] = getattr(self, name)
-        return make_object(self.class_, params, where=at, expect=Controller)
+        return make_object(self.cls, params, where=at, expect=Controller)
 
 
 def _keywords(cls) -> set[str]:
@@ -225,6 +229,26 @@ class RoverSpec(Spec):
         return (self.start[0], self.start[1], self.start[2] * DEG)
 
 
+class PlannerSpec(Spec):
+    """A planner run at the base during the run (:class:`roverbed.planning.Planner`): called with
+    the fleet as the rovers report it, it sends them new plans."""
+
+    cls: Annotated[str, field('"module:Class" or "file.py:Class" (a file relative to this file)', min_length=3,
+                              max_length=4096)] = msgspec.field(name="class")
+    params: Annotated[dict[str, Any], field("keyword arguments of the class (JSON values)", max_length=256)] = {}
+    period_s: Annotated[float, field("how often it is called (default: the planner's own period_s)", unit="s",
+                                     ge=0.01, le=3600.0)] | None = None
+
+    def __post_init__(self):
+        try:
+            text = json.dumps(self.params, allow_nan=False)
+        except (TypeError, ValueError) as e:
+            raise ValueError(f"params: expected JSON values (numbers, strings, booleans, lists, tables), {e}") \
+                from None
+        if len(text.encode()) > MAX_PARAMS_BYTES:
+            raise ValueError(f"params: {len(text.encode())} bytes as JSON, at most {MAX_PARAMS_BYTES}")
+
+
 class OnboardSpec(Spec):
     """The settings of a rover's onboard software, as a plan message carries them."""
 
@@ -264,6 +288,7 @@ class MissionSpec(Spec):
     estimator: EstimatorSpec = EstimatorSpec()
     controller: ControllerSpec = ControllerSpec()
     vehicle: VehicleSpec = VehicleSpec()
+    planner: Annotated[PlannerSpec, field("optional: a planner that re-plans the fleet during the run")] | None = None
 
     def __post_init__(self):
         seen = set()
