@@ -285,3 +285,19 @@ def test_a_plan_message_carries_the_law_and_its_params_unchanged():
     back = decode(encode(msg), "plan")
     assert back.onboard == onboard and back.onboard.controller.params == onboard.controller.params
     assert type(back.onboard.controller.params["gains"][0]) is int
+
+
+class NoMemory(Steady):
+    """Its initial_state fails (a law with a bug at the start)."""
+
+    def initial_state(self, count):
+        raise RuntimeError("no memory today")
+
+
+def test_a_law_whose_initial_state_fails_is_a_refused_plan_and_changes_nothing():
+    w = World([[2.0, 2.0, 0.0]], _law("NoMemory"))
+    with pytest.raises(MessageError, match=r"plan for rover 1: controller .*NoMemory: initial_state\(1\) raised "
+                                           "RuntimeError: no memory today"):
+        w.plan(1, [[6.0, 2.0]], 0.25)
+    w.step()
+    assert w.agent.modes() == ["idle"] and w.agent._ob is None and w.agent._cfg is None

@@ -132,7 +132,7 @@ class RoverAgent:
         cfg, wp, start, period, speed = onboard_from_plan(plan)
         cfg_key = plan.onboard  # the settings cfg was built from; each rover's speed is its own row
         from ..control import Plan as ControlPlan
-        from ..onboard import onboard_new, onboard_replan
+        from ..onboard import ControllerError, onboard_new, onboard_replan
 
         with self._lock:
             others = self._has_plan.copy()
@@ -148,18 +148,22 @@ class RoverAgent:
             speeds[i] = speed
             cplan = ControlPlan.from_lists(waypoints, speed=speeds)
             replan = same and bool(self._has_plan[i]) and _has_estimate(self._ob, i)
-            if not same:  # a new batch with these settings
-                starts = np.zeros((len(self.ids), 3))
-                starts[:, :2] = [w[0] for w in waypoints]
-                starts[i] = start
-                self._cfg = cfg
-                self._ob = onboard_new(cfg, cplan, starts)
-                self._out = None
-            elif replan:  # a rover on its way: the new plan from where it is, its estimate kept
-                self._ob = onboard_replan(self._cfg, self._ob, cplan, np.array([i]))
-            else:
-                self._ob = put_rows(self._ob, np.array([i]),
-                                    onboard_new(self._cfg, ControlPlan.from_lists([wp], speed=[speed]), start[None]))
+            try:
+                if not same:  # a new batch with these settings
+                    starts = np.zeros((len(self.ids), 3))
+                    starts[:, :2] = [w[0] for w in waypoints]
+                    starts[i] = start
+                    ob = onboard_new(cfg, cplan, starts)
+                elif replan:  # a rover on its way: the new plan from where it is, its estimate kept
+                    ob = onboard_replan(self._cfg, self._ob, cplan, np.array([i]))
+                else:
+                    ob = put_rows(self._ob, np.array([i]),
+                                  onboard_new(self._cfg, ControlPlan.from_lists([wp], speed=[speed]), start[None]))
+            except ControllerError as e:  # its initial_state failed: nothing changed
+                raise MessageError(f"plan for rover {plan.rover}: {e}") from None
+            if not same:
+                self._cfg, self._out = cfg, None
+            self._ob = ob
             self._cfg_key, self._cplan, self._waypoints, self._speeds, self._period = \
                 cfg_key, cplan, waypoints, speeds, period
             self._plans[i] = plan
