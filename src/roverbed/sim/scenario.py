@@ -97,7 +97,9 @@ class Scenario:
         return self.onboard.loop_period_s
 
     def plan(self) -> Plan:
-        return Plan.from_lists([r.waypoints for r in self.rovers])
+        """The rovers' plans: their waypoints, each at the controller's ``speed_mps``."""
+        return Plan.from_lists([r.waypoints for r in self.rovers], speed=np.full(len(self.rovers),
+                                                                                 self.controller.speed_mps))
 
     def start_poses(self) -> np.ndarray:
         """(R, 3) x, y, heading (rad)."""
@@ -130,8 +132,16 @@ class Scenario:
 
 def scenario_from_dict(data: dict[str, Any], source: str = "scenario", base: Path | None = None) -> Scenario:
     """A :class:`Scenario` from parsed TOML; ``source`` names the file in errors, ``base`` resolves
-    a relative room path and a relative planner file."""
+    a relative room path, a relative planner file and a relative ``controller.class`` file (made
+    absolute, so that the plans sent to rover programs name a file they can load). A controller
+    class is made once here, so that a bad one is an error of the file
+    (:func:`roverbed.schema.mission.onboard_config`)."""
     spec = convert(data, MissionSpec, source)
+    if spec.controller.cls is not None:
+        spec = msgspec.structs.replace(spec, controller=msgspec.structs.replace(
+            spec.controller, cls=resolve_spec(spec.controller.cls, base)))
+        onboard_config(OnboardSpec(estimator=spec.estimator, controller=spec.controller, sensor=spec.sensor),
+                       source=source)
     rovers = tuple(msgspec.structs.replace(r, id=i + 1) if r.id is None else r for i, r in enumerate(spec.rover))
     planner = spec.planner
     if planner is not None:
