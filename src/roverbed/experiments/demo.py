@@ -213,6 +213,22 @@ def step_rovers(o: Output, seed: int) -> StepResult:
     return StepResult(sections[0], comparison, {"rover_runs": details}, sections[1:])
 
 
+def step_beyond(o: Output, seed: int) -> StepResult:
+    """Missions beyond the thesis (:mod:`roverbed.experiments.beyond`): planners at the base, other
+    vehicles; each run in the lockstep simulator and measured from its log."""
+    from ..sim.scenario import SCENARIOS_DIR
+    from .beyond import BEYOND, beyond_from_logs
+
+    logs_dir = o.dir / "logs"
+    logs_dir.mkdir(parents=True, exist_ok=True)
+    jobs = [(str(SCENARIOS_DIR / f"{name}.toml"), str(logs_dir / f"{name}.mcap"), seed) for name in BEYOND]
+    ctx = multiprocessing.get_context("spawn")
+    with concurrent.futures.ProcessPoolExecutor(max_workers=min(2, os.cpu_count() or 1), mp_context=ctx) as pool:
+        logs = dict(zip(BEYOND, pool.map(_simulate_one, *zip(*jobs))))
+    comparison, sections, details = beyond_from_logs(logs, o)
+    return StepResult(sections[0], comparison, {"beyond_runs": details}, sections[1:])
+
+
 STEPS: list[tuple[str, Callable[[Output, int], StepResult]]] = [
     ("stationary scatter (Figure 1-2)", step_scatter),
     ("distance test (1.1.5)", step_distance),
@@ -220,6 +236,7 @@ STEPS: list[tuple[str, Callable[[Output, int], StepResult]]] = [
     ("estimator (Figures 2-1 to 2-6)", step_estimator),
     ("vehicle and heading control (Figures 2-9 to 2-14)", step_control),
     ("rover experiments, both configurations (chapter 3)", step_rovers),
+    ("beyond the thesis: planners, other vehicles", step_beyond),
 ]
 
 

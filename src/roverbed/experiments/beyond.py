@@ -1,0 +1,89 @@
+"""The demo's experiments beyond the thesis: missions with planners at the base, vehicles of other
+kinds — each a shipped mission run in the lockstep simulator, measured from its log.
+
+* ``rendezvous_timed`` — the thesis's rendezvous paths with the speeds scheduled by a planner so
+  that the rovers arrive together (:class:`roverbed.examples.planners.TimedRendezvous`); its
+  arrival spread beside the thesis's own rendezvous in both configurations (the rows of the
+  rendezvous experiment).
+* ``rendezvous4_timed`` — four rovers, paths of different lengths, the same planner.
+* ``formation_leader`` — leader–follower formation keeping: slot error from the true poses.
+* ``consensus_meet`` — gathering without a given meeting point: the party's spread and when it
+  gathered.
+* ``octagon_moved`` — the octagon with its final waypoint moved mid-run: closure to the new point.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from .._output import Output
+from ..analysis.metrics import run_metrics
+from ..analysis.report import Section
+from ..runlog import read_log
+
+__all__ = ["BEYOND", "beyond_from_logs"]
+
+BEYOND = {
+    "rendezvous_timed": ("Time-coordinated rendezvous", "beyond the thesis (its Figure 3-9's paths)"),
+    "rendezvous4_timed": ("Four-rover time-coordinated rendezvous", "beyond the thesis"),
+    "formation_leader": ("Leader–follower formation", "beyond the thesis"),
+    "consensus_meet": ("Consensus rendezvous, no meeting point given", "beyond the thesis"),
+    "octagon_moved": ("The octagon re-planned mid-run", "beyond the thesis"),
+}
+"""The missions: shipped scenario name → (title, reference)."""
+
+
+def _row(value) -> dict:
+    return {"thesis": None, "roverbed_thesis_mode": None, "roverbed": value}
+
+
+def _measure(name: str, log, scenario) -> tuple[dict, dict, str]:
+    """(comparison rows, details, notes) of one mission's log."""
+    from ..examples.metrics import formation_error, gathering
+
+    m = run_metrics(log)
+    first = next(iter(m["rovers"].values()))
+    fleet = m["fleet"]
+    if name.startswith("rendezvous"):
+        rows = {"arrival_spread_s": _row(fleet["arrival_spread_s"]), "miss_distance_m": _row(fleet["miss_distance_m"])}
+        notes = ("Speeds are scheduled by the planner every 0.5 s so that each rover's remaining path takes the time "
+                 "left to a common arrival time (the slowest path at 0.25 m/s, times 1.1). Compare the arrival spread "
+                 "with the thesis's rendezvous rows above, the same paths driven at one speed.")
+        return rows, m, notes
+    if name == "formation_leader":
+        e = formation_error(log, **scenario.planner.params, t_from=0.0)
+        rows = {"formation_rms_m": _row(e["formation_rms_m"]), "formation_max_m": _row(e["formation_max_m"])}
+        notes = ("Rover 1 drives its plan; every 0.2 s each follower is sent a point 0.6 m ahead of its slot (1 m "
+                 "behind the leader, 1 m to its side, in the leader's frame) at the leader's speed plus 0.5 /s times "
+                 "its lag. The error is the followers' distance from their slots by the true poses while the leader "
+                 "moves; most of it is the 90° turn, where the outer slot swings faster than a follower can drive.")
+        return rows, {**m, "formation": e}, notes
+    if name == "consensus_meet":
+        g = gathering(log, within_m=1.0)
+        rows = {"final_spread_m": _row(g["final_spread_m"]), "gathered_s": _row(g["gathered_s"])}
+        notes = ("No meeting point is given: every second each rover is sent towards the average of the others' "
+                 "estimated positions, stopping 0.6 m short of the party's centroid. Spread: the largest distance of a "
+                 "rover from the centroid at the end (true poses); gathered: when all were within 1 m of it.")
+        return rows, {**m, "gathering": g}, notes
+    rows = {"closure_error_m": _row(first["closure_error_m"]), "crosstrack_rms_m": _row(first["crosstrack_rms_m"])}
+    notes = ("At 30 s the planner moves the octagon's final waypoint 1 m in +y; the rover drives the rest of its plan "
+             "to the moved point. Closure is to the moved point (the metrics follow re-plans).")
+    return rows, m, notes
+
+
+def beyond_from_logs(logs: dict[str, str | Path], o: Output) -> tuple[dict, list[Section], dict]:
+    """Comparison rows, report sections (figures into ``o``) and details of the missions' logs
+    (``{mission name: log path}``)."""
+    from ..analysis.sim_figures import track_figure
+    from ..sim.scenario import load_scenario
+
+    comparison, sections, details = {}, [], {}
+    for name, path in logs.items():
+        log = read_log(path)
+        rows, det, notes = _measure(name, log, load_scenario(name))
+        comparison[name] = rows
+        details[name] = det
+        fig = o.save_figure(track_figure(log), f"beyond_{name}_track")
+        title, ref = BEYOND[name]
+        sections.append(Section(name, title, ref, notes, [fig] if fig else []))
+    return comparison, sections, details
