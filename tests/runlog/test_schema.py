@@ -13,6 +13,7 @@ import pytest
 import roverbed.runlog as runlog
 from roverbed.fleet.base import BaseStation
 from roverbed.fleet.messages import Command, Heartbeat, RoverState, Truth, key
+from roverbed.planning import PlanUpdate
 from roverbed.runlog import RunLogWriter, SchemaError, read_log
 from roverbed.runlog.schema import TOPICS, topic_table
 from roverbed.sim import scenario_from_dict, simulate
@@ -121,8 +122,10 @@ def test_base_station_records_exactly_the_declared_topics_and_fields(tmp_path):
     for rid in (4, 9):
         bus.deliver(key(f, "rover", rid, "heartbeat"), Heartbeat("rover", now, rover=rid, boot=f"b{rid}"))
     base.dispatch(now)                                                     # plans sent: events
+    base.replan(PlanUpdate(4, np.array([[7.0, 4.0]]), speed=0.2))           # a plan update
+    base.halt("planner P.update at t = 0.00 s raised ValueError: no")      # a planner's failure
     for k, mode in enumerate(["running", "running", "finished"]):
-        bus.deliver(key(f, "rover", 4, "state"), _state(4, now + 0.1 * k, mode))
+        bus.deliver(key(f, "rover", 4, "state"), _state(4, now + 0.1 * k, mode, plan_id=base.plan_id(4)))
     bus.deliver(key(f, "rover", 9, "state"), _state(9, now, "estopped", reason="estop", estop_t=now - 0.01))
     bus.deliver(key(f, "world", "truth"), Truth(now, np.array([9, 4]), np.array([[8.0, 9.1, 1.5], [4.2, 3.0, 0.0]])))
     bus.deliver(key(f, "command"), Command("estop", now, None, 1))

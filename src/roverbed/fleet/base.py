@@ -7,19 +7,37 @@ onboard settings) and resends it to any rover whose heartbeat shows another plan
 rover that starts late, or that was killed and restarted (then from the waypoint it had reached,
 at its last reported pose).
 
+Re-planning (thesis 3.1.2: "the interface to the waypoint planner"): :meth:`BaseStation.replan`
+gives a rover a new plan (:class:`roverbed.planning.PlanUpdate`) — a new revision with a name of
+its own (``mission/rover/t0 ms/k`` for the k-th), from where the rover last reported it stood,
+dispatched as the mission's plan is (resent until its heartbeat shows it held; a rover restarted
+resumes its newest revision from the waypoint it had reached on it) and recorded on
+``/planner/update``. A :class:`roverbed.planning.Planner` given to the base is asked for updates
+in its loop: ``start(view)`` once before the run (when it defines it), ``update(view)`` every
+``period_s`` of the run, with the fleet as the base last heard it (:meth:`BaseStation.view`). A
+planner that raises or answers what is not a list of valid updates
+(:func:`roverbed.planning.check_updates`) halts the run: the error is recorded
+(``/planner/error``), every rover is told to stop, no plan is sent any more, and the run is
+recorded until its end (:attr:`BaseStation.planner_error` says so; ``roverbed base`` exits 3).
+
+A plan the base did not make — one a person sent (``roverbed command goto``) — is not fought: once
+a rover's heartbeat shows it holding one, the base does not resend its own over it (an event says
+"rover N took a manual plan"); only a plan update made after that is sent to it.
+
 Records, in the run-log format of the simulator (:mod:`roverbed.runlog`, topics and fields as
 declared in :mod:`roverbed.runlog.schema`; times are s since ``t0``): ``/run`` and ``/rover/plan``
 as the simulator writes them (:func:`roverbed.sim.recording.write_header`), ``/rover/estimate``,
 ``/rover/command`` and ``/rover/truth`` (from a simulated world) with the simulator's fields, so
-the metrics of :mod:`roverbed.analysis.metrics` read a live run as they read a simulated one; and,
-live only, ``/fleet/state`` (mode, fix age, estimator health, why stopped), ``/fleet/command``
-(commands seen on the network) and ``/fleet/event`` (rovers joining, plans sent, rejected
-messages).
+the metrics of :mod:`roverbed.analysis.metrics` read a live run as they read a simulated one;
+``/planner/update`` and ``/planner/error``; and, live only, ``/fleet/state`` (mode, fix age,
+estimator health, why stopped), ``/fleet/command`` (commands seen on the network) and
+``/fleet/event`` (rovers joining, plans sent, manual plans taken, rejected messages).
 
 The log is written in segments, ``DIR/base-NNN.mcap``, flushed every ``flush_s``; ``DIR/run.json``
-holds the run's start time. A base restarted on the same DIR adopts the run (same ``t0``, same
-plan names: the rovers keep driving and nothing is resent) and writes the next segment; a killed
-base loses at most its last ``flush_s``. At the end the segments are merged into ``DIR/run.mcap``.
+holds the run's start time and the plan updates made. A base restarted on the same DIR adopts the
+run (same ``t0``, same plan names and updates: the rovers keep driving and nothing is resent; its
+planner's ``start`` is not called again) and writes the next segment; a killed base loses at most
+its last ``flush_s``. At the end the segments are merged into ``DIR/run.mcap``.
 """
 
 from __future__ import annotations
@@ -30,12 +48,15 @@ import math
 import threading
 import time
 from collections import deque
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 
 from .._validate import InputError
+from ..planning import FleetView, PlannerError, check_updates
 from ..runlog import RunLog, RunLogWriter, read_log
+from ..runlog.schema import PLANNER_ERROR, PLANNER_UPDATE
 from ..sim.recording import run_metadata, write_header
 from .messages import Command, Heartbeat, MessageError, Plan, RoverState, Truth, key, rover_id_from_key
 
@@ -94,15 +115,36 @@ def merge_segments(out_dir: str | Path) -> Path:
     return out_dir / "run.mcap"
 
 
+@dataclass(frozen=True)
+class _Revision:
+    """A plan update as the base holds it: waypoints (N, 2), speed m/s (None: the controller's),
+    start time (epoch s), start pose (3,) where the rover was believed to stand when it was made."""
+
+    waypoints: np.ndarray
+    speed: float | None
+    start_time: float
+    start: np.ndarray
+
+    def as_json(self) -> dict:
+        return {"waypoints": self.waypoints.tolist(), "speed": self.speed, "start_time": self.start_time,
+                "start": self.start.tolist()}
+
+    @classmethod
+    def from_json(cls, d: dict) -> _Revision:
+        return cls(np.array(d["waypoints"], dtype=float).reshape(-1, 2), None if d["speed"] is None else
+                   float(d["speed"]), float(d["start_time"]), np.array(d["start"], dtype=float).reshape(3))
+
+
 class BaseStation:
     """The base of ``scenario`` on ``bus``, recording into ``out_dir``.
 
     ``lead_s``: time between dispatch and the start; ``end_after_s``: the run ends at ``t0 +
     end_after_s`` at the latest (default: the scenario's duration), earlier when every rover is
-    finished or emergency-stopped."""
+    finished or emergency-stopped (on the newest plan the base gave it, or a manual one);
+    ``planner``: a :class:`roverbed.planning.Planner` run in the base's loop (module doc)."""
 
     def __init__(self, bus, scenario, out_dir: str | Path, *, lead_s: float = 2.0, end_after_s: float | None = None,
-                 flush_s: float = 0.5, clock=time.time):
+                 flush_s: float = 0.5, clock=time.time, planner=None):
         self.bus, self.scenario, self.clock = bus, scenario, clock
         self.out_dir = Path(out_dir)
         self.out_dir.mkdir(parents=True, exist_ok=True)
@@ -110,6 +152,21 @@ class BaseStation:
         self._index = {int(r): i for i, r in enumerate(self.ids)}
         self.flush_s = flush_s
         self.end_after_s = scenario.duration_s if end_after_s is None else float(end_after_s)
+        self.max_speed_mps = float(scenario.onboard_config().controller.max_wheel_speed_mps)
+        if planner is not None:
+            period = getattr(planner, "period_s", None)
+            if isinstance(period, bool) or not isinstance(period, (int, float)) or not 0 < period <= 3600:
+                raise ValueError(f"planner {type(planner).__name__}: period_s must be a time in (0, 3600] s, "
+                                 f"got {period!r}")
+            if not callable(getattr(planner, "update", None)):
+                raise ValueError(f"planner {type(planner).__name__}: has no update(view) method")
+        self.planner = planner
+        self.planner_error: str | None = None
+        r = self.ids.size
+        self._revision = [0] * r  # how many updates each rover's plan had (0: the mission's)
+        self._current: list[_Revision | None] = [None] * r
+        self._lock = threading.Lock()
+        self._send_lock = threading.RLock()  # publishing and run.json: the loop's thread and replan's caller
         run_file = self.out_dir / "run.json"
         info = None
         if run_file.exists():
@@ -121,6 +178,7 @@ class BaseStation:
                             and isinstance(info.get("t0"), (int, float)))
         if self.adopted:
             self.t0 = float(info["t0"])
+            self._adopt_revisions(info.get("revisions") or {})
         else:
             for p in _segments(self.out_dir) + [self.out_dir / "run.mcap"]:
                 p.unlink(missing_ok=True)
@@ -129,24 +187,30 @@ class BaseStation:
         seg = len(_segments(self.out_dir))
         self.writer = RunLogWriter(self.out_dir / f"base-{seg:03d}.mcap",
                                    metadata={**run_metadata(scenario), "live": "true", "segment": str(seg)})
-        r = self.ids.size
         self.modes = ["unknown"] * r
         self.last_state: list[RoverState | None] = [None] * r
         self.boots = [""] * r
         self._held = [None] * r
-        self._progress = [0] * r  # the waypoint each rover had reached on its plan
-        self._pose: list[tuple | None] = [None] * r  # its last estimated pose on its plan, once it started
+        self._progress = [0] * r  # the waypoint each rover had reached on its newest plan
+        self._pose: list[tuple | None] = [None] * r  # its last estimated pose once it drove (any plan)
+        self._manual: list[str | None] = [None] * r  # the last plan not the base's that it was seen holding
+        self._pending = [False] * r  # a plan update made after that manual plan, sent until held
+        self._heard: dict[str, np.ndarray] = {}  # waypoints of plans heard on the network, by plan_id
         self._resend_at = np.zeros(r)
         self._states: list[deque] = [deque() for _ in range(r)]
         self._truth: deque = deque()
         self._commands: deque = deque()
         self._events: deque = deque()
-        self._lock = threading.Lock()
+        self._updates: deque = deque()
+        self._errors: deque = deque()
+        self._end_request: str | None = None
         self._cmd_seq = 0
         self.max_loop_s = 0.0
+        self.max_planner_s = 0.0
         f = bus.fleet
         bus.subscribe(key(f, "rover", "*", "state"), self._on_state, expect="state")
         bus.subscribe(key(f, "rover", "*", "heartbeat"), self._on_heartbeat, expect="heartbeat")
+        bus.subscribe(key(f, "rover", "*", "plan"), self._on_plan, expect="plan")
         bus.subscribe(key(f, "world", "truth"), self._on_truth, expect="truth")
         bus.subscribe(key(f, "command"), self._on_command, expect="command")
         bus.subscribe(key(f, "rover", "*", "command"), self._on_command, expect="command")
@@ -155,25 +219,101 @@ class BaseStation:
     # --- the plan ----------------------------------------------------------------------------------
 
     def _write_run_file(self, *, ended: bool) -> None:
-        tmp = self.out_dir / "run.json.part"
-        tmp.write_text(json.dumps({"mission": self.scenario.name, "t0": self.t0, "ended": ended}))
-        tmp.replace(self.out_dir / "run.json")
+        revisions = {str(int(rid)): {"revision": self._revision[i], **self._current[i].as_json()}
+                     for i, rid in enumerate(self.ids) if self._current[i] is not None}
+        with self._send_lock:
+            tmp = self.out_dir / "run.json.part"
+            tmp.write_text(json.dumps({"mission": self.scenario.name, "t0": self.t0, "ended": ended,
+                                       "revisions": revisions}))
+            tmp.replace(self.out_dir / "run.json")
 
-    def plan_id(self, rover: int) -> str:
+    def _adopt_revisions(self, revisions: dict) -> None:
+        """The plan updates of the run adopted (kept in run.json): a base restarted goes on with them."""
+        for rid, d in revisions.items():
+            i = self._index.get(int(rid)) if str(rid).isdigit() else None
+            if i is None:
+                continue
+            try:
+                self._current[i], self._revision[i] = _Revision.from_json(d), int(d["revision"])
+            except (KeyError, TypeError, ValueError):
+                log.warning("run.json: rover %s's plan update unreadable; it keeps the mission's plan", rid)
+
+    def _own_prefix(self, rover: int) -> str:
         return f"{self.scenario.name}/{rover}/{int(round(self.t0 * 1000))}"
 
+    def plan_id(self, rover: int) -> str:
+        """The name of rover ``rover``'s newest plan: ``mission/rover/t0 ms`` for the mission's,
+        ``…/k`` for its k-th update."""
+        rev = self._revision[self._index[int(rover)]]
+        return self._own_prefix(rover) + (f"/{rev}" if rev else "")
+
+    def is_own(self, rover: int, plan_id: str | None) -> bool:
+        """Whether ``plan_id`` is one the base made for rover ``rover`` (any revision of this run)."""
+        prefix = self._own_prefix(rover)
+        return plan_id is not None and (plan_id == prefix or plan_id.startswith(prefix + "/"))
+
     def plan_for(self, i: int) -> Plan:
-        """Rover i's plan: from its start, or (a rover restarted mid-run) from the waypoint it had
-        reached, at its last reported pose."""
+        """Rover i's newest plan: from its start, or (a rover restarted mid-run) from the waypoint it
+        had reached on it, at its last reported pose."""
         spec = self.scenario.rovers[i]
-        first, start = 0, np.array(spec.pose, dtype=float)
         with self._lock:
-            progress, pose = self._progress[i], self._pose[i]
+            progress, pose, cur = self._progress[i], self._pose[i], self._current[i]
+        rid = int(spec.id)
+        if cur is None:
+            wp, speed, t_start = np.array(spec.waypoints, dtype=float), None, self.t0
+            start, heading = np.array(spec.pose, dtype=float), spec.pose[2]
+        else:
+            wp, speed, t_start, start, heading = cur.waypoints, cur.speed, cur.start_time, cur.start.copy(), cur.start[2]
+        first = 0
         if pose is not None:
-            first = min(progress, len(spec.waypoints) - 1)
-            start = np.array([pose[0], pose[1], pose[2] if math.isfinite(pose[2]) else spec.pose[2]])
-        return Plan(int(spec.id), self.plan_id(int(spec.id)), np.array(spec.waypoints, dtype=float),
-                    float(self.scenario.controller.speed_mps), self.t0, start, first, self.scenario.onboard)
+            first = min(progress, len(wp) - 1)
+            start = np.array([pose[0], pose[1], pose[2] if math.isfinite(pose[2]) else heading])
+        return Plan(rid, self.plan_id(rid), wp, float(self.scenario.controller.speed_mps if speed is None else speed),
+                    t_start, start, first, self.scenario.onboard)
+
+    def replan(self, update, now: float | None = None) -> str:
+        """Give rover ``update.rover`` a new plan (:class:`roverbed.planning.PlanUpdate`): its waypoints
+        from the first, at its speed (None: the controller's), from ``t0 + start_time_s`` (None: now,
+        or the run's start if it is still to come), from the rover's last reported pose (or its
+        mission start). The plan is a new revision with a name of its own, sent now and again until
+        the rover's heartbeat shows it held; recorded on ``/planner/update``. Returns its plan_id.
+        PlannerError if the update is not valid or the run was halted by a failed planner."""
+        (u,) = check_updates([update], self.ids, self.max_speed_mps)
+        if self.planner_error is not None:
+            raise PlannerError(f"no plan updates after the planner failed ({self.planner_error})")
+        now = self.clock() if now is None else now
+        i = self._index[u.rover]
+        t_start = self.t0 + u.start_time_s if u.start_time_s is not None else max(now, self.t0)
+        spec = self.scenario.rovers[i]
+        with self._lock:
+            pose, st = self._pose[i], self.last_state[i]
+            if pose is not None:
+                start = np.array(pose, dtype=float)
+            elif st is not None and np.isfinite(st.position).all():  # armed: its estimate at the start
+                start = np.array([st.position[0], st.position[1], st.heading])
+            elif self._current[i] is not None:
+                start = self._current[i].start.copy()
+            else:
+                start = np.array(spec.pose, dtype=float)
+            if not math.isfinite(start[2]):
+                start[2] = spec.pose[2]
+            self._revision[i] += 1
+            rev = self._revision[i]
+            self._current[i] = _Revision(u.waypoints, u.speed, t_start, start)
+            self._progress[i] = 0
+            self._pending[i] = True
+            self._updates.append((now, u.rover, rev, u.waypoints, u.speed, t_start))
+        self._write_run_file(ended=False)
+        plan = self.plan_for(i)
+        self._send(i, plan, now, f"plan {plan.plan_id} (update {rev}, {len(plan.waypoints)} waypoints) sent to "
+                                 f"rover {u.rover}")
+        return plan.plan_id
+
+    def _send(self, i: int, plan: Plan, now: float, event: str) -> None:
+        with self._send_lock:
+            self.bus.publish(key(self.bus.fleet, "rover", int(plan.rover), "plan"), plan)
+            self._resend_at[i] = now + _RESEND_S
+        self._event(event)
 
     def _write_header(self) -> None:
         if self.adopted:
@@ -198,9 +338,10 @@ class BaseStation:
             self._states[i].append(st)
             self.last_state[i] = st
             self.modes[i] = st.mode
-            if st.plan_id == self.plan_id(st.rover) and st.mode != "armed" and np.isfinite(st.position).all():
-                self._progress[i] = max(self._progress[i], st.waypoint)
+            if st.mode not in ("idle", "armed") and np.isfinite(st.position).all():
                 self._pose[i] = (float(st.position[0]), float(st.position[1]), st.heading)
+                if st.plan_id == self.plan_id(st.rover):
+                    self._progress[i] = max(self._progress[i], st.waypoint)
 
     def _on_heartbeat(self, key_expr: str, hb: Heartbeat) -> None:
         if hb.sender != "rover":
@@ -212,6 +353,20 @@ class BaseStation:
                                                     f" (boot {hb.boot})"))
                 self.boots[i] = hb.boot
             self._held[i] = hb.plan_id
+            if hb.plan_id == self.plan_id(hb.rover):
+                self._pending[i] = False
+            elif hb.plan_id is not None and not self.is_own(hb.rover, hb.plan_id) and hb.plan_id != self._manual[i]:
+                self._manual[i] = hb.plan_id
+                self._pending[i] = False  # the newest word is the manual plan's: not sent over it
+                self._events.append((self.clock(), f"rover {hb.rover} took a manual plan ({hb.plan_id}): the base "
+                                                    "does not resend its own over it"))
+
+    def _on_plan(self, key_expr: str, plan: Plan) -> None:
+        self._rover_index(key_expr, plan.rover)
+        with self._lock:
+            if len(self._heard) >= 1000:
+                self._heard.pop(next(iter(self._heard)))
+            self._heard[plan.plan_id] = np.asarray(plan.waypoints, dtype=float)
 
     def _on_truth(self, key_expr: str, tr: Truth) -> None:
         with self._lock:
@@ -225,26 +380,122 @@ class BaseStation:
         with self._lock:
             self._events.append((self.clock(), text))
 
+    # --- what the planner sees -------------------------------------------------------------------
+
+    def _waypoints(self, i: int) -> np.ndarray:
+        cur = self._current[i]
+        return np.array(self.scenario.rovers[i].waypoints, dtype=float) if cur is None else cur.waypoints
+
+    def view(self, now: float | None = None) -> FleetView:
+        """The fleet as the base last heard it (:class:`roverbed.planning.FleetView`) at ``now``.
+
+        Position, velocity and heading are each rover's newest estimate (a rover not heard yet, or
+        without an estimate: the start pose of its plan, ``time`` NaN). ``waypoints``,
+        ``n_waypoints`` and ``target`` are of the plan the rover drives: the base's newest, or a
+        manual plan it took; a rover sent a plan update it has not yet reported holding shows the
+        update, ``target`` 0 and mode "armed" (it is on its way to it), as a simulated rover is at once."""
+        now = self.clock() if now is None else now
+        r = self.ids.size
+        time_ = np.full(r, np.nan)
+        pos, vel, heading = np.full((r, 2), np.nan), np.full((r, 2), np.nan), np.full(r, np.nan)
+        mode, target, count, waypoints = [], np.zeros(r, dtype=np.int64), np.zeros(r, dtype=np.int64), []
+        with self._lock:
+            for i, rid in enumerate(self.ids):
+                st, wp = self.last_state[i], self._waypoints(i)
+                cur = self._current[i]
+                start = cur.start if cur is not None else np.array(self.scenario.rovers[i].pose)
+                if self._pose[i] is not None:
+                    pos[i], heading[i] = self._pose[i][:2], self._pose[i][2]
+                else:
+                    pos[i], heading[i] = start[:2], start[2]
+                m, tgt = "unknown", 0
+                if st is not None:
+                    time_[i] = st.t - self.t0
+                    if np.isfinite(st.position).all():
+                        pos[i], vel[i], heading[i] = st.position, st.velocity, st.heading
+                    m, tgt = st.mode, st.waypoint
+                    newest = self.plan_id(int(rid))
+                    if st.plan_id == newest:
+                        pass
+                    elif (st.plan_id is not None and not self.is_own(int(rid), st.plan_id)
+                          and not self._pending[i]):
+                        wp = self._heard.get(st.plan_id, wp)  # a manual plan
+                    elif st.plan_id is not None:  # an update on its way
+                        m, tgt = "armed", 0
+                    else:
+                        tgt = 0
+                if not np.isfinite(vel[i]).all():
+                    vel[i] = 0.0
+                mode.append(m)
+                target[i], count[i] = min(tgt, len(wp) - 1), len(wp)
+                waypoints.append(wp.copy())
+            revision = np.array(self._revision, dtype=np.int64)
+        return FleetView(float(now - self.t0), self.ids.copy(), time_, pos, vel, heading, tuple(mode), target, count,
+                         revision, tuple(waypoints))
+
+    def _start_view(self) -> FleetView:
+        """The view ``planner.start`` gets: t 0, every rover at its mission start pose."""
+        v = self.view(self.t0)
+        start = self.scenario.start_poses()
+        return replace(v, position=start[:, :2].copy(), velocity=np.zeros((self.ids.size, 2)),
+                       heading=start[:, 2].copy())
+
+    def _call_planner(self, method: str, view: FleetView) -> None:
+        """Ask the planner (``start`` or ``update``) and send its updates; a planner that raises or
+        answers garbage halts the run (:meth:`halt`)."""
+        name = f"{type(self.planner).__name__}.{method}"
+        t_call = time.monotonic()
+        try:
+            answer = getattr(self.planner, method)(view)
+        except Exception as e:  # noqa: BLE001 — whatever the experimenter's code raises is reported, not fatal
+            self.halt(f"planner {name} at t = {view.t:.2f} s raised {type(e).__name__}: {e}")
+            return
+        finally:
+            self.max_planner_s = max(self.max_planner_s, time.monotonic() - t_call)
+        try:
+            updates = check_updates(answer, self.ids, self.max_speed_mps)
+        except PlannerError as e:
+            self.halt(f"planner {name} at t = {view.t:.2f} s answered what is not plan updates: {e}")
+            return
+        for u in updates:
+            self.replan(u)
+
+    def halt(self, error: str) -> None:
+        """A planner failed: record ``error`` (``/planner/error``), tell every rover to stop, and stop
+        dispatching and planning; the run goes on being recorded until its end."""
+        log.error("%s; every rover is told to stop", error)
+        with self._lock:
+            if self.planner_error is None:
+                self.planner_error = error
+            self._errors.append((self.clock(), error))
+            self._events.append((self.clock(), f"{error}: every rover told to stop"))
+        self.command("stop")
+
     # --- acting ----------------------------------------------------------------------------------
 
     def command(self, action: str, rover: int | None = None) -> None:
         """Send a command to one rover, or to all (``rover`` None) — e.g. the emergency stop."""
-        self._cmd_seq += 1
-        cmd = Command(action, self.clock(), rover, self._cmd_seq)
-        k = key(self.bus.fleet, "command") if rover is None else key(self.bus.fleet, "rover", rover, "command")
-        self.bus.publish(k, cmd)
+        with self._send_lock:
+            self._cmd_seq += 1
+            cmd = Command(action, self.clock(), rover, self._cmd_seq)
+            k = key(self.bus.fleet, "command") if rover is None else key(self.bus.fleet, "rover", rover, "command")
+            self.bus.publish(k, cmd)
 
     def dispatch(self, now: float) -> None:
-        """Send its plan to every rover whose heartbeat shows another plan or none (at most every 0.5 s)."""
+        """Send its newest plan to every rover whose heartbeat shows an older one or none (at most
+        every 0.5 s) — not over a manual plan it took since, and nothing once a planner failed."""
+        if self.planner_error is not None:
+            return
         for i, rid in enumerate(self.ids):
             with self._lock:
-                held, boot = self._held[i], self.boots[i]
-            if not boot or held == self.plan_id(int(rid)) or now < self._resend_at[i]:
+                held, boot, pending = self._held[i], self.boots[i], self._pending[i]
+                newest = self.plan_id(int(rid))
+            if not boot or held == newest or now < self._resend_at[i]:
                 continue
+            if held is not None and not self.is_own(int(rid), held) and not pending:
+                continue  # a manual plan: the base does not fight it
             plan = self.plan_for(i)
-            self.bus.publish(key(self.bus.fleet, "rover", int(rid), "plan"), plan)
-            self._resend_at[i] = now + _RESEND_S
-            self._event(f"plan {plan.plan_id} sent to rover {rid} from waypoint {plan.first_waypoint}")
+            self._send(i, plan, now, f"plan {plan.plan_id} sent to rover {rid} from waypoint {plan.first_waypoint}")
 
     def record(self) -> None:
         """Write what arrived since the last call."""
@@ -256,6 +507,8 @@ class BaseStation:
             truths, self._truth = list(self._truth), deque()
             cmds, self._commands = list(self._commands), deque()
             events, self._events = list(self._events), deque()
+            updates, self._updates = list(self._updates), deque()
+            errors, self._errors = list(self._errors), deque()
         for b in batches:
             def col(f, default=np.nan):
                 return np.array([default if s is None else f(s) for s in b], dtype=float)
@@ -287,6 +540,11 @@ class BaseStation:
             w.write("/rover/truth", tr.t - t0, rover=self.ids, time=tt, x=x, y=y, heading=h)
         for c in cmds:
             w.write("/fleet/command", c.t - t0, action=c.action, target=-1 if c.rover is None else c.rover, seq=c.seq)
+        for tm, rid, rev, wp, speed, t_start in updates:
+            w.write(PLANNER_UPDATE, tm - t0, rover=rid, revision=rev, waypoints=wp,
+                    speed=math.nan if speed is None else speed, start_time=t_start - t0)
+        for tm, text in errors:
+            w.write(PLANNER_ERROR, tm - t0, error=text)
         rejected = self.bus.reasons[:]
         for tm, text in events:
             w.write("/fleet/event", tm - t0, event=text)
@@ -296,22 +554,48 @@ class BaseStation:
                 w.write("/fleet/event", self.clock() - t0, event=f"rejected: {reason}")
 
     def finished(self) -> bool:
+        """Every rover finished or emergency-stopped, on the newest plan the base gave it (or a
+        manual one it took since)."""
         with self._lock:
-            return all(m in TERMINAL_MODES for m in self.modes)
+            for i, rid in enumerate(self.ids):
+                st = self.last_state[i]
+                if self.modes[i] not in TERMINAL_MODES or st is None:
+                    return False
+                newest = st.plan_id == self.plan_id(int(rid))
+                manual = st.plan_id is not None and not self.is_own(int(rid), st.plan_id) and not self._pending[i]
+                if self.modes[i] == "finished" and not (newest or manual):
+                    return False
+            return True
+
+    def end(self, why: str = "ended") -> None:
+        """Ask :meth:`run` (in another thread) to end the run now, as at its time up: every rover told
+        to stop, the log merged; ``why`` is what run returns."""
+        self._end_request = why
 
     def run(self, stop: threading.Event) -> str:
-        """Dispatch, monitor and record until every rover is finished or emergency-stopped, the run's
-        time is up (then every rover is told to stop), or ``stop`` is set. Returns why it ended."""
+        """Dispatch, plan, monitor and record until every rover is finished or emergency-stopped, the
+        run's time is up or :meth:`end` is called (then every rover is told to stop), or ``stop`` is
+        set. With a planner: ``planner.start(view)`` first (when it has one, and the run is not one
+        adopted), then ``planner.update(view)`` every ``planner.period_s`` from t = period_s on.
+        Returns why it ended; :attr:`planner_error` says whether a planner failed."""
         next_hb = next_flush = 0.0
         seq = 0
         why = "stopped"
+        planner = self.planner
+        next_plan = self.t0 + (planner.period_s if planner is not None else 0.0)
         try:
+            if planner is not None and not self.adopted and callable(getattr(planner, "start", None)):
+                self._call_planner("start", self._start_view())
             while True:
                 now = self.clock()
                 if now >= next_hb:
                     seq += 1
                     self.bus.publish(key(self.bus.fleet, "base", "heartbeat"), Heartbeat("base", now, seq=seq))
                     next_hb = now + _HEARTBEAT_S
+                if planner is not None and self.planner_error is None and now >= next_plan:
+                    self._call_planner("update", self.view(now))
+                    k = math.floor((self.clock() - self.t0) / planner.period_s) + 1
+                    next_plan = self.t0 + max(k, 1) * planner.period_s  # a late call does not catch up
                 self.dispatch(now)
                 self.record()
                 if now >= next_flush:
@@ -323,8 +607,8 @@ class BaseStation:
                 if now > self.t0 and self.finished():
                     why = "all rovers done"
                     break
-                if now > self.t0 + self.end_after_s:
-                    why = "time up"
+                if self._end_request is not None or now > self.t0 + self.end_after_s:
+                    why = self._end_request or "time up"
                     self.command("stop")
                     break
                 spent = self.clock() - now

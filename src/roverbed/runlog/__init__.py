@@ -32,6 +32,10 @@ written is what is declared (a test holds this table equal to the declaration):
                      one value each; by base: action, target, seq
     /fleet/event     live: rovers joining, plans sent, messages rejected
                      one value each; by base: event
+    /planner/update  a new plan for one rover, from the planner (or the experimenter) during the run
+                     one value each; by base: rover, revision, waypoints, speed, start_time
+    /planner/error   the planner raised or answered wrongly; the rovers were stopped
+                     one value each; by base: error
     /robot/odometry  a robot driven open loop: its odometry as it reports it, and the command in force
                      one value each; by drive: time, x, y, heading, v, w, v_cmd, dv_cmd, segment,
                        battery_v, fault

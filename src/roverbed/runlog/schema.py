@@ -22,7 +22,8 @@ from functools import cached_property
 from .._validate import did_you_mean
 
 __all__ = ["Field", "Topic", "SchemaError", "TOPICS", "RUN", "PLAN", "TRUTH", "SENSOR", "FIX", "ESTIMATE",
-           "COMMAND", "FLEET_STATE", "FLEET_COMMAND", "FLEET_EVENT", "ROBOT_ODOMETRY", "topic", "topic_table"]
+           "COMMAND", "FLEET_STATE", "FLEET_COMMAND", "FLEET_EVENT", "PLANNER_UPDATE", "PLANNER_ERROR", "ROBOT_ODOMETRY",
+           "topic", "topic_table"]
 
 DTYPES = ("float", "int", "bool", "str")
 
@@ -35,7 +36,8 @@ class SchemaError(ValueError):
 class Field:
     """One field: ``name``; ``dtype`` one of "float", "int", "bool", "str" (of each element for a
     per-rover field); ``unit`` (SI, "" for counts, codes and text); ``doc`` one line; ``shape`` the
-    axes after the rover axis (e.g. "W, 2"), "" for one value per rover."""
+    axes after the rover axis (e.g. "W, 2"), "" for one value per rover (on a topic that is not
+    per rover: the axes of the field's array, "" for a single value)."""
 
     name: str
     dtype: str
@@ -99,6 +101,8 @@ class Topic:
             if f.dtype == "float":
                 one = {"type": ["number", "null"]}
             desc = f.doc + (f" [{f.unit}]" if f.unit else "")
+            if not self.per_rover and f.shape:
+                return {"type": "array", "description": f"{f.shape}: {desc}"}
             if self.per_rover:
                 return {"type": "array", "items": one, "description": f"per rover{f', ' + f.shape if f.shape else ''}"
                                                                        f": {desc}"}
@@ -219,6 +223,20 @@ FLEET_EVENT = Topic("/fleet/event", "live: rovers joining, plans sent, messages 
     ("event", "str", "", "what happened, in words"),
 ))
 
+PLANNER_UPDATE = Topic("/planner/update", "a new plan for one rover, from the planner (or the experimenter) during "
+                       "the run", False, ("base",), _fields(
+    ("rover", "int", "", "the rover it is for"),
+    ("revision", "int", "", "how many new plans that rover has been given, this one included (1: the first)"),
+    ("waypoints", "float", "m", "waypoints x, y, driven in order from where the rover is", "N, 2"),
+    ("speed", "float", "m/s", "commanded speed V (NaN: the controller's)"),
+    ("start_time", "float", "s", "when the rover starts driving it, s of the run"),
+))
+
+PLANNER_ERROR = Topic("/planner/error", "the planner raised or answered wrongly; the rovers were stopped", False,
+                      ("base",), _fields(
+    ("error", "str", "", "the planner and what it did, in words"),
+))
+
 ROBOT_ODOMETRY = Topic("/robot/odometry", "a robot driven open loop: its odometry as it reports it, and the "
                        "command in force", False, ("drive",), _fields(
     ("time", "float", "s", "when the robot measured it, since the drive's start"),
@@ -235,7 +253,8 @@ ROBOT_ODOMETRY = Topic("/robot/odometry", "a robot driven open loop: its odometr
 ))
 
 TOPICS: Mapping[str, Topic] = {tp.name: tp for tp in (RUN, PLAN, TRUTH, SENSOR, FIX, ESTIMATE, COMMAND, FLEET_STATE,
-                                                      FLEET_COMMAND, FLEET_EVENT, ROBOT_ODOMETRY)}
+                                                      FLEET_COMMAND, FLEET_EVENT, PLANNER_UPDATE, PLANNER_ERROR,
+                                                      ROBOT_ODOMETRY)}
 """Every topic of a run log, by name."""
 
 
