@@ -278,6 +278,7 @@ def _add_fleet(sub) -> None:
     p.add_argument("--lead", type=float, default=2.0, help="seconds from dispatch to the start (default 2)")
     p.add_argument("--end-after", type=float, default=None, help="end the run this long after the start, s "
                    "(default: the mission's duration)")
+    _planner_arg(p)
     _net_args(p)
     p.set_defaults(func=_cmd_base)
 
@@ -317,9 +318,26 @@ def _add_fleet(sub) -> None:
     _program_args(p)
     p.set_defaults(func=_cmd_router)
 
-    p = sub.add_parser("command", help="send start, stop or estop to one rover or all")
-    p.add_argument("action", choices=("start", "stop", "estop"))
-    p.add_argument("--rover", type=int, default=None, help="one rover (default: every rover)")
+    p = sub.add_parser("command", help="send start, stop or estop to one rover or all, or a rover a plan "
+                       "(goto X Y, plan --waypoints)", description="start|stop|estop [--rover N]: an order to one "
+                       "rover or every rover. goto --rover N X Y / plan --rover N --waypoints \"x,y x,y ...\" "
+                       "(or --file PLAN.toml|.json: waypoints = [[x, y], ...], speed) --mission MISSION.toml: a "
+                       "plan sent to the rover itself, from where its latest state says it is, starting now; the "
+                       "base does not resend its own plan over it. Exit 1: not delivered.")
+    p.add_argument("action", choices=("start", "stop", "estop", "goto", "plan"))
+    p.add_argument("xy", nargs="*", type=float, metavar="X Y", help="goto: the point to drive to, m")
+    p.add_argument("--rover", type=int, default=None, help="one rover (default: every rover; goto, plan: required)")
+    p.add_argument("--waypoints", default=None, metavar='"x,y x,y ..."', help="plan: the waypoints, m")
+    p.add_argument("--file", default=None, metavar="PLAN.toml", help="plan: the waypoints (and speed) from a TOML "
+                   "or JSON file")
+    p.add_argument("--speed", type=float, default=None, help="goto, plan: speed V, m/s (default: the mission "
+                   "controller's)")
+    p.add_argument("--mission", default=None, metavar="MISSION.toml", help="goto, plan: the mission the rover "
+                   "runs (its onboard settings; its room bounds the waypoints)")
+    p.add_argument("--wait", type=float, default=3.0, help="goto, plan: how long to wait for the rover's state "
+                   "and its taking the plan, s (default 3)")
+    p.add_argument("--release", action="store_true", help="goto, plan: send it to an emergency-stopped rover "
+                   "too (a plan releases the emergency stop)")
     _net_args(p)
     p.set_defaults(func=_cmd_command)
 
@@ -335,12 +353,20 @@ def _add_fleet(sub) -> None:
                    "on TCP PORT0, PORT0+1, ...; the rovers drive them through the real P3-AT driver")
     p.add_argument("--arcos-positioning", choices=("odometry", "sim"), default="odometry",
                    help="with --arcos: the robots' odometry (default) or the world's iGPS")
+    _planner_arg(p)
     p.set_defaults(func=_cmd_live)
+
+
+def _planner_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--planner", default=None, metavar="module:Class", help="a planner run at the base "
+                   "(roverbed.planning.Planner; 'file.py:Class' for a file) instead of the mission's [planner]; "
+                   "if it fails, the rovers are stopped and the program exits 3")
 
 
 def _cmd_base(a) -> int:
     from .experiments import fleet
-    return fleet.run_base(a.mission, a.out, _transport(a), lead_s=a.lead, end_after_s=a.end_after)
+    return fleet.run_base(a.mission, a.out, _transport(a), lead_s=a.lead, end_after_s=a.end_after,
+                          planner=a.planner)
 
 
 def _cmd_rover(a) -> int:
@@ -389,13 +415,40 @@ def _cmd_router(a) -> int:
 
 def _cmd_command(a) -> int:
     from .experiments import fleet
-    return fleet.send_command(a.action, _transport(a), rover=a.rover)
+    if a.action not in ("goto", "plan"):
+        extra = [f"--{n}" for n in ("waypoints", "file", "speed", "mission") if getattr(a, n) is not None]
+        if a.xy or extra or a.release:
+            raise InputError(f"command {a.action}: takes only --rover ({(extra or ['X Y'])[0]} is for goto, plan)")
+        return fleet.send_command(a.action, _transport(a), rover=a.rover)
+    if a.rover is None:
+        raise InputError(f"command {a.action}: give the rover, --rover N")
+    if a.mission is None:
+        raise InputError(f"command {a.action}: give --mission MISSION.toml, the mission the rover runs (its onboard "
+                         "settings go into the plan; its room bounds the waypoints)")
+    if not (a.wait > 0 and a.wait <= 600):
+        raise InputError(f"--wait {a.wait:g}: expected a time in (0, 600] s")
+    speed = a.speed
+    if a.action == "goto":
+        if len(a.xy) != 2 or a.waypoints is not None or a.file is not None:
+            raise InputError("command goto: give the point as X Y (m), e.g. goto --rover 2 5.0 3.5")
+        waypoints = [a.xy]
+    else:
+        if a.xy or (a.waypoints is None) == (a.file is None):
+            raise InputError('command plan: give --waypoints "x,y x,y ..." or --file PLAN.toml (one of them)')
+        if a.file is not None:
+            waypoints, file_speed = fleet.read_plan_file(a.file)
+            speed = file_speed if speed is None else speed
+        else:
+            waypoints = fleet.parse_waypoints(a.waypoints)
+    return fleet.send_plan(_transport(a), a.rover, waypoints, mission=a.mission, speed=speed, wait_s=a.wait,
+                           release=a.release)
 
 
 def _cmd_live(a) -> int:
     from .experiments import fleet
     return fleet.live(a.mission, a.out, fleet=a.fleet, lead_s=a.lead, timeout_s=a.timeout,
-                      per_process=a.per_process, arcos_port0=a.arcos, arcos_positioning=a.arcos_positioning)
+                      per_process=a.per_process, arcos_port0=a.arcos, arcos_positioning=a.arcos_positioning,
+                      planner=a.planner)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -2,6 +2,9 @@
 
 Each program runs until it is done or gets SIGINT/SIGTERM, then closes its Zenoh session and prints
 one line ``roverbed-stats {json}`` (loop steps, missed deadlines, rejected messages).
+
+Exit codes: 0 done; 1 a command not delivered (no rover listened, or none confirmed a plan);
+2 bad input; 3 the base's planner failed (the run was halted and recorded to its end).
 """
 
 from __future__ import annotations
@@ -27,7 +30,12 @@ from .._validate import InputError
 
 log = logging.getLogger(__name__)
 
-__all__ = ["run_base", "run_rover", "run_world", "run_router", "send_command", "live", "free_port", "wait_listening"]
+__all__ = ["run_base", "run_rover", "run_world", "run_router", "send_command", "send_plan", "parse_waypoints",
+           "check_waypoints", "make_planner", "live", "local_fleet", "LocalFleet", "free_port", "wait_listening",
+           "PLANNER_FAILED"]
+
+PLANNER_FAILED = 3
+"""The exit code of ``roverbed base`` and ``roverbed live`` when the planner failed."""
 
 
 @contextmanager
@@ -59,19 +67,51 @@ def _bus(transport):
         raise InputError(f"cannot join the network ({e})") from None
 
 
-def run_base(mission: str, out: str, transport, *, lead_s: float = 2.0, end_after_s: float | None = None) -> int:
+def make_planner(scenario, spec: str | None = None):
+    """The planner of a run and its period: ``spec`` ("module:Class" or "file.py:Class", a file
+    relative to the working directory; built without parameters, its own ``period_s``) or, without
+    it, the mission's ``[planner]`` table when the mission schema has one. Returns (planner or
+    None, period s or None: the planner's own). InputError naming what is wrong."""
+    from ..planning import Planner
+    from ..plugins import make_object, resolve_spec
+
+    if spec is not None:
+        return make_object(resolve_spec(spec, Path.cwd()), None, where="--planner", expect=Planner), None
+    make = getattr(scenario, "make_planner", None)  # the mission's [planner] table
+    if not callable(make):
+        return None, None
+    planner = make()
+    return planner, None if planner is None else getattr(getattr(scenario, "planner", None), "period_s", None)
+
+
+def run_base(mission: str, out: str, transport, *, lead_s: float = 2.0, end_after_s: float | None = None,
+             planner: str | None = None) -> int:
+    """The base program; ``planner`` a planner's "module:Class" (default: the mission's, if any).
+    Returns 0, or :data:`PLANNER_FAILED` if the planner failed."""
     from ..fleet.base import BaseStation
     from ..sim.scenario import load_scenario
 
     sc = load_scenario(mission)
+    obj, period = make_planner(sc, planner)
     with _stop_on_signals() as stop, _bus(transport) as bus:
-        base = BaseStation(bus, sc, out, lead_s=lead_s, end_after_s=end_after_s)
+        try:
+            base = BaseStation(bus, sc, out, lead_s=lead_s, end_after_s=end_after_s, planner=obj,
+                               planner_period_s=period)
+        except ValueError as e:
+            raise InputError(str(e)) from None
         print(f"base: mission {sc.name}, {len(sc.rovers)} rovers, start at t0 = {base.t0:.3f}"
-              f"{' (run adopted)' if base.adopted else ''}; recording in {out}", flush=True)
+              f"{' (run adopted)' if base.adopted else ''}"
+              f"{f'; planner {type(obj).__name__} every {base.planner_period_s:g} s' if obj is not None else ''}"
+              f"; recording in {out}", flush=True)
         why = base.run(stop)
         rejected = bus.rejected
     print(f"base: run ended ({why})", flush=True)
-    _stats("base", ended=why, rejected=rejected, max_loop_s=base.max_loop_s)
+    _stats("base", ended=why, rejected=rejected, max_loop_s=base.max_loop_s, max_planner_s=base.max_planner_s,
+           planner_error=base.planner_error)
+    if base.planner_error is not None:
+        print(f"roverbed: base: {base.planner_error}; the rovers were told to stop (exit {PLANNER_FAILED})",
+              file=sys.stderr, flush=True)
+        return PLANNER_FAILED
     return 0
 
 
@@ -293,6 +333,156 @@ def send_command(action: str, transport, *, rover: int | None = None, repeat: in
     return 0
 
 
+MANUAL_MARGIN_M = 0.5
+"""How far outside the room's floor a manual waypoint may lie, m."""
+
+
+def parse_waypoints(text: str, where: str = "--waypoints") -> np.ndarray:
+    """Waypoints (N, 2) from "x,y x,y ..." (pairs apart by spaces or ';')."""
+    pairs = [t for t in str(text).replace(";", " ").split() if t]
+    if not pairs:
+        raise InputError(f"{where}: give waypoints as \"x,y x,y ...\" (m)")
+    out = []
+    for tok in pairs:
+        xy = tok.split(",")
+        try:
+            if len(xy) != 2:
+                raise ValueError
+            out.append((float(xy[0]), float(xy[1])))
+        except ValueError:
+            raise InputError(f"{where}: '{tok}' is not a waypoint x,y (m)") from None
+    return np.array(out, dtype=float)
+
+
+def read_plan_file(path: str) -> tuple[np.ndarray, float | None]:
+    """``waypoints = [[x, y], ...]`` and an optional ``speed`` (m/s) from a TOML or JSON file."""
+    from .._validate import read_text, read_toml
+
+    where = str(path)
+    if where.endswith(".json"):
+        try:
+            data = json.loads(read_text(path, "plan"))
+        except json.JSONDecodeError as e:
+            raise InputError(f"{where}: not valid JSON ({e})") from None
+    else:
+        data, _ = read_toml(path, "plan")
+    if not isinstance(data, dict) or "waypoints" not in data:
+        raise InputError(f"{where}: expected a table with waypoints = [[x, y], ...] (and optionally speed)")
+    unknown = sorted(set(data) - {"waypoints", "speed"})
+    if unknown:
+        raise InputError(f"{where}: {unknown[0]}: not a field of a plan (waypoints, speed)")
+    try:
+        wp = np.array(data["waypoints"], dtype=float)
+    except (TypeError, ValueError):
+        raise InputError(f"{where}: waypoints: expected a list of [x, y] numbers") from None
+    speed = data.get("speed")
+    if speed is not None and (isinstance(speed, bool) or not isinstance(speed, (int, float))):
+        raise InputError(f"{where}: speed: expected a number (m/s), got {speed!r}")
+    return wp, None if speed is None else float(speed)
+
+
+def room_bounds(scenario) -> tuple[tuple[float, float], tuple[float, float]]:
+    """The area a manual waypoint must lie in: the room's floor, or (a room that declares none)
+    the box of its transmitters and the mission's start poses and waypoints, both ± MANUAL_MARGIN_M
+    (± 2 m around the box)."""
+    floor = scenario.room.floor
+    if floor is not None:
+        m = MANUAL_MARGIN_M
+        return (floor[0][0] - m, floor[0][1] + m), (floor[1][0] - m, floor[1][1] + m)
+    pts = np.concatenate([scenario.room.positions[:, :2], scenario.start_poses()[:, :2],
+                          *[np.asarray(r.waypoints, dtype=float) for r in scenario.rovers]])
+    lo, hi = pts.min(axis=0) - 2.0, pts.max(axis=0) + 2.0
+    return (float(lo[0]), float(hi[0])), (float(lo[1]), float(hi[1]))
+
+
+def check_waypoints(wp, scenario, where: str = "--waypoints") -> np.ndarray:
+    """Manual waypoints checked: (N, 2), 1 ≤ N ≤ MAX_WAYPOINTS, finite, within :func:`room_bounds`."""
+    from ..schema.mission import MAX_WAYPOINTS
+
+    wp = np.asarray(wp, dtype=float)
+    if wp.ndim != 2 or wp.shape[1] != 2:
+        raise InputError(f"{where}: expected waypoints [x, y], got an array of shape {wp.shape}")
+    if not 1 <= len(wp) <= MAX_WAYPOINTS:
+        raise InputError(f"{where}: expected 1 to {MAX_WAYPOINTS} waypoints, got {len(wp)}")
+    bad = np.flatnonzero(~np.isfinite(wp).all(axis=1))
+    if bad.size:
+        raise InputError(f"{where}: waypoint {bad[0]} ({wp[bad[0], 0]:g}, {wp[bad[0], 1]:g}) is not finite")
+    (x0, x1), (y0, y1) = room_bounds(scenario)
+    out = np.flatnonzero((wp[:, 0] < x0) | (wp[:, 0] > x1) | (wp[:, 1] < y0) | (wp[:, 1] > y1))
+    if out.size:
+        k = out[0]
+        raise InputError(f"{where}: waypoint {k} ({wp[k, 0]:g}, {wp[k, 1]:g}) is outside the room "
+                         f"'{scenario.room.name}' (x in [{x0:g}, {x1:g}], y in [{y0:g}, {y1:g}] m)")
+    return wp
+
+
+def send_plan(transport, rover: int, waypoints, *, mission: str, speed: float | None = None, wait_s: float = 3.0,
+              release: bool = False, clock=time.time) -> int:
+    """``roverbed command goto`` / ``plan``: a plan for rover ``rover`` from the keyboard, sent to it
+    directly. ``mission`` is the mission it runs (its onboard settings go into the plan; its room
+    bounds the waypoints). The plan starts now, from where the rover's latest state (heard within
+    ``wait_s``) says it is, at ``speed`` (None: the mission controller's); it is named
+    ``manual/<rover>/<ms>``, so the base sees a plan it did not send and does not resend its own
+    over it. Refused (exit 1) when no state is heard, the rover knows no position, or it is
+    emergency-stopped (a plan would release it: ``release``); exit 1 too if the rover does not show
+    it holds the plan within ``wait_s``."""
+    from ..fleet.messages import Plan, key
+    from ..sim.scenario import load_scenario
+
+    sc = load_scenario(mission)
+    ids = [int(r.id) for r in sc.rovers]
+    if rover not in ids:
+        raise InputError(f"--rover {rover}: no rover {rover} in mission {sc.name} (it has {', '.join(map(str, ids))})")
+    wp = check_waypoints(waypoints, sc)
+    vmax = sc.onboard_config().controller.max_wheel_speed_mps
+    if speed is not None and not (math.isfinite(speed) and 0 < speed <= vmax):
+        raise InputError(f"--speed {speed:g}: expected a speed in (0, {vmax:g}] m/s")
+    latest: list = []
+    with _bus(transport) as bus:
+        bus.subscribe(key(bus.fleet, "rover", rover, "state"), lambda k, m: latest.append(m), expect="state")
+        t_end = time.monotonic() + wait_s
+        while not latest and time.monotonic() < t_end:
+            time.sleep(0.02)
+        if not latest:
+            print(f"roverbed: no state from rover {rover} within {wait_s:g} s: cannot tell where it stands; "
+                  "plan not sent", file=sys.stderr)
+            return 1
+        st = latest[-1]
+        if not np.isfinite(st.position).all():
+            print(f"roverbed: rover {rover} reports no position (mode {st.mode}: it holds no plan, so it does not "
+                  "know where it stands); plan not sent", file=sys.stderr)
+            return 1
+        if st.mode == "estopped" and not release:
+            print(f"roverbed: rover {rover} is emergency-stopped and a plan would release it; give --release to do "
+                  "so", file=sys.stderr)
+            return 1
+        now = clock()
+        heading = st.heading if math.isfinite(st.heading) else math.atan2(wp[0, 1] - st.position[1],
+                                                                          wp[0, 0] - st.position[0])
+        plan_id = f"manual/{rover}/{int(round(now * 1000))}"
+        plan = Plan(rover, plan_id, wp, float(sc.controller.speed_mps if speed is None else speed), now,
+                    np.array([st.position[0], st.position[1], heading]), 0, sc.onboard)
+        k = key(bus.fleet, "rover", rover, "plan")
+        if not bus.wait_for_subscribers(k, wait_s):
+            print(f"roverbed: no rover listens on {k} after {wait_s:g} s; plan not sent", file=sys.stderr)
+            return 1
+        t_end = time.monotonic() + wait_s
+        next_send = 0.0
+        while time.monotonic() < t_end and latest[-1].plan_id != plan_id:
+            if time.monotonic() >= next_send:  # a rover ignores a plan it holds: sending again is harmless
+                bus.publish(k, plan)
+                next_send = time.monotonic() + 0.5
+            time.sleep(0.02)
+        held = latest[-1].plan_id == plan_id
+    if not held:
+        print(f"roverbed: rover {rover} did not show plan {plan_id} within {wait_s:g} s (is --mission the "
+              "mission it runs? its log says why it refused a plan)", file=sys.stderr)
+        return 1
+    print(f"rover {rover} took plan {plan_id}: {len(wp)} waypoint{'s' if len(wp) > 1 else ''} to "
+          f"({wp[-1, 0]:g}, {wp[-1, 1]:g}) from ({st.position[0]:.3f}, {st.position[1]:.3f})", flush=True)
+    return 0
+
+
 def free_port() -> int:
     """A TCP port on 127.0.0.1 free now."""
     with socket.socket() as s:
@@ -333,17 +523,58 @@ def _wait_for_rovers(port: int, fleet: str, ids, *, timeout_s: float) -> None:
         log.warning("rovers %s did not report within %g s; starting anyway", sorted(set(ids) - seen), timeout_s)
 
 
-def live(mission: str, out: str, *, fleet: str = "live", lead_s: float = 3.0, timeout_s: float | None = None,
-         on_link_loss: str = "stop", per_process: int = 1, arcos_port0: int | None = None,
-         arcos_positioning: str = "odometry") -> int:
-    """Base, world and rover programs (``per_process`` rovers each; 1: one per rover) as processes on
-    this machine around a loopback router; waits for the base to end the run, then stops the others
-    and writes the metrics.
+class LocalFleet:
+    """Programs of one fleet as processes on this machine around a loopback router
+    (:func:`local_fleet`): ``port`` the router's, ``fleet`` the name, ``net`` the network options
+    that join a program to it, ``procs`` the processes started (each one's output in
+    ``logs/NAME.log``)."""
 
-    With ``arcos_port0`` the world emulates a Pioneer per body (``roverbed world --arcos``) and every
-    rover program drives its robot through the real driver path, ``--robot p3at:tcp:127.0.0.1:PORT``,
-    positioned by ``arcos_positioning`` ("odometry": the robot's own, as a rover without an iGPS;
-    "sim": the world's iGPS)."""
+    def __init__(self, logs: Path, port: int, fleet: str):
+        self.logs, self.port, self.fleet = logs, port, fleet
+        self.net = ["--fleet", fleet, "--mode", "client", "--connect", f"tcp/127.0.0.1:{port}", "--no-multicast"]
+        self.procs: list[subprocess.Popen] = []
+
+    def start(self, name: str, args: list[str]) -> subprocess.Popen:
+        """Start ``roverbed ARGS`` as the program ``name``."""
+        f = open(self.logs / f"{name}.log", "w")
+        p = subprocess.Popen(_cli(*args), stdout=f, stderr=subprocess.STDOUT, start_new_session=True)
+        f.close()
+        self.procs.append(p)
+        return p
+
+    def transport(self):
+        """The network options of a program in this process (a client of the router)."""
+        from ..fleet.transport import TransportConfig
+
+        return TransportConfig.loopback(self.port, fleet=self.fleet)
+
+    def stop(self) -> None:
+        """SIGTERM every program still running, the last started first; kill any still there after 10 s."""
+        for p in reversed(self.procs):
+            if p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+        deadline = time.monotonic() + 10
+        for p in self.procs:
+            try:
+                p.wait(timeout=max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+
+
+@contextmanager
+def local_fleet(mission: str, out_dir: str | Path, *, fleet: str = "live", on_link_loss: str = "stop",
+                per_process: int = 1, arcos_port0: int | None = None, arcos_positioning: str = "odometry",
+                ready_timeout_s: float = 60.0):
+    """A router on a free loopback port, the simulated room and the rover programs of ``mission``
+    (``per_process`` rovers each) as processes on this machine, their output in ``out_dir/logs/``;
+    yields the :class:`LocalFleet` once every rover heartbeats (its kernels compiled; at most
+    ``ready_timeout_s``), so that the base can be started (a process, or one in this program on
+    ``LocalFleet.transport()``); stops them all on leaving. ``arcos_port0``: the world emulates a
+    Pioneer per body and the rovers drive them through the real driver (:func:`live`)."""
+    from ..igps.room import shipped_room_names
+    from ..sim.scenario import load_scenario
+
     if per_process < 1:
         raise InputError(f"--per-process must be at least 1, got {per_process}")
     if arcos_port0 is not None:
@@ -353,35 +584,17 @@ def live(mission: str, out: str, *, fleet: str = "live", lead_s: float = 3.0, ti
             raise InputError(f"--arcos {arcos_port0}: expected a TCP port in [1024, 65535]")
         if arcos_positioning not in ("odometry", "sim"):
             raise InputError(f"--arcos-positioning {arcos_positioning}: expected odometry or sim")
-    from ..analysis.metrics import run_metrics
-    from ..fleet.base import read_fleet_log
-    from ..igps.room import shipped_room_names
-    from ..runlog.schema import ESTIMATE, TRUTH
-    from ..sim.scenario import load_scenario
-
     sc = load_scenario(mission)
-    out_dir = Path(out)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    port = free_port()
-    net = ["--fleet", fleet, "--mode", "client", "--connect", f"tcp/127.0.0.1:{port}", "--no-multicast"]
-    logs = out_dir / "logs"
-    logs.mkdir(exist_ok=True)
-    procs: list[subprocess.Popen] = []
-
-    def start(name: str, args: list[str]) -> subprocess.Popen:
-        f = open(logs / f"{name}.log", "w")
-        p = subprocess.Popen(_cli(*args), stdout=f, stderr=subprocess.STDOUT, start_new_session=True)
-        f.close()
-        procs.append(p)
-        return p
-
-    limit = (timeout_s if timeout_s is not None else sc.duration_s + lead_s + 30.0)
+    logs = Path(out_dir) / "logs"
+    logs.mkdir(parents=True, exist_ok=True)
+    lf = LocalFleet(logs, free_port(), fleet)
+    net = lf.net
     try:
-        start("router", ["router", "--fleet", fleet, "--listen", f"tcp/127.0.0.1:{port}", "--no-multicast"])
-        wait_listening(port)
+        lf.start("router", ["router", "--fleet", fleet, "--listen", f"tcp/127.0.0.1:{lf.port}", "--no-multicast"])
+        wait_listening(lf.port)
         room = sc.room_spec if sc.room_spec in ("default", *shipped_room_names()) else str(Path(mission).parent / sc.room_spec)
         arcos = [] if arcos_port0 is None else ["--arcos", str(arcos_port0)]
-        start("world", ["world", room, "--mission", mission, *arcos, *net])
+        lf.start("world", ["world", room, "--mission", str(mission), *arcos, *net])
         ids = [r.id for r in sc.rovers]
         if arcos_port0 is not None:  # the robots answer before their rover programs dial them
             for k in range(len(ids)):
@@ -391,33 +604,61 @@ def live(mission: str, out: str, *, fleet: str = "live", lead_s: float = 3.0, ti
             name = f"rover-{group[0]}" if len(group) == 1 else f"rovers-{group[0]}-{group[-1]}"
             drivers = (["--robot", "sim", "--positioning", "sim"] if arcos_port0 is None else
                        ["--robot", f"p3at:tcp:127.0.0.1:{arcos_port0 + k}", "--positioning", arcos_positioning])
-            start(name, ["rover", "--id", ",".join(str(i) for i in group), *drivers, "--on-link-loss", on_link_loss,
-                         *net])
-        _wait_for_rovers(port, fleet, ids, timeout_s=60.0)
-        base = start("base", ["base", mission, "--out", str(out_dir), "--lead", str(lead_s), *net])
+            lf.start(name, ["rover", "--id", ",".join(str(i) for i in group), *drivers, "--on-link-loss",
+                            on_link_loss, *net])
+        _wait_for_rovers(lf.port, fleet, ids, timeout_s=ready_timeout_s)
+        yield lf
+    finally:
+        lf.stop()
+
+
+def live(mission: str, out: str, *, fleet: str = "live", lead_s: float = 3.0, timeout_s: float | None = None,
+         on_link_loss: str = "stop", per_process: int = 1, arcos_port0: int | None = None,
+         arcos_positioning: str = "odometry", planner: str | None = None) -> int:
+    """Base, world and rover programs (``per_process`` rovers each; 1: one per rover) as processes on
+    this machine around a loopback router (:func:`local_fleet`); waits for the base to end the run,
+    then stops the others and writes the metrics. ``planner``: the base's planner, "module:Class"
+    (default: the mission's, if any). Returns 0, or :data:`PLANNER_FAILED` if the planner failed.
+
+    With ``arcos_port0`` the world emulates a Pioneer per body (``roverbed world --arcos``) and every
+    rover program drives its robot through the real driver path, ``--robot p3at:tcp:127.0.0.1:PORT``,
+    positioned by ``arcos_positioning`` ("odometry": the robot's own, as a rover without an iGPS;
+    "sim": the world's iGPS)."""
+    from ..analysis.metrics import run_metrics
+    from ..fleet.base import read_fleet_log
+    from ..plugins import resolve_spec
+    from ..runlog.schema import ESTIMATE, TRUTH
+    from ..sim.scenario import load_scenario
+
+    sc = load_scenario(mission)
+    if planner is not None:
+        planner = resolve_spec(planner, Path.cwd())
+        make_planner(sc, planner)  # a planner that cannot be made is an error now, not in the base's log
+    out_dir = Path(out)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    limit = (timeout_s if timeout_s is not None else sc.duration_s + lead_s + 30.0)
+    rc = 0
+    with local_fleet(mission, out_dir, fleet=fleet, on_link_loss=on_link_loss, per_process=per_process,
+                     arcos_port0=arcos_port0, arcos_positioning=arcos_positioning) as lf:
+        base = lf.start("base", ["base", mission, "--out", str(out_dir), "--lead", str(lead_s),
+                                 *(["--planner", planner] if planner is not None else []), *lf.net])
         try:
-            base.wait(timeout=limit)
+            rc = base.wait(timeout=limit)
         except subprocess.TimeoutExpired:
             base.send_signal(signal.SIGINT)
             base.wait(timeout=10)
-    finally:
-        for p in reversed(procs):
-            if p.poll() is None:
-                p.send_signal(signal.SIGTERM)
-        deadline = time.monotonic() + 10
-        for p in procs:
-            try:
-                p.wait(timeout=max(0.1, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait()
     run = read_fleet_log(out_dir)
     metrics = run_metrics(run, source=TRUTH.name if TRUTH.name in run.messages else ESTIMATE.name)
     rows = [[rid, f"{m['arrival_time_s']:.1f}", f"{m['crosstrack_rms_m'] * 1000:.1f}",
              f"{m['closure_error_m'] * 1000:.0f}", f"{m['mean_speed_mps']:.3f}"] for rid, m in metrics["rovers"].items()]
     print(f"live run of {sc.name}: {len(sc.rovers)} rovers")
     print(format_table(rows, ["rover", "arrival s", "cross-track RMS mm", "closure mm", "speed m/s"]))
+    errors = [m["error"] for m in run.messages.get("/planner/error", [])]
     o = Output(out_dir)
     o.add_metrics({"rovers": metrics["rovers"], "fleet": metrics["fleet"], "settling_band_m": metrics["settling_band_m"],
-                   "mission": sc.name, "log": "run.mcap"})
+                   "mission": sc.name, "log": "run.mcap", "planner_error": errors[0] if errors else None})
+    if rc == PLANNER_FAILED:
+        print(f"roverbed: live: {errors[0] if errors else 'the planner failed'}; the rovers were told to stop",
+              file=sys.stderr)
+        return PLANNER_FAILED
     return 0

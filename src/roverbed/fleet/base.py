@@ -141,10 +141,11 @@ class BaseStation:
     ``lead_s``: time between dispatch and the start; ``end_after_s``: the run ends at ``t0 +
     end_after_s`` at the latest (default: the scenario's duration), earlier when every rover is
     finished or emergency-stopped (on the newest plan the base gave it, or a manual one);
-    ``planner``: a :class:`roverbed.planning.Planner` run in the base's loop (module doc)."""
+    ``planner``: a :class:`roverbed.planning.Planner` run in the base's loop (module doc), every
+    ``planner_period_s`` (default: its own ``period_s``)."""
 
     def __init__(self, bus, scenario, out_dir: str | Path, *, lead_s: float = 2.0, end_after_s: float | None = None,
-                 flush_s: float = 0.5, clock=time.time, planner=None):
+                 flush_s: float = 0.5, clock=time.time, planner=None, planner_period_s: float | None = None):
         self.bus, self.scenario, self.clock = bus, scenario, clock
         self.out_dir = Path(out_dir)
         self.out_dir.mkdir(parents=True, exist_ok=True)
@@ -153,13 +154,15 @@ class BaseStation:
         self.flush_s = flush_s
         self.end_after_s = scenario.duration_s if end_after_s is None else float(end_after_s)
         self.max_speed_mps = float(scenario.onboard_config().controller.max_wheel_speed_mps)
+        self.planner_period_s = None
         if planner is not None:
-            period = getattr(planner, "period_s", None)
+            period = getattr(planner, "period_s", None) if planner_period_s is None else planner_period_s
             if isinstance(period, bool) or not isinstance(period, (int, float)) or not 0 < period <= 3600:
                 raise ValueError(f"planner {type(planner).__name__}: period_s must be a time in (0, 3600] s, "
                                  f"got {period!r}")
             if not callable(getattr(planner, "update", None)):
                 raise ValueError(f"planner {type(planner).__name__}: has no update(view) method")
+            self.planner_period_s = float(period)
         self.planner = planner
         self.planner_error: str | None = None
         r = self.ids.size
@@ -305,7 +308,8 @@ class BaseStation:
             self._updates.append((now, u.rover, rev, u.waypoints, u.speed, t_start))
         self._write_run_file(ended=False)
         plan = self.plan_for(i)
-        self._send(i, plan, now, f"plan {plan.plan_id} (update {rev}, {len(plan.waypoints)} waypoints) sent to "
+        n = len(plan.waypoints)
+        self._send(i, plan, now, f"plan {plan.plan_id} (update {rev}, {n} waypoint{'s' if n > 1 else ''}) sent to "
                                  f"rover {u.rover}")
         return plan.plan_id
 
@@ -576,13 +580,14 @@ class BaseStation:
         """Dispatch, plan, monitor and record until every rover is finished or emergency-stopped, the
         run's time is up or :meth:`end` is called (then every rover is told to stop), or ``stop`` is
         set. With a planner: ``planner.start(view)`` first (when it has one, and the run is not one
-        adopted), then ``planner.update(view)`` every ``planner.period_s`` from t = period_s on.
+        adopted), then ``planner.update(view)`` every period from t = one period on.
         Returns why it ended; :attr:`planner_error` says whether a planner failed."""
         next_hb = next_flush = 0.0
         seq = 0
         why = "stopped"
         planner = self.planner
-        next_plan = self.t0 + (planner.period_s if planner is not None else 0.0)
+        period = self.planner_period_s
+        next_plan = self.t0 + (period if planner is not None else 0.0)
         try:
             if planner is not None and not self.adopted and callable(getattr(planner, "start", None)):
                 self._call_planner("start", self._start_view())
@@ -594,8 +599,8 @@ class BaseStation:
                     next_hb = now + _HEARTBEAT_S
                 if planner is not None and self.planner_error is None and now >= next_plan:
                     self._call_planner("update", self.view(now))
-                    k = math.floor((self.clock() - self.t0) / planner.period_s) + 1
-                    next_plan = self.t0 + max(k, 1) * planner.period_s  # a late call does not catch up
+                    k = math.floor((self.clock() - self.t0) / period) + 1
+                    next_plan = self.t0 + max(k, 1) * period  # a late call does not catch up
                 self.dispatch(now)
                 self.record()
                 if now >= next_flush:
