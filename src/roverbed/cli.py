@@ -319,27 +319,28 @@ def _add_fleet(sub) -> None:
     p.set_defaults(func=_cmd_router)
 
     p = sub.add_parser("command", help="send start, stop or estop to one rover or all, or a rover a plan "
-                       "(goto X Y, plan --waypoints)", description="start|stop|estop [--rover N]: an order to one "
-                       "rover or every rover. goto --rover N X Y / plan --rover N --waypoints \"x,y x,y ...\" "
-                       "(or --file PLAN.toml|.json: waypoints = [[x, y], ...], speed) --mission MISSION.toml: a "
-                       "plan sent to the rover itself, from where its latest state says it is, starting now; the "
-                       "base does not resend its own plan over it. Exit 1: not delivered.")
-    p.add_argument("action", choices=("start", "stop", "estop", "goto", "plan"))
-    p.add_argument("xy", nargs="*", type=float, metavar="X Y", help="goto: the point to drive to, m")
-    p.add_argument("--rover", type=int, default=None, help="one rover (default: every rover; goto, plan: required)")
-    p.add_argument("--waypoints", default=None, metavar='"x,y x,y ..."', help="plan: the waypoints, m")
-    p.add_argument("--file", default=None, metavar="PLAN.toml", help="plan: the waypoints (and speed) from a TOML "
-                   "or JSON file")
-    p.add_argument("--speed", type=float, default=None, help="goto, plan: speed V, m/s (default: the mission "
-                   "controller's)")
-    p.add_argument("--mission", default=None, metavar="MISSION.toml", help="goto, plan: the mission the rover "
-                   "runs (its onboard settings; its room bounds the waypoints)")
-    p.add_argument("--wait", type=float, default=3.0, help="goto, plan: how long to wait for the rover's state "
-                   "and its taking the plan, s (default 3)")
-    p.add_argument("--release", action="store_true", help="goto, plan: send it to an emergency-stopped rover "
-                   "too (a plan releases the emergency stop)")
-    _net_args(p)
-    p.set_defaults(func=_cmd_command)
+                       "(goto, plan)")
+    csub = p.add_subparsers(dest="action", required=True, parser_class=_Parser)
+    for action, text in (("start", "drive on (a stopped rover, or one waiting for its start)"),
+                         ("stop", "stop (until a start command)"), ("estop", "emergency stop (latched until a new plan)")):
+        q = csub.add_parser(action, help=text)
+        q.add_argument("--rover", type=int, default=None, help="one rover (default: every rover)")
+        _net_args(q)
+        q.set_defaults(func=_cmd_command)
+    about = ("A plan sent to the rover itself: from where its latest state says it is, starting now, named "
+             "manual/<rover>/<ms>; the base does not resend its own plan over it. Refused (exit 1) when no state "
+             "of the rover is heard, it knows no position, or it is emergency-stopped (--release), and when it "
+             "does not show it holds the plan.")
+    q = csub.add_parser("goto", help="drive one rover to a point (a plan sent to it directly)", description=about)
+    q.add_argument("x", type=float, metavar="X", help="the point, m")
+    q.add_argument("y", type=float, metavar="Y", help="the point, m")
+    _plan_args(q)
+    q = csub.add_parser("plan", help="drive one rover along waypoints (a plan sent to it directly)",
+                        description=about)
+    q.add_argument("--waypoints", default=None, metavar='"x,y x,y ..."', help="the waypoints, m")
+    q.add_argument("--file", default=None, metavar="PLAN.toml", help="or the waypoints (and a speed) from a TOML "
+                   "or JSON file: waypoints = [[x, y], ...], speed = V")
+    _plan_args(q)
 
     p = sub.add_parser("live", help="base, world and rovers as processes on this machine: a live run")
     p.add_argument("mission", metavar="MISSION.toml", help="mission file (a scenario file, see scenarios/)")
@@ -355,6 +356,20 @@ def _add_fleet(sub) -> None:
                    help="with --arcos: the robots' odometry (default) or the world's iGPS")
     _planner_arg(p)
     p.set_defaults(func=_cmd_live)
+
+
+def _plan_args(q: argparse.ArgumentParser) -> None:
+    """The options of ``command goto`` and ``command plan``."""
+    q.add_argument("--rover", type=int, required=True, help="the rover")
+    q.add_argument("--mission", required=True, metavar="MISSION.toml", help="the mission the rover runs (its "
+                   "onboard settings go into the plan; its room bounds the waypoints)")
+    q.add_argument("--speed", type=float, default=None, help="speed V, m/s (default: the mission controller's)")
+    q.add_argument("--wait", type=float, default=3.0, help="how long to wait for the rover's state, and for it to "
+                   "show it holds the plan, s (default 3)")
+    q.add_argument("--release", action="store_true", help="send it to an emergency-stopped rover too (a plan "
+                   "releases the emergency stop)")
+    _net_args(q)
+    q.set_defaults(func=_cmd_command)
 
 
 def _planner_arg(p: argparse.ArgumentParser) -> None:
@@ -416,30 +431,19 @@ def _cmd_router(a) -> int:
 def _cmd_command(a) -> int:
     from .experiments import fleet
     if a.action not in ("goto", "plan"):
-        extra = [f"--{n}" for n in ("waypoints", "file", "speed", "mission") if getattr(a, n) is not None]
-        if a.xy or extra or a.release:
-            raise InputError(f"command {a.action}: takes only --rover ({(extra or ['X Y'])[0]} is for goto, plan)")
         return fleet.send_command(a.action, _transport(a), rover=a.rover)
-    if a.rover is None:
-        raise InputError(f"command {a.action}: give the rover, --rover N")
-    if a.mission is None:
-        raise InputError(f"command {a.action}: give --mission MISSION.toml, the mission the rover runs (its onboard "
-                         "settings go into the plan; its room bounds the waypoints)")
-    if not (a.wait > 0 and a.wait <= 600):
+    if not 0 < a.wait <= 600:
         raise InputError(f"--wait {a.wait:g}: expected a time in (0, 600] s")
     speed = a.speed
     if a.action == "goto":
-        if len(a.xy) != 2 or a.waypoints is not None or a.file is not None:
-            raise InputError("command goto: give the point as X Y (m), e.g. goto --rover 2 5.0 3.5")
-        waypoints = [a.xy]
+        waypoints = [[a.x, a.y]]
+    elif (a.waypoints is None) == (a.file is None):
+        raise InputError('command plan: give --waypoints "x,y x,y ..." or --file PLAN.toml (one of them)')
+    elif a.file is not None:
+        waypoints, file_speed = fleet.read_plan_file(a.file)
+        speed = file_speed if speed is None else speed
     else:
-        if a.xy or (a.waypoints is None) == (a.file is None):
-            raise InputError('command plan: give --waypoints "x,y x,y ..." or --file PLAN.toml (one of them)')
-        if a.file is not None:
-            waypoints, file_speed = fleet.read_plan_file(a.file)
-            speed = file_speed if speed is None else speed
-        else:
-            waypoints = fleet.parse_waypoints(a.waypoints)
+        waypoints = fleet.parse_waypoints(a.waypoints)
     return fleet.send_plan(_transport(a), a.rover, waypoints, mission=a.mission, speed=speed, wait_s=a.wait,
                            release=a.release)
 

@@ -100,3 +100,56 @@ def test_live_drives_emulated_pioneers_through_the_real_driver(tmp_path, capsys,
     world = (out / "logs" / "world.log").read_text()
     # spoken cleanly (no refused packet, no unknown command) and kept alive (the 2 s watchdog never fired)
     assert all(f'"{k}": 0' in world for k in ("bad_packets", "unknown", "bad_args", "watchdog_stops"))
+
+
+PLANNER_FILE = """
+class NoPeriod:
+    def update(self, view):
+        return []
+"""
+
+
+@pytest.mark.parametrize("argv, words", [
+    (["command", "goto", "--rover", "1", "3", "2"], "the following arguments are required: --mission"),
+    (["command", "goto", "--rover", "7", "3", "2", "--mission", "{m}"], "--rover 7: no rover 7 in mission test"),
+    (["command", "goto", "--rover", "1", "30", "2", "--mission", "{m}"],
+     "waypoint 0 (30, 2) is outside the room 'thesis' (x in [-1.5, 17.5], y in [-1.5, 17.5] m)"),
+    (["command", "goto", "--rover", "1", "nan", "2", "--mission", "{m}"], "waypoint 0 (nan, 2) is not finite"),
+    (["command", "goto", "--rover", "1", "3", "2", "--speed", "5", "--mission", "{m}"],
+     "--speed 5: expected a speed in (0, 0.7] m/s"),
+    (["command", "goto", "--rover", "1", "3", "2", "--wait", "0", "--mission", "{m}"], "--wait 0: expected a time"),
+    (["command", "plan", "--rover", "1", "--mission", "{m}"], "give --waypoints"),
+    (["command", "plan", "--rover", "1", "--waypoints", "3,2 4", "--mission", "{m}"], "'4' is not a waypoint x,y"),
+    (["command", "plan", "--rover", "1", "--waypoints", " ", "--mission", "{m}"], "give waypoints as"),
+    (["command", "plan", "--rover", "1", "--file", "{bad}", "--mission", "{m}"], "colour: not a field of a plan"),
+    (["command", "plan", "--rover", "1", "--file", "nowhere.json", "--mission", "{m}"], "nowhere.json"),
+    (["command", "stop", "3", "2"], "unrecognized arguments: 3 2"),
+    (["base", "{m}", "--planner", "nowhere_at_all:Thing", "--no-multicast"], "--planner: no module named"),
+    (["base", "{m}", "--planner", "{p}:Missing", "--no-multicast"], "has no 'Missing'"),
+    (["base", "{m}", "--planner", "{p}:NoPeriod", "--no-multicast"], "does not implement Planner"),
+    (["live", "{m}", "--out", "x", "--planner", "absent.py:P"], "--planner: no such file"),
+])
+def test_bad_plans_and_planners_are_one_line_and_exit_2(argv, words, capsys, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    m = write_mission(tmp_path / "m.toml", [dict(id=1, x=2.0, y=2.0, h=0.0, wp="[[3.0, 2.0]]")])
+    (tmp_path / "bad.toml").write_text("waypoints = [[3.0, 2.0]]\ncolour = 'red'\n")
+    (tmp_path / "planners.py").write_text(PLANNER_FILE)
+    argv = [a.format(m=m, bad=tmp_path / "bad.toml", p=tmp_path / "planners.py") for a in argv]
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert words in err and "\n" not in err and "Traceback" not in err
+    assert not (tmp_path / "x").exists()  # refused before anything started
+
+
+def test_plan_waypoints_parse_from_text_and_from_toml_and_json_files(tmp_path):
+    from roverbed.experiments.fleet import parse_waypoints, read_plan_file
+
+    np.testing.assert_array_equal(parse_waypoints("1,2 3.5,-4;5e-1,6"), [[1, 2], [3.5, -4], [0.5, 6]])
+    (tmp_path / "p.toml").write_text("waypoints = [[1.0, 2.0], [3, 4]]\nspeed = 0.2\n")
+    (tmp_path / "p.json").write_text('{"waypoints": [[1, 2]]}')
+    wp, speed = read_plan_file(str(tmp_path / "p.toml"))
+    np.testing.assert_array_equal(wp, [[1, 2], [3, 4]])
+    assert speed == 0.2
+    wp, speed = read_plan_file(str(tmp_path / "p.json"))
+    np.testing.assert_array_equal(wp, [[1, 2]])
+    assert speed is None

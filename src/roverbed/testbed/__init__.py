@@ -63,7 +63,8 @@ class Testbed:
     out : keep the run log and metrics in this directory (default: a temporary one).
     seed, duration_s : override the mission's.
     planner : a :class:`roverbed.planning.Planner` run at the base as well (optional).
-    options : the backend's own (live: ``lead_s``, ``per_process``, ``fleet``).
+    options : the backend's own (live: ``lead_s``, ``per_process``, ``fleet``;
+        :class:`roverbed.testbed.live.LiveBackend`: its time is negative during the lead).
     """
 
     def __init__(self, mission, backend: str = "sim", *, period_s: float = 0.1, out: str | Path | None = None,
@@ -102,7 +103,7 @@ class Testbed:
 
     @property
     def t(self) -> float:
-        """The run's time, s since its start."""
+        """The run's time, s since its start (live: negative during the lead before it)."""
         return self._b.t
 
     def observe(self) -> FleetView:
