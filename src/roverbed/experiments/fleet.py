@@ -633,7 +633,7 @@ def live(mission: str, out: str, *, fleet: str = "live", lead_s: float = 3.0, ti
     sc = load_scenario(mission)
     if planner is not None:
         planner = resolve_spec(planner, Path.cwd())
-        make_planner(sc, planner)  # a planner that cannot be made is an error now, not in the base's log
+    make_planner(sc, planner)  # a planner that cannot be made is an error now, not in the base's log
     out_dir = Path(out)
     out_dir.mkdir(parents=True, exist_ok=True)
     limit = (timeout_s if timeout_s is not None else sc.duration_s + lead_s + 30.0)

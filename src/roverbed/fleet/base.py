@@ -431,7 +431,7 @@ class BaseStation:
                 if not np.isfinite(vel[i]).all():
                     vel[i] = 0.0
                 mode.append(m)
-                target[i], count[i] = min(tgt, len(wp) - 1), len(wp)
+                target[i], count[i] = tgt, len(wp)
                 waypoints.append(wp.copy())
             revision = np.array(self._revision, dtype=np.int64)
         return FleetView(float(now - self.t0), self.ids.copy(), time_, pos, vel, heading, tuple(mode), target, count,
