@@ -294,3 +294,20 @@ def test_a_restarted_base_keeps_the_updates_it_made(rig):
     base2.writer.close()
     assert plan.plan_id == pid and plan.speed == 0.3
     np.testing.assert_allclose(plan.waypoints, [[5.0, 5.0]])
+
+
+def test_done_is_recorded_only_on_the_plan_the_rover_should_drive(rig):
+    base, bus, clock, out = rig
+    old = base.plan_id(1)
+    clock.t = T0 + 3.0
+    state(bus, 1, T0 + 2.9, "finished", old, 4.0, 2.0)    # done with the mission's plan
+    base.replan(PlanUpdate(1, np.array([[5.0, 3.0]])))
+    new = base.plan_id(1)
+    state(bus, 1, T0 + 3.05, "finished", old, 4.0, 2.0)   # the update not taken yet: not done
+    state(bus, 1, T0 + 3.2, "running", new, 4.1, 2.1)
+    state(bus, 1, T0 + 7.0, "finished", new, 5.0, 3.0)    # done with the update
+    base.record()
+    base.writer.close()
+    cmd = read_fleet_log(out).table("/rover/command", ["time", "done"])
+    assert cmd["time"][:, 0].tolist() == pytest.approx([2.9, 3.05, 3.2, 7.0])
+    assert cmd["done"][:, 0].tolist() == [1.0, 0.0, 0.0, 1.0]

@@ -8,6 +8,7 @@ The planners below import only numpy and roverbed: the base program loads this f
 
 from __future__ import annotations
 
+import json
 import re
 import signal
 
@@ -66,6 +67,9 @@ def test_a_planner_of_this_file_replans_a_live_rover_and_it_reaches_the_new_wayp
     assert np.hypot(*(final[0] - (3.0, 2.0))) < 0.2
     events = [e["event"] for e in log.messages["/fleet/event"]]
     assert any(re.search(r"plan test/2/\d+/1 \(update 1, 1 waypoint\) sent to rover 2", e) for e in events)
+    # the metrics follow the re-plan: rover 2's closure is on the planner's waypoint, its arrival after it
+    metrics = json.loads((out / "metrics.json").read_text())["rovers"]
+    assert metrics["2"]["closure_error_m"] < 0.2 and metrics["2"]["arrival_time_s"] > up["t"] + 4.0
     assert "Traceback" not in (out / "logs" / "base.log").read_text()
 
 

@@ -54,4 +54,6 @@ def test_a_script_sends_a_set_point_on_the_live_fleet_and_the_rover_reaches_it(t
     # the metrics are the log's, as roverbed live writes them
     assert json.loads((out / "metrics.json").read_text())["rovers"]["2"]["closure_error_m"] < 0.2
     assert metrics["rovers"]["2"]["closure_error_m"] < 0.2
+    # rover 1's are of its newest plan: its closure on the set point, its arrival after the update
+    assert metrics["rovers"]["1"]["closure_error_m"] < 0.2 and metrics["rovers"]["1"]["arrival_time_s"] > up["t"]
     assert {"router.log", "world.log", "rover-1.log", "rover-2.log"} <= {p.name for p in (out / "logs").iterdir()}

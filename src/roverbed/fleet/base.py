@@ -339,13 +339,22 @@ class BaseStation:
     def _on_state(self, key_expr: str, st: RoverState) -> None:
         i = self._rover_index(key_expr, st.rover)
         with self._lock:
-            self._states[i].append(st)
+            # done only on the plan the rover should drive: a rover finished on a plan an update has
+            # replaced, not yet holding the update, is not done (/rover/command's ``done``)
+            self._states[i].append((st, st.mode == "finished" and self._on_newest(i, st.plan_id)))
             self.last_state[i] = st
             self.modes[i] = st.mode
             if st.mode not in ("idle", "armed") and np.isfinite(st.position).all():
                 self._pose[i] = (float(st.position[0]), float(st.position[1]), st.heading)
                 if st.plan_id == self.plan_id(st.rover):
                     self._progress[i] = max(self._progress[i], st.waypoint)
+
+    def _on_newest(self, i: int, plan_id: str | None) -> bool:
+        """Whether ``plan_id`` is the plan rover i should drive: the base's newest, or a manual plan
+        no update followed (the lock held)."""
+        rid = int(self.ids[i])
+        return plan_id == self.plan_id(rid) or (plan_id is not None and not self.is_own(rid, plan_id)
+                                                and not self._pending[i])
 
     def _on_heartbeat(self, key_expr: str, hb: Heartbeat) -> None:
         if hb.sender != "rover":
@@ -507,13 +516,15 @@ class BaseStation:
         with self._lock:
             batches = []
             while any(self._states):
-                batches.append([q.popleft() if q else None for q in self._states])
+                batches.append([q.popleft() if q else (None, False) for q in self._states])
             truths, self._truth = list(self._truth), deque()
             cmds, self._commands = list(self._commands), deque()
             events, self._events = list(self._events), deque()
             updates, self._updates = list(self._updates), deque()
             errors, self._errors = list(self._errors), deque()
-        for b in batches:
+        for pairs in batches:
+            b = [s for s, _ in pairs]
+
             def col(f, default=np.nan):
                 return np.array([default if s is None else f(s) for s in b], dtype=float)
             tt = col(lambda s: s.t - t0)
@@ -525,7 +536,7 @@ class BaseStation:
             w.write("/rover/command", t_msg, rover=self.ids, time=np.where(driving, tt, np.nan),
                     v=col(lambda s: s.v), dv=col(lambda s: s.dv), heading_desired=col(lambda s: s.heading_desired),
                     cross_track=col(lambda s: s.cross_track), target=col(lambda s: s.waypoint),
-                    done=col(lambda s: float(s.mode == "finished")))
+                    done=np.array([np.nan if s is None else float(d) for s, d in pairs]))
             w.write("/fleet/state", t_msg, rover=self.ids, time=tt,
                     mode=[None if s is None else s.mode for s in b],
                     health=[None if s is None else s.health for s in b], fix_age=col(lambda s: s.fix_age),
@@ -565,9 +576,7 @@ class BaseStation:
                 st = self.last_state[i]
                 if self.modes[i] not in TERMINAL_MODES or st is None:
                     return False
-                newest = st.plan_id == self.plan_id(int(rid))
-                manual = st.plan_id is not None and not self.is_own(int(rid), st.plan_id) and not self._pending[i]
-                if self.modes[i] == "finished" and not (newest or manual):
+                if self.modes[i] == "finished" and not self._on_newest(i, st.plan_id):
                     return False
             return True
 
