@@ -145,9 +145,10 @@ def test_a_manual_plan_is_not_fought_but_a_later_update_is_sent_over_it(rig):
     base, bus, clock, out = rig
     beat(bus, 2, None)
     base.dispatch(clock.t)
+    beat(bus, 2, base.plan_id(2))
     n = len(bus.plans(2))
     clock.t = T0 + 4.0
-    beat(bus, 2, "manual/2/123")  # a person's plan
+    beat(bus, 2, "manual/2/123")  # a person's plan, taken after the base's
     for k in range(10):
         base.dispatch(clock.t + 0.6 * k)
     assert len(bus.plans(2)) == n  # never resent over it
@@ -167,6 +168,17 @@ def test_a_manual_plan_is_not_fought_but_a_later_update_is_sent_over_it(rig):
     v = base.view()
     assert v.mode[1] == "armed" and v.target[1] == 0 and v.plan_revision[1] == 1  # on its way to the update
     np.testing.assert_allclose(v.waypoints[1], [[4.0, 4.0]])
+
+
+def test_a_rover_holding_a_plan_of_an_earlier_run_is_sent_this_runs(rig):
+    base, bus, clock, out = rig
+    for earlier in ("test/1/5000", "manual/1/77"):  # it never held one of this run's plans
+        beat(bus, 1, earlier)
+        clock.t += 0.6
+        base.dispatch(clock.t)
+        assert bus.plans(1)[-1].plan_id == base.plan_id(1)
+    base.record()
+    assert not any("manual" in m for m in _events(base, out))
 
 
 def _events(base, out):

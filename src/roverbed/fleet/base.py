@@ -21,8 +21,10 @@ planner that raises or answers what is not a list of valid updates
 recorded until its end (:attr:`BaseStation.planner_error` says so; ``roverbed base`` exits 3).
 
 A plan the base did not make — one a person sent (``roverbed command goto``) — is not fought: once
-a rover's heartbeat shows it holding one, the base does not resend its own over it (an event says
-"rover N took a manual plan"); only a plan update made after that is sent to it.
+a rover that held one of this run's plans shows (its heartbeat) it holds another, the base does
+not resend its own over it (an event says "rover N took a manual plan"); only a plan update made
+after that is sent to it. (A rover that never held one of this run's plans — its plan is of an
+earlier run — is sent this run's.)
 
 Records, in the run-log format of the simulator (:mod:`roverbed.runlog`, topics and fields as
 declared in :mod:`roverbed.runlog.schema`; times are s since ``t0``): ``/run`` and ``/rover/plan``
@@ -196,7 +198,8 @@ class BaseStation:
         self._held = [None] * r
         self._progress = [0] * r  # the waypoint each rover had reached on its newest plan
         self._pose: list[tuple | None] = [None] * r  # its last estimated pose once it drove (any plan)
-        self._manual: list[str | None] = [None] * r  # the last plan not the base's that it was seen holding
+        self._held_own = [False] * r  # it was seen holding a plan of this run
+        self._manual: list[str | None] = [None] * r  # the last plan not the base's it took after one of them
         self._pending = [False] * r  # a plan update made after that manual plan, sent until held
         self._heard: dict[str, np.ndarray] = {}  # waypoints of plans heard on the network, by plan_id
         self._resend_at = np.zeros(r)
@@ -352,9 +355,8 @@ class BaseStation:
     def _on_newest(self, i: int, plan_id: str | None) -> bool:
         """Whether ``plan_id`` is the plan rover i should drive: the base's newest, or a manual plan
         no update followed (the lock held)."""
-        rid = int(self.ids[i])
-        return plan_id == self.plan_id(rid) or (plan_id is not None and not self.is_own(rid, plan_id)
-                                                and not self._pending[i])
+        return plan_id == self.plan_id(int(self.ids[i])) or (plan_id is not None and plan_id == self._manual[i]
+                                                              and not self._pending[i])
 
     def _on_heartbeat(self, key_expr: str, hb: Heartbeat) -> None:
         if hb.sender != "rover":
@@ -368,7 +370,11 @@ class BaseStation:
             self._held[i] = hb.plan_id
             if hb.plan_id == self.plan_id(hb.rover):
                 self._pending[i] = False
-            elif hb.plan_id is not None and not self.is_own(hb.rover, hb.plan_id) and hb.plan_id != self._manual[i]:
+            if self.is_own(hb.rover, hb.plan_id):
+                self._held_own[i] = True
+            elif hb.plan_id is not None and self._held_own[i] and hb.plan_id != self._manual[i]:
+                # a plan not of this run, taken after one of its plans: a person's (a rover that never
+                # held one of this run's holds a plan of an earlier run, and is sent its plan)
                 self._manual[i] = hb.plan_id
                 self._pending[i] = False  # the newest word is the manual plan's: not sent over it
                 self._events.append((self.clock(), f"rover {hb.rover} took a manual plan ({hb.plan_id}): the base "
@@ -430,8 +436,7 @@ class BaseStation:
                     newest = self.plan_id(int(rid))
                     if st.plan_id == newest:
                         pass
-                    elif (st.plan_id is not None and not self.is_own(int(rid), st.plan_id)
-                          and not self._pending[i]):
+                    elif self._on_newest(i, st.plan_id):
                         wp = self._heard.get(st.plan_id, wp)  # a manual plan
                     elif st.plan_id is not None:  # an update on its way
                         m, tgt = "armed", 0
@@ -501,12 +506,9 @@ class BaseStation:
             return
         for i, rid in enumerate(self.ids):
             with self._lock:
-                held, boot, pending = self._held[i], self.boots[i], self._pending[i]
-                newest = self.plan_id(int(rid))
-            if not boot or held == newest or now < self._resend_at[i]:
-                continue
-            if held is not None and not self.is_own(int(rid), held) and not pending:
-                continue  # a manual plan: the base does not fight it
+                boot, on_newest = self.boots[i], self._on_newest(i, self._held[i])
+            if not boot or on_newest or now < self._resend_at[i]:
+                continue  # held (the base's newest, or a manual plan: the base does not fight it)
             plan = self.plan_for(i)
             self._send(i, plan, now, f"plan {plan.plan_id} sent to rover {rid} from waypoint {plan.first_waypoint}")
 
