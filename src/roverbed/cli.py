@@ -241,12 +241,14 @@ def _add_run(sub) -> None:
                    help="write DIR/run.mcap, DIR/metrics.json and PNG figures")
     p.add_argument("--seed", type=int, default=None, help="override the scenario's seed")
     p.add_argument("--duration", type=float, default=None, help="override the scenario's duration, s")
+    p.add_argument("--planner", metavar="MODULE:CLASS", default=None,
+                   help="run this planner (module:Class or file.py:Class) instead of the scenario's [planner]")
     p.set_defaults(func=_cmd_run)
 
 
 def _cmd_run(a) -> int:
     from .experiments import run
-    return run.run_scenario(a.scenario, out=a.out, seed=a.seed, duration=a.duration)
+    return run.run_scenario(a.scenario, out=a.out, seed=a.seed, duration=a.duration, planner=a.planner)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -375,7 +377,7 @@ def _plan_args(q: argparse.ArgumentParser) -> None:
 def _planner_arg(p: argparse.ArgumentParser) -> None:
     p.add_argument("--planner", default=None, metavar="module:Class", help="a planner run at the base "
                    "(roverbed.planning.Planner; 'file.py:Class' for a file) instead of the mission's [planner]; "
-                   "if it fails, the rovers are stopped and the program exits 3")
+                   "if it fails, the rovers are stopped and the program exits 1")
 
 
 def _cmd_base(a) -> int:

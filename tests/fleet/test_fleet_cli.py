@@ -153,3 +153,20 @@ def test_plan_waypoints_parse_from_text_and_from_toml_and_json_files(tmp_path):
     wp, speed = read_plan_file(str(tmp_path / "p.json"))
     np.testing.assert_array_equal(wp, [[1, 2]])
     assert speed is None
+
+
+def test_the_base_takes_the_missions_planner_with_its_params_and_period_unless_one_is_given(tmp_path, monkeypatch):
+    from roverbed.examples.planners import ConsensusRendezvous, MovedWaypoint
+    from roverbed.experiments.fleet import make_planner
+    from roverbed.sim.scenario import load_scenario
+
+    monkeypatch.chdir(tmp_path)
+    m = write_mission(tmp_path / "m.toml", [dict(id=1, x=2.0, y=2.0, h=0.0, wp="[[3.0, 2.0]]")])
+    with open(m, "a") as f:
+        f.write('[planner]\nclass = "roverbed.examples.planners:MovedWaypoint"\n'
+                'params = {rover = 1, at_s = 2.0, shift_m = [0.0, 1.0]}\nperiod_s = 0.25\n')
+    sc = load_scenario(str(m))
+    planner, period = make_planner(sc)
+    assert isinstance(planner, MovedWaypoint) and planner.at_s == 2.0 and period == 0.25
+    planner, period = make_planner(sc, "roverbed.examples.planners:ConsensusRendezvous")
+    assert isinstance(planner, ConsensusRendezvous) and period is None  # its own period_s

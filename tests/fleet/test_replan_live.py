@@ -1,6 +1,6 @@
 """Re-planning on the live fleet, processes on loopback: a planner defined in this file runs in the
 base program (``roverbed live --planner this_file.py:Class``) and re-plans a rover, which drives to
-the new waypoint; a planner that raises stops every rover and makes the base exit 3; a person's
+the new waypoint; a planner that raises stops every rover and makes the base exit 1; a person's
 ``roverbed command goto`` moves a rover and the base does not send its own plan over it. Truth is
 the simulated world's, from the run's log.
 
@@ -73,7 +73,7 @@ def test_a_planner_of_this_file_replans_a_live_rover_and_it_reaches_the_new_wayp
     assert "Traceback" not in (out / "logs" / "base.log").read_text()
 
 
-def test_a_planner_that_raises_stops_every_rover_is_logged_and_the_base_exits_3(tmp_path, capsys):
+def test_a_planner_that_raises_stops_every_rover_is_logged_and_the_base_exits_1(tmp_path, capsys):
     from fleetprocs import write_mission
     from roverbed.runlog import read_log
 
@@ -81,9 +81,9 @@ def test_a_planner_that_raises_stops_every_rover_is_logged_and_the_base_exits_3(
                                                   dict(id=2, x=2.0, y=4.0, h=0.0, wp="[[5.0, 4.0]]")], duration=5.0)
     out = tmp_path / "out"
     assert main(["live", str(mission), "--out", str(out), "--lead", "1.5", "--timeout", "60",
-                 "--planner", f"{__file__}:Broken"]) == 3
+                 "--planner", f"{__file__}:Broken"]) == 1
     assert "lost the map" in capsys.readouterr().err
-    assert "exit 3" in (out / "logs" / "base.log").read_text()
+    assert "exit 1" in (out / "logs" / "base.log").read_text()
     log = read_log(out / "run.mcap")
     (err,) = log.messages["/planner/error"]
     assert "Broken.update" in err["error"] and "RuntimeError: lost the map" in err["error"]

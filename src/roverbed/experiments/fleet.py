@@ -4,7 +4,8 @@ Each program runs until it is done or gets SIGINT/SIGTERM, then closes its Zenoh
 one line ``roverbed-stats {json}`` (loop steps, missed deadlines, rejected messages).
 
 Exit codes: 0 done; 1 a command not delivered (no rover listened, or none confirmed a plan);
-2 bad input; 3 the base's planner failed (the run was halted and recorded to its end).
+2 bad input. A base whose planner failed exits 1 too (the run halted and recorded to its end), as
+``roverbed run`` does.
 """
 
 from __future__ import annotations
@@ -34,7 +35,7 @@ __all__ = ["run_base", "run_rover", "run_world", "run_router", "send_command", "
            "check_waypoints", "make_planner", "live", "local_fleet", "LocalFleet", "free_port", "wait_listening",
            "PLANNER_FAILED"]
 
-PLANNER_FAILED = 3
+PLANNER_FAILED = 1
 """The exit code of ``roverbed base`` and ``roverbed live`` when the planner failed."""
 
 
@@ -70,18 +71,15 @@ def _bus(transport):
 def make_planner(scenario, spec: str | None = None):
     """The planner of a run and its period: ``spec`` ("module:Class" or "file.py:Class", a file
     relative to the working directory; built without parameters, its own ``period_s``) or, without
-    it, the mission's ``[planner]`` table when the mission schema has one. Returns (planner or
-    None, period s or None: the planner's own). InputError naming what is wrong."""
-    from ..planning import Planner
-    from ..plugins import make_object, resolve_spec
-
+    it, the mission's ``[planner]`` table. Returns (planner or None, period s or None: the
+    planner's own). InputError naming what is wrong."""
     if spec is not None:
+        from ..planning import Planner
+        from ..plugins import make_object, resolve_spec
+
         return make_object(resolve_spec(spec, Path.cwd()), None, where="--planner", expect=Planner), None
-    make = getattr(scenario, "make_planner", None)  # the mission's [planner] table
-    if not callable(make):
-        return None, None
-    planner = make()
-    return planner, None if planner is None else getattr(getattr(scenario, "planner", None), "period_s", None)
+    planner = scenario.make_planner()
+    return planner, None if planner is None else scenario.planner.period_s
 
 
 def run_base(mission: str, out: str, transport, *, lead_s: float = 2.0, end_after_s: float | None = None,
@@ -632,7 +630,7 @@ def live(mission: str, out: str, *, fleet: str = "live", lead_s: float = 3.0, ti
 
     sc = load_scenario(mission)
     if planner is not None:
-        planner = resolve_spec(planner, Path.cwd())
+        planner = resolve_spec(planner, Path.cwd())  # the base program may run elsewhere
     make_planner(sc, planner)  # a planner that cannot be made is an error now, not in the base's log
     out_dir = Path(out)
     out_dir.mkdir(parents=True, exist_ok=True)

@@ -18,7 +18,7 @@ in its loop: ``start(view)`` once before the run (when it defines it), ``update(
 planner that raises or answers what is not a list of valid updates
 (:func:`roverbed.planning.check_updates`) halts the run: the error is recorded
 (``/planner/error``), every rover is told to stop, no plan is sent any more, and the run is
-recorded until its end (:attr:`BaseStation.planner_error` says so; ``roverbed base`` exits 3).
+recorded until its end (:attr:`BaseStation.planner_error` says so; ``roverbed base`` exits 1).
 
 A plan the base did not make — one a person sent (``roverbed command goto``) — is not fought: once
 a rover that held one of this run's plans shows (its heartbeat) it holds another, the base does

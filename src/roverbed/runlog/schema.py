@@ -224,7 +224,7 @@ FLEET_EVENT = Topic("/fleet/event", "live: rovers joining, plans sent, messages 
 ))
 
 PLANNER_UPDATE = Topic("/planner/update", "a new plan for one rover, from the planner (or the experimenter) during "
-                       "the run", False, ("base",), _fields(
+                       "the run", False, ("sim", "base"), _fields(
     ("rover", "int", "", "the rover it is for"),
     ("revision", "int", "", "how many new plans that rover has been given, this one included (1: the first)"),
     ("waypoints", "float", "m", "waypoints x, y, driven in order from where the rover is", "N, 2"),
@@ -233,7 +233,7 @@ PLANNER_UPDATE = Topic("/planner/update", "a new plan for one rover, from the pl
 ))
 
 PLANNER_ERROR = Topic("/planner/error", "the planner raised or answered wrongly; the rovers were stopped", False,
-                      ("base",), _fields(
+                      ("sim", "base"), _fields(
     ("error", "str", "", "the planner and what it did, in words"),
 ))
 
