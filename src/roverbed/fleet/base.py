@@ -155,7 +155,8 @@ class BaseStation:
         self._index = {int(r): i for i, r in enumerate(self.ids)}
         self.flush_s = flush_s
         self.end_after_s = scenario.duration_s if end_after_s is None else float(end_after_s)
-        self.max_speed_mps = float(scenario.onboard_config().controller.max_wheel_speed_mps)
+        # the fastest plan speed: the vehicle's wheel limit, as in the simulator
+        self.max_speed_mps = float(scenario.vehicle.vehicle().limits.max_wheel_speed_mps)
         self.planner_period_s = None
         if planner is not None:
             period = getattr(planner, "period_s", None) if planner_period_s is None else planner_period_s
