@@ -59,7 +59,7 @@ class TimedRendezvous:
     """
 
     def __init__(self, speed_mps: float = 0.25, margin: float = 1.1, min_speed_mps: float = 0.05,
-                 max_speed_mps: float = 0.5, period_s: float = 0.5, tolerance: float = 0.01, freeze_s: float = 1.0):
+                 max_speed_mps: float = 0.5, period_s: float = 0.2, tolerance: float = 0.001, freeze_s: float = 0.2):
         self.speed_mps = _positive("speed_mps", speed_mps)
         self.margin = _positive("margin", margin)
         self.min_speed_mps = _positive("min_speed_mps", min_speed_mps)

@@ -46,7 +46,7 @@ def _measure(name: str, log, scenario) -> tuple[dict, dict, str]:
     fleet = m["fleet"]
     if name.startswith("rendezvous"):
         rows = {"arrival_spread_s": _row(fleet["arrival_spread_s"]), "miss_distance_m": _row(fleet["miss_distance_m"])}
-        notes = ("Speeds are scheduled by the planner every 0.5 s so that each rover's remaining path takes the time "
+        notes = ("Speeds are re-scheduled by the planner every 0.2 s (until 0.2 s before the arrival) so that each rover's remaining path takes the time "
                  "left to a common arrival time (the slowest path at 0.25 m/s, times 1.1). Compare the arrival spread "
                  "with the thesis's rendezvous rows above, the same paths driven at one speed.")
         return rows, m, notes
