@@ -92,7 +92,7 @@ def _type_at(tp: Any, steps: list[str | int]) -> Any:
     info = unwrap(mi.type_info(tp))[0]
     for s in steps:
         if isinstance(s, str) and isinstance(info, mi.StructType):
-            info = next((f.type for f in info.fields if f.name == s), None)
+            info = next((f.type for f in info.fields if f.encode_name == s), None)
         elif isinstance(s, int) and isinstance(info, (mi.ListType, mi.VarTupleType)):
             info = info.item_type
         elif isinstance(s, int) and isinstance(info, mi.TupleType):
@@ -123,7 +123,7 @@ def translate(message: str, data: Any, tp: Any, labels: Mapping[str, str] | None
     value = _value_at(data, steps)
     info = _type_at(tp, steps)
     if (u := re.match(r"Object contains unknown field `(.*)`", msg)):
-        names = [f.name for f in info.fields] if isinstance(info, mi.StructType) else []
+        names = [f.encode_name for f in info.fields] if isinstance(info, mi.StructType) else []
         return where, f"unknown field '{u.group(1)}'{did_you_mean(u.group(1), names)}"
     if (u := re.match(r"Object missing required field `(.*)`", msg)):
         return where, f"missing field '{u.group(1)}'"
@@ -138,10 +138,17 @@ def translate(message: str, data: Any, tp: Any, labels: Mapping[str, str] | None
         what = "numbers" if items and all(isinstance(unwrap(t)[0], (mi.FloatType, mi.IntType)) for t in items) \
             else "items"
         return where, f"expected a list of {u.group(1)} {what}, got {_short(value)}"
-    if (u := re.match(r"Expected `(array|str)` of length ([<>]=) (\d+)", msg)):
-        what = "a list" if u.group(1) == "array" else "a string"
+    if (u := re.match(r"Expected `(array|str|object)` of length ([<>]=) (\d+)", msg)):
+        what = {"array": "a list", "str": "a string", "object": "a table"}[u.group(1)]
         bound = "at least" if u.group(2) == ">=" else "at most"
-        return where, f"expected {what} of {bound} {u.group(3)} {'items' if what == 'a list' else 'characters'}"
+        unit = {"a list": "items", "a string": "characters", "a table": "entries"}[what]
+        return where, f"expected {what} of {bound} {u.group(3)} {unit}"
+    if (u := re.match(r"Expected `str` matching regex '(.*)' - at `key` in `\$(?P<path>[^`]*)`$", msg, re.S)):
+        steps = _steps(u.group("path"))
+        return _show(steps, data, labels), "its keys must be names (letters, digits and _, not first a digit)"
+    if (u := re.match(r"Expected `([^`]*)`, got `(\w+)`", msg)) and \
+            len([a for a in u.group(1).split(" | ") if a != "null"]) > 2:  # a plug-in's parameter
+        return where, f"expected a number, a string, true/false or a list of them, got {_short(value)}"
     if (u := re.match(r"Expected `(\w+)[^`]*`, got `(\w+)`", msg)):
         want = {"float": "a number", "int": "an integer", "str": "a string", "bool": "true or false",
                 "array": "a list", "object": "a table"}.get(u.group(1), u.group(1))
@@ -193,11 +200,12 @@ def convert(data: Any, tp: type[T], source: str, *, labels: Mapping[str, str] | 
 
 
 def walk_fields(tp: type, prefix: str = ""):
-    """Every declared field below the Struct type ``tp``: yields (dotted name, msgspec.inspect.Field)."""
+    """Every declared field below the Struct type ``tp``: yields (dotted name, msgspec.inspect.Field),
+    the names as a file spells them (``class``, not the attribute ``class_``)."""
     from msgspec import inspect as mi
 
     for f in mi.type_info(tp).fields:
-        name = f"{prefix}{f.name}"
+        name = f"{prefix}{f.encode_name}"
         yield name, f
         sub = unwrap(f.type)[0]
         while isinstance(sub, (mi.ListType, mi.VarTupleType)):

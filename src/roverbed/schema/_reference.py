@@ -25,6 +25,8 @@ def _base_name(t) -> str:
         return f"list of {_type_name(t.item_type)}"
     if isinstance(t, mi.StructType):
         return f"table ({t.cls.__name__})"
+    if isinstance(t, mi.DictType):
+        return "table"
     return {mi.FloatType: "number", mi.IntType: "integer", mi.StrType: "string", mi.BoolType: "true/false"}.get(
         type(t), type(t).__name__)
 
@@ -81,7 +83,7 @@ def reference(tp: type, *, title: str | None = None) -> str:
             if (sub := _struct(f.type)) is not None:
                 todo.append(sub)
             meaning = meaning.replace("|", "\\|")
-            out.append(f"| `{f.name}` | {_type_name(f.type)} | {unit} | {_default(f)} | {_bounds(f.type)} | "
+            out.append(f"| `{f.encode_name}` | {_type_name(f.type)} | {unit} | {_default(f)} | {_bounds(f.type)} | "
                        f"{meaning} |")
         out.append("")
     return "\n".join(out)

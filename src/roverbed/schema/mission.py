@@ -11,7 +11,10 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from pathlib import Path
 from typing import Annotated, Literal
+
+import msgspec
 
 from ..control import ControllerConfig
 from ..control.heading import THESIS_KP, THESIS_KV
@@ -19,11 +22,11 @@ from ..estimation import steady_state_gains
 from ..igps.receiver import MAX_RATE_HZ, MIN_RATE_HZ, ReceiverConfig
 from ..onboard import OnboardConfig
 from ..units import DEG
-from ..vehicles import P3AT, SkidSteer
+from ..vehicles import P3AT, SkidSteer, Vehicle
 from ._convert import Spec, field
 
 __all__ = ["SensorSpec", "EstimatorSpec", "ControllerSpec", "VehicleSpec", "RoverSpec", "OnboardSpec",
-           "MissionSpec", "MAX_WAYPOINTS", "MAX_ROVERS", "onboard_config"]
+           "MissionSpec", "MAX_WAYPOINTS", "MAX_ROVERS", "MAX_PARAMS", "onboard_config"]
 
 MAX_WAYPOINTS = 10_000
 MAX_ROVERS = 100_000
@@ -122,23 +125,61 @@ class ControllerSpec(Spec):
         return ControllerConfig(speed_mps=self.speed_mps, kv=kv, tau_s=kv / kp, **common)
 
 
+MAX_PARAMS = 64
+"""The most keyword arguments a plug-in's ``params`` table may hold."""
+
+_ParamKey = Annotated[str, msgspec.Meta(pattern=r"^[A-Za-z_][A-Za-z0-9_]*$", max_length=100)]
+_Scalar = bool | int | float | Annotated[str, msgspec.Meta(max_length=4096)]
+_ParamValue = _Scalar | Annotated[list[_Scalar | Annotated[list[float], msgspec.Meta(max_length=1000)]],
+                                  msgspec.Meta(max_length=1000)]
+
+
 class VehicleSpec(Spec):
-    """The vehicle model."""
+    """The vehicle model: the P3-AT (``model``, ``width_m``, ``disturbance``), or a vehicle of your
+    own (``class``, ``params``: any :class:`roverbed.vehicles.Vehicle`; the built-in fields are then
+    refused)."""
 
     model: Annotated[Literal["slip", "plain"],
-                     field('"slip": effective width from speed and turn rate | "plain": θ̇ = ΔV/width_m')] = "slip"
+                     field('"slip" (default): effective width from speed and turn rate | "plain": '
+                           'θ̇ = ΔV/width_m')] | None = None
     width_m: Annotated[float, field("plain model only: its width (default the identified "
                                            f"{P3AT.effective_width_m:.4f})", unit="m", ge=0.05, le=5.0)] | None = None
-    disturbance: Annotated[bool, field("speed-loop errors and per-run scatter")] = True
+    disturbance: Annotated[bool, field("speed-loop errors and per-run scatter (default true)")] | None = None
+    class_: Annotated[str, field("a vehicle of your own: 'module:Class', or 'file.py:Class' relative to this file",
+                                 max_length=4096)] | None = msgspec.field(default=None, name="class")
+    params: Annotated[dict[_ParamKey, _ParamValue],
+                      field("class only: its keyword arguments (numbers, strings, true/false, lists)",
+                            max_length=MAX_PARAMS)] = {}
 
     def __post_init__(self):
-        if self.model == "slip" and self.width_m is not None:
+        if self.class_ is not None:
+            given = [k for k in ("model", "width_m", "disturbance") if getattr(self, k) is not None]
+            if given:
+                raise ValueError(f"{given[0]}: a P3-AT field, refused with class (a vehicle of your own takes its "
+                                 "settings in params)")
+            return
+        if self.params:
+            raise ValueError("params: only a vehicle of your own (class) takes params")
+        if self.model != "plain" and self.width_m is not None:
             raise ValueError("width_m: only the plain model takes a width (the slip model's comes from its "
                              "parameters)")
 
-    def vehicle(self) -> SkidSteer:
-        return SkidSteer(slip=self.model == "slip", width_m=self.width_m or P3AT.effective_width_m,
-                         disturbance=self.disturbance)
+    @property
+    def label(self) -> str:
+        """What the run log's ``/run`` names the vehicle: the P3-AT's model, or the class."""
+        return self.class_ if self.class_ is not None else (self.model or "slip")
+
+    def vehicle(self, *, where: str = "vehicle", base: str | Path | None = None) -> Vehicle:
+        """The vehicle these settings describe: a :class:`~roverbed.vehicles.SkidSteer`, or the
+        class built with its params (:func:`roverbed.plugins.make_object`; errors are
+        :class:`~roverbed._validate.InputError` naming ``{where}.class``; a relative file against
+        ``base``)."""
+        if self.class_ is not None:
+            from ..plugins import make_object
+
+            return make_object(self.class_, dict(self.params), where=f"{where}.class", base=base, expect=Vehicle)
+        return SkidSteer(slip=self.model != "plain", width_m=self.width_m or P3AT.effective_width_m,
+                         disturbance=self.disturbance is not False)
 
 
 class RoverSpec(Spec):

@@ -18,7 +18,8 @@ A scenario file (every field but ``[[rover]]`` has a default; units in the names
     kp = 2.4
 
     [vehicle]
-    model = "slip"
+    model = "slip"              # or a vehicle of your own: class = "mylab.craft:Hover" or "craft.py:Hover",
+                                # params = { mass_kg = 1.2 } (its keyword arguments)
 
     [[rover]]                   # one table per rover
     start = [6.005, 0.927, 62.66]      # x, y (m), heading (degrees, counter-clockwise from +x)
@@ -45,6 +46,7 @@ from .._validate import read_toml
 from ..control import Plan
 from ..igps.room import Room, resolve_room
 from ..onboard import OnboardConfig
+from ..plugins import resolve_spec
 from ..schema import convert
 from ..schema.mission import (ControllerSpec, EstimatorSpec, MissionSpec, OnboardSpec, RoverSpec, SensorSpec,
                               VehicleSpec, onboard_config)
@@ -104,8 +106,14 @@ class Scenario:
 
 def scenario_from_dict(data: dict[str, Any], source: str = "scenario", base: Path | None = None) -> Scenario:
     """A :class:`Scenario` from parsed TOML; ``source`` names the file in errors, ``base`` resolves
-    a relative room path."""
+    a relative room path and a relative ``file.py`` of ``[vehicle] class`` (made absolute, so that
+    the name means the same file wherever the scenario goes). A vehicle class is built once here,
+    so that its errors are the file's (``source: vehicle.class: ...``)."""
     spec = convert(data, MissionSpec, source)
+    if spec.vehicle.class_ is not None:
+        vehicle = msgspec.structs.replace(spec.vehicle, class_=resolve_spec(spec.vehicle.class_, base))
+        vehicle.vehicle(where=f"{source}: vehicle")
+        spec = msgspec.structs.replace(spec, vehicle=vehicle)
     rovers = tuple(msgspec.structs.replace(r, id=i + 1) if r.id is None else r for i, r in enumerate(spec.rover))
     return Scenario(name=spec.name if spec.name is not None else Path(source).stem, rovers=rovers,
                     description=spec.description, duration_s=spec.duration_s, seed=spec.seed, room_spec=spec.room,
