@@ -81,3 +81,24 @@ def test_public_names_are_pinned():
     assert sorted(runlog.__all__) == sorted(["RunLogWriter", "RunLog", "read_log", "FORMAT_VERSION", "SchemaError",
                                              "Topic", "TOPICS", "schema"])
     assert all(hasattr(runlog, n) for n in runlog.__all__)
+
+
+def test_an_optional_field_may_be_written_or_left_out_but_nothing_undeclared(tmp_path):
+    from roverbed.runlog import SchemaError
+    from roverbed.runlog.schema import TRUTH
+
+    assert "z" in TRUTH.names and "z" not in TRUTH.keys and "z" in TRUTH.allowed
+    path = tmp_path / "z.mcap"
+    with RunLogWriter(path, metadata={"scenario": "z"}) as w:
+        w.write("/rover/truth", 0.0, rover=[1], time=[0.0], x=[1.0], y=[2.0], heading=[0.0])          # planar
+        w.write("/rover/truth", 0.1, rover=[1], time=[0.1], x=[1.0], y=[2.0], heading=[0.0], z=[1.5])  # airborne
+        with pytest.raises(SchemaError, match="field 'zz' is not declared"):
+            w.write("/rover/truth", 0.2, rover=[1], time=[0.2], x=[1.0], y=[2.0], heading=[0.0], zz=[1.5])
+        with pytest.raises(SchemaError, match="field 'heading' is missing"):
+            w.write("/rover/truth", 0.2, rover=[1], time=[0.2], x=[1.0], y=[2.0], z=[1.5])
+        with pytest.raises(SchemaError, match="field 'z' must have one value per rover"):
+            w.write("/rover/truth", 0.2, rover=[1], time=[0.2], x=[1.0], y=[2.0], heading=[0.0], z=[1.5, 2.0])
+    msgs = read_log(path).messages["/rover/truth"]
+    assert "z" not in msgs[0] and msgs[1]["z"] == [1.5]
+    schema = __import__("json").loads(TRUTH.json_schema())
+    assert "z" in schema["properties"] and "z" not in schema["required"] and "heading" in schema["required"]

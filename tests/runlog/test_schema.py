@@ -52,7 +52,8 @@ def _scenario(mode: str, **over):
 
 def _assert_as_declared(log, writer: str, ids: list[int]) -> None:
     """Every topic a ``writer`` writes is in the log, no other, and every message carries exactly
-    its topic's declared fields (per-rover ones with one value per rover of the run)."""
+    its topic's required fields — these rovers are planar and wheeled, so no optional one (per-rover
+    fields with one value per rover of the run)."""
     assert set(log.topics) == {name for name, tp in TOPICS.items() if writer in tp.writers}
     for name, msgs in log.messages.items():
         tp = TOPICS[name]
@@ -60,7 +61,7 @@ def _assert_as_declared(log, writer: str, ids: list[int]) -> None:
             assert set(m) == {"t"} | tp.keys, (name, sorted(set(m) ^ ({"t"} | tp.keys)))
             if tp.per_rover:
                 assert m["rover"] == ids
-                assert all(len(m[f]) == len(ids) for f in tp.names), name
+                assert all(len(m[f]) == len(ids) for f in tp.names if f in m), name
 
 
 def test_package_doc_lists_the_declared_topics_and_fields():

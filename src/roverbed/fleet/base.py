@@ -279,12 +279,15 @@ class BaseStation:
                     robot_fault=[None if s is None else s.robot_fault for s in b])
         for tr in truths:
             tt = np.full(r, np.nan)
-            x, y, h = np.full(r, np.nan), np.full(r, np.nan), np.full(r, np.nan)
+            x, y, h, z = np.full(r, np.nan), np.full(r, np.nan), np.full(r, np.nan), np.full(r, np.nan)
             for j, rid in enumerate(tr.rovers):
                 i = self._index.get(int(rid))
                 if i is not None:
                     tt[i], x[i], y[i], h[i] = tr.t - t0, *tr.pose[j]
-            w.write("/rover/truth", tr.t - t0, rover=self.ids, time=tt, x=x, y=y, heading=h)
+                    if tr.z is not None:
+                        z[i] = tr.z[j]
+            w.write("/rover/truth", tr.t - t0, rover=self.ids, time=tt, x=x, y=y, heading=h,
+                    **({} if tr.z is None else {"z": z}))
         for c in cmds:
             w.write("/fleet/command", c.t - t0, action=c.action, target=-1 if c.rover is None else c.rover, seq=c.seq)
         rejected = self.bus.reasons[:]

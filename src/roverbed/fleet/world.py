@@ -5,7 +5,9 @@ time since the last step, takes one receiver sample per rover at its true positi
 the fixes — the world stage of the lockstep simulator (:class:`roverbed.sim.stage.Stage`, one
 batch for all rovers; any :class:`roverbed.vehicles.Vehicle`) — and serves each rover its sample on
 ``roverbed/<fleet>/rover/<id>/sensor``; it publishes the true poses on
-``roverbed/<fleet>/world/truth``. Wheel commands arrive on ``…/rover/<id>/wheels``; a body whose
+``roverbed/<fleet>/world/truth`` (with the altitudes of a vehicle that leaves the floor). Wheel
+commands arrive on ``…/rover/<id>/wheels`` (``v, dv``; the whole command in ``command`` for a
+vehicle whose command is not the wheels', :attr:`Vehicle.command_dim` values); a body whose
 commands stop for longer than ``watchdog_s`` is commanded zero, as the P3-AT's own controller
 does (the P3-AT model then stands exactly still). For the same seed and the same poses the
 world's samples are the simulator's.
@@ -51,10 +53,10 @@ class WorldConfig:
 
 class BodyDriver(Protocol):
     """What drives a body instead of the Zenoh wheel path: ``command(now, dt)`` is the command
-    ``(V, ΔV)`` (m/s) the body runs with over the ``dt`` s ending at ``now`` (epoch s), called once per
-    world step from the world's thread."""
+    (``vehicle.command_dim`` values: ``(V, ΔV)`` in m/s for the P3-AT) the body runs with over the
+    ``dt`` s ending at ``now`` (epoch s), called once per world step from the world's thread."""
 
-    def command(self, now: float, dt: float) -> tuple[float, float]: ...
+    def command(self, now: float, dt: float) -> tuple[float, ...]: ...
 
 
 class World:
@@ -72,7 +74,7 @@ class World:
                            receiver_rng=np.random.default_rng(rx_ss),
                            vehicle_rng=np.random.default_rng(veh_ss))
         self._index = {int(r): i for i, r in enumerate(ids)}
-        self._command = np.zeros((ids.size, 2))
+        self._command = np.zeros((ids.size, vehicle.command_dim))
         self._command_t = np.full(ids.size, -math.inf)
         self._lock = threading.Lock()
         self._t = None
@@ -112,8 +114,13 @@ class World:
         if i in self._drivers:
             self.refused_wheels += 1
             raise MessageError(f"rover {rid} is driven by {type(self._drivers[i]).__name__}, not by wheel messages")
+        values = (cmd.v, cmd.dv) if cmd.command is None else cmd.command
+        if len(values) != self._command.shape[1]:
+            what = "v, dv" if cmd.command is None else "command"
+            raise MessageError(f"rover {rid}: a command of {len(values)} values ({what}) for a vehicle that takes "
+                               f"{self._command.shape[1]}")
         with self._lock:
-            self._command[i] = (cmd.v, cmd.dv)
+            self._command[i] = values
             self._command_t[i] = self.clock()
 
     def drive(self, rover: int, driver: BodyDriver) -> None:
@@ -139,7 +146,8 @@ class World:
         for i, rid in enumerate(self.ids):
             self.bus.publish(self._k_sensor[i], SensorSample(int(rid), now, fix.position[i], fix.covariance[i],
                                                              int(fix.status[i]), meas.sweep[i]))
-        self.bus.publish(self._k_truth, Truth(now, self.ids, self.state[:, :3]))
+        z = self.stage.altitude
+        self.bus.publish(self._k_truth, Truth(now, self.ids, self.state[:, :3], None if z is None else z))
 
     def run(self, stop: threading.Event, duration_s: float | None = None) -> LoopStats:
         """Step at the sensor rate until ``stop`` is set (or ``duration_s`` passed)."""

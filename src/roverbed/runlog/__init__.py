@@ -15,16 +15,16 @@ written is what is declared (a test holds this table equal to the declaration):
                      per rover; by simulator, base: waypoints, count, start_x, start_y, start_heading,
                        speed_mps, acceptance_radius_m
     /rover/truth     true poses of simulated vehicles (also of a live run's simulated world)
-                     per rover; by simulator, base: time, x, y, heading
+                     per rover; by simulator, base: time, x, y, heading; optional: z
     /rover/sensor    receiver samples (when the scenario records them)
                      per rover; by simulator: time, sweep
     /rover/fix       position fixes
                      per rover; by simulator: time, x, y, z, status, cov_xx_mm2, cov_xy_mm2, cov_yy_mm2
     /rover/estimate  the onboard estimator's output, each control step
                      per rover; by simulator, base: time, x, y, vx, vy, heading
-    /rover/command   wheel commands and the guidance state, each control step
+    /rover/command   the commands and the guidance state, each control step
                      per rover; by simulator, base: time, v, dv, heading_desired, cross_track, target,
-                       done
+                       done; optional: command
     /fleet/state     live: the rovers' states as reported
                      per rover; by base: time, mode, health, fix_age, reason, estop_t, battery_v,
                        motors_enabled, stalled, bumped, robot_fault

@@ -22,7 +22,7 @@ class RunLogWriter:
     """Stream messages into an MCAP file (ZSTD chunks). Use as a context manager, or call :meth:`close`.
 
     Every message is checked against its topic's declaration (:data:`roverbed.runlog.schema.TOPICS`):
-    an unknown topic, a field that is not declared, a declared field left out, or a per-rover field
+    an unknown topic, a field that is not declared, a required field left out, or a per-rover field
     without one value per rover raises :class:`~roverbed.runlog.schema.SchemaError` naming the topic
     and the field, and nothing is written."""
 
@@ -44,8 +44,9 @@ class RunLogWriter:
         self._writer.add_metadata("roverbed", meta)
 
     def write(self, topic_name: str | Topic, t: float, **fields: Any) -> None:
-        """One message on a declared topic at time ``t`` (s): exactly the topic's fields (and
-        ``rover``, the ids, on a per-rover topic); values are numbers, strings, None or arrays."""
+        """One message on a declared topic at time ``t`` (s): the topic's fields, the optional ones
+        when the producer has them (and ``rover``, the ids, on a per-rover topic); values are
+        numbers, strings, None or arrays."""
         if self._closed:
             raise ValueError("the run log is closed")
         tp = topic(topic_name)

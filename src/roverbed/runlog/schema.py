@@ -35,13 +35,16 @@ class SchemaError(ValueError):
 class Field:
     """One field: ``name``; ``dtype`` one of "float", "int", "bool", "str" (of each element for a
     per-rover field); ``unit`` (SI, "" for counts, codes and text); ``doc`` one line; ``shape`` the
-    axes after the rover axis (e.g. "W, 2"), "" for one value per rover."""
+    axes after the rover axis (e.g. "W, 2"), "" for one value per rover; ``optional``: a message
+    may leave it out (it is written only when the producer has it: the altitude of a vehicle that
+    leaves the floor), and a log written before it existed reads as it was."""
 
     name: str
     dtype: str
     unit: str
     doc: str
     shape: str = ""
+    optional: bool = False
 
     def __post_init__(self) -> None:
         if self.dtype not in DTYPES:
@@ -67,9 +70,20 @@ class Topic:
         return tuple(f.name for f in self.fields)
 
     @cached_property
+    def required(self) -> tuple[str, ...]:
+        """The fields every message carries (all but the optional ones), in order."""
+        return tuple(f.name for f in self.fields if not f.optional)
+
+    @cached_property
     def keys(self) -> frozenset[str]:
-        """Every key of a message on this topic: the fields, with ``rover`` when per-rover (not ``t``)."""
-        return frozenset(self.names + (("rover",) if self.per_rover else ()))
+        """Every key a message on this topic must carry: the required fields, with ``rover`` when
+        per-rover (not ``t``); it may also carry the optional fields."""
+        return frozenset(self.required + (("rover",) if self.per_rover else ()))
+
+    @cached_property
+    def allowed(self) -> frozenset[str]:
+        """Every key a message on this topic may carry: :attr:`keys` and the optional fields."""
+        return self.keys | frozenset(self.names)
 
     def field(self, name: str) -> Field:
         """The declaration of field ``name``; :class:`SchemaError` naming it if it is not declared."""
@@ -79,16 +93,17 @@ class Topic:
         raise SchemaError(f"topic {self.name}: no field '{name}'{did_you_mean(name, self.names)}")
 
     def check(self, keys: Iterable[str]) -> None:
-        """Refuse a message whose keys are not this topic's (:attr:`keys`), naming the field."""
+        """Refuse a message whose keys are not this topic's (all of :attr:`keys`, others only from
+        :attr:`allowed`), naming the field."""
         given = set(keys)
-        if given == self.keys:
+        if self.keys <= given <= self.allowed:
             return
-        missing = [k for k in (("rover",) if self.per_rover else ()) + self.names if k not in given]
-        for k in sorted(given - self.keys):
+        missing = [k for k in (("rover",) if self.per_rover else ()) + self.required if k not in given]
+        for k in sorted(given - self.allowed):
             if k == "rover":
                 raise SchemaError(f"topic {self.name}: field 'rover' given, but the topic is not per-rover")
             # a misspelt field is most likely one of those left out
-            raise SchemaError(f"topic {self.name}: field '{k}' is not declared{did_you_mean(k, missing or self.keys)}")
+            raise SchemaError(f"topic {self.name}: field '{k}' is not declared{did_you_mean(k, missing or self.allowed)}")
         raise SchemaError(f"topic {self.name}: field '{missing[0]}' is missing")
 
     def json_schema(self) -> str:
@@ -98,7 +113,7 @@ class Topic:
             one = {"type": {"float": "number", "int": "integer", "bool": "boolean", "str": "string"}[f.dtype]}
             if f.dtype == "float":
                 one = {"type": ["number", "null"]}
-            desc = f.doc + (f" [{f.unit}]" if f.unit else "")
+            desc = f.doc + (f" [{f.unit}]" if f.unit else "") + (" (optional)" if f.optional else "")
             if self.per_rover:
                 return {"type": "array", "items": one, "description": f"per rover{f', ' + f.shape if f.shape else ''}"
                                                                        f": {desc}"}
@@ -108,8 +123,9 @@ class Topic:
         if self.per_rover:
             props["rover"] = {"type": "array", "items": {"type": "integer"}, "description": "rover ids"}
         props.update({f.name: prop(f) for f in self.fields})
+        optional = {f.name for f in self.fields if f.optional}
         return json.dumps({"title": self.name, "description": self.doc, "type": "object", "properties": props,
-                           "required": sorted(props)}, ensure_ascii=False, sort_keys=True)
+                           "required": sorted(set(props) - optional)}, ensure_ascii=False, sort_keys=True)
 
 
 def _fields(*rows: tuple) -> tuple[Field, ...]:
@@ -158,6 +174,7 @@ TRUTH = Topic("/rover/truth", "true poses of simulated vehicles (also of a live 
     _TIME,
     *_xy("true"),
     ("heading", "float", "rad", "true heading, counter-clockwise from +x"),
+    ("z", "float", "m", "true altitude of the body (only for a vehicle that leaves the floor)", "", True),
 ))
 
 SENSOR = Topic("/rover/sensor", "receiver samples (when the scenario records them)", True, ("sim",), _fields(
@@ -184,7 +201,7 @@ ESTIMATE = Topic("/rover/estimate", "the onboard estimator's output, each contro
     ("heading", "float", "rad", "estimated heading"),
 ))
 
-COMMAND = Topic("/rover/command", "wheel commands and the guidance state, each control step", True,
+COMMAND = Topic("/rover/command", "the commands and the guidance state, each control step", True,
                 ("sim", "base"), _fields(
     ("time", "float", "s", "when the rover's loop ran (NaN: it did not, or it was not driving)"),
     ("v", "float", "m/s", "commanded speed V"),
@@ -193,6 +210,8 @@ COMMAND = Topic("/rover/command", "wheel commands and the guidance state, each c
     ("cross_track", "float", "m", "cross-track error, positive left of the leg"),
     ("target", "float", "", "index of the waypoint driven to"),
     ("done", "float", "", "1 once the plan is done, else 0"),
+    ("command", "float", "", "the command's columns, for a vehicle whose command is not the wheels' (V, ΔV) "
+     "(v and dv then NaN)", "C", True),
 ))
 
 FLEET_STATE = Topic("/fleet/state", "live: the rovers' states as reported", True, ("base",), _fields(
@@ -257,6 +276,8 @@ def topic_table(width: int = 100) -> str:
         who = ", ".join({"sim": "simulator", "base": "base", "drive": "drive"}[w] for w in tp.writers)
         lines.append(f"{tp.name:<16} {tp.doc}")
         head = f"{'per rover' if tp.per_rover else 'one value each'}; by {who}: "
-        lines += textwrap.wrap(head + ", ".join(tp.names), width, initial_indent=" " * 17,
+        optional = [f.name for f in tp.fields if f.optional]
+        text = head + ", ".join(tp.required) + (f"; optional: {', '.join(optional)}" if optional else "")
+        lines += textwrap.wrap(text, width, initial_indent=" " * 17,
                                subsequent_indent=" " * 19)
     return "\n".join(lines)

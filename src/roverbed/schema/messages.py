@@ -199,23 +199,31 @@ class PositionFix(Message):
 
 
 class WheelCommand(Message):
-    """A wheel command to a robot: speed ``v`` and differential ``dv`` = right − left (m/s), at ``t``."""
+    """A wheel command to a robot: speed ``v`` and differential ``dv`` = right − left (m/s), at ``t``;
+    for a vehicle whose command is not the wheels' (a blimp's thrust), ``command`` carries all its
+    values (``v``, ``dv`` then 0 and ignored)."""
 
     rover: RoverId
     t: Epoch
     v: Annotated[float, field("speed V", unit="m/s", ge=-10.0, le=10.0)]
     dv: Annotated[float, field("differential ΔV = right − left", unit="m/s", ge=-20.0, le=20.0)]
+    command: Annotated[tuple[float, ...], field("the vehicle's command, when it is not (V, ΔV)", min_length=1,
+                                                max_length=16)] | None = None
 
 
 class Truth(Message):
-    """True poses of the simulated rovers at ``t``: ``rovers`` (B,) ids, ``pose`` (B, 3) x, y, heading."""
+    """True poses of the simulated rovers at ``t``: ``rovers`` (B,) ids, ``pose`` (B, 3) x, y, heading;
+    ``z`` (B,) their altitudes (m) for vehicles that leave the floor (None: planar)."""
 
     t: Epoch
     rovers: Annotated[tuple[RoverId, ...], field("rover ids", max_length=100_000)]
     pose: Annotated[tuple[Vec3, ...], field("true poses (B, 3)", max_length=100_000)]
+    z: Annotated[tuple[Num, ...], field("true altitudes (B,)", unit="m", max_length=100_000)] | None = None
 
     def __post_init__(self):
         self.rovers = np.asarray(self.rovers, dtype=np.int64)
         self.pose = _array(self.pose, "pose", (len(self.rovers), 3)) if len(self.pose) else np.zeros((0, 3))
         if len(self.pose) != len(self.rovers):
             raise ValueError(f"pose: expected shape ({len(self.rovers)}, 3), got {self.pose.shape}")
+        if self.z is not None:
+            self.z = _array(_none_to_nan(self.z), "z", (len(self.rovers),))

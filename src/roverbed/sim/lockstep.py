@@ -24,7 +24,8 @@ so a seed reproduces a run, and its log, byte for byte.
 Recording (:class:`roverbed.sim.recording.Recorder`, topics as declared in
 :mod:`roverbed.runlog.schema`): one message per window on ``/rover/truth``, ``/rover/fix``,
 ``/rover/estimate`` and ``/rover/command``, each with all rovers and a per-rover ``time`` field
-(NaN for a rover without an event in that window); ``/run`` and ``/rover/plan`` once. Values are
+(NaN for a rover without an event in that window; the truth's ``z`` for a vehicle that leaves the
+floor); ``/run`` and ``/rover/plan`` once. Values are
 rounded to 1e-6 of their unit (µm, µs, µrad; fix covariances in mm²). The log is flushed every
 simulated second.
 """
@@ -72,8 +73,8 @@ def simulate(scenario: Scenario, log_path: str | Path | None = None, *, vehicle:
     """Run ``scenario`` for its duration; record it to ``log_path`` (an .mcap file) when given.
 
     ``vehicle`` replaces the scenario's vehicle model with any :class:`roverbed.vehicles.Vehicle`
-    taking the onboard software's wheel commands (V, ΔV) (the log's ``/run`` still names the
-    scenario's ``[vehicle]`` table). Returns a :class:`SimResult`; per-rover metrics come from the
+    taking the onboard software's commands (the log's ``/run`` still names the scenario's
+    ``[vehicle]`` table). Returns a :class:`SimResult`; per-rover metrics come from the
     log (:func:`roverbed.analysis.metrics.run_metrics`)."""
     if not isinstance(scenario, Scenario):
         raise TypeError(f"`scenario` must be a Scenario, got {type(scenario).__name__}")
@@ -110,7 +111,8 @@ def simulate(scenario: Scenario, log_path: str | Path | None = None, *, vehicle:
     rec = Recorder(log_path, scenario, ids)
     try:
         rec.header(scenario)
-        rec.write("/rover/truth", 0.0, time=np.zeros(r), x=state[:, 0], y=state[:, 1], heading=state[:, 2])
+        rec.write("/rover/truth", 0.0, time=np.zeros(r), x=state[:, 0], y=state[:, 1], heading=state[:, 2],
+                  **_altitude(stage))
 
         def advance(mask, t_to):
             nonlocal t_cur
@@ -148,7 +150,7 @@ def simulate(scenario: Scenario, log_path: str | Path | None = None, *, vehicle:
             ob = onboard_receive(cfg, ob, s, fix.position, fix.covariance, fix.ok)
             if rec.w is not None:
                 rec.write("/rover/truth", w0, time=_r6(s), x=_r6(state[:, 0]), y=_r6(state[:, 1]),
-                          heading=_r6(state[:, 2]))
+                          heading=_r6(state[:, 2]), **_altitude(stage))
                 fp, fc = _r6(fix.position), _r6(fix.covariance * 1e6)
                 rec.write("/rover/fix", w0, time=_r6(s), x=fp[:, 0], y=fp[:, 1], z=fp[:, 2], status=fix.status,
                           cov_xx_mm2=fc[:, 0, 0], cov_xy_mm2=fc[:, 0, 1], cov_yy_mm2=fc[:, 1, 1])
@@ -170,3 +172,9 @@ def simulate(scenario: Scenario, log_path: str | Path | None = None, *, vehicle:
     return SimResult(final_pose=stage.pose.copy(), arrival_time_s=arrival, sim_time_s=sim_time, wall_time_s=wall,
                      real_time_factor=sim_time / wall if wall > 0 else math.inf,
                      log_path=None if log_path is None else Path(log_path), windows=n_windows)
+
+
+def _altitude(stage: Stage) -> dict[str, np.ndarray]:
+    """``/rover/truth``'s ``z`` for a vehicle that leaves the floor; nothing for a planar one."""
+    z = stage.altitude
+    return {} if z is None else {"z": _r6(z)}

@@ -53,13 +53,20 @@ def write_header(w: RunLogWriter, scenario: Scenario, ids: np.ndarray, *, live: 
 
 def _tick_fields(tick_t: np.ndarray, out: OnboardOutput) -> dict[str, np.ndarray]:
     """One control pass as ``/rover/estimate`` and ``/rover/command`` fields; the command's fields
-    NaN for the rovers whose loop did not run."""
+    NaN for the rovers whose loop did not run. A command of two columns is the wheels' ``v, dv``;
+    any other is written whole as ``command`` (``v``, ``dv`` NaN)."""
     ran = out.ran
-    return {"time": tick_t, "x": out.position[:, 0], "y": out.position[:, 1], "vx": out.velocity[:, 0],
-            "vy": out.velocity[:, 1], "heading": out.heading, "v": np.where(ran, out.command[:, 0], np.nan),
-            "dv": np.where(ran, out.command[:, 1], np.nan), "heading_desired": out.heading_desired,
-            "cross_track": out.cross_track, "target": np.where(ran, out.target, np.nan),
-            "done": np.where(ran, out.done, np.nan)}
+    cmd = np.where(ran[:, None], out.command, np.nan)
+    wheels = cmd.shape[1] == 2
+    nan = np.full(ran.shape, np.nan)
+    fields = {"time": tick_t, "x": out.position[:, 0], "y": out.position[:, 1], "vx": out.velocity[:, 0],
+              "vy": out.velocity[:, 1], "heading": out.heading, "v": cmd[:, 0] if wheels else nan,
+              "dv": cmd[:, 1] if wheels else nan, "heading_desired": out.heading_desired,
+              "cross_track": out.cross_track, "target": np.where(ran, out.target, np.nan),
+              "done": np.where(ran, out.done, np.nan)}
+    if not wheels:
+        fields["command"] = cmd
+    return fields
 
 
 class Recorder:
@@ -104,7 +111,7 @@ class Recorder:
         self.pending = []
         f = {k: r6(v) for k, v in fields.items()}
         self.write(ESTIMATE.name, t, **{k: f[k] for k in ESTIMATE.names})
-        self.write(COMMAND.name, t, **{k: f[k] for k in COMMAND.names})
+        self.write(COMMAND.name, t, **{k: f[k] for k in COMMAND.names if k in f})
 
     def flush(self) -> None:
         if self.w is not None:

@@ -6,7 +6,9 @@ the live fleet (:class:`roverbed.fleet.world.World`) in wall time; neither sampl
 moves a body by itself, so the two give the same fixes for the same seed and the same poses.
 
 * **Sampling** (:meth:`Stage.sample`): one sample of each receiver at its body's true position
-  ``(x, y, height_m)`` (:class:`roverbed.igps.receiver.SimulatedReceivers`), solved by
+  ``(x, y, height_m)`` — ``(x, y, altitude + height_m)`` for a vehicle that leaves the floor
+  (one with ``altitude(state)``, :func:`roverbed.vehicles.altitude_of`) —
+  (:class:`roverbed.igps.receiver.SimulatedReceivers`), solved by
   :func:`roverbed.igps.fix.solve_fixes` weighted by the receivers' own sweep-angle covariance.
   Noiseless receivers (``noise_scale = 0``) have none to weight by — their covariance is zero —
   so their fixes use the solver's default angle sigma.
@@ -31,7 +33,7 @@ import numpy as np
 from ..igps.fix import FixResult, solve_fixes
 from ..igps.receiver import Measurements, ReceiverConfig, SimulatedReceivers
 from ..igps.room import Room
-from ..vehicles import Vehicle
+from ..vehicles import Vehicle, altitude_of
 
 __all__ = ["Stage"]
 
@@ -49,7 +51,7 @@ class Stage:
     start : (R, 3) array
         Start poses x, y (m), heading (rad).
     height_m : float, keyword-only
-        Receiver height above the floor (m).
+        Receiver height above the floor (m); above the body's altitude for a vehicle with one.
     receiver_rng, vehicle_rng : numpy.random.Generator, keyword-only
         The receivers' and the vehicles' random streams.
 
@@ -81,9 +83,17 @@ class Stage:
         """(R, 3) true x, y, heading."""
         return self.state[:, :3]
 
+    @property
+    def altitude(self) -> np.ndarray | None:
+        """(R,) the bodies' true altitudes (m), None for a planar vehicle."""
+        return altitude_of(self.vehicle, self.state)
+
     def receiver_positions(self) -> np.ndarray:
-        """(R, 3) where the receivers are: the bodies' x, y at the receiver height."""
-        return np.concatenate([self.state[:, :2], np.full((self.state.shape[0], 1), self.height_m)], axis=1)
+        """(R, 3) where the receivers are: the bodies' x, y at the receiver height (above the
+        bodies' altitude for a vehicle with one)."""
+        z = self.altitude
+        height = np.full(self.state.shape[0], self.height_m) if z is None else z + self.height_m
+        return np.concatenate([self.state[:, :2], height[:, None]], axis=1)
 
     def sample(self) -> tuple[Measurements, FixResult]:
         """One sample of every receiver at its body's current pose and its fix (R rows each)."""

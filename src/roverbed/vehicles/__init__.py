@@ -2,11 +2,13 @@
 
 Pure numerics, a batch of vehicles on the leading axis. A vehicle type satisfies the
 :class:`Vehicle` protocol: ``state_dim``, ``command_dim``, ``limits``, ``initial_state(pose, rng)``,
-``move(state, command, dt) -> state`` (the pose, hidden state held), ``evolve(state, command, dt,
-rng) -> state`` (the hidden state, pose held) and ``step(state, command, dt, rng) -> state`` (the
+``move(state, command, dt) -> state`` (the motion, the slow hidden state held), ``evolve(state,
+command, dt, rng) -> state`` (the hidden state, pose held) and ``step(state, command, dt, rng) -> state`` (the
 two in turn), with states ``(B, state_dim)`` whose first three columns are ``x, y, heading``
-(m, m, rad; heading counter-clockwise from +x). The lockstep simulator and the live world use a
-vehicle through these alone (:mod:`roverbed.sim.stage`).
+(m, m, rad; heading counter-clockwise from +x); optionally ``altitude(state)`` for one that
+leaves the floor (:func:`altitude_of`). The lockstep simulator and the live world use a vehicle
+through these alone (:mod:`roverbed.sim.stage`); a mission names its own with
+``[vehicle] class = "module:Class"``.
 
 * :class:`SkidSteer` — the P3-AT: commands ``(V, ΔV)`` with ``ΔV = V_right − V_left`` (positive
   turns left), wheels clamped to ±0.7 m/s, speed-loop errors within 3 mm/s, tyre slip that makes
@@ -16,11 +18,11 @@ vehicle through these alone (:mod:`roverbed.sim.stage`).
   :func:`identify_width`, :func:`thesis_width`.
 """
 
-from ._base import CommandLimits, Vehicle, as_batch
+from ._base import CommandLimits, Vehicle, altitude_of, as_batch
 from .identification import (CircleFit, CircleTest, WidthFit, fit_circle, identify_width, simulate_circle_test,
                              summarize_circle_test, thesis_width)
 from .skid_steer import P3AT, P3ATParams, SkidSteer, clamp_wheel_command, integrate_arc, wrap_angle
 
 __all__ = ["P3AT", "CircleFit", "CircleTest", "CommandLimits", "P3ATParams", "SkidSteer", "Vehicle", "WidthFit",
-           "as_batch", "clamp_wheel_command", "fit_circle", "identify_width", "integrate_arc",
+           "altitude_of", "as_batch", "clamp_wheel_command", "fit_circle", "identify_width", "integrate_arc",
            "simulate_circle_test", "summarize_circle_test", "thesis_width", "wrap_angle"]

@@ -11,8 +11,10 @@ A step splits in two, and the protocol names both halves, because the world stag
 exact paths between its events — the command changes at every control tick inside a sensor
 period — while the hidden state takes one random step per sensor period.
 
-* ``move(state, command, dt)`` — the pose after ``dt`` with the command held and the hidden state
-  frozen; deterministic (no random draws); ``dt`` may differ per vehicle.
+* ``move(state, command, dt)`` — the motion over ``dt`` with the command held: the pose, and
+  whatever the motion itself carries (a blimp's velocity and altitude), the slowly varying
+  hidden state (wheel-speed errors, gusts) frozen; deterministic (no random draws); ``dt`` may
+  differ per vehicle.
 * ``evolve(state, command, dt, rng)`` — the hidden state's own step over ``dt`` (its random draws
   from ``rng``), the pose unchanged.
 
@@ -20,8 +22,16 @@ period — while the hidden state takes one random step per sensor period.
 that subclasses :class:`Vehicle` inherits that definition and may override it with a faster one
 that computes the same. Callers always pass ``rng``; a vehicle without randomness ignores it.
 
-The skid-steer P3-AT (:class:`~roverbed.vehicles.SkidSteer`) is the one implementation today;
-blimps and helicopters (thesis 4.2.3) would add their own class with their own command meaning.
+Optional: a vehicle that leaves the floor defines ``altitude(state) -> (B,)``, its bodies'
+heights (m, the body's reference point above the floor). The stage then puts each receiver at
+``altitude + height_m`` (the sensor's height above that point) and the run log's
+``/rover/truth`` carries it as ``z``; a vehicle without it is planar, its receivers at
+``height_m`` (:func:`altitude_of` reads it either way).
+
+The skid-steer P3-AT (:class:`~roverbed.vehicles.SkidSteer`) is the built-in implementation;
+other vehicles (thesis 4.2.3: blimps, helicopters) are classes of their own with their own
+command meaning, named in a mission (``[vehicle] class = "module:Class"``) — the blimp of
+:mod:`roverbed.examples.blimp` is one, written to this protocol alone.
 """
 
 from __future__ import annotations
@@ -31,7 +41,7 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-__all__ = ["CommandLimits", "Vehicle", "as_batch"]
+__all__ = ["CommandLimits", "Vehicle", "altitude_of", "as_batch"]
 
 
 @dataclass(frozen=True)
@@ -53,6 +63,8 @@ class Vehicle(Protocol):
     ``dt`` seconds (a float or ``(B,)``) with the command and the hidden state held;
     ``evolve(state, command, dt, rng)`` advances the hidden state by ``dt`` seconds, the pose held;
     ``step(state, command, dt, rng)`` is the two in turn. Each returns a new ``(B, state_dim)``.
+    Optional (not part of the runtime check): ``altitude(state) -> (B,)`` for a vehicle that
+    leaves the floor (module doc).
     """
 
     state_dim: int
@@ -80,3 +92,15 @@ def as_batch(value, name: str, width: int) -> np.ndarray:
     if a.ndim != 2 or a.shape[1] != width:
         raise ValueError(f"Expected `{name}` to have shape (B, {width}), got {np.shape(value)}.")
     return a
+
+
+def altitude_of(vehicle, state) -> np.ndarray | None:
+    """The bodies' heights above the floor, (B,) m, from ``vehicle.altitude(state)``; None for a
+    planar vehicle (one without ``altitude``)."""
+    fn = getattr(vehicle, "altitude", None)
+    if fn is None:
+        return None
+    z = np.asarray(fn(state), dtype=float)
+    if z.shape != (np.shape(state)[0],):
+        raise ValueError(f"{type(vehicle).__name__}.altitude must return shape ({np.shape(state)[0]},), got {z.shape}")
+    return z
