@@ -137,6 +137,21 @@ def test_base_station_records_exactly_the_declared_topics_and_fields(tmp_path):
     assert len(log.messages["/fleet/command"]) == 2
 
 
+def test_base_station_records_the_altitudes_a_world_of_airborne_bodies_publishes(tmp_path):
+    sc = _scenario("timestamped")
+    bus = InProcessBus("schema")
+    base = BaseStation(bus, sc, tmp_path / "run", lead_s=0.0, flush_s=0.05)
+    now = time.time()
+    f = bus.fleet
+    bus.deliver(key(f, "world", "truth"), Truth(now, np.array([9, 4]), np.zeros((2, 3)), np.array([1.5, 0.25])))
+    bus.deliver(key(f, "world", "truth"), Truth(now + 0.05, np.array([4]), np.zeros((1, 3)), np.array([0.5])))
+    base.record()
+    base.writer.close()
+    (seg,) = (tmp_path / "run").glob("base-*.mcap")
+    msgs = read_log(seg).messages["/rover/truth"]
+    assert [m["z"] for m in msgs] == [[0.25, 1.5], [0.5, None]]      # the log's rover order 4, 9; 9 not in the second
+
+
 def _fix_fields(r: int, **over):
     d = {"rover": list(range(r)), "time": np.zeros(r), "x": np.zeros(r), "y": np.zeros(r), "z": np.zeros(r),
          "status": np.zeros(r, dtype=int), "cov_xx_mm2": np.ones(r), "cov_xy_mm2": np.zeros(r),

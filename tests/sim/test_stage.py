@@ -151,3 +151,60 @@ def test_stage_refuses_what_is_not_a_vehicle():
     with pytest.raises(TypeError, match="`vehicle`"):
         Stage(sc.room, None, object(), [[0.0, 0.0, 0.0]], height_m=0.4,
               receiver_rng=np.random.default_rng(0), vehicle_rng=np.random.default_rng(1))
+
+
+class HoveringUnicycle(Unicycle):
+    """The unicycle above, carried at a constant altitude (its hidden column's place taken by z):
+    a vehicle with ``altitude`` that still takes the onboard software's (V, ΔV)."""
+
+    def initial_state(self, pose, rng=None):
+        s = super().initial_state(pose, rng)
+        s[:, 3] = 1.2
+        return s
+
+    def evolve(self, state, command, dt, rng=None):
+        return state.copy()
+
+    def altitude(self, state):
+        return state[:, 3]
+
+
+def test_an_airborne_vehicle_is_sampled_and_logged_at_its_altitude(tmp_path):
+    sc = _scenario(duration_s=3.0)
+    simulate(sc, tmp_path / "air.mcap", vehicle=HoveringUnicycle())
+    log = read_log(tmp_path / "air.mcap")
+    tr = log.table("/rover/truth", ["time", "z"])
+    fx = log.table("/rover/fix", ["time", "z", "status"])
+    assert np.all(tr["z"] == 1.2)
+    ok = fx["status"] <= 1
+    assert ok.mean() > 0.9
+    # the receiver rides height_m (0.4 m) above the body: the fixes say so (to their mm-level noise)
+    np.testing.assert_allclose(fx["z"][ok], 1.2 + sc.sensor.height_m, atol=0.01)
+    # a planar vehicle's truth has no z at all
+    simulate(sc, tmp_path / "ground.mcap", vehicle=Unicycle())
+    assert all("z" not in m for m in read_log(tmp_path / "ground.mcap").messages["/rover/truth"])
+
+
+def test_the_world_takes_a_command_of_the_vehicles_width_and_publishes_its_altitude():
+    from roverbed.examples.blimp import Blimp
+    from roverbed.fleet.messages import MessageError, Truth
+
+    sc = _scenario(sensor={"noise_scale": 0.0, "static_errors": False, "height_m": 0.0})
+    t0 = 100.0
+    blimp = Blimp(start_altitude_m=1.0)
+    bus, world = _world_for(sc, blimp, clock=lambda: t0)
+    on_wheels = bus.handlers["roverbed/t/rover/*/wheels"]
+    world.step(t0)
+    with pytest.raises(MessageError, match=r"a command of 2 values \(v, dv\) for a vehicle that takes 3"):
+        on_wheels("roverbed/t/rover/1/wheels", WheelCommand(1, t0, 0.2, 0.1))
+    on_wheels("roverbed/t/rover/1/wheels", WheelCommand(1, t0, 0.0, 0.0, (0.1, 0.0, 0.05)))
+    for k in range(1, 9):
+        world.step(t0 + 0.05 * k)
+    # 0.4 s of constant thrust from rest: the drag ODE's closed form, x = aτ (t − τ (1 − e^(−t/τ)))
+    tau, t = blimp.drag_time_s, 0.4
+    moved = tau * (t - tau * (1 - np.exp(-t / tau)))
+    np.testing.assert_allclose(world.state[0, [0, 1, 3]], [4.0 + 0.1 * moved, 3.0, 1.0 + 0.05 * moved], atol=1e-12)
+    last = [m for key, m in bus.sent if key.endswith("/sensor")][-1]
+    np.testing.assert_allclose(last.position, world.state[0, [0, 1, 3]], atol=1e-6)   # the receiver at its altitude
+    truth = [m for key, m in bus.sent if key.endswith("/world/truth")][-1]
+    assert isinstance(truth, Truth) and truth.z[0] == world.state[0, 3]
