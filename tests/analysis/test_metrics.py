@@ -148,3 +148,63 @@ def test_a_rover_that_never_reported_gets_nan_and_the_other_its_figures(tmp_path
     assert m["mean_speed_mps"][0] == pytest.approx(0.25, rel=1e-9)
     assert m["closure_error_m"][0] == pytest.approx(0.0, abs=1e-12)
     assert math.isnan(m["mean_speed_mps"][1]) and math.isnan(m["arrival_time_s"][1])
+
+
+def _airborne(path, z, set_point: float | None):
+    """A two-rover log whose truth carries altitudes z (K, 2), and a /run naming the set point."""
+    from roverbed.runlog.schema import RUN
+
+    k = z.shape[0]
+    t = np.arange(k) * DT
+    ids = np.array([1, 2])
+    nan = np.full(2, np.nan)
+    text = "" if set_point is None else f"[controller]\nclass = \"x.py:Law\"\nparams = {{ altitude_m = {set_point} }}\n"
+    with RunLogWriter(path) as w:
+        w.write(RUN, 0.0, **{f.name: None for f in RUN.fields} | {"scenario": text})
+        w.write("/rover/plan", 0.0, rover=ids, waypoints=np.array([[(5.0, 0.0)], [(5.0, 1.0)]]), count=np.ones(2, int),
+                start_x=np.zeros(2), start_y=np.array([0.0, 1.0]), start_heading=np.zeros(2),
+                speed_mps=np.full(2, 0.3), acceptance_radius_m=np.full(2, 0.2))
+        for j in range(k):
+            w.write("/rover/truth", t[j], rover=ids, time=np.full(2, t[j]), x=np.full(2, 0.1 * t[j]),
+                    y=np.array([0.0, 1.0]), heading=nan, z=z[j])
+    return read_log(path)
+
+
+def test_altitude_metrics_count_the_hold_once_the_band_is_reached(tmp_path):
+    # rover 1 climbs at 0.1 m/s on samples 2.5 mm off the 5 mm grid (so none sits on the band's edge):
+    # its last ten climbing samples, 47.5 … 2.5 mm low, are inside the 5 cm band; then it sits 2 cm
+    # high for 5 s and 1 cm low for 5 s. Rover 2 never comes within the band of the set point.
+    climb = 0.0025 + 0.005 * np.arange(300)                        # 0.0025 … 1.4975 m
+    hold = np.concatenate([np.full(100, 1.52), np.full(100, 1.49)])
+    z1 = np.concatenate([climb, hold])
+    z = np.column_stack([z1, np.full(z1.size, 1.2)])
+    log = _airborne(tmp_path / "z.mcap", z, 1.5)
+    m = run_metrics(log)
+    last_climb = 0.0025 + 0.005 * np.arange(10)
+    expect = np.sqrt((np.sum(last_climb ** 2) + 100 * 0.02 ** 2 + 100 * 0.01 ** 2) / 210)
+    assert m["rovers"]["1"]["altitude_rms_m"] == pytest.approx(expect, rel=1e-9)
+    assert m["rovers"]["1"]["altitude_max_m"] == pytest.approx(0.0475, rel=1e-9)
+    assert math.isnan(m["rovers"]["2"]["altitude_rms_m"]) and math.isnan(m["rovers"]["2"]["altitude_max_m"])
+    # the set point given explicitly wins over the run's; without one, NaN
+    assert run_metrics(log, altitude_m=1.2)["rovers"]["2"]["altitude_rms_m"] == pytest.approx(0.0, abs=1e-12)
+    none = run_metrics(_airborne(tmp_path / "n.mcap", z, None))
+    assert math.isnan(none["rovers"]["1"]["altitude_rms_m"])
+
+
+def test_a_planar_run_has_no_altitude_metrics(tmp_path):
+    log = _single(tmp_path / "p.mcap", lambda t: 0.0 * t)
+    assert not any(k.startswith("altitude") for k in run_metrics(log)["rovers"]["1"])
+
+
+def test_the_track_and_altitude_figures_draw_an_airborne_run(tmp_path):
+    from roverbed.analysis.sim_figures import altitude_figure, has_altitude, track_figure
+
+    z = np.column_stack([np.linspace(0.0, 1.5, 50), np.full(50, 1.0)])
+    log = _airborne(tmp_path / "f.mcap", z, 1.5)
+    assert has_altitude(log) and not has_altitude(_single(tmp_path / "p.mcap", lambda t: 0.0 * t))
+    lines = altitude_figure(log).axes[0].get_lines()
+    np.testing.assert_array_equal(lines[0].get_ydata(), z[:, 0])
+    np.testing.assert_array_equal(lines[1].get_ydata(), z[:, 1])
+    assert list(lines[2].get_ydata()) == [1.5, 1.5]                  # the set point
+    track = track_figure(log).axes[0].get_lines()
+    np.testing.assert_allclose(track[0].get_xdata(), 0.1 * DT * np.arange(50))

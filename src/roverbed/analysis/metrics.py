@@ -23,6 +23,16 @@ its samples are not part of the leg statistics):
 * ``mean_speed_mps``: distance travelled until arrival (or the end) over the time it took;
 * ``arrival_time_s``: first command with the plan done (NaN: never).
 
+For a vehicle that leaves the floor (its ``/rover/truth`` carries ``z``), per rover, against the
+altitude set point ``h`` (``altitude_m`` of :func:`run_metrics`; by default the ``altitude_m`` of
+the run's ``[controller] params``, as the blimp's law names it; NaN when there is none):
+
+* ``altitude_rms_m``, ``altitude_max_m``: RMS and maximum of ``|z − h|`` over the run once
+  settled — from the first sample within ``altitude_band_m`` (default 0.05 m) of ``h`` to the end
+  (the hold after arrival included); NaN if it never came within the band.
+
+A planar run's metrics have no altitude entries (its log has no ``z``).
+
 Between rovers (two or more): ``miss_distance_m``, at the meeting time (the last arrival, or the
 end of the run if a rover never arrives) the largest distance between a rover and the point it
 was sent to (its final waypoint) — how far the party missed its rendezvous; ``arrival_spread_s``,
@@ -37,12 +47,16 @@ import numpy as np
 
 from .._validate import InputError
 from ..runlog import RunLog
-from ..runlog.schema import COMMAND, PLAN, TRUTH
+from ..runlog.schema import COMMAND, PLAN, RUN, TRUTH
 
-__all__ = ["Track", "extract_track", "rover_metrics", "fleet_metrics", "run_metrics", "DEFAULT_BAND_M"]
+__all__ = ["Track", "extract_track", "rover_metrics", "fleet_metrics", "altitude_metrics", "altitude_set_point",
+           "run_metrics", "DEFAULT_BAND_M", "DEFAULT_ALTITUDE_BAND_M"]
 
 DEFAULT_BAND_M = 0.01
 """Settling band on the cross-track error, m."""
+
+DEFAULT_ALTITUDE_BAND_M = 0.05
+"""Settling band on the altitude error, m."""
 
 
 @dataclass(frozen=True)
@@ -212,9 +226,55 @@ def fleet_metrics(track: Track) -> dict[str, float]:
     return {"miss_distance_m": miss, "arrival_spread_s": spread}
 
 
-def run_metrics(log: RunLog, *, band_m: float = DEFAULT_BAND_M, source: str = TRUTH.name) -> dict:
-    """All metrics of a run: ``{"rovers": {id: {metric: value}}, "fleet": {...}, "settling_band_m": band}``."""
+def altitude_set_point(log: RunLog) -> float:
+    """The altitude the run's control law held: ``altitude_m`` of its ``[controller] params`` (in
+    ``/run``'s scenario text); NaN when it names none."""
+    import tomllib
+
+    run = (log.messages.get(RUN.name) or [{}])[0]
+    try:
+        data = tomllib.loads(run.get("scenario") or "")
+    except tomllib.TOMLDecodeError:
+        return float("nan")
+    params = data.get("controller", {}).get("params", {}) if isinstance(data.get("controller"), dict) else {}
+    value = params.get("altitude_m") if isinstance(params, dict) else None
+    ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+    return float(value) if ok else float("nan")
+
+
+def altitude_metrics(log: RunLog, altitude_m: float | None = None, *,
+                     band_m: float = DEFAULT_ALTITUDE_BAND_M) -> dict[str, np.ndarray] | None:
+    """``altitude_rms_m`` and ``altitude_max_m`` per rover, each (R,), against the set point
+    ``altitude_m`` (default :func:`altitude_set_point`; module doc); None when the log's truth has
+    no ``z`` (a planar vehicle, or a log from before altitudes were recorded)."""
+    msgs = log.messages.get(TRUTH.name) or []
+    if not msgs or not all("z" in m for m in msgs):
+        return None
+    if not (np.isfinite(band_m) and band_m > 0):
+        raise ValueError(f"`band_m` must be a positive number, got {band_m!r}")
+    h = altitude_set_point(log) if altitude_m is None else float(altitude_m)
+    tr = log.table(TRUTH, ["time", "z"])
+    err = np.abs(tr["z"] - h)                                  # (K, R); NaN: no sample (or no set point)
+    inside = err <= band_m
+    settled = np.maximum.accumulate(inside, axis=0)            # from the first sample inside the band on
+    use = settled & np.isfinite(err)
+    n = use.sum(axis=0)
+    e = np.where(use, err, 0.0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        rms = np.where(n > 0, np.sqrt((e * e).sum(axis=0) / n), np.nan)
+    worst = np.where(n > 0, e.max(axis=0, initial=0.0), np.nan)
+    return {"altitude_rms_m": rms, "altitude_max_m": worst}
+
+
+def run_metrics(log: RunLog, *, band_m: float = DEFAULT_BAND_M, source: str = TRUTH.name,
+                altitude_m: float | None = None) -> dict:
+    """All metrics of a run: ``{"rovers": {id: {metric: value}}, "fleet": {...}, "settling_band_m": band}``;
+    with the altitude metrics when the truth has ``z`` (against ``altitude_m``, default the
+    run's set point: :func:`altitude_metrics`)."""
     track = extract_track(log, source=source)
     per = rover_metrics(track, band_m=band_m)
+    alt = altitude_metrics(log, altitude_m)
+    if alt is not None:
+        per.update(alt)
     rovers = {str(int(i)): {k: float(v[j]) for k, v in per.items()} for j, i in enumerate(track.ids)}
     return {"rovers": rovers, "fleet": fleet_metrics(track), "settling_band_m": band_m}

@@ -1,5 +1,6 @@
 """Figures of simulated (or recorded) rover runs, drawn from the run log: the x–y track with its
-waypoints (Figures 3-3, 3-5, 3-7, 3-9, 3-10) and the velocity against time (Figures 3-4, 3-6, 3-8)."""
+waypoints (Figures 3-3, 3-5, 3-7, 3-9, 3-10), the velocity against time (Figures 3-4, 3-6, 3-8),
+and, for a vehicle that leaves the floor, its altitude against time."""
 
 from __future__ import annotations
 
@@ -8,7 +9,7 @@ from matplotlib.figure import Figure
 
 from ..runlog import RunLog
 
-__all__ = ["track_figure", "velocity_figure"]
+__all__ = ["track_figure", "velocity_figure", "altitude_figure", "has_altitude"]
 
 
 def _title(log: RunLog) -> str:
@@ -68,4 +69,35 @@ def velocity_figure(log: RunLog) -> Figure:
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=7, loc="best", ncol=2)
     ax.set_title(f"{_title(log)}: velocity of rover {log.messages['/rover/plan'][0]['rover'][0]}")
+    return fig
+
+
+def has_altitude(log: RunLog) -> bool:
+    """True when the log's truth carries altitudes (``z``: a vehicle that leaves the floor)."""
+    msgs = log.messages.get("/rover/truth") or []
+    return bool(msgs) and all("z" in m for m in msgs)
+
+
+def altitude_figure(log: RunLog) -> Figure:
+    """True altitude of every rover (at most 20) against time, with the set point the run's law
+    held (:func:`roverbed.analysis.metrics.altitude_set_point`) when it names one."""
+    from .metrics import altitude_set_point
+
+    fig = Figure(figsize=(8, 4.2))
+    ax = fig.subplots()
+    truth = log.table("/rover/truth", ["time", "z"])
+    plan = log.messages["/rover/plan"][0]
+    colors = ["tab:blue", "tab:green", "tab:red", "tab:purple", "tab:orange"]
+    for i in range(min(len(plan["rover"]), 20)):  # a view of at most 20 rovers, not a computation
+        ok = np.isfinite(truth["time"][:, i])
+        ax.plot(truth["time"][ok, i], truth["z"][ok, i], "-", lw=1.0, color=colors[i % len(colors)],
+                label=f"rover {plan['rover'][i]} true")
+    h = altitude_set_point(log)
+    if np.isfinite(h):
+        ax.axhline(h, color="k", lw=0.8, ls="--", label=f"set point {h:g} m")
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("altitude z (m)")
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=7, loc="best")
+    ax.set_title(f"{_title(log)}: altitude")
     return fig

@@ -4,7 +4,8 @@ log, summarised.
 Writes ``DIR/run.mcap`` (the run log), ``DIR/metrics.json`` (``{"scenario", "seed", "mode",
 "duration_s", "rovers_count", "settling_band_m", "rovers": {id: {metric: value}}, "fleet": {...}}``,
 the same for the same seed) and the
-figures ``DIR/track.png`` and ``DIR/velocity.png``. Without ``--out`` the log goes to a temporary
+figures ``DIR/track.png`` and ``DIR/velocity.png`` (and ``DIR/altitude.png`` for a vehicle that
+leaves the floor). Without ``--out`` the log goes to a temporary
 directory and only the summary is printed.
 """
 
@@ -25,6 +26,8 @@ __all__ = ["run_scenario", "run_and_measure", "METRIC_COLUMNS"]
 
 METRIC_COLUMNS = ("settling_time_s", "overshoot_m", "crosstrack_rms_m", "crosstrack_max_m", "closure_error_m",
                   "mean_speed_mps", "arrival_time_s")
+ALTITUDE_COLUMNS = ("altitude_rms_m", "altitude_max_m")
+"""Shown too for a vehicle that leaves the floor (its metrics have them)."""
 
 
 def run_and_measure(scenario: Scenario, log_path: Path) -> tuple[dict, float]:
@@ -37,8 +40,10 @@ def run_and_measure(scenario: Scenario, log_path: Path) -> tuple[dict, float]:
 
 
 def _summary(m: dict) -> str:
-    rows = [(rid, *[v[c] for c in METRIC_COLUMNS]) for rid, v in m["rovers"].items()]
-    text = format_table(rows, ("rover",) + METRIC_COLUMNS)
+    first = next(iter(m["rovers"].values()), {})
+    columns = METRIC_COLUMNS + tuple(c for c in ALTITUDE_COLUMNS if c in first)
+    rows = [(rid, *[v[c] for c in columns]) for rid, v in m["rovers"].items()]
+    text = format_table(rows, ("rover",) + columns)
     if m["rovers_count"] > 1:
         f = m["fleet"]
         text += f"\nfleet: miss_distance_m {f['miss_distance_m']:.4g}, arrival_spread_s {f['arrival_spread_s']:.4g}"
@@ -67,10 +72,12 @@ def run_scenario(path: str, *, out: str | None = None, seed: int | None = None, 
               f"{rtf:.0f}x real time; settling band {m['settling_band_m']:g} m", file=stream)
         print(_summary(m), file=stream)
         if output.dir is not None:
-            from ..analysis.sim_figures import track_figure, velocity_figure
+            from ..analysis.sim_figures import altitude_figure, has_altitude, track_figure, velocity_figure
             log = read_log(log_path)
             output.save_figure(track_figure(log), "track")
             output.save_figure(velocity_figure(log), "velocity")
+            if has_altitude(log):
+                output.save_figure(altitude_figure(log), "altitude")
             print(f"wrote {log_path}, {output.path('metrics.json')} and {len(output.figures)} figures", file=stream)
     return 0
 
