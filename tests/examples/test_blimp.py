@@ -298,3 +298,28 @@ def test_the_public_names_check_can_fail():
     assert _private_imports(tree) == ["roverbed.vehicles._base", "roverbed.vehicles:_need",
                                       "roverbed.control.guidance:wrap_angle", "roverbed._validate",
                                       ".blimp (relative: reaches inside roverbed)"]
+
+
+# --- the mission --------------------------------------------------------------------------------
+
+def test_the_blimp_missions_plugins_fly_its_plan_in_a_loop_of_our_own():
+    """The mission's [vehicle] and [controller] tables build the blimp and its law, and those fly
+    the mission's square (true state → controller → vehicle) within its duration."""
+    import tomllib
+
+    from roverbed.plugins import make_object
+    from roverbed.schema import convert
+    from roverbed.schema.mission import VehicleSpec
+
+    data = tomllib.loads((EXAMPLES / "blimp_square.toml").read_text(encoding="utf-8"))
+    blimp = convert(data["vehicle"], VehicleSpec, "blimp_square.toml").vehicle()
+    law = make_object(data["controller"]["class"], data["controller"]["params"], where="controller.class",
+                      expect=Controller)
+    assert isinstance(blimp, Blimp) and isinstance(law, BlimpController)
+    assert data["sensor"]["height_m"] == law.receiver_height_m         # the law holds the body's altitude
+    (rover,) = data["rover"]
+    start = [[rover["start"][0], rover["start"][1], np.radians(rover["start"][2])]]
+    states, t, ps = _fly(blimp, law, [tuple(w) for w in rover["waypoints"]], start, duration_s=data["duration_s"])
+    assert ps.done.all()
+    z = states[:, 0, 3]
+    assert np.abs(z[t >= 15.0] - law.altitude_m).max() < 0.02
