@@ -89,9 +89,10 @@ class World:
     @classmethod
     def for_mission(cls, bus, scenario, vehicle=None, **kwargs) -> World:
         """The world of a mission (``roverbed world --mission``): its room, rovers, start poses,
-        sensor and seed; its vehicle model unless ``vehicle`` is given."""
+        sensor and seed; its vehicle model (a mixed one for rovers with vehicles of their own)
+        unless ``vehicle`` is given."""
         return cls(bus, scenario.room, [r.id for r in scenario.rovers], scenario.start_poses(),
-                   scenario.vehicle.vehicle() if vehicle is None else vehicle,
+                   scenario.make_vehicle() if vehicle is None else vehicle,
                    WorldConfig(sensor=scenario.sensor, seed=scenario.seed), **kwargs)
 
     @property

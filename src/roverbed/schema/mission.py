@@ -192,6 +192,8 @@ class RoverSpec(Spec):
     id: Annotated[int, field("rover id (default 1, 2, ... in file order)", ge=0, le=1_000_000)] | None = None
     sensor_phase_s: Annotated[float, field("receiver phase in [0, 1/rate) (default drawn from the seed)",
                                                   unit="s", ge=0.0)] | None = None
+    vehicle: Annotated[VehicleSpec, field("this rover's own vehicle, as a [vehicle] table (default the "
+                                          "mission's): a mixed fleet")] | None = None
 
     @property
     def pose(self) -> tuple[float, float, float]:

@@ -89,7 +89,7 @@ def simulate(scenario: Scenario, log_path: str | Path | None = None, *, vehicle:
     given = np.array([np.nan if ro.sensor_phase_s is None else ro.sensor_phase_s for ro in scenario.rovers])
     phase = np.where(np.isnan(given), drawn, given)
     start = scenario.start_poses()
-    stage = Stage(scenario.room, sens.receiver_config(), scenario.vehicle.vehicle() if vehicle is None else vehicle, start, height_m=sens.height_m,
+    stage = Stage(scenario.room, sens.receiver_config(), scenario.make_vehicle() if vehicle is None else vehicle, start, height_m=sens.height_m,
                   receiver_rng=np.random.default_rng(rx_ss), vehicle_rng=np.random.default_rng(veh_ss))
     state = stage.state
     cfg = scenario.onboard_config()

@@ -44,7 +44,7 @@ def write_header(w: RunLogWriter, scenario: Scenario, ids: np.ndarray, *, live: 
     w.write(RUN, 0.0, name=scenario.name, description=scenario.description, scenario=scenario.text,
             seed=scenario.seed, mode=cfg.mode, duration_s=scenario.duration_s, sensor_rate_hz=scenario.sensor.rate_hz,
             loop_period_s=scenario.loop_period_s, law=oc.law, kv=oc.kv, tau_s=oc.tau_s,
-            max_intercept_rad=oc.max_intercept_rad, vehicle=scenario.vehicle.label,
+            max_intercept_rad=oc.max_intercept_rad, vehicle=scenario.vehicle_label,
             designed_for_width_m=scenario.controller.design_width_m, live=live, t0_epoch_s=t0_epoch_s, fleet=fleet)
     w.write(PLAN, 0.0, rover=ids, waypoints=plan.waypoints, count=plan.count, start_x=start[:, 0],
             start_y=start[:, 1], start_heading=start[:, 2], speed_mps=np.full(r, oc.speed_mps),

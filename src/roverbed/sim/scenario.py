@@ -48,6 +48,7 @@ from ..igps.room import Room, resolve_room
 from ..onboard import OnboardConfig
 from ..plugins import resolve_spec
 from ..schema import convert
+from ..vehicles import MixedVehicle, Vehicle
 from ..schema.mission import (ControllerSpec, EstimatorSpec, MissionSpec, OnboardSpec, RoverSpec, SensorSpec,
                               VehicleSpec, onboard_config)
 
@@ -99,6 +100,35 @@ class Scenario:
     def onboard_config(self) -> OnboardConfig:
         return onboard_config(self.onboard)
 
+    def vehicle_groups(self) -> tuple[tuple[VehicleSpec, ...], np.ndarray]:
+        """The distinct vehicles of the rovers (the mission's ``[vehicle]`` or a rover's own, in
+        order of first use) and each rover's index into them, (R,)."""
+        specs: list[VehicleSpec] = []
+        keys: list[bytes] = []
+        groups = np.empty(len(self.rovers), dtype=np.int64)
+        for i, r in enumerate(self.rovers):
+            spec = self.vehicle if r.vehicle is None else r.vehicle
+            key = msgspec.json.encode(spec)
+            if key not in keys:
+                keys.append(key)
+                specs.append(spec)
+            groups[i] = keys.index(key)
+        return tuple(specs), groups
+
+    def make_vehicle(self) -> Vehicle:
+        """The rovers' vehicle: the mission's, or a :class:`~roverbed.vehicles.MixedVehicle` when
+        rovers bring vehicles of their own (``[[rover]] vehicle = {...}``)."""
+        specs, groups = self.vehicle_groups()
+        if len(specs) == 1:
+            return specs[0].vehicle()
+        return MixedVehicle([s.vehicle(where=f"{self.name}: vehicle") for s in specs], groups)
+
+    @property
+    def vehicle_label(self) -> str:
+        """What the run log's ``/run`` names the vehicle: the one vehicle's label, or ``mixed: ...``."""
+        specs, _ = self.vehicle_groups()
+        return specs[0].label if len(specs) == 1 else "mixed: " + ", ".join(s.label for s in specs)
+
     def with_seed(self, seed: int) -> Scenario:
         """The same scenario with another seed."""
         return replace(self, seed=int(seed))
@@ -110,16 +140,25 @@ def scenario_from_dict(data: dict[str, Any], source: str = "scenario", base: Pat
     the name means the same file wherever the scenario goes). A vehicle class is built once here,
     so that its errors are the file's (``source: vehicle.class: ...``)."""
     spec = convert(data, MissionSpec, source)
-    if spec.vehicle.class_ is not None:
-        vehicle = msgspec.structs.replace(spec.vehicle, class_=resolve_spec(spec.vehicle.class_, base))
-        vehicle.vehicle(where=f"{source}: vehicle")
-        spec = msgspec.structs.replace(spec, vehicle=vehicle)
-    rovers = tuple(msgspec.structs.replace(r, id=i + 1) if r.id is None else r for i, r in enumerate(spec.rover))
+    spec = msgspec.structs.replace(spec, vehicle=_resolved(spec.vehicle, base, f"{source}: vehicle"))
+    rovers = tuple(msgspec.structs.replace(r, id=i + 1 if r.id is None else r.id,
+                                           vehicle=_resolved(r.vehicle, base, f"{source}: rover[{i}].vehicle"))
+                   for i, r in enumerate(spec.rover))
     return Scenario(name=spec.name if spec.name is not None else Path(source).stem, rovers=rovers,
                     description=spec.description, duration_s=spec.duration_s, seed=spec.seed, room_spec=spec.room,
                     room=resolve_room(spec.room, base, f"{source}: room"), record_sensor=spec.record_sensor,
                     sensor=spec.sensor, estimator=spec.estimator, controller=spec.controller, vehicle=spec.vehicle,
                     text=tomli_w.dumps(data))
+
+
+def _resolved(vehicle: VehicleSpec | None, base: Path | None, where: str) -> VehicleSpec | None:
+    """A vehicle table with its class's relative file made absolute, built once so that its errors
+    are the file's (``where.class: ...``)."""
+    if vehicle is None or vehicle.class_ is None:
+        return vehicle
+    vehicle = msgspec.structs.replace(vehicle, class_=resolve_spec(vehicle.class_, base))
+    vehicle.vehicle(where=where)
+    return vehicle
 
 
 SCENARIOS_DIR = Path(str(resources.files("roverbed.data.scenarios")))

@@ -14,6 +14,8 @@ through these alone (:mod:`roverbed.sim.stage`); a mission names its own with
   turns left), wheels clamped to ±0.7 m/s, speed-loop errors within 3 mm/s, tyre slip that makes
   the 0.4 m rover turn as if 150/257 m wide; exact arcs over a step. Its numbers live in
   :class:`P3ATParams` (:data:`P3AT`).
+* :class:`MixedVehicle` — vehicles of several types in one batch (a mixed fleet: a mission whose
+  rovers bring vehicles of their own), the group of each row kept in its state.
 * Identification by circle tests: :func:`simulate_circle_test`, :func:`fit_circle`,
   :func:`identify_width`, :func:`thesis_width`.
 """
@@ -21,8 +23,10 @@ through these alone (:mod:`roverbed.sim.stage`); a mission names its own with
 from ._base import CommandLimits, Vehicle, altitude_of, as_batch
 from .identification import (CircleFit, CircleTest, WidthFit, fit_circle, identify_width, simulate_circle_test,
                              summarize_circle_test, thesis_width)
+from .mixed import MixedVehicle
 from .skid_steer import P3AT, P3ATParams, SkidSteer, clamp_wheel_command, integrate_arc, wrap_angle
 
-__all__ = ["P3AT", "CircleFit", "CircleTest", "CommandLimits", "P3ATParams", "SkidSteer", "Vehicle", "WidthFit",
+__all__ = ["P3AT", "CircleFit", "CircleTest", "CommandLimits", "MixedVehicle", "P3ATParams", "SkidSteer", "Vehicle",
+           "WidthFit",
            "altitude_of", "as_batch", "clamp_wheel_command", "fit_circle", "identify_width", "integrate_arc",
            "simulate_circle_test", "summarize_circle_test", "thesis_width", "wrap_angle"]
