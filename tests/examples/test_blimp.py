@@ -131,8 +131,8 @@ def test_bad_parameters_are_refused():
         Blimp(drag_time_s=0.0)
     with pytest.raises(ValueError, match="gust_mps2"):
         Blimp(gust_mps2=-1.0)
-    with pytest.raises(ValueError, match="cruise_speed_mps"):
-        BlimpController(cruise_speed_mps=1.0)            # 1/3 m/s² against the drag > 0.2
+    with pytest.raises(ValueError, match="speed_mps"):
+        BlimpController(speed_mps=1.0)                   # 1/3 m/s² against the drag > 0.2
 
 
 # --- receivers in the air -------------------------------------------------------------------------
@@ -175,12 +175,13 @@ def test_a_planar_vehicle_keeps_its_receivers_at_the_sensor_height():
 SQUARE = [(7.0, 3.0), (7.0, 7.0), (3.0, 7.0), (3.0, 3.0)]
 
 
-def _fly(blimp, controller, waypoints, start, *, duration_s=90.0, dt=0.05, altitude_sigma=0.001, seed=0):
+def _fly(blimp, controller, waypoints, start, *, duration_s=90.0, dt=0.05, altitude_sigma=0.001, seed=0,
+         speed=None):
     """True state → (the altitude with a fix's noise) → controller → vehicle, every dt: returns
     the true states (K, B, 10), the times (K,) and the final plan state."""
     rng = np.random.default_rng(seed)
     b = len(start)
-    plan = Plan.from_lists([waypoints] * b)
+    plan = Plan.from_lists([waypoints] * b, speed)
     state = blimp.initial_state(start, rng)
     ps = start_plan(plan, state[:, :2])
     cs = controller.initial_state(b)
@@ -200,7 +201,7 @@ def _fly(blimp, controller, waypoints, start, *, duration_s=90.0, dt=0.05, altit
 @pytest.mark.parametrize("gust", [0.0, 0.005])
 def test_the_blimp_flies_the_square_through_every_waypoint_and_holds_its_altitude(gust):
     blimp = Blimp(gust_mps2=gust)
-    law = BlimpController(altitude_m=1.5, cruise_speed_mps=0.3, acceptance_radius_m=0.2)
+    law = BlimpController(altitude_m=1.5, speed_mps=0.3, acceptance_radius_m=0.2)
     assert isinstance(blimp, Vehicle) and isinstance(law, Controller) and law.command_dim == blimp.command_dim
     states, t, ps = _fly(blimp, law, SQUARE, [[3.0, 3.0, 0.0]])     # from the floor at the square's corner
     assert ps.done.all()
@@ -221,6 +222,15 @@ def test_the_blimp_flies_the_square_through_every_waypoint_and_holds_its_altitud
     # never faster than it was told to cruise (plus the gusts' share)
     speed = np.hypot(states[:, 0, 4], states[:, 0, 5])
     assert speed.max() <= 0.3 + 0.02 + 40 * gust
+
+
+def test_the_plans_speed_is_the_cruise_where_it_gives_one():
+    law = BlimpController(speed_mps=0.3)
+    states, t, ps = _fly(Blimp(), law, [(12.0, 3.0)], [[3.0, 3.0, 0.0], [3.0, 6.0, 0.0], [3.0, 9.0, 0.0]],
+                         duration_s=60.0, speed=[0.15, np.nan, 5.0])
+    top = np.hypot(states[:, :, 4], states[:, :, 5]).max(axis=0)
+    # a planner's 0.15 m/s; the law's own 0.3 where the plan has none; 5 m/s capped at what the thrust holds
+    np.testing.assert_allclose(top, [0.15, 0.3, law.top_speed_mps], rtol=0.01)
 
 
 def test_rows_of_the_controller_state_are_independent_so_sub_batches_agree():
@@ -313,7 +323,9 @@ def test_the_blimp_missions_plugins_fly_its_plan_in_a_loop_of_our_own():
 
     data = tomllib.loads((EXAMPLES / "blimp_square.toml").read_text(encoding="utf-8"))
     blimp = convert(data["vehicle"], VehicleSpec, "blimp_square.toml").vehicle()
-    law = make_object(data["controller"]["class"], data["controller"]["params"], where="controller.class",
+    c = data["controller"]   # the built-in settings a law of one's own is given, beside its params
+    law = make_object(c["class"], {**c["params"], "speed_mps": c["speed_mps"],
+                                   "acceptance_radius_m": c["acceptance_radius_m"]}, where="controller.class",
                       expect=Controller)
     assert isinstance(blimp, Blimp) and isinstance(law, BlimpController)
     assert data["sensor"]["height_m"] == law.receiver_height_m         # the law holds the body's altitude

@@ -71,7 +71,7 @@ def test_a_relative_vehicle_file_is_resolved_against_the_mission_and_built_with_
     sub.mkdir()
     monkeypatch.chdir(sub)   # the working directory is not where the file is looked for
     sc = _load(craft_dir / "m.toml", 'class = "craft.py:Drifter"\nparams = { gain = 2.0, tags = ["a", "b"] }')
-    assert sc.vehicle.class_ == f"{(craft_dir / 'craft.py').resolve()}:Drifter"
+    assert sc.vehicle.cls == f"{(craft_dir / 'craft.py').resolve()}:Drifter"
     car = sc.vehicle.vehicle()
     assert type(car).__name__ == "Drifter" and car.gain == 2.0 and car.tags == ["a", "b"]
     # it moves as its own law says: 2 × (0.5, 0) m/s for 1 s
@@ -92,7 +92,7 @@ def test_a_module_vehicle_class_and_the_builtin_one():
 @pytest.mark.parametrize("vehicle, match", [
     ('class = "craft.py:Drifter"\nmodel = "slip"', r"m\.toml: vehicle\.model: a P3-AT field, refused with class"),
     ('class = "craft.py:Drifter"\ndisturbance = false', r"m\.toml: vehicle\.disturbance: a P3-AT field"),
-    ('params = { gain = 2.0 }', r"m\.toml: vehicle\.params: only a vehicle of your own \(class\)"),
+    ('params = { gain = 2.0 }', r"m\.toml: vehicle\.params: keyword arguments of `class`, which is not given"),
     ('class = "craft.py:Nowhere"', r"m\.toml: vehicle\.class: .*craft\.py has no 'Nowhere'"),
     ('class = "nothere.py:Drifter"', r"m\.toml: vehicle\.class: no such file .*nothere\.py"),
     ('class = "no_such_module_xyz:Drifter"', r"m\.toml: vehicle\.class: no module named 'no_such_module_xyz'"),
@@ -102,8 +102,8 @@ def test_a_module_vehicle_class_and_the_builtin_one():
     ('class = "craft.py:Drifter"\nparams = { wings = 2 }', r"m\.toml: vehicle\.class: .*unexpected keyword"),
     ('class = "craft.py:NotAVehicle"', r"m\.toml: vehicle\.class: .*NotAVehicle does not implement Vehicle"),
     ('class = "craft.py:Drifter"\nparams = { gain = { a = 1 } }',
-     r"m\.toml: vehicle\.params: expected a number, a string, true/false or a list"),
-    ('class = "craft.py:Drifter"\nparams = { "1st" = 1 }', r"m\.toml: vehicle\.params: its keys must be names"),
+     r"m\.toml: vehicle\.params: expected true or false, an integer, a number, a string or a list"),
+    ('class = "craft.py:Drifter"\nparams = { "1st" = 1 }', r"m\.toml: vehicle\.params: '1st' is not a keyword argument's name"),
     ('klass = "craft.py:Drifter"', r"m\.toml: vehicle: unknown field 'klass' \(did you mean 'class'\?\)"),
     ('class = 3', r"m\.toml: vehicle\.class: expected a string, got 3"),
 ])

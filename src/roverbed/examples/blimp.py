@@ -32,8 +32,10 @@ receiver to ``z + height_m``). Command columns (``(B, 3)``): ``ax, ay, az``.
 The control law, :class:`BlimpController` (a :class:`roverbed.control.protocol.Controller`)
 -------------------------------------------------------------------------------------------
 
-* **Waypoints**: a velocity set point toward the current waypoint, at ``cruise_speed_mps``,
-  slowing on approach as ``min(cruise, √(2 b d), k_p d)`` (``d`` the distance to the waypoint,
+* **Waypoints**: a velocity set point toward the current waypoint at the cruise speed — the
+  plan's speed for the rover (``plan.speed``, a planner's schedule), else ``speed_mps``, at most
+  what the thrust holds against the drag (``max_thrust_mps2 · τ``) — slowing on approach as
+  ``min(cruise, √(2 b d), k_p d)`` (``d`` the distance to the waypoint,
   ``b`` = ``braking_mps2``, ``k_p`` = ``position_gain`` — the linear part keeps the set point
   smooth where the braking profile's slope grows without bound). The waypoint progress is the
   library's switching rule, :func:`roverbed.control.advance_plan`, within
@@ -225,10 +227,12 @@ class BlimpController:
     Parameters (keyword-only; a mission's ``[controller] params``)
     --------------------------------------------------------------
     altitude_m : the altitude to hold (default 1.5 m).
-    cruise_speed_mps : the speed between waypoints (default 0.3 m/s).
+    speed_mps : the cruise speed between waypoints where the plan gives none (default 0.3 m/s; a
+        mission's ``[controller] speed_mps``).
     braking_mps2 : the deceleration of the approach profile (default 0.05 m/s²).
     position_gain : k_p of the approach's linear part, 1/s (default 0.5).
-    acceptance_radius_m : a waypoint is reached within this distance (default 0.2 m).
+    acceptance_radius_m : a waypoint is reached within this distance (default 0.2 m; a mission's
+        ``[controller] acceptance_radius_m``).
     velocity_gain : k_v of the horizontal velocity loop, 1/s (default 1).
     drag_time_s : the controller's model of the drag's τ (default 3 s, the Blimp's).
     max_thrust_mps2, max_vertical_thrust_mps2 : the thrust it asks for at most (the Blimp's limits).
@@ -243,13 +247,13 @@ class BlimpController:
 
     command_dim = 3
 
-    def __init__(self, *, altitude_m: float = 1.5, cruise_speed_mps: float = 0.3, braking_mps2: float = 0.05,
+    def __init__(self, *, altitude_m: float = 1.5, speed_mps: float = 0.3, braking_mps2: float = 0.05,
                  position_gain: float = 0.5, acceptance_radius_m: float = 0.2, velocity_gain: float = 1.0,
                  drag_time_s: float = 3.0, max_thrust_mps2: float = 0.2, max_vertical_thrust_mps2: float = 0.1,
                  climb_rate_mps: float = 0.2, altitude_gain: float = 1.0, vertical_velocity_gain: float = 2.0,
                  receiver_height_m: float = 0.0, altitude_noise_m: float = 0.002, altitude_accel_psd: float = 1e-3):
         self.altitude_m = _non_negative("altitude_m", altitude_m)
-        self.cruise_speed_mps = _positive("cruise_speed_mps", cruise_speed_mps)
+        self.speed_mps = _positive("speed_mps", speed_mps)
         self.braking_mps2 = _positive("braking_mps2", braking_mps2)
         self.position_gain = _positive("position_gain", position_gain)
         self.acceptance_radius_m = _non_negative("acceptance_radius_m", acceptance_radius_m)
@@ -263,13 +267,18 @@ class BlimpController:
         self.receiver_height_m = _non_negative("receiver_height_m", receiver_height_m)
         self.altitude_noise_m = _positive("altitude_noise_m", altitude_noise_m)
         self.altitude_accel_psd = _positive("altitude_accel_psd", altitude_accel_psd)
-        if self.cruise_speed_mps / self.drag_time_s > self.max_thrust_mps2:
-            raise ValueError(f"`cruise_speed_mps` {cruise_speed_mps:g} needs a thrust of "
-                             f"{self.cruise_speed_mps / self.drag_time_s:g} m/s² against the drag, more than "
+        if self.speed_mps > self.top_speed_mps:
+            raise ValueError(f"`speed_mps` {speed_mps:g} needs a thrust of "
+                             f"{self.speed_mps / self.drag_time_s:g} m/s² against the drag, more than "
                              f"`max_thrust_mps2` {max_thrust_mps2:g}")
 
     def __repr__(self) -> str:
-        return f"BlimpController(altitude {self.altitude_m:g} m, cruise {self.cruise_speed_mps:g} m/s)"
+        return f"BlimpController(altitude {self.altitude_m:g} m, cruise {self.speed_mps:g} m/s)"
+
+    @property
+    def top_speed_mps(self) -> float:
+        """The fastest cruise the thrust holds against the drag, ``max_thrust_mps2 · τ``."""
+        return self.max_thrust_mps2 * self.drag_time_s
 
     def initial_state(self, count: int) -> np.ndarray:
         """(count, 7): no altitude estimate yet (NaN), no step taken."""
@@ -299,7 +308,8 @@ class BlimpController:
         target = plan_state.target_point(plan)
         to_target = target - p
         dist = np.hypot(to_target[:, 0], to_target[:, 1])
-        speed = np.minimum(self.cruise_speed_mps,
+        cruise = np.minimum(plan.speeds(self.speed_mps), self.top_speed_mps)
+        speed = np.minimum(cruise,
                            np.minimum(np.sqrt(2.0 * self.braking_mps2 * dist), self.position_gain * dist))
         unit = np.divide(to_target, dist[:, None], out=np.zeros_like(to_target), where=dist[:, None] > 0)
         v_set = unit * speed[:, None]

@@ -95,6 +95,8 @@ def _type_at(tp: Any, steps: list[str | int]) -> Any:
             info = next((f.type for f in info.fields if f.encode_name == s), None)
         elif isinstance(s, int) and isinstance(info, (mi.ListType, mi.VarTupleType)):
             info = info.item_type
+        elif isinstance(s, str) and isinstance(info, mi.DictType):
+            info = info.value_type
         elif isinstance(s, int) and isinstance(info, mi.TupleType):
             info = info.item_types[s] if s < len(info.item_types) else None
         else:
@@ -139,19 +141,16 @@ def translate(message: str, data: Any, tp: Any, labels: Mapping[str, str] | None
             else "items"
         return where, f"expected a list of {u.group(1)} {what}, got {_short(value)}"
     if (u := re.match(r"Expected `(array|str|object)` of length ([<>]=) (\d+)", msg)):
-        what = {"array": "a list", "str": "a string", "object": "a table"}[u.group(1)]
+        what, unit = {"array": ("a list", "items"), "str": ("a string", "characters"),
+                      "object": ("a table", "entries")}[u.group(1)]
         bound = "at least" if u.group(2) == ">=" else "at most"
-        unit = {"a list": "items", "a string": "characters", "a table": "entries"}[what]
         return where, f"expected {what} of {bound} {u.group(3)} {unit}"
-    if (u := re.match(r"Expected `str` matching regex '(.*)' - at `key` in `\$(?P<path>[^`]*)`$", msg, re.S)):
-        steps = _steps(u.group("path"))
-        return _show(steps, data, labels), "its keys must be names (letters, digits and _, not first a digit)"
-    if (u := re.match(r"Expected `([^`]*)`, got `(\w+)`", msg)) and \
-            len([a for a in u.group(1).split(" | ") if a != "null"]) > 2:  # a plug-in's parameter
-        return where, f"expected a number, a string, true/false or a list of them, got {_short(value)}"
-    if (u := re.match(r"Expected `(\w+)[^`]*`, got `(\w+)`", msg)):
-        want = {"float": "a number", "int": "an integer", "str": "a string", "bool": "true or false",
-                "array": "a list", "object": "a table"}.get(u.group(1), u.group(1))
+    if (u := re.match(r"Expected `([^`]*)`, got `(\w+)`", msg)):
+        names = {"float": "a number", "int": "an integer", "str": "a string", "bool": "true or false",
+                 "array": "a list", "object": "a table"}
+        kinds = [k.strip().split(" ")[0] for k in u.group(1).split("|") if k.strip() != "null"]
+        wanted = list(dict.fromkeys(names.get(k, k) for k in kinds))
+        want = wanted[0] if len(wanted) == 1 else ", ".join(wanted[:-1]) + " or " + wanted[-1]
         if want == "a number" and steps and isinstance(steps[-1], int):
             want = "a finite number"
         return where, f"expected {want}, got {_short(value)}"
@@ -200,8 +199,8 @@ def convert(data: Any, tp: type[T], source: str, *, labels: Mapping[str, str] | 
 
 
 def walk_fields(tp: type, prefix: str = ""):
-    """Every declared field below the Struct type ``tp``: yields (dotted name, msgspec.inspect.Field),
-    the names as a file spells them (``class``, not the attribute ``class_``)."""
+    """Every declared field below the Struct type ``tp``: yields (dotted name as a file spells it,
+    msgspec.inspect.Field)."""
     from msgspec import inspect as mi
 
     for f in mi.type_info(tp).fields:

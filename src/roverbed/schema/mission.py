@@ -10,9 +10,10 @@ settings) are taken from where those parameters live, not written again.
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
 
 import msgspec
 
@@ -26,10 +27,20 @@ from ..vehicles import P3AT, SkidSteer, Vehicle
 from ._convert import Spec, field
 
 __all__ = ["SensorSpec", "EstimatorSpec", "ControllerSpec", "VehicleSpec", "RoverSpec", "OnboardSpec",
-           "MissionSpec", "MAX_WAYPOINTS", "MAX_ROVERS", "MAX_PARAMS", "onboard_config"]
+           "PlannerSpec", "MissionSpec", "MAX_WAYPOINTS", "MAX_ROVERS", "MAX_PARAMS", "MAX_PARAMS_BYTES",
+           "onboard_config"]
 
 MAX_WAYPOINTS = 10_000
 MAX_ROVERS = 100_000
+MAX_PARAMS = 64  # keyword arguments of a user's controller or vehicle
+MAX_PARAMS_BYTES = 65_536
+"""The largest a planner's ``params`` may be, as JSON."""
+_MAX_PARAM_ITEMS = 1_000
+_MAX_PARAM_TEXT = 1_000
+_ParamScalar = bool | int | float | Annotated[str, field("a text value", max_length=_MAX_PARAM_TEXT)]
+_ParamList = Annotated[list[_ParamScalar], field("a list of values", max_length=_MAX_PARAM_ITEMS)]
+_ParamValue = _ParamScalar | Annotated[list[_ParamScalar | _ParamList],
+                                       field("a list of values or of lists", max_length=_MAX_PARAM_ITEMS)]
 
 
 def _defaults(cls) -> dict:
@@ -125,15 +136,6 @@ class ControllerSpec(Spec):
         return ControllerConfig(speed_mps=self.speed_mps, kv=kv, tau_s=kv / kp, **common)
 
 
-MAX_PARAMS = 64
-"""The most keyword arguments a plug-in's ``params`` table may hold."""
-
-_ParamKey = Annotated[str, msgspec.Meta(pattern=r"^[A-Za-z_][A-Za-z0-9_]*$", max_length=100)]
-_Scalar = bool | int | float | Annotated[str, msgspec.Meta(max_length=4096)]
-_ParamValue = _Scalar | Annotated[list[_Scalar | Annotated[list[float], msgspec.Meta(max_length=1000)]],
-                                  msgspec.Meta(max_length=1000)]
-
-
 class VehicleSpec(Spec):
     """The vehicle model: the P3-AT (``model``, ``width_m``, ``disturbance``), or a vehicle of your
     own (``class``, ``params``: any :class:`roverbed.vehicles.Vehicle`; the built-in fields are then
@@ -145,21 +147,24 @@ class VehicleSpec(Spec):
     width_m: Annotated[float, field("plain model only: its width (default the identified "
                                            f"{P3AT.effective_width_m:.4f})", unit="m", ge=0.05, le=5.0)] | None = None
     disturbance: Annotated[bool, field("speed-loop errors and per-run scatter (default true)")] | None = None
-    class_: Annotated[str, field("a vehicle of your own: 'module:Class', or 'file.py:Class' relative to this file",
-                                 max_length=4096)] | None = msgspec.field(default=None, name="class")
-    params: Annotated[dict[_ParamKey, _ParamValue],
-                      field("class only: its keyword arguments (numbers, strings, true/false, lists)",
+    cls: Annotated[str, field("a vehicle of your own: 'file.py:Class' (relative to this file) or 'module:Class'",
+                              max_length=4096)] | None = msgspec.field(default=None, name="class")
+    params: Annotated[dict[str, _ParamValue],
+                      field("keyword arguments of `class`: numbers, strings, true/false, lists of them (or of lists)",
                             max_length=MAX_PARAMS)] = {}
 
     def __post_init__(self):
-        if self.class_ is not None:
+        if self.cls is not None:
             given = [k for k in ("model", "width_m", "disturbance") if getattr(self, k) is not None]
             if given:
                 raise ValueError(f"{given[0]}: a P3-AT field, refused with class (a vehicle of your own takes its "
                                  "settings in params)")
+            for name in self.params:
+                if not name.isidentifier() or name.startswith("_"):
+                    raise ValueError(f"params: {name!r} is not a keyword argument's name")
             return
         if self.params:
-            raise ValueError("params: only a vehicle of your own (class) takes params")
+            raise ValueError("params: keyword arguments of `class`, which is not given")
         if self.model != "plain" and self.width_m is not None:
             raise ValueError("width_m: only the plain model takes a width (the slip model's comes from its "
                              "parameters)")
@@ -167,17 +172,17 @@ class VehicleSpec(Spec):
     @property
     def label(self) -> str:
         """What the run log's ``/run`` names the vehicle: the P3-AT's model, or the class."""
-        return self.class_ if self.class_ is not None else (self.model or "slip")
+        return self.cls if self.cls is not None else (self.model or "slip")
 
     def vehicle(self, *, where: str = "vehicle", base: str | Path | None = None) -> Vehicle:
         """The vehicle these settings describe: a :class:`~roverbed.vehicles.SkidSteer`, or the
         class built with its params (:func:`roverbed.plugins.make_object`; errors are
         :class:`~roverbed._validate.InputError` naming ``{where}.class``; a relative file against
         ``base``)."""
-        if self.class_ is not None:
+        if self.cls is not None:
             from ..plugins import make_object
 
-            return make_object(self.class_, dict(self.params), where=f"{where}.class", base=base, expect=Vehicle)
+            return make_object(self.cls, dict(self.params), where=f"{where}.class", base=base, expect=Vehicle)
         return SkidSteer(slip=self.model != "plain", width_m=self.width_m or P3AT.effective_width_m,
                          disturbance=self.disturbance is not False)
 
@@ -199,6 +204,26 @@ class RoverSpec(Spec):
     def pose(self) -> tuple[float, float, float]:
         """The start pose in SI: x, y (m), heading (rad)."""
         return (self.start[0], self.start[1], self.start[2] * DEG)
+
+
+class PlannerSpec(Spec):
+    """A planner run at the base during the run (:class:`roverbed.planning.Planner`): called with
+    the fleet as the rovers report it, it sends them new plans."""
+
+    cls: Annotated[str, field('"module:Class" or "file.py:Class" (a file relative to this file)', min_length=3,
+                              max_length=4096)] = msgspec.field(name="class")
+    params: Annotated[dict[str, Any], field("keyword arguments of the class (JSON values)", max_length=256)] = {}
+    period_s: Annotated[float, field("how often it is called (default: the planner's own period_s)", unit="s",
+                                     ge=0.01, le=3600.0)] | None = None
+
+    def __post_init__(self):
+        try:
+            text = json.dumps(self.params, allow_nan=False)
+        except (TypeError, ValueError) as e:
+            raise ValueError(f"params: expected JSON values (numbers, strings, booleans, lists, tables), {e}") \
+                from None
+        if len(text.encode()) > MAX_PARAMS_BYTES:
+            raise ValueError(f"params: {len(text.encode())} bytes as JSON, at most {MAX_PARAMS_BYTES}")
 
 
 class OnboardSpec(Spec):
@@ -238,6 +263,7 @@ class MissionSpec(Spec):
     estimator: EstimatorSpec = EstimatorSpec()
     controller: ControllerSpec = ControllerSpec()
     vehicle: VehicleSpec = VehicleSpec()
+    planner: Annotated[PlannerSpec, field("optional: a planner that re-plans the fleet during the run")] | None = None
 
     def __post_init__(self):
         seen = set()
