@@ -170,24 +170,25 @@ def _airborne(path, z, set_point: float | None):
     return read_log(path)
 
 
-def test_altitude_metrics_count_the_hold_once_the_band_is_reached(tmp_path):
-    # rover 1 climbs at 0.1 m/s on samples 2.5 mm off the 5 mm grid (so none sits on the band's edge):
-    # its last ten climbing samples, 47.5 … 2.5 mm low, are inside the 5 cm band; then it sits 2 cm
-    # high for 5 s and 1 cm low for 5 s. Rover 2 never comes within the band of the set point.
-    climb = 0.0025 + 0.005 * np.arange(300)                        # 0.0025 … 1.4975 m
-    hold = np.concatenate([np.full(100, 1.52), np.full(100, 1.49)])
+def test_altitude_metrics_settle_in_the_band_and_count_the_hold_after_it(tmp_path):
+    # rover 1 climbs at 0.1 m/s on samples 2.5 mm off the 5 mm grid (so none sits on the band's
+    # edge) to 1.5075 m — 7.5 mm over, the last sample outside the 1 cm band is the one at 1.4875 m
+    # (t = 297·DT) — then sits 2 mm high for 5 s and 3 mm low for 5 s. Rover 2 crosses the band
+    # once on the way and is 2 cm off at the end: it never settles.
+    climb = 0.0025 + 0.005 * np.arange(302)                        # 0.0025 … 1.5075 m
+    hold = np.concatenate([np.full(100, 1.502), np.full(100, 1.497)])
     z1 = np.concatenate([climb, hold])
-    z = np.column_stack([z1, np.full(z1.size, 1.2)])
-    log = _airborne(tmp_path / "z.mcap", z, 1.5)
-    m = run_metrics(log)
-    last_climb = 0.0025 + 0.005 * np.arange(10)
-    expect = np.sqrt((np.sum(last_climb ** 2) + 100 * 0.02 ** 2 + 100 * 0.01 ** 2) / 210)
-    assert m["rovers"]["1"]["altitude_rms_m"] == pytest.approx(expect, rel=1e-9)
-    assert m["rovers"]["1"]["altitude_max_m"] == pytest.approx(0.0475, rel=1e-9)
-    assert math.isnan(m["rovers"]["2"]["altitude_rms_m"]) and math.isnan(m["rovers"]["2"]["altitude_max_m"])
+    z2 = np.concatenate([np.linspace(1.0, 1.5, 300), np.linspace(1.5, 1.52, 202)])
+    log = _airborne(tmp_path / "z.mcap", np.column_stack([z1, z2]), 1.5)
+    m = run_metrics(log)["rovers"]
+    assert m["1"]["altitude_settling_time_s"] == pytest.approx(297 * DT, rel=1e-9)
+    after = np.concatenate([0.0025 + 0.005 * np.arange(298, 302) - 1.5, np.full(100, 0.002), np.full(100, -0.003)])
+    assert m["1"]["altitude_rms_m"] == pytest.approx(np.sqrt(np.mean(after ** 2)), rel=1e-9)
+    assert math.isnan(m["2"]["altitude_settling_time_s"]) and math.isnan(m["2"]["altitude_rms_m"])
     # the set point given explicitly wins over the run's; without one, NaN
-    assert run_metrics(log, altitude_m=1.2)["rovers"]["2"]["altitude_rms_m"] == pytest.approx(0.0, abs=1e-12)
-    none = run_metrics(_airborne(tmp_path / "n.mcap", z, None))
+    at = run_metrics(log, altitude_m=1.52)["rovers"]["2"]
+    assert at["altitude_rms_m"] < 0.01 and at["altitude_settling_time_s"] > 0
+    none = run_metrics(_airborne(tmp_path / "n.mcap", np.column_stack([z1, z2]), None))
     assert math.isnan(none["rovers"]["1"]["altitude_rms_m"])
 
 

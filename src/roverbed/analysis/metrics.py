@@ -27,9 +27,11 @@ For a vehicle that leaves the floor (its ``/rover/truth`` carries ``z``), per ro
 altitude set point ``h`` (``altitude_m`` of :func:`run_metrics`; by default the ``altitude_m`` of
 the run's ``[controller] params``, as the blimp's law names it; NaN when there is none):
 
-* ``altitude_rms_m``, ``altitude_max_m``: RMS and maximum of ``|z − h|`` over the run once
-  settled — from the first sample within ``altitude_band_m`` (default 0.05 m) of ``h`` to the end
-  (the hold after arrival included); NaN if it never came within the band.
+* ``altitude_settling_time_s``: from the rover's first sample to its last with ``|z − h|`` above
+  the band (``altitude_band_m``, default 0.01 m, as the cross-track's); NaN if it is outside the
+  band at the end (it never settled);
+* ``altitude_rms_m``: RMS of ``z − h`` once settled — over the samples after that last one outside
+  the band, the hold after arrival included; NaN if it never settled.
 
 A planar run's metrics have no altitude entries (its log has no ``z``).
 
@@ -62,7 +64,7 @@ __all__ = ["Track", "extract_track", "rover_metrics", "fleet_metrics", "altitude
 DEFAULT_BAND_M = 0.01
 """Settling band on the cross-track error, m."""
 
-DEFAULT_ALTITUDE_BAND_M = 0.05
+DEFAULT_ALTITUDE_BAND_M = 0.01
 """Settling band on the altitude error, m."""
 
 
@@ -307,9 +309,9 @@ def altitude_set_point(log: RunLog) -> float:
 
 def altitude_metrics(log: RunLog, altitude_m: float | None = None, *,
                      band_m: float = DEFAULT_ALTITUDE_BAND_M) -> dict[str, np.ndarray] | None:
-    """``altitude_rms_m`` and ``altitude_max_m`` per rover, each (R,), against the set point
-    ``altitude_m`` (default :func:`altitude_set_point`; module doc); None when the log's truth has
-    no ``z`` (a planar vehicle, or a log from before altitudes were recorded)."""
+    """``altitude_settling_time_s`` and ``altitude_rms_m`` per rover, each (R,), against the set
+    point ``altitude_m`` (default :func:`altitude_set_point`; module doc); None when the log's truth
+    has no ``z`` (a planar vehicle, or a log from before altitudes were recorded)."""
     msgs = log.messages.get(TRUTH.name) or []
     if not msgs or not all("z" in m for m in msgs):
         return None
@@ -317,16 +319,25 @@ def altitude_metrics(log: RunLog, altitude_m: float | None = None, *,
         raise ValueError(f"`band_m` must be a positive number, got {band_m!r}")
     h = altitude_set_point(log) if altitude_m is None else float(altitude_m)
     tr = log.table(TRUTH, ["time", "z"])
-    err = np.abs(tr["z"] - h)                                  # (K, R); NaN: no sample (or no set point)
-    inside = err <= band_m
-    settled = np.maximum.accumulate(inside, axis=0)            # from the first sample inside the band on
-    use = settled & np.isfinite(err)
-    n = use.sum(axis=0)
-    e = np.where(use, err, 0.0)
+    t = tr["time"]
+    err = tr["z"] - h                                           # (K, R); NaN: no sample (or no set point)
+    seen = np.isfinite(err) & np.isfinite(t)
+    k, r = err.shape
+    rows = np.arange(k)[:, None]
+    last_seen = np.where(seen.any(axis=0), np.max(np.where(seen, rows, -1), axis=0), -1)
+    outside = seen & ~(np.abs(np.where(seen, err, 0.0)) <= band_m)
+    last_out = np.max(np.where(outside, rows, -1), axis=0)      # −1: never outside
+    settled = seen.any(axis=0) & (last_out < last_seen)
+    cols = np.arange(r)
+    first_t = np.where(seen.any(axis=0), t[np.argmax(seen, axis=0), cols], np.nan)
+    t_out = np.where(last_out >= 0, t[np.maximum(last_out, 0), cols], first_t)
+    after = seen & (rows > last_out[None, :])
+    n = after.sum(axis=0)
+    e = np.where(after, err, 0.0)
     with np.errstate(invalid="ignore", divide="ignore"):
-        rms = np.where(n > 0, np.sqrt((e * e).sum(axis=0) / n), np.nan)
-    worst = np.where(n > 0, e.max(axis=0, initial=0.0), np.nan)
-    return {"altitude_rms_m": rms, "altitude_max_m": worst}
+        rms = np.sqrt((e * e).sum(axis=0) / n)
+    return {"altitude_settling_time_s": np.where(settled, t_out - first_t, np.nan),
+            "altitude_rms_m": np.where(settled, rms, np.nan)}
 
 
 def run_metrics(log: RunLog, *, band_m: float = DEFAULT_BAND_M, source: str = TRUTH.name,
