@@ -14,6 +14,8 @@ from roverbed.control.protocol import Controller, Estimate
 from roverbed.examples.blimp import Blimp, BlimpController
 from roverbed.igps.receiver import ReceiverConfig
 from roverbed.igps.room import default_room
+from roverbed.runlog import read_log
+from roverbed.sim.scenario import SCENARIOS_DIR
 from roverbed.sim.stage import Stage
 from roverbed.vehicles import Vehicle, altitude_of
 
@@ -321,7 +323,7 @@ def test_the_blimp_missions_plugins_fly_its_plan_in_a_loop_of_our_own():
     from roverbed.schema import convert
     from roverbed.schema.mission import VehicleSpec
 
-    data = tomllib.loads((EXAMPLES / "blimp_square.toml").read_text(encoding="utf-8"))
+    data = tomllib.loads((SCENARIOS_DIR / "blimp_square.toml").read_text(encoding="utf-8"))
     blimp = convert(data["vehicle"], VehicleSpec, "blimp_square.toml").vehicle()
     c = data["controller"]   # the built-in settings a law of one's own is given, beside its params
     law = make_object(c["class"], {**c["params"], "speed_mps": c["speed_mps"],
@@ -335,3 +337,29 @@ def test_the_blimp_missions_plugins_fly_its_plan_in_a_loop_of_our_own():
     assert ps.done.all()
     z = states[:, 0, 3]
     assert np.abs(z[t >= 15.0] - law.altitude_m).max() < 0.02
+
+
+def test_roverbed_run_flies_the_blimp_mission_through_the_simulator(tmp_path, capsys):
+    """The shipped mission end to end: iGPS fixes → onboard filter → BlimpController → Blimp, in
+    the lockstep simulator; the log's truth (the simulated body) says it flew the square and held
+    its altitude."""
+    import json
+
+    from roverbed.cli import main
+
+    assert main(["run", "blimp_square", "--out", str(tmp_path)]) == 0
+    assert "altitude_rms_m" in capsys.readouterr().out
+    m = json.loads((tmp_path / "metrics.json").read_text())["rovers"]["1"]
+    assert 45.0 < m["arrival_time_s"] < 70.0                  # 16 m at 0.3 m/s, four stops
+    assert m["closure_error_m"] < 0.2                          # back at its start, within the radius
+    assert m["altitude_settling_time_s"] < 15.0 and m["altitude_rms_m"] < 0.002
+    assert (tmp_path / "altitude.png").stat().st_size > 10_000
+    log = read_log(tmp_path / "run.mcap")
+    tr = log.table("/rover/truth", ["time", "x", "y", "z"])
+    track = np.column_stack([tr["x"][:, 0], tr["y"][:, 0]])
+    for wp in SQUARE[:-1]:                                    # every corner passed within the radius
+        assert np.hypot(*(track - wp).T).min() <= 0.2
+    cm = log.table("/rover/command", ["command", "v"])
+    assert cm["command"].shape[1:] == (1, 3) and np.isnan(cm["v"]).all()   # thrust, not wheels
+    ran = np.isfinite(cm["command"][:, 0, 0])
+    assert np.abs(cm["command"][ran, 0, :2]).max() <= 0.2 + 1e-9 and np.abs(cm["command"][ran, 0, 2]).max() <= 0.1

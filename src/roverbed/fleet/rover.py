@@ -3,7 +3,9 @@
 Each loop step reads the fixes the positioning system delivered, runs the onboard software
 (:mod:`roverbed.onboard`, the same code the lockstep simulator runs), applies the safety rules
 (:mod:`roverbed.fleet.safety`), sends the wheel command to the robot and publishes the rover's
-state. The loop runs at the mission's control period (the sensor period in time-stamped mode, the
+state; a controller that fails (:class:`roverbed.onboard.ControllerError`, a researcher's own
+law that raises) stops the program's running rovers with its error as the reason. The loop runs
+at the mission's control period (the sensor period in time-stamped mode, the
 thesis loop's 0.2 s in thesis mode) on the wall clock.
 
 One program drives one rover — on a real rover, its own computer — or, for simulated rovers
@@ -17,8 +19,13 @@ and the robot's words, and its battery, stall, bump and motors-enabled flags go 
 state.
 
 Messages handled as they arrive, on the network's thread: a plan (a plan already held is ignored,
-so the base may repeat it; a positioning system that is anchored to the start pose, such as the
-robot's odometry, :class:`roverbed.drivers.odometry.Anchored`, is anchored to the plan's), commands
+so the base may repeat it; a first plan starts the rover at the plan's start pose, and a
+positioning system that is anchored to the start pose, such as the robot's odometry,
+:class:`roverbed.drivers.odometry.Anchored`, is anchored to it; another plan for a rover that
+has an estimate, with the same onboard settings, is a re-plan, :func:`roverbed.onboard.onboard_replan`: the new waypoints are
+driven from where the rover is, its estimate and its positioning's frame kept; the plan's speed
+is that rover's own, in the batch the program's rovers share; a plan whose onboard settings do
+not make a controller is refused), commands
 (start, stop, emergency stop — the wheels are stopped in the handler itself, not at the next loop
 step, the first time by the robot's ``estop()``) and the base's heartbeat. A rover's heartbeat says which
 plan it holds and its boot name, so a rover restarted is told its plan again.
@@ -47,7 +54,7 @@ from .messages import Command, Heartbeat, MessageError, Plan, RoverState, key, r
 from ..drivers.base import RobotStatus
 from .mission import onboard_from_plan, receive_fixes, warm_up
 from .modes import Effect, Event, first_effects, transition
-from .safety import SafetyConfig, fix_fresh, robot_fault_reason, safety_check
+from .safety import SafetyConfig, controller_fault_reason, fix_fresh, robot_fault_reason, safety_check
 
 __all__ = ["RoverAgent", "LoopStats", "onboard_from_plan", "warm_up"]
 
@@ -81,6 +88,7 @@ class RoverAgent:
         self._t_origin = math.floor(clock())
         self._plans: list[Plan | None] = [None] * r
         self._waypoints: list[np.ndarray] = [np.zeros((1, 2))] * r
+        self._speeds = np.full(r, np.nan)  # each rover's plan speed (NaN: the controller's)
         self._modes = ["idle"] * r
         self._reasons: list[str | None] = [None] * r
         self._estop_t: list[float | None] = [None] * r
@@ -120,38 +128,52 @@ class RoverAgent:
             held = self._plans[i]
         if held is not None and held.plan_id == plan.plan_id:
             return
-        cfg, wp, start, period = onboard_from_plan(plan)  # outside the lock: it validates a scenario
-        cfg_key = (plan.onboard, plan.speed)  # the settings cfg was built from
+        # outside the lock: it validates the settings and may load a user's controller
+        cfg, wp, start, period, speed = onboard_from_plan(plan)
+        cfg_key = plan.onboard  # the settings cfg was built from; each rover's speed is its own row
         from ..control import Plan as ControlPlan
-        from ..onboard import onboard_new
+        from ..onboard import ControllerError, onboard_new, onboard_replan
 
         with self._lock:
             others = self._has_plan.copy()
             others[i] = False
-            if self._cfg is not None and cfg_key != self._cfg_key and others.any():
+            same = self._cfg is not None and cfg_key == self._cfg_key
+            if not same and others.any():
                 raise MessageError(f"plan for rover {plan.rover}: its onboard settings differ from those of the "
                                    "other rovers of this program")
             self._last_base_t = now = self.clock()  # a plan is word from the base too
             waypoints = list(self._waypoints)
             waypoints[i] = wp
-            cplan = ControlPlan.from_lists(waypoints)
-            starts = np.zeros((len(self.ids), 3))
-            starts[:, :2] = [w[0] for w in waypoints]
-            starts[i] = start
-            if self._cfg is None or cfg_key != self._cfg_key:  # a new batch with these settings
-                self._ob = onboard_new(cfg, cplan, starts)
-                self._out = None
-            else:
-                self._ob = put_rows(self._ob, np.array([i]), onboard_new(cfg, ControlPlan.from_lists([wp]), start[None]))
-            self._cfg, self._cfg_key, self._cplan, self._waypoints, self._period = cfg, cfg_key, cplan, waypoints, period
+            speeds = self._speeds.copy()
+            speeds[i] = speed
+            cplan = ControlPlan.from_lists(waypoints, speed=speeds)
+            replan = same and bool(self._has_plan[i]) and _has_estimate(self._ob, i)
+            try:
+                if not same:  # a new batch with these settings
+                    starts = np.zeros((len(self.ids), 3))
+                    starts[:, :2] = [w[0] for w in waypoints]
+                    starts[i] = start
+                    ob = onboard_new(cfg, cplan, starts)
+                elif replan:  # a rover on its way: the new plan from where it is, its estimate kept
+                    ob = onboard_replan(self._cfg, self._ob, cplan, np.array([i]))
+                else:
+                    ob = put_rows(self._ob, np.array([i]),
+                                  onboard_new(self._cfg, ControlPlan.from_lists([wp], speed=[speed]), start[None]))
+            except ControllerError as e:  # its initial_state failed: nothing changed
+                raise MessageError(f"plan for rover {plan.rover}: {e}") from None
+            if not same:
+                self._cfg, self._out = cfg, None
+            self._ob = ob
+            self._cfg_key, self._cplan, self._waypoints, self._speeds, self._period = \
+                cfg_key, cplan, waypoints, speeds, period
             self._plans[i] = plan
             self._has_plan[i] = True
             self._apply(i, Event.PLAN, now)  # no wheels to stop, nothing to publish at once
         anchor = getattr(self.positionings[i], "anchor", None)
-        if callable(anchor):  # the positioning's frame is the start pose's (roverbed.drivers.odometry.Anchored)
+        if callable(anchor) and not replan:  # the frame is the start pose's (roverbed.drivers.odometry.Anchored)
             anchor(now, np.asarray(plan.start, dtype=float))
-        log.info("rover %d: plan %s, %d waypoints from %d", plan.rover, plan.plan_id, len(plan.waypoints),
-                 plan.first_waypoint)
+        log.info("rover %d: plan %s, %d waypoints from %d%s", plan.rover, plan.plan_id, len(plan.waypoints),
+                 plan.first_waypoint, ", from its estimate" if replan else "")
 
     def _on_command(self, key_expr: str, cmd: Command) -> None:
         targets = range(len(self.ids)) if cmd.rover is None else (
@@ -193,7 +215,7 @@ class RoverAgent:
 
     def step(self, now: float | None = None) -> None:
         """One loop step of every rover at ``now`` (epoch s; default the clock)."""
-        from ..onboard import onboard_tick
+        from ..onboard import ControllerError, onboard_tick
 
         now = self.clock() if now is None else now
         r = len(self.ids)
@@ -225,18 +247,33 @@ class RoverAgent:
                     log.warning("rover %d stopped: %s (last fix %.3f s ago, base heard %.3f s ago)", self.ids[i],
                                 reason, now - self._last_fix_t[i], now - self._last_base_t)
             if self._ob is not None:
-                ob, out = onboard_tick(self._cfg, self._cplan, self._ob, now - self._t_origin, self._has_plan)
-                running = np.array([m == "running" for m in self._modes])
-                # the estimate moves on for every rover with a plan; plan progress and command only when driving
-                self._ob = replace(ob, plan_state=where_rows(running, ob.plan_state, self._ob.plan_state),
-                                   command=np.where(running[:, None], ob.command, 0.0))
-                self._out = out
-                for i in np.flatnonzero(running):
-                    if out.done[i]:
-                        stop_now[i] |= Effect.STOP_WHEELS in self._apply(i, Event.DONE, now)
-                    elif out.ran[i]:
-                        commands[i] = (float(out.command[i, 0]), float(out.command[i, 1]))
-                        self.robots[i].command(now, *commands[i])
+                try:
+                    ob, out = onboard_tick(self._cfg, self._cplan, self._ob, now - self._t_origin, self._has_plan)
+                except ControllerError as e:  # a user's law that fails: every running rover stops, none is commanded
+                    reason = controller_fault_reason(e)
+                    for i in range(r):
+                        was = self._modes[i]
+                        stop_now[i] |= Effect.STOP_WHEELS in self._apply(i, Event.SAFETY_STOP, now, reason)
+                        if self._modes[i] != was:
+                            log.error("rover %d stopped: %s", self.ids[i], reason)
+                    self._ob = replace(self._ob, command=np.zeros_like(self._ob.command))
+                    self._out = None
+                    ob = None
+                if ob is not None:
+                    running = np.array([m == "running" for m in self._modes])
+                    # the estimate moves on for every rover with a plan; plan progress, the controller's
+                    # memory and command only when driving
+                    self._ob = replace(ob, plan_state=where_rows(running, ob.plan_state, self._ob.plan_state),
+                                       controller_state=where_rows(running, ob.controller_state,
+                                                                   self._ob.controller_state),
+                                       command=np.where(running[:, None], ob.command, 0.0))
+                    self._out = out
+                    for i in np.flatnonzero(running):
+                        if out.done[i]:
+                            stop_now[i] |= Effect.STOP_WHEELS in self._apply(i, Event.DONE, now)
+                        elif out.ran[i]:
+                            commands[i] = tuple(float(c) for c in out.command[i])
+                            self.robots[i].command(now, *commands[i])
         for i in np.flatnonzero(stop_now):
             self.robots[i].stop()
         for i in range(r):
@@ -263,7 +300,7 @@ class RoverAgent:
             age = now - self._last_fix_t[i]
             health = "ok" if fix_fresh(self.safety, now, self._last_fix_t[i]) else "lost"
             first = plan.first_waypoint if plan else 0
-            v, dv = command if command is not None else (0.0, 0.0)
+            v, dv = (tuple(command) + (math.nan, math.nan))[:2] if command is not None else (0.0, 0.0)
             rs = self._status[i]
             st = RoverState(self.ids[i], now, pos, vel, heading, self._modes[i], health,
                             max(0.0, age) if math.isfinite(age) else math.nan, plan.plan_id if plan else None,
@@ -281,6 +318,12 @@ class RoverAgent:
             for rb in self.robots:
                 rb.stop()
         return self.stats
+
+
+def _has_estimate(state, i: int) -> bool:
+    """Rover i of the onboard ``state`` has an estimate of its position (it has had a fix)."""
+    x = state.loop.x_hat if state.loop is not None else state.track.x
+    return bool(np.isfinite(x[i, 0:2]).all())
 
 
 def _robot_status(robot) -> RobotStatus:

@@ -25,7 +25,7 @@ def _base_name(t) -> str:
         return f"list of {_type_name(t.item_type)}"
     if isinstance(t, mi.StructType):
         return f"table ({t.cls.__name__})"
-    if isinstance(t, mi.DictType):
+    if isinstance(t, mi.DictType):  # its values are the field's meaning to say
         return "table"
     return {mi.FloatType: "number", mi.IntType: "integer", mi.StrType: "string", mi.BoolType: "true/false"}.get(
         type(t), type(t).__name__)

@@ -99,7 +99,9 @@ class Scenario:
         return self.onboard.loop_period_s
 
     def plan(self) -> Plan:
-        return Plan.from_lists([r.waypoints for r in self.rovers])
+        """The rovers' plans: their waypoints, each at the controller's ``speed_mps``."""
+        return Plan.from_lists([r.waypoints for r in self.rovers], speed=np.full(len(self.rovers),
+                                                                                 self.controller.speed_mps))
 
     def start_poses(self) -> np.ndarray:
         """(R, 3) x, y, heading (rad)."""
@@ -161,10 +163,17 @@ class Scenario:
 
 def scenario_from_dict(data: dict[str, Any], source: str = "scenario", base: Path | None = None) -> Scenario:
     """A :class:`Scenario` from parsed TOML; ``source`` names the file in errors, ``base`` resolves
-    a relative room path, a relative planner file and a relative ``file.py`` of a ``[vehicle] class``
-    (made absolute, so that the name means the same file wherever the scenario goes). A vehicle
-    class is built once here, so that its errors are the file's (``source: vehicle.class: ...``)."""
+    a relative room path, a relative planner file, and a relative ``file.py`` of a
+    ``controller.class`` or a ``[vehicle] class`` (made absolute, so that the plans sent to rover
+    programs name a file they can load, and a vehicle the same file wherever the scenario goes).
+    A controller or vehicle class is made once here, so that a bad one is an error of the file
+    (:func:`roverbed.schema.mission.onboard_config`; ``source: vehicle.class: ...``)."""
     spec = convert(data, MissionSpec, source)
+    if spec.controller.cls is not None:
+        spec = msgspec.structs.replace(spec, controller=msgspec.structs.replace(
+            spec.controller, cls=resolve_spec(spec.controller.cls, base)))
+        onboard_config(OnboardSpec(estimator=spec.estimator, controller=spec.controller, sensor=spec.sensor),
+                       source=source)
     spec = msgspec.structs.replace(spec, vehicle=_resolved(spec.vehicle, base, f"{source}: vehicle"))
     rovers = tuple(msgspec.structs.replace(r, id=i + 1 if r.id is None else r.id,
                                            vehicle=_resolved(r.vehicle, base, f"{source}: rover[{i}].vehicle"))
