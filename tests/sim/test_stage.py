@@ -192,7 +192,8 @@ def test_the_world_takes_a_command_of_the_vehicles_width_and_publishes_its_altit
     sc = _scenario(sensor={"noise_scale": 0.0, "static_errors": False, "height_m": 0.0})
     t0 = 100.0
     blimp = Blimp(start_altitude_m=1.0)
-    bus, world = _world_for(sc, blimp, clock=lambda: t0)
+    clock = [t0]
+    bus, world = _world_for(sc, blimp, clock=lambda: clock[0])
     on_wheels = bus.handlers["roverbed/t/rover/*/wheels"]
     world.step(t0)
     with pytest.raises(MessageError, match=r"a command of 2 values \(v, dv\) for a vehicle that takes 3"):
@@ -208,3 +209,21 @@ def test_the_world_takes_a_command_of_the_vehicles_width_and_publishes_its_altit
     np.testing.assert_allclose(last.position, world.state[0, [0, 1, 3]], atol=1e-6)   # the receiver at its altitude
     truth = [m for key, m in bus.sent if key.endswith("/world/truth")][-1]
     assert isinstance(truth, Truth) and truth.z[0] == world.state[0, 3]
+    # the rover program's robot sends the blimp's three values whole, and its stop as a stop
+    from roverbed.drivers.sim import SimRobot
+
+    robot = SimRobot(bus, 1)
+    clock[0] = t0 + 0.4                                  # the commands arrive now (the watchdog's 0.5 s)
+    robot.command(t0 + 0.4, 0.0, 0.1, -0.05)
+    on_wheels("roverbed/t/rover/1/wheels", bus.sent[-1][1])
+    v0 = world.state[0, 4:7].copy()
+    world.step(t0 + 0.6)
+    # 0.2 s of thrust (0, 0.1, −0.05): v = v0 + (aτ − v0)(1 − e^(−0.2/τ))
+    np.testing.assert_allclose(world.state[0, 4:7], v0 + (np.array([0.0, 0.1, -0.05]) * tau - v0)
+                               * (1 - np.exp(-0.2 / tau)), atol=1e-12)
+    clock[0] = t0 + 0.6
+    robot.stop()
+    on_wheels("roverbed/t/rover/1/wheels", bus.sent[-1][1])
+    v1 = world.state[0, 4:7].copy()
+    world.step(t0 + 0.8)
+    np.testing.assert_allclose(world.state[0, 4:7], v1 * np.exp(-0.2 / tau), atol=1e-12)   # no thrust: drag only

@@ -28,9 +28,15 @@ class SimRobot:
         self._key = key(bus.fleet, "rover", self._rover, "wheels")
         self._lock = threading.Lock()
 
-    def command(self, t: float, v: float, dv: float) -> None:
+    def command(self, t: float, v: float, dv: float, *more: float) -> None:
+        """The wheels' ``v, dv``; for a vehicle of more command columns (a blimp's thrust ``ax, ay,
+        az``) all its values, sent whole in the message's ``command``."""
         with self._lock:
-            self._bus.publish(self._key, WheelCommand(self._rover, float(t), float(v), float(dv)))
+            if more:
+                msg = WheelCommand(self._rover, float(t), 0.0, 0.0, tuple(float(c) for c in (v, dv, *more)))
+            else:
+                msg = WheelCommand(self._rover, float(t), float(v), float(dv))
+            self._bus.publish(self._key, msg)
 
     def stop(self) -> None:
         self.command(time.time(), 0.0, 0.0)
