@@ -5,6 +5,7 @@ import pytest
 
 from roverbed._validate import InputError
 from roverbed.examples.blimp import Blimp
+from roverbed.analysis.metrics import run_metrics
 from roverbed.runlog import read_log
 from roverbed.sim import scenario_from_dict, simulate
 from roverbed.sim.stage import Stage
@@ -142,7 +143,8 @@ def test_a_mixed_mission_with_a_blimp_lifts_only_the_blimps_receiver():
     stage.step(np.array([[0.25, 0.0, 0.0], [0.0, 0.0, 0.1]]), 2.0)
     climbed = 0.1 * 3.0 * (2.0 - 3.0 * (1 - np.exp(-2.0 / 3.0)))        # ∫ of the drag ODE's velocity
     np.testing.assert_allclose(stage.altitude, [0.0, 1.2 + climbed], atol=1e-12)
-    np.testing.assert_allclose(stage.pose[0, :2], [4.0 + 0.5 * np.cos(np.radians(20)), 3.0 + 0.5 * np.sin(np.radians(20))],
+    heading = np.radians(20)
+    np.testing.assert_allclose(stage.pose[0, :2], [4.0 + 0.5 * np.cos(heading), 3.0 + 0.5 * np.sin(heading)],
                                atol=1e-12)
     _, fix = stage.sample()
     np.testing.assert_allclose(fix.position[:, 2], [0.4, 1.6 + climbed], atol=1e-6)
@@ -150,10 +152,104 @@ def test_a_mixed_mission_with_a_blimp_lifts_only_the_blimps_receiver():
 
 @pytest.mark.parametrize("vehicle, match", [
     ({"class": "roverbed.vehicles:SkidSteer", "model": "plain"}, r"m\.toml: rover\[1\]\.vehicle\.model: a P3-AT field"),
-    ({"class": "roverbed.vehicles:Nothing"}, r"m\.toml: rover\[1\]\.vehicle\.class: roverbed\.vehicles has no 'Nothing'"),
+    ({"class": "roverbed.vehicles:Nothing"},
+     r"m\.toml: rover\[1\]\.vehicle\.class: roverbed\.vehicles has no 'Nothing'"),
     ({"modle": "plain"}, r"m\.toml: rover\[1\]\.vehicle: unknown field 'modle' \(did you mean 'model'\?\)"),
 ])
 def test_a_rovers_vehicle_errors_name_the_rover(vehicle, match):
     d = {"rover": [ROVERS[0], dict(ROVERS[1], vehicle=vehicle)]}
     with pytest.raises(InputError, match=match):
         scenario_from_dict(d, "m.toml")
+
+
+BLIMP = {"vehicle": {"class": "roverbed.examples.blimp:Blimp", "params": {"start_altitude_m": 1.0}},
+         "controller": {"class": "roverbed.examples.blimp:BlimpController", "speed_mps": 0.3,
+                        "acceptance_radius_m": 0.2,
+                        "params": {"altitude_m": 1.5, "receiver_height_m": 0.4}}}   # the mission's sensor height
+
+
+def test_a_mission_of_p3ats_and_a_blimp_runs_each_as_its_own_mission_does(tmp_path):
+    """A P3-AT (the mission's vehicle and law), a blimp (its own vehicle and law) and a second
+    P3-AT in one batch — a MixedVehicle and a MixedController — against each rover's own mission:
+    with noiseless receivers and deterministic vehicles the true tracks (and the blimp's altitude)
+    agree to the log's resolution."""
+    from roverbed.control.mixed import MixedController
+
+    blimp = {"start": [3.0, 8.0, 0.0], "waypoints": [[8.0, 8.0], [8.0, 5.0]], "sensor_phase_s": 0.03, **BLIMP}
+    rovers = [dict(ROVERS[0]), blimp, {k: v for k, v in ROVERS[2].items() if k != "vehicle"}]
+    sc = _mission(rovers, duration_s=30.0)
+    assert isinstance(sc.make_vehicle(), MixedVehicle)
+    assert isinstance(sc.onboard_config().control_law, MixedController)
+    np.testing.assert_array_equal(sc.plan().speed, [0.25, 0.3, 0.25])          # each its own law's speed
+    simulate(sc, tmp_path / "mixed.mcap")
+    mixed = read_log(tmp_path / "mixed.mcap")
+    tm = mixed.table("/rover/truth", ["x", "y", "heading", "z"])
+    cm = mixed.table("/rover/command", ["command"])["command"]
+    assert cm.shape[1:] == (3, 3)                                                # padded to the blimp's three
+    for i, r in enumerate(rovers):
+        own = {k: v for k, v in r.items() if k not in ("vehicle", "controller")}
+        over = {k: r[k] for k in ("vehicle", "controller") if k in r}
+        one = _mission([own], duration_s=30.0, **over)
+        simulate(one, tmp_path / f"alone{i}.mcap")
+        ta = read_log(tmp_path / f"alone{i}.mcap").table("/rover/truth", ["x", "y", "heading"] + (["z"] if i == 1 else []))
+        for k in ta:
+            if k in ("x", "y", "heading", "z"):
+                np.testing.assert_allclose(tm[k][:, i], ta[k][:, 0], atol=2e-6, err_msg=f"rover {i} {k}")
+    assert tm["z"][-1, 1] == pytest.approx(1.5, abs=0.01) and tm["z"][-1, 0] == 0.0   # the blimp flew, the P3-AT did not
+    m = run_metrics(mixed)["rovers"]
+    assert np.isfinite(m["2"]["arrival_time_s"]) and m["2"]["altitude_rms_m"] < 0.005
+
+
+def test_a_rovers_controller_errors_name_the_rover():
+    d = {"rover": [ROVERS[0], dict(ROVERS[1], controller={"class": "roverbed.examples.blimp:Nothing"})]}
+    with pytest.raises(InputError, match=r"m\.toml: rover\[1\]\.controller\.class: .* has no 'Nothing'"):
+        scenario_from_dict(d, "m.toml")
+    d = {"rover": [ROVERS[0], dict(ROVERS[1], controller={"kv": -1})]}
+    with pytest.raises(InputError, match=r"m\.toml: rover\[1\]\.controller\.kv: -1 is out of range"):
+        scenario_from_dict(d, "m.toml")
+
+
+def test_live_each_rover_of_a_mixed_mission_is_sent_its_own_law(tmp_path):
+    from fleetprocs import FakeBus
+
+    from roverbed.fleet.base import BaseStation
+    from roverbed.sim import Scenario
+
+    sc = Scenario.load("blimp_escort")
+    bus = FakeBus()
+    bus.reasons = []
+    base = BaseStation(bus, sc, tmp_path / "run", lead_s=0.0)
+    try:
+        plans = [base.plan_for(i) for i in range(3)]
+    finally:
+        base.writer.close()
+    assert [p.onboard.controller.cls for p in plans] == [None, "roverbed.examples.blimp:BlimpController", None]
+    assert plans[1].onboard.controller.params["altitude_m"] == 1.5 and plans[1].speed == 0.25
+    assert plans[0].onboard == sc.onboard and plans[0].onboard.controller.design_width_m == 0.58366
+
+
+def test_the_live_world_of_a_mixed_fleet_takes_each_bodys_own_command():
+    from fleetprocs import FakeBus
+
+    from roverbed.fleet.messages import MessageError, WheelCommand
+    from roverbed.fleet.world import World
+
+    sc = _mission([dict(ROVERS[0]), {"start": [3.0, 8.0, 0.0], "waypoints": [[8.0, 8.0]], **BLIMP}])
+    bus = FakeBus()
+    world = World.for_mission(bus, sc, clock=lambda: 100.0)
+    on_wheels = bus.handlers["roverbed/t/rover/*/wheels"]
+    np.testing.assert_array_equal(world.vehicle.command_dims(world.state), [2, 3])
+    world.step(100.0)
+    on_wheels("roverbed/t/rover/1/wheels", WheelCommand(1, 100.0, 0.25, 0.0))                 # the P3-AT: v, dv
+    on_wheels("roverbed/t/rover/2/wheels", WheelCommand(2, 100.0, 0.0, 0.0, (0.1, 0.0, 0.0)))  # the blimp: thrust
+    with pytest.raises(MessageError, match="a command of 2 values"):
+        on_wheels("roverbed/t/rover/2/wheels", WheelCommand(2, 100.0, 0.1, 0.1))
+    with pytest.raises(MessageError, match="a command of 3 values"):
+        on_wheels("roverbed/t/rover/1/wheels", WheelCommand(1, 100.0, 0.0, 0.0, (0.1, 0.0, 0.0)))
+    world.step(100.4)
+    heading = np.radians(20)
+    np.testing.assert_allclose(world.state[0, :2], [4.0 + 0.1 * np.cos(heading), 3.0 + 0.1 * np.sin(heading)],
+                               atol=1e-12)                                           # 0.4 s at 0.25 m/s
+    tau = 3.0
+    np.testing.assert_allclose(world.state[1, 0], 3.0 + 0.1 * tau * (0.4 - tau * (1 - np.exp(-0.4 / tau))),
+                               atol=1e-12)

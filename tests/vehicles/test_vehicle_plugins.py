@@ -103,7 +103,8 @@ def test_a_module_vehicle_class_and_the_builtin_one():
     ('class = "craft.py:NotAVehicle"', r"m\.toml: vehicle\.class: .*NotAVehicle does not implement Vehicle"),
     ('class = "craft.py:Drifter"\nparams = { gain = { a = 1 } }',
      r"m\.toml: vehicle\.params: expected true or false, an integer, a number, a string or a list"),
-    ('class = "craft.py:Drifter"\nparams = { "1st" = 1 }', r"m\.toml: vehicle\.params: '1st' is not a keyword argument's name"),
+    ('class = "craft.py:Drifter"\nparams = { "1st" = 1 }',
+     r"m\.toml: vehicle\.params: '1st' is not a keyword argument's name"),
     ('klass = "craft.py:Drifter"', r"m\.toml: vehicle: unknown field 'klass' \(did you mean 'class'\?\)"),
     ('class = 3', r"m\.toml: vehicle\.class: expected a string, got 3"),
 ])

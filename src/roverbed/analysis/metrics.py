@@ -25,7 +25,8 @@ its samples are not part of the leg statistics):
 
 For a vehicle that leaves the floor (its ``/rover/truth`` carries ``z``), per rover, against the
 altitude set point ``h`` (``altitude_m`` of :func:`run_metrics`; by default the ``altitude_m`` of
-the run's ``[controller] params``, as the blimp's law names it; NaN when there is none):
+the rover's control law's params — its ``[[rover]] controller`` table's, else the
+``[controller]``'s — as the blimp's law names it; NaN when there is none):
 
 * ``altitude_settling_time_s``: from the rover's first sample to its last with ``|z − h|`` above
   the band (``altitude_band_m``, default 0.01 m, as the cross-track's); NaN if it is outside the
@@ -291,33 +292,43 @@ def fleet_metrics(track: Track) -> dict[str, float]:
     return {"miss_distance_m": miss, "arrival_spread_s": spread}
 
 
-def altitude_set_point(log: RunLog) -> float:
-    """The altitude the run's control law held: ``altitude_m`` of its ``[controller] params`` (in
-    ``/run``'s scenario text); NaN when it names none."""
+def altitude_set_point(log: RunLog) -> np.ndarray:
+    """The altitude each rover's control law held, (R,) in the run's rover order: ``altitude_m``
+    of its ``[[rover]] controller`` table's params, else of the ``[controller]``'s (in ``/run``'s
+    scenario text); NaN where it names none."""
     import tomllib
 
     run = (log.messages.get(RUN.name) or [{}])[0]
     try:
         data = tomllib.loads(run.get("scenario") or "")
     except tomllib.TOMLDecodeError:
-        return float("nan")
-    params = data.get("controller", {}).get("params", {}) if isinstance(data.get("controller"), dict) else {}
-    value = params.get("altitude_m") if isinstance(params, dict) else None
-    ok = isinstance(value, (int, float)) and not isinstance(value, bool)
-    return float(value) if ok else float("nan")
+        data = {}
+
+    def of(table) -> float:
+        params = table.get("params") if isinstance(table, dict) else None
+        value = params.get("altitude_m") if isinstance(params, dict) else None
+        ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+        return float(value) if ok else float("nan")
+
+    rovers = data.get("rover") if isinstance(data.get("rover"), list) else []
+    count = len(log.messages[PLAN.name][0]["rover"]) if log.messages.get(PLAN.name) else len(rovers)
+    mission = of(data.get("controller"))
+    own = [r.get("controller") if isinstance(r, dict) else None for r in rovers] + [None] * count
+    return np.array([mission if own[i] is None else of(own[i]) for i in range(count)])
 
 
 def altitude_metrics(log: RunLog, altitude_m: float | None = None, *,
                      band_m: float = DEFAULT_ALTITUDE_BAND_M) -> dict[str, np.ndarray] | None:
     """``altitude_settling_time_s`` and ``altitude_rms_m`` per rover, each (R,), against the set
-    point ``altitude_m`` (default :func:`altitude_set_point`; module doc); None when the log's truth
+    point ``altitude_m`` (one for every rover, or (R,); default :func:`altitude_set_point`; module
+    doc); None when the log's truth
     has no ``z`` (a planar vehicle, or a log from before altitudes were recorded)."""
     msgs = log.messages.get(TRUTH.name) or []
     if not msgs or not all("z" in m for m in msgs):
         return None
     if not (np.isfinite(band_m) and band_m > 0):
         raise ValueError(f"`band_m` must be a positive number, got {band_m!r}")
-    h = altitude_set_point(log) if altitude_m is None else float(altitude_m)
+    h = altitude_set_point(log) if altitude_m is None else np.asarray(altitude_m, dtype=float)
     tr = log.table(TRUTH, ["time", "z"])
     t = tr["time"]
     err = tr["z"] - h                                           # (K, R); NaN: no sample (or no set point)
@@ -341,7 +352,7 @@ def altitude_metrics(log: RunLog, altitude_m: float | None = None, *,
 
 
 def run_metrics(log: RunLog, *, band_m: float = DEFAULT_BAND_M, source: str = TRUTH.name,
-                altitude_m: float | None = None) -> dict:
+                altitude_m=None) -> dict:
     """All metrics of a run: ``{"rovers": {id: {metric: value}}, "fleet": {...}, "settling_band_m": band}``;
     with the altitude metrics when the truth has ``z`` (against ``altitude_m``, default the
     run's set point: :func:`altitude_metrics`)."""

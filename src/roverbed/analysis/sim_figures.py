@@ -86,8 +86,8 @@ def has_altitude(log: RunLog) -> bool:
 
 
 def altitude_figure(log: RunLog) -> Figure:
-    """True altitude of every rover (at most 20) against time, with the set point the run's law
-    held (:func:`roverbed.analysis.metrics.altitude_set_point`) when it names one."""
+    """True altitude of every rover (at most 20) against time, with the set points the run's laws
+    held (:func:`roverbed.analysis.metrics.altitude_set_point`) where they name one."""
     from .metrics import altitude_set_point
 
     fig = Figure(figsize=(8, 4.2))
@@ -99,9 +99,9 @@ def altitude_figure(log: RunLog) -> Figure:
         ok = np.isfinite(truth["time"][:, i])
         ax.plot(truth["time"][ok, i], truth["z"][ok, i], "-", lw=1.0, color=colors[i % len(colors)],
                 label=f"rover {plan['rover'][i]} true")
-    h = altitude_set_point(log)
-    if np.isfinite(h):
-        ax.axhline(h, color="k", lw=0.8, ls="--", label=f"set point {h:g} m")
+    for h in np.unique(altitude_set_point(log)):
+        if np.isfinite(h):
+            ax.axhline(h, color="k", lw=0.8, ls="--", label=f"set point {h:g} m")
     ax.set_xlabel("time (s)")
     ax.set_ylabel("altitude z (m)")
     ax.grid(True, alpha=0.3)

@@ -173,7 +173,8 @@ class BaseStation:
             first = min(progress, len(spec.waypoints) - 1)
             start = np.array([pose[0], pose[1], pose[2] if math.isfinite(pose[2]) else spec.pose[2]])
         return Plan(int(spec.id), self.plan_id(int(spec.id)), np.array(spec.waypoints, dtype=float),
-                    float(self.scenario.controller.speed_mps), self.t0, start, first, self.scenario.onboard)
+                    float(self.scenario.controller_of(i).speed_mps), self.t0, start, first,
+                    self.scenario.onboard_for(i))
 
     def _write_header(self) -> None:
         if self.adopted:

@@ -7,7 +7,8 @@ batch for all rovers; any :class:`roverbed.vehicles.Vehicle`) — and serves eac
 ``roverbed/<fleet>/rover/<id>/sensor``; it publishes the true poses on
 ``roverbed/<fleet>/world/truth`` (with the altitudes of a vehicle that leaves the floor). Wheel
 commands arrive on ``…/rover/<id>/wheels`` (``v, dv``; the whole command in ``command`` for a
-vehicle whose command is not the wheels', :attr:`Vehicle.command_dim` values; ``v = dv = 0``
+vehicle whose command is not the wheels', :attr:`Vehicle.command_dim` values — a mixed fleet's
+body its own member's, :meth:`roverbed.vehicles.MixedVehicle.command_dims`; ``v = dv = 0``
 without ``command`` is a stop for any vehicle); a body whose
 commands stop for longer than ``watchdog_s`` is commanded zero, as the P3-AT's own controller
 does (the P3-AT model then stands exactly still). For the same seed and the same poses the
@@ -117,14 +118,17 @@ class World:
             self.refused_wheels += 1
             raise MessageError(f"rover {rid} is driven by {type(self._drivers[i]).__name__}, not by wheel messages")
         values = (cmd.v, cmd.dv) if cmd.command is None else cmd.command
+        dims = getattr(self.vehicle, "command_dims", None)      # a mixed fleet: each body its own width
+        takes = int(dims(self.stage.state[i:i + 1])[0]) if dims is not None else self._command.shape[1]
         if cmd.command is None and cmd.v == 0.0 and cmd.dv == 0.0:
-            values = (0.0,) * self._command.shape[1]      # a stop is a stop, whatever the vehicle's command
-        if len(values) != self._command.shape[1]:
+            values = (0.0,) * takes                            # a stop is a stop, whatever the vehicle's command
+        if len(values) != takes:
             what = "v, dv" if cmd.command is None else "command"
             raise MessageError(f"rover {rid}: a command of {len(values)} values ({what}) for a vehicle that takes "
-                               f"{self._command.shape[1]}")
+                               f"{takes}")
         with self._lock:
-            self._command[i] = values
+            self._command[i] = 0.0
+            self._command[i, :takes] = values                  # the columns past its own are padding
             self._command_t[i] = self.clock()
 
     def drive(self, rover: int, driver: BodyDriver) -> None:

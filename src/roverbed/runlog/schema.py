@@ -105,7 +105,8 @@ class Topic:
             if k == "rover":
                 raise SchemaError(f"topic {self.name}: field 'rover' given, but the topic is not per-rover")
             # a misspelt field is most likely one of those left out
-            raise SchemaError(f"topic {self.name}: field '{k}' is not declared{did_you_mean(k, missing or self.allowed)}")
+            raise SchemaError(f"topic {self.name}: field '{k}' is not declared"
+                              f"{did_you_mean(k, missing or self.allowed)}")
         raise SchemaError(f"topic {self.name}: field '{missing[0]}' is missing")
 
     def json_schema(self) -> str:

@@ -257,6 +257,8 @@ class RoverSpec(Spec):
                                                   unit="s", ge=0.0)] | None = None
     vehicle: Annotated[VehicleSpec, field("this rover's own vehicle, as a [vehicle] table (default the "
                                           "mission's): a mixed fleet")] | None = None
+    controller: Annotated[ControllerSpec, field("this rover's own control law, as a [controller] table (default "
+                                                "the mission's)")] | None = None
 
     @property
     def pose(self) -> tuple[float, float, float]:

@@ -51,8 +51,8 @@ def write_header(w: RunLogWriter, scenario: Scenario, ids: np.ndarray, *, live: 
             loop_period_s=scenario.loop_period_s, **law, vehicle=scenario.vehicle_label,
             designed_for_width_m=scenario.controller.design_width_m, live=live, t0_epoch_s=t0_epoch_s, fleet=fleet)
     w.write(PLAN, 0.0, rover=ids, waypoints=plan.waypoints, count=plan.count, start_x=start[:, 0],
-            start_y=start[:, 1], start_heading=start[:, 2], speed_mps=np.full(r, scenario.controller.speed_mps),
-            acceptance_radius_m=np.full(r, scenario.controller.acceptance_radius_m))
+            start_y=start[:, 1], start_heading=start[:, 2], speed_mps=plan.speeds(scenario.controller.speed_mps),
+            acceptance_radius_m=np.array([scenario.controller_of(i).acceptance_radius_m for i in range(r)]))
 
 
 def _tick_fields(tick_t: np.ndarray, out: OnboardOutput) -> dict[str, np.ndarray]:

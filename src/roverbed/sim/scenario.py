@@ -43,11 +43,13 @@ from pathlib import Path
 from typing import Any
 
 import msgspec
+from msgspec.structs import replace as replace_spec
 import numpy as np
 import tomli_w
 
 from .._validate import read_toml
 from ..control import Plan
+from ..control.mixed import MixedController
 from ..igps.room import Room, resolve_room
 from ..onboard import OnboardConfig
 from ..plugins import make_object, resolve_spec
@@ -90,8 +92,18 @@ class Scenario:
 
     @property
     def onboard(self) -> OnboardSpec:
-        """The rovers' onboard settings (what a plan message carries)."""
+        """The rovers' onboard settings (what a plan message carries), with the mission's
+        ``[controller]`` (a rover's own: :meth:`onboard_for`)."""
         return OnboardSpec(estimator=self.estimator, controller=self.controller, sensor=self.sensor)
+
+    def controller_of(self, i: int) -> ControllerSpec:
+        """Rover i's control law: its own ``controller`` table, else the mission's."""
+        own = self.rovers[i].controller
+        return self.controller if own is None else own
+
+    def onboard_for(self, i: int) -> OnboardSpec:
+        """Rover i's onboard settings: :attr:`onboard` with its own control law."""
+        return OnboardSpec(estimator=self.estimator, controller=self.controller_of(i), sensor=self.sensor)
 
     @property
     def loop_period_s(self) -> float:
@@ -99,31 +111,29 @@ class Scenario:
         return self.onboard.loop_period_s
 
     def plan(self) -> Plan:
-        """The rovers' plans: their waypoints, each at the controller's ``speed_mps``."""
-        return Plan.from_lists([r.waypoints for r in self.rovers], speed=np.full(len(self.rovers),
-                                                                                 self.controller.speed_mps))
+        """The rovers' plans: their waypoints, each at its controller's ``speed_mps``."""
+        return Plan.from_lists([r.waypoints for r in self.rovers],
+                               speed=np.array([self.controller_of(i).speed_mps for i in range(len(self.rovers))]))
 
     def start_poses(self) -> np.ndarray:
         """(R, 3) x, y, heading (rad)."""
         return np.array([r.pose for r in self.rovers], dtype=float)
 
     def onboard_config(self) -> OnboardConfig:
-        return onboard_config(self.onboard)
+        """The rovers' onboard software, one batch; for rovers with control laws of their own
+        (``[[rover]] controller = {...}``), a :class:`~roverbed.control.mixed.MixedController` of
+        the distinct laws."""
+        specs, kinds = _groups([self.controller_of(i) for i in range(len(self.rovers))])
+        if len(specs) == 1:
+            return onboard_config(replace_spec(self.onboard, controller=specs[0]), source=self.source)
+        laws = [onboard_config(replace_spec(self.onboard, controller=c), source=self.source).control_law
+                for c in specs]
+        return replace(onboard_config(self.onboard, source=self.source), controller=MixedController(laws, kinds))
 
     def vehicle_groups(self) -> tuple[tuple[VehicleSpec, ...], np.ndarray]:
         """The distinct vehicles of the rovers (the mission's ``[vehicle]`` or a rover's own, in
         order of first use) and each rover's index into them, (R,)."""
-        specs: list[VehicleSpec] = []
-        keys: list[bytes] = []
-        groups = np.empty(len(self.rovers), dtype=np.int64)
-        for i, r in enumerate(self.rovers):
-            spec = self.vehicle if r.vehicle is None else r.vehicle
-            key = msgspec.json.encode(spec)
-            if key not in keys:
-                keys.append(key)
-                specs.append(spec)
-            groups[i] = keys.index(key)
-        return tuple(specs), groups
+        return _groups([self.vehicle if r.vehicle is None else r.vehicle for r in self.rovers])
 
     def make_vehicle(self) -> Vehicle:
         """The rovers' vehicle: the mission's, or a :class:`~roverbed.vehicles.MixedVehicle` when
@@ -176,7 +186,9 @@ def scenario_from_dict(data: dict[str, Any], source: str = "scenario", base: Pat
                        source=source)
     spec = msgspec.structs.replace(spec, vehicle=_resolved(spec.vehicle, base, f"{source}: vehicle"))
     rovers = tuple(msgspec.structs.replace(r, id=i + 1 if r.id is None else r.id,
-                                           vehicle=_resolved(r.vehicle, base, f"{source}: rover[{i}].vehicle"))
+                                           vehicle=_resolved(r.vehicle, base, f"{source}: rover[{i}].vehicle"),
+                                           controller=_own_controller(r.controller, spec, base,
+                                                                      f"{source}: rover[{i}].controller"))
                    for i, r in enumerate(spec.rover))
     planner = spec.planner
     if planner is not None:
@@ -186,6 +198,33 @@ def scenario_from_dict(data: dict[str, Any], source: str = "scenario", base: Pat
                     room=resolve_room(spec.room, base, f"{source}: room"), record_sensor=spec.record_sensor,
                     sensor=spec.sensor, estimator=spec.estimator, controller=spec.controller, vehicle=spec.vehicle,
                     text=tomli_w.dumps(data), planner=planner, source=source)
+
+
+def _groups(specs: list) -> tuple[tuple, np.ndarray]:
+    """The distinct tables among ``specs`` (in order of first use) and each one's index, (R,)."""
+    distinct: list = []
+    keys: list[bytes] = []
+    groups = np.empty(len(specs), dtype=np.int64)
+    for i, spec in enumerate(specs):
+        key = msgspec.json.encode(spec)
+        if key not in keys:
+            keys.append(key)
+            distinct.append(spec)
+        groups[i] = keys.index(key)
+    return tuple(distinct), groups
+
+
+def _own_controller(controller: ControllerSpec | None, spec: MissionSpec, base: Path | None,
+                    where: str) -> ControllerSpec | None:
+    """A rover's own controller table, its class's relative file made absolute and the law made
+    once, so that its errors are the file's (``where.class: ...``)."""
+    if controller is None:
+        return None
+    if controller.cls is not None:
+        controller = msgspec.structs.replace(controller, cls=resolve_spec(controller.cls, base))
+    controller.controller(OnboardSpec(estimator=spec.estimator, controller=controller, sensor=spec.sensor)
+                          .loop_period_s, where=where)
+    return controller
 
 
 def _resolved(vehicle: VehicleSpec | None, base: Path | None, where: str) -> VehicleSpec | None:

@@ -7,7 +7,8 @@ knows what it is. State and command are padded to the widest member:
 
 * state ``(B, max(member.state_dim) + 1)``: the member's own columns first (the pose in columns
   0–2, as every vehicle's), zeros after them, the group index last;
-* command ``(B, max(member.command_dim))``: a member reads its first ``command_dim`` columns.
+* command ``(B, max(member.command_dim))``: a member reads its first ``command_dim`` columns
+  (:meth:`MixedVehicle.command_dims`, per row).
 
 ``move``, ``evolve`` and ``step`` dispatch each group's rows to its member; a deterministic
 member's rows move exactly as that member alone moves them. Random draws: in ``initial_state``,
@@ -62,6 +63,11 @@ class MixedVehicle(Vehicle):
     def limits(self) -> CommandLimits:
         return CommandLimits(max(m.limits.max_wheel_speed_mps for m in self.members),
                              max(m.limits.max_differential_mps for m in self.members))
+
+    def command_dims(self, state) -> np.ndarray:
+        """(B,) how many command columns each row's member reads (the rest is padding)."""
+        dims = np.array([m.command_dim for m in self.members], dtype=np.int64)
+        return dims[self.group_of(state)]
 
     def group_of(self, state) -> np.ndarray:
         """(B,) the group of each row of ``state``."""
