@@ -280,6 +280,7 @@ def _add_fleet(sub) -> None:
     p.add_argument("--lead", type=float, default=2.0, help="seconds from dispatch to the start (default 2)")
     p.add_argument("--end-after", type=float, default=None, help="end the run this long after the start, s "
                    "(default: the mission's duration)")
+    _planner_arg(p)
     _net_args(p)
     p.set_defaults(func=_cmd_base)
 
@@ -319,11 +320,29 @@ def _add_fleet(sub) -> None:
     _program_args(p)
     p.set_defaults(func=_cmd_router)
 
-    p = sub.add_parser("command", help="send start, stop or estop to one rover or all")
-    p.add_argument("action", choices=("start", "stop", "estop"))
-    p.add_argument("--rover", type=int, default=None, help="one rover (default: every rover)")
-    _net_args(p)
-    p.set_defaults(func=_cmd_command)
+    p = sub.add_parser("command", help="send start, stop or estop to one rover or all, or a rover a plan "
+                       "(goto, plan)")
+    csub = p.add_subparsers(dest="action", required=True, parser_class=_Parser)
+    for action, text in (("start", "drive on (a stopped rover, or one waiting for its start)"),
+                         ("stop", "stop (until a start command)"), ("estop", "emergency stop (latched until a new plan)")):
+        q = csub.add_parser(action, help=text)
+        q.add_argument("--rover", type=int, default=None, help="one rover (default: every rover)")
+        _net_args(q)
+        q.set_defaults(func=_cmd_command)
+    about = ("A plan sent to the rover itself: from where its latest state says it is, starting now, named "
+             "manual/<rover>/<ms>; the base does not resend its own plan over it. Refused (exit 1) when no state "
+             "of the rover is heard, it knows no position, or it is emergency-stopped (--release), and when it "
+             "does not show it holds the plan.")
+    q = csub.add_parser("goto", help="drive one rover to a point (a plan sent to it directly)", description=about)
+    q.add_argument("x", type=float, metavar="X", help="the point, m")
+    q.add_argument("y", type=float, metavar="Y", help="the point, m")
+    _plan_args(q)
+    q = csub.add_parser("plan", help="drive one rover along waypoints (a plan sent to it directly)",
+                        description=about)
+    q.add_argument("--waypoints", default=None, metavar='"x,y x,y ..."', help="the waypoints, m")
+    q.add_argument("--file", default=None, metavar="PLAN.toml", help="or the waypoints (and a speed) from a TOML "
+                   "or JSON file: waypoints = [[x, y], ...], speed = V")
+    _plan_args(q)
 
     p = sub.add_parser("live", help="base, world and rovers as processes on this machine: a live run")
     p.add_argument("mission", metavar="MISSION.toml", help="mission file (a scenario file, see scenarios/)")
@@ -337,12 +356,34 @@ def _add_fleet(sub) -> None:
                    "on TCP PORT0, PORT0+1, ...; the rovers drive them through the real P3-AT driver")
     p.add_argument("--arcos-positioning", choices=("odometry", "sim"), default="odometry",
                    help="with --arcos: the robots' odometry (default) or the world's iGPS")
+    _planner_arg(p)
     p.set_defaults(func=_cmd_live)
+
+
+def _plan_args(q: argparse.ArgumentParser) -> None:
+    """The options of ``command goto`` and ``command plan``."""
+    q.add_argument("--rover", type=int, required=True, help="the rover")
+    q.add_argument("--mission", required=True, metavar="MISSION.toml", help="the mission the rover runs (its "
+                   "onboard settings go into the plan; its room bounds the waypoints)")
+    q.add_argument("--speed", type=float, default=None, help="speed V, m/s (default: the mission controller's)")
+    q.add_argument("--wait", type=float, default=3.0, help="how long to wait for the rover's state, and for it to "
+                   "show it holds the plan, s (default 3)")
+    q.add_argument("--release", action="store_true", help="send it to an emergency-stopped rover too (a plan "
+                   "releases the emergency stop)")
+    _net_args(q)
+    q.set_defaults(func=_cmd_command)
+
+
+def _planner_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--planner", default=None, metavar="module:Class", help="a planner run at the base "
+                   "(roverbed.planning.Planner; 'file.py:Class' for a file) instead of the mission's [planner]; "
+                   "if it fails, the rovers are stopped and the program exits 1")
 
 
 def _cmd_base(a) -> int:
     from .experiments import fleet
-    return fleet.run_base(a.mission, a.out, _transport(a), lead_s=a.lead, end_after_s=a.end_after)
+    return fleet.run_base(a.mission, a.out, _transport(a), lead_s=a.lead, end_after_s=a.end_after,
+                          planner=a.planner)
 
 
 def _cmd_rover(a) -> int:
@@ -391,13 +432,29 @@ def _cmd_router(a) -> int:
 
 def _cmd_command(a) -> int:
     from .experiments import fleet
-    return fleet.send_command(a.action, _transport(a), rover=a.rover)
+    if a.action not in ("goto", "plan"):
+        return fleet.send_command(a.action, _transport(a), rover=a.rover)
+    if not 0 < a.wait <= 600:
+        raise InputError(f"--wait {a.wait:g}: expected a time in (0, 600] s")
+    speed = a.speed
+    if a.action == "goto":
+        waypoints = [[a.x, a.y]]
+    elif (a.waypoints is None) == (a.file is None):
+        raise InputError('command plan: give --waypoints "x,y x,y ..." or --file PLAN.toml (one of them)')
+    elif a.file is not None:
+        waypoints, file_speed = fleet.read_plan_file(a.file)
+        speed = file_speed if speed is None else speed
+    else:
+        waypoints = fleet.parse_waypoints(a.waypoints)
+    return fleet.send_plan(_transport(a), a.rover, waypoints, mission=a.mission, speed=speed, wait_s=a.wait,
+                           release=a.release)
 
 
 def _cmd_live(a) -> int:
     from .experiments import fleet
     return fleet.live(a.mission, a.out, fleet=a.fleet, lead_s=a.lead, timeout_s=a.timeout,
-                      per_process=a.per_process, arcos_port0=a.arcos, arcos_positioning=a.arcos_positioning)
+                      per_process=a.per_process, arcos_port0=a.arcos, arcos_positioning=a.arcos_positioning,
+                      planner=a.planner)
 
 
 # ---------------------------------------------------------------------------------------------
