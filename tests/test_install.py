@@ -33,4 +33,7 @@ def test_demo_runs_from_an_installed_wheel(tmp_path):
     demo = _run([sys.executable, "-m", "roverbed.cli", "demo", "--out", str(work / "out")], cwd=work, env=env)
     assert demo.returncode == 0, demo.stderr[-2000:]
     assert (work / "out" / "report.html").stat().st_size > 10_000
-    assert len(list((work / "out" / "logs").glob("*.mcap"))) == 14   # seven rover experiments, two configurations
+    from roverbed.experiments.beyond import BEYOND
+
+    # seven rover experiments in two configurations, and the missions beyond the thesis
+    assert len(list((work / "out" / "logs").glob("*.mcap"))) == 14 + len(BEYOND)

@@ -10,10 +10,14 @@ kinds — each a shipped mission run in the lockstep simulator, measured from it
 * ``consensus_meet`` — gathering without a given meeting point: the party's spread and when it
   gathered.
 * ``octagon_moved`` — the octagon with its final waypoint moved mid-run: closure to the new point.
+* ``blimp_square`` — another vehicle type (thesis 4.2.3): a blimp (:mod:`roverbed.examples.blimp`)
+  flying a square at 1.5 m through the iGPS and the onboard filter; its arrival and altitude hold.
+* ``blimp_escort`` — a mixed fleet: the blimp between two P3-ATs, each with its own vehicle and law.
 """
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 from .._output import Output
@@ -29,6 +33,8 @@ BEYOND = {
     "formation_leader": ("Leader–follower formation", "beyond the thesis"),
     "consensus_meet": ("Consensus rendezvous, no meeting point given", "beyond the thesis"),
     "octagon_moved": ("The octagon re-planned mid-run", "beyond the thesis"),
+    "blimp_square": ("A blimp: another vehicle type", "thesis 4.2.3 (future work: blimps, helicopters)"),
+    "blimp_escort": ("A mixed fleet: a blimp between two P3-ATs", "thesis 4.2.3"),
 }
 """The missions: shipped scenario name → (title, reference)."""
 
@@ -65,6 +71,23 @@ def _measure(name: str, log, scenario) -> tuple[dict, dict, str]:
                  "estimated positions, stopping 0.6 m short of the party's centroid. Spread: the largest distance of a "
                  "rover from the centroid at the end (true poses); gathered: when all were within 1 m of it.")
         return rows, {**m, "gathering": g}, notes
+    if name.startswith("blimp"):
+        # the blimp: the rover whose altitude settled (the P3-ATs' z stays 0), else the first
+        air = next((v for v in m["rovers"].values() if math.isfinite(v.get("altitude_rms_m", math.nan))), first)
+        rows = {"arrival_time_s": _row(air["arrival_time_s"]),
+                "altitude_settling_time_s": _row(air["altitude_settling_time_s"]),
+                "altitude_rms_m": _row(air["altitude_rms_m"])}
+        if name == "blimp_escort":
+            rows["arrival_spread_s"] = _row(fleet["arrival_spread_s"])
+            notes = ("A blimp (thrust against first-order drag, its own law: cruise to the waypoint, hold 1.5 m on "
+                     "the fixes' z) flies between two P3-ATs driving parallel 8 m lines with the ground-track law, "
+                     "one batch of onboard software (a mixed controller) and of bodies (a mixed vehicle). The "
+                     "altitude rows are the blimp's; the spread is the three arrivals'.")
+        else:
+            notes = ("The blimp takes off from the floor and flies a 4 m square at 0.3 m/s, holding 1.5 m on the z of "
+                     "its iGPS fixes with its own filter; waypoints count within 0.2 m. Altitude settling: the last "
+                     "sample more than 1 cm from 1.5 m (true z); RMS after it.")
+        return rows, m, notes
     rows = {"closure_error_m": _row(first["closure_error_m"]), "crosstrack_rms_m": _row(first["crosstrack_rms_m"])}
     notes = ("At 30 s the planner moves the octagon's final waypoint 1 m in +y; the rover drives the rest of its plan "
              "to the moved point. Closure is to the moved point (the metrics follow re-plans).")
@@ -74,7 +97,7 @@ def _measure(name: str, log, scenario) -> tuple[dict, dict, str]:
 def beyond_from_logs(logs: dict[str, str | Path], o: Output) -> tuple[dict, list[Section], dict]:
     """Comparison rows, report sections (figures into ``o``) and details of the missions' logs
     (``{mission name: log path}``)."""
-    from ..analysis.sim_figures import track_figure
+    from ..analysis.sim_figures import altitude_figure, has_altitude, track_figure
     from ..sim.scenario import load_scenario
 
     comparison, sections, details = {}, [], {}
@@ -83,7 +106,9 @@ def beyond_from_logs(logs: dict[str, str | Path], o: Output) -> tuple[dict, list
         rows, det, notes = _measure(name, log, load_scenario(name))
         comparison[name] = rows
         details[name] = det
-        fig = o.save_figure(track_figure(log), f"beyond_{name}_track")
+        figs = [o.save_figure(track_figure(log), f"beyond_{name}_track")]
+        if has_altitude(log):
+            figs.append(o.save_figure(altitude_figure(log), f"beyond_{name}_altitude"))
         title, ref = BEYOND[name]
-        sections.append(Section(name, title, ref, notes, [fig] if fig else []))
+        sections.append(Section(name, title, ref, notes, [f for f in figs if f]))
     return comparison, sections, details
