@@ -432,7 +432,7 @@ def send_plan(transport, rover: int, waypoints, *, mission: str, speed: float | 
     if rover not in ids:
         raise InputError(f"--rover {rover}: no rover {rover} in mission {sc.name} (it has {', '.join(map(str, ids))})")
     wp = check_waypoints(waypoints, sc)
-    vmax = sc.vehicle.vehicle().limits.max_wheel_speed_mps
+    vmax = sc.make_vehicle().limits.max_wheel_speed_mps
     if speed is not None and not (math.isfinite(speed) and 0 < speed <= vmax):
         raise InputError(f"--speed {speed:g}: expected a speed in (0, {vmax:g}] m/s")
     latest: list = []

@@ -156,7 +156,7 @@ class BaseStation:
         self.flush_s = flush_s
         self.end_after_s = scenario.duration_s if end_after_s is None else float(end_after_s)
         # the fastest plan speed: the vehicle's wheel limit, as in the simulator
-        self.max_speed_mps = float(scenario.vehicle.vehicle().limits.max_wheel_speed_mps)
+        self.max_speed_mps = float(scenario.make_vehicle().limits.max_wheel_speed_mps)
         self.planner_period_s = None
         if planner is not None:
             period = getattr(planner, "period_s", None) if planner_period_s is None else planner_period_s
