@@ -148,3 +148,64 @@ def test_a_rover_that_never_reported_gets_nan_and_the_other_its_figures(tmp_path
     assert m["mean_speed_mps"][0] == pytest.approx(0.25, rel=1e-9)
     assert m["closure_error_m"][0] == pytest.approx(0.0, abs=1e-12)
     assert math.isnan(m["mean_speed_mps"][1]) and math.isnan(m["arrival_time_s"][1])
+
+
+def _airborne(path, z, set_point: float | None):
+    """A two-rover log whose truth carries altitudes z (K, 2), and a /run naming the set point."""
+    from roverbed.runlog.schema import RUN
+
+    k = z.shape[0]
+    t = np.arange(k) * DT
+    ids = np.array([1, 2])
+    nan = np.full(2, np.nan)
+    text = "" if set_point is None else f"[controller]\nclass = \"x.py:Law\"\nparams = {{ altitude_m = {set_point} }}\n"
+    with RunLogWriter(path) as w:
+        w.write(RUN, 0.0, **{f.name: None for f in RUN.fields} | {"scenario": text})
+        w.write("/rover/plan", 0.0, rover=ids, waypoints=np.array([[(5.0, 0.0)], [(5.0, 1.0)]]), count=np.ones(2, int),
+                start_x=np.zeros(2), start_y=np.array([0.0, 1.0]), start_heading=np.zeros(2),
+                speed_mps=np.full(2, 0.3), acceptance_radius_m=np.full(2, 0.2))
+        for j in range(k):
+            w.write("/rover/truth", t[j], rover=ids, time=np.full(2, t[j]), x=np.full(2, 0.1 * t[j]),
+                    y=np.array([0.0, 1.0]), heading=nan, z=z[j])
+    return read_log(path)
+
+
+def test_altitude_metrics_settle_in_the_band_and_count_the_hold_after_it(tmp_path):
+    # rover 1 climbs at 0.1 m/s on samples 2.5 mm off the 5 mm grid (so none sits on the band's
+    # edge) to 1.5075 m — 7.5 mm over, the last sample outside the 1 cm band is the one at 1.4875 m
+    # (t = 297·DT) — then sits 2 mm high for 5 s and 3 mm low for 5 s. Rover 2 crosses the band
+    # once on the way and is 2 cm off at the end: it never settles.
+    climb = 0.0025 + 0.005 * np.arange(302)                        # 0.0025 … 1.5075 m
+    hold = np.concatenate([np.full(100, 1.502), np.full(100, 1.497)])
+    z1 = np.concatenate([climb, hold])
+    z2 = np.concatenate([np.linspace(1.0, 1.5, 300), np.linspace(1.5, 1.52, 202)])
+    log = _airborne(tmp_path / "z.mcap", np.column_stack([z1, z2]), 1.5)
+    m = run_metrics(log)["rovers"]
+    assert m["1"]["altitude_settling_time_s"] == pytest.approx(297 * DT, rel=1e-9)
+    after = np.concatenate([0.0025 + 0.005 * np.arange(298, 302) - 1.5, np.full(100, 0.002), np.full(100, -0.003)])
+    assert m["1"]["altitude_rms_m"] == pytest.approx(np.sqrt(np.mean(after ** 2)), rel=1e-9)
+    assert math.isnan(m["2"]["altitude_settling_time_s"]) and math.isnan(m["2"]["altitude_rms_m"])
+    # the set point given explicitly wins over the run's; without one, NaN
+    at = run_metrics(log, altitude_m=1.52)["rovers"]["2"]
+    assert at["altitude_rms_m"] < 0.01 and at["altitude_settling_time_s"] > 0
+    none = run_metrics(_airborne(tmp_path / "n.mcap", np.column_stack([z1, z2]), None))
+    assert math.isnan(none["rovers"]["1"]["altitude_rms_m"])
+
+
+def test_a_planar_run_has_no_altitude_metrics(tmp_path):
+    log = _single(tmp_path / "p.mcap", lambda t: 0.0 * t)
+    assert not any(k.startswith("altitude") for k in run_metrics(log)["rovers"]["1"])
+
+
+def test_the_track_and_altitude_figures_draw_an_airborne_run(tmp_path):
+    from roverbed.analysis.sim_figures import altitude_figure, has_altitude, track_figure
+
+    z = np.column_stack([np.linspace(0.0, 1.5, 50), np.full(50, 1.0)])
+    log = _airborne(tmp_path / "f.mcap", z, 1.5)
+    assert has_altitude(log) and not has_altitude(_single(tmp_path / "p.mcap", lambda t: 0.0 * t))
+    lines = altitude_figure(log).axes[0].get_lines()
+    np.testing.assert_array_equal(lines[0].get_ydata(), z[:, 0])
+    np.testing.assert_array_equal(lines[1].get_ydata(), z[:, 1])
+    assert list(lines[2].get_ydata()) == [1.5, 1.5]                  # the set point
+    track = track_figure(log).axes[0].get_lines()
+    np.testing.assert_allclose(track[0].get_xdata(), 0.1 * DT * np.arange(50))

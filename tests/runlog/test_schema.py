@@ -53,7 +53,8 @@ def _scenario(mode: str, **over):
 
 def _assert_as_declared(log, writer: str, ids: list[int]) -> None:
     """Every topic a ``writer`` writes is in the log, no other, and every message carries exactly
-    its topic's declared fields (per-rover ones with one value per rover of the run)."""
+    its topic's required fields — these rovers are planar and wheeled, so no optional one (per-rover
+    fields with one value per rover of the run)."""
     assert set(log.topics) == {name for name, tp in TOPICS.items() if writer in tp.writers}
     for name, msgs in log.messages.items():
         tp = TOPICS[name]
@@ -61,7 +62,7 @@ def _assert_as_declared(log, writer: str, ids: list[int]) -> None:
             assert set(m) == {"t"} | tp.keys, (name, sorted(set(m) ^ ({"t"} | tp.keys)))
             if tp.per_rover:
                 assert m["rover"] == ids
-                assert all(len(m[f]) == len(ids) for f in tp.names), name
+                assert all(len(m[f]) == len(ids) for f in tp.names if f in m), name
 
 
 def test_package_doc_lists_the_declared_topics_and_fields():
@@ -156,6 +157,21 @@ def test_base_station_records_exactly_the_declared_topics_and_fields(tmp_path):
     run = log.messages["/run"][0]
     assert run["live"] is True and run["fleet"] == "schema" and run["t0_epoch_s"] == pytest.approx(base.t0)
     assert len(log.messages["/fleet/command"]) == 2
+
+
+def test_base_station_records_the_altitudes_a_world_of_airborne_bodies_publishes(tmp_path):
+    sc = _scenario("timestamped")
+    bus = InProcessBus("schema")
+    base = BaseStation(bus, sc, tmp_path / "run", lead_s=0.0, flush_s=0.05)
+    now = time.time()
+    f = bus.fleet
+    bus.deliver(key(f, "world", "truth"), Truth(now, np.array([9, 4]), np.zeros((2, 3)), np.array([1.5, 0.25])))
+    bus.deliver(key(f, "world", "truth"), Truth(now + 0.05, np.array([4]), np.zeros((1, 3)), np.array([0.5])))
+    base.record()
+    base.writer.close()
+    (seg,) = (tmp_path / "run").glob("base-*.mcap")
+    msgs = read_log(seg).messages["/rover/truth"]
+    assert [m["z"] for m in msgs] == [[0.25, 1.5], [0.5, None]]      # the log's rover order 4, 9; 9 not in the second
 
 
 def _fix_fields(r: int, **over):

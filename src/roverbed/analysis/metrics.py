@@ -23,6 +23,19 @@ its samples are not part of the leg statistics):
 * ``mean_speed_mps``: distance travelled until arrival (or the end) over the time it took;
 * ``arrival_time_s``: first command with the plan done (NaN: never).
 
+For a vehicle that leaves the floor (its ``/rover/truth`` carries ``z``), per rover, against the
+altitude set point ``h`` (``altitude_m`` of :func:`run_metrics`; by default the ``altitude_m`` of
+the rover's control law's params — its ``[[rover]] controller`` table's, else the
+``[controller]``'s — as the blimp's law names it; NaN when there is none):
+
+* ``altitude_settling_time_s``: from the rover's first sample to its last with ``|z − h|`` above
+  the band (``altitude_band_m``, default 0.01 m, as the cross-track's); NaN if it is outside the
+  band at the end (it never settled);
+* ``altitude_rms_m``: RMS of ``z − h`` once settled — over the samples after that last one outside
+  the band, the hold after arrival included; NaN if it never settled.
+
+A planar run's metrics have no altitude entries (its log has no ``z``).
+
 Re-planned rovers (``/planner/update``: a planner's or an operator's new plan at a time): each
 revision's legs count on from the previous ones, its first leg from where the rover was at the
 re-plan; the final waypoint is the newest plan's last, the arrival the first done command after
@@ -42,14 +55,18 @@ import numpy as np
 
 from .._validate import InputError
 from ..runlog import RunLog
-from ..runlog.schema import COMMAND, PLAN, TRUTH
+from ..runlog.schema import COMMAND, PLAN, RUN, TRUTH
 
 PLANNER_UPDATE = "/planner/update"
 
-__all__ = ["Track", "extract_track", "rover_metrics", "fleet_metrics", "run_metrics", "DEFAULT_BAND_M"]
+__all__ = ["Track", "extract_track", "rover_metrics", "fleet_metrics", "altitude_metrics", "altitude_set_point",
+           "run_metrics", "DEFAULT_BAND_M", "DEFAULT_ALTITUDE_BAND_M"]
 
 DEFAULT_BAND_M = 0.01
 """Settling band on the cross-track error, m."""
+
+DEFAULT_ALTITUDE_BAND_M = 0.01
+"""Settling band on the altitude error, m."""
 
 
 @dataclass(frozen=True)
@@ -275,9 +292,74 @@ def fleet_metrics(track: Track) -> dict[str, float]:
     return {"miss_distance_m": miss, "arrival_spread_s": spread}
 
 
-def run_metrics(log: RunLog, *, band_m: float = DEFAULT_BAND_M, source: str = TRUTH.name) -> dict:
-    """All metrics of a run: ``{"rovers": {id: {metric: value}}, "fleet": {...}, "settling_band_m": band}``."""
+def altitude_set_point(log: RunLog) -> np.ndarray:
+    """The altitude each rover's control law held, (R,) in the run's rover order: ``altitude_m``
+    of its ``[[rover]] controller`` table's params, else of the ``[controller]``'s (in ``/run``'s
+    scenario text); NaN where it names none."""
+    import tomllib
+
+    run = (log.messages.get(RUN.name) or [{}])[0]
+    try:
+        data = tomllib.loads(run.get("scenario") or "")
+    except tomllib.TOMLDecodeError:
+        data = {}
+
+    def of(table) -> float:
+        params = table.get("params") if isinstance(table, dict) else None
+        value = params.get("altitude_m") if isinstance(params, dict) else None
+        ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+        return float(value) if ok else float("nan")
+
+    rovers = data.get("rover") if isinstance(data.get("rover"), list) else []
+    count = len(log.messages[PLAN.name][0]["rover"]) if log.messages.get(PLAN.name) else len(rovers)
+    mission = of(data.get("controller"))
+    own = [r.get("controller") if isinstance(r, dict) else None for r in rovers] + [None] * count
+    return np.array([mission if own[i] is None else of(own[i]) for i in range(count)])
+
+
+def altitude_metrics(log: RunLog, altitude_m: float | None = None, *,
+                     band_m: float = DEFAULT_ALTITUDE_BAND_M) -> dict[str, np.ndarray] | None:
+    """``altitude_settling_time_s`` and ``altitude_rms_m`` per rover, each (R,), against the set
+    point ``altitude_m`` (one for every rover, or (R,); default :func:`altitude_set_point`; module
+    doc); None when the log's truth
+    has no ``z`` (a planar vehicle, or a log from before altitudes were recorded)."""
+    msgs = log.messages.get(TRUTH.name) or []
+    if not msgs or not all("z" in m for m in msgs):
+        return None
+    if not (np.isfinite(band_m) and band_m > 0):
+        raise ValueError(f"`band_m` must be a positive number, got {band_m!r}")
+    h = altitude_set_point(log) if altitude_m is None else np.asarray(altitude_m, dtype=float)
+    tr = log.table(TRUTH, ["time", "z"])
+    t = tr["time"]
+    err = tr["z"] - h                                           # (K, R); NaN: no sample (or no set point)
+    seen = np.isfinite(err) & np.isfinite(t)
+    k, r = err.shape
+    rows = np.arange(k)[:, None]
+    last_seen = np.where(seen.any(axis=0), np.max(np.where(seen, rows, -1), axis=0), -1)
+    outside = seen & ~(np.abs(np.where(seen, err, 0.0)) <= band_m)
+    last_out = np.max(np.where(outside, rows, -1), axis=0)      # −1: never outside
+    settled = seen.any(axis=0) & (last_out < last_seen)
+    cols = np.arange(r)
+    first_t = np.where(seen.any(axis=0), t[np.argmax(seen, axis=0), cols], np.nan)
+    t_out = np.where(last_out >= 0, t[np.maximum(last_out, 0), cols], first_t)
+    after = seen & (rows > last_out[None, :])
+    n = after.sum(axis=0)
+    e = np.where(after, err, 0.0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        rms = np.sqrt((e * e).sum(axis=0) / n)
+    return {"altitude_settling_time_s": np.where(settled, t_out - first_t, np.nan),
+            "altitude_rms_m": np.where(settled, rms, np.nan)}
+
+
+def run_metrics(log: RunLog, *, band_m: float = DEFAULT_BAND_M, source: str = TRUTH.name,
+                altitude_m=None) -> dict:
+    """All metrics of a run: ``{"rovers": {id: {metric: value}}, "fleet": {...}, "settling_band_m": band}``;
+    with the altitude metrics when the truth has ``z`` (against ``altitude_m``, default the
+    run's set point: :func:`altitude_metrics`)."""
     track = extract_track(log, source=source)
     per = rover_metrics(track, band_m=band_m)
+    alt = altitude_metrics(log, altitude_m)
+    if alt is not None:
+        per.update(alt)
     rovers = {str(int(i)): {k: float(v[j]) for k, v in per.items()} for j, i in enumerate(track.ids)}
     return {"rovers": rovers, "fleet": fleet_metrics(track), "settling_band_m": band_m}

@@ -432,7 +432,7 @@ def send_plan(transport, rover: int, waypoints, *, mission: str, speed: float | 
     if rover not in ids:
         raise InputError(f"--rover {rover}: no rover {rover} in mission {sc.name} (it has {', '.join(map(str, ids))})")
     wp = check_waypoints(waypoints, sc)
-    vmax = sc.vehicle.vehicle().limits.max_wheel_speed_mps
+    vmax = sc.make_vehicle().limits.max_wheel_speed_mps
     if speed is not None and not (math.isfinite(speed) and 0 < speed <= vmax):
         raise InputError(f"--speed {speed:g}: expected a speed in (0, {vmax:g}] m/s")
     latest: list = []
@@ -458,8 +458,9 @@ def send_plan(transport, rover: int, waypoints, *, mission: str, speed: float | 
         heading = st.heading if math.isfinite(st.heading) else math.atan2(wp[0, 1] - st.position[1],
                                                                           wp[0, 0] - st.position[0])
         plan_id = f"manual/{rover}/{int(round(now * 1000))}"
-        plan = Plan(rover, plan_id, wp, float(sc.controller.speed_mps if speed is None else speed), now,
-                    np.array([st.position[0], st.position[1], heading]), 0, sc.onboard)
+        i = ids.index(rover)   # its own law in a mixed fleet
+        plan = Plan(rover, plan_id, wp, float(sc.controller_of(i).speed_mps if speed is None else speed), now,
+                    np.array([st.position[0], st.position[1], heading]), 0, sc.onboard_for(i))
         k = key(bus.fleet, "rover", rover, "plan")
         if not bus.wait_for_subscribers(k, wait_s):
             print(f"roverbed: no rover listens on {k} after {wait_s:g} s; plan not sent", file=sys.stderr)

@@ -156,7 +156,7 @@ class BaseStation:
         self.flush_s = flush_s
         self.end_after_s = scenario.duration_s if end_after_s is None else float(end_after_s)
         # the fastest plan speed: the vehicle's wheel limit, as in the simulator
-        self.max_speed_mps = float(scenario.vehicle.vehicle().limits.max_wheel_speed_mps)
+        self.max_speed_mps = float(scenario.make_vehicle().limits.max_wheel_speed_mps)
         self.planner_period_s = None
         if planner is not None:
             period = getattr(planner, "period_s", None) if planner_period_s is None else planner_period_s
@@ -275,8 +275,9 @@ class BaseStation:
         if pose is not None:
             first = min(progress, len(wp) - 1)
             start = np.array([pose[0], pose[1], pose[2] if math.isfinite(pose[2]) else heading])
-        return Plan(rid, self.plan_id(rid), wp, float(self.scenario.controller.speed_mps if speed is None else speed),
-                    t_start, start, first, self.scenario.onboard)
+        own_speed = self.scenario.controller_of(i).speed_mps
+        return Plan(rid, self.plan_id(rid), wp, float(own_speed if speed is None else speed),
+                    t_start, start, first, self.scenario.onboard_for(i))
 
     def replan(self, update, now: float | None = None) -> str:
         """Give rover ``update.rover`` a new plan (:class:`roverbed.planning.PlanUpdate`): its waypoints
@@ -550,12 +551,15 @@ class BaseStation:
                     robot_fault=[None if s is None else s.robot_fault for s in b])
         for tr in truths:
             tt = np.full(r, np.nan)
-            x, y, h = np.full(r, np.nan), np.full(r, np.nan), np.full(r, np.nan)
+            x, y, h, z = np.full(r, np.nan), np.full(r, np.nan), np.full(r, np.nan), np.full(r, np.nan)
             for j, rid in enumerate(tr.rovers):
                 i = self._index.get(int(rid))
                 if i is not None:
                     tt[i], x[i], y[i], h[i] = tr.t - t0, *tr.pose[j]
-            w.write("/rover/truth", tr.t - t0, rover=self.ids, time=tt, x=x, y=y, heading=h)
+                    if tr.z is not None:
+                        z[i] = tr.z[j]
+            w.write("/rover/truth", tr.t - t0, rover=self.ids, time=tt, x=x, y=y, heading=h,
+                    **({} if tr.z is None else {"z": z}))
         for c in cmds:
             w.write("/fleet/command", c.t - t0, action=c.action, target=-1 if c.rover is None else c.rover, seq=c.seq)
         for tm, rid, rev, wp, speed, t_start in updates:

@@ -13,6 +13,7 @@ import dataclasses
 import inspect
 import json
 import math
+from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import msgspec
@@ -23,7 +24,7 @@ from ..estimation import steady_state_gains
 from ..igps.receiver import MAX_RATE_HZ, MIN_RATE_HZ, ReceiverConfig
 from ..onboard import OnboardConfig
 from ..units import DEG
-from ..vehicles import P3AT, SkidSteer
+from ..vehicles import P3AT, SkidSteer, Vehicle
 from ._convert import Spec, field
 
 __all__ = ["SensorSpec", "EstimatorSpec", "ControllerSpec", "VehicleSpec", "RoverSpec", "OnboardSpec",
@@ -32,7 +33,7 @@ __all__ = ["SensorSpec", "EstimatorSpec", "ControllerSpec", "VehicleSpec", "Rove
 
 MAX_WAYPOINTS = 10_000
 MAX_ROVERS = 100_000
-MAX_PARAMS = 64  # keyword arguments of a user's controller
+MAX_PARAMS = 64  # keyword arguments of a user's controller or vehicle
 MAX_PARAMS_BYTES = 65_536
 """The largest a planner's ``params`` may be, as JSON."""
 _MAX_PARAM_ITEMS = 1_000
@@ -194,22 +195,54 @@ _SPEC_DEFAULTS = {"law": _CONTROLLER["law"], "max_intercept_deg": _MAX_INTERCEPT
 
 
 class VehicleSpec(Spec):
-    """The vehicle model."""
+    """The vehicle model: the P3-AT (``model``, ``width_m``, ``disturbance``), or a vehicle of your
+    own (``class``, ``params``: any :class:`roverbed.vehicles.Vehicle`; the built-in fields are then
+    refused)."""
 
     model: Annotated[Literal["slip", "plain"],
-                     field('"slip": effective width from speed and turn rate | "plain": θ̇ = ΔV/width_m')] = "slip"
+                     field('"slip" (default): effective width from speed and turn rate | "plain": '
+                           'θ̇ = ΔV/width_m')] | None = None
     width_m: Annotated[float, field("plain model only: its width (default the identified "
                                            f"{P3AT.effective_width_m:.4f})", unit="m", ge=0.05, le=5.0)] | None = None
-    disturbance: Annotated[bool, field("speed-loop errors and per-run scatter")] = True
+    disturbance: Annotated[bool, field("speed-loop errors and per-run scatter (default true)")] | None = None
+    cls: Annotated[str, field("a vehicle of your own: 'file.py:Class' (relative to this file) or 'module:Class'",
+                              max_length=4096)] | None = msgspec.field(default=None, name="class")
+    params: Annotated[dict[str, _ParamValue],
+                      field("keyword arguments of `class`: numbers, strings, true/false, lists of them (or of lists)",
+                            max_length=MAX_PARAMS)] = {}
 
     def __post_init__(self):
-        if self.model == "slip" and self.width_m is not None:
+        if self.cls is not None:
+            given = [k for k in ("model", "width_m", "disturbance") if getattr(self, k) is not None]
+            if given:
+                raise ValueError(f"{given[0]}: a P3-AT field, refused with class (a vehicle of your own takes its "
+                                 "settings in params)")
+            for name in self.params:
+                if not name.isidentifier() or name.startswith("_"):
+                    raise ValueError(f"params: {name!r} is not a keyword argument's name")
+            return
+        if self.params:
+            raise ValueError("params: keyword arguments of `class`, which is not given")
+        if self.model != "plain" and self.width_m is not None:
             raise ValueError("width_m: only the plain model takes a width (the slip model's comes from its "
                              "parameters)")
 
-    def vehicle(self) -> SkidSteer:
-        return SkidSteer(slip=self.model == "slip", width_m=self.width_m or P3AT.effective_width_m,
-                         disturbance=self.disturbance)
+    @property
+    def label(self) -> str:
+        """What the run log's ``/run`` names the vehicle: the P3-AT's model, or the class."""
+        return self.cls if self.cls is not None else (self.model or "slip")
+
+    def vehicle(self, *, where: str = "vehicle", base: str | Path | None = None) -> Vehicle:
+        """The vehicle these settings describe: a :class:`~roverbed.vehicles.SkidSteer`, or the
+        class built with its params (:func:`roverbed.plugins.make_object`; errors are
+        :class:`~roverbed._validate.InputError` naming ``{where}.class``; a relative file against
+        ``base``)."""
+        if self.cls is not None:
+            from ..plugins import make_object
+
+            return make_object(self.cls, dict(self.params), where=f"{where}.class", base=base, expect=Vehicle)
+        return SkidSteer(slip=self.model != "plain", width_m=self.width_m or P3AT.effective_width_m,
+                         disturbance=self.disturbance is not False)
 
 
 class RoverSpec(Spec):
@@ -222,6 +255,10 @@ class RoverSpec(Spec):
     id: Annotated[int, field("rover id (default 1, 2, ... in file order)", ge=0, le=1_000_000)] | None = None
     sensor_phase_s: Annotated[float, field("receiver phase in [0, 1/rate) (default drawn from the seed)",
                                                   unit="s", ge=0.0)] | None = None
+    vehicle: Annotated[VehicleSpec, field("this rover's own vehicle, as a [vehicle] table (default the "
+                                          "mission's): a mixed fleet")] | None = None
+    controller: Annotated[ControllerSpec, field("this rover's own control law, as a [controller] table (default "
+                                                "the mission's)")] | None = None
 
     @property
     def pose(self) -> tuple[float, float, float]:

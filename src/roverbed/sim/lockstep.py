@@ -35,7 +35,8 @@ with a planner (called at simulated times only).
 Recording (:class:`roverbed.sim.recording.Recorder`, topics as declared in
 :mod:`roverbed.runlog.schema`): one message per window on ``/rover/truth``, ``/rover/fix``,
 ``/rover/estimate`` and ``/rover/command``, each with all rovers and a per-rover ``time`` field
-(NaN for a rover without an event in that window); ``/run`` and ``/rover/plan`` once; one
+(NaN for a rover without an event in that window; the truth's ``z`` for a vehicle that leaves the
+floor); ``/run`` and ``/rover/plan`` once; one
 ``/planner/update`` per new plan and ``/planner/error`` for a planner's fault. Values are
 rounded to 1e-6 of their unit (µm, µs, µrad; fix covariances in mm²). The log is flushed every
 simulated second.
@@ -123,7 +124,7 @@ class Simulation:
         given = np.array([np.nan if ro.sensor_phase_s is None else ro.sensor_phase_s for ro in scenario.rovers])
         self._phase = np.where(np.isnan(given), drawn, given)
         start = self._start = scenario.start_poses()
-        veh = scenario.vehicle.vehicle() if vehicle is None else vehicle
+        veh = scenario.make_vehicle() if vehicle is None else vehicle
         self.stage = Stage(scenario.room, sens.receiver_config(), veh, start, height_m=sens.height_m,
                            receiver_rng=np.random.default_rng(rx_ss), vehicle_rng=np.random.default_rng(veh_ss))
         self.max_speed_mps = float(self.stage.vehicle.limits.max_wheel_speed_mps)
@@ -157,7 +158,8 @@ class Simulation:
         try:
             self.rec.header(scenario)
             st = self.stage.state
-            self.rec.write("/rover/truth", 0.0, time=np.zeros(r), x=st[:, 0], y=st[:, 1], heading=st[:, 2])
+            self.rec.write("/rover/truth", 0.0, time=np.zeros(r), x=st[:, 0], y=st[:, 1], heading=st[:, 2],
+                           **_altitude(self.stage))
             self._wall = _time.perf_counter() - wall0
             self._next_call = 1
             if self._planner is not None and callable(getattr(self._planner, "start", None)):
@@ -211,7 +213,7 @@ class Simulation:
         self.ob = onboard_receive(self.cfg, self.ob, s, fix.position, fix.covariance, fix.ok)
         if rec.w is not None:
             rec.write("/rover/truth", w0, time=_r6(s), x=_r6(state[:, 0]), y=_r6(state[:, 1]),
-                      heading=_r6(state[:, 2]))
+                      heading=_r6(state[:, 2]), **_altitude(stage))
             fp, fc = _r6(fix.position), _r6(fix.covariance * 1e6)
             rec.write("/rover/fix", w0, time=_r6(s), x=fp[:, 0], y=fp[:, 1], z=fp[:, 2], status=fix.status,
                       cov_xx_mm2=fc[:, 0, 0], cov_xy_mm2=fc[:, 0, 1], cov_yy_mm2=fc[:, 1, 1])
@@ -409,6 +411,12 @@ class Simulation:
         self.close()
 
 
+def _altitude(stage: Stage) -> dict[str, np.ndarray]:
+    """``/rover/truth``'s ``z`` for a vehicle that leaves the floor; nothing for a planar one."""
+    z = stage.altitude
+    return {} if z is None else {"z": _r6(z)}
+
+
 def _planner_period(planner, period: float | None, name: str) -> float:
     """How often ``planner`` is called: ``period`` (the mission's), else its own ``period_s``."""
     if not isinstance(planner, Planner):
@@ -423,8 +431,8 @@ def simulate(scenario: Scenario, log_path: str | Path | None = None, *, vehicle:
     """Run ``scenario`` for its duration; record it to ``log_path`` (an .mcap file) when given.
 
     ``vehicle`` replaces the scenario's vehicle model with any :class:`roverbed.vehicles.Vehicle`
-    taking the onboard software's wheel commands (V, ΔV) (the log's ``/run`` still names the
-    scenario's ``[vehicle]`` table). The scenario's ``[planner]``, if any, runs as in
+    taking the onboard software's commands (the log's ``/run`` still names the scenario's
+    ``[vehicle]`` table). The scenario's ``[planner]``, if any, runs as in
     :class:`Simulation` (a fault of it is in ``SimResult.planner_error``). Returns a
     :class:`SimResult`; per-rover metrics come from the log
     (:func:`roverbed.analysis.metrics.run_metrics`)."""

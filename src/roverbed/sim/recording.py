@@ -48,22 +48,29 @@ def write_header(w: RunLogWriter, scenario: Scenario, ids: np.ndarray, *, live: 
     r = len(ids)
     w.write(RUN, 0.0, name=scenario.name, description=scenario.description, scenario=scenario.text,
             seed=scenario.seed, mode=cfg.mode, duration_s=scenario.duration_s, sensor_rate_hz=scenario.sensor.rate_hz,
-            loop_period_s=scenario.loop_period_s, **law, vehicle=scenario.vehicle.model,
+            loop_period_s=scenario.loop_period_s, **law, vehicle=scenario.vehicle_label,
             designed_for_width_m=scenario.controller.design_width_m, live=live, t0_epoch_s=t0_epoch_s, fleet=fleet)
     w.write(PLAN, 0.0, rover=ids, waypoints=plan.waypoints, count=plan.count, start_x=start[:, 0],
-            start_y=start[:, 1], start_heading=start[:, 2], speed_mps=np.full(r, scenario.controller.speed_mps),
-            acceptance_radius_m=np.full(r, scenario.controller.acceptance_radius_m))
+            start_y=start[:, 1], start_heading=start[:, 2], speed_mps=plan.speeds(scenario.controller.speed_mps),
+            acceptance_radius_m=np.array([scenario.controller_of(i).acceptance_radius_m for i in range(r)]))
 
 
 def _tick_fields(tick_t: np.ndarray, out: OnboardOutput) -> dict[str, np.ndarray]:
     """One control pass as ``/rover/estimate`` and ``/rover/command`` fields; the command's fields
-    NaN for the rovers whose loop did not run."""
+    NaN for the rovers whose loop did not run. A command of two columns is the wheels' ``v, dv``;
+    any other is written whole as ``command`` (``v``, ``dv`` NaN)."""
     ran = out.ran
-    return {"time": tick_t, "x": out.position[:, 0], "y": out.position[:, 1], "vx": out.velocity[:, 0],
-            "vy": out.velocity[:, 1], "heading": out.heading, "v": np.where(ran, out.command[:, 0], np.nan),
-            "dv": np.where(ran, out.command[:, 1], np.nan), "heading_desired": out.heading_desired,
-            "cross_track": out.cross_track, "target": np.where(ran, out.target, np.nan),
-            "done": np.where(ran, out.done, np.nan)}
+    cmd = np.where(ran[:, None], out.command, np.nan)
+    wheels = cmd.shape[1] == 2
+    nan = np.full(ran.shape, np.nan)
+    fields = {"time": tick_t, "x": out.position[:, 0], "y": out.position[:, 1], "vx": out.velocity[:, 0],
+              "vy": out.velocity[:, 1], "heading": out.heading, "v": cmd[:, 0] if wheels else nan,
+              "dv": cmd[:, 1] if wheels else nan, "heading_desired": out.heading_desired,
+              "cross_track": out.cross_track, "target": np.where(ran, out.target, np.nan),
+              "done": np.where(ran, out.done, np.nan)}
+    if not wheels:
+        fields["command"] = cmd
+    return fields
 
 
 class Recorder:
@@ -113,7 +120,7 @@ class Recorder:
         self.pending = []
         f = {k: r6(v) for k, v in fields.items()}
         self.write(ESTIMATE.name, t, **{k: f[k] for k in ESTIMATE.names})
-        self.write(COMMAND.name, t, **{k: f[k] for k in COMMAND.names})
+        self.write(COMMAND.name, t, **{k: f[k] for k in COMMAND.names if k in f})
 
     def flush(self) -> None:
         if self.w is not None:

@@ -18,7 +18,8 @@ A scenario file (every field but ``[[rover]]`` has a default; units in the names
     kp = 2.4
 
     [vehicle]
-    model = "slip"
+    model = "slip"              # or a vehicle of your own: class = "mylab.craft:Hover" or "craft.py:Hover",
+                                # params = { mass_kg = 1.2 } (its keyword arguments)
 
     [[rover]]                   # one table per rover
     start = [6.005, 0.927, 62.66]      # x, y (m), heading (degrees, counter-clockwise from +x)
@@ -42,17 +43,20 @@ from pathlib import Path
 from typing import Any
 
 import msgspec
+from msgspec.structs import replace as replace_spec
 import numpy as np
 import tomli_w
 
 from .._validate import read_toml
 from ..control import Plan
+from ..control.mixed import MixedController
 from ..igps.room import Room, resolve_room
 from ..onboard import OnboardConfig
 from ..plugins import make_object, resolve_spec
 from ..schema import convert
 from ..schema.mission import (ControllerSpec, EstimatorSpec, MissionSpec, OnboardSpec, PlannerSpec, RoverSpec,
                               SensorSpec, VehicleSpec, onboard_config)
+from ..vehicles import MixedVehicle, Vehicle
 
 __all__ = ["Scenario", "SensorSpec", "EstimatorSpec", "ControllerSpec", "VehicleSpec", "RoverSpec", "PlannerSpec",
            "scenario_from_dict", "load_scenario", "shipped_scenario_names", "SCENARIOS_DIR"]
@@ -88,8 +92,18 @@ class Scenario:
 
     @property
     def onboard(self) -> OnboardSpec:
-        """The rovers' onboard settings (what a plan message carries)."""
+        """The rovers' onboard settings (what a plan message carries), with the mission's
+        ``[controller]`` (a rover's own: :meth:`onboard_for`)."""
         return OnboardSpec(estimator=self.estimator, controller=self.controller, sensor=self.sensor)
+
+    def controller_of(self, i: int) -> ControllerSpec:
+        """Rover i's control law: its own ``controller`` table, else the mission's."""
+        own = self.rovers[i].controller
+        return self.controller if own is None else own
+
+    def onboard_for(self, i: int) -> OnboardSpec:
+        """Rover i's onboard settings: :attr:`onboard` with its own control law."""
+        return OnboardSpec(estimator=self.estimator, controller=self.controller_of(i), sensor=self.sensor)
 
     @property
     def loop_period_s(self) -> float:
@@ -97,16 +111,43 @@ class Scenario:
         return self.onboard.loop_period_s
 
     def plan(self) -> Plan:
-        """The rovers' plans: their waypoints, each at the controller's ``speed_mps``."""
-        return Plan.from_lists([r.waypoints for r in self.rovers], speed=np.full(len(self.rovers),
-                                                                                 self.controller.speed_mps))
+        """The rovers' plans: their waypoints, each at its controller's ``speed_mps``."""
+        return Plan.from_lists([r.waypoints for r in self.rovers],
+                               speed=np.array([self.controller_of(i).speed_mps for i in range(len(self.rovers))]))
 
     def start_poses(self) -> np.ndarray:
         """(R, 3) x, y, heading (rad)."""
         return np.array([r.pose for r in self.rovers], dtype=float)
 
     def onboard_config(self) -> OnboardConfig:
-        return onboard_config(self.onboard)
+        """The rovers' onboard software, one batch; for rovers with control laws of their own
+        (``[[rover]] controller = {...}``), a :class:`~roverbed.control.mixed.MixedController` of
+        the distinct laws."""
+        specs, kinds = _groups([self.controller_of(i) for i in range(len(self.rovers))])
+        if len(specs) == 1:
+            return onboard_config(replace_spec(self.onboard, controller=specs[0]), source=self.source)
+        laws = [onboard_config(replace_spec(self.onboard, controller=c), source=self.source).control_law
+                for c in specs]
+        return replace(onboard_config(self.onboard, source=self.source), controller=MixedController(laws, kinds))
+
+    def vehicle_groups(self) -> tuple[tuple[VehicleSpec, ...], np.ndarray]:
+        """The distinct vehicles of the rovers (the mission's ``[vehicle]`` or a rover's own, in
+        order of first use) and each rover's index into them, (R,)."""
+        return _groups([self.vehicle if r.vehicle is None else r.vehicle for r in self.rovers])
+
+    def make_vehicle(self) -> Vehicle:
+        """The rovers' vehicle: the mission's, or a :class:`~roverbed.vehicles.MixedVehicle` when
+        rovers bring vehicles of their own (``[[rover]] vehicle = {...}``)."""
+        specs, groups = self.vehicle_groups()
+        if len(specs) == 1:
+            return specs[0].vehicle()
+        return MixedVehicle([s.vehicle(where=f"{self.source}: vehicle") for s in specs], groups)
+
+    @property
+    def vehicle_label(self) -> str:
+        """What the run log's ``/run`` names the vehicle: the one vehicle's label, or ``mixed: ...``."""
+        specs, _ = self.vehicle_groups()
+        return specs[0].label if len(specs) == 1 else "mixed: " + ", ".join(s.label for s in specs)
 
     def with_seed(self, seed: int) -> Scenario:
         """The same scenario with another seed."""
@@ -132,17 +173,23 @@ class Scenario:
 
 def scenario_from_dict(data: dict[str, Any], source: str = "scenario", base: Path | None = None) -> Scenario:
     """A :class:`Scenario` from parsed TOML; ``source`` names the file in errors, ``base`` resolves
-    a relative room path, a relative planner file and a relative ``controller.class`` file (made
-    absolute, so that the plans sent to rover programs name a file they can load). A controller
-    class is made once here, so that a bad one is an error of the file
-    (:func:`roverbed.schema.mission.onboard_config`)."""
+    a relative room path, a relative planner file, and a relative ``file.py`` of a
+    ``controller.class`` or a ``[vehicle] class`` (made absolute, so that the plans sent to rover
+    programs name a file they can load, and a vehicle the same file wherever the scenario goes).
+    A controller or vehicle class is made once here, so that a bad one is an error of the file
+    (:func:`roverbed.schema.mission.onboard_config`; ``source: vehicle.class: ...``)."""
     spec = convert(data, MissionSpec, source)
     if spec.controller.cls is not None:
         spec = msgspec.structs.replace(spec, controller=msgspec.structs.replace(
             spec.controller, cls=resolve_spec(spec.controller.cls, base)))
         onboard_config(OnboardSpec(estimator=spec.estimator, controller=spec.controller, sensor=spec.sensor),
                        source=source)
-    rovers = tuple(msgspec.structs.replace(r, id=i + 1) if r.id is None else r for i, r in enumerate(spec.rover))
+    spec = msgspec.structs.replace(spec, vehicle=_resolved(spec.vehicle, base, f"{source}: vehicle"))
+    rovers = tuple(msgspec.structs.replace(r, id=i + 1 if r.id is None else r.id,
+                                           vehicle=_resolved(r.vehicle, base, f"{source}: rover[{i}].vehicle"),
+                                           controller=_own_controller(r.controller, spec, base,
+                                                                      f"{source}: rover[{i}].controller"))
+                   for i, r in enumerate(spec.rover))
     planner = spec.planner
     if planner is not None:
         planner = msgspec.structs.replace(planner, cls=resolve_spec(planner.cls, base))
@@ -151,6 +198,43 @@ def scenario_from_dict(data: dict[str, Any], source: str = "scenario", base: Pat
                     room=resolve_room(spec.room, base, f"{source}: room"), record_sensor=spec.record_sensor,
                     sensor=spec.sensor, estimator=spec.estimator, controller=spec.controller, vehicle=spec.vehicle,
                     text=tomli_w.dumps(data), planner=planner, source=source)
+
+
+def _groups(specs: list) -> tuple[tuple, np.ndarray]:
+    """The distinct tables among ``specs`` (in order of first use) and each one's index, (R,)."""
+    distinct: list = []
+    keys: list[bytes] = []
+    groups = np.empty(len(specs), dtype=np.int64)
+    for i, spec in enumerate(specs):
+        key = msgspec.json.encode(spec)
+        if key not in keys:
+            keys.append(key)
+            distinct.append(spec)
+        groups[i] = keys.index(key)
+    return tuple(distinct), groups
+
+
+def _own_controller(controller: ControllerSpec | None, spec: MissionSpec, base: Path | None,
+                    where: str) -> ControllerSpec | None:
+    """A rover's own controller table, its class's relative file made absolute and the law made
+    once, so that its errors are the file's (``where.class: ...``)."""
+    if controller is None:
+        return None
+    if controller.cls is not None:
+        controller = msgspec.structs.replace(controller, cls=resolve_spec(controller.cls, base))
+    controller.controller(OnboardSpec(estimator=spec.estimator, controller=controller, sensor=spec.sensor)
+                          .loop_period_s, where=where)
+    return controller
+
+
+def _resolved(vehicle: VehicleSpec | None, base: Path | None, where: str) -> VehicleSpec | None:
+    """A vehicle table with its class's relative file made absolute, built once so that its errors
+    are the file's (``where.class: ...``)."""
+    if vehicle is None or vehicle.cls is None:
+        return vehicle
+    vehicle = msgspec.structs.replace(vehicle, cls=resolve_spec(vehicle.cls, base))
+    vehicle.vehicle(where=where)
+    return vehicle
 
 
 SCENARIOS_DIR = Path(str(resources.files("roverbed.data.scenarios")))
