@@ -126,5 +126,7 @@ def test_own_planner_law_and_vehicle_arrive_at_the_same_times_in_run_and_live(tm
     for rid in ("1", "2"):
         assert abs(ms[rid]["arrival_time_s"] - ml[rid]["arrival_time_s"]) <= 0.2, (ms[rid], ml[rid])
         assert ms[rid]["closure_error_m"] < 0.12 and ml[rid]["closure_error_m"] < 0.12   # within the radius
-    # rover 2 went to the moved goal (its newest plan's), not to its mission's
-    assert ms["2"]["arrival_time_s"] > 12.0
+    # rover 2 went to the moved goal (closure above is its newest plan's): re-planned at 4 s from (4, 5),
+    # it drives hypot(2, 1) − 0.1 m at 0.3 m/s (the turn towards it costs a little more)
+    expected = 4.0 + (math.hypot(2.0, 1.0) - 0.1) / 0.3
+    assert expected - 0.1 < ms["2"]["arrival_time_s"] < expected + 0.4
