@@ -196,19 +196,25 @@ def _simulate_one(path: str, log_path: str, seed: int) -> str:
     return log_path
 
 
-def step_rovers(o: Output, seed: int) -> StepResult:
-    """The rover experiments (chapter 3 and 2.3.2) in both configurations, each recorded as a run log;
-    their metrics and figures are computed from the logs. Runs go to two worker processes."""
+def _simulate_all(o: Output, names: list[str], seed: int) -> list[str]:
+    """Run the shipped scenarios ``names`` at ``seed`` on two worker processes, each recorded to
+    DIR/logs/<name>.mcap; returns the logs' paths in the same order."""
     from ..sim.scenario import SCENARIOS_DIR
-    from .report import ROVER_EXPERIMENTS, report_from_logs
 
     logs_dir = o.dir / "logs"
     logs_dir.mkdir(parents=True, exist_ok=True)
-    jobs = [(str(SCENARIOS_DIR / f"{exp}_{conf}.toml"), str(logs_dir / f"{exp}_{conf}.mcap"), seed)
-            for exp in ROVER_EXPERIMENTS for conf in ("thesis", "roverbed")]
+    jobs = [(str(SCENARIOS_DIR / f"{name}.toml"), str(logs_dir / f"{name}.mcap"), seed) for name in names]
     ctx = multiprocessing.get_context("spawn")
     with concurrent.futures.ProcessPoolExecutor(max_workers=min(2, os.cpu_count() or 1), mp_context=ctx) as pool:
-        logs = list(pool.map(_simulate_one, *zip(*jobs)))
+        return list(pool.map(_simulate_one, *zip(*jobs)))
+
+
+def step_rovers(o: Output, seed: int) -> StepResult:
+    """The rover experiments (chapter 3 and 2.3.2) in both configurations, each recorded as a run log;
+    their metrics and figures are computed from the logs. Runs go to two worker processes."""
+    from .report import ROVER_EXPERIMENTS, report_from_logs
+
+    logs = _simulate_all(o, [f"{exp}_{conf}" for exp in ROVER_EXPERIMENTS for conf in ("thesis", "roverbed")], seed)
     comparison, sections, details = report_from_logs(logs, o)
     return StepResult(sections[0], comparison, {"rover_runs": details}, sections[1:])
 
@@ -216,15 +222,9 @@ def step_rovers(o: Output, seed: int) -> StepResult:
 def step_beyond(o: Output, seed: int) -> StepResult:
     """Missions beyond the thesis (:mod:`roverbed.experiments.beyond`): planners at the base, other
     vehicles; each run in the lockstep simulator and measured from its log."""
-    from ..sim.scenario import SCENARIOS_DIR
     from .beyond import BEYOND, beyond_from_logs
 
-    logs_dir = o.dir / "logs"
-    logs_dir.mkdir(parents=True, exist_ok=True)
-    jobs = [(str(SCENARIOS_DIR / f"{name}.toml"), str(logs_dir / f"{name}.mcap"), seed) for name in BEYOND]
-    ctx = multiprocessing.get_context("spawn")
-    with concurrent.futures.ProcessPoolExecutor(max_workers=min(2, os.cpu_count() or 1), mp_context=ctx) as pool:
-        logs = dict(zip(BEYOND, pool.map(_simulate_one, *zip(*jobs))))
+    logs = dict(zip(BEYOND, _simulate_all(o, list(BEYOND), seed)))
     comparison, sections, details = beyond_from_logs(logs, o)
     return StepResult(sections[0], comparison, {"beyond_runs": details}, sections[1:])
 
