@@ -88,15 +88,37 @@ class _ReplanThenFail:
         return [PlanUpdate(9, np.array([[8.0, 10.0], [9.0, 10.0]]), speed=0.2)]
 
 
+class LawFailingLate:
+    """The built-in law until 2.5 s, then a fault: the run writes the control law's error topic."""
+
+    command_dim = 2
+
+    def __init__(self):
+        from roverbed.control import ControllerConfig, WaypointController
+
+        self.law = WaypointController(ControllerConfig())
+
+    def initial_state(self, count):
+        return None
+
+    def step(self, plan, plan_state, estimate, state):
+        if np.max(estimate.t) > 2.5:
+            raise RuntimeError("late fault")
+        return self.law.step(plan, plan_state, estimate, state)
+
+
 @pytest.mark.parametrize("mode", ["thesis", "timestamped"])
 def test_simulated_run_writes_exactly_the_declared_topics_and_fields(tmp_path, mode):
-    sc = _scenario(mode, record_sensor=True)
+    from pathlib import Path
+
+    sc = _scenario(mode, record_sensor=True, controller={"class": f"{Path(__file__).resolve()}:LawFailingLate"})
     with Simulation(sc, tmp_path / "sim.mcap", planner=_ReplanThenFail()) as sim:
         while sim.step_window():
             pass
     log = read_log(tmp_path / "sim.mcap")
     _assert_as_declared(log, "sim", [4, 9])
     assert len(log.messages["/planner/update"]) == 1 and len(log.messages["/planner/error"]) == 1
+    assert len(log.messages["/onboard/error"]) == 1 and "late fault" in log.messages["/onboard/error"][0]["error"]
     run = log.messages["/run"][0]
     assert run["live"] is False and run["fleet"] is None and run["mode"] == mode
     # windows of 1/20 s over 3 s, plus the start: the truth topic has a message per window

@@ -9,6 +9,8 @@ file would be: it imports nothing but numpy, pytest and roverbed."""
 import json
 import math
 import os
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -136,14 +138,28 @@ def test_a_law_of_this_file_drives_to_its_waypoint_in_distance_over_speed_throug
     assert metrics["rovers"]["1"]["arrival_time_s"] == pytest.approx((3.0 - 0.1) / 0.2, abs=0.3)
 
 
-def test_a_law_that_raises_in_the_simulator_is_an_error_naming_it(tmp_path):
-    from roverbed.onboard import ControllerError
+def test_a_law_that_raises_in_the_simulator_stops_the_rovers_is_recorded_and_run_exits_1(tmp_path):
+    from roverbed.runlog import read_log
     from roverbed.sim import Scenario, simulate
 
-    sc = Scenario.load(write_mission(tmp_path, f"{HERE}:Exploding", duration=6.0))
-    with pytest.raises(ControllerError, match=rf"controller {HERE.name}:Exploding: step raised "
-                                              "ZeroDivisionError: the law divided by zero"):
-        simulate(sc)
+    mission = write_mission(tmp_path, f"{HERE}:Exploding", duration=6.0)
+    res = simulate(Scenario.load(mission), tmp_path / "run.mcap")
+    assert res.controller_error.startswith(f"controller {HERE.name}:Exploding: step raised ZeroDivisionError: "
+                                           "the law divided by zero")
+    log = read_log(tmp_path / "run.mcap")
+    (err,) = log.messages["/onboard/error"]
+    assert err["error"] == res.controller_error
+    # the world went on being recorded to the end, and the rover stood still from the fault on
+    truth = log.messages["/rover/truth"]
+    assert truth[-1]["time"][0] == pytest.approx(6.0, abs=0.06)
+    after = [m["x"][0] for m in truth if m["time"][0] > err["t"] + 0.06]
+    assert after and max(after) - min(after) < 1e-6
+    assert 4.5 <= after[-1] <= 4.6  # it stopped just past the 0.5 m after which the law raises
+    cli = subprocess.run([sys.executable, "-m", "roverbed.cli", "run", str(mission), "--out", str(tmp_path / "o")],
+                         capture_output=True, text=True, timeout=120)
+    assert cli.returncode == 1
+    assert cli.stderr.strip().splitlines() == [f"roverbed run: {res.controller_error}"]
+    assert json.loads((tmp_path / "o" / "metrics.json").read_text())["controller_error"] == res.controller_error
 
 
 @pytest.mark.parametrize("cls, params, extra, words", [

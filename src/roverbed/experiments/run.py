@@ -9,7 +9,9 @@ leaves the floor). Without ``--out`` the log goes to a temporary
 directory and only the summary is printed. ``--planner module:Class`` runs that planner instead of
 the scenario's ``[planner]``; a planner's fault (it raised, or answered what is not a list of valid
 plan updates) stops the rovers, is recorded, and after the log and metrics are written (with
-``"planner_error"``) the command exits 1 with one line naming the planner and its fault.
+``"planner_error"``) the command exits 1 with one line naming the planner and its fault. A fault
+of the rovers' control law (``[controller] class``) is handled the same way: every rover stops
+where it is, ``/onboard/error`` and ``"controller_error"`` say what the law did, exit 1.
 """
 
 from __future__ import annotations
@@ -35,13 +37,17 @@ ALTITUDE_COLUMNS = ("altitude_settling_time_s", "altitude_rms_m")
 """Shown too for a vehicle that leaves the floor (its metrics have them)."""
 
 
-def measure_log(scenario: Scenario, log_path: Path, planner_error: str | None = None) -> dict:
+def measure_log(scenario: Scenario, log_path: Path, planner_error: str | None = None,
+                controller_error: str | None = None) -> dict:
     """The metrics of the run of ``scenario`` recorded in ``log_path`` (metrics.json's content):
-    what ran, the metrics from the log, and ``planner_error`` when the planner failed."""
+    what ran, the metrics from the log, and ``planner_error`` / ``controller_error`` when the
+    planner or the rovers' control law failed."""
     m = {"scenario": scenario.name, "seed": scenario.seed, "mode": scenario.estimator.mode,
          "duration_s": scenario.duration_s, "rovers_count": len(scenario.rovers), **run_metrics(read_log(log_path))}
     if planner_error is not None:
         m["planner_error"] = planner_error
+    if controller_error is not None:
+        m["controller_error"] = controller_error
     return m
 
 
@@ -49,7 +55,7 @@ def run_and_measure(scenario: Scenario, log_path: Path) -> tuple[dict, float]:
     """Simulate ``scenario`` into ``log_path``; return the metrics computed from that log (with what
     ran) and the run's real-time factor (kept apart: a seed reproduces the metrics, not the wall clock)."""
     res = simulate(scenario, log_path)
-    return measure_log(scenario, log_path, res.planner_error), res.real_time_factor
+    return measure_log(scenario, log_path, res.planner_error, res.controller_error), res.real_time_factor
 
 
 def _summary(m: dict) -> str:
@@ -96,10 +102,10 @@ def run_scenario(path: str, *, out: str | None = None, seed: int | None = None, 
             if has_altitude(log):
                 output.save_figure(altitude_figure(log), "altitude")
             print(f"wrote {log_path}, {output.path('metrics.json')} and {len(output.figures)} figures", file=stream)
-    if m.get("planner_error") is not None:
-        print(f"roverbed run: {' '.join(m['planner_error'].split())}", file=sys.stderr)
-        return 1
-    return 0
+    faults = [m[k] for k in ("planner_error", "controller_error") if m.get(k) is not None]
+    for fault in faults:
+        print(f"roverbed run: {' '.join(fault.split())}", file=sys.stderr)
+    return 1 if faults else 0
 
 
 THESIS_VALUES = {

@@ -36,6 +36,8 @@ written is what is declared (a test holds this table equal to the declaration):
                      one value each; by simulator, base: rover, revision, waypoints, speed, start_time
     /planner/error   the planner raised or answered wrongly; the rovers were stopped
                      one value each; by simulator, base: error
+    /onboard/error   the rovers' control law raised or answered wrongly; the rovers were stopped
+                     one value each; by simulator: error
     /robot/odometry  a robot driven open loop: its odometry as it reports it, and the command in force
                      one value each; by drive: time, x, y, heading, v, w, v_cmd, dv_cmd, segment,
                        battery_v, fault

@@ -22,7 +22,8 @@ from functools import cached_property
 from .._validate import did_you_mean
 
 __all__ = ["Field", "Topic", "SchemaError", "TOPICS", "RUN", "PLAN", "TRUTH", "SENSOR", "FIX", "ESTIMATE",
-           "COMMAND", "FLEET_STATE", "FLEET_COMMAND", "FLEET_EVENT", "PLANNER_UPDATE", "PLANNER_ERROR", "ROBOT_ODOMETRY",
+           "COMMAND", "FLEET_STATE", "FLEET_COMMAND", "FLEET_EVENT", "PLANNER_UPDATE", "PLANNER_ERROR", "ONBOARD_ERROR",
+           "ROBOT_ODOMETRY",
            "topic", "topic_table"]
 
 DTYPES = ("float", "int", "bool", "str")
@@ -258,6 +259,11 @@ PLANNER_ERROR = Topic("/planner/error", "the planner raised or answered wrongly;
     ("error", "str", "", "the planner and what it did, in words"),
 ))
 
+ONBOARD_ERROR = Topic("/onboard/error", "the rovers' control law raised or answered wrongly; the rovers were stopped",
+                      False, ("sim",), _fields(
+    ("error", "str", "", "the law and what it did, in words"),
+))
+
 ROBOT_ODOMETRY = Topic("/robot/odometry", "a robot driven open loop: its odometry as it reports it, and the "
                        "command in force", False, ("drive",), _fields(
     ("time", "float", "s", "when the robot measured it, since the drive's start"),
@@ -275,7 +281,7 @@ ROBOT_ODOMETRY = Topic("/robot/odometry", "a robot driven open loop: its odometr
 
 TOPICS: Mapping[str, Topic] = {tp.name: tp for tp in (RUN, PLAN, TRUTH, SENSOR, FIX, ESTIMATE, COMMAND, FLEET_STATE,
                                                       FLEET_COMMAND, FLEET_EVENT, PLANNER_UPDATE, PLANNER_ERROR,
-                                                      ROBOT_ODOMETRY)}
+                                                      ONBOARD_ERROR, ROBOT_ODOMETRY)}
 """Every topic of a run log, by name."""
 
 

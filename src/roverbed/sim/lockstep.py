@@ -54,9 +54,9 @@ import numpy as np
 
 from .._validate import InputError
 from ..control import Plan, PlanState
-from ..onboard import onboard_new, onboard_receive, onboard_replan, onboard_tick
+from ..onboard import ControllerError, onboard_new, onboard_receive, onboard_replan, onboard_tick
 from ..planning import FleetView, Planner, PlannerError, PlanUpdate, check_updates
-from ..runlog.schema import PLANNER_ERROR, PLANNER_UPDATE
+from ..runlog.schema import ONBOARD_ERROR, PLANNER_ERROR, PLANNER_UPDATE
 from ..vehicles import Vehicle
 from .recording import Recorder
 from .recording import r6 as _r6
@@ -76,7 +76,8 @@ class SimResult:
     done (NaN: never); ``sim_time_s`` simulated time, ``wall_time_s`` its cost,
     ``real_time_factor`` their ratio; ``log_path`` the run log (None when not recorded);
     ``windows`` sensor periods simulated; ``planner_error`` what the planner did wrong (None: it
-    did not, or there was none)."""
+    did not, or there was none); ``controller_error`` what the rovers' control law did wrong
+    (:class:`roverbed.onboard.ControllerError`; from then on every rover stood still)."""
 
     final_pose: np.ndarray
     arrival_time_s: np.ndarray
@@ -86,6 +87,7 @@ class SimResult:
     log_path: Path | None
     windows: int
     planner_error: str | None = None
+    controller_error: str | None = None
 
 
 class Simulation:
@@ -148,6 +150,7 @@ class Simulation:
         self._hold_until = np.full(r, -np.inf)  # a rover waits for its plan's start time (inf: stopped)
         self._holding = False
         self.planner_error: str | None = None
+        self.controller_error: str | None = None
         self._views: list | None = None     # observe()'s plans, kept until a rover is re-planned
         self._everything = np.ones(r, dtype=bool)
         self._flush_every = max(1, int(round(sens.rate_hz)))
@@ -237,8 +240,14 @@ class Simulation:
         self._t_cur = np.where(mask, t_to, self._t_cur)
 
     def _tick(self, mask, t_tick) -> None:
+        if self.controller_error is not None:  # the law failed: nothing is steered any more
+            return
         before = self.ob
-        ob, out = onboard_tick(self.cfg, self.plan, before, t_tick, mask)
+        try:
+            ob, out = onboard_tick(self.cfg, self.plan, before, t_tick, mask)
+        except ControllerError as e:
+            self._controller_failed(float(np.min(np.where(mask, t_tick, np.inf))), str(e))
+            return
         if self._holding:
             ob, out = self._hold(before, ob, out, mask, t_tick)
         self.ob = ob
@@ -389,6 +398,16 @@ class Simulation:
         self._holding = True
         self.ob = replace(self.ob, command=np.zeros_like(self.ob.command))
 
+    def _controller_failed(self, t: float, what: str) -> None:
+        """Record the control law's fault and stop every rover where it is (as a rover program
+        stops its rovers): the world goes on being simulated and recorded, nothing is steered."""
+        self.controller_error = f"{what} (at t = {t:g} s)"
+        log.info("%s: %s; every rover stopped", self.scenario.name, self.controller_error)
+        self.rec.event(ONBOARD_ERROR, t, error=self.controller_error)
+        self._hold_until = np.full(self._hold_until.shape, np.inf)
+        self._holding = True
+        self.ob = replace(self.ob, command=np.zeros_like(self.ob.command))
+
     # -- the end -------------------------------------------------------------------------------
 
     def close(self) -> None:
@@ -402,7 +421,8 @@ class Simulation:
         sim_time, wall = self.t, self._wall
         return SimResult(final_pose=self.stage.pose.copy(), arrival_time_s=self.arrival.copy(), sim_time_s=sim_time,
                          wall_time_s=wall, real_time_factor=sim_time / wall if wall > 0 else math.inf,
-                         log_path=self.log_path, windows=self.k, planner_error=self.planner_error)
+                         log_path=self.log_path, windows=self.k, planner_error=self.planner_error,
+                         controller_error=self.controller_error)
 
     def __enter__(self) -> Simulation:
         return self

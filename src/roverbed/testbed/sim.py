@@ -81,7 +81,8 @@ class SimBackend:
 
             self.sim.close()
             try:
-                self.metrics = measure_log(self.scenario, self.log_path, self.sim.planner_error)
+                self.metrics = measure_log(self.scenario, self.log_path, self.sim.planner_error,
+                                           self.sim.controller_error)
                 Output(self.dir if self._tmp is None else None).add_metrics(self.metrics)
             finally:
                 if self._tmp is not None:
