@@ -66,10 +66,11 @@ class FleetView:
 class PlanUpdate:
     """A new plan for rover ``rover``: ``waypoints`` (N, 2) m driven in order from where it is, at
     ``speed`` m/s (None: the mission's controller speed), from ``start_time_s`` (s of the run;
-    None: at once)."""
+    None: at once). ``waypoints`` None keeps the rover's plan and its progress along it — the leg
+    it is on stays its leg — and changes only the speed (and the start time): a speed schedule."""
 
     rover: int
-    waypoints: np.ndarray
+    waypoints: np.ndarray | None
     speed: float | None = None
     start_time_s: float | None = None
 
@@ -104,14 +105,19 @@ def check_updates(answer, rovers, max_speed_mps: float) -> list[PlanUpdate]:
             raise PlannerError(f"update [{k}]: expected a PlanUpdate, got {type(u).__name__}")
         if isinstance(u.rover, bool) or not isinstance(u.rover, (int, np.integer)) or int(u.rover) not in known:
             raise PlannerError(f"update [{k}]: no rover {u.rover!r} in this mission")
-        try:
-            wp = np.asarray(u.waypoints, dtype=float)
-        except (TypeError, ValueError):
-            raise PlannerError(f"update [{k}] (rover {u.rover}): waypoints are not numbers") from None
-        if wp.ndim != 2 or wp.shape[1] != 2 or not 1 <= wp.shape[0] <= MAX_WAYPOINTS:
+        if u.waypoints is None:
+            wp = None
+        else:
+            try:
+                wp = np.asarray(u.waypoints, dtype=float)
+            except (TypeError, ValueError):
+                raise PlannerError(f"update [{k}] (rover {u.rover}): waypoints are not numbers") from None
+        if wp is None:
+            pass
+        elif wp.ndim != 2 or wp.shape[1] != 2 or not 1 <= wp.shape[0] <= MAX_WAYPOINTS:
             raise PlannerError(f"update [{k}] (rover {u.rover}): waypoints must have shape (N, 2), "
                                f"1 ≤ N ≤ {MAX_WAYPOINTS}, got {wp.shape}")
-        if not np.isfinite(wp).all() or np.abs(wp).max() > 1e4:
+        if wp is not None and (not np.isfinite(wp).all() or np.abs(wp).max() > 1e4):
             raise PlannerError(f"update [{k}] (rover {u.rover}): waypoints must be finite and within ±1e4 m")
         if u.speed is not None and not (isinstance(u.speed, (int, float, np.floating)) and not isinstance(u.speed, bool)
                                         and 0 < u.speed <= max_speed_mps):

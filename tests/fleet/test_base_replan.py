@@ -106,6 +106,22 @@ def test_an_update_is_a_new_revision_from_where_the_rover_is_sent_now_and_record
     assert ups[0]["t"] == pytest.approx(3.0) and ups[0]["start_time"] == pytest.approx(3.0)
 
 
+def test_a_speed_only_update_resends_the_plan_held_from_the_progress_made_at_the_new_speed(rig):
+    base, bus, clock, out = rig
+    mission_id = base.plan_id(2)
+    clock.t = T0 + 3.0
+    state(bus, 2, T0 + 2.9, "running", mission_id, 2.01, 4.7, waypoint=0)
+    base.replan(PlanUpdate(2, None, speed=0.4))
+    (plan,) = bus.plans(2)
+    spec = base.scenario.rovers[base._index[2]]
+    np.testing.assert_allclose(plan.waypoints, spec.waypoints)   # the mission's plan, unchanged
+    assert plan.speed == 0.4 and plan.plan_id == mission_id + "/1"
+    base.record()
+    base.writer.close()
+    (u,) = read_fleet_log(out).messages["/planner/update"]
+    assert u["waypoints"] == [] and u["speed"] == 0.4   # recorded as a speed change, no new legs
+
+
 def test_an_update_before_the_start_starts_at_the_start_from_the_mission_pose(rig):
     base, bus, clock, _ = rig
     base.replan(PlanUpdate(1, np.array([[3.0, 3.0]])))

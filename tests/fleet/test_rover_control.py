@@ -207,6 +207,27 @@ def test_a_new_plan_for_a_rover_on_its_way_keeps_its_estimate_and_frame_and_driv
     assert w.states(1)[-1].plan_id == "p2"
 
 
+def test_a_plan_with_the_same_waypoints_is_a_new_speed_the_leg_and_progress_kept():
+    # the base's speed-only update (PlanUpdate waypoints None): the same waypoints, a new plan_id and speed
+    w = World([[2.0, 2.0, 0.0]], BUILT_IN)
+    w.step()
+    w.plan(1, [[4.0, 2.0], [4.0, 5.0]], 0.25)
+    assert w.run_until(lambda: w.agent._ob.plan_state.target[0] == 1, 15.0)   # on its second leg
+    w.run_until(lambda: False, 1.0)
+    before = w.agent._ob
+    w.plan(1, [[4.0, 2.0], [4.0, 5.0]], 0.4, plan_id="p2", start_time=w.now)
+    after = w.agent._ob
+    assert after.plan_state.target[0] == 1 and not after.plan_state.done[0]      # progress kept
+    np.testing.assert_array_equal(after.plan_state.origin, before.plan_state.origin)  # the same leg
+    assert w.agent._cplan.speed.tolist() == [0.4]
+    w.step()
+    y0, t0 = w.robots[0].pose[1], w.now
+    assert w.states(1)[-1].waypoint == 1 and w.states(1)[-1].plan_id == "p2"   # reported on the same plan
+    assert w.run_until(lambda: w.agent.modes() == ["finished"], 20.0)
+    # the rest of the leg at the new speed: (5 − 0.1 − y0) / 0.4, within a loop step
+    assert w.now - t0 == pytest.approx((5.0 - 0.1 - y0) / 0.4, abs=2 * DT)
+
+
 def test_a_new_plan_for_a_rover_without_an_estimate_starts_it_afresh_at_the_plans_start():
     w = World([[2.0, 2.0, 0.0]], BUILT_IN)
     w.plan(1, [[6.0, 2.0]], 0.25, start_time=None)           # no fix yet

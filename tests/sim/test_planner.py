@@ -164,6 +164,44 @@ def test_replanned_rover_reaches_its_new_waypoint_at_the_closed_form_time(tmp_pa
     assert m["crosstrack_max_m"] < 0.1
 
 
+class Faster:
+    """At t ≥ 4 s rover 1's speed becomes 0.4 m/s, its plan kept (waypoints None)."""
+
+    period_s = 0.5
+
+    def __init__(self):
+        self.sent_at = None
+
+    def update(self, view):
+        if view.t >= 4.0 and self.sent_at is None:
+            self.sent_at = view.t
+            return [PlanUpdate(1, None, speed=0.4)]
+        return []
+
+
+def test_a_speed_only_update_keeps_the_leg_and_changes_the_arrival_by_the_closed_form(tmp_path):
+    sc = _line("timestamped", vehicle=QUIET)
+    pl = Faster()
+    with Simulation(sc, tmp_path / "f.mcap", planner=pl) as sim:
+        origin0 = sim.ob.plan_state.origin.copy()
+        while sim.step_window():
+            if pl.sent_at is not None and not sim.ob.plan_state.done[0]:
+                # the leg the rover is on is still the one from its start: progress kept
+                np.testing.assert_array_equal(sim.ob.plan_state.origin[0], origin0[0])
+    res = sim.result()
+    time, pos = _truth(tmp_path / "f.mcap")
+    at = np.argmin(np.abs(time[:, 0] - pl.sent_at))
+    left = 7.0 - 0.1 - pos[at, 0, 0]   # along the same leg to the acceptance radius
+    assert res.arrival_time_s[0] == pytest.approx(pl.sent_at + left / 0.4, abs=0.15)
+    assert res.arrival_time_s[1] == pytest.approx((3.0 - 0.1) / 0.25, abs=0.15)   # rover 2 untouched
+    log = read_log(tmp_path / "f.mcap")
+    (u,) = log.messages["/planner/update"]
+    assert u["waypoints"] == [] and u["speed"] == 0.4
+    m = run_metrics(log)["rovers"]["1"]     # the metrics keep the leg too: one leg, no new one
+    assert m["arrival_time_s"] == pytest.approx(res.arrival_time_s[0], abs=1e-6)
+    assert m["closure_error_m"] < 0.1 + 0.06
+
+
 def test_replan_refuses_an_invalid_update_and_the_view_shows_a_valid_one():
     with Simulation(_line(duration=1.0)) as sim:
         before = sim.observe()

@@ -75,7 +75,7 @@ class TimedRendezvous:
     def start(self, view: FleetView) -> list[PlanUpdate]:
         lengths = [remaining_path_m(view.position[i], view.waypoints[i], 0) for i in range(view.rovers.size)]
         self.arrival_s = view.t + self.margin * max(lengths) / self.speed_mps
-        return self._schedule(view, [0] * view.rovers.size, lengths, force=True)
+        return self._schedule(view, lengths, force=True)
 
     def update(self, view: FleetView) -> list[PlanUpdate]:
         if self.arrival_s is None:  # no start(): schedule from the first view
@@ -85,9 +85,9 @@ class TimedRendezvous:
         lengths = [remaining_path_m(view.position[i], view.waypoints[i], int(view.target[i]))
                    if view.mode[i] in _DRIVING and np.isfinite(view.position[i]).all() else math.nan
                    for i in range(view.rovers.size)]
-        return self._schedule(view, [int(t) for t in view.target], lengths, force=False)
+        return self._schedule(view, lengths, force=False)
 
-    def _schedule(self, view: FleetView, targets, lengths, *, force: bool) -> list[PlanUpdate]:
+    def _schedule(self, view: FleetView, lengths, *, force: bool) -> list[PlanUpdate]:
         left = self.arrival_s - view.t
         out = []
         for i, rid in enumerate(view.rovers):
@@ -97,7 +97,7 @@ class TimedRendezvous:
             last = self._sent.get(int(rid))
             if force or last is None or abs(v - last) > self.tolerance * last:
                 self._sent[int(rid)] = v
-                out.append(PlanUpdate(int(rid), view.waypoints[i][targets[i]:], speed=v))
+                out.append(PlanUpdate(int(rid), None, speed=v))  # a new speed, the plan and its legs kept
         return out
 
 

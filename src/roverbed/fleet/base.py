@@ -171,6 +171,7 @@ class BaseStation:
         r = self.ids.size
         self._revision = [0] * r  # how many updates each rover's plan had (0: the mission's)
         self._current: list[_Revision | None] = [None] * r
+        self._speed_only = [False] * r  # the newest update changed only the speed: the progress stands
         self._lock = threading.Lock()
         self._send_lock = threading.RLock()  # publishing and run.json: the loop's thread and replan's caller
         run_file = self.out_dir / "run.json"
@@ -307,10 +308,17 @@ class BaseStation:
                 start[2] = spec.pose[2]
             self._revision[i] += 1
             rev = self._revision[i]
-            self._current[i] = _Revision(u.waypoints, u.speed, t_start, start)
-            self._progress[i] = 0
+            self._speed_only[i] = u.waypoints is None
+            if u.waypoints is None:  # a speed schedule: the plan, and the progress along it, kept
+                cur = self._current[i]
+                kept = cur.waypoints if cur is not None else np.array(spec.waypoints, dtype=float)
+                self._current[i] = _Revision(kept, u.speed, t_start, start)
+            else:
+                self._current[i] = _Revision(u.waypoints, u.speed, t_start, start)
+                self._progress[i] = 0
             self._pending[i] = True
-            self._updates.append((now, u.rover, rev, u.waypoints, u.speed, t_start))
+            self._updates.append((now, u.rover, rev, np.zeros((0, 2)) if u.waypoints is None else u.waypoints,
+                                  u.speed, t_start))
         self._write_run_file(ended=False)
         plan = self.plan_for(i)
         n = len(plan.waypoints)
@@ -414,7 +422,8 @@ class BaseStation:
         without an estimate: the start pose of its plan, ``time`` NaN). ``waypoints``,
         ``n_waypoints`` and ``target`` are of the plan the rover drives: the base's newest, or a
         manual plan it took; a rover sent a plan update it has not yet reported holding shows the
-        update, ``target`` 0 and mode "armed" (it is on its way to it), as a simulated rover is at once."""
+        update, ``target`` 0 and mode "armed" (it is on its way to it), as a simulated rover is at once
+        — unless the update changed only the speed (waypoints None): then its progress as reported."""
         now = self.clock() if now is None else now
         r = self.ids.size
         time_ = np.full(r, np.nan)
@@ -440,7 +449,7 @@ class BaseStation:
                         pass
                     elif self._on_newest(i, st.plan_id):
                         wp = self._heard.get(st.plan_id, wp)  # a manual plan
-                    elif st.plan_id is not None:  # an update on its way
+                    elif st.plan_id is not None and not self._speed_only[i]:  # an update on its way
                         m, tgt = "armed", 0
                     else:
                         tgt = 0

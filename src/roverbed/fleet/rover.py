@@ -46,6 +46,7 @@ import uuid
 from collections.abc import Sequence
 from dataclasses import replace
 
+import msgspec
 import numpy as np
 
 from .._batch import put_rows, where_rows
@@ -142,14 +143,21 @@ class RoverAgent:
                 raise MessageError(f"plan for rover {plan.rover}: its onboard settings differ from those of the "
                                    "other rovers of this program")
             self._last_base_t = now = self.clock()  # a plan is word from the base too
+            replan = same and bool(self._has_plan[i]) and _has_estimate(self._ob, i)
+            # the same waypoints as the plan held: a new speed (or start time), the progress kept
+            speed_only = replan and held is not None and np.array_equal(held.waypoints, plan.waypoints)
             waypoints = list(self._waypoints)
-            waypoints[i] = wp
+            if speed_only:
+                plan = msgspec.structs.replace(plan, first_waypoint=held.first_waypoint)
+            else:
+                waypoints[i] = wp
             speeds = self._speeds.copy()
             speeds[i] = speed
             cplan = ControlPlan.from_lists(waypoints, speed=speeds)
-            replan = same and bool(self._has_plan[i]) and _has_estimate(self._ob, i)
             try:
-                if not same:  # a new batch with these settings
+                if speed_only:
+                    ob = self._ob
+                elif not same:  # a new batch with these settings
                     starts = np.zeros((len(self.ids), 3))
                     starts[:, :2] = [w[0] for w in waypoints]
                     starts[i] = start

@@ -249,7 +249,8 @@ PLANNER_UPDATE = Topic("/planner/update", "a new plan for one rover, from the pl
                        "the run", False, ("sim", "base"), _fields(
     ("rover", "int", "", "the rover it is for"),
     ("revision", "int", "", "how many new plans that rover has been given, this one included (1: the first)"),
-    ("waypoints", "float", "m", "waypoints x, y, driven in order from where the rover is", "N, 2"),
+    ("waypoints", "float", "m", "waypoints x, y, driven in order from where the rover is (none: its plan and its "
+     "progress kept, only the speed or start time changed)", "N, 2"),
     ("speed", "float", "m/s", "commanded speed V (NaN: the controller's)"),
     ("start_time", "float", "s", "when the rover starts driving it, s of the run"),
 ))

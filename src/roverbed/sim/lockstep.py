@@ -340,27 +340,30 @@ class Simulation:
         plan = self.plan
         wp, count = plan.waypoints, plan.count.copy()
         speed = np.full(count.shape, np.nan) if plan.speed is None else plan.speed.copy()
-        k = max([wp.shape[1]] + [u.waypoints.shape[0] for u in updates])
+        k = max([wp.shape[1]] + [u.waypoints.shape[0] for u in updates if u.waypoints is not None])
         if k > wp.shape[1]:   # rows are padded with their last waypoint
             wp = np.concatenate([wp, np.repeat(wp[:, -1:], k - wp.shape[1], axis=1)], axis=1)
         else:
             wp = wp.copy()
         t = self.t
-        rows = np.zeros(count.shape, dtype=bool)
+        rows = np.zeros(count.shape, dtype=bool)   # re-planned: new waypoints, progress from the estimate
+        changed = np.zeros(count.shape, dtype=bool)  # any update, a speed-only one too
         hold = self._hold_until.copy()
         for u in updates:   # the few updates of one answer
             i = self._row[u.rover]
-            n = u.waypoints.shape[0]
-            wp[i, :n], wp[i, n:] = u.waypoints, u.waypoints[-1]
-            count[i] = n
+            if u.waypoints is not None:
+                n = u.waypoints.shape[0]
+                wp[i, :n], wp[i, n:] = u.waypoints, u.waypoints[-1]
+                count[i] = n
+                rows[i] = True
+            changed[i] = True
             speed[i] = np.nan if u.speed is None else u.speed
-            rows[i] = True
             hold[i] = u.start_time_s if u.start_time_s is not None and u.start_time_s > t else -np.inf
         self.plan = Plan(wp, count, speed)
         if self._views is not None:
             self._stale |= rows
-        ob = onboard_replan(self.cfg, self.ob, self.plan, rows)
-        held = rows & (hold > t)
+        ob = onboard_replan(self.cfg, self.ob, self.plan, rows) if rows.any() else self.ob
+        held = changed & (hold > t)
         if held.any():
             ob = replace(ob, command=np.where(held[:, None], 0.0, ob.command))
             self._holding = True
@@ -371,7 +374,7 @@ class Simulation:
             i = self._row[u.rover]
             self.revision[i] += 1
             self.rec.event(PLANNER_UPDATE, t, rover=u.rover, revision=int(self.revision[i]),
-                           waypoints=_r6(u.waypoints), speed=math.nan if u.speed is None else u.speed,
+                           waypoints=[] if u.waypoints is None else _r6(u.waypoints), speed=math.nan if u.speed is None else u.speed,
                            start_time=t if u.start_time_s is None else max(u.start_time_s, t))
 
     def _call_planner(self, method, what: str) -> None:
