@@ -33,6 +33,9 @@ def test_a_script_sends_a_set_point_on_the_live_fleet_and_the_rover_reaches_it(t
             views.append(v)
             if v.t >= 1.0 and v.plan_revision[v.index(1)] == 0:
                 tb.send(1, SET_POINT)
+        # the run ended because the base heard both rovers finish: a view taken now shows it (the
+        # last one inside the loop may be a period older than that)
+        final = tb.observe()
         metrics = tb.close()
     assert tb.metrics is metrics and metrics["planner_error"] is None
     t = np.array([v.t for v in views])
@@ -43,7 +46,7 @@ def test_a_script_sends_a_set_point_on_the_live_fleet_and_the_rover_reaches_it(t
     assert before[-1].mode == ("armed", "armed")
     sent = next(k for k, v in enumerate(views) if v.plan_revision[0] == 1)
     np.testing.assert_array_equal(views[sent].waypoints[0], [SET_POINT])
-    assert views[-1].mode == ("finished", "finished") and views[-1].plan_revision.tolist() == [1, 0]
+    assert final.mode == ("finished", "finished") and final.plan_revision.tolist() == [1, 0]
     log = read_log(out / "run.mcap")
     truth = log.table("/rover/truth", ["x", "y"])
     final = np.stack([truth["x"][-1], truth["y"][-1]], axis=1)
