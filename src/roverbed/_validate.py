@@ -14,7 +14,7 @@ from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
-__all__ = ["InputError", "check_keys", "get_number", "get_vector", "get_int", "get_str", "read_text", "read_toml"]
+__all__ = ["InputError", "MAX_FILE_BYTES", "check_keys", "get_number", "get_vector", "get_int", "get_str", "read_text", "read_toml"]
 
 
 class InputError(ValueError):
@@ -108,11 +108,25 @@ def get_vector(table: Mapping[str, Any], key: str, where: str, length: int, *,
     return out
 
 
+MAX_FILE_BYTES = 64 * 1024 * 1024
+"""The largest user file read (a room, a scenario, a measurements CSV, …)."""
+
+
 def read_text(path: str | Path, kind: str) -> str:
-    """A user's text file of the given kind ("room", "measurements", …); errors name the file."""
+    """A user's text file of the given kind ("room", "measurements", …): a regular file of at most
+    :data:`MAX_FILE_BYTES` (a device, a pipe or a directory is refused, and nothing larger is
+    read into memory); errors name the file."""
     path = Path(path)
     try:
-        return path.read_text(encoding="utf-8")
+        if not path.is_file():
+            if not path.exists():
+                raise FileNotFoundError
+            raise InputError(f"{path}: not a regular file (a {kind} file must be one)")
+        with path.open("rb") as f:
+            data = f.read(MAX_FILE_BYTES + 1)
+        if len(data) > MAX_FILE_BYTES:
+            raise InputError(f"{path}: larger than {MAX_FILE_BYTES // (1024 * 1024)} MiB (a {kind} file)")
+        return data.decode("utf-8")
     except FileNotFoundError:
         raise InputError(f"{path}: no such {kind} file") from None
     except (OSError, UnicodeDecodeError) as e:

@@ -72,7 +72,8 @@ def test_simulate_then_solve_recovers_the_point(tmp_path, capsys):
 
 @pytest.mark.parametrize("argv, match", [
     (["igps", "scatter", "--room", "missing.toml"], "no such room file"),
-    (["igps", "scatter", "--duration", "-1"], "--duration must be positive"),
+    (["igps", "scatter", "--duration", "-1"], "--duration must be within (0, 3600] s"),
+    (["igps", "scatter", "--duration", "1e9"], "--duration must be within (0, 3600] s, got 1e+09"),
     (["igps", "budget", "--rate", "100"], "--rate must be within"),
     (["igps", "solve", "default", "nope.csv"], "no such measurements file"),
     (["igps", "scatter", "--bogus"], "unrecognized arguments"),

@@ -193,8 +193,10 @@ def _edit(path, fn):
 def test_bad_input_is_one_line_and_exit_2(tmp_path, obs, capsys):
     out = ["--out", str(tmp_path / "out")]
     bad(["calibrate", str(tmp_path / "missing.csv"), "--scale-bar", "1"] + out, capsys, "no such observation file")
-    bad(["calibrate", str(obs), "--scale-bar", "0"] + out, capsys, "positive number of metres")
-    bad(["calibrate", str(obs), "--scale-bar", "-2"] + out, capsys, "positive number of metres")
+    bad(["calibrate", str(obs), "--scale-bar", "0"] + out, capsys, "within [0.05, 100] m")
+    bad(["calibrate", str(obs), "--scale-bar", "-2"] + out, capsys, "within [0.05, 100] m")
+    bad(["calibrate", str(obs), "--scale-bar", "1e-12"] + out, capsys, "within [0.05, 100] m, got 1e-12")
+    bad(["calibrate", str(obs), "--scale-bar", "nan"] + out, capsys, "within [0.05, 100] m")
     bad(["calibrate", str(obs)] + out, capsys, "--scale-bar")
     bad(["calibrate", str(obs), "--scale-bar", "1"], capsys, "--out DIR is required")
     bad(["calibrate", "--scale-bar", "1"] + out, capsys, "give OBSERVATIONS.csv")

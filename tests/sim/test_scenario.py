@@ -3,7 +3,7 @@
 
 import pytest
 
-from roverbed._validate import InputError
+from roverbed._validate import MAX_FILE_BYTES, InputError
 from roverbed.sim import Scenario, scenario_from_dict
 from roverbed.sim.scenario import SCENARIOS_DIR
 
@@ -47,6 +47,9 @@ def test_thesis_configuration_values():
     (_with(controller={"kv": "fast"}), r"controller\.kv: expected a number"),
     (_with(controller={"kv": 4.0, "design_width_m": 0.5}), r"controller\.kv: give either"),
     (_with(controller={"design_poles": [-1, -1]}), r"controller\.design_poles: needs design_width_m"),
+    (_with(controller={"design_width_m": 0.58, "design_poles": [-1e-9, -1e-9]}),
+     r"s\.toml: controller\.design_poles: poles must be within \[-20, -0\.01\] rad/s"),
+    (_with(controller={"design_width_m": 0.58, "design_poles": [-1e9, -1e9]}), r"controller\.design_poles: poles"),
     (_with(controller={"max_intercept_deg": 120}), r"controller\.max_intercept_deg: 120 is out of range"),
     (_with(estimator={"mode": "timestamp"}), r"estimator\.mode: 'timestamp' is not one of .*did you mean 'timestamped'"),
     (_with(sensor={"rate_hz": 100}), r"sensor\.rate_hz: 100 is out of range"),
@@ -71,6 +74,15 @@ def test_errors_name_the_field(data, match):
 def test_file_errors(tmp_path):
     with pytest.raises(InputError, match="no such scenario file"):
         Scenario.load(tmp_path / "missing.toml")
+    with pytest.raises(InputError, match="not a regular file"):   # a device is never read (it has no end)
+        Scenario.load("/dev/zero")
+    with pytest.raises(InputError, match="not a regular file"):
+        Scenario.load(tmp_path)
+    huge = tmp_path / "huge.toml"
+    with huge.open("wb") as f:   # a sparse file: larger than the limit, nothing written
+        f.truncate(MAX_FILE_BYTES + 1)
+    with pytest.raises(InputError, match="larger than 64 MiB"):
+        Scenario.load(huge)
     bad = tmp_path / "bad.toml"
     bad.write_text("duration_s = = 3\n")
     with pytest.raises(InputError, match="bad.toml: not valid TOML"):

@@ -122,8 +122,8 @@ def run_calibrate(observations: str, *, out: str | None, scale_bar: float | None
         raise InputError("calibrate: --out DIR is required (the solved room is written to DIR/room.toml)")
     if not (sigma_arcsec > 0 and math.isfinite(sigma_arcsec)):
         raise InputError(f"--sigma-arcsec: must be a positive number, got {sigma_arcsec:g}")
-    if scale_bar is not None and not (scale_bar > 0 and math.isfinite(scale_bar)):
-        raise InputError(f"--scale-bar: the bar's length must be a positive number of metres, got {scale_bar:g}")
+    if scale_bar is not None and not (0.05 <= scale_bar <= 100.0):  # NaN too
+        raise InputError(f"--scale-bar: the bar's length must be within [0.05, 100] m, got {scale_bar:g}")
     table = parse_observations(read_text(observations, "observation"), observations)
     truth_room = _load(truth) if truth is not None else None
     tmpl = _load(template) if template is not None else (truth_room or default_room())

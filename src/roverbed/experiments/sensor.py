@@ -56,6 +56,10 @@ def _static_samples(room: Room, point: np.ndarray, rate: float, duration: float,
     return rx.track(t, np.broadcast_to(point, (1, t.size, 3)))
 
 
+MAX_SCATTER_S = 3600.0
+"""The longest stationary scatter, s of sampling per rate (an hour: 36,000 fixes at 10 Hz)."""
+
+
 def scatter(room: Room, point: np.ndarray, *, rates=(2.0, 5.0, 10.0), duration: float = 60.0,
             seed: int = 1) -> dict:
     """Stationary scatter (Figure 1-2): a still receiver sampling for ``duration`` at each rate.
@@ -63,8 +67,8 @@ def scatter(room: Room, point: np.ndarray, *, rates=(2.0, 5.0, 10.0), duration: 
     Metrics per rate: standard deviations per axis (mm), ``max_spread_mm`` (the largest full width,
     max − min, of the scatter along x, y or z), the fraction of samples with a fix.
     """
-    if duration <= 0:
-        raise InputError(f"--duration must be positive, got {duration:g}")
+    if not 0 < duration <= MAX_SCATTER_S:  # NaN too
+        raise InputError(f"--duration must be within (0, {MAX_SCATTER_S:g}] s, got {duration:g}")
     point = np.asarray(point, dtype=float)
     by_rate = {}
     data = {}
@@ -311,8 +315,8 @@ def run_simulate(*, room=None, at, rate=5.0, duration=10.0, kind="angles", outpu
     r = _room(room)
     if not MIN_RATE_HZ <= rate <= MAX_RATE_HZ:
         raise InputError(f"--rate must be within [{MIN_RATE_HZ:g}, {MAX_RATE_HZ:g}] Hz, got {rate:g}")
-    if duration <= 0:
-        raise InputError(f"--duration must be positive, got {duration:g}")
+    if not 0 < duration <= MAX_SCATTER_S:  # NaN too
+        raise InputError(f"--duration must be within (0, {MAX_SCATTER_S:g}] s, got {duration:g}")
     rx = SimulatedReceivers(r, ReceiverConfig(rate_hz=rate), 1, np.random.default_rng(seed))
     t = rx.sample_times(0.0, duration)
     point = np.asarray(at, dtype=float)

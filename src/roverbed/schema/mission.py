@@ -18,6 +18,7 @@ from typing import Annotated, Any, Literal
 
 import msgspec
 
+from .._validate import InputError
 from ..control import Controller, ControllerConfig
 from ..control.heading import THESIS_KP, THESIS_KV
 from ..estimation import steady_state_gains
@@ -32,6 +33,9 @@ __all__ = ["SensorSpec", "EstimatorSpec", "ControllerSpec", "VehicleSpec", "Rove
            "onboard_config"]
 
 MAX_WAYPOINTS = 10_000
+MIN_POLE_RAD_S, MAX_POLE_RAD_S = 0.01, 20.0
+"""How slow and how fast a designed closed-loop pole may be (|p|, rad/s): slower is no control,
+faster than the rover's loops can place."""
 MAX_ROVERS = 100_000
 MAX_PARAMS = 64  # keyword arguments of a user's controller or vehicle
 MAX_PARAMS_BYTES = 65_536
@@ -144,8 +148,10 @@ class ControllerSpec(Spec):
                              "not both")
         if self.design_width_m is None and self.design_poles is not None:
             raise ValueError("design_poles: needs design_width_m")
-        if self.design_poles is not None and any(p >= 0 for p in self.design_poles):
-            raise ValueError(f"design_poles: poles must be negative (rad/s), got {list(self.design_poles)}")
+        if self.design_poles is not None and not all(-MAX_POLE_RAD_S <= p <= -MIN_POLE_RAD_S
+                                                     for p in self.design_poles):
+            raise ValueError(f"design_poles: poles must be within [{-MAX_POLE_RAD_S:g}, {-MIN_POLE_RAD_S:g}] rad/s, "
+                             f"got {list(self.design_poles)}")
 
     def config(self, loop_dt: float) -> ControllerConfig:
         """The built-in law's settings for a loop of period ``loop_dt`` s (used by the discrete pole
@@ -169,7 +175,10 @@ class ControllerSpec(Spec):
         constructor takes them). InputError naming ``where``.class if the class cannot be made or
         does not implement the Controller protocol."""
         if self.cls is None:
-            return self.config(loop_dt)
+            try:
+                return self.config(loop_dt)
+            except ValueError as e:  # poles no gains of the sampled loop can place, and the like
+                raise InputError(f"{where}.design_poles: {e}") from None
         from ..plugins import load_object, make_object
 
         at = f"{where}.class"
