@@ -29,6 +29,10 @@ def test_run_bad_input_one_line(tmp_path, capsys):
     assert main(["run", str(tmp_path / "missing.toml")]) == 2
     assert main(["run", str(SCENARIOS / "line30_thesis.toml"), "--duration", "-1"]) == 2
     assert len(capsys.readouterr().err.strip().splitlines()) == 2
+    # the override is held to the mission file's bound (1e6 s), not run for hours silently
+    assert main(["run", str(SCENARIOS / "line30_thesis.toml"), "--duration", "1e9"]) == 2
+    assert capsys.readouterr().err.strip().splitlines() == ["roverbed: error: --duration must be within (0, 1e+06] s, "
+                                                             "got 1e+09"]
 
 
 def test_same_seed_same_log_and_metrics_files(tmp_path):

@@ -63,6 +63,9 @@ def test_thesis_configuration_values():
     ({"rover": [{"start": [1, 2, 0], "waypoint": [[1, 1]]}]}, r"rover\[0\]: unknown field 'waypoint' \(did you mean"),
     ({"rover": [{"start": [1, 2, 0], "waypoints": [[1, 1]], "sensor_phase_s": 0.06}]},
      r"rover\[0\]\.sensor_phase_s: 0\.06 is out of range"),
+    ({"rover": [{"start": [1e30, 2, 0], "waypoints": [[1, 1]]}]},
+     r"s\.toml: rover\[0\]\.start: \(1e\+30, 2\) is off the room's floor x \[-1\.5, 17\.5\]"),
+    ({"rover": [{"start": [1, 2, 0], "waypoints": [[1, 1], [30, 3]]}]}, r"rover\[0\]\.waypoints\[1\]: \(30, 3\) is off"),
     ({}, r"missing field 'rover'"),
     (_with(room="nowhere.toml"), r"room: no such room file 'nowhere\.toml'"),
 ])

@@ -83,8 +83,10 @@ def run_scenario(path: str, *, out: str | None = None, seed: int | None = None, 
             raise InputError(f"--seed must be non-negative, got {seed}")
         sc = sc.with_seed(seed)
     if duration is not None:
-        if not duration > 0:
-            raise InputError(f"--duration must be positive, got {duration:g}")
+        from ..schema.mission import MAX_DURATION_S
+
+        if not 0 < duration <= MAX_DURATION_S:  # NaN too: the mission file's bound holds here as well
+            raise InputError(f"--duration must be within (0, {MAX_DURATION_S:g}] s, got {duration:g}")
         sc = replace(sc, duration_s=float(duration))
     output = Output(out)
     with tempfile.TemporaryDirectory() as tmp:

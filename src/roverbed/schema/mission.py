@@ -33,6 +33,8 @@ __all__ = ["SensorSpec", "EstimatorSpec", "ControllerSpec", "VehicleSpec", "Rove
            "onboard_config"]
 
 MAX_WAYPOINTS = 10_000
+MAX_DURATION_S = 1e6
+"""The longest run, s (about 11.6 days of simulated time)."""
 MIN_POLE_RAD_S, MAX_POLE_RAD_S = 0.01, 20.0
 """How slow and how fast a designed closed-loop pole may be (|p|, rad/s): slower is no control,
 faster than the rover's loops can place."""
@@ -325,7 +327,7 @@ class MissionSpec(Spec):
                                                   max_length=MAX_ROVERS)]
     name: Annotated[str, field("the run's name (default the file's stem)", max_length=200)] | None = None
     description: Annotated[str, field("one line on what it is", max_length=10_000)] = ""
-    duration_s: Annotated[float, field("simulated or live duration", unit="s", gt=0.0, le=1e6)] = 60.0
+    duration_s: Annotated[float, field("simulated or live duration", unit="s", gt=0.0, le=MAX_DURATION_S)] = 60.0
     seed: Annotated[int, field("seed of every random stream", ge=0, le=2**63 - 1)] = 1
     room: Annotated[str, field('"default" (the thesis\'s room), a shipped room, or a room file relative to this '
                                "file", max_length=4096)] = "default"

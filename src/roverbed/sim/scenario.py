@@ -47,7 +47,7 @@ from msgspec.structs import replace as replace_spec
 import numpy as np
 import tomli_w
 
-from .._validate import read_toml
+from .._validate import InputError, read_toml
 from ..control import Plan
 from ..control.mixed import MixedController
 from ..igps.room import Room, resolve_room
@@ -193,11 +193,36 @@ def scenario_from_dict(data: dict[str, Any], source: str = "scenario", base: Pat
     planner = spec.planner
     if planner is not None:
         planner = msgspec.structs.replace(planner, cls=resolve_spec(planner.cls, base))
+    room = resolve_room(spec.room, base, f"{source}: room")
+    _check_on_floor(rovers, room, source)
     return Scenario(name=spec.name if spec.name is not None else Path(source).stem, rovers=rovers,
                     description=spec.description, duration_s=spec.duration_s, seed=spec.seed, room_spec=spec.room,
-                    room=resolve_room(spec.room, base, f"{source}: room"), record_sensor=spec.record_sensor,
+                    room=room, record_sensor=spec.record_sensor,
                     sensor=spec.sensor, estimator=spec.estimator, controller=spec.controller, vehicle=spec.vehicle,
                     text=tomli_w.dumps(data), planner=planner, source=source)
+
+
+FLOOR_MARGIN_M = 0.5
+"""How far outside the room's floor a rover's start or waypoint may lie, m."""
+_FAR_M = 1e4  # a room without a floor: no rover or waypoint beyond this, m
+
+
+def _check_on_floor(rovers, room: Room, source: str) -> None:
+    """Every start and waypoint on the room's floor (± FLOOR_MARGIN_M), or within ±1e4 m of the
+    origin when the room declares no floor: a rover placed at x = 1e30 is a typing error."""
+    if room.floor is not None:
+        (x0, x1), (y0, y1) = room.floor
+        x0, x1, y0, y1 = x0 - FLOOR_MARGIN_M, x1 + FLOOR_MARGIN_M, y0 - FLOOR_MARGIN_M, y1 + FLOOR_MARGIN_M
+        where = f"the room's floor x [{x0:g}, {x1:g}], y [{y0:g}, {y1:g}] m (its floor ± {FLOOR_MARGIN_M:g} m)"
+    else:
+        x0 = y0 = -_FAR_M
+        x1 = y1 = _FAR_M
+        where = f"±{_FAR_M:g} m (the room declares no floor)"
+    for i, r in enumerate(rovers):
+        points = [("start", r.start[:2])] + [(f"waypoints[{k}]", w) for k, w in enumerate(r.waypoints)]
+        for name, (x, y) in points:
+            if not (x0 <= x <= x1 and y0 <= y <= y1):
+                raise InputError(f"{source}: rover[{i}].{name}: ({x:g}, {y:g}) is off {where}")
 
 
 def _groups(specs: list) -> tuple[tuple, np.ndarray]:
