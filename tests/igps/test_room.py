@@ -170,8 +170,10 @@ def test_missing_file_and_invalid_toml(tmp_path):
     bad.write_text("name = 'x'\n[[transmitter]]\nid = \n", encoding="utf-8")
     with pytest.raises(InputError, match=re.escape(f"{bad}: not valid TOML") + r".*line 3"):
         load_room(bad)
-    with pytest.raises(InputError, match=re.escape(f"{tmp_path}: cannot read room file")):
-        load_room(tmp_path)
+    with pytest.raises(InputError, match=re.escape(f"{tmp_path}: not a regular file (a room file must be one)")):
+        load_room(tmp_path)   # a directory
+    with pytest.raises(InputError, match=re.escape("/dev/zero: not a regular file")):
+        load_room("/dev/zero")   # a device: never read (it has no end)
     with pytest.raises(InputError, match=r"room 'lab' has no transmitter 5 \(it has 1, 7, 3\)"):
         load_room(_write(tmp_path, VALID)).index_of(5)
 
