@@ -139,7 +139,7 @@ def _mission(path: Path, n: int, seconds: float) -> None:
              "acceptance_radius_m = 0.0"]
     for i in range(n):
         x, y = 2.0 + 0.8 * (i % k), 1.5 + 0.8 * (i // k)
-        lines += ["[[rover]]", f"id = {i + 1}", f"start = [{x}, {y}, 0.0]", f"waypoints = [[{x + 12.0}, {y}]]"]
+        lines += ["[[rover]]", f"id = {i + 1}", f"start = [{x}, {y}, 0.0]", f"waypoints = [[{x + 8.0}, {y}]]"]  # on the floor: x ≤ 15.6 m
     path.write_text("\n".join(lines) + "\n")
 
 
