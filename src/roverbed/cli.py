@@ -289,6 +289,7 @@ def _add_fleet(sub) -> None:
     p.add_argument("--end-after", type=float, default=None, help="end the run this long after the start, s "
                    "(default: the mission's duration)")
     _planner_arg(p)
+    _avoidance_arg(p)
     _net_args(p)
     p.set_defaults(func=_cmd_base)
 
@@ -307,6 +308,7 @@ def _add_fleet(sub) -> None:
     p.add_argument("--link-timeout", type=float, default=2.0, help="the base silent this long is a lost link, s")
     p.add_argument("--on-link-loss", choices=("stop", "finish"), default="stop",
                    help="on a lost link: stop, or finish the plan (default stop)")
+    _loss_arg(p)
     _program_args(p)
     p.set_defaults(func=_cmd_rover)
 
@@ -372,6 +374,8 @@ def _add_fleet(sub) -> None:
     p.add_argument("--encrypt", action="store_true", help="the plans and states encrypted as well as signed "
                    "(the fleet's keys, made in DIR/keys/, always sign and check every message)")
     _planner_arg(p)
+    _avoidance_arg(p)
+    _loss_arg(p)
     p.set_defaults(func=_cmd_live)
 
 
@@ -389,6 +393,20 @@ def _plan_args(q: argparse.ArgumentParser) -> None:
     q.set_defaults(func=_cmd_command)
 
 
+def _avoidance_arg(p: argparse.ArgumentParser) -> None:
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--avoidance", dest="avoidance", action="store_const", const=True, default=None,
+                   help="the rovers' collision avoidance on (default: the mission's [avoidance]; on for more "
+                   "than one rover)")
+    g.add_argument("--no-avoidance", dest="avoidance", action="store_const", const=False,
+                   help="the rovers' collision avoidance off")
+
+
+def _loss_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--neighbour-loss", type=float, default=0.0, metavar="FRACTION", help="drop this fraction of "
+                   "the neighbours' states relayed for collision avoidance, at random (fault injection; default 0)")
+
+
 def _planner_arg(p: argparse.ArgumentParser) -> None:
     p.add_argument("--planner", default=None, metavar="module:Class", help="a planner run at the base "
                    "(roverbed.planning.Planner; 'file.py:Class' for a file) instead of the mission's [planner]; "
@@ -398,7 +416,7 @@ def _planner_arg(p: argparse.ArgumentParser) -> None:
 def _cmd_base(a) -> int:
     from .experiments import fleet
     return fleet.run_base(a.mission, a.out, _transport(a), lead_s=a.lead, end_after_s=a.end_after,
-                          planner=a.planner)
+                          planner=a.planner, avoidance=a.avoidance)
 
 
 def _cmd_rover(a) -> int:
@@ -409,7 +427,8 @@ def _cmd_rover(a) -> int:
     except ValueError as e:
         raise InputError(str(e)) from None
     return fleet.run_rover(fleet.parse_ids(a.id), a.robot, a.positioning, _transport(a), safety,
-                           duration_s=a.duration, room=a.room, robot_spec=_robot_spec(a))
+                           duration_s=a.duration, room=a.room, robot_spec=_robot_spec(a),
+                           neighbour_loss=a.neighbour_loss)
 
 
 def _robot_options(p: argparse.ArgumentParser) -> None:
@@ -469,7 +488,7 @@ def _cmd_live(a) -> int:
     from .experiments import fleet
     return fleet.live(a.mission, a.out, fleet=a.fleet, lead_s=a.lead, timeout_s=a.timeout,
                       per_process=a.per_process, arcos_port0=a.arcos, arcos_positioning=a.arcos_positioning,
-                      planner=a.planner, encrypt=a.encrypt)
+                      planner=a.planner, encrypt=a.encrypt, avoidance=a.avoidance, neighbour_loss=a.neighbour_loss)
 
 
 # ---------------------------------------------------------------------------------------------

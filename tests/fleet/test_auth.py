@@ -54,6 +54,7 @@ def refused(a, key_expr, payload, **kw):
 def test_the_rule_of_every_fleet_key_names_its_sender_from_the_key_alone():
     assert rule(FLEET, k("command")) == ("sig", "base", "")
     assert rule(FLEET, k("base", "heartbeat")) == ("sig", "base", "")
+    assert rule(FLEET, k("neighbours")) == ("sig", "base", "")  # a phantom neighbour would steer rovers aside
     assert rule(FLEET, k("rover", 7, "plan")) == rule(FLEET, k("rover", 7, "command")) == ("sig", "base", "")
     assert rule(FLEET, k("rover", 7, "state")) == rule(FLEET, k("rover", 7, "heartbeat")) == ("mac", "base", "rover:7")
     assert rule(FLEET, k("rover", 7, "wheels")) == rule(FLEET, k("rover", 7, "sensor")) == ("mac", "world", "rover:7")
@@ -68,7 +69,7 @@ def test_each_program_can_send_exactly_on_the_keys_of_its_role_and_its_links(key
     hears = {"sig": auth(keys, [2]), ("base", "rover:1"): auth(keys, "base"), ("base", "rover:2"): auth(keys, "base"),
              ("base", "world"): auth(keys, "base"), ("world", "rover:1"): auth(keys, [1]),
              ("world", "rover:2"): auth(keys, [2])}
-    orders = [k("command"), k("base", "heartbeat"), k("rover", 1, "plan"), k("rover", 2, "command")]
+    orders = [k("command"), k("base", "heartbeat"), k("neighbours"), k("rover", 1, "plan"), k("rover", 2, "command")]
     streams = {(s, r): k("rover", r, s) for s in ("state", "heartbeat", "wheels", "sensor") for r in (1, 2)}
     may = {  # orders: the base alone; a stream: either end of its link (the key is theirs)
         "base": orders + [streams[s, r] for s in ("state", "heartbeat") for r in (1, 2)] + [k("world", "truth")],

@@ -6,8 +6,8 @@ import pytest
 
 import roverbed.fleet as fleet
 from roverbed.schema.mission import ControllerSpec, OnboardSpec
-from roverbed.fleet.messages import (Command, Heartbeat, MessageError, Plan, RoverState, SensorSample, Truth,
-                                     WheelCommand, decode, encode, key, rover_id_from_key)
+from roverbed.fleet.messages import (Command, Heartbeat, MessageError, NeighbourStates, Plan, RoverState,
+                                     SensorSample, Truth, WheelCommand, decode, encode, key, rover_id_from_key)
 
 
 def test_public_api_is_pinned():
@@ -31,6 +31,9 @@ def _examples():
     yield SensorSample(2, 5.0, np.array([1.0, 2.0, 0.4]), cov, 0, np.array([[0.1, 0.2], [np.nan, np.nan]]))
     yield WheelCommand(2, 5.0, 0.25, -0.05)
     yield Truth(5.0, np.array([1, 2]), np.array([[0.0, 1.0, 2.0], [3.0, 4.0, 5.0]]))
+    yield NeighbourStates(5.0, np.array([1, 4]), np.array([4.9, 4.95]), np.array([[1.0, 2.0], [3.0, 4.0]]),
+                          np.array([[0.25, 0.0], [0.0, -0.1]]), np.array([0.3555, 0.6]), 0.7)
+    yield NeighbourStates(5.0, np.zeros(0, dtype=int), np.zeros(0), np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0), 0.7)
 
 
 def _same(a, b):
@@ -60,6 +63,13 @@ def _plan_dict(**change):
     return json.dumps(d).encode()
 
 
+def _neighbours_dict(**change):
+    d = json.loads(encode(NeighbourStates(5.0, np.array([1, 2]), np.array([4.9, 4.9]), np.ones((2, 2)),
+                                          np.zeros((2, 2)), np.full(2, 0.3), 0.7)))
+    d.update(change)
+    return json.dumps(d).encode()
+
+
 @pytest.mark.parametrize("payload, reason", [
     (b"\x00\x01", "not JSON"),
     (b"42", "not a JSON object"),
@@ -75,6 +85,10 @@ def _plan_dict(**change):
     (_plan_dict(rover=1.5), "field 'rover': expected an integer"),
     (_plan_dict(extra=1), "unknown field 'extra'"),
     (_plan_dict(onboard={"vehicle": {}}), "field 'onboard'"),
+    (_neighbours_dict(rovers=[1, 1]), "an id appears twice"),
+    (_neighbours_dict(radius=[0.3]), "field 'radius': expected shape (2,), got (1,)"),
+    (_neighbours_dict(position=[[1.0, None], [2.0, 2.0]]), "field 'position[0][1]': expected a finite number"),
+    (_neighbours_dict(radius=[0.3, 11.0]), "field 'radius[1]': 11 is out of range [0, 10]"),
     (b'{"schema": "roverbed.command", "version": 1, "action": "explode", "t": 1, "rover": null, "seq": 0}',
      "'explode' is not one of estop, release, start, stop"),
 ])

@@ -6,10 +6,11 @@ latched until a new plan, a plan done finishes), on a fake bus, robot and positi
 import numpy as np
 
 from roverbed.drivers.base import Fix, RobotStatus
-from roverbed.fleet.messages import Command, Heartbeat, Plan
-from roverbed.fleet.rover import RoverAgent
+from roverbed.fleet.messages import Command, Heartbeat, NeighbourStates, Plan
+from roverbed.fleet.rover import NEIGHBOURS_LOST_S, RoverAgent
 from roverbed.fleet.safety import SafetyConfig
-from roverbed.schema.mission import EstimatorSpec, OnboardSpec
+from roverbed.schema.mission import AvoidanceSpec, EstimatorSpec, OnboardSpec
+from roverbed.vehicles import P3AT
 
 from fleetprocs import FakeBus
 
@@ -66,17 +67,17 @@ class Rig:
     delivers a fix at ``at`` to each rover (unless ``fixes`` is False) and the base's heartbeat
     (unless ``base`` is False), then runs the agent's loop step."""
 
-    def __init__(self, ids=(1,), safety=SafetyConfig(fix_timeout_s=0.5, link_timeout_s=2.0)):
+    def __init__(self, ids=(1,), safety=SafetyConfig(fix_timeout_s=0.5, link_timeout_s=2.0), **agent_kw):
         self.now = T0
         self.bus = FakeBus()
         self.robots = [FakeRobot() for _ in ids]
         self.pos = [FakePositioning() for _ in ids]
         self.ids = list(ids)
-        self.agent = RoverAgent(self.bus, self.ids, self.robots, self.pos, safety, clock=lambda: self.now)
+        self.agent = RoverAgent(self.bus, self.ids, self.robots, self.pos, safety, clock=lambda: self.now, **agent_kw)
         self.heartbeat()
 
-    def plan(self, rid=1, plan_id="p1", start_time=None, waypoints=((3.5, 2.0),)):
-        msg = Plan(rid, plan_id, np.array(waypoints, dtype=float), 0.25, start_time, START.copy(), 0, ONBOARD)
+    def plan(self, rid=1, plan_id="p1", start_time=None, waypoints=((3.5, 2.0),), onboard=ONBOARD):
+        msg = Plan(rid, plan_id, np.array(waypoints, dtype=float), 0.25, start_time, START.copy(), 0, onboard)
         self.bus.handlers[f"roverbed/t/rover/{rid}/plan"](f"roverbed/t/rover/{rid}/plan", msg)
 
     def command(self, action, rid=None):
@@ -107,10 +108,10 @@ class Rig:
         return self.states(rid)[-1]
 
 
-def running_rig(**kw):
+def running_rig(onboard=ONBOARD, **kw):
     rig = Rig(**kw)
     rig.steps(3)
-    rig.plan()
+    rig.plan(onboard=onboard)
     rig.command("start")
     rig.steps(4)
     assert rig.mode() == "running"
@@ -446,3 +447,78 @@ def test_the_simulated_robot_sends_a_stop_on_the_reliable_publisher_and_drive_co
     assert bus.reliable == [None, k, k]  # the drive command may be dropped under congestion; the stops never
     assert all(isinstance(m, WheelCommand) for _, m in bus.sent)
     assert [(m.v, m.dv) for _, m in bus.sent[1:]] == [(0.0, 0.0), (0.0, 0.0)]
+
+
+# --- collision avoidance: the neighbours' states the base relays ---------------------------------
+
+AVOIDING = OnboardSpec(estimator=EstimatorSpec(mode="timestamped"), avoidance=AvoidanceSpec(enabled=True))
+
+
+def relay(rig, rovers, t_state, position, velocity=None, radius=None, top=0.7):
+    n = len(rovers)
+    msg = NeighbourStates(rig.now, np.array(rovers), np.broadcast_to(t_state, (n,)).astype(float),
+                          np.array(position, dtype=float).reshape(n, 2),
+                          np.zeros((n, 2)) if velocity is None else np.array(velocity, dtype=float).reshape(n, 2),
+                          np.full(n, P3AT.footprint_radius_m) if radius is None else np.array(radius, dtype=float), top)
+    rig.bus.handlers["roverbed/t/neighbours"]("roverbed/t/neighbours", msg)
+
+
+def test_a_relayed_standing_neighbour_ahead_slows_the_rover_to_the_barriers_closed_form():
+    # rover at (2, 2) heading +x toward (3.5, 2); a neighbour standing at (3.6, 2), its state one step
+    # old when used. The barrier on the point l ahead: h = d² − D², D = r_i + r_j + margin + l + v·age,
+    # and for a standing neighbour (the whole share) ḣ ≥ −γh binds at V = γ h / (2 d).
+    spec = AvoidanceSpec(enabled=True)
+    rig = running_rig(onboard=AVOIDING)
+    relay(rig, [7], rig.now, [(3.6, 2.0)])
+    rig.steps(1, at=(2.0, 2.0))
+    st = rig.last()
+    d = 3.6 - (st.position[0] + spec.lookahead_m)
+    big_d = 2 * P3AT.footprint_radius_m + spec.margin_m + spec.lookahead_m + 0.7 * DT
+    v_barrier = spec.gain_per_s * (d * d - big_d * big_d) / (2 * d)
+    assert 0.05 < v_barrier < 0.25  # the barrier binds (the plan's speed is 0.25)
+    assert abs(rig.robots[0].commands()[-1][2] - v_barrier) < 2e-3
+
+
+def test_without_avoidance_in_the_plan_a_relayed_neighbour_changes_nothing():
+    rig = running_rig()
+    relay(rig, [7], rig.now, [(3.6, 2.0)])
+    rig.steps(1)
+    assert rig.robots[0].commands()[-1][2] == 0.25
+
+
+def test_a_far_neighbour_leaves_the_command_as_the_controller_made_it():
+    rig = running_rig(onboard=AVOIDING)
+    relay(rig, [7], rig.now, [(9.0, 9.0)])
+    rig.steps(1)
+    assert rig.robots[0].commands()[-1][2] == 0.25
+    assert rig.agent.avoid_active == 0
+
+
+def test_without_relayed_states_the_driving_rover_holds_still_and_drives_on_when_they_return():
+    rig = running_rig(onboard=AVOIDING)
+    relay(rig, [7], rig.now, [(9.0, 9.0)])
+    rig.steps(int(NEIGHBOURS_LOST_S / DT) - 1)
+    assert rig.robots[0].commands()[-1][2] == 0.25
+    rig.steps(2)  # now more than NEIGHBOURS_LOST_S since the last relay
+    assert rig.robots[0].commands()[-1][2:] == (0.0, 0.0)
+    assert rig.agent.avoid_blind >= 1 and rig.mode() == "running"
+    relay(rig, [7], rig.now, [(9.0, 9.0)])
+    rig.steps(1)
+    assert rig.robots[0].commands()[-1][2] == 0.25
+
+
+def test_an_older_relayed_state_never_replaces_a_newer_one():
+    rig = running_rig(onboard=AVOIDING)
+    relay(rig, [7], rig.now, [(3.6, 2.0)])
+    relay(rig, [7], rig.now - 1.0, [(9.0, 9.0)])  # late, out of order: the neighbour ahead stays
+    rig.steps(1)
+    assert rig.robots[0].commands()[-1][2] < 0.25
+
+
+def test_neighbour_loss_drops_that_fraction_of_the_relayed_states():
+    rig = Rig(neighbour_loss=0.1, rng=np.random.default_rng(3))
+    n = 50
+    for k in range(100):
+        relay(rig, list(range(10, 10 + n)), rig.now + k, np.tile([9.0, 9.0], (n, 1)))
+    # 5000 Bernoulli(0.1) drops: mean 500, standard deviation sqrt(5000 · 0.1 · 0.9) = 21
+    assert abs(rig.agent.neighbours_dropped - 500) < 4 * 21

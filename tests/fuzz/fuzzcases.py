@@ -674,6 +674,8 @@ def _good_messages() -> list[bytes]:
         M.PositionFix(t=1.7e9, position=(1.0, 2.0, None), covariance=((1e-6, 0, 0), (0, 1e-6, 0), (0, 0, 1e-6))),
         M.WheelCommand(rover=1, t=1.7e9, v=0.1, dv=-0.1, command=(0.1, 0.2, 0.3)),
         M.Truth(t=1.7e9, rovers=(1, 2), pose=((0.0, 0.0, 0.0), (1.0, 1.0, 1.0)), z=(0.0, None)),
+        M.NeighbourStates(t=1.7e9, rovers=(1, 2), t_state=(1.7e9, 1.7e9), position=((1.0, 2.0), (3.0, 4.0)),
+                          velocity=((0.1, 0.0), (0.0, 0.0)), radius=(0.3555, 0.6), max_speed_mps=0.7),
     )]
 
 

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-__all__ = ["ContactEvents", "ContactTracker", "close_pairs", "nearest_separation"]
+__all__ = ["ContactEvents", "ContactTracker", "close_pairs", "contact_records", "nearest_separation"]
 
 
 def close_pairs(position, radius, within_m: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -106,3 +106,17 @@ class ContactTracker:
         b, e = arr(begun), arr(ended)
         return ContactEvents(b, np.array([now[k] for k in begun]), rad[b[:, 0]] + rad[b[:, 1]],
                              e, np.array(ended_d), rad[e[:, 0]] + rad[e[:, 1]])
+
+
+def contact_records(events: ContactEvents, ids) -> list[dict]:
+    """The ``/rover/contact`` records of ``events`` (those that ended first, then those that
+    began): ``event`` "end" | "begin", ``rover_a`` < ``rover_b`` the ids (``ids`` (R,) of the rows),
+    ``separation_m`` and ``contact_distance_m`` rounded to the µm."""
+    out = []
+    for what, pairs, d, c in (("end", events.ended, events.ended_m, events.ended_contact_m),
+                              ("begin", events.begun, events.begun_m, events.begun_contact_m)):
+        for (i, j), dist, reach in zip(pairs.tolist(), d.tolist(), c.tolist()):
+            a, b = sorted((int(ids[i]), int(ids[j])))
+            out.append({"event": what, "rover_a": a, "rover_b": b, "separation_m": round(dist, 6),
+                        "contact_distance_m": round(reach, 6)})
+    return out

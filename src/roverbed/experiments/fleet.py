@@ -120,8 +120,9 @@ def make_planner(scenario, spec: str | None = None):
 
 
 def run_base(mission: str, out: str, transport, *, lead_s: float = 2.0, end_after_s: float | None = None,
-             planner: str | None = None) -> int:
-    """The base program; ``planner`` a planner's "module:Class" (default: the mission's, if any).
+             planner: str | None = None, avoidance: bool | None = None) -> int:
+    """The base program; ``planner`` a planner's "module:Class" (default: the mission's, if any);
+    ``avoidance`` True/False turns the rovers' collision avoidance on/off (None: the mission's).
     Returns 0, or :data:`PLANNER_FAILED` if the planner failed."""
     from ..fleet.base import BaseStation
     from ..sim.scenario import load_scenario
@@ -130,6 +131,8 @@ def run_base(mission: str, out: str, transport, *, lead_s: float = 2.0, end_afte
     check_seconds(end_after_s, "--end-after")
 
     sc = load_scenario(mission)
+    if avoidance is not None:
+        sc = sc.with_avoidance(avoidance)
     obj, period = make_planner(sc, planner)
     with _stop_on_signals() as stop, _bus(transport, "base") as bus:
         try:
@@ -140,7 +143,7 @@ def run_base(mission: str, out: str, transport, *, lead_s: float = 2.0, end_afte
         print(f"base: mission {sc.name}, {len(sc.rovers)} rovers, start at t0 = {base.t0:.3f}"
               f"{' (run adopted)' if base.adopted else ''}"
               f"{f'; planner {type(obj).__name__} every {base.planner_period_s:g} s' if obj is not None else ''}"
-              f"; recording in {out}", flush=True)
+              f"; collision avoidance {'on' if sc.avoidance_on else 'off'}; recording in {out}", flush=True)
         _warn_if_open(bus)
         why = base.run(stop)
         rejected, refused, reasons = bus.rejected, dict(bus.refused), bus.reasons[:10]
@@ -271,14 +274,18 @@ def parse_ids(text: str, option: str = "--id") -> list[int]:
 
 
 def run_rover(rovers: list[int], robot: str, positioning: str, transport, safety, *,
-              duration_s: float | None = None, room: str = "default", robot_spec=None) -> int:
+              duration_s: float | None = None, room: str = "default", robot_spec=None,
+              neighbour_loss: float = 0.0) -> int:
     """The rover program for one rover, or several simulated ones (their onboard software batched);
     ``room`` the room whose floor external fixes must lie on; ``robot_spec`` the real robot's driver
-    options (:class:`roverbed.schema.driver.P3ATSpec`)."""
+    options (:class:`roverbed.schema.driver.P3ATSpec`); ``neighbour_loss`` the fraction of the
+    neighbours' relayed states dropped at random (fault injection)."""
     from ..fleet.rover import RoverAgent, warm_up
     from ..igps.room import resolve_room
 
     check_seconds(duration_s, "--duration")
+    if not 0.0 <= neighbour_loss < 1.0:
+        raise InputError(f"--neighbour-loss {neighbour_loss:g}: expected a fraction in [0, 1)")
 
     _check_driver(robot, "robot")
     _check_driver(positioning, "positioning")
@@ -293,7 +300,7 @@ def run_rover(rovers: list[int], robot: str, positioning: str, transport, safety
         floor = resolve_room(room).floor
         sensors = [_positioning(positioning, bus, r, rb, floor) for r, rb in zip(rovers, robots)]
         try:
-            agent = RoverAgent(bus, rovers, robots, sensors, safety)
+            agent = RoverAgent(bus, rovers, robots, sensors, safety, neighbour_loss=neighbour_loss)
             _warn_if_open(bus)
             stats = agent.run(stop, duration_s)
         finally:
@@ -301,7 +308,8 @@ def run_rover(rovers: list[int], robot: str, positioning: str, transport, safety
                 d.close()
         rejected, refused, reasons = bus.rejected, dict(bus.refused), bus.reasons[:10]
     _stats("rover", rover=rovers[0] if len(rovers) == 1 else rovers, rejected=rejected, refused=refused, reasons=reasons,
-           **stats.as_dict(), states_sent={str(r): n for r, n in zip(rovers, agent.states_sent)})
+           **stats.as_dict(), states_sent={str(r): n for r, n in zip(rovers, agent.states_sent)},
+           avoid_active=agent.avoid_active, avoid_blind=agent.avoid_blind, neighbours_dropped=agent.neighbours_dropped)
     return 0
 
 
@@ -683,7 +691,7 @@ class LocalFleet:
 @contextmanager
 def local_fleet(mission: str, out_dir: str | Path, *, fleet: str = "live", on_link_loss: str = "stop",
                 per_process: int = 1, arcos_port0: int | None = None, arcos_positioning: str = "odometry",
-                ready_timeout_s: float = 60.0, encrypt: bool = False):
+                ready_timeout_s: float = 60.0, encrypt: bool = False, neighbour_loss: float = 0.0):
     """A router on a free loopback port, the simulated room and the rover programs of ``mission``
     (``per_process`` rovers each) as processes on this machine, their output in ``out_dir/logs/``,
     the fleet's keys made anew in ``out_dir/keys/`` (``roverbed command --keys OUT/keys`` commands it;
@@ -691,7 +699,8 @@ def local_fleet(mission: str, out_dir: str | Path, *, fleet: str = "live", on_li
     yields the :class:`LocalFleet` once every rover heartbeats (its kernels compiled; at most
     ``ready_timeout_s``), so that the base can be started (a process, or one in this program on
     ``LocalFleet.transport()``); stops them all on leaving. ``arcos_port0``: the world emulates a
-    Pioneer per body and the rovers drive them through the real driver (:func:`live`)."""
+    Pioneer per body and the rovers drive them through the real driver (:func:`live`);
+    ``neighbour_loss``: each rover program drops that fraction of its neighbours' relayed states."""
     from ..igps.room import shipped_room_names
     from ..sim.scenario import load_scenario
 
@@ -731,8 +740,9 @@ def local_fleet(mission: str, out_dir: str | Path, *, fleet: str = "live", on_li
             name = f"rover-{group[0]}" if len(group) == 1 else f"rovers-{group[0]}-{group[-1]}"
             drivers = (["--robot", "sim", "--positioning", "sim"] if arcos_port0 is None else
                        ["--robot", f"p3at:tcp:127.0.0.1:{arcos_port0 + k}", "--positioning", arcos_positioning])
+            loss = ["--neighbour-loss", repr(float(neighbour_loss))] if neighbour_loss else []
             lf.start(name, ["rover", "--id", ",".join(str(i) for i in group), *drivers, "--on-link-loss",
-                            on_link_loss, *net])
+                            on_link_loss, *loss, *net])
         _wait_for_rovers(lf.transport(), ids, timeout_s=ready_timeout_s)
         yield lf
     finally:
@@ -741,7 +751,8 @@ def local_fleet(mission: str, out_dir: str | Path, *, fleet: str = "live", on_li
 
 def live(mission: str, out: str, *, fleet: str = "live", lead_s: float = 3.0, timeout_s: float | None = None,
          on_link_loss: str = "stop", per_process: int = 1, arcos_port0: int | None = None,
-         arcos_positioning: str = "odometry", planner: str | None = None, encrypt: bool = False) -> int:
+         arcos_positioning: str = "odometry", planner: str | None = None, encrypt: bool = False,
+         avoidance: bool | None = None, neighbour_loss: float = 0.0) -> int:
     """Base, world and rover programs (``per_process`` rovers each; 1: one per rover) as processes on
     this machine around a loopback router (:func:`local_fleet`); waits for the base to end the run,
     then stops the others and writes the metrics. ``planner``: the base's planner, "module:Class"
@@ -750,7 +761,9 @@ def live(mission: str, out: str, *, fleet: str = "live", lead_s: float = 3.0, ti
     With ``arcos_port0`` the world emulates a Pioneer per body (``roverbed world --arcos``) and every
     rover program drives its robot through the real driver path, ``--robot p3at:tcp:127.0.0.1:PORT``,
     positioned by ``arcos_positioning`` ("odometry": the robot's own, as a rover without an iGPS;
-    "sim": the world's iGPS)."""
+    "sim": the world's iGPS). ``avoidance`` True/False turns the rovers' collision avoidance on/off
+    (None: the mission's); ``neighbour_loss`` the fraction of the neighbours' relayed states each
+    rover program drops at random."""
     from ..analysis.metrics import run_metrics
     from ..fleet.base import read_fleet_log
     from ..plugins import resolve_spec
@@ -759,7 +772,11 @@ def live(mission: str, out: str, *, fleet: str = "live", lead_s: float = 3.0, ti
 
     check_seconds(lead_s, "--lead", MAX_LEAD_S)
     check_seconds(timeout_s, "--timeout")
+    if not 0.0 <= neighbour_loss < 1.0:
+        raise InputError(f"--neighbour-loss {neighbour_loss:g}: expected a fraction in [0, 1)")
     sc = load_scenario(mission)
+    if avoidance is not None:
+        sc = sc.with_avoidance(avoidance)
     if planner is not None:
         planner = resolve_spec(planner, Path.cwd())  # the base program may run elsewhere
     make_planner(sc, planner)  # a planner that cannot be made is an error now, not in the base's log
@@ -768,9 +785,11 @@ def live(mission: str, out: str, *, fleet: str = "live", lead_s: float = 3.0, ti
     limit = (timeout_s if timeout_s is not None else sc.duration_s + lead_s + 30.0)
     rc = 0
     with local_fleet(mission, out_dir, fleet=fleet, on_link_loss=on_link_loss, per_process=per_process,
-                     arcos_port0=arcos_port0, arcos_positioning=arcos_positioning, encrypt=encrypt) as lf:
+                     arcos_port0=arcos_port0, arcos_positioning=arcos_positioning, encrypt=encrypt,
+                     neighbour_loss=neighbour_loss) as lf:
+        avoid = [] if avoidance is None else ["--avoidance" if avoidance else "--no-avoidance"]
         base = lf.start("base", ["base", mission, "--out", str(out_dir), "--lead", str(lead_s),
-                                 *(["--planner", planner] if planner is not None else []), *lf.net])
+                                 *(["--planner", planner] if planner is not None else []), *avoid, *lf.net])
         try:
             rc = base.wait(timeout=limit)
         except subprocess.TimeoutExpired:

@@ -9,8 +9,8 @@ message says about itself:
 key (after ``roverbed/<fleet>/``)         sender       proof
 =======================================  ===========  =============================================
 ``rover/<id>/plan``, ``rover/<id>/command``,  base     Ed25519 signature by the base (an *order*:
-``command``, ``base/heartbeat``                        every program can check it, only the base
-                                                       can make it)
+``command``, ``base/heartbeat``,             every program can check it, only the base
+``neighbours``                                         can make it)
 ``rover/<id>/state``, ``rover/<id>/heartbeat``  rover <id>  HMAC-SHA256 under the key rover <id>
                                                        shares with the base
 ``rover/<id>/wheels``                     rover <id>   HMAC under the key rover <id> shares with the world
@@ -20,9 +20,10 @@ an external fix's key (told the rover)    positioning  HMAC under the key the po
                                                        with that rover
 =======================================  ===========  =============================================
 
-Orders are few (plans, commands, the base's heartbeat at 5 Hz) and signed, so that holding a rover's
-keys gives no power over the other rovers. Either end of a stream's link could make the other end's
-messages on it (the key is theirs), and neither gains by it: the world moves the bodies anyway, a
+Orders are few (plans, commands, the base's heartbeat at 5 Hz, the neighbours' states it relays at
+20 Hz for the rovers' collision avoidance) and signed, so that holding a rover's keys gives no power
+over the other rovers — not even to make a phantom neighbour that steers them aside. Either end of a
+stream's link could make the other end's messages on it (the key is theirs), and neither gains by it: the world moves the bodies anyway, a
 rover's program could report any state of its own rover anyway. Streams are many (a sample, a wheel command and a state per
 rover per step) and have exactly one receiver, so a MAC under the key the two ends share suffices: an
 Ed25519 check costs about 140 µs on the machines this was measured on, an HMAC about 3 µs.
@@ -110,7 +111,7 @@ def rule(fleet: str, key_expr: str) -> tuple[str, str, str] | None:
     if not key_expr.startswith(prefix):
         return None
     p = key_expr[len(prefix):].split("/")
-    if p == ["command"] or p == ["base", "heartbeat"]:
+    if p == ["command"] or p == ["base", "heartbeat"] or p == ["neighbours"]:
         return ("sig", "base", "")
     if p == ["world", "truth"]:
         return ("mac", "base", "world")

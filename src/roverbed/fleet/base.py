@@ -33,6 +33,16 @@ heartbeats reach it too), and every 0.5 s until it runs, while
 the run goes on — not after a stop or e-stop addressed to it since it last ran (the base's own
 or anyone's), nor once a planner failed.
 
+Collision avoidance (the mission's ``[avoidance]``, on by default for more than one rover): each
+rover avoids its neighbours by itself (:mod:`roverbed.avoidance`), from their states as the base
+relays them. Every loop step (20 Hz) the base publishes every rover's latest state it heard — its
+estimate's time stamp, position and velocity, its footprint — on ``roverbed/<fleet>/neighbours``
+(:class:`roverbed.fleet.messages.NeighbourStates`, signed by the base as its orders are: a rover
+can check it without holding the other rovers' keys, and holding one rover's keys does not make
+a phantom neighbour). A rover's states reach the others one relay later (a few ms, and at most one
+base step); their age is in their time stamps, and a rover treats an old state conservatively.
+The base also records the contacts of the simulated world's true poses on ``/rover/contact``.
+
 A plan the base did not make — one a person sent (``roverbed command goto``) — is not fought: once
 a rover that held one of this run's plans shows (its heartbeat) it holds another, the base does
 not resend its own over it (an event says "rover N took a manual plan"); only a plan update made
@@ -74,8 +84,12 @@ from .._validate import InputError
 from ..planning import FleetView, PlannerError, check_updates
 from ..runlog import RunLog, RunLogWriter, read_log
 from ..runlog.schema import PLANNER_ERROR, PLANNER_UPDATE
+from ..avoidance.contacts import ContactTracker, contact_records
+from ..runlog.schema import CONTACT
 from ..sim.recording import run_metadata, write_header
-from .messages import Command, Heartbeat, MessageError, Plan, RoverState, Truth, key, rover_id_from_key
+from ..vehicles import footprint_of
+from .messages import (Command, Heartbeat, MessageError, NeighbourStates, Plan, RoverState, Truth, key,
+                       rover_id_from_key)
 from .modes import FIX_LOST, LINK_LOST
 
 __all__ = ["BaseStation", "read_fleet_log", "merge_segments", "TERMINAL_MODES", "REPEAT_S", "SETTLE_S"]
@@ -207,7 +221,11 @@ class BaseStation:
         self.flush_s = flush_s
         self.end_after_s = scenario.duration_s if end_after_s is None else float(end_after_s)
         # the fastest plan speed: the vehicle's wheel limit, as in the simulator
-        self.max_speed_mps = float(scenario.make_vehicle().limits.max_wheel_speed_mps)
+        vehicle = scenario.make_vehicle()
+        self.max_speed_mps = float(vehicle.limits.max_wheel_speed_mps)
+        self.footprint_radius_m = footprint_of(vehicle, vehicle.initial_state(scenario.start_poses(),
+                                                                              np.random.default_rng(0)))
+        self._contacts = ContactTracker(self.footprint_radius_m) if self.ids.size > 1 else None
         self.planner_period_s = None
         if planner is not None:
             period = getattr(planner, "period_s", None) if planner_period_s is None else planner_period_s
@@ -403,7 +421,8 @@ class BaseStation:
         if self.adopted:
             self._event("base restarted: run adopted")
             return
-        write_header(self.writer, self.scenario, self.ids, live=True, t0_epoch_s=self.t0, fleet=self.bus.fleet)
+        write_header(self.writer, self.scenario, self.ids, live=True, t0_epoch_s=self.t0, fleet=self.bus.fleet,
+                     footprint_radius_m=self.footprint_radius_m)
         self.writer.flush()
 
     # --- messages (network thread) -----------------------------------------------------------
@@ -733,6 +752,8 @@ class BaseStation:
                         z[i] = tr.z[j]
             w.write("/rover/truth", tr.t - t0, rover=self.ids, time=tt, x=x, y=y, heading=h,
                     **({} if tr.z is None else {"z": z}))
+            if self._contacts is not None:
+                self._record_contacts(w, tr.t - t0, np.stack([x, y], axis=1))
         for c in cmds:
             w.write("/fleet/command", c.t - t0, action=c.action, target=-1 if c.rover is None else c.rover, seq=c.seq)
         for tm, rid, rev, wp, speed, t_start in updates:
@@ -743,6 +764,23 @@ class BaseStation:
         for tm, text in events:
             w.write("/fleet/event", tm - t0, event=text)
         self._record_refusals(w, t0)
+
+    def _record_contacts(self, w, t: float, xy) -> None:
+        """``/rover/contact`` events at ``t``: the pairs whose footprints began or ceased to overlap
+        at these true positions (a rover the world did not report is left out)."""
+        for rec in contact_records(self._contacts.update(xy), self.ids):
+            w.write(CONTACT, t, **rec)
+
+    def neighbour_states(self, now: float) -> NeighbourStates:
+        """Every rover's latest state the base heard with a position (module doc), at ``now``."""
+        with self._lock:
+            heard = [(i, st) for i, st in enumerate(self.last_state)
+                     if st is not None and np.isfinite(st.position).all() and np.isfinite(st.velocity).all()]
+        idx = np.array([i for i, _ in heard], dtype=np.int64)
+        return NeighbourStates(now, self.ids[idx], np.array([st.t for _, st in heard]),
+                               np.array([st.position for _, st in heard]).reshape(-1, 2),
+                               np.array([st.velocity for _, st in heard]).reshape(-1, 2),
+                               self.footprint_radius_m[idx], self.max_speed_mps)
 
     def _record_refusals(self, w, t0: float) -> None:
         """The messages the base's bus refused, on ``/fleet/event``: the first
@@ -804,6 +842,8 @@ class BaseStation:
                     k = math.floor((self.clock() - self.t0) / period) + 1
                     next_plan = self.t0 + max(k, 1) * period  # a late call does not catch up
                 self.dispatch(now)
+                if self.scenario.avoidance_on:
+                    self.bus.publish(key(self.bus.fleet, "neighbours"), self.neighbour_states(now))
                 self.repeat_stops(now)
                 self.restart_after_link_loss(now)
                 self.record()

@@ -17,6 +17,8 @@ Key expressions (``<fleet>`` names one testbed; several share a network without 
     roverbed/<fleet>/rover/<id>/sensor     world → rover  SensorSample (a simulated iGPS sample)
     roverbed/<fleet>/rover/<id>/wheels     rover → world  WheelCommand (a simulated robot's wheels)
     roverbed/<fleet>/world/truth           world → base   Truth (true poses of simulated rovers)
+    roverbed/<fleet>/neighbours            base → rovers  NeighbourStates (every rover's latest state, for
+                                                          collision avoidance)
     any key the rover is told              bridge → rover PositionFix (an external positioning system)
 
 Times are seconds of the Unix epoch (``time.time()``): processes on one machine share it; on
@@ -33,11 +35,11 @@ import msgspec
 from .._json import encode as json_bytes
 from ..schema import translate
 from ..schema._convert import _short
-from ..schema.messages import (ACTIONS, MAX_ID, MODES, Command, Heartbeat, Plan, PositionFix, RoverState,
-                               SensorSample, Truth, WheelCommand)
+from ..schema.messages import (ACTIONS, MAX_ID, MODES, Command, Heartbeat, NeighbourStates, Plan, PositionFix,
+                               RoverState, SensorSample, Truth, WheelCommand)
 
 __all__ = ["MessageError", "Plan", "Command", "RoverState", "Heartbeat", "SensorSample", "WheelCommand",
-           "Truth", "PositionFix", "MODES", "ACTIONS", "encode", "decode", "key", "rover_id_from_key", "SCHEMA_VERSION",
+           "Truth", "PositionFix", "NeighbourStates", "MODES", "ACTIONS", "encode", "decode", "key", "rover_id_from_key", "SCHEMA_VERSION",
            "MAX_MESSAGE_BYTES"]
 
 SCHEMA_VERSION = 1
@@ -73,7 +75,7 @@ def rover_id_from_key(key_expr: str) -> int:
 
 _KINDS: dict[str, type] = {"plan": Plan, "command": Command, "state": RoverState, "heartbeat": Heartbeat,
                            "sensor": SensorSample, "wheels": WheelCommand, "truth": Truth,
-                           "fix": PositionFix}
+                           "fix": PositionFix, "neighbours": NeighbourStates}
 _NAME = {cls: k for k, cls in _KINDS.items()}
 
 

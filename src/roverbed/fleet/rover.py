@@ -36,6 +36,16 @@ not make a controller is refused), commands
 step, the first time by the robot's ``estop()``) and the base's heartbeat. A rover's heartbeat says which
 plan it holds and its boot name, so a rover restarted is told its plan again.
 
+Collision avoidance (a plan whose onboard settings carry ``avoidance``): each loop step the
+controller's wheel commands go through the safety filter (:func:`roverbed.onboard.onboard_avoid`,
+what the lockstep simulator runs) against the neighbours' states the base relays
+(``roverbed/<fleet>/neighbours``, :class:`roverbed.fleet.messages.NeighbourStates`; the rovers of
+this program from their own estimates of this step), each with its age from its time stamp — a
+state that did not arrive leaves the one before, older, which the filter treats conservatively.
+Without any relayed states for :data:`NEIGHBOURS_LOST_S` a driving rover holds its wheels still
+(it cannot know where the others are) and drives on when they are back; ``neighbour_loss`` drops
+that fraction of the relayed states at random (fault injection, for experiments with message loss).
+
 The rover's mode (idle, armed, running, finished, stopped, estopped) changes only through the pure
 mode machine of :mod:`roverbed.fleet.modes`: the handlers and the loop step say which event
 happened and carry out the effects it returns. A plan becomes the onboard configuration in
@@ -57,7 +67,7 @@ import numpy as np
 
 from .._batch import put_rows, where_rows
 from .loop import LoopStats, run_periodic
-from .messages import Command, Heartbeat, MessageError, Plan, RoverState, key, rover_id_from_key
+from .messages import Command, Heartbeat, MessageError, NeighbourStates, Plan, RoverState, key, rover_id_from_key
 from ..drivers.base import RobotStatus
 from .mission import onboard_from_plan, receive_fixes, warm_up
 from .modes import Effect, Event, first_effects, transition
@@ -71,6 +81,9 @@ IDLE_PERIOD_S = 0.05
 HEARTBEAT_PERIOD_S = 0.5
 STOP_REPEAT_S = 1.0
 """How long a stop is repeated at every loop step (unless the robot shows it standing first), s."""
+NEIGHBOURS_LOST_S = 0.5
+"""With collision avoidance on, a driving rover that heard no neighbours' states for this long holds
+its wheels still, s."""
 
 
 class RoverAgent:
@@ -81,7 +94,7 @@ class RoverAgent:
     your own loop. ``clock`` is the wall clock (epoch s)."""
 
     def __init__(self, bus, rovers: int | Sequence[int], robots, positionings, safety: SafetyConfig = SafetyConfig(),
-                 *, clock=time.time):
+                 *, clock=time.time, neighbour_loss: float = 0.0, rng: np.random.Generator | None = None):
         single = isinstance(rovers, (int, np.integer))
         self.ids = [int(rovers)] if single else [int(r) for r in rovers]
         self.robots = [robots] if single else list(robots)
@@ -90,6 +103,18 @@ class RoverAgent:
         if r < 1 or len(set(self.ids)) != r or len(self.robots) != r or len(self.positionings) != r:
             raise ValueError("`rovers` must be distinct ids with one robot and one positioning system each")
         self.bus, self.safety, self.clock = bus, safety, clock
+        if not (isinstance(neighbour_loss, (int, float)) and 0.0 <= neighbour_loss < 1.0):
+            raise ValueError(f"`neighbour_loss` must be a fraction in [0, 1), got {neighbour_loss!r}")
+        self.neighbour_loss = float(neighbour_loss)
+        self._rng = rng if rng is not None else np.random.default_rng()
+        self._nb: dict[int, tuple] = {}  # rover id -> (t_state, position, velocity, radius) last relayed
+        self._nb_heard = -math.inf  # when relayed states last arrived (this program's clock)
+        self._nb_max_speed = math.nan
+        self._blind_logged = -math.inf  # when holding still for want of them was last logged
+        self._tick_t = np.full(r, np.nan)
+        self.neighbours_dropped = 0
+        self.avoid_active = 0  # rover-steps whose command the safety filter changed
+        self.avoid_blind = 0  # rover-steps held still for want of neighbours' states
         self.boot = [uuid.uuid4().hex[:12] for _ in range(r)]
         self.stats = LoopStats()
         self._index = {rid: i for i, rid in enumerate(self.ids)}
@@ -119,6 +144,7 @@ class RoverAgent:
             bus.subscribe(key(f, "rover", rid, "command"), self._on_command, expect="command")
         bus.subscribe(key(f, "command"), self._on_command, expect="command")
         bus.subscribe(key(f, "base", "heartbeat"), self._on_base, expect="heartbeat")
+        bus.subscribe(key(f, "neighbours"), self._on_neighbours, expect="neighbours")
 
     # --- messages (network thread) --------------------------------------------------------------
 
@@ -250,6 +276,54 @@ class RoverAgent:
         if hb.sender == "base":
             self._last_base_t = self.clock()
 
+    def _on_neighbours(self, key_expr: str, nb: NeighbourStates) -> None:
+        keep = self._rng.random(len(nb.rovers)) >= self.neighbour_loss if self.neighbour_loss else None
+        with self._lock:
+            self._nb_heard = self.clock()
+            self._nb_max_speed = nb.max_speed_mps
+            for j, rid in enumerate(nb.rovers.tolist()):
+                if keep is not None and not keep[j]:
+                    self.neighbours_dropped += 1
+                    continue
+                held = self._nb.get(rid)
+                if held is None or nb.t_state[j] > held[0]:  # never an older state over a newer one
+                    self._nb[rid] = (float(nb.t_state[j]), nb.position[j], nb.velocity[j], float(nb.radius[j]))
+                if len(self._nb) > 100_000:  # bounded, whatever the base relays
+                    self._nb.pop(next(iter(self._nb)))
+
+    def _avoidance(self):
+        """The safety filter of the plan's settings (None: avoidance off, or the commands are not
+        the wheels' (V, ΔV)); the lock held. The footprints and the fleet's top speed are the relayed
+        ones (the P3-AT's and this rover's wheel limit until they arrive)."""
+        spec = self._cfg_key.avoidance if self._cfg_key is not None else None
+        if spec is None or int(self._cfg.control_law.command_dim) != 2:
+            return None
+        from ..onboard import OnboardAvoidance
+        from ..vehicles import DEFAULT_FOOTPRINT_RADIUS_M, P3AT
+
+        width = getattr(self._cfg_key.controller, "design_width_m", None) or P3AT.effective_width_m
+        wheel = float(getattr(self._cfg.controller, "max_wheel_speed_mps", P3AT.max_wheel_speed_mps))
+        radius = np.array([self._nb[rid][3] if rid in self._nb else DEFAULT_FOOTPRINT_RADIUS_M for rid in self.ids])
+        top = self._nb_max_speed if math.isfinite(self._nb_max_speed) else wheel
+        return OnboardAvoidance(spec.config(), np.array(self.ids), radius, float(width), wheel, top)
+
+    def _neighbours(self, now: float, out):
+        """The others as last relayed, and this program's rovers from this step's estimates (those
+        that ran), with their ages at ``now``; the lock held."""
+        from ..avoidance import Neighbours
+        from ..vehicles import DEFAULT_FOOTPRINT_RADIUS_M
+
+        nb = dict(self._nb)
+        for i, rid in enumerate(self.ids):
+            if out.ran[i] and np.isfinite(out.position[i]).all():
+                radius = nb[rid][3] if rid in nb else DEFAULT_FOOTPRINT_RADIUS_M
+                nb[rid] = (now, out.position[i], out.velocity[i], radius)
+        ids = np.fromiter(nb, dtype=np.int64, count=len(nb))
+        rows = list(nb.values())
+        return Neighbours(ids, np.array([x[1] for x in rows], dtype=float).reshape(-1, 2),
+                          np.array([x[2] for x in rows], dtype=float).reshape(-1, 2),
+                          now - np.array([x[0] for x in rows], dtype=float), np.array([x[3] for x in rows], dtype=float))
+
     # --- the loop ---------------------------------------------------------------------------------
 
     def step(self, now: float | None = None) -> None:
@@ -300,6 +374,7 @@ class RoverAgent:
                     ob = None
                 if ob is not None:
                     running = np.array([m == "running" for m in self._modes])
+                    ob, out = self._filter(now, ob, out, running)
                     # the estimate moves on for every rover with a plan; plan progress, the controller's
                     # memory and command only when driving
                     self._ob = replace(ob, plan_state=where_rows(running, ob.plan_state, self._ob.plan_state),
@@ -325,6 +400,32 @@ class RoverAgent:
                 plan = self._plans[i]
                 self.bus.publish(self._k_hb[i], Heartbeat("rover", now, rid, plan.plan_id if plan else None,
                                                           self.boot[i], self._hb_seq))
+
+    def _filter(self, now: float, ob, out, running):
+        """The tick's commands through the collision avoidance, when the plan has it (module doc);
+        the lock held."""
+        from ..onboard import onboard_avoid
+
+        avoid = self._avoidance()
+        if avoid is None:
+            return ob, out
+        t = now - self._t_origin
+        dt = np.where(out.ran, t - self._tick_t, np.nan)
+        self._tick_t = np.where(out.ran, t, self._tick_t)
+        if now - self._nb_heard > NEIGHBOURS_LOST_S:  # blind: the driving rovers hold still
+            blind = running & out.ran
+            if blind.any():
+                self.avoid_blind += int(blind.sum())
+                if not now - self._blind_logged < 10.0:
+                    self._blind_logged = now
+                    log.warning("no neighbours' states for %.1f s: rovers %s hold still", now - self._nb_heard,
+                                [self.ids[i] for i in np.flatnonzero(blind)])
+                command = np.where(blind[:, None], 0.0, ob.command)
+                return replace(ob, command=command), replace(out, command=command)
+            return ob, out
+        ob2, out2 = onboard_avoid(self._cfg, avoid, self._ob, ob, out, self._neighbours(now, out), dt)
+        self.avoid_active += int((running & out.ran & ~np.isclose(out2.command, out.command).all(axis=1)).sum())
+        return ob2, out2
 
     def _publish_state(self, i: int, now: float, command=None) -> None:
         with self._lock:

@@ -19,7 +19,7 @@ from ._convert import field
 from .mission import MAX_WAYPOINTS, OnboardSpec
 
 __all__ = ["MODES", "ACTIONS", "Message", "Plan", "Command", "RoverState", "Heartbeat", "SensorSample",
-           "WheelCommand", "Truth", "PositionFix", "MAX_ID", "MAX_SEQ"]
+           "WheelCommand", "Truth", "PositionFix", "NeighbourStates", "MAX_ID", "MAX_SEQ"]
 
 MODES = ("idle", "armed", "running", "finished", "stopped", "estopped")
 """Rover modes: no plan; plan held, waiting for its start; driving; plan done; stopped (by
@@ -211,6 +211,35 @@ class WheelCommand(Message):
     dv: Annotated[float, field("differential ΔV = right − left", unit="m/s", ge=-20.0, le=20.0)]
     command: Annotated[tuple[float, ...], field("the vehicle's command, when it is not (V, ΔV)", min_length=1,
                                                 max_length=16)] | None = None
+
+
+class NeighbourStates(Message):
+    """Every rover's latest state as the base heard it, relayed at ``t`` for the rovers' collision
+    avoidance (signed by the base: a rover hears its neighbours without holding their keys):
+    ``rovers`` (B,) ids; ``t_state`` (B,) the time stamp of each one's estimate (epoch s);
+    ``position`` (B, 2) m and ``velocity`` (B, 2) m/s, the estimates; ``radius`` (B,) m their
+    footprints; ``max_speed_mps`` the fastest any of them drives (a stale state's footprint grows by
+    it times the state's age)."""
+
+    t: Epoch
+    rovers: Annotated[tuple[RoverId, ...], field("rover ids", max_length=100_000)]
+    t_state: Annotated[tuple[Epoch, ...], field("each estimate's time stamp (B,)", max_length=100_000)]
+    position: Annotated[tuple[Vec2, ...], field("estimated positions (B, 2)", unit="m", max_length=100_000)]
+    velocity: Annotated[tuple[Vec2, ...], field("estimated velocities (B, 2)", unit="m/s", max_length=100_000)]
+    radius: Annotated[tuple[Annotated[float, field("footprint radius", unit="m", ge=0.0, le=10.0)], ...],
+                      field("footprint radii (B,)", unit="m", max_length=100_000)]
+    max_speed_mps: Annotated[float, field("the fastest any rover drives", unit="m/s", ge=0.0, le=10.0)]
+
+    def __post_init__(self):
+        b = len(self.rovers)
+        self.rovers = np.asarray(self.rovers, dtype=np.int64)
+        if len(set(self.rovers.tolist())) != b:
+            raise ValueError("rovers: an id appears twice")
+        for name, shape in (("t_state", (b,)), ("position", (b, 2)), ("velocity", (b, 2)), ("radius", (b,))):
+            v = getattr(self, name)
+            setattr(self, name, _array(v, name, shape) if len(v) else np.zeros(shape))
+            if len(getattr(self, name)) != b:
+                raise ValueError(f"{name}: expected {b} rows, got {len(getattr(self, name))}")
 
 
 class Truth(Message):

@@ -332,6 +332,7 @@ class OnboardSpec(Spec):
     estimator: EstimatorSpec = EstimatorSpec()
     controller: ControllerSpec = ControllerSpec()
     sensor: SensorSpec = SensorSpec()
+    avoidance: Annotated[AvoidanceSpec, field("the collision avoidance the rover runs (none: off)")] | None = None
 
     @property
     def loop_period_s(self) -> float:

@@ -65,7 +65,7 @@ from pathlib import Path
 import numpy as np
 
 from .._validate import InputError
-from ..avoidance.contacts import ContactTracker
+from ..avoidance.contacts import ContactTracker, contact_records
 from ..control import Plan, PlanState
 from ..avoidance import Neighbours
 from ..onboard import (ControllerError, OnboardAvoidance, onboard_avoid, onboard_new, onboard_receive, onboard_replan,
@@ -266,14 +266,8 @@ class Simulation:
         a = np.clip((w0 - s_prev) / np.maximum(s - s_prev, 1e-12), 0.0, 1.0)
         at = xy_prev + a[:, None] * (xy - xy_prev)
         self._truth_prev = (np.asarray(s, dtype=float).copy(), xy.copy())
-        ev = self._contacts.update(at)
-        ids = self.ids
-        for what, pairs, d, c in (("end", ev.ended, ev.ended_m, ev.ended_contact_m),
-                                  ("begin", ev.begun, ev.begun_m, ev.begun_contact_m)):
-            for (i, j), dist, reach in zip(pairs.tolist(), d.tolist(), c.tolist()):
-                a_id, b_id = sorted((int(ids[i]), int(ids[j])))
-                self.rec.event(CONTACT, w0, event=what, rover_a=a_id, rover_b=b_id, separation_m=round(dist, 6),
-                               contact_distance_m=round(reach, 6))
+        for rec in contact_records(self._contacts.update(at), self.ids):
+            self.rec.event(CONTACT, w0, **rec)
 
     def _advance(self, mask, t_to) -> None:
         self.stage.advance(self.ob.command, np.where(mask, t_to - self._t_cur, 0.0))

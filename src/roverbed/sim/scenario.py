@@ -97,8 +97,10 @@ class Scenario:
     @property
     def onboard(self) -> OnboardSpec:
         """The rovers' onboard settings (what a plan message carries), with the mission's
-        ``[controller]`` (a rover's own: :meth:`onboard_for`)."""
-        return OnboardSpec(estimator=self.estimator, controller=self.controller, sensor=self.sensor)
+        ``[controller]`` (a rover's own: :meth:`onboard_for`) and the collision avoidance when it
+        is on."""
+        return OnboardSpec(estimator=self.estimator, controller=self.controller, sensor=self.sensor,
+                           avoidance=replace_spec(self.avoidance, enabled=True) if self.avoidance_on else None)
 
     def controller_of(self, i: int) -> ControllerSpec:
         """Rover i's control law: its own ``controller`` table, else the mission's."""
@@ -107,7 +109,7 @@ class Scenario:
 
     def onboard_for(self, i: int) -> OnboardSpec:
         """Rover i's onboard settings: :attr:`onboard` with its own control law."""
-        return OnboardSpec(estimator=self.estimator, controller=self.controller_of(i), sensor=self.sensor)
+        return replace_spec(self.onboard, controller=self.controller_of(i))
 
     @property
     def loop_period_s(self) -> float:
