@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.special import lambertw
 
-from roverbed.analysis.metrics import extract_track, fleet_metrics, rover_metrics, run_metrics
+from roverbed.analysis.metrics import extract_track, fleet_metrics, rover_metrics, run_metrics, settling_times
 from roverbed.runlog import RunLogWriter, read_log
 
 DT = 0.05
@@ -52,6 +52,34 @@ def test_critically_damped_transient_settling_and_peak(tmp_path):
     assert m["crosstrack_max_m"][0] == pytest.approx(a / math.e, rel=1e-9)
     assert m["overshoot_m"][0] == 0.0
     assert m["arrival_time_s"][0] == pytest.approx(36.0)
+
+
+def test_relative_settling_is_the_lambert_w_time_of_a_fraction_of_the_peak(tmp_path):
+    # d(t) = A t e^{-t} peaks at A/e (t = 1); |d| = f·A/e at t = −W₋₁(−f/e), whatever A is
+    a = 0.125
+    log = _single(tmp_path / "a.mcap", lambda t: a * t * np.exp(-t))
+    m = rover_metrics(extract_track(log))
+    for f, key in ((0.02, "settling_time_2pct_s"), (0.05, "settling_time_5pct_s")):
+        assert m[key][0] == pytest.approx(float(-lambertw(-f / math.e, -1).real), abs=DT)
+
+
+def test_settling_times_of_a_sideways_step_at_each_band_and_fraction(tmp_path):
+    # a sideways offset d₀ decaying as d₀ (1 + t) e^{-t}: peak d₀ at t = 0 (the initial offset);
+    # |d| = b at 1 + t = −W₋₁(−b/(d₀ e)), for an absolute band b or a relative one b = f·d₀
+    d0 = 0.2
+    log = _single(tmp_path / "s.mcap", lambda t: d0 * (1 + t) * np.exp(-t))
+    got = settling_times(extract_track(log), bands_m=(0.005, 0.01, 0.02), fractions=(0.02, 0.05))
+    for key, b in (("0.5 cm", 0.005), ("1 cm", 0.01), ("2 cm", 0.02), ("2 %", 0.02 * d0), ("5 %", 0.05 * d0)):
+        assert got[key][0] == pytest.approx(float(-1 - lambertw(-b / (d0 * math.e), -1).real), abs=DT)
+    assert got["0.5 cm"][0] > got["1 cm"][0] > got["2 cm"][0]
+
+
+def test_settling_times_refuse_a_fraction_outside_zero_one(tmp_path):
+    log = _single(tmp_path / "r.mcap", lambda t: 0.1 * t * np.exp(-t))
+    with pytest.raises(ValueError, match="fractions"):
+        settling_times(extract_track(log), fractions=(1.5,))
+    with pytest.raises(ValueError, match="bands_m"):
+        settling_times(extract_track(log), bands_m=(0.0,))
 
 
 def test_damped_oscillation_overshoot(tmp_path):
@@ -220,3 +248,26 @@ def test_the_track_and_altitude_figures_draw_an_airborne_run(tmp_path):
     assert list(lines[2].get_ydata()) == [1.5, 1.5]                  # the set point
     track = track_figure(log).axes[0].get_lines()
     np.testing.assert_allclose(track[0].get_xdata(), 0.1 * DT * np.arange(50))
+
+
+@pytest.mark.parametrize("turn", [1.0, -1.0])
+def test_circle_velocity_lag_recovers_a_known_delay_from_the_estimates_alone(turn):
+    # a circle about (3, −2) at ω = ±0.25 rad/s, sampled at uneven times, velocity delayed by τ
+    from roverbed.analysis.metrics import circle_velocity_lag
+
+    rng = np.random.default_rng(5)
+    w, r, tau = 0.25 * turn, 1.0, np.array([[0.3], [0.12]])
+    n = 2000
+    t = (np.arange(n) + rng.uniform(0.0, 0.5, (2, n))) * (4 * 2 * np.pi / abs(w)) / n  # 4 turns, uneven steps
+    p = np.stack([3 + r * np.cos(w * t), -2 + r * np.sin(w * t)], axis=-1)
+    v = r * w * np.stack([-np.sin(w * (t - tau)), np.cos(w * (t - tau))], axis=-1)
+    lag = circle_velocity_lag(t, p + rng.normal(0, 1e-4, p.shape), v)
+    # whole turns: the mean is the centre; 0.1 mm of noise moves a crossing by 0.1 mm / (rω) = 0.4 ms
+    np.testing.assert_allclose(lag, np.broadcast_to(tau, (2, 2)), atol=0.005)
+
+
+def test_circle_velocity_lag_refuses_mismatched_shapes():
+    from roverbed.analysis.metrics import circle_velocity_lag
+
+    with pytest.raises(ValueError, match="velocity"):
+        circle_velocity_lag(np.zeros((1, 5)), np.zeros((1, 5, 2)), np.zeros((1, 4, 2)))

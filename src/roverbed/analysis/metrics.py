@@ -15,6 +15,10 @@ its samples are not part of the leg statistics):
 * ``settling_time_s``: for each leg, the time from the leg's first sample to the last sample with
   ``|d| > band`` (``band_m``, default 0.01 m); the rover's value is the largest over its legs, NaN
   if it was still outside the band at a leg's end (it never settled);
+* ``settling_time_2pct_s``, ``settling_time_5pct_s``: the same with a band relative to the response,
+  2 % and 5 % of the leg's peak ``|d|`` (:data:`SETTLING_FRACTIONS`) — the leg's initial offset
+  when the response starts at its largest, as a sideways step's does; a leg that starts on its line
+  with a heading offset (the line transients) peaks a little later, and the band is of that peak;
 * ``overshoot_m``: per leg, the smaller of the largest excursions to the left and to the right
   (``min(max d⁺, max d⁻)``: how far the rover crossed to the other side of its largest excursion);
   the largest over the legs;
@@ -80,12 +84,16 @@ from ..vehicles import DEFAULT_FOOTPRINT_RADIUS_M
 
 PLANNER_UPDATE = "/planner/update"
 
-__all__ = ["Track", "extract_track", "rover_metrics", "fleet_metrics", "altitude_metrics", "altitude_set_point",
-           "run_metrics", "separation_metrics", "footprint_radii", "DEFAULT_BAND_M", "DEFAULT_ALTITUDE_BAND_M",
+__all__ = ["Track", "extract_track", "settling_times", "rover_metrics", "fleet_metrics", "altitude_metrics", "altitude_set_point",
+           "run_metrics", "separation_metrics", "circle_velocity_lag", "footprint_radii", "DEFAULT_BAND_M", "SETTLING_FRACTIONS", "DEFAULT_ALTITUDE_BAND_M",
            "DEFAULT_NEAR_M"]
 
 DEFAULT_BAND_M = 0.01
 """Settling band on the cross-track error, m."""
+
+SETTLING_FRACTIONS = (0.02, 0.05)
+"""Relative settling bands: fractions of each leg's peak cross-track error (``settling_time_2pct_s``,
+``settling_time_5pct_s``)."""
 
 DEFAULT_ALTITUDE_BAND_M = 0.01
 """Settling band on the altitude error, m."""
@@ -239,6 +247,47 @@ def extract_track(log: RunLog, *, source: str = TRUTH.name) -> Track:
     return Track(time, pos, leg, moving, np.where(ok, d, np.nan), arrival, wp, count, start, ids)
 
 
+def settling_times(track: Track, *, bands_m=(DEFAULT_BAND_M,), fractions=SETTLING_FRACTIONS) -> dict[str, np.ndarray]:
+    """Settling time per rover (R,) at each definition (module doc): an absolute band per entry of
+    ``bands_m`` (m; key ``"1 cm"``) and a band relative to each leg's peak ``|d|`` per entry of
+    ``fractions`` (key ``"2 %"``). NaN: never settled on a leg, or no leg."""
+    for b in bands_m:
+        if not (np.isfinite(b) and b > 0):
+            raise ValueError(f"`bands_m` must hold positive numbers, got {b!r}")
+    for f in fractions:
+        if not (np.isfinite(f) and 0 < f < 1):
+            raise ValueError(f"`fractions` must hold numbers in (0, 1), got {f!r}")
+    k, r = track.time.shape
+    m = track.moving
+    ad = np.abs(np.where(m, track.cross_track, 0.0))
+    n_legs = max(int(track.count.max()), int(track.leg.max(initial=0)) + 1)
+    col = np.broadcast_to(np.arange(r), (k, r))[m]
+    lg = track.leg[m]
+    tm = track.time[m]
+    leg_start = np.full((r, n_legs), np.inf)
+    np.minimum.at(leg_start, (col, lg), tm)
+    leg_last = np.full((r, n_legs), -np.inf)
+    np.maximum.at(leg_last, (col, lg), tm)
+    used = np.isfinite(leg_start)
+    peak = np.zeros((r, n_legs))
+    np.maximum.at(peak, (col, lg), ad[m])
+
+    def settling(band: np.ndarray) -> np.ndarray:
+        # band (r, n_legs): per leg, the time from its first sample to its last outside the band
+        out_t = np.where(ad[m] > band[col, lg], tm, -np.inf)
+        last_out = np.full((r, n_legs), -np.inf)
+        np.maximum.at(last_out, (col, lg), out_t)
+        never_settled = used & (last_out >= leg_last) & np.isfinite(last_out)
+        settle = np.where(used & np.isfinite(last_out), last_out - leg_start, 0.0)
+        value = np.where(never_settled.any(axis=1), np.nan,
+                         np.max(np.where(used, settle, -np.inf), axis=1, initial=-np.inf))
+        return np.where(used.any(axis=1), value, np.nan)
+
+    out = {f"{b * 100:g} cm": settling(np.full((r, n_legs), float(b))) for b in bands_m}
+    out.update({f"{f * 100:g} %": settling(f * peak) for f in fractions})
+    return out
+
+
 def rover_metrics(track: Track, *, band_m: float = DEFAULT_BAND_M) -> dict[str, np.ndarray]:
     """Per-rover metrics (module doc), each an array (R,)."""
     if not (np.isfinite(band_m) and band_m > 0):
@@ -248,24 +297,11 @@ def rover_metrics(track: Track, *, band_m: float = DEFAULT_BAND_M) -> dict[str, 
     d = np.where(m, track.cross_track, 0.0)
     ad = np.abs(d)
     n_legs = max(int(track.count.max()), int(track.leg.max(initial=0)) + 1)
-    nan = np.full((r, n_legs), np.nan)
     col = np.broadcast_to(np.arange(r), (k, r))[m]
     lg = track.leg[m]
-    tm = track.time[m]
-    leg_start = np.full((r, n_legs), np.inf)
-    np.minimum.at(leg_start, (col, lg), tm)
-    leg_last = np.full((r, n_legs), -np.inf)
-    np.maximum.at(leg_last, (col, lg), tm)
-    out_t = np.where(ad[m] > band_m, tm, -np.inf)
-    last_out = np.full((r, n_legs), -np.inf)
-    np.maximum.at(last_out, (col, lg), out_t)
-    used = np.isfinite(leg_start)
-    never_settled = used & (last_out >= leg_last) & np.isfinite(last_out)
-    settle = np.where(np.isfinite(last_out), last_out - leg_start, 0.0)
-    settle = np.where(used, settle, nan)
-    settling = np.where(never_settled.any(axis=1), np.nan,
-                        np.max(np.where(used, settle, -np.inf), axis=1, initial=-np.inf))
-    settling = np.where(used.any(axis=1), settling, np.nan)
+    sett = settling_times(track, bands_m=(band_m,))
+    settled = {"settling_time_s": sett[f"{band_m * 100:g} cm"]}
+    settled.update({f"settling_time_{f * 100:g}pct_s": sett[f"{f * 100:g} %"] for f in SETTLING_FRACTIONS})
     pos_ex = np.zeros((r, n_legs))
     neg_ex = np.zeros((r, n_legs))
     np.maximum.at(pos_ex, (col, lg), np.maximum(d[m], 0.0))
@@ -293,7 +329,7 @@ def rover_metrics(track: Track, *, band_m: float = DEFAULT_BAND_M) -> dict[str, 
     t_end = np.where(np.isfinite(track.arrival_time_s), track.arrival_time_s, t_last)
     with np.errstate(invalid="ignore", divide="ignore"):
         speed = dist / (t_end - t0)
-    return {"settling_time_s": settling, "overshoot_m": overshoot, "crosstrack_rms_m": rms,
+    return {**settled, "overshoot_m": overshoot, "crosstrack_rms_m": rms,
             "crosstrack_max_m": cmax, "closure_error_m": closure, "mean_speed_mps": speed,
             "arrival_time_s": track.arrival_time_s}
 
@@ -469,3 +505,51 @@ def run_metrics(log: RunLog, *, band_m: float = DEFAULT_BAND_M, source: str = TR
     fleet = fleet_metrics(track)
     fleet.update(min_separation_m=sep["min_separation_m"], collisions=sep["collisions"])
     return {"rovers": rovers, "fleet": fleet, "pairs": sep["pairs"], "settling_band_m": band_m}
+
+
+def _crossings(t: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Zero crossings of one sampled signal: times (linear interpolation) and directions (±1)."""
+    a, b = s[:-1], s[1:]
+    hit = (np.sign(a) != np.sign(b)) & (a != 0) & np.isfinite(a) & np.isfinite(b)
+    i = np.flatnonzero(hit)
+    tc = t[i] + (t[i + 1] - t[i]) * a[i] / (a[i] - b[i])
+    return tc, np.sign(b[i] - a[i])
+
+
+def circle_velocity_lag(time, position, velocity) -> np.ndarray:
+    """The velocity's lag behind the position on a circle, measured as the thesis did (2.2, Figures
+    2-5/2-6): the estimated positions centred on their mean, each axis compared with the velocity
+    component in phase with it, from the zero crossings.
+
+    On a circle turning at ω (sign s: counter-clockwise +1), ``x − x̄ ∝ s·v_y`` and
+    ``y − ȳ ∝ −s·v_x``; a velocity that lags by τ crosses zero τ after the position does. Each
+    position crossing is matched with the nearest velocity crossing of the same direction;
+    the lag per axis is the mean of their differences. Uses the estimates alone, no truth.
+
+    time : (R, K) s; position, velocity : (R, K, 2). Returns (R, 2): the lag in x and y, s
+    (NaN for a rover with no matched crossing).
+    """
+    t = np.asarray(time, dtype=float)
+    p = np.asarray(position, dtype=float)
+    v = np.asarray(velocity, dtype=float)
+    if t.ndim != 2 or p.shape != t.shape + (2,) or v.shape != p.shape:
+        raise ValueError(f"Expected `time` (R, K) and `position`, `velocity` (R, K, 2), got {t.shape}, "
+                         f"{p.shape}, {v.shape}.")
+    out = np.full((t.shape[0], 2), np.nan)
+    for j in range(t.shape[0]):     # per rover: crossings are ragged
+        ok = np.isfinite(t[j]) & np.isfinite(p[j]).all(axis=-1) & np.isfinite(v[j]).all(axis=-1)
+        tj, pj, vj = t[j, ok], p[j, ok] - p[j, ok].mean(axis=0), v[j, ok]
+        if tj.size < 3:
+            continue
+        s = np.sign(np.mean(pj[:, 0] * vj[:, 1] - pj[:, 1] * vj[:, 0]))
+        for axis, ref in ((0, s * vj[:, 1]), (1, -s * vj[:, 0])):
+            tp, dp = _crossings(tj, pj[:, axis])
+            tv, dv = _crossings(tj, ref)
+            lags = []
+            for tc, dc in zip(tp, dp):
+                same = tv[dv == dc]
+                if same.size:
+                    lags.append(same[np.argmin(np.abs(same - tc))] - tc)
+            if lags:
+                out[j, axis] = float(np.mean(lags))
+    return out

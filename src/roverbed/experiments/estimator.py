@@ -386,6 +386,18 @@ def _lag(run: ModeRun, x: np.ndarray) -> float:
     return float(np.mean(d[keep]) / (SPEED / CIRCLE_RADIUS))
 
 
+def _lag_thesis_way(run: ModeRun, x: np.ndarray) -> dict:
+    """The thesis's measurement (2.2, Figures 2-5/2-6): the estimated positions centred on their
+    mean, against the estimated velocity, from the zero crossings (:func:`circle_velocity_lag`);
+    the mean over the rovers, per axis and both."""
+    from ..analysis.metrics import circle_velocity_lag
+
+    keep = run.ticks - run.ticks[:, :1] >= WARMUP_S
+    t = np.where(keep, run.ticks, np.nan)
+    lag = circle_velocity_lag(t, x[..., :2], x[..., 2:4])
+    return {"x": float(np.nanmean(lag[:, 0])), "y": float(np.nanmean(lag[:, 1])), "mean": float(np.nanmean(lag))}
+
+
 def _mean_nis(run: ModeRun) -> float:
     return float(np.nanmean(np.where(run.used, run.nis, np.nan)))
 
@@ -429,6 +441,8 @@ def _delay(seed: int, receiver: str = "gaussian") -> tuple[dict, dict[str, ModeR
                                "thesis_predicted": float(-np.angle(h / (1j * w)) / w) + age,
                                "timestamped": _lag(run, run.ts_x),
                                "timestamped_thesis_bandwidth": _lag(runs["thesis_bandwidth"], runs["thesis_bandwidth"].ts_x)},
+            "velocity_lag_thesis_way_s": {"thesis": _lag_thesis_way(run, run.thesis_x),
+                                          "timestamped": _lag_thesis_way(run, run.ts_x)},
             "mean_sample_age_s": age, "peak_velocity_error_pct": peak, "rms_velocity_error_pct": rms,
             "mean_nis": {"timestamped": _mean_nis(run), "timestamped_thesis_bandwidth": _mean_nis(runs["thesis_bandwidth"])},
             "late_period_fraction": late_period_fraction(run.periods)}, runs
@@ -446,7 +460,10 @@ def run_delay(out=None, seed: int = 1, receiver: str = "gaussian") -> int:
                         ("time-stamped, thesis bandwidth", lag["timestamped_thesis_bandwidth"],
                          m["mean_nis"]["timestamped_thesis_bandwidth"])],
                        header=("velocity lag", "s", "mean NIS (2 if consistent)")))
-    print("thesis: between 0.2 and 0.3 s")
+    tw = m["velocity_lag_thesis_way_s"]
+    print(format_table([(k, v["x"], v["y"]) for k, v in tw.items()],
+                       header=("velocity lag, the thesis's way (centred estimates, zero crossings)", "x s", "y s")))
+    print("thesis: between 0.2 and 0.3 s (from the zero crossings, estimated position against estimated velocity)")
     _print_modes(m)
     print(format_table([(k, m["heading_sigma_deg"][k], m["heading_rms_error_deg"][k],
                          m["heading_min_trusted_speed_m_s"][k]) for k in ("thesis", "timestamped")],
