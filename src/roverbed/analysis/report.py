@@ -3,7 +3,9 @@ the table that matters — for each number the thesis reports: the thesis's valu
 thesis's configuration, and roverbed in its own.
 
 The comparison is data of the form ``{experiment: {metric: {"thesis": …, "roverbed_thesis_mode": …,
-"roverbed": …}}}`` (``metrics.json`` of the demo); values may be numbers, strings or None.
+"roverbed": …}}}`` (``metrics.json`` of the demo); values may be numbers, strings or None. A row
+may also carry ``"definition"``: how the number is measured (the band of a settling time, the
+method of a lag), shown beside it.
 """
 
 from __future__ import annotations
@@ -16,21 +18,32 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-__all__ = ["Section", "comparison_rows", "render_report", "write_report", "COLUMNS"]
+__all__ = ["Section", "Table", "comparison_rows", "render_report", "write_report", "COLUMNS"]
 
 COLUMNS = ("thesis", "roverbed_thesis_mode", "roverbed")
 _HEAD = {"thesis": "thesis", "roverbed_thesis_mode": "roverbed, thesis configuration", "roverbed": "roverbed"}
 
 
 @dataclass
+class Table:
+    """A table of a section: a title, column names and rows of values (numbers, strings, None)."""
+
+    title: str
+    header: tuple[str, ...]
+    rows: list[tuple]
+
+
+@dataclass
 class Section:
-    """One experiment in the report: a title, a thesis reference, prose notes, figures (PNG paths)."""
+    """One experiment in the report: a title, a thesis reference, prose notes, figures (PNG paths)
+    and tables (the chosen inputs and how far they move the figures, sensitivities)."""
 
     key: str
     title: str
     reference: str = ""
     notes: str = ""
     figures: list[Path] = field(default_factory=list)
+    tables: list[Table] = field(default_factory=list)
 
 
 def _fmt(v: Any) -> str:
@@ -59,6 +72,10 @@ def comparison_rows(comparison: Mapping[str, Mapping[str, Mapping[str, Any]]]) -
     return rows
 
 
+def _definitions(comparison) -> list[str]:
+    return [vals.get("definition") or "" for metrics in comparison.values() for vals in metrics.values()]
+
+
 def _img(path: Path) -> str:
     data = base64.b64encode(Path(path).read_bytes()).decode("ascii")
     return (f'<figure><img alt="{html.escape(Path(path).stem)}" src="data:image/png;base64,{data}">'
@@ -85,12 +102,13 @@ def render_report(title: str, comparison: Mapping[str, Mapping[str, Mapping[str,
     if subtitle:
         out.append(f"<p class='sub'>{html.escape(subtitle)}</p>")
     out.append("<h2>The thesis against roverbed</h2><table><tr><th>experiment</th><th>metric</th>"
-               + "".join(f"<th>{html.escape(_HEAD[c])}</th>" for c in COLUMNS) + "</tr>")
+               "<th>measured as</th>" + "".join(f"<th>{html.escape(_HEAD[c])}</th>" for c in COLUMNS) + "</tr>")
     last = None
-    for exp, name, *vals in comparison_rows(comparison):
+    for (exp, name, *vals), d in zip(comparison_rows(comparison), _definitions(comparison)):
         cls = " class='exp'" if exp != last else ""
         out.append(f"<tr{cls}><td>{html.escape(exp if exp != last else '')}</td><td>{html.escape(name)}</td>"
-                   + "".join(f"<td class='num'>{html.escape(v)}</td>" for v in vals) + "</tr>")
+                   f"<td>{html.escape(d)}</td>" + "".join(f"<td class='num'>{html.escape(v)}</td>" for v in vals)
+                   + "</tr>")
         last = exp
     out.append("</table>")
     for s in sections:
@@ -101,12 +119,18 @@ def render_report(title: str, comparison: Mapping[str, Mapping[str, Mapping[str,
             out.append("".join(f"<p>{html.escape(p)}</p>" for p in s.notes.split("\n\n")))
         out.extend(_img(f) for f in s.figures if Path(f).exists())
         if s.key in comparison:
-            out.append("<table><tr><th>metric</th>" + "".join(f"<th>{html.escape(_HEAD[c])}</th>" for c in COLUMNS)
-                       + "</tr>")
+            out.append("<table><tr><th>metric</th><th>measured as</th>"
+                       + "".join(f"<th>{html.escape(_HEAD[c])}</th>" for c in COLUMNS) + "</tr>")
             for name, vals in comparison[s.key].items():
-                out.append(f"<tr><td>{html.escape(name)}</td>"
+                out.append(f"<tr><td>{html.escape(name)}</td><td>{html.escape(vals.get('definition') or '')}</td>"
                            + "".join(f"<td class='num'>{html.escape(_fmt(vals.get(c)))}</td>" for c in COLUMNS)
                            + "</tr>")
+            out.append("</table>")
+        for t in s.tables:
+            out.append(f"<h3>{html.escape(t.title)}</h3><table><tr>"
+                       + "".join(f"<th>{html.escape(h)}</th>" for h in t.header) + "</tr>")
+            for row in t.rows:
+                out.append("<tr>" + "".join(f"<td class='num'>{html.escape(_fmt(v))}</td>" for v in row) + "</tr>")
             out.append("</table>")
         out.append("</section>")
     if footer:

@@ -23,9 +23,9 @@ from pathlib import Path
 from .._json import plain
 from .._output import Output, format_table
 from .._progress import Progress
-from ..analysis.report import Section, comparison_rows, write_report
+from ..analysis.report import Section, Table, comparison_rows, write_report
 from ..igps.room import default_room
-from . import sensor
+from . import inputs, sensor
 
 
 @dataclass
@@ -36,9 +36,14 @@ class StepResult:
     more_sections: list[Section] = field(default_factory=list)
 
 
-def _same(thesis, value) -> dict:
+def _same(thesis, value, definition: str) -> dict:
     """A row where roverbed's two configurations coincide (the sensor does not depend on them)."""
-    return {"thesis": thesis, "roverbed_thesis_mode": value, "roverbed": value}
+    return {"thesis": thesis, "roverbed_thesis_mode": value, "roverbed": value, "definition": definition}
+
+
+def _inputs_table(rows: list[dict]) -> Table:
+    return Table("Chosen inputs: the figure they move, at −50 % and +50 %", inputs.INPUT_COLUMNS,
+                 inputs.input_table(rows))
 
 
 def step_scatter(o: Output, seed: int) -> StepResult:
@@ -49,16 +54,22 @@ def step_scatter(o: Output, seed: int) -> StepResult:
     m = res["metrics"]
     fig = o.save_figure(igps_figures.scatter_figure(res), "fig1-2_stationary_scatter")
     by = m["by_rate_hz"]
-    comp = {"std_x_mm": _same(0.5848, m["std_x_mm"]), "std_y_mm": _same(0.1254, m["std_y_mm"]),
-            "std_z_mm": _same(None, m["std_z_mm"]), "max_spread_mm": _same("< 3.2", m["max_spread_mm"]),
-            "std_x_2hz_mm": _same(0.536, by["2"]["std_x_mm"]), "std_y_2hz_mm": _same(0.113, by["2"]["std_y_mm"]),
-            "std_x_10hz_mm": _same(0.565, by["10"]["std_x_mm"]), "std_y_10hz_mm": _same(0.127, by["10"]["std_y_mm"])}
+    at = f"still receiver at ({', '.join(f'{v:g}' for v in m['point_m'])}) m, 1 min"
+    std5, std2, std10 = (f"sample std of the fixes at {r} Hz, {at}" for r in (5, 2, 10))
+    comp = {"std_x_mm": _same(0.5848, m["std_x_mm"], std5), "std_y_mm": _same(0.1254, m["std_y_mm"], std5),
+            "std_z_mm": _same(None, m["std_z_mm"], std5),
+            "max_spread_mm": _same("< 3.2", m["max_spread_mm"], f"largest max − min along x, y or z at 5 Hz, {at}"),
+            "std_x_2hz_mm": _same(0.536, by["2"]["std_x_mm"], std2), "std_y_2hz_mm": _same(0.113, by["2"]["std_y_mm"], std2),
+            "std_x_10hz_mm": _same(0.565, by["10"]["std_x_mm"], std10),
+            "std_y_10hz_mm": _same(0.127, by["10"]["std_y_mm"], std10)}
+    chosen = inputs.scatter_inputs(room, sensor.default_point(room), seed)
     notes = (f"A still receiver at ({', '.join(f'{v:g}' for v in m['point_m'])}) m in the default room, sampling "
              "for one minute at 2, 5 and 10 Hz. The scatter is elongated along x because the two transmitters' rays "
              "cross at a shallow angle there. roverbed averages the rotation noise over the revolutions of each "
              "sample as the error budget says, so its scatter grows with the rate more than the thesis's did.")
     return StepResult(Section("stationary_scatter", "Stationary scatter", "thesis Figure 1-2, 1.1.5", notes,
-                              [fig] if fig else []), {"stationary_scatter": comp}, {"stationary_scatter": m})
+                              [fig] if fig else [], [_inputs_table(chosen)]), {"stationary_scatter": comp},
+                      {"stationary_scatter": {**m, "inputs": chosen}})
 
 
 def step_distance(o: Output, seed: int) -> StepResult:
@@ -67,13 +78,20 @@ def step_distance(o: Output, seed: int) -> StepResult:
     res = sensor.distance_test(default_room(), seed=seed)
     m = res["metrics"]
     fig = o.save_figure(igps_figures.distance_figure(res), "distance_test")
-    comp = {"mean_error_mm": _same(2.0, m["mean_error_mm"]), "max_error_mm": _same(None, m["max_error_mm"]),
-            "mean_error_vs_truth_mm": _same(None, m["mean_error_vs_truth_mm"])}
+    tests = f"{m['tests']} tests of 20 cm, 50 cm, 1 m"
+    comp = {"mean_error_mm": _same(2.0, m["mean_error_mm"], f"mean |iGPS − hand-measured distance|, {tests}"),
+            "max_error_mm": _same(None, m["max_error_mm"], f"largest |iGPS − hand-measured distance|, {tests}"),
+            "mean_error_vs_truth_mm": _same(None, m["mean_error_vs_truth_mm"],
+                                            f"mean |iGPS − true distance|, {tests}")}
+    chosen = inputs.distance_inputs(default_room(), seed)
     notes = ("20 cm, 50 cm and 1 m along three lines at 0°, 45° and 90° to the transmitters' baseline, three "
              "trials each. As in the thesis the reference is a distance measured by hand between floor marks, with "
-             "the receiver set over each mark by hand; the error against the true distance is the iGPS's own share.")
-    return StepResult(Section("distance_test", "Distance test", "thesis 1.1.5", notes, [fig] if fig else []),
-                      {"distance_test": comp}, {"distance_test": m})
+             "the receiver set over each mark by hand; the error against the true distance is the iGPS's own share. "
+             f"How well the hand measured ({sensor.HAND_MEASUREMENT_MM:g} mm) and placed ({sensor.PLACEMENT_MM:g} mm "
+             "per axis) is assumed, not from the thesis, and it makes most of the error (below).")
+    return StepResult(Section("distance_test", "Distance test", "thesis 1.1.5", notes, [fig] if fig else [],
+                              [_inputs_table(chosen)]),
+                      {"distance_test": comp}, {"distance_test": {**m, "inputs": chosen}})
 
 
 def step_budget(o: Output, seed: int) -> StepResult:
@@ -84,12 +102,14 @@ def step_budget(o: Output, seed: int) -> StepResult:
     m = res["metrics"]
     fig = o.save_figure(igps_figures.budget_map_figure(res["maps"]), "error_budget_map")
     pe = m["position_error"]
-    comp = {"rss_linear_mm": _same(0.04, m["rss_linear_receiver_mm"]),
-            "rss_azimuth_arcsec": _same(2.99, m["rss_azimuth_arcsec"]),
-            "rss_elevation_arcsec": _same(2.37, m["rss_elevation_arcsec"]),
-            "rss_measurement_arcsec": _same(5.07, m["rss_measurement_arcsec"]),
-            "total_two_transmitters_mm": _same("about 1", pe["thesis"]["total_mm"]),
-            "total_four_transmitters_10hz_mm": _same(0.12, pe["four"]["total_mm"])}
+    rss = "root-sum-square of Table 1.1's rows"
+    prop = "the budget propagated through the fix's geometry at the scatter point, 10 Hz"
+    comp = {"rss_linear_mm": _same(0.04, m["rss_linear_receiver_mm"], rss + " (receiver rows)"),
+            "rss_azimuth_arcsec": _same(2.99, m["rss_azimuth_arcsec"], rss),
+            "rss_elevation_arcsec": _same(2.37, m["rss_elevation_arcsec"], rss),
+            "rss_measurement_arcsec": _same(5.07, m["rss_measurement_arcsec"], rss),
+            "total_two_transmitters_mm": _same("about 1", pe["thesis"]["total_mm"], prop),
+            "total_four_transmitters_10hz_mm": _same(0.12, pe["four"]["total_mm"], prop + ", four.toml")}
     notes = ("Table 1.1's root-sum-square totals, and the budget propagated through the fix's geometry at the "
              "scatter point for the default room (two transmitters) and a four-transmitter room, at 10 Hz.")
     return StepResult(Section("error_budget", "Error budget", "thesis Table 1.1, 1.1.4", notes, [fig] if fig else []),
@@ -111,8 +131,11 @@ def _sub(o: Output, name: str, run: Callable[..., int], **kwargs) -> tuple[dict,
     return metrics, figures
 
 
-def _row(thesis, thesis_mode, roverbed) -> dict:
-    return {"thesis": thesis, "roverbed_thesis_mode": thesis_mode, "roverbed": roverbed}
+def _row(thesis, thesis_mode, roverbed, definition: str | None = None) -> dict:
+    row = {"thesis": thesis, "roverbed_thesis_mode": thesis_mode, "roverbed": roverbed}
+    if definition is not None:
+        row["definition"] = definition
+    return row
 
 
 def step_estimator(o: Output, seed: int) -> StepResult:
@@ -124,35 +147,52 @@ def step_estimator(o: Output, seed: int) -> StepResult:
     spikes, f4 = _sub(o, "velocity_spikes", estimator.run_spikes, seed=seed)
     delay, f5 = _sub(o, "velocity_delay", estimator.run_delay, seed=seed)
     pk, sf = spikes["peak_velocity_error_pct"], spikes["spike_factor"]
+    tw = delay["velocity_lag_thesis_way_s"]
+    peak_def = "largest |v̂ − v| after 10 s, % of 0.25 m/s"
+    spike_def = "longest span between consecutive reads over the assumed 0.2 s (eq. 2.13)"
+    lag_def = "direction of v̂ behind the true velocity's, at the loop's updates (1 m circle, 0.25 m/s, 20 Hz)"
     comp = {
         "estimator_bode": {"lc_current_gain": _row(None, bode["lc_current_gain"], bode["lc_current_gain"]),
-                           "thesis_eq_2_12_gain": _row(bode["thesis_eq_2_12_value"], None, None),
-                           "velocity_lag_s": _row("0.2–0.3", bode["velocity_lag_s"], None)},
-        "loop_periods": {"late_period_fraction": _row(0.07, periods["late_period_fraction"], None),
-                         "never_faster_than_5hz": _row(True, periods["never_faster_than_nominal"], None)},
+                           "thesis_eq_2_12_gain": _row(bode["thesis_eq_2_12_value"], None, None,
+                                                       "eq. 2.12 evaluated with the thesis's numbers"),
+                           "velocity_lag_s": _row("0.2–0.3", bode["velocity_lag_s"], None,
+                                                  "low-frequency phase of the filter's velocity response, as a delay "
+                                                  "(no sample age)")},
+        "loop_periods": {"late_period_fraction": _row(0.07, periods["late_period_fraction"], None,
+                                                      "periods longer than 1/4.8 Hz, of 3000 (the model's hold "
+                                                      "probability: 0.07)"),
+                         "never_faster_than_5hz": _row(True, periods["never_faster_than_nominal"], None,
+                                                       "shortest period ≥ 0.2 s")},
         "velocity_line": {"peak_velocity_error_pct": _row(None, velocity["peak_velocity_error_pct"]["thesis"],
                                                           velocity["peak_velocity_error_pct"]["timestamped"]),
                           "rms_velocity_error_pct": _row(None, velocity["rms_velocity_error_pct"]["thesis"],
                                                          velocity["rms_velocity_error_pct"]["timestamped"])},
-        "velocity_spikes": {"spike_factor_5hz": _row(2.0, sf["5hz"]["measured"], None),
-                            "spike_factor_20hz": _row(1.25, sf["20hz"]["measured"], None),
-                            "peak_velocity_error_pct_5hz": _row("up to 100", pk["thesis_5hz"], pk["timestamped_5hz"]),
+        "velocity_spikes": {"spike_factor_5hz": _row(2.0, sf["5hz"]["measured"], None, spike_def + ", 5 Hz receiver"),
+                            "spike_factor_20hz": _row(1.25, sf["20hz"]["measured"], None,
+                                                      spike_def + ", 20 Hz receiver"),
+                            "peak_velocity_error_pct_5hz": _row("up to 100", pk["thesis_5hz"], pk["timestamped_5hz"],
+                                                                peak_def + ", 5 Hz receiver"),
                             "peak_velocity_error_pct_20hz": _row("up to 25", pk["thesis_20hz"],
-                                                                 pk["timestamped_20hz"])},
+                                                                 pk["timestamped_20hz"], peak_def + ", 20 Hz receiver")},
         "velocity_delay": {"velocity_lag_s": _row("0.2–0.3", delay["velocity_lag_s"]["thesis"],
-                                                  delay["velocity_lag_s"]["timestamped"]),
+                                                  delay["velocity_lag_s"]["timestamped"], lag_def),
+                           "velocity_lag_thesis_way_s": _row("0.2–0.3", tw["thesis"]["mean"], tw["timestamped"]["mean"],
+                                                             "the thesis's way: estimated positions centred on their "
+                                                             "mean against the estimated velocity, zero crossings, "
+                                                             "mean of x and y"),
                            "peak_velocity_error_pct": _row(None, delay["peak_velocity_error_pct"]["thesis"],
                                                            delay["peak_velocity_error_pct"]["timestamped"])},
     }
+    chosen = inputs.periods_inputs(seed)
     notes = ("The thesis's filter (Qk = 1, Rk = 0.1, 0.2 s; gains from the Riccati equation — its eq. 2.12 does not "
              "follow from 2.11, so roverbed uses L = A·Lc) in its own loop: 5 Hz by the clock under an operating "
              "system that is sometimes late, reading the latest of a 20 Hz iGPS's samples. Skipped samples make the "
              "velocity spike by the factor of eq. 2.13. roverbed's time-stamped filter takes every sample at its own "
              "time stamp and does not spike.")
     sections = Section("estimator", "Estimation (chapter 2)", "thesis Figures 2-1 to 2-6, eq. 2.13, 4.2.2", notes,
-                       f1 + f2 + f3 + f4 + f5)
+                       f1 + f2 + f3 + f4 + f5, [_inputs_table(chosen)])
     return StepResult(sections, comp, {"estimator": {"bode": bode, "periods": periods, "velocity": velocity,
-                                                     "spikes": spikes, "delay": delay}})
+                                                     "spikes": spikes, "delay": delay, "inputs": chosen}})
 
 
 def step_control(o: Output, seed: int) -> StepResult:
@@ -164,29 +204,38 @@ def step_control(o: Output, seed: int) -> StepResult:
     width, f4 = _sub(o, "width_mismatch", control.run_width, seed=seed)
     c, rl, st, w = circle["circle_test"], locus["root_locus"], step["step"], width["width"]
     mismatch = w["designed_0p584_plant_0p40"]
+    pole = "pole placement for a double pole at −1 rad/s"
     comp = {
-        "circle_test": {"inverse_width_per_m": _row(257 / 150, c["inverse_width_lsq_per_m"], c["inverse_width_lsq_per_m"]),
-                        "effective_width_m": _row(0.58, c["effective_width_thesis_rule_m"], c["effective_width_lsq_m"])},
-        "root_locus": {"kv": _row(4.8, rl["kv_thesis_width_0p6"], rl["kv"]),
-                       "kp": _row(2.4, rl["kv_thesis_width_0p6"] * 0.5, rl["kp"]),
-                       "closed_loop_pole_radps": _row(-1.0, -1.0, rl["closed_loop_poles"][0][0])},
+        "circle_test": {"inverse_width_per_m": _row(257 / 150, c["inverse_width_lsq_per_m"], c["inverse_width_lsq_per_m"],
+                                                    "least squares of |ω| = |ΔV|/L over 25 pairs × 3 runs"),
+                        "effective_width_m": _row(0.58, c["effective_width_thesis_rule_m"], c["effective_width_lsq_m"],
+                                                  "thesis configuration: the thesis's rule (one pair at 0.259 m/s); "
+                                                  "roverbed: least squares")},
+        "root_locus": {"kv": _row(4.8, rl["kv_thesis_width_0p6"], rl["kv"], pole + " (thesis: L = 0.6 m)"),
+                       "kp": _row(2.4, rl["kv_thesis_width_0p6"] * 0.5, rl["kp"], pole + ", Kp = α·Kv, α = 0.5"),
+                       "closed_loop_pole_radps": _row(-1.0, -1.0, rl["closed_loop_poles"][0][0], pole)},
         "step_response": {"settling_time_4_over_sigma_s": _row(4.0, st["step"]["rule_4_over_sigma_s"],
-                                                               st["step"]["rule_4_over_sigma_s"]),
+                                                               st["step"]["rule_4_over_sigma_s"],
+                                                               "4/σ rule of the slowest pole"),
                           "settling_time_2pct_s": _row(None, st["step"]["settling_time_2pct_s"],
-                                                       st["step"]["settling_time_2pct_s"]),
+                                                       st["step"]["settling_time_2pct_s"],
+                                                       "last time outside 2 % of the final value"),
                           "overshoot_fraction": _row(None, st["step"]["overshoot_fraction"],
                                                      st["step"]["overshoot_fraction"])},
-        "width_mismatch": {"settling_time_4_over_sigma_L0p4_s": _row(6.0, mismatch["rule_4_over_sigma_s"], None),
-                           "settling_time_2pct_L0p4_s": _row(None, mismatch["step"]["settling_time_2pct_s"], None)},
+        "width_mismatch": {"settling_time_4_over_sigma_L0p4_s": _row(6.0, mismatch["rule_4_over_sigma_s"], None,
+                                                                     "4/σ rule of the slowest pole"),
+                           "settling_time_2pct_L0p4_s": _row(None, mismatch["step"]["settling_time_2pct_s"], None,
+                                                             "last time outside 2 % of the final value")},
     }
+    chosen = inputs.circle_inputs(seed)
     notes = ("The P3-AT as a skid-steer vehicle whose tyres slip: it is 0.4 m wide but turns as if about 0.58 m wide. "
              "The circle test identifies the effective width from 25 pairs of V and ΔV, three runs each. The PD "
              "heading controller Kv(s + 0.5) is designed by pole placement for a double pole at −1 rad/s: Kv = 4.8 "
              "fits L = 0.6 m, L = 150/257 m needs 4.67. The thesis's \"settling 4 s vs 6 s\" is the 4/σ rule; the "
              "measured 2 % settling time is reported beside it.")
     return StepResult(Section("control", "Vehicle model and heading control (2.3)", "thesis Figures 2-9 to 2-14",
-                              notes, f1 + f2 + f3 + f4), comp,
-                      {"control": {"circle_test": c, "root_locus": rl, "step": st, "width": w}})
+                              notes, f1 + f2 + f3 + f4, [_inputs_table(chosen)]), comp,
+                      {"control": {"circle_test": c, "root_locus": rl, "step": st, "width": w, "inputs": chosen}})
 
 
 def _simulate_one(path: str, log_path: str, seed: int) -> str:

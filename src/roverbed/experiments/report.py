@@ -15,8 +15,8 @@ from pathlib import Path
 
 from .._output import Output, format_table
 from .._validate import InputError
-from ..analysis.metrics import run_metrics
-from ..analysis.report import Section, comparison_rows, write_report
+from ..analysis.metrics import DEFAULT_BAND_M, SETTLING_FRACTIONS, extract_track, run_metrics, settling_times
+from ..analysis.report import Section, Table, comparison_rows, write_report
 from ..runlog import read_log
 from .run import THESIS_VALUES
 
@@ -34,8 +34,27 @@ ROVER_EXPERIMENTS = {
 """The rover experiments of the demo: scenario stem → (title, thesis reference)."""
 
 _COLUMN = {"thesis": "roverbed_thesis_mode", "roverbed": "roverbed"}
-_SHOW = ("settling_time_s", "overshoot_m", "crosstrack_rms_m", "crosstrack_max_m", "closure_error_m", "mean_speed_mps",
-         "arrival_time_s", "miss_distance_m", "arrival_spread_s")
+_SHOW = ("settling_time_s", "settling_time_2pct_s", "settling_time_5pct_s", "overshoot_m", "crosstrack_rms_m",
+         "crosstrack_max_m", "closure_error_m", "mean_speed_mps", "arrival_time_s", "miss_distance_m", "arrival_spread_s")
+
+DEFINITIONS = {
+    "settling_time_s": f"last time outside ±{DEFAULT_BAND_M * 100:g} cm of the leg, from the leg's start; worst leg",
+    "settling_time_2pct_s": "last time outside 2 % of the leg's peak |cross-track|; worst leg",
+    "settling_time_5pct_s": "last time outside 5 % of the leg's peak |cross-track|; worst leg",
+    "overshoot_m": "smaller of the largest excursions left and right of the leg; worst leg",
+    "crosstrack_rms_m": "RMS of the cross-track error until arrival",
+    "crosstrack_max_m": "largest |cross-track error| until arrival",
+    "closure_error_m": "last position to the final waypoint",
+    "mean_speed_mps": "distance driven over the time to arrival",
+    "arrival_time_s": "first command with the plan done",
+    "miss_distance_m": "at the last arrival, the largest distance of a rover from its final waypoint",
+    "arrival_spread_s": "latest minus earliest arrival",
+}
+"""How each rover metric of the comparison is measured (:mod:`roverbed.analysis.metrics`), shown
+beside it in the report."""
+
+SETTLING_BANDS_M = (0.005, 0.01, 0.015, 0.02)
+"""Absolute settling bands of the report's sensitivity table (m): the 1 cm of the comparison, ±50 %, and 2 cm."""
 
 
 def experiment_of(name: str) -> tuple[str, str]:
@@ -59,12 +78,16 @@ def report_from_logs(logs: Sequence[str | Path], o: Output) -> tuple[dict, list[
     comparison: dict[str, dict] = {}
     figures: dict[str, list[Path]] = {}
     details: dict[str, dict] = {}
+    by_definition: dict[str, dict[str, dict]] = {}
     for path in logs:
         log = read_log(path)
         name = log.metadata.get("scenario", Path(path).stem)
         exp, column = experiment_of(name)
         m = run_metrics(log)
-        details[name] = {"log": str(path), "complete": log.complete, **m}
+        sett = {k: _clean(float(v[0])) for k, v in
+                settling_times(extract_track(log), bands_m=SETTLING_BANDS_M, fractions=SETTLING_FRACTIONS).items()}
+        details[name] = {"log": str(path), "complete": log.complete, **m, "settling_by_definition_s": sett}
+        by_definition.setdefault(exp, {})[column] = sett
         first = next(iter(m["rovers"].values()))
         values = dict(first)
         if len(m["rovers"]) > 1:
@@ -73,7 +96,8 @@ def report_from_logs(logs: Sequence[str | Path], o: Output) -> tuple[dict, list[
         for metric in _SHOW:
             if metric in values:
                 row = rows.setdefault(metric, {"thesis": THESIS_VALUES.get(exp, {}).get(metric),
-                                               "roverbed_thesis_mode": None, "roverbed": None})
+                                               "roverbed_thesis_mode": None, "roverbed": None,
+                                               "definition": DEFINITIONS[metric]})
                 row[column] = _clean(values[metric])
         for kind, draw in (("track", track_figure), ("velocity", velocity_figure)):
             p = o.save_figure(draw(log), f"{name}_{kind}")
@@ -87,8 +111,16 @@ def report_from_logs(logs: Sequence[str | Path], o: Output) -> tuple[dict, list[
                  "thesis estimator and gains) and of roverbed's (time-stamped estimator, loop at the sensor rate, "
                  "gains designed for the identified width, bounded intercept).")
         if band is not None:
-            notes += f" Settling: the last time the cross-track error is outside ±{band * 100:g} cm on a leg."
-        sections.append(Section(exp, title, ref, notes, figures.get(exp, [])))
+            notes += (f" Settling: the last time the cross-track error is outside ±{band * 100:g} cm on a leg — a "
+                      "chosen band (the thesis counted its settling times from plotted points); the table below gives "
+                      "the settling time at other bands, absolute and relative to the leg's peak error.")
+        defs = by_definition.get(exp, {})
+        keys = next(iter(defs.values()), {}).keys()
+        table = Table("Settling time by definition, s (first rover; the 1 cm band is assumed)",
+                      ("band", "roverbed, thesis configuration", "roverbed"),
+                      [(f"±{k}" if k.endswith("cm") else f"{k} of the leg's peak", defs.get("roverbed_thesis_mode", {}).get(k),
+                        defs.get("roverbed", {}).get(k)) for k in keys])
+        sections.append(Section(exp, title, ref, notes, figures.get(exp, []), [table] if keys else []))
     return comparison, sections, details
 
 

@@ -22,7 +22,7 @@ from ..igps.room import Room, resolve_room, shipped_room
 from ..schema.mission import SensorSpec
 from ..units import ARCSEC, MM
 
-__all__ = ["SCATTER_POINT", "scatter", "distance_test", "budget_report", "run_scatter", "run_distance",
+__all__ = ["SCATTER_POINT", "SCATTER_RATES_HZ", "scatter", "distance_test", "budget_report", "run_scatter", "run_distance",
            "run_budget", "run_solve", "run_simulate"]
 
 SCATTER_POINT = (15.0, 1.5, 0.4)
@@ -50,8 +50,9 @@ def default_point(room: Room) -> np.ndarray:
     return np.array([c[0], c[1], RECEIVER_HEIGHT_M])
 
 
-def _static_samples(room: Room, point: np.ndarray, rate: float, duration: float, rng: np.random.Generator):
-    rx = SimulatedReceivers(room, ReceiverConfig(rate_hz=rate), 1, rng)
+def _static_samples(room: Room, point: np.ndarray, rate: float, duration: float, rng: np.random.Generator,
+                    budget=TABLE_1_1):
+    rx = SimulatedReceivers(room, ReceiverConfig(rate_hz=rate, budget=budget), 1, rng)
     t = rx.sample_times(0.0, duration)
     return rx.track(t, np.broadcast_to(point, (1, t.size, 3)))
 
@@ -60,11 +61,17 @@ MAX_SCATTER_S = 3600.0
 """The longest stationary scatter, s of sampling per rate (an hour: 36,000 fixes at 10 Hz)."""
 
 
-def scatter(room: Room, point: np.ndarray, *, rates=(2.0, 5.0, 10.0), duration: float = 60.0,
-            seed: int = 1) -> dict:
-    """Stationary scatter (Figure 1-2): a still receiver sampling for ``duration`` at each rate.
+SCATTER_RATES_HZ = (2.0, 5.0, 10.0)
+"""The stationary scatter's sample rates (Figure 1-2 and 1.1.5)."""
 
-    Metrics per rate: standard deviations per axis (mm), ``max_spread_mm`` (the largest full width,
+
+def scatter(room: Room, point: np.ndarray, *, rates=SCATTER_RATES_HZ, duration: float = 60.0,
+            seed: int = 1, budget=TABLE_1_1) -> dict:
+    """Stationary scatter (Figure 1-2): a still receiver sampling for ``duration`` at each rate,
+    with the error budget ``budget`` (Table 1.1's rows by default).
+
+    Each rate of :data:`SCATTER_RATES_HZ` draws from its own stream of ``seed`` whichever rates are
+    asked for (one rate alone gives the same samples as in the full scatter). Metrics per rate: standard deviations per axis (mm), ``max_spread_mm`` (the largest full width,
     max − min, of the scatter along x, y or z), the fraction of samples with a fix.
     """
     if not 0 < duration <= MAX_SCATTER_S:  # NaN too
@@ -72,9 +79,10 @@ def scatter(room: Room, point: np.ndarray, *, rates=(2.0, 5.0, 10.0), duration: 
     point = np.asarray(point, dtype=float)
     by_rate = {}
     data = {}
-    for k, rate in enumerate(rates):
+    for i, rate in enumerate(rates):
+        k = SCATTER_RATES_HZ.index(rate) if rate in SCATTER_RATES_HZ else len(SCATTER_RATES_HZ) + i
         rng = np.random.default_rng([seed, k])
-        s = _static_samples(room, point, rate, duration, rng)
+        s = _static_samples(room, point, rate, duration, rng, budget)
         ok = s.ok[0]
         p = s.position[0, ok]
         if p.shape[0] < 2:
@@ -106,18 +114,23 @@ PLACEMENT_MM = 0.7
 
 
 def distance_test(room: Room, *, seed: int = 1, trials: int = 3, rate: float = 5.0, dwell_s: float = 0.2,
-                  start: tuple[float, float] | None = None) -> dict:
+                  start: tuple[float, float] | None = None, hand_measurement_mm: float = HAND_MEASUREMENT_MM,
+                  placement_mm: float = PLACEMENT_MM) -> dict:
     """The distance test of 1.1.5: 20 cm, 50 cm and 1 m along three lines at 0°, 45° and 90° to the
     transmitters' baseline, ``trials`` times each.
 
     Each point is recorded as the mean of the fixes in ``dwell_s`` at ``rate`` (by default one
     sample, the receiver's reading of the mark). As in the thesis the reference is the distance
     between two marks measured by hand (standard uncertainty :data:`HAND_MEASUREMENT_MM`), and the
-    receiver is set over each mark by hand (:data:`PLACEMENT_MM` per horizontal axis):
+    receiver is set over each mark by hand (:data:`PLACEMENT_MM` per horizontal axis; both are
+    assumed sizes, ``hand_measurement_mm`` and ``placement_mm`` to vary them):
     ``mean_error_mm`` compares the iGPS distance with that hand-measured reference, as the thesis
     did; ``mean_error_vs_truth_mm`` compares it with the true distance between the receiver's
     positions (the iGPS's own share).
     """
+    for name, v in (("hand_measurement_mm", hand_measurement_mm), ("placement_mm", placement_mm)):
+        if not (np.isfinite(v) and v >= 0):
+            raise ValueError(f"`{name}` must be a non-negative number, got {v!r}")
     rng = np.random.default_rng(seed)
     rx = SimulatedReceivers(room, ReceiverConfig(rate_hz=rate), 1, rng)
     base = room.positions[1, :2] - room.positions[0, :2]
@@ -141,8 +154,8 @@ def distance_test(room: Room, *, seed: int = 1, trials: int = 3, rate: float = 5
             for trial in range(trials):
                 mark_a = origin + 0.05 * rng.normal(size=3) * np.array([1, 1, 0])  # each trial on new marks
                 mark_b = mark_a + length * u
-                hand = length + rng.normal(0.0, HAND_MEASUREMENT_MM * MM)
-                flat = np.array([1.0, 1.0, 0.0]) * PLACEMENT_MM * MM
+                hand = length + rng.normal(0.0, hand_measurement_mm * MM)
+                flat = np.array([1.0, 1.0, 0.0]) * placement_mm * MM
                 a = mark_a + rng.normal(size=3) * flat
                 b = mark_b + rng.normal(size=3) * flat
                 measured = float(np.linalg.norm(record(b) - record(a)))
@@ -153,7 +166,7 @@ def distance_test(room: Room, *, seed: int = 1, trials: int = 3, rate: float = 5
     metrics = {"mean_error_mm": float(np.abs(arr).mean()), "max_error_mm": float(np.abs(arr).max()),
                "mean_error_vs_truth_mm": float(np.abs(truth).mean()),
                "max_error_vs_truth_mm": float(np.abs(truth).max()),
-               "hand_measurement_std_mm": HAND_MEASUREMENT_MM, "placement_std_mm": PLACEMENT_MM, "tests": len(rows)}
+               "hand_measurement_std_mm": hand_measurement_mm, "placement_std_mm": placement_mm, "tests": len(rows)}
     if room.name == "thesis":
         metrics["thesis"] = {"mean_error_mm": 2.0, "expected_mean_error_mm": 1.0}
     return {"metrics": metrics, "rows": rows}
