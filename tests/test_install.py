@@ -1,5 +1,5 @@
 """The package as a user installs it: a wheel, outside the checkout, runs the demo (the suite's one run of
-it: what it writes is checked here)."""
+it: what it writes is checked here, the README's figures tables among it)."""
 
 import json
 import os
@@ -38,12 +38,18 @@ def test_demo_runs_from_an_installed_wheel(tmp_path):
     assert "the thesis against roverbed" in demo.stdout
     m = json.loads((work / "out" / "metrics.json").read_text())
     assert {"stationary_scatter", "distance_test", "error_budget"} <= set(m)
-    for metrics in m.values():
-        for vals in metrics.values():
-            assert set(vals) == {"thesis", "roverbed_thesis_mode", "roverbed"}
+    for exp, metrics in m.items():
+        for name, vals in metrics.items():
+            assert {"thesis", "roverbed_thesis_mode", "roverbed"} <= set(vals) <= \
+                {"thesis", "roverbed_thesis_mode", "roverbed", "definition"}
+            # every row with a thesis figure says how roverbed's is measured (a band, a method)
+            assert vals["thesis"] is None or vals.get("definition"), (exp, name)
     assert m["error_budget"]["rss_azimuth_arcsec"]["thesis"] == 2.99
     html = (work / "out" / "report.html").read_text()
     assert html.count("data:image/png;base64,") >= 2 and "src=\"http" not in html  # self-contained
     from roverbed.experiments.beyond import BEYOND
     # seven rover experiments in two configurations, and the missions beyond the thesis
     assert len(list((work / "out" / "logs").glob("*.mcap"))) == 14 + len(BEYOND)
+    # the README's figures tables (bench/readme_tables.py) hold for this fresh seed-1 demo, within their spread
+    from roverbed.experiments.tables import check_tables
+    assert check_tables(ROOT / "README.md", work / "out") == []
