@@ -138,9 +138,10 @@ TABLES: dict[str, dict] = {
              "4/σ = {width_mismatch|width/designed_0p40_plant_0p584/rule_4_over_sigma_s:.1f} s; step "
              "{width_mismatch|width/designed_0p40_plant_0p584/step/settling_time_2pct_s:.2f} s (2 %), "
              "{width_mismatch|width/designed_0p40_plant_0p584/step/overshoot_fraction:*100.0f} % overshoot"),
-            ("45° line transient, true state, plain model, 20 Hz, band ±1 cm", "4.1 s",
-             "{width_mismatch|width/designed_0p584_plant_0p584/line_45deg_true_state/settling_time_1cm_s:.1f} s; "
-             "plant 0.40: {width_mismatch|width/designed_0p584_plant_0p40/line_45deg_true_state/settling_time_1cm_s:.1f} s"),
+            ("45° line transient, true state, plain model (L = 0.584), 20 Hz, band ±1 cm: designed for 0.584 / "
+             "for 0.40", "4.1 s / ≈ 6 s",
+             "{width_mismatch|width/designed_0p584_plant_0p584/line_45deg_true_state/settling_time_1cm_s:.1f} s / "
+             "{width_mismatch|width/designed_0p40_plant_0p584/line_45deg_true_state/settling_time_1cm_s:.1f} s"),
         ],
     },
     "rovers": {
@@ -166,9 +167,9 @@ TABLES: dict[str, dict] = {
              "{metrics|line45/closure_error_m/roverbed_thesis_mode:.3f}",
              "{metrics|line45/crosstrack_max_m/roverbed:.3f} / {metrics|line45/closure_error_m/roverbed:.3f}"),
             ("L = 0.4 vs 0.58 (45°)", "settling_time_s (±1 cm band)", "≈ 6 vs ≈ 4",
-             "{metrics|width040/settling_time_s/roverbed_thesis_mode:.2f} vs "
-             "{metrics|line45/settling_time_s/roverbed_thesis_mode:.2f}",
-             "{metrics|width040/settling_time_s/roverbed:.2f} vs {metrics|line45/settling_time_s/roverbed:.2f}"),
+             "{metrics|width040/settling_time_s/roverbed_thesis_mode:.2f~} vs "
+             "{metrics|line45/settling_time_s/roverbed_thesis_mode:.2f~}",
+             "{metrics|width040/settling_time_s/roverbed:.2f~} vs {metrics|line45/settling_time_s/roverbed:.2f~}"),
             ("octagon", "settling_time_s (worst turn, ±1 cm band)", "≈ 4 per turn",
              "{metrics|octagon/settling_time_s/roverbed_thesis_mode:.2f~}", "{metrics|octagon/settling_time_s/roverbed:.2f~}"),
             ("", "crosstrack_rms_m / max_m", "–",
