@@ -6,6 +6,7 @@ Targets: ≥ 1000× real time for one rover; 1000 rovers at ≥ 10× real time o
 60 s with recording in under 1 GiB.
 
     python bench/bench_sim.py [--quick] [--profile N]
+    python bench/bench_sim.py --actuation     # per-rover cost, ideal wheels against the actuated P3-AT
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ import numpy as np
 from roverbed.sim import scenario_from_dict, simulate
 
 
-def fleet(n: int, mode: str, duration: float, seed: int = 1):
+def fleet(n: int, mode: str, duration: float, seed: int = 1, actuation: str = "ideal"):
     """n rovers on a grid over the thesis's room, each driving an 8 m leg then turning back."""
     rng = np.random.default_rng(seed)
     side = int(np.ceil(np.sqrt(n)))
@@ -43,13 +44,15 @@ def fleet(n: int, mode: str, duration: float, seed: int = 1):
     # collision avoidance off: these rovers start closer than their footprints (0.2 m apart for
     # 1000), and the chain measured is the one before avoidance (its cost: bench_avoidance.py)
     return scenario_from_dict({"name": f"bench_{mode}_{n}", "duration_s": duration, "seed": seed,
-                               "estimator": est, "controller": ctl, "rover": rovers, "avoidance": {"enabled": False}})
+                               "estimator": est, "controller": ctl, "rover": rovers, "avoidance": {"enabled": False},
+                               "vehicle": {"actuation": actuation}})
 
 
-def measure(n: int, mode: str, duration: float, record: bool, repeat: int = 3) -> tuple[float, float]:
+def measure(n: int, mode: str, duration: float, record: bool, repeat: int = 3,
+            actuation: str = "ideal") -> tuple[float, float]:
     """Median real-time factors of ``repeat`` runs: by the process's CPU time (one core; robust to
     other load on a shared machine) and by the wall clock."""
-    sc = fleet(n, mode, duration)
+    sc = fleet(n, mode, duration, actuation=actuation)
     cpu, wall = [], []
     for _ in range(repeat):
         with tempfile.TemporaryDirectory() as tmp:
@@ -66,7 +69,19 @@ def main(argv=None) -> int:
     ap.add_argument("--profile", type=int, default=0, metavar="N", help="cProfile one run of N rovers and exit")
     ap.add_argument("--memory", type=float, default=0.0, metavar="SECONDS",
                     help="(internal) run 1000 rovers recorded for SECONDS and print the peak RSS")
+    ap.add_argument("--actuation", action="store_true",
+                    help="only compare the per-rover cost of the ideal and the actuated vehicle")
     a = ap.parse_args(argv)
+    if a.actuation:
+        for act in ("ideal", "p3at"):
+            simulate(fleet(2, "timestamped", 1.0, actuation=act), None)      # compile first
+        print("CPU µs per rover per simulated second (no log), median of 5 runs; ideal wheels vs actuated P3-AT")
+        for n, duration in ((10, 20.0), (100, 5.0), (1000, 2.0)):
+            for mode in ("thesis", "timestamped"):
+                cost = {act: 1e6 / (n * measure(n, mode, duration, False, 5, act)[0]) for act in ("ideal", "p3at")}
+                print(f"{n:>5} rovers {mode:>12}: ideal {cost['ideal']:8.1f}  p3at {cost['p3at']:8.1f}  "
+                      f"({100 * (cost['p3at'] / cost['ideal'] - 1):+.0f} %)", flush=True)
+        return 0
     if a.memory:
         c0 = time.process_time()
         with tempfile.TemporaryDirectory() as tmp:

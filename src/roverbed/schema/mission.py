@@ -26,7 +26,7 @@ from ..estimation import steady_state_gains
 from ..igps.receiver import MAX_RATE_HZ, MIN_RATE_HZ, ReceiverConfig
 from ..onboard import OnboardConfig
 from ..units import DEG
-from ..vehicles import P3AT, SkidSteer, Vehicle
+from ..vehicles import P3AT, P3ATParams, SkidSteer, Vehicle
 from ._convert import Spec, field
 
 __all__ = ["SensorSpec", "EstimatorSpec", "ControllerSpec", "VehicleSpec", "RoverSpec", "OnboardSpec",
@@ -211,16 +211,36 @@ _SPEC_DEFAULTS = {"law": _CONTROLLER["law"], "max_intercept_deg": _MAX_INTERCEPT
 
 
 class VehicleSpec(Spec):
-    """The vehicle model: the P3-AT (``model``, ``width_m``, ``disturbance``), or a vehicle of your
-    own (``class``, ``params``: any :class:`roverbed.vehicles.Vehicle`; the built-in fields are then
-    refused)."""
+    """The vehicle model: the P3-AT (``model``, ``width_m``, ``disturbance``, ``actuation`` and its
+    numbers), or a vehicle of your own (``class``, ``params``: any :class:`roverbed.vehicles.Vehicle`;
+    the built-in fields are then refused)."""
 
-    model: Annotated[Literal["slip", "plain"],
+    model: Annotated[Literal["slip", "plain", "icr"],
                      field('"slip" (default): effective width from speed and turn rate | "plain": '
-                           'θ̇ = ΔV/width_m')] | None = None
+                           'θ̇ = ΔV/width_m | "icr": the wheel tracks\' centres of rotation from a lateral-friction '
+                           f"balance, width B(1 + k(l/B)²) = {P3AT.icr_width_m:.4f}")] | None = None
     width_m: Annotated[float, field("plain model only: its width (default the identified "
                                            f"{P3AT.effective_width_m:.4f})", unit="m", ge=0.05, le=5.0)] | None = None
     disturbance: Annotated[bool, field("speed-loop errors and per-run scatter (default true)")] | None = None
+    actuation: Annotated[Literal["ideal", "p3at"],
+                         field('"ideal" (default): the wheels take each command at once | "p3at": command '
+                               "latency, the firmware's acceleration ramps and the speed loop's lag (the numbers "
+                               "below)")] | None = None
+    accel_mps2: Annotated[float, field(f"p3at actuation: acceleration limit (default {P3AT.accel_mps2:g}, ARCOS "
+                                       "TransAccel)", unit="m/s²", gt=0.0, le=100.0)] | None = None
+    decel_mps2: Annotated[float, field(f"p3at actuation: deceleration limit (default {P3AT.decel_mps2:g}, ARCOS "
+                                       "TransDecel)", unit="m/s²", gt=0.0, le=100.0)] | None = None
+    rot_accel_degps2: Annotated[float, field("p3at actuation: rotational acceleration limit (default "
+                                             f"{math.degrees(P3AT.rot_accel_radps2):g}, ARCOS RotAccel)",
+                                             unit="deg/s²", gt=0.0, le=10_000.0)] | None = None
+    rot_decel_degps2: Annotated[float, field("p3at actuation: rotational deceleration limit (default "
+                                             f"{math.degrees(P3AT.rot_decel_radps2):g}, ARCOS RotDecel)",
+                                             unit="deg/s²", gt=0.0, le=10_000.0)] | None = None
+    speed_loop_time_s: Annotated[float, field("p3at actuation: the speed loop's time constant (default "
+                                              f"{P3AT.speed_loop_time_s:g}, assumed)", unit="s", ge=0.0,
+                                              le=10.0)] | None = None
+    latency_s: Annotated[float, field(f"p3at actuation: fix-to-wheels command latency (default {P3AT.latency_s:g}, "
+                                      "assumed)", unit="s", ge=0.0, le=10.0)] | None = None
     cls: Annotated[str, field("a vehicle of your own: 'file.py:Class' (relative to this file) or 'module:Class'",
                               max_length=4096)] | None = msgspec.field(default=None, name="class")
     params: Annotated[dict[str, _ParamValue],
@@ -229,7 +249,8 @@ class VehicleSpec(Spec):
 
     def __post_init__(self):
         if self.cls is not None:
-            given = [k for k in ("model", "width_m", "disturbance") if getattr(self, k) is not None]
+            given = [k for k in ("model", "width_m", "disturbance", "actuation", *_ACTUATION)
+                     if getattr(self, k) is not None]
             if given:
                 raise ValueError(f"{given[0]}: a P3-AT field, refused with class (a vehicle of your own takes its "
                                  "settings in params)")
@@ -239,14 +260,30 @@ class VehicleSpec(Spec):
             return
         if self.params:
             raise ValueError("params: keyword arguments of `class`, which is not given")
-        if self.model != "plain" and self.width_m is not None:
-            raise ValueError("width_m: only the plain model takes a width (the slip model's comes from its "
-                             "parameters)")
+        if self.model not in (None, "plain") and self.width_m is not None:
+            raise ValueError(f"width_m: only the plain model takes a width (the {self.model or 'slip'} model's comes "
+                             "from its parameters)")
+        if self.actuation != "p3at":
+            given = [k for k in _ACTUATION if getattr(self, k) is not None]
+            if given:
+                raise ValueError(f"{given[0]}: a setting of actuation = \"p3at\" (the ideal vehicle has none)")
 
     @property
     def label(self) -> str:
-        """What the run log's ``/run`` names the vehicle: the P3-AT's model, or the class."""
-        return self.cls if self.cls is not None else (self.model or "slip")
+        """What the run log's ``/run`` names the vehicle: the P3-AT's model (and ``+p3at`` with the
+        actuation on), or the class."""
+        if self.cls is not None:
+            return self.cls
+        return (self.model or "slip") + ("+p3at" if self.actuation == "p3at" else "")
+
+    def params_p3at(self) -> P3ATParams:
+        """The P3-AT's numbers with this table's actuation settings in them."""
+        changes = {k: getattr(self, k) for k in ("accel_mps2", "decel_mps2", "speed_loop_time_s", "latency_s")
+                   if getattr(self, k) is not None}
+        for k in ("rot_accel", "rot_decel"):
+            if getattr(self, f"{k}_degps2") is not None:
+                changes[f"{k}_radps2"] = getattr(self, f"{k}_degps2") * DEG
+        return dataclasses.replace(P3AT, **changes) if changes else P3AT
 
     def vehicle(self, *, where: str = "vehicle", base: str | Path | None = None) -> Vehicle:
         """The vehicle these settings describe: a :class:`~roverbed.vehicles.SkidSteer`, or the
@@ -257,8 +294,12 @@ class VehicleSpec(Spec):
             from ..plugins import make_object
 
             return make_object(self.cls, dict(self.params), where=f"{where}.class", base=base, expect=Vehicle)
-        return SkidSteer(slip=self.model != "plain", width_m=self.width_m or P3AT.effective_width_m,
-                         disturbance=self.disturbance is not False)
+        return SkidSteer(self.params_p3at(), model=self.model or "slip",
+                         width_m=self.width_m or P3AT.effective_width_m, disturbance=self.disturbance is not False,
+                         actuation=self.actuation == "p3at")
+
+
+_ACTUATION = ("accel_mps2", "decel_mps2", "rot_accel_degps2", "rot_decel_degps2", "speed_loop_time_s", "latency_s")
 
 
 class RoverSpec(Spec):

@@ -22,6 +22,33 @@ Two models of ``L``:
   Together they make a circle test scatter as the thesis's Figure 2-9 does: no clean trend of
   ω against ΔV, observed speeds a few per cent off the commanded one (0.271 vs 0.259 m/s).
 
+* **icr** — a physically based model (thesis future work 4.2.1): the wheel tracks' instantaneous
+  centres of rotation (ICRs; Mandow et al., IROS 2007) from a quasi-static lateral-friction
+  balance. Four wheels at ``(±l/2, ±B/2)`` (wheelbase ``l``, track ``B``), equal loads, Coulomb
+  friction ``μ_long`` along and ``μ_lat`` across each tyre: the longitudinal forces balance when
+  the two sides slip equally and oppositely (so ``V = (V_r + V_l)/2``), the moment balances when
+  each side's longitudinal slip is ``k ω (l/2)²/(B/2)`` (``k = μ_lat/μ_long``), which puts the
+  tracks' ICRs at ``±(B/2)(1 + k (l/B)²)``: the rover turns with ``θ̇ = ΔV / L_icr``,
+  ``L_icr = B (1 + k (l/B)²)`` (:attr:`P3ATParams.icr_width_m`: 0.580 m for the P3-AT's 0.4 m
+  track and 0.268 m wheelbase, within 0.7 % of the thesis's identified 150/257 m), at any speed
+  — Coulomb friction has no scale. The per-run scatter ``ε_run`` scales it as it does the slip
+  model's width (floor and tyre condition).
+
+Actuation (``actuation=True``; off: the wheels take each command at once, the thesis's model).
+A command reaches the wheels ``latency_s`` after it is given (a queue of up to four commands in
+transit in the state; a fifth pushes the oldest through early). The firmware ramps its set
+points towards it — ``V`` at ``accel_mps2`` away from zero and ``decel_mps2`` towards it, ``ΔV``
+at ``rot_accel_radps2``/``rot_decel_radps2`` times the track width (ARCOS's translational and
+rotational profiles) — and each side's speed loop follows its ramped set point as a first-order
+lag of ``speed_loop_time_s``. Over a step the ramps and the lag are integrated in closed form
+(each ends exactly where it ends); the pose moves on arcs of the exact mean speed and turn rate
+over substeps of at most :data:`MAX_SUBSTEP_S` while the speeds change (one arc when they do
+not). A stop from ``V`` covers ``V (τ + T) + V²/(2a)`` (latency ``τ``, lag ``T``, deceleration
+``a``): 0.129 m from 0.25 m/s with the P3-AT's numbers. The actuation is carried by the motion
+itself (``move``), deterministically; state columns 7–13 are the ramped set points ``V, ΔV``, the
+speed loop's outputs ``V, ΔV``, the command at the wheels ``V, ΔV`` and the number of commands
+in transit, then four ``(V, ΔV, time to go)`` slots (``(B, 26)``).
+
 The on-board speed loop (2.3.1) holds each side within about 3 mm/s of its command: each side's
 error is an Ornstein–Uhlenbeck process (std ``wheel_speed_error_std_mps``, correlation time
 ``wheel_speed_error_time_s``, clipped at ``wheel_speed_error_max_mps``), constant over a step;
@@ -34,7 +61,8 @@ division by the turn rate. The :class:`~roverbed.vehicles.Vehicle` protocol's tw
 step: :meth:`SkidSteer.move` (the arc, wheel errors held) and :meth:`SkidSteer.evolve` (the
 wheel errors' step, pose held); :meth:`SkidSteer.step` is both in one compiled kernel.
 
-State columns (``(B, 7)``): ``x, y, heading, err_right, err_left, width_scale, speed_scale``.
+State columns (``(B, 7)``; 26 with actuation): ``x, y, heading, err_right, err_left, width_scale,
+speed_scale``.
 Command columns (``(B, 2)``): ``V, ΔV`` in m/s.
 """
 
@@ -42,14 +70,24 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import math
+
 import numpy as np
 
+from ..drivers.arcos import Config as _ArcosConfig
 from ._base import CommandLimits, as_batch
-from ._kernel import skid_steer_kernel
+from ._kernel import ACT, QUEUE, QUEUE_SLOTS, actuated_move_kernel, skid_steer_kernel
 
 __all__ = ["P3AT", "P3ATParams", "SkidSteer", "clamp_wheel_command", "integrate_arc", "wrap_angle"]
 
 X, Y, HEADING, ERR_RIGHT, ERR_LEFT, WIDTH_SCALE, SPEED_SCALE = range(7)
+SET_V, SET_DV, OUT_V, OUT_DV, TARGET_V, TARGET_DV, QUEUED = range(ACT, ACT + 7)
+MODELS = ("slip", "plain", "icr")
+_MODEL_CODE = {"plain": 0, "slip": 1, "icr": 2}   # the kernels' codes
+_ARCOS = _ArcosConfig()
+MAX_SUBSTEP_S = 0.01
+"""The longest substep over which the actuated vehicle's wheel speeds are averaged while they
+change (their integrals are exact; the pose's error is of second order in it)."""
 
 
 def wrap_angle(angle):
@@ -75,6 +113,22 @@ class P3ATParams:
     body_length_m, body_width_m : the body's outline, 0.508 m × 0.497 m (the Pioneer 3-AT's
         specification by its maker, ActivMedia/MobileRobots: 50.8 cm long, 49.7 cm wide, tyres
         included); :attr:`footprint_radius_m` is the radius of the circle around it.
+    accel_mps2, decel_mps2 : the translational acceleration and deceleration limits, 0.3 m/s²
+        each: the firmware's defaults for the P3-AT (ARCOS ``TransAccel``/``TransDecel`` 300 mm/s²,
+        :class:`roverbed.drivers.arcos.Config`).
+    rot_accel_radps2, rot_decel_radps2 : the rotational ones, 100 deg/s² each (ARCOS
+        ``RotAccel``/``RotDecel``); the differential ``ΔV`` ramps at this times ``track_width_m``
+        (0.70 m/s²), the firmware's wheel-speed conversion of a turn rate.
+    speed_loop_time_s : the first-order time constant of each side's speed loop behind the ramp,
+        0.05 s (assumed: no figure for the P3-AT's PID loop is at hand; it adds ``V·T`` = 12.5 mm
+        to a stop from 0.25 m/s).
+    latency_s : fix-to-wheels latency of a command, 0.05 s (assumed: an onboard computation plus
+        a serial packet to the microcontroller; it adds ``V·τ`` = 12.5 mm to a stop from 0.25 m/s).
+    wheelbase_m : axle to axle, 0.268 m (assumed: the figure quoted for the Pioneer 3-AT; not
+        checked against a drawing here); the lateral-friction model's ICR width (``model="icr"``)
+        moves by ``2·wheelbase/track`` = 1.34 m per m of it.
+    lateral_friction_ratio : ``μ_lateral/μ_longitudinal`` of the tyres in the lateral-friction model,
+        1 (isotropic Coulomb friction, assumed).
     """
 
     track_width_m: float = 0.40
@@ -93,6 +147,22 @@ class P3ATParams:
     speed_scale_run_std: float = 0.03
     body_length_m: float = 0.508
     body_width_m: float = 0.497
+    accel_mps2: float = _ARCOS.trans_accel / 1000.0
+    decel_mps2: float = _ARCOS.trans_decel / 1000.0
+    rot_accel_radps2: float = math.radians(_ARCOS.rot_accel)
+    rot_decel_radps2: float = math.radians(_ARCOS.rot_decel)
+    speed_loop_time_s: float = 0.05
+    latency_s: float = 0.05
+    wheelbase_m: float = 0.268
+    lateral_friction_ratio: float = 1.0
+
+    @property
+    def icr_width_m(self) -> float:
+        """The lateral-friction model's effective width: the distance between the wheel tracks'
+        instantaneous centres of rotation, ``B (1 + k (l/B)²)`` with ``B`` the track, ``l`` the
+        wheelbase and ``k`` the friction ratio (module doc; 0.580 m for the P3-AT)."""
+        b, l = self.track_width_m, self.wheelbase_m
+        return b * (1.0 + self.lateral_friction_ratio * (l / b) ** 2)
 
     @property
     def footprint_radius_m(self) -> float:
@@ -105,7 +175,8 @@ class P3ATParams:
             if not np.isfinite(value) or value < 0:
                 raise ValueError(f"`{name}` must be a finite non-negative number, got {value!r}")
         for name in ("track_width_m", "effective_width_m", "max_wheel_speed_mps", "slip_ref_speed_mps",
-                     "slip_ref_differential_mps", "wheel_speed_error_time_s", "body_length_m", "body_width_m"):
+                     "slip_ref_differential_mps", "wheel_speed_error_time_s", "body_length_m", "body_width_m",
+                     "accel_mps2", "decel_mps2", "rot_accel_radps2", "rot_decel_radps2"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"`{name}` must be positive, got {getattr(self, name)!r}")
 
@@ -152,6 +223,11 @@ class SkidSteer:
     params : P3ATParams
     slip : bool, keyword-only
         True: the slip model (module doc). False: the plain model ``θ̇ = ΔV / width_m``.
+    model : "slip", "plain" or "icr", keyword-only
+        The model by name (overrides ``slip``).
+    actuation : bool, keyword-only
+        Latency, acceleration limits and the speed loop's lag (module doc); False: the wheels take
+        each command at once.
     width_m : float, optional, keyword-only
         The plain model's width; default ``params.effective_width_m``. Ignored when ``slip``.
     disturbance : bool, keyword-only
@@ -167,23 +243,29 @@ class SkidSteer:
     (1, 7)
     """
 
-    state_dim = 7
+    state_dim = 7       # with ``actuation``: 26 (module doc)
     command_dim = 2
 
     def __init__(self, params: P3ATParams = P3AT, *, slip: bool = True, width_m: float | None = None,
-                 disturbance: bool = True):
+                 disturbance: bool = True, model: str | None = None, actuation: bool = False):
         if not isinstance(params, P3ATParams):
             raise TypeError(f"`params` must be a P3ATParams, got {type(params).__name__}")
         if width_m is not None and not (np.isfinite(width_m) and width_m > 0):
             raise ValueError(f"`width_m` must be a positive number, got {width_m!r}")
+        if model is not None and model not in MODELS:
+            raise ValueError(f"`model` must be one of {', '.join(MODELS)}, got {model!r}")
         self.params = params
-        self.slip = bool(slip)
+        self.model = model if model is not None else ("slip" if slip else "plain")
+        self.slip = self.model == "slip"
         self.width_m = float(params.effective_width_m if width_m is None else width_m)
         self.disturbance = bool(disturbance)
+        self.actuation = bool(actuation)
+        self.state_dim = QUEUE + 3 * QUEUE_SLOTS if self.actuation else 7
 
     def __repr__(self) -> str:
-        model = "slip" if self.slip else f"plain, width {self.width_m:.4g} m"
-        return f"SkidSteer({model}, disturbance={self.disturbance})"
+        model = f"plain, width {self.width_m:.4g} m" if self.model == "plain" else self.model
+        act = ", actuation" if self.actuation else ""
+        return f"SkidSteer({model}, disturbance={self.disturbance}{act})"
 
     @property
     def limits(self) -> CommandLimits:
@@ -209,7 +291,7 @@ class SkidSteer:
             p = self.params
             state[:, [ERR_RIGHT, ERR_LEFT]] = np.clip(rng.normal(0.0, p.wheel_speed_error_std_mps, (b, 2)),
                                                       -p.wheel_speed_error_max_mps, p.wheel_speed_error_max_mps)
-            if self.slip:
+            if self.model != "plain":
                 state[:, WIDTH_SCALE] = 1.0 + p.slip_run_std * rng.standard_normal(b)
                 state[:, SPEED_SCALE] = 1.0 + p.speed_scale_run_std * rng.standard_normal(b)
         return state
@@ -218,9 +300,11 @@ class SkidSteer:
         """The width the rover turns with, ``L_eff`` (m), for wheel commands ``V``, ``ΔV`` (B,)."""
         v = np.abs(np.asarray(speed, dtype=float))
         dv = np.asarray(differential, dtype=float)
-        if not self.slip:
+        if self.model == "plain":
             return np.full(np.broadcast(v, dv).shape, self.width_m)
         p = self.params
+        if self.model == "icr":
+            return p.icr_width_m * np.broadcast_to(np.asarray(width_scale, dtype=float), np.broadcast(v, dv).shape)
         chi_ref = p.effective_width_m / p.track_width_m
         g = (1.0 + p.slip_speed_gain * (v / p.slip_ref_speed_mps - 1.0)
              + p.slip_turn_gain * (np.abs(dv) / p.slip_ref_differential_mps - 1.0))
@@ -255,6 +339,8 @@ class SkidSteer:
         dt = np.asarray(dt, dtype=float)
         if dt.shape not in ((), state.shape[:1]) or not 0.0 <= dt.min() <= dt.max() < np.inf:  # NaN fails too
             raise ValueError(f"`dt` must be finite non-negative numbers, one or one per vehicle, got {dt!r}")
+        if self.actuation:
+            return self._actuated_move(state, command, np.broadcast_to(dt, state.shape[:1]))
         v, w = self._motion(state, command)
         out = state.copy()
         out[:, :3] = integrate_arc(state[:, :3], v, w, dt)
@@ -280,13 +366,34 @@ class SkidSteer:
         The pose moves on the exact arc (eq. 2.20 integrated); the wheel errors then take one exact
         Ornstein–Uhlenbeck step (with ``disturbance``). Compiled; :meth:`step_reference` is the
         same computation in plain numpy, :meth:`move` then :meth:`evolve`."""
+        if self.actuation:
+            return self.evolve(self.move(state, command, dt), command, dt, rng)
         state, command, dt, noise, a = self._prepare(state, command, dt, rng)
         p = self.params
         return skid_steer_kernel(np.ascontiguousarray(state), np.ascontiguousarray(command), dt, noise,
-                                 self.disturbance, a, p.wheel_speed_error_max_mps, self.slip, self.width_m,
-                                 p.track_width_m, p.effective_width_m / p.track_width_m, p.slip_speed_gain,
-                                 p.slip_turn_gain, p.slip_ref_speed_mps, p.slip_ref_differential_mps,
-                                 max(p.slip_max_expansion, 1.0), p.max_wheel_speed_mps)
+                                 self.disturbance, a, p.wheel_speed_error_max_mps, _MODEL_CODE[self.model],
+                                 self.width_m, p.track_width_m, p.effective_width_m / p.track_width_m,
+                                 p.slip_speed_gain, p.slip_turn_gain, p.slip_ref_speed_mps,
+                                 p.slip_ref_differential_mps, max(p.slip_max_expansion, 1.0), p.icr_width_m,
+                                 p.max_wheel_speed_mps)
+
+    def _actuated_move(self, state, command, dt) -> np.ndarray:
+        p = self.params
+        return actuated_move_kernel(np.ascontiguousarray(state), np.ascontiguousarray(command),
+                                    np.ascontiguousarray(dt, dtype=float), _MODEL_CODE[self.model], self.width_m, p.track_width_m,
+                                    p.effective_width_m / p.track_width_m, p.slip_speed_gain, p.slip_turn_gain,
+                                    p.slip_ref_speed_mps, p.slip_ref_differential_mps, max(p.slip_max_expansion, 1.0),
+                                    p.icr_width_m, p.max_wheel_speed_mps, p.accel_mps2, p.decel_mps2,
+                                    p.rot_accel_radps2 * p.track_width_m, p.rot_decel_radps2 * p.track_width_m,
+                                    p.speed_loop_time_s, p.latency_s, MAX_SUBSTEP_S)
+
+    def wheel_speeds(self, state) -> np.ndarray:
+        """(B, 2): the speed loop's output ``V, ΔV`` (m/s) of an actuated vehicle, before the speed-loop
+        errors and the run's speed scale (zeros for a vehicle without ``actuation``)."""
+        state = as_batch(state, "state", self.state_dim)
+        if not self.actuation:
+            return np.zeros((state.shape[0], 2))
+        return state[:, [OUT_V, OUT_DV]].copy()
 
     def step_reference(self, state, command, dt: float, rng: np.random.Generator | None = None) -> np.ndarray:
         """:meth:`step` composed from :meth:`move` and :meth:`evolve` (numpy)."""
