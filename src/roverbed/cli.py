@@ -167,7 +167,8 @@ def _add_control(sub) -> None:
     p.add_argument("--runs", type=int, default=3, help="runs per (V, dV) pair (default 3)")
     p.add_argument("--rate", type=float, default=20.0, help="track sample rate, Hz (default 20)")
     p.add_argument("--noise-mm", type=float, default=0.5, help="position noise, mm (default 0.5)")
-    p.add_argument("--model", choices=("slip", "plain"), default="slip", help="vehicle model (default slip)")
+    p.add_argument("--model", choices=("slip", "plain", "icr"), default="slip",
+                   help="vehicle model (default slip; icr: the lateral-friction ICR model)")
     p.add_argument("--width", type=float, default=None, help="plain model's width, m (default 150/257)")
     p.add_argument("--track", metavar="TRACK.csv", default=None,
                    help="fit one recorded run instead (CSV with columns t, x, y)")

@@ -93,3 +93,50 @@ def test_thesis_rule_picks_the_speed_closest_to_the_command():
     assert (d, omega) == (0.06, pytest.approx(0.10))
     assert vobs == pytest.approx(0.271)
     assert width == pytest.approx(0.6)
+
+
+def _friction_balance(v_right, v_left, track, wheelbase, k):
+    """Body twist (v_x, v_y, ω) at which the four tyres' Coulomb friction forces and moments balance
+    (quasi-static, equal loads, μ_lat/μ_long = k), solved numerically."""
+    from scipy.optimize import fsolve
+
+    wheels = [(sx * wheelbase / 2, sy * track / 2, v_left if sy > 0 else v_right) for sx in (1, -1) for sy in (1, -1)]
+
+    def residual(q):
+        vx, vy, w = q
+        f = np.zeros(3)
+        for x, y, rim in wheels:
+            sx, sy = vx - w * y - rim, vy + w * x
+            n = np.hypot(sx, sy) + 1e-15
+            fx, fy = -sx / n, -k * sy / n
+            f += [fx, fy, x * fy - y * fx]
+        return f
+
+    guess = [(v_right + v_left) / 2, 0.0, (v_right - v_left) / (1.5 * track)]
+    return fsolve(residual, guess, xtol=1e-13)
+
+
+@pytest.mark.parametrize("v,dv,k", [(0.25, 0.06, 1.0), (0.4, 0.3, 1.0), (0.1, 0.2, 0.6), (0.3, -0.1, 1.4)])
+def test_icr_width_is_the_one_a_lateral_friction_balance_turns_with(v, dv, k):
+    import dataclasses
+
+    from roverbed.vehicles import P3AT
+
+    p = dataclasses.replace(P3AT, lateral_friction_ratio=k)
+    vx, vy, w = _friction_balance(v + dv / 2, v - dv / 2, p.track_width_m, p.wheelbase_m, k)
+    assert vx == pytest.approx(v, abs=1e-9) and vy == pytest.approx(0.0, abs=1e-9)
+    assert dv / w == pytest.approx(p.icr_width_m, rel=1e-7)
+    car = SkidSteer(p, model="icr", disturbance=False)
+    assert car.motion(car.initial_state([[0, 0, 0]]), [[v, dv]])[1][0] == pytest.approx(w, rel=1e-7)
+
+
+def test_circle_tests_of_the_icr_model_identify_its_closed_form_width():
+    from roverbed.vehicles import P3AT
+
+    car = SkidSteer(model="icr")          # with its per-run scatter (5 %) and speed-loop errors
+    test = simulate_circle_test(car, [0.2, 0.259, 0.3], [0.04, 0.06, 0.08], runs=4, rng=np.random.default_rng(2))
+    fit = fit_circle(np.broadcast_to(test.t, test.x.shape), test.x, test.y)
+    width = identify_width(test.differential, fit.turn_rate).width_m
+    # 36 runs, each its own width scatter of 5 %: the fit's mean within 3 σ/√36 = 2.5 %
+    assert width == pytest.approx(P3AT.icr_width_m, rel=0.025)
+    assert P3AT.icr_width_m == pytest.approx(150 / 257, rel=0.01)   # the thesis's identified width, within 1 %

@@ -161,15 +161,17 @@ def run_circle_test(*, out=None, seed: int = 1, runs: int = 3, rate_hz: float = 
     if model == "plain":
         vehicle = SkidSteer(slip=False, width_m=_check_positive(width_m, "--width") if width_m is not None else None)
     else:
-        vehicle = SkidSteer()
+        vehicle = SkidSteer(model=model)
     rng = np.random.default_rng(seed)
     test = simulate_circle_test(vehicle, speeds, differentials, runs=runs, rate_hz=rate_hz,
                                 position_noise_m=noise_mm * MM, rng=rng)
     fit = fit_circle(np.broadcast_to(test.t, test.x.shape), test.x, test.y)
     title = (f"Circle test: {len(speeds) * len(differentials)} pairs of V and ΔV, {runs} runs each, "
              f"{rate_hz:g} Hz track with {noise_mm:g} mm noise ({vehicle!r})")
-    _circle_report(output, test, fit, title, {"vehicle_model": model,
-                                              "model_mean_width_m": float(np.mean(test.true_width_m))})
+    extra = {"vehicle_model": model, "model_mean_width_m": float(np.mean(test.true_width_m))}
+    if model == "icr":   # the lateral-friction model's closed form, B (1 + k (l/B)²)
+        extra["icr_closed_form_width_m"] = P3AT.icr_width_m
+    _circle_report(output, test, fit, title, extra)
     return 0
 
 
