@@ -67,9 +67,9 @@ def test_speed_reaches_its_command_at_v_over_a_and_the_distance_is_vt_minus_v2_o
     assert s[0, 0] == pytest.approx(v * 2.0 - v * v / (2 * a), abs=1e-12)
 
 
-def test_the_differential_ramps_at_the_rotational_limit_times_the_track():
+def test_the_differential_ramps_at_the_rotational_limit_times_the_effective_width():
     c = car()
-    rate = P3AT.rot_accel_radps2 * P3AT.track_width_m
+    rate = P3AT.rot_accel_radps2 * P3AT.effective_width_m
     s = c.step(c.initial_state([[0.0, 0.0, 0.0]]), [[0.0, 0.2]], 0.1)
     assert c.wheel_speeds(s)[0, 1] == pytest.approx(rate * 0.1)
     # spinning on the spot from rest: heading = ½ (rate/L) t² while ramping
@@ -137,7 +137,7 @@ def test_the_actuated_vehicle_matches_a_fine_step_integration_of_its_equations()
     for cmd in cmds:
         s = c.step(s, [cmd], dt)
         track.append(s[0, :3].copy())
-    ref = _fine_reference(cmds, dt, lat, lag, 0.3, 0.3, P3AT.rot_accel_radps2 * P3AT.track_width_m,
+    ref = _fine_reference(cmds, dt, lat, lag, 0.3, 0.3, P3AT.rot_accel_radps2 * P3AT.effective_width_m,
                           P3AT.effective_width_m)
     err = np.hypot(*(np.array(track)[:, :2] - ref[:, :2]).T)
     assert err.max() < 2e-4          # Euler at 0.1 ms over 2.4 s and ~1 m of travel

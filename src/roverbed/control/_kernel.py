@@ -21,8 +21,21 @@ def _wrap(a):
 
 
 @njit(cache=True, nogil=True)
+def _fillet(cx, cy, u1x, u1y, u2x, u2y, radius, in_len, out_len):
+    """The arc of ``radius`` tangent to a corner at (cx, cy) from direction u1 to u2: its turn's sign,
+    tangent distance D from the corner and radius (both shrunk to fit half of each leg); (0, 0, 0)
+    for no corner."""
+    turn = math.atan2(u1x * u2y - u1y * u2x, u1x * u2x + u1y * u2y)
+    if abs(turn) < 1e-6 or abs(turn) > 0.9 * math.pi:
+        return 0.0, 0.0, 0.0
+    t = math.tan(0.5 * abs(turn))
+    dist = min(radius * t, 0.5 * in_len, 0.5 * out_len)
+    return (1.0 if turn > 0 else -1.0), dist, dist / t
+
+
+@njit(cache=True, nogil=True)
 def controller_kernel(waypoints, count, target, origin, done, position, heading, proportional, speed, kv, tau,
-                      max_intercept, acceptance, passing, vmax, dvmax):
+                      max_intercept, acceptance, passing, vmax, dvmax, turn_radius, width_ff, stop_decel):
     b = position.shape[0]
     v_out = np.empty(b)
     dv_out = np.empty(b)
@@ -53,6 +66,13 @@ def controller_kernel(waypoints, count, target, origin, done, position, heading,
                 else:
                     s = ((px - ax) * rx + (py - ay) * ry) / length
                 switch = s >= length
+                if not switch and turn_radius > 0.0 and length >= 1e-9 and k < count[i] - 1:
+                    # anticipating turns: the leg ends where the arc crosses the corner's bisector
+                    nx, ny = waypoints[i, k + 1, 0] - wx, waypoints[i, k + 1, 1] - wy
+                    nl = math.hypot(nx, ny)
+                    if nl > 1e-9:
+                        bx, by = rx / length + nx / nl, ry / length + ny / nl
+                        switch = math.hypot(bx, by) > 1e-6 and (px - wx) * bx + (py - wy) * by >= 0.0
             if switch:
                 org[i, 0], org[i, 1] = wx, wy
                 if k >= count[i] - 1:
@@ -75,19 +95,59 @@ def controller_kernel(waypoints, count, target, origin, done, position, heading,
             ux, uy = 1.0, 0.0
         d = 0.0 if degenerate else ux * (py - ay) - uy * (px - ax)
         d_out[i] = d
+        # turn anticipation: on the arc of turn_radius tangent to the corner ahead or just behind
+        arc, ff = False, 0.0
+        cx, cy, u1x, u1y = 0.0, 0.0, 1.0, 0.0
+        g_ux, g_uy, g_d = ux, uy, d
+        v_leg = speed[i]
+        if turn_radius > 0.0 and not proportional and not degenerate and not dn[i]:
+            s_along = ux * (px - ax) + uy * (py - ay)
+            sgn, dist, rad = 0.0, 0.0, 0.0
+            if k < count[i] - 1:                   # the corner at the target
+                nx, ny = waypoints[i, k + 1, 0] - wx, waypoints[i, k + 1, 1] - wy
+                nl = math.hypot(nx, ny)
+                if nl > 1e-9:
+                    sgn, dist, rad = _fillet(wx, wy, ux, uy, nx / nl, ny / nl, turn_radius, length, nl)
+                    if sgn != 0.0 and length - s_along <= dist:
+                        arc = True
+                        cx, cy, u1x, u1y = wx, wy, ux, uy
+            if not arc and k >= 2:                 # the corner at the leg's start
+                qx, qy = ax - waypoints[i, k - 2, 0], ay - waypoints[i, k - 2, 1]
+                ql = math.hypot(qx, qy)
+                if ql > 1e-9:
+                    sgn, dist, rad = _fillet(ax, ay, qx / ql, qy / ql, ux, uy, turn_radius, ql, length)
+                    if sgn != 0.0 and s_along <= dist:
+                        arc = True
+                        cx, cy, u1x, u1y = ax, ay, qx / ql, qy / ql
+            if arc:
+                ccx = cx - dist * u1x - sgn * rad * u1y
+                ccy = cy - dist * u1y + sgn * rad * u1x
+                rx_, ry_ = px - ccx, py - ccy
+                rho = math.hypot(rx_, ry_)
+                if rho > 1e-9:
+                    g_ux, g_uy = -sgn * ry_ / rho, sgn * rx_ / rho   # the arc's direction here
+                    g_d = sgn * (rad - rho)
+                    ff = sgn * width_ff / rad
+        if stop_decel > 0.0 and not degenerate and not dn[i] and k == count[i] - 1:  # stand on the last waypoint
+            v_stop = math.sqrt(2.0 * stop_decel * max(length - (ux * (px - ax) + uy * (py - ay)), 0.0))
+            if v_stop < abs(v_leg):
+                v_leg = v_stop if v_leg > 0 else -v_stop
+        if v_leg != speed[i]:
+            v_cmd = min(max(v_leg, -vmax), vmax)
+            limit = min(dvmax, 2.0 * (vmax - abs(v_cmd)))
         # guidance
         if proportional:
             th_d = math.atan2(wy - py, wx - px)
         else:
             denom = tau * abs(speed[i])
             if denom > 0.0:
-                ic = min(max(d / denom, -max_intercept), max_intercept)
+                ic = min(max(g_d / denom, -max_intercept), max_intercept)
             else:
-                ic = max_intercept * (1.0 if d > 0 else (-1.0 if d < 0 else 0.0))
-            th_d = _wrap(math.atan2(uy, ux) - ic)
+                ic = max_intercept * (1.0 if g_d > 0 else (-1.0 if g_d < 0 else 0.0))
+            th_d = _wrap(math.atan2(g_uy, g_ux) - ic)
         th_out[i] = th_d
-        # heading loop (heading_command)
-        raw = kv * v_cmd * _wrap(th_d - heading[i])
+        # heading loop (heading_command), with the arc's curvature fed forward
+        raw = kv * v_cmd * _wrap(th_d - heading[i]) + ff * v_cmd
         dv = min(max(raw, -limit), limit)
         if dn[i]:
             v_out[i], dv_out[i], sat_out[i] = 0.0, 0.0, False

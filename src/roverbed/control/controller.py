@@ -48,6 +48,19 @@ class ControllerConfig:
         (None): True for ground_track, False for proportional (whose algorithm has no leg).
     max_wheel_speed_mps : each side's limit (0.7 m/s, 3.1.1).
     max_differential_mps : limit on |ΔV| (default: only the wheel limit).
+    turn_radius_m : turn anticipation (ground track only; 0: off, the thesis's switch at the
+        waypoint). Near a corner the rover follows the arc of this radius tangent to both legs —
+        from the tangent point ``R tan(|Δψ|/2)`` before the waypoint to the one as far after it
+        (shrunk to fit half of either leg), with the arc's curvature fed forward into the heading
+        loop (``ΔV += V · width_m / R``); the ground-track law steers onto the arc. The waypoint
+        switch (what the metrics measure the cross-track from) comes where the rover crosses the
+        corner's bisector — the arc's middle — or passes the waypoint, whichever is first. The
+        departure half needs the leg before, so the first waypoint's corner has its approach half
+        only (after it the ground-track law takes the rover onto the leg).
+    width_m : the effective width the feedforward assumes (default the identified 150/257 m).
+    stop_decel_mps2 : brake to stand on the final waypoint: on the last leg ``V ≤ √(2 a s)`` with
+        ``s`` the distance to go (0: off — the rover runs at speed until it passes the waypoint
+        and stops from there, as the thesis's did).
     """
 
     law: str = "ground_track"
@@ -59,6 +72,9 @@ class ControllerConfig:
     switch_on_passing: bool | None = None
     max_wheel_speed_mps: float = P3AT.max_wheel_speed_mps
     max_differential_mps: float = np.inf
+    turn_radius_m: float = 0.0
+    width_m: float = P3AT.effective_width_m
+    stop_decel_mps2: float = 0.0
 
     def __post_init__(self):
         if self.law not in _LAWS:
@@ -67,6 +83,12 @@ class ControllerConfig:
             v = getattr(self, name)
             if not (isinstance(v, (int, float, np.floating)) and v > 0 and not np.isnan(v)):
                 raise ValueError(f"`{name}` must be a positive number, got {v!r}")
+        for name in ("turn_radius_m", "stop_decel_mps2"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float, np.floating)) and 0 <= v < np.inf):
+                raise ValueError(f"`{name}` must be a non-negative number, got {v!r}")
+        if not (isinstance(self.width_m, (int, float, np.floating)) and 0 < self.width_m < np.inf):
+            raise ValueError(f"`width_m` must be a positive number, got {self.width_m!r}")
         if not (self.acceptance_radius_m >= 0):
             raise ValueError(f"`acceptance_radius_m` must be non-negative, got {self.acceptance_radius_m!r}")
         if self.max_intercept_rad > np.pi / 2:
@@ -86,6 +108,7 @@ class ControllerConfig:
         for the loop sampled every ``loop_dt`` s): ``kv = K_v``, ``tau_s = 1/α``."""
         g = (design_pd(poles, width_m, speed_mps) if loop_dt is None
              else design_pd_discrete(poles, width_m, speed_mps, loop_dt))
+        kwargs.setdefault("width_m", width_m)
         return cls(speed_mps=speed_mps, kv=float(g.kv), tau_s=float(g.tau_s), **kwargs)
 
 
@@ -130,13 +153,15 @@ def controller_step(config: ControllerConfig, plan: Plan, plan_state: PlanState,
         np.ascontiguousarray(plan_state.origin, dtype=float), np.asarray(plan_state.done, dtype=np.bool_),
         np.ascontiguousarray(p), np.ascontiguousarray(th), config.law == "proportional", plan.speeds(config.speed_mps),
         float(config.kv), float(config.tau_s), float(config.max_intercept_rad), float(config.acceptance_radius_m),
-        config.passing, float(config.max_wheel_speed_mps), float(config.max_differential_mps))
+        config.passing, float(config.max_wheel_speed_mps), float(config.max_differential_mps),
+        float(config.turn_radius_m), float(config.width_m), float(config.stop_decel_mps2))
     return ControlOutput(v, dv, theta_d, d, sat), PlanState(target, origin, done)
 
 
 def controller_step_reference(config: ControllerConfig, plan: Plan, plan_state: PlanState, position, heading):
     """:func:`controller_step` composed from the public numpy functions (slower; the specification
-    the compiled kernel is tested against)."""
+    the compiled kernel is tested against) — without turn anticipation and the final stop's
+    braking (``turn_radius_m``, ``stop_decel_mps2``), which the kernel alone has."""
     p = as_batch(position, "position", 2)
     th = np.asarray(heading, dtype=float).reshape(-1)
     state = advance_plan(plan, plan_state, p, acceptance_radius_m=config.acceptance_radius_m,

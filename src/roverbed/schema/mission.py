@@ -128,6 +128,11 @@ class ControllerSpec(Spec):
                                                 ge=0.0)] = _CONTROLLER["acceptance_radius_m"]
     max_differential_mps: Annotated[float, field("limit on |ΔV| (default: only the wheel limit)",
                                                         unit="m/s", gt=0.0)] | None = None
+    turn_radius_m: Annotated[float, field("turn anticipation: follow the arc of this radius tangent to both legs "
+                                          "of each corner, its curvature fed forward (default: off, the thesis's "
+                                          "switch at the waypoint)", unit="m", gt=0.0, le=10.0)] | None = None
+    stop_decel_mps2: Annotated[float, field("brake at this deceleration to stand on the final waypoint (default: "
+                                            "off)", unit="m/s²", gt=0.0, le=10.0)] | None = None
     cls: Annotated[str, field("a control law of your own: 'file.py:Class' (relative to this file) or "
                               "'module:Class'", max_length=4096)] | None = msgspec.field(default=None, name="class")
     params: Annotated[dict[str, _ParamValue],
@@ -136,8 +141,8 @@ class ControllerSpec(Spec):
 
     def __post_init__(self):
         if self.cls is not None:
-            given = [n for n in ("kv", "kp", "design_width_m", "design_poles", "max_differential_mps")
-                     if getattr(self, n) is not None]
+            given = [n for n in ("kv", "kp", "design_width_m", "design_poles", "max_differential_mps",
+                                 "turn_radius_m", "stop_decel_mps2") if getattr(self, n) is not None]
             given += [n for n in ("law", "max_intercept_deg") if getattr(self, n) != _SPEC_DEFAULTS[n]]
             if given:
                 raise ValueError(f"{given[0]}: a setting of the built-in law, meaningless with `class` (give the "
@@ -167,7 +172,8 @@ class ControllerSpec(Spec):
         common = dict(law=self.law, max_intercept_rad=self.max_intercept_deg * DEG,
                       acceptance_radius_m=self.acceptance_radius_m,
                       max_differential_mps=math.inf if self.max_differential_mps is None
-                      else self.max_differential_mps)
+                      else self.max_differential_mps,
+                      turn_radius_m=self.turn_radius_m or 0.0, stop_decel_mps2=self.stop_decel_mps2 or 0.0)
         if self.design_width_m is not None:
             return ControllerConfig.designed(self.design_width_m, speed_mps=self.speed_mps,
                                              poles=self.design_poles or (-1.0, -1.0), loop_dt=loop_dt, **common)

@@ -38,7 +38,7 @@ Actuation (``actuation=True``; off: the wheels take each command at once, the th
 A command reaches the wheels ``latency_s`` after it is given (a queue of up to four commands in
 transit in the state; a fifth pushes the oldest through early). The firmware ramps its set
 points towards it — ``V`` at ``accel_mps2`` away from zero and ``decel_mps2`` towards it, ``ΔV``
-at ``rot_accel_radps2``/``rot_decel_radps2`` times the track width (ARCOS's translational and
+at ``rot_accel_radps2``/``rot_decel_radps2`` times the effective width (ARCOS's translational and
 rotational profiles) — and each side's speed loop follows its ramped set point as a first-order
 lag of ``speed_loop_time_s``. Over a step the ramps and the lag are integrated in closed form
 (each ends exactly where it ends); the pose moves on arcs of the exact mean speed and turn rate
@@ -117,8 +117,10 @@ class P3ATParams:
         each: the firmware's defaults for the P3-AT (ARCOS ``TransAccel``/``TransDecel`` 300 mm/s²,
         :class:`roverbed.drivers.arcos.Config`).
     rot_accel_radps2, rot_decel_radps2 : the rotational ones, 100 deg/s² each (ARCOS
-        ``RotAccel``/``RotDecel``); the differential ``ΔV`` ramps at this times ``track_width_m``
-        (0.70 m/s²), the firmware's wheel-speed conversion of a turn rate.
+        ``RotAccel``/``RotDecel``); the differential ``ΔV`` ramps at this times
+        ``effective_width_m`` (1.02 m/s²): the firmware turns a rotation into wheel speeds with its
+        DiffConvFactor, 2/0.0034 mm = 0.588 m, the identified width within 1 %
+        (:mod:`roverbed.drivers.p3at`, which commands it so).
     speed_loop_time_s : the first-order time constant of each side's speed loop behind the ramp,
         0.05 s (assumed: no figure for the P3-AT's PID loop is at hand; it adds ``V·T`` = 12.5 mm
         to a stop from 0.25 m/s).
@@ -384,7 +386,7 @@ class SkidSteer:
                                     p.effective_width_m / p.track_width_m, p.slip_speed_gain, p.slip_turn_gain,
                                     p.slip_ref_speed_mps, p.slip_ref_differential_mps, max(p.slip_max_expansion, 1.0),
                                     p.icr_width_m, p.max_wheel_speed_mps, p.accel_mps2, p.decel_mps2,
-                                    p.rot_accel_radps2 * p.track_width_m, p.rot_decel_radps2 * p.track_width_m,
+                                    p.rot_accel_radps2 * p.effective_width_m, p.rot_decel_radps2 * p.effective_width_m,
                                     p.speed_loop_time_s, p.latency_s, MAX_SUBSTEP_S)
 
     def wheel_speeds(self, state) -> np.ndarray:
