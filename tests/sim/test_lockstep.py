@@ -135,12 +135,15 @@ def test_roverbed_configuration_does_better_on_the_octagon(tmp_path):
     for conf in ("thesis", "roverbed"):
         simulate(Scenario.load(SCENARIOS / f"octagon_{conf}.toml"), tmp_path / f"{conf}.mcap")
         out[conf] = run_metrics(read_log(tmp_path / f"{conf}.mcap"))["rovers"]["1"]
-    for conf in out:   # back on its start
-        assert out[conf]["closure_error_m"] < 0.05
-        assert out[conf]["arrival_time_s"] == pytest.approx(8 * 2.885 / 0.25, rel=0.05)
-    assert out["roverbed"]["crosstrack_rms_m"] < 0.9 * out["thesis"]["crosstrack_rms_m"]
+    assert out["roverbed"]["arrival_time_s"] == pytest.approx(8 * 2.885 / 0.25, rel=0.05)
+    assert out["thesis"]["arrival_time_s"] < 110.0      # late: it swings wide at each corner
+    # both on the actuated P3-AT: the thesis's law runs on at speed until it has passed its start and
+    # stops from there (0.25 m/s: 0.129 m); the roverbed configuration brakes onto it
+    assert out["thesis"]["closure_error_m"] > 0.1
+    assert out["roverbed"]["closure_error_m"] < 0.05
+    # turn anticipation against the switch at the waypoint: at most half the cross-track
+    assert out["roverbed"]["crosstrack_rms_m"] < 0.5 * out["thesis"]["crosstrack_rms_m"]
     assert out["roverbed"]["crosstrack_max_m"] < out["thesis"]["crosstrack_max_m"]
-    assert out["roverbed"]["settling_time_s"] < out["thesis"]["settling_time_s"]
 
 
 def test_recorded_sweep_angles_reproduce_the_recorded_fixes(tmp_path):

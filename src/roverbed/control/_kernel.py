@@ -13,6 +13,10 @@ import numpy as np
 from numba import njit
 
 TWO_PI = 2.0 * math.pi
+STOP_CRAWL_MPS = 0.02
+"""Braking onto the final waypoint: the slowest speed commanded before it is passed, so that an
+estimate a few millimetres short cannot hold the rover there (a stop from it covers ~3 mm on the
+actuated P3-AT)."""
 
 
 @njit(cache=True, nogil=True)
@@ -129,7 +133,8 @@ def controller_kernel(waypoints, count, target, origin, done, position, heading,
                     g_d = sgn * (rad - rho)
                     ff = sgn * width_ff / rad
         if stop_decel > 0.0 and not degenerate and not dn[i] and k == count[i] - 1:  # stand on the last waypoint
-            v_stop = math.sqrt(2.0 * stop_decel * max(length - (ux * (px - ax) + uy * (py - ay)), 0.0))
+            v_stop = max(math.sqrt(2.0 * stop_decel * max(length - (ux * (px - ax) + uy * (py - ay)), 0.0)),
+                         STOP_CRAWL_MPS)
             if v_stop < abs(v_leg):
                 v_leg = v_stop if v_leg > 0 else -v_stop
         if v_leg != speed[i]:

@@ -59,7 +59,7 @@ class ControllerConfig:
         only (after it the ground-track law takes the rover onto the leg).
     width_m : the effective width the feedforward assumes (default the identified 150/257 m).
     stop_decel_mps2 : brake to stand on the final waypoint: on the last leg ``V ≤ √(2 a s)`` with
-        ``s`` the distance to go (0: off — the rover runs at speed until it passes the waypoint
+        ``s`` the distance to go, at least a crawl of 0.02 m/s until it is passed (0: off — the rover runs at speed until it passes the waypoint
         and stops from there, as the thesis's did).
     """
 

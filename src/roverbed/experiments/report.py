@@ -59,10 +59,13 @@ def report_from_logs(logs: Sequence[str | Path], o: Output) -> tuple[dict, list[
     comparison: dict[str, dict] = {}
     figures: dict[str, list[Path]] = {}
     details: dict[str, dict] = {}
+    vehicles: dict[str, dict[str, str]] = {}
     for path in logs:
         log = read_log(path)
         name = log.metadata.get("scenario", Path(path).stem)
         exp, column = experiment_of(name)
+        run = log.messages.get("/run") or [{}]
+        vehicles.setdefault(exp, {})[column] = str(run[0].get("vehicle", "?"))
         m = run_metrics(log)
         details[name] = {"log": str(path), "complete": log.complete, **m}
         first = next(iter(m["rovers"].values()))
@@ -88,6 +91,11 @@ def report_from_logs(logs: Sequence[str | Path], o: Output) -> tuple[dict, list[
                  "gains designed for the identified width, bounded intercept).")
         if band is not None:
             notes += f" Settling: the last time the cross-track error is outside ±{band * 100:g} cm on a leg."
+        if vehicles.get(exp):
+            notes += " Vehicle model (slip/plain/icr; +p3at: command latency, the firmware's acceleration ramps " \
+                     "and the speed loop's lag): " + ", ".join(
+                         f"{ {'roverbed_thesis_mode': 'thesis configuration'}.get(c, c + ' configuration')} {v}"
+                         for c, v in sorted(vehicles[exp].items())) + "."
         sections.append(Section(exp, title, ref, notes, figures.get(exp, [])))
     return comparison, sections, details
 

@@ -159,7 +159,8 @@ RUN = Topic("/run", "once: what ran (the scenario's text, seed and settings)", F
     ("kv", "float", "s", "heading gain K_v of H(s) = K_v (s + α), as resolved (thesis 2.3.2)"),
     ("tau_s", "float", "s", "ground-track time constant τ = 1/α, as resolved"),
     ("max_intercept_rad", "float", "rad", "bound on |θ_d − θ_ref|"),
-    ("vehicle", "str", "", "vehicle model: \"slip\" or \"plain\", or the class of a vehicle of your own"),
+    ("vehicle", "str", "", "vehicle model: \"slip\", \"plain\" or \"icr\" (\"+p3at\" with the actuation on), "
+     "or the class of a vehicle of your own"),
     ("designed_for_width_m", "float", "m", "the width the gains were designed for (NaN: gains as given)"),
     ("live", "bool", "", "recorded by the base station from a live run (else by the simulator)"),
     ("t0_epoch_s", "float", "s", "live: the run's start, epoch time (NaN: simulated)"),
