@@ -60,7 +60,7 @@ def test_braking_stands_the_actuated_rover_on_its_final_waypoint_not_a_stopping_
         closure[a] = float(np.hypot(*(run.pose[-1, 0, :2] - [3.0, 0.0])))
     v = 0.25   # without braking: the stop from V after the waypoint, V(τ + T) + V²/(2a) = 0.129 m
     assert closure[0.0] == pytest.approx(v * 0.1 + v * v / 0.6, abs=0.02)
-    assert closure[0.25] < 0.025   # braking at 0.25: what remains is the speed tail of latency and lag
+    assert closure[0.25] < 0.01    # braking at 0.25 with the wheels' lead of latency + lag allowed for
 
 
 def test_braking_with_instant_wheels_stops_within_millimetres():

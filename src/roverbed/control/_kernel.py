@@ -39,7 +39,7 @@ def _fillet(cx, cy, u1x, u1y, u2x, u2y, radius, in_len, out_len):
 
 @njit(cache=True, nogil=True)
 def controller_kernel(waypoints, count, target, origin, done, position, heading, proportional, speed, kv, tau,
-                      max_intercept, acceptance, passing, vmax, dvmax, turn_radius, width_ff, stop_decel):
+                      max_intercept, acceptance, passing, vmax, dvmax, turn_radius, width_ff, stop_decel, stop_lead):
     b = position.shape[0]
     v_out = np.empty(b)
     dv_out = np.empty(b)
@@ -133,8 +133,10 @@ def controller_kernel(waypoints, count, target, origin, done, position, heading,
                     g_d = sgn * (rad - rho)
                     ff = sgn * width_ff / rad
         if stop_decel > 0.0 and not degenerate and not dn[i] and k == count[i] - 1:  # stand on the last waypoint
-            v_stop = max(math.sqrt(2.0 * stop_decel * max(length - (ux * (px - ax) + uy * (py - ay)), 0.0)),
-                         STOP_CRAWL_MPS)
+            # v = √(2a(s − v·lead)): the speed the wheels will still have when the command reaches them
+            togo = max(length - (ux * (px - ax) + uy * (py - ay)), 0.0)
+            al = stop_decel * stop_lead
+            v_stop = max(math.sqrt(al * al + 2.0 * stop_decel * togo) - al, STOP_CRAWL_MPS)
             if v_stop < abs(v_leg):
                 v_leg = v_stop if v_leg > 0 else -v_stop
         if v_leg != speed[i]:

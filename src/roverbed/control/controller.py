@@ -59,7 +59,10 @@ class ControllerConfig:
         only (after it the ground-track law takes the rover onto the leg).
     width_m : the effective width the feedforward assumes (default the identified 150/257 m).
     stop_decel_mps2 : brake to stand on the final waypoint: on the last leg ``V ≤ √(2 a s)`` with
-        ``s`` the distance to go, at least a crawl of 0.02 m/s until it is passed (0: off — the rover runs at speed until it passes the waypoint
+        ``s`` the distance to go, at least a crawl of 0.02 m/s until it is passed; the distance
+        reduced by what the wheels cover in ``stop_lead_s`` (solving ``V = √(2a(s − V·lead))``).
+    stop_lead_s : how long a command takes to show in the wheels' speed: the P3-AT's latency plus
+        its speed loop's time constant (0.1 s). (0: off — the rover runs at speed until it passes the waypoint
         and stops from there, as the thesis's did).
     """
 
@@ -75,6 +78,7 @@ class ControllerConfig:
     turn_radius_m: float = 0.0
     width_m: float = P3AT.effective_width_m
     stop_decel_mps2: float = 0.0
+    stop_lead_s: float = P3AT.latency_s + P3AT.speed_loop_time_s
 
     def __post_init__(self):
         if self.law not in _LAWS:
@@ -83,7 +87,7 @@ class ControllerConfig:
             v = getattr(self, name)
             if not (isinstance(v, (int, float, np.floating)) and v > 0 and not np.isnan(v)):
                 raise ValueError(f"`{name}` must be a positive number, got {v!r}")
-        for name in ("turn_radius_m", "stop_decel_mps2"):
+        for name in ("turn_radius_m", "stop_decel_mps2", "stop_lead_s"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float, np.floating)) and 0 <= v < np.inf):
                 raise ValueError(f"`{name}` must be a non-negative number, got {v!r}")
@@ -154,7 +158,7 @@ def controller_step(config: ControllerConfig, plan: Plan, plan_state: PlanState,
         np.ascontiguousarray(p), np.ascontiguousarray(th), config.law == "proportional", plan.speeds(config.speed_mps),
         float(config.kv), float(config.tau_s), float(config.max_intercept_rad), float(config.acceptance_radius_m),
         config.passing, float(config.max_wheel_speed_mps), float(config.max_differential_mps),
-        float(config.turn_radius_m), float(config.width_m), float(config.stop_decel_mps2))
+        float(config.turn_radius_m), float(config.width_m), float(config.stop_decel_mps2), float(config.stop_lead_s))
     return ControlOutput(v, dv, theta_d, d, sat), PlanState(target, origin, done)
 
 
