@@ -246,13 +246,16 @@ def _add_run(sub) -> None:
                    help="run this planner (module:Class or file.py:Class) instead of the scenario's [planner]")
     p.add_argument("--no-avoidance", action="store_true",
                    help="turn the rovers' collision avoidance off (the scenario's [avoidance] enabled = false)")
+    p.add_argument("--ideal-vehicle", action="store_true",
+                   help="the P3-AT without its actuation: wheels that take each command at once ([vehicle] "
+                        "actuation = \"ideal\")")
     p.set_defaults(func=_cmd_run)
 
 
 def _cmd_run(a) -> int:
     from .experiments import run
     return run.run_scenario(a.scenario, out=a.out, seed=a.seed, duration=a.duration, planner=a.planner,
-                            avoidance=False if a.no_avoidance else None)
+                            avoidance=False if a.no_avoidance else None, ideal_vehicle=a.ideal_vehicle)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -187,3 +187,15 @@ def test_a_mission_vehicle_table_builds_the_actuated_p3at_with_its_numbers():
         VehicleSpec(latency_s=0.1)                      # a setting of the actuated vehicle, on the ideal one
     with pytest.raises(ValueError, match="width_m"):
         VehicleSpec(model="icr", width_m=0.5)
+
+
+def test_the_shipped_configurations_run_the_actuated_p3at_and_can_run_the_ideal_one():
+    from roverbed.sim import Scenario
+    from roverbed.sim.scenario import SCENARIOS_DIR
+
+    for name in ("octagon_thesis", "octagon_roverbed"):
+        sc = Scenario.load(SCENARIOS_DIR / f"{name}.toml")
+        assert sc.make_vehicle().actuation and sc.vehicle_label == "slip+p3at"
+        ideal = sc.with_ideal_vehicle()
+        assert not ideal.make_vehicle().actuation and ideal.vehicle_label == "slip"
+        assert 'actuation = "ideal"' in ideal.text

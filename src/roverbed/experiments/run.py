@@ -110,11 +110,15 @@ def _summary(m: dict) -> str:
 
 
 def run_scenario(path: str, *, out: str | None = None, seed: int | None = None, duration: float | None = None,
-                 planner: str | None = None, stream=None, avoidance: bool | None = None) -> int:
+                 planner: str | None = None, stream=None, avoidance: bool | None = None,
+                 ideal_vehicle: bool = False) -> int:
     """The ``run`` command: load, simulate, record, measure, print; returns the exit code (1: the
-    planner failed). ``avoidance`` True/False turns collision avoidance on/off (None: the scenario's)."""
+    planner failed). ``avoidance`` True/False turns collision avoidance on/off (None: the scenario's);
+    ``ideal_vehicle`` runs the P3-AT without its actuation (wheels that take each command at once)."""
     stream = stream or sys.stdout
     sc = Scenario.load(path)
+    if ideal_vehicle:
+        sc = sc.with_ideal_vehicle()
     if avoidance is not None:
         sc = sc.with_avoidance(avoidance)
     if planner is not None:

@@ -171,6 +171,29 @@ class Scenario:
         data.setdefault("avoidance", {})["enabled"] = bool(on)
         return replace(self, avoidance=replace_spec(self.avoidance, enabled=bool(on)), text=tomli_w.dumps(data))
 
+    def with_ideal_vehicle(self) -> Scenario:
+        """The same scenario on the idealised P3-AT: ``actuation = "ideal"`` (and none of its
+        numbers) in the mission's ``[vehicle]`` and in every rover's own P3-AT table; a vehicle of
+        one's own (``class``) is left as it is. Its text, the log's ``/run``, says so."""
+        import tomllib
+
+        fields = ("actuation", "accel_mps2", "decel_mps2", "rot_accel_degps2", "rot_decel_degps2",
+                  "speed_loop_time_s", "latency_s")
+
+        def ideal(spec):
+            if spec is None or spec.cls is not None:
+                return spec
+            return replace_spec(spec, **{f: None for f in fields})
+
+        data = tomllib.loads(self.text) if self.text else {}
+        for table in [data.get("vehicle")] + [r.get("vehicle") for r in data.get("rover", [])]:
+            if isinstance(table, dict) and "class" not in table:
+                for f in fields:
+                    table.pop(f, None)
+                table["actuation"] = "ideal"
+        rovers = tuple(replace_spec(r, vehicle=ideal(r.vehicle)) for r in self.rovers)
+        return replace(self, vehicle=ideal(self.vehicle), rovers=rovers, text=tomli_w.dumps(data))
+
     def with_planner(self, spec: str | None) -> Scenario:
         """The same scenario with the planner ``spec`` ("module:Class" or "file.py:Class", a file
         relative to the working directory; no parameters) instead of its own (None: none)."""
