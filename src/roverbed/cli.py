@@ -167,7 +167,8 @@ def _add_control(sub) -> None:
     p.add_argument("--runs", type=int, default=3, help="runs per (V, dV) pair (default 3)")
     p.add_argument("--rate", type=float, default=20.0, help="track sample rate, Hz (default 20)")
     p.add_argument("--noise-mm", type=float, default=0.5, help="position noise, mm (default 0.5)")
-    p.add_argument("--model", choices=("slip", "plain"), default="slip", help="vehicle model (default slip)")
+    p.add_argument("--model", choices=("slip", "plain", "icr"), default="slip",
+                   help="vehicle model (default slip; icr: the lateral-friction ICR model)")
     p.add_argument("--width", type=float, default=None, help="plain model's width, m (default 150/257)")
     p.add_argument("--track", metavar="TRACK.csv", default=None,
                    help="fit one recorded run instead (CSV with columns t, x, y)")
@@ -245,13 +246,16 @@ def _add_run(sub) -> None:
                    help="run this planner (module:Class or file.py:Class) instead of the scenario's [planner]")
     p.add_argument("--no-avoidance", action="store_true",
                    help="turn the rovers' collision avoidance off (the scenario's [avoidance] enabled = false)")
+    p.add_argument("--ideal-vehicle", action="store_true",
+                   help="the P3-AT without its actuation: wheels that take each command at once ([vehicle] "
+                        "actuation = \"ideal\")")
     p.set_defaults(func=_cmd_run)
 
 
 def _cmd_run(a) -> int:
     from .experiments import run
     return run.run_scenario(a.scenario, out=a.out, seed=a.seed, duration=a.duration, planner=a.planner,
-                            avoidance=False if a.no_avoidance else None)
+                            avoidance=False if a.no_avoidance else None, ideal_vehicle=a.ideal_vehicle)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -79,10 +79,13 @@ def report_from_logs(logs: Sequence[str | Path], o: Output) -> tuple[dict, list[
     figures: dict[str, list[Path]] = {}
     details: dict[str, dict] = {}
     by_definition: dict[str, dict[str, dict]] = {}
+    vehicles: dict[str, dict[str, str]] = {}
     for path in logs:
         log = read_log(path)
         name = log.metadata.get("scenario", Path(path).stem)
         exp, column = experiment_of(name)
+        run = log.messages.get("/run") or [{}]
+        vehicles.setdefault(exp, {})[column] = str(run[0].get("vehicle", "?"))
         m = run_metrics(log)
         sett = {k: _clean(float(v[0])) for k, v in
                 settling_times(extract_track(log), bands_m=SETTLING_BANDS_M, fractions=SETTLING_FRACTIONS).items()}
@@ -120,6 +123,11 @@ def report_from_logs(logs: Sequence[str | Path], o: Output) -> tuple[dict, list[
                       ("band", "roverbed, thesis configuration", "roverbed"),
                       [(f"±{k}" if k.endswith("cm") else f"{k} of the leg's peak", defs.get("roverbed_thesis_mode", {}).get(k),
                         defs.get("roverbed", {}).get(k)) for k in keys])
+        if vehicles.get(exp):
+            notes += " Vehicle model (slip/plain/icr; +p3at: command latency, the firmware's acceleration ramps " \
+                     "and the speed loop's lag): " + ", ".join(
+                         f"{ {'roverbed_thesis_mode': 'thesis configuration'}.get(c, c + ' configuration')} {v}"
+                         for c, v in sorted(vehicles[exp].items())) + "."
         sections.append(Section(exp, title, ref, notes, figures.get(exp, []), [table] if keys else []))
     return comparison, sections, details
 
