@@ -1,5 +1,5 @@
 """Corners: the octagon's cross-track RMS, roverbed configuration against the thesis configuration,
-over seeds 1–5, with the vehicle's actuation (latency, acceleration limits, speed loop) on in both;
+over seeds 1–5, with the vehicle's actuation (acceleration ramps; latency and speed loop as shipped: none) on in both;
 and the ±30°/±45° line transients, both signs.
 
 Rows: the thesis configuration as shipped (its waypoint switch on passing); the roverbed

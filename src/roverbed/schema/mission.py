@@ -243,10 +243,10 @@ class VehicleSpec(Spec):
                                              f"{math.degrees(P3AT.rot_decel_radps2):g}, ARCOS RotDecel)",
                                              unit="deg/s²", gt=0.0, le=10_000.0)] | None = None
     speed_loop_time_s: Annotated[float, field("p3at actuation: the speed loop's time constant (default "
-                                              f"{P3AT.speed_loop_time_s:g}, assumed)", unit="s", ge=0.0,
+                                              f"{P3AT.speed_loop_time_s:g}: no figure at hand)", unit="s", ge=0.0,
                                               le=10.0)] | None = None
-    latency_s: Annotated[float, field(f"p3at actuation: fix-to-wheels command latency (default {P3AT.latency_s:g}, "
-                                      "assumed)", unit="s", ge=0.0, le=10.0)] | None = None
+    latency_s: Annotated[float, field(f"p3at actuation: fix-to-wheels command latency (default {P3AT.latency_s:g}: "
+                                      "no figure at hand)", unit="s", ge=0.0, le=10.0)] | None = None
     cls: Annotated[str, field("a vehicle of your own: 'file.py:Class' (relative to this file) or 'module:Class'",
                               max_length=4096)] | None = msgspec.field(default=None, name="class")
     params: Annotated[dict[str, _ParamValue],

@@ -44,7 +44,7 @@ lag of ``speed_loop_time_s``. Over a step the ramps and the lag are integrated i
 (each ends exactly where it ends); the pose moves on arcs of the exact mean speed and turn rate
 over substeps of at most :data:`MAX_SUBSTEP_S` while the speeds change (one arc when they do
 not). A stop from ``V`` covers ``V (τ + T) + V²/(2a)`` (latency ``τ``, lag ``T``, deceleration
-``a``): 0.129 m from 0.25 m/s with the P3-AT's numbers. The actuation is carried by the motion
+``a``): 0.104 m from 0.25 m/s with the P3-AT's ramps (0.129 m with 0.05 s of latency and lag). The actuation is carried by the motion
 itself (``move``), deterministically; state columns 7–13 are the ramped set points ``V, ΔV``, the
 speed loop's outputs ``V, ΔV``, the command at the wheels ``V, ΔV`` and the number of commands
 in transit, then four ``(V, ΔV, time to go)`` slots (``(B, 26)``).
@@ -122,10 +122,13 @@ class P3ATParams:
         DiffConvFactor, 2/0.0034 mm = 0.588 m, the identified width within 1 %
         (:mod:`roverbed.drivers.p3at`, which commands it so).
     speed_loop_time_s : the first-order time constant of each side's speed loop behind the ramp,
-        0.05 s (assumed: no figure for the P3-AT's PID loop is at hand; it adds ``V·T`` = 12.5 mm
-        to a stop from 0.25 m/s).
-    latency_s : fix-to-wheels latency of a command, 0.05 s (assumed: an onboard computation plus
-        a serial packet to the microcontroller; it adds ``V·τ`` = 12.5 mm to a stop from 0.25 m/s).
+        0 s by default: no figure for the P3-AT's PID loop is at hand, so none is assumed (a mission
+        may give one; 0.05 s adds ``V·T`` = 12.5 mm to a stop from 0.25 m/s).
+    latency_s : fix-to-wheels latency of a command beyond the loop's own, 0 s by default: no
+        measured figure is at hand (a mission may give one — an onboard computation plus a serial
+        packet to the microcontroller; 0.05 s adds ``V·τ`` = 12.5 mm to a stop from 0.25 m/s). With
+        0.05 s of each the thesis configuration is underdamped: its 45° line settles in 17 s, not the
+        thesis's 4 s (README), so values that large are not the thesis's rover.
     wheelbase_m : axle to axle, 0.268 m (assumed: the figure quoted for the Pioneer 3-AT; not
         checked against a drawing here); the lateral-friction model's ICR width (``model="icr"``)
         moves by ``2·wheelbase/track`` = 1.34 m per m of it.
@@ -153,8 +156,8 @@ class P3ATParams:
     decel_mps2: float = _ARCOS.trans_decel / 1000.0
     rot_accel_radps2: float = math.radians(_ARCOS.rot_accel)
     rot_decel_radps2: float = math.radians(_ARCOS.rot_decel)
-    speed_loop_time_s: float = 0.05
-    latency_s: float = 0.05
+    speed_loop_time_s: float = 0.0
+    latency_s: float = 0.0
     wheelbase_m: float = 0.268
     lateral_friction_ratio: float = 1.0
 
