@@ -57,7 +57,10 @@ def test_a_drive_killed_half_way_keeps_its_record_up_to_the_last_flush(world_ser
                           "--dv", "0", "--duration", "20", "--out", str(tmp_path)],
                          stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
-        time.sleep(6.0)        # start-up, the handshake, then a few seconds of driving
+        deadline = time.monotonic() + 60.0  # start-up and the handshake: long on a loaded machine
+        while not (tmp_path / "drive.mcap").exists() and time.monotonic() < deadline and p.poll() is None:
+            time.sleep(0.1)
+        time.sleep(3.0)        # then a few seconds of driving
     finally:
         p.send_signal(signal.SIGKILL)
         p.wait(timeout=10)
