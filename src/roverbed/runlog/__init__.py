@@ -38,8 +38,8 @@ written is what is declared (a test holds this table equal to the declaration):
                      one value each; by simulator, base: error
     /onboard/error   the rovers' control law raised or answered wrongly; the rovers were stopped
                      one value each; by simulator: error
-    /rover/contact   two rovers' footprints began or ceased to overlap (true poses at the window's start)
-                     one value each; by simulator: event, rover_a, rover_b, separation_m,
+    /rover/contact   two rovers' footprints began or ceased to overlap (true poses: at the simulator's window start, or as a live world reports them)
+                     one value each; by simulator, base: event, rover_a, rover_b, separation_m,
                        contact_distance_m
     /robot/odometry  a robot driven open loop: its odometry as it reports it, and the command in force
                      one value each; by drive: time, x, y, heading, v, w, v_cmd, dv_cmd, segment,

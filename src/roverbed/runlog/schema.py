@@ -268,8 +268,8 @@ ONBOARD_ERROR = Topic("/onboard/error", "the rovers' control law raised or answe
     ("error", "str", "", "the law and what it did, in words"),
 ))
 
-CONTACT = Topic("/rover/contact", "two rovers' footprints began or ceased to overlap (true poses at the "
-                "window's start)", False, ("sim",), _fields(
+CONTACT = Topic("/rover/contact", "two rovers' footprints began or ceased to overlap (true poses: at the "
+                "simulator's window start, or as a live world reports them)", False, ("sim", "base"), _fields(
     ("event", "str", "", "\"begin\": the footprints came to overlap; \"end\": they are apart again"),
     ("rover_a", "int", "", "the pair's first rover (the smaller id)"),
     ("rover_b", "int", "", "the pair's second rover"),
