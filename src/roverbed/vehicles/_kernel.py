@@ -46,16 +46,8 @@ def _arc(state, out, i, right, left, model, width_plain, track_width, chi_ref, k
     dv = right - left
     w = dv / _width(model, v, dv, state[i, 5], width_plain, track_width, chi_ref, k_v, k_w, v_ref, dv_ref, chi_max,
                     icr_width)
-    half = 0.5 * w * dt
-    if abs(half) < 1e-8:
-        sinc = 1.0 - half * half / 6.0
-    else:
-        sinc = math.sin(half) / half
-    chord = v * dt * sinc
-    mid = state[i, 2] + half
-    out[i, 0] = state[i, 0] + chord * math.cos(mid)
-    out[i, 1] = state[i, 1] + chord * math.sin(mid)
-    out[i, 2] = (state[i, 2] + 2.0 * half + math.pi) % TWO_PI - math.pi
+    out[i, 0], out[i, 1], out[i, 2] = state[i, 0], state[i, 1], state[i, 2]
+    _pose_arc(out, i, v, w, dt)
 
 
 # -- the actuated vehicle: command latency, acceleration limits, first-order speed loop ----------
