@@ -23,6 +23,25 @@ sys.modules["fleetprocs"] = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(sys.modules["fleetprocs"])
 
 
+# Tests on the wall clock — real processes on loopback, robots emulated at their firmware's timing,
+# loops and watchdogs measured in real seconds — run one after another on one pytest-xdist worker
+# (the suite runs on two: pyproject's addopts), while the other worker runs the rest: two of them
+# side by side on a 2-core machine would make each other's loops late.
+WALL_CLOCK_MODULES = ("tests/drivers/", "tests/fleet/test_processes.py", "tests/fleet/test_fleet_cli.py",
+                      "tests/fleet/test_replan_live.py", "tests/fleet/test_rogue_live.py",
+                      "tests/fleet/test_avoidance_live.py", "tests/fleet/test_faults.py",
+                      "tests/fleet/test_rover_control.py", "tests/fleet/test_lost_stop.py", "tests/testbed/",
+                      "tests/view/test_browser")
+
+
+def pytest_collection_modifyitems(config, items):
+    root = Path(__file__).parent.parent
+    for item in items:
+        where = Path(item.fspath).resolve().relative_to(root).as_posix()
+        if where.startswith(WALL_CLOCK_MODULES):
+            item.add_marker(pytest.mark.xdist_group("wall_clock"))
+
+
 def rot_x(a: float) -> np.ndarray:
     c, s = math.cos(a), math.sin(a)
     return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
