@@ -121,7 +121,9 @@ class OnboardState:
     fix received (NaN: none yet), ``altitude`` (R,) its z (NaN: none, or a 2-D fix); ``heading``
     (R,) the last heading estimate, rad; ``plan_state`` the waypoint progress; ``controller_state``
     the controller's own state (None, or rovers on its leading axis); ``command`` (R, command_dim)
-    the last command (the built-in law's: V, ΔV)."""
+    the last command (the built-in law's: V, ΔV); ``turned`` (R,) rad, how far the rover has turned
+    (in absolute value, by its commands) since its heading was last read from its velocity (None:
+    no avoidance kept it)."""
 
     loop: ThesisLoopState | None
     track: TrackState | None
@@ -132,6 +134,7 @@ class OnboardState:
     plan_state: PlanState
     controller_state: object
     command: np.ndarray
+    turned: np.ndarray | None = None
 
     def __len__(self) -> int:
         return self.heading.shape[0]
@@ -172,28 +175,36 @@ class OnboardAvoidance:
 
 
 def onboard_avoid(config: OnboardConfig, avoid: OnboardAvoidance, before: OnboardState, state: OnboardState,
-                  out: OnboardOutput, neighbours: Neighbours, dt) -> tuple[OnboardState, OnboardOutput]:
+                  out: OnboardOutput, neighbours: Neighbours, dt, goal=None) -> tuple[OnboardState, OnboardOutput]:
     """The rovers that ran in the tick ``out`` (from ``before`` to ``state``, ``dt`` (R,) s since
     each one's last tick): their heading carried on while slow and their commands filtered against
-    ``neighbours`` (module doc), in the state and the output; the others unchanged."""
+    ``neighbours`` (module doc), in the state and the output; the others unchanged. ``goal`` (R, 2),
+    optional: each rover's final waypoint, where one that has arrived keeps station and from
+    where it makes way (:func:`roverbed.avoidance.safety_filter`)."""
     ran = out.ran
     if not ran.any():
         return state, out
     dt = np.broadcast_to(np.asarray(dt, dtype=float), ran.shape)
     slow = ran & (np.hypot(out.velocity[:, 0], out.velocity[:, 1]) < config.min_heading_speed_mps) & np.isfinite(dt)
     heading = state.heading
+    turn = before.command[:, 1] / avoid.width_m * np.where(slow, dt, 0.0)
     if slow.any():
-        turned = before.heading + before.command[:, 1] / avoid.width_m * np.where(slow, dt, 0.0)
-        heading = np.where(slow, (turned + np.pi) % (2 * np.pi) - np.pi, heading)
+        heading = np.where(slow, (before.heading + turn + np.pi) % (2 * np.pi) - np.pi, heading)
         out = replace(out, heading=np.where(ran, heading, out.heading))
+    turned0 = np.zeros(ran.shape) if before.turned is None else before.turned
+    turned = np.where(ran, np.where(slow, turned0 + np.abs(turn), 0.0), turned0)
+    fc = avoid.filter
+    heading_error = np.minimum(np.pi, fc.heading_error_rad + fc.turn_error_ratio * turned)
     idx = np.flatnonzero(ran)
     res = safety_filter(avoid.filter, avoid.ids[idx], out.position[idx], heading[idx], out.command[idx],
                         width_m=avoid.width_m, max_wheel_mps=avoid.max_wheel_mps, radius=avoid.radius[idx],
                         max_speed_mps=avoid.max_speed_mps, neighbours=neighbours,
-                        driving=~np.asarray(out.done[idx], dtype=bool))
+                        driving=~np.asarray(out.done[idx], dtype=bool),
+                        goal=None if goal is None else np.asarray(goal, dtype=float)[idx],
+                        heading_error_rad=heading_error[idx])
     command = state.command.copy()
     command[idx] = res.command
-    return replace(state, command=command, heading=heading), replace(out, command=command)
+    return replace(state, command=command, heading=heading, turned=turned), replace(out, command=command)
 
 
 def onboard_new(config: OnboardConfig, plan: Plan, start_pose) -> OnboardState:

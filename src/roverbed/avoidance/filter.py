@@ -70,6 +70,17 @@ class AvoidanceConfig:
     bias_rad : how far right a blocked rover turns its desired velocity, rad (default 1.0).
     moving_mps : a neighbour slower than this stands: it gets no share of the avoidance (default
         0.02 m/s).
+    home_m : an arrived rover (given its goal) farther than this from it drives back, m (default 0.1,
+        the guidance's acceptance radius in the shipped scenarios).
+    yield_m : an arrived rover makes way for a neighbour on its way that comes within this of their
+        barrier, m (default 0.5; 0: it never does).
+    yield_mps : the fastest an arrived rover drives to make way or to return, m/s (default 0.2).
+    heading_error_rad : how far a heading read from the estimated velocity may be off, rad (default
+        0.2; assumed — an estimated velocity's direction just above the 0.05 m/s at which it is
+        read); used by :func:`roverbed.onboard.onboard_avoid`.
+    turn_error_ratio : the fraction of a turn made while too slow for the heading to be read that
+        the heading carried on by the commands may be off (default 0.5; assumed: the slip model's
+        effective width ranges over about ±50 % of the design width the carry uses).
     """
 
     margin_m: float = 0.1
@@ -80,9 +91,15 @@ class AvoidanceConfig:
     blocked_ratio: float = 0.3
     bias_rad: float = 1.0
     moving_mps: float = 0.02
+    home_m: float = 0.1
+    yield_m: float = 0.5
+    yield_mps: float = 0.2
+    heading_error_rad: float = 0.2
+    turn_error_ratio: float = 0.5
 
     def __post_init__(self):
-        for name in ("margin_m", "range_m", "blocked_ratio", "bias_rad", "moving_mps"):
+        for name in ("margin_m", "range_m", "blocked_ratio", "bias_rad", "moving_mps", "home_m", "yield_m",
+                     "yield_mps", "heading_error_rad", "turn_error_ratio"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v >= 0):
                 raise ValueError(f"`{name}` must be a finite non-negative number, got {v!r}")
@@ -98,13 +115,15 @@ class AvoidanceConfig:
 class Neighbours:
     """What a rover hears of the others, as broadcast: ``id`` (N,), ``position`` (N, 2) m,
     ``velocity`` (N, 2) m/s, ``age`` (N,) s since each state was taken, ``radius`` (N,) m their
-    footprints."""
+    footprints; ``done`` (N,) bool, optional, which have arrived (None: unknown — a neighbour that
+    moves is taken to be on its way)."""
 
     id: np.ndarray
     position: np.ndarray
     velocity: np.ndarray
     age: np.ndarray
     radius: np.ndarray
+    done: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -180,7 +199,8 @@ def _solve_numpy(a: np.ndarray, b: np.ndarray, ud: np.ndarray) -> tuple[np.ndarr
 
 
 def safety_filter(cfg: AvoidanceConfig, own_id, position, heading, command, *, width_m, max_wheel_mps: float,
-                  radius, max_speed_mps: float, neighbours: Neighbours, driving=None) -> FilterResult:
+                  radius, max_speed_mps: float, neighbours: Neighbours, driving=None,
+                  goal=None, heading_error_rad=0.0) -> FilterResult:
     """Filter each rover's desired wheel command (module doc).
 
     own_id (R,); position (R, 2) m and heading (R,) rad, the rover's own estimate; command (R, 2)
@@ -188,7 +208,10 @@ def safety_filter(cfg: AvoidanceConfig, own_id, position, heading, command, *, w
     turn rate (``ω = ΔV / L``); max_wheel_mps the wheels' limit; radius (R,) the rovers'
     footprints; max_speed_mps the fastest any neighbour moves (a stale neighbour's radius grows by
     it times its age); neighbours, the others as broadcast (a rover's own entry is skipped by id);
-    driving (R,) bool, rovers that may be blocked (default: those commanded to move).
+    driving (R,) bool, the rovers on their way (default: those commanded to move); goal (R, 2) m,
+    optional, each rover's final waypoint: a rover not driving keeps station there and makes way
+    (module doc); heading_error_rad (R,) or a float, how far each rover's heading may be off: the
+    centre's barrier holds for every heading within it.
     """
     position = np.asarray(position, dtype=float)
     r = position.shape[0]
@@ -204,6 +227,7 @@ def safety_filter(cfg: AvoidanceConfig, own_id, position, heading, command, *, w
     ud = v_des[:, None] * e + (l * omega)[:, None] * n
     if driving is None:
         driving = np.hypot(command[:, 0], command[:, 1]) > 1e-9
+    driving = np.broadcast_to(np.asarray(driving, dtype=bool), (r,))
     k = cfg.neighbours
     rows = select_neighbours(own_id, position, neighbours, k, cfg.range_m + l)
     has = rows >= 0
@@ -211,30 +235,50 @@ def safety_filter(cfg: AvoidanceConfig, own_id, position, heading, command, *, w
     c = neighbours.position[ri]                                       # (R, k, 2)
     vj = neighbours.velocity[ri]
     age = np.maximum(np.nan_to_num(neighbours.age[ri], nan=np.inf), 0.0)
-    reach = radius[:, None] + neighbours.radius[ri] + cfg.margin_m + l + max_speed_mps * np.minimum(age, 1e3)
-    dp = p[:, None, :] - c
-    h = (dp * dp).sum(axis=2) - reach ** 2
-    moving = np.hypot(vj[..., 0], vj[..., 1]) >= cfg.moving_mps
+    reach = radius[:, None] + neighbours.radius[ri] + cfg.margin_m + max_speed_mps * np.minimum(age, 1e3)
+    speed_j = np.hypot(vj[..., 0], vj[..., 1])
+    moving = speed_j >= cfg.moving_mps
     share = np.where(moving, 0.5, 1.0)
+    wheel = float(max_wheel_mps)
+    # the centre's barrier (the guarantee): h_c = |c_i − c_j|² − D², ḣ_c = 2 (Δc·e) V
+    dc = position[:, None, :] - c
+    hc = (dc * dc).sum(axis=2) - reach ** 2
+    # the worst heading within ±δ of the estimate: the angle α between the heading and the
+    # direction away from the neighbour grown to min(π, α + δ)
+    delta = np.broadcast_to(np.asarray(heading_error_rad, dtype=float), (r,))[:, None]
+    dcn = np.sqrt((dc * dc).sum(axis=2))
+    alpha = np.arccos(np.clip((dc * e[:, None, :]).sum(axis=2) / np.maximum(dcn, 1e-12), -1.0, 1.0))
+    along = dcn * np.cos(np.minimum(np.pi, alpha + delta))
+    a_c = np.where(has[..., None], -2.0 * along[..., None] * e[:, None, :], 0.0)
+    b_c = np.where(has, share * cfg.gain_per_s * np.maximum(hc, 0.0), 1.0)   # inside: come no closer
+    # the lookahead point's barrier (the steering): |p − c_j|² ≥ D² + l², the centre's own bound
+    # when the rover drives across the line to the neighbour, tighter when it heads for it
+    dp = p[:, None, :] - c
+    h = (dp * dp).sum(axis=2) - (reach + l) ** 2
     a_nb = np.where(has[..., None], -2.0 * dp, 0.0)
     # inside a barrier (h < 0: too close, or within a stale neighbour's grown radius) the rover is
     # asked to back off along the line at no more than half its wheels' speed, not at γ|h|/2|Δ|
     dist = np.sqrt((dp * dp).sum(axis=2))
-    b_nb = np.where(has, np.maximum(share * cfg.gain_per_s * h, -dist * float(max_wheel_mps)), 1.0)
+    b_nb = np.where(has, np.maximum(share * cfg.gain_per_s * h, -dist * wheel), 1.0)
     # wheel limits: |u·e ± (L/2l) u·n| ≤ v_wheel
     g = (width / (2.0 * l))[:, None]
     a_w = np.stack([e + g * n, e - g * n, -e - g * n, -e + g * n, -e], axis=1)
-    b_w = np.concatenate([np.full((r, 4), float(max_wheel_mps)), np.zeros((r, 1))], axis=1)
-    a = np.concatenate([a_nb, a_w], axis=1)
-    b = np.concatenate([b_nb, b_w], axis=1)
-    u, feasible = _solve(a, b, ud)
+    b_w = np.concatenate([np.full((r, 4), wheel), np.zeros((r, 1))], axis=1)
+    a = np.concatenate([a_c, a_nb, a_w], axis=1)
+    b = np.concatenate([b_c, b_nb, b_w], axis=1)
+    # a rover that has arrived (not driving) and knows its goal keeps station and makes way
+    parked = ~driving
+    if goal is not None and parked.any():
+        nb_done = None if neighbours.done is None else np.asarray(neighbours.done, dtype=bool)[ri]
+        ud = np.where(parked[:, None], _station(cfg, position, np.asarray(goal, dtype=float), dc, hc, has, moving,
+                                                nb_done), ud)
     speed_d = np.hypot(ud[:, 0], ud[:, 1])
-    blocked = driving & (np.hypot(u[:, 0], u[:, 1]) < cfg.blocked_ratio * speed_d)
+    u, feasible = _solve_safe(a, b, ud, k)
+    blocked = (speed_d > 1e-9) & (np.hypot(u[:, 0], u[:, 1]) < cfg.blocked_ratio * speed_d)
     if blocked.any():
-        cb, sb = np.cos(-cfg.bias_rad), np.sin(-cfg.bias_rad)
-        ud2 = np.stack([cb * ud[:, 0] - sb * ud[:, 1], sb * ud[:, 0] + cb * ud[:, 1]], axis=1)
         idx = np.flatnonzero(blocked)
-        u2, f2 = _solve(a[idx], b[idx], ud2[idx])
+        ud2 = _turned(ud[idx], -cfg.bias_rad)
+        u2, f2 = _solve_safe(a[idx], b[idx], ud2, k)
         u[idx], feasible[idx] = u2, f2
     v_out = np.clip((u * e).sum(axis=1), 0.0, max_wheel_mps)   # never backwards (the least-violating
     dv_out = width * (u * n).sum(axis=1) / l                    # point may be), and within the wheels
@@ -243,3 +287,66 @@ def safety_filter(cfg: AvoidanceConfig, own_id, position, heading, command, *, w
     out = np.stack([v_out, dv_out], axis=1)
     active = ~np.isclose(out, command, rtol=0.0, atol=1e-9).all(axis=1)
     return FilterResult(np.where(active[:, None], out, command), active, blocked, ~feasible)
+
+
+def _solve_safe(a, b, ud, k: int):
+    """The filter's two solves: first with the lookahead point's barriers (rows ``k:2k``) and the
+    wheels; where no command meets them all, its least-violating point (which still steers the
+    rover out) is moved to the nearest that meets the centre's barriers (rows ``:k``) and the
+    wheels, which ``u = 0`` always meets: the rover then comes no closer to anyone.
+    ``feasible`` tells whether the first solve was."""
+    a1, b1 = a.copy(), b.copy()
+    a1[:, :k], b1[:, :k] = 0.0, 1.0
+    u, feasible = _solve(a1, b1, ud)
+    if not feasible.all():
+        idx = np.flatnonzero(~feasible)
+        a2, b2 = a[idx].copy(), b[idx].copy()
+        a2[:, k:2 * k], b2[:, k:2 * k] = 0.0, 1.0
+        u[idx] = _solve(a2, b2, u[idx])[0]
+    return u, feasible
+
+
+def _turned(v, angle):
+    """Vectors ``v`` (R, 2) turned by ``angle`` (rad, counter-clockwise)."""
+    cb, sb = np.cos(angle), np.sin(angle)
+    return np.stack([cb * v[:, 0] - sb * v[:, 1], sb * v[:, 0] + cb * v[:, 1]], axis=1)
+
+
+def _around(cfg: AvoidanceConfig, ud, p, c, h, has) -> np.ndarray:
+    """A blocked rover's new desired velocity: its speed, along the tangent that goes round the
+    neighbour it is closest to meeting (of those ahead of it, the lowest barrier ``h``),
+    counter-clockwise (keeping it on the left: two rovers meeting head on, or offset to the same
+    side, each see the other on the same side) unless it is more than ``bias_rad / 4`` to the right
+    (then clockwise, the shorter way round); with no neighbour ahead, its desired velocity turned
+    ``bias_rad`` right."""
+    speed = np.hypot(ud[:, 0], ud[:, 1])
+    dp = c - p[:, None, :]                                      # toward the neighbour
+    ahead = has & ((dp * ud[:, None, :]).sum(axis=2) > 0)
+    j = np.argmin(np.where(ahead, h, np.inf), axis=1)
+    any_ahead = ahead.any(axis=1)
+    to = dp[np.arange(len(j)), j]
+    to_angle = np.arctan2(to[:, 1], to[:, 0])
+    own = np.arctan2(ud[:, 1], ud[:, 0])
+    rel = (to_angle - own + np.pi) % (2 * np.pi) - np.pi        # > 0: the neighbour is on the left
+    side = np.where(rel > -cfg.bias_rad / 4, -1.0, 1.0)          # round it counter-clockwise, unless
+    ang = np.where(any_ahead, to_angle + side * np.pi / 2, own - cfg.bias_rad)   # it is clearly right
+    return speed[:, None] * np.stack([np.cos(ang), np.sin(ang)], axis=1)
+
+
+def _station(cfg: AvoidanceConfig, position, goal, dc, hc, has, moving, nb_done) -> np.ndarray:
+    """An arrived rover's desired velocity: back toward its goal when it is more than
+    ``home_m`` from it (at ``yield_mps`` at most, ``1/s`` of the distance), plus, for every
+    neighbour still on its way within ``yield_m`` of its barrier, a push away from it of up to
+    ``yield_mps`` — growing as the neighbour comes closer."""
+    to_goal = goal - position
+    dg = np.hypot(to_goal[:, 0], to_goal[:, 1])
+    home = np.where((dg > cfg.home_m)[:, None], to_goal * (np.minimum(dg, cfg.yield_mps) / np.maximum(dg, 1e-12))[:, None],
+                    0.0)
+    if cfg.yield_m <= 0:
+        return home
+    on_way = has & (~nb_done if nb_done is not None else moving)
+    d = np.sqrt(np.maximum((dc * dc).sum(axis=2), 1e-24))
+    gap = d - np.sqrt(np.maximum(d * d - hc, 0.0))              # centre distance minus the barrier's reach
+    w = np.where(on_way, cfg.yield_mps * np.clip(1.0 - gap / cfg.yield_m, 0.0, 1.0), 0.0)
+    push = (w / d)[..., None] * dc
+    return home + push.sum(axis=1)

@@ -179,6 +179,7 @@ class Simulation:
         self.avoidance = self._avoidance_setup(scenario)
         if self.avoidance is not None:   # what each rover last broadcast: position, velocity, its time
             self._bc_pos, self._bc_vel, self._bc_t = start[:, 0:2].copy(), np.zeros((r, 2)), np.zeros(r)
+            self._bc_done = np.zeros(r, dtype=bool)
             self._tick_t = np.full(r, np.nan)   # each rover's last tick (NaN: none yet)
         try:
             self.rec.header(scenario, self.footprint_radius_m)
@@ -313,13 +314,16 @@ class Simulation:
         own states broadcast (module doc)."""
         age = np.maximum(np.max(np.where(out.ran, t_tick, -np.inf)) - self._bc_t, 0.0) if out.ran.any() else None
         if age is not None:
-            nb = Neighbours(self.ids, self._bc_pos, self._bc_vel, age, self.footprint_radius_m)
-            ob, out = onboard_avoid(self.cfg, self.avoidance, before, ob, out, nb, t_tick - self._tick_t)
+            nb = Neighbours(self.ids, self._bc_pos, self._bc_vel, age, self.footprint_radius_m, self._bc_done)
+            wp = self.plan.waypoints
+            goal = wp[np.arange(wp.shape[0]), np.clip(out.target, 0, wp.shape[1] - 1)]
+            ob, out = onboard_avoid(self.cfg, self.avoidance, before, ob, out, nb, t_tick - self._tick_t, goal=goal)
             self._tick_t = np.where(out.ran, t_tick, self._tick_t)
         ran = out.ran
         self._bc_pos = np.where(ran[:, None], out.position, self._bc_pos)
         self._bc_vel = np.where(ran[:, None], out.velocity, self._bc_vel)
         self._bc_t = np.where(ran, t_tick, self._bc_t)
+        self._bc_done = np.where(ran, np.asarray(out.done, dtype=bool), self._bc_done)
         return ob, out
 
     def _hold(self, before, ob, out, mask, t_tick):
