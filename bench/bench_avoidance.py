@@ -14,18 +14,32 @@ safety filter's cost per rover per step against a central QP, printed.
   project's dependencies). The central one is timed at 10 and 100 robots only: at 1000 its
   499 500 × 2000 dense constraint matrix (8 GB) does not fit.
 
+* Network faults (``--delay S``, ``--drop P``: the scenarios' ``[avoidance] extra_delay_s`` and
+  ``drop_ratio``): each neighbour's state reaches the filter ``S`` seconds later than broadcast, and
+  a fraction ``P`` of the updates is lost at random (the last one heard kept, its age growing) —
+  the filter's inputs as a live rover hears them over a slow or lossy network.
+* ``--off-only`` / ``--on-only``: only the runs with avoidance off (or on), so that the two halves
+  can run as two processes; a half not run prints as NaN.
+* Also printed: the largest distance from a rover's final true position to its goal at the end of
+  the run (an arrived rover that made way must have come back).
+
     python bench/bench_avoidance.py [--seeds N] [--scenarios crossing4,swap20,random100] [--cost-only]
+        [--delay S] [--drop P] [--on-only | --off-only]
 """
 
 from __future__ import annotations
 
 import argparse
+import warnings
 import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 from scipy.optimize import minimize
+
+from msgspec.structs import replace as replace_spec
 
 from roverbed.analysis.metrics import run_metrics
 from roverbed.avoidance import AvoidanceConfig, Neighbours, safety_filter
@@ -36,31 +50,47 @@ from roverbed.vehicles import P3AT
 R0 = P3AT.footprint_radius_m
 
 
-def _scenario_rows(names, seeds, tmp: Path) -> None:
+def _final_miss(log) -> float:
+    """The largest distance from a rover's last true position to its last waypoint, m."""
+    truth, plan = log.messages["/rover/truth"][-1], log.messages["/rover/plan"][0]
+    wp = np.asarray(plan["waypoints"], dtype=float).reshape(len(plan["rover"]), -1, 2)
+    goal = wp[np.arange(wp.shape[0]), np.asarray(plan["count"]) - 1]
+    order = [list(truth["rover"]).index(i) for i in plan["rover"]]
+    xy = np.stack([np.asarray(truth["x"], float)[order], np.asarray(truth["y"], float)[order]], 1)
+    return float(np.hypot(*(xy - goal).T).max())
+
+
+def _scenario_rows(names, seeds, tmp: Path, *, delay=0.0, drop=0.0, halves=(True, False)) -> None:
     print(f"{'scenario':<18}{'seeds':>6}{'collisions':>12}{'min sep m':>11}{'needed m':>10}{'not arrived':>13}"
-          f"{'last arr. s':>13}{'off: coll.':>12}{'off: last s':>13}{'added s':>9}")
+          f"{'last arr. s':>13}{'end miss m':>12}{'off: coll.':>12}{'off: last s':>13}{'added s':>9}")
     for name in names:
-        cols, seps, lost, last, cols0, last0 = [], [], [], [], [], []
+        cols, seps, lost, last, miss, cols0, last0 = [], [], [], [], [], [], []
         for seed in seeds:
-            for on in (True, False):
+            for on in halves:
                 sc = load_scenario(f"avoid_{name}").with_seed(seed).with_avoidance(on)
+                sc = replace(sc, avoidance=replace_spec(sc.avoidance, extra_delay_s=delay, drop_ratio=drop))
+                need = 2 * R0 + sc.avoidance.margin_m
                 path = tmp / f"{name}-{seed}-{on}.mcap"
                 simulate(sc, path)
-                m = run_metrics(read_log(path))
+                log = read_log(path)
+                m = run_metrics(log)
                 arr = np.array([r["arrival_time_s"] for r in m["rovers"].values()], dtype=float)
                 if on:
                     cols.append(m["fleet"]["collisions"])
                     seps.append(m["fleet"]["min_separation_m"])
                     lost.append(int(np.isnan(arr).sum()))
                     last.append(np.nanmax(arr) if np.isfinite(arr).any() else np.nan)
-                    need = 2 * R0 + sc.avoidance.margin_m
+                    miss.append(_final_miss(log))
                 else:
                     cols0.append(m["fleet"]["collisions"])
                     last0.append(np.nanmax(arr) if np.isfinite(arr).any() else np.nan)
                 path.unlink()
-        added = np.nanmean(np.array(last) - np.array(last0))
-        print(f"{name:<18}{len(seeds):>6}{sum(cols):>12}{min(seps):>11.3f}{need:>10.3f}{sum(lost):>13}"
-              f"{np.nanmax(last):>13.1f}{sum(cols0):>12}{np.nanmax(last0):>13.1f}{added:>9.1f}", flush=True)
+        nan = [np.nan] * len(seeds)
+        last, last0, seps = np.array(last or nan), np.array(last0 or nan), np.array(seps or nan)
+        added = np.nanmean(last - last0) if (np.isfinite(last) & np.isfinite(last0)).any() else np.nan
+        print(f"{name:<18}{len(seeds):>6}{sum(cols) if cols else np.nan:>12}{np.nanmin(seps):>11.3f}{need:>10.3f}"
+              f"{sum(lost) if lost else np.nan:>13}{np.nanmax(last):>13.1f}{max(miss) if miss else np.nan:>12.3f}"
+              f"{sum(cols0) if cols0 else np.nan:>12}{np.nanmax(last0):>13.1f}{added:>9.1f}", flush=True)
 
 
 def _crowd(r: int, rng):
@@ -114,8 +144,21 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, default=10)
     ap.add_argument("--scenarios", default="crossing4,swap20,random100")
     ap.add_argument("--cost-only", action="store_true")
+    ap.add_argument("--delay", type=float, default=0.0, help="extra delay of the neighbours' states, s")
+    ap.add_argument("--drop", type=float, default=0.0, help="fraction of the neighbours' updates lost")
+    half = ap.add_mutually_exclusive_group()
+    half.add_argument("--on-only", action="store_true")
+    half.add_argument("--off-only", action="store_true")
     a = ap.parse_args()
+    warnings.simplefilter("ignore", RuntimeWarning)   # a half not run: its columns NaN
+    halves = (True,) if a.on_only else (False,) if a.off_only else (True, False)
     rng = np.random.default_rng(0)
+    if a.delay or a.drop:
+        print(f"network faults: extra delay {a.delay} s, {a.drop:.0%} of the updates lost")
+    if a.off_only:
+        with tempfile.TemporaryDirectory() as tmp:
+            _scenario_rows(a.scenarios.split(","), range(1, a.seeds + 1), Path(tmp), halves=halves)
+        return
     print("safety filter, per rover per call (k = 6 neighbours, best of repeats):")
     for r in (10, 100, 1000):
         print(f"  R = {r:>5}: {_filter_cost(r, rng, 50 if r < 1000 else 10) * 1e6:8.2f} µs per rover", flush=True)
@@ -127,7 +170,8 @@ def main() -> None:
     if a.cost_only:
         return
     with tempfile.TemporaryDirectory() as tmp:
-        _scenario_rows(a.scenarios.split(","), range(1, a.seeds + 1), Path(tmp))
+        _scenario_rows(a.scenarios.split(","), range(1, a.seeds + 1), Path(tmp), delay=a.delay, drop=a.drop,
+                       halves=halves)
 
 
 if __name__ == "__main__":

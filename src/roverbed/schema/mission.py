@@ -299,6 +299,12 @@ class AvoidanceSpec(Spec):
                                        le=20.0)] = _AVOID["gain_per_s"]
     range_m: Annotated[float, field("neighbours farther than this are not considered", unit="m", ge=0.0,
                                     le=100.0)] = _AVOID["range_m"]
+    extra_delay_s: Annotated[float, field("lockstep simulator: each neighbour's state reaches the filter this much "
+                                          "later than it was broadcast (a slower network)", unit="s", ge=0.0,
+                                          le=5.0)] = 0.0
+    drop_ratio: Annotated[float, field("lockstep simulator: the fraction of neighbours' state updates lost at "
+                                       "random (the last one heard is kept, its age growing)", ge=0.0,
+                                       le=0.9)] = 0.0
 
     def config(self) -> AvoidanceConfig:
         """The filter of these settings."""

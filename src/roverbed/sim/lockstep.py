@@ -180,6 +180,10 @@ class Simulation:
         if self.avoidance is not None:   # what each rover last broadcast: position, velocity, its time
             self._bc_pos, self._bc_vel, self._bc_t = start[:, 0:2].copy(), np.zeros((r, 2)), np.zeros(r)
             self._bc_done = np.zeros(r, dtype=bool)
+            av = scenario.avoidance   # injected network faults: a delay, lost updates (own stream)
+            self._bc_delay, self._bc_drop = float(av.extra_delay_s), float(av.drop_ratio)
+            self._bc_rng = np.random.default_rng(np.random.SeedSequence((scenario.seed, 0xA401D)))
+            self._bc_history = []      # (time, pos, vel, t, done) as broadcast, for the delay
             self._tick_t = np.full(r, np.nan)   # each rover's last tick (NaN: none yet)
         try:
             self.rec.header(scenario, self.footprint_radius_m)
@@ -312,18 +316,29 @@ class Simulation:
     def _avoid(self, before, ob, out, t_tick):
         """The ticking rovers' commands filtered against the others' broadcast states, then their
         own states broadcast (module doc)."""
-        age = np.maximum(np.max(np.where(out.ran, t_tick, -np.inf)) - self._bc_t, 0.0) if out.ran.any() else None
-        if age is not None:
-            nb = Neighbours(self.ids, self._bc_pos, self._bc_vel, age, self.footprint_radius_m, self._bc_done)
+        now = np.max(np.where(out.ran, t_tick, -np.inf)) if out.ran.any() else None
+        heard = (self._bc_pos, self._bc_vel, self._bc_t, self._bc_done)
+        if self._bc_delay > 0 and now is not None:   # the newest states broadcast at least the delay ago
+            old = [h for h in self._bc_history if h[0] <= now - self._bc_delay]
+            if old:
+                heard = old[-1][1:]
+                self._bc_history = self._bc_history[len(old) - 1:]
+        if now is not None:
+            age = np.maximum(now - heard[2], 0.0)
+            nb = Neighbours(self.ids, heard[0], heard[1], age, self.footprint_radius_m, heard[3])
             wp = self.plan.waypoints
             goal = wp[np.arange(wp.shape[0]), np.clip(out.target, 0, wp.shape[1] - 1)]
             ob, out = onboard_avoid(self.cfg, self.avoidance, before, ob, out, nb, t_tick - self._tick_t, goal=goal)
             self._tick_t = np.where(out.ran, t_tick, self._tick_t)
         ran = out.ran
+        if self._bc_drop > 0:
+            ran = ran & (self._bc_rng.random(ran.shape) >= self._bc_drop)
         self._bc_pos = np.where(ran[:, None], out.position, self._bc_pos)
         self._bc_vel = np.where(ran[:, None], out.velocity, self._bc_vel)
         self._bc_t = np.where(ran, t_tick, self._bc_t)
         self._bc_done = np.where(ran, np.asarray(out.done, dtype=bool), self._bc_done)
+        if self._bc_delay > 0 and now is not None:
+            self._bc_history.append((now, self._bc_pos, self._bc_vel, self._bc_t, self._bc_done))
         return ob, out
 
     def _hold(self, before, ob, out, mask, t_tick):
