@@ -270,8 +270,8 @@ def safety_filter(cfg: AvoidanceConfig, own_id, position, heading, command, *, w
     parked = ~driving
     if goal is not None and parked.any():
         nb_done = None if neighbours.done is None else np.asarray(neighbours.done, dtype=bool)[ri]
-        ud = np.where(parked[:, None], _station(cfg, position, np.asarray(goal, dtype=float), dc, hc, has, vj,
-                                                moving, nb_done), ud)
+        ud = np.where(parked[:, None], _station(cfg, position, np.asarray(goal, dtype=float), dc, hc, has, moving,
+                                                nb_done), ud)
     speed_d = np.hypot(ud[:, 0], ud[:, 1])
     u, feasible = _solve_safe(a, b, ud, k)
     blocked = (speed_d > 1e-9) & (np.hypot(u[:, 0], u[:, 1]) < cfg.blocked_ratio * speed_d)
@@ -333,14 +333,11 @@ def _around(cfg: AvoidanceConfig, ud, p, c, h, has) -> np.ndarray:
     return speed[:, None] * np.stack([np.cos(ang), np.sin(ang)], axis=1)
 
 
-def _station(cfg: AvoidanceConfig, position, goal, dc, hc, has, vj, moving, nb_done) -> np.ndarray:
+def _station(cfg: AvoidanceConfig, position, goal, dc, hc, has, moving, nb_done) -> np.ndarray:
     """An arrived rover's desired velocity: back toward its goal when it is more than
     ``home_m`` from it (at ``yield_mps`` at most, ``1/s`` of the distance), plus, for every
-    neighbour still on its way within ``yield_m`` of their barrier, a push of up to ``yield_mps``
-    out of that neighbour's way — across its velocity, to the side the arrived rover is already on
-    (its left when dead ahead: the side a rover turning right leaves free), or straight away from
-    a neighbour that crawls — growing as the neighbour comes closer and fading to nothing at
-    ``2 yield_m`` from the goal (an arrived rover is not pushed along far from it)."""
+    neighbour still on its way within ``yield_m`` of its barrier, a push away from it of up to
+    ``yield_mps`` — growing as the neighbour comes closer."""
     to_goal = goal - position
     dg = np.hypot(to_goal[:, 0], to_goal[:, 1])
     home = np.where((dg > cfg.home_m)[:, None], to_goal * (np.minimum(dg, cfg.yield_mps) / np.maximum(dg, 1e-12))[:, None],
@@ -350,14 +347,6 @@ def _station(cfg: AvoidanceConfig, position, goal, dc, hc, has, vj, moving, nb_d
     on_way = has & (~nb_done if nb_done is not None else moving)
     d = np.sqrt(np.maximum((dc * dc).sum(axis=2), 1e-24))
     gap = d - np.sqrt(np.maximum(d * d - hc, 0.0))              # centre distance minus the barrier's reach
-    leash = np.clip(1.0 - dg / (2.0 * cfg.yield_m), 0.0, 1.0)[:, None]
-    w = np.where(on_way, cfg.yield_mps * np.clip(1.0 - gap / cfg.yield_m, 0.0, 1.0), 0.0) * leash
-    sp = np.hypot(vj[..., 0], vj[..., 1])
-    vh = vj / np.maximum(sp, 1e-12)[..., None]
-    side = dc - (dc * vh).sum(axis=2)[..., None] * vh             # across the neighbour's velocity
-    sn = np.hypot(side[..., 0], side[..., 1])
-    left = np.stack([-vh[..., 1], vh[..., 0]], axis=-1)
-    across = np.where((sn > 0.05)[..., None], side / np.maximum(sn, 1e-12)[..., None], left)
-    away = dc / d[..., None]
-    direction = np.where(moving[..., None], across, away)
-    return home + (w[..., None] * direction).sum(axis=1)
+    w = np.where(on_way, cfg.yield_mps * np.clip(1.0 - gap / cfg.yield_m, 0.0, 1.0), 0.0)
+    push = (w / d)[..., None] * dc
+    return home + push.sum(axis=1)
