@@ -185,7 +185,10 @@ def onboard_avoid(config: OnboardConfig, avoid: OnboardAvoidance, before: Onboar
     if not ran.any():
         return state, out
     dt = np.broadcast_to(np.asarray(dt, dtype=float), ran.shape)
-    slow = ran & (np.hypot(out.velocity[:, 0], out.velocity[:, 1]) < config.min_heading_speed_mps) & np.isfinite(dt)
+    # slow: too slow for the velocity to tell the heading, or commanded so (a rover turning where it
+    # stands while its estimated velocity still decays from before would read its old heading)
+    slow = ran & ((np.hypot(out.velocity[:, 0], out.velocity[:, 1]) < config.min_heading_speed_mps)
+                  | (before.command[:, 0] < config.min_heading_speed_mps)) & np.isfinite(dt)
     heading = state.heading
     turn = before.command[:, 1] / avoid.width_m * np.where(slow, dt, 0.0)
     if slow.any():

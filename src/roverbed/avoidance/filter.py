@@ -273,12 +273,13 @@ def safety_filter(cfg: AvoidanceConfig, own_id, position, heading, command, *, w
         ud = np.where(parked[:, None], _station(cfg, position, np.asarray(goal, dtype=float), dc, hc, has, moving,
                                                 nb_done), ud)
     speed_d = np.hypot(ud[:, 0], ud[:, 1])
-    u, feasible = _solve_safe(a, b, ud, k)
+    unsure = delta[:, 0] > 2.0 * cfg.heading_error_rad     # its heading carried through a turn
+    u, feasible = _solve_safe(a, b, ud, k, unsure)
     blocked = (speed_d > 1e-9) & (np.hypot(u[:, 0], u[:, 1]) < cfg.blocked_ratio * speed_d)
     if blocked.any():
         idx = np.flatnonzero(blocked)
         ud2 = _turned(ud[idx], -cfg.bias_rad)
-        u2, f2 = _solve_safe(a[idx], b[idx], ud2, k)
+        u2, f2 = _solve_safe(a[idx], b[idx], ud2, k, unsure[idx])
         u[idx], feasible[idx] = u2, f2
     v_out = np.clip((u * e).sum(axis=1), 0.0, max_wheel_mps)   # never backwards (the least-violating
     dv_out = width * (u * n).sum(axis=1) / l                    # point may be), and within the wheels
@@ -289,14 +290,17 @@ def safety_filter(cfg: AvoidanceConfig, own_id, position, heading, command, *, w
     return FilterResult(np.where(active[:, None], out, command), active, blocked, ~feasible)
 
 
-def _solve_safe(a, b, ud, k: int):
+def _solve_safe(a, b, ud, k: int, unsure):
     """The filter's two solves: first with the lookahead point's barriers (rows ``k:2k``) and the
     wheels; where no command meets them all, its least-violating point (which still steers the
     rover out) is moved to the nearest that meets the centre's barriers (rows ``:k``) and the
     wheels, which ``u = 0`` always meets: the rover then comes no closer to anyone.
-    ``feasible`` tells whether the first solve was."""
+    ``feasible`` tells whether the first solve was. Rovers ``unsure`` (R,) of their heading keep the
+    centre's barriers (robust to the heading's error) in the first solve too: the lookahead
+    point's are only as good as the heading."""
     a1, b1 = a.copy(), b.copy()
-    a1[:, :k], b1[:, :k] = 0.0, 1.0
+    sure = ~np.asarray(unsure, dtype=bool)
+    a1[sure, :k], b1[sure, :k] = 0.0, 1.0
     u, feasible = _solve(a1, b1, ud)
     if not feasible.all():
         idx = np.flatnonzero(~feasible)
