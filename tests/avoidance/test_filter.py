@@ -1,6 +1,8 @@
 """The safety filter: its QP against closed forms and a general solver, stale neighbours, and a
 kinematic closed loop (exact arcs) in which rovers that would collide keep apart and arrive."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from scipy.optimize import minimize
@@ -119,3 +121,119 @@ def test_the_compiled_qp_agrees_with_the_numpy_one_feasible_or_not():
     u2, f2 = _solve_numpy(a, b, ud)
     assert (f == f2).all() and (~f).any() and f.any()
     np.testing.assert_allclose(u, u2, atol=1e-9)
+
+
+def test_a_rover_unsure_of_its_heading_closes_on_a_neighbour_behind_at_most_at_the_barriers_rate():
+    # neighbour standing at (−d, 0), behind the rover heading +x: with its heading known the rover
+    # drives away unhindered; with it unknown (δ = π) the worst heading faces the neighbour, and
+    # the centre's barrier 2 d V ≤ γ (d² − D²), D = 2r + margin, bounds its speed
+    cfg = AvoidanceConfig()
+    d = 1.2
+    nb = Neighbours(np.array([0, 1]), np.array([[0.0, 0.0], [-d, 0.0]]), np.zeros((2, 2)), np.zeros(2),
+                    np.full(2, R0))
+    kw = dict(width_m=L, max_wheel_mps=0.7, radius=[R0], max_speed_mps=0.7, neighbours=nb)
+    sure = safety_filter(cfg, np.array([0]), np.zeros((1, 2)), np.zeros(1), np.array([[0.25, 0.0]]), **kw)
+    assert sure.command.tolist() == [[0.25, 0.0]]
+    unsure = safety_filter(cfg, np.array([0]), np.zeros((1, 2)), np.zeros(1), np.array([[0.25, 0.0]]),
+                           heading_error_rad=np.pi, **kw)
+    want = cfg.gain_per_s * (d * d - (2 * R0 + cfg.margin_m) ** 2) / (2 * d)
+    assert 0 < want < 0.25
+    assert unsure.command[0, 0] == pytest.approx(want, rel=1e-9)
+
+
+def test_a_rover_already_inside_a_standing_neighbours_reach_and_facing_it_comes_no_closer():
+    # 0.80 m apart (< 0.811): no command meets the lookahead point's barrier with V ≥ 0, and the
+    # fallback (the centre's barrier, ḣ = 2 (Δc·e) V ≥ 0 inside) leaves V = 0
+    res = _one(0.80, 0.25)
+    assert res.infeasible[0]
+    assert res.command[0, 0] == 0.0
+
+
+def _drive_nb(start, goal, cfg, *, dt=0.05, steps=1600, delay_ticks=0, drop=0.0, seed=0):
+    """:func:`_drive` at 20 Hz with arrived rovers keeping station (their goals given), the done
+    flags broadcast, and the neighbours' states as broadcast ``delay_ticks`` ticks earlier, a
+    fraction ``drop`` of the updates lost (ages counted from the state's own time). Returns (min
+    separation m, collisions, arrival times s, poses (K, R, 3))."""
+    pose, goal = np.array(start, float), np.asarray(goal, float)
+    r, ids = len(pose), np.arange(len(pose))
+    rng = np.random.default_rng(seed)
+    vel, arrived = np.zeros((r, 2)), np.full(r, np.nan)
+    done = np.zeros(r, bool)
+    heard = [(pose[:, :2].copy(), vel.copy(), np.zeros(r), done.copy())]
+    tr, hits, sep, poses = ContactTracker(np.full(r, R0)), 0, np.inf, []
+    for k in range(steps):
+        t = k * dt
+        d = goal - pose[:, :2]
+        done = done | (np.hypot(*d.T) < 0.1)
+        arrived = np.where(np.isnan(arrived) & done, t, arrived)
+        he = wrap_angle(np.arctan2(d[:, 1], d[:, 0]) - pose[:, 2])
+        cmd = np.stack([np.where(done, 0.0, 0.25), np.where(done, 0.0, np.clip(1.5 * L * he, -0.4, 0.4))], 1)
+        p_h, v_h, t_h, d_h = heard[max(0, len(heard) - 1 - delay_ticks)]
+        nb = Neighbours(ids, p_h, v_h, t - t_h, np.full(r, R0), d_h)
+        cmd = safety_filter(cfg, ids, pose[:, :2], pose[:, 2], cmd, width_m=L, max_wheel_mps=0.7,
+                            radius=np.full(r, R0), max_speed_mps=0.7, neighbours=nb, driving=~done,
+                            goal=goal).command
+        vel = cmd[:, :1] * np.stack([np.cos(pose[:, 2]), np.sin(pose[:, 2])], 1)
+        new = rng.random(r) >= drop
+        last = heard[-1]
+        heard.append((np.where(new[:, None], pose[:, :2], last[0]), np.where(new[:, None], vel, last[1]),
+                      np.where(new, t, last[2]), np.where(new, done, last[3])))
+        heard = heard[-(delay_ticks + 2):]
+        pose = integrate_arc(pose, cmd[:, 0], cmd[:, 1] / L, dt)
+        poses.append(pose.copy())
+        sep = min(sep, nearest_separation(pose[:, :2]))
+        hits += len(tr.update(pose[:, :2]).begun)
+        if done.all() and np.hypot(*(goal - pose[:, :2]).T).max() <= cfg.home_m and k * dt > 30:
+            break
+    return sep, hits, arrived, np.array(poses)
+
+
+def test_a_parked_rover_makes_way_for_one_driving_through_its_place_and_returns():
+    # rover 0 has arrived at (5, 5); rover 1 drives from (2, 5) to (8, 5), straight through it
+    cfg = AvoidanceConfig()
+    start, goal = [[5.0, 5.0, np.pi / 2], [2.0, 5.0, 0.0]], [[5.0, 5.0], [8.0, 5.0]]
+    sep, hits, arrived, poses = _drive_nb(start, goal, cfg)
+    away = np.hypot(*(poses[:, 0, :2] - goal[0]).T)
+    assert hits == 0 and sep >= 2 * R0 + cfg.margin_m
+    assert np.isfinite(arrived).all()
+    assert away.max() > cfg.home_m + 0.05         # it moved out of the way
+    assert away[-1] <= cfg.home_m + 1e-9          # and came back
+    still = replace(cfg, yield_m=0.0)
+    assert np.hypot(*(_drive_nb(start, goal, still)[3][:, 0, :2] - goal[0]).T).max() < 1e-9   # off: it stays
+
+
+def test_five_rovers_swapping_through_one_point_untangle_without_contact():
+    cfg = AvoidanceConfig()
+    ang = np.arange(5) * 2 * np.pi / 5
+    start = np.stack([6 + 3 * np.cos(ang), 6 + 3 * np.sin(ang), ang + np.pi], 1)
+    goal = np.stack([6 - 3 * np.cos(ang), 6 - 3 * np.sin(ang)], 1)
+    sep, hits, arrived, _ = _drive_nb(start, goal, cfg)
+    assert hits == 0 and sep >= 2 * R0 + cfg.margin_m and np.isfinite(arrived).all()
+
+
+@pytest.mark.parametrize("delay_ticks, drop", [(2, 0.0), (0, 0.1), (2, 0.1)])
+def test_the_margin_holds_with_neighbours_heard_late_or_lost(delay_ticks, drop):
+    # four rovers through one point; the states as heard 0.1 s late and/or 10 % of them lost
+    cfg = AvoidanceConfig()
+    ang = np.arange(4) * np.pi / 2
+    start = np.stack([5 + 3 * np.cos(ang), 5 + 3 * np.sin(ang), ang + np.pi], 1)
+    goal = np.stack([5 - 3 * np.cos(ang), 5 - 3 * np.sin(ang)], 1)
+    sep, hits, arrived, _ = _drive_nb(start, goal, cfg, delay_ticks=delay_ticks, drop=drop, seed=3)
+    assert hits == 0 and sep >= 2 * R0 + cfg.margin_m and np.isfinite(arrived).all()
+
+
+def test_a_rover_at_full_wheel_speed_at_a_standing_neighbour_keeps_the_margin_with_a_held_command():
+    # the discrete-time worst case: 0.7 m/s straight at it, the command held 0.05 s; h is convex
+    # in the position, so h⁺ ≥ h + ḣ·dt ≥ (1 − γ dt) h ≥ 0: the centre never comes within D —
+    # with a barrier gain that lets it close in within a few seconds (γ dt = 0.5)
+    cfg = AvoidanceConfig(gain_per_s=10.0)
+    pose, nbp = np.array([[0.0, 0.0, 0.0]]), np.array([[3.0, 0.0]])
+    closest = np.inf
+    for _ in range(200):
+        nb = Neighbours(np.array([0, 1]), np.vstack([pose[:, :2], nbp]), np.zeros((2, 2)), np.zeros(2),
+                        np.full(2, R0))
+        cmd = safety_filter(cfg, np.array([0]), pose[:, :2], pose[:, 2], np.array([[0.7, 0.0]]), width_m=L,
+                            max_wheel_mps=0.7, radius=[R0], max_speed_mps=0.7, neighbours=nb).command
+        pose = integrate_arc(pose, cmd[:, 0], cmd[:, 1] / L, 0.05)
+        closest = min(closest, float(np.hypot(*(pose[0, :2] - nbp[0]))))
+    assert 2 * R0 + cfg.margin_m <= closest < 2 * R0 + cfg.margin_m + cfg.lookahead_m + 0.01

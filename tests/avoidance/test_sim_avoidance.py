@@ -59,3 +59,15 @@ def test_a_symmetric_head_on_standoff_resolves_in_the_simulator(tmp_path):
     arrival = [r["arrival_time_s"] for r in m["rovers"].values()]
     assert np.isfinite(arrival).all()
     assert max(arrival) > 6.0 / 0.25        # the detour took longer than the straight drive
+
+
+def test_the_crossing_keeps_the_margin_with_states_heard_late_and_lost(tmp_path):
+    # the filters hear every neighbour 0.1 s (two ticks) late, and 10 % of the updates never
+    from msgspec.structs import replace as replace_spec
+
+    sc = replace(Scenario.load(SCENARIOS_DIR / "avoid_crossing4.toml"), duration_s=50.0).with_seed(4)
+    sc = replace(sc, avoidance=replace_spec(sc.avoidance, extra_delay_s=0.1, drop_ratio=0.1))
+    m = _measured(sc, tmp_path / "d.mcap")
+    assert m["fleet"]["collisions"] == 0
+    assert m["fleet"]["min_separation_m"] >= CONTACT_M + sc.avoidance.margin_m
+    assert all(np.isfinite(r["arrival_time_s"]) for r in m["rovers"].values())

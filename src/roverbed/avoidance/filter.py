@@ -298,15 +298,17 @@ def _solve_safe(a, b, ud, k: int, unsure):
     ``feasible`` tells whether the first solve was. Rovers ``unsure`` (R,) of their heading keep the
     centre's barriers (robust to the heading's error) in the first solve too: the lookahead
     point's are only as good as the heading."""
-    a1, b1 = a.copy(), b.copy()
-    sure = ~np.asarray(unsure, dtype=bool)
-    a1[sure, :k], b1[sure, :k] = 0.0, 1.0
-    u, feasible = _solve(a1, b1, ud)
+    unsure = np.asarray(unsure, dtype=bool)
+    if unsure.any():
+        a1, b1 = a.copy(), b.copy()
+        a1[~unsure, :k], b1[~unsure, :k] = 0.0, 1.0
+        u, feasible = _solve(a1, b1, ud)
+    else:                                                       # (the rows left out: a smaller QP)
+        u, feasible = _solve(a[:, k:], b[:, k:], ud)
     if not feasible.all():
         idx = np.flatnonzero(~feasible)
-        a2, b2 = a[idx].copy(), b[idx].copy()
-        a2[:, k:2 * k], b2[:, k:2 * k] = 0.0, 1.0
-        u[idx] = _solve(a2, b2, u[idx])[0]
+        keep = np.r_[0:k, 2 * k:a.shape[1]]
+        u[idx] = _solve(a[idx][:, keep], b[idx][:, keep], u[idx])[0]
     return u, feasible
 
 
