@@ -31,13 +31,49 @@ least-violating point, below, has its ``V`` clamped to 0 for the same reason). T
 in the plane is solved exactly, batched over rovers: the optimum is the desired ``u_d``, or its
 projection on one line, or the meeting point of two lines — every candidate is formed at once and
 the nearest feasible one kept (no general solver, no iteration; a compiled kernel, one rover at a
-time). When no point satisfies every
-constraint (the rover already too close) the candidate of least worst violation is taken.
+time).
+
+When no point satisfies every constraint (the rover already too close, or boxed in), the
+candidate of least worst violation — which still steers the rover out — is moved to the nearest
+point that meets the **centre's barriers** and the wheels:
+
+    h_c = |c_i − c_j|² − D_c²,   D_c = r_i + r_j + margin + v_max · a_j,   ḣ_c = 2 (Δc·e) V
+    −2 (Δc·e_w) (e·u) ≤ s γ max(h_c, 0)
+
+which ``u = 0`` always meets: inside a reach the rover comes no closer to anyone (before, the
+least-violating point was taken as it was, and rovers boxed in a crowd grazed each other).
+``e_w`` is the worst heading within ``±δ`` of the estimate (the angle between the heading and the
+direction away from the neighbour grown by ``δ``, at most π): the lookahead point's barrier is
+only as good as the heading, and a rover's heading is read from its estimated velocity, so a rover
+that turned on the spot — its heading carried on by its commands, off by a fraction of the turn
+(the slip model's width varies by about ±50 %) — does not know it. :func:`roverbed.onboard.onboard_avoid`
+passes ``δ = heading_error_rad + turn_error_ratio · (turn since the heading was last read)``; a rover
+with ``δ > 2 heading_error_rad`` keeps the centre's barriers in its first solve as well (measured:
+heading errors of π in rovers turning in the hundred-rover crowd, which drove into each other
+believing they faced away). The lookahead point's barrier, which implies the centre's bound when
+the heading is right, alone steers (kept in the first solve for every rover: adding the centre's
+rows for all slowed the twenty-rover swap into a jam — 8 of 20 never arrived, seed 1).
+
+Discrete time: the filter runs at each control tick and the command is held until the next. Both
+barriers are convex in the rover's position, so for a held straight step ``h⁺ = h + ∇h·Δ + |Δ|² ≥
+h + ḣ dt ≥ (1 − γ dt) h`` — the continuous condition already keeps ``h ≥ 0`` at the samples when
+``γ dt ≤ 1`` (20 Hz and γ = 0.5: 0.025), so no ``v·dt`` is added (the arc of a turning step departs
+from the chord by ``O(ω dt)`` of it: at most 2 mm here). What a neighbour does over the step is
+its own filter's half; where it was is covered by the ``v_max · age`` growth (ages of 0.05–0.3 s,
+states two ticks late, 10 % of the updates lost: tested, and measured in ``bench_avoidance``).
 
 Deadlock: two rovers meeting head on would both slow to a stop on the line between them. A rover
 whose filtered speed falls below ``blocked_ratio`` of its desired speed while it is driving solves
 again with its desired velocity turned ``bias_rad`` to its right; every rover turning right, a
-symmetric standoff unwinds as a pass (left side to left side).
+symmetric standoff unwinds as a pass (left side to left side). (Turning instead along the tangent
+round the neighbour met, keeping it on the left, measured worse: 14 of the 20-rover swap stuck,
+seed 1, against none.) A rover that has **arrived** (not ``driving``) and is given its goal keeps
+station — back toward the goal at up to ``yield_mps`` once more than ``home_m`` from it — and
+makes way: for every neighbour still on its way (its broadcast ``done`` flag, else its speed) within
+``yield_m`` of their barrier, a push straight away from it of up to ``yield_mps``, growing as it
+comes; the filter keeps that motion safe like any other. A parked rover is then no wall: before,
+a rover whose way ran between two parked ones 1.7 m apart could not pass (the lookahead point's
+bound needs 2·√((2r + margin + l)² − l²) = 1.81 m).
 
 Pure numerics, no I/O, leading axis = rover; the same function serves the simulator's batch and a
 rover program's batch of one.
@@ -316,27 +352,6 @@ def _turned(v, angle):
     """Vectors ``v`` (R, 2) turned by ``angle`` (rad, counter-clockwise)."""
     cb, sb = np.cos(angle), np.sin(angle)
     return np.stack([cb * v[:, 0] - sb * v[:, 1], sb * v[:, 0] + cb * v[:, 1]], axis=1)
-
-
-def _around(cfg: AvoidanceConfig, ud, p, c, h, has) -> np.ndarray:
-    """A blocked rover's new desired velocity: its speed, along the tangent that goes round the
-    neighbour it is closest to meeting (of those ahead of it, the lowest barrier ``h``),
-    counter-clockwise (keeping it on the left: two rovers meeting head on, or offset to the same
-    side, each see the other on the same side) unless it is more than ``bias_rad / 4`` to the right
-    (then clockwise, the shorter way round); with no neighbour ahead, its desired velocity turned
-    ``bias_rad`` right."""
-    speed = np.hypot(ud[:, 0], ud[:, 1])
-    dp = c - p[:, None, :]                                      # toward the neighbour
-    ahead = has & ((dp * ud[:, None, :]).sum(axis=2) > 0)
-    j = np.argmin(np.where(ahead, h, np.inf), axis=1)
-    any_ahead = ahead.any(axis=1)
-    to = dp[np.arange(len(j)), j]
-    to_angle = np.arctan2(to[:, 1], to[:, 0])
-    own = np.arctan2(ud[:, 1], ud[:, 0])
-    rel = (to_angle - own + np.pi) % (2 * np.pi) - np.pi        # > 0: the neighbour is on the left
-    side = np.where(rel > -cfg.bias_rad / 4, -1.0, 1.0)          # round it counter-clockwise, unless
-    ang = np.where(any_ahead, to_angle + side * np.pi / 2, own - cfg.bias_rad)   # it is clearly right
-    return speed[:, None] * np.stack([np.cos(ang), np.sin(ang)], axis=1)
 
 
 def _station(cfg: AvoidanceConfig, position, goal, dc, hc, has, moving, nb_done) -> np.ndarray:
