@@ -24,7 +24,9 @@ safety filter's cost per rover per step against a central QP, printed.
   the run (an arrived rover that made way must have come back).
 
     python bench/bench_avoidance.py [--seeds N] [--scenarios crossing4,swap20,random100] [--cost-only]
-        [--delay S] [--drop P] [--on-only | --off-only]
+        [--delay S] [--drop P] [--on-only | --off-only] [--no-cost]
+
+``--no-cost``: the scenarios only (no filter cost, no central QP).
 """
 
 from __future__ import annotations
@@ -146,6 +148,7 @@ def main() -> None:
     ap.add_argument("--cost-only", action="store_true")
     ap.add_argument("--delay", type=float, default=0.0, help="extra delay of the neighbours' states, s")
     ap.add_argument("--drop", type=float, default=0.0, help="fraction of the neighbours' updates lost")
+    ap.add_argument("--no-cost", action="store_true")
     half = ap.add_mutually_exclusive_group()
     half.add_argument("--on-only", action="store_true")
     half.add_argument("--off-only", action="store_true")
@@ -155,9 +158,10 @@ def main() -> None:
     rng = np.random.default_rng(0)
     if a.delay or a.drop:
         print(f"network faults: extra delay {a.delay} s, {a.drop:.0%} of the updates lost")
-    if a.off_only:
+    if a.off_only or a.no_cost:
         with tempfile.TemporaryDirectory() as tmp:
-            _scenario_rows(a.scenarios.split(","), range(1, a.seeds + 1), Path(tmp), halves=halves)
+            _scenario_rows(a.scenarios.split(","), range(1, a.seeds + 1), Path(tmp), delay=a.delay, drop=a.drop,
+                           halves=halves)
         return
     print("safety filter, per rover per call (k = 6 neighbours, best of repeats):")
     for r in (10, 100, 1000):
