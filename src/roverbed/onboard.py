@@ -40,8 +40,13 @@ Collision avoidance (:func:`onboard_avoid`, after the tick, before the wheels): 
 ran has its wheel command ``(V, ΔV)`` made safe against its neighbours' states as they broadcast
 them (:func:`roverbed.avoidance.safety_filter`, from its own estimate); the command in force is
 the filtered one. A rover the filter holds nearly still may still turn, which the heading from
-velocity cannot see: while its estimated speed is below ``min_heading_speed_mps`` its heading is
-carried on by the turn its last command made since the last tick (``ΔV / L`` over that time).
+velocity cannot see: while its estimated speed, or its last commanded speed, is below
+``min_heading_speed_mps`` its heading is carried on by the turn its last command made since the
+last tick (``ΔV / L`` over that time; the commanded speed too, since a rover that stops to turn
+on the spot still shows for a while the velocity it had). How far it has so turned is kept
+(``turned``) and tells the filter how far the heading may be off (the filter's
+``heading_error_rad`` and ``turn_error_ratio``). Given each rover's final waypoint (``goal``), a
+rover that has arrived keeps station there and makes way for neighbours still on their way.
 """
 
 from __future__ import annotations
