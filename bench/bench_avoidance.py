@@ -26,7 +26,7 @@ safety filter's cost per rover per step against a central QP, printed.
     python bench/bench_avoidance.py [--seeds N] [--scenarios crossing4,swap20,random100] [--cost-only]
         [--delay S] [--drop P] [--on-only | --off-only] [--no-cost]
 
-``--no-cost``: the scenarios only (no filter cost, no central QP).
+``--no-cost``: the scenarios only (no filter cost, no central QP); ``--no-central``: no central QP.
 """
 
 from __future__ import annotations
@@ -149,6 +149,7 @@ def main() -> None:
     ap.add_argument("--delay", type=float, default=0.0, help="extra delay of the neighbours' states, s")
     ap.add_argument("--drop", type=float, default=0.0, help="fraction of the neighbours' updates lost")
     ap.add_argument("--no-cost", action="store_true")
+    ap.add_argument("--no-central", action="store_true")
     half = ap.add_mutually_exclusive_group()
     half.add_argument("--on-only", action="store_true")
     half.add_argument("--off-only", action="store_true")
@@ -166,11 +167,12 @@ def main() -> None:
     print("safety filter, per rover per call (k = 6 neighbours, best of repeats):")
     for r in (10, 100, 1000):
         print(f"  R = {r:>5}: {_filter_cost(r, rng, 50 if r < 1000 else 10) * 1e6:8.2f} µs per rover", flush=True)
-    print("central QP over all pairs (Robotarium style, scipy SLSQP), whole fleet per step:")
-    for r in (10, 100):
-        t = _central_cost(r, rng)
-        print(f"  R = {r:>5}: {t * 1e3:8.1f} ms per step ({t / r * 1e6:.0f} µs per rover)", flush=True)
-    print("  R =  1000: not run (499 500 pair constraints over 2000 variables: an 8 GB dense matrix)")
+    if not a.no_central:
+        print("central QP over all pairs (Robotarium style, scipy SLSQP), whole fleet per step:")
+        for r in (10, 100):
+            t = _central_cost(r, rng)
+            print(f"  R = {r:>5}: {t * 1e3:8.1f} ms per step ({t / r * 1e6:.0f} µs per rover)", flush=True)
+        print("  R =  1000: not run (499 500 pair constraints over 2000 variables: an 8 GB dense matrix)")
     if a.cost_only:
         return
     with tempfile.TemporaryDirectory() as tmp:
