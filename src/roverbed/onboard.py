@@ -65,7 +65,8 @@ from .estimation import (SteadyStateGains, ThesisLoopState, TrackState, gate_thr
                          thesis_loop_new, thesis_loop_tick, track_new, update)
 
 __all__ = ["OnboardConfig", "OnboardState", "OnboardOutput", "OnboardAvoidance", "ControllerError", "onboard_new",
-           "onboard_receive", "onboard_tick", "onboard_avoid", "onboard_replan", "controller_name", "MODES"]
+           "onboard_receive", "onboard_tick", "onboard_avoid", "onboard_replan", "target_waypoints", "controller_name",
+           "MODES"]
 
 MODES = ("thesis", "timestamped")
 _SUBBATCH_MIN = 64  # below this many rovers a sub-batch costs more than computing everyone
@@ -213,6 +214,13 @@ def onboard_avoid(config: OnboardConfig, avoid: OnboardAvoidance, before: Onboar
     command = state.command.copy()
     command[idx] = res.command
     return replace(state, command=command, heading=heading, turned=turned), replace(out, command=command)
+
+
+def target_waypoints(plan: Plan, target) -> np.ndarray:
+    """(R, 2) each rover's waypoint ``target`` (R,) of ``plan``: the goal :func:`onboard_avoid`
+    keeps station at once the rover has arrived."""
+    wp = plan.waypoints
+    return wp[np.arange(wp.shape[0]), np.clip(np.asarray(target), 0, np.asarray(plan.count) - 1)]
 
 
 def onboard_new(config: OnboardConfig, plan: Plan, start_pose) -> OnboardState:

@@ -33,7 +33,7 @@ def test_the_relay_holds_each_rovers_newest_state_with_a_position_and_its_footpr
     on = bus.handlers["roverbed/t/rover/*/state"]
     on("roverbed/t/rover/1/state", state(1, T0 + 1.0, (2.0, 2.0)))
     on("roverbed/t/rover/1/state", state(1, T0 + 1.05, (2.1, 2.0), v=(0.25, 0.0)))
-    on("roverbed/t/rover/9/state", state(9, T0 + 1.02, (5.0, 6.0), v=(0.0, -0.1)))
+    on("roverbed/t/rover/9/state", state(9, T0 + 1.02, (5.0, 6.0), v=(0.0, -0.1), mode="finished"))
     on("roverbed/t/rover/4/state", state(4, T0 + 1.04, (np.nan, np.nan), mode="idle"))  # no estimate yet
     nb = base.neighbour_states(T0 + 1.1)
     base.writer.close()
@@ -43,6 +43,7 @@ def test_the_relay_holds_each_rovers_newest_state_with_a_position_and_its_footpr
     np.testing.assert_array_equal(nb.velocity, [[0.25, 0.0], [0.0, -0.1]])
     np.testing.assert_array_equal(nb.radius, [P3AT.footprint_radius_m] * 2)
     assert nb.max_speed_mps == P3AT.max_wheel_speed_mps
+    assert nb.done.tolist() == [False, True]  # rover 9 finished its plan: it keeps its place
 
 
 def test_the_base_records_contacts_of_the_true_poses_and_the_footprints(tmp_path):

@@ -780,7 +780,8 @@ class BaseStation:
         return NeighbourStates(now, self.ids[idx], np.array([st.t for _, st in heard]),
                                np.array([st.position for _, st in heard]).reshape(-1, 2),
                                np.array([st.velocity for _, st in heard]).reshape(-1, 2),
-                               self.footprint_radius_m[idx], self.max_speed_mps)
+                               self.footprint_radius_m[idx], self.max_speed_mps,
+                               np.array([st.mode == "finished" for _, st in heard], dtype=bool))
 
     def _record_refusals(self, w, t0: float) -> None:
         """The messages the base's bus refused, on ``/fleet/event``: the first

@@ -107,7 +107,7 @@ class RoverAgent:
             raise ValueError(f"`neighbour_loss` must be a fraction in [0, 1), got {neighbour_loss!r}")
         self.neighbour_loss = float(neighbour_loss)
         self._rng = rng if rng is not None else np.random.default_rng()
-        self._nb: dict[int, tuple] = {}  # rover id -> (t_state, position, velocity, radius) last relayed
+        self._nb: dict[int, tuple] = {}  # rover id -> (t_state, position, velocity, radius, done) last relayed
         self._nb_heard = -math.inf  # when relayed states last arrived (this program's clock)
         self._nb_max_speed = math.nan
         self._blind_logged = -math.inf  # when holding still for want of them was last logged
@@ -287,7 +287,8 @@ class RoverAgent:
                     continue
                 held = self._nb.get(rid)
                 if held is None or nb.t_state[j] > held[0]:  # never an older state over a newer one
-                    self._nb[rid] = (float(nb.t_state[j]), nb.position[j], nb.velocity[j], float(nb.radius[j]))
+                    done = bool(nb.done[j]) if nb.done is not None else False
+                    self._nb[rid] = (float(nb.t_state[j]), nb.position[j], nb.velocity[j], float(nb.radius[j]), done)
                 if len(self._nb) > 100_000:  # bounded, whatever the base relays
                     self._nb.pop(next(iter(self._nb)))
 
@@ -317,12 +318,13 @@ class RoverAgent:
         for i, rid in enumerate(self.ids):
             if out.ran[i] and np.isfinite(out.position[i]).all():
                 radius = nb[rid][3] if rid in nb else DEFAULT_FOOTPRINT_RADIUS_M
-                nb[rid] = (now, out.position[i], out.velocity[i], radius)
+                nb[rid] = (now, out.position[i], out.velocity[i], radius, bool(out.done[i]))
         ids = np.fromiter(nb, dtype=np.int64, count=len(nb))
         rows = list(nb.values())
         return Neighbours(ids, np.array([x[1] for x in rows], dtype=float).reshape(-1, 2),
                           np.array([x[2] for x in rows], dtype=float).reshape(-1, 2),
-                          now - np.array([x[0] for x in rows], dtype=float), np.array([x[3] for x in rows], dtype=float))
+                          now - np.array([x[0] for x in rows], dtype=float), np.array([x[3] for x in rows], dtype=float),
+                          np.array([x[4] for x in rows], dtype=bool))
 
     # --- the loop ---------------------------------------------------------------------------------
 
@@ -404,7 +406,7 @@ class RoverAgent:
     def _filter(self, now: float, ob, out, running):
         """The tick's commands through the collision avoidance, when the plan has it (module doc);
         the lock held."""
-        from ..onboard import onboard_avoid
+        from ..onboard import onboard_avoid, target_waypoints
 
         avoid = self._avoidance()
         if avoid is None:
@@ -423,7 +425,8 @@ class RoverAgent:
                 command = np.where(blind[:, None], 0.0, ob.command)
                 return replace(ob, command=command), replace(out, command=command)
             return ob, out
-        ob2, out2 = onboard_avoid(self._cfg, avoid, self._ob, ob, out, self._neighbours(now, out), dt)
+        ob2, out2 = onboard_avoid(self._cfg, avoid, self._ob, ob, out, self._neighbours(now, out), dt,
+                                  goal=target_waypoints(self._cplan, out.target))
         self.avoid_active += int((running & out.ran & ~np.isclose(out2.command, out.command).all(axis=1)).sum())
         return ob2, out2
 

@@ -219,7 +219,7 @@ class NeighbourStates(Message):
     ``rovers`` (B,) ids; ``t_state`` (B,) the time stamp of each one's estimate (epoch s);
     ``position`` (B, 2) m and ``velocity`` (B, 2) m/s, the estimates; ``radius`` (B,) m their
     footprints; ``max_speed_mps`` the fastest any of them drives (a stale state's footprint grows by
-    it times the state's age)."""
+    it times the state's age); ``done`` (B,) which have finished their plans."""
 
     t: Epoch
     rovers: Annotated[tuple[RoverId, ...], field("rover ids", max_length=100_000)]
@@ -229,9 +229,15 @@ class NeighbourStates(Message):
     radius: Annotated[tuple[Annotated[float, field("footprint radius", unit="m", ge=0.0, le=10.0)], ...],
                       field("footprint radii (B,)", unit="m", max_length=100_000)]
     max_speed_mps: Annotated[float, field("the fastest any rover drives", unit="m/s", ge=0.0, le=10.0)]
+    done: Annotated[tuple[bool, ...], field("which have finished their plans (B,): they keep station and make "
+                                            "way", max_length=100_000)] | None = None
 
     def __post_init__(self):
         b = len(self.rovers)
+        if self.done is not None:
+            self.done = np.asarray(self.done, dtype=bool).reshape(-1)
+            if len(self.done) != b:
+                raise ValueError(f"done: expected {b} rows, got {len(self.done)}")
         self.rovers = np.asarray(self.rovers, dtype=np.int64)
         if len(set(self.rovers.tolist())) != b:
             raise ValueError("rovers: an id appears twice")

@@ -69,7 +69,7 @@ from ..avoidance.contacts import ContactTracker, contact_records
 from ..control import Plan, PlanState
 from ..avoidance import Neighbours
 from ..onboard import (ControllerError, OnboardAvoidance, onboard_avoid, onboard_new, onboard_receive, onboard_replan,
-                       onboard_tick)
+                       onboard_tick, target_waypoints)
 from ..planning import FleetView, Planner, PlannerError, PlanUpdate, check_updates
 from ..runlog.schema import CONTACT, ONBOARD_ERROR, PLANNER_ERROR, PLANNER_UPDATE
 from ..vehicles import P3AT, Vehicle, footprint_of
@@ -320,9 +320,8 @@ class Simulation:
         if now is not None:
             age = np.maximum(now - heard[2], 0.0)
             nb = Neighbours(self.ids, heard[0], heard[1], age, self.footprint_radius_m, heard[3])
-            wp = self.plan.waypoints
-            goal = wp[np.arange(wp.shape[0]), np.clip(out.target, 0, wp.shape[1] - 1)]
-            ob, out = onboard_avoid(self.cfg, self.avoidance, before, ob, out, nb, t_tick - self._tick_t, goal=goal)
+            ob, out = onboard_avoid(self.cfg, self.avoidance, before, ob, out, nb, t_tick - self._tick_t,
+                                    goal=target_waypoints(self.plan, out.target))
             self._tick_t = np.where(out.ran, t_tick, self._tick_t)
         ran = out.ran
         if self._bc_drop > 0:
