@@ -290,6 +290,7 @@ def _add_fleet(sub) -> None:
                    "(default: the mission's duration)")
     _planner_arg(p)
     _avoidance_arg(p)
+    _view_args(p)
     _net_args(p)
     p.set_defaults(func=_cmd_base)
 
@@ -376,7 +377,15 @@ def _add_fleet(sub) -> None:
     _planner_arg(p)
     _avoidance_arg(p)
     _loss_arg(p)
+    _view_args(p)
     p.set_defaults(func=_cmd_live)
+
+    p = sub.add_parser("view", help="replay a run log in the browser: the live page, with a time slider")
+    p.add_argument("log", metavar="LOG.mcap", help="a run log (roverbed run, demo, live)")
+    p.add_argument("--port", type=int, default=8765, help="serve on this TCP port (default 8765)")
+    p.add_argument("--host", default="127.0.0.1", help="serve on this address (default 127.0.0.1)")
+    p.add_argument("--duration", type=float, default=None, help="serve this long, s (default: until interrupted)")
+    p.set_defaults(func=_cmd_view)
 
 
 def _plan_args(q: argparse.ArgumentParser) -> None:
@@ -407,6 +416,13 @@ def _loss_arg(p: argparse.ArgumentParser) -> None:
                    "the neighbours' states relayed for collision avoidance, at random (fault injection; default 0)")
 
 
+def _view_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--view", type=int, default=None, metavar="PORT", help="serve the live page on this TCP port: "
+                   "the room, the rovers, their plans and states, start/stop/e-stop buttons (its URL printed)")
+    p.add_argument("--view-host", default="127.0.0.1", metavar="ADDRESS", help="with --view: serve on this "
+                   "address (default 127.0.0.1; the page's commands need the printed URL's token)")
+
+
 def _planner_arg(p: argparse.ArgumentParser) -> None:
     p.add_argument("--planner", default=None, metavar="module:Class", help="a planner run at the base "
                    "(roverbed.planning.Planner; 'file.py:Class' for a file) instead of the mission's [planner]; "
@@ -416,7 +432,7 @@ def _planner_arg(p: argparse.ArgumentParser) -> None:
 def _cmd_base(a) -> int:
     from .experiments import fleet
     return fleet.run_base(a.mission, a.out, _transport(a), lead_s=a.lead, end_after_s=a.end_after,
-                          planner=a.planner, avoidance=a.avoidance)
+                          planner=a.planner, avoidance=a.avoidance, view_port=a.view, view_host=a.view_host)
 
 
 def _cmd_rover(a) -> int:
@@ -488,7 +504,13 @@ def _cmd_live(a) -> int:
     from .experiments import fleet
     return fleet.live(a.mission, a.out, fleet=a.fleet, lead_s=a.lead, timeout_s=a.timeout,
                       per_process=a.per_process, arcos_port0=a.arcos, arcos_positioning=a.arcos_positioning,
-                      planner=a.planner, encrypt=a.encrypt, avoidance=a.avoidance, neighbour_loss=a.neighbour_loss)
+                      planner=a.planner, encrypt=a.encrypt, avoidance=a.avoidance, neighbour_loss=a.neighbour_loss,
+                      view_port=a.view, view_host=a.view_host)
+
+
+def _cmd_view(a) -> int:
+    from .experiments import fleet
+    return fleet.view_log(a.log, port=a.port, host=a.host, duration_s=a.duration)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -58,7 +58,7 @@ def check_seconds(value: float | None, flag: str, high: float = MAX_PROGRAM_S) -
 
 __all__ = ["run_base", "run_rover", "run_world", "run_router", "send_command", "send_plan", "parse_waypoints",
            "check_waypoints", "make_planner", "live", "local_fleet", "LocalFleet", "free_port", "wait_listening",
-           "PLANNER_FAILED"]
+           "PLANNER_FAILED", "view_log"]
 
 PLANNER_FAILED = 1
 """The exit code of ``roverbed base`` and ``roverbed live`` when the planner failed."""
@@ -120,9 +120,12 @@ def make_planner(scenario, spec: str | None = None):
 
 
 def run_base(mission: str, out: str, transport, *, lead_s: float = 2.0, end_after_s: float | None = None,
-             planner: str | None = None, avoidance: bool | None = None) -> int:
+             planner: str | None = None, avoidance: bool | None = None, view_port: int | None = None,
+             view_host: str = "127.0.0.1") -> int:
     """The base program; ``planner`` a planner's "module:Class" (default: the mission's, if any);
-    ``avoidance`` True/False turns the rovers' collision avoidance on/off (None: the mission's).
+    ``avoidance`` True/False turns the rovers' collision avoidance on/off (None: the mission's);
+    ``view_port``: serve the live page (:mod:`roverbed.view`) on ``view_host:view_port`` — its URL,
+    with the token its requests need, printed as ``view: http://…``.
     Returns 0, or :data:`PLANNER_FAILED` if the planner failed."""
     from ..fleet.base import BaseStation
     from ..sim.scenario import load_scenario
@@ -145,10 +148,23 @@ def run_base(mission: str, out: str, transport, *, lead_s: float = 2.0, end_afte
               f"{f'; planner {type(obj).__name__} every {base.planner_period_s:g} s' if obj is not None else ''}"
               f"; collision avoidance {'on' if sc.avoidance_on else 'off'}; recording in {out}", flush=True)
         _warn_if_open(bus)
-        why = base.run(stop)
+        server = None
+        if view_port is not None:
+            from ..view import LiveSource, ViewServer
+
+            server = ViewServer(LiveSource(base), host=view_host, port=view_port).start()
+            print(f"view: {server.url}", flush=True)
+        try:
+            why = base.run(stop)
+        finally:
+            if server is not None:
+                server.stop()
         rejected, refused, reasons = bus.rejected, dict(bus.refused), bus.reasons[:10]
     print(f"base: run ended ({why})", flush=True)
-    _stats("base", ended=why, rejected=rejected, refused=refused, reasons=reasons, max_loop_s=base.max_loop_s,
+    view_stats = {} if server is None else {"view_refused": dict(server.refused), "view_commands":
+                                            dict(server.commands), "view_snapshot_max_s": server.snapshot_s}
+    _stats("base", ended=why, rejected=rejected, refused=refused, reasons=reasons, **view_stats,
+           max_loop_s=base.max_loop_s,
            max_planner_s=base.max_planner_s, planner_error=base.planner_error,
            states_received={str(int(r)): n for r, n in zip(base.ids, base.states_received)})
     if base.planner_error is not None:
@@ -688,6 +704,93 @@ class LocalFleet:
                 p.wait()
 
 
+def _echo_view_url(log_path: Path, proc, timeout_s: float = 30.0) -> None:
+    """Print the base's ``view: URL`` line (from its log) once it is there."""
+    t_end = time.monotonic() + timeout_s
+    while time.monotonic() < t_end and proc.poll() is None:
+        for line in log_path.read_text(errors="replace").splitlines():
+            if line.startswith("view: "):
+                print(line, flush=True)
+                return
+        time.sleep(0.1)
+    log.warning("the base printed no view URL (its log: %s)", log_path)
+
+
+class _LiveProgress:
+    """One progress line on stderr while a live run goes on, at most once a second: the run's time,
+    the rovers finished, the states heard per second. On a terminal it rewrites one line (a carriage return);
+    elsewhere it prints a line every 10 s."""
+
+    def __init__(self, transport, ids, stream=None):
+        self.transport, self.ids = transport, set(ids)
+        self.stream = stream if stream is not None else sys.stderr
+        self._tty = hasattr(self.stream, "isatty") and self.stream.isatty()
+        self._stop = threading.Event()
+        self._modes: dict[int, str] = {}
+        self._t0: float | None = None
+        self._count = 0
+        self._thread = threading.Thread(target=self._run, name="progress", daemon=True)
+
+    def _on_state(self, key_expr, st) -> None:
+        self._modes[st.rover] = st.mode
+        self._count += 1
+
+    def _on_plan(self, key_expr, plan) -> None:
+        self._t0 = plan.start_time if self._t0 is None else self._t0
+
+    def _run(self) -> None:
+        from ..fleet.messages import key
+
+        try:
+            bus = _bus(self.transport, "base")
+        except InputError:
+            return
+        with bus:
+            f = self.transport.fleet
+            bus.subscribe(key(f, "rover", "*", "state"), self._on_state, expect="state")
+            bus.subscribe(key(f, "rover", "*", "plan"), self._on_plan, expect="plan")
+            last, last_count, printed = time.monotonic(), 0, 0.0
+            while not self._stop.wait(1.0):
+                now = time.monotonic()
+                rate = (self._count - last_count) / max(now - last, 1e-9)
+                last, last_count = now, self._count
+                done = sum(1 for r, m in self._modes.items() if r in self.ids and m == "finished")
+                t = "waiting for the start" if self._t0 is None else f"t = {time.time() - self._t0:6.1f} s"
+                line = f"live: {t}, {done}/{len(self.ids)} rovers done, {rate:.0f} states/s"
+                if self._tty:
+                    self.stream.write(f"\r{line}   ")
+                elif now - printed >= 10.0:
+                    self.stream.write(line + "\n")
+                    printed = now
+                self.stream.flush()
+            if self._tty:
+                self.stream.write("\n")
+                self.stream.flush()
+
+    def __enter__(self) -> "_LiveProgress":
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._stop.set()
+        self._thread.join(timeout=5)
+
+
+def view_log(path: str, *, port: int = 8765, host: str = "127.0.0.1", duration_s: float | None = None) -> int:
+    """``roverbed view LOG.mcap``: the page replaying the run log ``path`` (a time slider), served
+    on ``host:port`` until interrupted (or ``duration_s``); prints its URL."""
+    from ..runlog import read_log
+    from ..view import ReplaySource, ViewServer
+
+    check_seconds(duration_s, "--duration")
+    run = read_log(path)
+    server = ViewServer(ReplaySource(run), host=host, port=port)
+    with _stop_on_signals() as stop, server:
+        print(f"view: {server.url}", flush=True)
+        stop.wait(duration_s)
+    return 0
+
+
 @contextmanager
 def local_fleet(mission: str, out_dir: str | Path, *, fleet: str = "live", on_link_loss: str = "stop",
                 per_process: int = 1, arcos_port0: int | None = None, arcos_positioning: str = "odometry",
@@ -752,7 +855,8 @@ def local_fleet(mission: str, out_dir: str | Path, *, fleet: str = "live", on_li
 def live(mission: str, out: str, *, fleet: str = "live", lead_s: float = 3.0, timeout_s: float | None = None,
          on_link_loss: str = "stop", per_process: int = 1, arcos_port0: int | None = None,
          arcos_positioning: str = "odometry", planner: str | None = None, encrypt: bool = False,
-         avoidance: bool | None = None, neighbour_loss: float = 0.0) -> int:
+         avoidance: bool | None = None, neighbour_loss: float = 0.0, view_port: int | None = None,
+         view_host: str = "127.0.0.1") -> int:
     """Base, world and rover programs (``per_process`` rovers each; 1: one per rover) as processes on
     this machine around a loopback router (:func:`local_fleet`); waits for the base to end the run,
     then stops the others and writes the metrics. ``planner``: the base's planner, "module:Class"
@@ -763,7 +867,9 @@ def live(mission: str, out: str, *, fleet: str = "live", lead_s: float = 3.0, ti
     positioned by ``arcos_positioning`` ("odometry": the robot's own, as a rover without an iGPS;
     "sim": the world's iGPS). ``avoidance`` True/False turns the rovers' collision avoidance on/off
     (None: the mission's); ``neighbour_loss`` the fraction of the neighbours' relayed states each
-    rover program drops at random."""
+    rover program drops at random. ``view_port``: the base serves the live page there (on
+    ``view_host``); its URL is printed. While the run goes on, a progress line on stderr
+    (:class:`_LiveProgress`)."""
     from ..analysis.metrics import run_metrics
     from ..fleet.base import read_fleet_log
     from ..plugins import resolve_spec
@@ -788,13 +894,17 @@ def live(mission: str, out: str, *, fleet: str = "live", lead_s: float = 3.0, ti
                      arcos_port0=arcos_port0, arcos_positioning=arcos_positioning, encrypt=encrypt,
                      neighbour_loss=neighbour_loss) as lf:
         avoid = [] if avoidance is None else ["--avoidance" if avoidance else "--no-avoidance"]
+        view = [] if view_port is None else ["--view", str(view_port), "--view-host", view_host]
         base = lf.start("base", ["base", mission, "--out", str(out_dir), "--lead", str(lead_s),
-                                 *(["--planner", planner] if planner is not None else []), *avoid, *lf.net])
-        try:
-            rc = base.wait(timeout=limit)
-        except subprocess.TimeoutExpired:
-            base.send_signal(signal.SIGINT)
-            base.wait(timeout=10)
+                                 *(["--planner", planner] if planner is not None else []), *avoid, *view, *lf.net])
+        if view_port is not None:
+            _echo_view_url(lf.logs / "base.log", base)
+        with _LiveProgress(lf.transport(), [r.id for r in sc.rovers]):
+            try:
+                rc = base.wait(timeout=limit)
+            except subprocess.TimeoutExpired:
+                base.send_signal(signal.SIGINT)
+                base.wait(timeout=10)
     run = read_fleet_log(out_dir)
     metrics = run_metrics(run, source=TRUTH.name if TRUTH.name in run.messages else ESTIMATE.name)
     rows = [[rid, f"{m['arrival_time_s']:.1f}", f"{m['crosstrack_rms_m'] * 1000:.1f}",

@@ -272,6 +272,7 @@ class BaseStation:
         self.modes = ["unknown"] * r
         self.last_state: list[RoverState | None] = [None] * r
         self.boots = [""] * r
+        self.last_truth: Truth | None = None
         self._held = [None] * r
         self._progress = [0] * r  # the waypoint each rover had reached on its newest plan
         self._pose: list[tuple | None] = [None] * r  # its last estimated pose once it drove (any plan)
@@ -492,6 +493,7 @@ class BaseStation:
     def _on_truth(self, key_expr: str, tr: Truth) -> None:
         with self._lock:
             self._truth.append(tr)
+            self.last_truth = tr  # the newest, for the live page
 
     def _on_command(self, key_expr: str, cmd: Command) -> None:
         with self._lock:
