@@ -8,6 +8,7 @@ OUT ?= out/demo
 .PHONY: demo test bench
 
 $(VENV)/.installed: pyproject.toml
+	@echo "setting up $(VENV): installing roverbed and its dependencies (a minute or two, once)"
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -m pip install -q -e '.[test]'

@@ -1,6 +1,7 @@
 """`roverbed run` in-process: files written, one-line errors with exit code 2."""
 
 import json
+import re
 
 from roverbed.cli import main
 from roverbed.sim.scenario import SCENARIOS_DIR
@@ -88,6 +89,7 @@ def test_a_long_run_shows_its_progress_and_runs_exactly_as_simulate(tmp_path):
         else:     # a log: a line per tenth of the duration
             lines = stream.text.splitlines()
             assert len(lines) == 10 and lines[-1].startswith("line30_thesis: 4 of 4 s simulated (100 %)")
+            assert all(re.search(r", [01]/1 rovers done, \d+x real time, \d+ s$", ln) for ln in lines)
         a, b = read_log(tmp_path / "plain.mcap"), read_log(tmp_path / "shown.mcap")
         for topic in ("/rover/truth", "/rover/estimate"):
             np.testing.assert_array_equal(a.table(topic)["x"], b.table(topic)["x"])

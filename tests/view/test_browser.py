@@ -2,6 +2,7 @@
 Chromium (Debian's, never a downloaded one): both rovers drawn, moving, and stopped by its e-stop."""
 
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -73,6 +74,8 @@ def test_the_page_draws_both_rovers_moving_and_its_estop_stops_them(tmp_path):
     finally:  # the run ended by hand (the rovers would wait, e-stopped, for its time up): the base
         os.killpg(p.pid, signal.SIGINT)  # records to the end, its segments read below
         p.wait(timeout=20)
+    assert re.search(r"^live: t = +[\d.]+ s, 0/2 rovers done, \d+ states/s$", (tmp_path / "live.log").read_text(),
+                     re.M)  # its progress line (not a terminal: one every 10 s)
     run = read_fleet_log(tmp_path / "run")
     assert [m["action"] for m in run.messages["/fleet/command"]][:1] == ["estop"]
     assert run.messages["/fleet/command"][0]["target"] == -1  # all rovers

@@ -721,8 +721,8 @@ class _LiveProgress:
     the rovers finished, the states heard per second. On a terminal it rewrites one line (a carriage return);
     elsewhere it prints a line every 10 s."""
 
-    def __init__(self, transport, ids, stream=None):
-        self.transport, self.ids = transport, set(ids)
+    def __init__(self, transport, ids, run_file: Path, stream=None):
+        self.transport, self.ids, self.run_file = transport, set(ids), run_file
         self.stream = stream if stream is not None else sys.stderr
         self._tty = hasattr(self.stream, "isatty") and self.stream.isatty()
         self._stop = threading.Event()
@@ -735,8 +735,16 @@ class _LiveProgress:
         self._modes[st.rover] = st.mode
         self._count += 1
 
-    def _on_plan(self, key_expr, plan) -> None:
-        self._t0 = plan.start_time if self._t0 is None else self._t0
+    def _start(self) -> float | None:
+        """The run's start (epoch s), from the base's run.json once it wrote it."""
+        if self._t0 is None:
+            try:
+                info = json.loads(self.run_file.read_text())
+                t0 = None if info.get("ended") else info.get("t0")  # not an earlier run's
+            except (OSError, ValueError, AttributeError):
+                return None
+            self._t0 = float(t0) if isinstance(t0, (int, float)) else None
+        return self._t0
 
     def _run(self) -> None:
         from ..fleet.messages import key
@@ -748,14 +756,14 @@ class _LiveProgress:
         with bus:
             f = self.transport.fleet
             bus.subscribe(key(f, "rover", "*", "state"), self._on_state, expect="state")
-            bus.subscribe(key(f, "rover", "*", "plan"), self._on_plan, expect="plan")
             last, last_count, printed = time.monotonic(), 0, 0.0
             while not self._stop.wait(1.0):
                 now = time.monotonic()
                 rate = (self._count - last_count) / max(now - last, 1e-9)
                 last, last_count = now, self._count
                 done = sum(1 for r, m in self._modes.items() if r in self.ids and m == "finished")
-                t = "waiting for the start" if self._t0 is None else f"t = {time.time() - self._t0:6.1f} s"
+                t0 = self._start()
+                t = "waiting for the start" if t0 is None else f"t = {time.time() - t0:6.1f} s"
                 line = f"live: {t}, {done}/{len(self.ids)} rovers done, {rate:.0f} states/s"
                 if self._tty:
                     self.stream.write(f"\r{line}   ")
@@ -899,7 +907,7 @@ def live(mission: str, out: str, *, fleet: str = "live", lead_s: float = 3.0, ti
                                  *(["--planner", planner] if planner is not None else []), *avoid, *view, *lf.net])
         if view_port is not None:
             _echo_view_url(lf.logs / "base.log", base)
-        with _LiveProgress(lf.transport(), [r.id for r in sc.rovers]):
+        with _LiveProgress(lf.transport(), [r.id for r in sc.rovers], out_dir / "run.json"):
             try:
                 rc = base.wait(timeout=limit)
             except subprocess.TimeoutExpired:

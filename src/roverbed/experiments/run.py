@@ -68,30 +68,37 @@ PROGRESS_AFTER_S = 2.0
 
 
 def simulate_with_progress(scenario: Scenario, log_path: Path, stream, *, after_s: float = PROGRESS_AFTER_S):
-    """:func:`roverbed.sim.simulate`, the same run window by window, showing how much is simulated
-    once it has taken ``after_s`` s: on a terminal one line updated in place (twice a second),
-    elsewhere (a log) a line per tenth of the duration."""
+    """:func:`roverbed.sim.simulate`, the same run window by window, showing how far it is once it
+    has taken ``after_s`` s — the time simulated, the rovers done, the rate (simulated s per wall
+    s): on a terminal one line rewritten in place (at most once a second), elsewhere (a log) a
+    line per tenth of the duration."""
     tty = hasattr(stream, "isatty") and stream.isatty()
     t0 = time.perf_counter()
-    shown, tenth = 0.0, 0
+    shown, tenth, width = 0.0, 0, 0
+
+    def line(sim, now) -> str:
+        done = sum(m == "finished" for m in sim.modes())
+        return (f"{scenario.name}: {sim.t:.0f} of {scenario.duration_s:g} s simulated "
+                f"({100 * sim.t / scenario.duration_s:.0f} %), {done}/{len(scenario.rovers)} rovers done, "
+                f"{sim.t / max(now - t0, 1e-9):.0f}x real time, {now - t0:.0f} s")
     with Simulation(scenario, log_path) as sim:
         while sim.step_window():
             now = time.perf_counter()
             if now - t0 < after_s:
                 continue
             done = sim.t / scenario.duration_s
-            if tty and now - shown >= 0.5:
-                stream.write(f"\r{scenario.name}: {sim.t:.0f} of {scenario.duration_s:g} s simulated "
-                             f"({100 * done:.0f} %), {now - t0:.0f} s")
+            if tty and (not shown or now - shown >= 1.0):
+                text = line(sim, now)
+                stream.write(f"\r{text:<{width}}")  # as wide as the last: nothing of it left
                 stream.flush()
+                width = len(text)
                 shown = now
             elif not tty and int(10 * done) > tenth:
                 tenth = int(10 * done)
-                stream.write(f"{scenario.name}: {sim.t:.0f} of {scenario.duration_s:g} s simulated "
-                             f"({100 * done:.0f} %), {now - t0:.0f} s\n")
+                stream.write(line(sim, now) + "\n")
                 stream.flush()
     if tty and shown:
-        stream.write("\r" + " " * 79 + "\r")
+        stream.write("\r" + " " * width + "\r")
         stream.flush()
     return sim.result()
 
