@@ -180,7 +180,7 @@ def test_base_station_records_exactly_the_declared_topics_and_fields(tmp_path):
     bus.reasons.append("junk on a rover key")                              # a rejected message
     assert base.run(threading.Event()) == "all rovers done"
     log = read_log(tmp_path / "run" / "run.mcap")
-    _assert_as_declared(log, "base", [4, 9])
+    _assert_as_declared(log, "base", [4, 9], optional={"/rover/plan:footprint_radius_m"})
     run = log.messages["/run"][0]
     assert run["live"] is True and run["fleet"] == "schema" and run["t0_epoch_s"] == pytest.approx(base.t0)
     assert len(log.messages["/fleet/command"]) == 2

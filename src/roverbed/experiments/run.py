@@ -140,7 +140,8 @@ def run_scenario(path: str, *, out: str | None = None, seed: int | None = None, 
     output = Output(out)
     with tempfile.TemporaryDirectory() as tmp:
         log_path = (output.dir if output.dir is not None else Path(tmp)) / "run.mcap"
-        m, rtf = run_and_measure(sc, log_path, progress=sys.stderr)
+        # progress on a terminal only: a log or a pipe gets the summary alone
+        m, rtf = run_and_measure(sc, log_path, progress=sys.stderr if sys.stderr.isatty() else None)
         output.add_metrics(m)
         print(f"{sc.name}: {len(sc.rovers)} rover(s), {sc.duration_s:g} s, mode {m['mode']}, seed {sc.seed}, "
               f"{rtf:.0f}x real time; settling band {m['settling_band_m']:g} m", file=stream)

@@ -86,7 +86,8 @@ from ..runlog import RunLog, RunLogWriter, read_log
 from ..runlog.schema import PLANNER_ERROR, PLANNER_UPDATE
 from ..avoidance.contacts import ContactTracker, contact_records
 from ..runlog.schema import CONTACT
-from ..sim.recording import run_metadata, write_header
+from ..runlog.foxglove import FoxgloveRecorder, foxglove_records
+from ..sim.recording import plan_waypoints, run_metadata, scenario_extent, write_header
 from ..vehicles import footprint_of
 from .messages import (Command, Heartbeat, MessageError, NeighbourStates, Plan, RoverState, Truth, key,
                        rover_id_from_key)
@@ -172,10 +173,15 @@ def merge_segments(out_dir: str | Path) -> Path:
     logs = [read_log(p) for p in segs]
     tmp = out_dir / "run.mcap.part"
     with RunLogWriter(tmp, metadata={k: v for k, v in logs[0].metadata.items() if k != "format_version"}) as w:
-        for lg in logs:
-            order = sorted(((m["t"], topic, i) for topic, msgs in lg.messages.items() for i, m in enumerate(msgs)),
+        for p, lg in zip(segs, logs):
+            fox = foxglove_records(p)  # (topic, ns, data): the Foxglove views, as they were written
+            order = sorted([(m["t"], topic, i) for topic, msgs in lg.messages.items() for i, m in enumerate(msgs)]
+                           + [(ns / 1e9, topic, -1 - i) for i, (topic, ns, _) in enumerate(fox)],
                            key=lambda x: (x[0], x[1] != "/run"))
-            for _, topic, i in order:
+            for t, topic, i in order:
+                if i < 0:
+                    w.write_foxglove_raw(topic, t, fox[-1 - i][2])
+                    continue
                 m = dict(lg.messages[topic][i])
                 w.write(topic, m.pop("t"), **m)
     tmp.replace(out_dir / "run.mcap")
@@ -269,6 +275,7 @@ class BaseStation:
         seg = len(_segments(self.out_dir))
         self.writer = RunLogWriter(self.out_dir / f"base-{seg:03d}.mcap",
                                    metadata={**run_metadata(scenario), "live": "true", "segment": str(seg)})
+        self._fox = FoxgloveRecorder(self.writer, self.ids)  # the rovers' estimates, for Foxglove's 3D panel
         self.modes = ["unknown"] * r
         self.last_state: list[RoverState | None] = [None] * r
         self.boots = [""] * r
@@ -419,6 +426,8 @@ class BaseStation:
         self._event(event)
 
     def _write_header(self) -> None:
+        self._fox.header(self.scenario.room, plan_waypoints(self.scenario), self.footprint_radius_m,
+                         extent=scenario_extent(self.scenario))
         if self.adopted:
             self._event("base restarted: run adopted")
             return
@@ -730,6 +739,7 @@ class BaseStation:
             w.write("/rover/estimate", t_msg, rover=self.ids, time=tt, x=col(lambda s: s.position[0]),
                     y=col(lambda s: s.position[1]), vx=col(lambda s: s.velocity[0]), vy=col(lambda s: s.velocity[1]),
                     heading=col(lambda s: s.heading))
+            self._fox.poses(t_msg, col(lambda s: s.position[0]), col(lambda s: s.position[1]), col(lambda s: s.heading))
             driving = [s is not None and s.mode in ("running", "finished") for s in b]
             w.write("/rover/command", t_msg, rover=self.ids, time=np.where(driving, tt, np.nan),
                     v=col(lambda s: s.v), dv=col(lambda s: s.dv), heading_desired=col(lambda s: s.heading_desired),
@@ -761,6 +771,8 @@ class BaseStation:
         for tm, rid, rev, wp, speed, t_start in updates:
             w.write(PLANNER_UPDATE, tm - t0, rover=rid, revision=rev, waypoints=wp,
                     speed=math.nan if speed is None else speed, start_time=t_start - t0)
+            if len(wp):
+                self._fox.plan(tm - t0, rid, wp)
         for tm, text in errors:
             w.write(PLANNER_ERROR, tm - t0, error=text)
         for tm, text in events:
@@ -873,6 +885,7 @@ class BaseStation:
             with self._lock:
                 self._recording = False
             self.record()
+            self._fox.close(self.clock() - self.t0)
         finally:
             self.writer.close()
         self._write_run_file(ended=why != "interrupted")

@@ -13,6 +13,7 @@ import numpy as np
 
 from .._validate import InputError
 from ..schema._convert import _short
+from .foxglove import FOXGLOVE_PREFIX as _FOXGLOVE
 from .schema import TOPICS, Topic
 
 __all__ = ["RunLog", "read_log"]
@@ -127,7 +128,8 @@ def _refusal(m: Any, topic: str) -> str | None:
 
 
 def read_log(path: str | Path) -> RunLog:
-    """Read a run log, also one cut short by a crash (up to its last complete record). A message
+    """Read a run log, also one cut short by a crash (up to its last complete record), without its
+    Foxglove topics (:mod:`roverbed.runlog.foxglove`: views of the other topics). A message
     that is not one roverbed writes (not JSON, no time, a declared field of the wrong type or
     shape, on a channel never declared) is refused: InputError naming the file, the topic and the
     message's place."""
@@ -143,14 +145,18 @@ def read_log(path: str | Path) -> RunLog:
         raise InputError(f"{path}: cannot read run log ({e.strerror})") from None
     log = RunLog(path, {})
     topics: dict[int, str] = {}
+    views: set[int] = set()  # the Foxglove topics' channels: views of the others, not read here
     raw: list[tuple[int, bytes]] = []
     with f:
         try:
             for rec in StreamReader(f, validate_crcs=False).records:
                 if isinstance(rec, Channel):
                     topics[rec.id] = rec.topic
+                    if rec.topic.startswith(_FOXGLOVE):
+                        views.add(rec.id)
                 elif isinstance(rec, Message):
-                    raw.append((rec.channel_id, rec.data))
+                    if rec.channel_id not in views:
+                        raw.append((rec.channel_id, rec.data))
                 elif isinstance(rec, Metadata) and rec.name == "roverbed":
                     log.metadata = dict(rec.metadata)
         except Exception:  # noqa: BLE001 — a file cut short may end inside any record, with any error

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -37,6 +38,7 @@ class RunLogWriter:
         self._writer = Writer(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD)
         self._writer.start(profile=_PROFILE, library="roverbed")
         self._channels: dict[str, int] = {}
+        self._schemas: dict[str, int] = {}
         self._seq = 0
         self._closed = False
         meta = {"format_version": str(FORMAT_VERSION)}
@@ -65,6 +67,30 @@ class RunLogWriter:
         self._seq += 1
         self._writer.add_message(ch, log_time=max(ns, 0), data=encode(data), publish_time=max(ns, 0),
                                  sequence=self._seq)
+
+    def write_foxglove(self, topic: str, t: float, message: dict) -> None:
+        """One message of a Foxglove topic (:mod:`roverbed.runlog.foxglove`) at time ``t`` (s)."""
+        from .foxglove import _encode
+
+        self.write_foxglove_raw(topic, t, _encode(message))
+
+    def write_foxglove_raw(self, topic: str, t: float, data: bytes) -> None:
+        """One message of a Foxglove topic, already JSON (``data``), at time ``t`` (s)."""
+        if self._closed:
+            raise ValueError("the run log is closed")
+        ch = self._channels.get(topic)
+        if ch is None:
+            from .foxglove import SCHEMAS, schema_of
+
+            name = schema_of(topic)
+            sid = self._schemas.get(name)
+            if sid is None:
+                sid = self._schemas[name] = self._writer.register_schema(name, "jsonschema",
+                                                                         json.dumps(SCHEMAS[name]).encode())
+            ch = self._channels[topic] = self._writer.register_channel(topic, "json", sid)
+        ns = max(int(round(float(t) * 1e9)), 0)
+        self._seq += 1
+        self._writer.add_message(ch, log_time=ns, data=data, publish_time=ns, sequence=self._seq)
 
     def flush(self) -> None:
         """Close the chunk in progress and flush the file: everything so far survives a crash."""

@@ -16,10 +16,11 @@ import numpy as np
 from ..control import ControllerConfig
 from ..onboard import OnboardOutput, controller_name
 from ..runlog import RunLogWriter
-from ..runlog.schema import COMMAND, ESTIMATE, PLAN, RUN
+from ..runlog.foxglove import FoxgloveRecorder
+from ..runlog.schema import COMMAND, ESTIMATE, PLAN, PLANNER_UPDATE, RUN, TRUTH
 from .scenario import Scenario
 
-__all__ = ["Recorder", "write_header", "run_metadata", "r6"]
+__all__ = ["Recorder", "write_header", "run_metadata", "r6", "plan_waypoints", "scenario_extent"]
 
 
 def r6(a) -> np.ndarray:
@@ -57,6 +58,19 @@ def write_header(w: RunLogWriter, scenario: Scenario, ids: np.ndarray, *, live: 
             **({} if footprint_radius_m is None else {"footprint_radius_m": r6(footprint_radius_m)}))
 
 
+def plan_waypoints(scenario: Scenario) -> list[np.ndarray]:
+    """Every rover's waypoints, (N, 2) each, in the scenario's order."""
+    plan = scenario.plan()
+    return [np.asarray(wp)[:int(c)] for wp, c in zip(plan.waypoints, plan.count)]
+
+
+def scenario_extent(scenario: Scenario) -> tuple:
+    """The floor the rovers' starts and waypoints span, 1 m around: ((x0, x1), (y0, y1)) m."""
+    pts = np.concatenate([scenario.start_poses()[:, :2], *plan_waypoints(scenario)])
+    return ((float(pts[:, 0].min()) - 1, float(pts[:, 0].max()) + 1),
+            (float(pts[:, 1].min()) - 1, float(pts[:, 1].max()) + 1))
+
+
 def _tick_fields(tick_t: np.ndarray, out: OnboardOutput) -> dict[str, np.ndarray]:
     """One control pass as ``/rover/estimate`` and ``/rover/command`` fields; the command's fields
     NaN for the rovers whose loop did not run. A command of two columns is the wheels' ``v, dv``;
@@ -84,6 +98,7 @@ class Recorder:
     def __init__(self, path: str | Path | None, scenario: Scenario, ids: np.ndarray):
         self.w = None if path is None else RunLogWriter(path, metadata=run_metadata(scenario))
         self.ids = ids
+        self.fox = None if self.w is None else FoxgloveRecorder(self.w, ids)  # the Foxglove view of the truth
         self.pending: list[tuple[np.ndarray, OnboardOutput]] = []
         self._t = 0.0
 
@@ -91,16 +106,22 @@ class Recorder:
         """``/run`` and ``/rover/plan`` (:func:`write_header`)."""
         if self.w is not None:
             write_header(self.w, scenario, self.ids, footprint_radius_m=footprint_radius_m)
+            self.fox.header(scenario.room, plan_waypoints(scenario), footprint_radius_m,
+                            extent=scenario_extent(scenario))
 
     def write(self, topic: str, t: float, **fields) -> None:
         """One message on a per-rover topic, for all the run's rovers."""
         if self.w is not None:
             self.w.write(topic, t, rover=self.ids, **fields)
+            if topic in (TRUTH, TRUTH.name):
+                self.fox.poses(t, fields["x"], fields["y"], fields["heading"])
 
     def event(self, topic, t: float, **fields) -> None:
         """One message on a topic that is not per rover (``/planner/update``, ``/planner/error``)."""
         if self.w is not None:
             self.w.write(topic, t, **fields)
+            if topic in (PLANNER_UPDATE, PLANNER_UPDATE.name) and len(fields["waypoints"]):
+                self.fox.plan(t, fields["rover"], fields["waypoints"])
 
     def tick(self, tick_t: np.ndarray, out: OnboardOutput) -> None:
         if self.w is None:
@@ -130,4 +151,5 @@ class Recorder:
 
     def close(self) -> None:
         if self.w is not None:
+            self.fox.close(self._t)
             self.w.close()
