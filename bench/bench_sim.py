@@ -60,10 +60,38 @@ def measure(n: int, mode: str, duration: float, record: bool, repeat: int = 3) -
     return float(np.median(cpu)), float(np.median(wall))
 
 
+def foxglove_cost(duration: float, repeat: int = 3) -> int:
+    """CPU real-time factors of 1000 rovers recorded, with the Foxglove topics and without them
+    (their recorder's methods made no-ops), runs interleaved so that both see the same machine."""
+    from roverbed.runlog.foxglove import FoxgloveRecorder
+
+    real = {k: getattr(FoxgloveRecorder, k) for k in ("header", "poses", "plan", "close")}
+    simulate(fleet(2, "timestamped", 1.0), None)
+    for mode in ("thesis", "timestamped"):
+        sc = fleet(1000, mode, duration)
+        cpu = {True: [], False: []}
+        for _ in range(repeat):
+            for on in (True, False):
+                for k, f in real.items():
+                    setattr(FoxgloveRecorder, k, f if on else (lambda *a, **kw: None))
+                with tempfile.TemporaryDirectory() as tmp:
+                    c0 = time.process_time()
+                    simulate(sc, Path(tmp) / "run.mcap")
+                    cpu[on].append(time.process_time() - c0)
+        with_, without = float(np.median(cpu[True])), float(np.median(cpu[False]))
+        print(f"1000 rovers {mode:>12}, {duration:g} s recorded: {duration / without:.2f}x without the Foxglove "
+              f"topics, {duration / with_:.2f}x with them (+{100 * (with_ / without - 1):.0f} % CPU)", flush=True)
+    for k, f in real.items():
+        setattr(FoxgloveRecorder, k, f)
+    return 0
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true", help="shorter runs")
     ap.add_argument("--profile", type=int, default=0, metavar="N", help="cProfile one run of N rovers and exit")
+    ap.add_argument("--foxglove", action="store_true", help="the Foxglove topics' share of a recorded run of 1000 "
+                    "rovers (with and without them, interleaved) and exit")
     ap.add_argument("--memory", type=float, default=0.0, metavar="SECONDS",
                     help="(internal) run 1000 rovers recorded for SECONDS and print the peak RSS")
     a = ap.parse_args(argv)
@@ -77,6 +105,8 @@ def main(argv=None) -> int:
         print(f"1000 rovers x {a.memory:g} s, recorded: {cpu:.1f} CPU s ({a.memory / cpu:.1f}x), "
               f"log {size:.0f} MiB, peak RSS of the process {peak:.0f} MiB; target < 1024 MiB")
         return 0
+    if a.foxglove:
+        return foxglove_cost(5.0 if a.quick else 10.0)
     if a.profile:
         import cProfile
         import pstats

@@ -172,8 +172,13 @@ def _rover_entity(rover: int, radius: float) -> dict:
                    texts=[_text(0.0, 0.0, 0.45, str(int(rover)), _WHITE, 0.25)])
 
 
-_TF = ('{"timestamp":{"sec":%d,"nsec":%d},"parent_frame_id":"world","child_frame_id":"rover/%d",'
-       '"translation":{"x":%.4f,"y":%.4f,"z":%.2f},"rotation":{"x":0.0,"y":0.0,"z":%.6f,"w":%.6f}}')
+_TF_HEAD = '{"timestamp":{"sec":%d,"nsec":%d},"parent_frame_id":"world","child_frame_id":"rover/'
+
+
+def _fixed(a, digits: int) -> list[int]:
+    """``a`` in units of 10^-digits, as ints: written ``<int>e-<digits>`` (a JSON number), the
+    cheapest way to print 1000 poses ten times a simulated second."""
+    return np.rint(np.asarray(a, dtype=float) * 10.0 ** digits).astype(np.int64).tolist()
 
 
 class FoxgloveRecorder:
@@ -214,10 +219,11 @@ class FoxgloveRecorder:
             ok = np.flatnonzero(np.isfinite(x) & np.isfinite(y))
             hh = np.where(np.isfinite(h[ok]), h[ok], 0.0)
             ns = max(int(round(t * 1e9)), 0)
-            sec, nsec = ns // 1_000_000_000, ns % 1_000_000_000
-            rows = zip(self.ids[ok].tolist(), x[ok].tolist(), y[ok].tolist(), np.sin(hh / 2).tolist(),
-                       np.cos(hh / 2).tolist())
-            body = ",".join(_TF % (sec, nsec, rid, xi, yi, _Z_M, qz, qw) for rid, xi, yi, qz, qw in rows)
+            head = _TF_HEAD % (ns // 1_000_000_000, ns % 1_000_000_000)
+            z = f'{_Z_M}}},"rotation":{{"x":0.0,"y":0.0,"z":'
+            body = ",".join(f'{head}{rid}","translation":{{"x":{xi}e-4,"y":{yi}e-4,"z":{z}{qz}e-6,"w":{qw}e-6}}}}'
+                            for rid, xi, yi, qz, qw in zip(self.ids[ok].tolist(), _fixed(x[ok], 4), _fixed(y[ok], 4),
+                                                           _fixed(np.sin(hh / 2), 6), _fixed(np.cos(hh / 2), 6)))
             self.w.write_foxglove_raw(TF, t, ('{"transforms":[' + body + "]}").encode())
             if t >= self._next_sample - 1e-9:
                 self._next_sample = t + 1.0

@@ -308,6 +308,7 @@ class ViewServer:
         self.commands: Counter = Counter()
         self._lock = threading.Lock()
         self._latest: str | None = None
+        self._fresh = None  # an asyncio.Event set when a new snapshot is made
         self._server = None
         self._thread: threading.Thread | None = None
         self.snapshot_s = 0.0  # the longest snapshot took, s
@@ -429,18 +430,30 @@ class ViewServer:
                     if latest is not None and latest is not sent:
                         await websocket.send_text(latest)
                         sent = latest
-                    await asyncio.sleep(self.period_s / 2)
+                    fresh = self._fresh
+                    if fresh is None:
+                        await asyncio.sleep(self.period_s)
+                    else:
+                        try:
+                            await asyncio.wait_for(fresh.wait(), timeout=1.0)
+                        except asyncio.TimeoutError:
+                            pass
             except (WebSocketDisconnect, RuntimeError, OSError):
                 return
 
         async def produce():
+            """One snapshot every period, on the period's ticks (a late one does not shift the next)."""
+            self._fresh = asyncio.Event()
+            tick = time.monotonic()
             while True:
-                if src.live:
-                    t = time.perf_counter()
-                    snap = await run_in_threadpool(src.snapshot, sum(self.refused.values()))
-                    self._latest = json.dumps(snap, allow_nan=False)
-                    self.snapshot_s = max(self.snapshot_s, time.perf_counter() - t)
-                await asyncio.sleep(self.period_s)
+                t = time.perf_counter()
+                snap = await run_in_threadpool(src.snapshot, sum(self.refused.values()))
+                self._latest = json.dumps(snap, allow_nan=False)
+                self.snapshot_s = max(self.snapshot_s, time.perf_counter() - t)
+                fresh, self._fresh = self._fresh, asyncio.Event()
+                fresh.set()  # every connection waiting sends it
+                tick = max(tick + self.period_s, time.monotonic() - self.period_s)
+                await asyncio.sleep(max(0.0, tick - time.monotonic()))
 
         from contextlib import asynccontextmanager
 
