@@ -113,9 +113,12 @@ def room_json(room, *, height_m: float = 0.4, extent=None) -> dict:
             "coverage": {"nx": n, "ny": n, "count": seen.astype(int).ravel().tolist()}}
 
 
-def _plans_json(ids, waypoints, revision) -> dict:
+def _plans_json(ids, waypoints, revision, start) -> dict:
+    """The plans as the page draws them: each rover's ``waypoints`` from where it was when it got
+    the plan (``start`` (R, 2) m)."""
     return {"type": "plans", "id": [int(r) for r in ids], "revision": [int(v) for v in revision],
-            "waypoints": [np.round(np.asarray(w, dtype=float), 3).tolist() for w in waypoints]}
+            "waypoints": [np.round(np.asarray(w, dtype=float), 3).tolist() for w in waypoints],
+            "start": [_mm(p) for p in np.asarray(start, dtype=float).reshape(-1, 2)]}
 
 
 class LiveSource:
@@ -132,8 +135,13 @@ class LiveSource:
         return self._room
 
     def plans(self) -> dict:
-        v = self.base.view()
-        return _plans_json(v.rovers, v.waypoints, v.plan_revision)
+        base = self.base
+        v = base.view()
+        start = base.scenario.start_poses()[:, :2].copy()
+        for i, cur in enumerate(base._current):  # a plan update: from where the rover was then
+            if cur is not None:
+                start[i] = cur.start[:2]
+        return _plans_json(v.rovers, v.waypoints, v.plan_revision, start)
 
     def plan_version(self) -> tuple:
         return tuple(self.base._revision) + tuple(self.base._manual)
@@ -218,8 +226,11 @@ class ReplaySource:
             msgs = run.messages[FLEET_STATE.name]
             self._state = (np.array([m["t"] for m in msgs]), msgs)
         plan = run.messages.get(PLAN.name, [{}])[0]
-        self._plans = _plans_json(self.ids, plan.get("waypoints", [[] for _ in self.ids]),
-                                  np.zeros(len(self.ids)))
+        r = len(self.ids)
+        count = plan.get("count", [len(w) for w in plan.get("waypoints", [])])
+        self._plans = _plans_json(self.ids, [w[:c] for w, c in zip(plan.get("waypoints", [[]] * r), count)],
+                                  np.zeros(r), np.stack([_nan(plan.get("start_x", [None] * r)),
+                                                         _nan(plan.get("start_y", [None] * r))], axis=1))
         self._room = self._room_of(run)
 
     def _room_of(self, run) -> dict | None:
