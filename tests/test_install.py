@@ -32,6 +32,9 @@ def test_demo_runs_from_an_installed_wheel(tmp_path):
                    cwd=work, env=env)
     assert shipped.stdout.split() == [str(len(list((ROOT / "src/roverbed/data/scenarios").glob("*.toml")))),
                                       "four", "thesis"], shipped.stderr
+    page = _run([sys.executable, "-c", "from roverbed.view.server import _page; print(_page()[:15])"], cwd=work,
+                env=env)
+    assert page.stdout.strip() == "<!doctype html>", page.stderr  # the live page ships in the wheel
     demo = _run([sys.executable, "-m", "roverbed.cli", "demo", "--out", str(work / "out")], cwd=work, env=env)
     assert demo.returncode == 0, demo.stderr[-2000:]
     assert (work / "out" / "report.html").stat().st_size > 10_000

@@ -167,3 +167,23 @@ def test_replay_frames_are_served_by_time_with_the_token(tmp_path):
     assert client.get("/frame?t=abc&token=tok").status_code == 400
     assert client.post("/command", json={"action": "estop"}, headers={"X-Roverbed-Token": "tok"}).status_code == 400
     assert client.get("/").text.startswith("<!doctype html>")
+
+
+def test_a_view_port_that_cannot_be_served_is_one_line_and_exit_2(tmp_path, capsys):
+    import socket
+
+    from roverbed.cli import main
+
+    mission = write_mission(tmp_path / "m.toml", ROVERS)
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        taken = s.getsockname()[1]
+        assert main(["base", str(mission), "--out", str(tmp_path / "o"), "--view", str(taken)]) == 2
+    assert main(["live", str(mission), "--out", str(tmp_path / "o"), "--view", "70000"]) == 2
+    assert main(["view", str(tmp_path / "missing.mcap")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [f"roverbed: error: --view {taken}: cannot serve on 127.0.0.1:{taken} (Address already in use)",
+                   "roverbed: error: --view 70000: expected a TCP port in [1, 65535]",
+                   f"roverbed: error: {tmp_path / 'missing.mcap'}: no such run log"]
+    assert not (tmp_path / "o").exists()  # refused before anything ran

@@ -132,6 +132,10 @@ def run_base(mission: str, out: str, transport, *, lead_s: float = 2.0, end_afte
 
     check_seconds(lead_s, "--lead", MAX_LEAD_S)
     check_seconds(end_after_s, "--end-after")
+    if view_port is not None:
+        from ..view.server import check_view_address
+
+        check_view_address(view_host, view_port)
 
     sc = load_scenario(mission)
     if avoidance is not None:
@@ -791,6 +795,9 @@ def view_log(path: str, *, port: int = 8765, host: str = "127.0.0.1", duration_s
     from ..view import ReplaySource, ViewServer
 
     check_seconds(duration_s, "--duration")
+    from ..view.server import check_view_address
+
+    check_view_address(host, port, "--port")
     run = read_log(path)
     server = ViewServer(ReplaySource(run), host=host, port=port)
     with _stop_on_signals() as stop, server:
@@ -888,6 +895,10 @@ def live(mission: str, out: str, *, fleet: str = "live", lead_s: float = 3.0, ti
     check_seconds(timeout_s, "--timeout")
     if not 0.0 <= neighbour_loss < 1.0:
         raise InputError(f"--neighbour-loss {neighbour_loss:g}: expected a fraction in [0, 1)")
+    if view_port is not None:
+        from ..view.server import check_view_address
+
+        check_view_address(view_host, view_port)
     sc = load_scenario(mission)
     if avoidance is not None:
         sc = sc.with_avoidance(avoidance)

@@ -47,7 +47,8 @@ import numpy as np
 
 from .._validate import InputError
 
-__all__ = ["ViewServer", "LiveSource", "ReplaySource", "room_json", "shown_modes", "SHOWN", "PERIOD_S",
+__all__ = ["ViewServer", "LiveSource", "ReplaySource", "room_json", "shown_modes", "check_view_address", "SHOWN",
+           "PERIOD_S",
            "STALE_S", "ACTIONS"]
 
 PERIOD_S = 0.1
@@ -300,6 +301,21 @@ def _nan(values) -> list:
     return [math.nan if v is None else v for v in values]
 
 
+def check_view_address(host: str, port, flag: str = "--view") -> None:
+    """InputError (one line naming ``flag``) unless ``port`` is a TCP port that ``host`` can serve on now."""
+    import socket
+
+    if isinstance(port, bool) or not isinstance(port, int) or not 0 < port <= 65535:
+        raise InputError(f"{flag} {port!r}: expected a TCP port in [1, 65535]")
+    try:
+        infos = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM)
+        with socket.socket(infos[0][0], socket.SOCK_STREAM) as s:
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            s.bind(infos[0][4])
+    except OSError as e:
+        raise InputError(f"{flag} {port}: cannot serve on {host}:{port} ({e.strerror or e})") from None
+
+
 def _page() -> str:
     return resources.files("roverbed.view").joinpath("static/index.html").read_text(encoding="utf-8")
 
@@ -312,7 +328,7 @@ class ViewServer:
     def __init__(self, source, *, host: str = "127.0.0.1", port: int = 8765, token: str | None = None,
                  period_s: float = PERIOD_S):
         if isinstance(port, bool) or not isinstance(port, int) or not 0 < port <= 65535:
-            raise InputError(f"--view {port!r}: expected a TCP port in [1, 65535]")
+            raise InputError(f"port {port!r}: expected a TCP port in [1, 65535]")
         self.source, self.host, self.port, self.period_s = source, host, port, period_s
         self.token = token or secrets.token_urlsafe(16)
         self.refused: Counter = Counter()
