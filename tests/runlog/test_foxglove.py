@@ -142,3 +142,42 @@ def test_transforms_are_at_ten_hz_at_the_true_poses(run):
 def test_the_run_log_reader_leaves_the_foxglove_topics_out(run):
     path, _ = run
     assert not [t for t in read_log(path).topics if t.startswith("/foxglove/")]
+
+
+def test_the_base_records_the_rovers_estimates_as_foxglove_transforms_through_the_segments_merge(tmp_path):
+    from mcap.reader import make_reader
+
+    from roverbed.fleet.base import BaseStation, merge_segments
+    from roverbed.fleet.messages import RoverState
+
+    from fleetprocs import FakeBus
+
+    (tmp_path / "m.toml").write_text(MISSION)
+    bus = FakeBus()
+    bus.reasons = []
+    now = [1000.0]
+    base = BaseStation(bus, load_scenario(tmp_path / "m.toml"), tmp_path / "out", lead_s=1.0, clock=lambda: now[0])
+    on_state = bus.handlers["roverbed/t/rover/*/state"]
+    for k in range(3):
+        now[0] = 1001.0 + 0.2 * k
+        for j, rid in enumerate((4, 9, 11)):
+            on_state(f"roverbed/t/rover/{rid}/state", RoverState(
+                rid, now[0], np.array([2.0 + 0.1 * k, 2.0 + 3 * j]), np.zeros(2), 0.25 * j, "running", "ok", 0.01,
+                base.plan_id(rid), 0, 1, 0.25, 0.0, 0.0))
+        base.record()
+    base.writer.close()
+    merge_segments(tmp_path / "out")
+    with open(tmp_path / "out" / "run.mcap", "rb") as f:
+        msgs = [(c.topic, m.log_time / 1e9, json.loads(m.data)) for _, c, m in make_reader(f).iter_messages()
+                if c.topic.startswith("/foxglove/")]
+    scene = next(m for topic, _, m in msgs if topic == "/foxglove/scene")
+    check(scene, sdk_descriptor("foxglove.SceneUpdate"), "scene")
+    assert sorted(e["id"] for e in scene["entities"] if e["id"].startswith("rover/")) == ["rover/11", "rover/4",
+                                                                                          "rover/9"]
+    tf = [(t, m) for topic, t, m in msgs if topic == "/foxglove/tf"]
+    assert [round(t, 6) for t, _ in tf] == [0.0, 0.2, 0.4]  # s since t0 = 1001, each batch 0.2 s apart
+    for k, (_, m) in enumerate(tf):
+        check(m, sdk_descriptor("foxglove.FrameTransforms"), "tf")
+        got = {tr["child_frame_id"]: (tr["translation"]["x"], tr["translation"]["y"]) for tr in m["transforms"]}
+        assert got == {f"rover/{rid}": (pytest.approx(2.0 + 0.1 * k), pytest.approx(2.0 + 3 * j))
+                       for j, rid in enumerate((4, 9, 11))}
