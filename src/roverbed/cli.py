@@ -421,6 +421,8 @@ def _view_args(p: argparse.ArgumentParser) -> None:
                    "the room, the rovers, their plans and states, start/stop/e-stop buttons (its URL printed)")
     p.add_argument("--view-host", default="127.0.0.1", metavar="ADDRESS", help="with --view: serve on this "
                    "address (default 127.0.0.1; the page's commands need the printed URL's token)")
+    p.add_argument("--foxglove", type=int, default=None, metavar="PORT", help="publish the fleet (room, plans, "
+                   "rovers) on a Foxglove WebSocket on this port, for the Foxglove app (needs foxglove-sdk)")
 
 
 def _planner_arg(p: argparse.ArgumentParser) -> None:
@@ -432,7 +434,8 @@ def _planner_arg(p: argparse.ArgumentParser) -> None:
 def _cmd_base(a) -> int:
     from .experiments import fleet
     return fleet.run_base(a.mission, a.out, _transport(a), lead_s=a.lead, end_after_s=a.end_after,
-                          planner=a.planner, avoidance=a.avoidance, view_port=a.view, view_host=a.view_host)
+                          planner=a.planner, avoidance=a.avoidance, view_port=a.view, view_host=a.view_host,
+                          foxglove_port=a.foxglove)
 
 
 def _cmd_rover(a) -> int:
@@ -505,7 +508,7 @@ def _cmd_live(a) -> int:
     return fleet.live(a.mission, a.out, fleet=a.fleet, lead_s=a.lead, timeout_s=a.timeout,
                       per_process=a.per_process, arcos_port0=a.arcos, arcos_positioning=a.arcos_positioning,
                       planner=a.planner, encrypt=a.encrypt, avoidance=a.avoidance, neighbour_loss=a.neighbour_loss,
-                      view_port=a.view, view_host=a.view_host)
+                      view_port=a.view, view_host=a.view_host, foxglove_port=a.foxglove)
 
 
 def _cmd_view(a) -> int:

@@ -121,21 +121,23 @@ def make_planner(scenario, spec: str | None = None):
 
 def run_base(mission: str, out: str, transport, *, lead_s: float = 2.0, end_after_s: float | None = None,
              planner: str | None = None, avoidance: bool | None = None, view_port: int | None = None,
-             view_host: str = "127.0.0.1") -> int:
+             view_host: str = "127.0.0.1", foxglove_port: int | None = None) -> int:
     """The base program; ``planner`` a planner's "module:Class" (default: the mission's, if any);
     ``avoidance`` True/False turns the rovers' collision avoidance on/off (None: the mission's);
     ``view_port``: serve the live page (:mod:`roverbed.view`) on ``view_host:view_port`` — its URL,
-    with the token its requests need, printed as ``view: http://…``.
+    with the token its requests need, printed as ``view: http://…``; ``foxglove_port``: publish the
+    fleet on a Foxglove WebSocket there too (:mod:`roverbed.view.foxglove_live`, on ``view_host``).
     Returns 0, or :data:`PLANNER_FAILED` if the planner failed."""
     from ..fleet.base import BaseStation
     from ..sim.scenario import load_scenario
 
     check_seconds(lead_s, "--lead", MAX_LEAD_S)
     check_seconds(end_after_s, "--end-after")
-    if view_port is not None:
-        from ..view.server import check_view_address
+    from ..view.server import check_view_address
 
-        check_view_address(view_host, view_port)
+    for port, flag in ((view_port, "--view"), (foxglove_port, "--foxglove")):
+        if port is not None:
+            check_view_address(view_host, port, flag)
 
     sc = load_scenario(mission)
     if avoidance is not None:
@@ -158,11 +160,19 @@ def run_base(mission: str, out: str, transport, *, lead_s: float = 2.0, end_afte
 
             server = ViewServer(LiveSource(base), host=view_host, port=view_port).start()
             print(f"view: {server.url}", flush=True)
+        fox = None
+        if foxglove_port is not None:
+            from ..view.foxglove_live import FoxgloveLive
+
+            fox = FoxgloveLive(base, host=view_host, port=foxglove_port)
+            print(f"foxglove: ws://{view_host}:{fox.port}", flush=True)
         try:
             why = base.run(stop)
         finally:
             if server is not None:
                 server.stop()
+            if fox is not None:
+                fox.stop()
         rejected, refused, reasons = bus.rejected, dict(bus.refused), bus.reasons[:10]
     print(f"base: run ended ({why})", flush=True)
     view_stats = {} if server is None else {"view_refused": dict(server.refused), "view_commands":
@@ -708,14 +718,17 @@ class LocalFleet:
                 p.wait()
 
 
-def _echo_view_url(log_path: Path, proc, timeout_s: float = 30.0) -> None:
-    """Print the base's ``view: URL`` line (from its log) once it is there."""
+def _echo_view_url(log_path: Path, proc, last: str = "view: ", timeout_s: float = 30.0) -> None:
+    """Print the base's ``view: URL`` and ``foxglove: URL`` lines (from its log) once the one starting
+    with ``last`` is there."""
     t_end = time.monotonic() + timeout_s
     while time.monotonic() < t_end and proc.poll() is None:
-        for line in log_path.read_text(errors="replace").splitlines():
-            if line.startswith("view: "):
-                print(line, flush=True)
-                return
+        lines = log_path.read_text(errors="replace").splitlines()
+        if any(line.startswith(last) for line in lines):
+            for line in lines:
+                if line.startswith(("view: ", "foxglove: ")):
+                    print(line, flush=True)
+            return
         time.sleep(0.1)
     log.warning("the base printed no view URL (its log: %s)", log_path)
 
@@ -871,7 +884,7 @@ def live(mission: str, out: str, *, fleet: str = "live", lead_s: float = 3.0, ti
          on_link_loss: str = "stop", per_process: int = 1, arcos_port0: int | None = None,
          arcos_positioning: str = "odometry", planner: str | None = None, encrypt: bool = False,
          avoidance: bool | None = None, neighbour_loss: float = 0.0, view_port: int | None = None,
-         view_host: str = "127.0.0.1") -> int:
+         view_host: str = "127.0.0.1", foxglove_port: int | None = None) -> int:
     """Base, world and rover programs (``per_process`` rovers each; 1: one per rover) as processes on
     this machine around a loopback router (:func:`local_fleet`); waits for the base to end the run,
     then stops the others and writes the metrics. ``planner``: the base's planner, "module:Class"
@@ -883,7 +896,8 @@ def live(mission: str, out: str, *, fleet: str = "live", lead_s: float = 3.0, ti
     "sim": the world's iGPS). ``avoidance`` True/False turns the rovers' collision avoidance on/off
     (None: the mission's); ``neighbour_loss`` the fraction of the neighbours' relayed states each
     rover program drops at random. ``view_port``: the base serves the live page there (on
-    ``view_host``); its URL is printed. While the run goes on, a progress line on stderr
+    ``view_host``); its URL is printed; ``foxglove_port``: the base publishes on a Foxglove
+    WebSocket there. While the run goes on, a progress line on stderr
     (:class:`_LiveProgress`)."""
     from ..analysis.metrics import run_metrics
     from ..fleet.base import read_fleet_log
@@ -895,10 +909,11 @@ def live(mission: str, out: str, *, fleet: str = "live", lead_s: float = 3.0, ti
     check_seconds(timeout_s, "--timeout")
     if not 0.0 <= neighbour_loss < 1.0:
         raise InputError(f"--neighbour-loss {neighbour_loss:g}: expected a fraction in [0, 1)")
-    if view_port is not None:
-        from ..view.server import check_view_address
+    from ..view.server import check_view_address
 
-        check_view_address(view_host, view_port)
+    for port, flag in ((view_port, "--view"), (foxglove_port, "--foxglove")):
+        if port is not None:
+            check_view_address(view_host, port, flag)
     sc = load_scenario(mission)
     if avoidance is not None:
         sc = sc.with_avoidance(avoidance)
@@ -913,11 +928,12 @@ def live(mission: str, out: str, *, fleet: str = "live", lead_s: float = 3.0, ti
                      arcos_port0=arcos_port0, arcos_positioning=arcos_positioning, encrypt=encrypt,
                      neighbour_loss=neighbour_loss) as lf:
         avoid = [] if avoidance is None else ["--avoidance" if avoidance else "--no-avoidance"]
-        view = [] if view_port is None else ["--view", str(view_port), "--view-host", view_host]
+        view = ([] if view_port is None else ["--view", str(view_port)]) + \
+            ([] if foxglove_port is None else ["--foxglove", str(foxglove_port)]) + ["--view-host", view_host]
         base = lf.start("base", ["base", mission, "--out", str(out_dir), "--lead", str(lead_s),
                                  *(["--planner", planner] if planner is not None else []), *avoid, *view, *lf.net])
-        if view_port is not None:
-            _echo_view_url(lf.logs / "base.log", base)
+        if view_port is not None or foxglove_port is not None:
+            _echo_view_url(lf.logs / "base.log", base, "foxglove: " if foxglove_port is not None else "view: ")
         with _LiveProgress(lf.transport(), [r.id for r in sc.rovers], out_dir / "run.json"):
             try:
                 rc = base.wait(timeout=limit)

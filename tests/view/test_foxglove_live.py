@@ -1,0 +1,57 @@
+"""The running fleet on a Foxglove WebSocket (foxglove-sdk's server): its channels advertised with
+their JSON schemas, and the rovers' transforms at the positions the base heard."""
+
+import json
+import struct
+
+import numpy as np
+import pytest
+
+from roverbed.experiments.fleet import free_port
+from roverbed.fleet.base import BaseStation
+from roverbed.fleet.messages import RoverState
+from roverbed.sim.scenario import load_scenario
+
+from fleetprocs import FakeBus, write_mission
+
+pytest.importorskip("foxglove")
+ROVERS = [dict(id=3, x=2.0, y=2.0, h=0.0, wp="[[3.0, 2.0]]"), dict(id=8, x=2.0, y=4.0, h=0.0, wp="[[3.0, 4.0]]")]
+
+
+def test_the_fleet_is_published_as_foxglove_channels_with_the_rovers_transforms(tmp_path):
+    import time
+
+    from websockets.sync.client import connect
+
+    from roverbed.view.foxglove_live import FoxgloveLive
+
+    bus = FakeBus()
+    bus.reasons = []
+    base = BaseStation(bus, load_scenario(str(write_mission(tmp_path / "m.toml", ROVERS))), tmp_path / "out",
+                       lead_s=0.0)
+    for rid, y in ((3, 2.5), (8, 4.5)):
+        bus.handlers["roverbed/t/rover/*/state"](f"roverbed/t/rover/{rid}/state", RoverState(
+            rid, time.time(), np.array([2.25, y]), np.zeros(2), 0.0, "running", "ok", 0.01, base.plan_id(rid), 0, 1,
+            0.25, 0.0, 0.0))
+    live = FoxgloveLive(base, port=free_port())
+    try:
+        with connect(f"ws://127.0.0.1:{live.port}", subprotocols=["foxglove.sdk.v1"], open_timeout=10) as ws:
+            channels = {}
+            while not {"/foxglove/scene", "/foxglove/tf"} <= set(channels):
+                m = ws.recv(timeout=10)
+                if isinstance(m, str) and json.loads(m)["op"] == "advertise":
+                    channels.update({c["topic"]: c for c in json.loads(m)["channels"]})
+            tf = channels["/foxglove/tf"]
+            assert tf["schemaName"] == "foxglove.FrameTransforms" and tf["encoding"] == "json"
+            assert tf["schemaEncoding"] == "jsonschema"
+            ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": 1, "channelId": tf["id"]}]}))
+            while True:
+                m = ws.recv(timeout=10)
+                if isinstance(m, bytes) and m[0] == 1 and struct.unpack_from("<I", m, 1)[0] == 1:
+                    msg = json.loads(m[13:])  # opcode, subscription id, log time, then the message
+                    break
+    finally:
+        live.stop()
+        base.writer.close()
+    got = {t["child_frame_id"]: (t["translation"]["x"], t["translation"]["y"]) for t in msg["transforms"]}
+    assert got == {"rover/3": (2.25, 2.5), "rover/8": (2.25, 4.5)}
