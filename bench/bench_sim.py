@@ -61,26 +61,44 @@ def measure(n: int, mode: str, duration: float, record: bool, repeat: int = 3) -
 
 
 def foxglove_cost(duration: float, repeat: int = 3) -> int:
-    """CPU real-time factors of 1000 rovers recorded, with the Foxglove topics and without them
-    (their recorder's methods made no-ops), runs interleaved so that both see the same machine."""
+    """The Foxglove topics' share of a recorded run of 1000 rovers, two ways: the CPU time spent in
+    their recorder (its formatting and its messages' share of the writer, compression included)
+    against the rest of the run, which a loaded machine slows alike; and the CPU real-time factors
+    with and without them (their recorder's methods made no-ops), runs interleaved."""
     from roverbed.runlog.foxglove import FoxgloveRecorder
 
     real = {k: getattr(FoxgloveRecorder, k) for k in ("header", "poses", "plan", "close")}
+    spent = [0.0]
+
+    def timed(f):
+        def g(*a, **kw):
+            c = time.process_time()
+            try:
+                return f(*a, **kw)
+            finally:
+                spent[0] += time.process_time() - c
+        return g
     simulate(fleet(2, "timestamped", 1.0), None)
     for mode in ("thesis", "timestamped"):
         sc = fleet(1000, mode, duration)
         cpu = {True: [], False: []}
+        share = []
         for _ in range(repeat):
             for on in (True, False):
                 for k, f in real.items():
-                    setattr(FoxgloveRecorder, k, f if on else (lambda *a, **kw: None))
+                    setattr(FoxgloveRecorder, k, timed(f) if on else (lambda *a, **kw: None))
+                spent[0] = 0.0
                 with tempfile.TemporaryDirectory() as tmp:
                     c0 = time.process_time()
                     simulate(sc, Path(tmp) / "run.mcap")
-                    cpu[on].append(time.process_time() - c0)
+                    total = time.process_time() - c0
+                cpu[on].append(total)
+                if on:
+                    share.append(spent[0] / (total - spent[0]))
         with_, without = float(np.median(cpu[True])), float(np.median(cpu[False]))
-        print(f"1000 rovers {mode:>12}, {duration:g} s recorded: {duration / without:.2f}x without the Foxglove "
-              f"topics, {duration / with_:.2f}x with them (+{100 * (with_ / without - 1):.0f} % CPU)", flush=True)
+        print(f"1000 rovers {mode:>12}, {duration:g} s recorded: the Foxglove recorder {100 * min(share):.1f}–"
+              f"{100 * max(share):.1f} % on top of the rest of the run; {duration / without:.2f}x without it, "
+              f"{duration / with_:.2f}x with it (interleaved, medians of {repeat})", flush=True)
     for k, f in real.items():
         setattr(FoxgloveRecorder, k, f)
     return 0
