@@ -44,12 +44,20 @@ def test_the_fleet_is_published_as_foxglove_channels_with_the_rovers_transforms(
             tf = channels["/foxglove/tf"]
             assert tf["schemaName"] == "foxglove.FrameTransforms" and tf["encoding"] == "json"
             assert tf["schemaEncoding"] == "jsonschema"
-            ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": 1, "channelId": tf["id"]}]}))
-            while True:
-                m = ws.recv(timeout=10)
-                if isinstance(m, bytes) and m[0] == 1 and struct.unpack_from("<I", m, 1)[0] == 1:
-                    msg = json.loads(m[13:])  # opcode, subscription id, log time, then the message
+            msg = None
+            for sub in (1, 2, 3):  # the server may take an instant to know a channel it just advertised
+                ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": sub, "channelId": tf["id"]}]}))
+                t_end = time.monotonic() + 2.0
+                while msg is None and time.monotonic() < t_end:
+                    try:
+                        m = ws.recv(timeout=0.5)
+                    except TimeoutError:
+                        continue
+                    if isinstance(m, bytes) and m[0] == 1 and struct.unpack_from("<I", m, 1)[0] == sub:
+                        msg = json.loads(m[13:])  # opcode, subscription id, log time, then the message
+                if msg is not None:
                     break
+            assert msg is not None, "no transforms on the subscription"
     finally:
         live.stop()
         base.writer.close()

@@ -11,7 +11,9 @@ Topics (schema encoding "jsonschema", message encoding "json"; frames: ``world``
                                   its id, locked to its frame ``rover/<id>``: the transforms move it);
                                   a plan update replaces that rover's ``plan/<id>``.
 ``/foxglove/tf``                  ``foxglove.FrameTransforms``: ``world`` → ``rover/<id>`` for every
-                                  rover with a pose, at most :data:`TF_RATE_HZ` (simulated time).
+                                  rover with a pose, at most :data:`TF_RATE_HZ` (simulated time), to
+                                  1 mm and 1e-5 of the quaternion (a drawing's precision: the log's
+                                  own topics keep the µm).
 ``/foxglove/rover/<id>/trail``    ``foxglove.PosesInFrame``: the rover's last :data:`TRAIL_POSES`
                                   poses, one a second, written every :data:`TRAIL_EVERY_S`.
 
@@ -221,9 +223,9 @@ class FoxgloveRecorder:
             ns = max(int(round(t * 1e9)), 0)
             head = _TF_HEAD % (ns // 1_000_000_000, ns % 1_000_000_000)
             z = f'{_Z_M}}},"rotation":{{"x":0.0,"y":0.0,"z":'
-            body = ",".join(f'{head}{rid}","translation":{{"x":{xi}e-4,"y":{yi}e-4,"z":{z}{qz}e-6,"w":{qw}e-6}}}}'
-                            for rid, xi, yi, qz, qw in zip(self.ids[ok].tolist(), _fixed(x[ok], 4), _fixed(y[ok], 4),
-                                                           _fixed(np.sin(hh / 2), 6), _fixed(np.cos(hh / 2), 6)))
+            body = ",".join(f'{head}{rid}","translation":{{"x":{xi}e-3,"y":{yi}e-3,"z":{z}{qz}e-5,"w":{qw}e-5}}}}'
+                            for rid, xi, yi, qz, qw in zip(self.ids[ok].tolist(), _fixed(x[ok], 3), _fixed(y[ok], 3),
+                                                           _fixed(np.sin(hh / 2), 5), _fixed(np.cos(hh / 2), 5)))
             self.w.write_foxglove_raw(TF, t, ('{"transforms":[' + body + "]}").encode())
             if t >= self._next_sample - 1e-9:
                 self._next_sample = t + 1.0
@@ -239,7 +241,7 @@ class FoxgloveRecorder:
             return
         p = np.stack(self._trail)  # (K, R, 3)
         for j, rid in enumerate(self.ids.tolist()):
-            poses = [_pose(round(float(a), 4), round(float(b), 4), _Z_M, float(c) if math.isfinite(c) else 0.0)
+            poses = [_pose(round(float(a), 3), round(float(b), 3), _Z_M, float(c) if math.isfinite(c) else 0.0)
                      for a, b, c in p[:, j] if math.isfinite(a) and math.isfinite(b)]
             self.w.write_foxglove(trail_topic(rid), t, {"timestamp": _time(t), "frame_id": "world", "poses": poses})
 
