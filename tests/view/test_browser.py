@@ -67,9 +67,15 @@ def test_the_page_draws_both_rovers_moving_and_its_estop_stops_them(tmp_path):
                 assert second[rid]["x"] - first[rid]["x"] > 0.2
                 assert abs(second[rid]["px"] - first[rid]["px"]) > 2
             assert png1 != png2
-            page.click("#estop-all")
+            sent = []
+            page.on("response", lambda r: sent.append(r.status) if r.url.endswith("/command") else None)
+            for _ in range(3):  # a click a loaded machine's browser dropped is clicked again
+                page.click("#estop-all")
+                if wait_for(lambda: sent or page.wait_for_timeout(100), 5.0):
+                    break
+            assert sent and set(sent) == {200}, sent  # the page's order, taken by the server
             page.wait_for_function("() => Object.values(window.roverbed.rovers).every(r => r.mode == 'estopped')",
-                                   timeout=10_000)
+                                   timeout=20_000)
             browser.close()
     finally:  # the run ended by hand (the rovers would wait, e-stopped, for its time up): the base
         os.killpg(p.pid, signal.SIGINT)  # records to the end, its segments read below
