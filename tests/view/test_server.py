@@ -103,8 +103,10 @@ def test_command_without_the_token_or_from_a_foreign_origin_is_refused_and_count
     assert client.post("/command", json={"action": "stop", "rover": 99},
                        headers={"X-Roverbed-Token": "s3cret"}).status_code == 400
     assert client.get("/room").status_code == 403
+    assert client.post("/command", json=body, headers={"X-Roverbed-Token": "s3cret", "Host": "192.168.1.5:8765",
+                                                       "Origin": "http://evil.example"}).status_code == 403
     assert _commands(base.bus) == []  # nothing reached the fleet
-    assert server.refused == {"no token": 2, "wrong token": 1, "foreign origin": 1, "bad request": 2}
+    assert server.refused == {"no token": 2, "wrong token": 1, "foreign origin": 2, "bad request": 2}
 
 
 def test_command_with_the_token_and_own_origin_goes_through_the_bases_command(base):
@@ -114,11 +116,15 @@ def test_command_with_the_token_and_own_origin_goes_through_the_bases_command(ba
     assert r.status_code == 200
     r = client.post("/command", json={"action": "stop", "rover": None}, headers={"X-Roverbed-Token": "s3cret"})
     assert r.status_code == 200
+    r = client.post("/command", json={"action": "release", "rover": 2}, headers={  # the page on a LAN address
+        "X-Roverbed-Token": "s3cret", "Host": "192.168.1.5:8765", "Origin": "http://192.168.1.5:8765"})
+    assert r.status_code == 200
     sent = _commands(base.bus)
     assert [(k, m.action, m.rover) for k, m in sent] == [("roverbed/t/rover/2/command", "estop", 2),
-                                                          ("roverbed/t/command", "stop", None)]
-    assert [m.seq for _, m in sent] == [1, 2]  # the base's own sequence: its orders
-    assert server.refused == {} and server.commands == {"estop": 1, "stop": 1}
+                                                          ("roverbed/t/command", "stop", None),
+                                                          ("roverbed/t/rover/2/command", "release", 2)]
+    assert [m.seq for _, m in sent] == [1, 2, 3]  # the base's own sequence: its orders
+    assert server.refused == {} and server.commands == {"estop": 1, "stop": 1, "release": 1}
 
 
 def test_websocket_without_the_token_is_refused_and_with_it_gets_room_plans_snapshots(base):

@@ -355,13 +355,16 @@ class ViewServer:
         with self._lock:
             self.refused[reason] += 1
 
-    def _check(self, token: str | None, origin: str | None) -> str | None:
-        """Why a request with ``token`` and ``origin`` is refused, or None."""
+    def _check(self, token: str | None, origin: str | None, host: str | None = None) -> str | None:
+        """Why a request with ``token`` and ``origin`` (to ``host``, its Host header) is refused, or
+        None. An Origin is the page's own when it is one of :attr:`origins` or the address the
+        browser asked for (``http://`` + Host: a server on ``--view-host 0.0.0.0`` reached by its
+        LAN address)."""
         if not token:
             return "no token"
         if not secrets.compare_digest(token.encode(), self.token.encode()):
             return "wrong token"
-        if origin is not None and origin not in self.origins:
+        if origin is not None and origin not in self.origins and (host is None or origin != f"http://{host}"):
             return "foreign origin"
         return None
 
@@ -387,7 +390,7 @@ class ViewServer:
 
         def gate(request):
             return self._check(request.query_params.get("token") or request.headers.get("x-roverbed-token"),
-                               request.headers.get("origin"))
+                               request.headers.get("origin"), request.headers.get("host"))
 
         async def room(request):
             if (why := gate(request)) is not None:
@@ -416,7 +419,8 @@ class ViewServer:
             return Response(json.dumps(src.frame(t), allow_nan=False), media_type="application/json")
 
         async def command(request):
-            why = self._check(request.headers.get("x-roverbed-token"), request.headers.get("origin"))
+            why = self._check(request.headers.get("x-roverbed-token"), request.headers.get("origin"),
+                              request.headers.get("host"))
             if why is not None:
                 return refused(request, why)
             if not src.live:
@@ -439,7 +443,8 @@ class ViewServer:
             return JSONResponse({"sent": action, "rover": rover})
 
         async def ws(websocket):
-            why = self._check(websocket.query_params.get("token"), websocket.headers.get("origin"))
+            why = self._check(websocket.query_params.get("token"), websocket.headers.get("origin"),
+                              websocket.headers.get("host"))
             if why is not None:
                 self._refuse(why)
                 await websocket.close(code=1008)
