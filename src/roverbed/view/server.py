@@ -90,7 +90,7 @@ def shown_modes(mode, reason, age_s, stale_s: float = STALE_S) -> list[str]:
     return out
 
 
-def room_json(room, *, height_m: float = 0.4, extent=None) -> dict:
+def room_json(room, *, height_m: float, extent=None) -> dict:
     """The room as the page draws it: ``floor`` [[x0, x1], [y0, y1]] (the room's, or ``extent``
     when it declares none), ``transmitters`` (id, x, y, z) and ``coverage``: a grid over the floor
     of how many transmitters see a receiver at ``height_m`` (both fans sweep it)."""
@@ -235,21 +235,20 @@ class ReplaySource:
         self._room = self._room_of(run)
 
     def _room_of(self, run) -> dict | None:
+        """The room of the scenario the log's ``/run`` holds (None: it cannot be read back)."""
         import tomllib
 
-        from ..igps.room import resolve_room
-        from ..schema.mission import SensorSpec
+        from ..sim.scenario import scenario_from_dict
 
         head = run.messages.get("/run", [{}])[0]
         try:
-            data = tomllib.loads(head.get("scenario") or "")
-            room = resolve_room(data.get("room", "default"), Path(run.path).parent)
-            height = float(data.get("sensor", {}).get("height_m", SensorSpec().height_m))
+            sc = scenario_from_dict(tomllib.loads(head.get("scenario") or ""), "the log's scenario",
+                                    Path(run.path).parent)
         except (InputError, ValueError, TypeError, AttributeError, OSError):
             return None
         ext = ((float(np.nanmin(self.x)) - 1, float(np.nanmax(self.x)) + 1),
                (float(np.nanmin(self.y)) - 1, float(np.nanmax(self.y)) + 1))
-        return room_json(room, height_m=height, extent=ext)
+        return room_json(sc.room, height_m=sc.sensor.height_m, extent=ext)
 
     def room(self) -> dict | None:
         return self._room
