@@ -801,7 +801,7 @@ class _LiveProgress:
         self._thread.join(timeout=5)
 
 
-def view_log(path: str, *, port: int = 8765, host: str = "127.0.0.1", duration_s: float | None = None) -> int:
+def view_log(path: str, *, port: int, host: str, duration_s: float | None = None) -> int:
     """``roverbed view LOG.mcap``: the page replaying the run log ``path`` (a time slider), served
     on ``host:port`` until interrupted (or ``duration_s``); prints its URL."""
     from ..runlog import read_log

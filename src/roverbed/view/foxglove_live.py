@@ -32,7 +32,7 @@ class FoxgloveLive:
     """Publish the fleet of ``base`` (a :class:`~roverbed.fleet.base.BaseStation`) on a Foxglove
     WebSocket server at ``host:port``, from a thread; :meth:`stop` ends it."""
 
-    def __init__(self, base, *, host: str = "127.0.0.1", port: int = 8766):
+    def __init__(self, base, *, port: int, host: str = "127.0.0.1"):
         try:
             import foxglove
         except ImportError:

@@ -324,7 +324,7 @@ class ViewServer:
     ``host:port`` (module doc); ``token``: the requests' secret (default: a random one).
     :meth:`start` runs it in a thread; :attr:`url` is the page's address with the token."""
 
-    def __init__(self, source, *, host: str = "127.0.0.1", port: int = 8765, token: str | None = None,
+    def __init__(self, source, *, port: int, host: str = "127.0.0.1", token: str | None = None,
                  period_s: float = PERIOD_S):
         if isinstance(port, bool) or not isinstance(port, int) or not 0 < port <= 65535:
             raise InputError(f"port {port!r}: expected a TCP port in [1, 65535]")
