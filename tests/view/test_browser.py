@@ -87,5 +87,5 @@ def test_the_page_draws_both_rovers_moving_and_its_estop_stops_them(tmp_path):
     assert run.messages["/fleet/command"][0]["target"] == -1  # all rovers
     events = [m["event"] for m in run.messages["/fleet/event"]]
     assert any("rover 1 confirmed estop" in e for e in events) and any("rover 2 confirmed estop" in e for e in events)
-    last = run.messages["/fleet/state"][-1]
-    assert last["mode"] == ["estopped", "estopped"]
+    modes = [m["mode"] for m in run.messages["/fleet/state"]]  # a record holds the rovers heard since the last
+    assert [next(m[j] for m in reversed(modes) if m[j] is not None) for j in (0, 1)] == ["estopped", "estopped"]

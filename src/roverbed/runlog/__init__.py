@@ -45,6 +45,10 @@ written is what is declared (a test holds this table equal to the declaration):
                      one value each; by drive: time, x, y, heading, v, w, v_cmd, dv_cmd, segment,
                        battery_v, fault
 
+Beside them, every log from the simulator and the base holds the same run as Foxglove's 3D panel
+draws it — ``/foxglove/scene``, ``/foxglove/tf``, ``/foxglove/rover/<id>/trail``, Foxglove's own
+schemas (:mod:`roverbed.runlog.foxglove`); :func:`read_log` leaves them out.
+
 Writing is streamed: messages go into ZSTD-compressed chunks, and :meth:`RunLogWriter.flush`
 closes the chunk in progress and flushes the file, so a run killed half-way leaves a log that
 :func:`read_log` reads up to its last flush. Reading is tolerant: a log from an older roverbed,
