@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from roverbed.runlog import read_log
-from roverbed.runlog.foxglove import SCHEMAS
+from roverbed.runlog.foxglove import SCHEMAS, TF_RATE_HZ
 from roverbed.sim import simulate
 from roverbed.sim.scenario import load_scenario
 
@@ -122,11 +122,11 @@ def test_the_scene_has_one_entity_per_rover_and_a_plan_each(run):
     assert rover["frame_id"] == "rover/9" and rover["frame_locked"]  # moved by its transform
 
 
-def test_transforms_are_at_ten_hz_at_the_true_poses(run):
+def test_transforms_are_at_their_rate_at_the_true_poses(run):
     path, msgs = run
     tf = [(m.log_time / 1e9, json.loads(m.data)) for _, c, m in msgs if c.topic == "/foxglove/tf"]
     times = np.array([t for t, _ in tf])
-    assert np.diff(times).min() >= 0.1 - 1e-9 and len(tf) == pytest.approx(6.0 * 10, abs=2)
+    assert np.diff(times).min() >= 1 / TF_RATE_HZ - 1e-9 and len(tf) == pytest.approx(6.0 * TF_RATE_HZ, abs=2)
     truth = read_log(path).table("/rover/truth")
     for t, m in tf[::7]:
         k = int(np.flatnonzero(np.isclose(truth["t"], t))[0])

@@ -45,7 +45,7 @@ class FoxgloveLive:
             raise InputError(f"--foxglove {port}: cannot serve on {host}:{port} ({e})") from None
         self.port = self.server.port
         self._channels: dict = {}
-        self._rec = FoxgloveRecorder(self, base.ids)
+        self._rec = FoxgloveRecorder(self, base.ids, tf_rate_hz=1.0 / PERIOD_S)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="foxglove", daemon=True)
         self._thread.start()
