@@ -47,6 +47,7 @@ TRAIL_POSES = 30
 """How many poses a trail holds (one a second: the last 30 s)."""
 _Z_M = 0.15  # the rovers' boxes stand this high above the floor, m
 _BOX_RADIUS_M = 0.3  # a rover's box when its footprint is not known (drawing only), m
+_ID = 987654321987  # a rover id no mission has (MAX_ID is 1e6), filled in with each rover's
 
 
 def trail_topic(rover: int) -> str:
@@ -179,10 +180,11 @@ def _rover_entity(rover: int, radius: float) -> dict:
 _TF_HEAD = '{"timestamp":{"sec":%d,"nsec":%d},"parent_frame_id":"world","child_frame_id":"rover/'
 
 
-def _fixed(a, digits: int) -> list[int]:
-    """``a`` in units of 10^-digits, as ints: written ``<int>e-<digits>`` (a JSON number), the
-    cheapest way to print 1000 poses ten times a simulated second."""
-    return np.rint(np.asarray(a, dtype=float) * 10.0 ** digits).astype(np.int64).tolist()
+def _fixed(a, digits: int) -> list:
+    """``a`` in units of 10^-digits, as ints (NaN: 0): written ``<int>e-<digits>`` (a JSON number),
+    the cheapest way to print 1000 poses several times a simulated second."""
+    a = np.asarray(a, dtype=float)
+    return np.rint(np.where(np.isfinite(a), a, 0.0) * 10.0 ** digits).astype(np.int64).tolist()
 
 
 class FoxgloveRecorder:
@@ -205,10 +207,14 @@ class FoxgloveRecorder:
         and the rovers themselves (footprint radii ``footprint_radius_m`` (R,), m; None: not known)."""
         radius = np.broadcast_to(np.asarray(_BOX_RADIUS_M if footprint_radius_m is None else footprint_radius_m,
                                             dtype=float), self.ids.shape)
-        entities = _room_entities(room, extent)
-        entities += [_plan_entity(0.0, rid, wp) for rid, wp in zip(self.ids, waypoints)]
-        entities += [_rover_entity(rid, float(r)) for rid, r in zip(self.ids, radius)]
-        self.w.write_foxglove(SCENE, 0.0, {"deletions": [], "entities": entities})
+        parts = [_encode(e).decode() for e in _room_entities(room, extent)]
+        parts += [_encode(_plan_entity(0.0, rid, wp)).decode() for rid, wp in zip(self.ids, waypoints)]
+        shapes: dict[float, str] = {}  # a rover's entity, its id left to fill in (the same for every rover
+        for rid, r in zip(self.ids.tolist(), radius.tolist()):  # of a size: 1000 rovers, one encoding)
+            if r not in shapes:
+                shapes[r] = _encode(_rover_entity(_ID, r)).decode()
+            parts.append(shapes[r].replace(f'"rover/{_ID}"', f'"rover/{rid}"').replace(f'"{_ID}"', f'"{rid}"'))
+        self.w.write_foxglove_raw(SCENE, 0.0, ('{"deletions":[],"entities":[' + ",".join(parts) + "]}").encode())
 
     def plan(self, t: float, rover: int, waypoints) -> None:
         """Rover ``rover``'s new plan from ``t``."""
@@ -242,10 +248,16 @@ class FoxgloveRecorder:
         if not self._trail:
             return
         p = np.stack(self._trail)  # (K, R, 3)
+        ok = np.isfinite(p[:, :, 0]) & np.isfinite(p[:, :, 1])
+        h = np.where(np.isfinite(p[:, :, 2]), p[:, :, 2], 0.0)
+        x, y, qz, qw = _fixed(p[:, :, 0], 3), _fixed(p[:, :, 1], 3), _fixed(np.sin(h / 2), 5), _fixed(np.cos(h / 2), 5)
+        ts = _time(t)
+        head = '{"timestamp":{"sec":%d,"nsec":%d},"frame_id":"world","poses":[' % (ts["sec"], ts["nsec"])
+        z = f'{_Z_M}}},"orientation":{{"x":0.0,"y":0.0,"z":'
         for j, rid in enumerate(self.ids.tolist()):
-            poses = [_pose(round(float(a), 3), round(float(b), 3), _Z_M, float(c) if math.isfinite(c) else 0.0)
-                     for a, b, c in p[:, j] if math.isfinite(a) and math.isfinite(b)]
-            self.w.write_foxglove(trail_topic(rid), t, {"timestamp": _time(t), "frame_id": "world", "poses": poses})
+            poses = ",".join(f'{{"position":{{"x":{x[k][j]}e-3,"y":{y[k][j]}e-3,"z":{z}{qz[k][j]}e-5,'
+                             f'"w":{qw[k][j]}e-5}}}}' for k in range(len(x)) if ok[k, j])
+            self.w.write_foxglove_raw(trail_topic(rid), t, (head + poses + "]}").encode())
 
     def close(self, t: float) -> None:
         """The last trails, at the run's end ``t``."""
