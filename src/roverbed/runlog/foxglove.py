@@ -37,10 +37,9 @@ __all__ = ["FoxgloveRecorder", "FOXGLOVE_PREFIX", "SCENE", "TF", "trail_topic", 
 FOXGLOVE_PREFIX = "/foxglove/"
 SCENE = "/foxglove/scene"
 TF = "/foxglove/tf"
-TF_RATE_HZ = 5.0
-"""The rovers' transforms are written at most this often (simulated time), Hz. Foxglove
-interpolates between them; at 10 Hz they cost a recorded 1000-rover run 17–21 % of its CPU (the
-README), at 5 Hz about half."""
+TF_RATE_HZ = 10.0
+"""The rovers' transforms are written at most this often (simulated time), Hz (Foxglove
+interpolates between them)."""
 TRAIL_EVERY_S = 5.0
 """A rover's trail is written this often, s."""
 TRAIL_POSES = 30
