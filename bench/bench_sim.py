@@ -63,10 +63,56 @@ def measure(n: int, mode: str, duration: float, record: bool, repeat: int = 3,
     return float(np.median(cpu)), float(np.median(wall))
 
 
+def foxglove_cost(duration: float, repeat: int = 3) -> int:
+    """The Foxglove topics' share of a recorded run of 1000 rovers, two ways: the CPU time spent in
+    their recorder (its formatting and its messages' share of the writer, compression included)
+    against the rest of the run, which a loaded machine slows alike; and the CPU real-time factors
+    with and without them (their recorder's methods made no-ops), runs interleaved."""
+    from roverbed.runlog.foxglove import FoxgloveRecorder
+
+    real = {k: getattr(FoxgloveRecorder, k) for k in ("header", "poses", "plan", "close")}
+    spent = [0.0]
+
+    def timed(f):
+        def g(*a, **kw):
+            c = time.process_time()
+            try:
+                return f(*a, **kw)
+            finally:
+                spent[0] += time.process_time() - c
+        return g
+    simulate(fleet(2, "timestamped", 1.0), None)
+    for mode in ("thesis", "timestamped"):
+        sc = fleet(1000, mode, duration)
+        cpu = {True: [], False: []}
+        share = []
+        for _ in range(repeat):
+            for on in (True, False):
+                for k, f in real.items():
+                    setattr(FoxgloveRecorder, k, timed(f) if on else (lambda *a, **kw: None))
+                spent[0] = 0.0
+                with tempfile.TemporaryDirectory() as tmp:
+                    c0 = time.process_time()
+                    simulate(sc, Path(tmp) / "run.mcap")
+                    total = time.process_time() - c0
+                cpu[on].append(total)
+                if on:
+                    share.append(spent[0] / (total - spent[0]))
+        with_, without = float(np.median(cpu[True])), float(np.median(cpu[False]))
+        print(f"1000 rovers {mode:>12}, {duration:g} s recorded: the Foxglove recorder {100 * min(share):.1f}–"
+              f"{100 * max(share):.1f} % on top of the rest of the run; {duration / without:.2f}x without it, "
+              f"{duration / with_:.2f}x with it (interleaved, medians of {repeat})", flush=True)
+    for k, f in real.items():
+        setattr(FoxgloveRecorder, k, f)
+    return 0
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true", help="shorter runs")
     ap.add_argument("--profile", type=int, default=0, metavar="N", help="cProfile one run of N rovers and exit")
+    ap.add_argument("--foxglove", action="store_true", help="the Foxglove topics' share of a recorded run of 1000 "
+                    "rovers (with and without them, interleaved) and exit")
     ap.add_argument("--memory", type=float, default=0.0, metavar="SECONDS",
                     help="(internal) run 1000 rovers recorded for SECONDS and print the peak RSS")
     ap.add_argument("--actuation", action="store_true",
@@ -92,6 +138,8 @@ def main(argv=None) -> int:
         print(f"1000 rovers x {a.memory:g} s, recorded: {cpu:.1f} CPU s ({a.memory / cpu:.1f}x), "
               f"log {size:.0f} MiB, peak RSS of the process {peak:.0f} MiB; target < 1024 MiB")
         return 0
+    if a.foxglove:
+        return foxglove_cost(5.0 if a.quick else 10.0)
     if a.profile:
         import cProfile
         import pstats
