@@ -199,7 +199,9 @@ def test_a_parked_rover_makes_way_for_one_driving_through_its_place_and_returns(
     assert away.max() > cfg.home_m + 0.05         # it moved out of the way
     assert away[-1] <= cfg.home_m + 1e-9          # and came back
     still = replace(cfg, yield_m=0.0)
-    assert np.hypot(*(_drive_nb(start, goal, still)[3][:, 0, :2] - goal[0]).T).max() < 1e-9   # off: it stays
+    sep0, hits0, arrived0, poses0 = _drive_nb(start, goal, still)
+    assert np.hypot(*(poses0[:, 0, :2] - goal[0]).T).max() < 1e-9      # off: it stays put
+    assert hits0 == 0 and np.isfinite(arrived0).all()                  # and the other goes round it
 
 
 def test_five_rovers_swapping_through_one_point_untangle_without_contact():
