@@ -271,3 +271,32 @@ def test_circle_velocity_lag_refuses_mismatched_shapes():
 
     with pytest.raises(ValueError, match="velocity"):
         circle_velocity_lag(np.zeros((1, 5)), np.zeros((1, 5, 2)), np.zeros((1, 4, 2)))
+
+
+def test_the_crosstrack_figure_plots_each_rovers_error_in_mm_its_new_legs_and_the_band(tmp_path):
+    from roverbed.analysis.sim_figures import crosstrack_figure, crosstrack_series
+
+    t = np.arange(0.0, 10.0, DT)
+    d = np.column_stack([0.05 * np.exp(-t), -0.02 * np.exp(-0.5 * t)])    # m, two rovers
+    target = np.column_stack([(t >= 4.0).astype(float), np.zeros(t.size)])  # rover 1 begins leg 2 at 4 s
+    ids = np.array([1, 2])
+    nan = np.full(2, np.nan)
+    with RunLogWriter(tmp_path / "c.mcap") as w:
+        w.write("/rover/plan", 0.0, rover=ids, waypoints=np.zeros((2, 2, 2)), count=np.full(2, 2),
+                start_x=np.zeros(2), start_y=np.zeros(2), start_heading=np.zeros(2),
+                speed_mps=np.full(2, 0.25), acceptance_radius_m=np.full(2, 0.1))
+        for k in range(t.size):
+            w.write("/rover/command", float(t[k]), rover=ids, time=np.full(2, t[k]), target=target[k],
+                    done=np.zeros(2), v=nan, dv=nan, heading_desired=nan, cross_track=d[k])
+    log = read_log(tmp_path / "c.mcap")
+    ts, ds, legs = crosstrack_series(log, 0)
+    np.testing.assert_array_equal(ts, t)
+    np.testing.assert_array_equal(ds, d[:, 0])
+    assert legs.tolist() == [t[t >= 4.0][0]]
+    ax = crosstrack_figure(log, band_m=0.02).axes[0]
+    lines = [ln for ln in ax.get_lines() if len(ln.get_xdata()) == t.size]
+    np.testing.assert_allclose(lines[0].get_ydata(), d[:, 0] * 1000.0)
+    np.testing.assert_allclose(lines[1].get_ydata(), d[:, 1] * 1000.0)
+    band = ax.patches[0].get_extents()  # the shaded ±20 mm band, in display units
+    lo, hi = ax.transData.inverted().transform([[0, band.y0], [0, band.y1]])[:, 1]
+    assert lo == pytest.approx(-20.0, abs=0.1) and hi == pytest.approx(20.0, abs=0.1)

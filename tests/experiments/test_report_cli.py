@@ -45,7 +45,7 @@ def test_report_builds_from_a_small_run_and_follows_the_log(tmp_path, capsys):
     assert comp["settling_time_s"]["thesis"] == 4.0
     assert comp["settling_time_s"]["roverbed_thesis_mode"] is not None
     html = (out / "report.html").read_text()
-    assert "Line transient, 30° offset" in html and html.count("data:image/png;base64,") == 4
+    assert "Line transient, 30° offset" in html and html.count("data:image/png;base64,") == 6  # track, cross-track, velocity of each log
     # every metric comes from the log: move the recorded truth 0.25 m along x and the closure moves
     moved = tmp_path / "moved" / "line30_roverbed.mcap"
     moved.parent.mkdir()

@@ -1,6 +1,7 @@
 """Figures of simulated (or recorded) rover runs, drawn from the run log: the x–y track with its
 waypoints (Figures 3-3, 3-5, 3-7, 3-9, 3-10), the velocity against time (Figures 3-4, 3-6, 3-8),
-and, for a vehicle that leaves the floor, its altitude against time."""
+the cross-track error against time within the settling band (the transient the thesis's settling
+times are read from), and, for a vehicle that leaves the floor, its altitude against time."""
 
 from __future__ import annotations
 
@@ -9,7 +10,8 @@ from matplotlib.figure import Figure
 
 from ..runlog import RunLog
 
-__all__ = ["track_figure", "velocity_figure", "altitude_figure", "has_altitude"]
+__all__ = ["track_figure", "velocity_figure", "crosstrack_figure", "crosstrack_series", "altitude_figure",
+           "has_altitude"]
 
 
 def _title(log: RunLog) -> str:
@@ -76,6 +78,40 @@ def velocity_figure(log: RunLog) -> Figure:
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=7, loc="best", ncol=2)
     ax.set_title(f"{_title(log)}: velocity of rover {log.messages['/rover/plan'][0]['rover'][0]}")
+    return fig
+
+
+def crosstrack_series(log: RunLog, i: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(t, d, leg_starts)`` of rover row ``i``: the times (s) of its ticks while it drove, its
+    cross-track error there (m, positive left of the leg), and the times at which it began a new leg
+    (the waypoint it drives to changed)."""
+    cmd = log.table("/rover/command", ["time", "cross_track", "target"])
+    t, d, target = cmd["time"][:, i], cmd["cross_track"][:, i], cmd["target"][:, i]
+    ok = np.isfinite(t) & np.isfinite(d)
+    t, d, target = t[ok], d[ok], target[ok]
+    return t, d, t[1:][np.diff(target) != 0]
+
+
+def crosstrack_figure(log: RunLog, band_m: float = 0.01) -> Figure:
+    """Cross-track error against time of the first rover (both, for a run of two), in mm, with the
+    settling band ``±band_m`` shaded and each new leg marked: the figure a settling time is read
+    from."""
+    fig = Figure(figsize=(8, 4.0))
+    ax = fig.subplots()
+    plan = log.messages["/rover/plan"][0]
+    colors = ["tab:blue", "tab:red"]
+    for i in range(min(len(plan["rover"]), 2)):
+        t, d, legs = crosstrack_series(log, i)
+        ax.plot(t, d * 1000.0, "-", lw=1.0, color=colors[i], label=f"rover {plan['rover'][i]}")
+        for tl in legs:
+            ax.axvline(tl, color=colors[i], lw=0.6, ls=":", alpha=0.7)
+    ax.axhspan(-band_m * 1000.0, band_m * 1000.0, color="tab:green", alpha=0.15,
+               label=f"settling band ±{band_m * 100:g} cm")
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("cross-track error (mm, + left of the leg)")
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=7, loc="best")
+    ax.set_title(f"{_title(log)}: cross-track error (dotted: a new leg begins)")
     return fig
 
 

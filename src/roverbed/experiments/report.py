@@ -73,7 +73,7 @@ def report_from_logs(logs: Sequence[str | Path], o: Output) -> tuple[dict, list[
     """Metrics and figures of each log (figures into ``o``): the comparison
     ``{experiment: {metric: {thesis, roverbed_thesis_mode, roverbed}}}``, one report section per
     experiment, and each log's full metrics."""
-    from ..analysis.sim_figures import track_figure, velocity_figure
+    from ..analysis.sim_figures import crosstrack_figure, track_figure, velocity_figure
 
     comparison: dict[str, dict] = {}
     figures: dict[str, list[Path]] = {}
@@ -102,7 +102,9 @@ def report_from_logs(logs: Sequence[str | Path], o: Output) -> tuple[dict, list[
                                                "roverbed_thesis_mode": None, "roverbed": None,
                                                "definition": DEFINITIONS[metric]})
                 row[column] = _clean(values[metric])
-        for kind, draw in (("track", track_figure), ("velocity", velocity_figure)):
+        band_m = m["settling_band_m"]
+        for kind, draw in (("track", track_figure), ("crosstrack", lambda lg: crosstrack_figure(lg, band_m)),
+                           ("velocity", velocity_figure)):
             p = o.save_figure(draw(log), f"{name}_{kind}")
             if p is not None:
                 figures.setdefault(exp, []).append(p)
