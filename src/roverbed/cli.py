@@ -327,6 +327,10 @@ def _add_fleet(sub) -> None:
                    "(default 127.0.0.1)")
     p.add_argument("--arcos-type", default="p3at", help="the emulated robot type, as its SYNC2 subtype "
                    "(default p3at)")
+    p.add_argument("--arcos-charge", type=float, default=1.0, metavar="FRACTION", help="the emulated "
+                   "batteries' charge at the start, a fraction of their capacity (default 1: 13.0 V)")
+    p.add_argument("--arcos-capacity", type=float, default=21.6, metavar="AH", help="the emulated "
+                   "batteries' capacity, Ah (default 21.6: a P3-AT's three 7.2 Ah batteries)")
     p.add_argument("--watchdog", type=float, default=None, metavar="S", help="a body without wheel commands "
                    "this long stops, s (default: 2.5 of the mission's loop periods, at least 0.25 s; 0.25 s "
                    "with --rovers)")
@@ -479,7 +483,8 @@ def _cmd_world(a) -> int:
     from .experiments import fleet
     return fleet.run_world(a.room, _transport(a), mission=a.mission, rovers=a.rovers, seed=a.seed,
                            duration_s=a.duration, arcos_port0=a.arcos, arcos_host=a.arcos_host,
-                           arcos_type=a.arcos_type, watchdog_s=a.watchdog)
+                           arcos_type=a.arcos_type, watchdog_s=a.watchdog,
+                           arcos_charge=a.arcos_charge, arcos_capacity_ah=a.arcos_capacity)
 
 
 def _cmd_router(a) -> int:

@@ -81,7 +81,11 @@ class SerialTransport:
         return first + self._s.read(self._s.in_waiting) if first else b""
 
     def set_baud(self, baud: int) -> None:
+        """Switch the line to ``baud``: what was written goes out at the old rate first (drained),
+        and what arrived at the old rate is dropped — it cannot answer anything asked at the new."""
+        self._s.flush()
         self._s.baudrate = baud
+        self._s.reset_input_buffer()
         self.baud = baud
 
     def close(self) -> None:
@@ -281,9 +285,14 @@ class P3ATRobot:
         self._t.set_baud(target)
         self._stream.clear()
         self._write(packet(PULSE))
-        if self._wait(lambda b: True, 0.9) is None:
+        # the session is open, so the controller sends a SIP every cycle: one read at the new rate
+        # says it switched (any packet would do as well, but a SIP is what must flow)
+        if self._wait(lambda b: True if b[:1] in (b"\x32", b"\x33") else None, 0.9) is None:
             log.warning("%s: the controller did not switch to %d baud; staying at %d", self._t.name, target, old)
             self._t.set_baud(old)
+            self._stream.clear()
+        else:
+            log.info("%s: switched to %d baud", self._t.name, target)
 
     def _set_accelerations(self) -> None:
         p, c, s = self.params, self.config, self.spec

@@ -359,12 +359,22 @@ def _arcos_robot(subtype: str):
         raise InputError(f"--arcos-type: {e}") from None
 
 
-def _arcos_server(world, port0: int, host: str, robot):
+def _arcos_battery(charge: float, capacity_ah: float):
+    from ..fleet.arcos_server import Battery
+
+    if not (math.isfinite(charge) and 0 <= charge <= 1):
+        raise InputError(f"--arcos-charge {charge:g}: expected a fraction in [0, 1]")
+    if not (math.isfinite(capacity_ah) and 1e-4 <= capacity_ah <= 1000):
+        raise InputError(f"--arcos-capacity {capacity_ah:g}: expected a capacity in [0.0001, 1000] Ah")
+    return Battery(capacity_ah=capacity_ah, charge=charge)
+
+
+def _arcos_server(world, port0: int, host: str, robot, battery=None):
     """ARCOS servers for every body of ``world`` (rover k of its ids on ``port0 + k − 1``), each the
-    driver of its body."""
+    driver of its body, each with a ``battery`` (:class:`~roverbed.fleet.arcos_server.Battery`)."""
     from ..fleet.arcos_server import ArcosServer, Firmware
 
-    firmwares = [Firmware(robot, f"rover{int(r)}") for r in world.ids]
+    firmwares = [Firmware(robot, f"rover{int(r)}", battery=battery) for r in world.ids]
     try:
         server = ArcosServer(firmwares, host, port0)
     except (OSError, ValueError) as e:
@@ -376,10 +386,11 @@ def _arcos_server(world, port0: int, host: str, robot):
 
 def run_world(room_spec: str, transport, *, mission: str | None = None, rovers: int | None = None, seed: int = 1,
               duration_s: float | None = None, arcos_port0: int | None = None, arcos_host: str = "127.0.0.1",
-              arcos_type: str = "p3at", watchdog_s: float | None = None) -> int:
+              arcos_type: str = "p3at", watchdog_s: float | None = None, arcos_charge: float = 1.0,
+              arcos_capacity_ah: float = 21.6) -> int:
     """The simulated room; with ``arcos_port0`` every body is an emulated Pioneer of type
     ``arcos_type`` on TCP ``arcos_host`` (rover k on ``arcos_port0 + k − 1``), driven over ARCOS
-    instead of by wheel messages. ``watchdog_s``: a body without wheel commands this long stops
+    instead of by wheel messages, its batteries of ``arcos_capacity_ah`` at ``arcos_charge``. ``watchdog_s``: a body without wheel commands this long stops
     (default: :func:`roverbed.fleet.world.watchdog_for` the mission's loop period, or
     :data:`~roverbed.fleet.world.WATCHDOG_MIN_S`)."""
     from ..fleet.world import WATCHDOG_MIN_S, World, WorldConfig
@@ -406,9 +417,10 @@ def run_world(room_spec: str, transport, *, mission: str | None = None, rovers: 
     else:
         raise InputError("world: give --mission MISSION.toml (its rovers and start poses) or --rovers N")
     robot = None if arcos_port0 is None else _arcos_robot(arcos_type)
+    battery = None if arcos_port0 is None else _arcos_battery(arcos_charge, arcos_capacity_ah)
     with _stop_on_signals() as stop, _bus(transport, "world") as bus:
         world = make(bus)
-        server = None if robot is None else _arcos_server(world, arcos_port0, arcos_host, robot)
+        server = None if robot is None else _arcos_server(world, arcos_port0, arcos_host, robot, battery)
         print(f"world: {world.ids.size} rovers at {world.config.sensor.rate_hz:g} Hz, watchdog "
               f"{world.config.watchdog_s:g} s", flush=True)
         _warn_if_open(bus)

@@ -32,10 +32,28 @@ reference client (ARIA) relies on it:
   loop holds, as a real robot's encoders report them. Odometry therefore does not see the
   body's slip, tyre scale or speed-loop errors (the world's vehicle model), and drifts from the
   world's truth as a real robot's does; with an ideal body of that wheel base they agree exactly.
+* **Stalls**: the world holds a body its driver would push into the room's wall (the floor's
+  edge) or into another body (:meth:`roverbed.fleet.world.World.step`) and says so
+  (:meth:`Firmware.moved`). Its wheels then cannot turn: the step's odometry is undone, the
+  wheel speeds the SIP reports are 0 (the encoders stand) while the speed profile goes on, and
+  each wheel that was being driven has its stall bit set (bit 0 left, bit 8 right) — until a step
+  in which the body moves (backing off, turning away) or its wheels are not driven. The bumper bits stay
+  0: the emulated P3-AT's CONFIG reports no bumper rings (they are an option on a P3-AT), and the
+  world's bodies are circles, with no bumper segments to press.
+* **Battery** (:class:`Battery`): a sealed lead-acid pack whose resting voltage falls linearly
+  with the charge drawn, from ``v_full`` (13.0 V) to ``v_empty`` (12.0 V) over ``capacity_ah``
+  (21.6 Ah: a P3-AT's three 7.2 Ah 12 V batteries), starting at ``charge`` (a fraction of the
+  capacity). The current drawn is ``idle_a`` (1.5 A: controller and electronics, always) plus
+  ``a_per_mps`` (6 A per m/s) times the wheels' mean speed ``(|v_L| + |v_R|)/2`` plus
+  ``a_per_mps2`` (10 A per m/s²) times their mean acceleration, integrated at every world step,
+  so the charge drawn over any run is ``idle_a·T + a_per_mps·D + a_per_mps2·S`` with ``T`` the
+  time, ``D`` the wheels' mean distance and ``S`` the sum of their speed changes. The numbers
+  are chosen to be plausible, not measured on a P3-AT; the SIP reports the resting voltage (no
+  sag under load) and an empty pack stays at ``v_empty`` without stopping the robot.
 * **SIP**: X/Y in the type's distance units (``mm / DistConv``) as 15-bit wrapping counters,
   heading in angle units (4096ths of a turn, 0…4095), wheel speeds in velocity units, battery
-  (0.1 V), stall and bumper flags (none: the world has no obstacles to stall on), motors-enabled
-  flag, rotational speed.
+  (0.1 V, in both the one-byte and the two-byte field), the stall bits, motors-enabled flag,
+  rotational speed.
 
 Untrusted bytes: each connection has a bounded :class:`~roverbed.drivers.arcos.PacketStream`
 (garbage, bad checksums and lengths skipped and counted); malformed or out-of-range arguments and
@@ -61,7 +79,7 @@ from ..drivers import arcos
 from ..drivers.arcos import Config, RobotParams, SyncReply
 from ..vehicles.skid_steer import integrate_arc
 
-__all__ = ["ArcosCounters", "ArcosServer", "Firmware"]
+__all__ = ["ArcosCounters", "ArcosServer", "Battery", "Firmware"]
 
 log = logging.getLogger(__name__)
 
@@ -98,6 +116,44 @@ class ArcosCounters:
         return asdict(self)
 
 
+@dataclass(frozen=True)
+class Battery:
+    """The emulated robot's battery (module doc): ``capacity_ah`` (Ah), ``charge`` at the start (a
+    fraction of the capacity, 0…1), the resting voltage ``v_empty``…``v_full`` (V), linear in the
+    charge left, and the current drawn: ``idle_a`` (A) + ``a_per_mps`` × the wheels' mean speed
+    (m/s) + ``a_per_mps2`` × their mean acceleration (m/s²)."""
+
+    capacity_ah: float = 21.6
+    charge: float = 1.0
+    v_full: float = 13.0
+    v_empty: float = 12.0
+    idle_a: float = 1.5
+    a_per_mps: float = 6.0
+    a_per_mps2: float = 10.0
+
+    def __post_init__(self):
+        for name in ("capacity_ah", "idle_a", "a_per_mps", "a_per_mps2", "v_empty"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+                raise ValueError(f"`{name}` must be a finite number >= 0, got {v!r}")
+        if not self.capacity_ah > 0:
+            raise ValueError(f"`capacity_ah` must be > 0, got {self.capacity_ah!r}")
+        if not (isinstance(self.charge, (int, float)) and 0 <= self.charge <= 1):
+            raise ValueError(f"`charge` must be a fraction in [0, 1], got {self.charge!r}")
+        if not (isinstance(self.v_full, (int, float)) and self.v_empty <= self.v_full <= 25.5):
+            raise ValueError(f"`v_full` must be within [v_empty, 25.5] V, got {self.v_full!r}")
+
+    def voltage(self, drawn_as: float) -> float:
+        """The resting voltage after ``drawn_as`` A·s drawn since the start (V)."""
+        left = max(0.0, self.charge - drawn_as / (3600.0 * self.capacity_ah))
+        return self.v_empty + (self.v_full - self.v_empty) * left
+
+    def drawn(self, speed_mps: float, dspeed_mps: float, dt: float) -> float:
+        """The charge drawn over ``dt`` s (A·s) with the wheels at mean speed ``speed_mps`` and
+        their speeds changed by ``dspeed_mps`` (the mean of the two wheels' |change|)."""
+        return (self.idle_a + self.a_per_mps * speed_mps) * dt + self.a_per_mps2 * dspeed_mps
+
+
 def _ramp(cur: float, target: float, accel: float, decel: float, dt: float) -> float:
     """``cur`` moved toward ``target`` over ``dt`` s: at ``accel`` when speeding up, ``decel`` when slowing."""
     if cur == target:
@@ -115,15 +171,19 @@ class Firmware:
     :meth:`command`. Times are epoch seconds passed in.
     """
 
-    def __init__(self, robot: RobotParams, name: str, *, config: Config | None = None, battery_v: float = 13.0):
+    def __init__(self, robot: RobotParams, name: str, *, config: Config | None = None,
+                 battery: Battery | None = None):
         if not isinstance(robot, RobotParams):
             raise TypeError(f"`robot` must be a RobotParams, got {type(robot).__name__}")
-        if not (math.isfinite(battery_v) and 0 <= battery_v <= 25.5):
-            raise ValueError(f"`battery_v` must be within [0, 25.5] V, got {battery_v!r}")
+        if battery is not None and not isinstance(battery, Battery):
+            raise TypeError(f"`battery` must be a Battery, got {type(battery).__name__}")
         self.robot = robot
         self.config = replace(config or Config(), subtype=robot.subtype, robot_name=name)
         self.name = name
-        self.battery_v = float(battery_v)
+        self.battery = battery or Battery()
+        self.drawn_as = 0.0                 # charge drawn since the start, A·s
+        self.stall = 0                      # the SIP's stall bits (0x0001 left, 0x0100 right)
+        self._undo: tuple | None = None     # the last step's odometry and speeds before it
         self.width_mm = 2.0 / robot.diff_conv
         self.counters = ArcosCounters()
         self._lock = threading.Lock()
@@ -144,6 +204,11 @@ class Firmware:
     @property
     def is_open(self) -> bool:
         return self.state == "open"
+
+    @property
+    def battery_v(self) -> float:
+        """The battery's resting voltage now (V)."""
+        return self.battery.voltage(self.drawn_as)
 
     def _refuse(self, kind: str, what: str) -> None:
         setattr(self.counters, kind, getattr(self.counters, kind) + 1)
@@ -194,7 +259,7 @@ class Firmware:
         if n == a.OPEN:
             if self.state != "open":
                 self.state = "open"
-                self._odo[:] = 0.0
+                self._odo, self._undo = np.zeros((1, 3)), None
             return
         if n == a.CLOSE:
             self._halt()
@@ -220,7 +285,7 @@ class Firmware:
             elif n == a.STOP:
                 self._v_target = self._w_target = 0.0
             else:
-                self._odo[:] = 0.0
+                self._odo, self._undo = np.zeros((1, 3)), None
             return
         if n == a.ENABLE:
             if self._int_arg(n, arg, 0, 1) is not None:
@@ -294,22 +359,24 @@ class Firmware:
     def _sip(self) -> arcos.SIP:
         r = self.robot
         x, y, th = self._odo[0]
-        half = 0.5 * math.radians(self._w) * self.width_mm
-        left, right = self._v - half, self._v + half
+        v, w = (0.0, 0.0) if self.stall else (self._v, self._w)   # stalled wheels do not turn
+        half = 0.5 * math.radians(w) * self.width_mm
+        left, right = v - half, v + half
         th_units = int(round(th / r.angle_conv)) % round(2 * math.pi / r.angle_conv)
+        tenths = int(round(self.battery_v * 10))
         return arcos.SIP(
             x=int(round(x / r.dist_conv)), y=int(round(y / r.dist_conv)), th=th_units,
             left_vel=int(round(left / r.vel_conv)), right_vel=int(round(right / r.vel_conv)),
-            battery=int(round(self.battery_v * 10)), stall=0, control=th_units, flags=int(self.motors),
-            moving=bool(self._v or self._w), analog_select=0, analog=0, digin=0, digout=0,
-            battery_x10=int(round(self.battery_v * 10)), charge_state=0, rot_vel=int(round(self._w * 10)),
-            fault_flags=0)
+            battery=tenths, stall=self.stall, control=th_units, flags=int(self.motors),
+            moving=bool(v or w), analog_select=0, analog=0, digin=0, digout=0,
+            battery_x10=tenths, charge_state=0, rot_vel=int(round(w * 10)), fault_flags=0)
 
     # -- the body -------------------------------------------------------------------------------
     def command(self, now: float, dt: float) -> tuple[float, float]:
         """The body's command ``(V, ΔV)`` (m/s) over the ``dt`` s ending at ``now``: the mean of the
         ramped speeds over the interval (exact for a ramp or a constant speed); the odometry
-        integrates the same speeds over the same interval."""
+        integrates the same speeds over the same interval, and the battery gives the current they
+        draw. :meth:`moved` then says whether the body could move."""
         with self._lock:
             self._check_watchdog(now)
             if self.state != "open" or not self.motors:
@@ -319,9 +386,31 @@ class Firmware:
             self._v = _ramp(v0, self._v_target, acc[0], acc[1], dt)
             self._w = _ramp(w0, self._w_target, acc[2], acc[3], dt)
             v_mm, w_rad = 0.5 * (v0 + self._v), math.radians(0.5 * (w0 + self._w))
+            half = 0.5 * w_rad * self.width_mm              # each wheel's share of the turn, mm/s
+            self._undo = (self._odo, abs(v_mm - half) > 1e-6, abs(v_mm + half) > 1e-6)
             if dt > 0 and (v_mm or w_rad):
                 self._odo = integrate_arc(self._odo, v_mm, w_rad, dt)
+            if dt > 0:
+                h0, h1 = 0.5 * math.radians(w0) * self.width_mm, 0.5 * math.radians(self._w) * self.width_mm
+                change = 0.5 * (abs((self._v - h1) - (v0 - h0)) + abs((self._v + h1) - (v0 + h0)))
+                self.drawn_as += self.battery.drawn(0.5 * (abs(v_mm - half) + abs(v_mm + half)) / 1000.0,
+                                                    change / 1000.0, dt)
             return v_mm / 1000.0, w_rad * self.width_mm / 1000.0
+
+    def moved(self, blocked: bool) -> None:
+        """The world's word on the step :meth:`command` just gave: ``blocked``, the body was held
+        where it was (a wall, another body). Its wheels did not turn: that step's odometry is
+        undone and each wheel that was driven stalls (module doc)."""
+        with self._lock:
+            if self._undo is None:
+                return
+            odo, left, right = self._undo
+            self._undo = None
+            if blocked and (left or right):
+                self._odo = odo
+                self.stall = (0x0001 if left else 0) | (0x0100 if right else 0)
+            else:
+                self.stall = 0
 
 
 class _Port:

@@ -21,7 +21,13 @@ at the P3-AT's 0.7 m/s. For the same seed and the same poses the world's samples
 A body can instead be driven by a :class:`BodyDriver` (:meth:`World.drive`; the ARCOS emulator,
 :mod:`roverbed.fleet.arcos_server`): at every step the world asks it for the command over the
 interval just ended, and the Zenoh wheel commands for that rover are refused (counted in
-:attr:`World.refused_wheels`).
+:attr:`World.refused_wheels`). Such a body meets obstacles, as a real robot does: a step that
+would push its footprint (:func:`roverbed.vehicles.footprint_of`, a circle) further across the
+edge of the room's floor (its wall, for a body whose centre is on the floor) or deeper into
+another body's footprint is not taken — the body is held where it was — while a step that leaves
+it touching no deeper (along a wall, turning on the spot, backing off) is; the driver is told which (``BodyDriver.moved``), so the emulated
+firmware can report its wheels stalled. Bodies driven by wheel messages pass through walls and
+each other as before (the contacts of a run are counted from the truth, not prevented).
 """
 
 from __future__ import annotations
@@ -38,6 +44,7 @@ import numpy as np
 from ..schema.mission import SensorSpec
 from ..igps.room import Room
 from ..sim.stage import Stage
+from ..vehicles import footprint_of
 from .messages import MessageError, SensorSample, Truth, WheelCommand, key, rover_id_from_key
 from .loop import LoopStats, run_periodic
 
@@ -73,6 +80,9 @@ class BodyDriver(Protocol):
     ``dt`` s ending at ``now`` (epoch s), called once per world step from the world's thread."""
 
     def command(self, now: float, dt: float) -> tuple[float, ...]: ...
+
+    # optional: ``moved(blocked: bool)``, called after every step with ``dt > 0`` that followed a
+    # ``command``: ``blocked`` True when the world held the body where it was (module doc)
 
 
 class World:
@@ -167,13 +177,47 @@ class World:
         for i, driver in self._drivers.items():
             cmd[i] = driver.command(now, dt)
         if dt > 0:
+            before = self.stage.state[:, :3].copy() if self._drivers else None
             self.stage.step(cmd, dt)
+            for i, driver in self._drivers.items():
+                held = self._hold_if_blocked(i, before)
+                moved = getattr(driver, "moved", None)
+                if moved is not None:
+                    moved(held)
         meas, fix = self.stage.sample()
         for i, rid in enumerate(self.ids):
             self.bus.publish(self._k_sensor[i], SensorSample(int(rid), now, fix.position[i], fix.covariance[i],
                                                              int(fix.status[i]), meas.sweep[i]))
         z = self.stage.altitude
         self.bus.publish(self._k_truth, Truth(now, self.ids, self.state[:, :3], None if z is None else z))
+
+    def _hold_if_blocked(self, i: int, before: np.ndarray) -> bool:
+        """Put body ``i`` back at its pose ``before`` (R, 3) the step if the step pushed its
+        footprint further across the floor's edge or deeper into another body's (module doc);
+        True if it was held."""
+        state = self.stage.state
+        old, new = before[i, :2], state[i, :2]
+        if np.array_equal(old, new):
+            return False
+        r = footprint_of(self.vehicle, state)
+        floor = self.room.floor
+        blocked = False
+        if floor is not None and floor[0][0] <= old[0] <= floor[0][1] and floor[1][0] <= old[1] <= floor[1][1]:
+            (x0, x1), (y0, y1) = floor            # a body placed off the floor has no wall to meet
+
+            def across(p):  # how far the footprint reaches past the floor's edge, m
+                return max(0.0, r[i] - (p[0] - x0), r[i] - (x1 - p[0]), r[i] - (p[1] - y0), r[i] - (y1 - p[1]))
+
+            blocked = across(new) > across(old) + 1e-12
+        if not blocked and state.shape[0] > 1:
+            others = np.arange(state.shape[0]) != i
+            reach = r[i] + r[others]
+            d_new = np.hypot(*(state[others, :2] - new).T)
+            d_old = np.hypot(*(state[others, :2] - old).T)
+            blocked = bool(np.any((d_new < reach) & (d_new < d_old - 1e-12)))
+        if blocked:
+            state[i, :3] = before[i]      # its wheels did not turn: nor did it
+        return blocked
 
     def run(self, stop: threading.Event, duration_s: float | None = None) -> LoopStats:
         """Step at the sensor rate until ``stop`` is set (or ``duration_s`` passed)."""
