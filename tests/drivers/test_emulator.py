@@ -15,10 +15,12 @@ import pytest
 
 from fleetprocs import FakeBus
 from roverbed.drivers.arcos import robot_params
-from roverbed.fleet.arcos_server import ArcosServer, Firmware
+from roverbed.drivers.p3at import P3ATRobot
+from roverbed.fleet.arcos_server import ArcosServer, Battery, Firmware
 from roverbed.fleet.messages import MessageError, WheelCommand
 from roverbed.fleet.world import World, WorldConfig
 from roverbed.igps.room import default_room
+from roverbed.schema.driver import P3ATSpec
 from roverbed.schema.mission import SensorSpec
 from roverbed.vehicles import SkidSteer
 
@@ -114,14 +116,14 @@ def sip(b: bytes) -> dict:
 def world_server():
     started = []
 
-    def make(start, vehicle):
+    def make(start, vehicle, battery=None):
         bus = FakeBus()
         world = World(bus, default_room(), list(range(1, len(start) + 1)), start, vehicle,
                       WorldConfig(SensorSpec(noise_scale=0.0, static_errors=False), seed=1))
         with socket.socket() as s:
             s.bind(("127.0.0.1", 0))
             port0 = s.getsockname()[1]
-        fws = [Firmware(robot_params("p3at"), f"rover{k + 1}") for k in range(len(start))]
+        fws = [Firmware(robot_params("p3at"), f"rover{k + 1}", battery=battery) for k in range(len(start))]
         for k, fw in enumerate(fws):
             world.drive(k + 1, fw)
         server = ArcosServer(fws, "127.0.0.1", port0)
@@ -279,3 +281,50 @@ def test_a_new_connection_finds_the_session_open_and_closes_and_resyncs(world_se
     b.wait_for(lambda p: p[0] in (0x32, 0x33), start=len(b.packets))
     assert server.counters[0].connections == 2
     b.close()
+
+
+def test_the_drivers_status_shows_the_battery_falling_by_the_model_and_a_stall_at_the_wall(world_server):
+    """Through the P3-AT driver: the battery's drop over a stand and a straight run is the model's
+    closed form (module doc of the emulator: ``idle_a·T + a_per_mps·D + a_per_mps2·S`` over the
+    capacity, 1 V from full to empty), T between the two SIPs read, D the body's true distance, S
+    the run's speed changes (up and down); the readings are in 0.1 V steps (±0.05 V each) and up
+    to a cycle old (0.1 s of drain). Then the robot drives into the room's wall (the floor's edge
+    at x = 17 m): its status says stalled, the body stays at the wall; backing off frees it."""
+    batt = Battery(capacity_ah=20.0 / 3600.0)                  # 20 A·s: about 0.9 V over this run
+    wall = 17.0 - 0.5 * math.hypot(0.508, 0.497)                # the footprint meets the floor's edge
+    world, _, port0, _ = world_server([[wall - 0.9, 5.0, 0.0]], IDEAL, battery=batt)
+    robot = P3ATRobot.open(f"tcp:127.0.0.1:{port0}", P3ATSpec(connect_timeout_s=10.0))
+    try:
+        def reading():
+            return robot.sip.battery_x10 / 10.0, robot.odometry().t
+
+        time.sleep(0.3)
+        v0, t0 = reading()
+        x0 = world.state[0, 0]
+        assert robot.status().battery_v == v0 and 12.0 < v0 <= 13.0
+        time.sleep(1.5)                                         # standing: the idle current alone
+        for _ in range(20):                                     # 2 s at 0.3 m/s (1 s ramps)
+            robot.command(time.time(), 0.3, 0.0)
+            time.sleep(0.1)
+        robot.stop()
+        time.sleep(1.5)
+        v1, t1 = reading()
+        distance = world.state[0, 0] - x0
+        assert distance == pytest.approx(0.6, abs=0.08)
+        drawn = batt.idle_a * (t1 - t0) + batt.a_per_mps * distance + batt.a_per_mps2 * 2 * 0.3
+        rate = (batt.idle_a + batt.a_per_mps * 0.3) / 20.0      # V/s at the most
+        assert v0 - v1 == pytest.approx(drawn / 20.0, abs=0.1 + 0.1 * rate + 1e-9)
+        assert not robot.status().stalled
+        for _ in range(25):                                     # 0.3 m from the wall at 0.2 m/s: into it
+            robot.command(time.time(), 0.2, 0.0)
+            time.sleep(0.1)
+        st = robot.status()
+        assert st.stalled and not st.bumped and st.fault is None
+        assert world.state[0, 0] <= wall and world.state[0, 0] == pytest.approx(wall, abs=0.01)
+        assert robot.odometry().v == 0.0                        # its wheels do not turn
+        for _ in range(15):                                     # backing off
+            robot.command(time.time(), -0.2, 0.0)
+            time.sleep(0.1)
+        assert not robot.status().stalled and world.state[0, 0] < wall - 0.02
+    finally:
+        robot.close()
