@@ -142,8 +142,8 @@ def run_circle_test(*, out=None, seed: int = 1, runs: int = 3, rate_hz: float = 
     speeds = _grid(speeds, CIRCLE_SPEEDS, "--speeds")
     differentials = _grid(differentials, CIRCLE_DIFFERENTIALS, "--differentials")
     if robot is not None:
-        if not (np.isfinite(turns) and 0.5 <= turns <= 5):
-            raise InputError(f"--turns: expected turns in [0.5, 5], got {turns!r}")
+        if not (np.isfinite(turns) and 0.1 <= turns <= 5):
+            raise InputError(f"--turns: expected turns in [0.1, 5], got {turns!r}")
         from .drive import drive_circles
         speed_cmd, dv_cmd, fit, code = drive_circles(robot, speeds, differentials, runs=runs, turns=turns, out=out,
                                                      robot_spec=robot_spec)

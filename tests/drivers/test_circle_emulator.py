@@ -1,0 +1,47 @@
+"""``roverbed control circle-test --robot`` end to end on the real driver path: the P3-AT driver over
+TCP against the world's Pioneer emulator, a short version of the test (two pairs, a fifth of a turn
+each).
+
+The truth is the emulated firmware's wheel base. With ``--robot-drive vel2`` each wheel is
+commanded, and the P3-AT firmware turns a wheel-speed difference into a turn rate with its
+DiffConvFactor 0.0034 (ARIA's ``params/p3at.p``): ω = (v_R − v_L) · 0.0034 / 2 per mm/s, so the
+width the circle test identifies, ΔV/ω, is 2/0.0034 mm = 0.5882 m — whatever the driver's own
+width setting (left at its default 0.5837 m here, to show it plays no part).
+
+The tolerance: the wheel speeds are chosen on VEL2's 20 mm/s steps (0.20/0.32 and 0.14/0.38 m/s),
+so the commands reach the firmware exactly and its odometry is the exact arc of the ramped speeds;
+past the fit's first second the ramps are over. What is left is the fit's noise: positions in
+0.465 mm units (σ 0.13 mm on radii of 0.64 and 1.27 m: 2e-4 rad) and the SIP times the driver
+stamps on arrival — up to a world step (25 ms) after the odometry was integrated, plus the
+loaded machine's jitter: σ about 10 ms, ω·σ ≤ 4e-3 rad. The least-squares slope of angle over
+time then has σ_ω = σ_θ·√(12/N)/T: 6e-4 rad/s over the 3.6 s and 36 samples of the faster run
+(0.16 % of 0.41 rad/s), less for the slower; 3σ is within 0.5 %.
+"""
+
+import importlib.util
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from roverbed.cli import main
+
+_spec = importlib.util.spec_from_file_location("emulator_rig", Path(__file__).with_name("test_emulator.py"))
+_rig = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(_rig)
+world_server, IDEAL = _rig.world_server, _rig.IDEAL                    # the emulator's own fixture
+
+FIRMWARE_WHEEL_BASE_M = 2 / 0.0034 / 1000
+
+
+def test_circle_test_on_the_emulated_pioneer_identifies_the_firmwares_wheel_base(world_server, tmp_path):
+    world, _, port, _ = world_server(np.array([[8.0, 8.0, math.radians(30.0)]]), IDEAL)
+    assert main(["control", "circle-test", "--robot", f"p3at:tcp:127.0.0.1:{port}", "--robot-drive", "vel2",
+                 "--speeds", "0.26", "--differentials", "0.12", "0.24", "--runs", "1", "--turns", "0.2",
+                 "--out", str(tmp_path)]) == 0
+    m = json.loads((tmp_path / "metrics.json").read_text())["circle_test"]
+    assert m["runs"] == 2 and m["source"] == "odometry"
+    assert m["effective_width_lsq_m"] == pytest.approx(FIRMWARE_WHEEL_BASE_M, rel=0.005)
+    assert (tmp_path / "circle_test.mcap").exists()
