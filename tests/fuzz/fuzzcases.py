@@ -881,6 +881,8 @@ def _check_firmware(bodies: list[bytes]) -> None:
         assert out is None or arcos.parse_packets(bytearray(out))
         v, dv = fw.command(now + 0.05, 0.05)
         assert math.isfinite(v) and math.isfinite(dv)
+        fw.moved(len(body) % 3 == 0)           # now and then the world holds the body (a wall)
+        assert math.isfinite(fw.battery_v) and 0 <= fw.stall <= 0x0101
         now += 0.1
     fw.receive(bytes([arcos.CLOSE]), now)
 
