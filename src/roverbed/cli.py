@@ -181,7 +181,14 @@ def _add_control(sub) -> None:
     p.add_argument("--differentials", type=float, nargs="+", metavar="DV", default=None,
                    help="the commanded differentials dV, m/s (default the grid of 5)")
     p.add_argument("--turns", type=float, default=1.2, help="with --robot: turns each run drives (default 1.2)")
+    p.add_argument("--positioning", default="odometry", help="with --robot: fit the robot's odometry (default), "
+                   "sim (the world's iGPS fixes of rover --id) or zenoh:KEY (fixes a bridge publishes on KEY)")
+    p.add_argument("--id", type=int, default=1, help="with --positioning sim or zenoh:KEY: the rover whose fixes "
+                   "they are (default 1)")
+    p.add_argument("--room", default="default", help="with --positioning zenoh:KEY: the room whose floor the "
+                   "fixes must lie on (default 'default')")
     _robot_options(p)
+    _net_args(p)
     p.set_defaults(func=_cmd_control_circle)
 
     p = csub.add_parser("root-locus", help="root locus and pole-placement gains (Figure 2-13)")
@@ -209,7 +216,9 @@ def _cmd_control_circle(a) -> int:
     return control.run_circle_test(out=a.out, seed=a.seed, runs=a.runs, rate_hz=a.rate, noise_mm=a.noise_mm,
                                    model=a.model, width_m=a.width, track=a.track, differential=a.differential,
                                    robot=a.robot, speeds=a.speeds, differentials=a.differentials, turns=a.turns,
-                                   robot_spec=_robot_spec(a))
+                                   robot_spec=_robot_spec(a), positioning=a.positioning,
+                                   transport=_transport(a) if a.positioning != "odometry" else None, rover=a.id,
+                                   room=a.room)
 
 
 def _cmd_control_root_locus(a) -> int:

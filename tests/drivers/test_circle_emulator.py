@@ -45,3 +45,66 @@ def test_circle_test_on_the_emulated_pioneer_identifies_the_firmwares_wheel_base
     assert m["runs"] == 2 and m["source"] == "odometry"
     assert m["effective_width_lsq_m"] == pytest.approx(FIRMWARE_WHEEL_BASE_M, rel=0.005)
     assert (tmp_path / "circle_test.mcap").exists()
+
+
+class TrueFixes:
+    """An external positioning source that reports the body's true position (the world's
+    simulated ground truth), time-stamped when it is read."""
+
+    def __init__(self, world):
+        self.world = world
+
+    def poll(self):
+        import time
+
+        from roverbed.drivers.base import Fix
+
+        x, y = self.world.state[0, :2]
+        return [Fix(time.time(), np.array([x, y, 0.0]), np.eye(3) * 1e-6, True)]
+
+    def close(self):
+        pass
+
+
+def test_circle_test_fitted_to_external_fixes_identifies_the_bodys_width_not_the_firmwares(world_server, tmp_path):
+    """A body 0.65 m wide driven by firmware that believes in 0.5882 m: the odometry would say
+    0.5882 m, the ground's track — the fixes — says 0.65 m (the body turns at ΔV/0.65). One run,
+    the same 0.5 % budget as above."""
+    from roverbed.experiments.drive import drive_circles
+    from roverbed.schema.driver import P3ATSpec
+    from roverbed.vehicles import SkidSteer, identify_width
+
+    wide = SkidSteer(slip=False, disturbance=False, width_m=0.65)
+    world, _, port, _ = world_server(np.array([[8.0, 8.0, 0.0]]), wide)
+    v, dv, fit, code = drive_circles(f"p3at:tcp:127.0.0.1:{port}", [0.26], [0.24], runs=1, turns=0.2,
+                                     out=str(tmp_path), robot_spec=P3ATSpec(drive="vel2"),
+                                     positioning=TrueFixes(world))
+    assert code == 0 and dv.tolist() == [pytest.approx(0.24)]
+    assert identify_width(dv, fit.turn_rate).width_m == pytest.approx(0.65, rel=0.005)
+    rows = (tmp_path / "circle_fixes.csv").read_text().splitlines()
+    assert rows[0] == "segment,v_cmd,dv_cmd,t,x,y" and len(rows) > 40
+
+
+def test_fixes_not_usable_not_finite_or_out_of_order_are_refused_and_counted():
+    from roverbed.drivers.base import Fix
+    from roverbed.experiments.drive import _Recorder
+
+    rec = _Recorder(None, 0.0)
+    rec.sent(0.0, 0.2, 0.1)
+    cov = np.eye(3) * 1e-6
+    for f in (Fix(1.0, np.array([1.0, 2.0, 0.0]), cov, True), Fix(1.1, np.array([1.0, 2.0, 0.0]), cov, False),
+              Fix(1.2, np.array([np.nan, 2.0, 0.0]), cov, True), Fix(math.inf, np.array([1.0, 2.0, 0.0]), cov, True),
+              Fix(0.9, np.array([1.0, 2.0, 0.0]), cov, True), Fix(1.3, np.array([1.1, 2.0, 0.0]), cov, True)):
+        rec._take_fix(f, 0)
+    assert [r[3] for r in rec.fixes] == [1.0, 1.3] and rec.fixes[0][1:3] == (0.2, 0.1)
+    assert rec.fixes_refused == {"not usable": 1, "not finite": 2, "older than the last": 1}
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--positioning", "sim"], "only with --robot"),
+    (["--robot", "p3at:tcp:127.0.0.1:9", "--positioning", "zenoh:"], "give the key"),
+    (["--robot", "p3at:tcp:127.0.0.1:9", "--positioning", "gps"], "unknown driver"),
+])
+def test_a_bad_positioning_source_is_refused_before_the_robot_is_dialled(args, message, capsys):
+    assert main(["control", "circle-test", *args]) == 2
+    assert message in capsys.readouterr().err

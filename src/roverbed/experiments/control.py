@@ -7,6 +7,7 @@ Each ``run_*`` prints a summary, fills ``DIR/metrics.json`` and writes PNG figur
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import logging
 
@@ -127,11 +128,15 @@ def _grid(values, default, flag) -> tuple[float, ...]:
 def run_circle_test(*, out=None, seed: int = 1, runs: int = 3, rate_hz: float = 20.0, noise_mm: float = 0.5,
                     model: str = "slip", width_m: float | None = None, track: str | None = None,
                     differential: float | None = None, robot: str | None = None, speeds=None,
-                    differentials=None, turns: float = 1.2, robot_spec=None) -> int:
+                    differentials=None, turns: float = 1.2, robot_spec=None, positioning: str = "odometry",
+                    transport=None, rover: int = 1, room: str | None = "default") -> int:
     """Circle test of 2.3.2: simulated, or with ``robot`` driven on a robot (a ``--robot`` spec;
     its odometry recorded and fitted, :func:`roverbed.experiments.drive.drive_circles`), or with
     ``track`` the fit of one recorded run. ``speeds``, ``differentials`` (m/s) replace the default
-    grid; a robot's runs last ``turns`` turns, its driver set up by ``robot_spec``."""
+    grid; a robot's runs last ``turns`` turns, its driver set up by ``robot_spec``. ``positioning``
+    what a robot's runs are fitted to: "odometry" (its own), "sim" (the world's iGPS fixes of
+    rover ``rover``) or "zenoh:KEY" (an external source's fixes, checked as the rover checks them,
+    on the floor of ``room``), the last two over ``transport``'s network."""
     output = Output(out)
     if track is not None:
         if robot is not None:
@@ -139,21 +144,25 @@ def run_circle_test(*, out=None, seed: int = 1, runs: int = 3, rate_hz: float = 
         return _fit_track(track, differential, output)
     if not 1 <= runs <= 100:
         raise InputError(f"--runs: expected 1 to 100 runs per pair, got {runs}")
+    if positioning != "odometry" and robot is None:
+        raise InputError(f"--positioning {positioning}: only with --robot (the simulated test has its own track)")
     speeds = _grid(speeds, CIRCLE_SPEEDS, "--speeds")
     differentials = _grid(differentials, CIRCLE_DIFFERENTIALS, "--differentials")
     if robot is not None:
         if not (np.isfinite(turns) and 0.1 <= turns <= 5):
             raise InputError(f"--turns: expected turns in [0.1, 5], got {turns!r}")
         from .drive import drive_circles
-        speed_cmd, dv_cmd, fit, code = drive_circles(robot, speeds, differentials, runs=runs, turns=turns, out=out,
-                                                     robot_spec=robot_spec)
+        with _positioning_source(positioning, transport, rover, room) as source:
+            speed_cmd, dv_cmd, fit, code = drive_circles(robot, speeds, differentials, runs=runs, turns=turns,
+                                                         out=out, robot_spec=robot_spec, positioning=source)
         if fit is None:
             return code
         test = CircleTest(speed_cmd, dv_cmd, np.empty(0), np.empty((dv_cmd.size, 0)), np.empty((dv_cmd.size, 0)),
                           np.full(dv_cmd.size, np.nan))
-        title = (f"Circle test on {robot}: {dv_cmd.size} runs of {turns:g} turns, fitted to the robot's "
-                 "odometry (its wheel-speed loop, not the ground's slip)")
-        _circle_report(output, test, fit, title, {"robot": robot, "source": "odometry", "turns": turns})
+        what = ("the robot's odometry (its wheel-speed loop, not the ground's slip)" if positioning == "odometry"
+                else f"the fixes of {positioning} (the ground's track)")
+        title = f"Circle test on {robot}: {dv_cmd.size} runs of {turns:g} turns, fitted to {what}"
+        _circle_report(output, test, fit, title, {"robot": robot, "source": positioning, "turns": turns})
         return code
     _check_within(rate_hz, "--rate", 0, MAX_RATE_HZ, "Hz")
     if not (np.isfinite(noise_mm) and 0 <= noise_mm <= 1000):
@@ -173,6 +182,39 @@ def run_circle_test(*, out=None, seed: int = 1, runs: int = 3, rate_hz: float = 
         extra["icr_closed_form_width_m"] = P3AT.icr_width_m
     _circle_report(output, test, fit, title, extra)
     return 0
+
+
+@contextlib.contextmanager
+def _positioning_source(spec: str, transport, rover: int, room):
+    """The fixes a robot's circle runs are fitted to (:func:`run_circle_test`): None for its
+    odometry, else a positioning source on a bus joined for the test's length."""
+    from . import fleet
+
+    if spec == "odometry":
+        yield None
+        return
+    if spec != "sim":
+        fleet._check_positioning(spec)
+    if not (isinstance(rover, int) and 1 <= rover <= 65535):
+        raise InputError(f"--id {rover!r}: expected a rover id in [1, 65535]")
+    if transport is None:
+        raise InputError(f"--positioning {spec}: needs the network (a transport)")
+    from ..drivers.external import ExternalPositioning, FixChecks
+    from ..drivers.sim import SimPositioning
+    from ..igps.room import resolve_room
+
+    floor = resolve_room(room).floor
+    name, _, key = spec.partition(":")
+    if name == "zenoh" and floor is None:
+        raise InputError(f"--positioning {spec}: the room declares no floor, so fixes off it cannot be refused; "
+                         "give --room with a floor")
+    with fleet._bus(transport, (rover,)) as bus:
+        source = (SimPositioning(bus, rover) if name == "sim"
+                  else ExternalPositioning(bus, key, FixChecks(floor=floor), rover=rover))
+        try:
+            yield source
+        finally:
+            source.close()
 
 
 def _circle_report(output: Output, test: CircleTest, fit, title: str, extra: dict) -> None:

@@ -26,8 +26,13 @@ enough to close a circle, into ``DIR/circle_test.mcap`` (one ``segment`` per run
 to each run's odometry; :func:`roverbed.experiments.control.run_circle_test` reports it as it
 reports the simulated test. Odometry measures the robot's own wheel-speed loop (its encoders), not
 the ground: the width it identifies is the width of the robot's controller, not the skid-steer
-slip the thesis measured with the iGPS (2.3.2). For that, record the iGPS fixes of a run and fit
-them with ``roverbed control circle-test --track TRACK.csv --differential DV``.
+slip the thesis measured with the iGPS (2.3.2). For that, give the circle test a positioning
+source (``positioning``: the world's iGPS, or an external source's fixes): each run is then
+fitted to the fixes that arrived while its command was in force, past its first second — the
+ground's track, as the thesis measured it — and they are written to ``DIR/circle_fixes.csv``
+(segment, v_cmd, dv_cmd, t, x, y). A fix is taken if it is usable (``ok``), finite and newer than
+the last; the others are counted. Or record the iGPS fixes of a run and fit them with
+``roverbed control circle-test --track TRACK.csv --differential DV``.
 """
 
 from __future__ import annotations
@@ -116,11 +121,14 @@ def check_command(v: float, dv: float, duration_s: float) -> tuple[float, float,
 
 
 class _Recorder:
-    """New odometry samples, checked, into the run log; the accepted ones kept for the summary."""
+    """New odometry samples, checked, into the run log; the accepted ones kept for the summary.
+    With ``positioning`` (a :class:`~roverbed.drivers.base.Positioning`), its fixes too (module doc)."""
 
-    def __init__(self, writer: RunLogWriter, t0: float):
-        self.writer, self.t0 = writer, t0
+    def __init__(self, writer: RunLogWriter, t0: float, positioning=None):
+        self.writer, self.t0, self.positioning = writer, t0, positioning
         self.rows: list[tuple] = []          # (segment, v_cmd, dv_cmd, t, x, y, heading, v, w)
+        self.fixes: list[tuple] = []         # (segment, v_cmd, dv_cmd, t, x, y)
+        self.fixes_refused: dict[str, int] = {}
         self.refused: dict[str, int] = {}
         self.battery_v = float("nan")
         self._last: Odometry | None = None
@@ -175,8 +183,26 @@ class _Recorder:
             if o.t >= self._flushed + FLUSH_S:  # a run killed half-way keeps what was flushed
                 self.writer.flush()
                 self._flushed = o.t
+        if self.positioning is not None:
+            for f in self.positioning.poll():
+                self._take_fix(f, segment)
         if st.fault:
             raise _Fault(str(st.fault))
+
+    def _take_fix(self, f, segment: int) -> None:
+        t, p = float(f.t), np.asarray(f.position, dtype=float)
+        why = ("not usable" if not f.ok else "not finite" if not (math.isfinite(t) and p.shape[:1] >= (2,)
+                                                                   and np.isfinite(p[:2]).all())
+               else "older than the last" if self.fixes and t <= self.fixes[-1][3] else None)
+        if why is not None:
+            self.fixes_refused[why] = self.fixes_refused.get(why, 0) + 1
+            return
+        self.fixes.append((segment, *self._in_force(t), t, float(p[0]), float(p[1])))
+
+    def fix_track(self, segment: int) -> np.ndarray:
+        """The accepted fixes of one segment as (N, 6): segment, v_cmd, dv_cmd, t, x, y."""
+        a = np.array(self.fixes, dtype=float).reshape(-1, 6)
+        return a[a[:, 0] == segment]
 
     def _write(self, o: Odometry | None, segment: int, v_cmd: float, dv_cmd: float, fault: str | None) -> None:
         nan = float("nan")
@@ -365,31 +391,35 @@ def circle_duration_s(dv: float, turns: float) -> float:
     return turns * 2.0 * math.pi * 1.5 * P3AT.effective_width_m / abs(dv)
 
 
-def _fit_runs(rec: _Recorder, runs: list[tuple[float, float]]) -> CircleFit:
-    """A circle fitted to each run's odometry while its command was in force, past the ramp."""
+def _fit_runs(rec: _Recorder, runs: list[tuple[float, float]], fixes: bool = False) -> CircleFit:
+    """A circle fitted to each run's odometry (``fixes``: its positioning's fixes) while its command
+    was in force, past the ramp."""
     fits = []
+    what = "fixes" if fixes else "odometry samples"
     for i, (v, dv) in enumerate(runs):
-        a = rec.track(i)
+        a = rec.fix_track(i) if fixes else rec.track(i)
         a = a[(a[:, 1] == v) & (a[:, 2] == dv)]
         a = a[a[:, 3] >= a[0, 3] + CIRCLE_SETTLE_S] if len(a) else a
         if len(a) < 5:
-            raise InputError(f"circle run {i + 1} (V = {v:g}, ΔV = {dv:g}): only {len(a)} odometry samples to fit")
+            raise InputError(f"circle run {i + 1} (V = {v:g}, ΔV = {dv:g}): only {len(a)} {what} to fit")
         fits.append(fit_circle(a[:, 3], a[:, 4], a[:, 5]))
     return CircleFit(*(np.concatenate([getattr(f, k.name) for f in fits]) for k in fields(CircleFit)))
 
 
 def drive_circles(robot: str, speeds, differentials, *, runs: int, turns: float, out: str | None,
-                  robot_spec=None):
+                  robot_spec=None, positioning=None):
     """The circle test's runs on a robot: every (V, ΔV) pair ``runs`` times, each for
     :func:`circle_duration_s`, recorded to ``out/circle_test.mcap`` (default out/circle_test). Returns ``(speed_cmd,
     differential, fit, code)``: the commands of the runs done (R,) as the robot received them, their :class:`CircleFit` (None:
     no run was done) and the exit code (1: a fault stopped the test, 130: Ctrl-C; the runs done
-    before are fitted)."""
+    before are fitted). The fits are of the robot's odometry, or with ``positioning`` (a
+    :class:`~roverbed.drivers.base.Positioning`) of its fixes, also written to ``out/circle_fixes.csv``."""
     plan = [(float(v), float(d)) for v in speeds for d in differentials for _ in range(runs)]
     for v, d in plan:
         check_command(v, d, circle_duration_s(d, turns))
     total = sum(circle_duration_s(d, turns) + SETTLE_S for _, d in plan)
-    path = Output(out if out is not None else "out/circle_test").path("circle_test.mcap")
+    output = Output(out if out is not None else "out/circle_test")
+    path = output.path("circle_test.mcap")
     bot = open_robot(robot, robot_spec)
     # the identification uses the commands as the robot received them (RVEL in whole deg/s, ...)
     received = [bot.as_received(v, d) if hasattr(bot, "as_received") else (v, d) for v, d in plan]
@@ -399,7 +429,7 @@ def drive_circles(robot: str, speeds, differentials, *, runs: int, turns: float,
     code, done = 0, 0
     try:
         with RunLogWriter(path, metadata={"program": "circle-test", "robot": robot}) as writer:
-            rec = _Recorder(writer, CLOCK.now())
+            rec = _Recorder(writer, CLOCK.now(), positioning)
             try:
                 for i, (v, d) in enumerate(plan):
                     rec.poll(bot, i)
@@ -411,8 +441,15 @@ def drive_circles(robot: str, speeds, differentials, *, runs: int, turns: float,
     finally:
         _stop_quietly(bot)
         bot.close()
+    if positioning is not None:
+        fixes_path = output.path("circle_fixes.csv")
+        with open(fixes_path, "w", encoding="utf-8") as fh:
+            fh.write("segment,v_cmd,dv_cmd,t,x,y\n")
+            fh.writelines(f"{int(g)},{v!r},{d!r},{t!r},{x!r},{y!r}\n" for g, v, d, t, x, y in rec.fixes)
+        refused = ", ".join(f"{n} {why}" for why, n in rec.fixes_refused.items()) or "none refused"
+        print(f"circle test: {len(rec.fixes)} fixes ({refused}) in {fixes_path}")
     if done == 0:
         print(f"circle test: no run was completed (record: {path})", file=sys.stderr)
         return np.empty(0), np.empty(0), None, code or 1
     return (np.array([p[0] for p in received[:done]]), np.array([p[1] for p in received[:done]]),
-            _fit_runs(rec, plan[:done]), code)
+            _fit_runs(rec, plan[:done], fixes=positioning is not None), code)
