@@ -108,3 +108,51 @@ def test_fixes_not_usable_not_finite_or_out_of_order_are_refused_and_counted():
 def test_a_bad_positioning_source_is_refused_before_the_robot_is_dialled(args, message, capsys):
     assert main(["control", "circle-test", *args]) == 2
     assert message in capsys.readouterr().err
+
+
+WIDE_MISSION = """
+name = "wide"
+duration_s = 60.0
+seed = 1
+room = "default"
+[sensor]
+rate_hz = 20.0
+noise_scale = 0.0
+static_errors = false
+[vehicle]
+model = "plain"
+width_m = 0.65
+disturbance = false
+[[rover]]
+id = 1
+start = [8.0, 8.0, 0.0]
+waypoints = [[9.0, 8.0]]
+"""
+
+
+def test_circle_test_with_positioning_sim_fits_the_worlds_igps_fixes_over_the_network(tmp_path):
+    """The whole path: `roverbed world --arcos` in its own process behind a loopback router, its
+    body an ideal 0.65 m one with noiseless receivers; the circle test drives it over ARCOS and
+    fits the world's iGPS fixes of rover 1 that reach it over Zenoh: the body's 0.65 m (one run,
+    the budget above), not the 0.5882 m of the firmware's odometry."""
+    from fleetprocs import Fleet
+
+    from roverbed.experiments.fleet import free_port, wait_listening
+
+    mission = tmp_path / "wide.toml"
+    mission.write_text(WIDE_MISSION)
+    fleet = Fleet(tmp_path, lifetime_s=90.0)
+    try:
+        port = free_port()
+        fleet.start("world", "world", "default", "--mission", str(mission), "--arcos", str(port),
+                    "--duration", "90")
+        wait_listening(port, timeout_s=60.0)
+        out = tmp_path / "out"
+        assert main(["control", "circle-test", "--robot", f"p3at:tcp:127.0.0.1:{port}", "--robot-drive", "vel2",
+                     "--speeds", "0.26", "--differentials", "0.24", "--runs", "1", "--turns", "0.2",
+                     "--positioning", "sim", "--id", "1", "--out", str(out), *fleet.net]) == 0
+        m = json.loads((out / "metrics.json").read_text())["circle_test"]
+        assert m["source"] == "sim"
+        assert m["effective_width_lsq_m"] == pytest.approx(0.65, rel=0.005)
+    finally:
+        fleet.stop_all()
