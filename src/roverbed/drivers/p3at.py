@@ -12,8 +12,9 @@ The connection, as the reference client makes it (ARIA ``ArRobot::asyncConnectHa
    The SYNC2 reply names the robot's type; its parameters (:data:`.arcos.ROBOT_TYPES`) convert
    the robot's units, unless ``robot_type`` overrides it.
 2. OPEN; CONFIG requested and waited for up to 1 s (older firmware does not answer); on a serial
-   line, HOSTBAUD to the type's ``switch_to_baud`` where CONFIG says the firmware can (a packet
-   within 0.9 s at the new baud, else back to the old one); ENABLE 1; SETA/SETRA.
+   line, HOSTBAUD to the type's ``switch_to_baud`` where CONFIG says the firmware can (the output
+   drained at the old rate, what arrived at it dropped, then a SIP within 0.9 s at the new baud,
+   else back to the old one); ENABLE 1; SETA/SETRA.
 3. Connected only once SIPs arrive: a session that sends none is a failed attempt (CLOSE, start
    again), never a success.
 
