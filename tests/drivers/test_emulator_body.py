@@ -184,3 +184,12 @@ def test_driving_into_another_body_stops_at_contact_and_leaves_the_other_where_i
     sim.send(VEL, 0, k=0)
     sim.run(1.0)                               # the profile down to 0 (0.67 s)
     assert not sim.sip(0)["stall_left"]        # not driven: not stalled
+
+
+@pytest.mark.parametrize("flag, value, words", [("--arcos-charge", "1.5", "expected a fraction in [0, 1]"),
+                                                ("--arcos-capacity", "0", "expected a capacity")])
+def test_the_worlds_battery_options_are_checked_before_it_starts(flag, value, words, capsys):
+    from roverbed.cli import main
+
+    assert main(["world", "default", "--rovers", "1", "--arcos", "8101", flag, value, "--no-multicast"]) == 2
+    assert words in capsys.readouterr().err

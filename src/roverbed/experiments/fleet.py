@@ -390,7 +390,8 @@ def run_world(room_spec: str, transport, *, mission: str | None = None, rovers: 
               arcos_capacity_ah: float = 21.6) -> int:
     """The simulated room; with ``arcos_port0`` every body is an emulated Pioneer of type
     ``arcos_type`` on TCP ``arcos_host`` (rover k on ``arcos_port0 + k − 1``), driven over ARCOS
-    instead of by wheel messages, its batteries of ``arcos_capacity_ah`` at ``arcos_charge``. ``watchdog_s``: a body without wheel commands this long stops
+    instead of by wheel messages, their batteries of ``arcos_capacity_ah`` starting at the fraction
+    ``arcos_charge``. ``watchdog_s``: a body without wheel commands this long stops
     (default: :func:`roverbed.fleet.world.watchdog_for` the mission's loop period, or
     :data:`~roverbed.fleet.world.WATCHDOG_MIN_S`)."""
     from ..fleet.world import WATCHDOG_MIN_S, World, WorldConfig

@@ -183,7 +183,7 @@ class Firmware:
         self.battery = battery or Battery()
         self.drawn_as = 0.0                 # charge drawn since the start, A·s
         self.stall = 0                      # the SIP's stall bits (0x0001 left, 0x0100 right)
-        self._undo: tuple | None = None     # the last step's odometry and speeds before it
+        self._undo: tuple | None = None     # the odometry before the last step, and the wheels it drove
         self.width_mm = 2.0 / robot.diff_conv
         self.counters = ArcosCounters()
         self._lock = threading.Lock()

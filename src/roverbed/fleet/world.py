@@ -25,9 +25,10 @@ interval just ended, and the Zenoh wheel commands for that rover are refused (co
 would push its footprint (:func:`roverbed.vehicles.footprint_of`, a circle) further across the
 edge of the room's floor (its wall, for a body whose centre is on the floor) or deeper into
 another body's footprint is not taken — the body is held where it was — while a step that leaves
-it touching no deeper (along a wall, turning on the spot, backing off) is; the driver is told which (``BodyDriver.moved``), so the emulated
-firmware can report its wheels stalled. Bodies driven by wheel messages pass through walls and
-each other as before (the contacts of a run are counted from the truth, not prevented).
+it touching no deeper (along a wall, turning on the spot, backing off) is; the driver is told
+which (``BodyDriver.moved``), so the emulated firmware can report its wheels stalled. Bodies
+driven by wheel messages pass through walls and each other as before (the contacts of a run are
+counted from the truth, not prevented).
 """
 
 from __future__ import annotations
@@ -179,8 +180,9 @@ class World:
         if dt > 0:
             before = self.stage.state[:, :3].copy() if self._drivers else None
             self.stage.step(cmd, dt)
+            radius = footprint_of(self.vehicle, self.stage.state) if self._drivers else None
             for i, driver in self._drivers.items():
-                held = self._hold_if_blocked(i, before)
+                held = self._hold_if_blocked(i, before, radius)
                 moved = getattr(driver, "moved", None)
                 if moved is not None:
                     moved(held)
@@ -191,15 +193,14 @@ class World:
         z = self.stage.altitude
         self.bus.publish(self._k_truth, Truth(now, self.ids, self.state[:, :3], None if z is None else z))
 
-    def _hold_if_blocked(self, i: int, before: np.ndarray) -> bool:
-        """Put body ``i`` back at its pose ``before`` (R, 3) the step if the step pushed its
-        footprint further across the floor's edge or deeper into another body's (module doc);
-        True if it was held."""
+    def _hold_if_blocked(self, i: int, before: np.ndarray, r: np.ndarray) -> bool:
+        """Put body ``i`` back at its pose before the step (``before``, (R, 3)) if the step pushed
+        its footprint (radii ``r``, (R,)) further across the floor's edge or deeper into another
+        body's (module doc); True if it was held."""
         state = self.stage.state
         old, new = before[i, :2], state[i, :2]
         if np.array_equal(old, new):
             return False
-        r = footprint_of(self.vehicle, state)
         floor = self.room.floor
         blocked = False
         if floor is not None and floor[0][0] <= old[0] <= floor[0][1] and floor[1][0] <= old[1] <= floor[1][1]:
