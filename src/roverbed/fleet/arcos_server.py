@@ -45,7 +45,8 @@ reference client (ARIA) relies on it:
   (21.6 Ah: a P3-AT's three 7.2 Ah 12 V batteries), starting at ``charge`` (a fraction of the
   capacity). The current drawn is ``idle_a`` (1.5 A: controller and electronics, always) plus
   ``a_per_mps`` (6 A per m/s) times the wheels' mean speed ``(|v_L| + |v_R|)/2`` plus
-  ``a_per_mps2`` (10 A per m/s²) times their mean acceleration, integrated at every world step,
+  ``a_per_mps2`` (10 A per m/s²) times their mean acceleration — the speeds the firmware drives
+  them at, so a stalled wheel still draws its share — integrated at every world step,
   so the charge drawn over any run is ``idle_a·T + a_per_mps·D + a_per_mps2·S`` with ``T`` the
   time, ``D`` the wheels' mean distance and ``S`` the sum of their speed changes. The numbers
   are chosen to be plausible, not measured on a P3-AT; the SIP reports the resting voltage (no
