@@ -75,7 +75,8 @@ class Sim:
             self.t += DT
             self.world.step(self.t)
             for fw in self.fw:  # a client that keeps the watchdog fed
-                fw._last_command_t = self.t
+                if fw.is_open:
+                    fw.receive(body(0), self.t)      # PULSE
 
     def sip(self, k=0) -> dict:
         out = None
