@@ -85,7 +85,7 @@ from ..vehicles import DEFAULT_FOOTPRINT_RADIUS_M
 PLANNER_UPDATE = "/planner/update"
 
 __all__ = ["Track", "extract_track", "settling_times", "rover_metrics", "fleet_metrics", "altitude_metrics", "altitude_set_point",
-           "run_metrics", "separation_metrics", "circle_velocity_lag", "footprint_radii", "DEFAULT_BAND_M", "SETTLING_FRACTIONS", "DEFAULT_ALTITUDE_BAND_M",
+           "is_rendezvous", "run_metrics", "separation_metrics", "circle_velocity_lag", "footprint_radii", "DEFAULT_BAND_M", "SETTLING_FRACTIONS", "DEFAULT_ALTITUDE_BAND_M",
            "DEFAULT_NEAR_M"]
 
 DEFAULT_BAND_M = 0.01
@@ -353,6 +353,20 @@ def fleet_metrics(track: Track) -> dict[str, float]:
     return {"miss_distance_m": miss, "arrival_spread_s": spread}
 
 
+def is_rendezvous(log: RunLog) -> bool:
+    """True when the run's mission says its rovers are sent to meet (``rendezvous = true`` in
+    ``/run``'s scenario text): only then are ``miss_distance_m`` and ``arrival_spread_s`` figures of
+    the mission rather than numbers of two unrelated paths."""
+    import tomllib
+
+    run = (log.messages.get(RUN.name) or [{}])[0]
+    try:
+        data = tomllib.loads(run.get("scenario") or "")
+    except tomllib.TOMLDecodeError:
+        return False
+    return data.get("rendezvous") is True
+
+
 def altitude_set_point(log: RunLog) -> np.ndarray:
     """The altitude each rover's control law held, (R,) in the run's rover order: ``altitude_m``
     of its ``[[rover]] controller`` table's params, else of the ``[controller]``'s (in ``/run``'s
@@ -491,7 +505,7 @@ def separation_metrics(log: RunLog, *, source: str = TRUTH.name, near_m: float =
 def run_metrics(log: RunLog, *, band_m: float = DEFAULT_BAND_M, source: str = TRUTH.name,
                 altitude_m=None) -> dict:
     """All metrics of a run: ``{"rovers": {id: {metric: value}}, "fleet": {...}, "pairs": {...},
-    "settling_band_m": band}``; with the altitude metrics when the truth has ``z`` (against
+    "settling_band_m": band, "rendezvous": bool}`` (``rendezvous``: :func:`is_rendezvous`); with the altitude metrics when the truth has ``z`` (against
     ``altitude_m``, default the run's set point: :func:`altitude_metrics`); ``fleet`` holds
     :func:`fleet_metrics` and the separations of :func:`separation_metrics` (``min_separation_m``,
     ``collisions``), ``pairs`` the pairs that came close."""
@@ -504,7 +518,8 @@ def run_metrics(log: RunLog, *, band_m: float = DEFAULT_BAND_M, source: str = TR
     sep = separation_metrics(log, source=source)
     fleet = fleet_metrics(track)
     fleet.update(min_separation_m=sep["min_separation_m"], collisions=sep["collisions"])
-    return {"rovers": rovers, "fleet": fleet, "pairs": sep["pairs"], "settling_band_m": band_m}
+    return {"rovers": rovers, "fleet": fleet, "pairs": sep["pairs"], "settling_band_m": band_m,
+            "rendezvous": is_rendezvous(log)}
 
 
 def _crossings(t: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

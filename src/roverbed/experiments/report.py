@@ -93,7 +93,7 @@ def report_from_logs(logs: Sequence[str | Path], o: Output) -> tuple[dict, list[
         by_definition.setdefault(exp, {})[column] = sett
         first = next(iter(m["rovers"].values()))
         values = dict(first)
-        if len(m["rovers"]) > 1:
+        if len(m["rovers"]) > 1 and m["rendezvous"]:  # between rovers: only where the mission is a meeting
             values.update(m["fleet"])
         rows = comparison.setdefault(exp, {})
         for metric in _SHOW:

@@ -110,7 +110,9 @@ def _summary(m: dict) -> str:
     text = format_table(rows, ("rover",) + columns)
     if m["rovers_count"] > 1:
         f = m["fleet"]
-        text += f"\nfleet: miss_distance_m {f['miss_distance_m']:.4g}, arrival_spread_s {f['arrival_spread_s']:.4g}"
+        if m.get("rendezvous"):  # a rendezvous mission's figures; of unrelated paths they mean nothing
+            text += (f"\nrendezvous: miss_distance_m {f['miss_distance_m']:.4g}, "
+                     f"arrival_spread_s {f['arrival_spread_s']:.4g}")
         text += (f"\nseparation: min_separation_m {f['min_separation_m']:.4g} (centre to centre), collisions "
                  f"{f['collisions']}; avoidance {'on' if m.get('avoidance') else 'off'}")
     return text
@@ -181,7 +183,7 @@ counted from plotted points, "about 6 s" with L = 0.4, the octagon "ends up exac
 def compare(experiment: str, scenarios_dir: str | Path, work_dir: str | Path, *, seed: int | None = None) -> dict:
     """Run ``<experiment>_thesis.toml`` and ``<experiment>_roverbed.toml`` from ``scenarios_dir``,
     recording into ``work_dir``, and tabulate ``{metric: {"thesis", "roverbed_thesis_mode",
-    "roverbed"}}`` for the first rover, plus the fleet metrics of multi-rover runs (all from the logs)."""
+    "roverbed"}}`` for the first rover, plus the fleet metrics of a rendezvous (all from the logs)."""
     out: dict[str, dict] = {}
     for conf, key in (("thesis", "roverbed_thesis_mode"), ("roverbed", "roverbed")):
         sc = Scenario.load(Path(scenarios_dir) / f"{experiment}_{conf}.toml")
@@ -190,7 +192,7 @@ def compare(experiment: str, scenarios_dir: str | Path, work_dir: str | Path, *,
         m, _ = run_and_measure(sc, Path(work_dir) / f"{experiment}_{conf}.mcap")
         first = next(iter(m["rovers"].values()))
         values = dict(first)
-        if m["rovers_count"] > 1:
+        if m["rovers_count"] > 1 and m.get("rendezvous"):
             values.update(m["fleet"])
         for name, v in values.items():
             out.setdefault(name, {"thesis": THESIS_VALUES.get(experiment, {}).get(name)})[key] = v

@@ -184,10 +184,6 @@ TABLES: dict[str, dict] = {
              "{metrics|octagon2/settling_time_s/roverbed_thesis_mode:.2f} / "
              "{metrics|octagon2/closure_error_m/roverbed_thesis_mode:.3f}",
              "{metrics|octagon2/settling_time_s/roverbed:.2f} / {metrics|octagon2/closure_error_m/roverbed:.3f}"),
-            ("", "miss_distance_m / arrival_spread_s", "–",
-             "{metrics|octagon2/miss_distance_m/roverbed_thesis_mode:.3f} / "
-             "{metrics|octagon2/arrival_spread_s/roverbed_thesis_mode:.2f}",
-             "{metrics|octagon2/miss_distance_m/roverbed:.3f} / {metrics|octagon2/arrival_spread_s/roverbed:.2f}"),
             ("rendezvous", "miss_distance_m / arrival_spread_s", "\"near each other, about the same time\"",
              "{metrics|rendezvous/miss_distance_m/roverbed_thesis_mode:.3f} / "
              "{metrics|rendezvous/arrival_spread_s/roverbed_thesis_mode:.2f}",

@@ -415,6 +415,9 @@ class MissionSpec(Spec):
     room: Annotated[str, field('"default" (the thesis\'s room), a shipped room, or a room file relative to this '
                                "file", max_length=4096)] = "default"
     record_sensor: Annotated[bool, field("also log raw sweep angles (/rover/sensor)")] = False
+    rendezvous: Annotated[bool, field("the rovers are sent to meet: their final waypoints are one meeting place, "
+                                      "reached at about the same time (thesis 3.3.1); only then do the summary "
+                                      "and the report give the fleet's miss distance and arrival spread")] = False
     sensor: SensorSpec = SensorSpec()
     estimator: EstimatorSpec = EstimatorSpec()
     controller: ControllerSpec = ControllerSpec()

@@ -88,6 +88,7 @@ class Scenario:
     planner: PlannerSpec | None = None
     source: str = field(default="scenario", compare=False)
     avoidance: AvoidanceSpec = AvoidanceSpec()
+    rendezvous: bool = False
 
     @classmethod
     def load(cls, path: str | Path) -> Scenario:
@@ -245,7 +246,8 @@ def scenario_from_dict(data: dict[str, Any], source: str = "scenario", base: Pat
                     description=spec.description, duration_s=spec.duration_s, seed=spec.seed, room_spec=spec.room,
                     room=room, record_sensor=spec.record_sensor,
                     sensor=spec.sensor, estimator=spec.estimator, controller=spec.controller, vehicle=spec.vehicle,
-                    text=tomli_w.dumps(data), planner=planner, source=source, avoidance=spec.avoidance)
+                    text=tomli_w.dumps(data), planner=planner, source=source, avoidance=spec.avoidance,
+                    rendezvous=spec.rendezvous)
 
 
 FLOOR_MARGIN_M = 0.5
