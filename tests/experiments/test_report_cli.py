@@ -88,3 +88,19 @@ def test_rerun_same_seed_same_report_metrics(tmp_path):
 def test_report_errors(tmp_path, capsys):
     assert main(["report", str(tmp_path / "none.mcap")]) == 2
     assert "no such run log" in capsys.readouterr().err
+
+
+def test_rendezvous_metrics_only_where_the_mission_is_a_rendezvous(tmp_path, capsys):
+    """Two rovers on one octagon are no rendezvous: no miss distance, neither in the run's summary
+    nor in the report; the thesis's rendezvous (``rendezvous = true``) has both."""
+    follow = _run(tmp_path, "octagon2_thesis", duration="8")
+    meet = _run(tmp_path, "rendezvous_thesis", duration="8")
+    printed = capsys.readouterr().out
+    assert printed.count("rendezvous: miss_distance_m") == 1      # the rendezvous's summary alone
+    for log, expected in ((follow, False), (meet, True)):
+        out = tmp_path / f"rep_{log.parent.name}"
+        assert main(["report", str(log), "--out", str(out)]) == 0
+        comp = json.loads((out / "metrics.json").read_text())
+        rows = next(iter(comp.values()))
+        assert ("miss_distance_m" in rows, "arrival_spread_s" in rows) == (expected, expected)
+        assert ("miss distance" in (out / "report.html").read_text()) == expected

@@ -312,7 +312,7 @@ def run_demo(*, out=None, seed: int = 1) -> int:
                           footer="Every number in the roverbed columns was computed by this run.")
     print(f"\nroverbed demo — the thesis against roverbed ({elapsed:.1f} s)")
     print(format_table([r for r in comparison_rows(comparison)],
-                       ("experiment", "metric", "thesis", "roverbed (thesis config)", "roverbed")))
+                       ("experiment", "metric", "unit", "thesis", "roverbed (thesis config)", "roverbed")))
     print(f"\nwrote {report}, {o.dir / 'metrics.json'} and {len(o.figures)} figures")
     return 0
 

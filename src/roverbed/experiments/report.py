@@ -142,7 +142,7 @@ def run_report(logs: Sequence[str], *, out: str | None) -> int:
     comparison, sections, details = report_from_logs(logs, o)
     o.add_metrics(comparison)
     print(format_table(comparison_rows(comparison),
-                       ("experiment", "metric", "thesis", "roverbed (thesis config)", "roverbed")))
+                       ("experiment", "metric", "unit", "thesis", "roverbed (thesis config)", "roverbed")))
     incomplete = [n for n, d in details.items() if not d["complete"]]
     if incomplete:
         print(f"note: {', '.join(incomplete)}: log cut short, read up to where it stopped")
