@@ -62,7 +62,7 @@ def velocity_figure(run) -> Figure:
 def spikes_figure(run5, run20, window: float = 20.0) -> Figure:
     """Figure 2-4: receiver samples and the samples the thesis loop read (5 Hz receiver), and the
     velocity of both modes for 5 Hz and 20 Hz receivers."""
-    fig = Figure(figsize=(9, 7))
+    fig = Figure(figsize=(9, 7), layout="constrained")
     ax_t, ax_v = fig.subplots(2, 1, gridspec_kw={"height_ratios": [1, 2]})
     t0 = run5.ticks[0, 0]
     st = run5.sample_t[0] - t0
@@ -77,6 +77,7 @@ def spikes_figure(run5, run20, window: float = 20.0) -> Figure:
               "kv", label="sample skipped")
     ax_t.set_yticks([])
     ax_t.set_xlim(0, window)
+    ax_t.set_xlabel(f"time, s (the first {window:g} s)")
     ax_t.legend(fontsize=7, loc="upper right")
     ax_t.set_title("The loop drifts against the receiver and skips samples")
     for run, name, color in ((run5, "5 Hz", "tab:red"), (run20, "20 Hz", "tab:orange")):

@@ -103,7 +103,7 @@ def report_from_logs(logs: Sequence[str | Path], o: Output) -> tuple[dict, list[
                                                "definition": DEFINITIONS[metric]})
                 row[column] = _clean(values[metric])
         band_m = m["settling_band_m"]
-        for kind, draw in (("track", track_figure), ("crosstrack", lambda lg: crosstrack_figure(lg, band_m)),
+        for kind, draw in (("track", lambda lg: track_figure(lg, band_m)), ("crosstrack", lambda lg: crosstrack_figure(lg, band_m)),
                            ("velocity", velocity_figure)):
             p = o.save_figure(draw(log), f"{name}_{kind}")
             if p is not None:
