@@ -46,6 +46,12 @@ def test_report_builds_from_a_small_run_and_follows_the_log(tmp_path, capsys):
     assert comp["settling_time_s"]["roverbed_thesis_mode"] is not None
     html = (out / "report.html").read_text()
     assert "Line transient, 30° offset" in html and html.count("data:image/png;base64,") == 6  # track, cross-track, velocity of each log
+    # captions say what a figure shows and what to compare it with, not its file's name
+    import re
+    captions = re.findall(r"<figcaption><b>Figure (\d+)\.</b> ([^<]*)</figcaption>", html)
+    assert [int(n) for n, _ in captions] == [1, 2, 3, 4, 5, 6]
+    assert all("line30_" not in c and "Compare" in c for _, c in captions), captions
+    assert sum("thesis Figure 3-3" in c for _, c in captions) == 2 and sum("Figure 3-4" in c for _, c in captions) == 2
     # every metric comes from the log: move the recorded truth 0.25 m along x and the closure moves
     moved = tmp_path / "moved" / "line30_roverbed.mcap"
     moved.parent.mkdir()

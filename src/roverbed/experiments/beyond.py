@@ -39,6 +39,46 @@ BEYOND = {
 """The missions: shipped scenario name → (title, reference)."""
 
 
+CAPTIONS = {
+    "rendezvous_timed": ("the thesis's rendezvous paths with the speeds scheduled by the planner. Compare thesis "
+                         "Figure 3-9 and the rendezvous above, the same paths at one speed: an arrival spread of "
+                         "{arrival_spread_s} here"),
+    "rendezvous4_timed": ("four rovers from the corners on paths of different lengths, meeting at four points 1 m "
+                          "apart at one moment: an arrival spread of {arrival_spread_s}"),
+    "formation_leader": ("the leader's plan and the followers' slots 1 m behind and 1 m to each side, squares where "
+                         "a follower was sent a new point: an RMS slot error of {formation_rms_m}"),
+    "consensus_meet": ("the rovers sent towards the average of the others' estimated positions every second, no "
+                       "meeting point given: {final_spread_m} from the party's centre at the end"),
+    "octagon_moved": ("the octagon of thesis Figure 3-7 with its final waypoint moved 1 m in +y at 30 s (□): a "
+                      "closure of {closure_error_m} to the moved point"),
+    "blimp_square": ("a blimp flying a 4 m square at 1.5 m, seen from above (thesis 4.2.3: other vehicle types)"),
+    "blimp_escort": ("a blimp between two P3-ATs on parallel 8 m lines: one fleet of mixed vehicles and laws"),
+}
+"""What each mission's path figure shows (a ``{metric}`` is filled in, with its unit)."""
+
+
+def _caption(name: str, rows: dict, kind: str) -> str:
+    """The caption of a mission's path or altitude figure, with its figures as the report shows
+    them (roverbed's value in its row's unit)."""
+    from ..analysis.report import display_row
+
+    shown = _Missing()
+    for k, v in rows.items():
+        _, unit, cells = display_row(k, v)
+        shown[k] = f"{cells[2]} {unit}".strip()
+    title = BEYOND[name][0]
+    if kind == "altitude":
+        return (f"{title}: the true altitude against time, the law's set point dashed; within 1 cm of it after "
+                f"{shown['altitude_settling_time_s']}, then an RMS error of {shown['altitude_rms_m']}.")
+    return (f"{title}: the x–y paths, true (line) and estimated (markers), waypoints ○, re-planned □, starts ▲ — "
+            + CAPTIONS[name].format_map(shown) + ".")
+
+
+class _Missing(dict):
+    def __missing__(self, key):
+        return "–"
+
+
 def _row(value) -> dict:
     return {"thesis": None, "roverbed_thesis_mode": None, "roverbed": value}
 
@@ -110,5 +150,7 @@ def beyond_from_logs(logs: dict[str, str | Path], o: Output) -> tuple[dict, list
         if has_altitude(log):
             figs.append(o.save_figure(altitude_figure(log), f"beyond_{name}_altitude"))
         title, ref = BEYOND[name]
-        sections.append(Section(name, title, ref, notes, [f for f in figs if f]))
+        caps = {f"beyond_{name}_track": _caption(name, rows, "track"),
+                f"beyond_{name}_altitude": _caption(name, rows, "altitude")}
+        sections.append(Section(name, title, ref, notes, [f for f in figs if f], captions=caps))
     return comparison, sections, details

@@ -67,8 +67,13 @@ def step_scatter(o: Output, seed: int) -> StepResult:
              "for one minute at 2, 5 and 10 Hz. The scatter is elongated along x because the two transmitters' rays "
              "cross at a shallow angle there. roverbed averages the rotation noise over the revolutions of each "
              "sample as the error budget says, so its scatter grows with the rate more than the thesis's did.")
+    cap = {"fig1-2_stationary_scatter": (
+        f"Left: the fixes of a still receiver at ({', '.join(f'{v:g}' for v in m['point_m'])}) m over one minute at "
+        "5 Hz, in mm about their mean, with the 2σ ellipse; right: the standard deviations at 2, 5 and 10 Hz. "
+        "Compare thesis Figure 1-2: at 5 Hz std 0.585 mm in x and 0.125 mm in y, never more than 3.2 mm across; "
+        f"here {m['std_x_mm']:.3f} mm and {m['std_y_mm']:.3f} mm, {m['max_spread_mm']:.2f} mm across.")}
     return StepResult(Section("stationary_scatter", "Stationary scatter", "thesis Figure 1-2, 1.1.5", notes,
-                              [fig] if fig else [], [_inputs_table(chosen)]), {"stationary_scatter": comp},
+                              [fig] if fig else [], [_inputs_table(chosen)], cap), {"stationary_scatter": comp},
                       {"stationary_scatter": {**m, "inputs": chosen}})
 
 
@@ -89,8 +94,13 @@ def step_distance(o: Output, seed: int) -> StepResult:
              "the receiver set over each mark by hand; the error against the true distance is the iGPS's own share. "
              f"How well the hand measured ({sensor.HAND_MEASUREMENT_MM:g} mm) and placed ({sensor.PLACEMENT_MM:g} mm "
              "per axis) is assumed, not from the thesis, and it makes most of the error (below).")
+    cap = {"distance_test": (
+        "The error of each distance the iGPS measured (20 cm, 50 cm and 1 m along three lines, three trials each), "
+        "against the distance measured by hand and against the true one. Compare thesis 1.1.5: a mean error of "
+        f"2 mm against the hand measurements (1 mm expected); here {m['mean_error_mm']:.2f} mm, of which the "
+        f"iGPS's own {m['mean_error_vs_truth_mm']:.2f} mm.")}
     return StepResult(Section("distance_test", "Distance test", "thesis 1.1.5", notes, [fig] if fig else [],
-                              [_inputs_table(chosen)]),
+                              [_inputs_table(chosen)], cap),
                       {"distance_test": comp}, {"distance_test": {**m, "inputs": chosen}})
 
 
@@ -112,7 +122,13 @@ def step_budget(o: Output, seed: int) -> StepResult:
             "total_four_transmitters_10hz_mm": _same(0.12, pe["four"]["total_mm"], prop + ", four.toml")}
     notes = ("Table 1.1's root-sum-square totals, and the budget propagated through the fix's geometry at the "
              "scatter point for the default room (two transmitters) and a four-transmitter room, at 10 Hz.")
-    return StepResult(Section("error_budget", "Error budget", "thesis Table 1.1, 1.1.4", notes, [fig] if fig else []),
+    cap = {"error_budget_map": (
+        "The error budget of Table 1.1 propagated through the fix's geometry: the predicted total position error "
+        "(mm) over the floor of the thesis's two-transmitter room and of a four-transmitter room. Compare thesis "
+        f"1.1.4: about 1 mm with two transmitters; here {pe['thesis']['total_mm']:.2f} mm at the scatter point, "
+        f"{pe['four']['total_mm']:.2f} mm with four at 10 Hz (the thesis expects 0.12 mm).")}
+    return StepResult(Section("error_budget", "Error budget", "thesis Table 1.1, 1.1.4", notes, [fig] if fig else [],
+                              captions=cap),
                       {"error_budget": comp}, {"error_budget": m})
 
 
@@ -189,8 +205,33 @@ def step_estimator(o: Output, seed: int) -> StepResult:
              "system that is sometimes late, reading the latest of a 20 Hz iGPS's samples. Skipped samples make the "
              "velocity spike by the factor of eq. 2.13. roverbed's time-stamped filter takes every sample at its own "
              "time stamp and does not spike.")
+    vel = velocity["peak_velocity_error_pct"]
+    cap = {
+        "fig2_1_bode": ("Magnitude and phase of the thesis filter's position (p̂/y) and velocity (v̂/y) responses to "
+                        "the measured position (δ = 0.2 s, Qk/Rk = 10). Compare thesis Figure 2-1: the same curves; "
+                        "the velocity's low-frequency phase is a lag of "
+                        f"{bode['velocity_lag_s']:.3f} s (thesis: 0.2–0.3 s)."),
+        "fig2_2_periods": ("Histogram of the periods between the thesis loop's updates (5 Hz by the clock, under an "
+                           "operating system that is sometimes late), with the 1/4.8 Hz line. Compare thesis Figure "
+                           "2-2: about 7 % of periods longer than 1/4.8 Hz, none shorter than 0.2 s; here "
+                           f"{100 * periods['late_period_fraction']:.1f} %."),
+        "fig2_3_velocity": ("Estimated velocity and the velocity differenced from consecutive estimated positions, "
+                            "on a straight line at constant speed (vx above zero, vy below). Compare thesis Figure "
+                            "2-3, a noisy differenced velocity beside a smooth estimate; here the thesis mode's "
+                            f"largest error is {vel['thesis']:.1f} %, the time-stamped mode's {vel['timestamped']:.1f} %."),
+        "fig2_4_spikes": ("Top: the receiver's samples and the thesis loop's updates over the first 20 s (5 Hz "
+                          "receiver), a triangle where a sample is skipped. Bottom: the speed error of both modes "
+                          "with 5 Hz and 20 Hz receivers, the bounds of eq. 2.13 dotted. Compare thesis Figure 2-4: "
+                          "spikes of up to 100 % with a 5 Hz receiver and up to 25 % with 20 Hz; here "
+                          f"{pk['thesis_5hz']:.1f} % and {pk['thesis_20hz']:.1f} % in the thesis mode, "
+                          f"{pk['timestamped_5hz']:.1f} % and {pk['timestamped_20hz']:.1f} % with time stamps."),
+        "fig2_5_6_delay": ("Position and estimated velocity per axis on a 1 m circle at 0.25 m/s, normalised: the "
+                           "velocity's zero crossings come late by its lag. Compare thesis Figures 2-5 and 2-6: a "
+                           f"delay of 0.2–0.3 s; here {tw['thesis']['mean']:.3f} s measured the thesis's way (thesis "
+                           f"mode), {tw['timestamped']['mean']:.3f} s with time stamps."),
+    }
     sections = Section("estimator", "Estimation (chapter 2)", "thesis Figures 2-1 to 2-6, eq. 2.13, 4.2.2", notes,
-                       f1 + f2 + f3 + f4 + f5, [_inputs_table(chosen)])
+                       f1 + f2 + f3 + f4 + f5, [_inputs_table(chosen)], cap)
     return StepResult(sections, comp, {"estimator": {"bode": bode, "periods": periods, "velocity": velocity,
                                                      "spikes": spikes, "delay": delay, "inputs": chosen}})
 
@@ -233,8 +274,26 @@ def step_control(o: Output, seed: int) -> StepResult:
              "heading controller Kv(s + 0.5) is designed by pole placement for a double pole at −1 rad/s: Kv = 4.8 "
              "fits L = 0.6 m, L = 150/257 m needs 4.67. The thesis's \"settling 4 s vs 6 s\" is the 4/σ rule; the "
              "measured 2 % settling time is reported beside it.")
+    cap = {
+        "circle_test": ("Left: the turn rate against ΔV of every circle run, with the lines of L = 0.4 m, 150/257 m "
+                        "and the fit; right: the observed speed against ΔV for each V. Compare thesis Figure 2-9 "
+                        "(V = 0.259 m/s): 1/L = 257/150 = 1.713 1/m, L ≈ 0.58 m; here 1/L = "
+                        f"{c['inverse_width_lsq_per_m']:.3f} 1/m, L = {c['effective_width_lsq_m']:.3f} m."),
+        "root_locus": ("The closed-loop poles of V/(L s²)·Kv(s + α) as Kv grows, with the design's double pole at "
+                       "−1 rad/s. Compare thesis Figure 2-13: Kv = 4.8, for L = 0.6 m; here Kv = "
+                       f"{rl['kv']:.2f} for the identified width."),
+        "step": ("Left: the response to a step of the commanded cross-track; right: 1 m sideways offsets, continuous "
+                 "and sampled loops. Compare thesis Figure 2-14: settled in 4 s by the 4/σ rule; here the measured "
+                 f"2 % settling time is {st['step']['settling_time_2pct_s']:.2f} s, the overshoot "
+                 f"{100 * st['step']['overshoot_fraction']:.1f} %."),
+        "width": ("Left: step responses with the controller designed for L = 0.4 m on a rover that turns as if "
+                  "0.58 m wide, beside the matched design; right: 45° line transients on the true state. Compare "
+                  "thesis Figures 2-11 and 2-10: about 6 s to settle instead of 4 s (the 4/σ rule); here "
+                  f"{mismatch['rule_4_over_sigma_s']:.2f} s by that rule, "
+                  f"{mismatch['step']['settling_time_2pct_s']:.2f} s measured (2 %)."),
+    }
     return StepResult(Section("control", "Vehicle model and heading control (2.3)", "thesis Figures 2-9 to 2-14",
-                              notes, f1 + f2 + f3 + f4, [_inputs_table(chosen)]), comp,
+                              notes, f1 + f2 + f3 + f4, [_inputs_table(chosen)], cap), comp,
                       {"control": {"circle_test": c, "root_locus": rl, "step": st, "width": w, "inputs": chosen}})
 
 
@@ -278,6 +337,20 @@ def step_beyond(o: Output, seed: int) -> StepResult:
     return StepResult(sections[0], comparison, {"beyond_runs": details}, sections[1:])
 
 
+GROUPS = {
+    "estimator_bode": "The estimator's frequency response — thesis Figure 2-1, eq. 2.12",
+    "loop_periods": "The loop's periods under the operating system — thesis Figure 2-2",
+    "velocity_line": "Velocity on a straight line — thesis Figure 2-3",
+    "velocity_spikes": "Synchronisation spikes — thesis Figure 2-4, eq. 2.13",
+    "velocity_delay": "Velocity delay on a circle — thesis Figures 2-5 and 2-6",
+    "circle_test": "Circle test and the effective width — thesis Figure 2-9",
+    "root_locus": "Root locus and the PD design — thesis Figure 2-13",
+    "step_response": "Step response — thesis Figure 2-14",
+    "width_mismatch": "A controller for L = 0.4 m — thesis Figures 2-10 and 2-11",
+}
+"""Headings of the comparison's experiments that have no report section of their own (the
+estimator's and the control's, shown in the sections "estimator" and "control")."""
+
 STEPS: list[tuple[str, Callable[[Output, int], StepResult]]] = [
     ("stationary scatter (Figure 1-2)", step_scatter),
     ("distance test (1.1.5)", step_distance),
@@ -309,7 +382,7 @@ def run_demo(*, out=None, seed: int = 1) -> int:
     (o.dir / "details.json").write_text(json.dumps(plain(details), indent=1), encoding="utf-8")
     report = write_report(o.dir / "report.html", "roverbed: the thesis's experiments in simulation", comparison,
                           sections, subtitle=f"seed {seed}; {elapsed:.1f} s on this machine",
-                          footer="Every number in the roverbed columns was computed by this run.")
+                          footer="Every number in the roverbed columns was computed by this run.", groups=GROUPS)
     print(f"\nroverbed demo — the thesis against roverbed ({elapsed:.1f} s)")
     print(format_table([r for r in comparison_rows(comparison)],
                        ("experiment", "metric", "unit", "thesis", "roverbed (thesis config)", "roverbed")))

@@ -33,6 +33,57 @@ ROVER_EXPERIMENTS = {
 }
 """The rover experiments of the demo: scenario stem → (title, thesis reference)."""
 
+THESIS_FIGURES = {
+    "line30": ("Figure 3-3", "Figure 3-4", "the rover settles on the line in about 4.0 s, as the model predicts",
+               "about 4.0 s", "the nominal 0.25 m/s, with a little noise from the synchronisation"),
+    "line45": ("Figure 3-5", "Figure 3-6", "the rover settles on the line in about 4.1 s", "about 4.1 s",
+               "the nominal 0.25 m/s, with a little noise from the synchronisation"),
+    "width040": ("Figure 2-10", None, "with the controller for L = 0.4 m the transient settles in about 6 s instead "
+                 "of 4 s", "about 6 s", ""),
+    "octagon": ("Figure 3-7", "Figure 3-8", "the rover crosses the centre of each waypoint and ends exactly at its "
+                "origin, settling in about 4 s after each 45° turn", "about 4 s per turn",
+                "about 0.25 m/s, the seven turns distinct, spikes from the synchronisation"),
+    "rendezvous": ("Figure 3-9", None, "the two rovers, from separate parts of the room, drive to coordinates near "
+                   "each other at about the same time", "no settling time", ""),
+    "octagon2": ("Figure 3-10", None, "one rover follows the other round the octagon (the leader blue, the follower "
+                 "green), both ending where they started, settling in about 4 s per turn", "about 4 s per turn", ""),
+    "proportional_failure": (None, None, "the proportional law (eq. 2.24) circles a waypoint that needs a turn of "
+                             "more than 90° and never arrives (2.3.3)", "no settling time", ""),
+}
+"""What to compare each rover experiment's figures with: (the thesis's path figure, its velocity
+figure, what it reports of the path, of the settling time, of the velocity)."""
+
+_CONFIG = {"roverbed_thesis_mode": "thesis configuration", "roverbed": "roverbed configuration"}
+
+
+def _captions(exp: str, name: str, column: str, m: dict) -> dict[str, str]:
+    """Captions of one log's three figures (by file stem): what each shows, what to compare it with."""
+    title = ROVER_EXPERIMENTS.get(exp, (exp, ""))[0]
+    fig, vfig, path, settle, speed = THESIS_FIGURES.get(exp, (None, None, "", "", ""))
+    first_id, first = next(iter(m["rovers"].items()))
+    band = m["settling_band_m"]
+    who = f"{title}, {_CONFIG.get(column, column)}"
+    line = len(m["rovers"]) == 1 and exp in ("line30", "line45", "width040")
+    value = first.get("settling_time_s", float("nan"))
+    measured = (f"{value:.2f} s" if math.isfinite(value) else "never settled") + f" at ±{band * 100:g} cm (rover {first_id})"
+    compare_path = f" Compare thesis {fig}: {path}." if fig else (f" Compare the thesis: {path}." if path else "")
+    return {
+        f"{name}_track": (f"{who}: the x–y path of each rover, true (line) and estimated (markers), waypoints ○ and "
+                          "start ▲, at room scale" + ("; below, the same path in the line's frame with the "
+                                                     "cross-track error in mm, the settling band shaded" if line else "")
+                          + "." + compare_path),
+        f"{name}_crosstrack": (f"{who}: the cross-track error against time (mm, + left of the leg), the ±"
+                               f"{band * 100:g} cm settling band shaded, dotted where a new leg begins; the settling "
+                               f"time is the last exit from the band on the worst leg: {measured}. Compare the "
+                               f"thesis's settling time, {settle}" + (f", counted from the plotted points of {fig}"
+                                                                      if fig else "") + "."),
+        f"{name}_velocity": (f"{who}: the estimated velocity (x, y) and the velocity differenced from consecutive "
+                             f"estimated positions, with the speed, of rover {first_id}; mean speed "
+                             f"{first.get('mean_speed_mps', float('nan')):.3f} m/s."
+                             + (f" Compare thesis {vfig}: {speed}." if vfig else "")),
+    }
+
+
 _COLUMN = {"thesis": "roverbed_thesis_mode", "roverbed": "roverbed"}
 _SHOW = ("settling_time_s", "settling_time_2pct_s", "settling_time_5pct_s", "overshoot_m", "crosstrack_rms_m",
          "crosstrack_max_m", "closure_error_m", "mean_speed_mps", "arrival_time_s", "miss_distance_m", "arrival_spread_s")
@@ -80,6 +131,7 @@ def report_from_logs(logs: Sequence[str | Path], o: Output) -> tuple[dict, list[
     details: dict[str, dict] = {}
     by_definition: dict[str, dict[str, dict]] = {}
     vehicles: dict[str, dict[str, str]] = {}
+    captions: dict[str, dict[str, str]] = {}
     for path in logs:
         log = read_log(path)
         name = log.metadata.get("scenario", Path(path).stem)
@@ -103,6 +155,7 @@ def report_from_logs(logs: Sequence[str | Path], o: Output) -> tuple[dict, list[
                                                "definition": DEFINITIONS[metric]})
                 row[column] = _clean(values[metric])
         band_m = m["settling_band_m"]
+        captions.setdefault(exp, {}).update(_captions(exp, name, column, m))
         for kind, draw in (("track", lambda lg: track_figure(lg, band_m)), ("crosstrack", lambda lg: crosstrack_figure(lg, band_m)),
                            ("velocity", velocity_figure)):
             p = o.save_figure(draw(log), f"{name}_{kind}")
@@ -130,7 +183,8 @@ def report_from_logs(logs: Sequence[str | Path], o: Output) -> tuple[dict, list[
                      "and the speed loop's lag): " + ", ".join(
                          f"{ {'roverbed_thesis_mode': 'thesis configuration'}.get(c, c + ' configuration')} {v}"
                          for c, v in sorted(vehicles[exp].items())) + "."
-        sections.append(Section(exp, title, ref, notes, figures.get(exp, []), [table] if keys else []))
+        sections.append(Section(exp, title, ref, notes, figures.get(exp, []), [table] if keys else [],
+                                captions.get(exp, {})))
     return comparison, sections, details
 
 
@@ -148,6 +202,6 @@ def run_report(logs: Sequence[str], *, out: str | None) -> int:
         print(f"note: {', '.join(incomplete)}: log cut short, read up to where it stopped")
     if o.dir is not None:
         path = write_report(o.dir / "report.html", "roverbed: report from run logs", comparison, sections,
-                            subtitle=", ".join(str(p) for p in logs))
+                            subtitle=", ".join(Path(p).name for p in logs))
         print(f"wrote {path}, {o.dir / 'metrics.json'} and {len(o.figures)} figures")
     return 0
