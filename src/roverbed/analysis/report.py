@@ -205,15 +205,15 @@ body{font-family:system-ui,-apple-system,Segoe UI,sans-serif;max-width:1100px;ma
 h1{margin-bottom:.2em} .sub{color:#666;margin-top:0}
 table{border-collapse:collapse;width:100%;font-size:14px;margin:1em 0}
 th,td{border-bottom:1px solid #ddd;padding:3px 8px;text-align:left;vertical-align:top}
-th{background:#f4f4f4;position:sticky;top:0} td.num{font-variant-numeric:tabular-nums;text-align:right;white-space:nowrap}
+th{background:#f4f4f4;position:sticky;top:0} th.num{text-align:right} td.num{font-variant-numeric:tabular-nums;text-align:right;white-space:nowrap}
 td.unit{color:#555;white-space:nowrap} td.def{color:#666;font-size:12px}
 tr.group th{background:#e9eef5;position:static;border-top:2px solid #9ab;font-weight:600}
 tr.group th a{color:inherit;text-decoration:none} tr.group .ref{font-weight:normal}
-figure{display:block;margin:1em 0;max-width:100%} img{max-width:100%;border:1px solid #eee}
+figure{display:block;margin:1.2em 0;max-width:100%} img{max-width:min(100%,820px);border:1px solid #eee}
 figcaption{font-size:13px;color:#444;max-width:800px} section{margin-top:2.5em} .ref{color:#666;font-size:14px}
 """
 
-_COMPARISON_HEAD = ("<tr><th>metric</th><th>unit</th>" + "".join(f"<th>{html.escape(_HEAD[c])}</th>" for c in COLUMNS)
+_COMPARISON_HEAD = ("<tr><th>metric</th><th>unit</th>" + "".join(f"<th class='num'>{html.escape(_HEAD[c])}</th>" for c in COLUMNS)
                     + "<th>measured as</th></tr>")
 
 

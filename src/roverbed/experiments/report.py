@@ -44,11 +44,11 @@ THESIS_FIGURES = {
                 "origin, settling in about 4 s after each 45° turn", "about 4 s per turn",
                 "about 0.25 m/s, the seven turns distinct, spikes from the synchronisation"),
     "rendezvous": ("Figure 3-9", None, "the two rovers, from separate parts of the room, drive to coordinates near "
-                   "each other at about the same time", "no settling time", ""),
+                   "each other at about the same time", "", ""),
     "octagon2": ("Figure 3-10", None, "one rover follows the other round the octagon (the leader blue, the follower "
                  "green), both ending where they started, settling in about 4 s per turn", "about 4 s per turn", ""),
     "proportional_failure": (None, None, "the proportional law (eq. 2.24) circles a waypoint that needs a turn of "
-                             "more than 90° and never arrives (2.3.3)", "no settling time", ""),
+                             "more than 90° and never arrives (2.3.3)", "", ""),
 }
 """What to compare each rover experiment's figures with: (the thesis's path figure, its velocity
 figure, what it reports of the path, of the settling time, of the velocity)."""
@@ -67,16 +67,20 @@ def _captions(exp: str, name: str, column: str, m: dict) -> dict[str, str]:
     value = first.get("settling_time_s", float("nan"))
     measured = (f"{value:.2f} s" if math.isfinite(value) else "never settled") + f" at ±{band * 100:g} cm (rover {first_id})"
     compare_path = f" Compare thesis {fig}: {path}." if fig else (f" Compare the thesis: {path}." if path else "")
+    several = len(m["rovers"]) > 1
+    paths = ("the x–y paths of the rovers, true (line; the first thick and pale, the next thin and dashed over "
+             "it) and estimated (markers)" if several else "the x–y path, true (line) and estimated (dots)")
+    compare_settle = (f" Compare the thesis's settling time, {settle}" + (f", counted from the plotted points of {fig}"
+                                                                           if fig else "") + "."
+                      if settle else " The thesis gives no settling time for this run.")
     return {
-        f"{name}_track": (f"{who}: the x–y path of each rover, true (line) and estimated (markers), waypoints ○ and "
-                          "start ▲, at room scale" + ("; below, the same path in the line's frame with the "
-                                                     "cross-track error in mm, the settling band shaded" if line else "")
-                          + "." + compare_path),
-        f"{name}_crosstrack": (f"{who}: the cross-track error against time (mm, + left of the leg), the ±"
-                               f"{band * 100:g} cm settling band shaded, dotted where a new leg begins; the settling "
-                               f"time is the last exit from the band on the worst leg: {measured}. Compare the "
-                               f"thesis's settling time, {settle}" + (f", counted from the plotted points of {fig}"
-                                                                      if fig else "") + "."),
+        f"{name}_track": (f"{who}: {paths}, waypoints ○ and start ▲, at room scale"
+                          + ("; below, the same path in the line's frame with the cross-track error in mm, the "
+                             "settling band shaded" if line else "") + "." + compare_path),
+        f"{name}_crosstrack": (f"{who}: the cross-track error against time (mm, + left of the leg) of rover "
+                               f"{first_id}{' (and the second rover)' if several else ''}, the ±{band * 100:g} cm "
+                               "settling band shaded, dotted where a new leg begins; the settling time is the last "
+                               f"exit from the band on the worst leg: {measured}." + compare_settle),
         f"{name}_velocity": (f"{who}: the estimated velocity (x, y) and the velocity differenced from consecutive "
                              f"estimated positions, with the speed, of rover {first_id}; mean speed "
                              f"{first.get('mean_speed_mps', float('nan')):.3f} m/s."

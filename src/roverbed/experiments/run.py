@@ -2,8 +2,9 @@
 log, summarised.
 
 Writes ``DIR/run.mcap`` (the run log), ``DIR/metrics.json`` (``{"scenario", "seed", "mode",
-"duration_s", "rovers_count", "avoidance", "settling_band_m", "rovers": {id: {metric: value}}, "fleet": {...},
-"pairs": {...}}``,
+"duration_s", "rovers_count", "avoidance", "settling_band_m", "rendezvous", "rovers": {id: {metric: value}},
+"fleet": {...}, "pairs": {...}}``; the summary gives the fleet's miss distance and arrival spread
+only when the mission is a rendezvous),
 the same for the same seed) and the
 figures ``DIR/track.png`` and ``DIR/velocity.png`` (and ``DIR/altitude.png`` for a vehicle that
 leaves the floor). Without ``--out`` the log goes to a temporary
