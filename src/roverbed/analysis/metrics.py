@@ -505,8 +505,9 @@ def separation_metrics(log: RunLog, *, source: str = TRUTH.name, near_m: float =
 def run_metrics(log: RunLog, *, band_m: float = DEFAULT_BAND_M, source: str = TRUTH.name,
                 altitude_m=None) -> dict:
     """All metrics of a run: ``{"rovers": {id: {metric: value}}, "fleet": {...}, "pairs": {...},
-    "settling_band_m": band, "rendezvous": bool}`` (``rendezvous``: :func:`is_rendezvous`); with the altitude metrics when the truth has ``z`` (against
-    ``altitude_m``, default the run's set point: :func:`altitude_metrics`); ``fleet`` holds
+    "settling_band_m": band, "rendezvous": bool}`` (``rendezvous``: :func:`is_rendezvous`); with the
+    altitude metrics when the truth has ``z`` (against ``altitude_m``, default the run's set point:
+    :func:`altitude_metrics`); ``fleet`` holds
     :func:`fleet_metrics` and the separations of :func:`separation_metrics` (``min_separation_m``,
     ``collisions``), ``pairs`` the pairs that came close."""
     track = extract_track(log, source=source)

@@ -134,12 +134,13 @@ def track_figure(log: RunLog, band_m: float | None = None) -> Figure:
                  f"{', re-planned □' if replans else ''}, starts ▲", fontsize=10)
     if ax2 is not None:
         a, u = _first_leg_frame(plan, 0)
-        for xs, ys, style in ((truth["x"][:, 0], truth["y"][:, 0], dict(ls="-", lw=1.0, label="true")),
-                              *(((est["x"][:, 0], est["y"][:, 0], dict(ls="none", marker=".", ms=2.5,
-                                                                       label="estimated")),) if est is not None else ())):
-            ok = np.isfinite(xs) & np.isfinite(ys)
-            d = np.column_stack([xs[ok], ys[ok]]) - a
-            along, cross = d @ u, d[:, 1] * u[0] - d[:, 0] * u[1]
+        series = [(truth, dict(ls="-", lw=1.0, label="true"))]
+        if est is not None:
+            series.append((est, dict(ls="none", marker=".", ms=2.5, label="estimated")))
+        for table, style in series:
+            ok = np.isfinite(table["x"][:, 0]) & np.isfinite(table["y"][:, 0])
+            d = np.column_stack([table["x"][ok, 0], table["y"][ok, 0]]) - a
+            along, cross = d @ u, d[:, 1] * u[0] - d[:, 0] * u[1]   # cross: + left of the leg
             ax2.plot(along, cross * 1000.0, color=colors[0], **style)
         if band_m is not None:
             ax2.axhspan(-band_m * 1000.0, band_m * 1000.0, color="tab:green", alpha=0.15,

@@ -56,14 +56,14 @@ figure, what it reports of the path, of the settling time, of the velocity)."""
 _CONFIG = {"roverbed_thesis_mode": "thesis configuration", "roverbed": "roverbed configuration"}
 
 
-def _captions(exp: str, name: str, column: str, m: dict) -> dict[str, str]:
-    """Captions of one log's three figures (by file stem): what each shows, what to compare it with."""
+def _captions(exp: str, name: str, column: str, m: dict, line: bool) -> dict[str, str]:
+    """Captions of one log's three figures (by file stem): what each shows, what to compare it with;
+    ``line``: the run is one rover on one leg (its path figure has the cross-track panel)."""
     title = ROVER_EXPERIMENTS.get(exp, (exp, ""))[0]
     fig, vfig, path, settle, speed = THESIS_FIGURES.get(exp, (None, None, "", "", ""))
     first_id, first = next(iter(m["rovers"].items()))
     band = m["settling_band_m"]
     who = f"{title}, {_CONFIG.get(column, column)}"
-    line = len(m["rovers"]) == 1 and exp in ("line30", "line45", "width040")
     value = first.get("settling_time_s", float("nan"))
     measured = (f"{value:.2f} s" if math.isfinite(value) else "never settled") + f" at ±{band * 100:g} cm (rover {first_id})"
     compare_path = f" Compare thesis {fig}: {path}." if fig else (f" Compare the thesis: {path}." if path else "")
@@ -159,9 +159,11 @@ def report_from_logs(logs: Sequence[str | Path], o: Output) -> tuple[dict, list[
                                                "definition": DEFINITIONS[metric]})
                 row[column] = _clean(values[metric])
         band_m = m["settling_band_m"]
-        captions.setdefault(exp, {}).update(_captions(exp, name, column, m))
-        for kind, draw in (("track", lambda lg: track_figure(lg, band_m)), ("crosstrack", lambda lg: crosstrack_figure(lg, band_m)),
-                           ("velocity", velocity_figure)):
+        plan = log.messages["/rover/plan"][0]
+        line = len(plan["rover"]) == 1 and int(plan["count"][0]) == 1  # as track_figure decides its second panel
+        captions.setdefault(exp, {}).update(_captions(exp, name, column, m, line))
+        for kind, draw in (("track", lambda lg: track_figure(lg, band_m)),
+                           ("crosstrack", lambda lg: crosstrack_figure(lg, band_m)), ("velocity", velocity_figure)):
             p = o.save_figure(draw(log), f"{name}_{kind}")
             if p is not None:
                 figures.setdefault(exp, []).append(p)
