@@ -109,4 +109,35 @@ def test_rendezvous_metrics_only_where_the_mission_is_a_rendezvous(tmp_path, cap
         comp = json.loads((out / "metrics.json").read_text())
         rows = next(iter(comp.values()))
         assert ("miss_distance_m" in rows, "arrival_spread_s" in rows) == (expected, expected)
-        assert ("miss distance" in (out / "report.html").read_text()) == expected
+        html = (out / "report.html").read_text()
+        assert ("miss distance" in html) == expected
+        _summary_reads_back_as(html, comp)
+
+
+_SI = {"mm": 1e-3, "ms": 1e-3, "%": 1e-2, "m": 1.0, "s": 1.0, "m/s": 1.0}
+
+
+def _summary_reads_back_as(html, comp):
+    """Every cell of the report's opening table, scaled back by its row's unit, is metrics.json's
+    value to the three significant digits shown."""
+    import re
+
+    from roverbed.analysis.report import metric_unit
+
+    summary = html[html.index("<table class='summary'>"):]
+    summary = summary[:summary.index("</table>")]
+    rows = re.findall(r"<tr data-key='([^']+)' data-unit='([^']*)'>(.*?)</tr>", summary)
+    assert len(rows) == sum(len(m) for m in comp.values()) > 0
+    (exp, metrics), = comp.items()
+    for key, unit, cells in rows:
+        shown = re.findall(r"<td class='num'>([^<]*)</td>", cells)
+        for col, text in zip(("thesis", "roverbed_thesis_mode", "roverbed"), shown):
+            true = metrics[key][col]
+            if true is None or isinstance(true, str):
+                assert text == ("–" if true is None else true)
+                continue
+            assert "e" not in text
+            value = float(text.replace("−", "-")) * _SI[unit] / _SI[metric_unit(key)]
+            if col != "thesis" and true != 0 and abs(true) * _SI[metric_unit(key)] / _SI[unit] < 100:
+                assert len(re.sub(r"^0+", "", text.replace(".", "").lstrip("−"))) == 3, text
+            assert value == pytest.approx(true, rel=5e-3, abs=1e-12), (key, col, text)
