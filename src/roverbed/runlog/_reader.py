@@ -13,6 +13,7 @@ import numpy as np
 
 from .._validate import InputError
 from ..schema._convert import _short
+from . import _proto
 from .foxglove import FOXGLOVE_PREFIX as _FOXGLOVE
 from .schema import TOPICS, Topic
 
@@ -21,7 +22,9 @@ __all__ = ["RunLog", "read_log"]
 
 @dataclass
 class RunLog:
-    """A run log read back: ``messages[topic]`` is the list of decoded messages in log order;
+    """A run log read back: ``messages[topic]`` is the list of decoded messages in log order
+    (``{"t": s, "rover": [ids…], <field>: value, …}``; a batch topic written as protobuf has its
+    fields as arrays, rover axis first, NaN for a missing value where JSON has ``null``);
     ``complete`` is False for a log cut short (a killed run)."""
 
     path: Path
@@ -133,7 +136,7 @@ def read_log(path: str | Path) -> RunLog:
     that is not one roverbed writes (not JSON, no time, a declared field of the wrong type or
     shape, on a channel never declared) is refused: InputError naming the file, the topic and the
     message's place."""
-    from mcap.records import Channel, Message, Metadata
+    from mcap.records import Channel, Message, Metadata, Schema
     from mcap.stream_reader import StreamReader
 
     path = Path(path)
@@ -145,13 +148,18 @@ def read_log(path: str | Path) -> RunLog:
         raise InputError(f"{path}: cannot read run log ({e.strerror})") from None
     log = RunLog(path, {})
     topics: dict[int, str] = {}
+    encodings: dict[int, tuple[str, int]] = {}  # channel: message encoding, schema id
+    schemas: dict[int, Schema] = {}
     views: set[int] = set()  # the Foxglove topics' channels: views of the others, not read here
     raw: list[tuple[int, bytes]] = []
     with f:
         try:
             for rec in StreamReader(f, validate_crcs=False).records:
-                if isinstance(rec, Channel):
+                if isinstance(rec, Schema):
+                    schemas[rec.id] = rec
+                elif isinstance(rec, Channel):
                     topics[rec.id] = rec.topic
+                    encodings[rec.id] = (rec.message_encoding, rec.schema_id)
                     if rec.topic.startswith(_FOXGLOVE):
                         views.add(rec.id)
                 elif isinstance(rec, Message):
@@ -164,10 +172,31 @@ def read_log(path: str | Path) -> RunLog:
     if not log.metadata:
         raise InputError(f"{path}: not a roverbed run log (no roverbed metadata)")
     messages: dict[str, list[dict]] = defaultdict(list)
+    layouts: dict[int, _proto.Layout] = {}  # the protobuf channels' message layouts, from their schemas
     for n, (channel, data) in enumerate(raw):
         if channel not in topics:
             raise InputError(f"{path}: message {n}: on channel {channel}, which the log never declares")
         topic = topics[channel]
+        encoding, schema_id = encodings[channel]
+        if encoding == "protobuf":
+            layout = layouts.get(channel)
+            if layout is None:
+                schema = schemas.get(schema_id)
+                if schema is None or schema.encoding != "protobuf":
+                    raise InputError(f"{path}: topic {_short(topic)}: protobuf messages without a protobuf schema")
+                try:
+                    layout = layouts[channel] = _proto.Layout.from_schema(schema.name, schema.data)
+                except _proto.ProtoError as e:
+                    raise InputError(f"{path}: topic {_short(topic)}: {e}") from None
+            try:
+                m = _proto.decode(data, layout, TOPICS.get(topic))
+            except _proto.ProtoError as e:
+                raise InputError(f"{path}: message {n} (topic {_short(topic)}): {e}") from None
+            messages[topic].append(m)
+            continue
+        if encoding != "json":
+            raise InputError(f"{path}: topic {_short(topic)}: message encoding {_short(encoding)}, not json or "
+                             "protobuf")
         try:
             m = json.loads(data)
         except (ValueError, RecursionError):  # not UTF-8, not JSON, nested beyond the parser

@@ -11,24 +11,40 @@ import numpy as np
 
 from .._json import encode
 from .._validate import InputError
+from . import _proto
 from .schema import SchemaError, Topic, topic
 
-__all__ = ["RunLogWriter", "FORMAT_VERSION"]
+__all__ = ["RunLogWriter", "FORMAT_VERSION", "ENCODINGS"]
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+"""2: the batch topics may be protobuf (1: every topic JSON); both read."""
 _PROFILE = "roverbed"
+
+
+ENCODINGS = ("protobuf", "json")
+"""How the batch topics are written: "protobuf" (binary columns, :mod:`roverbed.runlog._proto`) or
+"json" (as every other topic)."""
 
 
 class RunLogWriter:
     """Stream messages into an MCAP file (ZSTD chunks). Use as a context manager, or call :meth:`close`.
+
+    ``encoding``: the batch topics' (the columnar ones of the declaration: ``/rover/truth``,
+    ``/rover/sensor``, ``/rover/fix``, ``/rover/estimate``, ``/rover/command``), one of
+    :data:`ENCODINGS`; every other topic is JSON, for people to read.
 
     Every message is checked against its topic's declaration (:data:`roverbed.runlog.schema.TOPICS`):
     an unknown topic, a field that is not declared, a required field left out, or a per-rover field
     without one value per rover raises :class:`~roverbed.runlog.schema.SchemaError` naming the topic
     and the field, and nothing is written."""
 
-    def __init__(self, path: str | Path, *, metadata: Mapping[str, str] | None = None, chunk_size: int = 256 * 1024):
+    def __init__(self, path: str | Path, *, metadata: Mapping[str, str] | None = None, chunk_size: int = 256 * 1024,
+                 encoding: str = "protobuf"):
         from mcap.writer import CompressionType, Writer
+
+        if encoding not in ENCODINGS:
+            raise ValueError(f"`encoding` must be one of {', '.join(ENCODINGS)}, got {encoding!r}")
+        self.encoding = encoding
 
         self.path = Path(path)
         try:
@@ -38,6 +54,7 @@ class RunLogWriter:
         self._writer = Writer(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD)
         self._writer.start(profile=_PROFILE, library="roverbed")
         self._channels: dict[str, int] = {}
+        self._layouts: dict[str, _proto.Layout] = {}  # the columnar topics written so far
         self._schemas: dict[str, int] = {}
         self._seq = 0
         self._closed = False
@@ -55,18 +72,27 @@ class RunLogWriter:
         tp.check(fields)
         if tp.per_rover:
             _check_rover_axis(tp, fields)
+        binary = tp.columnar and self.encoding == "protobuf"
         ch = self._channels.get(tp.name)
         if ch is None:
-            schema = self._writer.register_schema(f"roverbed{tp.name.replace('/', '.')}", "jsonschema",
-                                                  tp.json_schema().encode())
-            ch = self._writer.register_channel(tp.name, "json", schema)
+            if binary:
+                self._layouts[tp.name] = _proto.Layout.of_topic(tp)
+                schema = self._writer.register_schema(_proto.message_name(tp), "protobuf",
+                                                      _proto.file_descriptor_set(tp))
+            else:
+                schema = self._writer.register_schema(f"roverbed{tp.name.replace('/', '.')}", "jsonschema",
+                                                      tp.json_schema().encode())
+            ch = self._writer.register_channel(tp.name, "protobuf" if binary else "json", schema)
             self._channels[tp.name] = ch
-        data = {"t": float(t)}
-        data.update(fields)
+        if binary:
+            data = _proto.encode(tp, self._layouts[tp.name], float(t), fields)
+        else:
+            data = {"t": float(t)}
+            data.update(fields)
+            data = encode(data)
         ns = int(round(float(t) * 1e9))
         self._seq += 1
-        self._writer.add_message(ch, log_time=max(ns, 0), data=encode(data), publish_time=max(ns, 0),
-                                 sequence=self._seq)
+        self._writer.add_message(ch, log_time=max(ns, 0), data=data, publish_time=max(ns, 0), sequence=self._seq)
 
     def write_foxglove(self, topic: str, t: float, message: dict) -> None:
         """One message of a Foxglove topic (:mod:`roverbed.runlog.foxglove`) at time ``t`` (s)."""

@@ -59,13 +59,19 @@ class Topic:
     """One topic: ``name``; ``doc`` one line; ``per_rover`` (messages carry ``rover`` and each field
     has the rover axis first); ``writers`` the programs that write it ("sim": the lockstep
     simulator, "base": the base station, "drive": ``roverbed drive`` and the circle test on a
-    robot); ``fields`` in the order they are written."""
+    robot); ``fields`` in the order they are written; ``columnar``: a batch topic of numbers,
+    written as binary columns (protobuf, :mod:`roverbed.runlog._proto`) rather than JSON."""
 
     name: str
     doc: str
     per_rover: bool
     writers: tuple[str, ...]
     fields: tuple[Field, ...]
+    columnar: bool = False
+
+    def __post_init__(self) -> None:
+        if self.columnar and (not self.per_rover or any(f.dtype == "str" for f in self.fields)):
+            raise ValueError(f"topic {self.name}: a columnar topic is per rover and has no text fields")
 
     @cached_property
     def names(self) -> tuple[str, ...]:
@@ -165,6 +171,8 @@ RUN = Topic("/run", "once: what ran (the scenario's text, seed and settings)", F
     ("live", "bool", "", "recorded by the base station from a live run (else by the simulator)"),
     ("t0_epoch_s", "float", "s", "live: the run's start, epoch time (NaN: simulated)"),
     ("fleet", "str", "", "live: the fleet's name (null: simulated)"),
+    ("record_every", "int", "", "the per-rover topics were recorded every this many sensor windows "
+     "(scenario [record] every; absent: every window)", "", True),
 ))
 
 PLAN = Topic("/rover/plan", "once: the plans as dispatched", True, ("sim", "base"), _fields(
@@ -185,12 +193,12 @@ TRUTH = Topic("/rover/truth", "true poses of simulated vehicles (also of a live 
     *_xy("true"),
     ("heading", "float", "rad", "true heading, counter-clockwise from +x"),
     ("z", "float", "m", "true altitude of the body (only for a vehicle that leaves the floor)", "", True),
-))
+), columnar=True)
 
 SENSOR = Topic("/rover/sensor", "receiver samples (when the scenario records them)", True, ("sim",), _fields(
     _TIME,
     ("sweep", "float", "rad", "sweep angles (azimuth, elevation) per transmitter; NaN: not seen", "M, 2"),
-))
+), columnar=True)
 
 FIX = Topic("/rover/fix", "position fixes", True, ("sim",), _fields(
     _TIME,
@@ -200,7 +208,7 @@ FIX = Topic("/rover/fix", "position fixes", True, ("sim",), _fields(
     ("cov_xx_mm2", "float", "mm²", "covariance of the fix, xx"),
     ("cov_xy_mm2", "float", "mm²", "covariance of the fix, xy"),
     ("cov_yy_mm2", "float", "mm²", "covariance of the fix, yy"),
-))
+), columnar=True)
 
 ESTIMATE = Topic("/rover/estimate", "the onboard estimator's output, each control step", True, ("sim", "base"),
                  _fields(
@@ -209,7 +217,7 @@ ESTIMATE = Topic("/rover/estimate", "the onboard estimator's output, each contro
     ("vx", "float", "m/s", "estimated velocity x"),
     ("vy", "float", "m/s", "estimated velocity y"),
     ("heading", "float", "rad", "estimated heading"),
-))
+), columnar=True)
 
 COMMAND = Topic("/rover/command", "the commands and the guidance state, each control step", True,
                 ("sim", "base"), _fields(
@@ -222,7 +230,7 @@ COMMAND = Topic("/rover/command", "the commands and the guidance state, each con
     ("done", "float", "", "1 once the plan is done, else 0"),
     ("command", "float", "", "the command's columns, for a vehicle whose command is not the wheels' (V, ΔV) "
      "(v and dv then NaN)", "C", True),
-))
+), columnar=True)
 
 FLEET_STATE = Topic("/fleet/state", "live: the rovers' states as reported", True, ("base",), _fields(
     _TIME,

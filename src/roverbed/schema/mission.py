@@ -329,6 +329,19 @@ class RoverSpec(Spec):
         return (self.start[0], self.start[1], self.start[2] * DEG)
 
 
+class RecordSpec(Spec):
+    """How the lockstep simulator records a run (``roverbed run``; a live base records every state
+    it receives, as JSON and protobuf alike)."""
+
+    every: Annotated[int, field("record the per-rover topics (/rover/truth, /rover/fix, /rover/estimate, "
+                                "/rover/command, /rover/sensor) every this many sensor windows: each rover's "
+                                "latest control pass then; events (/rover/contact, /planner/update) every time",
+                                ge=1, le=100_000)] = 1
+    encoding: Annotated[Literal["protobuf", "json"],
+                        field('the per-rover topics\' encoding: "protobuf" (binary columns, the full float64 '
+                              'values) | "json" (values rounded to 1e-6)')] = "protobuf"
+
+
 class AvoidanceSpec(Spec):
     """Collision avoidance on every rover (:func:`roverbed.avoidance.safety_filter`): a safety
     filter between each rover's controller and its wheels, fed by its neighbours' broadcast
@@ -415,6 +428,7 @@ class MissionSpec(Spec):
     room: Annotated[str, field('"default" (the thesis\'s room), a shipped room, or a room file relative to this '
                                "file", max_length=4096)] = "default"
     record_sensor: Annotated[bool, field("also log raw sweep angles (/rover/sensor)")] = False
+    record: Annotated[RecordSpec, field("how the run is recorded: decimation and encoding")] = RecordSpec()
     sensor: SensorSpec = SensorSpec()
     estimator: EstimatorSpec = EstimatorSpec()
     controller: ControllerSpec = ControllerSpec()

@@ -242,12 +242,12 @@ class Simulation:
         state = stage.state
         self.ob = onboard_receive(self.cfg, self.ob, s, fix.position, fix.covariance, fix.ok)
         if rec.w is not None:
-            rec.write("/rover/truth", w0, time=_r6(s), x=_r6(state[:, 0]), y=_r6(state[:, 1]),
-                      heading=_r6(state[:, 2]), **_altitude(stage))
+            rec.write("/rover/truth", w0, time=s, x=state[:, 0], y=state[:, 1], heading=state[:, 2],
+                      **_altitude(stage))
             if self._contacts is not None:
                 self._record_contacts(w0, s, state[:, 0:2])
-            fp, fc = _r6(fix.position), _r6(fix.covariance * 1e6)
-            rec.write("/rover/fix", w0, time=_r6(s), x=fp[:, 0], y=fp[:, 1], z=fp[:, 2], status=fix.status,
+            fp, fc = fix.position, fix.covariance * 1e6
+            rec.write("/rover/fix", w0, time=s, x=fp[:, 0], y=fp[:, 1], z=fp[:, 2], status=fix.status,
                       cov_xx_mm2=fc[:, 0, 0], cov_xy_mm2=fc[:, 0, 1], cov_yy_mm2=fc[:, 1, 1])
         if self.scenario.record_sensor:
             rec.write("/rover/sensor", w0, time=s, sweep=meas.sweep)
@@ -517,7 +517,7 @@ class Simulation:
 def _altitude(stage: Stage) -> dict[str, np.ndarray]:
     """``/rover/truth``'s ``z`` for a vehicle that leaves the floor; nothing for a planar one."""
     z = stage.altitude
-    return {} if z is None else {"z": _r6(z)}
+    return {} if z is None else {"z": z}
 
 
 def _planner_period(planner, period: float | None, name: str) -> float:

@@ -17,7 +17,7 @@ from ..control import ControllerConfig
 from ..onboard import OnboardOutput, controller_name
 from ..runlog import RunLogWriter
 from ..runlog.foxglove import FoxgloveRecorder
-from ..runlog.schema import COMMAND, ESTIMATE, PLAN, PLANNER_UPDATE, RUN, TRUTH
+from ..runlog.schema import COMMAND, ESTIMATE, PLAN, PLANNER_UPDATE, RUN, SENSOR, TOPICS, TRUTH, Topic
 from .scenario import Scenario
 
 __all__ = ["Recorder", "write_header", "run_metadata", "r6", "plan_waypoints", "scenario_extent"]
@@ -34,11 +34,13 @@ def run_metadata(scenario: Scenario) -> dict[str, str]:
 
 
 def write_header(w: RunLogWriter, scenario: Scenario, ids: np.ndarray, *, live: bool = False,
-                 t0_epoch_s: float | None = None, fleet: str | None = None, footprint_radius_m=None) -> None:
+                 t0_epoch_s: float | None = None, fleet: str | None = None, footprint_radius_m=None,
+                 record_every: int = 1) -> None:
     """Write ``/run`` (what ran, the resolved controller) and ``/rover/plan`` (every rover's
     waypoints, start, speed) of ``scenario`` at t = 0; ``live``, ``t0_epoch_s`` and ``fleet`` for a
     run recorded by the base station; ``footprint_radius_m`` (R,) the rovers' footprints, m, for
-    the plan (None: not written — the metrics then take the P3-AT's)."""
+    the plan (None: not written — the metrics then take the P3-AT's); ``record_every`` the
+    simulator's decimation (written when above 1)."""
     cfg = scenario.onboard_config()
     oc = cfg.controller
     if isinstance(oc, ControllerConfig):
@@ -51,7 +53,8 @@ def write_header(w: RunLogWriter, scenario: Scenario, ids: np.ndarray, *, live: 
     w.write(RUN, 0.0, name=scenario.name, description=scenario.description, scenario=scenario.text,
             seed=scenario.seed, mode=cfg.mode, duration_s=scenario.duration_s, sensor_rate_hz=scenario.sensor.rate_hz,
             loop_period_s=scenario.loop_period_s, **law, vehicle=scenario.vehicle_label,
-            designed_for_width_m=scenario.controller.design_width_m, live=live, t0_epoch_s=t0_epoch_s, fleet=fleet)
+            designed_for_width_m=scenario.controller.design_width_m, live=live, t0_epoch_s=t0_epoch_s, fleet=fleet,
+            **({"record_every": int(record_every)} if record_every > 1 else {}))
     w.write(PLAN, 0.0, rover=ids, waypoints=plan.waypoints, count=plan.count, start_x=start[:, 0],
             start_y=start[:, 1], start_heading=start[:, 2], speed_mps=plan.speeds(scenario.controller.speed_mps),
             acceptance_radius_m=np.array([scenario.controller_of(i).acceptance_radius_m for i in range(r)]),
@@ -92,29 +95,46 @@ def _tick_fields(tick_t: np.ndarray, out: OnboardOutput) -> dict[str, np.ndarray
 class Recorder:
     """Writes a simulated run's topics; a no-op without a path. Tick outputs of one window are
     merged into one message per topic (a rover ticks at most once per window when its loop is no
-    faster than its sensor; otherwise each pass is its own message). Values are rounded to 1e-6
-    of their unit."""
+    faster than its sensor; otherwise each pass is its own message).
+
+    The scenario's ``[record]`` table: ``encoding`` of the per-rover topics (protobuf: the values as
+    computed; json: rounded to 1e-6 of their unit, :func:`r6`); ``every`` N: the per-rover topics
+    are written in every N-th sensor window only (the first at t = 0), estimate and command then
+    holding each rover's latest control pass since the last written window (time NaN: none);
+    events (:meth:`event`) are written whenever they happen."""
 
     def __init__(self, path: str | Path | None, scenario: Scenario, ids: np.ndarray):
-        self.w = None if path is None else RunLogWriter(path, metadata=run_metadata(scenario))
+        rec = scenario.record
+        self.w = None if path is None else RunLogWriter(path, metadata=run_metadata(scenario), encoding=rec.encoding)
         self.ids = ids
         self.fox = None if self.w is None else FoxgloveRecorder(self.w, ids)  # the Foxglove view of the truth
-        self.pending: list[tuple[np.ndarray, OnboardOutput]] = []
+        self._fields: dict[str, np.ndarray] | None = None  # the passes since the last message, merged
+        self._last_ran: np.ndarray | None = None           # the rovers of the last pass
         self._t = 0.0
+        self.every = int(rec.every)
+        self._round = rec.encoding == "json"
+        self._window = 0       # windows started so far
+        self.recording = True  # this window's per-rover topics are written
 
     def header(self, scenario: Scenario, footprint_radius_m=None) -> None:
         """``/run`` and ``/rover/plan`` (:func:`write_header`)."""
         if self.w is not None:
-            write_header(self.w, scenario, self.ids, footprint_radius_m=footprint_radius_m)
+            write_header(self.w, scenario, self.ids, footprint_radius_m=footprint_radius_m, record_every=self.every)
             self.fox.header(scenario.room, plan_waypoints(scenario), footprint_radius_m,
                             extent=scenario_extent(scenario))
 
     def write(self, topic: str, t: float, **fields) -> None:
-        """One message on a per-rover topic, for all the run's rovers."""
-        if self.w is not None:
-            self.w.write(topic, t, rover=self.ids, **fields)
-            if topic in (TRUTH, TRUTH.name):
-                self.fox.poses(t, fields["x"], fields["y"], fields["heading"])
+        """One message on a per-rover topic, for all the run's rovers (none in a window that is
+        not recorded: ``every``); floats rounded to 1e-6 when the log is JSON (but the receiver's
+        sweep angles on ``/rover/sensor``)."""
+        if self.w is None or not self.recording:
+            return
+        tp = TOPICS[topic.name if isinstance(topic, Topic) else topic]
+        if self._round and tp is not SENSOR:  # (the receiver's angles as they were sampled)
+            fields = {k: r6(v) if tp.field(k).dtype == "float" else v for k, v in fields.items()}
+        self.w.write(topic, t, rover=self.ids, **fields)
+        if topic in (TRUTH, TRUTH.name):
+            self.fox.poses(t, fields["x"], fields["y"], fields["heading"])
 
     def event(self, topic, t: float, **fields) -> None:
         """One message on a topic that is not per rover (``/planner/update``, ``/planner/error``)."""
@@ -124,26 +144,33 @@ class Recorder:
                 self.fox.plan(t, fields["rover"], fields["waypoints"])
 
     def tick(self, tick_t: np.ndarray, out: OnboardOutput) -> None:
+        """One control pass (``out.ran``: the rovers whose loop ran, at ``tick_t``), merged into
+        the window's estimate and command (a rover that runs again in the window first ends the
+        window's message; decimated: only each rover's latest pass is kept)."""
         if self.w is None:
             return
-        if self.pending and (self.pending[-1][1].ran & out.ran).any():
+        if self.every == 1 and self._last_ran is not None and (self._last_ran & out.ran).any():
             self.end_window(self._t)
-        self.pending.append((np.where(out.ran, tick_t, np.nan), out))
+        more = _tick_fields(np.where(out.ran, tick_t, np.nan), out)
+        if self._fields is None:
+            self._fields = more
+        else:
+            self._fields = {k: np.where(out.ran, more[k], v) for k, v in self._fields.items()}
+        self._last_ran = out.ran
 
     def start_window(self, t: float) -> None:
+        """A sensor window begins at ``t``: recorded if it is one of every ``every``."""
         self._t = t
+        self.recording = self._window % self.every == 0
+        self._window += 1
 
     def end_window(self, t: float) -> None:
-        if self.w is None or not self.pending:
+        """The window's estimate and command, at ``t`` (if the window is recorded and any loop ran)."""
+        if self.w is None or self._fields is None or not self.recording:
             return
-        fields = _tick_fields(*self.pending[0])
-        for tt, out in self.pending[1:]:
-            more = _tick_fields(tt, out)
-            fields = {k: np.where(out.ran, more[k], v) for k, v in fields.items()}
-        self.pending = []
-        f = {k: r6(v) for k, v in fields.items()}
-        self.write(ESTIMATE.name, t, **{k: f[k] for k in ESTIMATE.names})
-        self.write(COMMAND.name, t, **{k: f[k] for k in COMMAND.names if k in f})
+        fields, self._fields, self._last_ran = self._fields, None, None
+        self.write(ESTIMATE.name, t, **{k: fields[k] for k in ESTIMATE.names})
+        self.write(COMMAND.name, t, **{k: fields[k] for k in COMMAND.names if k in fields})
 
     def flush(self) -> None:
         if self.w is not None:

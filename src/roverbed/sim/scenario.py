@@ -58,7 +58,7 @@ from ..onboard import OnboardConfig
 from ..plugins import make_object, resolve_spec
 from ..schema import convert
 from ..schema.mission import (AvoidanceSpec, ControllerSpec, EstimatorSpec, MissionSpec, OnboardSpec, PlannerSpec,
-                              RoverSpec, SensorSpec, VehicleSpec, onboard_config)
+                              RecordSpec, RoverSpec, SensorSpec, VehicleSpec, onboard_config)
 from ..vehicles import MixedVehicle, Vehicle
 
 __all__ = ["Scenario", "SensorSpec", "EstimatorSpec", "ControllerSpec", "VehicleSpec", "RoverSpec", "PlannerSpec",
@@ -88,6 +88,7 @@ class Scenario:
     planner: PlannerSpec | None = None
     source: str = field(default="scenario", compare=False)
     avoidance: AvoidanceSpec = AvoidanceSpec()
+    record: RecordSpec = RecordSpec()
 
     @classmethod
     def load(cls, path: str | Path) -> Scenario:
@@ -245,7 +246,8 @@ def scenario_from_dict(data: dict[str, Any], source: str = "scenario", base: Pat
                     description=spec.description, duration_s=spec.duration_s, seed=spec.seed, room_spec=spec.room,
                     room=room, record_sensor=spec.record_sensor,
                     sensor=spec.sensor, estimator=spec.estimator, controller=spec.controller, vehicle=spec.vehicle,
-                    text=tomli_w.dumps(data), planner=planner, source=source, avoidance=spec.avoidance)
+                    text=tomli_w.dumps(data), planner=planner, source=source, avoidance=spec.avoidance,
+                    record=spec.record)
 
 
 FLOOR_MARGIN_M = 0.5

@@ -1,0 +1,294 @@
+"""The batch topics' binary encoding: one protobuf message per batch, one packed column per field.
+
+A columnar topic (:attr:`roverbed.runlog.schema.Topic.columnar`: ``/rover/truth``,
+``/rover/sensor``, ``/rover/fix``, ``/rover/estimate``, ``/rover/command``) is written with MCAP
+schema encoding ``protobuf`` (its schema a ``FileDescriptorSet``, so Foxglove and the mcap tools
+decode it and plot ``.x[3]`` by its path) and message encoding ``protobuf``. Its message, named
+``roverbed.<topic's path>`` (``roverbed.rover.truth``), has the fields, in this order of numbers:
+
+    1            t         double             the message's time, s
+    2            rover     repeated sfixed32  the rovers' ids
+    3, 4, …      <field>   repeated double    a float field (NaN: a rover without a value)
+                           repeated sfixed32  an int field (the values must fit in 32 bits)
+                           repeated bool      a bool field
+    after them   <field>_shape  repeated fixed32  for a field with axes after the rover axis
+                           (``shape`` "M, 2"): their lengths; the field's values are row-major
+
+so a packed field is its key, the varint byte count and the little-endian bytes of the column: the
+columns are written from numpy without per-element Python, and read back the same way
+(:func:`decode`, also checking every length against the buffer: a log is untrusted). The reader
+takes the field numbers and types from the log's own schema, so a log written by another version
+of the declaration reads as it was written.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+
+from .schema import SchemaError, Topic
+
+__all__ = ["message_name", "file_descriptor_set", "Layout", "encode", "decode", "ProtoError"]
+
+_ELEMENT = {"float": np.dtype("<f8"), "int": np.dtype("<i4"), "bool": np.dtype("u1"), "shape": np.dtype("<u4")}
+_I32 = np.iinfo(np.int32)
+# descriptor.proto's FieldDescriptorProto.Type numbers
+_TYPE_DOUBLE, _TYPE_BOOL, _TYPE_FIXED32, _TYPE_SFIXED32 = 1, 8, 7, 15
+_KIND_OF_TYPE = {_TYPE_DOUBLE: "float", _TYPE_SFIXED32: "int", _TYPE_BOOL: "bool", _TYPE_FIXED32: "shape"}
+_TYPE_OF_KIND = {v: k for k, v in _KIND_OF_TYPE.items()}
+
+
+class ProtoError(ValueError):
+    """A protobuf message or schema that is not one roverbed writes."""
+
+
+def message_name(tp: Topic) -> str:
+    """The protobuf message's full name for topic ``tp``: ``roverbed.rover.truth``."""
+    return "roverbed" + tp.name.replace("/", ".")
+
+
+def _varint(n: int) -> bytes:
+    out = bytearray()
+    while n > 0x7F:
+        out.append((n & 0x7F) | 0x80)
+        n >>= 7
+    out.append(n)
+    return bytes(out)
+
+
+def _key(number: int, wire: int) -> bytes:
+    return _varint(number << 3 | wire)
+
+
+class Layout:
+    """A columnar message's fields: ``fields`` (number, name, kind, trailing dims or None), kind one
+    of "float", "int", "bool", "shape"; ``of_name`` by name. From a topic's declaration
+    (:meth:`of_topic`) or from a log's schema (:meth:`from_schema`)."""
+
+    def __init__(self, name: str, fields: list[tuple[int, str, str, tuple[str, ...] | None]]):
+        self.name = name
+        self.fields = fields
+        self.of_number = {f[0]: f for f in fields}
+        self.of_name = {f[1]: f for f in fields}
+        # the keys of the packed fields, ready to write
+        self.key = {f[1]: _key(f[0], 2) for f in fields}
+
+    @classmethod
+    def of_topic(cls, tp: Topic) -> "Layout":
+        fields = [(1, "t", "time", None), (2, "rover", "int", None)]
+        shaped = []
+        for f in tp.fields:
+            dims = tuple(d.strip() for d in f.shape.split(",") if d.strip())
+            fields.append((len(fields) + 1, f.name, f.dtype, dims))
+            if dims:
+                shaped.append(f.name)
+        fields += [(len(fields) + 1 + k, f"{name}_shape", "shape", None) for k, name in enumerate(shaped)]
+        return cls(message_name(tp), fields)
+
+    @classmethod
+    def from_schema(cls, name: str, data: bytes) -> "Layout":
+        """The layout of message ``name`` in the serialized ``FileDescriptorSet`` ``data`` (a log's
+        schema); :class:`ProtoError` if it is not one roverbed writes (a field of another type)."""
+        from google.protobuf import descriptor_pb2
+        from google.protobuf.message import DecodeError
+
+        fds = descriptor_pb2.FileDescriptorSet()
+        try:
+            fds.ParseFromString(data)
+        except (DecodeError, RecursionError, ValueError) as e:
+            raise ProtoError(f"schema {name}: not a FileDescriptorSet ({e})") from None
+        msg = None
+        for fd in fds.file:
+            for m in fd.message_type:
+                if (f"{fd.package}.{m.name}" if fd.package else m.name) == name:
+                    msg = m
+        if msg is None:
+            raise ProtoError(f"schema {name}: the FileDescriptorSet has no message {name}")
+        fields = []
+        for f in msg.field:
+            if f.number == 1:
+                if f.name != "t" or f.type != _TYPE_DOUBLE or f.label == f.LABEL_REPEATED:
+                    raise ProtoError(f"schema {name}: field 1 must be `double t`")
+                fields.append((1, "t", "time", None))
+                continue
+            kind = _KIND_OF_TYPE.get(f.type)
+            if kind is None or f.label != f.LABEL_REPEATED:
+                raise ProtoError(f"schema {name}: field {f.name!r} is not a repeated double, sfixed32, fixed32 "
+                                 "or bool")
+            fields.append((f.number, f.name, kind, None))
+        if not any(f[0] == 1 for f in fields):
+            raise ProtoError(f"schema {name}: no field 1 `double t`")
+        return cls(name, fields)
+
+    def descriptor(self):
+        """This layout as a ``DescriptorProto`` (the protobuf library's)."""
+        from google.protobuf import descriptor_pb2
+
+        fdp = descriptor_pb2.FieldDescriptorProto
+        msg = descriptor_pb2.DescriptorProto(name=self.name.rsplit(".", 1)[1])
+        for number, name, kind, _ in self.fields:
+            if kind == "time":
+                msg.field.add(name=name, number=number, type=fdp.TYPE_DOUBLE, label=fdp.LABEL_OPTIONAL)
+            else:
+                msg.field.add(name=name, number=number, type=_TYPE_OF_KIND[kind], label=fdp.LABEL_REPEATED)
+        return msg
+
+
+def file_descriptor_set(tp: Topic) -> bytes:
+    """The MCAP schema of topic ``tp``'s messages: a serialized ``FileDescriptorSet`` of one proto3
+    file holding its message (:func:`message_name`)."""
+    from google.protobuf import descriptor_pb2
+
+    layout = Layout.of_topic(tp)
+    package, _ = layout.name.rsplit(".", 1)
+    fd = descriptor_pb2.FileDescriptorProto(name=layout.name.replace(".", "/") + ".proto", package=package,
+                                            syntax="proto3")
+    fd.message_type.append(layout.descriptor())
+    return descriptor_pb2.FileDescriptorSet(file=[fd]).SerializeToString(deterministic=True)
+
+
+def _column(tp: Topic, name: str, kind: str, value: Any) -> np.ndarray:
+    """``value`` as the little-endian column of a field of ``kind`` (SchemaError if it is not)."""
+    if kind == "float":
+        try:
+            return np.asarray(value, dtype=_ELEMENT["float"])
+        except (TypeError, ValueError):
+            raise SchemaError(f"topic {tp.name}: field '{name}' must be numbers") from None
+    a = np.asarray(value)
+    if kind == "bool":
+        if a.dtype.kind != "b":
+            raise SchemaError(f"topic {tp.name}: field '{name}' must be booleans, got {a.dtype}")
+        return a.astype(_ELEMENT["bool"])
+    if a.dtype.kind not in "iu" and a.size:
+        raise SchemaError(f"topic {tp.name}: field '{name}' must be integers, got {a.dtype}")
+    if a.size and (int(a.min()) < _I32.min or int(a.max()) > _I32.max):
+        raise SchemaError(f"topic {tp.name}: field '{name}' has values beyond 32 bits")
+    return a.astype(_ELEMENT["int"])
+
+
+def encode(tp: Topic, layout: Layout, t: float, fields: Mapping[str, Any]) -> bytes:
+    """One message of columnar topic ``tp`` (fields already checked against its declaration, the
+    rover axis first): its protobuf bytes."""
+    parts = [b"\x09", np.float64(t).astype("<f8").tobytes()]
+    shapes = []
+    for name, value in fields.items():
+        number, _, kind, dims = layout.of_name[name]
+        col = _column(tp, name, kind, value)
+        if dims:
+            if col.ndim != 1 + len(dims) or any(d.isdigit() and int(d) != n for d, n in zip(dims, col.shape[1:])):
+                raise SchemaError(f"topic {tp.name}: field '{name}' must have shape (rovers, {', '.join(dims)}), "
+                                  f"got {col.shape}")
+            shapes.append((name, np.asarray(col.shape[1:], dtype=_ELEMENT["shape"])))
+        elif col.ndim != 1:
+            raise SchemaError(f"topic {tp.name}: field '{name}' must have one value per rover, got shape {col.shape}")
+        raw = col.tobytes()
+        parts += [layout.key[name], _varint(len(raw)), raw]
+    for name, dims in shapes:
+        raw = dims.tobytes()
+        parts += [layout.key[f"{name}_shape"], _varint(len(raw)), raw]
+    return b"".join(parts)
+
+
+def _read_varint(data: bytes, pos: int) -> tuple[int, int]:
+    n = shift = 0
+    for k in range(10):
+        if pos >= len(data):
+            raise ProtoError("cut short inside a varint")
+        b = data[pos]
+        pos += 1
+        n |= (b & 0x7F) << shift
+        if not b & 0x80:
+            return n, pos
+        shift += 7
+    raise ProtoError("a varint longer than 10 bytes")
+
+
+def decode(data: bytes, layout: Layout, tp: Topic | None) -> dict:
+    """A columnar message back as ``{"t": float, "rover": [ids…], <field>: ndarray (R, …)}``, the
+    fields in their number order; ``tp`` its topic's declaration (None: a topic not declared, its
+    fields read as they are). :class:`ProtoError` says what is wrong with a message roverbed never
+    writes: a length beyond the buffer, a column of the wrong size, a declared field of another
+    type, a field not packed."""
+    cols: dict[int, list[np.ndarray]] = {}
+    t = None
+    pos, end = 0, len(data)
+    while pos < end:
+        key, pos = _read_varint(data, pos)
+        number, wire = key >> 3, key & 7
+        f = layout.of_number.get(number)
+        if wire == 2:
+            size, pos = _read_varint(data, pos)
+            if size > end - pos:
+                raise ProtoError(f"field {number}: {size} bytes, beyond the message's end")
+            if f is not None and f[2] != "time":
+                dt = _ELEMENT[f[2]]
+                if size % dt.itemsize:
+                    raise ProtoError(f"field '{f[1]}': {size} bytes, not a whole number of values")
+                col = np.frombuffer(data, dtype=dt, count=size // dt.itemsize, offset=pos)
+                if f[2] == "bool" and col.size and col.max() > 1:
+                    raise ProtoError(f"field '{f[1]}': a boolean that is not 0 or 1")
+                cols.setdefault(number, []).append(col)
+            elif f is not None:
+                raise ProtoError("field 't' is not a double")
+            pos += size
+        elif wire == 1:
+            if end - pos < 8:
+                raise ProtoError(f"field {number}: cut short")
+            if f is not None and f[2] == "time":
+                t = float(np.frombuffer(data, dtype="<f8", count=1, offset=pos)[0])
+            elif f is not None:
+                raise ProtoError(f"field '{f[1]}' is not packed")
+            pos += 8
+        elif wire == 5:
+            if f is not None:
+                raise ProtoError(f"field '{f[1]}' is not packed")
+            pos += 4
+        elif wire == 0:
+            if f is not None:
+                raise ProtoError(f"field '{f[1]}' is not packed")
+            _, pos = _read_varint(data, pos)
+        else:
+            raise ProtoError(f"field {number}: wire type {wire}, which roverbed does not write")
+    if t is None or not math.isfinite(t):
+        raise ProtoError("no finite time 't'")
+    out: dict[str, Any] = {"t": t}
+    rover_col = layout.of_name.get("rover")
+    if rover_col is None or rover_col[0] not in cols:
+        if tp is not None and tp.per_rover:
+            raise ProtoError("no field 'rover'")
+        r = None
+    else:
+        rover = _joined(cols.pop(rover_col[0])).astype(np.int64)
+        out["rover"] = rover.tolist()
+        r = rover.size
+    shapes = {}
+    for number, name, kind, _ in layout.fields:
+        if kind == "shape" and number in cols:
+            shapes[name[:-len("_shape")]] = tuple(int(n) for n in _joined(cols.pop(number)))
+    for number, name, kind, _ in sorted(layout.fields):
+        if number not in cols or name == "rover":
+            continue
+        col = _joined(cols[number])
+        declared = None
+        if tp is not None and name in tp.names:
+            declared = tp.field(name)
+            if declared.dtype != kind:
+                raise ProtoError(f"field '{name}': {kind} values, declared {declared.dtype}")
+        dims = tuple(d.strip() for d in declared.shape.split(",") if d.strip()) if declared is not None else ()
+        trailing = shapes.get(name, ())
+        if dims and (len(trailing) != len(dims)
+                     or any(d.isdigit() and int(d) != n for d, n in zip(dims, trailing))):
+            raise ProtoError(f"field '{name}': its shape {trailing} is not ({', '.join(dims)})")
+        if r is not None:
+            if col.size != r * math.prod(trailing):
+                raise ProtoError(f"field '{name}': {col.size} values for {r} rovers of shape {trailing}")
+            col = col.reshape((r, *trailing))
+        out[name] = col.astype(bool) if kind == "bool" else col.astype(np.int64 if kind == "int" else float)
+    return out
+
+
+def _joined(chunks: list[np.ndarray]) -> np.ndarray:
+    return chunks[0] if len(chunks) == 1 else np.concatenate(chunks)
