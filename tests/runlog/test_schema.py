@@ -198,7 +198,9 @@ def test_base_station_records_the_altitudes_a_world_of_airborne_bodies_publishes
     base.writer.close()
     (seg,) = (tmp_path / "run").glob("base-*.mcap")
     msgs = read_log(seg).messages["/rover/truth"]
-    assert [m["z"] for m in msgs] == [[0.25, 1.5], [0.5, None]]      # the log's rover order 4, 9; 9 not in the second
+    assert len(msgs) == 2                                         # the log's rover order 4, 9; 9 not in the second
+    np.testing.assert_array_equal(np.asarray(msgs[0]["z"], dtype=float), [0.25, 1.5])
+    np.testing.assert_array_equal(np.asarray(msgs[1]["z"], dtype=float), [0.5, np.nan])
 
 
 def _fix_fields(r: int, **over):

@@ -494,7 +494,11 @@ def run_metrics(log: RunLog, *, band_m: float = DEFAULT_BAND_M, source: str = TR
     "settling_band_m": band}``; with the altitude metrics when the truth has ``z`` (against
     ``altitude_m``, default the run's set point: :func:`altitude_metrics`); ``fleet`` holds
     :func:`fleet_metrics` and the separations of :func:`separation_metrics` (``min_separation_m``,
-    ``collisions``), ``pairs`` the pairs that came close."""
+    ``collisions``), ``pairs`` the pairs that came close. A log the simulator decimated
+    (``[record] every`` N > 1: ``/run``'s ``record_every``) adds ``record_every``: its metrics are
+    of the samples it holds, one in N windows — settling and arrival times are then known to N
+    sensor periods, maxima and the separations between samples may be missed (``/rover/contact``
+    is still written every window)."""
     track = extract_track(log, source=source)
     per = rover_metrics(track, band_m=band_m)
     alt = altitude_metrics(log, altitude_m)
@@ -504,7 +508,11 @@ def run_metrics(log: RunLog, *, band_m: float = DEFAULT_BAND_M, source: str = TR
     sep = separation_metrics(log, source=source)
     fleet = fleet_metrics(track)
     fleet.update(min_separation_m=sep["min_separation_m"], collisions=sep["collisions"])
-    return {"rovers": rovers, "fleet": fleet, "pairs": sep["pairs"], "settling_band_m": band_m}
+    out = {"rovers": rovers, "fleet": fleet, "pairs": sep["pairs"], "settling_band_m": band_m}
+    every = (log.messages.get(RUN.name) or [{}])[0].get("record_every")
+    if isinstance(every, int) and not isinstance(every, bool) and every > 1:
+        out["record_every"] = every
+    return out
 
 
 def _crossings(t: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

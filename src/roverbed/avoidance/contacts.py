@@ -82,30 +82,28 @@ class ContactTracker:
 
     def __init__(self, radius):
         self.radius = np.asarray(radius, dtype=float)
-        self._in: dict[tuple[int, int], float] = {}
+        self._in = np.zeros(0, dtype=np.int64)  # the pairs in contact, as i·R + j, ascending
 
     @property
     def in_contact(self) -> set[tuple[int, int]]:
         """The pairs (row indices, ``i < j``) in contact now."""
-        return set(self._in)
+        r = max(self.radius.size, 1)
+        return {(int(k // r), int(k % r)) for k in self._in.tolist()}
 
     def update(self, position) -> ContactEvents:
         """Contacts at ``position`` (R, 2) against those of the last update (module doc)."""
         i, j, d = close_pairs(position, self.radius)
-        now = {(int(a), int(b)): float(x) for a, b, x in zip(i.tolist(), j.tolist(), d.tolist())}
+        r = max(self.radius.size, 1)
+        now = i * r + j                      # ascending: close_pairs orders by (i, j)
         p = np.asarray(position, dtype=float)
-        begun = sorted(set(now) - set(self._in))
-        ended = sorted(set(self._in) - set(now))
-        ended_d = [float(np.hypot(*(p[a] - p[b]))) for a, b in ended]
+        new = ~np.isin(now, self._in, assume_unique=True)
+        gone = self._in[~np.isin(self._in, now, assume_unique=True)]
         self._in = now
         rad = self.radius
-
-        def arr(pairs):
-            return np.array(pairs, dtype=np.int64).reshape(-1, 2)
-
-        b, e = arr(begun), arr(ended)
-        return ContactEvents(b, np.array([now[k] for k in begun]), rad[b[:, 0]] + rad[b[:, 1]],
-                             e, np.array(ended_d), rad[e[:, 0]] + rad[e[:, 1]])
+        b = np.stack([i[new], j[new]], axis=1)
+        e = np.stack([gone // r, gone % r], axis=1)
+        ended_d = np.hypot(*(p[e[:, 0]] - p[e[:, 1]]).T) if e.size else np.zeros(0)
+        return ContactEvents(b, d[new], rad[b[:, 0]] + rad[b[:, 1]], e, ended_d, rad[e[:, 0]] + rad[e[:, 1]])
 
 
 def contact_records(events: ContactEvents, ids) -> list[dict]:

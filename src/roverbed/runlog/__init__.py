@@ -1,16 +1,22 @@
 """Run logs: every run — simulated or live — recorded as an MCAP file, the format robotics tools
 (Foxglove, the mcap CLI) open. Metrics and figures are computed from the record.
 
-A log holds JSON messages on topics. Each message is one time step of one kind of data for a set
-of rovers: ``{"t": seconds, "rover": [ids…], <field>: [per-rover values…], …}`` — arrays have the
-rover axis first. The topics and their fields are declared once, with each field's unit and
+A log holds messages on topics. Each message is one time step of one kind of data for a set of
+rovers: ``{"t": seconds, "rover": [ids…], <field>: [per-rover values…], …}`` — arrays have the
+rover axis first. The batch topics (``/rover/truth``, ``/rover/sensor``, ``/rover/fix``,
+``/rover/estimate``, ``/rover/command``: one message per sensor window with all rovers) are binary
+columns, protobuf with one packed field per field and the full float64 values
+(:mod:`roverbed.runlog._proto`; ``RunLogWriter(encoding="json")`` or a scenario's
+``[record] encoding = "json"`` writes them as JSON instead, rounded to 1e-6 by the simulator); every
+other topic is JSON, for people to read. :func:`read_log` reads both, so older all-JSON logs read
+as they did. The topics and their fields are declared once, with each field's unit and
 meaning, in :mod:`roverbed.runlog.schema`; the writer refuses any other message, so what is
 written is what is declared (a test holds this table equal to the declaration):
 
     /run             once: what ran (the scenario's text, seed and settings)
                      one value each; by simulator, base: name, description, scenario, seed, mode,
                        duration_s, sensor_rate_hz, loop_period_s, law, kv, tau_s, max_intercept_rad,
-                       vehicle, designed_for_width_m, live, t0_epoch_s, fleet
+                       vehicle, designed_for_width_m, live, t0_epoch_s, fleet; optional: record_every
     /rover/plan      once: the plans as dispatched
                      per rover; by simulator, base: waypoints, count, start_x, start_y, start_heading,
                        speed_mps, acceptance_radius_m; optional: footprint_radius_m

@@ -330,8 +330,8 @@ class RoverSpec(Spec):
 
 
 class RecordSpec(Spec):
-    """How the lockstep simulator records a run (``roverbed run``; a live base records every state
-    it receives, as JSON and protobuf alike)."""
+    """How the lockstep simulator records a run (``roverbed run``, the demo; a live base records
+    every state it receives, its batch topics as protobuf)."""
 
     every: Annotated[int, field("record the per-rover topics (/rover/truth, /rover/fix, /rover/estimate, "
                                 "/rover/command, /rover/sensor) every this many sensor windows: each rover's "

@@ -1,0 +1,226 @@
+"""The batch topics as protobuf columns: what is written reads back equal, the protobuf library
+(an independent decoder and encoder) agrees with ours both ways, JSON logs still read, and a
+message roverbed never writes is refused."""
+
+import numpy as np
+import pytest
+
+from roverbed._validate import InputError
+from roverbed.runlog import RunLogWriter, read_log
+from roverbed.runlog import _proto
+from roverbed.runlog.schema import TOPICS
+
+COLUMNAR = [tp for tp in TOPICS.values() if tp.columnar]
+IDS = np.array([3, 1, 1_000_000, 7])
+
+
+def _value(rng, f, r: int):
+    dims = [int(d) if d.isdigit() else 3 for d in (x.strip() for x in f.shape.split(",")) if d]
+    shape = (r, *dims)
+    if f.dtype == "int":
+        return rng.integers(-2**31, 2**31, size=shape)
+    if f.dtype == "bool":
+        return rng.random(shape) < 0.5
+    a = rng.normal(scale=1e3, size=shape)
+    a[rng.random(shape) < 0.2] = np.nan            # rovers without a value
+    return a
+
+
+def _messages(tp, k: int = 5, seed: int = 0):
+    """``k`` messages of topic ``tp`` with every field (the optional ones too): (t, fields)."""
+    rng = np.random.default_rng(seed)
+    return [(0.05 * i + 1e-7, {"rover": IDS, **{f.name: _value(rng, f, IDS.size) for f in tp.fields}})
+            for i in range(k)]
+
+
+def _assert_fields_equal(got: dict, want: dict, tp) -> None:
+    assert list(got["rover"]) == list(want["rover"])
+    for f in tp.fields:
+        np.testing.assert_array_equal(np.asarray(got[f.name], dtype=float), np.asarray(want[f.name], dtype=float),
+                                      err_msg=f"{tp.name}: {f.name}")
+
+
+@pytest.mark.parametrize("encoding", ["protobuf", "json"])
+@pytest.mark.parametrize("tp", COLUMNAR, ids=lambda tp: tp.name)
+def test_every_batch_topic_reads_back_equal_to_the_arrays_written(tmp_path, tp, encoding):
+    msgs = _messages(tp)
+    with RunLogWriter(tmp_path / "a.mcap", encoding=encoding) as w:
+        for t, fields in msgs:
+            w.write(tp, t, **fields)
+    log = read_log(tmp_path / "a.mcap")
+    assert len(log.messages[tp.name]) == len(msgs)
+    for m, (t, fields) in zip(log.messages[tp.name], msgs):
+        assert m["t"] == t
+        _assert_fields_equal(m, fields, tp)
+    table = log.table(tp)
+    for f in tp.fields:
+        np.testing.assert_array_equal(table[f.name], np.stack([np.asarray(m[1][f.name], dtype=float) for m in msgs]))
+
+
+def _library_class(tp):
+    """The message class the protobuf library builds from the log's schema (our FileDescriptorSet)."""
+    from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+
+    fds = descriptor_pb2.FileDescriptorSet.FromString(_proto.file_descriptor_set(tp))
+    pool = descriptor_pool.DescriptorPool()
+    for fd in fds.file:
+        pool.Add(fd)
+    return message_factory.GetMessageClass(pool.FindMessageTypeByName(_proto.message_name(tp)))
+
+
+@pytest.mark.parametrize("tp", COLUMNAR, ids=lambda tp: tp.name)
+def test_the_protobuf_library_decodes_our_messages_to_the_arrays_written(tmp_path, tp):
+    cls = _library_class(tp)
+    layout = _proto.Layout.of_topic(tp)
+    for t, fields in _messages(tp, 2):
+        msg = cls.FromString(_proto.encode(tp, layout, t, fields))
+        assert msg.t == t and list(msg.rover) == IDS.tolist()
+        for f in tp.fields:
+            want = np.asarray(fields[f.name])
+            np.testing.assert_array_equal(np.array(getattr(msg, f.name), dtype=want.dtype), want.ravel())
+            if f.shape:
+                assert list(getattr(msg, f"{f.name}_shape")) == list(want.shape[1:])
+
+
+@pytest.mark.parametrize("tp", COLUMNAR, ids=lambda tp: tp.name)
+def test_we_decode_what_the_protobuf_library_encodes(tp):
+    cls = _library_class(tp)
+    layout = _proto.Layout.of_topic(tp)
+    for t, fields in _messages(tp, 2, seed=1):
+        msg = cls(t=t, rover=IDS.tolist())
+        for f in tp.fields:
+            a = np.asarray(fields[f.name])
+            getattr(msg, f.name).extend(a.ravel().tolist())
+            if f.shape:
+                getattr(msg, f"{f.name}_shape").extend(a.shape[1:])
+        got = _proto.decode(msg.SerializeToString(), layout, tp)
+        assert got["t"] == t
+        _assert_fields_equal(got, fields, tp)
+
+
+def test_only_the_batch_topics_are_binary_the_rest_stays_json(tmp_path):
+    from mcap.reader import make_reader
+
+    with RunLogWriter(tmp_path / "a.mcap") as w:
+        w.write("/rover/truth", 0.0, rover=[1], time=[0.0], x=[1.0], y=[2.0], heading=[0.0])
+        w.write("/rover/contact", 0.0, event="begin", rover_a=1, rover_b=2, separation_m=0.5, contact_distance_m=0.7)
+        w.write("/planner/error", 0.0, error="boom")
+    with open(tmp_path / "a.mcap", "rb") as f:
+        summary = make_reader(f).get_summary()
+    enc = {ch.topic: (ch.message_encoding, summary.schemas[ch.schema_id].encoding) for ch in summary.channels.values()}
+    assert enc == {"/rover/truth": ("protobuf", "protobuf"), "/rover/contact": ("json", "jsonschema"),
+                   "/planner/error": ("json", "jsonschema")}
+
+
+def test_writer_refuses_values_a_column_cannot_hold(tmp_path):
+    from roverbed.runlog import SchemaError
+
+    with RunLogWriter(tmp_path / "a.mcap") as w:
+        with pytest.raises(SchemaError, match="status.*32 bits"):
+            w.write("/rover/fix", 0.0, rover=[1], time=[0.0], x=[0.0], y=[0.0], z=[0.0], status=[2**40],
+                    cov_xx_mm2=[1.0], cov_xy_mm2=[0.0], cov_yy_mm2=[1.0])
+        with pytest.raises(SchemaError, match="status.*integers"):
+            w.write("/rover/fix", 0.0, rover=[1], time=[0.0], x=[0.0], y=[0.0], z=[0.0], status=[1.5],
+                    cov_xx_mm2=[1.0], cov_xy_mm2=[0.0], cov_yy_mm2=[1.0])
+        with pytest.raises(SchemaError, match="sweep.*shape"):
+            w.write("/rover/sensor", 0.0, rover=[1], time=[0.0], sweep=np.zeros((1, 3, 3)))
+
+
+def _log_with(tmp_path, data: bytes, schema: bytes | None = None):
+    """A log holding one /rover/truth message of bytes ``data`` (schema: ours, unless given)."""
+    from mcap.writer import Writer
+
+    path = tmp_path / "bad.mcap"
+    tp = TOPICS["/rover/truth"]
+    with open(path, "wb") as f:
+        w = Writer(f)
+        w.start()
+        w.add_metadata("roverbed", {"format_version": "2"})
+        sid = w.register_schema(_proto.message_name(tp), "protobuf",
+                                _proto.file_descriptor_set(tp) if schema is None else schema)
+        ch = w.register_channel(tp.name, "protobuf", sid)
+        w.add_message(ch, log_time=0, data=data, publish_time=0)
+        w.finish()
+    return path
+
+
+def _truth_bytes(**over) -> bytes:
+    tp = TOPICS["/rover/truth"]
+    fields = {"rover": [1, 2], "time": [0.0, 0.1], "x": [1.0, 2.0], "y": [3.0, 4.0], "heading": [0.0, 1.0]}
+    fields.update(over)
+    return _proto.encode(tp, _proto.Layout.of_topic(tp), 0.5, fields)
+
+
+@pytest.mark.parametrize("data, why", [
+    (_truth_bytes()[:-3], "beyond the message's end"),
+    (_truth_bytes()[:-1], "beyond the message's end"),
+    (_truth_bytes(x=[1.0]), "'x': 1 values for 2 rovers"),
+    (_truth_bytes()[9:], "no finite time"),
+    (b"\x09" + np.float64(np.nan).tobytes(), "no finite time"),
+    (_truth_bytes() + b"\x22\xff", "cut short inside a varint"),
+    (_truth_bytes() + b"\x1e", "wire type 6"),
+    (_truth_bytes() + b"\x22\x03abc", "not a whole number"),
+    (b"\x09" + bytes(8) + b"\x21" + bytes(8), "'x' is not packed"),
+    (b"\x09" + bytes(8) + b"\x12\x08" + bytes(8) + b"\x22\x04" + bytes(4), "'x': 4 bytes, not a whole number"),
+], ids=["cut", "cut-by-one", "short-column", "no-time", "nan-time", "bad-varint", "wire-type", "ragged", "unpacked",
+        "half-a-double"])
+def test_reader_refuses_a_protobuf_message_roverbed_never_writes(tmp_path, data, why):
+    with pytest.raises(InputError, match=rf"bad\.mcap: message 0 \(topic '/rover/truth'\): .*{why}"):
+        read_log(_log_with(tmp_path, data))
+
+
+def test_reader_refuses_a_protobuf_schema_that_is_not_ours(tmp_path):
+    with pytest.raises(InputError, match="topic '/rover/truth': schema .*not a FileDescriptorSet"):
+        read_log(_log_with(tmp_path, _truth_bytes(), schema=b"\xff\xff\xff"))
+    from google.protobuf import descriptor_pb2
+
+    fd = descriptor_pb2.FileDescriptorProto(name="x.proto", package="roverbed.rover", syntax="proto3")
+    msg = fd.message_type.add(name="truth")
+    msg.field.add(name="t", number=1, type=1, label=1)
+    msg.field.add(name="x", number=4, type=9, label=3)   # repeated string: roverbed writes none
+    with pytest.raises(InputError, match="field 'x' is not a repeated double"):
+        read_log(_log_with(tmp_path, _truth_bytes(),
+                           schema=descriptor_pb2.FileDescriptorSet(file=[fd]).SerializeToString()))
+
+
+def test_a_field_of_another_type_than_declared_is_refused(tmp_path):
+    from google.protobuf import descriptor_pb2
+
+    fds = descriptor_pb2.FileDescriptorSet.FromString(_proto.file_descriptor_set(TOPICS["/rover/truth"]))
+    for f in fds.file[0].message_type[0].field:
+        if f.name == "x":
+            f.type = 15          # sfixed32: an int column where a float is declared
+    data = b"\x09" + bytes(8) + b"\x12\x04" + bytes(4) + b"\x22\x04" + bytes(4)
+    with pytest.raises(InputError, match="field 'x': int values, declared float"):
+        read_log(_log_with(tmp_path, data, schema=fds.SerializeToString()))
+
+
+def test_a_log_from_another_declaration_reads_by_its_own_schema(tmp_path):
+    """Field numbers come from the log's schema: a column this version does not declare reads as
+    it is, under its name."""
+    from google.protobuf import descriptor_pb2
+
+    tp = TOPICS["/rover/truth"]
+    fds = descriptor_pb2.FileDescriptorSet.FromString(_proto.file_descriptor_set(tp))
+    fds.file[0].message_type[0].field.add(name="old_column", number=40, type=1, label=3)
+    data = _truth_bytes() + _proto._key(40, 2) + b"\x10" + np.array([5.0, 6.0]).tobytes()
+    m = read_log(_log_with(tmp_path, data, schema=fds.SerializeToString())).messages[tp.name][0]
+    np.testing.assert_array_equal(m["old_column"], [5.0, 6.0])
+    np.testing.assert_array_equal(m["x"], [1.0, 2.0])
+
+
+def test_encoding_must_be_known(tmp_path):
+    with pytest.raises(ValueError, match="encoding"):
+        RunLogWriter(tmp_path / "a.mcap", encoding="xml")
+
+
+def test_scenario_record_table_is_validated():
+    from roverbed.sim import scenario_from_dict
+
+    base = {"rover": [{"start": [4.0, 3.0, 0.0], "waypoints": [[7.0, 3.0]]}]}
+    assert scenario_from_dict(base).record.every == 1
+    assert scenario_from_dict(base).record.encoding == "protobuf"
+    for bad, match in (({"every": 0}, "record.every"), ({"every": 1.5}, "record.every"),
+                       ({"encoding": "xml"}, "record.encoding"), ({"evry": 2}, "evry")):
+        with pytest.raises(InputError, match=match):
+            scenario_from_dict({**base, "record": bad})
