@@ -24,6 +24,7 @@ of the declaration reads as it was written.
 from __future__ import annotations
 
 import math
+import struct
 from collections.abc import Mapping
 from typing import Any
 
@@ -35,6 +36,8 @@ __all__ = ["message_name", "file_descriptor_set", "Layout", "encode", "decode", 
 
 _ELEMENT = {"float": np.dtype("<f8"), "int": np.dtype("<i4"), "bool": np.dtype("u1"), "shape": np.dtype("<u4")}
 _I32 = np.iinfo(np.int32)
+_DOUBLE = struct.Struct("<d")
+_FLOAT = _ELEMENT["float"]
 # descriptor.proto's FieldDescriptorProto.Type numbers
 _TYPE_DOUBLE, _TYPE_BOOL, _TYPE_FIXED32, _TYPE_SFIXED32 = 1, 8, 7, 15
 _KIND_OF_TYPE = {_TYPE_DOUBLE: "float", _TYPE_SFIXED32: "int", _TYPE_BOOL: "bool", _TYPE_FIXED32: "shape"}
@@ -51,12 +54,17 @@ def message_name(tp: Topic) -> str:
 
 
 def _varint(n: int) -> bytes:
+    if n < 0x80:
+        return _BYTE[n]
     out = bytearray()
     while n > 0x7F:
         out.append((n & 0x7F) | 0x80)
         n >>= 7
     out.append(n)
     return bytes(out)
+
+
+_BYTE = [bytes([n]) for n in range(0x80)]
 
 
 def _key(number: int, wire: int) -> bytes:
@@ -153,8 +161,10 @@ def file_descriptor_set(tp: Topic) -> bytes:
 def _column(tp: Topic, name: str, kind: str, value: Any) -> np.ndarray:
     """``value`` as the little-endian column of a field of ``kind`` (SchemaError if it is not)."""
     if kind == "float":
+        if type(value) is np.ndarray and value.dtype == _FLOAT:
+            return value
         try:
-            return np.asarray(value, dtype=_ELEMENT["float"])
+            return np.asarray(value, dtype=_FLOAT)
         except (TypeError, ValueError):
             raise SchemaError(f"topic {tp.name}: field '{name}' must be numbers") from None
     a = np.asarray(value)
@@ -172,7 +182,7 @@ def _column(tp: Topic, name: str, kind: str, value: Any) -> np.ndarray:
 def encode(tp: Topic, layout: Layout, t: float, fields: Mapping[str, Any]) -> bytes:
     """One message of columnar topic ``tp`` (fields already checked against its declaration, the
     rover axis first): its protobuf bytes."""
-    parts = [b"\x09", np.float64(t).astype("<f8").tobytes()]
+    parts = [b"\x09", _DOUBLE.pack(t)]
     shapes = []
     for name, value in fields.items():
         number, _, kind, dims = layout.of_name[name]
