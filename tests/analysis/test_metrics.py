@@ -199,7 +199,7 @@ def _airborne(path, z, set_point: float | None):
     nan = np.full(2, np.nan)
     text = "" if set_point is None else f"[controller]\nclass = \"x.py:Law\"\nparams = {{ altitude_m = {set_point} }}\n"
     with RunLogWriter(path) as w:
-        w.write(RUN, 0.0, **{f.name: None for f in RUN.fields} | {"scenario": text, "seed": 1, "live": False})
+        w.write(RUN, 0.0, **{f.name: None for f in RUN.fields if not f.optional} | {"scenario": text, "seed": 1, "live": False})
         w.write("/rover/plan", 0.0, rover=ids, waypoints=np.array([[(5.0, 0.0)], [(5.0, 1.0)]]), count=np.ones(2, int),
                 start_x=np.zeros(2), start_y=np.array([0.0, 1.0]), start_heading=np.zeros(2),
                 speed_mps=np.full(2, 0.3), acceptance_radius_m=np.full(2, 0.2))

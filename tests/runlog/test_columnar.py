@@ -209,9 +209,27 @@ def test_a_log_from_another_declaration_reads_by_its_own_schema(tmp_path):
     np.testing.assert_array_equal(m["x"], [1.0, 2.0])
 
 
-def test_encoding_must_be_known(tmp_path):
+def test_encoding_and_compression_must_be_known(tmp_path):
     with pytest.raises(ValueError, match="encoding"):
         RunLogWriter(tmp_path / "a.mcap", encoding="xml")
+    with pytest.raises(ValueError, match="compression"):
+        RunLogWriter(tmp_path / "a.mcap", compression="gzip")
+
+
+@pytest.mark.parametrize("compression", ["lz4", "zstd"])
+def test_chunks_are_compressed_as_asked_and_read_back(tmp_path, compression):
+    from mcap.reader import make_reader
+
+    tp = TOPICS["/rover/estimate"]
+    msgs = _messages(tp, 50)
+    with RunLogWriter(tmp_path / "a.mcap", compression=compression) as w:
+        for t, fields in msgs:
+            w.write(tp, t, **fields)
+    with open(tmp_path / "a.mcap", "rb") as f:
+        assert {c.compression for c in make_reader(f).get_summary().chunk_indexes} == {compression}
+    got = read_log(tmp_path / "a.mcap").messages[tp.name]
+    for m, (t, fields) in zip(got, msgs, strict=True):
+        _assert_fields_equal(m, fields, tp)
 
 
 def test_scenario_record_table_is_validated():
@@ -220,7 +238,9 @@ def test_scenario_record_table_is_validated():
     base = {"rover": [{"start": [4.0, 3.0, 0.0], "waypoints": [[7.0, 3.0]]}]}
     assert scenario_from_dict(base).record.every == 1
     assert scenario_from_dict(base).record.encoding == "protobuf"
+    assert scenario_from_dict(base).record.compression == "lz4"
     for bad, match in (({"every": 0}, "record.every"), ({"every": 1.5}, "record.every"),
-                       ({"encoding": "xml"}, "record.encoding"), ({"evry": 2}, "evry")):
+                       ({"encoding": "xml"}, "record.encoding"), ({"compression": "gzip"}, "record.compression"),
+                       ({"evry": 2}, "evry")):
         with pytest.raises(InputError, match=match):
             scenario_from_dict({**base, "record": bad})

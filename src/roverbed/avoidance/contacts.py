@@ -96,6 +96,8 @@ class ContactTracker:
         r = max(self.radius.size, 1)
         now = i * r + j                      # ascending: close_pairs orders by (i, j)
         p = np.asarray(position, dtype=float)
+        if now.size == self._in.size and (now == self._in).all():  # the common case: nothing changed
+            return ContactEvents(*(np.zeros((0, 2), np.int64), np.zeros(0), np.zeros(0)) * 2)
         new = ~np.isin(now, self._in, assume_unique=True)
         gone = self._in[~np.isin(self._in, now, assume_unique=True)]
         self._in = now

@@ -55,9 +55,10 @@ Beside them, every log from the simulator and the base holds the same run as Fox
 draws it — ``/foxglove/scene``, ``/foxglove/tf``, ``/foxglove/rover/<id>/trail``, Foxglove's own
 schemas (:mod:`roverbed.runlog.foxglove`); :func:`read_log` leaves them out.
 
-Writing is streamed: messages go into ZSTD-compressed chunks, and :meth:`RunLogWriter.flush`
-closes the chunk in progress and flushes the file, so a run killed half-way leaves a log that
-:func:`read_log` reads up to its last flush. Reading is tolerant: a log from an older roverbed,
+Writing is streamed: messages go into compressed chunks (ZSTD, or LZ4: the simulator's default,
+``[record] compression``), and :meth:`RunLogWriter.flush` closes the chunk in progress and
+flushes the file, so a run killed half-way leaves a log that :func:`read_log` reads up to its last
+flush. Reading is tolerant: a log from an older roverbed,
 with fields or topics the declaration no longer has, reads as it was written. A message roverbed
 never writes (not a JSON object with a finite time ``t``, a declared field of the wrong type or
 shape) is refused, naming the file, the topic and the message.

@@ -14,7 +14,7 @@ from .._validate import InputError
 from . import _proto
 from .schema import SchemaError, Topic, topic
 
-__all__ = ["RunLogWriter", "FORMAT_VERSION", "ENCODINGS"]
+__all__ = ["RunLogWriter", "FORMAT_VERSION", "ENCODINGS", "COMPRESSIONS"]
 
 FORMAT_VERSION = 2
 """2: the batch topics may be protobuf (1: every topic JSON); both read."""
@@ -24,14 +24,18 @@ _PROFILE = "roverbed"
 ENCODINGS = ("protobuf", "json")
 """How the batch topics are written: "protobuf" (binary columns, :mod:`roverbed.runlog._proto`) or
 "json" (as every other topic)."""
+COMPRESSIONS = ("zstd", "lz4")
+"""How the MCAP chunks are compressed: "zstd" (smaller) or "lz4" (several times faster, logs of
+binary columns about 20 % larger)."""
 
 
 class RunLogWriter:
-    """Stream messages into an MCAP file (ZSTD chunks). Use as a context manager, or call :meth:`close`.
+    """Stream messages into an MCAP file (compressed chunks). Use as a context manager, or call :meth:`close`.
 
     ``encoding``: the batch topics' (the columnar ones of the declaration: ``/rover/truth``,
     ``/rover/sensor``, ``/rover/fix``, ``/rover/estimate``, ``/rover/command``), one of
-    :data:`ENCODINGS`; every other topic is JSON, for people to read.
+    :data:`ENCODINGS`; every other topic is JSON, for people to read. ``compression``: the chunks',
+    one of :data:`COMPRESSIONS`.
 
     Every message is checked against its topic's declaration (:data:`roverbed.runlog.schema.TOPICS`):
     an unknown topic, a field that is not declared, a required field left out, or a per-rover field
@@ -39,11 +43,13 @@ class RunLogWriter:
     and the field, and nothing is written."""
 
     def __init__(self, path: str | Path, *, metadata: Mapping[str, str] | None = None, chunk_size: int = 256 * 1024,
-                 encoding: str = "protobuf"):
+                 encoding: str = "protobuf", compression: str = "zstd"):
         from mcap.writer import CompressionType, Writer
 
         if encoding not in ENCODINGS:
             raise ValueError(f"`encoding` must be one of {', '.join(ENCODINGS)}, got {encoding!r}")
+        if compression not in COMPRESSIONS:
+            raise ValueError(f"`compression` must be one of {', '.join(COMPRESSIONS)}, got {compression!r}")
         self.encoding = encoding
 
         self.path = Path(path)
@@ -51,7 +57,7 @@ class RunLogWriter:
             self._file = open(self.path, "wb")
         except OSError as e:
             raise InputError(f"{self.path}: cannot write run log ({e.strerror})") from None
-        self._writer = Writer(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+        self._writer = Writer(self._file, chunk_size=chunk_size, compression=CompressionType[compression.upper()])
         self._writer.start(profile=_PROFILE, library="roverbed")
         self._channels: dict[str, int] = {}
         self._layouts: dict[str, _proto.Layout] = {}  # the columnar topics written so far

@@ -340,6 +340,9 @@ class RecordSpec(Spec):
     encoding: Annotated[Literal["protobuf", "json"],
                         field('the per-rover topics\' encoding: "protobuf" (binary columns, the full float64 '
                               'values) | "json" (values rounded to 1e-6)')] = "protobuf"
+    compression: Annotated[Literal["lz4", "zstd"],
+                           field('the log\'s chunks: "lz4" (several times faster to write; logs about 20 % '
+                                 'larger) | "zstd"')] = "lz4"
 
 
 class AvoidanceSpec(Spec):
