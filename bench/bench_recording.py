@@ -1,5 +1,6 @@
 """What recording costs: the lockstep simulator's CPU time recorded against unrecorded, for the
-batch topics as protobuf columns and as JSON, and the logs' sizes.
+batch topics as protobuf columns (LZ4 chunks, the default; ZSTD chunks) and as JSON with ZSTD
+chunks (the format before), and the logs' sizes.
 
 Fleets of bench_sim.py (time-stamped mode, collision avoidance off), runs interleaved (unrecorded,
 protobuf, JSON, … so a loaded machine slows them alike), medians of ``--repeat``. Printed for each
@@ -79,28 +80,30 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     simulate(fleet(2, "timestamped", 1.0), None)       # compile the numba kernels first
     print("CPU time recorded / unrecorded (1 = free), interleaved runs, medians of", a.repeat)
-    print(f"{'rovers':>6} {'s':>4} {'every':>5} {'encoding':>9} {'ratio':>6} {'cost':>6} {'foxglove':>9} "
+    print(f"{'rovers':>6} {'s':>4} {'every':>5} {'encoding':>9} {'chunk':>5} {'ratio':>6} {'cost':>6} {'foxglove':>9} "
           f"{'contacts':>9} {'rest':>6} {'log MiB':>8}")
     for n, duration in ((100, 4 * a.duration), (1000, a.duration)):
         sc = fleet(n, "timestamped", duration)
-        cases = [("none", 1, None)] + [(enc, ev, enc) for ev in (1, a.every) for enc in ("protobuf", "json")]
+        # (encoding, every, compression): the default, its chunks as ZSTD, JSON as before, decimated
+        cases = [("none", 1, None), ("protobuf", 1, "lz4"), ("protobuf", 1, "zstd"), ("json", 1, "zstd"),
+                 ("protobuf", a.every, "lz4")]
         rows = {c: [] for c in cases}
         with tempfile.TemporaryDirectory() as tmp:
             for _ in range(a.repeat):
                 for case in cases:
-                    name, every, enc = case
-                    path = None if enc is None else Path(tmp) / f"{name}-{every}.mcap"
-                    s = sc if enc is None else _recorded(sc, encoding=enc, every=every)
+                    name, every, comp = case
+                    path = None if comp is None else Path(tmp) / f"{name}-{every}-{comp}.mcap"
+                    s = sc if comp is None else _recorded(sc, encoding=name, every=every, compression=comp)
                     rows[case].append(run(s, path))
         base = float(np.median([r[0] for r in rows[cases[0]]]))
         for case in cases[1:]:
-            name, every, _ = case
+            name, every, comp = case
             cpu = [r[0] for r in rows[case]]
             ratio = float(np.median(cpu)) / base
             fox = float(np.median([r[1]["foxglove"] for r in rows[case]])) / base
             con = float(np.median([r[1]["contacts"] for r in rows[case]])) / base
             size = rows[case][-1][2]
-            print(f"{n:>6} {duration:>4g} {every:>5} {name:>9} {ratio:>6.2f} {100 * (ratio - 1):>5.0f}% "
+            print(f"{n:>6} {duration:>4g} {every:>5} {name:>9} {comp:>5} {ratio:>6.2f} {100 * (ratio - 1):>5.0f}% "
                   f"{100 * fox:>8.0f}% {100 * con:>8.0f}% {100 * (ratio - 1 - fox - con):>5.0f}% {size:>8.1f}",
                   flush=True)
         print(f"{n:>6} rovers unrecorded: {base:.2f} CPU s for {duration:g} s ({duration / base:.1f}x real time)")

@@ -49,9 +49,10 @@ floor); ``/run`` and ``/rover/plan`` once (the plan with the vehicles' footprint
 when two rovers' footprints come to overlap and when they part, judged at each window's start
 from the true poses interpolated between the samples either side of it (as
 :func:`roverbed.analysis.metrics.separation_metrics` reads the truth back;
-:class:`roverbed.avoidance.ContactTracker`). Values are
-rounded to 1e-6 of their unit (µm, µs, µrad; fix covariances in mm²). The log is flushed every
-simulated second.
+:class:`roverbed.avoidance.ContactTracker`). The per-rover topics are protobuf columns of the
+values as computed (fix covariances in mm²), or JSON rounded to 1e-6 of their unit (µm, µs, µrad)
+with the scenario's ``[record] encoding = "json"``; ``[record] every = N`` writes them in every
+N-th window only (the Recorder's doc). The log is flushed every simulated second.
 """
 
 from __future__ import annotations
