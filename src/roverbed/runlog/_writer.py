@@ -26,7 +26,7 @@ ENCODINGS = ("protobuf", "json")
 "json" (as every other topic)."""
 COMPRESSIONS = ("zstd", "lz4")
 """How the MCAP chunks are compressed: "zstd" (smaller) or "lz4" (several times faster, logs of
-binary columns about 20 % larger)."""
+binary columns about 15–20 % larger)."""
 
 
 class RunLogWriter:

@@ -341,7 +341,7 @@ class RecordSpec(Spec):
                         field('the per-rover topics\' encoding: "protobuf" (binary columns, the full float64 '
                               'values) | "json" (values rounded to 1e-6)')] = "protobuf"
     compression: Annotated[Literal["lz4", "zstd"],
-                           field('the log\'s chunks: "lz4" (several times faster to write; logs about 20 % '
+                           field('the log\'s chunks: "lz4" (several times faster to write; logs about 15–20 % '
                                  'larger) | "zstd"')] = "lz4"
 
 
@@ -431,7 +431,7 @@ class MissionSpec(Spec):
     room: Annotated[str, field('"default" (the thesis\'s room), a shipped room, or a room file relative to this '
                                "file", max_length=4096)] = "default"
     record_sensor: Annotated[bool, field("also log raw sweep angles (/rover/sensor)")] = False
-    record: Annotated[RecordSpec, field("how the run is recorded: decimation and encoding")] = RecordSpec()
+    record: Annotated[RecordSpec, field("how the run is recorded: decimation, encoding, compression")] = RecordSpec()
     sensor: SensorSpec = SensorSpec()
     estimator: EstimatorSpec = EstimatorSpec()
     controller: ControllerSpec = ControllerSpec()
