@@ -244,3 +244,11 @@ def test_scenario_record_table_is_validated():
                        ({"evry": 2}, "evry")):
         with pytest.raises(InputError, match=match):
             scenario_from_dict({**base, "record": bad})
+
+
+def test_varints_are_the_protobuf_librarys():
+    from google.protobuf.internal import encoder
+
+    for n in (0, 1, 127, 128, 300, 800, 16383, 16384, 2**21, 2**35, 2**63):
+        assert _proto._varint(n) == encoder._VarintBytes(n) == _proto._varint(n), n   # twice: also from the cache
+        assert _proto._read_varint(_proto._varint(n), 0) == (n, len(encoder._VarintBytes(n)))

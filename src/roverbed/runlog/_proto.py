@@ -54,17 +54,21 @@ def message_name(tp: Topic) -> str:
 
 
 def _varint(n: int) -> bytes:
-    if n < 0x80:
-        return _BYTE[n]
+    v = _VARINTS.get(n)
+    if v is not None:
+        return v
     out = bytearray()
-    while n > 0x7F:
-        out.append((n & 0x7F) | 0x80)
-        n >>= 7
-    out.append(n)
+    m = n
+    while m > 0x7F:
+        out.append((m & 0x7F) | 0x80)
+        m >>= 7
+    out.append(m)
+    if len(_VARINTS) < 4096:    # a run's columns have a few lengths: each encoded once
+        _VARINTS[n] = bytes(out)
     return bytes(out)
 
 
-_BYTE = [bytes([n]) for n in range(0x80)]
+_VARINTS = {n: bytes([n]) for n in range(0x80)}
 
 
 def _key(number: int, wire: int) -> bytes:
