@@ -6,8 +6,8 @@ Fleets of bench_sim.py (time-stamped mode, collision avoidance off), runs interl
 protobuf, JSON, … so a loaded machine slows them alike), medians of ``--repeat``. Printed for each
 size: the recorded/unrecorded CPU time ratios and the log sizes; with the parts of the recorded
 run's time spent in the Foxglove view topics and in the contacts (tracking and their events: the
-bench fleets' footprints overlap, 1000 rovers 0.2 m apart), measured around their calls; and the
-same with ``[record] every = N``.
+bench fleets' footprints overlap, 1000 rovers on a 0.2 m × 0.4 m grid), measured around their
+calls; and the same with ``[record] every = N``.
 
 Target (issue 15): recording at 1000 rovers costs <= 25 % of the unrecorded time.
 
