@@ -58,7 +58,7 @@ from ..onboard import OnboardConfig
 from ..plugins import make_object, resolve_spec
 from ..schema import convert
 from ..schema.mission import (AvoidanceSpec, ControllerSpec, EstimatorSpec, MissionSpec, OnboardSpec, PlannerSpec,
-                              RoverSpec, SensorSpec, VehicleSpec, onboard_config)
+                              RecordSpec, RoverSpec, SensorSpec, VehicleSpec, onboard_config)
 from ..vehicles import MixedVehicle, Vehicle
 
 __all__ = ["Scenario", "SensorSpec", "EstimatorSpec", "ControllerSpec", "VehicleSpec", "RoverSpec", "PlannerSpec",
@@ -89,6 +89,7 @@ class Scenario:
     source: str = field(default="scenario", compare=False)
     avoidance: AvoidanceSpec = AvoidanceSpec()
     rendezvous: bool = False
+    record: RecordSpec = RecordSpec()
 
     @classmethod
     def load(cls, path: str | Path) -> Scenario:
@@ -247,7 +248,7 @@ def scenario_from_dict(data: dict[str, Any], source: str = "scenario", base: Pat
                     room=room, record_sensor=spec.record_sensor,
                     sensor=spec.sensor, estimator=spec.estimator, controller=spec.controller, vehicle=spec.vehicle,
                     text=tomli_w.dumps(data), planner=planner, source=source, avoidance=spec.avoidance,
-                    rendezvous=spec.rendezvous)
+                    rendezvous=spec.rendezvous, record=spec.record)
 
 
 FLOOR_MARGIN_M = 0.5
