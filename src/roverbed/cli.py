@@ -258,6 +258,33 @@ def _cmd_run(a) -> int:
                             avoidance=False if a.no_avoidance else None, ideal_vehicle=a.ideal_vehicle)
 
 
+def _add_sweep(sub) -> None:
+    p = sub.add_parser("sweep", help="scenarios x parameter grid x seeds: every cell simulated and measured, one "
+                                     "results table, distributions per configuration (resumable)",
+                       description="Run every cell of a sweep file (scenarios, seeds, a grid of dotted scenario "
+                                   "keys) and write DIR/results.csv, summary.csv and distributions.png. A rerun "
+                                   "skips the cells already finished.")
+    p.add_argument("spec", metavar="SPEC.toml", help="sweep file (README: Sweeps)")
+    p.add_argument("--out", metavar="DIR", required=True, help="where the cells and the results go")
+    p.add_argument("--workers", type=int, default=None,
+                   help="local worker processes (default: the CPU count; 1: in this process); with --ray local, "
+                        "the Ray instance's CPUs")
+    p.add_argument("--ray", metavar="ADDRESS", default=None,
+                   help="run the cells as Ray tasks: 'local' (a Ray instance on this machine), 'auto' (the running "
+                        "cluster) or the cluster's address (needs roverbed[cluster])")
+    p.add_argument("--keep-logs", action="store_true", help="keep each cell's run log as DIR/logs/NNNNN.mcap")
+    p.add_argument("--fresh", action="store_true",
+                   help="discard the cells DIR holds (needed when the spec or its scenarios changed)")
+    p.set_defaults(func=_cmd_sweep)
+
+
+def _cmd_sweep(a) -> int:
+    from .experiments import sweep
+    r = sweep.run_sweep(a.spec, a.out, workers=a.workers, ray=a.ray, keep_logs=a.keep_logs, fresh=a.fresh,
+                        stream=sys.stdout)
+    return 1 if r.failed else 0
+
+
 # ---------------------------------------------------------------------------------------------
 # fleet: the testbed as it runs — base station, rovers, simulated world (thesis 3.1.2, 3.3, 4.2.3)
 
@@ -654,8 +681,8 @@ def _cmd_schema(a) -> int:
     return 0
 
 
-_REGISTRY: list[Callable] = [_add_igps, _add_calibration, _add_estimator, _add_control, _add_run, _add_report,
-                             _add_fleet, _add_keys, _add_drive, _add_demo, _add_schema]
+_REGISTRY: list[Callable] = [_add_igps, _add_calibration, _add_estimator, _add_control, _add_run, _add_sweep,
+                             _add_report, _add_fleet, _add_keys, _add_drive, _add_demo, _add_schema]
 
 
 def build_parser() -> argparse.ArgumentParser:
