@@ -226,8 +226,6 @@ def test_the_process_pool_gives_the_same_table_as_one_process(tiny, tmp_path):
     assert (tmp_path / "pool" / "results.csv").read_text() == (out / "results.csv").read_text()
 
 
-@pytest.mark.filterwarnings("ignore::DeprecationWarning", "ignore::ResourceWarning", "ignore::FutureWarning",
-                            "ignore::UserWarning", "ignore::pytest.PytestUnraisableExceptionWarning")
 def test_ray_gives_the_same_table_as_the_process_pool(tiny, tmp_path):
     ray = pytest.importorskip("ray")
     spec, out, _ = tiny
