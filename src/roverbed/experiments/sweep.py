@@ -61,6 +61,7 @@ import os
 import shutil
 import sys
 import tempfile
+import threading
 import time
 import traceback
 from collections.abc import Callable, Iterator
@@ -403,13 +404,21 @@ def _value(v) -> float | int:
 Payload = tuple[dict, str, str, str | None]
 
 
+def _context():
+    """How the pool's workers start: forked on Linux when this process runs no other thread (they
+    inherit the modules loaded here: no start-up of their own), else spawned (a fresh interpreter;
+    forking a process with threads can deadlock its child)."""
+    if sys.platform == "linux" and threading.active_count() == 1:
+        return multiprocessing.get_context("fork")
+    return multiprocessing.get_context("spawn")
+
+
 def _local(jobs: list[tuple[Cell, Payload]], workers: int) -> Iterator[tuple[Cell, dict]]:
     if workers == 1:
         for cell, p in jobs:
             yield cell, run_cell(*p)
         return
-    ctx = multiprocessing.get_context("spawn")
-    with concurrent.futures.ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+    with concurrent.futures.ProcessPoolExecutor(max_workers=workers, mp_context=_context()) as pool:
         futures = {pool.submit(run_cell, *p): cell for cell, p in jobs}
         try:
             for f in concurrent.futures.as_completed(futures):
