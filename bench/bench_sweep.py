@@ -68,8 +68,9 @@ def main(argv=None) -> int:
             engines.append(("Ray, 2 CPUs", ["--ray", "local", "--workers", "2"]))
         for name, args in engines:
             r = runs[name] = _one(spec, tmp / name.replace(" ", "_").replace(",", ""), args)
+            whose = "the driver's alone (Ray's workers are not its children)" if "--ray" in args else "in all"
             print(f"{name:12s}: {r['wall']:6.1f} s wall, {r['cells'] / r['wall']:5.2f} cells/s; CPU {r['cpu']:6.1f} s "
-                  f"in all ({r['cells_cpu']:.1f} s in the cells, {1e3 * r['cells_cpu'] / r['cells']:.0f} ms a cell); "
+                  f"{whose} ({r['cells_cpu']:.1f} s in the cells, {1e3 * r['cells_cpu'] / r['cells']:.0f} ms a cell); "
                   f"{r['failed']} failed; mean load {r['load']:.2f}")
     one, two = runs["1 worker"], runs["2 workers"]
     print(f"speed-up, 2 workers over 1: {one['wall'] / two['wall']:.2f}x wall (target >= 1.8x); "
