@@ -159,6 +159,21 @@ def test_progress_counts_cells_to_the_total(tiny):
     assert "4/4 cells" in text and "cells/s" in text and "s left" in text
 
 
+def test_the_parquet_table_holds_the_csv_tables_values(tiny, tmp_path):
+    pq = pytest.importorskip("pyarrow.parquet")
+    spec, out, _ = tiny
+    again = tmp_path / "again"
+    shutil.copytree(out, again)
+    run_sweep(spec, again, workers=1, progress=io.StringIO())  # nothing to run: the tables rewritten
+    table = pq.read_table(again / "results.parquet").to_pylist()
+    rows = _table(out / "results.csv")
+    assert len(table) == len(rows)
+    for t, r in zip(table, rows):
+        assert t["seed"] == int(r["seed"]) and t["rover"] == r["rover"]
+        assert t["controller.speed_mps"] == float(r["controller.speed_mps"])
+        assert t["crosstrack_rms_m"] == float(r["crosstrack_rms_m"])
+
+
 # ---------------------------------------------------------------------------------------------
 # resuming
 

@@ -20,6 +20,8 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
+
 from .._json import plain
 from .._output import Output, format_table
 from .._progress import Progress
@@ -258,14 +260,88 @@ def _simulate_all(o: Output, names: list[str], seed: int) -> list[str]:
         return list(pool.map(_simulate_one, *zip(*jobs)))
 
 
+SPREAD_SEEDS = 3
+"""The rover experiments also run at this many seeds (from the demo's), a built-in sweep."""
+SPREAD_METRICS = ("settling_time_s", "crosstrack_rms_m", "closure_error_m")
+"""The metrics given as a median with its range over those seeds."""
+
+
+def _seed_spread(o: Output, names: list[str], seed: int) -> tuple[dict, Section]:
+    """The scenarios ``names`` at seeds ``seed`` … ``seed + SPREAD_SEEDS - 1``, as a sweep
+    (:mod:`roverbed.experiments.sweep`, two workers, into DIR/seeds): per experiment, metric and
+    configuration ``{"median", "min", "max", "values"}`` of the first rover (the main table's), and a
+    report section with their table and the sweep's distribution plots."""
+    import io
+
+    from .report import experiment_of
+    from .sweep import run_sweep, spec_from_dict
+    from ..sim.scenario import SCENARIOS_DIR
+
+    seeds = list(range(seed, seed + SPREAD_SEEDS))
+    spec = spec_from_dict({"name": "demo_seeds", "scenarios": names, "seeds": seeds, "metrics": list(SPREAD_METRICS)},
+                          "demo", SCENARIOS_DIR)
+    res = run_sweep(spec, o.dir / "seeds", workers=min(2, os.cpu_count() or 1), fresh=True,
+                    progress=io.StringIO())
+    first: dict[int, dict] = {}
+    for row in res.rows:  # a cell's rows in its rovers' order: the first is the main table's rover
+        first.setdefault(row["cell"], row)
+    values: dict[str, dict[str, dict[str, list]]] = {}
+    for row in first.values():
+        exp, column = experiment_of(row["scenario"])
+        for m in SPREAD_METRICS:
+            values.setdefault(exp, {}).setdefault(m, {}).setdefault(column, []).append(row.get(m, float("nan")))
+    spread: dict[str, dict] = {}
+    table_rows = []
+    for exp, per in values.items():
+        for m, cols in per.items():
+            entry = {"seeds": seeds}
+            for column, v in cols.items():
+                a = np.asarray(v, dtype=float)
+                fin = a[np.isfinite(a)]
+                entry[column] = {"median": float(np.median(fin)) if fin.size else None,
+                                 "min": float(fin.min()) if fin.size else None,
+                                 "max": float(fin.max()) if fin.size else None,
+                                 "values": [float(x) if np.isfinite(x) else None for x in a]}
+            spread.setdefault(exp, {})[m] = entry
+            table_rows.append((exp, m, *[_median_range(entry.get(c)) for c in ("roverbed_thesis_mode", "roverbed")]))
+    figure = o.dir / "seeds" / "distributions.png"
+    section = Section("rover_seeds", f"Rover experiments over seeds {seeds[0]}–{seeds[-1]}",
+                      "a built-in sweep (roverbed sweep)",
+                      f"Each rover experiment in both configurations at {len(seeds)} seeds (each a different draw of "
+                      "the room's errors, the receivers' noise, the vehicles' disturbances and the sensor phase), "
+                      "as `roverbed sweep` runs them: the median and the range of the first rover's metrics (the "
+                      f"main table gives seed {seed}). A rover that never settles counts as missing.",
+                      [figure] if figure.exists() else [],
+                      [Table(f"Median [min–max] over seeds {seeds[0]}–{seeds[-1]}",
+                             ("experiment", "metric", "roverbed, thesis configuration", "roverbed"), table_rows)])
+    if res.failed:
+        section.notes += f" {res.failed} run(s) failed: DIR/seeds/results.csv has their errors."
+    return spread, section
+
+
+def _median_range(s: dict | None) -> str:
+    if not s or s["median"] is None:
+        return "–"
+    return f"{s['median']:.4g} [{s['min']:.4g}–{s['max']:.4g}]"
+
+
 def step_rovers(o: Output, seed: int) -> StepResult:
     """The rover experiments (chapter 3 and 2.3.2) in both configurations, each recorded as a run log;
-    their metrics and figures are computed from the logs. Runs go to two worker processes."""
+    their metrics and figures are computed from the logs. Runs go to two worker processes. Each row
+    of SPREAD_METRICS also gets ``"seeds"``: its median and range over SPREAD_SEEDS seeds
+    (:func:`_seed_spread`)."""
     from .report import ROVER_EXPERIMENTS, report_from_logs
 
-    logs = _simulate_all(o, [f"{exp}_{conf}" for exp in ROVER_EXPERIMENTS for conf in ("thesis", "roverbed")], seed)
+    names = [f"{exp}_{conf}" for exp in ROVER_EXPERIMENTS for conf in ("thesis", "roverbed")]
+    logs = _simulate_all(o, names, seed)
     comparison, sections, details = report_from_logs(logs, o)
-    return StepResult(sections[0], comparison, {"rover_runs": details}, sections[1:])
+    spread, section = _seed_spread(o, names, seed)
+    for exp, per in spread.items():
+        for m, entry in per.items():
+            if m in comparison.get(exp, {}):
+                comparison[exp][m]["seeds"] = entry
+    return StepResult(sections[0], comparison, {"rover_runs": details, "rover_seeds": spread},
+                      sections[1:] + [section])
 
 
 def step_beyond(o: Output, seed: int) -> StepResult:

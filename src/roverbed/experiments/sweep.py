@@ -627,19 +627,25 @@ def _write_table(path: Path, rows: list[dict], columns: list[str]) -> None:
 
 
 def _write_parquet(path: Path, rows: list[dict], columns: list[str]) -> None:
+    """results.csv as Parquet, when pyarrow is installed; a column whose values are of several
+    types (a grid key given 2 and "ideal") is written as text, as the CSV has it."""
     try:
         import pyarrow as pa
         import pyarrow.parquet as pq
     except ImportError:
         return
-    table = {c: [r.get(c) if not isinstance(r.get(c), (list, dict)) else _text(r.get(c)) for r in rows]
-             for c in columns}
-    try:
-        pq.write_table(pa.table(table), path)
-    except (pa.ArrowInvalid, pa.ArrowTypeError):  # mixed types in one column: CSV only
-        table = {c: [None if r.get(c) is None else (r[c] if isinstance(r[c], float) else _text(r[c]))
-                     for r in rows] for c in columns}
-        pq.write_table(pa.table(table), path)
+    arrays = []
+    for c in columns:
+        values = [r.get(c) for r in rows]
+        try:
+            if any(isinstance(v, (list, dict)) for v in values):
+                raise TypeError
+            arrays.append(pa.array(values))
+        except (TypeError, pa.ArrowInvalid, pa.ArrowTypeError):
+            arrays.append(pa.array([None if v is None else _text(v) for v in values], type=pa.string()))
+    tmp = path.with_name(path.name + ".tmp")
+    pq.write_table(pa.Table.from_arrays(arrays, names=columns), tmp)
+    os.replace(tmp, path)
 
 
 def summarise(spec: SweepSpec, rows: list[dict]) -> list[dict]:
