@@ -261,14 +261,16 @@ def _simulate_all(o: Output, names: list[str], seed: int) -> list[str]:
 
 
 SPREAD_SEEDS = 3
-"""The rover experiments also run at this many seeds (from the demo's), a built-in sweep."""
+"""The rover experiments' spread: this many seeds from the demo's (its own runs, and a built-in
+sweep of the others)."""
 SPREAD_METRICS = ("settling_time_s", "crosstrack_rms_m", "closure_error_m")
 """The metrics given as a median with its range over those seeds."""
 
 
-def _seed_spread(o: Output, names: list[str], seed: int) -> tuple[dict, Section]:
-    """The scenarios ``names`` at seeds ``seed`` … ``seed + SPREAD_SEEDS - 1``, as a sweep
-    (:mod:`roverbed.experiments.sweep`, two workers, into DIR/seeds): per experiment, metric and
+def _seed_spread(o: Output, names: list[str], seed: int, runs: dict) -> tuple[dict, Section]:
+    """The scenarios ``names`` at seeds ``seed`` … ``seed + SPREAD_SEEDS - 1``: the demo's own runs
+    (``runs``: each scenario's metrics from its log) and the other seeds as a sweep
+    (:mod:`roverbed.experiments.sweep`, two workers, into DIR/seeds); per experiment, metric and
     configuration ``{"median", "min", "max", "values"}`` of the first rover (the main table's), and a
     report section with their table and the sweep's distribution plots."""
     import io
@@ -278,18 +280,21 @@ def _seed_spread(o: Output, names: list[str], seed: int) -> tuple[dict, Section]
     from ..sim.scenario import SCENARIOS_DIR
 
     seeds = list(range(seed, seed + SPREAD_SEEDS))
-    spec = spec_from_dict({"name": "demo_seeds", "scenarios": names, "seeds": seeds, "metrics": list(SPREAD_METRICS)},
-                          "demo", SCENARIOS_DIR)
+    spec = spec_from_dict({"name": "demo_seeds", "scenarios": names, "seeds": seeds[1:],
+                           "metrics": list(SPREAD_METRICS)}, "demo", SCENARIOS_DIR)
     res = run_sweep(spec, o.dir / "seeds", workers=min(2, os.cpu_count() or 1), fresh=True,
                     progress=io.StringIO())
     first: dict[int, dict] = {}
     for row in res.rows:  # a cell's rows in its rovers' order: the first is the main table's rover
         first.setdefault(row["cell"], row)
     values: dict[str, dict[str, dict[str, list]]] = {}
-    for row in first.values():
+    own = [{"scenario": name, **next(iter(runs[name]["rovers"].values()), {})} for name in names if name in runs]
+    for row in own + list(first.values()):
         exp, column = experiment_of(row["scenario"])
         for m in SPREAD_METRICS:
-            values.setdefault(exp, {}).setdefault(m, {}).setdefault(column, []).append(row.get(m, float("nan")))
+            v = row.get(m)
+            values.setdefault(exp, {}).setdefault(m, {}).setdefault(column, []).append(
+                float("nan") if v is None else float(v))
     spread: dict[str, dict] = {}
     table_rows = []
     for exp, per in values.items():
@@ -309,13 +314,15 @@ def _seed_spread(o: Output, names: list[str], seed: int) -> tuple[dict, Section]
                       "a built-in sweep (roverbed sweep)",
                       f"Each rover experiment in both configurations at {len(seeds)} seeds (each a different draw of "
                       "the room's errors, the receivers' noise, the vehicles' disturbances and the sensor phase), "
-                      "as `roverbed sweep` runs them: the median and the range of the first rover's metrics (the "
-                      f"main table gives seed {seed}). A rover that never settles counts as missing.",
+                      "the first the main table's runs, the others as `roverbed sweep` runs them: the median and the "
+                      "range of the first rover's metrics (the main table gives the first seed's). A rover that "
+                      f"never settles counts as missing. The figure: the sweep's seeds {seeds[1]}–{seeds[-1]}, every "
+                      "rover.",
                       [figure] if figure.exists() else [],
                       [Table(f"Median [min–max] over seeds {seeds[0]}–{seeds[-1]}",
                              ("experiment", "metric", "roverbed, thesis configuration", "roverbed"), table_rows)])
     if res.failed:
-        section.notes += f" {res.failed} run(s) failed: DIR/seeds/results.csv has their errors."
+        section.notes += f" {res.failed} run(s) failed (counted as missing): DIR/seeds/results.csv has their errors."
     return spread, section
 
 
@@ -335,7 +342,7 @@ def step_rovers(o: Output, seed: int) -> StepResult:
     names = [f"{exp}_{conf}" for exp in ROVER_EXPERIMENTS for conf in ("thesis", "roverbed")]
     logs = _simulate_all(o, names, seed)
     comparison, sections, details = report_from_logs(logs, o)
-    spread, section = _seed_spread(o, names, seed)
+    spread, section = _seed_spread(o, names, seed, details)
     for exp, per in spread.items():
         for m, entry in per.items():
             if m in comparison.get(exp, {}):

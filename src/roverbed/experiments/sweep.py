@@ -689,8 +689,8 @@ def _write_summary(out: Path, summary: list[dict]) -> None:
 
 
 def _write_figure(path: Path, spec: SweepSpec, rows: list[dict]) -> None:
-    """Box plots with every value as a dot beside them, one row per configuration, one panel per
-    metric of PLOT_METRICS kept; NaN values (a rover that never settled) are counted in the label."""
+    """Box plots with every value as a dot on them, one row per configuration, one panel per
+    metric of PLOT_METRICS kept; NaN values (a rover that never settled) are counted at the right."""
     import matplotlib
     from matplotlib.figure import Figure
 
@@ -705,22 +705,23 @@ def _write_figure(path: Path, spec: SweepSpec, rows: list[dict]) -> None:
     fig = Figure(figsize=(4.2 * len(metrics) + 2.5, 1.2 + 0.42 * n))
     axes = fig.subplots(1, len(metrics), sharey=True, squeeze=False)[0]
     rng = np.random.default_rng(0)  # the dots' vertical jitter only
+    pos = np.arange(n)
     for ax, m in zip(axes, metrics):
-        data, labels = [], []
+        data, missing = [], []
         for cfg in range(n):
             v = np.array([r[m] for r in rows if cell_of[r["cell"]].config == cfg and r.get("rover") != ""], float)
-            fin = v[np.isfinite(v)]
-            data.append(fin)
-            missing = v.size - fin.size
-            labels.append(spec.configs[cfg] + (f" ({missing} NaN)" if missing else ""))
-        pos = np.arange(n)
+            data.append(v[np.isfinite(v)])
+            missing.append(v.size - data[-1].size)
         shown = [d if d.size else np.array([np.nan]) for d in data]
         ax.boxplot(shown, positions=pos, **horizontal, widths=0.6, showfliers=False, manage_ticks=False)
         for i, d in enumerate(data):
             ax.plot(d, i + rng.uniform(-0.18, 0.18, d.size), ".", color="tab:blue", alpha=0.5, ms=4)
+            if missing[i]:
+                ax.text(0.99, i, f"{missing[i]} NaN", transform=ax.get_yaxis_transform(), ha="right",
+                        va="center", fontsize=7, color="tab:red")
         ax.set_xlabel(m)
         ax.grid(axis="x", alpha=0.3)
-        ax.set_yticks(pos, labels if ax is axes[0] else [""] * n, fontsize=8)
+    axes[0].set_yticks(pos, list(spec.configs), fontsize=8)  # the panels share it
     axes[0].invert_yaxis()
     fig.suptitle(f"sweep {spec.name}: {len(spec.cells)} cells, seeds × rovers per configuration")
     fig.savefig(path, dpi=100, bbox_inches="tight")
