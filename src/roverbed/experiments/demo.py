@@ -2,7 +2,9 @@
 
 ``roverbed demo --out DIR`` runs every experiment, shows progress, prints the table that matters
 and writes ``DIR/report.html`` (self-contained), its PNG figures and ``DIR/metrics.json``, shaped
-``{experiment: {metric: {thesis, roverbed_thesis_mode, roverbed}}}``.
+``{experiment: {metric: {thesis, roverbed_thesis_mode, roverbed}}}`` (the rover experiments'
+settling time, cross-track RMS and closure with ``seeds``: their median and range over three
+seeds, a built-in sweep).
 
 Each experiment is a *step*: a function of (Output, seed) returning a :class:`StepResult` — the
 report section, its comparison rows and its detailed metrics.
