@@ -113,6 +113,17 @@ def test_a_bad_grid_value_is_refused_before_any_cell_runs(tmp_path, capsys):
 # ---------------------------------------------------------------------------------------------
 # the cells' metrics
 
+def test_the_command_keeps_each_cells_log_whose_metrics_are_the_tables(tmp_path, capsys):
+    path = _spec_file(tmp_path, seeds=[3], grid={"controller.speed_mps": [0.25]})
+    out = tmp_path / "out"
+    assert main(["sweep", str(path), "--out", str(out), "--workers", "1", "--keep-logs"]) == 0
+    printed = capsys.readouterr().out
+    assert "1 cells" in printed and "0 failed" in printed
+    direct = run_metrics(read_log(out / "logs" / "00000.mcap"))
+    for r in _table(out / "results.csv"):
+        assert float(r["crosstrack_rms_m"]) == direct["rovers"][r["rover"]]["crosstrack_rms_m"]
+
+
 def test_each_cells_metrics_equal_the_simulator_and_run_metrics_run_directly(tiny, tmp_path):
     _, out, res = tiny
     assert (res.cells, res.run, res.skipped, res.failed) == (4, 4, 0, 0)
