@@ -65,7 +65,7 @@ import threading
 import time
 import traceback
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -178,7 +178,7 @@ def load_spec(path: str | Path) -> SweepSpec:
     path = Path(path)
     data, text = read_toml(path, "sweep")
     spec = spec_from_dict(data, path.name, path.parent)
-    return SweepSpec(**{**spec.__dict__, "text": text})
+    return replace(spec, text=text)
 
 
 def spec_from_dict(data: dict[str, Any], source: str = "sweep", base: Path | None = None) -> SweepSpec:
