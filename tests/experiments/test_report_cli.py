@@ -46,6 +46,12 @@ def test_report_builds_from_a_small_run_and_follows_the_log(tmp_path, capsys):
     assert comp["settling_time_s"]["roverbed_thesis_mode"] is not None
     html = (out / "report.html").read_text()
     assert "Line transient, 30° offset" in html and html.count("data:image/png;base64,") == 6  # track, cross-track, velocity of each log
+    # captions say what a figure shows and what to compare it with, not its file's name
+    import re
+    captions = re.findall(r"<figcaption><b>Figure (\d+)\.</b> ([^<]*)</figcaption>", html)
+    assert [int(n) for n, _ in captions] == [1, 2, 3, 4, 5, 6]
+    assert all("line30_" not in c and "Compare" in c for _, c in captions), captions
+    assert sum("thesis Figure 3-3" in c for _, c in captions) == 2 and sum("Figure 3-4" in c for _, c in captions) == 2
     # every metric comes from the log: move the recorded truth 0.25 m along x and the closure moves
     moved = tmp_path / "moved" / "line30_roverbed.mcap"
     moved.parent.mkdir()
@@ -88,3 +94,50 @@ def test_rerun_same_seed_same_report_metrics(tmp_path):
 def test_report_errors(tmp_path, capsys):
     assert main(["report", str(tmp_path / "none.mcap")]) == 2
     assert "no such run log" in capsys.readouterr().err
+
+
+def test_rendezvous_metrics_only_where_the_mission_is_a_rendezvous(tmp_path, capsys):
+    """Two rovers on one octagon are no rendezvous: no miss distance, neither in the run's summary
+    nor in the report; the thesis's rendezvous (``rendezvous = true``) has both."""
+    follow = _run(tmp_path, "octagon2_thesis", duration="8")
+    meet = _run(tmp_path, "rendezvous_thesis", duration="8")
+    printed = capsys.readouterr().out
+    assert printed.count("rendezvous: miss_distance_m") == 1      # the rendezvous's summary alone
+    for log, expected in ((follow, False), (meet, True)):
+        out = tmp_path / f"rep_{log.parent.name}"
+        assert main(["report", str(log), "--out", str(out)]) == 0
+        comp = json.loads((out / "metrics.json").read_text())
+        rows = next(iter(comp.values()))
+        assert ("miss_distance_m" in rows, "arrival_spread_s" in rows) == (expected, expected)
+        html = (out / "report.html").read_text()
+        assert ("miss distance" in html) == expected
+        _summary_reads_back_as(html, comp)
+
+
+_SI = {"mm": 1e-3, "ms": 1e-3, "%": 1e-2, "m": 1.0, "s": 1.0, "m/s": 1.0}
+
+
+def _summary_reads_back_as(html, comp):
+    """Every cell of the report's opening table, scaled back by its row's unit, is metrics.json's
+    value to the three significant digits shown."""
+    import re
+
+    from roverbed.analysis.report import metric_unit
+
+    summary = html[html.index("<table class='summary'>"):]
+    summary = summary[:summary.index("</table>")]
+    rows = re.findall(r"<tr data-key='([^']+)' data-unit='([^']*)'>(.*?)</tr>", summary)
+    assert len(rows) == sum(len(m) for m in comp.values()) > 0
+    (exp, metrics), = comp.items()
+    for key, unit, cells in rows:
+        shown = re.findall(r"<td class='num'>([^<]*)</td>", cells)
+        for col, text in zip(("thesis", "roverbed_thesis_mode", "roverbed"), shown):
+            true = metrics[key][col]
+            if true is None or isinstance(true, str):
+                assert text == ("–" if true is None else true)
+                continue
+            assert "e" not in text
+            value = float(text.replace("−", "-")) * _SI[unit] / _SI[metric_unit(key)]
+            if col != "thesis" and true != 0 and abs(true) * _SI[metric_unit(key)] / _SI[unit] < 100:
+                assert len(re.sub(r"^0+", "", text.replace(".", "").lstrip("−"))) == 3, text
+            assert value == pytest.approx(true, rel=5e-3, abs=1e-12), (key, col, text)
