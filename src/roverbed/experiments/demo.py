@@ -381,7 +381,10 @@ def _seed_spread(o: Output, names: list[str], seed: int, runs: dict) -> tuple[di
                       "rover.",
                       [figure] if figure.exists() else [],
                       [Table(f"Median [min–max] over seeds {seeds[0]}–{seeds[-1]}",
-                             ("experiment", "metric", "roverbed, thesis configuration", "roverbed"), table_rows)])
+                             ("experiment", "metric", "roverbed, thesis configuration", "roverbed"), table_rows)],
+                      {"distributions": "Settling time, cross-track RMS and closure error of every rover at seeds "
+                                        f"{seeds[1]}–{seeds[-1]}, one row per scenario: the box spans the quartiles, "
+                                        "the dots are the runs; a rover that never settled is counted at the right."})
     if res.failed:
         section.notes += f" {res.failed} run(s) failed (counted as missing): DIR/seeds/results.csv has their errors."
     return spread, section
