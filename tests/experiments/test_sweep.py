@@ -96,7 +96,7 @@ def test_grid_expands_to_scenarios_times_points_times_seeds_with_each_cells_valu
 ])
 def test_a_bad_spec_is_refused_naming_the_field(tmp_path, change, message):
     path = _spec_file(tmp_path, **change)
-    with pytest.raises(InputError, match=None) as e:
+    with pytest.raises(InputError) as e:
         load_spec(path)
     assert message in str(e.value) and "sweep.toml" in str(e.value)
 
@@ -252,7 +252,7 @@ def test_the_process_pool_gives_the_same_table_as_one_process(tiny, tmp_path):
     assert (tmp_path / "pool" / "results.csv").read_text() == (out / "results.csv").read_text()
 
 
-def test_ray_gives_the_same_table_as_the_process_pool(tiny, tmp_path):
+def test_ray_gives_the_same_table_as_one_process(tiny, tmp_path):
     ray = pytest.importorskip("ray")
     spec, out, _ = tiny
     ray.init(num_cpus=2, include_dashboard=False, logging_level="warning")  # a local instance, this test's own
