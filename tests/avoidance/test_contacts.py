@@ -8,6 +8,7 @@ import pytest
 
 from roverbed.analysis.metrics import run_metrics, separation_metrics
 from roverbed.avoidance import ContactTracker, close_pairs, nearest_separation
+from roverbed.avoidance.contacts import contact_records
 from roverbed.examples.blimp import Blimp
 from roverbed.runlog import RunLogWriter, read_log
 from roverbed.sim import scenario_from_dict, simulate
@@ -55,6 +56,22 @@ def test_tracker_reports_a_contact_once_when_it_begins_and_once_when_it_ends():
     assert [e.ended.tolist() for e in ev] == [[], [], [], [[0, 1]]]
     assert ev[1].begun_m.tolist() == [0.5] and ev[1].begun_contact_m.tolist() == pytest.approx([0.6])
 
+
+
+def test_a_crowds_contacts_of_one_instant_are_one_message_naming_each_pair_by_ids_smaller_first():
+    # rows 0..2 (ids 9, 4, 6) all within 0.6 m of each other: three pairs begin at once; then row 2
+    # leaves: its two pairs end, the ended ones listed first
+    ids = [9, 4, 6]
+    tr = ContactTracker([0.3, 0.3, 0.3])
+    tr.update(np.array([[0, 0], [5, 0], [9, 0]], dtype=float))
+    first = contact_records(tr.update(np.array([[0, 0], [0.4, 0], [0.2, 0.3]], dtype=float)), ids)
+    assert sorted(zip(first["rover_a"], first["rover_b"])) == [(4, 6), (4, 9), (6, 9)]
+    assert first["event"] == ["begin"] * 3
+    d = {(a, b): s for a, b, s in zip(first["rover_a"], first["rover_b"], first["separation_m"])}
+    assert d[(4, 9)] == pytest.approx(0.4) and d[(6, 9)] == pytest.approx(np.hypot(0.2, 0.3), abs=1e-6)
+    second = contact_records(tr.update(np.array([[0, 0], [0.4, 0], [3.0, 3.0]], dtype=float)), ids)
+    assert second["event"] == ["end", "end"] and sorted(zip(second["rover_a"], second["rover_b"])) == [(4, 6), (6, 9)]
+    assert contact_records(tr.update(np.array([[0, 0], [0.4, 0], [3.0, 3.0]], dtype=float)), ids) is None
 
 def _log(path, t, x, y, phase, radius=None):
     """Two rovers sampled at their own phases (times ``t + phase``) on tracks x(t), y(t) (callables
@@ -109,7 +126,9 @@ def test_a_head_on_pass_is_one_collision_in_the_metrics_and_one_contact_in_the_s
     m = run_metrics(log)
     assert m["fleet"]["min_separation_m"] == pytest.approx(0.2, abs=0.02)
     assert m["fleet"]["collisions"] == 1 and m["pairs"]["1-2"]["collisions"] == 1
-    ev = log.messages["/rover/contact"]
+    # one message per time with a list per field; here one pair in each
+    ev = [{k: (v if k == "t" else v[n]) for k, v in m.items()} for m in log.messages["/rover/contact"]
+          for n in range(len(m["event"]))]
     assert [(e["event"], e["rover_a"], e["rover_b"]) for e in ev] == [("begin", 1, 2), ("end", 1, 2)]
     reach = np.sqrt((2 * P3AT_R) ** 2 - 0.2 ** 2)
     speed = 0.25

@@ -56,6 +56,7 @@ def test_the_base_records_contacts_of_the_true_poses_and_the_footprints(tmp_path
     base.record()
     base.writer.close()
     log = read_fleet_log(tmp_path / "out")
-    events = [(m["event"], m["rover_a"], m["rover_b"], round(m["separation_m"], 6)) for m in log.messages["/rover/contact"]]
+    events = [e[:3] + (round(e[3], 6),) for m in log.messages["/rover/contact"]
+              for e in zip(m["event"], m["rover_a"], m["rover_b"], m["separation_m"])]
     assert events == [("begin", 1, 4, round(touch - 0.05, 6)), ("end", 1, 4, 1.0)]
     np.testing.assert_allclose(footprint_radii(log), [P3AT.footprint_radius_m] * 3, atol=1e-6)  # µm in the log

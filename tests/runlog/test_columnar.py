@@ -103,7 +103,8 @@ def test_only_the_batch_topics_are_binary_the_rest_stays_json(tmp_path):
 
     with RunLogWriter(tmp_path / "a.mcap") as w:
         w.write("/rover/truth", 0.0, rover=[1], time=[0.0], x=[1.0], y=[2.0], heading=[0.0])
-        w.write("/rover/contact", 0.0, event="begin", rover_a=1, rover_b=2, separation_m=0.5, contact_distance_m=0.7)
+        w.write("/rover/contact", 0.0, event=["begin"], rover_a=[1], rover_b=[2], separation_m=[0.5],
+                contact_distance_m=[0.7])
         w.write("/planner/error", 0.0, error="boom")
     with open(tmp_path / "a.mcap", "rb") as f:
         summary = make_reader(f).get_summary()

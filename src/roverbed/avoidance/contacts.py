@@ -108,15 +108,21 @@ class ContactTracker:
         return ContactEvents(b, d[new], rad[b[:, 0]] + rad[b[:, 1]], e, ended_d, rad[e[:, 0]] + rad[e[:, 1]])
 
 
-def contact_records(events: ContactEvents, ids) -> list[dict]:
-    """The ``/rover/contact`` records of ``events`` (those that ended first, then those that
-    began): ``event`` "end" | "begin", ``rover_a`` < ``rover_b`` the ids (``ids`` (R,) of the rows),
-    ``separation_m`` and ``contact_distance_m`` rounded to the µm."""
-    out = []
-    for what, pairs, d, c in (("end", events.ended, events.ended_m, events.ended_contact_m),
-                              ("begin", events.begun, events.begun_m, events.begun_contact_m)):
-        for (i, j), dist, reach in zip(pairs.tolist(), d.tolist(), c.tolist()):
-            a, b = sorted((int(ids[i]), int(ids[j])))
-            out.append({"event": what, "rover_a": a, "rover_b": b, "separation_m": round(dist, 6),
-                        "contact_distance_m": round(reach, 6)})
-    return out
+def contact_records(events: ContactEvents, ids) -> dict | None:
+    """The ``/rover/contact`` message of ``events`` (None: nothing began or ended): one list per
+    field, a pair per element — those that ended first, then those that began: ``event`` "end" |
+    "begin", ``rover_a`` < ``rover_b`` the ids (``ids`` (R,) of the rows), ``separation_m`` and
+    ``contact_distance_m`` rounded to the µm. One message for all of a time's events: a crowd
+    begins and ends hundreds of contacts a window, and each message costs the writer its own
+    overhead."""
+    ids = np.asarray(ids)
+    pairs = np.concatenate([events.ended.reshape(-1, 2), events.begun.reshape(-1, 2)])
+    if pairs.shape[0] == 0:
+        return None
+    a, b = ids[pairs[:, 0]], ids[pairs[:, 1]]
+    n_end = events.ended.reshape(-1, 2).shape[0]
+    return {"event": ["end"] * n_end + ["begin"] * (pairs.shape[0] - n_end),
+            "rover_a": np.minimum(a, b).tolist(), "rover_b": np.maximum(a, b).tolist(),
+            "separation_m": np.round(np.concatenate([events.ended_m, events.begun_m]), 6).tolist(),
+            "contact_distance_m": np.round(np.concatenate([events.ended_contact_m, events.begun_contact_m]),
+                                           6).tolist()}

@@ -782,7 +782,8 @@ class BaseStation:
     def _record_contacts(self, w, t: float, xy) -> None:
         """``/rover/contact`` events at ``t``: the pairs whose footprints began or ceased to overlap
         at these true positions (a rover the world did not report is left out)."""
-        for rec in contact_records(self._contacts.update(xy), self.ids):
+        rec = contact_records(self._contacts.update(xy), self.ids)
+        if rec is not None:
             w.write(CONTACT, t, **rec)
 
     def neighbour_states(self, now: float) -> NeighbourStates:

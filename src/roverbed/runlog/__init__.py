@@ -44,7 +44,7 @@ written is what is declared (a test holds this table equal to the declaration):
                      one value each; by simulator, base: error
     /onboard/error   the rovers' control law raised or answered wrongly; the rovers were stopped
                      one value each; by simulator: error
-    /rover/contact   two rovers' footprints began or ceased to overlap (true poses: at the simulator's window start, or as a live world reports them)
+    /rover/contact   pairs of rovers whose footprints began or ceased to overlap (true poses: at the simulator's window start, or as a live world reports them); one message per time, a pair per element
                      one value each; by simulator, base: event, rover_a, rover_b, separation_m,
                        contact_distance_m
     /robot/odometry  a robot driven open loop: its odometry as it reports it, and the command in force

@@ -276,13 +276,14 @@ ONBOARD_ERROR = Topic("/onboard/error", "the rovers' control law raised or answe
     ("error", "str", "", "the law and what it did, in words"),
 ))
 
-CONTACT = Topic("/rover/contact", "two rovers' footprints began or ceased to overlap (true poses: at the "
-                "simulator's window start, or as a live world reports them)", False, ("sim", "base"), _fields(
-    ("event", "str", "", "\"begin\": the footprints came to overlap; \"end\": they are apart again"),
-    ("rover_a", "int", "", "the pair's first rover (the smaller id)"),
-    ("rover_b", "int", "", "the pair's second rover"),
-    ("separation_m", "float", "m", "the distance between their centres then"),
-    ("contact_distance_m", "float", "m", "the sum of their footprint radii: closer than this, they touch"),
+CONTACT = Topic("/rover/contact", "pairs of rovers whose footprints began or ceased to overlap (true poses: at "
+                "the simulator's window start, or as a live world reports them); one message per time, a pair per "
+                "element", False, ("sim", "base"), _fields(
+    ("event", "str", "", "\"begin\": the footprints came to overlap; \"end\": they are apart again", "N"),
+    ("rover_a", "int", "", "the pair's first rover (the smaller id)", "N"),
+    ("rover_b", "int", "", "the pair's second rover", "N"),
+    ("separation_m", "float", "m", "the distance between their centres then", "N"),
+    ("contact_distance_m", "float", "m", "the sum of their footprint radii: closer than this, they touch", "N"),
 ))
 
 ROBOT_ODOMETRY = Topic("/robot/odometry", "a robot driven open loop: its odometry as it reports it, and the "

@@ -272,7 +272,8 @@ class Simulation:
         a = np.clip((w0 - s_prev) / np.maximum(s - s_prev, 1e-12), 0.0, 1.0)
         at = xy_prev + a[:, None] * (xy - xy_prev)
         self._truth_prev = (np.asarray(s, dtype=float).copy(), xy.copy())
-        for rec in contact_records(self._contacts.update(at), self.ids):
+        rec = contact_records(self._contacts.update(at), self.ids)
+        if rec is not None:
             self.rec.event(CONTACT, w0, **rec)
 
     def _advance(self, mask, t_to) -> None:
