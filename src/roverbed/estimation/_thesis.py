@@ -136,31 +136,37 @@ def thesis_loop_tick(state: ThesisLoopState, t_now, latest_t, latest_pos, gains:
 
 
 @njit(cache=True, nogil=True)
+def tick_row(r, x_pred, x_hat, t_last, sample_t, t_now, latest_t, latest_pos, lp, lv, period, tol, ran, took):
+    """Rover r's call of the loop (:func:`thesis_loop_tick`), its state and ``ran``, ``took`` in place."""
+    have = math.isfinite(latest_pos[r, 0]) and math.isfinite(latest_pos[r, 1])
+    first = math.isnan(t_last[r])
+    elapsed = t_now[r] - t_last[r]
+    if first:
+        if not have:
+            return
+        x_pred[r, 0] = latest_pos[r, 0]
+        x_pred[r, 1] = latest_pos[r, 1]
+        x_pred[r, 2] = 0.0
+        x_pred[r, 3] = 0.0
+    elif not elapsed >= period - _CLOCK_EPS:     # never faster than 1/period
+        return
+    ran[r] = True
+    take = have and (first or elapsed <= period + tol)   # too late: propagate only
+    took[r] = take
+    for a in range(2):
+        e = latest_pos[r, a] - x_pred[r, a] if take else 0.0     # eq. 2.4
+        p = x_pred[r, a] + lp * e                                # eq. 2.7
+        v = x_pred[r, a + 2] + lv * e
+        x_hat[r, a] = p
+        x_hat[r, a + 2] = v
+        x_pred[r, a] = p + period * v                            # x̄_{n+1} = A x̂_n
+        x_pred[r, a + 2] = v
+    t_last[r] = t_now[r]
+    if take:
+        sample_t[r] = latest_t[r]
+
+
+@njit(cache=True, nogil=True)
 def _tick_kernel(x_pred, x_hat, t_last, sample_t, t_now, latest_t, latest_pos, lp, lv, period, tol, ran, took):
     for r in range(x_pred.shape[0]):
-        have = math.isfinite(latest_pos[r, 0]) and math.isfinite(latest_pos[r, 1])
-        first = math.isnan(t_last[r])
-        elapsed = t_now[r] - t_last[r]
-        if first:
-            if not have:
-                continue
-            x_pred[r, 0] = latest_pos[r, 0]
-            x_pred[r, 1] = latest_pos[r, 1]
-            x_pred[r, 2] = 0.0
-            x_pred[r, 3] = 0.0
-        elif not elapsed >= period - _CLOCK_EPS:     # never faster than 1/period
-            continue
-        ran[r] = True
-        take = have and (first or elapsed <= period + tol)   # too late: propagate only
-        took[r] = take
-        for a in range(2):
-            e = latest_pos[r, a] - x_pred[r, a] if take else 0.0     # eq. 2.4
-            p = x_pred[r, a] + lp * e                                # eq. 2.7
-            v = x_pred[r, a + 2] + lv * e
-            x_hat[r, a] = p
-            x_hat[r, a + 2] = v
-            x_pred[r, a] = p + period * v                            # x̄_{n+1} = A x̂_n
-            x_pred[r, a + 2] = v
-        t_last[r] = t_now[r]
-        if take:
-            sample_t[r] = latest_t[r]
+        tick_row(r, x_pred, x_hat, t_last, sample_t, t_now, latest_t, latest_pos, lp, lv, period, tol, ran, took)

@@ -78,6 +78,7 @@ from .recording import r6 as _r6
 from .scenario import Scenario
 from .scheduling import loop_tick_times
 from .stage import Stage
+from ._compiled import CompiledPeriod, unsupported
 
 __all__ = ["SimResult", "Simulation", "simulate"]
 
@@ -116,7 +117,7 @@ class Simulation:
     """
 
     def __init__(self, scenario: Scenario, log_path: str | Path | None = None, *, vehicle: Vehicle | None = None,
-                 planner: Planner | None = None):
+                 planner: Planner | None = None, compiled: bool = True):
         if not isinstance(scenario, Scenario):
             raise TypeError(f"`scenario` must be a Scenario, got {type(scenario).__name__}")
         wall0 = _time.perf_counter()
@@ -185,6 +186,9 @@ class Simulation:
             self._bc_rng = np.random.default_rng(np.random.SeedSequence((scenario.seed, 0xA401D)))
             self._bc_history = []      # (time, pos, vel, t, done) as broadcast, for the delay
             self._tick_t = np.full(r, np.nan)   # each rover's last tick (NaN: none yet)
+        reason = "compiled=False" if not compiled else unsupported(self)
+        self._kernel = None if reason is not None else CompiledPeriod(self)
+        self.compiled_reason: str | None = reason
         try:
             self.rec.header(scenario, self.footprint_radius_m)
             st = self.stage.state
@@ -210,12 +214,34 @@ class Simulation:
         """The scenario's duration is simulated."""
         return self.k >= self.n_windows
 
+    @property
+    def compiled(self) -> bool:
+        """The windows run on the compiled path (:mod:`roverbed.sim._compiled`); False: on the
+        reference path, for the reason in :attr:`compiled_reason`."""
+        return self._kernel is not None
+
     def advance_to(self, t: float) -> float:
         """Simulate whole windows until the simulated time is at least ``t`` (or the duration is
-        simulated); returns the simulated time."""
+        simulated); returns the simulated time. On the compiled path, in one call."""
+        if self._kernel is not None and not self._holding and self.controller_error is None:
+            n, k1 = self.n_windows, self.n_windows   # the first window starting at or after t
+            if n * self.period >= t - 1e-9:
+                k1 = min(n, max(self.k, int(math.ceil((t - 1e-9) / self.period))))
+                while k1 > self.k and (k1 - 1) * self.period >= t - 1e-9:
+                    k1 -= 1
+                while k1 < n and k1 * self.period < t - 1e-9:
+                    k1 += 1
+            if k1 > self.k:
+                self._run_compiled(k1)
         while self.k < self.n_windows and self.k * self.period < t - 1e-9:
             self.step_window()
         return self.t
+
+    def _run_compiled(self, k1: int) -> None:
+        c0 = _time.perf_counter()
+        self._kernel.run(self, k1)
+        self.k = k1
+        self._wall += _time.perf_counter() - c0
 
     def step_window(self) -> bool:
         """Simulate one sensor period (module doc); False (and nothing done) once the duration is
@@ -223,6 +249,9 @@ class Simulation:
         k = self.k
         if k >= self.n_windows:
             return False
+        if self._kernel is not None and not self._holding and self.controller_error is None:
+            self._run_compiled(k + 1)
+            return True
         c0 = _time.perf_counter()
         period = self.period
         w0 = k * period
@@ -530,7 +559,8 @@ def _planner_period(planner, period: float | None, name: str) -> float:
     return float(p)
 
 
-def simulate(scenario: Scenario, log_path: str | Path | None = None, *, vehicle: Vehicle | None = None) -> SimResult:
+def simulate(scenario: Scenario, log_path: str | Path | None = None, *, vehicle: Vehicle | None = None,
+             compiled: bool = True) -> SimResult:
     """Run ``scenario`` for its duration; record it to ``log_path`` (an .mcap file) when given.
 
     ``vehicle`` replaces the scenario's vehicle model with any :class:`roverbed.vehicles.Vehicle`
@@ -539,9 +569,8 @@ def simulate(scenario: Scenario, log_path: str | Path | None = None, *, vehicle:
     :class:`Simulation` (a fault of it is in ``SimResult.planner_error``). Returns a
     :class:`SimResult`; per-rover metrics come from the log
     (:func:`roverbed.analysis.metrics.run_metrics`)."""
-    with Simulation(scenario, log_path, vehicle=vehicle) as sim:
-        while sim.step_window():
-            pass
+    with Simulation(scenario, log_path, vehicle=vehicle, compiled=compiled) as sim:
+        sim.advance_to(math.inf)
     res = sim.result()
     log.info("%s: %d rovers, %.1f s simulated in %.2f s", scenario.name, len(scenario.rovers), res.sim_time_s,
              res.wall_time_s)

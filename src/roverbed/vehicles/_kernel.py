@@ -146,51 +146,57 @@ def _drive(out, i, h, model, width_plain, track_width, chi_ref, k_v, k_w, v_ref,
 
 
 @njit(cache=True, nogil=True)
+def actuated_row(out, i, cv, cdv, dt_i, model, width_plain, track_width, chi_ref, k_v, k_w, v_ref, dv_ref, chi_max,
+                 icr_width, vmax, accel, decel, dv_accel, dv_decel, tau, latency, h_max):
+    """Row i of ``out`` (in place) after ``dt_i`` s with the command ``cv``, ``cdv`` held."""
+    n = int(out[i, ACT + 6])
+    if latency > 0.0:
+        if n > 0:
+            lv, ld = out[i, QUEUE + 3 * (n - 1)], out[i, QUEUE + 3 * (n - 1) + 1]
+        else:
+            lv, ld = out[i, ACT + 4], out[i, ACT + 5]
+        if cv != lv or cdv != ld:               # a new command: it reaches the wheels in `latency` s
+            if n == QUEUE_SLOTS:                # full: the oldest goes through now
+                out[i, ACT + 4], out[i, ACT + 5] = out[i, QUEUE], out[i, QUEUE + 1]
+                for j in range(n - 1):
+                    for c in range(3):
+                        out[i, QUEUE + 3 * j + c] = out[i, QUEUE + 3 * (j + 1) + c]
+                n -= 1
+            out[i, QUEUE + 3 * n], out[i, QUEUE + 3 * n + 1], out[i, QUEUE + 3 * n + 2] = cv, cdv, latency
+            n += 1
+    else:
+        out[i, ACT + 4], out[i, ACT + 5] = cv, cdv
+    left = dt_i
+    while True:
+        piece = left
+        if n > 0 and out[i, QUEUE + 2] < piece:
+            piece = max(out[i, QUEUE + 2], 0.0)
+        if piece > 0.0:
+            _drive(out, i, piece, model, width_plain, track_width, chi_ref, k_v, k_w, v_ref, dv_ref, chi_max,
+                   icr_width, vmax, accel, decel, dv_accel, dv_decel, tau, h_max)
+            for j in range(n):
+                out[i, QUEUE + 3 * j + 2] -= piece
+            left -= piece
+        if n > 0 and out[i, QUEUE + 2] <= 0.0:  # the oldest command reaches the wheels
+            out[i, ACT + 4], out[i, ACT + 5] = out[i, QUEUE], out[i, QUEUE + 1]
+            for j in range(n - 1):
+                for c in range(3):
+                    out[i, QUEUE + 3 * j + c] = out[i, QUEUE + 3 * (j + 1) + c]
+            n -= 1
+            for c in range(3):
+                out[i, QUEUE + 3 * n + c] = 0.0
+            continue
+        if left <= 0.0:
+            break
+    out[i, ACT + 6] = n
+
+@njit(cache=True, nogil=True)
 def actuated_move_kernel(state, command, dt, model, width_plain, track_width, chi_ref, k_v, k_w, v_ref, dv_ref,
                          chi_max, icr_width, vmax, accel, decel, dv_accel, dv_decel, tau, latency, h_max):
     """Poses and actuation state after ``dt[i]`` s with ``command`` held (SkidSteer.move, actuated)."""
     b = state.shape[0]
     out = state.copy()
     for i in range(b):
-        cv, cdv = command[i, 0], command[i, 1]
-        n = int(out[i, ACT + 6])
-        if latency > 0.0:
-            if n > 0:
-                lv, ld = out[i, QUEUE + 3 * (n - 1)], out[i, QUEUE + 3 * (n - 1) + 1]
-            else:
-                lv, ld = out[i, ACT + 4], out[i, ACT + 5]
-            if cv != lv or cdv != ld:               # a new command: it reaches the wheels in `latency` s
-                if n == QUEUE_SLOTS:                # full: the oldest goes through now
-                    out[i, ACT + 4], out[i, ACT + 5] = out[i, QUEUE], out[i, QUEUE + 1]
-                    for j in range(n - 1):
-                        for c in range(3):
-                            out[i, QUEUE + 3 * j + c] = out[i, QUEUE + 3 * (j + 1) + c]
-                    n -= 1
-                out[i, QUEUE + 3 * n], out[i, QUEUE + 3 * n + 1], out[i, QUEUE + 3 * n + 2] = cv, cdv, latency
-                n += 1
-        else:
-            out[i, ACT + 4], out[i, ACT + 5] = cv, cdv
-        left = dt[i]
-        while True:
-            piece = left
-            if n > 0 and out[i, QUEUE + 2] < piece:
-                piece = max(out[i, QUEUE + 2], 0.0)
-            if piece > 0.0:
-                _drive(out, i, piece, model, width_plain, track_width, chi_ref, k_v, k_w, v_ref, dv_ref, chi_max,
-                       icr_width, vmax, accel, decel, dv_accel, dv_decel, tau, h_max)
-                for j in range(n):
-                    out[i, QUEUE + 3 * j + 2] -= piece
-                left -= piece
-            if n > 0 and out[i, QUEUE + 2] <= 0.0:  # the oldest command reaches the wheels
-                out[i, ACT + 4], out[i, ACT + 5] = out[i, QUEUE], out[i, QUEUE + 1]
-                for j in range(n - 1):
-                    for c in range(3):
-                        out[i, QUEUE + 3 * j + c] = out[i, QUEUE + 3 * (j + 1) + c]
-                n -= 1
-                for c in range(3):
-                    out[i, QUEUE + 3 * n + c] = 0.0
-                continue
-            if left <= 0.0:
-                break
-        out[i, ACT + 6] = n
+        actuated_row(out, i, command[i, 0], command[i, 1], dt[i], model, width_plain, track_width, chi_ref, k_v, k_w,
+                     v_ref, dv_ref, chi_max, icr_width, vmax, accel, decel, dv_accel, dv_decel, tau, latency, h_max)
     return out

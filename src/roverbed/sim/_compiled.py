@@ -1,0 +1,394 @@
+"""The lockstep simulator's period compiled end to end, for the built-in models.
+
+One sensor period of :class:`roverbed.sim.Simulation` — receiver sample and noise, fix weights and
+solve, the onboard estimator (time-stamped filter update, or the thesis loop on its scheduled,
+jittered ticks), the onboard bookkeeping (heading from velocity, arrival), guidance and the heading
+loop (:func:`roverbed.control._kernel.control_row`), the wheel command, the vehicle's arcs between
+events and its hidden state — as numba kernels over preallocated arrays, many windows per call:
+:func:`run` simulates windows ``k0 .. k1`` in one call (one core), or, for a large fleet, one call
+per window whose rovers are split over the cores (``prange``; the rovers are independent within
+a window when collision avoidance is off).
+
+It is the same computation as the readable reference (``Simulation(..., compiled=False)``), row
+by row, through the same per-rover kernels (the receiver's ``_measure_kernel``, the solver's
+``_fix_kernel``, the filter's ``_update_kernel``, the thesis loop's ``tick_row``, the
+vehicle's ``_arc`` / ``actuated_row``). The random draws are the reference's: the receivers'
+and the vehicles' Generators are drawn inside the kernel (numba's Generator support runs
+NumPy's own algorithms on the same bit generator) in the reference's order — per window the
+receivers' detector, azimuth, elevation, multipath, per-fan and occlusion draws, each over every
+rover, then the vehicles' wheel-error draws — so a seed gives the same run on either path. One
+difference of rounding only: the reference also "moves" rovers without an event by a zero step,
+which re-wraps their heading (a change of an ulp at most); the compiled path leaves them as they are.
+
+What it covers is decided by :func:`unsupported` (the reason it gives is kept in
+:attr:`Simulation.compiled_reason`); anything else runs on the reference path.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import get_num_threads, njit, prange
+
+from ..control import WaypointController
+from ..control._kernel import control_row
+from ..estimation._thesis import THESIS_TOLERANCE, tick_row
+from ..estimation._timestamped import _update_kernel
+from ..igps.budget import AMPLIFIER_NEAR_RANGE_M, linear_variance
+from ..igps.fix import _fix_kernel, _gate
+from ..igps.receiver import ALL_KINDS, _measure_kernel
+from ..units import ARCSEC
+from ..vehicles._kernel import _arc, actuated_row
+from ..vehicles.skid_steer import _MODEL_CODE, MAX_SUBSTEP_S, SkidSteer
+
+__all__ = ["CompiledPeriod", "unsupported", "PARALLEL_MIN_ROVERS"]
+
+PARALLEL_MIN_ROVERS = 2000
+"""From this many rovers a window's rovers are split over the cores (below, one call runs many
+windows on one core: the per-window call and thread start would cost more than they save)."""
+
+_FIX_SIGMA = 5e-6          # solve_fixes' default angle sigma (noiseless receivers have no covariance)
+_FALSE_ALARM = 1e-4        # solve_fixes' defaults, as the stage calls it
+_MAX_POSITION_STD = 0.05
+_ITERATIONS = 3
+_RESET_AFTER = 5           # roverbed.estimation.update's defaults, as onboard_receive calls it
+_INIT_VELOCITY_VAR = 1.0
+
+
+def unsupported(sim) -> str | None:
+    """Why ``sim`` (a :class:`roverbed.sim.Simulation`) cannot run compiled, None when it can:
+    the built-in control law (not a plugin), a :class:`~roverbed.vehicles.SkidSteer` vehicle, no
+    collision avoidance, no planner, no recording, no walls in the room's sight lines."""
+    law = sim.cfg.control_law
+    if type(law) is not WaypointController:
+        return f"controller {type(law).__qualname__} is not the built-in law"
+    if type(sim.stage.vehicle) is not SkidSteer:
+        return f"vehicle {type(sim.stage.vehicle).__qualname__} is not the built-in SkidSteer"
+    if sim.avoidance is not None:
+        return "collision avoidance runs"
+    if sim._planner is not None:
+        return "a planner runs"
+    if sim.rec.w is not None or sim.scenario.record_sensor:
+        return "the run is recorded"
+    if sim.stage.receivers.config.walls:
+        return "the room has walls"
+    return None
+
+
+class CompiledPeriod:
+    """The compiled period of one :class:`roverbed.sim.Simulation` (module doc): its constants,
+    gathered once, and :meth:`run`, which takes the simulation's state, simulates windows and
+    puts the state back."""
+
+    def __init__(self, sim):
+        stage, cfg = sim.stage, sim.cfg
+        rx, room, veh = stage.receivers, stage.room, stage.vehicle
+        rc = rx.config
+        r, m = len(sim.ids), len(room)
+        self.r, self.m = r, m
+        self.thesis = sim._thesis
+        if rx._tables is None:   # as SimulatedReceivers.measure makes them
+            rx._tables = (rx._variance_table(("sample", "averaged")), rx._variance_table(ALL_KINDS),
+                          np.sqrt(linear_variance(rc.budget, ("sample",))) * rc.noise_scale)
+        per_sample, everything, linear_sd = rx._tables
+        self.room = (np.ascontiguousarray(room.positions), np.ascontiguousarray(room.matrices),
+                     np.ascontiguousarray(room.normals0), np.ascontiguousarray(room.rays0),
+                     np.ascontiguousarray(room.spin_axes))
+        self.rx = (np.ascontiguousarray(rx.static_az), np.ascontiguousarray(rx.static_el),
+                   np.ascontiguousarray(rx.static_linear), np.ascontiguousarray(per_sample),
+                   np.ascontiguousarray(everything), float(AMPLIFIER_NEAR_RANGE_M), rc.noise_scale > 0,
+                   float(stage.height_m))
+        self.draws = (float(linear_sd), float(rc.multipath_rate), float(rc.multipath_arcsec * ARCSEC),
+                      float(rc.occlusion_probability))
+        self.fix = (_gate(_FALSE_ALARM, 2 * m - 3), _ITERATIONS, _MAX_POSITION_STD ** 2)
+        g = cfg.thesis_gains
+        self.est = (float(cfg.accel_psd), float(cfg.gate), _RESET_AFTER, _INIT_VELOCITY_VAR, float(g.lc[0]),
+                    float(g.lc[1]), float(g.period), THESIS_TOLERANCE, float(cfg.min_heading_speed_mps))
+        c = cfg.control_law.config
+        self.ctl_config = c
+        self.ctl = (c.law == "proportional", float(c.kv), float(c.tau_s), float(c.max_intercept_rad),
+                    float(c.acceptance_radius_m), c.passing, float(c.max_wheel_speed_mps),
+                    float(c.max_differential_mps), float(c.turn_radius_m), float(c.width_m),
+                    float(c.stop_decel_mps2), float(c.stop_lead_s))
+        p = veh.params
+        a = float(np.exp(-sim.period / p.wheel_speed_error_time_s))   # as SkidSteer._prepare
+        self.veh = (_MODEL_CODE[veh.model], veh.width_m, p.track_width_m, p.effective_width_m / p.track_width_m,
+                    p.slip_speed_gain, p.slip_turn_gain, p.slip_ref_speed_mps, p.slip_ref_differential_mps,
+                    max(p.slip_max_expansion, 1.0), p.icr_width_m, p.max_wheel_speed_mps, veh.actuation,
+                    p.accel_mps2, p.decel_mps2, p.rot_accel_radps2 * p.effective_width_m,
+                    p.rot_decel_radps2 * p.effective_width_m, p.speed_loop_time_s, p.latency_s, MAX_SUBSTEP_S,
+                    veh.disturbance, a, float(p.wheel_speed_error_std_mps * np.sqrt(1.0 - a * a)),
+                    p.wheel_speed_error_max_mps)
+        self.bufs = _buffers(r, m)
+        self.parallel = r >= PARALLEL_MIN_ROVERS
+        self.chunks = _chunks(r, 4 * get_num_threads()) if self.parallel else _chunks(r, 1)
+
+    def run(self, sim, k1: int) -> None:
+        """Simulate windows ``sim.k .. k1`` (exclusive) of ``sim`` and leave its state as the
+        reference's step_window calls would."""
+        from dataclasses import replace
+
+        from ..control import PlanState
+
+        k0 = sim.k
+        ob, stage = sim.ob, sim.stage
+        st = np.ascontiguousarray(stage.state).copy()
+        cmd = np.ascontiguousarray(ob.command, dtype=float).copy()
+        heading = ob.heading.astype(float, copy=True)
+        latest_t, latest_pos, alt = ob.latest_t.copy(), np.ascontiguousarray(ob.latest_pos).copy(), ob.altitude.copy()
+        ps = ob.plan_state
+        tgt = np.asarray(ps.target, dtype=np.int64).copy()
+        org = np.ascontiguousarray(ps.origin, dtype=float).copy()
+        dn = np.asarray(ps.done, dtype=np.bool_).copy()
+        r = self.r
+        if self.thesis:   # both estimators' arrays, the other mode's unused (one compiled signature)
+            lo = ob.loop
+            est = (np.ascontiguousarray(lo.x_pred).copy(), np.ascontiguousarray(lo.x_hat).copy(), lo.t_last.copy(),
+                   lo.sample_t.copy(), np.empty(r), np.empty((r, 4)), np.empty((r, 4, 4)), np.zeros(r, np.int64))
+            ticks, next_tick = sim._ticks, sim._next_tick.copy()
+        else:
+            tr = ob.track
+            est = (np.empty((r, 4)), np.empty((r, 4)), np.empty(r), np.empty(r), tr.t.copy(),
+                   np.ascontiguousarray(tr.x).copy(), np.ascontiguousarray(tr.P).copy(),
+                   tr.n_outliers.astype(np.int64, copy=True))
+            ticks, next_tick = np.full((r, 1), np.inf), np.zeros(r, dtype=np.int64)
+        plan = sim.plan
+        ctl_plan = (np.ascontiguousarray(plan.waypoints, dtype=float), np.asarray(plan.count, dtype=np.int64),
+                    np.ascontiguousarray(plan.speeds(self.ctl_config.speed_mps), dtype=float))
+        t_cur, arrival = sim._t_cur.copy(), sim.arrival.copy()
+        dyn = (st, cmd, heading, latest_t, latest_pos, alt, tgt, org, dn, t_cur, arrival, next_tick)
+        rx_rng, veh_rng = stage.receivers.rng, stage._vehicle_rng
+        common = (sim._phase, sim.period, self.thesis, ticks, self.room, self.rx, self.fix, self.est, self.ctl,
+                  self.veh, ctl_plan, dyn, est, self.bufs)
+        if self.parallel:
+            for k in range(k0, k1):
+                _draw(rx_rng, veh_rng, self.draws, self.veh, self.bufs)
+                _window_parallel(k, self.chunks, *common)
+        else:
+            _windows_serial(k0, k1, rx_rng, veh_rng, self.draws, self.chunks, *common)
+        if self.thesis:
+            loop = replace(ob.loop, x_pred=est[0], x_hat=est[1], t_last=est[2], sample_t=est[3])
+            track = None
+            sim._next_tick = next_tick
+        else:
+            loop = None
+            track = replace(ob.track, t=est[4], x=est[5], P=est[6], n_outliers=est[7])
+            sim._last_s = (k1 - 1) * sim.period + sim._phase
+        sim.ob = replace(ob, loop=loop, track=track, latest_t=latest_t, latest_pos=latest_pos, altitude=alt,
+                         heading=heading, plan_state=PlanState(target=tgt, origin=org, done=dn), command=cmd)
+        stage.state = st
+        sim._t_cur, sim.arrival = t_cur, arrival
+
+
+def _chunks(r: int, n: int) -> np.ndarray:
+    """(n + 1,) row bounds splitting r rows into at most n contiguous chunks."""
+    n = max(1, min(n, r))
+    return np.linspace(0, r, n + 1).round().astype(np.int64)
+
+
+def _buffers(r: int, m: int):
+    """The per-window scratch arrays: the draws, then the sample, the fix and the filter's inputs."""
+    return (np.empty((r, 3)), np.empty((r, m)), np.empty((r, m)), np.zeros((r, m, 2)), np.empty((r, m, 2)),
+            np.empty((r, m), dtype=np.bool_), np.zeros((r, 2)),                    # lin, za, ze, mp, zm, blk, veh
+            np.empty((r, 3)), np.empty((r, 3)), np.empty((r, m, 2)), np.empty((r, m, 2, 2)),  # p, off, sweep, acov
+            np.empty((r, m, 2, 2)), np.empty((r, 3)), np.empty((r, 3, 3)), np.empty(r), np.empty(r),  # W, pos, cov
+            np.empty(r, dtype=np.int64), np.empty((r, m), dtype=np.bool_), np.empty(r, dtype=np.int8),  # dof ...
+            np.empty((r, 1)), np.empty((r, 1, 2)), np.empty((r, 1, 2, 2)), np.empty((r, 1), dtype=np.int8),
+            np.empty((r, 1)), np.zeros((1, 1), dtype=np.int64),                    # filter: st, sz, sR, status ...
+            np.zeros(r, dtype=np.bool_), np.zeros(r, dtype=np.bool_), np.empty((r, 2)))  # ran, took, position
+
+
+@njit(cache=True, nogil=True)
+def _draw(rx_rng, veh_rng, draws, veh, bufs):
+    """One window's random draws, in the reference's order (SimulatedReceivers.measure, then
+    SkidSteer.evolve), into the scratch arrays."""
+    linear_sd, mp_rate, mp_sd, occl = draws
+    lin, za, ze, mp, zm, blk, vn = bufs[0], bufs[1], bufs[2], bufs[3], bufs[4], bufs[5], bufs[6]
+    r, m = za.shape
+    for b in range(r):
+        for c in range(3):
+            lin[b, c] = rx_rng.normal(0.0, 1.0) * linear_sd
+    for b in range(r):
+        for i in range(m):
+            za[b, i] = rx_rng.normal(0.0, 1.0)
+    for b in range(r):
+        for i in range(m):
+            ze[b, i] = rx_rng.normal(0.0, 1.0)
+    for b in range(r):
+        for i in range(m):
+            blk[b, i] = rx_rng.random() < mp_rate        # the multipath flags, for now
+    if mp_rate > 0:
+        for b in range(r):
+            for i in range(m):
+                for j in range(2):
+                    mp[b, i, j] = rx_rng.normal(0.0, mp_sd) * (1.0 if blk[b, i] else 0.0)
+    for b in range(r):
+        for i in range(m):
+            for j in range(2):
+                zm[b, i, j] = rx_rng.normal(0.0, 1.0)
+    for b in range(r):
+        for i in range(m):
+            blk[b, i] = rx_rng.random() < occl
+    if veh[19]:   # disturbance
+        c = veh[21]
+        for b in range(r):
+            for j in range(2):
+                vn[b, j] = veh_rng.standard_normal() * c
+
+
+@njit(cache=True, nogil=True)
+def _windows_serial(k0, k1, rx_rng, veh_rng, draws, chunks, phase, period, thesis, ticks, room, rx, fix, est, ctl,
+                    veh, plan, dyn, state, bufs):
+    for k in range(k0, k1):
+        _draw(rx_rng, veh_rng, draws, veh, bufs)
+        for c in range(chunks.shape[0] - 1):
+            _rows(chunks[c], chunks[c + 1], k, phase, period, thesis, ticks, room, rx, fix, est, ctl, veh, plan, dyn,
+                  state, bufs)
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _window_parallel(k, chunks, phase, period, thesis, ticks, room, rx, fix, est, ctl, veh, plan, dyn, state, bufs):
+    for c in prange(chunks.shape[0] - 1):
+        _rows(chunks[c], chunks[c + 1], k, phase, period, thesis, ticks, room, rx, fix, est, ctl, veh, plan, dyn,
+              state, bufs)
+
+
+@njit(cache=True, nogil=True)
+def _move(i, dt, st, cmd, veh):
+    """Rover i's body over ``dt`` s with its command held (SkidSteer.move)."""
+    (model, width_plain, track_width, chi_ref, k_v, k_w, v_ref, dv_ref, chi_max, icr_width, vmax, actuation, accel,
+     decel, dv_accel, dv_decel, tau, latency, h_max, _, _, _, _) = veh
+    if actuation:
+        actuated_row(st, i, cmd[i, 0], cmd[i, 1], dt, model, width_plain, track_width, chi_ref, k_v, k_w, v_ref,
+                     dv_ref, chi_max, icr_width, vmax, accel, decel, dv_accel, dv_decel, tau, latency, h_max)
+    elif dt > 0.0:
+        right = min(max(cmd[i, 0] + 0.5 * cmd[i, 1], -vmax), vmax)
+        left = min(max(cmd[i, 0] - 0.5 * cmd[i, 1], -vmax), vmax)
+        if right != 0.0 or left != 0.0:   # a rover commanded to stop keeps its pose
+            _arc(st, st, i, right, left, model, width_plain, track_width, chi_ref, k_v, k_w, v_ref, dv_ref, chi_max,
+                 icr_width, dt)
+
+
+@njit(cache=True, nogil=True)
+def _control(i, t, x0, x1, v0, v1, est, ctl, plan, dyn, bufs):
+    """Rover i's control tick at ``t`` on its estimate (x0, x1, v0, v1): heading from velocity,
+    the built-in law, the command, its arrival (onboard_tick for one rover that ran)."""
+    st, cmd, heading, latest_t, latest_pos, alt, tgt, org, dn, t_cur, arrival, next_tick = dyn
+    position = bufs[27]
+    min_speed = est[8]
+    if math.hypot(v0, v1) >= min_speed:
+        heading[i] = math.atan2(v1, v0)
+    position[i, 0] = x0
+    position[i, 1] = x1
+    waypoints, count, speed = plan
+    proportional, kv, tau, max_intercept, acceptance, passing, vmax, dvmax, turn_radius, width_ff, stop_decel, \
+        stop_lead = ctl
+    v, dv, _, _, _ = control_row(i, waypoints, count, tgt, org, dn, position, heading, proportional, speed, kv, tau,
+                                 max_intercept, acceptance, passing, vmax, dvmax, turn_radius, width_ff, stop_decel,
+                                 stop_lead)
+    cmd[i, 0] = v
+    cmd[i, 1] = dv
+    if math.isnan(arrival[i]) and dn[i]:
+        arrival[i] = t
+
+
+@njit(cache=True, nogil=True)
+def _thesis_ticks(i, limit, ticks, est, ctl, veh, plan, dyn, state, bufs):
+    """Rover i's loop ticks before ``limit``: move to each, tick (Simulation._thesis_ticks)."""
+    st, cmd, heading, latest_t, latest_pos, alt, tgt, org, dn, t_cur, arrival, next_tick = dyn
+    x_pred, x_hat, t_last, sample_t = state[0], state[1], state[2], state[3]
+    ran, took = bufs[25], bufs[26]
+    lp, lv, period, tol = est[4], est[5], est[6], est[7]
+    while True:
+        t_tick = ticks[i, next_tick[i]]
+        if not t_tick < limit:
+            return
+        _move(i, t_tick - t_cur[i], st, cmd, veh)
+        t_cur[i] = t_tick
+        ran[i] = False
+        took[i] = False
+        tick_row(i, x_pred, x_hat, t_last, sample_t, ticks[:, next_tick[i]], latest_t, latest_pos, lp, lv, period,
+                 tol, ran, took)
+        x0, x1, v0, v1 = x_hat[i, 0], x_hat[i, 1], x_hat[i, 2], x_hat[i, 3]
+        if ran[i] and math.isfinite(x0) and math.isfinite(x1) and math.isfinite(v0) and math.isfinite(v1):
+            _control(i, t_tick, x0, x1, v0, v1, est, ctl, plan, dyn, bufs)
+        next_tick[i] += 1
+
+
+@njit(cache=True, nogil=True)
+def _rows(lo, hi, k, phase, period, thesis, ticks, room, rx, fix, est, ctl, veh, plan, dyn, state, bufs):
+    """Window k for rovers lo .. hi (Simulation.step_window, row by row)."""
+    st, cmd, heading, latest_t, latest_pos, alt, tgt, org, dn, t_cur, arrival, next_tick = dyn
+    lin, za, ze, mp, zm, blk, vn = bufs[0], bufs[1], bufs[2], bufs[3], bufs[4], bufs[5], bufs[6]
+    p, off, sweep, acov, W, pos, cov, chi, sse, dof, used, status = bufs[7:19]
+    fst, fsz, fsr, fstatus, fnis, order = bufs[19:25]
+    T, Q, n0, f0, axes = room
+    static_az, static_el, static_linear, per_sample, everything, near_range, weighted, height = rx
+    gate, n_iter, max_var = fix
+    w0 = k * period
+    # the events before the sample: the loop's ticks (thesis mode), the move to the sample
+    for i in range(lo, hi):
+        s = w0 + phase[i]
+        if thesis:
+            _thesis_ticks(i, s, ticks, est, ctl, veh, plan, dyn, state, bufs)
+        _move(i, s - t_cur[i], st, cmd, veh)
+        t_cur[i] = s
+        p[i, 0], p[i, 1], p[i, 2] = st[i, 0], st[i, 1], height
+        for c in range(3):
+            off[i, c] = static_linear[i, c] + lin[i, c]
+    # the sample and its fix
+    _measure_kernel(p[lo:hi], off[lo:hi], T, Q, n0, f0, static_az, static_el, za[lo:hi], ze[lo:hi], mp[lo:hi],
+                    zm[lo:hi], blk[lo:hi], per_sample, everything, near_range, sweep[lo:hi], acov[lo:hi])
+    m = T.shape[0]
+    for i in range(lo, hi):
+        for j in range(m):
+            if weighted:   # fix._weights
+                c00, c01, c10, c11 = acov[i, j, 0, 0], acov[i, j, 0, 1], acov[i, j, 1, 0], acov[i, j, 1, 1]
+                det = c00 * c11 - c01 * c10
+                W[i, j, 0, 0] = c11 / det
+                W[i, j, 1, 1] = c00 / det
+                W[i, j, 0, 1] = W[i, j, 1, 0] = -c01 / det
+            else:
+                W[i, j, 0, 0] = W[i, j, 1, 1] = 1.0 / _FIX_SIGMA ** 2
+                W[i, j, 0, 1] = W[i, j, 1, 0] = 0.0
+    _fix_kernel(sweep[lo:hi], W[lo:hi], Q, n0, f0, T, axes, gate, n_iter, max_var, True, pos[lo:hi], cov[lo:hi],
+                chi[lo:hi], sse[lo:hi], dof[lo:hi], used[lo:hi], status[lo:hi])
+    # the fix delivered (onboard_receive), then the events after it
+    for i in range(lo, hi):
+        s = w0 + phase[i]
+        code = status[i]
+        ok = (code <= 1 or code == 6) and math.isfinite(pos[i, 0]) and math.isfinite(pos[i, 1]) \
+            and math.isfinite(s)
+        if ok:
+            latest_t[i] = s
+            latest_pos[i, 0], latest_pos[i, 1] = pos[i, 0], pos[i, 1]
+            alt[i] = pos[i, 2]
+        if not thesis:
+            fst[i, 0] = s if ok else math.nan
+            fsz[i, 0, 0], fsz[i, 0, 1] = pos[i, 0], pos[i, 1]
+            for a in range(2):
+                for b in range(2):
+                    fsr[i, 0, a, b] = cov[i, a, b]
+    if thesis:
+        for i in range(lo, hi):
+            _thesis_ticks(i, w0 + period, ticks, est, ctl, veh, plan, dyn, state, bufs)
+    else:
+        ft, fx, fP, fn = state[4], state[5], state[6], state[7]
+        q, egate, reset_after, v0 = est[0], est[1], est[2], est[3]
+        _update_kernel(ft[lo:hi], fx[lo:hi], fP[lo:hi], fn[lo:hi], False, order, fst[lo:hi], fsz[lo:hi],
+                       fsr[lo:hi], q, egate, reset_after, v0, fstatus[lo:hi], fnis[lo:hi])
+        for i in range(lo, hi):   # the tick right after the fix: the filter's mean predicted to it
+            s = w0 + phase[i]
+            dt = s - ft[i]
+            x0, x1 = fx[i, 0] + dt * fx[i, 2], fx[i, 1] + dt * fx[i, 3]
+            v0_, v1_ = fx[i, 2], fx[i, 3]
+            if math.isfinite(x0) and math.isfinite(x1) and math.isfinite(v0_) and math.isfinite(v1_):
+                _control(i, s, x0, x1, v0_, v1_, est, ctl, plan, dyn, bufs)
+    # the vehicles' hidden state: one exact step (SkidSteer.evolve)
+    if veh[19]:
+        a, err_max = veh[20], veh[22]
+        for i in range(lo, hi):
+            for j in range(2):
+                e = a * st[i, 3 + j] + vn[i, j]
+                st[i, 3 + j] = min(max(e, -err_max), err_max)
