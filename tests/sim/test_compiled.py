@@ -1,0 +1,151 @@
+"""The compiled sensor period (roverbed.sim._compiled) against the readable reference path
+(``compiled=False``): the same scenario and seed give the same run — the bodies' true state, the
+estimators', the commands and plan progress after every window, the arrival times — for both
+estimator modes, the ideal and the actuated vehicle, the slip and the ICR model, one rover and a
+few, on one core and split over the cores; a plugin controller, avoidance or recording fall back
+to the reference; a seed reproduces a run."""
+
+import math
+
+import numpy as np
+import pytest
+
+from roverbed.igps.receiver import ReceiverConfig
+from roverbed.planning import PlanUpdate
+from roverbed.schema.mission import SensorSpec
+from roverbed.sim import Simulation, _compiled, scenario_from_dict, simulate
+
+TOL = 1e-9
+
+
+def _fleet(n, mode, *, duration=12.0, seed=3, vehicle=None, **over):
+    """n rovers side by side, each a 1.2 m leg then a 0.6 m turn to the left (arrive within ~10 s)."""
+    rovers = [{"start": [2.0, 2.0 + 1.5 * i, 5.0 * i], "waypoints": [[3.2, 2.0 + 1.5 * i], [3.2, 2.6 + 1.5 * i]]}
+              for i in range(n)]
+    ctl = ({"kv": 4.8, "kp": 2.4, "max_intercept_deg": 90.0} if mode == "thesis"
+           else {"design_width_m": 150 / 257, "design_poles": [-1.5, -1.5]})
+    d = {"name": "compiled", "duration_s": duration, "seed": seed, "estimator": {"mode": mode}, "controller": ctl,
+         "rover": rovers, "avoidance": {"enabled": False}, "vehicle": vehicle or {}}
+    d.update(over)
+    return scenario_from_dict(d)
+
+
+def _snapshot(sim):
+    """Everything a window changes, as one flat vector (NaN where not yet set, compared as equal)."""
+    ob = sim.ob
+    est = (ob.loop.x_pred, ob.loop.x_hat, ob.loop.t_last) if ob.loop is not None else (ob.track.x, ob.track.P,
+                                                                                         ob.track.t)
+    parts = [sim.stage.state, ob.command, ob.heading, ob.latest_t, ob.latest_pos, ob.plan_state.target,
+             ob.plan_state.origin, ob.plan_state.done, sim.arrival, *est]
+    return np.concatenate([np.asarray(p, dtype=float).ravel() for p in parts])
+
+
+def _assert_same(a, b):
+    np.testing.assert_array_equal(np.isnan(a), np.isnan(b))
+    ok = ~np.isnan(a)
+    assert np.max(np.abs(a[ok] - b[ok]), initial=0.0) <= TOL
+
+
+def _lockstep(sc, **kw):
+    """Run the reference and the compiled path window by window, comparing after each."""
+    ref, fast = Simulation(sc, compiled=False, **kw), Simulation(sc, **kw)
+    assert fast.compiled and not ref.compiled
+    while ref.step_window():
+        assert fast.step_window()
+        _assert_same(_snapshot(ref), _snapshot(fast))
+    assert not fast.step_window()
+    return ref, fast
+
+
+VEHICLES = {"ideal": {}, "p3at": {"actuation": "p3at"}, "icr": {"model": "icr"},
+            "icr+p3at": {"model": "icr", "actuation": "p3at"}}
+
+
+@pytest.mark.parametrize("mode", ["timestamped", "thesis"])
+@pytest.mark.parametrize("vehicle", list(VEHICLES))
+@pytest.mark.parametrize("n", [1, 3])
+def test_compiled_equals_reference_window_by_window(mode, vehicle, n):
+    ref, fast = _lockstep(_fleet(n, mode, vehicle=VEHICLES[vehicle]))
+    assert np.isfinite(ref.arrival).all()      # the runs got somewhere: every rover arrived
+    np.testing.assert_allclose(fast.result().final_pose, ref.result().final_pose, rtol=0, atol=TOL)
+    np.testing.assert_allclose(fast.arrival, ref.arrival, rtol=0, atol=TOL)
+
+
+@pytest.mark.parametrize("mode", ["timestamped", "thesis"])
+def test_compiled_run_in_one_call_equals_reference(mode):
+    sc = _fleet(3, mode, sensor={"rate_hz": 10.0})
+    ref, fast = simulate(sc, compiled=False), simulate(sc)
+    np.testing.assert_allclose(fast.final_pose, ref.final_pose, rtol=0, atol=TOL)
+    np.testing.assert_allclose(fast.arrival_time_s, ref.arrival_time_s, rtol=0, atol=TOL)
+    assert fast.windows == ref.windows == 120
+
+
+@pytest.mark.parametrize("mode", ["timestamped", "thesis"])
+def test_split_over_cores_equals_reference(monkeypatch, mode):
+    monkeypatch.setattr(_compiled, "PARALLEL_MIN_ROVERS", 2)
+    ref, fast = _lockstep(_fleet(5, mode, duration=4.0))
+    assert fast._kernel.parallel
+
+
+def test_multipath_and_occlusion_draws_follow_the_reference(monkeypatch):
+    # the receivers' optional draws (multipath errors, blocked transmitters) in the reference's order
+    def noisy(self):
+        return ReceiverConfig(rate_hz=self.rate_hz, static_errors=self.static_errors, noise_scale=self.noise_scale,
+                              multipath_rate=0.05, occlusion_probability=0.05)
+
+    monkeypatch.setattr(SensorSpec, "receiver_config", noisy)
+    ref, fast = _lockstep(_fleet(2, "timestamped", duration=6.0))
+    assert fast.stage.receivers.config.multipath_rate == 0.05
+
+
+def test_noiseless_receivers_use_the_default_sigma():
+    _lockstep(_fleet(2, "timestamped", duration=4.0, sensor={"noise_scale": 0.0}))
+
+
+def test_chunked_advance_and_a_held_replan_equal_the_reference():
+    # compiled chunks of uneven length, a re-plan with a start time to come (held on the reference
+    # path), then compiled again: the state handed back and forth, the random streams continued
+    sc = _fleet(2, "timestamped", duration=12.0)
+    sims = [Simulation(sc, compiled=False), Simulation(sc)]
+    for sim in sims:
+        sim.advance_to(1.33)
+        sim.advance_to(2.0)
+        sim.replan(PlanUpdate(int(sim.ids[0]), np.array([[2.5, 1.0], [3.5, 1.0]]), 0.2, start_time_s=3.0))
+        sim.advance_to(4.0)
+        sim.advance_to(math.inf)
+    ref, fast = sims
+    assert fast.compiled and fast.k == ref.k == ref.n_windows
+    _assert_same(_snapshot(ref), _snapshot(fast))
+
+
+def test_same_seed_same_run_other_seed_differs():
+    sc = _fleet(3, "thesis", duration=6.0)
+    a, b, c = simulate(sc), simulate(sc), simulate(sc.with_seed(sc.seed + 1))
+    np.testing.assert_array_equal(a.final_pose, b.final_pose)
+    assert np.abs(a.final_pose - c.final_pose).max() > 1e-6
+
+
+def test_plugin_controller_falls_back_to_the_reference(tmp_path):
+    law = tmp_path / "law.py"
+    law.write_text("import numpy as np\n"
+                   "from roverbed.control import ControlStep\n"
+                   "class Still:\n"
+                   "    command_dim = 2\n"
+                   "    def initial_state(self, count):\n"
+                   "        return None\n"
+                   "    def step(self, plan, plan_state, estimate, state):\n"
+                   "        return ControlStep(np.zeros((len(estimate.t), 2)), plan_state, None)\n")
+    sc = _fleet(1, "timestamped", duration=2.0, controller={"class": f"{law}:Still"})
+    sim = Simulation(sc)
+    assert not sim.compiled and "not the built-in law" in sim.compiled_reason
+    sim.advance_to(math.inf)
+    np.testing.assert_array_equal(sim.result().final_pose, sc.start_poses())   # its law held it still
+
+
+def test_avoidance_and_recording_fall_back_to_the_reference(tmp_path):
+    on = _fleet(2, "timestamped", duration=1.0, avoidance={"enabled": True})
+    assert "avoidance" in Simulation(on).compiled_reason
+    with Simulation(_fleet(1, "timestamped", duration=1.0), tmp_path / "run.mcap") as sim:
+        assert not sim.compiled and "recorded" in sim.compiled_reason
+    assert Simulation(_fleet(1, "timestamped", duration=1.0), compiled=False).compiled_reason == "compiled=False"
+
