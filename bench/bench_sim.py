@@ -1,11 +1,17 @@
 """Lockstep simulator benchmark: real-time factor for 1, 10, 100 and 1000 rovers with the full chain
-(sensor angles, fixes, filter, guidance, heading control, vehicle), with and without recording,
-and the peak memory of 1000 rovers × 60 s with recording on.
+(sensor angles, fixes, filter, guidance, heading control, vehicle), on the compiled path and the
+reference path (``compiled=False``), with recording (which runs on the reference path), and the
+peak memory of 1000 rovers × 60 s with recording on; then 10,000 and 100,000 rovers (short runs):
+the cost per rover-step (CPU µs per rover and sensor period) and the real-time factor of both
+paths, and the peak RSS of 100,000 compiled rovers (a fresh process).
 
-Targets: ≥ 1000× real time for one rover; 1000 rovers at ≥ 10× real time on one core; 1000 rovers ×
-60 s with recording in under 1 GiB.
+Targets: ≥ 2000× real time for one rover; 10,000 rovers ≥ 20×; 100,000 rovers ≥ 1× with a peak
+RSS under 4 GiB; 1000 rovers × 60 s with recording in under 1 GiB. One core (CPU time) for up to
+1000 rovers; from ``PARALLEL_MIN_ROVERS`` on the compiled path splits each window's rovers over
+the cores, so its CPU time is both cores' and the wall clock is the factor that counts (on an
+idle machine).
 
-    python bench/bench_sim.py [--quick] [--profile N]
+    python bench/bench_sim.py [--quick] [--profile N] [--scale]
     python bench/bench_sim.py --actuation     # per-rover cost, ideal wheels against the actuated P3-AT
 """
 
@@ -49,7 +55,7 @@ def fleet(n: int, mode: str, duration: float, seed: int = 1, actuation: str = "i
 
 
 def measure(n: int, mode: str, duration: float, record: bool, repeat: int = 3,
-            actuation: str = "ideal") -> tuple[float, float]:
+            actuation: str = "ideal", compiled: bool = True) -> tuple[float, float]:
     """Median real-time factors of ``repeat`` runs: by the process's CPU time (one core; robust to
     other load on a shared machine) and by the wall clock."""
     sc = fleet(n, mode, duration, actuation=actuation)
@@ -57,7 +63,7 @@ def measure(n: int, mode: str, duration: float, record: bool, repeat: int = 3,
     for _ in range(repeat):
         with tempfile.TemporaryDirectory() as tmp:
             c0, t0 = time.process_time(), time.perf_counter()
-            simulate(sc, Path(tmp) / "run.mcap" if record else None)
+            simulate(sc, Path(tmp) / "run.mcap" if record else None, compiled=compiled)
             cpu.append(duration / (time.process_time() - c0))
             wall.append(duration / (time.perf_counter() - t0))
     return float(np.median(cpu)), float(np.median(wall))
@@ -107,6 +113,39 @@ def foxglove_cost(duration: float, repeat: int = 3) -> int:
     return 0
 
 
+RATE_HZ = 20.0   # the fleet's sensor rate: one window (rover-step) per 1/20 s
+
+
+def measure_steps(n: int, mode: str, duration: float, compiled: bool) -> tuple[float, float, float]:
+    """One run of ``n`` rovers, the scenario built beforehand: (CPU µs per rover-step, CPU
+    real-time factor, wall-clock real-time factor) of the simulation alone (its set-up included)."""
+    sc = fleet(n, mode, duration)
+    c0, t0 = time.process_time(), time.perf_counter()
+    simulate(sc, None, compiled=compiled)
+    cpu, wall = time.process_time() - c0, time.perf_counter() - t0
+    return 1e6 * cpu / (n * duration * RATE_HZ), duration / cpu, duration / wall
+
+
+def scale(quick: bool) -> None:
+    """10,000 and 100,000 rovers, short runs: cost per rover-step and real-time factors."""
+    from numba import get_num_threads
+
+    from roverbed.sim._compiled import PARALLEL_MIN_ROVERS
+    simulate(fleet(PARALLEL_MIN_ROVERS, "timestamped", 0.1), None)   # compile the parallel kernel
+    print(f"large fleets: µs of CPU per rover-step, real-time factor by CPU and (wall clock); the compiled "
+          f"path on {get_num_threads()} threads from {PARALLEL_MIN_ROVERS} rovers")
+    print(f"{'rovers':>7} {'mode':>12} {'compiled':>32} {'reference':>32}")
+    for n, dur, ref_dur in ((10_000, 2.0, 0.5), (100_000, 0.5, 0.2)):
+        dur, ref_dur = (dur / 2, ref_dur / 2) if quick else (dur, ref_dur)
+        for mode in ("thesis", "timestamped"):
+            row = []
+            for compiled, d in ((True, dur), (False, ref_dur)):
+                us, c, w = measure_steps(n, mode, d, compiled)
+                row.append(f"{us:6.2f} µs {c:7.2f}x ({w:6.2f}x)")
+            print(f"{n:>7} {mode:>12} {row[0]:>32} {row[1]:>32}", flush=True)
+    print("targets: 10,000 rovers >= 20x; 100,000 rovers >= 1x")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true", help="shorter runs")
@@ -115,6 +154,9 @@ def main(argv=None) -> int:
                     "rovers (with and without them, interleaved) and exit")
     ap.add_argument("--memory", type=float, default=0.0, metavar="SECONDS",
                     help="(internal) run 1000 rovers recorded for SECONDS and print the peak RSS")
+    ap.add_argument("--scale", action="store_true", help="only the 10,000- and 100,000-rover runs and the peak RSS")
+    ap.add_argument("--peak", type=int, default=0, metavar="N",
+                    help="(internal) run N rovers compiled, unrecorded, for 0.5 s and print the peak RSS")
     ap.add_argument("--actuation", action="store_true",
                     help="only compare the per-rover cost of the ideal and the actuated vehicle")
     a = ap.parse_args(argv)
@@ -127,6 +169,19 @@ def main(argv=None) -> int:
                 cost = {act: 1e6 / (n * measure(n, mode, duration, False, 5, act)[0]) for act in ("ideal", "p3at")}
                 print(f"{n:>5} rovers {mode:>12}: ideal {cost['ideal']:8.1f}  p3at {cost['p3at']:8.1f}  "
                       f"({100 * (cost['p3at'] / cost['ideal'] - 1):+.0f} %)", flush=True)
+        return 0
+    if a.peak:
+        c0, t0 = time.process_time(), time.perf_counter()
+        simulate(fleet(a.peak, "timestamped", 0.5), None)
+        cpu, wall = time.process_time() - c0, time.perf_counter() - t0
+        peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+        print(f"{a.peak} rovers x 0.5 s, compiled, not recorded (compiling included): {cpu:.1f} CPU s, "
+              f"{wall:.1f} s wall, peak RSS of the process {peak:.0f} MiB; target < 4096 MiB")
+        return 0
+    if a.scale:
+        scale(a.quick)
+        import subprocess
+        subprocess.run([sys.executable, __file__, "--peak", "100000"], check=True)
         return 0
     if a.memory:
         c0 = time.process_time()
@@ -153,18 +208,26 @@ def main(argv=None) -> int:
         return 0
     simulate(fleet(2, "thesis", 1.0), None)          # compile the numba kernels first
     simulate(fleet(2, "timestamped", 1.0), None)
-    print("real-time factor: simulated s per CPU s of this process (one core), wall-clock factor in ()")
-    print(f"{'rovers':>7} {'mode':>12} {'no log':>16} {'recorded':>16}")
+    simulate(fleet(2, "thesis", 1.0), None, compiled=False)
+    simulate(fleet(2, "timestamped", 1.0), None, compiled=False)
+    print("real-time factor: simulated s per CPU s of this process (one core), wall-clock factor in (); "
+          "µs: CPU per rover-step")
+    print(f"{'rovers':>7} {'mode':>12} {'compiled, no log':>26} {'reference, no log':>26} {'recorded':>16}")
     for n in (1, 10, 100, 1000):
         duration = {1: 60.0, 10: 30.0, 100: 10.0, 1000: 5.0}[n] / (4 if a.quick else 1)
         for mode in ("thesis", "timestamped"):
-            c1, w1 = measure(n, mode, duration, False)
+            c0, w0 = measure(n, mode, 4 * duration if n == 1 else duration, False)
+            c1, w1 = measure(n, mode, duration, False, compiled=False)
             c2, w2 = measure(n, mode, duration, True)
-            print(f"{n:>7} {mode:>12} {c1:>8.1f}x ({w1:>4.0f}x) {c2:>8.1f}x ({w2:>4.0f}x)", flush=True)
-    print("targets: 1 rover >= 1000x; 1000 rovers >= 10x")
+            us = [1e6 / (c * n * RATE_HZ) for c in (c0, c1)]
+            print(f"{n:>7} {mode:>12} {c0:>8.1f}x ({w0:>5.0f}x) {us[0]:5.2f} µs {c1:>8.1f}x ({w1:>4.0f}x) "
+                  f"{us[1]:5.2f} µs {c2:>8.1f}x ({w2:>4.0f}x)", flush=True)
+    print("targets: 1 rover >= 2000x; 1000 rovers >= 10x")
     dur = 15.0 if a.quick else 60.0
     import subprocess
     subprocess.run([sys.executable, __file__, "--memory", str(dur)], check=True)   # a fresh process: its own peak
+    scale(a.quick)
+    subprocess.run([sys.executable, __file__, "--peak", "100000"], check=True)
     return 0
 
 

@@ -152,3 +152,38 @@ def test_tracked_fixes_agree_with_their_covariance_and_the_budget():
     pe = position_error(ROOM, path[s.ok], 10.0).covariance
     lin = 3 * linear_variance(TABLE_1_1)
     np.testing.assert_allclose(np.trace(C, axis1=1, axis2=2) + lin, np.trace(pe, axis1=1, axis2=2), rtol=0.02)
+
+
+def test_covariance_elevation_term_is_the_derivative_of_the_sweep_angles():
+    # the receiver's covariance of each transmitter's two sweep angles: azimuth variance common
+    # to both, elevation variance through ∂θ_j/∂e, measurement variance per fan; ∂θ_j/∂e here
+    # by Richardson-extrapolated central differences of the geometry's sweep_from_azel
+    from roverbed.igps.budget import AMPLIFIER_NEAR_RANGE_M
+    from roverbed.igps.geometry import sweep_from_azel
+
+    room = default_room()
+    rng = np.random.default_rng(4)
+    b = 400
+    pts = np.column_stack([rng.uniform(0.5, 20.0, b), rng.uniform(0.5, 14.0, b), np.full(b, 0.4)])
+    rx = SimulatedReceivers(room, ReceiverConfig(static_errors=False), b, np.random.default_rng(5))
+    cov = rx.measure(pts).angle_cov
+    local = np.einsum("bia,iac->bic", pts[:, None, :] - room.positions[None], room.matrices)
+    az = np.arctan2(local[..., 1], local[..., 0])
+    el = np.arctan2(local[..., 2], np.hypot(local[..., 0], local[..., 1]))
+
+    def slope(h):
+        d = sweep_from_azel(room, az, el + h) - sweep_from_azel(room, az, el - h)
+        return ((d + np.pi) % (2 * np.pi) - np.pi) / (2 * h)
+
+    je = (4 * slope(5e-5) - slope(1e-4)) / 3
+    var = np.stack([rx._variance_table(("static", "sample", "averaged"))[k] for k in (0, 1)])   # (2, 3, M)
+    near = np.linalg.norm(pts[:, None, :] - room.positions[None], axis=-1) <= AMPLIFIER_NEAR_RANGE_M
+    v = np.where(near[..., None], var[0].T[None], var[1].T[None])                              # (B, M, 3)
+    va, ve, vm = v[..., 0], v[..., 1], v[..., 2]
+    expected = np.empty(cov.shape)
+    expected[..., 0, 0] = va + je[..., 0] ** 2 * ve + vm
+    expected[..., 1, 1] = va + je[..., 1] ** 2 * ve + vm
+    expected[..., 0, 1] = expected[..., 1, 0] = va + je[..., 0] * je[..., 1] * ve
+    seen = np.isfinite(cov).all(axis=(-2, -1)) & np.isfinite(expected).all(axis=(-2, -1))
+    assert seen.mean() > 0.5
+    np.testing.assert_allclose(cov[seen], expected[seen], rtol=1e-7)

@@ -149,8 +149,14 @@ def predict(state: TrackState, t, accel_psd: float) -> tuple[np.ndarray, np.ndar
 
 @njit(cache=True, nogil=True)
 def _update_kernel(t, x, P, n_out, sort, order, st, sz, sR, q, gate, reset_after, v0, status, nis):
-    n_r, n_k = st.shape
-    for r in range(n_r):
+    _update_rows(0, st.shape[0], t, x, P, n_out, sort, order, st, sz, sR, q, gate, reset_after, v0, status, nis)
+
+
+@njit(cache=True, nogil=True)
+def _update_rows(lo, hi, t, x, P, n_out, sort, order, st, sz, sR, q, gate, reset_after, v0, status, nis):
+    """The filters of rows ``lo .. hi`` (:func:`_update_kernel`: all of them)."""
+    n_k = st.shape[1]
+    for r in range(lo, hi):
         for kk in range(n_k):
             k = order[r, kk] if sort else kk  # time order; results stored at the sample's own slot
             ts = st[r, k]

@@ -122,14 +122,14 @@ def _inv3(H, out):
 
 
 @njit(cache=True, nogil=True)
-def _solve_subset(use, N, F, T, axes, W, R, cov, n_iter, max_var, chi_out):
+def _solve_subset(use, N, F, T, axes, W, R, cov, n_iter, max_var, chi_out, H, Hi, g, e, J):
     """Solve with the transmitters in ``use``; R holds the start on entry (ignored when its first
-    element is NaN: the linear start is used). Returns a FixStatus code; chi_out[0] = χ²."""
+    element is NaN: the linear start is used). Returns a FixStatus code; chi_out[0] = χ².
+    H, Hi (3, 3), g (3,), e (2,), J (2, 3): scratch."""
     M = T.shape[0]
-    H = np.zeros((3, 3))
-    Hi = np.zeros((3, 3))
-    g = np.zeros(3)
     if math.isnan(R[0]):
+        H[:, :] = 0.0
+        g[:] = 0.0
         # 1. linear start: unweighted least squares on the planes N·R = N·T
         for i in range(M):
             if use[i]:
@@ -145,8 +145,6 @@ def _solve_subset(use, N, F, T, axes, W, R, cov, n_iter, max_var, chi_out):
             return 3
         for p in range(3):
             R[p] = Hi[p, 0] * g[0] + Hi[p, 1] * g[1] + Hi[p, 2] * g[2]
-    e = np.zeros(2)
-    J = np.zeros((2, 3))
     chi = 0.0
     sse = 0.0
     for it in range(n_iter + 1):
@@ -207,7 +205,15 @@ def _solve_subset(use, N, F, T, axes, W, R, cov, n_iter, max_var, chi_out):
 @njit(cache=True, nogil=True)
 def _fix_kernel(sweep, W, Q, n0, f0, T, axes, gate, n_iter, max_var, reject,
                 pos, cov, chi_arr, sse_arr, dof_arr, used, status):
-    B, M = sweep.shape[0], sweep.shape[1]
+    _fix_rows(0, sweep.shape[0], sweep, W, Q, n0, f0, T, axes, gate, n_iter, max_var, reject, pos, cov, chi_arr,
+              sse_arr, dof_arr, used, status)
+
+
+@njit(cache=True, nogil=True)
+def _fix_rows(lo, hi, sweep, W, Q, n0, f0, T, axes, gate, n_iter, max_var, reject,
+              pos, cov, chi_arr, sse_arr, dof_arr, used, status):
+    """The fixes of rows ``lo .. hi`` (:func:`_fix_kernel`: all of them)."""
+    M = sweep.shape[1]
     N = np.empty((M, 2, 3))
     F = np.empty((M, 2, 3))
     use = np.zeros(M, dtype=np.bool_)
@@ -218,7 +224,8 @@ def _fix_kernel(sweep, W, Q, n0, f0, T, axes, gate, n_iter, max_var, reject,
     Ct = np.empty((3, 3))
     chi = np.zeros(2)
     chit = np.zeros(2)
-    for k in range(B):
+    H, Hi, g, e, J = np.zeros((3, 3)), np.zeros((3, 3)), np.zeros(3), np.zeros(2), np.zeros((2, 3))
+    for k in range(lo, hi):
         nvalid = 0
         for i in range(M):
             th0, th1 = sweep[k, i, 0], sweep[k, i, 1]
@@ -250,7 +257,7 @@ def _fix_kernel(sweep, W, Q, n0, f0, T, axes, gate, n_iter, max_var, reject,
             status[k] = 2
             continue
         R[0] = math.nan
-        st_code = _solve_subset(use, N, F, T, axes, W[k], R, C, n_iter, max_var, chi)
+        st_code = _solve_subset(use, N, F, T, axes, W[k], R, C, n_iter, max_var, chi, H, Hi, g, e, J)
         ndof = 2 * nvalid - 3
         if st_code == 0 and chi[0] > gate[ndof]:
             st_code = 4
@@ -267,7 +274,7 @@ def _fix_kernel(sweep, W, Q, n0, f0, T, axes, gate, n_iter, max_var, reject,
                     trial[i] = use[i]
                 trial[d] = False
                 Rt[0] = math.nan
-                code = _solve_subset(trial, N, F, T, axes, W[k], Rt, Ct, n_iter, max_var, chit)
+                code = _solve_subset(trial, N, F, T, axes, W[k], Rt, Ct, n_iter, max_var, chit, H, Hi, g, e, J)
                 if code == 0:
                     score = chit[0] / gate[ndof - 2]
                     if score < best:
@@ -288,7 +295,7 @@ def _fix_kernel(sweep, W, Q, n0, f0, T, axes, gate, n_iter, max_var, reject,
                 else:
                     use[drop] = False
                     R[0] = math.nan
-                    _solve_subset(use, N, F, T, axes, W[k], R, C, n_iter, max_var, chi)
+                    _solve_subset(use, N, F, T, axes, W[k], R, C, n_iter, max_var, chi, H, Hi, g, e, J)
                     ndof -= 2
                     st_code = 1
         elif st_code == 0 and nvalid == 2:

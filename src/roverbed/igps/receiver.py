@@ -31,7 +31,7 @@ from ..units import ARCSEC
 from .budget import AMPLIFIER_NEAR_RANGE_M, TABLE_1_1, BudgetEntry, angle_variances, linear_variance, \
     revolutions_averaged
 from .fix import FixResult, has_position, solve_fixes
-from .geometry import TWO_PI, _sweep_one
+from .geometry import TWO_PI
 from .room import Room
 
 __all__ = ["ReceiverConfig", "SimulatedReceivers", "Measurements", "Samples", "MIN_RATE_HZ", "MAX_RATE_HZ"]
@@ -130,9 +130,6 @@ def _blocked_by_walls(walls, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return blocked
 
 
-_EL_STEP = 1e-6  # rad: central difference of the sweep angles in elevation
-
-
 @njit(cache=True, nogil=True)
 def _local(T, Q, i, x0, x1, x2):
     d0, d1, d2 = x0 - T[i, 0], x1 - T[i, 1], x2 - T[i, 2]
@@ -142,33 +139,81 @@ def _local(T, Q, i, x0, x1, x2):
 
 
 @njit(cache=True, nogil=True)
-def _sweep_azel(n0, f0, i, j, az, el):
-    ce = math.cos(el)
-    return _sweep_one(ce * math.cos(az), ce * math.sin(az), math.sin(el), n0[i, j], f0[i, j])
+def _crossing(rho, psi, r0, r1, r2, c, A, beta, f):
+    """:func:`roverbed.igps.geometry._sweep_one` for the transmitter-frame point r, its ρ = hypot(r0,
+    r1) and ψ = atan2(r1, r0) and the fan's A = hypot(a, b) and β = atan2(b, a) computed once (the
+    same arithmetic): (head angle — NaN if never —, the branch's sign s, x = −c r2 / (ρ A))."""
+    if rho < 1e-12 or A < 1e-12:
+        return math.nan, 0.0, math.nan
+    x = -c * r2 / (rho * A)
+    if x > 1.0 or x < -1.0:
+        return math.nan, 0.0, x
+    ac = math.acos(x)
+    best = math.nan
+    best_s = 0.0
+    best_dot = 0.0
+    for s in (1.0, -1.0):
+        th = psi - beta + s * ac
+        ct, st = math.cos(th), math.sin(th)
+        dot = (f[0] * ct - f[1] * st) * r0 + (f[0] * st + f[1] * ct) * r1 + f[2] * r2
+        if dot > best_dot:
+            best_dot = dot
+            best = th
+            best_s = s
+    if math.isnan(best):
+        return best, 0.0, x
+    return best % TWO_PI, best_s, x
+
+
+@njit(cache=True, nogil=True)
+def _elevation_slope(rho, psi, u0, u1, u2, c, A, beta, f):
+    """∂θ/∂e of the fan's crossing at the unit direction u (ρ = cos e; :func:`_measure_kernel`)."""
+    _, sgn, x = _crossing(rho, psi, u0, u1, u2, c, A, beta, f)
+    if sgn == 0.0:
+        return math.nan
+    return sgn * c / (A * rho * rho * math.sqrt(1.0 - x * x))
 
 
 @njit(cache=True, nogil=True)
 def _measure_kernel(p, offset, T, Q, n0, f0, static_az, static_el, za, ze, mp, zm, blocked, per_sample,
                     everything, near_range, sweep, cov):
+    _measure_rows(0, p.shape[0], p, offset, T, Q, n0, f0, static_az, static_el, za, ze, mp, zm, blocked, per_sample,
+                  everything, near_range, sweep, cov)
+
+
+@njit(cache=True, nogil=True)
+def _measure_rows(lo, hi, p, offset, T, Q, n0, f0, static_az, static_el, za, ze, mp, zm, blocked, per_sample,
+                  everything, near_range, sweep, cov):
     """Noisy sweep angles and the receiver's covariance of them, for receivers at p (B, 3).
 
     Per (receiver, transmitter): the true direction of the point the fans hit (p + offset) in the
     transmitter frame, turned by the azimuth and elevation errors, back to sweep angles, plus
     per-fan measurement noise. The covariance: azimuth errors common to both fans, elevation
-    errors through ∂θ_j/∂e (central difference), measurement errors per fan — at p, with the
-    budget's amplifier term chosen by the range to the transmitter.
+    errors through ∂θ_j/∂e, measurement errors per fan — at p, with the budget's amplifier term
+    chosen by the range to the transmitter. ∂θ_j/∂e in closed form: the crossing is
+    ``θ = ψ − β + s·acos(x)`` with ``x = −c tan(e) / A`` at the unit direction of elevation e, so
+    ``∂θ/∂e = s c / (A cos²e √(1 − x²))`` (tests hold it to the central difference of the angles).
+    Rows ``lo .. hi`` (:func:`_measure_kernel`: all of them).
     """
-    B, M = p.shape[0], T.shape[0]
-    for b in range(B):
+    M = T.shape[0]
+    fa = np.empty((M, 2))
+    fb = np.empty((M, 2))
+    for i in range(M):
+        for j in range(2):
+            fa[i, j] = math.hypot(n0[i, j, 0], n0[i, j, 1])
+            fb[i, j] = math.atan2(n0[i, j, 1], n0[i, j, 0])
+    for b in range(lo, hi):
         for i in range(M):
             r0, r1, r2 = _local(T, Q, i, p[b, 0] + offset[b, 0], p[b, 1] + offset[b, 1], p[b, 2] + offset[b, 2])
             q0, q1, q2 = _local(T, Q, i, p[b, 0], p[b, 1], p[b, 2])
             rng_ = math.sqrt(q0 * q0 + q1 * q1 + q2 * q2)
             k = 0 if rng_ <= near_range else 1
             seen = not blocked[b, i]
-            for j in range(2):
-                if math.isnan(_sweep_one(r0, r1, r2, n0[i, j], f0[i, j])):
-                    seen = False
+            if seen:
+                rho, psi = math.hypot(r0, r1), math.atan2(r1, r0)
+                for j in range(2):
+                    if math.isnan(_crossing(rho, psi, r0, r1, r2, n0[i, j, 2], fa[i, j], fb[i, j], f0[i, j])[0]):
+                        seen = False
             if not seen:
                 for j in range(2):
                     sweep[b, i, j] = math.nan
@@ -178,17 +223,19 @@ def _measure_kernel(p, offset, T, Q, n0, f0, static_az, static_el, za, ze, mp, z
             az = math.atan2(r1, r0) + static_az[i] + za[b, i] * math.sqrt(per_sample[k, 0, i]) + mp[b, i, 0]
             el = math.atan2(r2, math.hypot(r0, r1)) + static_el[i] + ze[b, i] * math.sqrt(per_sample[k, 1, i]) \
                 + mp[b, i, 1]
+            ce = math.cos(el)
+            u0, u1, u2 = ce * math.cos(az), ce * math.sin(az), math.sin(el)
+            rho, psi = math.hypot(u0, u1), math.atan2(u1, u0)
             for j in range(2):
-                th = _sweep_azel(n0, f0, i, j, az, el)
+                th = _crossing(rho, psi, u0, u1, u2, n0[i, j, 2], fa[i, j], fb[i, j], f0[i, j])[0]
                 sweep[b, i, j] = (th + zm[b, i, j] * math.sqrt(per_sample[k, 2, i])) % TWO_PI
             az0 = math.atan2(q1, q0)
             el0 = math.atan2(q2, math.hypot(q0, q1))
-            je0 = _sweep_azel(n0, f0, i, 0, az0, el0 + _EL_STEP) - _sweep_azel(n0, f0, i, 0, az0, el0 - _EL_STEP)
-            je1 = _sweep_azel(n0, f0, i, 1, az0, el0 + _EL_STEP) - _sweep_azel(n0, f0, i, 1, az0, el0 - _EL_STEP)
-            je0 = (je0 + math.pi) % TWO_PI - math.pi
-            je1 = (je1 + math.pi) % TWO_PI - math.pi
-            je0 /= 2 * _EL_STEP
-            je1 /= 2 * _EL_STEP
+            ce = math.cos(el0)
+            u0, u1, u2 = ce * math.cos(az0), ce * math.sin(az0), math.sin(el0)
+            rho, psi = math.hypot(u0, u1), math.atan2(u1, u0)
+            je0 = _elevation_slope(rho, psi, u0, u1, u2, n0[i, 0, 2], fa[i, 0], fb[i, 0], f0[i, 0])
+            je1 = _elevation_slope(rho, psi, u0, u1, u2, n0[i, 1, 2], fa[i, 1], fb[i, 1], f0[i, 1])
             va, ve, vm = everything[k, 0, i], everything[k, 1, i], everything[k, 2, i]
             cov[b, i, 0, 0] = va + je0 * je0 * ve + vm
             cov[b, i, 1, 1] = va + je1 * je1 * ve + vm

@@ -10,8 +10,8 @@ per window whose rovers are split over the cores (``prange``; the rovers are ind
 a window when collision avoidance is off).
 
 It is the same computation as the readable reference (``Simulation(..., compiled=False)``), row
-by row, through the same per-rover kernels (the receiver's ``_measure_kernel``, the solver's
-``_fix_kernel``, the filter's ``_update_kernel``, the thesis loop's ``tick_row``, the
+by row, through the same per-rover kernels (the receiver's ``_measure_rows``, the solver's
+``_fix_rows``, the filter's ``_update_rows``, the thesis loop's ``tick_row``, the
 vehicle's ``_arc`` / ``actuated_row``). The random draws are the reference's: the receivers'
 and the vehicles' Generators are drawn inside the kernel (numba's Generator support runs
 NumPy's own algorithms on the same bit generator) in the reference's order — per window the
@@ -34,10 +34,10 @@ from numba import get_num_threads, njit, prange
 from ..control import WaypointController
 from ..control._kernel import control_row
 from ..estimation._thesis import THESIS_TOLERANCE, tick_row
-from ..estimation._timestamped import _update_kernel
+from ..estimation._timestamped import _update_rows
 from ..igps.budget import AMPLIFIER_NEAR_RANGE_M, linear_variance
-from ..igps.fix import _fix_kernel, _gate
-from ..igps.receiver import ALL_KINDS, _measure_kernel
+from ..igps.fix import _fix_rows, _gate
+from ..igps.receiver import ALL_KINDS, _measure_rows
 from ..units import ARCSEC
 from ..vehicles._kernel import _arc, actuated_row
 from ..vehicles.skid_steer import _MODEL_CODE, MAX_SUBSTEP_S, SkidSteer
@@ -338,8 +338,8 @@ def _rows(lo, hi, k, phase, period, thesis, ticks, room, rx, fix, est, ctl, veh,
         for c in range(3):
             off[i, c] = static_linear[i, c] + lin[i, c]
     # the sample and its fix
-    _measure_kernel(p[lo:hi], off[lo:hi], T, Q, n0, f0, static_az, static_el, za[lo:hi], ze[lo:hi], mp[lo:hi],
-                    zm[lo:hi], blk[lo:hi], per_sample, everything, near_range, sweep[lo:hi], acov[lo:hi])
+    _measure_rows(lo, hi, p, off, T, Q, n0, f0, static_az, static_el, za, ze, mp, zm, blk, per_sample, everything,
+                  near_range, sweep, acov)
     m = T.shape[0]
     for i in range(lo, hi):
         for j in range(m):
@@ -352,8 +352,8 @@ def _rows(lo, hi, k, phase, period, thesis, ticks, room, rx, fix, est, ctl, veh,
             else:
                 W[i, j, 0, 0] = W[i, j, 1, 1] = 1.0 / _FIX_SIGMA ** 2
                 W[i, j, 0, 1] = W[i, j, 1, 0] = 0.0
-    _fix_kernel(sweep[lo:hi], W[lo:hi], Q, n0, f0, T, axes, gate, n_iter, max_var, True, pos[lo:hi], cov[lo:hi],
-                chi[lo:hi], sse[lo:hi], dof[lo:hi], used[lo:hi], status[lo:hi])
+    _fix_rows(lo, hi, sweep, W, Q, n0, f0, T, axes, gate, n_iter, max_var, True, pos, cov, chi, sse, dof, used,
+              status)
     # the fix delivered (onboard_receive), then the events after it
     for i in range(lo, hi):
         s = w0 + phase[i]
@@ -376,8 +376,7 @@ def _rows(lo, hi, k, phase, period, thesis, ticks, room, rx, fix, est, ctl, veh,
     else:
         ft, fx, fP, fn = state[4], state[5], state[6], state[7]
         q, egate, reset_after, v0 = est[0], est[1], est[2], est[3]
-        _update_kernel(ft[lo:hi], fx[lo:hi], fP[lo:hi], fn[lo:hi], False, order, fst[lo:hi], fsz[lo:hi],
-                       fsr[lo:hi], q, egate, reset_after, v0, fstatus[lo:hi], fnis[lo:hi])
+        _update_rows(lo, hi, ft, fx, fP, fn, False, order, fst, fsz, fsr, q, egate, reset_after, v0, fstatus, fnis)
         for i in range(lo, hi):   # the tick right after the fix: the filter's mean predicted to it
             s = w0 + phase[i]
             dt = s - ft[i]
