@@ -149,3 +149,38 @@ def test_avoidance_and_recording_fall_back_to_the_reference(tmp_path):
         assert not sim.compiled and "recorded" in sim.compiled_reason
     assert Simulation(_fleet(1, "timestamped", duration=1.0), compiled=False).compiled_reason == "compiled=False"
 
+
+
+class _Planner:
+    """Every second: at 2 s sends rover 0 to a new leg, at 3 s slows rover 1 from 3.6 s on (it is
+    held until then); what it saw of the fleet is kept."""
+
+    period_s = 1.0
+
+    def __init__(self):
+        self.seen = []
+
+    def update(self, view):
+        self.seen.append((view.t, view.position.copy(), view.target.copy()))
+        if abs(view.t - 2.0) < 1e-9:
+            return [PlanUpdate(int(view.rovers[0]), np.array([[3.0, 1.2], [3.6, 1.2]]))]
+        if abs(view.t - 3.0) < 1e-9:
+            return [PlanUpdate(int(view.rovers[1]), None, 0.15, start_time_s=3.6)]
+        return []
+
+
+@pytest.mark.parametrize("mode", ["timestamped", "thesis"])
+def test_planner_between_kernel_calls_equals_reference(mode):
+    sc = _fleet(2, mode, duration=8.0)
+    planners = [_Planner(), _Planner()]
+    ref = Simulation(sc, compiled=False, planner=planners[0])
+    fast = Simulation(sc, planner=planners[1])
+    assert fast.compiled
+    ref.advance_to(math.inf)
+    fast.advance_to(math.inf)
+    _assert_same(_snapshot(ref), _snapshot(fast))
+    assert len(planners[1].seen) == len(planners[0].seen) == 7   # update(view) at 1, 2, ... 7 s
+    for (ta, pa, ga), (tb, pb, gb) in zip(*(p.seen for p in planners)):
+        assert ta == tb
+        np.testing.assert_allclose(pb, pa, rtol=0, atol=TOL)
+        np.testing.assert_array_equal(gb, ga)

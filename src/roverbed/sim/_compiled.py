@@ -59,7 +59,9 @@ _INIT_VELOCITY_VAR = 1.0
 def unsupported(sim) -> str | None:
     """Why ``sim`` (a :class:`roverbed.sim.Simulation`) cannot run compiled, None when it can:
     the built-in control law (not a plugin), a :class:`~roverbed.vehicles.SkidSteer` vehicle, no
-    collision avoidance, no planner, no recording, no walls in the room's sight lines."""
+    collision avoidance, no recording, no walls in the room's sight lines. (A planner's calls come
+    between kernel calls; while a re-planned rover is held for its start time, or after a fault
+    stopped the rovers, the windows run on the reference path.)"""
     law = sim.cfg.control_law
     if type(law) is not WaypointController:
         return f"controller {type(law).__qualname__} is not the built-in law"
@@ -67,8 +69,6 @@ def unsupported(sim) -> str | None:
         return f"vehicle {type(sim.stage.vehicle).__qualname__} is not the built-in SkidSteer"
     if sim.avoidance is not None:
         return "collision avoidance runs"
-    if sim._planner is not None:
-        return "a planner runs"
     if sim.rec.w is not None or sim.scenario.record_sensor:
         return "the run is recorded"
     if sim.stage.receivers.config.walls:

@@ -222,20 +222,43 @@ class Simulation:
 
     def advance_to(self, t: float) -> float:
         """Simulate whole windows until the simulated time is at least ``t`` (or the duration is
-        simulated); returns the simulated time. On the compiled path, in one call."""
-        if self._kernel is not None and not self._holding and self.controller_error is None:
-            n, k1 = self.n_windows, self.n_windows   # the first window starting at or after t
-            if n * self.period >= t - 1e-9:
-                k1 = min(n, max(self.k, int(math.ceil((t - 1e-9) / self.period))))
-                while k1 > self.k and (k1 - 1) * self.period >= t - 1e-9:
-                    k1 -= 1
-                while k1 < n and k1 * self.period < t - 1e-9:
-                    k1 += 1
-            if k1 > self.k:
-                self._run_compiled(k1)
-        while self.k < self.n_windows and self.k * self.period < t - 1e-9:
-            self.step_window()
+        simulated); returns the simulated time. On the compiled path, up to the next planner call
+        in one call."""
+        k1 = self._window_at(t)
+        while self.k < k1:
+            if self._compiled_now():
+                self._run_compiled(min(k1, self._next_planner_window()))
+            else:
+                self.step_window()
         return self.t
+
+    def _window_at(self, t: float) -> int:
+        """The first window that starts at or after ``t`` (the number of windows, past the end)."""
+        n = self.n_windows
+        if not n * self.period >= t - 1e-9:
+            return n
+        k1 = min(n, max(self.k, int(math.ceil((t - 1e-9) / self.period))))
+        while k1 > self.k and (k1 - 1) * self.period >= t - 1e-9:
+            k1 -= 1
+        while k1 < n and k1 * self.period < t - 1e-9:
+            k1 += 1
+        return k1
+
+    def _planner_due(self) -> bool:
+        return self._planner is not None and self.planner_error is None and \
+            self.k * self.period >= self._next_call * self._planner_period - 1e-9
+
+    def _next_planner_window(self) -> int:
+        """The window before which the planner is called next (the number of windows: never)."""
+        if self._planner is None or self.planner_error is not None:
+            return self.n_windows
+        return max(self.k + 1, self._window_at(self._next_call * self._planner_period))
+
+    def _compiled_now(self) -> bool:
+        """The next window runs compiled: the path is compiled, no rover is held, the control law
+        has not failed and the planner is not to be called first."""
+        return self._kernel is not None and not self._holding and self.controller_error is None \
+            and not self._planner_due()
 
     def _run_compiled(self, k1: int) -> None:
         c0 = _time.perf_counter()
@@ -249,18 +272,18 @@ class Simulation:
         k = self.k
         if k >= self.n_windows:
             return False
-        if self._kernel is not None and not self._holding and self.controller_error is None:
-            self._run_compiled(k + 1)
-            return True
         c0 = _time.perf_counter()
         period = self.period
         w0 = k * period
-        if self._planner is not None and self.planner_error is None and w0 >= self._next_call * \
-                self._planner_period - 1e-9:
+        if self._planner_due():
             self._next_call = int((w0 + 1e-9) // self._planner_period) + 1
             self._call_planner(self._planner.update, "update")
         if self._holding and not (self._hold_until > w0).any():
             self._holding = False
+        if self._compiled_now():
+            self._wall += _time.perf_counter() - c0
+            self._run_compiled(k + 1)
+            return True
         rec, stage, thesis = self.rec, self.stage, self._thesis
         s = w0 + self._phase
         rec.start_window(w0)
