@@ -116,14 +116,18 @@ def foxglove_cost(duration: float, repeat: int = 3) -> int:
 RATE_HZ = 20.0   # the fleet's sensor rate: one window (rover-step) per 1/20 s
 
 
-def measure_steps(n: int, mode: str, duration: float, compiled: bool) -> tuple[float, float, float]:
-    """One run of ``n`` rovers, the scenario built beforehand: (CPU µs per rover-step, CPU
-    real-time factor, wall-clock real-time factor) of the simulation alone (its set-up included)."""
+def measure_steps(n: int, mode: str, duration: float, compiled: bool) -> tuple[float, float, float, float]:
+    """One run of ``n`` rovers: (CPU µs per rover-step, CPU and wall-clock real-time factors) of
+    its windows, and the CPU s of the Simulation's set-up before them (the scenario built first)."""
+    from roverbed.sim import Simulation
     sc = fleet(n, mode, duration)
-    c0, t0 = time.process_time(), time.perf_counter()
-    simulate(sc, None, compiled=compiled)
-    cpu, wall = time.process_time() - c0, time.perf_counter() - t0
-    return 1e6 * cpu / (n * duration * RATE_HZ), duration / cpu, duration / wall
+    c0 = time.process_time()
+    sim = Simulation(sc, compiled=compiled)
+    c1, t1 = time.process_time(), time.perf_counter()
+    sim.advance_to(duration)
+    cpu, wall = time.process_time() - c1, time.perf_counter() - t1
+    assert sim.over
+    return 1e6 * cpu / (n * duration * RATE_HZ), duration / cpu, duration / wall, c1 - c0
 
 
 def scale(quick: bool) -> None:
@@ -132,24 +136,27 @@ def scale(quick: bool) -> None:
 
     from roverbed.sim._compiled import PARALLEL_MIN_ROVERS
     simulate(fleet(PARALLEL_MIN_ROVERS, "timestamped", 0.1), None)   # compile the parallel kernel
-    print(f"large fleets: µs of CPU per rover-step, real-time factor by CPU and (wall clock); the compiled "
-          f"path on {get_num_threads()} threads from {PARALLEL_MIN_ROVERS} rovers")
-    print(f"{'rovers':>7} {'mode':>12} {'compiled':>32} {'reference':>32}")
+    print(f"large fleets, the windows alone: µs of CPU per rover-step, real-time factor by CPU and (wall "
+          f"clock), [CPU s of the set-up before them]; the compiled path on {get_num_threads()} threads from "
+          f"{PARALLEL_MIN_ROVERS} rovers")
+    print(f"{'rovers':>7} {'mode':>12} {'compiled':>40} {'reference':>40}")
     for n, dur, ref_dur in ((10_000, 2.0, 0.5), (100_000, 0.5, 0.2)):
         dur, ref_dur = (dur / 2, ref_dur / 2) if quick else (dur, ref_dur)
         for mode in ("thesis", "timestamped"):
             row = []
             for compiled, d in ((True, dur), (False, ref_dur)):
-                us, c, w = measure_steps(n, mode, d, compiled)
-                row.append(f"{us:6.2f} µs {c:7.2f}x ({w:6.2f}x)")
-            print(f"{n:>7} {mode:>12} {row[0]:>32} {row[1]:>32}", flush=True)
+                us, c, w, setup = measure_steps(n, mode, d, compiled)
+                row.append(f"{us:6.2f} µs {c:7.2f}x ({w:6.2f}x) [{setup:4.1f} s]")
+            print(f"{n:>7} {mode:>12} {row[0]:>40} {row[1]:>40}", flush=True)
     print("targets: 10,000 rovers >= 20x; 100,000 rovers >= 1x")
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true", help="shorter runs")
-    ap.add_argument("--profile", type=int, default=0, metavar="N", help="cProfile one run of N rovers and exit")
+    ap.add_argument("--profile", type=int, default=0, metavar="N",
+                    help="cProfile one run of N rovers on the reference path (the compiled one is a single call) "
+                    "and exit")
     ap.add_argument("--foxglove", action="store_true", help="the Foxglove topics' share of a recorded run of 1000 "
                     "rovers (with and without them, interleaved) and exit")
     ap.add_argument("--memory", type=float, default=0.0, metavar="SECONDS",
@@ -163,10 +170,12 @@ def main(argv=None) -> int:
     if a.actuation:
         for act in ("ideal", "p3at"):
             simulate(fleet(2, "timestamped", 1.0, actuation=act), None)      # compile first
-        print("CPU µs per rover per simulated second (no log), median of 5 runs; ideal wheels vs actuated P3-AT")
+        print("CPU µs per rover per simulated second (no log, the reference path), median of 5 runs; ideal wheels "
+              "vs actuated P3-AT")
         for n, duration in ((10, 20.0), (100, 5.0), (1000, 2.0)):
             for mode in ("thesis", "timestamped"):
-                cost = {act: 1e6 / (n * measure(n, mode, duration, False, 5, act)[0]) for act in ("ideal", "p3at")}
+                cost = {act: 1e6 / (n * measure(n, mode, duration, False, 5, act, compiled=False)[0])
+                        for act in ("ideal", "p3at")}
                 print(f"{n:>5} rovers {mode:>12}: ideal {cost['ideal']:8.1f}  p3at {cost['p3at']:8.1f}  "
                       f"({100 * (cost['p3at'] / cost['ideal'] - 1):+.0f} %)", flush=True)
         return 0
@@ -175,7 +184,7 @@ def main(argv=None) -> int:
         simulate(fleet(a.peak, "timestamped", 0.5), None)
         cpu, wall = time.process_time() - c0, time.perf_counter() - t0
         peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-        print(f"{a.peak} rovers x 0.5 s, compiled, not recorded (compiling included): {cpu:.1f} CPU s, "
+        print(f"{a.peak} rovers x 0.5 s, compiled, not recorded (building the scenario included): {cpu:.1f} CPU s, "
               f"{wall:.1f} s wall, peak RSS of the process {peak:.0f} MiB; target < 4096 MiB")
         return 0
     if a.scale:
@@ -199,10 +208,11 @@ def main(argv=None) -> int:
         import cProfile
         import pstats
         sc = fleet(a.profile, "timestamped", 10.0)
-        cProfile.runctx("simulate(sc, None)", globals(), {"sc": sc, "simulate": simulate}, "/dev/null")
+        cProfile.runctx("simulate(sc, None, compiled=False)", globals(), {"sc": sc, "simulate": simulate},
+                        "/dev/null")
         pr = cProfile.Profile()
         pr.enable()
-        simulate(sc, None)
+        simulate(sc, None, compiled=False)
         pr.disable()
         pstats.Stats(pr).sort_stats("tottime").print_stats(25)
         return 0

@@ -18,7 +18,8 @@ NumPy's own algorithms on the same bit generator) in the reference's order — p
 receivers' detector, azimuth, elevation, multipath, per-fan and occlusion draws, each over every
 rover, then the vehicles' wheel-error draws — so a seed gives the same run on either path. One
 difference of rounding only: the reference also "moves" rovers without an event by a zero step,
-which re-wraps their heading (a change of an ulp at most); the compiled path leaves them as they are.
+which re-wraps their heading (a change of an ulp at most; none in the runs tested); the compiled
+path leaves them as they are.
 
 What it covers is decided by :func:`unsupported` (the reason it gives is kept in
 :attr:`Simulation.compiled_reason`); anything else runs on the reference path.

@@ -35,6 +35,16 @@ state, and the age of that state at the filtering rover's tick — never the tru
 tick a rover is known at its start pose, standing, as of t = 0. With avoidance off nothing of it
 runs: the run is the one it was before avoidance existed.
 
+Two paths, one computation: for the built-in models (the built-in control law, a
+:class:`~roverbed.vehicles.SkidSteer` vehicle, ideal or actuated, either estimator mode) with
+avoidance off and nothing recorded, the windows run compiled (:mod:`roverbed.sim._compiled`:
+numba kernels that simulate many windows per call, large fleets split over the cores); everything
+else — a plugin's controller or vehicle, avoidance, recording, walls, a rover held for its start
+time — runs on the readable reference path described above, automatically (the reason in
+:attr:`Simulation.compiled_reason`). ``compiled=False`` forces the reference. The two agree
+window by window (tests hold them equal to 1e-9; they are equal to the bit in the runs tested)
+and draw the same random numbers.
+
 Determinism: the seed spawns independent streams for the receivers, the vehicles, the scheduler
 and the sensor phases (``numpy.random.SeedSequence(seed).spawn``); nothing reads the wall clock,
 so a seed reproduces a run, and its log, byte for byte — also when it is stepped in chunks, and
@@ -111,9 +121,11 @@ class Simulation:
 
     ``log_path`` records it (an .mcap file); ``vehicle`` replaces the scenario's vehicle model
     (as in :func:`simulate`); ``planner`` a :class:`roverbed.planning.Planner` to run (default:
-    the scenario's ``[planner]``, if any). Between windows: :attr:`t` the simulated time,
-    :meth:`observe`, :meth:`replan`. :meth:`close` ends the recording (also as a context
-    manager); :meth:`result` the outcome so far.
+    the scenario's ``[planner]``, if any); ``compiled`` False runs every window on the reference
+    path (module doc; by default the compiled path runs where it can: :attr:`compiled`,
+    :attr:`compiled_reason`). Between windows: :attr:`t` the simulated time, :meth:`observe`,
+    :meth:`replan`. :meth:`close` ends the recording (also as a context manager); :meth:`result`
+    the outcome so far.
     """
 
     def __init__(self, scenario: Scenario, log_path: str | Path | None = None, *, vehicle: Vehicle | None = None,
@@ -586,6 +598,7 @@ def simulate(scenario: Scenario, log_path: str | Path | None = None, *, vehicle:
              compiled: bool = True) -> SimResult:
     """Run ``scenario`` for its duration; record it to ``log_path`` (an .mcap file) when given.
 
+    ``compiled`` False forces the reference path (:class:`Simulation`).
     ``vehicle`` replaces the scenario's vehicle model with any :class:`roverbed.vehicles.Vehicle`
     taking the onboard software's commands (the log's ``/run`` still names the scenario's
     ``[vehicle]`` table). The scenario's ``[planner]``, if any, runs as in
