@@ -166,12 +166,13 @@ def _crossing(rho, psi, r0, r1, r2, c, A, beta, f):
 
 
 @njit(cache=True, nogil=True)
-def _elevation_slope(rho, psi, u0, u1, u2, c, A, beta, f):
-    """∂θ/∂e of the fan's crossing at the unit direction u (ρ = cos e; :func:`_measure_kernel`)."""
+def _elevation_slope(rho, psi, u0, u1, u2, cos2, c, A, beta, f):
+    """∂θ/∂e of the fan's crossing in the direction of u (its elevation e: ``cos2`` = cos²e;
+    :func:`_measure_kernel`)."""
     _, sgn, x = _crossing(rho, psi, u0, u1, u2, c, A, beta, f)
     if sgn == 0.0:
         return math.nan
-    return sgn * c / (A * rho * rho * math.sqrt(1.0 - x * x))
+    return sgn * c / (A * cos2 * math.sqrt(1.0 - x * x))
 
 
 @njit(cache=True, nogil=True)
@@ -209,8 +210,8 @@ def _measure_rows(lo, hi, p, offset, T, Q, n0, f0, static_az, static_el, za, ze,
             rng_ = math.sqrt(q0 * q0 + q1 * q1 + q2 * q2)
             k = 0 if rng_ <= near_range else 1
             seen = not blocked[b, i]
+            rho, psi = math.hypot(r0, r1), math.atan2(r1, r0)
             if seen:
-                rho, psi = math.hypot(r0, r1), math.atan2(r1, r0)
                 for j in range(2):
                     if math.isnan(_crossing(rho, psi, r0, r1, r2, n0[i, j, 2], fa[i, j], fb[i, j], f0[i, j])[0]):
                         seen = False
@@ -220,22 +221,20 @@ def _measure_rows(lo, hi, p, offset, T, Q, n0, f0, static_az, static_el, za, ze,
                     for jj in range(2):
                         cov[b, i, j, jj] = math.nan
                 continue
-            az = math.atan2(r1, r0) + static_az[i] + za[b, i] * math.sqrt(per_sample[k, 0, i]) + mp[b, i, 0]
-            el = math.atan2(r2, math.hypot(r0, r1)) + static_el[i] + ze[b, i] * math.sqrt(per_sample[k, 1, i]) \
-                + mp[b, i, 1]
+            az = psi + static_az[i] + za[b, i] * math.sqrt(per_sample[k, 0, i]) + mp[b, i, 0]
+            el = math.atan2(r2, rho) + static_el[i] + ze[b, i] * math.sqrt(per_sample[k, 1, i]) + mp[b, i, 1]
             ce = math.cos(el)
             u0, u1, u2 = ce * math.cos(az), ce * math.sin(az), math.sin(el)
             rho, psi = math.hypot(u0, u1), math.atan2(u1, u0)
             for j in range(2):
                 th = _crossing(rho, psi, u0, u1, u2, n0[i, j, 2], fa[i, j], fb[i, j], f0[i, j])[0]
                 sweep[b, i, j] = (th + zm[b, i, j] * math.sqrt(per_sample[k, 2, i])) % TWO_PI
-            az0 = math.atan2(q1, q0)
-            el0 = math.atan2(q2, math.hypot(q0, q1))
-            ce = math.cos(el0)
-            u0, u1, u2 = ce * math.cos(az0), ce * math.sin(az0), math.sin(el0)
-            rho, psi = math.hypot(u0, u1), math.atan2(u1, u0)
-            je0 = _elevation_slope(rho, psi, u0, u1, u2, n0[i, 0, 2], fa[i, 0], fb[i, 0], f0[i, 0])
-            je1 = _elevation_slope(rho, psi, u0, u1, u2, n0[i, 1, 2], fa[i, 1], fb[i, 1], f0[i, 1])
+            # at the true direction: the crossing of the point q itself (the same as of its unit
+            # direction: x and the branch depend on the direction alone), cos²e = ρ²/|q|²
+            rho, psi = math.hypot(q0, q1), math.atan2(q1, q0)
+            cos2 = (rho / rng_) ** 2
+            je0 = _elevation_slope(rho, psi, q0, q1, q2, cos2, n0[i, 0, 2], fa[i, 0], fb[i, 0], f0[i, 0])
+            je1 = _elevation_slope(rho, psi, q0, q1, q2, cos2, n0[i, 1, 2], fa[i, 1], fb[i, 1], f0[i, 1])
             va, ve, vm = everything[k, 0, i], everything[k, 1, i], everything[k, 2, i]
             cov[b, i, 0, 0] = va + je0 * je0 * ve + vm
             cov[b, i, 1, 1] = va + je1 * je1 * ve + vm
