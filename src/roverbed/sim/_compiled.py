@@ -5,9 +5,9 @@ solve, the onboard estimator (time-stamped filter update, or the thesis loop on 
 jittered ticks), the onboard bookkeeping (heading from velocity, arrival), guidance and the heading
 loop (:func:`roverbed.control._kernel.control_row`), the wheel command, the vehicle's arcs between
 events and its hidden state — as numba kernels over preallocated arrays, many windows per call:
-:func:`run` simulates windows ``k0 .. k1`` in one call (one core), or, for a large fleet, one call
-per window whose rovers are split over the cores (``prange``; the rovers are independent within
-a window when collision avoidance is off).
+:meth:`CompiledPeriod.run` simulates windows ``k0 .. k1`` in one call (one core), or, for a large
+fleet, one call per window whose rovers are split over the cores (``prange``; the rovers are
+independent within a window when collision avoidance is off).
 
 It is the same computation as the readable reference (``Simulation(..., compiled=False)``), row
 by row, through the same per-rover kernels (the receiver's ``_measure_rows``, the solver's
@@ -28,11 +28,12 @@ What it covers is decided by :func:`unsupported` (the reason it gives is kept in
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 from numba import get_num_threads, njit, prange
 
-from ..control import WaypointController
+from ..control import PlanState, WaypointController
 from ..control._kernel import control_row
 from ..estimation._thesis import THESIS_TOLERANCE, tick_row
 from ..estimation._timestamped import _update_rows
@@ -128,10 +129,6 @@ class CompiledPeriod:
     def run(self, sim, k1: int) -> None:
         """Simulate windows ``sim.k .. k1`` (exclusive) of ``sim`` and leave its state as the
         reference's step_window calls would."""
-        from dataclasses import replace
-
-        from ..control import PlanState
-
         k0 = sim.k
         ob, stage = sim.ob, sim.stage
         st = np.ascontiguousarray(stage.state).copy()
