@@ -194,7 +194,8 @@ def _buffers(r: int, m: int):
             np.empty(r, dtype=np.int64), np.empty((r, m), dtype=np.bool_), np.empty(r, dtype=np.int8),  # dof ...
             np.empty((r, 1)), np.empty((r, 1, 2)), np.empty((r, 1, 2, 2)), np.empty((r, 1), dtype=np.int8),
             np.empty((r, 1)), np.zeros((1, 1), dtype=np.int64),                    # filter: st, sz, sR, status ...
-            np.zeros(r, dtype=np.bool_), np.zeros(r, dtype=np.bool_), np.empty((r, 2)))  # ran, took, position
+            np.zeros(r, dtype=np.bool_), np.zeros(r, dtype=np.bool_), np.empty((r, 2)),   # ran, took, position
+            np.empty(r))                                                           # a tick's time
 
 
 @njit(cache=True, nogil=True)
@@ -269,12 +270,9 @@ def _move(i, dt, st, cmd, veh):
 
 
 @njit(cache=True, nogil=True)
-def _control(i, t, x0, x1, v0, v1, est, ctl, plan, dyn, bufs):
+def _control(i, t, x0, x1, v0, v1, min_speed, ctl, plan, cmd, heading, tgt, org, dn, arrival, position):
     """Rover i's control tick at ``t`` on its estimate (x0, x1, v0, v1): heading from velocity,
     the built-in law, the command, its arrival (onboard_tick for one rover that ran)."""
-    st, cmd, heading, latest_t, latest_pos, alt, tgt, org, dn, t_cur, arrival, next_tick = dyn
-    position = bufs[27]
-    min_speed = est[8]
     if math.hypot(v0, v1) >= min_speed:
         heading[i] = math.atan2(v1, v0)
     position[i, 0] = x0
@@ -292,12 +290,11 @@ def _control(i, t, x0, x1, v0, v1, est, ctl, plan, dyn, bufs):
 
 
 @njit(cache=True, nogil=True)
-def _thesis_ticks(i, limit, ticks, est, ctl, veh, plan, dyn, state, bufs):
+def _thesis_ticks(i, limit, ticks, est, ctl, veh, plan, dyn, x_pred, x_hat, t_last, sample_t, ran, took, tnow,
+                  position):
     """Rover i's loop ticks before ``limit``: move to each, tick (Simulation._thesis_ticks)."""
     st, cmd, heading, latest_t, latest_pos, alt, tgt, org, dn, t_cur, arrival, next_tick = dyn
-    x_pred, x_hat, t_last, sample_t = state[0], state[1], state[2], state[3]
-    ran, took = bufs[25], bufs[26]
-    lp, lv, period, tol = est[4], est[5], est[6], est[7]
+    lp, lv, period, tol, min_speed = est[4], est[5], est[6], est[7], est[8]
     while True:
         t_tick = ticks[i, next_tick[i]]
         if not t_tick < limit:
@@ -306,11 +303,11 @@ def _thesis_ticks(i, limit, ticks, est, ctl, veh, plan, dyn, state, bufs):
         t_cur[i] = t_tick
         ran[i] = False
         took[i] = False
-        tick_row(i, x_pred, x_hat, t_last, sample_t, ticks[:, next_tick[i]], latest_t, latest_pos, lp, lv, period,
-                 tol, ran, took)
+        tnow[i] = t_tick
+        tick_row(i, x_pred, x_hat, t_last, sample_t, tnow, latest_t, latest_pos, lp, lv, period, tol, ran, took)
         x0, x1, v0, v1 = x_hat[i, 0], x_hat[i, 1], x_hat[i, 2], x_hat[i, 3]
         if ran[i] and math.isfinite(x0) and math.isfinite(x1) and math.isfinite(v0) and math.isfinite(v1):
-            _control(i, t_tick, x0, x1, v0, v1, est, ctl, plan, dyn, bufs)
+            _control(i, t_tick, x0, x1, v0, v1, min_speed, ctl, plan, cmd, heading, tgt, org, dn, arrival, position)
         next_tick[i] += 1
 
 
@@ -321,6 +318,8 @@ def _rows(lo, hi, k, phase, period, thesis, ticks, room, rx, fix, est, ctl, veh,
     lin, za, ze, mp, zm, blk, vn = bufs[0], bufs[1], bufs[2], bufs[3], bufs[4], bufs[5], bufs[6]
     p, off, sweep, acov, W, pos, cov, chi, sse, dof, used, status = bufs[7:19]
     fst, fsz, fsr, fstatus, fnis, order = bufs[19:25]
+    ran, took, position, tnow = bufs[25], bufs[26], bufs[27], bufs[28]
+    x_pred, x_hat, t_last, sample_t = state[0], state[1], state[2], state[3]
     T, Q, n0, f0, axes = room
     static_az, static_el, static_linear, per_sample, everything, near_range, weighted, height = rx
     gate, n_iter, max_var = fix
@@ -329,7 +328,8 @@ def _rows(lo, hi, k, phase, period, thesis, ticks, room, rx, fix, est, ctl, veh,
     for i in range(lo, hi):
         s = w0 + phase[i]
         if thesis:
-            _thesis_ticks(i, s, ticks, est, ctl, veh, plan, dyn, state, bufs)
+            _thesis_ticks(i, s, ticks, est, ctl, veh, plan, dyn, x_pred, x_hat, t_last, sample_t, ran, took, tnow,
+                              position)
         _move(i, s - t_cur[i], st, cmd, veh)
         t_cur[i] = s
         p[i, 0], p[i, 1], p[i, 2] = st[i, 0], st[i, 1], height
@@ -370,7 +370,8 @@ def _rows(lo, hi, k, phase, period, thesis, ticks, room, rx, fix, est, ctl, veh,
                     fsr[i, 0, a, b] = cov[i, a, b]
     if thesis:
         for i in range(lo, hi):
-            _thesis_ticks(i, w0 + period, ticks, est, ctl, veh, plan, dyn, state, bufs)
+            _thesis_ticks(i, w0 + period, ticks, est, ctl, veh, plan, dyn, x_pred, x_hat, t_last, sample_t, ran,
+                          took, tnow, position)
     else:
         ft, fx, fP, fn = state[4], state[5], state[6], state[7]
         q, egate, reset_after, v0 = est[0], est[1], est[2], est[3]
@@ -381,7 +382,7 @@ def _rows(lo, hi, k, phase, period, thesis, ticks, room, rx, fix, est, ctl, veh,
             x0, x1 = fx[i, 0] + dt * fx[i, 2], fx[i, 1] + dt * fx[i, 3]
             v0_, v1_ = fx[i, 2], fx[i, 3]
             if math.isfinite(x0) and math.isfinite(x1) and math.isfinite(v0_) and math.isfinite(v1_):
-                _control(i, s, x0, x1, v0_, v1_, est, ctl, plan, dyn, bufs)
+                _control(i, s, x0, x1, v0_, v1_, est[8], ctl, plan, cmd, heading, tgt, org, dn, arrival, position)
     # the vehicles' hidden state: one exact step (SkidSteer.evolve)
     if veh[19]:
         a, err_max = veh[20], veh[22]
