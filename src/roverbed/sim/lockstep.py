@@ -35,6 +35,16 @@ state, and the age of that state at the filtering rover's tick — never the tru
 tick a rover is known at its start pose, standing, as of t = 0. With avoidance off nothing of it
 runs: the run is the one it was before avoidance existed.
 
+Two paths, one computation: for the built-in models (the built-in control law, a
+:class:`~roverbed.vehicles.SkidSteer` vehicle, ideal or actuated, either estimator mode) with
+avoidance off and nothing recorded, the windows run compiled (:mod:`roverbed.sim._compiled`:
+numba kernels that simulate many windows per call, large fleets split over the cores); everything
+else — a plugin's controller or vehicle, avoidance, recording, walls, a rover held for its start
+time — runs on the readable reference path described above, automatically (the reason in
+:attr:`Simulation.compiled_reason`). ``compiled=False`` forces the reference. The two agree
+window by window (tests hold them equal to 1e-9; they are equal to the bit in the runs tested)
+and draw the same random numbers.
+
 Determinism: the seed spawns independent streams for the receivers, the vehicles, the scheduler
 and the sensor phases (``numpy.random.SeedSequence(seed).spawn``); nothing reads the wall clock,
 so a seed reproduces a run, and its log, byte for byte — also when it is stepped in chunks, and
@@ -79,6 +89,7 @@ from .recording import r6 as _r6
 from .scenario import Scenario
 from .scheduling import loop_tick_times
 from .stage import Stage
+from ._compiled import CompiledPeriod, unsupported
 
 __all__ = ["SimResult", "Simulation", "simulate"]
 
@@ -111,13 +122,15 @@ class Simulation:
 
     ``log_path`` records it (an .mcap file); ``vehicle`` replaces the scenario's vehicle model
     (as in :func:`simulate`); ``planner`` a :class:`roverbed.planning.Planner` to run (default:
-    the scenario's ``[planner]``, if any). Between windows: :attr:`t` the simulated time,
-    :meth:`observe`, :meth:`replan`. :meth:`close` ends the recording (also as a context
-    manager); :meth:`result` the outcome so far.
+    the scenario's ``[planner]``, if any); ``compiled`` False runs every window on the reference
+    path (module doc; by default the compiled path runs where it can: :attr:`compiled`,
+    :attr:`compiled_reason`). Between windows: :attr:`t` the simulated time, :meth:`observe`,
+    :meth:`replan`. :meth:`close` ends the recording (also as a context manager); :meth:`result`
+    the outcome so far.
     """
 
     def __init__(self, scenario: Scenario, log_path: str | Path | None = None, *, vehicle: Vehicle | None = None,
-                 planner: Planner | None = None):
+                 planner: Planner | None = None, compiled: bool = True):
         if not isinstance(scenario, Scenario):
             raise TypeError(f"`scenario` must be a Scenario, got {type(scenario).__name__}")
         wall0 = _time.perf_counter()
@@ -186,6 +199,9 @@ class Simulation:
             self._bc_rng = np.random.default_rng(np.random.SeedSequence((scenario.seed, 0xA401D)))
             self._bc_history = []      # (time, pos, vel, t, done) as broadcast, for the delay
             self._tick_t = np.full(r, np.nan)   # each rover's last tick (NaN: none yet)
+        reason = "compiled=False" if not compiled else unsupported(self)
+        self._kernel = None if reason is not None else CompiledPeriod(self)
+        self.compiled_reason: str | None = reason
         try:
             self.rec.header(scenario, self.footprint_radius_m)
             st = self.stage.state
@@ -211,12 +227,57 @@ class Simulation:
         """The scenario's duration is simulated."""
         return self.k >= self.n_windows
 
+    @property
+    def compiled(self) -> bool:
+        """The windows run on the compiled path (:mod:`roverbed.sim._compiled`); False: on the
+        reference path, for the reason in :attr:`compiled_reason`."""
+        return self._kernel is not None
+
     def advance_to(self, t: float) -> float:
         """Simulate whole windows until the simulated time is at least ``t`` (or the duration is
-        simulated); returns the simulated time."""
-        while self.k < self.n_windows and self.k * self.period < t - 1e-9:
-            self.step_window()
+        simulated); returns the simulated time. On the compiled path, up to the next planner call
+        in one call."""
+        k1 = self._window_at(t)
+        while self.k < k1:
+            if self._compiled_now():
+                self._run_compiled(min(k1, self._next_planner_window()))
+            else:
+                self.step_window()
         return self.t
+
+    def _window_at(self, t: float) -> int:
+        """The first window that starts at or after ``t`` (the number of windows, past the end)."""
+        n = self.n_windows
+        if not n * self.period >= t - 1e-9:
+            return n
+        k1 = min(n, max(self.k, int(math.ceil((t - 1e-9) / self.period))))
+        while k1 > self.k and (k1 - 1) * self.period >= t - 1e-9:
+            k1 -= 1
+        while k1 < n and k1 * self.period < t - 1e-9:
+            k1 += 1
+        return k1
+
+    def _planner_due(self) -> bool:
+        return self._planner is not None and self.planner_error is None and \
+            self.k * self.period >= self._next_call * self._planner_period - 1e-9
+
+    def _next_planner_window(self) -> int:
+        """The window before which the planner is called next (the number of windows: never)."""
+        if self._planner is None or self.planner_error is not None:
+            return self.n_windows
+        return max(self.k + 1, self._window_at(self._next_call * self._planner_period))
+
+    def _compiled_now(self) -> bool:
+        """The next window runs compiled: the path is compiled, no rover is held, the control law
+        has not failed and the planner is not to be called first."""
+        return self._kernel is not None and not self._holding and self.controller_error is None \
+            and not self._planner_due()
+
+    def _run_compiled(self, k1: int) -> None:
+        c0 = _time.perf_counter()
+        self._kernel.run(self, k1)
+        self.k = k1
+        self._wall += _time.perf_counter() - c0
 
     def step_window(self) -> bool:
         """Simulate one sensor period (module doc); False (and nothing done) once the duration is
@@ -227,12 +288,15 @@ class Simulation:
         c0 = _time.perf_counter()
         period = self.period
         w0 = k * period
-        if self._planner is not None and self.planner_error is None and w0 >= self._next_call * \
-                self._planner_period - 1e-9:
+        if self._planner_due():
             self._next_call = int((w0 + 1e-9) // self._planner_period) + 1
             self._call_planner(self._planner.update, "update")
         if self._holding and not (self._hold_until > w0).any():
             self._holding = False
+        if self._compiled_now():
+            self._wall += _time.perf_counter() - c0
+            self._run_compiled(k + 1)
+            return True
         rec, stage, thesis = self.rec, self.stage, self._thesis
         s = w0 + self._phase
         rec.start_window(w0)
@@ -532,18 +596,19 @@ def _planner_period(planner, period: float | None, name: str) -> float:
     return float(p)
 
 
-def simulate(scenario: Scenario, log_path: str | Path | None = None, *, vehicle: Vehicle | None = None) -> SimResult:
+def simulate(scenario: Scenario, log_path: str | Path | None = None, *, vehicle: Vehicle | None = None,
+             compiled: bool = True) -> SimResult:
     """Run ``scenario`` for its duration; record it to ``log_path`` (an .mcap file) when given.
 
+    ``compiled`` False forces the reference path (:class:`Simulation`).
     ``vehicle`` replaces the scenario's vehicle model with any :class:`roverbed.vehicles.Vehicle`
     taking the onboard software's commands (the log's ``/run`` still names the scenario's
     ``[vehicle]`` table). The scenario's ``[planner]``, if any, runs as in
     :class:`Simulation` (a fault of it is in ``SimResult.planner_error``). Returns a
     :class:`SimResult`; per-rover metrics come from the log
     (:func:`roverbed.analysis.metrics.run_metrics`)."""
-    with Simulation(scenario, log_path, vehicle=vehicle) as sim:
-        while sim.step_window():
-            pass
+    with Simulation(scenario, log_path, vehicle=vehicle, compiled=compiled) as sim:
+        sim.advance_to(math.inf)
     res = sim.result()
     log.info("%s: %d rovers, %.1f s simulated in %.2f s", scenario.name, len(scenario.rovers), res.sim_time_s,
              res.wall_time_s)
