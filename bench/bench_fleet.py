@@ -92,6 +92,12 @@ def _stop(procs):
             p.wait()
 
 
+def _cpu_s(pid: int) -> float:
+    """The CPU time (user + system, every thread) process ``pid`` has used so far, s."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
 def _keys(tmp: Path, fleet: str, ids, on: bool) -> str | None:
     from roverbed.fleet.auth import init_keys
 
@@ -158,7 +164,7 @@ def _mission(path: Path, n: int, seconds: float) -> None:
     path.write_text("\n".join(lines) + "\n")
 
 
-def scale(n: int, seconds: float, per_process: int = 1, keys: bool = False) -> dict:
+def scale(n: int, seconds: float, per_process: int = 1, keys: bool = False, profile: str | None = None) -> dict:
     port, fleet = free_port(), f"scale{n}"
     tmp = Path(tempfile.mkdtemp())
     mission = tmp / "m.toml"
@@ -186,7 +192,18 @@ def scale(n: int, seconds: float, per_process: int = 1, keys: bool = False) -> d
         while not (tmp / "run" / "run.json").exists() and time.monotonic() < t_end:
             time.sleep(0.1)
         t0 = json.loads((tmp / "run" / "run.json").read_text())["t0"]
-        time.sleep(max(0.0, t0 + 3.0 + seconds + 1.0 - time.time()))
+        time.sleep(max(0.0, t0 + 3.0 - time.time()))
+        cpu0, load0 = [_cpu_s(p.pid) for p in procs], os.getloadavg()
+        spies = [] if profile is None else [
+            subprocess.Popen(["py-spy", "record", "--pid", str(p.pid), "--duration", str(int(seconds)), "--rate", "50",
+                              "--format", "raw", "--nonblocking", "-o", str(Path(profile) / f"{name}.txt")],
+                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+            for name, p in (("world", procs[1]), ("rover", procs[2]), ("base", procs[-1]))]
+        time.sleep(max(0.0, t0 + 3.0 + seconds - time.time()))
+        cpu1, load1 = [_cpu_s(p.pid) for p in procs], os.getloadavg()
+        for spy in spies:
+            spy.wait(timeout=60)
+        time.sleep(1.0)
     finally:
         bus.close()
         _stop(procs[::-1])
@@ -214,7 +231,14 @@ def scale(n: int, seconds: float, per_process: int = 1, keys: bool = False) -> d
         own.append(json.loads(m[-1]) if m else None)
     wm = re.findall(r"roverbed-stats (\{.*\})", (tmp / "world.log").read_text())
     tgap = np.diff(tr) if tr.size > 1 else np.array([np.inf])
+    # CPU per 20 Hz step over the window, µs: procs are router, world, the rover programs, base
+    steps = seconds / PERIOD
+    used = [(b - a) / steps * 1e6 for a, b in zip(cpu0, cpu1)]
+    cpu = {"router": used[0], "world": used[1], "rover": float(np.mean(used[2:-1])), "rovers": float(sum(used[2:-1])),
+           "base": used[-1], "total": float(sum(used))}
     return {"n": n, "processes": len(groups), "rate_min": float(min(rates)), "rate_median": float(np.median(rates)),
+            "rate_p5": float(np.percentile(rates, 5)), "late75": float(np.mean(g > 0.075)), "cpu_us": cpu,
+            "load": (load0, load1),
             "gap_p99_ms": float(np.percentile(g, 99) * 1e3), "gap_max_ms": float(g.max() * 1e3),
             "late_share": float(np.mean(g > 1.5 * PERIOD)), "rovers_with_late": late_rovers,
             "world_rate": float((tr.size - 1) / (tr[-1] - tr[0])) if tr.size > 1 else 0.0,
@@ -226,11 +250,14 @@ def scale(n: int, seconds: float, per_process: int = 1, keys: bool = False) -> d
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--rovers", type=int, nargs="+", default=[10, 25, 50])
-    ap.add_argument("--per-process", type=int, nargs="+", default=[1, 10],
+    ap.add_argument("--per-process", "--per-program", type=int, nargs="+", default=[1, 10],
                     help="rovers per rover program (1: one process per rover, as on real rovers)")
     ap.add_argument("--seconds", type=float, default=20.0)
     ap.add_argument("--skip-latency", action="store_true")
     ap.add_argument("--keys", action="store_true", help="every program with the fleet's keys (authenticated)")
+    ap.add_argument("--profile", metavar="DIR", help="py-spy (pip install py-spy) records the world, the first rover "
+                    "program and the base over the window into DIR/<program>.txt (collapsed stacks; the CPU figures "
+                    "then include py-spy's sampling)")
     a = ap.parse_args()
     print(f"fleet benchmark on {os.cpu_count()} cores, loopback router, "
           f"{'authenticated (--keys)' if a.keys else 'unauthenticated'}\n")
@@ -244,13 +271,24 @@ def main() -> int:
     print("live rovers at 20 Hz (rover loop + world + base, measured on the states and truth messages)")
     print("  rovers  programs  rate min/median Hz  gap p99/max ms  late gaps  rovers late  world Hz  world max gap ms"
           "  own late/steps")
+    runs = []
     for k, n in ((k, n) for k in a.per_process for n in a.rovers):
-        s = scale(n, a.seconds, k, a.keys)
+        s = scale(n, a.seconds, k, a.keys, a.profile)
+        runs.append(((k, n), s))
         print(f"  {n:6d}  {s['processes']:8d}  {s['rate_min']:7.2f} / {s['rate_median']:5.2f}    "
               f"{s['gap_p99_ms']:6.1f} / {s['gap_max_ms']:6.1f}  {100 * s['late_share']:7.2f} %  "
               f"{s['rovers_with_late']:6d}     {s['world_rate']:6.2f}   {s['world_gap_max_ms']:8.1f}        "
               f"{s['own_late']}/{s['own_steps']}", flush=True)
     print("\n(a gap is the time between consecutive states of one rover; late: a gap > 1.5 periods = 75 ms)")
+    print("\nCPU per 20 Hz step, µs (user + system, every thread; over the measured window)")
+    print("  rovers  programs  rate p5/median Hz  gaps > 75 ms    world  rover prog   all rovers     base   router"
+          "    total  (of 2 × 50,000)  load avg 1 min")
+    for (k, n), s in runs:
+        c = s["cpu_us"]
+        print(f"  {n:6d}  {s['processes']:8d}  {s['rate_p5']:7.2f} / {s['rate_median']:5.2f}    {100 * s['late75']:7.2f} %"
+              f"  {c['world']:7.0f}  {c['rover']:10.0f}  {c['rovers']:11.0f}  {c['base']:7.0f}  {c['router']:7.0f}"
+              f"  {c['total']:7.0f}   {100 * c['total'] / 100_000:5.1f} %          "
+              f"{s['load'][0][0]:.2f} → {s['load'][1][0]:.2f}")
     return 0
 
 

@@ -20,6 +20,19 @@ Key expressions (``<fleet>`` names one testbed; several share a network without 
     roverbed/<fleet>/neighbours            base → rovers  NeighbourStates (every rover's latest state, for
                                                           collision avoidance)
     any key the rover is told              bridge → rover PositionFix (an external positioning system)
+    roverbed/<fleet>/batch/<kind>/<block>  the messages of one step on ``rover/<id>/<kind>`` keys, as
+                                           one: a batch (:func:`pack_batch`)
+
+Batches: the streams a simulated fleet sends per rover and per step — samples, wheel commands,
+states, heartbeats (:data:`BATCHED`) — go, from a program that sends several at once (the world;
+a rover program of several rovers), as one Zenoh message per block of :data:`BATCH_BLOCK` rover
+ids (:func:`batch_key`: block ``k`` holds rovers ``(k − 1)·10 + 1 … k·10``, block 0 rover 0), each
+entry still the message it would have been on its own key, encoded and — on an authenticated
+fleet — sealed for that key (:mod:`roverbed.fleet.auth`). A batch is a container, not a message:
+its receiver checks every entry as it checks a message on that key (its key of the batch's kind
+and block, its proof, its schema) and refuses, and counts, each bad entry alone; the others are
+delivered. So 100 rovers in programs of 10 make 10 sample, 10 wheel and 10 state messages a step,
+not 100 of each, and a program reads only the blocks of its own rovers.
 
 Times are seconds of the Unix epoch (``time.time()``): processes on one machine share it; on
 several, keep their clocks synchronised (NTP/chrony). Units SI; heading counter-clockwise
@@ -38,7 +51,8 @@ from ..schema._convert import _short
 from ..schema.messages import (ACTIONS, MAX_ID, MODES, Command, Heartbeat, NeighbourStates, Plan, PositionFix,
                                RoverState, SensorSample, Truth, WheelCommand)
 
-__all__ = ["MessageError", "Plan", "Command", "RoverState", "Heartbeat", "SensorSample", "WheelCommand",
+__all__ = ["BATCHED", "BATCH_BLOCK", "MAX_BATCH_ENTRIES", "batch_key", "batch_of", "pack_batch", "unpack_batch",
+           "MessageError", "Plan", "Command", "RoverState", "Heartbeat", "SensorSample", "WheelCommand",
            "Truth", "PositionFix", "NeighbourStates", "MODES", "ACTIONS", "encode", "decode", "key", "rover_id_from_key", "SCHEMA_VERSION",
            "MAX_MESSAGE_BYTES"]
 
@@ -123,3 +137,83 @@ def decode(payload: bytes, expect: str | None = None):
     except msgspec.ValidationError as e:
         where, what = translate(str(e), d, cls)
         raise MessageError(f"{schema}: {f'field {where!r}: ' if where else ''}{what}") from None
+
+
+# --- batches ---------------------------------------------------------------------------------------
+
+BATCHED = ("sensor", "wheels", "state", "heartbeat")
+"""The kinds of ``rover/<id>/<kind>`` message that travel in batches when a program sends several."""
+BATCH_BLOCK = 10
+"""Rover ids per batch: block ``k`` holds rovers ``(k − 1)·BATCH_BLOCK + 1 … k·BATCH_BLOCK``."""
+MAX_BATCH_ENTRIES = 8 * BATCH_BLOCK
+"""The most entries a batch may hold (a few messages per rover of its block)."""
+_BATCH_MAGIC = b"roverbed.batch/1\n"
+_MAX_KEY_BYTES = 300
+
+
+def _block(rid: int) -> int:
+    return (rid + BATCH_BLOCK - 1) // BATCH_BLOCK
+
+
+def batch_of(key_expr: str) -> tuple[str, str, int] | None:
+    """(fleet, kind, rover id) of a key ``roverbed/<fleet>/rover/<id>/<kind>`` whose kind travels in
+    batches (:data:`BATCHED`); None for any other key."""
+    p = key_expr.split("/")
+    if len(p) != 5 or p[0] != "roverbed" or p[2] != "rover" or p[4] not in BATCHED:
+        return None
+    if not (p[3].isascii() and p[3].isdigit() and p[3] == str(int(p[3])) and int(p[3]) <= _MAX_ID):
+        return None
+    return p[1], p[4], int(p[3])
+
+
+def batch_key(key_expr: str) -> str | None:
+    """The key of the batch a message on ``key_expr`` goes in (module doc), or None for a key whose
+    messages do not travel in batches.
+
+    >>> batch_key("roverbed/lab/rover/13/state")
+    'roverbed/lab/batch/state/2'
+    """
+    b = batch_of(key_expr)
+    return None if b is None else f"roverbed/{b[0]}/batch/{b[1]}/{_block(b[2])}"
+
+
+def pack_batch(entries) -> bytes:
+    """One batch of ``entries`` ((key, payload bytes) pairs, each the whole message as it would be
+    sent on its key): a header line, then per entry the key's and the payload's lengths (4 bytes
+    each, big-endian), the key (UTF-8) and the payload."""
+    parts = [_BATCH_MAGIC]
+    for k, payload in entries:
+        kb = k.encode()
+        parts += [len(kb).to_bytes(4, "big"), len(payload).to_bytes(4, "big"), kb, payload]
+    return b"".join(parts)
+
+
+def unpack_batch(payload: bytes, batch_key_expr: str) -> list[tuple[str, bytes]]:
+    """The (key, payload) entries of a batch received on ``batch_key_expr``; MessageError if the
+    batch is malformed (its framing), too large, or has more than :data:`MAX_BATCH_ENTRIES`
+    entries. The entries are not checked here: their receiver checks each as a message on its key
+    (and refuses one whose key is not of the batch's kind and block, :func:`batch_key`)."""
+    if len(payload) > MAX_MESSAGE_BYTES:
+        raise MessageError(f"batch of {len(payload)} bytes is too large")
+    if not payload.startswith(_BATCH_MAGIC):
+        raise MessageError("not a roverbed batch")
+    p = batch_key_expr.split("/")
+    if len(p) != 5 or p[2] != "batch":
+        raise MessageError(f"key '{batch_key_expr}' is not a batch's")
+    out, i, n = [], len(_BATCH_MAGIC), len(payload)
+    while i < n:
+        if len(out) >= MAX_BATCH_ENTRIES:
+            raise MessageError(f"batch of more than {MAX_BATCH_ENTRIES} entries")
+        if n - i < 8:
+            raise MessageError("batch cut short (an entry's header)")
+        lk, lp = int.from_bytes(payload[i:i + 4], "big"), int.from_bytes(payload[i + 4:i + 8], "big")
+        i += 8
+        if lk > _MAX_KEY_BYTES or lk + lp > n - i:
+            raise MessageError("batch cut short (an entry longer than what is left)")
+        try:
+            k = payload[i:i + lk].decode()
+        except UnicodeDecodeError:
+            raise MessageError("batch entry's key is not UTF-8") from None
+        out.append((k, payload[i + lk:i + lk + lp]))
+        i += lk + lp
+    return out

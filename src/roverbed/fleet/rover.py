@@ -71,6 +71,7 @@ from .messages import Command, Heartbeat, MessageError, NeighbourStates, Plan, R
 from ..drivers.base import RobotStatus
 from .mission import onboard_from_plan, receive_fixes, warm_up
 from .modes import Effect, Event, first_effects, transition
+from .transport import batching
 from .safety import SafetyConfig, controller_fault_reason, fix_fresh, robot_fault_reason, safety_check
 
 __all__ = ["RoverAgent", "LoopStats", "onboard_from_plan", "warm_up"]
@@ -329,10 +330,16 @@ class RoverAgent:
     # --- the loop ---------------------------------------------------------------------------------
 
     def step(self, now: float | None = None) -> None:
-        """One loop step of every rover at ``now`` (epoch s; default the clock)."""
+        """One loop step of every rover at ``now`` (epoch s; default the clock). What it sends — the
+        wheel commands of simulated robots, the states, the heartbeats — goes out at its end in
+        batches (:meth:`roverbed.fleet.transport.Bus.batched`: one message per block of ten rover
+        ids, not one per rover); stops go at once."""
+        with batching(self.bus):
+            self._step(self.clock() if now is None else now)
+
+    def _step(self, now: float) -> None:
         from ..onboard import ControllerError, onboard_tick
 
-        now = self.clock() if now is None else now
         r = len(self.ids)
         fixes = [p.poll() for p in self.positionings]
         status = [_robot_status(rb) for rb in self.robots]

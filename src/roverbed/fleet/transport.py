@@ -16,6 +16,15 @@ the program's role, the bus is authenticated (:mod:`roverbed.fleet.auth`): every
 sends carries its proof, and every message it receives without a valid one — unauthenticated,
 forged, stale, replayed, or on a key this program may not hear from — is refused and counted by
 reason in :attr:`Bus.refused`.
+
+Batches (:mod:`roverbed.fleet.messages`): inside :meth:`Bus.batched`, the messages a thread sends
+on the per-rover keys of the batched kinds (samples, wheel commands, states, heartbeats; not stops,
+which go on the reliable publisher at once) are gathered and sent at its end as one Zenoh message
+per block of rovers, each entry encoded and sealed as it would have been on its own. A
+subscription to such a key (one rover's, or every rover's with ``*``) hears them in batches too:
+each entry is checked as a message on its key is (the batch's kind and block, its proof, its
+schema) and refused and counted alone; the entries of rovers nobody subscribed to here are skipped
+unread.
 """
 
 from __future__ import annotations
@@ -26,12 +35,13 @@ import threading
 import time
 from collections import Counter
 from collections.abc import Callable
+from contextlib import contextmanager, nullcontext
 from dataclasses import dataclass, field
 
 from .auth import AuthError, Authenticator, Credentials, load_credentials
-from .messages import Command, MessageError, Plan, decode, encode
+from .messages import Command, MessageError, Plan, batch_key, batch_of, decode, encode, pack_batch, unpack_batch
 
-__all__ = ["TransportConfig", "Bus", "MODES", "LOG_EVERY_S"]
+__all__ = ["TransportConfig", "Bus", "MODES", "LOG_EVERY_S", "batching"]
 
 log = logging.getLogger(__name__)
 
@@ -135,6 +145,8 @@ class Bus:
         self._subscribers: list[object] = []
         self._lock = threading.Lock()
         self._closed = False
+        self._gather = threading.local()  # .pending: {batch key: [(key, payload)]} inside batched()
+        self._routes: dict[str, tuple[dict, list]] = {}  # batch key subscribed -> ({entry key: [route]}, [route for any])
 
     @property
     def fleet(self) -> str:
@@ -156,7 +168,29 @@ class Bus:
         payload = encode(message)
         if self.auth is not None:
             payload = self.auth.seal(key_expr, payload, link=link)
+        pending = getattr(self._gather, "pending", None)
+        if pending is not None and droppable and link is None:
+            bk = batch_key(key_expr)
+            if bk is not None:
+                pending.setdefault(bk, []).append((key_expr, payload))
+                return
         self.publish_raw(key_expr, payload, droppable=droppable)
+
+    @contextmanager
+    def batched(self):
+        """Within it, this thread's messages on the batched kinds' keys go out as batches at its end
+        (module doc; nested, the outermost sends). Batches may be dropped under congestion, as those
+        messages may."""
+        if getattr(self._gather, "pending", None) is not None:
+            yield
+            return
+        self._gather.pending = {}
+        try:
+            yield
+        finally:
+            pending, self._gather.pending = self._gather.pending, None
+            for bk, entries in pending.items():
+                self.publish_raw(bk, pack_batch(entries), droppable=True)
 
     def _publisher(self, key_expr: str, droppable: bool):
         pub = self._publishers.get((key_expr, droppable))
@@ -184,38 +218,96 @@ class Bus:
 
     def subscribe(self, key_expr: str, handler: Callable[[str, object], None], *, expect: str | None = None,
                   link: tuple[str, str] | None = None) -> None:
-        """Call ``handler(key, message)`` for every valid message on ``key_expr`` (wildcards allowed);
-        ``expect`` the message kind; ``link`` as for :meth:`publish`. Called on Zenoh's thread: the
-        handler must be quick and thread-safe; a handler refuses a message by raising MessageError."""
-        auth = self.auth
+        """Call ``handler(key, message)`` for every valid message on ``key_expr`` (wildcards allowed),
+        on its own or in a batch (module doc; for the keys ``roverbed/<fleet>/rover/<id or *>/<kind>`` of
+        the batched kinds); ``expect`` the message kind; ``link`` as for :meth:`publish`. Called on
+        Zenoh's thread: the handler must be quick and thread-safe; a handler refuses a message by
+        raising MessageError."""
 
         def on_sample(sample) -> None:
             k = str(sample.key_expr)
             try:
                 payload = sample.payload.to_bytes()
-                if auth is not None:
-                    payload = auth.open(k, payload, link=link)
-                msg = decode(payload, expect)
-            except AuthError as e:
-                self._reject(k, e.category, str(e))
-                return
-            except MessageError as e:
-                if auth is None and _SIGNED in payload:  # an authenticated fleet's message: this bus has no keys
-                    self._reject(k, "signed", "a message of an authenticated fleet (this program has no --keys)")
-                else:
-                    self._reject(k, "invalid", str(e))
-                return
             except Exception as e:  # noqa: BLE001 — whatever arrives must not take the process down
                 self._reject(k, "invalid", f"unreadable ({e.__class__.__name__})")
                 return
-            try:
-                handler(k, msg)
-            except MessageError as e:
-                self._reject(k, "handler", str(e))
-            except Exception as e:  # noqa: BLE001 — a handler's failure must not take the process down
-                self._reject(k, "handler", f"handler failed: {e.__class__.__name__}: {e}")
+            self._deliver(k, payload, handler, expect, link)
 
+        self._subscribe_batches(key_expr, (handler, expect, link))
         self._subscribers.append(self._session.declare_subscriber(key_expr, on_sample))
+
+    def _subscribe_batches(self, key_expr: str, route: tuple) -> None:
+        """Hear the messages on ``key_expr`` that come in batches, too (one Zenoh subscriber per
+        batch key, the entries routed by their keys; those of no route here are another program's
+        rovers', not read)."""
+        p = key_expr.split("/")
+        if len(p) == 5 and p[3] == "*":
+            b = batch_of("/".join([*p[:3], "0", p[4]]))
+            bk, exact = (None if b is None else f"roverbed/{b[0]}/batch/{b[1]}/*"), None
+        else:
+            bk, exact = batch_key(key_expr), key_expr
+        if bk is None:
+            return
+        routes = self._routes.get(bk)
+        if routes is None:
+            routes = self._routes[bk] = ({}, [])
+            new = True
+        else:
+            new = False
+        if exact is None:
+            routes[1].append(route)
+        else:
+            routes[0].setdefault(exact, []).append(route)
+        if not new:
+            return
+
+        def on_batch(sample) -> None:
+            k = str(sample.key_expr)
+            try:
+                entries = unpack_batch(sample.payload.to_bytes(), k)
+            except MessageError as e:
+                self._reject(k, "invalid", str(e))
+                return
+            except Exception as e:  # noqa: BLE001 — whatever arrives must not take the process down
+                self._reject(k, "invalid", f"unreadable batch ({e.__class__.__name__})")
+                return
+            by_key, anyone = routes
+            for ek, payload in entries:
+                if batch_key(ek) != k:
+                    self._reject(k, "invalid", f"an entry on {ek[:100]!r} in the batch {k} (another kind or block)")
+                    continue
+                targets = by_key.get(ek, ()) if not anyone else [*by_key.get(ek, ()), *anyone]
+                for handler, expect, link in targets:
+                    self._deliver(ek, payload, handler, expect, link)
+
+        self._subscribers.append(self._session.declare_subscriber(bk, on_batch))
+
+    def _deliver(self, k: str, payload: bytes, handler, expect: str | None, link) -> None:
+        """Open (authenticated bus), decode and check one message on key ``k``, and hand it to
+        ``handler``; a refusal is counted by its reason."""
+        auth = self.auth
+        try:
+            if auth is not None:
+                payload = auth.open(k, payload, link=link)
+            msg = decode(payload, expect)
+        except AuthError as e:
+            self._reject(k, e.category, str(e))
+            return
+        except MessageError as e:
+            if auth is None and _SIGNED in payload:  # an authenticated fleet's message: this bus has no keys
+                self._reject(k, "signed", "a message of an authenticated fleet (this program has no --keys)")
+            else:
+                self._reject(k, "invalid", str(e))
+            return
+        except Exception as e:  # noqa: BLE001 — whatever arrives must not take the process down
+            self._reject(k, "invalid", f"unreadable ({e.__class__.__name__})")
+            return
+        try:
+            handler(k, msg)
+        except MessageError as e:
+            self._reject(k, "handler", str(e))
+        except Exception as e:  # noqa: BLE001 — a handler's failure must not take the process down
+            self._reject(k, "handler", f"handler failed: {e.__class__.__name__}: {e}")
 
     def _reject(self, key_expr: str, category: str, reason: str) -> None:
         now = time.monotonic()
@@ -262,3 +354,9 @@ class Bus:
         self.close()
 
 
+
+
+def batching(bus):
+    """``bus.batched()``, or nothing for a bus that does not batch (a test's)."""
+    batched = getattr(bus, "batched", None)
+    return batched() if callable(batched) else nullcontext()

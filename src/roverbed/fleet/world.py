@@ -4,7 +4,8 @@ At every sensor period the world steps every body by the wheel commands in force
 time since the last step, takes one receiver sample per rover at its true position and solves
 the fixes — the world stage of the lockstep simulator (:class:`roverbed.sim.stage.Stage`, one
 batch for all rovers; any :class:`roverbed.vehicles.Vehicle`) — and serves each rover its sample on
-``roverbed/<fleet>/rover/<id>/sensor``; it publishes the true poses on
+``roverbed/<fleet>/rover/<id>/sensor`` (the samples of one step in batches, one Zenoh message per
+block of ten rover ids, :func:`roverbed.fleet.messages.batch_key`); it publishes the true poses on
 ``roverbed/<fleet>/world/truth`` (with the altitudes of a vehicle that leaves the floor). Wheel
 commands arrive on ``…/rover/<id>/wheels`` (``v, dv``; the whole command in ``command`` for a
 vehicle whose command is not the wheels', :attr:`Vehicle.command_dim` values — a mixed fleet's
@@ -40,6 +41,7 @@ from ..igps.room import Room
 from ..sim.stage import Stage
 from .messages import MessageError, SensorSample, Truth, WheelCommand, key, rover_id_from_key
 from .loop import LoopStats, run_periodic
+from .transport import batching
 
 __all__ = ["BodyDriver", "World", "WorldConfig", "WATCHDOG_MIN_S", "watchdog_for"]
 
@@ -169,9 +171,10 @@ class World:
         if dt > 0:
             self.stage.step(cmd, dt)
         meas, fix = self.stage.sample()
-        for i, rid in enumerate(self.ids):
-            self.bus.publish(self._k_sensor[i], SensorSample(int(rid), now, fix.position[i], fix.covariance[i],
-                                                             int(fix.status[i]), meas.sweep[i]))
+        with batching(self.bus):  # one message per block of rovers (roverbed.fleet.messages)
+            for i, rid in enumerate(self.ids):
+                self.bus.publish(self._k_sensor[i], SensorSample(int(rid), now, fix.position[i], fix.covariance[i],
+                                                                 int(fix.status[i]), meas.sweep[i]))
         z = self.stage.altitude
         self.bus.publish(self._k_truth, Truth(now, self.ids, self.state[:, :3], None if z is None else z))
 
