@@ -44,6 +44,7 @@ from __future__ import annotations
 from typing import Any
 
 import msgspec
+import numpy as np
 
 from .._json import encode as json_bytes
 from ..schema import translate
@@ -53,7 +54,7 @@ from ..schema.messages import (ACTIONS, MAX_ID, MODES, Command, Heartbeat, Neigh
 
 __all__ = ["BATCHED", "BATCH_BLOCK", "MAX_BATCH_ENTRIES", "batch_key", "batch_of", "pack_batch", "unpack_batch",
            "MessageError", "Plan", "Command", "RoverState", "Heartbeat", "SensorSample", "WheelCommand",
-           "Truth", "PositionFix", "NeighbourStates", "MODES", "ACTIONS", "encode", "decode", "key", "rover_id_from_key", "SCHEMA_VERSION",
+           "Truth", "PositionFix", "NeighbourStates", "MODES", "ACTIONS", "encode", "decode", "key", "rover_id_from_key", "SCHEMA_VERSION", "encode_rows",
            "MAX_MESSAGE_BYTES"]
 
 SCHEMA_VERSION = 1
@@ -104,6 +105,36 @@ def encode(message) -> bytes:
         raise TypeError(f"`message` must be one of {', '.join(c.__name__ for c in _KINDS.values())}, "
                         f"got {type(message).__name__}")
     return head + json_bytes(message)[1:]
+
+
+_ROW = msgspec.json.Encoder()
+
+
+def encode_rows(cls, rows: dict, same: dict | None = None) -> list[bytes]:
+    """The messages of kind ``cls`` whose fields are the rows of ``rows`` (field name → a sequence,
+    or an array, of one value per message) and ``same`` (field name → the value of every
+    message), each encoded as :func:`encode` encodes ``cls(**fields)`` — byte for byte — without
+    making the messages (no per-message conversion of arrays): for a program that sends one per
+    rover each step. Arrays are turned into lists once for all rows; NaN and ±inf become null."""
+    head = _ENVELOPE.get(cls)
+    if head is None:
+        raise TypeError(f"`cls` must be one of {', '.join(c.__name__ for c in _KINDS.values())}, got {cls!r}")
+    same = same or {}
+    names = cls.__struct_fields__
+    if set(names) != set(rows) | set(same) or set(rows) & set(same):
+        raise ValueError(f"give each field of {cls.__name__} once, in `rows` or `same`: {', '.join(names)}")
+    cols = [rows[f].tolist() if isinstance(rows[f], np.ndarray) else list(rows[f]) for f in names if f in rows]
+    n = len(cols[0]) if cols else 0
+    if any(len(c) != n for c in cols):
+        raise ValueError(f"the columns of `rows` differ in length: {[len(c) for c in cols]}")
+    fixed = {f: (v.tolist() if isinstance(v, (np.ndarray, np.generic)) else v) for f, v in same.items()}
+    order = [f for f in names if f in rows]
+    out = []
+    for vals in zip(*cols):
+        d = dict(zip(order, vals))
+        d.update(fixed)
+        out.append(head + _ROW.encode({f: d[f] for f in names})[1:])
+    return out
 
 
 def decode(payload: bytes, expect: str | None = None):

@@ -165,7 +165,12 @@ class Bus:
         (:func:`roverbed.fleet.auth.rule`), for an authenticated bus."""
         if droppable is None:
             droppable = not isinstance(message, _RELIABLE)
-        payload = encode(message)
+        self.publish_encoded(key_expr, encode(message), droppable=droppable, link=link)
+
+    def publish_encoded(self, key_expr: str, payload: bytes, *, droppable: bool = True,
+                        link: tuple[str, str] | None = None) -> None:
+        """Send a message already encoded (:func:`roverbed.fleet.messages.encode` or
+        :func:`~roverbed.fleet.messages.encode_rows`) on ``key_expr``, sealed as :meth:`publish` seals it."""
         if self.auth is not None:
             payload = self.auth.seal(key_expr, payload, link=link)
         pending = getattr(self._gather, "pending", None)
@@ -196,7 +201,8 @@ class Bus:
         pub = self._publishers.get((key_expr, droppable))
         if pub is None:
             cc = self._zenoh.CongestionControl.DROP if droppable else self._zenoh.CongestionControl.BLOCK
-            pub = self._session.declare_publisher(key_expr, congestion_control=cc, express=True)
+            # orders go at once (express); streams may wait a moment in Zenoh's queue to share a packet
+            pub = self._session.declare_publisher(key_expr, congestion_control=cc, express=not droppable)
             self._publishers[(key_expr, droppable)] = pub
         return pub
 

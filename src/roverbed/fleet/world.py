@@ -39,7 +39,7 @@ import numpy as np
 from ..schema.mission import SensorSpec
 from ..igps.room import Room
 from ..sim.stage import Stage
-from .messages import MessageError, SensorSample, Truth, WheelCommand, key, rover_id_from_key
+from .messages import MessageError, SensorSample, Truth, WheelCommand, encode_rows, key, rover_id_from_key
 from .loop import LoopStats, run_periodic
 from .transport import batching
 
@@ -171,10 +171,19 @@ class World:
         if dt > 0:
             self.stage.step(cmd, dt)
         meas, fix = self.stage.sample()
+        send = getattr(self.bus, "publish_encoded", None)
         with batching(self.bus):  # one message per block of rovers (roverbed.fleet.messages)
-            for i, rid in enumerate(self.ids):
-                self.bus.publish(self._k_sensor[i], SensorSample(int(rid), now, fix.position[i], fix.covariance[i],
-                                                                 int(fix.status[i]), meas.sweep[i]))
+            if send is not None:  # every rover's sample encoded at once
+                rows = encode_rows(SensorSample, {"rover": self.ids, "position": fix.position,
+                                                  "covariance": fix.covariance, "status": fix.status,
+                                                  "sweep": meas.sweep}, {"t": now})
+                for k, payload in zip(self._k_sensor, rows):
+                    send(k, payload)
+            else:
+                for i, rid in enumerate(self.ids):
+                    self.bus.publish(self._k_sensor[i], SensorSample(int(rid), now, fix.position[i],
+                                                                     fix.covariance[i], int(fix.status[i]),
+                                                                     meas.sweep[i]))
         z = self.stage.altitude
         self.bus.publish(self._k_truth, Truth(now, self.ids, self.state[:, :3], None if z is None else z))
 
