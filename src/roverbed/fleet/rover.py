@@ -108,7 +108,7 @@ class RoverAgent:
             raise ValueError(f"`neighbour_loss` must be a fraction in [0, 1), got {neighbour_loss!r}")
         self.neighbour_loss = float(neighbour_loss)
         self._rng = rng if rng is not None else np.random.default_rng()
-        self._nb: dict[int, tuple] = {}  # rover id -> (t_state, position, velocity, radius, done) last relayed
+        self._nb = _NO_NEIGHBOURS  # the last relayed: (ids sorted, t_state, position, velocity, radius, done)
         self._nb_heard = -math.inf  # when relayed states last arrived (this program's clock)
         self._nb_max_speed = math.nan
         self._blind_logged = -math.inf  # when holding still for want of them was last logged
@@ -279,19 +279,15 @@ class RoverAgent:
 
     def _on_neighbours(self, key_expr: str, nb: NeighbourStates) -> None:
         keep = self._rng.random(len(nb.rovers)) >= self.neighbour_loss if self.neighbour_loss else None
+        done = nb.done if nb.done is not None else np.zeros(len(nb.rovers), dtype=bool)
+        rows = (nb.rovers, nb.t_state, nb.position, nb.velocity, nb.radius, done)
+        if keep is not None:
+            self.neighbours_dropped += int((~keep).sum())
+            rows = tuple(x[keep] for x in rows)
         with self._lock:
             self._nb_heard = self.clock()
             self._nb_max_speed = nb.max_speed_mps
-            for j, rid in enumerate(nb.rovers.tolist()):
-                if keep is not None and not keep[j]:
-                    self.neighbours_dropped += 1
-                    continue
-                held = self._nb.get(rid)
-                if held is None or nb.t_state[j] > held[0]:  # never an older state over a newer one
-                    done = bool(nb.done[j]) if nb.done is not None else False
-                    self._nb[rid] = (float(nb.t_state[j]), nb.position[j], nb.velocity[j], float(nb.radius[j]), done)
-                if len(self._nb) > 100_000:  # bounded, whatever the base relays
-                    self._nb.pop(next(iter(self._nb)))
+            self._nb = _merge_newer(self._nb, rows)  # never an older state over a newer one
 
     def _avoidance(self):
         """The safety filter of the plan's settings (None: avoidance off, or the commands are not
@@ -305,7 +301,7 @@ class RoverAgent:
 
         width = getattr(self._cfg_key.controller, "design_width_m", None) or P3AT.effective_width_m
         wheel = float(getattr(self._cfg.controller, "max_wheel_speed_mps", P3AT.max_wheel_speed_mps))
-        radius = np.array([self._nb[rid][3] if rid in self._nb else DEFAULT_FOOTPRINT_RADIUS_M for rid in self.ids])
+        radius = _lookup(self._nb[0], self._nb[4], np.array(self.ids), DEFAULT_FOOTPRINT_RADIUS_M)
         top = self._nb_max_speed if math.isfinite(self._nb_max_speed) else wheel
         return OnboardAvoidance(spec.config(), np.array(self.ids), radius, float(width), wheel, top)
 
@@ -315,17 +311,13 @@ class RoverAgent:
         from ..avoidance import Neighbours
         from ..vehicles import DEFAULT_FOOTPRINT_RADIUS_M
 
-        nb = dict(self._nb)
-        for i, rid in enumerate(self.ids):
-            if out.ran[i] and np.isfinite(out.position[i]).all():
-                radius = nb[rid][3] if rid in nb else DEFAULT_FOOTPRINT_RADIUS_M
-                nb[rid] = (now, out.position[i], out.velocity[i], radius, bool(out.done[i]))
-        ids = np.fromiter(nb, dtype=np.int64, count=len(nb))
-        rows = list(nb.values())
-        return Neighbours(ids, np.array([x[1] for x in rows], dtype=float).reshape(-1, 2),
-                          np.array([x[2] for x in rows], dtype=float).reshape(-1, 2),
-                          now - np.array([x[0] for x in rows], dtype=float), np.array([x[3] for x in rows], dtype=float),
-                          np.array([x[4] for x in rows], dtype=bool))
+        ids = np.array(self.ids, dtype=np.int64)
+        own = out.ran & np.isfinite(out.position).all(axis=1)
+        radius = _lookup(self._nb[0], self._nb[4], ids, DEFAULT_FOOTPRINT_RADIUS_M)
+        mine = (ids[own], np.full(int(own.sum()), now), out.position[own], out.velocity[own], radius[own],
+                out.done[own].astype(bool))
+        ids, t, pos, vel, rad, done = _merge_newer(self._nb, mine, always=True)
+        return Neighbours(ids, pos.reshape(-1, 2), vel.reshape(-1, 2), now - t, rad, done)
 
     # --- the loop ---------------------------------------------------------------------------------
 
@@ -470,6 +462,42 @@ class RoverAgent:
             for rb in self.robots:
                 rb.stop()
         return self.stats
+
+
+_NO_NEIGHBOURS = (np.zeros(0, dtype=np.int64), np.zeros(0), np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0),
+                  np.zeros(0, dtype=bool))
+_MAX_NEIGHBOURS = 100_000
+
+
+def _merge_newer(held: tuple, new: tuple, *, always: bool = False) -> tuple:
+    """The neighbours ``held`` (ids sorted, t_state, position, velocity, radius, done) with the rows
+    of ``new`` (the same columns, ids distinct, any order) merged in: a new id added, a held one
+    replaced by a newer state (``always``: by any); at most :data:`_MAX_NEIGHBOURS` kept (the newest)."""
+    ids = np.union1d(held[0], new[0])
+    if ids.size == held[0].size and np.array_equal(ids, held[0]):
+        out = [x.copy() for x in held]
+    else:
+        ih = np.searchsorted(ids, held[0])
+        out = [np.full(ids.size, -math.inf), np.full((ids.size, 2), np.nan), np.full((ids.size, 2), np.nan),
+               np.zeros(ids.size), np.zeros(ids.size, dtype=bool)]
+        for col, x in zip(out, held[1:]):
+            col[ih] = x
+        out = [ids, *out]
+    at = np.searchsorted(ids, new[0])
+    take = np.ones(at.size, dtype=bool) if always else new[1] > out[1][at]
+    for col, x in zip(out[1:], new[1:]):
+        col[at[take]] = x[take]
+    if ids.size > _MAX_NEIGHBOURS:  # bounded, whatever the base relays
+        keep = np.sort(np.argsort(out[1], kind="stable")[-_MAX_NEIGHBOURS:])
+        out = [x[keep] for x in out]
+    return tuple(out)
+
+
+def _lookup(ids: np.ndarray, values: np.ndarray, want: np.ndarray, default: float) -> np.ndarray:
+    """``values`` of the ids ``want`` (``ids`` sorted), ``default`` for those not there."""
+    at = np.minimum(np.searchsorted(ids, want), max(ids.size - 1, 0))
+    found = (ids[at] == want) if ids.size else np.zeros(want.size, dtype=bool)
+    return np.where(found, values[at] if ids.size else default, default).astype(float)
 
 
 def _has_estimate(state, i: int) -> bool:
