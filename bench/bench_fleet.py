@@ -196,7 +196,7 @@ def scale(n: int, seconds: float, per_process: int = 1, keys: bool = False, prof
         cpu0, load0 = [_cpu_s(p.pid) for p in procs], os.getloadavg()
         spies = [] if profile is None else [
             subprocess.Popen(["py-spy", "record", "--pid", str(p.pid), "--duration", str(int(seconds)), "--rate", "50",
-                              "--format", "raw", "--nonblocking", "-o", str(Path(profile) / f"{name}.txt")],
+                              "--format", "raw", "--gil", "--nonblocking", "-o", str(Path(profile) / f"{name}.txt")],
                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
             for name, p in (("world", procs[1]), ("rover", procs[2]), ("base", procs[-1]))]
         time.sleep(max(0.0, t0 + 3.0 + seconds - time.time()))
@@ -231,11 +231,16 @@ def scale(n: int, seconds: float, per_process: int = 1, keys: bool = False, prof
         own.append(json.loads(m[-1]) if m else None)
     wm = re.findall(r"roverbed-stats (\{.*\})", (tmp / "world.log").read_text())
     tgap = np.diff(tr) if tr.size > 1 else np.array([np.inf])
-    # CPU per 20 Hz step over the window, µs: procs are router, world, the rover programs, base
-    steps = seconds / PERIOD
-    used = [(b - a) / steps * 1e6 for a, b in zip(cpu0, cpu1)]
+    # CPU per step over the window, µs (procs: router, world, the rover programs, base): per step the
+    # program ran (the world's truth messages; a rover program's states of its first rover, any mode),
+    # per 20 Hz period for the base and the router
+    nominal = seconds / PERIOD
+    first = [sum(1 for rr, tt, _ in st if rr == a and w0 <= tt <= w1) for a, _ in groups]
+    steps = [nominal, max(tr.size, 1), *[max(k, 1) for k in first], nominal]
+    used = [(b - a) / k * 1e6 for a, b, k in zip(cpu0, cpu1, steps)]
     cpu = {"router": used[0], "world": used[1], "rover": float(np.mean(used[2:-1])), "rovers": float(sum(used[2:-1])),
-           "base": used[-1], "total": float(sum(used))}
+           "base": used[-1], "total": float(sum(used)),
+           "share": float(sum(b - a for a, b in zip(cpu0, cpu1)) / seconds)}  # cores used
     return {"n": n, "processes": len(groups), "rate_min": float(min(rates)), "rate_median": float(np.median(rates)),
             "rate_p5": float(np.percentile(rates, 5)), "late75": float(np.mean(g > 0.075)), "cpu_us": cpu,
             "load": (load0, load1),
@@ -280,14 +285,15 @@ def main() -> int:
               f"{s['rovers_with_late']:6d}     {s['world_rate']:6.2f}   {s['world_gap_max_ms']:8.1f}        "
               f"{s['own_late']}/{s['own_steps']}", flush=True)
     print("\n(a gap is the time between consecutive states of one rover; late: a gap > 1.5 periods = 75 ms)")
-    print("\nCPU per 20 Hz step, µs (user + system, every thread; over the measured window)")
+    print("\nCPU per step, µs (user + system, every thread, over the measured window; per step each program ran —"
+          " the base and router per 20 Hz period)")
     print("  rovers  programs  rate p5/median Hz  gaps > 75 ms    world  rover prog   all rovers     base   router"
-          "    total  (of 2 × 50,000)  load avg 1 min")
+          "    total  (of 2 × 50,000)  cores used  load avg 1 min")
     for (k, n), s in runs:
         c = s["cpu_us"]
         print(f"  {n:6d}  {s['processes']:8d}  {s['rate_p5']:7.2f} / {s['rate_median']:5.2f}    {100 * s['late75']:7.2f} %"
               f"  {c['world']:7.0f}  {c['rover']:10.0f}  {c['rovers']:11.0f}  {c['base']:7.0f}  {c['router']:7.0f}"
-              f"  {c['total']:7.0f}   {100 * c['total'] / 100_000:5.1f} %          "
+              f"  {c['total']:7.0f}   {100 * c['total'] / 100_000:5.1f} %          {c['share']:5.2f}      "
               f"{s['load'][0][0]:.2f} → {s['load'][1][0]:.2f}")
     return 0
 

@@ -137,11 +137,43 @@ def encode_rows(cls, rows: dict, same: dict | None = None) -> list[bytes]:
     return out
 
 
+def _wire(cls):
+    """A decoder of ``cls``'s messages as they are on the wire (the envelope's ``schema`` and
+    ``version`` beside the fields, every field's declaration as ``cls``'s)."""
+    fields = [("schema", str), ("version", int)]
+    for f in msgspec.structs.fields(cls):
+        default = f.default if f.default is not msgspec.NODEFAULT else (
+            msgspec.field(default_factory=f.default_factory) if f.default_factory is not msgspec.NODEFAULT else None)
+        fields.append((f.name, f.type) if default is None and f.required else (f.name, f.type, default))
+    wire = msgspec.defstruct(f"_{cls.__name__}OnTheWire", fields, forbid_unknown_fields=True)
+    return msgspec.json.Decoder(wire), tuple(f.name for f in msgspec.structs.fields(cls))
+
+
+_FAST_KINDS = ("state", "sensor", "wheels", "heartbeat", "neighbours", "truth")
+_FAST = {k: _wire(_KINDS[k]) for k in _FAST_KINDS}
+
+
 def decode(payload: bytes, expect: str | None = None):
     """The message in ``payload``; MessageError naming the reason if it is malformed, of an
-    unknown schema or version, or not of the kind ``expect`` ("plan", "command", ...)."""
+    unknown schema or version, or not of the kind ``expect`` ("plan", "command", ...).
+
+    The streams (states, samples, wheel commands, heartbeats, relayed states, truth: many a step)
+    are decoded straight into their declared types; whatever that refuses goes the general way,
+    which checks the same declarations and names the reason."""
     if len(payload) > MAX_MESSAGE_BYTES:
         raise MessageError(f"message of {len(payload)} bytes is too large")
+    fast = _FAST.get(expect)
+    if fast is not None:
+        try:
+            w = fast[0].decode(payload)
+            if w.schema == f"roverbed.{expect}" and w.version == SCHEMA_VERSION and type(w.version) is int:
+                return _KINDS[expect](*msgspec.structs.astuple(w)[2:])
+        except (msgspec.DecodeError, ValueError, TypeError, RecursionError):
+            pass  # refused: the general way says why
+    return _decode(payload, expect)
+
+
+def _decode(payload: bytes, expect: str | None):
     try:
         d = _DECODER.decode(payload)
     except msgspec.DecodeError as e:
@@ -197,6 +229,9 @@ def batch_of(key_expr: str) -> tuple[str, str, int] | None:
     return p[1], p[4], int(p[3])
 
 
+_BATCH_KEYS: dict[str, str | None] = {}
+
+
 def batch_key(key_expr: str) -> str | None:
     """The key of the batch a message on ``key_expr`` goes in (module doc), or None for a key whose
     messages do not travel in batches.
@@ -204,8 +239,13 @@ def batch_key(key_expr: str) -> str | None:
     >>> batch_key("roverbed/lab/rover/13/state")
     'roverbed/lab/batch/state/2'
     """
-    b = batch_of(key_expr)
-    return None if b is None else f"roverbed/{b[0]}/batch/{b[1]}/{_block(b[2])}"
+    bk = _BATCH_KEYS.get(key_expr, False)
+    if bk is False:
+        b = batch_of(key_expr)
+        bk = None if b is None else f"roverbed/{b[0]}/batch/{b[1]}/{_block(b[2])}"
+        if len(_BATCH_KEYS) < 100_000:  # the keys a program sends and hears: its rovers' (any key heard is bounded)
+            _BATCH_KEYS[key_expr] = bk
+    return bk
 
 
 def pack_batch(entries) -> bytes:

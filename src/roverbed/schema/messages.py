@@ -54,6 +54,15 @@ def _array(value, name: str, shape: tuple[int, ...]) -> np.ndarray:
     return a
 
 
+def _vector(value, name: str, n: int) -> np.ndarray:
+    """``value`` (n numbers, None → NaN) as a float array: :func:`_array` of a flat vector, quicker."""
+    if isinstance(value, np.ndarray):
+        return _array(value, name, (n,))
+    if len(value) != n:
+        raise ValueError(f"{name}: expected shape ({n},), got ({len(value)},)")
+    return np.array([math.nan if x is None else x for x in value], dtype=float)
+
+
 def _none_to_nan(rows) -> list:
     if isinstance(rows, np.ndarray):
         return rows
@@ -137,11 +146,18 @@ class RoverState(Message):
     robot_fault: Text | None = None
 
     def __post_init__(self):
-        self.position = _array(_none_to_nan(self.position), "position", (2,))
-        self.velocity = _array(_none_to_nan(self.velocity), "velocity", (2,))
-        for name in ("heading", "fix_age", "cross_track", "heading_desired", "battery_v"):
-            if getattr(self, name) is None:
-                setattr(self, name, math.nan)
+        self.position = _vector(self.position, "position", 2)
+        self.velocity = _vector(self.velocity, "velocity", 2)
+        if self.heading is None:
+            self.heading = math.nan
+        if self.fix_age is None:
+            self.fix_age = math.nan
+        if self.cross_track is None:
+            self.cross_track = math.nan
+        if self.heading_desired is None:
+            self.heading_desired = math.nan
+        if self.battery_v is None:
+            self.battery_v = math.nan
 
 
 class Heartbeat(Message):
@@ -177,7 +193,7 @@ class SensorSample(Message):
     sweep: Annotated[tuple[tuple[Num, Num], ...], field("sweep angles (M, 2)", unit="rad", max_length=1000)]
 
     def __post_init__(self):
-        self.position = _array(_none_to_nan(self.position), "position", (3,))
+        self.position = _vector(self.position, "position", 3)
         self.covariance = _array(_none_to_nan(self.covariance), "covariance", (3, 3))
         self.sweep = _array(_none_to_nan(self.sweep), "sweep", (-1, 2)) if len(self.sweep) else np.zeros((0, 2))
 
