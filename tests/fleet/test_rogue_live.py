@@ -135,6 +135,10 @@ def test_a_rogue_without_the_keys_has_no_effect_and_the_base_key_holder_commands
                 p.terminate()
         for p in lf.procs:
             p.wait(timeout=15)
+    from roverbed.fleet.messages import unpack_batch
+
+    # the streams travel in batches (one message per block of rovers): the rogue reads their entries
+    heard = [e for k, p in heard for e in (unpack_batch(p, k) if "/batch/" in k else [(k, p)])]
     genuine = [(k, p) for k, p in heard if b'\n{"s":' in p]  # the fleet's (the rogue hears its own too)
     plans = [p for k, p in genuine if k.endswith("/plan")]
     states_heard = [p for k, p in genuine if k.endswith("/state")]
