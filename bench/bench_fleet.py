@@ -8,12 +8,20 @@
    rover programs of K rovers each (K = 1: one process per rover, as on real rovers; K > 1: their
    onboard software batched) plus the base, at 20 Hz. Measured from the outside, on the messages: a rover (or the
    world) keeps 20 Hz when its consecutive states (truth messages) are at most 1.5 periods apart;
-   the programs' own missed-deadline counts are printed beside. Target: >= 50 live rovers.
+   the programs' own missed-deadline counts are printed beside. Target: >= 50 live rovers; 100
+   rovers in programs of 10 at 20.0 Hz median, at most 1 % of state gaps over 75 ms (idle machine).
+3. CPU per step of every program over the measured window (user + system time of all its threads,
+   from /proc: the world per step it ran, a rover program per step of its loop, the base and the
+   router per 20 Hz period), their sum against the 2 × 50 ms a 2-core machine has per step, the
+   cores used and the load average — wall-clock rates on a shared machine depend on the others'
+   load, CPU per step does much less. ``--profile DIR``: py-spy samples the world, the first rover
+   program and the base (threads holding the GIL) into DIR/<program>.txt.
 
 With ``--keys`` every program runs with the fleet's keys (roverbed.fleet.auth: orders signed,
 streams MAC'd, everything checked), to measure what authentication costs.
 
 Usage: python bench/bench_fleet.py [--rovers 10 25 50] [--per-process 1 10] [--seconds 20] [--keys]
+       python bench/bench_fleet.py --rovers 100 --per-program 10 --skip-latency [--profile DIR]
 """
 
 from __future__ import annotations

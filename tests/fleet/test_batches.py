@@ -245,3 +245,16 @@ def test_relayed_neighbours_merge_as_row_by_row_newest_first_would():
         t, p, v, r, d = ref[rid]
         assert held[1][i] == t and np.array_equal(held[2][i], p) and np.array_equal(held[3][i], v)
         assert held[4][i] == r and held[5][i] == d
+
+
+def test_more_entries_than_a_batch_may_hold_go_in_several_and_all_arrive(net):
+    sender, base = net(), net()
+    got = _collect(base, key(FLEET, "rover", "*", "state"), "state")
+    bk = batch_key(key(FLEET, "rover", 1, "state"))
+    assert sender.wait_for_subscribers(bk, 5, droppable=True)
+    n = MAX_BATCH_ENTRIES + 5
+    with sender.batched():
+        for i in range(n):  # one rover's states, many in one step (a script's)
+            sender.publish(key(FLEET, "rover", 1, "state"), _state(1, t=1.8e9 + i))
+    assert _wait(lambda: len(got) == n)
+    assert sorted(m.t for _, m in got) == [1.8e9 + i for i in range(n)] and base.rejected == 0

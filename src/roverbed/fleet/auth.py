@@ -28,6 +28,11 @@ rover's program could report any state of its own rover anyway. Streams are many
 rover per step) and have exactly one receiver, so a MAC under the key the two ends share suffices: an
 Ed25519 check costs about 140 µs on the machines this was measured on, an HMAC about 3 µs.
 
+A batch (``roverbed/<fleet>/batch/<kind>/<block>``, :func:`roverbed.fleet.messages.batch_key`: the
+streams of one step, one Zenoh message per block of ten rovers) is a container, not a message: it
+carries no proof of its own; each entry inside is sealed for its own key as above and opened, checked
+and refused or accepted alone, as if it had come on that key.
+
 The trailer: ``<message JSON>\\n{"s":"<sender session>","n":<seq>,"t":<µs of the epoch>,"x":"<tag>"}``
 (and ``"e":1`` when the body is encrypted). The tag covers a version string, the key expression, the
 session, the sequence number, the time, the encryption flag and the message's bytes: a message cannot

@@ -39,7 +39,7 @@ from contextlib import contextmanager, nullcontext
 from dataclasses import dataclass, field
 
 from .auth import AuthError, Authenticator, Credentials, load_credentials
-from .messages import Command, MessageError, Plan, batch_key, batch_of, decode, encode, pack_batch, unpack_batch
+from .messages import MAX_BATCH_ENTRIES, Command, MessageError, Plan, batch_key, batch_of, decode, encode, pack_batch, unpack_batch
 
 __all__ = ["TransportConfig", "Bus", "MODES", "LOG_EVERY_S", "batching"]
 
@@ -195,7 +195,8 @@ class Bus:
         finally:
             pending, self._gather.pending = self._gather.pending, None
             for bk, entries in pending.items():
-                self.publish_raw(bk, pack_batch(entries), droppable=True)
+                for i in range(0, len(entries), MAX_BATCH_ENTRIES):  # as many batches as their receivers take
+                    self.publish_raw(bk, pack_batch(entries[i:i + MAX_BATCH_ENTRIES]), droppable=True)
 
     def _publisher(self, key_expr: str, droppable: bool):
         pub = self._publishers.get((key_expr, droppable))
