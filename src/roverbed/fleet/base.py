@@ -138,6 +138,11 @@ class _Order:
     next_at: float
 
 
+_STATE_COLUMNS = ("time", "x", "y", "vx", "vy", "heading", "v", "dv", "heading_desired", "cross_track", "target",
+                  "fix_age", "estop_t", "battery_v", "motors_enabled", "stalled", "bumped")
+"""The numeric columns of a batch of states the base records (time and estop_t in s since t0)."""
+
+
 def _flag(value: bool | None) -> float:
     """A rover's yes/no report as the log holds it: 1.0, 0.0, NaN for not reported."""
     return math.nan if value is None else float(value)
@@ -731,28 +736,29 @@ class BaseStation:
             errors, self._errors = list(self._errors), deque()
         for pairs in batches:
             b = [s for s, _ in pairs]
-
-            def col(f, default=np.nan):
-                return np.array([default if s is None else f(s) for s in b], dtype=float)
-            tt = col(lambda s: s.t - t0)
+            v = np.full((r, len(_STATE_COLUMNS)), np.nan)  # one row per rover, filled in one pass
+            for i, s in enumerate(b):
+                if s is not None:
+                    v[i] = (s.t - t0, s.position[0], s.position[1], s.velocity[0], s.velocity[1], s.heading, s.v,
+                            s.dv, s.heading_desired, s.cross_track, s.waypoint, s.fix_age,
+                            math.nan if s.estop_t is None else s.estop_t - t0, s.battery_v,
+                            _flag(s.motors_enabled), _flag(s.stalled), _flag(s.bumped))
+            c = dict(zip(_STATE_COLUMNS, np.ascontiguousarray(v.T)))
+            tt = c["time"]
             t_msg = float(np.nanmax(tt))
-            w.write("/rover/estimate", t_msg, rover=self.ids, time=tt, x=col(lambda s: s.position[0]),
-                    y=col(lambda s: s.position[1]), vx=col(lambda s: s.velocity[0]), vy=col(lambda s: s.velocity[1]),
-                    heading=col(lambda s: s.heading))
-            self._fox.poses(t_msg, col(lambda s: s.position[0]), col(lambda s: s.position[1]), col(lambda s: s.heading))
+            w.write("/rover/estimate", t_msg, rover=self.ids, time=tt, x=c["x"], y=c["y"], vx=c["vx"], vy=c["vy"],
+                    heading=c["heading"])
+            self._fox.poses(t_msg, c["x"], c["y"], c["heading"])
             driving = [s is not None and s.mode in ("running", "finished") for s in b]
             w.write("/rover/command", t_msg, rover=self.ids, time=np.where(driving, tt, np.nan),
-                    v=col(lambda s: s.v), dv=col(lambda s: s.dv), heading_desired=col(lambda s: s.heading_desired),
-                    cross_track=col(lambda s: s.cross_track), target=col(lambda s: s.waypoint),
-                    done=np.array([np.nan if s is None else float(d) for s, d in pairs]))
+                    v=c["v"], dv=c["dv"], heading_desired=c["heading_desired"], cross_track=c["cross_track"],
+                    target=c["target"], done=np.array([np.nan if s is None else float(d) for s, d in pairs]))
             w.write("/fleet/state", t_msg, rover=self.ids, time=tt,
                     mode=[None if s is None else s.mode for s in b],
-                    health=[None if s is None else s.health for s in b], fix_age=col(lambda s: s.fix_age),
-                    reason=[None if s is None else s.reason for s in b],
-                    estop_t=col(lambda s: np.nan if s.estop_t is None else s.estop_t - t0),
-                    battery_v=col(lambda s: s.battery_v), motors_enabled=col(lambda s: _flag(s.motors_enabled)),
-                    stalled=col(lambda s: _flag(s.stalled)), bumped=col(lambda s: _flag(s.bumped)),
-                    robot_fault=[None if s is None else s.robot_fault for s in b])
+                    health=[None if s is None else s.health for s in b], fix_age=c["fix_age"],
+                    reason=[None if s is None else s.reason for s in b], estop_t=c["estop_t"],
+                    battery_v=c["battery_v"], motors_enabled=c["motors_enabled"], stalled=c["stalled"],
+                    bumped=c["bumped"], robot_fault=[None if s is None else s.robot_fault for s in b])
         for tr in truths:
             tt = np.full(r, np.nan)
             x, y, h, z = np.full(r, np.nan), np.full(r, np.nan), np.full(r, np.nan), np.full(r, np.nan)
