@@ -55,6 +55,7 @@ the others' files.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import hmac
 import itertools
@@ -107,6 +108,7 @@ class _Trailer(msgspec.Struct, forbid_unknown_fields=True):
 _TRAILER = msgspec.json.Decoder(_Trailer)
 
 
+@functools.lru_cache(maxsize=65_536)  # asked for every message: the keys of a fleet are few (bounded anyway)
 def rule(fleet: str, key_expr: str) -> tuple[str, str, str] | None:
     """Who may send on ``key_expr``: ``("sig", "base", "")`` for an order signed by the base, or
     ``("mac", hub, peer)`` for a stream authenticated by the key ``hub`` shares with ``peer``
@@ -164,10 +166,19 @@ class Credentials:
     hubs: dict[str, bytes] = field(default_factory=dict)
     links: dict[tuple[str, str], bytes] = field(default_factory=dict)
 
+    derived: dict[tuple[str, str], bytes] = field(default_factory=dict, repr=False, compare=False)
+
     def link(self, hub: str, peer: str) -> bytes | None:
-        """The key ``hub`` shares with ``peer``, if this program holds it."""
+        """The key ``hub`` shares with ``peer``, if this program holds it (a hub's derived once per peer)."""
         secret = self.hubs.get(hub)
-        return _derive(secret, peer) if secret is not None else self.links.get((hub, peer))
+        if secret is None:
+            return self.links.get((hub, peer))
+        k = self.derived.get((hub, peer))
+        if k is None:
+            k = _derive(secret, peer)
+            if len(self.derived) < 100_000:  # a peer per rover; whatever keys arrive, bounded
+                self.derived[(hub, peer)] = k
+        return k
 
 
 class Authenticator:
