@@ -54,8 +54,8 @@ from ..schema.messages import (ACTIONS, MAX_ID, MODES, Command, Heartbeat, Neigh
 
 __all__ = ["BATCHED", "BATCH_BLOCK", "MAX_BATCH_ENTRIES", "batch_key", "batch_of", "pack_batch", "unpack_batch",
            "MessageError", "Plan", "Command", "RoverState", "Heartbeat", "SensorSample", "WheelCommand",
-           "Truth", "PositionFix", "NeighbourStates", "MODES", "ACTIONS", "encode", "decode", "key", "rover_id_from_key", "SCHEMA_VERSION", "encode_rows",
-           "MAX_MESSAGE_BYTES"]
+           "Truth", "PositionFix", "NeighbourStates", "MODES", "ACTIONS", "encode", "encode_rows", "decode", "key",
+           "rover_id_from_key", "SCHEMA_VERSION", "MAX_MESSAGE_BYTES"]
 
 SCHEMA_VERSION = 1
 MAX_MESSAGE_BYTES = 1_000_000

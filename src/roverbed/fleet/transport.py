@@ -39,7 +39,8 @@ from contextlib import contextmanager, nullcontext
 from dataclasses import dataclass, field
 
 from .auth import AuthError, Authenticator, Credentials, load_credentials
-from .messages import MAX_BATCH_ENTRIES, Command, MessageError, Plan, batch_key, batch_of, decode, encode, pack_batch, unpack_batch
+from .messages import (MAX_BATCH_ENTRIES, Command, MessageError, Plan, batch_key, batch_of, decode, encode, pack_batch,
+                       unpack_batch)
 
 __all__ = ["TransportConfig", "Bus", "MODES", "LOG_EVERY_S", "batching"]
 
