@@ -329,6 +329,22 @@ class RoverSpec(Spec):
         return (self.start[0], self.start[1], self.start[2] * DEG)
 
 
+class RecordSpec(Spec):
+    """How the lockstep simulator records a run (``roverbed run``, the demo; a live base records
+    every state it receives, its batch topics as protobuf)."""
+
+    every: Annotated[int, field("record the per-rover topics (/rover/truth, /rover/fix, /rover/estimate, "
+                                "/rover/command, /rover/sensor) every this many sensor windows: each rover's "
+                                "latest control pass then; events (/rover/contact, /planner/update) every time",
+                                ge=1, le=100_000)] = 1
+    encoding: Annotated[Literal["protobuf", "json"],
+                        field('the per-rover topics\' encoding: "protobuf" (binary columns, the full float64 '
+                              'values) | "json" (values rounded to 1e-6)')] = "protobuf"
+    compression: Annotated[Literal["lz4", "zstd"],
+                           field('the log\'s chunks: "lz4" (several times faster to write; logs about 15–20 % '
+                                 'larger) | "zstd"')] = "lz4"
+
+
 class AvoidanceSpec(Spec):
     """Collision avoidance on every rover (:func:`roverbed.avoidance.safety_filter`): a safety
     filter between each rover's controller and its wheels, fed by its neighbours' broadcast
@@ -418,6 +434,7 @@ class MissionSpec(Spec):
     rendezvous: Annotated[bool, field("the rovers are sent to meet: their final waypoints are one meeting place, "
                                       "reached at about the same time (thesis 3.3.1); only then do the summary "
                                       "and the report give the fleet's miss distance and arrival spread")] = False
+    record: Annotated[RecordSpec, field("how the run is recorded: decimation, encoding, compression")] = RecordSpec()
     sensor: SensorSpec = SensorSpec()
     estimator: EstimatorSpec = EstimatorSpec()
     controller: ControllerSpec = ControllerSpec()

@@ -49,9 +49,10 @@ floor); ``/run`` and ``/rover/plan`` once (the plan with the vehicles' footprint
 when two rovers' footprints come to overlap and when they part, judged at each window's start
 from the true poses interpolated between the samples either side of it (as
 :func:`roverbed.analysis.metrics.separation_metrics` reads the truth back;
-:class:`roverbed.avoidance.ContactTracker`). Values are
-rounded to 1e-6 of their unit (µm, µs, µrad; fix covariances in mm²). The log is flushed every
-simulated second.
+:class:`roverbed.avoidance.ContactTracker`). The per-rover topics are protobuf columns of the
+values as computed (fix covariances in mm²), or JSON rounded to 1e-6 of their unit (µm, µs, µrad)
+with the scenario's ``[record] encoding = "json"``; ``[record] every = N`` writes them in every
+N-th window only (the Recorder's doc). The log is flushed every simulated second.
 """
 
 from __future__ import annotations
@@ -242,12 +243,12 @@ class Simulation:
         state = stage.state
         self.ob = onboard_receive(self.cfg, self.ob, s, fix.position, fix.covariance, fix.ok)
         if rec.w is not None:
-            rec.write("/rover/truth", w0, time=_r6(s), x=_r6(state[:, 0]), y=_r6(state[:, 1]),
-                      heading=_r6(state[:, 2]), **_altitude(stage))
+            rec.write("/rover/truth", w0, time=s, x=state[:, 0], y=state[:, 1], heading=state[:, 2],
+                      **_altitude(stage))
             if self._contacts is not None:
                 self._record_contacts(w0, s, state[:, 0:2])
-            fp, fc = _r6(fix.position), _r6(fix.covariance * 1e6)
-            rec.write("/rover/fix", w0, time=_r6(s), x=fp[:, 0], y=fp[:, 1], z=fp[:, 2], status=fix.status,
+            fp, fc = fix.position, fix.covariance * 1e6
+            rec.write("/rover/fix", w0, time=s, x=fp[:, 0], y=fp[:, 1], z=fp[:, 2], status=fix.status,
                       cov_xx_mm2=fc[:, 0, 0], cov_xy_mm2=fc[:, 0, 1], cov_yy_mm2=fc[:, 1, 1])
         if self.scenario.record_sensor:
             rec.write("/rover/sensor", w0, time=s, sweep=meas.sweep)
@@ -517,7 +518,7 @@ class Simulation:
 def _altitude(stage: Stage) -> dict[str, np.ndarray]:
     """``/rover/truth``'s ``z`` for a vehicle that leaves the floor; nothing for a planar one."""
     z = stage.altitude
-    return {} if z is None else {"z": _r6(z)}
+    return {} if z is None else {"z": z}
 
 
 def _planner_period(planner, period: float | None, name: str) -> float:
