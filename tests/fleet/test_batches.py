@@ -258,3 +258,21 @@ def test_more_entries_than_a_batch_may_hold_go_in_several_and_all_arrive(net):
             sender.publish(key(FLEET, "rover", 1, "state"), _state(1, t=1.8e9 + i))
     assert _wait(lambda: len(got) == n)
     assert sorted(m.t for _, m in got) == [1.8e9 + i for i in range(n)] and base.rejected == 0
+
+
+def test_inside_a_batch_only_this_threads_streams_wait_for_its_end_a_stop_and_other_threads_go_at_once(net):
+    sender, world = net(), net()
+    got = _collect(world, key(FLEET, "rover", "*", "wheels"), "wheels")
+    k1, k2 = key(FLEET, "rover", 1, "wheels"), key(FLEET, "rover", 2, "wheels")
+    assert sender.wait_for_subscribers(batch_key(k1), 5, droppable=True)
+    assert sender.wait_for_subscribers(k1, 5, droppable=False)
+    assert sender.wait_for_subscribers(k2, 5, droppable=True)
+    with sender.batched():
+        sender.publish(k1, WheelCommand(1, 1.0, 0.25, 0.0))                      # a drive command: waits
+        sender.publish(k1, WheelCommand(1, 2.0, 0.0, 0.0), droppable=False)      # a stop: at once
+        other = threading.Thread(target=lambda: sender.publish(k2, WheelCommand(2, 3.0, 0.2, 0.0)))
+        other.start()
+        other.join()                                                             # another thread's: at once
+        assert _wait(lambda: len(got) == 2)
+        assert sorted(m.t for _, m in got) == [2.0, 3.0]
+    assert _wait(lambda: len(got) == 3) and got[-1][1].t == 1.0
