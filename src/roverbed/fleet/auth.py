@@ -28,6 +28,11 @@ rover's program could report any state of its own rover anyway. Streams are many
 rover per step) and have exactly one receiver, so a MAC under the key the two ends share suffices: an
 Ed25519 check costs about 140 µs on the machines this was measured on, an HMAC about 3 µs.
 
+A batch (``roverbed/<fleet>/batch/<kind>/<block>``, :func:`roverbed.fleet.messages.batch_key`: the
+streams of one step, one Zenoh message per block of ten rovers) is a container, not a message: it
+carries no proof of its own; each entry inside is sealed for its own key as above and opened, checked
+and refused or accepted alone, as if it had come on that key.
+
 The trailer: ``<message JSON>\\n{"s":"<sender session>","n":<seq>,"t":<µs of the epoch>,"x":"<tag>"}``
 (and ``"e":1`` when the body is encrypted). The tag covers a version string, the key expression, the
 session, the sequence number, the time, the encryption flag and the message's bytes: a message cannot
@@ -50,6 +55,7 @@ the others' files.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import hmac
 import itertools
@@ -102,6 +108,7 @@ class _Trailer(msgspec.Struct, forbid_unknown_fields=True):
 _TRAILER = msgspec.json.Decoder(_Trailer)
 
 
+@functools.lru_cache(maxsize=65_536)  # asked for every message: the keys of a fleet are few (bounded anyway)
 def rule(fleet: str, key_expr: str) -> tuple[str, str, str] | None:
     """Who may send on ``key_expr``: ``("sig", "base", "")`` for an order signed by the base, or
     ``("mac", hub, peer)`` for a stream authenticated by the key ``hub`` shares with ``peer``
@@ -159,10 +166,19 @@ class Credentials:
     hubs: dict[str, bytes] = field(default_factory=dict)
     links: dict[tuple[str, str], bytes] = field(default_factory=dict)
 
+    derived: dict[tuple[str, str], bytes] = field(default_factory=dict, repr=False, compare=False)
+
     def link(self, hub: str, peer: str) -> bytes | None:
-        """The key ``hub`` shares with ``peer``, if this program holds it."""
+        """The key ``hub`` shares with ``peer``, if this program holds it (a hub's derived once per peer)."""
         secret = self.hubs.get(hub)
-        return _derive(secret, peer) if secret is not None else self.links.get((hub, peer))
+        if secret is None:
+            return self.links.get((hub, peer))
+        k = self.derived.get((hub, peer))
+        if k is None:
+            k = _derive(secret, peer)
+            if len(self.derived) < 100_000:  # a peer per rover; whatever keys arrive, bounded
+                self.derived[(hub, peer)] = k
+        return k
 
 
 class Authenticator:
