@@ -7,6 +7,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).parents[1]
 
 
@@ -44,7 +46,17 @@ def test_demo_runs_from_an_installed_wheel(tmp_path):
     for exp, metrics in m.items():
         for name, vals in metrics.items():
             assert {"thesis", "roverbed_thesis_mode", "roverbed"} <= set(vals) <= \
-                {"thesis", "roverbed_thesis_mode", "roverbed", "definition"}
+                {"thesis", "roverbed_thesis_mode", "roverbed", "definition", "seeds"}
+            if "seeds" in vals:  # the spread over seeds 1-3: seed 1's value is this row's own figure
+                spread = vals["seeds"]
+                assert spread["seeds"] == [1, 2, 3], (exp, name)
+                for column in ("roverbed_thesis_mode", "roverbed"):
+                    s = spread[column]
+                    own = vals[column]
+                    assert len(s["values"]) == 3, (exp, name)
+                    assert s["values"][0] == (None if own is None else pytest.approx(own)), (exp, name, column)
+                    if s["median"] is not None:
+                        assert s["min"] <= s["median"] <= s["max"], (exp, name, column)
             # every row with a thesis figure says how roverbed's is measured (a band, a method)
             assert vals["thesis"] is None or vals.get("definition"), (exp, name)
     assert m["error_budget"]["rss_azimuth_arcsec"]["thesis"] == 2.99
