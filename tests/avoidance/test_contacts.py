@@ -58,6 +58,39 @@ def test_tracker_reports_a_contact_once_when_it_begins_and_once_when_it_ends():
 
 
 
+@pytest.mark.parametrize("skin_m", [0.0, 0.3, 0.6])
+def test_tracker_keeps_the_contacts_brute_force_finds_at_every_instant_of_a_random_walk(skin_m):
+    # 40 rovers wander (steps up to 0.12 m, now and then a jump across the room, rows unseen and
+    # seen again): the pairs in contact after each update, and those begun and ended, are the
+    # all-pairs answer, whether the tracker searched its tree or checked its candidates
+    rng = np.random.default_rng(11)
+    rad = rng.uniform(0.2, 0.4, 40)
+    p = rng.uniform(0.0, 5.0, (40, 2))
+    tr, before, searches = ContactTracker(rad, skin_m=skin_m), set(), []
+    unseen = np.zeros(40, dtype=bool)
+    for k in range(150):
+        if k % 10 == 0:
+            unseen = rng.uniform(size=40) < 0.04                # rovers not seen for the next instants
+        p = p + rng.uniform(-0.12, 0.12, p.shape) * rng.uniform(0, 1, (40, 1)) ** 4
+        if k % 37 == 5:
+            p[rng.integers(40)] = rng.uniform(0.0, 5.0, 2)       # a jump
+        q = p.copy()
+        q[unseen] = np.nan
+        ev = tr.update(q)
+        want = {(a, b) for a, b in itertools.combinations(range(40), 2)
+                if np.hypot(*(q[a] - q[b])) < rad[a] + rad[b]}
+        assert tr.in_contact == want
+        assert {tuple(x) for x in ev.begun.tolist()} == want - before
+        assert {tuple(x) for x in ev.ended.tolist()} == before - want
+        np.testing.assert_allclose(ev.begun_m, [np.hypot(*(q[a] - q[b])) for a, b in ev.begun.tolist()])
+        np.testing.assert_allclose(ev.begun_contact_m, [rad[a] + rad[b] for a, b in ev.begun.tolist()])
+        before = want
+        searches.append(tr.searches)
+    assert len(before) > 0
+    if skin_m >= 0.3:     # the candidates served most instants (slow moves), the tree the rest
+        assert searches[-1] < 60
+
+
 def test_a_crowds_contacts_of_one_instant_are_one_message_naming_each_pair_by_ids_smaller_first():
     # rows 0..2 (ids 9, 4, 6) all within 0.6 m of each other: three pairs begin at once; then row 2
     # leaves: its two pairs end, the ended ones listed first

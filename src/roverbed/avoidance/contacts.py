@@ -78,11 +78,23 @@ class ContactEvents:
 class ContactTracker:
     """The pairs in contact, instant by instant: :meth:`update` with the positions of one instant
     returns the contacts that began and ended since the last one. ``radius`` (R,) m, the
-    footprints."""
+    footprints.
 
-    def __init__(self, radius):
+    Between instants the rovers move a little, so the k-d tree is not searched every time: the
+    tracker keeps the *candidate* pairs, those within their contact distance plus ``skin_m`` at the
+    positions of the last search (a Verlet list, as molecular dynamics keeps its neighbour lists),
+    and each update measures only those. While no rover has moved more than ``skin_m / 2`` since that
+    search, every pair now in contact is among them (each of its two rovers moved at most half the
+    skin); once one has, or a rover unseen then is seen now, the tree is searched again."""
+
+    def __init__(self, radius, skin_m: float = 0.2):
         self.radius = np.asarray(radius, dtype=float)
+        self.skin_m = float(skin_m)
+        self.searches = 0                     # k-d tree searches so far (the rest were candidate checks)
         self._in = np.zeros(0, dtype=np.int64)  # the pairs in contact, as i·R + j, ascending
+        self._ref: np.ndarray | None = None   # positions of the last search
+        self._ci = self._cj = np.zeros(0, dtype=np.int64)  # its candidates, ordered by (i, j)
+        self._cin = np.zeros(0, dtype=bool)   # which candidates are in contact (valid while _ref holds)
 
     @property
     def in_contact(self) -> set[tuple[int, int]]:
@@ -90,18 +102,46 @@ class ContactTracker:
         r = max(self.radius.size, 1)
         return {(int(k // r), int(k % r)) for k in self._in.tolist()}
 
+    def _candidates_hold(self, p: np.ndarray) -> bool:
+        ref = self._ref
+        if ref is None or ref.shape != p.shape:
+            return False
+        seen, was = np.isfinite(p).all(axis=1), np.isfinite(ref).all(axis=1)
+        if (seen & ~was).any():               # a rover not in the last search
+            return False
+        both = seen & was
+        moved = p[both] - ref[both]
+        return not moved.size or float(np.einsum("ij,ij->i", moved, moved).max()) <= (0.5 * self.skin_m) ** 2
+
     def update(self, position) -> ContactEvents:
-        """Contacts at ``position`` (R, 2) against those of the last update (module doc)."""
-        i, j, d = close_pairs(position, self.radius)
-        r = max(self.radius.size, 1)
-        now = i * r + j                      # ascending: close_pairs orders by (i, j)
+        """Contacts at ``position`` (R, 2) against those of the last update (class doc)."""
         p = np.asarray(position, dtype=float)
-        if now.size == self._in.size and (now == self._in).all():  # the common case: nothing changed
-            return ContactEvents(*(np.zeros((0, 2), np.int64), np.zeros(0), np.zeros(0)) * 2)
+        rad = self.radius
+        r = max(rad.size, 1)
+        empty = (np.zeros((0, 2), np.int64), np.zeros(0), np.zeros(0))
+        if self._candidates_hold(p):
+            ci, cj = self._ci, self._cj
+            d = np.hypot(*(p[ci] - p[cj]).T)
+            now_in = d < rad[ci] + rad[cj]    # NaN (a rover not seen now): False
+            began, ended = now_in & ~self._cin, self._cin & ~now_in
+            if not (began.any() or ended.any()):  # the common case: nothing changed
+                return ContactEvents(*empty * 2)
+            self._cin = now_in
+            self._in = ci[now_in] * r + cj[now_in]
+            b = np.stack([ci[began], cj[began]], axis=1)
+            e = np.stack([ci[ended], cj[ended]], axis=1)
+            return ContactEvents(b, d[began], rad[b[:, 0]] + rad[b[:, 1]], e, d[ended], rad[e[:, 0]] + rad[e[:, 1]])
+        ci, cj, cd = close_pairs(p, rad, self.skin_m)
+        self.searches += 1
+        self._ref, self._ci, self._cj = p.copy(), ci, cj
+        self._cin = cd < rad[ci] + rad[cj]
+        i, j, d = ci[self._cin], cj[self._cin], cd[self._cin]
+        now = i * r + j                      # ascending: close_pairs orders by (i, j)
+        if now.size == self._in.size and (now == self._in).all():
+            return ContactEvents(*empty * 2)
         new = ~np.isin(now, self._in, assume_unique=True)
         gone = self._in[~np.isin(self._in, now, assume_unique=True)]
         self._in = now
-        rad = self.radius
         b = np.stack([i[new], j[new]], axis=1)
         e = np.stack([gone // r, gone % r], axis=1)
         ended_d = np.hypot(*(p[e[:, 0]] - p[e[:, 1]]).T) if e.size else np.zeros(0)
