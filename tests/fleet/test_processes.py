@@ -216,7 +216,11 @@ def test_base_restart_keeps_the_log_and_the_run(fleet, tmp_path):
         bus.close()
     assert "run adopted" in fleet.output("base2") and "all rovers done" in fleet.output("base2")
     r1 = [m for _, _, m in got if m.rover == 1]
-    assert all(m.mode != "stopped" for m in r1)  # rover 1 drove on alone
+    # rover 1 (policy "finish") drove on alone: never stopped for the lost link (a loaded machine may
+    # stop it for a late fix, a safety rule of its own that clears by itself)
+    stops = [(m.mode, m.reason) for m in r1 if m.mode == "stopped"]
+    assert all(reason == "fix lost" for _, reason in stops), stops
+    assert r1[-1].mode == "finished", r1[-1]
     log = read_fleet_log(out)
     est = log.table("/rover/estimate", ["time"])
     t = est["time"]

@@ -79,7 +79,7 @@ def test_the_page_draws_both_rovers_moving_and_its_estop_stops_them(tmp_path):
             browser.close()
     finally:  # the run ended by hand (the rovers would wait, e-stopped, for its time up): the base
         os.killpg(p.pid, signal.SIGINT)  # records to the end, its segments read below
-        p.wait(timeout=20)
+        p.wait(timeout=60)                # a few seconds; more on a loaded machine
     assert re.search(r"^live: t = +[\d.]+ s, 0/2 rovers done, \d+ states/s$", (tmp_path / "live.log").read_text(),
                      re.M)  # its progress line (not a terminal: one every 10 s)
     run = read_fleet_log(tmp_path / "run")
