@@ -502,6 +502,8 @@ def _robot_options(p: argparse.ArgumentParser) -> None:
                    "the robot's turn rate, m (default: the controller's design width 150/257 m)")
     p.add_argument("--robot-drive", choices=("vel_rvel", "vel2"), default="vel_rvel",
                    help="VEL + RVEL, or VEL2 (each wheel) (default vel_rvel)")
+    p.add_argument("--robot-connect-timeout", type=float, default=None, metavar="S",
+                   help="give up connecting to the robot after S seconds (default 15)")
 
 
 def _robot_spec(a):
@@ -510,7 +512,8 @@ def _robot_spec(a):
     from .schema import convert
     from .schema.driver import P3ATSpec
 
-    given = {"robot_type": a.robot_type, "width_m": a.robot_width, "drive": a.robot_drive}
+    given = {"robot_type": a.robot_type, "width_m": a.robot_width, "drive": a.robot_drive,
+             "connect_timeout_s": a.robot_connect_timeout}
     return convert({k: v for k, v in given.items() if v is not None}, P3ATSpec, "--robot options",
                    labels=None)
 

@@ -172,7 +172,8 @@ def test_no_answer_is_an_error(arcos_server):
 @pytest.mark.parametrize("argv, words", [
     (["--robot", "p3at:tcp:nohost"], "expected p3at:tcp:HOST:PORT"),
     (["--robot", "p3at:tcp:127.0.0.1:1", "--robot-width", "0.01"], "width_m: 0.01 is out of range"),
-    (["--robot", "p3at:tcp:127.0.0.1:1"], "cannot connect to the robot"),
+    (["--robot", "p3at:tcp:127.0.0.1:1", "--robot-connect-timeout", "1"], "cannot connect to the robot"),
+    (["--robot", "p3at:tcp:127.0.0.1:1", "--robot-connect-timeout", "0"], "connect_timeout_s: 0 is out of range"),
 ])
 def test_robot_options_errors_are_one_line(argv, words, capsys):
     from roverbed.cli import main
