@@ -1,6 +1,8 @@
 """What recording costs: the lockstep simulator's CPU time recorded against unrecorded, for the
 batch topics as protobuf columns (LZ4 chunks, the default; ZSTD chunks) and as JSON with ZSTD
-chunks (the format before), and the logs' sizes.
+chunks (the format before), and the logs' sizes. A recorded run takes the simulator's reference
+path, so the unrecorded run it is set against is that path's too; the compiled path's unrecorded
+time is printed beside it.
 
 Fleets of bench_sim.py (time-stamped mode, collision avoidance off), runs interleaved (unrecorded,
 protobuf, JSON, … so a loaded machine slows them alike), medians of ``--repeat``. Printed for each
@@ -60,12 +62,12 @@ def _recorded(sc, **record):
     return dataclasses.replace(sc, record=msgspec.structs.replace(sc.record, **record))
 
 
-def run(sc, path) -> tuple[float, dict, float]:
+def run(sc, path, compiled: bool = False) -> tuple[float, dict, float]:
     """CPU s of one run, the parts spent in the Foxglove topics and the contacts, the log's MiB."""
     for k in _spent:
         _spent[k] = 0.0
     c = time.process_time()
-    simulate(sc, path)
+    simulate(sc, path, compiled=compiled)
     cpu = time.process_time() - c
     size = path.stat().st_size / 2 ** 20 if path is not None else 0.0
     return cpu, dict(_spent), size
@@ -85,8 +87,10 @@ def main(argv=None) -> int:
     for n, duration in ((100, 4 * a.duration), (1000, a.duration)):
         sc = fleet(n, "timestamped", duration)
         # (encoding, every, compression): the default, its chunks as ZSTD, JSON as before, decimated
+        # a recorded run takes the reference path (compiled=False), so the cost is measured against
+        # that path unrecorded; the compiled path unrecorded is timed beside it
         cases = [("none", 1, None), ("protobuf", 1, "lz4"), ("protobuf", 1, "zstd"), ("json", 1, "zstd"),
-                 ("protobuf", a.every, "lz4")]
+                 ("protobuf", a.every, "lz4"), ("compiled", 1, None)]
         rows = {c: [] for c in cases}
         with tempfile.TemporaryDirectory() as tmp:
             for _ in range(a.repeat):
@@ -94,9 +98,9 @@ def main(argv=None) -> int:
                     name, every, comp = case
                     path = None if comp is None else Path(tmp) / f"{name}-{every}-{comp}.mcap"
                     s = sc if comp is None else _recorded(sc, encoding=name, every=every, compression=comp)
-                    rows[case].append(run(s, path))
+                    rows[case].append(run(s, path, compiled=name == "compiled"))
         base = float(np.median([r[0] for r in rows[cases[0]]]))
-        for case in cases[1:]:
+        for case in cases[1:-1]:
             name, every, comp = case
             cpu = [r[0] for r in rows[case]]
             ratio = float(np.median(cpu)) / base
@@ -106,8 +110,10 @@ def main(argv=None) -> int:
             print(f"{n:>6} {duration:>4g} {every:>5} {name:>9} {comp:>5} {ratio:>6.2f} {100 * (ratio - 1):>5.0f}% "
                   f"{100 * fox:>8.0f}% {100 * con:>8.0f}% {100 * (ratio - 1 - fox - con):>5.0f}% {size:>8.1f}",
                   flush=True)
-        print(f"{n:>6} rovers unrecorded: {base:.2f} CPU s for {duration:g} s ({duration / base:.1f}x real time)")
-    print("cost: recorded minus unrecorded, in % of the unrecorded time; foxglove, contacts: the parts of it "
+        fast = float(np.median([r[0] for r in rows[cases[-1]]]))
+        print(f"{n:>6} rovers unrecorded: {base:.2f} CPU s for {duration:g} s ({duration / base:.1f}x real time) on "
+              f"the reference path, {fast:.2f} CPU s ({duration / fast:.1f}x) compiled")
+    print("cost: recorded minus unrecorded (both on the reference path), in % of the unrecorded time; foxglove, contacts: the parts of it "
           "spent in the Foxglove view topics and in the contacts; rest: the batch and other topics")
     print("target: recording at 1000 rovers costs <= 25 % of the unrecorded time")
     return 0

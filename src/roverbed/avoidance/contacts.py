@@ -95,6 +95,7 @@ class ContactTracker:
         self._ref: np.ndarray | None = None   # positions of the last search
         self._ci = self._cj = np.zeros(0, dtype=np.int64)  # its candidates, ordered by (i, j)
         self._cin = np.zeros(0, dtype=bool)   # which candidates are in contact (valid while _ref holds)
+        self._reach2 = np.zeros(0)            # their contact distances, squared
 
     @property
     def in_contact(self) -> set[tuple[int, int]]:
@@ -121,8 +122,10 @@ class ContactTracker:
         empty = (np.zeros((0, 2), np.int64), np.zeros(0), np.zeros(0))
         if self._candidates_hold(p):
             ci, cj = self._ci, self._cj
-            d = np.hypot(*(p[ci] - p[cj]).T)
-            now_in = d < rad[ci] + rad[cj]    # NaN (a rover not seen now): False
+            x, y = p[:, 0], p[:, 1]           # one axis at a time: 1-D gathers are several times cheaper
+            dx, dy = x[ci] - x[cj], y[ci] - y[cj]
+            d2 = dx * dx + dy * dy
+            now_in = d2 < self._reach2        # NaN (a rover not seen now): False
             began, ended = now_in & ~self._cin, self._cin & ~now_in
             if not (began.any() or ended.any()):  # the common case: nothing changed
                 return ContactEvents(*empty * 2)
@@ -130,10 +133,12 @@ class ContactTracker:
             self._in = ci[now_in] * r + cj[now_in]
             b = np.stack([ci[began], cj[began]], axis=1)
             e = np.stack([ci[ended], cj[ended]], axis=1)
-            return ContactEvents(b, d[began], rad[b[:, 0]] + rad[b[:, 1]], e, d[ended], rad[e[:, 0]] + rad[e[:, 1]])
+            return ContactEvents(b, np.sqrt(d2[began]), rad[b[:, 0]] + rad[b[:, 1]],
+                                 e, np.sqrt(d2[ended]), rad[e[:, 0]] + rad[e[:, 1]])
         ci, cj, cd = close_pairs(p, rad, self.skin_m)
         self.searches += 1
         self._ref, self._ci, self._cj = p.copy(), ci, cj
+        self._reach2 = (rad[ci] + rad[cj]) ** 2
         self._cin = cd < rad[ci] + rad[cj]
         i, j, d = ci[self._cin], cj[self._cin], cd[self._cin]
         now = i * r + j                      # ascending: close_pairs orders by (i, j)
