@@ -77,26 +77,31 @@ mode = "timestamped"
 [controller]
 design_width_m = 0.5837
 max_differential_mps = 0.15
+{vehicle}
 [[rover]]
 id = 1
 start = [4.0, 3.0, 0.0]
 waypoints = [[6.0, 3.0], [7.5, 3.6]]
 """
+# a body that moves exactly as its wheels turn, on the firmware's own wheel base (2 / 0.0034 mm):
+# what the robot's odometry sees is then all there is
+IDEAL_BODY = "[vehicle]\nmodel = \"plain\"\nwidth_m = 0.588235294\ndisturbance = false"
 
 
-@pytest.mark.parametrize("positioning, closure_m", [
+@pytest.mark.parametrize("positioning, vehicle, closure_m", [
     # the world's iGPS through the real driver path: the stop is the robot's own deceleration ramp
     # (0.25 m/s at the firmware's rate, about 0.07–0.1 m), within the 0.1 m the issue asks for
-    ("sim", 0.10),
-    # odometry alone: it cannot see the body's per-run speed scale (σ 3 %, SkidSteer's model), so over the
-    # 3.6 m path the closure may be 3σ · 3.6 m ≈ 0.32 m (measured: 29–233 mm over seeds 1–5)
-    ("odometry", 0.35),
+    ("sim", "", 0.10),
+    # odometry alone, on the body of the default vehicle model, would miss by what it cannot see (a per-run
+    # speed scale of σ 3 % and slip: 29–233 mm over seeds 1–5, README); on a body without them the driver's
+    # odometry path closes within the 0.1 m (53–63 mm over seeds 1–3)
+    ("odometry", IDEAL_BODY, 0.10),
 ])
-def test_live_drives_emulated_pioneers_through_the_real_driver(tmp_path, capsys, positioning, closure_m):
+def test_live_drives_emulated_pioneers_through_the_real_driver(tmp_path, capsys, positioning, vehicle, closure_m):
     from roverbed.experiments.fleet import free_port
 
     mission = tmp_path / "arcos.toml"
-    mission.write_text(ARCOS_MISSION.format(seed=1))
+    mission.write_text(ARCOS_MISSION.format(seed=1, vehicle=vehicle))
     out = tmp_path / "out"
     assert main(["live", str(mission), "--out", str(out), "--lead", "2", "--timeout", "60",
                  "--arcos", str(free_port()), "--arcos-positioning", positioning]) == 0
