@@ -42,32 +42,38 @@ TWO_PI = 2.0 * math.pi
 
 
 @njit(cache=True, nogil=True)
-def _sweep_one(r0: float, r1: float, r2: float, n0: np.ndarray, f0: np.ndarray) -> float:
-    """Head angle at which the fan (n0, f0) crosses the transmitter-frame point r; NaN if never."""
-    rho = math.hypot(r0, r1)
-    a, b, c = n0[0], n0[1], n0[2]
-    A = math.hypot(a, b)
+def _crossing(rho, psi, r0, r1, r2, c, A, beta, f):
+    """The crossing of :func:`_sweep_one` for the transmitter-frame point r given its ρ = hypot(r0,
+    r1) and ψ = atan2(r1, r0) and the fan's A = hypot(a, b) and β = atan2(b, a) (the receiver
+    computes them once for many fans and points): (head angle — NaN if never —, the branch's sign
+    s, x = −c r2 / (ρ A))."""
     if rho < 1e-12 or A < 1e-12:
-        return math.nan
+        return math.nan, 0.0, math.nan
     x = -c * r2 / (rho * A)
     if x > 1.0 or x < -1.0:
-        return math.nan
+        return math.nan, 0.0, x
     ac = math.acos(x)
-    beta = math.atan2(b, a)
-    psi = math.atan2(r1, r0)
     best = math.nan
+    best_s = 0.0
     best_dot = 0.0
     for s in (1.0, -1.0):
         th = psi - beta + s * ac
         ct, st = math.cos(th), math.sin(th)
-        dot = (f0[0] * ct - f0[1] * st) * r0 + (f0[0] * st + f0[1] * ct) * r1 + f0[2] * r2
+        dot = (f[0] * ct - f[1] * st) * r0 + (f[0] * st + f[1] * ct) * r1 + f[2] * r2
         if dot > best_dot:
             best_dot = dot
             best = th
+            best_s = s
     if math.isnan(best):
-        return best
-    best = best % TWO_PI
-    return best
+        return best, 0.0, x
+    return best % TWO_PI, best_s, x
+
+
+@njit(cache=True, nogil=True)
+def _sweep_one(r0: float, r1: float, r2: float, n0: np.ndarray, f0: np.ndarray) -> float:
+    """Head angle at which the fan (n0, f0) crosses the transmitter-frame point r; NaN if never."""
+    return _crossing(math.hypot(r0, r1), math.atan2(r1, r0), r0, r1, r2, n0[2], math.hypot(n0[0], n0[1]),
+                     math.atan2(n0[1], n0[0]), f0)[0]
 
 
 @njit(cache=True, nogil=True)

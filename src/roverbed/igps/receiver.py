@@ -31,7 +31,7 @@ from ..units import ARCSEC
 from .budget import AMPLIFIER_NEAR_RANGE_M, TABLE_1_1, BudgetEntry, angle_variances, linear_variance, \
     revolutions_averaged
 from .fix import FixResult, has_position, solve_fixes
-from .geometry import TWO_PI
+from .geometry import TWO_PI, _crossing
 from .room import Room
 
 __all__ = ["ReceiverConfig", "SimulatedReceivers", "Measurements", "Samples", "MIN_RATE_HZ", "MAX_RATE_HZ"]
@@ -136,33 +136,6 @@ def _local(T, Q, i, x0, x1, x2):
     return (Q[i, 0, 0] * d0 + Q[i, 1, 0] * d1 + Q[i, 2, 0] * d2,
             Q[i, 0, 1] * d0 + Q[i, 1, 1] * d1 + Q[i, 2, 1] * d2,
             Q[i, 0, 2] * d0 + Q[i, 1, 2] * d1 + Q[i, 2, 2] * d2)
-
-
-@njit(cache=True, nogil=True)
-def _crossing(rho, psi, r0, r1, r2, c, A, beta, f):
-    """:func:`roverbed.igps.geometry._sweep_one` for the transmitter-frame point r, its ρ = hypot(r0,
-    r1) and ψ = atan2(r1, r0) and the fan's A = hypot(a, b) and β = atan2(b, a) computed once (the
-    same arithmetic): (head angle — NaN if never —, the branch's sign s, x = −c r2 / (ρ A))."""
-    if rho < 1e-12 or A < 1e-12:
-        return math.nan, 0.0, math.nan
-    x = -c * r2 / (rho * A)
-    if x > 1.0 or x < -1.0:
-        return math.nan, 0.0, x
-    ac = math.acos(x)
-    best = math.nan
-    best_s = 0.0
-    best_dot = 0.0
-    for s in (1.0, -1.0):
-        th = psi - beta + s * ac
-        ct, st = math.cos(th), math.sin(th)
-        dot = (f[0] * ct - f[1] * st) * r0 + (f[0] * st + f[1] * ct) * r1 + f[2] * r2
-        if dot > best_dot:
-            best_dot = dot
-            best = th
-            best_s = s
-    if math.isnan(best):
-        return best, 0.0, x
-    return best % TWO_PI, best_s, x
 
 
 @njit(cache=True, nogil=True)
