@@ -117,6 +117,11 @@ class AvoidanceConfig:
     turn_error_ratio : the fraction of a turn made while too slow for the heading to be read that
         the heading carried on by the commands may be off (default 0.5; assumed: the slip model's
         effective width ranges over about ±50 % of the design width the carry uses).
+    area : ``(x_min, x_max, y_min, y_max)`` m, the rectangle the rovers' footprints keep within,
+        ``margin_m`` inside its edges (the room's walls; None: no walls). Four static barriers of
+        every rover's QP, counted only within ``range_m`` of the rover.
+    keep_out : discs ``(x, y, radius)`` m the rovers' *centres* keep ``margin_m`` out of (where a
+        rover's receiver would get no fix: below a transmitter); static barriers as the walls.
     """
 
     margin_m: float = 0.1
@@ -132,6 +137,8 @@ class AvoidanceConfig:
     yield_mps: float = 0.2
     heading_error_rad: float = 0.2
     turn_error_ratio: float = 0.5
+    area: tuple[float, float, float, float] | None = None
+    keep_out: tuple[tuple[float, float, float], ...] = ()
 
     def __post_init__(self):
         for name in ("margin_m", "range_m", "blocked_ratio", "bias_rad", "moving_mps", "home_m", "yield_m",
@@ -143,6 +150,15 @@ class AvoidanceConfig:
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
                 raise ValueError(f"`{name}` must be a positive number, got {v!r}")
+        if self.area is not None:
+            a = tuple(float(v) for v in self.area)
+            if len(a) != 4 or not all(np.isfinite(a)) or not (a[0] < a[1] and a[2] < a[3]):
+                raise ValueError(f"`area` must be (x_min, x_max, y_min, y_max) with min < max, got {self.area!r}")
+            object.__setattr__(self, "area", a)
+        discs = tuple(tuple(float(v) for v in d) for d in self.keep_out)
+        if not all(len(d) == 3 and all(np.isfinite(d)) and d[2] >= 0 for d in discs):
+            raise ValueError(f"`keep_out` must be discs (x, y, radius ≥ 0), got {self.keep_out!r}")
+        object.__setattr__(self, "keep_out", discs)
         if isinstance(self.neighbours, bool) or not isinstance(self.neighbours, int) or not 1 <= self.neighbours <= 64:
             raise ValueError(f"`neighbours` must be an integer within [1, 64], got {self.neighbours!r}")
 
@@ -300,8 +316,10 @@ def safety_filter(cfg: AvoidanceConfig, own_id, position, heading, command, *, w
     g = (width / (2.0 * l))[:, None]
     a_w = np.stack([e + g * n, e - g * n, -e - g * n, -e + g * n, -e], axis=1)
     b_w = np.concatenate([np.full((r, 4), wheel), np.zeros((r, 1))], axis=1)
-    a = np.concatenate([a_c, a_nb, a_w], axis=1)
-    b = np.concatenate([b_c, b_nb, b_w], axis=1)
+    sa_c, sb_c, sa_p, sb_p = _static_rows(cfg, position, p, e, radius, delta[:, 0], wheel)
+    a = np.concatenate([a_c, sa_c, a_nb, sa_p, a_w], axis=1)
+    b = np.concatenate([b_c, sb_c, b_nb, sb_p, b_w], axis=1)
+    ks = k + sa_c.shape[1]                                      # rows per kind: neighbours, then statics
     # a rover that has arrived (not driving) and knows its goal keeps station and makes way
     parked = ~driving
     if goal is not None and parked.any():
@@ -310,12 +328,12 @@ def safety_filter(cfg: AvoidanceConfig, own_id, position, heading, command, *, w
                                                 nb_done), ud)
     speed_d = np.hypot(ud[:, 0], ud[:, 1])
     unsure = delta[:, 0] > 2.0 * cfg.heading_error_rad     # its heading carried through a turn
-    u, feasible = _solve_safe(a, b, ud, k, unsure)
+    u, feasible = _solve_safe(a, b, ud, ks, unsure)
     blocked = (speed_d > 1e-9) & (np.hypot(u[:, 0], u[:, 1]) < cfg.blocked_ratio * speed_d)
     if blocked.any():
         idx = np.flatnonzero(blocked)
         ud2 = _turned(ud[idx], -cfg.bias_rad)
-        u2, f2 = _solve_safe(a[idx], b[idx], ud2, k, unsure[idx])
+        u2, f2 = _solve_safe(a[idx], b[idx], ud2, ks, unsure[idx])
         u[idx], feasible[idx] = u2, f2
     v_out = np.clip((u * e).sum(axis=1), 0.0, max_wheel_mps)   # never backwards (the least-violating
     dv_out = width * (u * n).sum(axis=1) / l                    # point may be), and within the wheels
@@ -346,6 +364,58 @@ def _solve_safe(a, b, ud, k: int, unsure):
         keep = np.r_[0:k, 2 * k:a.shape[1]]
         u[idx] = _solve(a[idx][:, keep], b[idx][:, keep], u[idx])[0]
     return u, feasible
+
+
+def _static_rows(cfg: AvoidanceConfig, position, p, e, radius, delta, wheel):
+    """The walls' and the keep-out discs' barrier rows, for the centre (robust to the heading's
+    error ``delta`` (R,)) and for the lookahead point ``p``: ``(a_c, b_c, a_p, b_p)``, (R, S, 2)
+    and (R, S). A static barrier takes the whole share (it does not avoid); one farther than
+    ``range_m`` is left out (``a = 0``: the kernel skips the row), so that a rover in the middle
+    of the floor solves the QP it solved before.
+
+    A wall with inward normal ``n`` at offset ``w`` (the footprint's edge ``margin_m`` inside it):
+    ``h = n·c − w − r − margin``, ``ḣ = (n·e) V`` → ``−(n·e_w)(e·u) ≤ γ max(h, 0)`` with ``e_w``
+    the worst heading within ``±δ``; for the point ahead ``h_p = h − l`` at ``p``, ``ḣ_p = n·u``
+    (inside, backing off at no more than half the wheels' speed). A disc is a standing
+    neighbour whose reach is its radius plus the margin (the rover's centre, where its receiver
+    is, keeps out of it)."""
+    r = position.shape[0]
+    l, gam = cfg.lookahead_m, cfg.gain_per_s
+    rows = []
+    if cfg.area is not None:
+        x0, x1, y0, y1 = cfg.area
+        for nx, ny, w in ((1.0, 0.0, x0), (-1.0, 0.0, -x1), (0.0, 1.0, y0), (0.0, -1.0, -y1)):
+            n = np.array([nx, ny])
+            hc = position @ n - w - radius - cfg.margin_m
+            hp = p @ n - w - radius - cfg.margin_m - l
+            near = hc < cfg.range_m
+            cos_a = np.clip(e @ n, -1.0, 1.0)
+            along = np.cos(np.minimum(np.pi, np.arccos(cos_a) + delta))
+            a_c = np.where(near[:, None], -along[:, None] * e, 0.0)
+            b_c = np.where(near, gam * np.maximum(hc, 0.0), 1.0)
+            a_p = np.where(near[:, None], -n[None, :], 0.0)
+            b_p = np.where(near, np.maximum(gam * hp, -0.5 * wheel), 1.0)
+            rows.append((a_c, b_c, a_p, b_p))
+    for (dx, dy, rad) in cfg.keep_out:
+        dc = position - np.array([dx, dy])
+        dcn = np.sqrt((dc * dc).sum(axis=1))
+        reach = rad + cfg.margin_m
+        hc = dcn ** 2 - reach ** 2
+        near = dcn - reach < cfg.range_m
+        alpha = np.arccos(np.clip((dc * e).sum(axis=1) / np.maximum(dcn, 1e-12), -1.0, 1.0))
+        along = dcn * np.cos(np.minimum(np.pi, alpha + delta))
+        a_c = np.where(near[:, None], -2.0 * along[:, None] * e, 0.0)
+        b_c = np.where(near, gam * np.maximum(hc, 0.0), 1.0)
+        dp = p - np.array([dx, dy])
+        dist = np.sqrt((dp * dp).sum(axis=1))
+        hp = dist ** 2 - (reach + l) ** 2
+        a_p = np.where(near[:, None], -2.0 * dp, 0.0)
+        b_p = np.where(near, np.maximum(gam * hp, -dist * wheel), 1.0)
+        rows.append((a_c, b_c, a_p, b_p))
+    if not rows:
+        z2, z1 = np.zeros((r, 0, 2)), np.zeros((r, 0))
+        return z2, z1, z2, z1
+    return tuple(np.stack([row[i] for row in rows], axis=1) for i in range(4))
 
 
 def _turned(v, angle):

@@ -368,11 +368,25 @@ class AvoidanceSpec(Spec):
     drop_ratio: Annotated[float, field("lockstep simulator: the fraction of neighbours' state updates lost at "
                                        "random (the last one heard is kept, its age growing)", ge=0.0,
                                        le=0.9)] = 0.0
+    area: Annotated[tuple[float, float, float, float],
+                    field("[x_min, x_max, y_min, y_max]: the walls, the rectangle every rover's footprint keeps "
+                          "the margin inside (default: the room's floor)", unit="m")] | None = None
+    keep_out: Annotated[tuple[tuple[float, float, float], ...],
+                        field("discs [x, y, radius] every rover's centre keeps the margin out of (default: below "
+                              "each transmitter, where a receiver is outside its fans' reach)", unit="m",
+                              max_length=64)] | None = None
+
+    def __post_init__(self):
+        if self.area is not None and not (self.area[0] < self.area[1] and self.area[2] < self.area[3]):
+            raise ValueError(f"area: expected [x_min, x_max, y_min, y_max] with min < max, got {list(self.area)}")
+        if self.keep_out is not None and any(d[2] < 0 for d in self.keep_out):
+            raise ValueError("keep_out: a disc's radius must be ≥ 0")
 
     def config(self) -> AvoidanceConfig:
-        """The filter of these settings."""
+        """The filter of these settings (the walls and discs as given: none where not given)."""
         return AvoidanceConfig(margin_m=self.margin_m, neighbours=self.neighbours, lookahead_m=self.lookahead_m,
-                               gain_per_s=self.gain_per_s, range_m=self.range_m)
+                               gain_per_s=self.gain_per_s, range_m=self.range_m, area=self.area,
+                               keep_out=self.keep_out or ())
 
 
 class PlannerSpec(Spec):

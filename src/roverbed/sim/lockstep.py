@@ -370,7 +370,7 @@ class Simulation:
         width = getattr(scenario.controller, "design_width_m", None) or P3AT.effective_width_m
         limits = self.stage.vehicle.limits
         wheel = float(getattr(oc, "max_wheel_speed_mps", limits.max_wheel_speed_mps))
-        return OnboardAvoidance(scenario.avoidance.config(), self.ids, self.footprint_radius_m, float(width),
+        return OnboardAvoidance(scenario.avoidance_resolved.config(), self.ids, self.footprint_radius_m, float(width),
                                 wheel, float(limits.max_wheel_speed_mps))
 
     def _avoid(self, before, ob, out, t_tick):

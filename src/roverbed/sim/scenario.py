@@ -40,6 +40,7 @@ expected a number``), with "did you mean" for mistyped keys.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field, replace
 from importlib import resources
 from pathlib import Path
@@ -102,7 +103,16 @@ class Scenario:
         ``[controller]`` (a rover's own: :meth:`onboard_for`) and the collision avoidance when it
         is on."""
         return OnboardSpec(estimator=self.estimator, controller=self.controller, sensor=self.sensor,
-                           avoidance=replace_spec(self.avoidance, enabled=True) if self.avoidance_on else None)
+                           avoidance=self.avoidance_resolved if self.avoidance_on else None)
+
+    @property
+    def avoidance_resolved(self) -> AvoidanceSpec:
+        """``[avoidance]`` on, with its walls and keep-out discs filled in from the room where the
+        mission gives none (:func:`static_obstacles`): what the rovers run."""
+        area, keep_out = static_obstacles(self.room, self.sensor.height_m)
+        av = self.avoidance
+        return replace_spec(av, enabled=True, area=av.area if av.area is not None else area,
+                            keep_out=av.keep_out if av.keep_out is not None else keep_out)
 
     def controller_of(self, i: int) -> ControllerSpec:
         """Rover i's control law: its own ``controller`` table, else the mission's."""
@@ -214,6 +224,23 @@ class Scenario:
 
         return make_object(self.planner.cls, self.planner.params, where=f"{self.source}: planner.class",
                            expect=Planner)
+
+
+def static_obstacles(room: Room, receiver_height_m: float):
+    """The room's walls and blind spots for the collision avoidance: ``area`` (x_min, x_max,
+    y_min, y_max), the room's floor (None: it declares none), and ``keep_out``, a disc below each
+    transmitter of the radius within which a receiver at ``receiver_height_m`` is steeper above or
+    below its spin plane than the fans reach (``|z_t − z_r| · tan φ``, φ its fans' largest slant
+    from the spin axis; for a transmitter whose spin axis is vertical — a tilted one gets none)."""
+    area = None if room.floor is None else (room.floor[0][0], room.floor[0][1], room.floor[1][0], room.floor[1][1])
+    discs = []
+    for t in room.transmitters:
+        if abs(t.rotation[0]) > 1e-9 or abs(t.rotation[1]) > 1e-9:
+            continue
+        phi = max(abs(f.slant) for f in t.fans)
+        discs.append((float(t.position[0]), float(t.position[1]),
+                      round(abs(t.position[2] - receiver_height_m) * math.tan(phi), 6)))
+    return area, tuple(discs)
 
 
 def scenario_from_dict(data: dict[str, Any], source: str = "scenario", base: Path | None = None) -> Scenario:
