@@ -58,7 +58,7 @@ from pathlib import Path
 import numpy as np
 
 from ._batch import put_rows, take_rows, where_rows
-from .avoidance import AvoidanceConfig, Neighbours, safety_filter
+from .avoidance import AvoidanceConfig, EscapeState, Neighbours, escape_update, safety_filter
 from .control import (ControllerConfig, ControlStep, Controller, Estimate, Plan, PlanState, WaypointController,
                       heading_from_velocity, start_plan)
 from .estimation import (SteadyStateGains, ThesisLoopState, TrackState, gate_threshold, steady_state_gains,
@@ -141,6 +141,7 @@ class OnboardState:
     controller_state: object
     command: np.ndarray
     turned: np.ndarray | None = None
+    escape: EscapeState | None = None
 
     def __len__(self) -> int:
         return self.heading.shape[0]
@@ -205,15 +206,25 @@ def onboard_avoid(config: OnboardConfig, avoid: OnboardAvoidance, before: Onboar
     fc = avoid.filter
     heading_error = np.minimum(np.pi, fc.heading_error_rad + fc.turn_error_ratio * turned)
     idx = np.flatnonzero(ran)
+    escape = before.escape
+    detour = None
+    if goal is not None and fc.stuck_s > 0:
+        escape = EscapeState.new(ran.shape[0]) if escape is None else escape
+        sub = take_rows(escape, idx)
+        sub = escape_update(fc, sub, avoid.ids[idx], out.position[idx], np.asarray(goal, dtype=float)[idx],
+                            ~np.asarray(out.done[idx], dtype=bool), dt[idx], neighbours)
+        escape = put_rows(escape, idx, sub)
+        detour = sub.detour
     res = safety_filter(avoid.filter, avoid.ids[idx], out.position[idx], heading[idx], out.command[idx],
                         width_m=avoid.width_m, max_wheel_mps=avoid.max_wheel_mps, radius=avoid.radius[idx],
                         max_speed_mps=avoid.max_speed_mps, neighbours=neighbours,
                         driving=~np.asarray(out.done[idx], dtype=bool),
                         goal=None if goal is None else np.asarray(goal, dtype=float)[idx],
-                        heading_error_rad=heading_error[idx])
+                        heading_error_rad=heading_error[idx], detour=detour)
     command = state.command.copy()
     command[idx] = res.command
-    return replace(state, command=command, heading=heading, turned=turned), replace(out, command=command)
+    return (replace(state, command=command, heading=heading, turned=turned, escape=escape),
+            replace(out, command=command))
 
 
 def target_waypoints(plan: Plan, target) -> np.ndarray:

@@ -12,7 +12,8 @@ in the lockstep simulator, in the metrics read from a log, and in a rover's prog
 """
 
 from .contacts import ContactEvents, ContactTracker, close_pairs, nearest_separation
-from .filter import AvoidanceConfig, FilterResult, Neighbours, safety_filter, select_neighbours
+from .filter import (AvoidanceConfig, EscapeState, FilterResult, Neighbours, escape_update, safety_filter,
+                     select_neighbours)
 
-__all__ = ["AvoidanceConfig", "ContactEvents", "ContactTracker", "FilterResult", "Neighbours", "close_pairs",
-           "nearest_separation", "safety_filter", "select_neighbours"]
+__all__ = ["AvoidanceConfig", "ContactEvents", "ContactTracker", "EscapeState", "FilterResult", "Neighbours",
+           "close_pairs", "escape_update", "nearest_separation", "safety_filter", "select_neighbours"]

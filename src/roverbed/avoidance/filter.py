@@ -88,7 +88,8 @@ from scipy.spatial import cKDTree
 
 from ._kernel import qp2_kernel
 
-__all__ = ["AvoidanceConfig", "FilterResult", "Neighbours", "safety_filter", "select_neighbours"]
+__all__ = ["AvoidanceConfig", "EscapeState", "FilterResult", "Neighbours", "escape_update", "safety_filter",
+           "select_neighbours"]
 
 
 @dataclass(frozen=True)
@@ -139,10 +140,16 @@ class AvoidanceConfig:
     turn_error_ratio: float = 0.5
     area: tuple[float, float, float, float] | None = None
     keep_out: tuple[tuple[float, float, float], ...] = ()
+    stuck_s: float = 15.0
+    progress_m: float = 0.25
+    detour_m: float = 2.0
+    detour_s: float = 10.0
+    detour_mode: str = "right"
 
     def __post_init__(self):
         for name in ("margin_m", "range_m", "blocked_ratio", "bias_rad", "moving_mps", "home_m", "yield_m",
-                     "yield_mps", "heading_error_rad", "turn_error_ratio"):
+                     "yield_mps", "heading_error_rad", "turn_error_ratio", "stuck_s", "progress_m", "detour_m",
+                     "detour_s"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v >= 0):
                 raise ValueError(f"`{name}` must be a finite non-negative number, got {v!r}")
@@ -188,6 +195,95 @@ class FilterResult:
     active: np.ndarray
     blocked: np.ndarray
     infeasible: np.ndarray
+
+
+@dataclass(frozen=True)
+class EscapeState:
+    """Each rover's deadlock breaker (:func:`escape_update`), (R,) unless said: ``best`` m the
+    nearest it has come to its goal since it last progressed, ``stuck`` s since then, ``detour``
+    (R, 2) m its sub-goal (NaN: none), ``left`` s of the detour left, ``count`` detours taken."""
+
+    best: np.ndarray
+    stuck: np.ndarray
+    detour: np.ndarray
+    left: np.ndarray
+    count: np.ndarray
+
+    @staticmethod
+    def new(r: int) -> "EscapeState":
+        return EscapeState(np.full(r, np.inf), np.zeros(r), np.full((r, 2), np.nan), np.zeros(r),
+                           np.zeros(r, dtype=np.int64))
+
+
+def escape_update(cfg: AvoidanceConfig, st: EscapeState, own_id, position, goal, driving, dt,
+                  neighbours: Neighbours | None = None) -> EscapeState:
+    """One step of the deadlock breaker, from the rover's own estimate only: a driving rover that
+    has not come ``progress_m`` nearer its goal for ``stuck_s`` s takes a sub-goal ``detour_m``
+    away for ``detour_s`` s (or until within ``progress_m`` of it), then returns to its plan and
+    its progress is counted afresh. The sub-goal (``detour_mode``): ``"away"`` — from the centroid
+    of its neighbours within ``range_m`` (the way out of the crowd that holds it), ``"right"`` —
+    square to the right of its way, ``"random"`` — a direction drawn from its id and the count of
+    its detours (deterministic). A sub-goal is kept ``margin_m`` + the footprint off the walls
+    (``area``). ``dt`` (R,) s since each rover's last step (NaN: its first)."""
+    position = np.asarray(position, dtype=float)
+    goal = np.asarray(goal, dtype=float)
+    r = position.shape[0]
+    dt = np.nan_to_num(np.broadcast_to(np.asarray(dt, dtype=float), (r,)), nan=0.0)
+    driving = np.broadcast_to(np.asarray(driving, dtype=bool), (r,))
+    if cfg.stuck_s <= 0:
+        return st
+    d = np.hypot(*(goal - position).T)
+    best, stuck, detour, left, count = st.best.copy(), st.stuck.copy(), st.detour.copy(), st.left.copy(), \
+        st.count.copy()
+    on = np.isfinite(detour[:, 0])
+    left = np.where(on, left - dt, left)
+    reached = on & (np.hypot(*(detour - position).T) < cfg.progress_m)
+    end = on & ((left <= 0) | reached | ~driving)
+    detour[end] = np.nan
+    best = np.where(end, d, best)
+    stuck = np.where(end, 0.0, stuck)
+    on = on & ~end
+    better = d < best - cfg.progress_m
+    best = np.where(better | ~driving, d, best)
+    stuck = np.where(better | ~driving | on, 0.0, stuck + dt)
+    take = driving & ~on & (stuck > cfg.stuck_s)
+    if take.any():
+        idx = np.flatnonzero(take)
+        way = goal[idx] - position[idx]
+        way = way / np.maximum(np.hypot(*way.T), 1e-12)[:, None]
+        if cfg.detour_mode in ("right", "right_wall"):
+            dirn = np.stack([way[:, 1], -way[:, 0]], axis=1)
+        elif cfg.detour_mode == "random":
+            ang = np.array([np.random.default_rng((int(i) & 0xFFFFFFFF, int(c))).uniform(-np.pi, np.pi)
+                            for i, c in zip(np.asarray(own_id)[idx], count[idx])])
+            dirn = np.stack([np.cos(ang), np.sin(ang)], axis=1)
+        else:
+            dirn = -way
+            if neighbours is not None:   # its k nearest within range (a k-d tree: the cost stays flat)
+                rows = select_neighbours(np.asarray(own_id)[idx], position[idx], neighbours, cfg.neighbours,
+                                         cfg.range_m)
+                near = rows >= 0
+                cnt = near.sum(axis=1)
+                cen = (near[..., None] * neighbours.position[np.maximum(rows, 0)]).sum(axis=1) / \
+                    np.maximum(cnt, 1)[:, None]
+                off = position[idx] - cen
+                no = np.hypot(*off.T)
+                dirn = np.where(((cnt > 0) & (no > 1e-6))[:, None], off / np.maximum(no, 1e-12)[:, None], dirn)
+        sub = position[idx] + cfg.detour_m * dirn
+        if cfg.area is not None and cfg.detour_mode == "right_wall":   # the right beyond a wall: the left
+            x0, x1, y0, y1 = cfg.area
+            pad = 0.5 + cfg.margin_m
+            out = (sub[:, 0] < x0 + pad) | (sub[:, 0] > x1 - pad) | (sub[:, 1] < y0 + pad) | (sub[:, 1] > y1 - pad)
+            sub = np.where(out[:, None], position[idx] - cfg.detour_m * dirn, sub)
+        if cfg.area is not None:
+            x0, x1, y0, y1 = cfg.area
+            pad = 0.5 + cfg.margin_m
+            sub = np.stack([np.clip(sub[:, 0], x0 + pad, x1 - pad), np.clip(sub[:, 1], y0 + pad, y1 - pad)], axis=1)
+        detour[idx] = sub
+        left[idx] = cfg.detour_s
+        count[idx] += 1
+        stuck[idx] = 0.0
+    return EscapeState(best, stuck, detour, left, count)
 
 
 def select_neighbours(own_id, own_position, nb: Neighbours, k: int, range_m: float) -> np.ndarray:
@@ -252,7 +348,7 @@ def _solve_numpy(a: np.ndarray, b: np.ndarray, ud: np.ndarray) -> tuple[np.ndarr
 
 def safety_filter(cfg: AvoidanceConfig, own_id, position, heading, command, *, width_m, max_wheel_mps: float,
                   radius, max_speed_mps: float, neighbours: Neighbours, driving=None,
-                  goal=None, heading_error_rad=0.0) -> FilterResult:
+                  goal=None, heading_error_rad=0.0, detour=None) -> FilterResult:
     """Filter each rover's desired wheel command (module doc).
 
     own_id (R,); position (R, 2) m and heading (R,) rad, the rover's own estimate; command (R, 2)
@@ -263,7 +359,9 @@ def safety_filter(cfg: AvoidanceConfig, own_id, position, heading, command, *, w
     driving (R,) bool, the rovers on their way (default: those commanded to move); goal (R, 2) m,
     optional, each rover's final waypoint: a rover not driving keeps station there and makes way
     (module doc); heading_error_rad (R,) or a float, how far each rover's heading may be off: the
-    centre's barrier holds for every heading within it.
+    centre's barrier holds for every heading within it; detour (R, 2) m, optional: a driving
+    rover's sub-goal (NaN: none; :func:`escape_update`), toward which it is steered instead of its
+    controller's command (at that command's speed, at least ``yield_mps``).
     """
     position = np.asarray(position, dtype=float)
     r = position.shape[0]
@@ -326,6 +424,14 @@ def safety_filter(cfg: AvoidanceConfig, own_id, position, heading, command, *, w
         nb_done = None if neighbours.done is None else np.asarray(neighbours.done, dtype=bool)[ri]
         ud = np.where(parked[:, None], _station(cfg, position, np.asarray(goal, dtype=float), dc, hc, has, moving,
                                                 nb_done), ud)
+    if detour is not None:
+        detour = np.asarray(detour, dtype=float)
+        dq = driving & np.isfinite(detour).all(axis=1)
+        if dq.any():
+            to = detour - position
+            nt = np.maximum(np.hypot(to[:, 0], to[:, 1]), 1e-12)
+            sp = np.maximum(v_des, cfg.yield_mps)
+            ud = np.where(dq[:, None], to * (sp / nt)[:, None], ud)
     speed_d = np.hypot(ud[:, 0], ud[:, 1])
     unsure = delta[:, 0] > 2.0 * cfg.heading_error_rad     # its heading carried through a turn
     u, feasible = _solve_safe(a, b, ud, ks, unsure)

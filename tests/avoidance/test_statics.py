@@ -1,0 +1,108 @@
+"""The safety filter's static barriers: the room's walls and the keep-out discs below the
+transmitters, checked against the geometry (exact arcs, closed forms, the receiver model)."""
+
+import math
+
+import numpy as np
+import pytest
+
+from roverbed.avoidance import AvoidanceConfig, Neighbours, safety_filter
+from roverbed.igps import default_room
+from roverbed.igps.geometry import sweep_angles
+from roverbed.sim.scenario import static_obstacles
+from roverbed.vehicles import P3AT, integrate_arc, wrap_angle
+
+R0 = P3AT.footprint_radius_m
+L = P3AT.effective_width_m
+AREA = (0.0, 10.0, 0.0, 10.0)
+
+
+def _drive(start, goal, cfg, *, speed=0.25, dt=0.05, steps=1200, parked=()):
+    """Rovers at ``speed`` toward their goals (heading-error steering), the filter between that
+    command and exact arcs, 20 Hz, fresh states; rovers in ``parked`` have arrived at their goals
+    and keep station there. Returns the poses (K, R, 3) and the arrival times (R,) s."""
+    pose, goal = np.array(start, float), np.asarray(goal, float)
+    r, ids = len(pose), np.arange(len(pose))
+    vel, arrived, poses = np.zeros((r, 2)), np.full(r, np.nan), []
+    done = np.isin(ids, parked)
+    for k in range(steps):
+        d = goal - pose[:, :2]
+        done = done | (np.hypot(*d.T) < 0.1)
+        arrived = np.where(np.isnan(arrived) & done, k * dt, arrived)
+        he = wrap_angle(np.arctan2(d[:, 1], d[:, 0]) - pose[:, 2])
+        cmd = np.stack([np.where(done, 0.0, speed), np.where(done, 0.0, np.clip(1.5 * L * he, -0.4, 0.4))], 1)
+        nb = Neighbours(ids, pose[:, :2].copy(), vel, np.zeros(r), np.full(r, R0), done.copy())
+        cmd = safety_filter(cfg, ids, pose[:, :2], pose[:, 2], cmd, width_m=L, max_wheel_mps=0.7,
+                            radius=np.full(r, R0), max_speed_mps=0.7, neighbours=nb, driving=~done,
+                            goal=goal).command
+        vel = cmd[:, :1] * np.stack([np.cos(pose[:, 2]), np.sin(pose[:, 2])], 1)
+        pose = integrate_arc(pose, cmd[:, 0], cmd[:, 1] / L, dt)
+        poses.append(pose.copy())
+    return np.array(poses), arrived
+
+
+def test_a_rover_driven_at_a_wall_at_full_speed_stops_its_margin_inside_it():
+    # straight at the wall x = 10 at 0.7 m/s with the command held 0.05 s: the footprint's edge
+    # never comes within the margin (centre ≤ 10 − r − margin), and it closes to within the
+    # lookahead of that bound (the point ahead's barrier: n·p ≤ 10 − r − margin − l; blocked, it
+    # then turns right and follows the wall)
+    cfg = AvoidanceConfig(area=AREA, stuck_s=0.0)     # (no detours: its goal is beyond the wall)
+    poses, _ = _drive([[5.0, 5.0, 0.0]], [[12.0, 5.0]], cfg, speed=0.7, steps=600)
+    bound = AREA[1] - R0 - cfg.margin_m
+    assert poses[:, 0, 0].max() <= bound + 1e-9
+    assert poses[:, 0, 0].max() >= bound - cfg.lookahead_m - 0.02
+    free, _ = _drive([[5.0, 5.0, 0.0]], [[12.0, 5.0]], AvoidanceConfig(stuck_s=0.0), speed=0.7, steps=600)
+    assert free[:, 0, 0].max() > AREA[1]                    # without the walls it drives through
+
+
+def test_a_parked_rover_pushed_toward_a_wall_to_make_way_stays_inside_it():
+    # rover 0 parked 0.12 m from its footprint's bound at the wall y = 0; rover 1 drives down onto
+    # it from above (its goal is 0's place: it pushes on): 0's make-way push drives it toward the
+    # wall — past the bound without the walls, and not past it with them
+    cfg = AvoidanceConfig(area=AREA, stuck_s=0.0)
+    bound = AREA[2] + R0 + cfg.margin_m
+    start = [[5.0, bound + 0.12, 0.0], [5.0, 4.0, -np.pi / 2]]
+    goal = [[5.0, bound + 0.12], [5.0, bound + 0.12]]
+    poses, _ = _drive(start, goal, cfg, parked=[0], steps=800)
+    assert poses[:, :, 1].min() >= bound - 1e-9                  # neither rover's footprint
+    free, _ = _drive(start, goal, AvoidanceConfig(stuck_s=0.0), parked=[0], steps=800)
+    assert free[:, 0, 1].min() < bound - 0.02
+
+
+def test_a_rover_whose_way_crosses_a_keep_out_disc_goes_round_it_and_arrives():
+    disc = (5.0, 5.0, 0.8)
+    cfg = AvoidanceConfig(keep_out=(disc,))
+    poses, arrived = _drive([[2.0, 5.05, 0.0]], [[8.0, 5.0]], cfg, steps=1600)
+    gap = np.hypot(poses[:, 0, 0] - disc[0], poses[:, 0, 1] - disc[1])
+    assert gap.min() >= disc[2] + cfg.margin_m - 1e-9
+    assert np.isfinite(arrived).all()
+
+
+def test_the_keep_out_discs_are_where_the_thesis_rooms_fans_do_not_reach_a_receiver():
+    room = default_room()
+    h = 0.4                                                   # the receiver's default height
+    area, discs = static_obstacles(room, h)
+    assert area == (room.floor[0][0], room.floor[0][1], room.floor[1][0], room.floor[1][1])
+    assert len(discs) == len(room.transmitters)
+    for t, (x, y, rad) in zip(room.transmitters, discs):
+        assert (x, y) == (t.position[0], t.position[1])
+        assert rad == pytest.approx((t.position[2] - h) * math.tan(math.radians(30.0)), abs=1e-6)
+        m = [tt.id for tt in room.transmitters].index(t.id)
+        for scale, seen in ((0.98, False), (1.02, True)):       # the receiver model: inside, no crossing
+            ang = np.linspace(0, 2 * np.pi, 12, endpoint=False)
+            pts = np.stack([x + scale * rad * np.cos(ang), y + scale * rad * np.sin(ang), np.full(12, h)], 1)
+            sw = sweep_angles(room, pts)[:, m]
+            assert np.isfinite(sw).all(axis=1).all() == seen and np.isfinite(sw).all(axis=1).any() == seen
+
+
+def test_a_rover_on_the_middle_of_the_floor_solves_the_same_qp_with_the_walls_as_without():
+    # walls farther than range_m leave the QP as it was: the command is the same, bit for bit
+    rng = np.random.default_rng(2)
+    p = rng.uniform(4.0, 6.0, (8, 2))
+    nb = Neighbours(np.arange(8), p, np.zeros((8, 2)), np.zeros(8), np.full(8, R0))
+    cmd = np.stack([np.full(8, 0.25), rng.uniform(-0.2, 0.2, 8)], 1)
+    kw = dict(width_m=L, max_wheel_mps=0.7, radius=np.full(8, R0), max_speed_mps=0.7, neighbours=nb)
+    heading = rng.uniform(-np.pi, np.pi, 8)
+    a = safety_filter(AvoidanceConfig(), np.arange(8), p, heading, cmd, **kw).command
+    b = safety_filter(AvoidanceConfig(area=(-10.0, 20.0, -10.0, 20.0)), np.arange(8), p, heading, cmd, **kw).command
+    assert (a == b).all()
