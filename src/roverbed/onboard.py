@@ -211,8 +211,8 @@ def onboard_avoid(config: OnboardConfig, avoid: OnboardAvoidance, before: Onboar
     if goal is not None and fc.stuck_s > 0:
         escape = EscapeState.new(ran.shape[0]) if escape is None else escape
         sub = take_rows(escape, idx)
-        sub = escape_update(fc, sub, avoid.ids[idx], out.position[idx], np.asarray(goal, dtype=float)[idx],
-                            ~np.asarray(out.done[idx], dtype=bool), dt[idx], neighbours)
+        sub = escape_update(fc, sub, out.position[idx], np.asarray(goal, dtype=float)[idx],
+                            ~np.asarray(out.done[idx], dtype=bool), dt[idx])
         escape = put_rows(escape, idx, sub)
         detour = sub.detour
     res = safety_filter(avoid.filter, avoid.ids[idx], out.position[idx], heading[idx], out.command[idx],

@@ -1,12 +1,14 @@
-"""The safety filter's static barriers: the room's walls and the keep-out discs below the
-transmitters, checked against the geometry (exact arcs, closed forms, the receiver model)."""
+"""The safety filter's static barriers — the room's walls and the keep-out discs below the
+transmitters — and the deadlock breaker, checked against the geometry (exact arcs, closed forms,
+the receiver model) in a kinematic closed loop."""
 
 import math
 
 import numpy as np
 import pytest
 
-from roverbed.avoidance import AvoidanceConfig, Neighbours, safety_filter
+from roverbed.avoidance import (AvoidanceConfig, EscapeState, Neighbours, escape_update, nearest_separation,
+                               safety_filter)
 from roverbed.igps import default_room
 from roverbed.igps.geometry import sweep_angles
 from roverbed.sim.scenario import static_obstacles
@@ -20,11 +22,13 @@ AREA = (0.0, 10.0, 0.0, 10.0)
 def _drive(start, goal, cfg, *, speed=0.25, dt=0.05, steps=1200, parked=()):
     """Rovers at ``speed`` toward their goals (heading-error steering), the filter between that
     command and exact arcs, 20 Hz, fresh states; rovers in ``parked`` have arrived at their goals
-    and keep station there. Returns the poses (K, R, 3) and the arrival times (R,) s."""
+    and keep station there; each rover's deadlock breaker (:func:`escape_update`) on its own
+    progress. Returns the poses (K, R, 3) and the arrival times (R,) s."""
     pose, goal = np.array(start, float), np.asarray(goal, float)
     r, ids = len(pose), np.arange(len(pose))
     vel, arrived, poses = np.zeros((r, 2)), np.full(r, np.nan), []
     done = np.isin(ids, parked)
+    esc = EscapeState.new(r)
     for k in range(steps):
         d = goal - pose[:, :2]
         done = done | (np.hypot(*d.T) < 0.1)
@@ -32,9 +36,10 @@ def _drive(start, goal, cfg, *, speed=0.25, dt=0.05, steps=1200, parked=()):
         he = wrap_angle(np.arctan2(d[:, 1], d[:, 0]) - pose[:, 2])
         cmd = np.stack([np.where(done, 0.0, speed), np.where(done, 0.0, np.clip(1.5 * L * he, -0.4, 0.4))], 1)
         nb = Neighbours(ids, pose[:, :2].copy(), vel, np.zeros(r), np.full(r, R0), done.copy())
+        esc = escape_update(cfg, esc, pose[:, :2], goal, ~done, dt)
         cmd = safety_filter(cfg, ids, pose[:, :2], pose[:, 2], cmd, width_m=L, max_wheel_mps=0.7,
                             radius=np.full(r, R0), max_speed_mps=0.7, neighbours=nb, driving=~done,
-                            goal=goal).command
+                            goal=goal, detour=esc.detour).command
         vel = cmd[:, :1] * np.stack([np.cos(pose[:, 2]), np.sin(pose[:, 2])], 1)
         pose = integrate_arc(pose, cmd[:, 0], cmd[:, 1] / L, dt)
         poses.append(pose.copy())
@@ -106,3 +111,4 @@ def test_a_rover_on_the_middle_of_the_floor_solves_the_same_qp_with_the_walls_as
     a = safety_filter(AvoidanceConfig(), np.arange(8), p, heading, cmd, **kw).command
     b = safety_filter(AvoidanceConfig(area=(-10.0, 20.0, -10.0, 20.0)), np.arange(8), p, heading, cmd, **kw).command
     assert (a == b).all()
+

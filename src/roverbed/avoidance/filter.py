@@ -140,11 +140,10 @@ class AvoidanceConfig:
     turn_error_ratio: float = 0.5
     area: tuple[float, float, float, float] | None = None
     keep_out: tuple[tuple[float, float, float], ...] = ()
-    stuck_s: float = 15.0
+    stuck_s: float = 10.0
     progress_m: float = 0.25
     detour_m: float = 2.0
     detour_s: float = 10.0
-    detour_mode: str = "right"
 
     def __post_init__(self):
         for name in ("margin_m", "range_m", "blocked_ratio", "bias_rad", "moving_mps", "home_m", "yield_m",
@@ -215,23 +214,21 @@ class EscapeState:
                            np.zeros(r, dtype=np.int64))
 
 
-def escape_update(cfg: AvoidanceConfig, st: EscapeState, own_id, position, goal, driving, dt,
-                  neighbours: Neighbours | None = None) -> EscapeState:
-    """One step of the deadlock breaker, from the rover's own estimate only: a driving rover that
-    has not come ``progress_m`` nearer its goal for ``stuck_s`` s takes a sub-goal ``detour_m``
-    away for ``detour_s`` s (or until within ``progress_m`` of it), then returns to its plan and
-    its progress is counted afresh. The sub-goal (``detour_mode``): ``"away"`` — from the centroid
-    of its neighbours within ``range_m`` (the way out of the crowd that holds it), ``"right"`` —
-    square to the right of its way, ``"random"`` — a direction drawn from its id and the count of
-    its detours (deterministic). A sub-goal is kept ``margin_m`` + the footprint off the walls
-    (``area``). ``dt`` (R,) s since each rover's last step (NaN: its first)."""
+def escape_update(cfg: AvoidanceConfig, st: EscapeState, position, goal, driving, dt) -> EscapeState:
+    """One step of the deadlock breaker, from the rover's own estimate only (no neighbour's state,
+    no central part): a driving rover that has not come ``progress_m`` nearer its goal for
+    ``stuck_s`` s takes a sub-goal ``detour_m`` square to the right of its way for ``detour_s`` s
+    (or until within ``progress_m`` of it), then returns to its plan, its progress counted afresh.
+    The sub-goal is kept half a metre and ``margin_m`` inside the walls (``area``). ``dt`` (R,) s
+    since each rover's last step (NaN: its first). Every rover turning right, a knot of rovers
+    each holding the others unwinds the way the right-hand rule unwinds a pair."""
     position = np.asarray(position, dtype=float)
     goal = np.asarray(goal, dtype=float)
     r = position.shape[0]
-    dt = np.nan_to_num(np.broadcast_to(np.asarray(dt, dtype=float), (r,)), nan=0.0)
-    driving = np.broadcast_to(np.asarray(driving, dtype=bool), (r,))
     if cfg.stuck_s <= 0:
         return st
+    dt = np.nan_to_num(np.broadcast_to(np.asarray(dt, dtype=float), (r,)), nan=0.0)
+    driving = np.broadcast_to(np.asarray(driving, dtype=bool), (r,))
     d = np.hypot(*(goal - position).T)
     best, stuck, detour, left, count = st.best.copy(), st.stuck.copy(), st.detour.copy(), st.left.copy(), \
         st.count.copy()
@@ -241,40 +238,16 @@ def escape_update(cfg: AvoidanceConfig, st: EscapeState, own_id, position, goal,
     end = on & ((left <= 0) | reached | ~driving)
     detour[end] = np.nan
     best = np.where(end, d, best)
-    stuck = np.where(end, 0.0, stuck)
     on = on & ~end
     better = d < best - cfg.progress_m
     best = np.where(better | ~driving, d, best)
-    stuck = np.where(better | ~driving | on, 0.0, stuck + dt)
+    stuck = np.where(better | ~driving | on | end, 0.0, stuck + dt)
     take = driving & ~on & (stuck > cfg.stuck_s)
     if take.any():
         idx = np.flatnonzero(take)
         way = goal[idx] - position[idx]
         way = way / np.maximum(np.hypot(*way.T), 1e-12)[:, None]
-        if cfg.detour_mode in ("right", "right_wall"):
-            dirn = np.stack([way[:, 1], -way[:, 0]], axis=1)
-        elif cfg.detour_mode == "random":
-            ang = np.array([np.random.default_rng((int(i) & 0xFFFFFFFF, int(c))).uniform(-np.pi, np.pi)
-                            for i, c in zip(np.asarray(own_id)[idx], count[idx])])
-            dirn = np.stack([np.cos(ang), np.sin(ang)], axis=1)
-        else:
-            dirn = -way
-            if neighbours is not None:   # its k nearest within range (a k-d tree: the cost stays flat)
-                rows = select_neighbours(np.asarray(own_id)[idx], position[idx], neighbours, cfg.neighbours,
-                                         cfg.range_m)
-                near = rows >= 0
-                cnt = near.sum(axis=1)
-                cen = (near[..., None] * neighbours.position[np.maximum(rows, 0)]).sum(axis=1) / \
-                    np.maximum(cnt, 1)[:, None]
-                off = position[idx] - cen
-                no = np.hypot(*off.T)
-                dirn = np.where(((cnt > 0) & (no > 1e-6))[:, None], off / np.maximum(no, 1e-12)[:, None], dirn)
-        sub = position[idx] + cfg.detour_m * dirn
-        if cfg.area is not None and cfg.detour_mode == "right_wall":   # the right beyond a wall: the left
-            x0, x1, y0, y1 = cfg.area
-            pad = 0.5 + cfg.margin_m
-            out = (sub[:, 0] < x0 + pad) | (sub[:, 0] > x1 - pad) | (sub[:, 1] < y0 + pad) | (sub[:, 1] > y1 - pad)
-            sub = np.where(out[:, None], position[idx] - cfg.detour_m * dirn, sub)
+        sub = position[idx] + cfg.detour_m * np.stack([way[:, 1], -way[:, 0]], axis=1)
         if cfg.area is not None:
             x0, x1, y0, y1 = cfg.area
             pad = 0.5 + cfg.margin_m
