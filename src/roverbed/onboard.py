@@ -46,7 +46,9 @@ last tick (``ΔV / L`` over that time; the commanded speed too, since a rover th
 on the spot still shows for a while the velocity it had). How far it has so turned is kept
 (``turned``) and tells the filter how far the heading may be off (the filter's
 ``heading_error_rad`` and ``turn_error_ratio``). Given each rover's final waypoint (``goal``), a
-rover that has arrived keeps station there and makes way for neighbours still on their way.
+rover that has arrived keeps station there and makes way for neighbours still on their way, and
+one on its way that has made no progress toward it for a while takes a detour to its right
+(:func:`roverbed.avoidance.escape_update`).
 """
 
 from __future__ import annotations
@@ -129,7 +131,8 @@ class OnboardState:
     the controller's own state (None, or rovers on its leading axis); ``command`` (R, command_dim)
     the last command (the built-in law's: V, ΔV); ``turned`` (R,) rad, how far the rover has turned
     (in absolute value, by its commands) since its heading was last read from its velocity (None:
-    no avoidance kept it)."""
+    no avoidance kept it); ``escape`` the deadlock breaker's state
+    (:class:`roverbed.avoidance.EscapeState`; None: no avoidance kept it)."""
 
     loop: ThesisLoopState | None
     track: TrackState | None

@@ -3,15 +3,17 @@ transmitters — and the deadlock breaker, checked against the geometry (exact a
 the receiver model) in a kinematic closed loop."""
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
+from msgspec.structs import replace as replace_spec
 
-from roverbed.avoidance import (AvoidanceConfig, EscapeState, Neighbours, escape_update, nearest_separation,
-                               safety_filter)
+from roverbed.avoidance import AvoidanceConfig, EscapeState, Neighbours, escape_update, safety_filter
 from roverbed.igps import default_room
 from roverbed.igps.geometry import sweep_angles
-from roverbed.sim.scenario import static_obstacles
+from roverbed.sim import Scenario
+from roverbed.sim.scenario import SCENARIOS_DIR, static_obstacles
 from roverbed.vehicles import P3AT, integrate_arc, wrap_angle
 
 R0 = P3AT.footprint_radius_m
@@ -112,3 +114,47 @@ def test_a_rover_on_the_middle_of_the_floor_solves_the_same_qp_with_the_walls_as
     b = safety_filter(AvoidanceConfig(area=(-10.0, 20.0, -10.0, 20.0)), np.arange(8), p, heading, cmd, **kw).command
     assert (a == b).all()
 
+
+
+def _hold(cfg, position, goal, steps, dt=0.05, st=None, move=None):
+    """Steps of the deadlock breaker for one rover at ``position`` (moved by ``move(k)`` if given);
+    the detour (NaN: none) at every step."""
+    st = EscapeState.new(1) if st is None else st
+    out = []
+    for k in range(steps):
+        p = np.asarray(position, float) if move is None else move(k)
+        st = escape_update(cfg, st, p[None], np.asarray(goal, float)[None], [True], [dt])
+        out.append(st.detour[0].copy())
+    return np.array(out), st
+
+
+def test_a_rover_that_makes_no_progress_takes_a_sub_goal_to_its_right_for_a_bounded_time():
+    cfg = AvoidanceConfig()                         # stuck 10 s, 2 m, for 10 s
+    det, _ = _hold(cfg, [3.0, 4.0], [3.0, 9.0], 700)  # its way is +y: its right is +x
+    t = np.arange(1, 701) * 0.05
+    taken = np.isfinite(det[:, 0])
+    first = np.flatnonzero(taken)[0]
+    assert t[first] == pytest.approx(cfg.stuck_s, abs=0.06)
+    np.testing.assert_allclose(det[first], [3.0 + cfg.detour_m, 4.0])
+    span = np.flatnonzero(~taken[first:])[0]          # it returns to its plan after detour_s
+    assert span * 0.05 == pytest.approx(cfg.detour_s, abs=0.06)
+    assert taken[first + span:].any()                 # still stuck: it takes another later
+
+
+def test_a_rover_that_progresses_never_detours_and_a_sub_goal_stays_inside_the_walls():
+    cfg = AvoidanceConfig(area=AREA)
+    det, _ = _hold(cfg, None, [3.0, 9.0], 600, move=lambda k: np.array([3.0, 4.0 + 0.01 * k]))   # 0.2 m/s
+    assert not np.isfinite(det).any()
+    det, _ = _hold(cfg, [9.3, 4.0], [9.3, 9.0], 300)  # its right is the wall x = 10
+    sub = det[np.isfinite(det[:, 0])][0]
+    assert sub[0] == pytest.approx(AREA[1] - 0.5 - cfg.margin_m) and sub[1] == pytest.approx(4.0)
+
+
+def test_the_plan_a_rover_is_sent_carries_the_rooms_walls_and_blind_discs_or_the_missions_own():
+    sc = Scenario.load(SCENARIOS_DIR / "avoid_crossing4.toml")
+    area, discs = static_obstacles(sc.room, sc.sensor.height_m)
+    cfg = sc.onboard.avoidance.config()                 # what a rover program (live) or the simulator runs
+    assert cfg.area == area and cfg.keep_out == discs and len(discs) == 2
+    own = replace_spec(sc.avoidance, area=(1.0, 15.0, 1.0, 15.0), keep_out=())
+    cfg = replace(sc, avoidance=own).onboard.avoidance.config()
+    assert cfg.area == (1.0, 15.0, 1.0, 15.0) and cfg.keep_out == ()

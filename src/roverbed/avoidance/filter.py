@@ -75,6 +75,23 @@ comes; the filter keeps that motion safe like any other. A parked rover is then 
 a rover whose way ran between two parked ones 1.7 m apart could not pass (the lookahead point's
 bound needs 2·√((2r + margin + l)² − l²) = 1.81 m).
 
+Static barriers (``area``, ``keep_out``): the room's walls, four half-planes the footprint keeps
+``margin_m`` inside, and discs the rover's centre keeps ``margin_m`` out of — below each
+transmitter, where a receiver is steeper above its spin plane than the fans reach and gets no fix
+(:func:`roverbed.sim.scenario.static_obstacles`). They are rows of the same QP as the neighbours'
+(the centre's, robust to the heading's error, and the point ahead's), standing (the whole share),
+and left out beyond ``range_m``. Before them a rover pushed by the crowd behind the transmitters
+lost its fixes for good, drove on its dead-reckoned estimate and collided.
+
+Deadlock breaker (:func:`escape_update`, per rover, on its own estimate): a rover on its way that
+has not come ``progress_m`` nearer its goal for ``stuck_s`` s takes a sub-goal ``detour_m`` square
+to the right of its way for ``detour_s`` s, then returns to its plan. Measured on the hundred-rover
+permutation (rover runs not arrived over seeds 1–3, 300 in all): 139 without it, 94 with it. With
+``stuck_s`` 15 s: the right 98; a sub-goal away from its neighbours' centroid instead 115; the
+right flipped to the left where it lies beyond a wall 98; rovers also allowed to back out at up to
+0.03 m/s (below the speed at which the heading is read) 129; a random direction 38 against the
+right's 27 (seed 1 only) — so the plain right is kept.
+
 Pure numerics, no I/O, leading axis = rover; the same function serves the simulator's batch and a
 rover program's batch of one.
 """
@@ -123,6 +140,11 @@ class AvoidanceConfig:
         every rover's QP, counted only within ``range_m`` of the rover.
     keep_out : discs ``(x, y, radius)`` m the rovers' *centres* keep ``margin_m`` out of (where a
         rover's receiver would get no fix: below a transmitter); static barriers as the walls.
+    stuck_s : a rover on its way that has not come ``progress_m`` nearer its goal for this long
+        takes a detour (:func:`escape_update`; default 10 s; 0: never).
+    progress_m : what counts as coming nearer, m (default 0.25).
+    detour_m : how far to the right of its way the detour's sub-goal lies, m (default 2).
+    detour_s : how long a detour lasts at most, s (default 10).
     """
 
     margin_m: float = 0.1
