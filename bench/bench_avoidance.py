@@ -7,8 +7,8 @@ safety filter's cost per rover per step against a central QP, printed.
   footprints' contact distance plus the margin, how many rovers never arrive, the last arrival —
   and the same seeds with it off (the added time: last arrival on minus off).
 * Filter cost: :func:`roverbed.avoidance.safety_filter` for R = 10, 100, 1000 rovers at random
-  positions (density of the 20-rover swap's crowd: one rover per 2 m²), its k = 6 nearest
-  neighbours each, per rover per call; beside a central QP the Robotarium's way — one QP over all
+  positions (density of the 20-rover swap's crowd: one rover per 2 m²) on a square floor with
+  walls 0.5 m round them, its k = 6 nearest neighbours each, per rover per call; beside a central QP the Robotarium's way — one QP over all
   robots' single-integrator velocities with a barrier constraint for every pair
   (``R (R − 1) / 2`` rows), solved by a general solver: scipy's SLSQP (no QP library is in the
   project's dependencies). The central one is timed at 10 and 100 robots only: at 1000 its
@@ -108,7 +108,8 @@ def _filter_cost(r: int, rng, reps: int) -> float:
     ids = np.arange(r)
     nb = Neighbours(ids, p, v, np.full(r, 0.05), np.full(r, R0))
     cmd = np.stack([np.full(r, 0.25), rng.uniform(-0.1, 0.1, r)], 1)
-    cfg = AvoidanceConfig()
+    side = np.sqrt(2.0 * r)
+    cfg = AvoidanceConfig(area=(-0.5, side + 0.5, -0.5, side + 0.5))   # the crowd's floor: walls round it
     kw = dict(width_m=P3AT.effective_width_m, max_wheel_mps=0.7, radius=np.full(r, R0), max_speed_mps=0.7,
               neighbours=nb)
     safety_filter(cfg, ids, p, heading, cmd, **kw)

@@ -90,7 +90,8 @@ permutation (rover runs not arrived over seeds 1–3, 300 in all): 139 without i
 ``stuck_s`` 15 s: the right 98; a sub-goal away from its neighbours' centroid instead 115; the
 right flipped to the left where it lies beyond a wall 98; rovers also allowed to back out at up to
 0.03 m/s (below the speed at which the heading is read) 129; a random direction 38 against the
-right's 27 (seed 1 only) — so the plain right is kept.
+right's 27 (seed 1 only) — so the plain right is kept. The walls' barrier on the centre alone
+(free to turn at a wall; ``stuck_s`` 10 s) 102 against 94: the point ahead's rows are kept.
 
 Pure numerics, no I/O, leading axis = rover; the same function serves the simulator's batch and a
 rover program's batch of one.
