@@ -71,3 +71,11 @@ def test_the_crossing_keeps_the_margin_with_states_heard_late_and_lost(tmp_path)
     assert m["fleet"]["collisions"] == 0
     assert m["fleet"]["min_separation_m"] >= CONTACT_M + sc.avoidance.margin_m
     assert all(np.isfinite(r["arrival_time_s"]) for r in m["rovers"].values())
+
+
+def test_the_same_seed_gives_the_same_log_with_avoidance_walls_and_detours_on(tmp_path):
+    # the deadlock breaker keeps its state per rover and draws nothing at random: two runs agree
+    sc = replace(Scenario.load(SCENARIOS_DIR / "avoid_crossing4.toml"), duration_s=50.0).with_seed(2)
+    for name in ("a.mcap", "b.mcap"):
+        simulate(sc, tmp_path / name)
+    assert (tmp_path / "a.mcap").read_bytes() == (tmp_path / "b.mcap").read_bytes()
