@@ -483,41 +483,41 @@ def _static_rows(cfg: AvoidanceConfig, position, p, e, radius, delta, wheel):
     is, keeps out of it)."""
     r = position.shape[0]
     l, gam = cfg.lookahead_m, cfg.gain_per_s
-    rows = []
-    if cfg.area is not None:
+    blocks = []
+    if cfg.area is not None:                                    # the four walls at once (R, 4)
         x0, x1, y0, y1 = cfg.area
-        for nx, ny, w in ((1.0, 0.0, x0), (-1.0, 0.0, -x1), (0.0, 1.0, y0), (0.0, -1.0, -y1)):
-            n = np.array([nx, ny])
-            hc = position @ n - w - radius - cfg.margin_m
-            hp = p @ n - w - radius - cfg.margin_m - l
-            near = hc < cfg.range_m
-            cos_a = np.clip(e @ n, -1.0, 1.0)
-            along = np.cos(np.minimum(np.pi, np.arccos(cos_a) + delta))
-            a_c = np.where(near[:, None], -along[:, None] * e, 0.0)
-            b_c = np.where(near, gam * np.maximum(hc, 0.0), 1.0)
-            a_p = np.where(near[:, None], -n[None, :], 0.0)
-            b_p = np.where(near, np.maximum(gam * hp, -0.5 * wheel), 1.0)
-            rows.append((a_c, b_c, a_p, b_p))
-    for (dx, dy, rad) in cfg.keep_out:
-        dc = position - np.array([dx, dy])
-        dcn = np.sqrt((dc * dc).sum(axis=1))
-        reach = rad + cfg.margin_m
+        nrm = np.array([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]])
+        w = np.array([x0, -x1, y0, -y1])
+        hc = position @ nrm.T - w - radius[:, None] - cfg.margin_m
+        hp = p @ nrm.T - w - radius[:, None] - cfg.margin_m - l
+        near = hc < cfg.range_m
+        along = np.cos(np.minimum(np.pi, np.arccos(np.clip(e @ nrm.T, -1.0, 1.0)) + delta[:, None]))
+        a_c = np.where(near[..., None], -along[..., None] * e[:, None, :], 0.0)
+        b_c = np.where(near, gam * np.maximum(hc, 0.0), 1.0)
+        a_p = np.where(near[..., None], -nrm[None, :, :], 0.0)
+        b_p = np.where(near, np.maximum(gam * hp, -0.5 * wheel), 1.0)
+        blocks.append((a_c, b_c, a_p, b_p))
+    if cfg.keep_out:                                            # the discs at once (R, K)
+        disc = np.array(cfg.keep_out)
+        dc = position[:, None, :] - disc[None, :, :2]
+        dcn = np.sqrt((dc * dc).sum(axis=2))
+        reach = disc[None, :, 2] + cfg.margin_m
         hc = dcn ** 2 - reach ** 2
         near = dcn - reach < cfg.range_m
-        alpha = np.arccos(np.clip((dc * e).sum(axis=1) / np.maximum(dcn, 1e-12), -1.0, 1.0))
-        along = dcn * np.cos(np.minimum(np.pi, alpha + delta))
-        a_c = np.where(near[:, None], -2.0 * along[:, None] * e, 0.0)
+        alpha = np.arccos(np.clip((dc * e[:, None, :]).sum(axis=2) / np.maximum(dcn, 1e-12), -1.0, 1.0))
+        along = dcn * np.cos(np.minimum(np.pi, alpha + delta[:, None]))
+        a_c = np.where(near[..., None], -2.0 * along[..., None] * e[:, None, :], 0.0)
         b_c = np.where(near, gam * np.maximum(hc, 0.0), 1.0)
-        dp = p - np.array([dx, dy])
-        dist = np.sqrt((dp * dp).sum(axis=1))
+        dp = p[:, None, :] - disc[None, :, :2]
+        dist = np.sqrt((dp * dp).sum(axis=2))
         hp = dist ** 2 - (reach + l) ** 2
-        a_p = np.where(near[:, None], -2.0 * dp, 0.0)
+        a_p = np.where(near[..., None], -2.0 * dp, 0.0)
         b_p = np.where(near, np.maximum(gam * hp, -dist * wheel), 1.0)
-        rows.append((a_c, b_c, a_p, b_p))
-    if not rows:
+        blocks.append((a_c, b_c, a_p, b_p))
+    if not blocks:
         z2, z1 = np.zeros((r, 0, 2)), np.zeros((r, 0))
         return z2, z1, z2, z1
-    return tuple(np.stack([row[i] for row in rows], axis=1) for i in range(4))
+    return tuple(np.concatenate([blk[i] for blk in blocks], axis=1) for i in range(4))
 
 
 def _turned(v, angle):
