@@ -86,12 +86,16 @@ lost its fixes for good, drove on its dead-reckoned estimate and collided.
 Deadlock breaker (:func:`escape_update`, per rover, on its own estimate): a rover on its way that
 has not come ``progress_m`` nearer its goal for ``stuck_s`` s takes a sub-goal ``detour_m`` square
 to the right of its way for ``detour_s`` s, then returns to its plan. Measured on the hundred-rover
-permutation (rover runs not arrived over seeds 1–3, 300 in all): 139 without it, 94 with it. With
+permutation (rover runs not arrived over seeds 1–3, 300 in all): 139 without it, 105 with it (94
+in a build whose timer differed by one 0.05 s step: a count moves by about ten with such a
+change, so the variants below are within that spread but the first and the last). With
 ``stuck_s`` 15 s: the right 98; a sub-goal away from its neighbours' centroid instead 115; the
 right flipped to the left where it lies beyond a wall 98; rovers also allowed to back out at up to
 0.03 m/s (below the speed at which the heading is read) 129; a random direction 38 against the
-right's 27 (seed 1 only) — so the plain right is kept. The walls' barrier on the centre alone
-(free to turn at a wall; ``stuck_s`` 10 s) 102 against 94: the point ahead's rows are kept.
+right's 27 (seed 1 only). With 10 s: the walls' barrier on the centre alone (free to turn at a
+wall) 102; parked rovers making way from 1 m instead of 0.5 m 92; the blocked rover's turn 1.5
+rad instead of 1 112; detours of 3 m for 15 s 109; a blocked rover re-solving with the centre's
+barriers alone (free to turn on the spot) 182. The plain right, 2 m for 10 s, is kept.
 
 Pure numerics, no I/O, leading axis = rover; the same function serves the simulator's batch and a
 rover program's batch of one.
