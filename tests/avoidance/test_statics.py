@@ -158,3 +158,16 @@ def test_the_plan_a_rover_is_sent_carries_the_rooms_walls_and_blind_discs_or_the
     own = replace_spec(sc.avoidance, area=(1.0, 15.0, 1.0, 15.0), keep_out=())
     cfg = replace(sc, avoidance=own).onboard.avoidance.config()
     assert cfg.area == (1.0, 15.0, 1.0, 15.0) and cfg.keep_out == ()
+
+
+def test_a_rover_passing_its_waypoints_counts_its_progress_toward_each_afresh():
+    # along a leg of waypoints 1 m apart at 0.2 m/s: each next waypoint is farther than the last
+    # was at its nearest, yet the rover progresses toward it — no detour
+    cfg = AvoidanceConfig()
+    st = EscapeState.new(1)
+    for k in range(1200):                                         # 60 s, a new waypoint each 5 s
+        p = np.array([[3.0 + 0.01 * k, 4.0]])
+        wp = np.array([[3.0 + 1.0 * (k // 100 + 1), 4.0]])
+        st = escape_update(cfg, st, p, wp, [True], [0.05])
+        assert not np.isfinite(st.detour).any()
+    assert st.count[0] == 0

@@ -227,25 +227,28 @@ class FilterResult:
 class EscapeState:
     """Each rover's deadlock breaker (:func:`escape_update`), (R,) unless said: ``best`` m the
     nearest it has come to its goal since it last progressed, ``stuck`` s since then, ``detour``
-    (R, 2) m its sub-goal (NaN: none), ``left`` s of the detour left, ``count`` detours taken."""
+    (R, 2) m its sub-goal (NaN: none), ``left`` s of the detour left, ``count`` detours taken,
+    ``goal`` (R, 2) m the goal they count toward (a new one starts them afresh)."""
 
     best: np.ndarray
     stuck: np.ndarray
     detour: np.ndarray
     left: np.ndarray
     count: np.ndarray
+    goal: np.ndarray
 
     @staticmethod
     def new(r: int) -> "EscapeState":
         return EscapeState(np.full(r, np.inf), np.zeros(r), np.full((r, 2), np.nan), np.zeros(r),
-                           np.zeros(r, dtype=np.int64))
+                           np.zeros(r, dtype=np.int64), np.full((r, 2), np.nan))
 
 
 def escape_update(cfg: AvoidanceConfig, st: EscapeState, position, goal, driving, dt) -> EscapeState:
     """One step of the deadlock breaker, from the rover's own estimate only (no neighbour's state,
     no central part): a driving rover that has not come ``progress_m`` nearer its goal for
     ``stuck_s`` s takes a sub-goal ``detour_m`` square to the right of its way for ``detour_s`` s
-    (or until within ``progress_m`` of it), then returns to its plan, its progress counted afresh.
+    (or until within ``progress_m`` of it), then returns to its plan, its progress counted afresh
+    (as it is when its goal changes: the next waypoint, a new plan).
     The sub-goal is kept half a metre and ``margin_m`` inside the walls (``area``). ``dt`` (R,) s
     since each rover's last step (NaN: its first). Every rover turning right, a knot of rovers
     each holding the others unwinds the way the right-hand rule unwinds a pair."""
@@ -262,7 +265,9 @@ def escape_update(cfg: AvoidanceConfig, st: EscapeState, position, goal, driving
     on = np.isfinite(detour[:, 0])
     left = np.where(on, left - dt, left)
     reached = on & (np.hypot(*(detour - position).T) < cfg.progress_m)
-    end = on & ((left <= 0) | reached | ~driving)
+    new_goal = ~(goal == st.goal).all(axis=1)         # the next waypoint, or a new plan: afresh
+    best = np.where(new_goal, np.inf, best)
+    end = on & ((left <= 0) | reached | ~driving | new_goal)
     detour[end] = np.nan
     best = np.where(end, d, best)
     on = on & ~end
@@ -283,7 +288,7 @@ def escape_update(cfg: AvoidanceConfig, st: EscapeState, position, goal, driving
         left[idx] = cfg.detour_s
         count[idx] += 1
         stuck[idx] = 0.0
-    return EscapeState(best, stuck, detour, left, count)
+    return EscapeState(best, stuck, detour, left, count, goal.copy())
 
 
 def select_neighbours(own_id, own_position, nb: Neighbours, k: int, range_m: float) -> np.ndarray:
