@@ -46,7 +46,9 @@ last tick (``ΔV / L`` over that time; the commanded speed too, since a rover th
 on the spot still shows for a while the velocity it had). How far it has so turned is kept
 (``turned``) and tells the filter how far the heading may be off (the filter's
 ``heading_error_rad`` and ``turn_error_ratio``). Given each rover's final waypoint (``goal``), a
-rover that has arrived keeps station there and makes way for neighbours still on their way.
+rover that has arrived keeps station there and makes way for neighbours still on their way, and
+one on its way that has made no progress toward it for a while takes a detour to its right
+(:func:`roverbed.avoidance.escape_update`).
 """
 
 from __future__ import annotations
@@ -58,7 +60,7 @@ from pathlib import Path
 import numpy as np
 
 from ._batch import put_rows, take_rows, where_rows
-from .avoidance import AvoidanceConfig, Neighbours, safety_filter
+from .avoidance import AvoidanceConfig, EscapeState, Neighbours, escape_update, safety_filter
 from .control import (ControllerConfig, ControlStep, Controller, Estimate, Plan, PlanState, WaypointController,
                       heading_from_velocity, start_plan)
 from .estimation import (SteadyStateGains, ThesisLoopState, TrackState, gate_threshold, steady_state_gains,
@@ -129,7 +131,8 @@ class OnboardState:
     the controller's own state (None, or rovers on its leading axis); ``command`` (R, command_dim)
     the last command (the built-in law's: V, ΔV); ``turned`` (R,) rad, how far the rover has turned
     (in absolute value, by its commands) since its heading was last read from its velocity (None:
-    no avoidance kept it)."""
+    no avoidance kept it); ``escape`` the deadlock breaker's state
+    (:class:`roverbed.avoidance.EscapeState`; None: no avoidance kept it)."""
 
     loop: ThesisLoopState | None
     track: TrackState | None
@@ -141,6 +144,7 @@ class OnboardState:
     controller_state: object
     command: np.ndarray
     turned: np.ndarray | None = None
+    escape: EscapeState | None = None
 
     def __len__(self) -> int:
         return self.heading.shape[0]
@@ -205,15 +209,25 @@ def onboard_avoid(config: OnboardConfig, avoid: OnboardAvoidance, before: Onboar
     fc = avoid.filter
     heading_error = np.minimum(np.pi, fc.heading_error_rad + fc.turn_error_ratio * turned)
     idx = np.flatnonzero(ran)
+    escape = before.escape
+    detour = None
+    if goal is not None and fc.stuck_s > 0:
+        escape = EscapeState.new(ran.shape[0]) if escape is None else escape
+        sub = take_rows(escape, idx)
+        sub = escape_update(fc, sub, out.position[idx], np.asarray(goal, dtype=float)[idx],
+                            ~np.asarray(out.done[idx], dtype=bool), dt[idx])
+        escape = put_rows(escape, idx, sub)
+        detour = sub.detour
     res = safety_filter(avoid.filter, avoid.ids[idx], out.position[idx], heading[idx], out.command[idx],
                         width_m=avoid.width_m, max_wheel_mps=avoid.max_wheel_mps, radius=avoid.radius[idx],
                         max_speed_mps=avoid.max_speed_mps, neighbours=neighbours,
                         driving=~np.asarray(out.done[idx], dtype=bool),
                         goal=None if goal is None else np.asarray(goal, dtype=float)[idx],
-                        heading_error_rad=heading_error[idx])
+                        heading_error_rad=heading_error[idx], detour=detour)
     command = state.command.copy()
     command[idx] = res.command
-    return replace(state, command=command, heading=heading, turned=turned), replace(out, command=command)
+    return (replace(state, command=command, heading=heading, turned=turned, escape=escape),
+            replace(out, command=command))
 
 
 def target_waypoints(plan: Plan, target) -> np.ndarray:

@@ -75,6 +75,28 @@ comes; the filter keeps that motion safe like any other. A parked rover is then 
 a rover whose way ran between two parked ones 1.7 m apart could not pass (the lookahead point's
 bound needs 2·√((2r + margin + l)² − l²) = 1.81 m).
 
+Static barriers (``area``, ``keep_out``): the room's walls, four half-planes the footprint keeps
+``margin_m`` inside, and discs the rover's centre keeps ``margin_m`` out of — below each
+transmitter, where a receiver is steeper above its spin plane than the fans reach and gets no fix
+(:func:`roverbed.sim.scenario.static_obstacles`). They are rows of the same QP as the neighbours'
+(the centre's, robust to the heading's error, and the point ahead's), standing (the whole share),
+and left out beyond ``range_m``. Before them a rover pushed by the crowd behind the transmitters
+lost its fixes for good, drove on its dead-reckoned estimate and collided.
+
+Deadlock breaker (:func:`escape_update`, per rover, on its own estimate): a rover on its way that
+has not come ``progress_m`` nearer its goal for ``stuck_s`` s takes a sub-goal ``detour_m`` square
+to the right of its way for ``detour_s`` s, then returns to its plan. Measured on the hundred-rover
+permutation (rover runs not arrived over seeds 1–3, 300 in all): 139 without it, 105 with it (94
+in a build whose timer differed by one 0.05 s step: a count moves by about ten with such a
+change, so the variants below are within that spread but the first and the last). With
+``stuck_s`` 15 s: the right 98; a sub-goal away from its neighbours' centroid instead 115; the
+right flipped to the left where it lies beyond a wall 98; rovers also allowed to back out at up to
+0.03 m/s (below the speed at which the heading is read) 129; a random direction 38 against the
+right's 27 (seed 1 only). With 10 s: the walls' barrier on the centre alone (free to turn at a
+wall) 102; parked rovers making way from 1 m instead of 0.5 m 92; the blocked rover's turn 1.5
+rad instead of 1 112; detours of 3 m for 15 s 109; a blocked rover re-solving with the centre's
+barriers alone (free to turn on the spot) 182. The plain right, 2 m for 10 s, is kept.
+
 Pure numerics, no I/O, leading axis = rover; the same function serves the simulator's batch and a
 rover program's batch of one.
 """
@@ -88,7 +110,8 @@ from scipy.spatial import cKDTree
 
 from ._kernel import qp2_kernel
 
-__all__ = ["AvoidanceConfig", "FilterResult", "Neighbours", "safety_filter", "select_neighbours"]
+__all__ = ["AvoidanceConfig", "EscapeState", "FilterResult", "Neighbours", "escape_update", "safety_filter",
+           "select_neighbours"]
 
 
 @dataclass(frozen=True)
@@ -117,6 +140,16 @@ class AvoidanceConfig:
     turn_error_ratio : the fraction of a turn made while too slow for the heading to be read that
         the heading carried on by the commands may be off (default 0.5; assumed: the slip model's
         effective width ranges over about ±50 % of the design width the carry uses).
+    area : ``(x_min, x_max, y_min, y_max)`` m, the rectangle the rovers' footprints keep within,
+        ``margin_m`` inside its edges (the room's walls; None: no walls). Four static barriers of
+        every rover's QP, counted only within ``range_m`` of the rover.
+    keep_out : discs ``(x, y, radius)`` m the rovers' *centres* keep ``margin_m`` out of (where a
+        rover's receiver would get no fix: below a transmitter); static barriers as the walls.
+    stuck_s : a rover on its way that has not come ``progress_m`` nearer its goal for this long
+        takes a detour (:func:`escape_update`; default 10 s; 0: never).
+    progress_m : what counts as coming nearer, m (default 0.25).
+    detour_m : how far to the right of its way the detour's sub-goal lies, m (default 2).
+    detour_s : how long a detour lasts at most, s (default 10).
     """
 
     margin_m: float = 0.1
@@ -132,10 +165,17 @@ class AvoidanceConfig:
     yield_mps: float = 0.2
     heading_error_rad: float = 0.2
     turn_error_ratio: float = 0.5
+    area: tuple[float, float, float, float] | None = None
+    keep_out: tuple[tuple[float, float, float], ...] = ()
+    stuck_s: float = 10.0
+    progress_m: float = 0.25
+    detour_m: float = 2.0
+    detour_s: float = 10.0
 
     def __post_init__(self):
         for name in ("margin_m", "range_m", "blocked_ratio", "bias_rad", "moving_mps", "home_m", "yield_m",
-                     "yield_mps", "heading_error_rad", "turn_error_ratio"):
+                     "yield_mps", "heading_error_rad", "turn_error_ratio", "stuck_s", "progress_m", "detour_m",
+                     "detour_s"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v >= 0):
                 raise ValueError(f"`{name}` must be a finite non-negative number, got {v!r}")
@@ -143,6 +183,15 @@ class AvoidanceConfig:
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
                 raise ValueError(f"`{name}` must be a positive number, got {v!r}")
+        if self.area is not None:
+            a = tuple(float(v) for v in self.area)
+            if len(a) != 4 or not all(np.isfinite(a)) or not (a[0] < a[1] and a[2] < a[3]):
+                raise ValueError(f"`area` must be (x_min, x_max, y_min, y_max) with min < max, got {self.area!r}")
+            object.__setattr__(self, "area", a)
+        discs = tuple(tuple(float(v) for v in d) for d in self.keep_out)
+        if not all(len(d) == 3 and all(np.isfinite(d)) and d[2] >= 0 for d in discs):
+            raise ValueError(f"`keep_out` must be discs (x, y, radius ≥ 0), got {self.keep_out!r}")
+        object.__setattr__(self, "keep_out", discs)
         if isinstance(self.neighbours, bool) or not isinstance(self.neighbours, int) or not 1 <= self.neighbours <= 64:
             raise ValueError(f"`neighbours` must be an integer within [1, 64], got {self.neighbours!r}")
 
@@ -172,6 +221,74 @@ class FilterResult:
     active: np.ndarray
     blocked: np.ndarray
     infeasible: np.ndarray
+
+
+@dataclass(frozen=True)
+class EscapeState:
+    """Each rover's deadlock breaker (:func:`escape_update`), (R,) unless said: ``best`` m the
+    nearest it has come to its goal since it last progressed, ``stuck`` s since then, ``detour``
+    (R, 2) m its sub-goal (NaN: none), ``left`` s of the detour left, ``count`` detours taken,
+    ``goal`` (R, 2) m the goal they count toward (a new one starts them afresh)."""
+
+    best: np.ndarray
+    stuck: np.ndarray
+    detour: np.ndarray
+    left: np.ndarray
+    count: np.ndarray
+    goal: np.ndarray
+
+    @staticmethod
+    def new(r: int) -> "EscapeState":
+        return EscapeState(np.full(r, np.inf), np.zeros(r), np.full((r, 2), np.nan), np.zeros(r),
+                           np.zeros(r, dtype=np.int64), np.full((r, 2), np.nan))
+
+
+def escape_update(cfg: AvoidanceConfig, st: EscapeState, position, goal, driving, dt) -> EscapeState:
+    """One step of the deadlock breaker, from the rover's own estimate only (no neighbour's state,
+    no central part): a driving rover that has not come ``progress_m`` nearer its goal for
+    ``stuck_s`` s takes a sub-goal ``detour_m`` square to the right of its way for ``detour_s`` s
+    (or until within ``progress_m`` of it), then returns to its plan, its progress counted afresh
+    (as it is when its goal changes: the next waypoint, a new plan).
+    The sub-goal is kept half a metre and ``margin_m`` inside the walls (``area``). ``dt`` (R,) s
+    since each rover's last step (NaN: its first). Every rover turning right, a knot of rovers
+    each holding the others unwinds the way the right-hand rule unwinds a pair."""
+    position = np.asarray(position, dtype=float)
+    goal = np.asarray(goal, dtype=float)
+    r = position.shape[0]
+    if cfg.stuck_s <= 0:
+        return st
+    dt = np.nan_to_num(np.broadcast_to(np.asarray(dt, dtype=float), (r,)), nan=0.0)
+    driving = np.broadcast_to(np.asarray(driving, dtype=bool), (r,))
+    d = np.hypot(*(goal - position).T)
+    best, stuck, detour, left, count = st.best.copy(), st.stuck.copy(), st.detour.copy(), st.left.copy(), \
+        st.count.copy()
+    on = np.isfinite(detour[:, 0])
+    left = np.where(on, left - dt, left)
+    reached = on & (np.hypot(*(detour - position).T) < cfg.progress_m)
+    new_goal = ~(goal == st.goal).all(axis=1)         # the next waypoint, or a new plan: afresh
+    best = np.where(new_goal, np.inf, best)
+    end = on & ((left <= 0) | reached | ~driving | new_goal)
+    detour[end] = np.nan
+    best = np.where(end, d, best)
+    on = on & ~end
+    better = d < best - cfg.progress_m
+    best = np.where(better | ~driving, d, best)
+    stuck = np.where(better | ~driving | on | end, 0.0, stuck + dt)
+    take = driving & ~on & (stuck > cfg.stuck_s)
+    if take.any():
+        idx = np.flatnonzero(take)
+        way = goal[idx] - position[idx]
+        way = way / np.maximum(np.hypot(*way.T), 1e-12)[:, None]
+        sub = position[idx] + cfg.detour_m * np.stack([way[:, 1], -way[:, 0]], axis=1)
+        if cfg.area is not None:
+            x0, x1, y0, y1 = cfg.area
+            pad = 0.5 + cfg.margin_m
+            sub = np.stack([np.clip(sub[:, 0], x0 + pad, x1 - pad), np.clip(sub[:, 1], y0 + pad, y1 - pad)], axis=1)
+        detour[idx] = sub
+        left[idx] = cfg.detour_s
+        count[idx] += 1
+        stuck[idx] = 0.0
+    return EscapeState(best, stuck, detour, left, count, goal.copy())
 
 
 def select_neighbours(own_id, own_position, nb: Neighbours, k: int, range_m: float) -> np.ndarray:
@@ -236,7 +353,7 @@ def _solve_numpy(a: np.ndarray, b: np.ndarray, ud: np.ndarray) -> tuple[np.ndarr
 
 def safety_filter(cfg: AvoidanceConfig, own_id, position, heading, command, *, width_m, max_wheel_mps: float,
                   radius, max_speed_mps: float, neighbours: Neighbours, driving=None,
-                  goal=None, heading_error_rad=0.0) -> FilterResult:
+                  goal=None, heading_error_rad=0.0, detour=None) -> FilterResult:
     """Filter each rover's desired wheel command (module doc).
 
     own_id (R,); position (R, 2) m and heading (R,) rad, the rover's own estimate; command (R, 2)
@@ -247,7 +364,9 @@ def safety_filter(cfg: AvoidanceConfig, own_id, position, heading, command, *, w
     driving (R,) bool, the rovers on their way (default: those commanded to move); goal (R, 2) m,
     optional, each rover's final waypoint: a rover not driving keeps station there and makes way
     (module doc); heading_error_rad (R,) or a float, how far each rover's heading may be off: the
-    centre's barrier holds for every heading within it.
+    centre's barrier holds for every heading within it; detour (R, 2) m, optional: a driving
+    rover's sub-goal (NaN: none; :func:`escape_update`), toward which it is steered instead of its
+    controller's command (at that command's speed, at least ``yield_mps``).
     """
     position = np.asarray(position, dtype=float)
     r = position.shape[0]
@@ -300,22 +419,32 @@ def safety_filter(cfg: AvoidanceConfig, own_id, position, heading, command, *, w
     g = (width / (2.0 * l))[:, None]
     a_w = np.stack([e + g * n, e - g * n, -e - g * n, -e + g * n, -e], axis=1)
     b_w = np.concatenate([np.full((r, 4), wheel), np.zeros((r, 1))], axis=1)
-    a = np.concatenate([a_c, a_nb, a_w], axis=1)
-    b = np.concatenate([b_c, b_nb, b_w], axis=1)
+    sa_c, sb_c, sa_p, sb_p = _static_rows(cfg, position, p, e, radius, delta[:, 0], wheel)
+    a = np.concatenate([a_c, sa_c, a_nb, sa_p, a_w], axis=1)
+    b = np.concatenate([b_c, sb_c, b_nb, sb_p, b_w], axis=1)
+    ks = k + sa_c.shape[1]                                      # rows per kind: neighbours, then statics
     # a rover that has arrived (not driving) and knows its goal keeps station and makes way
     parked = ~driving
     if goal is not None and parked.any():
         nb_done = None if neighbours.done is None else np.asarray(neighbours.done, dtype=bool)[ri]
         ud = np.where(parked[:, None], _station(cfg, position, np.asarray(goal, dtype=float), dc, hc, has, moving,
                                                 nb_done), ud)
+    if detour is not None:
+        detour = np.asarray(detour, dtype=float)
+        dq = driving & np.isfinite(detour).all(axis=1)
+        if dq.any():
+            to = detour - position
+            nt = np.maximum(np.hypot(to[:, 0], to[:, 1]), 1e-12)
+            sp = np.maximum(v_des, cfg.yield_mps)
+            ud = np.where(dq[:, None], to * (sp / nt)[:, None], ud)
     speed_d = np.hypot(ud[:, 0], ud[:, 1])
     unsure = delta[:, 0] > 2.0 * cfg.heading_error_rad     # its heading carried through a turn
-    u, feasible = _solve_safe(a, b, ud, k, unsure)
+    u, feasible = _solve_safe(a, b, ud, ks, unsure)
     blocked = (speed_d > 1e-9) & (np.hypot(u[:, 0], u[:, 1]) < cfg.blocked_ratio * speed_d)
     if blocked.any():
         idx = np.flatnonzero(blocked)
         ud2 = _turned(ud[idx], -cfg.bias_rad)
-        u2, f2 = _solve_safe(a[idx], b[idx], ud2, k, unsure[idx])
+        u2, f2 = _solve_safe(a[idx], b[idx], ud2, ks, unsure[idx])
         u[idx], feasible[idx] = u2, f2
     v_out = np.clip((u * e).sum(axis=1), 0.0, max_wheel_mps)   # never backwards (the least-violating
     dv_out = width * (u * n).sum(axis=1) / l                    # point may be), and within the wheels
@@ -346,6 +475,58 @@ def _solve_safe(a, b, ud, k: int, unsure):
         keep = np.r_[0:k, 2 * k:a.shape[1]]
         u[idx] = _solve(a[idx][:, keep], b[idx][:, keep], u[idx])[0]
     return u, feasible
+
+
+def _static_rows(cfg: AvoidanceConfig, position, p, e, radius, delta, wheel):
+    """The walls' and the keep-out discs' barrier rows, for the centre (robust to the heading's
+    error ``delta`` (R,)) and for the lookahead point ``p``: ``(a_c, b_c, a_p, b_p)``, (R, S, 2)
+    and (R, S). A static barrier takes the whole share (it does not avoid); one farther than
+    ``range_m`` is left out (``a = 0``: the kernel skips the row), so that a rover in the middle
+    of the floor solves the QP it solved before.
+
+    A wall with inward normal ``n`` at offset ``w`` (the footprint's edge ``margin_m`` inside it):
+    ``h = n·c − w − r − margin``, ``ḣ = (n·e) V`` → ``−(n·e_w)(e·u) ≤ γ max(h, 0)`` with ``e_w``
+    the worst heading within ``±δ``; for the point ahead ``h_p = h − l`` at ``p``, ``ḣ_p = n·u``
+    (inside, backing off at no more than half the wheels' speed). A disc is a standing
+    neighbour whose reach is its radius plus the margin (the rover's centre, where its receiver
+    is, keeps out of it)."""
+    r = position.shape[0]
+    l, gam = cfg.lookahead_m, cfg.gain_per_s
+    blocks = []
+    if cfg.area is not None:                                    # the four walls at once (R, 4)
+        x0, x1, y0, y1 = cfg.area
+        nrm = np.array([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]])
+        w = np.array([x0, -x1, y0, -y1])
+        hc = position @ nrm.T - w - radius[:, None] - cfg.margin_m
+        hp = p @ nrm.T - w - radius[:, None] - cfg.margin_m - l
+        near = hc < cfg.range_m
+        along = np.cos(np.minimum(np.pi, np.arccos(np.clip(e @ nrm.T, -1.0, 1.0)) + delta[:, None]))
+        a_c = np.where(near[..., None], -along[..., None] * e[:, None, :], 0.0)
+        b_c = np.where(near, gam * np.maximum(hc, 0.0), 1.0)
+        a_p = np.where(near[..., None], -nrm[None, :, :], 0.0)
+        b_p = np.where(near, np.maximum(gam * hp, -0.5 * wheel), 1.0)
+        blocks.append((a_c, b_c, a_p, b_p))
+    if cfg.keep_out:                                            # the discs at once (R, K)
+        disc = np.array(cfg.keep_out)
+        dc = position[:, None, :] - disc[None, :, :2]
+        dcn = np.sqrt((dc * dc).sum(axis=2))
+        reach = disc[None, :, 2] + cfg.margin_m
+        hc = dcn ** 2 - reach ** 2
+        near = dcn - reach < cfg.range_m
+        alpha = np.arccos(np.clip((dc * e[:, None, :]).sum(axis=2) / np.maximum(dcn, 1e-12), -1.0, 1.0))
+        along = dcn * np.cos(np.minimum(np.pi, alpha + delta[:, None]))
+        a_c = np.where(near[..., None], -2.0 * along[..., None] * e[:, None, :], 0.0)
+        b_c = np.where(near, gam * np.maximum(hc, 0.0), 1.0)
+        dp = p[:, None, :] - disc[None, :, :2]
+        dist = np.sqrt((dp * dp).sum(axis=2))
+        hp = dist ** 2 - (reach + l) ** 2
+        a_p = np.where(near[..., None], -2.0 * dp, 0.0)
+        b_p = np.where(near, np.maximum(gam * hp, -dist * wheel), 1.0)
+        blocks.append((a_c, b_c, a_p, b_p))
+    if not blocks:
+        z2, z1 = np.zeros((r, 0, 2)), np.zeros((r, 0))
+        return z2, z1, z2, z1
+    return tuple(np.concatenate([blk[i] for blk in blocks], axis=1) for i in range(4))
 
 
 def _turned(v, angle):
