@@ -65,6 +65,9 @@ class Case:
     name: str
     strategy: st.SearchStrategy
     check: Callable[[Any], str]
+    warm_up: Callable[[], None] | None = None
+    """Work done once before the examples (numba compiling the kernels an example would call
+    first), so that each example's deadline measures the example."""
 
 
 def one_line(e: BaseException, *names: str) -> str:
@@ -587,6 +590,20 @@ def check_scenario_file(data: bytes) -> str:
 
 RUN_S = 1.0
 """How long an accepted mission is simulated by the run case, s."""
+
+
+def warm_scenario_run() -> None:
+    """The first second of a shipped mission in each estimator mode, compiled and reference paths:
+    every kernel a run calls, compiled (numba's on-disk cache is empty in a fresh checkout)."""
+    from dataclasses import replace
+
+    from roverbed.sim import simulate
+    from roverbed.sim.scenario import Scenario, SCENARIOS_DIR
+
+    for name in ("line30_thesis", "line30_roverbed"):
+        sc = Scenario.load(SCENARIOS_DIR / f"{name}.toml")
+        for compiled in (True, False):
+            simulate(replace(sc, duration_s=RUN_S), compiled=compiled)
 
 
 def check_scenario_run(data: bytes) -> str:
@@ -1231,7 +1248,7 @@ def _cases() -> dict[str, Case]:
     rooms, scenarios = room_documents(), scenario_documents()
     cases = [
         Case("mission TOML", file_bytes(scenarios, "scenario"), check_scenario_file),
-        Case("mission TOML, run 1 s", file_bytes(scenarios, "scenario"), check_scenario_run),
+        Case("mission TOML, run 1 s", file_bytes(scenarios, "scenario"), check_scenario_run, warm_scenario_run),
         Case("room TOML", file_bytes(rooms, "room"), check_room_file),
         Case("fleet message", message_payloads(), check_message),
         Case("authenticated message", sealed_payloads(), check_sealed),

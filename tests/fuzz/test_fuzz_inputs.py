@@ -36,4 +36,6 @@ def _property(name: str):
 
 @pytest.mark.parametrize("name", sorted(CASES))
 def test_input_is_accepted_within_bounds_or_refused_in_one_line(name):
+    if CASES[name].warm_up is not None:
+        CASES[name].warm_up()
     _property(name)()
