@@ -171,3 +171,21 @@ def test_a_rover_passing_its_waypoints_counts_its_progress_toward_each_afresh():
         st = escape_update(cfg, st, p, wp, [True], [0.05])
         assert not np.isfinite(st.detour).any()
     assert st.count[0] == 0
+
+
+def test_the_missions_breaker_settings_reach_the_rovers_filter_and_stuck_s_0_never_detours():
+    from roverbed.sim.scenario import scenario_from_dict
+
+    base = {"name": "b", "rover": [{"start": [3.0, 4.0, 90.0], "waypoints": [[3.0, 9.0]]},
+                                   {"start": [8.0, 4.0, 90.0], "waypoints": [[8.0, 9.0]]}]}
+    sc = scenario_from_dict({**base, "avoidance": {"stuck_s": 4.0, "progress_m": 0.5, "detour_m": 1.0,
+                                                   "detour_s": 3.0}})
+    cfg = sc.onboard.avoidance.config()                 # what a rover program (live) or the simulator runs
+    assert (cfg.stuck_s, cfg.progress_m, cfg.detour_m, cfg.detour_s) == (4.0, 0.5, 1.0, 3.0)
+    det, _ = _hold(cfg, [3.0, 4.0], [3.0, 9.0], 200)   # held in place: the detour after 4 s, 1 m to its right
+    first = np.flatnonzero(np.isfinite(det[:, 0]))[0]
+    assert (first + 1) * 0.05 == pytest.approx(4.0, abs=0.11)   # to the 20 Hz step (the timer starts at the first)
+    np.testing.assert_allclose(det[first], [4.0, 4.0])
+    never = scenario_from_dict({**base, "avoidance": {"stuck_s": 0.0}}).onboard.avoidance.config()
+    det, _ = _hold(never, [3.0, 4.0], [3.0, 9.0], 400)
+    assert not np.isfinite(det).any()

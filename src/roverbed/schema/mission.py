@@ -375,6 +375,15 @@ class AvoidanceSpec(Spec):
                         field("discs [x, y, radius] every rover's centre keeps the margin out of (default: below "
                               "each transmitter, where a receiver is outside its fans' reach)", unit="m",
                               max_length=64)] | None = None
+    stuck_s: Annotated[float, field("deadlock breaker: a rover on its way that has not come progress_m nearer its "
+                                    "goal for this long takes a detour (0: never)", unit="s", ge=0.0, le=600.0)] \
+        = _AVOID["stuck_s"]
+    progress_m: Annotated[float, field("deadlock breaker: what counts as coming nearer", unit="m", gt=0.0,
+                                       le=10.0)] = _AVOID["progress_m"]
+    detour_m: Annotated[float, field("deadlock breaker: how far to the right of its way the detour's sub-goal lies",
+                                     unit="m", gt=0.0, le=20.0)] = _AVOID["detour_m"]
+    detour_s: Annotated[float, field("deadlock breaker: how long a detour lasts at most", unit="s", gt=0.0,
+                                     le=600.0)] = _AVOID["detour_s"]
 
     def __post_init__(self):
         if self.area is not None and not (self.area[0] < self.area[1] and self.area[2] < self.area[3]):
@@ -386,7 +395,8 @@ class AvoidanceSpec(Spec):
         """The filter of these settings (the walls and discs as given: none where not given)."""
         return AvoidanceConfig(margin_m=self.margin_m, neighbours=self.neighbours, lookahead_m=self.lookahead_m,
                                gain_per_s=self.gain_per_s, range_m=self.range_m, area=self.area,
-                               keep_out=self.keep_out or ())
+                               keep_out=self.keep_out or (), stuck_s=self.stuck_s, progress_m=self.progress_m,
+                               detour_m=self.detour_m, detour_s=self.detour_s)
 
 
 class PlannerSpec(Spec):
