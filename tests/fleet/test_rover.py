@@ -479,6 +479,17 @@ def test_a_relayed_standing_neighbour_ahead_slows_the_rover_to_the_barriers_clos
     assert abs(rig.robots[0].commands()[-1][2] - v_barrier) < 2e-3
 
 
+def test_a_rover_program_runs_no_deadlock_breaker_whatever_the_plan_says():
+    onboard = OnboardSpec(estimator=EstimatorSpec(mode="timestamped"),
+                          avoidance=AvoidanceSpec(enabled=True, stuck_s=5.0))
+    rig = running_rig(onboard=onboard)
+    relay(rig, [7], rig.now, [(9.0, 9.0)])
+    rig.steps(1)
+    assert rig.agent._cfg_key.avoidance.stuck_s == 5.0      # the plan's, as the simulator would run it
+    with rig.agent._lock:
+        assert rig.agent._avoidance().filter.stuck_s == 0.0  # live: off (LIVE_DEADLOCK_BREAKER)
+
+
 def test_without_avoidance_in_the_plan_a_relayed_neighbour_changes_nothing():
     rig = running_rig()
     relay(rig, [7], rig.now, [(3.6, 2.0)])

@@ -54,6 +54,7 @@ happened and carry out the effects it returns. A plan becomes the onboard config
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import threading
@@ -83,6 +84,14 @@ HEARTBEAT_PERIOD_S = 0.5
 STOP_REPEAT_S = 1.0
 """How long a stop is repeated at every loop step (unless the robot shows it standing first), s."""
 NEIGHBOURS_LOST_S = 0.5
+LIVE_DEADLOCK_BREAKER = False
+"""Whether a rover program runs the deadlock breaker of the plan's ``[avoidance]``
+(:func:`roverbed.avoidance.escape_update`) as the simulator does. Off: live, with it on, the
+twenty-rover swap (four programs of five, a tenth of the relayed states lost) had 4 contacts in
+each of two runs, 0.09 m apart at the closest, where the same runs without it had none and the
+simulator with it (also with late and lost states) had none in ten seeds; until that is understood
+it does not steer a rover that may be real."""
+
 """With collision avoidance on, a driving rover that heard no neighbours' states for this long holds
 its wheels still, s."""
 
@@ -303,7 +312,9 @@ class RoverAgent:
         wheel = float(getattr(self._cfg.controller, "max_wheel_speed_mps", P3AT.max_wheel_speed_mps))
         radius = _lookup(self._nb[0], self._nb[4], np.array(self.ids), DEFAULT_FOOTPRINT_RADIUS_M)
         top = self._nb_max_speed if math.isfinite(self._nb_max_speed) else wheel
-        return OnboardAvoidance(spec.config(), np.array(self.ids), radius, float(width), wheel, top)
+        # no deadlock breaker on a rover the program drives (LIVE_DEADLOCK_BREAKER)
+        cfg = spec.config() if LIVE_DEADLOCK_BREAKER else dataclasses.replace(spec.config(), stuck_s=0.0)
+        return OnboardAvoidance(cfg, np.array(self.ids), radius, float(width), wheel, top)
 
     def _neighbours(self, now: float, out):
         """The others as last relayed, and this program's rovers from this step's estimates (those
