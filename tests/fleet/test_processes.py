@@ -108,7 +108,7 @@ def test_emergency_stop_reaches_every_rover_within_250ms(fleet, tmp_path):
 
 
 def test_killed_rover_rejoins_and_is_told_its_plan_again(fleet, tmp_path):
-    rovers = [dict(id=1, x=2.0, y=2.0, h=0.0, wp="[[3.5, 2.0], [5.0, 2.0], [6.5, 2.0]]")]
+    rovers = [dict(id=1, x=2.0, y=2.0, h=0.0, wp="[[3.0, 2.0], [4.0, 2.0], [5.0, 2.0]]")]
     mission = write_mission(tmp_path / "m.toml", rovers, duration=40.0)
     out = tmp_path / "run"
     bus = fleet.bus()
@@ -143,7 +143,7 @@ def test_killed_rover_rejoins_and_is_told_its_plan_again(fleet, tmp_path):
     assert any("rover 1 rejoined" in e for e in events)
     assert any(re.search(r"sent to rover 1 from waypoint [1-9]", e) for e in events)
     truth = read_fleet_log(out).table("/rover/truth", ["x", "y"])
-    assert np.hypot(truth["x"][-1, 0] - 6.5, truth["y"][-1, 0] - 2.0) < 0.2
+    assert np.hypot(truth["x"][-1, 0] - 5.0, truth["y"][-1, 0] - 2.0) < 0.2
 
 
 def test_malformed_messages_are_refused_and_nothing_crashes(fleet, tmp_path):
