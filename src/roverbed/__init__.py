@@ -6,6 +6,16 @@ heading control) → ``vehicles`` (rover models); ``sim`` and ``fleet`` compose 
 reads run logs, ``experiments`` reproduces the thesis.
 """
 
+import os as _os
+
+# roverbed's linear algebra is many small matrices (3×3 covariances, 4×4 filters, in batches): a BLAS's
+# worker threads only spin beside it — with OpenBLAS's default threads a recorded one-rover run took
+# three times the CPU and 1.7 times the wall time, and two sweep workers fought over the cores.
+# One BLAS thread unless the user's environment says otherwise; it takes effect where roverbed is
+# imported before numpy (the command line, its programs and worker processes).
+for _var in ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    _os.environ.setdefault(_var, "1")
+
 __version__ = "0.1.0"
 
 __all__ = ["Testbed"]
