@@ -10,7 +10,7 @@ import os as _os
 
 # roverbed's linear algebra is many small matrices (3×3 covariances, 4×4 filters, in batches): a BLAS's
 # worker threads only spin beside it — with OpenBLAS's default threads a recorded one-rover run took
-# three times the CPU and 1.7 times the wall time, and two sweep workers fought over the cores.
+# 2.5 times the CPU it needs, and two sweep workers fought over the cores.
 # One BLAS thread unless the user's environment says otherwise; it takes effect where roverbed is
 # imported before numpy (the command line, its programs and worker processes).
 for _var in ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):

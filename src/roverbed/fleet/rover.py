@@ -84,6 +84,8 @@ HEARTBEAT_PERIOD_S = 0.5
 STOP_REPEAT_S = 1.0
 """How long a stop is repeated at every loop step (unless the robot shows it standing first), s."""
 NEIGHBOURS_LOST_S = 0.5
+"""With collision avoidance on, a driving rover that heard no neighbours' states for this long holds
+its wheels still, s."""
 LIVE_DEADLOCK_BREAKER = False
 """Whether a rover program runs the deadlock breaker of the plan's ``[avoidance]``
 (:func:`roverbed.avoidance.escape_update`) as the simulator does. Off: live, with it on, the
@@ -91,9 +93,6 @@ twenty-rover swap (four programs of five, a tenth of the relayed states lost) ha
 each of two runs, 0.09 m apart at the closest, where the same runs without it had none and the
 simulator with it (also with late and lost states) had none in ten seeds; until that is understood
 it does not steer a rover that may be real."""
-
-"""With collision avoidance on, a driving rover that heard no neighbours' states for this long holds
-its wheels still, s."""
 
 
 class RoverAgent:
