@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import re
 import signal
 import time
@@ -283,3 +284,47 @@ def test_one_program_drives_several_rovers_each_on_its_own_plan(fleet, tmp_path)
     # each at its own pace: path length / 0.25 m/s, plus at most ~2 s for the turn and the start
     length = np.array([1.0, 2.5, 2.0, 1.5])
     assert np.all(arrival >= length / 0.25 - 0.5) and np.all(arrival < length / 0.25 + 2.5)
+
+
+_PARENT = """
+import sys, time
+from pathlib import Path
+from roverbed.experiments.fleet import LocalFleet, free_port, wait_listening
+port = free_port()
+lf = LocalFleet(Path(sys.argv[1]), port, "orphan", Path(sys.argv[1]))
+p = lf.start("router", ["router", "--fleet", "orphan", "--listen", f"tcp/127.0.0.1:{port}", "--no-multicast"])
+wait_listening(port, 30.0)
+print(p.pid, flush=True)
+time.sleep(120)
+"""
+
+
+def _alive(pid: int) -> bool:
+    """The process runs (a zombie, exited but not yet reaped by its new parent, does not)."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False
+
+
+def test_a_program_whose_launcher_is_killed_stops_within_5s(tmp_path):
+    import subprocess
+    import sys
+
+    with subprocess.Popen([sys.executable, "-c", _PARENT, str(tmp_path)], stdout=subprocess.PIPE, text=True) as parent:
+        try:
+            router = int(parent.stdout.readline())
+            time.sleep(1.0)
+            assert _alive(router)          # the guard does not stop a program whose parent is there
+            parent.kill()                  # SIGKILL: the launcher cleans up nothing
+            parent.wait(timeout=10)
+            t_end = time.monotonic() + 5.0
+            while _alive(router) and time.monotonic() < t_end:
+                time.sleep(0.1)
+            gone = not _alive(router)
+        finally:
+            parent.kill()
+    if not gone:
+        os.kill(router, signal.SIGKILL)
+    assert gone, (tmp_path / "router.log").read_text()

@@ -13,6 +13,7 @@ from __future__ import annotations
 import json
 import logging
 import math
+import os
 import signal
 import socket
 import subprocess
@@ -64,9 +65,34 @@ PLANNER_FAILED = 1
 """The exit code of ``roverbed base`` and ``roverbed live`` when the planner failed."""
 
 
+PARENT_ENV = "ROVERBED_PARENT_PID"
+"""The environment variable :class:`LocalFleet` gives the programs it starts: its own process id.
+A program that finds its parent gone (``os.getppid()`` no longer that id: it was re-parented) stops
+as on SIGTERM, so a ``live`` killed from outside leaves no fleet running."""
+PARENT_POLL_S = 0.5
+
+
+def _watch_parent(stop: threading.Event) -> None:
+    """Set ``stop`` once the process named by ``$ROVERBED_PARENT_PID`` is no longer this process's
+    parent (checked every ``PARENT_POLL_S``); nothing without the variable."""
+    try:
+        parent = int(os.environ.pop(PARENT_ENV, ""))   # popped: not a guard for this program's own children
+    except ValueError:
+        return
+
+    def watch():
+        while not stop.wait(PARENT_POLL_S):
+            if os.getppid() != parent:
+                log.warning("the parent process %d is gone: stopping", parent)
+                stop.set()
+
+    threading.Thread(target=watch, name="parent-watch", daemon=True).start()
+
+
 @contextmanager
 def _stop_on_signals():
     stop = threading.Event()
+    _watch_parent(stop)
     old = {}
     for sig in (signal.SIGINT, signal.SIGTERM):
         try:
@@ -706,7 +732,8 @@ class LocalFleet:
     def start(self, name: str, args: list[str]) -> subprocess.Popen:
         """Start ``roverbed ARGS`` as the program ``name``."""
         f = open(self.logs / f"{name}.log", "w")
-        p = subprocess.Popen(_cli(*args), stdout=f, stderr=subprocess.STDOUT, start_new_session=True)
+        env = {**os.environ, PARENT_ENV: str(os.getpid())}
+        p = subprocess.Popen(_cli(*args), stdout=f, stderr=subprocess.STDOUT, start_new_session=True, env=env)
         f.close()
         self.procs.append(p)
         return p
