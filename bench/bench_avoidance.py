@@ -10,9 +10,10 @@ safety filter's cost per rover per step against a central QP, printed.
   positions (density of the 20-rover swap's crowd: one rover per 2 m²) on a square floor with
   walls 0.5 m round them, its k = 6 nearest neighbours each, per rover per call; beside a central QP the Robotarium's way — one QP over all
   robots' single-integrator velocities with a barrier constraint for every pair
-  (``R (R − 1) / 2`` rows), solved by a general solver: scipy's SLSQP (no QP library is in the
-  project's dependencies). The central one is timed at 10 and 100 robots only: at 1000 its
-  499 500 × 2000 dense constraint matrix (8 GB) does not fit.
+  (``R (R − 1) / 2`` rows), as its ``rps`` package builds it, solved by the solver it uses: CVXOPT
+  (the ``bench`` extra: ``pip install -e '.[bench]'``; ``make bench`` installs it), best of three.
+  The central one is timed at 10, 20, 50 and 100 robots: at 1000 its 499 500 × 2000 dense
+  constraint matrix (8 GB) does not fit.
 
 * Network faults (``--delay S``, ``--drop P``: the scenarios' ``[avoidance] extra_delay_s`` and
   ``drop_ratio``): each neighbour's state reaches the filter ``S`` seconds later than broadcast, and
@@ -32,6 +33,7 @@ safety filter's cost per rover per step against a central QP, printed.
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import warnings
 import tempfile
 import time
@@ -39,7 +41,6 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
-from scipy.optimize import minimize
 
 from msgspec.structs import replace as replace_spec
 
@@ -121,25 +122,33 @@ def _filter_cost(r: int, rng, reps: int) -> float:
     return best / r
 
 
-def _central_cost(r: int, rng) -> float:
-    """The Robotarium's barrier certificate: min Σ|u_i − u_d,i|² s.t. for every pair
-    −2 Δp_ij·(u_i − u_j) ≤ γ h_ij, |u_i| bounded — one QP over all robots, a general solver."""
+def _central_cost(r: int, rng) -> tuple[float, float]:
+    """The Robotarium's single-integrator barrier certificate (its ``rps`` package's form, written
+    out here): min Σ|u_i − u_d,i|² s.t. for every pair −2 Δp_ij·(u_i − u_j) ≤ γ h_ij³,
+    h_ij = |Δp_ij|² − D², γ = 100 — one dense QP over all robots, solved by CVXOPT's ``qp`` with the
+    Robotarium's settings (relative and feasibility tolerances 1e-2, at most 50 iterations); the
+    commands scaled to the wheels' limit afterwards, as it does. Returns the solve's time, s, and
+    the largest violation of a pair's row by the solution (a check that it solved)."""
+    from cvxopt import matrix, solvers
+
+    solvers.options.update({"show_progress": False, "reltol": 1e-2, "feastol": 1e-2, "maxiters": 50})
     p, _, v = _crowd(r, rng)
     ud = v.ravel()
     i, j = np.triu_indices(r, 1)
     dp = p[i] - p[j]
     h = (dp * dp).sum(1) - (2 * R0 + 0.1) ** 2
     a = np.zeros((i.size, 2 * r))
-    a[np.arange(i.size), 2 * i] = -2 * dp[:, 0]
-    a[np.arange(i.size), 2 * i + 1] = -2 * dp[:, 1]
-    a[np.arange(i.size), 2 * j] = 2 * dp[:, 0]
-    a[np.arange(i.size), 2 * j + 1] = 2 * dp[:, 1]
-    b = 0.5 * h
+    rows = np.arange(i.size)
+    a[rows, 2 * i], a[rows, 2 * i + 1] = -2 * dp[:, 0], -2 * dp[:, 1]
+    a[rows, 2 * j], a[rows, 2 * j + 1] = 2 * dp[:, 0], 2 * dp[:, 1]
+    b = 100.0 * h ** 3
     t0 = time.perf_counter()
-    minimize(lambda x: ((x - ud) ** 2).sum(), ud * 0, jac=lambda x: 2 * (x - ud), method="SLSQP",
-             constraints=[{"type": "ineq", "fun": lambda x: b - a @ x, "jac": lambda x: -a}],
-             bounds=[(-0.7, 0.7)] * (2 * r), options={"maxiter": 200, "ftol": 1e-9})
-    return time.perf_counter() - t0
+    sol = solvers.qp(matrix(2.0 * np.eye(2 * r)), matrix(-2.0 * ud), matrix(a), matrix(b))
+    u = np.array(sol["x"]).ravel().reshape(r, 2)
+    u *= np.minimum(1.0, 0.7 / np.maximum(np.hypot(u[:, 0], u[:, 1]), 1e-12))[:, None]
+    t = time.perf_counter() - t0
+    x = np.array(sol["x"]).ravel()
+    return t, float(np.max(a @ x - b) / np.abs(b).max())
 
 
 def main() -> None:
@@ -169,10 +178,14 @@ def main() -> None:
     for r in (10, 100, 1000):
         print(f"  R = {r:>5}: {_filter_cost(r, rng, 50 if r < 1000 else 10) * 1e6:8.2f} µs per rover", flush=True)
     if not a.no_central:
-        print("central QP over all pairs (Robotarium style, scipy SLSQP), whole fleet per step:")
-        for r in (10, 100):
-            t = _central_cost(r, rng)
-            print(f"  R = {r:>5}: {t * 1e3:8.1f} ms per step ({t / r * 1e6:.0f} µs per rover)", flush=True)
+        if importlib.util.find_spec("cvxopt") is None:
+            print("central QP: not run (it takes CVXOPT, the Robotarium's solver: pip install -e '.[bench]')")
+        else:
+            print("central QP over all pairs (the Robotarium's barrier certificate, CVXOPT), whole fleet per step:")
+            for r in (10, 20, 50, 100):
+                t, worst = min(_central_cost(r, rng) for _ in range(3))
+                print(f"  R = {r:>5}: {t * 1e3:8.1f} ms per step ({t / r * 1e6:.0f} µs per rover; "
+                      f"largest row violation {worst:.1e} of the largest bound)", flush=True)
         print("  R =  1000: not run (499 500 pair constraints over 2000 variables: an 8 GB dense matrix)")
     if a.cost_only:
         return
