@@ -3,7 +3,9 @@ transmitters — and the deadlock breaker, checked against the geometry (exact a
 the receiver model) in a kinematic closed loop."""
 
 import math
+import tomllib
 from dataclasses import replace
+from importlib import resources
 
 import numpy as np
 import pytest
@@ -12,6 +14,7 @@ from msgspec.structs import replace as replace_spec
 from roverbed.avoidance import AvoidanceConfig, EscapeState, Neighbours, escape_update, safety_filter
 from roverbed.igps import default_room
 from roverbed.igps.geometry import sweep_angles
+from roverbed.igps.room import room_from_dict
 from roverbed.sim import Scenario
 from roverbed.sim.scenario import SCENARIOS_DIR, static_obstacles
 from roverbed.vehicles import P3AT, integrate_arc, wrap_angle
@@ -189,3 +192,38 @@ def test_the_missions_breaker_settings_reach_the_rovers_filter_and_stuck_s_0_nev
     never = scenario_from_dict({**base, "avoidance": {"stuck_s": 0.0}}).onboard.avoidance.config()
     det, _ = _hold(never, [3.0, 4.0], [3.0, 9.0], 400)
     assert not np.isfinite(det).any()
+
+
+def _thesis_room_data() -> dict:
+    return tomllib.loads(resources.files("roverbed.data.rooms").joinpath("thesis.toml").read_text())
+
+
+def test_a_tilted_transmitters_keep_out_disc_holds_every_point_its_fans_miss_and_is_tight_along_its_tilt():
+    data = _thesis_room_data()
+    data["transmitter"][0].update(rx_deg=-8.0, ry_deg=20.0)     # tilted 21.5° from the vertical
+    room = room_from_dict(data)
+    h = 0.4
+    _, discs = static_obstacles(room, h)
+    x, y, rad = discs[0]
+    t = room.transmitters[0]
+    assert math.hypot(x - t.position[0], y - t.position[1]) > 0.1     # not below it: shifted along the tilt
+    # the receiver model on a fine grid round the transmitter: every point it misses is in the disc
+    g = np.linspace(-3.0, 3.0, 121)
+    gx, gy = np.meshgrid(t.position[0] + g, t.position[1] + g)
+    pts = np.stack([gx.ravel(), gy.ravel(), np.full(gx.size, h)], 1)
+    missed = ~np.isfinite(sweep_angles(room, pts)[:, 0]).all(axis=1)
+    assert missed.sum() > 50
+    assert np.hypot(pts[missed, 0] - x, pts[missed, 1] - y).max() <= rad + 1e-9
+    # tight along the tilt: the disc's ends on that line are where the fans stop reaching
+    u = np.array([x - t.position[0], y - t.position[1]])
+    u /= np.hypot(*u)
+    for scale, seen in ((0.98, False), (1.02, True)):
+        ends = np.array([[x + s * scale * rad * u[0], y + s * scale * rad * u[1], h] for s in (-1.0, 1.0)])
+        assert (np.isfinite(sweep_angles(room, ends)[:, 0]).all(axis=1) == seen).all()
+
+
+def test_a_transmitter_tilted_until_its_blind_cone_reaches_the_horizon_gets_no_disc():
+    data = _thesis_room_data()
+    data["transmitter"][0].update(ry_deg=61.0)                   # 61° + the fans' 30° > 90°
+    _, discs = static_obstacles(room_from_dict(data), 0.4)
+    assert len(discs) == 1 and discs[0][:2] == (10.0, 0.0)       # the upright one's only

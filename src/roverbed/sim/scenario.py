@@ -228,18 +228,37 @@ class Scenario:
 
 def static_obstacles(room: Room, receiver_height_m: float):
     """The room's walls and blind spots for the collision avoidance: ``area`` (x_min, x_max,
-    y_min, y_max), the room's floor (None: it declares none), and ``keep_out``, a disc below each
-    transmitter of the radius within which a receiver at ``receiver_height_m`` is steeper above or
-    below its spin plane than the fans reach (``|z_t − z_r| · tan φ``, φ its fans' largest slant
-    from the spin axis; for a transmitter whose spin axis is vertical — a tilted one gets none)."""
+    y_min, y_max), the room's floor (None: it declares none), and ``keep_out``, for each
+    transmitter the disc of the floor where a receiver at ``receiver_height_m`` is nearer its spin
+    axis than its fans reach: within φ of the axis, φ its fans' largest slant (their conical
+    angles taken as 0, as in the shipped rooms), the fans cross no such point.
+
+    That blind cone meets the receivers' plane, ``h = |z_t − z_r|`` away, in an ellipse whose
+    major axis lies in the vertical plane through the spin axis: its ends at ``h·tan(β − φ)`` and
+    ``h·tan(β + φ)`` from the point below the transmitter along the axis's horizontal direction,
+    β the axis's tilt from the vertical. The disc on that axis as diameter holds the ellipse:
+    for an upright transmitter (β = 0) the disc of radius ``h·tan φ`` below it. A transmitter
+    tilted so far that the cone reaches the horizontal (β + φ ≥ 90°: the blind region is no
+    bounded disc) gets none."""
     area = None if room.floor is None else (room.floor[0][0], room.floor[0][1], room.floor[1][0], room.floor[1][1])
     discs = []
-    for t in room.transmitters:
-        if abs(t.rotation[0]) > 1e-9 or abs(t.rotation[1]) > 1e-9:
-            continue
+    for t, axis in zip(room.transmitters, room.spin_axes):
         phi = max(abs(f.slant) for f in t.fans)
-        discs.append((float(t.position[0]), float(t.position[1]),
-                      round(abs(t.position[2] - receiver_height_m) * math.tan(phi), 6)))
+        h = abs(t.position[2] - receiver_height_m)
+        if abs(t.rotation[0]) < 1e-9 and abs(t.rotation[1]) < 1e-9:   # upright: the disc below it
+            discs.append((float(t.position[0]), float(t.position[1]), round(h * math.tan(phi), 6)))
+            continue
+        beta = math.acos(min(1.0, abs(float(axis[2]))))
+        if beta + phi >= math.pi / 2 - 1e-9:
+            continue
+        # the axis's end toward the receivers' plane, its horizontal direction u
+        toward = axis if axis[2] * (receiver_height_m - t.position[2]) > 0 else -axis
+        horiz = math.hypot(toward[0], toward[1])
+        u = (toward[0] / horiz, toward[1] / horiz)
+        near, far = h * math.tan(beta - phi), h * math.tan(beta + phi)
+        mid = 0.5 * (near + far)
+        discs.append((round(float(t.position[0] + mid * u[0]), 6), round(float(t.position[1] + mid * u[1]), 6),
+                      round(0.5 * (far - near), 6)))
     return area, tuple(discs)
 
 
