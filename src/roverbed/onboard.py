@@ -67,7 +67,7 @@ from .estimation import (SteadyStateGains, ThesisLoopState, TrackState, gate_thr
                          thesis_loop_new, thesis_loop_tick, track_new, update)
 
 __all__ = ["OnboardConfig", "OnboardState", "OnboardOutput", "OnboardAvoidance", "ControllerError", "onboard_new",
-           "onboard_receive", "onboard_tick", "onboard_avoid", "onboard_replan", "target_waypoints", "controller_name",
+           "onboard_join", "onboard_receive", "onboard_tick", "onboard_avoid", "onboard_replan", "target_waypoints", "controller_name",
            "MODES"]
 
 MODES = ("thesis", "timestamped")
@@ -260,6 +260,19 @@ def onboard_new(config: OnboardConfig, plan: Plan, start_pose) -> OnboardState:
                         latest_t=np.full(r, np.nan), latest_pos=np.full((r, 2), np.nan), altitude=np.full(r, np.nan),
                         heading=pose[:, 2].copy(), plan_state=start_plan(plan, pose[:, :2]),
                         controller_state=memory, command=np.zeros((r, int(law.command_dim))))
+
+
+def onboard_join(state: OnboardState, rows, new: OnboardState) -> OnboardState:
+    """The batch ``state`` with its rovers ``rows`` replaced by ``new`` (as many fresh rovers, from
+    :func:`onboard_new`: a rover of a program given its first plan after the others). What the
+    collision avoidance keeps per rover (``turned``, ``escape``), which a batch has once it ran and a
+    fresh state has not, is made fresh for them."""
+    k = len(new)
+    if state.turned is not None and new.turned is None:
+        new = replace(new, turned=np.zeros(k))
+    if state.escape is not None and new.escape is None:
+        new = replace(new, escape=EscapeState.new(k))
+    return put_rows(state, np.asarray(rows), new)
 
 
 def onboard_receive(config: OnboardConfig, state: OnboardState, t, position, covariance, ok) -> OnboardState:

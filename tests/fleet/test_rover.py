@@ -4,6 +4,7 @@ clears by itself, a silent base stops until start, an emergency stop is handled 
 latched until a new plan, a plan done finishes), on a fake bus, robot and positioning system."""
 
 import numpy as np
+import pytest
 
 from roverbed.drivers.base import Fix, RobotStatus
 from roverbed.fleet.messages import Command, Heartbeat, NeighbourStates, Plan
@@ -127,6 +128,32 @@ def test_a_rover_without_a_plan_is_idle_and_never_drives():
     assert rig.mode() == "idle"
     assert {s.mode for s in rig.states()} == {"idle"}
     assert rig.robots[0].commands() == []
+
+
+def test_a_rover_without_a_plan_broadcasts_where_its_newest_fix_puts_it_standing():
+    # so that the others' collision avoidance sees a rover that has not (yet) taken a plan
+    rig = Rig()
+    rig.steps(3, at=(4.25, 6.5))
+    st = rig.last()
+    assert st.mode == "idle"
+    np.testing.assert_array_equal(st.position, [4.25, 6.5])
+    np.testing.assert_array_equal(st.velocity, [0.0, 0.0])
+
+
+def test_a_rover_whose_positioning_waits_for_its_plans_start_broadcasts_no_position_before_it():
+    from roverbed.drivers.base import Odometry
+    from roverbed.drivers.odometry import OdometryPositioning
+
+    class OdometryRobot(FakeRobot):
+        def odometry(self):  # its own frame's (7, −3): not the room's before a plan anchors it
+            return Odometry(round(rig.now, 1), 7.0, -3.0, 1.0, 0.0, 0.0)
+
+    rig = Rig()
+    robot = OdometryRobot()
+    rig.agent.robots[0] = robot
+    rig.agent.positionings[0] = OdometryPositioning(robot)
+    rig.steps(4, fixes=False)
+    assert not np.isfinite(rig.last().position).any()
 
 
 def test_a_plan_arms_and_its_start_time_starts_the_rover():
@@ -479,15 +506,15 @@ def test_a_relayed_standing_neighbour_ahead_slows_the_rover_to_the_barriers_clos
     assert abs(rig.robots[0].commands()[-1][2] - v_barrier) < 2e-3
 
 
-def test_a_rover_program_runs_no_deadlock_breaker_whatever_the_plan_says():
+def test_a_rover_program_runs_the_plans_deadlock_breaker_as_the_simulator_does():
     onboard = OnboardSpec(estimator=EstimatorSpec(mode="timestamped"),
                           avoidance=AvoidanceSpec(enabled=True, stuck_s=5.0))
     rig = running_rig(onboard=onboard)
     relay(rig, [7], rig.now, [(9.0, 9.0)])
     rig.steps(1)
-    assert rig.agent._cfg_key.avoidance.stuck_s == 5.0      # the plan's, as the simulator would run it
     with rig.agent._lock:
-        assert rig.agent._avoidance().filter.stuck_s == 0.0  # live: off (LIVE_DEADLOCK_BREAKER)
+        assert rig.agent._avoidance().filter.stuck_s == 5.0
+        assert rig.agent._ob.escape is not None            # its state kept from tick to tick
 
 
 def test_without_avoidance_in_the_plan_a_relayed_neighbour_changes_nothing():
@@ -533,3 +560,30 @@ def test_neighbour_loss_drops_that_fraction_of_the_relayed_states():
         relay(rig, list(range(10, 10 + n)), rig.now + k, np.tile([9.0, 9.0], (n, 1)))
     # 5000 Bernoulli(0.1) drops: mean 500, standard deviation sqrt(5000 · 0.1 · 0.9) = 21
     assert abs(rig.agent.neighbours_dropped - 500) < 4 * 21
+
+
+@pytest.mark.parametrize("stuck_s", [0.0, 10.0])
+def test_a_rover_whose_plan_comes_after_its_program_mates_drove_with_avoidance_takes_it_and_drives(stuck_s):
+    # the avoidance keeps per-rover state (the turn since the heading was read; the deadlock
+    # breaker's, stuck_s > 0) once the batch ticked; the late rover's fresh rows must join it: with
+    # the breaker the plan was refused at every resend (the rover never drove, and stood unseen)
+    onboard = OnboardSpec(estimator=EstimatorSpec(mode="timestamped"),
+                          avoidance=AvoidanceSpec(enabled=True, stuck_s=stuck_s))
+    rig = Rig(ids=(1, 2))
+    rig.steps(3)
+    rig.plan(rid=1, onboard=onboard)
+    rig.command("start", rid=1)
+    relay(rig, [7], rig.now, [(9.0, 9.0)])
+    rig.steps(4)
+    assert rig.mode(1) == "running" and rig.mode(2) == "idle"
+    with rig.agent._lock:
+        assert rig.agent._ob.turned is not None
+    rig.plan(rid=2, plan_id="p2", onboard=onboard)
+    with rig.agent._lock:                               # its rows fresh: nothing turned (was NaN, None put in)
+        assert rig.agent._ob.turned[1] == 0.0
+    rig.command("start", rid=2)
+    relay(rig, [7], rig.now, [(9.0, 9.0)])
+    rig.steps(4)
+    assert rig.mode(2) == "running"
+    assert rig.robots[1].commands() and rig.robots[1].commands()[-1][2] != 0.0   # driven (its mate beside it
+    # at the same fix: the filter's command, not the plan's speed)

@@ -54,7 +54,6 @@ happened and carry out the effects it returns. A plan becomes the onboard config
 
 from __future__ import annotations
 
-import dataclasses
 import logging
 import math
 import threading
@@ -66,7 +65,7 @@ from dataclasses import replace
 import msgspec
 import numpy as np
 
-from .._batch import put_rows, where_rows
+from .._batch import where_rows
 from .loop import LoopStats, run_periodic
 from .messages import Command, Heartbeat, MessageError, NeighbourStates, Plan, RoverState, key, rover_id_from_key
 from ..drivers.base import RobotStatus
@@ -86,13 +85,6 @@ STOP_REPEAT_S = 1.0
 NEIGHBOURS_LOST_S = 0.5
 """With collision avoidance on, a driving rover that heard no neighbours' states for this long holds
 its wheels still, s."""
-LIVE_DEADLOCK_BREAKER = False
-"""Whether a rover program runs the deadlock breaker of the plan's ``[avoidance]``
-(:func:`roverbed.avoidance.escape_update`) as the simulator does. Off: live, with it on, the
-twenty-rover swap (four programs of five, a tenth of the relayed states lost) had 4 contacts in
-each of two runs, 0.09 m apart at the closest, where the same runs without it had none and the
-simulator with it (also with late and lost states) had none in ten seeds; until that is understood
-it does not steer a rover that may be real."""
 
 
 class RoverAgent:
@@ -138,6 +130,9 @@ class RoverAgent:
         self._stop_t = np.full(r, np.nan)  # the latest stop sent to each robot (NaN: none to repeat)
         self.states_sent = [0] * r
         self._last_fix_t = np.full(r, -math.inf)
+        # the newest good fix's x, y of a rover whose positioning is in the room's frame (not one
+        # anchored at its plan's start): what it broadcasts while it has no estimate (module doc)
+        self._last_fix_xy = np.full((r, 2), np.nan)
         self._last_base_t = -math.inf
         self._status = [RobotStatus() for _ in range(r)]
         self._cfg = self._cfg_key = self._cplan = self._ob = self._out = None
@@ -178,7 +173,7 @@ class RoverAgent:
         cfg, wp, start, period, speed = onboard_from_plan(plan)
         cfg_key = plan.onboard  # the settings cfg was built from; each rover's speed is its own row
         from ..control import Plan as ControlPlan
-        from ..onboard import ControllerError, onboard_new, onboard_replan
+        from ..onboard import ControllerError, onboard_join, onboard_new, onboard_replan
 
         with self._lock:
             others = self._has_plan.copy()
@@ -210,8 +205,8 @@ class RoverAgent:
                 elif replan:  # a rover on its way: the new plan from where it is, its estimate kept
                     ob = onboard_replan(self._cfg, self._ob, cplan, np.array([i]))
                 else:
-                    ob = put_rows(self._ob, np.array([i]),
-                                  onboard_new(self._cfg, ControlPlan.from_lists([wp], speed=[speed]), start[None]))
+                    ob = onboard_join(self._ob, [i],
+                                      onboard_new(self._cfg, ControlPlan.from_lists([wp], speed=[speed]), start[None]))
             except ControllerError as e:  # its initial_state failed: nothing changed
                 raise MessageError(f"plan for rover {plan.rover}: {e}") from None
             if not same:
@@ -311,9 +306,7 @@ class RoverAgent:
         wheel = float(getattr(self._cfg.controller, "max_wheel_speed_mps", P3AT.max_wheel_speed_mps))
         radius = _lookup(self._nb[0], self._nb[4], np.array(self.ids), DEFAULT_FOOTPRINT_RADIUS_M)
         top = self._nb_max_speed if math.isfinite(self._nb_max_speed) else wheel
-        # no deadlock breaker on a rover the program drives (LIVE_DEADLOCK_BREAKER)
-        cfg = spec.config() if LIVE_DEADLOCK_BREAKER else dataclasses.replace(spec.config(), stuck_s=0.0)
-        return OnboardAvoidance(cfg, np.array(self.ids), radius, float(width), wheel, top)
+        return OnboardAvoidance(spec.config(), np.array(self.ids), radius, float(width), wheel, top)
 
     def _neighbours(self, now: float, out):
         """The others as last relayed, and this program's rovers from this step's estimates (those
@@ -350,9 +343,13 @@ class RoverAgent:
         with self._lock:
             self._status = status
             for i, fl in enumerate(fixes):
-                good = [f.t for f in fl if f.ok]
+                good = [f for f in fl if f.ok]
                 if good:
-                    self._last_fix_t[i] = max(self._last_fix_t[i], max(good))
+                    newest = max(good, key=lambda f: f.t)
+                    if newest.t >= self._last_fix_t[i]:
+                        self._last_fix_t[i] = newest.t
+                        if not hasattr(self.positionings[i], "anchor") and np.isfinite(newest.position[:2]).all():
+                            self._last_fix_xy[i] = newest.position[:2]
             if self._ob is not None:
                 self._ob = receive_fixes(self._cfg, self._ob, fixes, self._has_plan, self._t_origin)
             for i in range(r):
@@ -446,8 +443,9 @@ class RoverAgent:
                 pos, vel = out.position[i], out.velocity[i]
                 heading, ct, hd = float(out.heading[i]), float(out.cross_track[i]), float(out.heading_desired[i])
                 target = int(out.target[i])
-            else:
-                pos = vel = np.full(2, np.nan)
+            else:   # no estimate: where its newest fix put it, standing (its wheels are not driven)
+                pos = self._last_fix_xy[i].copy()
+                vel = np.zeros(2) if np.isfinite(pos).all() else np.full(2, np.nan)
                 heading = ct = hd = math.nan
                 target = 0 if self._ob is None else int(self._ob.plan_state.target[i])
             age = now - self._last_fix_t[i]
