@@ -140,18 +140,25 @@ def test_a_rover_without_a_plan_broadcasts_where_its_newest_fix_puts_it_standing
     np.testing.assert_array_equal(st.velocity, [0.0, 0.0])
 
 
-def test_a_rover_whose_positioning_waits_for_its_plans_start_broadcasts_no_position_before_it():
+def _odometry_rig():
+    """A rig whose rover's positioning is its robot's odometry, standing at (7, −3) heading 1 rad of
+    its own frame (10 Hz); the frame is the room's only once a plan's start anchors it."""
     from roverbed.drivers.base import Odometry
     from roverbed.drivers.odometry import OdometryPositioning
 
     class OdometryRobot(FakeRobot):
-        def odometry(self):  # its own frame's (7, −3): not the room's before a plan anchors it
+        def odometry(self):
             return Odometry(round(rig.now, 1), 7.0, -3.0, 1.0, 0.0, 0.0)
 
     rig = Rig()
     robot = OdometryRobot()
     rig.agent.robots[0] = robot
     rig.agent.positionings[0] = OdometryPositioning(robot)
+    return rig, robot
+
+
+def test_a_rover_whose_positioning_waits_for_its_plans_start_broadcasts_no_position_before_it():
+    rig, _ = _odometry_rig()
     rig.steps(4, fixes=False)
     assert not np.isfinite(rig.last().position).any()
 
@@ -390,17 +397,7 @@ def test_refused_external_fixes_never_steer_the_rover_and_good_ones_do():
 
 
 def test_odometry_positioning_is_anchored_at_the_plans_start_and_drives_the_rover():
-    from roverbed.drivers.base import Odometry
-    from roverbed.drivers.odometry import OdometryPositioning
-
-    class OdometryRobot(FakeRobot):
-        def odometry(self):  # standing at (7, −3) heading 1 rad of its odometry frame, reporting at 10 Hz
-            return Odometry(round(rig.now, 1), 7.0, -3.0, 1.0, 0.0, 0.0)
-
-    rig = Rig()
-    robot = OdometryRobot()
-    rig.agent.robots[0] = robot
-    rig.agent.positionings[0] = OdometryPositioning(robot)
+    rig, robot = _odometry_rig()
     rig.steps(3, fixes=False)
     rig.plan()  # START = (2, 2) heading 0: the odometry's (7, −3) is the world's (2, 2)
     rig.command("start")
