@@ -34,7 +34,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
-from scipy.stats import chi2 as _chi2
+from .._stats import chi2_ppf
 
 from ._model import array, floor_part, positive
 
@@ -102,7 +102,7 @@ def gate_threshold(probability: float = 0.9999, dof: int = 2) -> float:
     """χ² gate on the NIS: the ``probability`` quantile of χ²(dof). For 2 dof it is ``−2 ln(1 − p)``."""
     if not 0.0 < probability < 1.0:
         raise ValueError(f"Expected `probability` in (0, 1), got {probability!r}.")
-    return float(_chi2.ppf(probability, dof))
+    return float(chi2_ppf(probability, dof))
 
 
 _DEFAULT_GATE = -2.0 * math.log(1.0 - 0.9999)   # gate_threshold(0.9999, 2) in closed form
@@ -320,7 +320,7 @@ def innovation_health(nis, used, *, dof: int = 2, confidence: float = 0.95) -> I
     with np.errstate(invalid="ignore", divide="ignore"):
         mean = np.where(n > 0, total / np.maximum(n, 1), np.nan)
         alpha = 1.0 - confidence
-        lower = np.where(n > 0, _chi2.ppf(alpha / 2, np.maximum(n, 1) * dof) / np.maximum(n, 1), np.nan)
-        upper = np.where(n > 0, _chi2.ppf(1 - alpha / 2, np.maximum(n, 1) * dof) / np.maximum(n, 1), np.nan)
+        lower = np.where(n > 0, chi2_ppf(alpha / 2, np.maximum(n, 1) * dof) / np.maximum(n, 1), np.nan)
+        upper = np.where(n > 0, chi2_ppf(1 - alpha / 2, np.maximum(n, 1) * dof) / np.maximum(n, 1), np.nan)
     return InnovationHealth(mean_nis=mean, count=n, lower=lower, upper=upper,
                             consistent=(n > 0) & (mean >= lower) & (mean <= upper), too_high=(n > 0) & (mean > upper))

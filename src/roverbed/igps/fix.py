@@ -37,7 +37,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
-from scipy.stats import chi2 as _chi2
+from .._stats import chi2_isf
 
 from .room import Room
 
@@ -370,7 +370,7 @@ def _gate(probability: float, max_dof: int) -> np.ndarray:
     key = (probability, max_dof)
     if key not in _GATES:
         g = np.full(max_dof + 1, np.inf)
-        g[1:] = _chi2.isf(probability, np.arange(1, max_dof + 1))
+        g[1:] = chi2_isf(probability, np.arange(1, max_dof + 1))
         _GATES[key] = g
     return _GATES[key]
 

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.spatial.transform import Rotation
-from scipy.stats import chi2 as _chi2
+from ..._stats import chi2_isf
 
 from ..._validate import InputError
 from ..fix import solve_fixes
@@ -296,7 +296,7 @@ def _bad_ray(obs: _Observations, fit: BundleFit, rays: np.ndarray, sigma: float,
         tx, pt, u = obs.tx[sub], obs.pt[sub], obs.u[sub]
         X = refine_points(fit.Q, fit.T, fit.X, tx, pt, u, obs.P)
         chi[j] = float((observation_residuals(fit.Q, fit.T, X, tx, pt, u, sigma) ** 2).sum())
-    gate = float(_chi2.isf(OUTLIER_P, 2 * (n - 1) - 3)) * spread
+    gate = float(chi2_isf(OUTLIER_P, 2 * (n - 1) - 3)) * spread
     order = np.argsort(chi)
     best, second = chi[order[0]], chi[order[1]]
     if best > gate or (n == 3 and second - best <= gate):

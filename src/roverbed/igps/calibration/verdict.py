@@ -15,7 +15,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.stats import chi2 as _chi2
+from ..._stats import chi2_isf
 
 from ..._validate import InputError
 from ...units import ARCSEC
@@ -29,7 +29,7 @@ _MAX_REL_STD = 0.05   # a transmitter position known worse than this fraction of
 
 def outlier_gate() -> float:
     """The χ²₂ quantile at :data:`OUTLIER_P`: the bound on e₁² + e₂² (in σ²) of a consistent observation."""
-    return float(_chi2.isf(OUTLIER_P, 2))
+    return float(chi2_isf(OUTLIER_P, 2))
 
 
 def spread2(e: np.ndarray, n_params: int) -> float:
@@ -71,7 +71,7 @@ def noise_estimate(e: np.ndarray, n_params: int, sigma: float) -> tuple[float, i
     dof = int(e.size - n_params)
     sigma_est = sigma * math.sqrt(chi2 / dof) if dof > 0 else math.nan
     sigma_used = sigma
-    if dof > 0 and chi2 > _chi2.isf(0.01, dof):
+    if dof > 0 and chi2 > chi2_isf(0.01, dof):
         sigma_used = sigma_est
     return chi2, dof, sigma_est, sigma_used
 
@@ -128,7 +128,7 @@ def verdict(res: CalibrationResult, tx: np.ndarray, pt: np.ndarray, labels, sigm
     ok = ~res.outlier & np.all(np.isfinite(res.residuals), 1)
     n = np.bincount(tx[ok], minlength=M) * 2
     for i in range(M):
-        if n[i] and rms[i] > 1.5 * res.sigma and rms[i]**2 * n[i] / res.sigma**2 > _chi2.isf(1e-3, n[i]):
+        if n[i] and rms[i] > 1.5 * res.sigma and rms[i]**2 * n[i] / res.sigma**2 > chi2_isf(1e-3, n[i]):
             others = np.delete(rms, i)
             checks.append(f"transmitter {ids[i]}: residuals {rms[i] / ARCSEC:.3g} arcsec RMS against "
                           f"{np.median(others) / ARCSEC:.3g} for the others — check its fan parameters and spin rate "
