@@ -45,6 +45,9 @@ state that did not arrive leaves the one before, older, which the filter treats 
 Without any relayed states for :data:`NEIGHBOURS_LOST_S` a driving rover holds its wheels still
 (it cannot know where the others are) and drives on when they are back; ``neighbour_loss`` drops
 that fraction of the relayed states at random (fault injection, for experiments with message loss).
+A rover without an estimate (no plan yet) broadcasts where its newest fix puts it, standing (its
+wheels are not driven), so that the others' filters keep clear of it — unless its positioning is
+anchored at its plan's start (odometry), whose frame is not the room's until then.
 
 The rover's mode (idle, armed, running, finished, stopped, estopped) changes only through the pure
 mode machine of :mod:`roverbed.fleet.modes`: the handlers and the loop step say which event
