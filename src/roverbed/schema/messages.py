@@ -111,7 +111,8 @@ class RoverState(Message):
     """What a rover publishes each control step.
 
     t : time stamp of the estimate (epoch s); position (2,) m, velocity (2,) m/s, heading rad:
-    the onboard estimate; mode : one of MODES, ``reason`` why it stopped; health : estimator
+    the onboard estimate (a rover without one yet: its newest fix, velocity 0, heading NaN;
+    all NaN without a fix in the room's frame); mode : one of MODES, ``reason`` why it stopped; health : estimator
     health (e.g. "ok", "coasting", "lost"); fix_age : s since the last good fix; plan_id, waypoint
     (the waypoint it is driving to) and n_waypoints: plan progress; v, dv : the wheel command
     (m/s); cross_track : m, positive left of the leg; heading_desired : rad, from guidance;
