@@ -72,6 +72,12 @@ class SensorSpec(Spec):
         = _RECEIVER["noise_scale"]
     static_errors: Annotated[bool, field("draw the room's static (calibration) errors")] = True
     height_m: Annotated[float, field("receiver height above the floor", unit="m", ge=0.0, le=10.0)] = 0.4
+    model: Annotated[Literal["full", "gaussian"],
+                     field('"full": sweep angles with the error budget, solved (default) | "gaussian": for large '
+                           "fleets, the true position plus the full model's linearised fix error there, from a "
+                           "map over the floor (5 cm cells; no multipath, occlusion or gate false alarms; "
+                           "a planar vehicle; roverbed.igps.fixmap). The lockstep simulator's: the live world's room runs "
+                           "the full model (its receivers publish sweep angles)")] = "full"
 
     def receiver_config(self) -> ReceiverConfig:
         """The simulated receivers of these settings."""
@@ -478,3 +484,5 @@ class MissionSpec(Spec):
             seen.add(rid)
             if r.sensor_phase_s is not None and r.sensor_phase_s >= period:
                 raise ValueError(f"rover[{i}].sensor_phase_s: {r.sensor_phase_s:g} is out of range [0, {period:g})")
+        if self.record_sensor and self.sensor.model == "gaussian":
+            raise ValueError('record_sensor: the "gaussian" sensor model has no sweep angles to record')

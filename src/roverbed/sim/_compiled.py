@@ -11,12 +11,14 @@ independent within a window when collision avoidance is off).
 
 It is the same computation as the readable reference (``Simulation(..., compiled=False)``), row
 by row, through the same per-rover kernels (the receiver's ``_measure_rows``, the solver's
-``_fix_rows``, the filter's ``_update_rows``, the thesis loop's ``tick_row``, the
+``_fix_rows`` — or, with the large-fleet sensor model, the map's ``_gaussian_rows`` in their
+place —, the filter's ``_update_rows``, the thesis loop's ``tick_row``, the
 vehicle's ``_arc`` / ``actuated_row``). The random draws are the reference's: the receivers'
 and the vehicles' Generators are drawn inside the kernel (numba's Generator support runs
 NumPy's own algorithms on the same bit generator) in the reference's order — per window the
-receivers' detector, azimuth, elevation, multipath, per-fan and occlusion draws, each over every
-rover, then the vehicles' wheel-error draws — so a seed gives the same run on either path. One
+receivers' detector, azimuth, elevation, multipath, per-fan and occlusion draws (the gaussian
+model: three standard normals), each over every rover, then the vehicles' wheel-error draws —
+so a seed gives the same run on either path. One
 difference of rounding only: the reference also "moves" rovers without an event by a zero step,
 which re-wraps their heading (a change of an ulp at most; none in the runs tested); the compiled
 path leaves them as they are.
@@ -39,6 +41,7 @@ from ..estimation._thesis import THESIS_TOLERANCE, tick_row
 from ..estimation._timestamped import _update_rows
 from ..igps.budget import AMPLIFIER_NEAR_RANGE_M, linear_variance
 from ..igps.fix import _fix_rows, _gate
+from ..igps.fixmap import _gaussian_rows
 from ..igps.receiver import ALL_KINDS, _measure_rows
 from ..units import ARCSEC
 from ..vehicles._kernel import _arc, actuated_row
@@ -97,12 +100,15 @@ class CompiledPeriod:
         self.room = (np.ascontiguousarray(room.positions), np.ascontiguousarray(room.matrices),
                      np.ascontiguousarray(room.normals0), np.ascontiguousarray(room.rays0),
                      np.ascontiguousarray(room.spin_axes))
+        gm = stage.gaussian       # the large-fleet sensor model's map (a placeholder for the full model)
+        gauss = (np.zeros((1, 1, 17)), 0.0, 0.0, 1.0) if gm is None else \
+            (gm.table, gm.map.x0, gm.map.y0, 1.0 / gm.map.spacing_m)
         self.rx = (np.ascontiguousarray(rx.static_az), np.ascontiguousarray(rx.static_el),
                    np.ascontiguousarray(rx.static_linear), np.ascontiguousarray(per_sample),
                    np.ascontiguousarray(everything), float(AMPLIFIER_NEAR_RANGE_M), rc.noise_scale > 0,
-                   float(stage.height_m))
+                   float(stage.height_m), gm is not None) + gauss
         self.draws = (float(linear_sd), float(rc.multipath_rate), float(rc.multipath_arcsec * ARCSEC),
-                      float(rc.occlusion_probability))
+                      float(rc.occlusion_probability), gm is not None)
         self.fix = (_gate(_FALSE_ALARM, 2 * m - 3), _ITERATIONS, _MAX_POSITION_STD ** 2)
         g = cfg.thesis_gains
         self.est = (float(cfg.accel_psd), float(cfg.gate), _RESET_AFTER, _INIT_VELOCITY_VAR, float(g.lc[0]),
@@ -200,10 +206,28 @@ def _buffers(r: int, m: int):
 
 @njit(cache=True, nogil=True)
 def _draw(rx_rng, veh_rng, draws, veh, bufs):
-    """One window's random draws, in the reference's order (SimulatedReceivers.measure, then
-    SkidSteer.evolve), into the scratch arrays."""
-    linear_sd, mp_rate, mp_sd, occl = draws
+    """One window's random draws, in the reference's order (SimulatedReceivers.measure — or
+    GaussianFixes.sample: three standard normals a rover, into ``lin`` —, then SkidSteer.evolve),
+    into the scratch arrays."""
+    linear_sd, mp_rate, mp_sd, occl, gaussian = draws
     lin, za, ze, mp, zm, blk, vn = bufs[0], bufs[1], bufs[2], bufs[3], bufs[4], bufs[5], bufs[6]
+    r, m = za.shape
+    if gaussian:
+        for b in range(r):
+            for c in range(3):
+                lin[b, c] = rx_rng.normal(0.0, 1.0)
+    else:
+        _draw_receivers(rx_rng, linear_sd, mp_rate, mp_sd, occl, lin, za, ze, mp, zm, blk)
+    if veh[19]:   # disturbance
+        c = veh[21]
+        for b in range(r):
+            for j in range(2):
+                vn[b, j] = veh_rng.standard_normal() * c
+
+
+@njit(cache=True, nogil=True)
+def _draw_receivers(rx_rng, linear_sd, mp_rate, mp_sd, occl, lin, za, ze, mp, zm, blk):
+    """The full sensor model's draws of one window (SimulatedReceivers.measure's order)."""
     r, m = za.shape
     for b in range(r):
         for c in range(3):
@@ -229,11 +253,6 @@ def _draw(rx_rng, veh_rng, draws, veh, bufs):
     for b in range(r):
         for i in range(m):
             blk[b, i] = rx_rng.random() < occl
-    if veh[19]:   # disturbance
-        c = veh[21]
-        for b in range(r):
-            for j in range(2):
-                vn[b, j] = veh_rng.standard_normal() * c
 
 
 @njit(cache=True, nogil=True)
@@ -321,7 +340,8 @@ def _rows(lo, hi, k, phase, period, thesis, ticks, room, rx, fix, est, ctl, veh,
     ran, took, position, tnow = bufs[25], bufs[26], bufs[27], bufs[28]
     x_pred, x_hat, t_last, sample_t = state[0], state[1], state[2], state[3]
     T, Q, n0, f0, axes = room
-    static_az, static_el, static_linear, per_sample, everything, near_range, weighted, height = rx
+    static_az, static_el, static_linear, per_sample, everything, near_range, weighted, height, gaussian, gtable, gx0, \
+        gy0, ginv_h = rx
     gate, n_iter, max_var = fix
     w0 = k * period
     # the events before the sample: the loop's ticks (thesis mode), the move to the sample
@@ -333,25 +353,29 @@ def _rows(lo, hi, k, phase, period, thesis, ticks, room, rx, fix, est, ctl, veh,
         _move(i, s - t_cur[i], st, cmd, veh)
         t_cur[i] = s
         p[i, 0], p[i, 1], p[i, 2] = st[i, 0], st[i, 1], height
-        for c in range(3):
-            off[i, c] = static_linear[i, c] + lin[i, c]
+        if not gaussian:
+            for c in range(3):
+                off[i, c] = static_linear[i, c] + lin[i, c]
     # the sample and its fix
-    _measure_rows(lo, hi, p, off, T, Q, n0, f0, static_az, static_el, za, ze, mp, zm, blk, per_sample, everything,
-                  near_range, sweep, acov)
-    m = T.shape[0]
-    for i in range(lo, hi):
-        for j in range(m):
-            if weighted:   # fix._weights
-                c00, c01, c10, c11 = acov[i, j, 0, 0], acov[i, j, 0, 1], acov[i, j, 1, 0], acov[i, j, 1, 1]
-                det = c00 * c11 - c01 * c10
-                W[i, j, 0, 0] = c11 / det
-                W[i, j, 1, 1] = c00 / det
-                W[i, j, 0, 1] = W[i, j, 1, 0] = -c01 / det
-            else:
-                W[i, j, 0, 0] = W[i, j, 1, 1] = 1.0 / _FIX_SIGMA ** 2
-                W[i, j, 0, 1] = W[i, j, 1, 0] = 0.0
-    _fix_rows(lo, hi, sweep, W, Q, n0, f0, T, axes, gate, n_iter, max_var, True, pos, cov, chi, sse, dof, used,
-              status)
+    if gaussian:   # the large-fleet model: the map's fix (lin holds its standard normals)
+        _gaussian_rows(lo, hi, p, lin, static_linear, gtable, gx0, gy0, ginv_h, pos, cov, status)
+    else:
+        _measure_rows(lo, hi, p, off, T, Q, n0, f0, static_az, static_el, za, ze, mp, zm, blk, per_sample,
+                      everything, near_range, sweep, acov)
+        m = T.shape[0]
+        for i in range(lo, hi):
+            for j in range(m):
+                if weighted:   # fix._weights
+                    c00, c01, c10, c11 = acov[i, j, 0, 0], acov[i, j, 0, 1], acov[i, j, 1, 0], acov[i, j, 1, 1]
+                    det = c00 * c11 - c01 * c10
+                    W[i, j, 0, 0] = c11 / det
+                    W[i, j, 1, 1] = c00 / det
+                    W[i, j, 0, 1] = W[i, j, 1, 0] = -c01 / det
+                else:
+                    W[i, j, 0, 0] = W[i, j, 1, 1] = 1.0 / _FIX_SIGMA ** 2
+                    W[i, j, 0, 1] = W[i, j, 1, 0] = 0.0
+        _fix_rows(lo, hi, sweep, W, Q, n0, f0, T, axes, gate, n_iter, max_var, True, pos, cov, chi, sse, dof, used,
+                  status)
     # the fix delivered (onboard_receive), then the events after it
     for i in range(lo, hi):
         s = w0 + phase[i]

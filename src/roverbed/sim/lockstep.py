@@ -157,7 +157,8 @@ class Simulation:
         start = self._start = scenario.start_poses()
         veh = scenario.make_vehicle() if vehicle is None else vehicle
         self.stage = Stage(scenario.room, sens.receiver_config(), veh, start, height_m=sens.height_m,
-                           receiver_rng=np.random.default_rng(rx_ss), vehicle_rng=np.random.default_rng(veh_ss))
+                           receiver_rng=np.random.default_rng(rx_ss), vehicle_rng=np.random.default_rng(veh_ss),
+                           sensor_model=sens.model)
         self.max_speed_mps = float(self.stage.vehicle.limits.max_wheel_speed_mps)
         self.cfg = scenario.onboard_config()
         self.plan = scenario.plan()

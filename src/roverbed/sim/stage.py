@@ -11,7 +11,11 @@ moves a body by itself, so the two give the same fixes for the same seed and the
   (:class:`roverbed.igps.receiver.SimulatedReceivers`), solved by
   :func:`roverbed.igps.fix.solve_fixes` weighted by the receivers' own sweep-angle covariance.
   Noiseless receivers (``noise_scale = 0``) have none to weight by — their covariance is zero —
-  so their fixes use the solver's default angle sigma.
+  so their fixes use the solver's default angle sigma. With ``sensor_model="gaussian"`` (the
+  large-fleet model, :mod:`roverbed.igps.fixmap`) a sample is instead the true position plus the
+  bias and a Gaussian error of the full model's linearised fix there, from a map computed once;
+  the same static errors are drawn, then three standard normals a receiver per sample; there are
+  no sweep angles (the measurements are None).
 * **Advance**, through the :class:`roverbed.vehicles.Vehicle` protocol only:
   :meth:`Stage.advance` moves the poses with the command held (``Vehicle.move``; the simulator
   calls it at every event, with a time step per body), :meth:`Stage.evolve` steps the vehicles'
@@ -31,6 +35,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..igps.fix import FixResult, solve_fixes
+from ..igps.fixmap import SENSOR_MODELS, GaussianFixes
 from ..igps.receiver import Measurements, ReceiverConfig, SimulatedReceivers
 from ..igps.room import Room
 from ..vehicles import Vehicle, altitude_of
@@ -54,16 +59,21 @@ class Stage:
         Receiver height above the floor (m); above the body's altitude for a vehicle with one.
     receiver_rng, vehicle_rng : numpy.random.Generator, keyword-only
         The receivers' and the vehicles' random streams.
+    sensor_model : "full" or "gaussian", keyword-only
+        The receivers and the solver (default), or the large-fleet model
+        (:class:`roverbed.igps.fixmap.GaussianFixes`; a planar vehicle only).
 
     Attributes
     ----------
     state : (R, vehicle.state_dim) array
         The bodies' true state; its first three columns are the poses.
     receivers : SimulatedReceivers
+    gaussian : GaussianFixes or None
+        The large-fleet sensor model, when it runs.
     """
 
     def __init__(self, room: Room, receivers: ReceiverConfig, vehicle: Vehicle, start, *, height_m: float,
-                 receiver_rng: np.random.Generator, vehicle_rng: np.random.Generator):
+                 receiver_rng: np.random.Generator, vehicle_rng: np.random.Generator, sensor_model: str = "full"):
         if not isinstance(vehicle, Vehicle):
             raise TypeError(f"`vehicle` must implement the Vehicle protocol, got {type(vehicle).__name__}")
         start = np.asarray(start, dtype=float)
@@ -71,12 +81,20 @@ class Stage:
             raise ValueError(f"Expected `start` to have shape (R, 3), got {start.shape}.")
         if not np.isfinite(height_m):
             raise ValueError(f"`height_m` must be a finite number, got {height_m!r}")
+        if sensor_model not in SENSOR_MODELS:
+            raise ValueError(f"`sensor_model` must be one of {SENSOR_MODELS}, got {sensor_model!r}")
         self.room = room
         self.vehicle = vehicle
         self.height_m = float(height_m)
         self.receivers = SimulatedReceivers(room, receivers, start.shape[0], receiver_rng)
         self._vehicle_rng = vehicle_rng
         self.state = vehicle.initial_state(start, vehicle_rng)
+        self.gaussian = None
+        if sensor_model == "gaussian":
+            if self.altitude is not None:
+                raise ValueError(f"the gaussian sensor model maps the floor at one height: vehicle "
+                                 f"{type(vehicle).__name__} leaves the floor; use the full sensor model")
+            self.gaussian = GaussianFixes(room, self.receivers, self.height_m)
 
     @property
     def pose(self) -> np.ndarray:
@@ -95,8 +113,11 @@ class Stage:
         height = np.full(self.state.shape[0], self.height_m) if z is None else z + self.height_m
         return np.concatenate([self.state[:, :2], height[:, None]], axis=1)
 
-    def sample(self) -> tuple[Measurements, FixResult]:
-        """One sample of every receiver at its body's current pose and its fix (R rows each)."""
+    def sample(self) -> tuple[Measurements | None, FixResult]:
+        """One sample of every receiver at its body's current pose and its fix (R rows each); the
+        gaussian model has no measurements (None)."""
+        if self.gaussian is not None:
+            return None, self.gaussian.sample(self.receiver_positions(), self.receivers.rng)
         meas = self.receivers.measure(self.receiver_positions())
         return meas, self._solve(meas)
 
@@ -122,5 +143,8 @@ class Stage:
         """Compile the sensor and vehicle kernels, drawing nothing from the stage's random streams."""
         scratch = np.random.default_rng(0)
         rx = SimulatedReceivers(self.room, self.receivers.config, self.receivers.count, scratch)
-        self._solve(rx.measure(self.receiver_positions()))
+        if self.gaussian is not None:
+            self.gaussian.sample(self.receiver_positions(), scratch)
+        else:
+            self._solve(rx.measure(self.receiver_positions()))
         self.vehicle.step(self.state, np.zeros((self.state.shape[0], self.vehicle.command_dim)), 0.0, scratch)
