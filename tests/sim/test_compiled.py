@@ -184,3 +184,34 @@ def test_planner_between_kernel_calls_equals_reference(mode):
         assert ta == tb
         np.testing.assert_allclose(pb, pa, rtol=0, atol=TOL)
         np.testing.assert_array_equal(gb, ga)
+
+
+@pytest.mark.parametrize("mode", ["timestamped", "thesis"])
+@pytest.mark.parametrize("vehicle", ["ideal", "p3at"])
+def test_gaussian_sensor_compiled_equals_reference_window_by_window(mode, vehicle):
+    # the large-fleet sensor model (roverbed.igps.fixmap): the map's kernel on both paths, its three
+    # draws a rover in the same order
+    ref, fast = _lockstep(_fleet(3, mode, vehicle=VEHICLES[vehicle], sensor={"model": "gaussian"}))
+    assert fast.stage.gaussian is not None and ref.stage.gaussian is not None
+    assert np.isfinite(ref.arrival).all()
+    np.testing.assert_allclose(fast.arrival, ref.arrival, rtol=0, atol=TOL)
+
+
+@pytest.mark.parametrize("mode", ["timestamped", "thesis"])
+def test_gaussian_sensor_split_over_cores_equals_reference(monkeypatch, mode):
+    monkeypatch.setattr(_compiled, "PARALLEL_MIN_ROVERS", 2)
+    ref, fast = _lockstep(_fleet(5, mode, duration=4.0, sensor={"model": "gaussian"}))
+    assert fast._kernel.parallel
+
+
+def test_gaussian_sensor_noiseless_and_without_a_fix_follow_the_reference():
+    # noiseless receivers (exact fixes, the solver's default sigma); a rover starting below
+    # transmitter 1 (no fix there) and one off the floor (none there either)
+    _lockstep(_fleet(2, "timestamped", duration=3.0, sensor={"noise_scale": 0.0, "model": "gaussian"}))
+    sc = scenario_from_dict({"name": "nofix", "duration_s": 3.0, "seed": 2, "estimator": {"mode": "timestamped"},
+                             "sensor": {"model": "gaussian"}, "avoidance": {"enabled": False},
+                             "rover": [{"start": [0.0, 0.0, 0.0], "waypoints": [[1.0, 0.0]]},
+                                       {"start": [17.5, 2.0, 0.0], "waypoints": [[16.0, 2.0]]},
+                                       {"start": [5.0, 5.0, 0.0], "waypoints": [[6.0, 5.0]]}]})
+    ref, fast = _lockstep(sc)
+    assert np.isnan(ref.ob.latest_t[:2]).all() and np.isfinite(ref.ob.latest_t[2])   # never a fix for the two

@@ -63,8 +63,7 @@ import numpy as np
 from numba import njit
 
 from .budget import AMPLIFIER_NEAR_RANGE_M, linear_variance
-from .fix import FixResult, _inv3_batch, solve_fixes
-from .geometry import angle_jacobian, fan_normals
+from .fix import FixResult, _inv3, solve_fixes
 from .receiver import ALL_KINDS, ReceiverConfig, SimulatedReceivers, _elevation_slope, _local, _measure_kernel
 from .room import Room, room_to_toml
 
@@ -104,6 +103,113 @@ def _slopes(p, T, Q, n0, f0, out):
 
 
 @njit(cache=True, nogil=True)
+def _linearise(pts, sweep, c_all, c_s, je, Q, n0, T, axes, weighted, sigma, lin_var, max_var, table, sens):
+    """The map's rows at the points pts (B, 3) from the receiver's noiseless sweep angles there
+    (B, M, 2), its reported (c_all) and per-sample (c_s) sweep-pair covariances (B, M, 2, 2) and
+    ∂θ/∂e (je): per point the sweep-angle Jacobian J = −N / ((a × N)·(R − T)) of the seen
+    transmitters (both fans cross), the weights W (the inverse of c_all, or 1/sigma² for noiseless
+    receivers), H = Σ Jᵀ W J, the reported covariance H⁻¹, the gain G = H⁻¹ Jᵀ W, the
+    sample-to-sample covariance Σ G C_s Gᵀ + lin_var·I and its Cholesky factor, the sensitivity to
+    the static errors, the status (the solver's tests: the planes' linear start, det H > 0, the
+    trace of H⁻¹ within max_var)."""
+    B, M = sweep.shape[0], sweep.shape[1]
+    J = np.zeros((M, 2, 3))
+    W = np.zeros((M, 2, 2))
+    seen = np.zeros(M, dtype=np.bool_)
+    H, Hi, Hl, Hli = np.zeros((3, 3)), np.zeros((3, 3)), np.zeros((3, 3)), np.zeros((3, 3))
+    G = np.zeros((3, M, 2))
+    C = np.zeros((3, 3))
+    for b in range(B):
+        H[:, :] = 0.0
+        Hl[:, :] = 0.0
+        n_seen = 0
+        mask = 0
+        for i in range(M):
+            seen[i] = math.isfinite(sweep[b, i, 0]) and math.isfinite(sweep[b, i, 1])
+            if not seen[i]:
+                continue
+            n_seen += 1
+            mask += 1 << i
+            r0, r1, r2 = pts[b, 0] - T[i, 0], pts[b, 1] - T[i, 1], pts[b, 2] - T[i, 2]
+            a0, a1, a2 = axes[i, 0], axes[i, 1], axes[i, 2]
+            for j in range(2):     # the fan's plane normal at its sweep angle (fix._fix_rows)
+                ct, st = math.cos(sweep[b, i, j]), math.sin(sweep[b, i, j])
+                hx = n0[i, j, 0] * ct - n0[i, j, 1] * st
+                hy = n0[i, j, 0] * st + n0[i, j, 1] * ct
+                hz = n0[i, j, 2]
+                N0 = Q[i, 0, 0] * hx + Q[i, 0, 1] * hy + Q[i, 0, 2] * hz
+                N1 = Q[i, 1, 0] * hx + Q[i, 1, 1] * hy + Q[i, 1, 2] * hz
+                N2 = Q[i, 2, 0] * hx + Q[i, 2, 1] * hy + Q[i, 2, 2] * hz
+                s = (a1 * N2 - a2 * N1) * r0 + (a2 * N0 - a0 * N2) * r1 + (a0 * N1 - a1 * N0) * r2
+                J[i, j, 0], J[i, j, 1], J[i, j, 2] = -N0 / s, -N1 / s, -N2 / s
+                n = (N0, N1, N2)
+                for p in range(3):
+                    for q in range(3):
+                        Hl[p, q] += n[p] * n[q]
+            if weighted:
+                c00, c01, c10, c11 = c_all[b, i, 0, 0], c_all[b, i, 0, 1], c_all[b, i, 1, 0], c_all[b, i, 1, 1]
+                det = c00 * c11 - c01 * c10
+                W[i, 0, 0], W[i, 1, 1], W[i, 0, 1], W[i, 1, 0] = c11 / det, c00 / det, -c01 / det, -c10 / det
+            else:
+                W[i, 0, 0] = W[i, 1, 1] = 1.0 / sigma ** 2
+                W[i, 0, 1] = W[i, 1, 0] = 0.0
+            for p in range(3):
+                for q in range(3):
+                    for j in range(2):
+                        for k in range(2):
+                            H[p, q] += J[i, j, p] * W[i, j, k] * J[i, k, q]
+        code = 2
+        if n_seen >= 2:
+            tr = Hl[0, 0] + Hl[1, 1] + Hl[2, 2]
+            code = 3
+            if _inv3(Hl, Hli) > 1e-14 * tr * tr * tr:
+                det = _inv3(H, Hi)
+                if det > 0.0 and math.isfinite(det) and Hi[0, 0] + Hi[1, 1] + Hi[2, 2] <= max_var:
+                    code = 6 if n_seen == 2 else 0
+        t = table[b]
+        t[0] = code
+        t[1] = mask
+        for c in range(2, t.shape[0]):
+            t[c] = math.nan
+        sens[b, :, :] = 0.0
+        if code != 0 and code != 6:
+            continue
+        for p in range(3):
+            for i in range(M):
+                for j in range(2):
+                    g = 0.0
+                    if seen[i]:
+                        for q in range(3):
+                            for k in range(2):
+                                g += Hi[p, q] * J[i, k, q] * W[i, k, j]
+                    G[p, i, j] = g
+        for p in range(3):
+            for q in range(3):
+                v = lin_var if p == q else 0.0
+                for i in range(M):
+                    if seen[i]:
+                        for j in range(2):
+                            for k in range(2):
+                                v += G[p, i, j] * c_s[b, i, j, k] * G[q, i, k]
+                C[p, q] = v
+        # the lower Cholesky factor (a zero pivot, a noiseless receiver's, gives a zero column)
+        l00 = math.sqrt(max(C[0, 0], 0.0))
+        l10 = C[1, 0] / l00 if l00 > 0.0 else 0.0
+        l20 = C[2, 0] / l00 if l00 > 0.0 else 0.0
+        l11 = math.sqrt(max(C[1, 1] - l10 * l10, 0.0))
+        l21 = (C[2, 1] - l20 * l10) / l11 if l11 > 0.0 else 0.0
+        l22 = math.sqrt(max(C[2, 2] - l20 * l20 - l21 * l21, 0.0))
+        t[2], t[3], t[4], t[5], t[6], t[7] = l00, l10, l11, l20, l21, l22
+        t[8], t[9], t[10], t[11], t[12], t[13] = Hi[0, 0], Hi[0, 1], Hi[0, 2], Hi[1, 1], Hi[1, 2], Hi[2, 2]
+        t[14] = t[15] = t[16] = 0.0
+        for p in range(3):
+            for i in range(M):
+                if seen[i]:   # an azimuth error turns both fans by itself, an elevation error fan j by je
+                    sens[b, p, i] = G[p, i, 0] + G[p, i, 1]
+                    sens[b, p, M + i] = G[p, i, 0] * je[b, i, 0] + G[p, i, 1] * je[b, i, 1]
+
+
+@njit(cache=True, nogil=True)
 def _gaussian_rows(lo, hi, p, z, static_linear, table, x0, y0, inv_h, pos, cov, status):
     """The fixes of receivers at p (B, 3), rows lo .. hi: the nearest cell's bias, factor and
     reported covariance, the standard normal draws z (B, 3) (module doc)."""
@@ -139,21 +245,6 @@ def _gaussian_rows(lo, hi, p, z, static_linear, table, x0, y0, inv_h, pos, cov, 
 @njit(cache=True, nogil=True)
 def _gaussian_kernel(p, z, static_linear, table, x0, y0, inv_h, pos, cov, status):
     _gaussian_rows(0, p.shape[0], p, z, static_linear, table, x0, y0, inv_h, pos, cov, status)
-
-
-def _cholesky3(C: np.ndarray) -> np.ndarray:
-    """Lower Cholesky factors of symmetric positive semi-definite 3×3 matrices (..., 3, 3) → (..., 6)
-    (l00, l10, l11, l20, l21, l22); a zero pivot gives a zero column (a noiseless receiver's)."""
-    def div(a, b):
-        return np.divide(a, b, out=np.zeros_like(a), where=b > 0)
-
-    l00 = np.sqrt(np.maximum(C[..., 0, 0], 0.0))
-    l10 = div(C[..., 1, 0], l00)
-    l20 = div(C[..., 2, 0], l00)
-    l11 = np.sqrt(np.maximum(C[..., 1, 1] - l10 ** 2, 0.0))
-    l21 = div(C[..., 2, 1] - l20 * l10, l11)
-    l22 = np.sqrt(np.maximum(C[..., 2, 2] - l20 ** 2 - l21 ** 2, 0.0))
-    return np.stack([l00, l10, l11, l20, l21, l22], axis=-1)
 
 
 @dataclass(frozen=True)
@@ -273,44 +364,11 @@ def build_fix_map(room: Room, config: ReceiverConfig, height_m: float,
     _measure_kernel(*args, per_sample, AMPLIFIER_NEAR_RANGE_M, np.empty((B, M, 2)), c_s)
     je = np.empty((B, M, 2))
     _slopes(pts, room.positions, room.matrices, room.normals0, room.rays0, je)
-    seen = np.isfinite(sweep).all(axis=-1)                                  # (B, M)
-    n_seen = seen.sum(axis=1)
-    s4 = seen[..., None, None]
-    J = np.where(s4, angle_jacobian(room, pts, np.where(seen[..., None], sweep, 0.0)), 0.0)   # (B, M, 2, 3)
-    if config.noise_scale > 0:
-        c = np.where(s4, c_all, np.eye(2))
-        det = c[..., 0, 0] * c[..., 1, 1] - c[..., 0, 1] * c[..., 1, 0]
-        W = np.stack([np.stack([c[..., 1, 1], -c[..., 0, 1]], -1), np.stack([-c[..., 1, 0], c[..., 0, 0]], -1)],
-                     -2) / det[..., None, None]
-    else:
-        W = np.broadcast_to(np.eye(2) / _FIX_SIGMA ** 2, (B, M, 2, 2))
-    W = np.where(s4, W, 0.0)
-    WJ = (W @ J).reshape(B, 2 * M, 3)                                       # stacked small products
-    Jf = J.reshape(B, 2 * M, 3)
-    H = np.swapaxes(Jf, 1, 2) @ WJ
-    Hi = _inv3_batch(H)
-    # the solver's degeneracy tests: its unweighted linear start, the covariance's trace
-    N = np.where(s4, fan_normals(room, np.where(seen[..., None], sweep, 0.0)), 0.0).reshape(B, 2 * M, 3)
-    Hl = np.swapaxes(N, 1, 2) @ N
-    tr = np.trace(Hl, axis1=1, axis2=2)
-    degenerate = ~(np.linalg.det(Hl) > 1e-14 * tr ** 3) | ~np.isfinite(Hi).all(axis=(1, 2)) \
-        | ~(np.trace(np.nan_to_num(Hi, nan=np.inf), axis1=1, axis2=2) <= _MAX_VAR)
-    status = np.where(n_seen < 2, 2, np.where(degenerate, 3, np.where(n_seen == 2, 6, 0)))
-    fix = (status == 0) | (status == 6)
-    Hi = np.where(fix[:, None, None], Hi, 0.0)
-    G = (Hi @ np.swapaxes(WJ, 1, 2)).reshape(B, 3, M, 2)                    # the fix's gain
-    Gm = np.swapaxes(G, 1, 2)                                               # (B, M, 3, 2)
-    noise = (Gm @ np.where(s4, c_s, 0.0) @ np.swapaxes(Gm, 2, 3)).sum(axis=1) + np.eye(3) * linear_var
-    sens = np.concatenate([G.sum(axis=-1), (G * np.where(seen[..., None], je, 0.0)[:, None]).sum(axis=-1)],
-                          axis=-1)                                          # (B, 3, 2M): az then el
-    table = np.full((B, _COLUMNS), np.nan)
-    table[:, _STATUS] = status
-    table[:, _USED] = (seen * (1 << np.arange(M))).sum(axis=1)
-    table[:, _L:_L + 6] = _cholesky3(noise)
-    table[:, _C:_C + 6] = Hi[:, [0, 0, 0, 1, 1, 2], [0, 1, 2, 1, 2, 2]]
-    table[:, _B:_B + 3] = 0.0
-    table[~fix, _L:] = np.nan
-    sens[~fix] = 0.0
+    table = np.empty((B, _COLUMNS))
+    sens = np.empty((B, 3, 2 * M))
+    _linearise(pts, sweep, c_all, c_s, je, room.matrices, room.normals0, room.positions,
+               np.ascontiguousarray(room.spin_axes), config.noise_scale > 0, _FIX_SIGMA, linear_var, _MAX_VAR, table,
+               sens)
     return FixMap(float(fx0), float(fy0), float(spacing_m), float(height_m),
                   np.ascontiguousarray(table.reshape(ny, nx, _COLUMNS)),
                   np.ascontiguousarray(sens.reshape(ny, nx, 3, 2 * M)))
