@@ -11,7 +11,10 @@ RSS under 4 GiB; 1000 rovers × 60 s with recording in under 1 GiB. One core (CP
 the cores, so its CPU time is both cores' and the wall clock is the factor that counts (on an
 idle machine).
 
-    python bench/bench_sim.py [--quick] [--profile N] [--scale]
+With ``--sensor gaussian`` the large fleets (1000, 10,000 and 100,000 rovers) run the large-fleet
+sensor model (``[sensor] model = "gaussian"``, :mod:`roverbed.igps.fixmap`) instead of the full one.
+
+    python bench/bench_sim.py [--quick] [--profile N] [--scale] [--sensor full|gaussian]
     python bench/bench_sim.py --actuation     # per-rover cost, ideal wheels against the actuated P3-AT
 """
 
@@ -34,8 +37,9 @@ import numpy as np
 from roverbed.sim import scenario_from_dict, simulate
 
 
-def fleet(n: int, mode: str, duration: float, seed: int = 1, actuation: str = "ideal"):
-    """n rovers on a grid over the thesis's room, each driving an 8 m leg then turning back."""
+def fleet(n: int, mode: str, duration: float, seed: int = 1, actuation: str = "ideal", sensor: str = "full"):
+    """n rovers on a grid over the thesis's room, each driving an 8 m leg then turning back;
+    ``sensor`` the sensor model."""
     rng = np.random.default_rng(seed)
     side = int(np.ceil(np.sqrt(n)))
     xs = 1.0 + 6.0 * (np.arange(n) % side) / max(side - 1, 1)
@@ -51,7 +55,7 @@ def fleet(n: int, mode: str, duration: float, seed: int = 1, actuation: str = "i
     # 1000), and the chain measured is the one before avoidance (its cost: bench_avoidance.py)
     return scenario_from_dict({"name": f"bench_{mode}_{n}", "duration_s": duration, "seed": seed,
                                "estimator": est, "controller": ctl, "rover": rovers, "avoidance": {"enabled": False},
-                               "vehicle": {"actuation": actuation}})
+                               "vehicle": {"actuation": actuation}, "sensor": {"model": sensor}})
 
 
 def measure(n: int, mode: str, duration: float, record: bool, repeat: int = 3,
@@ -116,11 +120,12 @@ def foxglove_cost(duration: float, repeat: int = 3) -> int:
 RATE_HZ = 20.0   # the fleet's sensor rate: one window (rover-step) per 1/20 s
 
 
-def measure_steps(n: int, mode: str, duration: float, compiled: bool) -> tuple[float, float, float, float]:
+def measure_steps(n: int, mode: str, duration: float, compiled: bool,
+                  sensor: str = "full") -> tuple[float, float, float, float]:
     """One run of ``n`` rovers: (CPU µs per rover-step, CPU and wall-clock real-time factors) of
     its windows, and the CPU s of the Simulation's set-up before them (the scenario built first)."""
     from roverbed.sim import Simulation
-    sc = fleet(n, mode, duration)
+    sc = fleet(n, mode, duration, sensor=sensor)
     c0 = time.process_time()
     sim = Simulation(sc, compiled=compiled)
     c1, t1 = time.process_time(), time.perf_counter()
@@ -130,22 +135,27 @@ def measure_steps(n: int, mode: str, duration: float, compiled: bool) -> tuple[f
     return 1e6 * cpu / (n * duration * RATE_HZ), duration / cpu, duration / wall, c1 - c0
 
 
-def scale(quick: bool) -> None:
-    """10,000 and 100,000 rovers, short runs: cost per rover-step and real-time factors."""
+def scale(quick: bool, sensor: str = "full") -> None:
+    """10,000 and 100,000 rovers (and 1000 with the gaussian sensor model), short runs: cost per
+    rover-step and real-time factors."""
     from numba import get_num_threads
 
     from roverbed.sim._compiled import PARALLEL_MIN_ROVERS
-    simulate(fleet(PARALLEL_MIN_ROVERS, "timestamped", 0.1), None)   # compile the parallel kernel
-    print(f"large fleets, the windows alone: µs of CPU per rover-step, real-time factor by CPU and (wall "
-          f"clock), [CPU s of the set-up before them]; the compiled path on {get_num_threads()} threads from "
-          f"{PARALLEL_MIN_ROVERS} rovers")
+    simulate(fleet(PARALLEL_MIN_ROVERS, "timestamped", 0.1, sensor=sensor), None)   # compile the parallel kernel
+    simulate(fleet(2, "thesis", 0.1, sensor=sensor), None)
+    print(f"large fleets, the {sensor} sensor model, the windows alone: µs of CPU per rover-step, real-time factor "
+          f"by CPU and (wall clock), [CPU s of the set-up before them]; the compiled path on {get_num_threads()} "
+          f"threads from {PARALLEL_MIN_ROVERS} rovers")
     print(f"{'rovers':>7} {'mode':>12} {'compiled':>40} {'reference':>40}")
-    for n, dur, ref_dur in ((10_000, 2.0, 0.5), (100_000, 0.5, 0.2)):
+    sizes = ((10_000, 2.0, 0.5), (100_000, 0.5, 0.2))
+    if sensor == "gaussian":
+        sizes = ((1000, 10.0, 2.0), (10_000, 4.0, 1.0), (100_000, 2.0, 0.5))
+    for n, dur, ref_dur in sizes:
         dur, ref_dur = (dur / 2, ref_dur / 2) if quick else (dur, ref_dur)
         for mode in ("thesis", "timestamped"):
             row = []
             for compiled, d in ((True, dur), (False, ref_dur)):
-                us, c, w, setup = measure_steps(n, mode, d, compiled)
+                us, c, w, setup = measure_steps(n, mode, d, compiled, sensor)
                 row.append(f"{us:6.2f} µs {c:7.2f}x ({w:6.2f}x) [{setup:4.1f} s]")
             print(f"{n:>7} {mode:>12} {row[0]:>40} {row[1]:>40}", flush=True)
     print("targets: 10,000 rovers >= 20x; 100,000 rovers >= 1x")
@@ -166,6 +176,8 @@ def main(argv=None) -> int:
                     help="(internal) run N rovers compiled, unrecorded, for 0.5 s and print the peak RSS")
     ap.add_argument("--actuation", action="store_true",
                     help="only compare the per-rover cost of the ideal and the actuated vehicle")
+    ap.add_argument("--sensor", choices=("full", "gaussian"), default="full",
+                    help="the sensor model of the large fleets (--scale, --peak)")
     a = ap.parse_args(argv)
     if a.actuation:
         for act in ("ideal", "p3at"):
@@ -181,16 +193,17 @@ def main(argv=None) -> int:
         return 0
     if a.peak:
         c0, t0 = time.process_time(), time.perf_counter()
-        simulate(fleet(a.peak, "timestamped", 0.5), None)
+        simulate(fleet(a.peak, "timestamped", 0.5, sensor=a.sensor), None)
         cpu, wall = time.process_time() - c0, time.perf_counter() - t0
         peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-        print(f"{a.peak} rovers x 0.5 s, compiled, not recorded (building the scenario included): {cpu:.1f} CPU s, "
+        print(f"{a.peak} rovers x 0.5 s, {a.sensor} sensor model, compiled, not recorded (building the scenario "
+              f"included): {cpu:.1f} CPU s, "
               f"{wall:.1f} s wall, peak RSS of the process {peak:.0f} MiB; target < 4096 MiB")
         return 0
     if a.scale:
-        scale(a.quick)
+        scale(a.quick, a.sensor)
         import subprocess
-        subprocess.run([sys.executable, __file__, "--peak", "100000"], check=True)
+        subprocess.run([sys.executable, __file__, "--peak", "100000", "--sensor", a.sensor], check=True)
         return 0
     if a.memory:
         c0 = time.process_time()

@@ -23,6 +23,13 @@ difference of rounding only: the reference also "moves" rovers without an event 
 which re-wraps their heading (a change of an ulp at most; none in the runs tested); the compiled
 path leaves them as they are.
 
+The per-rover helpers called inside a chunk's loop (``_move``, ``_control``, ``_thesis_ticks``
+and what they call) are compiled without numba's reference counting (``_nrt=False``): they
+allocate nothing, and the counting of their dozen array arguments on every call was most of a
+rover-step's cost once the sensor model is cheap (a control call 0.40 → 0.15 µs, the whole
+window of 1000 rovers in time-stamped mode with the gaussian sensor 0.61 → 0.24 µs a rover); the
+arithmetic is the same.
+
 What it covers is decided by :func:`unsupported` (the reason it gives is kept in
 :attr:`Simulation.compiled_reason`); anything else runs on the reference path.
 """
@@ -272,7 +279,7 @@ def _window_parallel(k, chunks, phase, period, thesis, ticks, room, rx, fix, est
               state, bufs)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, _nrt=False)
 def _move(i, dt, st, cmd, veh):
     """Rover i's body over ``dt`` s with its command held (SkidSteer.move)."""
     (model, width_plain, track_width, chi_ref, k_v, k_w, v_ref, dv_ref, chi_max, icr_width, vmax, actuation, accel,
@@ -288,7 +295,7 @@ def _move(i, dt, st, cmd, veh):
                  icr_width, dt)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, _nrt=False)
 def _control(i, t, x0, x1, v0, v1, min_speed, ctl, plan, cmd, heading, tgt, org, dn, arrival, position):
     """Rover i's control tick at ``t`` on its estimate (x0, x1, v0, v1): heading from velocity,
     the built-in law, the command, its arrival (onboard_tick for one rover that ran)."""
@@ -308,7 +315,7 @@ def _control(i, t, x0, x1, v0, v1, min_speed, ctl, plan, cmd, heading, tgt, org,
         arrival[i] = t
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, _nrt=False)
 def _thesis_ticks(i, limit, ticks, est, ctl, veh, plan, dyn, x_pred, x_hat, t_last, sample_t, ran, took, tnow,
                   position):
     """Rover i's loop ticks before ``limit``: move to each, tick (Simulation._thesis_ticks)."""
