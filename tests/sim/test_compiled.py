@@ -215,3 +215,20 @@ def test_gaussian_sensor_noiseless_and_without_a_fix_follow_the_reference():
                                        {"start": [5.0, 5.0, 0.0], "waypoints": [[6.0, 5.0]]}]})
     ref, fast = _lockstep(sc)
     assert np.isnan(ref.ob.latest_t[:2]).all() and np.isfinite(ref.ob.latest_t[2])   # never a fix for the two
+
+
+@pytest.mark.parametrize("mode", ["timestamped", "thesis"])
+@pytest.mark.parametrize("sensor", ["full", "gaussian"])
+def test_split_over_cores_in_blocks_of_windows_equals_reference(monkeypatch, mode, sensor):
+    # the parallel path runs each chunk of rovers through a block of windows (7 here, their draws
+    # made first); uneven chunks of advance leave part blocks; the state handed back is the reference's
+    monkeypatch.setattr(_compiled, "PARALLEL_MIN_ROVERS", 2)
+    monkeypatch.setattr(_compiled, "_MAX_BLOCK", 7)
+    sc = _fleet(5, mode, duration=6.0, sensor={"model": sensor})
+    ref, fast = Simulation(sc, compiled=False), Simulation(sc)
+    assert fast._kernel.parallel and fast._kernel.block == 7
+    for t in (0.33, 1.7, 4.0, math.inf):
+        ref.advance_to(t)
+        fast.advance_to(t)
+        assert fast.k == ref.k
+        _assert_same(_snapshot(ref), _snapshot(fast))

@@ -6,8 +6,11 @@ jittered ticks), the onboard bookkeeping (heading from velocity, arrival), guida
 loop (:func:`roverbed.control._kernel.control_row`), the wheel command, the vehicle's arcs between
 events and its hidden state — as numba kernels over preallocated arrays, many windows per call:
 :meth:`CompiledPeriod.run` simulates windows ``k0 .. k1`` in one call (one core), or, for a large
-fleet, one call per window whose rovers are split over the cores (``prange``; the rovers are
-independent within a window when collision avoidance is off).
+fleet, blocks of windows whose rovers are split over the cores (``prange``): with collision
+avoidance off a rover's windows depend on its own state alone, so each core runs its chunks of
+rovers through a whole block of windows (their random draws made first, in the reference's
+order, :data:`DRAW_BLOCK_BYTES` of them at most), one thread start a block and the chunks' state
+kept in the core's cache.
 
 It is the same computation as the readable reference (``Simulation(..., compiled=False)``), row
 by row, through the same per-rover kernels (the receiver's ``_measure_rows``, the solver's
@@ -59,6 +62,12 @@ __all__ = ["CompiledPeriod", "unsupported", "PARALLEL_MIN_ROVERS"]
 PARALLEL_MIN_ROVERS = 2000
 """From this many rovers a window's rovers are split over the cores (below, one call runs many
 windows on one core: the per-window call and thread start would cost more than they save)."""
+
+DRAW_BLOCK_BYTES = 64 * 2 ** 20
+"""The parallel path's draws made ahead: blocks of at most 32 windows whose random draws take at
+most this much memory (a 100,000-rover fleet: 16 windows with the gaussian sensor model, 4 with
+the full one)."""
+_MAX_BLOCK = 32
 
 _FIX_SIGMA = 5e-6          # solve_fixes' default angle sigma (noiseless receivers have no covariance)
 _FALSE_ALARM = 1e-4        # solve_fixes' defaults, as the stage calls it
@@ -135,8 +144,10 @@ class CompiledPeriod:
                     p.rot_decel_radps2 * p.effective_width_m, p.speed_loop_time_s, p.latency_s, MAX_SUBSTEP_S,
                     veh.disturbance, a, float(p.wheel_speed_error_std_mps * np.sqrt(1.0 - a * a)),
                     p.wheel_speed_error_max_mps)
-        self.bufs = _buffers(r, m)
         self.parallel = r >= PARALLEL_MIN_ROVERS
+        per_window = sum(b.nbytes for b in _buffers(1, m)[:7]) * r
+        self.block = max(1, min(_MAX_BLOCK, DRAW_BLOCK_BYTES // per_window)) if self.parallel else 1
+        self.bufs = _buffers(r, m, self.block)
         self.chunks = _chunks(r, 4 * get_num_threads()) if self.parallel else _chunks(r, 1)
 
     def run(self, sim, k1: int) -> None:
@@ -173,9 +184,10 @@ class CompiledPeriod:
         common = (sim._phase, sim.period, self.thesis, ticks, self.room, self.rx, self.fix, self.est, self.ctl,
                   self.veh, ctl_plan, dyn, est, self.bufs)
         if self.parallel:
-            for k in range(k0, k1):
-                _draw(rx_rng, veh_rng, self.draws, self.veh, self.bufs)
-                _window_parallel(k, self.chunks, *common)
+            for kb in range(k0, k1, self.block):
+                nw = min(self.block, k1 - kb)
+                _draw_block(rx_rng, veh_rng, self.draws, self.veh, self.bufs, nw)
+                _windows_parallel(kb, nw, self.chunks, *common)
         else:
             _windows_serial(k0, k1, rx_rng, veh_rng, self.draws, self.chunks, *common)
         if self.thesis:
@@ -198,10 +210,11 @@ def _chunks(r: int, n: int) -> np.ndarray:
     return np.linspace(0, r, n + 1).round().astype(np.int64)
 
 
-def _buffers(r: int, m: int):
-    """The per-window scratch arrays: the draws, then the sample, the fix and the filter's inputs."""
-    return (np.empty((r, 3)), np.empty((r, m)), np.empty((r, m)), np.zeros((r, m, 2)), np.empty((r, m, 2)),
-            np.empty((r, m), dtype=np.bool_), np.zeros((r, 2)),                    # lin, za, ze, mp, zm, blk, veh
+def _buffers(r: int, m: int, w: int = 1):
+    """The scratch arrays: the draws of ``w`` windows (their first axis), then one window's sample,
+    fix and filter inputs."""
+    return (np.empty((w, r, 3)), np.empty((w, r, m)), np.empty((w, r, m)), np.zeros((w, r, m, 2)),
+            np.empty((w, r, m, 2)), np.empty((w, r, m), dtype=np.bool_), np.zeros((w, r, 2)),  # lin ... blk, veh
             np.empty((r, 3)), np.empty((r, 3)), np.empty((r, m, 2)), np.empty((r, m, 2, 2)),  # p, off, sweep, acov
             np.empty((r, m, 2, 2)), np.empty((r, 3)), np.empty((r, 3, 3)), np.empty(r), np.empty(r),  # W, pos, cov
             np.empty(r, dtype=np.int64), np.empty((r, m), dtype=np.bool_), np.empty(r, dtype=np.int8),  # dof ...
@@ -212,12 +225,20 @@ def _buffers(r: int, m: int):
 
 
 @njit(cache=True, nogil=True)
-def _draw(rx_rng, veh_rng, draws, veh, bufs):
+def _draw_block(rx_rng, veh_rng, draws, veh, bufs, nw):
+    """The draws of windows 0 .. nw of a block, each window's in the reference's order (the
+    receivers' and the vehicles' streams are separate Generators)."""
+    for w in range(nw):
+        _draw(rx_rng, veh_rng, draws, veh, bufs, w)
+
+
+@njit(cache=True, nogil=True)
+def _draw(rx_rng, veh_rng, draws, veh, bufs, w):
     """One window's random draws, in the reference's order (SimulatedReceivers.measure — or
     GaussianFixes.sample: three standard normals a rover, into ``lin`` —, then SkidSteer.evolve),
-    into the scratch arrays."""
+    into the scratch arrays' window ``w``."""
     linear_sd, mp_rate, mp_sd, occl, gaussian = draws
-    lin, za, ze, mp, zm, blk, vn = bufs[0], bufs[1], bufs[2], bufs[3], bufs[4], bufs[5], bufs[6]
+    lin, za, ze, mp, zm, blk, vn = bufs[0][w], bufs[1][w], bufs[2][w], bufs[3][w], bufs[4][w], bufs[5][w], bufs[6][w]
     r, m = za.shape
     if gaussian:
         for b in range(r):
@@ -266,17 +287,20 @@ def _draw_receivers(rx_rng, linear_sd, mp_rate, mp_sd, occl, lin, za, ze, mp, zm
 def _windows_serial(k0, k1, rx_rng, veh_rng, draws, chunks, phase, period, thesis, ticks, room, rx, fix, est, ctl,
                     veh, plan, dyn, state, bufs):
     for k in range(k0, k1):
-        _draw(rx_rng, veh_rng, draws, veh, bufs)
+        _draw(rx_rng, veh_rng, draws, veh, bufs, 0)
         for c in range(chunks.shape[0] - 1):
-            _rows(chunks[c], chunks[c + 1], k, phase, period, thesis, ticks, room, rx, fix, est, ctl, veh, plan, dyn,
-                  state, bufs)
+            _rows(chunks[c], chunks[c + 1], k, 0, phase, period, thesis, ticks, room, rx, fix, est, ctl, veh, plan,
+                  dyn, state, bufs)
 
 
 @njit(cache=True, nogil=True, parallel=True)
-def _window_parallel(k, chunks, phase, period, thesis, ticks, room, rx, fix, est, ctl, veh, plan, dyn, state, bufs):
+def _windows_parallel(k0, nw, chunks, phase, period, thesis, ticks, room, rx, fix, est, ctl, veh, plan, dyn, state,
+                      bufs):
+    """Windows k0 .. k0 + nw, their draws made: each chunk of rovers through all of them."""
     for c in prange(chunks.shape[0] - 1):
-        _rows(chunks[c], chunks[c + 1], k, phase, period, thesis, ticks, room, rx, fix, est, ctl, veh, plan, dyn,
-              state, bufs)
+        for w in range(nw):
+            _rows(chunks[c], chunks[c + 1], k0 + w, w, phase, period, thesis, ticks, room, rx, fix, est, ctl, veh,
+                  plan, dyn, state, bufs)
 
 
 @njit(cache=True, nogil=True, _nrt=False)
@@ -338,10 +362,11 @@ def _thesis_ticks(i, limit, ticks, est, ctl, veh, plan, dyn, x_pred, x_hat, t_la
 
 
 @njit(cache=True, nogil=True)
-def _rows(lo, hi, k, phase, period, thesis, ticks, room, rx, fix, est, ctl, veh, plan, dyn, state, bufs):
-    """Window k for rovers lo .. hi (Simulation.step_window, row by row)."""
+def _rows(lo, hi, k, w, phase, period, thesis, ticks, room, rx, fix, est, ctl, veh, plan, dyn, state, bufs):
+    """Window k for rovers lo .. hi (Simulation.step_window, row by row), its draws at ``w`` of the
+    scratch arrays."""
     st, cmd, heading, latest_t, latest_pos, alt, tgt, org, dn, t_cur, arrival, next_tick = dyn
-    lin, za, ze, mp, zm, blk, vn = bufs[0], bufs[1], bufs[2], bufs[3], bufs[4], bufs[5], bufs[6]
+    lin, za, ze, mp, zm, blk, vn = bufs[0][w], bufs[1][w], bufs[2][w], bufs[3][w], bufs[4][w], bufs[5][w], bufs[6][w]
     p, off, sweep, acov, W, pos, cov, chi, sse, dof, used, status = bufs[7:19]
     fst, fsz, fsr, fstatus, fnis, order = bufs[19:25]
     ran, took, position, tnow = bufs[25], bufs[26], bufs[27], bufs[28]
