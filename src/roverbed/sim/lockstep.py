@@ -10,7 +10,10 @@ estimator), ticks after it. Every step is a batch operation over all rovers, wit
 rovers an event concerns; no loop runs over rovers.
 
 What the room does — sample, fix, move — is the world stage (:class:`roverbed.sim.stage.Stage`),
-the same one the live fleet's simulated room runs. The vehicle is integrated exactly between
+the same one the live fleet's simulated room runs. Its sensor is the scenario's ``[sensor] model``:
+the full receiver and solver (default), or for large fleets the ``"gaussian"`` model — the true
+position plus the full model's linearised fix error there, from a map over the floor
+(:mod:`roverbed.igps.fixmap`). The vehicle is integrated exactly between
 events: between two events a rover's wheel command is constant, so the stage moves its pose with
 the command held (``Vehicle.move``: for the P3-AT a circular arc). The vehicle's hidden state (the
 speed loop's wheel errors) takes one exact step per window (``Vehicle.evolve``), so those errors
