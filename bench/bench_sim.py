@@ -142,7 +142,9 @@ def scale(quick: bool, sensor: str = "full") -> None:
 
     from roverbed.sim._compiled import PARALLEL_MIN_ROVERS
     simulate(fleet(PARALLEL_MIN_ROVERS, "timestamped", 0.1, sensor=sensor), None)   # compile the parallel kernel
-    simulate(fleet(2, "thesis", 0.1, sensor=sensor), None)
+    for mode in ("thesis", "timestamped"):       # and both paths' kernels of this sensor model
+        for compiled in (True, False):
+            simulate(fleet(2, mode, 0.1, sensor=sensor), None, compiled=compiled)
     print(f"large fleets, the {sensor} sensor model, the windows alone: µs of CPU per rover-step, real-time factor "
           f"by CPU and (wall clock), [CPU s of the set-up before them]; the compiled path on {get_num_threads()} "
           f"threads from {PARALLEL_MIN_ROVERS} rovers")
