@@ -46,11 +46,11 @@ def _means(seeds=SEEDS, **sensor):
 
 def test_line_run_under_the_gaussian_model_agrees_with_the_full_model():
     # Bands: the six seeds' mean cross-track RMS within 25 % (its seed-to-seed spread makes the
-    # standard error of a difference of two such means about 17 %), the filter's position error
-    # RMS within 10 % (about 3.5 %). Measured: cross-track 0.77 mm (full) and 0.80 mm (gaussian),
-    # the filter's error 0.168 and 0.164 mm. A model with the noise off or doubled falls outside
-    # both bands (six seeds: cross-track 0.18 and 1.80 mm, the filter's error 0 and 0.33 mm; the test
-    # runs the doubled noise on three).
+    # standard error of the difference of the two means 12 % paired by seed, 14 % unpaired), the
+    # filter's position error RMS within 10 % (1.6 % paired, 5.4 % unpaired). Measured: cross-track 0.77 mm (full) and 0.80 mm (gaussian),
+    # the filter's error 0.166 and 0.165 mm. A model with the noise off or doubled falls outside
+    # both bands (noiseless: cross-track 0.18 mm, the filter's error 1e-8 m; the gaussian model
+    # with the noise doubled, seeds 1-3 as run here: 1.62 and 0.34 mm).
     full, gauss = _means(model="full"), _means(model="gaussian")
     assert abs(gauss[0] - full[0]) <= 0.25 * full[0], (full, gauss)
     assert abs(gauss[1] - full[1]) <= 0.10 * full[1], (full, gauss)
