@@ -5,7 +5,9 @@ period (roverbed.sim._compiled), each timed alone on the state of a running flee
 simulated time; CPU µs per rover of: the window's random draws, the sensor (the gaussian model's
 map lookup, and the full model's receiver sample and fix on the same positions), the filter update,
 the control tick (heading from velocity, guidance, heading loop), the vehicle's move, and the
-whole window (the gaussian model). Medians of 5 runs of 40 repetitions each.
+whole window (the gaussian model). Medians of 5 runs of 40 repetitions each. Then the CPU time
+of building the gaussian model's map (roverbed.igps.fixmap.build_fix_map; its kernels compiled
+first) for the thesis room and the four-transmitter room, and its size.
 
     python bench/bench_sim_parts.py [N]
 """
@@ -132,6 +134,19 @@ def main(argv=None) -> int:
             runs.append(1e6 * (time.process_time() - c0) / (40 * n))
         print(f"{name:>32}: {float(np.median(runs)):6.3f} µs", flush=True)
     assert math.isfinite(float(np.median(runs)))
+    from roverbed.igps import default_room
+    from roverbed.igps.fixmap import build_fix_map
+    from roverbed.igps.room import shipped_room
+    cfg = sim.stage.receivers.config
+    for room in (default_room(), shipped_room("four")):
+        build_fix_map(room, cfg, 0.4, spacing_m=1.0)          # compiled (or loaded) first
+        cpu = []
+        for _ in range(3):
+            c0 = time.process_time()
+            fm = build_fix_map(room, cfg, 0.4)
+            cpu.append(time.process_time() - c0)
+        print(f"map of room {room.name!r} ({fm.shape[0]} x {fm.shape[1]} cells, {fm.nbytes / 1e6:.1f} MB): built in "
+              f"{min(cpu):.2f}-{max(cpu):.2f} CPU s (3 builds)", flush=True)
     return 0
 
 
