@@ -100,12 +100,14 @@ def main(argv=None) -> int:
     zeros = (np.zeros((n, m)), np.zeros((n, m)), np.zeros((n, m, 2)), np.zeros((n, m, 2)),
              np.zeros((n, m), dtype=np.bool_))
     sweep, acov = np.empty((n, m, 2)), np.empty((n, m, 2, 2))
-    W = np.empty((n, m, 2, 2))
-    W[:] = np.eye(2) / 25e-12
+    W = np.empty((n, m, 2, 2))           # the fix's weights: the sample's covariances inverted (as the kernel does)
     outs = (np.empty((n, 3)), np.empty((n, 3, 3)), np.empty(n), np.empty(n), np.empty(n, dtype=np.int64),
             np.empty((n, m), dtype=np.bool_), np.empty(n, dtype=np.int8))
     gate, n_iter, max_var = fix
     x = np.ascontiguousarray(np.concatenate([fx[:, :2], fx[:, 2:4]], axis=1))
+    _measure_kernel(p, np.ascontiguousarray(rxs.static_linear), T, Q, n0, f0, rxs.static_az, rxs.static_el, *zeros,
+                    per_sample, everything, 10.0, sweep, acov)
+    W[:] = np.linalg.inv(acov)
     parts = {
         "draws (gaussian model)": lambda: C._draw(rx_rng, veh_rng, draws, veh, bufs, 0),
         "sensor: gaussian map": lambda: _gaussian_rows(0, n, p, bufs[0][0], static_linear, gtable, gx0, gy0, ginv_h,

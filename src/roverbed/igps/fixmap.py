@@ -76,7 +76,7 @@ GRID_SPACING_M = 0.05
 """The map's cell size, m: 360 × 360 cells over the thesis room's 18 m floor, 17.6 MB for its
 table (17 numbers a cell) and 12.4 MB for its sensitivities (3 × 2M numbers a cell: 30.1 MB with
 the thesis room's two transmitters, 42.5 MB with four); a run keeps its own copy of the table
-(the bias of its static errors filled in). Built in about 0.5 CPU s with two transmitters, 1 s
+(the bias of its static errors filled in). Built in 0.3–0.6 CPU s with two transmitters, 0.5–1.0 s
 with four (the receiver's kernel at every cell centre, then one compiled pass;
 ``bench/bench_sim_parts.py``)."""
 

@@ -30,8 +30,8 @@ The per-rover helpers called inside a chunk's loop (``_move``, ``_control``, ``_
 and what they call) are compiled without numba's reference counting (``_nrt=False``): they
 allocate nothing, and the counting of their dozen array arguments on every call was most of a
 rover-step's cost once the sensor model is cheap (``bench/bench_sim_parts.py``, 1000 rovers in
-time-stamped mode with the gaussian sensor: a control call 0.40 → 0.17 µs, the whole window
-0.61 → 0.25 µs a rover); the arithmetic is the same.
+time-stamped mode with the gaussian sensor: a control call 0.40 → 0.15–0.17 µs, the whole
+window 0.61 → 0.22–0.25 µs a rover); the arithmetic is the same.
 
 What it covers is decided by :func:`unsupported` (the reason it gives is kept in
 :attr:`Simulation.compiled_reason`); anything else runs on the reference path.
