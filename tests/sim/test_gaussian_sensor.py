@@ -86,5 +86,5 @@ def test_what_the_gaussian_model_cannot_do_is_refused():
     d = tomllib.loads((SCENARIOS_DIR / "blimp_square.toml").read_text(encoding="utf-8"))
     d["sensor"]["model"] = "gaussian"
     blimp = scenario_from_dict(d)
-    with pytest.raises(ValueError, match="leaves the floor"):
+    with pytest.raises(InputError, match="sensor.model: .* leaves the floor"):
         Simulation(blimp)

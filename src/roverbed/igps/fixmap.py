@@ -62,6 +62,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from .._validate import InputError
 from .budget import AMPLIFIER_NEAR_RANGE_M, linear_variance
 from .fix import FixResult, _inv3, solve_fixes
 from .receiver import ALL_KINDS, ReceiverConfig, SimulatedReceivers, _elevation_slope, _local, _measure_kernel
@@ -346,7 +347,8 @@ def build_fix_map(room: Room, config: ReceiverConfig, height_m: float,
     """The map of ``room`` for receivers of ``config`` at ``height_m`` (module doc); :func:`fix_map`
     keeps it for the process."""
     if room.floor is None:
-        raise ValueError(f"room '{room.name}': the gaussian sensor model needs the room's floor (its map's extent)")
+        raise InputError(f"sensor.model: room '{room.name}': the gaussian sensor model needs the room's floor "
+                         f"(its map's extent)")
     if not spacing_m > 0:
         raise ValueError(f"`spacing_m` must be positive, got {spacing_m!r}")
     (fx0, fx1), (fy0, fy1) = room.floor
@@ -400,14 +402,14 @@ class GaussianFixes:
     (``receivers``, drawn as the full model draws them) turned into the map's bias, and
     :meth:`sample`, which draws three standard normals a receiver from the receivers' Generator.
 
-    Refuses (ValueError) a receiver configuration with multipath, random occlusion or walls, which
+    Refuses (InputError, a ValueError) a receiver configuration with multipath, random occlusion or walls, which
     this model does not have."""
 
     def __init__(self, room: Room, receivers: SimulatedReceivers, height_m: float,
                  spacing_m: float = GRID_SPACING_M):
         cfg = receivers.config
         if cfg.multipath_rate > 0 or cfg.occlusion_probability > 0 or cfg.walls:
-            raise ValueError("the gaussian sensor model has no multipath, occlusion or walls; "
+            raise InputError("sensor.model: the gaussian sensor model has no multipath, occlusion or walls; "
                              "use the full sensor model")
         self.room = room
         self.receivers = receivers

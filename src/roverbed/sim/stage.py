@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .._validate import InputError
 from ..igps.fix import FixResult, solve_fixes
 from ..igps.fixmap import SENSOR_MODELS, GaussianFixes
 from ..igps.receiver import Measurements, ReceiverConfig, SimulatedReceivers
@@ -92,7 +93,7 @@ class Stage:
         self.gaussian = None
         if sensor_model == "gaussian":
             if self.altitude is not None:
-                raise ValueError(f"the gaussian sensor model maps the floor at one height: vehicle "
+                raise InputError(f"sensor.model: the gaussian sensor model maps the floor at one height: vehicle "
                                  f"{type(vehicle).__name__} leaves the floor; use the full sensor model")
             self.gaussian = GaussianFixes(room, self.receivers, self.height_m)
 
