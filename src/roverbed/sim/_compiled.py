@@ -6,20 +6,32 @@ jittered ticks), the onboard bookkeeping (heading from velocity, arrival), guida
 loop (:func:`roverbed.control._kernel.control_row`), the wheel command, the vehicle's arcs between
 events and its hidden state — as numba kernels over preallocated arrays, many windows per call:
 :meth:`CompiledPeriod.run` simulates windows ``k0 .. k1`` in one call (one core), or, for a large
-fleet, one call per window whose rovers are split over the cores (``prange``; the rovers are
-independent within a window when collision avoidance is off).
+fleet, blocks of windows whose rovers are split over the cores (``prange``): with collision
+avoidance off a rover's windows depend on its own state alone, so each core runs its chunks of
+rovers through a whole block of windows (their random draws made first, in the reference's
+order, :data:`DRAW_BLOCK_BYTES` of them at most), one thread start a block and the chunks' state
+kept in the core's cache.
 
 It is the same computation as the readable reference (``Simulation(..., compiled=False)``), row
 by row, through the same per-rover kernels (the receiver's ``_measure_rows``, the solver's
-``_fix_rows``, the filter's ``_update_rows``, the thesis loop's ``tick_row``, the
+``_fix_rows`` — or, with the large-fleet sensor model, the map's ``_gaussian_rows`` in their
+place —, the filter's ``_update_rows``, the thesis loop's ``tick_row``, the
 vehicle's ``_arc`` / ``actuated_row``). The random draws are the reference's: the receivers'
 and the vehicles' Generators are drawn inside the kernel (numba's Generator support runs
 NumPy's own algorithms on the same bit generator) in the reference's order — per window the
-receivers' detector, azimuth, elevation, multipath, per-fan and occlusion draws, each over every
-rover, then the vehicles' wheel-error draws — so a seed gives the same run on either path. One
+receivers' detector, azimuth, elevation, multipath, per-fan and occlusion draws (the gaussian
+model: three standard normals), each over every rover, then the vehicles' wheel-error draws —
+so a seed gives the same run on either path. One
 difference of rounding only: the reference also "moves" rovers without an event by a zero step,
 which re-wraps their heading (a change of an ulp at most; none in the runs tested); the compiled
 path leaves them as they are.
+
+The per-rover helpers called inside a chunk's loop (``_move``, ``_control``, ``_thesis_ticks``
+and what they call) are compiled without numba's reference counting (``_nrt=False``): they
+allocate nothing, and the counting of their dozen array arguments on every call was most of a
+rover-step's cost once the sensor model is cheap (``bench/bench_sim_parts.py``, 1000 rovers in
+time-stamped mode with the gaussian sensor: a control call 0.40 → 0.15–0.17 µs, the whole
+window 0.61 → 0.22–0.25 µs a rover); the arithmetic is the same.
 
 What it covers is decided by :func:`unsupported` (the reason it gives is kept in
 :attr:`Simulation.compiled_reason`); anything else runs on the reference path.
@@ -39,6 +51,7 @@ from ..estimation._thesis import THESIS_TOLERANCE, tick_row
 from ..estimation._timestamped import _update_rows
 from ..igps.budget import AMPLIFIER_NEAR_RANGE_M, linear_variance
 from ..igps.fix import _fix_rows, _gate
+from ..igps.fixmap import _gaussian_rows
 from ..igps.receiver import ALL_KINDS, _measure_rows
 from ..units import ARCSEC
 from ..vehicles._kernel import _arc, actuated_row
@@ -49,6 +62,12 @@ __all__ = ["CompiledPeriod", "unsupported", "PARALLEL_MIN_ROVERS"]
 PARALLEL_MIN_ROVERS = 2000
 """From this many rovers a window's rovers are split over the cores (below, one call runs many
 windows on one core: the per-window call and thread start would cost more than they save)."""
+
+DRAW_BLOCK_BYTES = 64 * 2 ** 20
+"""The parallel path's draws made ahead: blocks of at most 32 windows whose random draws take at
+most this much memory (a 100,000-rover fleet: 16 windows with the gaussian sensor model, 4 with
+the full one)."""
+_MAX_BLOCK = 32
 
 _FIX_SIGMA = 5e-6          # solve_fixes' default angle sigma (noiseless receivers have no covariance)
 _FALSE_ALARM = 1e-4        # solve_fixes' defaults, as the stage calls it
@@ -97,12 +116,15 @@ class CompiledPeriod:
         self.room = (np.ascontiguousarray(room.positions), np.ascontiguousarray(room.matrices),
                      np.ascontiguousarray(room.normals0), np.ascontiguousarray(room.rays0),
                      np.ascontiguousarray(room.spin_axes))
+        gm = stage.gaussian       # the large-fleet sensor model's map (a placeholder for the full model)
+        gauss = (np.zeros((1, 1, 17)), 0.0, 0.0, 1.0) if gm is None else \
+            (gm.table, gm.map.x0, gm.map.y0, 1.0 / gm.map.spacing_m)
         self.rx = (np.ascontiguousarray(rx.static_az), np.ascontiguousarray(rx.static_el),
                    np.ascontiguousarray(rx.static_linear), np.ascontiguousarray(per_sample),
                    np.ascontiguousarray(everything), float(AMPLIFIER_NEAR_RANGE_M), rc.noise_scale > 0,
-                   float(stage.height_m))
+                   float(stage.height_m), gm is not None) + gauss
         self.draws = (float(linear_sd), float(rc.multipath_rate), float(rc.multipath_arcsec * ARCSEC),
-                      float(rc.occlusion_probability))
+                      float(rc.occlusion_probability), gm is not None)
         self.fix = (_gate(_FALSE_ALARM, 2 * m - 3), _ITERATIONS, _MAX_POSITION_STD ** 2)
         g = cfg.thesis_gains
         self.est = (float(cfg.accel_psd), float(cfg.gate), _RESET_AFTER, _INIT_VELOCITY_VAR, float(g.lc[0]),
@@ -122,8 +144,10 @@ class CompiledPeriod:
                     p.rot_decel_radps2 * p.effective_width_m, p.speed_loop_time_s, p.latency_s, MAX_SUBSTEP_S,
                     veh.disturbance, a, float(p.wheel_speed_error_std_mps * np.sqrt(1.0 - a * a)),
                     p.wheel_speed_error_max_mps)
-        self.bufs = _buffers(r, m)
         self.parallel = r >= PARALLEL_MIN_ROVERS
+        per_window = sum(b.nbytes for b in _buffers(1, m)[:7]) * r
+        self.block = max(1, min(_MAX_BLOCK, DRAW_BLOCK_BYTES // per_window)) if self.parallel else 1
+        self.bufs = _buffers(r, m, self.block)
         self.chunks = _chunks(r, 4 * get_num_threads()) if self.parallel else _chunks(r, 1)
 
     def run(self, sim, k1: int) -> None:
@@ -160,9 +184,10 @@ class CompiledPeriod:
         common = (sim._phase, sim.period, self.thesis, ticks, self.room, self.rx, self.fix, self.est, self.ctl,
                   self.veh, ctl_plan, dyn, est, self.bufs)
         if self.parallel:
-            for k in range(k0, k1):
-                _draw(rx_rng, veh_rng, self.draws, self.veh, self.bufs)
-                _window_parallel(k, self.chunks, *common)
+            for kb in range(k0, k1, self.block):
+                nw = min(self.block, k1 - kb)
+                _draw_block(rx_rng, veh_rng, self.draws, self.veh, self.bufs, nw)
+                _windows_parallel(kb, nw, self.chunks, *common)
         else:
             _windows_serial(k0, k1, rx_rng, veh_rng, self.draws, self.chunks, *common)
         if self.thesis:
@@ -185,10 +210,11 @@ def _chunks(r: int, n: int) -> np.ndarray:
     return np.linspace(0, r, n + 1).round().astype(np.int64)
 
 
-def _buffers(r: int, m: int):
-    """The per-window scratch arrays: the draws, then the sample, the fix and the filter's inputs."""
-    return (np.empty((r, 3)), np.empty((r, m)), np.empty((r, m)), np.zeros((r, m, 2)), np.empty((r, m, 2)),
-            np.empty((r, m), dtype=np.bool_), np.zeros((r, 2)),                    # lin, za, ze, mp, zm, blk, veh
+def _buffers(r: int, m: int, w: int = 1):
+    """The scratch arrays: the draws of ``w`` windows (their first axis), then one window's sample,
+    fix and filter inputs."""
+    return (np.empty((w, r, 3)), np.empty((w, r, m)), np.empty((w, r, m)), np.zeros((w, r, m, 2)),
+            np.empty((w, r, m, 2)), np.empty((w, r, m), dtype=np.bool_), np.zeros((w, r, 2)),  # lin ... blk, veh
             np.empty((r, 3)), np.empty((r, 3)), np.empty((r, m, 2)), np.empty((r, m, 2, 2)),  # p, off, sweep, acov
             np.empty((r, m, 2, 2)), np.empty((r, 3)), np.empty((r, 3, 3)), np.empty(r), np.empty(r),  # W, pos, cov
             np.empty(r, dtype=np.int64), np.empty((r, m), dtype=np.bool_), np.empty(r, dtype=np.int8),  # dof ...
@@ -199,11 +225,37 @@ def _buffers(r: int, m: int):
 
 
 @njit(cache=True, nogil=True)
-def _draw(rx_rng, veh_rng, draws, veh, bufs):
-    """One window's random draws, in the reference's order (SimulatedReceivers.measure, then
-    SkidSteer.evolve), into the scratch arrays."""
-    linear_sd, mp_rate, mp_sd, occl = draws
-    lin, za, ze, mp, zm, blk, vn = bufs[0], bufs[1], bufs[2], bufs[3], bufs[4], bufs[5], bufs[6]
+def _draw_block(rx_rng, veh_rng, draws, veh, bufs, nw):
+    """The draws of windows 0 .. nw of a block, each window's in the reference's order (the
+    receivers' and the vehicles' streams are separate Generators)."""
+    for w in range(nw):
+        _draw(rx_rng, veh_rng, draws, veh, bufs, w)
+
+
+@njit(cache=True, nogil=True)
+def _draw(rx_rng, veh_rng, draws, veh, bufs, w):
+    """One window's random draws, in the reference's order (SimulatedReceivers.measure — or
+    GaussianFixes.sample: three standard normals a rover, into ``lin`` —, then SkidSteer.evolve),
+    into the scratch arrays' window ``w``."""
+    linear_sd, mp_rate, mp_sd, occl, gaussian = draws
+    lin, za, ze, mp, zm, blk, vn = bufs[0][w], bufs[1][w], bufs[2][w], bufs[3][w], bufs[4][w], bufs[5][w], bufs[6][w]
+    r, m = za.shape
+    if gaussian:
+        for b in range(r):
+            for c in range(3):
+                lin[b, c] = rx_rng.normal(0.0, 1.0)
+    else:
+        _draw_receivers(rx_rng, linear_sd, mp_rate, mp_sd, occl, lin, za, ze, mp, zm, blk)
+    if veh[19]:   # disturbance
+        c = veh[21]
+        for b in range(r):
+            for j in range(2):
+                vn[b, j] = veh_rng.standard_normal() * c
+
+
+@njit(cache=True, nogil=True)
+def _draw_receivers(rx_rng, linear_sd, mp_rate, mp_sd, occl, lin, za, ze, mp, zm, blk):
+    """The full sensor model's draws of one window (SimulatedReceivers.measure's order)."""
     r, m = za.shape
     for b in range(r):
         for c in range(3):
@@ -229,31 +281,29 @@ def _draw(rx_rng, veh_rng, draws, veh, bufs):
     for b in range(r):
         for i in range(m):
             blk[b, i] = rx_rng.random() < occl
-    if veh[19]:   # disturbance
-        c = veh[21]
-        for b in range(r):
-            for j in range(2):
-                vn[b, j] = veh_rng.standard_normal() * c
 
 
 @njit(cache=True, nogil=True)
 def _windows_serial(k0, k1, rx_rng, veh_rng, draws, chunks, phase, period, thesis, ticks, room, rx, fix, est, ctl,
                     veh, plan, dyn, state, bufs):
     for k in range(k0, k1):
-        _draw(rx_rng, veh_rng, draws, veh, bufs)
+        _draw(rx_rng, veh_rng, draws, veh, bufs, 0)
         for c in range(chunks.shape[0] - 1):
-            _rows(chunks[c], chunks[c + 1], k, phase, period, thesis, ticks, room, rx, fix, est, ctl, veh, plan, dyn,
-                  state, bufs)
+            _rows(chunks[c], chunks[c + 1], k, 0, phase, period, thesis, ticks, room, rx, fix, est, ctl, veh, plan,
+                  dyn, state, bufs)
 
 
 @njit(cache=True, nogil=True, parallel=True)
-def _window_parallel(k, chunks, phase, period, thesis, ticks, room, rx, fix, est, ctl, veh, plan, dyn, state, bufs):
+def _windows_parallel(k0, nw, chunks, phase, period, thesis, ticks, room, rx, fix, est, ctl, veh, plan, dyn, state,
+                      bufs):
+    """Windows k0 .. k0 + nw, their draws made: each chunk of rovers through all of them."""
     for c in prange(chunks.shape[0] - 1):
-        _rows(chunks[c], chunks[c + 1], k, phase, period, thesis, ticks, room, rx, fix, est, ctl, veh, plan, dyn,
-              state, bufs)
+        for w in range(nw):
+            _rows(chunks[c], chunks[c + 1], k0 + w, w, phase, period, thesis, ticks, room, rx, fix, est, ctl, veh,
+                  plan, dyn, state, bufs)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, _nrt=False)
 def _move(i, dt, st, cmd, veh):
     """Rover i's body over ``dt`` s with its command held (SkidSteer.move)."""
     (model, width_plain, track_width, chi_ref, k_v, k_w, v_ref, dv_ref, chi_max, icr_width, vmax, actuation, accel,
@@ -269,7 +319,7 @@ def _move(i, dt, st, cmd, veh):
                  icr_width, dt)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, _nrt=False)
 def _control(i, t, x0, x1, v0, v1, min_speed, ctl, plan, cmd, heading, tgt, org, dn, arrival, position):
     """Rover i's control tick at ``t`` on its estimate (x0, x1, v0, v1): heading from velocity,
     the built-in law, the command, its arrival (onboard_tick for one rover that ran)."""
@@ -289,7 +339,7 @@ def _control(i, t, x0, x1, v0, v1, min_speed, ctl, plan, cmd, heading, tgt, org,
         arrival[i] = t
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, _nrt=False)
 def _thesis_ticks(i, limit, ticks, est, ctl, veh, plan, dyn, x_pred, x_hat, t_last, sample_t, ran, took, tnow,
                   position):
     """Rover i's loop ticks before ``limit``: move to each, tick (Simulation._thesis_ticks)."""
@@ -312,16 +362,18 @@ def _thesis_ticks(i, limit, ticks, est, ctl, veh, plan, dyn, x_pred, x_hat, t_la
 
 
 @njit(cache=True, nogil=True)
-def _rows(lo, hi, k, phase, period, thesis, ticks, room, rx, fix, est, ctl, veh, plan, dyn, state, bufs):
-    """Window k for rovers lo .. hi (Simulation.step_window, row by row)."""
+def _rows(lo, hi, k, w, phase, period, thesis, ticks, room, rx, fix, est, ctl, veh, plan, dyn, state, bufs):
+    """Window k for rovers lo .. hi (Simulation.step_window, row by row), its draws at ``w`` of the
+    scratch arrays."""
     st, cmd, heading, latest_t, latest_pos, alt, tgt, org, dn, t_cur, arrival, next_tick = dyn
-    lin, za, ze, mp, zm, blk, vn = bufs[0], bufs[1], bufs[2], bufs[3], bufs[4], bufs[5], bufs[6]
+    lin, za, ze, mp, zm, blk, vn = bufs[0][w], bufs[1][w], bufs[2][w], bufs[3][w], bufs[4][w], bufs[5][w], bufs[6][w]
     p, off, sweep, acov, W, pos, cov, chi, sse, dof, used, status = bufs[7:19]
     fst, fsz, fsr, fstatus, fnis, order = bufs[19:25]
     ran, took, position, tnow = bufs[25], bufs[26], bufs[27], bufs[28]
     x_pred, x_hat, t_last, sample_t = state[0], state[1], state[2], state[3]
     T, Q, n0, f0, axes = room
-    static_az, static_el, static_linear, per_sample, everything, near_range, weighted, height = rx
+    static_az, static_el, static_linear, per_sample, everything, near_range, weighted, height, gaussian, gtable, gx0, \
+        gy0, ginv_h = rx
     gate, n_iter, max_var = fix
     w0 = k * period
     # the events before the sample: the loop's ticks (thesis mode), the move to the sample
@@ -333,25 +385,29 @@ def _rows(lo, hi, k, phase, period, thesis, ticks, room, rx, fix, est, ctl, veh,
         _move(i, s - t_cur[i], st, cmd, veh)
         t_cur[i] = s
         p[i, 0], p[i, 1], p[i, 2] = st[i, 0], st[i, 1], height
-        for c in range(3):
-            off[i, c] = static_linear[i, c] + lin[i, c]
+        if not gaussian:
+            for c in range(3):
+                off[i, c] = static_linear[i, c] + lin[i, c]
     # the sample and its fix
-    _measure_rows(lo, hi, p, off, T, Q, n0, f0, static_az, static_el, za, ze, mp, zm, blk, per_sample, everything,
-                  near_range, sweep, acov)
-    m = T.shape[0]
-    for i in range(lo, hi):
-        for j in range(m):
-            if weighted:   # fix._weights
-                c00, c01, c10, c11 = acov[i, j, 0, 0], acov[i, j, 0, 1], acov[i, j, 1, 0], acov[i, j, 1, 1]
-                det = c00 * c11 - c01 * c10
-                W[i, j, 0, 0] = c11 / det
-                W[i, j, 1, 1] = c00 / det
-                W[i, j, 0, 1] = W[i, j, 1, 0] = -c01 / det
-            else:
-                W[i, j, 0, 0] = W[i, j, 1, 1] = 1.0 / _FIX_SIGMA ** 2
-                W[i, j, 0, 1] = W[i, j, 1, 0] = 0.0
-    _fix_rows(lo, hi, sweep, W, Q, n0, f0, T, axes, gate, n_iter, max_var, True, pos, cov, chi, sse, dof, used,
-              status)
+    if gaussian:   # the large-fleet model: the map's fix (lin holds its standard normals)
+        _gaussian_rows(lo, hi, p, lin, static_linear, gtable, gx0, gy0, ginv_h, pos, cov, status)
+    else:
+        _measure_rows(lo, hi, p, off, T, Q, n0, f0, static_az, static_el, za, ze, mp, zm, blk, per_sample,
+                      everything, near_range, sweep, acov)
+        m = T.shape[0]
+        for i in range(lo, hi):
+            for j in range(m):
+                if weighted:   # fix._weights
+                    c00, c01, c10, c11 = acov[i, j, 0, 0], acov[i, j, 0, 1], acov[i, j, 1, 0], acov[i, j, 1, 1]
+                    det = c00 * c11 - c01 * c10
+                    W[i, j, 0, 0] = c11 / det
+                    W[i, j, 1, 1] = c00 / det
+                    W[i, j, 0, 1] = W[i, j, 1, 0] = -c01 / det
+                else:
+                    W[i, j, 0, 0] = W[i, j, 1, 1] = 1.0 / _FIX_SIGMA ** 2
+                    W[i, j, 0, 1] = W[i, j, 1, 0] = 0.0
+        _fix_rows(lo, hi, sweep, W, Q, n0, f0, T, axes, gate, n_iter, max_var, True, pos, cov, chi, sse, dof, used,
+                  status)
     # the fix delivered (onboard_receive), then the events after it
     for i in range(lo, hi):
         s = w0 + phase[i]
