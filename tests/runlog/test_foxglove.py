@@ -1,7 +1,9 @@
 """The Foxglove topics of a run log: read back with the mcap library's own reader, every message
-checked against the message definitions foxglove-sdk ships (its protobuf descriptors, in
-Foxglove's JSON form: a time is {sec, nsec}, an enum its number), one scene entity per rover, and
-the transforms at the true poses the log's own /rover/truth holds."""
+decoded three ways — with the message classes of foxglove-schemas-protobuf, with the schema the
+log itself carries (as Foxglove decodes it) and with the descriptors foxglove-sdk ships — to the
+same message and no field any of them does not know; one scene entity per rover, the transforms
+and the trails at the true poses the log's own /rover/truth holds; and logs written before (their
+Foxglove topics JSON) still read and merge as they were."""
 
 import json
 import math
@@ -9,15 +11,17 @@ import math
 import numpy as np
 import pytest
 
-from roverbed.runlog import read_log
-from roverbed.runlog.foxglove import SCHEMAS, TF_RATE_HZ
+from roverbed.runlog import RunLogWriter, read_log
+from roverbed.runlog.foxglove import TF_RATE_HZ, TRAIL_EVERY_S, foxglove_records
 from roverbed.sim import simulate
 from roverbed.sim.scenario import load_scenario
 
 pytest.importorskip("google.protobuf")
 fg = pytest.importorskip("foxglove.messages")
-from google.protobuf import descriptor_pb2, descriptor_pool  # noqa: E402
-from google.protobuf.descriptor import FieldDescriptor as F  # noqa: E402
+from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms  # noqa: E402
+from foxglove_schemas_protobuf.PosesInFrame_pb2 import PosesInFrame  # noqa: E402
+from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate  # noqa: E402
+from google.protobuf import descriptor_pb2, descriptor_pool, message_factory  # noqa: E402
 
 MISSION = """
 name = "fox"
@@ -40,49 +44,32 @@ start = [2.0, 8.0, 0.0]
 waypoints = [[4.0, 8.0]]
 """
 
-_INTS = {F.TYPE_INT32, F.TYPE_INT64, F.TYPE_UINT32, F.TYPE_UINT64, F.TYPE_SINT32, F.TYPE_SINT64, F.TYPE_FIXED32,
-         F.TYPE_FIXED64, F.TYPE_SFIXED32, F.TYPE_SFIXED64}
+CLASSES = {"foxglove.SceneUpdate": SceneUpdate, "foxglove.FrameTransforms": FrameTransforms,
+           "foxglove.PosesInFrame": PosesInFrame}
 
 
-def sdk_descriptor(name: str):
-    """The message descriptor of ``name`` ("foxglove.SceneUpdate") from the SDK's own schema."""
+def pool_class(data: bytes, name: str):
+    """The message class of ``name`` in the serialized FileDescriptorSet ``data``, a pool of its own."""
+    pool = descriptor_pool.DescriptorPool()
+    for f in descriptor_pb2.FileDescriptorSet.FromString(bytes(data)).file:
+        pool.Add(f)
+    return message_factory.GetMessageClass(pool.FindMessageTypeByName(name))
+
+
+def sdk_class(name: str):
+    """The message class of ``name`` ("foxglove.SceneUpdate") from the SDK's own schema."""
     schema = getattr(fg, name.split(".")[1]).get_schema()
     assert schema.name == name and schema.encoding == "protobuf"
-    pool = descriptor_pool.DescriptorPool()
-    for f in descriptor_pb2.FileDescriptorSet.FromString(bytes(schema.data)).file:
-        pool.Add(f)
-    return pool.FindMessageTypeByName(name)
+    return pool_class(schema.data, name)
 
 
-def check(msg, desc, where="") -> None:
-    """``msg`` (decoded JSON) is a ``desc`` message with every field given, each of its type."""
-    assert isinstance(msg, dict), where
-    fields = {f.name: f for f in desc.fields}
-    assert set(msg) == set(fields), f"{where}: fields {sorted(set(msg) ^ set(fields))}"
-    for name, f in fields.items():
-        values = msg[name] if f.is_repeated else [msg[name]]
-        assert isinstance(values, list), f"{where}.{name}: expected a list"
-        for v in values:
-            value(v, f, f"{where}.{name}")
-
-
-def value(v, f, where: str) -> None:
-    if f.message_type is not None:
-        if f.message_type.full_name in ("google.protobuf.Timestamp", "google.protobuf.Duration"):
-            assert set(v) == {"sec", "nsec"} and all(isinstance(v[k], int) for k in v), where
-            assert 0 <= v["nsec"] < 1_000_000_000, where
-        else:
-            check(v, f.message_type, where)
-    elif f.type in (F.TYPE_DOUBLE, F.TYPE_FLOAT):
-        assert isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v), where
-    elif f.type == F.TYPE_STRING or f.type == F.TYPE_BYTES:
-        assert isinstance(v, str), where
-    elif f.type == F.TYPE_BOOL:
-        assert isinstance(v, bool), where
-    elif f.type == F.TYPE_ENUM:
-        assert isinstance(v, int) and v in f.enum_type.values_by_number, where
-    else:
-        assert f.type in _INTS and isinstance(v, int) and not isinstance(v, bool), where
+def decode(cls, data: bytes):
+    """``data`` as a ``cls`` message, every field of it one ``cls`` knows (none left unknown)."""
+    msg = cls.FromString(data)
+    size = msg.ByteSize()
+    msg.DiscardUnknownFields()
+    assert msg.ByteSize() == size, "fields the schema does not define"
+    return msg
 
 
 @pytest.fixture(scope="module")
@@ -97,46 +84,81 @@ def run(tmp_path_factory):
     return d / "run.mcap", msgs
 
 
-def test_every_foxglove_message_is_one_the_sdk_defines(run):
+def test_every_foxglove_message_decodes_alike_with_the_package_classes_the_log_schema_and_the_sdk(run):
     _, msgs = run
     assert {c.topic for _, c, _ in msgs} == {"/foxglove/scene", "/foxglove/tf", "/foxglove/rover/4/trail",
                                              "/foxglove/rover/9/trail", "/foxglove/rover/11/trail"}
-    descriptors = {}
+    sdk, own = {}, {}
     for s, c, m in msgs:
-        assert s.encoding == "jsonschema" and c.message_encoding == "json"
-        assert json.loads(s.data) == SCHEMAS[s.name]  # the registered schema is roverbed's declaration
-        desc = descriptors.setdefault(s.name, sdk_descriptor(s.name))
-        check(json.loads(m.data), desc, c.topic)
-    assert set(descriptors) == {"foxglove.SceneUpdate", "foxglove.FrameTransforms", "foxglove.PosesInFrame"}
+        assert s.encoding == "protobuf" and c.message_encoding == "protobuf"
+        a = decode(CLASSES[s.name], m.data)
+        b = decode(own.setdefault(s.id, pool_class(s.data, s.name)), m.data)
+        d = decode(sdk.setdefault(s.name, sdk_class(s.name)), m.data)
+        assert a.SerializeToString(deterministic=True) == b.SerializeToString(deterministic=True) \
+            == d.SerializeToString(deterministic=True), c.topic
+    assert set(sdk) == {"foxglove.SceneUpdate", "foxglove.FrameTransforms", "foxglove.PosesInFrame"}
+
+
+def scene0(msgs):
+    return decode(SceneUpdate, next(m.data for _, c, m in msgs if c.topic == "/foxglove/scene"))
 
 
 def test_the_scene_has_one_entity_per_rover_and_a_plan_each(run):
-    _, msgs = run
-    first = json.loads(next(m.data for _, c, m in msgs if c.topic == "/foxglove/scene"))
-    ids = [e["id"] for e in first["entities"]]
+    path, msgs = run
+    first = scene0(msgs)
+    ids = [e.id for e in first.entities]
     assert sorted(i for i in ids if i.startswith("rover/")) == ["rover/11", "rover/4", "rover/9"]
     assert len(ids) == len(set(ids)) and {"room", "transmitters", "plan/4", "plan/9", "plan/11"} <= set(ids)
-    plan4 = next(e for e in first["entities"] if e["id"] == "plan/4")
-    assert [(p["x"], p["y"]) for p in plan4["lines"][0]["points"]] == [(4.0, 2.0), (4.0, 3.0)]
-    rover = next(e for e in first["entities"] if e["id"] == "rover/9")
-    assert rover["frame_id"] == "rover/9" and rover["frame_locked"]  # moved by its transform
+    plan4 = next(e for e in first.entities if e.id == "plan/4")
+    assert [(p.x, p.y) for p in plan4.lines[0].points] == [(4.0, 2.0), (4.0, 3.0)]  # the mission's waypoints
+    assert [(s.pose.position.x, s.pose.position.y) for s in plan4.spheres] == [(4.0, 2.0), (4.0, 3.0)]
+    rover = next(e for e in first.entities if e.id == "rover/9")
+    assert rover.frame_id == "rover/9" and rover.frame_locked  # moved by its transform
+    assert [t.text for t in rover.texts] == ["9"] and len(rover.cubes) == 1 and len(rover.arrows) == 1
+    room = next(e for e in first.entities if e.id == "transmitters")
+    tx = sorted(tuple(float(v) for v in t.position) for t in load_scenario(path.parent / "m.toml").room.transmitters)
+    assert sorted((s.pose.position.x, s.pose.position.y, s.pose.position.z) for s in room.spheres) == tx
+
+
+def truth_row(truth, t):
+    return int(np.flatnonzero(np.isclose(truth["t"], t, atol=1e-9))[0])
 
 
 def test_transforms_are_at_their_rate_at_the_true_poses(run):
     path, msgs = run
-    tf = [(m.log_time / 1e9, json.loads(m.data)) for _, c, m in msgs if c.topic == "/foxglove/tf"]
+    tf = [(m.log_time / 1e9, decode(FrameTransforms, m.data)) for _, c, m in msgs if c.topic == "/foxglove/tf"]
     times = np.array([t for t, _ in tf])
     assert np.diff(times).min() >= 1 / TF_RATE_HZ - 1e-9 and len(tf) == pytest.approx(6.0 * TF_RATE_HZ, abs=2)
     truth = read_log(path).table("/rover/truth")
-    for t, m in tf[::7]:
-        k = int(np.flatnonzero(np.isclose(truth["t"], t))[0])
-        for tr in m["transforms"]:
-            j = list(truth["rover"][k]).index(int(tr["child_frame_id"].split("/")[1]))
-            assert tr["parent_frame_id"] == "world"
-            assert tr["translation"]["x"] == pytest.approx(truth["x"][k, j], abs=5e-4)  # to the mm
-            assert tr["translation"]["y"] == pytest.approx(truth["y"][k, j], abs=5e-4)
-            yaw = 2 * math.atan2(tr["rotation"]["z"], tr["rotation"]["w"])
-            assert math.remainder(yaw - truth["heading"][k, j], 2 * math.pi) == pytest.approx(0.0, abs=5e-5)
+    for t, m in tf:
+        k = truth_row(truth, t)
+        assert [tr.child_frame_id for tr in m.transforms] == [f"rover/{r}" for r in truth["rover"][k]]
+        for j, tr in enumerate(m.transforms):
+            assert tr.parent_frame_id == "world"
+            assert tr.timestamp.seconds * 10 ** 9 + tr.timestamp.nanos == round(t * 1e9)
+            assert (tr.translation.x, tr.translation.y) == (truth["x"][k, j], truth["y"][k, j])  # float64 as is
+            yaw = 2 * math.atan2(tr.rotation.z, tr.rotation.w)
+            assert math.remainder(yaw - truth["heading"][k, j], 2 * math.pi) == pytest.approx(0.0, abs=1e-12)
+            assert (tr.rotation.x, tr.rotation.y) == (0.0, 0.0)
+
+
+def test_each_trail_holds_the_true_poses_once_a_second(run):
+    path, msgs = run
+    truth = read_log(path).table("/rover/truth")
+    trails = [(c.topic, m.log_time / 1e9, decode(PosesInFrame, m.data)) for _, c, m in msgs
+              if c.topic.endswith("/trail")]
+    assert len(trails) == 3 * 2  # at 5 s and at the run's end, each rover
+    for topic, t, m in trails:
+        rover = int(topic.split("/")[3])
+        assert m.frame_id == "world" and m.timestamp.seconds + m.timestamp.nanos / 1e9 == pytest.approx(t)
+        assert len(m.poses) == int(t + 1e-9) + 1  # sampled at 0, 1, 2, … s
+        for sec, p in enumerate(m.poses):
+            k = truth_row(truth, float(sec))
+            j = list(truth["rover"][k]).index(rover)
+            assert (p.position.x, p.position.y) == (truth["x"][k, j], truth["y"][k, j])
+            assert 2 * math.atan2(p.orientation.z, p.orientation.w) == pytest.approx(truth["heading"][k, j],
+                                                                                     abs=1e-12)
+    assert sorted({t for _, t, _ in trails})[0] == pytest.approx(TRAIL_EVERY_S)
 
 
 def test_the_run_log_reader_leaves_the_foxglove_topics_out(run):
@@ -168,16 +190,76 @@ def test_the_base_records_the_rovers_estimates_as_foxglove_transforms_through_th
     base.writer.close()
     merge_segments(tmp_path / "out")
     with open(tmp_path / "out" / "run.mcap", "rb") as f:
-        msgs = [(c.topic, m.log_time / 1e9, json.loads(m.data)) for _, c, m in make_reader(f).iter_messages()
-                if c.topic.startswith("/foxglove/")]
+        msgs = [(c.topic, m.log_time / 1e9, decode(CLASSES[s.name], m.data))
+                for s, c, m in make_reader(f).iter_messages() if c.topic.startswith("/foxglove/")]
     scene = next(m for topic, _, m in msgs if topic == "/foxglove/scene")
-    check(scene, sdk_descriptor("foxglove.SceneUpdate"), "scene")
-    assert sorted(e["id"] for e in scene["entities"] if e["id"].startswith("rover/")) == ["rover/11", "rover/4",
-                                                                                          "rover/9"]
+    assert sorted(e.id for e in scene.entities if e.id.startswith("rover/")) == ["rover/11", "rover/4", "rover/9"]
     tf = [(t, m) for topic, t, m in msgs if topic == "/foxglove/tf"]
     assert [round(t, 6) for t, _ in tf] == [0.0, 0.2, 0.4]  # s since t0 = 1001, each batch 0.2 s apart
     for k, (_, m) in enumerate(tf):
-        check(m, sdk_descriptor("foxglove.FrameTransforms"), "tf")
-        got = {tr["child_frame_id"]: (tr["translation"]["x"], tr["translation"]["y"]) for tr in m["transforms"]}
+        got = {tr.child_frame_id: (tr.translation.x, tr.translation.y) for tr in m.transforms}
         assert got == {f"rover/{rid}": (pytest.approx(2.0 + 0.1 * k), pytest.approx(2.0 + 3 * j))
                        for j, rid in enumerate((4, 9, 11))}
+
+
+OLD_TF = {"transforms": [{"timestamp": {"sec": 0, "nsec": 0}, "parent_frame_id": "world", "child_frame_id": "rover/4",
+                          "translation": {"x": 1.0, "y": 2.0, "z": 0.15},
+                          "rotation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}}]}
+
+
+def write_old_log(path):
+    """A log as roverbed wrote it before: the Foxglove topics JSON, with a JSON schema."""
+    schema = ("foxglove.FrameTransforms", "jsonschema", b'{"type": "object"}', "json")
+    with RunLogWriter(path) as w:
+        w.write("/rover/truth", 0.0, rover=[4], time=[0.0], x=[1.0], y=[2.0], heading=[0.0])
+        w.write_foxglove_raw("/foxglove/tf", 0.0, json.dumps(OLD_TF).encode(), schema)
+    return schema
+
+
+def test_a_log_with_json_foxglove_topics_still_reads_and_its_messages_keep_their_schema(tmp_path):
+    schema = write_old_log(tmp_path / "old.mcap")
+    lg = read_log(tmp_path / "old.mcap")
+    assert list(lg.topics) == ["/rover/truth"] and lg.table("/rover/truth")["x"].tolist() == [[1.0]]
+    (topic, ns, data, got), = foxglove_records(tmp_path / "old.mcap")
+    assert (topic, ns, json.loads(data), got) == ("/foxglove/tf", 0, OLD_TF, schema)
+
+
+def test_a_merge_of_segments_written_before_keeps_their_json_foxglove_messages(tmp_path):
+    from roverbed.fleet.base import merge_segments
+
+    (tmp_path / "out").mkdir()
+    schema = write_old_log(tmp_path / "out" / "base-000.mcap")
+    merged = merge_segments(tmp_path / "out")
+    (topic, _, data, got), = foxglove_records(merged)
+    assert (topic, json.loads(data), got) == ("/foxglove/tf", OLD_TF, schema)
+
+
+class Collect:
+    """A writer that keeps what the recorder writes."""
+
+    def __init__(self):
+        self.msgs = []
+
+    def write_foxglove_raw(self, topic, t, data, schema=None):
+        self.msgs.append((topic, t, data))
+
+
+@pytest.mark.parametrize("t", [0.0, 0.25, 3.0, 1.7e9 + 0.123456789])  # seconds, nanos: none, one, both
+def test_a_transform_batch_leaves_out_the_rovers_without_a_pose_and_holds_the_others_exactly(t):
+    from roverbed.runlog.foxglove import FoxgloveRecorder
+
+    rng = np.random.default_rng(3)
+    ids = np.array([1, 22, 333, 4444, 55555, 999999])
+    x, y, h = rng.normal(size=(3, ids.size)) * 10
+    x[2], y[4], h[5] = np.nan, np.nan, np.nan   # 333 and 55555 without a position, 999999 without a heading
+    w = Collect()
+    FoxgloveRecorder(w, ids).poses(t, x, y, h)
+    (data,) = [d for topic, _, d in w.msgs if topic == "/foxglove/tf"]
+    m = decode(FrameTransforms, data)
+    assert [tr.child_frame_id for tr in m.transforms] == ["rover/1", "rover/22", "rover/4444", "rover/999999"]
+    ns = round(t * 1e9)
+    for tr, j in zip(m.transforms, [0, 1, 3, 5]):
+        assert (tr.timestamp.seconds, tr.timestamp.nanos) == divmod(ns, 10 ** 9)
+        assert (tr.translation.x, tr.translation.y, tr.translation.z) == (x[j], y[j], 0.15)
+        yaw = 0.0 if j == 5 else h[j]
+        assert (tr.rotation.z, tr.rotation.w) == (math.sin(yaw / 2), math.cos(yaw / 2))

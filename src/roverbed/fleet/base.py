@@ -179,13 +179,13 @@ def merge_segments(out_dir: str | Path) -> Path:
     tmp = out_dir / "run.mcap.part"
     with RunLogWriter(tmp, metadata={k: v for k, v in logs[0].metadata.items() if k != "format_version"}) as w:
         for p, lg in zip(segs, logs):
-            fox = foxglove_records(p)  # (topic, ns, data): the Foxglove views, as they were written
+            fox = foxglove_records(p)  # (topic, ns, data, schema): the Foxglove views, as they were written
             order = sorted([(m["t"], topic, i) for topic, msgs in lg.messages.items() for i, m in enumerate(msgs)]
-                           + [(ns / 1e9, topic, -1 - i) for i, (topic, ns, _) in enumerate(fox)],
+                           + [(ns / 1e9, topic, -1 - i) for i, (topic, ns, *_) in enumerate(fox)],
                            key=lambda x: (x[0], x[1] != "/run"))
             for t, topic, i in order:
                 if i < 0:
-                    w.write_foxglove_raw(topic, t, fox[-1 - i][2])
+                    w.write_foxglove_raw(topic, t, fox[-1 - i][2], fox[-1 - i][3])
                     continue
                 m = dict(lg.messages[topic][i])
                 w.write(topic, m.pop("t"), **m)

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -61,7 +60,7 @@ class RunLogWriter:
         self._writer.start(profile=_PROFILE, library="roverbed")
         self._channels: dict[str, int] = {}
         self._layouts: dict[str, _proto.Layout] = {}  # the columnar topics written so far
-        self._schemas: dict[str, int] = {}
+        self._schemas: dict[tuple, int] = {}  # the Foxglove schemas: (name, encoding, data) -> id
         self._seq = 0
         self._closed = False
         meta = {"format_version": str(FORMAT_VERSION)}
@@ -100,26 +99,25 @@ class RunLogWriter:
         self._seq += 1
         self._writer.add_message(ch, log_time=max(ns, 0), data=data, publish_time=max(ns, 0), sequence=self._seq)
 
-    def write_foxglove(self, topic: str, t: float, message: dict) -> None:
-        """One message of a Foxglove topic (:mod:`roverbed.runlog.foxglove`) at time ``t`` (s)."""
-        from .foxglove import _encode
-
-        self.write_foxglove_raw(topic, t, _encode(message))
-
-    def write_foxglove_raw(self, topic: str, t: float, data: bytes) -> None:
-        """One message of a Foxglove topic, already JSON (``data``), at time ``t`` (s)."""
+    def write_foxglove_raw(self, topic: str, t: float, data: bytes, schema: tuple | None = None) -> None:
+        """One message of a Foxglove topic (:mod:`roverbed.runlog.foxglove`), already encoded
+        (``data``), at time ``t`` (s): protobuf of the topic's Foxglove schema, or as ``schema``
+        (name, schema encoding, schema data, message encoding) says (a message copied from another
+        log: :func:`~roverbed.runlog.foxglove.foxglove_records`)."""
         if self._closed:
             raise ValueError("the run log is closed")
-        ch = self._channels.get(topic)
+        key = topic if schema is None else (topic, schema)
+        ch = self._channels.get(key)
         if ch is None:
-            from .foxglove import SCHEMAS, schema_of
+            from .foxglove import schema_data, schema_of
 
-            name = schema_of(topic)
-            sid = self._schemas.get(name)
+            if schema is None:
+                name = schema_of(topic)
+                schema = (name, "protobuf", schema_data(name), "protobuf")
+            sid = self._schemas.get(schema[:3])
             if sid is None:
-                sid = self._schemas[name] = self._writer.register_schema(name, "jsonschema",
-                                                                         json.dumps(SCHEMAS[name]).encode())
-            ch = self._channels[topic] = self._writer.register_channel(topic, "json", sid)
+                sid = self._schemas[schema[:3]] = self._writer.register_schema(*schema[:3])
+            ch = self._channels[key] = self._writer.register_channel(topic, schema[3], sid)
         ns = max(int(round(float(t) * 1e9)), 0)
         self._seq += 1
         self._writer.add_message(ch, log_time=ns, data=data, publish_time=ns, sequence=self._seq)

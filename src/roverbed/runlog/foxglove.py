@@ -1,8 +1,10 @@
 """Foxglove-native topics in a run log: the room, the plans and the rovers as Foxglove's 3D panel
 draws them, beside the run log's own topics (which stay as they are: the metrics read them).
 
-Topics (schema encoding "jsonschema", message encoding "json"; frames: ``world`` the room's,
-``rover/<id>`` each rover's, x forward, z up):
+Topics (schema and message encoding "protobuf": Foxglove's own message definitions, each
+channel's schema the ``FileDescriptorSet`` of the ``foxglove-schemas-protobuf`` package's
+``.proto`` files, so Foxglove decodes them as it decodes any protobuf topic; frames: ``world`` the
+room's, ``rover/<id>`` each rover's, x forward, z up):
 
 ``/foxglove/scene``               ``foxglove.SceneUpdate``. At t = 0: the entity ``room`` (the floor's
                                   outline, a 1 m grid), ``transmitters`` (a sphere and a label each),
@@ -11,28 +13,39 @@ Topics (schema encoding "jsonschema", message encoding "json"; frames: ``world``
                                   its id, locked to its frame ``rover/<id>``: the transforms move it);
                                   a plan update replaces that rover's ``plan/<id>``.
 ``/foxglove/tf``                  ``foxglove.FrameTransforms``: ``world`` → ``rover/<id>`` for every
-                                  rover with a pose, at most :data:`TF_RATE_HZ` (simulated time), to
-                                  1 mm and 1e-5 of the quaternion (a drawing's precision: the log's
-                                  own topics keep the µm).
+                                  rover with a pose, all of them in one message, at most
+                                  :data:`TF_RATE_HZ` (simulated time), the poses as float64.
 ``/foxglove/rover/<id>/trail``    ``foxglove.PosesInFrame``: the rover's last :data:`TRAIL_POSES`
                                   poses, one a second, written every :data:`TRAIL_EVERY_S`.
 
 The simulator writes the true poses (its ``/rover/truth``), the base the rovers' own estimates
 (``/rover/estimate``). Times are the run's (s since its start) as Foxglove time stamps.
+
+The messages are encoded here, not through the protobuf library's message classes: the many
+per-rover parts (a transform, a trail's poses) are records of fixed layout, written as numpy
+byte arrays with the values put in place, and the scene's entities are put together from byte
+strings encoded once. Every field is written explicitly (also a 0.0), in field-number order
+within a record but for :class:`FrameTransforms`'s transforms, whose variable-length strings
+come last (protobuf fields may come in any order). The tests decode every message with the
+package's own classes and with the schema the log carries (``tests/runlog/test_foxglove.py``).
+
 :func:`read_log` leaves these topics out (they are views of what the other topics hold);
-:func:`foxglove_records` reads them raw (the base's segments are merged with them).
+:func:`foxglove_records` reads them raw (the base's segments are merged with them). Logs written
+before held the same topics as JSON (schema encoding "jsonschema"); they still read, and a merge
+keeps each message with the schema it was written with.
 """
 
 from __future__ import annotations
 
-import json
+import functools
 import math
+import struct
 from pathlib import Path
 
 import numpy as np
 
-__all__ = ["FoxgloveRecorder", "FOXGLOVE_PREFIX", "SCENE", "TF", "trail_topic", "SCHEMAS", "schema_of",
-           "foxglove_records", "TF_RATE_HZ", "TRAIL_EVERY_S", "TRAIL_POSES"]
+__all__ = ["FoxgloveRecorder", "FOXGLOVE_PREFIX", "SCENE", "TF", "trail_topic", "SCHEMA_NAMES", "schema_of",
+           "schema_data", "foxglove_records", "TF_RATE_HZ", "TRAIL_EVERY_S", "TRAIL_POSES"]
 
 FOXGLOVE_PREFIX = "/foxglove/"
 SCENE = "/foxglove/scene"
@@ -46,50 +59,12 @@ TRAIL_POSES = 30
 """How many poses a trail holds (one a second: the last 30 s)."""
 _Z_M = 0.15  # the rovers' boxes stand this high above the floor, m
 _BOX_RADIUS_M = 0.3  # a rover's box when its footprint is not known (drawing only), m
-_ID = 987654321987  # a rover id no mission has (MAX_ID is 1e6), filled in with each rover's
+SCHEMA_NAMES = ("foxglove.SceneUpdate", "foxglove.FrameTransforms", "foxglove.PosesInFrame")
+"""The Foxglove messages roverbed writes, by schema name."""
 
 
 def trail_topic(rover: int) -> str:
     return f"/foxglove/rover/{int(rover)}/trail"
-
-
-# --- JSON schemas (the fields roverbed writes; Foxglove's JSON conventions: a time is {sec, nsec}) ---
-
-def _obj(**props) -> dict:
-    return {"type": "object", "properties": props, "required": list(props)}
-
-
-def _arr(items: dict) -> dict:
-    return {"type": "array", "items": items}
-
-
-_NUM, _STR, _BOOL, _INT = {"type": "number"}, {"type": "string"}, {"type": "boolean"}, {"type": "integer"}
-_TIME = _obj(sec=_INT, nsec=_INT)
-_VEC3 = _obj(x=_NUM, y=_NUM, z=_NUM)
-_QUAT = _obj(x=_NUM, y=_NUM, z=_NUM, w=_NUM)
-_POSE = _obj(position=_VEC3, orientation=_QUAT)
-_COLOR = _obj(r=_NUM, g=_NUM, b=_NUM, a=_NUM)
-_ENTITY = _obj(
-    timestamp=_TIME, frame_id=_STR, id=_STR, lifetime=_TIME, frame_locked=_BOOL,
-    metadata=_arr(_obj(key=_STR, value=_STR)),
-    arrows=_arr(_obj(pose=_POSE, shaft_length=_NUM, shaft_diameter=_NUM, head_length=_NUM, head_diameter=_NUM,
-                     color=_COLOR)),
-    cubes=_arr(_obj(pose=_POSE, size=_VEC3, color=_COLOR)),
-    spheres=_arr(_obj(pose=_POSE, size=_VEC3, color=_COLOR)),
-    cylinders=_arr(_obj(pose=_POSE, size=_VEC3, bottom_scale=_NUM, top_scale=_NUM, color=_COLOR)),
-    lines=_arr(_obj(type=_INT, pose=_POSE, thickness=_NUM, scale_invariant=_BOOL, points=_arr(_VEC3),
-                    color=_COLOR, colors=_arr(_COLOR), indices=_arr(_INT))),
-    triangles=_arr(_obj(pose=_POSE, points=_arr(_VEC3), color=_COLOR, colors=_arr(_COLOR), indices=_arr(_INT))),
-    texts=_arr(_obj(pose=_POSE, billboard=_BOOL, font_size=_NUM, scale_invariant=_BOOL, color=_COLOR, text=_STR)),
-    models=_arr(_obj(pose=_POSE, scale=_VEC3, color=_COLOR, override_color=_BOOL, url=_STR, media_type=_STR,
-                     data=_STR)))
-SCHEMAS = {
-    "foxglove.SceneUpdate": _obj(deletions=_arr(_obj(timestamp=_TIME, type=_INT, id=_STR)), entities=_arr(_ENTITY)),
-    "foxglove.FrameTransforms": _obj(transforms=_arr(_obj(timestamp=_TIME, parent_frame_id=_STR, child_frame_id=_STR,
-                                                           translation=_VEC3, rotation=_QUAT))),
-    "foxglove.PosesInFrame": _obj(timestamp=_TIME, frame_id=_STR, poses=_arr(_POSE)),
-}
-"""The JSON schema of each Foxglove message roverbed writes, by schema name."""
 
 
 def schema_of(topic: str) -> str:
@@ -103,48 +78,139 @@ def schema_of(topic: str) -> str:
     raise ValueError(f"topic {topic}: not a Foxglove topic roverbed writes")
 
 
-# --- messages ---------------------------------------------------------------------------------
+@functools.cache
+def schema_data(name: str) -> bytes:
+    """The MCAP schema of Foxglove message ``name`` (one of :data:`SCHEMA_NAMES`): the serialized
+    ``FileDescriptorSet`` of its ``.proto`` file and every file it imports (imports first), from
+    the ``foxglove-schemas-protobuf`` package."""
+    import importlib
 
-def _time(t: float) -> dict:
-    ns = max(int(round(t * 1e9)), 0)
-    return {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000}
+    from google.protobuf import descriptor_pb2
 
+    if name not in SCHEMA_NAMES:
+        raise ValueError(f"{name}: not a Foxglove message roverbed writes")
+    short = name.split(".", 1)[1]
+    desc = getattr(importlib.import_module(f"foxglove_schemas_protobuf.{short}_pb2"), short).DESCRIPTOR
+    files, seen = [], set()
 
-def _pose(x=0.0, y=0.0, z=0.0, yaw=0.0) -> dict:
-    return {"position": {"x": x, "y": y, "z": z},
-            "orientation": {"x": 0.0, "y": 0.0, "z": math.sin(yaw / 2), "w": math.cos(yaw / 2)}}
+    def add(fd) -> None:
+        if fd.name in seen:
+            return
+        seen.add(fd.name)
+        for dep in fd.dependencies:
+            add(dep)
+        proto = descriptor_pb2.FileDescriptorProto()
+        fd.CopyToProto(proto)
+        files.append(proto)
 
-
-def _colour(r, g, b, a=1.0) -> dict:
-    return {"r": r, "g": g, "b": b, "a": a}
-
-
-def _entity(t: float, eid: str, frame: str = "world", *, frame_locked: bool = False, **prims) -> dict:
-    e = {"timestamp": _time(t), "frame_id": frame, "id": eid, "lifetime": {"sec": 0, "nsec": 0},
-         "frame_locked": frame_locked, "metadata": []}
-    for k in ("arrows", "cubes", "spheres", "cylinders", "lines", "triangles", "texts", "models"):
-        e[k] = prims.get(k, [])
-    return e
-
-
-def _line(points, colour, *, kind: int = 0, thickness: float = 0.02) -> dict:
-    """A LinePrimitive: ``kind`` 0 a strip, 1 a loop, 2 a list of segments."""
-    return {"type": kind, "pose": _pose(), "thickness": thickness, "scale_invariant": False,
-            "points": [{"x": float(x), "y": float(y), "z": float(z)} for x, y, z in points], "color": colour,
-            "colors": [], "indices": []}
+    add(desc.file)
+    return descriptor_pb2.FileDescriptorSet(file=files).SerializeToString(deterministic=True)
 
 
-def _text(x, y, z, text, colour, size=0.3) -> dict:
-    return {"pose": _pose(x, y, z), "billboard": True, "font_size": size, "scale_invariant": False, "color": colour,
-            "text": text}
+# --- protobuf wire format: the few pieces roverbed writes ---------------------------------------
+
+def _varint(n: int) -> bytes:
+    out = bytearray()
+    while n > 0x7F:
+        out.append((n & 0x7F) | 0x80)
+        n >>= 7
+    out.append(n)
+    return bytes(out)
+
+
+def _ld(field: int, payload: bytes) -> bytes:
+    """A length-delimited field (a message, a string)."""
+    return _varint(field << 3 | 2) + _varint(len(payload)) + payload
+
+
+def _dbl(field: int, v: float) -> bytes:
+    return _varint(field << 3 | 1) + struct.pack("<d", v)
+
+
+def _vint(field: int, n: int) -> bytes:
+    """A varint field (an enum, a bool, a non-negative int)."""
+    return _varint(field << 3) + _varint(int(n))
+
+
+def _str(field: int, s: str) -> bytes:
+    return _ld(field, s.encode())
+
+
+_VEC3 = struct.Struct("<BdBdBd")    # foxglove.Vector3 / Point3: x = 1, y = 2, z = 3 (doubles)
+_QUAT = struct.Struct("<BdBdBdBd")  # foxglove.Quaternion: x = 1, y = 2, z = 3, w = 4
+_COLOR = _QUAT                      # foxglove.Color: r = 1, g = 2, b = 3, a = 4
+
+
+def _vec3(x: float, y: float, z: float) -> bytes:
+    return _VEC3.pack(0x09, x, 0x11, y, 0x19, z)
+
+
+def _time_ns(t: float) -> int:
+    return max(int(round(t * 1e9)), 0)
+
+
+def _timestamp(t: float) -> bytes:
+    """A google.protobuf.Timestamp's body (seconds = 1, nanos = 2; zeros left out) of run time ``t``."""
+    sec, nsec = divmod(_time_ns(t), 1_000_000_000)
+    return (_vint(1, sec) if sec else b"") + (_vint(2, nsec) if nsec else b"")
+
+
+def _pose(x=0.0, y=0.0, z=0.0, yaw=0.0) -> bytes:
+    """A foxglove.Pose's body: position = 1, orientation = 2."""
+    return _ld(1, _vec3(x, y, z)) + _ld(2, _QUAT.pack(0x09, 0.0, 0x11, 0.0, 0x19, math.sin(yaw / 2), 0x21,
+                                                      math.cos(yaw / 2)))
+
+
+def _colour(r, g, b, a=1.0) -> bytes:
+    return _COLOR.pack(0x09, r, 0x11, g, 0x19, b, 0x21, a)
+
+
+# foxglove.SceneEntity's fields
+_E_TIMESTAMP, _E_FRAME, _E_ID, _E_LOCKED, _E_ARROWS, _E_CUBES, _E_SPHERES, _E_LINES, _E_TEXTS = 1, 2, 3, 5, 7, 8, 9, \
+    11, 13
+_SCENE_ENTITIES = 2  # foxglove.SceneUpdate.entities
+
+
+def _entity(t: float, eid: str, frame: str = "world", *, frame_locked: bool = False, **prims) -> bytes:
+    """A SceneEntity's body; ``prims`` lists of primitives' bodies by the entity's field name."""
+    out = [_ld(_E_TIMESTAMP, _timestamp(t)), _str(_E_FRAME, frame), _str(_E_ID, eid)]
+    if frame_locked:
+        out.append(_vint(_E_LOCKED, 1))
+    for name, number in (("arrows", _E_ARROWS), ("cubes", _E_CUBES), ("spheres", _E_SPHERES), ("lines", _E_LINES),
+                         ("texts", _E_TEXTS)):
+        out += [_ld(number, p) for p in prims.get(name, ())]
+    return b"".join(out)
+
+
+def _line(points, colour: bytes, *, kind: int = 0, thickness: float = 0.02) -> bytes:
+    """A LinePrimitive's body (type = 1, pose = 2, thickness = 3, points = 5, color = 6): ``kind``
+    0 a strip, 1 a loop, 2 a list of segments."""
+    return b"".join([_vint(1, kind), _ld(2, _pose()), _dbl(3, thickness),
+                     *(_ld(5, _vec3(float(x), float(y), float(z))) for x, y, z in points), _ld(6, colour)])
+
+
+def _shape(pose: bytes, size: float | tuple, colour: bytes) -> bytes:
+    """A SpherePrimitive's or CubePrimitive's body (pose = 1, size = 2, color = 3)."""
+    sx, sy, sz = size if isinstance(size, tuple) else (size, size, size)
+    return _ld(1, pose) + _ld(2, _vec3(sx, sy, sz)) + _ld(3, colour)
+
+
+def _text_common(x, y, z, colour: bytes, size: float) -> bytes:
+    """A TextPrimitive's body but its text (pose = 1, billboard = 2, font_size = 3, color = 5)."""
+    return _ld(1, _pose(x, y, z)) + _vint(2, 1) + _dbl(3, size) + _ld(5, colour)
+
+
+def _text(x, y, z, text: str, colour: bytes, size=0.3) -> bytes:
+    return _text_common(x, y, z, colour, size) + _str(6, text)
 
 
 _GREY, _AMBER, _BLUE, _WHITE = _colour(0.6, 0.6, 0.6), _colour(0.95, 0.7, 0.35), _colour(0.35, 0.65, 1.0), \
     _colour(1.0, 1.0, 1.0)
 _PLAN = _colour(0.8, 0.8, 0.8, 0.6)
+_PLAN_SPHERE_REST = _ld(2, _vec3(0.12, 0.12, 0.12)) + _ld(3, _PLAN)  # a waypoint's sphere but its pose
 
 
-def _room_entities(room, extent) -> list[dict]:
+def _room_entities(room, extent) -> list[bytes]:
     (x0, x1), (y0, y1) = room.floor if room.floor is not None else extent
     outline = _line([(x0, y0, 0), (x1, y0, 0), (x1, y1, 0), (x0, y1, 0)], _GREY, kind=1, thickness=0.04)
     grid = []
@@ -153,43 +219,110 @@ def _room_entities(room, extent) -> list[dict]:
     for y in range(math.ceil(y0), math.floor(y1) + 1):
         grid += [(x0, y, 0), (x1, y, 0)]
     lines = [outline] + ([_line(grid, _colour(0.5, 0.5, 0.5, 0.25), kind=2, thickness=0.01)] if grid else [])
-    tx = [{"pose": _pose(*t.position), "size": {"x": 0.25, "y": 0.25, "z": 0.25}, "color": _AMBER}
-          for t in room.transmitters]
-    labels = [_text(t.position[0], t.position[1], t.position[2] + 0.35, f"T{t.id}", _AMBER) for t in room.transmitters]
+    tx = [_shape(_pose(*map(float, t.position)), 0.25, _AMBER) for t in room.transmitters]
+    labels = [_text(float(t.position[0]), float(t.position[1]), float(t.position[2]) + 0.35, f"T{t.id}", _AMBER)
+              for t in room.transmitters]
     return [_entity(0.0, "room", lines=lines), _entity(0.0, "transmitters", spheres=tx, texts=labels)]
 
 
-def _plan_entity(t: float, rover: int, waypoints) -> dict:
-    wp = np.asarray(waypoints, dtype=float).reshape(-1, 2)
+def _plan_entity(t: float, rover: int, waypoints) -> bytes:
+    wp = np.asarray(waypoints, dtype=float).reshape(-1, 2).tolist()
     pts = [(x, y, 0.01) for x, y in wp]
     return _entity(t, f"plan/{int(rover)}", lines=[_line(pts, _PLAN)] if len(pts) > 1 else [],
-                   spheres=[{"pose": _pose(x, y, 0.01), "size": {"x": 0.12, "y": 0.12, "z": 0.12}, "color": _PLAN}
-                            for x, y, _ in pts])
+                   spheres=[_ld(1, _pose(x, y, 0.01)) + _PLAN_SPHERE_REST for x, y, _ in pts])
 
 
-def _rover_entity(rover: int, radius: float) -> dict:
+_ROVER_TEXT = _text_common(0.0, 0.0, 0.45, _WHITE, 0.25)  # a rover's label but its text
+
+
+def _rover_common(radius: float) -> bytes:
+    """A rover's entity but its frame, id and label (a field of each appears only in the rest, so
+    the two parts are one message when joined)."""
     side = 2 * radius / math.sqrt(2)  # the box inside the footprint's circle
-    return _entity(0.0, f"rover/{int(rover)}", f"rover/{int(rover)}", frame_locked=True,
-                   cubes=[{"pose": _pose(), "size": {"x": side, "y": side, "z": 0.2}, "color": _BLUE}],
-                   arrows=[{"pose": _pose(0.0, 0.0, 0.12), "shaft_length": radius, "shaft_diameter": 0.04,
-                            "head_length": 0.12, "head_diameter": 0.1, "color": _WHITE}],
-                   texts=[_text(0.0, 0.0, 0.45, str(int(rover)), _WHITE, 0.25)])
+    arrow = b"".join([_ld(1, _pose(0.0, 0.0, 0.12)), _dbl(2, radius), _dbl(3, 0.04), _dbl(4, 0.12), _dbl(5, 0.1),
+                      _ld(6, _WHITE)])
+    return (_ld(_E_TIMESTAMP, _timestamp(0.0)) + _vint(_E_LOCKED, 1) + _ld(_E_ARROWS, arrow)
+            + _ld(_E_CUBES, _shape(_pose(), (side, side, 0.2), _BLUE)))
 
 
-_TF_HEAD = '{"timestamp":{"sec":%d,"nsec":%d},"parent_frame_id":"world","child_frame_id":"rover/'
+def _rover_entity(rover: int, common: bytes) -> bytes:
+    frame = f"rover/{int(rover)}"
+    return common + _str(_E_FRAME, frame) + _str(_E_ID, frame) + _ld(_E_TEXTS, _ROVER_TEXT + _str(6, str(int(rover))))
 
 
-def _fixed(a, digits: int) -> list:
-    """``a`` in units of 10^-digits, as ints (NaN: 0): written ``<int>e-<digits>`` (a JSON number),
-    the cheapest way to print 1000 poses several times a simulated second."""
-    a = np.asarray(a, dtype=float)
-    return np.rint(np.where(np.isfinite(a), a, 0.0) * 10.0 ** digits).astype(np.int64).tolist()
+def _scene(entities) -> bytes:
+    return b"".join(_ld(_SCENE_ENTITIES, e) for e in entities)
+
+
+# --- the per-rover records, as numpy bytes -------------------------------------------------------
+
+_F8 = np.dtype("<f8")
+_TRANSLATION_ROTATION = np.frombuffer(  # a FrameTransform's translation = 4 and rotation = 5, x y qz qw zero
+    _ld(4, _vec3(0.0, 0.0, _Z_M)) + _ld(5, _QUAT.pack(0x09, 0.0, 0x11, 0.0, 0x19, 0.0, 0x21, 0.0)), dtype=np.uint8)
+_TR_OFFSETS = (3, 12, 50, 59)   # where x, y, qz, qw's 8 bytes start in it
+_POSE_RECORD = np.frombuffer(   # PosesInFrame.poses = 3: one Pose, x y qz qw zero
+    _ld(3, _ld(1, _vec3(0.0, 0.0, _Z_M)) + _ld(2, _QUAT.pack(0x09, 0.0, 0x11, 0.0, 0x19, 0.0, 0x21, 0.0))),
+    dtype=np.uint8)
+_POSE_OFFSETS = (5, 14, 52, 61)  # where x, y, qz, qw's 8 bytes start in it
+
+
+def _values(x, y, heading) -> np.ndarray:
+    """(…, 4) float64 x, y, qz, qw of poses (a NaN heading: the identity's rotation)."""
+    h = np.where(np.isfinite(heading), heading, 0.0) / 2
+    return np.stack([x, y, np.sin(h), np.cos(h)], axis=-1).astype(_F8)
+
+
+class _Transforms:
+    """The body of a FrameTransforms message of the rovers ``ids``: a transform each
+    (``transforms`` = 1), its fields translation, rotation, timestamp, parent ``world``, child
+    ``rover/<id>``: a template per length of the time stamp, the values put into it."""
+
+    def __init__(self, ids):
+        child = [_str(3, f"rover/{int(i)}") for i in ids]
+        self._static = np.frombuffer(b"".join(_TRANSLATION_ROTATION.tobytes() + _str(2, "world") + c
+                                              for c in child), dtype=np.uint8)
+        self._static_len = np.array([_TRANSLATION_ROTATION.size + 7 + len(c) for c in child], dtype=np.int64)
+        self._templates: dict[int, tuple] = {}
+
+    def _template(self, n_ts: int) -> tuple:
+        body = self._static_len + 2 + n_ts  # the static part, then the time stamp (key, length, body)
+        if body.size and body.max() > 0x7F:
+            raise ValueError("a transform longer than 127 bytes (a rover id of more than 14 digits)")
+        rec = body + 2                       # key 0x0a and the one-byte length before it
+        start = np.concatenate([[0], np.cumsum(rec)[:-1]]).astype(np.int64)
+        buf = np.zeros(int(rec.sum()), dtype=np.uint8)
+        buf[start] = 0x0A
+        buf[start + 1] = body
+        owner = np.repeat(np.arange(rec.size), self._static_len)
+        within = np.arange(self._static.size) - np.repeat(np.cumsum(self._static_len) - self._static_len,
+                                                          self._static_len)
+        buf[start[owner] + 2 + within] = self._static
+        ts_at = start + 2 + self._static_len
+        buf[ts_at] = 0x0A
+        buf[ts_at + 1] = n_ts
+        ts_idx = (ts_at + 2)[:, None] + np.arange(n_ts)
+        val_idx = ((start + 2)[:, None] + np.array(_TR_OFFSETS))[:, :, None] + np.arange(8)
+        return buf, ts_idx, val_idx.reshape(rec.size, 32), np.repeat(np.arange(rec.size), rec)
+
+    def encode(self, t: float, ok: np.ndarray, values: np.ndarray) -> bytes:
+        ts = np.frombuffer(_timestamp(t), dtype=np.uint8)
+        tpl = self._templates.get(ts.size)
+        if tpl is None:
+            tpl = self._templates[ts.size] = self._template(ts.size)
+        tmpl, ts_idx, val_idx, owner = tpl
+        buf = tmpl.copy()
+        buf[ts_idx] = ts
+        buf[val_idx] = values.view(np.uint8).reshape(-1, 32)
+        if not ok.all():
+            buf = buf[ok[owner]]
+        return buf.tobytes()
 
 
 class FoxgloveRecorder:
     """Writes the Foxglove topics of a run of the rovers ``ids`` into ``writer`` (a
-    :class:`~roverbed.runlog.RunLogWriter`): :meth:`header` once (the room, the plans, the rovers),
-    :meth:`poses` with every pose batch (decimated here), :meth:`plan` for a plan update."""
+    :class:`~roverbed.runlog.RunLogWriter`, or anything with its ``write_foxglove_raw``):
+    :meth:`header` once (the room, the plans, the rovers), :meth:`poses` with every pose batch
+    (decimated here), :meth:`plan` for a plan update."""
 
     def __init__(self, writer, ids, *, tf_rate_hz: float = TF_RATE_HZ):
         self.w = writer
@@ -199,6 +332,7 @@ class FoxgloveRecorder:
         self._next_sample = -math.inf
         self._next_trail = TRAIL_EVERY_S
         self._trail: list[np.ndarray] = []  # (R, 3) poses sampled once a second, the last TRAIL_POSES
+        self._tf = _Transforms(self.ids)
 
     def header(self, room, waypoints, footprint_radius_m, *, extent=None) -> None:
         """The scene at t = 0: the room (its floor, or ``extent`` [[x0, x1], [y0, y1]] when it
@@ -206,18 +340,18 @@ class FoxgloveRecorder:
         and the rovers themselves (footprint radii ``footprint_radius_m`` (R,), m; None: not known)."""
         radius = np.broadcast_to(np.asarray(_BOX_RADIUS_M if footprint_radius_m is None else footprint_radius_m,
                                             dtype=float), self.ids.shape)
-        parts = [_encode(e).decode() for e in _room_entities(room, extent)]
-        parts += [_encode(_plan_entity(0.0, rid, wp)).decode() for rid, wp in zip(self.ids, waypoints)]
-        shapes: dict[float, str] = {}  # a rover's entity, its id left to fill in (the same for every rover
-        for rid, r in zip(self.ids.tolist(), radius.tolist()):  # of a size: 1000 rovers, one encoding)
-            if r not in shapes:
-                shapes[r] = _encode(_rover_entity(_ID, r)).decode()
-            parts.append(shapes[r].replace(f'"rover/{_ID}"', f'"rover/{rid}"').replace(f'"{_ID}"', f'"{rid}"'))
-        self.w.write_foxglove_raw(SCENE, 0.0, ('{"deletions":[],"entities":[' + ",".join(parts) + "]}").encode())
+        parts = _room_entities(room, extent)
+        parts += [_plan_entity(0.0, rid, wp) for rid, wp in zip(self.ids.tolist(), waypoints)]
+        common: dict[float, bytes] = {}  # a rover's entity but its id: the same for every rover of a size
+        for rid, r in zip(self.ids.tolist(), radius.tolist()):
+            if r not in common:
+                common[r] = _rover_common(r)
+            parts.append(_rover_entity(rid, common[r]))
+        self.w.write_foxglove_raw(SCENE, 0.0, _scene(parts))
 
     def plan(self, t: float, rover: int, waypoints) -> None:
         """Rover ``rover``'s new plan from ``t``."""
-        self.w.write_foxglove(SCENE, t, {"deletions": [], "entities": [_plan_entity(t, rover, waypoints)]})
+        self.w.write_foxglove_raw(SCENE, t, _scene([_plan_entity(t, rover, waypoints)]))
 
     def poses(self, t: float, x, y, heading) -> None:
         """The rovers' poses at ``t`` (R,) each (NaN: a rover without one): written as transforms at
@@ -225,15 +359,8 @@ class FoxgloveRecorder:
         if t >= self._next_tf - 1e-9:
             self._next_tf = t + self._tf_period
             x, y, h = (np.asarray(a, dtype=float) for a in (x, y, heading))
-            ok = np.flatnonzero(np.isfinite(x) & np.isfinite(y))
-            hh = np.where(np.isfinite(h[ok]), h[ok], 0.0)
-            ns = max(int(round(t * 1e9)), 0)
-            head = _TF_HEAD % (ns // 1_000_000_000, ns % 1_000_000_000)
-            z = f'{_Z_M}}},"rotation":{{"x":0.0,"y":0.0,"z":'
-            body = ",".join(f'{head}{rid}","translation":{{"x":{xi}e-3,"y":{yi}e-3,"z":{z}{qz}e-5,"w":{qw}e-5}}}}'
-                            for rid, xi, yi, qz, qw in zip(self.ids[ok].tolist(), _fixed(x[ok], 3), _fixed(y[ok], 3),
-                                                           _fixed(np.sin(hh / 2), 5), _fixed(np.cos(hh / 2), 5)))
-            self.w.write_foxglove_raw(TF, t, ('{"transforms":[' + body + "]}").encode())
+            ok = np.isfinite(x) & np.isfinite(y)
+            self.w.write_foxglove_raw(TF, t, self._tf.encode(t, ok, _values(x, y, h)))
             if t >= self._next_sample - 1e-9:
                 self._next_sample = t + 1.0
                 self._trail.append(np.stack([x, y, h], axis=1))
@@ -243,45 +370,50 @@ class FoxgloveRecorder:
                 self.trails(t)
 
     def trails(self, t: float) -> None:
-        """Every rover's trail (:data:`TRAIL_POSES` poses, one a second) at ``t``."""
+        """Every rover's trail (:data:`TRAIL_POSES` poses, one a second) at ``t``: a message per
+        rover, its poses records of one layout, filled for all rovers at once."""
         if not self._trail:
             return
-        p = np.stack(self._trail)  # (K, R, 3)
+        p = np.stack(self._trail, axis=1)  # (R, K, 3)
         ok = np.isfinite(p[:, :, 0]) & np.isfinite(p[:, :, 1])
-        h = np.where(np.isfinite(p[:, :, 2]), p[:, :, 2], 0.0)
-        x, y, qz, qw = _fixed(p[:, :, 0], 3), _fixed(p[:, :, 1], 3), _fixed(np.sin(h / 2), 5), _fixed(np.cos(h / 2), 5)
-        ts = _time(t)
-        head = '{"timestamp":{"sec":%d,"nsec":%d},"frame_id":"world","poses":[' % (ts["sec"], ts["nsec"])
-        z = f'{_Z_M}}},"orientation":{{"x":0.0,"y":0.0,"z":'
+        rec = np.empty(p.shape[:2] + (_POSE_RECORD.size,), dtype=np.uint8)
+        rec[:] = _POSE_RECORD
+        v = _values(p[:, :, 0], p[:, :, 1], p[:, :, 2]).view(np.uint8)  # (R, K, 32)
+        for k, at in enumerate(_POSE_OFFSETS):
+            rec[:, :, at:at + 8] = v[:, :, 8 * k:8 * k + 8]
+        head = _ld(1, _timestamp(t)) + _str(2, "world")
+        every = ok.all(axis=1)
         for j, rid in enumerate(self.ids.tolist()):
-            poses = ",".join(f'{{"position":{{"x":{x[k][j]}e-3,"y":{y[k][j]}e-3,"z":{z}{qz[k][j]}e-5,'
-                             f'"w":{qw[k][j]}e-5}}}}' for k in range(len(x)) if ok[k, j])
-            self.w.write_foxglove_raw(trail_topic(rid), t, (head + poses + "]}").encode())
+            poses = rec[j] if every[j] else rec[j][ok[j]]
+            self.w.write_foxglove_raw(trail_topic(rid), t, head + poses.tobytes())
 
     def close(self, t: float) -> None:
         """The last trails, at the run's end ``t``."""
         self.trails(t)
 
 
-def foxglove_records(path: str | Path) -> list[tuple[str, int, bytes]]:
-    """The Foxglove messages of the run log ``path``, raw: (topic, log time ns, data) in file order
-    (a log cut short: up to its last complete record)."""
-    from mcap.records import Channel, Message
+def foxglove_records(path: str | Path) -> list[tuple[str, int, bytes, tuple[str, str, bytes, str]]]:
+    """The Foxglove messages of the run log ``path``, raw: (topic, log time ns, data, schema) in
+    file order, ``schema`` (name, schema encoding, schema data, message encoding) as the log holds
+    it (a log written before: JSON); a log cut short: up to its last complete record."""
+    from mcap.records import Channel, Message, Schema
     from mcap.stream_reader import StreamReader
 
-    topics: dict[int, str] = {}
+    schemas: dict[int, Schema] = {}
+    channels: dict[int, tuple[str, tuple]] = {}
     out = []
     with open(path, "rb") as f:
         try:
             for rec in StreamReader(f, validate_crcs=False).records:
-                if isinstance(rec, Channel):
-                    topics[rec.id] = rec.topic
-                elif isinstance(rec, Message) and topics.get(rec.channel_id, "").startswith(FOXGLOVE_PREFIX):
-                    out.append((topics[rec.channel_id], rec.log_time, rec.data))
+                if isinstance(rec, Schema):
+                    schemas[rec.id] = rec
+                elif isinstance(rec, Channel) and rec.topic.startswith(FOXGLOVE_PREFIX):
+                    s = schemas.get(rec.schema_id)
+                    channels[rec.id] = (rec.topic, (s.name, s.encoding, bytes(s.data), rec.message_encoding)
+                                        if s is not None else ("", "", b"", rec.message_encoding))
+                elif isinstance(rec, Message) and rec.channel_id in channels:
+                    topic, schema = channels[rec.channel_id]
+                    out.append((topic, rec.log_time, rec.data, schema))
         except Exception:  # noqa: BLE001 — a file cut short may end inside any record, with any error
             pass
     return out
-
-
-def _encode(msg: dict) -> bytes:
-    return json.dumps(msg, separators=(",", ":"), allow_nan=False).encode()

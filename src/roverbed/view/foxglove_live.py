@@ -11,14 +11,13 @@ reaches the fleet through it.
 
 from __future__ import annotations
 
-import json
 import threading
 import time
 
 import numpy as np
 
 from .._validate import InputError
-from ..runlog.foxglove import SCHEMAS, FoxgloveRecorder, schema_of
+from ..runlog.foxglove import FoxgloveRecorder, schema_data, schema_of
 
 __all__ = ["FoxgloveLive", "PERIOD_S", "SCENE_EVERY_S"]
 
@@ -51,15 +50,12 @@ class FoxgloveLive:
         self._thread.start()
 
     # the writer the recorder writes to: each topic a channel of the server
-    def write_foxglove(self, topic: str, t: float, message: dict) -> None:
-        self.write_foxglove_raw(topic, t, json.dumps(message, separators=(",", ":"), allow_nan=False).encode())
-
     def write_foxglove_raw(self, topic: str, t: float, data: bytes) -> None:
         ch = self._channels.get(topic)
         if ch is None:
             name = schema_of(topic)
-            schema = self._fg.Schema(name=name, encoding="jsonschema", data=json.dumps(SCHEMAS[name]).encode())
-            ch = self._channels[topic] = self._fg.Channel(topic, schema=schema, message_encoding="json")
+            schema = self._fg.Schema(name=name, encoding="protobuf", data=schema_data(name))
+            ch = self._channels[topic] = self._fg.Channel(topic, schema=schema, message_encoding="protobuf")
         ch.log(data, log_time=time.time_ns())
 
     def _scene(self) -> None:
