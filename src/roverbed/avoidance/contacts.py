@@ -8,7 +8,9 @@ parts and touches again counts twice.
 
 Pairs are found with a k-d tree (:class:`scipy.spatial.cKDTree`): each query costs about
 ``R log R`` plus the pairs it returns, not ``R²``, so 100 or 1000 rovers are checked as cheaply as
-their neighbourhoods allow. Pure numerics, no I/O; the lockstep simulator writes the events of a
+their neighbourhoods allow; between searches a :class:`ContactTracker` measures only the pairs
+that were close at the last one (two small numba kernels, one pass over the rovers and one over
+those pairs). Pure numerics, no I/O; the lockstep simulator writes the events of a
 :class:`ContactTracker` on ``/rover/contact`` and the metrics
 (:func:`roverbed.analysis.metrics.separation_metrics`) find the same contacts in a log's truth.
 """
@@ -18,6 +20,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 from scipy.spatial import cKDTree
 
 __all__ = ["ContactEvents", "ContactTracker", "close_pairs", "contact_records", "nearest_separation"]
@@ -42,12 +45,13 @@ def close_pairs(position, radius, within_m: float = 0.0) -> tuple[np.ndarray, np
         e = np.zeros(0, dtype=np.int64)
         return e, e, np.zeros(0)
     i, j = ok[pairs[:, 0]], ok[pairs[:, 1]]
-    i, j = np.minimum(i, j), np.maximum(i, j)
-    d = np.hypot(*(p[i] - p[j]).T)
+    r = p.shape[0]
+    key = np.sort(np.minimum(i, j) * r + np.maximum(i, j))  # ordered by (i, j): one int64 sort
+    i, j = key // r, key % r
+    x, y = p[:, 0], p[:, 1]           # one axis at a time: 1-D gathers are several times cheaper
+    d = np.hypot(x[i] - x[j], y[i] - y[j])
     keep = d < rad[i] + rad[j] + within_m
-    i, j, d = i[keep], j[keep], d[keep]
-    order = np.lexsort((j, i))
-    return i[order], j[order], d[order]
+    return i[keep], j[keep], d[keep]
 
 
 def nearest_separation(position) -> float:
@@ -105,30 +109,21 @@ class ContactTracker:
 
     def _candidates_hold(self, p: np.ndarray) -> bool:
         ref = self._ref
-        if ref is None or ref.shape != p.shape:
-            return False
-        seen, was = np.isfinite(p).all(axis=1), np.isfinite(ref).all(axis=1)
-        if (seen & ~was).any():               # a rover not in the last search
-            return False
-        both = seen & was
-        moved = p[both] - ref[both]
-        return not moved.size or float(np.einsum("ij,ij->i", moved, moved).max()) <= (0.5 * self.skin_m) ** 2
+        return ref is not None and ref.shape == p.shape and _within(p, ref, (0.5 * self.skin_m) ** 2)
 
     def update(self, position) -> ContactEvents:
         """Contacts at ``position`` (R, 2) against those of the last update (class doc)."""
-        p = np.asarray(position, dtype=float)
+        p = np.ascontiguousarray(position, dtype=float)
         rad = self.radius
         r = max(rad.size, 1)
         empty = (np.zeros((0, 2), np.int64), np.zeros(0), np.zeros(0))
         if self._candidates_hold(p):
             ci, cj = self._ci, self._cj
-            x, y = p[:, 0], p[:, 1]           # one axis at a time: 1-D gathers are several times cheaper
-            dx, dy = x[ci] - x[cj], y[ci] - y[cj]
-            d2 = dx * dx + dy * dy
-            now_in = d2 < self._reach2        # NaN (a rover not seen now): False
-            began, ended = now_in & ~self._cin, self._cin & ~now_in
-            if not (began.any() or ended.any()):  # the common case: nothing changed
+            d2 = np.empty(ci.size)
+            now_in = np.empty(ci.size, dtype=bool)
+            if not _measure(p, ci, cj, self._reach2, self._cin, d2, now_in):  # the common case: nothing changed
                 return ContactEvents(*empty * 2)
+            began, ended = now_in & ~self._cin, self._cin & ~now_in
             self._cin = now_in
             self._in = ci[now_in] * r + cj[now_in]
             b = np.stack([ci[began], cj[began]], axis=1)
@@ -151,6 +146,37 @@ class ContactTracker:
         e = np.stack([gone // r, gone % r], axis=1)
         ended_d = np.hypot(*(p[e[:, 0]] - p[e[:, 1]]).T) if e.size else np.zeros(0)
         return ContactEvents(b, d[new], rad[b[:, 0]] + rad[b[:, 1]], e, ended_d, rad[e[:, 0]] + rad[e[:, 1]])
+
+
+@njit(cache=True, nogil=True)
+def _within(p, ref, limit2) -> bool:
+    """Every rover seen in ``p`` was seen in ``ref`` and is within sqrt(``limit2``) of it there."""
+    for k in range(p.shape[0]):
+        px, py = p[k, 0], p[k, 1]
+        if not (np.isfinite(px) and np.isfinite(py)):
+            continue                          # not seen now
+        rx, ry = ref[k, 0], ref[k, 1]
+        if not (np.isfinite(rx) and np.isfinite(ry)):
+            return False                      # a rover not in the last search
+        dx, dy = px - rx, py - ry
+        if dx * dx + dy * dy > limit2:
+            return False
+    return True
+
+
+@njit(cache=True, nogil=True)
+def _measure(p, ci, cj, reach2, was, d2, now_in) -> bool:
+    """The candidates' squared centre distances into ``d2`` and whether each is in contact into
+    ``now_in`` (a rover not seen: NaN, not in contact); True if any differs from ``was``."""
+    changed = False
+    for k in range(ci.size):
+        a, b = ci[k], cj[k]
+        dx, dy = p[a, 0] - p[b, 0], p[a, 1] - p[b, 1]
+        v = dx * dx + dy * dy
+        d2[k] = v
+        now_in[k] = v < reach2[k]
+        changed |= now_in[k] != was[k]
+    return changed
 
 
 def contact_records(events: ContactEvents, ids) -> dict | None:
