@@ -47,6 +47,19 @@ def test_close_pairs_are_those_brute_force_finds_over_all_pairs():
     assert nearest_separation(p) == pytest.approx(brute)
 
 
+def test_close_pairs_of_a_fleet_spread_beyond_the_grid_are_those_brute_force_finds():
+    # one rover 1e12 m off: more cells a side than the grid takes, so the k-d tree searches
+    rng = np.random.default_rng(5)
+    p = rng.uniform(0.0, 4.0, (30, 2))
+    p[3] = [1e12, 0.0]
+    rad = rng.uniform(0.1, 0.4, 30)
+    i, j, d = close_pairs(p, rad, 0.1)
+    want = [(a, b) for a, b in itertools.combinations(range(30), 2)
+            if np.hypot(*(p[a] - p[b])) < rad[a] + rad[b] + 0.1]
+    assert list(zip(i.tolist(), j.tolist())) == want and len(want) > 5
+    np.testing.assert_allclose(d, [np.hypot(*(p[a] - p[b])) for a, b in want])
+
+
 def test_tracker_reports_a_contact_once_when_it_begins_and_once_when_it_ends():
     tr = ContactTracker([0.3, 0.3, 0.3])
     seq = [[[0, 0], [1.0, 0], [5, 5]], [[0, 0], [0.5, 0], [5, 5]], [[0, 0], [0.4, 0], [5, 5]],
