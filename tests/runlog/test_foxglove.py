@@ -112,12 +112,35 @@ def test_the_scene_has_one_entity_per_rover_and_a_plan_each(run):
     plan4 = next(e for e in first.entities if e.id == "plan/4")
     assert [(p.x, p.y) for p in plan4.lines[0].points] == [(4.0, 2.0), (4.0, 3.0)]  # the mission's waypoints
     assert [(s.pose.position.x, s.pose.position.y) for s in plan4.spheres] == [(4.0, 2.0), (4.0, 3.0)]
+    assert plan4 == plan_entity("plan/4", [(4.0, 2.0), (4.0, 3.0)])
     rover = next(e for e in first.entities if e.id == "rover/9")
     assert rover.frame_id == "rover/9" and rover.frame_locked  # moved by its transform
     assert [t.text for t in rover.texts] == ["9"] and len(rover.cubes) == 1 and len(rover.arrows) == 1
     room = next(e for e in first.entities if e.id == "transmitters")
     tx = sorted(tuple(float(v) for v in t.position) for t in load_scenario(path.parent / "m.toml").room.transmitters)
     assert sorted((s.pose.position.x, s.pose.position.y, s.pose.position.z) for s in room.spheres) == tx
+
+
+def plan_entity(eid, waypoints):
+    """A plan's entity as the protobuf classes build it: a line through the waypoints, a sphere on each."""
+    from foxglove_schemas_protobuf.Color_pb2 import Color
+    from foxglove_schemas_protobuf.LinePrimitive_pb2 import LinePrimitive
+    from foxglove_schemas_protobuf.Point3_pb2 import Point3
+    from foxglove_schemas_protobuf.Pose_pb2 import Pose
+    from foxglove_schemas_protobuf.Quaternion_pb2 import Quaternion
+    from foxglove_schemas_protobuf.SceneEntity_pb2 import SceneEntity
+    from foxglove_schemas_protobuf.SpherePrimitive_pb2 import SpherePrimitive
+    from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
+    from google.protobuf.timestamp_pb2 import Timestamp
+
+    grey = Color(r=0.8, g=0.8, b=0.8, a=0.6)
+    still = Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)
+    return SceneEntity(
+        timestamp=Timestamp(), frame_id="world", id=eid,
+        lines=[LinePrimitive(type=LinePrimitive.LINE_STRIP, pose=Pose(position=Vector3(), orientation=still),
+                             thickness=0.02, points=[Point3(x=x, y=y, z=0.01) for x, y in waypoints], color=grey)],
+        spheres=[SpherePrimitive(pose=Pose(position=Vector3(x=x, y=y, z=0.01), orientation=still),
+                                 size=Vector3(x=0.12, y=0.12, z=0.12), color=grey) for x, y in waypoints])
 
 
 def truth_row(truth, t):

@@ -110,12 +110,17 @@ def schema_data(name: str) -> bytes:
 # --- protobuf wire format: the few pieces roverbed writes ---------------------------------------
 
 def _varint(n: int) -> bytes:
+    if n < 0x4000:
+        return _SMALL[n]
     out = bytearray()
     while n > 0x7F:
         out.append((n & 0x7F) | 0x80)
         n >>= 7
     out.append(n)
     return bytes(out)
+
+
+_SMALL = tuple(bytes([n]) if n < 0x80 else bytes([(n & 0x7F) | 0x80, n >> 7]) for n in range(0x4000))
 
 
 def _ld(field: int, payload: bytes) -> bytes:
@@ -225,11 +230,23 @@ def _room_entities(room, extent) -> list[bytes]:
     return [_entity(0.0, "room", lines=lines), _entity(0.0, "transmitters", spheres=tx, texts=labels)]
 
 
+_PLAN_LINE_HEAD = _vint(1, 0) + _ld(2, _pose()) + _dbl(3, 0.02)  # a strip, at the origin, 2 cm thick
+_PLAN_LINE_TAIL = _ld(6, _PLAN)
+_IDENTITY = _ld(2, _QUAT.pack(0x09, 0.0, 0x11, 0.0, 0x19, 0.0, 0x21, 1.0))  # a Pose's orientation
+
+
 def _plan_entity(t: float, rover: int, waypoints) -> bytes:
+    """The entity ``plan/<rover>``: a line through the waypoints (two or more) and a sphere on each
+    (the same bytes as :func:`_line` and :func:`_shape` of them, put together here: a scene holds
+    one per rover)."""
     wp = np.asarray(waypoints, dtype=float).reshape(-1, 2).tolist()
-    pts = [(x, y, 0.01) for x, y in wp]
-    return _entity(t, f"plan/{int(rover)}", lines=[_line(pts, _PLAN)] if len(pts) > 1 else [],
-                   spheres=[_ld(1, _pose(x, y, 0.01)) + _PLAN_SPHERE_REST for x, y, _ in pts])
+    at = [_VEC3.pack(0x09, x, 0x11, y, 0x19, 0.01) for x, y in wp]
+    sphere = [_ld(_E_SPHERES, b"\x0a" + _varint(29 + len(_IDENTITY)) + b"\x0a\x1b" + v + _IDENTITY + _PLAN_SPHERE_REST)
+              for v in at]
+    line = [_ld(_E_LINES, _PLAN_LINE_HEAD + b"".join(b"\x2a\x1b" + v for v in at) + _PLAN_LINE_TAIL)] \
+        if len(at) > 1 else []
+    return b"".join([_ld(_E_TIMESTAMP, _timestamp(t)), _str(_E_FRAME, "world"), _str(_E_ID, f"plan/{int(rover)}"),
+                     *sphere, *line])
 
 
 _ROVER_TEXT = _text_common(0.0, 0.0, 0.45, _WHITE, 0.25)  # a rover's label but its text
