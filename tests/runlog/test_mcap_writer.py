@@ -1,7 +1,7 @@
 """roverbed's MCAP writer (runlog/_mcap.py) against the mcap package's: the same calls make the
-same file, byte for byte (the package's writer with its data-section CRC on), and the package's
-seeking and streaming readers read back every message written (the streaming one checking the
-chunks' CRCs)."""
+same file, byte for byte (the package's writer with its defaults: chunk and summary CRCs, none of
+the data section), and the package's seeking and streaming readers read back every message
+written (the streaming one checking the chunks' CRCs)."""
 
 import io
 
@@ -43,7 +43,7 @@ def calls(w, seed=1, n=400):
 @pytest.mark.parametrize("compression", ["lz4", "zstd"])
 def test_the_file_is_the_mcap_packages_of_the_same_calls_byte_for_byte(compression):
     theirs = io.BytesIO()
-    w = Writer(theirs, chunk_size=64 * 1024, compression=CompressionType[compression.upper()], enable_data_crcs=True)
+    w = Writer(theirs, chunk_size=64 * 1024, compression=CompressionType[compression.upper()])
     w.start(profile="roverbed", library="roverbed")
     calls(w)
     w.finish()

@@ -7,9 +7,10 @@ seven calls, a seek back for its length, the data copied in and copied out again
 encoding. This one keeps a chunk as a list of byte strings, joined once when the chunk is full,
 then compressed (LZ4 or ZSTD, as the ``mcap`` package compresses) and written with its message
 indexes; at the end the summary: the schemas, the channels, the statistics, the chunk and
-metadata indexes, their summary offsets and the footer, every CRC computed (the chunks', the
-data section's, the summary's). The file is byte for byte the one the ``mcap`` package's writer
-makes of the same calls with its data-section CRC on (MCAP version 0; the schemas and channels
+metadata indexes, their summary offsets and the footer. The chunks' and the summary's CRCs are
+computed, the data section's is not (0, as the ``mcap`` package writes it by default: a CRC of
+every byte of the file again, which no reader here checks). The file is byte for byte the one
+the ``mcap`` package's writer makes of the same calls (MCAP version 0; the schemas and channels
 inside the chunk before their first message, so a file cut short still reads up to its last whole
 chunk): ``tests/runlog/test_mcap_writer.py`` holds it to that, and reads it back with that
 package's seeking and streaming readers.
@@ -68,7 +69,6 @@ class McapWriter:
         self._f = stream
         self._chunk_size = chunk_size
         self._pos = 0
-        self._crc = 0                          # of the data section so far
         self._schemas: dict[int, bytes] = {}   # id -> its record
         self._channels: dict[int, bytes] = {}
         self._counts: dict[int, int] = {}      # messages per channel, in the order of their first
@@ -87,7 +87,6 @@ class McapWriter:
 
     def _out(self, data: bytes) -> None:
         self._f.write(data)
-        self._crc = zlib.crc32(data, self._crc)
         self._pos += len(data)
 
     def _in_chunk(self, rec: bytes) -> None:
@@ -172,7 +171,7 @@ class McapWriter:
     def finish(self) -> None:
         """The last chunk, the data section's end, the summary and the footer."""
         self._finish_chunk()
-        self._out(_record(_DATA_END, struct.pack("<I", self._crc)))
+        self._out(_record(_DATA_END, struct.pack("<I", 0)))  # the data section's CRC: 0, not computed
         start = self._pos
         summary, offsets = [], []
         counts = b"".join(struct.pack("<HQ", c, n) for c, n in self._counts.items())

@@ -198,8 +198,8 @@ def encode(tp: Topic, layout: Layout, t: float, fields: Mapping[str, Any]) -> by
             shapes.append((name, np.asarray(col.shape[1:], dtype=_ELEMENT["shape"])))
         elif col.ndim != 1:
             raise SchemaError(f"topic {tp.name}: field '{name}' must have one value per rover, got shape {col.shape}")
-        raw = col.tobytes()
-        parts += [layout.key[name], _varint(len(raw)), raw]
+        raw = memoryview(np.ascontiguousarray(col)).cast("B")  # joined below: the one copy
+        parts += [layout.key[name], _varint(raw.nbytes), raw]
     for name, dims in shapes:
         raw = dims.tobytes()
         parts += [layout.key[f"{name}_shape"], _varint(len(raw)), raw]
