@@ -24,10 +24,11 @@ The simulator writes the true poses (its ``/rover/truth``), the base the rovers'
 The messages are encoded here, not through the protobuf library's message classes: the many
 per-rover parts (a transform, a trail's poses) are records of fixed layout, written as numpy
 byte arrays with the values put in place, and the scene's entities are put together from byte
-strings encoded once. Every field is written explicitly (also a 0.0), in field-number order
-within a record but for :class:`FrameTransforms`'s transforms, whose variable-length strings
-come last (protobuf fields may come in any order). The tests decode every message with the
-package's own classes and with the schema the log carries (``tests/runlog/test_foxglove.py``).
+strings encoded once. Every field is written explicitly (also a 0.0) but a yaw's quaternion's x
+and y (0, left out as protobuf leaves a default), in field-number order within a record but for
+the transforms, whose variable-length strings come last (protobuf fields may come in any order).
+The tests decode every message with the package's own classes, with the schema the log carries
+and with foxglove-sdk's (``tests/runlog/test_foxglove.py``).
 
 :func:`read_log` leaves these topics out (they are views of what the other topics hold);
 :func:`foxglove_records` reads them raw (the base's segments are merged with them). Logs written
@@ -274,13 +275,13 @@ def _scene(entities) -> bytes:
 # --- the per-rover records, as numpy bytes -------------------------------------------------------
 
 _F8 = np.dtype("<f8")
+_YAW = struct.Struct("<BdBd")   # a Quaternion of a turn about z: its z = 3 and w = 4 (x and y 0, left out)
 _TRANSLATION_ROTATION = np.frombuffer(  # a FrameTransform's translation = 4 and rotation = 5, x y qz qw zero
-    _ld(4, _vec3(0.0, 0.0, _Z_M)) + _ld(5, _QUAT.pack(0x09, 0.0, 0x11, 0.0, 0x19, 0.0, 0x21, 0.0)), dtype=np.uint8)
-_TR_OFFSETS = (3, 12, 50, 59)   # where x, y, qz, qw's 8 bytes start in it
+    _ld(4, _vec3(0.0, 0.0, _Z_M)) + _ld(5, _YAW.pack(0x19, 0.0, 0x21, 0.0)), dtype=np.uint8)
+_TR_OFFSETS = (3, 12, 32, 41)   # where x, y, qz, qw's 8 bytes start in it
 _POSE_RECORD = np.frombuffer(   # PosesInFrame.poses = 3: one Pose, x y qz qw zero
-    _ld(3, _ld(1, _vec3(0.0, 0.0, _Z_M)) + _ld(2, _QUAT.pack(0x09, 0.0, 0x11, 0.0, 0x19, 0.0, 0x21, 0.0))),
-    dtype=np.uint8)
-_POSE_OFFSETS = (5, 14, 52, 61)  # where x, y, qz, qw's 8 bytes start in it
+    _ld(3, _ld(1, _vec3(0.0, 0.0, _Z_M)) + _ld(2, _YAW.pack(0x19, 0.0, 0x21, 0.0))), dtype=np.uint8)
+_POSE_OFFSETS = (5, 14, 34, 43)  # where x, y, qz, qw's 8 bytes start in it
 
 
 def _values(x, y, heading) -> np.ndarray:
