@@ -24,11 +24,14 @@ The simulator writes the true poses (its ``/rover/truth``), the base the rovers'
 The messages are encoded here, not through the protobuf library's message classes: the many
 per-rover parts (a transform, a trail's poses) are records of fixed layout, written as numpy
 byte arrays with the values put in place, and the scene's entities are put together from byte
-strings encoded once. Every field is written explicitly (also a 0.0) but a yaw's quaternion's x
-and y (0, left out as protobuf leaves a default), in field-number order within a record but for
-the transforms, whose variable-length strings come last (protobuf fields may come in any order).
-The tests decode every message with the package's own classes, with the schema the log carries
-and with foxglove-sdk's (``tests/runlog/test_foxglove.py``).
+strings encoded once. A field written is written whole (a 0.0 too) but for a time stamp's zero
+seconds or nanoseconds and a yaw's quaternion's x and y, left out as protobuf leaves a default
+(0); fields roverbed has nothing for (an entity's lifetime, its metadata) are not written. Fields
+come in number order within a message but in a rover's entity (its frame, id and label after the
+parts every rover's shares) and a transform (its variable-length strings last): protobuf fields
+may come in any order, and none is written twice. The tests decode every message with the
+package's own classes, with the schema the log carries and with foxglove-sdk's
+(``tests/runlog/test_foxglove.py``).
 
 :func:`read_log` leaves these topics out (they are views of what the other topics hold);
 :func:`foxglove_records` reads them raw (the base's segments are merged with them). Logs written
