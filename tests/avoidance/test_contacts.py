@@ -47,8 +47,7 @@ def test_close_pairs_are_those_brute_force_finds_over_all_pairs():
     assert nearest_separation(p) == pytest.approx(brute)
 
 
-def test_close_pairs_of_a_fleet_spread_beyond_the_grid_are_those_brute_force_finds():
-    # one rover 1e12 m off: more cells a side than the grid takes, so the k-d tree searches
+def test_close_pairs_with_a_rover_1e12_m_off_are_those_brute_force_finds():
     rng = np.random.default_rng(5)
     p = rng.uniform(0.0, 4.0, (30, 2))
     p[3] = [1e12, 0.0]

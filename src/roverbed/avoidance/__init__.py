@@ -5,7 +5,7 @@ Pure numerics over a batch of rovers (leading axis = rover), no I/O, so that the
 in the lockstep simulator, in the metrics read from a log, and in a rover's program.
 
 * :func:`close_pairs`, :func:`nearest_separation`, :class:`ContactTracker` — which pairs'
-  footprints overlap, found on a grid of cells (cost per instant ~ R log R, not R²).
+  footprints overlap, found with a k-d tree (cost per instant ~ R log R, not R²).
 * :func:`safety_filter` (:class:`AvoidanceConfig`, :class:`Neighbours`, :class:`FilterResult`) —
   a rover's desired ``(V, ΔV)`` made safe against its ``k`` nearest neighbours' broadcast states:
   a barrier-function QP on a point ahead of it, solved in closed form, batched over rovers.

@@ -6,20 +6,17 @@ their centres are closer than the sum of their radii (the *contact distance*). A
 entry into contact: a pair that stays in contact over many instants counts once, a pair that
 parts and touches again counts twice.
 
-Pairs are found on a grid of square cells as wide as the largest contact distance (a numba
-kernel): each rover is set against those in its own and the eight cells around it, so a search
-costs about ``R log R`` (sorting the rovers by cell) plus the pairs it looks at, not ``R²``, and
-100 or 1000 rovers are checked as cheaply as their neighbourhoods allow (a fleet spread over more
-than 2³⁰ cells a side: a k-d tree, :class:`scipy.spatial.cKDTree`). Between searches a
-:class:`ContactTracker` measures only the pairs that were close at the last one (two more small
-kernels, one pass over the rovers and one over those pairs). Pure numerics, no I/O; the lockstep simulator writes the events of a
+Pairs are found with a k-d tree (:class:`scipy.spatial.cKDTree`): each query costs about
+``R log R`` plus the pairs it returns, not ``R²``, so 100 or 1000 rovers are checked as cheaply as
+their neighbourhoods allow; between searches a :class:`ContactTracker` measures only the pairs
+that were close at the last one (two small numba kernels, one pass over the rovers and one over
+those pairs). Pure numerics, no I/O; the lockstep simulator writes the events of a
 :class:`ContactTracker` on ``/rover/contact`` and the metrics
 (:func:`roverbed.analysis.metrics.separation_metrics`) find the same contacts in a log's truth.
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -43,11 +40,6 @@ def close_pairs(position, radius, within_m: float = 0.0) -> tuple[np.ndarray, np
         e = np.zeros(0, dtype=np.int64)
         return e, e, np.zeros(0)
     reach = 2.0 * float(rad[ok].max()) + float(within_m)
-    x, y = np.ascontiguousarray(p[:, 0]), np.ascontiguousarray(p[:, 1])
-    rad = np.ascontiguousarray(rad)
-    span = max(float(np.ptp(x[ok])), float(np.ptp(y[ok]))) / reach if reach > 0 else math.inf
-    if span < 2.0 ** 30:
-        return _grid_pairs(x, y, rad, ok, reach, float(within_m))
     pairs = cKDTree(p[ok]).query_pairs(reach, output_type="ndarray")
     if pairs.size == 0:
         e = np.zeros(0, dtype=np.int64)
@@ -56,73 +48,10 @@ def close_pairs(position, radius, within_m: float = 0.0) -> tuple[np.ndarray, np
     r = p.shape[0]
     key = np.sort(np.minimum(i, j) * r + np.maximum(i, j))  # ordered by (i, j): one int64 sort
     i, j = key // r, key % r
+    x, y = p[:, 0], p[:, 1]           # one axis at a time: 1-D gathers are several times cheaper
     d = np.hypot(x[i] - x[j], y[i] - y[j])
     keep = d < rad[i] + rad[j] + within_m
     return i[keep], j[keep], d[keep]
-
-
-@njit(cache=True, nogil=True)
-def _grid_pairs(x, y, rad, ok, cell, within):
-    """close_pairs of the rows ``ok`` (ascending) on a grid of cells ``cell`` wide (at least the
-    largest contact distance plus ``within``: a pair closer than that is in two neighbouring cells)."""
-    m = ok.size
-    x0, y0 = x[ok[0]], y[ok[0]]
-    for a in range(m):
-        x0, y0 = min(x0, x[ok[a]]), min(y0, y[ok[a]])
-    cx = np.empty(m, dtype=np.int64)
-    cy = np.empty(m, dtype=np.int64)
-    for a in range(m):
-        cx[a] = int((x[ok[a]] - x0) / cell)
-        cy[a] = int((y[ok[a]] - y0) / cell)
-    ny = cy.max() + 3                       # a row of cells each side spare: no neighbour wraps over
-    key = (cx + 1) * ny + (cy + 1)
-    order = np.argsort(key, kind="mergesort")
-    skey = key[order]
-    cap = 16 * m
-    oi = np.empty(cap, dtype=np.int64)
-    oj = np.empty(cap, dtype=np.int64)
-    od = np.empty(cap)
-    near_j = np.empty(m, dtype=np.int64)
-    near_d = np.empty(m)
-    n = 0
-    for a in range(m):
-        i = ok[a]
-        k = 0
-        for dxc in range(-1, 2):
-            for dyc in range(-1, 2):
-                c = (cx[a] + 1 + dxc) * ny + (cy[a] + 1 + dyc)
-                lo = np.searchsorted(skey, c)
-                hi = np.searchsorted(skey, c, side="right")
-                for t in range(lo, hi):
-                    j = ok[order[t]]
-                    if j <= i:
-                        continue
-                    dx, dy, lim = x[i] - x[j], y[i] - y[j], rad[i] + rad[j] + within
-                    if dx * dx + dy * dy < lim * lim * (1.0 + 1e-9):  # cheap first; the distance decides
-                        d = math.hypot(dx, dy)
-                        if d < lim:
-                            near_j[k] = j
-                            near_d[k] = d
-                            k += 1
-        for u in range(1, k):               # in the order of j (a handful: insertion sort)
-            vj, vd, w = near_j[u], near_d[u], u - 1
-            while w >= 0 and near_j[w] > vj:
-                near_j[w + 1] = near_j[w]
-                near_d[w + 1] = near_d[w]
-                w -= 1
-            near_j[w + 1] = vj
-            near_d[w + 1] = vd
-        if n + k > cap:
-            cap = 2 * (n + k)
-            oi2, oj2, od2 = np.empty(cap, dtype=np.int64), np.empty(cap, dtype=np.int64), np.empty(cap)
-            oi2[:n], oj2[:n], od2[:n] = oi[:n], oj[:n], od[:n]
-            oi, oj, od = oi2, oj2, od2
-        for u in range(k):
-            oi[n] = i
-            oj[n] = near_j[u]
-            od[n] = near_d[u]
-            n += 1
-    return oi[:n].copy(), oj[:n].copy(), od[:n].copy()
 
 
 def nearest_separation(position) -> float:
