@@ -11,7 +11,6 @@ import numpy as np
 from .._json import encode
 from .._validate import InputError
 from . import _proto
-from ._mcap import McapWriter
 from .schema import SchemaError, Topic, topic
 
 __all__ = ["RunLogWriter", "FORMAT_VERSION", "ENCODINGS", "COMPRESSIONS"]
@@ -44,6 +43,8 @@ class RunLogWriter:
 
     def __init__(self, path: str | Path, *, metadata: Mapping[str, str] | None = None, chunk_size: int = 256 * 1024,
                  encoding: str = "protobuf", compression: str = "zstd"):
+        from mcap.writer import CompressionType, Writer
+
         if encoding not in ENCODINGS:
             raise ValueError(f"`encoding` must be one of {', '.join(ENCODINGS)}, got {encoding!r}")
         if compression not in COMPRESSIONS:
@@ -55,8 +56,8 @@ class RunLogWriter:
             self._file = open(self.path, "wb")
         except OSError as e:
             raise InputError(f"{self.path}: cannot write run log ({e.strerror})") from None
-        self._writer = McapWriter(self._file, chunk_size=chunk_size, compression=compression, profile=_PROFILE,
-                                  library="roverbed")
+        self._writer = Writer(self._file, chunk_size=chunk_size, compression=CompressionType[compression.upper()])
+        self._writer.start(profile=_PROFILE, library="roverbed")
         self._channels: dict[str, int] = {}
         self._layouts: dict[str, _proto.Layout] = {}  # the columnar topics written so far
         self._schemas: dict[tuple, int] = {}  # the Foxglove schemas: (name, encoding, data) -> id
