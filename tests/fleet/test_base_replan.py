@@ -197,6 +197,25 @@ def test_a_rover_holding_a_plan_of_an_earlier_run_is_sent_this_runs(rig):
     assert not any("manual" in m for m in _events(base, out))
 
 
+def test_a_rover_that_does_not_take_its_plan_for_10s_of_resends_is_named_once_and_not_once_it_holds(rig, caplog):
+    from roverbed.fleet.base import PLAN_NOT_TAKEN_S
+
+    base, bus, clock, out = rig
+    beat(bus, 1, None)                       # its program refuses the plan: the heartbeat never shows it
+    t = clock.t
+    for k in range(int(PLAN_NOT_TAKEN_S / 0.5) + 10):
+        base.dispatch(t + 0.6 * k)
+    beat(bus, 2, None)
+    for k in range(5):                       # rover 2: resent for 3 s only, then held
+        base.dispatch(t + 0.6 * k)
+    beat(bus, 2, base.plan_id(2))
+    base.dispatch(t + 100.0)
+    base.record()
+    named = [m for m in _events(base, out) if "has not taken" in m]
+    assert len(named) == 1 and named[0].startswith(f"rover 1 has not taken plan {base.plan_id(1)}")
+    assert sum("has not taken" in r.getMessage() for r in caplog.records) == 1
+
+
 def _events(base, out):
     base.writer.flush()
     from roverbed.runlog import read_log

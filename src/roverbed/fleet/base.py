@@ -5,7 +5,9 @@ poses and waypoints, the controller and estimator settings. The base picks the r
 ``t0`` (now + ``lead_s``), sends every rover its plan (waypoints, speed, start time ``t0``, the
 onboard settings) and resends it to any rover whose heartbeat shows another plan or none — a
 rover that starts late, or that was killed and restarted (then from the waypoint it had reached,
-at its last reported pose).
+at its last reported pose). A rover that still does not show the plan after
+:data:`PLAN_NOT_TAKEN_S` of resends is named once in a warning and an event (its program refuses
+the plan; its log says why).
 
 Re-planning (thesis 3.1.2: "the interface to the waypoint planner"): :meth:`BaseStation.replan`
 gives a rover a new plan (:class:`roverbed.planning.PlanUpdate`) — a new revision with a name of
@@ -105,6 +107,9 @@ released and driven on, so a run of emergency-stopped rovers lasts until its tim
 _LOOP_S = 0.05
 _HEARTBEAT_S = 0.2
 _RESEND_S = 0.5
+PLAN_NOT_TAKEN_S = 10.0
+"""A rover whose heartbeat still does not show the plan the base has been resending for this long is
+named in a warning and an event, once per plan (its program refuses it: its log says why)."""
 REPEAT_S = 0.2
 """A stop or e-stop not yet confirmed by a rover's state is sent to it again this often, s."""
 SETTLE_S = 2.0
@@ -293,6 +298,7 @@ class BaseStation:
         self._pending = [False] * r  # a plan update made after that manual plan, sent until held
         self._heard: dict[str, np.ndarray] = {}  # waypoints of plans heard on the network, by plan_id
         self._resend_at = np.zeros(r)
+        self._unheld = [(None, math.nan)] * r  # the plan being resent to each rover and since when
         self._states: list[deque] = [deque() for _ in range(r)]
         self._truth: deque = deque()
         self._commands: deque = deque()
@@ -717,10 +723,21 @@ class BaseStation:
         for i, rid in enumerate(self.ids):
             with self._lock:
                 boot, on_newest = self.boots[i], self._on_newest(i, self._held[i])
+            if not boot or on_newest:
+                self._unheld[i] = (None, math.nan)
             if not boot or on_newest or now < self._resend_at[i]:
                 continue  # held (the base's newest, or a manual plan: the base does not fight it)
             plan = self.plan_for(i)
             self._send(i, plan, now, f"plan {plan.plan_id} sent to rover {rid} from waypoint {plan.first_waypoint}")
+            pid, since = self._unheld[i]
+            if pid != plan.plan_id:
+                self._unheld[i] = (plan.plan_id, now)
+            elif now - since >= PLAN_NOT_TAKEN_S:
+                self._unheld[i] = (pid, math.inf)  # said once
+                text = (f"rover {rid} has not taken plan {pid} in {now - since:.0f} s of resends "
+                        "(its program refuses it? see its log)")
+                log.warning(text)
+                self._event(text)
 
     def record(self) -> None:
         """Write what arrived since the last call."""
