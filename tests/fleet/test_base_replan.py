@@ -10,7 +10,7 @@ import math
 import numpy as np
 import pytest
 
-from roverbed.fleet.base import BaseStation, read_fleet_log
+from roverbed.fleet.base import BaseStation, plans_not_taken, read_fleet_log
 from roverbed.fleet.messages import Command, Heartbeat, Plan, RoverState, key
 from roverbed.planning import FleetView, PlannerError, PlanUpdate
 from roverbed.sim.scenario import load_scenario
@@ -214,6 +214,8 @@ def test_a_rover_that_does_not_take_its_plan_for_10s_of_resends_is_named_once_an
     named = [m for m in _events(base, out) if "has not taken" in m]
     assert len(named) == 1 and named[0].startswith(f"rover 1 has not taken plan {base.plan_id(1)}")
     assert sum("has not taken" in r.getMessage() for r in caplog.records) == 1
+    base.writer.close()
+    assert plans_not_taken(read_fleet_log(out)) == named   # what `roverbed live` prints at the end
 
 
 def _events(base, out):

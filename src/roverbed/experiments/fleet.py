@@ -940,7 +940,7 @@ def live(mission: str, out: str, *, fleet: str = "live", lead_s: float = 3.0, ti
     WebSocket there. While the run goes on, a progress line on stderr
     (:class:`_LiveProgress`)."""
     from ..analysis.metrics import run_metrics
-    from ..fleet.base import read_fleet_log
+    from ..fleet.base import plans_not_taken, read_fleet_log
     from ..plugins import resolve_spec
     from ..runlog.schema import ESTIMATE, TRUTH
     from ..sim.scenario import load_scenario
@@ -986,6 +986,8 @@ def live(mission: str, out: str, *, fleet: str = "live", lead_s: float = 3.0, ti
              f"{m['closure_error_m'] * 1000:.0f}", f"{m['mean_speed_mps']:.3f}"] for rid, m in metrics["rovers"].items()]
     print(f"live run of {sc.name}: {len(sc.rovers)} rovers")
     print(format_table(rows, ["rover", "arrival s", "cross-track RMS mm", "closure mm", "speed m/s"]))
+    for text in plans_not_taken(run):   # said in the base's log only, else
+        print(f"roverbed: live: warning: {text}; the programs' logs: {out_dir / 'logs'}", file=sys.stderr)
     errors = [m["error"] for m in run.messages.get("/planner/error", [])]
     o = Output(out_dir)
     o.add_metrics({"rovers": metrics["rovers"], "fleet": metrics["fleet"], "settling_band_m": metrics["settling_band_m"],

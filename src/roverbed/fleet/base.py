@@ -109,7 +109,15 @@ _HEARTBEAT_S = 0.2
 _RESEND_S = 0.5
 PLAN_NOT_TAKEN_S = 10.0
 """A rover whose heartbeat still does not show the plan the base has been resending for this long is
-named in a warning and an event, once per plan (its program refuses it: its log says why)."""
+named in a warning and an event, once per plan (its program refuses it: its log says why;
+:func:`plans_not_taken` reads them back)."""
+_NOT_TAKEN = "has not taken plan"
+
+
+def plans_not_taken(run: RunLog) -> list[str]:
+    """The events of a base's run log that name a rover not taking its plan (:data:`PLAN_NOT_TAKEN_S`)."""
+    return [e["event"] for e in run.messages.get("/fleet/event", [])
+            if isinstance(e.get("event"), str) and f" {_NOT_TAKEN} " in e["event"]]
 REPEAT_S = 0.2
 """A stop or e-stop not yet confirmed by a rover's state is sent to it again this often, s."""
 SETTLE_S = 2.0
@@ -734,7 +742,7 @@ class BaseStation:
                 self._unheld[i] = (plan.plan_id, now)
             elif now - since >= PLAN_NOT_TAKEN_S:
                 self._unheld[i] = (pid, math.inf)  # said once
-                text = (f"rover {rid} has not taken plan {pid} in {now - since:.0f} s of resends "
+                text = (f"rover {rid} {_NOT_TAKEN} {pid} in {now - since:.0f} s of resends "
                         "(its program refuses it? see its log)")
                 log.warning(text)
                 self._event(text)
