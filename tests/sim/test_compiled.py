@@ -142,12 +142,93 @@ def test_plugin_controller_falls_back_to_the_reference(tmp_path):
     np.testing.assert_array_equal(sim.result().final_pose, sc.start_poses())   # its law held it still
 
 
-def test_avoidance_and_recording_fall_back_to_the_reference(tmp_path):
+def test_avoidance_and_recording_in_thesis_mode_fall_back_to_the_reference(tmp_path):
     on = _fleet(2, "timestamped", duration=1.0, avoidance={"enabled": True})
     assert "avoidance" in Simulation(on).compiled_reason
-    with Simulation(_fleet(1, "timestamped", duration=1.0), tmp_path / "run.mcap") as sim:
-        assert not sim.compiled and "recorded" in sim.compiled_reason
+    with Simulation(_fleet(1, "thesis", duration=1.0), tmp_path / "run.mcap") as sim:
+        assert not sim.compiled and "recorded in thesis mode" in sim.compiled_reason
+    with Simulation(_fleet(1, "timestamped", duration=1.0, record_sensor=True), tmp_path / "s.mcap") as sim:
+        assert not sim.compiled and "samples are recorded" in sim.compiled_reason
     assert Simulation(_fleet(1, "timestamped", duration=1.0), compiled=False).compiled_reason == "compiled=False"
+
+
+def _messages(path):
+    """Every message of a log: {topic: [(log time, data)]}."""
+    from mcap.reader import make_reader
+
+    out = {}
+    with open(path, "rb") as f:
+        for _, ch, m in make_reader(f).iter_messages():
+            out.setdefault(ch.topic, []).append((m.log_time, m.data))
+    return out
+
+
+def _assert_same_log(ref_path, fast_path):
+    """The two logs hold the same messages at the same times: the batch topics' values equal to
+    ``TOL`` (the estimated heading: numpy's arctan2 against libm's, an ulp apart), NaN where the
+    other has NaN; every other message byte for byte."""
+    from roverbed.runlog import read_log
+    from roverbed.runlog.schema import TOPICS
+
+    a, b = _messages(ref_path), _messages(fast_path)
+    assert sorted(a) == sorted(b)
+    batch = [t for t in a if t in TOPICS and TOPICS[t].columnar]
+    assert {"/rover/truth", "/rover/fix", "/rover/estimate", "/rover/command"} <= set(batch)
+    for topic in a:
+        assert [m[0] for m in a[topic]] == [m[0] for m in b[topic]], topic
+        if topic not in batch:
+            assert a[topic] == b[topic], topic
+    la, lb = read_log(ref_path), read_log(fast_path)
+    for topic in batch:
+        ta, tb = la.table(topic), lb.table(topic)
+        assert sorted(ta) == sorted(tb)
+        for k in ta:
+            _assert_same(np.asarray(ta[k], dtype=float).ravel(), np.asarray(tb[k], dtype=float).ravel())
+
+
+@pytest.mark.parametrize("vehicle", ["ideal", "p3at"])
+@pytest.mark.parametrize("n", [1, 3])
+@pytest.mark.parametrize("record", [{}, {"every": 3}, {"encoding": "json"}])
+def test_recorded_run_compiled_writes_the_reference_log(tmp_path, vehicle, n, record):
+    # time-stamped mode: the compiled windows' truth, fixes, estimates and commands written as the
+    # reference writes them — also decimated, and as JSON
+    sc = _fleet(n, "timestamped", duration=4.0, vehicle=VEHICLES[vehicle], record=record)
+    with Simulation(sc, tmp_path / "fast.mcap") as fast:
+        assert fast.compiled, fast.compiled_reason
+        fast.advance_to(math.inf)
+    with Simulation(sc, tmp_path / "ref.mcap", compiled=False) as ref:
+        ref.advance_to(math.inf)
+    _assert_same(_snapshot(ref), _snapshot(fast))
+    _assert_same_log(tmp_path / "ref.mcap", tmp_path / "fast.mcap")
+
+
+@pytest.mark.parametrize("sensor", ["full", "gaussian"])
+def test_recorded_run_split_over_cores_in_small_blocks_writes_the_reference_log(monkeypatch, tmp_path, sensor):
+    # the parallel path, its draws in blocks of 7 windows, the messages written in blocks of 3
+    # (record_block's memory bound) and the run stepped unevenly, with rovers in contact
+    monkeypatch.setattr(_compiled, "PARALLEL_MIN_ROVERS", 2)
+    monkeypatch.setattr(_compiled, "_MAX_BLOCK", 7)
+    monkeypatch.setattr(_compiled, "RECORD_BLOCK_BYTES", 3 * 5 * _compiled._RECORD_BYTES_PER_ROVER)
+    rovers = [{"start": [2.0, 2.0 + 0.5 * i, 0.0], "waypoints": [[4.0, 2.0 + 0.5 * i]]} for i in range(5)]
+    sc = _fleet(5, "timestamped", duration=3.0, sensor={"model": sensor}, rover=rovers)
+    assert _compiled.record_block(5, 20) == 3
+    with Simulation(sc, tmp_path / "fast.mcap") as fast:
+        assert fast.compiled and fast._kernel.parallel
+        for t in (0.33, 1.7, math.inf):
+            fast.advance_to(t)
+    simulate(sc, tmp_path / "ref.mcap", compiled=False)
+    _assert_same_log(tmp_path / "ref.mcap", tmp_path / "fast.mcap")
+    assert "/rover/contact" in _messages(tmp_path / "fast.mcap")
+
+
+def test_recorded_planner_run_compiled_writes_the_reference_log(tmp_path):
+    # the planner's updates and the held rover's windows (reference path) between compiled blocks
+    sc = _fleet(2, "timestamped", duration=6.0)
+    for path, compiled in (("ref.mcap", False), ("fast.mcap", True)):
+        with Simulation(sc, tmp_path / path, planner=_Planner(), compiled=compiled) as sim:
+            assert sim.compiled == compiled
+            sim.advance_to(math.inf)
+    _assert_same_log(tmp_path / "ref.mcap", tmp_path / "fast.mcap")
 
 
 

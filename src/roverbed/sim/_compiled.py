@@ -33,6 +33,12 @@ rover-step's cost once the sensor model is cheap (``bench/bench_sim_parts.py``, 
 time-stamped mode with the gaussian sensor: a control call 0.40 → 0.15–0.17 µs, the whole
 window 0.61 → 0.22–0.25 µs a rover); the arithmetic is the same.
 
+A recorded run (time-stamped mode) runs the same kernels in blocks of windows
+(:func:`record_block`: at most a simulated second, at most :data:`RECORD_BLOCK_BYTES`), each
+window's row of :func:`record_buffers` filled with what its messages hold — the true pose at the
+sample, the fix, the tick's estimate and command and guidance's state — and the simulation writes
+them after each block as the reference path does.
+
 What it covers is decided by :func:`unsupported` (the reason it gives is kept in
 :attr:`Simulation.compiled_reason`); anything else runs on the reference path.
 """
@@ -57,7 +63,7 @@ from ..units import ARCSEC
 from ..vehicles._kernel import _arc, actuated_row
 from ..vehicles.skid_steer import _MODEL_CODE, MAX_SUBSTEP_S, SkidSteer
 
-__all__ = ["CompiledPeriod", "unsupported", "PARALLEL_MIN_ROVERS"]
+__all__ = ["CompiledPeriod", "unsupported", "record_buffers", "record_block", "PARALLEL_MIN_ROVERS"]
 
 PARALLEL_MIN_ROVERS = 2000
 """From this many rovers a window's rovers are split over the cores (below, one call runs many
@@ -80,7 +86,8 @@ _INIT_VELOCITY_VAR = 1.0
 def unsupported(sim) -> str | None:
     """Why ``sim`` (a :class:`roverbed.sim.Simulation`) cannot run compiled, None when it can:
     the built-in control law (not a plugin), a :class:`~roverbed.vehicles.SkidSteer` vehicle, no
-    collision avoidance, no recording, no walls in the room's sight lines. (A planner's calls come
+    collision avoidance, recorded only in time-stamped mode and without the sweep angles, no walls
+    in the room's sight lines. (A planner's calls come
     between kernel calls; while a re-planned rover is held for its start time, or after a fault
     stopped the rovers, the windows run on the reference path.)"""
     law = sim.cfg.control_law
@@ -90,8 +97,10 @@ def unsupported(sim) -> str | None:
         return f"vehicle {type(sim.stage.vehicle).__qualname__} is not the built-in SkidSteer"
     if sim.avoidance is not None:
         return "collision avoidance runs"
-    if sim.rec.w is not None or sim.scenario.record_sensor:
-        return "the run is recorded"
+    if sim.scenario.record_sensor:
+        return "the receivers' samples are recorded"
+    if sim.rec.w is not None and sim._thesis:
+        return "the run is recorded in thesis mode"
     if sim.stage.receivers.config.walls:
         return "the room has walls"
     return None
@@ -150,10 +159,12 @@ class CompiledPeriod:
         self.bufs = _buffers(r, m, self.block)
         self.chunks = _chunks(r, 4 * get_num_threads()) if self.parallel else _chunks(r, 1)
 
-    def run(self, sim, k1: int) -> None:
+    def run(self, sim, k1: int, rec: tuple | None = None) -> None:
         """Simulate windows ``sim.k .. k1`` (exclusive) of ``sim`` and leave its state as the
-        reference's step_window calls would."""
+        reference's step_window calls would; ``rec`` (:func:`record_buffers` of at least
+        ``k1 - sim.k`` windows) receives what the windows' messages hold."""
         k0 = sim.k
+        rec = _NOT_RECORDED if rec is None else (True, k0) + tuple(rec)
         ob, stage = sim.ob, sim.stage
         st = np.ascontiguousarray(stage.state).copy()
         cmd = np.ascontiguousarray(ob.command, dtype=float).copy()
@@ -182,7 +193,7 @@ class CompiledPeriod:
         dyn = (st, cmd, heading, latest_t, latest_pos, alt, tgt, org, dn, t_cur, arrival, next_tick)
         rx_rng, veh_rng = stage.receivers.rng, stage._vehicle_rng
         common = (sim._phase, sim.period, self.thesis, ticks, self.room, self.rx, self.fix, self.est, self.ctl,
-                  self.veh, ctl_plan, dyn, est, self.bufs)
+                  self.veh, ctl_plan, dyn, est, self.bufs, rec)
         if self.parallel:
             for kb in range(k0, k1, self.block):
                 nw = min(self.block, k1 - kb)
@@ -202,6 +213,30 @@ class CompiledPeriod:
                          heading=heading, plan_state=PlanState(target=tgt, origin=org, done=dn), command=cmd)
         stage.state = st
         sim._t_cur, sim.arrival = t_cur, arrival
+
+
+RECORD_BLOCK_BYTES = 32 * 2 ** 20
+"""A recorded run's windows are simulated in blocks whose messages take at most this much memory
+before they are written (and at most one simulated second)."""
+_RECORD_BYTES_PER_ROVER = 8 * (3 + 6 + 9 + 1) + 3
+
+
+def record_buffers(windows: int, r: int) -> tuple:
+    """What ``windows`` recorded windows of ``r`` rovers hold, (windows, r, ...) each: the true pose
+    at the sample (x, y, heading); the fix (x, y, z, covariance xx, xy, yy in m²); its status; the
+    control tick's estimate and command (x, y, vx, vy, heading, V, ΔV, θ_d, cross-track); whether
+    the tick ran; guidance's target and done."""
+    return (np.empty((windows, r, 3)), np.empty((windows, r, 6)), np.empty((windows, r), dtype=np.int8),
+            np.empty((windows, r, 9)), np.zeros((windows, r), dtype=np.bool_), np.zeros((windows, r), dtype=np.int64),
+            np.zeros((windows, r), dtype=np.bool_))
+
+
+def record_block(r: int, per_second: int) -> int:
+    """How many windows of ``r`` rovers a recorded run simulates before writing them."""
+    return max(1, min(per_second, RECORD_BLOCK_BYTES // (r * _RECORD_BYTES_PER_ROVER)))
+
+
+_NOT_RECORDED = (False, 0) + record_buffers(1, 1)
 
 
 def _chunks(r: int, n: int) -> np.ndarray:
@@ -285,22 +320,22 @@ def _draw_receivers(rx_rng, linear_sd, mp_rate, mp_sd, occl, lin, za, ze, mp, zm
 
 @njit(cache=True, nogil=True)
 def _windows_serial(k0, k1, rx_rng, veh_rng, draws, chunks, phase, period, thesis, ticks, room, rx, fix, est, ctl,
-                    veh, plan, dyn, state, bufs):
+                    veh, plan, dyn, state, bufs, rec):
     for k in range(k0, k1):
         _draw(rx_rng, veh_rng, draws, veh, bufs, 0)
         for c in range(chunks.shape[0] - 1):
             _rows(chunks[c], chunks[c + 1], k, 0, phase, period, thesis, ticks, room, rx, fix, est, ctl, veh, plan,
-                  dyn, state, bufs)
+                  dyn, state, bufs, rec)
 
 
 @njit(cache=True, nogil=True, parallel=True)
 def _windows_parallel(k0, nw, chunks, phase, period, thesis, ticks, room, rx, fix, est, ctl, veh, plan, dyn, state,
-                      bufs):
+                      bufs, rec):
     """Windows k0 .. k0 + nw, their draws made: each chunk of rovers through all of them."""
     for c in prange(chunks.shape[0] - 1):
         for w in range(nw):
             _rows(chunks[c], chunks[c + 1], k0 + w, w, phase, period, thesis, ticks, room, rx, fix, est, ctl, veh,
-                  plan, dyn, state, bufs)
+                  plan, dyn, state, bufs, rec)
 
 
 @njit(cache=True, nogil=True, _nrt=False)
@@ -322,7 +357,8 @@ def _move(i, dt, st, cmd, veh):
 @njit(cache=True, nogil=True, _nrt=False)
 def _control(i, t, x0, x1, v0, v1, min_speed, ctl, plan, cmd, heading, tgt, org, dn, arrival, position):
     """Rover i's control tick at ``t`` on its estimate (x0, x1, v0, v1): heading from velocity,
-    the built-in law, the command, its arrival (onboard_tick for one rover that ran)."""
+    the built-in law, the command, its arrival (onboard_tick for one rover that ran); returns
+    guidance's desired heading and cross-track error."""
     if math.hypot(v0, v1) >= min_speed:
         heading[i] = math.atan2(v1, v0)
     position[i, 0] = x0
@@ -330,13 +366,14 @@ def _control(i, t, x0, x1, v0, v1, min_speed, ctl, plan, cmd, heading, tgt, org,
     waypoints, count, speed = plan
     proportional, kv, tau, max_intercept, acceptance, passing, vmax, dvmax, turn_radius, width_ff, stop_decel, \
         stop_lead = ctl
-    v, dv, _, _, _ = control_row(i, waypoints, count, tgt, org, dn, position, heading, proportional, speed, kv, tau,
-                                 max_intercept, acceptance, passing, vmax, dvmax, turn_radius, width_ff, stop_decel,
-                                 stop_lead)
+    v, dv, theta_d, d, _ = control_row(i, waypoints, count, tgt, org, dn, position, heading, proportional, speed, kv,
+                                       tau, max_intercept, acceptance, passing, vmax, dvmax, turn_radius, width_ff,
+                                       stop_decel, stop_lead)
     cmd[i, 0] = v
     cmd[i, 1] = dv
     if math.isnan(arrival[i]) and dn[i]:
         arrival[i] = t
+    return theta_d, d
 
 
 @njit(cache=True, nogil=True, _nrt=False)
@@ -362,9 +399,10 @@ def _thesis_ticks(i, limit, ticks, est, ctl, veh, plan, dyn, x_pred, x_hat, t_la
 
 
 @njit(cache=True, nogil=True)
-def _rows(lo, hi, k, w, phase, period, thesis, ticks, room, rx, fix, est, ctl, veh, plan, dyn, state, bufs):
+def _rows(lo, hi, k, w, phase, period, thesis, ticks, room, rx, fix, est, ctl, veh, plan, dyn, state, bufs, rec):
     """Window k for rovers lo .. hi (Simulation.step_window, row by row), its draws at ``w`` of the
-    scratch arrays."""
+    scratch arrays; recorded (``rec``, :func:`_record_buffers`, when its flag is set) at row
+    ``k - k_first`` of its arrays."""
     st, cmd, heading, latest_t, latest_pos, alt, tgt, org, dn, t_cur, arrival, next_tick = dyn
     lin, za, ze, mp, zm, blk, vn = bufs[0][w], bufs[1][w], bufs[2][w], bufs[3][w], bufs[4][w], bufs[5][w], bufs[6][w]
     p, off, sweep, acov, W, pos, cov, chi, sse, dof, used, status = bufs[7:19]
@@ -375,6 +413,8 @@ def _rows(lo, hi, k, w, phase, period, thesis, ticks, room, rx, fix, est, ctl, v
     static_az, static_el, static_linear, per_sample, everything, near_range, weighted, height, gaussian, gtable, gx0, \
         gy0, ginv_h = rx
     gate, n_iter, max_var = fix
+    recording, k_first, truth, rfix, rstatus, rest, rran, rtgt, rdone = rec
+    row = k - k_first   # the window's row of the recorded arrays
     w0 = k * period
     # the events before the sample: the loop's ticks (thesis mode), the move to the sample
     for i in range(lo, hi):
@@ -385,6 +425,8 @@ def _rows(lo, hi, k, w, phase, period, thesis, ticks, room, rx, fix, est, ctl, v
         _move(i, s - t_cur[i], st, cmd, veh)
         t_cur[i] = s
         p[i, 0], p[i, 1], p[i, 2] = st[i, 0], st[i, 1], height
+        if recording:
+            truth[row, i, 0], truth[row, i, 1], truth[row, i, 2] = st[i, 0], st[i, 1], st[i, 2]
         if not gaussian:
             for c in range(3):
                 off[i, c] = static_linear[i, c] + lin[i, c]
@@ -412,6 +454,10 @@ def _rows(lo, hi, k, w, phase, period, thesis, ticks, room, rx, fix, est, ctl, v
     for i in range(lo, hi):
         s = w0 + phase[i]
         code = status[i]
+        if recording:
+            rstatus[row, i] = code
+            rfix[row, i, 0], rfix[row, i, 1], rfix[row, i, 2] = pos[i, 0], pos[i, 1], pos[i, 2]
+            rfix[row, i, 3], rfix[row, i, 4], rfix[row, i, 5] = cov[i, 0, 0], cov[i, 0, 1], cov[i, 1, 1]
         ok = (code <= 1 or code == 6) and math.isfinite(pos[i, 0]) and math.isfinite(pos[i, 1]) \
             and math.isfinite(s)
         if ok:
@@ -437,8 +483,17 @@ def _rows(lo, hi, k, w, phase, period, thesis, ticks, room, rx, fix, est, ctl, v
             dt = s - ft[i]
             x0, x1 = fx[i, 0] + dt * fx[i, 2], fx[i, 1] + dt * fx[i, 3]
             v0_, v1_ = fx[i, 2], fx[i, 3]
-            if math.isfinite(x0) and math.isfinite(x1) and math.isfinite(v0_) and math.isfinite(v1_):
-                _control(i, s, x0, x1, v0_, v1_, est[8], ctl, plan, cmd, heading, tgt, org, dn, arrival, position)
+            ran_i = math.isfinite(x0) and math.isfinite(x1) and math.isfinite(v0_) and math.isfinite(v1_)
+            if ran_i:
+                theta_d, d = _control(i, s, x0, x1, v0_, v1_, est[8], ctl, plan, cmd, heading, tgt, org, dn, arrival,
+                                      position)
+            if recording:
+                rran[row, i] = ran_i
+                if ran_i:
+                    rest[row, i, 0], rest[row, i, 1], rest[row, i, 2], rest[row, i, 3] = x0, x1, v0_, v1_
+                    rest[row, i, 4], rest[row, i, 5], rest[row, i, 6] = heading[i], cmd[i, 0], cmd[i, 1]
+                    rest[row, i, 7], rest[row, i, 8] = theta_d, d
+                    rtgt[row, i], rdone[row, i] = tgt[i], dn[i]
     # the vehicles' hidden state: one exact step (SkidSteer.evolve)
     if veh[19]:
         a, err_max = veh[20], veh[22]

@@ -40,13 +40,16 @@ runs: the run is the one it was before avoidance existed.
 
 Two paths, one computation: for the built-in models (the built-in control law, a
 :class:`~roverbed.vehicles.SkidSteer` vehicle, ideal or actuated, either estimator mode) with
-avoidance off and nothing recorded, the windows run compiled (:mod:`roverbed.sim._compiled`:
-numba kernels that simulate many windows per call, large fleets split over the cores); everything
-else — a plugin's controller or vehicle, avoidance, recording, walls, a rover held for its start
-time — runs on the readable reference path described above, automatically (the reason in
-:attr:`Simulation.compiled_reason`). ``compiled=False`` forces the reference. The two agree
-window by window (tests hold them equal to 1e-9; they are equal to the bit in the runs tested)
-and draw the same random numbers.
+avoidance off, the windows run compiled (:mod:`roverbed.sim._compiled`: numba kernels that
+simulate many windows per call, large fleets split over the cores) — recorded too, in
+time-stamped mode: the kernel keeps what a block of windows' messages hold and they are written
+after it, as the reference writes them (:meth:`Simulation._write_windows`); everything else — a
+plugin's controller or vehicle, avoidance, a recorded thesis-mode run, recorded sweep angles,
+walls, a rover held for its start time — runs on the readable reference path described above,
+automatically (the reason in :attr:`Simulation.compiled_reason`). ``compiled=False`` forces the
+reference. The two agree window by window (tests hold them, and their logs, equal to 1e-9; they
+are equal to the bit in the runs tested but for the logged estimated heading, an ulp apart:
+numpy's arctan2 against libm's) and draw the same random numbers.
 
 Determinism: the seed spawns independent streams for the receivers, the vehicles, the scheduler
 and the sensor phases (``numpy.random.SeedSequence(seed).spawn``); nothing reads the wall clock,
@@ -82,8 +85,8 @@ from .._validate import InputError
 from ..avoidance.contacts import ContactTracker, contact_records
 from ..control import Plan, PlanState
 from ..avoidance import Neighbours
-from ..onboard import (ControllerError, OnboardAvoidance, onboard_avoid, onboard_new, onboard_receive, onboard_replan,
-                       onboard_tick, target_waypoints)
+from ..onboard import (ControllerError, OnboardAvoidance, OnboardOutput, onboard_avoid, onboard_new, onboard_receive,
+                       onboard_replan, onboard_tick, target_waypoints)
 from ..planning import FleetView, Planner, PlannerError, PlanUpdate, check_updates
 from ..runlog.schema import CONTACT, ONBOARD_ERROR, PLANNER_ERROR, PLANNER_UPDATE
 from ..vehicles import P3AT, Vehicle, footprint_of
@@ -92,7 +95,7 @@ from .recording import r6 as _r6
 from .scenario import Scenario
 from .scheduling import loop_tick_times
 from .stage import Stage
-from ._compiled import CompiledPeriod, unsupported
+from ._compiled import CompiledPeriod, record_block, record_buffers, unsupported
 
 __all__ = ["SimResult", "Simulation", "simulate"]
 
@@ -205,6 +208,7 @@ class Simulation:
             self._tick_t = np.full(r, np.nan)   # each rover's last tick (NaN: none yet)
         reason = "compiled=False" if not compiled else unsupported(self)
         self._kernel = None if reason is not None else CompiledPeriod(self)
+        self._rec_bufs = None   # a recorded run's blocks of windows on the compiled path (_run_compiled)
         self.compiled_reason: str | None = reason
         try:
             self.rec.header(scenario, self.footprint_radius_m)
@@ -279,9 +283,47 @@ class Simulation:
 
     def _run_compiled(self, k1: int) -> None:
         c0 = _time.perf_counter()
-        self._kernel.run(self, k1)
-        self.k = k1
+        if self.rec.w is None:
+            self._kernel.run(self, k1)
+            self.k = k1
+        else:   # in blocks, each written as step_window records its windows
+            block = record_block(len(self.ids), self._flush_every)
+            if self._rec_bufs is None or self._rec_bufs[0].shape[0] < block:
+                self._rec_bufs = record_buffers(block, len(self.ids))
+            while self.k < k1:
+                k0, kb = self.k, min(k1, self.k + block)
+                self._kernel.run(self, kb, self._rec_bufs)
+                self.k = kb
+                self._write_windows(k0, kb, self._rec_bufs)
         self._wall += _time.perf_counter() - c0
+
+    def _write_windows(self, k0: int, k1: int, bufs) -> None:
+        """The messages of windows ``k0 .. k1`` simulated on the compiled path (their rows of
+        ``bufs``, :func:`roverbed.sim._compiled.record_buffers`), as :meth:`step_window` writes
+        them on the reference path (time-stamped mode: one tick a window, right after the fix)."""
+        rec, period = self.rec, self.period
+        truth, fix, status, est, ran, target, done = bufs
+        for k in range(k0, k1):
+            j = k - k0
+            w0 = k * period
+            s = w0 + self._phase
+            rec.start_window(w0)
+            tr, fx, e = truth[j], fix[j], est[j]
+            rec.write("/rover/truth", w0, time=s, x=tr[:, 0], y=tr[:, 1], heading=tr[:, 2])
+            if self._contacts is not None:
+                self._record_contacts(w0, s, tr[:, 0:2])
+            fc = fx[:, 3:6] * 1e6
+            rec.write("/rover/fix", w0, time=s, x=fx[:, 0], y=fx[:, 1], z=fx[:, 2], status=status[j],
+                      cov_xx_mm2=fc[:, 0], cov_xy_mm2=fc[:, 1], cov_yy_mm2=fc[:, 2])
+            ok = ran[j]
+            nan = np.where(ok, 0.0, np.nan)
+            rec.tick(s, OnboardOutput(ran=ok, command=e[:, 5:7] + nan[:, None], position=e[:, 0:2] + nan[:, None],
+                                      velocity=e[:, 2:4] + nan[:, None], heading=e[:, 4] + nan,
+                                      heading_desired=e[:, 7] + nan, cross_track=e[:, 8] + nan, target=target[j],
+                                      done=done[j]))
+            rec.end_window(w0)
+            if (k + 1) % self._flush_every == 0:
+                rec.flush()
 
     def step_window(self) -> bool:
         """Simulate one sensor period (module doc); False (and nothing done) once the duration is
