@@ -8,7 +8,7 @@ import pytest
 from roverbed._validate import InputError
 from roverbed.runlog import RunLogWriter, read_log
 from roverbed.runlog import _proto
-from roverbed.runlog.schema import TOPICS
+from roverbed.runlog.schema import TOPICS, SchemaError
 
 COLUMNAR = [tp for tp in TOPICS.values() if tp.columnar]
 IDS = np.array([3, 1, 1_000_000, 7])
@@ -80,6 +80,46 @@ def test_the_protobuf_library_decodes_our_messages_to_the_arrays_written(tmp_pat
             np.testing.assert_array_equal(np.array(getattr(msg, f.name), dtype=want.dtype), want.ravel())
             if f.shape:
                 assert list(getattr(msg, f"{f.name}_shape")) == list(want.shape[1:])
+
+
+BLOCKABLE = [tp for tp in COLUMNAR if not any(f.shape for f in tp.fields)]
+
+
+@pytest.mark.parametrize("tp", BLOCKABLE, ids=lambda tp: tp.name)
+def test_a_block_of_messages_decodes_by_the_protobuf_library_to_each_rows_values(tmp_path, tp):
+    # encode_block's rows: what the protobuf library reads from each is that window's row
+    cls = _library_class(tp)
+    msgs = _messages(tp, 4, seed=2)
+    t = np.array([m[0] for m in msgs])
+    block = {"rover": IDS, **{f.name: np.stack([m[1][f.name] for m in msgs]) for f in tp.fields}}
+    with RunLogWriter(tmp_path / "a.mcap") as w:
+        rows = w.encode_block(tp, t, **block)
+        for ti, row in zip(t, rows):
+            w.write_encoded(tp, ti, row)
+    assert rows.shape[0] == 4
+    for (ti, fields), row in zip(msgs, rows):
+        msg = cls.FromString(row.tobytes())
+        assert msg.t == ti and list(msg.rover) == IDS.tolist()
+        for f in tp.fields:
+            want = np.asarray(fields[f.name])
+            np.testing.assert_array_equal(np.array(getattr(msg, f.name), dtype=want.dtype), want)
+    log = read_log(tmp_path / "a.mcap")   # and our reader, from the log
+    for m, (ti, fields) in zip(log.messages[tp.name], msgs):
+        assert m["t"] == ti
+        _assert_fields_equal(m, fields, tp)
+
+
+def test_a_block_must_be_one_row_per_time_and_per_rover(tmp_path):
+    tp = TOPICS["/rover/truth"]
+    ok = {"time": np.zeros((2, 4)), "x": np.zeros((2, 4)), "y": np.zeros((2, 4)), "heading": np.zeros((2, 4))}
+    with RunLogWriter(tmp_path / "a.mcap") as w:
+        with pytest.raises(SchemaError, match=r"shape \(2, rovers\)"):
+            w.encode_block(tp, np.zeros(2), rover=IDS, **{**ok, "x": np.zeros((3, 4))})
+        with pytest.raises(SchemaError, match="one value per rover"):
+            w.encode_block(tp, np.zeros(2), rover=IDS, **{**ok, "y": np.zeros((2, 3))})
+    with RunLogWriter(tmp_path / "b.mcap", encoding="json") as w:
+        with pytest.raises(ValueError, match="protobuf log"):
+            w.encode_block(tp, np.zeros(2), rover=IDS, **ok)
 
 
 @pytest.mark.parametrize("tp", COLUMNAR, ids=lambda tp: tp.name)

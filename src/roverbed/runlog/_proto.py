@@ -32,7 +32,7 @@ import numpy as np
 
 from .schema import SchemaError, Topic
 
-__all__ = ["message_name", "file_descriptor_set", "Layout", "encode", "decode", "ProtoError"]
+__all__ = ["message_name", "file_descriptor_set", "Layout", "encode", "encode_block", "decode", "ProtoError"]
 
 _ELEMENT = {"float": np.dtype("<f8"), "int": np.dtype("<i4"), "bool": np.dtype("u1"), "shape": np.dtype("<u4")}
 _I32 = np.iinfo(np.int32)
@@ -204,6 +204,43 @@ def encode(tp: Topic, layout: Layout, t: float, fields: Mapping[str, Any]) -> by
         raw = dims.tobytes()
         parts += [layout.key[f"{name}_shape"], _varint(len(raw)), raw]
     return b"".join(parts)
+
+
+def encode_block(tp: Topic, layout: Layout, t: np.ndarray, fields: Mapping[str, Any]) -> np.ndarray:
+    """``W`` messages of columnar topic ``tp`` at once, each the bytes :func:`encode` gives for
+    its row: ``t`` (W,) their times, ``fields`` (checked against the declaration, ``rover`` (R,)
+    the same in every message, the others (W, R) — no field with axes after the rover's). Returns
+    (W, L) bytes, a message a row: as they all have the same length, each field's key and
+    length are written once for all rows and its columns copied in one slice."""
+    t = np.ascontiguousarray(t, dtype=_FLOAT)
+    w = t.shape[0]
+    pieces = []   # (prefix, (W, n) bytes or None: the same for every row)
+    for name, value in fields.items():
+        number, _, kind, dims = layout.of_name[name]
+        if dims:
+            raise SchemaError(f"topic {tp.name}: field '{name}' has axes after the rover's: write it message by "
+                              "message")
+        if name == "rover":
+            col = _column(tp, name, kind, value)
+            raw = np.frombuffer(np.ascontiguousarray(col).tobytes(), dtype=np.uint8)
+            pieces.append((layout.key[name] + _varint(raw.size), np.broadcast_to(raw, (w, raw.size))))
+            continue
+        col = _column(tp, name, kind, value)
+        if col.ndim != 2 or col.shape[0] != w:
+            raise SchemaError(f"topic {tp.name}: field '{name}' must have shape ({w}, rovers), got {col.shape}")
+        raw = np.ascontiguousarray(col).view(np.uint8).reshape(w, -1)
+        pieces.append((layout.key[name] + _varint(raw.shape[1]), raw))
+    size = 9 + sum(len(pre) + raw.shape[1] for pre, raw in pieces)
+    out = np.empty((w, size), dtype=np.uint8)
+    out[:, 0] = 0x09
+    out[:, 1:9] = t.view(np.uint8).reshape(w, 8)
+    at = 9
+    for pre, raw in pieces:
+        out[:, at:at + len(pre)] = np.frombuffer(pre, dtype=np.uint8)
+        at += len(pre)
+        out[:, at:at + raw.shape[1]] = raw
+        at += raw.shape[1]
+    return out
 
 
 def _read_varint(data: bytes, pos: int) -> tuple[int, int]:

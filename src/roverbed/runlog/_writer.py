@@ -78,10 +78,49 @@ class RunLogWriter:
         if tp.per_rover:
             _check_rover_axis(tp, fields)
         binary = tp.columnar and self.encoding == "protobuf"
+        ch = self._channel(tp, binary)
+        if binary:
+            data = _proto.encode(tp, self._layouts[tp.name], float(t), fields)
+        else:
+            data = {"t": float(t)}
+            data.update(fields)
+            data = encode(data)
+        self._add(ch, t, data)
+
+    def encode_block(self, topic_name: str | Topic, t, **fields: Any) -> np.ndarray:
+        """``W`` messages of a columnar topic, encoded (protobuf) but not written: ``t`` (W,) their
+        times, ``rover`` (R,) the ids, every other field (W, R). Returns (W, L) bytes, each row the
+        message :meth:`write` would write at that time with that row's values; write them with
+        :meth:`write_encoded`."""
+        if self._closed:
+            raise ValueError("the run log is closed")
+        tp = topic(topic_name)
+        if not (tp.columnar and tp.per_rover and self.encoding == "protobuf"):
+            raise ValueError(f"topic {tp.name}: only a per-rover columnar topic of a protobuf log is encoded in blocks")
+        tp.check(fields)
+        rover = fields["rover"]
+        _check_rover_axis(tp, {k: (rover if k == "rover" else v[0]) for k, v in fields.items()})
+        return _proto.encode_block(tp, self._layout(tp), t, fields)
+
+    def write_encoded(self, topic_name: str | Topic, t: float, data) -> None:
+        """One message of :meth:`encode_block` (a row of its bytes) at time ``t`` (s)."""
+        if self._closed:
+            raise ValueError("the run log is closed")
+        tp = topic(topic_name)
+        self._add(self._channel(tp, True), t, data.tobytes() if isinstance(data, np.ndarray) else data)
+
+    def _layout(self, tp: Topic) -> _proto.Layout:
+        lay = self._layouts.get(tp.name)
+        if lay is None:
+            lay = self._layouts[tp.name] = _proto.Layout.of_topic(tp)
+        return lay
+
+    def _channel(self, tp: Topic, binary: bool) -> int:
+        """Topic ``tp``'s channel, registered (with its schema) the first time it is written."""
         ch = self._channels.get(tp.name)
         if ch is None:
             if binary:
-                self._layouts[tp.name] = _proto.Layout.of_topic(tp)
+                self._layout(tp)
                 schema = self._writer.register_schema(_proto.message_name(tp), "protobuf",
                                                       _proto.file_descriptor_set(tp))
             else:
@@ -89,12 +128,9 @@ class RunLogWriter:
                                                       tp.json_schema().encode())
             ch = self._writer.register_channel(tp.name, "protobuf" if binary else "json", schema)
             self._channels[tp.name] = ch
-        if binary:
-            data = _proto.encode(tp, self._layouts[tp.name], float(t), fields)
-        else:
-            data = {"t": float(t)}
-            data.update(fields)
-            data = encode(data)
+        return ch
+
+    def _add(self, ch: int, t: float, data: bytes) -> None:
         ns = int(round(float(t) * 1e9))
         self._seq += 1
         self._writer.add_message(ch, log_time=max(ns, 0), data=data, publish_time=max(ns, 0), sequence=self._seq)
@@ -118,9 +154,7 @@ class RunLogWriter:
             if sid is None:
                 sid = self._schemas[schema[:3]] = self._writer.register_schema(*schema[:3])
             ch = self._channels[key] = self._writer.register_channel(topic, schema[3], sid)
-        ns = max(int(round(float(t) * 1e9)), 0)
-        self._seq += 1
-        self._writer.add_message(ch, log_time=ns, data=data, publish_time=ns, sequence=self._seq)
+        self._add(ch, t, data)
 
     def flush(self) -> None:
         """Close the chunk in progress and flush the file: everything so far survives a crash."""

@@ -286,21 +286,51 @@ class Simulation:
         if self.rec.w is None:
             self._kernel.run(self, k1)
             self.k = k1
-        else:   # in blocks, each written as step_window records its windows
-            block = record_block(len(self.ids), self._flush_every)
+        else:   # in blocks within a flush interval, each written as step_window records its windows
+            fe = self._flush_every
+            block = record_block(len(self.ids), fe)
             if self._rec_bufs is None or self._rec_bufs[0].shape[0] < block:
                 self._rec_bufs = record_buffers(block, len(self.ids))
             while self.k < k1:
-                k0, kb = self.k, min(k1, self.k + block)
+                k0 = self.k
+                kb = min(k1, k0 + block, (k0 // fe + 1) * fe)
                 self._kernel.run(self, kb, self._rec_bufs)
                 self.k = kb
-                self._write_windows(k0, kb, self._rec_bufs)
+                if self.rec.in_blocks:
+                    self._write_block(k0, kb, self._rec_bufs)
+                else:
+                    self._write_windows(k0, kb, self._rec_bufs)
+                if kb % fe == 0:
+                    self.rec.flush()
         self._wall += _time.perf_counter() - c0
+
+    def _write_block(self, k0: int, k1: int, bufs) -> None:
+        """The messages of windows ``k0 .. k1`` simulated on the compiled path (their rows of
+        ``bufs``, :func:`roverbed.sim._compiled.record_buffers`), each topic's encoded at once
+        (:meth:`Recorder.write_windows`): those :meth:`_write_windows` writes one by one."""
+        n = k1 - k0
+        truth, fix, status, est, ran, target, done = (b[:n] for b in bufs)
+        w0 = np.arange(k0, k1) * self.period
+        s = w0[:, None] + self._phase
+        nan = np.where(ran, 0.0, np.nan)
+        fc = fix[:, :, 3:6] * 1e6
+        passes = {"time": s + nan, "x": est[:, :, 0] + nan, "y": est[:, :, 1] + nan, "vx": est[:, :, 2] + nan,
+                  "vy": est[:, :, 3] + nan, "heading": est[:, :, 4] + nan, "v": est[:, :, 5] + nan,
+                  "dv": est[:, :, 6] + nan, "heading_desired": est[:, :, 7] + nan, "cross_track": est[:, :, 8] + nan,
+                  "target": target + nan, "done": done + nan}
+        def contacts(j):
+            self._record_contacts(w0[j], s[j], truth[j, :, 0:2])
+
+        self.rec.write_windows(w0, dict(time=s, x=truth[:, :, 0], y=truth[:, :, 1], heading=truth[:, :, 2]),
+                               dict(time=s, x=fix[:, :, 0], y=fix[:, :, 1], z=fix[:, :, 2], status=status,
+                                    cov_xx_mm2=fc[:, :, 0], cov_xy_mm2=fc[:, :, 1], cov_yy_mm2=fc[:, :, 2]),
+                               passes, None if self._contacts is None else contacts)
 
     def _write_windows(self, k0: int, k1: int, bufs) -> None:
         """The messages of windows ``k0 .. k1`` simulated on the compiled path (their rows of
         ``bufs``, :func:`roverbed.sim._compiled.record_buffers`), as :meth:`step_window` writes
-        them on the reference path (time-stamped mode: one tick a window, right after the fix)."""
+        them on the reference path (time-stamped mode: one tick a window, right after the fix),
+        window by window (a decimated or a JSON log)."""
         rec, period = self.rec, self.period
         truth, fix, status, est, ran, target, done = bufs
         for k in range(k0, k1):
@@ -322,8 +352,6 @@ class Simulation:
                                       heading_desired=e[:, 7] + nan, cross_track=e[:, 8] + nan, target=target[j],
                                       done=done[j]))
             rec.end_window(w0)
-            if (k + 1) % self._flush_every == 0:
-                rec.flush()
 
     def step_window(self) -> bool:
         """Simulate one sensor period (module doc); False (and nothing done) once the duration is

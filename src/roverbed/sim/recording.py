@@ -17,7 +17,7 @@ from ..control import ControllerConfig
 from ..onboard import OnboardOutput, controller_name
 from ..runlog import RunLogWriter
 from ..runlog.foxglove import FoxgloveRecorder
-from ..runlog.schema import COMMAND, ESTIMATE, PLAN, PLANNER_UPDATE, RUN, SENSOR, TOPICS, TRUTH, Topic
+from ..runlog.schema import COMMAND, ESTIMATE, FIX, PLAN, PLANNER_UPDATE, RUN, SENSOR, TOPICS, TRUTH, Topic
 from .scenario import Scenario
 
 __all__ = ["Recorder", "write_header", "run_metadata", "r6", "plan_waypoints", "scenario_extent"]
@@ -136,6 +136,35 @@ class Recorder:
         self.w.write(topic, t, rover=self.ids, **fields)
         if topic in (TRUTH, TRUTH.name):
             self.fox.poses(t, fields["x"], fields["y"], fields["heading"])
+
+    @property
+    def in_blocks(self) -> bool:
+        """Windows can be written in blocks (:meth:`write_windows`): a protobuf log, every window
+        recorded, no control pass waiting for its window's end."""
+        return self.w is not None and self.every == 1 and not self._round and self._fields is None
+
+    def write_windows(self, w0: np.ndarray, truth: dict, fix: dict, passes: dict, between=None) -> None:
+        """W whole windows at once (:attr:`in_blocks`), as W rounds of :meth:`start_window`,
+        :meth:`write` of the truth and the fix, :meth:`tick` and :meth:`end_window` write them —
+        the same messages in the same order, each topic's W encoded in one go: ``w0`` (W,) the
+        windows' starts; ``truth``, ``fix`` their fields, (W, R) each; ``passes`` each window's
+        control pass as :func:`_tick_fields` gives it (``time`` NaN for a rover whose loop did not
+        run), (W, R) each; ``between(j)`` called after window j's truth (the simulation's
+        contacts)."""
+        w, rover = self.w, self.ids
+        truth_b = w.encode_block(TRUTH, w0, rover=rover, **truth)
+        rest = [(tp, w.encode_block(tp, w0, rover=rover, **{k: f[k] for k in tp.names if k in f}))
+                for tp, f in ((FIX, fix), (ESTIMATE, passes), (COMMAND, passes))]
+        x, y, h = truth["x"], truth["y"], truth["heading"]
+        for j, t in enumerate(w0.tolist()):
+            self._t = t
+            w.write_encoded(TRUTH, t, truth_b[j])
+            self.fox.poses(t, x[j], y[j], h[j])
+            if between is not None:
+                between(j)
+            for tp, data in rest:
+                w.write_encoded(tp, t, data[j])
+        self._window += len(w0)
 
     def event(self, topic, t: float, **fields) -> None:
         """One message on a topic that is not per rover (``/planner/update``, ``/planner/error``)."""
