@@ -1,15 +1,17 @@
 """What recording costs: the lockstep simulator's CPU time recorded against unrecorded, for the
 batch topics as protobuf columns (LZ4 chunks, the default; ZSTD chunks) and as JSON with ZSTD
-chunks (the format before), and the logs' sizes. A recorded run takes the simulator's reference
-path, so the unrecorded run it is set against is that path's too; the compiled path's unrecorded
-time is printed beside it.
+chunks (the format before), and the logs' sizes. A recorded time-stamped run takes the compiled
+path, as an unrecorded one does, so the cost is measured against the compiled path unrecorded;
+the reference path's unrecorded time (against which recorded runs were measured while they took
+that path) is printed beside it, and the recorded runs on the reference path too (``ref``).
 
 Fleets of bench_sim.py (time-stamped mode, collision avoidance off), runs interleaved (unrecorded,
 protobuf, JSON, … so a loaded machine slows them alike), medians of ``--repeat``. Printed for each
 size: the recorded/unrecorded CPU time ratios and the log sizes; with the parts of the recorded
 run's time spent in the Foxglove view topics and in the contacts (tracking and their events: the
 bench fleets' footprints overlap, 1000 rovers on a 0.2 m × 0.4 m grid), measured around their
-calls; and the same with ``[record] every = N``.
+calls; and the same with ``[record] every = N``; and, for 1, 10 and 100 rovers, the recorded run's
+real-time factor beside the unrecorded one's.
 
 Target (issue 15): recording at 1000 rovers costs <= 25 % of the unrecorded time.
 
@@ -62,7 +64,7 @@ def _recorded(sc, **record):
     return dataclasses.replace(sc, record=msgspec.structs.replace(sc.record, **record))
 
 
-def run(sc, path, compiled: bool = False) -> tuple[float, dict, float]:
+def run(sc, path, compiled: bool = True) -> tuple[float, dict, float]:
     """CPU s of one run, the parts spent in the Foxglove topics and the contacts, the log's MiB."""
     for k in _spent:
         _spent[k] = 0.0
@@ -81,40 +83,57 @@ def main(argv=None) -> int:
     ap.add_argument("--every", type=int, default=4, help="the decimation measured beside every window")
     a = ap.parse_args(argv)
     simulate(fleet(2, "timestamped", 1.0), None)       # compile the numba kernels first
-    print("CPU time recorded / unrecorded (1 = free), interleaved runs, medians of", a.repeat)
+    with tempfile.TemporaryDirectory() as tmp:
+        simulate(fleet(2, "timestamped", 1.0), Path(tmp) / "warm.mcap")
+    print("CPU time recorded / unrecorded (1 = free; both on the compiled path but 'ref'), interleaved runs, "
+          "medians of", a.repeat)
     print(f"{'rovers':>6} {'s':>4} {'every':>5} {'encoding':>9} {'chunk':>5} {'ratio':>6} {'cost':>6} {'foxglove':>9} "
           f"{'contacts':>9} {'rest':>6} {'log MiB':>8}")
     for n, duration in ((100, 4 * a.duration), (1000, a.duration)):
         sc = fleet(n, "timestamped", duration)
-        # (encoding, every, compression): the default, its chunks as ZSTD, JSON as before, decimated
-        # a recorded run takes the reference path (compiled=False), so the cost is measured against
-        # that path unrecorded; the compiled path unrecorded is timed beside it
-        cases = [("none", 1, None), ("protobuf", 1, "lz4"), ("protobuf", 1, "zstd"), ("json", 1, "zstd"),
-                 ("protobuf", a.every, "lz4"), ("compiled", 1, None)]
+        # (label, encoding, every, compression, compiled): unrecorded, the default, its chunks as ZSTD,
+        # JSON as before, decimated, the default on the reference path; unrecorded on the reference path
+        cases = [("none", None, 1, None, True), ("protobuf", "protobuf", 1, "lz4", True),
+                 ("protobuf", "protobuf", 1, "zstd", True), ("json", "json", 1, "zstd", True),
+                 ("protobuf", "protobuf", a.every, "lz4", True), ("ref", "protobuf", 1, "lz4", False),
+                 ("none-ref", None, 1, None, False)]
         rows = {c: [] for c in cases}
         with tempfile.TemporaryDirectory() as tmp:
             for _ in range(a.repeat):
                 for case in cases:
-                    name, every, comp = case
-                    path = None if comp is None else Path(tmp) / f"{name}-{every}-{comp}.mcap"
-                    s = sc if comp is None else _recorded(sc, encoding=name, every=every, compression=comp)
-                    rows[case].append(run(s, path, compiled=name == "compiled"))
+                    label, enc, every, comp, compiled = case
+                    path = None if enc is None else Path(tmp) / f"{label}-{every}-{comp}.mcap"
+                    s = sc if enc is None else _recorded(sc, encoding=enc, every=every, compression=comp)
+                    rows[case].append(run(s, path, compiled=compiled))
         base = float(np.median([r[0] for r in rows[cases[0]]]))
+        ref_base = float(np.median([r[0] for r in rows[cases[-1]]]))
         for case in cases[1:-1]:
-            name, every, comp = case
+            label, enc, every, comp, compiled = case
+            b = base if compiled else ref_base
             cpu = [r[0] for r in rows[case]]
-            ratio = float(np.median(cpu)) / base
-            fox = float(np.median([r[1]["foxglove"] for r in rows[case]])) / base
-            con = float(np.median([r[1]["contacts"] for r in rows[case]])) / base
+            ratio = float(np.median(cpu)) / b
+            fox = float(np.median([r[1]["foxglove"] for r in rows[case]])) / b
+            con = float(np.median([r[1]["contacts"] for r in rows[case]])) / b
             size = rows[case][-1][2]
-            print(f"{n:>6} {duration:>4g} {every:>5} {name:>9} {comp:>5} {ratio:>6.2f} {100 * (ratio - 1):>5.0f}% "
+            print(f"{n:>6} {duration:>4g} {every:>5} {label:>9} {comp:>5} {ratio:>6.2f} {100 * (ratio - 1):>5.0f}% "
                   f"{100 * fox:>8.0f}% {100 * con:>8.0f}% {100 * (ratio - 1 - fox - con):>5.0f}% {size:>8.1f}",
                   flush=True)
-        fast = float(np.median([r[0] for r in rows[cases[-1]]]))
-        print(f"{n:>6} rovers unrecorded: {base:.2f} CPU s for {duration:g} s ({duration / base:.1f}x real time) on "
-              f"the reference path, {fast:.2f} CPU s ({duration / fast:.1f}x) compiled")
-    print("cost: recorded minus unrecorded (both on the reference path), in % of the unrecorded time; foxglove, contacts: the parts of it "
-          "spent in the Foxglove view topics and in the contacts; rest: the batch and other topics")
+        rec = float(np.median([r[0] for r in rows[cases[1]]]))
+        print(f"{n:>6} rovers unrecorded: {base:.2f} CPU s for {duration:g} s ({duration / base:.1f}x real time) "
+              f"compiled, {ref_base:.2f} CPU s ({duration / ref_base:.1f}x) on the reference path; recorded "
+              f"(protobuf, LZ4) {rec:.2f} CPU s ({duration / rec:.1f}x)")
+    print("cost: recorded minus unrecorded, in % of the unrecorded time (ref: both on the reference path); foxglove, "
+          "contacts: the parts of it spent in the Foxglove view topics and in the contacts; rest: the batch and "
+          "other topics")
+    print("\nsmall fleets, real-time factor (simulated s / CPU s), unrecorded | recorded (protobuf, LZ4), compiled path:")
+    with tempfile.TemporaryDirectory() as tmp:
+        for n, duration in ((1, 200.0), (10, 100.0), (100, 40.0)):
+            sc = fleet(n, "timestamped", duration)
+            un, re = [], []
+            for _ in range(a.repeat):
+                un.append(run(sc, None)[0])
+                re.append(run(sc, Path(tmp) / "small.mcap")[0])
+            print(f"{n:>6} rovers: {duration / np.median(un):8.0f}x | {duration / np.median(re):6.0f}x")
     print("target: recording at 1000 rovers costs <= 25 % of the unrecorded time")
     return 0
 

@@ -142,11 +142,9 @@ def test_plugin_controller_falls_back_to_the_reference(tmp_path):
     np.testing.assert_array_equal(sim.result().final_pose, sc.start_poses())   # its law held it still
 
 
-def test_avoidance_and_recording_in_thesis_mode_fall_back_to_the_reference(tmp_path):
+def test_avoidance_and_recorded_sweep_angles_fall_back_to_the_reference(tmp_path):
     on = _fleet(2, "timestamped", duration=1.0, avoidance={"enabled": True})
     assert "avoidance" in Simulation(on).compiled_reason
-    with Simulation(_fleet(1, "thesis", duration=1.0), tmp_path / "run.mcap") as sim:
-        assert not sim.compiled and "recorded in thesis mode" in sim.compiled_reason
     with Simulation(_fleet(1, "timestamped", duration=1.0, record_sensor=True), tmp_path / "s.mcap") as sim:
         assert not sim.compiled and "samples are recorded" in sim.compiled_reason
     assert Simulation(_fleet(1, "timestamped", duration=1.0), compiled=False).compiled_reason == "compiled=False"
@@ -186,13 +184,14 @@ def _assert_same_log(ref_path, fast_path):
             _assert_same(np.asarray(ta[k], dtype=float).ravel(), np.asarray(tb[k], dtype=float).ravel())
 
 
+@pytest.mark.parametrize("mode", ["timestamped", "thesis"])
 @pytest.mark.parametrize("vehicle", ["ideal", "p3at"])
 @pytest.mark.parametrize("n", [1, 3])
 @pytest.mark.parametrize("record", [{}, {"every": 3}, {"encoding": "json"}])
-def test_recorded_run_compiled_writes_the_reference_log(tmp_path, vehicle, n, record):
-    # time-stamped mode: the compiled windows' truth, fixes, estimates and commands written as the
-    # reference writes them — also decimated, and as JSON
-    sc = _fleet(n, "timestamped", duration=4.0, vehicle=VEHICLES[vehicle], record=record)
+def test_recorded_run_compiled_writes_the_reference_log(tmp_path, mode, vehicle, n, record):
+    # the compiled windows' truth, fixes, estimates and commands written as the reference writes
+    # them — also decimated, and as JSON
+    sc = _fleet(n, mode, duration=4.0, vehicle=VEHICLES[vehicle], record=record)
     with Simulation(sc, tmp_path / "fast.mcap") as fast:
         assert fast.compiled, fast.compiled_reason
         fast.advance_to(math.inf)
@@ -208,7 +207,7 @@ def test_recorded_run_split_over_cores_in_small_blocks_writes_the_reference_log(
     # (record_block's memory bound) and the run stepped unevenly, with rovers in contact
     monkeypatch.setattr(_compiled, "PARALLEL_MIN_ROVERS", 2)
     monkeypatch.setattr(_compiled, "_MAX_BLOCK", 7)
-    monkeypatch.setattr(_compiled, "RECORD_BLOCK_BYTES", 3 * 5 * _compiled._RECORD_BYTES_PER_ROVER)
+    monkeypatch.setattr(_compiled, "RECORD_BLOCK_BYTES", 3 * 5 * _compiled.record_bytes(1))
     rovers = [{"start": [2.0, 2.0 + 0.5 * i, 0.0], "waypoints": [[4.0, 2.0 + 0.5 * i]]} for i in range(5)]
     sc = _fleet(5, "timestamped", duration=3.0, sensor={"model": sensor}, rover=rovers)
     assert _compiled.record_block(5, 20) == 3
@@ -219,6 +218,30 @@ def test_recorded_run_split_over_cores_in_small_blocks_writes_the_reference_log(
     simulate(sc, tmp_path / "ref.mcap", compiled=False)
     _assert_same_log(tmp_path / "ref.mcap", tmp_path / "fast.mcap")
     assert "/rover/contact" in _messages(tmp_path / "fast.mcap")
+
+
+@pytest.mark.parametrize("every", [1, 2])
+def test_recorded_thesis_loop_faster_than_its_sensor_writes_the_reference_log(tmp_path, every):
+    # a 0.03 s loop against 20 Hz fixes: two ticks of a rover in some windows, before and after
+    # its sample, so a window's control passes are split over several messages as the reference
+    # splits them
+    sc = _fleet(3, "thesis", duration=3.0, estimator={"mode": "thesis", "loop_period_s": 0.03},
+                record={"every": every})
+    with Simulation(sc, tmp_path / "fast.mcap") as fast:
+        assert fast.compiled
+        assert _compiled.tick_slots(fast._ticks, fast.period) >= 2
+        fast.advance_to(math.inf)
+    simulate(sc, tmp_path / "ref.mcap", compiled=False)
+    _assert_same_log(tmp_path / "ref.mcap", tmp_path / "fast.mcap")
+    msgs = _messages(tmp_path / "fast.mcap")
+    assert len(msgs["/rover/estimate"]) > len(msgs["/rover/truth"]) // every   # passes split within windows
+
+
+def test_tick_slots_count_the_most_ticks_within_a_period():
+    ticks = np.array([[0.0, 0.04, 0.05, 0.12, np.inf], [0.0, 0.1, 0.2, 0.3, np.inf]])
+    assert _compiled.tick_slots(ticks, 0.05) == 2     # 0.0 and 0.04 within 0.05 s; not 0.05
+    assert _compiled.tick_slots(ticks, 0.051) == 3    # 0.0, 0.04, 0.05
+    assert _compiled.tick_slots(np.full((2, 1), np.inf), 0.05) == 1
 
 
 def test_recorded_planner_run_compiled_writes_the_reference_log(tmp_path):

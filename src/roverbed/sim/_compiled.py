@@ -33,11 +33,12 @@ rover-step's cost once the sensor model is cheap (``bench/bench_sim_parts.py``, 
 time-stamped mode with the gaussian sensor: a control call 0.40 → 0.15–0.17 µs, the whole
 window 0.61 → 0.22–0.25 µs a rover); the arithmetic is the same.
 
-A recorded run (time-stamped mode) runs the same kernels in blocks of windows
-(:func:`record_block`: at most a simulated second, at most :data:`RECORD_BLOCK_BYTES`), each
-window's row of :func:`record_buffers` filled with what its messages hold — the true pose at the
-sample, the fix, the tick's estimate and command and guidance's state — and the simulation writes
-them after each block as the reference path does.
+A recorded run runs the same kernels in blocks of windows (:func:`record_block`: at most a
+simulated second, at most :data:`RECORD_BLOCK_BYTES`), each window's row of
+:func:`record_buffers` filled with what its messages hold — the true pose at the sample, the fix,
+each control tick's estimate, command and guidance state in its slot (before or after the sample;
+:func:`tick_slots` of them, from the loop's schedule) — and the simulation writes them after each
+block as the reference path does.
 
 What it covers is decided by :func:`unsupported` (the reason it gives is kept in
 :attr:`Simulation.compiled_reason`); anything else runs on the reference path.
@@ -63,7 +64,7 @@ from ..units import ARCSEC
 from ..vehicles._kernel import _arc, actuated_row
 from ..vehicles.skid_steer import _MODEL_CODE, MAX_SUBSTEP_S, SkidSteer
 
-__all__ = ["CompiledPeriod", "unsupported", "record_buffers", "record_block", "PARALLEL_MIN_ROVERS"]
+__all__ = ["CompiledPeriod", "unsupported", "record_buffers", "record_block", "tick_slots", "PARALLEL_MIN_ROVERS"]
 
 PARALLEL_MIN_ROVERS = 2000
 """From this many rovers a window's rovers are split over the cores (below, one call runs many
@@ -86,8 +87,7 @@ _INIT_VELOCITY_VAR = 1.0
 def unsupported(sim) -> str | None:
     """Why ``sim`` (a :class:`roverbed.sim.Simulation`) cannot run compiled, None when it can:
     the built-in control law (not a plugin), a :class:`~roverbed.vehicles.SkidSteer` vehicle, no
-    collision avoidance, recorded only in time-stamped mode and without the sweep angles, no walls
-    in the room's sight lines. (A planner's calls come
+    collision avoidance, not recording the sweep angles, no walls in the room's sight lines. (A planner's calls come
     between kernel calls; while a re-planned rover is held for its start time, or after a fault
     stopped the rovers, the windows run on the reference path.)"""
     law = sim.cfg.control_law
@@ -99,8 +99,6 @@ def unsupported(sim) -> str | None:
         return "collision avoidance runs"
     if sim.scenario.record_sensor:
         return "the receivers' samples are recorded"
-    if sim.rec.w is not None and sim._thesis:
-        return "the run is recorded in thesis mode"
     if sim.stage.receivers.config.walls:
         return "the room has walls"
     return None
@@ -218,22 +216,39 @@ class CompiledPeriod:
 RECORD_BLOCK_BYTES = 32 * 2 ** 20
 """A recorded run's windows are simulated in blocks whose messages take at most this much memory
 before they are written (and at most one simulated second)."""
-_RECORD_BYTES_PER_ROVER = 8 * (3 + 6 + 9 + 1) + 3
+_TICK_VALUES = 12   # a recorded tick: t, x, y, vx, vy, heading, V, ΔV, θ_d, cross-track, target, done
 
 
-def record_buffers(windows: int, r: int) -> tuple:
+def record_buffers(windows: int, r: int, slots: int = 1) -> tuple:
     """What ``windows`` recorded windows of ``r`` rovers hold, (windows, r, ...) each: the true pose
-    at the sample (x, y, heading); the fix (x, y, z, covariance xx, xy, yy in m²); its status; the
-    control tick's estimate and command (x, y, vx, vy, heading, V, ΔV, θ_d, cross-track); whether
-    the tick ran; guidance's target and done."""
+    at the sample (x, y, heading); the fix (x, y, z, covariance xx, xy, yy in m²); its status; each
+    control tick before the sample (call 0) and after it (call 1), up to ``slots`` of each a
+    window, its values (t, estimate x, y, vx, vy, heading, V, ΔV, θ_d, cross-track, target, done;
+    kept only where it ran) and whether it ran (had an estimate); the ticks of each call."""
     return (np.empty((windows, r, 3)), np.empty((windows, r, 6)), np.empty((windows, r), dtype=np.int8),
-            np.empty((windows, r, 9)), np.zeros((windows, r), dtype=np.bool_), np.zeros((windows, r), dtype=np.int64),
-            np.zeros((windows, r), dtype=np.bool_))
+            np.empty((windows, r, 2, slots, _TICK_VALUES)), np.zeros((windows, r, 2, slots), dtype=np.bool_),
+            np.zeros((windows, r, 2), dtype=np.int64))
 
 
-def record_block(r: int, per_second: int) -> int:
+def record_bytes(slots: int) -> int:
+    """The bytes a rover's recorded window takes (:func:`record_buffers`)."""
+    return 8 * (3 + 6 + 2 * slots * _TICK_VALUES + 2) + 1 + 2 * slots
+
+
+def record_block(r: int, per_second: int, slots: int = 1) -> int:
     """How many windows of ``r`` rovers a recorded run simulates before writing them."""
-    return max(1, min(per_second, RECORD_BLOCK_BYTES // (r * _RECORD_BYTES_PER_ROVER)))
+    return max(1, min(per_second, RECORD_BLOCK_BYTES // (r * record_bytes(slots))))
+
+
+def tick_slots(ticks: np.ndarray, period: float) -> int:
+    """The most control ticks a rover's loop makes within one sensor period, ``ticks`` (R, N) each
+    rover's tick times, ascending (inf: no more): every tick of a window has its slot."""
+    most = 1
+    for row in ticks:
+        row = row[np.isfinite(row)]
+        if row.size:
+            most = max(most, int((np.searchsorted(row, row + period, side="left") - np.arange(row.size)).max()))
+    return most
 
 
 _NOT_RECORDED = (False, 0) + record_buffers(1, 1)
@@ -377,9 +392,26 @@ def _control(i, t, x0, x1, v0, v1, min_speed, ctl, plan, cmd, heading, tgt, org,
 
 
 @njit(cache=True, nogil=True, _nrt=False)
+def _record_tick(slots, sran, count, row, i, call, t, ok, x0, x1, v0, v1, heading, cmd, theta_d, d, tgt, dn):
+    """Rover i's control tick at ``t`` into its next slot of call ``call`` (0: before the sample, 1:
+    after) of window row ``row`` (:func:`record_buffers`); ``ok`` it ran (had an estimate). A tick
+    beyond the slots is counted, not kept."""
+    n = count[row, i, call]
+    count[row, i, call] = n + 1
+    if n >= slots.shape[3]:
+        return
+    sran[row, i, call, n] = ok
+    if ok:
+        v = slots[row, i, call, n]
+        v[0], v[1], v[2], v[3], v[4], v[5] = t, x0, x1, v0, v1, heading[i]
+        v[6], v[7], v[8], v[9], v[10], v[11] = cmd[i, 0], cmd[i, 1], theta_d, d, tgt[i], 1.0 if dn[i] else 0.0
+
+
+@njit(cache=True, nogil=True, _nrt=False)
 def _thesis_ticks(i, limit, ticks, est, ctl, veh, plan, dyn, x_pred, x_hat, t_last, sample_t, ran, took, tnow,
-                  position):
-    """Rover i's loop ticks before ``limit``: move to each, tick (Simulation._thesis_ticks)."""
+                  position, recording, row, call, slots, sran, count):
+    """Rover i's loop ticks before ``limit``: move to each, tick (Simulation._thesis_ticks);
+    recorded, each in its slot of call ``call`` (:func:`_record_tick`)."""
     st, cmd, heading, latest_t, latest_pos, alt, tgt, org, dn, t_cur, arrival, next_tick = dyn
     lp, lv, period, tol, min_speed = est[4], est[5], est[6], est[7], est[8]
     while True:
@@ -393,8 +425,14 @@ def _thesis_ticks(i, limit, ticks, est, ctl, veh, plan, dyn, x_pred, x_hat, t_la
         tnow[i] = t_tick
         tick_row(i, x_pred, x_hat, t_last, sample_t, tnow, latest_t, latest_pos, lp, lv, period, tol, ran, took)
         x0, x1, v0, v1 = x_hat[i, 0], x_hat[i, 1], x_hat[i, 2], x_hat[i, 3]
-        if ran[i] and math.isfinite(x0) and math.isfinite(x1) and math.isfinite(v0) and math.isfinite(v1):
-            _control(i, t_tick, x0, x1, v0, v1, min_speed, ctl, plan, cmd, heading, tgt, org, dn, arrival, position)
+        ok = ran[i] and math.isfinite(x0) and math.isfinite(x1) and math.isfinite(v0) and math.isfinite(v1)
+        theta_d = d = math.nan
+        if ok:
+            theta_d, d = _control(i, t_tick, x0, x1, v0, v1, min_speed, ctl, plan, cmd, heading, tgt, org, dn,
+                                  arrival, position)
+        if recording:
+            _record_tick(slots, sran, count, row, i, call, t_tick, ok, x0, x1, v0, v1, heading, cmd, theta_d, d,
+                         tgt, dn)
         next_tick[i] += 1
 
 
@@ -413,15 +451,17 @@ def _rows(lo, hi, k, w, phase, period, thesis, ticks, room, rx, fix, est, ctl, v
     static_az, static_el, static_linear, per_sample, everything, near_range, weighted, height, gaussian, gtable, gx0, \
         gy0, ginv_h = rx
     gate, n_iter, max_var = fix
-    recording, k_first, truth, rfix, rstatus, rest, rran, rtgt, rdone = rec
+    recording, k_first, truth, rfix, rstatus, slots, sran, count = rec
     row = k - k_first   # the window's row of the recorded arrays
     w0 = k * period
     # the events before the sample: the loop's ticks (thesis mode), the move to the sample
     for i in range(lo, hi):
         s = w0 + phase[i]
+        if recording:
+            count[row, i, 0] = count[row, i, 1] = 0
         if thesis:
             _thesis_ticks(i, s, ticks, est, ctl, veh, plan, dyn, x_pred, x_hat, t_last, sample_t, ran, took, tnow,
-                              position)
+                          position, recording, row, 0, slots, sran, count)
         _move(i, s - t_cur[i], st, cmd, veh)
         t_cur[i] = s
         p[i, 0], p[i, 1], p[i, 2] = st[i, 0], st[i, 1], height
@@ -473,7 +513,7 @@ def _rows(lo, hi, k, w, phase, period, thesis, ticks, room, rx, fix, est, ctl, v
     if thesis:
         for i in range(lo, hi):
             _thesis_ticks(i, w0 + period, ticks, est, ctl, veh, plan, dyn, x_pred, x_hat, t_last, sample_t, ran,
-                          took, tnow, position)
+                          took, tnow, position, recording, row, 1, slots, sran, count)
     else:
         ft, fx, fP, fn = state[4], state[5], state[6], state[7]
         q, egate, reset_after, v0 = est[0], est[1], est[2], est[3]
@@ -483,17 +523,14 @@ def _rows(lo, hi, k, w, phase, period, thesis, ticks, room, rx, fix, est, ctl, v
             dt = s - ft[i]
             x0, x1 = fx[i, 0] + dt * fx[i, 2], fx[i, 1] + dt * fx[i, 3]
             v0_, v1_ = fx[i, 2], fx[i, 3]
-            ran_i = math.isfinite(x0) and math.isfinite(x1) and math.isfinite(v0_) and math.isfinite(v1_)
-            if ran_i:
+            ok = math.isfinite(x0) and math.isfinite(x1) and math.isfinite(v0_) and math.isfinite(v1_)
+            theta_d = d = math.nan
+            if ok:
                 theta_d, d = _control(i, s, x0, x1, v0_, v1_, est[8], ctl, plan, cmd, heading, tgt, org, dn, arrival,
                                       position)
             if recording:
-                rran[row, i] = ran_i
-                if ran_i:
-                    rest[row, i, 0], rest[row, i, 1], rest[row, i, 2], rest[row, i, 3] = x0, x1, v0_, v1_
-                    rest[row, i, 4], rest[row, i, 5], rest[row, i, 6] = heading[i], cmd[i, 0], cmd[i, 1]
-                    rest[row, i, 7], rest[row, i, 8] = theta_d, d
-                    rtgt[row, i], rdone[row, i] = tgt[i], dn[i]
+                _record_tick(slots, sran, count, row, i, 1, s, ok, x0, x1, v0_, v1_, heading, cmd, theta_d, d, tgt,
+                             dn)
     # the vehicles' hidden state: one exact step (SkidSteer.evolve)
     if veh[19]:
         a, err_max = veh[20], veh[22]

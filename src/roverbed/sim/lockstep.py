@@ -41,11 +41,13 @@ runs: the run is the one it was before avoidance existed.
 Two paths, one computation: for the built-in models (the built-in control law, a
 :class:`~roverbed.vehicles.SkidSteer` vehicle, ideal or actuated, either estimator mode) with
 avoidance off, the windows run compiled (:mod:`roverbed.sim._compiled`: numba kernels that
-simulate many windows per call, large fleets split over the cores) — recorded too, in
-time-stamped mode: the kernel keeps what a block of windows' messages hold and they are written
-after it, as the reference writes them (:meth:`Simulation._write_windows`); everything else — a
-plugin's controller or vehicle, avoidance, a recorded thesis-mode run, recorded sweep angles,
-walls, a rover held for its start time — runs on the readable reference path described above,
+simulate many windows per call, large fleets split over the cores) — recorded too: the kernel
+keeps what a block of windows' messages hold (each control tick in its slot, so a thesis-mode
+window's passes are split into messages as the reference splits them) and they are written after
+it, as the reference writes them (:meth:`Simulation._write_windows`; in time-stamped mode each
+topic's block encoded at once, :meth:`Simulation._write_block`); everything else — a plugin's
+controller or vehicle, avoidance, recorded sweep angles, walls, a rover held for its start
+time — runs on the readable reference path described above,
 automatically (the reason in :attr:`Simulation.compiled_reason`). ``compiled=False`` forces the
 reference. The two agree window by window (tests hold them, and their logs, equal to 1e-9; they
 are equal to the bit in the runs tested but for the logged estimated heading, an ulp apart:
@@ -95,11 +97,15 @@ from .recording import r6 as _r6
 from .scenario import Scenario
 from .scheduling import loop_tick_times
 from .stage import Stage
-from ._compiled import CompiledPeriod, record_block, record_buffers, unsupported
+from ._compiled import CompiledPeriod, record_block, record_buffers, tick_slots, unsupported
 
 __all__ = ["SimResult", "Simulation", "simulate"]
 
 log = logging.getLogger(__name__)
+
+_TICK_FIELDS = ("time", "x", "y", "vx", "vy", "heading", "v", "dv", "heading_desired", "cross_track", "target", "done")
+# a recorded tick's values on the compiled path (roverbed.sim._compiled.record_buffers), as /rover/estimate
+# and /rover/command name them
 
 
 @dataclass(frozen=True)
@@ -287,16 +293,17 @@ class Simulation:
             self._kernel.run(self, k1)
             self.k = k1
         else:   # in blocks within a flush interval, each written as step_window records its windows
-            fe = self._flush_every
-            block = record_block(len(self.ids), fe)
+            fe, r = self._flush_every, len(self.ids)
+            slots = tick_slots(self._ticks, self.period) if self._thesis else 1
+            block = record_block(r, fe, slots)
             if self._rec_bufs is None or self._rec_bufs[0].shape[0] < block:
-                self._rec_bufs = record_buffers(block, len(self.ids))
+                self._rec_bufs = record_buffers(block, r, slots)
             while self.k < k1:
                 k0 = self.k
                 kb = min(k1, k0 + block, (k0 // fe + 1) * fe)
                 self._kernel.run(self, kb, self._rec_bufs)
                 self.k = kb
-                if self.rec.in_blocks:
+                if self.rec.in_blocks and not self._thesis:
                     self._write_block(k0, kb, self._rec_bufs)
                 else:
                     self._write_windows(k0, kb, self._rec_bufs)
@@ -305,19 +312,19 @@ class Simulation:
         self._wall += _time.perf_counter() - c0
 
     def _write_block(self, k0: int, k1: int, bufs) -> None:
-        """The messages of windows ``k0 .. k1`` simulated on the compiled path (their rows of
-        ``bufs``, :func:`roverbed.sim._compiled.record_buffers`), each topic's encoded at once
-        (:meth:`Recorder.write_windows`): those :meth:`_write_windows` writes one by one."""
+        """The messages of windows ``k0 .. k1`` simulated on the compiled path in time-stamped mode
+        (their rows of ``bufs``, :func:`roverbed.sim._compiled.record_buffers`: one tick a window,
+        right after the fix), each topic's encoded at once (:meth:`Recorder.write_windows`): those
+        :meth:`_write_windows` writes one by one."""
         n = k1 - k0
-        truth, fix, status, est, ran, target, done = (b[:n] for b in bufs)
+        truth, fix, status, slots, ran = (b[:n] for b in bufs[:5])
+        v, ok = slots[:, :, 1, 0], ran[:, :, 1, 0]
         w0 = np.arange(k0, k1) * self.period
         s = w0[:, None] + self._phase
-        nan = np.where(ran, 0.0, np.nan)
+        nan = np.where(ok, 0.0, np.nan)
         fc = fix[:, :, 3:6] * 1e6
-        passes = {"time": s + nan, "x": est[:, :, 0] + nan, "y": est[:, :, 1] + nan, "vx": est[:, :, 2] + nan,
-                  "vy": est[:, :, 3] + nan, "heading": est[:, :, 4] + nan, "v": est[:, :, 5] + nan,
-                  "dv": est[:, :, 6] + nan, "heading_desired": est[:, :, 7] + nan, "cross_track": est[:, :, 8] + nan,
-                  "target": target + nan, "done": done + nan}
+        passes = {name: v[:, :, c] + nan for c, name in enumerate(_TICK_FIELDS)}
+
         def contacts(j):
             self._record_contacts(w0[j], s[j], truth[j, :, 0:2])
 
@@ -328,29 +335,38 @@ class Simulation:
 
     def _write_windows(self, k0: int, k1: int, bufs) -> None:
         """The messages of windows ``k0 .. k1`` simulated on the compiled path (their rows of
-        ``bufs``, :func:`roverbed.sim._compiled.record_buffers`), as :meth:`step_window` writes
-        them on the reference path (time-stamped mode: one tick a window, right after the fix),
-        window by window (a decimated or a JSON log)."""
+        ``bufs``, :func:`roverbed.sim._compiled.record_buffers`), window by window as
+        :meth:`step_window` writes them on the reference path: the control passes before the
+        sample (thesis mode), the truth and the fix, the passes after it. The p-th pass of a call
+        holds each rover's p-th tick in it (as :meth:`_thesis_ticks` runs them)."""
         rec, period = self.rec, self.period
-        truth, fix, status, est, ran, target, done = bufs
+        truth, fix, status, slots, ran, count = bufs
+        if count[:k1 - k0].max(initial=0) > slots.shape[3]:
+            raise RuntimeError("a rover ticked more often in a sensor period than its schedule allows")
         for k in range(k0, k1):
             j = k - k0
             w0 = k * period
             s = w0 + self._phase
             rec.start_window(w0)
-            tr, fx, e = truth[j], fix[j], est[j]
-            rec.write("/rover/truth", w0, time=s, x=tr[:, 0], y=tr[:, 1], heading=tr[:, 2])
-            if self._contacts is not None:
-                self._record_contacts(w0, s, tr[:, 0:2])
-            fc = fx[:, 3:6] * 1e6
-            rec.write("/rover/fix", w0, time=s, x=fx[:, 0], y=fx[:, 1], z=fx[:, 2], status=status[j],
-                      cov_xx_mm2=fc[:, 0], cov_xy_mm2=fc[:, 1], cov_yy_mm2=fc[:, 2])
-            ok = ran[j]
-            nan = np.where(ok, 0.0, np.nan)
-            rec.tick(s, OnboardOutput(ran=ok, command=e[:, 5:7] + nan[:, None], position=e[:, 0:2] + nan[:, None],
-                                      velocity=e[:, 2:4] + nan[:, None], heading=e[:, 4] + nan,
-                                      heading_desired=e[:, 7] + nan, cross_track=e[:, 8] + nan, target=target[j],
-                                      done=done[j]))
+            for call in (0, 1):
+                if call == 1:
+                    tr, fx = truth[j], fix[j]
+                    rec.write("/rover/truth", w0, time=s, x=tr[:, 0], y=tr[:, 1], heading=tr[:, 2])
+                    if self._contacts is not None:
+                        self._record_contacts(w0, s, tr[:, 0:2])
+                    fc = fx[:, 3:6] * 1e6
+                    rec.write("/rover/fix", w0, time=s, x=fx[:, 0], y=fx[:, 1], z=fx[:, 2], status=status[j],
+                              cov_xx_mm2=fc[:, 0], cov_xy_mm2=fc[:, 1], cov_yy_mm2=fc[:, 2])
+                ticks = count[j, :, call]
+                for p in range(int(ticks.max(initial=0))):
+                    ok = ran[j, :, call, p] & (ticks > p)
+                    v = slots[j, :, call, p]
+                    nan = np.where(ok, 0.0, np.nan)
+                    col = nan[:, None]
+                    rec.tick(v[:, 0], OnboardOutput(ran=ok, command=v[:, 6:8] + col, position=v[:, 1:3] + col,
+                                                    velocity=v[:, 3:5] + col, heading=v[:, 5] + nan,
+                                                    heading_desired=v[:, 8] + nan, cross_track=v[:, 9] + nan,
+                                                    target=v[:, 10], done=v[:, 11]))
             rec.end_window(w0)
 
     def step_window(self) -> bool:
