@@ -224,9 +224,10 @@ def record_buffers(windows: int, r: int, slots: int = 1) -> tuple:
     at the sample (x, y, heading); the fix (x, y, z, covariance xx, xy, yy in m²); its status; each
     control tick before the sample (call 0) and after it (call 1), up to ``slots`` of each a
     window, its values (t, estimate x, y, vx, vy, heading, V, ΔV, θ_d, cross-track, target, done;
-    kept only where it ran) and whether it ran (had an estimate); the ticks of each call."""
+    kept only where it ran; zeros before, as the values of a tick that did not run are added to
+    NaN, never read) and whether it ran (had an estimate); the ticks of each call."""
     return (np.empty((windows, r, 3)), np.empty((windows, r, 6)), np.empty((windows, r), dtype=np.int8),
-            np.empty((windows, r, 2, slots, _TICK_VALUES)), np.zeros((windows, r, 2, slots), dtype=np.bool_),
+            np.zeros((windows, r, 2, slots, _TICK_VALUES)), np.zeros((windows, r, 2, slots), dtype=np.bool_),
             np.zeros((windows, r, 2), dtype=np.int64))
 
 
