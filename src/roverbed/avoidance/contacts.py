@@ -79,6 +79,11 @@ class ContactEvents:
     ended_contact_m: np.ndarray
 
 
+_NO_EVENTS = ContactEvents(*(np.zeros((0, 2), np.int64), np.zeros(0), np.zeros(0)) * 2)
+for _a in (_NO_EVENTS.begun, _NO_EVENTS.begun_m, _NO_EVENTS.begun_contact_m):
+    _a.flags.writeable = False     # shared by every update that changes nothing
+
+
 class ContactTracker:
     """The pairs in contact, instant by instant: :meth:`update` with the positions of one instant
     returns the contacts that began and ended since the last one. ``radius`` (R,) m, the
@@ -114,10 +119,11 @@ class ContactTracker:
         p = np.ascontiguousarray(position, dtype=float)
         rad = self.radius
         r = max(rad.size, 1)
-        empty = (np.zeros((0, 2), np.int64), np.zeros(0), np.zeros(0))
         if self._candidates_hold(p):
             ci, cj = self._ci, self._cj
             began, ended, d2 = _measure(p, ci, cj, self._reach2, self._cin)  # self._cin now as they are
+            if began.size == 0 and ended.size == 0:
+                return _NO_EVENTS
             b = np.stack([ci[began], cj[began]], axis=1)
             e = np.stack([ci[ended], cj[ended]], axis=1)
             return ContactEvents(b, np.sqrt(d2[began]), rad[b[:, 0]] + rad[b[:, 1]],
@@ -131,7 +137,7 @@ class ContactTracker:
         i, j, d = ci[self._cin], cj[self._cin], cd[self._cin]
         now = i * r + j                      # ascending: close_pairs orders by (i, j)
         if now.size == was.size and (now == was).all():
-            return ContactEvents(*empty * 2)
+            return _NO_EVENTS
         new = ~np.isin(now, was, assume_unique=True)
         gone = was[~np.isin(was, now, assume_unique=True)]
         b = np.stack([i[new], j[new]], axis=1)
