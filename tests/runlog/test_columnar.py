@@ -138,6 +138,67 @@ def test_we_decode_what_the_protobuf_library_encodes(tp):
         _assert_fields_equal(got, fields, tp)
 
 
+def _same_decoded(a: dict, b: dict) -> bool:
+    return list(a) == list(b) and all(
+        (a[k] == b[k]) if k in ("t", "rover") else (a[k].dtype == b[k].dtype and np.array_equal(a[k], b[k],
+                                                                                                equal_nan=True))
+        for k in a)
+
+
+@pytest.mark.parametrize("tp", COLUMNAR, ids=lambda tp: tp.name)
+def test_messages_read_together_equal_each_read_alone(tp):
+    # decode_many against decode, message by message: runs of one structure (read together), other
+    # rovers of the same count, a field left out (another length), other trailing shapes, a
+    # message between them of another topic's layout
+    layout = _proto.Layout.of_topic(tp)
+    msgs = [_proto.encode(tp, layout, t, f) for t, f in _messages(tp, 6, seed=3)]
+    t, other = _messages(tp, 1, seed=4)[0]
+    msgs.append(_proto.encode(tp, layout, t, {**other, "rover": IDS[::-1]}))      # other ids, same length
+    optional = [f.name for f in tp.fields if f.optional]
+    if optional:
+        msgs.append(_proto.encode(tp, layout, t, {k: v for k, v in other.items() if k != optional[0]}))
+    shaped = [f for f in tp.fields if f.shape]
+    if shaped:
+        f = shaped[0]
+        trailing = tuple(int(d) if d.strip().isdigit() else 5 for d in f.shape.split(","))
+        msgs.append(_proto.encode(tp, layout, t, {**other, f.name: np.zeros((IDS.size, *trailing))}))
+    msgs += [_proto.encode(tp, layout, tt, ff) for tt, ff in _messages(tp, 3, seed=5)]
+    got = _proto.decode_many(msgs, layout, tp)
+    want = [_proto.decode(m, layout, tp) for m in msgs]
+    assert len(got) == len(want)
+    for g, w in zip(got, want):
+        assert _same_decoded(g, w)
+
+
+def test_a_nan_time_among_messages_read_together_is_refused():
+    tp = TOPICS["/rover/truth"]
+    layout = _proto.Layout.of_topic(tp)
+    msgs = [_proto.encode(tp, layout, t, f) for t, f in _messages(tp, 5, seed=6)]
+    msgs[3] = _proto.encode(tp, layout, float("nan"), _messages(tp, 1, seed=7)[0][1])
+    with pytest.raises(_proto.ProtoError, match="no finite time"):
+        _proto.decode_many(msgs, layout, tp)
+
+
+def test_a_boolean_not_0_or_1_among_messages_read_together_is_refused():
+    # no declared topic has a boolean column yet: a layout of one, its messages built by hand
+    import struct
+
+    layout = _proto.Layout("roverbed.test.flags", [(1, "t", "time", None), (2, "rover", "int", None),
+                                                   (3, "flag", "bool", None)])
+
+    def msg(t, flags):
+        ids = IDS.astype("<i4").tobytes()
+        return (b"\x09" + struct.pack("<d", t) + layout.key["rover"] + _proto._varint(len(ids)) + ids
+                + layout.key["flag"] + _proto._varint(len(flags)) + bytes(flags))
+
+    msgs = [msg(0.1 * k, [k % 2, 1, 0, 1]) for k in range(5)]
+    got = _proto.decode_many(msgs, layout, None)
+    assert [g["flag"].tolist() for g in got] == [[bool(k % 2), True, False, True] for k in range(5)]
+    msgs[2] = msg(0.2, [0, 2, 0, 1])
+    with pytest.raises(_proto.ProtoError, match="not 0 or 1"):
+        _proto.decode_many(msgs, layout, None)
+
+
 def test_only_the_batch_topics_are_binary_the_rest_stays_json(tmp_path):
     from mcap.reader import make_reader
 

@@ -32,7 +32,7 @@ import numpy as np
 
 from .schema import SchemaError, Topic
 
-__all__ = ["message_name", "file_descriptor_set", "Layout", "encode", "encode_block", "decode", "ProtoError"]
+__all__ = ["message_name", "file_descriptor_set", "Layout", "encode", "encode_block", "decode", "decode_many", "ProtoError"]
 
 _ELEMENT = {"float": np.dtype("<f8"), "int": np.dtype("<i4"), "bool": np.dtype("u1"), "shape": np.dtype("<u4")}
 _I32 = np.iinfo(np.int32)
@@ -339,6 +339,92 @@ def decode(data: bytes, layout: Layout, tp: Topic | None) -> dict:
             col = col.reshape((r, *trailing))
         out[name] = col.astype(bool) if kind == "bool" else col.astype(np.int64 if kind == "int" else float)
     return out
+
+
+_MANY_MAX_BYTES = 8192   # a larger message's own values cost more than reading it alone adds
+
+
+def decode_many(datas: list[bytes], layout: Layout, tp: Topic | None) -> list[dict]:
+    """:func:`decode` of each of ``datas`` (messages of one channel), the same dicts: the messages of
+    one length whose every byte but the values' — the fields' keys and lengths, the rovers' ids and
+    the shape fields — equals the first's of that length share its structure, which :func:`decode`
+    checks on that first one, and are read as one array, each field's column cut from all of them at
+    once (a time that is not finite, or a boolean not 0 or 1, sends its message back to
+    :func:`decode`, which refuses it); any other message, and one of more than 8 KiB, is decoded
+    alone."""
+    out: list[dict | None] = [None] * len(datas)
+    groups: dict[int, list[int]] = {}
+    for i, d in enumerate(datas):
+        groups.setdefault(len(d), []).append(i)
+    for size, idx in groups.items():
+        plan = _plan(datas[idx[0]], layout) if len(idx) > 2 and size <= _MANY_MAX_BYTES else None
+        if plan is None:
+            for i in idx:
+                out[i] = decode(datas[i], layout, tp)
+            continue
+        template = decode(datas[idx[0]], layout, tp)   # the structure, checked
+        fixed, t_at, values = plan
+        rows = np.frombuffer(b"".join(datas[i] for i in idx), dtype=np.uint8).reshape(len(idx), size)
+        ok = (rows[:, fixed] == rows[0, fixed]).all(axis=1)
+        t = rows[:, t_at:t_at + 8].copy().view("<f8")[:, 0]
+        ok &= np.isfinite(t)
+        cols = {}
+        for name, kind, at, n in values:
+            raw = rows[:, at:at + n].copy().view(_ELEMENT[kind])
+            if kind == "bool":
+                ok &= (raw <= 1).all(axis=1)
+            shape = np.shape(template[name])
+            cols[name] = (raw.astype(bool) if kind == "bool" else raw.astype(np.int64 if kind == "int" else float)
+                          ).reshape((len(idx), *shape))
+        rover = template.get("rover")
+        for k, i in enumerate(idx):
+            if not ok[k]:
+                out[i] = decode(datas[i], layout, tp)
+                continue
+            m = {"t": float(t[k])}
+            if rover is not None:
+                m["rover"] = rover
+            for name in template:
+                if name not in ("t", "rover"):
+                    m[name] = cols[name][k]
+            out[i] = m
+    return out
+
+
+def _plan(data: bytes, layout: Layout):
+    """Where message ``data``'s values lie, for :func:`decode_many`: (the positions of every byte
+    that must equal this message's in another of its structure, the time's position, (name, kind,
+    position, bytes) of each value field), or None for a message whose structure it does not
+    follow (a field in several pieces, a varint or a field it does not read, a malformed one: left
+    to :func:`decode`)."""
+    pos, end = 0, len(data)
+    fixed = np.ones(end, dtype=bool)
+    t_at, values, seen = None, [], set()
+    try:
+        while pos < end:
+            key, pos = _read_varint(data, pos)
+            number, wire = key >> 3, key & 7
+            f = layout.of_number.get(number)
+            if f is None or number in seen:
+                return None
+            seen.add(number)
+            if wire == 1 and f[2] == "time":
+                t_at = pos
+                fixed[pos:pos + 8] = False
+                pos += 8
+            elif wire == 2 and f[2] != "time":
+                n, pos = _read_varint(data, pos)
+                if f[2] not in ("shape",) and f[1] != "rover":
+                    values.append((f[1], f[2], pos, n))
+                    fixed[pos:pos + n] = False
+                pos += n
+            else:
+                return None
+    except ProtoError:
+        return None
+    if t_at is None or pos != end:
+        return None
+    return np.flatnonzero(fixed), t_at, values
 
 
 def _joined(chunks: list[np.ndarray]) -> np.ndarray:

@@ -173,26 +173,39 @@ def read_log(path: str | Path) -> RunLog:
         raise InputError(f"{path}: not a roverbed run log (no roverbed metadata)")
     messages: dict[str, list[dict]] = defaultdict(list)
     layouts: dict[int, _proto.Layout] = {}  # the protobuf channels' message layouts, from their schemas
+    binary: dict[int, list[int]] = defaultdict(list)  # each protobuf channel's messages, by number
     for n, (channel, data) in enumerate(raw):
         if channel not in topics:
             raise InputError(f"{path}: message {n}: on channel {channel}, which the log never declares")
         topic = topics[channel]
         encoding, schema_id = encodings[channel]
-        if encoding == "protobuf":
-            layout = layouts.get(channel)
-            if layout is None:
-                schema = schemas.get(schema_id)
-                if schema is None or schema.encoding != "protobuf":
-                    raise InputError(f"{path}: topic {_short(topic)}: protobuf messages without a protobuf schema")
-                try:
-                    layout = layouts[channel] = _proto.Layout.from_schema(schema.name, schema.data)
-                except _proto.ProtoError as e:
-                    raise InputError(f"{path}: topic {_short(topic)}: {e}") from None
+        if encoding == "protobuf" and channel not in layouts:
+            schema = schemas.get(schema_id)
+            if schema is None or schema.encoding != "protobuf":
+                raise InputError(f"{path}: topic {_short(topic)}: protobuf messages without a protobuf schema")
             try:
-                m = _proto.decode(data, layout, TOPICS.get(topic))
+                layouts[channel] = _proto.Layout.from_schema(schema.name, schema.data)
             except _proto.ProtoError as e:
-                raise InputError(f"{path}: message {n} (topic {_short(topic)}): {e}") from None
-            messages[topic].append(m)
+                raise InputError(f"{path}: topic {_short(topic)}: {e}") from None
+        if encoding == "protobuf":
+            binary[channel].append(n)
+    decoded: dict[int, dict] = {}   # the protobuf messages, each channel's read together
+    for channel, numbers in binary.items():
+        topic, layout = topics[channel], layouts[channel]
+        try:
+            decoded.update(zip(numbers, _proto.decode_many([raw[n][1] for n in numbers], layout, TOPICS.get(topic))))
+        except _proto.ProtoError:
+            for n in numbers:   # the first message refused, named
+                try:
+                    _proto.decode(raw[n][1], layout, TOPICS.get(topic))
+                except _proto.ProtoError as e:
+                    raise InputError(f"{path}: message {n} (topic {_short(topic)}): {e}") from None
+            raise
+    for n, (channel, data) in enumerate(raw):
+        topic = topics[channel]
+        encoding = encodings[channel][0]
+        if encoding == "protobuf":
+            messages[topic].append(decoded[n])
             continue
         if encoding != "json":
             raise InputError(f"{path}: topic {_short(topic)}: message encoding {_short(encoding)}, not json or "
