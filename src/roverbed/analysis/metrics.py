@@ -492,12 +492,15 @@ def separation_metrics(log: RunLog, *, source: str = TRUTH.name, near_m: float =
     prev_contact = np.r_[False, contact[:-1]] & prev_same
     entry = contact & ~prev_contact
     pairs = {}
-    starts = np.flatnonzero(np.r_[True, key[1:] != key[:-1]]) if key.size else np.zeros(0, dtype=np.int64)
-    for s, e in zip(starts.tolist(), np.r_[starts[1:], key.size].tolist()):
-        a, b = int(i[s]), int(j[s])
-        ia, ib = sorted((int(ids[a]), int(ids[b])))
-        pairs[f"{ia}-{ib}"] = {"min_separation_m": float(d[s:e].min()), "collisions": int(entry[s:e].sum()),
-                               "contact_distance_m": float(radius[a] + radius[b])}
+    if key.size:   # each pair's run of instants: its closest, its entries into contact (reduced at once)
+        starts = np.flatnonzero(np.r_[True, key[1:] != key[:-1]])
+        a, b = i[starts], j[starts]
+        lo, hi = np.minimum(ids[a], ids[b]).tolist(), np.maximum(ids[a], ids[b]).tolist()
+        closest = np.minimum.reduceat(d, starts).tolist()
+        entries = np.add.reduceat(entry.astype(np.int64), starts).tolist()
+        reach = (radius[a] + radius[b]).tolist()
+        pairs = {f"{ia}-{ib}": {"min_separation_m": m, "collisions": c, "contact_distance_m": r}
+                 for ia, ib, m, c, r in zip(lo, hi, closest, entries, reach)}
     return {"min_separation_m": float(nearest) if np.isfinite(nearest) else float("nan"),
             "collisions": int(entry.sum()), "pairs": dict(sorted(pairs.items()))}
 
