@@ -125,7 +125,8 @@ def main(argv=None) -> int:
     print("cost: recorded minus unrecorded, in % of the unrecorded time (ref: both on the reference path); foxglove, "
           "contacts: the parts of it spent in the Foxglove view topics and in the contacts; rest: the batch and "
           "other topics")
-    print("\nsmall fleets, real-time factor (simulated s / CPU s), unrecorded | recorded (protobuf, LZ4), compiled path:")
+    print("\nsmall fleets, real-time factor (simulated s / CPU s), unrecorded | recorded (protobuf, LZ4), "
+          "compiled path:")
     with tempfile.TemporaryDirectory() as tmp:
         for n, duration in ((1, 200.0), (10, 100.0), (100, 40.0)):
             sc = fleet(n, "timestamped", duration)

@@ -32,7 +32,8 @@ import numpy as np
 
 from .schema import SchemaError, Topic
 
-__all__ = ["message_name", "file_descriptor_set", "Layout", "encode", "encode_block", "decode", "decode_many", "ProtoError"]
+__all__ = ["message_name", "file_descriptor_set", "Layout", "encode", "encode_block", "decode", "decode_many",
+           "ProtoError"]
 
 _ELEMENT = {"float": np.dtype("<f8"), "int": np.dtype("<i4"), "bool": np.dtype("u1"), "shape": np.dtype("<u4")}
 _I32 = np.iinfo(np.int32)

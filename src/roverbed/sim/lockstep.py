@@ -294,10 +294,10 @@ class Simulation:
             self.k = k1
         else:   # in blocks within a flush interval, each written as step_window records its windows
             fe, r = self._flush_every, len(self.ids)
-            slots = tick_slots(self._ticks, self.period) if self._thesis else 1
-            block = record_block(r, fe, slots)
-            if self._rec_bufs is None or self._rec_bufs[0].shape[0] < block:
-                self._rec_bufs = record_buffers(block, r, slots)
+            if self._rec_bufs is None:
+                slots = tick_slots(self._ticks, self.period) if self._thesis else 1
+                self._rec_bufs = record_buffers(record_block(r, fe, slots), r, slots)
+            block = self._rec_bufs[0].shape[0]
             while self.k < k1:
                 k0 = self.k
                 kb = min(k1, k0 + block, (k0 // fe + 1) * fe)
