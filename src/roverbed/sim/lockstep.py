@@ -90,7 +90,7 @@ from ..avoidance import Neighbours
 from ..onboard import (ControllerError, OnboardAvoidance, OnboardOutput, onboard_avoid, onboard_new, onboard_receive,
                        onboard_replan, onboard_tick, target_waypoints)
 from ..planning import FleetView, Planner, PlannerError, PlanUpdate, check_updates
-from ..runlog.schema import CONTACT, ONBOARD_ERROR, PLANNER_ERROR, PLANNER_UPDATE
+from ..runlog.schema import CONTACT, FIX, ONBOARD_ERROR, PLANNER_ERROR, PLANNER_UPDATE, TRUTH
 from ..vehicles import P3AT, Vehicle, footprint_of
 from .recording import Recorder
 from .recording import r6 as _r6
@@ -311,52 +311,62 @@ class Simulation:
                     self.rec.flush()
         self._wall += _time.perf_counter() - c0
 
+    def _block_fields(self, k0: int, k1: int, bufs):
+        """Windows ``k0 .. k1``'s starts (W,) and their ``/rover/truth`` and ``/rover/fix`` fields,
+        (W, R) each, from their rows of ``bufs`` (:func:`roverbed.sim._compiled.record_buffers`)."""
+        n = k1 - k0
+        truth, fix, status = (b[:n] for b in bufs[:3])
+        w0 = np.arange(k0, k1) * self.period
+        s = w0[:, None] + self._phase
+        fc = fix[:, :, 3:6] * 1e6
+        return w0, dict(time=s, x=truth[:, :, 0], y=truth[:, :, 1], heading=truth[:, :, 2]), \
+            dict(time=s, x=fix[:, :, 0], y=fix[:, :, 1], z=fix[:, :, 2], status=status, cov_xx_mm2=fc[:, :, 0],
+                 cov_xy_mm2=fc[:, :, 1], cov_yy_mm2=fc[:, :, 2])
+
     def _write_block(self, k0: int, k1: int, bufs) -> None:
         """The messages of windows ``k0 .. k1`` simulated on the compiled path in time-stamped mode
         (their rows of ``bufs``, :func:`roverbed.sim._compiled.record_buffers`: one tick a window,
         right after the fix), each topic's encoded at once (:meth:`Recorder.write_windows`): those
-        :meth:`_write_windows` writes one by one."""
+        :meth:`_write_windows` writes window by window."""
+        w0, truth, fix = self._block_fields(k0, k1, bufs)
         n = k1 - k0
-        truth, fix, status, slots, ran = (b[:n] for b in bufs[:5])
-        v, ok = slots[:, :, 1, 0], ran[:, :, 1, 0]
-        w0 = np.arange(k0, k1) * self.period
-        s = w0[:, None] + self._phase
+        v, ok = bufs[3][:n, :, 1, 0], bufs[4][:n, :, 1, 0]
         nan = np.where(ok, 0.0, np.nan)
-        fc = fix[:, :, 3:6] * 1e6
         passes = {name: v[:, :, c] + nan for c, name in enumerate(_TICK_FIELDS)}
 
         def contacts(j):
-            self._record_contacts(w0[j], s[j], truth[j, :, 0:2])
+            self._record_contacts(w0[j], truth["time"][j], bufs[0][j, :, 0:2])
 
-        self.rec.write_windows(w0, dict(time=s, x=truth[:, :, 0], y=truth[:, :, 1], heading=truth[:, :, 2]),
-                               dict(time=s, x=fix[:, :, 0], y=fix[:, :, 1], z=fix[:, :, 2], status=status,
-                                    cov_xx_mm2=fc[:, :, 0], cov_xy_mm2=fc[:, :, 1], cov_yy_mm2=fc[:, :, 2]),
-                               passes, None if self._contacts is None else contacts)
+        self.rec.write_windows(w0, truth, fix, passes, None if self._contacts is None else contacts)
 
     def _write_windows(self, k0: int, k1: int, bufs) -> None:
         """The messages of windows ``k0 .. k1`` simulated on the compiled path (their rows of
         ``bufs``, :func:`roverbed.sim._compiled.record_buffers`), window by window as
         :meth:`step_window` writes them on the reference path: the control passes before the
-        sample (thesis mode), the truth and the fix, the passes after it. The p-th pass of a call
-        holds each rover's p-th tick in it (as :meth:`_thesis_ticks` runs them)."""
-        rec, period = self.rec, self.period
-        truth, fix, status, slots, ran, count = bufs
-        if count[:k1 - k0].max(initial=0) > slots.shape[3]:
+        sample (thesis mode), the truth and the fix (encoded for all the windows at once where the
+        log allows), the passes after it. The p-th pass of a call holds each rover's p-th tick in
+        it (as :meth:`_thesis_ticks` runs them)."""
+        rec, n = self.rec, k1 - k0
+        _, _, _, slots, ran, count = bufs
+        if count[:n].max(initial=0) > slots.shape[3]:
             raise RuntimeError("a rover ticked more often in a sensor period than its schedule allows")
-        for k in range(k0, k1):
-            j = k - k0
-            w0 = k * period
-            s = w0 + self._phase
+        w0s, truth, fix = self._block_fields(k0, k1, bufs)
+        pre = (rec.encode_windows(TRUTH, w0s, truth), rec.encode_windows(FIX, w0s, fix)) if rec.encodes_blocks \
+            else None
+        for j, w0 in enumerate(w0s.tolist()):
             rec.start_window(w0)
             for call in (0, 1):
                 if call == 1:
-                    tr, fx = truth[j], fix[j]
-                    rec.write("/rover/truth", w0, time=s, x=tr[:, 0], y=tr[:, 1], heading=tr[:, 2])
+                    if pre is not None:
+                        rec.write_encoded(TRUTH, w0, pre[0][j], {k: truth[k][j] for k in ("x", "y", "heading")})
+                    else:
+                        rec.write(TRUTH, w0, **{k: f[j] for k, f in truth.items()})
                     if self._contacts is not None:
-                        self._record_contacts(w0, s, tr[:, 0:2])
-                    fc = fx[:, 3:6] * 1e6
-                    rec.write("/rover/fix", w0, time=s, x=fx[:, 0], y=fx[:, 1], z=fx[:, 2], status=status[j],
-                              cov_xx_mm2=fc[:, 0], cov_xy_mm2=fc[:, 1], cov_yy_mm2=fc[:, 2])
+                        self._record_contacts(w0, truth["time"][j], bufs[0][j, :, 0:2])
+                    if pre is not None:
+                        rec.write_encoded(FIX, w0, pre[1][j])
+                    else:
+                        rec.write(FIX, w0, **{k: f[j] for k, f in fix.items()})
                 ticks = count[j, :, call]
                 for p in range(int(ticks.max(initial=0))):
                     ok = ran[j, :, call, p] & (ticks > p)

@@ -138,10 +138,30 @@ class Recorder:
             self.fox.poses(t, fields["x"], fields["y"], fields["heading"])
 
     @property
+    def encodes_blocks(self) -> bool:
+        """Windows' messages can be encoded in blocks (:meth:`encode_windows`): a protobuf log,
+        every window recorded."""
+        return self.w is not None and self.every == 1 and not self._round
+
+    @property
     def in_blocks(self) -> bool:
-        """Windows can be written in blocks (:meth:`write_windows`): a protobuf log, every window
-        recorded, no control pass waiting for its window's end."""
-        return self.w is not None and self.every == 1 and not self._round and self._fields is None
+        """Whole windows can be written in blocks (:meth:`write_windows`): :attr:`encodes_blocks`,
+        and no control pass waiting for its window's end."""
+        return self.encodes_blocks and self._fields is None
+
+    def encode_windows(self, topic, w0: np.ndarray, fields: dict) -> np.ndarray:
+        """W messages of a per-rover topic (:attr:`encodes_blocks`), encoded: ``w0`` (W,) the
+        windows' starts, ``fields`` (W, R) each, in the topic's order; written by
+        :meth:`write_encoded`."""
+        tp = TOPICS[topic.name if isinstance(topic, Topic) else topic]
+        return self.w.encode_block(tp, w0, rover=self.ids, **{k: fields[k] for k in tp.names if k in fields})
+
+    def write_encoded(self, topic, t: float, data, fields_row: dict | None = None) -> None:
+        """A message of :meth:`encode_windows` at ``t``, as :meth:`write` writes it (the truth's
+        ``fields_row``, its x, y and heading, also to the Foxglove view)."""
+        self.w.write_encoded(topic, t, data)
+        if fields_row is not None:
+            self.fox.poses(t, fields_row["x"], fields_row["y"], fields_row["heading"])
 
     def write_windows(self, w0: np.ndarray, truth: dict, fix: dict, passes: dict, between=None) -> None:
         """W whole windows at once (:attr:`in_blocks`), as W rounds of :meth:`start_window`,
@@ -151,19 +171,15 @@ class Recorder:
         control pass as :func:`_tick_fields` gives it (``time`` NaN for a rover whose loop did not
         run), (W, R) each; ``between(j)`` called after window j's truth (the simulation's
         contacts)."""
-        w, rover = self.w, self.ids
-        truth_b = w.encode_block(TRUTH, w0, rover=rover, **truth)
-        rest = [(tp, w.encode_block(tp, w0, rover=rover, **{k: f[k] for k in tp.names if k in f}))
-                for tp, f in ((FIX, fix), (ESTIMATE, passes), (COMMAND, passes))]
-        x, y, h = truth["x"], truth["y"], truth["heading"]
+        truth_b = self.encode_windows(TRUTH, w0, truth)
+        rest = [(tp, self.encode_windows(tp, w0, f)) for tp, f in ((FIX, fix), (ESTIMATE, passes), (COMMAND, passes))]
         for j, t in enumerate(w0.tolist()):
             self._t = t
-            w.write_encoded(TRUTH, t, truth_b[j])
-            self.fox.poses(t, x[j], y[j], h[j])
+            self.write_encoded(TRUTH, t, truth_b[j], {k: truth[k][j] for k in ("x", "y", "heading")})
             if between is not None:
                 between(j)
             for tp, data in rest:
-                w.write_encoded(tp, t, data[j])
+                self.w.write_encoded(tp, t, data[j])
         self._window += len(w0)
 
     def event(self, topic, t: float, **fields) -> None:
