@@ -181,3 +181,18 @@ def test_a_head_on_pass_is_one_collision_in_the_metrics_and_one_contact_in_the_s
     assert ev[0]["t"] == pytest.approx((6.0 - reach) / (2 * speed), abs=0.3)
     assert ev[1]["t"] - ev[0]["t"] == pytest.approx(2 * reach / (2 * speed), abs=0.2)
     assert log.messages["/rover/plan"][0]["footprint_radius_m"] == pytest.approx([P3AT_R, P3AT_R], abs=1e-6)
+
+
+def test_positions_between_samples_are_on_the_segment_and_clipped_to_it():
+    from roverbed.avoidance.contacts import positions_between
+
+    t0, p0 = np.array([0.0, 1.0, 2.0, 3.0]), np.array([[0.0, 0.0], [1.0, 1.0], [2.0, 0.0], [5.0, 5.0]])
+    t1, p1 = np.array([1.0, 3.0, 2.0, 4.0]), np.array([[2.0, 4.0], [1.0, 3.0], [4.0, 0.0], [6.0, 5.0]])
+    out = np.empty((4, 2))
+    keep_t, keep_p = t0.copy(), p0.copy()
+    positions_between(1.5, keep_t, keep_p, t1, p1, out)
+    # rover 0 past its later sample: there; 1 a quarter of the way; 2 (two samples at one time) and 3
+    # before their first: there
+    np.testing.assert_array_equal(out, [[2.0, 4.0], [1.0, 1.5], [2.0, 0.0], [5.0, 5.0]])
+    np.testing.assert_array_equal(keep_t, t1)     # the later samples become the earlier ones
+    np.testing.assert_array_equal(keep_p, p1)

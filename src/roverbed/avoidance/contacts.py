@@ -23,7 +23,8 @@ import numpy as np
 from numba import njit
 from scipy.spatial import cKDTree
 
-__all__ = ["ContactEvents", "ContactTracker", "close_pairs", "contact_records", "nearest_separation"]
+__all__ = ["ContactEvents", "ContactTracker", "close_pairs", "contact_records", "nearest_separation",
+           "positions_between"]
 
 
 def close_pairs(position, radius, within_m: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -110,18 +111,17 @@ class ContactTracker:
         """The pairs (row indices, ``i < j``) in contact now."""
         return set(zip(self._ci[self._cin].tolist(), self._cj[self._cin].tolist()))
 
-    def _candidates_hold(self, p: np.ndarray) -> bool:
-        ref = self._ref
-        return ref is not None and ref.shape == p.shape and _within(p, ref, (0.5 * self.skin_m) ** 2)
-
     def update(self, position) -> ContactEvents:
         """Contacts at ``position`` (R, 2) against those of the last update (class doc)."""
         p = np.ascontiguousarray(position, dtype=float)
         rad = self.radius
         r = max(rad.size, 1)
-        if self._candidates_hold(p):
+        ref = self._ref
+        held = False
+        if ref is not None and ref.shape == p.shape:   # the candidates measured, if they still hold
             ci, cj = self._ci, self._cj
-            began, ended, d2 = _measure(p, ci, cj, self._reach2, self._cin)  # self._cin now as they are
+            held, began, ended, d2 = _check(p, ref, (0.5 * self.skin_m) ** 2, ci, cj, self._reach2, self._cin)
+        if held:   # self._cin now as they are
             if began.size == 0 and ended.size == 0:
                 return _NO_EVENTS
             b = np.stack([ci[began], cj[began]], axis=1)
@@ -160,6 +160,31 @@ def _within(p, ref, limit2) -> bool:
         if dx * dx + dy * dy > limit2:
             return False
     return True
+
+
+@njit(cache=True, nogil=True)
+def _check(p, ref, limit2, ci, cj, reach2, cin):
+    """The candidates still hold at ``p`` (:func:`_within`) and, if they do, :func:`_measure`'s
+    answer: (held, began, ended, d2); not held: nothing measured, ``cin`` as it was."""
+    if not _within(p, ref, limit2):
+        e = np.zeros(0, dtype=np.int64)
+        return False, e, e, np.zeros(0)
+    began, ended, d2 = _measure(p, ci, cj, reach2, cin)
+    return True, began, ended, d2
+
+
+@njit(cache=True, nogil=True)
+def positions_between(t, t0, p0, t1, p1, out):
+    """Each rover's position at time ``t``, linearly between its samples ``(t0, p0)`` and ``(t1,
+    p1)`` ((R,), (R, 2) each; clipped to them), into ``out`` (R, 2); then ``t0``, ``p0`` take
+    ``t1``, ``p1`` (the next call's earlier samples)."""
+    for k in range(out.shape[0]):
+        a = (t - t0[k]) / max(t1[k] - t0[k], 1e-12)
+        a = min(max(a, 0.0), 1.0)
+        for c in range(2):
+            out[k, c] = p0[k, c] + a * (p1[k, c] - p0[k, c])
+            p0[k, c] = p1[k, c]
+        t0[k] = t1[k]
 
 
 @njit(cache=True, nogil=True)

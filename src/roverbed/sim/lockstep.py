@@ -84,7 +84,7 @@ from pathlib import Path
 import numpy as np
 
 from .._validate import InputError
-from ..avoidance.contacts import ContactTracker, contact_records
+from ..avoidance.contacts import ContactTracker, contact_records, positions_between
 from ..control import Plan, PlanState
 from ..avoidance import Neighbours
 from ..onboard import (ControllerError, OnboardAvoidance, OnboardOutput, onboard_avoid, onboard_new, onboard_receive,
@@ -202,7 +202,8 @@ class Simulation:
         self._closed = False
         self.footprint_radius_m = footprint_of(self.stage.vehicle, self.stage.state)
         self._contacts = ContactTracker(self.footprint_radius_m) if r > 1 and self.rec.w is not None else None
-        self._truth_prev = (np.zeros(r), self.stage.state[:, 0:2].copy())
+        # each rover's last true sample (time, position) and the contacts' positions between samples
+        self._truth_prev = (np.zeros(r), self.stage.state[:, 0:2].copy(), np.empty((r, 2)))
         self.avoidance = self._avoidance_setup(scenario)
         if self.avoidance is not None:   # what each rover last broadcast: position, velocity, its time
             self._bc_pos, self._bc_vel, self._bc_t = start[:, 0:2].copy(), np.zeros((r, 2)), np.zeros(r)
@@ -432,10 +433,9 @@ class Simulation:
     def _record_contacts(self, w0: float, s, xy) -> None:
         """``/rover/contact`` events at ``w0``: the true positions there, interpolated between each
         rover's last sample and this one (``s``, ``xy``)."""
-        s_prev, xy_prev = self._truth_prev
-        a = np.clip((w0 - s_prev) / np.maximum(s - s_prev, 1e-12), 0.0, 1.0)
-        at = xy_prev + a[:, None] * (xy - xy_prev)
-        self._truth_prev = (np.asarray(s, dtype=float).copy(), xy.copy())
+        s_prev, xy_prev, at = self._truth_prev
+        positions_between(float(w0), s_prev, xy_prev, np.ascontiguousarray(s, dtype=float),
+                          np.ascontiguousarray(xy, dtype=float), at)
         rec = contact_records(self._contacts.update(at), self.ids)
         if rec is not None:
             self.rec.event(CONTACT, w0, **rec)
