@@ -204,6 +204,60 @@ def test_a_parked_rover_makes_way_for_one_driving_through_its_place_and_returns(
     assert hits0 == 0 and np.isfinite(arrived0).all()                  # and the other goes round it
 
 
+def _parked(pos, heading, nb_pos, nb_done, cfg=AvoidanceConfig(), goal=(5.0, 5.0)):
+    """The filtered command of rover 0, arrived (its goal given), at ``pos`` heading ``heading``,
+    with neighbour 1 standing at ``nb_pos``, its broadcast ``done`` flag ``nb_done``."""
+    nb = Neighbours(np.array([0, 1]), np.array([pos, nb_pos], float), np.zeros((2, 2)), np.zeros(2),
+                    np.full(2, R0), np.array([True, nb_done]))
+    return safety_filter(cfg, np.array([0]), np.array([pos], float), np.array([heading]), np.zeros((1, 2)),
+                         width_m=L, max_wheel_mps=0.7, radius=[R0], max_speed_mps=0.7, neighbours=nb,
+                         driving=np.array([False]), goal=np.array([goal])).command[0]
+
+
+def test_a_parked_rover_making_way_is_pushed_alone_and_pulled_home_only_once_no_one_needs_the_room():
+    # rover 0 arrived, 0.3 m off its goal (5, 5) at (5.3, 5) and heading +x, away from it; rover 1,
+    # on its way and standing, on the goal's side at the barrier's reach D = 2r + margin plus a gap
+    # g < yield_m: the push is yield_mps (1 − g / yield_m) straight away from it, and no pull home
+    # (summed, the pull's 0.2 m/s would outweigh it and draw rover 0 back into the way)
+    cfg = AvoidanceConfig()
+    reach, gap = 2 * R0 + cfg.margin_m, 0.2
+    cmd = _parked((5.3, 5.0), 0.0, (5.3 - reach - gap, 5.0), False)
+    want = cfg.yield_mps * (1 - gap / cfg.yield_m)
+    assert cmd[0] == pytest.approx(want, rel=1e-9) and cmd[1] == pytest.approx(0.0, abs=1e-12)
+    # rover 1 arrived too (done), or beyond yield_m of the barrier: no push, the pull home —
+    # min(0.3 m · 1/s, yield_mps) toward the goal, here straight ahead (rover 0 turned to face it)
+    for nb_pos, done in [((5.3 - reach - gap, 5.0), True), ((5.3 + reach + cfg.yield_m + 0.1, 5.0), False)]:
+        heading = np.pi
+        if nb_pos[0] < 5.3:                        # beside the way home, not in it
+            nb_pos = (5.3, 5.0 + reach + gap)
+        cmd = _parked((5.3, 5.0), heading, nb_pos, done)
+        assert cmd[0] == pytest.approx(min(0.3, cfg.yield_mps), rel=1e-9) and cmd[1] == pytest.approx(0.0, abs=1e-9)
+
+
+def test_a_parked_rover_makes_the_whole_way_for_a_standing_neighbour_and_returns_once_it_has_arrived():
+    # rover 0 parked at its goal (5, 5) heading +x; rover 1, on its way, stands 0.09 m outside
+    # their barrier on the −x side. Pushed straight away, the gap g grows as ġ = yield_mps
+    # (1 − g / yield_m): g(t) = yield_m − (yield_m − g0) e^(−t yield_mps / yield_m) (20 Hz steps:
+    # the same factor per step to first order), rover 0 coming to rest the whole yield_m clear of
+    # the barrier — with the pull home summed it rested where the two balanced, 0.12 m aside.
+    # Once rover 1 has gone on and arrived (done, 2 m off), rover 0 turns back and comes home.
+    cfg = AvoidanceConfig()
+    reach, g0, dt = 2 * R0 + cfg.margin_m, 0.09, 0.05
+    nb_pos, pose = (5.0 - reach - g0, 5.0), np.array([[5.0, 5.0, 0.0]])
+    rate = cfg.yield_mps / cfg.yield_m
+    for k in range(1, 1201):
+        cmd = _parked(tuple(pose[0, :2]), pose[0, 2], nb_pos, False)
+        pose = integrate_arc(pose, cmd[None, :1].ravel(), cmd[None, 1:].ravel() / L, dt)
+        gap = pose[0, 0] - nb_pos[0] - reach
+        assert gap == pytest.approx(cfg.yield_m - (cfg.yield_m - g0) * (1 - rate * dt) ** k, abs=1e-8)
+        assert abs(pose[0, 1] - 5.0) < 1e-12
+    assert pose[0, 0] - 5.0 == pytest.approx(cfg.yield_m - g0, abs=1e-6)     # 0.41 m aside
+    for _ in range(2400):                                                   # rover 1 done: home
+        cmd = _parked(tuple(pose[0, :2]), pose[0, 2], (3.0, 3.5), True)
+        pose = integrate_arc(pose, cmd[None, :1].ravel(), cmd[None, 1:].ravel() / L, dt)
+    assert np.hypot(pose[0, 0] - 5.0, pose[0, 1] - 5.0) <= cfg.home_m + 1e-9
+
+
 def test_five_rovers_swapping_through_one_point_untangle_without_contact():
     cfg = AvoidanceConfig()
     ang = np.arange(5) * 2 * np.pi / 5

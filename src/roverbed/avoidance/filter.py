@@ -71,7 +71,12 @@ seed 1, against none.) A rover that has **arrived** (not ``driving``) and is giv
 station — back toward the goal at up to ``yield_mps`` once more than ``home_m`` from it — and
 makes way: for every neighbour still on its way (its broadcast ``done`` flag, else its speed) within
 ``yield_m`` of their barrier, a push straight away from it of up to ``yield_mps``, growing as it
-comes; the filter keeps that motion safe like any other. A parked rover is then no wall: before,
+comes; the filter keeps that motion safe like any other. While it makes way it does not pull
+home: it gives the whole ``yield_m`` and returns once no neighbour on its way is that near
+(summed, the pull held a parked rover where the two balanced, about 0.12 m off its goal for a
+neighbour standing 0.09 m outside their barrier, and in the hundred-rover permutation rovers
+stood locked between parked ones: 105 rover runs of 300 not arrived over seeds 1–3, 50 with the
+pull waiting; tested against the closed form of the push). A parked rover is then no wall: before,
 a rover whose way ran between two parked ones 1.7 m apart could not pass (the lookahead point's
 bound needs 2·√((2r + margin + l)² − l²) = 1.81 m).
 
@@ -95,7 +100,11 @@ right flipped to the left where it lies beyond a wall 98; rovers also allowed to
 right's 27 (seed 1 only). With 10 s: the walls' barrier on the centre alone (free to turn at a
 wall) 102; parked rovers making way from 1 m instead of 0.5 m 92; the blocked rover's turn 1.5
 rad instead of 1 112; detours of 3 m for 15 s 109; a blocked rover re-solving with the centre's
-barriers alone (free to turn on the spot) 182. The plain right, 2 m for 10 s, is kept.
+barriers alone (free to turn on the spot) 182. The plain right, 2 m for 10 s, is kept. (All
+these with a parked rover's pull home summed with its push; with the pull waiting while it makes
+way, 50. Tried then, none kept: the sub-goal kept 1.5 m inside the walls instead of 0.6 m 43; and
+before it, with the pull summed: the same 95, a locked rover turning on the spot toward its aim
+102, a blocked rover making way for a higher id as a parked rover does 118, that and the turn 113.)
 
 Pure numerics, no I/O, leading axis = rover; the same function serves the simulator's batch and a
 rover program's batch of one.
@@ -132,7 +141,7 @@ class AvoidanceConfig:
     home_m : an arrived rover (given its goal) farther than this from it drives back, m (default 0.1,
         the guidance's acceptance radius in the shipped scenarios).
     yield_m : an arrived rover makes way for a neighbour on its way that comes within this of their
-        barrier, m (default 0.5; 0: it never does).
+        barrier, m (default 0.5; 0: it never does); it returns to its goal once none is.
     yield_mps : the fastest an arrived rover drives to make way or to return, m/s (default 0.2).
     heading_error_rad : how far a heading read from the estimated velocity may be off, rad (default
         0.2; assumed — an estimated velocity's direction just above the 0.05 m/s at which it is
@@ -536,10 +545,13 @@ def _turned(v, angle):
 
 
 def _station(cfg: AvoidanceConfig, position, goal, dc, hc, has, moving, nb_done) -> np.ndarray:
-    """An arrived rover's desired velocity: back toward its goal when it is more than
-    ``home_m`` from it (at ``yield_mps`` at most, ``1/s`` of the distance), plus, for every
-    neighbour still on its way within ``yield_m`` of its barrier, a push away from it of up to
-    ``yield_mps`` — growing as the neighbour comes closer."""
+    """An arrived rover's desired velocity: for every neighbour still on its way within
+    ``yield_m`` of its barrier, a push away from it of up to ``yield_mps`` — growing as the
+    neighbour comes closer; with no such neighbour, back toward its goal when it is more than
+    ``home_m`` from it (at ``yield_mps`` at most, ``1/s`` of the distance). The pull home waits
+    while the rover makes way, so that it gives the whole ``yield_m`` (before, the two summed and a
+    parked rover came to rest where they balanced, about 0.12 m aside for a neighbour standing
+    0.09 m outside its barrier, and a crowd could not pass between parked rovers 1.7 m apart)."""
     to_goal = goal - position
     dg = np.hypot(to_goal[:, 0], to_goal[:, 1])
     home = np.where((dg > cfg.home_m)[:, None], to_goal * (np.minimum(dg, cfg.yield_mps) / np.maximum(dg, 1e-12))[:, None],
@@ -550,5 +562,6 @@ def _station(cfg: AvoidanceConfig, position, goal, dc, hc, has, moving, nb_done)
     d = np.sqrt(np.maximum((dc * dc).sum(axis=2), 1e-24))
     gap = d - np.sqrt(np.maximum(d * d - hc, 0.0))              # centre distance minus the barrier's reach
     w = np.where(on_way, cfg.yield_mps * np.clip(1.0 - gap / cfg.yield_m, 0.0, 1.0), 0.0)
-    push = (w / d)[..., None] * dc
-    return home + push.sum(axis=1)
+    push = ((w / d)[..., None] * dc).sum(axis=1)
+    making_way = (w > 0).any(axis=1)
+    return np.where(making_way[:, None], push, home)
