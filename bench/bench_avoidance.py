@@ -22,7 +22,9 @@ safety filter's cost per rover per step against a central QP, printed.
 * ``--off-only`` / ``--on-only``: only the runs with avoidance off (or on), so that the two halves
   can run as two processes; a half not run prints as NaN.
 * Also printed: the largest distance from a rover's final true position to its goal at the end of
-  the run (an arrived rover that made way must have come back).
+  the run (an arrived rover that made way must have come back), and how many rovers end more than
+  0.3 m from their goals ("off goal", arrived or not: "not arrived" counts the first arrival, and
+  an arrived rover can be pushed away and not come back).
 
     python bench/bench_avoidance.py [--seeds N] [--scenarios crossing4,swap20,random100] [--cost-only]
         [--delay S] [--drop P] [--on-only | --off-only] [--no-cost]
@@ -53,21 +55,27 @@ from roverbed.vehicles import P3AT
 R0 = P3AT.footprint_radius_m
 
 
-def _final_miss(log) -> float:
-    """The largest distance from a rover's last true position to its last waypoint, m."""
+OFF_GOAL_M = 0.3   # "off its goal at the end": farther than this (three times the acceptance radius)
+
+
+def _final_miss(log) -> tuple[float, int]:
+    """The largest distance from a rover's last true position to its last waypoint, m, and how
+    many rovers end farther than :data:`OFF_GOAL_M` from it (arrived or not: an arrived rover
+    pushed away and not back counts)."""
     truth, plan = log.messages["/rover/truth"][-1], log.messages["/rover/plan"][0]
     wp = np.asarray(plan["waypoints"], dtype=float).reshape(len(plan["rover"]), -1, 2)
     goal = wp[np.arange(wp.shape[0]), np.asarray(plan["count"]) - 1]
     order = [list(truth["rover"]).index(i) for i in plan["rover"]]
     xy = np.stack([np.asarray(truth["x"], float)[order], np.asarray(truth["y"], float)[order]], 1)
-    return float(np.hypot(*(xy - goal).T).max())
+    d = np.hypot(*(xy - goal).T)
+    return float(d.max()), int((d > OFF_GOAL_M).sum())
 
 
 def _scenario_rows(names, seeds, tmp: Path, *, delay=0.0, drop=0.0, halves=(True, False)) -> None:
     print(f"{'scenario':<18}{'seeds':>6}{'collisions':>12}{'min sep m':>11}{'needed m':>10}{'not arrived':>13}"
-          f"{'last arr. s':>13}{'end miss m':>12}{'off: coll.':>12}{'off: last s':>13}{'added s':>9}")
+          f"{'last arr. s':>13}{'end miss m':>12}{'off goal':>10}{'off: coll.':>12}{'off: last s':>13}{'added s':>9}")
     for name in names:
-        cols, seps, lost, last, miss, cols0, last0 = [], [], [], [], [], [], []
+        cols, seps, lost, last, miss, off, cols0, last0 = [], [], [], [], [], [], [], []
         for seed in seeds:
             for on in halves:
                 sc = load_scenario(f"avoid_{name}").with_seed(seed).with_avoidance(on)
@@ -83,7 +91,9 @@ def _scenario_rows(names, seeds, tmp: Path, *, delay=0.0, drop=0.0, halves=(True
                     seps.append(m["fleet"]["min_separation_m"])
                     lost.append(int(np.isnan(arr).sum()))
                     last.append(np.nanmax(arr) if np.isfinite(arr).any() else np.nan)
-                    miss.append(_final_miss(log))
+                    m_end, n_off = _final_miss(log)
+                    miss.append(m_end)
+                    off.append(n_off)
                 else:
                     cols0.append(m["fleet"]["collisions"])
                     last0.append(np.nanmax(arr) if np.isfinite(arr).any() else np.nan)
@@ -93,6 +103,7 @@ def _scenario_rows(names, seeds, tmp: Path, *, delay=0.0, drop=0.0, halves=(True
         added = np.nanmean(last - last0) if (np.isfinite(last) & np.isfinite(last0)).any() else np.nan
         print(f"{name:<18}{len(seeds):>6}{sum(cols) if cols else np.nan:>12}{np.nanmin(seps):>11.3f}{need:>10.3f}"
               f"{sum(lost) if lost else np.nan:>13}{np.nanmax(last):>13.1f}{max(miss) if miss else np.nan:>12.3f}"
+              f"{sum(off) if off else np.nan:>10}"
               f"{sum(cols0) if cols0 else np.nan:>12}{np.nanmax(last0):>13.1f}{added:>9.1f}", flush=True)
 
 
