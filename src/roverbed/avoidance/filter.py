@@ -103,10 +103,11 @@ rad instead of 1 112; detours of 3 m for 15 s 109; a blocked rover re-solving wi
 barriers alone (free to turn on the spot) 182. The plain right, 2 m for 10 s, is kept. (All
 these with a parked rover's pull home summed with its push; with the pull waiting while it makes
 way, 50. Tried then, none kept: the sub-goal kept 1.5 m inside the walls instead of 0.6 m 43; the
-pull waiting only within 0.5 m of the goal 92, within 1.5 m 53. And before it, with the pull
-summed: the same sub-goal 95, a rover held still turning on the spot toward its aim 102, a blocked
-rover making way for any neighbour on its way with a higher id as a parked rover does 118, that
-and the turn 113.)
+pull waiting only within 0.5 m of the goal 92, within 1.5 m 53; a parked rover more than 1 m off
+its goal taken to be on its way again (its arrival not broadcast, the breaker running) 46. And
+before it, with the pull summed: the same sub-goal 95, a rover held still turning on the spot
+toward its aim 102, a blocked rover making way for any neighbour on its way with a higher id as a
+parked rover does 118, that and the turn 113.)
 
 Pure numerics, no I/O, leading axis = rover; the same function serves the simulator's batch and a
 rover program's batch of one.
