@@ -38,7 +38,10 @@ simulated second, at most :data:`RECORD_BLOCK_BYTES`), each window's row of
 :func:`record_buffers` filled with what its messages hold — the true pose at the sample, the fix,
 each control tick's estimate, command and guidance state in its slot (before or after the sample;
 :func:`tick_slots` of them, from the loop's schedule) — and the simulation writes them after each
-block as the reference path does.
+block as the reference path does. The kernels take the buffers as an argument that is None for an
+unrecorded run, so numba compiles them twice and the unrecorded kernels hold none of the
+recording's code (carrying the buffers through them unused had halved a one-rover run's speed,
+9300× → 4900× real time).
 
 What it covers is decided by :func:`unsupported` (the reason it gives is kept in
 :attr:`Simulation.compiled_reason`); anything else runs on the reference path.
@@ -162,7 +165,7 @@ class CompiledPeriod:
         reference's step_window calls would; ``rec`` (:func:`record_buffers` of at least
         ``k1 - sim.k`` windows) receives what the windows' messages hold."""
         k0 = sim.k
-        rec = _NOT_RECORDED if rec is None else (True, k0) + tuple(rec)
+        rec = None if rec is None else (k0,) + tuple(rec)   # None: a kernel compiled without the recording
         ob, stage = sim.ob, sim.stage
         st = np.ascontiguousarray(stage.state).copy()
         cmd = np.ascontiguousarray(ob.command, dtype=float).copy()
@@ -250,9 +253,6 @@ def tick_slots(ticks: np.ndarray, period: float) -> int:
         if row.size:
             most = max(most, int((np.searchsorted(row, row + period, side="left") - np.arange(row.size)).max()))
     return most
-
-
-_NOT_RECORDED = (False, 0) + record_buffers(1, 1)
 
 
 def _chunks(r: int, n: int) -> np.ndarray:
@@ -410,9 +410,9 @@ def _record_tick(slots, sran, count, row, i, call, t, ok, x0, x1, v0, v1, headin
 
 @njit(cache=True, nogil=True, _nrt=False)
 def _thesis_ticks(i, limit, ticks, est, ctl, veh, plan, dyn, x_pred, x_hat, t_last, sample_t, ran, took, tnow,
-                  position, recording, row, call, slots, sran, count):
+                  position, rec, row, call):
     """Rover i's loop ticks before ``limit``: move to each, tick (Simulation._thesis_ticks);
-    recorded, each in its slot of call ``call`` (:func:`_record_tick`)."""
+    recorded (``rec`` not None), each in its slot of call ``call`` (:func:`_record_tick`)."""
     st, cmd, heading, latest_t, latest_pos, alt, tgt, org, dn, t_cur, arrival, next_tick = dyn
     lp, lv, period, tol, min_speed = est[4], est[5], est[6], est[7], est[8]
     while True:
@@ -431,8 +431,8 @@ def _thesis_ticks(i, limit, ticks, est, ctl, veh, plan, dyn, x_pred, x_hat, t_la
         if ok:
             theta_d, d = _control(i, t_tick, x0, x1, v0, v1, min_speed, ctl, plan, cmd, heading, tgt, org, dn,
                                   arrival, position)
-        if recording:
-            _record_tick(slots, sran, count, row, i, call, t_tick, ok, x0, x1, v0, v1, heading, cmd, theta_d, d,
+        if rec is not None:
+            _record_tick(rec[4], rec[5], rec[6], row, i, call, t_tick, ok, x0, x1, v0, v1, heading, cmd, theta_d, d,
                          tgt, dn)
         next_tick[i] += 1
 
@@ -440,8 +440,9 @@ def _thesis_ticks(i, limit, ticks, est, ctl, veh, plan, dyn, x_pred, x_hat, t_la
 @njit(cache=True, nogil=True)
 def _rows(lo, hi, k, w, phase, period, thesis, ticks, room, rx, fix, est, ctl, veh, plan, dyn, state, bufs, rec):
     """Window k for rovers lo .. hi (Simulation.step_window, row by row), its draws at ``w`` of the
-    scratch arrays; recorded (``rec``, :func:`_record_buffers`, when its flag is set) at row
-    ``k - k_first`` of its arrays."""
+    scratch arrays; recorded (``rec``: the first window's number, then :func:`record_buffers`; None:
+    not recorded, and numba compiles this function without the recording's code) at row
+    ``k - rec[0]`` of its arrays."""
     st, cmd, heading, latest_t, latest_pos, alt, tgt, org, dn, t_cur, arrival, next_tick = dyn
     lin, za, ze, mp, zm, blk, vn = bufs[0][w], bufs[1][w], bufs[2][w], bufs[3][w], bufs[4][w], bufs[5][w], bufs[6][w]
     p, off, sweep, acov, W, pos, cov, chi, sse, dof, used, status = bufs[7:19]
@@ -452,21 +453,21 @@ def _rows(lo, hi, k, w, phase, period, thesis, ticks, room, rx, fix, est, ctl, v
     static_az, static_el, static_linear, per_sample, everything, near_range, weighted, height, gaussian, gtable, gx0, \
         gy0, ginv_h = rx
     gate, n_iter, max_var = fix
-    recording, k_first, truth, rfix, rstatus, slots, sran, count = rec
-    row = k - k_first   # the window's row of the recorded arrays
+    row = 0 if rec is None else k - rec[0]   # the window's row of the recorded arrays
     w0 = k * period
     # the events before the sample: the loop's ticks (thesis mode), the move to the sample
     for i in range(lo, hi):
         s = w0 + phase[i]
-        if recording:
-            count[row, i, 0] = count[row, i, 1] = 0
+        if rec is not None:
+            rec[6][row, i, 0] = rec[6][row, i, 1] = 0
         if thesis:
             _thesis_ticks(i, s, ticks, est, ctl, veh, plan, dyn, x_pred, x_hat, t_last, sample_t, ran, took, tnow,
-                          position, recording, row, 0, slots, sran, count)
+                          position, rec, row, 0)
         _move(i, s - t_cur[i], st, cmd, veh)
         t_cur[i] = s
         p[i, 0], p[i, 1], p[i, 2] = st[i, 0], st[i, 1], height
-        if recording:
+        if rec is not None:
+            truth = rec[1]
             truth[row, i, 0], truth[row, i, 1], truth[row, i, 2] = st[i, 0], st[i, 1], st[i, 2]
         if not gaussian:
             for c in range(3):
@@ -495,8 +496,9 @@ def _rows(lo, hi, k, w, phase, period, thesis, ticks, room, rx, fix, est, ctl, v
     for i in range(lo, hi):
         s = w0 + phase[i]
         code = status[i]
-        if recording:
-            rstatus[row, i] = code
+        if rec is not None:
+            rfix = rec[2]
+            rec[3][row, i] = code
             rfix[row, i, 0], rfix[row, i, 1], rfix[row, i, 2] = pos[i, 0], pos[i, 1], pos[i, 2]
             rfix[row, i, 3], rfix[row, i, 4], rfix[row, i, 5] = cov[i, 0, 0], cov[i, 0, 1], cov[i, 1, 1]
         ok = (code <= 1 or code == 6) and math.isfinite(pos[i, 0]) and math.isfinite(pos[i, 1]) \
@@ -514,7 +516,7 @@ def _rows(lo, hi, k, w, phase, period, thesis, ticks, room, rx, fix, est, ctl, v
     if thesis:
         for i in range(lo, hi):
             _thesis_ticks(i, w0 + period, ticks, est, ctl, veh, plan, dyn, x_pred, x_hat, t_last, sample_t, ran,
-                          took, tnow, position, recording, row, 1, slots, sran, count)
+                          took, tnow, position, rec, row, 1)
     else:
         ft, fx, fP, fn = state[4], state[5], state[6], state[7]
         q, egate, reset_after, v0 = est[0], est[1], est[2], est[3]
@@ -529,9 +531,9 @@ def _rows(lo, hi, k, w, phase, period, thesis, ticks, room, rx, fix, est, ctl, v
             if ok:
                 theta_d, d = _control(i, s, x0, x1, v0_, v1_, est[8], ctl, plan, cmd, heading, tgt, org, dn, arrival,
                                       position)
-            if recording:
-                _record_tick(slots, sran, count, row, i, 1, s, ok, x0, x1, v0_, v1_, heading, cmd, theta_d, d, tgt,
-                             dn)
+            if rec is not None:
+                _record_tick(rec[4], rec[5], rec[6], row, i, 1, s, ok, x0, x1, v0_, v1_, heading, cmd, theta_d, d,
+                             tgt, dn)
     # the vehicles' hidden state: one exact step (SkidSteer.evolve)
     if veh[19]:
         a, err_max = veh[20], veh[22]
