@@ -67,7 +67,8 @@ from ..units import ARCSEC
 from ..vehicles._kernel import _arc, actuated_row
 from ..vehicles.skid_steer import _MODEL_CODE, MAX_SUBSTEP_S, SkidSteer
 
-__all__ = ["CompiledPeriod", "unsupported", "record_buffers", "record_block", "tick_slots", "PARALLEL_MIN_ROVERS"]
+__all__ = ["CompiledPeriod", "unsupported", "record_buffers", "record_block", "record_bytes", "tick_slots",
+           "PARALLEL_MIN_ROVERS"]
 
 PARALLEL_MIN_ROVERS = 2000
 """From this many rovers a window's rovers are split over the cores (below, one call runs many
@@ -90,9 +91,9 @@ _INIT_VELOCITY_VAR = 1.0
 def unsupported(sim) -> str | None:
     """Why ``sim`` (a :class:`roverbed.sim.Simulation`) cannot run compiled, None when it can:
     the built-in control law (not a plugin), a :class:`~roverbed.vehicles.SkidSteer` vehicle, no
-    collision avoidance, not recording the sweep angles, no walls in the room's sight lines. (A planner's calls come
-    between kernel calls; while a re-planned rover is held for its start time, or after a fault
-    stopped the rovers, the windows run on the reference path.)"""
+    collision avoidance, not recording the sweep angles, no walls in the room's sight lines. (A
+    planner's calls come between kernel calls; while a re-planned rover is held for its start time,
+    or after a fault stopped the rovers, the windows run on the reference path.)"""
     law = sim.cfg.control_law
     if type(law) is not WaypointController:
         return f"controller {type(law).__qualname__} is not the built-in law"
