@@ -234,6 +234,23 @@ def test_a_parked_rover_making_way_is_pushed_alone_and_pulled_home_only_once_no_
         assert cmd[0] == pytest.approx(min(0.3, cfg.yield_mps), rel=1e-9) and cmd[1] == pytest.approx(0.0, abs=1e-9)
 
 
+def test_a_parked_rover_making_way_off_its_goal_slides_round_toward_it_giving_back_none_of_the_room():
+    # rover 0 arrived, 0.12 m off its goal (5, 5) at (5, 5.12) heading +x; rover 1, on its way and
+    # standing, on its −x side a gap g < yield_m outside their barrier: the push, yield_mps
+    # (1 − g / yield_m) along +x, is the command's speed as before (the whole way given), and the
+    # pull home's component across it, min(0.12 m · 1/s, yield_mps) toward −y, is added: the point
+    # ahead's sideways speed l·ω = ΔV l / L / l, so ΔV = −0.12 · L / l (the rover turns toward home
+    # instead of being pushed straight on; before, ΔV was 0 and it drifted on along +x)
+    cfg = AvoidanceConfig()
+    reach, gap, off = 2 * R0 + cfg.margin_m, 0.2, 0.12
+    cmd = _parked((5.0, 5.0 + off), 0.0, (5.0 - reach - gap, 5.0 + off), False)
+    assert cmd[0] == pytest.approx(cfg.yield_mps * (1 - gap / cfg.yield_m), rel=1e-9)
+    assert cmd[1] == pytest.approx(-off * L / cfg.lookahead_m, rel=1e-9)
+    # the goal straight behind the push (across it: nothing): pushed straight on, no turn
+    cmd = _parked((5.3, 5.0), 0.0, (5.3 - reach - gap, 5.0), False)
+    assert cmd[1] == pytest.approx(0.0, abs=1e-12)
+
+
 def test_a_parked_rover_makes_the_whole_way_for_a_standing_neighbour_and_returns_once_it_has_arrived():
     # rover 0 parked at its goal (5, 5) heading +x; rover 1, on its way, stands 0.09 m outside
     # their barrier on the −x side. Pushed straight away, the gap g grows as ġ = yield_mps

@@ -567,4 +567,8 @@ def _station(cfg: AvoidanceConfig, position, goal, dc, hc, has, moving, nb_done)
     w = np.where(on_way, cfg.yield_mps * np.clip(1.0 - gap / cfg.yield_m, 0.0, 1.0), 0.0)
     push = ((w / d)[..., None] * dc).sum(axis=1)
     making_way = (w > 0).any(axis=1)
-    return np.where(making_way[:, None], push, home)
+    # while it makes way, the pull's component across the push: it slides round toward home and
+    # gives back none of the room (the push's own direction keeps its full speed)
+    u = push / np.maximum(np.hypot(push[:, 0], push[:, 1]), 1e-12)[:, None]
+    across = home - (home * u).sum(axis=1)[:, None] * u
+    return np.where(making_way[:, None], push + across, home)
