@@ -76,7 +76,11 @@ home: it gives the whole ``yield_m`` and returns once no neighbour on its way is
 (summed, the pull held a parked rover where the two balanced, about 0.12 m off its goal for a
 neighbour standing 0.09 m outside their barrier, and in the hundred-rover permutation rovers
 stood locked between parked ones: 105 rover runs of 300 not arrived over seeds 1–3, 50 with the
-pull waiting; tested against the closed form of the push). A parked rover is then no wall: before,
+pull waiting; tested against the closed form of the push). Of the pull only its component across
+the push is added while it makes way: the rover slides round toward its goal, giving back none of
+the room (rovers pushed far off had stayed there, still making way at the run's end: seeds 1–3,
+155 rovers ending more than 0.3 m off their goals, 118 with the slide; 50 not arrived, 37).
+A parked rover is then no wall: before,
 a rover whose way ran between two parked ones 1.7 m apart could not pass (the lookahead point's
 bound needs 2·√((2r + margin + l)² − l²) = 1.81 m).
 
@@ -104,7 +108,10 @@ barriers alone (free to turn on the spot) 182. The plain right, 2 m for 10 s, is
 these with a parked rover's pull home summed with its push; with the pull waiting while it makes
 way, 50. Tried then, none kept: the sub-goal kept 1.5 m inside the walls instead of 0.6 m 43; the
 pull waiting only within 0.5 m of the goal 92, within 1.5 m 53; a parked rover more than 1 m off
-its goal taken to be on its way again (its arrival not broadcast, the breaker running) 46. And
+its goal taken to be on its way again (its arrival not broadcast, the breaker running) 46. With
+the slide round (37; 118 ending more than 0.3 m off their goals): a parked rover making way
+across a moving neighbour's velocity instead of straight away from it 46 (167 off); one more than
+1 m off its goal on its way again, steered home as to a detour's sub-goal, 93 (156 off). And
 before it, with the pull summed: the same sub-goal 95, a rover held still turning on the spot
 toward its aim 102, a blocked rover making way for any neighbour on its way with a higher id as a
 parked rover does 118, that and the turn 113.)
@@ -554,7 +561,9 @@ def _station(cfg: AvoidanceConfig, position, goal, dc, hc, has, moving, nb_done)
     ``home_m`` from it (at ``yield_mps`` at most, ``1/s`` of the distance). The pull home waits
     while the rover makes way, so that it gives the whole ``yield_m`` (before, the two summed and a
     parked rover came to rest where they balanced, about 0.12 m aside for a neighbour standing
-    0.09 m outside its barrier, and a crowd could not pass between parked rovers 1.7 m apart)."""
+    0.09 m outside its barrier, and a crowd could not pass between parked rovers 1.7 m apart); only
+    the pull's component across the push is added to it, so that the rover slides round toward its
+    goal without giving back any of the room."""
     to_goal = goal - position
     dg = np.hypot(to_goal[:, 0], to_goal[:, 1])
     home = np.where((dg > cfg.home_m)[:, None], to_goal * (np.minimum(dg, cfg.yield_mps) / np.maximum(dg, 1e-12))[:, None],
