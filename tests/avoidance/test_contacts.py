@@ -33,16 +33,23 @@ def test_a_mixed_fleet_has_each_members_footprint_and_a_vehicle_without_one_the_
     np.testing.assert_allclose(footprint_of(Bare(), np.zeros((2, 3))), DEFAULT_FOOTPRINT_RADIUS_M)
 
 
+def _assert_pairs_brute_force(p, rad, within):
+    """close_pairs(p, rad, within) against every pair checked one by one (a NaN row in none); the pairs."""
+    i, j, d = close_pairs(p, rad, within)
+    want = [(a, b) for a, b in itertools.combinations(range(len(p)), 2)
+            if np.hypot(*(p[a] - p[b])) < rad[a] + rad[b] + within]
+    assert list(zip(i.tolist(), j.tolist())) == want
+    np.testing.assert_allclose(d, [np.hypot(*(p[a] - p[b])) for a, b in want])
+    return want
+
+
 def test_close_pairs_are_those_brute_force_finds_over_all_pairs():
     rng = np.random.default_rng(3)
     p = rng.uniform(0.0, 6.0, (60, 2))
     p[7] = np.nan                                               # a rover not seen: never in a pair
     rad = rng.uniform(0.1, 0.4, 60)
-    i, j, d = close_pairs(p, rad, 0.2)
-    want = [(a, b) for a, b in itertools.combinations(range(60), 2)
-            if np.hypot(*(p[a] - p[b])) < rad[a] + rad[b] + 0.2]
-    assert list(zip(i.tolist(), j.tolist())) == want and len(want) > 10
-    np.testing.assert_allclose(d, [np.hypot(*(p[a] - p[b])) for a, b in want])
+    want = _assert_pairs_brute_force(p, rad, 0.2)
+    assert len(want) > 10
     brute = min(np.hypot(*(p[a] - p[b])) for a, b in itertools.combinations([k for k in range(60) if k != 7], 2))
     assert nearest_separation(p) == pytest.approx(brute)
 
@@ -52,11 +59,7 @@ def test_close_pairs_with_a_rover_1e12_m_off_are_those_brute_force_finds():
     p = rng.uniform(0.0, 4.0, (30, 2))
     p[3] = [1e12, 0.0]
     rad = rng.uniform(0.1, 0.4, 30)
-    i, j, d = close_pairs(p, rad, 0.1)
-    want = [(a, b) for a, b in itertools.combinations(range(30), 2)
-            if np.hypot(*(p[a] - p[b])) < rad[a] + rad[b] + 0.1]
-    assert list(zip(i.tolist(), j.tolist())) == want and len(want) > 5
-    np.testing.assert_allclose(d, [np.hypot(*(p[a] - p[b])) for a, b in want])
+    assert len(_assert_pairs_brute_force(p, rad, 0.1)) > 5
 
 
 def test_tracker_reports_a_contact_once_when_it_begins_and_once_when_it_ends():
