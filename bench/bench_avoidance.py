@@ -72,10 +72,11 @@ def _final_miss(log) -> tuple[float, int]:
 
 
 def _scenario_rows(names, seeds, tmp: Path, *, delay=0.0, drop=0.0, halves=(True, False)) -> None:
-    print(f"{'scenario':<18}{'seeds':>6}{'collisions':>12}{'min sep m':>11}{'needed m':>10}{'not arrived':>13}"
-          f"{'last arr. s':>13}{'end miss m':>12}{'off goal':>10}{'off: coll.':>12}{'off: last s':>13}{'added s':>9}")
+    print(f"{'scenario':<18}{'seeds':>6}{'collisions':>12}{'min sep m':>11}{'needed m':>10}{'not reached':>13}"
+          f"{'not done':>10}{'last reach s':>14}{'end miss m':>12}{'off goal':>10}{'off: coll.':>12}"
+          f"{'off: last s':>13}{'added s':>9}")
     for name in names:
-        cols, seps, lost, last, miss, off, cols0, last0 = [], [], [], [], [], [], [], []
+        cols, seps, lost, undone, last, miss, off, cols0, last0 = [], [], [], [], [], [], [], [], []
         for seed in seeds:
             for on in halves:
                 sc = load_scenario(f"avoid_{name}").with_seed(seed).with_avoidance(on)
@@ -85,11 +86,13 @@ def _scenario_rows(names, seeds, tmp: Path, *, delay=0.0, drop=0.0, halves=(True
                 simulate(sc, path)
                 log = read_log(path)
                 m = run_metrics(log)
-                arr = np.array([r["arrival_time_s"] for r in m["rovers"].values()], dtype=float)
+                arr = np.array([r["reached_time_s"] for r in m["rovers"].values()], dtype=float)
+                done = np.array([r["arrival_time_s"] for r in m["rovers"].values()], dtype=float)
                 if on:
                     cols.append(m["fleet"]["collisions"])
                     seps.append(m["fleet"]["min_separation_m"])
                     lost.append(int(np.isnan(arr).sum()))
+                    undone.append(int(np.isnan(done).sum()))
                     last.append(np.nanmax(arr) if np.isfinite(arr).any() else np.nan)
                     m_end, n_off = _final_miss(log)
                     miss.append(m_end)
@@ -102,7 +105,8 @@ def _scenario_rows(names, seeds, tmp: Path, *, delay=0.0, drop=0.0, halves=(True
         last, last0, seps = np.array(last or nan), np.array(last0 or nan), np.array(seps or nan)
         added = np.nanmean(last - last0) if (np.isfinite(last) & np.isfinite(last0)).any() else np.nan
         print(f"{name:<18}{len(seeds):>6}{sum(cols) if cols else np.nan:>12}{np.nanmin(seps):>11.3f}{need:>10.3f}"
-              f"{sum(lost) if lost else np.nan:>13}{np.nanmax(last):>13.1f}{max(miss) if miss else np.nan:>12.3f}"
+              f"{sum(lost) if lost else np.nan:>13}{sum(undone) if undone else np.nan:>10}{np.nanmax(last):>14.1f}"
+              f"{max(miss) if miss else np.nan:>12.3f}"
               f"{sum(off) if off else np.nan:>10}"
               f"{sum(cols0) if cols0 else np.nan:>12}{np.nanmax(last0):>13.1f}{added:>9.1f}", flush=True)
 

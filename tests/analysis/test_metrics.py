@@ -113,6 +113,11 @@ def test_two_legs_sign_rms_closure_speed(tmp_path):
     assert m["settling_time_s"][0] != m["settling_time_s"][0]  # never inside a 1 cm band: NaN
     assert math.isnan(m["arrival_time_s"][0])
     assert m["closure_error_m"][0] == pytest.approx(math.hypot(off, 0.0), abs=1e-9)
+    # reached: the first sample within 0.3 m of (5, 5), y = 0.25 (t − 20) ≥ 5 − √(0.3² − off²)
+    t_reach = 20.0 + (5.0 - math.sqrt(0.3 ** 2 - off ** 2)) / 0.25
+    assert m["reached_time_s"][0] == pytest.approx(t_reach, abs=DT + 1e-9)
+    assert m["reached_time_s"][0] >= t_reach - 1e-9
+    assert math.isnan(rover_metrics(tr, reach_m=0.01)["reached_time_s"][0])   # 3 cm off: never within 1 cm
     # distance: 5 m less the corner cut, then 5 m in 20 s, over 40 s
     dist = np.hypot(np.diff(x), np.diff(y)).sum()
     assert m["mean_speed_mps"][0] == pytest.approx(dist / 40.0)

@@ -27,7 +27,13 @@ its samples are not part of the leg statistics):
 * ``mean_speed_mps``: distance travelled until arrival (or the end) over the time it took, from the
   start (t = 0; a live run's samples during the lead before it are not counted) or the rover's first
   sample if later;
-* ``arrival_time_s``: first command with the plan done (NaN: never).
+* ``arrival_time_s``: first command with the plan done (NaN: never). With the ground-track law's
+  passing rule (the thesis's: a waypoint is passed where the rover crosses the line through it
+  square to its leg) a rover pushed far off its way — by the collision avoidance — is done where
+  it crosses that line, metres from its goal; hence also
+* ``reached_time_s``: the first sample of the track within ``reach_m`` (default
+  :data:`DEFAULT_REACH_M`, three times the shipped acceptance radius) of the final waypoint (NaN:
+  never; a re-planned rover's newest plan's, at any time).
 
 For a vehicle that leaves the floor (its ``/rover/truth`` carries ``z``), per rover, against the
 altitude set point ``h`` (``altitude_m`` of :func:`run_metrics`; by default the ``altitude_m`` of
@@ -97,6 +103,9 @@ SETTLING_FRACTIONS = (0.02, 0.05)
 
 DEFAULT_ALTITUDE_BAND_M = 0.01
 """Settling band on the altitude error, m."""
+
+DEFAULT_REACH_M = 0.3
+"""A rover has reached its final waypoint once its track came within this of it, m."""
 
 DEFAULT_NEAR_M = 0.5
 """A pair is listed in ``pairs`` when its footprints came within this of touching, m."""
@@ -288,10 +297,13 @@ def settling_times(track: Track, *, bands_m=(DEFAULT_BAND_M,), fractions=SETTLIN
     return out
 
 
-def rover_metrics(track: Track, *, band_m: float = DEFAULT_BAND_M) -> dict[str, np.ndarray]:
+def rover_metrics(track: Track, *, band_m: float = DEFAULT_BAND_M, reach_m: float = DEFAULT_REACH_M
+                  ) -> dict[str, np.ndarray]:
     """Per-rover metrics (module doc), each an array (R,)."""
     if not (np.isfinite(band_m) and band_m > 0):
         raise ValueError(f"`band_m` must be a positive number, got {band_m!r}")
+    if not (np.isfinite(reach_m) and reach_m > 0):
+        raise ValueError(f"`reach_m` must be a positive number, got {reach_m!r}")
     k, r = track.time.shape
     m = track.moving
     d = np.where(m, track.cross_track, 0.0)
@@ -329,9 +341,12 @@ def rover_metrics(track: Track, *, band_m: float = DEFAULT_BAND_M) -> dict[str, 
     t_end = np.where(np.isfinite(track.arrival_time_s), track.arrival_time_s, t_last)
     with np.errstate(invalid="ignore", divide="ignore"):
         speed = dist / (t_end - t0)
+    near = ok & (np.hypot(*(track.position - final_wp[None]).transpose(2, 0, 1)) <= reach_m)
+    first = np.argmax(near, axis=0)
+    reached = np.where(near.any(axis=0), track.time[first, np.arange(r)], np.nan)
     return {**settled, "overshoot_m": overshoot, "crosstrack_rms_m": rms,
             "crosstrack_max_m": cmax, "closure_error_m": closure, "mean_speed_mps": speed,
-            "arrival_time_s": track.arrival_time_s}
+            "arrival_time_s": track.arrival_time_s, "reached_time_s": reached}
 
 
 def fleet_metrics(track: Track) -> dict[str, float]:

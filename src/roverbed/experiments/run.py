@@ -36,7 +36,7 @@ from ..sim import Scenario, Simulation, simulate
 __all__ = ["run_scenario", "run_and_measure", "measure_log", "METRIC_COLUMNS"]
 
 METRIC_COLUMNS = ("settling_time_s", "overshoot_m", "crosstrack_rms_m", "crosstrack_max_m", "closure_error_m",
-                  "mean_speed_mps", "arrival_time_s")
+                  "mean_speed_mps", "arrival_time_s", "reached_time_s")
 ALTITUDE_COLUMNS = ("altitude_settling_time_s", "altitude_rms_m")
 """Shown too for a vehicle that leaves the floor (its metrics have them)."""
 
