@@ -74,6 +74,31 @@ def test_switch_within_acceptance_radius_and_on_passing():
     np.testing.assert_array_equal(c.target, [1, 1, 0])
 
 
+def test_a_pass_outside_the_band_is_no_arrival_and_restarts_the_leg():
+    # leg (0, 0) -> (2, 0); rover 0 past the waypoint's perpendicular 0.3 m to the side, rover 1
+    # 1.0 m to the side: with a 0.5 m band only rover 0 is done; rover 1's leg starts afresh from
+    # where it is (toward the same waypoint); without a band (the thesis's rule) both are done
+    plan = Plan.from_lists([[(2.0, 0.0)]] * 2)
+    st = start_plan(plan, np.zeros((2, 2)))
+    pos = np.array([[2.1, 0.3], [2.1, -1.0]])
+    a = advance_plan(plan, st, pos, acceptance_radius_m=0.1, switch_on_passing=True, passing_band_m=0.5)
+    np.testing.assert_array_equal(a.done, [True, False])
+    np.testing.assert_allclose(a.origin, [[2.0, 0.0], [2.1, -1.0]])
+    np.testing.assert_array_equal(a.target, [0, 0])
+    assert advance_plan(plan, st, pos, acceptance_radius_m=0.1, switch_on_passing=True).done.all()
+    # the compiled controller does the same, and steers rover 1 back toward the waypoint
+    cfg = ControllerConfig(passing_band_m=0.5)
+    out, b = controller_step(cfg, plan, st, pos, np.zeros(2))
+    np.testing.assert_array_equal(b.done, a.done)
+    np.testing.assert_allclose(b.origin, a.origin)
+    assert out.speed[0] == 0.0 and out.speed[1] > 0.0
+    assert np.cos(out.heading_desired[1] - np.arctan2(1.0, -0.1)) > np.cos(np.pi / 4) - 1e-9
+    _, c = controller_step(ControllerConfig(), plan, st, pos, np.zeros(2))
+    assert c.done.all()
+    with pytest.raises(ValueError, match="passing_band_m"):
+        ControllerConfig(passing_band_m=-1.0)
+
+
 def test_controller_stops_at_the_final_waypoint():
     plan = Plan.from_lists([[(1.0, 0.0)], [(5.0, 0.0)]])
     cfg = ControllerConfig()

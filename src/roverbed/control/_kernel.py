@@ -39,7 +39,7 @@ def _fillet(cx, cy, u1x, u1y, u2x, u2y, radius, in_len, out_len):
 
 @njit(cache=True, nogil=True)
 def control_row(i, waypoints, count, tgt, org, dn, position, heading, proportional, speed, kv, tau, max_intercept,
-                acceptance, passing, vmax, dvmax, turn_radius, width_ff, stop_decel, stop_lead):
+                acceptance, passing, band, vmax, dvmax, turn_radius, width_ff, stop_decel, stop_lead):
     """Rover i's tick: its plan progress ``tgt[i]``, ``org[i]``, ``dn[i]`` advanced in place; returns
     (V, ΔV, θ_d, cross-track d, saturated)."""
     v_cmd = min(max(speed[i], -vmax), vmax)
@@ -62,6 +62,10 @@ def control_row(i, waypoints, count, tgt, org, dn, position, heading, proportion
             else:
                 s = ((px - ax) * rx + (py - ay) * ry) / length
             switch = s >= length
+            if switch and length >= 1e-9 and abs((rx * (py - ay) - ry * (px - ax)) / length) > band:
+                # passed far to the side (pushed off its way): not reached; the leg starts afresh here
+                switch = False
+                org[i, 0], org[i, 1] = px, py
             if not switch and turn_radius > 0.0 and length >= 1e-9 and k < count[i] - 1:
                 # anticipating turns: the leg ends where the arc crosses the corner's bisector
                 nx, ny = waypoints[i, k + 1, 0] - wx, waypoints[i, k + 1, 1] - wy
@@ -152,7 +156,8 @@ def control_row(i, waypoints, count, tgt, org, dn, position, heading, proportion
 
 @njit(cache=True, nogil=True)
 def controller_kernel(waypoints, count, target, origin, done, position, heading, proportional, speed, kv, tau,
-                      max_intercept, acceptance, passing, vmax, dvmax, turn_radius, width_ff, stop_decel, stop_lead):
+                      max_intercept, acceptance, passing, band, vmax, dvmax, turn_radius, width_ff, stop_decel,
+                      stop_lead):
     b = position.shape[0]
     v_out = np.empty(b)
     dv_out = np.empty(b)
@@ -165,5 +170,5 @@ def controller_kernel(waypoints, count, target, origin, done, position, heading,
     for i in range(b):
         v_out[i], dv_out[i], th_out[i], d_out[i], sat_out[i] = control_row(
             i, waypoints, count, tgt, org, dn, position, heading, proportional, speed, kv, tau, max_intercept,
-            acceptance, passing, vmax, dvmax, turn_radius, width_ff, stop_decel, stop_lead)
+            acceptance, passing, band, vmax, dvmax, turn_radius, width_ff, stop_decel, stop_lead)
     return v_out, dv_out, th_out, d_out, sat_out, tgt, org, dn

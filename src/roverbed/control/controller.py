@@ -46,6 +46,12 @@ class ControllerConfig:
     acceptance_radius_m : switch to the next waypoint within this distance (default 0.1 m).
     switch_on_passing : also switch when the along-track progress passes the waypoint; default
         (None): True for ground_track, False for proportional (whose algorithm has no leg).
+    passing_band_m : a pass counts only within this distance of the leg's line (default inf:
+        anywhere, the thesis's rule, which lets a rover that cannot make a turn go on without the
+        waypoint). A rover passing its waypoint farther to the side has not reached it: its leg starts
+        afresh from where it is. (A rover pushed off its way — by the collision avoidance, say —
+        is otherwise done where it crosses the line through its goal, metres from it. Measured on
+        the hundred-rover permutation with 0.5 m: fewer rovers reach their goals, see the README.)
     max_wheel_speed_mps : each side's limit (0.7 m/s, 3.1.1).
     max_differential_mps : limit on |ΔV| (default: only the wheel limit).
     turn_radius_m : turn anticipation (ground track only; 0: off, the thesis's switch at the
@@ -73,6 +79,7 @@ class ControllerConfig:
     max_intercept_rad: float = np.pi / 4
     acceptance_radius_m: float = 0.1
     switch_on_passing: bool | None = None
+    passing_band_m: float = np.inf
     max_wheel_speed_mps: float = P3AT.max_wheel_speed_mps
     max_differential_mps: float = np.inf
     turn_radius_m: float = 0.0
@@ -93,6 +100,8 @@ class ControllerConfig:
                 raise ValueError(f"`{name}` must be a non-negative number, got {v!r}")
         if not (isinstance(self.width_m, (int, float, np.floating)) and 0 < self.width_m < np.inf):
             raise ValueError(f"`width_m` must be a positive number, got {self.width_m!r}")
+        if not (self.passing_band_m >= 0):
+            raise ValueError(f"`passing_band_m` must be non-negative, got {self.passing_band_m!r}")
         if not (self.acceptance_radius_m >= 0):
             raise ValueError(f"`acceptance_radius_m` must be non-negative, got {self.acceptance_radius_m!r}")
         if self.max_intercept_rad > np.pi / 2:
@@ -157,7 +166,8 @@ def controller_step(config: ControllerConfig, plan: Plan, plan_state: PlanState,
         np.ascontiguousarray(plan_state.origin, dtype=float), np.asarray(plan_state.done, dtype=np.bool_),
         np.ascontiguousarray(p), np.ascontiguousarray(th), config.law == "proportional", plan.speeds(config.speed_mps),
         float(config.kv), float(config.tau_s), float(config.max_intercept_rad), float(config.acceptance_radius_m),
-        config.passing, float(config.max_wheel_speed_mps), float(config.max_differential_mps),
+        config.passing, float(config.passing_band_m), float(config.max_wheel_speed_mps),
+        float(config.max_differential_mps),
         float(config.turn_radius_m), float(config.width_m), float(config.stop_decel_mps2), float(config.stop_lead_s))
     return ControlOutput(v, dv, theta_d, d, sat), PlanState(target, origin, done)
 
@@ -169,7 +179,7 @@ def controller_step_reference(config: ControllerConfig, plan: Plan, plan_state: 
     p = as_batch(position, "position", 2)
     th = np.asarray(heading, dtype=float).reshape(-1)
     state = advance_plan(plan, plan_state, p, acceptance_radius_m=config.acceptance_radius_m,
-                         switch_on_passing=config.passing)
+                         switch_on_passing=config.passing, passing_band_m=config.passing_band_m)
     target = state.target_point(plan)
     leg = cross_track(p, state.origin, target)
     speed = plan.speeds(config.speed_mps)

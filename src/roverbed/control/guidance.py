@@ -19,7 +19,9 @@ Waypoint sequencing (:func:`advance_plan`): each rover follows the leg from ``or
 then the last waypoint reached) to ``waypoints[target]``. It switches to the next leg when it is
 within ``acceptance_radius`` of the target or, with ``switch_on_passing``, when its along-track
 progress reaches the leg's length (it has crossed the line through the target perpendicular to
-the leg). Reaching the last waypoint sets ``done``; the controller then stops the rover. The
+the leg) within ``passing_band_m`` of the leg's line; passed farther to the side (pushed off its
+way), the waypoint is not reached and the leg starts afresh from where the rover is. Reaching the
+last waypoint sets ``done``; the controller then stops the rover. The
 passing rule keeps a rover that misses a waypoint (a turn tighter than it can make) from turning
 back for it; on the LAST waypoint it can therefore stop up to a turning radius away from it.
 """
@@ -176,18 +178,22 @@ def start_plan(plan: Plan, position) -> PlanState:
 
 
 def advance_plan(plan: Plan, state: PlanState, position, *, acceptance_radius_m: float,
-                 switch_on_passing: bool) -> PlanState:
+                 switch_on_passing: bool, passing_band_m: float = np.inf) -> PlanState:
     """Apply the switching rule (module doc) once for positions (B, 2); returns the new PlanState."""
     p = as_batch(position, "position", 2)
     target_pt = state.target_point(plan)
     leg = cross_track(p, state.origin, target_pt)
     dist = np.hypot(*(target_pt - p).T)
     switch = dist <= acceptance_radius_m
+    origin = state.origin
     if switch_on_passing:
-        switch |= leg.along_track >= leg.length
+        passed = (leg.along_track >= leg.length) & ~switch & ~state.done
+        aside = passed & (leg.length >= 1e-9) & (np.abs(leg.cross_track) > passing_band_m)
+        switch |= passed & ~aside
+        origin = np.where(aside[:, None], p, origin)            # not reached: the leg afresh from here
     switch &= ~state.done
     last = state.target >= plan.count - 1
     finished = switch & last
     moving_on = switch & ~last
-    origin = np.where(switch[:, None], target_pt, state.origin)
+    origin = np.where(switch[:, None], target_pt, origin)
     return replace(state, target=state.target + moving_on, origin=origin, done=state.done | finished)

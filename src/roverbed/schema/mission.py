@@ -132,6 +132,11 @@ class ControllerSpec(Spec):
         = _MAX_INTERCEPT_DEG
     acceptance_radius_m: Annotated[float, field("switch to the next waypoint within this distance", unit="m",
                                                 ge=0.0)] = _CONTROLLER["acceptance_radius_m"]
+    passing_band_m: Annotated[float, field("a waypoint passed (ground track) counts as reached only within this "
+                                           "distance of its leg's line; passed farther to the side, the leg starts "
+                                           "afresh from where the rover is (default: anywhere, the thesis's rule)",
+                                           unit="m", gt=0.0)] \
+        | None = None
     max_differential_mps: Annotated[float, field("limit on |ΔV| (default: only the wheel limit)",
                                                         unit="m/s", gt=0.0)] | None = None
     turn_radius_m: Annotated[float, field("turn anticipation: follow the arc of this radius tangent to both legs "
@@ -148,7 +153,7 @@ class ControllerSpec(Spec):
     def __post_init__(self):
         if self.cls is not None:
             given = [n for n in ("kv", "kp", "design_width_m", "design_poles", "max_differential_mps",
-                                 "turn_radius_m", "stop_decel_mps2") if getattr(self, n) is not None]
+                                 "turn_radius_m", "stop_decel_mps2", "passing_band_m") if getattr(self, n) is not None]
             given += [n for n in ("law", "max_intercept_deg") if getattr(self, n) != _SPEC_DEFAULTS[n]]
             if given:
                 raise ValueError(f"{given[0]}: a setting of the built-in law, meaningless with `class` (give the "
@@ -177,6 +182,7 @@ class ControllerSpec(Spec):
             raise ValueError(f"class: {self.cls} is a law of its own, not the built-in one")
         common = dict(law=self.law, max_intercept_rad=self.max_intercept_deg * DEG,
                       acceptance_radius_m=self.acceptance_radius_m,
+                      passing_band_m=math.inf if self.passing_band_m is None else self.passing_band_m,
                       max_differential_mps=math.inf if self.max_differential_mps is None
                       else self.max_differential_mps,
                       turn_radius_m=self.turn_radius_m or 0.0, stop_decel_mps2=self.stop_decel_mps2 or 0.0)

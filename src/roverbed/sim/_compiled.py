@@ -143,7 +143,7 @@ class CompiledPeriod:
         c = cfg.control_law.config
         self.ctl_config = c
         self.ctl = (c.law == "proportional", float(c.kv), float(c.tau_s), float(c.max_intercept_rad),
-                    float(c.acceptance_radius_m), c.passing, float(c.max_wheel_speed_mps),
+                    float(c.acceptance_radius_m), c.passing, float(c.passing_band_m), float(c.max_wheel_speed_mps),
                     float(c.max_differential_mps), float(c.turn_radius_m), float(c.width_m),
                     float(c.stop_decel_mps2), float(c.stop_lead_s))
         p = veh.params
@@ -381,11 +381,11 @@ def _control(i, t, x0, x1, v0, v1, min_speed, ctl, plan, cmd, heading, tgt, org,
     position[i, 0] = x0
     position[i, 1] = x1
     waypoints, count, speed = plan
-    proportional, kv, tau, max_intercept, acceptance, passing, vmax, dvmax, turn_radius, width_ff, stop_decel, \
+    proportional, kv, tau, max_intercept, acceptance, passing, band, vmax, dvmax, turn_radius, width_ff, stop_decel, \
         stop_lead = ctl
     v, dv, theta_d, d, _ = control_row(i, waypoints, count, tgt, org, dn, position, heading, proportional, speed, kv,
-                                       tau, max_intercept, acceptance, passing, vmax, dvmax, turn_radius, width_ff,
-                                       stop_decel, stop_lead)
+                                       tau, max_intercept, acceptance, passing, band, vmax, dvmax, turn_radius,
+                                       width_ff, stop_decel, stop_lead)
     cmd[i, 0] = v
     cmd[i, 1] = dv
     if math.isnan(arrival[i]) and dn[i]:
