@@ -53,6 +53,7 @@ import concurrent.futures
 import copy
 import csv
 import hashlib
+import importlib
 import itertools
 import json
 import math
@@ -413,6 +414,16 @@ def _context():
     return multiprocessing.get_context("spawn")
 
 
+def _load_writers() -> None:
+    """Import what the results' files take (Matplotlib for the figure, pyarrow for Parquet): the
+    parent runs it while its workers run the first cells, so that it is not left for the end."""
+    importlib.import_module("matplotlib.figure")
+    try:
+        importlib.import_module("pyarrow.parquet")
+    except ImportError:
+        pass
+
+
 def _local(jobs: list[tuple[Cell, Payload]], workers: int) -> Iterator[tuple[Cell, dict]]:
     if workers == 1:
         for cell, p in jobs:
@@ -420,6 +431,10 @@ def _local(jobs: list[tuple[Cell, Payload]], workers: int) -> Iterator[tuple[Cel
         return
     with concurrent.futures.ProcessPoolExecutor(max_workers=workers, mp_context=_context()) as pool:
         futures = {pool.submit(run_cell, *p): cell for cell, p in jobs}
+        # every worker has started by now (a pool of forks starts them all at the first submit, one of
+        # spawned processes one a submit), so the parent, idle until the first cell ends, imports
+        # here what it needs at the end
+        _load_writers()
         try:
             for f in concurrent.futures.as_completed(futures):
                 try:
