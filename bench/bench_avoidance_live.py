@@ -1,8 +1,9 @@
 """Collision avoidance live: the shipped crossing and swap missions run by `roverbed live` (router,
 world, rover programs and base as processes on this machine), every rover avoiding the others from
 the states the base relays (signed), with a fraction of them dropped at random in each rover
-program; collisions, the smallest centre distance and the arrivals read from the base's log (the
-world's true poses), per seed (the mission's seed: the room's errors, the receivers' noise, the
+program; collisions, the smallest centre distance, the rovers that never reached their goals
+(``reached_time_s``: within 0.3 m) and the plans not done, read from the base's log (the world's
+true poses), per seed (the mission's seed: the room's errors, the receivers' noise, the
 vehicles' disturbances).
 
     python bench/bench_avoidance_live.py [--scenarios crossing4,swap20] [--seeds 3] [--loss 0.1]
@@ -46,11 +47,12 @@ def _run(name: str, seed: int, loss: float, per_process: int, tmp: Path) -> dict
         rc = roverbed(["live", str(mission), "--out", str(out), "--neighbour-loss", str(loss),
                        "--per-process", str(per_process), "--lead", "3"])
     m = json.loads((out / "metrics.json").read_text())
-    arrival = np.array([r["arrival_time_s"] for r in m["rovers"].values()], dtype=float)
+    arrival = np.array([r["reached_time_s"] for r in m["rovers"].values()], dtype=float)
+    done = np.array([r["arrival_time_s"] for r in m["rovers"].values()], dtype=float)
     dropped = sum(json.loads(re.findall(r"roverbed-stats (\{.*\})", p.read_text())[-1]).get("neighbours_dropped", 0)
                   for p in (out / "logs").glob("rover*.log"))
     return {"rc": rc, "collisions": m["fleet"]["collisions"], "min_sep": m["fleet"]["min_separation_m"],
-            "lost": int(np.isnan(arrival).sum()), "last": float(np.nanmax(arrival)) if np.isfinite(arrival).any()
+            "lost": int(np.isnan(arrival).sum()), "undone": int(np.isnan(done).sum()), "last": float(np.nanmax(arrival)) if np.isfinite(arrival).any()
             else float("nan"), "dropped": dropped, "wall": time.monotonic() - t0, "margin": data["avoidance"]["margin_m"]}
 
 
@@ -66,7 +68,7 @@ def main() -> None:
     need = 2 * P3AT.footprint_radius_m
     print(f"live, {a.loss:.0%} of the relayed neighbour states dropped; seeds 1–{a.seeds}")
     print(f"{'scenario':<12}{'per prog.':>10}{'seed':>6}{'exit':>6}{'collisions':>12}{'min sep m':>11}"
-          f"{'needed m':>10}{'not arrived':>13}{'last arr. s':>13}{'dropped':>9}{'wall s':>8}")
+          f"{'needed m':>10}{'not reached':>13}{'not done':>10}{'last reach s':>14}{'dropped':>9}{'wall s':>8}")
     with tempfile.TemporaryDirectory() as tmp:
         for name, k in zip(names, per):
             rows = []
@@ -74,12 +76,13 @@ def main() -> None:
                 r = _run(name, seed, a.loss, k, Path(tmp))
                 rows.append(r)
                 print(f"{name:<12}{k:>10}{seed:>6}{r['rc']:>6}{r['collisions']:>12}{r['min_sep']:>11.3f}"
-                      f"{need + r['margin']:>10.3f}{r['lost']:>13}{r['last']:>13.1f}{r['dropped']:>9}{r['wall']:>8.0f}",
+                      f"{need + r['margin']:>10.3f}{r['lost']:>13}{r['undone']:>10}{r['last']:>14.1f}{r['dropped']:>9}"
+                      f"{r['wall']:>8.0f}",
                       flush=True)
             print(f"{name:<12}{'all':>10}{len(rows):>6}{max(r['rc'] for r in rows):>6}"
                   f"{sum(r['collisions'] for r in rows):>12}{min(r['min_sep'] for r in rows):>11.3f}"
                   f"{need + rows[0]['margin']:>10.3f}{sum(r['lost'] for r in rows):>13}"
-                  f"{max(r['last'] for r in rows):>13.1f}", flush=True)
+                  f"{sum(r['undone'] for r in rows):>10}{max(r['last'] for r in rows):>14.1f}", flush=True)
 
 
 if __name__ == "__main__":

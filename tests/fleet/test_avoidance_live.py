@@ -37,6 +37,7 @@ def test_two_live_rovers_head_on_keep_the_margin_with_a_tenth_of_the_relayed_sta
     assert "/rover/contact" not in log.messages  # the base saw no contact either
     for rid in ("1", "2"):
         assert np.isfinite(m["rovers"][rid]["arrival_time_s"])  # the standoff resolved
+        assert m["rovers"][rid]["reached_time_s"] <= m["rovers"][rid]["arrival_time_s"] + 1.0  # done at its goal
         assert m["rovers"][rid]["crosstrack_max_m"] > 0.2      # by a pass: each left its line
     for rid in (1, 2):
         st = _stats((out / "logs" / f"rover-{rid}.log").read_text())
