@@ -42,6 +42,22 @@ def test_thesis_configuration_values():
     assert rb.loop_period_s == pytest.approx(0.05)
 
 
+def test_the_passing_band_is_the_thesis_rule_without_avoidance_and_half_a_metre_with_it():
+    import math
+
+    from roverbed.schema.mission import AVOIDANCE_PASSING_BAND_M
+
+    two = {"rover": [{"start": [4.0, 3.0, 0.0], "waypoints": [[8.0, 3.0]]},
+                     {"start": [4.0, 6.0, 0.0], "waypoints": [[8.0, 6.0]]}]}
+    on = scenario_from_dict(two, "two.toml")                              # avoidance on: two rovers
+    assert on.avoidance_on and on.onboard_config().controller.passing_band_m == AVOIDANCE_PASSING_BAND_M == 0.5
+    off = scenario_from_dict({**two, "avoidance": {"enabled": False}}, "two.toml")
+    assert math.isinf(off.onboard_config().controller.passing_band_m)
+    own = scenario_from_dict({**two, "controller": {"passing_band_m": 2.0}}, "two.toml")
+    assert own.onboard_config().controller.passing_band_m == 2.0
+    assert math.isinf(Scenario.load(SCENARIOS_DIR / "line30_thesis.toml").onboard_config().controller.passing_band_m)
+
+
 @pytest.mark.parametrize("data, match", [
     (_with(controler={}), r"unknown field 'controler' \(did you mean 'controller'\?\)"),
     (_with(controller={"kv": "fast"}), r"controller\.kv: expected a number"),

@@ -49,9 +49,9 @@ class ControllerConfig:
     passing_band_m : a pass counts only within this distance of the leg's line (default inf:
         anywhere, the thesis's rule, which lets a rover that cannot make a turn go on without the
         waypoint). A rover passing its waypoint farther to the side has not reached it: its leg starts
-        afresh from where it is. (A rover pushed off its way — by the collision avoidance, say —
-        is otherwise done where it crosses the line through its goal, metres from it. Measured on
-        the hundred-rover permutation with 0.5 m: fewer rovers reach their goals, see the README.)
+        afresh from where it is. The missions set 0.5 m when the collision avoidance is on
+        (:data:`roverbed.schema.mission.AVOIDANCE_PASSING_BAND_M`): a rover pushed off its way is
+        otherwise done where it crosses the line through its goal, metres from it.
     max_wheel_speed_mps : each side's limit (0.7 m/s, 3.1.1).
     max_differential_mps : limit on |ΔV| (default: only the wheel limit).
     turn_radius_m : turn anticipation (ground track only; 0: off, the thesis's switch at the

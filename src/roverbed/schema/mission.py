@@ -60,6 +60,13 @@ _ONBOARD = _defaults(OnboardConfig)
 _CONTROLLER = _defaults(ControllerConfig)
 _RECEIVER = _defaults(ReceiverConfig)
 _AVOID = _defaults(AvoidanceConfig)
+AVOIDANCE_PASSING_BAND_M = 0.5
+"""The ground-track law's passing band (``[controller] passing_band_m``) when the collision avoidance
+is on and the mission gives none. With the thesis's rule (a pass anywhere) a rover pushed off its
+way by the crowd is done where it crosses the line through its goal, metres from it, and then
+takes no detour and is made way for by no parked rover: in the hundred-rover permutation run for
+900 s, 30, 19, 16 and 28 rovers (seeds 1–4) never reached their goals, against 5, 18, 7 and 9 with
+this band (README)."""
 _MAX_INTERCEPT_DEG = round(math.degrees(_CONTROLLER["max_intercept_rad"]), 9)
 
 
@@ -134,8 +141,9 @@ class ControllerSpec(Spec):
                                                 ge=0.0)] = _CONTROLLER["acceptance_radius_m"]
     passing_band_m: Annotated[float, field("a waypoint passed (ground track) counts as reached only within this "
                                            "distance of its leg's line; passed farther to the side, the leg starts "
-                                           "afresh from where the rover is (default: anywhere, the thesis's rule)",
-                                           unit="m", gt=0.0)] \
+                                           "afresh from where the rover is (default: anywhere, the thesis's rule, "
+                                           f"with the collision avoidance off; {AVOIDANCE_PASSING_BAND_M:g} m with "
+                                           "it on, which pushes rovers off their ways)", unit="m", gt=0.0)] \
         | None = None
     max_differential_mps: Annotated[float, field("limit on |ΔV| (default: only the wheel limit)",
                                                         unit="m/s", gt=0.0)] | None = None
@@ -450,7 +458,10 @@ def onboard_config(spec: OnboardSpec, *, source: str | None = None) -> OnboardCo
     made here (InputError naming ``source``: controller.class if it cannot be)."""
     e = spec.estimator
     where = f"{source}: controller" if source else "controller"
-    return OnboardConfig(mode=e.mode, controller=spec.controller.controller(spec.loop_period_s, where=where),
+    law = spec.controller.controller(spec.loop_period_s, where=where)
+    if spec.avoidance is not None and isinstance(law, ControllerConfig) and spec.controller.passing_band_m is None:
+        law = dataclasses.replace(law, passing_band_m=AVOIDANCE_PASSING_BAND_M)
+    return OnboardConfig(mode=e.mode, controller=law,
                          thesis_gains=steady_state_gains(e.loop_period_s, e.qk, e.rk),
                          accel_psd=e.accel_psd, min_heading_speed_mps=e.min_heading_speed_mps)
 
