@@ -127,7 +127,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from ._kernel import qp2_kernel
+from ._kernel import escape_kernel, filter_geometry_kernel, filter_kernel, qp2_kernel
 
 __all__ = ["AvoidanceConfig", "EscapeState", "FilterResult", "Neighbours", "escape_update", "safety_filter",
            "select_neighbours"]
@@ -270,7 +270,31 @@ def escape_update(cfg: AvoidanceConfig, st: EscapeState, position, goal, driving
     (as it is when its goal changes: the next waypoint, a new plan).
     The sub-goal is kept half a metre and ``margin_m`` inside the walls (``area``). ``dt`` (R,) s
     since each rover's last step (NaN: its first). Every rover turning right, a knot of rovers
-    each holding the others unwinds the way the right-hand rule unwinds a pair."""
+    each holding the others unwinds the way the right-hand rule unwinds a pair.
+
+    Compiled (:func:`._kernel.escape_kernel`); :func:`_escape_update_reference` is the same in
+    numpy (tests hold the two to agree)."""
+    position = np.ascontiguousarray(position, dtype=float)
+    goal = np.ascontiguousarray(goal, dtype=float)
+    r = position.shape[0]
+    if cfg.stuck_s <= 0:
+        return st
+    dt = np.ascontiguousarray(np.broadcast_to(np.asarray(dt, dtype=float), (r,)))
+    driving = np.ascontiguousarray(np.broadcast_to(np.asarray(driving, dtype=bool), (r,)))
+    params = np.array([cfg.progress_m, cfg.stuck_s, cfg.detour_m, cfg.detour_s, cfg.margin_m])
+    area = np.zeros(4) if cfg.area is None else np.array(cfg.area)
+    best, stuck, detour, left, count = escape_kernel(
+        np.ascontiguousarray(st.best, dtype=float), np.ascontiguousarray(st.stuck, dtype=float),
+        np.ascontiguousarray(st.detour, dtype=float), np.ascontiguousarray(st.left, dtype=float),
+        np.ascontiguousarray(st.count), np.ascontiguousarray(st.goal, dtype=float), position, goal, driving, dt,
+        params, cfg.area is not None, area)
+    return EscapeState(best, stuck, detour, left, count, goal.copy())
+
+
+def _escape_update_reference(cfg: AvoidanceConfig, st: EscapeState, position, goal, driving,
+                             dt) -> EscapeState:
+    """:func:`escape_update` in numpy, all rovers at once: the readable reference of the compiled
+    one (tests hold the two to agree)."""
     position = np.asarray(position, dtype=float)
     goal = np.asarray(goal, dtype=float)
     r = position.shape[0]
@@ -386,7 +410,75 @@ def safety_filter(cfg: AvoidanceConfig, own_id, position, heading, command, *, w
     centre's barrier holds for every heading within it; detour (R, 2) m, optional: a driving
     rover's sub-goal (NaN: none; :func:`escape_update`), toward which it is steered instead of its
     controller's command (at that command's speed, at least ``yield_mps``).
+
+    Compiled: the neighbours found with a k-d tree over them once per call, then each rover's rows
+    and its QPs in one kernel (:func:`._kernel.filter_kernel`), the arc cosines of the worst
+    headings numpy's own between the two kernels; :func:`_safety_filter_reference` is the same in
+    numpy (tests hold the two to return the same).
     """
+    position = np.ascontiguousarray(position, dtype=float)
+    r = position.shape[0]
+    nb_pos = np.ascontiguousarray(neighbours.position, dtype=float)
+    if nb_pos.shape[0] == 0:                                    # (as the reference does: it fails)
+        return _safety_filter_reference(cfg, own_id, position, heading, command, width_m=width_m,
+                                        max_wheel_mps=max_wheel_mps, radius=radius, max_speed_mps=max_speed_mps,
+                                        neighbours=neighbours, driving=driving, goal=goal,
+                                        heading_error_rad=heading_error_rad, detour=detour)
+    heading = np.asarray(heading, dtype=float)
+    command = np.ascontiguousarray(command, dtype=float)
+    width = np.ascontiguousarray(np.broadcast_to(np.asarray(width_m, dtype=float), (r,)))
+    radius = np.ascontiguousarray(np.broadcast_to(np.asarray(radius, dtype=float), (r,)))
+    l = cfg.lookahead_m
+    e = np.stack([np.cos(heading), np.sin(heading)], axis=1)
+    if driving is None:
+        driving = np.hypot(command[:, 0], command[:, 1]) > 1e-9
+    driving = np.ascontiguousarray(np.broadcast_to(np.asarray(driving, dtype=bool), (r,)))
+    delta = np.ascontiguousarray(np.broadcast_to(np.asarray(heading_error_rad, dtype=float), (r,)))
+    k = cfg.neighbours
+    own, ids = _id_codes(own_id, neighbours.id)
+    ok = np.flatnonzero(np.isfinite(nb_pos).all(axis=1))
+    if ok.size:
+        kk = min(k + 1, ok.size)
+        d, idx = cKDTree(nb_pos[ok]).query(position, k=kk, distance_upper_bound=cfg.range_m + l)
+        d, idx = d.reshape(r, kk), idx.reshape(r, kk)
+    else:
+        d, idx = np.zeros((r, 0)), np.zeros((r, 0), dtype=np.int64)
+    discs = np.array(cfg.keep_out, dtype=float).reshape(-1, 3)
+    rows, x = filter_geometry_kernel(d, idx, ok, ids, own, k, position, e, nb_pos, cfg.area is not None, discs)
+    cw = np.cos(np.minimum(np.pi, np.arccos(x) + delta[:, None]))     # numpy's, as the reference's
+    nb_done = neighbours.done
+    has_done = nb_done is not None
+    nb_done = np.ascontiguousarray(nb_done, dtype=bool) if has_done else np.zeros(1, dtype=bool)
+    has_goal, has_detour = goal is not None, detour is not None
+    goal = np.ascontiguousarray(goal, dtype=float) if has_goal else np.zeros((1, 2))
+    detour = np.ascontiguousarray(detour, dtype=float) if has_detour else np.zeros((1, 2))
+    params = np.array([l, cfg.margin_m, cfg.gain_per_s, cfg.range_m, cfg.moving_mps, cfg.home_m, cfg.yield_m,
+                       cfg.yield_mps, cfg.blocked_ratio, cfg.heading_error_rad, float(max_wheel_mps),
+                       float(max_speed_mps), np.cos(-cfg.bias_rad), np.sin(-cfg.bias_rad)])
+    area = np.zeros(4) if cfg.area is None else np.array(cfg.area)
+    out, active, blocked, infeasible = filter_kernel(
+        rows, cw, position, e, command, width, radius, delta, driving, goal, has_goal, detour, has_detour, nb_pos,
+        np.ascontiguousarray(neighbours.velocity, dtype=float), np.ascontiguousarray(neighbours.age, dtype=float),
+        np.ascontiguousarray(neighbours.radius, dtype=float), nb_done, has_done, cfg.area is not None, area, discs,
+        params)
+    return FilterResult(out, active, blocked, infeasible)
+
+
+def _id_codes(own_id, nb_id):
+    """The rovers' and the neighbours' ids as int64 codes that are equal where the ids are."""
+    own_id, nb_id = np.asarray(own_id), np.asarray(nb_id)
+    if own_id.dtype.kind in "iub" and nb_id.dtype.kind in "iub":
+        return np.ascontiguousarray(own_id, dtype=np.int64), np.ascontiguousarray(nb_id, dtype=np.int64)
+    _, codes = np.unique(np.concatenate([own_id.astype(object), nb_id.astype(object)]), return_inverse=True)
+    codes = codes.astype(np.int64)
+    return codes[:own_id.shape[0]], codes[own_id.shape[0]:]
+
+
+def _safety_filter_reference(cfg: AvoidanceConfig, own_id, position, heading, command, *, width_m,
+                             max_wheel_mps: float, radius, max_speed_mps: float, neighbours: Neighbours,
+                             driving=None, goal=None, heading_error_rad=0.0, detour=None) -> FilterResult:
+    """:func:`safety_filter` in numpy, every rover at once: the readable reference of the compiled
+    one (tests hold the two to return the same)."""
     position = np.asarray(position, dtype=float)
     r = position.shape[0]
     heading = np.asarray(heading, dtype=float)
