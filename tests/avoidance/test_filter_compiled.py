@@ -9,9 +9,11 @@ import itertools
 
 import numpy as np
 import pytest
+from scipy.spatial import cKDTree
 
 from roverbed.avoidance import AvoidanceConfig, EscapeState, Neighbours, escape_update, safety_filter
 from roverbed.avoidance import _kernel
+from roverbed.avoidance import filter as filter_module
 from roverbed.avoidance.filter import _escape_update_reference, _safety_filter_reference
 
 
@@ -62,7 +64,10 @@ def _assert_same(a, b):
     np.testing.assert_allclose(a.command, b.command, rtol=0.0, atol=1e-12)
 
 
-def test_the_compiled_filter_returns_what_the_numpy_reference_returns_on_random_crowds():
+@pytest.mark.parametrize("brute_force_max", [filter_module.BRUTE_FORCE_MAX, 0])
+def test_the_compiled_filter_returns_what_the_numpy_reference_returns_on_random_crowds(brute_force_max, monkeypatch):
+    # both ways of finding the neighbours: every rover against every neighbour, and the k-d tree
+    monkeypatch.setattr(filter_module, "BRUTE_FORCE_MAX", brute_force_max)
     rng = np.random.default_rng(2024)
     seen = dict(active=0, inactive=0, blocked=0, infeasible=0, unsure=0, making_way=0, detour=0, nan_nb=0)
     for _ in range(150):
@@ -85,9 +90,12 @@ def test_the_compiled_filter_returns_what_the_numpy_reference_returns_on_random_
     assert min(seen.values()) >= 20, seen
 
 
-def test_the_compiled_filter_takes_the_same_of_neighbours_tied_in_distance():
-    # eight neighbours on one circle round the rover, four of them at exactly one distance; k = 3
-    # takes three of the tied four, in the k-d tree's order, as the reference does
+def test_the_compiled_filter_takes_the_same_of_neighbours_tied_in_distance(monkeypatch):
+    # eight neighbours on one circle round the rover, four of them at one distance; k = 3 takes
+    # three of the tied four, in the k-d tree's order, as the reference does: the comparison of
+    # every rover with every neighbour leaves such a rover to the tree
+    trees = []
+    monkeypatch.setattr(filter_module, "cKDTree", lambda x: trees.append(len(x)) or cKDTree(x))
     ang = np.arange(8) * np.pi / 4
     ring = np.stack([np.cos(ang), np.sin(ang)], 1) * np.where(np.arange(8) % 2 == 0, 1.0, 1.5)[:, None]
     nb = Neighbours(np.arange(1, 9), ring, np.zeros((8, 2)), np.zeros(8), np.full(8, 0.3))
@@ -96,8 +104,10 @@ def test_the_compiled_filter_takes_the_same_of_neighbours_tied_in_distance():
         kw = dict(width_m=0.4, max_wheel_mps=0.7, radius=[0.3], max_speed_mps=0.7, neighbours=nb)
         for h in np.linspace(-np.pi, np.pi, 17):
             cmd = np.array([[0.5, 0.1]])
-            _assert_same(safety_filter(cfg, [0], np.zeros((1, 2)), [h], cmd, **kw),
-                         _safety_filter_reference(cfg, [0], np.zeros((1, 2)), [h], cmd, **kw))
+            n = len(trees)
+            got = safety_filter(cfg, [0], np.zeros((1, 2)), [h], cmd, **kw)
+            assert len(trees) == n + 1                   # the compiled filter asked the tree
+            _assert_same(got, _safety_filter_reference(cfg, [0], np.zeros((1, 2)), [h], cmd, **kw))
 
 
 def test_the_compiled_deadlock_breaker_steps_as_the_numpy_reference_does():

@@ -138,15 +138,26 @@ def _s2(x0, x1):
 
 
 @njit(cache=True, nogil=True)
-def _qp_rows(a, b, sel, ns, used, dx, dy):
+def _qp_rows(a, b, sel, ns, used, wk, dx, dy):
     """qp2_kernel's solve of one rover over its rows ``sel[:ns]`` of ``a`` (M, 2), ``b`` (M,), in
-    that order (the same candidates in the same order, so the same ties): (x, y, feasible)."""
+    that order (the same candidates in the same order, so the same ties): (x, y, feasible).
+    ``used`` (M,) and ``wk`` (M, 4) are work space: the used rows' ``a``, ``b`` and norms.
+
+    Quicker than qp2_kernel, with the same result to the bit: the rows' norms are taken once; a
+    candidate's worst violation is left once it is known to be neither feasible nor less than
+    the least so far (it changes neither choice); once a feasible candidate is found the least
+    violation no longer matters, and a candidate no nearer than the best is not checked."""
     tol = 1e-9
+    nu = 0
     for q in range(ns):
         m = sel[q]
         used[q] = a[m, 0] ** 2 + a[m, 1] ** 2 > 1e-18
+        if used[q]:
+            wk[nu, 0], wk[nu, 1], wk[nu, 2] = a[m, 0], a[m, 1], b[m]
+            wk[nu, 3] = math.sqrt(a[m, 0] ** 2 + a[m, 1] ** 2)
+            nu += 1
     # the desired point
-    w = _worst_rows(a, b, sel, ns, used, dx, dy)
+    w = _worst_used(wk, nu, dx, dy, math.inf)
     if w <= tol:
         return dx, dy, True
     best_cost, bx, by = math.inf, 0.0, 0.0
@@ -158,8 +169,11 @@ def _qp_rows(a, b, sel, ns, used, dx, dy):
         n2 = a[m, 0] ** 2 + a[m, 1] ** 2
         t = (a[m, 0] * dx + a[m, 1] * dy - b[m]) / n2
         x, y = dx - t * a[m, 0], dy - t * a[m, 1]
-        w = _worst_rows(a, b, sel, ns, used, x, y)
         c = (x - dx) ** 2 + (y - dy) ** 2
+        found = best_cost < math.inf
+        if found and not c < best_cost:
+            continue
+        w = _worst_used(wk, nu, x, y, -math.inf if found else least)
         if w <= tol and c < best_cost:
             best_cost, bx, by = c, x, y
         if w < least:
@@ -173,8 +187,11 @@ def _qp_rows(a, b, sel, ns, used, dx, dy):
                 continue
             x = (b[i] * a[j, 1] - b[j] * a[i, 1]) / det
             y = (a[i, 0] * b[j] - a[j, 0] * b[i]) / det
-            w = _worst_rows(a, b, sel, ns, used, x, y)
             c = (x - dx) ** 2 + (y - dy) ** 2
+            found = best_cost < math.inf
+            if found and not c < best_cost:
+                continue
+            w = _worst_used(wk, nu, x, y, -math.inf if found else least)
             if w <= tol and c < best_cost:
                 best_cost, bx, by = c, x, y
             if w < least:
@@ -185,19 +202,21 @@ def _qp_rows(a, b, sel, ns, used, dx, dy):
 
 
 @njit(cache=True, nogil=True)
-def _worst_rows(a, b, sel, ns, used, x, y):
+def _worst_used(wk, nu, x, y, least):
+    """The worst violation at (x, y) over the used rows ``wk[:nu]`` (qp2_kernel's _worst), or a
+    lower bound of it above both the tolerance and ``least`` once one is found."""
     w = -math.inf
-    for q in range(ns):
-        if used[q]:
-            m = sel[q]
-            s = (a[m, 0] * x + a[m, 1] * y - b[m]) / math.sqrt(a[m, 0] ** 2 + a[m, 1] ** 2)
-            if s > w:
-                w = s
+    for q in range(nu):
+        s = (wk[q, 0] * x + wk[q, 1] * y - wk[q, 2]) / wk[q, 3]
+        if s > w:
+            w = s
+            if w > 1e-9 and w >= least:
+                return w
     return w
 
 
 @njit(cache=True, nogil=True)
-def _solve_safe_one(a, b, ks, unsure, sel, used, dx, dy):
+def _solve_safe_one(a, b, ks, unsure, sel, used, wk, dx, dy):
     """filter._solve_safe for one rover: the first solve over the lookahead point's rows and the
     wheels (all rows when ``unsure``), then, if it had no feasible point, from its least-violating
     point over the centre's rows and the wheels. Rows with ``a`` exactly 0 are left out (the QP
@@ -208,7 +227,7 @@ def _solve_safe_one(a, b, ks, unsure, sel, used, dx, dy):
         if a[m, 0] != 0.0 or a[m, 1] != 0.0:
             sel[ns] = m
             ns += 1
-    x, y, feasible = _qp_rows(a, b, sel, ns, used, dx, dy)
+    x, y, feasible = _qp_rows(a, b, sel, ns, used, wk, dx, dy)
     if not feasible:
         ns = 0
         for m in range(mm):
@@ -217,7 +236,7 @@ def _solve_safe_one(a, b, ks, unsure, sel, used, dx, dy):
             if a[m, 0] != 0.0 or a[m, 1] != 0.0:
                 sel[ns] = m
                 ns += 1
-        x, y, _ = _qp_rows(a, b, sel, ns, used, x, y)
+        x, y, _ = _qp_rows(a, b, sel, ns, used, wk, x, y)
     return x, y, feasible
 
 
@@ -226,27 +245,75 @@ _NRM_Y = (0.0, 0.0, 1.0, -1.0)
 
 
 @njit(cache=True, nogil=True)
-def filter_geometry_kernel(d, idx, ok, nb_id, own_id, k, position, e, nb_pos, has_area, discs):
-    """The neighbour rows of each rover (filter.select_neighbours from the k-d tree's answer
-    ``d``, ``idx`` (R, kk) over the finite rows ``ok`` of the neighbours) and the arguments of
-    the arc cosines (R, k + 4·has_area + K) of the worst headings: neighbours, walls, discs."""
-    rr, kk = d.shape[0], d.shape[1]
+def filter_geometry_kernel(brute, d, idx, ok, nb_id, own_id, k, ub, position, e, nb_pos, has_area, discs):
+    """The neighbour rows of each rover, filter.select_neighbours' (R, k), and the arguments of
+    the arc cosines (R, k + 4·has_area + K) of the worst headings: neighbours, walls, discs.
+
+    The rows: from the k-d tree's answer ``d``, ``idx`` (R, kk) over the finite rows ``ok`` of
+    the neighbours; or, ``brute``, by comparing every rover with every neighbour — the same
+    rows, but where the tree's order is not known for sure: two of the nearest within 1e-9 (of
+    their squared distances) of each other, or one within 1e-9 of the bound ``ub``, or the
+    rover's own position not finite. Those rovers are marked (``unsure`` (R,)) and left to the
+    tree. Returns (rows, x, unsure)."""
+    rr = position.shape[0]
     nk = discs.shape[0]
     s = (4 if has_area else 0) + nk
     rows = np.full((rr, k), -1, dtype=np.int64)
     x = np.zeros((rr, k + s))
+    unsure = np.zeros(rr, dtype=np.bool_)
+    kk = min(k + 1, ok.size)                 # the tree's k: the rover's own entry may be among them
+    lim = kk + 1
+    cand_d = np.empty(lim)
+    cand_m = np.empty(lim, dtype=np.int64)
+    ub2 = ub * ub
+    win = ub2 + 1e-9 * ub2
     for r in range(rr):
-        q = 0
-        for c in range(kk):
-            if q >= k:
-                break
-            if not math.isfinite(d[r, c]):
+        if brute:
+            px, py = position[r, 0], position[r, 1]
+            if not (math.isfinite(px) and math.isfinite(py)):
+                unsure[r] = True
                 continue
-            row = ok[min(idx[r, c], ok.size - 1)]
-            if nb_id[row] == own_id[r]:
+            n = 0                                # the lim nearest within win, in order
+            for c in range(ok.size):
+                m = ok[c]
+                dx, dy = px - nb_pos[m, 0], py - nb_pos[m, 1]
+                d2 = dx * dx + dy * dy
+                if not d2 < win or (n == lim and not d2 < cand_d[n - 1]):
+                    continue
+                i = n if n < lim else lim - 1
+                while i > 0 and cand_d[i - 1] > d2:
+                    cand_d[i], cand_m[i] = cand_d[i - 1], cand_m[i - 1]
+                    i -= 1
+                cand_d[i], cand_m[i] = d2, m
+                if n < lim:
+                    n += 1
+            for i in range(n):
+                if abs(cand_d[i] - ub2) <= 1e-9 * ub2 or (i + 1 < n and i < kk
+                                                          and cand_d[i + 1] - cand_d[i] <= 1e-9 * cand_d[i + 1]):
+                    unsure[r] = True
+            if unsure[r]:
                 continue
-            rows[r, q] = row
-            q += 1
+            q = 0
+            for i in range(min(n, kk)):
+                if q >= k or not cand_d[i] < ub2:
+                    break
+                m = cand_m[i]
+                if nb_id[m] == own_id[r]:
+                    continue
+                rows[r, q] = m
+                q += 1
+        else:
+            q = 0
+            for c in range(d.shape[1]):
+                if q >= k:
+                    break
+                if not math.isfinite(d[r, c]):
+                    continue
+                row = ok[min(idx[r, c], ok.size - 1)]
+                if nb_id[row] == own_id[r]:
+                    continue
+                rows[r, q] = row
+                q += 1
         ex, ey = e[r, 0], e[r, 1]
         for j in range(k):
             if rows[r, j] < 0:
@@ -264,19 +331,21 @@ def filter_geometry_kernel(d, idx, ok, nb_id, own_id, k, position, e, nb_pos, ha
             dcx, dcy = position[r, 0] - discs[q, 0], position[r, 1] - discs[q, 1]
             dcn = math.sqrt(_s2(dcx * dcx, dcy * dcy))
             x[r, j + q] = _clip_s(_s2(dcx * ex, dcy * ey) / _max(dcn, 1e-12), -1.0, 1.0)
-    return rows, x
+    return rows, x, unsure
 
 
 @njit(cache=True, nogil=True)
 def filter_kernel(rows, cw, position, e, command, width, radius, delta, driving, goal, has_goal, detour,
-                  has_detour, nb_pos, nb_vel, nb_age, nb_rad, nb_done, has_done, has_area, area, discs, params):
+                  has_detour, nb_pos, nb_vel, nb_age, nb_rad, nb_done, has_done, has_area, area, discs, params, wheel,
+                  max_speed):
     """filter._safety_filter_reference from the neighbour rows and ``cw`` (R, k + S), the cosines
     of the worst headings' angles: (command (R, 2), active, blocked, infeasible). ``params``:
     lookahead, margin, gain, range, moving, home, yield_m, yield_mps, blocked_ratio,
-    heading_error, max_wheel, max_speed, cos(−bias), sin(−bias)."""
-    (l, margin, gam, range_m, moving_mps, home_m, yield_m, yield_mps, blocked_ratio, heading_error, wheel,
-     max_speed, cb, sb) = (params[0], params[1], params[2], params[3], params[4], params[5], params[6], params[7],
-                           params[8], params[9], params[10], params[11], params[12], params[13])
+    heading_error, cos(−bias), sin(−bias); ``wheel`` the wheels' limit, ``max_speed`` a
+    neighbour's."""
+    (l, margin, gam, range_m, moving_mps, home_m, yield_m, yield_mps, blocked_ratio, heading_error, cb,
+     sb) = (params[0], params[1], params[2], params[3], params[4], params[5], params[6], params[7], params[8],
+            params[9], params[10], params[11])
     rr, k = rows.shape[0], rows.shape[1]
     nk = discs.shape[0]
     nw = 4 if has_area else 0
@@ -291,6 +360,7 @@ def filter_kernel(rows, cw, position, e, command, width, radius, delta, driving,
     b = np.ones(mm)
     sel = np.empty(mm, dtype=np.int64)
     used = np.empty(mm, dtype=np.bool_)
+    wk = np.empty((mm, 4))
     dcx = np.empty(k)
     dcy = np.empty(k)
     hcs = np.empty(k)
@@ -421,10 +491,10 @@ def filter_kernel(rows, cw, position, e, command, width, radius, delta, driving,
             udx, udy = tx * (sp / nt), ty * (sp / nt)
         speed_d = math.hypot(udx, udy)
         unsure = delta[r] > 2.0 * heading_error
-        ux, uy, feasible = _solve_safe_one(a, b, ks, unsure, sel, used, udx, udy)
+        ux, uy, feasible = _solve_safe_one(a, b, ks, unsure, sel, used, wk, udx, udy)
         blk = (speed_d > 1e-9) and (math.hypot(ux, uy) < blocked_ratio * speed_d)
         if blk:
-            ux, uy, feasible = _solve_safe_one(a, b, ks, unsure, sel, used, cb * udx - sb * udy, sb * udx + cb * udy)
+            ux, uy, feasible = _solve_safe_one(a, b, ks, unsure, sel, used, wk, cb * udx - sb * udy, sb * udx + cb * udy)
         v_out = _clip_s(_s2(ux * ex, uy * ey), 0.0, wheel)
         dv_out = width[r] * _s2(ux * nx, uy * ny) / l
         room = 2.0 * (wheel - v_out)

@@ -123,6 +123,7 @@ rover program's batch of one.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -274,21 +275,19 @@ def escape_update(cfg: AvoidanceConfig, st: EscapeState, position, goal, driving
 
     Compiled (:func:`._kernel.escape_kernel`); :func:`_escape_update_reference` is the same in
     numpy (tests hold the two to agree)."""
-    position = np.ascontiguousarray(position, dtype=float)
-    goal = np.ascontiguousarray(goal, dtype=float)
+    position = _c(position)
+    goal = np.array(goal, dtype=float, order="C")                # (a copy: kept as the state's goal)
     r = position.shape[0]
     if cfg.stuck_s <= 0:
         return st
-    dt = np.ascontiguousarray(np.broadcast_to(np.asarray(dt, dtype=float), (r,)))
-    driving = np.ascontiguousarray(np.broadcast_to(np.asarray(driving, dtype=bool), (r,)))
+    dt = _per_rover(dt, r, float)
+    driving = _per_rover(driving, r, bool)
     params = np.array([cfg.progress_m, cfg.stuck_s, cfg.detour_m, cfg.detour_s, cfg.margin_m])
-    area = np.zeros(4) if cfg.area is None else np.array(cfg.area)
+    area = _compiled_config(cfg)[1]
     best, stuck, detour, left, count = escape_kernel(
-        np.ascontiguousarray(st.best, dtype=float), np.ascontiguousarray(st.stuck, dtype=float),
-        np.ascontiguousarray(st.detour, dtype=float), np.ascontiguousarray(st.left, dtype=float),
-        np.ascontiguousarray(st.count), np.ascontiguousarray(st.goal, dtype=float), position, goal, driving, dt,
-        params, cfg.area is not None, area)
-    return EscapeState(best, stuck, detour, left, count, goal.copy())
+        _c(st.best), _c(st.stuck), _c(st.detour), _c(st.left), _c(st.count, np.int64), _c(st.goal), position, goal,
+        driving, dt, params, cfg.area is not None, area)
+    return EscapeState(best, stuck, detour, left, count.astype(np.asarray(st.count).dtype, copy=False), goal)
 
 
 def _escape_update_reference(cfg: AvoidanceConfig, st: EscapeState, position, goal, driving,
@@ -416,59 +415,108 @@ def safety_filter(cfg: AvoidanceConfig, own_id, position, heading, command, *, w
     headings numpy's own between the two kernels; :func:`_safety_filter_reference` is the same in
     numpy (tests hold the two to return the same).
     """
-    position = np.ascontiguousarray(position, dtype=float)
+    position = _c(position)
     r = position.shape[0]
-    nb_pos = np.ascontiguousarray(neighbours.position, dtype=float)
+    nb_pos = _c(neighbours.position)
     if nb_pos.shape[0] == 0:                                    # (as the reference does: it fails)
         return _safety_filter_reference(cfg, own_id, position, heading, command, width_m=width_m,
                                         max_wheel_mps=max_wheel_mps, radius=radius, max_speed_mps=max_speed_mps,
                                         neighbours=neighbours, driving=driving, goal=goal,
                                         heading_error_rad=heading_error_rad, detour=detour)
+    params, area, discs = _compiled_config(cfg)
     heading = np.asarray(heading, dtype=float)
-    command = np.ascontiguousarray(command, dtype=float)
-    width = np.ascontiguousarray(np.broadcast_to(np.asarray(width_m, dtype=float), (r,)))
-    radius = np.ascontiguousarray(np.broadcast_to(np.asarray(radius, dtype=float), (r,)))
-    l = cfg.lookahead_m
-    e = np.stack([np.cos(heading), np.sin(heading)], axis=1)
+    command = _c(command)
+    width = _per_rover(width_m, r, float)
+    radius = _per_rover(radius, r, float)
+    e = np.empty((r, 2))
+    np.cos(heading, out=e[:, 0])
+    np.sin(heading, out=e[:, 1])
     if driving is None:
         driving = np.hypot(command[:, 0], command[:, 1]) > 1e-9
-    driving = np.ascontiguousarray(np.broadcast_to(np.asarray(driving, dtype=bool), (r,)))
-    delta = np.ascontiguousarray(np.broadcast_to(np.asarray(heading_error_rad, dtype=float), (r,)))
+    driving = _per_rover(driving, r, bool)
+    delta = _per_rover(heading_error_rad, r, float)
     k = cfg.neighbours
+    ub = cfg.range_m + cfg.lookahead_m
     own, ids = _id_codes(own_id, neighbours.id)
-    ok = np.flatnonzero(np.isfinite(nb_pos).all(axis=1))
-    if ok.size:
-        kk = min(k + 1, ok.size)
-        d, idx = cKDTree(nb_pos[ok]).query(position, k=kk, distance_upper_bound=cfg.range_m + l)
-        d, idx = d.reshape(r, kk), idx.reshape(r, kk)
+    fin = np.isfinite(nb_pos)
+    ok = np.flatnonzero(fin[:, 0] & fin[:, 1])
+    has_area = cfg.area is not None
+    none = np.zeros((r, 0)), np.zeros((r, 0), dtype=np.int64)
+    if 0 < ok.size <= BRUTE_FORCE_MAX:                     # every rover against every neighbour
+        rows, x, unsure = filter_geometry_kernel(True, *none, ok, ids, own, k, ub, position, e, nb_pos, has_area,
+                                                 discs)
+        tree = np.flatnonzero(unsure)                       # (ties, a neighbour on the bound: the tree's order)
     else:
-        d, idx = np.zeros((r, 0)), np.zeros((r, 0), dtype=np.int64)
-    discs = np.array(cfg.keep_out, dtype=float).reshape(-1, 3)
-    rows, x = filter_geometry_kernel(d, idx, ok, ids, own, k, position, e, nb_pos, cfg.area is not None, discs)
+        rows, x, tree = None, None, np.arange(r)
+    if ok.size and tree.size:
+        kk = min(k + 1, ok.size)
+        d, idx = cKDTree(nb_pos[ok]).query(position[tree], k=kk, distance_upper_bound=ub)
+        sub = filter_geometry_kernel(False, d.reshape(-1, kk), idx.reshape(-1, kk), ok, ids, own[tree], k, ub,
+                                     position[tree], e[tree], nb_pos, has_area, discs)
+        if rows is None:
+            rows, x = sub[0], sub[1]
+        else:
+            rows[tree], x[tree] = sub[0], sub[1]
+    elif rows is None:                                      # no neighbour heard
+        rows, x, _ = filter_geometry_kernel(False, *none, ok, ids, own, k, ub, position, e, nb_pos, has_area, discs)
     cw = np.cos(np.minimum(np.pi, np.arccos(x) + delta[:, None]))     # numpy's, as the reference's
     nb_done = neighbours.done
     has_done = nb_done is not None
-    nb_done = np.ascontiguousarray(nb_done, dtype=bool) if has_done else np.zeros(1, dtype=bool)
+    nb_done = _c(nb_done, bool) if has_done else _NO_DONE
     has_goal, has_detour = goal is not None, detour is not None
-    goal = np.ascontiguousarray(goal, dtype=float) if has_goal else np.zeros((1, 2))
-    detour = np.ascontiguousarray(detour, dtype=float) if has_detour else np.zeros((1, 2))
-    params = np.array([l, cfg.margin_m, cfg.gain_per_s, cfg.range_m, cfg.moving_mps, cfg.home_m, cfg.yield_m,
-                       cfg.yield_mps, cfg.blocked_ratio, cfg.heading_error_rad, float(max_wheel_mps),
-                       float(max_speed_mps), np.cos(-cfg.bias_rad), np.sin(-cfg.bias_rad)])
-    area = np.zeros(4) if cfg.area is None else np.array(cfg.area)
+    goal = _c(goal) if has_goal else _NO_POINTS
+    detour = _c(detour) if has_detour else _NO_POINTS
     out, active, blocked, infeasible = filter_kernel(
         rows, cw, position, e, command, width, radius, delta, driving, goal, has_goal, detour, has_detour, nb_pos,
-        np.ascontiguousarray(neighbours.velocity, dtype=float), np.ascontiguousarray(neighbours.age, dtype=float),
-        np.ascontiguousarray(neighbours.radius, dtype=float), nb_done, has_done, cfg.area is not None, area, discs,
-        params)
+        _c(neighbours.velocity), _c(neighbours.age), _c(neighbours.radius), nb_done, has_done, has_area, area, discs, params,
+        float(max_wheel_mps), float(max_speed_mps))
     return FilterResult(out, active, blocked, infeasible)
+
+
+BRUTE_FORCE_MAX = 256
+"""Up to this many neighbours heard :func:`safety_filter` finds each rover's nearest by comparing
+it with every one (in the compiled kernel), beyond it with a k-d tree. Measured, the whole filter's
+CPU time per rover per call, every rover hearing every other (random crowds of one rover per 2 m²
+as in ``bench_avoidance``; comparing against the tree): 20 rovers 3.0 against 4.5 µs, 100 2.2 against
+2.8, 200 2.9 against 3.4, 400 3.7 against 3.8."""
+
+_NO_DONE = np.zeros(1, dtype=bool)
+_NO_POINTS = np.zeros((1, 2))
+
+
+def _per_rover(v, r, dtype):
+    """``v`` (a scalar or (r,)) as a contiguous, writable (r,) array of ``dtype``."""
+    v = np.asarray(v, dtype=dtype)
+    if v.shape == (r,):
+        return _c(v, dtype)
+    out = np.empty(r, dtype=dtype)
+    out[...] = v
+    return out
+
+
+def _c(v, dtype=float):
+    """``v`` as a C-contiguous, writable array of ``dtype`` (a copy only where it is not one: the
+    kernels are compiled for that kind of array alone)."""
+    v = np.asarray(v, dtype=dtype)
+    return v if v.flags.c_contiguous and v.flags.writeable else np.array(v, dtype=dtype, order="C")
+
+
+@lru_cache(maxsize=32)
+def _compiled_config(cfg: AvoidanceConfig):
+    """The kernel's view of ``cfg``: (params, area (4,), discs (K, 3))."""
+    params = np.array([cfg.lookahead_m, cfg.margin_m, cfg.gain_per_s, cfg.range_m, cfg.moving_mps, cfg.home_m,
+                       cfg.yield_m, cfg.yield_mps, cfg.blocked_ratio, cfg.heading_error_rad, np.cos(-cfg.bias_rad),
+                       np.sin(-cfg.bias_rad)])
+    area = np.zeros(4) if cfg.area is None else np.array(cfg.area, dtype=float)
+    discs = np.array(cfg.keep_out, dtype=float).reshape(-1, 3)
+    return params, area, discs
 
 
 def _id_codes(own_id, nb_id):
     """The rovers' and the neighbours' ids as int64 codes that are equal where the ids are."""
     own_id, nb_id = np.asarray(own_id), np.asarray(nb_id)
     if own_id.dtype.kind in "iub" and nb_id.dtype.kind in "iub":
-        return np.ascontiguousarray(own_id, dtype=np.int64), np.ascontiguousarray(nb_id, dtype=np.int64)
+        return _c(own_id, np.int64), _c(nb_id, np.int64)
     _, codes = np.unique(np.concatenate([own_id.astype(object), nb_id.astype(object)]), return_inverse=True)
     codes = codes.astype(np.int64)
     return codes[:own_id.shape[0]], codes[own_id.shape[0]:]
