@@ -282,8 +282,7 @@ def escape_update(cfg: AvoidanceConfig, st: EscapeState, position, goal, driving
         return st
     dt = _per_rover(dt, r, float)
     driving = _per_rover(driving, r, bool)
-    params = np.array([cfg.progress_m, cfg.stuck_s, cfg.detour_m, cfg.detour_s, cfg.margin_m])
-    area = _compiled_config(cfg)[1]
+    _, area, _, params = _compiled_config(cfg)
     best, stuck, detour, left, count = escape_kernel(
         _c(st.best), _c(st.stuck), _c(st.detour), _c(st.left), _c(st.count, np.int64), _c(st.goal), position, goal,
         driving, dt, params, cfg.area is not None, area)
@@ -423,7 +422,7 @@ def safety_filter(cfg: AvoidanceConfig, own_id, position, heading, command, *, w
                                         max_wheel_mps=max_wheel_mps, radius=radius, max_speed_mps=max_speed_mps,
                                         neighbours=neighbours, driving=driving, goal=goal,
                                         heading_error_rad=heading_error_rad, detour=detour)
-    params, area, discs = _compiled_config(cfg)
+    params, area, discs, _ = _compiled_config(cfg)
     heading = np.asarray(heading, dtype=float)
     command = _c(command)
     width = _per_rover(width_m, r, float)
@@ -503,13 +502,15 @@ def _c(v, dtype=float):
 
 @lru_cache(maxsize=32)
 def _compiled_config(cfg: AvoidanceConfig):
-    """The kernel's view of ``cfg``: (params, area (4,), discs (K, 3))."""
+    """The kernels' view of ``cfg``: (the filter's params, area (4,), discs (K, 3), the deadlock
+    breaker's params)."""
     params = np.array([cfg.lookahead_m, cfg.margin_m, cfg.gain_per_s, cfg.range_m, cfg.moving_mps, cfg.home_m,
                        cfg.yield_m, cfg.yield_mps, cfg.blocked_ratio, cfg.heading_error_rad, np.cos(-cfg.bias_rad),
                        np.sin(-cfg.bias_rad)])
     area = np.zeros(4) if cfg.area is None else np.array(cfg.area, dtype=float)
     discs = np.array(cfg.keep_out, dtype=float).reshape(-1, 3)
-    return params, area, discs
+    escape = np.array([cfg.progress_m, cfg.stuck_s, cfg.detour_m, cfg.detour_s, cfg.margin_m])
+    return params, area, discs, escape
 
 
 def _id_codes(own_id, nb_id):
