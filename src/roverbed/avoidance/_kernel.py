@@ -1,9 +1,13 @@
-"""The per-rover QP of the safety filter as one compiled kernel (see filter.py).
+"""The safety filter and its deadlock breaker as compiled kernels (see filter.py).
 
-It computes what :func:`roverbed.avoidance.filter._solve_numpy` computes — the nearest feasible of
-the candidates (the desired point, its projection on each line, each two lines' meeting point),
-else the candidate of least worst violation — one rover at a time, without forming every
-candidate of every rover at once (tests hold the two to agree).
+:func:`qp2_kernel` computes what :func:`roverbed.avoidance.filter._solve_numpy` computes — the
+nearest feasible of the candidates (the desired point, its projection on each line, each two
+lines' meeting point), else the candidate of least worst violation — one rover at a time, without
+forming every candidate of every rover at once (tests hold the two to agree).
+:func:`filter_geometry_kernel` and :func:`filter_kernel` are the whole of
+:func:`roverbed.avoidance.filter.safety_filter` (the same QP inside, :func:`_qp_rows`), and
+:func:`escape_kernel` is :func:`roverbed.avoidance.filter.escape_update`; they return what the
+numpy references return, to the bit on the crowds tested.
 """
 
 from __future__ import annotations

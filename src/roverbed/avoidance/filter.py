@@ -33,6 +33,13 @@ projection on one line, or the meeting point of two lines — every candidate is
 the nearest feasible one kept (no general solver, no iteration; a compiled kernel, one rover at a
 time).
 
+Compiled: :func:`safety_filter` and :func:`escape_update` run as numba kernels looping over the
+rovers (:mod:`._kernel`: each rover's rows, its station, its solves, its blocked re-solve; the
+neighbours found by comparing every rover with every neighbour, or a k-d tree past
+:data:`BRUTE_FORCE_MAX`); :func:`_safety_filter_reference` and :func:`_escape_update_reference`
+are the same in numpy, every rover at once, which the rest of this doc reads as — the readable
+reference that tests hold the compiled ones to, result for result.
+
 When no point satisfies every constraint (the rover already too close, or boxed in), the
 candidate of least worst violation — which still steers the rover out — is moved to the nearest
 point that meets the **centre's barriers** and the wheels:
