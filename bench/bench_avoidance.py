@@ -30,6 +30,13 @@ safety filter's cost per rover per step against a central QP, printed.
         [--delay S] [--drop P] [--on-only | --off-only] [--no-cost]
 
 ``--no-cost``: the scenarios only (no filter cost, no central QP); ``--no-central``: no central QP.
+The filter's cost is printed beside its numpy reference's (``filter._safety_filter_reference``,
+the filter as it was before it was compiled) on the same crowds.
+
+``--run-cost [--run-reps N]``: only ``avoid_swap20`` (seed 1) run in this process, warm, with the
+filter and the deadlock breaker compiled and with their numpy references in their place: the
+run's CPU time, each one's CPU time per call (best of N, default 3), and whether the two runs'
+``/rover/truth`` are the same.
 """
 
 from __future__ import annotations
@@ -48,6 +55,7 @@ from msgspec.structs import replace as replace_spec
 
 from roverbed.analysis.metrics import run_metrics
 from roverbed.avoidance import AvoidanceConfig, Neighbours, safety_filter
+from roverbed.avoidance.filter import _safety_filter_reference
 from roverbed.runlog import read_log
 from roverbed.sim import load_scenario, simulate
 from roverbed.vehicles import P3AT
@@ -119,7 +127,7 @@ def _crowd(r: int, rng):
     return p, heading, v
 
 
-def _filter_cost(r: int, rng, reps: int) -> float:
+def _filter_cost(r: int, rng, reps: int, fn=safety_filter) -> float:
     p, heading, v = _crowd(r, rng)
     ids = np.arange(r)
     nb = Neighbours(ids, p, v, np.full(r, 0.05), np.full(r, R0))
@@ -128,13 +136,62 @@ def _filter_cost(r: int, rng, reps: int) -> float:
     cfg = AvoidanceConfig(area=(-0.5, side + 0.5, -0.5, side + 0.5))   # the crowd's floor: walls round it
     kw = dict(width_m=P3AT.effective_width_m, max_wheel_mps=0.7, radius=np.full(r, R0), max_speed_mps=0.7,
               neighbours=nb)
-    safety_filter(cfg, ids, p, heading, cmd, **kw)
+    fn(cfg, ids, p, heading, cmd, **kw)
     best = np.inf
     for _ in range(reps):
         t0 = time.perf_counter()
-        safety_filter(cfg, ids, p, heading, cmd, **kw)
+        fn(cfg, ids, p, heading, cmd, **kw)
         best = min(best, time.perf_counter() - t0)
     return best / r
+
+
+def _run_cost(reps: int) -> None:
+    """``avoid_swap20`` (seed 1) in this process, warm, with the filter and the deadlock breaker as
+    they are (compiled) and with their numpy references in their place: the run's CPU time and
+    each one's per call (best of ``reps``), and whether the two runs' /rover/truth are the same."""
+    import roverbed.onboard as onboard
+    from roverbed.avoidance import escape_update
+    from roverbed.avoidance.filter import _escape_update_reference, _safety_filter_reference
+
+    sc = load_scenario("avoid_swap20").with_seed(1)
+    ways = {"compiled": (safety_filter, escape_update),
+            "numpy reference": (_safety_filter_reference, _escape_update_reference)}
+    best: dict[str, tuple] = {}
+    truth = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for rep in range(reps + 1):                       # the first round warms (loads the kernels)
+            for name, (filt, esc) in ways.items():
+                spent = {"filter": [0.0, 0], "breaker": [0.0, 0]}
+
+                def timed(key, fn):
+                    def call(*args, **kw):
+                        t0 = time.process_time()
+                        out = fn(*args, **kw)
+                        spent[key][0] += time.process_time() - t0
+                        spent[key][1] += 1
+                        return out
+                    return call
+
+                onboard.safety_filter, onboard.escape_update = timed("filter", filt), timed("breaker", esc)
+                try:
+                    path = Path(tmp) / f"{rep}.mcap"
+                    c0 = time.process_time()
+                    res = simulate(sc, path)
+                    cpu = time.process_time() - c0
+                finally:
+                    onboard.safety_filter, onboard.escape_update = safety_filter, escape_update
+                if rep == 0:
+                    truth[name] = read_log(path).table("/rover/truth")
+                elif name not in best or cpu < best[name][0]:
+                    best[name] = (cpu, res.sim_time_s, *(v[0] / max(v[1], 1) for v in spent.values()))
+                path.unlink()
+    print(f"avoid_swap20 (seed 1) in one process, warm, CPU time (best of {reps}):")
+    for name, (cpu, sim_s, f, b) in best.items():
+        print(f"  {name:<16} run {cpu:6.2f} s ({sim_s / cpu:5.1f}x real time); filter {f * 1e6:6.0f} µs per "
+              f"20-rover call, deadlock breaker {b * 1e6:5.0f} µs", flush=True)
+    a, b = truth["compiled"], truth["numpy reference"]
+    same = all(np.array_equal(a[k], b[k], equal_nan=True) for k in a) and a.keys() == b.keys()
+    print(f"  /rover/truth of the two runs: {'the same to the bit' if same else 'DIFFERENT'}")
 
 
 def _central_cost(r: int, rng) -> tuple[float, float]:
@@ -175,6 +232,9 @@ def main() -> None:
     ap.add_argument("--drop", type=float, default=0.0, help="fraction of the neighbours' updates lost")
     ap.add_argument("--no-cost", action="store_true")
     ap.add_argument("--no-central", action="store_true")
+    ap.add_argument("--run-cost", action="store_true",
+                    help="only avoid_swap20's run time, the filter compiled and its numpy reference")
+    ap.add_argument("--run-reps", type=int, default=3)
     half = ap.add_mutually_exclusive_group()
     half.add_argument("--on-only", action="store_true")
     half.add_argument("--off-only", action="store_true")
@@ -189,9 +249,17 @@ def main() -> None:
             _scenario_rows(a.scenarios.split(","), range(1, a.seeds + 1), Path(tmp), delay=a.delay, drop=a.drop,
                            halves=halves)
         return
-    print("safety filter, per rover per call (k = 6 neighbours, best of repeats):")
+    if a.run_cost:
+        _run_cost(a.run_reps)
+        return
+    print("safety filter, per rover per call (k = 6 neighbours, best of repeats; its numpy reference beside it):")
     for r in (10, 100, 1000):
-        print(f"  R = {r:>5}: {_filter_cost(r, rng, 50 if r < 1000 else 10) * 1e6:8.2f} µs per rover", flush=True)
+        reps = 50 if r < 1000 else 10
+        same = np.random.default_rng()
+        same.bit_generator.state = rng.bit_generator.state     # the same crowd for the reference
+        t = _filter_cost(r, rng, reps)
+        t_ref = _filter_cost(r, same, reps, _safety_filter_reference)
+        print(f"  R = {r:>5}: {t * 1e6:8.2f} µs per rover (numpy reference {t_ref * 1e6:6.2f} µs)", flush=True)
     if not a.no_central:
         if importlib.util.find_spec("cvxopt") is None:
             print("central QP: not run (it takes CVXOPT, the Robotarium's solver: pip install -e '.[bench]')")
