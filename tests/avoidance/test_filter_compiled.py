@@ -155,7 +155,8 @@ def test_the_kernels_max_min_and_clip_follow_numpy_in_nans_and_signed_zeros():
             assert _same(_kernel._s2(x, y), np.array([x, y]).sum()), (x, y)
 
 
-@pytest.mark.parametrize("ids", [np.array(["a", "b", "c"]), np.array([0, 1, 2])])
+@pytest.mark.parametrize("ids", [np.array(["a", "b", "c"]), np.array([0, 1, 2]),
+                                 np.array([1, "b", 2.5], dtype=object)])
 def test_a_rover_skips_its_own_broadcast_whatever_its_ids_are(ids):
     # three rovers in a row 1 m apart, each heading +x at 0.5 m/s: only the last, with nothing
     # ahead, keeps its command — as in the reference, the rover's own entry is skipped by id

@@ -416,15 +416,20 @@ def safety_filter(cfg: AvoidanceConfig, own_id, position, heading, command, *, w
     rover's sub-goal (NaN: none; :func:`escape_update`), toward which it is steered instead of its
     controller's command (at that command's speed, at least ``yield_mps``).
 
-    Compiled: the neighbours found with a k-d tree over them once per call, then each rover's rows
-    and its QPs in one kernel (:func:`._kernel.filter_kernel`), the arc cosines of the worst
-    headings numpy's own between the two kernels; :func:`_safety_filter_reference` is the same in
-    numpy (tests hold the two to return the same).
+    Compiled: each rover's neighbours found by comparing it with every one heard (with a k-d tree
+    past :data:`BRUTE_FORCE_MAX` of them, and where ties leave the tree's order to it), then each
+    rover's rows, its station and its solves in one kernel (:func:`._kernel.filter_kernel`), the
+    arc cosines of the worst headings numpy's own between the two kernels;
+    :func:`_safety_filter_reference` is the same in numpy (tests hold the two to return the same).
     """
     position = _c(position)
     r = position.shape[0]
     nb_pos = _c(neighbours.position)
-    if nb_pos.shape[0] == 0:                                    # (as the reference does: it fails)
+    try:
+        own, ids = _id_codes(own_id, neighbours.id)
+    except TypeError:                                           # ids of no one kind: numpy compares them
+        own = None
+    if nb_pos.shape[0] == 0 or own is None:                     # (no one heard: the reference fails)
         return _safety_filter_reference(cfg, own_id, position, heading, command, width_m=width_m,
                                         max_wheel_mps=max_wheel_mps, radius=radius, max_speed_mps=max_speed_mps,
                                         neighbours=neighbours, driving=driving, goal=goal,
@@ -443,7 +448,6 @@ def safety_filter(cfg: AvoidanceConfig, own_id, position, heading, command, *, w
     delta = _per_rover(heading_error_rad, r, float)
     k = cfg.neighbours
     ub = cfg.range_m + cfg.lookahead_m
-    own, ids = _id_codes(own_id, neighbours.id)
     fin = np.isfinite(nb_pos)
     ok = np.flatnonzero(fin[:, 0] & fin[:, 1])
     has_area = cfg.area is not None
