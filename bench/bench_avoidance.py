@@ -35,8 +35,8 @@ the filter as it was before it was compiled) on the same crowds.
 
 ``--run-cost [--run-reps N]``: only ``avoid_swap20`` (seed 1) run in this process, warm, with the
 filter and the deadlock breaker compiled and with their numpy references in their place: the
-run's CPU time, each one's CPU time per call (best of N, default 3), and whether the two runs'
-``/rover/truth`` are the same.
+run's CPU time, each one's CPU time per call (best of N, default 3), and whether the two runs' logs
+are the same, message for message.
 """
 
 from __future__ import annotations
@@ -148,7 +148,8 @@ def _filter_cost(r: int, rng, reps: int, fn=safety_filter) -> float:
 def _run_cost(reps: int) -> None:
     """``avoid_swap20`` (seed 1) in this process, warm, with the filter and the deadlock breaker as
     they are (compiled) and with their numpy references in their place: the run's CPU time and
-    each one's per call (best of ``reps``), and whether the two runs' /rover/truth are the same."""
+    each one's per call (best of ``reps``), and whether the two runs' logs are the same, message for
+    message (their values' reprs: the shortest that read back to the same floats)."""
     import roverbed.onboard as onboard
     from roverbed.avoidance import escape_update
     from roverbed.avoidance.filter import _escape_update_reference, _safety_filter_reference
@@ -181,7 +182,7 @@ def _run_cost(reps: int) -> None:
                 finally:
                     onboard.safety_filter, onboard.escape_update = safety_filter, escape_update
                 if rep == 0:
-                    truth[name] = read_log(path).table("/rover/truth")
+                    truth[name] = read_log(path).messages
                 elif name not in best or cpu < best[name][0]:
                     best[name] = (cpu, res.sim_time_s, *(v[0] / max(v[1], 1) for v in spent.values()))
                 path.unlink()
@@ -190,8 +191,20 @@ def _run_cost(reps: int) -> None:
         print(f"  {name:<16} run {cpu:6.2f} s ({sim_s / cpu:5.1f}x real time); filter {f * 1e6:6.0f} µs per "
               f"20-rover call, deadlock breaker {b * 1e6:5.0f} µs", flush=True)
     a, b = truth["compiled"], truth["numpy reference"]
-    same = all(np.array_equal(a[k], b[k], equal_nan=True) for k in a) and a.keys() == b.keys()
-    print(f"  /rover/truth of the two runs: {'the same to the bit' if same else 'DIFFERENT'}")
+    differ = sorted(t for t in a.keys() | b.keys() if repr(_plain(a.get(t))) != repr(_plain(b.get(t))))
+    print(f"  the two runs' logs: {'every message the same' if not differ else 'DIFFERENT on ' + ', '.join(differ)}"
+          f" ({sum(len(m) for m in a.values())} messages on {len(a)} topics)")
+
+
+def _plain(v):
+    """A log's messages as lists, dicts and scalars (arrays in full)."""
+    if isinstance(v, np.ndarray):
+        return v.tolist()
+    if isinstance(v, dict):
+        return {k: _plain(w) for k, w in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_plain(w) for w in v]
+    return v
 
 
 def _central_cost(r: int, rng) -> tuple[float, float]:
