@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from roverbed.avoidance import AvoidanceConfig, EscapeState, Neighbours, escape_update, safety_filter
+from roverbed.avoidance import (AvoidanceConfig, EscapeState, Neighbours, escape_update, safety_filter,
+                                select_neighbours)
 from roverbed.avoidance import _kernel
 from roverbed.avoidance import filter as filter_module
 from roverbed.avoidance.filter import _escape_update_reference, _safety_filter_reference
@@ -69,7 +70,8 @@ def test_the_compiled_filter_returns_what_the_numpy_reference_returns_on_random_
     # both ways of finding the neighbours: every rover against every neighbour, and the k-d tree
     monkeypatch.setattr(filter_module, "BRUTE_FORCE_MAX", brute_force_max)
     rng = np.random.default_rng(2024)
-    seen = dict(active=0, inactive=0, blocked=0, infeasible=0, unsure=0, making_way=0, detour=0, nan_nb=0)
+    seen = dict(active=0, inactive=0, blocked=0, infeasible=0, unsure=0, making_way=0, detour=0, nan_nb=0,
+                fewer_than_k=0, wall_near=0, wall_far=0, disc_near=0, disc_far=0)
     for _ in range(150):
         cfg, ids, pos, heading, cmd, kw = _crowd(rng)
         ref = _safety_filter_reference(cfg, ids, pos, heading, cmd, **kw)
@@ -87,6 +89,18 @@ def test_the_compiled_filter_returns_what_the_numpy_reference_returns_on_random_
         if kw["detour"] is not None:
             seen["detour"] += (driving & np.isfinite(kw["detour"][:, 0])).sum()
         seen["nan_nb"] += np.isnan(kw["neighbours"].position[:, 0]).sum()
+        rows = select_neighbours(ids, pos, kw["neighbours"], cfg.neighbours, cfg.range_m + cfg.lookahead_m)
+        seen["fewer_than_k"] += (rows < 0).any(axis=1).sum()
+        if cfg.area is not None:                             # the nearest wall within range_m, or none
+            x0, x1, y0, y1 = cfg.area
+            gap = np.min([pos[:, 0] - x0, x1 - pos[:, 0], pos[:, 1] - y0, y1 - pos[:, 1]], axis=0)
+            near = gap - kw["radius"] - cfg.margin_m < cfg.range_m
+            seen["wall_near"] += near.sum()
+            seen["wall_far"] += (~near).sum()
+        for x, y, rad in cfg.keep_out:
+            near = np.hypot(pos[:, 0] - x, pos[:, 1] - y) - rad - cfg.margin_m < cfg.range_m
+            seen["disc_near"] += near.sum()
+            seen["disc_far"] += (~near).sum()
     assert min(seen.values()) >= 20, seen
 
 
