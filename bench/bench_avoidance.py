@@ -33,6 +33,9 @@ safety filter's cost per rover per step against a central QP, printed.
 The filter's cost is printed beside its numpy reference's (``filter._safety_filter_reference``,
 the filter as it was before it was compiled) on the same crowds.
 
+``--brute-force-max N``: the filter's neighbours found by comparing each rover with each up to N
+heard (its ``BRUTE_FORCE_MAX``, 256), by a k-d tree past it (0: always the tree).
+
 ``--run-cost [--run-reps N]``: only ``avoid_swap20`` (seed 1) run in this process, warm, with the
 filter and the deadlock breaker compiled and with their numpy references in their place: the
 run's CPU time, each one's CPU time per call (best of N, default 3), and whether the two runs' logs
@@ -248,6 +251,9 @@ def main() -> None:
     ap.add_argument("--run-cost", action="store_true",
                     help="only avoid_swap20's run time, the filter compiled and its numpy reference")
     ap.add_argument("--run-reps", type=int, default=3)
+    ap.add_argument("--brute-force-max", type=int, default=None,
+                    help="the filter's BRUTE_FORCE_MAX (neighbours heard up to which it compares each rover with "
+                         "each, past which it asks a k-d tree)")
     half = ap.add_mutually_exclusive_group()
     half.add_argument("--on-only", action="store_true")
     half.add_argument("--off-only", action="store_true")
@@ -262,6 +268,9 @@ def main() -> None:
             _scenario_rows(a.scenarios.split(","), range(1, a.seeds + 1), Path(tmp), delay=a.delay, drop=a.drop,
                            halves=halves)
         return
+    if a.brute_force_max is not None:
+        import roverbed.avoidance.filter as filter_module
+        filter_module.BRUTE_FORCE_MAX = a.brute_force_max
     if a.run_cost:
         _run_cost(a.run_reps)
         return

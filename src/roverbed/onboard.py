@@ -213,10 +213,11 @@ def onboard_avoid(config: OnboardConfig, avoid: OnboardAvoidance, before: Onboar
     detour = None
     if goal is not None and fc.stuck_s > 0:
         escape = EscapeState.new(ran.shape[0]) if escape is None else escape
-        sub = take_rows(escape, idx)
+        every = idx.size == ran.shape[0]                  # all ran: no rows to take and put back
+        sub = escape if every else take_rows(escape, idx)
         sub = escape_update(fc, sub, out.position[idx], np.asarray(goal, dtype=float)[idx],
                             ~np.asarray(out.done[idx], dtype=bool), dt[idx])
-        escape = put_rows(escape, idx, sub)
+        escape = sub if every else put_rows(escape, idx, sub)
         detour = sub.detour
     res = safety_filter(avoid.filter, avoid.ids[idx], out.position[idx], heading[idx], out.command[idx],
                         width_m=avoid.width_m, max_wheel_mps=avoid.max_wheel_mps, radius=avoid.radius[idx],

@@ -91,7 +91,8 @@ def qp2_kernel(a, b, ud):
 # second operand where equal), np.clip with scalar bounds (_clip_s) and with array bounds
 # (_clip_a; they differ in the sign of a zero), and a sum of two terms along an axis, which numpy
 # reduces as ``x0 + (0.0 + x1)``. The arc cosines are numpy's own (filter.py takes them between
-# the two kernels: numpy's may differ from libm's in the last bit).
+# the two kernels: numpy's vectorised arccos may differ from libm's in the last bit — on an
+# AVX-512 machine, in about one value in ten), as are the headings' sines and cosines.
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -498,7 +499,8 @@ def filter_kernel(rows, cw, position, e, command, width, radius, delta, driving,
         ux, uy, feasible = _solve_safe_one(a, b, ks, unsure, sel, used, wk, udx, udy)
         blk = (speed_d > 1e-9) and (math.hypot(ux, uy) < blocked_ratio * speed_d)
         if blk:
-            ux, uy, feasible = _solve_safe_one(a, b, ks, unsure, sel, used, wk, cb * udx - sb * udy, sb * udx + cb * udy)
+            ux, uy, feasible = _solve_safe_one(a, b, ks, unsure, sel, used, wk, cb * udx - sb * udy,
+                                               sb * udx + cb * udy)
         v_out = _clip_s(_s2(ux * ex, uy * ey), 0.0, wheel)
         dv_out = width[r] * _s2(ux * nx, uy * ny) / l
         room = 2.0 * (wheel - v_out)

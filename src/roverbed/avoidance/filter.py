@@ -478,8 +478,8 @@ def safety_filter(cfg: AvoidanceConfig, own_id, position, heading, command, *, w
     detour = _c(detour) if has_detour else _NO_POINTS
     out, active, blocked, infeasible = filter_kernel(
         rows, cw, position, e, command, width, radius, delta, driving, goal, has_goal, detour, has_detour, nb_pos,
-        _c(neighbours.velocity), _c(neighbours.age), _c(neighbours.radius), nb_done, has_done, has_area, area, discs, params,
-        float(max_wheel_mps), float(max_speed_mps))
+        _c(neighbours.velocity), _c(neighbours.age), _c(neighbours.radius), nb_done, has_done, has_area, area, discs,
+        params, float(max_wheel_mps), float(max_speed_mps))
     return FilterResult(out, active, blocked, infeasible)
 
 
