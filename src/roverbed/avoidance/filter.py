@@ -486,9 +486,10 @@ def safety_filter(cfg: AvoidanceConfig, own_id, position, heading, command, *, w
 BRUTE_FORCE_MAX = 256
 """Up to this many neighbours heard :func:`safety_filter` finds each rover's nearest by comparing
 it with every one (in the compiled kernel), beyond it with a k-d tree. Measured, the whole filter's
-CPU time per rover per call, every rover hearing every other (random crowds of one rover per 2 m²
-as in ``bench_avoidance``; comparing against the tree): 20 rovers 3.0 against 4.5 µs, 100 2.2 against
-2.8, 200 2.9 against 3.4, 400 3.7 against 3.8."""
+cost per rover per call (``bench_avoidance.py --cost-only --no-central --brute-force-max N``, two
+runs each, every rover hearing every other): by comparison 4.1–5.3 µs at 10 rovers, 2.4–2.8 at
+100, 4.8–5.2 at 1000; by the tree 10.5–12.0, 4.0–4.7, 4.4–4.6 (the bound between: the two
+about even at a few hundred)."""
 
 _NO_DONE = np.zeros(1, dtype=bool)
 _NO_POINTS = np.zeros((1, 2))
