@@ -33,6 +33,13 @@ projection on one line, or the meeting point of two lines — every candidate is
 the nearest feasible one kept (no general solver, no iteration; a compiled kernel, one rover at a
 time).
 
+Compiled: :func:`safety_filter` and :func:`escape_update` run as numba kernels looping over the
+rovers (:mod:`._kernel`: each rover's rows, its station, its solves, its blocked re-solve; the
+neighbours found by comparing every rover with every neighbour, or a k-d tree past
+:data:`BRUTE_FORCE_MAX`); :func:`_safety_filter_reference` and :func:`_escape_update_reference`
+are the same in numpy, every rover at once, which the rest of this doc reads as — the readable
+reference that tests hold the compiled ones to, result for result.
+
 When no point satisfies every constraint (the rover already too close, or boxed in), the
 candidate of least worst violation — which still steers the rover out — is moved to the nearest
 point that meets the **centre's barriers** and the wheels:
@@ -123,11 +130,12 @@ rover program's batch of one.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 from scipy.spatial import cKDTree
 
-from ._kernel import qp2_kernel
+from ._kernel import escape_kernel, filter_geometry_kernel, filter_kernel, qp2_kernel
 
 __all__ = ["AvoidanceConfig", "EscapeState", "FilterResult", "Neighbours", "escape_update", "safety_filter",
            "select_neighbours"]
@@ -270,7 +278,28 @@ def escape_update(cfg: AvoidanceConfig, st: EscapeState, position, goal, driving
     (as it is when its goal changes: the next waypoint, a new plan).
     The sub-goal is kept half a metre and ``margin_m`` inside the walls (``area``). ``dt`` (R,) s
     since each rover's last step (NaN: its first). Every rover turning right, a knot of rovers
-    each holding the others unwinds the way the right-hand rule unwinds a pair."""
+    each holding the others unwinds the way the right-hand rule unwinds a pair.
+
+    Compiled (:func:`._kernel.escape_kernel`); :func:`_escape_update_reference` is the same in
+    numpy (tests hold the two to agree)."""
+    position = _c(position)
+    goal = np.array(goal, dtype=float, order="C")                # (a copy: kept as the state's goal)
+    r = position.shape[0]
+    if cfg.stuck_s <= 0:
+        return st
+    dt = _per_rover(dt, r, float)
+    driving = _per_rover(driving, r, bool)
+    _, area, _, params = _compiled_config(cfg)
+    best, stuck, detour, left, count = escape_kernel(
+        _c(st.best), _c(st.stuck), _c(st.detour), _c(st.left), _c(st.count, np.int64), _c(st.goal), position, goal,
+        driving, dt, params, cfg.area is not None, area)
+    return EscapeState(best, stuck, detour, left, count.astype(np.asarray(st.count).dtype, copy=False), goal)
+
+
+def _escape_update_reference(cfg: AvoidanceConfig, st: EscapeState, position, goal, driving,
+                             dt) -> EscapeState:
+    """:func:`escape_update` in numpy, all rovers at once: the readable reference of the compiled
+    one (tests hold the two to agree)."""
     position = np.asarray(position, dtype=float)
     goal = np.asarray(goal, dtype=float)
     r = position.shape[0]
@@ -386,7 +415,131 @@ def safety_filter(cfg: AvoidanceConfig, own_id, position, heading, command, *, w
     centre's barrier holds for every heading within it; detour (R, 2) m, optional: a driving
     rover's sub-goal (NaN: none; :func:`escape_update`), toward which it is steered instead of its
     controller's command (at that command's speed, at least ``yield_mps``).
+
+    Compiled: each rover's neighbours found by comparing it with every one heard (with a k-d tree
+    past :data:`BRUTE_FORCE_MAX` of them, and where ties leave the tree's order to it), then each
+    rover's rows, its station and its solves in one kernel (:func:`._kernel.filter_kernel`), the
+    arc cosines of the worst headings numpy's own between the two kernels;
+    :func:`_safety_filter_reference` is the same in numpy (tests hold the two to return the same).
     """
+    position = _c(position)
+    r = position.shape[0]
+    nb_pos = _c(neighbours.position)
+    try:
+        own, ids = _id_codes(own_id, neighbours.id)
+    except TypeError:                                           # ids of no one kind: numpy compares them
+        own = None
+    if nb_pos.shape[0] == 0 or own is None:                     # (no one heard: the reference fails)
+        return _safety_filter_reference(cfg, own_id, position, heading, command, width_m=width_m,
+                                        max_wheel_mps=max_wheel_mps, radius=radius, max_speed_mps=max_speed_mps,
+                                        neighbours=neighbours, driving=driving, goal=goal,
+                                        heading_error_rad=heading_error_rad, detour=detour)
+    params, area, discs, _ = _compiled_config(cfg)
+    heading = np.asarray(heading, dtype=float)
+    command = _c(command)
+    width = _per_rover(width_m, r, float)
+    radius = _per_rover(radius, r, float)
+    e = np.empty((r, 2))
+    np.cos(heading, out=e[:, 0])
+    np.sin(heading, out=e[:, 1])
+    if driving is None:
+        driving = np.hypot(command[:, 0], command[:, 1]) > 1e-9
+    driving = _per_rover(driving, r, bool)
+    delta = _per_rover(heading_error_rad, r, float)
+    k = cfg.neighbours
+    ub = cfg.range_m + cfg.lookahead_m
+    fin = np.isfinite(nb_pos)
+    ok = np.flatnonzero(fin[:, 0] & fin[:, 1])
+    has_area = cfg.area is not None
+    none = np.zeros((r, 0)), np.zeros((r, 0), dtype=np.int64)
+    if 0 < ok.size <= BRUTE_FORCE_MAX:                     # every rover against every neighbour
+        rows, x, unsure = filter_geometry_kernel(True, *none, ok, ids, own, k, ub, position, e, nb_pos, has_area,
+                                                 discs)
+        tree = np.flatnonzero(unsure)                       # (ties, a neighbour on the bound: the tree's order)
+    else:
+        rows, x, tree = None, None, np.arange(r)
+    if ok.size and tree.size:
+        kk = min(k + 1, ok.size)
+        d, idx = cKDTree(nb_pos[ok]).query(position[tree], k=kk, distance_upper_bound=ub)
+        sub = filter_geometry_kernel(False, d.reshape(-1, kk), idx.reshape(-1, kk), ok, ids, own[tree], k, ub,
+                                     position[tree], e[tree], nb_pos, has_area, discs)
+        if rows is None:
+            rows, x = sub[0], sub[1]
+        else:
+            rows[tree], x[tree] = sub[0], sub[1]
+    elif rows is None:                                      # no neighbour heard
+        rows, x, _ = filter_geometry_kernel(False, *none, ok, ids, own, k, ub, position, e, nb_pos, has_area, discs)
+    cw = np.cos(np.minimum(np.pi, np.arccos(x) + delta[:, None]))     # numpy's, as the reference's
+    nb_done = neighbours.done
+    has_done = nb_done is not None
+    nb_done = _c(nb_done, bool) if has_done else _NO_DONE
+    has_goal, has_detour = goal is not None, detour is not None
+    goal = _c(goal) if has_goal else _NO_POINTS
+    detour = _c(detour) if has_detour else _NO_POINTS
+    out, active, blocked, infeasible = filter_kernel(
+        rows, cw, position, e, command, width, radius, delta, driving, goal, has_goal, detour, has_detour, nb_pos,
+        _c(neighbours.velocity), _c(neighbours.age), _c(neighbours.radius), nb_done, has_done, has_area, area, discs,
+        params, float(max_wheel_mps), float(max_speed_mps))
+    return FilterResult(out, active, blocked, infeasible)
+
+
+BRUTE_FORCE_MAX = 256
+"""Up to this many neighbours heard :func:`safety_filter` finds each rover's nearest by comparing
+it with every one (in the compiled kernel), beyond it with a k-d tree. Measured, the whole filter's
+cost per rover per call (``bench_avoidance.py --cost-only --no-central --brute-force-max N``, two
+runs each, every rover hearing every other): by comparison 4.1–5.3 µs at 10 rovers, 2.4–2.8 at
+100, 4.8–5.2 at 1000; by the tree 10.5–12.0, 4.0–4.7, 4.4–4.6 (the bound between: the two
+about even at a few hundred)."""
+
+_NO_DONE = np.zeros(1, dtype=bool)
+_NO_POINTS = np.zeros((1, 2))
+
+
+def _per_rover(v, r, dtype):
+    """``v`` (a scalar or (r,)) as a contiguous, writable (r,) array of ``dtype``."""
+    v = np.asarray(v, dtype=dtype)
+    if v.shape == (r,):
+        return _c(v, dtype)
+    out = np.empty(r, dtype=dtype)
+    out[...] = v
+    return out
+
+
+def _c(v, dtype=float):
+    """``v`` as a C-contiguous, writable array of ``dtype`` (a copy only where it is not one: the
+    kernels are compiled for that kind of array alone)."""
+    v = np.asarray(v, dtype=dtype)
+    return v if v.flags.c_contiguous and v.flags.writeable else np.array(v, dtype=dtype, order="C")
+
+
+@lru_cache(maxsize=32)
+def _compiled_config(cfg: AvoidanceConfig):
+    """The kernels' view of ``cfg``: (the filter's params, area (4,), discs (K, 3), the deadlock
+    breaker's params)."""
+    params = np.array([cfg.lookahead_m, cfg.margin_m, cfg.gain_per_s, cfg.range_m, cfg.moving_mps, cfg.home_m,
+                       cfg.yield_m, cfg.yield_mps, cfg.blocked_ratio, cfg.heading_error_rad, np.cos(-cfg.bias_rad),
+                       np.sin(-cfg.bias_rad)])
+    area = np.zeros(4) if cfg.area is None else np.array(cfg.area, dtype=float)
+    discs = np.array(cfg.keep_out, dtype=float).reshape(-1, 3)
+    escape = np.array([cfg.progress_m, cfg.stuck_s, cfg.detour_m, cfg.detour_s, cfg.margin_m])
+    return params, area, discs, escape
+
+
+def _id_codes(own_id, nb_id):
+    """The rovers' and the neighbours' ids as int64 codes that are equal where the ids are."""
+    own_id, nb_id = np.asarray(own_id), np.asarray(nb_id)
+    if own_id.dtype.kind in "iub" and nb_id.dtype.kind in "iub":
+        return _c(own_id, np.int64), _c(nb_id, np.int64)
+    _, codes = np.unique(np.concatenate([own_id.astype(object), nb_id.astype(object)]), return_inverse=True)
+    codes = codes.astype(np.int64)
+    return codes[:own_id.shape[0]], codes[own_id.shape[0]:]
+
+
+def _safety_filter_reference(cfg: AvoidanceConfig, own_id, position, heading, command, *, width_m,
+                             max_wheel_mps: float, radius, max_speed_mps: float, neighbours: Neighbours,
+                             driving=None, goal=None, heading_error_rad=0.0, detour=None) -> FilterResult:
+    """:func:`safety_filter` in numpy, every rover at once: the readable reference of the compiled
+    one (tests hold the two to return the same)."""
     position = np.asarray(position, dtype=float)
     r = position.shape[0]
     heading = np.asarray(heading, dtype=float)
