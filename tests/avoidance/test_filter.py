@@ -234,6 +234,25 @@ def test_a_parked_rover_making_way_is_pushed_alone_and_pulled_home_only_once_no_
         assert cmd[0] == pytest.approx(min(0.3, cfg.yield_mps), rel=1e-9) and cmd[1] == pytest.approx(0.0, abs=1e-9)
 
 
+@pytest.mark.parametrize("compiled", [True, False])
+def test_a_never_heard_neighbour_in_the_first_slot_leaves_a_parked_rovers_push_finite(compiled):
+    # as above, with a rover never heard (NaN position) first among the neighbours and fewer
+    # neighbours in range than k: the empty slots carry the first one's state, which must add
+    # nothing (before, 0 · NaN made the command NaN)
+    from roverbed.avoidance.filter import _safety_filter_reference
+
+    cfg = AvoidanceConfig()
+    reach, gap = 2 * R0 + cfg.margin_m, 0.2
+    nb = Neighbours(np.array([7, 0, 1]), np.array([[np.nan, np.nan], [5.3, 5.0], [5.3 - reach - gap, 5.0]]),
+                    np.zeros((3, 2)), np.zeros(3), np.full(3, R0), np.array([False, True, False]))
+    f = safety_filter if compiled else _safety_filter_reference
+    cmd = f(cfg, np.array([0]), np.array([[5.3, 5.0]]), np.zeros(1), np.zeros((1, 2)), width_m=L, max_wheel_mps=0.7,
+            radius=[R0], max_speed_mps=0.7, neighbours=nb, driving=np.array([False]),
+            goal=np.array([[5.0, 5.0]])).command[0]
+    assert cmd[0] == pytest.approx(cfg.yield_mps * (1 - gap / cfg.yield_m), rel=1e-9)
+    assert cmd[1] == pytest.approx(0.0, abs=1e-12)
+
+
 def test_a_parked_rover_making_way_off_its_goal_slides_round_toward_it_giving_back_none_of_the_room():
     # rover 0 arrived, 0.12 m off its goal (5, 5) at (5, 5.12) heading +x; rover 1, on its way and
     # standing, on its −x side a gap g < yield_m outside their barrier: the push, yield_mps

@@ -476,7 +476,7 @@ def filter_kernel(rows, cw, position, e, command, width, radius, delta, driving,
                         w = yield_mps * _clip_s(1.0 - gap / yield_m, 0.0, 1.0)
                     if w > 0:
                         making_way = True
-                    tx, ty = (w / dd) * dcx[j], (w / dd) * dcy[j]
+                    tx, ty = ((w / dd) * dcx[j], (w / dd) * dcy[j]) if w > 0 else (0.0, 0.0)
                     if j == 0:
                         pushx, pushy = tx, ty
                     else:

@@ -727,7 +727,9 @@ def _station(cfg: AvoidanceConfig, position, goal, dc, hc, has, moving, nb_done)
     d = np.sqrt(np.maximum((dc * dc).sum(axis=2), 1e-24))
     gap = d - np.sqrt(np.maximum(d * d - hc, 0.0))              # centre distance minus the barrier's reach
     w = np.where(on_way, cfg.yield_mps * np.clip(1.0 - gap / cfg.yield_m, 0.0, 1.0), 0.0)
-    push = ((w / d)[..., None] * dc).sum(axis=1)
+    # a slot without a neighbour (or with no push) adds nothing: an empty slot carries row 0's
+    # state, which may be a rover never heard (NaN), and 0 · NaN would poison the sum
+    push = np.where((w > 0)[..., None], (w / d)[..., None] * dc, 0.0).sum(axis=1)
     making_way = (w > 0).any(axis=1)
     # while it makes way, the pull's component across the push: it slides round toward home and
     # gives back none of the room (the push's own direction keeps its full speed)
