@@ -19,7 +19,6 @@ from roverbed.sim.scenario import load_scenario
 pytest.importorskip("google.protobuf")
 fg = pytest.importorskip("foxglove.messages")
 from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms  # noqa: E402
-from foxglove_schemas_protobuf.PosesInFrame_pb2 import PosesInFrame  # noqa: E402
 from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate  # noqa: E402
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory  # noqa: E402
 
@@ -44,8 +43,7 @@ start = [2.0, 8.0, 0.0]
 waypoints = [[4.0, 8.0]]
 """
 
-CLASSES = {"foxglove.SceneUpdate": SceneUpdate, "foxglove.FrameTransforms": FrameTransforms,
-           "foxglove.PosesInFrame": PosesInFrame}
+CLASSES = {"foxglove.SceneUpdate": SceneUpdate, "foxglove.FrameTransforms": FrameTransforms}
 
 
 def pool_class(data: bytes, name: str):
@@ -86,8 +84,7 @@ def run(tmp_path_factory):
 
 def test_every_foxglove_message_decodes_alike_with_the_package_classes_the_log_schema_and_the_sdk(run):
     _, msgs = run
-    assert {c.topic for _, c, _ in msgs} == {"/foxglove/scene", "/foxglove/tf", "/foxglove/rover/4/trail",
-                                             "/foxglove/rover/9/trail", "/foxglove/rover/11/trail"}
+    assert {c.topic for _, c, _ in msgs} == {"/foxglove/scene", "/foxglove/tf", "/foxglove/trails"}
     sdk, own = {}, {}
     for s, c, m in msgs:
         assert s.encoding == "protobuf" and c.message_encoding == "protobuf"
@@ -96,7 +93,7 @@ def test_every_foxglove_message_decodes_alike_with_the_package_classes_the_log_s
         d = decode(sdk.setdefault(s.name, sdk_class(s.name)), m.data)
         assert a.SerializeToString(deterministic=True) == b.SerializeToString(deterministic=True) \
             == d.SerializeToString(deterministic=True), c.topic
-    assert set(sdk) == {"foxglove.SceneUpdate", "foxglove.FrameTransforms", "foxglove.PosesInFrame"}
+    assert set(sdk) == {"foxglove.SceneUpdate", "foxglove.FrameTransforms"}
 
 
 def scene0(msgs):
@@ -165,23 +162,23 @@ def test_transforms_are_at_their_rate_at_the_true_poses(run):
             assert (tr.rotation.x, tr.rotation.y) == (0.0, 0.0)
 
 
-def test_each_trail_holds_the_true_poses_once_a_second(run):
+def test_the_trails_are_one_message_a_period_each_rover_a_line_through_its_true_positions_once_a_second(run):
     path, msgs = run
     truth = read_log(path).table("/rover/truth")
-    trails = [(c.topic, m.log_time / 1e9, decode(PosesInFrame, m.data)) for _, c, m in msgs
-              if c.topic.endswith("/trail")]
-    assert len(trails) == 3 * 2  # at 5 s and at the run's end, each rover
-    for topic, t, m in trails:
-        rover = int(topic.split("/")[3])
-        assert m.frame_id == "world" and m.timestamp.seconds + m.timestamp.nanos / 1e9 == pytest.approx(t)
-        assert len(m.poses) == int(t + 1e-9) + 1  # sampled at 0, 1, 2, … s
-        for sec, p in enumerate(m.poses):
-            k = truth_row(truth, float(sec))
-            j = list(truth["rover"][k]).index(rover)
-            assert (p.position.x, p.position.y) == (truth["x"][k, j], truth["y"][k, j])
-            assert 2 * math.atan2(p.orientation.z, p.orientation.w) == pytest.approx(truth["heading"][k, j],
-                                                                                     abs=1e-12)
-    assert sorted({t for _, t, _ in trails})[0] == pytest.approx(TRAIL_EVERY_S)
+    trails = [(m.log_time / 1e9, decode(SceneUpdate, m.data)) for _, c, m in msgs if c.topic == "/foxglove/trails"]
+    assert len(trails) == 2  # at 5 s and at the run's end
+    for t, m in trails:
+        assert sorted(e.id for e in m.entities) == ["trail/11", "trail/4", "trail/9"]
+        for e in m.entities:
+            rover = int(e.id.split("/")[1])
+            assert e.frame_id == "world" and e.timestamp.seconds + e.timestamp.nanos / 1e9 == pytest.approx(t)
+            (line,) = e.lines
+            assert line.type == line.LINE_STRIP and len(line.points) == int(t + 1e-9) + 1  # at 0, 1, 2, … s
+            for sec, p in enumerate(line.points):
+                k = truth_row(truth, float(sec))
+                j = list(truth["rover"][k]).index(rover)
+                assert abs(p.x - truth["x"][k, j]) <= 1e-6 and abs(p.y - truth["y"][k, j]) <= 1e-6
+    assert trails[0][0] == pytest.approx(TRAIL_EVERY_S)
 
 
 def test_the_run_log_reader_leaves_the_foxglove_topics_out(run):

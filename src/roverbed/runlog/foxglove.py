@@ -15,14 +15,19 @@ room's, ``rover/<id>`` each rover's, x forward, z up):
 ``/foxglove/tf``                  ``foxglove.FrameTransforms``: ``world`` → ``rover/<id>`` for every
                                   rover with a pose, all of them in one message, at most
                                   :data:`TF_RATE_HZ` (simulated time), the poses as float64.
-``/foxglove/rover/<id>/trail``    ``foxglove.PosesInFrame``: the rover's last :data:`TRAIL_POSES`
-                                  poses, one a second, written every :data:`TRAIL_EVERY_S`.
+``/foxglove/trails``              ``foxglove.SceneUpdate``: every rover's trail, its last
+                                  :data:`TRAIL_POSES` positions, one a second, as the entity
+                                  ``trail/<id>`` (a line strip in ``world``), all rovers in one
+                                  message every :data:`TRAIL_EVERY_S` (logs written before held a
+                                  ``foxglove.PosesInFrame`` topic ``/foxglove/rover/<id>/trail`` per
+                                  rover: a thousand topics for a thousand rovers, each its own
+                                  message).
 
 The simulator writes the true poses (its ``/rover/truth``), the base the rovers' own estimates
 (``/rover/estimate``). Times are the run's (s since its start) as Foxglove time stamps.
 
 The messages are encoded here, not through the protobuf library's message classes: the many
-per-rover parts (a transform, a trail's poses) are records of fixed layout, written as numpy
+per-rover parts (a transform, a trail's points) are records of fixed layout, written as numpy
 byte arrays with the values put in place, and the scene's entities are put together from byte
 strings encoded once. A field written is written whole (a 0.0 too) but for a time stamp's zero
 seconds or nanoseconds and a yaw's quaternion's x and y, left out as protobuf leaves a default
@@ -48,37 +53,32 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["FoxgloveRecorder", "FOXGLOVE_PREFIX", "SCENE", "TF", "trail_topic", "SCHEMA_NAMES", "schema_of",
+__all__ = ["FoxgloveRecorder", "FOXGLOVE_PREFIX", "SCENE", "TF", "TRAILS", "SCHEMA_NAMES", "schema_of",
            "schema_data", "foxglove_records", "TF_RATE_HZ", "TRAIL_EVERY_S", "TRAIL_POSES"]
 
 FOXGLOVE_PREFIX = "/foxglove/"
 SCENE = "/foxglove/scene"
 TF = "/foxglove/tf"
+TRAILS = "/foxglove/trails"
 TF_RATE_HZ = 10.0
 """The rovers' transforms are written at most this often (simulated time), Hz (Foxglove
 interpolates between them)."""
 TRAIL_EVERY_S = 5.0
 """A rover's trail is written this often, s."""
 TRAIL_POSES = 30
-"""How many poses a trail holds (one a second: the last 30 s)."""
+"""How many positions a trail holds (one a second: the last 30 s)."""
 _Z_M = 0.15  # the rovers' boxes stand this high above the floor, m
 _BOX_RADIUS_M = 0.3  # a rover's box when its footprint is not known (drawing only), m
-SCHEMA_NAMES = ("foxglove.SceneUpdate", "foxglove.FrameTransforms", "foxglove.PosesInFrame")
+SCHEMA_NAMES = ("foxglove.SceneUpdate", "foxglove.FrameTransforms")
 """The Foxglove messages roverbed writes, by schema name."""
-
-
-def trail_topic(rover: int) -> str:
-    return f"/foxglove/rover/{int(rover)}/trail"
 
 
 def schema_of(topic: str) -> str:
     """The Foxglove schema name of a Foxglove topic."""
-    if topic == SCENE:
+    if topic in (SCENE, TRAILS):
         return "foxglove.SceneUpdate"
     if topic == TF:
         return "foxglove.FrameTransforms"
-    if topic.startswith("/foxglove/rover/") and topic.endswith("/trail"):
-        return "foxglove.PosesInFrame"
     raise ValueError(f"topic {topic}: not a Foxglove topic roverbed writes")
 
 
@@ -282,9 +282,11 @@ _YAW = struct.Struct("<BdBd")   # a Quaternion of a turn about z: its z = 3 and 
 _TRANSLATION_ROTATION = np.frombuffer(  # a FrameTransform's translation = 4 and rotation = 5, x y qz qw zero
     _ld(4, _vec3(0.0, 0.0, _Z_M)) + _ld(5, _YAW.pack(0x19, 0.0, 0x21, 0.0)), dtype=np.uint8)
 _TR_OFFSETS = (3, 12, 32, 41)   # where x, y, qz, qw's 8 bytes start in it
-_POSE_RECORD = np.frombuffer(   # PosesInFrame.poses = 3: one Pose, x y qz qw zero
-    _ld(3, _ld(1, _vec3(0.0, 0.0, _Z_M)) + _ld(2, _YAW.pack(0x19, 0.0, 0x21, 0.0))), dtype=np.uint8)
-_POSE_OFFSETS = (5, 14, 34, 43)  # where x, y, qz, qw's 8 bytes start in it
+_POINT_RECORD = np.frombuffer(  # LinePrimitive.points = 5: one Point3, x y zero
+    _ld(5, _vec3(0.0, 0.0, _Z_M)), dtype=np.uint8)
+_POINT_OFFSETS = (3, 12)        # where x, y's 8 bytes start in it
+_TRAIL_LINE_HEAD = _vint(1, 0) + _ld(2, _pose()) + _dbl(3, 0.03)  # a strip, at the origin, 3 cm thick
+_TRAIL_LINE_TAIL = _ld(6, _colour(0.35, 0.65, 1.0, 0.7))
 
 
 def _values(x, y, heading) -> np.ndarray:
@@ -352,7 +354,8 @@ class FoxgloveRecorder:
         self._next_tf = -math.inf
         self._next_sample = -math.inf
         self._next_trail = TRAIL_EVERY_S
-        self._trail: list[np.ndarray] = []  # (R, 3) poses sampled once a second, the last TRAIL_POSES
+        self._trail: list[np.ndarray] = []  # (R, 2) positions sampled once a second, the last TRAIL_POSES
+        self._trail_ids: list[bytes] | None = None  # each trail entity's id field
         self._tf = _Transforms(self.ids)
 
     def header(self, room, waypoints, footprint_radius_m, *, extent=None) -> None:
@@ -384,29 +387,35 @@ class FoxgloveRecorder:
             self.w.write_foxglove_raw(TF, t, self._tf.encode(t, ok, _values(x, y, h)))
             if t >= self._next_sample - 1e-9:
                 self._next_sample = t + 1.0
-                self._trail.append(np.stack([x, y, h], axis=1))
+                self._trail.append(np.stack([x, y], axis=1))
                 del self._trail[:-TRAIL_POSES]
             if t >= self._next_trail - 1e-9:
                 self._next_trail = t + TRAIL_EVERY_S
                 self.trails(t)
 
     def trails(self, t: float) -> None:
-        """Every rover's trail (:data:`TRAIL_POSES` poses, one a second) at ``t``: a message per
-        rover, its poses records of one layout, filled for all rovers at once."""
+        """Every rover's trail (:data:`TRAIL_POSES` positions, one a second; a position without x or
+        y left out) at ``t``: one SceneUpdate, an entity ``trail/<id>`` per rover holding a line
+        strip, its points records of one layout filled for all rovers at once."""
         if not self._trail:
             return
-        p = np.stack(self._trail, axis=1)  # (R, K, 3)
+        p = np.stack(self._trail, axis=1)  # (R, K, 2)
         ok = np.isfinite(p[:, :, 0]) & np.isfinite(p[:, :, 1])
-        rec = np.empty(p.shape[:2] + (_POSE_RECORD.size,), dtype=np.uint8)
-        rec[:] = _POSE_RECORD
-        v = _values(p[:, :, 0], p[:, :, 1], p[:, :, 2]).view(np.uint8)  # (R, K, 32)
-        for k, at in enumerate(_POSE_OFFSETS):
+        rec = np.empty(p.shape[:2] + (_POINT_RECORD.size,), dtype=np.uint8)
+        rec[:] = _POINT_RECORD
+        v = np.ascontiguousarray(p, dtype=_F8).view(np.uint8)  # (R, K, 16)
+        for k, at in enumerate(_POINT_OFFSETS):
             rec[:, :, at:at + 8] = v[:, :, 8 * k:8 * k + 8]
-        head = _ld(1, _timestamp(t)) + _str(2, "world")
+        head = _ld(_E_TIMESTAMP, _timestamp(t)) + _str(_E_FRAME, "world")
+        if self._trail_ids is None:
+            self._trail_ids = [_str(_E_ID, f"trail/{rid}") for rid in self.ids.tolist()]
         every = ok.all(axis=1)
-        for j, rid in enumerate(self.ids.tolist()):
-            poses = rec[j] if every[j] else rec[j][ok[j]]
-            self.w.write_foxglove_raw(trail_topic(rid), t, head + poses.tobytes())
+        parts = []
+        for j, eid in enumerate(self._trail_ids):
+            points = rec[j] if every[j] else rec[j][ok[j]]
+            line = _ld(_E_LINES, _TRAIL_LINE_HEAD + points.tobytes() + _TRAIL_LINE_TAIL) if points.shape[0] else b""
+            parts.append(_ld(_SCENE_ENTITIES, head + eid + line))
+        self.w.write_foxglove_raw(TRAILS, t, b"".join(parts))
 
     def close(self, t: float) -> None:
         """The last trails, at the run's end ``t``."""
