@@ -52,7 +52,7 @@ written is what is declared (a test holds this table equal to the declaration):
                        battery_v, fault
 
 Beside them, every log from the simulator and the base holds the same run as Foxglove's 3D panel
-draws it — ``/foxglove/scene``, ``/foxglove/tf``, ``/foxglove/rover/<id>/trail``, Foxglove's own
+draws it — ``/foxglove/scene``, ``/foxglove/tf``, ``/foxglove/trails``, Foxglove's own
 schemas (:mod:`roverbed.runlog.foxglove`); :func:`read_log` leaves them out.
 
 Writing is streamed: messages go into compressed chunks (ZSTD, or LZ4: the simulator's default,
