@@ -243,14 +243,42 @@ def _plan_entity(t: float, rover: int, waypoints) -> bytes:
     """The entity ``plan/<rover>``: a line through the waypoints (two or more) and a sphere on each
     (the same bytes as :func:`_line` and :func:`_shape` of them, put together here: a scene holds
     one per rover)."""
-    wp = np.asarray(waypoints, dtype=float).reshape(-1, 2).tolist()
-    at = [_VEC3.pack(0x09, x, 0x11, y, 0x19, 0.01) for x, y in wp]
-    sphere = [_ld(_E_SPHERES, b"\x0a" + _varint(29 + len(_IDENTITY)) + b"\x0a\x1b" + v + _IDENTITY + _PLAN_SPHERE_REST)
-              for v in at]
-    line = [_ld(_E_LINES, _PLAN_LINE_HEAD + b"".join(b"\x2a\x1b" + v for v in at) + _PLAN_LINE_TAIL)] \
-        if len(at) > 1 else []
-    return b"".join([_ld(_E_TIMESTAMP, _timestamp(t)), _str(_E_FRAME, "world"), _str(_E_ID, f"plan/{int(rover)}"),
-                     *sphere, *line])
+    return _plan_entities(t, [rover], [waypoints])[0]
+
+
+_SPHERE_BODY_HEAD = b"\x0a" + _varint(29 + len(_IDENTITY)) + b"\x0a\x1b"  # a waypoint's sphere up to its x
+
+
+def _plan_entities(t: float, rovers, waypoints) -> list[bytes]:
+    """:func:`_plan_entity` of each rover of ``rovers`` (its ``waypoints`` (N, 2)): the plans of one
+    length N are one template, their values put in place for all of them at once."""
+    head = _ld(_E_TIMESTAMP, _timestamp(t)) + _str(_E_FRAME, "world")
+    wps = [np.asarray(w, dtype=_F8).reshape(-1, 2) for w in waypoints]
+    out: list[bytes] = [b""] * len(wps)
+    groups: dict[int, list[int]] = {}
+    for k, w in enumerate(wps):
+        groups.setdefault(w.shape[0], []).append(k)
+    for n, idx in groups.items():
+        zero = _VEC3.pack(0x09, 0.0, 0x11, 0.0, 0x19, 0.01)
+        sphere = _ld(_E_SPHERES, _SPHERE_BODY_HEAD + zero + _IDENTITY + _PLAN_SPHERE_REST)
+        x_at = [k * len(sphere) + len(sphere) - len(_SPHERE_BODY_HEAD + zero + _IDENTITY + _PLAN_SPHERE_REST)
+                + len(_SPHERE_BODY_HEAD) + 1 for k in range(n)]
+        tmpl = sphere * n
+        if n > 1:
+            body = _PLAN_LINE_HEAD + (b"\x2a\x1b" + zero) * n + _PLAN_LINE_TAIL
+            line = _ld(_E_LINES, body)
+            start = len(tmpl) + len(line) - len(body) + len(_PLAN_LINE_HEAD)
+            x_at += [start + 29 * k + 3 for k in range(n)]
+            tmpl += line
+        rows = np.empty((len(idx), len(tmpl)), dtype=np.uint8)
+        rows[:] = np.frombuffer(tmpl, dtype=np.uint8)
+        v = np.stack([wps[k] for k in idx]).view(np.uint8)           # (G, n, 16): x, y of each waypoint
+        for c, at in enumerate(x_at):
+            rows[:, at:at + 8] = v[:, c % n, 0:8]
+            rows[:, at + 9:at + 17] = v[:, c % n, 8:16]
+        for g, k in enumerate(idx):
+            out[k] = head + _str(_E_ID, f"plan/{int(rovers[k])}") + rows[g].tobytes()
+    return out
 
 
 _ROVER_TEXT = _text_common(0.0, 0.0, 0.45, _WHITE, 0.25)  # a rover's label but its text
@@ -365,7 +393,7 @@ class FoxgloveRecorder:
         radius = np.broadcast_to(np.asarray(_BOX_RADIUS_M if footprint_radius_m is None else footprint_radius_m,
                                             dtype=float), self.ids.shape)
         parts = _room_entities(room, extent)
-        parts += [_plan_entity(0.0, rid, wp) for rid, wp in zip(self.ids.tolist(), waypoints)]
+        parts += _plan_entities(0.0, self.ids.tolist(), waypoints)
         common: dict[float, bytes] = {}  # a rover's entity but its id: the same for every rover of a size
         for rid, r in zip(self.ids.tolist(), radius.tolist()):
             if r not in common:

@@ -35,19 +35,20 @@ def run_metadata(scenario: Scenario) -> dict[str, str]:
 
 def write_header(w: RunLogWriter, scenario: Scenario, ids: np.ndarray, *, live: bool = False,
                  t0_epoch_s: float | None = None, fleet: str | None = None, footprint_radius_m=None,
-                 record_every: int = 1) -> None:
+                 record_every: int = 1, plan=None) -> None:
     """Write ``/run`` (what ran, the resolved controller) and ``/rover/plan`` (every rover's
     waypoints, start, speed) of ``scenario`` at t = 0; ``live``, ``t0_epoch_s`` and ``fleet`` for a
     run recorded by the base station; ``footprint_radius_m`` (R,) the rovers' footprints, m, for
     the plan (None: not written — the metrics then take the P3-AT's); ``record_every`` the
-    simulator's decimation (written when above 1)."""
+    simulator's decimation (written when above 1); ``plan`` the scenario's
+    (:meth:`~roverbed.sim.scenario.Scenario.plan`, when the caller has it already)."""
     cfg = scenario.onboard_config()
     oc = cfg.controller
     if isinstance(oc, ControllerConfig):
         law = dict(law=oc.law, kv=oc.kv, tau_s=oc.tau_s, max_intercept_rad=oc.max_intercept_rad)
     else:  # a user's law: its name, none of the built-in law's gains
         law = dict(law=controller_name(cfg.control_law), kv=None, tau_s=None, max_intercept_rad=None)
-    plan = scenario.plan()
+    plan = scenario.plan() if plan is None else plan
     start = scenario.start_poses()
     r = len(ids)
     w.write(RUN, 0.0, name=scenario.name, description=scenario.description, scenario=scenario.text,
@@ -61,15 +62,18 @@ def write_header(w: RunLogWriter, scenario: Scenario, ids: np.ndarray, *, live: 
             **({} if footprint_radius_m is None else {"footprint_radius_m": r6(footprint_radius_m)}))
 
 
-def plan_waypoints(scenario: Scenario) -> list[np.ndarray]:
-    """Every rover's waypoints, (N, 2) each, in the scenario's order."""
-    plan = scenario.plan()
+def plan_waypoints(scenario: Scenario, plan=None) -> list[np.ndarray]:
+    """Every rover's waypoints, (N, 2) each, in the scenario's order (of ``plan``, the scenario's
+    plan when the caller has it already)."""
+    plan = scenario.plan() if plan is None else plan
     return [np.asarray(wp)[:int(c)] for wp, c in zip(plan.waypoints, plan.count)]
 
 
-def scenario_extent(scenario: Scenario) -> tuple:
-    """The floor the rovers' starts and waypoints span, 1 m around: ((x0, x1), (y0, y1)) m."""
-    pts = np.concatenate([scenario.start_poses()[:, :2], *plan_waypoints(scenario)])
+def scenario_extent(scenario: Scenario, waypoints=None) -> tuple:
+    """The floor the rovers' starts and waypoints span, 1 m around: ((x0, x1), (y0, y1)) m
+    (``waypoints``: :func:`plan_waypoints`, when the caller has them already)."""
+    pts = np.concatenate([scenario.start_poses()[:, :2], *(plan_waypoints(scenario) if waypoints is None
+                                                           else waypoints)])
     return ((float(pts[:, 0].min()) - 1, float(pts[:, 0].max()) + 1),
             (float(pts[:, 1].min()) - 1, float(pts[:, 1].max()) + 1))
 
@@ -117,12 +121,15 @@ class Recorder:
         self._window = 0       # windows started so far
         self.recording = True  # this window's per-rover topics are written
 
-    def header(self, scenario: Scenario, footprint_radius_m=None) -> None:
-        """``/run`` and ``/rover/plan`` (:func:`write_header`)."""
+    def header(self, scenario: Scenario, footprint_radius_m=None, plan=None) -> None:
+        """``/run`` and ``/rover/plan`` (:func:`write_header`; ``plan`` the scenario's, when the
+        caller has it already)."""
         if self.w is not None:
-            write_header(self.w, scenario, self.ids, footprint_radius_m=footprint_radius_m, record_every=self.every)
-            self.fox.header(scenario.room, plan_waypoints(scenario), footprint_radius_m,
-                            extent=scenario_extent(scenario))
+            plan = scenario.plan() if plan is None else plan
+            write_header(self.w, scenario, self.ids, footprint_radius_m=footprint_radius_m, record_every=self.every,
+                         plan=plan)
+            wp = plan_waypoints(scenario, plan)
+            self.fox.header(scenario.room, wp, footprint_radius_m, extent=scenario_extent(scenario, wp))
 
     def write(self, topic: str, t: float, **fields) -> None:
         """One message on a per-rover topic, for all the run's rovers (none in a window that is
