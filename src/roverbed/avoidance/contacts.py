@@ -17,6 +17,7 @@ those pairs). Pure numerics, no I/O; the lockstep simulator writes the events of
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -33,14 +34,43 @@ def close_pairs(position, radius, within_m: float = 0.0) -> tuple[np.ndarray, np
     position : (R, 2) m (a row with a NaN is left out: a rover not seen). radius : (R,) m.
     Returns ``(i, j, d)``: row indices with ``i < j`` and their centre distance, each (P,), in
     the order of ``(i, j)``.
+
+    The rovers are put in square cells as wide as the largest contact distance (plus
+    ``within_m``), so a pair is in one cell or two neighbouring ones: one compiled pass over the
+    rovers, each measured against the rovers of its 3 × 3 cells. Rovers spread over more than
+    about four cells each (a rover far off) are searched with a k-d tree instead.
     """
     p = np.asarray(position, dtype=float)
-    rad = np.broadcast_to(np.asarray(radius, dtype=float), p.shape[:1])
-    ok = np.flatnonzero(np.isfinite(p).all(axis=1))
-    if ok.size < 2:
+    rad = np.ascontiguousarray(np.broadcast_to(np.asarray(radius, dtype=float), p.shape[:1]))
+    x, y = np.ascontiguousarray(p[:, 0]), np.ascontiguousarray(p[:, 1])
+    n, x0, x1, y0, y1, rmax = _extent(x, y, rad)
+    if n < 2:
         e = np.zeros(0, dtype=np.int64)
         return e, e, np.zeros(0)
-    reach = 2.0 * float(rad[ok].max()) + float(within_m)
+    reach = 2.0 * rmax + float(within_m)
+    if reach > 0:
+        nx, ny = (x1 - x0) // reach + 1, (y1 - y0) // reach + 1
+        if nx * ny <= 4 * n + 64:
+            return _grid_pairs(x, y, rad, float(within_m), reach, int(nx), int(ny), x0, y0)
+    return _tree_pairs(p, rad, np.isfinite(p).all(axis=1), reach, within_m)
+
+
+@njit(cache=True, nogil=True)
+def _extent(x, y, rad):
+    """The rovers seen (x and y finite): how many, their x and y ranges, their largest radius."""
+    n, x0, x1, y0, y1, rmax = 0, np.inf, -np.inf, np.inf, -np.inf, -np.inf
+    for k in range(x.size):
+        if np.isfinite(x[k]) and np.isfinite(y[k]):
+            n += 1
+            x0, x1 = min(x0, x[k]), max(x1, x[k])
+            y0, y1 = min(y0, y[k]), max(y1, y[k])
+            rmax = max(rmax, rad[k])
+    return n, x0, x1, y0, y1, rmax
+
+
+def _tree_pairs(p, rad, ok, reach, within_m):
+    """:func:`close_pairs` by a k-d tree."""
+    ok = np.flatnonzero(ok)
     pairs = cKDTree(p[ok]).query_pairs(reach, output_type="ndarray")
     if pairs.size == 0:
         e = np.zeros(0, dtype=np.int64)
@@ -53,6 +83,82 @@ def close_pairs(position, radius, within_m: float = 0.0) -> tuple[np.ndarray, np
     d = np.hypot(x[i] - x[j], y[i] - y[j])
     keep = d < rad[i] + rad[j] + within_m
     return i[keep], j[keep], d[keep]
+
+
+@njit(cache=True, nogil=True)
+def _grid_pairs(x, y, rad, within, cell, nx, ny, x0, y0):
+    """:func:`close_pairs` by cells of side ``cell`` (``nx`` × ``ny`` of them from ``x0``, ``y0``)."""
+    r = x.size
+    of = np.full(r, -1, dtype=np.int64)
+    start = np.zeros(nx * ny + 1, dtype=np.int64)
+    for k in range(r):
+        if np.isfinite(x[k]) and np.isfinite(y[k]):
+            cx = min(int((x[k] - x0) // cell), nx - 1)
+            cy = min(int((y[k] - y0) // cell), ny - 1)
+            of[k] = cy * nx + cx
+            start[of[k] + 1] += 1
+    for c in range(nx * ny):
+        start[c + 1] += start[c]
+    members = np.empty(start[-1], dtype=np.int64)   # each cell's rovers, in row order
+    fill = start[:-1].copy()
+    for k in range(r):
+        if of[k] >= 0:
+            members[fill[of[k]]] = k
+            fill[of[k]] += 1
+    cap = 16 * r
+    oi = np.empty(cap, dtype=np.int64)
+    oj = np.empty(cap, dtype=np.int64)
+    od = np.empty(cap)
+    nb = np.empty(r, dtype=np.int64)   # one rover's partners, then sorted
+    nd = np.empty(r)
+    m = 0
+    for a in range(r):
+        c = of[a]
+        if c < 0:
+            continue
+        cx, cy = c % nx, c // nx
+        q = 0
+        for yy in range(max(cy - 1, 0), min(cy + 2, ny)):
+            for xx in range(max(cx - 1, 0), min(cx + 2, nx)):
+                cc = yy * nx + xx
+                for t in range(start[cc], start[cc + 1]):
+                    b = members[t]
+                    if b <= a:
+                        continue
+                    dx, dy = x[a] - x[b], y[a] - y[b]
+                    lim = rad[a] + rad[b] + within
+                    if dx * dx + dy * dy > lim * lim * (1.0 + 1e-9):
+                        continue                     # clearly beyond: the exact test only near it
+                    d = math.hypot(dx, dy)
+                    if d < lim:
+                        nb[q] = b
+                        nd[q] = d
+                        q += 1
+        for u in range(1, q):       # insertion sort by row: a few partners each
+            b, d = nb[u], nd[u]
+            v = u - 1
+            while v >= 0 and nb[v] > b:
+                nb[v + 1] = nb[v]
+                nd[v + 1] = nd[v]
+                v -= 1
+            nb[v + 1] = b
+            nd[v + 1] = d
+        if m + q > cap:
+            cap = 2 * (m + q)
+            oi, oj, od = _grown(oi, cap), _grown(oj, cap), _grown(od, cap)
+        for u in range(q):
+            oi[m] = a
+            oj[m] = nb[u]
+            od[m] = nd[u]
+            m += 1
+    return oi[:m].copy(), oj[:m].copy(), od[:m].copy()
+
+
+@njit(cache=True, nogil=True)
+def _grown(a, n):
+    out = np.empty(n, dtype=a.dtype)
+    out[:a.size] = a
+    return out
 
 
 def nearest_separation(position) -> float:
@@ -120,14 +226,15 @@ class ContactTracker:
         held = False
         if ref is not None and ref.shape == p.shape:   # the candidates measured, if they still hold
             ci, cj = self._ci, self._cj
-            held, began, ended, d2 = _check(p, ref, (0.5 * self.skin_m) ** 2, ci, cj, self._reach2, self._cin)
+            held, began, ended, d2b, d2e = _check(p, ref, (0.5 * self.skin_m) ** 2, ci, cj, self._reach2,
+                                                  self._cin)
         if held:   # self._cin now as they are
             if began.size == 0 and ended.size == 0:
                 return _NO_EVENTS
             b = np.stack([ci[began], cj[began]], axis=1)
             e = np.stack([ci[ended], cj[ended]], axis=1)
-            return ContactEvents(b, np.sqrt(d2[began]), rad[b[:, 0]] + rad[b[:, 1]],
-                                 e, np.sqrt(d2[ended]), rad[e[:, 0]] + rad[e[:, 1]])
+            return ContactEvents(b, np.sqrt(d2b), rad[b[:, 0]] + rad[b[:, 1]],
+                                 e, np.sqrt(d2e), rad[e[:, 0]] + rad[e[:, 1]])
         was = self._ci[self._cin] * r + self._cj[self._cin]  # in contact until now (ascending, as the candidates)
         ci, cj, cd = close_pairs(p, rad, self.skin_m)
         self.searches += 1
@@ -165,12 +272,13 @@ def _within(p, ref, limit2) -> bool:
 @njit(cache=True, nogil=True)
 def _check(p, ref, limit2, ci, cj, reach2, cin):
     """The candidates still hold at ``p`` (:func:`_within`) and, if they do, :func:`_measure`'s
-    answer: (held, began, ended, d2); not held: nothing measured, ``cin`` as it was."""
+    answer: (held, began, ended, their squared distances); not held: nothing measured, ``cin`` as
+    it was."""
     if not _within(p, ref, limit2):
         e = np.zeros(0, dtype=np.int64)
-        return False, e, e, np.zeros(0)
-    began, ended, d2 = _measure(p, ci, cj, reach2, cin)
-    return True, began, ended, d2
+        return False, e, e, np.zeros(0), np.zeros(0)
+    began, ended, d2b, d2e = _measure(p, ci, cj, reach2, cin)
+    return True, began, ended, d2b, d2e
 
 
 @njit(cache=True, nogil=True)
@@ -191,18 +299,15 @@ def positions_between(t, t0, p0, t1, p1, out):
 def _measure(p, ci, cj, reach2, cin):
     """The candidates (``ci``, ``cj``) measured at ``p``: which of them began and which ended a
     contact since ``cin`` (updated in place to now; a rover not seen: NaN, not in contact), as
-    indices into the candidates, and every candidate's squared centre distance."""
+    indices into the candidates, and the squared centre distances of those."""
     n = ci.size
-    d2 = np.empty(n)
     began = np.empty(n, dtype=np.int64)
     ended = np.empty(n, dtype=np.int64)
     nb = ne = 0
     for k in range(n):
         a, b = ci[k], cj[k]
         dx, dy = p[a, 0] - p[b, 0], p[a, 1] - p[b, 1]
-        v = dx * dx + dy * dy
-        d2[k] = v
-        now = v < reach2[k]
+        now = dx * dx + dy * dy < reach2[k]
         if now != cin[k]:
             cin[k] = now
             if now:
@@ -211,7 +316,18 @@ def _measure(p, ci, cj, reach2, cin):
             else:
                 ended[ne] = k
                 ne += 1
-    return began[:nb], ended[:ne], d2
+    began, ended = began[:nb], ended[:ne]
+    d2b = np.empty(nb)
+    d2e = np.empty(ne)
+    for u in range(nb):
+        a, b = ci[began[u]], cj[began[u]]
+        dx, dy = p[a, 0] - p[b, 0], p[a, 1] - p[b, 1]
+        d2b[u] = dx * dx + dy * dy
+    for u in range(ne):
+        a, b = ci[ended[u]], cj[ended[u]]
+        dx, dy = p[a, 0] - p[b, 0], p[a, 1] - p[b, 1]
+        d2e[u] = dx * dx + dy * dy
+    return began, ended, d2b, d2e
 
 
 def contact_records(events: ContactEvents, ids) -> dict | None:
