@@ -6,9 +6,11 @@ their centres are closer than the sum of their radii (the *contact distance*). A
 entry into contact: a pair that stays in contact over many instants counts once, a pair that
 parts and touches again counts twice.
 
-Pairs are found with a k-d tree (:class:`scipy.spatial.cKDTree`): each query costs about
-``R log R`` plus the pairs it returns, not ``R²``, so 100 or 1000 rovers are checked as cheaply as
-their neighbourhoods allow; between searches a :class:`ContactTracker` measures only the pairs
+Pairs are found in cells as wide as the largest contact distance (a compiled pass, each rover
+measured against the rovers of its 3 × 3 cells; a fleet spread over many more cells than it has
+rovers, a k-d tree: :class:`scipy.spatial.cKDTree`): a search costs about ``R`` plus the pairs
+near each other, not ``R²``, so 100 or 1000 rovers are checked as cheaply as their neighbourhoods
+allow; between searches a :class:`ContactTracker` measures only the pairs
 that were close at the last one (two small numba kernels, one pass over the rovers and one over
 those pairs). Pure numerics, no I/O; the lockstep simulator writes the events of a
 :class:`ContactTracker` on ``/rover/contact`` and the metrics
@@ -37,8 +39,8 @@ def close_pairs(position, radius, within_m: float = 0.0) -> tuple[np.ndarray, np
 
     The rovers are put in square cells as wide as the largest contact distance (plus
     ``within_m``), so a pair is in one cell or two neighbouring ones: one compiled pass over the
-    rovers, each measured against the rovers of its 3 × 3 cells. Rovers spread over more than
-    about four cells each (a rover far off) are searched with a k-d tree instead.
+    rovers, each measured against the rovers of its 3 × 3 cells. A fleet spread over more than
+    four cells a rover (a rover far off) is searched with a k-d tree instead.
     """
     p = np.asarray(position, dtype=float)
     rad = np.ascontiguousarray(np.broadcast_to(np.asarray(radius, dtype=float), p.shape[:1]))
@@ -196,7 +198,7 @@ class ContactTracker:
     returns the contacts that began and ended since the last one. ``radius`` (R,) m, the
     footprints.
 
-    Between instants the rovers move a little, so the k-d tree is not searched every time: the
+    Between instants the rovers move a little, so the pairs are not searched every time: the
     tracker keeps the *candidate* pairs, those within their contact distance plus ``skin_m`` at the
     positions of the last search (a Verlet list, as molecular dynamics keeps its neighbour lists),
     and each update measures only those. While no rover has moved more than ``skin_m / 2`` since that
@@ -206,7 +208,7 @@ class ContactTracker:
     def __init__(self, radius, skin_m: float = 0.3):
         self.radius = np.asarray(radius, dtype=float)
         self.skin_m = float(skin_m)
-        self.searches = 0                     # k-d tree searches so far (the rest were candidate checks)
+        self.searches = 0                     # searches so far (the rest were candidate checks)
         self._ref: np.ndarray | None = None   # positions of the last search
         self._ci = self._cj = np.zeros(0, dtype=np.int64)  # its candidates, ordered by (i, j)
         self._cin = np.zeros(0, dtype=bool)   # which candidates are in contact (valid while _ref holds)
