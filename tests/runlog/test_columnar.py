@@ -33,10 +33,18 @@ def _messages(tp, k: int = 5, seed: int = 0):
             for i in range(k)]
 
 
-def _assert_fields_equal(got: dict, want: dict, tp) -> None:
+def _written(tp, name: str, a, protobuf: bool = True) -> np.ndarray:
+    """What a protobuf column holds of values ``a``: float32's rounding of them for a field the
+    declaration writes single (Topic.single), the values as they are for any other."""
+    a = np.asarray(a)
+    return a.astype(np.float32).astype(float) if protobuf and name in tp.single else a
+
+
+def _assert_fields_equal(got: dict, want: dict, tp, protobuf: bool = True) -> None:
     assert list(got["rover"]) == list(want["rover"])
     for f in tp.fields:
-        np.testing.assert_array_equal(np.asarray(got[f.name], dtype=float), np.asarray(want[f.name], dtype=float),
+        np.testing.assert_array_equal(np.asarray(got[f.name], dtype=float),
+                                      np.asarray(_written(tp, f.name, want[f.name], protobuf), dtype=float),
                                       err_msg=f"{tp.name}: {f.name}")
 
 
@@ -51,10 +59,12 @@ def test_every_batch_topic_reads_back_equal_to_the_arrays_written(tmp_path, tp, 
     assert len(log.messages[tp.name]) == len(msgs)
     for m, (t, fields) in zip(log.messages[tp.name], msgs):
         assert m["t"] == t
-        _assert_fields_equal(m, fields, tp)
+        _assert_fields_equal(m, fields, tp, encoding == "protobuf")
     table = log.table(tp)
     for f in tp.fields:
-        np.testing.assert_array_equal(table[f.name], np.stack([np.asarray(m[1][f.name], dtype=float) for m in msgs]))
+        np.testing.assert_array_equal(table[f.name], np.stack([np.asarray(_written(tp, f.name, m[1][f.name],
+                                                                                   encoding == "protobuf"),
+                                                                          dtype=float) for m in msgs]))
 
 
 def _library_class(tp):
@@ -76,7 +86,7 @@ def test_the_protobuf_library_decodes_our_messages_to_the_arrays_written(tmp_pat
         msg = cls.FromString(_proto.encode(tp, layout, t, fields))
         assert msg.t == t and list(msg.rover) == IDS.tolist()
         for f in tp.fields:
-            want = np.asarray(fields[f.name])
+            want = _written(tp, f.name, fields[f.name])
             np.testing.assert_array_equal(np.array(getattr(msg, f.name), dtype=want.dtype), want.ravel())
             if f.shape:
                 assert list(getattr(msg, f"{f.name}_shape")) == list(want.shape[1:])
@@ -101,7 +111,7 @@ def test_a_block_of_messages_decodes_by_the_protobuf_library_to_each_rows_values
         msg = cls.FromString(row.tobytes())
         assert msg.t == ti and list(msg.rover) == IDS.tolist()
         for f in tp.fields:
-            want = np.asarray(fields[f.name])
+            want = _written(tp, f.name, fields[f.name])
             np.testing.assert_array_equal(np.array(getattr(msg, f.name), dtype=want.dtype), want)
     log = read_log(tmp_path / "a.mcap")   # and our reader, from the log
     for m, (ti, fields) in zip(log.messages[tp.name], msgs):
@@ -309,6 +319,18 @@ def test_a_log_from_another_declaration_reads_by_its_own_schema(tmp_path):
     m = read_log(_log_with(tmp_path, data, schema=fds.SerializeToString())).messages[tp.name][0]
     np.testing.assert_array_equal(m["old_column"], [5.0, 6.0])
     np.testing.assert_array_equal(m["x"], [1.0, 2.0])
+
+
+def test_a_format_2_log_with_float64_columns_where_we_now_write_float32_reads_its_float64_values(tmp_path):
+    # format 2 wrote every float column as double: such a log (its schema says so) reads to the bit
+    import dataclasses
+
+    tp = dataclasses.replace(TOPICS["/rover/truth"], single=())
+    fields = {"rover": [1, 2], "time": [0.0, 0.1], "x": [1.0, 2.0], "y": [3.0, 4.0], "heading": [0.1, 1.0 / 3.0]}
+    data = _proto.encode(tp, _proto.Layout.of_topic(tp), 0.5, fields)
+    m = read_log(_log_with(tmp_path, data, schema=_proto.file_descriptor_set(tp))).messages[tp.name][0]
+    assert m["heading"].tolist() == [0.1, 1.0 / 3.0]
+    assert TOPICS["/rover/truth"].single == ("heading",)   # now float32: 1/3 would read 0.3333333432674408
 
 
 def test_encoding_and_compression_must_be_known(tmp_path):

@@ -157,8 +157,8 @@ def test_transforms_are_at_their_rate_at_the_true_poses(run):
             assert tr.parent_frame_id == "world"
             assert tr.timestamp.seconds * 10 ** 9 + tr.timestamp.nanos == round(t * 1e9)
             assert (tr.translation.x, tr.translation.y) == (truth["x"][k, j], truth["y"][k, j])  # float64 as is
-            yaw = 2 * math.atan2(tr.rotation.z, tr.rotation.w)
-            assert math.remainder(yaw - truth["heading"][k, j], 2 * math.pi) == pytest.approx(0.0, abs=1e-12)
+            yaw = 2 * math.atan2(tr.rotation.z, tr.rotation.w)   # the log's heading is float32: 0.12 µrad at π
+            assert math.remainder(yaw - truth["heading"][k, j], 2 * math.pi) == pytest.approx(0.0, abs=2e-7)
             assert (tr.rotation.x, tr.rotation.y) == (0.0, 0.0)
 
 
@@ -283,3 +283,23 @@ def test_a_transform_batch_leaves_out_the_rovers_without_a_pose_and_holds_the_ot
         assert (tr.translation.x, tr.translation.y, tr.translation.z) == (x[j], y[j], 0.15)
         yaw = 0.0 if j == 5 else h[j]
         assert (tr.rotation.z, tr.rotation.w) == (math.sin(yaw / 2), math.cos(yaw / 2))
+
+
+def test_a_thousand_rovers_transforms_come_at_most_tf_per_s_a_second_and_a_trail_leaves_out_an_unseen_rover():
+    from roverbed.runlog.foxglove import TF_PER_S, FoxgloveRecorder
+
+    ids = np.arange(1000)
+    w = Collect()
+    rec = FoxgloveRecorder(w, ids)
+    x = np.linspace(0.0, 9.0, 1000)
+    for k in range(101):   # 20 Hz pose batches for 5 s
+        y = np.full(1000, 0.01 * k)
+        y[7] = np.nan if k == 40 else y[7]   # rover 7 unseen at 2 s
+        rec.poses(0.05 * k, x, y, np.zeros(1000))
+    tf = [t for topic, t, _ in w.msgs if topic == "/foxglove/tf"]
+    assert TF_PER_S / 1000 == 5.0 and np.allclose(tf, np.arange(26) * 0.2)
+    (t, data), = [(t, d) for topic, t, d in w.msgs if topic == "/foxglove/trails"]
+    ents = {e.id: e for e in decode(SceneUpdate, data).entities}
+    assert t == pytest.approx(5.0) and len(ents) == 1000
+    assert [(p.x, p.y) for p in ents["trail/3"].lines[0].points] == [(x[3], 0.01 * k) for k in range(0, 101, 20)]
+    assert [p.y for p in ents["trail/7"].lines[0].points] == [0.01 * k for k in (0, 20, 60, 80, 100)]

@@ -27,7 +27,7 @@ def test_round_trip(tmp_path):
     path = tmp_path / "run.mcap"
     truth = _write(path)
     log = read_log(path)
-    assert log.complete and log.metadata["scenario"] == "test" and log.metadata["format_version"] == "2"
+    assert log.complete and log.metadata["scenario"] == "test" and log.metadata["format_version"] == "3"
     assert log.topics == ["/rover/truth", "/run"]
     t = log.table("/rover/truth")
     np.testing.assert_array_equal(np.stack([t["x"], t["y"]], axis=-1), truth)

@@ -9,6 +9,7 @@ import pytest
 
 from roverbed.analysis.metrics import run_metrics
 from roverbed.runlog import read_log
+from roverbed.runlog.schema import TOPICS
 from roverbed.sim import scenario_from_dict, simulate
 
 BATCH = ("/rover/truth", "/rover/fix", "/rover/estimate", "/rover/command", "/rover/sensor")
@@ -36,11 +37,17 @@ def test_json_and_protobuf_logs_hold_the_same_run_within_the_json_rounding(tmp_p
     for topic in BATCH:
         a, b = pb.table(topic), js.table(topic)
         assert a.keys() == b.keys()
+        single = TOPICS[topic].single
         for k in a:
-            # JSON: rounded to 1e-6 of the unit (half of it either way); protobuf: as computed
-            np.testing.assert_allclose(a[k], b[k], rtol=0, atol=5e-7 + 1e-12, err_msg=f"{topic} {k}")
-            if topic != "/rover/sensor" and k not in ("t", "rover", "status", "target", "done"):
+            # JSON: rounded to 1e-6 of the unit (half of it either way); protobuf: as computed, or
+            # float32's rounding of it (half an ulp of float32, 2^-24 of the value) for a single field
+            atol = 5e-7 + 1e-12 + (np.nan_to_num(np.abs(b[k])) * 2.0 ** -24 if k in single else 0.0)
+            assert np.array_equal(np.isnan(a[k]), np.isnan(b[k])), f"{topic} {k}"
+            assert (np.nan_to_num(np.abs(a[k] - b[k])) <= atol).all(), f"{topic} {k}"
+            if topic != "/rover/sensor" and k not in ("t", "rover", "status", "target", "done") + single:
                 assert np.nanmax(np.abs(np.round(a[k], 6) - b[k])) < 1e-12, f"{topic} {k}: not rounded to 1e-6"
+            if k in single:
+                np.testing.assert_array_equal(a[k], a[k].astype(np.float32).astype(float), err_msg=f"{topic} {k}")
     ma, mb = run_metrics(pb), run_metrics(js)
     assert ma["rovers"].keys() == mb["rovers"].keys() == {"1", "2"}
     for rid in ma["rovers"]:

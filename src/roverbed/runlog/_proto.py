@@ -9,6 +9,9 @@ decode it and plot ``.x[3]`` by its path) and message encoding ``protobuf``. Its
     1            t         double             the message's time, s
     2            rover     repeated sfixed32  the rovers' ids
     3, 4, …      <field>   repeated double    a float field (NaN: a rover without a value)
+                           repeated float     a float field the declaration writes as float32
+                                              (:attr:`~roverbed.runlog.schema.Topic.single`; read
+                                              back as float64 of the float32 value)
                            repeated sfixed32  an int field (the values must fit in 32 bits)
                            repeated bool      a bool field
     after them   <field>_shape  repeated fixed32  for a field with axes after the rover axis
@@ -35,13 +38,15 @@ from .schema import SchemaError, Topic
 __all__ = ["message_name", "file_descriptor_set", "Layout", "encode", "encode_block", "decode", "decode_many",
            "ProtoError"]
 
-_ELEMENT = {"float": np.dtype("<f8"), "int": np.dtype("<i4"), "bool": np.dtype("u1"), "shape": np.dtype("<u4")}
+_ELEMENT = {"float": np.dtype("<f8"), "float32": np.dtype("<f4"), "int": np.dtype("<i4"), "bool": np.dtype("u1"),
+            "shape": np.dtype("<u4")}
 _I32 = np.iinfo(np.int32)
 _DOUBLE = struct.Struct("<d")
 _FLOAT = _ELEMENT["float"]
 # descriptor.proto's FieldDescriptorProto.Type numbers
-_TYPE_DOUBLE, _TYPE_BOOL, _TYPE_FIXED32, _TYPE_SFIXED32 = 1, 8, 7, 15
-_KIND_OF_TYPE = {_TYPE_DOUBLE: "float", _TYPE_SFIXED32: "int", _TYPE_BOOL: "bool", _TYPE_FIXED32: "shape"}
+_TYPE_DOUBLE, _TYPE_FLOAT, _TYPE_BOOL, _TYPE_FIXED32, _TYPE_SFIXED32 = 1, 2, 8, 7, 15
+_KIND_OF_TYPE = {_TYPE_DOUBLE: "float", _TYPE_FLOAT: "float32", _TYPE_SFIXED32: "int", _TYPE_BOOL: "bool",
+                 _TYPE_FIXED32: "shape"}
 _TYPE_OF_KIND = {v: k for k, v in _KIND_OF_TYPE.items()}
 
 
@@ -78,7 +83,7 @@ def _key(number: int, wire: int) -> bytes:
 
 class Layout:
     """A columnar message's fields: ``fields`` (number, name, kind, trailing dims or None), kind one
-    of "float", "int", "bool", "shape"; ``of_name`` by name. From a topic's declaration
+    of "float", "float32", "int", "bool", "shape"; ``of_name`` by name. From a topic's declaration
     (:meth:`of_topic`) or from a log's schema (:meth:`from_schema`)."""
 
     def __init__(self, name: str, fields: list[tuple[int, str, str, tuple[str, ...] | None]]):
@@ -95,7 +100,7 @@ class Layout:
         shaped = []
         for f in tp.fields:
             dims = tuple(d.strip() for d in f.shape.split(",") if d.strip())
-            fields.append((len(fields) + 1, f.name, f.dtype, dims))
+            fields.append((len(fields) + 1, f.name, "float32" if f.name in tp.single else f.dtype, dims))
             if dims:
                 shaped.append(f.name)
         fields += [(len(fields) + 1 + k, f"{name}_shape", "shape", None) for k, name in enumerate(shaped)]
@@ -129,8 +134,8 @@ class Layout:
                 continue
             kind = _KIND_OF_TYPE.get(f.type)
             if kind is None or f.label != f.LABEL_REPEATED:
-                raise ProtoError(f"schema {name}: field {f.name!r} is not a repeated double, sfixed32, fixed32 "
-                                 "or bool")
+                raise ProtoError(f"schema {name}: field {f.name!r} is not a repeated double, float, sfixed32, "
+                                 "fixed32 or bool")
             fields.append((f.number, f.name, kind, None))
         if not any(f[0] == 1 for f in fields):
             raise ProtoError(f"schema {name}: no field 1 `double t`")
@@ -165,11 +170,12 @@ def file_descriptor_set(tp: Topic) -> bytes:
 
 def _column(tp: Topic, name: str, kind: str, value: Any) -> np.ndarray:
     """``value`` as the little-endian column of a field of ``kind`` (SchemaError if it is not)."""
-    if kind == "float":
-        if type(value) is np.ndarray and value.dtype == _FLOAT:
+    if kind in ("float", "float32"):
+        dt = _ELEMENT[kind]
+        if type(value) is np.ndarray and value.dtype == dt:
             return value
         try:
-            return np.asarray(value, dtype=_FLOAT)
+            return np.asarray(value, dtype=dt)
         except (TypeError, ValueError):
             raise SchemaError(f"topic {tp.name}: field '{name}' must be numbers") from None
     a = np.asarray(value)
@@ -327,7 +333,7 @@ def decode(data: bytes, layout: Layout, tp: Topic | None) -> dict:
         declared = None
         if tp is not None and name in tp.names:
             declared = tp.field(name)
-            if declared.dtype != kind:
+            if declared.dtype != ("float" if kind == "float32" else kind):
                 raise ProtoError(f"field '{name}': {kind} values, declared {declared.dtype}")
         dims = tuple(d.strip() for d in declared.shape.split(",") if d.strip()) if declared is not None else ()
         trailing = shapes.get(name, ())

@@ -15,8 +15,10 @@ from .schema import SchemaError, Topic, topic
 
 __all__ = ["RunLogWriter", "FORMAT_VERSION", "ENCODINGS", "COMPRESSIONS"]
 
-FORMAT_VERSION = 2
-"""2: the batch topics may be protobuf (1: every topic JSON); both read."""
+FORMAT_VERSION = 3
+"""3: the protobuf batch topics hold float32 columns (:attr:`roverbed.runlog.schema.Topic.single`)
+and the Foxglove trails are one topic; 2: the batch topics may be protobuf (float64 columns); 1:
+every topic JSON. All three read."""
 _PROFILE = "roverbed"
 
 

@@ -14,7 +14,9 @@ room's, ``rover/<id>`` each rover's, x forward, z up):
                                   a plan update replaces that rover's ``plan/<id>``.
 ``/foxglove/tf``                  ``foxglove.FrameTransforms``: ``world`` → ``rover/<id>`` for every
                                   rover with a pose, all of them in one message, at most
-                                  :data:`TF_RATE_HZ` (simulated time), the poses as float64.
+                                  :data:`TF_RATE_HZ` (simulated time) and at most
+                                  :data:`TF_PER_S` transforms a second (a fleet of more than 500
+                                  rovers less often: 1000 rovers at 5 Hz), the poses as float64.
 ``/foxglove/trails``              ``foxglove.SceneUpdate``: every rover's trail, its last
                                   :data:`TRAIL_POSES` positions, one a second, as the entity
                                   ``trail/<id>`` (a line strip in ``world``), all rovers in one
@@ -54,7 +56,7 @@ from pathlib import Path
 import numpy as np
 
 __all__ = ["FoxgloveRecorder", "FOXGLOVE_PREFIX", "SCENE", "TF", "TRAILS", "SCHEMA_NAMES", "schema_of",
-           "schema_data", "foxglove_records", "TF_RATE_HZ", "TRAIL_EVERY_S", "TRAIL_POSES"]
+           "schema_data", "foxglove_records", "TF_RATE_HZ", "TF_PER_S", "TRAIL_EVERY_S", "TRAIL_POSES"]
 
 FOXGLOVE_PREFIX = "/foxglove/"
 SCENE = "/foxglove/scene"
@@ -63,6 +65,10 @@ TRAILS = "/foxglove/trails"
 TF_RATE_HZ = 10.0
 """The rovers' transforms are written at most this often (simulated time), Hz (Foxglove
 interpolates between them)."""
+TF_PER_S = 5000.0
+"""At most this many rover transforms a second (simulated time): a huge fleet's transforms come less
+often than :data:`TF_RATE_HZ` (1000 rovers: 5 Hz; Foxglove interpolates between them), as their
+bytes would otherwise be a sixth of a 1000-rover log's."""
 TRAIL_EVERY_S = 5.0
 """A rover's trail is written this often, s."""
 TRAIL_POSES = 30
@@ -378,7 +384,7 @@ class FoxgloveRecorder:
     def __init__(self, writer, ids, *, tf_rate_hz: float = TF_RATE_HZ):
         self.w = writer
         self.ids = np.asarray(ids, dtype=np.int64)
-        self._tf_period = 1.0 / tf_rate_hz
+        self._tf_period = 1.0 / min(tf_rate_hz, TF_PER_S / max(self.ids.size, 1))
         self._next_tf = -math.inf
         self._next_sample = -math.inf
         self._next_trail = TRAIL_EVERY_S
@@ -407,7 +413,8 @@ class FoxgloveRecorder:
 
     def poses(self, t: float, x, y, heading) -> None:
         """The rovers' poses at ``t`` (R,) each (NaN: a rover without one): written as transforms at
-        most every 1/``tf_rate_hz`` s, sampled into the trails once a second."""
+        most every 1/``tf_rate_hz`` s (and at most :data:`TF_PER_S` transforms a second), sampled
+        into the trails once a second."""
         if t >= self._next_tf - 1e-9:
             self._next_tf = t + self._tf_period
             x, y, h = (np.asarray(a, dtype=float) for a in (x, y, heading))

@@ -60,7 +60,11 @@ class Topic:
     has the rover axis first); ``writers`` the programs that write it ("sim": the lockstep
     simulator, "base": the base station, "drive": ``roverbed drive`` and the circle test on a
     robot); ``fields`` in the order they are written; ``columnar``: a batch topic of numbers,
-    written as binary columns (protobuf, :mod:`roverbed.runlog._proto`) rather than JSON."""
+    written as binary columns (protobuf, :mod:`roverbed.runlog._proto`) rather than JSON;
+    ``single``: its float fields written as float32 in those columns (the others float64) — values
+    that need no more than float32's seven digits (a velocity, a heading to 0.2 µrad, a fix's
+    position and covariance: the fix's own noise is a thousand times coarser); the time stamps,
+    and the true and estimated positions the metrics read (and difference), stay float64."""
 
     name: str
     doc: str
@@ -68,10 +72,14 @@ class Topic:
     writers: tuple[str, ...]
     fields: tuple[Field, ...]
     columnar: bool = False
+    single: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         if self.columnar and (not self.per_rover or any(f.dtype == "str" for f in self.fields)):
             raise ValueError(f"topic {self.name}: a columnar topic is per rover and has no text fields")
+        floats = {f.name for f in self.fields if f.dtype == "float"} - {"time"}
+        if self.single and (not self.columnar or not set(self.single) <= floats):
+            raise ValueError(f"topic {self.name}: `single` names float fields of a columnar topic, not the time")
 
     @cached_property
     def names(self) -> tuple[str, ...]:
@@ -193,7 +201,7 @@ TRUTH = Topic("/rover/truth", "true poses of simulated vehicles (also of a live 
     *_xy("true"),
     ("heading", "float", "rad", "true heading, counter-clockwise from +x"),
     ("z", "float", "m", "true altitude of the body (only for a vehicle that leaves the floor)", "", True),
-), columnar=True)
+), columnar=True, single=("heading",))
 
 SENSOR = Topic("/rover/sensor", "receiver samples (when the scenario records them)", True, ("sim",), _fields(
     _TIME,
@@ -208,7 +216,7 @@ FIX = Topic("/rover/fix", "position fixes", True, ("sim",), _fields(
     ("cov_xx_mm2", "float", "mm²", "covariance of the fix, xx"),
     ("cov_xy_mm2", "float", "mm²", "covariance of the fix, xy"),
     ("cov_yy_mm2", "float", "mm²", "covariance of the fix, yy"),
-), columnar=True)
+), columnar=True, single=("x", "y", "z", "cov_xx_mm2", "cov_xy_mm2", "cov_yy_mm2"))
 
 ESTIMATE = Topic("/rover/estimate", "the onboard estimator's output, each control step", True, ("sim", "base"),
                  _fields(
@@ -217,7 +225,7 @@ ESTIMATE = Topic("/rover/estimate", "the onboard estimator's output, each contro
     ("vx", "float", "m/s", "estimated velocity x"),
     ("vy", "float", "m/s", "estimated velocity y"),
     ("heading", "float", "rad", "estimated heading"),
-), columnar=True)
+), columnar=True, single=("vx", "vy", "heading"))
 
 COMMAND = Topic("/rover/command", "the commands and the guidance state, each control step", True,
                 ("sim", "base"), _fields(
@@ -230,7 +238,7 @@ COMMAND = Topic("/rover/command", "the commands and the guidance state, each con
     ("done", "float", "", "1 once the plan is done, else 0"),
     ("command", "float", "", "the command's columns, for a vehicle whose command is not the wheels' (V, ΔV) "
      "(v and dv then NaN)", "C", True),
-), columnar=True)
+), columnar=True, single=("v", "dv", "heading_desired", "cross_track", "target", "done"))
 
 FLEET_STATE = Topic("/fleet/state", "live: the rovers' states as reported", True, ("base",), _fields(
     _TIME,
