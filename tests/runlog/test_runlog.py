@@ -102,3 +102,45 @@ def test_an_optional_field_may_be_written_or_left_out_but_nothing_undeclared(tmp
     assert "z" not in msgs[0] and msgs[1]["z"] == [1.5]
     schema = __import__("json").loads(TRUTH.json_schema())
     assert "z" in schema["properties"] and "z" not in schema["required"] and "heading" in schema["required"]
+
+
+@pytest.mark.parametrize("compression", ["lz4", "zstd", ""])
+def test_our_mcap_writer_writes_the_file_the_mcap_packages_writer_writes_for_the_same_calls(tmp_path, compression):
+    # schemas and channels amid messages, chunks closed by size and by flushes, a message as a numpy
+    # row: the two files equal byte for byte, and the package's reader validates every CRC
+    import io
+
+    from mcap.reader import make_reader
+    from mcap.writer import CompressionType, Writer
+
+    from roverbed.runlog._mcap import McapWriter
+
+    files = []
+    for which in ("package", "ours"):
+        rng = np.random.default_rng(2)
+        f = io.BytesIO()
+        if which == "package":
+            w = Writer(f, chunk_size=3000, compression=CompressionType[(compression or "none").upper()])
+        else:
+            w = McapWriter(f, chunk_size=3000, compression=compression)
+        w.start(profile="roverbed", library="roverbed")
+        w.add_metadata("roverbed", {"format_version": "3", "scenario": "x"})
+        s1 = w.register_schema("a", "jsonschema", b"{}")
+        c1 = w.register_channel("/a", "json", s1)
+        rows = np.random.default_rng(7).integers(0, 255, (40, 300), dtype=np.uint8)
+        for k in range(120):
+            if k == 30:
+                s2 = w.register_schema("b", "protobuf", b"\x01\x02")
+                c2 = w.register_channel("/b", "protobuf", s2)
+            if k % 45 == 44:
+                w.flush()
+            t = int(1e9 * (0.05 * k + rng.uniform(0, 0.01)))
+            if k >= 30 and k % 3 == 0:
+                w.add_message(c2, t, rows[k % 40] if which == "ours" else rows[k % 40].tobytes(), t, k + 1)
+            else:
+                w.add_message(c1, t, b'{"t": %d}' % k * int(rng.integers(1, 9)), t, k + 1)
+        w.finish()
+        files.append(f.getvalue())
+    assert files[0] == files[1]
+    msgs = list(make_reader(io.BytesIO(files[1]), validate_crcs=True).iter_messages())
+    assert len(msgs) == 120

@@ -45,7 +45,7 @@ class RunLogWriter:
 
     def __init__(self, path: str | Path, *, metadata: Mapping[str, str] | None = None, chunk_size: int = 256 * 1024,
                  encoding: str = "protobuf", compression: str = "zstd"):
-        from mcap.writer import CompressionType, Writer
+        from ._mcap import McapWriter
 
         if encoding not in ENCODINGS:
             raise ValueError(f"`encoding` must be one of {', '.join(ENCODINGS)}, got {encoding!r}")
@@ -58,7 +58,7 @@ class RunLogWriter:
             self._file = open(self.path, "wb")
         except OSError as e:
             raise InputError(f"{self.path}: cannot write run log ({e.strerror})") from None
-        self._writer = Writer(self._file, chunk_size=chunk_size, compression=CompressionType[compression.upper()])
+        self._writer = McapWriter(self._file, chunk_size=chunk_size, compression=compression)
         self._writer.start(profile=_PROFILE, library="roverbed")
         self._channels: dict[str, int] = {}
         self._layouts: dict[str, _proto.Layout] = {}  # the columnar topics written so far
@@ -105,11 +105,12 @@ class RunLogWriter:
         return _proto.encode_block(tp, self._layout(tp), t, fields)
 
     def write_encoded(self, topic_name: str | Topic, t: float, data) -> None:
-        """One message of :meth:`encode_block` (a row of its bytes) at time ``t`` (s)."""
+        """One message of :meth:`encode_block` (a row of its bytes, kept as it is until its chunk is
+        written: not to be changed) at time ``t`` (s)."""
         if self._closed:
             raise ValueError("the run log is closed")
         tp = topic(topic_name)
-        self._add(self._channel(tp, True), t, data.tobytes() if isinstance(data, np.ndarray) else data)
+        self._add(self._channel(tp, True), t, data)
 
     def _layout(self, tp: Topic) -> _proto.Layout:
         lay = self._layouts.get(tp.name)
@@ -132,10 +133,10 @@ class RunLogWriter:
             self._channels[tp.name] = ch
         return ch
 
-    def _add(self, ch: int, t: float, data: bytes) -> None:
-        ns = int(round(float(t) * 1e9))
+    def _add(self, ch: int, t: float, data) -> None:
+        ns = max(int(round(float(t) * 1e9)), 0)
         self._seq += 1
-        self._writer.add_message(ch, log_time=max(ns, 0), data=data, publish_time=max(ns, 0), sequence=self._seq)
+        self._writer.add_message(ch, ns, data, ns, self._seq)
 
     def write_foxglove_raw(self, topic: str, t: float, data: bytes, schema: tuple | None = None) -> None:
         """One message of a Foxglove topic (:mod:`roverbed.runlog.foxglove`), already encoded
