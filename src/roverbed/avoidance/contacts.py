@@ -227,16 +227,12 @@ class ContactTracker:
         ref = self._ref
         held = False
         if ref is not None and ref.shape == p.shape:   # the candidates measured, if they still hold
-            ci, cj = self._ci, self._cj
-            held, began, ended, d2b, d2e = _check(p, ref, (0.5 * self.skin_m) ** 2, ci, cj, self._reach2,
-                                                  self._cin)
+            held, b, bd, bc, e, ed, ec = _check(p, ref, (0.5 * self.skin_m) ** 2, self._ci, self._cj, self._reach2,
+                                                self._cin, rad)
         if held:   # self._cin now as they are
-            if began.size == 0 and ended.size == 0:
+            if b.shape[0] == 0 and e.shape[0] == 0:
                 return _NO_EVENTS
-            b = np.stack([ci[began], cj[began]], axis=1)
-            e = np.stack([ci[ended], cj[ended]], axis=1)
-            return ContactEvents(b, np.sqrt(d2b), rad[b[:, 0]] + rad[b[:, 1]],
-                                 e, np.sqrt(d2e), rad[e[:, 0]] + rad[e[:, 1]])
+            return ContactEvents(b, bd, bc, e, ed, ec)
         was = self._ci[self._cin] * r + self._cj[self._cin]  # in contact until now (ascending, as the candidates)
         ci, cj, cd = close_pairs(p, rad, self.skin_m)
         self.searches += 1
@@ -272,15 +268,23 @@ def _within(p, ref, limit2) -> bool:
 
 
 @njit(cache=True, nogil=True)
-def _check(p, ref, limit2, ci, cj, reach2, cin):
+def _check(p, ref, limit2, ci, cj, reach2, cin, rad):
     """The candidates still hold at ``p`` (:func:`_within`) and, if they do, :func:`_measure`'s
-    answer: (held, began, ended, their squared distances); not held: nothing measured, ``cin`` as
-    it was."""
+    answer as events: (held, begun pairs (n, 2), their distances and contact distances, the same of
+    those ended); not held: nothing measured, ``cin`` as it was."""
     if not _within(p, ref, limit2):
-        e = np.zeros(0, dtype=np.int64)
-        return False, e, e, np.zeros(0), np.zeros(0)
+        e = np.zeros((0, 2), dtype=np.int64)
+        return False, e, np.zeros(0), np.zeros(0), e, np.zeros(0), np.zeros(0)
     began, ended, d2b, d2e = _measure(p, ci, cj, reach2, cin)
-    return True, began, ended, d2b, d2e
+    b, e = np.empty((began.size, 2), dtype=np.int64), np.empty((ended.size, 2), dtype=np.int64)
+    bc, ec = np.empty(began.size), np.empty(ended.size)
+    for u in range(began.size):
+        b[u, 0], b[u, 1] = ci[began[u]], cj[began[u]]
+        bc[u] = rad[b[u, 0]] + rad[b[u, 1]]
+    for u in range(ended.size):
+        e[u, 0], e[u, 1] = ci[ended[u]], cj[ended[u]]
+        ec[u] = rad[e[u, 0]] + rad[e[u, 1]]
+    return True, b, np.sqrt(d2b), bc, e, np.sqrt(d2e), ec
 
 
 @njit(cache=True, nogil=True)
