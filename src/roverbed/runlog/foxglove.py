@@ -301,8 +301,20 @@ def _rover_common(radius: float) -> bytes:
 
 
 def _rover_entity(rover: int, common: bytes) -> bytes:
-    frame = f"rover/{int(rover)}"
-    return common + _str(_E_FRAME, frame) + _str(_E_ID, frame) + _ld(_E_TEXTS, _ROVER_TEXT + _str(6, str(int(rover))))
+    frame = f"rover/{int(rover)}".encode()
+    label = str(int(rover)).encode()
+    if len(frame) > 0x7F:   # (a one-byte length below)
+        return common + _str(_E_FRAME, frame.decode()) + _str(_E_ID, frame.decode()) + \
+            _ld(_E_TEXTS, _ROVER_TEXT + _str(6, label.decode()))
+    n = bytes((len(frame),))
+    return b"".join((common, _FRAME_KEY, n, frame, _ID_KEY, n, frame, _ld(_E_TEXTS, _ROVER_TEXT + b"\x32"
+                                                                         + bytes((len(label),)) + label)))
+
+
+_FRAME_KEY, _ID_KEY = _varint(_E_FRAME << 3 | 2), _varint(_E_ID << 3 | 2)
+
+
+_SCENE_KEY = _varint(_SCENE_ENTITIES << 3 | 2)
 
 
 def _scene(entities) -> bytes:
@@ -357,19 +369,35 @@ class _Transforms:
         ts_at = start + 2 + self._static_len
         buf[ts_at] = 0x0A
         buf[ts_at + 1] = n_ts
-        ts_idx = (ts_at + 2)[:, None] + np.arange(n_ts)
-        val_idx = ((start + 2)[:, None] + np.array(_TR_OFFSETS))[:, :, None] + np.arange(8)
-        return buf, ts_idx, val_idx.reshape(rec.size, 32), np.repeat(np.arange(rec.size), rec)
+        # runs of consecutive rovers whose records are as long (ids of as many digits): each run's
+        # records a (rovers, length) view, its values put in place column by column
+        cut = np.flatnonzero(np.diff(rec)) + 1
+        bounds = np.concatenate([[0], cut, [rec.size]]).astype(np.int64).tolist()
+        runs = [(a, b, int(start[a]), int(rec[a]), int(2 + self._static_len[a] + 2))
+                for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
+        if len(runs) > 16:   # ids of many lengths in no order: put every byte in place by index
+            ts_idx = (ts_at + 2)[:, None] + np.arange(n_ts)
+            val_idx = ((start + 2)[:, None] + np.array(_TR_OFFSETS))[:, :, None] + np.arange(8)
+            runs = (ts_idx, val_idx.reshape(rec.size, 32))
+        return buf, runs, np.repeat(np.arange(rec.size), rec)
 
     def encode(self, t: float, ok: np.ndarray, values: np.ndarray) -> bytes:
         ts = np.frombuffer(_timestamp(t), dtype=np.uint8)
         tpl = self._templates.get(ts.size)
         if tpl is None:
             tpl = self._templates[ts.size] = self._template(ts.size)
-        tmpl, ts_idx, val_idx, owner = tpl
+        tmpl, runs, owner = tpl
         buf = tmpl.copy()
-        buf[ts_idx] = ts
-        buf[val_idx] = values.view(np.uint8).reshape(-1, 32)
+        v = values.view(np.uint8).reshape(-1, 32)
+        if isinstance(runs, tuple):
+            buf[runs[0]] = ts
+            buf[runs[1]] = v
+        else:
+            for a, b, s0, n, ts_at in runs:
+                rows = buf[s0:s0 + (b - a) * n].reshape(b - a, n)
+                rows[:, ts_at:ts_at + ts.size] = ts
+                for k, at in enumerate(_TR_OFFSETS):
+                    rows[:, 2 + at:2 + at + 8] = v[a:b, 8 * k:8 * k + 8]
         if not ok.all():
             buf = buf[ok[owner]]
         return buf.tobytes()
@@ -445,11 +473,21 @@ class FoxgloveRecorder:
         if self._trail_ids is None:
             self._trail_ids = [_str(_E_ID, f"trail/{rid}") for rid in self.ids.tolist()]
         every = ok.all(axis=1)
+        whole = rec.tobytes()
+        size = rec.shape[1] * rec.shape[2]
+        full = _ld(_E_LINES, _TRAIL_LINE_HEAD + b"\0" * size + _TRAIL_LINE_TAIL)   # a whole trail's line: its
+        line_head = full[:len(full) - size - len(_TRAIL_LINE_TAIL)]                    # prefix, the points, the tail
         parts = []
         for j, eid in enumerate(self._trail_ids):
-            points = rec[j] if every[j] else rec[j][ok[j]]
-            line = _ld(_E_LINES, _TRAIL_LINE_HEAD + points.tobytes() + _TRAIL_LINE_TAIL) if points.shape[0] else b""
-            parts.append(_ld(_SCENE_ENTITIES, head + eid + line))
+            if every[j]:
+                points, pre = whole[j * size:(j + 1) * size], line_head
+            else:
+                points = rec[j][ok[j]].tobytes()
+                pre = _varint(_E_LINES << 3 | 2) + _varint(len(_TRAIL_LINE_HEAD) + len(points)
+                                                           + len(_TRAIL_LINE_TAIL)) + _TRAIL_LINE_HEAD
+            body = (head, eid, pre, points, _TRAIL_LINE_TAIL) if points else (head, eid)
+            n = sum(map(len, body))
+            parts += (_SCENE_KEY, _varint(n), *body)
         self.w.write_foxglove_raw(TRAILS, t, b"".join(parts))
 
     def close(self, t: float) -> None:
