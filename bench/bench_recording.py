@@ -57,7 +57,8 @@ def _timed(f, what):
 
 for _k in ("header", "poses", "plan", "close"):
     setattr(FoxgloveRecorder, _k, _timed(getattr(FoxgloveRecorder, _k), "foxglove"))
-lockstep.Simulation._record_contacts = _timed(lockstep.Simulation._record_contacts, "contacts")
+for _k in ("_contact_events", "_block_contacts", "_write_contacts"):
+    setattr(lockstep.Simulation, _k, _timed(getattr(lockstep.Simulation, _k), "contacts"))
 
 
 def _recorded(sc, **record):

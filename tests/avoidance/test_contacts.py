@@ -199,3 +199,26 @@ def test_positions_between_samples_are_on_the_segment_and_clipped_to_it():
     np.testing.assert_array_equal(out, [[2.0, 4.0], [1.0, 1.5], [2.0, 0.0], [5.0, 5.0]])
     np.testing.assert_array_equal(keep_t, t1)     # the later samples become the earlier ones
     np.testing.assert_array_equal(keep_p, p1)
+
+
+def test_a_block_of_instants_updated_at_once_gives_each_instants_events_as_one_by_one_updates():
+    # update_many (the simulator's block of windows) against update instant by instant: the same
+    # events in the same order, searches and checks mixed (rovers drifting, one jumping)
+    rng = np.random.default_rng(4)
+    rad = rng.uniform(0.2, 0.4, 30)
+    p = rng.uniform(0.0, 4.0, (30, 2))
+    walk = []
+    for k in range(60):
+        p = p + rng.uniform(-0.05, 0.05, p.shape)
+        if k % 23 == 7:
+            p[rng.integers(30)] = rng.uniform(0.0, 4.0, 2)
+        walk.append(p.copy())
+    walk[33][4] = np.nan
+    one, many = ContactTracker(rad), ContactTracker(rad)
+    a = [one.update(q) for q in walk]
+    b = many.update_many(np.stack(walk[:25])) + many.update_many(np.stack(walk[25:]))
+    assert len(a) == len(b) == 60 and one.searches == many.searches > 1
+    for x, y in zip(a, b):
+        for f in ("begun", "begun_m", "begun_contact_m", "ended", "ended_m", "ended_contact_m"):
+            np.testing.assert_array_equal(getattr(x, f), getattr(y, f))
+    assert sum(len(x.begun) for x in a) > 5

@@ -219,11 +219,32 @@ class ContactTracker:
         """The pairs (row indices, ``i < j``) in contact now."""
         return set(zip(self._ci[self._cin].tolist(), self._cj[self._cin].tolist()))
 
+    def update_many(self, positions) -> list[ContactEvents]:
+        """:meth:`update` of each instant of ``positions`` (W, R, 2), in order: the instants the
+        candidates hold through are measured in one compiled call (a block of windows' contacts
+        at once), each search as :meth:`update` makes it."""
+        pos = np.ascontiguousarray(positions, dtype=float)
+        out: list[ContactEvents] = []
+        k, w = 0, pos.shape[0]
+        while k < w:
+            if self._ref is not None and self._ref.shape == pos.shape[1:]:
+                n, b, bd, bc, bo, e, ed, ec, eo = _check_many(pos, k, self._ref, (0.5 * self.skin_m) ** 2, self._ci,
+                                                              self._cj, self._reach2, self._cin, self.radius)
+                for u in range(n):
+                    b0, b1, e0, e1 = bo[u], bo[u + 1], eo[u], eo[u + 1]
+                    out.append(_NO_EVENTS if b0 == b1 and e0 == e1 else
+                               ContactEvents(b[b0:b1], bd[b0:b1], bc[b0:b1], e[e0:e1], ed[e0:e1], ec[e0:e1]))
+                k += n
+                if k >= w:
+                    break
+            out.append(self._search(pos[k]))
+            k += 1
+        return out
+
     def update(self, position) -> ContactEvents:
         """Contacts at ``position`` (R, 2) against those of the last update (class doc)."""
         p = np.ascontiguousarray(position, dtype=float)
         rad = self.radius
-        r = max(rad.size, 1)
         ref = self._ref
         held = False
         if ref is not None and ref.shape == p.shape:   # the candidates measured, if they still hold
@@ -233,6 +254,12 @@ class ContactTracker:
             if b.shape[0] == 0 and e.shape[0] == 0:
                 return _NO_EVENTS
             return ContactEvents(b, bd, bc, e, ed, ec)
+        return self._search(p)
+
+    def _search(self, p) -> ContactEvents:
+        """A new search at ``p``: the candidates from it, and what changed since the last update."""
+        rad = self.radius
+        r = max(rad.size, 1)
         was = self._ci[self._cin] * r + self._cj[self._cin]  # in contact until now (ascending, as the candidates)
         ci, cj, cd = close_pairs(p, rad, self.skin_m)
         self.searches += 1
@@ -285,6 +312,43 @@ def _check(p, ref, limit2, ci, cj, reach2, cin, rad):
         e[u, 0], e[u, 1] = ci[ended[u]], cj[ended[u]]
         ec[u] = rad[e[u, 0]] + rad[e[u, 1]]
     return True, b, np.sqrt(d2b), bc, e, np.sqrt(d2e), ec
+
+
+@njit(cache=True, nogil=True)
+def _check_many(pos, k0, ref, limit2, ci, cj, reach2, cin, rad):
+    """:func:`_check` of instants ``k0, k0 + 1, …`` of ``pos`` (W, R, 2) while the candidates hold:
+    (how many held, then the begun pairs, distances, contact distances and each instant's offsets
+    into them (n + 1,), the same of the ended), ``cin`` as of the last instant held."""
+    w = pos.shape[0]
+    n = 0
+    bs, es = [], []
+    while k0 + n < w:
+        held, b, bd, bc, e, ed, ec = _check(pos[k0 + n], ref, limit2, ci, cj, reach2, cin, rad)
+        if not held:
+            break
+        bs.append((b, bd, bc))
+        es.append((e, ed, ec))
+        n += 1
+    return (n,) + _joined(bs) + _joined(es)
+
+
+@njit(cache=True, nogil=True)
+def _joined(parts):
+    """(pairs, distances, contact distances, offsets) of a list of (pairs, d, c)."""
+    m = 0
+    for p in parts:
+        m += p[0].shape[0]
+    pairs, d, c = np.empty((m, 2), dtype=np.int64), np.empty(m), np.empty(m)
+    off = np.zeros(len(parts) + 1, dtype=np.int64)
+    at = 0
+    for u, p in enumerate(parts):
+        q = p[0].shape[0]
+        pairs[at:at + q] = p[0]
+        d[at:at + q] = p[1]
+        c[at:at + q] = p[2]
+        at += q
+        off[u + 1] = at
+    return pairs, d, c, off
 
 
 @njit(cache=True, nogil=True)

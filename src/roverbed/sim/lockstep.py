@@ -335,10 +335,12 @@ class Simulation:
         nan = np.where(ok, 0.0, np.nan)
         passes = {name: v[:, :, c] + nan for c, name in enumerate(_TICK_FIELDS)}
 
-        def contacts(j):
-            self._record_contacts(w0[j], truth["time"][j], bufs[0][j, :, 0:2])
+        events = None if self._contacts is None else self._block_contacts(w0, truth["time"], bufs[0][:n, :, 0:2])
 
-        self.rec.write_windows(w0, truth, fix, passes, None if self._contacts is None else contacts)
+        def contacts(j):   # the block's contacts, found at once, written in their windows
+            self._write_contacts(w0[j], events[j])
+
+        self.rec.write_windows(w0, truth, fix, passes, None if events is None else contacts)
 
     def _write_windows(self, k0: int, k1: int, bufs) -> None:
         """The messages of windows ``k0 .. k1`` simulated on the compiled path (their rows of
@@ -433,10 +435,27 @@ class Simulation:
     def _record_contacts(self, w0: float, s, xy) -> None:
         """``/rover/contact`` events at ``w0``: the true positions there, interpolated between each
         rover's last sample and this one (``s``, ``xy``)."""
+        self._write_contacts(w0, self._contact_events(w0, s, xy))
+
+    def _contact_events(self, w0: float, s, xy):
+        """The contacts begun and ended at ``w0`` (:meth:`_record_contacts`)."""
         s_prev, xy_prev, at = self._truth_prev
         positions_between(float(w0), s_prev, xy_prev, np.ascontiguousarray(s, dtype=float),
                           np.ascontiguousarray(xy, dtype=float), at)
-        rec = contact_records(self._contacts.update(at), self.ids)
+        return self._contacts.update(at)
+
+    def _block_contacts(self, w0, s, xy) -> list:
+        """:meth:`_contact_events` of windows ``w0`` (W,), their samples ``s`` (W, R) and ``xy``
+        (W, R, 2), the tracker's checks in one call (:meth:`ContactTracker.update_many`)."""
+        s_prev, xy_prev, _ = self._truth_prev
+        at = np.empty((len(w0), len(self.ids), 2))
+        for j, t in enumerate(w0.tolist()):
+            positions_between(t, s_prev, xy_prev, np.ascontiguousarray(s[j], dtype=float),
+                              np.ascontiguousarray(xy[j], dtype=float), at[j])
+        return self._contacts.update_many(at)
+
+    def _write_contacts(self, w0: float, events) -> None:
+        rec = contact_records(events, self.ids)
         if rec is not None:
             self.rec.event(CONTACT, w0, **rec)
 
