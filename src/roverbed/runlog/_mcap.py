@@ -8,7 +8,8 @@ message is one ``struct`` header and its bytes appended to the chunk's list, the
 compressed and written straight to the file, and a chunk's message indexes packed with numpy. The
 file is the one ``mcap.writer.Writer`` writes for the same calls, byte for byte (the same records
 in the same order, the same chunking, LZ4 and ZSTD as it calls them; ``tests/runlog/
-test_runlog.py`` holds the two equal), and the rare records — header, schemas, channels,
+test_runlog.py`` holds the two equal) but for the run logs' LZ4, made faster (``lz4_fast``: LZ4's
+acceleration 4 and independent blocks, still standard LZ4 frames), and the rare records — header, schemas, channels,
 metadata, the summary and the footer — are written by the package's own record classes.
 """
 
@@ -25,17 +26,23 @@ from mcap.records import (Channel, ChunkIndex, DataEnd, Footer, Header, Metadata
                           SummaryOffset)
 from mcap.writer import MCAP0_MAGIC
 
-__all__ = ["McapWriter"]
+__all__ = ["McapWriter", "LZ4_FAST_LEVEL"]
+
+LZ4_FAST_LEVEL = -4
+"""The LZ4 frames' level with ``lz4_fast``: LZ4's acceleration 4, blocks compressed independently
+(a 1000-rover log's chunks: 8.4 ms for 36 MB instead of 15, 7 % larger)."""
 
 _MESSAGE = struct.Struct("<BQHIQQ")   # opcode, record length, channel id, sequence, log time, publish time
 _CHUNK = struct.Struct("<BQQQQI")     # opcode, record length, start, end, uncompressed size, its CRC
 _INDEX = struct.Struct("<BQHI")       # opcode, record length, channel id, the entries' byte count
 
 
-def _compressor(compression: str):
+def _compressor(compression: str, lz4_fast: bool):
     if compression == "lz4":
         import lz4.frame
 
+        if lz4_fast:
+            return lambda raw: lz4.frame.compress(raw, compression_level=LZ4_FAST_LEVEL, block_linked=False)
         return lz4.frame.compress
     if compression == "zstd":
         import zstandard
@@ -51,13 +58,14 @@ class McapWriter:
     compressed ``compression`` ("lz4", "zstd" or "" for none), with every index and the summary
     (as ``mcap.writer.Writer`` with its defaults). The calls are that writer's: :meth:`start`,
     :meth:`register_schema`, :meth:`register_channel`, :meth:`add_metadata`, :meth:`add_message`,
-    :meth:`flush`, :meth:`finish`."""
+    :meth:`flush`, :meth:`finish`. ``lz4_fast``: LZ4 chunks compressed faster (:data:`LZ4_FAST_LEVEL`;
+    standard LZ4 frames, read as any); otherwise as that writer compresses them."""
 
-    def __init__(self, stream, *, chunk_size: int = 1024 * 1024, compression: str = "zstd"):
+    def __init__(self, stream, *, chunk_size: int = 1024 * 1024, compression: str = "zstd", lz4_fast: bool = False):
         self._f = stream
         self._chunk_size = int(chunk_size)
         self._compression = compression
-        self._compress = _compressor(compression)
+        self._compress = _compressor(compression, lz4_fast)
         self._rb = RecordBuilder()
         self._schemas: dict[int, Schema] = {}
         self._channels: dict[int, Channel] = {}

@@ -27,7 +27,7 @@ ENCODINGS = ("protobuf", "json")
 "json" (as every other topic)."""
 COMPRESSIONS = ("zstd", "lz4")
 """How the MCAP chunks are compressed: "zstd" (smaller) or "lz4" (several times faster, logs of
-binary columns about 15–20 % larger)."""
+binary columns about a quarter larger; LZ4's acceleration 4, :data:`roverbed.runlog._mcap.LZ4_FAST_LEVEL`)."""
 
 
 class RunLogWriter:
@@ -58,7 +58,7 @@ class RunLogWriter:
             self._file = open(self.path, "wb")
         except OSError as e:
             raise InputError(f"{self.path}: cannot write run log ({e.strerror})") from None
-        self._writer = McapWriter(self._file, chunk_size=chunk_size, compression=compression)
+        self._writer = McapWriter(self._file, chunk_size=chunk_size, compression=compression, lz4_fast=True)
         self._writer.start(profile=_PROFILE, library="roverbed")
         self._channels: dict[str, int] = {}
         self._layouts: dict[str, _proto.Layout] = {}  # the columnar topics written so far
