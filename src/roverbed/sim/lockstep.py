@@ -218,7 +218,7 @@ class Simulation:
         self._rec_bufs = None   # a recorded run's blocks of windows on the compiled path (_run_compiled)
         self.compiled_reason: str | None = reason
         try:
-            self.rec.header(scenario, self.footprint_radius_m, self.plan)
+            self.rec.header(scenario, self.footprint_radius_m, self.plan, self.cfg)
             st = self.stage.state
             self.rec.write("/rover/truth", 0.0, time=np.zeros(r), x=st[:, 0], y=st[:, 1], heading=st[:, 2],
                            **_altitude(self.stage))
@@ -332,8 +332,11 @@ class Simulation:
         w0, truth, fix = self._block_fields(k0, k1, bufs)
         n = k1 - k0
         v, ok = bufs[3][:n, :, 1, 0], bufs[4][:n, :, 1, 0]
-        nan = np.where(ok, 0.0, np.nan)
-        passes = {name: v[:, :, c] + nan for c, name in enumerate(_TICK_FIELDS)}
+        if ok.all():   # every rover's loop ran in every window: its values as they are
+            passes = {name: v[:, :, c] for c, name in enumerate(_TICK_FIELDS)}
+        else:
+            nan = np.where(ok, 0.0, np.nan)
+            passes = {name: v[:, :, c] + nan for c, name in enumerate(_TICK_FIELDS)}
 
         events = None if self._contacts is None else self._block_contacts(w0, truth["time"], bufs[0][:n, :, 0:2])
 

@@ -35,14 +35,15 @@ def run_metadata(scenario: Scenario) -> dict[str, str]:
 
 def write_header(w: RunLogWriter, scenario: Scenario, ids: np.ndarray, *, live: bool = False,
                  t0_epoch_s: float | None = None, fleet: str | None = None, footprint_radius_m=None,
-                 record_every: int = 1, plan=None) -> None:
+                 record_every: int = 1, plan=None, cfg=None) -> None:
     """Write ``/run`` (what ran, the resolved controller) and ``/rover/plan`` (every rover's
     waypoints, start, speed) of ``scenario`` at t = 0; ``live``, ``t0_epoch_s`` and ``fleet`` for a
     run recorded by the base station; ``footprint_radius_m`` (R,) the rovers' footprints, m, for
     the plan (None: not written — the metrics then take the P3-AT's); ``record_every`` the
-    simulator's decimation (written when above 1); ``plan`` the scenario's
-    (:meth:`~roverbed.sim.scenario.Scenario.plan`, when the caller has it already)."""
-    cfg = scenario.onboard_config()
+    simulator's decimation (written when above 1); ``plan`` and ``cfg`` the scenario's
+    (:meth:`~roverbed.sim.scenario.Scenario.plan`, :meth:`~roverbed.sim.scenario.Scenario.onboard_config`),
+    when the caller has them already."""
+    cfg = scenario.onboard_config() if cfg is None else cfg
     oc = cfg.controller
     if isinstance(oc, ControllerConfig):
         law = dict(law=oc.law, kv=oc.kv, tau_s=oc.tau_s, max_intercept_rad=oc.max_intercept_rad)
@@ -121,13 +122,13 @@ class Recorder:
         self._window = 0       # windows started so far
         self.recording = True  # this window's per-rover topics are written
 
-    def header(self, scenario: Scenario, footprint_radius_m=None, plan=None) -> None:
-        """``/run`` and ``/rover/plan`` (:func:`write_header`; ``plan`` the scenario's, when the
-        caller has it already)."""
+    def header(self, scenario: Scenario, footprint_radius_m=None, plan=None, cfg=None) -> None:
+        """``/run`` and ``/rover/plan`` (:func:`write_header`; ``plan`` and ``cfg`` the scenario's,
+        when the caller has them already)."""
         if self.w is not None:
             plan = scenario.plan() if plan is None else plan
             write_header(self.w, scenario, self.ids, footprint_radius_m=footprint_radius_m, record_every=self.every,
-                         plan=plan)
+                         plan=plan, cfg=cfg)
             wp = plan_waypoints(scenario, plan)
             self.fox.header(scenario.room, wp, footprint_radius_m, extent=scenario_extent(scenario, wp))
 
