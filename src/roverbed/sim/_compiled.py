@@ -229,10 +229,18 @@ def record_buffers(windows: int, r: int, slots: int = 1) -> tuple:
     control tick before the sample (call 0) and after it (call 1), up to ``slots`` of each a
     window, its values (t, estimate x, y, vx, vy, heading, V, ΔV, θ_d, cross-track, target, done;
     kept only where it ran; zeros before, as the values of a tick that did not run are added to
-    NaN, never read) and whether it ran (had an estimate); the ticks of each call."""
-    return (np.empty((windows, r, 3)), np.empty((windows, r, 6)), np.empty((windows, r), dtype=np.int8),
-            np.zeros((windows, r, 2, slots, _TICK_VALUES)), np.zeros((windows, r, 2, slots), dtype=np.bool_),
-            np.zeros((windows, r, 2), dtype=np.int64))
+    NaN, never read) and whether it ran (had an estimate); the ticks of each call. The rover axis
+    is each array's last in memory (the arrays are views of it in this order): a window's value of
+    one kind for all rovers is one contiguous row, as the kernel writes them rover after rover and
+    as a message's column is read."""
+    def rovers_last(shape, dtype=float, zero=False):
+        base = (np.zeros if zero else np.empty)((shape[0],) + shape[2:] + (r,), dtype=dtype)
+        return np.moveaxis(base, -1, 1)
+
+    return (rovers_last((windows, r, 3)), rovers_last((windows, r, 6)), np.empty((windows, r), dtype=np.int8),
+            rovers_last((windows, r, 2, slots, _TICK_VALUES), zero=True),
+            rovers_last((windows, r, 2, slots), dtype=np.bool_, zero=True),
+            rovers_last((windows, r, 2), dtype=np.int64, zero=True))
 
 
 def record_bytes(slots: int) -> int:
