@@ -291,7 +291,7 @@ def test_the_crosstrack_figure_plots_each_rovers_error_in_mm_its_new_legs_and_th
     log = read_log(tmp_path / "c.mcap")
     ts, ds, legs = crosstrack_series(log, 0)
     np.testing.assert_array_equal(ts, t)
-    np.testing.assert_array_equal(ds, d[:, 0])
+    np.testing.assert_array_equal(ds, d[:, 0].astype(np.float32))   # the log's cross-track is float32
     assert legs.tolist() == [t[t >= 4.0][0]]
     ax = crosstrack_figure(log, band_m=0.02).axes[0]
     lines = [ln for ln in ax.get_lines() if len(ln.get_xdata()) == t.size]

@@ -5,8 +5,9 @@ A log holds messages on topics. Each message is one time step of one kind of dat
 rovers: ``{"t": seconds, "rover": [ids…], <field>: [per-rover values…], …}`` — arrays have the
 rover axis first. The batch topics (``/rover/truth``, ``/rover/sensor``, ``/rover/fix``,
 ``/rover/estimate``, ``/rover/command``: one message per sensor window with all rovers) are binary
-columns, protobuf with one packed field per field and the full float64 values
-(:mod:`roverbed.runlog._proto`; ``RunLogWriter(encoding="json")`` or a scenario's
+columns, protobuf with one packed field per field, the time stamps and the true and estimated
+positions the float64 values, the rest float32 (:attr:`roverbed.runlog.schema.Topic.single`;
+:mod:`roverbed.runlog._proto`; ``RunLogWriter(encoding="json")`` or a scenario's
 ``[record] encoding = "json"`` writes them as JSON instead, rounded to 1e-6 by the simulator); every
 other topic is JSON, for people to read. :func:`read_log` reads both, so older all-JSON logs read
 as they did. The topics and their fields are declared once, with each field's unit and

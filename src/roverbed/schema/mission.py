@@ -344,8 +344,9 @@ class RecordSpec(Spec):
                                 "latest control pass then; events (/rover/contact, /planner/update) every time",
                                 ge=1, le=100_000)] = 1
     encoding: Annotated[Literal["protobuf", "json"],
-                        field('the per-rover topics\' encoding: "protobuf" (binary columns, the full float64 '
-                              'values) | "json" (values rounded to 1e-6)')] = "protobuf"
+                        field('the per-rover topics\' encoding: "protobuf" (binary columns: time stamps and the '
+                              'true and estimated positions float64, the other values float32) | "json" (values '
+                              'rounded to 1e-6)')] = "protobuf"
     compression: Annotated[Literal["lz4", "zstd"],
                            field('the log\'s chunks: "lz4" (several times faster to write; logs about 15–20 % '
                                  'larger) | "zstd"')] = "lz4"
