@@ -30,7 +30,7 @@ __all__ = ["McapWriter", "LZ4_FAST_LEVEL"]
 
 LZ4_FAST_LEVEL = -4
 """The LZ4 frames' level with ``lz4_fast``: LZ4's acceleration 4, blocks compressed independently
-(a 1000-rover log's chunks: 8.4 ms for 36 MB instead of 15, 7 % larger)."""
+(faster than the package writer's LZ4 frames, a little larger)."""
 
 _MESSAGE = struct.Struct("<BQHIQQ")   # opcode, record length, channel id, sequence, log time, publish time
 _CHUNK = struct.Struct("<BQQQQI")     # opcode, record length, start, end, uncompressed size, its CRC
