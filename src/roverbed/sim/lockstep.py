@@ -359,6 +359,7 @@ class Simulation:
         w0s, truth, fix = self._block_fields(k0, k1, bufs)
         pre = (rec.encode_windows(TRUTH, w0s, truth), rec.encode_windows(FIX, w0s, fix)) if rec.encodes_blocks \
             else None
+        events = None if self._contacts is None else self._block_contacts(w0s, truth["time"], bufs[0][:n, :, 0:2])
         for j, w0 in enumerate(w0s.tolist()):
             rec.start_window(w0)
             for call in (0, 1):
@@ -367,8 +368,8 @@ class Simulation:
                         rec.write_encoded(TRUTH, w0, pre[0][j], {k: truth[k][j] for k in ("x", "y", "heading")})
                     else:
                         rec.write(TRUTH, w0, **{k: f[j] for k, f in truth.items()})
-                    if self._contacts is not None:
-                        self._record_contacts(w0, truth["time"][j], bufs[0][j, :, 0:2])
+                    if events is not None:
+                        self._write_contacts(w0, events[j])
                     if pre is not None:
                         rec.write_encoded(FIX, w0, pre[1][j])
                     else:

@@ -206,7 +206,7 @@ class Recorder:
         if self.every == 1 and self._last_ran is not None and (self._last_ran & out.ran).any():
             self.end_window(self._t)
         more = _tick_fields(np.where(out.ran, tick_t, np.nan), out)
-        if self._fields is None:
+        if self._fields is None or out.ran.all():   # (every rover's pass replaces the merged ones)
             self._fields = more
         else:
             self._fields = {k: np.where(out.ran, more[k], v) for k, v in self._fields.items()}
