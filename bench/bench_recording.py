@@ -11,7 +11,8 @@ size: the recorded/unrecorded CPU time ratios and the log sizes; with the parts 
 run's time spent in the Foxglove view topics and in the contacts (tracking and their events: the
 bench fleets' footprints overlap, 1000 rovers on a 0.2 m × 0.4 m grid), measured around their
 calls; and the same with ``[record] every = N``; and, for 1, 10 and 100 rovers, the recorded run's
-real-time factor beside the unrecorded one's.
+real-time factor beside the unrecorded one's; and what the 1000-rover default log's messages hold
+(their count and bytes: the batch topics, the Foxglove view, the rest).
 
 Target (issue 15): recording at 1000 rovers costs <= 25 % of the unrecorded time.
 
@@ -76,6 +77,24 @@ def run(sc, path, compiled: bool = True) -> tuple[float, dict, float]:
     return cpu, dict(_spent), size
 
 
+def _message_bytes(path) -> str:
+    """What the messages of the log ``path`` hold: their count and bytes, by kind of topic."""
+    from mcap.reader import make_reader
+
+    count, size = {}, {}
+    with open(path, "rb") as f:
+        for _, ch, m in make_reader(f).iter_messages():
+            kind = ("batch" if ch.topic in ("/rover/truth", "/rover/fix", "/rover/estimate", "/rover/command",
+                                            "/rover/sensor") else "Foxglove" if ch.topic.startswith("/foxglove/")
+                    else "other")
+            count[kind] = count.get(kind, 0) + 1
+            size[kind] = size.get(kind, 0) + len(m.data)
+    parts = ", ".join(f"{k} {count[k]} messages {size[k] / 1e6:.1f} MB" for k in ("batch", "Foxglove", "other")
+                      if k in count)
+    return f"  1000 rovers, the default log's messages: {sum(count.values())}, {sum(size.values()) / 1e6:.1f} MB " \
+           f"({parts}); file {path.stat().st_size / 1e6:.1f} MB"
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--duration", type=float, default=10.0, help="simulated s of each 1000-rover run (100 rovers: "
@@ -106,6 +125,7 @@ def main(argv=None) -> int:
                     path = None if enc is None else Path(tmp) / f"{label}-{every}-{comp}.mcap"
                     s = sc if enc is None else _recorded(sc, encoding=enc, every=every, compression=comp)
                     rows[case].append(run(s, path, compiled=compiled))
+            bytes_line = _message_bytes(Path(tmp) / "protobuf-1-lz4.mcap") if n == 1000 else None
         base = float(np.median([r[0] for r in rows[cases[0]]]))
         ref_base = float(np.median([r[0] for r in rows[cases[-1]]]))
         for case in cases[1:-1]:
@@ -119,6 +139,8 @@ def main(argv=None) -> int:
             print(f"{n:>6} {duration:>4g} {every:>5} {label:>9} {comp:>5} {ratio:>6.2f} {100 * (ratio - 1):>5.0f}% "
                   f"{100 * fox:>8.0f}% {100 * con:>8.0f}% {100 * (ratio - 1 - fox - con):>5.0f}% {size:>8.1f}",
                   flush=True)
+        if bytes_line is not None:
+            print(bytes_line)
         rec = float(np.median([r[0] for r in rows[cases[1]]]))
         print(f"{n:>6} rovers unrecorded: {base:.2f} CPU s for {duration:g} s ({duration / base:.1f}x real time) "
               f"compiled, {ref_base:.2f} CPU s ({duration / ref_base:.1f}x) on the reference path; recorded "
