@@ -270,12 +270,20 @@ class ContactTracker:
         now = i * r + j                      # ascending: close_pairs orders by (i, j)
         if now.size == was.size and (now == was).all():
             return _NO_EVENTS
-        new = ~np.isin(now, was, assume_unique=True)
-        gone = was[~np.isin(was, now, assume_unique=True)]
+        new = ~_in_sorted(now, was)
+        gone = was[~_in_sorted(was, now)]
         b = np.stack([i[new], j[new]], axis=1)
         e = np.stack([gone // r, gone % r], axis=1)
         ended_d = np.hypot(*(p[e[:, 0]] - p[e[:, 1]]).T) if e.size else np.zeros(0)
         return ContactEvents(b, d[new], rad[b[:, 0]] + rad[b[:, 1]], e, ended_d, rad[e[:, 0]] + rad[e[:, 1]])
+
+
+def _in_sorted(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Which of ``a`` are in ``b``, ``b`` ascending (np.isin of sorted keys, by bisection)."""
+    if b.size == 0:
+        return np.zeros(a.shape, dtype=bool)
+    at = np.minimum(np.searchsorted(b, a), b.size - 1)
+    return b[at] == a
 
 
 @njit(cache=True, nogil=True)

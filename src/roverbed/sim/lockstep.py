@@ -218,7 +218,7 @@ class Simulation:
         self._rec_bufs = None   # a recorded run's blocks of windows on the compiled path (_run_compiled)
         self.compiled_reason: str | None = reason
         try:
-            self.rec.header(scenario, self.footprint_radius_m, self.plan, self.cfg)
+            self.rec.header(scenario, self.footprint_radius_m, self.plan, self.cfg, self._start)
             st = self.stage.state
             self.rec.write("/rover/truth", 0.0, time=np.zeros(r), x=st[:, 0], y=st[:, 1], heading=st[:, 2],
                            **_altitude(self.stage))

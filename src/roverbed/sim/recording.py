@@ -35,14 +35,14 @@ def run_metadata(scenario: Scenario) -> dict[str, str]:
 
 def write_header(w: RunLogWriter, scenario: Scenario, ids: np.ndarray, *, live: bool = False,
                  t0_epoch_s: float | None = None, fleet: str | None = None, footprint_radius_m=None,
-                 record_every: int = 1, plan=None, cfg=None) -> None:
+                 record_every: int = 1, plan=None, cfg=None, start=None) -> None:
     """Write ``/run`` (what ran, the resolved controller) and ``/rover/plan`` (every rover's
     waypoints, start, speed) of ``scenario`` at t = 0; ``live``, ``t0_epoch_s`` and ``fleet`` for a
     run recorded by the base station; ``footprint_radius_m`` (R,) the rovers' footprints, m, for
     the plan (None: not written — the metrics then take the P3-AT's); ``record_every`` the
-    simulator's decimation (written when above 1); ``plan`` and ``cfg`` the scenario's
-    (:meth:`~roverbed.sim.scenario.Scenario.plan`, :meth:`~roverbed.sim.scenario.Scenario.onboard_config`),
-    when the caller has them already."""
+    simulator's decimation (written when above 1); ``plan``, ``cfg`` and ``start`` the scenario's
+    (:meth:`~roverbed.sim.scenario.Scenario.plan`, :meth:`~roverbed.sim.scenario.Scenario.onboard_config`,
+    :meth:`~roverbed.sim.scenario.Scenario.start_poses`), when the caller has them already."""
     cfg = scenario.onboard_config() if cfg is None else cfg
     oc = cfg.controller
     if isinstance(oc, ControllerConfig):
@@ -50,7 +50,7 @@ def write_header(w: RunLogWriter, scenario: Scenario, ids: np.ndarray, *, live: 
     else:  # a user's law: its name, none of the built-in law's gains
         law = dict(law=controller_name(cfg.control_law), kv=None, tau_s=None, max_intercept_rad=None)
     plan = scenario.plan() if plan is None else plan
-    start = scenario.start_poses()
+    start = scenario.start_poses() if start is None else start
     r = len(ids)
     w.write(RUN, 0.0, name=scenario.name, description=scenario.description, scenario=scenario.text,
             seed=scenario.seed, mode=cfg.mode, duration_s=scenario.duration_s, sensor_rate_hz=scenario.sensor.rate_hz,
@@ -67,14 +67,15 @@ def plan_waypoints(scenario: Scenario, plan=None) -> list[np.ndarray]:
     """Every rover's waypoints, (N, 2) each, in the scenario's order (of ``plan``, the scenario's
     plan when the caller has it already)."""
     plan = scenario.plan() if plan is None else plan
-    return [np.asarray(wp)[:int(c)] for wp, c in zip(plan.waypoints, plan.count)]
+    wp = np.asarray(plan.waypoints)
+    return [wp[i, :c] for i, c in enumerate(np.asarray(plan.count).tolist())]
 
 
-def scenario_extent(scenario: Scenario, waypoints=None) -> tuple:
+def scenario_extent(scenario: Scenario, waypoints=None, start=None) -> tuple:
     """The floor the rovers' starts and waypoints span, 1 m around: ((x0, x1), (y0, y1)) m
-    (``waypoints``: :func:`plan_waypoints`, when the caller has them already)."""
-    pts = np.concatenate([scenario.start_poses()[:, :2], *(plan_waypoints(scenario) if waypoints is None
-                                                           else waypoints)])
+    (``waypoints``: :func:`plan_waypoints`, ``start`` the start poses, when the caller has them)."""
+    start = scenario.start_poses() if start is None else start
+    pts = np.concatenate([start[:, :2], *(plan_waypoints(scenario) if waypoints is None else waypoints)])
     return ((float(pts[:, 0].min()) - 1, float(pts[:, 0].max()) + 1),
             (float(pts[:, 1].min()) - 1, float(pts[:, 1].max()) + 1))
 
@@ -122,15 +123,16 @@ class Recorder:
         self._window = 0       # windows started so far
         self.recording = True  # this window's per-rover topics are written
 
-    def header(self, scenario: Scenario, footprint_radius_m=None, plan=None, cfg=None) -> None:
-        """``/run`` and ``/rover/plan`` (:func:`write_header`; ``plan`` and ``cfg`` the scenario's,
-        when the caller has them already)."""
+    def header(self, scenario: Scenario, footprint_radius_m=None, plan=None, cfg=None, start=None) -> None:
+        """``/run`` and ``/rover/plan`` (:func:`write_header`; ``plan``, ``cfg`` and ``start`` the
+        scenario's, when the caller has them already)."""
         if self.w is not None:
             plan = scenario.plan() if plan is None else plan
+            start = scenario.start_poses() if start is None else start
             write_header(self.w, scenario, self.ids, footprint_radius_m=footprint_radius_m, record_every=self.every,
-                         plan=plan, cfg=cfg)
+                         plan=plan, cfg=cfg, start=start)
             wp = plan_waypoints(scenario, plan)
-            self.fox.header(scenario.room, wp, footprint_radius_m, extent=scenario_extent(scenario, wp))
+            self.fox.header(scenario.room, wp, footprint_radius_m, extent=scenario_extent(scenario, wp, start))
 
     def write(self, topic: str, t: float, **fields) -> None:
         """One message on a per-rover topic, for all the run's rovers (none in a window that is
