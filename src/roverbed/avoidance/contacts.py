@@ -203,22 +203,16 @@ class ContactTracker:
     positions of the last search (a Verlet list, as molecular dynamics keeps its neighbour lists),
     and each update measures only those. While no rover has moved more than ``skin_m / 2`` since that
     search, every pair now in contact is among them (each of its two rovers moved at most half the
-    skin); once one has, or a rover unseen then is seen now, the pairs are searched again. Nor are
-    all candidates measured: a pair's distance has changed since the search by at most twice the
-    largest move of a rover since then, so only the candidates whose distance then was within that
-    of their contact distance can have begun or ended a contact; they are kept in the order of that
-    margin, and an update measures the first of them (all of them once a rover is unseen)."""
+    skin); once one has, or a rover unseen then is seen now, the tree is searched again."""
 
     def __init__(self, radius, skin_m: float = 0.3):
         self.radius = np.asarray(radius, dtype=float)
         self.skin_m = float(skin_m)
         self.searches = 0                     # searches so far (the rest were candidate checks)
         self._ref: np.ndarray | None = None   # positions of the last search
-        self._ci = self._cj = np.zeros(0, dtype=np.int64)  # its candidates, by their margin (below)
+        self._ci = self._cj = np.zeros(0, dtype=np.int64)  # its candidates, ordered by (i, j)
         self._cin = np.zeros(0, dtype=bool)   # which candidates are in contact (valid while _ref holds)
         self._reach2 = np.zeros(0)            # their contact distances, squared
-        self._margin = np.zeros(0)            # |distance - contact distance| at the search, ascending
-        self._moved = np.zeros(1)             # the largest move of a rover since the search (inf: one unseen)
 
     @property
     def in_contact(self) -> set[tuple[int, int]]:
@@ -235,8 +229,7 @@ class ContactTracker:
         while k < w:
             if self._ref is not None and self._ref.shape == pos.shape[1:]:
                 n, b, bd, bc, bo, e, ed, ec, eo = _check_many(pos, k, self._ref, (0.5 * self.skin_m) ** 2, self._ci,
-                                                              self._cj, self._reach2, self._cin, self.radius,
-                                                              self._margin, self._moved)
+                                                              self._cj, self._reach2, self._cin, self.radius)
                 for u in range(n):
                     b0, b1, e0, e1 = bo[u], bo[u + 1], eo[u], eo[u + 1]
                     out.append(_NO_EVENTS if b0 == b1 and e0 == e1 else
@@ -256,7 +249,7 @@ class ContactTracker:
         held = False
         if ref is not None and ref.shape == p.shape:   # the candidates measured, if they still hold
             held, b, bd, bc, e, ed, ec = _check(p, ref, (0.5 * self.skin_m) ** 2, self._ci, self._cj, self._reach2,
-                                                self._cin, rad, self._margin, self._moved)
+                                                self._cin, rad)
         if held:   # self._cin now as they are
             if b.shape[0] == 0 and e.shape[0] == 0:
                 return _NO_EVENTS
@@ -267,17 +260,14 @@ class ContactTracker:
         """A new search at ``p``: the candidates from it, and what changed since the last update."""
         rad = self.radius
         r = max(rad.size, 1)
-        was = np.sort(self._ci[self._cin] * r + self._cj[self._cin])  # in contact until now
+        was = self._ci[self._cin] * r + self._cj[self._cin]  # in contact until now (ascending, as the candidates)
         ci, cj, cd = close_pairs(p, rad, self.skin_m)
         self.searches += 1
-        reach = rad[ci] + rad[cj]
-        cin = cd < reach
-        i, j, d = ci[cin], cj[cin], cd[cin]
+        self._ref, self._ci, self._cj = p.copy(), ci, cj
+        self._reach2 = (rad[ci] + rad[cj]) ** 2
+        self._cin = cd < rad[ci] + rad[cj]
+        i, j, d = ci[self._cin], cj[self._cin], cd[self._cin]
         now = i * r + j                      # ascending: close_pairs orders by (i, j)
-        margin = np.abs(cd - reach)
-        by = np.argsort(margin, kind="stable")
-        self._ref, self._ci, self._cj, self._cin = p.copy(), ci[by], cj[by], cin[by]
-        self._reach2, self._margin, self._moved = (reach ** 2)[by], margin[by], np.zeros(1)
         if now.size == was.size and (now == was).all():
             return _NO_EVENTS
         new = ~_in_sorted(now, was)
@@ -297,58 +287,43 @@ def _in_sorted(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 @njit(cache=True, nogil=True)
-def _within(p, ref, limit2):
-    """Every rover seen in ``p`` was seen in ``ref`` and is within sqrt(``limit2``) of it there;
-    and the largest of their moves (inf when a rover seen in ``ref`` is not seen in ``p``)."""
-    most = 0.0
+def _within(p, ref, limit2) -> bool:
+    """Every rover seen in ``p`` was seen in ``ref`` and is within sqrt(``limit2``) of it there."""
     for k in range(p.shape[0]):
         px, py = p[k, 0], p[k, 1]
         if not (np.isfinite(px) and np.isfinite(py)):
-            if np.isfinite(ref[k, 0]) and np.isfinite(ref[k, 1]):
-                most = np.inf                 # seen then, not now: its pairs all measured
-            continue
+            continue                          # not seen now
         rx, ry = ref[k, 0], ref[k, 1]
         if not (np.isfinite(rx) and np.isfinite(ry)):
-            return False, most                # a rover not in the last search
+            return False                      # a rover not in the last search
         dx, dy = px - rx, py - ry
-        d2 = dx * dx + dy * dy
-        if d2 > limit2:
-            return False, most
-        most = max(most, d2)
-    return True, math.sqrt(most)
+        if dx * dx + dy * dy > limit2:
+            return False
+    return True
 
 
 @njit(cache=True, nogil=True)
-def _check(p, ref, limit2, ci, cj, reach2, cin, rad, margin, moved):
+def _check(p, ref, limit2, ci, cj, reach2, cin, rad):
     """The candidates still hold at ``p`` (:func:`_within`) and, if they do, :func:`_measure`'s
-    answer for those that may have changed (``margin`` below twice the largest move since the
-    search, ``moved[0]``, kept up to date) as events, each kind in the order of its pairs: (held,
-    begun pairs (n, 2), their distances and contact distances, the same of those ended); not held:
-    nothing measured, ``cin`` as it was."""
-    held, most = _within(p, ref, limit2)
-    if not held:
+    answer as events: (held, begun pairs (n, 2), their distances and contact distances, the same of
+    those ended); not held: nothing measured, ``cin`` as it was."""
+    if not _within(p, ref, limit2):
         e = np.zeros((0, 2), dtype=np.int64)
         return False, e, np.zeros(0), np.zeros(0), e, np.zeros(0), np.zeros(0)
-    moved[0] = max(moved[0], most)
-    n = np.searchsorted(margin, 2.0 * moved[0] + 1e-9, side="right") if np.isfinite(moved[0]) else margin.size
-    began, ended, d2b, d2e = _measure(p, ci[:n], cj[:n], reach2[:n], cin[:n])
-    r = p.shape[0]
-    out = []
-    for idx, d2 in ((began, d2b), (ended, d2e)):
-        key = ci[idx] * r + cj[idx]
-        order = np.argsort(key)
-        pairs, dist, contact = np.empty((idx.size, 2), dtype=np.int64), np.empty(idx.size), np.empty(idx.size)
-        for u in range(idx.size):
-            k = idx[order[u]]
-            pairs[u, 0], pairs[u, 1] = ci[k], cj[k]
-            dist[u] = math.sqrt(d2[order[u]])
-            contact[u] = rad[ci[k]] + rad[cj[k]]
-        out.append((pairs, dist, contact))
-    return True, out[0][0], out[0][1], out[0][2], out[1][0], out[1][1], out[1][2]
+    began, ended, d2b, d2e = _measure(p, ci, cj, reach2, cin)
+    b, e = np.empty((began.size, 2), dtype=np.int64), np.empty((ended.size, 2), dtype=np.int64)
+    bc, ec = np.empty(began.size), np.empty(ended.size)
+    for u in range(began.size):
+        b[u, 0], b[u, 1] = ci[began[u]], cj[began[u]]
+        bc[u] = rad[b[u, 0]] + rad[b[u, 1]]
+    for u in range(ended.size):
+        e[u, 0], e[u, 1] = ci[ended[u]], cj[ended[u]]
+        ec[u] = rad[e[u, 0]] + rad[e[u, 1]]
+    return True, b, np.sqrt(d2b), bc, e, np.sqrt(d2e), ec
 
 
 @njit(cache=True, nogil=True)
-def _check_many(pos, k0, ref, limit2, ci, cj, reach2, cin, rad, margin, moved):
+def _check_many(pos, k0, ref, limit2, ci, cj, reach2, cin, rad):
     """:func:`_check` of instants ``k0, k0 + 1, …`` of ``pos`` (W, R, 2) while the candidates hold:
     (how many held, then the begun pairs, distances, contact distances and each instant's offsets
     into them (n + 1,), the same of the ended), ``cin`` as of the last instant held."""
@@ -356,7 +331,7 @@ def _check_many(pos, k0, ref, limit2, ci, cj, reach2, cin, rad, margin, moved):
     n = 0
     bs, es = [], []
     while k0 + n < w:
-        held, b, bd, bc, e, ed, ec = _check(pos[k0 + n], ref, limit2, ci, cj, reach2, cin, rad, margin, moved)
+        held, b, bd, bc, e, ed, ec = _check(pos[k0 + n], ref, limit2, ci, cj, reach2, cin, rad)
         if not held:
             break
         bs.append((b, bd, bc))
