@@ -27,7 +27,7 @@ ENCODINGS = ("protobuf", "json")
 "json" (as every other topic)."""
 COMPRESSIONS = ("zstd", "lz4")
 """How the MCAP chunks are compressed: "zstd" (smaller) or "lz4" (several times faster, logs of
-binary columns about a quarter larger; LZ4's acceleration 4, :data:`roverbed.runlog._mcap.LZ4_FAST_LEVEL`)."""
+binary columns about 30 % larger: LZ4's acceleration 4, :data:`roverbed.runlog._mcap.LZ4_FAST_LEVEL`)."""
 
 
 class RunLogWriter:

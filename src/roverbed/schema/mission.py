@@ -348,7 +348,7 @@ class RecordSpec(Spec):
                               'true and estimated positions float64, the other values float32) | "json" (values '
                               'rounded to 1e-6)')] = "protobuf"
     compression: Annotated[Literal["lz4", "zstd"],
-                           field('the log\'s chunks: "lz4" (several times faster to write; logs about 15–20 % '
+                           field('the log\'s chunks: "lz4" (several times faster to write; logs about 30 % '
                                  'larger) | "zstd"')] = "lz4"
 
 
