@@ -459,6 +459,7 @@ class Simulation:
         return self._contacts.update_many(at)
 
     def _write_contacts(self, w0: float, events) -> None:
+        """The ``/rover/contact`` message of ``events`` at ``w0`` (none when nothing began or ended)."""
         rec = contact_records(events, self.ids)
         if rec is not None:
             self.rec.event(CONTACT, w0, **rec)
