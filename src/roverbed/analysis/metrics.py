@@ -476,7 +476,7 @@ def separation_metrics(log: RunLog, *, source: str = TRUTH.name, near_m: float =
     _, pos = _common_time_positions(log, source)
     rows, ii, jj, dd = [], [], [], []
     nearest = np.inf
-    for k in range(pos.shape[0]):    # one k-d tree per instant
+    for k in range(pos.shape[0]):    # one search per instant (a k-d tree for the nearest, cells for the pairs)
         nearest = min(nearest, nearest_separation(pos[k]))
         i, j, d = close_pairs(pos[k], radius, near_m)
         rows.append(np.full(i.size, k))
