@@ -15,8 +15,10 @@ from .schema import SchemaError, Topic, topic
 
 __all__ = ["RunLogWriter", "FORMAT_VERSION", "ENCODINGS", "COMPRESSIONS"]
 
-FORMAT_VERSION = 2
-"""2: the batch topics may be protobuf (1: every topic JSON); both read."""
+FORMAT_VERSION = 3
+"""3: the protobuf batch topics hold float32 columns (:attr:`roverbed.runlog.schema.Topic.single`)
+and the Foxglove trails are one topic; 2: the batch topics may be protobuf (float64 columns); 1:
+every topic JSON. All three read."""
 _PROFILE = "roverbed"
 
 
@@ -25,7 +27,7 @@ ENCODINGS = ("protobuf", "json")
 "json" (as every other topic)."""
 COMPRESSIONS = ("zstd", "lz4")
 """How the MCAP chunks are compressed: "zstd" (smaller) or "lz4" (several times faster, logs of
-binary columns about 15–20 % larger)."""
+binary columns about 30 % larger: LZ4's acceleration 4, :data:`roverbed.runlog._mcap.LZ4_FAST_LEVEL`)."""
 
 
 class RunLogWriter:
@@ -43,7 +45,7 @@ class RunLogWriter:
 
     def __init__(self, path: str | Path, *, metadata: Mapping[str, str] | None = None, chunk_size: int = 256 * 1024,
                  encoding: str = "protobuf", compression: str = "zstd"):
-        from mcap.writer import CompressionType, Writer
+        from ._mcap import McapWriter
 
         if encoding not in ENCODINGS:
             raise ValueError(f"`encoding` must be one of {', '.join(ENCODINGS)}, got {encoding!r}")
@@ -56,7 +58,7 @@ class RunLogWriter:
             self._file = open(self.path, "wb")
         except OSError as e:
             raise InputError(f"{self.path}: cannot write run log ({e.strerror})") from None
-        self._writer = Writer(self._file, chunk_size=chunk_size, compression=CompressionType[compression.upper()])
+        self._writer = McapWriter(self._file, chunk_size=chunk_size, compression=compression, lz4_fast=True)
         self._writer.start(profile=_PROFILE, library="roverbed")
         self._channels: dict[str, int] = {}
         self._layouts: dict[str, _proto.Layout] = {}  # the columnar topics written so far
@@ -103,11 +105,12 @@ class RunLogWriter:
         return _proto.encode_block(tp, self._layout(tp), t, fields)
 
     def write_encoded(self, topic_name: str | Topic, t: float, data) -> None:
-        """One message of :meth:`encode_block` (a row of its bytes) at time ``t`` (s)."""
+        """One message of :meth:`encode_block` (a row of its bytes, kept as it is until its chunk is
+        written: not to be changed) at time ``t`` (s)."""
         if self._closed:
             raise ValueError("the run log is closed")
         tp = topic(topic_name)
-        self._add(self._channel(tp, True), t, data.tobytes() if isinstance(data, np.ndarray) else data)
+        self._add(self._channel(tp, True), t, data)
 
     def _layout(self, tp: Topic) -> _proto.Layout:
         lay = self._layouts.get(tp.name)
@@ -130,10 +133,10 @@ class RunLogWriter:
             self._channels[tp.name] = ch
         return ch
 
-    def _add(self, ch: int, t: float, data: bytes) -> None:
-        ns = int(round(float(t) * 1e9))
+    def _add(self, ch: int, t: float, data) -> None:
+        ns = max(int(round(float(t) * 1e9)), 0)
         self._seq += 1
-        self._writer.add_message(ch, log_time=max(ns, 0), data=data, publish_time=max(ns, 0), sequence=self._seq)
+        self._writer.add_message(ch, ns, data, ns, self._seq)
 
     def write_foxglove_raw(self, topic: str, t: float, data: bytes, schema: tuple | None = None) -> None:
         """One message of a Foxglove topic (:mod:`roverbed.runlog.foxglove`), already encoded

@@ -14,15 +14,22 @@ room's, ``rover/<id>`` each rover's, x forward, z up):
                                   a plan update replaces that rover's ``plan/<id>``.
 ``/foxglove/tf``                  ``foxglove.FrameTransforms``: ``world`` → ``rover/<id>`` for every
                                   rover with a pose, all of them in one message, at most
-                                  :data:`TF_RATE_HZ` (simulated time), the poses as float64.
-``/foxglove/rover/<id>/trail``    ``foxglove.PosesInFrame``: the rover's last :data:`TRAIL_POSES`
-                                  poses, one a second, written every :data:`TRAIL_EVERY_S`.
+                                  :data:`TF_RATE_HZ` (simulated time) and at most
+                                  :data:`TF_PER_S` transforms a second (a fleet of more than 500
+                                  rovers less often: 1000 rovers at 5 Hz), the poses as float64.
+``/foxglove/trails``              ``foxglove.SceneUpdate``: every rover's trail, its last
+                                  :data:`TRAIL_POSES` positions, one a second, as the entity
+                                  ``trail/<id>`` (a line strip in ``world``), all rovers in one
+                                  message every :data:`TRAIL_EVERY_S` (logs written before held a
+                                  ``foxglove.PosesInFrame`` topic ``/foxglove/rover/<id>/trail`` per
+                                  rover: a thousand topics for a thousand rovers, each its own
+                                  message).
 
 The simulator writes the true poses (its ``/rover/truth``), the base the rovers' own estimates
 (``/rover/estimate``). Times are the run's (s since its start) as Foxglove time stamps.
 
 The messages are encoded here, not through the protobuf library's message classes: the many
-per-rover parts (a transform, a trail's poses) are records of fixed layout, written as numpy
+per-rover parts (a transform, a trail's points) are records of fixed layout, written as numpy
 byte arrays with the values put in place, and the scene's entities are put together from byte
 strings encoded once. A field written is written whole (a 0.0 too) but for a time stamp's zero
 seconds or nanoseconds and a yaw's quaternion's x and y, left out as protobuf leaves a default
@@ -48,37 +55,36 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["FoxgloveRecorder", "FOXGLOVE_PREFIX", "SCENE", "TF", "trail_topic", "SCHEMA_NAMES", "schema_of",
-           "schema_data", "foxglove_records", "TF_RATE_HZ", "TRAIL_EVERY_S", "TRAIL_POSES"]
+__all__ = ["FoxgloveRecorder", "FOXGLOVE_PREFIX", "SCENE", "TF", "TRAILS", "SCHEMA_NAMES", "schema_of",
+           "schema_data", "foxglove_records", "TF_RATE_HZ", "TF_PER_S", "TRAIL_EVERY_S", "TRAIL_POSES"]
 
 FOXGLOVE_PREFIX = "/foxglove/"
 SCENE = "/foxglove/scene"
 TF = "/foxglove/tf"
+TRAILS = "/foxglove/trails"
 TF_RATE_HZ = 10.0
 """The rovers' transforms are written at most this often (simulated time), Hz (Foxglove
 interpolates between them)."""
+TF_PER_S = 5000.0
+"""At most this many rover transforms a second (simulated time): a huge fleet's transforms come less
+often than :data:`TF_RATE_HZ` (1000 rovers: 5 Hz; Foxglove interpolates between them), as their
+bytes would otherwise be a sixth of a 1000-rover log's."""
 TRAIL_EVERY_S = 5.0
 """A rover's trail is written this often, s."""
 TRAIL_POSES = 30
-"""How many poses a trail holds (one a second: the last 30 s)."""
+"""How many positions a trail holds (one a second: the last 30 s)."""
 _Z_M = 0.15  # the rovers' boxes stand this high above the floor, m
 _BOX_RADIUS_M = 0.3  # a rover's box when its footprint is not known (drawing only), m
-SCHEMA_NAMES = ("foxglove.SceneUpdate", "foxglove.FrameTransforms", "foxglove.PosesInFrame")
+SCHEMA_NAMES = ("foxglove.SceneUpdate", "foxglove.FrameTransforms")
 """The Foxglove messages roverbed writes, by schema name."""
-
-
-def trail_topic(rover: int) -> str:
-    return f"/foxglove/rover/{int(rover)}/trail"
 
 
 def schema_of(topic: str) -> str:
     """The Foxglove schema name of a Foxglove topic."""
-    if topic == SCENE:
+    if topic in (SCENE, TRAILS):
         return "foxglove.SceneUpdate"
     if topic == TF:
         return "foxglove.FrameTransforms"
-    if topic.startswith("/foxglove/rover/") and topic.endswith("/trail"):
-        return "foxglove.PosesInFrame"
     raise ValueError(f"topic {topic}: not a Foxglove topic roverbed writes")
 
 
@@ -243,14 +249,42 @@ def _plan_entity(t: float, rover: int, waypoints) -> bytes:
     """The entity ``plan/<rover>``: a line through the waypoints (two or more) and a sphere on each
     (the same bytes as :func:`_line` and :func:`_shape` of them, put together here: a scene holds
     one per rover)."""
-    wp = np.asarray(waypoints, dtype=float).reshape(-1, 2).tolist()
-    at = [_VEC3.pack(0x09, x, 0x11, y, 0x19, 0.01) for x, y in wp]
-    sphere = [_ld(_E_SPHERES, b"\x0a" + _varint(29 + len(_IDENTITY)) + b"\x0a\x1b" + v + _IDENTITY + _PLAN_SPHERE_REST)
-              for v in at]
-    line = [_ld(_E_LINES, _PLAN_LINE_HEAD + b"".join(b"\x2a\x1b" + v for v in at) + _PLAN_LINE_TAIL)] \
-        if len(at) > 1 else []
-    return b"".join([_ld(_E_TIMESTAMP, _timestamp(t)), _str(_E_FRAME, "world"), _str(_E_ID, f"plan/{int(rover)}"),
-                     *sphere, *line])
+    return _plan_entities(t, [rover], [waypoints])[0]
+
+
+_SPHERE_BODY_HEAD = b"\x0a" + _varint(29 + len(_IDENTITY)) + b"\x0a\x1b"  # a waypoint's sphere up to its x
+
+
+def _plan_entities(t: float, rovers, waypoints) -> list[bytes]:
+    """:func:`_plan_entity` of each rover of ``rovers`` (its ``waypoints`` (N, 2)): the plans of one
+    length N are one template, their values put in place for all of them at once."""
+    head = _ld(_E_TIMESTAMP, _timestamp(t)) + _str(_E_FRAME, "world")
+    wps = [np.asarray(w, dtype=_F8).reshape(-1, 2) for w in waypoints]
+    out: list[bytes] = [b""] * len(wps)
+    groups: dict[int, list[int]] = {}
+    for k, w in enumerate(wps):
+        groups.setdefault(w.shape[0], []).append(k)
+    for n, idx in groups.items():
+        zero = _VEC3.pack(0x09, 0.0, 0x11, 0.0, 0x19, 0.01)
+        sphere = _ld(_E_SPHERES, _SPHERE_BODY_HEAD + zero + _IDENTITY + _PLAN_SPHERE_REST)
+        x_at = [k * len(sphere) + len(sphere) - len(_SPHERE_BODY_HEAD + zero + _IDENTITY + _PLAN_SPHERE_REST)
+                + len(_SPHERE_BODY_HEAD) + 1 for k in range(n)]
+        tmpl = sphere * n
+        if n > 1:
+            body = _PLAN_LINE_HEAD + (b"\x2a\x1b" + zero) * n + _PLAN_LINE_TAIL
+            line = _ld(_E_LINES, body)
+            start = len(tmpl) + len(line) - len(body) + len(_PLAN_LINE_HEAD)
+            x_at += [start + 29 * k + 3 for k in range(n)]
+            tmpl += line
+        rows = np.empty((len(idx), len(tmpl)), dtype=np.uint8)
+        rows[:] = np.frombuffer(tmpl, dtype=np.uint8)
+        v = np.stack([wps[k] for k in idx]).view(np.uint8)           # (G, n, 16): x, y of each waypoint
+        for c, at in enumerate(x_at):
+            rows[:, at:at + 8] = v[:, c % n, 0:8]
+            rows[:, at + 9:at + 17] = v[:, c % n, 8:16]
+        for g, k in enumerate(idx):
+            out[k] = head + _str(_E_ID, f"plan/{int(rovers[k])}") + rows[g].tobytes()
+    return out
 
 
 _ROVER_TEXT = _text_common(0.0, 0.0, 0.45, _WHITE, 0.25)  # a rover's label but its text
@@ -267,8 +301,20 @@ def _rover_common(radius: float) -> bytes:
 
 
 def _rover_entity(rover: int, common: bytes) -> bytes:
-    frame = f"rover/{int(rover)}"
-    return common + _str(_E_FRAME, frame) + _str(_E_ID, frame) + _ld(_E_TEXTS, _ROVER_TEXT + _str(6, str(int(rover))))
+    frame = f"rover/{int(rover)}".encode()
+    label = str(int(rover)).encode()
+    if len(frame) > 0x7F:   # (a one-byte length below)
+        return common + _str(_E_FRAME, frame.decode()) + _str(_E_ID, frame.decode()) + \
+            _ld(_E_TEXTS, _ROVER_TEXT + _str(6, label.decode()))
+    n = bytes((len(frame),))
+    return b"".join((common, _FRAME_KEY, n, frame, _ID_KEY, n, frame, _ld(_E_TEXTS, _ROVER_TEXT + b"\x32"
+                                                                         + bytes((len(label),)) + label)))
+
+
+_FRAME_KEY, _ID_KEY = _varint(_E_FRAME << 3 | 2), _varint(_E_ID << 3 | 2)
+
+
+_SCENE_KEY = _varint(_SCENE_ENTITIES << 3 | 2)
 
 
 def _scene(entities) -> bytes:
@@ -282,9 +328,11 @@ _YAW = struct.Struct("<BdBd")   # a Quaternion of a turn about z: its z = 3 and 
 _TRANSLATION_ROTATION = np.frombuffer(  # a FrameTransform's translation = 4 and rotation = 5, x y qz qw zero
     _ld(4, _vec3(0.0, 0.0, _Z_M)) + _ld(5, _YAW.pack(0x19, 0.0, 0x21, 0.0)), dtype=np.uint8)
 _TR_OFFSETS = (3, 12, 32, 41)   # where x, y, qz, qw's 8 bytes start in it
-_POSE_RECORD = np.frombuffer(   # PosesInFrame.poses = 3: one Pose, x y qz qw zero
-    _ld(3, _ld(1, _vec3(0.0, 0.0, _Z_M)) + _ld(2, _YAW.pack(0x19, 0.0, 0x21, 0.0))), dtype=np.uint8)
-_POSE_OFFSETS = (5, 14, 34, 43)  # where x, y, qz, qw's 8 bytes start in it
+_POINT_RECORD = np.frombuffer(  # LinePrimitive.points = 5: one Point3, x y zero
+    _ld(5, _vec3(0.0, 0.0, _Z_M)), dtype=np.uint8)
+_POINT_OFFSETS = (3, 12)        # where x, y's 8 bytes start in it
+_TRAIL_LINE_HEAD = _vint(1, 0) + _ld(2, _pose()) + _dbl(3, 0.03)  # a strip, at the origin, 3 cm thick
+_TRAIL_LINE_TAIL = _ld(6, _colour(0.35, 0.65, 1.0, 0.7))
 
 
 def _values(x, y, heading) -> np.ndarray:
@@ -321,19 +369,35 @@ class _Transforms:
         ts_at = start + 2 + self._static_len
         buf[ts_at] = 0x0A
         buf[ts_at + 1] = n_ts
-        ts_idx = (ts_at + 2)[:, None] + np.arange(n_ts)
-        val_idx = ((start + 2)[:, None] + np.array(_TR_OFFSETS))[:, :, None] + np.arange(8)
-        return buf, ts_idx, val_idx.reshape(rec.size, 32), np.repeat(np.arange(rec.size), rec)
+        # runs of consecutive rovers whose records are as long (ids of as many digits): each run's
+        # records a (rovers, length) view, its values put in place column by column
+        cut = np.flatnonzero(np.diff(rec)) + 1
+        bounds = np.concatenate([[0], cut, [rec.size]]).astype(np.int64).tolist()
+        runs = [(a, b, int(start[a]), int(rec[a]), int(2 + self._static_len[a] + 2))
+                for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
+        if len(runs) > 16:   # ids of many lengths in no order: put every byte in place by index
+            ts_idx = (ts_at + 2)[:, None] + np.arange(n_ts)
+            val_idx = ((start + 2)[:, None] + np.array(_TR_OFFSETS))[:, :, None] + np.arange(8)
+            runs = (ts_idx, val_idx.reshape(rec.size, 32))
+        return buf, runs, np.repeat(np.arange(rec.size), rec)
 
     def encode(self, t: float, ok: np.ndarray, values: np.ndarray) -> bytes:
         ts = np.frombuffer(_timestamp(t), dtype=np.uint8)
         tpl = self._templates.get(ts.size)
         if tpl is None:
             tpl = self._templates[ts.size] = self._template(ts.size)
-        tmpl, ts_idx, val_idx, owner = tpl
+        tmpl, runs, owner = tpl
         buf = tmpl.copy()
-        buf[ts_idx] = ts
-        buf[val_idx] = values.view(np.uint8).reshape(-1, 32)
+        v = values.view(np.uint8).reshape(-1, 32)
+        if isinstance(runs, tuple):
+            buf[runs[0]] = ts
+            buf[runs[1]] = v
+        else:
+            for a, b, s0, n, ts_at in runs:
+                rows = buf[s0:s0 + (b - a) * n].reshape(b - a, n)
+                rows[:, ts_at:ts_at + ts.size] = ts
+                for k, at in enumerate(_TR_OFFSETS):
+                    rows[:, 2 + at:2 + at + 8] = v[a:b, 8 * k:8 * k + 8]
         if not ok.all():
             buf = buf[ok[owner]]
         return buf.tobytes()
@@ -348,11 +412,12 @@ class FoxgloveRecorder:
     def __init__(self, writer, ids, *, tf_rate_hz: float = TF_RATE_HZ):
         self.w = writer
         self.ids = np.asarray(ids, dtype=np.int64)
-        self._tf_period = 1.0 / tf_rate_hz
+        self._tf_period = 1.0 / min(tf_rate_hz, TF_PER_S / max(self.ids.size, 1))
         self._next_tf = -math.inf
         self._next_sample = -math.inf
         self._next_trail = TRAIL_EVERY_S
-        self._trail: list[np.ndarray] = []  # (R, 3) poses sampled once a second, the last TRAIL_POSES
+        self._trail: list[np.ndarray] = []  # (R, 2) positions sampled once a second, the last TRAIL_POSES
+        self._trail_ids: list[bytes] | None = None  # each trail entity's id field
         self._tf = _Transforms(self.ids)
 
     def header(self, room, waypoints, footprint_radius_m, *, extent=None) -> None:
@@ -362,7 +427,7 @@ class FoxgloveRecorder:
         radius = np.broadcast_to(np.asarray(_BOX_RADIUS_M if footprint_radius_m is None else footprint_radius_m,
                                             dtype=float), self.ids.shape)
         parts = _room_entities(room, extent)
-        parts += [_plan_entity(0.0, rid, wp) for rid, wp in zip(self.ids.tolist(), waypoints)]
+        parts += _plan_entities(0.0, self.ids.tolist(), waypoints)
         common: dict[float, bytes] = {}  # a rover's entity but its id: the same for every rover of a size
         for rid, r in zip(self.ids.tolist(), radius.tolist()):
             if r not in common:
@@ -376,7 +441,8 @@ class FoxgloveRecorder:
 
     def poses(self, t: float, x, y, heading) -> None:
         """The rovers' poses at ``t`` (R,) each (NaN: a rover without one): written as transforms at
-        most every 1/``tf_rate_hz`` s, sampled into the trails once a second."""
+        most every 1/``tf_rate_hz`` s (and at most :data:`TF_PER_S` transforms a second), sampled
+        into the trails once a second."""
         if t >= self._next_tf - 1e-9:
             self._next_tf = t + self._tf_period
             x, y, h = (np.asarray(a, dtype=float) for a in (x, y, heading))
@@ -384,29 +450,45 @@ class FoxgloveRecorder:
             self.w.write_foxglove_raw(TF, t, self._tf.encode(t, ok, _values(x, y, h)))
             if t >= self._next_sample - 1e-9:
                 self._next_sample = t + 1.0
-                self._trail.append(np.stack([x, y, h], axis=1))
+                self._trail.append(np.stack([x, y], axis=1))
                 del self._trail[:-TRAIL_POSES]
             if t >= self._next_trail - 1e-9:
                 self._next_trail = t + TRAIL_EVERY_S
                 self.trails(t)
 
     def trails(self, t: float) -> None:
-        """Every rover's trail (:data:`TRAIL_POSES` poses, one a second) at ``t``: a message per
-        rover, its poses records of one layout, filled for all rovers at once."""
+        """Every rover's trail (:data:`TRAIL_POSES` positions, one a second; a position without x or
+        y left out) at ``t``: one SceneUpdate, an entity ``trail/<id>`` per rover holding a line
+        strip, its points records of one layout filled for all rovers at once."""
         if not self._trail:
             return
-        p = np.stack(self._trail, axis=1)  # (R, K, 3)
+        p = np.stack(self._trail, axis=1)  # (R, K, 2)
         ok = np.isfinite(p[:, :, 0]) & np.isfinite(p[:, :, 1])
-        rec = np.empty(p.shape[:2] + (_POSE_RECORD.size,), dtype=np.uint8)
-        rec[:] = _POSE_RECORD
-        v = _values(p[:, :, 0], p[:, :, 1], p[:, :, 2]).view(np.uint8)  # (R, K, 32)
-        for k, at in enumerate(_POSE_OFFSETS):
+        rec = np.empty(p.shape[:2] + (_POINT_RECORD.size,), dtype=np.uint8)
+        rec[:] = _POINT_RECORD
+        v = np.ascontiguousarray(p, dtype=_F8).view(np.uint8)  # (R, K, 16)
+        for k, at in enumerate(_POINT_OFFSETS):
             rec[:, :, at:at + 8] = v[:, :, 8 * k:8 * k + 8]
-        head = _ld(1, _timestamp(t)) + _str(2, "world")
+        head = _ld(_E_TIMESTAMP, _timestamp(t)) + _str(_E_FRAME, "world")
+        if self._trail_ids is None:
+            self._trail_ids = [_str(_E_ID, f"trail/{rid}") for rid in self.ids.tolist()]
         every = ok.all(axis=1)
-        for j, rid in enumerate(self.ids.tolist()):
-            poses = rec[j] if every[j] else rec[j][ok[j]]
-            self.w.write_foxglove_raw(trail_topic(rid), t, head + poses.tobytes())
+        whole = rec.tobytes()
+        size = rec.shape[1] * rec.shape[2]
+        full = _ld(_E_LINES, _TRAIL_LINE_HEAD + b"\0" * size + _TRAIL_LINE_TAIL)   # a whole trail's line: its
+        line_head = full[:len(full) - size - len(_TRAIL_LINE_TAIL)]                    # prefix, the points, the tail
+        parts = []
+        for j, eid in enumerate(self._trail_ids):
+            if every[j]:
+                points, pre = whole[j * size:(j + 1) * size], line_head
+            else:
+                points = rec[j][ok[j]].tobytes()
+                pre = _varint(_E_LINES << 3 | 2) + _varint(len(_TRAIL_LINE_HEAD) + len(points)
+                                                           + len(_TRAIL_LINE_TAIL)) + _TRAIL_LINE_HEAD
+            body = (head, eid, pre, points, _TRAIL_LINE_TAIL) if points else (head, eid)
+            n = sum(map(len, body))
+            parts += (_SCENE_KEY, _varint(n), *body)
+        self.w.write_foxglove_raw(TRAILS, t, b"".join(parts))
 
     def close(self, t: float) -> None:
         """The last trails, at the run's end ``t``."""
