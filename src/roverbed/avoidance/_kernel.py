@@ -174,15 +174,7 @@ def _qp_rows(a, b, sel, ns, used, wk, dx, dy):
         n2 = a[m, 0] ** 2 + a[m, 1] ** 2
         t = (a[m, 0] * dx + a[m, 1] * dy - b[m]) / n2
         x, y = dx - t * a[m, 0], dy - t * a[m, 1]
-        c = (x - dx) ** 2 + (y - dy) ** 2
-        found = best_cost < math.inf
-        if found and not c < best_cost:
-            continue
-        w = _worst_used(wk, nu, x, y, -math.inf if found else least)
-        if w <= tol and c < best_cost:
-            best_cost, bx, by = c, x, y
-        if w < least:
-            least, lx, ly = w, x, y
+        best_cost, bx, by, least, lx, ly = _consider(wk, nu, tol, dx, dy, x, y, best_cost, bx, by, least, lx, ly)
     for qi in range(ns):
         i = sel[qi]
         for qj in range(qi + 1, ns):
@@ -192,18 +184,27 @@ def _qp_rows(a, b, sel, ns, used, wk, dx, dy):
                 continue
             x = (b[i] * a[j, 1] - b[j] * a[i, 1]) / det
             y = (a[i, 0] * b[j] - a[j, 0] * b[i]) / det
-            c = (x - dx) ** 2 + (y - dy) ** 2
-            found = best_cost < math.inf
-            if found and not c < best_cost:
-                continue
-            w = _worst_used(wk, nu, x, y, -math.inf if found else least)
-            if w <= tol and c < best_cost:
-                best_cost, bx, by = c, x, y
-            if w < least:
-                least, lx, ly = w, x, y
+            best_cost, bx, by, least, lx, ly = _consider(wk, nu, tol, dx, dy, x, y, best_cost, bx, by, least, lx,
+                                                         ly)
     if best_cost < math.inf:
         return bx, by, True
     return lx, ly, False
+
+
+@njit(cache=True, nogil=True)
+def _consider(wk, nu, tol, dx, dy, x, y, best_cost, bx, by, least, lx, ly):
+    """One candidate (x, y): the nearest feasible so far (best_cost, bx, by) and the least violating
+    (least, lx, ly), updated; a candidate no nearer than the best feasible is not checked."""
+    c = (x - dx) ** 2 + (y - dy) ** 2
+    found = best_cost < math.inf
+    if found and not c < best_cost:
+        return best_cost, bx, by, least, lx, ly
+    w = _worst_used(wk, nu, x, y, -math.inf if found else least)
+    if w <= tol and c < best_cost:
+        best_cost, bx, by = c, x, y
+    if w < least:
+        least, lx, ly = w, x, y
+    return best_cost, bx, by, least, lx, ly
 
 
 @njit(cache=True, nogil=True)
