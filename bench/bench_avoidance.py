@@ -29,7 +29,9 @@ safety filter's cost per rover per step against a central QP, printed.
     python bench/bench_avoidance.py [--seeds N] [--scenarios crossing4,swap20,random100] [--cost-only]
         [--delay S] [--drop P] [--on-only | --off-only] [--no-cost]
 
-``--no-cost``: the scenarios only (no filter cost, no central QP); ``--no-central``: no central QP.
+``--no-cost``: the scenarios only (no filter cost, no central QP); ``--no-central``: no central QP;
+``--duration S``: every scenario run for S s; ``--passing-band M``: the ground-track law's passing
+band (1e9: the thesis's rule, a pass anywhere).
 The filter's cost is printed beside its numpy reference's (``filter._safety_filter_reference``,
 the filter as it was before it was compiled) on the same crowds.
 
@@ -82,7 +84,8 @@ def _final_miss(log) -> tuple[float, int]:
     return float(d.max()), int((d > OFF_GOAL_M).sum())
 
 
-def _scenario_rows(names, seeds, tmp: Path, *, delay=0.0, drop=0.0, halves=(True, False)) -> None:
+def _scenario_rows(names, seeds, tmp: Path, *, delay=0.0, drop=0.0, halves=(True, False), duration=None,
+                   band=None) -> None:
     print(f"{'scenario':<18}{'seeds':>6}{'collisions':>12}{'min sep m':>11}{'needed m':>10}{'not reached':>13}"
           f"{'not done':>10}{'last reach s':>14}{'end miss m':>12}{'off goal':>10}{'off: coll.':>12}"
           f"{'off: last s':>13}{'added s':>9}")
@@ -92,6 +95,10 @@ def _scenario_rows(names, seeds, tmp: Path, *, delay=0.0, drop=0.0, halves=(True
             for on in halves:
                 sc = load_scenario(f"avoid_{name}").with_seed(seed).with_avoidance(on)
                 sc = replace(sc, avoidance=replace_spec(sc.avoidance, extra_delay_s=delay, drop_ratio=drop))
+                if duration is not None:
+                    sc = replace(sc, duration_s=duration)
+                if band is not None:
+                    sc = replace(sc, controller=replace_spec(sc.controller, passing_band_m=band))
                 need = 2 * R0 + sc.avoidance.margin_m
                 path = tmp / f"{name}-{seed}-{on}.mcap"
                 simulate(sc, path)
@@ -120,6 +127,9 @@ def _scenario_rows(names, seeds, tmp: Path, *, delay=0.0, drop=0.0, halves=(True
               f"{max(miss) if miss else np.nan:>12.3f}"
               f"{sum(off) if off else np.nan:>10}"
               f"{sum(cols0) if cols0 else np.nan:>12}{np.nanmax(last0):>13.1f}{added:>9.1f}", flush=True)
+        if lost:
+            print(f"{'':<18}per seed: never reached {lost}, last reach {[round(float(x), 1) for x in last]}",
+                  flush=True)
 
 
 def _crowd(r: int, rng):
@@ -248,6 +258,9 @@ def main() -> None:
     ap.add_argument("--drop", type=float, default=0.0, help="fraction of the neighbours' updates lost")
     ap.add_argument("--no-cost", action="store_true")
     ap.add_argument("--no-central", action="store_true")
+    ap.add_argument("--duration", type=float, default=None, help="run every scenario for this long, s")
+    ap.add_argument("--passing-band", type=float, default=None,
+                    help="[controller] passing_band_m, m (default: the mission's; 1e9: the thesis's rule)")
     ap.add_argument("--run-cost", action="store_true",
                     help="only avoid_swap20's run time, the filter compiled and its numpy reference")
     ap.add_argument("--run-reps", type=int, default=3)
@@ -266,7 +279,7 @@ def main() -> None:
     if a.off_only or a.no_cost:
         with tempfile.TemporaryDirectory() as tmp:
             _scenario_rows(a.scenarios.split(","), range(1, a.seeds + 1), Path(tmp), delay=a.delay, drop=a.drop,
-                           halves=halves)
+                           halves=halves, duration=a.duration, band=a.passing_band)
         return
     if a.brute_force_max is not None:
         import roverbed.avoidance.filter as filter_module
@@ -296,7 +309,7 @@ def main() -> None:
         return
     with tempfile.TemporaryDirectory() as tmp:
         _scenario_rows(a.scenarios.split(","), range(1, a.seeds + 1), Path(tmp), delay=a.delay, drop=a.drop,
-                       halves=halves)
+                       halves=halves, duration=a.duration, band=a.passing_band)
 
 
 if __name__ == "__main__":
