@@ -93,7 +93,7 @@ def test_damped_oscillation_overshoot(tmp_path):
     assert m["overshoot_m"][0] == pytest.approx(expect, rel=2e-3)
 
 
-def test_two_legs_sign_rms_closure_speed(tmp_path):
+def test_two_legs_sign_rms_closure_speed_and_the_reach_of_the_goal(tmp_path):
     # an L-shaped plan, the rover 3 cm LEFT of each leg all along: d = +0.03 on both legs
     off = 0.03
     t1 = np.arange(0.0, 20.0, DT)
