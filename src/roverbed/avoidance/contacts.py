@@ -23,7 +23,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
+from .._jit import njit
 from scipy.spatial import cKDTree
 
 __all__ = ["ContactEvents", "ContactTracker", "close_pairs", "contact_records", "nearest_separation",

@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from .._jit import njit
 
 TWO_PI = 2.0 * math.pi
 STOP_CRAWL_MPS = 0.02

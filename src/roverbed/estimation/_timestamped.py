@@ -33,7 +33,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
+from .._jit import njit
 from .._stats import chi2_ppf
 
 from ._model import array, floor_part, positive

@@ -60,7 +60,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
+from .._jit import njit
 
 from .._validate import InputError
 from .budget import AMPLIFIER_NEAR_RANGE_M, linear_variance

@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 import math
 
 import numpy as np
-from numba import njit
+from .._jit import njit
 
 from ..units import ARCSEC
 from .budget import AMPLIFIER_NEAR_RANGE_M, TABLE_1_1, BudgetEntry, angle_variances, linear_variance, \

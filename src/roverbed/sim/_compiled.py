@@ -53,8 +53,9 @@ import math
 from dataclasses import replace
 
 import numpy as np
-from numba import get_num_threads, njit, prange
+from numba import get_num_threads, prange
 
+from .._jit import njit
 from ..control import PlanState, WaypointController
 from ..control._kernel import control_row
 from ..estimation._thesis import THESIS_TOLERANCE, tick_row
