@@ -70,6 +70,20 @@ def _release() -> None:
         _state.held = False
 
 
+def _after_fork_in_child() -> None:
+    """A forked child opens a lock file of its own: one inherited shares the parent's lock."""
+    global _lock_file
+    if _lock_file:
+        _lock_file.close()
+    _lock_file = None
+    _state.held = False
+    _state.depth = 0
+
+
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_after_fork_in_child)
+
+
 def _serialised(dispatcher):
     """``dispatcher`` with its cache misses taken under the lock (see the module's docstring)."""
     cache, compile_ = getattr(dispatcher, "_cache", None), getattr(dispatcher, "compile", None)
