@@ -23,8 +23,8 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+
 from .._jit import njit
-from scipy.spatial import cKDTree
 
 __all__ = ["ContactEvents", "ContactTracker", "close_pairs", "contact_records", "nearest_separation",
            "positions_between"]
@@ -72,6 +72,8 @@ def _extent(x, y, rad):
 
 def _tree_pairs(p, rad, ok, reach, within_m):
     """:func:`close_pairs` by a k-d tree."""
+    from scipy.spatial import cKDTree   # here: scipy.spatial's import is a third of a second
+
     ok = np.flatnonzero(ok)
     pairs = cKDTree(p[ok]).query_pairs(reach, output_type="ndarray")
     if pairs.size == 0:
@@ -170,6 +172,8 @@ def nearest_separation(position) -> float:
     p = p[np.isfinite(p).all(axis=1)]
     if p.shape[0] < 2:
         return float("inf")
+    from scipy.spatial import cKDTree
+
     d, _ = cKDTree(p).query(p, k=2)
     return float(d[:, 1].min())
 

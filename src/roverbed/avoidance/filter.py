@@ -133,7 +133,6 @@ from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from ._kernel import escape_kernel, filter_geometry_kernel, filter_kernel, qp2_kernel
 
@@ -348,6 +347,8 @@ def select_neighbours(own_id, own_position, nb: Neighbours, k: int, range_m: flo
     ok = np.flatnonzero(np.isfinite(nb.position).all(axis=1))
     if ok.size == 0:
         return out
+    from scipy.spatial import cKDTree   # here: scipy.spatial's import is a third of a second
+
     kk = min(k + 1, ok.size)
     d, idx = cKDTree(nb.position[ok]).query(own_position, k=kk, distance_upper_bound=range_m)
     d, idx = d.reshape(r, kk), idx.reshape(r, kk)
@@ -459,6 +460,8 @@ def safety_filter(cfg: AvoidanceConfig, own_id, position, heading, command, *, w
     else:
         rows, x, tree = None, None, np.arange(r)
     if ok.size and tree.size:
+        from scipy.spatial import cKDTree
+
         kk = min(k + 1, ok.size)
         d, idx = cKDTree(nb_pos[ok]).query(position[tree], k=kk, distance_upper_bound=ub)
         sub = filter_geometry_kernel(False, d.reshape(-1, kk), idx.reshape(-1, kk), ok, ids, own[tree], k, ub,
