@@ -9,6 +9,7 @@ import itertools
 
 import numpy as np
 import pytest
+import scipy.spatial
 from scipy.spatial import cKDTree
 
 from roverbed.avoidance import (AvoidanceConfig, EscapeState, Neighbours, escape_update, safety_filter,
@@ -109,7 +110,7 @@ def test_the_compiled_filter_takes_the_same_of_neighbours_tied_in_distance(monke
     # three of the tied four, in the k-d tree's order, as the reference does: the comparison of
     # every rover with every neighbour leaves such a rover to the tree
     trees = []
-    monkeypatch.setattr(filter_module, "cKDTree", lambda x: trees.append(len(x)) or cKDTree(x))
+    monkeypatch.setattr(scipy.spatial, "cKDTree", lambda x: trees.append(len(x)) or cKDTree(x))
     ang = np.arange(8) * np.pi / 4
     ring = np.stack([np.cos(ang), np.sin(ang)], 1) * np.where(np.arange(8) % 2 == 0, 1.0, 1.5)[:, None]
     nb = Neighbours(np.arange(1, 9), ring, np.zeros((8, 2)), np.zeros(8), np.full(8, 0.3))
