@@ -235,8 +235,11 @@ def record_buffers(windows: int, r: int, slots: int = 1) -> tuple:
     one kind for all rovers is one contiguous row, as the kernel writes them rover after rover and
     as a message's column is read."""
     def rovers_last(shape, dtype=float, zero=False):
-        base = (np.zeros if zero else np.empty)((shape[0],) + shape[2:] + (r,), dtype=dtype)
-        return np.moveaxis(base, -1, 1)
+        # one rover's buffers are laid out as two rovers' with the second left out: numba types a
+        # view as its memory is, and one rover's would be C-contiguous, a fleet's not — every kernel
+        # that takes them would be compiled twice
+        base = (np.zeros if zero else np.empty)((shape[0],) + shape[2:] + (max(r, 2),), dtype=dtype)
+        return np.moveaxis(base, -1, 1)[:, :r]
 
     return (rovers_last((windows, r, 3)), rovers_last((windows, r, 6)), np.empty((windows, r), dtype=np.int8),
             rovers_last((windows, r, 2, slots, _TICK_VALUES), zero=True),
