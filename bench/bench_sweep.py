@@ -1,14 +1,14 @@
-"""`roverbed sweep` on this machine: a 200-cell sweep (short cells) on one worker and on two,
-its wall time, rate and speed-up (target: two workers ≥ 1.8× one), with the CPU time spent and
-the machine's load beside them (a shared machine's wall times are not an idle machine's).
+"""`roverbed sweep` on this machine: a 200-cell sweep on one worker and on two, its wall time,
+rate and speed-up (target: two workers ≥ 1.8× one), with the CPU time spent and the machine's
+load beside them (a shared machine's wall times are not an idle machine's).
 
-The sweep: ``line30_roverbed`` cut to ``--duration`` s (default 4), ``controller.speed_mps`` at
-four values × seeds 1–50. Each run is the command ``roverbed sweep`` in a process of its own, as
-a user runs it (imports, the pool's start-up and the compiled code's first calls included in its
-wall and CPU times): ``--workers 1`` runs the cells in that process, ``--workers 2`` on a
-process pool.
-``--ray`` also runs it on a local Ray instance of two CPUs. The tables of all the runs are
-compared: the same cells give the same numbers.
+The sweep: ``line30_roverbed`` (its own 40 s, or cut to ``--duration`` s: with 4-s cells the
+fixed costs outside the cells weigh most), ``controller.speed_mps`` at four values × seeds 1–50.
+Each run is the command ``roverbed sweep`` in a process of its own, as a user runs it (imports,
+the pool's start-up and the compiled code's first calls included in its wall and CPU times):
+``--workers 1`` runs the cells in that process, ``--workers 2`` on a process pool. ``--ray``
+also runs it on a local Ray instance of two CPUs. The tables of all the runs are compared: the
+same cells give the same numbers.
 
     python bench/bench_sweep.py [--seeds 50] [--duration 4] [--ray]
 """
@@ -50,19 +50,22 @@ def _one(spec: Path, out: Path, args: list[str]) -> dict:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--seeds", type=int, default=50, help="seeds 1..N per speed (default 50: 200 cells)")
-    ap.add_argument("--duration", type=float, default=4.0, help="simulated seconds per cell (default 4)")
+    ap.add_argument("--duration", type=float, default=None,
+                    help="simulated seconds per cell (default: the scenario's own, 40)")
     ap.add_argument("--ray", action="store_true", help="also on a local Ray instance of two CPUs")
     a = ap.parse_args(argv)
     n = len(SPEEDS) * a.seeds
-    print(f"sweep: line30_roverbed, {a.duration:g} s per cell, {len(SPEEDS)} speeds x {a.seeds} seeds = {n} cells; "
+    length = "the scenario's own length" if a.duration is None else f"{a.duration:g} s"
+    print(f"sweep: line30_roverbed, {length} per cell, {len(SPEEDS)} speeds x {a.seeds} seeds = {n} cells; "
           f"{os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.2f} at the start")
     runs = {}
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d)
         spec = tmp / "sweep.toml"
         spec.write_text(tomli_w.dumps({"name": "bench", "scenarios": ["line30_roverbed"],
-                                       "seeds": {"first": 1, "last": a.seeds}, "set": {"duration_s": a.duration},
-                                       "grid": {"controller.speed_mps": SPEEDS}}))
+                                       "seeds": {"first": 1, "last": a.seeds},
+                                       "grid": {"controller.speed_mps": SPEEDS},
+                                       **({} if a.duration is None else {"set": {"duration_s": a.duration}})}))
         engines = [("1 worker", ["--workers", "1"]), ("2 workers", ["--workers", "2"])]
         if a.ray:
             engines.append(("Ray, 2 CPUs", ["--ray", "local", "--workers", "2"]))
