@@ -220,6 +220,55 @@ def test_recorded_run_split_over_cores_in_small_blocks_writes_the_reference_log(
     assert "/rover/contact" in _messages(tmp_path / "fast.mcap")
 
 
+def test_decimated_blocks_with_lost_fixes_write_the_reference_log(monkeypatch, tmp_path):
+    # every 3rd window kept, in blocks of 2 windows (an interval spans blocks; some blocks keep no
+    # window), a third of the transmitters blocked so that fixes fail and loops skip: each rover's
+    # latest pass since the last kept window, merged for the whole block at once, as the reference
+    # merges them tick by tick; and a planner's held rover on the reference path in between
+    def blocked(self):
+        return ReceiverConfig(rate_hz=self.rate_hz, static_errors=self.static_errors, noise_scale=self.noise_scale,
+                              occlusion_probability=0.35)
+
+    monkeypatch.setattr(SensorSpec, "receiver_config", blocked)
+    monkeypatch.setattr(_compiled, "RECORD_BLOCK_BYTES", 2 * 3 * _compiled.record_bytes(1))
+    sc = _fleet(3, "timestamped", duration=6.0, record={"every": 3})
+    for path, compiled in (("ref.mcap", False), ("fast.mcap", True)):
+        with Simulation(sc, tmp_path / path, planner=_Planner(), compiled=compiled) as sim:
+            for t in (0.37, 2.9, math.inf):
+                sim.advance_to(t)
+    _assert_same_log(tmp_path / "ref.mcap", tmp_path / "fast.mcap")
+    from roverbed.runlog import read_log
+
+    log = read_log(tmp_path / "fast.mcap")
+    fix, est = log.table("/rover/fix"), log.table("/rover/estimate")
+    assert len(log.messages["/rover/truth"]) == 1 + 40   # the start, then windows 0, 3, …, 117 of 120
+    assert (np.asarray(fix["status"]) > 1).any()          # fixes lost
+    assert np.isnan(np.asarray(est["time"], dtype=float)).any()   # rovers with no estimate yet: no pass
+
+
+def test_merged_passes_of_a_block_are_the_recorders_tick_by_tick_merge():
+    # random loops that run or not, every 3rd window kept, a run cut into uneven blocks: the block
+    # merge (lockstep._merged_passes) against Recorder.tick's rule applied pass by pass
+    from roverbed.sim.lockstep import _TICK_FIELDS, _merged_passes
+
+    rng = np.random.default_rng(5)
+    w, r, every = 40, 4, 3
+    v, ok = rng.normal(size=(w, r, len(_TICK_FIELDS))), rng.random((w, r)) < 0.4
+    want, merged = [], None
+    for j in range(w):   # the Recorder's rule: a pass replaces the merged one where its rover ran
+        p = np.where(ok[j][:, None], v[j], np.nan)
+        merged = p if merged is None or ok[j].all() else np.where(ok[j][:, None], p, merged)
+        if j % every == 0:
+            want.append(merged)
+            merged = None
+    got, pending = [], None
+    for a, b in ((0, 5), (5, 6), (6, 7), (7, 19), (19, 40)):
+        kept = np.flatnonzero(np.arange(a, b) % every == 0)
+        passes, pending = _merged_passes(v[a:b], ok[a:b], kept, pending)
+        got += [np.stack([passes[k][u] for k in _TICK_FIELDS], axis=1) for u in range(kept.size)]
+    np.testing.assert_array_equal(np.array(got), np.array(want))
+
+
 @pytest.mark.parametrize("every", [1, 2])
 def test_recorded_thesis_loop_faster_than_its_sensor_writes_the_reference_log(tmp_path, every):
     # a 0.03 s loop against 20 Hz fixes: two ticks of a rover in some windows, before and after

@@ -328,22 +328,27 @@ class Simulation:
         """The messages of windows ``k0 .. k1`` simulated on the compiled path in time-stamped mode
         (their rows of ``bufs``, :func:`roverbed.sim._compiled.record_buffers`: one tick a window,
         right after the fix), each topic's encoded at once (:meth:`Recorder.write_windows`): those
-        :meth:`_write_windows` writes window by window."""
+        :meth:`_write_windows` writes window by window. Decimated (``[record] every``), the
+        recorded windows' only, each rover's pass the latest since the last recorded window
+        (:meth:`Recorder.tick`'s merge, done for the block at once); the contacts of every window."""
         w0, truth, fix = self._block_fields(k0, k1, bufs)
         n = k1 - k0
         v, ok = bufs[3][:n, :, 1, 0], bufs[4][:n, :, 1, 0]
-        if ok.all():   # every rover's loop ran in every window: its values as they are
-            passes = {name: v[:, :, c] for c, name in enumerate(_TICK_FIELDS)}
+        rec = self.rec
+        kept = rec.recorded_windows(n)      # the block's recorded windows (all of them: every = 1)
+        if rec.every == 1 and ok.all():   # every rover's loop ran in every window: its values as they are
+            passes, pending = {name: v[:, :, c] for c, name in enumerate(_TICK_FIELDS)}, None
         else:
-            nan = np.where(ok, 0.0, np.nan)
-            passes = {name: v[:, :, c] + nan for c, name in enumerate(_TICK_FIELDS)}
-
+            passes, pending = _merged_passes(v, ok, kept, rec.pending_pass())
         events = None if self._contacts is None else self._block_contacts(w0, truth["time"], bufs[0][:n, :, 0:2])
+        if kept.size < n:
+            truth = {k: f[kept] for k, f in truth.items()}
+            fix = {k: f[kept] for k, f in fix.items()}
 
         def contacts(j):   # the block's contacts, found at once, written in their windows
             self._write_contacts(w0[j], events[j])
 
-        self.rec.write_windows(w0, truth, fix, passes, None if events is None else contacts)
+        rec.write_windows(w0, truth, fix, passes, None if events is None else contacts, kept, pending)
 
     def _write_windows(self, k0: int, k1: int, bufs) -> None:
         """The messages of windows ``k0 .. k1`` simulated on the compiled path (their rows of
@@ -737,3 +742,34 @@ def simulate(scenario: Scenario, log_path: str | Path | None = None, *, vehicle:
     log.info("%s: %d rovers, %.1f s simulated in %.2f s", scenario.name, len(scenario.rovers), res.sim_time_s,
              res.wall_time_s)
     return res
+
+
+def _merged_passes(v, ok, kept, pending):
+    """The control passes of a time-stamped block's recorded windows as :meth:`Recorder.tick` merges
+    them: for window ``kept[u]`` each rover's latest pass since the last recorded window (``v``
+    (W, R, fields) each window's pass in :data:`_TICK_FIELDS`' order, ``ok`` (W, R) the rovers
+    whose loop ran; NaN: none ran), the first recorded window's also back into the passes before
+    the block (``pending``: :meth:`Recorder.pending_pass`, None: none). Returns those (U, R) each,
+    and the passes merged after the last recorded window (None: it is the block's last)."""
+    n = ok.shape[0]
+    rows = np.arange(n)
+    latest = np.maximum.accumulate(np.where(ok, rows[:, None], -1), axis=0)   # each rover's last pass so far
+    starts = np.zeros(n + 1, dtype=np.int64)
+    starts[kept + 1] = kept + 1
+    begins = np.maximum.accumulate(starts)[:n]   # each window's interval: from the last recorded window on
+    ends = kept if kept.size and kept[-1] == n - 1 else np.concatenate([kept, [n - 1]])
+    at = latest[ends]                              # (E, R) the pass to write, if within its interval
+    own = at >= begins[ends][:, None]
+    carried = (begins[ends] == 0)[:, None] & ~own & (pending is not None)
+    take = np.where(own, at, 0)
+    out = {}
+    for c, name in enumerate(_TICK_FIELDS):
+        f = np.take_along_axis(v[:, :, c], take, axis=0)
+        f = np.where(own, f, np.nan)
+        if pending is not None:
+            f = np.where(carried, pending[name][None, :], f)
+        out[name] = f
+    u = kept.size
+    passes = {k: f[:u] for k, f in out.items()}
+    rest = None if ends.size == u else {k: f[u] for k, f in out.items()}
+    return passes, rest

@@ -155,9 +155,19 @@ class Recorder:
 
     @property
     def in_blocks(self) -> bool:
-        """Whole windows can be written in blocks (:meth:`write_windows`): :attr:`encodes_blocks`,
-        and no control pass waiting for its window's end."""
-        return self.encodes_blocks and self._fields is None
+        """Whole windows can be written in blocks (:meth:`write_windows`): a protobuf log, and no
+        control pass waiting for its window's end (but those a decimated log merges)."""
+        return self.w is not None and not self._round and (self._fields is None or self.every > 1)
+
+    def recorded_windows(self, n: int) -> np.ndarray:
+        """Which of the next ``n`` windows are recorded (``every``), as indices from the next one."""
+        if self.every == 1:
+            return np.arange(n)
+        return np.flatnonzero((self._window + np.arange(n)) % self.every == 0)
+
+    def pending_pass(self) -> dict | None:
+        """The control passes merged since the last recorded window (:meth:`tick`; None: none)."""
+        return self._fields
 
     def encode_windows(self, topic, w0: np.ndarray, fields: dict) -> np.ndarray:
         """W messages of a per-rover topic (:attr:`encodes_blocks`), encoded: ``w0`` (W,) the
@@ -173,24 +183,42 @@ class Recorder:
         if fields_row is not None:
             self.fox.poses(t, fields_row["x"], fields_row["y"], fields_row["heading"])
 
-    def write_windows(self, w0: np.ndarray, truth: dict, fix: dict, passes: dict, between=None) -> None:
+    def write_windows(self, w0: np.ndarray, truth: dict, fix: dict, passes: dict, between=None, kept=None,
+                      pending=None) -> None:
         """W whole windows at once (:attr:`in_blocks`), as W rounds of :meth:`start_window`,
         :meth:`write` of the truth and the fix, :meth:`tick` and :meth:`end_window` write them —
-        the same messages in the same order, each topic's W encoded in one go: ``w0`` (W,) the
-        windows' starts; ``truth``, ``fix`` their fields, (W, R) each; ``passes`` each window's
-        control pass as :func:`_tick_fields` gives it (``time`` NaN for a rover whose loop did not
-        run), (W, R) each; ``between(j)`` called after window j's truth (the simulation's
-        contacts)."""
-        truth_b = self.encode_windows(TRUTH, w0, truth)
-        rest = [(tp, self.encode_windows(tp, w0, f)) for tp, f in ((FIX, fix), (ESTIMATE, passes), (COMMAND, passes))]
-        for j, t in enumerate(w0.tolist()):
-            self._t = t
-            self.write_encoded(TRUTH, t, truth_b[j], {k: truth[k][j] for k in ("x", "y", "heading")})
-            if between is not None:
+        the same messages in the same order, each topic's encoded in one go: ``w0`` (W,) the
+        windows' starts; ``kept`` (U,) the recorded ones (:meth:`recorded_windows`; None: all);
+        ``truth``, ``fix`` their fields, (U, R) each; ``passes`` their control passes as
+        :meth:`tick` merges them (:func:`_tick_fields`' fields, ``time`` NaN for a rover whose
+        loop did not run), (U, R) each; ``pending`` the passes merged after the last recorded
+        window (decimated: :meth:`pending_pass` from then on); ``between(j)`` called after window
+        j's truth (the simulation's contacts; in every window)."""
+        n = len(w0)
+        kept = np.arange(n) if kept is None else np.asarray(kept)
+        u, m = 0, kept.size
+        if m:
+            wk = w0[kept]
+            truth_b = self.encode_windows(TRUTH, wk, truth)
+            rest = [(tp, self.encode_windows(tp, wk, f)) for tp, f in ((FIX, fix), (ESTIMATE, passes),
+                                                                        (COMMAND, passes))]
+        times = w0.tolist()
+        at = kept.tolist() + [-1]
+        for j, t in enumerate(times):
+            if at[u] == j:
+                self.write_encoded(TRUTH, t, truth_b[u], {k: truth[k][u] for k in ("x", "y", "heading")})
+                if between is not None:
+                    between(j)
+                for tp, data in rest:
+                    self.w.write_encoded(tp, t, data[u])
+                u += 1
+            elif between is not None:
                 between(j)
-            for tp, data in rest:
-                self.w.write_encoded(tp, t, data[j])
-        self._window += len(w0)
+        if n:
+            self._t = times[-1]
+            self.recording = m > 0 and at[m - 1] == n - 1
+        self._window += n
+        self._fields, self._last_ran = pending, None
 
     def event(self, topic, t: float, **fields) -> None:
         """One message on a topic that is not per rover (``/planner/update``, ``/planner/error``)."""
