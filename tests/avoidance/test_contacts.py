@@ -106,6 +106,30 @@ def test_tracker_keeps_the_contacts_brute_force_finds_at_every_instant_of_a_rand
         assert searches[-1] < 60
 
 
+def test_tracker_of_a_fleet_driving_in_step_keeps_the_brute_force_contacts_with_few_searches():
+    # 40 rovers drift together 0.11 m an instant (past the plain rule's half skin every two
+    # instants), each jittering up to 1 cm about the common move, one unseen for a while: the
+    # contacts at every instant are the all-pairs answer, and the candidates, checked against the
+    # common displacement, served nearly every instant
+    rng = np.random.default_rng(7)
+    rad = rng.uniform(0.2, 0.4, 40)
+    p = rng.uniform(0.0, 4.0, (40, 2))
+    tr, before = ContactTracker(rad), set()
+    for k in range(120):
+        p = p + np.array([0.1, 0.045]) + rng.uniform(-0.01, 0.01, p.shape)
+        q = p.copy()
+        if 50 <= k < 60:
+            q[3] = np.nan
+        ev = tr.update(q)
+        want = {(a, b) for a, b in itertools.combinations(range(40), 2)
+                if np.hypot(*(q[a] - q[b])) < rad[a] + rad[b]}
+        assert tr.in_contact == want
+        assert {tuple(x) for x in ev.begun.tolist()} == want - before
+        assert {tuple(x) for x in ev.ended.tolist()} == before - want
+        before = want
+    assert len(before) > 0 and tr.searches <= 4   # the plain rule: a search every second instant
+
+
 def test_a_crowds_contacts_of_one_instant_are_one_message_naming_each_pair_by_ids_smaller_first():
     # rows 0..2 (ids 9, 4, 6) all within 0.6 m of each other: three pairs begin at once; then row 2
     # leaves: its two pairs end, the ended ones listed first

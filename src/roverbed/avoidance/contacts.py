@@ -27,7 +27,7 @@ from numba import njit
 from scipy.spatial import cKDTree
 
 __all__ = ["ContactEvents", "ContactTracker", "close_pairs", "contact_records", "nearest_separation",
-           "positions_between"]
+           "positions_between", "positions_between_many"]
 
 
 def close_pairs(position, radius, within_m: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -201,9 +201,14 @@ class ContactTracker:
     Between instants the rovers move a little, so the pairs are not searched every time: the
     tracker keeps the *candidate* pairs, those within their contact distance plus ``skin_m`` at the
     positions of the last search (a Verlet list, as molecular dynamics keeps its neighbour lists),
-    and each update measures only those. While no rover has moved more than ``skin_m / 2`` since that
-    search, every pair now in contact is among them (each of its two rovers moved at most half the
-    skin); once one has, or a rover unseen then is seen now, the tree is searched again."""
+    and each update measures only those. While the rovers' displacements since that search all lie
+    within ``skin_m / 2`` of one common displacement ``c`` (the centre of their bounding box), every
+    pair now in contact is among them: a pair ``a, b`` that was not a candidate was at least its
+    contact distance plus the skin apart, and ``|Δa - Δb| <= |Δa - c| + |c - Δb| <= skin_m``, so it
+    is still at least its contact distance apart. ``c = 0`` is the plain Verlet rule (no rover moved
+    more than half the skin); a common ``c`` lets a fleet that drives in step (a formation, a
+    crowd on parallel legs) go much further between searches. Once the rule fails, or a rover
+    unseen then is seen now, the rovers are searched again."""
 
     def __init__(self, radius, skin_m: float = 0.3):
         self.radius = np.asarray(radius, dtype=float)
@@ -288,7 +293,10 @@ def _in_sorted(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 @njit(cache=True, nogil=True)
 def _within(p, ref, limit2) -> bool:
-    """Every rover seen in ``p`` was seen in ``ref`` and is within sqrt(``limit2``) of it there."""
+    """Every rover seen in ``p`` was seen in ``ref``, and the displacements ``p - ref`` all lie
+    within sqrt(``limit2``) of one displacement (their bounding box's centre): the rovers moved
+    apart from one another by at most twice that (:class:`ContactTracker`)."""
+    x0, x1, y0, y1 = np.inf, -np.inf, np.inf, -np.inf
     for k in range(p.shape[0]):
         px, py = p[k, 0], p[k, 1]
         if not (np.isfinite(px) and np.isfinite(py)):
@@ -297,6 +305,17 @@ def _within(p, ref, limit2) -> bool:
         if not (np.isfinite(rx) and np.isfinite(ry)):
             return False                      # a rover not in the last search
         dx, dy = px - rx, py - ry
+        x0, x1, y0, y1 = min(x0, dx), max(x1, dx), min(y0, dy), max(y1, dy)
+    if x0 > x1:
+        return True                           # none seen
+    cx, cy = 0.5 * (x0 + x1), 0.5 * (y0 + y1)
+    if (x1 - cx) ** 2 + (y1 - cy) ** 2 <= limit2:
+        return True                           # the whole box within reach of its centre
+    for k in range(p.shape[0]):
+        px, py = p[k, 0], p[k, 1]
+        if not (np.isfinite(px) and np.isfinite(py)):
+            continue
+        dx, dy = px - ref[k, 0] - cx, py - ref[k, 1] - cy
         if dx * dx + dy * dy > limit2:
             return False
     return True
@@ -371,6 +390,14 @@ def positions_between(t, t0, p0, t1, p1, out):
             out[k, c] = p0[k, c] + a * (p1[k, c] - p0[k, c])
             p0[k, c] = p1[k, c]
         t0[k] = t1[k]
+
+
+@njit(cache=True, nogil=True)
+def positions_between_many(t, t0, p0, t1, p1, out):
+    """:func:`positions_between` of the instants ``t`` (W,) in order, their later samples ``t1``
+    (W, R) and ``p1`` (W, R, 2), into ``out`` (W, R, 2) (a block of windows in one call)."""
+    for w in range(t.shape[0]):
+        positions_between(t[w], t0, p0, t1[w], p1[w], out[w])
 
 
 @njit(cache=True, nogil=True)

@@ -84,7 +84,7 @@ from pathlib import Path
 import numpy as np
 
 from .._validate import InputError
-from ..avoidance.contacts import ContactTracker, contact_records, positions_between
+from ..avoidance.contacts import ContactTracker, contact_records, positions_between, positions_between_many
 from ..control import Plan, PlanState
 from ..avoidance import Neighbours
 from ..onboard import (ControllerError, OnboardAvoidance, OnboardOutput, onboard_avoid, onboard_new, onboard_receive,
@@ -458,9 +458,8 @@ class Simulation:
         (W, R, 2), the tracker's checks in one call (:meth:`ContactTracker.update_many`)."""
         s_prev, xy_prev, _ = self._truth_prev
         at = np.empty((len(w0), len(self.ids), 2))
-        for j, t in enumerate(w0.tolist()):
-            positions_between(t, s_prev, xy_prev, np.ascontiguousarray(s[j], dtype=float),
-                              np.ascontiguousarray(xy[j], dtype=float), at[j])
+        positions_between_many(np.ascontiguousarray(w0, dtype=float), s_prev, xy_prev,
+                               np.ascontiguousarray(s, dtype=float), xy, at)
         return self._contacts.update_many(at)
 
     def _write_contacts(self, w0: float, events) -> None:
