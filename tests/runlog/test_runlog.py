@@ -50,6 +50,26 @@ def test_mcap_library_reads_it_with_its_own_indexed_reader(tmp_path):
     assert topics == {"/run", "/rover/truth"}
 
 
+def test_a_run_logs_chunks_carry_no_crc_and_the_packages_validating_readers_read_every_message(tmp_path):
+    # CRC 0: "not computed" (MCAP specification); the mcap package's stream and indexed readers,
+    # validating CRCs, read the whole log, as roverbed's reader does
+    from mcap.reader import make_reader
+    from mcap.records import Chunk, Message
+    from mcap.stream_reader import StreamReader
+
+    path = tmp_path / "run.mcap"
+    truth = _write(path)
+    with open(path, "rb") as f:
+        chunks = [r for r in StreamReader(f, emit_chunks=True).records if isinstance(r, Chunk)]
+    assert len(chunks) > 1 and {c.uncompressed_crc for c in chunks} == {0}
+    with open(path, "rb") as f:
+        assert sum(1 for _ in make_reader(f, validate_crcs=True).iter_messages()) == 501
+    with open(path, "rb") as f:
+        assert sum(isinstance(r, Message) for r in StreamReader(f, validate_crcs=True).records) == 501
+    t = read_log(path).table("/rover/truth")
+    np.testing.assert_array_equal(np.stack([t["x"], t["y"]], axis=-1), truth)
+
+
 @pytest.mark.parametrize("fraction", [0.3, 0.6, 0.95])
 def test_truncated_log_reads_up_to_the_cut(tmp_path, fraction):
     path = tmp_path / "run.mcap"

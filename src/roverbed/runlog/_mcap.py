@@ -8,9 +8,13 @@ message is one ``struct`` header and its bytes appended to the chunk's list, the
 compressed and written straight to the file, and a chunk's message indexes packed with numpy. The
 file is the one ``mcap.writer.Writer`` writes for the same calls, byte for byte (the same records
 in the same order, the same chunking, LZ4 and ZSTD as it calls them; ``tests/runlog/
-test_runlog.py`` holds the two equal) but for the run logs' LZ4, made faster (``lz4_fast``: LZ4's
-acceleration 4 and independent blocks, still standard LZ4 frames), and the rare records — header, schemas, channels,
-metadata, the summary and the footer — are written by the package's own record classes.
+test_runlog.py`` holds the two equal), and the rare records — header, schemas, channels,
+metadata, the summary and the footer — are written by the package's own record classes. The run
+logs differ in two options: their LZ4 is faster (``lz4_fast``: LZ4's acceleration 4 and
+independent blocks, still standard LZ4 frames), and their chunks carry no CRC (``chunk_crc``
+False: 0, "not computed" in the MCAP specification): computing it took about a quarter of the
+writer's time on a 1000-rover log, and no reader of the run logs validates it by default (neither
+the `mcap` package's nor roverbed's; the package's validating reader skips a CRC of 0).
 """
 
 from __future__ import annotations
@@ -59,10 +63,16 @@ class McapWriter:
     (as ``mcap.writer.Writer`` with its defaults). The calls are that writer's: :meth:`start`,
     :meth:`register_schema`, :meth:`register_channel`, :meth:`add_metadata`, :meth:`add_message`,
     :meth:`flush`, :meth:`finish`. ``lz4_fast``: LZ4 chunks compressed faster (:data:`LZ4_FAST_LEVEL`;
-    standard LZ4 frames, read as any); otherwise as that writer compresses them."""
+    standard LZ4 frames, read as any); otherwise as that writer compresses them. ``chunk_crc``
+    False: the chunks' CRC of their uncompressed records is written as 0, which the MCAP
+    specification defines as "not computed" (readers validating CRCs skip such a chunk: the `mcap`
+    package's, with ``validate_crcs=True``, as a test holds); otherwise computed, as that writer
+    does."""
 
-    def __init__(self, stream, *, chunk_size: int = 1024 * 1024, compression: str = "zstd", lz4_fast: bool = False):
+    def __init__(self, stream, *, chunk_size: int = 1024 * 1024, compression: str = "zstd", lz4_fast: bool = False,
+                 chunk_crc: bool = True):
         self._f = stream
+        self._chunk_crc = bool(chunk_crc)
         self._chunk_size = int(chunk_size)
         self._compression = compression
         self._compress = _compressor(compression, lz4_fast)
@@ -157,7 +167,7 @@ class McapWriter:
         self._stats.chunk_count += 1
         raw = b"".join(self._parts)
         packed = raw if self._compress is None else self._compress(raw)
-        crc = zlib.crc32(raw)
+        crc = zlib.crc32(raw) if self._chunk_crc else 0
         name = self._compression.encode()
         f = self._f
         self._write_records()

@@ -58,7 +58,8 @@ class RunLogWriter:
             self._file = open(self.path, "wb")
         except OSError as e:
             raise InputError(f"{self.path}: cannot write run log ({e.strerror})") from None
-        self._writer = McapWriter(self._file, chunk_size=chunk_size, compression=compression, lz4_fast=True)
+        self._writer = McapWriter(self._file, chunk_size=chunk_size, compression=compression, lz4_fast=True,
+                                  chunk_crc=False)
         self._writer.start(profile=_PROFILE, library="roverbed")
         self._channels: dict[str, int] = {}
         self._layouts: dict[str, _proto.Layout] = {}  # the columnar topics written so far
