@@ -464,23 +464,33 @@ def _rows(lo, hi, k, w, phase, period, thesis, ticks, room, rx, fix, est, ctl, v
     gate, n_iter, max_var = fix
     row = 0 if rec is None else k - rec[0]   # the window's row of the recorded arrays
     w0 = k * period
+    # a recorded window's values are copied in loops of their own (the counts, the true poses, the
+    # fixes): stored from inside the window's loops they slowed those loops, the kernel of 1000
+    # rovers by about 12 % (against 3 % now; the tick's values, from their own call, are stored as
+    # the tick is made)
+    if rec is not None:   # the window's tick counts, from none
+        count = rec[6]
+        for i in range(lo, hi):
+            count[row, i, 0] = 0
+            count[row, i, 1] = 0
     # the events before the sample: the loop's ticks (thesis mode), the move to the sample
     for i in range(lo, hi):
         s = w0 + phase[i]
-        if rec is not None:
-            rec[6][row, i, 0] = rec[6][row, i, 1] = 0
         if thesis:
             _thesis_ticks(i, s, ticks, est, ctl, veh, plan, dyn, x_pred, x_hat, t_last, sample_t, ran, took, tnow,
                           position, rec, row, 0)
         _move(i, s - t_cur[i], st, cmd, veh)
         t_cur[i] = s
         p[i, 0], p[i, 1], p[i, 2] = st[i, 0], st[i, 1], height
-        if rec is not None:
-            truth = rec[1]
-            truth[row, i, 0], truth[row, i, 1], truth[row, i, 2] = st[i, 0], st[i, 1], st[i, 2]
         if not gaussian:
             for c in range(3):
                 off[i, c] = static_linear[i, c] + lin[i, c]
+    if rec is not None:   # the true poses at the samples
+        truth = rec[1]
+        for i in range(lo, hi):
+            truth[row, i, 0] = st[i, 0]
+            truth[row, i, 1] = st[i, 1]
+            truth[row, i, 2] = st[i, 2]
     # the sample and its fix
     if gaussian:   # the large-fleet model: the map's fix (lin holds its standard normals)
         _gaussian_rows(lo, hi, p, lin, static_linear, gtable, gx0, gy0, ginv_h, pos, cov, status)
@@ -505,11 +515,6 @@ def _rows(lo, hi, k, w, phase, period, thesis, ticks, room, rx, fix, est, ctl, v
     for i in range(lo, hi):
         s = w0 + phase[i]
         code = status[i]
-        if rec is not None:
-            rfix = rec[2]
-            rec[3][row, i] = code
-            rfix[row, i, 0], rfix[row, i, 1], rfix[row, i, 2] = pos[i, 0], pos[i, 1], pos[i, 2]
-            rfix[row, i, 3], rfix[row, i, 4], rfix[row, i, 5] = cov[i, 0, 0], cov[i, 0, 1], cov[i, 1, 1]
         ok = (code <= 1 or code == 6) and math.isfinite(pos[i, 0]) and math.isfinite(pos[i, 1]) \
             and math.isfinite(s)
         if ok:
@@ -522,6 +527,16 @@ def _rows(lo, hi, k, w, phase, period, thesis, ticks, room, rx, fix, est, ctl, v
             for a in range(2):
                 for b in range(2):
                     fsr[i, 0, a, b] = cov[i, a, b]
+    if rec is not None:   # the fixes
+        rfix, rstatus = rec[2], rec[3]
+        for i in range(lo, hi):
+            rstatus[row, i] = status[i]
+            rfix[row, i, 0] = pos[i, 0]
+            rfix[row, i, 1] = pos[i, 1]
+            rfix[row, i, 2] = pos[i, 2]
+            rfix[row, i, 3] = cov[i, 0, 0]
+            rfix[row, i, 4] = cov[i, 0, 1]
+            rfix[row, i, 5] = cov[i, 1, 1]
     if thesis:
         for i in range(lo, hi):
             _thesis_ticks(i, w0 + period, ticks, est, ctl, veh, plan, dyn, x_pred, x_hat, t_last, sample_t, ran,
