@@ -221,7 +221,7 @@ def encode_block(tp: Topic, layout: Layout, t: np.ndarray, fields: Mapping[str, 
     length are written once for all rows and its columns copied in one slice."""
     t = np.ascontiguousarray(t, dtype=_FLOAT)
     w = t.shape[0]
-    pieces = []   # (prefix, (W, n) bytes or None: the same for every row)
+    pieces = []   # (prefix, (W, n) bytes and None, or (W, R) values and their element type)
     for name, value in fields.items():
         number, _, kind, dims = layout.of_name[name]
         if dims:
@@ -230,23 +230,31 @@ def encode_block(tp: Topic, layout: Layout, t: np.ndarray, fields: Mapping[str, 
         if name == "rover":
             col = _column(tp, name, kind, value)
             raw = np.frombuffer(np.ascontiguousarray(col).tobytes(), dtype=np.uint8)
-            pieces.append((layout.key[name] + _varint(raw.size), np.broadcast_to(raw, (w, raw.size))))
+            pieces.append((layout.key[name] + _varint(raw.size), np.broadcast_to(raw, (w, raw.size)), None))
             continue
-        col = _column(tp, name, kind, value)
+        if kind in ("float", "float32") and type(value) is np.ndarray and value.dtype.kind == "f":
+            col = value     # converted as it is copied into place (the one pass over it)
+        else:
+            col = _column(tp, name, kind, value)
         if col.ndim != 2 or col.shape[0] != w:
             raise SchemaError(f"topic {tp.name}: field '{name}' must have shape ({w}, rovers), got {col.shape}")
-        raw = np.ascontiguousarray(col).view(np.uint8).reshape(w, -1)
-        pieces.append((layout.key[name] + _varint(raw.shape[1]), raw))
-    size = 9 + sum(len(pre) + raw.shape[1] for pre, raw in pieces)
+        dt = _ELEMENT[kind]
+        pieces.append((layout.key[name] + _varint(col.shape[1] * dt.itemsize), col, dt))
+    size = 9 + sum(len(pre) + (col.shape[1] if dt is None else col.shape[1] * dt.itemsize) for pre, col, dt in pieces)
     out = np.empty((w, size), dtype=np.uint8)
     out[:, 0] = 0x09
     out[:, 1:9] = t.view(np.uint8).reshape(w, 8)
     at = 9
-    for pre, raw in pieces:
+    for pre, col, dt in pieces:
         out[:, at:at + len(pre)] = np.frombuffer(pre, dtype=np.uint8)
         at += len(pre)
-        out[:, at:at + raw.shape[1]] = raw
-        at += raw.shape[1]
+        if dt is None:   # bytes already (the ids)
+            out[:, at:at + col.shape[1]] = col
+            at += col.shape[1]
+        else:            # the values cast into their place, little-endian, in one pass
+            n = col.shape[1] * dt.itemsize
+            out[:, at:at + n].view(dt)[...] = col
+            at += n
     return out
 
 
