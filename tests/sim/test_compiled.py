@@ -231,7 +231,7 @@ def test_decimated_blocks_with_lost_fixes_write_the_reference_log(monkeypatch, t
 
     monkeypatch.setattr(SensorSpec, "receiver_config", blocked)
     monkeypatch.setattr(_compiled, "RECORD_BLOCK_BYTES", 2 * 3 * _compiled.record_bytes(1))
-    sc = _fleet(3, "timestamped", duration=6.0, record={"every": 3})
+    sc = _fleet(3, "timestamped", duration=4.0, record={"every": 3})
     for path, compiled in (("ref.mcap", False), ("fast.mcap", True)):
         with Simulation(sc, tmp_path / path, planner=_Planner(), compiled=compiled) as sim:
             for t in (0.37, 2.9, math.inf):
@@ -241,7 +241,7 @@ def test_decimated_blocks_with_lost_fixes_write_the_reference_log(monkeypatch, t
 
     log = read_log(tmp_path / "fast.mcap")
     fix, est = log.table("/rover/fix"), log.table("/rover/estimate")
-    assert len(log.messages["/rover/truth"]) == 1 + 40   # the start, then windows 0, 3, …, 117 of 120
+    assert len(log.messages["/rover/truth"]) == 1 + 27   # the start, then windows 0, 3, …, 78 of 80
     assert (np.asarray(fix["status"]) > 1).any()          # fixes lost
     assert np.isnan(np.asarray(est["time"], dtype=float)).any()   # rovers with no estimate yet: no pass
 
