@@ -10,7 +10,8 @@ protobuf, JSON, … so a loaded machine slows them alike), medians of ``--repeat
 size: the recorded/unrecorded CPU time ratios and the log sizes; with the parts of the recorded
 run's time spent in the Foxglove view topics and in the contacts (tracking and their events: the
 bench fleets' footprints overlap, 1000 rovers on a 0.2 m × 0.4 m grid), measured around their
-calls; and the same with ``[record] every = N``; and, for 1, 10 and 100 rovers, the recorded run's
+calls, and the compiled kernel's time over its time unrecorded; the contacts' searches (the rest
+of the windows only check the candidate pairs); and the same with ``[record] every = N``; and, for 1, 10 and 100 rovers, the recorded run's
 real-time factor beside the unrecorded one's; and what the 1000-rover default log's messages hold
 (their count and bytes: the batch topics, the Foxglove view, the rest).
 
@@ -39,11 +40,12 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_sim import fleet  # noqa: E402
 
+from roverbed.avoidance.contacts import ContactTracker  # noqa: E402
 from roverbed.runlog.foxglove import FoxgloveRecorder  # noqa: E402
 from roverbed.sim import simulate  # noqa: E402
-from roverbed.sim import lockstep  # noqa: E402
+from roverbed.sim import _compiled, lockstep  # noqa: E402
 
-_spent = {"foxglove": 0.0, "contacts": 0.0}
+_spent = {"foxglove": 0.0, "contacts": 0.0, "kernel": 0.0, "searches": 0}
 
 
 def _timed(f, what):
@@ -60,6 +62,16 @@ for _k in ("header", "poses", "plan", "close"):
     setattr(FoxgloveRecorder, _k, _timed(getattr(FoxgloveRecorder, _k), "foxglove"))
 for _k in ("_contact_events", "_block_contacts", "_write_contacts"):
     setattr(lockstep.Simulation, _k, _timed(getattr(lockstep.Simulation, _k), "contacts"))
+_compiled.CompiledPeriod.run = _timed(_compiled.CompiledPeriod.run, "kernel")
+_search = ContactTracker._search
+
+
+def _counted(self, p):
+    _spent["searches"] += 1
+    return _search(self, p)
+
+
+ContactTracker._search = _counted
 
 
 def _recorded(sc, **record):
@@ -67,9 +79,10 @@ def _recorded(sc, **record):
 
 
 def run(sc, path, compiled: bool = True) -> tuple[float, dict, float]:
-    """CPU s of one run, the parts spent in the Foxglove topics and the contacts, the log's MiB."""
+    """CPU s of one run, the parts spent in the Foxglove topics, the contacts and the compiled
+    kernel (and the contacts' searches), the log's MiB."""
     for k in _spent:
-        _spent[k] = 0.0
+        _spent[k] = 0
     c = time.process_time()
     simulate(sc, path, compiled=compiled)
     cpu = time.process_time() - c
@@ -108,7 +121,7 @@ def main(argv=None) -> int:
     print("CPU time recorded / unrecorded (1 = free; both on the compiled path but 'ref'), interleaved runs, "
           "medians of", a.repeat)
     print(f"{'rovers':>6} {'s':>4} {'every':>5} {'encoding':>9} {'chunk':>5} {'ratio':>6} {'cost':>6} {'foxglove':>9} "
-          f"{'contacts':>9} {'rest':>6} {'log MiB':>8}")
+          f"{'contacts':>9} {'kernel':>7} {'rest':>6} {'log MiB':>8}")
     for n, duration in ((100, 4 * a.duration), (1000, a.duration)):
         sc = fleet(n, "timestamped", duration)
         # (label, encoding, every, compression, compiled): unrecorded, the default, its chunks as ZSTD,
@@ -128,6 +141,7 @@ def main(argv=None) -> int:
             bytes_line = _message_bytes(Path(tmp) / "protobuf-1-lz4.mcap") if n == 1000 else None
         base = float(np.median([r[0] for r in rows[cases[0]]]))
         ref_base = float(np.median([r[0] for r in rows[cases[-1]]]))
+        kernel_base = float(np.median([r[1]["kernel"] for r in rows[cases[0]]]))
         for case in cases[1:-1]:
             label, enc, every, comp, compiled = case
             b = base if compiled else ref_base
@@ -135,18 +149,22 @@ def main(argv=None) -> int:
             ratio = float(np.median(cpu)) / b
             fox = float(np.median([r[1]["foxglove"] for r in rows[case]])) / b
             con = float(np.median([r[1]["contacts"] for r in rows[case]])) / b
+            ker = (float(np.median([r[1]["kernel"] for r in rows[case]])) - kernel_base) / b if compiled else 0.0
             size = rows[case][-1][2]
             print(f"{n:>6} {duration:>4g} {every:>5} {label:>9} {comp:>5} {ratio:>6.2f} {100 * (ratio - 1):>5.0f}% "
-                  f"{100 * fox:>8.0f}% {100 * con:>8.0f}% {100 * (ratio - 1 - fox - con):>5.0f}% {size:>8.1f}",
-                  flush=True)
+                  f"{100 * fox:>8.0f}% {100 * con:>8.0f}% {100 * ker:>6.0f}% {100 * (ratio - 1 - fox - con - ker):>5.0f}% "
+                  f"{size:>8.1f}", flush=True)
         if bytes_line is not None:
             print(bytes_line)
+        print(f"{n:>6} rovers, the default log's contacts: the rovers searched {rows[cases[1]][-1][1]['searches']} "
+              f"times in {sc.duration_s * sc.sensor.rate_hz:.0f} windows (the candidate pairs checked in the others)")
         rec = float(np.median([r[0] for r in rows[cases[1]]]))
         print(f"{n:>6} rovers unrecorded: {base:.2f} CPU s for {duration:g} s ({duration / base:.1f}x real time) "
               f"compiled, {ref_base:.2f} CPU s ({duration / ref_base:.1f}x) on the reference path; recorded "
               f"(protobuf, LZ4) {rec:.2f} CPU s ({duration / rec:.1f}x)")
     print("cost: recorded minus unrecorded, in % of the unrecorded time (ref: both on the reference path); foxglove, "
-          "contacts: the parts of it spent in the Foxglove view topics and in the contacts; rest: the batch and "
+          "contacts: the parts of it spent in the Foxglove view topics and in the contacts; kernel: the compiled "
+          "kernel's time recorded (in blocks, filling the record buffers) minus unrecorded; rest: the batch and "
           "other topics")
     print("\nsmall fleets, real-time factor (simulated s / CPU s), unrecorded | recorded (protobuf, LZ4), "
           "compiled path:")

@@ -12,9 +12,9 @@ test_runlog.py`` holds the two equal), and the rare records — header, schemas,
 metadata, the summary and the footer — are written by the package's own record classes. The run
 logs differ in two options: their LZ4 is faster (``lz4_fast``: LZ4's acceleration 4 and
 independent blocks, still standard LZ4 frames), and their chunks carry no CRC (``chunk_crc``
-False: 0, "not computed" in the MCAP specification): computing it took about a quarter of the
-writer's time on a 1000-rover log, and no reader of the run logs validates it by default (neither
-the `mcap` package's nor roverbed's; the package's validating reader skips a CRC of 0).
+False: 0, "not computed" in the MCAP specification): computing it was one more pass over every
+byte of the messages, and no reader of the run logs validates it by default (neither the `mcap`
+package's nor roverbed's; the package's validating readers skip a CRC of 0).
 """
 
 from __future__ import annotations
