@@ -5,15 +5,18 @@ path, as an unrecorded one does, so the cost is measured against the compiled pa
 the reference path's unrecorded time (against which recorded runs were measured while they took
 that path) is printed beside it, and the recorded runs on the reference path too (``ref``).
 
-Fleets of bench_sim.py (time-stamped mode, collision avoidance off), runs interleaved (unrecorded,
-protobuf, JSON, … so a loaded machine slows them alike), medians of ``--repeat``. Printed for each
-size: the recorded/unrecorded CPU time ratios and the log sizes; with the parts of the recorded
-run's time spent in the Foxglove view topics and in the contacts (tracking and their events: the
-bench fleets' footprints overlap, 1000 rovers on a 0.2 m × 0.4 m grid), measured around their
-calls, and the compiled kernel's time over its time unrecorded; the contacts' searches (the rest
-of the windows only check the candidate pairs); and the same with ``[record] every = N``; and, for 1, 10 and 100 rovers, the recorded run's
-real-time factor beside the unrecorded one's; and what the 1000-rover default log's messages hold
-(their count and bytes: the batch topics, the Foxglove view, the rest).
+Fleets of bench_sim.py (time-stamped mode, collision avoidance off); each recorded run is measured
+against an unrecorded run of the same path made just before it (so that the load of other work on
+the machine, which changes over seconds, slows the two alike), the figures the medians of those
+pairs' ratios over ``--repeat`` rounds of every case (the unrecorded times: the medians of all the
+unrecorded runs). Printed for each size: the recorded/unrecorded CPU time ratios and the log
+sizes; with the parts of the recorded run's time spent in the Foxglove view topics and in the
+contacts (tracking and their events: the bench fleets' footprints overlap, 1000 rovers on a
+0.2 m × 0.4 m grid), measured around their calls, and the compiled kernel's time over its time
+unrecorded; the contacts' searches (the other windows only check the candidate pairs); and the
+same with ``[record] every = N``; and, for 1, 10 and 100 rovers, the recorded run's real-time
+factor beside the unrecorded one's; and what the 1000-rover default log's messages hold (their
+count and bytes: the batch topics, the Foxglove view, the rest).
 
 Target (issue 15): recording at 1000 rovers costs <= 25 % of the unrecorded time.
 
@@ -112,14 +115,14 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--duration", type=float, default=10.0, help="simulated s of each 1000-rover run (100 rovers: "
                     "4x as long)")
-    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--every", type=int, default=4, help="the decimation measured beside every window")
     a = ap.parse_args(argv)
     simulate(fleet(2, "timestamped", 1.0), None)       # compile the numba kernels first
     with tempfile.TemporaryDirectory() as tmp:
         simulate(fleet(2, "timestamped", 1.0), Path(tmp) / "warm.mcap")
-    print("CPU time recorded / unrecorded (1 = free; both on the compiled path but 'ref'), interleaved runs, "
-          "medians of", a.repeat)
+    print("CPU time recorded / unrecorded (1 = free; both on the compiled path but 'ref'), each recorded run over "
+          "the unrecorded run just before it, medians of", a.repeat)
     print(f"{'rovers':>6} {'s':>4} {'every':>5} {'encoding':>9} {'chunk':>5} {'ratio':>6} {'cost':>6} {'foxglove':>9} "
           f"{'contacts':>9} {'kernel':>7} {'rest':>6} {'log MiB':>8}")
     for n, duration in ((100, 4 * a.duration), (1000, a.duration)):
@@ -130,35 +133,36 @@ def main(argv=None) -> int:
                  ("protobuf", "protobuf", 1, "zstd", True), ("json", "json", 1, "zstd", True),
                  ("protobuf", "protobuf", a.every, "lz4", True), ("ref", "protobuf", 1, "lz4", False),
                  ("none-ref", None, 1, None, False)]
-        rows = {c: [] for c in cases}
+        rows = {c: [] for c in cases}     # each recorded run with the unrecorded run just before it
         with tempfile.TemporaryDirectory() as tmp:
             for _ in range(a.repeat):
-                for case in cases:
+                for case in cases[1:-1]:
                     label, enc, every, comp, compiled = case
-                    path = None if enc is None else Path(tmp) / f"{label}-{every}-{comp}.mcap"
-                    s = sc if enc is None else _recorded(sc, encoding=enc, every=every, compression=comp)
-                    rows[case].append(run(s, path, compiled=compiled))
+                    bare = cases[0] if compiled else cases[-1]
+                    b = run(sc, None, compiled=compiled)
+                    rows[bare].append(b)
+                    path = Path(tmp) / f"{label}-{every}-{comp}.mcap"
+                    rows[case].append((run(_recorded(sc, encoding=enc, every=every, compression=comp), path,
+                                           compiled=compiled), b))
             bytes_line = _message_bytes(Path(tmp) / "protobuf-1-lz4.mcap") if n == 1000 else None
         base = float(np.median([r[0] for r in rows[cases[0]]]))
         ref_base = float(np.median([r[0] for r in rows[cases[-1]]]))
-        kernel_base = float(np.median([r[1]["kernel"] for r in rows[cases[0]]]))
         for case in cases[1:-1]:
             label, enc, every, comp, compiled = case
-            b = base if compiled else ref_base
-            cpu = [r[0] for r in rows[case]]
-            ratio = float(np.median(cpu)) / b
-            fox = float(np.median([r[1]["foxglove"] for r in rows[case]])) / b
-            con = float(np.median([r[1]["contacts"] for r in rows[case]])) / b
-            ker = (float(np.median([r[1]["kernel"] for r in rows[case]])) - kernel_base) / b if compiled else 0.0
-            size = rows[case][-1][2]
+            pairs = rows[case]
+            ratio = float(np.median([r[0] / b[0] for r, b in pairs]))
+            fox = float(np.median([r[1]["foxglove"] / b[0] for r, b in pairs]))
+            con = float(np.median([r[1]["contacts"] / b[0] for r, b in pairs]))
+            ker = float(np.median([(r[1]["kernel"] - b[1]["kernel"]) / b[0] for r, b in pairs])) if compiled else 0.0
+            size = pairs[-1][0][2]
             print(f"{n:>6} {duration:>4g} {every:>5} {label:>9} {comp:>5} {ratio:>6.2f} {100 * (ratio - 1):>5.0f}% "
                   f"{100 * fox:>8.0f}% {100 * con:>8.0f}% {100 * ker:>6.0f}% {100 * (ratio - 1 - fox - con - ker):>5.0f}% "
                   f"{size:>8.1f}", flush=True)
         if bytes_line is not None:
             print(bytes_line)
-        print(f"{n:>6} rovers, the default log's contacts: the rovers searched {rows[cases[1]][-1][1]['searches']} "
+        print(f"{n:>6} rovers, the default log's contacts: the rovers searched {rows[cases[1]][-1][0][1]['searches']} "
               f"times in {sc.duration_s * sc.sensor.rate_hz:.0f} windows (the candidate pairs checked in the others)")
-        rec = float(np.median([r[0] for r in rows[cases[1]]]))
+        rec = float(np.median([r[0] for r, _ in rows[cases[1]]]))
         print(f"{n:>6} rovers unrecorded: {base:.2f} CPU s for {duration:g} s ({duration / base:.1f}x real time) "
               f"compiled, {ref_base:.2f} CPU s ({duration / ref_base:.1f}x) on the reference path; recorded "
               f"(protobuf, LZ4) {rec:.2f} CPU s ({duration / rec:.1f}x)")
