@@ -344,7 +344,8 @@ def _values(x, y, heading) -> np.ndarray:
 class _Transforms:
     """The body of a FrameTransforms message of the rovers ``ids``: a transform each
     (``transforms`` = 1), its fields translation, rotation, timestamp, parent ``world``, child
-    ``rover/<id>``: a template per length of the time stamp, the values put into it."""
+    ``rover/<id>``: a template per length of the time stamp (a run meets several: 0 s, 0.2 s,
+    1 s, 1.2 s … are time stamps of four lengths), the values put into it."""
 
     def __init__(self, ids):
         child = [_str(3, f"rover/{int(i)}") for i in ids]
@@ -352,12 +353,32 @@ class _Transforms:
                                               for c in child), dtype=np.uint8)
         self._static_len = np.array([_TRANSLATION_ROTATION.size + 7 + len(c) for c in child], dtype=np.int64)
         self._templates: dict[int, tuple] = {}
+        # runs of consecutive rovers whose static parts are as long (ids of as many digits): each
+        # run's static parts a (rovers, length) block, a template's rows filled block by block
+        cut = np.flatnonzero(np.diff(self._static_len)) + 1
+        bounds = np.concatenate([[0], cut, [self._static_len.size]]).astype(np.int64).tolist()
+        at = np.concatenate([[0], np.cumsum(self._static_len)]).astype(np.int64)
+        self._static_runs = [(a, b, self._static[at[a]:at[b]].reshape(b - a, int(self._static_len[a])))
+                             for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
 
     def _template(self, n_ts: int) -> tuple:
         body = self._static_len + 2 + n_ts  # the static part, then the time stamp (key, length, body)
         if body.size and body.max() > 0x7F:
             raise ValueError("a transform longer than 127 bytes (a rover id of more than 14 digits)")
         rec = body + 2                       # key 0x0a and the one-byte length before it
+        if len(self._static_runs) <= 16:     # each run's records a (rovers, length) view, filled column-wise
+            buf = np.empty(int(rec.sum()), dtype=np.uint8)
+            runs, s0 = [], 0
+            for a, b, static in self._static_runs:
+                n_static = static.shape[1]
+                n = n_static + 4 + n_ts
+                rows = buf[s0:s0 + (b - a) * n].reshape(b - a, n)
+                rows[:, 0], rows[:, 1] = 0x0A, n_static + 2 + n_ts
+                rows[:, 2:2 + n_static] = static
+                rows[:, 2 + n_static], rows[:, 3 + n_static] = 0x0A, n_ts   # the time stamp's key, length
+                runs.append((a, b, s0, n, 4 + n_static))                    # (its bytes: put in by encode)
+                s0 += (b - a) * n
+            return buf, runs, rec
         start = np.concatenate([[0], np.cumsum(rec)[:-1]]).astype(np.int64)
         buf = np.zeros(int(rec.sum()), dtype=np.uint8)
         buf[start] = 0x0A
@@ -369,24 +390,17 @@ class _Transforms:
         ts_at = start + 2 + self._static_len
         buf[ts_at] = 0x0A
         buf[ts_at + 1] = n_ts
-        # runs of consecutive rovers whose records are as long (ids of as many digits): each run's
-        # records a (rovers, length) view, its values put in place column by column
-        cut = np.flatnonzero(np.diff(rec)) + 1
-        bounds = np.concatenate([[0], cut, [rec.size]]).astype(np.int64).tolist()
-        runs = [(a, b, int(start[a]), int(rec[a]), int(2 + self._static_len[a] + 2))
-                for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
-        if len(runs) > 16:   # ids of many lengths in no order: put every byte in place by index
-            ts_idx = (ts_at + 2)[:, None] + np.arange(n_ts)
-            val_idx = ((start + 2)[:, None] + np.array(_TR_OFFSETS))[:, :, None] + np.arange(8)
-            runs = (ts_idx, val_idx.reshape(rec.size, 32))
-        return buf, runs, np.repeat(np.arange(rec.size), rec)
+        # ids of many lengths in no order: every byte put in place by index
+        ts_idx = (ts_at + 2)[:, None] + np.arange(n_ts)
+        val_idx = ((start + 2)[:, None] + np.array(_TR_OFFSETS))[:, :, None] + np.arange(8)
+        return buf, (ts_idx, val_idx.reshape(rec.size, 32)), rec
 
     def encode(self, t: float, ok: np.ndarray, values: np.ndarray) -> bytes:
         ts = np.frombuffer(_timestamp(t), dtype=np.uint8)
         tpl = self._templates.get(ts.size)
         if tpl is None:
             tpl = self._templates[ts.size] = self._template(ts.size)
-        tmpl, runs, owner = tpl
+        tmpl, runs, lengths = tpl   # each rover record's length
         buf = tmpl.copy()
         v = values.view(np.uint8).reshape(-1, 32)
         if isinstance(runs, tuple):
@@ -398,8 +412,8 @@ class _Transforms:
                 rows[:, ts_at:ts_at + ts.size] = ts
                 for k, at in enumerate(_TR_OFFSETS):
                     rows[:, 2 + at:2 + at + 8] = v[a:b, 8 * k:8 * k + 8]
-        if not ok.all():
-            buf = buf[ok[owner]]
+        if not ok.all():   # the records of the rovers with a pose only
+            buf = buf[np.repeat(ok, lengths)]
         return buf.tobytes()
 
 
