@@ -442,14 +442,13 @@ def contact_records(events: ContactEvents, ids) -> dict | None:
     ``contact_distance_m`` rounded to the µm. One message for all of a time's events: a crowd
     begins and ends hundreds of contacts a window, and each message costs the writer its own
     overhead."""
-    ids = np.asarray(ids)
-    pairs = np.concatenate([events.ended.reshape(-1, 2), events.begun.reshape(-1, 2)])
-    if pairs.shape[0] == 0:
+    ended, begun = events.ended.reshape(-1, 2), events.begun.reshape(-1, 2)
+    n_end, n_begin = ended.shape[0], begun.shape[0]
+    if n_end + n_begin == 0:
         return None
-    a, b = ids[pairs[:, 0]], ids[pairs[:, 1]]
-    n_end = events.ended.reshape(-1, 2).shape[0]
-    return {"event": ["end"] * n_end + ["begin"] * (pairs.shape[0] - n_end),
-            "rover_a": np.minimum(a, b).tolist(), "rover_b": np.maximum(a, b).tolist(),
-            "separation_m": np.round(np.concatenate([events.ended_m, events.begun_m]), 6).tolist(),
-            "contact_distance_m": np.round(np.concatenate([events.ended_contact_m, events.begun_contact_m]),
-                                           6).tolist()}
+    ab = np.asarray(ids)[np.concatenate([ended, begun])]
+    ab.sort(axis=1)                      # each pair's smaller id first
+    return {"event": ["end"] * n_end + ["begin"] * n_begin, "rover_a": ab[:, 0].tolist(),
+            "rover_b": ab[:, 1].tolist(),
+            "separation_m": np.concatenate([events.ended_m, events.begun_m]).round(6).tolist(),
+            "contact_distance_m": np.concatenate([events.ended_contact_m, events.begun_contact_m]).round(6).tolist()}
