@@ -9,16 +9,16 @@ Fleets of bench_sim.py (time-stamped mode, collision avoidance off); each record
 against an unrecorded run of the same path made just before it (so that the load of other work on
 the machine, which changes over seconds, slows the two alike), the figures the medians of those
 pairs' ratios over ``--repeat`` rounds of every case (the unrecorded times: the medians of all the
-unrecorded runs); beside them, the cost by the least CPU times (the least recorded over the least
-unrecorded: the load of other work only adds time). Printed for each size: the
-recorded/unrecorded CPU time ratios and the log sizes; with the parts of the recorded run's time
-spent in the Foxglove view topics and in the contacts (tracking and their events: the bench
-fleets' footprints overlap, 1000 rovers on a 0.2 m × 0.4 m grid), measured around their calls,
-and the compiled kernel's time over its time unrecorded; the contacts' searches (the other
-windows only check the candidate pairs); and the same with ``[record] every = N``; and, for 1,
-10 and 100 rovers, the recorded run's real-time factor beside the unrecorded one's; and what the
-1000-rover default log's messages hold (their count and bytes: the batch topics, the Foxglove
-view, the rest).
+unrecorded runs); beside them, the cost by the least CPU times (the least of a case's recorded
+runs over the least of their unrecorded ones: the load of other work only adds time). Printed for
+each size: the recorded/unrecorded CPU time ratios and the log sizes; with the parts of the
+recorded run's time spent in the Foxglove view topics and in the contacts (tracking and their
+events: the bench fleets' footprints overlap, 1000 rovers on a 0.2 m × 0.4 m grid), measured
+around their calls, and the compiled kernel's time over its time unrecorded; the contacts'
+searches (the other windows only check the candidate pairs); and the same with ``[record] every
+= N``; and, for 1, 10 and 100 rovers, the recorded run's real-time factor beside the unrecorded
+one's; and what the 1000-rover default log's messages hold (their count and bytes: the batch
+topics, the Foxglove view, the rest).
 
 Target (issue 15): recording at 1000 rovers costs <= 25 % of the unrecorded time.
 
@@ -156,7 +156,7 @@ def main(argv=None) -> int:
             fox = float(np.median([r[1]["foxglove"] / b[0] for r, b in pairs]))
             con = float(np.median([r[1]["contacts"] / b[0] for r, b in pairs]))
             ker = float(np.median([(r[1]["kernel"] - b[1]["kernel"]) / b[0] for r, b in pairs])) if compiled else 0.0
-            least = min(r[0] for r, _ in pairs) / min(b[0] for b in rows[cases[0] if compiled else cases[-1]])
+            least = min(r[0] for r, _ in pairs) / min(b[0] for _, b in pairs)
             size = pairs[-1][0][2]
             print(f"{n:>6} {duration:>4g} {every:>5} {label:>9} {comp:>5} {ratio:>6.2f} {100 * (ratio - 1):>5.0f}% "
                   f"{100 * fox:>8.0f}% {100 * con:>8.0f}% {100 * ker:>6.0f}% {100 * (ratio - 1 - fox - con - ker):>5.0f}% "
@@ -172,8 +172,8 @@ def main(argv=None) -> int:
     print("cost: recorded minus unrecorded, in % of the unrecorded time (ref: both on the reference path); foxglove, "
           "contacts: the parts of it spent in the Foxglove view topics and in the contacts; kernel: the compiled "
           "kernel's time recorded (in blocks, filling the record buffers) minus unrecorded; rest: the batch and "
-          "other topics; least: the cost by the least CPU time of the recorded runs over the least of the unrecorded "
-          "(other work only adds time)")
+          "other topics; least: the cost by the least CPU time of a case's recorded runs over the least of their "
+          "unrecorded ones (other work only adds time)")
     print("\nsmall fleets, real-time factor (simulated s / CPU s), unrecorded | recorded (protobuf, LZ4), "
           "compiled path:")
     with tempfile.TemporaryDirectory() as tmp:
