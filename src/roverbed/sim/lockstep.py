@@ -45,9 +45,9 @@ simulate many windows per call, large fleets split over the cores) — recorded 
 keeps what a block of windows' messages hold (each control tick in its slot, so a thesis-mode
 window's passes are split into messages as the reference splits them) and they are written after
 it, as the reference writes them (:meth:`Simulation._write_windows`; in time-stamped mode each
-topic's block encoded at once, decimated or not, :meth:`Simulation._write_block`); everything else — a plugin's
-controller or vehicle, avoidance, recorded sweep angles, walls, a rover held for its start
-time — runs on the readable reference path described above,
+topic's block encoded at once, decimated or not, :meth:`Simulation._write_block`); everything
+else — a plugin's controller or vehicle, avoidance, recorded sweep angles, walls, a rover held for
+its start time — runs on the readable reference path described above,
 automatically (the reason in :attr:`Simulation.compiled_reason`). ``compiled=False`` forces the
 reference. The two agree window by window (tests hold them, and their logs, equal to 1e-9; they
 are equal to the bit in the runs tested but for the logged estimated heading, an ulp apart:
