@@ -158,8 +158,9 @@ def main(argv=None) -> int:
             ker = float(np.median([(r[1]["kernel"] - b[1]["kernel"]) / b[0] for r, b in pairs])) if compiled else 0.0
             least = min(r[0] for r, _ in pairs) / min(b[0] for _, b in pairs)
             size = pairs[-1][0][2]
+            rest = ratio - 1 - fox - con - ker
             print(f"{n:>6} {duration:>4g} {every:>5} {label:>9} {comp:>5} {ratio:>6.2f} {100 * (ratio - 1):>5.0f}% "
-                  f"{100 * fox:>8.0f}% {100 * con:>8.0f}% {100 * ker:>6.0f}% {100 * (ratio - 1 - fox - con - ker):>5.0f}% "
+                  f"{100 * fox:>8.0f}% {100 * con:>8.0f}% {100 * ker:>6.0f}% {100 * rest:>5.0f}% "
                   f"{100 * (least - 1):>5.0f}% {size:>8.1f}", flush=True)
         if bytes_line is not None:
             print(bytes_line)
