@@ -1,6 +1,7 @@
 """What recording costs: the lockstep simulator's CPU time recorded against unrecorded, for the
-batch topics as protobuf columns (LZ4 chunks, the default; ZSTD chunks) and as JSON with ZSTD
-chunks (the format before), and the logs' sizes. A recorded time-stamped run takes the compiled
+batch topics as protobuf columns (LZ4 chunks with their CRC, the default; without the CRC,
+``[record] crc = false``; ZSTD chunks) and as JSON with ZSTD chunks (the format before), and the
+logs' sizes. A recorded time-stamped run takes the compiled
 path, as an unrecorded one does, so the cost is measured against the compiled path unrecorded;
 the reference path's unrecorded time (against which recorded runs were measured while they took
 that path) is printed beside it, and the recorded runs on the reference path too (``ref``).
@@ -129,28 +130,30 @@ def main(argv=None) -> int:
           f"{'contacts':>9} {'kernel':>7} {'rest':>6} {'least':>6} {'log MiB':>8}")
     for n, duration in ((100, 4 * a.duration), (1000, a.duration)):
         sc = fleet(n, "timestamped", duration)
-        # (label, encoding, every, compression, compiled): unrecorded, the default, its chunks as ZSTD,
-        # JSON as before, decimated, the default on the reference path; unrecorded on the reference path
-        cases = [("none", None, 1, None, True), ("protobuf", "protobuf", 1, "lz4", True),
-                 ("protobuf", "protobuf", 1, "zstd", True), ("json", "json", 1, "zstd", True),
-                 ("protobuf", "protobuf", a.every, "lz4", True), ("ref", "protobuf", 1, "lz4", False),
-                 ("none-ref", None, 1, None, False)]
+        # (label, encoding, every, compression, compiled, crc): unrecorded, the default, its chunks
+        # without their CRC, as ZSTD, JSON as before, decimated, the default on the reference path;
+        # unrecorded on the reference path
+        cases = [("none", None, 1, None, True, True), ("protobuf", "protobuf", 1, "lz4", True, True),
+                 ("no crc", "protobuf", 1, "lz4", True, False),
+                 ("protobuf", "protobuf", 1, "zstd", True, True), ("json", "json", 1, "zstd", True, True),
+                 ("protobuf", "protobuf", a.every, "lz4", True, True), ("ref", "protobuf", 1, "lz4", False, True),
+                 ("none-ref", None, 1, None, False, True)]
         rows = {c: [] for c in cases}     # each recorded run with the unrecorded run just before it
         with tempfile.TemporaryDirectory() as tmp:
             for _ in range(a.repeat):
                 for case in cases[1:-1]:
-                    label, enc, every, comp, compiled = case
+                    label, enc, every, comp, compiled, crc = case
                     bare = cases[0] if compiled else cases[-1]
                     b = run(sc, None, compiled=compiled)
                     rows[bare].append(b)
                     path = Path(tmp) / f"{label}-{every}-{comp}.mcap"
-                    rows[case].append((run(_recorded(sc, encoding=enc, every=every, compression=comp), path,
-                                           compiled=compiled), b))
+                    rows[case].append((run(_recorded(sc, encoding=enc, every=every, compression=comp, crc=crc),
+                                           path, compiled=compiled), b))
             bytes_line = _message_bytes(Path(tmp) / "protobuf-1-lz4.mcap") if n == 1000 else None
         base = float(np.median([r[0] for r in rows[cases[0]]]))
         ref_base = float(np.median([r[0] for r in rows[cases[-1]]]))
         for case in cases[1:-1]:
-            label, enc, every, comp, compiled = case
+            label, enc, every, comp, compiled, _ = case
             pairs = rows[case]
             ratio = float(np.median([r[0] / b[0] for r, b in pairs]))
             fox = float(np.median([r[1]["foxglove"] / b[0] for r, b in pairs]))

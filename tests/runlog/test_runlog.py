@@ -10,10 +10,10 @@ RUN = dict(name="test", description="", scenario="x = 1", seed=1, mode="thesis",
            vehicle="slip", designed_for_width_m=None, live=False, t0_epoch_s=None, fleet=None)
 
 
-def _write(path, n=500, flush_every=50):
+def _write(path, n=500, flush_every=50, **kw):
     rng = np.random.default_rng(0)
     truth = rng.normal(size=(n, 3, 2))
-    with RunLogWriter(path, metadata={"scenario": "test"}) as w:
+    with RunLogWriter(path, metadata={"scenario": "test"}, **kw) as w:
         w.write("/run", 0.0, **RUN)
         for k in range(n):
             w.write("/rover/truth", 0.05 * k, rover=[1, 2, 3], time=np.full(3, 0.05 * k), x=truth[k, :, 0],
@@ -50,18 +50,26 @@ def test_mcap_library_reads_it_with_its_own_indexed_reader(tmp_path):
     assert topics == {"/run", "/rover/truth"}
 
 
-def test_a_run_logs_chunks_carry_no_crc_and_the_packages_validating_readers_read_every_message(tmp_path):
-    # CRC 0: "not computed" (MCAP specification); the mcap package's stream and indexed readers,
-    # validating CRCs, read the whole log, as roverbed's reader does
+@pytest.mark.parametrize("crc", [True, False])
+def test_a_run_logs_chunk_crcs_are_zlibs_or_not_computed_and_the_validating_readers_read_every_message(tmp_path,
+                                                                                                       crc):
+    # each chunk's CRC is CRC-32 of its decompressed records (MCAP specification), or 0 with
+    # chunk_crc=False ("not computed"); the mcap package's stream and indexed readers, validating
+    # CRCs, read the whole log either way, as roverbed's reader does
+    import zlib
+
+    import lz4.frame
     from mcap.reader import make_reader
     from mcap.records import Chunk, Message
     from mcap.stream_reader import StreamReader
 
     path = tmp_path / "run.mcap"
-    truth = _write(path)
+    truth = _write(path, compression="lz4", chunk_crc=crc)
     with open(path, "rb") as f:
         chunks = [r for r in StreamReader(f, emit_chunks=True).records if isinstance(r, Chunk)]
-    assert len(chunks) > 1 and {c.uncompressed_crc for c in chunks} == {0}
+    assert len(chunks) > 1
+    for c in chunks:
+        assert c.uncompressed_crc == (zlib.crc32(lz4.frame.decompress(c.data)) if crc else 0)
     with open(path, "rb") as f:
         assert sum(1 for _ in make_reader(f, validate_crcs=True).iter_messages()) == 501
     with open(path, "rb") as f:

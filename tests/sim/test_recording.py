@@ -102,3 +102,24 @@ def test_decimated_runs_are_deterministic_and_contacts_still_every_window(tmp_pa
     full = read_log(simulate(_with(sc, every=1), tmp_path / "c.mcap").log_path)
     dec = read_log(tmp_path / "a.mcap")
     assert dec.messages["/rover/contact"] == full.messages["/rover/contact"] != []
+
+
+def test_record_crc_false_writes_chunk_crcs_of_zero_and_the_same_messages(tmp_path):
+    # [record] crc: the chunks' CRC-32 by default, 0 ("not computed") when false; the messages alike
+    from mcap.reader import make_reader
+    from mcap.records import Chunk
+    from mcap.stream_reader import StreamReader
+
+    sc = _pair("timestamped")
+    simulate(sc, tmp_path / "crc.mcap")
+    simulate(_with(sc, crc=False), tmp_path / "nocrc.mcap")
+    crcs = {}
+    for name in ("crc", "nocrc"):
+        with open(tmp_path / f"{name}.mcap", "rb") as f:
+            crcs[name] = [r.uncompressed_crc for r in StreamReader(f, emit_chunks=True).records if isinstance(r, Chunk)]
+    assert crcs["crc"] and all(crcs["crc"]) and crcs["nocrc"] == [0] * len(crcs["crc"])
+    msgs = {}
+    for name in ("crc", "nocrc"):
+        with open(tmp_path / f"{name}.mcap", "rb") as f:
+            msgs[name] = [(c.topic, m.log_time, m.data) for _, c, m in make_reader(f, validate_crcs=True).iter_messages()]
+    assert msgs["crc"] == msgs["nocrc"]

@@ -10,11 +10,11 @@ file is the one ``mcap.writer.Writer`` writes for the same calls, byte for byte 
 in the same order, the same chunking, LZ4 and ZSTD as it calls them; ``tests/runlog/
 test_runlog.py`` holds the two equal), and the rare records — header, schemas, channels,
 metadata, the summary and the footer — are written by the package's own record classes. The run
-logs differ in two options: their LZ4 is faster (``lz4_fast``: LZ4's acceleration 4 and
-independent blocks, still standard LZ4 frames), and their chunks carry no CRC (``chunk_crc``
-False: 0, "not computed" in the MCAP specification): computing it was one more pass over every
-byte of the messages, and no reader of the run logs validates it by default (neither the `mcap`
-package's nor roverbed's; the package's validating readers skip a CRC of 0).
+logs' LZ4 is faster (``lz4_fast``: LZ4's acceleration 4 and independent blocks, still standard
+LZ4 frames). Their chunks carry a CRC unless the scenario's ``[record] crc`` is false
+(``chunk_crc`` False: 0, "not computed" in the MCAP specification): computing it is one more pass
+over every byte of the messages, and no reader of the run logs validates it by default (neither
+the `mcap` package's nor roverbed's; the package's validating readers skip a CRC of 0).
 """
 
 from __future__ import annotations

@@ -36,7 +36,8 @@ class RunLogWriter:
     ``encoding``: the batch topics' (the columnar ones of the declaration: ``/rover/truth``,
     ``/rover/sensor``, ``/rover/fix``, ``/rover/estimate``, ``/rover/command``), one of
     :data:`ENCODINGS`; every other topic is JSON, for people to read. ``compression``: the chunks',
-    one of :data:`COMPRESSIONS`.
+    one of :data:`COMPRESSIONS`; ``chunk_crc``: each chunk's CRC-32 (False: written as 0, "not
+    computed", :class:`roverbed.runlog._mcap.McapWriter`).
 
     Every message is checked against its topic's declaration (:data:`roverbed.runlog.schema.TOPICS`):
     an unknown topic, a field that is not declared, a required field left out, or a per-rover field
@@ -44,7 +45,7 @@ class RunLogWriter:
     and the field, and nothing is written."""
 
     def __init__(self, path: str | Path, *, metadata: Mapping[str, str] | None = None, chunk_size: int = 256 * 1024,
-                 encoding: str = "protobuf", compression: str = "zstd"):
+                 encoding: str = "protobuf", compression: str = "zstd", chunk_crc: bool = True):
         from ._mcap import McapWriter
 
         if encoding not in ENCODINGS:
@@ -59,7 +60,7 @@ class RunLogWriter:
         except OSError as e:
             raise InputError(f"{self.path}: cannot write run log ({e.strerror})") from None
         self._writer = McapWriter(self._file, chunk_size=chunk_size, compression=compression, lz4_fast=True,
-                                  chunk_crc=False)
+                                  chunk_crc=chunk_crc)
         self._writer.start(profile=_PROFILE, library="roverbed")
         self._channels: dict[str, int] = {}
         self._layouts: dict[str, _proto.Layout] = {}  # the columnar topics written so far
