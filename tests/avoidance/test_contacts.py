@@ -17,6 +17,17 @@ from roverbed.vehicles import DEFAULT_FOOTPRINT_RADIUS_M, P3AT, MixedVehicle, Sk
 P3AT_R = 0.5 * np.hypot(0.508, 0.497)   # the maker's outline, 50.8 cm × 49.7 cm
 
 
+def _check_all_pairs(tr, ev, q, rad, before: set) -> set:
+    """The tracker's contacts and this instant's events against all pairs by brute force; the pairs
+    in contact now."""
+    want = {(a, b) for a, b in itertools.combinations(range(len(q)), 2)
+            if np.hypot(*(q[a] - q[b])) < rad[a] + rad[b]}
+    assert tr.in_contact == want
+    assert {tuple(x) for x in ev.begun.tolist()} == want - before
+    assert {tuple(x) for x in ev.ended.tolist()} == before - want
+    return want
+
+
 def test_p3at_footprint_is_half_the_diagonal_of_its_outline_and_the_default():
     assert P3AT.footprint_radius_m == pytest.approx(P3AT_R) == pytest.approx(0.35535, abs=1e-5)
     assert DEFAULT_FOOTPRINT_RADIUS_M == pytest.approx(P3AT_R)
@@ -92,11 +103,7 @@ def test_tracker_keeps_the_contacts_brute_force_finds_at_every_instant_of_a_rand
         q = p.copy()
         q[unseen] = np.nan
         ev = tr.update(q)
-        want = {(a, b) for a, b in itertools.combinations(range(40), 2)
-                if np.hypot(*(q[a] - q[b])) < rad[a] + rad[b]}
-        assert tr.in_contact == want
-        assert {tuple(x) for x in ev.begun.tolist()} == want - before
-        assert {tuple(x) for x in ev.ended.tolist()} == before - want
+        want = _check_all_pairs(tr, ev, q, rad, before)
         np.testing.assert_allclose(ev.begun_m, [np.hypot(*(q[a] - q[b])) for a, b in ev.begun.tolist()])
         np.testing.assert_allclose(ev.begun_contact_m, [rad[a] + rad[b] for a, b in ev.begun.tolist()])
         before = want
@@ -120,13 +127,7 @@ def test_tracker_of_a_fleet_driving_in_step_keeps_the_brute_force_contacts_with_
         q = p.copy()
         if 50 <= k < 60:
             q[3] = np.nan
-        ev = tr.update(q)
-        want = {(a, b) for a, b in itertools.combinations(range(40), 2)
-                if np.hypot(*(q[a] - q[b])) < rad[a] + rad[b]}
-        assert tr.in_contact == want
-        assert {tuple(x) for x in ev.begun.tolist()} == want - before
-        assert {tuple(x) for x in ev.ended.tolist()} == before - want
-        before = want
+        before = _check_all_pairs(tr, tr.update(q), q, rad, before)
     assert len(before) > 0 and tr.searches <= 4   # the plain rule: a search every second instant
 
 
