@@ -350,8 +350,8 @@ def filter_kernel(rows, cw, position, e, command, width, radius, delta, driving,
     heading_error, cos(−bias), sin(−bias); ``wheel`` the wheels' limit, ``max_speed`` a
     neighbour's."""
     (l, margin, gam, range_m, moving_mps, home_m, yield_m, yield_mps, blocked_ratio, heading_error, cb,
-     sb) = (params[0], params[1], params[2], params[3], params[4], params[5], params[6], params[7], params[8],
-            params[9], params[10], params[11])
+     sb, keep_ratio) = (params[0], params[1], params[2], params[3], params[4], params[5], params[6], params[7],
+                        params[8], params[9], params[10], params[11], params[12])
     rr, k = rows.shape[0], rows.shape[1]
     nk = discs.shape[0]
     nw = 4 if has_area else 0
@@ -500,8 +500,12 @@ def filter_kernel(rows, cw, position, e, command, width, radius, delta, driving,
         ux, uy, feasible = _solve_safe_one(a, b, ks, unsure, sel, used, wk, udx, udy)
         blk = (speed_d > 1e-9) and (math.hypot(ux, uy) < blocked_ratio * speed_d)
         if blk:
-            ux, uy, feasible = _solve_safe_one(a, b, ks, unsure, sel, used, wk, cb * udx - sb * udy,
-                                               sb * udx + cb * udy)
+            ux2, uy2, feasible2 = _solve_safe_one(a, b, ks, unsure, sel, used, wk, cb * udx - sb * udy,
+                                                  sb * udx + cb * udy)
+            if math.hypot(ux, uy) > keep_ratio * math.hypot(ux2, uy2):   # the turn would cut it to < 1/ratio
+                blk = False
+            else:
+                ux, uy, feasible = ux2, uy2, feasible2
         v_out = _clip_s(_s2(ux * ex, uy * ey), 0.0, wheel)
         dv_out = width[r] * _s2(ux * nx, uy * ny) / l
         room = 2.0 * (wheel - v_out)

@@ -154,6 +154,9 @@ class AvoidanceConfig:
     blocked_ratio : below this fraction of its desired speed a driving rover is blocked, and
         turns right (default 0.3).
     bias_rad : how far right a blocked rover turns its desired velocity, rad (default 1.0).
+    turn_keep_ratio : a blocked rover keeps its first solve instead of the turned one where the
+        first moves it more than this many times as fast (default 3: the turn would cut its speed
+        to less than a third — its right a wall, or a neighbour, while the first solve turns it out).
     moving_mps : a neighbour slower than this stands: it gets no share of the avoidance (default
         0.02 m/s).
     home_m : an arrived rover (given its goal) farther than this from it drives back, m (default 0.1,
@@ -186,6 +189,7 @@ class AvoidanceConfig:
     range_m: float = 3.0
     blocked_ratio: float = 0.3
     bias_rad: float = 1.0
+    turn_keep_ratio: float = 3.0
     moving_mps: float = 0.02
     home_m: float = 0.1
     yield_m: float = 0.5
@@ -200,7 +204,7 @@ class AvoidanceConfig:
     detour_s: float = 10.0
 
     def __post_init__(self):
-        for name in ("margin_m", "range_m", "blocked_ratio", "bias_rad", "moving_mps", "home_m", "yield_m",
+        for name in ("margin_m", "range_m", "blocked_ratio", "bias_rad", "turn_keep_ratio", "moving_mps", "home_m", "yield_m",
                      "yield_mps", "heading_error_rad", "turn_error_ratio", "stuck_s", "progress_m", "detour_m",
                      "detour_s"):
             v = getattr(self, name)
@@ -518,7 +522,7 @@ def _compiled_config(cfg: AvoidanceConfig):
     breaker's params)."""
     params = np.array([cfg.lookahead_m, cfg.margin_m, cfg.gain_per_s, cfg.range_m, cfg.moving_mps, cfg.home_m,
                        cfg.yield_m, cfg.yield_mps, cfg.blocked_ratio, cfg.heading_error_rad, np.cos(-cfg.bias_rad),
-                       np.sin(-cfg.bias_rad)])
+                       np.sin(-cfg.bias_rad), cfg.turn_keep_ratio])
     area = np.zeros(4) if cfg.area is None else np.array(cfg.area, dtype=float)
     discs = np.array(cfg.keep_out, dtype=float).reshape(-1, 3)
     escape = np.array([cfg.progress_m, cfg.stuck_s, cfg.detour_m, cfg.detour_s, cfg.margin_m])
@@ -617,7 +621,12 @@ def _safety_filter_reference(cfg: AvoidanceConfig, own_id, position, heading, co
         idx = np.flatnonzero(blocked)
         ud2 = _turned(ud[idx], -cfg.bias_rad)
         u2, f2 = _solve_safe(a[idx], b[idx], ud2, ks, unsure[idx])
-        u[idx], feasible[idx] = u2, f2
+        # the turn not taken where it would cut the speed the first solve leaves the rover to less
+        # than 1 / turn_keep_ratio: turning it on the spot out of a wall's way, where its right is the wall
+        turn = ~(np.hypot(u[idx, 0], u[idx, 1]) > cfg.turn_keep_ratio * np.hypot(u2[:, 0], u2[:, 1]))
+        blocked[idx[~turn]] = False
+        take = idx[turn]
+        u[take], feasible[take] = u2[turn], f2[turn]
     v_out = np.clip((u * e).sum(axis=1), 0.0, max_wheel_mps)   # never backwards (the least-violating
     dv_out = width * (u * n).sum(axis=1) / l                    # point may be), and within the wheels
     room = 2.0 * (max_wheel_mps - v_out)
