@@ -222,7 +222,7 @@ def _worst_used(wk, nu, x, y, least):
 
 
 @njit(cache=True, nogil=True)
-def _solve_safe_one(a, b, ks, unsure, sel, used, wk, dx, dy):
+def _solve_safe_one(a, b, ks, unsure, sel, used, wk, dx, dy, ex, ey, g, wheel, cos_spin):
     """filter._solve_safe for one rover: the first solve over the lookahead point's rows and the
     wheels (all rows when ``unsure``), then, if it had no feasible point, from its least-violating
     point over the centre's rows and the wheels. Rows with ``a`` exactly 0 are left out (the QP
@@ -243,6 +243,16 @@ def _solve_safe_one(a, b, ks, unsure, sel, used, wk, dx, dy):
                 sel[ns] = m
                 ns += 1
         x, y, _ = _qp_rows(a, b, sel, ns, used, wk, x, y)
+        # boxed: turned on the spot toward (dx, dy), the fallback's forward speed kept (filter._spin)
+        dot = _s2(ex * dx, ey * dy)
+        speed = math.hypot(dx, dy)
+        if dot < cos_spin * speed:
+            cross = ex * dy - ey * dx
+            v = _clip_s(_s2(x * ex, y * ey), 0.0, wheel)
+            lat = _min(speed, 0.5 * (wheel - v) / g)
+            if cross < 0.0:
+                lat = -lat
+            x, y = v * ex + lat * -ey, v * ey + lat * ex
     return x, y, feasible
 
 
@@ -350,8 +360,8 @@ def filter_kernel(rows, cw, position, e, command, width, radius, delta, driving,
     heading_error, cos(−bias), sin(−bias); ``wheel`` the wheels' limit, ``max_speed`` a
     neighbour's."""
     (l, margin, gam, range_m, moving_mps, home_m, yield_m, yield_mps, blocked_ratio, heading_error, cb,
-     sb, keep_ratio) = (params[0], params[1], params[2], params[3], params[4], params[5], params[6], params[7],
-                        params[8], params[9], params[10], params[11], params[12])
+     sb, keep_ratio, cos_spin) = (params[0], params[1], params[2], params[3], params[4], params[5], params[6],
+                                  params[7], params[8], params[9], params[10], params[11], params[12], params[13])
     rr, k = rows.shape[0], rows.shape[1]
     nk = discs.shape[0]
     nw = 4 if has_area else 0
@@ -497,11 +507,11 @@ def filter_kernel(rows, cw, position, e, command, width, radius, delta, driving,
             udx, udy = tx * (sp / nt), ty * (sp / nt)
         speed_d = math.hypot(udx, udy)
         unsure = delta[r] > 2.0 * heading_error
-        ux, uy, feasible = _solve_safe_one(a, b, ks, unsure, sel, used, wk, udx, udy)
+        ux, uy, feasible = _solve_safe_one(a, b, ks, unsure, sel, used, wk, udx, udy, ex, ey, g, wheel, cos_spin)
         blk = (speed_d > 1e-9) and (math.hypot(ux, uy) < blocked_ratio * speed_d)
         if blk:
             ux2, uy2, feasible2 = _solve_safe_one(a, b, ks, unsure, sel, used, wk, cb * udx - sb * udy,
-                                                  sb * udx + cb * udy)
+                                                  sb * udx + cb * udy, ex, ey, g, wheel, cos_spin)
             if math.hypot(ux, uy) > keep_ratio * math.hypot(ux2, uy2):   # the turn would cut it to < 1/ratio
                 blk = False
             else:

@@ -157,6 +157,8 @@ class AvoidanceConfig:
     turn_keep_ratio : a blocked rover keeps its first solve instead of the turned one where the
         first moves it more than this many times as fast (default 3: the turn would cut its speed
         to less than a third — its right a wall, or a neighbour, while the first solve turns it out).
+    spin_rad : a rover with no command that meets every barrier (boxed), whose desired velocity
+        lies more than this off its heading, turns on the spot toward it (default 0.1 rad).
     moving_mps : a neighbour slower than this stands: it gets no share of the avoidance (default
         0.02 m/s).
     home_m : an arrived rover (given its goal) farther than this from it drives back, m (default 0.1,
@@ -190,6 +192,7 @@ class AvoidanceConfig:
     blocked_ratio: float = 0.3
     bias_rad: float = 1.0
     turn_keep_ratio: float = 3.0
+    spin_rad: float = 0.1
     moving_mps: float = 0.02
     home_m: float = 0.1
     yield_m: float = 0.5
@@ -204,7 +207,7 @@ class AvoidanceConfig:
     detour_s: float = 10.0
 
     def __post_init__(self):
-        for name in ("margin_m", "range_m", "blocked_ratio", "bias_rad", "turn_keep_ratio", "moving_mps", "home_m", "yield_m",
+        for name in ("margin_m", "range_m", "blocked_ratio", "bias_rad", "turn_keep_ratio", "spin_rad", "moving_mps", "home_m", "yield_m",
                      "yield_mps", "heading_error_rad", "turn_error_ratio", "stuck_s", "progress_m", "detour_m",
                      "detour_s"):
             v = getattr(self, name)
@@ -522,7 +525,7 @@ def _compiled_config(cfg: AvoidanceConfig):
     breaker's params)."""
     params = np.array([cfg.lookahead_m, cfg.margin_m, cfg.gain_per_s, cfg.range_m, cfg.moving_mps, cfg.home_m,
                        cfg.yield_m, cfg.yield_mps, cfg.blocked_ratio, cfg.heading_error_rad, np.cos(-cfg.bias_rad),
-                       np.sin(-cfg.bias_rad), cfg.turn_keep_ratio])
+                       np.sin(-cfg.bias_rad), cfg.turn_keep_ratio, np.cos(cfg.spin_rad)])
     area = np.zeros(4) if cfg.area is None else np.array(cfg.area, dtype=float)
     discs = np.array(cfg.keep_out, dtype=float).reshape(-1, 3)
     escape = np.array([cfg.progress_m, cfg.stuck_s, cfg.detour_m, cfg.detour_s, cfg.margin_m])
@@ -615,12 +618,13 @@ def _safety_filter_reference(cfg: AvoidanceConfig, own_id, position, heading, co
             ud = np.where(dq[:, None], to * (sp / nt)[:, None], ud)
     speed_d = np.hypot(ud[:, 0], ud[:, 1])
     unsure = delta[:, 0] > 2.0 * cfg.heading_error_rad     # its heading carried through a turn
-    u, feasible = _solve_safe(a, b, ud, ks, unsure)
+    spin = (e, g[:, 0], wheel, np.cos(cfg.spin_rad))
+    u, feasible = _solve_safe(a, b, ud, ks, unsure, spin)
     blocked = (speed_d > 1e-9) & (np.hypot(u[:, 0], u[:, 1]) < cfg.blocked_ratio * speed_d)
     if blocked.any():
         idx = np.flatnonzero(blocked)
         ud2 = _turned(ud[idx], -cfg.bias_rad)
-        u2, f2 = _solve_safe(a[idx], b[idx], ud2, ks, unsure[idx])
+        u2, f2 = _solve_safe(a[idx], b[idx], ud2, ks, unsure[idx], (e[idx], g[idx, 0], wheel, spin[3]))
         # the turn not taken where it would cut the speed the first solve leaves the rover to less
         # than 1 / turn_keep_ratio: turning it on the spot out of a wall's way, where its right is the wall
         turn = ~(np.hypot(u[idx, 0], u[idx, 1]) > cfg.turn_keep_ratio * np.hypot(u2[:, 0], u2[:, 1]))
@@ -636,14 +640,18 @@ def _safety_filter_reference(cfg: AvoidanceConfig, own_id, position, heading, co
     return FilterResult(np.where(active[:, None], out, command), active, blocked, ~feasible)
 
 
-def _solve_safe(a, b, ud, k: int, unsure):
+def _solve_safe(a, b, ud, k: int, unsure, spin=None):
     """The filter's two solves: first with the lookahead point's barriers (rows ``k:2k``) and the
     wheels; where no command meets them all, its least-violating point (which still steers the
     rover out) is moved to the nearest that meets the centre's barriers (rows ``:k``) and the
     wheels, which ``u = 0`` always meets: the rover then comes no closer to anyone.
     ``feasible`` tells whether the first solve was. Rovers ``unsure`` (R,) of their heading keep the
     centre's barriers (robust to the heading's error) in the first solve too: the lookahead
-    point's are only as good as the heading."""
+    point's are only as good as the heading.
+
+    ``spin`` ``(e (R, 2), g (R,), wheel, cos_spin)``: a rover whose first solve is infeasible and
+    whose desired velocity lies more than ``spin_rad`` (its cosine ``cos_spin``) off its heading
+    turns on the spot toward it (:func:`_spin`)."""
     unsure = np.asarray(unsure, dtype=bool)
     if unsure.any():
         a1, b1 = a.copy(), b.copy()
@@ -655,7 +663,31 @@ def _solve_safe(a, b, ud, k: int, unsure):
         idx = np.flatnonzero(~feasible)
         keep = np.r_[0:k, 2 * k:a.shape[1]]
         u[idx] = _solve(a[idx][:, keep], b[idx][:, keep], u[idx])[0]
+        if spin is not None:
+            e, g, wheel, cos_spin = spin
+            u[idx] = _spin(u[idx], ud[idx], e[idx], g[idx], wheel, cos_spin)
     return u, feasible
+
+
+def _spin(u, ud, e, g, wheel, cos_spin):
+    """A boxed rover's command (its first solve infeasible; ``u`` (R, 2) the fallback's, which meets
+    the centre's barriers): where its desired velocity ``ud`` lies more than ``spin_rad`` off its
+    heading ``e``, the fallback's forward speed kept and its turn replaced by one toward ``ud`` —
+    the point ahead moving across at ``|ud|``, at most half of what the wheels leave, ``(wheel −
+    V) / 2g``. The centre's barriers bound ``V`` alone (``ḣ_c = 2 (Δc·e) V``), so the command still
+    meets them. Before, the least-violating point of a rover whose point ahead was inside a wall's
+    and a neighbour's barriers (or a wall's and a blind disc's), facing into that pocket, was
+    no turn at all, and it stood there for good: both turns move the point ahead deeper into one
+    of the two, and only backing out (``V < 0``) left it."""
+    n = np.stack([-e[:, 1], e[:, 0]], axis=1)
+    dot = (e * ud).sum(axis=1)
+    cross = e[:, 0] * ud[:, 1] - e[:, 1] * ud[:, 0]
+    speed = np.hypot(ud[:, 0], ud[:, 1])
+    v = np.clip((u * e).sum(axis=1), 0.0, wheel)
+    lat = np.minimum(speed, 0.5 * (wheel - v) / g)
+    lat = np.where(cross < 0.0, -lat, lat)                 # toward ud (exactly behind: left)
+    turn = dot < cos_spin * speed
+    return np.where(turn[:, None], v[:, None] * e + lat[:, None] * n, u)
 
 
 def _static_rows(cfg: AvoidanceConfig, position, p, e, radius, delta, wheel):
