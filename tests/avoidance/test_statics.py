@@ -227,3 +227,69 @@ def test_a_transmitter_tilted_until_its_blind_cone_reaches_the_horizon_gets_no_d
     data["transmitter"][0].update(ry_deg=61.0)                   # 61° + the fans' 30° > 90°
     _, discs = static_obstacles(room_from_dict(data), 0.4)
     assert len(discs) == 1 and discs[0][:2] == (10.0, 0.0)       # the upright one's only
+
+
+def _alone(cfg, start, goal, standing=(), *, dt=0.05, steps=800):
+    """One rover at 0.25 m/s toward ``goal`` (heading-error steering), the filter between that
+    command and exact arcs, 20 Hz, among rovers ``standing`` still where they are (on their way,
+    not done: they do not make way). Returns its track (K, 2) and its arrival time s (NaN: none)."""
+    pose, goal = np.array([start], float), np.array([goal], float)
+    standing = np.array(standing, float).reshape(-1, 2)
+    n = len(standing) + 1
+    track = []
+    for k in range(steps):
+        d = goal - pose[:, :2]
+        if np.hypot(*d[0]) < 0.1:
+            return np.array(track), k * dt
+        he = wrap_angle(np.arctan2(d[:, 1], d[:, 0]) - pose[:, 2])
+        cmd = np.stack([[0.25], np.clip(1.5 * L * he, -0.4, 0.4)], 1)
+        nb = Neighbours(np.arange(n), np.concatenate([pose[:, :2], standing]), np.zeros((n, 2)), np.zeros(n),
+                        np.full(n, R0), np.zeros(n, bool))
+        cmd = safety_filter(cfg, [0], pose[:, :2], pose[:, 2], cmd, width_m=L, max_wheel_mps=0.7, radius=[R0],
+                            max_speed_mps=0.7, neighbours=nb, driving=[True], goal=goal).command
+        pose = integrate_arc(pose, cmd[:, 0], cmd[:, 1] / L, dt)
+        track.append(pose[0, :2].copy())
+    return np.array(track), np.nan
+
+
+# a rover that drove along the wall x = 0 (its centre where the point ahead's barrier holds it,
+# r + margin + l from the wall), heading south, its goal 3.45 m east
+_ALONG = AREA[0] + R0 + 0.1 + 0.1
+
+
+@pytest.mark.parametrize("pocket", ["neighbour", "disc"])
+def test_a_rover_facing_into_a_pocket_of_a_wall_and_a_standing_rover_or_a_disc_turns_out_and_arrives(pocket):
+    # the point ahead inside the barrier of the wall and of what stands ahead (a rover 1 m on, or
+    # the blind disc of a transmitter on the wall y = 0): turning either way takes it deeper into
+    # one of them and V >= 0, so no command meets every barrier. The rover turns on the spot toward
+    # its goal and drives out, keeping the margin; without the turn (spin_rad = pi) it stands
+    if pocket == "neighbour":
+        start, goal, standing, discs = (_ALONG, 3.0, np.radians(-96)), (4.0, 3.0), [(_ALONG, 2.0), (_ALONG, 4.0)], ()
+    else:
+        start, goal, standing, discs = (0.56, 1.0, np.radians(-92)), (3.05, 4.35), [], ((1.0, 0.0, 0.808),)
+    cfg = AvoidanceConfig(area=AREA, keep_out=discs, stuck_s=0.0)
+    track, arrived = _alone(cfg, start, goal, standing)
+    for x, y in standing:
+        assert np.hypot(track[:, 0] - x, track[:, 1] - y).min() >= 2 * R0 + cfg.margin_m - 1e-9
+    for x, y, rad in discs:
+        assert np.hypot(track[:, 0] - x, track[:, 1] - y).min() >= rad + cfg.margin_m - 1e-9
+    assert track[:, 0].min() >= AREA[0] + R0 + cfg.margin_m - 1e-9
+    way = np.hypot(goal[0] - start[0], goal[1] - start[1])
+    assert arrived <= way / 0.25 + 5.0              # its way at its speed, and a few seconds to turn
+    _, stood = _alone(replace(cfg, spin_rad=np.pi), start, goal, standing)
+    assert np.isnan(stood)
+
+
+def test_a_blocked_rover_whose_right_is_a_wall_turns_out_as_its_first_solve_does_not_right_into_the_wall():
+    # along the wall heading south, a standing rover 1.07 m ahead and one behind, its goal to the
+    # east: the first solve turns it on the spot toward the goal (slowly: blocked), the right turn
+    # would point it at the wall and hold it almost still. Keeping the first, it arrives in about
+    # its way's time; turning right always (turn_keep_ratio = 1e9, the rule before) it took 53 s
+    cfg = AvoidanceConfig(area=AREA, stuck_s=0.0)
+    start, goal, standing = (_ALONG, 3.0, np.radians(-96)), (4.0, 3.0), [(_ALONG, 1.93), (_ALONG, 4.07)]
+    track, arrived = _alone(cfg, start, goal, standing)
+    way = goal[0] - start[0]
+    assert arrived <= way / 0.25 + 3.0
+    assert min(np.hypot(track[:, 0] - x, track[:, 1] - y).min() for x, y in standing) >= 2 * R0 + cfg.margin_m
+    _, before = _alone(replace(cfg, turn_keep_ratio=1e9), start, goal, standing, steps=1600)
+    assert before > 2 * (way / 0.25 + 3.0)
