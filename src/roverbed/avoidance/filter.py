@@ -49,6 +49,14 @@ point that meets the **centre's barriers** and the wheels:
 
 which ``u = 0`` always meets: inside a reach the rover comes no closer to anyone (before, the
 least-violating point was taken as it was, and rovers boxed in a crowd grazed each other).
+Those rows bound ``V`` alone, so a boxed rover whose desired velocity lies more than ``spin_rad``
+off its heading keeps that point's ``V`` and **turns on the spot toward its desired velocity**
+(:func:`_spin`): a rover facing into a pocket — its point ahead inside a wall's barrier and a
+neighbour's, or a wall's and a blind disc's — found no turn in the least-violating point (either
+turn moves the point ahead deeper into one of the two, and backing out is ``V < 0``) and stood
+there for good: in the hundred-rover permutation, 25 of the 65 rovers not there that ended at a
+wall or a disc, replayed (seeds 1–10, 600 s; 138 never reached their goals, 115 with the kept
+first solve below, 64 with the turn alone, 56 with both).
 ``e_w`` is the worst heading within ``±δ`` of the estimate (the angle between the heading and the
 direction away from the neighbour grown by ``δ``, at most π): the lookahead point's barrier is
 only as good as the heading, and a rover's heading is read from its estimated velocity, so a rover
@@ -72,9 +80,16 @@ states two ticks late, 10 % of the updates lost: tested, and measured in ``bench
 Deadlock: two rovers meeting head on would both slow to a stop on the line between them. A rover
 whose filtered speed falls below ``blocked_ratio`` of its desired speed while it is driving solves
 again with its desired velocity turned ``bias_rad`` to its right; every rover turning right, a
-symmetric standoff unwinds as a pass (left side to left side). (Turning instead along the tangent
-round the neighbour met, keeping it on the left, measured worse: 14 of the 20-rover swap stuck,
-seed 1, against none.) A rover that has **arrived** (not ``driving``) and is given its goal keeps
+symmetric standoff unwinds as a pass (left side to left side) — unless the turned solve would
+leave it less than ``1 / turn_keep_ratio`` of the speed its first solve gives it: it then keeps
+the first. A rover along a wall, the wall on its right and a rover ahead, was turned on the spot
+toward its goal by its first solve and held almost still by the turn toward the wall (the knots
+of rovers loosened too: 51 of the 138 never reached in the hundred-rover permutation's ten seeds
+stood in knots, 29 of the 115 with the first kept). At 2 instead of 3, 90 never reached, but
+five rovers swapping through one point (their standoff exactly symmetric) lock: each keeps a
+first solve more than twice as fast as the turn. (Turning instead along the tangent round the
+neighbour met, keeping it on the left, measured worse: 14 of the 20-rover swap stuck, seed 1,
+against none.) A rover that has **arrived** (not ``driving``) and is given its goal keeps
 station — back toward the goal at up to ``yield_mps`` once more than ``home_m`` from it — and
 makes way: for every neighbour still on its way (its broadcast ``done`` flag, else its speed) within
 ``yield_m`` of their barrier, a push straight away from it of up to ``yield_mps``, growing as it
