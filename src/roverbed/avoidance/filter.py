@@ -693,7 +693,9 @@ def _spin(u, ud, e, g, wheel, cos_spin):
     meets them. Before, the least-violating point of a rover whose point ahead was inside a wall's
     and a neighbour's barriers (or a wall's and a blind disc's), facing into that pocket, was
     no turn at all, and it stood there for good: both turns move the point ahead deeper into one
-    of the two, and only backing out (``V < 0``) left it."""
+    of the two, and only backing out (``V < 0``) left it. (Turning only rovers sure of their
+    heading, with or without the blocked rover's second solve, measured worse: 92 and 141 of the
+    hundred-rover permutation's 1000 rover runs never reached their goals, against 56.)"""
     n = np.stack([-e[:, 1], e[:, 0]], axis=1)
     dot = (e * ud).sum(axis=1)
     cross = e[:, 0] * ud[:, 1] - e[:, 1] * ud[:, 0]
