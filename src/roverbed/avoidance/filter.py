@@ -49,6 +49,14 @@ point that meets the **centre's barriers** and the wheels:
 
 which ``u = 0`` always meets: inside a reach the rover comes no closer to anyone (before, the
 least-violating point was taken as it was, and rovers boxed in a crowd grazed each other).
+Those rows bound ``V`` alone, so a boxed rover whose desired velocity lies more than ``spin_rad``
+off its heading keeps that point's ``V`` and **turns on the spot toward its desired velocity**
+(:func:`_spin`): a rover facing into a pocket — its point ahead inside a wall's barrier and a
+neighbour's, or a wall's and a blind disc's — found no turn in the least-violating point (either
+turn moves the point ahead deeper into one of the two, and backing out is ``V < 0``) and stood
+there for good: in the hundred-rover permutation, 25 of the 65 rovers not there that ended at a
+wall or a disc, replayed (seeds 1–10, 600 s; 138 never reached their goals, 115 with the kept
+first solve below, 64 with the turn alone, 56 with both).
 ``e_w`` is the worst heading within ``±δ`` of the estimate (the angle between the heading and the
 direction away from the neighbour grown by ``δ``, at most π): the lookahead point's barrier is
 only as good as the heading, and a rover's heading is read from its estimated velocity, so a rover
@@ -72,9 +80,16 @@ states two ticks late, 10 % of the updates lost: tested, and measured in ``bench
 Deadlock: two rovers meeting head on would both slow to a stop on the line between them. A rover
 whose filtered speed falls below ``blocked_ratio`` of its desired speed while it is driving solves
 again with its desired velocity turned ``bias_rad`` to its right; every rover turning right, a
-symmetric standoff unwinds as a pass (left side to left side). (Turning instead along the tangent
-round the neighbour met, keeping it on the left, measured worse: 14 of the 20-rover swap stuck,
-seed 1, against none.) A rover that has **arrived** (not ``driving``) and is given its goal keeps
+symmetric standoff unwinds as a pass (left side to left side) — unless the turned solve would
+leave it less than ``1 / turn_keep_ratio`` of the speed its first solve gives it: it then keeps
+the first. A rover along a wall, the wall on its right and a rover ahead, was turned on the spot
+toward its goal by its first solve and held almost still by the turn toward the wall (the knots
+of rovers loosened too: 51 of the 138 never reached in the hundred-rover permutation's ten seeds
+stood in knots, 29 of the 115 with the first kept). At 2 instead of 3, 90 never reached, but
+five rovers swapping through one point (their standoff exactly symmetric) lock: each keeps a
+first solve more than twice as fast as the turn. (Turning instead along the tangent round the
+neighbour met, keeping it on the left, measured worse: 14 of the 20-rover swap stuck, seed 1,
+against none.) A rover that has **arrived** (not ``driving``) and is given its goal keeps
 station — back toward the goal at up to ``yield_mps`` once more than ``home_m`` from it — and
 makes way: for every neighbour still on its way (its broadcast ``done`` flag, else its speed) within
 ``yield_m`` of their barrier, a push straight away from it of up to ``yield_mps``, growing as it
@@ -153,6 +168,11 @@ class AvoidanceConfig:
     blocked_ratio : below this fraction of its desired speed a driving rover is blocked, and
         turns right (default 0.3).
     bias_rad : how far right a blocked rover turns its desired velocity, rad (default 1.0).
+    turn_keep_ratio : a blocked rover keeps its first solve instead of the turned one where the
+        first moves it more than this many times as fast (default 3: the turn would cut its speed
+        to less than a third — its right a wall, or a neighbour, while the first solve turns it out).
+    spin_rad : a rover with no command that meets every barrier (boxed), whose desired velocity
+        lies more than this off its heading, turns on the spot toward it (default 0.1 rad).
     moving_mps : a neighbour slower than this stands: it gets no share of the avoidance (default
         0.02 m/s).
     home_m : an arrived rover (given its goal) farther than this from it drives back, m (default 0.1,
@@ -185,6 +205,8 @@ class AvoidanceConfig:
     range_m: float = 3.0
     blocked_ratio: float = 0.3
     bias_rad: float = 1.0
+    turn_keep_ratio: float = 3.0
+    spin_rad: float = 0.1
     moving_mps: float = 0.02
     home_m: float = 0.1
     yield_m: float = 0.5
@@ -199,7 +221,7 @@ class AvoidanceConfig:
     detour_s: float = 10.0
 
     def __post_init__(self):
-        for name in ("margin_m", "range_m", "blocked_ratio", "bias_rad", "moving_mps", "home_m", "yield_m",
+        for name in ("margin_m", "range_m", "blocked_ratio", "bias_rad", "turn_keep_ratio", "spin_rad", "moving_mps", "home_m", "yield_m",
                      "yield_mps", "heading_error_rad", "turn_error_ratio", "stuck_s", "progress_m", "detour_m",
                      "detour_s"):
             v = getattr(self, name)
@@ -521,7 +543,7 @@ def _compiled_config(cfg: AvoidanceConfig):
     breaker's params)."""
     params = np.array([cfg.lookahead_m, cfg.margin_m, cfg.gain_per_s, cfg.range_m, cfg.moving_mps, cfg.home_m,
                        cfg.yield_m, cfg.yield_mps, cfg.blocked_ratio, cfg.heading_error_rad, np.cos(-cfg.bias_rad),
-                       np.sin(-cfg.bias_rad)])
+                       np.sin(-cfg.bias_rad), cfg.turn_keep_ratio, np.cos(cfg.spin_rad)])
     area = np.zeros(4) if cfg.area is None else np.array(cfg.area, dtype=float)
     discs = np.array(cfg.keep_out, dtype=float).reshape(-1, 3)
     escape = np.array([cfg.progress_m, cfg.stuck_s, cfg.detour_m, cfg.detour_s, cfg.margin_m])
@@ -614,13 +636,19 @@ def _safety_filter_reference(cfg: AvoidanceConfig, own_id, position, heading, co
             ud = np.where(dq[:, None], to * (sp / nt)[:, None], ud)
     speed_d = np.hypot(ud[:, 0], ud[:, 1])
     unsure = delta[:, 0] > 2.0 * cfg.heading_error_rad     # its heading carried through a turn
-    u, feasible = _solve_safe(a, b, ud, ks, unsure)
+    spin = (e, g[:, 0], wheel, np.cos(cfg.spin_rad))
+    u, feasible = _solve_safe(a, b, ud, ks, unsure, spin)
     blocked = (speed_d > 1e-9) & (np.hypot(u[:, 0], u[:, 1]) < cfg.blocked_ratio * speed_d)
     if blocked.any():
         idx = np.flatnonzero(blocked)
         ud2 = _turned(ud[idx], -cfg.bias_rad)
-        u2, f2 = _solve_safe(a[idx], b[idx], ud2, ks, unsure[idx])
-        u[idx], feasible[idx] = u2, f2
+        u2, f2 = _solve_safe(a[idx], b[idx], ud2, ks, unsure[idx], (e[idx], g[idx, 0], wheel, spin[3]))
+        # the turn not taken where it would cut the speed the first solve leaves the rover to less
+        # than 1 / turn_keep_ratio: turning it on the spot out of a wall's way, where its right is the wall
+        turn = ~(np.hypot(u[idx, 0], u[idx, 1]) > cfg.turn_keep_ratio * np.hypot(u2[:, 0], u2[:, 1]))
+        blocked[idx[~turn]] = False
+        take = idx[turn]
+        u[take], feasible[take] = u2[turn], f2[turn]
     v_out = np.clip((u * e).sum(axis=1), 0.0, max_wheel_mps)   # never backwards (the least-violating
     dv_out = width * (u * n).sum(axis=1) / l                    # point may be), and within the wheels
     room = 2.0 * (max_wheel_mps - v_out)
@@ -630,14 +658,18 @@ def _safety_filter_reference(cfg: AvoidanceConfig, own_id, position, heading, co
     return FilterResult(np.where(active[:, None], out, command), active, blocked, ~feasible)
 
 
-def _solve_safe(a, b, ud, k: int, unsure):
+def _solve_safe(a, b, ud, k: int, unsure, spin=None):
     """The filter's two solves: first with the lookahead point's barriers (rows ``k:2k``) and the
     wheels; where no command meets them all, its least-violating point (which still steers the
     rover out) is moved to the nearest that meets the centre's barriers (rows ``:k``) and the
     wheels, which ``u = 0`` always meets: the rover then comes no closer to anyone.
     ``feasible`` tells whether the first solve was. Rovers ``unsure`` (R,) of their heading keep the
     centre's barriers (robust to the heading's error) in the first solve too: the lookahead
-    point's are only as good as the heading."""
+    point's are only as good as the heading.
+
+    ``spin`` ``(e (R, 2), g (R,), wheel, cos_spin)``: a rover whose first solve is infeasible and
+    whose desired velocity lies more than ``spin_rad`` (its cosine ``cos_spin``) off its heading
+    turns on the spot toward it (:func:`_spin`)."""
     unsure = np.asarray(unsure, dtype=bool)
     if unsure.any():
         a1, b1 = a.copy(), b.copy()
@@ -649,7 +681,33 @@ def _solve_safe(a, b, ud, k: int, unsure):
         idx = np.flatnonzero(~feasible)
         keep = np.r_[0:k, 2 * k:a.shape[1]]
         u[idx] = _solve(a[idx][:, keep], b[idx][:, keep], u[idx])[0]
+        if spin is not None:
+            e, g, wheel, cos_spin = spin
+            u[idx] = _spin(u[idx], ud[idx], e[idx], g[idx], wheel, cos_spin)
     return u, feasible
+
+
+def _spin(u, ud, e, g, wheel, cos_spin):
+    """A boxed rover's command (its first solve infeasible; ``u`` (R, 2) the fallback's, which meets
+    the centre's barriers): where its desired velocity ``ud`` lies more than ``spin_rad`` off its
+    heading ``e``, the fallback's forward speed kept and its turn replaced by one toward ``ud`` —
+    the point ahead moving across at ``|ud|``, at most half of what the wheels leave, ``(wheel −
+    V) / 2g``. The centre's barriers bound ``V`` alone (``ḣ_c = 2 (Δc·e) V``), so the command still
+    meets them. Before, the least-violating point of a rover whose point ahead was inside a wall's
+    and a neighbour's barriers (or a wall's and a blind disc's), facing into that pocket, was
+    no turn at all, and it stood there for good: both turns move the point ahead deeper into one
+    of the two, and only backing out (``V < 0``) left it. (Turning only rovers sure of their
+    heading, with or without the blocked rover's second solve, measured worse: 92 and 141 of the
+    hundred-rover permutation's 1000 rover runs never reached their goals, against 56.)"""
+    n = np.stack([-e[:, 1], e[:, 0]], axis=1)
+    dot = (e * ud).sum(axis=1)
+    cross = e[:, 0] * ud[:, 1] - e[:, 1] * ud[:, 0]
+    speed = np.hypot(ud[:, 0], ud[:, 1])
+    v = np.clip((u * e).sum(axis=1), 0.0, wheel)
+    lat = np.minimum(speed, 0.5 * (wheel - v) / g)
+    lat = np.where(cross < 0.0, -lat, lat)                 # toward ud (exactly behind: left)
+    turn = dot < cos_spin * speed
+    return np.where(turn[:, None], v[:, None] * e + lat[:, None] * n, u)
 
 
 def _static_rows(cfg: AvoidanceConfig, position, p, e, radius, delta, wheel):
