@@ -121,5 +121,6 @@ def test_record_crc_false_writes_chunk_crcs_of_zero_and_the_same_messages(tmp_pa
     msgs = {}
     for name in ("crc", "nocrc"):
         with open(tmp_path / f"{name}.mcap", "rb") as f:
-            msgs[name] = [(c.topic, m.log_time, m.data) for _, c, m in make_reader(f, validate_crcs=True).iter_messages()]
+            msgs[name] = [(c.topic, m.log_time, m.data)
+                          for _, c, m in make_reader(f, validate_crcs=True).iter_messages()]
     assert msgs["crc"] == msgs["nocrc"]

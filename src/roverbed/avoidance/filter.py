@@ -221,9 +221,9 @@ class AvoidanceConfig:
     detour_s: float = 10.0
 
     def __post_init__(self):
-        for name in ("margin_m", "range_m", "blocked_ratio", "bias_rad", "turn_keep_ratio", "spin_rad", "moving_mps", "home_m", "yield_m",
-                     "yield_mps", "heading_error_rad", "turn_error_ratio", "stuck_s", "progress_m", "detour_m",
-                     "detour_s"):
+        for name in ("margin_m", "range_m", "blocked_ratio", "bias_rad", "turn_keep_ratio", "spin_rad", "moving_mps",
+                     "home_m", "yield_m", "yield_mps", "heading_error_rad", "turn_error_ratio", "stuck_s", "progress_m",
+                     "detour_m", "detour_s"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v >= 0):
                 raise ValueError(f"`{name}` must be a finite non-negative number, got {v!r}")

@@ -105,9 +105,10 @@ class Recorder:
 
     The scenario's ``[record]`` table: ``encoding`` of the per-rover topics (protobuf: the values as
     computed; json: rounded to 1e-6 of their unit, :func:`r6`); ``compression`` of the log's
-    chunks, and ``crc`` their CRC-32 (false: 0); ``every`` N: the per-rover topics are written in every N-th sensor window only (the
-    first at t = 0), estimate and command then holding each rover's latest control pass since the
-    last written window (time NaN: none); events (:meth:`event`) are written whenever they happen."""
+    chunks, and ``crc`` their CRC-32 (false: 0); ``every`` N: the per-rover topics are written in
+    every N-th sensor window only (the first at t = 0), estimate and command then holding each
+    rover's latest control pass since the last written window (time NaN: none); events
+    (:meth:`event`) are written whenever they happen."""
 
     def __init__(self, path: str | Path | None, scenario: Scenario, ids: np.ndarray):
         rec = scenario.record
