@@ -329,3 +329,19 @@ def test_a_rover_at_full_wheel_speed_at_a_standing_neighbour_keeps_the_margin_wi
         pose = integrate_arc(pose, cmd[:, 0], cmd[:, 1] / L, 0.05)
         closest = min(closest, float(np.hypot(*(pose[0, :2] - nbp[0]))))
     assert 2 * R0 + cfg.margin_m <= closest < 2 * R0 + cfg.margin_m + cfg.lookahead_m + 0.01
+
+
+def test_with_no_neighbour_heard_a_free_rover_keeps_its_command_and_one_at_the_wall_stops_in_both_filters():
+    # an empty table (nothing heard yet): rover 0 in the open keeps its command; rover 1, facing the
+    # wall x = 0 from x = 0.5 (its point ahead at 0.4 = radius 0.3 + margin 0.1 from it: the wall's
+    # barrier at zero), may not drive on toward it
+    from roverbed.avoidance.filter import _safety_filter_reference
+
+    nobody = Neighbours(np.zeros(0, dtype=np.int64), np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0), np.zeros(0))
+    cfg = AvoidanceConfig(area=(0.0, 10.0, 0.0, 10.0), margin_m=0.1, lookahead_m=0.1)
+    cmd = np.array([[0.5, 0.1], [0.5, 0.0]])
+    for f in (safety_filter, _safety_filter_reference):
+        got = f(cfg, [0, 1], np.array([[5.0, 5.0], [0.5, 5.0]]), [0.0, np.pi], cmd, width_m=0.4, max_wheel_mps=0.7,
+                radius=[0.3, 0.3], max_speed_mps=0.7, neighbours=nobody)
+        np.testing.assert_allclose(got.command[0], cmd[0])
+        assert abs(got.command[1, 0]) < 1e-9

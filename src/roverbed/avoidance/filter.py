@@ -422,6 +422,16 @@ def _solve_numpy(a: np.ndarray, b: np.ndarray, ud: np.ndarray) -> tuple[np.ndarr
     return cand[np.arange(r), pick], any_feas
 
 
+def _heard(nb: Neighbours) -> Neighbours:
+    """``nb``, or, when it holds no one, one neighbour never heard (NaN): the filter's tables index
+    a first row (the walls and discs still act)."""
+    if np.asarray(nb.position).reshape(-1, 2).shape[0]:
+        return nb
+    nan2 = np.full((1, 2), np.nan)
+    return Neighbours(np.array([-1], dtype=np.int64), nan2, nan2, np.full(1, np.inf), np.zeros(1),
+                      None if nb.done is None else np.zeros(1, dtype=bool))
+
+
 def safety_filter(cfg: AvoidanceConfig, own_id, position, heading, command, *, width_m, max_wheel_mps: float,
                   radius, max_speed_mps: float, neighbours: Neighbours, driving=None,
                   goal=None, heading_error_rad=0.0, detour=None) -> FilterResult:
@@ -445,6 +455,7 @@ def safety_filter(cfg: AvoidanceConfig, own_id, position, heading, command, *, w
     arc cosines of the worst headings numpy's own between the two kernels;
     :func:`_safety_filter_reference` is the same in numpy (tests hold the two to return the same).
     """
+    neighbours = _heard(neighbours)
     position = _c(position)
     r = position.shape[0]
     nb_pos = _c(neighbours.position)
@@ -565,6 +576,7 @@ def _safety_filter_reference(cfg: AvoidanceConfig, own_id, position, heading, co
                              driving=None, goal=None, heading_error_rad=0.0, detour=None) -> FilterResult:
     """:func:`safety_filter` in numpy, every rover at once: the readable reference of the compiled
     one (tests hold the two to return the same)."""
+    neighbours = _heard(neighbours)
     position = np.asarray(position, dtype=float)
     r = position.shape[0]
     heading = np.asarray(heading, dtype=float)
