@@ -31,7 +31,7 @@ _state = threading.local()   # .held: this thread holds the lock; .depth: nested
 _lock_file = None            # the open lock file, once made (None: not yet; False: cannot be made)
 
 
-def _lock_path() -> list[Path]:
+def _lock_paths() -> list[Path]:
     here = Path(__file__).resolve().parent
     tag = hashlib.sha256(str(here).encode()).hexdigest()[:12]
     return [here / "__pycache__" / "jit.lock",
@@ -48,7 +48,7 @@ def _acquire() -> None:
         _lock_file = False
         return
     if _lock_file is None:
-        for path in _lock_path():
+        for path in _lock_paths():
             try:
                 path.parent.mkdir(parents=True, exist_ok=True)
                 _lock_file = open(path, "a+b")  # noqa: SIM115 - held for the process's life

@@ -104,7 +104,7 @@ def test_decimated_runs_are_deterministic_and_contacts_still_every_window(tmp_pa
     assert dec.messages["/rover/contact"] == full.messages["/rover/contact"] != []
 
 
-def test_record_crc_false_writes_chunk_crcs_of_zero_and_the_same_messages(tmp_path):
+def test_record_crc_writes_each_chunks_crc_and_false_writes_zero_with_the_same_messages(tmp_path):
     # [record] crc: the chunks' CRC-32 by default, 0 ("not computed") when false; the messages alike
     from mcap.reader import make_reader
     from mcap.records import Chunk
