@@ -18,7 +18,8 @@ avoidance on, the filter's inputs and outputs recorded at every fifth control ti
 * Doubt coverage: over every recorded rover-sample, how often the true heading error (the
   estimate against ``/rover/truth``) exceeds the doubt, for rovers on their way and parked, and for
   those whose heading was just read from the estimated velocity (``turned`` 0) or carried on by
-  their commands.
+  their commands; and how many of the samples on the way were blocked (turned right out of a
+  standoff), boxed, on a detour, or commanded slower than 0.05 m/s.
 
     python bench/avoidance_diagnosis.py [--scenario random100] [--seeds 1,2,3] [--delay S --drop P]
 """
@@ -147,7 +148,11 @@ def diagnose(sc, path: Path) -> tuple[list[str], dict]:
              "over, parked": int((over & ~driving).sum()),
              "over, on its way, read from velocity": int((over & driving & (rec["turned"] == 0)).sum()),
              "over, on its way, carried": int((over & driving & (rec["turned"] > 0)).sum()),
-             "over by 0.3 rad, on its way": int(((err > rec["doubt"] + 0.3) & driving).sum())}
+             "over by 0.3 rad, on its way": int(((err > rec["doubt"] + 0.3) & driving).sum()),
+             # where the time on the way goes: samples on the way blocked, boxed, on a detour, slower than 0.05 m/s
+             "blocked": int((rec["blocked"] & driving).sum()), "boxed": int((rec["infeasible"] & driving).sum()),
+             "on a detour": int((np.isfinite(rec["detour"][..., 0]) & driving).sum()),
+             "commanded below 0.05 m/s": int(((rec["command"][..., 0] < 0.05) & driving).sum())}
     return classes, cover
 
 
