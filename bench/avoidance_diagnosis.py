@@ -123,7 +123,8 @@ def diagnose(sc, path: Path) -> tuple[list[str], dict]:
                                                    cfg.area[3] - end[1])
         disc = min([np.hypot(*(end - np.array(d[:2]))) - d[2] for d in cfg.keep_out] or [np.inf])
         others = np.arange(len(ids)) != i
-        near = np.hypot(*(xy[-1, others] - end).T) < 1.3
+        gap = np.hypot(*(xy[-1, others] - end).T)
+        near = gap < 1.3
         stuck_near = int((near & ~rec["done"][-1, others]).sum())
         last = t_rec >= t_rec[-1] - 50
         on_detour = float(np.isfinite(rec["detour"][last, i, 0]).mean())
@@ -139,7 +140,7 @@ def diagnose(sc, path: Path) -> tuple[list[str], dict]:
             c = "moving, on detours" if on_detour > 0.3 else "moving"
         classes.append(c)
         print(f"  rover {rid:>3} {c:<19} {dg[-1]:5.2f} m from its goal, travelled {travel:5.2f} m in 50 s; "
-              f"wall {wall:4.2f} m, disc {disc:5.2f} m; heading off {np.degrees(err[-1, i]):5.1f}°, doubt "
+              f"wall {wall:4.2f} m, disc {disc:5.2f} m, nearest rover {gap.min():4.2f} m; heading off {np.degrees(err[-1, i]):5.1f}°, doubt "
               f"{np.degrees(rec['doubt'][-1, i]):5.1f}°; boxed {rec['infeasible'][last, i].mean():.2f}, blocked "
               f"{rec['blocked'][last, i].mean():.2f}, detour {on_detour:.2f}", flush=True)
     driving = ~rec["done"]
