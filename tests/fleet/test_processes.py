@@ -328,3 +328,49 @@ def test_a_program_whose_launcher_is_killed_stops_within_5s(tmp_path):
     if not gone:
         os.kill(router, signal.SIGKILL)
     assert gone, (tmp_path / "router.log").read_text()
+
+
+_STALLED = """
+import sys, time, zenoh
+c = zenoh.Config()
+c.insert_json5("mode", '"client"')
+c.insert_json5("connect/endpoints", '["tcp/127.0.0.1:%s"]' % sys.argv[1])
+c.insert_json5("scouting/multicast/enabled", "false")
+s = zenoh.open(c)
+sub = s.declare_subscriber("flood/**", lambda sample: None)
+print("up", flush=True)
+time.sleep(120)
+"""
+
+
+def test_a_router_stops_within_3s_of_sigterm_while_a_client_that_does_not_read_has_data_queued(fleet):
+    import subprocess
+    import sys
+
+    import zenoh
+
+    from roverbed.fleet.transport import CLOSE_WAIT_S, TransportConfig
+
+    # a client that stops reading (SIGSTOP: as a stalled program would) while a flood for it fills the
+    # router's queue towards it; Zenoh's own session close would wait 10 s for that link, then fail
+    cfg = TransportConfig.loopback(fleet.port, fleet=fleet.fleet).zenoh_config()
+    with subprocess.Popen([sys.executable, "-c", _STALLED, str(fleet.port)], stdout=subprocess.PIPE,
+                          text=True) as stalled, zenoh.open(cfg) as flooder:
+        try:
+            assert stalled.stdout.readline().strip() == "up"
+            pub = flooder.declare_publisher("flood/x", congestion_control=zenoh.CongestionControl.DROP)
+            time.sleep(0.3)
+            os.kill(stalled.pid, signal.SIGSTOP)
+            t_end = time.monotonic() + 0.5
+            while time.monotonic() < t_end:
+                pub.put(b"x" * 1000)
+            router = fleet.procs["router"]
+            sent = time.monotonic()
+            os.killpg(router.pid, signal.SIGTERM)
+            router.wait(timeout=20)
+            took = time.monotonic() - sent
+        finally:
+            stalled.kill()
+    assert router.returncode == 0
+    assert took < CLOSE_WAIT_S + 1.0, took
+    assert "did not close within" in fleet.output("router")  # it was that case: the bound cut the close short

@@ -1,7 +1,8 @@
 """The fleet's programs: base, rover, world, router, a command sender, and ``live`` (all on one machine).
 
-Each program runs until it is done or gets SIGINT/SIGTERM, then closes its Zenoh session and prints
-one line ``roverbed-stats {json}`` (loop steps, missed deadlines, rejected messages).
+Each program runs until it is done or gets SIGINT/SIGTERM, then closes its Zenoh session (waiting
+for that at most :data:`roverbed.fleet.transport.CLOSE_WAIT_S`) and prints one line
+``roverbed-stats {json}`` (loop steps, missed deadlines, rejected messages).
 
 Exit codes: 0 done; 1 a command not delivered (no rover listened, or none confirmed a plan);
 2 bad input. A base whose planner failed exits 1 too (the run halted and recorded to its end), as

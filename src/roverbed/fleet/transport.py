@@ -42,7 +42,7 @@ from .auth import AuthError, Authenticator, Credentials, load_credentials
 from .messages import (MAX_BATCH_ENTRIES, Command, MessageError, Plan, batch_key, batch_of, decode, encode, pack_batch,
                        unpack_batch)
 
-__all__ = ["TransportConfig", "Bus", "MODES", "LOG_EVERY_S", "batching"]
+__all__ = ["TransportConfig", "Bus", "MODES", "LOG_EVERY_S", "CLOSE_WAIT_S", "batching"]
 
 log = logging.getLogger(__name__)
 
@@ -50,6 +50,13 @@ _SIGNED = b'\n{"s":"'  # how the trailer of roverbed.fleet.auth begins
 
 LOG_EVERY_S = 10.0
 """Refused messages are logged at most once per this interval, s (the rest are counted)."""
+
+CLOSE_WAIT_S = 2.0
+"""The longest :meth:`Bus.close` waits for the Zenoh session to close, s. Zenoh's own close sends
+its peers a goodbye and waits for its links' senders to finish, up to 10 s before it gives up with
+an error; a peer that does not read (a stalled or stopping program with data queued towards it)
+holds it that long. Past this bound the close is left to finish, or be cut, at the process's exit,
+and the program stops on time (a Ctrl-C, or a launcher's SIGTERM, waits seconds, not ten)."""
 
 MODES = ("peer", "client", "router")
 _RELIABLE = (Plan, Command)
@@ -353,7 +360,27 @@ class Bus:
                 s.undeclare()
             except Exception:  # noqa: BLE001 — closing anyway
                 pass
-        self._session.close()
+        self._close_session()
+
+    def _close_session(self) -> None:
+        """Close the Zenoh session, waiting for it at most :data:`CLOSE_WAIT_S`; a close that fails
+        or overruns is logged, not raised (the program has stopped either way)."""
+        failed = []
+
+        def close() -> None:
+            try:
+                self._session.close()
+            except Exception as e:  # noqa: BLE001 — a close that failed leaves nothing to do
+                failed.append(e)
+
+        closer = threading.Thread(target=close, name="zenoh-close", daemon=True)
+        closer.start()
+        closer.join(CLOSE_WAIT_S)
+        if closer.is_alive():
+            log.warning("the Zenoh session did not close within %g s (a peer that does not read?): "
+                        "left to the process's exit", CLOSE_WAIT_S)
+        elif failed:
+            log.warning("closing the Zenoh session: %s", failed[0])
 
     def __enter__(self) -> "Bus":
         return self
