@@ -90,6 +90,24 @@ def _watch_parent(stop: threading.Event) -> None:
     threading.Thread(target=watch, name="parent-watch", daemon=True).start()
 
 
+SIGNAL_POLL_S = 0.1
+"""How often a program that only waits for its stop (the router, ``roverbed view``) wakes to look, s.
+Python runs a signal's handler in the main thread, between two of its steps; a main thread parked
+in a wait without a timeout was seen to sleep through a SIGTERM (about one router in twelve of a
+local fleet stopped all at once: it never exited until killed)."""
+
+
+def _wait_stopped(stop: threading.Event, duration_s: float | None) -> None:
+    """Wait until ``stop`` is set or ``duration_s`` passed (None: no limit), waking every
+    :data:`SIGNAL_POLL_S` so that a signal's handler runs."""
+    t_end = math.inf if duration_s is None else time.monotonic() + duration_s
+    while not stop.is_set():
+        left = t_end - time.monotonic()
+        if left <= 0:
+            return
+        stop.wait(min(left, SIGNAL_POLL_S))
+
+
 @contextmanager
 def _stop_on_signals():
     stop = threading.Event()
@@ -473,7 +491,7 @@ def run_router(transport, *, duration_s: float | None = None) -> int:
     check_seconds(duration_s, "--duration")
     with _stop_on_signals() as stop, _bus(transport):
         print(f"router: listening on {', '.join(transport.listen) or 'the default endpoints'}", flush=True)
-        stop.wait(duration_s)
+        _wait_stopped(stop, duration_s)
     return 0
 
 
@@ -856,7 +874,7 @@ def view_log(path: str, *, port: int, host: str, duration_s: float | None = None
     server = ViewServer(ReplaySource(run), host=host, port=port)
     with _stop_on_signals() as stop, server:
         print(f"view: {server.url}", flush=True)
-        stop.wait(duration_s)
+        _wait_stopped(stop, duration_s)
     return 0
 
 
