@@ -109,7 +109,8 @@ def test_emergency_stop_reaches_every_rover_within_250ms(fleet, tmp_path):
 
 
 def test_killed_rover_rejoins_and_is_told_its_plan_again(fleet, tmp_path):
-    rovers = [dict(id=1, x=2.0, y=2.0, h=0.0, wp="[[3.0, 2.0], [4.0, 2.0], [5.0, 2.0]]")]
+    # legs of 0.5 m: killed past the first waypoint, with two legs still to drive after the restart
+    rovers = [dict(id=1, x=2.0, y=2.0, h=0.0, wp="[[2.5, 2.0], [3.0, 2.0], [3.5, 2.0]]")]
     mission = write_mission(tmp_path / "m.toml", rovers, duration=40.0)
     out = tmp_path / "run"
     bus = fleet.bus()
@@ -144,11 +145,11 @@ def test_killed_rover_rejoins_and_is_told_its_plan_again(fleet, tmp_path):
     assert any("rover 1 rejoined" in e for e in events)
     assert any(re.search(r"sent to rover 1 from waypoint [1-9]", e) for e in events)
     truth = read_fleet_log(out).table("/rover/truth", ["x", "y"])
-    assert np.hypot(truth["x"][-1, 0] - 5.0, truth["y"][-1, 0] - 2.0) < 0.2
+    assert np.hypot(truth["x"][-1, 0] - 3.5, truth["y"][-1, 0] - 2.0) < 0.2
 
 
 def test_malformed_messages_are_refused_and_nothing_crashes(fleet, tmp_path):
-    rovers = [dict(id=1, x=2.0, y=2.0, h=0.0, wp="[[3.5, 2.0]]")]
+    rovers = [dict(id=1, x=2.0, y=2.0, h=0.0, wp="[[3.0, 2.0]]")]
     mission = write_mission(tmp_path / "m.toml", rovers, duration=30.0)
     out = tmp_path / "run"
     bus = fleet.bus()
@@ -263,9 +264,9 @@ def test_lost_fix_stops_the_rover_and_a_fresh_one_lets_it_drive_on(fleet, tmp_pa
 
 def test_one_program_drives_several_rovers_each_on_its_own_plan(fleet, tmp_path):
     rovers = [dict(id=1, x=2.0, y=2.0, h=0.0, wp="[[3.0, 2.0]]"),
-              dict(id=2, x=2.0, y=3.0, h=0.0, wp="[[3.0, 3.0], [3.0, 4.5]]"),
-              dict(id=3, x=2.0, y=5.5, h=0.0, wp="[[4.0, 5.5]]"),
-              dict(id=4, x=2.0, y=7.0, h=0.0, wp="[[3.5, 7.0]]")]
+              dict(id=2, x=2.0, y=3.0, h=0.0, wp="[[3.0, 3.0], [3.0, 3.75]]"),
+              dict(id=3, x=2.0, y=5.5, h=0.0, wp="[[3.5, 5.5]]"),
+              dict(id=4, x=2.0, y=7.0, h=0.0, wp="[[3.25, 7.0]]")]
     mission = write_mission(tmp_path / "m.toml", rovers, duration=30.0)
     out = tmp_path / "run"
     fleet.world(mission)
@@ -278,11 +279,11 @@ def test_one_program_drives_several_rovers_each_on_its_own_plan(fleet, tmp_path)
     log = read_fleet_log(out)
     truth = log.table("/rover/truth", ["x", "y"])
     last = np.stack([truth["x"][-1], truth["y"][-1]], axis=1)
-    final = np.array([[3.0, 2.0], [3.0, 4.5], [4.0, 5.5], [3.5, 7.0]])
+    final = np.array([[3.0, 2.0], [3.0, 3.75], [3.5, 5.5], [3.25, 7.0]])
     assert np.hypot(*(last - final).T).max() < 0.2  # real time on 2 cores: a late step overshoots
     arrival = np.array([run_metrics(log)["rovers"][str(i)]["arrival_time_s"] for i in (1, 2, 3, 4)])
     # each at its own pace: path length / 0.25 m/s, plus at most ~2 s for the turn and the start
-    length = np.array([1.0, 2.5, 2.0, 1.5])
+    length = np.array([1.0, 1.75, 1.5, 1.25])
     assert np.all(arrival >= length / 0.25 - 0.5) and np.all(arrival < length / 0.25 + 2.5)
 
 
