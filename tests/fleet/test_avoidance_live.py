@@ -28,7 +28,7 @@ def test_two_live_rovers_head_on_keep_the_margin_with_a_tenth_of_the_relayed_sta
     mission = write_mission(tmp_path / "m.toml", HEAD_ON, name="headon", duration=45.0)
     mission.write_text(mission.read_text().replace("acceptance_radius_m = 0.0", "acceptance_radius_m = 0.1"))
     out = tmp_path / "run"
-    assert main(["live", str(mission), "--out", str(out), "--lead", "2", "--neighbour-loss", "0.1",
+    assert main(["live", str(mission), "--out", str(out), "--lead", "1", "--neighbour-loss", "0.1",
                  "--timeout", "80"]) == 0
     log = read_fleet_log(out)
     m = run_metrics(log)  # from the world's true poses

@@ -50,7 +50,7 @@ def test_live_runs_a_mission_and_leaves_its_record(tmp_path, capsys):
     rovers = [dict(id=1, x=2.0, y=2.0, h=0.0, wp="[[3.0, 2.0]]"), dict(id=2, x=2.0, y=4.0, h=0.0, wp="[[3.0, 4.0]]")]
     mission = write_mission(tmp_path / "m.toml", rovers, duration=20.0)
     out = tmp_path / "out"
-    assert main(["live", str(mission), "--out", str(out), "--lead", "2", "--timeout", "60"]) == 0
+    assert main(["live", str(mission), "--out", str(out), "--lead", "1", "--timeout", "60"]) == 0
     text = capsys.readouterr().out
     assert "live run of test: 2 rovers" in text
     metrics = json.loads((out / "metrics.json").read_text())

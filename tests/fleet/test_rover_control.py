@@ -289,7 +289,7 @@ def test_a_law_of_this_file_drives_a_live_rover_through_roverbed_live(tmp_path, 
     mission.write_text(text.replace(builtin, f'[controller]\nclass = "{os.path.relpath(HERE, tmp_path)}:Steady"\n'
                                              "speed_mps = 0.25\nacceptance_radius_m = 0.0\n"))
     out = tmp_path / "out"
-    assert main(["live", str(mission), "--out", str(out), "--lead", "2", "--timeout", "60"]) == 0
+    assert main(["live", str(mission), "--out", str(out), "--lead", "1", "--timeout", "60"]) == 0
     m = json.loads((out / "metrics.json").read_text())["rovers"]["1"]
     # 1 m at 0.25 m/s along the path: 4 s, and not much more (real time on 2 cores: a late step overshoots)
     assert 3.5 <= m["arrival_time_s"] < 7.0 and m["closure_error_m"] < 0.2

@@ -117,7 +117,7 @@ def test_own_planner_law_and_vehicle_arrive_at_the_same_times_in_run_and_live(tm
     mission.write_text(MISSION)
     sim = _cli("run", str(mission), "--out", str(tmp_path / "sim"), timeout=120)
     assert sim.returncode == 0, sim.stderr[-2000:]
-    live = _cli("live", str(mission), "--out", str(tmp_path / "live"), timeout=180)
+    live = _cli("live", str(mission), "--out", str(tmp_path / "live"), "--lead", "1", timeout=180)
     assert live.returncode == 0, live.stderr[-2000:] + live.stdout[-2000:]
     ms = json.loads((tmp_path / "sim" / "metrics.json").read_text())["rovers"]
     ml = json.loads((tmp_path / "live" / "metrics.json").read_text())["rovers"]
