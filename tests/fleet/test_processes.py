@@ -9,6 +9,7 @@ import signal
 import time
 
 import numpy as np
+import pytest
 
 from roverbed.analysis.metrics import run_metrics
 from roverbed.fleet.base import read_fleet_log
@@ -375,3 +376,40 @@ def test_a_router_stops_within_3s_of_sigterm_while_a_client_that_does_not_read_h
     assert router.returncode == 0
     assert took < CLOSE_WAIT_S + 1.0, took
     assert "did not close within" in fleet.output("router")  # it was that case: the bound cut the close short
+
+
+_WAITS_FOR_ITS_STOP = """
+import threading
+from roverbed.experiments.fleet import _stop_on_signals, _wait_stopped
+with _stop_on_signals() as stop:
+    other = threading.Event()
+    threading.Thread(target=lambda: [other.wait(0.5) for _ in range(240)], daemon=True).start()
+    print("up", flush=True)
+    _wait_stopped(stop, None)   # as the router waits
+print("stopped", flush=True)
+"""
+
+
+def test_a_sigterm_taken_by_another_thread_than_the_main_one_still_stops_a_waiting_program_within_1s():
+    import ctypes
+    import subprocess
+    import sys
+
+    tgkill = getattr(ctypes.CDLL(None, use_errno=True), "tgkill", None)
+    if tgkill is None:
+        pytest.skip("no tgkill in this libc")
+    # the kernel gives a process's signal to any of its threads; Python runs the handler in the main
+    # thread only, which a wait without a timeout would never leave (the router's missed SIGTERM)
+    with subprocess.Popen([sys.executable, "-c", _WAITS_FOR_ITS_STOP], stdout=subprocess.PIPE, text=True) as p:
+        try:
+            assert p.stdout.readline().strip() == "up"
+            other = next(int(t) for t in os.listdir(f"/proc/{p.pid}/task") if int(t) != p.pid)
+            sent = time.monotonic()
+            assert tgkill(p.pid, other, signal.SIGTERM) == 0
+            p.wait(timeout=10)
+            took = time.monotonic() - sent
+        finally:
+            p.kill()
+        said = p.stdout.read()
+    assert p.returncode == 0 and "stopped" in said
+    assert took < 1.0, took

@@ -92,9 +92,10 @@ def _watch_parent(stop: threading.Event) -> None:
 
 SIGNAL_POLL_S = 0.1
 """How often a program that only waits for its stop (the router, ``roverbed view``) wakes to look, s.
-Python runs a signal's handler in the main thread, between two of its steps; a main thread parked
-in a wait without a timeout was seen to sleep through a SIGTERM (about one router in twelve of a
-local fleet stopped all at once: it never exited until killed)."""
+The kernel hands a process's signal to any of its threads (Zenoh's, the parent watch), and Python
+runs the handler in the main thread only, between two of its steps: a main thread parked in a wait
+without a timeout is not woken and sleeps through the SIGTERM (two routers of 25 local fleets
+stopped at once never exited until killed)."""
 
 
 def _wait_stopped(stop: threading.Event, duration_s: float | None) -> None:
