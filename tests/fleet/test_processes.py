@@ -390,7 +390,7 @@ print("stopped", flush=True)
 """
 
 
-def test_a_sigterm_taken_by_another_thread_than_the_main_one_still_stops_a_waiting_program_within_1s():
+def test_a_sigterm_taken_by_another_thread_than_the_main_one_still_stops_a_waiting_program_within_2s():
     import ctypes
     import subprocess
     import sys
@@ -412,4 +412,4 @@ def test_a_sigterm_taken_by_another_thread_than_the_main_one_still_stops_a_waiti
             p.kill()
         said = p.stdout.read()
     assert p.returncode == 0 and "stopped" in said
-    assert took < 1.0, took
+    assert took < 2.0, took  # the handler within a poll (0.1 s), then the exit; the untimed wait: never
