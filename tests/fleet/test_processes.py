@@ -9,6 +9,7 @@ import signal
 import time
 
 import numpy as np
+import pytest
 
 from roverbed.analysis.metrics import run_metrics
 from roverbed.fleet.base import read_fleet_log
@@ -109,7 +110,8 @@ def test_emergency_stop_reaches_every_rover_within_250ms(fleet, tmp_path):
 
 
 def test_killed_rover_rejoins_and_is_told_its_plan_again(fleet, tmp_path):
-    rovers = [dict(id=1, x=2.0, y=2.0, h=0.0, wp="[[3.0, 2.0], [4.0, 2.0], [5.0, 2.0]]")]
+    # legs of 0.5 m: killed past the first waypoint, with two legs still to drive after the restart
+    rovers = [dict(id=1, x=2.0, y=2.0, h=0.0, wp="[[2.5, 2.0], [3.0, 2.0], [3.5, 2.0]]")]
     mission = write_mission(tmp_path / "m.toml", rovers, duration=40.0)
     out = tmp_path / "run"
     bus = fleet.bus()
@@ -144,11 +146,11 @@ def test_killed_rover_rejoins_and_is_told_its_plan_again(fleet, tmp_path):
     assert any("rover 1 rejoined" in e for e in events)
     assert any(re.search(r"sent to rover 1 from waypoint [1-9]", e) for e in events)
     truth = read_fleet_log(out).table("/rover/truth", ["x", "y"])
-    assert np.hypot(truth["x"][-1, 0] - 5.0, truth["y"][-1, 0] - 2.0) < 0.2
+    assert np.hypot(truth["x"][-1, 0] - 3.5, truth["y"][-1, 0] - 2.0) < 0.2
 
 
 def test_malformed_messages_are_refused_and_nothing_crashes(fleet, tmp_path):
-    rovers = [dict(id=1, x=2.0, y=2.0, h=0.0, wp="[[3.5, 2.0]]")]
+    rovers = [dict(id=1, x=2.0, y=2.0, h=0.0, wp="[[3.0, 2.0]]")]
     mission = write_mission(tmp_path / "m.toml", rovers, duration=30.0)
     out = tmp_path / "run"
     bus = fleet.bus()
@@ -263,9 +265,9 @@ def test_lost_fix_stops_the_rover_and_a_fresh_one_lets_it_drive_on(fleet, tmp_pa
 
 def test_one_program_drives_several_rovers_each_on_its_own_plan(fleet, tmp_path):
     rovers = [dict(id=1, x=2.0, y=2.0, h=0.0, wp="[[3.0, 2.0]]"),
-              dict(id=2, x=2.0, y=3.0, h=0.0, wp="[[3.0, 3.0], [3.0, 4.5]]"),
-              dict(id=3, x=2.0, y=5.5, h=0.0, wp="[[4.0, 5.5]]"),
-              dict(id=4, x=2.0, y=7.0, h=0.0, wp="[[3.5, 7.0]]")]
+              dict(id=2, x=2.0, y=3.0, h=0.0, wp="[[3.0, 3.0], [3.0, 3.75]]"),
+              dict(id=3, x=2.0, y=5.5, h=0.0, wp="[[3.5, 5.5]]"),
+              dict(id=4, x=2.0, y=7.0, h=0.0, wp="[[3.25, 7.0]]")]
     mission = write_mission(tmp_path / "m.toml", rovers, duration=30.0)
     out = tmp_path / "run"
     fleet.world(mission)
@@ -278,11 +280,11 @@ def test_one_program_drives_several_rovers_each_on_its_own_plan(fleet, tmp_path)
     log = read_fleet_log(out)
     truth = log.table("/rover/truth", ["x", "y"])
     last = np.stack([truth["x"][-1], truth["y"][-1]], axis=1)
-    final = np.array([[3.0, 2.0], [3.0, 4.5], [4.0, 5.5], [3.5, 7.0]])
+    final = np.array([[3.0, 2.0], [3.0, 3.75], [3.5, 5.5], [3.25, 7.0]])
     assert np.hypot(*(last - final).T).max() < 0.2  # real time on 2 cores: a late step overshoots
     arrival = np.array([run_metrics(log)["rovers"][str(i)]["arrival_time_s"] for i in (1, 2, 3, 4)])
     # each at its own pace: path length / 0.25 m/s, plus at most ~2 s for the turn and the start
-    length = np.array([1.0, 2.5, 2.0, 1.5])
+    length = np.array([1.0, 1.75, 1.5, 1.25])
     assert np.all(arrival >= length / 0.25 - 0.5) and np.all(arrival < length / 0.25 + 2.5)
 
 
@@ -328,3 +330,86 @@ def test_a_program_whose_launcher_is_killed_stops_within_5s(tmp_path):
     if not gone:
         os.kill(router, signal.SIGKILL)
     assert gone, (tmp_path / "router.log").read_text()
+
+
+_STALLED = """
+import sys, time, zenoh
+c = zenoh.Config()
+c.insert_json5("mode", '"client"')
+c.insert_json5("connect/endpoints", '["tcp/127.0.0.1:%s"]' % sys.argv[1])
+c.insert_json5("scouting/multicast/enabled", "false")
+s = zenoh.open(c)
+sub = s.declare_subscriber("flood/**", lambda sample: None)
+print("up", flush=True)
+time.sleep(120)
+"""
+
+
+def test_a_router_stops_within_3s_of_sigterm_while_a_client_that_does_not_read_has_data_queued(fleet):
+    import subprocess
+    import sys
+
+    import zenoh
+
+    from roverbed.fleet.transport import CLOSE_WAIT_S, TransportConfig
+
+    # a client that stops reading (SIGSTOP: as a stalled program would) while a flood for it fills the
+    # router's queue towards it; Zenoh's own session close would wait 10 s for that link, then fail
+    cfg = TransportConfig.loopback(fleet.port, fleet=fleet.fleet).zenoh_config()
+    with subprocess.Popen([sys.executable, "-c", _STALLED, str(fleet.port)], stdout=subprocess.PIPE,
+                          text=True) as stalled, zenoh.open(cfg) as flooder:
+        try:
+            assert stalled.stdout.readline().strip() == "up"
+            pub = flooder.declare_publisher("flood/x", congestion_control=zenoh.CongestionControl.DROP)
+            time.sleep(0.3)
+            os.kill(stalled.pid, signal.SIGSTOP)
+            t_end = time.monotonic() + 0.5
+            while time.monotonic() < t_end:
+                pub.put(b"x" * 1000)
+            router = fleet.procs["router"]
+            sent = time.monotonic()
+            os.killpg(router.pid, signal.SIGTERM)
+            router.wait(timeout=20)
+            took = time.monotonic() - sent
+        finally:
+            stalled.kill()
+    assert router.returncode == 0
+    assert took < CLOSE_WAIT_S + 1.0, took
+    assert "did not close within" in fleet.output("router")  # it was that case: the bound cut the close short
+
+
+_WAITS_FOR_ITS_STOP = """
+import threading
+from roverbed.experiments.fleet import _stop_on_signals, _wait_stopped
+with _stop_on_signals() as stop:
+    other = threading.Event()
+    threading.Thread(target=lambda: [other.wait(0.5) for _ in range(240)], daemon=True).start()
+    print("up", flush=True)
+    _wait_stopped(stop, None)   # as the router waits
+print("stopped", flush=True)
+"""
+
+
+def test_a_sigterm_taken_by_another_thread_than_the_main_one_still_stops_a_waiting_program_within_2s():
+    import ctypes
+    import subprocess
+    import sys
+
+    tgkill = getattr(ctypes.CDLL(None, use_errno=True), "tgkill", None)
+    if tgkill is None:
+        pytest.skip("no tgkill in this libc")
+    # the kernel gives a process's signal to any of its threads; Python runs the handler in the main
+    # thread only, which a wait without a timeout would never leave (the router's missed SIGTERM)
+    with subprocess.Popen([sys.executable, "-c", _WAITS_FOR_ITS_STOP], stdout=subprocess.PIPE, text=True) as p:
+        try:
+            assert p.stdout.readline().strip() == "up"
+            other = next(int(t) for t in os.listdir(f"/proc/{p.pid}/task") if int(t) != p.pid)
+            sent = time.monotonic()
+            assert tgkill(p.pid, other, signal.SIGTERM) == 0
+            p.wait(timeout=10)
+            took = time.monotonic() - sent
+        finally:
+            p.kill()
+        said = p.stdout.read()
+    assert p.returncode == 0 and "stopped" in said
+    assert took < 2.0, took  # the handler within a poll (0.1 s), then the exit; the untimed wait: never

@@ -1,7 +1,8 @@
 """The fleet's programs: base, rover, world, router, a command sender, and ``live`` (all on one machine).
 
-Each program runs until it is done or gets SIGINT/SIGTERM, then closes its Zenoh session and prints
-one line ``roverbed-stats {json}`` (loop steps, missed deadlines, rejected messages).
+Each program runs until it is done or gets SIGINT/SIGTERM, then closes its Zenoh session (waiting
+for that at most :data:`roverbed.fleet.transport.CLOSE_WAIT_S`) and prints one line
+``roverbed-stats {json}`` (loop steps, missed deadlines, rejected messages).
 
 Exit codes: 0 done; 1 a command not delivered (no rover listened, or none confirmed a plan);
 2 bad input. A base whose planner failed exits 1 too (the run halted and recorded to its end), as
@@ -87,6 +88,25 @@ def _watch_parent(stop: threading.Event) -> None:
                 stop.set()
 
     threading.Thread(target=watch, name="parent-watch", daemon=True).start()
+
+
+SIGNAL_POLL_S = 0.1
+"""How often a program that only waits for its stop (the router, ``roverbed view``) wakes to look, s.
+The kernel hands a process's signal to any of its threads (Zenoh's, the parent watch), and Python
+runs the handler in the main thread only, between two of its steps: a main thread parked in a wait
+without a timeout is not woken and sleeps through the SIGTERM (two routers of 25 local fleets
+stopped at once never exited until killed)."""
+
+
+def _wait_stopped(stop: threading.Event, duration_s: float | None) -> None:
+    """Wait until ``stop`` is set or ``duration_s`` passed (None: no limit), waking every
+    :data:`SIGNAL_POLL_S` so that a signal's handler runs."""
+    t_end = math.inf if duration_s is None else time.monotonic() + duration_s
+    while not stop.is_set():
+        left = t_end - time.monotonic()
+        if left <= 0:
+            return
+        stop.wait(min(left, SIGNAL_POLL_S))
 
 
 @contextmanager
@@ -472,7 +492,7 @@ def run_router(transport, *, duration_s: float | None = None) -> int:
     check_seconds(duration_s, "--duration")
     with _stop_on_signals() as stop, _bus(transport):
         print(f"router: listening on {', '.join(transport.listen) or 'the default endpoints'}", flush=True)
-        stop.wait(duration_s)
+        _wait_stopped(stop, duration_s)
     return 0
 
 
@@ -855,7 +875,7 @@ def view_log(path: str, *, port: int, host: str, duration_s: float | None = None
     server = ViewServer(ReplaySource(run), host=host, port=port)
     with _stop_on_signals() as stop, server:
         print(f"view: {server.url}", flush=True)
-        stop.wait(duration_s)
+        _wait_stopped(stop, duration_s)
     return 0
 
 
