@@ -24,6 +24,9 @@ kills       kill -9 of a rover program (how far its body coasts; it rejoins), of
             the base (restarted on its run)
 complete    log completeness: the states in the base's log / the states that crossed the router
             / the states the rovers sent, clean and at 10 % / 30 % loss
+join        a client joining the router over a lossy link (10 % / 30 % each way, the TCP tuned):
+            how many joins fail and how long they take, with one attempt (``--join-timeout 0``,
+            Zenoh's default for a client) and with the default (trying again for 10 s)
 
 Usage: sudo python bench/bench_faults.py [--only overrun estop ...] [--runs N] [--programs-from SRC]
 (``--programs-from /path/to/checkout/src`` runs another revision's programs in the same lab.)
@@ -566,8 +569,51 @@ def part_complete(b: Bench, runs: int):
                    f"  {'none lost' if logged == received else f'{received - logged} received, not logged'}")
 
 
+_JOIN = """
+import sys, time
+from roverbed.fleet.transport import Bus, TransportConfig
+t0 = time.monotonic()
+try:
+    Bus(TransportConfig(mode="client", connect=(sys.argv[1],), multicast=False,
+                        join_timeout_s=float(sys.argv[2]))).close()
+    print("join-result joined", time.monotonic() - t0)
+except Exception:
+    print("join-result failed", time.monotonic() - t0)
+"""
+
+
+def part_join(b: Bench, runs: int):
+    """A bare client's join over a lossy link, one attempt against the default's retries."""
+    from roverbed.experiments.netlab import ROUTER
+
+    trials = 10 * runs
+    yield f"join: a client joins the router over its link, {trials} trials each (the link's TCP tuned)"
+    yield "  loss  join timeout   failed   joined in: median   slowest   (failed after)"
+    lab = b.lab
+    lab.tune_tcp(rto_min_ms=20, thin_linear_timeouts=True)
+    lab.popen(ROUTER, [sys.executable, "-m", "roverbed.cli", "router", "--listen", "tcp/0.0.0.0:7447",
+                       "--no-multicast"], b.tmp / "router.log")          # stopped with the lab
+    lab.wait_listening(ROUTER, "127.0.0.1", 7447)
+    link = lab.node("joiner")
+    for loss in (0.1, 0.3):
+        lab.impair("joiner", loss=loss)
+        for timeout in ("0", "10"):
+            took, failed = [], []
+            for i in range(trials):
+                log = b.tmp / f"join_{loss}_{timeout}_{i}.log"
+                lab.popen("joiner", [sys.executable, "-c", _JOIN, f"tcp/{link.router}:7447", timeout],
+                          log).wait(timeout=120)
+                said = [ln.split()[1:3] for ln in log.read_text().splitlines() if ln.startswith("join-result ")]
+                what, t = said[-1] if said else ("failed", "nan")     # (Zenoh logs its warnings there too)
+                (took if what == "joined" else failed).append(float(t))
+            yield (f"  {100 * loss:3.0f} %  {timeout:>8s} s   {len(failed):3d}/{trials}"
+                   f"   {pct(np.array(took), 50):9.2f} s  {max(took, default=np.nan):7.2f} s"
+                   f"   {', '.join(f'{t:.1f} s' for t in failed) or '—'}")
+
+
 PARTS = {"overrun": part_overrun, "estop": part_estop, "partition": part_partition, "router": part_router,
-         "kills": part_kills, "complete": part_complete}
+         "kills": part_kills, "complete": part_complete,
+         "join": part_join}
 
 
 def main() -> int:

@@ -305,6 +305,9 @@ def _net_args(p: argparse.ArgumentParser) -> None:
     g.add_argument("--listen", action="append", metavar="ENDPOINT", default=[], help="e.g. tcp/0.0.0.0:7447")
     g.add_argument("--connect", action="append", metavar="ENDPOINT", default=[], help="e.g. tcp/192.168.1.10:7447")
     g.add_argument("--no-multicast", action="store_true", help="no multicast scouting: only the endpoints given")
+    g.add_argument("--join-timeout", type=float, default=None, metavar="S",
+                   help="a client's time to reach its router at the start, trying again meanwhile; then it "
+                   "exits with an error (default 10 s; 0: one attempt)")
     g.add_argument("--keys", default=None, metavar="DIR", help="the fleet's keys (made by `roverbed keys init`): "
                    "messages are signed and checked, everything else refused (default: unauthenticated)")
     g.add_argument("--encrypt", action="store_true", help="with --keys: encrypt the plans and states this "
@@ -316,7 +319,8 @@ def _transport(a, default_mode: str = "peer"):
     try:
         return TransportConfig(mode=a.mode or default_mode, listen=tuple(a.listen), connect=tuple(a.connect),
                                multicast=not a.no_multicast, fleet=a.fleet, keys=a.keys,
-                               encrypt=a.encrypt)
+                               encrypt=a.encrypt, **({} if a.join_timeout is None
+                                                     else {"join_timeout_s": a.join_timeout}))
     except ValueError as e:
         raise InputError(str(e)) from None
 

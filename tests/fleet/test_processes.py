@@ -69,7 +69,9 @@ def test_plans_arrive_and_rovers_finish(fleet, tmp_path):
 
 
 def test_emergency_stop_reaches_every_rover_within_250ms(fleet, tmp_path):
-    rovers = [dict(id=i, x=2.0, y=1.5 + 0.8 * i, h=0.0, wp="[[9.0, %.1f]]" % (1.5 + 0.8 * i)) for i in (1, 2, 3)]
+    # 1 m apart: closer than the avoidance's reach (0.811 m, grown by each neighbour state's age), the
+    # rovers' first second would hang on their neighbours' state ages (at 0.8 m two once moved 1–6 cm)
+    rovers = [dict(id=i, x=2.0, y=1.5 + 1.0 * i, h=0.0, wp="[[9.0, %.1f]]" % (1.5 + 1.0 * i)) for i in (1, 2, 3)]
     mission = write_mission(tmp_path / "m.toml", rovers, duration=40.0)
     out = tmp_path / "run"
     bus = fleet.bus()

@@ -101,3 +101,48 @@ def test_command_program_says_so_when_nobody_listens(capsys):
     lone = TransportConfig(mode="peer", listen=(f"tcp/127.0.0.1:{port}",), multicast=False, fleet="nobody")
     assert send_command("stop", lone, wait_s=0.5) == 1
     assert "no rover listens" in capsys.readouterr().err
+
+
+def test_a_client_started_before_its_router_joins_once_the_router_is_up():
+    port = free_port()
+    box = {}
+
+    def join():  # Zenoh's own default for a client is one attempt: it would fail at once here
+        t0 = time.monotonic()
+        box["bus"] = Bus(TransportConfig.loopback(port, fleet="j", join_timeout_s=5.0))
+        box["took"] = time.monotonic() - t0
+
+    client = threading.Thread(target=join, daemon=True)
+    client.start()
+    time.sleep(0.8)
+    assert client.is_alive()  # still trying
+    router = Bus(TransportConfig.loopback(port, listen=True, mode="router", fleet="j"))
+    try:
+        client.join(timeout=5.0)
+        assert "bus" in box
+        # tried again within 0.1 s, 0.2, 0.4, then every 0.8 s: joined within one wait of the router's start
+        assert 0.8 <= box["took"] < 0.8 + 0.8 + 0.5, box["took"]
+        got = []
+        router.subscribe(key("j", "command"), lambda k, m: got.append(m), expect="command")
+        assert _wait(lambda: box["bus"].publish(key("j", "command"), Command("stop", 1.0)) or bool(got), timeout=5.0)
+    finally:
+        if "bus" in box:
+            box["bus"].close()
+        router.close()
+
+
+def test_a_client_with_no_router_fails_after_its_join_timeout_with_the_reason():
+    from roverbed.experiments.fleet import _bus
+    from roverbed._validate import InputError
+
+    port = free_port()
+    t0 = time.monotonic()
+    with pytest.raises(InputError, match=f"cannot join the network: no router at tcp/127.0.0.1:{port} within 0.6 s"):
+        _bus(TransportConfig.loopback(port, fleet="j", join_timeout_s=0.6))
+    assert 0.6 <= time.monotonic() - t0 < 2.0
+
+
+def test_join_timeout_validation():
+    for bad in (-1.0, float("nan"), float("inf"), True, "10", 1e6):
+        with pytest.raises(ValueError, match="`join_timeout_s`"):
+            TransportConfig.loopback(7447, join_timeout_s=bad)

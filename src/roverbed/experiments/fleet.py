@@ -140,7 +140,10 @@ def _bus(transport, role=None):
     except InputError:
         raise
     except Exception as e:  # zenoh raises its own error type for bad endpoints
-        raise InputError(f"cannot join the network ({e})") from None
+        where = ""
+        if transport.mode == "client" and transport.connect:
+            where = f": no router at {', '.join(transport.connect)} within {transport.join_timeout_s:g} s"
+        raise InputError(f"cannot join the network{where} ({str(e).split(' at ')[0]})") from None
     return bus
 
 

@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import threading
 import time
 from collections import Counter
@@ -42,7 +43,7 @@ from .auth import AuthError, Authenticator, Credentials, load_credentials
 from .messages import (MAX_BATCH_ENTRIES, Command, MessageError, Plan, batch_key, batch_of, decode, encode, pack_batch,
                        unpack_batch)
 
-__all__ = ["TransportConfig", "Bus", "MODES", "LOG_EVERY_S", "CLOSE_WAIT_S", "batching"]
+__all__ = ["TransportConfig", "Bus", "MODES", "LOG_EVERY_S", "CLOSE_WAIT_S", "JOIN_TIMEOUT_S", "batching"]
 
 log = logging.getLogger(__name__)
 
@@ -50,6 +51,16 @@ _SIGNED = b'\n{"s":"'  # how the trailer of roverbed.fleet.auth begins
 
 LOG_EVERY_S = 10.0
 """Refused messages are logged at most once per this interval, s (the rest are counted)."""
+
+JOIN_TIMEOUT_S = 10.0
+"""A client's default time to join its router at the start, s (:attr:`TransportConfig.join_timeout_s`)."""
+
+MAX_JOIN_TIMEOUT_S = 3600.0
+
+JOIN_RETRY = {"period_init_ms": 100, "period_max_ms": 1000, "period_increase_factor": 2}
+"""How often a client tries again to reach its router while it joins (Zenoh's ``connect/retry``):
+after 0.1 s, then each wait twice the last, at most 1 s. Zenoh's own default (1 s growing to 4 s)
+would leave a program started a moment before its router waiting up to 4 s more than it must."""
 
 CLOSE_WAIT_S = 2.0
 """The longest :meth:`Bus.close` waits for the Zenoh session to close, s. Zenoh's own close sends
@@ -74,6 +85,10 @@ class TransportConfig:
     keys : the fleet's key directory (``roverbed keys init``); None: unauthenticated, anyone on the
         network may command the fleet.
     encrypt : with keys, the plans and states this program sends are encrypted as well.
+    join_timeout_s : a client's time to reach its router at the start: it tries again every 0.1 s
+        at first, then at most every second (:data:`JOIN_RETRY`), and fails with an error if it
+        has not joined by then; 0: one attempt (Zenoh's default for a client). A program started
+        before its router, or on a lossy link whose first attempt is lost, still joins.
     """
 
     mode: str = "peer"
@@ -83,8 +98,14 @@ class TransportConfig:
     fleet: str = "default"
     keys: str | None = None
     encrypt: bool = False
+    join_timeout_s: float = JOIN_TIMEOUT_S
 
     def __post_init__(self) -> None:
+        if not (isinstance(self.join_timeout_s, (int, float)) and not isinstance(self.join_timeout_s, bool)
+                and math.isfinite(self.join_timeout_s)
+                and 0.0 <= self.join_timeout_s <= MAX_JOIN_TIMEOUT_S):
+            raise ValueError(f"`join_timeout_s` must be a number of seconds from 0 to {MAX_JOIN_TIMEOUT_S:g}, "
+                             f"got {self.join_timeout_s!r}")
         if self.mode not in MODES:
             raise ValueError(f"`mode` must be one of {', '.join(MODES)}, got {self.mode!r}")
         for name in ("listen", "connect"):
@@ -96,11 +117,13 @@ class TransportConfig:
 
     @classmethod
     def loopback(cls, port: int, *, listen: bool = False, mode: str = "client", fleet: str = "default",
-                 keys: str | None = None, encrypt: bool = False) -> "TransportConfig":
+                 keys: str | None = None, encrypt: bool = False,
+                 join_timeout_s: float = JOIN_TIMEOUT_S) -> "TransportConfig":
         """Loopback only, multicast off: listen on (router) or connect to ``tcp/127.0.0.1:<port>``."""
         ep = (f"tcp/127.0.0.1:{int(port)}",)
         return cls(mode=mode, listen=ep if listen else (), connect=() if listen else ep, multicast=False,
-                   fleet=fleet, keys=None if keys is None else str(keys), encrypt=encrypt)
+                   fleet=fleet, keys=None if keys is None else str(keys), encrypt=encrypt,
+                   join_timeout_s=join_timeout_s)
 
     def zenoh_config(self):
         import zenoh
@@ -115,6 +138,9 @@ class TransportConfig:
             c.insert_json5("listen/endpoints", json.dumps(["tcp/127.0.0.1:0"]))
         if self.connect:
             c.insert_json5("connect/endpoints", json.dumps(list(self.connect)))
+        if self.mode == "client":
+            c.insert_json5("connect/timeout_ms", json.dumps(int(round(self.join_timeout_s * 1000))))
+            c.insert_json5("connect/retry", json.dumps(JOIN_RETRY))
         return c
 
 
