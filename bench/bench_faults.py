@@ -582,6 +582,9 @@ except Exception:
 """
 
 
+JOIN_LOSSES = [0.1, 0.3]
+
+
 def part_join(b: Bench, runs: int):
     """A bare client's join over a lossy link, one attempt against the default's retries."""
     from roverbed.experiments.netlab import ROUTER
@@ -595,7 +598,7 @@ def part_join(b: Bench, runs: int):
                        "--no-multicast"], b.tmp / "router.log")          # stopped with the lab
     lab.wait_listening(ROUTER, "127.0.0.1", 7447)
     link = lab.node("joiner")
-    for loss in (0.1, 0.3):
+    for loss in JOIN_LOSSES:
         lab.impair("joiner", loss=loss)
         for timeout in ("0", "10"):
             took, failed = [], []
@@ -625,8 +628,11 @@ def main() -> int:
                     help="run the fleet's programs from this source tree (another revision's src/)")
     ap.add_argument("--estop-conditions", nargs="+", default=[], metavar="LABEL",
                     help='only these rows of the e-stop part, e.g. "10 %% loss" "10 %% loss, TCP tuned"')
+    ap.add_argument("--join-loss", nargs="+", type=float, default=JOIN_LOSSES, metavar="P",
+                    help="the join part's losses, each way (default 0.1 0.3)")
     a = ap.parse_args()
     CONDITIONS[:] = a.estop_conditions
+    JOIN_LOSSES[:] = a.join_loss
     reason = lab_unavailable()
     if reason is not None:
         print(f"bench_faults: skipped: {reason}")

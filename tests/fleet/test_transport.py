@@ -112,16 +112,19 @@ def test_a_client_started_before_its_router_joins_once_the_router_is_up():
         box["bus"] = Bus(TransportConfig.loopback(port, fleet="j", join_timeout_s=5.0))
         box["took"] = time.monotonic() - t0
 
+    t0 = time.monotonic()
     client = threading.Thread(target=join, daemon=True)
     client.start()
     time.sleep(0.8)
     assert client.is_alive()  # still trying
     router = Bus(TransportConfig.loopback(port, listen=True, mode="router", fleet="j"))
+    up = time.monotonic() - t0
     try:
         client.join(timeout=5.0)
         assert "bus" in box
-        # tried again within 0.1 s, 0.2, 0.4, then every 0.8 s: joined within one wait of the router's start
-        assert 0.8 <= box["took"] < 0.8 + 0.8 + 0.5, box["took"]
+        # it tries again after 0.1 s, then each wait twice the last up to 1 s: joined within one wait
+        # (and one attempt) of the router's start
+        assert 0.8 <= box["took"] < up + 1.0 + 0.5, (box["took"], up)
         got = []
         router.subscribe(key("j", "command"), lambda k, m: got.append(m), expect="command")
         assert _wait(lambda: box["bus"].publish(key("j", "command"), Command("stop", 1.0)) or bool(got), timeout=5.0)

@@ -14,13 +14,14 @@ logs' LZ4 is faster (``lz4_fast``: LZ4's acceleration 4 and independent blocks, 
 LZ4 frames). Their chunks carry a CRC unless the scenario's ``[record] crc`` is false
 (``chunk_crc`` False: 0, "not computed" in the MCAP specification): computing it is one more pass
 over every byte of the messages, and no reader of the run logs validates it by default (neither
-the `mcap` package's nor roverbed's; the package's validating readers skip a CRC of 0).
+the `mcap` package's nor roverbed's; the package's validating readers skip a CRC of 0). The CRC is
+zlib-ng's (the same CRC-32 as zlib's, with the processor's carry-less multiply: a 36-MB log's
+chunks in about 2 ms against zlib's 11 ms).
 """
 
 from __future__ import annotations
 
 import struct
-import zlib
 from collections import defaultdict
 
 import numpy as np
@@ -29,6 +30,7 @@ from mcap.opcode import Opcode
 from mcap.records import (Channel, ChunkIndex, DataEnd, Footer, Header, Metadata, MetadataIndex, Schema, Statistics,
                           SummaryOffset)
 from mcap.writer import MCAP0_MAGIC
+from zlib_ng.zlib_ng import crc32
 
 __all__ = ["McapWriter", "LZ4_FAST_LEVEL"]
 
@@ -167,7 +169,7 @@ class McapWriter:
         self._stats.chunk_count += 1
         raw = b"".join(self._parts)
         packed = raw if self._compress is None else self._compress(raw)
-        crc = zlib.crc32(raw) if self._chunk_crc else 0
+        crc = crc32(raw) if self._chunk_crc else 0
         name = self._compression.encode()
         f = self._f
         self._write_records()
@@ -225,8 +227,8 @@ class McapWriter:
         for o in offsets:
             o.write(sb)
         summary = sb.end()
-        crc = zlib.crc32(summary)
-        crc = zlib.crc32(struct.pack("<BQQQ", Opcode.FOOTER, 8 + 8 + 4, 0 if not summary else summary_start,
+        crc = crc32(summary)
+        crc = crc32(struct.pack("<BQQQ", Opcode.FOOTER, 8 + 8 + 4, 0 if not summary else summary_start,
                                      offset_start), crc)
         f.write(summary)
         Footer(summary_start=0 if not summary else summary_start, summary_offset_start=offset_start,
