@@ -62,12 +62,6 @@ JOIN_RETRY = {"period_init_ms": 100, "period_max_ms": 1000, "period_increase_fac
 after 0.1 s, then each wait twice the last, at most 1 s. Zenoh's own default (1 s growing to 4 s)
 would leave a program started a moment before its router waiting up to 4 s more than it must."""
 
-JOIN_ATTEMPT_S = 2.0
-"""The longest one attempt to reach the router may take while a client joins, s (Zenoh's
-``transport/unicast/open_timeout``; its own default 10 s). On a lossy link an attempt whose TCP
-SYN is lost waits out the kernel's back-off (again after 1 s, 2 s, 4 s, ...); a fresh attempt
-sends a fresh SYN at once."""
-
 CLOSE_WAIT_S = 2.0
 """The longest :meth:`Bus.close` waits for the Zenoh session to close, s. Zenoh's own close sends
 its peers a goodbye and waits for its links' senders to finish, up to 10 s before it gives up with
@@ -91,11 +85,11 @@ class TransportConfig:
     keys : the fleet's key directory (``roverbed keys init``); None: unauthenticated, anyone on the
         network may command the fleet.
     encrypt : with keys, the plans and states this program sends are encrypted as well.
-    join_timeout_s : a client's time to reach its router at the start: it tries again every 0.1 s
-        at first, then at most every second (:data:`JOIN_RETRY`), each attempt at most
-        :data:`JOIN_ATTEMPT_S`, and fails with an error if it has not joined by then; 0: one
-        attempt of up to 10 s (Zenoh's defaults for a client). A program started before its
-        router, or on a lossy link whose first attempt is lost, still joins.
+    join_timeout_s : a client's time to reach its router at the start: it tries again after 0.1 s,
+        then at most every second (:data:`JOIN_RETRY`), and fails with an error if it has not
+        joined by then (an attempt under way may take Zenoh's 10 s to give up); 0: one attempt
+        (Zenoh's default for a client). A program started before its router, or whose first
+        attempt is refused, still joins.
     """
 
     mode: str = "peer"
@@ -148,7 +142,6 @@ class TransportConfig:
         if self.mode == "client" and self.join_timeout_s > 0:
             c.insert_json5("connect/timeout_ms", json.dumps(int(round(self.join_timeout_s * 1000))))
             c.insert_json5("connect/retry", json.dumps(JOIN_RETRY))
-            c.insert_json5("transport/unicast/open_timeout", json.dumps(int(JOIN_ATTEMPT_S * 1000)))
         return c
 
 
