@@ -1,12 +1,14 @@
 """The live page in a real browser: `roverbed live --view` on two rovers, the page opened in headless
 Chromium (Debian's, never a downloaded one): both rovers drawn, moving, and stopped by its e-stop."""
 
+import json
 import os
 import re
 import shutil
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -27,9 +29,10 @@ def live_with_view(tmp: Path, port: int, duration: float = 60.0) -> tuple[subpro
     """``roverbed live`` with the page on ``port``; returns the process and the URL it printed."""
     mission = write_mission(tmp / "m.toml", ROVERS, duration=duration)
     out = open(tmp / "live.log", "w")
+    # started with SIGINT ignored, as a script's background job is: live must stop on it all the same
     p = subprocess.Popen([sys.executable, "-m", "roverbed.cli", "live", str(mission), "--out", str(tmp / "run"),
                           "--lead", "1", "--view", str(port)], stdout=out, stderr=subprocess.STDOUT,
-                         start_new_session=True)
+                         start_new_session=True, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
     out.close()
     url = []
 
@@ -78,8 +81,13 @@ def test_the_page_draws_both_rovers_moving_and_its_estop_stops_them(tmp_path):
                                    timeout=20_000)
             browser.close()
     finally:  # the run ended by hand (the rovers would wait, e-stopped, for its time up): the base
+        sent = time.monotonic()
         os.killpg(p.pid, signal.SIGINT)  # records to the end, its segments read below
         p.wait(timeout=60)                # a few seconds; more on a loaded machine
+    # a 60-s mission, its rovers e-stopped (they would wait to its time-up): the signal ended the run,
+    # the metrics written
+    assert p.returncode == 130 and time.monotonic() - sent < 20, (p.returncode, time.monotonic() - sent)
+    assert json.loads((tmp_path / "run" / "metrics.json").read_text())["mission"] == "test"
     assert re.search(r"^live: t = +[\d.]+ s, 0/2 rovers done, \d+ states/s$", (tmp_path / "live.log").read_text(),
                      re.M)  # its progress line (not a terminal: one every 10 s)
     run = read_fleet_log(tmp_path / "run")

@@ -65,6 +65,9 @@ __all__ = ["run_base", "run_rover", "run_world", "run_router", "send_command", "
 PLANNER_FAILED = 1
 """The exit code of ``roverbed base`` and ``roverbed live`` when the planner failed."""
 
+INTERRUPTED = 130
+"""The exit code of ``roverbed live`` stopped by SIGINT or SIGTERM (its log and metrics written)."""
+
 
 PARENT_ENV = "ROVERBED_PARENT_PID"
 """The environment variable :class:`LocalFleet` gives the programs it starts: its own process id.
@@ -107,6 +110,27 @@ def _wait_stopped(stop: threading.Event, duration_s: float | None) -> None:
         if left <= 0:
             return
         stop.wait(min(left, SIGNAL_POLL_S))
+
+
+@contextmanager
+def _interrupted_by_signals():
+    """Within it, SIGINT and SIGTERM raise KeyboardInterrupt in the main thread — SIGINT also where
+    the process was started with it ignored, as a script's background job is (Python then leaves
+    it ignored, and ``live`` ran on to its time-up instead of stopping)."""
+    def interrupt(*_):
+        raise KeyboardInterrupt
+
+    old = {}
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        try:
+            old[sig] = signal.signal(sig, interrupt)
+        except ValueError:  # not the main thread (tests calling in-process)
+            pass
+    try:
+        yield
+    finally:
+        for sig, h in old.items():
+            signal.signal(sig, h)
 
 
 @contextmanager
@@ -951,7 +975,9 @@ def live(mission: str, out: str, *, fleet: str = "live", lead_s: float = 3.0, ti
     """Base, world and rover programs (``per_process`` rovers each; 1: one per rover) as processes on
     this machine around a loopback router (:func:`local_fleet`); waits for the base to end the run,
     then stops the others and writes the metrics. ``planner``: the base's planner, "module:Class"
-    (default: the mission's, if any). Returns 0, or :data:`PLANNER_FAILED` if the planner failed.
+    (default: the mission's, if any). Returns 0, :data:`PLANNER_FAILED` if the planner failed, or
+    :data:`INTERRUPTED` if SIGINT or SIGTERM ended the run (the base told to end it, as at its time-up:
+    the log and the metrics of what ran are written; a second signal stops everything at once).
 
     With ``arcos_port0`` the world emulates a Pioneer per body (``roverbed world --arcos``) and every
     rover program drives its robot through the real driver path, ``--robot p3at:tcp:127.0.0.1:PORT``,
@@ -987,9 +1013,11 @@ def live(mission: str, out: str, *, fleet: str = "live", lead_s: float = 3.0, ti
     out_dir.mkdir(parents=True, exist_ok=True)
     limit = (timeout_s if timeout_s is not None else sc.duration_s + lead_s + 30.0)
     rc = 0
-    with local_fleet(mission, out_dir, fleet=fleet, on_link_loss=on_link_loss, per_process=per_process,
-                     arcos_port0=arcos_port0, arcos_positioning=arcos_positioning, encrypt=encrypt,
-                     neighbour_loss=neighbour_loss) as lf:
+    interrupted = False
+    with _interrupted_by_signals(), \
+            local_fleet(mission, out_dir, fleet=fleet, on_link_loss=on_link_loss, per_process=per_process,
+                        arcos_port0=arcos_port0, arcos_positioning=arcos_positioning, encrypt=encrypt,
+                        neighbour_loss=neighbour_loss) as lf:
         avoid = [] if avoidance is None else ["--avoidance" if avoidance else "--no-avoidance"]
         view = ([] if view_port is None else ["--view", str(view_port)]) + \
             ([] if foxglove_port is None else ["--foxglove", str(foxglove_port)]) + ["--view-host", view_host]
@@ -1000,7 +1028,10 @@ def live(mission: str, out: str, *, fleet: str = "live", lead_s: float = 3.0, ti
         with _LiveProgress(lf.transport(), [r.id for r in sc.rovers], out_dir / "run.json"):
             try:
                 rc = base.wait(timeout=limit)
-            except subprocess.TimeoutExpired:
+            except (subprocess.TimeoutExpired, KeyboardInterrupt) as e:
+                # time up, or Ctrl-C / SIGTERM: the base ends the run and writes its log, the
+                # metrics of what ran follow (another signal meanwhile stops everything at once)
+                interrupted = isinstance(e, KeyboardInterrupt)
                 base.send_signal(signal.SIGINT)
                 base.wait(timeout=10)
     run = read_fleet_log(out_dir)
@@ -1019,4 +1050,7 @@ def live(mission: str, out: str, *, fleet: str = "live", lead_s: float = 3.0, ti
         print(f"roverbed: live: {errors[0] if errors else 'the planner failed'}; the rovers were told to stop",
               file=sys.stderr)
         return PLANNER_FAILED
+    if interrupted:
+        print(f"roverbed: live: interrupted; the run so far in {out_dir}", file=sys.stderr)
+        return INTERRUPTED
     return 0
