@@ -365,7 +365,7 @@ class RecordSpec(Spec):
                            field('the log\'s chunks: "lz4" (several times faster to write; logs about 30 % '
                                  'larger) | "zstd"')] = "lz4"
     crc: Annotated[bool, field("the chunks' CRC-32, MCAP's check of what a reader decompresses (false: written as "
-                               "0, 'not computed' in the MCAP specification: about 2-3 % less time for a "
+                               "0, 'not computed' in the MCAP specification: about 0.5 % less time for a "
                                "thousand-rover run, and a flipped bit in a chunk goes unseen)")] = True
 
 
