@@ -229,7 +229,7 @@ class McapWriter:
         summary = sb.end()
         crc = crc32(summary)
         crc = crc32(struct.pack("<BQQQ", Opcode.FOOTER, 8 + 8 + 4, 0 if not summary else summary_start,
-                                     offset_start), crc)
+                                offset_start), crc)
         f.write(summary)
         Footer(summary_start=0 if not summary else summary_start, summary_offset_start=offset_start,
                summary_crc=crc).write(self._rb)
