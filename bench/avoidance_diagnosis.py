@@ -10,7 +10,8 @@ avoidance on, the filter's inputs and outputs recorded at every fifth control ti
   ``knot`` (another rover not done within 1.3 m), ``frozen`` (the rest); not frozen, ``moving``
   (``on detours`` where the deadlock breaker's sub-goal was set for more than 30 % of the last
   50 s). Each such rover is printed with its end's figures: ``doubt`` the heading doubt the
-  filter was given (``heading_error_rad + turn_error_ratio · turned``, at most π), ``boxed`` /
+  filter was given (:mod:`roverbed.avoidance.doubt`; ``--doubt assumed``: ``heading_error_rad +
+  turn_error_ratio · turned``; at most π), ``boxed`` /
   ``blocked`` / ``detour`` the fractions of its last 50 s the filter found no command meeting
   every barrier, turned it right out of a standoff, or it drove to a detour's sub-goal.
 * Turning on the spot: how far the vehicle model moves a P3-AT's centre while it turns where it
@@ -18,10 +19,13 @@ avoidance on, the filter's inputs and outputs recorded at every fifth control ti
 * Doubt coverage: over every recorded rover-sample, how often the true heading error (the
   estimate against ``/rover/truth``) exceeds the doubt, for rovers on their way and parked, and for
   those whose heading was just read from the estimated velocity (``turned`` 0) or carried on by
-  their commands; and how many of the samples on the way were blocked (turned right out of a
-  standoff), boxed, on a detour, or commanded slower than 0.05 m/s.
+  their commands; how many samples on the way had a doubt over ``2 heading_error_rad`` (the
+  filter then keeps the centre's barriers in its first solve) or at π; and how many of the samples
+  on the way were blocked (turned right out of a standoff), boxed, on a detour, or commanded slower
+  than 0.05 m/s.
 
     python bench/avoidance_diagnosis.py [--scenario random100] [--seeds 1,2,3] [--delay S --drop P]
+        [--doubt derived|assumed]
 """
 
 from __future__ import annotations
@@ -150,6 +154,10 @@ def diagnose(sc, path: Path) -> tuple[list[str], dict]:
              "over, on its way, read from velocity": int((over & driving & (rec["turned"] == 0)).sum()),
              "over, on its way, carried": int((over & driving & (rec["turned"] > 0)).sum()),
              "over by 0.3 rad, on its way": int(((err > rec["doubt"] + 0.3) & driving).sum()),
+             # how large the doubt is on the way: unsure (the centre's barriers in the first solve), at π
+             "doubt over 2 heading_error_rad, on its way": int(((rec["doubt"] > 2 * cfg.heading_error_rad)
+                                                                & driving).sum()),
+             "doubt at pi, on its way": int(((rec["doubt"] >= np.pi - 1e-9) & driving).sum()),
              # where the time on the way goes: samples on the way blocked, boxed, on a detour, slower than 0.05 m/s
              "blocked": int((rec["blocked"] & driving).sum()), "boxed": int((rec["infeasible"] & driving).sum()),
              "on a detour": int((np.isfinite(rec["detour"][..., 0]) & driving).sum()),
@@ -175,13 +183,25 @@ def spin_drift() -> dict:
     return out
 
 
+def _set_doubt(doubt) -> None:
+    """Every mission's filter with its heading doubt ``doubt`` ("derived" or "assumed"; None: as it is)."""
+    if doubt is None:
+        return
+    from roverbed.schema.mission import AvoidanceSpec
+    config = AvoidanceSpec.config
+    AvoidanceSpec.config = lambda self: replace(config(self), heading_doubt=doubt)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenario", default="random100")
     ap.add_argument("--seeds", default="1")
     ap.add_argument("--delay", type=float, default=0.0)
     ap.add_argument("--drop", type=float, default=0.0)
+    ap.add_argument("--doubt", choices=("derived", "assumed"), default=None,
+                    help="the heading doubt (AvoidanceConfig.heading_doubt; default: the filter's)")
     a = ap.parse_args()
+    _set_doubt(a.doubt)
     print(f"a rover turning on the spot for 20 s: its centre moved up to {spin_drift()} m")
     total, cover_all = Counter(), Counter()
     with tempfile.TemporaryDirectory() as tmp:

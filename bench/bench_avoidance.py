@@ -249,6 +249,15 @@ def _central_cost(r: int, rng) -> tuple[float, float]:
     return t, float(np.max(a @ x - b) / np.abs(b).max())
 
 
+def _set_doubt(doubt) -> None:
+    """Every mission's filter with its heading doubt ``doubt`` ("derived" or "assumed"; None: as it is)."""
+    if doubt is None:
+        return
+    from roverbed.schema.mission import AvoidanceSpec
+    config = AvoidanceSpec.config
+    AvoidanceSpec.config = lambda self: replace(config(self), heading_doubt=doubt)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=10)
@@ -267,10 +276,13 @@ def main() -> None:
     ap.add_argument("--brute-force-max", type=int, default=None,
                     help="the filter's BRUTE_FORCE_MAX (neighbours heard up to which it compares each rover with "
                          "each, past which it asks a k-d tree)")
+    ap.add_argument("--doubt", choices=("derived", "assumed"), default=None,
+                    help="the heading doubt (AvoidanceConfig.heading_doubt; default: the filter's)")
     half = ap.add_mutually_exclusive_group()
     half.add_argument("--on-only", action="store_true")
     half.add_argument("--off-only", action="store_true")
     a = ap.parse_args()
+    _set_doubt(a.doubt)
     warnings.simplefilter("ignore", RuntimeWarning)   # a half not run: its columns NaN
     halves = (True,) if a.on_only else (False,) if a.off_only else (True, False)
     rng = np.random.default_rng(0)

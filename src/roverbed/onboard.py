@@ -60,7 +60,7 @@ from pathlib import Path
 import numpy as np
 
 from ._batch import put_rows, take_rows, where_rows
-from .avoidance import AvoidanceConfig, EscapeState, Neighbours, escape_update, safety_filter
+from .avoidance import AvoidanceConfig, EscapeState, Neighbours, escape_update, read_doubt, safety_filter, turn_doubt
 from .control import (ControllerConfig, ControlStep, Controller, Estimate, Plan, PlanState, WaypointController,
                       heading_from_velocity, start_plan)
 from .estimation import (SteadyStateGains, ThesisLoopState, TrackState, gate_threshold, steady_state_gains,
@@ -132,7 +132,10 @@ class OnboardState:
     the last command (the built-in law's: V, ΔV); ``turned`` (R,) rad, how far the rover has turned
     (in absolute value, by its commands) since its heading was last read from its velocity (None:
     no avoidance kept it); ``escape`` the deadlock breaker's state
-    (:class:`roverbed.avoidance.EscapeState`; None: no avoidance kept it)."""
+    (:class:`roverbed.avoidance.EscapeState`; None: no avoidance kept it); ``turned_net`` (R,) rad
+    the same turn signed (its net), ``carried_s`` (R,) s how long it was carried with the wheels
+    turning, ``read_doubt`` (R,) rad the doubt of the heading when it was last read (NaN: the start
+    pose's) — :mod:`roverbed.avoidance.doubt` (None: no avoidance kept them)."""
 
     loop: ThesisLoopState | None
     track: TrackState | None
@@ -145,6 +148,9 @@ class OnboardState:
     command: np.ndarray
     turned: np.ndarray | None = None
     escape: EscapeState | None = None
+    turned_net: np.ndarray | None = None
+    carried_s: np.ndarray | None = None
+    read_doubt: np.ndarray | None = None
 
     def __len__(self) -> int:
         return self.heading.shape[0]
@@ -199,15 +205,39 @@ def onboard_avoid(config: OnboardConfig, avoid: OnboardAvoidance, before: Onboar
     # stands while its estimated velocity still decays from before would read its old heading)
     slow = ran & ((np.hypot(out.velocity[:, 0], out.velocity[:, 1]) < config.min_heading_speed_mps)
                   | (before.command[:, 0] < config.min_heading_speed_mps)) & np.isfinite(dt)
-    heading = state.heading
-    turn = before.command[:, 1] / avoid.width_m * np.where(slow, dt, 0.0)
-    if slow.any():
-        heading = np.where(slow, (before.heading + turn + np.pi) % (2 * np.pi) - np.pi, heading)
-        out = replace(out, heading=np.where(ran, heading, out.heading))
-    turned0 = np.zeros(ran.shape) if before.turned is None else before.turned
-    turned = np.where(ran, np.where(slow, turned0 + np.abs(turn), 0.0), turned0)
     fc = avoid.filter
-    heading_error = np.minimum(np.pi, fc.heading_error_rad + fc.turn_error_ratio * turned)
+    zero = np.zeros(ran.shape)
+    turned0 = zero if before.turned is None else before.turned
+    net0 = zero if before.turned_net is None else before.turned_net
+    carried0 = zero if before.carried_s is None else before.carried_s
+    # the doubt of the heading as last read; a rover not yet read has its start pose's, the assumed doubt
+    read0 = np.full(ran.shape, fc.heading_error_rad) if before.read_doubt is None else \
+        np.where(np.isnan(before.read_doubt), fc.heading_error_rad, before.read_doubt)
+    step = before.command[:, 1] / avoid.width_m * np.where(np.isfinite(dt), dt, 0.0)
+    # time carried with the wheels turning (a rover commanded to stop keeps its pose exactly)
+    wheels = np.any(before.command[:, :2] != 0.0, axis=1)
+    moved = np.where(wheels & np.isfinite(dt), dt, 0.0)
+    derived = fc.heading_doubt == "derived"
+    if derived:
+        read_now = read_doubt(fc, state.track, out.velocity, before.command[:, 1], avoid.width_m)
+        kept = read0 + turn_doubt(fc, net0 + step, turned0 + np.abs(step), carried0 + moved)
+        carry = slow | (fc.carry_when_surer & ran & np.isfinite(dt) & (kept < read_now))
+    else:
+        carry = slow
+    heading = state.heading
+    turn = np.where(carry, step, 0.0)
+    if carry.any():
+        heading = np.where(carry, (before.heading + turn + np.pi) % (2 * np.pi) - np.pi, heading)
+        out = replace(out, heading=np.where(ran, heading, out.heading))
+    turned = np.where(ran, np.where(carry, turned0 + np.abs(turn), 0.0), turned0)
+    net = np.where(ran, np.where(carry, net0 + turn, 0.0), net0)
+    carried = np.where(ran, np.where(carry, carried0 + moved, 0.0), carried0)
+    if derived:
+        read = np.where(ran & ~carry, read_now, read0)
+        heading_error = np.minimum(np.pi, np.where(carry, read + turn_doubt(fc, net, turned, carried), read))
+    else:
+        read = read0
+        heading_error = np.minimum(np.pi, fc.heading_error_rad + fc.turn_error_ratio * turned)
     idx = np.flatnonzero(ran)
     escape = before.escape
     detour = None
@@ -227,7 +257,8 @@ def onboard_avoid(config: OnboardConfig, avoid: OnboardAvoidance, before: Onboar
                         heading_error_rad=heading_error[idx], detour=detour)
     command = state.command.copy()
     command[idx] = res.command
-    return (replace(state, command=command, heading=heading, turned=turned, escape=escape),
+    return (replace(state, command=command, heading=heading, turned=turned, turned_net=net, carried_s=carried,
+                    read_doubt=read, escape=escape),
             replace(out, command=command))
 
 
@@ -271,6 +302,11 @@ def onboard_join(state: OnboardState, rows, new: OnboardState) -> OnboardState:
     k = len(new)
     if state.turned is not None and new.turned is None:
         new = replace(new, turned=np.zeros(k))
+    for name in ("turned_net", "carried_s"):
+        if getattr(state, name) is not None and getattr(new, name) is None:
+            new = replace(new, **{name: np.zeros(k)})
+    if state.read_doubt is not None and new.read_doubt is None:
+        new = replace(new, read_doubt=np.full(k, np.nan))     # NaN: its start pose's heading (the assumed doubt)
     if state.escape is not None and new.escape is None:
         new = replace(new, escape=EscapeState.new(k))
     return put_rows(state, np.asarray(rows), new)

@@ -9,11 +9,15 @@ in the lockstep simulator, in the metrics read from a log, and in a rover's prog
 * :func:`safety_filter` (:class:`AvoidanceConfig`, :class:`Neighbours`, :class:`FilterResult`) —
   a rover's desired ``(V, ΔV)`` made safe against its ``k`` nearest neighbours' broadcast states:
   a barrier-function QP on a point ahead of it, solved in closed form, batched over rovers.
+* :func:`read_doubt`, :func:`turn_doubt` (:mod:`.doubt`) — how far a rover's heading may be off,
+  the doubt the filter's barriers hold over, from the estimator's covariance and the vehicle models.
 """
 
+from .doubt import read_doubt, turn_doubt, turn_error_cover
 from .contacts import ContactEvents, ContactTracker, close_pairs, nearest_separation
 from .filter import (AvoidanceConfig, EscapeState, FilterResult, Neighbours, escape_update, safety_filter,
                      select_neighbours)
 
 __all__ = ["AvoidanceConfig", "ContactEvents", "ContactTracker", "EscapeState", "FilterResult", "Neighbours",
-           "close_pairs", "escape_update", "nearest_separation", "safety_filter", "select_neighbours"]
+           "close_pairs", "escape_update", "nearest_separation", "read_doubt", "safety_filter", "select_neighbours",
+           "turn_doubt", "turn_error_cover"]

@@ -186,6 +186,20 @@ class AvoidanceConfig:
     turn_error_ratio : the fraction of a turn made while too slow for the heading to be read that
         the heading carried on by the commands may be off (default 0.5; assumed: the slip model's
         effective width ranges over about ±50 % of the design width the carry uses).
+    heading_doubt : how :func:`roverbed.onboard.onboard_avoid` tells the filter how far the heading
+        may be off (:mod:`roverbed.avoidance.doubt`): "derived" (default) from the estimator's
+        covariance and the vehicle models, ``read_sigmas`` … ``wheel_turn_rate_radps``; "assumed":
+        ``heading_error_rad + turn_error_ratio · Σ|turn|`` as before (both at most π).
+    carry_when_surer : with the derived doubt, a rover whose heading carried on by its commands is
+        surer than the one its velocity gives (the carried doubt smaller) keeps the carried one
+        (default True; False: read whenever fast enough, as before).
+    read_sigmas : ``k``, the velocity's standard deviations across its direction a heading read
+        from it may be off (default 1: measured, the time-stamped filter's covariance overstates
+        the velocity's error — module doc of :mod:`~roverbed.avoidance.doubt`, README).
+    turn_net_ratio, turn_spread_ratio, wheel_turn_rate_radps : ``a``, ``b``, ``c`` of the carried
+        heading's doubt ``a |Σ turn| + b Σ |turn| + c t`` (defaults 0.22, 0.26, 0.015 rad/s: the
+        99.9th percentiles of :func:`~roverbed.avoidance.doubt.turn_error_cover`, 0.212, 0.256,
+        0.0141, rounded up).
     area : ``(x_min, x_max, y_min, y_max)`` m, the rectangle the rovers' footprints keep within,
         ``margin_m`` inside its edges (the room's walls; None: no walls). Four static barriers of
         every rover's QP, counted only within ``range_m`` of the rover.
@@ -213,6 +227,12 @@ class AvoidanceConfig:
     yield_mps: float = 0.2
     heading_error_rad: float = 0.2
     turn_error_ratio: float = 0.5
+    heading_doubt: str = "derived"
+    carry_when_surer: bool = True
+    read_sigmas: float = 1.0
+    turn_net_ratio: float = 0.22
+    turn_spread_ratio: float = 0.26
+    wheel_turn_rate_radps: float = 0.015
     area: tuple[float, float, float, float] | None = None
     keep_out: tuple[tuple[float, float, float], ...] = ()
     stuck_s: float = 10.0
@@ -222,7 +242,8 @@ class AvoidanceConfig:
 
     def __post_init__(self):
         for name in ("margin_m", "range_m", "blocked_ratio", "bias_rad", "turn_keep_ratio", "spin_rad", "moving_mps",
-                     "home_m", "yield_m", "yield_mps", "heading_error_rad", "turn_error_ratio", "stuck_s", "progress_m",
+                     "home_m", "yield_m", "yield_mps", "heading_error_rad", "turn_error_ratio", "read_sigmas",
+                     "turn_net_ratio", "turn_spread_ratio", "wheel_turn_rate_radps", "stuck_s", "progress_m",
                      "detour_m", "detour_s"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v >= 0):
@@ -231,6 +252,8 @@ class AvoidanceConfig:
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
                 raise ValueError(f"`{name}` must be a positive number, got {v!r}")
+        if self.heading_doubt not in ("derived", "assumed"):
+            raise ValueError(f"`heading_doubt` must be 'derived' or 'assumed', got {self.heading_doubt!r}")
         if self.area is not None:
             a = tuple(float(v) for v in self.area)
             if len(a) != 4 or not all(np.isfinite(a)) or not (a[0] < a[1] and a[2] < a[3]):
