@@ -22,7 +22,8 @@ avoidance on, the filter's inputs and outputs recorded at every fifth control ti
   their commands; how many samples on the way had a doubt over ``2 heading_error_rad`` (the
   filter then keeps the centre's barriers in its first solve) or at π; and how many of the samples
   on the way were blocked (turned right out of a standoff), boxed, on a detour, or commanded slower
-  than 0.05 m/s.
+  than 0.05 m/s; and, for headings read from the velocity on the way, by the estimated speed, the
+  true error's 99.9th percentile beside the doubt's median.
 
     python bench/avoidance_diagnosis.py [--scenario random100] [--seeds 1,2,3] [--delay S --drop P]
         [--doubt derived|assumed]
@@ -46,12 +47,13 @@ from roverbed.runlog import read_log
 from roverbed.sim import load_scenario, simulate
 
 EVERY = 5          # record every fifth control tick
+SPEED_BANDS = ((0.05, 0.08), (0.08, 0.12), (0.12, 0.2), (0.2, 0.3))
 
 
 def _record(sc, path: Path) -> dict:
     """Run ``sc`` into ``path`` with the avoidance's inputs and outputs recorded (module doc)."""
     rec = {k: [] for k in ("tick", "doubt", "infeasible", "blocked", "detour", "pos", "heading", "turned", "done",
-                           "command")}
+                           "command", "speed")}
     last = {}
     filt, avoid = onboard.safety_filter, lockstep.onboard_avoid
 
@@ -77,6 +79,7 @@ def _record(sc, path: Path) -> dict:
             rec["turned"].append(np.array(st.turned))
             rec["done"].append(np.array(o.done, dtype=bool))
             rec["command"].append(np.array(o.command))
+            rec["speed"].append(np.hypot(o.velocity[:, 0], o.velocity[:, 1]))
         return st, o
 
     onboard.safety_filter, lockstep.onboard_avoid = safety_filter, onboard_avoid
@@ -162,6 +165,12 @@ def diagnose(sc, path: Path) -> tuple[list[str], dict]:
              "blocked": int((rec["blocked"] & driving).sum()), "boxed": int((rec["infeasible"] & driving).sum()),
              "on a detour": int((np.isfinite(rec["detour"][..., 0]) & driving).sum()),
              "commanded below 0.05 m/s": int(((rec["command"][..., 0] < 0.05) & driving).sum())}
+    # headings read from the velocity on the way, by the estimated speed: how many, the true error's
+    # 99.9th percentile, the doubt's median (kept as lists: the seeds' samples pooled in main)
+    read = driving & (rec["turned"] == 0)
+    for lo, hi in SPEED_BANDS:
+        m = read & (rec["speed"] >= lo) & (rec["speed"] < hi)
+        cover[f"read {lo}-{hi} m/s"] = (err[m].tolist(), rec["doubt"][m].tolist())
     return classes, cover
 
 
@@ -203,7 +212,7 @@ def main() -> None:
     a = ap.parse_args()
     _set_doubt(a.doubt)
     print(f"a rover turning on the spot for 20 s: its centre moved up to {spin_drift()} m")
-    total, cover_all = Counter(), Counter()
+    total, cover_all, pooled = Counter(), Counter(), {}
     with tempfile.TemporaryDirectory() as tmp:
         for seed in [int(s) for s in a.seeds.split(",")]:
             sc = load_scenario(f"avoid_{a.scenario}").with_seed(seed).with_avoidance(True)
@@ -211,11 +220,21 @@ def main() -> None:
             print(f"avoid_{a.scenario} seed {seed}:", flush=True)
             classes, cover = diagnose(sc, Path(tmp) / f"{seed}.mcap")
             total.update(classes)
+            bands = {k: cover.pop(k) for k in list(cover) if k.startswith("read ")}
             cover_all.update(cover)
+            for k, (e, d) in bands.items():
+                pooled.setdefault(k, ([], []))
+                pooled[k][0].extend(e)
+                pooled[k][1].extend(d)
             print(f"  never reached {len(classes)}: {dict(Counter(classes))}; true heading error beyond the doubt: "
                   f"{cover}", flush=True)
     print(f"all seeds: never reached {sum(total.values())}: {dict(total)}")
     print(f"  true heading error beyond the doubt: {dict(cover_all)}")
+    print("  headings read from the velocity on the way, by estimated speed: samples, true error's 99.9th "
+          "percentile, the doubt's median (rad)")
+    for k, (e, d) in pooled.items():
+        if e:
+            print(f"    {k}: {len(e)}, {np.percentile(e, 99.9):.3f}, {np.median(d):.3f}")
 
 
 if __name__ == "__main__":

@@ -59,15 +59,22 @@ wall or a disc, replayed (seeds 1–10, 600 s; 138 never reached their goals, 11
 first solve below, 64 with the turn alone, 56 with both).
 ``e_w`` is the worst heading within ``±δ`` of the estimate (the angle between the heading and the
 direction away from the neighbour grown by ``δ``, at most π): the lookahead point's barrier is
-only as good as the heading, and a rover's heading is read from its estimated velocity, so a rover
-that turned on the spot — its heading carried on by its commands, off by a fraction of the turn
-(the slip model's width varies by about ±50 %) — does not know it. :func:`roverbed.onboard.onboard_avoid`
-passes ``δ = heading_error_rad + turn_error_ratio · (turn since the heading was last read)``; a rover
-with ``δ > 2 heading_error_rad`` keeps the centre's barriers in its first solve as well (measured:
-heading errors of π in rovers turning in the hundred-rover crowd, which drove into each other
-believing they faced away). The lookahead point's barrier, which implies the centre's bound when
-the heading is right, alone steers (kept in the first solve for every rover: adding the centre's
-rows for all slowed the twenty-rover swap into a jam — 8 of 20 never arrived, seed 1).
+only as good as the heading, and a rover's heading is read from its estimated velocity — noisy
+at a crawl — or, while it is slow (or surer so), carried on by its commands, off by a fraction
+of the turn that the vehicle's width and speed scatter set. :func:`roverbed.onboard.onboard_avoid`
+passes the doubt of :mod:`roverbed.avoidance.doubt` (``heading_doubt = "derived"``, the default):
+``k σ⊥ / |v| + τ ω`` when read from the velocity (the estimator's own variance across it and its
+lag in a turn), and that plus ``a |Σ turn| + b Σ |turn| + c t`` carried (measured from the vehicle
+models); with ``"assumed"``, ``δ = heading_error_rad + turn_error_ratio · (turn since the heading
+was last read)`` as before, which the true error exceeded in 5.2 % of the hundred-rover
+permutation's samples on the way (the derived doubt: README). A rover with ``δ > 2
+heading_error_rad`` keeps the centre's barriers in its first solve as well (measured: heading
+errors of π in rovers turning in the hundred-rover crowd, which drove into each other believing
+they faced away); with the derived doubt that is most rovers on their way (a heading read at
+0.25 m/s has a doubt of about 0.34 rad, at 0.1 m/s 0.85). The lookahead point's barrier, which
+implies the centre's bound when the heading is right, alone steers the others (adding the
+centre's rows for all, before the walls, slowed the twenty-rover swap into a jam — 8 of 20 never
+arrived, seed 1).
 
 Discrete time: the filter runs at each control tick and the command is held until the next. Both
 barriers are convex in the rover's position, so for a held straight step ``h⁺ = h + ∇h·Δ + |Δ|² ≥
