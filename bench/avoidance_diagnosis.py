@@ -193,12 +193,15 @@ def spin_drift() -> dict:
 
 
 def _set_doubt(doubt) -> None:
-    """Every mission's filter with its heading doubt ``doubt`` ("derived" or "assumed"; None: as it is)."""
+    """Every mission's filter with its heading doubt ``doubt`` ("derived", "assumed", or "derived-read":
+    derived, read whenever fast enough; None: as it is)."""
     if doubt is None:
         return
     from roverbed.schema.mission import AvoidanceSpec
     config = AvoidanceSpec.config
-    AvoidanceSpec.config = lambda self: replace(config(self), heading_doubt=doubt)
+    surer = doubt == "derived"
+    doubt = "derived" if doubt == "derived-read" else doubt
+    AvoidanceSpec.config = lambda self: replace(config(self), heading_doubt=doubt, carry_when_surer=surer)
 
 
 def main() -> None:
@@ -207,8 +210,9 @@ def main() -> None:
     ap.add_argument("--seeds", default="1")
     ap.add_argument("--delay", type=float, default=0.0)
     ap.add_argument("--drop", type=float, default=0.0)
-    ap.add_argument("--doubt", choices=("derived", "assumed"), default=None,
-                    help="the heading doubt (AvoidanceConfig.heading_doubt; default: the filter's)")
+    ap.add_argument("--doubt", choices=("derived", "derived-read", "assumed"), default=None,
+                    help="the heading doubt (AvoidanceConfig.heading_doubt; derived-read: derived, the heading "
+                         "read whenever fast enough, carry_when_surer off; default: the filter's)")
     a = ap.parse_args()
     _set_doubt(a.doubt)
     print(f"a rover turning on the spot for 20 s: its centre moved up to {spin_drift()} m")

@@ -35,6 +35,10 @@ band (1e9: the thesis's rule, a pass anywhere).
 The filter's cost is printed beside its numpy reference's (``filter._safety_filter_reference``,
 the filter as it was before it was compiled) on the same crowds.
 
+``--doubt derived|derived-read|assumed``: the rovers' heading doubt (``AvoidanceConfig.heading_doubt``,
+:mod:`roverbed.avoidance.doubt`; ``derived-read``: derived, the heading read from the velocity
+whenever fast enough, ``carry_when_surer`` off; default: the filter's, derived).
+
 ``--brute-force-max N``: the filter's neighbours found by comparing each rover with each up to N
 heard (its ``BRUTE_FORCE_MAX``, 256), by a k-d tree past it (0: always the tree).
 
@@ -250,12 +254,15 @@ def _central_cost(r: int, rng) -> tuple[float, float]:
 
 
 def _set_doubt(doubt) -> None:
-    """Every mission's filter with its heading doubt ``doubt`` ("derived" or "assumed"; None: as it is)."""
+    """Every mission's filter with its heading doubt ``doubt`` ("derived", "assumed", or "derived-read":
+    derived, read whenever fast enough; None: as it is)."""
     if doubt is None:
         return
     from roverbed.schema.mission import AvoidanceSpec
     config = AvoidanceSpec.config
-    AvoidanceSpec.config = lambda self: replace(config(self), heading_doubt=doubt)
+    surer = doubt == "derived"
+    doubt = "derived" if doubt == "derived-read" else doubt
+    AvoidanceSpec.config = lambda self: replace(config(self), heading_doubt=doubt, carry_when_surer=surer)
 
 
 def main() -> None:
@@ -276,8 +283,9 @@ def main() -> None:
     ap.add_argument("--brute-force-max", type=int, default=None,
                     help="the filter's BRUTE_FORCE_MAX (neighbours heard up to which it compares each rover with "
                          "each, past which it asks a k-d tree)")
-    ap.add_argument("--doubt", choices=("derived", "assumed"), default=None,
-                    help="the heading doubt (AvoidanceConfig.heading_doubt; default: the filter's)")
+    ap.add_argument("--doubt", choices=("derived", "derived-read", "assumed"), default=None,
+                    help="the heading doubt (AvoidanceConfig.heading_doubt; derived-read: derived, the heading "
+                         "read whenever fast enough, carry_when_surer off; default: the filter's)")
     half = ap.add_mutually_exclusive_group()
     half.add_argument("--on-only", action="store_true")
     half.add_argument("--off-only", action="store_true")

@@ -43,9 +43,11 @@ the filtered one. A rover the filter holds nearly still may still turn, which th
 velocity cannot see: while its estimated speed, or its last commanded speed, is below
 ``min_heading_speed_mps`` its heading is carried on by the turn its last command made since the
 last tick (``ΔV / L`` over that time; the commanded speed too, since a rover that stops to turn
-on the spot still shows for a while the velocity it had). How far it has so turned is kept
-(``turned``) and tells the filter how far the heading may be off (the filter's
-``heading_error_rad`` and ``turn_error_ratio``). Given each rover's final waypoint (``goal``), a
+on the spot still shows for a while the velocity it had) — and, with the derived doubt, also
+while it is faster wherever the carried heading is the surer. How far it has so turned is kept
+(``turned``, ``turned_net``, ``carried_s``, beside ``read_doubt``, the doubt of the heading as
+last read) and tells the filter how far the heading may be off (:mod:`roverbed.avoidance.doubt`;
+with ``heading_doubt = "assumed"``, the filter's ``heading_error_rad`` and ``turn_error_ratio``). Given each rover's final waypoint (``goal``), a
 rover that has arrived keeps station there and makes way for neighbours still on their way, and
 one on its way that has made no progress toward it for a while takes a detour to its right
 (:func:`roverbed.avoidance.escape_update`).
@@ -193,7 +195,7 @@ class OnboardAvoidance:
 def onboard_avoid(config: OnboardConfig, avoid: OnboardAvoidance, before: OnboardState, state: OnboardState,
                   out: OnboardOutput, neighbours: Neighbours, dt, goal=None) -> tuple[OnboardState, OnboardOutput]:
     """The rovers that ran in the tick ``out`` (from ``before`` to ``state``, ``dt`` (R,) s since
-    each one's last tick): their heading carried on while slow and their commands filtered against
+    each one's last tick): their heading carried on while slow (or where surer), its doubt told the filter, and their commands filtered against
     ``neighbours`` (module doc), in the state and the output; the others unchanged. ``goal`` (R, 2),
     optional: each rover's final waypoint, where one that has arrived keeps station and from
     where it makes way (:func:`roverbed.avoidance.safety_filter`)."""
