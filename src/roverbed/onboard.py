@@ -195,8 +195,9 @@ class OnboardAvoidance:
 def onboard_avoid(config: OnboardConfig, avoid: OnboardAvoidance, before: OnboardState, state: OnboardState,
                   out: OnboardOutput, neighbours: Neighbours, dt, goal=None) -> tuple[OnboardState, OnboardOutput]:
     """The rovers that ran in the tick ``out`` (from ``before`` to ``state``, ``dt`` (R,) s since
-    each one's last tick): their heading carried on while slow (or where surer), its doubt told the filter, and their commands filtered against
-    ``neighbours`` (module doc), in the state and the output; the others unchanged. ``goal`` (R, 2),
+    each one's last tick): their heading carried on while slow (or where surer), its doubt told
+    the filter, and their commands filtered against ``neighbours`` (module doc), in the state and
+    the output; the others unchanged. ``goal`` (R, 2),
     optional: each rover's final waypoint, where one that has arrived keeps station and from
     where it makes way (:func:`roverbed.avoidance.safety_filter`)."""
     ran = out.ran
