@@ -47,10 +47,10 @@ on the spot still shows for a while the velocity it had) — and, with the deriv
 while it is faster wherever the carried heading is the surer. How far it has so turned is kept
 (``turned``, ``turned_net``, ``carried_s``, beside ``read_doubt``, the doubt of the heading as
 last read) and tells the filter how far the heading may be off (:mod:`roverbed.avoidance.doubt`;
-with ``heading_doubt = "assumed"``, the filter's ``heading_error_rad`` and ``turn_error_ratio``). Given each rover's final waypoint (``goal``), a
-rover that has arrived keeps station there and makes way for neighbours still on their way, and
-one on its way that has made no progress toward it for a while takes a detour to its right
-(:func:`roverbed.avoidance.escape_update`).
+with ``heading_doubt = "assumed"``, the filter's ``heading_error_rad`` and ``turn_error_ratio``).
+Given each rover's final waypoint (``goal``), a rover that has arrived keeps station there and
+makes way for neighbours still on their way, and one on its way that has made no progress
+toward it for a while takes a detour to its right (:func:`roverbed.avoidance.escape_update`).
 """
 
 from __future__ import annotations
