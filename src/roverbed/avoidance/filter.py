@@ -70,8 +70,9 @@ was last read)`` as before, which the true error exceeded in 5.2 % of the hundre
 permutation's samples on the way (the derived doubt: README). A rover with ``δ > 2
 heading_error_rad`` keeps the centre's barriers in its first solve as well (measured: heading
 errors of π in rovers turning in the hundred-rover crowd, which drove into each other believing
-they faced away); with the derived doubt that is most rovers on their way (a heading read at
-0.25 m/s has a doubt of about 0.34 rad, at 0.1 m/s 0.85). The lookahead point's barrier, which
+they faced away); with the derived doubt that is most rovers on their way (96 % of the
+hundred-rover permutation's samples on the way; the doubt's median of headings read at 0.2–0.3
+m/s 0.36 rad, at 0.08–0.12 m/s 0.91: README). The lookahead point's barrier, which
 implies the centre's bound when the heading is right, alone steers the others (adding the
 centre's rows for all, before the walls, slowed the twenty-rover swap into a jam — 8 of 20 never
 arrived, seed 1).
