@@ -19,8 +19,9 @@ avoidance on, the filter's inputs and outputs recorded at every fifth control ti
 * Doubt coverage: over every recorded rover-sample, how often the true heading error (the
   estimate against ``/rover/truth``) exceeds the doubt, for rovers on their way and parked, and for
   those whose heading was just read from the estimated velocity (``turned`` 0) or carried on by
-  their commands; how many samples on the way had a doubt over ``2 heading_error_rad`` (the
-  filter then keeps the centre's barriers in its first solve) or at π; and how many of the samples
+  their commands; how many samples on the way had a doubt over the unsure bound
+  (``AvoidanceConfig.unsure_above_rad``, 0.4 rad: the filter then keeps the centre's barriers in
+  its first solve) or at π; and how many of the samples
   on the way were blocked (turned right out of a standoff), boxed, on a detour, or commanded slower
   than 0.05 m/s; and, for headings read from the velocity on the way, by the estimated speed, the
   true error's 99.9th percentile beside the doubt's median.
@@ -158,8 +159,8 @@ def diagnose(sc, path: Path) -> tuple[list[str], dict]:
              "over, on its way, carried": int((over & driving & (rec["turned"] > 0)).sum()),
              "over by 0.3 rad, on its way": int(((err > rec["doubt"] + 0.3) & driving).sum()),
              # how large the doubt is on the way: unsure (the centre's barriers in the first solve), at π
-             "doubt over 2 heading_error_rad, on its way": int(((rec["doubt"] > 2 * cfg.heading_error_rad)
-                                                                & driving).sum()),
+             "doubt over the unsure bound, on its way": int(((rec["doubt"] > cfg.unsure_above_rad)
+                                                              & driving).sum()),
              "doubt at pi, on its way": int(((rec["doubt"] >= np.pi - 1e-9) & driving).sum()),
              # where the time on the way goes: samples on the way blocked, boxed, on a detour, slower than 0.05 m/s
              "blocked": int((rec["blocked"] & driving).sum()), "boxed": int((rec["infeasible"] & driving).sum()),
@@ -192,16 +193,18 @@ def spin_drift() -> dict:
     return out
 
 
-def _set_doubt(doubt) -> None:
+def _set_doubt(doubt, unsure=None) -> None:
     """Every mission's filter with its heading doubt ``doubt`` ("derived", "assumed", or "derived-read":
-    derived, read whenever fast enough; None: as it is)."""
-    if doubt is None:
-        return
+    derived, read whenever fast enough; None: as it is) and its unsure bound ``unsure`` (rad; None:
+    as it is)."""
     from roverbed.schema.mission import AvoidanceSpec
     config = AvoidanceSpec.config
-    surer = doubt == "derived"
-    doubt = "derived" if doubt == "derived-read" else doubt
-    AvoidanceSpec.config = lambda self: replace(config(self), heading_doubt=doubt, carry_when_surer=surer)
+    change = {} if unsure is None else {"unsure_rad": unsure}
+    if doubt is not None:
+        change.update(heading_doubt="derived" if doubt == "derived-read" else doubt,
+                      carry_when_surer=doubt == "derived")
+    if change:
+        AvoidanceSpec.config = lambda self: replace(config(self), **change)
 
 
 def main() -> None:
@@ -213,8 +216,11 @@ def main() -> None:
     ap.add_argument("--doubt", choices=("derived", "derived-read", "assumed"), default=None,
                     help="the heading doubt (AvoidanceConfig.heading_doubt; derived-read: derived, the heading "
                          "read whenever fast enough, carry_when_surer off; default: the filter's)")
+    ap.add_argument("--unsure-rad", type=float, default=None,
+                    help="the doubt above which a rover keeps the centre's barriers in its first solve "
+                         "(AvoidanceConfig.unsure_rad; default: the filter's, 0.4 rad)")
     a = ap.parse_args()
-    _set_doubt(a.doubt)
+    _set_doubt(a.doubt, a.unsure_rad)
     print(f"a rover turning on the spot for 20 s: its centre moved up to {spin_drift()} m")
     total, cover_all, pooled = Counter(), Counter(), {}
     with tempfile.TemporaryDirectory() as tmp:

@@ -37,7 +37,9 @@ the filter as it was before it was compiled) on the same crowds.
 
 ``--doubt derived|derived-read|assumed``: the rovers' heading doubt (``AvoidanceConfig.heading_doubt``,
 :mod:`roverbed.avoidance.doubt`; ``derived-read``: derived, the heading read from the velocity
-whenever fast enough, ``carry_when_surer`` off; default: the filter's, derived).
+whenever fast enough, ``carry_when_surer`` off; default: the filter's, derived); ``--unsure-rad X``:
+the doubt above which a rover keeps the centre's barriers in its first solve (``unsure_rad``;
+default 0.4 rad).
 
 ``--brute-force-max N``: the filter's neighbours found by comparing each rover with each up to N
 heard (its ``BRUTE_FORCE_MAX``, 256), by a k-d tree past it (0: always the tree).
@@ -253,16 +255,18 @@ def _central_cost(r: int, rng) -> tuple[float, float]:
     return t, float(np.max(a @ x - b) / np.abs(b).max())
 
 
-def _set_doubt(doubt) -> None:
+def _set_doubt(doubt, unsure=None) -> None:
     """Every mission's filter with its heading doubt ``doubt`` ("derived", "assumed", or "derived-read":
-    derived, read whenever fast enough; None: as it is)."""
-    if doubt is None:
-        return
+    derived, read whenever fast enough; None: as it is) and its unsure bound ``unsure`` (rad; None:
+    as it is)."""
     from roverbed.schema.mission import AvoidanceSpec
     config = AvoidanceSpec.config
-    surer = doubt == "derived"
-    doubt = "derived" if doubt == "derived-read" else doubt
-    AvoidanceSpec.config = lambda self: replace(config(self), heading_doubt=doubt, carry_when_surer=surer)
+    change = {} if unsure is None else {"unsure_rad": unsure}
+    if doubt is not None:
+        change.update(heading_doubt="derived" if doubt == "derived-read" else doubt,
+                      carry_when_surer=doubt == "derived")
+    if change:
+        AvoidanceSpec.config = lambda self: replace(config(self), **change)
 
 
 def main() -> None:
@@ -286,11 +290,14 @@ def main() -> None:
     ap.add_argument("--doubt", choices=("derived", "derived-read", "assumed"), default=None,
                     help="the heading doubt (AvoidanceConfig.heading_doubt; derived-read: derived, the heading "
                          "read whenever fast enough, carry_when_surer off; default: the filter's)")
+    ap.add_argument("--unsure-rad", type=float, default=None,
+                    help="the doubt above which a rover keeps the centre's barriers in its first solve "
+                         "(AvoidanceConfig.unsure_rad; default: the filter's, 0.4 rad)")
     half = ap.add_mutually_exclusive_group()
     half.add_argument("--on-only", action="store_true")
     half.add_argument("--off-only", action="store_true")
     a = ap.parse_args()
-    _set_doubt(a.doubt)
+    _set_doubt(a.doubt, a.unsure_rad)
     warnings.simplefilter("ignore", RuntimeWarning)   # a half not run: its columns NaN
     halves = (True,) if a.on_only else (False,) if a.off_only else (True, False)
     rng = np.random.default_rng(0)

@@ -2,10 +2,11 @@
 (:func:`roverbed.avoidance.filter._safety_filter_reference`, ``_escape_update_reference``): the
 same results on random crowds that reach every branch — stale, NaN and missing neighbours, fewer
 neighbours than ``k``, ties in distance, walls and keep-out discs in range and out, parked rovers
-making way, detours, rovers unsure of their heading, boxes with no feasible command, blocked
+making way, detours, rovers unsure of their heading (at the default bound and moved), boxes with no feasible command, blocked
 rovers."""
 
 import itertools
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -57,6 +58,8 @@ def _crowd(rng):
     kw = dict(width_m=0.4, max_wheel_mps=0.7, radius=0.3 + rng.uniform(0.0, 0.1, r), max_speed_mps=0.7,
               neighbours=nb, driving=rng.random(r) < 0.6 if rng.random() < 0.8 else None, goal=goal,
               heading_error_rad=rng.choice([0.0, 0.2, 0.5, np.pi], r), detour=detour)
+    u = rng.random()                                         # the unsure bound: the default 0.4, or moved
+    cfg = replace(cfg, unsure_rad=None if u < 0.5 else (0.3 if u < 0.75 else 1.0))
     return cfg, ids, pos, heading, cmd, kw
 
 
@@ -83,7 +86,7 @@ def test_the_compiled_filter_returns_what_the_numpy_reference_returns_on_random_
         seen["inactive"] += (~ref.active).sum()
         seen["blocked"] += ref.blocked.sum()
         seen["infeasible"] += ref.infeasible.sum()
-        seen["unsure"] += (kw["heading_error_rad"] > 2 * cfg.heading_error_rad).sum()
+        seen["unsure"] += (kw["heading_error_rad"] > cfg.unsure_above_rad).sum()
         driving = kw["driving"] if kw["driving"] is not None else np.hypot(*cmd.T) > 1e-9
         if kw["goal"] is not None and cfg.yield_m > 0:       # parked, given a goal, moving: making way or home
             seen["making_way"] += (~driving & (np.hypot(*ref.command.T) > 0)).sum()

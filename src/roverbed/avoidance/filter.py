@@ -204,6 +204,8 @@ class AvoidanceConfig:
     read_sigmas : ``k``, the velocity's standard deviations across its direction a heading read
         from it may be off (default 1: measured, the time-stamped filter's covariance overstates
         the velocity's error — module doc of :mod:`~roverbed.avoidance.doubt`, README).
+    unsure_rad : a rover whose doubt exceeds this keeps the centre's barriers in its first solve
+        too (default None: ``2 heading_error_rad``, 0.4 rad).
     turn_net_ratio, turn_spread_ratio, wheel_turn_rate_radps : ``a``, ``b``, ``c`` of the carried
         heading's doubt ``a |Σ turn| + b Σ |turn| + c t`` (defaults 0.22, 0.26, 0.015 rad/s: the
         99.9th percentiles of :func:`~roverbed.avoidance.doubt.turn_error_cover`, 0.212, 0.256,
@@ -241,6 +243,7 @@ class AvoidanceConfig:
     turn_net_ratio: float = 0.22
     turn_spread_ratio: float = 0.26
     wheel_turn_rate_radps: float = 0.015
+    unsure_rad: float | None = None
     area: tuple[float, float, float, float] | None = None
     keep_out: tuple[tuple[float, float, float], ...] = ()
     stuck_s: float = 10.0
@@ -260,6 +263,8 @@ class AvoidanceConfig:
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
                 raise ValueError(f"`{name}` must be a positive number, got {v!r}")
+        if self.unsure_rad is not None and not (np.isfinite(self.unsure_rad) and self.unsure_rad >= 0):
+            raise ValueError(f"`unsure_rad` must be None or a finite non-negative number, got {self.unsure_rad!r}")
         if self.heading_doubt not in ("derived", "assumed"):
             raise ValueError(f"`heading_doubt` must be 'derived' or 'assumed', got {self.heading_doubt!r}")
         if self.area is not None:
@@ -273,6 +278,12 @@ class AvoidanceConfig:
         object.__setattr__(self, "keep_out", discs)
         if isinstance(self.neighbours, bool) or not isinstance(self.neighbours, int) or not 1 <= self.neighbours <= 64:
             raise ValueError(f"`neighbours` must be an integer within [1, 64], got {self.neighbours!r}")
+
+    @property
+    def unsure_above_rad(self) -> float:
+        """The doubt above which a rover keeps the centre's barriers in its first solve: ``unsure_rad``,
+        or ``2 heading_error_rad``."""
+        return 2.0 * self.heading_error_rad if self.unsure_rad is None else float(self.unsure_rad)
 
 
 @dataclass(frozen=True)
@@ -582,9 +593,10 @@ def _c(v, dtype=float):
 @lru_cache(maxsize=32)
 def _compiled_config(cfg: AvoidanceConfig):
     """The kernels' view of ``cfg``: (the filter's params, area (4,), discs (K, 3), the deadlock
-    breaker's params)."""
+    breaker's params). The kernel's ``heading_error`` slot is half the unsure bound (it keeps the
+    centre's barriers in the first solve where ``δ > 2 heading_error``): ``unsure_above_rad / 2``."""
     params = np.array([cfg.lookahead_m, cfg.margin_m, cfg.gain_per_s, cfg.range_m, cfg.moving_mps, cfg.home_m,
-                       cfg.yield_m, cfg.yield_mps, cfg.blocked_ratio, cfg.heading_error_rad, np.cos(-cfg.bias_rad),
+                       cfg.yield_m, cfg.yield_mps, cfg.blocked_ratio, 0.5 * cfg.unsure_above_rad, np.cos(-cfg.bias_rad),
                        np.sin(-cfg.bias_rad), cfg.turn_keep_ratio, np.cos(cfg.spin_rad)])
     area = np.zeros(4) if cfg.area is None else np.array(cfg.area, dtype=float)
     discs = np.array(cfg.keep_out, dtype=float).reshape(-1, 3)
@@ -678,7 +690,7 @@ def _safety_filter_reference(cfg: AvoidanceConfig, own_id, position, heading, co
             sp = np.maximum(v_des, cfg.yield_mps)
             ud = np.where(dq[:, None], to * (sp / nt)[:, None], ud)
     speed_d = np.hypot(ud[:, 0], ud[:, 1])
-    unsure = delta[:, 0] > 2.0 * cfg.heading_error_rad     # its heading carried through a turn
+    unsure = delta[:, 0] > cfg.unsure_above_rad            # its heading carried through a turn, or doubted
     spin = (e, g[:, 0], wheel, np.cos(cfg.spin_rad))
     u, feasible = _solve_safe(a, b, ud, ks, unsure, spin)
     blocked = (speed_d > 1e-9) & (np.hypot(u[:, 0], u[:, 1]) < cfg.blocked_ratio * speed_d)
