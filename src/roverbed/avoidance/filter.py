@@ -67,12 +67,16 @@ passes the doubt of :mod:`roverbed.avoidance.doubt` (``heading_doubt = "derived"
 lag in a turn), and that plus ``a |Σ turn| + b Σ |turn| + c t`` carried (measured from the vehicle
 models); with ``"assumed"``, ``δ = heading_error_rad + turn_error_ratio · (turn since the heading
 was last read)`` as before, which the true error exceeded in 5.2 % of the hundred-rover
-permutation's samples on the way (the derived doubt: README). A rover with ``δ > 2
-heading_error_rad`` keeps the centre's barriers in its first solve as well (measured: heading
+permutation's samples on the way (the derived doubt: README). A rover whose doubt exceeds
+``unsure_above_rad`` keeps the centre's barriers in its first solve as well (measured: heading
 errors of π in rovers turning in the hundred-rover crowd, which drove into each other believing
-they faced away); with the derived doubt that is most rovers on their way (96 % of the
-hundred-rover permutation's samples on the way; the doubt's median of headings read at 0.2–0.3
-m/s 0.36 rad, at 0.08–0.12 m/s 0.91: README). The lookahead point's barrier, which
+they faced away). With the assumed doubt that bound is ``2 heading_error_rad`` (0.4 rad); with
+the derived one it is π/2 — within a right angle a forward command still moves the rover forward
+along its true heading (``V cos θ_err > 0``) and its point ahead lies ahead of it; beyond, it
+cannot tell forward from back. (At 0.4 rad the derived doubt exceeded it in 96 % of the
+hundred-rover permutation's samples on the way — the doubt's median of headings read at 0.2–0.3
+m/s is 0.36 rad, at 0.08–0.12 m/s 0.91 — and 183 of its 1000 rover runs never reached their
+goals: README.) The lookahead point's barrier, which
 implies the centre's bound when the heading is right, alone steers the others (adding the
 centre's rows for all, before the walls, slowed the twenty-rover swap into a jam — 8 of 20 never
 arrived, seed 1).
@@ -205,7 +209,9 @@ class AvoidanceConfig:
         from it may be off (default 1: measured, the time-stamped filter's covariance overstates
         the velocity's error — module doc of :mod:`~roverbed.avoidance.doubt`, README).
     unsure_rad : a rover whose doubt exceeds this keeps the centre's barriers in its first solve
-        too (default None: ``2 heading_error_rad``, 0.4 rad).
+        too (default None: with the derived doubt π/2 — beyond a right angle a rover cannot tell
+        forward from back, its point ahead may lie behind it —, with the assumed one
+        ``2 heading_error_rad``, 0.4 rad, as before).
     turn_net_ratio, turn_spread_ratio, wheel_turn_rate_radps : ``a``, ``b``, ``c`` of the carried
         heading's doubt ``a |Σ turn| + b Σ |turn| + c t`` (defaults 0.22, 0.26, 0.015 rad/s: the
         99.9th percentiles of :func:`~roverbed.avoidance.doubt.turn_error_cover`, 0.212, 0.256,
@@ -282,8 +288,10 @@ class AvoidanceConfig:
     @property
     def unsure_above_rad(self) -> float:
         """The doubt above which a rover keeps the centre's barriers in its first solve: ``unsure_rad``,
-        or ``2 heading_error_rad``."""
-        return 2.0 * self.heading_error_rad if self.unsure_rad is None else float(self.unsure_rad)
+        or π/2 with the derived doubt, ``2 heading_error_rad`` with the assumed one."""
+        if self.unsure_rad is not None:
+            return float(self.unsure_rad)
+        return 0.5 * np.pi if self.heading_doubt == "derived" else 2.0 * self.heading_error_rad
 
 
 @dataclass(frozen=True)
