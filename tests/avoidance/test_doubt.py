@@ -113,7 +113,7 @@ def test_the_turn_doubt_covers_a_simulated_vehicles_true_turn_error_back_and_for
         assert (err / doubt).max() > 0.1
 
 
-def test_the_unsure_bound_is_a_right_angle_with_the_derived_doubt_and_twice_the_read_error_with_the_assumed():
-    assert AvoidanceConfig().unsure_above_rad == pytest.approx(np.pi / 2)
+def test_the_unsure_bound_is_twice_the_assumed_read_error_unless_set():
+    assert AvoidanceConfig().unsure_above_rad == pytest.approx(0.4)
     assert AvoidanceConfig(heading_doubt="assumed").unsure_above_rad == pytest.approx(0.4)
     assert AvoidanceConfig(unsure_rad=1.0).unsure_above_rad == 1.0

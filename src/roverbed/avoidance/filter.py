@@ -70,13 +70,12 @@ was last read)`` as before, which the true error exceeded in 5.2 % of the hundre
 permutation's samples on the way (the derived doubt: README). A rover whose doubt exceeds
 ``unsure_above_rad`` keeps the centre's barriers in its first solve as well (measured: heading
 errors of π in rovers turning in the hundred-rover crowd, which drove into each other believing
-they faced away). With the assumed doubt that bound is ``2 heading_error_rad`` (0.4 rad); with
-the derived one it is π/2 — within a right angle a forward command still moves the rover forward
-along its true heading (``V cos θ_err > 0``) and its point ahead lies ahead of it; beyond, it
-cannot tell forward from back. (At 0.4 rad the derived doubt exceeded it in 96 % of the
-hundred-rover permutation's samples on the way — the doubt's median of headings read at 0.2–0.3
-m/s is 0.36 rad, at 0.08–0.12 m/s 0.91 — and 183 of its 1000 rover runs never reached their
-goals: README.) The lookahead point's barrier, which
+they faced away); that bound is ``2 heading_error_rad``, 0.4 rad, which the derived doubt
+exceeds in 96 % of the hundred-rover permutation's samples on the way (the doubt's median of
+headings read at 0.2–0.3 m/s is 0.36 rad, at 0.08–0.12 m/s 0.91), and 183 of its 1000 rover runs
+never reach their goals against 56 with the assumed doubt. Raised (``unsure_rad``) fewer stay
+stuck but the margin is not kept at every bound: 1.0 rad 113 (0.813 m at the closest), 1.6 rad 39
+(0.817 m), π/2 61 (**0.791 m**, 2 cm inside the margin) — not kept (README). The lookahead point's barrier, which
 implies the centre's bound when the heading is right, alone steers the others (adding the
 centre's rows for all, before the walls, slowed the twenty-rover swap into a jam — 8 of 20 never
 arrived, seed 1).
@@ -209,9 +208,8 @@ class AvoidanceConfig:
         from it may be off (default 1: measured, the time-stamped filter's covariance overstates
         the velocity's error — module doc of :mod:`~roverbed.avoidance.doubt`, README).
     unsure_rad : a rover whose doubt exceeds this keeps the centre's barriers in its first solve
-        too (default None: with the derived doubt π/2 — beyond a right angle a rover cannot tell
-        forward from back, its point ahead may lie behind it —, with the assumed one
-        ``2 heading_error_rad``, 0.4 rad, as before).
+        too (default None: ``2 heading_error_rad``, 0.4 rad, as before; measured at 1.0, 1.6 and
+        π/2 with the derived doubt, not kept: README).
     turn_net_ratio, turn_spread_ratio, wheel_turn_rate_radps : ``a``, ``b``, ``c`` of the carried
         heading's doubt ``a |Σ turn| + b Σ |turn| + c t`` (defaults 0.22, 0.26, 0.015 rad/s: the
         99.9th percentiles of :func:`~roverbed.avoidance.doubt.turn_error_cover`, 0.212, 0.256,
@@ -288,10 +286,8 @@ class AvoidanceConfig:
     @property
     def unsure_above_rad(self) -> float:
         """The doubt above which a rover keeps the centre's barriers in its first solve: ``unsure_rad``,
-        or π/2 with the derived doubt, ``2 heading_error_rad`` with the assumed one."""
-        if self.unsure_rad is not None:
-            return float(self.unsure_rad)
-        return 0.5 * np.pi if self.heading_doubt == "derived" else 2.0 * self.heading_error_rad
+        or ``2 heading_error_rad``."""
+        return 2.0 * self.heading_error_rad if self.unsure_rad is None else float(self.unsure_rad)
 
 
 @dataclass(frozen=True)
