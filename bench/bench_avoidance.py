@@ -37,7 +37,7 @@ the filter as it was before it was compiled) on the same crowds.
 
 ``--doubt derived|derived-read|assumed``: the rovers' heading doubt (``AvoidanceConfig.heading_doubt``,
 :mod:`roverbed.avoidance.doubt`; ``derived-read``: derived, the heading read from the velocity
-whenever fast enough, ``carry_when_surer`` off; default: the filter's, derived); ``--unsure-rad X``:
+whenever fast enough, ``carry_when_surer`` off; default: the filter's, assumed); ``--unsure-rad X``:
 the doubt above which a rover keeps the centre's barriers in its first solve (``unsure_rad``;
 default 0.4 rad).
 

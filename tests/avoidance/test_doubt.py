@@ -115,5 +115,5 @@ def test_the_turn_doubt_covers_a_simulated_vehicles_true_turn_error_back_and_for
 
 def test_the_unsure_bound_is_twice_the_assumed_read_error_unless_set():
     assert AvoidanceConfig().unsure_above_rad == pytest.approx(0.4)
-    assert AvoidanceConfig(heading_doubt="assumed").unsure_above_rad == pytest.approx(0.4)
+    assert AvoidanceConfig(heading_doubt="derived").unsure_above_rad == pytest.approx(0.4)
     assert AvoidanceConfig(unsure_rad=1.0).unsure_above_rad == 1.0

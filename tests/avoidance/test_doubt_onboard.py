@@ -39,7 +39,7 @@ def _out(command, velocity, heading):
 
 
 def test_a_turn_on_the_spot_and_its_return_leave_the_spread_and_the_wheels_not_the_net(monkeypatch):
-    cfg = AvoidanceConfig()
+    cfg = AvoidanceConfig(heading_doubt="derived")
     ocfg, ob, av, nb, seen = _setup(monkeypatch, cfg)
     dt, dv = 0.05, 0.6
     for k in range(20):
@@ -61,7 +61,7 @@ def test_a_turn_on_the_spot_and_its_return_leave_the_spread_and_the_wheels_not_t
 
 
 def test_a_moving_rover_keeps_its_carried_heading_where_it_is_surer_than_its_velocitys(monkeypatch):
-    cfg = AvoidanceConfig()
+    cfg = AvoidanceConfig(heading_doubt="derived")
     ocfg, ob, av, nb, seen = _setup(monkeypatch, cfg)
     # a velocity of 0.1 m/s along +y whose variance across (0.085 m/s: the filter's, q = 0.5) gives a
     # read doubt of 0.85 rad; the heading carried from a read of 0.3 rad by a turn of 0.01 rad is surer

@@ -62,11 +62,11 @@ direction away from the neighbour grown by ``δ``, at most π): the lookahead po
 only as good as the heading, and a rover's heading is read from its estimated velocity — noisy
 at a crawl — or, while it is slow (or surer so), carried on by its commands, off by a fraction
 of the turn that the vehicle's width and speed scatter set. :func:`roverbed.onboard.onboard_avoid`
-passes the doubt of :mod:`roverbed.avoidance.doubt` (``heading_doubt = "derived"``, the default):
+passes, with ``heading_doubt = "derived"``, the doubt of :mod:`roverbed.avoidance.doubt`:
 ``k σ⊥ / |v| + τ ω`` when read from the velocity (the estimator's own variance across it and its
 lag in a turn), and that plus ``a |Σ turn| + b Σ |turn| + c t`` carried (measured from the vehicle
-models); with ``"assumed"``, ``δ = heading_error_rad + turn_error_ratio · (turn since the heading
-was last read)`` as before, which the true error exceeded in 5.2 % of the hundred-rover
+models); with ``"assumed"`` (the default), ``δ = heading_error_rad + turn_error_ratio · (turn
+since the heading was last read)`` as before, which the true error exceeded in 5.2 % of the hundred-rover
 permutation's samples on the way (the derived doubt: README). A rover whose doubt exceeds
 ``unsure_above_rad`` keeps the centre's barriers in its first solve as well (measured: heading
 errors of π in rovers turning in the hundred-rover crowd, which drove into each other believing
@@ -198,9 +198,11 @@ class AvoidanceConfig:
         the heading carried on by the commands may be off (default 0.5; assumed: the slip model's
         effective width ranges over about ±50 % of the design width the carry uses).
     heading_doubt : how :func:`roverbed.onboard.onboard_avoid` tells the filter how far the heading
-        may be off (:mod:`roverbed.avoidance.doubt`): "derived" (default) from the estimator's
-        covariance and the vehicle models, ``read_sigmas`` … ``wheel_turn_rate_radps``; "assumed":
-        ``heading_error_rad + turn_error_ratio · Σ|turn|`` as before (both at most π).
+        may be off (:mod:`roverbed.avoidance.doubt`): "assumed" (default), ``heading_error_rad +
+        turn_error_ratio · Σ|turn|`` as before; "derived", from the estimator's covariance and the
+        vehicle models, ``read_sigmas`` … ``wheel_turn_rate_radps`` — it bounds the true error, but
+        slows rovers beside each other and leaves more stuck (README), so it is not the default
+        yet (both at most π).
     carry_when_surer : with the derived doubt, a rover whose heading carried on by its commands is
         surer than the one its velocity gives (the carried doubt smaller) keeps the carried one
         (default True; False: read whenever fast enough, as before).
@@ -241,7 +243,7 @@ class AvoidanceConfig:
     yield_mps: float = 0.2
     heading_error_rad: float = 0.2
     turn_error_ratio: float = 0.5
-    heading_doubt: str = "derived"
+    heading_doubt: str = "assumed"
     carry_when_surer: bool = True
     read_sigmas: float = 1.0
     turn_net_ratio: float = 0.22
