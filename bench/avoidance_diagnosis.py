@@ -10,7 +10,8 @@ avoidance on, the filter's inputs and outputs recorded at every fifth control ti
   ``knot`` (another rover not done within 1.3 m), ``frozen`` (the rest); not frozen, ``moving``
   (``on detours`` where the deadlock breaker's sub-goal was set for more than 30 % of the last
   50 s). Each such rover is printed with its end's figures: ``doubt`` the heading doubt the
-  filter was given (``heading_error_rad + turn_error_ratio · turned``, at most π), ``boxed`` /
+  filter was given (:mod:`roverbed.avoidance.doubt`; ``--doubt assumed``: ``heading_error_rad +
+  turn_error_ratio · turned``; at most π), ``boxed`` /
   ``blocked`` / ``detour`` the fractions of its last 50 s the filter found no command meeting
   every barrier, turned it right out of a standoff, or it drove to a detour's sub-goal.
 * Turning on the spot: how far the vehicle model moves a P3-AT's centre while it turns where it
@@ -18,10 +19,15 @@ avoidance on, the filter's inputs and outputs recorded at every fifth control ti
 * Doubt coverage: over every recorded rover-sample, how often the true heading error (the
   estimate against ``/rover/truth``) exceeds the doubt, for rovers on their way and parked, and for
   those whose heading was just read from the estimated velocity (``turned`` 0) or carried on by
-  their commands; and how many of the samples on the way were blocked (turned right out of a
-  standoff), boxed, on a detour, or commanded slower than 0.05 m/s.
+  their commands; how many samples on the way had a doubt over the unsure bound
+  (``AvoidanceConfig.unsure_above_rad``, 0.4 rad: the filter then keeps the centre's barriers in
+  its first solve) or at π; and how many of the samples
+  on the way were blocked (turned right out of a standoff), boxed, on a detour, or commanded slower
+  than 0.05 m/s; and, for headings read from the velocity on the way, by the estimated speed, the
+  true error's 99.9th percentile beside the doubt's median.
 
     python bench/avoidance_diagnosis.py [--scenario random100] [--seeds 1,2,3] [--delay S --drop P]
+        [--doubt derived|assumed]
 """
 
 from __future__ import annotations
@@ -42,12 +48,13 @@ from roverbed.runlog import read_log
 from roverbed.sim import load_scenario, simulate
 
 EVERY = 5          # record every fifth control tick
+SPEED_BANDS = ((0.05, 0.08), (0.08, 0.12), (0.12, 0.2), (0.2, 0.3))
 
 
 def _record(sc, path: Path) -> dict:
     """Run ``sc`` into ``path`` with the avoidance's inputs and outputs recorded (module doc)."""
     rec = {k: [] for k in ("tick", "doubt", "infeasible", "blocked", "detour", "pos", "heading", "turned", "done",
-                           "command")}
+                           "command", "speed")}
     last = {}
     filt, avoid = onboard.safety_filter, lockstep.onboard_avoid
 
@@ -73,6 +80,7 @@ def _record(sc, path: Path) -> dict:
             rec["turned"].append(np.array(st.turned))
             rec["done"].append(np.array(o.done, dtype=bool))
             rec["command"].append(np.array(o.command))
+            rec["speed"].append(np.hypot(o.velocity[:, 0], o.velocity[:, 1]))
         return st, o
 
     onboard.safety_filter, lockstep.onboard_avoid = safety_filter, onboard_avoid
@@ -150,10 +158,20 @@ def diagnose(sc, path: Path) -> tuple[list[str], dict]:
              "over, on its way, read from velocity": int((over & driving & (rec["turned"] == 0)).sum()),
              "over, on its way, carried": int((over & driving & (rec["turned"] > 0)).sum()),
              "over by 0.3 rad, on its way": int(((err > rec["doubt"] + 0.3) & driving).sum()),
+             # how large the doubt is on the way: unsure (the centre's barriers in the first solve), at π
+             "doubt over the unsure bound, on its way": int(((rec["doubt"] > cfg.unsure_above_rad)
+                                                              & driving).sum()),
+             "doubt at pi, on its way": int(((rec["doubt"] >= np.pi - 1e-9) & driving).sum()),
              # where the time on the way goes: samples on the way blocked, boxed, on a detour, slower than 0.05 m/s
              "blocked": int((rec["blocked"] & driving).sum()), "boxed": int((rec["infeasible"] & driving).sum()),
              "on a detour": int((np.isfinite(rec["detour"][..., 0]) & driving).sum()),
              "commanded below 0.05 m/s": int(((rec["command"][..., 0] < 0.05) & driving).sum())}
+    # headings read from the velocity on the way, by the estimated speed: how many, the true error's
+    # 99.9th percentile, the doubt's median (kept as lists: the seeds' samples pooled in main)
+    read = driving & (rec["turned"] == 0)
+    for lo, hi in SPEED_BANDS:
+        m = read & (rec["speed"] >= lo) & (rec["speed"] < hi)
+        cover[f"read {lo}-{hi} m/s"] = (err[m].tolist(), rec["doubt"][m].tolist())
     return classes, cover
 
 
@@ -175,15 +193,36 @@ def spin_drift() -> dict:
     return out
 
 
+def _set_doubt(doubt, unsure=None) -> None:
+    """Every mission's filter with its heading doubt ``doubt`` ("derived", "assumed", or "derived-read":
+    derived, read whenever fast enough; None: as it is) and its unsure bound ``unsure`` (rad; None:
+    as it is)."""
+    from roverbed.schema.mission import AvoidanceSpec
+    config = AvoidanceSpec.config
+    change = {} if unsure is None else {"unsure_rad": unsure}
+    if doubt is not None:
+        change.update(heading_doubt="derived" if doubt == "derived-read" else doubt,
+                      carry_when_surer=doubt == "derived")
+    if change:
+        AvoidanceSpec.config = lambda self: replace(config(self), **change)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenario", default="random100")
     ap.add_argument("--seeds", default="1")
     ap.add_argument("--delay", type=float, default=0.0)
     ap.add_argument("--drop", type=float, default=0.0)
+    ap.add_argument("--doubt", choices=("derived", "derived-read", "assumed"), default=None,
+                    help="the heading doubt (AvoidanceConfig.heading_doubt; derived-read: derived, the heading "
+                         "read whenever fast enough, carry_when_surer off; default: the filter's)")
+    ap.add_argument("--unsure-rad", type=float, default=None,
+                    help="the doubt above which a rover keeps the centre's barriers in its first solve "
+                         "(AvoidanceConfig.unsure_rad; default: the filter's, 0.4 rad)")
     a = ap.parse_args()
+    _set_doubt(a.doubt, a.unsure_rad)
     print(f"a rover turning on the spot for 20 s: its centre moved up to {spin_drift()} m")
-    total, cover_all = Counter(), Counter()
+    total, cover_all, pooled = Counter(), Counter(), {}
     with tempfile.TemporaryDirectory() as tmp:
         for seed in [int(s) for s in a.seeds.split(",")]:
             sc = load_scenario(f"avoid_{a.scenario}").with_seed(seed).with_avoidance(True)
@@ -191,11 +230,21 @@ def main() -> None:
             print(f"avoid_{a.scenario} seed {seed}:", flush=True)
             classes, cover = diagnose(sc, Path(tmp) / f"{seed}.mcap")
             total.update(classes)
+            bands = {k: cover.pop(k) for k in list(cover) if k.startswith("read ")}
             cover_all.update(cover)
+            for k, (e, d) in bands.items():
+                pooled.setdefault(k, ([], []))
+                pooled[k][0].extend(e)
+                pooled[k][1].extend(d)
             print(f"  never reached {len(classes)}: {dict(Counter(classes))}; true heading error beyond the doubt: "
                   f"{cover}", flush=True)
     print(f"all seeds: never reached {sum(total.values())}: {dict(total)}")
     print(f"  true heading error beyond the doubt: {dict(cover_all)}")
+    print("  headings read from the velocity on the way, by estimated speed: samples, true error's 99.9th "
+          "percentile, the doubt's median (rad)")
+    for k, (e, d) in pooled.items():
+        if e:
+            print(f"    {k}: {len(e)}, {np.percentile(e, 99.9):.3f}, {np.median(d):.3f}")
 
 
 if __name__ == "__main__":

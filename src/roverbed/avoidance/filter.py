@@ -59,15 +59,26 @@ wall or a disc, replayed (seeds 1–10, 600 s; 138 never reached their goals, 11
 first solve below, 64 with the turn alone, 56 with both).
 ``e_w`` is the worst heading within ``±δ`` of the estimate (the angle between the heading and the
 direction away from the neighbour grown by ``δ``, at most π): the lookahead point's barrier is
-only as good as the heading, and a rover's heading is read from its estimated velocity, so a rover
-that turned on the spot — its heading carried on by its commands, off by a fraction of the turn
-(the slip model's width varies by about ±50 %) — does not know it. :func:`roverbed.onboard.onboard_avoid`
-passes ``δ = heading_error_rad + turn_error_ratio · (turn since the heading was last read)``; a rover
-with ``δ > 2 heading_error_rad`` keeps the centre's barriers in its first solve as well (measured:
-heading errors of π in rovers turning in the hundred-rover crowd, which drove into each other
-believing they faced away). The lookahead point's barrier, which implies the centre's bound when
-the heading is right, alone steers (kept in the first solve for every rover: adding the centre's
-rows for all slowed the twenty-rover swap into a jam — 8 of 20 never arrived, seed 1).
+only as good as the heading, and a rover's heading is read from its estimated velocity — noisy
+at a crawl — or, while it is slow (or surer so), carried on by its commands, off by a fraction
+of the turn that the vehicle's width and speed scatter set. :func:`roverbed.onboard.onboard_avoid`
+passes, with ``heading_doubt = "derived"``, the doubt of :mod:`roverbed.avoidance.doubt`:
+``k σ⊥ / |v| + τ ω`` when read from the velocity (the estimator's own variance across it and its
+lag in a turn), and that plus ``a |Σ turn| + b Σ |turn| + c t`` carried (measured from the vehicle
+models); with ``"assumed"`` (the default), ``δ = heading_error_rad + turn_error_ratio · (turn
+since the heading was last read)`` as before, which the true error exceeded in 5.2 % of the hundred-rover
+permutation's samples on the way (the derived doubt: README). A rover whose doubt exceeds
+``unsure_above_rad`` keeps the centre's barriers in its first solve as well (measured: heading
+errors of π in rovers turning in the hundred-rover crowd, which drove into each other believing
+they faced away); that bound is ``2 heading_error_rad``, 0.4 rad, which the derived doubt
+exceeds in 96 % of the hundred-rover permutation's samples on the way (the doubt's median of
+headings read at 0.2–0.3 m/s is 0.36 rad, at 0.08–0.12 m/s 0.91), and 183 of its 1000 rover runs
+never reach their goals against 56 with the assumed doubt. Raised (``unsure_rad``) fewer stay
+stuck but the margin is not kept at every bound: 1.0 rad 113 (0.813 m at the closest), 1.6 rad 39
+(0.817 m), π/2 61 (**0.791 m**, 2 cm inside the margin) — not kept (README). The lookahead point's barrier, which
+implies the centre's bound when the heading is right, alone steers the others (adding the
+centre's rows for all, before the walls, slowed the twenty-rover swap into a jam — 8 of 20 never
+arrived, seed 1).
 
 Discrete time: the filter runs at each control tick and the command is held until the next. Both
 barriers are convex in the rover's position, so for a held straight step ``h⁺ = h + ∇h·Δ + |Δ|² ≥
@@ -186,6 +197,25 @@ class AvoidanceConfig:
     turn_error_ratio : the fraction of a turn made while too slow for the heading to be read that
         the heading carried on by the commands may be off (default 0.5; assumed: the slip model's
         effective width ranges over about ±50 % of the design width the carry uses).
+    heading_doubt : how :func:`roverbed.onboard.onboard_avoid` tells the filter how far the heading
+        may be off (:mod:`roverbed.avoidance.doubt`): "assumed" (default), ``heading_error_rad +
+        turn_error_ratio · Σ|turn|`` as before; "derived", from the estimator's covariance and the
+        vehicle models, ``read_sigmas`` … ``wheel_turn_rate_radps`` — it bounds the true error, but
+        slows rovers beside each other and leaves more stuck (README), so it is not the default
+        yet (both at most π).
+    carry_when_surer : with the derived doubt, a rover whose heading carried on by its commands is
+        surer than the one its velocity gives (the carried doubt smaller) keeps the carried one
+        (default True; False: read whenever fast enough, as before).
+    read_sigmas : ``k``, the velocity's standard deviations across its direction a heading read
+        from it may be off (default 1: measured, the time-stamped filter's covariance overstates
+        the velocity's error — module doc of :mod:`~roverbed.avoidance.doubt`, README).
+    unsure_rad : a rover whose doubt exceeds this keeps the centre's barriers in its first solve
+        too (default None: ``2 heading_error_rad``, 0.4 rad, as before; measured at 1.0, 1.6 and
+        π/2 with the derived doubt, not kept: README).
+    turn_net_ratio, turn_spread_ratio, wheel_turn_rate_radps : ``a``, ``b``, ``c`` of the carried
+        heading's doubt ``a |Σ turn| + b Σ |turn| + c t`` (defaults 0.22, 0.26, 0.015 rad/s: the
+        99.9th percentiles of :func:`~roverbed.avoidance.doubt.turn_error_cover`, 0.212, 0.256,
+        0.0141, rounded up).
     area : ``(x_min, x_max, y_min, y_max)`` m, the rectangle the rovers' footprints keep within,
         ``margin_m`` inside its edges (the room's walls; None: no walls). Four static barriers of
         every rover's QP, counted only within ``range_m`` of the rover.
@@ -213,6 +243,13 @@ class AvoidanceConfig:
     yield_mps: float = 0.2
     heading_error_rad: float = 0.2
     turn_error_ratio: float = 0.5
+    heading_doubt: str = "assumed"
+    carry_when_surer: bool = True
+    read_sigmas: float = 1.0
+    turn_net_ratio: float = 0.22
+    turn_spread_ratio: float = 0.26
+    wheel_turn_rate_radps: float = 0.015
+    unsure_rad: float | None = None
     area: tuple[float, float, float, float] | None = None
     keep_out: tuple[tuple[float, float, float], ...] = ()
     stuck_s: float = 10.0
@@ -222,7 +259,8 @@ class AvoidanceConfig:
 
     def __post_init__(self):
         for name in ("margin_m", "range_m", "blocked_ratio", "bias_rad", "turn_keep_ratio", "spin_rad", "moving_mps",
-                     "home_m", "yield_m", "yield_mps", "heading_error_rad", "turn_error_ratio", "stuck_s", "progress_m",
+                     "home_m", "yield_m", "yield_mps", "heading_error_rad", "turn_error_ratio", "read_sigmas",
+                     "turn_net_ratio", "turn_spread_ratio", "wheel_turn_rate_radps", "stuck_s", "progress_m",
                      "detour_m", "detour_s"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v >= 0):
@@ -231,6 +269,10 @@ class AvoidanceConfig:
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
                 raise ValueError(f"`{name}` must be a positive number, got {v!r}")
+        if self.unsure_rad is not None and not (np.isfinite(self.unsure_rad) and self.unsure_rad >= 0):
+            raise ValueError(f"`unsure_rad` must be None or a finite non-negative number, got {self.unsure_rad!r}")
+        if self.heading_doubt not in ("derived", "assumed"):
+            raise ValueError(f"`heading_doubt` must be 'derived' or 'assumed', got {self.heading_doubt!r}")
         if self.area is not None:
             a = tuple(float(v) for v in self.area)
             if len(a) != 4 or not all(np.isfinite(a)) or not (a[0] < a[1] and a[2] < a[3]):
@@ -242,6 +284,12 @@ class AvoidanceConfig:
         object.__setattr__(self, "keep_out", discs)
         if isinstance(self.neighbours, bool) or not isinstance(self.neighbours, int) or not 1 <= self.neighbours <= 64:
             raise ValueError(f"`neighbours` must be an integer within [1, 64], got {self.neighbours!r}")
+
+    @property
+    def unsure_above_rad(self) -> float:
+        """The doubt above which a rover keeps the centre's barriers in its first solve: ``unsure_rad``,
+        or ``2 heading_error_rad``."""
+        return 2.0 * self.heading_error_rad if self.unsure_rad is None else float(self.unsure_rad)
 
 
 @dataclass(frozen=True)
@@ -551,9 +599,10 @@ def _c(v, dtype=float):
 @lru_cache(maxsize=32)
 def _compiled_config(cfg: AvoidanceConfig):
     """The kernels' view of ``cfg``: (the filter's params, area (4,), discs (K, 3), the deadlock
-    breaker's params)."""
+    breaker's params). The kernel's ``heading_error`` slot is half the unsure bound (it keeps the
+    centre's barriers in the first solve where ``δ > 2 heading_error``): ``unsure_above_rad / 2``."""
     params = np.array([cfg.lookahead_m, cfg.margin_m, cfg.gain_per_s, cfg.range_m, cfg.moving_mps, cfg.home_m,
-                       cfg.yield_m, cfg.yield_mps, cfg.blocked_ratio, cfg.heading_error_rad, np.cos(-cfg.bias_rad),
+                       cfg.yield_m, cfg.yield_mps, cfg.blocked_ratio, 0.5 * cfg.unsure_above_rad, np.cos(-cfg.bias_rad),
                        np.sin(-cfg.bias_rad), cfg.turn_keep_ratio, np.cos(cfg.spin_rad)])
     area = np.zeros(4) if cfg.area is None else np.array(cfg.area, dtype=float)
     discs = np.array(cfg.keep_out, dtype=float).reshape(-1, 3)
@@ -647,7 +696,7 @@ def _safety_filter_reference(cfg: AvoidanceConfig, own_id, position, heading, co
             sp = np.maximum(v_des, cfg.yield_mps)
             ud = np.where(dq[:, None], to * (sp / nt)[:, None], ud)
     speed_d = np.hypot(ud[:, 0], ud[:, 1])
-    unsure = delta[:, 0] > 2.0 * cfg.heading_error_rad     # its heading carried through a turn
+    unsure = delta[:, 0] > cfg.unsure_above_rad            # its heading carried through a turn, or doubted
     spin = (e, g[:, 0], wheel, np.cos(cfg.spin_rad))
     u, feasible = _solve_safe(a, b, ud, ks, unsure, spin)
     blocked = (speed_d > 1e-9) & (np.hypot(u[:, 0], u[:, 1]) < cfg.blocked_ratio * speed_d)
