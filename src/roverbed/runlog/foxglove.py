@@ -243,48 +243,99 @@ def _room_entities(room, extent) -> list[bytes]:
 _PLAN_LINE_HEAD = _vint(1, 0) + _ld(2, _pose()) + _dbl(3, 0.02)  # a strip, at the origin, 2 cm thick
 _PLAN_LINE_TAIL = _ld(6, _PLAN)
 _IDENTITY = _ld(2, _QUAT.pack(0x09, 0.0, 0x11, 0.0, 0x19, 0.0, 0x21, 1.0))  # a Pose's orientation
-
-
-def _plan_entity(t: float, rover: int, waypoints) -> bytes:
-    """The entity ``plan/<rover>``: a line through the waypoints (two or more) and a sphere on each
-    (the same bytes as :func:`_line` and :func:`_shape` of them, put together here: a scene holds
-    one per rover)."""
-    return _plan_entities(t, [rover], [waypoints])[0]
-
-
 _SPHERE_BODY_HEAD = b"\x0a" + _varint(29 + len(_IDENTITY)) + b"\x0a\x1b"  # a waypoint's sphere up to its x
+_SCENE_KEY, _FRAME_KEY, _ID_KEY = (_varint(f << 3 | 2) for f in (_SCENE_ENTITIES, _E_FRAME, _E_ID))
 
 
-def _plan_entities(t: float, rovers, waypoints) -> list[bytes]:
-    """:func:`_plan_entity` of each rover of ``rovers`` (its ``waypoints`` (N, 2)): the plans of one
-    length N are one template, their values put in place for all of them at once."""
+# --- many entities at once: records of one layout as the rows of a byte array -------------------
+
+def _rows(g: int, parts) -> np.ndarray:
+    """(g, L) bytes: ``parts`` side by side, each bytes (the same in every row) or a (g, n) uint8
+    array (a row each)."""
+    parts = [np.frombuffer(p, dtype=np.uint8) if isinstance(p, bytes) else p for p in parts]
+    out = np.empty((g, sum(p.shape[-1] for p in parts)), dtype=np.uint8)
+    at = 0
+    for p in parts:
+        out[:, at:at + p.shape[-1]] = p
+        at += p.shape[-1]
+    return out
+
+
+def _strings(strs) -> np.ndarray:
+    """(g, n) bytes: g byte strings of one length n, a row each."""
+    return np.frombuffer(b"".join(strs), dtype=np.uint8).reshape(len(strs), len(strs[0]))
+
+
+def _groups(keys) -> list:
+    """The indices (ascending) of each distinct key of ``keys``, as int64 arrays."""
+    out: dict = {}
+    for k, key in enumerate(keys):
+        out.setdefault(key, []).append(k)
+    return [np.array(v, dtype=np.int64) for v in out.values()]
+
+
+def _in_order(n: int, groups) -> bytes:
+    """The records of ``n`` entities, each group's ``(idx, rows)`` (its entities' indices,
+    ascending, and their records, (G, L) bytes; every entity in one group) put in index order."""
+    length = np.zeros(n, dtype=np.int64)
+    for idx, rows in groups:
+        length[idx] = rows.shape[1]
+    start = np.zeros(n + 1, dtype=np.int64)
+    np.cumsum(length, out=start[1:])
+    out = np.empty(int(start[-1]), dtype=np.uint8)
+    for idx, rows in groups:
+        a, b = int(idx[0]), int(idx[-1])
+        if b - a + 1 == idx.size:   # consecutive entities: one block of the output
+            out[start[a]:start[b + 1]] = rows.reshape(-1)
+        else:                       # scattered: each byte put in place
+            out[(start[idx][:, None] + np.arange(rows.shape[1])).reshape(-1)] = rows.reshape(-1)
+    return out.tobytes()
+
+
+@functools.cache
+def _plan_template(n: int) -> tuple[bytes, tuple]:
+    """A plan of ``n`` waypoints but its time stamp, frame and id: a sphere on each waypoint and
+    (two or more) a line through them (the bytes :func:`_shape` and :func:`_line` write), the
+    waypoints' x and y 0; and where each of the spheres' and then the line's points' x's 8 bytes
+    start in it (y's 9 bytes after)."""
+    zero = _VEC3.pack(0x09, 0.0, 0x11, 0.0, 0x19, 0.01)
+    sphere = _ld(_E_SPHERES, _SPHERE_BODY_HEAD + zero + _IDENTITY + _PLAN_SPHERE_REST)
+    x_at = [k * len(sphere) + len(sphere) - len(_SPHERE_BODY_HEAD + zero + _IDENTITY + _PLAN_SPHERE_REST)
+            + len(_SPHERE_BODY_HEAD) + 1 for k in range(n)]
+    tmpl = sphere * n
+    if n > 1:
+        body = _PLAN_LINE_HEAD + (b"\x2a\x1b" + zero) * n + _PLAN_LINE_TAIL
+        line = _ld(_E_LINES, body)
+        start = len(tmpl) + len(line) - len(body) + len(_PLAN_LINE_HEAD)
+        x_at += [start + 29 * k + 3 for k in range(n)]
+        tmpl += line
+    return tmpl, tuple(x_at)
+
+
+def _plan_records(t: float, rovers, waypoints) -> bytes:
+    """The SceneUpdate records (``entities`` = 2) of the entities ``plan/<rover>`` of ``rovers``
+    (each its ``waypoints`` (N, 2)): a sphere on each waypoint and a line through them (two or
+    more); the plans of one length N and ids of one length a template each, filled for all of
+    them at once."""
     head = _ld(_E_TIMESTAMP, _timestamp(t)) + _str(_E_FRAME, "world")
     wps = [np.asarray(w, dtype=_F8).reshape(-1, 2) for w in waypoints]
-    out: list[bytes] = [b""] * len(wps)
-    groups: dict[int, list[int]] = {}
-    for k, w in enumerate(wps):
-        groups.setdefault(w.shape[0], []).append(k)
-    for n, idx in groups.items():
-        zero = _VEC3.pack(0x09, 0.0, 0x11, 0.0, 0x19, 0.01)
-        sphere = _ld(_E_SPHERES, _SPHERE_BODY_HEAD + zero + _IDENTITY + _PLAN_SPHERE_REST)
-        x_at = [k * len(sphere) + len(sphere) - len(_SPHERE_BODY_HEAD + zero + _IDENTITY + _PLAN_SPHERE_REST)
-                + len(_SPHERE_BODY_HEAD) + 1 for k in range(n)]
-        tmpl = sphere * n
-        if n > 1:
-            body = _PLAN_LINE_HEAD + (b"\x2a\x1b" + zero) * n + _PLAN_LINE_TAIL
-            line = _ld(_E_LINES, body)
-            start = len(tmpl) + len(line) - len(body) + len(_PLAN_LINE_HEAD)
-            x_at += [start + 29 * k + 3 for k in range(n)]
-            tmpl += line
-        rows = np.empty((len(idx), len(tmpl)), dtype=np.uint8)
-        rows[:] = np.frombuffer(tmpl, dtype=np.uint8)
-        v = np.stack([wps[k] for k in idx]).view(np.uint8)           # (G, n, 16): x, y of each waypoint
-        for c, at in enumerate(x_at):
-            rows[:, at:at + 8] = v[:, c % n, 0:8]
-            rows[:, at + 9:at + 17] = v[:, c % n, 8:16]
-        for g, k in enumerate(idx):
-            out[k] = head + _str(_E_ID, f"plan/{int(rovers[k])}") + rows[g].tobytes()
-    return out
+    eids = [f"plan/{int(r)}".encode() for r in rovers]
+    groups = []
+    for idx in _groups([(w.shape[0], len(e)) for w, e in zip(wps, eids)]):
+        k0 = int(idx[0])
+        n, n_id = wps[k0].shape[0], len(eids[k0])
+        tmpl, x_at = _plan_template(n)
+        entity = len(head) + len(_ID_KEY) + len(_varint(n_id)) + n_id + len(tmpl)
+        pre = _SCENE_KEY + _varint(entity) + head + _ID_KEY + _varint(n_id)
+        rows = _rows(idx.size, [pre, _strings([eids[k] for k in idx]), tmpl])
+        if n:
+            v = np.stack([wps[k] for k in idx]).view(np.uint8)           # (G, n, 16): x, y of each waypoint
+            off = len(pre) + n_id
+            for c, at in enumerate(x_at):
+                rows[:, off + at:off + at + 8] = v[:, c % n, 0:8]
+                rows[:, off + at + 9:off + at + 17] = v[:, c % n, 8:16]
+        groups.append((idx, rows))
+    return _in_order(len(wps), groups)
 
 
 _ROVER_TEXT = _text_common(0.0, 0.0, 0.45, _WHITE, 0.25)  # a rover's label but its text
@@ -300,21 +351,24 @@ def _rover_common(radius: float) -> bytes:
             + _ld(_E_CUBES, _shape(_pose(), (side, side, 0.2), _BLUE)))
 
 
-def _rover_entity(rover: int, common: bytes) -> bytes:
-    frame = f"rover/{int(rover)}".encode()
-    label = str(int(rover)).encode()
-    if len(frame) > 0x7F:   # (a one-byte length below)
-        return common + _str(_E_FRAME, frame.decode()) + _str(_E_ID, frame.decode()) + \
-            _ld(_E_TEXTS, _ROVER_TEXT + _str(6, label.decode()))
-    n = bytes((len(frame),))
-    return b"".join((common, _FRAME_KEY, n, frame, _ID_KEY, n, frame, _ld(_E_TEXTS, _ROVER_TEXT + b"\x32"
-                                                                         + bytes((len(label),)) + label)))
-
-
-_FRAME_KEY, _ID_KEY = _varint(_E_FRAME << 3 | 2), _varint(_E_ID << 3 | 2)
-
-
-_SCENE_KEY = _varint(_SCENE_ENTITIES << 3 | 2)
+def _rover_records(rovers, radius) -> bytes:
+    """The SceneUpdate records of the entities ``rover/<rover>`` of ``rovers`` (footprint radii
+    ``radius``, m): the parts every rover of a radius shares (:func:`_rover_common`), then its
+    frame ``rover/<id>``, its id (the same) and its label (the id's digits); the rovers of one
+    radius and ids of one length a template each."""
+    frames = [f"rover/{int(r)}".encode() for r in rovers]
+    groups = []
+    for idx in _groups([(r, len(f)) for r, f in zip(radius, frames)]):
+        k0 = int(idx[0])
+        common, n_f = _rover_common(radius[k0]), len(frames[k0])
+        text = _ROVER_TEXT + b"\x32" + _varint(n_f - 6)                 # the label's key and length, then its digits
+        text_head = _varint(_E_TEXTS << 3 | 2) + _varint(len(text) + n_f - 6) + text
+        entity = len(common) + 2 * (len(_FRAME_KEY) + len(_varint(n_f)) + n_f) + len(text_head) + n_f - 6
+        f = _strings([frames[k] for k in idx])
+        rows = _rows(idx.size, [_SCENE_KEY + _varint(entity) + common + _FRAME_KEY + _varint(n_f), f,
+                                _ID_KEY + _varint(n_f), f, text_head, f[:, 6:]])
+        groups.append((idx, rows))
+    return _in_order(len(frames), groups)
 
 
 def _scene(entities) -> bytes:
@@ -431,7 +485,7 @@ class FoxgloveRecorder:
         self._next_sample = -math.inf
         self._next_trail = TRAIL_EVERY_S
         self._trail: list[np.ndarray] = []  # (R, 2) positions sampled once a second, the last TRAIL_POSES
-        self._trail_ids: list[bytes] | None = None  # each trail entity's id field
+        self._trail_ids: list[bytes] | None = None  # each trail entity's id
         self._tf = _Transforms(self.ids)
 
     def header(self, room, waypoints, footprint_radius_m, *, extent=None) -> None:
@@ -440,18 +494,13 @@ class FoxgloveRecorder:
         and the rovers themselves (footprint radii ``footprint_radius_m`` (R,), m; None: not known)."""
         radius = np.broadcast_to(np.asarray(_BOX_RADIUS_M if footprint_radius_m is None else footprint_radius_m,
                                             dtype=float), self.ids.shape)
-        parts = _room_entities(room, extent)
-        parts += _plan_entities(0.0, self.ids.tolist(), waypoints)
-        common: dict[float, bytes] = {}  # a rover's entity but its id: the same for every rover of a size
-        for rid, r in zip(self.ids.tolist(), radius.tolist()):
-            if r not in common:
-                common[r] = _rover_common(r)
-            parts.append(_rover_entity(rid, common[r]))
-        self.w.write_foxglove_raw(SCENE, 0.0, _scene(parts))
+        self.w.write_foxglove_raw(SCENE, 0.0, _scene(_room_entities(room, extent))
+                                  + _plan_records(0.0, self.ids.tolist(), waypoints)
+                                  + _rover_records(self.ids.tolist(), radius.tolist()))
 
     def plan(self, t: float, rover: int, waypoints) -> None:
         """Rover ``rover``'s new plan from ``t``."""
-        self.w.write_foxglove_raw(SCENE, t, _scene([_plan_entity(t, rover, waypoints)]))
+        self.w.write_foxglove_raw(SCENE, t, _plan_records(t, [rover], [waypoints]))
 
     def poses(self, t: float, x, y, heading) -> None:
         """The rovers' poses at ``t`` (R,) each (NaN: a rover without one): written as transforms at
@@ -485,24 +534,24 @@ class FoxgloveRecorder:
             rec[:, :, at:at + 8] = v[:, :, 8 * k:8 * k + 8]
         head = _ld(_E_TIMESTAMP, _timestamp(t)) + _str(_E_FRAME, "world")
         if self._trail_ids is None:
-            self._trail_ids = [_str(_E_ID, f"trail/{rid}") for rid in self.ids.tolist()]
-        every = ok.all(axis=1)
-        whole = rec.tobytes()
-        size = rec.shape[1] * rec.shape[2]
-        full = _ld(_E_LINES, _TRAIL_LINE_HEAD + b"\0" * size + _TRAIL_LINE_TAIL)   # a whole trail's line: its
-        line_head = full[:len(full) - size - len(_TRAIL_LINE_TAIL)]                    # prefix, the points, the tail
-        parts = []
-        for j, eid in enumerate(self._trail_ids):
-            if every[j]:
-                points, pre = whole[j * size:(j + 1) * size], line_head
-            else:
-                points = rec[j][ok[j]].tobytes()
-                pre = _varint(_E_LINES << 3 | 2) + _varint(len(_TRAIL_LINE_HEAD) + len(points)
-                                                           + len(_TRAIL_LINE_TAIL)) + _TRAIL_LINE_HEAD
-            body = (head, eid, pre, points, _TRAIL_LINE_TAIL) if points else (head, eid)
-            n = sum(map(len, body))
-            parts += (_SCENE_KEY, _varint(n), *body)
-        self.w.write_foxglove_raw(TRAILS, t, b"".join(parts))
+            self._trail_ids = [f"trail/{rid}".encode() for rid in self.ids.tolist()]
+        count = ok.sum(axis=1).tolist()
+        groups = []   # the rovers of as many points and ids as long: a template each
+        for idx in _groups(zip(count, map(len, self._trail_ids))):
+            k0 = int(idx[0])
+            m, n_id = count[k0], len(self._trail_ids[k0])
+            eid = _ID_KEY + _varint(n_id)
+            if m:
+                points = (rec[idx] if m == p.shape[1] else rec[idx][ok[idx]]).reshape(idx.size, -1)
+                line = len(_TRAIL_LINE_HEAD) + points.shape[1] + len(_TRAIL_LINE_TAIL)
+                pre = _varint(_E_LINES << 3 | 2) + _varint(line) + _TRAIL_LINE_HEAD
+                body = len(head) + len(eid) + n_id + len(pre) + points.shape[1] + len(_TRAIL_LINE_TAIL)
+                parts = [_SCENE_KEY + _varint(body) + head + eid, None, pre, points, _TRAIL_LINE_TAIL]
+            else:   # no position: an entity without a line
+                parts = [_SCENE_KEY + _varint(len(head) + len(eid) + n_id) + head + eid, None]
+            parts[1] = _strings([self._trail_ids[k] for k in idx])
+            groups.append((idx, _rows(idx.size, parts)))
+        self.w.write_foxglove_raw(TRAILS, t, _in_order(len(count), groups))
 
     def close(self, t: float) -> None:
         """The last trails, at the run's end ``t``."""
