@@ -266,12 +266,19 @@ def _strings(strs) -> np.ndarray:
     return np.frombuffer(b"".join(strs), dtype=np.uint8).reshape(len(strs), len(strs[0]))
 
 
-def _groups(keys) -> list:
-    """The indices (ascending) of each distinct key of ``keys``, as int64 arrays."""
-    out: dict = {}
-    for k, key in enumerate(keys):
-        out.setdefault(key, []).append(k)
-    return [np.array(v, dtype=np.int64) for v in out.values()]
+def _groups(*keys) -> list:
+    """The indices (ascending, int64) of the entities of each distinct combination of ``keys``
+    (numbers, (n,) each)."""
+    inv = np.zeros(len(keys[0]), dtype=np.int64)
+    if not inv.size:
+        return []
+    for a in keys:   # each combination a number
+        u, i = np.unique(np.asarray(a), return_inverse=True)
+        inv = inv * u.size + i.reshape(-1)
+    if (inv == inv[0]).all():
+        return [np.arange(inv.size)]
+    order = np.argsort(inv, kind="stable")
+    return np.split(order, np.flatnonzero(np.diff(inv[order])) + 1)
 
 
 def _in_order(n: int, groups) -> bytes:
@@ -321,7 +328,7 @@ def _plan_records(t: float, rovers, waypoints) -> bytes:
     wps = [np.asarray(w, dtype=_F8).reshape(-1, 2) for w in waypoints]
     eids = [f"plan/{int(r)}".encode() for r in rovers]
     groups = []
-    for idx in _groups([(w.shape[0], len(e)) for w, e in zip(wps, eids)]):
+    for idx in _groups([w.shape[0] for w in wps], [len(e) for e in eids]):
         k0 = int(idx[0])
         n, n_id = wps[k0].shape[0], len(eids[k0])
         tmpl, x_at = _plan_template(n)
@@ -358,7 +365,7 @@ def _rover_records(rovers, radius) -> bytes:
     radius and ids of one length a template each."""
     frames = [f"rover/{int(r)}".encode() for r in rovers]
     groups = []
-    for idx in _groups([(r, len(f)) for r, f in zip(radius, frames)]):
+    for idx in _groups(radius, [len(f) for f in frames]):
         k0 = int(idx[0])
         common, n_f = _rover_common(radius[k0]), len(frames[k0])
         text = _ROVER_TEXT + b"\x32" + _varint(n_f - 6)                 # the label's key and length, then its digits
@@ -391,8 +398,22 @@ _TRAIL_LINE_TAIL = _ld(6, _colour(0.35, 0.65, 1.0, 0.7))
 
 def _values(x, y, heading) -> np.ndarray:
     """(…, 4) float64 x, y, qz, qw of poses (a NaN heading: the identity's rotation)."""
-    h = np.where(np.isfinite(heading), heading, 0.0) / 2
-    return np.stack([x, y, np.sin(h), np.cos(h)], axis=-1).astype(_F8)
+    h = np.multiply(heading, 0.5, dtype=_F8)
+    h[~np.isfinite(h)] = 0.0
+    out = np.empty(h.shape + (4,), dtype=_F8)
+    out[..., 0], out[..., 1] = x, y
+    np.sin(h, out=out[..., 2])
+    np.cos(h, out=out[..., 3])
+    return out
+
+
+def _fields(offsets, itemsize: int) -> np.dtype:
+    """A record of ``itemsize`` bytes seen as its float64s at byte ``offsets`` (fields f0, f1, …)."""
+    return np.dtype({"names": [f"f{k}" for k in range(len(offsets))], "formats": [_F8] * len(offsets),
+                     "offsets": list(offsets), "itemsize": itemsize})
+
+
+_POINT_FIELDS = _fields(_POINT_OFFSETS, _POINT_RECORD.size)   # a trail point's x and y
 
 
 class _Transforms:
@@ -402,9 +423,9 @@ class _Transforms:
     1 s, 1.2 s … are time stamps of four lengths), the values put into it."""
 
     def __init__(self, ids):
-        child = [_str(3, f"rover/{int(i)}") for i in ids]
-        self._static = np.frombuffer(b"".join(_TRANSLATION_ROTATION.tobytes() + _str(2, "world") + c
-                                              for c in child), dtype=np.uint8)
+        child = [_str(3, f"rover/{i}") for i in np.asarray(ids, dtype=np.int64).tolist()]
+        fixed = _TRANSLATION_ROTATION.tobytes() + _str(2, "world")
+        self._static = np.frombuffer(b"".join([fixed + c for c in child]), dtype=np.uint8)
         self._static_len = np.array([_TRANSLATION_ROTATION.size + 7 + len(c) for c in child], dtype=np.int64)
         self._templates: dict[int, tuple] = {}
         # runs of consecutive rovers whose static parts are as long (ids of as many digits): each
@@ -430,7 +451,8 @@ class _Transforms:
                 rows[:, 0], rows[:, 1] = 0x0A, n_static + 2 + n_ts
                 rows[:, 2:2 + n_static] = static
                 rows[:, 2 + n_static], rows[:, 3 + n_static] = 0x0A, n_ts   # the time stamp's key, length
-                runs.append((a, b, s0, n, 4 + n_static))                    # (its bytes: put in by encode)
+                values = buf[s0:s0 + (b - a) * n].view(_fields([2 + at for at in _TR_OFFSETS], n))
+                runs.append((a, b, rows[:, 4 + n_static:4 + n_static + n_ts], values))  # (filled by encode)
                 s0 += (b - a) * n
             return buf, runs, rec
         start = np.concatenate([[0], np.cumsum(rec)[:-1]]).astype(np.int64)
@@ -454,18 +476,16 @@ class _Transforms:
         tpl = self._templates.get(ts.size)
         if tpl is None:
             tpl = self._templates[ts.size] = self._template(ts.size)
-        tmpl, runs, lengths = tpl   # each rover record's length
-        buf = tmpl.copy()
-        v = values.view(np.uint8).reshape(-1, 32)
+        buf, runs, lengths = tpl   # each rover record's length
         if isinstance(runs, tuple):
+            v = values.view(np.uint8).reshape(-1, 32)
             buf[runs[0]] = ts
             buf[runs[1]] = v
-        else:
-            for a, b, s0, n, ts_at in runs:
-                rows = buf[s0:s0 + (b - a) * n].reshape(b - a, n)
-                rows[:, ts_at:ts_at + ts.size] = ts
-                for k, at in enumerate(_TR_OFFSETS):
-                    rows[:, 2 + at:2 + at + 8] = v[a:b, 8 * k:8 * k + 8]
+        else:   # the template's buffer filled in place (all but the time stamp and the values fixed)
+            for a, b, stamp, rec in runs:
+                stamp[:] = ts
+                for k in range(4):
+                    rec[f"f{k}"] = values[a:b, k]
         if not ok.all():   # the records of the rovers with a pose only
             buf = buf[np.repeat(ok, lengths)]
         return buf.tobytes()
@@ -529,17 +549,17 @@ class FoxgloveRecorder:
         ok = np.isfinite(p[:, :, 0]) & np.isfinite(p[:, :, 1])
         rec = np.empty(p.shape[:2] + (_POINT_RECORD.size,), dtype=np.uint8)
         rec[:] = _POINT_RECORD
-        v = np.ascontiguousarray(p, dtype=_F8).view(np.uint8)  # (R, K, 16)
-        for k, at in enumerate(_POINT_OFFSETS):
-            rec[:, :, at:at + 8] = v[:, :, 8 * k:8 * k + 8]
+        xy = rec.view(_POINT_FIELDS)[..., 0]   # (R, K) records: their x and y
+        xy["f0"], xy["f1"] = p[:, :, 0], p[:, :, 1]
         head = _ld(_E_TIMESTAMP, _timestamp(t)) + _str(_E_FRAME, "world")
         if self._trail_ids is None:
             self._trail_ids = [f"trail/{rid}".encode() for rid in self.ids.tolist()]
-        count = ok.sum(axis=1).tolist()
+            self._trail_id_len = np.array([len(e) for e in self._trail_ids])
+        count = ok.sum(axis=1)
         groups = []   # the rovers of as many points and ids as long: a template each
-        for idx in _groups(zip(count, map(len, self._trail_ids))):
+        for idx in _groups(count, self._trail_id_len):
             k0 = int(idx[0])
-            m, n_id = count[k0], len(self._trail_ids[k0])
+            m, n_id = int(count[k0]), len(self._trail_ids[k0])
             eid = _ID_KEY + _varint(n_id)
             if m:
                 points = (rec[idx] if m == p.shape[1] else rec[idx][ok[idx]]).reshape(idx.size, -1)
