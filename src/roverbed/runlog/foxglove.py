@@ -249,18 +249,6 @@ _SCENE_KEY, _FRAME_KEY, _ID_KEY = (_varint(f << 3 | 2) for f in (_SCENE_ENTITIES
 
 # --- many entities at once: records of one layout as the rows of a byte array -------------------
 
-def _rows(g: int, parts) -> np.ndarray:
-    """(g, L) bytes: ``parts`` side by side, each bytes (the same in every row) or a (g, n) uint8
-    array (a row each)."""
-    parts = [np.frombuffer(p, dtype=np.uint8) if isinstance(p, bytes) else p for p in parts]
-    out = np.empty((g, sum(p.shape[-1] for p in parts)), dtype=np.uint8)
-    at = 0
-    for p in parts:
-        out[:, at:at + p.shape[-1]] = p
-        at += p.shape[-1]
-    return out
-
-
 def _strings(strs) -> np.ndarray:
     """(g, n) bytes: g byte strings of one length n, a row each."""
     return np.frombuffer(b"".join(strs), dtype=np.uint8).reshape(len(strs), len(strs[0]))
@@ -282,20 +270,28 @@ def _groups(*keys) -> list:
 
 
 def _in_order(n: int, groups) -> bytes:
-    """The records of ``n`` entities, each group's ``(idx, rows)`` (its entities' indices,
-    ascending, and their records, (G, L) bytes; every entity in one group) put in index order."""
+    """The records of ``n`` entities in index order: each group's ``(idx, parts)`` its entities'
+    indices (ascending; every entity in one group) and their records' parts side by side, each
+    bytes (the same in every record) or a (G, w) uint8 array (a row each); a group of consecutive
+    entities filled in place."""
+    groups = [(idx, [np.frombuffer(p, dtype=np.uint8) if isinstance(p, bytes) else p for p in parts])
+              for idx, parts in groups]
     length = np.zeros(n, dtype=np.int64)
-    for idx, rows in groups:
-        length[idx] = rows.shape[1]
+    for idx, parts in groups:
+        length[idx] = sum(p.shape[-1] for p in parts)
     start = np.zeros(n + 1, dtype=np.int64)
     np.cumsum(length, out=start[1:])
     out = np.empty(int(start[-1]), dtype=np.uint8)
-    for idx, rows in groups:
-        a, b = int(idx[0]), int(idx[-1])
-        if b - a + 1 == idx.size:   # consecutive entities: one block of the output
-            out[start[a]:start[b + 1]] = rows.reshape(-1)
-        else:                       # scattered: each byte put in place
-            out[(start[idx][:, None] + np.arange(rows.shape[1])).reshape(-1)] = rows.reshape(-1)
+    for idx, parts in groups:
+        a, b, g, w = int(idx[0]), int(idx[-1]), idx.size, int(length[idx[0]])
+        together = b - a + 1 == g
+        rows = out[start[a]:start[b + 1]].reshape(g, w) if together else np.empty((g, w), dtype=np.uint8)
+        at = 0
+        for p in parts:
+            rows[:, at:at + p.shape[-1]] = p
+            at += p.shape[-1]
+        if not together:   # scattered: each byte put in place
+            out[(start[idx][:, None] + np.arange(w)).reshape(-1)] = rows.reshape(-1)
     return out.tobytes()
 
 
@@ -334,14 +330,15 @@ def _plan_records(t: float, rovers, waypoints) -> bytes:
         tmpl, x_at = _plan_template(n)
         entity = len(head) + len(_ID_KEY) + len(_varint(n_id)) + n_id + len(tmpl)
         pre = _SCENE_KEY + _varint(entity) + head + _ID_KEY + _varint(n_id)
-        rows = _rows(idx.size, [pre, _strings([eids[k] for k in idx]), tmpl])
+        parts = [pre, _strings([eids[k] for k in idx])]
         if n:
             v = np.stack([wps[k] for k in idx]).view(np.uint8)           # (G, n, 16): x, y of each waypoint
-            off = len(pre) + n_id
-            for c, at in enumerate(x_at):
-                rows[:, off + at:off + at + 8] = v[:, c % n, 0:8]
-                rows[:, off + at + 9:off + at + 17] = v[:, c % n, 8:16]
-        groups.append((idx, rows))
+            end = 0
+            for c, at in enumerate(x_at):   # the template between the values, the values' bytes
+                parts += [tmpl[end:at], v[:, c % n, 0:8], tmpl[at + 8:at + 9], v[:, c % n, 8:16]]
+                end = at + 17
+            parts.append(tmpl[end:])
+        groups.append((idx, parts))
     return _in_order(len(wps), groups)
 
 
@@ -372,9 +369,8 @@ def _rover_records(rovers, radius) -> bytes:
         text_head = _varint(_E_TEXTS << 3 | 2) + _varint(len(text) + n_f - 6) + text
         entity = len(common) + 2 * (len(_FRAME_KEY) + len(_varint(n_f)) + n_f) + len(text_head) + n_f - 6
         f = _strings([frames[k] for k in idx])
-        rows = _rows(idx.size, [_SCENE_KEY + _varint(entity) + common + _FRAME_KEY + _varint(n_f), f,
-                                _ID_KEY + _varint(n_f), f, text_head, f[:, 6:]])
-        groups.append((idx, rows))
+        groups.append((idx, [_SCENE_KEY + _varint(entity) + common + _FRAME_KEY + _varint(n_f), f,
+                             _ID_KEY + _varint(n_f), f, text_head, f[:, 6:]]))
     return _in_order(len(frames), groups)
 
 
@@ -452,7 +448,8 @@ class _Transforms:
                 rows[:, 2:2 + n_static] = static
                 rows[:, 2 + n_static], rows[:, 3 + n_static] = 0x0A, n_ts   # the time stamp's key, length
                 values = buf[s0:s0 + (b - a) * n].view(_fields([2 + at for at in _TR_OFFSETS], n))
-                runs.append((a, b, rows[:, 4 + n_static:4 + n_static + n_ts], values))  # (filled by encode)
+                runs.append((a, b, rows[:, 4 + n_static:4 + n_static + n_ts],   # (filled by encode)
+                             [values[f"f{k}"] for k in range(4)]))
                 s0 += (b - a) * n
             return buf, runs, rec
         start = np.concatenate([[0], np.cumsum(rec)[:-1]]).astype(np.int64)
@@ -482,10 +479,10 @@ class _Transforms:
             buf[runs[0]] = ts
             buf[runs[1]] = v
         else:   # the template's buffer filled in place (all but the time stamp and the values fixed)
-            for a, b, stamp, rec in runs:
+            for a, b, stamp, fields in runs:
                 stamp[:] = ts
-                for k in range(4):
-                    rec[f"f{k}"] = values[a:b, k]
+                for k, f in enumerate(fields):
+                    f[:] = values[a:b, k]
         if not ok.all():   # the records of the rovers with a pose only
             buf = buf[np.repeat(ok, lengths)]
         return buf.tobytes()
@@ -562,7 +559,9 @@ class FoxgloveRecorder:
             m, n_id = int(count[k0]), len(self._trail_ids[k0])
             eid = _ID_KEY + _varint(n_id)
             if m:
-                points = (rec[idx] if m == p.shape[1] else rec[idx][ok[idx]]).reshape(idx.size, -1)
+                a, b = int(idx[0]), int(idx[-1]) + 1
+                mine = rec[a:b] if b - a == idx.size else rec[idx]
+                points = (mine if m == p.shape[1] else mine[ok[idx]]).reshape(idx.size, -1)
                 line = len(_TRAIL_LINE_HEAD) + points.shape[1] + len(_TRAIL_LINE_TAIL)
                 pre = _varint(_E_LINES << 3 | 2) + _varint(line) + _TRAIL_LINE_HEAD
                 body = len(head) + len(eid) + n_id + len(pre) + points.shape[1] + len(_TRAIL_LINE_TAIL)
@@ -570,7 +569,7 @@ class FoxgloveRecorder:
             else:   # no position: an entity without a line
                 parts = [_SCENE_KEY + _varint(len(head) + len(eid) + n_id) + head + eid, None]
             parts[1] = _strings([self._trail_ids[k] for k in idx])
-            groups.append((idx, _rows(idx.size, parts)))
+            groups.append((idx, parts))
         self.w.write_foxglove_raw(TRAILS, t, _in_order(len(count), groups))
 
     def close(self, t: float) -> None:
