@@ -303,3 +303,88 @@ def test_a_thousand_rovers_transforms_come_at_most_tf_per_s_a_second_and_a_trail
     assert t == pytest.approx(5.0) and len(ents) == 1000
     assert [(p.x, p.y) for p in ents["trail/3"].lines[0].points] == [(x[3], 0.01 * k) for k in range(0, 101, 20)]
     assert [p.y for p in ents["trail/7"].lines[0].points] == [0.01 * k for k in (0, 20, 60, 80, 100)]
+
+
+def _reference():
+    """tests/runlog/foxglove_reference.py: the messages put together entity by entity (the suite
+    imports test files by path)."""
+    import importlib.util
+    from pathlib import Path
+
+    spec = importlib.util.spec_from_file_location("foxglove_reference", Path(__file__).parent / "foxglove_reference.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+ref = _reference()
+# fleets of ids in no order and of many lengths (a template per length, the groups scattered or
+# consecutive), plans of 0 to 3 waypoints, rovers of two sizes or of none known
+MIXED_IDS = [7, 123, 4, 99999, 12, 0, 31, 5, 2 ** 40, 8]
+FLEETS = {"mixed": MIXED_IDS, "thousand": list(range(1000)), "alternating": [3, 300] * 20 + [-4]}
+
+
+def fleet_inputs(name):
+    ids = np.array(FLEETS[name])
+    rng = np.random.default_rng(len(ids))
+    wps = [rng.uniform(0, 9, size=(int(n), 2)) for n in rng.integers(0, 4, ids.size)] if name != "thousand" \
+        else [rng.uniform(0, 9, size=(2, 2)) for _ in ids]   # every plan of one length: consecutive groups
+    radius = None if name == "thousand" else rng.choice([0.1, 0.25], size=ids.size)
+    return ids, wps, radius
+
+
+ROOM = type("Room", (), {"floor": ((0.0, 3.0), (0.0, 2.0)), "transmitters": []})()
+
+
+@pytest.mark.parametrize("name", FLEETS)
+def test_the_header_scene_is_byte_for_byte_the_entity_by_entity_encoders(name):
+    from roverbed.runlog import foxglove as fx
+
+    ids, wps, radius = fleet_inputs(name)
+    w = Collect()
+    fx.FoxgloveRecorder(w, ids).header(ROOM, wps, radius)
+    (topic, t, data), = w.msgs
+    room = fx._scene(fx._room_entities(ROOM, None))   # (the room's entities as before: decoded above)
+    assert (topic, t) == ("/foxglove/scene", 0.0) and data == room + ref.header_rovers(ids, wps, radius)
+
+
+@pytest.mark.parametrize("t", [0.0, 2.5, 1.7e9 + 0.123456789])
+def test_a_plan_update_is_byte_for_byte_the_entity_by_entity_encoders(t):
+    from roverbed.runlog.foxglove import FoxgloveRecorder
+
+    w = Collect()
+    rec = FoxgloveRecorder(w, [5, 77])
+    for n in range(4):
+        rec.plan(t, 77, np.arange(2.0 * n).reshape(n, 2) + 0.5)
+    assert [d for _, _, d in w.msgs] == [ref.scene([ref.plan_entity(t, 77, np.arange(2.0 * n).reshape(n, 2) + 0.5)])
+                                         for n in range(4)]
+
+
+@pytest.mark.parametrize("name", FLEETS)
+def test_the_transforms_and_trails_are_byte_for_byte_the_entity_by_entity_encoders(name):
+    """Poses every 1.25 s for 45 s (1000 rovers: 10 s; every one a transform and a trail sample; time stamps of no,
+    whole and part seconds), some rovers without a position or a heading in some of them, one
+    never seen: every transform batch and every trail (every 5 s, the last 30 positions) as the
+    reference encodes them."""
+    from roverbed.runlog.foxglove import TRAIL_EVERY_S, TRAIL_POSES, FoxgloveRecorder
+
+    ids = np.array(FLEETS[name])
+    rng = np.random.default_rng(2)
+    w = Collect()
+    rec = FoxgloveRecorder(w, ids)
+    samples, want = [], []
+    steps = 9 if name == "thousand" else 37   # (the small fleets' trails up to their length)
+    for k in range(steps):
+        t = 1.25 * k
+        x, y, h = rng.normal(size=(3, ids.size)) * 5
+        x[rng.random(ids.size) < 0.1] = np.nan
+        y[rng.random(ids.size) < 0.1] = np.nan
+        h[rng.random(ids.size) < 0.1] = np.nan
+        x[ids.size // 2] = np.nan   # never seen
+        rec.poses(t, x, y, h)
+        samples = (samples + [np.stack([x, y], axis=1)])[-TRAIL_POSES:]
+        want.append(("/foxglove/tf", ref.transforms(t, ids, x, y, h)))
+        if t and t % TRAIL_EVERY_S == 0:
+            want.append(("/foxglove/trails", ref.trails(t, ids, samples)))
+    got = [(topic, d) for topic, _, d in w.msgs]
+    assert len(samples) == min(steps, TRAIL_POSES) and [g[0] for g in got] == [x[0] for x in want] and got == want
