@@ -28,17 +28,22 @@ room's, ``rover/<id>`` each rover's, x forward, z up):
 The simulator writes the true poses (its ``/rover/truth``), the base the rovers' own estimates
 (``/rover/estimate``). Times are the run's (s since its start) as Foxglove time stamps.
 
-The messages are encoded here, not through the protobuf library's message classes: the many
-per-rover parts (a transform, a trail's points) are records of fixed layout, written as numpy
-byte arrays with the values put in place, and the scene's entities are put together from byte
-strings encoded once. A field written is written whole (a 0.0 too) but for a time stamp's zero
+The messages are encoded here, not through the protobuf library's message classes, and not
+entity by entity: the rovers whose records have one layout (a transform, a trail of as many
+points, a plan of as many waypoints, a rover's entity of one size — with ids of as many digits)
+are the rows of one numpy byte array, the bytes they share written once for all of them, the
+ids' digits and the values (as float64 fields of a structured view) put into their columns, and
+the groups' rows put in the rovers' order into the message (``bench/bench_recording.py``: the
+Foxglove view's share of recording's cost). A field written is written whole (a 0.0 too) but for a time stamp's zero
 seconds or nanoseconds and a yaw's quaternion's x and y, left out as protobuf leaves a default
 (0); fields roverbed has nothing for (an entity's lifetime, its metadata) are not written. Fields
 come in number order within a message but in a rover's entity (its frame, id and label after the
-parts every rover's shares) and a transform (its variable-length strings last): protobuf fields
-may come in any order, and none is written twice. The tests decode every message with the
-package's own classes, with the schema the log carries and with foxglove-sdk's
-(``tests/runlog/test_foxglove.py``).
+parts every rover's shares) and a transform (translation, rotation, the frames' names, then its
+time stamp): protobuf fields may come in any order, and none is written twice. The tests decode
+every message with the package's own classes, with the schema the log carries and with
+foxglove-sdk's, and hold every message byte for byte equal to what a second encoder, entity by
+entity and field by field, writes (``tests/runlog/test_foxglove.py``,
+``tests/runlog/foxglove_reference.py``).
 
 :func:`read_log` leaves these topics out (they are views of what the other topics hold);
 :func:`foxglove_records` reads them raw (the base's segments are merged with them). Logs written
