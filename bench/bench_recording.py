@@ -16,7 +16,9 @@ each size: the recorded/unrecorded CPU time ratios and the log sizes; with the p
 recorded run's time spent in the Foxglove view topics and in the contacts (tracking and their
 events: the bench fleets' footprints overlap, 1000 rovers on a 0.2 m × 0.4 m grid), measured
 around their calls, and the compiled kernel's time over its time unrecorded; the contacts'
-searches (the other windows only check the candidate pairs); and the same with ``[record] every
+searches (the other windows only check the candidate pairs); the default log's Foxglove view
+split into putting its messages together and writing them (the writer's calls, the chunks they
+close compressed and written: those hold the other topics' messages too); and the same with ``[record] every
 = N``; and, for 1, 10 and 100 rovers, the recorded run's real-time factor beside the unrecorded
 one's; and what the 1000-rover default log's messages hold (their count and bytes: the batch
 topics, the Foxglove view, the rest).
@@ -47,11 +49,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_sim import fleet  # noqa: E402
 
 from roverbed.avoidance.contacts import ContactTracker  # noqa: E402
+from roverbed.runlog import RunLogWriter  # noqa: E402
 from roverbed.runlog.foxglove import FoxgloveRecorder  # noqa: E402
 from roverbed.sim import simulate  # noqa: E402
 from roverbed.sim import _compiled, lockstep  # noqa: E402
 
-_spent = {"foxglove": 0.0, "contacts": 0.0, "kernel": 0.0, "searches": 0}
+_spent = {"foxglove": 0.0, "foxglove_write": 0.0, "contacts": 0.0, "kernel": 0.0, "searches": 0}
 
 
 def _timed(f, what):
@@ -66,6 +69,7 @@ def _timed(f, what):
 
 for _k in ("header", "poses", "plan", "close"):
     setattr(FoxgloveRecorder, _k, _timed(getattr(FoxgloveRecorder, _k), "foxglove"))
+RunLogWriter.write_foxglove_raw = _timed(RunLogWriter.write_foxglove_raw, "foxglove_write")
 for _k in ("_contact_events", "_block_contacts", "_write_contacts"):
     setattr(lockstep.Simulation, _k, _timed(getattr(lockstep.Simulation, _k), "contacts"))
 _compiled.CompiledPeriod.run = _timed(_compiled.CompiledPeriod.run, "kernel")
@@ -167,6 +171,11 @@ def main(argv=None) -> int:
                   f"{100 * (least - 1):>5.0f}% {size:>8.1f}", flush=True)
         if bytes_line is not None:
             print(bytes_line)
+        fox = [r[1] for r, _ in rows[cases[1]]]
+        enc = 1e3 * float(np.median([f["foxglove"] - f["foxglove_write"] for f in fox]))
+        wri = 1e3 * float(np.median([f["foxglove_write"] for f in fox]))
+        print(f"{n:>6} rovers, the default log's Foxglove view: {enc:.1f} ms CPU putting its messages together, "
+              f"{wri:.1f} ms writing them (and the chunks they close), medians")
         print(f"{n:>6} rovers, the default log's contacts: the rovers searched {rows[cases[1]][-1][0][1]['searches']} "
               f"times in {sc.duration_s * sc.sensor.rate_hz:.0f} windows (the candidate pairs checked in the others)")
         rec = float(np.median([r[0] for r, _ in rows[cases[1]]]))
