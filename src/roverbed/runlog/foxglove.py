@@ -28,17 +28,22 @@ room's, ``rover/<id>`` each rover's, x forward, z up):
 The simulator writes the true poses (its ``/rover/truth``), the base the rovers' own estimates
 (``/rover/estimate``). Times are the run's (s since its start) as Foxglove time stamps.
 
-The messages are encoded here, not through the protobuf library's message classes: the many
-per-rover parts (a transform, a trail's points) are records of fixed layout, written as numpy
-byte arrays with the values put in place, and the scene's entities are put together from byte
-strings encoded once. A field written is written whole (a 0.0 too) but for a time stamp's zero
+The messages are encoded here, not through the protobuf library's message classes, and not
+entity by entity: the rovers whose records have one layout (a transform, a trail of as many
+points, a plan of as many waypoints, a rover's entity of one size — with ids of as many digits)
+are the rows of one numpy byte array, the bytes they share written once for all of them, the
+ids' digits and the values (as float64 fields of a structured view) put into their columns, and
+the groups' rows put in the rovers' order into the message (``bench/bench_recording.py``: the
+Foxglove view's share of recording's cost). A field written is written whole (a 0.0 too) but for a time stamp's zero
 seconds or nanoseconds and a yaw's quaternion's x and y, left out as protobuf leaves a default
 (0); fields roverbed has nothing for (an entity's lifetime, its metadata) are not written. Fields
 come in number order within a message but in a rover's entity (its frame, id and label after the
-parts every rover's shares) and a transform (its variable-length strings last): protobuf fields
-may come in any order, and none is written twice. The tests decode every message with the
-package's own classes, with the schema the log carries and with foxglove-sdk's
-(``tests/runlog/test_foxglove.py``).
+parts every rover's shares) and a transform (translation, rotation, the frames' names, then its
+time stamp): protobuf fields may come in any order, and none is written twice. The tests decode
+every message with the package's own classes, with the schema the log carries and with
+foxglove-sdk's, and hold every message byte for byte equal to what a second encoder, entity by
+entity and field by field, writes (``tests/runlog/test_foxglove.py``,
+``tests/runlog/foxglove_reference.py``).
 
 :func:`read_log` leaves these topics out (they are views of what the other topics hold);
 :func:`foxglove_records` reads them raw (the base's segments are merged with them). Logs written
@@ -243,48 +248,103 @@ def _room_entities(room, extent) -> list[bytes]:
 _PLAN_LINE_HEAD = _vint(1, 0) + _ld(2, _pose()) + _dbl(3, 0.02)  # a strip, at the origin, 2 cm thick
 _PLAN_LINE_TAIL = _ld(6, _PLAN)
 _IDENTITY = _ld(2, _QUAT.pack(0x09, 0.0, 0x11, 0.0, 0x19, 0.0, 0x21, 1.0))  # a Pose's orientation
-
-
-def _plan_entity(t: float, rover: int, waypoints) -> bytes:
-    """The entity ``plan/<rover>``: a line through the waypoints (two or more) and a sphere on each
-    (the same bytes as :func:`_line` and :func:`_shape` of them, put together here: a scene holds
-    one per rover)."""
-    return _plan_entities(t, [rover], [waypoints])[0]
-
-
 _SPHERE_BODY_HEAD = b"\x0a" + _varint(29 + len(_IDENTITY)) + b"\x0a\x1b"  # a waypoint's sphere up to its x
+_SCENE_KEY, _FRAME_KEY, _ID_KEY = (_varint(f << 3 | 2) for f in (_SCENE_ENTITIES, _E_FRAME, _E_ID))
 
 
-def _plan_entities(t: float, rovers, waypoints) -> list[bytes]:
-    """:func:`_plan_entity` of each rover of ``rovers`` (its ``waypoints`` (N, 2)): the plans of one
-    length N are one template, their values put in place for all of them at once."""
+# --- many entities at once: records of one layout as the rows of a byte array -------------------
+
+def _strings(strs) -> np.ndarray:
+    """(g, n) bytes: g byte strings of one length n, a row each."""
+    return np.frombuffer(b"".join(strs), dtype=np.uint8).reshape(len(strs), len(strs[0]))
+
+
+def _groups(*keys) -> list:
+    """The indices (ascending, int64) of the entities of each distinct combination of ``keys``
+    (numbers, (n,) each)."""
+    inv = np.zeros(len(keys[0]), dtype=np.int64)
+    if not inv.size:
+        return []
+    for a in keys:   # each combination a number
+        u, i = np.unique(np.asarray(a), return_inverse=True)
+        inv = inv * u.size + i.reshape(-1)
+    if (inv == inv[0]).all():
+        return [np.arange(inv.size)]
+    order = np.argsort(inv, kind="stable")
+    return np.split(order, np.flatnonzero(np.diff(inv[order])) + 1)
+
+
+def _in_order(n: int, groups) -> bytes:
+    """The records of ``n`` entities in index order: each group's ``(idx, parts)`` its entities'
+    indices (ascending; every entity in one group) and their records' parts side by side, each
+    bytes (the same in every record) or a (G, w) uint8 array (a row each); a group of consecutive
+    entities filled in place."""
+    groups = [(idx, [np.frombuffer(p, dtype=np.uint8) if isinstance(p, bytes) else p for p in parts])
+              for idx, parts in groups]
+    length = np.zeros(n, dtype=np.int64)
+    for idx, parts in groups:
+        length[idx] = sum(p.shape[-1] for p in parts)
+    start = np.zeros(n + 1, dtype=np.int64)
+    np.cumsum(length, out=start[1:])
+    out = np.empty(int(start[-1]), dtype=np.uint8)
+    for idx, parts in groups:
+        a, b, g, w = int(idx[0]), int(idx[-1]), idx.size, int(length[idx[0]])
+        together = b - a + 1 == g
+        rows = out[start[a]:start[b + 1]].reshape(g, w) if together else np.empty((g, w), dtype=np.uint8)
+        at = 0
+        for p in parts:
+            rows[:, at:at + p.shape[-1]] = p
+            at += p.shape[-1]
+        if not together:   # scattered: each byte put in place
+            out[(start[idx][:, None] + np.arange(w)).reshape(-1)] = rows.reshape(-1)
+    return out.tobytes()
+
+
+@functools.cache
+def _plan_template(n: int) -> tuple[bytes, tuple]:
+    """A plan of ``n`` waypoints but its time stamp, frame and id: a sphere on each waypoint and
+    (two or more) a line through them (the bytes :func:`_shape` and :func:`_line` write), the
+    waypoints' x and y 0; and where each of the spheres' and then the line's points' x's 8 bytes
+    start in it (y's 9 bytes after)."""
+    zero = _VEC3.pack(0x09, 0.0, 0x11, 0.0, 0x19, 0.01)
+    sphere = _ld(_E_SPHERES, _SPHERE_BODY_HEAD + zero + _IDENTITY + _PLAN_SPHERE_REST)
+    x_at = [k * len(sphere) + len(sphere) - len(_SPHERE_BODY_HEAD + zero + _IDENTITY + _PLAN_SPHERE_REST)
+            + len(_SPHERE_BODY_HEAD) + 1 for k in range(n)]
+    tmpl = sphere * n
+    if n > 1:
+        body = _PLAN_LINE_HEAD + (b"\x2a\x1b" + zero) * n + _PLAN_LINE_TAIL
+        line = _ld(_E_LINES, body)
+        start = len(tmpl) + len(line) - len(body) + len(_PLAN_LINE_HEAD)
+        x_at += [start + 29 * k + 3 for k in range(n)]
+        tmpl += line
+    return tmpl, tuple(x_at)
+
+
+def _plan_records(t: float, rovers, waypoints) -> bytes:
+    """The SceneUpdate records (``entities`` = 2) of the entities ``plan/<rover>`` of ``rovers``
+    (each its ``waypoints`` (N, 2)): a sphere on each waypoint and a line through them (two or
+    more); the plans of one length N and ids of one length a template each, filled for all of
+    them at once."""
     head = _ld(_E_TIMESTAMP, _timestamp(t)) + _str(_E_FRAME, "world")
     wps = [np.asarray(w, dtype=_F8).reshape(-1, 2) for w in waypoints]
-    out: list[bytes] = [b""] * len(wps)
-    groups: dict[int, list[int]] = {}
-    for k, w in enumerate(wps):
-        groups.setdefault(w.shape[0], []).append(k)
-    for n, idx in groups.items():
-        zero = _VEC3.pack(0x09, 0.0, 0x11, 0.0, 0x19, 0.01)
-        sphere = _ld(_E_SPHERES, _SPHERE_BODY_HEAD + zero + _IDENTITY + _PLAN_SPHERE_REST)
-        x_at = [k * len(sphere) + len(sphere) - len(_SPHERE_BODY_HEAD + zero + _IDENTITY + _PLAN_SPHERE_REST)
-                + len(_SPHERE_BODY_HEAD) + 1 for k in range(n)]
-        tmpl = sphere * n
-        if n > 1:
-            body = _PLAN_LINE_HEAD + (b"\x2a\x1b" + zero) * n + _PLAN_LINE_TAIL
-            line = _ld(_E_LINES, body)
-            start = len(tmpl) + len(line) - len(body) + len(_PLAN_LINE_HEAD)
-            x_at += [start + 29 * k + 3 for k in range(n)]
-            tmpl += line
-        rows = np.empty((len(idx), len(tmpl)), dtype=np.uint8)
-        rows[:] = np.frombuffer(tmpl, dtype=np.uint8)
-        v = np.stack([wps[k] for k in idx]).view(np.uint8)           # (G, n, 16): x, y of each waypoint
-        for c, at in enumerate(x_at):
-            rows[:, at:at + 8] = v[:, c % n, 0:8]
-            rows[:, at + 9:at + 17] = v[:, c % n, 8:16]
-        for g, k in enumerate(idx):
-            out[k] = head + _str(_E_ID, f"plan/{int(rovers[k])}") + rows[g].tobytes()
-    return out
+    eids = [f"plan/{int(r)}".encode() for r in rovers]
+    groups = []
+    for idx in _groups([w.shape[0] for w in wps], [len(e) for e in eids]):
+        k0 = int(idx[0])
+        n, n_id = wps[k0].shape[0], len(eids[k0])
+        tmpl, x_at = _plan_template(n)
+        entity = len(head) + len(_ID_KEY) + len(_varint(n_id)) + n_id + len(tmpl)
+        pre = _SCENE_KEY + _varint(entity) + head + _ID_KEY + _varint(n_id)
+        parts = [pre, _strings([eids[k] for k in idx])]
+        if n:
+            v = np.stack([wps[k] for k in idx]).view(np.uint8)           # (G, n, 16): x, y of each waypoint
+            end = 0
+            for c, at in enumerate(x_at):   # the template between the values, the values' bytes
+                parts += [tmpl[end:at], v[:, c % n, 0:8], tmpl[at + 8:at + 9], v[:, c % n, 8:16]]
+                end = at + 17
+            parts.append(tmpl[end:])
+        groups.append((idx, parts))
+    return _in_order(len(wps), groups)
 
 
 _ROVER_TEXT = _text_common(0.0, 0.0, 0.45, _WHITE, 0.25)  # a rover's label but its text
@@ -300,21 +360,23 @@ def _rover_common(radius: float) -> bytes:
             + _ld(_E_CUBES, _shape(_pose(), (side, side, 0.2), _BLUE)))
 
 
-def _rover_entity(rover: int, common: bytes) -> bytes:
-    frame = f"rover/{int(rover)}".encode()
-    label = str(int(rover)).encode()
-    if len(frame) > 0x7F:   # (a one-byte length below)
-        return common + _str(_E_FRAME, frame.decode()) + _str(_E_ID, frame.decode()) + \
-            _ld(_E_TEXTS, _ROVER_TEXT + _str(6, label.decode()))
-    n = bytes((len(frame),))
-    return b"".join((common, _FRAME_KEY, n, frame, _ID_KEY, n, frame, _ld(_E_TEXTS, _ROVER_TEXT + b"\x32"
-                                                                         + bytes((len(label),)) + label)))
-
-
-_FRAME_KEY, _ID_KEY = _varint(_E_FRAME << 3 | 2), _varint(_E_ID << 3 | 2)
-
-
-_SCENE_KEY = _varint(_SCENE_ENTITIES << 3 | 2)
+def _rover_records(rovers, radius) -> bytes:
+    """The SceneUpdate records of the entities ``rover/<rover>`` of ``rovers`` (footprint radii
+    ``radius``, m): the parts every rover of a radius shares (:func:`_rover_common`), then its
+    frame ``rover/<id>``, its id (the same) and its label (the id's digits); the rovers of one
+    radius and ids of one length a template each."""
+    frames = [f"rover/{int(r)}".encode() for r in rovers]
+    groups = []
+    for idx in _groups(radius, [len(f) for f in frames]):
+        k0 = int(idx[0])
+        common, n_f = _rover_common(radius[k0]), len(frames[k0])
+        text = _ROVER_TEXT + b"\x32" + _varint(n_f - 6)                 # the label's key and length, then its digits
+        text_head = _varint(_E_TEXTS << 3 | 2) + _varint(len(text) + n_f - 6) + text
+        entity = len(common) + 2 * (len(_FRAME_KEY) + len(_varint(n_f)) + n_f) + len(text_head) + n_f - 6
+        f = _strings([frames[k] for k in idx])
+        groups.append((idx, [_SCENE_KEY + _varint(entity) + common + _FRAME_KEY + _varint(n_f), f,
+                             _ID_KEY + _varint(n_f), f, text_head, f[:, 6:]]))
+    return _in_order(len(frames), groups)
 
 
 def _scene(entities) -> bytes:
@@ -337,8 +399,22 @@ _TRAIL_LINE_TAIL = _ld(6, _colour(0.35, 0.65, 1.0, 0.7))
 
 def _values(x, y, heading) -> np.ndarray:
     """(…, 4) float64 x, y, qz, qw of poses (a NaN heading: the identity's rotation)."""
-    h = np.where(np.isfinite(heading), heading, 0.0) / 2
-    return np.stack([x, y, np.sin(h), np.cos(h)], axis=-1).astype(_F8)
+    h = np.multiply(heading, 0.5, dtype=_F8)
+    h[~np.isfinite(h)] = 0.0
+    out = np.empty(h.shape + (4,), dtype=_F8)
+    out[..., 0], out[..., 1] = x, y
+    np.sin(h, out=out[..., 2])
+    np.cos(h, out=out[..., 3])
+    return out
+
+
+def _fields(offsets, itemsize: int) -> np.dtype:
+    """A record of ``itemsize`` bytes seen as its float64s at byte ``offsets`` (fields f0, f1, …)."""
+    return np.dtype({"names": [f"f{k}" for k in range(len(offsets))], "formats": [_F8] * len(offsets),
+                     "offsets": list(offsets), "itemsize": itemsize})
+
+
+_POINT_FIELDS = _fields(_POINT_OFFSETS, _POINT_RECORD.size)   # a trail point's x and y
 
 
 class _Transforms:
@@ -348,9 +424,9 @@ class _Transforms:
     1 s, 1.2 s … are time stamps of four lengths), the values put into it."""
 
     def __init__(self, ids):
-        child = [_str(3, f"rover/{int(i)}") for i in ids]
-        self._static = np.frombuffer(b"".join(_TRANSLATION_ROTATION.tobytes() + _str(2, "world") + c
-                                              for c in child), dtype=np.uint8)
+        child = [_str(3, f"rover/{i}") for i in np.asarray(ids, dtype=np.int64).tolist()]
+        fixed = _TRANSLATION_ROTATION.tobytes() + _str(2, "world")
+        self._static = np.frombuffer(b"".join([fixed + c for c in child]), dtype=np.uint8)
         self._static_len = np.array([_TRANSLATION_ROTATION.size + 7 + len(c) for c in child], dtype=np.int64)
         self._templates: dict[int, tuple] = {}
         # runs of consecutive rovers whose static parts are as long (ids of as many digits): each
@@ -376,7 +452,9 @@ class _Transforms:
                 rows[:, 0], rows[:, 1] = 0x0A, n_static + 2 + n_ts
                 rows[:, 2:2 + n_static] = static
                 rows[:, 2 + n_static], rows[:, 3 + n_static] = 0x0A, n_ts   # the time stamp's key, length
-                runs.append((a, b, s0, n, 4 + n_static))                    # (its bytes: put in by encode)
+                values = buf[s0:s0 + (b - a) * n].view(_fields([2 + at for at in _TR_OFFSETS], n))
+                runs.append((a, b, rows[:, 4 + n_static:4 + n_static + n_ts],   # (filled by encode)
+                             [values[f"f{k}"] for k in range(4)]))
                 s0 += (b - a) * n
             return buf, runs, rec
         start = np.concatenate([[0], np.cumsum(rec)[:-1]]).astype(np.int64)
@@ -400,18 +478,16 @@ class _Transforms:
         tpl = self._templates.get(ts.size)
         if tpl is None:
             tpl = self._templates[ts.size] = self._template(ts.size)
-        tmpl, runs, lengths = tpl   # each rover record's length
-        buf = tmpl.copy()
-        v = values.view(np.uint8).reshape(-1, 32)
+        buf, runs, lengths = tpl   # each rover record's length
         if isinstance(runs, tuple):
+            v = values.view(np.uint8).reshape(-1, 32)
             buf[runs[0]] = ts
             buf[runs[1]] = v
-        else:
-            for a, b, s0, n, ts_at in runs:
-                rows = buf[s0:s0 + (b - a) * n].reshape(b - a, n)
-                rows[:, ts_at:ts_at + ts.size] = ts
-                for k, at in enumerate(_TR_OFFSETS):
-                    rows[:, 2 + at:2 + at + 8] = v[a:b, 8 * k:8 * k + 8]
+        else:   # the template's buffer filled in place (all but the time stamp and the values fixed)
+            for a, b, stamp, fields in runs:
+                stamp[:] = ts
+                for k, f in enumerate(fields):
+                    f[:] = values[a:b, k]
         if not ok.all():   # the records of the rovers with a pose only
             buf = buf[np.repeat(ok, lengths)]
         return buf.tobytes()
@@ -431,7 +507,7 @@ class FoxgloveRecorder:
         self._next_sample = -math.inf
         self._next_trail = TRAIL_EVERY_S
         self._trail: list[np.ndarray] = []  # (R, 2) positions sampled once a second, the last TRAIL_POSES
-        self._trail_ids: list[bytes] | None = None  # each trail entity's id field
+        self._trail_ids: list[bytes] | None = None  # each trail entity's id
         self._tf = _Transforms(self.ids)
 
     def header(self, room, waypoints, footprint_radius_m, *, extent=None) -> None:
@@ -440,18 +516,13 @@ class FoxgloveRecorder:
         and the rovers themselves (footprint radii ``footprint_radius_m`` (R,), m; None: not known)."""
         radius = np.broadcast_to(np.asarray(_BOX_RADIUS_M if footprint_radius_m is None else footprint_radius_m,
                                             dtype=float), self.ids.shape)
-        parts = _room_entities(room, extent)
-        parts += _plan_entities(0.0, self.ids.tolist(), waypoints)
-        common: dict[float, bytes] = {}  # a rover's entity but its id: the same for every rover of a size
-        for rid, r in zip(self.ids.tolist(), radius.tolist()):
-            if r not in common:
-                common[r] = _rover_common(r)
-            parts.append(_rover_entity(rid, common[r]))
-        self.w.write_foxglove_raw(SCENE, 0.0, _scene(parts))
+        self.w.write_foxglove_raw(SCENE, 0.0, _scene(_room_entities(room, extent))
+                                  + _plan_records(0.0, self.ids.tolist(), waypoints)
+                                  + _rover_records(self.ids.tolist(), radius.tolist()))
 
     def plan(self, t: float, rover: int, waypoints) -> None:
         """Rover ``rover``'s new plan from ``t``."""
-        self.w.write_foxglove_raw(SCENE, t, _scene([_plan_entity(t, rover, waypoints)]))
+        self.w.write_foxglove_raw(SCENE, t, _plan_records(t, [rover], [waypoints]))
 
     def poses(self, t: float, x, y, heading) -> None:
         """The rovers' poses at ``t`` (R,) each (NaN: a rover without one): written as transforms at
@@ -480,29 +551,31 @@ class FoxgloveRecorder:
         ok = np.isfinite(p[:, :, 0]) & np.isfinite(p[:, :, 1])
         rec = np.empty(p.shape[:2] + (_POINT_RECORD.size,), dtype=np.uint8)
         rec[:] = _POINT_RECORD
-        v = np.ascontiguousarray(p, dtype=_F8).view(np.uint8)  # (R, K, 16)
-        for k, at in enumerate(_POINT_OFFSETS):
-            rec[:, :, at:at + 8] = v[:, :, 8 * k:8 * k + 8]
+        xy = rec.view(_POINT_FIELDS)[..., 0]   # (R, K) records: their x and y
+        xy["f0"], xy["f1"] = p[:, :, 0], p[:, :, 1]
         head = _ld(_E_TIMESTAMP, _timestamp(t)) + _str(_E_FRAME, "world")
         if self._trail_ids is None:
-            self._trail_ids = [_str(_E_ID, f"trail/{rid}") for rid in self.ids.tolist()]
-        every = ok.all(axis=1)
-        whole = rec.tobytes()
-        size = rec.shape[1] * rec.shape[2]
-        full = _ld(_E_LINES, _TRAIL_LINE_HEAD + b"\0" * size + _TRAIL_LINE_TAIL)   # a whole trail's line: its
-        line_head = full[:len(full) - size - len(_TRAIL_LINE_TAIL)]                    # prefix, the points, the tail
-        parts = []
-        for j, eid in enumerate(self._trail_ids):
-            if every[j]:
-                points, pre = whole[j * size:(j + 1) * size], line_head
-            else:
-                points = rec[j][ok[j]].tobytes()
-                pre = _varint(_E_LINES << 3 | 2) + _varint(len(_TRAIL_LINE_HEAD) + len(points)
-                                                           + len(_TRAIL_LINE_TAIL)) + _TRAIL_LINE_HEAD
-            body = (head, eid, pre, points, _TRAIL_LINE_TAIL) if points else (head, eid)
-            n = sum(map(len, body))
-            parts += (_SCENE_KEY, _varint(n), *body)
-        self.w.write_foxglove_raw(TRAILS, t, b"".join(parts))
+            self._trail_ids = [f"trail/{rid}".encode() for rid in self.ids.tolist()]
+            self._trail_id_len = np.array([len(e) for e in self._trail_ids])
+        count = ok.sum(axis=1)
+        groups = []   # the rovers of as many points and ids as long: a template each
+        for idx in _groups(count, self._trail_id_len):
+            k0 = int(idx[0])
+            m, n_id = int(count[k0]), len(self._trail_ids[k0])
+            eid = _ID_KEY + _varint(n_id)
+            if m:
+                a, b = int(idx[0]), int(idx[-1]) + 1
+                mine = rec[a:b] if b - a == idx.size else rec[idx]
+                points = (mine if m == p.shape[1] else mine[ok[idx]]).reshape(idx.size, -1)
+                line = len(_TRAIL_LINE_HEAD) + points.shape[1] + len(_TRAIL_LINE_TAIL)
+                pre = _varint(_E_LINES << 3 | 2) + _varint(line) + _TRAIL_LINE_HEAD
+                body = len(head) + len(eid) + n_id + len(pre) + points.shape[1] + len(_TRAIL_LINE_TAIL)
+                parts = [_SCENE_KEY + _varint(body) + head + eid, None, pre, points, _TRAIL_LINE_TAIL]
+            else:   # no position: an entity without a line
+                parts = [_SCENE_KEY + _varint(len(head) + len(eid) + n_id) + head + eid, None]
+            parts[1] = _strings([self._trail_ids[k] for k in idx])
+            groups.append((idx, parts))
+        self.w.write_foxglove_raw(TRAILS, t, _in_order(len(count), groups))
 
     def close(self, t: float) -> None:
         """The last trails, at the run's end ``t``."""
