@@ -84,7 +84,7 @@ def test_emergency_stop_reaches_every_rover_within_250ms(fleet, tmp_path):
         fleet.base(mission, out, "--lead", "1.5")
         assert wait_for(lambda: {m.rover for _, _, m in states.snapshot()[-30:] if m.mode == "running"} == {1, 2, 3},
                         30)
-        time.sleep(1.0)
+        time.sleep(2.0)  # past their start's acceleration (in the first second a rover covers 0.13-0.18 m)
         sent = time.time()
         bus.publish(key(fleet.fleet, "command"), Command("estop", sent, None, 1))
         assert wait_for(lambda: {m.rover for _, _, m in states.snapshot() if m.mode == "estopped"} == {1, 2, 3}, 2)
