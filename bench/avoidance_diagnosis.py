@@ -18,16 +18,16 @@ avoidance on, the filter's inputs and outputs recorded at every fifth control ti
   stands (printed first).
 * Doubt coverage: over every recorded rover-sample, how often the true heading error (the
   estimate against ``/rover/truth``) exceeds the doubt, for rovers on their way and parked, and for
-  those whose heading was just read from the estimated velocity (``turned`` 0) or carried on by
-  their commands; how many samples on the way had a doubt over the unsure bound
+  those whose heading was just read from the estimated velocity, from their own track (the
+  chord of their fixes) or carried on by their commands (``OnboardState.heading_source``); how many samples on the way had a doubt over the unsure bound
   (``AvoidanceConfig.unsure_above_rad``, 0.4 rad: the filter then keeps the centre's barriers in
   its first solve) or at π; and how many of the samples
   on the way were blocked (turned right out of a standoff), boxed, on a detour, or commanded slower
-  than 0.05 m/s; and, for headings read from the velocity on the way, by the estimated speed, the
-  true error's 99.9th percentile beside the doubt's median.
+  than 0.05 m/s; and, for headings read on the way (from the velocity, from the track), by the
+  estimated speed, the true error's 99.9th percentile beside the doubt's median.
 
     python bench/avoidance_diagnosis.py [--scenario random100] [--seeds 1,2,3] [--delay S --drop P]
-        [--doubt derived|assumed]
+        [--doubt derived|derived-velocity|derived-read|assumed]
 """
 
 from __future__ import annotations
@@ -54,7 +54,7 @@ SPEED_BANDS = ((0.05, 0.08), (0.08, 0.12), (0.12, 0.2), (0.2, 0.3))
 def _record(sc, path: Path) -> dict:
     """Run ``sc`` into ``path`` with the avoidance's inputs and outputs recorded (module doc)."""
     rec = {k: [] for k in ("tick", "doubt", "infeasible", "blocked", "detour", "pos", "heading", "turned", "done",
-                           "command", "speed")}
+                           "command", "speed", "source")}
     last = {}
     filt, avoid = onboard.safety_filter, lockstep.onboard_avoid
 
@@ -81,6 +81,8 @@ def _record(sc, path: Path) -> dict:
             rec["done"].append(np.array(o.done, dtype=bool))
             rec["command"].append(np.array(o.command))
             rec["speed"].append(np.hypot(o.velocity[:, 0], o.velocity[:, 1]))
+            rec["source"].append(np.zeros(o.ran.size, np.int8) if st.heading_source is None
+                                 else np.array(st.heading_source))
         return st, o
 
     onboard.safety_filter, lockstep.onboard_avoid = safety_filter, onboard_avoid
@@ -155,8 +157,11 @@ def diagnose(sc, path: Path) -> tuple[list[str], dict]:
     over = err > rec["doubt"]
     cover = {"samples": int(over.size), "on its way": int(driving.sum()), "over, on its way": int((over & driving).sum()),
              "over, parked": int((over & ~driving).sum()),
-             "over, on its way, read from velocity": int((over & driving & (rec["turned"] == 0)).sum()),
-             "over, on its way, carried": int((over & driving & (rec["turned"] > 0)).sum()),
+             "over, on its way, read from velocity": int((over & driving & (rec["source"] == 1)).sum()),
+             "over, on its way, read from the track": int((over & driving & (rec["source"] == 2)).sum()),
+             "over, on its way, carried": int((over & driving & (rec["source"] == 0)).sum()),
+             "on its way, read from velocity": int((driving & (rec["source"] == 1)).sum()),
+             "on its way, read from the track": int((driving & (rec["source"] == 2)).sum()),
              "over by 0.3 rad, on its way": int(((err > rec["doubt"] + 0.3) & driving).sum()),
              # how large the doubt is on the way: unsure (the centre's barriers in the first solve), at π
              "doubt over the unsure bound, on its way": int(((rec["doubt"] > cfg.unsure_above_rad)
@@ -168,10 +173,11 @@ def diagnose(sc, path: Path) -> tuple[list[str], dict]:
              "commanded below 0.05 m/s": int(((rec["command"][..., 0] < 0.05) & driving).sum())}
     # headings read from the velocity on the way, by the estimated speed: how many, the true error's
     # 99.9th percentile, the doubt's median (kept as lists: the seeds' samples pooled in main)
-    read = driving & (rec["turned"] == 0)
-    for lo, hi in SPEED_BANDS:
-        m = read & (rec["speed"] >= lo) & (rec["speed"] < hi)
-        cover[f"read {lo}-{hi} m/s"] = (err[m].tolist(), rec["doubt"][m].tolist())
+    for source, name in ((1, "velocity"), (2, "track")):
+        read = driving & (rec["source"] == source)
+        for lo, hi in SPEED_BANDS:
+            m = read & (rec["speed"] >= lo) & (rec["speed"] < hi)
+            cover[f"read {lo}-{hi} m/s from the {name}"] = (err[m].tolist(), rec["doubt"][m].tolist())
     return classes, cover
 
 
@@ -194,15 +200,15 @@ def spin_drift() -> dict:
 
 
 def _set_doubt(doubt, unsure=None) -> None:
-    """Every mission's filter with its heading doubt ``doubt`` ("derived", "assumed", or "derived-read":
+    """Every mission's filter with its heading doubt ``doubt`` ("derived", "assumed", or "derived-velocity": derived, no heading read from the track; "derived-read":
     derived, read whenever fast enough; None: as it is) and its unsure bound ``unsure`` (rad; None:
     as it is)."""
     from roverbed.schema.mission import AvoidanceSpec
     config = AvoidanceSpec.config
     change = {} if unsure is None else {"unsure_rad": unsure}
     if doubt is not None:
-        change.update(heading_doubt="derived" if doubt == "derived-read" else doubt,
-                      carry_when_surer=doubt == "derived")
+        change.update(heading_doubt="assumed" if doubt == "assumed" else "derived",
+                      carry_when_surer=doubt in ("derived", "derived-velocity"), chord_read=doubt == "derived")
     if change:
         AvoidanceSpec.config = lambda self: replace(config(self), **change)
 
@@ -213,9 +219,10 @@ def main() -> None:
     ap.add_argument("--seeds", default="1")
     ap.add_argument("--delay", type=float, default=0.0)
     ap.add_argument("--drop", type=float, default=0.0)
-    ap.add_argument("--doubt", choices=("derived", "derived-read", "assumed"), default=None,
-                    help="the heading doubt (AvoidanceConfig.heading_doubt; derived-read: derived, the heading "
-                         "read whenever fast enough, carry_when_surer off; default: the filter's)")
+    ap.add_argument("--doubt", choices=("derived", "derived-velocity", "derived-read", "assumed"), default=None,
+                    help="the heading doubt (AvoidanceConfig.heading_doubt; derived-velocity: derived, no heading "
+                         "read from the track, chord_read off; derived-read: that and the heading read whenever "
+                         "fast enough, carry_when_surer off; default: the filter's)")
     ap.add_argument("--unsure-rad", type=float, default=None,
                     help="the doubt above which a rover keeps the centre's barriers in its first solve "
                          "(AvoidanceConfig.unsure_rad; default: the filter's, 0.4 rad)")
@@ -240,7 +247,7 @@ def main() -> None:
                   f"{cover}", flush=True)
     print(f"all seeds: never reached {sum(total.values())}: {dict(total)}")
     print(f"  true heading error beyond the doubt: {dict(cover_all)}")
-    print("  headings read from the velocity on the way, by estimated speed: samples, true error's 99.9th "
+    print("  headings read on the way (from the velocity, from the track), by estimated speed: samples, true error's 99.9th "
           "percentile, the doubt's median (rad)")
     for k, (e, d) in pooled.items():
         if e:

@@ -35,9 +35,10 @@ band (1e9: the thesis's rule, a pass anywhere).
 The filter's cost is printed beside its numpy reference's (``filter._safety_filter_reference``,
 the filter as it was before it was compiled) on the same crowds.
 
-``--doubt derived|derived-read|assumed``: the rovers' heading doubt (``AvoidanceConfig.heading_doubt``,
-:mod:`roverbed.avoidance.doubt`; ``derived-read``: derived, the heading read from the velocity
-whenever fast enough, ``carry_when_surer`` off; default: the filter's, derived); ``--unsure-rad X``:
+``--doubt derived|derived-velocity|derived-read|assumed``: the rovers' heading doubt
+(``AvoidanceConfig.heading_doubt``, :mod:`roverbed.avoidance.doubt`; ``derived-velocity``: derived,
+no heading read from the track, ``chord_read`` off; ``derived-read``: that, the heading read from the
+velocity whenever fast enough, ``carry_when_surer`` off; default: the filter's, derived); ``--unsure-rad X``:
 the doubt above which a rover keeps the centre's barriers in its first solve (``unsure_rad``;
 default 0.4 rad).
 
@@ -256,15 +257,15 @@ def _central_cost(r: int, rng) -> tuple[float, float]:
 
 
 def _set_doubt(doubt, unsure=None) -> None:
-    """Every mission's filter with its heading doubt ``doubt`` ("derived", "assumed", or "derived-read":
+    """Every mission's filter with its heading doubt ``doubt`` ("derived", "assumed", or "derived-velocity": derived, no heading read from the track; "derived-read":
     derived, read whenever fast enough; None: as it is) and its unsure bound ``unsure`` (rad; None:
     as it is)."""
     from roverbed.schema.mission import AvoidanceSpec
     config = AvoidanceSpec.config
     change = {} if unsure is None else {"unsure_rad": unsure}
     if doubt is not None:
-        change.update(heading_doubt="derived" if doubt == "derived-read" else doubt,
-                      carry_when_surer=doubt == "derived")
+        change.update(heading_doubt="assumed" if doubt == "assumed" else "derived",
+                      carry_when_surer=doubt in ("derived", "derived-velocity"), chord_read=doubt == "derived")
     if change:
         AvoidanceSpec.config = lambda self: replace(config(self), **change)
 
@@ -287,9 +288,10 @@ def main() -> None:
     ap.add_argument("--brute-force-max", type=int, default=None,
                     help="the filter's BRUTE_FORCE_MAX (neighbours heard up to which it compares each rover with "
                          "each, past which it asks a k-d tree)")
-    ap.add_argument("--doubt", choices=("derived", "derived-read", "assumed"), default=None,
-                    help="the heading doubt (AvoidanceConfig.heading_doubt; derived-read: derived, the heading "
-                         "read whenever fast enough, carry_when_surer off; default: the filter's)")
+    ap.add_argument("--doubt", choices=("derived", "derived-velocity", "derived-read", "assumed"), default=None,
+                    help="the heading doubt (AvoidanceConfig.heading_doubt; derived-velocity: derived, no heading "
+                         "read from the track, chord_read off; derived-read: that and the heading read whenever "
+                         "fast enough, carry_when_surer off; default: the filter's)")
     ap.add_argument("--unsure-rad", type=float, default=None,
                     help="the doubt above which a rover keeps the centre's barriers in its first solve "
                          "(AvoidanceConfig.unsure_rad; default: the filter's, 0.4 rad)")

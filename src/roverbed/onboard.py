@@ -63,6 +63,7 @@ import numpy as np
 
 from ._batch import put_rows, take_rows, where_rows
 from .avoidance import AvoidanceConfig, EscapeState, Neighbours, escape_update, read_doubt, safety_filter, turn_doubt
+from .avoidance.doubt import TrackHistory, chord_read, track_step
 from .control import (ControllerConfig, ControlStep, Controller, Estimate, Plan, PlanState, WaypointController,
                       heading_from_velocity, start_plan)
 from .estimation import (SteadyStateGains, ThesisLoopState, TrackState, gate_threshold, steady_state_gains,
@@ -137,7 +138,12 @@ class OnboardState:
     (:class:`roverbed.avoidance.EscapeState`; None: no avoidance kept it); ``turned_net`` (R,) rad
     the same turn signed (its net), ``carried_s`` (R,) s how long it was carried with the wheels
     turning, ``read_doubt`` (R,) rad the doubt of the heading when it was last read (NaN: the start
-    pose's) — :mod:`roverbed.avoidance.doubt` (None: no avoidance kept them)."""
+    pose's) — :mod:`roverbed.avoidance.doubt` (None: no avoidance kept them); ``latest_sigma`` (R,) m
+    the newest fix's standard deviation along its covariance's widest axis (NaN: none; None: not
+    received yet); ``track_history`` the rover's newest fixes and its commands' sums
+    (:class:`roverbed.avoidance.doubt.TrackHistory`), ``heading_source`` (R,) int8 how the last tick's
+    heading was had — 0 carried on by the commands (or the start pose), 1 read from the velocity, 2
+    read from the track (None: no avoidance kept them)."""
 
     loop: ThesisLoopState | None
     track: TrackState | None
@@ -153,6 +159,9 @@ class OnboardState:
     turned_net: np.ndarray | None = None
     carried_s: np.ndarray | None = None
     read_doubt: np.ndarray | None = None
+    latest_sigma: np.ndarray | None = None
+    track_history: TrackHistory | None = None
+    heading_source: np.ndarray | None = None
 
     def __len__(self) -> int:
         return self.heading.shape[0]
@@ -221,23 +230,43 @@ def onboard_avoid(config: OnboardConfig, avoid: OnboardAvoidance, before: Onboar
     wheels = np.any(before.command[:, :2] != 0.0, axis=1)
     moved = np.where(wheels & np.isfinite(dt), dt, 0.0)
     derived = fc.heading_doubt == "derived"
+    history, heading_source = before.track_history, before.heading_source
     if derived:
         read_now = read_doubt(fc, state.track, out.velocity, before.command[:, 1], avoid.width_m)
         kept = read0 + turn_doubt(fc, net0 + step, turned0 + np.abs(step), carried0 + moved)
         carry = slow | (fc.carry_when_surer & ran & np.isfinite(dt) & (kept < read_now))
+        chord = np.zeros(ran.shape, dtype=bool)
+        if fc.chord_read:
+            if history is None:
+                history = TrackHistory.new(ran.shape[0], fc.chord_history)
+            sigma = np.full(ran.shape, np.nan) if state.latest_sigma is None else state.latest_sigma
+            history = track_step(history, ran, step, moved, state.latest_t, state.latest_pos, sigma)
+            c_heading, c_doubt, c_read, c_net, c_turned, c_carried = chord_read(fc, history)
+            # the track's read where it is the surest of the three (min of sound bounds)
+            chord = ran & (c_doubt < np.where(carry, kept, read_now))
     else:
         carry = slow
+        chord = np.zeros(ran.shape, dtype=bool)
+    carry = carry & ~chord
     heading = state.heading
     turn = np.where(carry, step, 0.0)
     if carry.any():
         heading = np.where(carry, (before.heading + turn + np.pi) % (2 * np.pi) - np.pi, heading)
+    if chord.any():
+        heading = np.where(chord, c_heading, heading)
+    if carry.any() or chord.any():
         out = replace(out, heading=np.where(ran, heading, out.heading))
     turned = np.where(ran, np.where(carry, turned0 + np.abs(turn), 0.0), turned0)
     net = np.where(ran, np.where(carry, net0 + turn, 0.0), net0)
     carried = np.where(ran, np.where(carry, carried0 + moved, 0.0), carried0)
+    if chord.any():
+        turned, net, carried = (np.where(chord, c_turned, turned), np.where(chord, c_net, net),
+                                np.where(chord, c_carried, carried))
     if derived:
-        read = np.where(ran & ~carry, read_now, read0)
-        heading_error = np.minimum(np.pi, np.where(carry, read + turn_doubt(fc, net, turned, carried), read))
+        read = np.where(ran & ~carry, np.where(chord, c_read, read_now), read0)
+        heading_error = np.minimum(np.pi, np.where(carry | chord, read + turn_doubt(fc, net, turned, carried), read))
+        heading_source = np.zeros(ran.shape, dtype=np.int8) if heading_source is None else heading_source
+        heading_source = np.where(ran, np.where(chord, 2, np.where(carry, 0, 1)), heading_source).astype(np.int8)
     else:
         read = read0
         heading_error = np.minimum(np.pi, fc.heading_error_rad + fc.turn_error_ratio * turned)
@@ -261,7 +290,7 @@ def onboard_avoid(config: OnboardConfig, avoid: OnboardAvoidance, before: Onboar
     command = state.command.copy()
     command[idx] = res.command
     return (replace(state, command=command, heading=heading, turned=turned, turned_net=net, carried_s=carried,
-                    read_doubt=read, escape=escape),
+                    read_doubt=read, escape=escape, track_history=history, heading_source=heading_source),
             replace(out, command=command))
 
 
@@ -312,6 +341,12 @@ def onboard_join(state: OnboardState, rows, new: OnboardState) -> OnboardState:
         new = replace(new, read_doubt=np.full(k, np.nan))     # NaN: its start pose's heading (the assumed doubt)
     if state.escape is not None and new.escape is None:
         new = replace(new, escape=EscapeState.new(k))
+    if state.latest_sigma is not None and new.latest_sigma is None:
+        new = replace(new, latest_sigma=np.full(k, np.nan))
+    if state.track_history is not None and new.track_history is None:
+        new = replace(new, track_history=TrackHistory.new(k, state.track_history.t.shape[1]))
+    if state.heading_source is not None and new.heading_source is None:
+        new = replace(new, heading_source=np.zeros(k, dtype=np.int8))
     return put_rows(state, np.asarray(rows), new)
 
 
@@ -332,11 +367,17 @@ def onboard_receive(config: OnboardConfig, state: OnboardState, t, position, cov
     latest_t = np.where(ok, t, state.latest_t)
     latest_pos = np.where(ok[:, None], pos[:, :2], state.latest_pos)
     altitude = np.where(ok, pos[:, 2] if pos.shape[1] == 3 else np.nan, state.altitude)
+    c = cov[:, :2, :2]
+    half, mean = 0.5 * (c[:, 0, 0] - c[:, 1, 1]), 0.5 * (c[:, 0, 0] + c[:, 1, 1])
+    widest = np.sqrt(np.maximum(mean + np.hypot(half, c[:, 0, 1]), 0.0))     # its largest eigenvalue's root
+    previous = np.full(r, np.nan) if state.latest_sigma is None else state.latest_sigma
+    latest_sigma = np.where(ok & np.isfinite(widest), widest, np.where(ok, np.nan, previous))
     track = state.track
     if track is not None and ok.any():
         track, _ = update(track, t[:, None], pos[:, None, :2], cov[:, None, :2, :2], config.accel_psd,
                           valid=ok[:, None], gate=config.gate)
-    return replace(state, latest_t=latest_t, latest_pos=latest_pos, altitude=altitude, track=track)
+    return replace(state, latest_t=latest_t, latest_pos=latest_pos, altitude=altitude, track=track,
+                   latest_sigma=latest_sigma)
 
 
 def onboard_tick(config: OnboardConfig, plan: Plan, state: OnboardState, t_now, active=None

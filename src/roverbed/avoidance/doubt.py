@@ -33,9 +33,12 @@ The doubt (``AvoidanceConfig.heading_doubt = "derived"``):
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
-__all__ = ["read_doubt", "turn_doubt", "turn_error_cover"]
+__all__ = ["TrackHistory", "chord_read", "read_doubt", "sideslip_cover", "track_step", "turn_doubt",
+           "turn_error_cover"]
 
 
 def read_doubt(cfg, track, velocity, differential, width_m: float) -> np.ndarray:
@@ -109,4 +112,136 @@ def turn_error_cover(models=None, runs: int = 2000, seed: int = 0, percentile: f
         out[model] = {"centre": float(np.percentile(np.abs(0.5 * (lo + hi)), percentile)),
                       "spread": float(np.percentile(0.5 * (hi - lo), percentile)),
                       "wheels": float(np.percentile(rate, percentile))}
+    return out
+
+
+@dataclass(frozen=True)
+class TrackHistory:
+    """A rover's own recent fixes, newest first (R, N): ``t`` s, ``x``, ``y`` m, ``sigma`` m (the
+    fix's standard deviation along its covariance's widest axis), and the commands' running sums
+    at the tick that took it — ``turn`` rad (signed, ``Σ ΔV / L dt``), ``spread`` rad (``Σ |ΔV /
+    L dt|``), ``wheels`` s (time with the wheels turning) — with ``slop`` rad / ``slop_s`` s the
+    last tick's share of them (the fix was taken within it); ``now_turn``, ``now_spread``,
+    ``now_wheels`` (R,) the sums now. NaN ``t``: no fix there yet. Bounded: N fixes kept
+    (``AvoidanceConfig.chord_history``)."""
+
+    t: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    sigma: np.ndarray
+    turn: np.ndarray
+    spread: np.ndarray
+    wheels: np.ndarray
+    slop: np.ndarray
+    slop_s: np.ndarray
+    now_turn: np.ndarray
+    now_spread: np.ndarray
+    now_wheels: np.ndarray
+
+    @staticmethod
+    def new(r: int, n: int) -> "TrackHistory":
+        """``r`` rovers with no fix kept, ``n`` kept at most."""
+        nan, z = np.full((r, n), np.nan), np.zeros((r, n))
+        return TrackHistory(t=nan, x=nan.copy(), y=nan.copy(), sigma=nan.copy(), turn=z, spread=z.copy(),
+                            wheels=z.copy(), slop=z.copy(), slop_s=z.copy(), now_turn=np.zeros(r),
+                            now_spread=np.zeros(r), now_wheels=np.zeros(r))
+
+    def __len__(self) -> int:
+        return self.t.shape[0]
+
+
+def track_step(hist: TrackHistory, ran, step, moved, fix_t, fix_xy, fix_sigma) -> TrackHistory:
+    """``hist`` after a tick: for the rovers that ``ran`` (R,), the command's turn ``step`` (R,) rad
+    (``ΔV / L dt``) and wheel time ``moved`` (R,) s since their last tick added to the sums, and
+    their newest fix (``fix_t`` (R,), ``fix_xy`` (R, 2), ``fix_sigma`` (R,)) put first where it is
+    newer than the newest kept."""
+    ran = np.asarray(ran, dtype=bool)
+    step = np.where(ran, step, 0.0)
+    moved = np.where(ran, moved, 0.0)
+    now_turn, now_spread, now_wheels = hist.now_turn + step, hist.now_spread + np.abs(step), hist.now_wheels + moved
+    fix_t = np.asarray(fix_t, dtype=float)
+    new = ran & np.isfinite(fix_t) & ~(fix_t <= hist.t[:, 0]) & np.isfinite(fix_xy).all(axis=1) \
+        & np.isfinite(fix_sigma)
+    out = {}
+    for name, value in (("t", fix_t), ("x", fix_xy[:, 0]), ("y", fix_xy[:, 1]), ("sigma", fix_sigma),
+                        ("turn", now_turn), ("spread", now_spread), ("wheels", now_wheels), ("slop", np.abs(step)),
+                        ("slop_s", moved)):
+        a = getattr(hist, name)
+        shifted = np.concatenate([np.asarray(value, dtype=float)[:, None], a[:, :-1]], axis=1)
+        out[name] = np.where(new[:, None], shifted, a)
+    return TrackHistory(now_turn=now_turn, now_spread=now_spread, now_wheels=now_wheels, **out)
+
+
+def chord_read(cfg, hist: TrackHistory):
+    """The heading read from each rover's track (module doc, *read from the track*): over every
+    chord from its newest kept fix back to an older one at least ``chord_min_m`` long whose
+    commands turned at most ``chord_max_turn_rad`` in all, the surest. Returns ``heading`` (R,)
+    rad now, ``doubt`` (R,) rad now, and, to carry it on from, ``read`` (R,) the doubt of the
+    heading at the chord's reference instant, ``net``, ``turned`` rad and ``carried`` s the commands'
+    turn (signed, absolute) and wheel time since then — ``doubt = read + turn_doubt(net, turned,
+    carried)``. Rovers without such a chord: doubt ``inf`` (heading NaN)."""
+    a, b, c = cfg.turn_net_ratio, cfg.turn_spread_ratio, cfg.wheel_turn_rate_radps
+    x0, y0, s0 = hist.x[:, :1], hist.y[:, :1], hist.sigma[:, :1]
+    dx, dy = x0 - hist.x[:, 1:], y0 - hist.y[:, 1:]                   # (R, N-1): chords to each older fix
+    length = np.hypot(dx, dy)
+    # the commanded turn's range over the chord's window (its newest fix back to fix j), widened by
+    # fix j's tick (the fix was taken within it)
+    hi = np.maximum.accumulate(hist.turn, axis=1)[:, 1:]
+    lo = np.minimum.accumulate(hist.turn, axis=1)[:, 1:]
+    slop, slop_s = hist.slop[:, 1:], hist.slop_s[:, 1:]
+    ref = 0.5 * (hi + lo)                                             # Θ at the reference instant
+    dev = 0.5 * (hi - lo) + slop                                      # |Θ(s) − Θ_ref| over the window
+    spread = hist.spread[:, :1] - hist.spread[:, 1:] + slop           # Σ |turn| over the window
+    wheels = hist.wheels[:, :1] - hist.wheels[:, 1:] + slop_s
+    with np.errstate(invalid="ignore", divide="ignore"):
+        noise = np.arcsin(np.minimum(1.0, cfg.chord_sigmas * (s0 + hist.sigma[:, 1:]) / length))
+        read = noise + (1.0 + a) * dev + b * spread + c * wheels + cfg.track_slip_rad
+    ok = (length >= cfg.chord_min_m) & (spread <= cfg.chord_max_turn_rad) & np.isfinite(read) & (noise < 0.5 * np.pi)
+    net = hist.now_turn[:, None] - ref
+    turned = hist.now_spread[:, None] - hist.spread[:, 1:] + slop      # since the window's start: a bound
+    carried = hist.now_wheels[:, None] - hist.wheels[:, 1:] + slop_s
+    doubt = np.where(ok, read + turn_doubt(cfg, net, turned, carried), np.inf)
+    r = doubt.shape[0]
+    if doubt.shape[1] == 0:
+        nan = np.full(r, np.nan)
+        return nan, np.full(r, np.inf), nan, nan, nan, nan
+    j = np.argmin(doubt, axis=1)
+    rows = np.arange(r)
+    pick = lambda v: v[rows, j]                                        # noqa: E731
+    best = pick(doubt)
+    found = np.isfinite(best)
+    heading = np.arctan2(pick(dy), pick(dx)) + pick(net)
+    heading = np.where(found, (heading + np.pi) % (2 * np.pi) - np.pi, np.nan)
+    return (heading, best, np.where(found, pick(read), np.nan), np.where(found, pick(net), np.nan),
+            np.where(found, pick(turned), np.nan), np.where(found, pick(carried), np.nan))
+
+
+def sideslip_cover(models=None, runs: int = 200, seed: int = 0, dt: float = 0.05, disturbance: bool = True) -> dict:
+    """The largest angle, per model of :mod:`roverbed.vehicles`, between the way a rover's centre
+    moves over a step and its heading at the step's middle (its sideslip), over ``runs`` runs of
+    every command :func:`turn_error_cover` takes, held for ``dt`` and for 1 s: what the chord of a
+    track may lie off the heading beyond its curvature (module doc)."""
+    from ..vehicles.skid_steer import HEADING, MODELS, P3AT, SkidSteer, X, Y
+
+    wheel = P3AT.max_wheel_speed_mps
+    vv, dd = np.meshgrid(np.linspace(0.05, wheel, 14), np.linspace(-2 * wheel, 2 * wheel, 61))
+    vv, dd = vv.ravel(), dd.ravel()
+    ok = np.abs(dd) <= 2.0 * (wheel - vv) + 1e-12
+    vv, dd = vv[ok], dd[ok]
+    rng = np.random.default_rng(seed)
+    out = {}
+    for model in (MODELS if models is None else models):
+        veh = SkidSteer(model=model, disturbance=disturbance)
+        s0 = veh.initial_state(rng.uniform(-1.0, 1.0, (runs, 3)) * [5.0, 5.0, np.pi], rng if disturbance else None)
+        s = np.repeat(s0, vv.size, axis=0)
+        cmd = np.tile(np.stack([vv, dd], axis=1), (runs, 1))
+        worst = 0.0
+        for h in (dt, 1.0):
+            after = veh.move(s, cmd, h)
+            turn = (after[:, HEADING] - s[:, HEADING] + np.pi) % (2 * np.pi) - np.pi
+            way = np.arctan2(after[:, Y] - s[:, Y], after[:, X] - s[:, X])
+            moved = np.hypot(after[:, Y] - s[:, Y], after[:, X] - s[:, X]) > 1e-6
+            off = np.abs((way - (s[:, HEADING] + 0.5 * turn) + np.pi) % (2 * np.pi) - np.pi)
+            worst = max(worst, float(off[moved].max(initial=0.0)))
+        out[model] = worst
     return out

@@ -204,6 +204,20 @@ class AvoidanceConfig:
     read_sigmas : ``k``, the velocity's standard deviations across its direction a heading read
         from it may be off (default 1: measured, the time-stamped filter's covariance overstates
         the velocity's error — module doc of :mod:`~roverbed.avoidance.doubt`, README).
+    chord_read : with the derived doubt, a rover also reads its heading from its own track — the
+        chord from its newest fix back to an older one, turned on by the commands since
+        (:func:`~roverbed.avoidance.doubt.chord_read`) — where that doubt is the smallest (default
+        True; False: the velocity and the carried heading only, as before).
+    chord_history : how many of its newest fixes a rover keeps for that (default 40: 2 s at 20 Hz).
+    chord_min_m : the shortest chord read, m (default 0.05).
+    chord_sigmas : the fixes' standard deviations (each along its covariance's widest axis) a
+        chord's ends may be off (default 3.29: the normal's two-sided 99.9 %).
+    chord_max_turn_rad : the most the commands may have turned (in absolute value) over a chord
+        read (default 0.2 rad: near straight).
+    track_slip_rad : how far a rover's track may run off its heading beyond the turn (its
+        sideslip), rad (default 1e-6: :func:`~roverbed.avoidance.doubt.sideslip_cover` measures at most
+        2.3e-13 rad in every vehicle model, the rounding of their arcs — their centres move along
+        their headings).
     unsure_rad : a rover whose doubt exceeds this keeps the centre's barriers in its first solve
         too (default None: ``2 heading_error_rad``, 0.4 rad).
     turn_net_ratio, turn_spread_ratio, wheel_turn_rate_radps : ``a``, ``b``, ``c`` of the carried
@@ -244,6 +258,12 @@ class AvoidanceConfig:
     turn_spread_ratio: float = 0.26
     wheel_turn_rate_radps: float = 0.015
     unsure_rad: float | None = None
+    chord_read: bool = True
+    chord_history: int = 40
+    chord_min_m: float = 0.05
+    chord_sigmas: float = 3.29
+    chord_max_turn_rad: float = 0.2
+    track_slip_rad: float = 1e-6
     area: tuple[float, float, float, float] | None = None
     keep_out: tuple[tuple[float, float, float], ...] = ()
     stuck_s: float = 10.0
@@ -255,7 +275,8 @@ class AvoidanceConfig:
         for name in ("margin_m", "range_m", "blocked_ratio", "bias_rad", "turn_keep_ratio", "spin_rad", "moving_mps",
                      "home_m", "yield_m", "yield_mps", "heading_error_rad", "turn_error_ratio", "read_sigmas",
                      "turn_net_ratio", "turn_spread_ratio", "wheel_turn_rate_radps", "stuck_s", "progress_m",
-                     "detour_m", "detour_s"):
+                     "detour_m", "detour_s", "chord_min_m", "chord_sigmas", "chord_max_turn_rad",
+                     "track_slip_rad"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v >= 0):
                 raise ValueError(f"`{name}` must be a finite non-negative number, got {v!r}")
@@ -276,6 +297,9 @@ class AvoidanceConfig:
         if not all(len(d) == 3 and all(np.isfinite(d)) and d[2] >= 0 for d in discs):
             raise ValueError(f"`keep_out` must be discs (x, y, radius ≥ 0), got {self.keep_out!r}")
         object.__setattr__(self, "keep_out", discs)
+        if isinstance(self.chord_history, bool) or not isinstance(self.chord_history, int) \
+                or not 2 <= self.chord_history <= 1000:
+            raise ValueError(f"`chord_history` must be an integer within [2, 1000], got {self.chord_history!r}")
         if isinstance(self.neighbours, bool) or not isinstance(self.neighbours, int) or not 1 <= self.neighbours <= 64:
             raise ValueError(f"`neighbours` must be an integer within [1, 64], got {self.neighbours!r}")
 
