@@ -29,6 +29,28 @@ The doubt (``AvoidanceConfig.heading_doubt = "derived"``):
   measured from :mod:`roverbed.vehicles`' models (:func:`turn_error_cover`: the 99.9th
   percentiles over 2000 runs of each model, the centre and half-range of ``ρ`` over every command
   a carried step may give, ``V ∈ [0, 0.7]``, ``|ΔV| ≤ 2 (0.7 − V)``).
+* **Read from the track** (:func:`chord_read`, ``AvoidanceConfig.chord_read``): a rover keeps its
+  newest fixes (:class:`TrackHistory`, ``chord_history`` of them) with the running sums of its
+  commands' turn ``Θ`` (signed), ``S`` (absolute) and wheel time ``W`` at each. The chord from
+  the newest fix back to an older one is the mean of the directions the rover moved in over the
+  window, so it lies within ``max |θ(s) − θ*|`` of any heading ``θ*`` of the window. The
+  commands turned ``Θ`` over it through a range ``[Θ_lo, Θ_hi]``, so some instant ``s*`` has
+  ``Θ(s*) = Θ_ref``, the range's middle, and every heading of the window is within
+  ``(1 + a) dev + b ΔS + c ΔW`` of ``θ(s*)`` (``dev = (Θ_hi − Θ_lo) / 2``, the turn model above
+  over the window). The fixes' errors move the chord's direction by at most
+  ``asin(k (σ₀ + σ_j) / |chord|)``: their difference has a standard deviation of at most
+  ``σ₀ + σ_j`` whatever their correlation (each ``σ`` along its fix covariance's widest axis),
+  and is taken within ``k = chord_sigmas`` of them; and
+  the vehicle's centre moves along its heading (the models' sideslip, :func:`sideslip_cover`,
+  measured at most 2.3e-13 rad: ``track_slip_rad``). So the heading at ``s*`` is the chord's
+  direction within ``read = asin(k (σ₀ + σ_j) / |chord|) + (1 + a) dev + b ΔS + c ΔW + slip``,
+  and the heading now is that plus ``Θ_now − Θ_ref``, its doubt ``read + a |Θ_now − Θ_ref| + b
+  (S_now − S_j) + c (W_now − W_j)`` — carried on from there like any read. A fix's place in the
+  sums is the tick that took it, somewhere within that tick's step: the step widens ``dev``,
+  ``ΔS`` and ``ΔW``. Chords shorter than ``chord_min_m`` or over which the commands turned more
+  than ``chord_max_turn_rad`` are not read; of the rest the surest is taken, and
+  :func:`roverbed.onboard.onboard_avoid` takes, per rover and tick, the surest of the track's
+  read, the velocity's and the carried heading (each bound sound, so their least is).
 """
 
 from __future__ import annotations
