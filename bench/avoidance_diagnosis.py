@@ -20,8 +20,8 @@ avoidance on, the filter's inputs and outputs recorded at every fifth control ti
   estimate against ``/rover/truth``) exceeds the doubt, for rovers on their way and parked, and for
   those whose heading was just read from the estimated velocity, from their own track (the
   chord of their fixes) or carried on by their commands (``OnboardState.heading_source``); how many samples on the way had a doubt over the unsure bound
-  (``AvoidanceConfig.unsure_above_rad``, 0.4 rad: the filter then keeps the centre's barriers in
-  its first solve) or at π; and how many of the samples
+  (``AvoidanceConfig.unsure_above_rad``: 0 with the track's read, else 0.4 rad; the filter then keeps the centre's barriers in
+  its first solve), over 0.4 rad or at π; and how many of the samples
   on the way were blocked (turned right out of a standoff), boxed, on a detour, or commanded slower
   than 0.05 m/s; and, for headings read on the way (from the velocity, from the track), by the
   estimated speed, the true error's 99.9th percentile beside the doubt's median.
@@ -166,6 +166,7 @@ def diagnose(sc, path: Path) -> tuple[list[str], dict]:
              # how large the doubt is on the way: unsure (the centre's barriers in the first solve), at π
              "doubt over the unsure bound, on its way": int(((rec["doubt"] > cfg.unsure_above_rad)
                                                               & driving).sum()),
+             "doubt over 0.4 rad, on its way": int(((rec["doubt"] > 0.4) & driving).sum()),
              "doubt at pi, on its way": int(((rec["doubt"] >= np.pi - 1e-9) & driving).sum()),
              # where the time on the way goes: samples on the way blocked, boxed, on a detour, slower than 0.05 m/s
              "blocked": int((rec["blocked"] & driving).sum()), "boxed": int((rec["infeasible"] & driving).sum()),
@@ -225,7 +226,7 @@ def main() -> None:
                          "fast enough, carry_when_surer off; default: the filter's)")
     ap.add_argument("--unsure-rad", type=float, default=None,
                     help="the doubt above which a rover keeps the centre's barriers in its first solve "
-                         "(AvoidanceConfig.unsure_rad; default: the filter's, 0.4 rad)")
+                         "(AvoidanceConfig.unsure_rad; default: the filter's, 0 with the track's read, else 0.4 rad)")
     a = ap.parse_args()
     _set_doubt(a.doubt, a.unsure_rad)
     print(f"a rover turning on the spot for 20 s: its centre moved up to {spin_drift()} m")

@@ -40,7 +40,7 @@ the filter as it was before it was compiled) on the same crowds.
 no heading read from the track, ``chord_read`` off; ``derived-read``: that, the heading read from the
 velocity whenever fast enough, ``carry_when_surer`` off; default: the filter's, derived); ``--unsure-rad X``:
 the doubt above which a rover keeps the centre's barriers in its first solve (``unsure_rad``;
-default 0.4 rad).
+default the filter's: 0 with the track's read, else 0.4 rad).
 
 ``--brute-force-max N``: the filter's neighbours found by comparing each rover with each up to N
 heard (its ``BRUTE_FORCE_MAX``, 256), by a k-d tree past it (0: always the tree).
@@ -294,7 +294,7 @@ def main() -> None:
                          "fast enough, carry_when_surer off; default: the filter's)")
     ap.add_argument("--unsure-rad", type=float, default=None,
                     help="the doubt above which a rover keeps the centre's barriers in its first solve "
-                         "(AvoidanceConfig.unsure_rad; default: the filter's, 0.4 rad)")
+                         "(AvoidanceConfig.unsure_rad; default: the filter's, 0 with the track's read, else 0.4 rad)")
     half = ap.add_mutually_exclusive_group()
     half.add_argument("--on-only", action="store_true")
     half.add_argument("--off-only", action="store_true")

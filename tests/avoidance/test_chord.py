@@ -167,3 +167,10 @@ def test_a_crawling_rover_reads_its_heading_from_its_fixes_where_its_velocity_is
     joined = onboard_join(ob, np.array([0]), fresh)
     assert joined.track_history.t.shape == (1, cfg.chord_history) and np.isnan(joined.track_history.t).all()
     assert joined.heading_source[0] == 0 and np.isnan(joined.latest_sigma[0])
+
+
+def test_every_rover_keeps_the_centres_barriers_with_the_tracks_read_by_default_and_above_0_4_rad_without():
+    assert AvoidanceConfig().unsure_above_rad == 0.0
+    assert AvoidanceConfig(chord_read=False).unsure_above_rad == pytest.approx(0.4)
+    assert AvoidanceConfig(heading_doubt="assumed").unsure_above_rad == pytest.approx(0.4)
+    assert AvoidanceConfig(unsure_rad=0.3).unsure_above_rad == pytest.approx(0.3)

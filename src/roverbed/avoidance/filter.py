@@ -219,7 +219,9 @@ class AvoidanceConfig:
         2.3e-13 rad in every vehicle model, the rounding of their arcs — their centres move along
         their headings).
     unsure_rad : a rover whose doubt exceeds this keeps the centre's barriers in its first solve
-        too (default None: ``2 heading_error_rad``, 0.4 rad).
+        too (default None: 0 with the track's read — every rover, its doubt then mostly small, keeps
+        them; measured: with 0.4 the twenty-rover swap came to 0.802 m, inside the margin, its
+        headings within their doubts — otherwise ``2 heading_error_rad``, 0.4 rad).
     turn_net_ratio, turn_spread_ratio, wheel_turn_rate_radps : ``a``, ``b``, ``c`` of the carried
         heading's doubt ``a |Σ turn| + b Σ |turn| + c t`` (defaults 0.22, 0.26, 0.015 rad/s: the
         99.9th percentiles of :func:`~roverbed.avoidance.doubt.turn_error_cover`, 0.212, 0.256,
@@ -306,8 +308,11 @@ class AvoidanceConfig:
     @property
     def unsure_above_rad(self) -> float:
         """The doubt above which a rover keeps the centre's barriers in its first solve: ``unsure_rad``,
-        or ``2 heading_error_rad``."""
-        return 2.0 * self.heading_error_rad if self.unsure_rad is None else float(self.unsure_rad)
+        or by default 0 with the track's read (``heading_doubt`` "derived" and ``chord_read``: every
+        rover keeps them), ``2 heading_error_rad`` otherwise."""
+        if self.unsure_rad is not None:
+            return float(self.unsure_rad)
+        return 0.0 if self.heading_doubt == "derived" and self.chord_read else 2.0 * self.heading_error_rad
 
 
 @dataclass(frozen=True)
