@@ -65,17 +65,21 @@ of the turn that the vehicle's width and speed scatter set. :func:`roverbed.onbo
 passes the doubt of :mod:`roverbed.avoidance.doubt` (``heading_doubt = "derived"``, the default):
 ``k σ⊥ / |v| + τ ω`` when read from the velocity (the estimator's own variance across it and its
 lag in a turn), and that plus ``a |Σ turn| + b Σ |turn| + c t`` carried (measured from the vehicle
-models); with ``"assumed"``, ``δ = heading_error_rad + turn_error_ratio · (turn since the heading
+models); and, read from the rover's own track (``chord_read``), the chord of its newest fixes turned
+on by the commands since, its doubt the fixes' noise over the chord plus the commands' turn within
+and since (:func:`~roverbed.avoidance.doubt.chord_read`) — the surest of the three is taken; with ``"assumed"``, ``δ = heading_error_rad + turn_error_ratio · (turn since the heading
 was last read)`` as before, which the true error exceeded in 5.2 % of the hundred-rover
-permutation's samples on the way (the derived doubt: README). A rover with ``δ > 2
-heading_error_rad`` keeps the centre's barriers in its first solve as well (measured: heading
+permutation's samples on the way (the derived doubt: README). A rover with ``δ >`` ``unsure_above_rad`` (``2
+heading_error_rad``; 0, every rover, with the track's read) keeps the centre's barriers in its first solve as well (measured: heading
 errors of π in rovers turning in the hundred-rover crowd, which drove into each other believing
 they faced away); with the derived doubt that is most rovers on their way (96 % of the
 hundred-rover permutation's samples on the way; the doubt's median of headings read at 0.2–0.3
-m/s 0.36 rad, at 0.08–0.12 m/s 0.91: README). The lookahead point's barrier, which
-implies the centre's bound when the heading is right, alone steers the others (adding the
-centre's rows for all, before the walls, slowed the twenty-rover swap into a jam — 8 of 20 never
-arrived, seed 1).
+m/s 0.36 rad, at 0.08–0.12 m/s 0.91: README) when the heading is read from the velocity alone.
+Read from the track too, the doubt is mostly small (its median 0.10–0.14 rad at every speed:
+README), and with the point ahead's barrier alone the twenty-rover swap came 9 mm inside the
+margin (0.802 m, seed 5, its headings right within their doubts), so every rover keeps the
+centre's barriers then (before the walls, adding them for all slowed the swap into a jam — 8 of
+20 never arrived, seed 1; with the track's read all 200 of ten seeds reach their goals).
 
 Discrete time: the filter runs at each control tick and the command is held until the next. Both
 barriers are convex in the rover's position, so for a held straight step ``h⁺ = h + ∇h·Δ + |Δ|² ≥
