@@ -48,6 +48,11 @@ while it is faster wherever the carried heading is the surer. How far it has so 
 (``turned``, ``turned_net``, ``carried_s``, beside ``read_doubt``, the doubt of the heading as
 last read) and tells the filter how far the heading may be off (:mod:`roverbed.avoidance.doubt`;
 with ``heading_doubt = "assumed"``, the filter's ``heading_error_rad`` and ``turn_error_ratio``).
+With the derived doubt each rover also keeps its newest fixes (``latest_sigma`` each one's
+standard deviation, ``track_history``) and reads its heading from its own track — the chord of
+its fixes, turned on by its commands since (:func:`roverbed.avoidance.doubt.chord_read`) —
+wherever that is surer than both the velocity's and the carried heading (``heading_source``
+says which was taken).
 Given each rover's final waypoint (``goal``), a rover that has arrived keeps station there and
 makes way for neighbours still on their way, and one on its way that has made no progress
 toward it for a while takes a detour to its right (:func:`roverbed.avoidance.escape_update`).
