@@ -65,20 +65,21 @@ of the turn that the vehicle's width and speed scatter set. :func:`roverbed.onbo
 passes, with ``heading_doubt = "derived"``, the doubt of :mod:`roverbed.avoidance.doubt`:
 ``k σ⊥ / |v| + τ ω`` when read from the velocity (the estimator's own variance across it and its
 lag in a turn), and that plus ``a |Σ turn| + b Σ |turn| + c t`` carried (measured from the vehicle
-models); with ``"assumed"`` (the default), ``δ = heading_error_rad + turn_error_ratio · (turn
-since the heading was last read)`` as before, which the true error exceeded in 5.2 % of the hundred-rover
-permutation's samples on the way (the derived doubt: README). A rover whose doubt exceeds
-``unsure_above_rad`` keeps the centre's barriers in its first solve as well (measured: heading
+models); and, read from the rover's own track (``chord_read``), the chord of its newest fixes turned
+on by the commands since, its doubt the fixes' noise over the chord plus the commands' turn within
+and since (:func:`~roverbed.avoidance.doubt.chord_read`) — the surest of the three is taken; with ``"assumed"`` (the default), ``δ = heading_error_rad + turn_error_ratio · (turn since the heading
+was last read)`` as before, which the true error exceeded in 5.2 % of the hundred-rover
+permutation's samples on the way (the derived doubt: README). A rover with ``δ >`` ``unsure_above_rad`` (``2
+heading_error_rad``; 0, every rover, with the track's read) keeps the centre's barriers in its first solve as well (measured: heading
 errors of π in rovers turning in the hundred-rover crowd, which drove into each other believing
-they faced away); that bound is ``2 heading_error_rad``, 0.4 rad, which the derived doubt
-exceeds in 96 % of the hundred-rover permutation's samples on the way (the doubt's median of
-headings read at 0.2–0.3 m/s is 0.36 rad, at 0.08–0.12 m/s 0.91), and 183 of its 1000 rover runs
-never reach their goals against 56 with the assumed doubt. Raised (``unsure_rad``) fewer stay
-stuck but the margin is not kept at every bound: 1.0 rad 113 (0.813 m at the closest), 1.6 rad 39
-(0.817 m), π/2 61 (**0.791 m**, 2 cm inside the margin) — not kept (README). The lookahead point's barrier, which
-implies the centre's bound when the heading is right, alone steers the others (adding the
-centre's rows for all, before the walls, slowed the twenty-rover swap into a jam — 8 of 20 never
-arrived, seed 1).
+they faced away); with the derived doubt that is most rovers on their way (96 % of the
+hundred-rover permutation's samples on the way; the doubt's median of headings read at 0.2–0.3
+m/s 0.36 rad, at 0.08–0.12 m/s 0.91: README) when the heading is read from the velocity alone.
+Read from the track too, the doubt is mostly small (its median 0.10–0.14 rad at every speed:
+README), and with the point ahead's barrier alone the twenty-rover swap came 9 mm inside the
+margin (0.802 m, seed 5, its headings right within their doubts), so every rover keeps the
+centre's barriers then (before the walls, adding them for all slowed the swap into a jam — 8 of
+20 never arrived, seed 1; with the track's read all 200 of ten seeds reach their goals).
 
 Discrete time: the filter runs at each control tick and the command is held until the next. Both
 barriers are convex in the rover's position, so for a held straight step ``h⁺ = h + ∇h·Δ + |Δ|² ≥
@@ -200,18 +201,35 @@ class AvoidanceConfig:
     heading_doubt : how :func:`roverbed.onboard.onboard_avoid` tells the filter how far the heading
         may be off (:mod:`roverbed.avoidance.doubt`): "assumed" (default), ``heading_error_rad +
         turn_error_ratio · Σ|turn|`` as before; "derived", from the estimator's covariance and the
-        vehicle models, ``read_sigmas`` … ``wheel_turn_rate_radps`` — it bounds the true error, but
-        slows rovers beside each other and leaves more stuck (README), so it is not the default
-        yet (both at most π).
+        vehicle models, ``read_sigmas`` … ``wheel_turn_rate_radps``, and from the rover's own track
+        (``chord_read``) — it bounds the true error and, with the track's read, leaves fewer rovers
+        stuck than the assumed one, but every rover then keeps the centre's barriers, and the suite's
+        checks of the fleet's programs and the planner have not yet run with it as the default
+        (README); so it is not the default yet (both at most π).
     carry_when_surer : with the derived doubt, a rover whose heading carried on by its commands is
         surer than the one its velocity gives (the carried doubt smaller) keeps the carried one
         (default True; False: read whenever fast enough, as before).
     read_sigmas : ``k``, the velocity's standard deviations across its direction a heading read
         from it may be off (default 1: measured, the time-stamped filter's covariance overstates
         the velocity's error — module doc of :mod:`~roverbed.avoidance.doubt`, README).
+    chord_read : with the derived doubt, a rover also reads its heading from its own track — the
+        chord from its newest fix back to an older one, turned on by the commands since
+        (:func:`~roverbed.avoidance.doubt.chord_read`) — where that doubt is the smallest (default
+        True; False: the velocity and the carried heading only, as before).
+    chord_history : how many of its newest fixes a rover keeps for that (default 40: 2 s at 20 Hz).
+    chord_min_m : the shortest chord read, m (default 0.05).
+    chord_sigmas : the fixes' standard deviations (each along its covariance's widest axis) a
+        chord's ends may be off (default 3.29: the normal's two-sided 99.9 %).
+    chord_max_turn_rad : the most the commands may have turned (in absolute value) over a chord
+        read (default 0.2 rad: near straight).
+    track_slip_rad : how far a rover's track may run off its heading beyond the turn (its
+        sideslip), rad (default 1e-6: :func:`~roverbed.avoidance.doubt.sideslip_cover` measures at most
+        2.3e-13 rad in every vehicle model, the rounding of their arcs — their centres move along
+        their headings).
     unsure_rad : a rover whose doubt exceeds this keeps the centre's barriers in its first solve
-        too (default None: ``2 heading_error_rad``, 0.4 rad, as before; measured at 1.0, 1.6 and
-        π/2 with the derived doubt, not kept: README).
+        too (default None: 0 with the track's read — every rover, its doubt then mostly small, keeps
+        them; measured: with 0.4 the twenty-rover swap came to 0.802 m, inside the margin, its
+        headings within their doubts — otherwise ``2 heading_error_rad``, 0.4 rad).
     turn_net_ratio, turn_spread_ratio, wheel_turn_rate_radps : ``a``, ``b``, ``c`` of the carried
         heading's doubt ``a |Σ turn| + b Σ |turn| + c t`` (defaults 0.22, 0.26, 0.015 rad/s: the
         99.9th percentiles of :func:`~roverbed.avoidance.doubt.turn_error_cover`, 0.212, 0.256,
@@ -250,6 +268,12 @@ class AvoidanceConfig:
     turn_spread_ratio: float = 0.26
     wheel_turn_rate_radps: float = 0.015
     unsure_rad: float | None = None
+    chord_read: bool = True
+    chord_history: int = 40
+    chord_min_m: float = 0.05
+    chord_sigmas: float = 3.29
+    chord_max_turn_rad: float = 0.2
+    track_slip_rad: float = 1e-6
     area: tuple[float, float, float, float] | None = None
     keep_out: tuple[tuple[float, float, float], ...] = ()
     stuck_s: float = 10.0
@@ -261,7 +285,8 @@ class AvoidanceConfig:
         for name in ("margin_m", "range_m", "blocked_ratio", "bias_rad", "turn_keep_ratio", "spin_rad", "moving_mps",
                      "home_m", "yield_m", "yield_mps", "heading_error_rad", "turn_error_ratio", "read_sigmas",
                      "turn_net_ratio", "turn_spread_ratio", "wheel_turn_rate_radps", "stuck_s", "progress_m",
-                     "detour_m", "detour_s"):
+                     "detour_m", "detour_s", "chord_min_m", "chord_sigmas", "chord_max_turn_rad",
+                     "track_slip_rad"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v >= 0):
                 raise ValueError(f"`{name}` must be a finite non-negative number, got {v!r}")
@@ -282,14 +307,20 @@ class AvoidanceConfig:
         if not all(len(d) == 3 and all(np.isfinite(d)) and d[2] >= 0 for d in discs):
             raise ValueError(f"`keep_out` must be discs (x, y, radius ≥ 0), got {self.keep_out!r}")
         object.__setattr__(self, "keep_out", discs)
+        if isinstance(self.chord_history, bool) or not isinstance(self.chord_history, int) \
+                or not 2 <= self.chord_history <= 1000:
+            raise ValueError(f"`chord_history` must be an integer within [2, 1000], got {self.chord_history!r}")
         if isinstance(self.neighbours, bool) or not isinstance(self.neighbours, int) or not 1 <= self.neighbours <= 64:
             raise ValueError(f"`neighbours` must be an integer within [1, 64], got {self.neighbours!r}")
 
     @property
     def unsure_above_rad(self) -> float:
         """The doubt above which a rover keeps the centre's barriers in its first solve: ``unsure_rad``,
-        or ``2 heading_error_rad``."""
-        return 2.0 * self.heading_error_rad if self.unsure_rad is None else float(self.unsure_rad)
+        or by default 0 with the track's read (``heading_doubt`` "derived" and ``chord_read``: every
+        rover keeps them), ``2 heading_error_rad`` otherwise."""
+        if self.unsure_rad is not None:
+            return float(self.unsure_rad)
+        return 0.0 if self.heading_doubt == "derived" and self.chord_read else 2.0 * self.heading_error_rad
 
 
 @dataclass(frozen=True)
