@@ -328,7 +328,8 @@ def onboard_new(config: OnboardConfig, plan: Plan, start_pose) -> OnboardState:
     return OnboardState(loop=thesis_loop_new(r) if thesis else None, track=None if thesis else track_new(r),
                         latest_t=np.full(r, np.nan), latest_pos=np.full((r, 2), np.nan), altitude=np.full(r, np.nan),
                         heading=pose[:, 2].copy(), plan_state=start_plan(plan, pose[:, :2]),
-                        controller_state=memory, command=np.zeros((r, int(law.command_dim))))
+                        controller_state=memory, command=np.zeros((r, int(law.command_dim))),
+                        latest_sigma=np.full(r, np.nan))
 
 
 def onboard_join(state: OnboardState, rows, new: OnboardState) -> OnboardState:

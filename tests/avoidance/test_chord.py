@@ -143,7 +143,7 @@ def _out(command, position, velocity, heading):
 
 
 def test_a_crawling_rover_reads_its_heading_from_its_fixes_where_its_velocity_is_unsure():
-    cfg = AvoidanceConfig()
+    cfg = AvoidanceConfig(heading_doubt="derived")
     ocfg = OnboardConfig(mode="timestamped")
     th = 0.7
     ob = onboard_new(ocfg, Plan.from_lists([[[5.0, 0.0]]]), np.array([[0.0, 0.0, th]]))
@@ -169,8 +169,9 @@ def test_a_crawling_rover_reads_its_heading_from_its_fixes_where_its_velocity_is
     assert joined.heading_source[0] == 0 and np.isnan(joined.latest_sigma[0])
 
 
-def test_every_rover_keeps_the_centres_barriers_with_the_tracks_read_by_default_and_above_0_4_rad_without():
-    assert AvoidanceConfig().unsure_above_rad == 0.0
-    assert AvoidanceConfig(chord_read=False).unsure_above_rad == pytest.approx(0.4)
+def test_with_the_tracks_read_every_rover_keeps_the_centres_barriers_and_above_0_4_rad_without_it():
+    assert AvoidanceConfig(heading_doubt="derived").unsure_above_rad == 0.0
+    assert AvoidanceConfig(heading_doubt="derived", chord_read=False).unsure_above_rad == pytest.approx(0.4)
+    assert AvoidanceConfig().unsure_above_rad == pytest.approx(0.4)       # the default: the assumed doubt
     assert AvoidanceConfig(heading_doubt="assumed").unsure_above_rad == pytest.approx(0.4)
     assert AvoidanceConfig(unsure_rad=0.3).unsure_above_rad == pytest.approx(0.3)

@@ -408,6 +408,11 @@ class AvoidanceSpec(Spec):
                                      unit="m", gt=0.0, le=20.0)] = _AVOID["detour_m"]
     detour_s: Annotated[float, field("deadlock breaker: how long a detour lasts at most", unit="s", gt=0.0,
                                      le=600.0)] = _AVOID["detour_s"]
+    heading_doubt: Annotated[Literal["assumed", "derived"],
+                             field('how far a rover takes its heading to be off: "assumed" (0.2 rad, and half of '
+                                   'every turn carried on) | "derived" (from the estimator\'s covariance, the '
+                                   'vehicle models and the rover\'s own track: a bound of the true error; every '
+                                   'rover then keeps its centre\'s barriers too; README)')] = _AVOID["heading_doubt"]
 
     def __post_init__(self):
         if self.area is not None and not (self.area[0] < self.area[1] and self.area[2] < self.area[3]):
@@ -420,7 +425,7 @@ class AvoidanceSpec(Spec):
         return AvoidanceConfig(margin_m=self.margin_m, neighbours=self.neighbours, lookahead_m=self.lookahead_m,
                                gain_per_s=self.gain_per_s, range_m=self.range_m, area=self.area,
                                keep_out=self.keep_out or (), stuck_s=self.stuck_s, progress_m=self.progress_m,
-                               detour_m=self.detour_m, detour_s=self.detour_s)
+                               detour_m=self.detour_m, detour_s=self.detour_s, heading_doubt=self.heading_doubt)
 
 
 class PlannerSpec(Spec):
