@@ -36,6 +36,7 @@ import argparse
 import tempfile
 from collections import Counter
 from dataclasses import replace
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -46,6 +47,9 @@ import roverbed.sim.lockstep as lockstep
 from roverbed.analysis.metrics import run_metrics
 from roverbed.runlog import read_log
 from roverbed.sim import load_scenario, simulate
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_avoidance import _set_doubt  # noqa: E402  (the same --doubt and --unsure-rad)
 
 EVERY = 5          # record every fifth control tick
 SPEED_BANDS = ((0.05, 0.08), (0.08, 0.12), (0.12, 0.2), (0.2, 0.3))
@@ -198,20 +202,6 @@ def spin_drift() -> dict:
             far = max(far, float(np.hypot(s[:, 0], s[:, 1]).max()))
         out[model] = round(far, 4)
     return out
-
-
-def _set_doubt(doubt, unsure=None) -> None:
-    """Every mission's filter with its heading doubt ``doubt`` ("derived", "assumed", or "derived-velocity": derived, no heading read from the track; "derived-read":
-    derived, read whenever fast enough; None: as it is) and its unsure bound ``unsure`` (rad; None:
-    as it is)."""
-    from roverbed.schema.mission import AvoidanceSpec
-    config = AvoidanceSpec.config
-    change = {} if unsure is None else {"unsure_rad": unsure}
-    if doubt is not None:
-        change.update(heading_doubt="assumed" if doubt == "assumed" else "derived",
-                      carry_when_surer=doubt in ("derived", "derived-velocity"), chord_read=doubt == "derived")
-    if change:
-        AvoidanceSpec.config = lambda self: replace(config(self), **change)
 
 
 def main() -> None:
