@@ -49,7 +49,7 @@ from roverbed.runlog import read_log
 from roverbed.sim import load_scenario, simulate
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_avoidance import _set_doubt  # noqa: E402  (the same --doubt and --unsure-rad)
+from bench_avoidance import _set_doubt, add_doubt_args  # noqa: E402  (the same --doubt and --unsure-rad)
 
 EVERY = 5          # record every fifth control tick
 SPEED_BANDS = ((0.05, 0.08), (0.08, 0.12), (0.12, 0.2), (0.2, 0.3))
@@ -210,13 +210,7 @@ def main() -> None:
     ap.add_argument("--seeds", default="1")
     ap.add_argument("--delay", type=float, default=0.0)
     ap.add_argument("--drop", type=float, default=0.0)
-    ap.add_argument("--doubt", choices=("derived", "derived-velocity", "derived-read", "assumed"), default=None,
-                    help="the heading doubt (AvoidanceConfig.heading_doubt; derived-velocity: derived, no heading "
-                         "read from the track, chord_read off; derived-read: that and the heading read whenever "
-                         "fast enough, carry_when_surer off; default: the filter's)")
-    ap.add_argument("--unsure-rad", type=float, default=None,
-                    help="the doubt above which a rover keeps the centre's barriers in its first solve "
-                         "(AvoidanceConfig.unsure_rad; default: the filter's, 0 with the track's read, else 0.4 rad)")
+    add_doubt_args(ap)
     a = ap.parse_args()
     _set_doubt(a.doubt, a.unsure_rad)
     print(f"a rover turning on the spot for 20 s: its centre moved up to {spin_drift()} m")

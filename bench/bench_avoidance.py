@@ -270,6 +270,17 @@ def _set_doubt(doubt, unsure=None) -> None:
         AvoidanceSpec.config = lambda self: replace(config(self), **change)
 
 
+def add_doubt_args(ap) -> None:
+    """``--doubt`` and ``--unsure-rad`` (the module doc; :func:`_set_doubt` applies them)."""
+    ap.add_argument("--doubt", choices=("derived", "derived-velocity", "derived-read", "assumed"), default=None,
+                    help="the heading doubt (AvoidanceConfig.heading_doubt; derived-velocity: derived, no heading "
+                         "read from the track, chord_read off; derived-read: that and the heading read whenever "
+                         "fast enough, carry_when_surer off; default: the filter's)")
+    ap.add_argument("--unsure-rad", type=float, default=None,
+                    help="the doubt above which a rover keeps the centre's barriers in its first solve "
+                         "(AvoidanceConfig.unsure_rad; default: the filter's, 0 with the track's read, else 0.4 rad)")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=10)
@@ -288,13 +299,7 @@ def main() -> None:
     ap.add_argument("--brute-force-max", type=int, default=None,
                     help="the filter's BRUTE_FORCE_MAX (neighbours heard up to which it compares each rover with "
                          "each, past which it asks a k-d tree)")
-    ap.add_argument("--doubt", choices=("derived", "derived-velocity", "derived-read", "assumed"), default=None,
-                    help="the heading doubt (AvoidanceConfig.heading_doubt; derived-velocity: derived, no heading "
-                         "read from the track, chord_read off; derived-read: that and the heading read whenever "
-                         "fast enough, carry_when_surer off; default: the filter's)")
-    ap.add_argument("--unsure-rad", type=float, default=None,
-                    help="the doubt above which a rover keeps the centre's barriers in its first solve "
-                         "(AvoidanceConfig.unsure_rad; default: the filter's, 0 with the track's read, else 0.4 rad)")
+    add_doubt_args(ap)
     half = ap.add_mutually_exclusive_group()
     half.add_argument("--on-only", action="store_true")
     half.add_argument("--off-only", action="store_true")
