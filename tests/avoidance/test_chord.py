@@ -172,6 +172,6 @@ def test_a_crawling_rover_reads_its_heading_from_its_fixes_where_its_velocity_is
 def test_with_the_tracks_read_every_rover_keeps_the_centres_barriers_and_above_0_4_rad_without_it():
     assert AvoidanceConfig(heading_doubt="derived").unsure_above_rad == 0.0
     assert AvoidanceConfig(heading_doubt="derived", chord_read=False).unsure_above_rad == pytest.approx(0.4)
-    assert AvoidanceConfig().unsure_above_rad == pytest.approx(0.4)       # the default: the assumed doubt
+    assert AvoidanceConfig().unsure_above_rad == 0.0       # the default: the derived doubt, the track read
     assert AvoidanceConfig(heading_doubt="assumed").unsure_above_rad == pytest.approx(0.4)
     assert AvoidanceConfig(unsure_rad=0.3).unsure_above_rad == pytest.approx(0.3)

@@ -113,8 +113,8 @@ def test_the_turn_doubt_covers_a_simulated_vehicles_true_turn_error_back_and_for
         assert (err / doubt).max() > 0.1
 
 
-def test_the_unsure_bound_is_twice_the_assumed_read_error_unless_set():
-    assert AvoidanceConfig().unsure_above_rad == pytest.approx(0.4)
+def test_the_unsure_bound_is_twice_the_assumed_read_error_without_the_tracks_read_unless_set():
+    assert AvoidanceConfig(heading_doubt="assumed").unsure_above_rad == pytest.approx(0.4)
     # the derived doubt read from the velocity alone (with the track's read: 0, tests/avoidance/test_chord.py)
     assert AvoidanceConfig(heading_doubt="derived", chord_read=False).unsure_above_rad == pytest.approx(0.4)
     assert AvoidanceConfig(unsure_rad=1.0).unsure_above_rad == 1.0

@@ -126,9 +126,10 @@ def test_the_compiled_qp_agrees_with_the_numpy_one_feasible_or_not():
 def test_a_rover_unsure_of_its_heading_closes_on_a_neighbour_behind_at_most_at_the_barriers_rate():
     # neighbour standing at (−d, 0), behind the rover heading +x: with its heading known the rover
     # drives away unhindered; with it unknown (δ = π) the worst heading faces the neighbour, and
-    # the centre's barrier 2 d V ≤ γ (d² − D²), D = 2r + margin, bounds its speed
+    # the centre's barrier 2 d V ≤ γ_c (d² − D²), D = 2r + margin, γ_c = centre_gain_ratio · γ,
+    # bounds its speed
     cfg = AvoidanceConfig()
-    d = 1.2
+    d = 1.0
     nb = Neighbours(np.array([0, 1]), np.array([[0.0, 0.0], [-d, 0.0]]), np.zeros((2, 2)), np.zeros(2),
                     np.full(2, R0))
     kw = dict(width_m=L, max_wheel_mps=0.7, radius=[R0], max_speed_mps=0.7, neighbours=nb)
@@ -136,7 +137,7 @@ def test_a_rover_unsure_of_its_heading_closes_on_a_neighbour_behind_at_most_at_t
     assert sure.command.tolist() == [[0.25, 0.0]]
     unsure = safety_filter(cfg, np.array([0]), np.zeros((1, 2)), np.zeros(1), np.array([[0.25, 0.0]]),
                            heading_error_rad=np.pi, **kw)
-    want = cfg.gain_per_s * (d * d - (2 * R0 + cfg.margin_m) ** 2) / (2 * d)
+    want = cfg.centre_gain_ratio * cfg.gain_per_s * (d * d - (2 * R0 + cfg.margin_m) ** 2) / (2 * d)
     assert 0 < want < 0.25
     assert unsure.command[0, 0] == pytest.approx(want, rel=1e-9)
 

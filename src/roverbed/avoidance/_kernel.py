@@ -357,11 +357,12 @@ def filter_kernel(rows, cw, position, e, command, width, radius, delta, driving,
     """filter._safety_filter_reference from the neighbour rows and ``cw`` (R, k + S), the cosines
     of the worst headings' angles: (command (R, 2), active, blocked, infeasible). ``params``:
     lookahead, margin, gain, range, moving, home, yield_m, yield_mps, blocked_ratio,
-    heading_error, cos(−bias), sin(−bias); ``wheel`` the wheels' limit, ``max_speed`` a
+    heading_error, cos(−bias), sin(−bias), turn_keep_ratio, cos(spin), the centre's gain; ``wheel`` the wheels' limit, ``max_speed`` a
     neighbour's."""
     (l, margin, gam, range_m, moving_mps, home_m, yield_m, yield_mps, blocked_ratio, heading_error, cb,
-     sb, keep_ratio, cos_spin) = (params[0], params[1], params[2], params[3], params[4], params[5], params[6],
-                                  params[7], params[8], params[9], params[10], params[11], params[12], params[13])
+     sb, keep_ratio, cos_spin, gam_c) = (params[0], params[1], params[2], params[3], params[4], params[5], params[6],
+                                         params[7], params[8], params[9], params[10], params[11], params[12],
+                                         params[13], params[14])
     rr, k = rows.shape[0], rows.shape[1]
     nk = discs.shape[0]
     nw = 4 if has_area else 0
@@ -412,7 +413,7 @@ def filter_kernel(rows, cw, position, e, command, width, radius, delta, driving,
             dcn = math.sqrt(_s2(ddx * ddx, ddy * ddy))
             along = dcn * cw[r, j]
             a[j, 0], a[j, 1] = -2.0 * along * ex, -2.0 * along * ey
-            b[j] = share * gam * _max(hc, 0.0)
+            b[j] = share * gam_c * _max(hc, 0.0)
             dpx, dpy = px - cx, py - cy
             h = _s2(dpx * dpx, dpy * dpy) - (reach + l) * (reach + l)
             a[ks + j, 0], a[ks + j, 1] = -2.0 * dpx, -2.0 * dpy

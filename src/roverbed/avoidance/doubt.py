@@ -4,8 +4,8 @@
 The filter's barriers hold only if ``δ`` is at least the true heading error. A rover reads its
 heading from its estimated velocity while it moves; while it is too slow (or commanded so) it
 carries the heading on by its commands, ``ΔV / L`` over each tick (:func:`roverbed.onboard.onboard_avoid`).
-The doubt (``AvoidanceConfig.heading_doubt = "derived"``; not the default, which is the assumed
-``heading_error_rad + turn_error_ratio · Σ|turn|``: README):
+The doubt (``AvoidanceConfig.heading_doubt = "derived"``, the default; ``"assumed"`` is the
+former ``heading_error_rad + turn_error_ratio · Σ|turn|``, which the true error exceeded: README):
 
 * **Read from the velocity** (:func:`read_doubt`): ``k σ⊥ / |v| + τ ω``. ``σ⊥²`` is the
   estimator's own variance of the velocity across its direction (the time-stamped filter's

@@ -45,7 +45,7 @@ candidate of least worst violation — which still steers the rover out — is m
 point that meets the **centre's barriers** and the wheels:
 
     h_c = |c_i − c_j|² − D_c²,   D_c = r_i + r_j + margin + v_max · a_j,   ḣ_c = 2 (Δc·e) V
-    −2 (Δc·e_w) (e·u) ≤ s γ max(h_c, 0)
+    −2 (Δc·e_w) (e·u) ≤ s γ_c max(h_c, 0),   γ_c = centre_gain_ratio · γ
 
 which ``u = 0`` always meets: inside a reach the rover comes no closer to anyone (before, the
 least-violating point was taken as it was, and rovers boxed in a crowd grazed each other).
@@ -62,12 +62,12 @@ direction away from the neighbour grown by ``δ``, at most π): the lookahead po
 only as good as the heading, and a rover's heading is read from its estimated velocity — noisy
 at a crawl — or, while it is slow (or surer so), carried on by its commands, off by a fraction
 of the turn that the vehicle's width and speed scatter set. :func:`roverbed.onboard.onboard_avoid`
-passes, with ``heading_doubt = "derived"``, the doubt of :mod:`roverbed.avoidance.doubt`:
+passes, with ``heading_doubt = "derived"`` (the default), the doubt of :mod:`roverbed.avoidance.doubt`:
 ``k σ⊥ / |v| + τ ω`` when read from the velocity (the estimator's own variance across it and its
 lag in a turn), and that plus ``a |Σ turn| + b Σ |turn| + c t`` carried (measured from the vehicle
 models); and, read from the rover's own track (``chord_read``), the chord of its newest fixes turned
 on by the commands since, its doubt the fixes' noise over the chord plus the commands' turn within
-and since (:func:`~roverbed.avoidance.doubt.chord_read`) — the surest of the three is taken; with ``"assumed"`` (the default), ``δ = heading_error_rad + turn_error_ratio · (turn since the heading
+and since (:func:`~roverbed.avoidance.doubt.chord_read`) — the surest of the three is taken; with ``"assumed"``, ``δ = heading_error_rad + turn_error_ratio · (turn since the heading
 was last read)`` as before, which the true error exceeded in 5.2 % of the hundred-rover
 permutation's samples on the way (the derived doubt: README). A rover with ``δ >`` ``unsure_above_rad`` (``2
 heading_error_rad``; 0, every rover, with the track's read) keeps the centre's barriers in its first solve as well (measured: heading
@@ -79,7 +79,15 @@ Read from the track too, the doubt is mostly small (its median 0.10–0.14 rad a
 README), and with the point ahead's barrier alone the twenty-rover swap came 9 mm inside the
 margin (0.802 m, seed 5, its headings right within their doubts), so every rover keeps the
 centre's barriers then (before the walls, adding them for all slowed the swap into a jam — 8 of
-20 never arrived, seed 1; with the track's read all 200 of ten seeds reach their goals).
+20 never arrived, seed 1; with the track's read all 200 of ten seeds reach their goals). Kept by
+every rover, the centre's barriers take twice the point ahead's ``γ`` (``centre_gain_ratio``):
+they are the guarantee near contact, and the point ahead's steers from afar. With the same ``γ``
+they bound a rover's speed toward any neighbour within range whatever its turn (the centre
+closes at ``V cos α``, the point ahead of a rover turning away slower): rovers side by side 1 m
+apart, states 0.15 s old, crawled (``2 d V sin δ ≤ s γ h_c``: 0.1 m/s at δ = 0.2), and a rover
+turning away from one 2.3 m off was held to 0.24 m/s. Any ``γ_c`` with ``γ_c dt ≤ 1`` keeps
+``h_c ≥ 0`` (below); measured, seeds 1–10: the hundred-rover permutation 21 of 1000 rover runs
+never reached at 2, 45 at 1, 24 at 4 (0.841, 0.841, 0.832 m at the closest).
 
 Discrete time: the filter runs at each control tick and the command is held until the next. Both
 barriers are convex in the rover's position, so for a held straight step ``h⁺ = h + ∇h·Δ + |Δ|² ≥
@@ -175,6 +183,11 @@ class AvoidanceConfig:
     neighbours : how many nearest neighbours each rover's QP takes (default 6).
     lookahead_m : ``l``, the controlled point's distance ahead of the centre, m (default 0.1).
     gain_per_s : ``γ``, how fast a barrier may be approached, 1/s (default 0.5).
+    centre_gain_ratio : the centre's barriers' ``γ`` against a neighbour, as a multiple of
+        ``gain_per_s`` (default 2: the centre's barrier is the guarantee near contact, the point
+        ahead's steers from afar; at 1 — every rover keeping the centre's barriers — rovers slowed
+        far from one another: side by side 1 m apart, live, they crawled, and the hundred-rover
+        permutation left 45 of 1000 rover runs short of their goals, 21 at 2, 24 at 4; README).
     range_m : neighbours farther than this (centre to centre, before inflation) are ignored, m
         (default 3).
     blocked_ratio : below this fraction of its desired speed a driving rover is blocked, and
@@ -194,18 +207,20 @@ class AvoidanceConfig:
     yield_mps : the fastest an arrived rover drives to make way or to return, m/s (default 0.2).
     heading_error_rad : how far a heading read from the estimated velocity may be off, rad (default
         0.2; assumed — an estimated velocity's direction just above the 0.05 m/s at which it is
-        read); used by :func:`roverbed.onboard.onboard_avoid`.
+        read); used by :func:`roverbed.onboard.onboard_avoid` — with the derived doubt, for the
+        start pose's heading and for headings from a thesis-mode estimator (it has no covariance).
     turn_error_ratio : the fraction of a turn made while too slow for the heading to be read that
-        the heading carried on by the commands may be off (default 0.5; assumed: the slip model's
-        effective width ranges over about ±50 % of the design width the carry uses).
+        the heading carried on by the commands may be off, with the assumed doubt (default 0.5;
+        assumed: the slip model's effective width ranges over about ±50 % of the design width the
+        carry uses).
     heading_doubt : how :func:`roverbed.onboard.onboard_avoid` tells the filter how far the heading
-        may be off (:mod:`roverbed.avoidance.doubt`): "assumed" (default), ``heading_error_rad +
-        turn_error_ratio · Σ|turn|`` as before; "derived", from the estimator's covariance and the
-        vehicle models, ``read_sigmas`` … ``wheel_turn_rate_radps``, and from the rover's own track
-        (``chord_read``) — it bounds the true error and, with the track's read, leaves fewer rovers
-        stuck than the assumed one, but every rover then keeps the centre's barriers, and the suite's
-        checks of the fleet's programs and the planner have not yet run with it as the default
-        (README); so it is not the default yet (both at most π).
+        may be off (:mod:`roverbed.avoidance.doubt`): "derived" (default), from the estimator's
+        covariance and the vehicle models, ``read_sigmas`` … ``wheel_turn_rate_radps``, and from the
+        rover's own track (``chord_read``) — it bounds the true error and, with the track's read,
+        leaves fewer rovers stuck than the assumed one, every rover then keeping the centre's
+        barriers (README); "assumed", ``heading_error_rad + turn_error_ratio · Σ|turn|`` as before,
+        which the true error exceeded in 5.2 % of the hundred-rover permutation's samples on the
+        way (both at most π).
     carry_when_surer : with the derived doubt, a rover whose heading carried on by its commands is
         surer than the one its velocity gives (the carried doubt smaller) keeps the carried one
         (default True; False: read whenever fast enough, as before).
@@ -250,6 +265,7 @@ class AvoidanceConfig:
     neighbours: int = 6
     lookahead_m: float = 0.1
     gain_per_s: float = 0.5
+    centre_gain_ratio: float = 2.0
     range_m: float = 3.0
     blocked_ratio: float = 0.3
     bias_rad: float = 1.0
@@ -261,7 +277,7 @@ class AvoidanceConfig:
     yield_mps: float = 0.2
     heading_error_rad: float = 0.2
     turn_error_ratio: float = 0.5
-    heading_doubt: str = "assumed"
+    heading_doubt: str = "derived"
     carry_when_surer: bool = True
     read_sigmas: float = 1.0
     turn_net_ratio: float = 0.22
@@ -290,7 +306,7 @@ class AvoidanceConfig:
             v = getattr(self, name)
             if not (np.isfinite(v) and v >= 0):
                 raise ValueError(f"`{name}` must be a finite non-negative number, got {v!r}")
-        for name in ("lookahead_m", "gain_per_s"):
+        for name in ("lookahead_m", "gain_per_s", "centre_gain_ratio"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
                 raise ValueError(f"`{name}` must be a positive number, got {v!r}")
@@ -634,7 +650,8 @@ def _compiled_config(cfg: AvoidanceConfig):
     centre's barriers in the first solve where ``δ > 2 heading_error``): ``unsure_above_rad / 2``."""
     params = np.array([cfg.lookahead_m, cfg.margin_m, cfg.gain_per_s, cfg.range_m, cfg.moving_mps, cfg.home_m,
                        cfg.yield_m, cfg.yield_mps, cfg.blocked_ratio, 0.5 * cfg.unsure_above_rad, np.cos(-cfg.bias_rad),
-                       np.sin(-cfg.bias_rad), cfg.turn_keep_ratio, np.cos(cfg.spin_rad)])
+                       np.sin(-cfg.bias_rad), cfg.turn_keep_ratio, np.cos(cfg.spin_rad),
+                       cfg.centre_gain_ratio * cfg.gain_per_s])
     area = np.zeros(4) if cfg.area is None else np.array(cfg.area, dtype=float)
     discs = np.array(cfg.keep_out, dtype=float).reshape(-1, 3)
     escape = np.array([cfg.progress_m, cfg.stuck_s, cfg.detour_m, cfg.detour_s, cfg.margin_m])
@@ -694,7 +711,7 @@ def _safety_filter_reference(cfg: AvoidanceConfig, own_id, position, heading, co
     alpha = np.arccos(np.clip((dc * e[:, None, :]).sum(axis=2) / np.maximum(dcn, 1e-12), -1.0, 1.0))
     along = dcn * np.cos(np.minimum(np.pi, alpha + delta))
     a_c = np.where(has[..., None], -2.0 * along[..., None] * e[:, None, :], 0.0)
-    b_c = np.where(has, share * cfg.gain_per_s * np.maximum(hc, 0.0), 1.0)   # inside: come no closer
+    b_c = np.where(has, share * cfg.centre_gain_ratio * cfg.gain_per_s * np.maximum(hc, 0.0), 1.0)   # inside: come no closer
     # the lookahead point's barrier (the steering): |p − c_j|² ≥ D² + l², the centre's own bound
     # when the rover drives across the line to the neighbour, tighter when it heads for it
     dp = p[:, None, :] - c

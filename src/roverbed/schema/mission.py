@@ -409,10 +409,10 @@ class AvoidanceSpec(Spec):
     detour_s: Annotated[float, field("deadlock breaker: how long a detour lasts at most", unit="s", gt=0.0,
                                      le=600.0)] = _AVOID["detour_s"]
     heading_doubt: Annotated[Literal["assumed", "derived"],
-                             field('how far a rover takes its heading to be off: "assumed" (0.2 rad, and half of '
-                                   'every turn carried on) | "derived" (from the estimator\'s covariance, the '
-                                   'vehicle models and the rover\'s own track: a bound of the true error; every '
-                                   'rover then keeps its centre\'s barriers too; README)')] = _AVOID["heading_doubt"]
+                             field('how far a rover takes its heading to be off: "derived" (from the estimator\'s '
+                                   'covariance, the vehicle models and the rover\'s own track: a bound of the true '
+                                   'error; every rover keeps its centre\'s barriers too) | "assumed" (0.2 rad, and '
+                                   'half of every turn carried on: the true error exceeded it; README)')] = _AVOID["heading_doubt"]
 
     def __post_init__(self):
         if self.area is not None and not (self.area[0] < self.area[1] and self.area[2] < self.area[3]):
