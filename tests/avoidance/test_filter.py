@@ -142,6 +142,28 @@ def test_a_rover_unsure_of_its_heading_closes_on_a_neighbour_behind_at_most_at_t
     assert unsure.command[0, 0] == pytest.approx(want, rel=1e-9)
 
 
+@pytest.mark.parametrize("ratio", [1.0, 2.0])
+def test_rovers_side_by_side_1m_apart_go_at_the_centre_barriers_closed_form_speed(ratio):
+    # rover 0 heading +x, a neighbour 1 m to its left driving +x (share ½), its state 0.15 s old;
+    # the rover's doubt δ = 0.2: its worst heading is δ toward the neighbour, so the centre's
+    # barrier 2 d sin δ · V ≤ ½ γ_c (d² − D²), D = 2r + margin + v_max·age, caps its speed (the
+    # point ahead's barrier asks a turn to the right of less than 0.003 m/s across, which the
+    # unturned command meets); at γ_c = γ (ratio 1) that is 0.10 m/s, at 2γ 0.20 (at 1, 0.34 of
+    # the desired 0.3 m/s, just above the blocked ratio 0.3: commanded 0.35, it is blocked and turns)
+    cfg = AvoidanceConfig(centre_gain_ratio=ratio)
+    d, age, delta = 1.0, 0.15, 0.2
+    nb = Neighbours(np.array([0, 1]), np.array([[0.0, 0.0], [0.0, d]]), np.array([[0.3, 0.0], [0.3, 0.0]]),
+                    np.array([0.0, age]), np.full(2, R0))
+    res = safety_filter(cfg, np.array([0]), np.zeros((1, 2)), np.zeros(1), np.array([[0.3, 0.0]]), width_m=L,
+                        max_wheel_mps=0.7, radius=[R0], max_speed_mps=0.7, neighbours=nb, heading_error_rad=delta)
+    reach = 2 * R0 + cfg.margin_m + 0.7 * age
+    want = 0.5 * ratio * cfg.gain_per_s * (d * d - reach ** 2) / (2 * d * np.sin(delta))
+    assert want < 0.3 and want == pytest.approx(0.1 * ratio, abs=0.005)
+    assert not res.blocked[0]               # above 0.3 of its desired 0.3 m/s: no standoff turn
+    assert res.command[0, 0] == pytest.approx(want, rel=1e-9)
+    assert res.command[0, 1] == pytest.approx(0.0, abs=1e-12)
+
+
 def test_a_rover_already_inside_a_standing_neighbours_reach_and_facing_it_comes_no_closer():
     # 0.80 m apart (< 0.811): no command meets the lookahead point's barrier with V ≥ 0, and the
     # fallback (the centre's barrier, ḣ = 2 (Δc·e) V ≥ 0 inside) leaves V = 0

@@ -92,7 +92,7 @@ never reached at 2, 45 at 1, 24 at 4 (0.841, 0.841, 0.832 m at the closest).
 Discrete time: the filter runs at each control tick and the command is held until the next. Both
 barriers are convex in the rover's position, so for a held straight step ``h⁺ = h + ∇h·Δ + |Δ|² ≥
 h + ḣ dt ≥ (1 − γ dt) h`` — the continuous condition already keeps ``h ≥ 0`` at the samples when
-``γ dt ≤ 1`` (20 Hz and γ = 0.5: 0.025), so no ``v·dt`` is added (the arc of a turning step departs
+``γ dt ≤ 1`` (20 Hz and γ = 0.5: 0.025; the centre's 2γ: 0.05), so no ``v·dt`` is added (the arc of a turning step departs
 from the chord by ``O(ω dt)`` of it: at most 2 mm here). What a neighbour does over the step is
 its own filter's half; where it was is covered by the ``v_max · age`` growth (ages of 0.05–0.3 s,
 states two ticks late, 10 % of the updates lost: tested, and measured in ``bench_avoidance``).
