@@ -26,7 +26,7 @@ avoidance on, the filter's inputs and outputs recorded at every fifth control ti
   than 0.05 m/s; and, for headings read on the way (from the velocity, from the track), by the
   estimated speed, the true error's 99.9th percentile beside the doubt's median.
 
-    python bench/avoidance_diagnosis.py [--scenario random100] [--seeds 1,2,3] [--delay S --drop P]
+    python bench/avoidance_diagnosis.py [--scenario random100] [--seeds 1,2,3] [--delay S --drop P] [--actuation p3at]
         [--doubt derived|derived-velocity|derived-read|assumed]
 """
 
@@ -210,6 +210,8 @@ def main() -> None:
     ap.add_argument("--seeds", default="1")
     ap.add_argument("--delay", type=float, default=0.0)
     ap.add_argument("--drop", type=float, default=0.0)
+    ap.add_argument("--actuation", choices=("ideal", "p3at"), default=None,
+                    help="the vehicle's [vehicle] actuation (default: the scenario's)")
     add_doubt_args(ap)
     a = ap.parse_args()
     _set_doubt(a.doubt, a.unsure_rad)
@@ -219,6 +221,8 @@ def main() -> None:
         for seed in [int(s) for s in a.seeds.split(",")]:
             sc = load_scenario(f"avoid_{a.scenario}").with_seed(seed).with_avoidance(True)
             sc = replace(sc, avoidance=replace_spec(sc.avoidance, extra_delay_s=a.delay, drop_ratio=a.drop))
+            if a.actuation is not None:
+                sc = replace(sc, vehicle=replace_spec(sc.vehicle, actuation=a.actuation))
             print(f"avoid_{a.scenario} seed {seed}:", flush=True)
             classes, cover = diagnose(sc, Path(tmp) / f"{seed}.mcap")
             total.update(classes)
