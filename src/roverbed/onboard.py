@@ -148,7 +148,9 @@ class OnboardState:
     received yet); ``track_history`` the rover's newest fixes and its commands' sums
     (:class:`roverbed.avoidance.doubt.TrackHistory`), ``heading_source`` (R,) int8 how the last tick's
     heading was had — 0 carried on by the commands (or the start pose), 1 read from the velocity, 2
-    read from the track (None: no avoidance kept them)."""
+    read from the track (None: no avoidance kept them); ``actuator_state`` the avoidance's model of
+    the rovers' actuation (:class:`OnboardAvoidance`; None: none kept, NaN rows: rovers not yet
+    stepped)."""
 
     loop: ThesisLoopState | None
     track: TrackState | None
@@ -167,6 +169,7 @@ class OnboardState:
     latest_sigma: np.ndarray | None = None
     track_history: TrackHistory | None = None
     heading_source: np.ndarray | None = None
+    actuator_state: np.ndarray | None = None
 
     def __len__(self) -> int:
         return self.heading.shape[0]
@@ -196,7 +199,12 @@ class OnboardAvoidance:
     """Collision avoidance for a batch of R rovers with wheel commands ``(V, ΔV)``: ``filter`` the
     filter's settings; ``ids`` (R,) the rovers' ids (a rover skips its own broadcast state);
     ``radius`` (R,) their footprints, m; ``width_m`` the width that turns ``ΔV`` into a turn rate;
-    ``max_wheel_mps`` the wheels' limit; ``max_speed_mps`` the fastest a neighbour moves."""
+    ``max_wheel_mps`` the wheels' limit; ``max_speed_mps`` the fastest a neighbour moves;
+    ``actuator``, optional, a model of the rovers' own actuation — a vehicle (``move(state,
+    command, dt)``, ``initial_state(pose)``) such as :class:`roverbed.vehicles.SkidSteer` with
+    ``actuation``, ``disturbance`` off, the plain model of ``width_m`` — whose turn over each tick
+    is the turn the commands count (its latency and ramps: the wheels turn after the command;
+    None: at once, ``ΔV / width_m`` over the tick)."""
 
     filter: AvoidanceConfig
     ids: np.ndarray
@@ -204,6 +212,7 @@ class OnboardAvoidance:
     width_m: float
     max_wheel_mps: float
     max_speed_mps: float
+    actuator: object | None = None
 
 
 def onboard_avoid(config: OnboardConfig, avoid: OnboardAvoidance, before: OnboardState, state: OnboardState,
@@ -230,9 +239,15 @@ def onboard_avoid(config: OnboardConfig, avoid: OnboardAvoidance, before: Onboar
     # the doubt of the heading as last read; a rover not yet read has its start pose's, the assumed doubt
     read0 = np.full(ran.shape, fc.heading_error_rad) if before.read_doubt is None else \
         np.where(np.isnan(before.read_doubt), fc.heading_error_rad, before.read_doubt)
-    step = before.command[:, 1] / avoid.width_m * np.where(np.isfinite(dt), dt, 0.0)
     # time carried with the wheels turning (a rover commanded to stop keeps its pose exactly)
     wheels = np.any(before.command[:, :2] != 0.0, axis=1)
+    actuator_state = before.actuator_state
+    if avoid.actuator is None:
+        step = before.command[:, 1] / avoid.width_m * np.where(np.isfinite(dt), dt, 0.0)
+    else:       # the turn the actuation made of the commands held since the last tick
+        step, wheels_on, actuator_state = _actuated_turn(avoid.actuator, actuator_state, before.command[:, :2],
+                                                         np.where(ran & np.isfinite(dt), dt, 0.0))
+        wheels = wheels | wheels_on
     moved = np.where(wheels & np.isfinite(dt), dt, 0.0)
     derived = fc.heading_doubt == "derived"
     history, heading_source = before.track_history, before.heading_source
@@ -295,8 +310,26 @@ def onboard_avoid(config: OnboardConfig, avoid: OnboardAvoidance, before: Onboar
     command = state.command.copy()
     command[idx] = res.command
     return (replace(state, command=command, heading=heading, turned=turned, turned_net=net, carried_s=carried,
-                    read_doubt=read, escape=escape, track_history=history, heading_source=heading_source),
+                    read_doubt=read, escape=escape, track_history=history, heading_source=heading_source,
+                    actuator_state=actuator_state),
             replace(out, command=command))
+
+
+def _actuated_turn(actuator, actuator_state, command, dt):
+    """The turn (R,) rad ``actuator`` (:class:`OnboardAvoidance`) makes of ``command`` (R, 2) held
+    for ``dt`` (R,) s from ``actuator_state`` (None, or rows of NaN: rovers not yet stepped, fresh
+    at rest), whether its wheels turned (R,) bool, and its state after."""
+    r = command.shape[0]
+    fresh = actuator.initial_state(np.zeros((r, 3)))
+    if actuator_state is None:
+        actuator_state = fresh
+    else:
+        unset = np.isnan(actuator_state).any(axis=1)
+        actuator_state = np.where(unset[:, None], fresh, actuator_state)
+    after = actuator.move(actuator_state, command, dt)
+    turn = (after[:, 2] - actuator_state[:, 2] + np.pi) % (2 * np.pi) - np.pi
+    wheels = (turn != 0.0) | np.any(after[:, :2] != actuator_state[:, :2], axis=1)
+    return turn, wheels, after
 
 
 def target_waypoints(plan: Plan, target) -> np.ndarray:
@@ -353,6 +386,8 @@ def onboard_join(state: OnboardState, rows, new: OnboardState) -> OnboardState:
         new = replace(new, track_history=TrackHistory.new(k, state.track_history.t.shape[1]))
     if state.heading_source is not None and new.heading_source is None:
         new = replace(new, heading_source=np.zeros(k, dtype=np.int8))
+    if state.actuator_state is not None and new.actuator_state is None:
+        new = replace(new, actuator_state=np.full((k, state.actuator_state.shape[1]), np.nan))
     return put_rows(state, np.asarray(rows), new)
 
 

@@ -80,3 +80,35 @@ def test_a_moving_rover_keeps_its_carried_heading_where_it_is_surer_than_its_vel
     after, out = onboard_avoid(ocfg, av2, before, before, _out(cmd, [0.0, 0.1], np.pi / 2), nb, 0.05)
     assert out.heading[0] == pytest.approx(np.pi / 2)
     assert seen[-1] > 0.85
+
+
+@pytest.mark.parametrize("model_it", [True, False])
+def test_a_rover_turning_on_its_actuated_wheels_carries_its_heading_within_its_doubt_only_through_their_model(
+        monkeypatch, model_it):
+    # the P3-AT's latency, ramps and speed loop (noiseless) turn the rover after its commands: turns
+    # on the spot of 0.6 m/s ΔV, left and right every 0.4 s, at 20 Hz. The truth: the vehicle moved
+    # by each tick's command in 5 ms steps. Counted through the actuation's model the carried
+    # heading's error is only the model's rounding; counted as acting at once, it leads the true
+    # heading by more than its doubt
+    from roverbed.vehicles import SkidSteer
+
+    cfg = AvoidanceConfig(heading_doubt="derived")
+    ocfg, ob, av, nb, seen = _setup(monkeypatch, cfg)
+    actuated = SkidSteer(P3AT, model="plain", width_m=W, disturbance=False, actuation=True)
+    if model_it:
+        av = replace(av, actuator=actuated)
+    truth = actuated.initial_state(np.zeros((1, 3)))
+    dt, worst, over = 0.05, 0.0, 0
+    for k in range(80):
+        cmd = [0.0, 0.6 if (k // 8) % 2 == 0 else -0.6]
+        before = replace(ob, command=np.array([cmd]))
+        for _ in range(10):
+            truth = actuated.move(truth, np.array([cmd]), dt / 10)
+        ob, _ = onboard_avoid(ocfg, av, before, before, _out(cmd, [0.0, 0.0], 0.0), nb, dt)
+        err = abs((ob.heading[0] - truth[0, 2] + np.pi) % (2 * np.pi) - np.pi)
+        worst = max(worst, err)
+        over += err > seen[-1] - cfg.heading_error_rad      # beyond what the turns add to the start's doubt
+    if model_it:
+        assert worst < 1e-9 and over == 0
+    else:
+        assert worst > 0.1 and over > 10

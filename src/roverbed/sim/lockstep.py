@@ -91,7 +91,7 @@ from ..onboard import (ControllerError, OnboardAvoidance, OnboardOutput, onboard
                        onboard_replan, onboard_tick, target_waypoints)
 from ..planning import FleetView, Planner, PlannerError, PlanUpdate, check_updates
 from ..runlog.schema import CONTACT, FIX, ONBOARD_ERROR, PLANNER_ERROR, PLANNER_UPDATE, TRUTH
-from ..vehicles import P3AT, Vehicle, footprint_of
+from ..vehicles import P3AT, SkidSteer, Vehicle, footprint_of
 from .recording import Recorder
 from .recording import r6 as _r6
 from .scenario import Scenario
@@ -498,8 +498,12 @@ class Simulation:
         width = getattr(scenario.controller, "design_width_m", None) or P3AT.effective_width_m
         limits = self.stage.vehicle.limits
         wheel = float(getattr(oc, "max_wheel_speed_mps", limits.max_wheel_speed_mps))
+        veh = self.stage.vehicle
+        # the rovers count their turns through their own actuation where it lags their commands
+        actuator = SkidSteer(veh.params, model="plain", width_m=float(width), disturbance=False, actuation=True) \
+            if isinstance(veh, SkidSteer) and veh.actuation else None
         return OnboardAvoidance(scenario.avoidance_resolved.config(), self.ids, self.footprint_radius_m, float(width),
-                                wheel, float(limits.max_wheel_speed_mps))
+                                wheel, float(limits.max_wheel_speed_mps), actuator)
 
     def _avoid(self, before, ob, out, t_tick):
         """The ticking rovers' commands filtered against the others' broadcast states, then their
