@@ -18,6 +18,7 @@ from roverbed.control import ControllerConfig, WaypointController
 from roverbed.drivers.base import Fix, RobotStatus
 from roverbed.fleet.messages import Heartbeat, MessageError, Plan
 from roverbed.schema.mission import ControllerSpec, EstimatorSpec, OnboardSpec
+from roverbed.vehicles import P3AT
 
 HERE = Path(__file__).resolve()
 T0 = 1_000.0
@@ -322,3 +323,30 @@ def test_a_law_whose_initial_state_fails_is_a_refused_plan_and_changes_nothing()
         w.plan(1, [[6.0, 2.0]], 0.25)
     w.step()
     assert w.agent.modes() == ["idle"] and w.agent._ob is None and w.agent._cfg is None
+
+
+def test_a_plan_on_an_actuated_vehicle_carries_its_actuation_to_the_rovers_avoidance():
+    # the mission's [vehicle] with actuation = "p3at" goes out in the plan (with avoidance on), and
+    # the rover program's avoidance counts its turns through that actuation; ideal: nothing sent
+    from roverbed.fleet.messages import decode, encode
+    from roverbed.schema.mission import AvoidanceSpec, VehicleSpec
+    from roverbed.sim import scenario_from_dict
+
+    rovers = [{"start": [2.0, 2.0, 0.0], "waypoints": [[6.0, 2.0]]}, {"start": [2.0, 5.0, 0.0], "waypoints": [[6.0, 5.0]]}]
+    lagging = scenario_from_dict({"rover": rovers, "vehicle": {"actuation": "p3at", "latency_s": 0.1}})
+    assert lagging.onboard.vehicle == VehicleSpec(actuation="p3at", latency_s=0.1)
+    assert scenario_from_dict({"rover": rovers}).onboard.vehicle is None
+    assert lagging.with_avoidance(False).onboard.vehicle is None
+    onboard = OnboardSpec(estimator=TIMESTAMPED, avoidance=AvoidanceSpec(), vehicle=lagging.onboard.vehicle)
+    msg = Plan(1, "p1", np.array([[6.0, 2.0]]), 0.25, T0, np.array([2.0, 2.0, 0.0]), 0, onboard)
+    assert decode(encode(msg), "plan").onboard == onboard
+    world = World([[2.0, 2.0, 0.0]], onboard)
+    world.plan(1, [[6.0, 2.0]], 0.25)
+    with world.agent._lock:
+        act = world.agent._avoidance().actuator
+    # the width that turns ΔV into a turn rate: the controller's design width (the P3-AT's by default)
+    assert act.actuation and not act.disturbance and act.params.latency_s == 0.1 and act.width_m == P3AT.effective_width_m
+    world2 = World([[2.0, 2.0, 0.0]], OnboardSpec(estimator=TIMESTAMPED, avoidance=AvoidanceSpec()))
+    world2.plan(1, [[6.0, 2.0]], 0.25)
+    with world2.agent._lock:
+        assert world2.agent._avoidance().actuator is None

@@ -309,7 +309,8 @@ class RoverAgent:
         wheel = float(getattr(self._cfg.controller, "max_wheel_speed_mps", P3AT.max_wheel_speed_mps))
         radius = _lookup(self._nb[0], self._nb[4], np.array(self.ids), DEFAULT_FOOTPRINT_RADIUS_M)
         top = self._nb_max_speed if math.isfinite(self._nb_max_speed) else wheel
-        return OnboardAvoidance(spec.config(), np.array(self.ids), radius, float(width), wheel, top)
+        return OnboardAvoidance(spec.config(), np.array(self.ids), radius, float(width), wheel, top,
+                                self._cfg_key.actuation_model(float(width)))
 
     def _neighbours(self, now: float, out):
         """The others as last relayed, and this program's rovers from this step's estimates (those

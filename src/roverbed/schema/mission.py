@@ -455,6 +455,15 @@ class OnboardSpec(Spec):
     controller: ControllerSpec = ControllerSpec()
     sensor: SensorSpec = SensorSpec()
     avoidance: Annotated[AvoidanceSpec, field("the collision avoidance the rover runs (none: off)")] | None = None
+    vehicle: Annotated[VehicleSpec, field('the rovers\' vehicle where its actuation lags the commands (actuation = '
+                                          '"p3at"): the collision avoidance counts the rover\'s turns through it '
+                                          '(none: the commands act at once)')] | None = None
+
+    def actuation_model(self, width_m: float):
+        """The rovers' actuation as :class:`roverbed.onboard.OnboardAvoidance` takes it (None: none
+        given, or the wheels take each command at once)."""
+        v = self.vehicle
+        return None if v is None or v.cls is not None else v.vehicle().actuation_model(width_m)
 
     @property
     def loop_period_s(self) -> float:

@@ -500,8 +500,7 @@ class Simulation:
         wheel = float(getattr(oc, "max_wheel_speed_mps", limits.max_wheel_speed_mps))
         veh = self.stage.vehicle
         # the rovers count their turns through their own actuation where it lags their commands
-        actuator = SkidSteer(veh.params, model="plain", width_m=float(width), disturbance=False, actuation=True) \
-            if isinstance(veh, SkidSteer) and veh.actuation else None
+        actuator = veh.actuation_model(float(width)) if isinstance(veh, SkidSteer) else None
         return OnboardAvoidance(scenario.avoidance_resolved.config(), self.ids, self.footprint_radius_m, float(width),
                                 wheel, float(limits.max_wheel_speed_mps), actuator)
 

@@ -100,10 +100,12 @@ class Scenario:
     @property
     def onboard(self) -> OnboardSpec:
         """The rovers' onboard settings (what a plan message carries), with the mission's
-        ``[controller]`` (a rover's own: :meth:`onboard_for`) and the collision avoidance when it
-        is on."""
+        ``[controller]`` (a rover's own: :meth:`onboard_for`), the collision avoidance when it
+        is on and, for it, the ``[vehicle]`` when its actuation lags the commands."""
+        lags = self.avoidance_on and self.vehicle.cls is None and self.vehicle.actuation == "p3at"
         return OnboardSpec(estimator=self.estimator, controller=self.controller, sensor=self.sensor,
-                           avoidance=self.avoidance_resolved if self.avoidance_on else None)
+                           avoidance=self.avoidance_resolved if self.avoidance_on else None,
+                           vehicle=self.vehicle if lags else None)
 
     @property
     def avoidance_resolved(self) -> AvoidanceSpec:

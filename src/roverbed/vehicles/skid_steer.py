@@ -267,6 +267,14 @@ class SkidSteer:
         self.actuation = bool(actuation)
         self.state_dim = QUEUE + 3 * QUEUE_SLOTS if self.actuation else 7
 
+    def actuation_model(self, width_m: float) -> SkidSteer | None:
+        """This vehicle's actuation on its own — latency, ramps, speed loop, no disturbance — on the
+        plain model of ``width_m``: what a rover's software knows of how its wheels follow its
+        commands (None: no actuation, the wheels take each command at once)."""
+        if not self.actuation:
+            return None
+        return SkidSteer(self.params, model="plain", width_m=width_m, disturbance=False, actuation=True)
+
     def __repr__(self) -> str:
         model = f"plain, width {self.width_m:.4g} m" if self.model == "plain" else self.model
         act = ", actuation" if self.actuation else ""
