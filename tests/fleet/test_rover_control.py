@@ -350,3 +350,12 @@ def test_a_plan_on_an_actuated_vehicle_carries_its_actuation_to_the_rovers_avoid
     world2.plan(1, [[6.0, 2.0]], 0.25)
     with world2.agent._lock:
         assert world2.agent._avoidance().actuator is None
+
+
+def test_a_vehicle_class_in_a_plan_is_never_loaded_its_turns_taken_to_act_at_once():
+    from roverbed.schema.mission import VehicleSpec
+
+    spec = OnboardSpec(estimator=TIMESTAMPED, vehicle=VehicleSpec(cls="no_such_module_here:Craft"))
+    assert spec.actuation_model(WIDTH) is None      # loading it would raise: the module does not exist
+    with pytest.raises(Exception, match="no_such_module_here"):
+        spec.vehicle.vehicle()
