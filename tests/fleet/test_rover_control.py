@@ -332,7 +332,8 @@ def test_a_plan_on_an_actuated_vehicle_carries_its_actuation_to_the_rovers_avoid
     from roverbed.schema.mission import AvoidanceSpec, VehicleSpec
     from roverbed.sim import scenario_from_dict
 
-    rovers = [{"start": [2.0, 2.0, 0.0], "waypoints": [[6.0, 2.0]]}, {"start": [2.0, 5.0, 0.0], "waypoints": [[6.0, 5.0]]}]
+    rovers = [{"start": [2.0, 2.0, 0.0], "waypoints": [[6.0, 2.0]]},
+              {"start": [2.0, 5.0, 0.0], "waypoints": [[6.0, 5.0]]}]
     lagging = scenario_from_dict({"rover": rovers, "vehicle": {"actuation": "p3at", "latency_s": 0.1}})
     assert lagging.onboard.vehicle == VehicleSpec(actuation="p3at", latency_s=0.1)
     assert scenario_from_dict({"rover": rovers}).onboard.vehicle is None
@@ -345,7 +346,8 @@ def test_a_plan_on_an_actuated_vehicle_carries_its_actuation_to_the_rovers_avoid
     with world.agent._lock:
         act = world.agent._avoidance().actuator
     # the width that turns ΔV into a turn rate: the controller's design width (the P3-AT's by default)
-    assert act.actuation and not act.disturbance and act.params.latency_s == 0.1 and act.width_m == P3AT.effective_width_m
+    assert act.actuation and not act.disturbance and act.params.latency_s == 0.1
+    assert act.width_m == P3AT.effective_width_m
     world2 = World([[2.0, 2.0, 0.0]], OnboardSpec(estimator=TIMESTAMPED, avoidance=AvoidanceSpec()))
     world2.plan(1, [[6.0, 2.0]], 0.25)
     with world2.agent._lock:

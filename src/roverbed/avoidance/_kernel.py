@@ -357,8 +357,8 @@ def filter_kernel(rows, cw, position, e, command, width, radius, delta, driving,
     """filter._safety_filter_reference from the neighbour rows and ``cw`` (R, k + S), the cosines
     of the worst headings' angles: (command (R, 2), active, blocked, infeasible). ``params``:
     lookahead, margin, gain, range, moving, home, yield_m, yield_mps, blocked_ratio,
-    heading_error, cos(−bias), sin(−bias), turn_keep_ratio, cos(spin), the centre's gain; ``wheel`` the wheels' limit, ``max_speed`` a
-    neighbour's."""
+    heading_error, cos(−bias), sin(−bias), turn_keep_ratio, cos(spin), the centre's gain;
+    ``wheel`` the wheels' limit, ``max_speed`` a neighbour's."""
     (l, margin, gam, range_m, moving_mps, home_m, yield_m, yield_mps, blocked_ratio, heading_error, cb,
      sb, keep_ratio, cos_spin, gam_c) = (params[0], params[1], params[2], params[3], params[4], params[5], params[6],
                                          params[7], params[8], params[9], params[10], params[11], params[12],

@@ -67,8 +67,9 @@ passes, with ``heading_doubt = "derived"`` (the default), the doubt of :mod:`rov
 lag in a turn), and that plus ``a |Σ turn| + b Σ |turn| + c t`` carried (measured from the vehicle
 models); and, read from the rover's own track (``chord_read``), the chord of its newest fixes turned
 on by the commands since, its doubt the fixes' noise over the chord plus the commands' turn within
-and since (:func:`~roverbed.avoidance.doubt.chord_read`) — the surest of the three is taken; with ``"assumed"``, ``δ = heading_error_rad + turn_error_ratio · (turn since the heading
-was last read)`` as before, which the true error exceeded in 5.2 % of the hundred-rover
+and since (:func:`~roverbed.avoidance.doubt.chord_read`) — the surest of the three is taken; with
+``"assumed"``, ``δ = heading_error_rad + turn_error_ratio · (turn since the heading was last
+read)`` as before, which the true error exceeded in 5.2 % of the hundred-rover
 permutation's samples on the way (the derived doubt: README). A rover with ``δ >`` ``unsure_above_rad`` (``2
 heading_error_rad``; 0, every rover, with the track's read) keeps the centre's barriers in its first solve as well (measured: heading
 errors of π in rovers turning in the hundred-rover crowd, which drove into each other believing
@@ -92,8 +93,8 @@ never reached at 2, 45 at 1, 24 at 4 (0.841, 0.841, 0.832 m at the closest).
 Discrete time: the filter runs at each control tick and the command is held until the next. Both
 barriers are convex in the rover's position, so for a held straight step ``h⁺ = h + ∇h·Δ + |Δ|² ≥
 h + ḣ dt ≥ (1 − γ dt) h`` — the continuous condition already keeps ``h ≥ 0`` at the samples when
-``γ dt ≤ 1`` (20 Hz and γ = 0.5: 0.025; the centre's 2γ: 0.05), so no ``v·dt`` is added (the arc of a turning step departs
-from the chord by ``O(ω dt)`` of it: at most 2 mm here). What a neighbour does over the step is
+``γ dt ≤ 1`` (20 Hz and γ = 0.5: 0.025; the centre's 2γ: 0.05), so no ``v·dt`` is added (the arc
+of a turning step departs from the chord by ``O(ω dt)`` of it: at most 2 mm here). What a neighbour does over the step is
 its own filter's half; where it was is covered by the ``v_max · age`` growth (ages of 0.05–0.3 s,
 states two ticks late, 10 % of the updates lost: tested, and measured in ``bench_avoidance``).
 
@@ -711,7 +712,8 @@ def _safety_filter_reference(cfg: AvoidanceConfig, own_id, position, heading, co
     alpha = np.arccos(np.clip((dc * e[:, None, :]).sum(axis=2) / np.maximum(dcn, 1e-12), -1.0, 1.0))
     along = dcn * np.cos(np.minimum(np.pi, alpha + delta))
     a_c = np.where(has[..., None], -2.0 * along[..., None] * e[:, None, :], 0.0)
-    b_c = np.where(has, share * cfg.centre_gain_ratio * cfg.gain_per_s * np.maximum(hc, 0.0), 1.0)   # inside: come no closer
+    gain_c = cfg.centre_gain_ratio * cfg.gain_per_s
+    b_c = np.where(has, share * gain_c * np.maximum(hc, 0.0), 1.0)   # inside: come no closer
     # the lookahead point's barrier (the steering): |p − c_j|² ≥ D² + l², the centre's own bound
     # when the rover drives across the line to the neighbour, tighter when it heads for it
     dp = p[:, None, :] - c

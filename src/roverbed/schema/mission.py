@@ -412,7 +412,8 @@ class AvoidanceSpec(Spec):
                              field('how far a rover takes its heading to be off: "derived" (from the estimator\'s '
                                    'covariance, the vehicle models and the rover\'s own track: a bound of the true '
                                    'error; every rover keeps its centre\'s barriers too) | "assumed" (0.2 rad, and '
-                                   'half of every turn carried on: the true error exceeded it; README)')] = _AVOID["heading_doubt"]
+                                   'half of every turn carried on: the true error exceeded it; README)')] \
+        = _AVOID["heading_doubt"]
 
     def __post_init__(self):
         if self.area is not None and not (self.area[0] < self.area[1] and self.area[2] < self.area[3]):
