@@ -31,7 +31,8 @@ safety filter's cost per rover per step against a central QP, printed.
 
 ``--no-cost``: the scenarios only (no filter cost, no central QP); ``--no-central``: no central QP;
 ``--duration S``: every scenario run for S s; ``--passing-band M``: the ground-track law's passing
-band (1e9: the thesis's rule, a pass anywhere).
+band (1e9: the thesis's rule, a pass anywhere); ``--actuation p3at``: the scenarios on the
+actuated P3-AT (latency, ramps, speed loop).
 The filter's cost is printed beside its numpy reference's (``filter._safety_filter_reference``,
 the filter as it was before it was compiled) on the same crowds.
 
@@ -92,7 +93,7 @@ def _final_miss(log) -> tuple[float, int]:
 
 
 def _scenario_rows(names, seeds, tmp: Path, *, delay=0.0, drop=0.0, halves=(True, False), duration=None,
-                   band=None) -> None:
+                   band=None, actuation=None) -> None:
     print(f"{'scenario':<18}{'seeds':>6}{'collisions':>12}{'min sep m':>11}{'needed m':>10}{'not reached':>13}"
           f"{'not done':>10}{'last reach s':>14}{'end miss m':>12}{'off goal':>10}{'off: coll.':>12}"
           f"{'off: last s':>13}{'added s':>9}")
@@ -104,6 +105,8 @@ def _scenario_rows(names, seeds, tmp: Path, *, delay=0.0, drop=0.0, halves=(True
                 sc = replace(sc, avoidance=replace_spec(sc.avoidance, extra_delay_s=delay, drop_ratio=drop))
                 if duration is not None:
                     sc = replace(sc, duration_s=duration)
+                if actuation is not None:
+                    sc = replace(sc, vehicle=replace_spec(sc.vehicle, actuation=actuation))
                 if band is not None:
                     sc = replace(sc, controller=replace_spec(sc.controller, passing_band_m=band))
                 need = 2 * R0 + sc.avoidance.margin_m
@@ -293,6 +296,8 @@ def main() -> None:
     ap.add_argument("--duration", type=float, default=None, help="run every scenario for this long, s")
     ap.add_argument("--passing-band", type=float, default=None,
                     help="[controller] passing_band_m, m (default: the mission's; 1e9: the thesis's rule)")
+    ap.add_argument("--actuation", choices=("ideal", "p3at"), default=None,
+                    help="the vehicle's [vehicle] actuation (default: the scenario's)")
     ap.add_argument("--run-cost", action="store_true",
                     help="only avoid_swap20's run time, the filter compiled and its numpy reference")
     ap.add_argument("--run-reps", type=int, default=3)
@@ -313,7 +318,7 @@ def main() -> None:
     if a.off_only or a.no_cost:
         with tempfile.TemporaryDirectory() as tmp:
             _scenario_rows(a.scenarios.split(","), range(1, a.seeds + 1), Path(tmp), delay=a.delay, drop=a.drop,
-                           halves=halves, duration=a.duration, band=a.passing_band)
+                           halves=halves, duration=a.duration, band=a.passing_band, actuation=a.actuation)
         return
     if a.brute_force_max is not None:
         import roverbed.avoidance.filter as filter_module
