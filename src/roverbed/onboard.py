@@ -319,13 +319,10 @@ def _actuated_turn(actuator, actuator_state, command, dt):
     """The turn (R,) rad ``actuator`` (:class:`OnboardAvoidance`) makes of ``command`` (R, 2) held
     for ``dt`` (R,) s from ``actuator_state`` (None, or rows of NaN: rovers not yet stepped, fresh
     at rest), whether its wheels turned (R,) bool, and its state after."""
-    r = command.shape[0]
-    fresh = actuator.initial_state(np.zeros((r, 3)))
-    if actuator_state is None:
-        actuator_state = fresh
-    else:
-        unset = np.isnan(actuator_state).any(axis=1)
-        actuator_state = np.where(unset[:, None], fresh, actuator_state)
+    unset = np.ones(command.shape[0], dtype=bool) if actuator_state is None else np.isnan(actuator_state).any(axis=1)
+    if unset.any():
+        fresh = actuator.initial_state(np.zeros((command.shape[0], 3)))
+        actuator_state = fresh if actuator_state is None else np.where(unset[:, None], fresh, actuator_state)
     after = actuator.move(actuator_state, command, dt)
     turn = (after[:, 2] - actuator_state[:, 2] + np.pi) % (2 * np.pi) - np.pi
     wheels = (turn != 0.0) | np.any(after[:, :2] != actuator_state[:, :2], axis=1)
